@@ -1,0 +1,30 @@
+"""Session-wide isolation for every test collected from the repository root.
+
+Each test that starts nodes takes the ``ros_domain`` fixture (a leased ROS_DOMAIN_ID of its
+own); as a safety net, the whole session also runs in a leased domain with localhost-only
+discovery, so a test that forgets the fixture still never talks to another run or a network.
+"""
+
+import os
+
+from hypothesis import settings
+
+from wmr_sim.ros_isolation import isolated_environ, lease_domain_id
+
+# Property tests run on a loaded 2-core CI machine: no per-example deadline, a fixed budget.
+settings.register_profile('ci', deadline=None, max_examples=40, derandomize=True)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
+
+_SESSION_LEASE = None
+
+
+def pytest_configure(config):
+    global _SESSION_LEASE
+    _SESSION_LEASE = lease_domain_id()
+    os.environ.update(isolated_environ(_SESSION_LEASE.domain_id))
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+
+
+def pytest_unconfigure(config):
+    if _SESSION_LEASE is not None:
+        _SESSION_LEASE.release()

@@ -1,0 +1,31 @@
+# One event of the event-triggered controller (eq. 25 of the paper): a new command was computed
+# and sent.
+
+# Time at which the event fired (node clock) and frame of the tracked trajectory.
+std_msgs/Header header
+
+# Event index k, counting from 0 at the first command of a trajectory.
+uint32 index
+# Time of the event on the trajectory's clock, t_k - t_0 [s].
+float64 time
+# Inter-event time t_k - t_{k-1} [s]; 0 for the first event.
+float64 inter_event_time
+# Trigger mismatch |e_u| = |u_held - u_now| at the event [norm of (m/s, rad/s)].
+float64 mismatch
+# Trigger threshold sqrt(max(gamma^2, |e_u_hat*|^2)) at the event, same unit as mismatch.
+float64 threshold
+# Why it fired: "first", "trigger" (eq. 25), "max_interval" (the guard's longest
+# inter-event time), "stop" (end of trajectory or unsafe odometry) or "resume".
+string reason
+
+# Tracking error e = zeta - zeta'_d at the event: x [m], y [m], heading wrapped to (-pi, pi] [rad].
+float64[3] tracking_error
+# Lane barrier h_cbf = r_hw - d_proj of eq. (15) [m]; > 0 inside the lane.
+float64 h_cbf
+
+# Command sent: linear [m/s] and angular [rad/s] velocity.
+float64 v
+float64 omega
+
+# Bellman residual delta_k of eq. (27) over the interval that ended at this event.
+float64 bellman_residual
