@@ -17,7 +17,7 @@ from wmr_sim.ros_isolation import isolated_environ, lease_domain_id
 
 @pytest.fixture
 def ros_domain() -> Iterator[int]:
-    """A leased ROS domain id, exported with localhost-only discovery for one test."""
+    """Lease a ROS domain id and export it, with localhost-only discovery, for one test."""
     saved = dict(os.environ)
     with lease_domain_id() as lease:
         os.environ.update(isolated_environ(lease.domain_id))
@@ -31,7 +31,7 @@ def ros_domain() -> Iterator[int]:
 
 @pytest.fixture
 def rclpy_context(ros_domain: int) -> Iterator[object]:
-    """An initialised private ``rclpy.Context`` in the test's own domain."""
+    """Give an initialised private ``rclpy.Context`` in the test's own domain."""
     import rclpy
 
     context = rclpy.Context()

@@ -162,7 +162,7 @@ class ActuatorLimits:
         return np.clip(np.asarray(u, dtype=float), self.lower, self.upper)
 
     def contains(self, u: npt.ArrayLike, tol: float = 0.0) -> bool:
-        """True when every ``u`` (shape (..., 2)) lies in U_c, to within ``tol``."""
+        """Tell whether every ``u`` (shape (..., 2)) lies in U_c, to within ``tol``."""
         u = np.asarray(u, dtype=float)
         return bool(np.all(u >= self.lower - tol) and np.all(u <= self.upper + tol))
 

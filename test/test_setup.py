@@ -1,0 +1,50 @@
+"""The two-command setup: up to date after a run, self-contained in .venv, repeatable."""
+
+import os
+import pathlib
+import re
+import subprocess
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+VENV = ROOT / '.venv'
+EXECUTABLES = {'wmr_sim': ['sim_node'], 'wmr_planner': ['planner_node', 'plan'],
+               'wmr_etc_controller': ['controller_node']}
+
+
+def test_second_setup_rebuilds_nothing():
+    """After make test has set up, make considers every setup target up to date."""
+    stamps = sorted(VENV.glob('.stamp-*'))
+    assert [s.name for s in stamps] == ['.stamp-deps', '.stamp-interfaces', '.stamp-packages',
+                                        '.stamp-venv']
+    before = {s: s.stat().st_mtime_ns for s in stamps}
+    question = subprocess.run(['make', '--question', 'setup'], cwd=ROOT, capture_output=True)
+    assert question.returncode == 0, 'make --question setup: something would be rebuilt'
+    run = subprocess.run(['make', 'setup'], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert 'cmake' not in run.stdout and 'pip' not in run.stdout, run.stdout
+    assert {s: s.stat().st_mtime_ns for s in stamps} == before
+
+
+def test_imports_need_no_sourcing():
+    code = ('import rclpy, wmr_interfaces.msg, wmr_interfaces.srv, nav_msgs.msg; '
+            'print(1)')
+    env = {'PATH': '/usr/bin:/bin', 'HOME': os.environ.get('HOME', '/tmp')}
+    code = 'import rclpy, wmr_interfaces.msg, wmr_interfaces.srv, nav_msgs.msg; print(1)'
+    result = subprocess.run([str(VENV / 'bin' / 'python'), '-c', code], env=env,
+                            capture_output=True, text=True)
+    assert result.returncode == 0 and result.stdout.strip() == '1', result.stderr
+
+
+def test_wheel_cmake_exports_repaired_inside_venv_only():
+    """No exported CMake file in the venv still names the wheel build machine's paths."""
+    foreign = re.compile(r'/opt/python/cp3\d+')
+    offenders = [p for p in (VENV / 'share').glob('*/cmake/*.cmake')
+                 if foreign.search(p.read_text(errors='replace'))]
+    assert offenders == []
+
+
+def test_executables_installed_where_ros2_run_and_path_find_them():
+    for package, names in EXECUTABLES.items():
+        for name in names:
+            assert (VENV / 'lib' / package / name).is_file(), (package, name)
+            assert os.access(VENV / 'bin' / name, os.X_OK), name

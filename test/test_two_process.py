@@ -1,0 +1,52 @@
+"""A publisher and a subscriber in two separate processes find each other over DDS."""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+from wmr_sim.ros_isolation import isolated_environ, lease_domain_id
+
+PEER = pathlib.Path(__file__).with_name('interface_peer.py')
+
+
+def test_two_processes_exchange_project_messages(ros_domain):
+    env = dict(os.environ)
+    listener = subprocess.Popen([sys.executable, str(PEER), 'listen', '5'], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    talker = subprocess.Popen([sys.executable, str(PEER), 'talk', '5'], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = listener.communicate(timeout=60)
+        talker.communicate(timeout=30)
+    finally:
+        for proc in (listener, talker):
+            if proc.poll() is None:
+                proc.kill()
+    assert listener.returncode == 0, err
+    rows = [line.split() for line in out.strip().splitlines()]
+    assert [int(r[0]) for r in rows] == [0, 1, 2, 3, 4]
+    assert all(r[1] == 'trigger' and r[2] == '0.500' for r in rows)
+    assert [r[3] for r in rows] == ['-0.000', '-0.100', '-0.200', '-0.300', '-0.400']
+    assert talker.returncode == 0
+
+
+def test_other_domain_does_not_hear(ros_domain):
+    """Isolation is real: a listener in another domain receives nothing from the talker."""
+    env = dict(os.environ)
+    other = lease_domain_id()
+    listener = subprocess.Popen([sys.executable, str(PEER), 'listen', '1'],
+                                env=isolated_environ(other.domain_id),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    talker = subprocess.Popen([sys.executable, str(PEER), 'talk', '3', '5'], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # The talker waits for a subscriber in its own domain; it must not find one.
+        _, err = talker.communicate(timeout=40)
+        assert talker.returncode == 1 and 'no subscriber' in err
+    finally:
+        other.release()
+        for proc in (listener, talker):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
