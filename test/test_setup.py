@@ -26,8 +26,7 @@ def test_second_setup_rebuilds_nothing():
 
 
 def test_imports_need_no_sourcing():
-    code = ('import rclpy, wmr_interfaces.msg, wmr_interfaces.srv, nav_msgs.msg; '
-            'print(1)')
+    """Import rclpy and the project's messages from a bare environment (no ROS variables)."""
     env = {'PATH': '/usr/bin:/bin', 'HOME': os.environ.get('HOME', '/tmp')}
     code = 'import rclpy, wmr_interfaces.msg, wmr_interfaces.srv, nav_msgs.msg; print(1)'
     result = subprocess.run([str(VENV / 'bin' / 'python'), '-c', code], env=env,
