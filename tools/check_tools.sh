@@ -10,6 +10,10 @@ if [ -z "$python" ]; then
   echo "setup: or name one:  make PYTHON=/path/to/python3.11 ..." >&2
   exit 1
 fi
+if ! "$python" -c 'import sys' >/dev/null 2>&1; then
+  echo "setup: the Python interpreter '$python' does not run." >&2
+  exit 1
+fi
 command -v cmake >/dev/null 2>&1 || { missing="$missing cmake"; hint="$hint cmake"; }
 command -v make >/dev/null 2>&1 || { missing="$missing make"; hint="$hint make"; }
 command -v cc >/dev/null 2>&1 || command -v gcc >/dev/null 2>&1 || \
