@@ -1,0 +1,660 @@
+"""The adaptive event-triggered optimal tracking controller of Section IV.B, tick by tick.
+
+:class:`EtcController` takes a timed reference (:class:`wmr_sim.unicycle.TimedTrajectory`,
+the planner's zeta'_d with its controls) and, at every odometry sample ``(t, pose)``:
+
+1. samples ``zeta'_d(t)`` and ``u_steady(t)`` (eq. 4) and forms the error (3), (5);
+2. integrates the critic flow (29) since the last tick and adds the tick to the Bellman
+   integral (27);
+3. computes the policy the critic gives now, eq. (22)/(24), and the threshold of (25);
+4. compares it with the held command, ``e_u = u_held - u_now``; at an event (25) it applies
+   the jump (28), computes and holds the new command (zero-order hold, eq. 24) and returns it
+   with an :class:`EventRecord` and a :class:`CriticRecord`; between events it returns no
+   command.
+
+Modes: ``'etc'`` (the paper), ``'periodic'`` (the same policy and learning, an event every
+tick) and ``'kanayama'`` (the classical law of Kanayama et al., 1990, every tick). Commands
+always lie in U_c of eq. (6): the policy is inside by construction (tanh of eq. 22 with
+u_steady clipped into U_c) and the command is clipped once more as the last line of defence.
+
+At the end of the trajectory (t - t0 >= duration) the controller sends one zero command
+(reason ``'end'``) and stops; :meth:`EtcController.stop` sends a zero command (reason
+``'stop'``, e.g. stale odometry) and the next sample resumes (reason ``'resume'``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_etc_controller.baselines import KanayamaGains, kanayama_control
+from wmr_etc_controller.barrier import LaneBarrier
+from wmr_etc_controller.critic import BASES, Basis, Critic, load_weights, lqr_weights
+from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, LearningStats,
+                                         ProbingSignal, running_cost_scalar,
+                                         validate_learning_gains)
+from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
+from wmr_etc_controller.tracking import ubar_scalar, wrap_scalar
+from wmr_sim.unicycle import ActuatorLimits, TimedTrajectory
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Controller modes.
+MODES = ('etc', 'periodic', 'kanayama')
+#: Event reasons (TriggerEvent.reason).
+REASONS = ('first', 'trigger', 'max_interval', 'stop', 'resume', 'end')
+#: Controller states (the node publishes them on wmr/controller_state).
+STATES = ('waiting_for_reference', 'tracking', 'stopped', 'done')
+
+# Nominal speed for the LQR initial weights when the trajectory's mean speed is below it [m/s].
+_MIN_LQR_SPEED = 0.05
+
+
+class ControllerConfigError(ValueError):
+    """An invalid controller parameter; the message names the parameter and its range."""
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+        raise ControllerConfigError(f'{name} must be positive and finite, got {value!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Every gain and option of the controller (the node's parameters carry the same names).
+
+    Attributes
+    ----------
+    mode : str
+        ``'etc'`` (default), ``'periodic'`` or ``'kanayama'``.
+    Q : tuple of 3 floats
+        Diagonal of Q in eq. (17) on the reference-frame error (along-track [1/m^2],
+        cross-track [1/m^2], heading [1/rad^2]), positive.
+    R : tuple of 2 floats
+        Diagonal of R in eq. (18) (``[s^2/m^2, s^2/rad^2]``), positive.
+    alpha : float
+        Attenuation level of eq. (19), (23), (25); ``alpha^2 > min(R)`` required.
+    gamma : float
+        Zeno guard of eq. (25) [norm of (m/s, rad/s)], positive.
+    alpha1, alpha2 : float
+        Learning gains of eq. (29) and (28); ``0 < alpha1 < 1``, ``0 < alpha2 < 1/2``.
+    k_p : float
+        Barrier gain of eq. (16), positive.
+    c : float
+        Regulariser of B_bound in eq. (26) [m], positive.
+    lane_half_width : float
+        r_hw of eq. (15) [m], positive.
+    use_barrier : bool
+        False removes B and B_bound (no lane keeping; for comparison).
+    v_min, v_max, omega_min, omega_max : float
+        U_c of eq. (6) [m/s, rad/s].
+    ubar_floor : float
+        Floor of ubar in eq. (18) [m/s, rad/s], positive.
+    basis : str
+        Critic basis of eq. (26), one of :data:`critic.BASES`.
+    initial_weights : str or tuple of floats
+        ``'lqr'`` (default), ``'zeros'``, a file path, or the weights themselves.
+    lqr_speed : float
+        Nominal reference speed for the LQR weights [m/s]; 0 takes the trajectory's mean
+        speed (and mean turn rate).
+    learning : bool
+        Adapt the critic by (27)-(29).
+    weight_bound : float
+        Guard radius of ``|W - W0|``, positive.
+    probing_v, probing_omega : float
+        Probing signal amplitudes [m/s, rad/s], >= 0 (0: off, the default).
+    trigger_form : str
+        ``'guarded'`` (default) or ``'paper'``.
+    threshold_cap : float
+        Guarded trigger: largest threshold [norm of (m/s, rad/s)]; ``gamma <= cap <`` the
+        smallest width of U_c.
+    max_inter_event_time : float
+        Guarded trigger: longest time between events [s], positive.
+    kanayama_k_x, kanayama_k_y, kanayama_k_theta : float
+        Gains of the Kanayama baseline [1/s, 1/m^2, 1/m], positive.
+    """
+
+    mode: str = 'etc'
+    Q: tuple[float, ...] = (1.0, 4.0, 1.0)
+    R: tuple[float, ...] = (1.0, 1.0)
+    alpha: float = 1.2
+    gamma: float = 0.02
+    alpha1: float = 0.5
+    alpha2: float = 0.25
+    k_p: float = 0.1
+    c: float = 0.1
+    lane_half_width: float = 0.4
+    use_barrier: bool = True
+    v_min: float = -0.2
+    v_max: float = 1.0
+    omega_min: float = -1.5
+    omega_max: float = 1.5
+    ubar_floor: float = 1e-3
+    basis: str = 'quadratic'
+    initial_weights: str | tuple[float, ...] = 'lqr'
+    lqr_speed: float = 0.0
+    learning: bool = True
+    weight_bound: float = 1.0
+    probing_v: float = 0.0
+    probing_omega: float = 0.0
+    trigger_form: str = 'guarded'
+    threshold_cap: float = 0.1
+    max_inter_event_time: float = 2.0
+    kanayama_k_x: float = 1.0
+    kanayama_k_y: float = 4.0
+    kanayama_k_theta: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ControllerConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
+        q = tuple(float(x) for x in self.Q)
+        r = tuple(float(x) for x in self.R)
+        if len(q) != 3 or not all(math.isfinite(x) and x > 0.0 for x in q):
+            raise ControllerConfigError(f'Q must be 3 positive finite numbers, got {self.Q!r}')
+        if len(r) != 2 or not all(math.isfinite(x) and x > 0.0 for x in r):
+            raise ControllerConfigError(f'R must be 2 positive finite numbers, got {self.R!r}')
+        object.__setattr__(self, 'Q', q)
+        object.__setattr__(self, 'R', r)
+        for name in ('alpha', 'gamma', 'k_p', 'c', 'lane_half_width', 'ubar_floor',
+                     'weight_bound', 'threshold_cap', 'max_inter_event_time', 'kanayama_k_x',
+                     'kanayama_k_y', 'kanayama_k_theta'):
+            _positive(name, getattr(self, name))
+        try:
+            validate_attenuation(self.alpha, r)
+            validate_learning_gains(self.alpha1, self.alpha2)
+            self.limits
+        except ValueError as exc:
+            raise ControllerConfigError(str(exc)) from None
+        if self.basis not in BASES:
+            raise ControllerConfigError(f'basis must be one of {BASES}, got {self.basis!r}')
+        if self.trigger_form not in TRIGGER_FORMS:
+            raise ControllerConfigError(
+                f'trigger_form must be one of {TRIGGER_FORMS}, got {self.trigger_form!r}')
+        if self.threshold_cap < self.gamma:
+            raise ControllerConfigError(
+                f'threshold_cap ({self.threshold_cap!r}) must be at least gamma '
+                f'({self.gamma!r})')
+        width = min(self.v_max - self.v_min, self.omega_max - self.omega_min)
+        if not self.threshold_cap < width:
+            raise ControllerConfigError(
+                f'threshold_cap ({self.threshold_cap!r}) must be below the smallest width of '
+                f'the input box U_c ({width!r}), or the guarded trigger could lock out')
+        if self.ubar_floor >= 0.5 * width:
+            raise ControllerConfigError(
+                f'ubar_floor ({self.ubar_floor!r}) must be below half the smallest width of '
+                f'U_c ({0.5 * width!r})')
+        if not (math.isfinite(self.lqr_speed) and self.lqr_speed >= 0.0):
+            raise ControllerConfigError(f'lqr_speed must be >= 0, got {self.lqr_speed!r}')
+        for name in ('probing_v', 'probing_omega'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ControllerConfigError(f'{name} must be >= 0, got {value!r}')
+        if self.c >= self.lane_half_width:
+            raise ControllerConfigError(
+                f'c ({self.c!r}) must be below lane_half_width ({self.lane_half_width!r})')
+        w0 = self.initial_weights
+        if isinstance(w0, str):
+            if w0 not in ('lqr', 'zeros') and not w0.strip():
+                raise ControllerConfigError("initial_weights must be 'lqr', 'zeros', a file "
+                                            'path or a list of weights, got an empty string')
+        else:
+            size = Basis(self.basis).size
+            values = tuple(float(x) for x in w0)
+            if len(values) != size or not all(math.isfinite(x) for x in values):
+                raise ControllerConfigError(f'initial_weights must hold {size} finite numbers '
+                                            f'for basis {self.basis!r}, got {w0!r}')
+            object.__setattr__(self, 'initial_weights', values)
+
+    @property
+    def limits(self) -> ActuatorLimits:
+        """U_c of eq. (6)."""
+        return ActuatorLimits(self.v_min, self.v_max, self.omega_min, self.omega_max)
+
+    @property
+    def trigger(self) -> TriggerRule:
+        """The trigger rule of eq. (25) built from this configuration."""
+        return TriggerRule(self.trigger_form, self.alpha, self.gamma, self.threshold_cap,
+                           self.max_inter_event_time)
+
+    def replace(self, **changes: object) -> 'ControllerConfig':
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclasses.dataclass(frozen=True)
+class EventRecord:
+    """One event (fields as in ``wmr_interfaces/TriggerEvent``).
+
+    Attributes
+    ----------
+    index : int
+        Event index k from 0 at the first command of a trajectory.
+    stamp : float
+        Clock time of the event (the odometry sample time) [s].
+    time : float
+        Trajectory time ``t_k - t_0`` [s].
+    inter_event_time : float
+        ``t_k - t_{k-1}`` [s] (0 for the first event).
+    mismatch, threshold : float
+        ``|e_u|`` and the threshold of eq. (25) at the event.
+    reason : str
+        One of :data:`REASONS`.
+    tracking_error : tuple of 3 floats
+        ``e`` of eq. (3) [m, m, rad] (inertial frame, heading wrapped).
+    h_cbf : float
+        Eq. (15) [m].
+    v, omega : float
+        The command sent [m/s, rad/s].
+    bellman_residual : float
+        delta_k of eq. (27) for the interval that ended here (0 without an update).
+    """
+
+    index: int
+    stamp: float
+    time: float
+    inter_event_time: float
+    mismatch: float
+    threshold: float
+    reason: str
+    tracking_error: tuple[float, float, float]
+    h_cbf: float
+    v: float
+    omega: float
+    bellman_residual: float
+
+
+@dataclasses.dataclass(frozen=True)
+class CriticRecord:
+    """The critic after an event (fields as in ``wmr_interfaces/CriticState``).
+
+    Attributes
+    ----------
+    event_index : int
+    stamp : float
+        Clock time [s].
+    weights : tuple of floats
+        W after the jump (28).
+    bellman_residual : float
+        delta_k of eq. (27) that drove the update (0 without one).
+    value : float
+        ``V(z) = W^T Phi(z) + B_bound(z)`` of eq. (26) at the event.
+    weight_drift : float
+        ``|W - W0|``.
+    """
+
+    event_index: int
+    stamp: float
+    weights: tuple[float, ...]
+    bellman_residual: float
+    value: float
+    weight_drift: float
+
+
+@dataclasses.dataclass(frozen=True)
+class TickResult:
+    """What one tick produced.
+
+    Attributes
+    ----------
+    command : tuple of 2 floats or None
+        ``(v, omega)`` to send now [m/s, rad/s], only at events; None means keep holding
+        (or, before a reference / after the end, send nothing).
+    event : EventRecord or None
+    critic : CriticRecord or None
+    tracking_error : tuple of 3 floats or None
+        e of eq. (3) at this tick (None without a reference).
+    h_cbf : float
+        Eq. (15) at this tick [m] (nan without a reference).
+    mismatch, threshold : float
+        ``|e_u|`` and the threshold of (25) at this tick (nan when not evaluated).
+    running_cost : float
+        Integrand of (27) at this tick (nan when learning is off).
+    """
+
+    command: tuple[float, float] | None = None
+    event: EventRecord | None = None
+    critic: CriticRecord | None = None
+    tracking_error: tuple[float, float, float] | None = None
+    h_cbf: float = math.nan
+    mismatch: float = math.nan
+    threshold: float = math.nan
+    running_cost: float = math.nan
+
+
+@dataclasses.dataclass
+class ControllerStats:
+    """Counters over the current trajectory.
+
+    Attributes
+    ----------
+    ticks : int
+        Samples processed while tracking.
+    events : int
+        Events (commands sent), all reasons.
+    reasons : dict
+        Events per reason.
+    ubar_floored : int
+        Ticks where ubar of (18) was floored (u_steady on an actuator limit).
+    u_steady_clipped : int
+        Ticks where the reference control lay outside U_c and was clipped into it.
+    commands_clipped : int
+        Commands changed by the final clip to U_c (should stay 0).
+    max_inter_event_time : float
+        Longest time between consecutive events [s].
+    min_h_cbf : float
+        Smallest h_cbf seen [m].
+    cost : float
+        Accumulated cost ``int (eps^T Q eps + u_mm^T R u_mm + B) dt`` of what the robot
+        executed (the held command, ``u_mm = u - u_steady``), quadratic in the input so that
+        every mode is measured alike (R_u of eq. 18 is bounded and depends on ubar).
+    """
+
+    ticks: int = 0
+    events: int = 0
+    reasons: dict[str, int] = dataclasses.field(default_factory=dict)
+    ubar_floored: int = 0
+    u_steady_clipped: int = 0
+    commands_clipped: int = 0
+    max_inter_event_time: float = 0.0
+    min_h_cbf: float = math.inf
+    cost: float = 0.0
+
+
+class EtcController:
+    """Adaptive event-triggered optimal tracking controller with CBF lane keeping.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+
+    Examples
+    --------
+    >>> ctrl = EtcController(ControllerConfig())
+    >>> ctrl.set_trajectory(trajectory, t0=0.0)             # doctest: +SKIP
+    >>> result = ctrl.step(0.0, (0.0, 0.3, 0.2))            # doctest: +SKIP
+    >>> result.command                                      # doctest: +SKIP
+    (0.43, -0.61)
+    """
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.config = config
+        self.limits = config.limits
+        self.rule = config.trigger
+        self.basis = Basis(config.basis)
+        self.barrier = LaneBarrier(config.lane_half_width, config.k_p, config.c)
+        self.kanayama_gains = KanayamaGains(config.kanayama_k_x, config.kanayama_k_y,
+                                            config.kanayama_k_theta)
+        self.probing = ProbingSignal(config.probing_v, config.probing_omega)
+        if not isinstance(config.initial_weights, str):
+            self._fixed_w0: FloatArray | None = np.array(config.initial_weights)
+        elif config.initial_weights == 'zeros':
+            self._fixed_w0 = np.zeros(self.basis.size)
+        elif config.initial_weights == 'lqr':
+            self._fixed_w0 = None
+        else:
+            try:
+                self._fixed_w0 = load_weights(config.initial_weights, self.basis.size)
+            except ValueError as exc:
+                raise ControllerConfigError(f'initial_weights: {exc}') from None
+        self.critic = Critic(self.basis, np.zeros(self.basis.size),
+                             self.barrier if config.use_barrier else None)
+        self.learner = HybridCriticUpdate(config.alpha1, config.alpha2,
+                                          self.critic.initial_weights, config.weight_bound)
+        self.bellman = BellmanResidual()
+        self.trajectory: TimedTrajectory | None = None
+        self.t0 = 0.0
+        self.state = 'waiting_for_reference'
+        self.stats = ControllerStats()
+        self._resume_reason = 'first'
+        self._duration = 0.0
+        self._reset_tracking()
+
+    # -- set-up ------------------------------------------------------------------------------
+
+    def _reset_tracking(self) -> None:
+        self._held: tuple[float, float] | None = None
+        self._t_k = 0.0
+        self._k = 0
+        self._t_prev: float | None = None
+        self._applied: tuple[float, float] = (0.0, 0.0)
+        self._cost_prev: float | None = None
+
+    def initial_weights_for(self, trajectory: TimedTrajectory) -> FloatArray:
+        """W0 for a trajectory: fixed, or the LQR of the reference's mean motion (critic.py)."""
+        if self._fixed_w0 is not None:
+            return self._fixed_w0.copy()
+        if self.config.lqr_speed > 0.0:
+            v_d, w_d = self.config.lqr_speed, 0.0
+        else:
+            dt = np.diff(trajectory.t)
+            v_d = float(np.sum(trajectory.controls[:, 0] * dt) / np.sum(dt))
+            w_d = float(np.sum(trajectory.controls[:, 1] * dt) / np.sum(dt))
+            if abs(v_d) < _MIN_LQR_SPEED:
+                v_d = math.copysign(_MIN_LQR_SPEED, v_d) if v_d != 0.0 else _MIN_LQR_SPEED
+        return lqr_weights(self.basis, v_d, w_d, self.config.Q, self.config.R)
+
+    def set_trajectory(self, trajectory: TimedTrajectory, t0: float) -> None:
+        """Track ``trajectory`` with its time 0 at clock time ``t0`` [s].
+
+        Resets the critic to W0 (LQR weights are recomputed for this trajectory), the held
+        command, the Bellman integral and the counters. The next :meth:`step` is event 0.
+        """
+        if not math.isfinite(t0):
+            raise ValueError(f't0 must be finite, got {t0!r}')
+        w0 = self.initial_weights_for(trajectory)
+        self.critic = Critic(self.basis, w0, self.barrier if self.config.use_barrier else None)
+        self.learner = HybridCriticUpdate(self.config.alpha1, self.config.alpha2, w0,
+                                          self.config.weight_bound)
+        self.bellman = BellmanResidual()
+        self.trajectory = trajectory
+        self._duration = trajectory.duration
+        self.t0 = float(t0)
+        self.state = 'tracking'
+        self.stats = ControllerStats()
+        self._reset_tracking()
+        self._resume_reason = 'first'
+
+    @property
+    def learning_stats(self) -> LearningStats:
+        """What the learning law and its guard did on this trajectory."""
+        return self.learner.stats
+
+    # -- per tick ----------------------------------------------------------------------------
+
+    def _event(self, t: float, tau: float, reason: str, command: tuple[float, float],
+               error: tuple[float, float, float], h: float, mismatch: float,
+               threshold: float, residual: float) -> EventRecord:
+        iet = t - self._t_k if self._k > 0 else 0.0
+        if self._k > 0 and iet > self.stats.max_inter_event_time:
+            self.stats.max_inter_event_time = iet
+        record = EventRecord(self._k, t, tau, iet, mismatch, threshold, reason, error, h,
+                             command[0], command[1], residual)
+        self._k += 1
+        self._t_k = t
+        self.stats.events += 1
+        self.stats.reasons[reason] = self.stats.reasons.get(reason, 0) + 1
+        return record
+
+    def _clip(self, v: float, w: float) -> tuple[float, float]:
+        lim = self.limits
+        vc = min(max(v, lim.v_min), lim.v_max)
+        wc = min(max(w, lim.omega_min), lim.omega_max)
+        if abs(vc - v) > 1e-12 or abs(wc - w) > 1e-12:
+            self.stats.commands_clipped += 1
+        return vc, wc
+
+    def _accumulate_cost(self, t: float, a: float, b: float, c: float, h: float,
+                         v_d: float, w_d: float) -> None:
+        """Add the last tick to the accumulated cost of what the robot executed (trapezoid)."""
+        cfg = self.config
+        q, r = cfg.Q, cfg.R
+        v_mm = self._applied[0] - v_d
+        w_mm = self._applied[1] - w_d
+        cost = (q[0] * a * a + q[1] * b * b + q[2] * c * c
+                + r[0] * v_mm * v_mm + r[1] * w_mm * w_mm)
+        if cfg.use_barrier:
+            cost += self.barrier.barrier_cost(h)
+        if self._cost_prev is not None and self._t_prev is not None:
+            self.stats.cost += 0.5 * (self._cost_prev + cost) * (t - self._t_prev)
+        self._cost_prev = cost
+
+    def step(self, t: float, pose: Sequence[float]) -> TickResult:
+        """Process one odometry sample: the robot pose ``(x, y, theta)`` at clock time ``t``.
+
+        Returns a :class:`TickResult`; ``command`` is not None only at an event (send it and
+        hold it until the next one).
+        """
+        if self.state == 'waiting_for_reference' or self.state == 'done':
+            return TickResult()
+        traj = self.trajectory
+        assert traj is not None
+        x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
+        tau = t - self.t0
+        if self.state == 'stopped':
+            self.state = 'tracking'
+        if tau >= self._duration:
+            return self._finish(t, tau, x, y, theta)
+        cfg = self.config
+        lim = self.limits
+        state_d, control_d = traj.sample(tau)
+        x_d, y_d, th_d = float(state_d[0]), float(state_d[1]), float(state_d[2])
+        v_d, w_d = float(control_d[0]), float(control_d[1])
+        if not (lim.v_min <= v_d <= lim.v_max and lim.omega_min <= w_d <= lim.omega_max):
+            self.stats.u_steady_clipped += 1
+            v_d = min(max(v_d, lim.v_min), lim.v_max)
+            w_d = min(max(w_d, lim.omega_min), lim.omega_max)
+        # Error (3) in the inertial and the reference frame.
+        ex, ey = x - x_d, y - y_d
+        co, si = math.cos(th_d), math.sin(th_d)
+        a = co * ex + si * ey
+        b = co * ey - si * ex
+        c = wrap_scalar(theta - th_d)
+        error = (ex, ey, c)
+        h = self.barrier.h_cbf(b)
+        st = self.stats
+        st.ticks += 1
+        if h < st.min_h_cbf:
+            st.min_h_cbf = h
+        vbar, f1 = ubar_scalar(lim.v_min, lim.v_max, v_d, cfg.ubar_floor)
+        wbar, f2 = ubar_scalar(lim.omega_min, lim.omega_max, w_d, cfg.ubar_floor)
+        if f1 or f2:
+            st.ubar_floored += 1
+        self._accumulate_cost(t, a, b, c, h, v_d, w_d)
+        dt = t - self._t_prev if self._t_prev is not None else 0.0
+        self._t_prev = t
+
+        if cfg.mode == 'kanayama':
+            v, w = kanayama_control(x, y, theta, x_d, y_d, th_d, v_d, w_d, self.kanayama_gains)
+            command = self._clip(v, w)
+            reason = self._resume_reason or 'trigger'
+            self._resume_reason = ''
+            event = self._event(t, tau, reason, command, error, h, 0.0, 0.0, 0.0)
+            self._held = self._applied = command
+            return TickResult(command, event, None, error, h)
+
+        critic = self.critic
+        learning = cfg.learning
+        if learning:
+            self.learner.flow(critic.w, dt)
+        # Policy now, eq. (22)-(23), and the threshold of eq. (25).
+        r_v, r_w = cfg.R
+        g_v, g_w = critic.control_gradient(a, b, c)
+        v_now = v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v))
+        w_now = w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w))
+        thr_sq = self.rule.threshold_sq(g_v, g_w)
+        running = math.nan
+        if learning:
+            running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar, wbar,
+                                         g_v, g_w)
+            self.bellman.add(t, running)
+        held = self._held
+        mismatch_sq = 0.0
+        if held is None:
+            reason = self._resume_reason or 'first'
+            self._resume_reason = ''
+        elif cfg.mode == 'periodic':
+            mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
+            reason = 'trigger'
+        else:
+            mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
+            reason = self.rule.check(mismatch_sq, thr_sq, t - self._t_k + 1e-9)
+            if reason is None:
+                return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq),
+                                  math.sqrt(thr_sq), running)
+
+        # An event: the jump (28), then the command of eq. (24) at W(t_k^+).
+        residual = 0.0
+        if learning:
+            phi = self.basis.phi_scalar(a, b, c)
+            bound = self.barrier.bound(h) if cfg.use_barrier else 0.0
+            if self.bellman.active:
+                residual, dphi, dbound = self.bellman.residual(critic.w, phi, bound)
+                self.learner.jump(critic.w, residual, dphi, self.bellman.integral, dbound)
+                g_v, g_w = critic.control_gradient(a, b, c)
+                v_now = v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v))
+                w_now = w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w))
+                running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar,
+                                             wbar, g_v, g_w)
+            else:
+                self.learner.stats.skipped += 1
+            self.bellman.start(t, running, phi, bound)
+        if self.probing.enabled:
+            p_v, p_w = self.probing(tau)
+            v_now += p_v
+            w_now += p_w
+        command = self._clip(v_now, w_now)
+        event = self._event(t, tau, reason, command, error, h, math.sqrt(mismatch_sq),
+                            math.sqrt(thr_sq), residual)
+        self._held = self._applied = command
+        crec = CriticRecord(event.index, t, tuple(critic.w), residual,
+                            critic.value_eps(a, b, c), critic.weight_drift())
+        return TickResult(command, event, crec, error, h, event.mismatch, event.threshold,
+                          running)
+
+    def _running_cost(self, a: float, b: float, c: float, h: float, v_mm: float,
+                      w_mm: float, vbar: float, wbar: float, g_v: float, g_w: float) -> float:
+        cfg = self.config
+        alpha2 = cfg.alpha * cfg.alpha
+        e_hat_sq = (g_v * g_v + g_w * g_w) / (4.0 * alpha2 * alpha2)
+        barrier = self.barrier.barrier_cost(h) if cfg.use_barrier else 0.0
+        return running_cost_scalar(a, b, c, cfg.Q, v_mm, w_mm, vbar, wbar, cfg.R, barrier,
+                                   e_hat_sq, cfg.alpha)
+
+    def _finish(self, t: float, tau: float, x: float, y: float, theta: float) -> TickResult:
+        traj = self.trajectory
+        assert traj is not None
+        end = traj.states[-1]
+        ex, ey = x - float(end[0]), y - float(end[1])
+        c = wrap_scalar(theta - float(end[2]))
+        co, si = math.cos(float(end[2])), math.sin(float(end[2]))
+        h = self.barrier.h_cbf(co * ey - si * ex)
+        self.state = 'done'
+        event = self._event(t, tau, 'end', (0.0, 0.0), (ex, ey, c), h, 0.0, 0.0, 0.0)
+        self._held = self._applied = (0.0, 0.0)
+        self.bellman.cancel()
+        return TickResult((0.0, 0.0), event, None, (ex, ey, c), h)
+
+    def stop(self, t: float) -> TickResult:
+        """Send a zero command now (reason ``'stop'``), e.g. on stale or invalid odometry.
+
+        Only while tracking (otherwise nothing is sent). The Bellman interval is dropped and
+        the next :meth:`step` fires an event with reason ``'resume'``.
+        """
+        if self.state != 'tracking':
+            return TickResult()
+        self.state = 'stopped'
+        tau = t - self.t0
+        nan3 = (math.nan, math.nan, math.nan)
+        event = self._event(t, tau, 'stop', (0.0, 0.0), nan3, math.nan, 0.0, 0.0, 0.0)
+        self._held = None
+        self._applied = (0.0, 0.0)
+        self._t_prev = None
+        self._cost_prev = None
+        self._resume_reason = 'resume'
+        self.bellman.cancel()
+        self.learner.clear()
+        return TickResult((0.0, 0.0), event, None, None)
