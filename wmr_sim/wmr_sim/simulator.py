@@ -1,0 +1,485 @@
+"""A simulated unicycle robot base: zero-order hold, actuator limits, noise, collisions.
+
+The robot is the unicycle of eq. (1)-(2) of the paper, advanced on a fixed physics step ``dt``
+by the exact arc of :func:`wmr_sim.unicycle.step_exact`. Every command is projected onto the
+admissible input set U_c of eq. (6) (and optionally rate limited) before it moves the robot,
+and it is held until the next command arrives (zero-order hold: an event-triggered controller
+sends commands rarely). Plain numpy, no rclpy: the node ``sim_node`` is a thin shell around
+:class:`Simulator`.
+
+Per physics step k (length ``dt``)::
+
+    u_target = clip(u_held, U_c)                                     eq. (6)
+    u_applied[k] = u_applied[k-1] + clip(u_target - u_applied[k-1], -a dt, a dt)
+    u_true[k] = u_applied[k] + d_bias + d_std * N(0, I)              input disturbance
+    zeta[k+1] = step_exact(zeta[k], u_true[k], dt)                   eq. (1), exact arc
+
+with ``a = (accel_v_max, accel_omega_max)`` (0 means no rate limit). The odometry is the
+true state plus white Gaussian noise, and the applied twist plus white Gaussian noise; the
+disturbance is not seen in the odometry twist (as wheel slip is not seen by encoders) but
+moves the true pose, which the odometry pose observes.
+
+Collisions: the robot disc of radius r overlaps obstacle j when
+``|p - c_j| < R_j + r``; a collision is counted at its onset (the step at which the disc
+starts to overlap that obstacle), not on every step in contact.
+
+Reference: "Event-Triggered Optimal Control with Safety Guarantees for Obstacle-Avoidant
+Navigation of Nonholonomic Robots", Section III, eq. (1), (2) and (6), and eq. (9) for the
+obstacle model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_sim.unicycle import ActuatorLimits, CircleObstacle, FloatArray, step_exact
+
+# Tolerance on times compared in units of the physics step [s] (float round-off of k * dt).
+_TIME_EPS = 1e-9
+
+
+class CommandStatus(enum.Enum):
+    """What :meth:`Simulator.set_command` did with a command."""
+
+    ACCEPTED = 'accepted'
+    """The command lies in U_c of eq. (6) and is held as it is."""
+    SATURATED = 'saturated'
+    """The command is held; it lies outside U_c and is clipped onto it when applied."""
+    REJECTED = 'rejected'
+    """NaN or infinite: ignored, the last good command stays held."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Collision:
+    """The onset of an overlap between the robot disc and one obstacle.
+
+    Attributes
+    ----------
+    time : float
+        Simulation time of the step at which the overlap began [s].
+    position : tuple of float
+        Robot centre ``(x, y)`` at that step [m].
+    obstacle : CircleObstacle
+        The obstacle that is hit.
+    depth : float
+        Penetration ``R + r - |p - c|`` at that step [m], > 0.
+    """
+
+    time: float
+    position: tuple[float, float]
+    obstacle: CircleObstacle
+    depth: float
+
+
+@dataclasses.dataclass(frozen=True)
+class StepResult:
+    """What happened during one physics step (see :meth:`Simulator.step`).
+
+    Attributes
+    ----------
+    collisions : tuple of Collision
+        Collision onsets at the end of the step (usually empty).
+    timed_out : bool
+        True on the step at which the command timeout expired and the held command was
+        replaced by a stop.
+    """
+
+    collisions: tuple[Collision, ...] = ()
+    timed_out: bool = False
+
+
+_QUIET = StepResult()
+
+
+def _check_finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f'{name} must be finite, got {value!r}')
+    return value
+
+
+def _check_non_negative(name: str, value: float) -> float:
+    value = _check_finite(name, value)
+    if value < 0.0:
+        raise ValueError(f'{name} must be >= 0, got {value!r}')
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulatorConfig:
+    """Settings of :class:`Simulator` (all SI units; 0 switches an optional feature off).
+
+    Attributes
+    ----------
+    dt : float
+        Physics step [s], > 0.
+    limits : ActuatorLimits
+        The admissible input box U_c of eq. (6).
+    robot_radius : float
+        Radius r of the robot disc used for collisions [m], >= 0.
+    initial_state : tuple of float
+        ``(x, y, theta)`` at start and after :meth:`Simulator.reset` [m, m, rad].
+    accel_v_max, accel_omega_max : float
+        Largest rate of change of the applied v [m/s^2] and omega [rad/s^2]; 0 = unlimited.
+    command_timeout : float
+        Stop (command zero) when no good command arrived for this long [s]; 0 = off.
+    noise_std_xy, noise_std_theta : float
+        Standard deviation of the white noise on the odometry position [m] (each axis) and
+        heading [rad].
+    noise_std_v, noise_std_omega : float
+        Standard deviation of the white noise on the odometry twist [m/s], [rad/s].
+    disturbance_bias_v, disturbance_bias_omega : float
+        Constant input disturbance added to the applied (v, omega) [m/s], [rad/s].
+    disturbance_std_v, disturbance_std_omega : float
+        Standard deviation of the white input disturbance, drawn anew each physics step.
+    seed : int or None
+        Seed of the noise and disturbance streams (two independent streams spawned from it);
+        None draws fresh entropy (still replayed identically after a reset).
+    """
+
+    dt: float = 0.005
+    limits: ActuatorLimits = ActuatorLimits()
+    robot_radius: float = 0.2
+    initial_state: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_v_max: float = 0.0
+    accel_omega_max: float = 0.0
+    command_timeout: float = 0.0
+    noise_std_xy: float = 0.0
+    noise_std_theta: float = 0.0
+    noise_std_v: float = 0.0
+    noise_std_omega: float = 0.0
+    disturbance_bias_v: float = 0.0
+    disturbance_bias_omega: float = 0.0
+    disturbance_std_v: float = 0.0
+    disturbance_std_omega: float = 0.0
+    seed: int | None = 0
+
+    def __post_init__(self) -> None:
+        dt = _check_finite('dt', self.dt)
+        if dt <= 0.0:
+            raise ValueError(f'dt must be > 0, got {dt!r}')
+        if not isinstance(self.limits, ActuatorLimits):
+            raise ValueError(f'limits must be an ActuatorLimits, got {self.limits!r}')
+        initial = tuple(float(a) for a in self.initial_state)
+        if len(initial) != 3 or not all(math.isfinite(a) for a in initial):
+            raise ValueError(f'initial_state must be 3 finite numbers (x, y, theta), '
+                             f'got {self.initial_state!r}')
+        object.__setattr__(self, 'initial_state', initial)
+        for name in ('robot_radius', 'accel_v_max', 'accel_omega_max', 'command_timeout',
+                     'noise_std_xy', 'noise_std_theta', 'noise_std_v', 'noise_std_omega',
+                     'disturbance_std_v', 'disturbance_std_omega'):
+            object.__setattr__(self, name, _check_non_negative(name, getattr(self, name)))
+        for name in ('disturbance_bias_v', 'disturbance_bias_omega'):
+            object.__setattr__(self, name, _check_finite(name, getattr(self, name)))
+        if self.seed is not None and (isinstance(self.seed, bool)
+                                      or not isinstance(self.seed, (int, np.integer))
+                                      or self.seed < 0):
+            raise ValueError(f'seed must be a non-negative integer or None, got {self.seed!r}')
+
+    @property
+    def has_noise(self) -> bool:
+        """True when any odometry noise is switched on."""
+        return (self.noise_std_xy > 0.0 or self.noise_std_theta > 0.0
+                or self.noise_std_v > 0.0 or self.noise_std_omega > 0.0)
+
+    @property
+    def has_disturbance(self) -> bool:
+        """True when any input disturbance (bias or random) is switched on."""
+        return (self.disturbance_bias_v != 0.0 or self.disturbance_bias_omega != 0.0
+                or self.disturbance_std_v > 0.0 or self.disturbance_std_omega > 0.0)
+
+
+def _as_obstacles(obstacles: Iterable[CircleObstacle] | npt.ArrayLike
+                  ) -> tuple[CircleObstacle, ...]:
+    """Normalise obstacles (CircleObstacle objects or rows ``[x, y, R]``) to a tuple."""
+    if isinstance(obstacles, np.ndarray) or (
+            isinstance(obstacles, Sequence) and len(obstacles) > 0
+            and not isinstance(obstacles[0], CircleObstacle)):
+        rows = np.asarray(obstacles, dtype=float)
+        if rows.size == 0:
+            return ()
+        if rows.ndim != 2 or rows.shape[1] != 3:
+            raise ValueError(f'obstacles must have shape (M, 3) [x, y, R], got {rows.shape}')
+        return tuple(CircleObstacle(float(x), float(y), float(r)) for x, y, r in rows)
+    result = tuple(obstacles)
+    for o in result:
+        if not isinstance(o, CircleObstacle):
+            raise ValueError(f'obstacles must be CircleObstacle objects or [x, y, R] rows, '
+                             f'got {o!r}')
+    return result
+
+
+class Simulator:
+    """The unicycle of eq. (1) driven by held commands under the limits of eq. (6).
+
+    Parameters
+    ----------
+    config : SimulatorConfig, optional
+        Settings; the defaults are noise-free with no rate limit and no timeout.
+    obstacles : sequence of CircleObstacle or array_like of shape (M, 3), optional
+        Circular obstacles ``[x, y, R]`` [m] for the collision check.
+
+    Notes
+    -----
+    Time starts at 0 and advances by exactly ``dt`` per :meth:`step` (``time = steps * dt``);
+    :meth:`reset` puts the robot back but never turns time back, so a clock derived from it
+    stays monotonic. The heading of :attr:`state` is not wrapped.
+    """
+
+    def __init__(self, config: SimulatorConfig | None = None,
+                 obstacles: Iterable[CircleObstacle] | npt.ArrayLike = ()) -> None:
+        self._config = SimulatorConfig() if config is None else config
+        if not isinstance(self._config, SimulatorConfig):
+            raise ValueError(f'config must be a SimulatorConfig, got {config!r}')
+        self._steps = 0
+        self._entropy = np.random.SeedSequence(self._config.seed).entropy
+        self.set_obstacles(obstacles)
+        self.reset()
+
+    # -- configuration -------------------------------------------------------------------
+
+    @property
+    def config(self) -> SimulatorConfig:
+        """The current settings."""
+        return self._config
+
+    def reconfigure(self, config: SimulatorConfig) -> None:
+        """Replace the settings, keeping state, time, held command and random streams.
+
+        A new ``initial_state`` takes effect at the next :meth:`reset`; a new ``seed`` too.
+
+        Raises
+        ------
+        ValueError
+            If ``config.dt`` differs from the current step (the step is fixed for a run).
+        """
+        if not isinstance(config, SimulatorConfig):
+            raise ValueError(f'config must be a SimulatorConfig, got {config!r}')
+        if config.dt != self._config.dt:
+            raise ValueError(f'dt cannot change during a run ({self._config.dt} -> {config.dt})')
+        if config.seed != self._config.seed:
+            self._entropy = np.random.SeedSequence(config.seed).entropy
+        self._config = config
+
+    @property
+    def obstacles(self) -> tuple[CircleObstacle, ...]:
+        """The obstacles of the collision check."""
+        return self._obstacles
+
+    def set_obstacles(self, obstacles: Iterable[CircleObstacle] | npt.ArrayLike) -> None:
+        """Replace the obstacle set (rows ``[x, y, R]`` or CircleObstacle objects).
+
+        Contacts with obstacles that are still present (same centre and radius) carry over,
+        so re-sending the same set does not count a collision twice.
+        """
+        self._obstacles = _as_obstacles(obstacles)
+        self._obstacle_rows = np.array([(o.x, o.y, o.radius) for o in self._obstacles],
+                                       dtype=float).reshape(-1, 3)
+        kept = set(self._obstacles)
+        self._contacts = frozenset(o for o in getattr(self, '_contacts', ()) if o in kept)
+
+    # -- state ---------------------------------------------------------------------------
+
+    @property
+    def dt(self) -> float:
+        """The physics step [s]."""
+        return self._config.dt
+
+    @property
+    def steps(self) -> int:
+        """Number of physics steps taken since construction."""
+        return self._steps
+
+    @property
+    def time(self) -> float:
+        """Simulation time ``steps * dt`` [s]."""
+        return self._steps * self._config.dt
+
+    @property
+    def state(self) -> FloatArray:
+        """True (noise-free) state ``[x, y, theta]``, shape (3,) [m, m, rad] (a copy)."""
+        return self._state.copy()
+
+    @property
+    def command(self) -> tuple[float, float]:
+        """The held command ``(v, omega)`` as received (before the limits) [m/s, rad/s]."""
+        return self._command
+
+    @property
+    def applied(self) -> tuple[float, float]:
+        """``(v, omega)`` applied over the last step, after eq. (6) and rate limits."""
+        return self._applied
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """True ``(v, omega)`` over the last step: :attr:`applied` plus the disturbance."""
+        return self._velocity
+
+    @property
+    def timed_out(self) -> bool:
+        """True while the command timeout has replaced the held command by a stop."""
+        return self._timed_out
+
+    @property
+    def contacts(self) -> frozenset[CircleObstacle]:
+        """Obstacles the robot disc overlaps now."""
+        return self._contacts
+
+    @property
+    def collision_count(self) -> int:
+        """Number of collision onsets since construction or the last :meth:`reset`."""
+        return self._collision_count
+
+    def reset(self) -> None:
+        """Back to the initial pose at rest: command, contacts, counter and noise restart.
+
+        Time is not reset (it keeps increasing), and the obstacles are kept.
+        """
+        self._state = np.array(self._config.initial_state, dtype=float)
+        self._command = (0.0, 0.0)
+        self._applied = (0.0, 0.0)
+        self._velocity = (0.0, 0.0)
+        self._t_command: float | None = None
+        self._timed_out = False
+        self._contacts = frozenset()
+        self._collision_count = 0
+        noise_seq, disturbance_seq = np.random.SeedSequence(self._entropy).spawn(2)
+        self._noise_rng = np.random.default_rng(noise_seq)
+        self._disturbance_rng = np.random.default_rng(disturbance_seq)
+
+    # -- commands and stepping -----------------------------------------------------------
+
+    def set_command(self, v: float, omega: float) -> CommandStatus:
+        """Hold the command ``u = (v, omega)`` [m/s, rad/s] from now on (zero-order hold).
+
+        The command is clipped onto U_c of eq. (6) when it is applied, not here, so
+        :attr:`command` keeps what was asked. A NaN or infinite component rejects the whole
+        command and the previous good one stays held (and the timeout keeps running).
+
+        Returns
+        -------
+        CommandStatus
+            ACCEPTED, SATURATED (held, will be clipped) or REJECTED (ignored).
+        """
+        v = float(v)
+        omega = float(omega)
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            return CommandStatus.REJECTED
+        self._command = (v, omega)
+        self._t_command = self.time
+        self._timed_out = False
+        lim = self._config.limits
+        if lim.v_min <= v <= lim.v_max and lim.omega_min <= omega <= lim.omega_max:
+            return CommandStatus.ACCEPTED
+        return CommandStatus.SATURATED
+
+    def _target(self) -> tuple[float, float]:
+        """Return the held command clipped onto U_c of eq. (6) (zero after a timeout)."""
+        if self._timed_out:
+            return (0.0, 0.0)
+        lim = self._config.limits
+        v, omega = self._command
+        return (min(max(v, lim.v_min), lim.v_max),
+                min(max(omega, lim.omega_min), lim.omega_max))
+
+    def step(self) -> StepResult:
+        """Advance by one physics step ``dt`` with the held command (see the module docs).
+
+        Returns
+        -------
+        StepResult
+            Collision onsets at the end of the step and whether the timeout expired.
+        """
+        cfg = self._config
+        dt = cfg.dt
+        timed_out_now = False
+        if (cfg.command_timeout > 0.0 and not self._timed_out and self._t_command is not None
+                and self.time - self._t_command >= cfg.command_timeout - _TIME_EPS):
+            self._timed_out = True
+            timed_out_now = True
+        v, omega = self._target()
+        if cfg.accel_v_max > 0.0:
+            dv = cfg.accel_v_max * dt
+            v = self._applied[0] + min(max(v - self._applied[0], -dv), dv)
+        if cfg.accel_omega_max > 0.0:
+            dw = cfg.accel_omega_max * dt
+            omega = self._applied[1] + min(max(omega - self._applied[1], -dw), dw)
+        self._applied = (v, omega)
+        if cfg.has_disturbance:
+            dv_true, dw_true = cfg.disturbance_bias_v, cfg.disturbance_bias_omega
+            if cfg.disturbance_std_v > 0.0 or cfg.disturbance_std_omega > 0.0:
+                z = self._disturbance_rng.standard_normal(2)
+                dv_true += cfg.disturbance_std_v * z[0]
+                dw_true += cfg.disturbance_std_omega * z[1]
+            v, omega = v + dv_true, omega + dw_true
+        self._velocity = (v, omega)
+        self._state = step_exact(self._state, v, omega, dt)
+        self._steps += 1
+        collisions = self._check_collisions() if self._obstacle_rows.shape[0] else ()
+        if collisions or timed_out_now:
+            return StepResult(collisions, timed_out_now)
+        return _QUIET
+
+    def advance(self, n: int) -> list[StepResult]:
+        """Take ``n`` physics steps; return the results that are not empty."""
+        events = []
+        for _ in range(int(n)):
+            result = self.step()
+            if result is not _QUIET:
+                events.append(result)
+        return events
+
+    def gaps(self) -> FloatArray:
+        """Gap ``|p - c_j| - (R_j + r)`` to each obstacle [m], shape (M,); < 0 is overlap."""
+        rows = self._obstacle_rows
+        return (np.hypot(rows[:, 0] - self._state[0], rows[:, 1] - self._state[1])
+                - (rows[:, 2] + self._config.robot_radius))
+
+    def _check_collisions(self) -> tuple[Collision, ...]:
+        """Update the contact set from the current pose; return the new contacts (onsets)."""
+        gaps = self.gaps()
+        touching = np.flatnonzero(gaps < 0.0)
+        if touching.size == 0:
+            self._contacts = frozenset()
+            return ()
+        now = frozenset(self._obstacles[j] for j in touching)
+        onsets = tuple(
+            Collision(self.time, (float(self._state[0]), float(self._state[1])),
+                      self._obstacles[j], float(-gaps[j]))
+            for j in touching if self._obstacles[j] not in self._contacts)
+        self._contacts = now
+        self._collision_count += len(onsets)
+        return onsets
+
+    # -- measurements --------------------------------------------------------------------
+
+    def odometry(self) -> tuple[FloatArray, FloatArray]:
+        """One odometry sample: the pose and twist with the configured white noise.
+
+        Draws five standard normals from the noise stream per call when any noise is on (so
+        the sequence for a seed does not depend on which channels are enabled).
+
+        Returns
+        -------
+        pose : ndarray, shape (3,)
+            ``[x, y, theta]`` + noise [m, m, rad].
+        twist : ndarray, shape (2,)
+            :attr:`applied` ``(v, omega)`` + noise [m/s, rad/s].
+        """
+        cfg = self._config
+        pose = self._state.copy()
+        twist = np.array(self._applied, dtype=float)
+        if cfg.has_noise:
+            z = self._noise_rng.standard_normal(5)
+            pose[0] += cfg.noise_std_xy * z[0]
+            pose[1] += cfg.noise_std_xy * z[1]
+            pose[2] += cfg.noise_std_theta * z[2]
+            twist[0] += cfg.noise_std_v * z[3]
+            twist[1] += cfg.noise_std_omega * z[4]
+        return pose, twist
