@@ -221,7 +221,7 @@ class ControllerConfig:
                            self.max_inter_event_time)
 
     def replace(self, **changes: object) -> 'ControllerConfig':
-        """A validated copy with some fields changed."""
+        """Return a validated copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
 

@@ -118,10 +118,10 @@ class Basis:
 
 
 def linearised_error_dynamics(v_d: float, w_d: float) -> tuple[FloatArray, FloatArray]:
-    """``(A, B)`` of the reference-frame error dynamics linearised at ``eps = 0``, ``u_mm = 0``.
+    """Return ``(A, B)`` of the reference-frame error dynamics linearised at the origin.
 
-    ``a' = v_mm + w_d b``, ``b' = v_d c - w_d a``, ``c' = w_mm`` (from eq. 3 with
-    ``u = u_steady + u_mm``, eq. 4-5, in the frame of zeta'_d).
+    At ``eps = 0``, ``u_mm = 0``: ``a' = v_mm + w_d b``, ``b' = v_d c - w_d a``,
+    ``c' = w_mm`` (eq. 3 with ``u = u_steady + u_mm``, eq. 4-5, in the frame of zeta'_d).
     """
     a_mat = np.array([[0.0, w_d, 0.0], [-w_d, 0.0, v_d], [0.0, 0.0, 0.0]])
     b_mat = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
@@ -165,7 +165,7 @@ def lqr(v_d: float, w_d: float, q: Sequence[float],
 
 def lqr_weights(basis: Basis, v_d: float, w_d: float, q: Sequence[float],
                 r: Sequence[float]) -> FloatArray:
-    """Initial critic weights of eq. (26): the LQR value ``eps^T P eps`` on ``basis``."""
+    """Return initial critic weights of eq. (26): the LQR value ``eps^T P eps`` on ``basis``."""
     p, _ = lqr(v_d, w_d, q, r)
     return basis.weights_from_quadratic_form(p)
 

@@ -303,7 +303,7 @@ class ProbingSignal:
         return self.amplitude_v > 0.0 or self.amplitude_omega > 0.0
 
     def __call__(self, t: float) -> tuple[float, float]:
-        """The probing signal ``(p_v, p_omega)`` at time ``t`` [s]."""
+        """Evaluate the probing signal ``(p_v, p_omega)`` at time ``t`` [s]."""
         if not self.enabled:
             return 0.0, 0.0
         n = len(self.frequencies)

@@ -61,7 +61,7 @@ def tracking_error(zeta: npt.ArrayLike, zeta_d: npt.ArrayLike) -> FloatArray:
 
 
 def reference_frame_error(zeta: npt.ArrayLike, zeta_d: npt.ArrayLike) -> FloatArray:
-    """The error of eq. (3) in the reference frame: ``eps = [R(theta'_d)^T e_p; e_theta]``.
+    """Express the error of eq. (3) in the reference frame: ``eps = [R(theta'_d)^T e_p; e_theta]``.
 
     ``eps[0]`` is the along-track and ``eps[1]`` the cross-track (lateral) error, so that
     ``d_proj = |eps[1]|`` in eq. (15) with ``eta = [-sin theta'_d, cos theta'_d]``.
@@ -170,7 +170,7 @@ def augmented_dynamics(z: npt.ArrayLike, u_mm: npt.ArrayLike,
 
 def mismatch_box(limits: ActuatorLimits,
                  u_steady: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """The admissible mismatch set U_cmm of eq. (14) as ``(lower, upper)``, each shape (2,).
+    """Return the admissible mismatch set U_cmm of eq. (14) as ``(lower, upper)``, each shape (2,).
 
     ``u_mm`` in U_cmm  <=>  ``u = u_mm + u_steady`` in U_c of eq. (6).
     """
@@ -275,7 +275,7 @@ def sample_reference(trajectory: TimedTrajectory,
 
 def trajectory_from_waypoints(points: Sequence[Sequence[float]], speed: float,
                               theta0: float | None = None) -> TimedTrajectory:
-    """A unicycle-feasible timed trajectory through 2-D waypoints at a constant speed.
+    """Build a unicycle-feasible timed trajectory through 2-D waypoints at constant speed.
 
     Each segment is the circular arc (constant ``v = speed``, ``omega``) that leaves waypoint k
     with the heading reached so far and ends exactly on waypoint k + 1; the trajectory is
