@@ -1,0 +1,287 @@
+"""Node-level tests of sim_node with real rclpy in-process (private context, leased domain)."""
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import UInt32
+from std_srvs.srv import Trigger
+
+from wmr_sim import conversions
+from wmr_sim.sim_node import ParameterError, SimNode
+from wmr_sim.unicycle import step_exact, wrap_angle
+
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Harness:
+    """A sim node, a test node and one executor, all torn down by :meth:`close`."""
+
+    def __init__(self, context, stamped=False, **params):
+        self.context = context
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        overrides.append(Parameter('enable_stamped_cmd_vel', value=stamped))
+        self.stamped = stamped
+        self.sim = SimNode(context=context, parameter_overrides=overrides)
+        self.node = rclpy.create_node('sim_test_client', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.sim)
+        self.executor.add_node(self.node)
+        self.odom, self.truth, self.collisions, self.clock = [], [], [], []
+        self.cmd = self.node.create_publisher(TwistStamped if stamped else Twist, 'cmd_vel',
+                                              QoSProfile(depth=10,
+                                                         reliability=ReliabilityPolicy.RELIABLE))
+        self.node.create_subscription(Odometry, 'odom', self.odom.append, RELIABLE)
+        self.node.create_subscription(Odometry, 'sim/ground_truth', self.truth.append, RELIABLE)
+        self.node.create_subscription(UInt32, 'sim/collisions',
+                                      lambda m: self.collisions.append(m.data), LATCHED)
+
+    def spin_until(self, predicate, timeout=5.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return predicate()
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def connect(self):
+        assert self.spin_until(lambda: self.cmd.get_subscription_count() > 0
+                               and len(self.odom) > 0), 'cmd_vel/odom never connected'
+
+    def send(self, v, omega):
+        twist = Twist()
+        twist.linear.x = float(v)
+        twist.angular.z = float(omega)
+        if self.stamped:
+            msg = TwistStamped()
+            msg.header.stamp = self.node.get_clock().now().to_msg()
+            msg.twist = twist
+            self.cmd.publish(msg)
+        else:
+            self.cmd.publish(twist)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.sim.destroy_node()
+
+
+@pytest.fixture
+def harness(rclpy_context):
+    made = []
+
+    def make(**kwargs):
+        h = Harness(rclpy_context, **kwargs)
+        made.append(h)
+        return h
+    try:
+        yield make
+    finally:
+        for h in made:
+            h.close()
+
+
+def _samples(msgs):
+    """Stamps [ns], poses (N, 3) and twists (N, 2) of odometry messages."""
+    stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in msgs])
+    poses = np.array([conversions.pose_from_odometry(m) for m in msgs])
+    twists = np.array([conversions.twist_from_odometry(m) for m in msgs])
+    return stamps, poses, twists
+
+
+def _pose_error(a, b):
+    return max(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(wrap_angle(a[2] - b[2])))
+
+
+def _groups(twists):
+    """Consecutive runs of equal twists: [(twist, count), ...]."""
+    runs = []
+    for tw in map(tuple, twists):
+        if runs and runs[-1][0] == tw:
+            runs[-1][1] += 1
+        else:
+            runs.append([tw, 1])
+    return [(tw, n) for tw, n in runs]
+
+
+@pytest.mark.parametrize('stamped, odom_rate', [(False, 200.0), (True, 100.0)])
+def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
+    """Commands in, odometry out; poses equal the exact unicycle over the reported stamps."""
+    initial = [0.5, -0.3, 0.2]
+    h = harness(stamped=stamped, initial_pose=initial, odom_rate=odom_rate)
+    dt_ns = 5_000_000
+    every = round(200.0 / odom_rate)
+    h.connect()
+    h.spin_for(0.2)
+    h.send(0.6, 0.8)
+    h.spin_for(0.5)
+    h.send(1.5, -2.0)                     # outside U_c: applied as (1.0, -1.5)
+    h.spin_for(0.5)
+    for _ in range(3):
+        h.send(math.nan, 0.3)             # rejected: the robot keeps (1.0, -1.5)
+        h.send(0.2, math.inf)
+    h.spin_for(0.4)
+    stamps, poses, twists = _samples(h.odom)
+
+    assert np.all(np.diff(stamps) == every * dt_ns), 'odometry not at its exact period'
+    runs = _groups(twists)
+    assert [tw for tw, _ in runs] == [(0.0, 0.0), (0.6, 0.8), (1.0, -1.5)], runs
+    assert runs[2][1] * every * 0.005 > 0.6, 'the last good command was not kept after NaN'
+    assert np.allclose(poses[0], initial, atol=1e-12)
+
+    # Chain: each sample is the exact arc from the previous one over the stamp difference.
+    # With odometry every 2 physics steps a command may start at the middle step: then one
+    # of the two splits must match exactly.
+    for k in range(1, len(stamps)):
+        span = (stamps[k] - stamps[k - 1]) * 1e-9
+        if tuple(twists[k]) == tuple(twists[k - 1]) or every == 1:
+            expected = [step_exact(poses[k - 1], *twists[k], span)]
+        else:
+            expected = [step_exact(step_exact(poses[k - 1], *twists[k - 1], j * 0.005),
+                                   *twists[k], span - j * 0.005) for j in range(every)]
+        assert min(_pose_error(poses[k], e) for e in expected) < 1e-6, k
+    # Whole run from the initial pose: at rest, then A for its measured duration, then B.
+    if every == 1:
+        t_a = runs[1][1] * 0.005
+        t_b = (stamps[-1] - stamps[runs[0][1] - 1]) * 1e-9 - t_a
+        final = step_exact(step_exact(initial, 0.6, 0.8, t_a), 1.0, -1.5, t_b)
+        assert _pose_error(poses[-1], final) < 1e-6
+    # Noise is off: odometry equals the ground truth.
+    t_stamps, t_poses, _ = _samples(h.truth)
+    n = min(len(stamps), len(t_stamps))
+    assert np.array_equal(stamps[:n], t_stamps[:n]) and np.allclose(poses[:n], t_poses[:n])
+    # Six bad commands, one throttled error line.
+    err = capfd.readouterr().err
+    assert err.count('rejected non-finite cmd_vel') == 1, err
+
+
+def test_reset_service_and_collisions_from_topic(harness):
+    h = harness(initial_pose=[0.0, 0.0, 0.0], robot_radius=0.2, obstacles=[3.0, 3.0, 0.5])
+    obstacles_pub = h.node.create_publisher(
+        conversions.ObstacleArray, 'wmr/obstacles', LATCHED)
+    client = h.node.create_client(Trigger, 'sim/reset')
+    obstacles_pub.publish(conversions.obstacles_to_message([[0.6, 0.0, 0.2]]))
+    h.connect()
+    assert h.spin_until(lambda: len(h.sim.simulator.obstacles) == 1
+                        and h.sim.simulator.obstacles[0].x == 0.6)
+    assert h.collisions[-1] == 0
+    h.send(1.0, 0.0)                      # contact at x > 0.2: one onset, not one per step
+    assert h.spin_until(lambda: h.collisions and h.collisions[-1] == 1, timeout=3.0)
+    h.spin_for(0.5)
+    assert h.collisions[-1] == 1
+    moved = conversions.pose_from_odometry(h.odom[-1])
+    assert moved[0] > 0.5
+
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    assert h.spin_until(future.done)
+    assert future.result().success and 'initial pose' in future.result().message
+    h.odom.clear()
+    h.spin_for(0.3)
+    poses = np.array([conversions.pose_from_odometry(m) for m in h.odom])
+    twists = np.array([conversions.twist_from_odometry(m) for m in h.odom])
+    assert np.allclose(poses, 0.0) and np.allclose(twists, 0.0)
+    assert h.collisions[-1] == 0
+
+
+def test_command_timeout_stops_the_robot(harness):
+    h = harness(cmd_vel_timeout=0.2, odom_rate=200.0)
+    h.connect()
+    h.send(0.5, 0.0)
+    h.spin_for(0.6)
+    stamps, poses, twists = _samples(h.odom)
+    moving = np.flatnonzero(twists[:, 0] > 0)
+    assert moving.size == 40, moving.size   # exactly 0.2 s of motion at 5 ms steps
+    assert np.all(twists[moving[-1] + 1:] == 0.0)
+    assert poses[-1, 0] == pytest.approx(0.5 * 0.2, abs=1e-9)
+
+
+def test_invalid_parameters_rejected_at_start_and_at_runtime(rclpy_context):
+    with pytest.raises(ParameterError, match=r"'v_min'.*v_min < v_max"):
+        SimNode(context=rclpy_context, parameter_overrides=[Parameter('v_min', value=2.0)])
+    with pytest.raises(ParameterError, match=r"'odom_rate'.*whole number"):
+        SimNode(context=rclpy_context, parameter_overrides=[Parameter('odom_rate', value=30.0)])
+    with pytest.raises(ParameterError, match=r"'robot_radius'.*\[0, 100\]"):
+        SimNode(context=rclpy_context,
+                parameter_overrides=[Parameter('robot_radius', value=-1.0)])
+    node = SimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('physics_rate', value=400), Parameter('initial_pose', value=[1, 2, 0])])
+    try:
+        assert node.simulator.dt == pytest.approx(0.0025)          # integer accepted as float
+        assert node.simulator.config.initial_state == (1.0, 2.0, 0.0)
+        bad = node.set_parameters([Parameter('v_max', value=-5.0)])[0]
+        assert not bad.successful and 'v_min < v_max' in bad.reason
+        ro = node.set_parameters([Parameter('physics_rate', value=100.0)])[0]
+        assert not ro.successful
+        ok = node.set_parameters([Parameter('v_max', value=0.5),
+                                  Parameter('obstacles', value=[1.0, 1.0, 0.3])])
+        assert all(r.successful for r in ok)
+        assert node.simulator.config.limits.v_max == 0.5
+        assert len(node.simulator.obstacles) == 1
+    finally:
+        node.destroy_node()
+
+
+def test_invalid_parameter_stops_the_process(ros_domain):
+    proc = subprocess.run(
+        [sys.executable, '-m', 'wmr_sim.sim_node', '--ros-args', '-p', 'physics_rate:=-1'],
+        capture_output=True, text=True, timeout=60, env=dict(os.environ))
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2, out
+    assert "'physics_rate'" in out and '[1, 10000]' in out, out
+    assert 'Traceback' not in out and len(out.strip().splitlines()) == 1, out
+
+
+def test_sim_time_runs_faster_than_wall_time(rclpy_context):
+    sim = SimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('publish_clock', value=True), Parameter('real_time_factor', value=5.0)])
+    listener = rclpy.create_node('sim_time_listener', context=rclpy_context,
+                                 parameter_overrides=[Parameter('use_sim_time', value=True)])
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    clock = []
+    odom = []
+    try:
+        listener.create_subscription(
+            Clock, '/clock', lambda m: clock.append((time.monotonic(),
+                                                     conversions.ns_from_time(m.clock))),
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        listener.create_subscription(Odometry, 'odom', odom.append, RELIABLE)
+        executor.add_node(sim)
+        executor.add_node(listener)
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not (clock and clock[-1][1] >= 10_000_000_000):
+            executor.spin_once(timeout_sec=0.01)
+        assert clock and clock[-1][1] >= 10_000_000_000, 'sim time did not reach 10 s'
+        walls = np.array([c[0] for c in clock])
+        sims = np.array([c[1] for c in clock]) * 1e-9
+        assert np.all(np.diff(sims) > 0), '/clock is not monotonic'
+        ratio = (sims[-1] - sims[0]) / (walls[-1] - walls[0])
+        wall = (walls[-1] - walls[0]) * 10.0 / (sims[-1] - sims[0])
+        assert 1.8 < wall < 3.2, f'10 sim seconds took {wall:.2f} wall seconds (x{ratio:.2f})'
+        # A node on sim time follows the /clock the sim publishes.
+        assert listener.get_clock().now().nanoseconds >= 9_900_000_000
+        # Odometry is stamped in sim time at exactly 100 Hz of sim time.
+        stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in odom])
+        assert np.all(np.diff(stamps) == 10_000_000) and stamps[-1] >= 9_900_000_000
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+        sim.destroy_node()
