@@ -177,7 +177,7 @@ def tracking_errors(run: RunData) -> tuple[FloatArray, FloatArray]:
     if t0 is None or run.trajectory is None or run.odom_t.size == 0:
         return np.zeros(0), np.zeros((0, 3))
     tau = run.odom_t - t0
-    keep = (tau >= -1e-9) & (tau <= end + 1e-9)
+    keep = (tau >= -1e-6) & (tau <= end + 1e-6)
     tau = tau[keep]
     desired, _ = run.trajectory.sample(tau)
     error = run.odom[keep] - desired
@@ -206,7 +206,7 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
     """Return the summary figures of a run (JSON-friendly; None where not available)."""
     tau, error = tracking_errors(run)
     end = tracking_window_end(run)
-    in_window = (run.event_time <= end + 1e-9) if end is not None else run.event_time >= 0
+    in_window = (run.event_time <= end + 1e-6) if end is not None else run.event_time >= 0
     events = int(np.count_nonzero(in_window))
     ticks = int(tau.size)
     position = np.hypot(error[:, 0], error[:, 1])
