@@ -253,3 +253,48 @@ def test_every_subcommand_has_help(command):
     result = subprocess.run([sys.executable, str(BAG_PY), command, '--help'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and f'bag.py {command}' in result.stdout
+
+
+def test_full_disk_stops_the_recorder_with_a_clear_error(rclpy_context, tmp_path):
+    """A file size limit (EFBIG, as a full disk gives ENOSPC) ends the recording cleanly."""
+    import resource
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    limit = 64 * 1024
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    node = rclpy.create_node('bag_test_full_disk', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    bag = tmp_path / 'full'
+    proc = subprocess.Popen([sys.executable, str(BAG_PY), 'record', '-o', str(bag),
+                             'wmr/events', '--flush-interval', '0.1'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=small_files)
+    try:
+        pub = node.create_publisher(TriggerEvent, 'wmr/events', _qos())
+        assert _spin_until(executor, lambda: pub.get_subscription_count() > 0, 20.0)
+        sent = 0
+        deadline = time.monotonic() + 20.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            pub.publish(TriggerEvent(index=sent, reason='x' * 200))
+            sent += 1
+            executor.spin_once(timeout_sec=0.002)
+        code, _, err = _stop(proc, signal.SIGTERM)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        node.destroy_node()
+    assert code == 1, err
+    assert 'File too large' in err and 'full_0.mcap' in err and 'recover' in err
+    assert not (bag / 'metadata.yaml').exists()
+    report = recover(bag)
+    # Most of what fitted under the limit was flushed and is recovered, in order.
+    with AnyReader([bag], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        got = [reader.deserialize(raw, c.msgtype).index for c, _, raw in reader.messages()]
+    assert report.messages == len(got) > 100
+    assert got == list(range(len(got)))
