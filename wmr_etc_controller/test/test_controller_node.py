@@ -1,0 +1,294 @@
+"""The controller node with real rclpy: odometry in, commands out only at events, the bag.
+
+A peer node plays the robot: it publishes /clock (the controller runs on sim time), the
+reference and odometry of an exact unicycle driven by the last command it received. The test
+waits for the controller to process each sample (its ``samples_processed`` counter) and for
+every command it published to arrive, so the loop is deterministic without sleeping.
+"""
+
+import math
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from mcap.reader import make_reader
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import get_typestore, Stores
+
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry, Path
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from wmr_etc_controller.bag.recover import recover
+from wmr_etc_controller.closed_loop import line_reference
+from wmr_etc_controller.controller_node import ControllerNode
+from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
+from wmr_sim.unicycle import step_exact
+
+DT = 0.01
+T0 = 1000.0
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _stamp(msg, t):
+    msg.sec = int(math.floor(t))
+    msg.nanosec = int(round((t - math.floor(t)) * 1e9))
+    if msg.nanosec >= 1_000_000_000:
+        msg.sec += 1
+        msg.nanosec -= 1_000_000_000
+
+
+def _trajectory_msg(traj, t):
+    msg = Trajectory()
+    _stamp(msg.header.stamp, t)
+    msg.header.frame_id = 'odom'
+    msg.t = traj.t.tolist()
+    msg.x, msg.y, msg.theta = (traj.states[:, i].tolist() for i in range(3))
+    msg.v, msg.omega = traj.controls[:, 0].tolist(), traj.controls[:, 1].tolist()
+    msg.success = True
+    msg.status = 'test'
+    return msg
+
+
+class Robot:
+    """The peer: clock, odometry of an exact unicycle, and what the controller sends."""
+
+    def __init__(self, context, controller):
+        self.node = rclpy.create_node('robot_peer', context=context)
+        self.controller = controller
+        self.clock_pub = self.node.create_publisher(Clock, '/clock', 10)
+        self.odom_pub = self.node.create_publisher(Odometry, 'odom', RELIABLE)
+        self.traj_pub = self.node.create_publisher(Trajectory, 'wmr/trajectory', LATCHED)
+        self.path_pub = self.node.create_publisher(Path, 'plan', LATCHED)
+        self.cmds, self.events, self.critic, self.states = [], [], [], []
+        self.node.create_subscription(Twist, 'cmd_vel', self.cmds.append, RELIABLE)
+        self.node.create_subscription(TriggerEvent, 'wmr/events', self.events.append, RELIABLE)
+        self.node.create_subscription(CriticState, 'wmr/critic', self.critic.append, RELIABLE)
+        self.node.create_subscription(String, 'wmr/controller_state',
+                                      lambda m: self.states.append(m.data),
+                                      QoSProfile(depth=50,
+                                                 reliability=ReliabilityPolicy.RELIABLE,
+                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(controller)
+        self.t = T0
+        self.pose = np.array([0.0, 0.3, 0.2])
+        self.u = (0.0, 0.0)
+
+    def spin_until(self, predicate, timeout=5.0):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.005)
+        return True
+
+    def publish_clock(self):
+        msg = Clock()
+        _stamp(msg.clock, self.t)
+        self.clock_pub.publish(msg)
+
+    def publish_odom(self, pose=None):
+        pose = self.pose if pose is None else pose
+        msg = Odometry()
+        _stamp(msg.header.stamp, self.t)
+        msg.header.frame_id = 'odom'
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pose[0]), float(pose[1])
+        msg.pose.pose.orientation.z = math.sin(0.5 * pose[2])
+        msg.pose.pose.orientation.w = math.cos(0.5 * pose[2])
+        before = self.controller.samples_processed
+        self.odom_pub.publish(msg)
+        assert self.spin_until(lambda: self.controller.samples_processed > before)
+        sent = self.controller.commands_published
+        assert self.spin_until(lambda: len(self.cmds) >= sent)
+        assert self.spin_until(lambda: len(self.events) >= self.controller.events_published)
+        if self.cmds:
+            self.u = (self.cmds[-1].linear.x, self.cmds[-1].angular.z)
+
+    def tick(self, odom=True):
+        """One 10 ms step: clock, odometry (optionally), then the plant moves."""
+        self.publish_clock()
+        if odom:
+            self.publish_odom()
+        else:
+            self.spin_until(lambda: False, timeout=0.002)
+        self.pose = step_exact(self.pose, self.u[0], self.u[1], DT)
+        self.t += DT
+
+
+def _make_node(context, tmp_path, **params):
+    overrides = [Parameter('use_sim_time', value=True),
+                 Parameter('record_bag', value=True),
+                 Parameter('bag_path', value=str(tmp_path / 'bag')),
+                 Parameter('bag_flush_interval', value=0.2),
+                 Parameter('odom_timeout', value=0.3)]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    return ControllerNode(context=context, parameter_overrides=overrides)
+
+
+def test_node_closed_loop_events_faults_and_bag(rclpy_context, tmp_path):
+    node = _make_node(rclpy_context, tmp_path)
+    robot = Robot(rclpy_context, node)
+    try:
+        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0
+                                and node._event_pub.get_subscription_count() > 0)
+        # No reference yet: odometry gives no command.
+        for _ in range(20):
+            robot.tick()
+        assert robot.spin_until(lambda: 'waiting_for_reference' in robot.states)
+        assert robot.cmds == [] and robot.events == []
+
+        traj = line_reference(duration=8.0)
+        robot.traj_pub.publish(_trajectory_msg(traj, robot.t))
+        assert robot.spin_until(lambda: node.state == 'waiting_for_odometry')
+        for _ in range(300):                       # 3 s of tracking
+            robot.tick()
+        assert node.state == 'tracking'
+        n_before_gap = len(robot.events)
+        # A crash now loses at most the last flush interval: snapshot the unfinished bag
+        # after more than that, recover the copy, and read it.
+        robot.spin_until(lambda: False, timeout=0.6)
+        crashed = tmp_path / 'crashed'
+        shutil.copytree(tmp_path / 'bag', crashed)
+        assert not (crashed / 'metadata.yaml').exists()
+        recover(crashed)
+        with AnyReader([crashed], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+            early = [reader.deserialize(raw, c.msgtype).index
+                     for c, _, raw in reader.messages() if c.topic == '/wmr/events']
+        assert early == list(range(n_before_gap))
+        # Stale odometry: the clock runs on, odometry stops -> one zero command.
+        for _ in range(50):
+            robot.tick(odom=False)
+        assert robot.spin_until(lambda: node.state.startswith('fault: stale odometry'))
+        assert robot.spin_until(lambda: len(robot.cmds) == node.commands_published)
+        assert robot.events[-1].reason == 'stop'
+        assert (robot.cmds[-1].linear.x, robot.cmds[-1].angular.z) == (0.0, 0.0)
+        assert len(robot.events) == n_before_gap + 1
+        robot.u = (0.0, 0.0)
+        robot.tick()                               # good again: resume
+        assert robot.events[-1].reason == 'resume' and node.state == 'tracking'
+        # Non-finite odometry: stop at once, resume on the next good sample.
+        robot.publish_clock()
+        robot.publish_odom(pose=[math.nan, 0.0, 0.0])
+        assert robot.events[-1].reason == 'stop' and node.state.startswith('fault: non-finite')
+        for _ in range(600):
+            robot.tick()
+            if node.state == 'done':
+                break
+        assert robot.spin_until(lambda: 'done' in robot.states)
+        assert robot.events[-1].reason == 'end'
+        processed = node.samples_processed
+        n_tick = len(robot.events)
+        for _ in range(10):                        # after the end: nothing more
+            robot.tick()
+        assert len(robot.events) == n_tick and node.samples_processed == processed + 10
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()
+
+    events, cmds, critic = robot.events, robot.cmds, robot.critic
+    reasons = [e.reason for e in events]
+    assert reasons[0] == 'first' and reasons.count('stop') == 2
+    assert reasons.count('resume') == 2 and reasons[-1] == 'end'
+    # Commands only at events: one command per event, equal to the event's command.
+    assert len(cmds) == len(events)
+    assert [(c.linear.x, c.angular.z) for c in cmds] == [(e.v, e.omega) for e in events]
+    assert [e.index for e in events] == list(range(len(events)))
+    # Far fewer commands than odometry samples while tracking (about 800).
+    assert len(events) < 0.1 * 800, f'{len(events)} events'
+    learning = [e for e in events if e.reason in ('first', 'trigger', 'max_interval',
+                                                  'resume')]
+    assert len(critic) == len(learning) and len(critic[0].weights) == 6
+    assert all(-1.0 <= c.linear.x <= 1.0 and abs(c.angular.z) <= 1.5 for c in cmds)
+    # Tracked well before the end despite the faults.
+    tracking = [e for e in events if e.reason in ('trigger', 'max_interval')]
+    assert math.hypot(*tracking[-1].tracking_error[:2]) < 0.02
+    for expected in ('waiting_for_reference', 'waiting_for_odometry', 'tracking', 'done'):
+        assert expected in robot.states
+    assert any(s.startswith('fault: stale odometry') for s in robot.states)
+
+    # The bag: rosbag2 layout, finalised, readable by rosbags and by the mcap library.
+    bag = tmp_path / 'bag'
+    assert (bag / 'metadata.yaml').is_file()
+    mcaps = sorted(bag.glob('*.mcap'))
+    assert len(mcaps) == 1
+    with AnyReader([bag], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        got = {}
+        for conn, _, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    assert [m.reason for m in got['/wmr/events']] == reasons
+    assert [m.event_index for m in got['/wmr/critic']] == [c.event_index for c in critic]
+    assert len(got['/cmd_vel']) == len(cmds)
+    assert got['/wmr/controller_state'][-1].data == 'done'
+    with mcaps[0].open('rb') as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        decoded = [deserialize_message(msg.data, TriggerEvent)
+                   for _, channel, msg in reader.iter_messages(topics=['/wmr/events'])]
+    assert [(m.index, m.reason, m.v) for m in decoded] == \
+        [(e.index, e.reason, e.v) for e in events]
+
+
+def test_node_follows_a_path_reference(rclpy_context, tmp_path):
+    node = _make_node(rclpy_context, tmp_path, reference_source='path', nominal_speed=0.4,
+                      record_bag=False)
+    robot = Robot(rclpy_context, node)
+    robot.pose = np.array([0.0, -0.2, 0.0])
+    try:
+        assert robot.spin_until(lambda: robot.path_pub.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0)
+        path = Path()
+        path.header.frame_id = 'odom'
+        for x in np.linspace(0.0, 2.4, 13):
+            pose = PoseStamped()
+            pose.pose.position.x = float(x)
+            pose.pose.orientation.w = 1.0
+            path.poses.append(pose)
+        robot.traj_pub.publish(Trajectory())      # ignored with reference_source=path
+        robot.path_pub.publish(path)
+        assert robot.spin_until(lambda: node.state == 'waiting_for_odometry')
+        for _ in range(650):
+            robot.tick()
+        assert robot.spin_until(lambda: 'done' in robot.states)
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()
+    assert robot.events[0].reason == 'first' and robot.events[-1].reason == 'end'
+    assert len(robot.cmds) == len(robot.events) < 65
+    assert abs(robot.pose[1]) < 0.02 and robot.pose[0] == pytest.approx(2.4, abs=0.05)
+    assert not (tmp_path / 'bag').exists()
+
+
+@pytest.mark.parametrize('args,pattern', [
+    (['-p', 'alpha1:=1.0'], r'alpha1 must lie in \(0, 1\)'),
+    (['-p', 'alpha2:=0.7'], 'alpha2 out of range'),
+    (['-p', 'alpha:=0.9'], r'alpha\^2 must exceed'),
+    (['-p', 'trigger_form:=relative'], 'trigger_form'),
+    (['-p', 'reference_source:=topic'], 'reference_source'),
+])
+def test_invalid_parameters_stop_the_node_with_one_clear_error(ros_domain, args, pattern):
+    proc = subprocess.run([sys.executable, '-m', 'wmr_etc_controller.controller_node',
+                           '--ros-args', *args], capture_output=True, text=True, timeout=60,
+                          cwd=pathlib.Path(__file__).parent)
+    assert proc.returncode == 2
+    output = proc.stdout + proc.stderr
+    assert 'Traceback' not in output
+    lines = [ln for ln in output.splitlines() if 'ERROR' in ln]
+    assert len(lines) == 1 and re.search(pattern, lines[0]), output

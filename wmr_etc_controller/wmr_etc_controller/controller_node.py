@@ -1,0 +1,509 @@
+"""ROS 2 node of the adaptive event-triggered controller (Section IV.B of the paper).
+
+Subscribes ``odom`` (nav_msgs/Odometry) and the reference: ``wmr/trajectory``
+(wmr_interfaces/Trajectory, transient-local) or, with ``reference_source:=path``, ``plan``
+(nav_msgs/Path, transient-local) at ``nominal_speed``. At every odometry sample it runs one tick
+of :class:`~wmr_etc_controller.controller.EtcController` (trigger of eq. 25) and publishes
+``cmd_vel`` only at events (plus one zero command at the end of the trajectory, on a fault or
+at shutdown), each event on ``wmr/events`` (TriggerEvent), the critic on ``wmr/critic``
+(CriticState) and its state on ``wmr/controller_state`` (std_msgs/String, transient-local).
+With ``record_bag:=true`` events, critic, commands and state also go into an MCAP bag (rosbag2
+layout) written by :class:`wmr_etc_controller.bag.writer.BagWriter`, finalised on shutdown.
+
+Safety: odometry older than ``odom_timeout`` (no sample for that long, or a stamp that old) or
+with NaN/infinite values stops the robot with one zero command (reason 'stop') and a throttled
+error; the next good sample resumes (reason 'resume'). No reference: no command.
+
+Run: ``python -m wmr_etc_controller.controller_node --ros-args -p lane_half_width:=0.3``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import sys
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry, Path
+from std_msgs.msg import String
+from wmr_etc_controller import conversions as conv
+from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigError,
+                                           EtcController, TickResult)
+from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
+
+#: Reference sources and start modes.
+REFERENCE_SOURCES = ('trajectory', 'path')
+START_MODES = ('on_receipt', 'stamp')
+
+_D = ParameterType.PARAMETER_DOUBLE
+_DA = ParameterType.PARAMETER_DOUBLE_ARRAY
+_S = ParameterType.PARAMETER_STRING
+_B = ParameterType.PARAMETER_BOOL
+
+# name: (default, type, description, (lo, hi) or None, read_only)
+_CONTROLLER_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] = {
+    'mode': ('etc', _S, "controller: 'etc' (event-triggered, the paper), 'periodic' (same "
+             "policy every odometry sample) or 'kanayama' (Kanayama et al. 1990)", None, False),
+    'Q': ([1.0, 4.0, 1.0], _DA, 'diagonal of Q, eq. (17), on the reference-frame error '
+          '(along-track [1/m^2], cross-track [1/m^2], heading [1/rad^2]); > 0', None, False),
+    'R': ([1.0, 1.0], _DA, 'diagonal of R, eq. (18) (v [s^2/m^2], omega [s^2/rad^2]); > 0',
+          None, False),
+    'alpha': (1.2, _D, 'attenuation level alpha of eq. (19), (23), (25); alpha^2 > min(R) '
+              '[-]', (0.0, 1000.0), False),
+    'gamma': (0.02, _D, 'Zeno guard gamma of eq. (25), smallest trigger threshold [norm of '
+              '(m/s, rad/s)]; > 0', (0.0, 10.0), False),
+    'alpha1': (0.5, _D, 'critic flow gain alpha_1 of eq. (29); 0 < alpha1 < 1 (Theorem 1) '
+               '[-]', (0.0, 1.0), False),
+    'alpha2': (0.25, _D, 'critic jump gain alpha_2 of eq. (28); 0 < alpha2 < 0.5 '
+               '(Theorem 1) [-]', (0.0, 0.5), False),
+    'k_p': (0.1, _D, 'barrier gain k_p of eq. (16); > 0 [-]', (0.0, 1e6), False),
+    'c': (0.1, _D, 'regulariser c of B_bound, eq. (26); 0 < c < lane_half_width [m]',
+          (0.0, 100.0), False),
+    'lane_half_width': (0.4, _D, 'lane half-width r_hw of eq. (15) around the tracked path; '
+                        'keep it <= the planner margin [m]', (0.0, 100.0), False),
+    'use_barrier': (True, _B, 'lane keeping by the barrier B, B_bound (eq. 16, 26); false '
+                    'removes it', None, False),
+    'v_min': (-0.2, _D, 'U_c of eq. (6): smallest linear velocity [m/s]', (-100.0, 100.0),
+              False),
+    'v_max': (1.0, _D, 'U_c of eq. (6): largest linear velocity [m/s]', (-100.0, 100.0),
+              False),
+    'omega_min': (-1.5, _D, 'U_c of eq. (6): smallest angular velocity [rad/s]',
+                  (-100.0, 100.0), False),
+    'omega_max': (1.5, _D, 'U_c of eq. (6): largest angular velocity [rad/s]',
+                  (-100.0, 100.0), False),
+    'ubar_floor': (1e-3, _D, 'floor of ubar of eq. (18) when u_steady sits on a limit '
+                   '[m/s, rad/s]; > 0', (0.0, 10.0), False),
+    'basis': ('quadratic', _S, "critic basis of eq. (26): 'quadratic' (6 monomials of the "
+              "reference-frame error) or 'quartic' (9)", None, False),
+    'initial_weights': ('lqr', _S, "initial critic weights: 'lqr' (LQR of the linearised "
+                        "error dynamics), 'zeros', a file path (.npy/.json/.yaml/text) or a "
+                        "comma-separated list", None, False),
+    'lqr_speed': (0.0, _D, 'nominal reference speed of the LQR initial weights; 0 = the '
+                  "trajectory's mean speed and turn rate [m/s]", (0.0, 100.0), False),
+    'learning': (True, _B, 'adapt the critic by eq. (27)-(29)', None, False),
+    'weight_bound': (1.0, _D, 'learning guard: largest |W - W0| [-]; > 0', (0.0, 1e9),
+                     False),
+    'probing_v': (0.0, _D, 'probing signal amplitude on v for persistence of excitation; '
+                  '0 = off [m/s]', (0.0, 10.0), False),
+    'probing_omega': (0.0, _D, 'probing signal amplitude on omega; 0 = off [rad/s]',
+                      (0.0, 10.0), False),
+    'trigger_form': ('guarded', _S, "trigger of eq. (25): 'guarded' (capped threshold and a "
+                     "longest inter-event time; cannot lock out) or 'paper' (as written)",
+                     None, False),
+    'threshold_cap': (0.1, _D, 'guarded trigger: largest threshold; gamma <= cap < smallest '
+                      'width of U_c [norm of (m/s, rad/s)]', (0.0, 100.0), False),
+    'max_inter_event_time': (2.0, _D, 'guarded trigger: longest time between events; keep '
+                             "the robot's command timeout above it [s]", (0.0, 3600.0),
+                             False),
+    'kanayama_k_x': (1.0, _D, 'Kanayama baseline gain K_x [1/s]; > 0', (0.0, 1e4), False),
+    'kanayama_k_y': (4.0, _D, 'Kanayama baseline gain K_y [1/m^2]; > 0', (0.0, 1e4), False),
+    'kanayama_k_theta': (4.0, _D, 'Kanayama baseline gain K_theta [1/m]; > 0', (0.0, 1e4),
+                         False),
+}
+
+_NODE_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] = {
+    'reference_source': ('trajectory', _S, "'trajectory' (wmr/trajectory) or 'path' (plan, "
+                         'at nominal_speed)', None, True),
+    'nominal_speed': (0.5, _D, 'speed along a nav_msgs/Path reference; > 0 [m/s]',
+                      (0.0, 100.0), False),
+    'start_mode': ('on_receipt', _S, "trajectory time 0: 'on_receipt' (first odometry "
+                   "sample after it arrives) or 'stamp' (its header.stamp)", None, False),
+    'odom_timeout': (0.5, _D, 'odometry older than this stops the robot [s]; > 0',
+                     (0.0, 3600.0), False),
+    'record_bag': (False, _B, 'record events, critic, commands and state into an MCAP bag',
+                   None, True),
+    'bag_path': ('', _S, "bag directory (must not exist); '' = controller_bag_<date_time> "
+                 'in the working directory', None, True),
+    'bag_flush_interval': (1.0, _D, 'longest time between bag flushes (what a crash can '
+                           'lose) [s]; > 0', (0.0, 3600.0), True),
+    'enable_stamped_cmd_vel': (False, _B, 'publish geometry_msgs/TwistStamped on cmd_vel '
+                               'instead of Twist', None, True),
+    'base_frame_id': ('base_link', _S, 'frame_id of TwistStamped commands', None, False),
+}
+
+_CONFIG_FIELDS = {f.name for f in dataclasses.fields(ControllerConfig)}
+
+
+def _parse_initial_weights(value: str) -> str | tuple[float, ...]:
+    """'lqr', 'zeros', a path, or a comma/space separated list of numbers."""
+    text = value.strip()
+    tokens = text.replace(',', ' ').split()
+    if tokens:
+        try:
+            return tuple(float(tok) for tok in tokens)
+        except ValueError:
+            pass
+    return text
+
+
+def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
+    """Build a validated :class:`ControllerConfig` from parameter values (by name).
+
+    Raises
+    ------
+    ControllerConfigError
+        Naming the parameter and its allowed range.
+    """
+    kwargs = {name: values[name] for name in _CONFIG_FIELDS if name in values}
+    for name in ('Q', 'R'):
+        if name in kwargs:
+            kwargs[name] = tuple(float(x) for x in kwargs[name])
+    if 'initial_weights' in kwargs:
+        kwargs['initial_weights'] = _parse_initial_weights(str(kwargs['initial_weights']))
+    return ControllerConfig(**kwargs)
+
+
+def check_node_parameters(values: dict[str, Any]) -> None:
+    """Validate the node-only parameters (choices and open bounds).
+
+    Raises
+    ------
+    ControllerConfigError
+    """
+    if values['reference_source'] not in REFERENCE_SOURCES:
+        raise ControllerConfigError(f'reference_source must be one of {REFERENCE_SOURCES}, '
+                                    f"got {values['reference_source']!r}")
+    if values['start_mode'] not in START_MODES:
+        raise ControllerConfigError(f'start_mode must be one of {START_MODES}, got '
+                                    f"{values['start_mode']!r}")
+    for name in ('nominal_speed', 'odom_timeout', 'bag_flush_interval'):
+        if not values[name] > 0.0:
+            raise ControllerConfigError(f'{name} must be > 0, got {values[name]!r}')
+
+
+class ControllerNode(Node):
+    """The event-triggered controller node (see the module docstring).
+
+    Raises
+    ------
+    ControllerConfigError, rclpy.exceptions.ParameterException
+        At construction, for an invalid parameter (the message names it and its range).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('controller_node', **kwargs)
+        specs = {**_CONTROLLER_PARAMS, **_NODE_PARAMS}
+        for name, (default, ptype, text, rng, read_only) in specs.items():
+            descriptor = ParameterDescriptor(description=text, type=ptype, read_only=read_only)
+            if rng is not None:
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=rng[0], to_value=rng[1], step=0.0)]
+            self.declare_parameter(name, default, descriptor)
+        self._values = {name: self.get_parameter(name).value for name in specs}
+        check_node_parameters(self._values)
+        self.config = config_from_parameters(self._values)
+        self.controller = EtcController(self.config)
+        self._pending_config: ControllerConfig | None = None
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        # Best effort matches both reliable and best-effort odometry publishers.
+        sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self._stamped = bool(self._values['enable_stamped_cmd_vel'])
+        self._cmd_pub = self.create_publisher(TwistStamped if self._stamped else Twist,
+                                              'cmd_vel', reliable)
+        self._event_pub = self.create_publisher(TriggerEvent, 'wmr/events',
+                                                QoSProfile(depth=100,
+                                                           reliability=ReliabilityPolicy.RELIABLE))
+        self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', reliable)
+        self._state_pub = self.create_publisher(String, 'wmr/controller_state', latched)
+
+        self._frame_id = 'odom'
+        self._pending_trajectory = None
+        self._last_receipt: float | None = None
+        self._state = ''
+        self._fault: str | None = None
+        self._samples = 0
+        self._commands = 0
+        self._events = 0
+        self._bag = None
+        if self._values['record_bag']:
+            self._open_bag()
+
+        self.create_subscription(Odometry, 'odom', self._on_odom, sensor)
+        if self._values['reference_source'] == 'trajectory':
+            self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
+                                     latched)
+        else:
+            self.create_subscription(Path, 'plan', self._on_path, latched)
+        period = min(0.1, 0.5 * float(self._values['odom_timeout']))
+        self._watchdog = self.create_timer(period, self._on_watchdog)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._set_state('waiting_for_reference')
+        self.get_logger().info(
+            f"ready: mode {self.config.mode}, trigger {self.config.trigger_form}, learning "
+            f"{'on' if self.config.learning else 'off'}, reference from "
+            f"{'wmr/trajectory' if self._values['reference_source'] == 'trajectory' else 'plan'}"
+            f", lane half-width {self.config.lane_half_width} m")
+
+    # -- properties for tests and tools ------------------------------------------------------
+
+    @property
+    def samples_processed(self) -> int:
+        """Odometry samples received so far (valid or not)."""
+        return self._samples
+
+    @property
+    def commands_published(self) -> int:
+        """Commands published on cmd_vel so far."""
+        return self._commands
+
+    @property
+    def events_published(self) -> int:
+        """Events published on wmr/events so far."""
+        return self._events
+
+    @property
+    def state(self) -> str:
+        """The last published controller state."""
+        return self._state
+
+    @property
+    def bag_path(self) -> str | None:
+        """Directory of the bag being written, or None."""
+        return None if self._bag is None else str(self._bag.path)
+
+    # -- bag --------------------------------------------------------------------------------
+
+    def _open_bag(self) -> None:
+        from wmr_etc_controller.bag import qos as bag_qos
+        from wmr_etc_controller.bag.writer import BagWriter
+        path = str(self._values['bag_path']) or datetime.datetime.now().strftime(
+            'controller_bag_%Y%m%d_%H%M%S')
+        try:
+            self._bag = BagWriter(path, flush_interval=float(self._values['bag_flush_interval']))
+            cmd_type = ('geometry_msgs/msg/TwistStamped' if self._stamped
+                        else 'geometry_msgs/msg/Twist')
+            self._bag_topics = {
+                'event': self._event_pub.topic_name, 'critic': self._critic_pub.topic_name,
+                'cmd': self._cmd_pub.topic_name, 'state': self._state_pub.topic_name}
+            for key, msgtype, profile in (
+                    ('event', 'wmr_interfaces/msg/TriggerEvent',
+                     bag_qos.default_profile('reliable', 'volatile', 100)),
+                    ('critic', 'wmr_interfaces/msg/CriticState',
+                     bag_qos.default_profile('reliable', 'volatile', 10)),
+                    ('cmd', cmd_type, bag_qos.default_profile('reliable', 'volatile', 10)),
+                    ('state', 'std_msgs/msg/String',
+                     bag_qos.default_profile('reliable', 'transient_local', 1))):
+                self._bag.add_topic(self._bag_topics[key], msgtype,
+                                    offered_qos_profiles=[profile])
+        except (OSError, ValueError) as exc:
+            self.get_logger().error(f'cannot record the bag {path!r}: {exc}; continuing '
+                                    'without recording')
+            self._close_bag()
+            return
+        self.get_logger().info(f'recording events and critic into {path}')
+
+    def _record(self, key: str, msg: Any) -> None:
+        if self._bag is None:
+            return
+        try:
+            self._bag.write(self._bag_topics[key], serialize_message(msg),
+                            self.get_clock().now().nanoseconds)
+        except (OSError, ValueError) as exc:
+            self.get_logger().error(f'bag write failed: {exc}; recording stopped')
+            self._close_bag()
+
+    def _close_bag(self) -> None:
+        bag, self._bag = self._bag, None
+        if bag is not None:
+            try:
+                bag.close()
+            except (OSError, ValueError) as exc:
+                self.get_logger().error(f'bag not finalised: {exc}')
+
+    # -- publishing -------------------------------------------------------------------------
+
+    def _set_state(self, state: str) -> None:
+        if state == self._state:
+            return
+        self._state = state
+        msg = String(data=state)
+        self._state_pub.publish(msg)
+        self._record('state', msg)
+
+    def _publish(self, result: TickResult) -> None:
+        stamp = self.get_clock().now().to_msg()
+        if result.command is not None:
+            if self._stamped:
+                cmd = conv.twist_stamped(result.command, stamp,
+                                         str(self._values['base_frame_id']))
+            else:
+                cmd = conv.twist(result.command)
+            self._cmd_pub.publish(cmd)
+            self._commands += 1
+            self._record('cmd', cmd)
+        if result.event is not None:
+            msg = conv.event_message(result.event, stamp, self._frame_id)
+            self._event_pub.publish(msg)
+            self._events += 1
+            self._record('event', msg)
+        if result.critic is not None:
+            msg = conv.critic_message(result.critic, stamp, self._frame_id)
+            self._critic_pub.publish(msg)
+            self._record('critic', msg)
+
+    # -- callbacks --------------------------------------------------------------------------
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _start_fault(self, reason: str) -> None:
+        """Stop the robot (one zero command) and report ``reason``; throttled error."""
+        self.get_logger().error(f'{reason}: robot stopped', throttle_duration_sec=2.0)
+        if self.controller.state not in ('tracking', 'stopped'):
+            return
+        self._publish(self.controller.stop(self._now()))
+        self._fault = reason
+        self._set_state(f'fault: {reason}')
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self._samples += 1
+        now = self._now()
+        x, y, theta, finite = conv.pose_from_odometry(msg)
+        stamp = msg.header.stamp
+        t = conv.seconds_from_time(stamp) if (stamp.sec or stamp.nanosec) else now
+        if not finite:
+            self._start_fault('non-finite odometry (NaN or inf in the pose)')
+            return
+        timeout = float(self._values['odom_timeout'])
+        if now - t > timeout:
+            self._start_fault(f'stale odometry (stamp {now - t:.3f} s old, odom_timeout '
+                              f'{timeout} s; check use_sim_time)')
+            return
+        self._last_receipt = now
+        if self._pending_trajectory is not None:
+            traj, _ = self._pending_trajectory
+            self._pending_trajectory = None
+            self._begin(traj, t)
+        if self.controller.state == 'waiting_for_reference':
+            return
+        if self._fault is not None:
+            self.get_logger().info(f'odometry good again after "{self._fault}": resuming')
+            self._fault = None
+        result = self.controller.step(t, (x, y, theta))
+        self._publish(result)
+        if self.controller.state == 'done':
+            if self._state != 'done':
+                self.get_logger().info(
+                    f'trajectory done: {self.controller.stats.events} events in '
+                    f'{self.controller.stats.ticks} samples')
+            self._set_state('done')
+        else:
+            self._set_state('tracking')
+
+    def _begin(self, trajectory: Any, t0: float) -> None:
+        if self._pending_config is not None:
+            self.config, self._pending_config = self._pending_config, None
+            self.controller = EtcController(self.config)
+        self.controller.set_trajectory(trajectory, t0)
+        self.get_logger().info(f'tracking a {trajectory.duration:.2f} s trajectory from '
+                               f't0 = {t0:.3f} s')
+
+    def _accept_reference(self, trajectory: Any, stamp: float) -> None:
+        tracking = self.controller.state in ('tracking', 'stopped')
+        if self._values['start_mode'] == 'stamp':
+            self._pending_trajectory = None
+            self._begin(trajectory, stamp)
+        else:
+            self._pending_trajectory = (trajectory, stamp)
+        if not tracking:
+            self._fault = None
+            self._set_state('waiting_for_odometry')
+
+    def _on_trajectory(self, msg: Trajectory) -> None:
+        try:
+            trajectory = conv.trajectory_from_message(msg)
+        except conv.ReferenceMessageError as exc:
+            self.get_logger().error(f'wmr/trajectory rejected: {exc}')
+            if self.controller.state == 'waiting_for_reference':
+                self._set_state(f'fault: trajectory rejected: {exc}')
+            return
+        self._frame_id = msg.header.frame_id or 'odom'
+        self._accept_reference(trajectory, conv.seconds_from_time(msg.header.stamp))
+
+    def _on_path(self, msg: Path) -> None:
+        try:
+            trajectory = conv.trajectory_from_path(msg, float(self._values['nominal_speed']))
+        except conv.ReferenceMessageError as exc:
+            self.get_logger().error(f'plan rejected: {exc}')
+            if self.controller.state == 'waiting_for_reference':
+                self._set_state(f'fault: path rejected: {exc}')
+            return
+        self._frame_id = msg.header.frame_id or 'odom'
+        self._accept_reference(trajectory, conv.seconds_from_time(msg.header.stamp))
+
+    def _on_watchdog(self) -> None:
+        if self.controller.state != 'tracking':
+            return
+        timeout = float(self._values['odom_timeout'])
+        now = self._now()
+        if self._last_receipt is not None and now - self._last_receipt > timeout:
+            self._start_fault(f'stale odometry (no sample for {now - self._last_receipt:.3f} '
+                              f's, odom_timeout {timeout} s)')
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        values = dict(self._values)
+        for p in params:
+            values[p.name] = p.value
+        try:
+            check_node_parameters(values)
+            config = config_from_parameters(values)
+            EtcController(config)      # e.g. a missing initial weights file
+        except ControllerConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._values = values
+        if config != self.config:
+            self._pending_config = config
+            if self.controller.state in ('waiting_for_reference', 'done'):
+                self.config, self._pending_config = config, None
+                self.controller = EtcController(config)
+            else:
+                self.get_logger().info('controller parameters changed: they take effect '
+                                       'with the next trajectory')
+        return SetParametersResult(successful=True)
+
+    def destroy_node(self) -> None:
+        """Stop the robot if it is tracking, finalise the bag, then destroy the node."""
+        if self.controller.state == 'tracking':
+            try:
+                self._publish(self.controller.stop(self._now()))
+            except RuntimeError:     # the context may already be shut down
+                pass
+        self._close_bag()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``controller_node`` (console script and ``python -m``)."""
+    rclpy.init(args=args)
+    try:
+        node = ControllerNode()
+    except (ControllerConfigError, ParameterException) as exc:
+        rclpy.logging.get_logger('controller_node').error(f'invalid parameter: {exc}')
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
