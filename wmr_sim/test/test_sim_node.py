@@ -182,7 +182,7 @@ def test_reset_service_and_collisions_from_topic(harness):
     h.connect()
     assert h.spin_until(lambda: len(h.sim.simulator.obstacles) == 1
                         and h.sim.simulator.obstacles[0].x == 0.6)
-    assert h.collisions[-1] == 0
+    assert h.spin_until(lambda: h.collisions) and h.collisions[-1] == 0   # latched count
     h.send(1.0, 0.0)                      # contact at x > 0.2: one onset, not one per step
     assert h.spin_until(lambda: h.collisions and h.collisions[-1] == 1, timeout=3.0)
     h.spin_for(0.5)
@@ -285,3 +285,36 @@ def test_sim_time_runs_faster_than_wall_time(rclpy_context):
         executor.shutdown()
         listener.destroy_node()
         sim.destroy_node()
+
+
+def test_follows_an_external_clock_with_use_sim_time(harness):
+    """With use_sim_time the physics follows /clock from elsewhere (here: the test)."""
+    h = harness(use_sim_time=True)
+    clock_pub = h.node.create_publisher(Clock, '/clock', 10)
+    t_ns = 100_000_000_000
+
+    def advance(seconds):
+        nonlocal t_ns
+        for _ in range(round(seconds / 0.01)):
+            t_ns += 10_000_000
+            clock_pub.publish(conversions.clock_message(t_ns))
+            for _ in range(3):
+                h.executor.spin_once(timeout_sec=0.002)
+    assert h.spin_until(lambda: clock_pub.get_subscription_count() > 0
+                        and h.cmd.get_subscription_count() > 0)
+    advance(0.2)
+    h.send(0.5, 0.0)
+    assert h.spin_until(lambda: h.sim.simulator.command == (0.5, 0.0))
+    h.odom.clear()
+    advance(1.0)
+    assert h.spin_until(lambda: conversions.ns_from_time(h.odom[-1].header.stamp)
+                        >= t_ns - 10_000_000, timeout=2.0), 'the sim did not catch up'
+    stamps, poses, twists = _samples(h.odom)
+    assert stamps.size > 50
+    assert stamps[-1] <= t_ns                                       # on the external clock
+    assert np.all(np.diff(stamps) == 10_000_000)
+    moving = np.flatnonzero(twists[:, 0] == 0.5)
+    assert moving.size > 50 and np.all(np.diff(moving) == 1)     # once applied, held
+    for k in moving[1:]:
+        expected = step_exact(poses[k - 1], 0.5, 0.0, (stamps[k] - stamps[k - 1]) * 1e-9)
+        assert _pose_error(poses[k], expected) < 1e-9

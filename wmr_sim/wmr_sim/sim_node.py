@@ -11,16 +11,22 @@ Time. Physics runs on a fixed step ``dt = 1 / physics_rate``; each published sam
 with the time of the physics state it shows, ``t_n = t_anchor + (n - n_anchor) dt``, so
 stamps are exactly ``dt`` multiples apart and consistent with the kinematics.
 
-* ``publish_clock: false`` (default): the sim follows its node clock (wall time, or an
-  external ``/clock`` with ``use_sim_time:=true``). A timer on that clock runs the physics
-  steps that are due; the anchor is the clock at start-up. If the physics falls more than
-  0.25 s behind the clock (process suspended, overload), the missed time is dropped with a
-  warning (the robot stands still over it) rather than replayed in a burst.
+* ``publish_clock: false`` (default): the sim follows its node clock (system time, or an
+  external ``/clock`` with ``use_sim_time:=true``); the anchor is the clock at start-up. If
+  the physics falls more than 0.25 s behind the clock (process suspended, overload), the
+  missed time is dropped with a warning (the robot stands still over it) rather than replayed
+  in a burst.
 * ``publish_clock: true``: the sim is the clock source. Sim time starts at 0 and advances
   ``real_time_factor`` times faster than the steady wall clock; ``/clock`` is published at
-  ``clock_rate`` (in sim time), always before the odometry of the same instant. A steady wall
-  timer runs the steps due; if it cannot keep up, sim time slows down (the wall anchor is
-  moved) and every physics step is still taken - nothing is skipped.
+  ``clock_rate`` (in sim time), always before the odometry of the same instant. If the
+  process cannot keep up, sim time slows down (the wall anchor is moved) and every physics
+  step is still taken - nothing is skipped.
+
+Threads. On a wall-derived clock (both cases above without ``use_sim_time``) a physics
+thread sleeps until the next odometry period and runs the steps due; the executor only
+serves commands, obstacles, the reset service and parameters, each callback a few
+microseconds under one lock. With ``use_sim_time`` an executor timer on the node clock does
+the same. A command flood therefore costs executor time but does not stall the physics.
 
 Run: ``python -m wmr_sim.sim_node --ros-args -p physics_rate:=200.0`` or ``sim_node``.
 """
@@ -30,16 +36,17 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import threading
 import time
-from typing import Any
+import traceback
+from typing import Any, Callable
 
 import rclpy
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
@@ -58,11 +65,16 @@ from wmr_sim.unicycle import ActuatorLimits
 # Physics may fall this far behind its clock [s of the clock driving it, wall in sim-time
 # mode] before the debt is dropped (node clock) or sim time is slowed (own clock).
 _MAX_LAG = 0.25
-# In sim-time mode one timer tick runs at most this much wall-time worth of steps [s], so
-# subscriptions and services get their turn between ticks even at a large real_time_factor.
+# In sim-time mode one tick runs at most this much wall-time worth of steps [s] before it
+# releases the simulator lock, so commands and services get their turn at any factor.
 _TICK_BUDGET = 0.02
-# Shortest wall period of the sim-time timer [s]; each tick runs the steps due since the last.
-_MIN_TICK = 1e-3
+# Ticks come once per odometry period of the driving clock (at most _MAX_TICK_SIM), and run
+# the physics steps due since the last tick, each of exactly dt: the odometry sample is
+# published as soon as it is computed, and a command that arrives within one odometry period
+# acts from the start of that period (as with an ideal zero-order hold). In sim-time mode
+# the wall period is that divided by real_time_factor, but at least _MIN_TICK_WALL.
+_MAX_TICK_SIM = 0.01
+_MIN_TICK_WALL = 1e-3
 _RATE_TOL = 1e-9
 
 
@@ -329,6 +341,8 @@ class SimNode(Node):
         self._warn_unknown_overrides()
         s = self._settings
         self._sim = Simulator(config, s.obstacles)
+        # Guards the simulator: the physics thread steps it, callbacks command it.
+        self._lock = threading.Lock()
         self._dt = 1.0 / s.physics_rate
         self._dt_ns = self._dt * 1e9
         self._throttle_nonfinite = _Throttle(1.0)
@@ -342,13 +356,21 @@ class SimNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self._odom_pub = self.create_publisher(Odometry, 'odom', reliable)
-        self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', reliable)
-        self._collision_pub = self.create_publisher(UInt32, 'sim/collisions', latched)
+        # Publishers without rclpy's default QoS-event handlers: each handler is a waitable
+        # that every executor cycle rebuilds (~10 us each); readers with an incompatible QoS
+        # are still warned on their side.
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', reliable,
+                                               event_callbacks=quiet)
+        self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', reliable,
+                                                event_callbacks=quiet)
+        self._collision_pub = self.create_publisher(UInt32, 'sim/collisions', latched,
+                                                    event_callbacks=quiet)
         self._clock_pub = None
         if s.publish_clock:
             self._clock_pub = self.create_publisher(
-                ClockMsg, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+                ClockMsg, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+                event_callbacks=quiet)
         self._odom_msg = conversions.odometry_message(s.odom_frame_id, s.base_frame_id)
         self._truth_msg = conversions.odometry_message(s.odom_frame_id, s.base_frame_id)
         self._clock_msg = ClockMsg()
@@ -359,24 +381,20 @@ class SimNode(Node):
         cmd_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         cmd_type = TwistStamped if s.enable_stamped_cmd_vel else Twist
         self._cmd_sub = self.create_subscription(cmd_type, 'cmd_vel', self._on_cmd_vel, cmd_qos)
-        # Obstacles are world state: take the latched set of a transient-local publisher
-        # and also anything a volatile publisher sends (a transient-local reader would not
-        # match a volatile writer); duplicates are harmless, a set replaces the last.
-        warn_qos = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
-        self._obstacle_subs = [
-            self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles,
-                                     latched, event_callbacks=warn_qos),
-            self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles,
-                                     QoSProfile(depth=1,
-                                                reliability=ReliabilityPolicy.RELIABLE)),
-        ]
+        # Obstacles are world state, latched like the other world-state topics: publishers
+        # of wmr/obstacles must be RELIABLE + TRANSIENT_LOCAL (a volatile writer does not
+        # match; rclpy warns about the incompatible durability on both sides).
+        self._obstacle_sub = self.create_subscription(ObstacleArray, 'wmr/obstacles',
+                                                      self._on_obstacles, latched)
         self._reset_srv = self.create_service(Trigger, 'sim/reset', self._on_reset)
 
         self._start_clock(use_sim_time)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self._publish_collisions()
-        self._publish_samples(self._sim.steps)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(conversions.clock_message(self.stamp_ns(), self._clock_msg))
+        self._publish_odometry(self._sim.steps)
         if s.publish_clock:
             mode = (f'sim time x{s.real_time_factor:g} (publishing /clock at '
                     f'{s.physics_rate / s.clock_every:g} Hz)')
@@ -390,6 +408,17 @@ class SimNode(Node):
             f'{config.limits.omega_max:g}], cmd_vel '
             f'{"TwistStamped" if s.enable_stamped_cmd_vel else "Twist"}, timeout '
             f'{config.command_timeout:g} s' + (' (off)' if config.command_timeout == 0 else ''))
+        if self._thread is not None:
+            self._thread.start()
+
+    def destroy_node(self) -> None:
+        """Stop the physics thread, then destroy the node."""
+        stop = getattr(self, '_stop', None)
+        if stop is not None:
+            stop.set()
+            if self._thread is not None and self._thread.is_alive():
+                self._thread.join(timeout=5.0)
+        super().destroy_node()
 
     # -- public helpers ------------------------------------------------------------------
 
@@ -450,10 +479,10 @@ class SimNode(Node):
         candidate = dict(self._values)
         for p in params:
             if p.name == 'use_sim_time':
-                if p.value and self._settings.publish_clock:
+                if bool(p.value) != self._use_sim_time:
                     return SetParametersResult(
-                        successful=False, reason='use_sim_time cannot be true while this sim '
-                        'publishes /clock (publish_clock)')
+                        successful=False, reason='use_sim_time of the sim is fixed at start-up '
+                        '(it decides what drives the physics)')
                 continue
             if p.name in _SPECS:
                 value = p.value
@@ -473,11 +502,13 @@ class SimNode(Node):
         for p in changed:
             self._values[p.name] = [] if p.value is None and p.name == 'obstacles' else p.value
         settings, config = settings_from_parameters(self._values, False)
-        self._sim.reconfigure(config)
-        self._set_covariances()
-        if any(p.name == 'obstacles' for p in changed):
-            self._settings = dataclasses.replace(self._settings, obstacles=settings.obstacles)
-            self._sim.set_obstacles(settings.obstacles)
+        with self._lock:
+            self._sim.reconfigure(config)
+            self._set_covariances()
+            if any(p.name == 'obstacles' for p in changed):
+                self._settings = dataclasses.replace(self._settings,
+                                                     obstacles=settings.obstacles)
+                self._sim.set_obstacles(settings.obstacles)
         self.get_logger().info('parameters set: ' + ', '.join(
             f'{p.name}={p.value!r}' for p in changed))
 
@@ -491,7 +522,20 @@ class SimNode(Node):
     # -- time ----------------------------------------------------------------------------
 
     def _start_clock(self, use_sim_time: bool) -> None:
+        """Set the time anchors and start the physics thread (or timer, on an external clock).
+
+        On a wall-derived clock (own sim time, or the node clock on system time) a thread
+        runs the physics: an rclpy timer callback costs ~0.25 ms of executor overhead per
+        tick, ten times a physics step, and the thread keeps the executor free for commands.
+        On an external /clock (``use_sim_time``) an executor timer on the node clock follows
+        it (the thread could not sleep on sim time).
+        """
         s = self._settings
+        self._tick_steps = min(s.odom_every, max(1, math.floor(_MAX_TICK_SIM / self._dt)))
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._timer = None
+        self._use_sim_time = use_sim_time
         if s.publish_clock:
             # Sim time from 0, driven by the steady wall clock times real_time_factor.
             self._anchor_ns, self._anchor_steps = 0, self._sim.steps
@@ -500,42 +544,65 @@ class SimNode(Node):
             steps_per_wall_second = s.physics_rate * s.real_time_factor
             self._max_tick = max(1, math.ceil(_TICK_BUDGET * steps_per_wall_second))
             self._max_debt = max(self._max_tick, math.ceil(_MAX_LAG * steps_per_wall_second))
-            self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-            period = max(self._dt / s.real_time_factor, _MIN_TICK)
-            self._timer = self.create_timer(period, self._on_tick_own_clock, clock=self._steady)
+            tick = self._tick_own_clock
         else:
             self._anchor_ns = self.get_clock().now().nanoseconds
             self._anchor_steps = self._sim.steps
             self._max_debt = max(1, math.ceil(_MAX_LAG * s.physics_rate))
             self._max_tick = self._max_debt
-            self._use_sim_time = use_sim_time
-            self._timer = self.create_timer(self._dt, self._on_tick_node_clock)
+            tick = self._tick_node_clock
+        if use_sim_time:
+            self._timer = self.create_timer(self._tick_steps * self._dt, self._on_timer)
+        else:
+            self._thread = threading.Thread(target=self._physics_loop, args=(tick,),
+                                            name='sim_physics', daemon=True)
 
-    def _on_tick_own_clock(self) -> None:
-        """Steady wall timer of sim-time mode: run the steps due at real_time_factor."""
+    def _physics_loop(self, tick: Callable[[], float]) -> None:
+        """Physics thread: run the due steps, sleep until the next tick, until stopped."""
+        wait = 0.0
+        try:
+            while not self._stop.wait(wait):
+                with self._lock:
+                    wait = tick()
+        except Exception:
+            if self._stop.is_set() or not self.context.ok():
+                return                    # shutting down (e.g. Ctrl-C shut the context)
+            self.get_logger().fatal('physics thread failed:\n' + traceback.format_exc())
+            raise
+
+    def _on_timer(self) -> None:
+        with self._lock:
+            self._tick_node_clock()
+
+    def _tick_own_clock(self) -> float:
+        """Sim-time mode: run the steps due at real_time_factor; return the wall wait [s]."""
         now = time.monotonic()
         k = self._settings.real_time_factor
         target = self._wall_anchor_steps + math.floor(
             (now - self._wall_anchor) * k / self._dt + 1e-9)
         due = target - self._sim.steps
-        if due <= 0:
-            return
-        n = min(due, self._max_tick)
-        if due > self._max_debt:
-            # Overloaded: slow sim time down instead of skipping physics. After this tick the
-            # sim is exactly on time with respect to the moved anchor.
-            self.lag_events += 1
-            self._wall_anchor = now
-            self._wall_anchor_steps = self._sim.steps + n
-            if self._throttle_lag.ready():
-                self.get_logger().warning(
-                    f'sim time is falling behind real_time_factor {k:g} (owed '
-                    f'{due * self._dt:.3f} s of sim time); slowing sim time down, no physics '
-                    f'step is skipped')
-        self._run_steps(n)
+        if due > 0:
+            n = min(due, self._max_tick)
+            if due > self._max_debt:
+                # Overloaded: slow sim time down instead of skipping physics. After this tick
+                # the sim is exactly on time with respect to the moved anchor.
+                self.lag_events += 1
+                self._wall_anchor = now
+                self._wall_anchor_steps = self._sim.steps + n
+                if self._throttle_lag.ready():
+                    self.get_logger().warning(
+                        f'sim time is falling behind real_time_factor {k:g} (owed '
+                        f'{due * self._dt:.3f} s of sim time); slowing sim time down, no '
+                        f'physics step is skipped')
+            self._run_steps(n)
+            if n < due:
+                return 0.0                # owed steps left: continue after releasing the lock
+        n_next = (self._sim.steps // self._tick_steps + 1) * self._tick_steps
+        wake = self._wall_anchor + (n_next - self._wall_anchor_steps) * self._dt / k
+        return min(max(wake - time.monotonic(), _MIN_TICK_WALL), 0.1)
 
-    def _on_tick_node_clock(self) -> None:
-        """Timer on the node clock: run the steps due to catch up with it."""
+    def _tick_node_clock(self) -> float:
+        """Node-clock mode: run the steps due to catch up with it; return the wait [s]."""
         now_ns = self.get_clock().now().nanoseconds
         due = math.floor((now_ns - self._anchor_ns) / self._dt_ns + 1e-9) \
             - (self._sim.steps - self._anchor_steps)
@@ -552,9 +619,10 @@ class SimNode(Node):
                         f'overload); re-anchoring at the clock, the robot stands still over '
                         f'the gap')
             self._anchor_ns, self._anchor_steps = now_ns, self._sim.steps
-            return
-        if due > 0:
-            self._run_steps(min(due, self._max_tick))
+        elif due > 0:
+            self._run_steps(due)
+        n_next = (self._sim.steps // self._tick_steps + 1) * self._tick_steps
+        return min(max((self.stamp_ns(n_next) - now_ns) * 1e-9, 2e-4), 0.1)
 
     def _run_steps(self, n: int) -> None:
         sim = self._sim
@@ -565,20 +633,19 @@ class SimNode(Node):
             if result.collisions or result.timed_out:
                 self._report(result)
             steps = sim.steps
-            if (clock_every and steps % clock_every == 0) or steps % odom_every == 0:
-                self._publish_samples(steps)
+            if clock_every and steps % clock_every == 0:
+                self._clock_pub.publish(conversions.clock_message(self.stamp_ns(steps),
+                                                                  self._clock_msg))
+            if steps % odom_every == 0:
+                self._publish_odometry(steps)
 
-    def _publish_samples(self, steps: int, force: bool = False) -> None:
-        """Publish /clock (first) and odometry due at ``steps``; all with the same stamp."""
+    def _publish_odometry(self, steps: int) -> None:
+        """Publish odom and ground truth of the state after ``steps`` (same stamp)."""
         stamp = self.stamp_ns(steps)
-        s = self._settings
-        if self._clock_pub is not None and (force or steps % s.clock_every == 0):
-            self._clock_pub.publish(conversions.clock_message(stamp, self._clock_msg))
-        if force or steps % s.odom_every == 0:
-            pose, twist = self._sim.odometry()
-            self._odom_pub.publish(conversions.fill_odometry(self._odom_msg, stamp, pose, twist))
-            self._truth_pub.publish(conversions.fill_odometry(
-                self._truth_msg, stamp, self._sim.state, self._sim.velocity))
+        pose, twist = self._sim.odometry()
+        self._odom_pub.publish(conversions.fill_odometry(self._odom_msg, stamp, pose, twist))
+        self._truth_pub.publish(conversions.fill_odometry(
+            self._truth_msg, stamp, self._sim.state, self._sim.velocity))
 
     # -- reports -------------------------------------------------------------------------
 
@@ -607,7 +674,8 @@ class SimNode(Node):
     def _on_cmd_vel(self, msg: Twist | TwistStamped) -> None:
         """Hold the command; cheap on purpose (a flood must not stall the physics)."""
         v, omega, planar = conversions.unicycle_command(msg)
-        status = self._sim.set_command(v, omega)
+        with self._lock:
+            status = self._sim.set_command(v, omega)
         if status is CommandStatus.ACCEPTED and planar:
             return
         if status is CommandStatus.REJECTED:
@@ -637,22 +705,20 @@ class SimNode(Node):
             self.get_logger().warning(
                 f"wmr/obstacles in frame '{frame}', taken as '{self._settings.odom_frame_id}' "
                 f'(the sim has no transforms)')
-        before = self._sim.obstacles
-        self._sim.set_obstacles(rows)
-        if self._sim.obstacles != before:
+        with self._lock:
+            before = self._sim.obstacles
+            self._sim.set_obstacles(rows)
+            changed = self._sim.obstacles != before
+        if changed:
             self.get_logger().info(f'obstacles from wmr/obstacles: {len(rows)} '
                                    f'{[tuple(round(a, 3) for a in row) for row in rows]}')
 
-    def _on_incompatible_qos(self, event: Any) -> None:
-        self.get_logger().warning(
-            'a wmr/obstacles publisher has an incompatible QoS; its obstacles reach the sim '
-            'only through the volatile subscription', once=True)
-
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        self._sim.reset()
-        self._publish_collisions()
-        self._publish_samples(self._sim.steps, force=True)
+        with self._lock:
+            self._sim.reset()
+            self._publish_collisions()
+            self._publish_odometry(self._sim.steps)
         pose = list(self._sim.config.initial_state)
         response.success = True
         response.message = f'reset to initial pose {pose} at rest; collision count 0'
@@ -663,6 +729,9 @@ class SimNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Run the sim node; exit code 2 on invalid parameters (one error line, no traceback)."""
     rclpy.init(args=args)
+    # The physics thread and the executor share the GIL; a shorter switch interval bounds
+    # how long a busy executor (e.g. a command flood) can delay a physics tick (default 5 ms).
+    sys.setswitchinterval(0.001)
     node = None
     try:
         node = SimNode()
