@@ -43,6 +43,14 @@ def test_slopes_match_finite_differences(h):
     assert bar.bound_slope(h) == pytest.approx(_fd(bar.bound, h), rel=1e-5, abs=1e-6)
 
 
+@pytest.mark.parametrize('eps', [-0.5, -0.39, -0.1, -1e-3, 0.0, 1e-3, 0.2, 0.38, 0.45, 0.7])
+def test_lateral_slope_matches_finite_differences(eps):
+    bar = LaneBarrier(r_hw=0.4, c=0.1)
+    fd = _fd(lambda e: bar.bound(bar.h_cbf(e)), eps) if eps != 0.0 else 0.0
+    assert bar.lateral_slope(eps) == pytest.approx(fd, rel=1e-5, abs=1e-6)
+    assert bar.lateral_slope(eps) == pytest.approx(bar.bound_and_lateral_slope(eps)[1], rel=1e-12)
+
+
 def test_bound_is_smooth_across_the_centre_line_and_continuous_outside():
     bar = LaneBarrier(r_hw=0.4, c=0.1)
     # The slope vanishes linearly on the centre line (s is flat there): no kink from |.|.

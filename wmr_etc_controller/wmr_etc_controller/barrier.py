@@ -103,6 +103,22 @@ class LaneBarrier:
         hc = h + self.c
         return (self.schedule_slope(h) * hc - self.schedule(h)) / (hc * hc)
 
+    def lateral_slope(self, eps_lat: float) -> float:
+        """``dB_bound/d eps_lat`` of eq. (26) (the per-tick policy needs only this) [1/m^2].
+
+        ``d h_cbf / d eps_lat = -sign(eps_lat)``; 0 on the centre line, where s is flat.
+        """
+        if eps_lat == 0.0:
+            return 0.0
+        h = self.r_hw - abs(eps_lat)
+        if h < -0.5 * self.c:
+            h = -0.5 * self.c
+        hc = h + self.c
+        arg = math.pi * h / self.r_hw
+        slope = (-0.5 * math.pi / self.r_hw * math.sin(arg) * hc
+                 - 0.5 - 0.5 * math.cos(arg)) / (hc * hc)
+        return -slope if eps_lat > 0.0 else slope
+
     def bound_and_lateral_slope(self, eps_lat: float) -> tuple[float, float]:
         """``(B_bound, dB_bound/d eps_lat)`` of eq. (26) at lateral error ``eps_lat`` [m].
 

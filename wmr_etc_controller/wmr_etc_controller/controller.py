@@ -560,12 +560,8 @@ class EtcController:
         learning = cfg.learning
         if learning:
             self.learner.flow(critic.w, dt)
-        # Policy now, eq. (22)-(23), and the threshold of eq. (25).
-        r_v, r_w = cfg.R
-        g_v, g_w = critic.control_gradient(a, b, c)
-        v_now = v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v))
-        w_now = w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w))
-        thr_sq = self.rule.threshold_sq(g_v, g_w)
+        # Policy now, eq. (22)-(24), and the threshold of eq. (25).
+        g_v, g_w, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar)
         running = math.nan
         if learning:
             running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar, wbar,
@@ -594,9 +590,7 @@ class EtcController:
             if self.bellman.active:
                 residual, dphi, dbound = self.bellman.residual(critic.w, phi, bound)
                 self.learner.jump(critic.w, residual, dphi, self.bellman.integral, dbound)
-                g_v, g_w = critic.control_gradient(a, b, c)
-                v_now = v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v))
-                w_now = w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w))
+                g_v, g_w, v_now, w_now, _ = self.policy_now(a, b, c, v_d, w_d, vbar, wbar)
                 running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar,
                                              wbar, g_v, g_w)
             else:
@@ -614,6 +608,37 @@ class EtcController:
                             critic.value_eps(a, b, c), critic.weight_drift())
         return TickResult(command, event, crec, error, h, event.mismatch, event.threshold,
                           running)
+
+    def policy_now(self, a: float, b: float, c: float, v_d: float, w_d: float, vbar: float,
+                   wbar: float) -> tuple[float, float, float, float, float]:
+        """The control the critic gives now and the squared threshold of eq. (25).
+
+        ``G^T grad V`` at ``eps = (a, b, c)`` (eq. 26 with the current weights), the command
+        ``u_now = u_steady + u_mm`` of eq. (22)/(24) with ``ubar = (vbar, wbar)`` of (18), and
+        the threshold of the configured trigger form.
+
+        Returns
+        -------
+        (g_v, g_w, v_now, w_now, threshold_sq) : tuple of floats
+        """
+        g_v, g_w = self.critic.control_gradient(a, b, c)
+        r_v, r_w = self.config.R
+        return (g_v, g_w, v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v)),
+                w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w)), self.rule.threshold_sq(g_v, g_w))
+
+    def evaluate_trigger(self, a: float, b: float, c: float, v_d: float, w_d: float,
+                         vbar: float, wbar: float, elapsed: float) -> str | None:
+        """One evaluation of the trigger (25) against the held command, as :meth:`step` does.
+
+        The per-tick cost of the event-triggered scheme beyond sampling the reference (the
+        benchmark times it). Returns the event reason or None; needs a held command.
+        """
+        held = self._held
+        if held is None:
+            raise ValueError('evaluate_trigger needs a held command (call step first)')
+        _, _, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar)
+        mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
+        return self.rule.check(mismatch_sq, thr_sq, elapsed)
 
     def _running_cost(self, a: float, b: float, c: float, h: float, v_mm: float,
                       w_mm: float, vbar: float, wbar: float, g_v: float, g_w: float) -> float:

@@ -262,7 +262,7 @@ class Critic:
         """``dV/d eps`` of eq. (26) at ``eps = (a, b, c)``, barrier included."""
         ga, gb, gc = self.basis.grad_value_scalar(self.w, a, b, c)
         if self.barrier is not None:
-            gb += self.barrier.bound_and_lateral_slope(b)[1]
+            gb += self.barrier.lateral_slope(b)
         return ga, gb, gc
 
     def control_gradient(self, a: float, b: float, c: float) -> tuple[float, float]:
