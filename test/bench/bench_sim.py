@@ -12,6 +12,8 @@ Run: ``.venv/bin/python test/bench/bench_sim.py [--quick] [--factors 1,5,10,...]
    the odometry rate in sim time and the node's CPU use.
 3. Several robots, each a sim_node process in its own namespace (``__ns:=/robotN``), at real
    time (node clock): odometry rate, stamp age at reception and CPU per robot.
+4. One robot at real time while an outsider floods ``cmd_vel``: odometry rate and stamp age
+   with and without the flood.
 
 Figures depend on the machine and on what else runs on it; no assertion is made.
 """
@@ -219,6 +221,62 @@ def bench_robots(counts, seconds, env):
     return rows
 
 
+_FLOOD = """
+import sys, time, rclpy
+from geometry_msgs.msg import Twist
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+rclpy.init()
+node = rclpy.create_node('bench_flood')
+pub = node.create_publisher(Twist, 'cmd_vel', QoSProfile(depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE))
+msg = Twist()
+msg.linear.x = 0.3
+end = time.monotonic() + float(sys.argv[1])
+count = 0
+while time.monotonic() < end:
+    pub.publish(msg)
+    count += 1
+print(count)
+"""
+
+
+def bench_flood(seconds, env):
+    """One robot at real time while another process floods cmd_vel as fast as it can."""
+    proc = _start_sim([], env, cpu=0)
+    probe = _Probe([''])
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not probe.odom['']:
+            probe.spin(0.1)
+        rows = []
+        for label, flood in (('no flood', False), ('cmd_vel flood', True)):
+            probe.clear()
+            flooder = None
+            if flood:
+                flooder = subprocess.Popen([sys.executable, '-c', _FLOOD, str(seconds + 1.0)],
+                                           env=env, stdout=subprocess.PIPE, text=True)
+                probe.spin(0.5)
+                probe.clear()
+            cpu0 = _cpu_seconds(proc.pid)
+            w0 = time.monotonic()
+            probe.spin(seconds)
+            wall = time.monotonic() - w0
+            cpu = (_cpu_seconds(proc.pid) - cpu0) / wall
+            sent = float('nan')
+            if flooder is not None:
+                out, _ = flooder.communicate(timeout=30)
+                sent = int(out.strip() or 0) / (seconds + 1.0)
+            samples = np.array(probe.odom[''])
+            ages = (samples[:, 0] - samples[:, 1]) * 1e3
+            gaps = int(np.sum(np.diff(samples[:, 1]) > 0.015))
+            rows.append((label, sent, samples.shape[0] / wall, float(np.median(ages)),
+                         float(np.percentile(ages, 99)), gaps, cpu))
+        return rows
+    finally:
+        probe.close()
+        _stop(proc)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--factors', default='1,5,10,20,40,60,80,120,1000',
@@ -262,6 +320,15 @@ def main(argv=None):
     for n, rate, age, age99, gaps, cpu, total in bench_robots(counts, args.seconds, env):
         print(f'| {n} | {rate:.1f} | {age:.2f} | {age99:.2f} | {gaps} | {cpu:.3f} '
               f'| {total:.2f} |')
+
+    print(f'\n4. Command flood: sim on core 0 at real time, an outsider publishing cmd_vel '
+          f'as fast as it can ({args.seconds:g} s windows)')
+    print('| case | cmd_vel sent [msg/s] | odom rate [Hz] | stamp age median [ms] | p99 [ms] '
+          '| gaps > 15 ms | sim CPU [core] |')
+    print('|---|---:|---:|---:|---:|---:|---:|')
+    for label, sent, rate, age, age99, gaps, cpu in bench_flood(args.seconds, env):
+        print(f'| {label} | {sent:.0f} | {rate:.1f} | {age:.2f} | {age99:.2f} | {gaps} '
+              f'| {cpu:.2f} |')
     if lease is not None:
         lease.release()
     return 0
