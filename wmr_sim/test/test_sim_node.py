@@ -318,3 +318,32 @@ def test_follows_an_external_clock_with_use_sim_time(harness):
     for k in moving[1:]:
         expected = step_exact(poses[k - 1], 0.5, 0.0, (stamps[k] - stamps[k - 1]) * 1e-9)
         assert _pose_error(poses[k], expected) < 1e-9
+
+
+def test_command_flood_does_not_stall_the_physics(harness):
+    """Thousands of commands in a burst: the odometry stays continuous, the last one holds."""
+    h = harness()
+    h.connect()
+    h.odom.clear()
+    start = time.monotonic()
+    for k in range(4000):
+        h.send(0.1 + 0.1 * (k % 5), 0.0)          # ends on 0.1 + 0.1 * 4 = 0.5
+        if k % 50 == 0:
+            h.executor.spin_once(timeout_sec=0.0)
+    h.spin_for(0.3)
+    wall = time.monotonic() - start
+    stamps, _, twists = _samples(h.odom)
+    assert np.all(np.diff(stamps) == 10_000_000), 'the physics fell behind and re-anchored'
+    assert stamps.size >= 0.8 * wall * 100, (stamps.size, wall)
+    assert tuple(twists[-1]) == (0.5, 0.0) and h.sim.lag_events == 0
+
+
+def test_parameter_file_lists_the_defaults():
+    import yaml
+
+    from wmr_sim.sim_node import PARAMETERS
+    path = os.path.join(os.path.dirname(__file__), '..', 'config', 'sim_node.yaml')
+    with open(path) as f:
+        listed = yaml.safe_load(f)['/**']['ros__parameters']
+    declared = {p.name: p.default for p in PARAMETERS if p.name != 'obstacles'}
+    assert listed == declared

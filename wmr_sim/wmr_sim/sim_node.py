@@ -716,9 +716,10 @@ class SimNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         with self._lock:
+            # No extra odometry sample here: the next regular one (within one odometry
+            # period) shows the initial pose, so stamps stay strictly increasing.
             self._sim.reset()
             self._publish_collisions()
-            self._publish_odometry(self._sim.steps)
         pose = list(self._sim.config.initial_state)
         response.success = True
         response.message = f'reset to initial pose {pose} at rest; collision count 0'

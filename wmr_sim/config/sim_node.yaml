@@ -1,0 +1,32 @@
+# Default parameters of wmr_sim's sim_node (a ROS 2 parameters file):
+#   python -m wmr_sim.sim_node --ros-args --params-file wmr_sim/config/sim_node.yaml
+# Every value here is the built-in default; see the README (Simulated robot) for meanings.
+/**:
+  ros__parameters:
+    physics_rate: 200.0          # [Hz] fixed physics step dt = 1/physics_rate
+    odom_rate: 100.0             # [Hz] odom and sim/ground_truth; physics_rate/odom_rate whole
+    clock_rate: 100.0            # [Hz, sim time] /clock when publish_clock
+    publish_clock: false         # be the clock source (sim time)
+    real_time_factor: 1.0        # sim s per wall s (needs publish_clock unless 1)
+    odom_frame_id: odom
+    base_frame_id: base_link
+    enable_stamped_cmd_vel: false  # cmd_vel as TwistStamped (as Nav2) instead of Twist
+    initial_pose: [0.0, 0.0, 0.0]  # [m, m, rad] at start and after sim/reset
+    v_min: -0.2                  # [m/s]   U_c of eq. (6)
+    v_max: 1.0                   # [m/s]
+    omega_min: -1.5              # [rad/s]
+    omega_max: 1.5               # [rad/s]
+    accel_v_max: 0.0             # [m/s^2]   0 = unlimited
+    accel_omega_max: 0.0         # [rad/s^2] 0 = unlimited
+    robot_radius: 0.2            # [m] disc for collisions
+    # obstacles: [5.0, 0.1, 0.5]   # flat [x, y, R, ...] [m]; default none
+    cmd_vel_timeout: 0.0         # [s] 0 = off; must exceed the longest inter-event time
+    noise_std_xy: 0.0            # [m]
+    noise_std_theta: 0.0         # [rad]
+    noise_std_v: 0.0             # [m/s]
+    noise_std_omega: 0.0         # [rad/s]
+    disturbance_bias_v: 0.0      # [m/s]
+    disturbance_bias_omega: 0.0  # [rad/s]
+    disturbance_std_v: 0.0       # [m/s] per physics step
+    disturbance_std_omega: 0.0   # [rad/s] per physics step
+    seed: 0                      # -1 = fresh entropy
