@@ -347,3 +347,21 @@ def test_parameter_file_lists_the_defaults():
         listed = yaml.safe_load(f)['/**']['ros__parameters']
     declared = {p.name: p.default for p in PARAMETERS if p.name != 'obstacles'}
     assert listed == declared
+
+
+def test_overloaded_sim_time_slows_down_without_skipping_steps(rclpy_context):
+    """At a factor the process cannot reach, sim time lags; every step is still taken."""
+    sim = SimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('publish_clock', value=True), Parameter('real_time_factor', value=1000.0)])
+    try:
+        start_steps = sim.simulator.steps
+        t0 = time.monotonic()
+        time.sleep(1.5)
+        wall = time.monotonic() - t0
+        steps = sim.simulator.steps - start_steps
+        assert sim.lag_events > 0
+        assert 5.0 * wall < steps * 0.005 < 1000.0 * wall     # fast, but below the factor
+        # Sim time is exactly the physics steps taken: none skipped, none doubled.
+        assert sim.stamp_ns() == round(sim.simulator.steps * 0.005 * 1e9)
+    finally:
+        sim.destroy_node()
