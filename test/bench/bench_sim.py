@@ -1,7 +1,7 @@
 """Benchmark of the simulated robot (wmr_sim): step cost, largest real-time factor, many robots.
 
 Run: ``.venv/bin/python test/bench/bench_sim.py [--quick] [--factors 1,5,10,...]
-[--robots 1,2,4,8] [--seconds 3]``. Prints three tables:
+[--robots 1,2,4,8] [--seconds 3] [--sections 1,2,3,4]``. Prints four tables:
 
 1. Cost of one physics step of the core (``Simulator.step``) and of the odometry sample the
    node publishes, in microseconds (in this process, best of several repeats).
@@ -126,7 +126,7 @@ class _Probe:
             self.node.create_subscription(
                 Odometry, topic, lambda m, ns=ns: self.odom[ns].append(
                     (time.time(), m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)),
-                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
 
     def spin(self, seconds):
         end = time.monotonic() + seconds
@@ -284,54 +284,72 @@ def main(argv=None):
     parser.add_argument('--robots', default='1,2,4,8', help='robot counts at real time')
     parser.add_argument('--seconds', type=float, default=3.0, help='measuring window [s]')
     parser.add_argument('--quick', action='store_true', help='few factors and robot counts')
+    parser.add_argument('--sections', default='1,2,3,4', help='which tables to print')
     args = parser.parse_args(argv)
+    seconds = args.seconds
     if args.quick:
-        args.factors, args.robots, args.seconds = '1,10,1000', '1,4', 2.0
+        args.factors, args.robots, seconds = '1,10,1000', '1,4', 2.0
     env = dict(os.environ)
     domain_id, lease = script_environ(env)
     os.environ.update(env)
     print(f'bench_sim: ROS_DOMAIN_ID {domain_id}, {os.cpu_count()} cores, load '
           f'{open("/proc/loadavg").read().split()[:3]}')
 
+    sections = {int(a) for a in args.sections.split(',')}
+    if 1 in sections:
+        _print_step_cost()
+    if 2 in sections:
+        _print_factors([float(f) for f in args.factors.split(',')], seconds, env)
+    if 3 in sections:
+        _print_robots([int(n) for n in args.robots.split(',')], seconds, env)
+    if 4 in sections:
+        _print_flood(seconds, env)
+    if lease is not None:
+        lease.release()
+    return 0
+
+
+def _print_step_cost():
     print('\n1. Step cost (in-process, best of 5)')
     print(f'| {"case":50s} | {"us":>7s} |')
     print(f'|{"-" * 52}|{"-" * 9}|')
     for case, us in bench_step_cost():
         print(f'| {case:50s} | {us:7.1f} |')
 
-    factors = [float(f) for f in args.factors.split(',')]
+
+def _print_factors(factors, seconds, env):
     print(f'\n2. One robot, 200 Hz physics, 100 Hz odometry, sim process on core 0 '
-          f'({args.seconds:g} s windows)')
+          f'({seconds:g} s windows)')
     print('| requested K | achieved sim/wall | odom on 10 ms sim grid | odom taken by probe '
           '| sim CPU [core] |')
     print('|---:|---:|---:|---:|---:|')
     best = 0.0
-    for k, achieved, rate, received, cpu in bench_real_time_factor(factors, args.seconds, env):
+    for k, achieved, rate, received, cpu in bench_real_time_factor(factors, seconds, env):
         if achieved >= 0.95 * k:
             best = max(best, k)
         print(f'| {k:g} | {achieved:.2f} | {rate} | {received:.0%} | {cpu:.2f} |')
     print(f'largest requested K reached within 5%: {best:g}')
 
-    counts = [int(n) for n in args.robots.split(',')]
-    print(f'\n3. Robots in separate namespaces at real time ({args.seconds:g} s windows)')
+
+def _print_robots(counts, seconds, env):
+    print(f'\n3. Robots in separate namespaces at real time ({seconds:g} s windows)')
     print('| robots | min odom rate [Hz] | stamp age median [ms] | p99 [ms] | gaps > 15 ms '
           '| CPU per robot [core] | CPU total [core] |')
     print('|---:|---:|---:|---:|---:|---:|---:|')
-    for n, rate, age, age99, gaps, cpu, total in bench_robots(counts, args.seconds, env):
+    for n, rate, age, age99, gaps, cpu, total in bench_robots(counts, seconds, env):
         print(f'| {n} | {rate:.1f} | {age:.2f} | {age99:.2f} | {gaps} | {cpu:.3f} '
               f'| {total:.2f} |')
 
+
+def _print_flood(seconds, env):
     print(f'\n4. Command flood: sim on core 0 at real time, an outsider publishing cmd_vel '
-          f'as fast as it can ({args.seconds:g} s windows)')
+          f'as fast as it can ({seconds:g} s windows)')
     print('| case | cmd_vel sent [msg/s] | odom rate [Hz] | stamp age median [ms] | p99 [ms] '
           '| gaps > 15 ms | sim CPU [core] |')
     print('|---|---:|---:|---:|---:|---:|---:|')
-    for label, sent, rate, age, age99, gaps, cpu in bench_flood(args.seconds, env):
+    for label, sent, rate, age, age99, gaps, cpu in bench_flood(seconds, env):
         print(f'| {label} | {sent:.0f} | {rate:.1f} | {age:.2f} | {age99:.2f} | {gaps} '
               f'| {cpu:.2f} |')
-    if lease is not None:
-        lease.release()
-    return 0
 
 
 if __name__ == '__main__':
