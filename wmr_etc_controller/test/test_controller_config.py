@@ -36,6 +36,7 @@ def test_defaults_are_valid():
     ({'v_min': 1.0}, 'v_min'),
     ({'omega_max': math.inf}, 'omega_max'),
     ({'basis': 'cubic'}, 'basis'),
+    ({'lane_reference': 'closest'}, 'lane_reference'),
     ({'trigger_form': 'relative'}, 'trigger_form'),
     ({'threshold_cap': 0.01}, 'threshold_cap'),
     ({'threshold_cap': 1.5}, 'smallest width'),

@@ -32,7 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from wmr_etc_controller.baselines import KanayamaGains, kanayama_control
-from wmr_etc_controller.barrier import LaneBarrier
+from wmr_etc_controller.barrier import LaneBarrier, LanePath
 from wmr_etc_controller.critic import BASES, Basis, Critic, load_weights, lqr_weights
 from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, LearningStats,
                                          ProbingSignal, running_cost_scalar,
@@ -47,6 +47,8 @@ FloatArray = npt.NDArray[np.float64]
 MODES = ('etc', 'periodic', 'kanayama')
 #: Event reasons (TriggerEvent.reason).
 REASONS = ('first', 'trigger', 'max_interval', 'stop', 'resume', 'end')
+#: Where the lane of eq. (15) is measured from.
+LANE_REFERENCES = ('path', 'reference_point')
 #: Controller states (the node publishes them on wmr/controller_state).
 STATES = ('waiting_for_reference', 'tracking', 'stopped', 'done')
 
@@ -90,6 +92,10 @@ class ControllerConfig:
         r_hw of eq. (15) [m], positive.
     use_barrier : bool
         False removes B and B_bound (no lane keeping; for comparison).
+    lane_reference : str
+        ``'path'`` (default): d_proj of eq. (15) at the orthogonal projection of the robot onto
+        zeta'_d (the paper's "projection point"); ``'reference_point'``: the cross-track
+        error at the current time-indexed reference point (PAPER_NOTES' reading).
     v_min, v_max, omega_min, omega_max : float
         U_c of eq. (6) [m/s, rad/s].
     ubar_floor : float
@@ -129,6 +135,7 @@ class ControllerConfig:
     c: float = 0.1
     lane_half_width: float = 0.4
     use_barrier: bool = True
+    lane_reference: str = 'path'
     v_min: float = -0.2
     v_max: float = 1.0
     omega_min: float = -1.5
@@ -169,6 +176,9 @@ class ControllerConfig:
             self.limits
         except ValueError as exc:
             raise ControllerConfigError(str(exc)) from None
+        if self.lane_reference not in LANE_REFERENCES:
+            raise ControllerConfigError(f'lane_reference must be one of {LANE_REFERENCES}, '
+                                        f'got {self.lane_reference!r}')
         if self.basis not in BASES:
             raise ControllerConfigError(f'basis must be one of {BASES}, got {self.basis!r}')
         if self.trigger_form not in TRIGGER_FORMS:
@@ -400,8 +410,9 @@ class EtcController:
                 self._fixed_w0 = load_weights(config.initial_weights, self.basis.size)
             except ValueError as exc:
                 raise ControllerConfigError(f'initial_weights: {exc}') from None
-        self.critic = Critic(self.basis, np.zeros(self.basis.size),
-                             self.barrier if config.use_barrier else None)
+        # The critic holds W^T Phi; the controller adds B_bound of (26) at the lane point.
+        self.critic = Critic(self.basis, np.zeros(self.basis.size), None)
+        self._lane: LanePath | None = None
         self.learner = HybridCriticUpdate(config.alpha1, config.alpha2,
                                           self.critic.initial_weights, config.weight_bound)
         self.bellman = BellmanResidual()
@@ -446,7 +457,11 @@ class EtcController:
         if not math.isfinite(t0):
             raise ValueError(f't0 must be finite, got {t0!r}')
         w0 = self.initial_weights_for(trajectory)
-        self.critic = Critic(self.basis, w0, self.barrier if self.config.use_barrier else None)
+        self.critic = Critic(self.basis, w0, None)
+        self._lane = None
+        if self.config.lane_reference == 'path':
+            lane = LanePath(trajectory)
+            self._lane = lane if lane.valid else None
         self.learner = HybridCriticUpdate(self.config.alpha1, self.config.alpha2, w0,
                                           self.config.weight_bound)
         self.bellman = BellmanResidual()
@@ -534,7 +549,13 @@ class EtcController:
         b = co * ey - si * ex
         c = wrap_scalar(theta - th_d)
         error = (ex, ey, c)
-        h = self.barrier.h_cbf(b)
+        # The lane (15): signed cross-track distance d and heading psi relative to the lane.
+        if self._lane is not None:
+            d, th_lane = self._lane.project(x, y, tau)
+            psi = wrap_scalar(theta - th_lane)
+        else:
+            d, psi = b, c
+        h = self.barrier.h_cbf(d)
         st = self.stats
         st.ticks += 1
         if h < st.min_h_cbf:
@@ -561,7 +582,8 @@ class EtcController:
         if learning:
             self.learner.flow(critic.w, dt)
         # Policy now, eq. (22)-(24), and the threshold of eq. (25).
-        g_v, g_w, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar)
+        g_v, g_w, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d,
+                                                         psi)
         running = math.nan
         if learning:
             running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar, wbar,
@@ -590,7 +612,8 @@ class EtcController:
             if self.bellman.active:
                 residual, dphi, dbound = self.bellman.residual(critic.w, phi, bound)
                 self.learner.jump(critic.w, residual, dphi, self.bellman.integral, dbound)
-                g_v, g_w, v_now, w_now, _ = self.policy_now(a, b, c, v_d, w_d, vbar, wbar)
+                g_v, g_w, v_now, w_now, _ = self.policy_now(a, b, c, v_d, w_d, vbar, wbar,
+                                                            d, psi)
                 running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar,
                                              wbar, g_v, g_w)
             else:
@@ -604,30 +627,37 @@ class EtcController:
         event = self._event(t, tau, reason, command, error, h, math.sqrt(mismatch_sq),
                             math.sqrt(thr_sq), residual)
         self._held = self._applied = command
-        crec = CriticRecord(event.index, t, tuple(critic.w), residual,
-                            critic.value_eps(a, b, c), critic.weight_drift())
+        value = critic.value_eps(a, b, c) + (self.barrier.bound(h) if cfg.use_barrier else 0.0)
+        crec = CriticRecord(event.index, t, tuple(critic.w), residual, value,
+                            critic.weight_drift())
         return TickResult(command, event, crec, error, h, event.mismatch, event.threshold,
                           running)
 
     def policy_now(self, a: float, b: float, c: float, v_d: float, w_d: float, vbar: float,
-                   wbar: float) -> tuple[float, float, float, float, float]:
+                   wbar: float, d: float, psi: float) -> tuple[float, float, float, float, float]:
         """The control the critic gives now and the squared threshold of eq. (25).
 
-        ``G^T grad V`` at ``eps = (a, b, c)`` (eq. 26 with the current weights), the command
-        ``u_now = u_steady + u_mm`` of eq. (22)/(24) with ``ubar = (vbar, wbar)`` of (18), and
-        the threshold of the configured trigger form.
+        ``G^T grad V`` of eq. (26) with the current weights: ``W^T Phi`` at ``eps = (a, b,
+        c)`` plus ``B_bound`` at the lane point, which reaches the input only through the
+        speed, ``sin(psi) dB_bound/dd`` (``d`` the signed cross-track distance, ``psi`` the
+        heading relative to the lane there); then the command ``u_now = u_steady + u_mm`` of
+        eq. (22)/(24) with ``ubar = (vbar, wbar)`` of (18), and the threshold of the
+        configured trigger form.
 
         Returns
         -------
         (g_v, g_w, v_now, w_now, threshold_sq) : tuple of floats
         """
         g_v, g_w = self.critic.control_gradient(a, b, c)
+        if self.config.use_barrier:
+            g_v += math.sin(psi) * self.barrier.lateral_slope(d)
         r_v, r_w = self.config.R
         return (g_v, g_w, v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v)),
                 w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w)), self.rule.threshold_sq(g_v, g_w))
 
     def evaluate_trigger(self, a: float, b: float, c: float, v_d: float, w_d: float,
-                         vbar: float, wbar: float, elapsed: float) -> str | None:
+                         vbar: float, wbar: float, d: float, psi: float,
+                         elapsed: float) -> str | None:
         """One evaluation of the trigger (25) against the held command, as :meth:`step` does.
 
         The per-tick cost of the event-triggered scheme beyond sampling the reference (the
@@ -636,7 +666,7 @@ class EtcController:
         held = self._held
         if held is None:
             raise ValueError('evaluate_trigger needs a held command (call step first)')
-        _, _, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar)
+        _, _, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d, psi)
         mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
         return self.rule.check(mismatch_sq, thr_sq, elapsed)
 
@@ -655,8 +685,12 @@ class EtcController:
         end = traj.states[-1]
         ex, ey = x - float(end[0]), y - float(end[1])
         c = wrap_scalar(theta - float(end[2]))
-        co, si = math.cos(float(end[2])), math.sin(float(end[2]))
-        h = self.barrier.h_cbf(co * ey - si * ex)
+        if self._lane is not None:
+            d = self._lane.project(x, y, tau)[0]
+        else:
+            co, si = math.cos(float(end[2])), math.sin(float(end[2]))
+            d = co * ey - si * ex
+        h = self.barrier.h_cbf(d)
         self.state = 'done'
         event = self._event(t, tau, 'end', (0.0, 0.0), (ex, ey, c), h, 0.0, 0.0, 0.0)
         self._held = self._applied = (0.0, 0.0)

@@ -74,6 +74,9 @@ _CONTROLLER_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, b
                         'keep it <= the planner margin [m]', (0.0, 100.0), False),
     'use_barrier': (True, _B, 'lane keeping by the barrier B, B_bound (eq. 16, 26); false '
                     'removes it', None, False),
+    'lane_reference': ('path', _S, "where d_proj of eq. (15) is measured: 'path' (orthogonal "
+                       "projection onto the tracked path) or 'reference_point' (cross-track "
+                       'error at the current reference point)', None, False),
     'v_min': (-0.2, _D, 'U_c of eq. (6): smallest linear velocity [m/s]', (-100.0, 100.0),
               False),
     'v_max': (1.0, _D, 'U_c of eq. (6): largest linear velocity [m/s]', (-100.0, 100.0),
