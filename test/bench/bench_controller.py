@@ -57,7 +57,7 @@ VARIANTS = [
 
 
 def planner_path():
-    """The planner's roll-out round the three obstacles, or (None, reason)."""
+    """Plan the path round the three obstacles; return (trajectory or None, note)."""
     try:
         from wmr_planner.planning import plan
         from wmr_planner.reference import LineReference

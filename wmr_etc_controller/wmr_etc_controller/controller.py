@@ -635,7 +635,7 @@ class EtcController:
 
     def policy_now(self, a: float, b: float, c: float, v_d: float, w_d: float, vbar: float,
                    wbar: float, d: float, psi: float) -> tuple[float, float, float, float, float]:
-        """The control the critic gives now and the squared threshold of eq. (25).
+        """Return the control the critic gives now and the squared threshold of eq. (25).
 
         ``G^T grad V`` of eq. (26) with the current weights: ``W^T Phi`` at ``eps = (a, b,
         c)`` plus ``B_bound`` at the lane point, which reaches the input only through the
