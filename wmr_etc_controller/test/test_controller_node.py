@@ -292,3 +292,53 @@ def test_invalid_parameters_stop_the_node_with_one_clear_error(ros_domain, args,
     assert 'Traceback' not in output
     lines = [ln for ln in output.splitlines() if 'ERROR' in ln]
     assert len(lines) == 1 and re.search(pattern, lines[0]), output
+
+
+def test_stamped_commands_and_runtime_parameter_validation(rclpy_context, tmp_path):
+    from geometry_msgs.msg import TwistStamped
+    node = _make_node(rclpy_context, tmp_path, enable_stamped_cmd_vel=True, record_bag=False,
+                      base_frame_id='robot_base')
+    peer = rclpy.create_node('stamped_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    got = []
+    peer.create_subscription(TwistStamped, 'cmd_vel', got.append, RELIABLE)
+    traj_pub = peer.create_publisher(Trajectory, 'wmr/trajectory', LATCHED)
+    odom_pub = peer.create_publisher(Odometry, 'odom', RELIABLE)
+    try:
+        deadline = time.monotonic() + 10.0
+        while (odom_pub.get_subscription_count() == 0
+               or node._cmd_pub.get_subscription_count() == 0):
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+        # Invalid values are refused with the reason; the node keeps the old ones.
+        for name, value, pattern in (('alpha1', 1.0, 'alpha1'), ('alpha', 0.5, 'alpha'),
+                                     ('mode', 'mpc', 'mode'), ('c', 0.45, 'lane_half_width')):
+            result = node.set_parameters([Parameter(name, value=value)])[0]
+            assert not result.successful and re.search(pattern, result.reason)
+        assert node.config.alpha1 == 0.5
+        # A valid change applies at once while no trajectory is tracked.
+        assert node.set_parameters([Parameter('trigger_form', value='paper')])[0].successful
+        assert node.config.trigger_form == 'paper' and node.controller.rule.form == 'paper'
+        traj_pub.publish(_trajectory_msg(line_reference(duration=2.0), 0.0))
+        deadline = time.monotonic() + 10.0
+        while node.state != 'waiting_for_odometry':
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+        odom = Odometry()
+        odom.pose.pose.orientation.w = 1.0
+        odom_pub.publish(odom)             # zero stamp: the node's clock time is used
+        deadline = time.monotonic() + 10.0
+        while not got:
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+        assert got[0].header.frame_id == 'robot_base'
+        assert got[0].twist.linear.x > 0.0
+        # While tracking, a change waits for the next trajectory.
+        assert node.set_parameters([Parameter('trigger_form', value='guarded')])[0].successful
+        assert node.controller.rule.form == 'paper'
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()

@@ -20,6 +20,26 @@ u_steady clipped into U_c) and the command is clipped once more as the last line
 At the end of the trajectory (t - t0 >= duration) the controller sends one zero command
 (reason ``'end'``) and stops; :meth:`EtcController.stop` sends a zero command (reason
 ``'stop'``, e.g. stale odometry) and the next sample resumes (reason ``'resume'``).
+
+Where this implementation goes beyond PAPER_NOTES (and why):
+
+- Lane (15): ``d_proj`` is measured at the orthogonal projection of the robot onto zeta'_d
+  (the paper's "projection point", :class:`~wmr_etc_controller.barrier.LanePath`), not at the
+  current time-indexed reference point (PAPER_NOTES; still available as
+  ``lane_reference='reference_point'``). The barrier reaches the input only through the
+  speed, so it makes along-track errors; on a curved path the reference-point frame turns
+  them into cross-track errors, and the loop fed itself: on the planner's three-obstacle path
+  the periodic controller left a 0.4 m lane, and every variant left a lane as narrow as the
+  planner margin (0.1 m) and hit an obstacle. Measured at the projection point, all stay in
+  the lane (test/bench/bench_controller.py).
+- Q of (17) weighs the reference-frame error eps (equal to the paper's ``e^T Q e`` when the
+  two position weights are equal, as by default; rotation invariant otherwise), so the LQR
+  initial weights and the running cost use the same Q.
+- ubar of (18) is the signed distance to the nearer limit (the paper's absolute values give
+  a wrong positive half-width when u_steady lies outside U_c), floored and counted.
+- The flow (29) is integrated exactly (delta is affine in W), so it is stable for any tick.
+- B_bound continues linearly below ``h_cbf = -c/2`` (outside the lane), so V stays finite and
+  its gradient keeps pointing into the lane; the running cost floors h_cbf in B.
 """
 
 from __future__ import annotations
