@@ -164,10 +164,11 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
         t_b = (stamps[-1] - stamps[runs[0][1] - 1]) * 1e-9 - t_a
         final = step_exact(step_exact(initial, 0.6, 0.8, t_a), 1.0, -1.5, t_b)
         assert _pose_error(poses[-1], final) < 1e-6
-    # Noise is off: odometry equals the ground truth.
+    # Noise is off: odometry equals the ground truth at the same stamps (the two readers
+    # may have joined one sample apart).
     t_stamps, t_poses, _ = _samples(h.truth)
-    n = min(len(stamps), len(t_stamps))
-    assert np.array_equal(stamps[:n], t_stamps[:n]) and np.allclose(poses[:n], t_poses[:n])
+    common, i, j = np.intersect1d(stamps, t_stamps, return_indices=True)
+    assert common.size >= len(stamps) - 2 and np.array_equal(poses[i], t_poses[j])
     # Six bad commands, one throttled error line.
     err = capfd.readouterr().err
     assert err.count('rejected non-finite cmd_vel') == 1, err
@@ -194,11 +195,14 @@ def test_reset_service_and_collisions_from_topic(harness):
     future = client.call_async(Trigger.Request())
     assert h.spin_until(future.done)
     assert future.result().success and 'initial pose' in future.result().message
-    h.odom.clear()
+    h.odom.clear()                        # samples still in flight may predate the reset
+    assert h.spin_until(lambda: h.odom and np.allclose(
+        conversions.pose_from_odometry(h.odom[-1]), 0.0))
+    first = len(h.odom) - 1
     h.spin_for(0.3)
-    poses = np.array([conversions.pose_from_odometry(m) for m in h.odom])
-    twists = np.array([conversions.twist_from_odometry(m) for m in h.odom])
-    assert np.allclose(poses, 0.0) and np.allclose(twists, 0.0)
+    stamps, poses, twists = _samples(h.odom[first:])
+    assert stamps.size >= 10 and np.all(np.diff(stamps) > 0)
+    assert np.all(poses == 0.0) and np.all(twists == 0.0)     # at rest at the initial pose
     assert h.collisions[-1] == 0
 
 
@@ -321,21 +325,30 @@ def test_follows_an_external_clock_with_use_sim_time(harness):
 
 
 def test_command_flood_does_not_stall_the_physics(harness):
-    """Thousands of commands in a burst: the odometry stays continuous, the last one holds."""
+    """A second of commands as fast as we can send: odometry continuous, the last one holds."""
     h = harness()
     h.connect()
     h.odom.clear()
-    start = time.monotonic()
-    for k in range(4000):
-        h.send(0.1 + 0.1 * (k % 5), 0.0)          # ends on 0.1 + 0.1 * 4 = 0.5
-        if k % 50 == 0:
-            h.executor.spin_once(timeout_sec=0.0)
-    h.spin_for(0.3)
-    wall = time.monotonic() - start
-    stamps, _, twists = _samples(h.odom)
+    sent = 0
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        for _ in range(50):
+            h.send(0.1 + 0.1 * (sent % 5), 0.0)
+            sent += 1
+        h.executor.spin_once(timeout_sec=0.0)
+    while sent % 5:
+        h.send(0.1 + 0.1 * (sent % 5), 0.0)
+        sent += 1                         # the last command sent is 0.5
+    flood_end_ns = h.sim.get_clock().now().nanoseconds
+    # The physics kept up: odometry reaches the end of the flood soon after it.
+    assert h.spin_until(lambda: conversions.ns_from_time(h.odom[-1].header.stamp)
+                        >= flood_end_ns, timeout=2.0)
+    assert h.spin_until(lambda: tuple(conversions.twist_from_odometry(h.odom[-1]))
+                        == (0.5, 0.0), timeout=2.0)
+    stamps, _, _ = _samples(h.odom)
+    assert sent > 1000
     assert np.all(np.diff(stamps) == 10_000_000), 'the physics fell behind and re-anchored'
-    assert stamps.size >= 0.8 * wall * 100, (stamps.size, wall)
-    assert tuple(twists[-1]) == (0.5, 0.0) and h.sim.lag_events == 0
+    assert h.sim.lag_events == 0
 
 
 def test_parameter_file_lists_the_defaults():
