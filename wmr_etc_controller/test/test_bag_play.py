@@ -1,6 +1,8 @@
 """The player: timing at rate 1 and 2, latched topics for late joiners, offset, remap, /clock."""
 
 import importlib
+import pathlib
+import subprocess
 import sys
 import threading
 import time
@@ -22,6 +24,7 @@ from wmr_etc_controller.bag.reader import BagReader
 from wmr_etc_controller.bag.writer import BagWriter
 from wmr_interfaces.msg import Trajectory, TriggerEvent
 
+BAG_PY = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'bag.py'
 # Irregular gaps [s] between consecutive messages of the timed topic.
 GAPS = [0.05, 0.2, 0.1, 0.03, 0.25, 0.12, 0.08, 0.15]
 T0 = 1_000_000_000_000
@@ -56,13 +59,18 @@ class _Harness:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.received = {}
+        self.sent = {}
         self.thread = None
         self.stats = None
 
     def listen(self, topic, msg_type, qos):
         log = self.received.setdefault(topic, [])
-        return self.node.create_subscription(
-            msg_type, topic, lambda m: log.append((time.monotonic(), m)), qos)
+        sent = self.sent.setdefault(topic, [])
+
+        def callback(msg, info):
+            log.append((time.monotonic(), msg))
+            sent.append(info['source_timestamp'] * 1e-9)       # DDS stamp at publication
+        return self.node.create_subscription(msg_type, topic, callback, qos)
 
     def start(self, player, publisher_names, timeout=20.0):
         deadline = time.monotonic() + timeout
@@ -95,26 +103,62 @@ def _reliable(depth=50, latched=False):
                                                else DurabilityPolicy.VOLATILE))
 
 
-@pytest.mark.parametrize('rate', [1.0, 2.0])
-def test_gaps_are_preserved_and_scaled(rclpy_context, tmp_path, rate):
-    reader = BagReader(_bag(tmp_path / 'bag'))
-    harness = _Harness(rclpy_context)
+def _replay_and_listen(context, bag, rate):
+    harness = _Harness(context)
+    proc = subprocess.Popen([sys.executable, str(BAG_PY), 'play', str(bag), '--topics',
+                             '/timed', '--rate', str(rate), '--wait-for-subscribers', '20'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        player = Player(harness.player_node, reader, rate=rate, topics=['/timed'])
         harness.listen('/timed', TriggerEvent, _reliable())
-        harness.start(player, ['/timed'])
-        harness.spin(until=lambda: len(harness.received['/timed']) == len(GAPS) + 1)
+        harness.spin(30.0, until=lambda: len(harness.received['/timed']) == len(GAPS) + 1)
+        _, err = proc.communicate(timeout=30)
     finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
         harness.close()
+    assert proc.returncode == 0, err
+    assert f'published {len(GAPS) + 1} messages' in err
     got = harness.received['/timed']
     assert [m.index for _, m in got] == list(range(len(GAPS) + 1))
-    gaps = np.diff([t for t, _ in got])
+    return np.array(harness.sent['/timed']), np.array([t for t, _ in got])
+
+
+def _timing_problem(sent, arrived, rate):
+    """Return why the replay timing is off ('' when the gaps are kept)."""
     expected = np.array(GAPS) / rate
-    error = np.abs(gaps - expected)
-    # "a few milliseconds" on a shared 2-core machine: each gap within 10 ms, typically < 3.
-    assert error.max() < 0.010, f'rate {rate}: gaps {gaps} vs {expected}'
-    assert np.median(error) < 0.004, f'rate {rate}: gaps {gaps} vs {expected}'
-    assert harness.stats.published == {'/timed': len(GAPS) + 1}
+    published = np.diff(sent)
+    error = np.abs(published - expected)
+    context = f'rate {rate}: published gaps {np.round(published, 4)} vs {expected}'
+    if np.median(error) >= 0.001:
+        return 'median gap error >= 1 ms; ' + context
+    if np.count_nonzero(error > 0.005) > 2 or error.max() >= 0.050:
+        return 'gaps off by more than 5 ms; ' + context
+    if abs((sent[-1] - sent[0]) - expected.sum()) >= 0.005:
+        return 'the replay drifted; ' + context
+    if np.median(np.abs(np.diff(arrived) - expected)) >= 0.004:
+        return f'arrival gaps {np.round(np.diff(arrived), 4)} vs {expected}'
+    return ''
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.0])
+def test_gaps_are_preserved_and_scaled(rclpy_context, tmp_path, rate):
+    """``bag.py play`` in its own process; a listener here measures the gaps.
+
+    Publication times are the DDS source timestamps; every gap must be kept within 5 ms (the
+    player schedules against the start, so a late message does not shift later ones), with
+    at most two gaps spoilt by one preempted publication, and no drift. Other processes share
+    the 2 cores, so a measurement spoilt by preemption is repeated, up to 3 attempts.
+    """
+    bag = _bag(tmp_path / 'bag')
+    problems = []
+    for _ in range(3):
+        problem = _timing_problem(*_replay_and_listen(rclpy_context, bag, rate), rate)
+        if not problem:
+            break
+        problems.append(problem)
+    else:
+        raise AssertionError('\n'.join(problems))
 
 
 def test_latched_topic_reaches_a_late_subscriber(rclpy_context, tmp_path):

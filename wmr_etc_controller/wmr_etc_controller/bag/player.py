@@ -191,6 +191,16 @@ class Player:
         stats.wall_time = time.monotonic() - wall0
         return stats
 
+    def wait_for_all_acked(self, timeout: float = 2.0) -> bool:
+        """Wait until reliable subscribers acknowledged everything published [s] (or not)."""
+        from rclpy.duration import Duration
+        end = time.monotonic() + timeout
+        done = True
+        for pub in self.publishers.values():
+            left = max(0.0, end - time.monotonic())
+            done = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and done
+        return done
+
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     """Add the ``play`` options to ``parser`` (or a new one)."""
@@ -210,6 +220,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         'when given without a rate)')
     parser.add_argument('--delay', type=float, default=0.0, metavar='SECONDS',
                         help='wait this long after creating the publishers (discovery)')
+    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
+                        help='before playing, wait up to this long until every topic has a '
+                        'subscriber (default 0: do not wait)')
     parser.add_argument('--keep-alive', type=float, default=0.0, metavar='SECONDS',
                         help='keep the publishers (and latched messages) this long after '
                         'the end')
@@ -253,10 +266,16 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         def stopped() -> bool:
             return stop['signal'] is not None
 
+        end = time.monotonic() + options.wait_for_subscribers
+        while (not stopped() and time.monotonic() < end and not all(
+                p.get_subscription_count() for p in player.publishers.values())):
+            spin(0.02)
         end = time.monotonic() + options.delay
         while not stopped() and time.monotonic() < end:
             spin(0.05)
-        stats = player.play(should_stop=stopped, spin=spin)
+        stats = player.play(should_stop=stopped)
+        # Do not exit (destroying the writers) before reliable readers got the last messages.
+        player.wait_for_all_acked(timeout=2.0)
         end = time.monotonic() + options.keep_alive
         while not stopped() and time.monotonic() < end:
             spin(0.05)
