@@ -555,9 +555,7 @@ class EtcController:
             return self._finish(t, tau, x, y, theta)
         cfg = self.config
         lim = self.limits
-        state_d, control_d = traj.sample(tau)
-        x_d, y_d, th_d = float(state_d[0]), float(state_d[1]), float(state_d[2])
-        v_d, w_d = float(control_d[0]), float(control_d[1])
+        (x_d, y_d, th_d), (v_d, w_d) = traj.sample_scalar(tau)
         if not (lim.v_min <= v_d <= lim.v_max and lim.omega_min <= w_d <= lim.omega_max):
             self.stats.u_steady_clipped += 1
             v_d = min(max(v_d, lim.v_min), lim.v_max)

@@ -81,3 +81,18 @@ def test_limits_and_obstacles_validate():
     assert np.allclose(lim.clip([[5.0, -9.0]]), [[1.0, -1.5]])
     assert clearance([[3.0, 4.0]], [CircleObstacle(0.0, 0.0, 1.0)], 0.5)[0] == pytest.approx(3.5)
     assert np.isinf(clearance(np.zeros((4, 2)), [])).all()
+
+
+def test_scalar_sample_equals_array_sample():
+    rng = np.random.default_rng(3)
+    t = np.cumsum(np.r_[0.0, rng.uniform(0.05, 0.4, 40)])
+    controls = np.column_stack([rng.uniform(-0.2, 1.0, 40), rng.uniform(-1.5, 1.5, 40)])
+    controls[5, 1] = 0.0
+    controls[6, 1] = 1e-7
+    traj = TimedTrajectory.from_rollout(t, [0.3, -0.1, 2.0], controls)
+    times = np.r_[-1.0, t, rng.uniform(t[0], t[-1], 300), t[-1] + 2.0]
+    for time in times:
+        state, control = traj.sample(time)
+        fast_state, fast_control = traj.sample_scalar(float(time))
+        assert np.allclose(fast_state, state, atol=1e-12, rtol=0), time
+        assert np.array_equal(fast_control, control), time

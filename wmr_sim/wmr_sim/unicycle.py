@@ -17,6 +17,7 @@ Navigation of Nonholonomic Robots", Section III, eq. (1)-(2).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from typing import Iterable, Sequence
@@ -257,6 +258,11 @@ class TimedTrajectory:
         object.__setattr__(self, 't', t)
         object.__setattr__(self, 'states', states)
         object.__setattr__(self, 'controls', controls)
+        # Plain-float copies for the per-tick scalar path (sample_scalar): indexing numpy
+        # arrays element by element costs more than the arithmetic itself.
+        object.__setattr__(self, '_t_list', t.tolist())
+        object.__setattr__(self, '_state_rows', [tuple(r) for r in states.tolist()])
+        object.__setattr__(self, '_control_rows', [tuple(r) for r in controls.tolist()])
 
     @classmethod
     def from_rollout(cls, t: npt.ArrayLike, state0: npt.ArrayLike,
@@ -297,6 +303,39 @@ class TimedTrajectory:
             state = np.where(ended[..., None], self.states[-1], state)
             control = np.where(ended[..., None], 0.0, control)
         return state, control
+
+    def sample_scalar(self, time: float) -> tuple[tuple[float, float, float],
+                                                  tuple[float, float]]:
+        """Sample at one scalar ``time``, as :meth:`sample`, in plain floats (the fast path).
+
+        Same semantics as :meth:`sample` (exact arc of eq. 1 inside an interval; first state
+        before ``t[0]``; last state and zero control from ``t[-1]`` on), for per-tick use
+        where numpy's per-call overhead dominates.
+
+        Returns
+        -------
+        state : tuple (x, y, theta)
+        control : tuple (v, omega)
+        """
+        t = self._t_list
+        if time >= t[-1]:
+            return self._state_rows[-1], (0.0, 0.0)
+        k = min(max(bisect.bisect_right(t, time) - 1, 0), len(t) - 2)
+        tau = max(time, t[0]) - t[k]
+        x, y, theta = self._state_rows[k]
+        v, omega = self._control_rows[k]
+        phi = omega * tau
+        if abs(phi) < _SMALL_TURN:
+            phi2 = phi * phi
+            a = 1.0 - phi2 / 6.0 + phi2 * phi2 / 120.0
+            b = phi / 2.0 - phi * phi2 / 24.0
+        else:
+            a = math.sin(phi) / phi
+            b = (1.0 - math.cos(phi)) / phi
+        c, s = math.cos(theta), math.sin(theta)
+        dist = v * tau
+        return ((x + dist * (c * a - s * b), y + dist * (s * a + c * b), theta + phi),
+                (v, omega))
 
     def dense(self, samples_per_interval: int = 20) -> tuple[FloatArray, FloatArray]:
         """Resample densely along the exact arcs: ``(times, states)`` with shapes (M,), (M, 3)."""
