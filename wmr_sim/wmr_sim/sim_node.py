@@ -110,6 +110,8 @@ class _Spec:
     def allowed_text(self) -> str:
         if self.allowed:
             return self.allowed
+        if isinstance(self.lo, int):
+            return f'in [{self.lo}, {self.hi}]'
         if self.lo is not None:
             return f'in [{self.lo:g}, {self.hi:g}]'
         return ''
