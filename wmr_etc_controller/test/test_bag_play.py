@@ -1,6 +1,5 @@
 """The player: timing at rate 1 and 2, latched topics for late joiners, offset, remap, /clock."""
 
-import importlib
 import pathlib
 import subprocess
 import sys
@@ -10,12 +9,6 @@ import time
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
-
-# pytest's importlib mode registers the directory wmr_etc_controller/ as a namespace package
-# of that name before this module runs; put the real package in its place.
-if getattr(sys.modules.get('wmr_etc_controller'), '__file__', None) is None:
-    sys.modules.pop('wmr_etc_controller', None)
-    importlib.import_module('wmr_etc_controller')
 
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String

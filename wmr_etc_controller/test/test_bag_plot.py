@@ -1,6 +1,5 @@
 """Summary and Fig. 1 plot of a run recorded from real publishers (synthetic run, /robot1)."""
 
-import importlib
 import json
 import math
 import pathlib
@@ -10,12 +9,6 @@ import time
 
 import numpy as np
 import pytest
-
-# pytest's importlib mode registers the directory wmr_etc_controller/ as a namespace package
-# of that name before this module runs; put the real package in its place.
-if getattr(sys.modules.get('wmr_etc_controller'), '__file__', None) is None:
-    sys.modules.pop('wmr_etc_controller', None)
-    importlib.import_module('wmr_etc_controller')
 
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path

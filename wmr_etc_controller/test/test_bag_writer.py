@@ -1,6 +1,5 @@
 """BagWriter, recover and BagReader without a ROS graph (rclpy only for serialisation)."""
 
-import importlib
 import os
 import pathlib
 import subprocess
@@ -14,12 +13,6 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 import yaml
-
-# pytest's importlib mode registers the directory wmr_etc_controller/ as a namespace package
-# of that name before this module runs; put the real package in its place.
-if getattr(sys.modules.get('wmr_etc_controller'), '__file__', None) is None:
-    sys.modules.pop('wmr_etc_controller', None)
-    importlib.import_module('wmr_etc_controller')
 
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
