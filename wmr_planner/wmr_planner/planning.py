@@ -1,0 +1,1127 @@
+"""The obstacle-avoidant trajectory planner of Section IV.A (eq. 7-10), solved with SLSQP.
+
+Problem (7)-(10): over a horizon T, find controls ``u(t) = (v, omega)`` in the box U_c of
+eq. (6) minimising::
+
+    J = int_0^T w_p |p - p_d|^2 + w_theta (theta - theta_d)^2
+              + w_v (v - v_d)^2 + w_omega (omega - omega_d)^2 dt            (7)
+
+subject to the unicycle (8), the initial state (10) and, for every obstacle j and all t,
+``|p(t) - o_j| >= rho_j = R_j + r + epsilon`` (9).
+
+Transcription (why it is fast with SLSQP)
+-----------------------------------------
+Measured on the project's 2-core machines, SLSQP's time goes into its dense QP subproblem,
+which costs O(n^3) per iteration in the number n of variables and grows with the number m of
+constraint rows; scipy's SLSQP also turns every finite bound into two extra rows (with
+n = 200 and 30 rows: 0.9 ms per iteration without bounds, 3.3 ms with them). So:
+
+- **Condensed single shooting**: the decision variables are the N piecewise-constant controls
+  only (n = 2N). The states are the exact roll-out through the closed-form unicycle arc
+  (``wmr_sim.unicycle.rollout``), so (8) and (10) hold by construction and Lemma 1 is literal:
+  the optimiser's nodes *are* the published roll-out (the reported gap is round-off).
+- **Analytic derivatives** by forward sensitivities of the arc: with ``Delta_i`` the
+  displacement on interval i, ``dp_k/dv_i = Delta_i / v_i`` and ``dp_k/domega_i =
+  dDelta_i/domega_i + dt J (p_k - p_{i+1})`` for i < k (J the 90-degree rotation), which gives
+  the gradient of (7) in O(N) by suffix sums (an adjoint) and each constraint row in O(N).
+- **Preconditioning**: the Hessian of (7) in the controls is badly conditioned (positions are
+  integrals of the controls) and SLSQP's BFGS starts from the identity. The variables handed
+  to SLSQP are ``z = L^T (u - u0)`` with ``L L^T`` the Gauss-Newton Hessian of (7) at the
+  seed, so the quasi-Newton model starts close to the true curvature and few iterations are
+  needed.
+- **Few constraint rows**: (9) for all t is imposed exactly per interval: on interval k the
+  path is an arc, the smallest distance to obstacle j along it is found by safeguarded Newton
+  steps on ``|q(tau) - o_j|^2`` (from the chord projection, with the two nodes as fall-backs),
+  and ``g_kj = (min_tau |q(tau) - o_j|^2 - rho_j^2) / (2 rho_j) >= 0`` (metres near the
+  boundary). By the envelope theorem its gradient is the partial derivative at the minimiser,
+  and the constraint is C^1 (the minimiser reaches an end of the interval with zero slope).
+  So no node-only gap and no chord inflation: (9) holds between nodes too. Rows are generated
+  only for (interval, obstacle) pairs that can be active (within ``constraint_buffer`` of the
+  seed path), and control bounds only where violated; after each solve every pair and every
+  bound is checked, missing ones are added and the solve resumes (constraint generation).
+- **Single-threaded BLAS**: multi-threaded BLAS made SLSQP slower and noisier; the CLI, node
+  and benchmark set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported.
+
+Side of each obstacle (local minima)
+------------------------------------
+A reference through an obstacle's centre gives (9) no gradient, and each side of each
+obstacle is a different local minimum. For the obstacles that the reference itself violates,
+every side combination (up to ``max_side_combinations``; beyond, a greedy flip search) is
+seeded by pushing the reference out of the inflated discs on the chosen sides, fitting
+controls to it by Gauss-Newton and solving on a coarse grid; the cheapest few are then
+solved on the requested grid from their coarse solutions, and the cheapest feasible roll-out
+wins. The sides passed are reported relative to the reference's direction of travel.
+
+Reference: "Event-Triggered Optimal Control with Safety Guarantees for Obstacle-Avoidant
+Navigation of Nonholonomic Robots", Section IV.A, eq. (6)-(10) and Lemma 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+from typing import Mapping, Sequence
+
+import numpy as np
+import numpy.typing as npt
+from scipy import linalg
+from scipy.optimize import minimize
+
+from wmr_sim.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
+                              obstacle_array, rollout, step_exact)
+
+from .errors import InfeasibleProblemError, PlanningError, SolverError
+from .reference import Reference, SampledReference
+
+FloatArray = npt.NDArray[np.float64]
+
+# Below this |omega tau| the arc coefficients use their Taylor series (as wmr_sim does).
+_SMALL_TURN = 1e-4
+# A control bound counts as violated beyond this [m/s or rad/s]; results are clipped after.
+_BOUND_TOL = 1e-9
+# A constraint g_kj of (9) counts as violated below this [m] when generating rows.
+_ACTIVE_TOL = 1e-7
+
+LEFT = 1
+RIGHT = -1
+_SIDE_NAMES = {LEFT: 'left', RIGHT: 'right'}
+
+
+@dataclasses.dataclass(frozen=True)
+class Weights:
+    """The weights of the cost (7), all > 0 (the paper's w_p, w_theta, w_v, w_omega)."""
+
+    w_p: float = 1.0
+    w_theta: float = 0.1
+    w_v: float = 0.1
+    w_omega: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ('w_p', 'w_theta', 'w_v', 'w_omega'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise PlanningError(f'weight {name} must be positive and finite, got {value!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerOptions:
+    """Solver settings (none changes the problem (7)-(10), only how it is searched).
+
+    Attributes
+    ----------
+    maxiter : int
+        SLSQP iterations per solve.
+    ftol : float
+        SLSQP's accuracy ``acc`` (on the cost and on the step in preconditioned variables).
+    side_search : bool
+        Try both sides of each obstacle the reference violates (else: the side away from the
+        obstacle's centre only).
+    max_side_combinations : int
+        Enumerate all side combinations up to this many; beyond, a greedy flip search.
+    side_tolerance : float
+        Side combinations whose coarse cost is within this fraction of the best are solved
+        on the full grid (at most ``max_refined`` of them).
+    max_refined : int
+        Most side combinations solved on the full grid.
+    coarse_nodes : int or None
+        Intervals of the coarse grid of the side search; None chooses from the geometry
+        (about half an inflated radius of travel per interval); 0 disables the coarse grid.
+    constraint_buffer : float
+        Pairs (interval, obstacle) get a row of (9) when the seed path comes within this
+        distance of the inflated obstacle [m].
+    clearance_tolerance : float
+        Largest violation of (9) accepted in the result [m].
+    max_rounds : int
+        Constraint-generation rounds per solve.
+    seed_inflation : float
+        Seeds go round the inflated discs at ``(1 + seed_inflation) rho``.
+    """
+
+    maxiter: int = 200
+    ftol: float = 1e-9
+    side_search: bool = True
+    max_side_combinations: int = 16
+    side_tolerance: float = 0.05
+    max_refined: int = 3
+    coarse_nodes: int | None = None
+    constraint_buffer: float = 0.5
+    clearance_tolerance: float = 1e-3
+    max_rounds: int = 6
+    seed_inflation: float = 0.15
+
+    def __post_init__(self) -> None:
+        for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise PlanningError(f'option {name} must be a positive integer, got {value!r}')
+        for name in ('ftol', 'constraint_buffer', 'clearance_tolerance'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise PlanningError(f'option {name} must be positive, got {value!r}')
+        for name in ('side_tolerance', 'seed_inflation'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise PlanningError(f'option {name} must be non-negative, got {value!r}')
+        if self.coarse_nodes is not None and (isinstance(self.coarse_nodes, bool)
+                                              or not isinstance(self.coarse_nodes, int)
+                                              or self.coarse_nodes < 0):
+            raise PlanningError('option coarse_nodes must be None or an integer >= 0, '
+                                f'got {self.coarse_nodes!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanningProblem:
+    """Problem (7)-(10) on a uniform grid of N intervals.
+
+    Build with :meth:`create` (which validates the input); ``grid`` is the reference sampled
+    on the planner's grid and ``source`` the continuous reference (for coarser grids).
+
+    Attributes
+    ----------
+    source : Reference
+    grid : TimedTrajectory
+        Reference states (N + 1, 3) and controls (N, 2) on ``t_k = k T / N``.
+    obstacles : ndarray, shape (M, 3)
+        Rows ``[x_o, y_o, R]`` [m].
+    robot_radius : float
+        r [m].
+    margin : float
+        epsilon [m].
+    weights : Weights
+    limits : ActuatorLimits
+        The box U_c of eq. (6).
+    initial_state : ndarray, shape (3,)
+        zeta(0) of eq. (10); its heading shifted by a multiple of 2 pi to the one nearest
+        theta_d(0).
+    """
+
+    source: Reference
+    grid: TimedTrajectory
+    obstacles: FloatArray
+    robot_radius: float
+    margin: float
+    weights: Weights
+    limits: ActuatorLimits
+    initial_state: FloatArray
+
+    @classmethod
+    def create(cls, reference: Reference | TimedTrajectory,
+               obstacles: Sequence[CircleObstacle] | npt.ArrayLike = (), *,
+               nodes: int | None = 100, step: float | None = None,
+               horizon: float | None = None, robot_radius: float = 0.2,
+               margin: float = 0.1, weights: Weights | None = None,
+               limits: ActuatorLimits | None = None,
+               initial_state: npt.ArrayLike | None = None) -> 'PlanningProblem':
+        """Validate the input and sample the reference on the grid.
+
+        Parameters
+        ----------
+        reference : Reference or TimedTrajectory
+            The reference zeta_d, u_ss; a TimedTrajectory is taken as samples (its states
+            and the controls of each interval) and resampled on the grid.
+        obstacles : sequence of CircleObstacle, or array_like of shape (M, 3)
+            Obstacles of (9), rows ``[x_o, y_o, R]`` [m].
+        nodes : int, optional
+            Number N of intervals (>= 2); ignored when ``step`` is given.
+        step : float, optional
+            Grid step [s] (> 0); N = round(T / step).
+        horizon : float, optional
+            T [s] (> 0); the reference's duration by default.
+        robot_radius, margin : float
+            r > 0 and epsilon >= 0 of (9) [m].
+        weights : Weights, optional
+        limits : ActuatorLimits, optional
+        initial_state : array_like, shape (3,), optional
+            zeta(0) [m, m, rad]; the reference's start by default.
+
+        Raises
+        ------
+        PlanningError
+            For a non-positive radius, weight, horizon, step or node count.
+        InfeasibleProblemError
+            When the start is inside an inflated obstacle or the bounds of (6) exclude the
+            reference's speed or turn rate.
+        """
+        if isinstance(reference, TimedTrajectory):
+            reference = _trajectory_reference(reference)
+        if not isinstance(reference, Reference):
+            raise PlanningError(f'reference must be a Reference, got {type(reference)!r}')
+        weights = Weights() if weights is None else weights
+        limits = ActuatorLimits() if limits is None else limits
+        horizon = reference.duration if horizon is None else horizon
+        if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+            raise PlanningError(f'horizon must be positive, got {horizon!r}')
+        if step is not None:
+            if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0.0):
+                raise PlanningError(f'step must be positive, got {step!r}')
+            nodes = max(1, int(round(horizon / step)))
+        if (isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer))
+                or nodes < 2):
+            raise PlanningError(f'nodes must be an integer >= 2, got {nodes!r}')
+        if not (isinstance(robot_radius, (int, float)) and math.isfinite(robot_radius)
+                and robot_radius > 0.0):
+            raise PlanningError(f'robot_radius must be positive, got {robot_radius!r}')
+        if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0.0):
+            raise PlanningError(f'margin must be non-negative, got {margin!r}')
+        obs = _as_obstacle_array(obstacles)
+        grid = reference.on_grid(int(nodes), float(horizon))
+        if initial_state is None:
+            state0 = grid.states[0].copy()
+        else:
+            state0 = np.asarray(initial_state, dtype=float).ravel()
+            if state0.shape != (3,) or not np.all(np.isfinite(state0)):
+                raise PlanningError(f'initial_state must be 3 finite values [x, y, theta], '
+                                    f'got {initial_state!r}')
+            state0 = state0.copy()
+        # Eq. (7) compares unwrapped headings: take the start heading nearest theta_d(0).
+        state0[2] += 2.0 * math.pi * round((grid.states[0, 2] - state0[2]) / (2.0 * math.pi))
+        problem = cls(reference, grid, obs, float(robot_radius), float(margin), weights,
+                      limits, state0)
+        problem._check_feasible()
+        return problem
+
+    @property
+    def nodes(self) -> int:
+        """Number N of intervals."""
+        return self.grid.t.size - 1
+
+    @property
+    def horizon(self) -> float:
+        """T [s]."""
+        return self.grid.duration
+
+    @property
+    def dt(self) -> float:
+        """Grid step T / N [s]."""
+        return self.horizon / self.nodes
+
+    @property
+    def inflation(self) -> float:
+        """``r + epsilon`` [m]: what (9) adds to each obstacle radius."""
+        return self.robot_radius + self.margin
+
+    @property
+    def rho(self) -> FloatArray:
+        """Inflated radii ``R_j + r + epsilon`` of (9), shape (M,) [m]."""
+        return self.obstacles[:, 2] + self.inflation
+
+    def regrid(self, nodes: int) -> 'PlanningProblem':
+        """The same problem on a grid of ``nodes`` intervals over the same horizon."""
+        grid = self.source.on_grid(int(nodes), self.horizon)
+        return dataclasses.replace(self, grid=grid)
+
+    def _check_feasible(self) -> None:
+        if self.obstacles.shape[0]:
+            start_clearance = (np.hypot(self.initial_state[0] - self.obstacles[:, 0],
+                                        self.initial_state[1] - self.obstacles[:, 1])
+                               - self.rho)
+            j = int(np.argmin(start_clearance))
+            if start_clearance[j] < 0.0:
+                x, y, radius = self.obstacles[j]
+                raise InfeasibleProblemError(
+                    f'the initial position ({self.initial_state[0]:.3f}, '
+                    f'{self.initial_state[1]:.3f}) is inside obstacle {j} at ({x:.3f}, {y:.3f}) '
+                    f'inflated to R + r + epsilon = {self.rho[j]:.3f} m (clearance '
+                    f'{start_clearance[j]:.3f} m): eq. (9) fails at t = 0')
+        lim = self.limits
+        v_d, omega_d = self.grid.controls[:, 0], self.grid.controls[:, 1]
+        tol = 1e-9
+        bad = np.flatnonzero((v_d < lim.v_min - tol) | (v_d > lim.v_max + tol))
+        if bad.size:
+            k = int(bad[0])
+            raise InfeasibleProblemError(
+                f'the bounds [v_min, v_max] = [{lim.v_min}, {lim.v_max}] m/s of eq. (6) exclude '
+                f'the reference speed v_d = {v_d[k]:.4g} m/s at t = {self.grid.t[k]:.3f} s')
+        if self.source.omega_is_rate:
+            bad = np.flatnonzero((omega_d < lim.omega_min - tol) | (omega_d > lim.omega_max + tol))
+            if bad.size:
+                k = int(bad[0])
+                raise InfeasibleProblemError(
+                    f'the bounds [omega_min, omega_max] = [{lim.omega_min}, {lim.omega_max}] '
+                    f'rad/s of eq. (6) exclude the reference turn rate omega_d = '
+                    f'{omega_d[k]:.4g} rad/s at t = {self.grid.t[k]:.3f} s')
+
+
+def _as_obstacle_array(obstacles: Sequence[CircleObstacle] | npt.ArrayLike) -> FloatArray:
+    if isinstance(obstacles, np.ndarray):
+        obs = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    else:
+        items = list(obstacles)
+        if all(isinstance(o, CircleObstacle) for o in items):
+            obs = obstacle_array(items)
+        else:
+            obs = np.asarray(items, dtype=float).reshape(-1, 3)
+    for j, (x, y, radius) in enumerate(obs):
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PlanningError(f'obstacle {j}: centre must be finite, got ({x}, {y})')
+        if not (math.isfinite(radius) and radius > 0.0):
+            raise PlanningError(f'obstacle {j}: radius must be positive, got {radius}')
+    return obs.copy()
+
+
+def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:
+    speeds = np.concatenate([traj.controls[:, 0], traj.controls[-1:, 0]])
+    return SampledReference(traj.t, traj.states[:, :2], traj.states[:, 2], speeds)
+
+
+def _arc_terms(phi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi`` and their derivatives in phi.
+
+    These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``)
+    and what its sensitivities need; Taylor series near phi = 0.
+    """
+    phi = np.asarray(phi, dtype=float)
+    small = np.abs(phi) < _SMALL_TURN
+    s = np.where(small, 1.0, phi)
+    p2 = phi * phi
+    sin, cos = np.sin(s), np.cos(s)
+    a = np.where(small, 1.0 - p2 / 6.0 + p2 * p2 / 120.0, sin / s)
+    b = np.where(small, phi / 2.0 - phi * p2 / 24.0, (1.0 - cos) / s)
+    da = np.where(small, -phi / 3.0 + phi * p2 / 30.0, (s * cos - sin) / (s * s))
+    db = np.where(small, 0.5 - p2 / 8.0 + p2 * p2 / 144.0, (s * sin - (1.0 - cos)) / (s * s))
+    return a, b, da, db
+
+
+def _rotate(theta: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """``R(theta) [a, b]`` stacked on the last axis, shape (..., 2)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([c * a - s * b, s * a + c * b], axis=-1)
+
+
+class ShootingTranscription:
+    """Condensed single-shooting transcription of (7)-(10) on the problem's grid.
+
+    Decision variables: the controls ``u``, shape (N, 2), held on each interval; states are
+    the exact roll-out from ``zeta(0)`` (eq. 8, 10). Cost (7) by the trapezoid rule for the
+    state terms and exactly for the piecewise-constant control terms::
+
+        J = sum_k c_k [w_p |p_k - p_dk|^2 + w_theta (theta_k - theta_dk)^2]
+            + dt sum_k [w_v (v_k - v_dk)^2 + w_omega (omega_k - omega_dk)^2]
+
+    with ``c_k = dt`` (``dt / 2`` at both ends). Obstacle rows of (9) are ``g_kj`` of the
+    module docstring, in metres.
+    """
+
+    def __init__(self, problem: PlanningProblem,
+                 reference_states: FloatArray | None = None,
+                 reference_controls: FloatArray | None = None) -> None:
+        self.problem = problem
+        self.N = problem.nodes
+        self.dt = problem.dt
+        self.state0 = problem.initial_state
+        self.ref_states = problem.grid.states if reference_states is None else reference_states
+        self.ref_controls = (problem.grid.controls if reference_controls is None
+                             else reference_controls)
+        w = problem.weights
+        c = np.full(self.N + 1, self.dt)
+        c[0] = c[-1] = 0.5 * self.dt
+        self.c_p = w.w_p * c
+        self.c_theta = w.w_theta * c
+        self.c_u = self.dt * np.array([w.w_v, w.w_omega])
+        self.obstacles = problem.obstacles
+        self.rho = problem.rho
+
+    def with_reference(self, states: FloatArray, controls: FloatArray) -> 'ShootingTranscription':
+        """The same transcription tracking other targets (used to fit seeds)."""
+        return ShootingTranscription(self.problem, states, controls)
+
+    # -- the roll-out and its sensitivities -------------------------------------------------
+
+    def rollout(self, u: FloatArray) -> FloatArray:
+        """States at the nodes, shape (N + 1, 3): the exact roll-out of eq. (8) from (10)."""
+        return rollout(self.state0, u, self.dt)
+
+    def arc_sensitivities(self, u: FloatArray, states: FloatArray,
+                          k: npt.ArrayLike | None = None,
+                          tau: npt.ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
+        """Derivatives of the displacement ``Delta(tau)`` on intervals ``k`` in (v_k, omega_k).
+
+        ``Delta = v tau R(theta_k) [A(omega tau), B(omega tau)]`` (the arc of eq. 8), so
+        ``dDelta/dv = tau R(theta_k) [A, B]`` and ``dDelta/domega = v tau^2 R(theta_k) [A', B']``.
+
+        Returns
+        -------
+        d_v, d_omega : ndarray, shape (len(k), 2)
+        """
+        k = np.arange(self.N) if k is None else np.asarray(k)
+        tau = np.full(k.shape, self.dt) if tau is None else np.asarray(tau, dtype=float)
+        v, omega = u[k, 0], u[k, 1]
+        a, b, da, db = _arc_terms(omega * tau)
+        theta = states[k, 2]
+        return _rotate(theta, tau * a, tau * b), _rotate(theta, v * tau * tau * da,
+                                                         v * tau * tau * db)
+
+    # -- cost (7) -----------------------------------------------------------------------------
+
+    def objective(self, u: FloatArray, states: FloatArray | None = None) -> float:
+        """Cost J of (7) (discretised as in the class docstring)."""
+        states = self.rollout(u) if states is None else states
+        e = states - self.ref_states
+        eu = u - self.ref_controls
+        return float(self.c_p @ (e[:, 0] ** 2 + e[:, 1] ** 2) + self.c_theta @ (e[:, 2] ** 2)
+                     + np.sum(eu * eu * self.c_u))
+
+    def objective_gradient(self, u: FloatArray, states: FloatArray | None = None) -> FloatArray:
+        """dJ/du, shape (N, 2), in O(N) by suffix sums over the sensitivities (an adjoint)."""
+        states = self.rollout(u) if states is None else states
+        e = states - self.ref_states
+        g_p = 2.0 * self.c_p[:, None] * e[:, :2]
+        g_th = 2.0 * self.c_theta * e[:, 2]
+        # S_i = sum_{k > i} g_p,k ;  U_i = sum_{k > i} g_p,k . J p_k ;  Th_i = sum_{k > i} g_th,k
+        h = -g_p[:, 0] * states[:, 1] + g_p[:, 1] * states[:, 0]
+        s = np.cumsum(g_p[:0:-1], axis=0)[::-1]
+        big_u = np.cumsum(h[:0:-1])[::-1]
+        th = np.cumsum(g_th[:0:-1])[::-1]
+        d_v, d_w = self.arc_sensitivities(u, states)
+        p_next = states[1:, :2]
+        s_jp = -s[:, 0] * p_next[:, 1] + s[:, 1] * p_next[:, 0]
+        grad = np.empty_like(u)
+        grad[:, 0] = np.sum(s * d_v, axis=1)
+        grad[:, 1] = np.sum(s * d_w, axis=1) + self.dt * (big_u - s_jp + th)
+        grad += 2.0 * self.c_u * (u - self.ref_controls)
+        return grad
+
+    def gauss_newton_hessian(self, u: FloatArray, states: FloatArray | None = None) -> FloatArray:
+        """Gauss-Newton Hessian of (7) in the flattened controls, shape (2N, 2N).
+
+        ``H = 2 sum_k [c_p,k S_k^T S_k + c_theta,k T_k^T T_k] + 2 diag(c_u)`` with ``S_k`` the
+        position and ``T_k`` the heading sensitivities of node k; positive definite because
+        the control weights are.
+        """
+        states = self.rollout(u) if states is None else states
+        n = self.N
+        d_v, d_w = self.arc_sensitivities(u, states)
+        below = np.tril(np.ones((n + 1, n), dtype=bool), -1)  # [k, i] = i < k
+        jac = np.zeros((2, n + 1, n, 2))
+        p = states[:, :2]
+        # dp_k/domega_i = d_w,i + dt J (p_k - p_{i+1}) for i < k.
+        diff = p[:, None, :] - p[None, 1:, :]
+        jac[0, :, :, 0] = np.where(below, d_v[None, :, 0], 0.0)
+        jac[1, :, :, 0] = np.where(below, d_v[None, :, 1], 0.0)
+        jac[0, :, :, 1] = np.where(below, d_w[None, :, 0] - self.dt * diff[..., 1], 0.0)
+        jac[1, :, :, 1] = np.where(below, d_w[None, :, 1] + self.dt * diff[..., 0], 0.0)
+        jac *= np.sqrt(2.0 * self.c_p)[None, :, None, None]
+        flat = jac.reshape(2 * (n + 1), 2 * n)
+        hess = flat.T @ flat
+        # Heading part: dtheta_k/domega_i = dt for i < k  ->  2 dt^2 sum_{k > max(i, l)} c_th,k.
+        tail = np.cumsum(self.c_theta[:0:-1])[::-1]
+        idx = np.arange(n)
+        hess[1::2, 1::2] += 2.0 * self.dt ** 2 * tail[np.maximum.outer(idx, idx)]
+        hess[np.diag_indices(2 * n)] += 2.0 * np.tile(self.c_u, n)
+        return hess
+
+    # -- obstacle constraint (9), between nodes too --------------------------------------------
+
+    def interval_minimum(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
+                         j: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Closest point to obstacle ``j`` on the arc of interval ``k`` (arrays of pairs).
+
+        ``f(tau) = |q(tau) - o_j|^2`` along the exact arc ``q(tau)`` (eq. 8) of the interval:
+        three safeguarded Newton steps from the chord projection, compared with both nodes.
+
+        Returns
+        -------
+        tau : ndarray, shape (m,)
+            Minimiser in ``[0, dt]`` [s].
+        q : ndarray, shape (m, 2)
+            Closest point [m].
+        g : ndarray, shape (m,)
+            ``(|q - o_j|^2 - rho_j^2) / (2 rho_j)`` [m]: the row of (9), >= 0 when clear.
+        """
+        k = np.asarray(k, dtype=np.intp)
+        j = np.asarray(j, dtype=np.intp)
+        dt = self.dt
+        s0 = states[k]
+        v, w = u[k, 0], u[k, 1]
+        o = self.obstacles[j, :2]
+        p0, p1 = s0[:, :2], states[k + 1, :2]
+        chord = p1 - p0
+        cc = np.sum(chord * chord, axis=1)
+        proj = np.sum((o - p0) * chord, axis=1) / np.where(cc > 1e-24, cc, 1.0)
+        tau = dt * np.clip(np.where(cc > 1e-24, proj, 0.0), 0.0, 1.0)
+        for _ in range(3):
+            psi = s0[:, 2] + w * tau
+            r = step_exact(s0, v, w, tau)[:, :2] - o
+            c, s = np.cos(psi), np.sin(psi)
+            f1 = 2.0 * v * (r[:, 0] * c + r[:, 1] * s)
+            f2 = 2.0 * (v * v + v * w * (-r[:, 0] * s + r[:, 1] * c))
+            ok = f2 > 1e-12
+            tau = np.where(ok, np.clip(tau - f1 / np.where(ok, f2, 1.0), 0.0, dt), tau)
+        q = step_exact(s0, v, w, tau)[:, :2]
+        f = np.sum((q - o) ** 2, axis=1)
+        f0 = np.sum((p0 - o) ** 2, axis=1)
+        f_end = np.sum((p1 - o) ** 2, axis=1)
+        at0 = f0 < f
+        tau, q, f = np.where(at0, 0.0, tau), np.where(at0[:, None], p0, q), np.minimum(f, f0)
+        at1 = f_end < f
+        tau, q, f = np.where(at1, dt, tau), np.where(at1[:, None], p1, q), np.minimum(f, f_end)
+        rho = self.rho[j]
+        return tau, q, (f - rho * rho) / (2.0 * rho)
+
+    def all_clearances(self, u: FloatArray, states: FloatArray) -> FloatArray:
+        """``g_kj`` of (9) for every interval and obstacle, shape (N, M) [m]."""
+        m = self.obstacles.shape[0]
+        if m == 0:
+            return np.full((self.N, 0), np.inf)
+        k, j = np.meshgrid(np.arange(self.N), np.arange(m), indexing='ij')
+        return self.interval_minimum(u, states, k.ravel(), j.ravel())[2].reshape(self.N, m)
+
+    def obstacle_constraints(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
+                             j: npt.ArrayLike) -> FloatArray:
+        """Rows ``g_kj >= 0`` of (9) for the pairs ``(k, j)``, shape (m,) [m]."""
+        return self.interval_minimum(u, states, k, j)[2]
+
+    def obstacle_jacobian(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
+                          j: npt.ArrayLike) -> FloatArray:
+        """dg_kj/du for the pairs, shape (m, N, 2) (envelope theorem: tau fixed at tau*).
+
+        With ``q`` the closest point and ``w = (q - o_j) / rho_j``: ``dg/dv_i = w . d_v,i`` and
+        ``dg/domega_i = w . (d_w,i + dt J (q - p_{i+1}))`` for i < k, and the arc terms at
+        ``tau*`` for i = k; zero for i > k (causality).
+        """
+        k = np.asarray(k, dtype=np.intp)
+        j = np.asarray(j, dtype=np.intp)
+        tau, q, _ = self.interval_minimum(u, states, k, j)
+        wv = (q - self.obstacles[j, :2]) / self.rho[j][:, None]
+        d_v, d_w = self.arc_sensitivities(u, states)
+        dv_k, dw_k = self.arc_sensitivities(u, states, k, tau)
+        p_next = states[1:, :2]
+        cross_q = -wv[:, 0] * q[:, 1] + wv[:, 1] * q[:, 0]
+        cross_p = -np.outer(wv[:, 0], p_next[:, 1]) + np.outer(wv[:, 1], p_next[:, 0])
+        before = np.arange(self.N)[None, :] < k[:, None]
+        jac = np.zeros((k.size, self.N, 2))
+        jac[:, :, 0] = np.where(before, wv @ d_v.T, 0.0)
+        jac[:, :, 1] = np.where(before, wv @ d_w.T + self.dt * (cross_q[:, None] - cross_p),
+                                0.0)
+        rows = np.arange(k.size)
+        jac[rows, k, 0] = np.sum(wv * dv_k, axis=1)
+        jac[rows, k, 1] = np.sum(wv * dw_k, axis=1)
+        return jac
+
+
+@dataclasses.dataclass(frozen=True)
+class SideCandidate:
+    """One side combination tried by the side search.
+
+    Attributes
+    ----------
+    sides : tuple of int
+        Per obstacle: +1 (left of the reference's direction), -1 (right) or 0 (not decided
+        by the search: the reference does not violate it).
+    coarse_cost : float
+        Cost on the coarse grid (inf when that solve failed; nan when not solved there).
+    cost : float
+        Cost on the requested grid (nan when not refined, inf when that solve failed).
+    """
+
+    sides: tuple[int, ...]
+    coarse_cost: float
+    cost: float
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanResult:
+    """The planner's output: the roll-out of the optimal controls (Lemma 1) and its figures.
+
+    Attributes
+    ----------
+    trajectory : TimedTrajectory
+        zeta'_d and u*_ss: the exact roll-out (eq. 8) of the optimal controls from (10),
+        controls clipped into U_c (eq. 6).
+    reference : TimedTrajectory
+        zeta_d and u_ss on the same grid (headings unwrapped).
+    cost : float
+        J of (7) for ``trajectory``.
+    success : bool
+        The roll-out satisfies (9) (to ``clearance_tolerance``) and (6).
+    converged : bool
+        SLSQP reported convergence (exit mode 0).
+    status : str
+        SLSQP's message for the chosen solve.
+    iterations : int
+        SLSQP iterations of the chosen solve (all constraint-generation rounds).
+    total_iterations : int
+        SLSQP iterations of every solve, side search included.
+    solve_time : float
+        Wall time of the whole plan, side search included [s].
+    final_solve_time : float
+        Wall time of the chosen candidate's solve on the requested grid [s].
+    min_clearance : float
+        Smallest ``|p(t) - o_j| - rho_j`` over all t (exact per-interval minimum, checked on
+        a dense resampling) [m]; >= 0 means (9) holds everywhere.
+    max_rollout_gap : float
+        Largest position gap between the optimiser's nodes and the published roll-out [m].
+    sides : tuple of str
+        Per obstacle, 'left' or 'right' of the reference's direction where the reference
+        passes closest to it.
+    candidates : tuple of SideCandidate
+        What the side search tried.
+    active_constraints : int
+        Rows of (9) and of (6) in the final solve.
+    """
+
+    trajectory: TimedTrajectory
+    reference: TimedTrajectory
+    cost: float
+    success: bool
+    converged: bool
+    status: str
+    iterations: int
+    total_iterations: int
+    solve_time: float
+    final_solve_time: float
+    min_clearance: float
+    max_rollout_gap: float
+    sides: tuple[str, ...]
+    candidates: tuple[SideCandidate, ...]
+    active_constraints: int
+
+    def summary(self) -> str:
+        """A one-line summary: cost, solve time, minimum clearance, sides, status."""
+        sides = ','.join(self.sides) if self.sides else '-'
+        return (f'cost={self.cost:.6g} solve_time={self.solve_time:.3f}s '
+                f'iterations={self.iterations} min_clearance={self.min_clearance:.4f}m '
+                f'max_rollout_gap={self.max_rollout_gap:.2e}m sides=[{sides}] '
+                f'status="{self.status}"')
+
+
+@dataclasses.dataclass
+class _SolveOutcome:
+    u: FloatArray
+    cost: float
+    converged: bool
+    status: str
+    iterations: int
+    feasible: bool
+    min_g: float
+    rows: int
+    time: float
+
+
+class _Evaluator:
+    """Objective and constraints of one SLSQP solve in preconditioned variables ``z``.
+
+    ``u = u0 + M z`` with ``M = L^{-T}``, ``L L^T`` the Gauss-Newton Hessian at ``u0``.
+    Control bounds are rows ``s (u_i - b) >= 0`` for the selected (index, sign, bound).
+    """
+
+    def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
+                 pairs: tuple[FloatArray, FloatArray], bounds: FloatArray) -> None:
+        self.tr = tr
+        self.u0 = u0.ravel()
+        self.M = precond
+        self.k, self.j = pairs
+        self.b_idx = bounds[:, 0].astype(np.intp)
+        self.b_sign = bounds[:, 1]
+        self.b_val = bounds[:, 2]
+        self.b_jac = self.b_sign[:, None] * precond[self.b_idx]
+        self._z: FloatArray | None = None
+
+    @property
+    def rows(self) -> int:
+        return self.k.size + self.b_idx.size
+
+    def controls(self, z: FloatArray) -> FloatArray:
+        return (self.u0 + self.M @ z).reshape(-1, 2)
+
+    def _at(self, z: FloatArray) -> None:
+        if self._z is None or not np.array_equal(z, self._z):
+            self._z = np.array(z, dtype=float)
+            self._u = self.controls(self._z)
+            self._states = self.tr.rollout(self._u)
+
+    def fun(self, z: FloatArray) -> float:
+        self._at(z)
+        return self.tr.objective(self._u, self._states)
+
+    def grad(self, z: FloatArray) -> FloatArray:
+        self._at(z)
+        return self.M.T @ self.tr.objective_gradient(self._u, self._states).ravel()
+
+    def cons(self, z: FloatArray) -> FloatArray:
+        self._at(z)
+        g = self.tr.obstacle_constraints(self._u, self._states, self.k, self.j)
+        gb = self.b_sign * (self._u.ravel()[self.b_idx] - self.b_val)
+        return np.concatenate([g, gb])
+
+    def cons_jac(self, z: FloatArray) -> FloatArray:
+        self._at(z)
+        jac = self.tr.obstacle_jacobian(self._u, self._states, self.k, self.j)
+        return np.vstack([jac.reshape(self.k.size, -1) @ self.M, self.b_jac])
+
+
+def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
+    hess = tr.gauss_newton_hessian(u0)
+    chol = linalg.cholesky(hess, lower=True)
+    return linalg.solve_triangular(chol, np.eye(hess.shape[0]), lower=True).T
+
+
+def _bound_rows(u: FloatArray, limits: ActuatorLimits, existing: FloatArray,
+                tol: float = _BOUND_TOL) -> FloatArray:
+    """Rows (index, sign, bound) for bounds of (6) that ``u`` violates, minus existing."""
+    flat = u.ravel()
+    lower = np.tile(limits.lower, u.shape[0])
+    upper = np.tile(limits.upper, u.shape[0])
+    rows = []
+    have = {(int(i), float(s)) for i, s, _ in existing}
+    for i in np.flatnonzero(flat < lower - tol):
+        for n in range(max(0, i - 4), min(flat.size, i + 5), 2):  # same channel around i
+            if (n, 1.0) not in have:
+                rows.append((n, 1.0, lower[n]))
+                have.add((n, 1.0))
+    for i in np.flatnonzero(flat > upper + tol):
+        for n in range(max(0, i - 4), min(flat.size, i + 5), 2):
+            if (n, -1.0) not in have:
+                rows.append((n, -1.0, upper[n]))
+                have.add((n, -1.0))
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def _select_pairs(g_all: FloatArray, threshold: float, existing: set[tuple[int, int]],
+                  spread: int = 0) -> list[tuple[int, int]]:
+    """Pairs (k, j) with ``g_kj < threshold`` (and ``spread`` neighbours in k), not existing."""
+    n = g_all.shape[0]
+    new = []
+    for k, j in zip(*np.nonzero(g_all < threshold)):
+        for kk in range(max(0, k - spread), min(n, k + spread + 1)):
+            if (kk, int(j)) not in existing:
+                existing.add((kk, int(j)))
+                new.append((kk, int(j)))
+    return new
+
+
+def _solve(tr: ShootingTranscription, u_seed: FloatArray, options: PlannerOptions) -> _SolveOutcome:
+    """SLSQP on the preconditioned shooting problem with constraint generation."""
+    t0 = time.perf_counter()
+    problem = tr.problem
+    states = tr.rollout(u_seed)
+    g_seed = tr.all_clearances(u_seed, states)
+    pairs: set[tuple[int, int]] = set()
+    _select_pairs(g_seed, options.constraint_buffer, pairs)
+    bounds = _bound_rows(u_seed, problem.limits, np.zeros((0, 3)), tol=np.inf)
+    precond = _preconditioner(tr, u_seed)
+    z = np.zeros(u_seed.size)
+    iterations = 0
+    status, converged = 'not run', False
+    for _ in range(options.max_rounds):
+        order = sorted(pairs)
+        k = np.array([p[0] for p in order], dtype=np.intp)
+        j = np.array([p[1] for p in order], dtype=np.intp)
+        ev = _Evaluator(tr, u_seed, precond, (k, j), bounds)
+        constraints = ([{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}]
+                       if ev.rows else [])
+        res = minimize(ev.fun, z, jac=ev.grad, method='SLSQP', constraints=constraints,
+                       options={'maxiter': options.maxiter, 'ftol': options.ftol})
+        iterations += int(res.nit)
+        status, converged = str(res.message), res.status == 0
+        z = res.x
+        u = ev.controls(z)
+        states = tr.rollout(u)
+        g_all = tr.all_clearances(u, states)
+        new_pairs = _select_pairs(g_all, -_ACTIVE_TOL, pairs, spread=2)
+        new_bounds = _bound_rows(u, problem.limits, bounds)
+        if not new_pairs and not new_bounds.size:
+            break
+        bounds = np.vstack([bounds, new_bounds])
+    u = problem.limits.clip(u)
+    states = tr.rollout(u)
+    g_all = tr.all_clearances(u, states)
+    min_g = float(np.min(g_all)) if g_all.size else math.inf
+    feasible = bool(min_g >= -options.clearance_tolerance and np.all(np.isfinite(u)))
+    return _SolveOutcome(u, tr.objective(u, states), converged, status, iterations, feasible,
+                         min_g, len(pairs) + bounds.shape[0], time.perf_counter() - t0)
+
+
+def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
+          options: PlannerOptions) -> FloatArray:
+    """Controls whose roll-out goes round each obstacle in ``sides`` on the given side.
+
+    The reference positions inside ``(1 + seed_inflation) rho_j`` are pushed laterally (with
+    respect to the reference heading) onto that circle on the chosen side; two Gauss-Newton
+    steps then fit controls to the pushed path (cost (7) with the pushed path as target).
+    """
+    ref = tr.ref_states
+    u = tr.ref_controls.copy()
+    if not sides:
+        return u
+    p = ref[:, :2].copy()
+    tangent = np.column_stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])])
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    for j, side in sides.items():
+        if side == 0:
+            continue
+        o = tr.obstacles[j, :2]
+        radius = (1.0 + options.seed_inflation) * tr.rho[j]
+        d = p - o
+        along = np.sum(d * tangent, axis=1)
+        lateral = np.sum(d * normal, axis=1)
+        inside = np.abs(along) < radius
+        need = np.sqrt(np.maximum(radius * radius - along * along, 0.0))
+        lat_new = np.where(inside, side * np.maximum(side * lateral, need), lateral)
+        p = o + along[:, None] * tangent + lat_new[:, None] * normal
+    heading = np.empty(p.shape[0])
+    grad_p = np.gradient(p, axis=0)
+    heading[:] = np.arctan2(grad_p[:, 1], grad_p[:, 0])
+    heading = ref[:, 2] + np.asarray(np.angle(np.exp(1j * (heading - ref[:, 2]))))
+    target = np.column_stack([p, heading])
+    controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
+    fit = tr.with_reference(target, controls)
+    for _ in range(2):
+        states = fit.rollout(u)
+        grad = fit.objective_gradient(u, states).ravel()
+        hess = fit.gauss_newton_hessian(u, states)
+        u = u - linalg.cho_solve(linalg.cho_factor(hess), grad).reshape(-1, 2)
+    return u
+
+
+def _blocking(problem: PlanningProblem) -> list[int]:
+    """Obstacles whose inflated disc the reference itself enters (their side is a choice)."""
+    if problem.obstacles.shape[0] == 0:
+        return []
+    t = np.linspace(0.0, problem.horizon, 8 * problem.nodes + 1)
+    pos = problem.source.sample(t)[0][:, :2]
+    d = np.hypot(pos[:, None, 0] - problem.obstacles[:, 0],
+                 pos[:, None, 1] - problem.obstacles[:, 1]) - problem.rho
+    return [int(j) for j in np.flatnonzero(np.min(d, axis=0) < 0.0)]
+
+
+def _closest_reference_node(problem: PlanningProblem, j: int) -> int:
+    p = problem.grid.states[:, :2]
+    return int(np.argmin(np.hypot(*(p - problem.obstacles[j, :2]).T)))
+
+
+def _natural_side(problem: PlanningProblem, j: int) -> int:
+    """The side away from the obstacle's centre, seen from the reference (left on a tie)."""
+    k = _closest_reference_node(problem, j)
+    theta = problem.grid.states[k, 2]
+    normal = np.array([-math.sin(theta), math.cos(theta)])
+    offset = float(normal @ (problem.obstacles[j, :2] - problem.grid.states[k, :2]))
+    return RIGHT if offset > 1e-9 else LEFT
+
+
+def path_sides(problem: PlanningProblem, states: FloatArray) -> tuple[str, ...]:
+    """Side ('left'/'right' of the reference's direction) on which ``states`` pass each obstacle.
+
+    Taken at the grid node where the reference comes closest to the obstacle.
+    """
+    sides = []
+    for j in range(problem.obstacles.shape[0]):
+        k = _closest_reference_node(problem, j)
+        theta = problem.grid.states[k, 2]
+        normal = np.array([-math.sin(theta), math.cos(theta)])
+        offset = float(normal @ (states[k, :2] - problem.obstacles[j, :2]))
+        sides.append(_SIDE_NAMES[LEFT if offset >= 0.0 else RIGHT])
+    return tuple(sides)
+
+
+def _coarse_nodes(problem: PlanningProblem, blocking: Sequence[int],
+                  options: PlannerOptions) -> int:
+    n = problem.nodes
+    if options.coarse_nodes is not None:
+        return n if options.coarse_nodes == 0 else min(n, max(2, options.coarse_nodes))
+    speed = max(float(np.max(np.abs(problem.grid.controls[:, 0]))), 1e-3)
+    rho = float(np.min(problem.rho[list(blocking)])) if blocking else 1.0
+    want = max(10, math.ceil(problem.horizon / (0.5 * rho / speed)))
+    if want >= 0.6 * n:
+        return n
+    divisors = [d for d in range(want, n // 2 + 1) if n % d == 0]
+    return divisors[0] if divisors else want
+
+
+def _resample_controls(u: FloatArray, src: PlanningProblem, dst: PlanningProblem) -> FloatArray:
+    mid = 0.5 * (dst.grid.t[:-1] + dst.grid.t[1:])
+    idx = np.clip(np.searchsorted(src.grid.t, mid, side='right') - 1, 0, src.nodes - 1)
+    return u[idx]
+
+
+def _side_assignments(problem: PlanningProblem, blocking: Sequence[int],
+                      forced: Mapping[int, int], options: PlannerOptions):
+    """Yield side assignments (dict obstacle -> side) to try, in a sensible order."""
+    natural = {j: _natural_side(problem, j) for j in blocking}
+    if not options.side_search or not blocking:
+        yield {**natural, **forced}
+        return
+    if 2 ** len(blocking) <= options.max_side_combinations:
+        first = tuple(natural[j] for j in blocking)
+        combos = sorted(itertools.product((LEFT, RIGHT), repeat=len(blocking)),
+                        key=lambda c: sum(a != b for a, b in zip(c, first)))
+        for combo in combos:
+            yield {**dict(zip(blocking, combo)), **forced}
+        return
+    # Too many to enumerate: greedy flips from the natural sides, handled by the caller.
+    yield None
+
+
+def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
+          sides: Mapping[int, int | str] | Sequence[int | str | None] | None = None
+          ) -> PlanResult:
+    """Solve (7)-(10) with SLSQP, choosing the cheaper side of each obstacle.
+
+    Parameters
+    ----------
+    problem : PlanningProblem
+    options : PlannerOptions, optional
+    sides : mapping or sequence, optional
+        Force the side of some obstacles: per obstacle index, 'left'/'right' (or +1/-1) of
+        the reference's direction; None (or absent) leaves it to the search.
+
+    Returns
+    -------
+    PlanResult
+
+    Raises
+    ------
+    SolverError
+        When no solve gives a roll-out that satisfies (9); never returns such a path.
+    """
+    options = PlannerOptions() if options is None else options
+    t_start = time.perf_counter()
+    forced = _forced_sides(problem, sides)
+    blocking = [j for j in _blocking(problem) if j not in forced]
+    coarse_n = _coarse_nodes(problem, blocking, options) if blocking else problem.nodes
+    coarse = problem if coarse_n == problem.nodes else problem.regrid(coarse_n)
+    tr_coarse = ShootingTranscription(coarse)
+    tr_fine = tr_coarse if coarse is problem else ShootingTranscription(problem)
+    n_obs = problem.obstacles.shape[0]
+
+    tried: dict[tuple[int, ...], tuple[_SolveOutcome, dict[int, int]]] = {}
+    total_iterations = 0
+
+    def key(assign: Mapping[int, int]) -> tuple[int, ...]:
+        return tuple(int(assign.get(j, 0)) for j in range(n_obs))
+
+    def try_coarse(assign: dict[int, int]) -> _SolveOutcome:
+        nonlocal total_iterations
+        kk = key(assign)
+        if kk not in tried:
+            out = _solve(tr_coarse, _seed(tr_coarse, assign, options), options)
+            total_iterations += out.iterations
+            tried[kk] = (out, assign)
+        return tried[kk][0]
+
+    def score(out: _SolveOutcome) -> float:
+        return out.cost if out.feasible else math.inf
+
+    for assign in _side_assignments(problem, blocking, forced, options):
+        if assign is not None:
+            try_coarse(assign)
+            continue
+        current = {**{j: _natural_side(problem, j) for j in blocking}, **forced}
+        best = score(try_coarse(current))
+        for j in blocking:
+            flipped = {**current, j: -current[j]}
+            cost = score(try_coarse(flipped))
+            if cost < best:
+                current, best = flipped, cost
+
+    ranked = sorted(tried.items(), key=lambda item: score(item[1][0]))
+    best_coarse = score(ranked[0][1][0])
+    chosen = [item for item in ranked
+              if score(item[1][0]) <= best_coarse * (1.0 + options.side_tolerance)
+              or score(item[1][0]) == best_coarse][:options.max_refined]
+    if not math.isfinite(best_coarse):
+        chosen = ranked[:1]  # nothing feasible on the coarse grid: still try the full grid
+    refined: dict[tuple[int, ...], _SolveOutcome] = {}
+    for kk, (out, assign) in chosen:
+        if tr_fine is tr_coarse:
+            refined[kk] = out
+            continue
+        fine = _solve(tr_fine, _resample_controls(out.u, coarse, problem), options)
+        if not fine.feasible:  # the coarse warm start may mislead; try a fresh seed
+            total_iterations += fine.iterations
+            fine = _solve(tr_fine, _seed(tr_fine, assign, options), options)
+        total_iterations += fine.iterations
+        refined[kk] = fine
+    candidates = tuple(
+        SideCandidate(kk, score(out) if kk in [c[0] for c in chosen] or tr_fine is not tr_coarse
+                      else score(out), score(refined[kk]) if kk in refined else math.nan)
+        for kk, (out, _) in ranked)
+    feasible = [(kk, out) for kk, out in refined.items() if out.feasible]
+    if not feasible:
+        best_key, best_out = min(refined.items(), key=lambda item: -item[1].min_g)
+        raise SolverError(
+            f'SLSQP found no path that satisfies eq. (9): best clearance {best_out.min_g:.4f} m '
+            f'below R + r + epsilon after {best_out.iterations} iterations ("{best_out.status}"); '
+            f'sides tried: {[_describe_sides(k) for k in refined]}')
+    best_key, best = min(feasible, key=lambda item: item[1].cost)
+    return _result(problem, tr_fine, best, candidates, total_iterations,
+                   time.perf_counter() - t_start, options)
+
+
+def _describe_sides(kk: tuple[int, ...]) -> str:
+    return ','.join(_SIDE_NAMES.get(s, '-') for s in kk)
+
+
+def _forced_sides(problem: PlanningProblem,
+                  sides: Mapping[int, int | str] | Sequence[int | str | None] | None
+                  ) -> dict[int, int]:
+    if sides is None:
+        return {}
+    items = sides.items() if isinstance(sides, Mapping) else enumerate(sides)
+    forced = {}
+    for j, side in items:
+        if side is None:
+            continue
+        if not (isinstance(j, (int, np.integer)) and 0 <= j < problem.obstacles.shape[0]):
+            raise PlanningError(f'sides: no obstacle {j!r} (there are '
+                                f'{problem.obstacles.shape[0]})')
+        value = {'left': LEFT, 'right': RIGHT, LEFT: LEFT, RIGHT: RIGHT}.get(side)
+        if value is None:
+            raise PlanningError(f"sides[{j}] must be 'left', 'right', +1 or -1, got {side!r}")
+        forced[int(j)] = value
+    return forced
+
+
+def _result(problem: PlanningProblem, tr: ShootingTranscription, out: _SolveOutcome,
+            candidates: tuple[SideCandidate, ...], total_iterations: int, elapsed: float,
+            options: PlannerOptions) -> PlanResult:
+    traj = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, out.u)
+    # Lemma 1: the published roll-out against the optimiser's own nodes.
+    nodes = tr.rollout(out.u)
+    gap = float(np.max(np.hypot(*(traj.states[:, :2] - nodes[:, :2]).T)))
+    min_clearance = out.min_g
+    if problem.obstacles.shape[0]:
+        _, dense = traj.dense(20)
+        dense_clear = float(np.min(clearance(dense[:, :2], problem.obstacles,
+                                             problem.inflation)))
+        exact = tr.all_clearances(out.u, traj.states)
+        # g = (d^2 - rho^2) / (2 rho) -> d - rho
+        rho = problem.rho[None, :]
+        d = np.sqrt(np.maximum(2.0 * rho * exact + rho * rho, 0.0))
+        min_clearance = min(dense_clear, float(np.min(d - rho)))
+    else:
+        min_clearance = math.inf
+    success = bool(min_clearance >= -options.clearance_tolerance
+                   and problem.limits.contains(traj.controls))
+    if not success:
+        raise SolverError(f'the roll-out violates eq. (9) by {-min_clearance:.4f} m '
+                          f'("{out.status}")')
+    return PlanResult(
+        trajectory=traj, reference=problem.grid, cost=tr.objective(out.u, traj.states),
+        success=success, converged=out.converged, status=out.status,
+        iterations=out.iterations, total_iterations=total_iterations, solve_time=elapsed,
+        final_solve_time=out.time, min_clearance=min_clearance, max_rollout_gap=gap,
+        sides=path_sides(problem, traj.states), candidates=candidates,
+        active_constraints=out.rows)
+
+
+def plan(reference: Reference | TimedTrajectory,
+         obstacles: Sequence[CircleObstacle] | npt.ArrayLike = (), *,
+         nodes: int | None = 100, step: float | None = None, horizon: float | None = None,
+         robot_radius: float = 0.2, margin: float = 0.1, weights: Weights | None = None,
+         limits: ActuatorLimits | None = None, initial_state: npt.ArrayLike | None = None,
+         options: PlannerOptions | None = None,
+         sides: Mapping[int, int | str] | Sequence[int | str | None] | None = None
+         ) -> PlanResult:
+    """Plan an obstacle-avoidant trajectory: :meth:`PlanningProblem.create` then :func:`solve`.
+
+    See those for the parameters; raises :class:`PlanningError` (or a subclass) for
+    ill-posed input and when no path satisfies eq. (9).
+    """
+    problem = PlanningProblem.create(reference, obstacles, nodes=nodes, step=step,
+                                     horizon=horizon, robot_radius=robot_radius, margin=margin,
+                                     weights=weights, limits=limits,
+                                     initial_state=initial_state)
+    return solve(problem, options, sides)
