@@ -137,6 +137,12 @@ class PlannerOptions:
         Constraint-generation rounds per solve.
     seed_inflation : float
         Seeds go round the inflated discs at ``(1 + seed_inflation) rho``.
+    between : {'exact', 'samples'}
+        How (9) is imposed between nodes: 'exact' (default) one row per interval, its exact
+        minimum distance along the arc (C^1, no conservatism); 'samples' two smooth rows per
+        interval (midpoint and end) against a radius inflated so that they imply (9) for all
+        t (see ``ShootingTranscription.sample_inflation``), for solvers that need smooth
+        second derivatives (the IPOPT benchmark).
     """
 
     maxiter: int = 200
@@ -150,6 +156,7 @@ class PlannerOptions:
     clearance_tolerance: float = 1e-3
     max_rounds: int = 6
     seed_inflation: float = 0.15
+    between: str = 'exact'
 
     def __post_init__(self) -> None:
         for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
@@ -164,6 +171,9 @@ class PlannerOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise PlanningError(f'option {name} must be non-negative, got {value!r}')
+        if self.between not in ('exact', 'samples'):
+            raise PlanningError(f"option between must be 'exact' or 'samples', "
+                                f'got {self.between!r}')
         if self.coarse_nodes is not None and (isinstance(self.coarse_nodes, bool)
                                               or not isinstance(self.coarse_nodes, int)
                                               or self.coarse_nodes < 0):
@@ -463,8 +473,12 @@ class ShootingTranscription:
         return float(self.c_p @ (e[:, 0] ** 2 + e[:, 1] ** 2) + self.c_theta @ (e[:, 2] ** 2)
                      + np.sum(eu * eu * self.c_u))
 
-    def objective_gradient(self, u: FloatArray, states: FloatArray | None = None) -> FloatArray:
-        """dJ/du, shape (N, 2), in O(N) by suffix sums over the sensitivities (an adjoint)."""
+    def objective_gradient(self, u: FloatArray, states: FloatArray | None = None,
+                           sens: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+        """dJ/du, shape (N, 2), in O(N) by suffix sums over the sensitivities (an adjoint).
+
+        ``sens`` may pass :meth:`arc_sensitivities` of all intervals if already computed.
+        """
         states = self.rollout(u) if states is None else states
         e = states - self.ref_states
         g_p = 2.0 * self.c_p[:, None] * e[:, :2]
@@ -474,7 +488,7 @@ class ShootingTranscription:
         s = np.cumsum(g_p[:0:-1], axis=0)[::-1]
         big_u = np.cumsum(h[:0:-1])[::-1]
         th = np.cumsum(g_th[:0:-1])[::-1]
-        d_v, d_w = self.arc_sensitivities(u, states)
+        d_v, d_w = self.arc_sensitivities(u, states) if sens is None else sens
         p_next = states[1:, :2]
         s_jp = -s[:, 0] * p_next[:, 1] + s[:, 1] * p_next[:, 0]
         grad = np.empty_like(u)
@@ -518,8 +532,10 @@ class ShootingTranscription:
                          j: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Closest point to obstacle ``j`` on the arc of interval ``k`` (arrays of pairs).
 
-        ``f(tau) = |q(tau) - o_j|^2`` along the exact arc ``q(tau)`` (eq. 8) of the interval:
-        three safeguarded Newton steps from the chord projection, compared with both nodes.
+        ``f(tau) = |q(tau) - o_j|^2`` along the exact arc ``q(tau) = p_k + v tau R(theta_k)
+        [A(omega tau), B(omega tau)]`` (eq. 8) of the interval: three safeguarded Newton
+        steps (only where ``f'' > 0``) from the chord projection, then compared with both
+        nodes.
 
         Returns
         -------
@@ -533,59 +549,119 @@ class ShootingTranscription:
         k = np.asarray(k, dtype=np.intp)
         j = np.asarray(j, dtype=np.intp)
         dt = self.dt
-        s0 = states[k]
+        x0, y0, th = states[k, 0], states[k, 1], states[k, 2]
+        x1, y1 = states[k + 1, 0], states[k + 1, 1]
         v, w = u[k, 0], u[k, 1]
-        o = self.obstacles[j, :2]
-        p0, p1 = s0[:, :2], states[k + 1, :2]
-        chord = p1 - p0
-        cc = np.sum(chord * chord, axis=1)
-        proj = np.sum((o - p0) * chord, axis=1) / np.where(cc > 1e-24, cc, 1.0)
-        tau = dt * np.clip(np.where(cc > 1e-24, proj, 0.0), 0.0, 1.0)
+        ox, oy = self.obstacles[j, 0], self.obstacles[j, 1]
+        c0, s0 = np.cos(th), np.sin(th)
+        cx, cy = x1 - x0, y1 - y0
+        cc = cx * cx + cy * cy
+        moving = cc > 1e-24
+        proj = ((ox - x0) * cx + (oy - y0) * cy) / np.where(moving, cc, 1.0)
+        tau = dt * np.clip(np.where(moving, proj, 0.0), 0.0, 1.0)
         for _ in range(3):
-            psi = s0[:, 2] + w * tau
-            r = step_exact(s0, v, w, tau)[:, :2] - o
-            c, s = np.cos(psi), np.sin(psi)
-            f1 = 2.0 * v * (r[:, 0] * c + r[:, 1] * s)
-            f2 = 2.0 * (v * v + v * w * (-r[:, 0] * s + r[:, 1] * c))
-            ok = f2 > 1e-12
-            tau = np.where(ok, np.clip(tau - f1 / np.where(ok, f2, 1.0), 0.0, dt), tau)
-        q = step_exact(s0, v, w, tau)[:, :2]
-        f = np.sum((q - o) ** 2, axis=1)
-        f0 = np.sum((p0 - o) ** 2, axis=1)
-        f_end = np.sum((p1 - o) ** 2, axis=1)
+            phi = w * tau
+            a = np.sinc(phi / np.pi)
+            b = 0.5 * phi * np.sinc(phi / (2.0 * np.pi)) ** 2
+            vt = v * tau
+            rx = x0 + vt * (c0 * a - s0 * b) - ox
+            ry = y0 + vt * (s0 * a + c0 * b) - oy
+            c, s = np.cos(th + phi), np.sin(th + phi)
+            f1 = v * (rx * c + ry * s)
+            f2 = v * v + v * w * (ry * c - rx * s)
+            tau = np.clip(tau - f1 / np.where(f2 > 1e-12, f2, np.inf), 0.0, dt)
+        phi = w * tau
+        a = np.sinc(phi / np.pi)
+        b = 0.5 * phi * np.sinc(phi / (2.0 * np.pi)) ** 2
+        vt = v * tau
+        qx = x0 + vt * (c0 * a - s0 * b)
+        qy = y0 + vt * (s0 * a + c0 * b)
+        f = (qx - ox) ** 2 + (qy - oy) ** 2
+        f0 = (x0 - ox) ** 2 + (y0 - oy) ** 2
+        f1 = (x1 - ox) ** 2 + (y1 - oy) ** 2
         at0 = f0 < f
-        tau, q, f = np.where(at0, 0.0, tau), np.where(at0[:, None], p0, q), np.minimum(f, f0)
-        at1 = f_end < f
-        tau, q, f = np.where(at1, dt, tau), np.where(at1[:, None], p1, q), np.minimum(f, f_end)
+        tau = np.where(at0, 0.0, tau)
+        qx, qy, f = np.where(at0, x0, qx), np.where(at0, y0, qy), np.minimum(f, f0)
+        at1 = f1 < f
+        tau = np.where(at1, dt, tau)
+        qx, qy, f = np.where(at1, x1, qx), np.where(at1, y1, qy), np.minimum(f, f1)
         rho = self.rho[j]
-        return tau, q, (f - rho * rho) / (2.0 * rho)
+        return tau, np.column_stack([qx, qy]), (f - rho * rho) / (2.0 * rho)
 
     def all_clearances(self, u: FloatArray, states: FloatArray) -> FloatArray:
-        """``g_kj`` of (9) for every interval and obstacle, shape (N, M) [m]."""
+        """``g_kj`` of (9) (exact interval minima) for every interval and obstacle, (N, M) [m]."""
         m = self.obstacles.shape[0]
         if m == 0:
             return np.full((self.N, 0), np.inf)
         k, j = np.meshgrid(np.arange(self.N), np.arange(m), indexing='ij')
         return self.interval_minimum(u, states, k.ravel(), j.ravel())[2].reshape(self.N, m)
 
-    def obstacle_constraints(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
-                             j: npt.ArrayLike) -> FloatArray:
-        """Rows ``g_kj >= 0`` of (9) for the pairs ``(k, j)``, shape (m,) [m]."""
-        return self.interval_minimum(u, states, k, j)[2]
+    def sample_inflation(self) -> FloatArray:
+        """Inflation delta_j of the 'samples' rows that makes them imply (9) for all t, (M,).
 
-    def obstacle_jacobian(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
-                          j: npt.ArrayLike) -> FloatArray:
-        """dg_kj/du for the pairs, shape (m, N, 2) (envelope theorem: tau fixed at tau*).
-
-        With ``q`` the closest point and ``w = (q - o_j) / rho_j``: ``dg/dv_i = w . d_v,i`` and
-        ``dg/domega_i = w . (d_w,i + dt J (q - p_{i+1}))`` for i < k, and the arc terms at
-        ``tau*`` for i = k; zero for i > k (causality).
+        Rows at the midpoint and the end of each interval cut it into sub-arcs of time
+        ``h = dt / 2``, chord ``c <= |v|_max h`` and sagitta ``s <= c |omega|_max h / 8``.
+        With both ends at least ``rho + delta`` from the centre, every chord point is at
+        least ``sqrt((rho + delta)^2 - c^2 / 4)`` away and the arc within ``s`` of its chord,
+        so ``delta = sqrt((rho + s)^2 + c^2 / 4) - rho`` keeps the whole arc outside rho.
         """
+        lim = self.problem.limits
+        h = 0.5 * self.dt
+        chord = max(abs(lim.v_min), abs(lim.v_max)) * h
+        sag = chord * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h, math.pi) / 8.0
+        return np.sqrt((self.rho + sag) ** 2 + 0.25 * chord * chord) - self.rho
+
+    def constraint_rows(self, u: FloatArray, states: FloatArray, k: FloatArray, j: FloatArray,
+                        between: str = 'exact') -> tuple[FloatArray, FloatArray, FloatArray,
+                                                         FloatArray, FloatArray]:
+        """Rows of (9) for the pairs ``(k, j)`` and where they are taken.
+
+        ``between='exact'``: one row per pair, the interval minimum (:meth:`interval_minimum`).
+        ``between='samples'``: two rows per pair, at ``tau = dt / 2`` and ``tau = dt``, against
+        ``rho_j + delta_j`` (:meth:`sample_inflation`); smooth, for solvers that need it.
+
+        Returns
+        -------
+        k, j, tau, q, g : ndarrays, shape (r,), (r,), (r,), (r, 2), (r,)
+        """
+        if between == 'exact':
+            tau, q, g = self.interval_minimum(u, states, k, j)
+            return k, j, tau, q, g
+        if between != 'samples':
+            raise PlanningError(f"between must be 'exact' or 'samples', got {between!r}")
+        k = np.concatenate([k, k])
+        j = np.concatenate([j, j])
+        tau = np.concatenate([np.full(k.size // 2, 0.5 * self.dt), np.full(k.size // 2, self.dt)])
+        q = step_exact(states[k], u[k, 0], u[k, 1], tau)[:, :2]
+        rho = self.rho[j] + self.sample_inflation()[j]
+        g = (np.sum((q - self.obstacles[j, :2]) ** 2, axis=1) - rho * rho) / (2.0 * rho)
+        return k, j, tau, q, g
+
+    def obstacle_constraints(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
+                             j: npt.ArrayLike, between: str = 'exact') -> FloatArray:
+        """Rows ``g >= 0`` of (9) for the pairs ``(k, j)`` [m]; see :meth:`constraint_rows`."""
         k = np.asarray(k, dtype=np.intp)
         j = np.asarray(j, dtype=np.intp)
-        tau, q, _ = self.interval_minimum(u, states, k, j)
-        wv = (q - self.obstacles[j, :2]) / self.rho[j][:, None]
-        d_v, d_w = self.arc_sensitivities(u, states)
+        return self.constraint_rows(u, states, k, j, between)[4]
+
+    def obstacle_jacobian(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
+                          j: npt.ArrayLike, between: str = 'exact',
+                          rows: tuple | None = None,
+                          sens: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+        """d(rows)/du, shape (r, N, 2), at the points of :meth:`constraint_rows`.
+
+        The point's time ``tau`` in its interval is held fixed (for 'exact', the envelope
+        theorem at the minimiser). With ``q`` the point and ``w = (q - o_j) / rho``:
+        ``dg/dv_i = w . d_v,i`` and ``dg/domega_i = w . (d_w,i + dt J (q - p_{i+1}))`` for
+        i < k, the arc terms at ``tau`` for i = k, zero for i > k (causality).
+        """
+        if rows is None:
+            rows = self.constraint_rows(u, states, np.asarray(k, dtype=np.intp),
+                                        np.asarray(j, dtype=np.intp), between)
+        k, j, tau, q, _ = rows
+        rho = self.rho[j] if between == 'exact' else self.rho[j] + self.sample_inflation()[j]
+        wv = (q - self.obstacles[j, :2]) / rho[:, None]
+        d_v, d_w = self.arc_sensitivities(u, states) if sens is None else sens
         dv_k, dw_k = self.arc_sensitivities(u, states, k, tau)
         p_next = states[1:, :2]
         cross_q = -wv[:, 0] * q[:, 1] + wv[:, 1] * q[:, 0]
@@ -595,9 +671,9 @@ class ShootingTranscription:
         jac[:, :, 0] = np.where(before, wv @ d_v.T, 0.0)
         jac[:, :, 1] = np.where(before, wv @ d_w.T + self.dt * (cross_q[:, None] - cross_p),
                                 0.0)
-        rows = np.arange(k.size)
-        jac[rows, k, 0] = np.sum(wv * dv_k, axis=1)
-        jac[rows, k, 1] = np.sum(wv * dw_k, axis=1)
+        idx = np.arange(k.size)
+        jac[idx, k, 0] = np.sum(wv * dv_k, axis=1)
+        jac[idx, k, 1] = np.sum(wv * dw_k, axis=1)
         return jac
 
 
@@ -610,6 +686,9 @@ class SideCandidate:
     sides : tuple of int
         Per obstacle: +1 (left of the reference's direction), -1 (right) or 0 (not decided
         by the search: the reference does not violate it).
+    lower_bound : float
+        Largest cost of the single-obstacle relaxations on these sides (nan if not used);
+        a combination whose bound exceeds the best cost found is not solved.
     coarse_cost : float
         Cost on the coarse grid (inf when that solve failed; nan when not solved there).
     cost : float
@@ -617,6 +696,7 @@ class SideCandidate:
     """
 
     sides: tuple[int, ...]
+    lower_bound: float
     coarse_cost: float
     cost: float
 
@@ -705,23 +785,27 @@ class _Evaluator:
 
     ``u = u0 + M z`` with ``M = L^{-T}``, ``L L^T`` the Gauss-Newton Hessian at ``u0``.
     Control bounds are rows ``s (u_i - b) >= 0`` for the selected (index, sign, bound).
+    Everything derived from one ``z`` (roll-out, closest points) is computed once.
     """
 
     def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
-                 pairs: tuple[FloatArray, FloatArray], bounds: FloatArray) -> None:
+                 pairs: tuple[FloatArray, FloatArray], bounds: FloatArray,
+                 between: str) -> None:
         self.tr = tr
         self.u0 = u0.ravel()
         self.M = precond
         self.k, self.j = pairs
+        self.between = between
         self.b_idx = bounds[:, 0].astype(np.intp)
         self.b_sign = bounds[:, 1]
         self.b_val = bounds[:, 2]
         self.b_jac = self.b_sign[:, None] * precond[self.b_idx]
+        self.n_obs_rows = self.k.size * (1 if between == 'exact' else 2)
         self._z: FloatArray | None = None
 
     @property
     def rows(self) -> int:
-        return self.k.size + self.b_idx.size
+        return self.n_obs_rows + self.b_idx.size
 
     def controls(self, z: FloatArray) -> FloatArray:
         return (self.u0 + self.M @ z).reshape(-1, 2)
@@ -731,6 +815,19 @@ class _Evaluator:
             self._z = np.array(z, dtype=float)
             self._u = self.controls(self._z)
             self._states = self.tr.rollout(self._u)
+            self._rows = None
+            self._sens = None
+
+    def _sensitivities(self):
+        if self._sens is None:
+            self._sens = self.tr.arc_sensitivities(self._u, self._states)
+        return self._sens
+
+    def _obstacle_rows(self):
+        if self._rows is None:
+            self._rows = self.tr.constraint_rows(self._u, self._states, self.k, self.j,
+                                                 self.between)
+        return self._rows
 
     def fun(self, z: FloatArray) -> float:
         self._at(z)
@@ -738,18 +835,21 @@ class _Evaluator:
 
     def grad(self, z: FloatArray) -> FloatArray:
         self._at(z)
-        return self.M.T @ self.tr.objective_gradient(self._u, self._states).ravel()
+        return self.M.T @ self.tr.objective_gradient(self._u, self._states,
+                                                     self._sensitivities()).ravel()
 
     def cons(self, z: FloatArray) -> FloatArray:
         self._at(z)
-        g = self.tr.obstacle_constraints(self._u, self._states, self.k, self.j)
+        g = self._obstacle_rows()[4]
         gb = self.b_sign * (self._u.ravel()[self.b_idx] - self.b_val)
         return np.concatenate([g, gb])
 
     def cons_jac(self, z: FloatArray) -> FloatArray:
         self._at(z)
-        jac = self.tr.obstacle_jacobian(self._u, self._states, self.k, self.j)
-        return np.vstack([jac.reshape(self.k.size, -1) @ self.M, self.b_jac])
+        rows = self._obstacle_rows()
+        jac = self.tr.obstacle_jacobian(self._u, self._states, None, None, self.between, rows,
+                                        self._sensitivities())
+        return np.vstack([jac.reshape(rows[0].size, -1) @ self.M, self.b_jac])
 
 
 def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
@@ -792,7 +892,8 @@ def _select_pairs(g_all: FloatArray, threshold: float, existing: set[tuple[int, 
     return new
 
 
-def _solve(tr: ShootingTranscription, u_seed: FloatArray, options: PlannerOptions) -> _SolveOutcome:
+def _solve(tr: ShootingTranscription, u_seed: FloatArray,
+           options: PlannerOptions) -> _SolveOutcome:
     """SLSQP on the preconditioned shooting problem with constraint generation."""
     t0 = time.perf_counter()
     problem = tr.problem
@@ -809,7 +910,7 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray, options: PlannerOption
         order = sorted(pairs)
         k = np.array([p[0] for p in order], dtype=np.intp)
         j = np.array([p[1] for p in order], dtype=np.intp)
-        ev = _Evaluator(tr, u_seed, precond, (k, j), bounds)
+        ev = _Evaluator(tr, u_seed, precond, (k, j), bounds, options.between)
         constraints = ([{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}]
                        if ev.rows else [])
         res = minimize(ev.fun, z, jac=ev.grad, method='SLSQP', constraints=constraints,
@@ -830,8 +931,9 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray, options: PlannerOption
     g_all = tr.all_clearances(u, states)
     min_g = float(np.min(g_all)) if g_all.size else math.inf
     feasible = bool(min_g >= -options.clearance_tolerance and np.all(np.isfinite(u)))
+    rows = len(pairs) * (1 if options.between == 'exact' else 2) + bounds.shape[0]
     return _SolveOutcome(u, tr.objective(u, states), converged, status, iterations, feasible,
-                         min_g, len(pairs) + bounds.shape[0], time.perf_counter() - t0)
+                         min_g, rows, time.perf_counter() - t0)
 
 
 def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
@@ -936,28 +1038,21 @@ def _resample_controls(u: FloatArray, src: PlanningProblem, dst: PlanningProblem
     return u[idx]
 
 
-def _side_assignments(problem: PlanningProblem, blocking: Sequence[int],
-                      forced: Mapping[int, int], options: PlannerOptions):
-    """Yield side assignments (dict obstacle -> side) to try, in a sensible order."""
-    natural = {j: _natural_side(problem, j) for j in blocking}
-    if not options.side_search or not blocking:
-        yield {**natural, **forced}
-        return
-    if 2 ** len(blocking) <= options.max_side_combinations:
-        first = tuple(natural[j] for j in blocking)
-        combos = sorted(itertools.product((LEFT, RIGHT), repeat=len(blocking)),
-                        key=lambda c: sum(a != b for a, b in zip(c, first)))
-        for combo in combos:
-            yield {**dict(zip(blocking, combo)), **forced}
-        return
-    # Too many to enumerate: greedy flips from the natural sides, handled by the caller.
-    yield None
+def _subproblem(problem: PlanningProblem, keep: Sequence[int]) -> PlanningProblem:
+    """The problem with only the obstacles ``keep`` (a relaxation: its optimum is lower)."""
+    return dataclasses.replace(problem, obstacles=problem.obstacles[list(keep)])
 
 
 def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
           sides: Mapping[int, int | str] | Sequence[int | str | None] | None = None
           ) -> PlanResult:
     """Solve (7)-(10) with SLSQP, choosing the cheaper side of each obstacle.
+
+    The obstacles that the reference itself enters are the side decisions (see the module
+    docstring). With several, each one is first solved alone on either side on the coarse
+    grid: dropping obstacles relaxes the problem, so the largest of those costs is a lower
+    bound for a combination, and combinations whose bound exceeds the best cost found (by
+    more than ``side_tolerance``) are not solved at all.
 
     Parameters
     ----------
@@ -980,73 +1075,107 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
     t_start = time.perf_counter()
     forced = _forced_sides(problem, sides)
     blocking = [j for j in _blocking(problem) if j not in forced]
+    n_obs = problem.obstacles.shape[0]
     coarse_n = _coarse_nodes(problem, blocking, options) if blocking else problem.nodes
     coarse = problem if coarse_n == problem.nodes else problem.regrid(coarse_n)
+    # Coarse solves only rank side combinations: a looser tolerance is enough.
+    coarse_options = (options if coarse is problem
+                      else dataclasses.replace(options, ftol=max(options.ftol, 1e-6)))
     tr_coarse = ShootingTranscription(coarse)
     tr_fine = tr_coarse if coarse is problem else ShootingTranscription(problem)
-    n_obs = problem.obstacles.shape[0]
-
-    tried: dict[tuple[int, ...], tuple[_SolveOutcome, dict[int, int]]] = {}
     total_iterations = 0
+    outcomes: dict[tuple[int, ...], _SolveOutcome] = {}
+    assigns: dict[tuple[int, ...], dict[int, int]] = {}
+    bounds: dict[tuple[int, ...], float] = {}
 
     def key(assign: Mapping[int, int]) -> tuple[int, ...]:
         return tuple(int(assign.get(j, 0)) for j in range(n_obs))
 
-    def try_coarse(assign: dict[int, int]) -> _SolveOutcome:
-        nonlocal total_iterations
-        kk = key(assign)
-        if kk not in tried:
-            out = _solve(tr_coarse, _seed(tr_coarse, assign, options), options)
-            total_iterations += out.iterations
-            tried[kk] = (out, assign)
-        return tried[kk][0]
-
     def score(out: _SolveOutcome) -> float:
         return out.cost if out.feasible else math.inf
 
-    for assign in _side_assignments(problem, blocking, forced, options):
-        if assign is not None:
-            try_coarse(assign)
-            continue
-        current = {**{j: _natural_side(problem, j) for j in blocking}, **forced}
-        best = score(try_coarse(current))
+    def run(tr: ShootingTranscription, seed_sides: Mapping[int, int],
+            opts: PlannerOptions, u0: FloatArray | None = None) -> _SolveOutcome:
+        nonlocal total_iterations
+        out = _solve(tr, _seed(tr, seed_sides, opts) if u0 is None else u0, opts)
+        total_iterations += out.iterations
+        return out
+
+    def evaluate(assign: dict[int, int]) -> float:
+        kk = key(assign)
+        if kk not in outcomes:
+            outcomes[kk] = run(tr_coarse, assign, coarse_options)
+            assigns[kk] = assign
+        return score(outcomes[kk])
+
+    natural = {j: _natural_side(problem, j) for j in blocking}
+    if not blocking or not options.side_search:
+        evaluate({**natural, **forced})
+    elif 2 ** len(blocking) <= options.max_side_combinations:
+        combos = list(itertools.product((LEFT, RIGHT), repeat=len(blocking)))
+        lower = {(j, side): 0.0 for j in blocking for side in (LEFT, RIGHT)}
+        if len(blocking) > 1:
+            others = [j for j in range(n_obs) if j not in blocking]
+            for j in blocking:
+                keep = others + [j]
+                tr_sub = ShootingTranscription(_subproblem(coarse, keep))
+                for side in (LEFT, RIGHT):
+                    seed_sides = {keep.index(i): sd for i, sd in forced.items()}
+                    seed_sides[keep.index(j)] = side
+                    out = run(tr_sub, seed_sides, coarse_options)
+                    lower[j, side] = out.cost if out.feasible else 0.0
+
+        def bound(combo: tuple[int, ...]) -> float:
+            return max(lower[j, sd] for j, sd in zip(blocking, combo))
+
+        combos.sort(key=lambda c: (bound(c), sum(lower[j, sd] for j, sd in zip(blocking, c))))
+        best = math.inf
+        for combo in combos:
+            assign = {**dict(zip(blocking, combo)), **forced}
+            bounds[key(assign)] = bound(combo)
+            if bound(combo) > best * (1.0 + options.side_tolerance):
+                assigns[key(assign)] = assign
+                continue
+            best = min(best, evaluate(assign))
+    else:
+        # Too many combinations to enumerate: greedy single flips from the natural sides.
+        current = {**natural, **forced}
+        best = evaluate(current)
         for j in blocking:
             flipped = {**current, j: -current[j]}
-            cost = score(try_coarse(flipped))
+            cost = evaluate(flipped)
             if cost < best:
                 current, best = flipped, cost
 
-    ranked = sorted(tried.items(), key=lambda item: score(item[1][0]))
-    best_coarse = score(ranked[0][1][0])
-    chosen = [item for item in ranked
-              if score(item[1][0]) <= best_coarse * (1.0 + options.side_tolerance)
-              or score(item[1][0]) == best_coarse][:options.max_refined]
-    if not math.isfinite(best_coarse):
-        chosen = ranked[:1]  # nothing feasible on the coarse grid: still try the full grid
+    ranked = sorted(outcomes, key=lambda kk: score(outcomes[kk]))
+    best_coarse = score(outcomes[ranked[0]])
+    chosen = [kk for kk in ranked
+              if score(outcomes[kk]) <= best_coarse * (1.0 + options.side_tolerance)]
+    chosen = chosen[:options.max_refined] or ranked[:1]
     refined: dict[tuple[int, ...], _SolveOutcome] = {}
-    for kk, (out, assign) in chosen:
+    for kk in chosen:
         if tr_fine is tr_coarse:
-            refined[kk] = out
+            refined[kk] = outcomes[kk]
             continue
-        fine = _solve(tr_fine, _resample_controls(out.u, coarse, problem), options)
-        if not fine.feasible:  # the coarse warm start may mislead; try a fresh seed
-            total_iterations += fine.iterations
-            fine = _solve(tr_fine, _seed(tr_fine, assign, options), options)
-        total_iterations += fine.iterations
+        fine = run(tr_fine, {}, options, _resample_controls(outcomes[kk].u, coarse, problem))
+        if not fine.feasible:  # the coarse warm start may mislead: a fresh seed
+            fine = run(tr_fine, assigns[kk], options)
         refined[kk] = fine
     candidates = tuple(
-        SideCandidate(kk, score(out) if kk in [c[0] for c in chosen] or tr_fine is not tr_coarse
-                      else score(out), score(refined[kk]) if kk in refined else math.nan)
-        for kk, (out, _) in ranked)
-    feasible = [(kk, out) for kk, out in refined.items() if out.feasible]
+        SideCandidate(kk, bounds.get(kk, math.nan),
+                      score(outcomes[kk]) if kk in outcomes else math.nan,
+                      score(refined[kk]) if kk in refined else math.nan)
+        for kk in sorted(assigns, key=lambda kk: (score(outcomes[kk]) if kk in outcomes
+                                                  else math.inf, bounds.get(kk, 0.0))))
+    feasible = {kk: out for kk, out in refined.items() if out.feasible}
     if not feasible:
-        best_key, best_out = min(refined.items(), key=lambda item: -item[1].min_g)
+        worst = max(refined.values(), key=lambda out: out.min_g)
         raise SolverError(
-            f'SLSQP found no path that satisfies eq. (9): best clearance {best_out.min_g:.4f} m '
-            f'below R + r + epsilon after {best_out.iterations} iterations ("{best_out.status}"); '
-            f'sides tried: {[_describe_sides(k) for k in refined]}')
-    best_key, best = min(feasible, key=lambda item: item[1].cost)
-    return _result(problem, tr_fine, best, candidates, total_iterations,
+            f'SLSQP found no path that satisfies eq. (9): best clearance {worst.min_g:.4f} m '
+            f'below R + r + epsilon after {worst.iterations} iterations ("{worst.status}"); '
+            f'sides tried: {[_describe_sides(kk) for kk in refined]}')
+    best_out = min(feasible.values(), key=lambda out: out.cost)
+    return _result(problem, tr_fine, best_out, candidates, total_iterations,
                    time.perf_counter() - t_start, options)
 
 
