@@ -39,8 +39,9 @@ n = 200 and 30 rows: 0.9 ms per iteration without bounds, 3.3 ms with them). So:
   only for (interval, obstacle) pairs that can be active (within ``constraint_buffer`` of the
   seed path), and control bounds only where violated; after each solve every pair and every
   bound is checked, missing ones are added and the solve resumes (constraint generation).
-- **Single-threaded BLAS**: multi-threaded BLAS made SLSQP slower and noisier; the CLI, node
-  and benchmark set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported.
+- **Single-threaded BLAS**: multi-threaded OpenBLAS made a plan about 4x slower and noisier
+  on 2 cores; :func:`solve` runs with one BLAS thread (``_blas.single_threaded_blas``) and the
+  CLI, node and benchmark also set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported.
 
 Side of each obstacle (local minima)
 ------------------------------------
@@ -72,6 +73,7 @@ from scipy.optimize import minimize
 from wmr_sim.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
                               obstacle_array, rollout, step_exact)
 
+from ._blas import single_threaded_blas
 from .errors import InfeasibleProblemError, PlanningError, SolverError
 from .reference import Reference, SampledReference
 
@@ -1072,8 +1074,13 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
         When no solve gives a roll-out that satisfies (9); never returns such a path.
     """
     options = PlannerOptions() if options is None else options
+    with single_threaded_blas():
+        return _solve_problem(problem, options, _forced_sides(problem, sides))
+
+
+def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
+                   forced: dict[int, int]) -> PlanResult:
     t_start = time.perf_counter()
-    forced = _forced_sides(problem, sides)
     blocking = [j for j in _blocking(problem) if j not in forced]
     n_obs = problem.obstacles.shape[0]
     coarse_n = _coarse_nodes(problem, blocking, options) if blocking else problem.nodes
