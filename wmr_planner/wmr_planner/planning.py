@@ -764,7 +764,7 @@ class PlanResult:
         """A one-line summary: cost, solve time, minimum clearance, sides, status."""
         sides = ','.join(self.sides) if self.sides else '-'
         return (f'cost={self.cost:.6g} solve_time={self.solve_time:.3f}s '
-                f'iterations={self.iterations} min_clearance={self.min_clearance:.4f}m '
+                f'iterations={self.iterations} min_clearance={self.min_clearance:.3g}m '
                 f'max_rollout_gap={self.max_rollout_gap:.2e}m sides=[{sides}] '
                 f'status="{self.status}"')
 
