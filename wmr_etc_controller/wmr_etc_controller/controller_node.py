@@ -124,8 +124,8 @@ _NODE_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] 
                    "sample after it arrives) or 'stamp' (its header.stamp)", None, False),
     'odom_timeout': (0.5, _D, 'odometry older than this stops the robot [s]; > 0',
                      (0.0, 3600.0), False),
-    'record_bag': (False, _B, 'record events, critic, commands and state into an MCAP bag',
-                   None, True),
+    'record_bag': (True, _B, 'record events, critic, commands and state into an MCAP bag '
+                   '(rosbag2 layout) at bag_path', None, True),
     'bag_path': ('', _S, "bag directory (must not exist); '' = controller_bag_<date_time> "
                  'in the working directory', None, True),
     'bag_flush_interval': (1.0, _D, 'longest time between bag flushes (what a crash can '
@@ -136,6 +136,10 @@ _NODE_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] 
 }
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(ControllerConfig)}
+
+#: Declared default of every parameter, by name (its type is the parameter's type).
+PARAMETER_DEFAULTS: dict[str, Any] = {
+    name: spec[0] for name, spec in {**_CONTROLLER_PARAMS, **_NODE_PARAMS}.items()}
 
 
 def _parse_initial_weights(value: str) -> str | tuple[float, ...]:
