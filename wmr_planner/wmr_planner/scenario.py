@@ -86,6 +86,7 @@ class ScenarioError(ValueError):
     def __init__(self, path: str | pathlib.Path, field: str, problem: str) -> None:
         self.path = str(path)
         self.field = field
+        self.problem = problem
         super().__init__(f'scenario {self.path}: {field}: {problem}')
 
 
@@ -188,6 +189,16 @@ class Scenario:
     def plan(self, robot: str | None = None) -> PlanResult:
         """Solve the planning problem of one robot."""
         return solve(self.problem(robot), self.options)
+
+
+def reference_from_spec(spec: Mapping[str, Any], base: str | pathlib.Path = '.',
+                        field: str = 'reference') -> Reference:
+    """Build a reference from a mapping in the scenario format (``{type: line, ...}``).
+
+    Relative file paths resolve against the directory ``base``; errors are ScenarioErrors
+    naming ``<field>.<key>``.
+    """
+    return _Parser(pathlib.Path(base) / '<parameters>').reference(spec, field)
 
 
 def load_scenario(path: str | pathlib.Path) -> Scenario:
