@@ -81,6 +81,7 @@ FloatArray = npt.NDArray[np.float64]
 
 # Below this |omega tau| the arc coefficients use their Taylor series (as wmr_sim does).
 _SMALL_TURN = 1e-4
+_SEED_FIT_ITERATIONS = 6  # Gauss-Newton steps fitting a seed to its pushed path (at most)
 # A control bound counts as violated beyond this [m/s or rad/s]; results are clipped after.
 _BOUND_TOL = 1e-9
 # A constraint g_kj of (9) counts as violated below this [m] when generating rows.
@@ -869,12 +870,12 @@ def _bound_rows(u: FloatArray, limits: ActuatorLimits, existing: FloatArray,
     rows = []
     have = {(int(i), float(s)) for i, s, _ in existing}
     for i in np.flatnonzero(flat < lower - tol):
-        for n in range(max(0, i - 4), min(flat.size, i + 5), 2):  # same channel around i
+        for n in range(i % 2 if i < 4 else i - 4, min(flat.size, i + 5), 2):  # same channel
             if (n, 1.0) not in have:
                 rows.append((n, 1.0, lower[n]))
                 have.add((n, 1.0))
     for i in np.flatnonzero(flat > upper + tol):
-        for n in range(max(0, i - 4), min(flat.size, i + 5), 2):
+        for n in range(i % 2 if i < 4 else i - 4, min(flat.size, i + 5), 2):
             if (n, -1.0) not in have:
                 rows.append((n, -1.0, upper[n]))
                 have.add((n, -1.0))
@@ -923,6 +924,8 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
         u = ev.controls(z)
         states = tr.rollout(u)
         g_all = tr.all_clearances(u, states)
+        if not converged and ev.rows and np.min(ev.cons(z)) < -options.clearance_tolerance:
+            break  # SLSQP failed on the rows it had: more rows cannot help
         new_pairs = _select_pairs(g_all, -_ACTIVE_TOL, pairs, spread=2)
         new_bounds = _bound_rows(u, problem.limits, bounds)
         if not new_pairs and not new_bounds.size:
@@ -953,18 +956,19 @@ def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
     p = ref[:, :2].copy()
     tangent = np.column_stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])])
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    for j, side in sides.items():
-        if side == 0:
-            continue
-        o = tr.obstacles[j, :2]
-        radius = (1.0 + options.seed_inflation) * tr.rho[j]
-        d = p - o
-        along = np.sum(d * tangent, axis=1)
-        lateral = np.sum(d * normal, axis=1)
-        inside = np.abs(along) < radius
-        need = np.sqrt(np.maximum(radius * radius - along * along, 0.0))
-        lat_new = np.where(inside, side * np.maximum(side * lateral, need), lateral)
-        p = o + along[:, None] * tangent + lat_new[:, None] * normal
+    for _ in range(3):  # repeated passes: pushing out of one disc may enter a neighbour
+        for j, side in sides.items():
+            if side == 0:
+                continue
+            o = tr.obstacles[j, :2]
+            radius = (1.0 + options.seed_inflation) * tr.rho[j]
+            d = p - o
+            along = np.sum(d * tangent, axis=1)
+            lateral = np.sum(d * normal, axis=1)
+            inside = np.abs(along) < radius
+            need = np.sqrt(np.maximum(radius * radius - along * along, 0.0))
+            lat_new = np.where(inside, side * np.maximum(side * lateral, need), lateral)
+            p = o + along[:, None] * tangent + lat_new[:, None] * normal
     heading = np.empty(p.shape[0])
     grad_p = np.gradient(p, axis=0)
     heading[:] = np.arctan2(grad_p[:, 1], grad_p[:, 0])
@@ -972,11 +976,14 @@ def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
     target = np.column_stack([p, heading])
     controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
     fit = tr.with_reference(target, controls)
-    for _ in range(2):
+    for _ in range(_SEED_FIT_ITERATIONS):
         states = fit.rollout(u)
         grad = fit.objective_gradient(u, states).ravel()
         hess = fit.gauss_newton_hessian(u, states)
-        u = u - linalg.cho_solve(linalg.cho_factor(hess), grad).reshape(-1, 2)
+        step = linalg.cho_solve(linalg.cho_factor(hess), grad).reshape(-1, 2)
+        u = u - step
+        if np.max(np.abs(step)) < 1e-3:
+            break
     return u
 
 
@@ -989,6 +996,33 @@ def _blocking(problem: PlanningProblem) -> list[int]:
     d = np.hypot(pos[:, None, 0] - problem.obstacles[:, 0],
                  pos[:, None, 1] - problem.obstacles[:, 1]) - problem.rho
     return [int(j) for j in np.flatnonzero(np.min(d, axis=0) < 0.0)]
+
+
+def _reference_clearance(problem: PlanningProblem, j: int) -> float:
+    """Smallest ``|p_d - o_j| - rho_j`` over the reference's grid nodes [m]."""
+    p = problem.grid.states[:, :2]
+    return float(np.min(np.hypot(*(p - problem.obstacles[j, :2]).T)) - problem.rho[j])
+
+
+def _clusters(problem: PlanningProblem) -> list[list[int]]:
+    """Groups of obstacles whose inflated discs overlap (transitively), in index order."""
+    obs, rho = problem.obstacles, problem.rho
+    parent = list(range(obs.shape[0]))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a in range(obs.shape[0]):
+        for b in range(a + 1, obs.shape[0]):
+            if math.hypot(*(obs[a, :2] - obs[b, :2])) < rho[a] + rho[b]:
+                parent[find(a)] = find(b)
+    groups: dict[int, list[int]] = {}
+    for i in range(obs.shape[0]):
+        groups.setdefault(find(i), []).append(i)
+    return sorted(groups.values())
 
 
 def _closest_reference_node(problem: PlanningProblem, j: int) -> int:
@@ -1081,8 +1115,16 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
 def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
                    forced: dict[int, int]) -> PlanResult:
     t_start = time.perf_counter()
-    blocking = [j for j in _blocking(problem) if j not in forced]
     n_obs = problem.obstacles.shape[0]
+    entered = set(_blocking(problem))
+    # Overlapping inflated discs cannot be passed between: each cluster is one decision.
+    clusters = [c for c in _clusters(problem) if entered & set(c)]
+    for c in clusters:  # a forced member decides its cluster
+        side = next((forced[j] for j in c if j in forced), None)
+        if side is not None:
+            forced.update({j: forced.get(j, side) for j in c})
+    decisions = [c for c in clusters if not any(j in forced for j in c)]
+    blocking = [j for c in decisions for j in c if j in entered]
     coarse_n = _coarse_nodes(problem, blocking, options) if blocking else problem.nodes
     coarse = problem if coarse_n == problem.nodes else problem.regrid(coarse_n)
     # Coarse solves only rank side combinations: a looser tolerance is enough.
@@ -1115,30 +1157,38 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
             assigns[kk] = assign
         return score(outcomes[kk])
 
-    natural = {j: _natural_side(problem, j) for j in blocking}
-    if not blocking or not options.side_search:
-        evaluate({**natural, **forced})
-    elif 2 ** len(blocking) <= options.max_side_combinations:
-        combos = list(itertools.product((LEFT, RIGHT), repeat=len(blocking)))
-        lower = {(j, side): 0.0 for j in blocking for side in (LEFT, RIGHT)}
-        if len(blocking) > 1:
-            others = [j for j in range(n_obs) if j not in blocking]
-            for j in blocking:
-                keep = others + [j]
+    def expand(combo: Sequence[int]) -> dict[int, int]:
+        out = {j: side for c, side in zip(decisions, combo) for j in c}
+        out.update(forced)
+        return out
+
+    natural = [_natural_side(problem, min((j for j in c if j in entered),
+                                          key=lambda j: _reference_clearance(problem, j)))
+               for c in decisions]
+    if not decisions or not options.side_search:
+        evaluate(expand(natural))
+    elif 2 ** len(decisions) <= options.max_side_combinations:
+        combos = list(itertools.product((LEFT, RIGHT), repeat=len(decisions)))
+        lower = {(i, side): 0.0 for i in range(len(decisions)) for side in (LEFT, RIGHT)}
+        if len(decisions) > 1:
+            members = {j for c in decisions for j in c}
+            others = [j for j in range(n_obs) if j not in members]
+            for i, c in enumerate(decisions):
+                keep = others + list(c)
                 tr_sub = ShootingTranscription(_subproblem(coarse, keep))
                 for side in (LEFT, RIGHT):
-                    seed_sides = {keep.index(i): sd for i, sd in forced.items()}
-                    seed_sides[keep.index(j)] = side
+                    seed_sides = {keep.index(j): sd for j, sd in forced.items() if j in keep}
+                    seed_sides.update({keep.index(j): side for j in c})
                     out = run(tr_sub, seed_sides, coarse_options)
-                    lower[j, side] = out.cost if out.feasible else 0.0
+                    lower[i, side] = out.cost if out.feasible else 0.0
 
         def bound(combo: tuple[int, ...]) -> float:
-            return max(lower[j, sd] for j, sd in zip(blocking, combo))
+            return max(lower[i, sd] for i, sd in enumerate(combo))
 
-        combos.sort(key=lambda c: (bound(c), sum(lower[j, sd] for j, sd in zip(blocking, c))))
+        combos.sort(key=lambda c: (bound(c), sum(lower[i, sd] for i, sd in enumerate(c))))
         best = math.inf
         for combo in combos:
-            assign = {**dict(zip(blocking, combo)), **forced}
+            assign = expand(combo)
             bounds[key(assign)] = bound(combo)
             if bound(combo) > best * (1.0 + options.side_tolerance):
                 assigns[key(assign)] = assign
@@ -1146,11 +1196,11 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
             best = min(best, evaluate(assign))
     else:
         # Too many combinations to enumerate: greedy single flips from the natural sides.
-        current = {**natural, **forced}
-        best = evaluate(current)
-        for j in blocking:
-            flipped = {**current, j: -current[j]}
-            cost = evaluate(flipped)
+        current = list(natural)
+        best = evaluate(expand(current))
+        for i in range(len(decisions)):
+            flipped = current[:i] + [-current[i]] + current[i + 1:]
+            cost = evaluate(expand(flipped))
             if cost < best:
                 current, best = flipped, cost
 
