@@ -167,3 +167,14 @@ def test_forced_side_must_name_an_obstacle_and_a_side():
         solve(problem, sides={3: 'left'})
     with pytest.raises(PlanningError, match='left'):
         solve(problem, sides={0: 'up'})
+
+
+def test_sharp_polyline_corner_is_rounded_within_the_bounds():
+    from wmr_planner.reference import polyline_reference
+    ref = polyline_reference([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]], 0.5)
+    problem = PlanningProblem.create(ref, [CircleObstacle(1.0, 1.0, 0.2)], nodes=40)
+    result = solve(problem)
+    _check_plan(result, problem)
+    # The reference turns 90 degrees at once; the plan may not exceed omega_max doing so.
+    assert np.max(np.abs(result.trajectory.controls[:, 1])) <= problem.limits.omega_max
+    assert np.max(np.abs(result.trajectory.controls[:, 1])) > 0.9 * problem.limits.omega_max

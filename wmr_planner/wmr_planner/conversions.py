@@ -26,7 +26,7 @@ from .reference import SampledReference, polyline_reference
 
 
 def path_to_reference(msg: Path, nominal_speed: float) -> SampledReference:
-    """A timed reference from a ``nav_msgs/Path``.
+    """Build a timed reference from a ``nav_msgs/Path``.
 
     Poses are timed by their header stamps when those strictly increase (relative to the
     first pose), else driven at ``nominal_speed`` [m/s] along the polyline through them.

@@ -38,7 +38,8 @@ from nav_msgs.msg import Path  # noqa: E402
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,  # noqa: E402
                                 ParameterDescriptor, SetParametersResult)
 from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: E402
-                              InvalidParameterValueException)
+                              InvalidParameterValueException,
+                              ParameterUninitializedException)
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -357,6 +358,7 @@ class PlannerNode(Node):
         self._stop = False
         self.last_result: PlanResult | None = None
         self.plans_published = 0
+        self.plans_failed = 0
         self._worker = threading.Thread(target=self._run_worker, name='planner_worker',
                                         daemon=True)
         self._worker.start()
@@ -371,7 +373,12 @@ class PlannerNode(Node):
     # -- inputs ------------------------------------------------------------------------------
 
     def _values(self, changes: dict[str, Any] | None = None) -> dict[str, Any]:
-        values = {s.name: self.get_parameter(s.name).value for s in PARAMETERS}
+        values = {}
+        for spec in PARAMETERS:
+            try:
+                values[spec.name] = self.get_parameter(spec.name).value
+            except ParameterUninitializedException:  # an empty array never set
+                values[spec.name] = None
         values.update(changes or {})
         return values
 
@@ -443,10 +450,12 @@ class PlannerNode(Node):
             try:
                 result = self._solve(config, reference, obstacles)
             except PlanningError as exc:
+                self.plans_failed += 1
                 self.get_logger().error(f'planning failed ({why}): {exc}; keeping the last '
                                         'good plan')
                 continue
             except Exception as exc:  # a worker must not die silently
+                self.plans_failed += 1
                 self.get_logger().error(f'planning failed unexpectedly ({why}): {exc!r}; '
                                         'keeping the last good plan')
                 continue

@@ -321,7 +321,7 @@ class PlanningProblem:
         return self.obstacles[:, 2] + self.inflation
 
     def regrid(self, nodes: int) -> 'PlanningProblem':
-        """The same problem on a grid of ``nodes`` intervals over the same horizon."""
+        """Return the same problem on a grid of ``nodes`` intervals over the same horizon."""
         grid = self.source.on_grid(int(nodes), self.horizon)
         return dataclasses.replace(self, grid=grid)
 
@@ -380,7 +380,7 @@ def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:
 
 
 def _arc_terms(phi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi`` and their derivatives in phi.
+    """Return ``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi`` and their phi-derivatives.
 
     These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``)
     and what its sensitivities need; Taylor series near phi = 0.
@@ -437,7 +437,7 @@ class ShootingTranscription:
         self.rho = problem.rho
 
     def with_reference(self, states: FloatArray, controls: FloatArray) -> 'ShootingTranscription':
-        """The same transcription tracking other targets (used to fit seeds)."""
+        """Return the same transcription tracking other targets (used to fit seeds)."""
         return ShootingTranscription(self.problem, states, controls)
 
     # -- the roll-out and its sensitivities -------------------------------------------------
@@ -449,7 +449,7 @@ class ShootingTranscription:
     def arc_sensitivities(self, u: FloatArray, states: FloatArray,
                           k: npt.ArrayLike | None = None,
                           tau: npt.ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
-        """Derivatives of the displacement ``Delta(tau)`` on intervals ``k`` in (v_k, omega_k).
+        """Differentiate the displacement ``Delta(tau)`` on intervals ``k`` in (v_k, omega_k).
 
         ``Delta = v tau R(theta_k) [A(omega tau), B(omega tau)]`` (the arc of eq. 8), so
         ``dDelta/dv = tau R(theta_k) [A, B]`` and ``dDelta/domega = v tau^2 R(theta_k) [A', B']``.
@@ -762,7 +762,7 @@ class PlanResult:
     active_constraints: int
 
     def summary(self) -> str:
-        """A one-line summary: cost, solve time, minimum clearance, sides, status."""
+        """Return a one-line summary: cost, solve time, minimum clearance, sides, status."""
         sides = ','.join(self.sides) if self.sides else '-'
         return (f'cost={self.cost:.6g} solve_time={self.solve_time:.3f}s '
                 f'iterations={self.iterations} min_clearance={self.min_clearance:.3g}m '
@@ -852,7 +852,7 @@ class _Evaluator:
         rows = self._obstacle_rows()
         jac = self.tr.obstacle_jacobian(self._u, self._states, None, None, self.between, rows,
                                         self._sensitivities())
-        return np.vstack([jac.reshape(rows[0].size, -1) @ self.M, self.b_jac])
+        return np.vstack([jac.reshape(rows[0].size, self.u0.size) @ self.M, self.b_jac])
 
 
 def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
@@ -943,7 +943,7 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
 
 def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
           options: PlannerOptions) -> FloatArray:
-    """Controls whose roll-out goes round each obstacle in ``sides`` on the given side.
+    """Build controls whose roll-out goes round each obstacle of ``sides`` on that side.
 
     The reference positions inside ``(1 + seed_inflation) rho_j`` are pushed laterally (with
     respect to the reference heading) onto that circle on the chosen side; two Gauss-Newton
@@ -1005,7 +1005,7 @@ def _reference_clearance(problem: PlanningProblem, j: int) -> float:
 
 
 def _clusters(problem: PlanningProblem) -> list[list[int]]:
-    """Groups of obstacles whose inflated discs overlap (transitively), in index order."""
+    """Group the obstacles whose inflated discs overlap (transitively), in index order."""
     obs, rho = problem.obstacles, problem.rho
     parent = list(range(obs.shape[0]))
 
@@ -1031,7 +1031,7 @@ def _closest_reference_node(problem: PlanningProblem, j: int) -> int:
 
 
 def _natural_side(problem: PlanningProblem, j: int) -> int:
-    """The side away from the obstacle's centre, seen from the reference (left on a tie)."""
+    """Return the side away from the obstacle's centre, seen from the reference (tie: left)."""
     k = _closest_reference_node(problem, j)
     theta = problem.grid.states[k, 2]
     normal = np.array([-math.sin(theta), math.cos(theta)])
@@ -1075,7 +1075,7 @@ def _resample_controls(u: FloatArray, src: PlanningProblem, dst: PlanningProblem
 
 
 def _subproblem(problem: PlanningProblem, keep: Sequence[int]) -> PlanningProblem:
-    """The problem with only the obstacles ``keep`` (a relaxation: its optimum is lower)."""
+    """Return the problem with only the obstacles ``keep`` (a relaxation: lower optimum)."""
     return dataclasses.replace(problem, obstacles=problem.obstacles[list(keep)])
 
 

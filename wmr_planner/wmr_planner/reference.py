@@ -67,7 +67,7 @@ class Reference(abc.ABC):
 
     @abc.abstractmethod
     def sample(self, time: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Reference state and controls at ``time`` (clamped to ``[0, duration]``).
+        """Return the reference state and controls at ``time`` (clamped to ``[0, duration]``).
 
         Parameters
         ----------
@@ -352,7 +352,7 @@ class SampledReference(Reference):
 
 
 def polyline_reference(points: npt.ArrayLike, speed: float) -> SampledReference:
-    """A polyline through ``points`` (shape (K, 2), K >= 2) driven at constant ``speed`` [m/s].
+    """Build a polyline through ``points`` (shape (K, 2), K >= 2) driven at ``speed`` [m/s].
 
     Vertex i is reached at ``t_i = (arc length to vertex i) / speed``; repeated points are
     dropped.

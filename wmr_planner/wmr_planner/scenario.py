@@ -168,7 +168,7 @@ class Scenario:
         return self.robot.reference
 
     def robot_named(self, name: str | None = None) -> RobotScenario:
-        """The robot called ``name`` (None: the first one)."""
+        """Return the robot called ``name`` (None: the first one)."""
         if name is None or name == '':
             return self.robot
         for robot in self.robots:
@@ -178,7 +178,7 @@ class Scenario:
                             f'no robot named {name!r} (have {[r.name for r in self.robots]})')
 
     def problem(self, robot: str | None = None) -> PlanningProblem:
-        """The planning problem (7)-(10) of one robot (raises PlanningError if ill-posed)."""
+        """Build the planning problem, eq. 7-10, of one robot (PlanningError if ill-posed)."""
         spec = self.robot_named(robot)
         return PlanningProblem.create(
             spec.reference, self.obstacles, nodes=self.nodes if self.nodes else 100,

@@ -1,0 +1,148 @@
+"""planner_node with real rclpy in-process: latched outputs, the service, input topics."""
+
+import pathlib
+import time
+
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from visualization_msgs.msg import Marker, MarkerArray
+
+from wmr_interfaces.msg import CircleObstacle, ObstacleArray, Trajectory
+from wmr_interfaces.srv import PlanTrajectory
+from wmr_planner.planner_node import ParameterError, PlannerNode
+
+SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _spin_until(executor, condition, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError('timed out waiting')
+        executor.spin_once(timeout_sec=0.05)
+
+
+def test_latched_plan_reaches_a_late_joiner_and_the_service_works(rclpy_context):
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'fig1.yaml')),
+        Parameter('nodes', value=40)])
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    late = None
+    try:
+        _spin_until(executor, lambda: node.plans_published >= 1)
+        first = node.last_result
+        assert first.sides == ('right',)
+        # A node that joins after the plan was published still gets all three latched topics.
+        late = rclpy.create_node('late_joiner', context=rclpy_context)
+        executor.add_node(late)
+        got = {}
+        for topic, kind in (('plan', Path), ('wmr/trajectory', Trajectory),
+                            ('wmr/obstacle_markers', MarkerArray)):
+            late.create_subscription(kind, topic, lambda m, t=topic: got.setdefault(t, m),
+                                     LATCHED)
+        _spin_until(executor, lambda: len(got) == 3)
+        traj, path, markers = got['wmr/trajectory'], got['plan'], got['wmr/obstacle_markers']
+        assert traj.header.frame_id == path.header.frame_id == 'odom'
+        assert (traj.header.stamp.sec, traj.header.stamp.nanosec) != (0, 0)
+        assert len(traj.t) == len(traj.x) == len(traj.theta) == len(traj.x_ref) == 41
+        assert len(traj.v) == len(traj.omega) == len(traj.v_ref) == len(traj.omega_ref) == 40
+        assert traj.success and traj.iterations > 0 and traj.solve_time > 0.0
+        assert traj.min_clearance >= -1e-3 and traj.max_rollout_gap < 1e-9
+        assert (traj.robot_radius, traj.margin) == (0.2, 0.1)
+        assert [(o.x, o.y, o.radius) for o in traj.obstacles] == [(5.0, 0.1, 0.5)]
+        assert abs(traj.cost - first.cost) < 1e-12
+        assert len(path.poses) == 41
+        assert path.poses[-1].header.stamp.sec - path.header.stamp.sec in (19, 20)
+        assert markers.markers[0].action == Marker.DELETEALL
+        assert len(markers.markers) == 3
+        assert abs(markers.markers[2].scale.x - 2 * 0.8) < 1e-12  # inflated R + r + eps
+
+        # The service, with the obstacle moved below the line: the plan passes above it.
+        client = late.create_client(PlanTrajectory, 'wmr/plan')
+        _spin_until(executor, lambda: client.service_is_ready())
+        request = PlanTrajectory.Request(use_obstacles=True, publish=False,
+                                         obstacles=[CircleObstacle(x=5.0, y=-0.1, radius=0.5)])
+        future = client.call_async(request)
+        _spin_until(executor, future.done)
+        response = future.result()
+        assert response.success, response.message
+        assert 'sides=[left]' in response.message
+        k = min(range(41), key=lambda i: abs(response.trajectory.x[i] - 5.0))
+        assert response.trajectory.y[k] > -0.1 + 0.8 - 0.05
+        assert node.plans_published == 1, 'publish=False must not publish'
+
+        # An ill-posed request fails with the reason, and the latched plan is kept.
+        bad = PlanTrajectory.Request(use_obstacles=True, publish=True,
+                                     obstacles=[CircleObstacle(x=0.2, y=0.0, radius=0.5)])
+        future = client.call_async(bad)
+        _spin_until(executor, future.done)
+        assert not future.result().success
+        assert 'inside obstacle' in future.result().message
+        assert node.plans_published == 1 and node.last_result is first
+    finally:
+        executor.shutdown()
+        if late is not None:
+            late.destroy_node()
+        node.destroy_node()
+
+
+def test_inputs_replan_and_bad_input_keeps_the_last_plan(rclpy_context):
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('nodes', value=30), Parameter('reference.duration', value=10.0)])
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    peer = rclpy.create_node('peer', context=rclpy_context)
+    executor.add_node(peer)
+    try:
+        _spin_until(executor, lambda: node.plans_published >= 1)
+        assert node.last_result.sides == ()
+        # Obstacles from the topic replace the configured ones (none) and trigger a replan.
+        obstacles = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
+        obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=2.5, y=-0.05, radius=0.3)]))
+        _spin_until(executor, lambda: node.plans_published >= 2)
+        assert node.last_result.sides == ('left',)
+        # A reference path from another stack (untimed: nominal_speed 0.5 m/s).
+        reference = peer.create_publisher(Path, 'wmr/reference_path', 1)
+        path = Path()
+        for x, y in ((0.0, 0.0), (2.0, 0.0), (4.0, 1.0)):
+            pose = PoseStamped()
+            pose.pose.position.x, pose.pose.position.y = x, y
+            path.poses.append(pose)
+        _spin_until(executor, lambda: reference.get_subscription_count() >= 1)
+        reference.publish(path)
+        _spin_until(executor, lambda: node.plans_published >= 3)
+        result = node.last_result
+        assert abs(result.reference.states[-1, 0] - 4.0) < 1e-9
+        assert abs(result.reference.duration - (2.0 + 5 ** 0.5) / 0.5) < 1e-9
+        # Bad input: an obstacle on the start. Logged, no new plan, the last one kept.
+        obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=0.0, y=0.0, radius=0.3)]))
+        _spin_until(executor, lambda: node.plans_failed >= 1)
+        assert node.plans_published == 3 and node.last_result is result
+        # Invalid parameter values are rejected with the reason, valid ones replan.
+        res = node.set_parameters([Parameter('w_p', value=-1.0)])[0]
+        assert not res.successful and 'w_p' in res.reason
+        res = node.set_parameters([Parameter('v_min', value=2.0)])[0]
+        assert not res.successful and 'v_min' in res.reason
+        res = node.set_parameters([Parameter('obstacles', value=[2.0, 1.0, 0.2])])[0]
+        assert res.successful
+        _spin_until(executor, lambda: node.plans_published >= 4)
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('name, value', [('robot_radius', 0.0), ('margin', -1.0),
+                                         ('reference.type', 'spiral'), ('obstacles', [1.0]),
+                                         ('scenario_file', '/no/such.yaml')])
+def test_invalid_parameters_stop_the_node_with_a_clear_error(rclpy_context, name, value):
+    with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
+        PlannerNode(context=rclpy_context, parameter_overrides=[Parameter(name, value=value)])
