@@ -147,9 +147,10 @@ def _coerce(params: dict, defaults: dict, node: str) -> dict:
 def _node_defaults() -> tuple[dict, dict, dict]:
     """Declared parameter defaults of sim_node, controller_node and planner_node."""
     from wmr_etc_controller.controller_node import PARAMETER_DEFAULTS as controller
-    from wmr_planner.planner_node import PARAMETER_DEFAULTS as planner
-    from wmr_sim.sim_node import PARAMETERS
-    return {spec.name: spec.default for spec in PARAMETERS}, controller, planner
+    from wmr_planner.planner_node import PARAMETERS as planner
+    from wmr_sim.sim_node import PARAMETERS as sim
+    return ({spec.name: spec.default for spec in sim}, controller,
+            {spec.name: spec.default for spec in planner})
 
 
 def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
@@ -173,7 +174,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
         controller = {**limit_params, 'record_bag': True,
                       'bag_path': str(out / 'controller_bags' / robot.name)}
         controller.update(_coerce(robot.controller, controller_defaults, 'controller_node'))
-        planner = {'scenario_file': str(scenario_file), 'robot': robot.name,
+        planner = {'scenario_file': str(scenario_file), 'robot_name': robot.name,
                    'frame_id': scenario.frame_id}
         if sim_time:
             if k == 0:
