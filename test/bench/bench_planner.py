@@ -1,0 +1,253 @@
+"""Benchmark: the SLSQP planner against CasADi + IPOPT on the same transcription.
+
+Run: ``.venv/bin/python test/bench/bench_planner.py [--nodes 50 100 200] [--repeats 5]``
+
+For Fig. 1 and the three-obstacle scenario at each N, prints the median wall time after one
+warm-up, the iterations and the cost of:
+
+- ``planner``: :func:`wmr_planner.planning.solve` as shipped (side search included);
+- ``slsqp exact`` / ``slsqp samples``: one SLSQP solve from the seed of the chosen sides,
+  with the default exact per-interval rows of (9), or with the smooth 'samples' rows;
+- ``ipopt samples (cond.)``: IPOPT on the identical condensed transcription (controls only,
+  cost (7) discretised the same way, the 'samples' rows of (9) for every interval and
+  obstacle, box bounds (6)) from the same seed;
+- ``ipopt samples (ms)``: the same discretised problem in multiple-shooting form (states
+  as variables, the exact arc step as equality constraints: sparse, IPOPT's best case),
+  from the same seed and from the reference controls ('ref' start: no side chosen).
+
+IPOPT gets exact Hessians by CasADi's automatic differentiation; it is not given the exact
+interval-minimum rows, whose second derivatives are discontinuous (tried: it stalls for
+thousands of iterations; ``--ipopt-exact`` shows it). casadi is a benchmark-only dependency
+and imported only here.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+import argparse  # noqa: E402
+import pathlib  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wmr_planner import planning  # noqa: E402
+from wmr_planner.scenario import load_scenario  # noqa: E402
+
+SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
+
+
+def _arc(phi):
+    small = ca.fabs(phi) < 1e-4
+    s = ca.if_else(small, 1.0, phi)
+    p2 = phi * phi
+    a = ca.if_else(small, 1 - p2 / 6 + p2 * p2 / 120, ca.sin(s) / s)
+    b = ca.if_else(small, phi / 2 - phi * p2 / 24, (1 - ca.cos(s)) / s)
+    return a, b
+
+
+def _step(x, y, th, v, w, tau):
+    a, b = _arc(w * tau)
+    c, s = ca.cos(th), ca.sin(th)
+    return x + v * tau * (c * a - s * b), y + v * tau * (s * a + c * b), th + w * tau
+
+
+def _sample_rows(tr, xk, yk, tk, vk, wk, xk1, yk1, j):
+    """The 'samples' rows of (9) for interval k and obstacle j (as the planner builds them)."""
+    ox, oy = tr.obstacles[j, :2]
+    rho = tr.rho[j] + tr.sample_inflation()[j]
+    qx, qy, _ = _step(xk, yk, tk, vk, wk, 0.5 * tr.dt)
+    return [((qx - ox) ** 2 + (qy - oy) ** 2 - rho * rho) / (2 * rho),
+            ((xk1 - ox) ** 2 + (yk1 - oy) ** 2 - rho * rho) / (2 * rho)]
+
+
+def _exact_row(tr, xk, yk, tk, vk, wk, xk1, yk1, j):
+    """The exact interval-minimum row (3 safeguarded Newton steps, as the planner does)."""
+    ox, oy = tr.obstacles[j, :2]
+    rho, dt = tr.rho[j], tr.dt
+    cx, cy = xk1 - xk, yk1 - yk
+    proj = ((ox - xk) * cx + (oy - yk) * cy) / ca.fmax(cx * cx + cy * cy, 1e-24)
+    tau = dt * ca.fmin(ca.fmax(proj, 0), 1)
+    for _ in range(3):
+        qx, qy, psi = _step(xk, yk, tk, vk, wk, tau)
+        rx, ry = qx - ox, qy - oy
+        f1 = vk * (rx * ca.cos(psi) + ry * ca.sin(psi))
+        f2 = vk * vk + vk * wk * (ry * ca.cos(psi) - rx * ca.sin(psi))
+        tau = ca.if_else(f2 > 1e-12, ca.fmin(ca.fmax(tau - f1 / f2, 0), dt), tau)
+    qx, qy, _ = _step(xk, yk, tk, vk, wk, tau)
+    f = ca.fmin(ca.fmin((qx - ox) ** 2 + (qy - oy) ** 2, (xk - ox) ** 2 + (yk - oy) ** 2),
+                (xk1 - ox) ** 2 + (yk1 - oy) ** 2)
+    return [(f - rho * rho) / (2 * rho)]
+
+
+def _cost(tr, xs, ys, ths, u):
+    ref, uref = tr.ref_states, tr.ref_controls
+    cost = 0
+    for k in range(tr.N + 1):
+        cost += tr.c_p[k] * ((xs[k] - ref[k, 0]) ** 2 + (ys[k] - ref[k, 1]) ** 2)
+        cost += tr.c_theta[k] * (ths[k] - ref[k, 2]) ** 2
+    for k in range(tr.N):
+        cost += tr.c_u[0] * (u[2 * k] - uref[k, 0]) ** 2
+        cost += tr.c_u[1] * (u[2 * k + 1] - uref[k, 1]) ** 2
+    return cost
+
+
+class IpoptTranscription:
+    """The planner's discretised problem in CasADi, condensed or multiple shooting."""
+
+    def __init__(self, tr: planning.ShootingTranscription, form: str, rows: str = 'samples'):
+        self.tr, self.form = tr, form
+        n = tr.N
+        u = ca.SX.sym('u', 2 * n)
+        row = _sample_rows if rows == 'samples' else _exact_row
+        if form == 'condensed':
+            xs, ys, ths = [ca.SX(float(v)) for v in tr.state0]
+            xs, ys, ths = [xs], [ys], [ths]
+            for k in range(n):
+                x, y, th = _step(xs[k], ys[k], ths[k], u[2 * k], u[2 * k + 1], tr.dt)
+                xs.append(x)
+                ys.append(y)
+                ths.append(th)
+            eq, variables = [], u
+        else:
+            z = ca.SX.sym('z', 3 * n)
+            xs = [ca.SX(float(tr.state0[0]))] + [z[3 * k] for k in range(n)]
+            ys = [ca.SX(float(tr.state0[1]))] + [z[3 * k + 1] for k in range(n)]
+            ths = [ca.SX(float(tr.state0[2]))] + [z[3 * k + 2] for k in range(n)]
+            eq = []
+            for k in range(n):
+                x, y, th = _step(xs[k], ys[k], ths[k], u[2 * k], u[2 * k + 1], tr.dt)
+                eq += [x - xs[k + 1], y - ys[k + 1], th - ths[k + 1]]
+            variables = ca.vertcat(u, z)
+        ineq = []
+        for k in range(n):
+            for j in range(tr.obstacles.shape[0]):
+                ineq += row(tr, xs[k], ys[k], ths[k], u[2 * k], u[2 * k + 1], xs[k + 1],
+                            ys[k + 1], j)
+        self.n_eq = len(eq)
+        self.g = ca.vertcat(*eq, *ineq)
+        self.f = _cost(tr, xs, ys, ths, u)
+        self.x = variables
+        self.check = ca.Function('check', [u] if form == 'condensed' else [variables],
+                                 [self.f, self.g])
+        self.solver = ca.nlpsol('ipopt', 'ipopt', {'x': variables, 'f': self.f, 'g': self.g},
+                                {'ipopt.print_level': 0, 'print_time': 0, 'ipopt.sb': 'yes',
+                                 'ipopt.tol': 1e-8, 'ipopt.max_iter': 3000})
+        lim = tr.problem.limits
+        self.lbx = np.tile(lim.lower, n)
+        self.ubx = np.tile(lim.upper, n)
+        if form != 'condensed':
+            self.lbx = np.concatenate([self.lbx, np.full(3 * n, -np.inf)])
+            self.ubx = np.concatenate([self.ubx, np.full(3 * n, np.inf)])
+        self.lbg = np.zeros(self.g.shape[0])
+        self.ubg = np.full(self.g.shape[0], np.inf)
+        self.ubg[:self.n_eq] = 0.0
+
+    def start(self, u0: np.ndarray) -> np.ndarray:
+        if self.form == 'condensed':
+            return u0.ravel()
+        return np.concatenate([u0.ravel(), self.tr.rollout(u0)[1:].ravel()])
+
+    def solve(self, u0: np.ndarray) -> tuple[np.ndarray, dict]:
+        sol = self.solver(x0=self.start(u0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
+                          ubg=self.ubg)
+        u = np.array(sol['x'][:2 * self.tr.N]).reshape(-1, 2)
+        return u, self.solver.stats()
+
+
+def _timed(fn, repeats):
+    fn()  # warm-up
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def _clearance_mm(tr, u):
+    u = tr.problem.limits.clip(u)
+    g = tr.all_clearances(u, tr.rollout(u))
+    rho = tr.rho[None, :]
+    d = np.sqrt(np.maximum(2.0 * rho * g + rho * rho, 0.0)) - rho
+    return 1e3 * float(d.min()) if d.size else float('inf')
+
+
+def run(nodes_list, repeats, ipopt_exact):
+    rows = []
+    for name in ('fig1', 'three_obstacles'):
+        scenario = load_scenario(SCENARIOS / f'{name}.yaml')
+        for nodes in nodes_list:
+            problem = scenario.problem().regrid(nodes)
+            options = scenario.options
+            tr = planning.ShootingTranscription(problem)
+            t, result = _timed(lambda: planning.solve(problem, options), repeats)
+            rows.append((name, nodes, 'planner (side search incl.)', '-', t, result.iterations,
+                         result.cost, 1e3 * result.min_clearance,
+                         f'sides {",".join(result.sides)}; {result.total_iterations} its '
+                         'in all'))
+            sides = {j: planning.LEFT if s == 'left' else planning.RIGHT
+                     for j, s in enumerate(result.sides)}
+            u_seed = planning._seed(tr, sides, options)
+            for between in ('exact', 'samples'):
+                opts = planning.PlannerOptions(between=between)
+                t, out = _timed(lambda: planning._solve(tr, u_seed, opts), repeats)
+                rows.append((name, nodes, f'slsqp {between}', 'seed', t, out.iterations,
+                             out.cost, _clearance_mm(tr, out.u), f'{out.rows} rows'))
+            variants = [('condensed', 'samples', 'seed'), ('multiple', 'samples', 'seed'),
+                        ('multiple', 'samples', 'ref')]
+            if ipopt_exact and nodes == 100:
+                variants.append(('multiple', 'exact', 'seed'))
+            for form, kind, start in variants:
+                t0 = time.perf_counter()
+                ip = IpoptTranscription(tr, form, kind)
+                build = time.perf_counter() - t0
+                u_start = u_seed if start == 'seed' else tr.ref_controls.copy()
+                if form == 'condensed':  # same function values as the planner's
+                    f, g = ip.check(u_start.ravel())
+                    assert abs(float(f) - tr.objective(u_start)) < 1e-9 * max(1.0, float(f))
+                reps = repeats if kind == 'samples' else 1
+                t, (u, stats) = _timed(lambda: ip.solve(u_start), reps)
+                u_clip = problem.limits.clip(u)
+                rows.append((name, nodes, f'ipopt {kind} ({"cond." if form == "condensed" else "ms"})',
+                             start, t, stats['iter_count'], tr.objective(u_clip),
+                             _clearance_mm(tr, u), f'{stats["return_status"]}; '
+                             f'build {build:.1f} s'))
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--nodes', type=int, nargs='+', default=[50, 100, 200])
+    parser.add_argument('--repeats', type=int, default=5)
+    parser.add_argument('--ipopt-exact', action='store_true',
+                        help='also run IPOPT on the exact interval-minimum rows (slow)')
+    args = parser.parse_args()
+    rows = run(args.nodes, args.repeats, args.ipopt_exact)
+    header = ('case', 'N', 'solver', 'start', 'time [ms]', 'iters', 'cost', 'clear. [mm]',
+              'note')
+    print('| ' + ' | '.join(header) + ' |')
+    print('|' + '---|' * len(header))
+    for case, n, solver, start, t, its, cost, clear, note in rows:
+        print(f'| {case} | {n} | {solver} | {start} | {1e3 * t:.1f} | {its} | {cost:.6f} | '
+              f'{clear:.2f} | {note} |')
+    print()
+    for case in ('fig1', 'three_obstacles'):
+        pick = {r[2] + '/' + r[3]: r for r in rows if r[0] == case and r[1] == 100}
+        if not pick:
+            continue
+        best_ipopt = min((r for k, r in pick.items() if k.startswith('ipopt samples')
+                          and k.endswith('/seed')), key=lambda r: r[4])
+        for label in ('slsqp exact/seed', 'slsqp samples/seed', 'planner (side search incl.)/-'):
+            r = pick[label]
+            print(f'{case} N=100: {label:32s} {r[4] / best_ipopt[4]:5.2f}x the time of the '
+                  f'fastest IPOPT ({best_ipopt[2]}), cost {r[6] / best_ipopt[6] - 1:+.3%}')
+
+
+if __name__ == '__main__':
+    main()
