@@ -79,8 +79,10 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
     else:
         odom_tau = run.odom_t - (run.odom_t[0] if run.odom_t.size else 0.0)
     planned_t = planned_states = None
+    window = None  # time axes: the tracked trajectory with a margin, not the idle wait before
     if run.trajectory is not None:
         planned_t, planned_states = run.trajectory.dense(10)
+        window = (-0.05 * run.trajectory.duration, 1.05 * run.trajectory.duration)
     panels = [
         (grid[1, 0], 'heading $\\theta$ [rad]', 2, None),
         (grid[1, 1], 'v [m/s]', None, 0),
@@ -106,6 +108,8 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
                           lw=1.0, label='command (events)')
         for time in run.event_time:
             axis.axvline(time, color='0.6', lw=0.3, alpha=0.5)
+        if window is not None:
+            axis.set_xlim(*window)
         axis.set_xlabel('t [s]')
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)
