@@ -214,8 +214,8 @@ def run(nodes_list, repeats, ipopt_exact):
                 reps = repeats if kind == 'samples' else 1
                 t, (u, stats) = _timed(lambda: ip.solve(u_start), reps)
                 u_clip = problem.limits.clip(u)
-                rows.append((name, nodes, f'ipopt {kind} ({"cond." if form == "condensed" else "ms"})',
-                             start, t, stats['iter_count'], tr.objective(u_clip),
+                label = f'ipopt {kind} ' + ('(cond.)' if form == 'condensed' else '(ms)')
+                rows.append((name, nodes, label, start, t, stats['iter_count'], tr.objective(u_clip),
                              _clearance_mm(tr, u), f'{stats["return_status"]}; '
                              f'build {build:.1f} s'))
     return rows

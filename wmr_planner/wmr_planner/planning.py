@@ -1001,11 +1001,17 @@ def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
     heading = ref[:, 2] + np.asarray(np.angle(np.exp(1j * (heading - ref[:, 2]))))
     target = np.column_stack([p, heading])
     controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
-    fit = tr.with_reference(target, controls)
+    return _fit(tr, target, controls, u)
+
+
+def _fit(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
+         u: FloatArray) -> FloatArray:
+    """Fit controls to target states and controls: Gauss-Newton on the cost (7) against them."""
+    fit = tr.with_reference(states, controls)
     for _ in range(_SEED_FIT_ITERATIONS):
-        states = fit.rollout(u)
-        grad = fit.objective_gradient(u, states).ravel()
-        hess = fit.gauss_newton_hessian(u, states)
+        rolled = fit.rollout(u)
+        grad = fit.objective_gradient(u, rolled).ravel()
+        hess = fit.gauss_newton_hessian(u, rolled)
         step = linalg.cho_solve(linalg.cho_factor(hess), grad).reshape(-1, 2)
         u = u - step
         if np.max(np.abs(step)) < 1e-3:
@@ -1094,10 +1100,26 @@ def _coarse_nodes(problem: PlanningProblem, blocking: Sequence[int],
     return divisors[0] if divisors else want
 
 
-def _resample_controls(u: FloatArray, src: PlanningProblem, dst: PlanningProblem) -> FloatArray:
+def _warm_start(u: FloatArray, src: PlanningProblem, tr_dst: ShootingTranscription
+                ) -> FloatArray:
+    """Controls on the destination grid whose roll-out follows the source grid's path.
+
+    The source roll-out is sampled along its exact arcs at the destination nodes and the
+    controls fitted to it, so a grid that does not nest the source one does not drift off.
+    """
+    dst = tr_dst.problem
+    traj = TimedTrajectory.from_rollout(src.grid.t, src.initial_state, u)
+    states, _ = traj.sample(dst.grid.t)
     mid = 0.5 * (dst.grid.t[:-1] + dst.grid.t[1:])
-    idx = np.clip(np.searchsorted(src.grid.t, mid, side='right') - 1, 0, src.nodes - 1)
-    return u[idx]
+    controls = traj.sample(mid)[1]
+    return _fit(tr_dst, states, controls, controls.copy())
+
+
+def _keeps_sides(problem: PlanningProblem, u: FloatArray, assign: Mapping[int, int]) -> bool:
+    """Whether the roll-out of ``u`` passes every assigned obstacle on its assigned side."""
+    states = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, u).states
+    sides = path_sides(problem, states)
+    return all(sides[j] == _SIDE_NAMES[side] for j, side in assign.items() if side)
 
 
 def _subproblem(problem: PlanningProblem, keep: Sequence[int]) -> PlanningProblem:
@@ -1153,9 +1175,11 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
     blocking = [j for c in decisions for j in c if j in entered]
     coarse_n = _coarse_nodes(problem, blocking, options) if blocking else problem.nodes
     coarse = problem if coarse_n == problem.nodes else problem.regrid(coarse_n)
-    # Coarse solves only rank side combinations: a looser tolerance is enough.
+    # Coarse solves only rank side combinations: a looser tolerance and the smooth rows
+    # (the same inflation for every combination) are enough.
     coarse_options = (options if coarse is problem
-                      else dataclasses.replace(options, ftol=max(options.ftol, 1e-6)))
+                      else dataclasses.replace(options, ftol=max(options.ftol, 1e-6),
+                                               between='samples'))
     tr_coarse = ShootingTranscription(coarse)
     tr_fine = tr_coarse if coarse is problem else ShootingTranscription(problem)
     total_iterations = 0
@@ -1240,9 +1264,13 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
         if tr_fine is tr_coarse:
             refined[kk] = outcomes[kk]
             continue
-        fine = run(tr_fine, {}, options, _resample_controls(outcomes[kk].u, coarse, problem))
-        if not fine.feasible:  # the coarse warm start may mislead: a fresh seed
-            fine = run(tr_fine, assigns[kk], options)
+        fine = run(tr_fine, {}, options, _warm_start(outcomes[kk].u, coarse, tr_fine))
+        if not fine.feasible or not _keeps_sides(problem, fine.u, assigns[kk]):
+            # The warm start misled the solve (infeasible, or round another side): a fresh
+            # seed for these sides, and the better of the two.
+            fresh = run(tr_fine, assigns[kk], options)
+            if score(fresh) < score(fine):
+                fine = fresh
         refined[kk] = fine
     candidates = tuple(
         SideCandidate(kk, bounds.get(kk, math.nan),
