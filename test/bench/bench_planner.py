@@ -58,7 +58,7 @@ def _step(x, y, th, v, w, tau):
 
 
 def _sample_rows(tr, xk, yk, tk, vk, wk, xk1, yk1, j):
-    """The 'samples' rows of (9) for interval k and obstacle j (as the planner builds them)."""
+    """Build the 'samples' rows of (9) for interval k and obstacle j (as the planner does)."""
     ox, oy = tr.obstacles[j, :2]
     rho = tr.rho[j] + tr.sample_inflation()[j]
     qx, qy, _ = _step(xk, yk, tk, vk, wk, 0.5 * tr.dt)
@@ -67,7 +67,7 @@ def _sample_rows(tr, xk, yk, tk, vk, wk, xk1, yk1, j):
 
 
 def _exact_row(tr, xk, yk, tk, vk, wk, xk1, yk1, j):
-    """The exact interval-minimum row (3 safeguarded Newton steps, as the planner does)."""
+    """Build the exact interval-minimum row (3 safeguarded Newton steps, as the planner)."""
     ox, oy = tr.obstacles[j, :2]
     rho, dt = tr.rho[j], tr.dt
     cx, cy = xk1 - xk, yk1 - yk
@@ -215,9 +215,9 @@ def run(nodes_list, repeats, ipopt_exact):
                 t, (u, stats) = _timed(lambda: ip.solve(u_start), reps)
                 u_clip = problem.limits.clip(u)
                 label = f'ipopt {kind} ' + ('(cond.)' if form == 'condensed' else '(ms)')
-                rows.append((name, nodes, label, start, t, stats['iter_count'], tr.objective(u_clip),
-                             _clearance_mm(tr, u), f'{stats["return_status"]}; '
-                             f'build {build:.1f} s'))
+                rows.append((name, nodes, label, start, t, stats['iter_count'],
+                             tr.objective(u_clip), _clearance_mm(tr, u),
+                             f'{stats["return_status"]}; build {build:.1f} s'))
     return rows
 
 

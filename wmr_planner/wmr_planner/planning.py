@@ -1102,7 +1102,7 @@ def _coarse_nodes(problem: PlanningProblem, blocking: Sequence[int],
 
 def _warm_start(u: FloatArray, src: PlanningProblem, tr_dst: ShootingTranscription
                 ) -> FloatArray:
-    """Controls on the destination grid whose roll-out follows the source grid's path.
+    """Fit controls on the destination grid whose roll-out follows the source grid's path.
 
     The source roll-out is sampled along its exact arcs at the destination nodes and the
     controls fitted to it, so a grid that does not nest the source one does not drift off.
