@@ -50,6 +50,14 @@ def test_three_obstacles_scenario():
     assert s.problem().nodes == 100
 
 
+@pytest.mark.parametrize('path', sorted(SCENARIOS.glob('*.yaml')), ids=lambda p: p.stem)
+def test_every_shipped_scenario_parses_into_well_posed_problems(path):
+    scenario = load_scenario(path)
+    for robot in scenario.robots:
+        problem = scenario.problem(robot.name)
+        assert problem.nodes >= 2 and problem.horizon > 0.0
+
+
 def test_every_reference_type(tmp_path):
     csv = tmp_path / 'ref.csv'
     csv.write_text('t,x,y\n0,0,0\n2,1,0\n4,1,1\n')

@@ -24,9 +24,18 @@ _NAMES = (('openblas_get_num_threads', 'openblas_set_num_threads'),
 _LOCK = threading.Lock()
 _depth = 0
 _saved: list[tuple[object, int]] = []
+_found: list[tuple[object, object]] | None = None
 
 
 def _openblas_controls() -> list[tuple[object, object]]:
+    """Return (get, set) thread-count functions of the OpenBLAS libraries (looked up once)."""
+    global _found
+    if _found is None:
+        _found = _find_openblas()
+    return _found
+
+
+def _find_openblas() -> list[tuple[object, object]]:
     try:
         with open('/proc/self/maps') as maps:
             paths = sorted({line.split()[-1] for line in maps
