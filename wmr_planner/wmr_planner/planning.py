@@ -1260,10 +1260,11 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
               if score(outcomes[kk]) <= best_coarse * (1.0 + options.side_tolerance)]
     chosen = chosen[:options.max_refined] or ranked[:1]
     refined: dict[tuple[int, ...], _SolveOutcome] = {}
-    for kk in chosen:
+
+    def refine(kk: tuple[int, ...]) -> None:
         if tr_fine is tr_coarse:
             refined[kk] = outcomes[kk]
-            continue
+            return
         fine = run(tr_fine, {}, options, _warm_start(outcomes[kk].u, coarse, tr_fine))
         if not fine.feasible or not _keeps_sides(problem, fine.u, assigns[kk]):
             # The warm start misled the solve (infeasible, or round another side): a fresh
@@ -1272,6 +1273,14 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
             if score(fresh) < score(fine):
                 fine = fresh
         refined[kk] = fine
+
+    for kk in chosen:
+        refine(kk)
+    for kk in ranked:  # none of the best few worked on the full grid: the others, in order
+        if any(out.feasible for out in refined.values()):
+            break
+        if kk not in refined and outcomes[kk].feasible:
+            refine(kk)
     candidates = tuple(
         SideCandidate(kk, bounds.get(kk, math.nan),
                       score(outcomes[kk]) if kk in outcomes else math.nan,
@@ -1280,11 +1289,12 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
                                                   else math.inf, bounds.get(kk, 0.0))))
     feasible = {kk: out for kk, out in refined.items() if out.feasible}
     if not feasible:
-        worst = max(refined.values(), key=lambda out: out.min_g)
+        closest = max(refined.values(), key=lambda out: out.min_g)
         raise SolverError(
-            f'SLSQP found no path that satisfies eq. (9): best clearance {worst.min_g:.4f} m '
-            f'below R + r + epsilon after {worst.iterations} iterations ("{worst.status}"); '
-            f'sides tried: {[_describe_sides(kk) for kk in refined]}')
+            f'SLSQP found no path that satisfies eq. (9): the best roll-out still comes '
+            f'{-closest.min_g:.4f} m inside R + r + epsilon after {closest.iterations} '
+            f'iterations ("{closest.status}"); sides tried: '
+            f'{[_describe_sides(kk) for kk in refined]}')
     best_out = min(feasible.values(), key=lambda out: out.cost)
     return _result(problem, tr_fine, best_out, candidates, total_iterations,
                    time.perf_counter() - t_start, options)
