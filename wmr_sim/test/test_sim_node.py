@@ -324,25 +324,53 @@ def test_follows_an_external_clock_with_use_sim_time(harness):
         assert _pose_error(poses[k], expected) < 1e-9
 
 
+_FLOODER = """
+import sys, time
+import rclpy
+from geometry_msgs.msg import Twist
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+rclpy.init()
+node = rclpy.create_node('cmd_vel_flooder')
+pub = node.create_publisher(Twist, 'cmd_vel', QoSProfile(depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE))
+deadline = time.monotonic() + 10.0
+while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+    time.sleep(0.01)
+sent, end = 0, time.monotonic() + float(sys.argv[1])
+msg = Twist()
+while time.monotonic() < end:
+    msg.linear.x = 0.1 + 0.1 * (sent % 5)
+    pub.publish(msg)
+    sent += 1
+while sent % 5:                       # end on 0.5 m/s
+    msg.linear.x = 0.1 + 0.1 * (sent % 5)
+    pub.publish(msg)
+    sent += 1
+time.sleep(0.5)
+print(sent)
+"""
+
+
 def test_command_flood_does_not_stall_the_physics(harness):
-    """A second of commands as fast as we can send: odometry continuous, the last one holds."""
+    """An outsider process floods cmd_vel for a second: odometry continuous, the last holds."""
     h = harness()
     h.connect()
     h.odom.clear()
-    sent = 0
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end:
-        for _ in range(50):
-            h.send(0.1 + 0.1 * (sent % 5), 0.0)
-            sent += 1
-        h.executor.spin_once(timeout_sec=0.0)
-    while sent % 5:
-        h.send(0.1 + 0.1 * (sent % 5), 0.0)
-        sent += 1                         # the last command sent is 0.5
+    flooder = subprocess.Popen([sys.executable, '-c', _FLOODER, '1.0'], env=dict(os.environ),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while flooder.poll() is None and time.monotonic() < deadline:
+            h.executor.spin_once(timeout_sec=0.01)
+        out, err = flooder.communicate(timeout=10.0)
+    finally:
+        if flooder.poll() is None:
+            flooder.kill()
+    assert flooder.returncode == 0, err
+    sent = int(out.split()[-1])
     flood_end_ns = h.sim.get_clock().now().nanoseconds
-    # The physics kept up: odometry reaches the end of the flood soon after it.
-    assert h.spin_until(lambda: conversions.ns_from_time(h.odom[-1].header.stamp)
-                        >= flood_end_ns, timeout=2.0)
+    assert h.spin_until(lambda: bool(h.odom) and conversions.ns_from_time(
+        h.odom[-1].header.stamp) >= flood_end_ns, timeout=2.0)
     assert h.spin_until(lambda: tuple(conversions.twist_from_odometry(h.odom[-1]))
                         == (0.5, 0.0), timeout=2.0)
     stamps, _, _ = _samples(h.odom)
