@@ -19,7 +19,7 @@ setup(
     maintainer_email='wmr@example.com',
     description='Adaptive event-triggered optimal controller with CBF lane keeping; MCAP bags.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'controller_node = wmr_etc_controller.controller_node:main',

@@ -19,7 +19,7 @@ setup(
     maintainer_email='wmr@example.com',
     description='Obstacle-avoidant SLSQP trajectory planner (eq. 7-10): library, node, CLI.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'planner_node = wmr_planner.planner_node:main',

@@ -19,7 +19,7 @@ setup(
     maintainer_email='wmr@example.com',
     description='A simulated unicycle robot (eq. 1) for the WMR planner and controller.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'sim_node = wmr_sim.sim_node:main',
