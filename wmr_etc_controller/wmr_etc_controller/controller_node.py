@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import signal
 import sys
 from typing import Any
 
@@ -31,8 +32,10 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
+from rclpy.signals import SignalHandlerOptions
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
@@ -487,15 +490,28 @@ class ControllerNode(Node):
         if self.controller.state == 'tracking':
             try:
                 self._publish(self.controller.stop(self._now()))
+                # Reliable readers (the robot) get the zero command before the writer goes.
+                self._cmd_pub.wait_for_all_acked(Duration(seconds=1.0))
             except RuntimeError:     # the context may already be shut down
                 pass
         self._close_bag()
         super().destroy_node()
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``controller_node`` (console script and ``python -m``)."""
-    rclpy.init(args=args)
+    """Entry point of ``controller_node`` (console script and ``python -m``).
+
+    SIGINT and SIGTERM are handled here rather than by rclpy: rclpy's handlers shut the
+    context down first, and the zero command of :meth:`ControllerNode.destroy_node` could then
+    not be published (the robot would keep its last command).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _interrupt)
     try:
         node = ControllerNode()
     except (ControllerConfigError, ParameterException) as exc:
