@@ -63,8 +63,41 @@ class RunError(RuntimeError):
     """The run could not complete (a node died, a timeout, a planner failure)."""
 
 
-class _Terminated(Exception):
-    """SIGTERM received."""
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM received while the run was going."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+class _Signals:
+    """SIGINT and SIGTERM raise :class:`_Interrupted` once; after :meth:`hold`, they are noted.
+
+    While the children are being stopped a further Ctrl-C only prints a note, so that the
+    recorder is always given its chance to finalise the bag.
+    """
+
+    def __init__(self) -> None:
+        self._held = False
+        self._previous = {s: signal.signal(s, self._handle)
+                          for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame) -> None:
+        if not self._held:
+            self._held = True
+            raise _Interrupted(signum)
+        print('run_scenario: finishing (stopping the nodes, finalising the bag); please wait',
+              file=sys.stderr, flush=True)
+
+    def hold(self) -> None:
+        """From now on, note signals instead of raising."""
+        self._held = True
+
+    def restore(self) -> None:
+        """Reinstall the previous handlers."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 @dataclasses.dataclass
@@ -145,7 +178,7 @@ def _coerce(params: dict, defaults: dict, node: str) -> dict:
 
 
 def _node_defaults() -> tuple[dict, dict, dict]:
-    """Declared parameter defaults of sim_node, controller_node and planner_node."""
+    """Return the declared parameter defaults of sim_node, controller_node, planner_node."""
     from wmr_etc_controller.controller_node import PARAMETER_DEFAULTS as controller
     from wmr_planner.planner_node import PARAMETERS as planner
     from wmr_sim.sim_node import PARAMETERS as sim
@@ -238,12 +271,12 @@ class Monitor:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def subscribers(self, topic: str) -> int:
-        """Number of subscriptions on ``topic`` (fully qualified), the monitor's excluded."""
+        """Count the subscriptions on ``topic`` (fully qualified), the monitor's excluded."""
         own = 1 if topic.endswith(('wmr/controller_state', 'wmr/trajectory')) else 0
         return self.node.count_subscribers(topic) - own
 
     def publishers(self, topic: str) -> int:
-        """Number of publishers on ``topic``."""
+        """Count the publishers on ``topic``."""
         return self.node.count_publishers(topic)
 
     def close(self) -> None:
@@ -351,15 +384,23 @@ class ScenarioRun:
                 raise RunError(f'{run.name}: the planner found no safe path: {traj.status}')
             self.log(f'run_scenario: {run.name}: plan ready (cost {traj.cost:.4f}, solve '
                      f'{traj.solve_time:.2f} s, clearance {traj.min_clearance:.4f} m)')
+        # Each controller gets the latched trajectory over its own DDS match with the planner,
+        # which may come later than the monitor's: the run starts when all of them track.
+        self._wait('the controllers to start tracking',
+                   lambda: all(self.monitor.states.get(r.name) in ('tracking', 'done')
+                               for r in self.runs), timeout=60.0)
         started = time.monotonic()
         duration = max(float(self.monitor.trajectories[r.name].t[-1]) for r in self.runs)
         wall = duration / self.rtf
+        self.log(f'run_scenario: tracking ({duration:g} s trajectories'
+                 + (f', about {wall:.1f} s wall)' if self.rtf != 1.0 else ')'))
         self._wait('the controllers to finish the trajectories',
                    lambda: all(self.monitor.states.get(r.name) == 'done' for r in self.runs),
                    timeout=1.5 * wall + 30.0)
+        elapsed = time.monotonic() - started
         # Let the last messages (final zero command, last odometry) reach the recorder.
         self.monitor.spin(0.5)
-        return time.monotonic() - started
+        return elapsed
 
     def stop(self) -> dict:
         """Stop every child: planners and controllers, then simulators, the recorder last."""
@@ -450,14 +491,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load(args: argparse.Namespace, out: pathlib.Path):
-    """Parse the scenario (replicated for --robots); return (scenario, file the nodes read)."""
+def _load(args: argparse.Namespace):
+    """Parse and validate the scenario (replicated for --robots); touch no file.
+
+    Returns ``(scenario, data)``: ``data`` is the derived scenario mapping the nodes must read
+    instead of the file (for --robots), or None when they read the file itself.
+    """
     from wmr_planner.scenario import load_scenario, parse_scenario, ScenarioError
 
     path = pathlib.Path(args.scenario)
     scenario = load_scenario(path)
     if args.robots is None or (args.robots == 1 and len(scenario.robots) == 1):
-        return scenario, path.resolve()
+        return scenario, None
     if args.robots < 1:
         raise ScenarioError(path, '--robots', f'must be at least 1, got {args.robots}')
     if len(scenario.robots) > 1:
@@ -472,11 +517,8 @@ def _load(args: argparse.Namespace, out: pathlib.Path):
         except (ValueError, KeyError, TypeError) as exc:
             raise ScenarioError(path, 'reference', str(exc)) from None
     data.setdefault('name', scenario.name)
-    derived = out / 'scenario.yaml'
-    out.mkdir(parents=True, exist_ok=True)
-    derived.write_text(yaml.safe_dump(data, sort_keys=False))
     # Relative reference files resolve beside the original scenario.
-    return parse_scenario(data, path), derived.resolve()
+    return parse_scenario(data, path), data
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -490,67 +532,79 @@ def main(argv: list[str] | None = None) -> int:
               f'{args.real_time_factor}', file=sys.stderr)
         return 2
     out = pathlib.Path(args.out).resolve()
+    # Validate everything before touching DIR: bad input leaves a previous run's output alone.
     try:
-        _prepare_out(out)
-        scenario, scenario_file = _load(args, out)
+        scenario, derived = _load(args)
+        scenario_file = (out / 'scenario.yaml' if derived is not None
+                         else pathlib.Path(args.scenario).resolve())
         sim_time = args.real_time_factor != 1.0
         runs = robot_runs(scenario, scenario_file, out, sim_time, args.real_time_factor)
     except ScenarioError as exc:
         print(f'run_scenario: {exc}', file=sys.stderr)
         return 2
+    env = dict(os.environ)
+    try:
+        domain_id, lease = script_environ(env)
+    except (ValueError, RuntimeError) as exc:
+        print(f'run_scenario: {exc}', file=sys.stderr)
+        return 2
+    try:
+        _prepare_out(out)
+        if derived is not None:
+            scenario_file.write_text(yaml.safe_dump(derived, sort_keys=False))
     except OSError as exc:
         print(f'run_scenario: cannot prepare {out}: {exc}', file=sys.stderr)
+        if lease is not None:
+            lease.release()
         return 2
 
-    env = dict(os.environ)
-    domain_id, lease = script_environ(env)
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     print(f'run_scenario: {scenario.name}: {len(runs)} robot(s), ROS_DOMAIN_ID={domain_id} '
           f'({env["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()} discovery), '
           + (f'sim time x{args.real_time_factor:g}' if sim_time else 'wall time')
           + f', output in {out}', flush=True)
 
-    def on_term(signum, frame):
-        raise _Terminated()
-
-    previous = signal.signal(signal.SIGTERM, on_term)
+    signals = _Signals()
     run = ScenarioRun(runs, out, env, sim_time, args.real_time_factor,
                       log=lambda text: print(text, flush=True))
     status, wall = 0, None
     try:
-        run.start_nodes()
-        run.start_planners()
-        wall = run.track(args.plan_timeout)
-    except RunError as exc:
-        print(f'run_scenario: {exc}', file=sys.stderr)
-        status = 1
-    except KeyboardInterrupt:
-        print('run_scenario: interrupted; stopping the nodes', file=sys.stderr)
-        status = 130
-    except _Terminated:
-        print('run_scenario: terminated; stopping the nodes', file=sys.stderr)
-        status = 143
+        try:
+            run.start_nodes()
+            run.start_planners()
+            wall = run.track(args.plan_timeout)
+        except RunError as exc:
+            print(f'run_scenario: {exc}', file=sys.stderr)
+            status = 1
+        except (_Interrupted, KeyboardInterrupt) as exc:
+            signum = exc.signum if isinstance(exc, _Interrupted) else signal.SIGINT
+            print(f'run_scenario: {"interrupted" if signum == signal.SIGINT else "terminated"}'
+                  '; stopping the nodes', file=sys.stderr, flush=True)
+            status = 128 + signum
+        finally:
+            # A second Ctrl-C must not leave children half stopped: ignore it from here on.
+            signals.hold()
+            codes = run.stop()
+            if lease is not None:
+                lease.release()
+        if codes.get('recorder') not in (0, None):
+            print(f'run_scenario: the recorder exited with {codes["recorder"]}; see '
+                  f'{out / "logs" / "recorder.log"}', file=sys.stderr)
+            status = status or 1
+        print(f'run_scenario: logs in {out / "logs"}', flush=True)
+        if not (out / 'bag' / 'metadata.yaml').exists():
+            print(f'run_scenario: no finalised bag in {out / "bag"}', file=sys.stderr)
+            return status or 1
+        try:
+            summary = summarise(runs, out, scenario.name, {
+                'completed': status == 0, 'exit_code': status,
+                'real_time_factor': args.real_time_factor, 'wall_time': wall})
+        except Exception as exc:  # the run's result is the bag; report and keep it
+            print(f'run_scenario: could not summarise the bag: {type(exc).__name__}: {exc}',
+                  file=sys.stderr)
+            return status or 1
     finally:
-        codes = run.stop()
-        signal.signal(signal.SIGTERM, previous)
-        if lease is not None:
-            lease.release()
-    if codes.get('recorder') not in (0, None):
-        print(f'run_scenario: the recorder exited with {codes["recorder"]}; see '
-              f'{out / "logs" / "recorder.log"}', file=sys.stderr)
-        status = status or 1
-    print(f'run_scenario: logs in {out / "logs"}', flush=True)
-    if not (out / 'bag' / 'metadata.yaml').exists():
-        print(f'run_scenario: no finalised bag in {out / "bag"}', file=sys.stderr)
-        return status or 1
-    try:
-        summary = summarise(runs, out, scenario.name, {
-            'completed': status == 0, 'real_time_factor': args.real_time_factor,
-            'wall_time': wall})
-    except Exception as exc:  # the run's result is the bag; report and keep it
-        print(f'run_scenario: could not summarise the bag: {type(exc).__name__}: {exc}',
-              file=sys.stderr)
-        return status or 1
+        signals.restore()
     print(f'run_scenario: bag     {out / "bag"}')
     print(f'run_scenario: summary {out / "summary.json"}')
     print(f'run_scenario: figure  {summary["figure"]}')
