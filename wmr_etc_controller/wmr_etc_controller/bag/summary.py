@@ -7,8 +7,9 @@ zeta'_d with its controls, the reference zeta_d, the obstacles, r and epsilon),
 ``wmr/events`` (TriggerEvent, eq. 25) and ``wmr/critic`` (CriticState, eq. 26-28). Messages
 are decoded from the bag's own schemas, so no ROS install is needed.
 
-Time axis: the trajectory clock ``tau = stamp - t0`` with ``t0 = stamp_0 - time_0`` of the
-first event (its header stamp minus its ``time`` field, t_k - t_0). Definitions:
+Time axis: the trajectory clock ``tau = stamp - t0``; t0 from the events' header stamps
+minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
+:attr:`RunData.t0`). Definitions:
 
 - tracking window: ``0 <= tau <= tau_end``, ``tau_end`` the trajectory's duration, or the
   time of the first 'stop'/'end' event if that is earlier;
@@ -88,10 +89,24 @@ class RunData:
 
     @property
     def t0(self) -> float | None:
-        """Start of the trajectory clock (stamp clock) [s], from the first event."""
+        """Start of the trajectory clock (stamp clock) [s], from the events and odometry.
+
+        An event's ``time`` is ``t_k - t0``, ``t_k`` the stamp of the odometry sample it was
+        computed at, but its header is stamped when it is published, after that sample was
+        processed: ``stamp - time = t0 + latency``. The least latency bounds t0 from above;
+        t0 is itself an odometry stamp (of the sample that started the tracking), so it is
+        the latest odometry stamp at or below that bound when one lies within an odometry
+        period of it, else the bound.
+        """
         if self.event_time.size == 0:
             return None
-        return float(self.event_stamp[0] - self.event_time[0])
+        bound = float(np.min(self.event_stamp - self.event_time))
+        if self.odom_t.size >= 2:
+            k = int(np.searchsorted(self.odom_t, bound + 1e-9, side='right')) - 1
+            period = float(np.median(np.diff(self.odom_t)))
+            if k >= 0 and bound - self.odom_t[k] < period:
+                return float(self.odom_t[k])
+        return bound
 
 
 def load_run(path: str | os.PathLike, namespace: str = '',
