@@ -1,0 +1,524 @@
+"""System tests of faults: real node processes over real DDS in the test's own ROS domain.
+
+- The planner stopped after publishing. Transient-local ("latched") data lives in the
+  publisher's history, so once the planner process is gone DDS has nothing to give a new
+  subscriber - the test asserts that too, so nobody relies on it. What does hold, and is
+  tested: the controller that received the trajectory before the stop keeps tracking and
+  completes; the recorder captured the latched plan; and ``bag.py play`` re-offers it latched,
+  so a late joiner of the replay (subscribed after the replay published) still gets it.
+- Odometry cut for 1 s (a relay in the test forwards the sim's odom to the controller, then
+  holds it): the controller stops the robot (zero command, reason 'stop'), then resumes
+  (reason 'resume') and completes.
+- A flood of commands on cmd_vel from an outsider process: the sim stays real time.
+- A malformed scenario, a missing file, bad arguments: exit code 2, a message naming the
+  field and the file, nothing started, a previous run's output untouched.
+- Ctrl-C (SIGINT) to run_scenario mid-run: exit 130, the bag finalised and readable, no
+  process of the run left. A node dying (kill -9 of the sim): exit 1 naming the node, the rest
+  stopped.
+"""
+
+import json
+import math
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry, Path
+from std_msgs.msg import String
+from wmr_interfaces.msg import Trajectory, TriggerEvent
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from system_support import (BAG_SCRIPT, domain_processes, read_bag,  # noqa: E402
+                            read_bag_mcap, ros_args, run_scenario, SCENARIOS,
+                            ScenarioProcess, SHORT_SCENARIO, stamp, Supervisor, wait_until,
+                            Watcher, write_scenario)
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+VOLATILE_LATCH_READER = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.VOLATILE)
+RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+SIM_PARAMS = {'initial_pose': [0.0, 0.0, 0.0], 'robot_radius': 0.2,
+              'obstacles': [1.5, 0.55, 0.2]}
+
+
+class Peer:
+    """The test's own node: subscriptions that record, bounded spinning."""
+
+    def __init__(self, context, name='system_test_peer'):
+        self.node = rclpy.create_node(name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list] = {}
+
+    def record(self, msg_type, topic, qos, key=None):
+        rows = self.received.setdefault(key or topic, [])
+        return self.node.create_subscription(
+            msg_type, topic, lambda m: rows.append((time.time(), m)), qos)
+
+    def messages(self, key):
+        return [m for _, m in self.received.get(key, [])]
+
+    def states(self):
+        return [m.data for m in self.messages('wmr/controller_state')]
+
+    def spin_until(self, condition, timeout):
+        end = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > end:
+                return False
+            self.executor.spin_once(timeout_sec=0.01)
+        return True
+
+    def spin_for(self, seconds):
+        self.spin_until(lambda: False, seconds)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def _fail_on_exit(supervisor):
+    failed = supervisor.failed()
+    assert not failed, '; '.join(f'{c.name} exited {c.returncode}:\n{c.log_tail()}'
+                                 for c in failed)
+
+
+def _start_robot(supervisor, tmp_path, controller_remaps=None):
+    supervisor.python('sim_node', 'wmr_sim.sim_node', ros_args(params=SIM_PARAMS))
+    supervisor.python('controller_node', 'wmr_etc_controller.controller_node', ros_args(
+        params={'bag_path': str(tmp_path / 'controller_bag')}, remaps=controller_remaps))
+
+
+# -- (a) the planner stopped after publishing ------------------------------------------------
+
+def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
+    scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
+    supervisor = Supervisor(tmp_path / 'logs')
+    peer = Peer(rclpy_context)
+    try:
+        _start_robot(supervisor, tmp_path)
+        supervisor.start('recorder', [sys.executable, str(BAG_SCRIPT), 'record', '-o',
+                                      str(tmp_path / 'bag'), 'plan', 'wmr/trajectory',
+                                      'wmr/controller_state', 'sim/ground_truth'])
+        peer.record(String, 'wmr/controller_state', LATCHED)
+        peer.record(Trajectory, 'wmr/trajectory', LATCHED)
+        graph = peer.node
+        # Controller and recorder up (the recorder subscribes to a topic once it sees it).
+        assert peer.spin_until(lambda: graph.count_subscribers('/wmr/trajectory') >= 2
+                               and graph.count_subscribers('/odom') >= 1
+                               and graph.count_subscribers('/sim/ground_truth') >= 1, 60.0), \
+            '\n'.join(c.log_tail() for c in supervisor.children)
+        planner = supervisor.python('planner_node', 'wmr_planner.planner_node', ros_args(
+            params={'scenario_file': str(scenario)}))
+        assert peer.spin_until(lambda: peer.messages('wmr/trajectory'), 60.0), \
+            planner.log_tail()
+        planned = peer.messages('wmr/trajectory')[0]
+        assert planned.success
+        assert peer.spin_until(lambda: 'tracking' in peer.states()
+                               and graph.count_subscribers('/plan') >= 1
+                               and graph.count_subscribers('/wmr/trajectory') >= 3, 10.0), \
+            peer.states()
+        peer.spin_for(1.0)      # the recorder's reader gets the latched messages
+
+        # Stop the planner: a clean exit; its latched topics are gone from the graph.
+        assert supervisor.stop(planner) == 0, planner.log_tail()
+        assert peer.spin_until(lambda: graph.count_publishers('/wmr/trajectory') == 0
+                               and graph.count_publishers('/plan') == 0, 10.0)
+        late = peer.record(Path, 'plan', LATCHED, key='late plan, planner gone')
+        peer.spin_for(1.5)
+        assert peer.messages('late plan, planner gone') == []   # no publisher, no history
+        peer.node.destroy_subscription(late)
+
+        # The controller that joined before the stop keeps tracking and completes.
+        assert peer.spin_until(lambda: peer.states()[-1] == 'done',
+                               float(planned.t[-1]) + 20.0), peer.messages(
+                                   'wmr/controller_state')
+        _fail_on_exit(supervisor)
+        recorder = supervisor.children[-2]
+        assert recorder.name == 'recorder'
+        assert supervisor.stop(recorder) == 0, recorder.log_tail()
+        bag = read_bag(tmp_path / 'bag')
+        last = bag['/sim/ground_truth'][-1][1].pose.pose.position
+        assert math.hypot(last.x - planned.x[-1], last.y - planned.y[-1]) < 0.05
+        (_, recorded_plan), = bag['/plan']
+        assert len(recorded_plan.poses) == len(planned.t)
+
+        # Replay: a late joiner of the replay still gets the latched plan and trajectory.
+        early_plan = peer.record(Path, 'plan', VOLATILE_LATCH_READER, key='early plan')
+        early_traj = peer.record(Trajectory, 'wmr/trajectory', VOLATILE_LATCH_READER,
+                                 key='early trajectory')
+        player = supervisor.start('player', [
+            sys.executable, str(BAG_SCRIPT), 'play', str(tmp_path / 'bag'), '--topics',
+            '/plan', '/wmr/trajectory', '--wait-for-subscribers', '30', '--keep-alive', '30'])
+        # The volatile readers see only live messages: once both have, the replay published.
+        assert peer.spin_until(lambda: peer.messages('early plan')
+                               and peer.messages('early trajectory'), 40.0), player.log_tail()
+        peer.node.destroy_subscription(early_plan)
+        peer.node.destroy_subscription(early_traj)
+        peer.record(Path, 'plan', LATCHED, key='late plan')
+        peer.record(Trajectory, 'wmr/trajectory', LATCHED, key='late trajectory')
+        assert peer.spin_until(lambda: peer.messages('late plan')
+                               and peer.messages('late trajectory'), 10.0), player.log_tail()
+        (replayed,) = peer.messages('late trajectory')
+        assert list(replayed.t) == list(planned.t) and list(replayed.x) == list(planned.x)
+        (plan,) = peer.messages('late plan')
+        assert [p.pose.position.y for p in plan.poses] == list(planned.y)
+        assert player.running         # it was the replay's history, not a new publication
+    finally:
+        peer.close()
+        supervisor.stop_all()
+
+
+# -- (b) odometry cut for 1 s ----------------------------------------------------------------
+
+def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
+    scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
+    supervisor = Supervisor(tmp_path / 'logs')
+    peer = Peer(rclpy_context)
+    relay = {'on': True, 'forwarded': []}
+    relay_pub = peer.node.create_publisher(Odometry, 'odom_relay', RELIABLE)
+
+    def forward(msg):
+        if relay['on']:
+            relay_pub.publish(msg)
+            relay['forwarded'].append((time.time(), stamp(msg.header)))
+
+    try:
+        _start_robot(supervisor, tmp_path, controller_remaps={'odom': 'odom_relay'})
+        peer.node.create_subscription(Odometry, 'odom', forward, RELIABLE)
+        peer.record(String, 'wmr/controller_state', LATCHED)
+        peer.record(TriggerEvent, 'wmr/events', RELIABLE)
+        peer.record(Twist, 'cmd_vel', RELIABLE)
+        peer.record(Odometry, 'sim/ground_truth', RELIABLE)
+        graph = peer.node
+        assert peer.spin_until(lambda: graph.count_subscribers('/odom_relay') >= 1
+                               and graph.count_subscribers('/wmr/trajectory') >= 1
+                               and graph.count_subscribers('/cmd_vel') >= 2
+                               and graph.count_publishers('/odom') >= 1, 60.0)
+        supervisor.python('planner_node', 'wmr_planner.planner_node', ros_args(
+            params={'scenario_file': str(scenario)}))
+        assert peer.spin_until(lambda: peer.messages('wmr/events'), 60.0), \
+            supervisor.children[-1].log_tail()
+        peer.spin_for(1.5)
+        _fail_on_exit(supervisor)
+
+        # Cut the odometry for 1 s.
+        relay['on'] = False
+        cut_at = time.time()
+        last_forwarded = relay['forwarded'][-1][1]
+        peer.spin_for(1.0)
+        relay['on'] = True
+        resumed_at = time.time()
+        assert peer.spin_until(lambda: peer.states()[-1] == 'done',
+                               15.0), peer.states()
+        peer.spin_for(0.3)
+        _fail_on_exit(supervisor)
+    finally:
+        peer.close()
+        supervisor.stop_all()
+
+    events = peer.received['wmr/events']
+    reasons = [e.reason for _, e in events]
+    assert reasons.count('stop') == 1 and reasons.count('resume') == 1, reasons
+    k = reasons.index('stop')
+    (t_stop, stop), (t_resume, resume) = events[k], events[k + 1]
+    assert resume.reason == 'resume'
+    # The stop came during the cut, after odom_timeout (0.5 s) without a sample.
+    assert cut_at < t_stop < resumed_at
+    assert stamp(stop.header) - last_forwarded >= 0.5 - 1e-6
+    assert (stop.v, stop.omega) == (0.0, 0.0)
+    # The resume came at the first relayed samples after the cut, with a driving command.
+    # An event's time is its sample's stamp minus t0 and its header stamp is taken after
+    # that sample is processed, so t0 <= min(stamp - time) and the resume sample's stamp is
+    # at most min(stamp - time) + resume.time.
+    t0_bound = min(stamp(e.header) - e.time for _, e in events)
+    first_after = min(s for w, s in relay['forwarded'] if w >= resumed_at)
+    assert t0_bound + resume.time - first_after < 0.05
+    assert t_resume >= resumed_at and resume.v > 0.1
+    # Commands only at events: one zero command for the stop, then driving again.
+    commands = [(c.linear.x, c.angular.z) for c in peer.messages('cmd_vel')]
+    assert commands == [(e.v, e.omega) for _, e in events]
+    states = peer.states()
+    fault = [s for s in states if s.startswith('fault: stale odometry')]
+    assert fault and states.index(fault[0]) < len(states) - 2 and states[-1] == 'done'
+    assert states[states.index(fault[0]) + 1] == 'tracking'
+    # The sim stood still while stopped (it applied the zero command).
+    truth = [(stamp(m.header), m.twist.twist.linear.x, m.pose.pose.position.x)
+             for m in peer.messages('sim/ground_truth')]
+    held = [row for row in truth if stamp(stop.header) + 0.02 < row[0]
+            < stamp(resume.header) - 0.02]
+    assert len(held) > 20
+    assert all(v == 0.0 for _, v, _ in held) and len({x for _, _, x in held}) == 1
+    # Tracking resumed: the error left by the stop shrinks by the end.
+    error_at_resume = math.hypot(*resume.tracking_error[:2])
+    end_event = events[-1][1]
+    assert end_event.reason == 'end'
+    assert error_at_resume > 0.1
+    assert math.hypot(*end_event.tracking_error[:2]) < 0.5 * error_at_resume
+
+
+# -- (c) a flood of commands from an outsider ------------------------------------------------
+
+FLOOD = '''
+import sys, time
+import rclpy
+from geometry_msgs.msg import Twist
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+rclpy.init()
+node = rclpy.create_node('outsider')
+pub = node.create_publisher(Twist, 'cmd_vel', QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE))
+end = time.monotonic() + 60.0
+while pub.get_subscription_count() < 1 and time.monotonic() < end:
+    time.sleep(0.01)
+msg = Twist()
+msg.linear.x = 0.3
+count, start = 0, time.monotonic()
+end = start + float(sys.argv[1])
+while time.monotonic() < end:
+    pub.publish(msg)
+    count += 1
+print(count, time.monotonic() - start, flush=True)
+node.destroy_node()
+rclpy.shutdown()
+'''
+
+
+def test_command_flood_keeps_sim_real_time(rclpy_context, tmp_path):
+    flood_seconds = 4.0
+    supervisor = Supervisor(tmp_path / 'logs')
+    peer = Peer(rclpy_context)
+    odom = []
+    peer.node.create_subscription(
+        Odometry, 'odom', lambda m: odom.append((time.time(), stamp(m.header),
+                                                 m.pose.pose.position.x,
+                                                 m.twist.twist.linear.x)),
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    try:
+        supervisor.python('sim_node', 'wmr_sim.sim_node', ros_args(params=SIM_PARAMS))
+        assert peer.spin_until(lambda: len(odom) > 10, 60.0), supervisor.children[0].log_tail()
+        outsider = subprocess.Popen([sys.executable, '-c', FLOOD, str(flood_seconds)],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            # The flood starts once the outsider sees the sim: when commands take effect.
+            assert peer.spin_until(lambda: odom[-1][3] > 0.0, 60.0)
+            start = len(odom)
+            peer.spin_for(flood_seconds - 0.5)
+            window = odom[start:]
+            out, err = outsider.communicate(timeout=30.0)
+        finally:
+            if outsider.poll() is None:
+                outsider.kill()
+                outsider.wait()
+        _fail_on_exit(supervisor)
+    finally:
+        peer.close()
+        supervisor.stop_all()
+    sim_log = supervisor.children[0].log_path.read_text()
+
+    assert outsider.returncode == 0, err
+    sent, duration = out.split()
+    rate = float(sent) / float(duration)
+    assert rate > 1000.0, f'not a flood: {rate:.0f} commands/s'
+    wall, stamps, x, v = (np.array(col) for col in zip(*window))
+    wall_span, stamp_span = wall[-1] - wall[0], stamps[-1] - stamps[0]
+    print(f'flood {rate:.0f} commands/s; odometry {(len(wall) - 1) / wall_span:.1f} Hz; '
+          f'stamp/wall {stamp_span / wall_span:.3f}; lag p50 '
+          f'{1e3 * np.median(wall - stamps):.1f} ms, max {1e3 * np.max(wall - stamps):.1f} ms, '
+          f'least first/last {1e3 * np.min((wall - stamps)[:50]):.1f}/'
+          f'{1e3 * np.min((wall - stamps)[-50:]):.1f} ms')
+    # ~100 Hz with no sample missing (the sim drops time only when it falls behind).
+    assert wall_span > flood_seconds - 1.5
+    assert np.allclose(np.diff(stamps), 0.01, atol=1e-6)
+    assert 85.0 < (len(wall) - 1) / wall_span < 115.0
+    # The stamps track wall time. The delay is measured where this process receives them, so
+    # it includes this process being starved by the flood; its least value over a stretch is
+    # the sim's own. That stays small and does not drift (sim time = wall time).
+    lag = wall - stamps
+    first, last = np.min(lag[:50]), np.min(lag[-50:])
+    assert 0.0 < first < 0.05 and 0.0 < last < 0.05
+    assert abs(last - first) < 0.02
+    assert np.median(lag) < 0.05 and np.max(lag) < 1.0
+    # The sim itself reports falling behind its clock: it did not.
+    assert 'off the node clock' not in sim_log
+    # The commands were applied all along, and the kinematics hold (x advances at 0.3 m/s).
+    assert np.all(v == pytest.approx(0.3))
+    assert x[-1] - x[0] == pytest.approx(0.3 * stamp_span, rel=1e-6)
+
+
+# -- (d) bad input: clear errors, nothing started --------------------------------------------
+
+def _bad_fig1(tmp_path, edit):
+    data = yaml.safe_load((SCENARIOS / 'fig1.yaml').read_text())
+    edit(data)
+    return write_scenario(tmp_path / 'bad.yaml', data)
+
+
+def _negative_radius(data):
+    data['obstacles'][0]['radius'] = -0.5
+
+
+def _unknown_field(data):
+    data['referenc'] = data.pop('reference')
+
+
+def _speed_text(data):
+    data['reference']['speed'] = 'fast'
+
+
+@pytest.mark.parametrize('case, edit, field', [
+    ('negative obstacle radius', _negative_radius, 'obstacles[0].radius'),
+    ('misspelt top-level field', _unknown_field, 'referenc'),
+    ('text where a number belongs', _speed_text, 'reference.speed'),
+    ('missing file', None, '<file>'),
+])
+def test_bad_scenario_is_refused_before_anything_starts(ros_domain, tmp_path, case,
+                                                        edit, field):
+    scenario = (tmp_path / 'missing.yaml' if edit is None else _bad_fig1(tmp_path, edit))
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'summary.json').write_text('{"previous": true}\n')   # a previous run's result
+    proc = ScenarioProcess([str(scenario), '--out', str(out)])
+    watcher = Watcher(ros_domain, exclude=(proc.proc.pid,))
+    watcher.start()
+    code = proc.wait(timeout=60.0)
+    seen = watcher.stop()
+    assert code == 2, proc.output
+    message = proc.stderr.text
+    assert str(scenario) in message and field in message, message
+    assert len(message.strip().splitlines()) == 1, message     # one line, no traceback
+    assert seen == {}, seen                                     # no child process at all
+    assert sorted(p.name for p in out.iterdir()) == ['summary.json']
+    assert json.loads((out / 'summary.json').read_text()) == {'previous': True}
+
+
+@pytest.mark.parametrize('args, text', [
+    (['--real-time-factor', '0'], '--real-time-factor'),
+    (['--robots', '0'], '--robots'),
+    (['--robots', '3'], 'robots'),
+])
+def test_bad_arguments_exit_2(ros_domain, tmp_path, args, text):
+    scenario = SCENARIOS / ('crossing_lanes.yaml' if args == ['--robots', '3'] else 'fig1.yaml')
+    code, proc = run_scenario([str(scenario), '--out', str(tmp_path / 'out'), *args],
+                              timeout=60.0)
+    assert code == 2, proc.output
+    assert text in proc.stderr.text
+    assert not (tmp_path / 'out').exists()
+
+
+# -- (e) Ctrl-C and a node dying mid-run -----------------------------------------------------
+
+def _start_fig1(ros_domain, out):
+    proc = ScenarioProcess([str(SCENARIOS / 'fig1.yaml'), '--out', str(out)])
+    watcher = Watcher(ros_domain, exclude=(proc.proc.pid,))
+    watcher.start()
+    if not proc.stdout.wait_for('run_scenario: tracking', 90.0):
+        proc.kill()
+        watcher.stop()
+        raise AssertionError(f'no plan:\n{proc.output}')
+    return proc, watcher
+
+
+def _assert_nothing_left(ros_domain, out, watcher, proc):
+    seen = watcher.stop()
+    names = ' '.join(seen.values())
+    # The watcher did see the run's processes (so an empty list below means they are gone).
+    for module in ('wmr_sim.sim_node', 'wmr_etc_controller.controller_node',
+                   'wmr_planner.planner_node', 'bag.py record'):
+        assert module in names, seen
+    left = domain_processes(ros_domain)
+    assert left == {}, left
+    assert not [c for c in (pathlib.Path(f'/proc/{p}/cmdline') for p in seen)
+                if c.exists() and str(out) in c.read_bytes().decode(errors='replace')]
+
+
+def _assert_bag_finalised(out):
+    assert (out / 'bag' / 'metadata.yaml').exists()
+    bag = read_bag(out / 'bag')
+    meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())
+    declared = {t['topic_metadata']['name']: t['message_count']
+                for t in meta['rosbag2_bagfile_information']['topics_with_message_count']}
+    declared = {t: n for t, n in declared.items() if n}
+    assert {t: len(rows) for t, rows in bag.items()} == declared
+    counts, _, profile = read_bag_mcap(out / 'bag')
+    assert counts == declared and profile == 'ros2'
+    return bag
+
+
+def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
+    out = tmp_path / 'run'
+    proc, watcher = _start_fig1(ros_domain, out)
+    try:
+        time.sleep(2.0)
+        sent = time.monotonic()
+        proc.signal(signal.SIGINT)
+        code = proc.wait(timeout=60.0)
+        print(f'stopped {time.monotonic() - sent:.1f} s after SIGINT')
+    finally:
+        proc.kill()
+    assert code == 130, proc.output
+    assert 'interrupted' in proc.stderr.text
+    _assert_nothing_left(ros_domain, out, watcher, proc)
+    bag = _assert_bag_finalised(out)
+    assert len(bag['/odom']) > 100 and len(bag['/wmr/events']) >= 2
+    assert len(bag['/cmd_vel']) == len(bag['/wmr/events'])
+    # The controller was mid-run: its shutdown stopped the robot (a last 'stop' event).
+    assert bag['/wmr/events'][-1][1].reason == 'stop'
+    assert (out / 'controller_bags' / 'fig1' / 'metadata.yaml').exists()
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['completed'] is False and summary['exit_code'] == 130
+
+
+def test_node_dying_stops_the_run(ros_domain, tmp_path):
+    out = tmp_path / 'run'
+    proc, watcher = _start_fig1(ros_domain, out)
+    try:
+        time.sleep(1.0)
+        (sim,) = [pid for pid, cmd in domain_processes(ros_domain).items()
+                  if 'wmr_sim.sim_node' in cmd]
+        os.kill(sim, signal.SIGKILL)
+        code = proc.wait(timeout=60.0)
+    finally:
+        proc.kill()
+    assert code == 1, proc.output
+    assert 'fig1.sim_node exited with code -9' in proc.stderr.text, proc.output
+    _assert_nothing_left(ros_domain, out, watcher, proc)
+    _assert_bag_finalised(out)
+
+
+def test_run_scenario_killed_leaves_no_orphans(ros_domain, tmp_path):
+    """Kill run_scenario itself (kill -9): its children get SIGTERM and shut down cleanly.
+
+    SIGTERM comes from the supervisor's pdeathsig; the controller stops the robot and
+    finalises its bag, the recorder its bag.
+    """
+    out = tmp_path / 'run'
+    proc, watcher = _start_fig1(ros_domain, out)
+    try:
+        time.sleep(1.0)
+        proc.proc.kill()
+        proc.wait(timeout=10.0)
+        assert wait_until(lambda: not domain_processes(ros_domain), 20.0), \
+            domain_processes(ros_domain)
+    finally:
+        proc.kill()
+        for pid in domain_processes(ros_domain):
+            os.kill(pid, signal.SIGKILL)
+    _assert_nothing_left(ros_domain, out, watcher, proc)
+    _assert_bag_finalised(out)
+    controller_bag = read_bag(out / 'controller_bags' / 'fig1')
+    assert controller_bag['/wmr/events'][-1][1].reason == 'stop'
+    assert controller_bag['/cmd_vel'][-1][1].linear.x == 0.0

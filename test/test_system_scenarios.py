@@ -1,0 +1,287 @@
+"""System tests: whole scenarios through ``run_scenario.py`` (real processes, real DDS).
+
+Each scenario runs once per module (a module-scoped fixture in a leased ROS domain) and the
+tests check the recorded bag, read independently of the project's bag code (rosbags and the
+mcap library): no collision and a clearance computed from the ground truth and the scenario
+file, the lane kept (min h_cbf > 0 and the ground truth within r_hw of the planned path),
+final error below 5 cm, commands only at events (one cmd_vel per TriggerEvent, the same
+values, in order) and at least 90 % fewer than odometry samples, the bag readable by both
+libraries, and summary.json consistent with figures recomputed from the bag.
+
+Fig. 1 runs at real time (wall clock, as ``make demo``), the three-obstacle scenario on sim
+time at --real-time-factor 2 (to save CI time; the benchmark test/bench/bench_pipeline.py
+shows the tracking figures hold far beyond that factor), the two-robot run at 3.
+"""
+
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from system_support import (domain_environ, read_bag, read_bag_mcap,  # noqa: E402
+                            run_scenario, SCENARIOS, stamp)
+
+# fig1 at real time (the demo, wall clock), three_obstacles on sim time at RTF.
+RTF = {'fig1': 1.0, 'three_obstacles': 2.0}
+LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
+FINAL_ERROR_LIMIT = 0.05       # [m]
+RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'sim/ground_truth', 'sim/collisions',
+              'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/controller_state',
+              'wmr/obstacle_markers')
+
+
+class Run:
+    """One finished run: its output, exit code, decoded bag and summary."""
+
+    def __init__(self, name, out, code, proc, domain_id):
+        self.name = name
+        self.out = out
+        self.code = code
+        self.proc = proc
+        self.domain_id = domain_id
+        self.scenario = yaml.safe_load((SCENARIOS / f'{name}.yaml').read_text())
+        self.bag = read_bag(out / 'bag') if (out / 'bag' / 'metadata.yaml').exists() else {}
+        summary = out / 'summary.json'
+        self.summary = json.loads(summary.read_text()) if summary.exists() else {}
+        self.cache = {}
+
+
+@pytest.fixture(scope='module', params=['fig1', 'three_obstacles'])
+def run(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp(request.param) / 'run'
+    with domain_environ() as (domain_id, env):
+        code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out),
+                                   '--real-time-factor', str(RTF[request.param])], env,
+                                  timeout=150.0)
+    print(f'{request.param}: run_scenario took {proc.wall:.1f} s wall')
+    return Run(request.param, out, code, proc, domain_id)
+
+
+def _messages(run, topic):
+    return [msg for _, msg in run.bag.get(topic, [])]
+
+
+def _trajectory(run):
+    (traj,) = _messages(run, '/wmr/trajectory')
+    return traj
+
+
+def _t0(run):
+    """Return t0 from the bag alone, checked against the controller's own view.
+
+    t0 is the odometry stamp s at which every event's sample s + time is an odometry sample
+    whose error against zeta'_d is the event's tracking_error. Header stamps are publish
+    times, so the search is among the stamps at or below min(stamp - time).
+    """
+    if 't0' in run.cache:
+        return run.cache['t0']
+    events = [e for e in _messages(run, '/wmr/events') if e.reason != 'stop']
+    bound = min(stamp(e.header) - e.time for e in _messages(run, '/wmr/events'))
+    odom = {round(stamp(m.header), 6): m for m in _messages(run, '/odom')}
+    times = np.array([e.time for e in events])
+    found = []
+    for s in sorted(t for t in odom if bound - 0.1 <= t <= bound + 1e-6):
+        samples = [odom.get(round(s + t, 6)) for t in times]
+        if any(m is None for m in samples):
+            continue
+        pose = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in samples])
+        error = pose - _planned_xy(run, times)
+        if np.allclose(error, [e.tracking_error[:2] for e in events], atol=1e-9):
+            found.append(s)
+    assert len(found) == 1, found
+    run.cache['t0'] = found[0]
+    return found[0]
+
+
+def _window(run, topic):
+    """Return the samples of an odometry topic in the tracking window: tau (K,), poses (K, 3)."""
+    traj = _trajectory(run)
+    t0, end = _t0(run), float(traj.t[-1])
+    rows = []
+    for msg in _messages(run, topic):
+        tau = stamp(msg.header) - t0
+        if -1e-6 <= tau <= end + 1e-6:
+            q = msg.pose.pose.orientation
+            rows.append((tau, msg.pose.pose.position.x, msg.pose.pose.position.y,
+                         math.atan2(2.0 * q.w * q.z, 1.0 - 2.0 * q.z * q.z)))
+    arr = np.array(rows)
+    return arr[:, 0], arr[:, 1:]
+
+
+def _planned_xy(run, tau):
+    """zeta'_d(tau) positions: the exact arc of eq. (1) from the node before each tau.
+
+    Written out here (not wmr_sim.unicycle) so that the check is independent of the code that
+    computed the summary.
+    """
+    traj = _trajectory(run)
+    t = np.asarray(traj.t)
+    k = np.clip(np.searchsorted(t, tau, side='right') - 1, 0, t.size - 2)
+    dt = np.clip(tau, t[0], t[-1]) - t[k]
+    x, y, theta = (np.asarray(a)[k] for a in (traj.x, traj.y, traj.theta))
+    v, omega = np.asarray(traj.v)[k], np.asarray(traj.omega)[k]
+    turn = omega * dt
+    small = np.abs(turn) < 1e-9
+    safe = np.where(small, 1.0, omega)
+    ds = np.where(small, v * dt * np.cos(theta + 0.5 * turn),
+                  v / safe * (np.sin(theta + turn) - np.sin(theta)))
+    dc = np.where(small, v * dt * np.sin(theta + 0.5 * turn),
+                  -v / safe * (np.cos(theta + turn) - np.cos(theta)))
+    return np.column_stack([x + ds, y + dc])
+
+
+def _distance_to_polyline(points, vertices):
+    """Distance of each point (K, 2) to a polyline through vertices (M, 2)."""
+    a, b = vertices[:-1], vertices[1:]
+    ab = b - a
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    ap = points[:, None, :] - a[None, :, :]
+    s = np.clip(np.sum(ap * ab[None], axis=2) / length2[None], 0.0, 1.0)
+    nearest = a[None] + s[..., None] * ab[None]
+    return np.min(np.linalg.norm(points[:, None, :] - nearest, axis=2), axis=1)
+
+
+def _clearance(run):
+    """Return min |p - c| - (R + r) over the ground truth, obstacles and r of the scenario."""
+    truth = np.array([[m.pose.pose.position.x, m.pose.pose.position.y]
+                      for m in _messages(run, '/sim/ground_truth')])
+    r = float(run.scenario['robot']['radius'])
+    gaps = [np.min(np.hypot(truth[:, 0] - o['x'], truth[:, 1] - o['y'])) - o['radius'] - r
+            for o in run.scenario['obstacles']]
+    return float(min(gaps))
+
+
+def test_run_completes_cleanly(run):
+    assert run.code == 0, run.proc.output
+    assert run.summary['completed'] is True
+    states = [m.data for m in _messages(run, '/wmr/controller_state')]
+    assert states[-1] == 'done' and 'tracking' in states, states
+    for node in ('sim_node', 'controller_node', 'planner_node'):
+        assert (run.out / 'logs' / f'{run.name}.{node}.log').stat().st_size > 0
+    assert (run.out / 'logs' / 'recorder.log').exists()
+    assert (run.out / 'figure.png').stat().st_size > 10_000
+    assert f'ROS_DOMAIN_ID={run.domain_id}' in run.proc.stdout.text
+
+
+def test_no_collision(run):
+    collisions = [int(m.data) for m in _messages(run, '/sim/collisions')]
+    assert collisions and max(collisions) == 0
+    assert _clearance(run) > 0.0
+
+
+def test_lane_kept(run):
+    events = _messages(run, '/wmr/events')
+    assert min(float(e.h_cbf) for e in events) > 0.0
+    # Independently: the robot (ground truth) stays within r_hw of the planned path.
+    traj = _trajectory(run)
+    _, truth = _window(run, '/sim/ground_truth')
+    vertices = np.column_stack([traj.x, traj.y])
+    assert np.max(_distance_to_polyline(truth[:, :2], vertices)) < LANE_HALF_WIDTH
+
+
+def test_final_error_below_5cm(run):
+    traj = _trajectory(run)
+    # After the 'end' event the robot has stopped: its last pose against zeta'_d(T).
+    last = _messages(run, '/sim/ground_truth')[-1].pose.pose.position
+    assert math.hypot(last.x - traj.x[-1], last.y - traj.y[-1]) < FINAL_ERROR_LIMIT
+    assert run.summary['final_tracking_error'] < FINAL_ERROR_LIMIT
+
+
+def test_commands_only_at_events(run):
+    commands = run.bag['/cmd_vel']
+    events = run.bag['/wmr/events']
+    assert len(commands) == len(events) > 2
+    assert [e.reason for _, e in events][0] == 'first'
+    assert [e.reason for _, e in events][-1] == 'end'
+    assert [int(e.index) for _, e in events] == list(range(len(events)))
+    for (t_cmd, cmd), (_, event) in zip(commands, events):
+        assert (cmd.linear.x, cmd.angular.z) == (event.v, event.omega)
+        # Sent at the event (recorded no earlier than its stamp; the recorder may lag a bit).
+        assert -0.011 <= t_cmd * 1e-9 - stamp(event.header) < 0.5
+    ticks, _ = _window(run, '/odom')
+    assert len(commands) <= 0.1 * ticks.size, (len(commands), ticks.size)
+
+
+def test_bag_readable_with_rosbags_and_mcap(run):
+    from geometry_msgs.msg import Twist
+    from wmr_interfaces.msg import TriggerEvent
+
+    meta = yaml.safe_load((run.out / 'bag' / 'metadata.yaml').read_text())
+    info = meta['rosbag2_bagfile_information']
+    assert info['storage_identifier'] == 'mcap'
+    declared = {t['topic_metadata']['name']: t['message_count']
+                for t in info['topics_with_message_count']}
+    assert set(declared) == {f'/{t}' for t in RUN_TOPICS}
+    assert {t: len(rows) for t, rows in run.bag.items()} == declared
+    counts, decoded, profile = read_bag_mcap(
+        run.out / 'bag', {'/cmd_vel': Twist, '/wmr/events': TriggerEvent})
+    assert profile == 'ros2'
+    assert counts == declared
+    assert [(m.linear.x, m.angular.z) for m in decoded['/cmd_vel']] == \
+        [(m.linear.x, m.angular.z) for m in _messages(run, '/cmd_vel')]
+    assert [m.reason for m in decoded['/wmr/events']] == \
+        [m.reason for m in _messages(run, '/wmr/events')]
+
+
+def test_summary_consistent_with_bag(run):
+    s = run.summary
+    traj = _trajectory(run)
+    end = float(traj.t[-1])
+    events = _messages(run, '/wmr/events')
+    in_window = [e for e in events if float(e.time) <= end + 1e-6]
+    tau, odom = _window(run, '/odom')
+    assert s['ticks'] == tau.size
+    assert s['events'] == len(in_window)
+    assert s['update_reduction'] == pytest.approx(1.0 - len(in_window) / tau.size)
+    assert s['update_reduction'] >= 0.9
+    assert s['min_h_cbf'] == pytest.approx(min(float(e.h_cbf) for e in in_window))
+    assert s['collisions'] == 0
+    assert s['min_obstacle_clearance'] == pytest.approx(_clearance(run), abs=1e-9)
+    error = np.linalg.norm(odom[:, :2] - _planned_xy(run, tau), axis=1)
+    assert s['final_tracking_error'] == pytest.approx(error[-1], abs=1e-6)
+    assert s['rms_tracking_error'] == pytest.approx(np.sqrt(np.mean(error ** 2)), abs=1e-6)
+    assert s['max_tracking_error'] == pytest.approx(error.max(), abs=1e-6)
+    assert s['events_by_reason'] == {r: sum(e.reason == r for e in in_window)
+                                     for r in {e.reason for e in in_window}}
+
+
+def test_two_robots_each_in_its_namespace(tmp_path):
+    """--robots 2 on sim time: own topics per namespace, each robot completes its own path."""
+    out = tmp_path / 'two'
+    with domain_environ() as (domain_id, env):
+        code, proc = run_scenario([str(SCENARIOS / 'fig1.yaml'), '--out', str(out),
+                                   '--robots', '2', '--real-time-factor', '3'], env,
+                                  timeout=150.0)
+    print(f'two robots: run_scenario took {proc.wall:.1f} s wall')
+    assert code == 0, proc.output
+    bag = read_bag(out / 'bag')
+    assert set(bag) == {f'/robot{k}/{t}' for k in (1, 2) for t in RUN_TOPICS}
+    summary = json.loads((out / 'summary.json').read_text())
+    ends = {}
+    for k in (1, 2):
+        ns = f'/robot{k}'
+        assert [m.data for _, m in bag[f'{ns}/wmr/controller_state']][-1] == 'done'
+        assert len(bag[f'{ns}/cmd_vel']) == len(bag[f'{ns}/wmr/events']) > 2
+        (_, traj), = bag[f'{ns}/wmr/trajectory']
+        # Each robot its own reference: copies 3 m apart (--spacing default).
+        assert traj.y_ref[0] == pytest.approx(3.0 * (k - 1))
+        last = bag[f'{ns}/sim/ground_truth'][-1][1].pose.pose.position
+        ends[k] = (last.x, last.y)
+        assert math.hypot(last.x - traj.x[-1], last.y - traj.y[-1]) < FINAL_ERROR_LIMIT
+        # Sim time: stamps count from the sim's start, not the epoch.
+        assert stamp(bag[f'{ns}/odom'][0][1].header) < 600.0
+        s = summary['robots'][f'robot{k}']
+        assert s['namespace'] == ns and s['collisions'] == 0
+        assert s['final_tracking_error'] < FINAL_ERROR_LIMIT
+        assert s['update_reduction'] >= 0.9
+    assert ends[2][1] - ends[1][1] == pytest.approx(3.0, abs=0.05)
+    assert (out / 'figure.png').exists() and (out / 'figure_robot2.png').exists()
+    for k in (1, 2):
+        for node in ('sim_node', 'controller_node', 'planner_node'):
+            assert (out / 'logs' / f'robot{k}.{node}.log').exists()
