@@ -13,9 +13,10 @@ stamps are exactly ``dt`` multiples apart and consistent with the kinematics.
 
 * ``publish_clock: false`` (default): the sim follows its node clock (system time, or an
   external ``/clock`` with ``use_sim_time:=true``); the anchor is the clock at start-up. If
-  the physics falls more than 0.25 s behind the clock (process suspended, overload), the
-  missed time is dropped with a warning (the robot stands still over it) rather than replayed
-  in a burst.
+  the physics falls more than 0.25 s behind the system clock (process suspended, overload),
+  the missed time is dropped with a warning (the robot stands still over it) rather than
+  replayed in a burst. Behind an external /clock the steps are caught up instead (up to 5 s
+  of sim time; only a larger jump re-anchors): sim time is not lost time.
 * ``publish_clock: true``: the sim is the clock source. Sim time starts at 0 and advances
   ``real_time_factor`` times faster than the steady wall clock; ``/clock`` is published at
   ``clock_rate`` (in sim time), always before the odometry of the same instant. If the
@@ -65,6 +66,12 @@ from wmr_sim.unicycle import ActuatorLimits
 # Physics may fall this far behind its clock [s of the clock driving it, wall in sim-time
 # mode] before the debt is dropped (node clock) or sim time is slowed (own clock).
 _MAX_LAG = 0.25
+# Following an external /clock (use_sim_time), the clock is simulated: falling behind it is
+# this node's own lateness (its executor starved while the clock source ran on), not lost
+# time, so the steps are run to catch up, up to this much [s of sim time]; only a larger jump
+# ahead (a replay skipping forward) re-anchors. With _MAX_LAG here, a follower robot of a
+# multi-robot sim-time run stood still for whole quarter seconds under load.
+_MAX_LAG_FOLLOWER = 5.0
 # In sim-time mode one tick runs at most this much wall-time worth of steps [s] before it
 # releases the simulator lock, so commands and services get their turn at any factor.
 _TICK_BUDGET = 0.02
@@ -550,7 +557,8 @@ class SimNode(Node):
         else:
             self._anchor_ns = self.get_clock().now().nanoseconds
             self._anchor_steps = self._sim.steps
-            self._max_debt = max(1, math.ceil(_MAX_LAG * s.physics_rate))
+            lag = _MAX_LAG_FOLLOWER if use_sim_time else _MAX_LAG
+            self._max_debt = max(1, math.ceil(lag * s.physics_rate))
             self._max_tick = self._max_debt
             tick = self._tick_node_clock
         if use_sim_time:

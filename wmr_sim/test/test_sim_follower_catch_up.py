@@ -1,0 +1,81 @@
+"""Regression: a sim following an external /clock catches up instead of dropping time.
+
+In a multi-robot sim-time run every sim but the first follows the first one's /clock. When a
+follower's executor was starved for more than 0.25 s of sim time (83 ms of wall time at a
+real-time factor of 3), it re-anchored at the clock and its robot stood still over the gap,
+falling behind its trajectory (0.55 m in a two-robot run). Sim time is not lost time: the
+follower must run the steps it owes.
+"""
+
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from wmr_sim import conversions
+from wmr_sim.sim_node import SimNode
+
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def test_follower_runs_the_steps_it_owes_after_a_late_clock(rclpy_context):
+    sim = SimNode(context=rclpy_context,
+                  parameter_overrides=[Parameter('use_sim_time', value=True)])
+    node = rclpy.create_node('clock_source', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(sim)
+    executor.add_node(node)
+    odom = []
+    t_ns = 50_000_000_000
+    try:
+        clock = node.create_publisher(Clock, '/clock', 10)
+        cmd = node.create_publisher(Twist, 'cmd_vel', QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(Odometry, 'odom', odom.append, RELIABLE)
+
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.002)
+
+        def advance(seconds, step_ns=10_000_000):
+            nonlocal t_ns
+            for _ in range(round(seconds * 1e9 / step_ns)):
+                t_ns += step_ns
+                clock.publish(conversions.clock_message(t_ns))
+                for _ in range(3):
+                    executor.spin_once(timeout_sec=0.002)
+
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not (clock.get_subscription_count()
+                                              and cmd.get_subscription_count()):
+            executor.spin_once(timeout_sec=0.01)
+        advance(0.2)
+        twist = Twist()
+        twist.linear.x = 0.5
+        cmd.publish(twist)
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and sim.simulator.command != (0.5, 0.0):
+            executor.spin_once(timeout_sec=0.01)
+        advance(0.2)
+        before = len(odom)
+        # The follower sees the clock 0.6 s ahead at once (it was starved meanwhile).
+        advance(0.6, step_ns=600_000_000)
+        advance(0.2)
+        spin(0.2)
+        assert sim.dropped_steps == 0 and sim.lag_events == 0
+        stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in odom[before:]])
+        x = np.array([m.pose.pose.position.x for m in odom[before:]])
+        assert stamps[-1] >= t_ns - 10_000_000
+        assert np.all(np.diff(stamps) == 10_000_000)          # no gap over the jump
+        assert np.isclose(x[-1] - x[0], 0.5 * (stamps[-1] - stamps[0]) * 1e-9, rtol=1e-9)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        sim.destroy_node()
