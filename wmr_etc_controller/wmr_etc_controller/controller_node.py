@@ -29,7 +29,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.duration import Duration
@@ -498,32 +498,35 @@ class ControllerNode(Node):
         super().destroy_node()
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``controller_node`` (console script and ``python -m``).
 
     SIGINT and SIGTERM are handled here rather than by rclpy: rclpy's handlers shut the
     context down first, and the zero command of :meth:`ControllerNode.destroy_node` could then
-    not be published (the robot would keep its last command).
+    not be published (the robot would keep its last command). They only set a flag (an
+    exception raised from a handler may surface inside rclpy's C++ calls as a RuntimeError);
+    the executor loop sees it within 0.1 s.
     """
+    stop: list[int] = []
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, _interrupt)
+        signal.signal(signum, lambda number, frame: stop.append(number))
     try:
         node = ControllerNode()
     except (ControllerConfigError, ParameterException) as exc:
         rclpy.logging.get_logger('controller_node').error(f'invalid parameter: {exc}')
         rclpy.try_shutdown()
         return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()
+        executor.shutdown()
         rclpy.try_shutdown()
     return 0
 
