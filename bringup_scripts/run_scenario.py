@@ -24,8 +24,11 @@ Discovery stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unl
 ``ROS_DOMAIN_ID`` already set is honoured; otherwise a free domain id is leased so that
 parallel runs never talk to each other.
 
-Exit codes: 0 run completed; 1 a node failed or the run did not complete; 2 bad input (the
-scenario or the arguments; nothing was started); 130 interrupted.
+Exit codes: 0 run completed; 1 a node failed (died, or did not exit cleanly when stopped) or
+the run did not complete (a timeout, no safe plan); 2 bad input (the scenario, the arguments
+or the environment; nothing was started and DIR was not touched); 130 interrupted (SIGINT),
+143 terminated (SIGTERM). The bag is finalised and summarised in every case where a run
+started.
 """
 
 from __future__ import annotations
@@ -309,11 +312,13 @@ class ScenarioRun:
         self.log = log
         self.supervisor = Supervisor(out / 'logs', env)
         self.monitor: Monitor | None = None
+        self.died: set[str] = set()        # children that exited without being asked
 
     def _check_children(self) -> None:
         failed = self.supervisor.failed()
         if failed:
             child = failed[0]
+            self.died.update(c.name for c in failed)
             raise RunError(f'{child.name} exited with code {child.returncode}; last lines of '
                            f'{child.log_path}:\n{child.log_tail()}')
 
@@ -587,9 +592,14 @@ def main(argv: list[str] | None = None) -> int:
             codes = run.stop()
             if lease is not None:
                 lease.release()
-        if codes.get('recorder') not in (0, None):
-            print(f'run_scenario: the recorder exited with {codes["recorder"]}; see '
-                  f'{out / "logs" / "recorder.log"}', file=sys.stderr)
+        for child in run.supervisor.children:
+            code = codes.get(child.name)
+            if code in (0, None) or child.name in run.died:
+                continue
+            # Asked to stop, it did not exit cleanly (a crash on shutdown, or it had to be
+            # killed): the run failed even if the trajectory was done.
+            print(f'run_scenario: {child.name} exited with code {code} when stopped; see '
+                  f'{child.log_path}', file=sys.stderr)
             status = status or 1
         print(f'run_scenario: logs in {out / "logs"}', flush=True)
         if not (out / 'bag' / 'metadata.yaml').exists():

@@ -471,6 +471,9 @@ def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
         proc.kill()
     assert code == 130, proc.output
     assert 'interrupted' in proc.stderr.text
+    assert 'when stopped' not in proc.stderr.text           # every node exited cleanly
+    for log in (out / 'logs').iterdir():
+        assert 'Traceback' not in log.read_text(errors='replace'), log.read_text()
     _assert_nothing_left(ros_domain, out, watcher, proc)
     bag = _assert_bag_finalised(out)
     assert len(bag['/odom']) > 100 and len(bag['/wmr/events']) >= 2

@@ -165,6 +165,8 @@ def test_run_completes_cleanly(run):
     for node in ('sim_node', 'controller_node', 'planner_node'):
         assert (run.out / 'logs' / f'{run.name}.{node}.log').stat().st_size > 0
     assert (run.out / 'logs' / 'recorder.log').exists()
+    for log in (run.out / 'logs').iterdir():
+        assert 'Traceback' not in log.read_text(errors='replace'), log.read_text()
     assert (run.out / 'figure.png').stat().st_size > 10_000
     assert f'ROS_DOMAIN_ID={run.domain_id}' in run.proc.stdout.text
 
