@@ -28,17 +28,32 @@ n = 200 and 30 rows: 0.9 ms per iteration without bounds, 3.3 ms with them). So:
   integrals of the controls) and SLSQP's BFGS starts from the identity. The variables handed
   to SLSQP are ``z = L^T (u - u0)`` with ``L L^T`` the Gauss-Newton Hessian of (7) at the
   seed, so the quasi-Newton model starts close to the true curvature and few iterations are
-  needed.
+  needed. That Hessian is assembled in O(N^2) (a rank-3 product of suffix sums, see
+  :meth:`ShootingTranscription.gauss_newton_hessian`) rather than as ``S^T S`` in O(N^3).
 - **Few constraint rows**: (9) for all t is imposed exactly per interval: on interval k the
   path is an arc, the smallest distance to obstacle j along it is found by safeguarded Newton
   steps on ``|q(tau) - o_j|^2`` (from the chord projection, with the two nodes as fall-backs),
   and ``g_kj = (min_tau |q(tau) - o_j|^2 - rho_j^2) / (2 rho_j) >= 0`` (metres near the
-  boundary). By the envelope theorem its gradient is the partial derivative at the minimiser,
-  and the constraint is C^1 (the minimiser reaches an end of the interval with zero slope).
+  boundary). By the envelope theorem its gradient is the partial derivative at the minimiser.
   So no node-only gap and no chord inflation: (9) holds between nodes too. Rows are generated
   only for (interval, obstacle) pairs that can be active (within ``constraint_buffer`` of the
   seed path), and control bounds only where violated; after each solve every pair and every
   bound is checked, missing ones are added and the solve resumes (constraint generation).
+- **Implied rows where the minimum is degenerate**: the row is C^1 where its minimiser is
+  unique, but at the optimum the path rides the inflated circle on the intervals that wrap
+  round an obstacle (measured: the arc's curvature equals ``1 / rho_j`` there), every tau is
+  a minimiser and the row has a kink (the minimiser jumps between iterates). SLSQP then
+  dithered (measured, N = 50-200: 13-53 iterations of 2-4 line-search steps each, polishing
+  a cost that the first step had found to within 5e-5). So the exact solve also carries,
+  per pair, the rows at the midpoint and the end of the interval against the same
+  ``rho_j``: the interval minimum implies them, so the feasible set is unchanged, but they
+  give the QP a smooth local model of the wrapped arc; the exact phase then takes 5-12
+  iterations, nearly all full steps, to the same optimum.
+- **One roll-out per point**: SLSQP evaluates the cost, the rows and their derivatives at the
+  same iterate; the roll-out, the arc terms and the sensitivities are computed once per
+  iterate and shared, the Jacobian rows are ``w . F`` for one (2, 2N) matrix F masked by
+  causality, and everything that depends on the rows only (indices, radii, masks) is built
+  once per solve.
 - **Single-threaded BLAS**: multi-threaded OpenBLAS made a plan about 4x slower and noisier
   on 2 cores; :func:`solve` runs with one BLAS thread (``_blas.single_threaded_blas``) and the
   CLI, node and benchmark also set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported.
@@ -49,9 +64,12 @@ A reference through an obstacle's centre gives (9) no gradient, and each side of
 obstacle is a different local minimum. For the obstacles that the reference itself violates,
 every side combination (up to ``max_side_combinations``; beyond, a greedy flip search) is
 seeded by pushing the reference out of the inflated discs on the chosen sides, fitting
-controls to it by Gauss-Newton and solving on a coarse grid; the cheapest few are then
-solved on the requested grid from their coarse solutions, and the cheapest feasible roll-out
-wins. The sides passed are reported relative to the reference's direction of travel.
+controls to it by Gauss-Newton and solving on a coarse grid, the natural sides (away from
+each centre) first; a combination is skipped when a lower bound (the cost of one cluster
+alone on a flipped side: a relaxation, solved only when it could prune) exceeds the best
+cost found. The cheapest few are then solved on the requested grid from their coarse
+solutions, and the cheapest feasible roll-out wins. The sides passed are reported relative
+to the reference's direction of travel.
 
 Reference: "Event-Triggered Optimal Control with Safety Guarantees for Obstacle-Avoidant
 Navigation of Nonholonomic Robots", Section IV.A, eq. (6)-(10) and Lemma 1.
@@ -68,6 +86,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import numpy.typing as npt
 from scipy import linalg
+from scipy.linalg import lapack
 from scipy.optimize import minimize
 
 from wmr_sim.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
@@ -383,28 +402,99 @@ def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:
     return SampledReference(traj.t, traj.states[:, :2], traj.states[:, 2], speeds)
 
 
-def _arc_terms(phi: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Return ``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi`` and their phi-derivatives.
+def _arc_terms(phi: FloatArray, derivatives: bool = True) -> tuple[FloatArray, ...]:
+    """Return ``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi``, their phi-derivatives, sin, cos.
 
-    These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``)
-    and what its sensitivities need; Taylor series near phi = 0.
+    These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``,
+    whose A and B these equal bit for bit) and what its sensitivities need; Taylor series
+    near phi = 0. Returns ``(A, B, A', B', sin(phi), cos(phi))``, or ``(A, B, sin(phi),
+    cos(phi))`` without the derivatives.
     """
     phi = np.asarray(phi, dtype=float)
     small = np.abs(phi) < _SMALL_TURN
-    s = np.where(small, 1.0, phi)
-    p2 = phi * phi
-    sin, cos = np.sin(s), np.cos(s)
-    a = np.where(small, 1.0 - p2 / 6.0 + p2 * p2 / 120.0, sin / s)
-    b = np.where(small, phi / 2.0 - phi * p2 / 24.0, (1.0 - cos) / s)
-    da = np.where(small, -phi / 3.0 + phi * p2 / 30.0, (s * cos - sin) / (s * s))
-    db = np.where(small, 0.5 - p2 / 8.0 + p2 * p2 / 144.0, (s * sin - (1.0 - cos)) / (s * s))
-    return a, b, da, db
+    tiny = bool(small.any())
+    s = np.where(small, 1.0, phi) if tiny else phi
+    sin, cos = np.sin(phi), np.cos(phi)
+    sin_s, cos_s = (np.sin(s), np.cos(s)) if tiny else (sin, cos)
+    a = sin_s / s
+    b = (1.0 - cos_s) / s
+    if derivatives:
+        da = (s * cos_s - sin_s) / (s * s)
+        db = (s * sin_s - (1.0 - cos_s)) / (s * s)
+    if tiny:
+        p2 = phi * phi
+        a = np.where(small, 1.0 - p2 / 6.0 + p2 * p2 / 120.0, a)
+        b = np.where(small, phi / 2.0 - phi * p2 / 24.0, b)
+        if derivatives:
+            da = np.where(small, -phi / 3.0 + phi * p2 / 30.0, da)
+            db = np.where(small, 0.5 - p2 / 8.0 + p2 * p2 / 144.0, db)
+    return (a, b, da, db, sin, cos) if derivatives else (a, b, sin, cos)
 
 
-def _rotate(theta: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    """``R(theta) [a, b]`` stacked on the last axis, shape (..., 2)."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([c * a - s * b, s * a + c * b], axis=-1)
+class _Arcs:
+    """The exact roll-out of controls ``u`` (eq. 8 from 10) and the arc terms it shares.
+
+    One object per evaluation point: the states, ``cos``/``sin`` of the node headings and
+    the sensitivities of every interval (computed when first needed) are reused by the cost,
+    its gradient, the rows of (9) and their Jacobian. The states equal
+    ``wmr_sim.unicycle.rollout`` bit for bit (same formulas, same order).
+    """
+
+    def __init__(self, tr: 'ShootingTranscription', u: FloatArray) -> None:
+        self.u = u
+        self.v, self.w = u[:, 0], u[:, 1]
+        self.dt = dt = tr.dt
+        self.phi = self.w * dt
+        states = np.empty((tr.N + 1, 3))
+        states[0] = tr.state0
+        states[1:, 2] = tr.state0[2] + np.cumsum(self.phi)
+        self._terms = _arc_terms(self.phi)
+        a, b = self._terms[:2]
+        self.cos, self.sin = c, s = np.cos(states[:-1, 2]), np.sin(states[:-1, 2])
+        dist = self.v * dt
+        states[1:, 0] = states[0, 0] + np.cumsum(dist * (c * a - s * b))
+        states[1:, 1] = states[0, 1] + np.cumsum(dist * (s * a + c * b))
+        self.states = states
+        self._sens: tuple[FloatArray, FloatArray] | None = None
+        self._half: tuple[FloatArray, ...] | None = None
+        self._cols: FloatArray | None = None
+
+    def sensitivities(self) -> tuple[FloatArray, FloatArray]:
+        """``dDelta_k/dv_k`` and ``dDelta_k/domega_k`` of every interval, (N, 2) each."""
+        if self._sens is None:
+            a, b, da, db = self._terms[:4]
+            c, s, dt = self.cos, self.sin, self.dt
+            vdt2 = self.v * dt * dt
+            d_v = np.empty((c.size, 2))
+            d_w = np.empty((c.size, 2))
+            d_v[:, 0] = dt * (c * a - s * b)
+            d_v[:, 1] = dt * (s * a + c * b)
+            d_w[:, 0] = vdt2 * (c * da - s * db)
+            d_w[:, 1] = vdt2 * (s * da + c * db)
+            self._sens = d_v, d_w
+        return self._sens
+
+    def half(self) -> tuple[FloatArray, ...]:
+        """Arc terms ``(A, B, A', B')`` at ``tau = dt / 2`` of every interval."""
+        if self._half is None:
+            self._half = _arc_terms(0.5 * self.phi)[:4]
+        return self._half
+
+    def columns(self) -> FloatArray:
+        """``F`` (2, 2N): columns ``2i``, ``2i + 1`` are ``d_v,i``, ``d_w,i - dt J p_{i+1}``.
+
+        For a point q after interval i, ``dq/du_i = F[:, col] + [0, dt J q]`` (see
+        :meth:`ShootingTranscription.obstacle_jacobian`).
+        """
+        if self._cols is None:
+            d_v, d_w = self.sensitivities()
+            p_next = self.states[1:, :2]
+            cols = np.empty((2, 2 * d_v.shape[0]))
+            cols[:, 0::2] = d_v.T
+            cols[0, 1::2] = d_w[:, 0] + self.dt * p_next[:, 1]
+            cols[1, 1::2] = d_w[:, 1] - self.dt * p_next[:, 0]
+            self._cols = cols
+        return self._cols
 
 
 class ShootingTranscription:
@@ -439,6 +529,10 @@ class ShootingTranscription:
         self.c_u = self.dt * np.array([w.w_v, w.w_omega])
         self.obstacles = problem.obstacles
         self.rho = problem.rho
+        self._c_flat = np.tile(self.c_u, self.N)
+        self._interval = np.repeat(np.arange(self.N), 2)  # interval of each flat control
+        self._omega_col = np.tile([0.0, 1.0], self.N)      # 1 on the omega columns
+        self._inflation: FloatArray | None = None
 
     def with_reference(self, states: FloatArray, controls: FloatArray) -> 'ShootingTranscription':
         """Return the same transcription tracking other targets (used to fit seeds)."""
@@ -450,6 +544,10 @@ class ShootingTranscription:
         """States at the nodes, shape (N + 1, 3): the exact roll-out of eq. (8) from (10)."""
         return rollout(self.state0, u, self.dt)
 
+    def arcs(self, u: FloatArray) -> _Arcs:
+        """Roll ``u`` out, keeping the arc terms its derivatives share (see :class:`_Arcs`)."""
+        return _Arcs(self, np.asarray(u, dtype=float).reshape(-1, 2))
+
     def arc_sensitivities(self, u: FloatArray, states: FloatArray,
                           k: npt.ArrayLike | None = None,
                           tau: npt.ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
@@ -460,15 +558,13 @@ class ShootingTranscription:
 
         Returns
         -------
-        d_v, d_omega : ndarray, shape (len(k), 2)
+        d_v, d_w : ndarray, shape (len(k), 2)
         """
         k = np.arange(self.N) if k is None else np.asarray(k)
         tau = np.full(k.shape, self.dt) if tau is None else np.asarray(tau, dtype=float)
-        v, omega = u[k, 0], u[k, 1]
-        a, b, da, db = _arc_terms(omega * tau)
         theta = states[k, 2]
-        return _rotate(theta, tau * a, tau * b), _rotate(theta, v * tau * tau * da,
-                                                         v * tau * tau * db)
+        return _displacement_sensitivities(np.cos(theta), np.sin(theta), u[k, 0],
+                                           u[k, 1] * tau, tau)
 
     # -- cost (7) -----------------------------------------------------------------------------
 
@@ -487,50 +583,63 @@ class ShootingTranscription:
         ``sens`` may pass :meth:`arc_sensitivities` of all intervals if already computed.
         """
         states = self.rollout(u) if states is None else states
-        e = states - self.ref_states
-        g_p = 2.0 * self.c_p[:, None] * e[:, :2]
-        g_th = 2.0 * self.c_theta * e[:, 2]
-        # S_i = sum_{k > i} g_p,k ;  U_i = sum_{k > i} g_p,k . J p_k ;  Th_i = sum_{k > i} g_th,k
-        h = -g_p[:, 0] * states[:, 1] + g_p[:, 1] * states[:, 0]
-        s = np.cumsum(g_p[:0:-1], axis=0)[::-1]
-        big_u = np.cumsum(h[:0:-1])[::-1]
-        th = np.cumsum(g_th[:0:-1])[::-1]
         d_v, d_w = self.arc_sensitivities(u, states) if sens is None else sens
+        e = states - self.ref_states
+        # Suffix sums over the nodes k > i of g_p,k = 2 c_p,k e_k, of g_p,k . J p_k and of
+        # the heading terms, all in one cumulative sum.
+        terms = np.empty((self.N, 4))
+        terms[:, :2] = (2.0 * self.c_p[1:, None]) * e[1:, :2]
         p_next = states[1:, :2]
-        s_jp = -s[:, 0] * p_next[:, 1] + s[:, 1] * p_next[:, 0]
-        grad = np.empty_like(u)
-        grad[:, 0] = np.sum(s * d_v, axis=1)
-        grad[:, 1] = np.sum(s * d_w, axis=1) + self.dt * (big_u - s_jp + th)
-        grad += 2.0 * self.c_u * (u - self.ref_controls)
+        terms[:, 2] = terms[:, 1] * p_next[:, 0] - terms[:, 0] * p_next[:, 1]
+        terms[:, 3] = (2.0 * self.c_theta[1:]) * e[1:, 2]
+        tail = np.cumsum(terms[::-1], axis=0)[::-1]
+        s_x, s_y = tail[:, 0], tail[:, 1]
+        grad = 2.0 * self.c_u * (u - self.ref_controls)
+        grad[:, 0] += s_x * d_v[:, 0] + s_y * d_v[:, 1]
+        grad[:, 1] += (s_x * d_w[:, 0] + s_y * d_w[:, 1]
+                       + self.dt * (tail[:, 2] - s_y * p_next[:, 0] + s_x * p_next[:, 1]
+                                    + tail[:, 3]))
         return grad
 
-    def gauss_newton_hessian(self, u: FloatArray, states: FloatArray | None = None) -> FloatArray:
+    def gauss_newton_hessian(self, u: FloatArray, states: FloatArray | None = None,
+                             sens: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
         """Gauss-Newton Hessian of (7) in the flattened controls, shape (2N, 2N).
 
         ``H = 2 sum_k [c_p,k S_k^T S_k + c_theta,k T_k^T T_k] + 2 diag(c_u)`` with ``S_k`` the
         position and ``T_k`` the heading sensitivities of node k; positive definite because
-        the control weights are.
+        the control weights are. Column c (interval i) of ``S_k`` is ``a_c + beta_c dt J p_k``
+        for i < k (``a_c`` from :meth:`_Arcs.columns`, ``beta_c`` 1 on omega columns), so
+        with suffix sums over k > m of ``c_p,k``, ``c_p,k p_k`` and ``c_p,k |p_k|^2 +
+        c_theta,k`` the block of columns c, d is ``K_cd = r_c . a_d + beta_d s_c`` for
+        ``i_c >= i_d`` (m = i_c): a rank-3 product, O(N^2) instead of O(N^3).
         """
         states = self.rollout(u) if states is None else states
-        n = self.N
-        d_v, d_w = self.arc_sensitivities(u, states)
-        below = np.tril(np.ones((n + 1, n), dtype=bool), -1)  # [k, i] = i < k
-        jac = np.zeros((2, n + 1, n, 2))
-        p = states[:, :2]
-        # dp_k/domega_i = d_w,i + dt J (p_k - p_{i+1}) for i < k.
-        diff = p[:, None, :] - p[None, 1:, :]
-        jac[0, :, :, 0] = np.where(below, d_v[None, :, 0], 0.0)
-        jac[1, :, :, 0] = np.where(below, d_v[None, :, 1], 0.0)
-        jac[0, :, :, 1] = np.where(below, d_w[None, :, 0] - self.dt * diff[..., 1], 0.0)
-        jac[1, :, :, 1] = np.where(below, d_w[None, :, 1] + self.dt * diff[..., 0], 0.0)
-        jac *= np.sqrt(2.0 * self.c_p)[None, :, None, None]
-        flat = jac.reshape(2 * (n + 1), 2 * n)
-        hess = flat.T @ flat
-        # Heading part: dtheta_k/domega_i = dt for i < k  ->  2 dt^2 sum_{k > max(i, l)} c_th,k.
-        tail = np.cumsum(self.c_theta[:0:-1])[::-1]
-        idx = np.arange(n)
-        hess[1::2, 1::2] += 2.0 * self.dt ** 2 * tail[np.maximum.outer(idx, idx)]
-        hess[np.diag_indices(2 * n)] += 2.0 * np.tile(self.c_u, n)
+        n, dt = self.N, self.dt
+        d_v, d_w = self.arc_sensitivities(u, states) if sens is None else sens
+        p = states[:, :2] - states[0, :2]  # only differences of positions enter S_k
+        a = np.empty((2 * n, 2))
+        a[0::2] = d_v
+        a[1::2, 0] = d_w[:, 0] + dt * p[1:, 1]
+        a[1::2, 1] = d_w[:, 1] - dt * p[1:, 0]
+        w = self.c_p[1:]
+        sums = np.empty((n, 4))
+        sums[:, 0] = w
+        sums[:, 1:3] = w[:, None] * p[1:]
+        sums[:, 3] = w * (p[1:, 0] ** 2 + p[1:, 1] ** 2) + self.c_theta[1:]
+        tail = np.cumsum(sums[::-1], axis=0)[::-1][self._interval]  # sums over k > i_c
+        beta = self._omega_col
+        q = np.column_stack([-tail[:, 2], tail[:, 1]])  # J sum c_p,k p_k
+        left = np.empty((2 * n, 3))
+        left[:, :2] = tail[:, :1] * a + (dt * beta)[:, None] * q
+        left[:, 2] = dt * (np.sum(a * q, axis=1) + dt * beta * tail[:, 3])
+        right = np.empty((3, 2 * n))
+        right[:2] = a.T
+        right[2] = beta
+        k_mat = left @ right
+        ic = self._interval
+        hess = np.where(ic[:, None] >= ic[None, :], k_mat, k_mat.T)
+        hess *= 2.0
+        hess[np.diag_indices(2 * n)] += 2.0 * self._c_flat
         return hess
 
     # -- obstacle constraint (9), between nodes too --------------------------------------------
@@ -556,37 +665,38 @@ class ShootingTranscription:
         """
         k = np.asarray(k, dtype=np.intp)
         j = np.asarray(j, dtype=np.intp)
+        th = states[k, 2]
+        return self._closest(states, k, np.cos(th), np.sin(th), u[k, 0], u[k, 1], j, tau0)
+
+    def _closest(self, states: FloatArray, k: FloatArray, c0: FloatArray, s0: FloatArray,
+                 v: FloatArray, w: FloatArray, j: FloatArray, tau0: FloatArray | None
+                 ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`interval_minimum` given the headings' cos/sin and the controls per pair."""
         dt = self.dt
-        x0, y0, th = states[k, 0], states[k, 1], states[k, 2]
+        x0, y0 = states[k, 0], states[k, 1]
         x1, y1 = states[k + 1, 0], states[k + 1, 1]
-        v, w = u[k, 0], u[k, 1]
         ox, oy = self.obstacles[j, 0], self.obstacles[j, 1]
-        c0, s0 = np.cos(th), np.sin(th)
-        cx, cy = x1 - x0, y1 - y0
-        cc = cx * cx + cy * cy
-        moving = cc > 1e-24
         if tau0 is None:
+            cx, cy = x1 - x0, y1 - y0
+            cc = cx * cx + cy * cy
+            moving = cc > 1e-24
             proj = ((ox - x0) * cx + (oy - y0) * cy) / np.where(moving, cc, 1.0)
             tau = dt * np.clip(np.where(moving, proj, 0.0), 0.0, 1.0)
         else:
             tau = np.clip(tau0, 0.0, dt)
-        for _ in range(3 if tau0 is None else 2):
-            phi = w * tau
-            a = np.sinc(phi / np.pi)
-            b = 0.5 * phi * np.sinc(phi / (2.0 * np.pi)) ** 2
+        for step in range(4 if tau0 is None else 3):
+            a, b, sin, cos = _arc_terms(w * tau, derivatives=False)
             vt = v * tau
-            rx = x0 + vt * (c0 * a - s0 * b) - ox
-            ry = y0 + vt * (s0 * a + c0 * b) - oy
-            c, s = np.cos(th + phi), np.sin(th + phi)
+            qx = x0 + vt * (c0 * a - s0 * b)
+            qy = y0 + vt * (s0 * a + c0 * b)
+            if step == (3 if tau0 is None else 2):
+                break
+            rx, ry = qx - ox, qy - oy
+            c = c0 * cos - s0 * sin  # heading at tau
+            s = s0 * cos + c0 * sin
             f1 = v * (rx * c + ry * s)
             f2 = v * v + v * w * (ry * c - rx * s)
             tau = np.clip(tau - f1 / np.where(f2 > 1e-12, f2, np.inf), 0.0, dt)
-        phi = w * tau
-        a = np.sinc(phi / np.pi)
-        b = 0.5 * phi * np.sinc(phi / (2.0 * np.pi)) ** 2
-        vt = v * tau
-        qx = x0 + vt * (c0 * a - s0 * b)
-        qy = y0 + vt * (s0 * a + c0 * b)
         f = (qx - ox) ** 2 + (qy - oy) ** 2
         f0 = (x0 - ox) ** 2 + (y0 - oy) ** 2
         f1 = (x1 - ox) ** 2 + (y1 - oy) ** 2
@@ -616,11 +726,13 @@ class ShootingTranscription:
         least ``sqrt((rho + delta)^2 - c^2 / 4)`` away and the arc within ``s`` of its chord,
         so ``delta = sqrt((rho + s)^2 + c^2 / 4) - rho`` keeps the whole arc outside rho.
         """
-        lim = self.problem.limits
-        h = 0.5 * self.dt
-        chord = max(abs(lim.v_min), abs(lim.v_max)) * h
-        sag = chord * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h, math.pi) / 8.0
-        return np.sqrt((self.rho + sag) ** 2 + 0.25 * chord * chord) - self.rho
+        if self._inflation is None:
+            lim = self.problem.limits
+            h = 0.5 * self.dt
+            chord = max(abs(lim.v_min), abs(lim.v_max)) * h
+            sag = chord * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h, math.pi) / 8.0
+            self._inflation = np.sqrt((self.rho + sag) ** 2 + 0.25 * chord * chord) - self.rho
+        return self._inflation
 
     def constraint_rows(self, u: FloatArray, states: FloatArray, k: FloatArray, j: FloatArray,
                         between: str = 'exact', tau0: FloatArray | None = None
@@ -672,20 +784,50 @@ class ShootingTranscription:
         k, j, tau, q, _ = rows
         rho = self.rho[j] if between == 'exact' else self.rho[j] + self.sample_inflation()[j]
         wv = (q - self.obstacles[j, :2]) / rho[:, None]
-        d_v, d_w = self.arc_sensitivities(u, states) if sens is None else sens
-        dv_k, dw_k = self.arc_sensitivities(u, states, k, tau)
-        p_next = states[1:, :2]
-        cross_q = -wv[:, 0] * q[:, 1] + wv[:, 1] * q[:, 0]
-        cross_p = -np.outer(wv[:, 0], p_next[:, 1]) + np.outer(wv[:, 1], p_next[:, 0])
-        before = np.arange(self.N)[None, :] < k[:, None]
-        jac = np.zeros((k.size, self.N, 2))
-        jac[:, :, 0] = np.where(before, wv @ d_v.T, 0.0)
-        jac[:, :, 1] = np.where(before, wv @ d_w.T + self.dt * (cross_q[:, None] - cross_p),
-                                0.0)
-        idx = np.arange(k.size)
-        jac[idx, k, 0] = np.sum(wv * dv_k, axis=1)
-        jac[idx, k, 1] = np.sum(wv * dw_k, axis=1)
-        return jac
+        arcs = self.arcs(u)
+        if sens is not None:
+            arcs._sens = sens
+        before = self._interval[None, :] < k[:, None]
+        theta = states[k, 2]
+        dv_k, dw_k = _displacement_sensitivities(np.cos(theta), np.sin(theta), u[k, 0],
+                                                 u[k, 1] * tau, tau)
+        return _row_jacobian(arcs, wv, q, k, before, dv_k, dw_k).reshape(k.size, self.N, 2)
+
+
+def _displacement_sensitivities(c: FloatArray, s: FloatArray, v: FloatArray, phi: FloatArray,
+                                tau: FloatArray, terms: tuple | None = None
+                                ) -> tuple[FloatArray, FloatArray]:
+    """``tau R(theta) [A, B]`` and ``v tau^2 R(theta) [A', B']`` (arc of eq. 8), (r, 2) each.
+
+    ``c, s`` are cos/sin of the interval's start heading, ``phi = omega tau``; ``terms`` may
+    pass ``_arc_terms(phi)`` if already known.
+    """
+    a, b, da, db = (_arc_terms(phi) if terms is None else terms)[:4]
+    vt2 = v * tau * tau
+    d_v = np.empty((c.size, 2))
+    d_w = np.empty((c.size, 2))
+    d_v[:, 0] = tau * (c * a - s * b)
+    d_v[:, 1] = tau * (s * a + c * b)
+    d_w[:, 0] = vt2 * (c * da - s * db)
+    d_w[:, 1] = vt2 * (s * da + c * db)
+    return d_v, d_w
+
+
+def _row_jacobian(arcs: _Arcs, wv: FloatArray, q: FloatArray, k: FloatArray,
+                  before: FloatArray, dv_k: FloatArray, dw_k: FloatArray) -> FloatArray:
+    """Rows ``dg/du`` (r, 2N) of points ``q`` on intervals ``k``, ``wv = dg/dq``.
+
+    ``wv @ F`` (:meth:`_Arcs.columns`) plus ``dt wv . J q`` on the omega columns, masked to
+    the intervals before k (``before``, boolean (r, 2N)); the point's own interval from its
+    arc sensitivities ``dv_k, dw_k``.
+    """
+    jac = wv @ arcs.columns()
+    jac[:, 1::2] += (arcs.dt * (wv[:, 1] * q[:, 0] - wv[:, 0] * q[:, 1]))[:, None]
+    jac *= before
+    idx = np.arange(k.size)
+    jac[idx, 2 * k] = wv[:, 0] * dv_k[:, 0] + wv[:, 1] * dv_k[:, 1]
+    jac[idx, 2 * k + 1] = wv[:, 0] * dw_k[:, 0] + wv[:, 1] * dw_k[:, 1]
+    return jac
 
 
 @dataclasses.dataclass(frozen=True)
@@ -698,8 +840,9 @@ class SideCandidate:
         Per obstacle: +1 (left of the reference's direction), -1 (right) or 0 (not decided
         by the search: the reference does not violate it).
     lower_bound : float
-        Largest cost of the single-obstacle relaxations on these sides (nan if not used);
-        a combination whose bound exceeds the best cost found is not solved.
+        Largest cost of the single-cluster relaxations solved for these sides (0 when none
+        was needed, nan if not used); a combination whose bound exceeds the best cost found
+        is not solved.
     coarse_cost : float
         Cost on the coarse grid (inf when that solve failed; nan when not solved there).
     cost : float
@@ -795,8 +938,14 @@ class _Evaluator:
     """Objective and constraints of one SLSQP solve in preconditioned variables ``z``.
 
     ``u = u0 + M z`` with ``M = L^{-T}``, ``L L^T`` the Gauss-Newton Hessian at ``u0``.
+    Rows of (9) per pair (k, j): with ``between='samples'`` the midpoint and end of the
+    interval against ``rho_j + delta_j``; with 'exact' the interval minimum and, against the
+    same ``rho_j``, the midpoint and end, which it implies (see the module docstring).
     Control bounds are rows ``s (u_i - b) >= 0`` for the selected (index, sign, bound).
-    Everything derived from one ``z`` (roll-out, closest points) is computed once.
+    Everything derived from one ``z`` (the roll-out and its arc terms, the closest points,
+    the sensitivities) is computed once and shared by ``fun``, ``cons``, ``grad`` and
+    ``cons_jac``; what depends only on the rows (their intervals, obstacles, radii and the
+    causality masks of their Jacobian) once per solve.
     """
 
     def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
@@ -805,13 +954,23 @@ class _Evaluator:
         self.tr = tr
         self.u0 = u0.ravel()
         self.M = precond
-        self.k, self.j = pairs
-        self.between = between
+        k, j = pairs
+        self.n_pairs = n = k.size
+        self.n_exact = n if between == 'exact' else 0
+        # Rows: [interval minima (exact only)], midpoints, ends.
+        self.k = np.concatenate([k] * (3 if self.n_exact else 2))
+        self.j = np.concatenate([j] * (3 if self.n_exact else 2))
+        rho = tr.rho if self.n_exact else tr.rho + tr.sample_inflation()
+        self.rho = rho[self.j]
+        self.centre = tr.obstacles[self.j, :2]
+        self.before = tr._interval[None, :] < self.k[:, None]
         self.b_idx = bounds[:, 0].astype(np.intp)
         self.b_sign = bounds[:, 1]
         self.b_val = bounds[:, 2]
-        self.b_jac = self.b_sign[:, None] * precond[self.b_idx]
-        self.n_obs_rows = self.k.size * (1 if between == 'exact' else 2)
+        self.n_obs_rows = self.k.size
+        self._half = np.full(n, 0.5 * tr.dt)
+        self._jac = np.empty((self.rows, self.u0.size))
+        self._jac[self.n_obs_rows:] = self.b_sign[:, None] * precond[self.b_idx]
         self._z: FloatArray | None = None
         self._tau: FloatArray | None = None
 
@@ -822,55 +981,80 @@ class _Evaluator:
     def controls(self, z: FloatArray) -> FloatArray:
         return (self.u0 + self.M @ z).reshape(-1, 2)
 
-    def _at(self, z: FloatArray) -> None:
+    def _at(self, z: FloatArray) -> _Arcs:
         if self._z is None or not np.array_equal(z, self._z):
             self._z = np.array(z, dtype=float)
-            self._u = self.controls(self._z)
-            self._states = self.tr.rollout(self._u)
-            self._rows = None
-            self._sens = None
+            self._arcs = self.tr.arcs(self.controls(self._z))
+            self._rows: tuple | None = None
+        return self._arcs
 
-    def _sensitivities(self):
-        if self._sens is None:
-            self._sens = self.tr.arc_sensitivities(self._u, self._states)
-        return self._sens
-
-    def _obstacle_rows(self):
+    def _obstacle_rows(self) -> tuple[FloatArray, FloatArray]:
+        """``(q, g)`` of every row at the current point (closest points: ``self._tau``)."""
         if self._rows is None:
-            # Iterates move little: the last minimisers warm-start the closest-point search.
-            self._rows = self.tr.constraint_rows(self._u, self._states, self.k, self.j,
-                                                 self.between, self._tau)
-            if self.between == 'exact':
-                self._tau = self._rows[2]
+            arcs, n, ne = self._arcs, self.n_pairs, self.n_exact
+            k = self.k[ne:ne + n]
+            q = np.empty((self.n_obs_rows, 2))
+            if ne:
+                # Iterates move little: the last minimisers warm-start the closest points.
+                self._tau, q[:ne], _ = self.tr._closest(
+                    arcs.states, k, arcs.cos[k], arcs.sin[k], arcs.v[k], arcs.w[k],
+                    self.j[:ne], self._tau)
+            a, b = arcs.half()[:2]
+            c, s = arcs.cos[k], arcs.sin[k]
+            vh = (0.5 * arcs.dt) * arcs.v[k]
+            q[ne:ne + n, 0] = arcs.states[k, 0] + vh * (c * a[k] - s * b[k])
+            q[ne:ne + n, 1] = arcs.states[k, 1] + vh * (s * a[k] + c * b[k])
+            q[ne + n:] = arcs.states[k + 1, :2]
+            d = q - self.centre
+            rho = self.rho
+            self._rows = q, (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] - rho * rho) / (2.0 * rho)
         return self._rows
 
     def fun(self, z: FloatArray) -> float:
-        self._at(z)
-        return self.tr.objective(self._u, self._states)
+        arcs = self._at(z)
+        return self.tr.objective(arcs.u, arcs.states)
 
     def grad(self, z: FloatArray) -> FloatArray:
-        self._at(z)
-        return self.M.T @ self.tr.objective_gradient(self._u, self._states,
-                                                     self._sensitivities()).ravel()
+        arcs = self._at(z)
+        grad = self.tr.objective_gradient(arcs.u, arcs.states, arcs.sensitivities())
+        return grad.ravel() @ self.M
 
     def cons(self, z: FloatArray) -> FloatArray:
-        self._at(z)
-        g = self._obstacle_rows()[4]
-        gb = self.b_sign * (self._u.ravel()[self.b_idx] - self.b_val)
+        arcs = self._at(z)
+        g = self._obstacle_rows()[1]
+        gb = self.b_sign * (arcs.u.ravel()[self.b_idx] - self.b_val)
         return np.concatenate([g, gb])
 
     def cons_jac(self, z: FloatArray) -> FloatArray:
-        self._at(z)
-        rows = self._obstacle_rows()
-        jac = self.tr.obstacle_jacobian(self._u, self._states, None, None, self.between, rows,
-                                        self._sensitivities())
-        return np.vstack([jac.reshape(rows[0].size, self.u0.size) @ self.M, self.b_jac])
+        arcs = self._at(z)
+        q, _ = self._obstacle_rows()
+        n, ne = self.n_pairs, self.n_exact
+        k = self.k[ne:ne + n]
+        wv = (q - self.centre) / self.rho[:, None]
+        c, s, v = arcs.cos[k], arcs.sin[k], arcs.v[k]
+        d_v, d_w = arcs.sensitivities()
+        dv_h, dw_h = _displacement_sensitivities(c, s, v, None, self._half,
+                                                 tuple(t[k] for t in arcs.half()))
+        parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
+        if ne:
+            tau = self._tau
+            dv_e, dw_e = _displacement_sensitivities(c, s, v, arcs.w[k] * tau, tau)
+            parts_v.insert(0, dv_e)
+            parts_w.insert(0, dw_e)
+        jac = _row_jacobian(arcs, wv, q, self.k, self.before, np.concatenate(parts_v),
+                            np.concatenate(parts_w))
+        np.matmul(jac, self.M, out=self._jac[:self.n_obs_rows])
+        return self._jac
 
 
 def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
-    hess = tr.gauss_newton_hessian(u0)
-    chol = linalg.cholesky(hess, lower=True)
-    return linalg.solve_triangular(chol, np.eye(hess.shape[0]), lower=True).T
+    """``M = L^{-T}`` with ``L L^T`` the Gauss-Newton Hessian of (7) at ``u0``."""
+    chol, info = lapack.dpotrf(tr.gauss_newton_hessian(u0), lower=1, clean=1)
+    if info == 0:
+        inv, info = lapack.dtrtri(chol, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f'Gauss-Newton Hessian not positive definite ({info})')
+    return inv.T
 
 
 def _bound_rows(u: FloatArray, limits: ActuatorLimits, existing: FloatArray,
@@ -962,7 +1146,7 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
     g_all = tr.all_clearances(u, states)
     min_g = float(np.min(g_all)) if g_all.size else math.inf
     feasible = bool(min_g >= -options.clearance_tolerance and np.all(np.isfinite(u)))
-    rows = len(pairs) * (1 if phases[-1][0] == 'exact' else 2) + bounds.shape[0]
+    rows = len(pairs) * (3 if phases[-1][0] == 'exact' else 2) + bounds.shape[0]
     return _SolveOutcome(u, tr.objective(u, states), converged, status, iterations, feasible,
                          min_g, rows, time.perf_counter() - t0)
 
@@ -1009,10 +1193,12 @@ def _fit(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
     """Fit controls to target states and controls: Gauss-Newton on the cost (7) against them."""
     fit = tr.with_reference(states, controls)
     for _ in range(_SEED_FIT_ITERATIONS):
-        rolled = fit.rollout(u)
-        grad = fit.objective_gradient(u, rolled).ravel()
-        hess = fit.gauss_newton_hessian(u, rolled)
-        step = linalg.cho_solve(linalg.cho_factor(hess), grad).reshape(-1, 2)
+        arcs = fit.arcs(u)
+        sens = arcs.sensitivities()
+        grad = fit.objective_gradient(u, arcs.states, sens).ravel()
+        step = linalg.cho_solve(linalg.cho_factor(
+            fit.gauss_newton_hessian(u, arcs.states, sens), check_finite=False),
+            grad, check_finite=False).reshape(-1, 2)
         u = u - step
         if np.max(np.abs(step)) < 1e-3:
             break
@@ -1133,10 +1319,11 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
     """Solve (7)-(10) with SLSQP, choosing the cheaper side of each obstacle.
 
     The obstacles that the reference itself enters are the side decisions (see the module
-    docstring). With several, each one is first solved alone on either side on the coarse
-    grid: dropping obstacles relaxes the problem, so the largest of those costs is a lower
-    bound for a combination, and combinations whose bound exceeds the best cost found (by
-    more than ``side_tolerance``) are not solved at all.
+    docstring). With several, combinations are solved on the coarse grid from the natural
+    sides outwards; before one with a flipped side is solved, that cluster is solved alone
+    on that side: dropping obstacles relaxes the problem, so the largest of those costs is a
+    lower bound for the combination, and combinations whose bound exceeds the best cost
+    found (by more than ``side_tolerance``) are not solved at all.
 
     Parameters
     ----------
@@ -1218,29 +1405,38 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
     if not decisions or not options.side_search:
         evaluate(expand(natural))
     elif 2 ** len(decisions) <= options.max_side_combinations:
-        combos = list(itertools.product((LEFT, RIGHT), repeat=len(decisions)))
-        lower = {(i, side): 0.0 for i in range(len(decisions)) for side in (LEFT, RIGHT)}
-        if len(decisions) > 1:
-            members = {j for c in decisions for j in c}
-            others = [j for j in range(n_obs) if j not in members]
-            for i, c in enumerate(decisions):
-                keep = others + list(c)
-                tr_sub = ShootingTranscription(_subproblem(coarse, keep))
-                for side in (LEFT, RIGHT):
-                    seed_sides = {keep.index(j): sd for j, sd in forced.items() if j in keep}
-                    seed_sides.update({keep.index(j): side for j in c})
-                    out = run(tr_sub, seed_sides, coarse_options)
-                    lower[i, side] = out.cost if out.feasible else 0.0
+        # The natural sides first, then combinations with more and more sides flipped; a
+        # relaxation (one cluster alone, on a flipped side) is solved only when its bound
+        # could prune the combination at hand.
+        combos = sorted(itertools.product((LEFT, RIGHT), repeat=len(decisions)),
+                        key=lambda c: sum(sd != nat for sd, nat in zip(c, natural)))
+        lower: dict[tuple[int, int], float] = {}
+        members = {j for c in decisions for j in c}
+        others = [j for j in range(n_obs) if j not in members]
+        relaxations: dict[int, ShootingTranscription] = {}
+
+        def relax(i: int, side: int) -> None:
+            keep = others + list(decisions[i])
+            if i not in relaxations:
+                relaxations[i] = ShootingTranscription(_subproblem(coarse, keep))
+            seed_sides = {keep.index(j): sd for j, sd in forced.items() if j in keep}
+            seed_sides.update({keep.index(j): side for j in decisions[i]})
+            out = run(relaxations[i], seed_sides, coarse_options)
+            lower[i, side] = out.cost if out.feasible else 0.0
 
         def bound(combo: tuple[int, ...]) -> float:
-            return max(lower[i, sd] for i, sd in enumerate(combo))
+            return max(lower.get((i, sd), 0.0) for i, sd in enumerate(combo))
 
-        combos.sort(key=lambda c: (bound(c), sum(lower[i, sd] for i, sd in enumerate(c))))
         best = math.inf
         for combo in combos:
             assign = expand(combo)
+            limit = best * (1.0 + options.side_tolerance)
+            for i, sd in enumerate(combo):
+                if (len(decisions) > 1 and sd != natural[i] and (i, sd) not in lower
+                        and bound(combo) <= limit < math.inf):
+                    relax(i, sd)
             bounds[key(assign)] = bound(combo)
-            if bound(combo) > best * (1.0 + options.side_tolerance):
+            if bound(combo) > limit:
                 assigns[key(assign)] = assign
                 continue
             best = min(best, evaluate(assign))
