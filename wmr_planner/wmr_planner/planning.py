@@ -166,8 +166,9 @@ class PlannerOptions:
         t (see ``ShootingTranscription.sample_inflation``), for solvers that need smooth
         second derivatives (the IPOPT benchmark).
     two_phase : bool
-        With 'exact': converge first (loosely) on the smooth 'samples' rows, then on the
-        exact ones; the result is the same optimum, reached in fewer iterations.
+        With 'exact', from a seed: converge first (loosely) on the smooth 'samples' rows,
+        then on the exact ones; the result is the same optimum, reached in fewer iterations.
+        (Solves warm-started from the coarse grid's solution take the exact rows directly.)
     """
 
     maxiter: int = 200
@@ -1456,12 +1457,15 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
               if score(outcomes[kk]) <= best_coarse * (1.0 + options.side_tolerance)]
     chosen = chosen[:options.max_refined] or ranked[:1]
     refined: dict[tuple[int, ...], _SolveOutcome] = {}
+    warm_options = dataclasses.replace(options, two_phase=False)
 
     def refine(kk: tuple[int, ...]) -> None:
         if tr_fine is tr_coarse:
             refined[kk] = outcomes[kk]
             return
-        fine = run(tr_fine, {}, options, _warm_start(outcomes[kk].u, coarse, tr_fine))
+        # From the coarse solution the exact rows alone converge in fewer iterations than
+        # the two phases (the smooth phase pays off only from a seed).
+        fine = run(tr_fine, {}, warm_options, _warm_start(outcomes[kk].u, coarse, tr_fine))
         if not fine.feasible or not _keeps_sides(problem, fine.u, assigns[kk]):
             # The warm start misled the solve (infeasible, or round another side): a fresh
             # seed for these sides, and the better of the two.
