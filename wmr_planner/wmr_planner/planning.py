@@ -710,13 +710,31 @@ class ShootingTranscription:
         rho = self.rho[j]
         return tau, np.column_stack([qx, qy]), (f - rho * rho) / (2.0 * rho)
 
-    def all_clearances(self, u: FloatArray, states: FloatArray) -> FloatArray:
-        """``g_kj`` of (9) (exact interval minima) for every interval and obstacle, (N, M) [m]."""
+    def all_clearances(self, u: FloatArray, states: FloatArray,
+                       screen: float | None = None) -> FloatArray:
+        """``g_kj`` of (9) (exact interval minima) for every interval and obstacle, (N, M) [m].
+
+        With ``screen``, a pair whose arc cannot come within it (every point of an arc is
+        within half its length ``|v| dt / 2`` of a node) gets that lower bound, >= ``screen``,
+        instead of its exact minimum: enough to select rows below a threshold or to check
+        (9), at a fraction of the Newton steps.
+        """
         m = self.obstacles.shape[0]
         if m == 0:
             return np.full((self.N, 0), np.inf)
-        k, j = np.meshgrid(np.arange(self.N), np.arange(m), indexing='ij')
-        return self.interval_minimum(u, states, k.ravel(), j.ravel())[2].reshape(self.N, m)
+        if screen is None:
+            k, j = np.meshgrid(np.arange(self.N), np.arange(m), indexing='ij')
+            return self.interval_minimum(u, states, k.ravel(), j.ravel())[2].reshape(self.N, m)
+        p = states[:, :2]
+        d_node = np.hypot(p[:, None, 0] - self.obstacles[:, 0],
+                          p[:, None, 1] - self.obstacles[:, 1])
+        d_low = np.maximum(np.minimum(d_node[:-1], d_node[1:])
+                           - (0.5 * self.dt) * np.abs(u[:, :1]), 0.0)
+        g = (d_low * d_low - self.rho * self.rho) / (2.0 * self.rho)
+        k, j = np.nonzero(g < screen)
+        if k.size:
+            g[k, j] = self.interval_minimum(u, states, k, j)[2]
+        return g
 
     def sample_inflation(self) -> FloatArray:
         """Inflation delta_j of the 'samples' rows that makes them imply (9) for all t, (M,).
@@ -1098,7 +1116,7 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
     t0 = time.perf_counter()
     problem = tr.problem
     states = tr.rollout(u_seed)
-    g_seed = tr.all_clearances(u_seed, states)
+    g_seed = tr.all_clearances(u_seed, states, screen=options.constraint_buffer)
     pairs: set[tuple[int, int]] = set()
     _select_pairs(g_seed, options.constraint_buffer, pairs)
     bounds = _bound_rows(u_seed, problem.limits, np.zeros((0, 3)), tol=np.inf)
@@ -1134,7 +1152,7 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
             z = res.x
             u = ev.controls(z)
             states = tr.rollout(u)
-            g_all = tr.all_clearances(u, states)
+            g_all = tr.all_clearances(u, states, screen=0.0)
             if not converged and ev.rows and np.min(ev.cons(z)) < -options.clearance_tolerance:
                 break  # SLSQP failed on the rows it had: more rows cannot help
             new_pairs = _select_pairs(g_all, -_ACTIVE_TOL, pairs, spread=2)
@@ -1142,9 +1160,11 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
             if not new_pairs and not new_bounds.size:
                 break
             bounds = np.vstack([bounds, new_bounds])
-    u = problem.limits.clip(u)
-    states = tr.rollout(u)
-    g_all = tr.all_clearances(u, states)
+    clipped = problem.limits.clip(u)
+    if not np.array_equal(clipped, u):
+        u = clipped
+        states = tr.rollout(u)
+        g_all = tr.all_clearances(u, states, screen=0.0)
     min_g = float(np.min(g_all)) if g_all.size else math.inf
     feasible = bool(min_g >= -options.clearance_tolerance and np.all(np.isfinite(u)))
     rows = len(pairs) * (3 if phases[-1][0] == 'exact' else 2) + bounds.shape[0]
