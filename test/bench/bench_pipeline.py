@@ -1,0 +1,224 @@
+"""Benchmark of the whole pipeline (run_scenario.py): sustained real-time factor, robots at once.
+
+Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
+[--factors 1,2,5,10,20,50] [--robots 1,2,4,8] [--sections rtf,robots] [--keep DIR]``.
+
+1. Real-time factor. The scenario (default Fig. 1) runs through ``run_scenario.py
+   --real-time-factor K`` (K = 1 on the wall clock, K > 1 on sim time from the simulator's
+   /clock). Per K: the achieved sim/wall ratio while tracking (tracked sim duration over the
+   wall time from "all controllers tracking" to "all done"), the share of odometry samples the
+   controller processed, events, RMS and final tracking error, min h_cbf, collisions, exit
+   code. The sustained K is the largest K at which the run completes cleanly, sim time keeps
+   >= 90 % of K, and tracking quality holds: no collision, min h_cbf > 0, final error < 5 cm,
+   RMS error <= max(2 x the K = 1 value, 1 cm), controller processed >= 95 % of the samples.
+2. Robots at once. ``--robots N`` copies of the scenario on the wall clock (100 Hz odometry
+   and control). Per N: per-robot odometry rate in the bag (ticks over the tracked duration),
+   the slowest controller's processed rate (from its "trajectory done: ... in M samples" log
+   line), the worst final error, whether every robot completed, sim re-anchor warnings (the
+   sim dropping time because it fell behind). N holds when all complete, every controller
+   processes >= 95 Hz, final errors < 5 cm, no collision and no re-anchoring.
+
+Also printed per run: total wall time, CPU seconds the run used (all its processes) and the
+1-minute load average before it (other work on the machine shares the 2 cores). Figures depend
+on the machine and what else runs; no assertion is made.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import re
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+RUN_SCENARIO = REPO / 'bringup_scripts' / 'run_scenario.py'
+DEFAULT_SCENARIO = REPO / 'bringup_scripts' / 'scenarios' / 'fig1.yaml'
+DONE = re.compile(r'trajectory done: (\d+) events in (\d+) samples')
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
+             robots: int | None = None, timeout: float = 600.0) -> dict:
+    """Run run_scenario.py once; return its figures (see the module docstring)."""
+    args = [sys.executable, str(RUN_SCENARIO), str(scenario), '--out', str(out),
+            '--real-time-factor', repr(float(factor))]
+    if robots is not None:
+        args += ['--robots', str(robots)]
+    env = dict(os.environ)
+    env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a free domain of its own
+    load = os.getloadavg()[0]
+    cpu0, t0 = _children_cpu(), time.monotonic()
+    try:
+        proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout)
+        code, stderr = proc.returncode, proc.stderr
+    except subprocess.TimeoutExpired:
+        code, stderr = None, 'timeout'
+    wall, cpu = time.monotonic() - t0, _children_cpu() - cpu0
+    row = {'factor': factor, 'robots': robots or 1, 'exit_code': code, 'wall_total': wall,
+           'cpu': cpu, 'load_before': load, 'stderr_tail': stderr.strip().splitlines()[-3:]}
+    summary_path = out / 'summary.json'
+    if not summary_path.exists():
+        return row
+    summary = json.loads(summary_path.read_text())
+    per_robot = summary.get('robots', {})
+    row['wall_tracking'] = summary.get('wall_time')
+    processed = {}
+    reanchors = 0
+    for log in (out / 'logs').glob('*.controller_node.log'):
+        match = DONE.search(log.read_text(errors='replace'))
+        if match:
+            processed[log.name.split('.')[0]] = int(match.group(2))
+    for log in (out / 'logs').glob('*.sim_node.log'):
+        reanchors += log.read_text(errors='replace').count('off the node clock')
+    robots_rows = []
+    for name, s in per_robot.items():
+        duration = s.get('duration') or float('nan')
+        robots_rows.append({
+            'name': name, 'ticks': s.get('ticks'), 'events': s.get('events'),
+            'duration': duration, 'odom_rate': (s.get('ticks') or 0) / duration,
+            'processed': processed.get(name),
+            'control_rate': (processed.get(name) or 0) / duration,
+            'rms': s.get('rms_tracking_error'), 'final': s.get('final_tracking_error'),
+            'min_h_cbf': s.get('min_h_cbf'), 'collisions': s.get('collisions')})
+    row['per_robot'] = robots_rows
+    row['reanchors'] = reanchors
+    first = robots_rows[0] if robots_rows else {}
+    if row['wall_tracking'] and first.get('duration'):
+        row['achieved'] = first['duration'] / row['wall_tracking']
+    return row
+
+
+def _quality(row: dict, rms_limit: float) -> tuple[bool, str]:
+    """Tell whether a run holds the tracking quality; the first reason it does not."""
+    if row['exit_code'] != 0:
+        return False, f"exit {row['exit_code']}"
+    for r in row['per_robot']:
+        if r['collisions']:
+            return False, f"{r['name']}: collision"
+        if r['min_h_cbf'] is None or r['min_h_cbf'] <= 0.0:
+            return False, f"{r['name']}: lane left (min h_cbf {r['min_h_cbf']})"
+        if r['final'] is None or r['final'] >= 0.05:
+            return False, f"{r['name']}: final error {r['final']}"
+        if r['rms'] is None or r['rms'] > rms_limit:
+            return False, f"{r['name']}: RMS {1e3 * r['rms']:.1f} mm > {1e3 * rms_limit:.1f}"
+        if not r['processed'] or r['processed'] < 0.95 * r['ticks']:
+            return False, f"{r['name']}: controller processed {r['processed']}/{r['ticks']}"
+    return True, ''
+
+
+def _mm(value):
+    return '   n/a' if value is None else f'{1e3 * value:6.1f}'
+
+
+def section_rtf(scenario, factors, work) -> None:
+    """Print the real-time factor table."""
+    print(f'\n1. Real-time factor: {scenario.name} through run_scenario.py --real-time-factor K')
+    print(f"{'K':>6} {'achieved':>8} {'odom ok':>7} {'events':>6} {'RMS mm':>6} "
+          f"{'final mm':>8} {'min h':>6} {'coll':>4} {'exit':>4} {'wall s':>6} {'CPU s':>6} "
+          f"{'load':>5}  verdict")
+    rms_ref = None
+    sustained = None
+    failures = 0
+    for k in factors:
+        row = run_once(scenario, work / f'rtf_{k:g}', k)
+        r = (row.get('per_robot') or [{}])[0]
+        if rms_ref is None and r.get('rms') is not None:
+            rms_ref = r['rms']
+        limit = max(2.0 * (rms_ref or 0.005), 0.01)
+        ok, why = _quality(row, limit) if row.get('per_robot') else (False, 'no summary')
+        achieved = row.get('achieved')
+        if ok and achieved is not None and achieved < 0.9 * k:
+            ok, why = False, f'sim time only x{achieved:.2f}'
+        processed = (r.get('processed') or 0) / r['ticks'] if r.get('ticks') else None
+        print(f"{k:6g} {achieved or float('nan'):8.2f} "
+              f"{'n/a' if processed is None else f'{100 * processed:5.1f}%':>7} "
+              f"{r.get('events', 'n/a')!s:>6} {_mm(r.get('rms'))} {_mm(r.get('final')):>8} "
+              f"{_mm(r.get('min_h_cbf'))} {r.get('collisions', 'n/a')!s:>4} "
+              f"{row['exit_code']!s:>4} {row['wall_total']:6.1f} {row['cpu']:6.1f} "
+              f"{row['load_before']:5.2f}  {'holds' if ok else 'FAILS: ' + why}", flush=True)
+        if ok:
+            sustained, failures = k, 0
+        else:
+            failures += 1
+            if failures >= 2:
+                break
+    print(f'sustained real-time factor: {sustained}')
+
+
+def section_robots(scenario, counts, work) -> None:
+    """Print the robots-at-once table."""
+    print(f'\n2. Robots at once at real time: {scenario.name} with --robots N (wall clock)')
+    print(f"{'N':>3} {'odom Hz min':>11} {'ctrl Hz min':>11} {'final mm max':>12} "
+          f"{'RMS mm max':>10} {'done':>5} {'re-anchor':>9} {'exit':>4} {'wall s':>6} "
+          f"{'CPU s':>6} {'load':>5}  verdict")
+    best = None
+    for n in counts:
+        row = run_once(scenario, work / f'robots_{n}', 1.0, n)
+        robots = row.get('per_robot') or []
+        done = sum(1 for r in robots if r['processed'])
+        ok, why = _quality(row, 0.01) if robots else (False, 'no summary')
+        if ok and min(r['control_rate'] for r in robots) < 95.0:
+            ok, why = False, 'control below 95 Hz'
+        if ok and row['reanchors']:
+            ok, why = False, f"sim re-anchored {row['reanchors']} times"
+
+        def worst(key, pick):
+            values = [r[key] for r in robots if r[key] is not None]
+            return pick(values) if values else None
+
+        odom = worst('odom_rate', min)
+        ctrl = worst('control_rate', min)
+        print(f"{n:3d} {odom or float('nan'):11.1f} {ctrl or float('nan'):11.1f} "
+              f"{_mm(worst('final', max)):>12} {_mm(worst('rms', max)):>10} "
+              f"{f'{done}/{n}':>5} {row.get('reanchors', 'n/a')!s:>9} {row['exit_code']!s:>4} "
+              f"{row['wall_total']:6.1f} {row['cpu']:6.1f} {row['load_before']:5.2f}  "
+              f"{'holds' if ok else 'FAILS: ' + why}", flush=True)
+        if ok:
+            best = n
+        else:
+            break
+    print(f'robots at once at real time with 100 Hz control: {best}')
+
+
+def main(argv=None) -> int:
+    """Run the benchmark sections; return the exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--scenario', type=pathlib.Path, default=DEFAULT_SCENARIO)
+    parser.add_argument('--factors', default='1,2,5,10,20,50',
+                        help='real-time factors to try, in order (default 1,2,5,10,20,50)')
+    parser.add_argument('--robots', default='1,2,4,8',
+                        help='robot counts to try, in order (default 1,2,4,8)')
+    parser.add_argument('--sections', default='rtf,robots', help='rtf, robots or both')
+    parser.add_argument('--keep', type=pathlib.Path, default=None, metavar='DIR',
+                        help='keep the runs in DIR (default: a temporary directory)')
+    options = parser.parse_args(argv)
+    work = options.keep or pathlib.Path(tempfile.mkdtemp(prefix='bench_pipeline_'))
+    work.mkdir(parents=True, exist_ok=True)
+    print(f'bench_pipeline: {os.cpu_count()} CPUs, load average '
+          + ' '.join(f'{v:.2f}' for v in os.getloadavg()) + f'; runs in {work}')
+    try:
+        sections = options.sections.split(',')
+        if 'rtf' in sections:
+            section_rtf(options.scenario, [float(v) for v in options.factors.split(',')], work)
+        if 'robots' in sections:
+            section_robots(options.scenario, [int(v) for v in options.robots.split(',')], work)
+    finally:
+        if options.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    print('load average after: ' + ' '.join(f'{v:.2f}' for v in os.getloadavg()))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
