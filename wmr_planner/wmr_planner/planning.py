@@ -105,6 +105,13 @@ _SEED_FIT_ITERATIONS = 6  # Gauss-Newton steps fitting a seed to its pushed path
 _BOUND_TOL = 1e-9
 # A constraint g_kj of (9) counts as violated below this [m] when generating rows.
 _ACTIVE_TOL = 1e-7
+# Row buffer [m] of solves warm-started from the coarse grid's solution: the fine optimum is
+# within centimetres of it, and fewer rows make each SLSQP iteration cheaper (its QP grows
+# with the rows); constraint generation adds any pair that the solve still violates.
+_WARM_BUFFER = 0.2
+# Bounds of (6) get rows from the start where the seed comes within this of them [m/s, rad/s]
+# (a bound found violated after a solve adds its row and restarts SLSQP).
+_SEED_BOUND_MARGIN = 0.1
 
 LEFT = 1
 RIGHT = -1
@@ -1119,14 +1126,15 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
     g_seed = tr.all_clearances(u_seed, states, screen=options.constraint_buffer)
     pairs: set[tuple[int, int]] = set()
     _select_pairs(g_seed, options.constraint_buffer, pairs)
-    bounds = _bound_rows(u_seed, problem.limits, np.zeros((0, 3)), tol=np.inf)
+    bounds = _bound_rows(u_seed, problem.limits, np.zeros((0, 3)), tol=-_SEED_BOUND_MARGIN)
     precond = _preconditioner(tr, u_seed)
     z = np.zeros(u_seed.size)
     iterations = 0
     status, converged = 'not run', False
-    # Exact rows: first converge loosely on the smooth 'samples' rows (SLSQP accepts full
-    # steps there), then polish on the exact ones from that point (measured: fewer
-    # iterations in all than the exact rows alone, e.g. 36 instead of 58).
+    # Exact rows from a seed: first converge loosely on the smooth 'samples' rows (SLSQP
+    # accepts full steps there), then polish on the exact ones from that point (measured:
+    # fewer iterations in all than the exact rows alone from far seeds, e.g. 179 instead of
+    # 292 over a three-obstacle side search on exact rows).
     phases = ([('samples', max(options.ftol, 1e-6)), ('exact', options.ftol)]
               if options.between == 'exact' and options.two_phase
               else [(options.between, options.ftol)])
@@ -1384,10 +1392,10 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
     coarse_n = _coarse_nodes(problem, blocking, options) if blocking else problem.nodes
     coarse = problem if coarse_n == problem.nodes else problem.regrid(coarse_n)
     # Coarse solves only rank side combinations: a looser tolerance and the smooth rows
-    # (the same inflation for every combination) are enough.
-    coarse_options = (options if coarse is problem
-                      else dataclasses.replace(options, ftol=max(options.ftol, 1e-6),
-                                               between='samples'))
+    # (the same inflation for every combination) are enough. On the requested grid too:
+    # the chosen ones are then refined on the exact rows from there.
+    coarse_options = dataclasses.replace(options, ftol=max(options.ftol, 1e-6),
+                                         between='samples')
     tr_coarse = ShootingTranscription(coarse)
     tr_fine = tr_coarse if coarse is problem else ShootingTranscription(problem)
     total_iterations = 0
@@ -1477,15 +1485,17 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
               if score(outcomes[kk]) <= best_coarse * (1.0 + options.side_tolerance)]
     chosen = chosen[:options.max_refined] or ranked[:1]
     refined: dict[tuple[int, ...], _SolveOutcome] = {}
-    warm_options = dataclasses.replace(options, two_phase=False)
+    warm_options = dataclasses.replace(
+        options, two_phase=False,
+        constraint_buffer=min(options.constraint_buffer, _WARM_BUFFER))
 
     def refine(kk: tuple[int, ...]) -> None:
-        if tr_fine is tr_coarse:
-            refined[kk] = outcomes[kk]
-            return
         # From the coarse solution the exact rows alone converge in fewer iterations than
-        # the two phases (the smooth phase pays off only from a seed).
-        fine = run(tr_fine, {}, warm_options, _warm_start(outcomes[kk].u, coarse, tr_fine))
+        # the two phases (the smooth phase pays off only from a seed), and rows are needed
+        # only near the warm start (see _WARM_BUFFER).
+        u0 = (outcomes[kk].u if tr_fine is tr_coarse
+              else _warm_start(outcomes[kk].u, coarse, tr_fine))
+        fine = run(tr_fine, {}, warm_options, u0)
         if not fine.feasible or not _keeps_sides(problem, fine.u, assigns[kk]):
             # The warm start misled the solve (infeasible, or round another side): a fresh
             # seed for these sides, and the better of the two.
