@@ -37,8 +37,11 @@ n = 200 and 30 rows: 0.9 ms per iteration without bounds, 3.3 ms with them). So:
   boundary). By the envelope theorem its gradient is the partial derivative at the minimiser.
   So no node-only gap and no chord inflation: (9) holds between nodes too. Rows are generated
   only for (interval, obstacle) pairs that can be active (within ``constraint_buffer`` of the
-  seed path), and control bounds only where violated; after each solve every pair and every
-  bound is checked, missing ones are added and the solve resumes (constraint generation).
+  seed path; 0.2 m of a warm start from the coarse grid, whose optimum is centimetres away),
+  and control bounds only where the seed comes within 0.1 of them; after each solve every
+  pair (screened by a node-distance bound) and every bound is checked, missing ones are
+  added and the solve resumes from there (constraint generation), with a fresh
+  Gauss-Newton model since SLSQP restarts its quasi-Newton one.
 - **Implied rows where the minimum is degenerate**: the row is C^1 where its minimiser is
   unique, but at the optimum the path rides the inflated circle on the intervals that wrap
   round an obstacle (measured: the arc's curvature equals ``1 / rho_j`` there), every tau is
@@ -64,10 +67,11 @@ A reference through an obstacle's centre gives (9) no gradient, and each side of
 obstacle is a different local minimum. For the obstacles that the reference itself violates,
 every side combination (up to ``max_side_combinations``; beyond, a greedy flip search) is
 seeded by pushing the reference out of the inflated discs on the chosen sides, fitting
-controls to it by Gauss-Newton and solving on a coarse grid, the natural sides (away from
-each centre) first; a combination is skipped when a lower bound (the cost of one cluster
-alone on a flipped side: a relaxation, solved only when it could prune) exceeds the best
-cost found. The cheapest few are then solved on the requested grid from their coarse
+controls to it by Gauss-Newton and solving on a coarse grid (smooth rows, to a relative
+cost change of 1e-4: these solves only rank), the natural sides (away from each centre)
+first; a combination is skipped when a lower bound (the cost of one cluster alone on a
+flipped side: a relaxation, solved only when it could prune) exceeds the best cost found.
+The cheapest few are then solved on the exact rows of the requested grid from their coarse
 solutions, and the cheapest feasible roll-out wins. The sides passed are reported relative
 to the reference's direction of travel.
 
@@ -112,6 +116,9 @@ _WARM_BUFFER = 0.2
 # Bounds of (6) get rows from the start where the seed comes within this of them [m/s, rad/s]
 # (a bound found violated after a solve adds its row and restarts SLSQP).
 _SEED_BOUND_MARGIN = 0.1
+# Coarse solves only rank side combinations and seed the fine ones: they stop at this change
+# of the cost relative to its scale (the seed's cost; at least 1e-6 absolute).
+_COARSE_RTOL = 1e-4
 
 LEFT = 1
 RIGHT = -1
@@ -1168,6 +1175,9 @@ def _solve(tr: ShootingTranscription, u_seed: FloatArray,
             if not new_pairs and not new_bounds.size:
                 break
             bounds = np.vstack([bounds, new_bounds])
+            # SLSQP restarts from the identity: a fresh Gauss-Newton model from here.
+            u_base, z = u, np.zeros(u_seed.size)
+            precond = _preconditioner(tr, u_base)
     clipped = problem.limits.clip(u)
     if not np.array_equal(clipped, u):
         u = clipped
@@ -1412,7 +1422,11 @@ def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
     def run(tr: ShootingTranscription, seed_sides: Mapping[int, int],
             opts: PlannerOptions, u0: FloatArray | None = None) -> _SolveOutcome:
         nonlocal total_iterations
-        out = _solve(tr, _seed(tr, seed_sides, opts) if u0 is None else u0, opts)
+        u0 = _seed(tr, seed_sides, opts) if u0 is None else u0
+        if opts is coarse_options:  # a tolerance relative to the cost's scale (the seed's)
+            opts = dataclasses.replace(opts, ftol=max(opts.ftol,
+                                                      _COARSE_RTOL * tr.objective(u0)))
+        out = _solve(tr, u0, opts)
         total_iterations += out.iterations
         return out
 
