@@ -420,39 +420,44 @@ def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:
 def _arc_terms(phi: FloatArray, derivatives: bool = True) -> tuple[FloatArray, ...]:
     """Return ``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi``, their phi-derivatives, sin, cos.
 
-    These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``,
-    whose A and B these equal bit for bit) and what its sensitivities need; Taylor series
-    near phi = 0. Returns ``(A, B, A', B', sin(phi), cos(phi))``, or ``(A, B, sin(phi),
-    cos(phi))`` without the derivatives.
+    These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``)
+    and what its sensitivities need. With ``h = phi / 2`` and ``S = sin(h) / h`` (1 at 0),
+    ``A = S cos(h)`` and ``B = S sin(h)``: no cancellation and no branch near phi = 0;
+    the derivatives use their Taylor series there. Returns ``(A, B, A', B', sin(phi),
+    cos(phi))``, or ``(A, B, sin(phi), cos(phi))`` without the derivatives.
     """
     phi = np.asarray(phi, dtype=float)
+    h = 0.5 * phi
+    sin_h, cos_h = np.sin(h), np.cos(h)
+    sinc = np.divide(sin_h, h, out=np.ones_like(h), where=h != 0.0)
+    a = sinc * cos_h
+    b = sinc * sin_h
+    sin = 2.0 * sin_h * cos_h
+    cos = 1.0 - 2.0 * sin_h * sin_h
+    if not derivatives:
+        return a, b, sin, cos
+    return (a, b) + _arc_derivatives(phi, a, b, sin, cos) + (sin, cos)
+
+
+def _arc_derivatives(phi: FloatArray, a: FloatArray, b: FloatArray, sin: FloatArray,
+                     cos: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``A'(phi) = (cos - A) / phi`` and ``B'(phi) = (sin - B) / phi`` (series near 0)."""
     small = np.abs(phi) < _SMALL_TURN
-    tiny = bool(small.any())
-    s = np.where(small, 1.0, phi) if tiny else phi
-    sin, cos = np.sin(phi), np.cos(phi)
-    sin_s, cos_s = (np.sin(s), np.cos(s)) if tiny else (sin, cos)
-    a = sin_s / s
-    b = (1.0 - cos_s) / s
-    if derivatives:
-        da = (s * cos_s - sin_s) / (s * s)
-        db = (s * sin_s - (1.0 - cos_s)) / (s * s)
-    if tiny:
-        p2 = phi * phi
-        a = np.where(small, 1.0 - p2 / 6.0 + p2 * p2 / 120.0, a)
-        b = np.where(small, phi / 2.0 - phi * p2 / 24.0, b)
-        if derivatives:
-            da = np.where(small, -phi / 3.0 + phi * p2 / 30.0, da)
-            db = np.where(small, 0.5 - p2 / 8.0 + p2 * p2 / 144.0, db)
-    return (a, b, da, db, sin, cos) if derivatives else (a, b, sin, cos)
+    if not small.any():
+        return (cos - a) / phi, (sin - b) / phi
+    s = np.where(small, 1.0, phi)
+    p2 = phi * phi
+    return (np.where(small, -phi / 3.0 + phi * p2 / 30.0, (cos - a) / s),
+            np.where(small, 0.5 - p2 / 8.0 + p2 * p2 / 144.0, (sin - b) / s))
 
 
 class _Arcs:
     """The exact roll-out of controls ``u`` (eq. 8 from 10) and the arc terms it shares.
 
     One object per evaluation point: the states, ``cos``/``sin`` of the node headings and
-    the sensitivities of every interval (computed when first needed) are reused by the cost,
-    its gradient, the rows of (9) and their Jacobian. The states equal
-    ``wmr_sim.unicycle.rollout`` bit for bit (same formulas, same order).
+    the sensitivities of every interval (computed when first needed: line-search points
+    need the cost and rows only) are reused by the cost, its gradient, the rows of (9) and
+    their Jacobian. The states equal ``wmr_sim.unicycle.rollout`` to round-off.
     """
 
     def __init__(self, tr: 'ShootingTranscription', u: FloatArray) -> None:
@@ -463,7 +468,7 @@ class _Arcs:
         states = np.empty((tr.N + 1, 3))
         states[0] = tr.state0
         states[1:, 2] = tr.state0[2] + np.cumsum(self.phi)
-        self._terms = _arc_terms(self.phi)
+        self._terms = _arc_terms(self.phi, derivatives=False)
         a, b = self._terms[:2]
         self.cos, self.sin = c, s = np.cos(states[:-1, 2]), np.sin(states[:-1, 2])
         dist = self.v * dt
@@ -477,7 +482,8 @@ class _Arcs:
     def sensitivities(self) -> tuple[FloatArray, FloatArray]:
         """``dDelta_k/dv_k`` and ``dDelta_k/domega_k`` of every interval, (N, 2) each."""
         if self._sens is None:
-            a, b, da, db = self._terms[:4]
+            a, b = self._terms[:2]
+            da, db = _arc_derivatives(self.phi, *self._terms)
             c, s, dt = self.cos, self.sin, self.dt
             vdt2 = self.v * dt * dt
             d_v = np.empty((c.size, 2))
@@ -489,11 +495,16 @@ class _Arcs:
             self._sens = d_v, d_w
         return self._sens
 
-    def half(self) -> tuple[FloatArray, ...]:
-        """Arc terms ``(A, B, A', B')`` at ``tau = dt / 2`` of every interval."""
+    def half(self, derivatives: bool = False) -> tuple[FloatArray, ...]:
+        """Arc terms ``(A, B)`` at ``tau = dt / 2`` of every interval (with ``A', B'``)."""
         if self._half is None:
-            self._half = _arc_terms(0.5 * self.phi)[:4]
-        return self._half
+            self._half = _arc_terms(0.5 * self.phi, derivatives=False)
+            self._half_d: tuple[FloatArray, FloatArray] | None = None
+        if not derivatives:
+            return self._half[:2]
+        if self._half_d is None:
+            self._half_d = _arc_derivatives(0.5 * self.phi, *self._half)
+        return self._half[:2] + self._half_d
 
     def columns(self) -> FloatArray:
         """``F`` (2, 2N): columns ``2i``, ``2i + 1`` are ``d_v,i``, ``d_w,i - dt J p_{i+1}``.
@@ -1067,7 +1078,7 @@ class _Evaluator:
         c, s, v = arcs.cos[k], arcs.sin[k], arcs.v[k]
         d_v, d_w = arcs.sensitivities()
         dv_h, dw_h = _displacement_sensitivities(c, s, v, None, self._half,
-                                                 tuple(t[k] for t in arcs.half()))
+                                                 tuple(t[k] for t in arcs.half(True)))
         parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
         if ne:
             tau = self._tau
@@ -1195,7 +1206,7 @@ def _seed(tr: ShootingTranscription, sides: Mapping[int, int],
     """Build controls whose roll-out goes round each obstacle of ``sides`` on that side.
 
     The reference positions inside ``(1 + seed_inflation) rho_j`` are pushed laterally (with
-    respect to the reference heading) onto that circle on the chosen side; two Gauss-Newton
+    respect to the reference heading) onto that circle on the chosen side; a few Gauss-Newton
     steps then fit controls to the pushed path (cost (7) with the pushed path as target).
     """
     ref = tr.ref_states
