@@ -435,8 +435,8 @@ def test_bad_arguments_exit_2(ros_domain, tmp_path, args, text):
 
 # -- (e) Ctrl-C and a node dying mid-run -----------------------------------------------------
 
-def _start_fig1(ros_domain, out):
-    proc = ScenarioProcess([str(SCENARIOS / 'fig1.yaml'), '--out', str(out)])
+def _start_fig1(ros_domain, out, *args):
+    proc = ScenarioProcess([str(SCENARIOS / 'fig1.yaml'), '--out', str(out), *args])
     watcher = Watcher(ros_domain, exclude=(proc.proc.pid,))
     watcher.start()
     if not proc.stdout.wait_for('run_scenario: tracking', 90.0):
@@ -473,8 +473,9 @@ def _assert_bag_finalised(out):
 
 
 def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
+    """On sim time (the recorder stamps with /clock): the sim-time path of run_scenario."""
     out = tmp_path / 'run'
-    proc, watcher = _start_fig1(ros_domain, out)
+    proc, watcher = _start_fig1(ros_domain, out, '--real-time-factor', '2')
     try:
         time.sleep(2.0)
         sent = time.monotonic()
@@ -497,6 +498,8 @@ def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
     assert (out / 'controller_bags' / 'fig1' / 'metadata.yaml').exists()
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['completed'] is False and summary['exit_code'] == 130
+    # Sim time: stamps and bag times count from the sim's start, not the epoch.
+    assert stamp(bag['/odom'][-1][1].header) < 600.0 and bag['/odom'][-1][0] < 600e9
 
 
 def test_node_dying_stops_the_run(ros_domain, tmp_path):

@@ -8,10 +8,11 @@ final error below 5 cm, commands only at events (one cmd_vel per TriggerEvent, t
 values, in order) and at least 90 % fewer than odometry samples, the bag readable by both
 libraries, and summary.json consistent with figures recomputed from the bag.
 
-Fig. 1 runs at real time (wall clock, as ``make demo``), the three-obstacle scenario on sim
-time at --real-time-factor 2 (to save CI time; the benchmark test/bench/bench_pipeline.py
-shows the tracking figures hold up to about 5 for one robot, and the test holds with a busy
-process besides), the two-robot run at real time.
+All runs are at real time (wall clock, as ``make demo``). Sim time would save CI time but is
+not robust under load: the sim's clock runs on while a starved process lags, so a command
+delayed 0.2 s of wall time acts 0.4 s of sim time late at --real-time-factor 2; with other
+work on the 2 cores the Fig. 1 RMS error at factor 2 ranged 2.7-19 mm, max 9.5 cm (the
+benchmark test/bench/bench_pipeline.py). The Ctrl-C test runs on sim time instead.
 """
 
 import json
@@ -28,8 +29,6 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from system_support import (domain_environ, read_bag, read_bag_mcap,  # noqa: E402
                             run_scenario, SCENARIOS, stamp)
 
-# fig1 at real time (the demo, wall clock), three_obstacles on sim time at RTF.
-RTF = {'fig1': 1.0, 'three_obstacles': 2.0}
 LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
 FINAL_ERROR_LIMIT = 0.05       # [m]
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'sim/ground_truth', 'sim/collisions',
@@ -57,9 +56,8 @@ class Run:
 def run(request, tmp_path_factory):
     out = tmp_path_factory.mktemp(request.param) / 'run'
     with domain_environ() as (domain_id, env):
-        code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out),
-                                   '--real-time-factor', str(RTF[request.param])], env,
-                                  timeout=150.0)
+        code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out)],
+                                  env, timeout=150.0)
     print(f'{request.param}: run_scenario took {proc.wall:.1f} s wall')
     return Run(request.param, out, code, proc, domain_id)
 

@@ -1,7 +1,7 @@
 """Benchmark of the whole pipeline (run_scenario.py): sustained real-time factor, robots at once.
 
 Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
-[--factors 1,2,5,10,20,50] [--robots 1,2,4,8] [--sections rtf,robots] [--keep DIR]``.
+[--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--sections rtf,robots] [--keep DIR]``.
 
 1. Real-time factor. The scenario (default Fig. 1) runs through ``run_scenario.py
    --real-time-factor K`` (K = 1 on the wall clock, K > 1 on sim time from the simulator's
@@ -14,9 +14,10 @@ Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
 2. Robots at once. ``--robots N`` copies of the scenario on the wall clock (100 Hz odometry
    and control). Per N: per-robot odometry rate in the bag (ticks over the tracked duration),
    the slowest controller's processed rate (from its "trajectory done: ... in M samples" log
-   line), the worst final error, whether every robot completed, sim re-anchor warnings (the
-   sim dropping time because it fell behind). N holds when all complete, every controller
-   processes >= 95 Hz, final errors < 5 cm, no collision and no re-anchoring.
+   line), the worst final error, whether every robot completed, sim re-anchor warnings while
+   the robots tracked (the sim dropping time because it fell behind). N holds when all
+   complete, every controller processes >= 95 Hz, final errors < 5 cm, RMS errors <= 1 cm,
+   no collision and no re-anchoring.
 
 Also printed per run: total wall time, CPU seconds the run used (all its processes) and the
 1-minute load average before it (other work on the machine shares the 2 cores). Figures depend
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import pathlib
 import re
@@ -41,6 +43,7 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 RUN_SCENARIO = REPO / 'bringup_scripts' / 'run_scenario.py'
 DEFAULT_SCENARIO = REPO / 'bringup_scripts' / 'scenarios' / 'fig1.yaml'
 DONE = re.compile(r'trajectory done: (\d+) events in (\d+) samples')
+LOG_LINE = re.compile(r'^\[\w+\] \[([\d.]+)\] (.*)$', re.MULTILINE)
 
 
 def _children_cpu() -> float:
@@ -74,13 +77,23 @@ def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
     per_robot = summary.get('robots', {})
     row['wall_tracking'] = summary.get('wall_time')
     processed = {}
-    reanchors = 0
+    window = [math.inf, -math.inf]        # log times from the first start to the last done
     for log in (out / 'logs').glob('*.controller_node.log'):
-        match = DONE.search(log.read_text(errors='replace'))
+        text = log.read_text(errors='replace')
+        match = DONE.search(text)
         if match:
             processed[log.name.split('.')[0]] = int(match.group(2))
+        for stamp, line in LOG_LINE.findall(text):
+            if 'tracking a' in line:
+                window[0] = min(window[0], float(stamp))
+            elif 'trajectory done' in line:
+                window[1] = max(window[1], float(stamp))
+    # The sim dropping time while the robots track (start-up hiccups do not count).
+    reanchors = 0
     for log in (out / 'logs').glob('*.sim_node.log'):
-        reanchors += log.read_text(errors='replace').count('off the node clock')
+        reanchors += sum(1 for stamp, line in LOG_LINE.findall(log.read_text(errors='replace'))
+                         if 'off the node clock' in line
+                         and window[0] <= float(stamp) <= window[1])
     robots_rows = []
     for name, s in per_robot.items():
         duration = s.get('duration') or float('nan')
@@ -195,8 +208,8 @@ def main(argv=None) -> int:
     """Run the benchmark sections; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--scenario', type=pathlib.Path, default=DEFAULT_SCENARIO)
-    parser.add_argument('--factors', default='1,2,5,10,20,50',
-                        help='real-time factors to try, in order (default 1,2,5,10,20,50)')
+    parser.add_argument('--factors', default='1,2,3,5,10,20',
+                        help='real-time factors to try, in order (default 1,2,3,5,10,20)')
     parser.add_argument('--robots', default='1,2,4,8',
                         help='robot counts to try, in order (default 1,2,4,8)')
     parser.add_argument('--sections', default='rtf,robots', help='rtf, robots or both')
