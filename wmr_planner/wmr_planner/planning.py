@@ -13,8 +13,10 @@ Transcription (why it is fast with SLSQP)
 -----------------------------------------
 Measured on the project's 2-core machines, SLSQP's time goes into its dense QP subproblem,
 which costs O(n^3) per iteration in the number n of variables and grows with the number m of
-constraint rows; scipy's SLSQP also turns every finite bound into two extra rows (with
-n = 200 and 30 rows: 0.9 ms per iteration without bounds, 3.3 ms with them). So:
+constraint rows (n = 200: 0.7 ms per iteration with 50 rows, 2 ms with 150); scipy's SLSQP
+also turns every finite bound into extra rows (n = 200 and 30 rows: 0.6 ms per iteration
+without bounds, 13 ms with them); and evaluating the functions in Python costs about as
+much again unless each iterate is evaluated once. So:
 
 - **Condensed single shooting**: the decision variables are the N piecewise-constant controls
   only (n = 2N). The states are the exact roll-out through the closed-form unicycle arc
@@ -634,7 +636,8 @@ class ShootingTranscription:
         ``H = 2 sum_k [c_p,k S_k^T S_k + c_theta,k T_k^T T_k] + 2 diag(c_u)`` with ``S_k`` the
         position and ``T_k`` the heading sensitivities of node k; positive definite because
         the control weights are. Column c (interval i) of ``S_k`` is ``a_c + beta_c dt J p_k``
-        for i < k (``a_c`` from :meth:`_Arcs.columns`, ``beta_c`` 1 on omega columns), so
+        for i < k (``a_c`` as in :meth:`_Arcs.columns`, positions relative to ``p_0``;
+        ``beta_c`` 1 on omega columns), so
         with suffix sums over k > m of ``c_p,k``, ``c_p,k p_k`` and ``c_p,k |p_k|^2 +
         c_theta,k`` the block of columns c, d is ``K_cd = r_c . a_d + beta_d s_c`` for
         ``i_c >= i_d`` (m = i_c): a rank-3 product, O(N^2) instead of O(N^3).
