@@ -2,8 +2,9 @@
 
 Run: ``.venv/bin/python test/bench/bench_planner.py [--nodes 50 100 200] [--repeats 5]``
 
-For Fig. 1 and the three-obstacle scenario at each N, prints the median wall time after one
-warm-up, the iterations and the cost of:
+For Fig. 1 and the three-obstacle scenario at each N, prints the median wall and CPU time
+after one warm-up (CPU time is the steadier figure on a shared machine), the iterations and
+the cost of:
 
 - ``planner``: :func:`wmr_planner.planning.solve` as shipped (side search included);
 - ``slsqp exact`` / ``slsqp samples``: one SLSQP solve from the seed of the chosen sides,
@@ -161,13 +162,15 @@ class IpoptTranscription:
 
 
 def _timed(fn, repeats):
+    """Median wall and CPU time of ``fn`` after one warm-up (CPU: the machine is shared)."""
     fn()  # warm-up
-    times, out = [], None
+    wall, cpu, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return (statistics.median(wall), statistics.median(cpu)), out
 
 
 def _clearance_mm(tr, u):
@@ -229,24 +232,31 @@ def main():
                         help='also run IPOPT on the exact interval-minimum rows (slow)')
     args = parser.parse_args()
     rows = run(args.nodes, args.repeats, args.ipopt_exact)
-    header = ('case', 'N', 'solver', 'start', 'time [ms]', 'iters', 'cost', 'clear. [mm]',
-              'note')
+    header = ('case', 'N', 'solver', 'start', 'wall [ms]', 'cpu [ms]', 'iters', 'cost',
+              'clear. [mm]', 'note')
     print('| ' + ' | '.join(header) + ' |')
     print('|' + '---|' * len(header))
-    for case, n, solver, start, t, its, cost, clear, note in rows:
-        print(f'| {case} | {n} | {solver} | {start} | {1e3 * t:.1f} | {its} | {cost:.6f} | '
-              f'{clear:.2f} | {note} |')
+    for case, n, solver, start, (wall, cpu), its, cost, clear, note in rows:
+        print(f'| {case} | {n} | {solver} | {start} | {1e3 * wall:.1f} | {1e3 * cpu:.1f} | '
+              f'{its} | {cost:.6f} | {clear:.2f} | {note} |')
     print()
     for case in ('fig1', 'three_obstacles'):
         pick = {r[2] + '/' + r[3]: r for r in rows if r[0] == case and r[1] == 100}
         if not pick:
             continue
         best_ipopt = min((r for k, r in pick.items() if k.startswith('ipopt samples')
-                          and k.endswith('/seed')), key=lambda r: r[4])
-        for label in ('slsqp exact/seed', 'slsqp samples/seed', 'planner (side search incl.)/-'):
+                          and k.endswith('/seed')), key=lambda r: r[4][1])
+        ipopt_ref = pick['ipopt samples (ms)/ref']
+        comparisons = [(label, best_ipopt, f'the fastest IPOPT ({best_ipopt[2]}, seed)')
+                       for label in ('slsqp exact/seed', 'slsqp samples/seed',
+                                     'planner (side search incl.)/-')]
+        comparisons.append(('planner (side search incl.)/-', ipopt_ref,
+                            'IPOPT (ms) from the reference'))
+        for label, other, what in comparisons:
             r = pick[label]
-            print(f'{case} N=100: {label:32s} {r[4] / best_ipopt[4]:5.2f}x the time of the '
-                  f'fastest IPOPT ({best_ipopt[2]}), cost {r[6] / best_ipopt[6] - 1:+.3%}')
+            print(f'{case} N=100: {label:30s} {r[4][1] / other[4][1]:5.2f}x the CPU time '
+                  f'({r[4][0] / other[4][0]:5.2f}x wall) of {what}, '
+                  f'cost {r[6] / other[6] - 1:+.3%}')
 
 
 if __name__ == '__main__':
