@@ -38,7 +38,8 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
     r_hw = summary['lane_half_width']
     t0 = run.t0
     fig = plt.figure(figsize=(12, 13))
-    grid = fig.add_gridspec(4, 2, height_ratios=[1.6, 1, 1, 1], hspace=0.35, wspace=0.25)
+    grid = fig.add_gridspec(4, 2, height_ratios=[1.6, 1, 1, 1], hspace=0.35, wspace=0.25,
+                            top=0.95, bottom=0.04)
     ax = fig.add_subplot(grid[0, :])
     if run.reference_xy.size:
         ax.plot(run.reference_xy[:, 0], run.reference_xy[:, 1], 'k--', lw=1.0,
@@ -70,7 +71,7 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
     ax.set_aspect('equal', adjustable='datalim')
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
-    ax.legend(loc='best', fontsize=8)
+    ax.legend(loc='upper right', fontsize=8, ncol=2, framealpha=0.8)
     ax.grid(alpha=0.3)
 
     tau, error = tracking_errors(run)
