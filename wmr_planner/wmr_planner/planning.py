@@ -1397,7 +1397,12 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
     """
     options = PlannerOptions() if options is None else options
     with single_threaded_blas():
-        return _solve_problem(problem, options, _forced_sides(problem, sides))
+        try:
+            return _solve_problem(problem, options, _forced_sides(problem, sides))
+        except np.linalg.LinAlgError as exc:
+            # Positive definite by construction; should it ever fail numerically, the caller
+            # gets the planner's own error, not numpy's.
+            raise SolverError(f'linear algebra failed in the solver: {exc}') from None
 
 
 def _solve_problem(problem: PlanningProblem, options: PlannerOptions,
