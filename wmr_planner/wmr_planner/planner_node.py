@@ -35,8 +35,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from nav_msgs.msg import Path  # noqa: E402
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange,  # noqa: E402
-                                ParameterDescriptor, SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
 from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: E402
                               InvalidParameterValueException,
                               ParameterUninitializedException)
@@ -49,6 +48,7 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 from wmr_interfaces.msg import ObstacleArray, Trajectory  # noqa: E402
 from wmr_interfaces.srv import PlanTrajectory  # noqa: E402
 from wmr_sim.conversions import obstacles_from_flat, obstacles_from_message  # noqa: E402
+from wmr_sim.parameters import ParameterSpec  # noqa: E402
 from wmr_sim.unicycle import ActuatorLimits  # noqa: E402
 
 from . import conversions  # noqa: E402
@@ -71,32 +71,7 @@ class ParameterError(ValueError):
         super().__init__(f'parameter {name!r} = {value!r} is invalid: {allowed}')
 
 
-@dataclasses.dataclass(frozen=True)
-class _Spec:
-    name: str
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    positive: bool = False
-    read_only: bool = False
-    allowed: str = ''
-
-    def descriptor(self) -> ParameterDescriptor:
-        desc = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.lo is not None and isinstance(self.default, float):
-            desc.floating_point_range = [FloatingPointRange(
-                from_value=float(self.lo), to_value=float(self.hi), step=0.0)]
-        elif self.lo is not None and isinstance(self.default, int) \
-                and not isinstance(self.default, bool):
-            desc.integer_range = [IntegerRange(from_value=int(self.lo), to_value=int(self.hi),
-                                               step=1)]
-        text = self.allowed
-        if not text and self.lo is not None:
-            text = f'in ({self.lo:g}, {self.hi:g}]' if self.positive \
-                else f'in [{self.lo:g}, {self.hi:g}]'
-        desc.additional_constraints = text
-        return desc
+_Spec = ParameterSpec
 
 
 PARAMETERS = (

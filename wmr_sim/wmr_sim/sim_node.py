@@ -45,8 +45,7 @@ from typing import Any, Callable
 import rclpy
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
@@ -60,6 +59,7 @@ from std_srvs.srv import Trigger
 
 from wmr_interfaces.msg import ObstacleArray
 from wmr_sim import conversions
+from wmr_sim.parameters import ParameterSpec
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 from wmr_sim.unicycle import ActuatorLimits
 
@@ -89,39 +89,7 @@ class ParameterError(ValueError):
     """An invalid sim_node parameter; the message names it and the allowed values."""
 
 
-@dataclasses.dataclass(frozen=True)
-class _Spec:
-    """One declared parameter: default, description with unit, allowed range."""
-
-    name: str
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    read_only: bool = False
-    allowed: str = ''
-
-    def descriptor(self) -> ParameterDescriptor:
-        desc = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.lo is not None and isinstance(self.default, float):
-            desc.floating_point_range = [FloatingPointRange(
-                from_value=float(self.lo), to_value=float(self.hi), step=0.0)]
-        elif self.lo is not None and isinstance(self.default, int) \
-                and not isinstance(self.default, bool):
-            desc.integer_range = [IntegerRange(
-                from_value=int(self.lo), to_value=int(self.hi), step=1)]
-        if self.allowed or self.lo is not None:
-            desc.additional_constraints = self.allowed_text()
-        return desc
-
-    def allowed_text(self) -> str:
-        if self.allowed:
-            return self.allowed
-        if isinstance(self.lo, int):
-            return f'in [{self.lo}, {self.hi}]'
-        if self.lo is not None:
-            return f'in [{self.lo:g}, {self.hi:g}]'
-        return ''
+_Spec = ParameterSpec
 
 
 _DOUBLE_ARRAY = Parameter.Type.DOUBLE_ARRAY
