@@ -278,19 +278,21 @@ def test_node_follows_a_path_reference(rclpy_context, tmp_path):
 
 @pytest.mark.parametrize('args,pattern', [
     (['-p', 'alpha1:=1.0'], r'alpha1 must lie in \(0, 1\)'),
-    (['-p', 'alpha2:=0.7'], 'alpha2 out of range'),
+    (['-p', 'alpha2:=0.7'], r"'alpha2' = 0.7: out of range; allowed: in \[0, 0.5\]"),
+    (['-p', 'alpha:=true'], r"'alpha' = True: wrong type"),
     (['-p', 'alpha:=0.9'], r'alpha\^2 must exceed'),
     (['-p', 'trigger_form:=relative'], 'trigger_form'),
     (['-p', 'reference_source:=topic'], 'reference_source'),
 ])
 def test_invalid_parameters_stop_the_node_with_one_clear_error(ros_domain, args, pattern):
+    """One FATAL line naming the parameter and what is allowed; exit code 2."""
     proc = subprocess.run([sys.executable, '-m', 'wmr_etc_controller.controller_node',
                            '--ros-args', *args], capture_output=True, text=True, timeout=60,
                           cwd=pathlib.Path(__file__).parent)
     assert proc.returncode == 2
     output = proc.stdout + proc.stderr
     assert 'Traceback' not in output
-    lines = [ln for ln in output.splitlines() if 'ERROR' in ln]
+    lines = [ln for ln in output.splitlines() if 'ERROR' in ln or 'FATAL' in ln]
     assert len(lines) == 1 and re.search(pattern, lines[0]), output
 
 
@@ -342,3 +344,12 @@ def test_stamped_commands_and_runtime_parameter_validation(rclpy_context, tmp_pa
         executor.shutdown()
         node.destroy_node()
         peer.destroy_node()
+
+
+def test_integer_given_for_a_double_parameter_is_accepted(rclpy_context, tmp_path):
+    """``-p alpha:=2`` means 2.0, as for the simulator; the range still applies."""
+    node = _make_node(rclpy_context, tmp_path, alpha=2, record_bag=False)
+    try:
+        assert node.config.alpha == 2.0 and isinstance(node.get_parameter('alpha').value, float)
+    finally:
+        node.destroy_node()

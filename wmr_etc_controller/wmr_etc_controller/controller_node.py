@@ -28,7 +28,8 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -209,7 +210,23 @@ class ControllerNode(Node):
             if rng is not None:
                 descriptor.floating_point_range = [
                     FloatingPointRange(from_value=rng[0], to_value=rng[1], step=0.0)]
-            self.declare_parameter(name, default, descriptor)
+            given = self._parameter_overrides.get(name)
+            if (given is not None and isinstance(default, float)
+                    and given.type_ == Parameter.Type.INTEGER):
+                # '-p alpha:=2' means 2.0: accept integers for double parameters.
+                self._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE,
+                                                            float(given.value))
+            try:
+                self.declare_parameter(name, default, descriptor)
+            except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+                value = given.value if given is not None else default
+                if isinstance(exc, InvalidParameterTypeException):
+                    problem = (f'wrong type ({type(value).__name__}); expected '
+                               f'{type(default).__name__}, e.g. {default!r}')
+                else:
+                    problem = f'out of range; allowed: in [{rng[0]:g}, {rng[1]:g}]'
+                raise ControllerConfigError(
+                    f"invalid parameter '{name}' = {value!r}: {problem} ({text})") from None
         self._values = {name: self.get_parameter(name).value for name in specs}
         check_node_parameters(self._values)
         self.config = config_from_parameters(self._values)
@@ -514,7 +531,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = ControllerNode()
     except (ControllerConfigError, ParameterException) as exc:
-        rclpy.logging.get_logger('controller_node').error(f'invalid parameter: {exc}')
+        rclpy.logging.get_logger('controller_node').fatal(str(exc))
         rclpy.try_shutdown()
         return 2
     executor = SingleThreadedExecutor()
