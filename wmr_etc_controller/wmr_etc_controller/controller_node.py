@@ -42,6 +42,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import String
 from wmr_etc_controller import conversions as conv
+from wmr_sim.parameters import accept_integer_for_double
 from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigError,
                                            EtcController, TickResult)
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
@@ -210,12 +211,8 @@ class ControllerNode(Node):
             if rng is not None:
                 descriptor.floating_point_range = [
                     FloatingPointRange(from_value=rng[0], to_value=rng[1], step=0.0)]
+            accept_integer_for_double(self, name, default)
             given = self._parameter_overrides.get(name)
-            if (given is not None and isinstance(default, float)
-                    and given.type_ == Parameter.Type.INTEGER):
-                # '-p alpha:=2' means 2.0: accept integers for double parameters.
-                self._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE,
-                                                            float(given.value))
             try:
                 self.declare_parameter(name, default, descriptor)
             except (InvalidParameterValueException, InvalidParameterTypeException) as exc:

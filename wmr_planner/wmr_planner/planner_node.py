@@ -48,7 +48,7 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 from wmr_interfaces.msg import ObstacleArray, Trajectory  # noqa: E402
 from wmr_interfaces.srv import PlanTrajectory  # noqa: E402
 from wmr_sim.conversions import obstacles_from_flat, obstacles_from_message  # noqa: E402
-from wmr_sim.parameters import ParameterSpec  # noqa: E402
+from wmr_sim.parameters import accept_integer_for_double, ParameterSpec  # noqa: E402
 from wmr_sim.unicycle import ActuatorLimits  # noqa: E402
 
 from . import conversions  # noqa: E402
@@ -299,6 +299,7 @@ class PlannerNode(Node):
         values = {}
         for spec in PARAMETERS:
             default = defaults.get(spec.name, spec.default)
+            accept_integer_for_double(self, spec.name, default)
             try:
                 values[spec.name] = self.declare_parameter(spec.name, default,
                                                            spec.descriptor()).value

@@ -67,3 +67,19 @@ class ParameterSpec:
         if isinstance(self.lo, int) and isinstance(self.hi, int):
             return f'in {opening}{self.lo}, {self.hi}]'
         return f'in {opening}{self.lo:g}, {self.hi:g}]'
+
+
+def accept_integer_for_double(node: Any, name: str, default: Any) -> None:
+    """Let an integer override of a double parameter stand for its float (``-p a:=2``).
+
+    rclpy refuses ``-p alpha:=2`` for a parameter declared with a float default (the YAML
+    parses as an integer). Call before ``declare_parameter``: an integer override of such a
+    parameter is replaced by the same value as a double, so ranges and messages apply as usual.
+    """
+    from rclpy.parameter import Parameter
+
+    overrides = getattr(node, '_parameter_overrides', None)
+    given = overrides.get(name) if overrides is not None else None
+    if (given is not None and isinstance(default, float)
+            and given.type_ == Parameter.Type.INTEGER):
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(given.value))
