@@ -127,7 +127,12 @@ def _timing_problem(sent, arrived, rate):
         return 'median gap error >= 1 ms; ' + context
     if np.count_nonzero(error > 0.005) > 2 or error.max() >= 0.050:
         return 'gaps off by more than 5 ms; ' + context
-    if abs((sent[-1] - sent[0]) - expected.sum()) >= 0.005:
+    # Drift is a systematic slide of the schedule (each message later than the last), not one
+    # late publication: compare how late the second half is with how late the first half is
+    # (one preempted message, even the last, is a spoilt gap, counted above).
+    lateness = (sent - sent[0]) - np.concatenate([[0.0], np.cumsum(expected)])
+    half = lateness.size // 2
+    if abs(np.median(lateness[half:]) - np.median(lateness[:half])) >= 0.005:
         return 'the replay drifted; ' + context
     if np.median(np.abs(np.diff(arrived) - expected)) >= 0.004:
         return f'arrival gaps {np.round(np.diff(arrived), 4)} vs {expected}'
