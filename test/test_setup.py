@@ -3,7 +3,9 @@
 import os
 import pathlib
 import re
+import shutil
 import subprocess
+import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VENV = ROOT / '.venv'
@@ -47,3 +49,25 @@ def test_executables_installed_where_ros2_run_and_path_find_them():
         for name in names:
             assert (VENV / 'lib' / package / name).is_file(), (package, name)
             assert os.access(VENV / 'bin' / name, os.X_OK), name
+
+
+def test_missing_build_tools_are_named_with_their_debian_packages(tmp_path):
+    """Without cmake and a compiler, setup stops before doing anything and says what to install."""
+    bin_dir = tmp_path / 'bin'
+    bin_dir.mkdir()
+    for tool in ('sh', 'tr', 'sort', 'sed', 'make'):
+        found = shutil.which(tool)
+        if found:
+            (bin_dir / tool).symlink_to(found)
+    result = subprocess.run(['sh', str(ROOT / 'tools' / 'check_tools.sh'), sys.executable],
+                            env={'PATH': str(bin_dir)}, capture_output=True, text=True)
+    assert result.returncode == 1
+    assert 'missing: cmake C-compiler C++-compiler' in result.stderr, result.stderr
+    assert 'sudo apt install build-essential cmake' in result.stderr, result.stderr
+
+
+def test_all_build_tools_present_passes_the_check():
+    result = subprocess.run(['sh', str(ROOT / 'tools' / 'check_tools.sh'), sys.executable],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith('setup: using Python 3.')
