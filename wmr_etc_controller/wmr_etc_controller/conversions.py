@@ -17,9 +17,8 @@ from nav_msgs.msg import Odometry, Path
 from wmr_etc_controller.controller import CriticRecord, EventRecord
 from wmr_etc_controller.tracking import trajectory_from_waypoints
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
+from wmr_sim.conversions import quaternion_to_yaw
 from wmr_sim.unicycle import TimedTrajectory
-
-_NS_PER_S = 1_000_000_000
 
 
 class ReferenceMessageError(ValueError):
@@ -29,22 +28,6 @@ class ReferenceMessageError(ValueError):
 def seconds_from_time(stamp: Time) -> float:
     """Seconds of a ``builtin_interfaces/Time``."""
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def ns_from_time(stamp: Time) -> int:
-    """Nanoseconds of a ``builtin_interfaces/Time``."""
-    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
-
-
-def time_from_ns(nanoseconds: int) -> Time:
-    """Return a ``builtin_interfaces/Time`` for ``nanoseconds`` (>= 0)."""
-    sec, nanosec = divmod(int(nanoseconds), _NS_PER_S)
-    return Time(sec=sec, nanosec=nanosec)
-
-
-def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Yaw [rad] in (-pi, pi] of a quaternion (the rotation about z of a planar pose)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def pose_from_odometry(msg: Odometry) -> tuple[float, float, float, bool]:
