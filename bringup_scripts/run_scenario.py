@@ -109,7 +109,6 @@ class RobotRun:
 
     name: str
     namespace: str
-    duration: float
     sim_params: dict
     controller_params: dict
     planner_params: dict
@@ -221,8 +220,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
             planner['use_sim_time'] = True
         planner = _coerce(planner, planner_defaults, 'planner_node')
         lane = controller.get('lane_half_width', controller_defaults.get('lane_half_width'))
-        runs.append(RobotRun(robot.name, robot.namespace, float(robot.reference.duration),
-                             sim, controller, planner, lane))
+        runs.append(RobotRun(robot.name, robot.namespace, sim, controller, planner, lane))
     return runs
 
 
