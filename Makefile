@@ -17,9 +17,9 @@ PYTEST_ARGS ?=
 DEMO_OUT ?= runs/fig1
 
 INTERFACE_SOURCES := $(shell find wmr_interfaces -type f -not -path '*/test/*' 2>/dev/null)
-PACKAGE_META := $(wildcard wmr_sim/setup.py wmr_sim/setup.cfg wmr_sim/package.xml \
-	wmr_planner/setup.py wmr_planner/setup.cfg wmr_planner/package.xml \
-	wmr_etc_controller/setup.py wmr_etc_controller/setup.cfg wmr_etc_controller/package.xml)
+# The ament_python packages, bottom layer first (see docs/architecture.md).
+PY_PACKAGES := wmr_common wmr_bag wmr_sim wmr_planner wmr_etc_controller wmr_bringup
+PACKAGE_META := $(wildcard $(foreach p,$(PY_PACKAGES),$(p)/setup.py $(p)/setup.cfg $(p)/package.xml))
 
 .PHONY: all setup demo test bench bench-deps lint clean distclean help
 
@@ -59,12 +59,11 @@ $(VENV)/.stamp-interfaces: $(VENV)/.stamp-deps $(INTERFACE_SOURCES)
 	@touch $@
 
 $(VENV)/.stamp-packages: $(VENV)/.stamp-interfaces $(PACKAGE_META)
-	@echo "setup: installing wmr_sim, wmr_planner, wmr_etc_controller in editable mode"
-	$(PIP) install --quiet --no-deps --no-build-isolation \
-		-e wmr_sim -e wmr_planner -e wmr_etc_controller
+	@echo "setup: installing $(PY_PACKAGES) in editable mode"
+	$(PIP) install --quiet --no-deps --no-build-isolation $(foreach p,$(PY_PACKAGES),-e $(p))
 	@# setup.cfg puts executables in lib/<package> (where ros2 run looks); link them into
 	@# .venv/bin too, so that they are on PATH in the activated venv.
-	@for exe in $(VENV)/lib/wmr_sim/* $(VENV)/lib/wmr_planner/* $(VENV)/lib/wmr_etc_controller/*; do \
+	@for exe in $(foreach p,$(PY_PACKAGES),$(VENV)/lib/$(p)/*); do [ -e "$$exe" ] || continue; \
 		ln -sf "$(VENV_ABS)/$${exe#$(VENV)/}" "$(VENV)/bin/$$(basename $$exe)"; done
 	@touch $@
 

@@ -9,12 +9,16 @@ import os
 
 from hypothesis import settings
 
-# pytest's importlib mode would otherwise register the source directories wmr_planner/ and
-# wmr_etc_controller/ (which hold the packages' test/ directories) as namespace packages of
-# those names, shadowing the real (editable-installed) packages in the tests.
+# pytest's importlib mode would otherwise register the source directories wmr_planner/,
+# wmr_etc_controller/, ... (which hold the packages' test/ directories) as namespace packages
+# of those names, shadowing the real (editable-installed) packages in the tests.
+import wmr_bag  # noqa: F401
+import wmr_bringup  # noqa: F401
+import wmr_common  # noqa: F401
 import wmr_etc_controller  # noqa: F401
 import wmr_planner  # noqa: F401
-from wmr_sim.ros_isolation import isolated_environ, lease_domain_id
+import wmr_sim  # noqa: F401
+from wmr_common.ros_isolation import isolated_environ, lease_domain_id
 
 # Property tests run on a loaded 2-core CI machine: no per-example deadline, a fixed budget.
 settings.register_profile('ci', deadline=None, max_examples=40, derandomize=True)

@@ -36,8 +36,8 @@ def _problem(text: str) -> None:
 
 
 def _cmd_info(options: argparse.Namespace) -> int:
-    from wmr_etc_controller.bag.info import info_dict, info_text
-    from wmr_etc_controller.bag.reader import BagReader
+    from wmr_bag.info import info_dict, info_text
+    from wmr_bag.reader import BagReader
     reader = BagReader(options.bag, on_problem=_problem)
     if options.json:
         print(json.dumps(info_dict(reader), indent=2))
@@ -47,9 +47,9 @@ def _cmd_info(options: argparse.Namespace) -> int:
 
 
 def _cmd_plot(options: argparse.Namespace) -> int:
-    from wmr_etc_controller.bag.plot import plot_run
-    from wmr_etc_controller.bag.reader import BagReader
-    from wmr_etc_controller.bag.summary import load_run, summarize
+    from wmr_bag.plot import plot_run
+    from wmr_bag.reader import BagReader
+    from wmr_bag.summary import load_run, summarize
     bag = pathlib.Path(options.bag)
     reader = BagReader(bag, on_problem=_problem)
     run = load_run(bag, options.namespace, reader=reader)
@@ -71,7 +71,7 @@ def _cmd_plot(options: argparse.Namespace) -> int:
 
 
 def _cmd_recover(options: argparse.Namespace) -> int:
-    from wmr_etc_controller.bag.recover import recover
+    from wmr_bag.recover import recover
     report = recover(options.bag, keep_original=not options.discard_original)
     print(report)
     return 0
@@ -79,7 +79,7 @@ def _cmd_recover(options: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the parser of ``bag.py`` and its subcommands."""
-    from wmr_etc_controller.bag import player, recorder
+    from wmr_bag import player, recorder
     parser = argparse.ArgumentParser(
         prog='bag.py', description=__doc__.split('\n\n')[0],
         epilog='Options after --ros-args are passed to rclpy (record and play).')
@@ -122,13 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``bag.py`` with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
     argv, ros_args = _split_ros_args(list(sys.argv[1:] if argv is None else argv))
     options = build_parser().parse_args(argv)
-    from wmr_etc_controller.bag.errors import BagError
+    from wmr_bag.errors import BagError
     try:
         if options.command == 'record':
-            from wmr_etc_controller.bag.recorder import run
+            from wmr_bag.recorder import run
             return run(options, ros_args)
         if options.command == 'play':
-            from wmr_etc_controller.bag.player import run
+            from wmr_bag.player import run
             return run(options, ros_args)
         return {'info': _cmd_info, 'plot': _cmd_plot, 'recover': _cmd_recover}[
             options.command](options)

@@ -420,9 +420,9 @@ class ScenarioRun:
 def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
               extra: dict) -> dict:
     """Write DIR/summary.json and the figures from the recorded bag; return the summary."""
-    from wmr_etc_controller.bag.plot import plot_run
-    from wmr_etc_controller.bag.reader import BagReader
-    from wmr_etc_controller.bag.summary import load_run
+    from wmr_bag.plot import plot_run
+    from wmr_bag.reader import BagReader
+    from wmr_bag.summary import load_run
 
     problems: list[str] = []
     reader = BagReader(out / 'bag', on_problem=problems.append)
@@ -528,7 +528,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit code."""
     args = build_parser().parse_args(argv)
     from wmr_planner.scenario import ScenarioError
-    from wmr_sim.ros_isolation import script_environ
+    from wmr_common.ros_isolation import script_environ
 
     if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1000.0):
         print(f'run_scenario: --real-time-factor must be in [0.01, 1000], got '

@@ -55,7 +55,7 @@ def write_scenario(path: pathlib.Path, data: dict) -> pathlib.Path:
 @contextlib.contextmanager
 def domain_environ() -> Iterator[tuple[int, dict]]:
     """Lease a ROS domain for a module-scoped fixture; yield (domain id, environment)."""
-    from wmr_sim.ros_isolation import isolated_environ, lease_domain_id
+    from wmr_common.ros_isolation import isolated_environ, lease_domain_id
     with lease_domain_id() as lease:
         env = isolated_environ(lease.domain_id)
         yield lease.domain_id, env

@@ -9,7 +9,8 @@ import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SOURCES = ['wmr_sim', 'wmr_planner', 'wmr_etc_controller', 'bringup_scripts', 'test', 'tools',
+SOURCES = ['wmr_common', 'wmr_bag', 'wmr_sim', 'wmr_planner', 'wmr_etc_controller', 'wmr_bringup',
+           'bringup_scripts', 'test', 'tools',
            'conftest.py']
 # ament_pep257: the pep257 convention plus its default ignore list.
 PEP257_IGNORE = 'D100,D101,D102,D103,D104,D105,D106,D107,D203,D212,D404'

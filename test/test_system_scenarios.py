@@ -126,7 +126,7 @@ def _window(run, topic):
 def _planned_xy(run, tau):
     """zeta'_d(tau) positions: the exact arc of eq. (1) from the node before each tau.
 
-    Written out here (not wmr_sim.unicycle) so that the check is independent of the code that
+    Written out here (not wmr_common.unicycle) so that the check is independent of the code that
     computed the summary.
     """
     traj = _trajectory(run)

@@ -5,7 +5,7 @@ import pathlib
 import subprocess
 import sys
 
-from wmr_sim.ros_isolation import isolated_environ, lease_domain_id
+from wmr_common.ros_isolation import isolated_environ, lease_domain_id
 
 PEER = pathlib.Path(__file__).with_name('interface_peer.py')
 

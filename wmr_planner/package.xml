@@ -17,7 +17,7 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>wmr_interfaces</exec_depend>
-  <exec_depend>wmr_sim</exec_depend>
+  <exec_depend>wmr_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

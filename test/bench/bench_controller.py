@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python test/bench/bench_controller.py [--no-planner]``. In one run:
 
-1. Closed loop with the exact unicycle (``wmr_etc_controller.closed_loop``, 100 Hz ticks),
+1. Closed loop with the exact unicycle (``wmr_bringup.closed_loop``, 100 Hz ticks),
    start 0.3 m left of the path with a 0.2 rad heading error, lane half-width 0.4 m, on the
    Fig. 1 straight reference, a curved one (arc of radius 2.5 m) and the planner's path round
    three obstacles (wmr_planner; skipped with a note when it cannot be imported). For ETC
@@ -34,10 +34,10 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np  # noqa: E402
 
-from wmr_etc_controller.closed_loop import (arc_reference, line_reference,  # noqa: E402
-                                            offset_start, run_closed_loop)
+from wmr_bringup.closed_loop import (arc_reference, line_reference,  # noqa: E402
+                                     offset_start, run_closed_loop)
 from wmr_etc_controller.controller import ControllerConfig, EtcController  # noqa: E402
-from wmr_sim.unicycle import CircleObstacle, clearance  # noqa: E402
+from wmr_common.unicycle import CircleObstacle, clearance  # noqa: E402
 
 DT = 0.01
 LATERAL, HEADING = 0.3, 0.2

@@ -5,7 +5,7 @@ For small messages (wmr_interfaces/TriggerEvent, ~130 B) and large ones (std_msg
 UInt8MultiArray with 256 KiB) the same serialised payloads are written
 
 1. straight through ``mcap.writer.Writer`` (uncompressed 1 MiB chunks, as the bag writer),
-2. through :class:`wmr_etc_controller.bag.writer.BagWriter` (no ROS graph),
+2. through :class:`wmr_bag.writer.BagWriter` (no ROS graph),
 3. by ``bag.py record`` (a subprocess, raw subscriptions) from a publisher in this process
    over Fast DDS on localhost, paced at a ladder of rates for 1 s each (one topic per step).
 
@@ -52,7 +52,7 @@ def _payloads():
 
 def bench_mcap(path: pathlib.Path, msgtype: str, payload: bytes, count: int) -> dict:
     from mcap.writer import CompressionType, Writer
-    from wmr_etc_controller.bag import msgdefs
+    from wmr_bag import msgdefs
     wall, cpu = time.perf_counter(), time.process_time()
     with open(path, 'wb') as stream:
         writer = Writer(stream, compression=CompressionType.NONE)
@@ -68,7 +68,7 @@ def bench_mcap(path: pathlib.Path, msgtype: str, payload: bytes, count: int) -> 
 
 
 def bench_bagwriter(path: pathlib.Path, msgtype: str, payload: bytes, count: int) -> dict:
-    from wmr_etc_controller.bag.writer import BagWriter
+    from wmr_bag.writer import BagWriter
     wall, cpu = time.perf_counter(), time.process_time()
     with BagWriter(path, exact_cdr=False) as writer:
         writer.add_topic('/bench', msgtype)
@@ -83,7 +83,7 @@ def bench_recorder(path: pathlib.Path, msg_class, payload: bytes, rates: list[fl
     """Publish at each rate of a ladder for ``seconds`` (own topic per step), record them."""
     import rclpy
     from rclpy.qos import QoSProfile
-    from wmr_etc_controller.bag.reader import BagReader
+    from wmr_bag.reader import BagReader
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_publisher', context=context)
@@ -155,7 +155,7 @@ def main() -> int:
                         default=[50, 100, 200, 400, 800],
                         help='publish rates [msg/s] of large messages tried for the recorder')
     options = parser.parse_args()
-    from wmr_sim.ros_isolation import script_environ
+    from wmr_common.ros_isolation import script_environ
     _, lease = script_environ(os.environ)
     rows = []
     with tempfile.TemporaryDirectory(prefix='bench_recorder_') as tmp:

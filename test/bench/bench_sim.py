@@ -33,9 +33,9 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / 'wmr_sim'))
 
-from wmr_sim.ros_isolation import script_environ  # noqa: E402
+from wmr_common.ros_isolation import script_environ  # noqa: E402
 from wmr_sim.simulator import Simulator, SimulatorConfig  # noqa: E402
-from wmr_sim.unicycle import step_exact  # noqa: E402
+from wmr_common.unicycle import step_exact  # noqa: E402
 
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 
@@ -63,7 +63,7 @@ def bench_step_cost():
     rows.append(('Simulator.step, 3 obstacles + accel + disturbance', _best_us(full.step)))
     rows.append(('Simulator.odometry (noise on)', _best_us(full.odometry)))
 
-    from wmr_sim import conversions
+    from wmr_common import conversions
     msg = conversions.odometry_message('odom', 'base_link')
     pose, twist = full.odometry()
     rows.append(('fill an Odometry message', _best_us(

@@ -7,7 +7,7 @@ import pytest
 
 from wmr_etc_controller.barrier import LaneBarrier, LanePath
 from wmr_etc_controller.tracking import augmented_state
-from wmr_sim.unicycle import TimedTrajectory
+from wmr_common.unicycle import TimedTrajectory
 
 
 def _fd(f, x, h=1e-6):

@@ -29,11 +29,11 @@ from geometry_msgs.msg import PoseStamped, Twist
 from nav_msgs.msg import Odometry, Path
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
-from wmr_etc_controller.bag.recover import recover
-from wmr_etc_controller.closed_loop import line_reference
+from wmr_bag.recover import recover
+from wmr_bringup.closed_loop import line_reference
 from wmr_etc_controller.controller_node import ControllerNode
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
-from wmr_sim.unicycle import step_exact
+from wmr_common.unicycle import step_exact
 
 DT = 0.01
 T0 = 1000.0

@@ -10,7 +10,7 @@ from wmr_etc_controller.policy import (TriggerRule, event_sampled_control, paper
                                        saturated_policy, saturated_policy_scalar,
                                        validate_attenuation, worst_case_sampling_error)
 from wmr_etc_controller.tracking import mismatch_box, ubar
-from wmr_sim.unicycle import ActuatorLimits
+from wmr_common.unicycle import ActuatorLimits
 
 
 @given(gv=st.floats(-1e6, 1e6), gw=st.floats(-1e6, 1e6), vs=st.floats(-0.19, 0.99),

@@ -14,7 +14,7 @@ from wmr_etc_controller.tracking import (augmented_dynamics, augmented_state, in
                                          split_augmented_state, steady_input,
                                          tracking_error, trajectory_from_waypoints, ubar,
                                          wrap_scalar)
-from wmr_sim.unicycle import ActuatorLimits, TimedTrajectory, step_exact, wrap_angle
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory, step_exact, wrap_angle
 
 angles = st.floats(-20.0, 20.0)
 coords = st.floats(-10.0, 10.0)

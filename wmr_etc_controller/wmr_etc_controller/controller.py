@@ -1,6 +1,6 @@
 """The adaptive event-triggered optimal tracking controller of Section IV.B, tick by tick.
 
-:class:`EtcController` takes a timed reference (:class:`wmr_sim.unicycle.TimedTrajectory`,
+:class:`EtcController` takes a timed reference (:class:`wmr_common.unicycle.TimedTrajectory`,
 the planner's zeta'_d with its controls) and, at every odometry sample ``(t, pose)``:
 
 1. samples ``zeta'_d(t)`` and ``u_steady(t)`` (eq. 4) and forms the error (3), (5);
@@ -59,7 +59,7 @@ from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, Le
                                          validate_learning_gains)
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
 from wmr_etc_controller.tracking import ubar_scalar, wrap_scalar
-from wmr_sim.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -8,7 +8,7 @@ of :class:`~wmr_etc_controller.controller.EtcController` (trigger of eq. 25) and
 at shutdown), each event on ``wmr/events`` (TriggerEvent), the critic on ``wmr/critic``
 (CriticState) and its state on ``wmr/controller_state`` (std_msgs/String, transient-local).
 With ``record_bag:=true`` events, critic, commands and state also go into an MCAP bag (rosbag2
-layout) written by :class:`wmr_etc_controller.bag.writer.BagWriter`, finalised on shutdown.
+layout) written by :class:`wmr_bag.writer.BagWriter`, finalised on shutdown.
 
 Safety: odometry older than ``odom_timeout`` (no sample for that long, or a stamp that old) or
 with NaN/infinite values stops the robot with one zero command (reason 'stop') and a throttled
@@ -42,7 +42,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import String
 from wmr_etc_controller import conversions as conv
-from wmr_sim.parameters import accept_integer_for_double
+from wmr_common.parameters import accept_integer_for_double
 from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigError,
                                            EtcController, TickResult)
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
@@ -302,8 +302,8 @@ class ControllerNode(Node):
     # -- bag --------------------------------------------------------------------------------
 
     def _open_bag(self) -> None:
-        from wmr_etc_controller.bag import qos as bag_qos
-        from wmr_etc_controller.bag.writer import BagWriter
+        from wmr_bag import qos as bag_qos
+        from wmr_bag.writer import BagWriter
         path = str(self._values['bag_path']) or datetime.datetime.now().strftime(
             'controller_bag_%Y%m%d_%H%M%S')
         try:

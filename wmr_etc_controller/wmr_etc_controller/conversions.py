@@ -17,8 +17,8 @@ from nav_msgs.msg import Odometry, Path
 from wmr_etc_controller.controller import CriticRecord, EventRecord
 from wmr_etc_controller.tracking import trajectory_from_waypoints
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
-from wmr_sim.conversions import quaternion_to_yaw
-from wmr_sim.unicycle import TimedTrajectory
+from wmr_common.conversions import quaternion_to_yaw
+from wmr_common.unicycle import TimedTrajectory
 
 
 class ReferenceMessageError(ValueError):

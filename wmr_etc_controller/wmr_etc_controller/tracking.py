@@ -27,7 +27,7 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from wmr_sim.unicycle import ActuatorLimits, TimedTrajectory, wrap_angle
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -38,7 +38,7 @@ _TWO_PI = 2.0 * math.pi
 
 
 def wrap_scalar(angle: float) -> float:
-    """Wrap one angle to (-pi, pi] [rad], as :func:`wmr_sim.unicycle.wrap_angle` does."""
+    """Wrap one angle to (-pi, pi] [rad], as :func:`wmr_common.unicycle.wrap_angle` does."""
     return math.pi - (math.pi - angle) % _TWO_PI
 
 
@@ -265,7 +265,7 @@ def sample_reference(trajectory: TimedTrajectory,
                      time: float) -> tuple[tuple[float, float, float], tuple[float, float]]:
     """``zeta'_d(time)`` and ``u_steady(time)`` (eq. 4) from a timed trajectory, as floats.
 
-    Uses :meth:`wmr_sim.unicycle.TimedTrajectory.sample`, the interpolation consistent with
+    Uses :meth:`wmr_common.unicycle.TimedTrajectory.sample`, the interpolation consistent with
     the unicycle (exact arcs between nodes; zero control after the end).
     """
     state, control = trajectory.sample(time)

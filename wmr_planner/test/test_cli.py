@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from wmr_sim.unicycle import rollout
+from wmr_common.unicycle import rollout
 
 SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
 

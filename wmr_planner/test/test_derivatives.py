@@ -10,7 +10,7 @@ import pytest
 
 from wmr_planner.planning import PlanningProblem, ShootingTranscription
 from wmr_planner.reference import ArcReference, LineReference
-from wmr_sim.unicycle import CircleObstacle, step_exact
+from wmr_common.unicycle import CircleObstacle, step_exact
 
 H = 1e-6
 

@@ -10,7 +10,7 @@ from wmr_planner.errors import InfeasibleProblemError, PlanningError, SolverErro
 from wmr_planner.planning import (PlannerOptions, PlanningProblem, solve, Weights, plan)
 from wmr_planner.reference import LineReference
 from wmr_planner.scenario import load_scenario
-from wmr_sim.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
 
 SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
 TOL = 1e-3  # (9) must hold to within 1 mm

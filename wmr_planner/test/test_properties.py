@@ -12,7 +12,7 @@ from hypothesis import given, HealthCheck, settings, strategies as st
 from wmr_planner.errors import InfeasibleProblemError
 from wmr_planner.planning import plan
 from wmr_planner.reference import LineReference
-from wmr_sim.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
 
 R_ROBOT, MARGIN = 0.2, 0.1
 REFERENCE = LineReference(duration=10.0, speed=0.5)  # 5 m along +x

@@ -17,8 +17,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from wmr_interfaces.msg import CircleObstacle as CircleObstacleMsg
 from wmr_interfaces.msg import Trajectory
-from wmr_sim.conversions import ns_from_time, time_from_ns, yaw_to_quaternion
-from wmr_sim.unicycle import FloatArray, TimedTrajectory
+from wmr_common.conversions import ns_from_time, time_from_ns, yaw_to_quaternion
+from wmr_common.unicycle import FloatArray, TimedTrajectory
 
 from .errors import PlanningError
 from .planning import PlanResult

@@ -25,7 +25,7 @@ from typing import Sequence  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from wmr_sim.unicycle import TimedTrajectory  # noqa: E402
+from wmr_common.unicycle import TimedTrajectory  # noqa: E402
 
 from .errors import PlanningError  # noqa: E402
 from .scenario import load_scenario, ScenarioError  # noqa: E402

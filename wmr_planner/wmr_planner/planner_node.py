@@ -47,9 +47,9 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from wmr_interfaces.msg import ObstacleArray, Trajectory  # noqa: E402
 from wmr_interfaces.srv import PlanTrajectory  # noqa: E402
-from wmr_sim.conversions import obstacles_from_flat, obstacles_from_message  # noqa: E402
-from wmr_sim.parameters import accept_integer_for_double, ParameterSpec  # noqa: E402
-from wmr_sim.unicycle import ActuatorLimits  # noqa: E402
+from wmr_common.conversions import obstacles_from_flat, obstacles_from_message  # noqa: E402
+from wmr_common.parameters import accept_integer_for_double, ParameterSpec  # noqa: E402
+from wmr_common.unicycle import ActuatorLimits  # noqa: E402
 
 from . import conversions  # noqa: E402
 from .errors import PlanningError  # noqa: E402

@@ -20,7 +20,7 @@ much again unless each iterate is evaluated once. So:
 
 - **Condensed single shooting**: the decision variables are the N piecewise-constant controls
   only (n = 2N). The states are the exact roll-out through the closed-form unicycle arc
-  (``wmr_sim.unicycle.rollout``), so (8) and (10) hold by construction and Lemma 1 is literal:
+  (``wmr_common.unicycle.rollout``), so (8) and (10) hold by construction and Lemma 1 is literal:
   the optimiser's nodes *are* the published roll-out (the reported gap is round-off).
 - **Analytic derivatives** by forward sensitivities of the arc: with ``Delta_i`` the
   displacement on interval i, ``dp_k/dv_i = Delta_i / v_i`` and ``dp_k/domega_i =
@@ -95,8 +95,8 @@ from scipy import linalg
 from scipy.linalg import lapack
 from scipy.optimize import minimize
 
-from wmr_sim.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
-                              obstacle_array, rollout, step_exact)
+from wmr_common.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
+                                 obstacle_array, rollout, step_exact)
 
 from ._blas import single_threaded_blas
 from .errors import InfeasibleProblemError, PlanningError, SolverError
@@ -104,7 +104,7 @@ from .reference import Reference, SampledReference
 
 FloatArray = npt.NDArray[np.float64]
 
-# Below this |omega tau| the arc coefficients use their Taylor series (as wmr_sim does).
+# Below this |omega tau| the arc coefficients use their Taylor series (as wmr_common does).
 _SMALL_TURN = 1e-4
 _SEED_FIT_ITERATIONS = 6  # Gauss-Newton steps fitting a seed to its pushed path (at most)
 # A control bound counts as violated beyond this [m/s or rad/s]; results are clipped after.
@@ -422,7 +422,7 @@ def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:
 def _arc_terms(phi: FloatArray, derivatives: bool = True) -> tuple[FloatArray, ...]:
     """Return ``A = sin(phi)/phi``, ``B = (1 - cos(phi))/phi``, their phi-derivatives, sin, cos.
 
-    These are the coefficients of the exact arc of eq. (8) (``wmr_sim.unicycle.step_exact``)
+    These are the coefficients of the exact arc of eq. (8) (``wmr_common.unicycle.step_exact``)
     and what its sensitivities need. With ``h = phi / 2`` and ``S = sin(h) / h`` (1 at 0),
     ``A = S cos(h)`` and ``B = S sin(h)``: no cancellation and no branch near phi = 0;
     the derivatives use their Taylor series there. Returns ``(A, B, A', B', sin(phi),
@@ -459,7 +459,7 @@ class _Arcs:
     One object per evaluation point: the states, ``cos``/``sin`` of the node headings and
     the sensitivities of every interval (computed when first needed: line-search points
     need the cost and rows only) are reused by the cost, its gradient, the rows of (9) and
-    their Jacobian. The states equal ``wmr_sim.unicycle.rollout`` to round-off.
+    their Jacobian. The states equal ``wmr_common.unicycle.rollout`` to round-off.
     """
 
     def __init__(self, tr: 'ShootingTranscription', u: FloatArray) -> None:

@@ -11,7 +11,7 @@ and the desired controls ``(v_d, omega_d)`` (Assumption 1: for a feasible refere
 
 Headings are kept unwrapped (continuous) so that the heading error of (7) never jumps by 2 pi.
 :meth:`Reference.on_grid` samples a reference on the planner's uniform grid of N intervals:
-states at the N + 1 nodes and controls on the N intervals, as a ``wmr_sim`` TimedTrajectory.
+states at the N + 1 nodes and controls on the N intervals, as a ``wmr_common`` TimedTrajectory.
 
 Reference: "Event-Triggered Optimal Control with Safety Guarantees for Obstacle-Avoidant
 Navigation of Nonholonomic Robots", Section III (Assumption 1) and IV.A, eq. (7).
@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from wmr_sim.unicycle import TimedTrajectory
+from wmr_common.unicycle import TimedTrajectory
 
 from .errors import PlanningError
 

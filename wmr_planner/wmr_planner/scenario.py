@@ -57,7 +57,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from wmr_sim.unicycle import ActuatorLimits, CircleObstacle
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle
 
 from .errors import PlanningError
 from .planning import PlannerOptions, PlanningProblem, PlanResult, Weights, solve

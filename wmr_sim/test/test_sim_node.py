@@ -18,9 +18,9 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
-from wmr_sim import conversions
+from wmr_common import conversions
 from wmr_sim.sim_node import ParameterError, SimNode
-from wmr_sim.unicycle import step_exact, wrap_angle
+from wmr_common.unicycle import step_exact, wrap_angle
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
-from wmr_sim.unicycle import ActuatorLimits, CircleObstacle, step_exact
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, step_exact
 
 LIMITS = ActuatorLimits(v_min=-0.2, v_max=1.0, omega_min=-1.5, omega_max=1.5)
 

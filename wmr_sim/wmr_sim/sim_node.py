@@ -58,10 +58,10 @@ from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
 from wmr_interfaces.msg import ObstacleArray
-from wmr_sim import conversions
-from wmr_sim.parameters import ParameterSpec
+from wmr_common import conversions
+from wmr_common.parameters import ParameterSpec
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
-from wmr_sim.unicycle import ActuatorLimits
+from wmr_common.unicycle import ActuatorLimits
 
 # Physics may fall this far behind its clock [s of the clock driving it, wall in sim-time
 # mode] before the debt is dropped (node clock) or sim time is slowed (own clock).

@@ -1,7 +1,7 @@
 """A simulated unicycle robot base: zero-order hold, actuator limits, noise, collisions.
 
 The robot is the unicycle of eq. (1)-(2) of the paper, advanced on a fixed physics step ``dt``
-by the exact arc of :func:`wmr_sim.unicycle.step_exact`. Every command is projected onto the
+by the exact arc of :func:`wmr_common.unicycle.step_exact`. Every command is projected onto the
 admissible input set U_c of eq. (6) (and optionally rate limited) before it moves the robot,
 and it is held until the next command arrives (zero-order hold: an event-triggered controller
 sends commands rarely). Plain numpy, no rclpy: the node ``sim_node`` is a thin shell around
@@ -38,7 +38,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from wmr_sim.unicycle import ActuatorLimits, CircleObstacle, FloatArray, step_exact
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, FloatArray, step_exact
 
 # Tolerance on times compared in units of the physics step [s] (float round-off of k * dt).
 _TIME_EPS = 1e-9

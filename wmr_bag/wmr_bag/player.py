@@ -1,0 +1,293 @@
+"""Replay a rosbag2 MCAP bag into a live ROS 2 graph (``bag.py play``).
+
+Messages are published raw (their CDR payload as recorded) with the bag's original timing,
+scaled by ``rate``; ``start_offset`` skips the beginning, ``loop`` repeats, topics can be
+selected and remapped, and ``/clock`` (rosgraph_msgs/Clock) can be published with the bag's
+time so that nodes with ``use_sim_time`` follow the replay. Each topic is re-published with
+the QoS its recorded publishers offered (:func:`.qos.playback_profile`): transient-local
+topics stay latched, so a subscriber that joins later still gets their last message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+import time
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from wmr_bag import qos as qos_mod
+from wmr_bag.errors import BagError, MessageDefinitionError
+from wmr_bag.reader import BagReader
+from wmr_bag.recorder import import_message_type
+
+_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+                'best_effort': ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
+               'volatile': DurabilityPolicy.VOLATILE}
+
+
+def publisher_qos(offered: list[dict[str, Any]]) -> QoSProfile:
+    """Return the rclpy QoS to re-publish a topic recorded with ``offered`` profiles."""
+    chosen = qos_mod.playback_profile(offered)
+    depth = int(chosen['depth'])
+    if chosen['durability'] == 'volatile':
+        depth = max(depth, 10)      # a queue, not a latch: room for bursts
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=_RELIABILITY[chosen['reliability']],
+                      durability=_DURABILITY[chosen['durability']])
+
+
+def parse_remaps(items: Iterable[str]) -> dict[str, str]:
+    """Parse ``old:=new`` pairs.
+
+    Raises
+    ------
+    ValueError
+        For an item without ':='.
+    """
+    out = {}
+    for item in items:
+        if ':=' not in item:
+            raise ValueError(f"remap must be 'old:=new', got {item!r}")
+        old, new = item.split(':=', 1)
+        out[old.strip()] = new.strip()
+    return out
+
+
+@dataclasses.dataclass
+class PlayStats:
+    """What a replay did: messages published per topic, loops, wall time [s]."""
+
+    published: dict[str, int] = dataclasses.field(default_factory=dict)
+    loops: int = 0
+    wall_time: float = 0.0
+
+
+class Player:
+    """Publish the messages of a bag with their recorded timing.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Node that owns the publishers.
+    reader : BagReader
+        The bag.
+    rate : float
+        Replay speed factor (2.0 = twice as fast); > 0.
+    loop : bool
+        Start again at the end (until stopped).
+    start_offset : float
+        Skip this much of the bag's beginning [s]; >= 0.
+    topics : iterable of str, optional
+        Replay only these recorded topics (all when None).
+    remap : dict, optional
+        Recorded topic name -> name to publish on.
+    clock_hz : float
+        Publish /clock at this rate [Hz] with the bag time; 0 = not at all.
+    on_problem : callable, optional
+        Called with a text for each topic that cannot be replayed (default: node warning).
+
+    Raises
+    ------
+    ValueError
+        For a non-positive rate, a negative offset, or topics not in the bag.
+    """
+
+    def __init__(self, node: Node, reader: BagReader, rate: float = 1.0, loop: bool = False,
+                 start_offset: float = 0.0, topics: Iterable[str] | None = None,
+                 remap: dict[str, str] | None = None, clock_hz: float = 0.0,
+                 on_problem: Callable[[str], None] | None = None) -> None:
+        if not rate > 0.0:
+            raise ValueError(f'rate must be > 0, got {rate!r}')
+        if start_offset < 0.0:
+            raise ValueError(f'start_offset must be >= 0 [s], got {start_offset!r}')
+        if clock_hz < 0.0:
+            raise ValueError(f'clock_hz must be >= 0 [Hz], got {clock_hz!r}')
+        self.node, self.reader = node, reader
+        self.rate, self.loop, self.clock_hz = float(rate), bool(loop), float(clock_hz)
+        self.start_offset_ns = int(round(start_offset * 1e9))
+        self.remap = dict(remap or {})
+        self._on_problem = on_problem or (lambda text: node.get_logger().warning(text))
+        wanted = list(reader.topics) if topics is None else list(topics)
+        unknown = [t for t in wanted if t not in reader.topics]
+        if unknown:
+            raise ValueError(f'topics {unknown} are not in the bag {reader.path} '
+                             f'(it has {sorted(reader.topics)})')
+        if clock_hz > 0.0 and '/clock' in wanted:
+            wanted.remove('/clock')          # the player's own /clock replaces the recorded
+        self.publishers: dict[str, Any] = {}
+        for name in wanted:
+            info = reader.topics[name]
+            try:
+                msg_class = import_message_type(info.type)
+            except MessageDefinitionError as err:
+                self._on_problem(f'topic {name} not replayed: {err}')
+                continue
+            self.publishers[name] = node.create_publisher(
+                msg_class, self.remap.get(name, name), publisher_qos(info.offered_qos_profiles))
+        self._clock_pub = None
+        if clock_hz > 0.0:
+            from rosgraph_msgs.msg import Clock
+            self._clock_class = Clock
+            self._clock_pub = node.create_publisher(Clock, '/clock', 10)
+
+    def _publish_clock(self, bag_ns: int) -> None:
+        msg = self._clock_class()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(bag_ns), 1_000_000_000)
+        self._clock_pub.publish(msg)
+
+    def play(self, should_stop: Callable[[], bool] = lambda: False,
+             spin: Callable[[float], None] | None = None) -> PlayStats:
+        """Publish the bag, blocking, to the end or until asked to stop; return the counts.
+
+        ``spin(timeout)`` is called while waiting (e.g. an executor's ``spin_once``), so the
+        node keeps serving discovery and services; by default the player just sleeps.
+        """
+        stats = PlayStats(published={name: 0 for name in self.publishers})
+        start = self.reader.start_ns + self.start_offset_ns
+        messages = [m for m in self.reader.messages(self.publishers, start_ns=start)]
+        wall0 = time.monotonic()
+        if not messages:
+            return stats
+        clock_period = 1.0 / self.clock_hz if self.clock_hz else None
+        while True:
+            origin = time.monotonic_ns()
+            next_clock = 0.0
+            bag0 = start
+            for message in messages:
+                target = origin + (message.log_time - bag0) / self.rate
+                while True:
+                    now = time.monotonic_ns()
+                    if should_stop():
+                        stats.wall_time = time.monotonic() - wall0
+                        return stats
+                    if clock_period is not None and now >= next_clock:
+                        self._publish_clock(bag0 + (now - origin) * self.rate)
+                        next_clock = now + clock_period * 1e9
+                    remaining = (target - now) * 1e-9
+                    if remaining <= 0.0:
+                        break
+                    wait = min(remaining, 0.05)
+                    if clock_period is not None:
+                        wait = min(wait, max(0.0, (next_clock - now) * 1e-9))
+                    if wait > 0.002 and spin is not None:
+                        spin(wait - 0.001)
+                    elif wait > 0.0015:
+                        time.sleep(wait - 0.001)
+                    # the last millisecond is waited for by polling the clock
+                self.publishers[message.topic].publish(message.data)
+                stats.published[message.topic] += 1
+            stats.loops += 1
+            if not self.loop:
+                break
+        stats.wall_time = time.monotonic() - wall0
+        return stats
+
+    def wait_for_all_acked(self, timeout: float = 2.0) -> bool:
+        """Wait until reliable subscribers acknowledged everything published [s] (or not)."""
+        from rclpy.duration import Duration
+        end = time.monotonic() + timeout
+        done = True
+        for pub in self.publishers.values():
+            left = max(0.0, end - time.monotonic())
+            done = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and done
+        return done
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """Add the ``play`` options to ``parser`` (or a new one)."""
+    parser = parser or argparse.ArgumentParser(prog='bag.py play')
+    parser.add_argument('bag', help='bag directory (or .mcap file)')
+    parser.add_argument('-r', '--rate', type=float, default=1.0,
+                        help='speed factor (default 1.0; 2 = twice as fast)')
+    parser.add_argument('-l', '--loop', action='store_true', help='repeat until stopped')
+    parser.add_argument('--start-offset', type=float, default=0.0, metavar='SECONDS',
+                        help='skip this much of the beginning (default 0)')
+    parser.add_argument('--topics', nargs='+', metavar='TOPIC',
+                        help='replay only these recorded topics')
+    parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW',
+                        help='publish recorded topic OLD on NEW')
+    parser.add_argument('--clock', type=float, nargs='?', const=40.0, default=0.0,
+                        metavar='HZ', help='publish /clock with the bag time (default 40 Hz '
+                        'when given without a rate)')
+    parser.add_argument('--delay', type=float, default=0.0, metavar='SECONDS',
+                        help='wait this long after creating the publishers (discovery)')
+    parser.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
+                        help='before playing, wait up to this long until every topic has a '
+                        'subscriber (default 0: do not wait)')
+    parser.add_argument('--keep-alive', type=float, default=0.0, metavar='SECONDS',
+                        help='keep the publishers (and latched messages) this long after '
+                        'the end')
+    return parser
+
+
+def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
+    """Replay a bag as the ``play`` command does; return the exit code."""
+    stop = {'signal': None}
+
+    def on_signal(signum, _frame):
+        stop['signal'] = signum
+
+    try:
+        reader = BagReader(options.bag, on_problem=lambda t: print(f'warning: {t}',
+                                                                   file=sys.stderr))
+        remap = parse_remaps(options.remap)
+    except (BagError, ValueError) as err:
+        print(f'bag.py play: {err}', file=sys.stderr)
+        return 1
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.Context()
+    rclpy.init(args=['bag_play'] + (ros_args or []), context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    code = 0
+    try:
+        node = Node('wmr_bag_player', context=context)
+        try:
+            player = Player(node, reader, options.rate, options.loop, options.start_offset,
+                            options.topics, remap, options.clock)
+        except ValueError as err:
+            print(f'bag.py play: {err}', file=sys.stderr)
+            return 1
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+
+        def spin(timeout: float) -> None:
+            executor.spin_once(timeout_sec=timeout)
+
+        def stopped() -> bool:
+            return stop['signal'] is not None
+
+        end = time.monotonic() + options.wait_for_subscribers
+        while (not stopped() and time.monotonic() < end and not all(
+                p.get_subscription_count() for p in player.publishers.values())):
+            spin(0.02)
+        end = time.monotonic() + options.delay
+        while not stopped() and time.monotonic() < end:
+            spin(0.05)
+        stats = player.play(should_stop=stopped)
+        # Do not exit (destroying the writers) before reliable readers got the last messages.
+        player.wait_for_all_acked(timeout=2.0)
+        end = time.monotonic() + options.keep_alive
+        while not stopped() and time.monotonic() < end:
+            spin(0.05)
+        total = sum(stats.published.values())
+        print(f'bag.py play: published {total} messages in {stats.wall_time:.3f} s',
+              file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return code

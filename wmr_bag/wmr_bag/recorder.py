@@ -1,0 +1,258 @@
+"""Record topics of a live ROS 2 graph into a rosbag2 MCAP bag (``bag.py record``).
+
+Topics are chosen by name, by regular expression, or all; their types are resolved by name at
+run time (``pkg/msg/Type`` -> the installed Python message class) and each is subscribed with
+``raw=True``, so the serialised CDR payload goes into the bag exactly as it came off the wire.
+The subscription QoS is adapted to the publishers, as rosbag2 does: reliable only if every
+publisher is reliable, transient-local if every publisher is (so latched topics such as
+``plan`` and ``wmr/trajectory`` deliver their last message); the publishers' QoS is stored as
+``offered_qos_profiles``. The graph is polled, so topics that appear later are recorded too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import signal
+import sys
+import time
+from typing import Any, Callable, Iterable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from wmr_bag import qos as qos_mod
+from wmr_bag.errors import BagError, MessageDefinitionError
+from wmr_bag.writer import BagWriter
+
+
+def import_message_type(type_name: str) -> Any:
+    """Return the Python class of 'pkg/msg/Type' (also 'pkg/Type').
+
+    Raises
+    ------
+    MessageDefinitionError
+        When the package or the type is not installed.
+    """
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise MessageDefinitionError(f'type name {type_name!r} is not pkg/msg/Type')
+    package, kind, name = parts
+    try:
+        module = importlib.import_module(f'{package}.{kind}')
+        return getattr(module, name)
+    except (ImportError, AttributeError) as err:
+        raise MessageDefinitionError(f'message type {type_name!r} is not installed '
+                                     f'({type(err).__name__}: {err})') from None
+
+
+def qos_to_dict(profile: QoSProfile) -> dict[str, Any]:
+    """Convert an rclpy QoS profile to rosbag2's v9 ``offered_qos_profiles`` entry."""
+    return qos_mod.normalize_profile({
+        'history': int(profile.history), 'depth': int(profile.depth),
+        'reliability': int(profile.reliability), 'durability': int(profile.durability),
+        'deadline': profile.deadline.nanoseconds, 'lifespan': profile.lifespan.nanoseconds,
+        'liveliness': int(profile.liveliness),
+        'liveliness_lease_duration': profile.liveliness_lease_duration.nanoseconds,
+        'avoid_ros_namespace_conventions': bool(profile.avoid_ros_namespace_conventions),
+    })
+
+
+def subscription_qos(offered: list[dict[str, Any]], depth: int = 100) -> QoSProfile:
+    """Return a subscription QoS compatible with every offered profile (rosbag2's rule)."""
+    reliable = bool(offered) and all(p['reliability'] == 'reliable' for p in offered)
+    latched = bool(offered) and all(p['durability'] == 'transient_local' for p in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+class Recorder:
+    """Subscribe to the selected topics of ``node``'s graph and write them to ``writer``.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Node that owns the subscriptions (its clock stamps the log times).
+    writer : BagWriter
+        Open writer (created with ``exact_cdr=False``: wire payloads are exact).
+    topics : iterable of str
+        Topic names; relative names are resolved in the node's namespace.
+    regex : str, optional
+        Also record every topic whose full name matches (``re.fullmatch``).
+    all_topics : bool
+        Record every topic (hidden ones, with a path part starting '_', excepted).
+    exclude : str, optional
+        Do not record topics whose full name matches this expression.
+    discovery_period : float
+        How often the graph is polled for new topics [s].
+    on_problem : callable, optional
+        Called with a text for each topic that cannot be recorded (default: node warning).
+    """
+
+    def __init__(self, node: Node, writer: BagWriter, topics: Iterable[str] = (),
+                 regex: str | None = None, all_topics: bool = False,
+                 exclude: str | None = None, discovery_period: float = 0.5,
+                 on_problem: Callable[[str], None] | None = None) -> None:
+        self.node = node
+        self.writer = writer
+        self.names = {node.resolve_topic_name(t) for t in topics}
+        self.regex = re.compile(regex) if regex else None
+        self.exclude = re.compile(exclude) if exclude else None
+        self.all_topics = all_topics
+        self.subscriptions: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.failed: dict[str, str] = {}
+        self._on_problem = on_problem or (lambda text: node.get_logger().warning(text))
+        self._clock = node.get_clock()
+        self._timer = node.create_timer(discovery_period, self.discover)
+        self.discover()
+
+    def selected(self, name: str) -> bool:
+        """Return True if a topic is to be recorded."""
+        if self.exclude is not None and self.exclude.fullmatch(name):
+            return False
+        if name in self.names:
+            return True
+        if self.regex is not None and self.regex.fullmatch(name):
+            return True
+        return self.all_topics and not any(part.startswith('_') for part in name.split('/'))
+
+    def discover(self) -> None:
+        """Subscribe to selected topics that have publishers and are not recorded yet."""
+        for name, types in self.node.get_topic_names_and_types():
+            if name in self.subscriptions or name in self.failed or not self.selected(name):
+                continue
+            infos = self.node.get_publishers_info_by_topic(name)
+            if not infos:
+                continue            # only subscribers so far: wait for a publisher
+            if len(types) != 1:
+                self._fail(name, f'topic {name} has several types {types}; not recorded')
+                continue
+            self._subscribe(name, types[0], [qos_to_dict(i.qos_profile) for i in infos])
+
+    def _fail(self, name: str, text: str) -> None:
+        self.failed[name] = text
+        self._on_problem(text)
+
+    def _subscribe(self, name: str, type_name: str, offered: list[dict[str, Any]]) -> None:
+        try:
+            msg_class = import_message_type(type_name)
+            self.writer.add_topic(name, type_name, offered)
+        except MessageDefinitionError as err:
+            self._fail(name, f'topic {name} skipped: {err}')
+            return
+        self.counts[name] = 0
+        writer, clock, counts = self.writer, self._clock, self.counts
+
+        def callback(data: bytes, info: dict) -> None:
+            stamp = clock.now().nanoseconds
+            writer.write(name, data, stamp, info.get('source_timestamp') or stamp)
+            counts[name] += 1
+
+        self.subscriptions[name] = self.node.create_subscription(
+            msg_class, name, callback, subscription_qos(offered), raw=True)
+        latched = all(p['durability'] == 'transient_local' for p in offered)
+        self.node.get_logger().info(
+            f'recording {name} [{type_name}]' + (' (transient-local)' if latched else ''))
+
+    def close(self) -> None:
+        """Stop recording: destroy the subscriptions and the discovery timer."""
+        self.node.destroy_timer(self._timer)
+        for sub in self.subscriptions.values():
+            self.node.destroy_subscription(sub)
+        self.subscriptions.clear()
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """Add the ``record`` options to ``parser`` (or a new one)."""
+    parser = parser or argparse.ArgumentParser(prog='bag.py record')
+    parser.add_argument('topics', nargs='*', help='topics to record (relative names are '
+                        'resolved in the node namespace, e.g. with --ros-args -r __ns:=/robot1)')
+    parser.add_argument('-o', '--output', required=True, help='bag directory to create')
+    parser.add_argument('-a', '--all', action='store_true', dest='all_topics',
+                        help='record every (non-hidden) topic')
+    parser.add_argument('-e', '--regex', help='also record topics whose name fully matches')
+    parser.add_argument('-x', '--exclude', help='do not record topics whose name fully matches')
+    parser.add_argument('--max-bag-size', type=int, default=0, metavar='BYTES',
+                        help='split into a new file at this size (default 0: never)')
+    parser.add_argument('--max-bag-duration', type=float, default=0.0, metavar='SECONDS',
+                        help='split into a new file after this long (default 0: never)')
+    parser.add_argument('--flush-interval', type=float, default=1.0, metavar='SECONDS',
+                        help='longest time between flushes to disk; a kill -9 loses at most '
+                        'about this much (default 1.0)')
+    parser.add_argument('--duration', type=float, default=0.0, metavar='SECONDS',
+                        help='stop after this long (default 0: until SIGINT/SIGTERM)')
+    parser.add_argument('--discovery-period', type=float, default=0.5, metavar='SECONDS',
+                        help='how often to look for new topics (default 0.5)')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='stamp log times with /clock instead of the system clock')
+    return parser
+
+
+def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
+    """Record until SIGINT/SIGTERM or ``options.duration``; finalise the bag; exit code."""
+    if not (options.topics or options.all_topics or options.regex):
+        print('bag.py record: give topics, --regex or --all', file=sys.stderr)
+        return 2
+    stop = {'signal': None}
+
+    def on_signal(signum, _frame):
+        stop['signal'] = signum
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.Context()
+    rclpy.init(args=['bag_record'] + (ros_args or []), context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    node = writer = recorder = None
+    code = 0
+    try:
+        try:
+            writer = BagWriter(options.output, flush_interval=options.flush_interval,
+                               max_bag_size=options.max_bag_size,
+                               max_bag_duration=options.max_bag_duration, exact_cdr=False)
+        except (BagError, ValueError) as err:
+            print(f'bag.py record: {err}', file=sys.stderr)
+            return 1
+        node = Node('wmr_bag_recorder', context=context, parameter_overrides=[
+            Parameter('use_sim_time', value=options.use_sim_time)])
+        recorder = Recorder(node, writer, options.topics, options.regex, options.all_topics,
+                            options.exclude, options.discovery_period)
+        node.get_logger().info(f'recording into {options.output}')
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        end = time.monotonic() + options.duration if options.duration > 0 else None
+        while stop['signal'] is None and (end is None or time.monotonic() < end):
+            executor.spin_once(timeout_sec=0.05)
+    except BagError as err:
+        print(f'bag.py record: {err}', file=sys.stderr)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except BagError as err:
+                print(f'bag.py record: {err}', file=sys.stderr)
+                code = 1
+            else:
+                total = writer.message_count
+                print(f'bag.py record: wrote {total} messages on {len(writer.topics)} topics '
+                      f'to {options.output}', file=sys.stderr)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return code

@@ -1,0 +1,262 @@
+"""Figures of a run from its bag: tracking error, events, update reduction, safety (no rclpy).
+
+A run's bag holds (under an optional namespace, e.g. ``/robot1``) ``odom`` and
+``sim/ground_truth`` (nav_msgs/Odometry), ``sim/collisions`` (std_msgs/UInt32, cumulative),
+``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory: the planned
+zeta'_d with its controls, the reference zeta_d, the obstacles, r and epsilon),
+``wmr/events`` (TriggerEvent, eq. 25) and ``wmr/critic`` (CriticState, eq. 26-28). Messages
+are decoded from the bag's own schemas, so no ROS install is needed.
+
+Time axis: the trajectory clock ``tau = stamp - t0``; t0 from the events' header stamps
+minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
+:attr:`RunData.t0`). Definitions:
+
+- tracking window: ``0 <= tau <= tau_end``, ``tau_end`` the trajectory's duration, or the
+  time of the first 'stop'/'end' event if that is earlier;
+- ticks: odometry samples in the window (the controller samples at each, eq. 25);
+- events: TriggerEvents in the window; update reduction ``1 - events / ticks``;
+- tracking error at a tick: ``e = zeta - zeta'_d(tau)`` with zeta from odometry and the
+  planned trajectory sampled exactly (``TimedTrajectory.sample``); RMS and final of
+  ``|e_p| = sqrt(e_x^2 + e_y^2)``, RMS of the wrapped heading error;
+- min h_cbf: smallest ``h_cbf`` (eq. 15) the controller reported at an event;
+- min obstacle clearance: ``min |p - c| - (R + r)`` over the ground-truth positions (odometry
+  if there is none): the gap between the robot disc and the obstacles (< 0 = contact);
+- lane half-width r_hw (eq. 15): given, or inferred from the events as the median of
+  ``h_cbf + |eps_lat|``, eps_lat the lateral error in the frame of zeta'_d(t_k).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_bag.reader import BagReader
+from wmr_common.unicycle import clearance, TimedTrajectory, wrap_angle
+
+FloatArray = npt.NDArray[np.float64]
+TOPICS = ('odom', 'sim/ground_truth', 'sim/collisions', 'cmd_vel', 'plan', 'wmr/trajectory',
+          'wmr/events', 'wmr/critic')
+
+
+def topic_name(namespace: str, relative: str) -> str:
+    """Return the full name of a relative topic under ``namespace`` ('' or '/robot1')."""
+    namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    return f'{namespace}/{relative}'
+
+
+def _stamp(header: Any) -> float:
+    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+
+
+def _yaw(q: Any) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+@dataclasses.dataclass
+class RunData:
+    """The decoded series of one run (times in seconds; see the module docstring)."""
+
+    namespace: str = ''
+    odom_t: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    odom: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    odom_u: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    truth_t: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    truth: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    collisions: int | None = None
+    plan_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    trajectory: TimedTrajectory | None = None
+    reference_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    robot_radius: float = 0.0
+    margin: float = 0.0
+    event_stamp: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    event_time: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    event_dt: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    event_reason: list[str] = dataclasses.field(default_factory=list)
+    event_error: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    event_h: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    event_u: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    critic_stamp: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    critic_index: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    critic_weights: list[FloatArray] = dataclasses.field(default_factory=list)
+    bag_duration: float = 0.0
+    problems: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def t0(self) -> float | None:
+        """Start of the trajectory clock (stamp clock) [s], from the events and odometry.
+
+        An event's ``time`` is ``t_k - t0``, ``t_k`` the stamp of the odometry sample it was
+        computed at, but its header is stamped when it is published, after that sample was
+        processed: ``stamp - time = t0 + latency``. The least latency bounds t0 from above;
+        t0 is itself an odometry stamp (of the sample that started the tracking), so it is
+        the latest odometry stamp at or below that bound when one lies within an odometry
+        period of it, else the bound.
+        """
+        if self.event_time.size == 0:
+            return None
+        bound = float(np.min(self.event_stamp - self.event_time))
+        if self.odom_t.size >= 2:
+            k = int(np.searchsorted(self.odom_t, bound + 1e-9, side='right')) - 1
+            period = float(np.median(np.diff(self.odom_t)))
+            if k >= 0 and bound - self.odom_t[k] < period:
+                return float(self.odom_t[k])
+        return bound
+
+
+def load_run(path: str | os.PathLike, namespace: str = '',
+             reader: BagReader | None = None) -> RunData:
+    """Decode the run topics of a bag (missing topics stay empty; see ``problems``)."""
+    problems: list[str] = []
+    reader = reader or BagReader(path, on_problem=problems.append)
+    run = RunData(namespace=namespace, problems=problems)
+    names = {topic_name(namespace, t): t for t in TOPICS}
+    odom, truth, events, critic = [], [], [], []
+    trajectory = None
+    for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
+        kind = names[message.topic]
+        if kind in ('odom', 'sim/ground_truth'):
+            pose, twist = msg.pose.pose, msg.twist.twist
+            row = (_stamp(msg.header), pose.position.x, pose.position.y, _yaw(pose.orientation),
+                   twist.linear.x, twist.angular.z)
+            (odom if kind == 'odom' else truth).append(row)
+        elif kind == 'sim/collisions':
+            run.collisions = max(int(msg.data), run.collisions or 0)
+        elif kind == 'plan':
+            run.plan_xy = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses],
+                                   dtype=float).reshape(-1, 2)
+        elif kind == 'wmr/trajectory':
+            trajectory = msg
+        elif kind == 'wmr/events':
+            events.append(msg)
+        elif kind == 'wmr/critic':
+            critic.append(msg)
+    if odom:
+        arr = np.array(sorted(odom), dtype=float)
+        run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
+    if truth:
+        arr = np.array(sorted(truth), dtype=float)
+        run.truth_t, run.truth = arr[:, 0], arr[:, 1:4]
+    if trajectory is not None:
+        t = np.asarray(trajectory.t, dtype=float)
+        states = np.column_stack([trajectory.x, trajectory.y, trajectory.theta])
+        controls = np.column_stack([trajectory.v, trajectory.omega])
+        try:
+            run.trajectory = TimedTrajectory(t, states, controls)
+        except ValueError as err:
+            problems.append(f'trajectory message unusable: {err}')
+        if len(trajectory.x_ref) and len(trajectory.x_ref) == len(trajectory.y_ref):
+            run.reference_xy = np.column_stack([trajectory.x_ref, trajectory.y_ref])
+        run.obstacles = np.array([[o.x, o.y, o.radius] for o in trajectory.obstacles],
+                                 dtype=float).reshape(-1, 3)
+        run.robot_radius = float(trajectory.robot_radius)
+        run.margin = float(trajectory.margin)
+    if events:
+        events.sort(key=lambda e: (int(e.index), _stamp(e.header)))
+        run.event_stamp = np.array([_stamp(e.header) for e in events])
+        run.event_time = np.array([float(e.time) for e in events])
+        run.event_dt = np.array([float(e.inter_event_time) for e in events])
+        run.event_reason = [str(e.reason) for e in events]
+        run.event_error = np.array([list(e.tracking_error) for e in events], dtype=float)
+        run.event_h = np.array([float(e.h_cbf) for e in events])
+        run.event_u = np.array([[float(e.v), float(e.omega)] for e in events])
+    if critic:
+        critic.sort(key=lambda c: (int(c.event_index), _stamp(c.header)))
+        run.critic_stamp = np.array([_stamp(c.header) for c in critic])
+        run.critic_index = np.array([int(c.event_index) for c in critic], dtype=float)
+        run.critic_weights = [np.asarray(c.weights, dtype=float) for c in critic]
+    run.bag_duration = reader.duration_ns * 1e-9
+    return run
+
+
+def tracking_window_end(run: RunData) -> float | None:
+    """``tau_end``: trajectory duration, or the first 'stop'/'end' event if earlier [s]."""
+    if run.trajectory is None:
+        return float(run.event_time.max()) if run.event_time.size else None
+    end = run.trajectory.t[-1]
+    for time, reason in zip(run.event_time, run.event_reason):
+        if reason in ('stop', 'end'):
+            end = min(end, time)
+            break
+    return float(end)
+
+
+def tracking_errors(run: RunData) -> tuple[FloatArray, FloatArray]:
+    """Trajectory times tau (K,) and errors e = zeta - zeta'_d(tau) (K, 3) at the ticks."""
+    t0, end = run.t0, tracking_window_end(run)
+    if t0 is None or run.trajectory is None or run.odom_t.size == 0:
+        return np.zeros(0), np.zeros((0, 3))
+    tau = run.odom_t - t0
+    keep = (tau >= -1e-6) & (tau <= end + 1e-6)
+    tau = tau[keep]
+    desired, _ = run.trajectory.sample(tau)
+    error = run.odom[keep] - desired
+    error[:, 2] = wrap_angle(error[:, 2])
+    return tau, error
+
+
+def lateral_errors(run: RunData) -> FloatArray:
+    """Lateral errors eps_lat [m] of the events in the frame of zeta'_d(t_k)."""
+    if run.trajectory is None or run.event_time.size == 0:
+        return np.zeros(0)
+    desired, _ = run.trajectory.sample(run.event_time)
+    theta = desired[:, 2]
+    return -np.sin(theta) * run.event_error[:, 0] + np.cos(theta) * run.event_error[:, 1]
+
+
+def infer_lane_half_width(run: RunData) -> float | None:
+    """r_hw of eq. (15) from the events: median of h_cbf + |eps_lat| (None without events)."""
+    lateral = lateral_errors(run)
+    if lateral.size == 0:
+        return None
+    return float(np.median(run.event_h + np.abs(lateral)))
+
+
+def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, Any]:
+    """Return the summary figures of a run (JSON-friendly; None where not available)."""
+    tau, error = tracking_errors(run)
+    end = tracking_window_end(run)
+    in_window = (run.event_time <= end + 1e-6) if end is not None else run.event_time >= 0
+    events = int(np.count_nonzero(in_window))
+    ticks = int(tau.size)
+    position = np.hypot(error[:, 0], error[:, 1])
+    path = run.truth if run.truth.size else run.odom
+    min_clear = None
+    if path.size and run.obstacles.size:
+        min_clear = float(np.min(clearance(path[:, :2], run.obstacles, run.robot_radius)))
+    inferred = infer_lane_half_width(run)
+    reasons: dict[str, int] = {}
+    for reason, inside in zip(run.event_reason, in_window):
+        if inside:
+            reasons[reason] = reasons.get(reason, 0) + 1
+    dt = run.event_dt[in_window][1:] if events > 1 else np.zeros(0)
+    return {
+        'namespace': run.namespace,
+        'ticks': ticks,
+        'events': events,
+        'events_by_reason': reasons,
+        'update_reduction': (1.0 - events / ticks) if ticks else None,
+        'rms_tracking_error': float(np.sqrt(np.mean(position ** 2))) if ticks else None,
+        'final_tracking_error': float(position[-1]) if ticks else None,
+        'rms_heading_error': float(np.sqrt(np.mean(error[:, 2] ** 2))) if ticks else None,
+        'max_tracking_error': float(position.max()) if ticks else None,
+        'min_h_cbf': float(run.event_h[in_window].min()) if events else None,
+        'min_obstacle_clearance': min_clear,
+        'collisions': run.collisions,
+        'duration': float(tau[-1] - tau[0]) if ticks else None,
+        'tracking_window_end': end,
+        'bag_duration': run.bag_duration,
+        'mean_inter_event_time': float(dt.mean()) if dt.size else None,
+        'max_inter_event_time': float(dt.max()) if dt.size else None,
+        'lane_half_width': lane_half_width if lane_half_width is not None else inferred,
+        'lane_half_width_source': ('given' if lane_half_width is not None
+                                   else 'inferred' if inferred is not None else None),
+        'robot_radius': run.robot_radius,
+        'margin': run.margin,
+        'problems': list(run.problems),
+    }

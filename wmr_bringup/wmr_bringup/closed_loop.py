@@ -1,0 +1,148 @@
+"""A closed loop without ROS: the controller at every tick, the exact unicycle in between.
+
+The plant holds the last command (zero-order hold, as a robot base does) and advances with
+:func:`wmr_common.unicycle.step_exact` over each tick; the controller sees the exact pose at the
+tick. Used by the tests and the benchmark; also handy for tuning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_etc_controller.controller import CriticRecord, EtcController, EventRecord
+from wmr_common.unicycle import TimedTrajectory, step_exact
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass
+class ClosedLoopResult:
+    """Per-tick history of a closed-loop run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Tick times [s].
+    poses : ndarray, shape (N, 3)
+        Robot pose at each tick.
+    commands : ndarray, shape (N, 2)
+        Command applied from each tick to the next (held between events).
+    errors : ndarray, shape (N, 3)
+        Tracking error e of eq. (3) at each tick (nan after the end).
+    h_cbf : ndarray, shape (N,)
+        Eq. (15) at each tick.
+    events : list of EventRecord
+    critic : list of CriticRecord
+    """
+
+    t: FloatArray
+    poses: FloatArray
+    commands: FloatArray
+    errors: FloatArray
+    h_cbf: FloatArray
+    events: list[EventRecord]
+    critic: list[CriticRecord]
+
+    @property
+    def position_error(self) -> FloatArray:
+        """``|e_p|`` at each tick [m]."""
+        return np.hypot(self.errors[:, 0], self.errors[:, 1])
+
+    def rms_position_error(self, last: float | None = None) -> float:
+        """RMS of ``|e_p|`` over the run, or over its last ``last`` seconds [m]."""
+        err = self.position_error
+        mask = np.isfinite(err)
+        if last is not None:
+            mask &= self.t >= self.t[mask][-1] - last - 1e-9
+        return float(np.sqrt(np.mean(err[mask] ** 2)))
+
+    def final_position_error(self) -> float:
+        """``|e_p|`` at the last tick with a reference [m]."""
+        err = self.position_error
+        return float(err[np.isfinite(err)][-1])
+
+
+def run_closed_loop(controller: EtcController, trajectory: TimedTrajectory,
+                    pose0: Sequence[float], dt: float = 0.01,
+                    duration: float | None = None) -> ClosedLoopResult:
+    """Run ``controller`` on ``trajectory`` from ``pose0`` with ticks every ``dt`` seconds.
+
+    Parameters
+    ----------
+    controller : EtcController
+        Configured; its trajectory is set here (t0 = 0).
+    trajectory : TimedTrajectory
+    pose0 : sequence of 3 floats
+        Initial robot pose [m, m, rad].
+    dt : float
+        Tick [s].
+    duration : float, optional
+        Simulated time [s]; default: the trajectory's duration (the last tick is before the
+        end, so no 'end' event).
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    if duration is None:
+        duration = trajectory.duration
+    n = int(math.floor(duration / dt + 1e-9))
+    controller.set_trajectory(trajectory, 0.0)
+    pose = np.asarray(pose0, dtype=float).copy()
+    times = np.arange(n) * dt
+    poses = np.empty((n, 3))
+    commands = np.empty((n, 2))
+    errors = np.full((n, 3), np.nan)
+    h = np.full(n, np.nan)
+    events: list[EventRecord] = []
+    critic: list[CriticRecord] = []
+    u = (0.0, 0.0)
+    for i in range(n):
+        t = float(times[i])
+        poses[i] = pose
+        res = controller.step(t, (pose[0], pose[1], pose[2]))
+        if res.command is not None:
+            u = res.command
+        if res.event is not None:
+            events.append(res.event)
+        if res.critic is not None:
+            critic.append(res.critic)
+        if res.tracking_error is not None:
+            errors[i] = res.tracking_error
+        h[i] = res.h_cbf
+        commands[i] = u
+        pose = step_exact(pose, u[0], u[1], dt)
+    return ClosedLoopResult(times, poses, commands, errors, h, events, critic)
+
+
+def line_reference(speed: float = 0.5, duration: float = 20.0, heading: float = 0.0,
+                   node_dt: float = 0.1) -> TimedTrajectory:
+    """Build the straight reference of Fig. 1: from the origin at ``heading``, at ``speed``."""
+    n = int(round(duration / node_dt))
+    t = np.linspace(0.0, n * node_dt, n + 1)
+    return TimedTrajectory.from_rollout(t, [0.0, 0.0, heading], np.tile([speed, 0.0], (n, 1)))
+
+
+def arc_reference(speed: float = 0.5, radius: float = 2.5, duration: float = 20.0,
+                  node_dt: float = 0.1) -> TimedTrajectory:
+    """Build a curved feasible reference: a counter-clockwise circular arc from the origin."""
+    n = int(round(duration / node_dt))
+    t = np.linspace(0.0, n * node_dt, n + 1)
+    return TimedTrajectory.from_rollout(t, [0.0, 0.0, 0.0],
+                                        np.tile([speed, speed / radius], (n, 1)))
+
+
+def offset_start(trajectory: TimedTrajectory, lateral: float,
+                 heading: float) -> tuple[float, float, float]:
+    """Return a pose ``lateral`` metres left of the reference start, heading off by ``heading``.
+
+    Positive ``lateral`` is along the normal ``eta = [-sin theta_d, cos theta_d]`` (left);
+    positive ``heading`` turns further left, i.e. away from the path for ``lateral > 0``.
+    """
+    x, y, th = (float(v) for v in trajectory.states[0])
+    return x - lateral * math.sin(th), y + lateral * math.cos(th), th + heading

@@ -1,0 +1,183 @@
+"""Conversions between ROS messages and the plain arrays of the simulator core.
+
+Kept in one small module so that :mod:`wmr_sim.simulator` imports no message type. The
+odometry helpers fill a pre-allocated message in place (publishing serialises it at once, so
+one message object can be re-used for every sample; that keeps the per-sample cost low).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+
+from wmr_interfaces.msg import CircleObstacle as CircleObstacleMsg
+from wmr_interfaces.msg import ObstacleArray
+from wmr_common.unicycle import CircleObstacle, FloatArray
+
+_NS_PER_S = 1_000_000_000
+
+
+def time_from_ns(nanoseconds: int, out: Time | None = None) -> Time:
+    """Return a ``builtin_interfaces/Time`` for ``nanoseconds`` since the clock's epoch (>= 0)."""
+    msg = Time() if out is None else out
+    sec, nanosec = divmod(int(nanoseconds), _NS_PER_S)
+    msg.sec = sec
+    msg.nanosec = nanosec
+    return msg
+
+
+def ns_from_time(stamp: Time) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time``."""
+    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+
+
+def clock_message(nanoseconds: int, out: Clock | None = None) -> Clock:
+    """Return a ``rosgraph_msgs/Clock`` at ``nanoseconds``."""
+    msg = Clock() if out is None else out
+    time_from_ns(nanoseconds, msg.clock)
+    return msg
+
+
+def yaw_to_quaternion(theta: float) -> tuple[float, float, float, float]:
+    """Quaternion ``(x, y, z, w)`` of a rotation by ``theta`` [rad] about z."""
+    half = 0.5 * float(theta)
+    return (0.0, 0.0, math.sin(half), math.cos(half))
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw [rad] in (-pi, pi] of a quaternion (the rotation about z of a planar pose)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def odometry_message(frame_id: str, child_frame_id: str,
+                     pose_variance: Sequence[float] = (0.0, 0.0, 0.0),
+                     twist_variance: Sequence[float] = (0.0, 0.0)) -> Odometry:
+    """Return an empty planar ``nav_msgs/Odometry`` with frames and diagonal covariances set.
+
+    Parameters
+    ----------
+    frame_id, child_frame_id : str
+        Frame of the pose (e.g. 'odom') and of the twist (e.g. 'base_link').
+    pose_variance : sequence of float, length 3
+        Variances of x [m^2], y [m^2] and yaw [rad^2] (row-major 6x6 diagonal, entries 0, 7
+        and 35); the out-of-plane entries are 0 (exactly known for a planar robot).
+    twist_variance : sequence of float, length 2
+        Variances of v [m^2/s^2] and omega [rad^2/s^2] (entries 0 and 35).
+    """
+    msg = Odometry()
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    set_covariances(msg, pose_variance, twist_variance)
+    msg.pose.pose.orientation.w = 1.0
+    return msg
+
+
+def set_covariances(msg: Odometry, pose_variance: Sequence[float],
+                    twist_variance: Sequence[float]) -> None:
+    """Write the diagonal planar covariances of :func:`odometry_message` into ``msg``."""
+    pose_cov = np.zeros(36)
+    pose_cov[[0, 7, 35]] = pose_variance
+    twist_cov = np.zeros(36)
+    twist_cov[[0, 35]] = twist_variance
+    msg.pose.covariance = pose_cov
+    msg.twist.covariance = twist_cov
+
+
+def fill_odometry(msg: Odometry, stamp_ns: int, pose: Sequence[float],
+                  twist: Sequence[float]) -> Odometry:
+    """Write stamp, planar pose ``[x, y, theta]`` and twist ``(v, omega)`` into ``msg``.
+
+    The twist is in the child (body) frame: ``linear.x = v``, ``angular.z = omega``.
+    """
+    time_from_ns(stamp_ns, msg.header.stamp)
+    p = msg.pose.pose
+    p.position.x = float(pose[0])
+    p.position.y = float(pose[1])
+    half = 0.5 * float(pose[2])
+    p.orientation.z = math.sin(half)
+    p.orientation.w = math.cos(half)
+    t = msg.twist.twist
+    t.linear.x = float(twist[0])
+    t.angular.z = float(twist[1])
+    return msg
+
+
+def pose_from_odometry(msg: Odometry) -> FloatArray:
+    """``[x, y, yaw]`` of an odometry message, shape (3,) [m, m, rad]."""
+    p = msg.pose.pose
+    q = p.orientation
+    return np.array([p.position.x, p.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+
+
+def twist_from_odometry(msg: Odometry) -> FloatArray:
+    """``(v, omega)`` of an odometry message, shape (2,) [m/s, rad/s]."""
+    t = msg.twist.twist
+    return np.array([t.linear.x, t.angular.z])
+
+
+def unicycle_command(msg: Twist | TwistStamped) -> tuple[float, float, bool]:
+    """``(v, omega, planar)`` from a Twist or TwistStamped command.
+
+    ``v = linear.x`` [m/s], ``omega = angular.z`` [rad/s]; ``planar`` is False when any of
+    the components a unicycle cannot execute (linear y, z, angular x, y) is non-zero.
+    """
+    twist = msg.twist if isinstance(msg, TwistStamped) else msg
+    lin, ang = twist.linear, twist.angular
+    planar = lin.y == 0.0 and lin.z == 0.0 and ang.x == 0.0 and ang.y == 0.0
+    return lin.x, ang.z, planar
+
+
+def obstacles_from_flat(values: Sequence[float]) -> FloatArray:
+    """Rows ``[x, y, R]`` from a flat list ``[x0, y0, R0, x1, y1, R1, ...]``, shape (M, 3).
+
+    Raises
+    ------
+    ValueError
+        If the length is not a multiple of 3, a value is not finite or a radius is not > 0.
+    """
+    flat = np.asarray(list(values), dtype=float)
+    if flat.size % 3:
+        raise ValueError(f'obstacles must hold triples [x, y, R, ...], got {flat.size} values')
+    rows = flat.reshape(-1, 3)
+    _check_rows(rows)
+    return rows
+
+
+def obstacles_from_message(msg: ObstacleArray) -> FloatArray:
+    """Rows ``[x, y, R]`` of a ``wmr_interfaces/ObstacleArray``, shape (M, 3).
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite or a radius is not > 0.
+    """
+    rows = np.array([(o.x, o.y, o.radius) for o in msg.obstacles], dtype=float).reshape(-1, 3)
+    _check_rows(rows)
+    return rows
+
+
+def obstacles_to_message(obstacles: Sequence[CircleObstacle] | FloatArray,
+                         frame_id: str = 'odom', stamp_ns: int = 0) -> ObstacleArray:
+    """Return a ``wmr_interfaces/ObstacleArray`` of CircleObstacles or rows ``[x, y, R]``."""
+    msg = ObstacleArray()
+    msg.header.frame_id = frame_id
+    time_from_ns(stamp_ns, msg.header.stamp)
+    for o in obstacles:
+        x, y, r = (o.x, o.y, o.radius) if isinstance(o, CircleObstacle) else o
+        msg.obstacles.append(CircleObstacleMsg(x=float(x), y=float(y), radius=float(r)))
+    return msg
+
+
+def _check_rows(rows: FloatArray) -> None:
+    if not np.all(np.isfinite(rows)):
+        raise ValueError('obstacle values must be finite')
+    bad = np.flatnonzero(rows[:, 2] <= 0.0)
+    if bad.size:
+        raise ValueError(f'obstacle radius must be > 0, got {rows[bad[0], 2]} '
+                         f'(obstacle {bad[0]})')
