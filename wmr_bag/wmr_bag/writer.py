@@ -25,9 +25,9 @@ from typing import Any, Iterable
 from mcap.writer import CompressionType, Writer as McapWriter
 
 from wmr_bag import metadata as meta
-from wmr_bag.cdr import CdrDecoder
 from wmr_bag import msgdefs
 from wmr_bag import qos as qos_mod
+from wmr_bag.cdrlen import CdrLength
 from wmr_bag.errors import BagWriteError
 
 #: Library string in the MCAP header.
@@ -84,8 +84,8 @@ class BagWriter:
         Run a background thread that flushes when no write comes for ``flush_interval``.
     exact_cdr : bool
         Trim the trailing padding that ``rclpy.serialization.serialize_message`` can leave
-        (see :mod:`.cdr`), so that strict readers decode every message. Costs one parse per
-        message; the recorder, which stores exact payloads from the wire, turns it off.
+        (see :mod:`.cdrlen`), so that strict readers decode every message. Costs one walk of
+        each payload; the recorder, which stores exact payloads from the wire, turns it off.
 
     Raises
     ------
@@ -124,7 +124,7 @@ class BagWriter:
         self._closed = False
         self._last_flush = time.monotonic()
         self._dirty = False
-        self._decoder = CdrDecoder() if exact_cdr else None
+        self._measure = CdrLength() if exact_cdr else None
         self._prepare_directory()
         self._open_file()
         self._stop = threading.Event()
@@ -208,8 +208,13 @@ class BagWriter:
                 offered_qos_profiles=qos_mod.normalize_profiles(offered_qos_profiles),
                 type_description_hash=type_description_hash)
             topic = _Topic(info=info, definition=definition, schema_encoding=schema_encoding)
-            if self._decoder is not None and serialization_format == 'cdr':
-                topic.exact = self._decoder.register(msgtype, definition, schema_encoding)
+            if (self._measure is not None and serialization_format == 'cdr'
+                    and schema_encoding == SCHEMA_ENCODING):
+                try:
+                    self._measure.register(msgtype, definition)
+                    topic.exact = True
+                except (ValueError, msgdefs.MessageDefinitionError):
+                    topic.exact = False       # stored as given
             self._topics[name] = topic
             self._guard(self._register, self._files[-1], topic)
 
@@ -409,7 +414,7 @@ class BagWriter:
 
     def _trim(self, topic: _Topic, data: bytes) -> bytes:
         try:
-            length = self._decoder.length(data, topic.info.type)
+            length = self._measure.length(data, topic.info.type)
         except ValueError:
             return data
         # CDR pads to 4 bytes at most at the end; keep anything that is not padding.
