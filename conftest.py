@@ -17,8 +17,8 @@ import wmr_bringup  # noqa: F401
 import wmr_common  # noqa: F401
 import wmr_etc_controller  # noqa: F401
 import wmr_planner  # noqa: F401
-import wmr_sim  # noqa: F401
-from wmr_common.ros_isolation import isolated_environ, lease_domain_id
+import wmr_sim  # noqa: F401, I100
+from wmr_common.ros_isolation import isolated_environ, lease_domain_id  # noqa: I100
 
 # Property tests run on a loaded 2-core CI machine: no per-example deadline, a fixed budget.
 settings.register_profile('ci', deadline=None, max_examples=40, derandomize=True)

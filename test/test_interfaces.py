@@ -2,6 +2,7 @@
 
 import math
 
+from geometry_msgs.msg import PoseStamped
 import numpy as np
 import pytest
 import rclpy
@@ -9,7 +10,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
-from geometry_msgs.msg import PoseStamped
 from wmr_interfaces.msg import (CircleObstacle, CriticState, ObstacleArray, Trajectory,
                                 TriggerEvent)
 from wmr_interfaces.srv import PlanTrajectory

@@ -27,23 +27,23 @@ import subprocess
 import sys
 import time
 
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-from geometry_msgs.msg import Twist
-from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import String
+import yaml
+
 from wmr_interfaces.msg import Trajectory, TriggerEvent
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (BAG_SCRIPT, domain_processes, read_bag,  # noqa: E402
-                            read_bag_mcap, ros_args, run_scenario, SCENARIOS,
-                            ScenarioProcess, SHORT_SCENARIO, stamp, Supervisor, wait_until,
+from system_support import (BAG_SCRIPT, domain_processes, read_bag,  # noqa: E402, I100
+                            read_bag_mcap, ros_args, run_scenario, ScenarioProcess,
+                            SCENARIOS, SHORT_SCENARIO, stamp, Supervisor, wait_until,
                             Watcher, write_scenario)
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -36,8 +36,8 @@ import numpy as np  # noqa: E402
 
 from wmr_bringup.closed_loop import (arc_reference, line_reference,  # noqa: E402
                                      offset_start, run_closed_loop)
-from wmr_etc_controller.controller import ControllerConfig, EtcController  # noqa: E402
 from wmr_common.unicycle import CircleObstacle, clearance  # noqa: E402
+from wmr_etc_controller.controller import ControllerConfig, EtcController  # noqa: E402
 
 DT = 0.01
 LATERAL, HEADING = 0.3, 0.2

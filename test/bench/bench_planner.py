@@ -24,15 +24,14 @@ and imported only here.
 
 from __future__ import annotations
 
+import argparse
 import os
+import pathlib
+import statistics
+import time
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
-
-import argparse  # noqa: E402
-import pathlib  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402

@@ -34,8 +34,8 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / 'wmr_sim'))
 
 from wmr_common.ros_isolation import script_environ  # noqa: E402
-from wmr_sim.simulator import Simulator, SimulatorConfig  # noqa: E402
 from wmr_common.unicycle import step_exact  # noqa: E402
+from wmr_sim.simulator import Simulator, SimulatorConfig  # noqa: E402
 
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 

@@ -9,9 +9,9 @@ import time
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
-
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
+
 from wmr_bag.player import parse_remaps, Player
 from wmr_bag.reader import BagReader
 from wmr_bag.writer import BagWriter

@@ -7,18 +7,18 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import pytest
-
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
+import numpy as np
+import pytest
 from std_msgs.msg import UInt32
+
 from wmr_bag.plot import plot_run
 from wmr_bag.recorder import Recorder
 from wmr_bag.summary import load_run, summarize
 from wmr_bag.writer import BagWriter
-from wmr_interfaces.msg import CircleObstacle, CriticState, Trajectory, TriggerEvent
 from wmr_common.unicycle import TimedTrajectory
+from wmr_interfaces.msg import CircleObstacle, CriticState, Trajectory, TriggerEvent
 
 BAG_PY = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'bag.py'
 STAMP0 = 100.0          # stamp of tau = 0 [s]

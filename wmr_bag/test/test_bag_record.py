@@ -7,16 +7,16 @@ import subprocess
 import sys
 import time
 
+from geometry_msgs.msg import PoseStamped, Twist
 from mcap.reader import make_reader
+from nav_msgs.msg import Odometry, Path
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
+from std_msgs.msg import String
 import yaml
 
-from geometry_msgs.msg import PoseStamped, Twist
-from nav_msgs.msg import Odometry, Path
-from std_msgs.msg import String
 from wmr_bag.recover import recover
 from wmr_interfaces.msg import CircleObstacle, CriticState, Trajectory, TriggerEvent
 

@@ -7,15 +7,15 @@ import sys
 import time
 import warnings
 
+from geometry_msgs.msg import Twist
 from mcap.reader import make_reader
+from nav_msgs.msg import Odometry
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 import yaml
 
-from geometry_msgs.msg import Twist
-from nav_msgs.msg import Odometry
 from wmr_bag import msgdefs
 from wmr_bag.errors import BagReadError, BagWriteError, MessageDefinitionError
 from wmr_bag.reader import BagReader, BagWarning

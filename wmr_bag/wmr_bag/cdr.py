@@ -12,8 +12,8 @@ from __future__ import annotations
 import struct
 from typing import Any
 
-from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys import get_types_from_idl, get_types_from_msg
+from rosbags.typesys import get_typestore, Stores
 
 from wmr_bag import msgdefs
 from wmr_bag.errors import BagReadError, MessageDefinitionError

@@ -13,8 +13,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
-import warnings
 from typing import Any, Callable, Iterable, Iterator
+import warnings
 
 from wmr_bag import metadata as meta
 from wmr_bag import qos as qos_mod

@@ -21,7 +21,7 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import (Channel, Chunk, DataEnd, Footer, Header, Message, Metadata,
                           Schema, Statistics)
-from mcap.stream_reader import CRCValidationError, breakup_chunk
+from mcap.stream_reader import breakup_chunk, CRCValidationError
 from mcap.summary import Summary
 
 MAGIC = b'\x89MCAP0\r\n'

@@ -12,8 +12,8 @@ import pytest
 
 from wmr_bringup.closed_loop import (arc_reference, line_reference, offset_start,
                                      run_closed_loop)
-from wmr_etc_controller.controller import ControllerConfig, EtcController
 from wmr_common.unicycle import TimedTrajectory
+from wmr_etc_controller.controller import ControllerConfig, EtcController
 
 DT = 0.01
 REFERENCES = {'straight': line_reference(), 'arc': arc_reference()}

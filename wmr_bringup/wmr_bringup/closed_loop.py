@@ -14,8 +14,8 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from wmr_common.unicycle import step_exact, TimedTrajectory
 from wmr_etc_controller.controller import CriticRecord, EtcController, EventRecord
-from wmr_common.unicycle import TimedTrajectory, step_exact
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -1,12 +1,12 @@
 """Tests of the exact unicycle step of eq. (1) and of timed trajectories."""
 
+from hypothesis import given, strategies as st
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
 from scipy.integrate import solve_ivp
 
-from wmr_common.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
-                                 rollout, step_exact, wrap_angle)
+from wmr_common.unicycle import (ActuatorLimits, CircleObstacle, clearance, rollout, step_exact,
+                                 TimedTrajectory, wrap_angle)
 
 
 def _rk45(state, v, omega, dt):

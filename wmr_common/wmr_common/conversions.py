@@ -10,15 +10,15 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
 from rosgraph_msgs.msg import Clock
 
+from wmr_common.unicycle import CircleObstacle, FloatArray
 from wmr_interfaces.msg import CircleObstacle as CircleObstacleMsg
 from wmr_interfaces.msg import ObstacleArray
-from wmr_common.unicycle import CircleObstacle, FloatArray
 
 _NS_PER_S = 1_000_000_000
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.barrier import LaneBarrier, LanePath
 from wmr_etc_controller.tracking import augmented_state
-from wmr_common.unicycle import TimedTrajectory
 
 
 def _fd(f, x, h=1e-6):

@@ -14,26 +14,26 @@ import subprocess
 import sys
 import time
 
+from geometry_msgs.msg import PoseStamped, Twist
+from mcap.reader import make_reader
+from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
 import rclpy
-from mcap.reader import make_reader
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
-
-from geometry_msgs.msg import PoseStamped, Twist
-from nav_msgs.msg import Odometry, Path
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
+
 from wmr_bag.recover import recover
 from wmr_bringup.closed_loop import line_reference
+from wmr_common.unicycle import step_exact
 from wmr_etc_controller.controller_node import ControllerNode
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
-from wmr_common.unicycle import step_exact
 
 DT = 0.01
 T0 = 1000.0

@@ -2,15 +2,15 @@
 
 import math
 
+from hypothesis import given, strategies as st
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
 
-from wmr_etc_controller.policy import (TriggerRule, event_sampled_control, paper_threshold_sq,
-                                       saturated_policy, saturated_policy_scalar,
-                                       validate_attenuation, worst_case_sampling_error)
-from wmr_etc_controller.tracking import mismatch_box, ubar
 from wmr_common.unicycle import ActuatorLimits
+from wmr_etc_controller.policy import (event_sampled_control, paper_threshold_sq, saturated_policy,
+                                       saturated_policy_scalar, TriggerRule, validate_attenuation,
+                                       worst_case_sampling_error)
+from wmr_etc_controller.tracking import mismatch_box, ubar
 
 
 @given(gv=st.floats(-1e6, 1e6), gw=st.floats(-1e6, 1e6), vs=st.floats(-0.19, 0.99),

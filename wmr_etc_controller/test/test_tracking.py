@@ -2,11 +2,12 @@
 
 import math
 
+from hypothesis import given, strategies as st
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
 from scipy.integrate import quad
 
+from wmr_common.unicycle import ActuatorLimits, step_exact, TimedTrajectory, wrap_angle
 from wmr_etc_controller.tracking import (augmented_dynamics, augmented_state, input_cost,
                                          input_cost_scalar, mismatch_box,
                                          reference_dynamics, reference_frame_error,
@@ -14,7 +15,6 @@ from wmr_etc_controller.tracking import (augmented_dynamics, augmented_state, in
                                          split_augmented_state, steady_input,
                                          tracking_error, trajectory_from_waypoints, ubar,
                                          wrap_scalar)
-from wmr_common.unicycle import ActuatorLimits, TimedTrajectory, step_exact, wrap_angle
 
 angles = st.floats(-20.0, 20.0)
 coords = st.floats(-10.0, 10.0)

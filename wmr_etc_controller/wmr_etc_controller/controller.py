@@ -51,15 +51,15 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from wmr_etc_controller.baselines import KanayamaGains, kanayama_control
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
 from wmr_etc_controller.barrier import LaneBarrier, LanePath
+from wmr_etc_controller.baselines import kanayama_control, KanayamaGains
 from wmr_etc_controller.critic import BASES, Basis, Critic, load_weights, lqr_weights
 from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, LearningStats,
                                          ProbingSignal, running_cost_scalar,
                                          validate_learning_gains)
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
 from wmr_etc_controller.tracking import ubar_scalar, wrap_scalar
-from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -25,24 +25,24 @@ import signal
 import sys
 from typing import Any
 
-import rclpy
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
+import rclpy
+from rclpy.duration import Duration
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
-
-from geometry_msgs.msg import Twist, TwistStamped
-from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import String
-from wmr_etc_controller import conversions as conv
+
 from wmr_common.parameters import accept_integer_for_double
+from wmr_etc_controller import conversions as conv
 from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigError,
                                            EtcController, TickResult)
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent

@@ -9,16 +9,16 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
+import numpy as np
 
+from wmr_common.conversions import quaternion_to_yaw
+from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.controller import CriticRecord, EventRecord
 from wmr_etc_controller.tracking import trajectory_from_waypoints
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
-from wmr_common.conversions import quaternion_to_yaw
-from wmr_common.unicycle import TimedTrajectory
 
 
 class ReferenceMessageError(ValueError):

@@ -8,9 +8,9 @@ closest points of the exact rows against a brute-force search along the arcs.
 import numpy as np
 import pytest
 
+from wmr_common.unicycle import CircleObstacle, step_exact
 from wmr_planner.planning import PlanningProblem, ShootingTranscription
 from wmr_planner.reference import ArcReference, LineReference
-from wmr_common.unicycle import CircleObstacle, step_exact
 
 H = 1e-6
 

@@ -6,11 +6,11 @@ import pathlib
 import numpy as np
 import pytest
 
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
 from wmr_planner.errors import InfeasibleProblemError, PlanningError, SolverError
-from wmr_planner.planning import (PlannerOptions, PlanningProblem, solve, Weights, plan)
+from wmr_planner.planning import plan, PlannerOptions, PlanningProblem, solve, Weights
 from wmr_planner.reference import LineReference
 from wmr_planner.scenario import load_scenario
-from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
 
 SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
 TOL = 1e-3  # (9) must hold to within 1 mm

@@ -6,13 +6,13 @@ and be the exact roll-out of its controls; when the start is inside an inflated 
 the bounds exclude the reference speed, the planner must raise a clear error.
 """
 
-import numpy as np
 from hypothesis import given, HealthCheck, settings, strategies as st
+import numpy as np
 
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
 from wmr_planner.errors import InfeasibleProblemError
 from wmr_planner.planning import plan
 from wmr_planner.reference import LineReference
-from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
 
 R_ROBOT, MARGIN = 0.2, 0.1
 REFERENCE = LineReference(duration=10.0, speed=0.5)  # 5 m along +x

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from wmr_common.unicycle import rollout
 from wmr_planner.errors import PlanningError
 from wmr_planner.reference import (ArcReference, LineReference, polyline_reference,
                                    SampledReference)
-from wmr_common.unicycle import rollout
 
 
 def test_line_is_feasible_and_exact_on_the_grid():

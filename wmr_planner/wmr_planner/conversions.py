@@ -9,20 +9,20 @@
 
 from __future__ import annotations
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
+import numpy as np
 from visualization_msgs.msg import Marker, MarkerArray
 
-from wmr_interfaces.msg import CircleObstacle as CircleObstacleMsg
-from wmr_interfaces.msg import Trajectory
 from wmr_common.conversions import ns_from_time, time_from_ns, yaw_to_quaternion
 from wmr_common.unicycle import FloatArray, TimedTrajectory
+from wmr_interfaces.msg import CircleObstacle as CircleObstacleMsg
+from wmr_interfaces.msg import Trajectory
 
 from .errors import PlanningError
 from .planning import PlanResult
-from .reference import SampledReference, polyline_reference
+from .reference import polyline_reference, SampledReference
 
 
 def path_to_reference(msg: Path, nominal_speed: float) -> SampledReference:

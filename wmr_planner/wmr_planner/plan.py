@@ -11,17 +11,16 @@ a bad command line or scenario file.
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import os
+import pathlib
+import sys
+from typing import Sequence
 
 # Single-threaded BLAS, set before numpy is imported (see wmr_planner._blas).
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
-
-import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import pathlib  # noqa: E402
-import sys  # noqa: E402
-from typing import Sequence  # noqa: E402
 
 import numpy as np  # noqa: E402
 

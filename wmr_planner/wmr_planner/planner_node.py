@@ -20,22 +20,21 @@ published. With ``scenario_file``, the scenario gives the defaults of every othe
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import pathlib
+import sys
+import threading
+from typing import Any
 
 # Single-threaded BLAS, set before numpy is imported (see wmr_planner._blas).
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 
-import dataclasses  # noqa: E402
-import pathlib  # noqa: E402
-import sys  # noqa: E402
-import threading  # noqa: E402
-from typing import Any  # noqa: E402
-
-import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
 from nav_msgs.msg import Path  # noqa: E402
+import numpy as np  # noqa: E402
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+import rclpy  # noqa: E402
 from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: E402
                               InvalidParameterValueException,
                               ParameterUninitializedException)
@@ -45,16 +44,16 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from wmr_interfaces.msg import ObstacleArray, Trajectory  # noqa: E402
-from wmr_interfaces.srv import PlanTrajectory  # noqa: E402
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message  # noqa: E402
 from wmr_common.parameters import accept_integer_for_double, ParameterSpec  # noqa: E402
 from wmr_common.unicycle import ActuatorLimits  # noqa: E402
+from wmr_interfaces.msg import ObstacleArray, Trajectory  # noqa: E402
+from wmr_interfaces.srv import PlanTrajectory  # noqa: E402
 
 from . import conversions  # noqa: E402
 from .errors import PlanningError  # noqa: E402
-from .planning import (PlannerOptions, PlanningProblem, PlanResult, Weights,  # noqa: E402
-                       solve)
+from .planning import (PlannerOptions, PlanningProblem, PlanResult, solve,  # noqa: E402
+                       Weights)
 from .reference import Reference  # noqa: E402
 from .scenario import (load_scenario, reference_from_spec, Scenario,  # noqa: E402
                        ScenarioError)

@@ -95,8 +95,8 @@ from scipy import linalg
 from scipy.linalg import lapack
 from scipy.optimize import minimize
 
-from wmr_common.unicycle import (ActuatorLimits, CircleObstacle, TimedTrajectory, clearance,
-                                 obstacle_array, rollout, step_exact)
+from wmr_common.unicycle import (ActuatorLimits, CircleObstacle, clearance, obstacle_array,
+                                 rollout, step_exact, TimedTrajectory)
 
 from ._blas import single_threaded_blas
 from .errors import InfeasibleProblemError, PlanningError, SolverError

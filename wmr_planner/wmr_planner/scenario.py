@@ -60,9 +60,8 @@ import yaml
 from wmr_common.unicycle import ActuatorLimits, CircleObstacle
 
 from .errors import PlanningError
-from .planning import PlannerOptions, PlanningProblem, PlanResult, Weights, solve
-from .reference import (ArcReference, LineReference, Reference, SampledReference,
-                        polyline_reference)
+from .planning import PlannerOptions, PlanningProblem, PlanResult, solve, Weights
+from .reference import ArcReference, LineReference, polyline_reference, Reference, SampledReference
 
 _TOP = {'name', 'frame_id', 'reference', 'obstacles', 'robot', 'limits', 'planner',
         'controller', 'sim', 'robots'}

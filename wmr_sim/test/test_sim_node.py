@@ -6,11 +6,11 @@ import subprocess
 import sys
 import time
 
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import Twist, TwistStamped
-from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -19,8 +19,8 @@ from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
 from wmr_common import conversions
-from wmr_sim.sim_node import ParameterError, SimNode
 from wmr_common.unicycle import step_exact, wrap_angle
+from wmr_sim.sim_node import ParameterError, SimNode
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

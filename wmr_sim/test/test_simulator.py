@@ -2,12 +2,12 @@
 
 import math
 
+from hypothesis import given, strategies as st
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
 
-from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 from wmr_common.unicycle import ActuatorLimits, CircleObstacle, step_exact
+from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 
 LIMITS = ActuatorLimits(v_min=-0.2, v_max=1.0, omega_min=-1.5, omega_max=1.5)
 

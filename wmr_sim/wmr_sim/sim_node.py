@@ -42,10 +42,10 @@ import time
 import traceback
 from typing import Any, Callable
 
-import rclpy
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
+import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
@@ -57,11 +57,11 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
-from wmr_interfaces.msg import ObstacleArray
 from wmr_common import conversions
 from wmr_common.parameters import ParameterSpec
-from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 from wmr_common.unicycle import ActuatorLimits
+from wmr_interfaces.msg import ObstacleArray
+from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 
 # Physics may fall this far behind its clock [s of the clock driving it, wall in sim-time
 # mode] before the debt is dropped (node clock) or sim time is slowed (own clock).
