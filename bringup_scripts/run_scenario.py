@@ -331,8 +331,10 @@ class ScenarioRun:
     def start_nodes(self) -> None:
         """Start recorder, simulators and controllers; wait until they are connected."""
         params_dir = self.out / 'params'
-        regex = '|'.join(
-            '(' + '|'.join(_topic(r.namespace, t) for t in RUN_TOPICS) + ')' for r in self.runs)
+        # bag.py record -e searches (as Jazzy's ros2 bag): anchor for whole names only.
+        regex = '^(' + '|'.join(
+            '(' + '|'.join(_topic(r.namespace, t) for t in RUN_TOPICS) + ')'
+            for r in self.runs) + ')$'
         record = [sys.executable, str(BAG_SCRIPT), 'record', '-o', str(self.out / 'bag'),
                   '-e', regex]
         if self.sim_time:
