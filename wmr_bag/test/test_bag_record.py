@@ -235,7 +235,7 @@ def test_record_rejects_an_existing_bag_and_no_topics(tmp_path):
     result = subprocess.run([sys.executable, str(BAG_PY), 'record', '-o', str(tmp_path / 'bag'),
                              'odom', '--duration', '0.1'], capture_output=True, text=True,
                             env=env, timeout=60)
-    assert result.returncode == 1 and 'not empty' in result.stderr
+    assert result.returncode == 2 and 'not empty' in result.stderr
     result = subprocess.run([sys.executable, str(BAG_PY), 'record', '-o', str(tmp_path / 'b2')],
                             capture_output=True, text=True, env=env, timeout=60)
     assert result.returncode == 2 and '--all' in result.stderr

@@ -7,6 +7,14 @@ The subscription QoS is adapted to the publishers, as rosbag2 does: reliable onl
 publisher is reliable, transient-local if every publisher is (so latched topics such as
 ``plan`` and ``wmr/trajectory`` deliver their last message); the publishers' QoS is stored as
 ``offered_qos_profiles``. The graph is polled, so topics that appear later are recorded too.
+
+Selection follows Jazzy's ``ros2 bag record`` (``rosbag2_transport/topic_filter.cpp``): a topic
+is taken if it is listed (``--topics`` or positionally), or ``--all`` is given, or the
+``-e/--regex`` expression is *found* in its fully qualified name (``std::regex_search``, here
+:func:`re.search`: ``-e odom`` takes ``/robot1/odom``; anchor with ``^...$`` for a whole-name
+match); then it is dropped if ``--exclude-regex`` is found in its name. Hidden topics (a name
+part starting with ``_``) are taken only when listed by name. ``--qos-profile-overrides-path``
+gives the subscription QoS of named topics (a YAML mapping topic -> profile, as rosbag2's).
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from wmr_bag import qos as qos_mod
-from wmr_bag.errors import BagError, MessageDefinitionError
+from wmr_bag.errors import BagError, BagReadError, MessageDefinitionError
 from wmr_bag.writer import BagWriter
 
 
@@ -75,6 +83,50 @@ def subscription_qos(offered: list[dict[str, Any]], depth: int = 100) -> QoSProf
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+def profile_to_qos(profile: dict[str, Any]) -> QoSProfile:
+    """Return the rclpy QoS of a v9 profile dict (a QoS override of rosbag2's YAML form)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import LivelinessPolicy
+    history = {'keep_all': HistoryPolicy.KEEP_ALL}.get(profile['history'],
+                                                        HistoryPolicy.KEEP_LAST)
+    qos = QoSProfile(
+        history=history, depth=max(1, int(profile['depth'])),
+        reliability={'best_effort': ReliabilityPolicy.BEST_EFFORT}.get(
+            profile['reliability'], ReliabilityPolicy.RELIABLE),
+        durability={'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}.get(
+            profile['durability'], DurabilityPolicy.VOLATILE),
+        liveliness={'manual_by_topic': LivelinessPolicy.MANUAL_BY_TOPIC}.get(
+            profile['liveliness'], LivelinessPolicy.AUTOMATIC))
+    for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+        nanoseconds = qos_mod.duration_ns(profile[key])
+        if 0 < nanoseconds < qos_mod.INFINITE_NS:
+            setattr(qos, key, Duration(nanoseconds=nanoseconds))
+    return qos
+
+
+def load_qos_overrides(path: str) -> dict[str, dict[str, Any]]:
+    """Read a ``--qos-profile-overrides-path`` YAML file: topic -> v9 QoS profile dict.
+
+    Raises
+    ------
+    BagReadError
+        When the file cannot be read, is not YAML, or is not a mapping of mappings.
+    """
+    import yaml
+    try:
+        with open(path, encoding='utf-8') as stream:
+            data = yaml.safe_load(stream)
+    except OSError as err:
+        raise BagReadError(f'cannot read the QoS overrides {path}: {err.strerror}') from None
+    except yaml.YAMLError as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise BagReadError(f'QoS overrides {path} is not valid YAML: {first}') from None
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise BagReadError(f'QoS overrides {path} must map topic names to QoS profiles '
+                           '(e.g. "/odom: {reliability: best_effort, depth: 10}")')
+    return {str(topic): qos_mod.normalize_profile(p) for topic, p in data.items()}
+
+
 class Recorder:
     """Subscribe to the selected topics of ``node``'s graph and write them to ``writer``.
 
@@ -87,11 +139,14 @@ class Recorder:
     topics : iterable of str
         Topic names; relative names are resolved in the node's namespace.
     regex : str, optional
-        Also record every topic whose full name matches (``re.fullmatch``).
+        Also record every topic in whose full name this expression is found (``re.search``).
     all_topics : bool
         Record every topic (hidden ones, with a path part starting '_', excepted).
     exclude : str, optional
-        Do not record topics whose full name matches this expression.
+        Do not record topics in whose full name this expression is found (``re.search``).
+    qos_overrides : dict, optional
+        Topic name -> subscription QoS profile (v9 dict, :func:`.qos.normalize_profile`);
+        relative names are resolved in the node's namespace.
     discovery_period : float
         How often the graph is polled for new topics [s].
     on_problem : callable, optional
@@ -101,13 +156,16 @@ class Recorder:
     def __init__(self, node: Node, writer: BagWriter, topics: Iterable[str] = (),
                  regex: str | None = None, all_topics: bool = False,
                  exclude: str | None = None, discovery_period: float = 0.5,
-                 on_problem: Callable[[str], None] | None = None) -> None:
+                 on_problem: Callable[[str], None] | None = None,
+                 qos_overrides: dict[str, dict[str, Any]] | None = None) -> None:
         self.node = node
         self.writer = writer
         self.names = {node.resolve_topic_name(t) for t in topics}
         self.regex = re.compile(regex) if regex else None
         self.exclude = re.compile(exclude) if exclude else None
         self.all_topics = all_topics
+        self.qos_overrides = {node.resolve_topic_name(t): qos_mod.normalize_profile(p)
+                              for t, p in (qos_overrides or {}).items()}
         self.subscriptions: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.failed: dict[str, str] = {}
@@ -118,13 +176,13 @@ class Recorder:
 
     def selected(self, name: str) -> bool:
         """Return True if a topic is to be recorded."""
-        if self.exclude is not None and self.exclude.fullmatch(name):
+        if self.exclude is not None and self.exclude.search(name):
             return False
         if name in self.names:
             return True
-        if self.regex is not None and self.regex.fullmatch(name):
-            return True
-        return self.all_topics and not any(part.startswith('_') for part in name.split('/'))
+        if any(part.startswith('_') for part in name.split('/')):
+            return False
+        return self.all_topics or (self.regex is not None and bool(self.regex.search(name)))
 
     def discover(self) -> None:
         """Subscribe to selected topics that have publishers and are not recorded yet."""
@@ -158,8 +216,11 @@ class Recorder:
             writer.write(name, data, stamp, info.get('source_timestamp') or stamp)
             counts[name] += 1
 
+        override = self.qos_overrides.get(name)
         self.subscriptions[name] = self.node.create_subscription(
-            msg_class, name, callback, subscription_qos(offered), raw=True)
+            msg_class, name, callback,
+            subscription_qos(offered) if override is None else profile_to_qos(override),
+            raw=True)
         latched = all(p['durability'] == 'transient_local' for p in offered)
         self.node.get_logger().info(
             f'recording {name} [{type_name}]' + (' (transient-local)' if latched else ''))
@@ -173,18 +234,30 @@ class Recorder:
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    """Add the ``record`` options to ``parser`` (or a new one)."""
+    """Add the ``record`` options to ``parser`` (or a new one); Jazzy's names."""
     parser = parser or argparse.ArgumentParser(prog='bag.py record')
-    parser.add_argument('topics', nargs='*', help='topics to record (relative names are '
-                        'resolved in the node namespace, e.g. with --ros-args -r __ns:=/robot1)')
+    parser.add_argument('topics', nargs='*', metavar='TOPIC',
+                        help='topics to record, as with --topics (the positional form)')
+    parser.add_argument('--topics', nargs='+', default=[], dest='topic_list', metavar='TOPIC',
+                        help='topics to record (relative names are resolved in the node '
+                        'namespace, e.g. with --ros-args -r __ns:=/robot1)')
     parser.add_argument('-o', '--output', required=True, help='bag directory to create')
     parser.add_argument('-a', '--all', action='store_true', dest='all_topics',
                         help='record every (non-hidden) topic')
-    parser.add_argument('-e', '--regex', help='also record topics whose name fully matches')
-    parser.add_argument('-x', '--exclude', help='do not record topics whose name fully matches')
-    parser.add_argument('--max-bag-size', type=int, default=0, metavar='BYTES',
+    parser.add_argument('-e', '--regex', help='also record topics in whose full name this '
+                        'regular expression is found (as Jazzy: a search, not a whole-name '
+                        "match; anchor with '^...$')")
+    parser.add_argument('--exclude-regex', dest='exclude', metavar='REGEX',
+                        help='do not record topics in whose name this expression is found')
+    parser.add_argument('-x', '--exclude', dest='exclude_deprecated', metavar='REGEX',
+                        help='deprecated alias of --exclude-regex')
+    parser.add_argument('--qos-profile-overrides-path', metavar='YAML',
+                        help='subscription QoS of given topics (rosbag2 format: '
+                        '"/odom: {reliability: best_effort, depth: 10}")')
+    parser.add_argument('-b', '--max-bag-size', type=int, default=0, metavar='BYTES',
                         help='split into a new file at this size (default 0: never)')
-    parser.add_argument('--max-bag-duration', type=float, default=0.0, metavar='SECONDS',
+    parser.add_argument('-d', '--max-bag-duration', type=float, default=0.0,
+                        metavar='SECONDS',
                         help='split into a new file after this long (default 0: never)')
     parser.add_argument('--flush-interval', type=float, default=1.0, metavar='SECONDS',
                         help='longest time between flushes to disk; a kill -9 loses at most '
@@ -200,8 +273,39 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
 
 def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     """Record until SIGINT/SIGTERM or ``options.duration``; finalise the bag; exit code."""
-    if not (options.topics or options.all_topics or options.regex):
-        print('bag.py record: give topics, --regex or --all', file=sys.stderr)
+    topics = list(options.topics) + list(getattr(options, 'topic_list', []) or [])
+    if getattr(options, 'exclude_deprecated', None):
+        print('bag.py record: -x/--exclude is deprecated; use --exclude-regex', file=sys.stderr)
+        options.exclude = options.exclude or options.exclude_deprecated
+    if not (topics or options.all_topics or options.regex):
+        print('bag.py record: give topics (--topics or positional), --regex or --all',
+              file=sys.stderr)
+        return 2
+    try:
+        for name, expression in (('--regex', options.regex), ('--exclude-regex',
+                                                             options.exclude)):
+            if expression:
+                re.compile(expression)
+    except re.error as err:
+        print(f'bag.py record: {name} {expression!r} is not a regular expression: {err}',
+              file=sys.stderr)
+        return 2
+    overrides = None
+    if getattr(options, 'qos_profile_overrides_path', None):
+        try:
+            overrides = load_qos_overrides(options.qos_profile_overrides_path)
+        except BagReadError as err:
+            print(f'bag.py record: {err}', file=sys.stderr)
+            return 2
+    for flag, value in (('--max-bag-size', options.max_bag_size),
+                        ('--max-bag-duration', options.max_bag_duration),
+                        ('--duration', options.duration)):
+        if value < 0:
+            print(f'bag.py record: {flag} must be >= 0, got {value}', file=sys.stderr)
+            return 2
+    if not options.flush_interval > 0:
+        print(f'bag.py record: --flush-interval must be > 0, got {options.flush_interval}',
+              file=sys.stderr)
         return 2
     stop = {'signal': None}
 
@@ -221,11 +325,12 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
                                max_bag_duration=options.max_bag_duration, exact_cdr=False)
         except (BagError, ValueError) as err:
             print(f'bag.py record: {err}', file=sys.stderr)
-            return 1
+            return 2 if getattr(err, 'errno', None) == 17 else 1   # existing bag: bad input
         node = Node('wmr_bag_recorder', context=context, parameter_overrides=[
             Parameter('use_sim_time', value=options.use_sim_time)])
-        recorder = Recorder(node, writer, options.topics, options.regex, options.all_topics,
-                            options.exclude, options.discovery_period)
+        recorder = Recorder(node, writer, topics, options.regex, options.all_topics,
+                            options.exclude, options.discovery_period,
+                            qos_overrides=overrides)
         node.get_logger().info(f'recording into {options.output}')
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
