@@ -87,8 +87,8 @@ def profile_to_qos(profile: dict[str, Any]) -> QoSProfile:
     """Return the rclpy QoS of a v9 profile dict (a QoS override of rosbag2's YAML form)."""
     from rclpy.duration import Duration
     from rclpy.qos import LivelinessPolicy
-    history = {'keep_all': HistoryPolicy.KEEP_ALL}.get(profile['history'],
-                                                        HistoryPolicy.KEEP_LAST)
+    history = (HistoryPolicy.KEEP_ALL if profile['history'] == 'keep_all'
+               else HistoryPolicy.KEEP_LAST)
     qos = QoSProfile(
         history=history, depth=max(1, int(profile['depth'])),
         reliability={'best_effort': ReliabilityPolicy.BEST_EFFORT}.get(
@@ -282,8 +282,8 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
-        for name, expression in (('--regex', options.regex), ('--exclude-regex',
-                                                             options.exclude)):
+        for name, expression in (('--regex', options.regex),
+                                 ('--exclude-regex', options.exclude)):
             if expression:
                 re.compile(expression)
     except re.error as err:
