@@ -6,6 +6,13 @@ selected and remapped, and ``/clock`` (rosgraph_msgs/Clock) can be published wit
 time so that nodes with ``use_sim_time`` follow the replay. Each topic is re-published with
 the QoS its recorded publishers offered (:func:`.qos.playback_profile`): transient-local
 topics stay latched, so a subscriber that joins later still gets their last message.
+
+Names: a bag stores fully qualified names. When the player's node has a namespace (``bag.py
+play BAG --ros-args -r __ns:=/robot1``), every recorded name is taken relative to it
+(``/odom`` is published on ``/robot1/odom``), except the graph-wide ``/clock``, ``/rosout``
+and ``/parameter_events``; ``--remap OLD:=NEW`` and ``--ros-args -r`` rules apply on top.
+``--start-paused`` creates the publishers, then waits for Enter (on a terminal) or a call of
+the service ``~/resume`` (std_srvs/srv/Trigger) before the first message.
 """
 
 from __future__ import annotations
@@ -26,12 +33,25 @@ from rclpy.signals import SignalHandlerOptions
 from wmr_bag import qos as qos_mod
 from wmr_bag.errors import BagError, MessageDefinitionError
 from wmr_bag.reader import BagReader
-from wmr_bag.recorder import import_message_type
+from wmr_bag.recorder import import_message_type, load_qos_overrides, profile_to_qos
 
 _RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
                 'best_effort': ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
                'volatile': DurabilityPolicy.VOLATILE}
+#: Topics that stay graph-wide when the player runs in a namespace.
+GLOBAL_TOPICS = frozenset({'/clock', '/rosout', '/parameter_events'})
+
+
+def output_name(recorded: str, namespace: str) -> str:
+    """Return the name to publish a recorded topic on from a node in ``namespace``.
+
+    In the root namespace the recorded (fully qualified) name; otherwise the name made
+    relative, so that rclpy resolves it under the namespace (graph-wide topics excepted).
+    """
+    if namespace in ('', '/') or recorded in GLOBAL_TOPICS or not recorded.startswith('/'):
+        return recorded
+    return recorded.lstrip('/')
 
 
 def publisher_qos(offered: list[dict[str, Any]]) -> QoSProfile:
@@ -92,6 +112,8 @@ class Player:
         Recorded topic name -> name to publish on.
     clock_hz : float
         Publish /clock at this rate [Hz] with the bag time; 0 = not at all.
+    qos_overrides : dict, optional
+        Recorded topic name -> publisher QoS profile (v9 dict) instead of the adapted one.
     on_problem : callable, optional
         Called with a text for each topic that cannot be replayed (default: node warning).
 
@@ -104,7 +126,8 @@ class Player:
     def __init__(self, node: Node, reader: BagReader, rate: float = 1.0, loop: bool = False,
                  start_offset: float = 0.0, topics: Iterable[str] | None = None,
                  remap: dict[str, str] | None = None, clock_hz: float = 0.0,
-                 on_problem: Callable[[str], None] | None = None) -> None:
+                 on_problem: Callable[[str], None] | None = None,
+                 qos_overrides: dict[str, dict[str, Any]] | None = None) -> None:
         if not rate > 0.0:
             raise ValueError(f'rate must be > 0, got {rate!r}')
         if start_offset < 0.0:
@@ -124,6 +147,8 @@ class Player:
         if clock_hz > 0.0 and '/clock' in wanted:
             wanted.remove('/clock')          # the player's own /clock replaces the recorded
         self.publishers: dict[str, Any] = {}
+        namespace = node.get_namespace()
+        overrides = qos_overrides or {}
         for name in wanted:
             info = reader.topics[name]
             try:
@@ -131,8 +156,11 @@ class Player:
             except MessageDefinitionError as err:
                 self._on_problem(f'topic {name} not replayed: {err}')
                 continue
-            self.publishers[name] = node.create_publisher(
-                msg_class, self.remap.get(name, name), publisher_qos(info.offered_qos_profiles))
+            override = overrides.get(name)
+            qos = (publisher_qos(info.offered_qos_profiles) if override is None
+                   else profile_to_qos(override))
+            target = self.remap.get(name) or output_name(name, namespace)
+            self.publishers[name] = node.create_publisher(msg_class, target, qos)
         self._clock_pub = None
         if clock_hz > 0.0:
             from rosgraph_msgs.msg import Clock
@@ -211,6 +239,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument('-l', '--loop', action='store_true', help='repeat until stopped')
     parser.add_argument('--start-offset', type=float, default=0.0, metavar='SECONDS',
                         help='skip this much of the beginning (default 0)')
+    parser.add_argument('-p', '--start-paused', action='store_true',
+                        help='create the publishers, then wait for Enter (on a terminal) or '
+                        'a call of the service ~/resume (std_srvs/srv/Trigger)')
+    parser.add_argument('--qos-profile-overrides-path', metavar='YAML',
+                        help='publisher QoS of given recorded topics (rosbag2 format)')
     parser.add_argument('--topics', nargs='+', metavar='TOPIC',
                         help='replay only these recorded topics')
     parser.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW',
@@ -229,20 +262,66 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     return parser
 
 
+def _wait_for_resume(node: Node, spin: Callable[[float], None],
+                     stopped: Callable[[], bool]) -> bool:
+    """Block until Enter (on a terminal) or a ``~/resume`` call; False if stopped first."""
+    import threading
+
+    from std_srvs.srv import Trigger
+    resumed = threading.Event()
+
+    def on_resume(_request, response):
+        resumed.set()
+        response.success, response.message = True, 'resumed'
+        return response
+
+    service = node.create_service(Trigger, '~/resume', on_resume)
+    how = f'call the service {service.service_name} (std_srvs/srv/Trigger)'
+    if sys.stdin is not None and sys.stdin.isatty():
+        how = 'press Enter, or ' + how
+
+        def read_line() -> None:
+            if sys.stdin.readline():
+                resumed.set()
+        threading.Thread(target=read_line, name='resume-on-enter', daemon=True).start()
+    print(f'bag.py play: paused; to start, {how}', file=sys.stderr, flush=True)
+    while not resumed.is_set() and not stopped():
+        spin(0.05)
+    spin(0.05)                  # let the service response go out
+    node.destroy_service(service)
+    return resumed.is_set()
+
+
 def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
-    """Replay a bag as the ``play`` command does; return the exit code."""
+    """Replay a bag as the ``play`` command does; return the exit code.
+
+    0 when the bag was played, 2 for bad input (missing or malformed bag, bad option, an
+    offset past the end), 1 for a failure while playing, 128 + signal number when stopped
+    by SIGINT/SIGTERM before the end.
+    """
     stop = {'signal': None}
 
     def on_signal(signum, _frame):
         stop['signal'] = signum
 
     try:
+        if not options.rate > 0:
+            raise ValueError(f'--rate must be > 0, got {options.rate}')
+        if options.start_offset < 0:
+            raise ValueError(f'--start-offset must be >= 0 [s], got {options.start_offset}')
         reader = BagReader(options.bag, on_problem=lambda t: print(f'warning: {t}',
                                                                    file=sys.stderr))
         remap = parse_remaps(options.remap)
+        overrides = None
+        if getattr(options, 'qos_profile_overrides_path', None):
+            overrides = load_qos_overrides(options.qos_profile_overrides_path)
+        duration = reader.duration_ns * 1e-9
+        if options.start_offset > duration:
+            raise ValueError(f'--start-offset {options.start_offset:g} s is past the end of '
+                             f'the bag {options.bag} (it lasts {duration:.3f} s)')
     except (BagError, ValueError) as err:
         print(f'bag.py play: {err}', file=sys.stderr)
-        return 1
+        return 2
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
     rclpy.init(args=['bag_play'] + (ros_args or []), context=context,
@@ -253,10 +332,10 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         node = Node('wmr_bag_player', context=context)
         try:
             player = Player(node, reader, options.rate, options.loop, options.start_offset,
-                            options.topics, remap, options.clock)
+                            options.topics, remap, options.clock, qos_overrides=overrides)
         except ValueError as err:
             print(f'bag.py play: {err}', file=sys.stderr)
-            return 1
+            return 2
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
 
@@ -273,6 +352,8 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         end = time.monotonic() + options.delay
         while not stopped() and time.monotonic() < end:
             spin(0.05)
+        if getattr(options, 'start_paused', False):
+            _wait_for_resume(node, spin, stopped)
         stats = player.play(should_stop=stopped)
         # Do not exit (destroying the writers) before reliable readers got the last messages.
         player.wait_for_all_acked(timeout=2.0)
@@ -282,8 +363,10 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         total = sum(stats.published.values())
         print(f'bag.py play: published {total} messages in {stats.wall_time:.3f} s',
               file=sys.stderr)
+        if stopped():
+            code = 128 + int(stop['signal'])
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        code = 128 + int(stop['signal'] or signal.SIGINT)
     finally:
         if node is not None:
             node.destroy_node()

@@ -1,0 +1,120 @@
+"""bag.py play: --ros-args -r __ns:=, --start-paused with ~/resume, exit codes of bad input."""
+
+import pathlib
+import subprocess
+import sys
+import time
+
+from rclpy.serialization import serialize_message
+from std_msgs.msg import String
+
+from wmr_bag.player import output_name
+from wmr_bag.writer import BagWriter
+
+BAG_PY = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'bag.py'
+T0 = 1_000_000_000_000
+
+
+def _bag(path, count=10, period=0.02):
+    with BagWriter(path) as writer:
+        for topic in ('/odom', '/clock_like', '/robot9/x'):
+            writer.add_topic(topic, 'std_msgs/msg/String')
+        for k in range(count):
+            for topic in ('/odom', '/clock_like', '/robot9/x'):
+                writer.write(topic, serialize_message(String(data=f'{topic} {k}')),
+                             T0 + int(k * period * 1e9))
+    return path
+
+
+def test_output_names():
+    assert output_name('/odom', '/') == '/odom'
+    assert output_name('/odom', '/robot1') == 'odom'
+    assert output_name('/robot9/x', '/robot1') == 'robot9/x'
+    assert output_name('/clock', '/robot1') == '/clock'
+
+
+class _Listener:
+    def __init__(self, context, topics):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.node = rclpy.create_node('play_cli_listener', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.got = {t: [] for t in topics}
+        for topic in topics:
+            self.node.create_subscription(
+                String, topic, lambda m, t=topic: self.got[t].append((time.monotonic(), m.data)),
+                50)
+
+    def spin(self, seconds, until=lambda: False):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not until():
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self):
+        self.node.destroy_node()
+
+
+def _play(bag, *args):
+    return subprocess.Popen([sys.executable, str(BAG_PY), 'play', str(bag), *args],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_namespace_re_resolves_recorded_names(rclpy_context, tmp_path):
+    bag = _bag(tmp_path / 'bag')
+    listener = _Listener(rclpy_context, ['/robot1/odom', '/odom', '/robot1/robot9/x'])
+    proc = _play(bag, '--topics', '/odom', '/robot9/x', '--wait-for-subscribers', '20',
+                 '--ros-args', '-r', '__ns:=/robot1')
+    try:
+        listener.spin(40.0, until=lambda: len(listener.got['/robot1/odom']) == 10
+                      and len(listener.got['/robot1/robot9/x']) == 10)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    assert proc.returncode == 0, err
+    assert [d for _, d in listener.got['/robot1/odom']] == [f'/odom {k}' for k in range(10)]
+    assert len(listener.got['/robot1/robot9/x']) == 10
+    assert listener.got['/odom'] == []
+
+
+def test_start_paused_waits_for_the_resume_service(rclpy_context, tmp_path):
+    from std_srvs.srv import Trigger
+    bag = _bag(tmp_path / 'bag')
+    listener = _Listener(rclpy_context, ['/odom'])
+    client = listener.node.create_client(Trigger, '/wmr_bag_player/resume')
+    proc = _play(bag, '--topics', '/odom', '-p')
+    try:
+        assert client.wait_for_service(timeout_sec=30.0), proc.stderr
+        listener.spin(1.5)                        # matched, paused: nothing may arrive
+        assert listener.got['/odom'] == []
+        future = client.call_async(Trigger.Request())
+        listener.spin(10.0, until=future.done)
+        assert future.done() and future.result().success
+        listener.spin(20.0, until=lambda: len(listener.got['/odom']) == 10)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    assert proc.returncode == 0, err
+    assert 'paused' in err and '/wmr_bag_player/resume' in err
+    assert len(listener.got['/odom']) == 10
+
+
+def test_bad_play_input_is_exit_2_with_one_line(tmp_path):
+    bag = _bag(tmp_path / 'bag')                  # lasts 0.18 s
+    cases = [
+        ([str(bag), '--start-offset', '5'], 'past the end'),
+        ([str(tmp_path / 'missing')], 'does not exist'),
+        ([str(bag), '--topics', '/nope'], '/nope'),
+        ([str(bag), '--remap', 'a=b'], "'old:=new'"),
+        ([str(bag), '--rate', '0'], '--rate'),
+    ]
+    for args, text in cases:
+        result = subprocess.run([sys.executable, str(BAG_PY), 'play', *args],
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2 and text in result.stderr, (args, result.stderr)
+        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
