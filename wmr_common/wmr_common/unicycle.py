@@ -237,6 +237,12 @@ class TimedTrajectory:
     t: FloatArray
     states: FloatArray
     controls: FloatArray
+    # Plain-float copies, set by __post_init__ (see there).
+    _t_list: list[float] = dataclasses.field(init=False, repr=False, compare=False)
+    _state_rows: list[tuple[float, float, float]] = dataclasses.field(
+        init=False, repr=False, compare=False)
+    _control_rows: list[tuple[float, float]] = dataclasses.field(
+        init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)

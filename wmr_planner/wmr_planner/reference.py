@@ -23,7 +23,6 @@ import abc
 import csv
 import math
 import pathlib
-from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -49,7 +48,7 @@ def _finite(name: str, value: float) -> float:
     return value
 
 
-def _point(name: str, value: Sequence[float]) -> FloatArray:
+def _point(name: str, value: npt.ArrayLike) -> FloatArray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise PlanningError(f'{name} must be a finite [x, y] pair, got {value!r}')
@@ -140,7 +139,7 @@ class LineReference(Reference):
         Length in time [s], > 0.
     """
 
-    def __init__(self, start: Sequence[float] = (0.0, 0.0), heading: float = 0.0,
+    def __init__(self, start: npt.ArrayLike = (0.0, 0.0), heading: float = 0.0,
                  speed: float = 0.5, duration: float = 20.0) -> None:
         self.start = _point('line start', start)
         self.heading = _finite('line heading', heading)
@@ -183,7 +182,7 @@ class ArcReference(Reference):
         Sense of travel.
     """
 
-    def __init__(self, center: Sequence[float] = (0.0, 0.0), radius: float = 1.0,
+    def __init__(self, center: npt.ArrayLike = (0.0, 0.0), radius: float = 1.0,
                  start_angle: float = 0.0, speed: float = 0.5,
                  duration: float | None = None, direction: str = 'ccw') -> None:
         self.center = _point('arc center', center)
@@ -258,6 +257,11 @@ class SampledReference(Reference):
         self.duration = float(self.t[-1])
         seg = np.diff(positions, axis=0)
         seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        # Exactly one of each pair is set: given samples, or per-segment values.
+        self.headings: FloatArray | None
+        self.segment_headings: FloatArray | None
+        self.speeds: FloatArray | None
+        self.segment_speeds: FloatArray | None
         if headings is None:
             self.omega_is_rate = False
             raw = np.arctan2(seg[:, 1], seg[:, 0])
@@ -298,11 +302,13 @@ class SampledReference(Reference):
         states[:, 1] = np.interp(tc, self.t, self.positions[:, 1])
         controls = np.zeros(time.shape + (2,))
         if self.headings is None:
+            assert self.segment_headings is not None
             states[:, 2] = self.segment_headings[seg]
         else:
             states[:, 2] = np.interp(tc, self.t, self.headings)
             controls[:, 1] = np.diff(self.headings)[seg] / np.diff(self.t)[seg]
         if self.speeds is None:
+            assert self.segment_speeds is not None
             controls[:, 0] = self.segment_speeds[seg]
         else:
             controls[:, 0] = np.interp(tc, self.t, self.speeds)

@@ -207,12 +207,13 @@ def _as_obstacles(obstacles: Iterable[CircleObstacle] | npt.ArrayLike
         if rows.ndim != 2 or rows.shape[1] != 3:
             raise ValueError(f'obstacles must have shape (M, 3) [x, y, R], got {rows.shape}')
         return tuple(CircleObstacle(float(x), float(y), float(r)) for x, y, r in rows)
-    result = tuple(obstacles)
-    for o in result:
+    result = []
+    for o in obstacles:  # type: ignore[union-attr]  # not an array here: checked above
         if not isinstance(o, CircleObstacle):
             raise ValueError(f'obstacles must be CircleObstacle objects or [x, y, R] rows, '
                              f'got {o!r}')
-    return result
+        result.append(o)
+    return tuple(result)
 
 
 class Simulator:
