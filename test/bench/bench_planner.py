@@ -25,19 +25,15 @@ and imported only here.
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import statistics
 import time
 
-os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
-os.environ.setdefault('OMP_NUM_THREADS', '1')
+import casadi as ca
+import numpy as np
 
-import casadi as ca  # noqa: E402
-import numpy as np  # noqa: E402
-
-from wmr_planner import planning  # noqa: E402
-from wmr_planner.scenario import load_scenario  # noqa: E402
+from wmr_planner import planning, sides as side_search, solver as slsqp
+from wmr_planner.scenario import load_scenario
 
 SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
 
@@ -193,12 +189,12 @@ def run(nodes_list, repeats, ipopt_exact):
                          result.cost, 1e3 * result.min_clearance,
                          f'sides {",".join(result.sides)}; {result.total_iterations} its '
                          'in all'))
-            sides = {j: planning.LEFT if s == 'left' else planning.RIGHT
+            sides = {j: side_search.LEFT if s == 'left' else side_search.RIGHT
                      for j, s in enumerate(result.sides)}
-            u_seed = planning._seed(tr, sides, options)
+            u_seed = slsqp.side_seed(tr, sides, options)
             for between in ('exact', 'samples'):
                 opts = planning.PlannerOptions(between=between)
-                t, out = _timed(lambda: planning._solve(tr, u_seed, opts), repeats)
+                t, out = _timed(lambda: slsqp.solve_from_seed(tr, u_seed, opts), repeats)
                 rows.append((name, nodes, f'slsqp {between}', 'seed', t, out.iterations,
                              out.cost, _clearance_mm(tr, out.u), f'{out.rows} rows'))
             variants = [('condensed', 'samples', 'seed'), ('multiple', 'samples', 'seed'),
@@ -230,6 +226,7 @@ def main():
     parser.add_argument('--ipopt-exact', action='store_true',
                         help='also run IPOPT on the exact interval-minimum rows (slow)')
     args = parser.parse_args()
+    blas = planning.limit_blas_threads(1)  # noqa: F841 (kept for the run)
     rows = run(args.nodes, args.repeats, args.ipopt_exact)
     header = ('case', 'N', 'solver', 'start', 'wall [ms]', 'cpu [ms]', 'iters', 'cost',
               'clear. [mm]', 'note')

@@ -1,0 +1,320 @@
+"""Problem (7)-(10) of Section IV.A as data: the weights, the solver options and the problem.
+
+Over a horizon T, find controls ``u(t) = (v, omega)`` in the box U_c of eq. (6) minimising::
+
+    J = int_0^T w_p |p - p_d|^2 + w_theta (theta - theta_d)^2
+              + w_v (v - v_d)^2 + w_omega (omega - omega_d)^2 dt            (7)
+
+subject to the unicycle (8), the initial state (10) and, for every obstacle j and all t,
+``|p(t) - o_j| >= rho_j = R_j + r + epsilon`` (9). :meth:`PlanningProblem.create` validates
+the input (one :class:`~wmr_planner.errors.PlanningError` naming the argument) and samples the
+reference on the planner's uniform grid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, obstacle_array, TimedTrajectory
+
+from .errors import InfeasibleProblemError, PlanningError
+from .reference import Reference, SampledReference
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True)
+class Weights:
+    """The weights of the cost (7), all > 0 (the paper's w_p, w_theta, w_v, w_omega)."""
+
+    w_p: float = 1.0
+    w_theta: float = 0.1
+    w_v: float = 0.1
+    w_omega: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ('w_p', 'w_theta', 'w_v', 'w_omega'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise PlanningError(f'weight {name} must be positive and finite, got {value!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerOptions:
+    """Solver settings (none changes the problem (7)-(10), only how it is searched).
+
+    Attributes
+    ----------
+    maxiter : int
+        SLSQP iterations per solve.
+    ftol : float
+        SLSQP's accuracy ``acc`` (on the cost and on the step in preconditioned variables).
+    side_search : bool
+        Try both sides of each obstacle the reference violates (else: the side away from the
+        obstacle's centre only).
+    max_side_combinations : int
+        Enumerate all side combinations up to this many; beyond, a greedy flip search.
+    side_tolerance : float
+        Side combinations whose coarse cost is within this fraction of the best are solved
+        on the full grid (at most ``max_refined`` of them).
+    max_refined : int
+        Most side combinations solved on the full grid.
+    coarse_nodes : int or None
+        Intervals of the coarse grid of the side search; None chooses from the geometry
+        (about half an inflated radius of travel per interval); 0 disables the coarse grid.
+    constraint_buffer : float
+        Pairs (interval, obstacle) get a row of (9) when the seed path comes within this
+        distance of the inflated obstacle [m].
+    clearance_tolerance : float
+        Largest violation of (9) accepted in the result [m].
+    max_rounds : int
+        Constraint-generation rounds per solve.
+    seed_inflation : float
+        Seeds go round the inflated discs at ``(1 + seed_inflation) rho``.
+    between : {'exact', 'samples'}
+        How (9) is imposed between nodes: 'exact' (default) one row per interval, its exact
+        minimum distance along the arc (C^1, no conservatism); 'samples' two smooth rows per
+        interval (midpoint and end) against a radius inflated so that they imply (9) for all
+        t (see ``ShootingTranscription.sample_inflation``), for solvers that need smooth
+        second derivatives (the IPOPT benchmark).
+    two_phase : bool
+        With 'exact', from a seed: converge first (loosely) on the smooth 'samples' rows,
+        then on the exact ones; the result is the same optimum, reached in fewer iterations.
+        (Solves warm-started from the coarse grid's solution take the exact rows directly.)
+    """
+
+    maxiter: int = 200
+    ftol: float = 1e-9
+    side_search: bool = True
+    max_side_combinations: int = 16
+    side_tolerance: float = 0.05
+    max_refined: int = 3
+    coarse_nodes: int | None = None
+    constraint_buffer: float = 0.5
+    clearance_tolerance: float = 1e-3
+    max_rounds: int = 6
+    seed_inflation: float = 0.15
+    between: str = 'exact'
+    two_phase: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise PlanningError(f'option {name} must be a positive integer, got {value!r}')
+        for name in ('ftol', 'constraint_buffer', 'clearance_tolerance'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise PlanningError(f'option {name} must be positive, got {value!r}')
+        for name in ('side_tolerance', 'seed_inflation'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise PlanningError(f'option {name} must be non-negative, got {value!r}')
+        if self.between not in ('exact', 'samples'):
+            raise PlanningError(f"option between must be 'exact' or 'samples', "
+                                f'got {self.between!r}')
+        if self.coarse_nodes is not None and (isinstance(self.coarse_nodes, bool)
+                                              or not isinstance(self.coarse_nodes, int)
+                                              or self.coarse_nodes < 0):
+            raise PlanningError('option coarse_nodes must be None or an integer >= 0, '
+                                f'got {self.coarse_nodes!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanningProblem:
+    """Problem (7)-(10) on a uniform grid of N intervals.
+
+    Build with :meth:`create` (which validates the input); ``grid`` is the reference sampled
+    on the planner's grid and ``source`` the continuous reference (for coarser grids).
+
+    Attributes
+    ----------
+    source : Reference
+    grid : TimedTrajectory
+        Reference states (N + 1, 3) and controls (N, 2) on ``t_k = k T / N``.
+    obstacles : ndarray, shape (M, 3)
+        Rows ``[x_o, y_o, R]`` [m].
+    robot_radius : float
+        r [m].
+    margin : float
+        epsilon [m].
+    weights : Weights
+    limits : ActuatorLimits
+        The box U_c of eq. (6).
+    initial_state : ndarray, shape (3,)
+        zeta(0) of eq. (10); its heading shifted by a multiple of 2 pi to the one nearest
+        theta_d(0).
+    """
+
+    source: Reference
+    grid: TimedTrajectory
+    obstacles: FloatArray
+    robot_radius: float
+    margin: float
+    weights: Weights
+    limits: ActuatorLimits
+    initial_state: FloatArray
+
+    @classmethod
+    def create(cls, reference: Reference | TimedTrajectory,
+               obstacles: Sequence[CircleObstacle] | npt.ArrayLike = (), *,
+               nodes: int | None = 100, step: float | None = None,
+               horizon: float | None = None, robot_radius: float = 0.2,
+               margin: float = 0.1, weights: Weights | None = None,
+               limits: ActuatorLimits | None = None,
+               initial_state: npt.ArrayLike | None = None) -> 'PlanningProblem':
+        """Validate the input and sample the reference on the grid.
+
+        Parameters
+        ----------
+        reference : Reference or TimedTrajectory
+            The reference zeta_d, u_ss; a TimedTrajectory is taken as samples (its states
+            and the controls of each interval) and resampled on the grid.
+        obstacles : sequence of CircleObstacle, or array_like of shape (M, 3)
+            Obstacles of (9), rows ``[x_o, y_o, R]`` [m].
+        nodes : int, optional
+            Number N of intervals (>= 2); ignored when ``step`` is given.
+        step : float, optional
+            Grid step [s] (> 0); N = round(T / step).
+        horizon : float, optional
+            T [s] (> 0); the reference's duration by default.
+        robot_radius, margin : float
+            r > 0 and epsilon >= 0 of (9) [m].
+        weights : Weights, optional
+        limits : ActuatorLimits, optional
+        initial_state : array_like, shape (3,), optional
+            zeta(0) [m, m, rad]; the reference's start by default.
+
+        Raises
+        ------
+        PlanningError
+            For a non-positive radius, weight, horizon, step or node count.
+        InfeasibleProblemError
+            When the start is inside an inflated obstacle or the bounds of (6) exclude the
+            reference's speed or turn rate.
+        """
+        if isinstance(reference, TimedTrajectory):
+            reference = _trajectory_reference(reference)
+        if not isinstance(reference, Reference):
+            raise PlanningError(f'reference must be a Reference, got {type(reference)!r}')
+        weights = Weights() if weights is None else weights
+        limits = ActuatorLimits() if limits is None else limits
+        horizon = reference.duration if horizon is None else horizon
+        if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+            raise PlanningError(f'horizon must be positive, got {horizon!r}')
+        if step is not None:
+            if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0.0):
+                raise PlanningError(f'step must be positive, got {step!r}')
+            nodes = max(1, int(round(horizon / step)))
+        if (isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer))
+                or nodes < 2):
+            raise PlanningError(f'nodes must be an integer >= 2, got {nodes!r}')
+        if not (isinstance(robot_radius, (int, float)) and math.isfinite(robot_radius)
+                and robot_radius > 0.0):
+            raise PlanningError(f'robot_radius must be positive, got {robot_radius!r}')
+        if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0.0):
+            raise PlanningError(f'margin must be non-negative, got {margin!r}')
+        obs = _as_obstacle_array(obstacles)
+        grid = reference.on_grid(int(nodes), float(horizon))
+        if initial_state is None:
+            state0 = grid.states[0].copy()
+        else:
+            state0 = np.asarray(initial_state, dtype=float).ravel()
+            if state0.shape != (3,) or not np.all(np.isfinite(state0)):
+                raise PlanningError(f'initial_state must be 3 finite values [x, y, theta], '
+                                    f'got {initial_state!r}')
+            state0 = state0.copy()
+        # Eq. (7) compares unwrapped headings: take the start heading nearest theta_d(0).
+        state0[2] += 2.0 * math.pi * round((grid.states[0, 2] - state0[2]) / (2.0 * math.pi))
+        problem = cls(reference, grid, obs, float(robot_radius), float(margin), weights,
+                      limits, state0)
+        problem._check_feasible()
+        return problem
+
+    @property
+    def nodes(self) -> int:
+        """Number N of intervals."""
+        return self.grid.t.size - 1
+
+    @property
+    def horizon(self) -> float:
+        """T [s]."""
+        return self.grid.duration
+
+    @property
+    def dt(self) -> float:
+        """Grid step T / N [s]."""
+        return self.horizon / self.nodes
+
+    @property
+    def inflation(self) -> float:
+        """``r + epsilon`` [m]: what (9) adds to each obstacle radius."""
+        return self.robot_radius + self.margin
+
+    @property
+    def rho(self) -> FloatArray:
+        """Inflated radii ``R_j + r + epsilon`` of (9), shape (M,) [m]."""
+        return self.obstacles[:, 2] + self.inflation
+
+    def regrid(self, nodes: int) -> 'PlanningProblem':
+        """Return the same problem on a grid of ``nodes`` intervals over the same horizon."""
+        grid = self.source.on_grid(int(nodes), self.horizon)
+        return dataclasses.replace(self, grid=grid)
+
+    def _check_feasible(self) -> None:
+        if self.obstacles.shape[0]:
+            start_clearance = (np.hypot(self.initial_state[0] - self.obstacles[:, 0],
+                                        self.initial_state[1] - self.obstacles[:, 1])
+                               - self.rho)
+            j = int(np.argmin(start_clearance))
+            if start_clearance[j] < 0.0:
+                x, y, radius = self.obstacles[j]
+                raise InfeasibleProblemError(
+                    f'the initial position ({self.initial_state[0]:.3f}, '
+                    f'{self.initial_state[1]:.3f}) is inside obstacle {j} at ({x:.3f}, {y:.3f}) '
+                    f'inflated to R + r + epsilon = {self.rho[j]:.3f} m (clearance '
+                    f'{start_clearance[j]:.3f} m): eq. (9) fails at t = 0')
+        lim = self.limits
+        v_d, omega_d = self.grid.controls[:, 0], self.grid.controls[:, 1]
+        tol = 1e-9
+        bad = np.flatnonzero((v_d < lim.v_min - tol) | (v_d > lim.v_max + tol))
+        if bad.size:
+            k = int(bad[0])
+            raise InfeasibleProblemError(
+                f'the bounds [v_min, v_max] = [{lim.v_min}, {lim.v_max}] m/s of eq. (6) exclude '
+                f'the reference speed v_d = {v_d[k]:.4g} m/s at t = {self.grid.t[k]:.3f} s')
+        if self.source.omega_is_rate:
+            bad = np.flatnonzero((omega_d < lim.omega_min - tol) | (omega_d > lim.omega_max + tol))
+            if bad.size:
+                k = int(bad[0])
+                raise InfeasibleProblemError(
+                    f'the bounds [omega_min, omega_max] = [{lim.omega_min}, {lim.omega_max}] '
+                    f'rad/s of eq. (6) exclude the reference turn rate omega_d = '
+                    f'{omega_d[k]:.4g} rad/s at t = {self.grid.t[k]:.3f} s')
+
+
+def _as_obstacle_array(obstacles: Sequence[CircleObstacle] | npt.ArrayLike) -> FloatArray:
+    if isinstance(obstacles, np.ndarray):
+        obs = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    else:
+        items = list(obstacles)
+        if all(isinstance(o, CircleObstacle) for o in items):
+            obs = obstacle_array(items)
+        else:
+            obs = np.asarray(items, dtype=float).reshape(-1, 3)
+    for j, (x, y, radius) in enumerate(obs):
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PlanningError(f'obstacle {j}: centre must be finite, got ({x}, {y})')
+        if not (math.isfinite(radius) and radius > 0.0):
+            raise PlanningError(f'obstacle {j}: radius must be positive, got {radius}')
+    return obs.copy()
+
+
+def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:
+    speeds = np.concatenate([traj.controls[:, 0], traj.controls[-1:, 0]])
+    return SampledReference(traj.t, traj.states[:, :2], traj.states[:, 2], speeds)

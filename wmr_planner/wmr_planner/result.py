@@ -1,0 +1,118 @@
+"""The planner's output (:class:`PlanResult`) and its final check against (9) and (6)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_common.unicycle import clearance, TimedTrajectory
+
+from .errors import SolverError
+from .problem import PlannerOptions, PlanningProblem
+from .sides import path_sides, SideCandidate
+from .solver import SolveOutcome
+from .transcription import ShootingTranscription
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanResult:
+    """The planner's output: the roll-out of the optimal controls (Lemma 1) and its figures.
+
+    Attributes
+    ----------
+    trajectory : TimedTrajectory
+        zeta'_d and u*_ss: the exact roll-out (eq. 8) of the optimal controls from (10),
+        controls clipped into U_c (eq. 6).
+    reference : TimedTrajectory
+        zeta_d and u_ss on the same grid (headings unwrapped).
+    cost : float
+        J of (7) for ``trajectory``.
+    success : bool
+        The roll-out satisfies (9) (to ``clearance_tolerance``) and (6).
+    converged : bool
+        SLSQP reported convergence (exit mode 0).
+    status : str
+        SLSQP's message for the chosen solve.
+    iterations : int
+        SLSQP iterations of the chosen solve (all constraint-generation rounds).
+    total_iterations : int
+        SLSQP iterations of every solve, side search included.
+    solve_time : float
+        Wall time of the whole plan, side search included [s].
+    final_solve_time : float
+        Wall time of the chosen candidate's solve on the requested grid [s].
+    min_clearance : float
+        Smallest ``|p(t) - o_j| - rho_j`` over all t (exact per-interval minimum, checked on
+        a dense resampling) [m]; >= 0 means (9) holds everywhere.
+    max_rollout_gap : float
+        Largest position gap between the optimiser's nodes and the published roll-out [m].
+    sides : tuple of str
+        Per obstacle, 'left' or 'right' of the reference's direction where the reference
+        passes closest to it.
+    candidates : tuple of SideCandidate
+        What the side search tried.
+    active_constraints : int
+        Rows of (9) and of (6) in the final solve.
+    """
+
+    trajectory: TimedTrajectory
+    reference: TimedTrajectory
+    cost: float
+    success: bool
+    converged: bool
+    status: str
+    iterations: int
+    total_iterations: int
+    solve_time: float
+    final_solve_time: float
+    min_clearance: float
+    max_rollout_gap: float
+    sides: tuple[str, ...]
+    candidates: tuple[SideCandidate, ...]
+    active_constraints: int
+
+    def summary(self) -> str:
+        """Return a one-line summary: cost, solve time, minimum clearance, sides, status."""
+        sides = ','.join(self.sides) if self.sides else '-'
+        return (f'cost={self.cost:.6g} solve_time={self.solve_time:.3f}s '
+                f'iterations={self.iterations} min_clearance={self.min_clearance:.3g}m '
+                f'max_rollout_gap={self.max_rollout_gap:.2e}m sides=[{sides}] '
+                f'status="{self.status}"')
+
+
+def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: SolveOutcome,
+                 candidates: tuple[SideCandidate, ...], total_iterations: int, elapsed: float,
+                 options: PlannerOptions) -> PlanResult:
+    traj = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, out.u)
+    # Lemma 1: the published roll-out against the optimiser's own nodes.
+    nodes = tr.rollout(out.u)
+    gap = float(np.max(np.hypot(*(traj.states[:, :2] - nodes[:, :2]).T)))
+    min_clearance = out.min_g
+    if problem.obstacles.shape[0]:
+        _, dense = traj.dense(20)
+        dense_clear = float(np.min(clearance(dense[:, :2], problem.obstacles,
+                                             problem.inflation)))
+        exact = tr.all_clearances(out.u, traj.states)
+        # g = (d^2 - rho^2) / (2 rho) -> d - rho
+        rho = problem.rho[None, :]
+        d = np.sqrt(np.maximum(2.0 * rho * exact + rho * rho, 0.0))
+        min_clearance = min(dense_clear, float(np.min(d - rho)))
+    else:
+        min_clearance = math.inf
+    success = bool(min_clearance >= -options.clearance_tolerance
+                   and problem.limits.contains(traj.controls))
+    if not success:
+        raise SolverError(f'the roll-out violates eq. (9) by {-min_clearance:.4f} m '
+                          f'("{out.status}")')
+    return PlanResult(
+        trajectory=traj, reference=problem.grid, cost=tr.objective(out.u, traj.states),
+        success=success, converged=out.converged, status=out.status,
+        iterations=out.iterations, total_iterations=total_iterations, solve_time=elapsed,
+        final_solve_time=out.time, min_clearance=min_clearance, max_rollout_gap=gap,
+        sides=path_sides(problem, traj.states), candidates=candidates,
+        active_constraints=out.rows)

@@ -1,0 +1,430 @@
+"""Side of each obstacle (local minima of (7)-(10)) and the search over them.
+
+A reference through an obstacle's centre gives (9) no gradient, and each side of each
+obstacle is a different local minimum. For the obstacles that the reference itself violates,
+every side combination (up to ``max_side_combinations``; beyond, a greedy flip search) is
+seeded by pushing the reference out of the inflated discs on the chosen sides, fitting
+controls to it by Gauss-Newton and solving on a coarse grid (smooth rows, to a relative
+cost change of 1e-4: these solves only rank), the natural sides (away from each centre)
+first; a combination is skipped when a lower bound (the cost of one cluster alone on a
+flipped side: a relaxation, solved only when it could prune) exceeds the best cost found.
+The cheapest few are then solved on the exact rows of the requested grid from their coarse
+solutions, and the cheapest feasible roll-out wins. The sides passed are reported relative
+to the reference's direction of travel.
+
+A replan warm-started from the previous plan's shifted controls (:meth:`SideSearch.run` with
+``seed``) solves on the requested grid from the seed first and keeps its sides; the search runs
+only when that fails.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_common.unicycle import TimedTrajectory
+
+from .errors import PlanningError, SolverError
+from .problem import PlannerOptions, PlanningProblem
+from .solver import side_seed, solve_from_seed, SolveOutcome, warm_start
+from .transcription import ShootingTranscription
+
+FloatArray = npt.NDArray[np.float64]
+
+LEFT = 1
+RIGHT = -1
+SIDE_NAMES = {LEFT: 'left', RIGHT: 'right'}
+# Row buffer [m] of solves warm-started from the coarse grid's solution: the fine optimum is
+# within centimetres of it, and fewer rows make each SLSQP iteration cheaper (its QP grows
+# with the rows); constraint generation adds any pair that the solve still violates.
+_WARM_BUFFER = 0.2
+# Coarse solves only rank side combinations and seed the fine ones: they stop at this change
+# of the cost relative to its scale (the seed's cost; at least 1e-6 absolute).
+_COARSE_RTOL = 1e-4
+
+
+def blocking_obstacles(problem: PlanningProblem) -> list[int]:
+    """Obstacles whose inflated disc the reference itself enters (their side is a choice)."""
+    if problem.obstacles.shape[0] == 0:
+        return []
+    t = np.linspace(0.0, problem.horizon, 8 * problem.nodes + 1)
+    pos = problem.source.sample(t)[0][:, :2]
+    d = np.hypot(pos[:, None, 0] - problem.obstacles[:, 0],
+                 pos[:, None, 1] - problem.obstacles[:, 1]) - problem.rho
+    return [int(j) for j in np.flatnonzero(np.min(d, axis=0) < 0.0)]
+
+
+def reference_clearance(problem: PlanningProblem, j: int) -> float:
+    """Smallest ``|p_d - o_j| - rho_j`` over the reference's grid nodes [m]."""
+    p = problem.grid.states[:, :2]
+    return float(np.min(np.hypot(*(p - problem.obstacles[j, :2]).T)) - problem.rho[j])
+
+
+def clusters(problem: PlanningProblem) -> list[list[int]]:
+    """Group the obstacles whose inflated discs overlap (transitively), in index order."""
+    obs, rho = problem.obstacles, problem.rho
+    parent = list(range(obs.shape[0]))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a in range(obs.shape[0]):
+        for b in range(a + 1, obs.shape[0]):
+            if math.hypot(*(obs[a, :2] - obs[b, :2])) < rho[a] + rho[b]:
+                parent[find(a)] = find(b)
+    groups: dict[int, list[int]] = {}
+    for i in range(obs.shape[0]):
+        groups.setdefault(find(i), []).append(i)
+    return sorted(groups.values())
+
+
+def closest_reference_node(problem: PlanningProblem, j: int) -> int:
+    """Return the grid node where the reference comes closest to obstacle ``j``."""
+    p = problem.grid.states[:, :2]
+    return int(np.argmin(np.hypot(*(p - problem.obstacles[j, :2]).T)))
+
+
+def natural_side(problem: PlanningProblem, j: int) -> int:
+    """Return the side away from the obstacle's centre, seen from the reference (tie: left)."""
+    k = closest_reference_node(problem, j)
+    theta = problem.grid.states[k, 2]
+    normal = np.array([-math.sin(theta), math.cos(theta)])
+    offset = float(normal @ (problem.obstacles[j, :2] - problem.grid.states[k, :2]))
+    return RIGHT if offset > 1e-9 else LEFT
+
+
+def path_sides(problem: PlanningProblem, states: FloatArray) -> tuple[str, ...]:
+    """Side ('left'/'right' of the reference's direction) on which ``states`` pass each obstacle.
+
+    Taken at the grid node where the reference comes closest to the obstacle.
+    """
+    sides = []
+    for j in range(problem.obstacles.shape[0]):
+        k = closest_reference_node(problem, j)
+        theta = problem.grid.states[k, 2]
+        normal = np.array([-math.sin(theta), math.cos(theta)])
+        offset = float(normal @ (states[k, :2] - problem.obstacles[j, :2]))
+        sides.append(SIDE_NAMES[LEFT if offset >= 0.0 else RIGHT])
+    return tuple(sides)
+
+
+def coarse_nodes_for(problem: PlanningProblem, blocking: Sequence[int],
+                     options: PlannerOptions) -> int:
+    """Return the intervals of the coarse grid (about half an inflated radius of travel)."""
+    n = problem.nodes
+    if options.coarse_nodes is not None:
+        return n if options.coarse_nodes == 0 else min(n, max(2, options.coarse_nodes))
+    speed = max(float(np.max(np.abs(problem.grid.controls[:, 0]))), 1e-3)
+    rho = float(np.min(problem.rho[list(blocking)])) if blocking else 1.0
+    want = max(10, math.ceil(problem.horizon / (0.5 * rho / speed)))
+    if want >= 0.6 * n:
+        return n
+    divisors = [d for d in range(want, n // 2 + 1) if n % d == 0]
+    return divisors[0] if divisors else want
+
+
+def keeps_sides(problem: PlanningProblem, u: FloatArray, assign: Mapping[int, int]) -> bool:
+    """Whether the roll-out of ``u`` passes every assigned obstacle on its assigned side."""
+    states = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, u).states
+    sides = path_sides(problem, states)
+    return all(sides[j] == SIDE_NAMES[side] for j, side in assign.items() if side)
+
+
+def subproblem(problem: PlanningProblem, keep: Sequence[int]) -> PlanningProblem:
+    """Return the problem with only the obstacles ``keep`` (a relaxation: lower optimum)."""
+    return dataclasses.replace(problem, obstacles=problem.obstacles[list(keep)])
+
+
+def describe_sides(kk: tuple[int, ...]) -> str:
+    """Return the sides of a key as 'left,right,-' ('-' for undecided)."""
+    return ','.join(SIDE_NAMES.get(s, '-') for s in kk)
+
+
+def forced_sides(problem: PlanningProblem,
+                 sides: Mapping[int, int | str] | Sequence[int | str | None] | None
+                 ) -> dict[int, int]:
+    """Validate the caller's forced sides into obstacle index -> LEFT or RIGHT."""
+    if sides is None:
+        return {}
+    items = sides.items() if isinstance(sides, Mapping) else enumerate(sides)
+    forced = {}
+    for j, side in items:
+        if side is None:
+            continue
+        if not (isinstance(j, (int, np.integer)) and 0 <= j < problem.obstacles.shape[0]):
+            raise PlanningError(f'sides: no obstacle {j!r} (there are '
+                                f'{problem.obstacles.shape[0]})')
+        value = {'left': LEFT, 'right': RIGHT, LEFT: LEFT, RIGHT: RIGHT}.get(side)
+        if value is None:
+            raise PlanningError(f"sides[{j}] must be 'left', 'right', +1 or -1, got {side!r}")
+        forced[int(j)] = value
+    return forced
+
+
+@dataclasses.dataclass(frozen=True)
+class SideCandidate:
+    """One side combination tried by the side search.
+
+    Attributes
+    ----------
+    sides : tuple of int
+        Per obstacle: +1 (left of the reference's direction), -1 (right) or 0 (not decided
+        by the search: the reference does not violate it).
+    lower_bound : float
+        Largest cost of the single-cluster relaxations solved for these sides (0 when none
+        was needed, nan if not used); a combination whose bound exceeds the best cost found
+        is not solved.
+    coarse_cost : float
+        Cost on the coarse grid (inf when that solve failed; nan when not solved there).
+    cost : float
+        Cost on the requested grid (nan when not refined, inf when that solve failed).
+    """
+
+    sides: tuple[int, ...]
+    lower_bound: float
+    coarse_cost: float
+    cost: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchOutcome:
+    """What :meth:`SideSearch.run` found: the best feasible solve on the requested grid."""
+
+    best: SolveOutcome
+    transcription: ShootingTranscription
+    candidates: tuple[SideCandidate, ...]
+    total_iterations: int
+
+
+def _score(out: SolveOutcome) -> float:
+    """Cost of a feasible solve, inf otherwise (the ranking of the search)."""
+    return out.cost if out.feasible else math.inf
+
+
+class SideSearch:
+    """Choose the side of each obstacle that the reference enters (module docstring).
+
+    Parameters
+    ----------
+    problem : PlanningProblem
+    options : PlannerOptions
+    forced : dict of int to int
+        Obstacle index -> LEFT or RIGHT, fixed by the caller (see :func:`forced_sides`).
+    seed : ndarray, shape (N, 2), optional
+        Controls to start the solve on the requested grid from (a shifted previous plan):
+        tried first, and the search on the coarse grid only when it fails or changes sides.
+    """
+
+    def __init__(self, problem: PlanningProblem, options: PlannerOptions,
+                 forced: dict[int, int]) -> None:
+        self.problem = problem
+        self.options = options
+        self.forced = dict(forced)
+        self.n_obs = problem.obstacles.shape[0]
+        self.entered = set(blocking_obstacles(problem))
+        # Overlapping inflated discs cannot be passed between: each cluster is one decision.
+        groups = [c for c in clusters(problem) if self.entered & set(c)]
+        for c in groups:  # a forced member decides its cluster
+            side = next((self.forced[j] for j in c if j in self.forced), None)
+            if side is not None:
+                self.forced.update({j: self.forced.get(j, side) for j in c})
+        self.decisions = [c for c in groups if not any(j in self.forced for j in c)]
+        blocking = [j for c in self.decisions for j in c if j in self.entered]
+        coarse_n = (coarse_nodes_for(problem, blocking, options) if blocking
+                    else problem.nodes)
+        self.coarse = problem if coarse_n == problem.nodes else problem.regrid(coarse_n)
+        # Coarse solves only rank side combinations: a looser tolerance and the smooth rows
+        # (the same inflation for every combination) are enough. On the requested grid too:
+        # the chosen ones are then refined on the exact rows from there.
+        self.coarse_options = dataclasses.replace(options, ftol=max(options.ftol, 1e-6),
+                                                  between='samples')
+        # From a coarse solution the exact rows alone converge in fewer iterations than the
+        # two phases (the smooth phase pays off only from a seed), and rows are needed only
+        # near the warm start (see _WARM_BUFFER).
+        self.warm_options = dataclasses.replace(
+            options, two_phase=False,
+            constraint_buffer=min(options.constraint_buffer, _WARM_BUFFER))
+        self.tr_coarse = ShootingTranscription(self.coarse)
+        self.tr_fine = (self.tr_coarse if self.coarse is problem
+                        else ShootingTranscription(problem))
+        self.total_iterations = 0
+        self.outcomes: dict[tuple[int, ...], SolveOutcome] = {}
+        self.assigns: dict[tuple[int, ...], dict[int, int]] = {}
+        self.bounds: dict[tuple[int, ...], float] = {}
+        self.lower: dict[tuple[int, int], float] = {}
+        self.relaxations: dict[int, ShootingTranscription] = {}
+        self.refined: dict[tuple[int, ...], SolveOutcome] = {}
+
+    # -- one solve -----------------------------------------------------------------------------
+
+    def key(self, assign: Mapping[int, int]) -> tuple[int, ...]:
+        """Return the side of every obstacle (0: not decided) as a hashable key."""
+        return tuple(int(assign.get(j, 0)) for j in range(self.n_obs))
+
+    def solve_once(self, tr: ShootingTranscription, seed_sides: Mapping[int, int],
+                   opts: PlannerOptions, u0: FloatArray | None = None) -> SolveOutcome:
+        """One SLSQP solve from ``u0`` (or a seed round ``seed_sides``), counted."""
+        u0 = side_seed(tr, seed_sides, opts) if u0 is None else u0
+        if opts is self.coarse_options:  # a tolerance relative to the cost's scale
+            opts = dataclasses.replace(opts, ftol=max(opts.ftol,
+                                                      _COARSE_RTOL * tr.objective(u0)))
+        out = solve_from_seed(tr, u0, opts)
+        self.total_iterations += out.iterations
+        return out
+
+    def evaluate(self, assign: dict[int, int]) -> float:
+        """Solve one side combination on the coarse grid (once) and return its score."""
+        kk = self.key(assign)
+        if kk not in self.outcomes:
+            self.outcomes[kk] = self.solve_once(self.tr_coarse, assign, self.coarse_options)
+            self.assigns[kk] = assign
+        return _score(self.outcomes[kk])
+
+    def expand(self, combo: Sequence[int]) -> dict[int, int]:
+        """Sides per obstacle of one side per decision, plus the forced ones."""
+        out = {j: side for c, side in zip(self.decisions, combo) for j in c}
+        out.update(self.forced)
+        return out
+
+    def relax(self, i: int, side: int) -> None:
+        """Solve decision ``i`` alone on ``side`` (a relaxation: a lower bound)."""
+        members = {j for c in self.decisions for j in c}
+        keep = [j for j in range(self.n_obs) if j not in members] + list(self.decisions[i])
+        if i not in self.relaxations:
+            self.relaxations[i] = ShootingTranscription(subproblem(self.coarse, keep))
+        seed_sides = {keep.index(j): sd for j, sd in self.forced.items() if j in keep}
+        seed_sides.update({keep.index(j): side for j in self.decisions[i]})
+        out = self.solve_once(self.relaxations[i], seed_sides, self.coarse_options)
+        self.lower[i, side] = out.cost if out.feasible else 0.0
+
+    def bound(self, combo: tuple[int, ...]) -> float:
+        """Largest relaxation cost known for the sides of ``combo`` (0 when none)."""
+        return max((self.lower.get((i, sd), 0.0) for i, sd in enumerate(combo)), default=0.0)
+
+    # -- the search ----------------------------------------------------------------------------
+
+    def natural(self) -> list[int]:
+        """The side away from each decision's most violated centre."""
+        return [natural_side(self.problem,
+                             min((j for j in c if j in self.entered),
+                                 key=lambda j: reference_clearance(self.problem, j)))
+                for c in self.decisions]
+
+    def enumerate_combinations(self, natural: list[int]) -> None:
+        """All combinations from the natural sides outwards, pruned by relaxation bounds."""
+        combos = sorted(itertools.product((LEFT, RIGHT), repeat=len(self.decisions)),
+                        key=lambda c: sum(sd != nat for sd, nat in zip(c, natural)))
+        best = math.inf
+        for combo in combos:
+            assign = self.expand(combo)
+            limit = best * (1.0 + self.options.side_tolerance)
+            for i, sd in enumerate(combo):
+                if (len(self.decisions) > 1 and sd != natural[i] and (i, sd) not in self.lower
+                        and self.bound(combo) <= limit < math.inf):
+                    self.relax(i, sd)
+            self.bounds[self.key(assign)] = self.bound(combo)
+            if self.bound(combo) > limit:
+                self.assigns[self.key(assign)] = assign
+                continue
+            best = min(best, self.evaluate(assign))
+
+    def greedy_flips(self, natural: list[int]) -> None:
+        """Too many combinations to enumerate: single flips from the natural sides."""
+        current = list(natural)
+        best = self.evaluate(self.expand(current))
+        for i in range(len(self.decisions)):
+            flipped = current[:i] + [-current[i]] + current[i + 1:]
+            cost = self.evaluate(self.expand(flipped))
+            if cost < best:
+                current, best = flipped, cost
+
+    def refine(self, kk: tuple[int, ...]) -> None:
+        """Solve combination ``kk`` on the requested grid from its coarse solution."""
+        out = self.outcomes[kk]
+        u0 = (out.u if self.tr_fine is self.tr_coarse
+              else warm_start(out.u, self.coarse, self.tr_fine))
+        fine = self.solve_once(self.tr_fine, {}, self.warm_options, u0)
+        if not fine.feasible or not keeps_sides(self.problem, fine.u, self.assigns[kk]):
+            # The warm start misled the solve (infeasible, or round another side): a fresh
+            # seed for these sides, and the better of the two.
+            fresh = self.solve_once(self.tr_fine, self.assigns[kk], self.options)
+            if _score(fresh) < _score(fine):
+                fine = fresh
+        self.refined[kk] = fine
+
+    def run(self, seed: FloatArray | None = None) -> SearchOutcome:
+        """Search the sides, refine the best few; raise SolverError if none is feasible."""
+        if seed is not None:
+            warm = self.warm_started(seed)
+            if warm is not None:
+                return warm
+        natural = self.natural()
+        if not self.decisions or not self.options.side_search:
+            self.evaluate(self.expand(natural))
+        elif 2 ** len(self.decisions) <= self.options.max_side_combinations:
+            self.enumerate_combinations(natural)
+        else:
+            self.greedy_flips(natural)
+        ranked = sorted(self.outcomes, key=lambda kk: _score(self.outcomes[kk]))
+        best_coarse = _score(self.outcomes[ranked[0]])
+        limit = best_coarse * (1.0 + self.options.side_tolerance)
+        chosen = [kk for kk in ranked if _score(self.outcomes[kk]) <= limit]
+        for kk in chosen[:self.options.max_refined] or ranked[:1]:
+            self.refine(kk)
+        for kk in ranked:  # none of the best few worked on the full grid: the others, in order
+            if any(out.feasible for out in self.refined.values()):
+                break
+            if kk not in self.refined and self.outcomes[kk].feasible:
+                self.refine(kk)
+        return self._outcome()
+
+    def warm_started(self, seed: FloatArray) -> SearchOutcome | None:
+        """Solve on the requested grid from ``seed`` alone; None when that is not enough.
+
+        Accepted when feasible and every decision keeps the side the seed passes it on (a
+        replan keeps its sides; a new obstacle on the path goes to the full search).
+        """
+        seed = self.problem.limits.clip(np.asarray(seed, dtype=float).reshape(-1, 2))
+        states = self.tr_fine.rollout(seed)
+        seed_sides = path_sides(self.problem, states)
+        g = self.tr_fine.all_clearances(seed, states, screen=0.0)
+        if g.size and float(np.min(g)) < -self.options.constraint_buffer:
+            return None  # the seed runs through an obstacle: a side decision is open
+        out = self.solve_once(self.tr_fine, {}, self.warm_options, seed)
+        if not out.feasible:
+            return None
+        assign = {j: (LEFT if seed_sides[j] == 'left' else RIGHT)
+                  for c in self.decisions for j in c}
+        if assign and not keeps_sides(self.problem, out.u, assign):
+            return None
+        kk = self.key(assign)
+        self.outcomes[kk] = self.refined[kk] = out
+        self.assigns[kk] = assign
+        return self._outcome()
+
+    def _outcome(self) -> SearchOutcome:
+        outcomes, bounds, refined = self.outcomes, self.bounds, self.refined
+        candidates = tuple(
+            SideCandidate(kk, bounds.get(kk, math.nan),
+                          _score(outcomes[kk]) if kk in outcomes else math.nan,
+                          _score(refined[kk]) if kk in refined else math.nan)
+            for kk in sorted(self.assigns, key=lambda kk: (
+                _score(outcomes[kk]) if kk in outcomes else math.inf, bounds.get(kk, 0.0))))
+        feasible = {kk: out for kk, out in refined.items() if out.feasible}
+        if not feasible:
+            closest = max(refined.values(), key=lambda out: out.min_g)
+            raise SolverError(
+                f'SLSQP found no path that satisfies eq. (9): the best roll-out still comes '
+                f'{-closest.min_g:.4f} m inside R + r + epsilon after {closest.iterations} '
+                f'iterations ("{closest.status}"); sides tried: '
+                f'{[describe_sides(kk) for kk in refined]}')
+        best = min(feasible.values(), key=lambda out: out.cost)
+        return SearchOutcome(best, self.tr_fine, candidates, self.total_iterations)

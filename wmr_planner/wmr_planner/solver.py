@@ -1,0 +1,354 @@
+"""The SLSQP driver: one solve of the shooting problem from a seed, with constraint generation.
+
+- **Preconditioning**: the Hessian of (7) in the controls is badly conditioned (positions are
+  integrals of the controls) and SLSQP's BFGS starts from the identity. The variables handed
+  to SLSQP are ``z = L^T (u - u0)`` with ``L L^T`` the Gauss-Newton Hessian of (7) at the
+  seed, so the quasi-Newton model starts close to the true curvature.
+- **Few constraint rows** (SLSQP's dense QP grows with them, and scipy turns every finite
+  bound into extra rows): rows of (9) only for the (interval, obstacle) pairs within
+  ``constraint_buffer`` of the seed path, control bounds of (6) only where the seed comes
+  within 0.1 of them; after each solve every pair (screened by a node-distance bound) and
+  every bound is checked, missing ones are added and the solve resumes from there, with a
+  fresh Gauss-Newton model since SLSQP restarts its quasi-Newton one.
+- **Implied rows where the minimum is degenerate**: where the optimal path rides an inflated
+  circle every tau of an interval minimises the distance and the exact row has a kink; the
+  exact solve therefore also carries, per pair, the rows at the midpoint and the end of the
+  interval against the same ``rho_j``. The interval minimum implies them (the feasible set is
+  unchanged), and they give the QP a smooth local model of the wrapped arc.
+- **Seeds** go round each chosen obstacle on its chosen side (:func:`side_seed`), fitted by
+  Gauss-Newton (:func:`fit_controls`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Mapping
+
+import numpy as np
+import numpy.typing as npt
+from scipy import linalg
+from scipy.linalg import lapack
+from scipy.optimize import minimize
+
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+
+from .problem import PlannerOptions, PlanningProblem
+from .transcription import Arcs, displacement_sensitivities, row_jacobian, ShootingTranscription
+
+FloatArray = npt.NDArray[np.float64]
+
+_SEED_FIT_ITERATIONS = 6  # Gauss-Newton steps fitting a seed to its pushed path (at most)
+# A control bound counts as violated beyond this [m/s or rad/s]; results are clipped after.
+_BOUND_TOL = 1e-9
+# A constraint g_kj of (9) counts as violated below this [m] when generating rows.
+_ACTIVE_TOL = 1e-7
+# Bounds of (6) get rows from the start where the seed comes within this of them [m/s, rad/s]
+# (a bound found violated after a solve adds its row and restarts SLSQP).
+_SEED_BOUND_MARGIN = 0.1
+
+
+@dataclasses.dataclass
+class SolveOutcome:
+    u: FloatArray
+    cost: float
+    converged: bool
+    status: str
+    iterations: int
+    feasible: bool
+    min_g: float
+    rows: int
+    time: float
+
+
+class _Evaluator:
+    """Objective and constraints of one SLSQP solve in preconditioned variables ``z``.
+
+    ``u = u0 + M z`` with ``M = L^{-T}``, ``L L^T`` the Gauss-Newton Hessian at ``u0``.
+    Rows of (9) per pair (k, j): with ``between='samples'`` the midpoint and end of the
+    interval against ``rho_j + delta_j``; with 'exact' the interval minimum and, against the
+    same ``rho_j``, the midpoint and end, which it implies (see the module docstring).
+    Control bounds are rows ``s (u_i - b) >= 0`` for the selected (index, sign, bound).
+    Everything derived from one ``z`` (the roll-out and its arc terms, the closest points,
+    the sensitivities) is computed once and shared by ``fun``, ``cons``, ``grad`` and
+    ``cons_jac``; what depends only on the rows (their intervals, obstacles, radii and the
+    causality masks of their Jacobian) once per solve.
+    """
+
+    def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
+                 pairs: tuple[FloatArray, FloatArray], bounds: FloatArray,
+                 between: str) -> None:
+        self.tr = tr
+        self.u0 = u0.ravel()
+        self.M = precond
+        k, j = pairs
+        self.n_pairs = n = k.size
+        self.n_exact = n if between == 'exact' else 0
+        # Rows: [interval minima (exact only)], midpoints, ends.
+        self.k = np.concatenate([k] * (3 if self.n_exact else 2))
+        self.j = np.concatenate([j] * (3 if self.n_exact else 2))
+        rho = tr.rho if self.n_exact else tr.rho + tr.sample_inflation()
+        self.rho = rho[self.j]
+        self.centre = tr.obstacles[self.j, :2]
+        self.before = tr.column_interval[None, :] < self.k[:, None]
+        self.b_idx = bounds[:, 0].astype(np.intp)
+        self.b_sign = bounds[:, 1]
+        self.b_val = bounds[:, 2]
+        self.n_obs_rows = self.k.size
+        self._half = np.full(n, 0.5 * tr.dt)
+        self._jac = np.empty((self.rows, self.u0.size))
+        self._jac[self.n_obs_rows:] = self.b_sign[:, None] * precond[self.b_idx]
+        self._z: FloatArray | None = None
+        self._tau: FloatArray | None = None
+
+    @property
+    def rows(self) -> int:
+        return self.n_obs_rows + self.b_idx.size
+
+    def controls(self, z: FloatArray) -> FloatArray:
+        return (self.u0 + self.M @ z).reshape(-1, 2)
+
+    def _at(self, z: FloatArray) -> Arcs:
+        if self._z is None or not np.array_equal(z, self._z):
+            self._z = np.array(z, dtype=float)
+            self._arcs = self.tr.arcs(self.controls(self._z))
+            self._rows: tuple | None = None
+        return self._arcs
+
+    def _obstacle_rows(self) -> tuple[FloatArray, FloatArray]:
+        """``(q, g)`` of every row at the current point (closest points: ``self._tau``)."""
+        if self._rows is None:
+            arcs, n, ne = self._arcs, self.n_pairs, self.n_exact
+            k = self.k[ne:ne + n]
+            q = np.empty((self.n_obs_rows, 2))
+            if ne:
+                # Iterates move little: the last minimisers warm-start the closest points.
+                self._tau, q[:ne], _ = self.tr.closest_points(
+                    arcs.states, k, arcs.cos[k], arcs.sin[k], arcs.v[k], arcs.w[k],
+                    self.j[:ne], self._tau)
+            a, b = arcs.half()[:2]
+            c, s = arcs.cos[k], arcs.sin[k]
+            vh = (0.5 * arcs.dt) * arcs.v[k]
+            q[ne:ne + n, 0] = arcs.states[k, 0] + vh * (c * a[k] - s * b[k])
+            q[ne:ne + n, 1] = arcs.states[k, 1] + vh * (s * a[k] + c * b[k])
+            q[ne + n:] = arcs.states[k + 1, :2]
+            d = q - self.centre
+            rho = self.rho
+            self._rows = q, (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] - rho * rho) / (2.0 * rho)
+        return self._rows
+
+    def fun(self, z: FloatArray) -> float:
+        arcs = self._at(z)
+        return self.tr.objective(arcs.u, arcs.states)
+
+    def grad(self, z: FloatArray) -> FloatArray:
+        arcs = self._at(z)
+        grad = self.tr.objective_gradient(arcs.u, arcs.states, arcs.sensitivities())
+        return grad.ravel() @ self.M
+
+    def cons(self, z: FloatArray) -> FloatArray:
+        arcs = self._at(z)
+        g = self._obstacle_rows()[1]
+        gb = self.b_sign * (arcs.u.ravel()[self.b_idx] - self.b_val)
+        return np.concatenate([g, gb])
+
+    def cons_jac(self, z: FloatArray) -> FloatArray:
+        arcs = self._at(z)
+        q, _ = self._obstacle_rows()
+        n, ne = self.n_pairs, self.n_exact
+        k = self.k[ne:ne + n]
+        wv = (q - self.centre) / self.rho[:, None]
+        c, s, v = arcs.cos[k], arcs.sin[k], arcs.v[k]
+        d_v, d_w = arcs.sensitivities()
+        dv_h, dw_h = displacement_sensitivities(c, s, v, None, self._half,
+                                                tuple(t[k] for t in arcs.half(True)))
+        parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
+        if ne:
+            tau = self._tau
+            dv_e, dw_e = displacement_sensitivities(c, s, v, arcs.w[k] * tau, tau)
+            parts_v.insert(0, dv_e)
+            parts_w.insert(0, dw_e)
+        jac = row_jacobian(arcs, wv, q, self.k, self.before, np.concatenate(parts_v),
+                           np.concatenate(parts_w))
+        np.matmul(jac, self.M, out=self._jac[:self.n_obs_rows])
+        return self._jac
+
+
+def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
+    """``M = L^{-T}`` with ``L L^T`` the Gauss-Newton Hessian of (7) at ``u0``."""
+    chol, info = lapack.dpotrf(tr.gauss_newton_hessian(u0), lower=1, clean=1)
+    if info == 0:
+        inv, info = lapack.dtrtri(chol, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f'Gauss-Newton Hessian not positive definite ({info})')
+    return inv.T
+
+
+def _bound_rows(u: FloatArray, limits: ActuatorLimits, existing: FloatArray,
+                tol: float = _BOUND_TOL) -> FloatArray:
+    """Rows (index, sign, bound) for bounds of (6) that ``u`` violates, minus existing."""
+    flat = u.ravel()
+    lower = np.tile(limits.lower, u.shape[0])
+    upper = np.tile(limits.upper, u.shape[0])
+    rows = []
+    have = {(int(i), float(s)) for i, s, _ in existing}
+    for i in np.flatnonzero(flat < lower - tol):
+        for n in range(i % 2 if i < 4 else i - 4, min(flat.size, i + 5), 2):  # same channel
+            if (n, 1.0) not in have:
+                rows.append((n, 1.0, lower[n]))
+                have.add((n, 1.0))
+    for i in np.flatnonzero(flat > upper + tol):
+        for n in range(i % 2 if i < 4 else i - 4, min(flat.size, i + 5), 2):
+            if (n, -1.0) not in have:
+                rows.append((n, -1.0, upper[n]))
+                have.add((n, -1.0))
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def _select_pairs(g_all: FloatArray, threshold: float, existing: set[tuple[int, int]],
+                  spread: int = 0) -> list[tuple[int, int]]:
+    """Pairs (k, j) with ``g_kj < threshold`` (and ``spread`` neighbours in k), not existing."""
+    n = g_all.shape[0]
+    new = []
+    for k, j in zip(*np.nonzero(g_all < threshold)):
+        for kk in range(max(0, k - spread), min(n, k + spread + 1)):
+            if (kk, int(j)) not in existing:
+                existing.add((kk, int(j)))
+                new.append((kk, int(j)))
+    return new
+
+
+def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
+                    options: PlannerOptions) -> SolveOutcome:
+    """SLSQP on the preconditioned shooting problem with constraint generation."""
+    t0 = time.perf_counter()
+    problem = tr.problem
+    states = tr.rollout(u_seed)
+    g_seed = tr.all_clearances(u_seed, states, screen=options.constraint_buffer)
+    pairs: set[tuple[int, int]] = set()
+    _select_pairs(g_seed, options.constraint_buffer, pairs)
+    bounds = _bound_rows(u_seed, problem.limits, np.zeros((0, 3)), tol=-_SEED_BOUND_MARGIN)
+    precond = _preconditioner(tr, u_seed)
+    z = np.zeros(u_seed.size)
+    iterations = 0
+    status, converged = 'not run', False
+    # Exact rows from a seed: first converge loosely on the smooth 'samples' rows (SLSQP
+    # accepts full steps there), then polish on the exact ones from that point (measured:
+    # fewer iterations in all than the exact rows alone from far seeds, e.g. 179 instead of
+    # 292 over a three-obstacle side search on exact rows).
+    phases = ([('samples', max(options.ftol, 1e-6)), ('exact', options.ftol)]
+              if options.between == 'exact' and options.two_phase
+              else [(options.between, options.ftol)])
+    u_base = u = u_seed
+    seed_precond = precond
+    for phase, (between, ftol) in enumerate(phases):
+        if phase and converged:  # a fresh Gauss-Newton model at the first phase's solution
+            u_base, z = u, np.zeros(u_seed.size)
+            precond = _preconditioner(tr, u_base)
+        elif phase:  # the smooth phase failed (e.g. a start within its inflation): restart
+            u_base, z, precond = u_seed, np.zeros(u_seed.size), seed_precond
+        for _ in range(options.max_rounds):
+            order = sorted(pairs)
+            k = np.array([p[0] for p in order], dtype=np.intp)
+            j = np.array([p[1] for p in order], dtype=np.intp)
+            ev = _Evaluator(tr, u_base, precond, (k, j), bounds, between)
+            constraints = ([{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}]
+                           if ev.rows else [])
+            res = minimize(ev.fun, z, jac=ev.grad, method='SLSQP', constraints=constraints,
+                           options={'maxiter': options.maxiter, 'ftol': ftol})
+            iterations += int(res.nit)
+            status, converged = str(res.message), res.status == 0
+            z = res.x
+            u = ev.controls(z)
+            states = tr.rollout(u)
+            g_all = tr.all_clearances(u, states, screen=0.0)
+            if not converged and ev.rows and np.min(ev.cons(z)) < -options.clearance_tolerance:
+                break  # SLSQP failed on the rows it had: more rows cannot help
+            new_pairs = _select_pairs(g_all, -_ACTIVE_TOL, pairs, spread=2)
+            new_bounds = _bound_rows(u, problem.limits, bounds)
+            if not new_pairs and not new_bounds.size:
+                break
+            bounds = np.vstack([bounds, new_bounds])
+            # SLSQP restarts from the identity: a fresh Gauss-Newton model from here.
+            u_base, z = u, np.zeros(u_seed.size)
+            precond = _preconditioner(tr, u_base)
+    clipped = problem.limits.clip(u)
+    if not np.array_equal(clipped, u):
+        u = clipped
+        states = tr.rollout(u)
+        g_all = tr.all_clearances(u, states, screen=0.0)
+    min_g = float(np.min(g_all)) if g_all.size else math.inf
+    feasible = bool(min_g >= -options.clearance_tolerance and np.all(np.isfinite(u)))
+    rows = len(pairs) * (3 if phases[-1][0] == 'exact' else 2) + bounds.shape[0]
+    return SolveOutcome(u, tr.objective(u, states), converged, status, iterations, feasible,
+                        min_g, rows, time.perf_counter() - t0)
+
+
+def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
+              options: PlannerOptions) -> FloatArray:
+    """Build controls whose roll-out goes round each obstacle of ``sides`` on that side.
+
+    The reference positions inside ``(1 + seed_inflation) rho_j`` are pushed laterally (with
+    respect to the reference heading) onto that circle on the chosen side; a few Gauss-Newton
+    steps then fit controls to the pushed path (cost (7) with the pushed path as target).
+    """
+    ref = tr.ref_states
+    u = tr.ref_controls.copy()
+    if not sides:
+        return u
+    p = ref[:, :2].copy()
+    tangent = np.column_stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])])
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    for _ in range(3):  # repeated passes: pushing out of one disc may enter a neighbour
+        for j, side in sides.items():
+            if side == 0:
+                continue
+            o = tr.obstacles[j, :2]
+            radius = (1.0 + options.seed_inflation) * tr.rho[j]
+            d = p - o
+            along = np.sum(d * tangent, axis=1)
+            lateral = np.sum(d * normal, axis=1)
+            inside = np.abs(along) < radius
+            need = np.sqrt(np.maximum(radius * radius - along * along, 0.0))
+            lat_new = np.where(inside, side * np.maximum(side * lateral, need), lateral)
+            p = o + along[:, None] * tangent + lat_new[:, None] * normal
+    heading = np.empty(p.shape[0])
+    grad_p = np.gradient(p, axis=0)
+    heading[:] = np.arctan2(grad_p[:, 1], grad_p[:, 0])
+    heading = ref[:, 2] + np.asarray(np.angle(np.exp(1j * (heading - ref[:, 2]))))
+    target = np.column_stack([p, heading])
+    controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
+    return fit_controls(tr, target, controls, u)
+
+
+def fit_controls(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
+                 u: FloatArray) -> FloatArray:
+    """Fit controls to target states and controls: Gauss-Newton on the cost (7) against them."""
+    fit = tr.with_reference(states, controls)
+    for _ in range(_SEED_FIT_ITERATIONS):
+        arcs = fit.arcs(u)
+        sens = arcs.sensitivities()
+        grad = fit.objective_gradient(u, arcs.states, sens).ravel()
+        step = linalg.cho_solve(linalg.cho_factor(
+            fit.gauss_newton_hessian(u, arcs.states, sens), check_finite=False),
+            grad, check_finite=False).reshape(-1, 2)
+        u = u - step
+        if np.max(np.abs(step)) < 1e-3:
+            break
+    return u
+
+
+def warm_start(u: FloatArray, src: PlanningProblem, tr_dst: ShootingTranscription
+               ) -> FloatArray:
+    """Fit controls on the destination grid whose roll-out follows the source grid's path.
+
+    The source roll-out is sampled along its exact arcs at the destination nodes and the
+    controls fitted to it, so a grid that does not nest the source one does not drift off.
+    """
+    dst = tr_dst.problem
+    traj = TimedTrajectory.from_rollout(src.grid.t, src.initial_state, u)
+    states, _ = traj.sample(dst.grid.t)
+    mid = 0.5 * (dst.grid.t[:-1] + dst.grid.t[1:])
+    controls = traj.sample(mid)[1]
+    return fit_controls(tr_dst, states, controls, controls.copy())
