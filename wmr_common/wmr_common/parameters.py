@@ -102,9 +102,11 @@ class ParameterSpec:
         from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
         desc = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.is_double:
-            # Dynamic typing lets an integer stand for a double; check() coerces it.
+        if self.is_double or (self.is_double_array and self.default != DOUBLE_ARRAY):
+            # Dynamic typing lets an integer (list) stand for a double (list); check() coerces
+            # it. (rclpy refuses it for a parameter declared by type, as DOUBLE_ARRAY is.)
             desc.dynamic_typing = True
+        if self.is_double:
             if self.lo is not None:
                 desc.floating_point_range = [FloatingPointRange(
                     from_value=float(self.lo), to_value=float(self.hi), step=0.0)]

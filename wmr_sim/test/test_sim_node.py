@@ -406,3 +406,22 @@ def test_overloaded_sim_time_slows_down_without_skipping_steps(rclpy_context):
         assert sim.stamp_ns() == round(sim.simulator.steps * 0.005 * 1e9)
     finally:
         sim.destroy_node()
+
+
+def test_help_lists_parameters_and_exits_without_starting():
+    proc = subprocess.run([sys.executable, '-m', 'wmr_sim.sim_node', '--help'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert 'usage: sim_node' in proc.stdout
+    assert 'physics_rate' in proc.stdout and 'default 200.0; in [1, 10000]' in proc.stdout
+    assert 'sim ready' not in proc.stdout + proc.stderr
+
+
+def test_misspelt_parameter_is_warned_with_the_closest_name(ros_domain):
+    proc = subprocess.run(
+        [sys.executable, '-m', 'wmr_sim.sim_node', '--ros-args', '-p', 'robot_radus:=0.3',
+         '-p', 'physics_rate:=-1'],
+        capture_output=True, text=True, timeout=60, env=dict(os.environ))
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2, out
+    assert "unknown parameter 'robot_radus' ignored; did you mean 'robot_radius'?" in out, out

@@ -1,4 +1,4 @@
-"""ROS 2 node of the simulated unicycle robot base (a thin shell around :mod:`.simulator`).
+"""ROS 2 node of the simulated unicycle robot base, a thin shell around wmr_sim.simulator.
 
 Subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``enable_stamped_cmd_vel``)
 and ``wmr/obstacles`` (wmr_interfaces/ObstacleArray); holds the last command (zero-order hold)
@@ -8,26 +8,27 @@ limits of eq. (6); publishes ``odom`` and ``sim/ground_truth`` (nav_msgs/Odometr
 ``/clock``; serves ``sim/reset`` (std_srvs/Trigger).
 
 Time. Physics runs on a fixed step ``dt = 1 / physics_rate``; each published sample is stamped
-with the time of the physics state it shows, ``t_n = t_anchor + (n - n_anchor) dt``, so
-stamps are exactly ``dt`` multiples apart and consistent with the kinematics.
+with the time of the physics state it shows. How many steps are due at a clock reading, and
+what happens when the process falls behind, is :mod:`wmr_sim.pacing` (ROS-free, unit tested):
 
 * ``publish_clock: false`` (default): the sim follows its node clock (system time, or an
   external ``/clock`` with ``use_sim_time:=true``); the anchor is the clock at start-up. If
-  the physics falls more than 0.25 s behind the system clock (process suspended, overload),
-  the missed time is dropped with a warning (the robot stands still over it) rather than
-  replayed in a burst. Behind an external /clock the steps are caught up instead (up to 5 s
-  of sim time; only a larger jump re-anchors): sim time is not lost time.
+  the physics falls more than 0.25 s behind the system clock (process suspended), the missed
+  time is dropped with a warning (the robot stands still over it) rather than replayed in a
+  burst. Behind an external /clock the steps are caught up instead (up to 5 s of sim time).
 * ``publish_clock: true``: the sim is the clock source. Sim time starts at 0 and advances
   ``real_time_factor`` times faster than the steady wall clock; ``/clock`` is published at
   ``clock_rate`` (in sim time), always before the odometry of the same instant. If the
-  process cannot keep up, sim time slows down (the wall anchor is moved) and every physics
-  step is still taken - nothing is skipped.
+  process cannot keep up, sim time slows down and every physics step is still taken.
 
 Threads. On a wall-derived clock (both cases above without ``use_sim_time``) a physics
 thread sleeps until the next odometry period and runs the steps due; the executor only
 serves commands, obstacles, the reset service and parameters, each callback a few
 microseconds under one lock. With ``use_sim_time`` an executor timer on the node clock does
 the same. A command flood therefore costs executor time but does not stall the physics.
+
+Parameters: :data:`PARAMETERS` through :class:`wmr_common.parameters.NodeParameters`
+(``sim_node --help`` lists them).
 
 Run: ``python -m wmr_sim.sim_node --ros-args -p physics_rate:=200.0`` or ``sim_node``.
 """
@@ -47,237 +48,30 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
 from wmr_common import conversions
-from wmr_common.parameters import ParameterSpec
-from wmr_common.unicycle import ActuatorLimits
+from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
+                                   print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray
+from wmr_sim import pacing
+from wmr_sim.settings import NodeSettings, PARAMETERS, settings_from_parameters
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 
-# Physics may fall this far behind its clock [s of the clock driving it, wall in sim-time
-# mode] before the debt is dropped (node clock) or sim time is slowed (own clock).
-_MAX_LAG = 0.25
 # Following an external /clock (use_sim_time), the clock is simulated: falling behind it is
 # this node's own lateness (its executor starved while the clock source ran on), not lost
 # time, so the steps are run to catch up, up to this much [s of sim time]; only a larger jump
-# ahead (a replay skipping forward) re-anchors. With _MAX_LAG here, a follower robot of a
+# ahead (a replay skipping forward) re-anchors. With 0.25 s here, a follower robot of a
 # multi-robot sim-time run stood still for whole quarter seconds under load.
 _MAX_LAG_FOLLOWER = 5.0
-# In sim-time mode one tick runs at most this much wall-time worth of steps [s] before it
-# releases the simulator lock, so commands and services get their turn at any factor.
-_TICK_BUDGET = 0.02
-# Ticks come once per odometry period of the driving clock (at most _MAX_TICK_SIM), and run
-# the physics steps due since the last tick, each of exactly dt: the odometry sample is
-# published as soon as it is computed, and a command that arrives within one odometry period
-# acts from the start of that period (as with an ideal zero-order hold). In sim-time mode
-# the wall period is that divided by real_time_factor, but at least _MIN_TICK_WALL.
-_MAX_TICK_SIM = 0.01
-_MIN_TICK_WALL = 1e-3
-_RATE_TOL = 1e-9
 
-
-class ParameterError(ValueError):
-    """An invalid sim_node parameter; the message names it and the allowed values."""
-
-
-_Spec = ParameterSpec
-
-
-_DOUBLE_ARRAY = Parameter.Type.DOUBLE_ARRAY
-
-PARAMETERS = (
-    _Spec('physics_rate', 200.0, 'Fixed physics step rate, dt = 1/physics_rate [Hz]',
-          1.0, 10000.0, read_only=True),
-    _Spec('odom_rate', 100.0, 'Rate of odom and sim/ground_truth, in the time driving the sim '
-          '[Hz]; physics_rate / odom_rate must be a whole number', 0.1, 10000.0,
-          read_only=True),
-    _Spec('clock_rate', 100.0, 'Rate of /clock in sim time when publish_clock [Hz]; '
-          'physics_rate / clock_rate must be a whole number', 0.1, 10000.0, read_only=True),
-    _Spec('publish_clock', False, 'Be the clock source: publish /clock and run on sim time '
-          'real_time_factor times faster than wall time [bool]', read_only=True),
-    _Spec('real_time_factor', 1.0, 'Sim seconds per wall second when publish_clock [1]',
-          0.01, 1000.0, read_only=True),
-    _Spec('odom_frame_id', 'odom', 'Frame of the odometry and ground-truth poses and of the '
-          'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
-    _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
-          read_only=True, allowed='a non-empty frame name'),
-    _Spec('enable_stamped_cmd_vel', False, 'Subscribe cmd_vel as geometry_msgs/TwistStamped '
-          '(as Nav2) instead of Twist [bool]', read_only=True),
-    _Spec('initial_pose', [0.0, 0.0, 0.0], 'Pose at start-up and after sim/reset, '
-          '[x, y, theta] [m, m, rad]', allowed='3 finite numbers [x, y, theta]'),
-    _Spec('v_min', -0.2, 'Lower linear velocity limit of U_c, eq. (6) [m/s]', -100.0, 100.0),
-    _Spec('v_max', 1.0, 'Upper linear velocity limit of U_c, eq. (6) [m/s]', -100.0, 100.0),
-    _Spec('omega_min', -1.5, 'Lower angular velocity limit of U_c, eq. (6) [rad/s]',
-          -100.0, 100.0),
-    _Spec('omega_max', 1.5, 'Upper angular velocity limit of U_c, eq. (6) [rad/s]',
-          -100.0, 100.0),
-    _Spec('accel_v_max', 0.0, 'Largest |dv/dt| of the applied velocity, 0 = unlimited '
-          '[m/s^2]', 0.0, 1000.0),
-    _Spec('accel_omega_max', 0.0, 'Largest |domega/dt| of the applied angular velocity, '
-          '0 = unlimited [rad/s^2]', 0.0, 1000.0),
-    _Spec('robot_radius', 0.2, 'Radius r of the robot disc for collisions [m]', 0.0, 100.0),
-    _Spec('obstacles', _DOUBLE_ARRAY, 'Circular obstacles as a flat list [x0, y0, R0, x1, ...] '
-          '[m]; replaced by messages on wmr/obstacles',
-          allowed='a flat list of triples [x, y, R] with finite values and R > 0'),
-    _Spec('cmd_vel_timeout', 0.0, 'Stop when no good command arrived for this long, 0 = off; '
-          'must exceed the longest time between controller events [s]', 0.0, 3600.0),
-    _Spec('noise_std_xy', 0.0, 'Std of white noise on the odometry x and y [m]', 0.0, 10.0),
-    _Spec('noise_std_theta', 0.0, 'Std of white noise on the odometry heading [rad]',
-          0.0, 10.0),
-    _Spec('noise_std_v', 0.0, 'Std of white noise on the odometry v [m/s]', 0.0, 10.0),
-    _Spec('noise_std_omega', 0.0, 'Std of white noise on the odometry omega [rad/s]',
-          0.0, 10.0),
-    _Spec('disturbance_bias_v', 0.0, 'Constant input disturbance on v [m/s]', -10.0, 10.0),
-    _Spec('disturbance_bias_omega', 0.0, 'Constant input disturbance on omega [rad/s]',
-          -10.0, 10.0),
-    _Spec('disturbance_std_v', 0.0, 'Std of white input disturbance on v, per physics step '
-          '[m/s]', 0.0, 10.0),
-    _Spec('disturbance_std_omega', 0.0, 'Std of white input disturbance on omega, per physics '
-          'step [rad/s]', 0.0, 10.0),
-    _Spec('seed', 0, 'Seed of the noise and disturbance streams, -1 = fresh entropy [1]',
-          -1, 2 ** 31 - 1, read_only=True),
-)
-_SPECS = {spec.name: spec for spec in PARAMETERS}
-_CORE_NAMES = ('initial_pose', 'v_min', 'v_max', 'omega_min', 'omega_max', 'accel_v_max',
-               'accel_omega_max', 'robot_radius', 'cmd_vel_timeout', 'noise_std_xy',
-               'noise_std_theta', 'noise_std_v', 'noise_std_omega', 'disturbance_bias_v',
-               'disturbance_bias_omega', 'disturbance_std_v', 'disturbance_std_omega')
-
-
-def _error(name: str, value: Any, problem: str = '') -> ParameterError:
-    spec = _SPECS[name]
-    text = f"invalid parameter '{name}' = {value!r}"
-    if problem:
-        text += f': {problem}'
-    allowed = spec.allowed_text()
-    return ParameterError(f'{text}; allowed: {allowed} ({spec.description})' if allowed
-                          else f'{text} ({spec.description})')
-
-
-def _steps_per(name: str, physics_rate: float, rate: float) -> int:
-    """Whole number of physics steps per sample of a ``rate`` stream, or ParameterError."""
-    ratio = physics_rate / rate
-    steps = round(ratio)
-    if steps < 1 or abs(ratio - steps) > _RATE_TOL * max(1.0, ratio):
-        nearest = sorted({physics_rate / max(1, math.floor(ratio)),
-                          physics_rate / max(1, math.ceil(ratio))}, reverse=True)
-        raise ParameterError(
-            f"invalid parameter '{name}' = {rate!r}: physics_rate / {name} = {ratio:g} is not "
-            f'a whole number >= 1 (physics_rate = {physics_rate:g} Hz); allowed: '
-            f'physics_rate / n for a whole n >= 1, nearest '
-            + ' and '.join(f'{a:g} Hz' for a in nearest))
-    return steps
-
-
-@dataclasses.dataclass(frozen=True)
-class NodeSettings:
-    """The validated node-level settings (the rest goes into :class:`SimulatorConfig`)."""
-
-    physics_rate: float
-    odom_every: int
-    clock_every: int
-    publish_clock: bool
-    real_time_factor: float
-    odom_frame_id: str
-    base_frame_id: str
-    enable_stamped_cmd_vel: bool
-    obstacles: tuple[tuple[float, float, float], ...]
-
-
-def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
-                             ) -> tuple[NodeSettings, SimulatorConfig]:
-    """Validate all sim_node parameters together and split them into node and core settings.
-
-    Checks the single-value ranges and the rules across parameters (limits ordered, rates
-    dividing the physics rate, sim-time switches).
-
-    Parameters
-    ----------
-    values : dict
-        Parameter name -> value, for every name of :data:`PARAMETERS`.
-    use_sim_time : bool
-        The node's ``use_sim_time`` (incompatible with ``publish_clock``).
-
-    Raises
-    ------
-    ParameterError
-        Naming the first invalid parameter and its allowed values.
-    """
-    for spec in PARAMETERS:
-        value = values[spec.name]
-        if spec.lo is not None and not spec.lo <= value <= spec.hi:
-            raise _error(spec.name, value, 'out of range')
-    for name in ('odom_frame_id', 'base_frame_id'):
-        if not str(values[name]).strip():
-            raise _error(name, values[name])
-    rate = float(values['physics_rate'])
-    odom_every = _steps_per('odom_rate', rate, float(values['odom_rate']))
-    clock_every = _steps_per('clock_rate', rate, float(values['clock_rate']))
-    publish_clock = bool(values['publish_clock'])
-    factor = float(values['real_time_factor'])
-    if factor != 1.0 and not publish_clock:
-        raise _error('real_time_factor', factor, 'a factor other than 1 needs '
-                     'publish_clock:=true (otherwise the sim follows its node clock)')
-    if publish_clock and use_sim_time:
-        raise ParameterError("invalid parameters 'publish_clock' = True with 'use_sim_time' "
-                             '= True: the sim cannot both publish /clock and follow it; '
-                             'allowed: at most one of them true')
-    pose = list(values['initial_pose'])
-    if len(pose) != 3 or not all(math.isfinite(a) for a in pose):
-        raise _error('initial_pose', pose)
-    try:
-        obstacles = conversions.obstacles_from_flat(values['obstacles'] or [])
-    except ValueError as exc:
-        raise _error('obstacles', values['obstacles'], str(exc)) from None
-    for low, high in (('v_min', 'v_max'), ('omega_min', 'omega_max')):
-        if not values[low] < values[high]:
-            raise ParameterError(
-                f"invalid parameters '{low}' = {values[low]!r}, '{high}' = {values[high]!r}: "
-                f'the box U_c of eq. (6) needs {low} < {high}; allowed: {low} < {high}, each '
-                f'in [-100, 100]')
-    seed = int(values['seed'])
-    config = SimulatorConfig(
-        dt=1.0 / rate,
-        limits=ActuatorLimits(values['v_min'], values['v_max'],
-                              values['omega_min'], values['omega_max']),
-        robot_radius=values['robot_radius'], initial_state=tuple(pose),
-        accel_v_max=values['accel_v_max'], accel_omega_max=values['accel_omega_max'],
-        command_timeout=values['cmd_vel_timeout'],
-        noise_std_xy=values['noise_std_xy'], noise_std_theta=values['noise_std_theta'],
-        noise_std_v=values['noise_std_v'], noise_std_omega=values['noise_std_omega'],
-        disturbance_bias_v=values['disturbance_bias_v'],
-        disturbance_bias_omega=values['disturbance_bias_omega'],
-        disturbance_std_v=values['disturbance_std_v'],
-        disturbance_std_omega=values['disturbance_std_omega'],
-        seed=None if seed < 0 else seed)
-    settings = NodeSettings(
-        physics_rate=rate, odom_every=odom_every, clock_every=clock_every,
-        publish_clock=publish_clock, real_time_factor=factor,
-        odom_frame_id=str(values['odom_frame_id']), base_frame_id=str(values['base_frame_id']),
-        enable_stamped_cmd_vel=bool(values['enable_stamped_cmd_vel']),
-        obstacles=tuple(tuple(float(a) for a in row) for row in obstacles))
-    return settings, config
-
-
-def _coerce(spec: _Spec, value: Any) -> Any:
-    """Accept an integer (or integer list) where a float (list) is declared, else None."""
-    if isinstance(spec.default, float) and isinstance(value, int) \
-            and not isinstance(value, bool):
-        return float(value)
-    if spec.default is _DOUBLE_ARRAY or isinstance(spec.default, list):
-        if isinstance(value, (list, tuple)) and all(
-                isinstance(a, (int, float)) and not isinstance(a, bool) for a in value):
-            return [float(a) for a in value]
-    return None
+__all__ = ['main', 'NodeSettings', 'PARAMETERS', 'ParameterError', 'settings_from_parameters',
+           'SimNode']
 
 
 class _Throttle:
@@ -308,20 +102,20 @@ class SimNode(Node):
 
     def __init__(self, node_name: str = 'sim_node', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
+        use_sim_time = bool(self.get_parameter('use_sim_time').value)
         try:
-            self._values = self._declare_parameters()
-            use_sim_time = bool(self.get_parameter('use_sim_time').value)
-            self._settings, config = settings_from_parameters(self._values, use_sim_time)
+            self._params = NodeParameters(
+                self, PARAMETERS, lambda values: settings_from_parameters(values, use_sim_time),
+                self._apply_parameters)
         except ParameterError:
             self.destroy_node()
             raise
-        self._warn_unknown_overrides()
+        self._settings, config = self._params.validated
         s = self._settings
         self._sim = Simulator(config, s.obstacles)
         # Guards the simulator: the physics thread steps it, callbacks command it.
         self._lock = threading.Lock()
         self._dt = 1.0 / s.physics_rate
-        self._dt_ns = self._dt * 1e9
         self._throttle_nonfinite = _Throttle(1.0)
         self._throttle_saturated = _Throttle(5.0)
         self._throttle_planar = _Throttle(10.0)
@@ -366,8 +160,7 @@ class SimNode(Node):
         self._reset_srv = self.create_service(Trigger, 'sim/reset', self._on_reset)
 
         self._start_clock(use_sim_time)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.add_on_set_parameters_callback(self._on_set_use_sim_time)
         self._publish_collisions()
         if self._clock_pub is not None:
             self._clock_pub.publish(conversions.clock_message(self.stamp_ns(), self._clock_msg))
@@ -411,83 +204,32 @@ class SimNode(Node):
 
     def stamp_ns(self, steps: int | None = None) -> int:
         """Stamp [ns] of the physics state after ``steps`` steps (default: now)."""
-        n = self._sim.steps if steps is None else steps
-        return self._anchor_ns + round((n - self._anchor_steps) * self._dt_ns)
+        return self._pacer.stamp_ns(self._sim.steps if steps is None else steps)
 
     # -- parameters ----------------------------------------------------------------------
 
-    def _declare_parameters(self) -> dict[str, Any]:
-        values = {}
-        overrides = getattr(self, '_parameter_overrides', {})
-        for spec in PARAMETERS:
-            try:
-                param = self.declare_parameter(spec.name, spec.default, spec.descriptor())
-                value = param.value
-            except InvalidParameterTypeException:
-                given = overrides[spec.name].value if spec.name in overrides else None
-                value = _coerce(spec, given)
-                if value is None:
-                    expected = 'a list of numbers' if spec.default is _DOUBLE_ARRAY else \
-                        type(spec.default).__name__
-                    raise _error(spec.name, given, f'wrong type, expected {expected}') from None
-                try:
-                    # Declare with the converted value as default (read-only parameters
-                    # cannot be set after their declaration); the range is checked here.
-                    self.declare_parameter(spec.name, value, spec.descriptor(),
-                                           ignore_override=True)
-                except InvalidParameterValueException:
-                    raise _error(spec.name, given, 'out of range') from None
-            except InvalidParameterValueException:
-                given = overrides[spec.name].value if spec.name in overrides else spec.default
-                raise _error(spec.name, given, 'out of range') from None
-            except ParameterException as exc:
-                raise _error(spec.name, None, str(exc)) from None
-            values[spec.name] = [] if value is None and spec.default is _DOUBLE_ARRAY else value
-        return values
-
-    def _warn_unknown_overrides(self) -> None:
-        overrides = getattr(self, '_parameter_overrides', {})
-        for name in overrides:
-            if name not in _SPECS and name != 'use_sim_time' and not name.startswith('qos_'):
-                self.get_logger().warning(f"unknown parameter '{name}' ignored (known: "
-                                          f"{', '.join(sorted(_SPECS))})")
-
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        candidate = dict(self._values)
+    def _on_set_use_sim_time(self, params: list[Any]) -> SetParametersResult:
+        """Refuse a change of ``use_sim_time`` (it decides what drives the physics)."""
         for p in params:
-            if p.name == 'use_sim_time':
-                if bool(p.value) != self._use_sim_time:
-                    return SetParametersResult(
-                        successful=False, reason='use_sim_time of the sim is fixed at start-up '
-                        '(it decides what drives the physics)')
-                continue
-            if p.name in _SPECS:
-                value = p.value
-                if p.name == 'obstacles' and value is None:
-                    value = []
-                candidate[p.name] = value
-        try:
-            settings_from_parameters(candidate, False)
-        except (ParameterError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+            if p.name == 'use_sim_time' and bool(p.value) != self._use_sim_time:
+                return SetParametersResult(
+                    successful=False, reason='use_sim_time of the sim is fixed at start-up '
+                    '(it decides what drives the physics)')
         return SetParametersResult(successful=True)
 
-    def _after_set_parameters(self, params: list[Parameter]) -> None:
-        changed = [p for p in params if p.name in _SPECS]
-        if not changed:
-            return
-        for p in changed:
-            self._values[p.name] = [] if p.value is None and p.name == 'obstacles' else p.value
-        settings, config = settings_from_parameters(self._values, False)
+    def _apply_parameters(self, values: dict[str, Any], changed: list[str],
+                          validated: tuple[NodeSettings, SimulatorConfig]) -> None:
+        """Apply accepted changes (post-set): the core configuration and the obstacles."""
+        settings, config = validated
         with self._lock:
             self._sim.reconfigure(config)
             self._set_covariances()
-            if any(p.name == 'obstacles' for p in changed):
+            if 'obstacles' in changed:
                 self._settings = dataclasses.replace(self._settings,
                                                      obstacles=settings.obstacles)
                 self._sim.set_obstacles(settings.obstacles)
         self.get_logger().info('parameters set: ' + ', '.join(
-            f'{p.name}={p.value!r}' for p in changed))
+            f'{name}={values[name]!r}' for name in changed))
 
     def _set_covariances(self) -> None:
         cfg = self._sim.config
@@ -499,38 +241,32 @@ class SimNode(Node):
     # -- time ----------------------------------------------------------------------------
 
     def _start_clock(self, use_sim_time: bool) -> None:
-        """Set the time anchors and start the physics thread (or timer, on an external clock).
+        """Set up the pacer and the physics thread (or timer, on an external clock).
 
         On a wall-derived clock (own sim time, or the node clock on system time) a thread
-        runs the physics: an rclpy timer callback costs ~0.25 ms of executor overhead per
-        tick, ten times a physics step, and the thread keeps the executor free for commands.
-        On an external /clock (``use_sim_time``) an executor timer on the node clock follows
-        it (the thread could not sleep on sim time).
+        runs the physics: an rclpy timer callback costs much more executor time per tick than
+        a physics step, and the thread keeps the executor free for commands. On an external
+        /clock (``use_sim_time``) an executor timer on the node clock follows it (the thread
+        could not sleep on sim time).
         """
         s = self._settings
-        self._tick_steps = min(s.odom_every, max(1, math.floor(_MAX_TICK_SIM / self._dt)))
+        ticks = pacing.tick_steps(s.odom_every, self._dt)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._timer = None
         self._use_sim_time = use_sim_time
+        self._pacer: pacing.OwnClockPacer | pacing.NodeClockPacer
         if s.publish_clock:
-            # Sim time from 0, driven by the steady wall clock times real_time_factor.
-            self._anchor_ns, self._anchor_steps = 0, self._sim.steps
-            self._wall_anchor = time.monotonic()
-            self._wall_anchor_steps = self._sim.steps
-            steps_per_wall_second = s.physics_rate * s.real_time_factor
-            self._max_tick = max(1, math.ceil(_TICK_BUDGET * steps_per_wall_second))
-            self._max_debt = max(self._max_tick, math.ceil(_MAX_LAG * steps_per_wall_second))
+            self._pacer = pacing.OwnClockPacer(self._dt, s.real_time_factor, ticks,
+                                               self._sim.steps, time.monotonic())
             tick = self._tick_own_clock
         else:
-            self._anchor_ns = self.get_clock().now().nanoseconds
-            self._anchor_steps = self._sim.steps
-            lag = _MAX_LAG_FOLLOWER if use_sim_time else _MAX_LAG
-            self._max_debt = max(1, math.ceil(lag * s.physics_rate))
-            self._max_tick = self._max_debt
+            self._pacer = pacing.NodeClockPacer(
+                self._dt, ticks, self.get_clock().now().nanoseconds, self._sim.steps,
+                _MAX_LAG_FOLLOWER if use_sim_time else pacing.MAX_LAG, follower=use_sim_time)
             tick = self._tick_node_clock
         if use_sim_time:
-            self._timer = self.create_timer(self._tick_steps * self._dt, self._on_timer)
+            self._timer = self.create_timer(ticks * self._dt, self._on_timer)
         else:
             self._thread = threading.Thread(target=self._physics_loop, args=(tick,),
                                             name='sim_physics', daemon=True)
@@ -554,53 +290,34 @@ class SimNode(Node):
 
     def _tick_own_clock(self) -> float:
         """Sim-time mode: run the steps due at real_time_factor; return the wall wait [s]."""
-        now = time.monotonic()
-        k = self._settings.real_time_factor
-        target = self._wall_anchor_steps + math.floor(
-            (now - self._wall_anchor) * k / self._dt + 1e-9)
-        due = target - self._sim.steps
-        if due > 0:
-            n = min(due, self._max_tick)
-            if due > self._max_debt:
-                # Overloaded: slow sim time down instead of skipping physics. After this tick
-                # the sim is exactly on time with respect to the moved anchor.
-                self.lag_events += 1
-                self._wall_anchor = now
-                self._wall_anchor_steps = self._sim.steps + n
-                if self._throttle_lag.ready():
-                    self.get_logger().warning(
-                        f'sim time is falling behind real_time_factor {k:g} (owed '
-                        f'{due * self._dt:.3f} s of sim time); slowing sim time down, no '
-                        f'physics step is skipped')
-            self._run_steps(n)
-            if n < due:
-                return 0.0                # owed steps left: continue after releasing the lock
-        n_next = (self._sim.steps // self._tick_steps + 1) * self._tick_steps
-        wake = self._wall_anchor + (n_next - self._wall_anchor_steps) * self._dt / k
-        return min(max(wake - time.monotonic(), _MIN_TICK_WALL), 0.1)
+        pacer = self._pacer
+        tick = pacer.due(time.monotonic(), self._sim.steps)
+        if tick.lagged:
+            self.lag_events += 1
+            if self._throttle_lag.ready():
+                self.get_logger().warning(
+                    f'sim time is falling behind real_time_factor '
+                    f'{self._settings.real_time_factor:g} (owed {tick.owed:.3f} s of sim '
+                    f'time); slowing sim time down, no physics step is skipped')
+        self._run_steps(tick.run)
+        if tick.more:
+            return 0.0                    # owed steps left: continue after releasing the lock
+        return pacer.wait(time.monotonic(), self._sim.steps)
 
     def _tick_node_clock(self) -> float:
         """Node-clock mode: run the steps due to catch up with it; return the wait [s]."""
         now_ns = self.get_clock().now().nanoseconds
-        due = math.floor((now_ns - self._anchor_ns) / self._dt_ns + 1e-9) \
-            - (self._sim.steps - self._anchor_steps)
-        if due < -1 or due > self._max_debt:
-            # The clock jumped (back, or far ahead: a suspended process, the first /clock
-            # message, overload). Re-anchor at the clock; the robot stands still over the gap.
-            started = not (self._use_sim_time and self._sim.steps == self._anchor_steps)
-            if started:
-                self.lag_events += 1
-                self.dropped_steps += max(due, 0)
-                if self._throttle_lag.ready():
-                    self.get_logger().warning(
-                        f'physics is {due * self._dt:.3f} s off the node clock (clock jump or '
-                        f'overload); re-anchoring at the clock, the robot stands still over '
-                        f'the gap')
-            self._anchor_ns, self._anchor_steps = now_ns, self._sim.steps
-        elif due > 0:
-            self._run_steps(due)
-        n_next = (self._sim.steps // self._tick_steps + 1) * self._tick_steps
-        return min(max((self.stamp_ns(n_next) - now_ns) * 1e-9, 2e-4), 0.1)
+        tick = self._pacer.due(now_ns, self._sim.steps)
+        if tick.lagged:
+            self.lag_events += 1
+            self.dropped_steps += tick.dropped
+            if self._throttle_lag.ready():
+                self.get_logger().warning(
+                    f'physics is {tick.owed:.3f} s off the node clock (clock jump or '
+                    f'overload); re-anchoring at the clock, the robot stands still over '
+                    f'the gap')
+        self._run_steps(tick.run)
+        return self._pacer.wait(now_ns, self._sim.steps)
 
     def _run_steps(self, n: int) -> None:
         sim = self._sim
@@ -706,8 +423,17 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the sim node; exit code 2 on invalid parameters (one error line, no traceback)."""
-    rclpy.init(args=args)
+    """Run the sim node; exit code 2 on invalid parameters (one error line, no traceback).
+
+    ``--help`` prints the parameters and exits 0; a misspelt ``-p`` name is warned about,
+    naming the closest declared parameter.
+    """
+    argv = list(sys.argv if args is None else args)
+    if print_help_if_asked(argv, 'sim_node', __doc__.split('\n\n')[0], PARAMETERS):
+        return 0
+    rclpy.init(args=argv)
+    for line in unknown_overrides(override_names(argv, 'sim_node'), PARAMETERS):
+        rclpy.logging.get_logger('sim_node').warning(line)
     # The physics thread and the executor share the GIL; a shorter switch interval bounds
     # how long a busy executor (e.g. a command flood) can delay a physics tick (default 5 ms).
     sys.setswitchinterval(0.001)

@@ -1,0 +1,183 @@
+"""The parameters of ``sim_node``: the declared table and the one validation of all of them.
+
+ROS-free (the table is data for :class:`wmr_common.parameters.NodeParameters`, which declares
+it on the node): :func:`settings_from_parameters` checks every value and the rules across
+parameters and splits them into the node's :class:`NodeSettings` and the core's
+:class:`~wmr_sim.simulator.SimulatorConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from wmr_common import conversions
+from wmr_common.parameters import DOUBLE_ARRAY, ParameterError, ParameterSpec
+from wmr_common.unicycle import ActuatorLimits
+from wmr_sim.simulator import SimulatorConfig
+
+_RATE_TOL = 1e-9
+
+_Spec = ParameterSpec
+_DOUBLE_ARRAY = DOUBLE_ARRAY
+
+PARAMETERS = (
+    _Spec('physics_rate', 200.0, 'Fixed physics step rate, dt = 1/physics_rate [Hz]',
+          1.0, 10000.0, read_only=True),
+    _Spec('odom_rate', 100.0, 'Rate of odom and sim/ground_truth, in the time driving the sim '
+          '[Hz]; physics_rate / odom_rate must be a whole number', 0.1, 10000.0,
+          read_only=True),
+    _Spec('clock_rate', 100.0, 'Rate of /clock in sim time when publish_clock [Hz]; '
+          'physics_rate / clock_rate must be a whole number', 0.1, 10000.0, read_only=True),
+    _Spec('publish_clock', False, 'Be the clock source: publish /clock and run on sim time '
+          'real_time_factor times faster than wall time [bool]', read_only=True),
+    _Spec('real_time_factor', 1.0, 'Sim seconds per wall second when publish_clock [1]',
+          0.01, 1000.0, read_only=True),
+    _Spec('odom_frame_id', 'odom', 'Frame of the odometry and ground-truth poses and of the '
+          'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
+    _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
+          read_only=True, allowed='a non-empty frame name'),
+    _Spec('enable_stamped_cmd_vel', False, 'Subscribe cmd_vel as geometry_msgs/TwistStamped '
+          '(as Nav2) instead of Twist [bool]', read_only=True),
+    _Spec('initial_pose', [0.0, 0.0, 0.0], 'Pose at start-up and after sim/reset, '
+          '[x, y, theta] [m, m, rad]', allowed='3 finite numbers [x, y, theta]'),
+    _Spec('v_min', -0.2, 'Lower linear velocity limit of U_c, eq. (6) [m/s]', -100.0, 100.0),
+    _Spec('v_max', 1.0, 'Upper linear velocity limit of U_c, eq. (6) [m/s]', -100.0, 100.0),
+    _Spec('omega_min', -1.5, 'Lower angular velocity limit of U_c, eq. (6) [rad/s]',
+          -100.0, 100.0),
+    _Spec('omega_max', 1.5, 'Upper angular velocity limit of U_c, eq. (6) [rad/s]',
+          -100.0, 100.0),
+    _Spec('accel_v_max', 0.0, 'Largest |dv/dt| of the applied velocity, 0 = unlimited '
+          '[m/s^2]', 0.0, 1000.0),
+    _Spec('accel_omega_max', 0.0, 'Largest |domega/dt| of the applied angular velocity, '
+          '0 = unlimited [rad/s^2]', 0.0, 1000.0),
+    _Spec('robot_radius', 0.2, 'Radius r of the robot disc for collisions [m]', 0.0, 100.0),
+    _Spec('obstacles', _DOUBLE_ARRAY, 'Circular obstacles as a flat list [x0, y0, R0, x1, ...] '
+          '[m]; replaced by messages on wmr/obstacles',
+          allowed='a flat list of triples [x, y, R] with finite values and R > 0'),
+    _Spec('cmd_vel_timeout', 0.0, 'Stop when no good command arrived for this long, 0 = off; '
+          'must exceed the longest time between controller events [s]', 0.0, 3600.0),
+    _Spec('noise_std_xy', 0.0, 'Std of white noise on the odometry x and y [m]', 0.0, 10.0),
+    _Spec('noise_std_theta', 0.0, 'Std of white noise on the odometry heading [rad]',
+          0.0, 10.0),
+    _Spec('noise_std_v', 0.0, 'Std of white noise on the odometry v [m/s]', 0.0, 10.0),
+    _Spec('noise_std_omega', 0.0, 'Std of white noise on the odometry omega [rad/s]',
+          0.0, 10.0),
+    _Spec('disturbance_bias_v', 0.0, 'Constant input disturbance on v [m/s]', -10.0, 10.0),
+    _Spec('disturbance_bias_omega', 0.0, 'Constant input disturbance on omega [rad/s]',
+          -10.0, 10.0),
+    _Spec('disturbance_std_v', 0.0, 'Std of white input disturbance on v, per physics step '
+          '[m/s]', 0.0, 10.0),
+    _Spec('disturbance_std_omega', 0.0, 'Std of white input disturbance on omega, per physics '
+          'step [rad/s]', 0.0, 10.0),
+    _Spec('seed', 0, 'Seed of the noise and disturbance streams, -1 = fresh entropy [1]',
+          -1, 2 ** 31 - 1, read_only=True),
+)
+_SPECS = {spec.name: spec for spec in PARAMETERS}
+
+
+def _error(name: str, value: Any, problem: str = 'not allowed') -> ParameterError:
+    return _SPECS[name].error(value, problem)
+
+
+def _steps_per(name: str, physics_rate: float, rate: float) -> int:
+    """Whole number of physics steps per sample of a ``rate`` stream, or ParameterError."""
+    ratio = physics_rate / rate
+    steps = round(ratio)
+    if steps < 1 or abs(ratio - steps) > _RATE_TOL * max(1.0, ratio):
+        nearest = sorted({physics_rate / max(1, math.floor(ratio)),
+                          physics_rate / max(1, math.ceil(ratio))}, reverse=True)
+        raise ParameterError(
+            f"invalid parameter '{name}' = {rate!r}: physics_rate / {name} = {ratio:g} is not "
+            f'a whole number >= 1 (physics_rate = {physics_rate:g} Hz); allowed: '
+            f'physics_rate / n for a whole n >= 1, nearest '
+            + ' and '.join(f'{a:g} Hz' for a in nearest))
+    return steps
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeSettings:
+    """The validated node-level settings (the rest goes into :class:`SimulatorConfig`)."""
+
+    physics_rate: float
+    odom_every: int
+    clock_every: int
+    publish_clock: bool
+    real_time_factor: float
+    odom_frame_id: str
+    base_frame_id: str
+    enable_stamped_cmd_vel: bool
+    obstacles: tuple[tuple[float, float, float], ...]
+
+
+def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
+                             ) -> tuple[NodeSettings, SimulatorConfig]:
+    """Validate all sim_node parameters together and split them into node and core settings.
+
+    Checks the single-value ranges and the rules across parameters (limits ordered, rates
+    dividing the physics rate, sim-time switches).
+
+    Parameters
+    ----------
+    values : dict
+        Parameter name -> value, for every name of :data:`PARAMETERS`.
+    use_sim_time : bool
+        The node's ``use_sim_time`` (incompatible with ``publish_clock``).
+
+    Raises
+    ------
+    ParameterError
+        Naming the first invalid parameter and its allowed values.
+    """
+    values = {spec.name: spec.check(values[spec.name]) for spec in PARAMETERS}
+    for name in ('odom_frame_id', 'base_frame_id'):
+        if not str(values[name]).strip():
+            raise _error(name, values[name])
+    rate = float(values['physics_rate'])
+    odom_every = _steps_per('odom_rate', rate, float(values['odom_rate']))
+    clock_every = _steps_per('clock_rate', rate, float(values['clock_rate']))
+    publish_clock = bool(values['publish_clock'])
+    factor = float(values['real_time_factor'])
+    if factor != 1.0 and not publish_clock:
+        raise _error('real_time_factor', factor, 'a factor other than 1 needs '
+                     'publish_clock:=true (otherwise the sim follows its node clock)')
+    if publish_clock and use_sim_time:
+        raise ParameterError("invalid parameters 'publish_clock' = True with 'use_sim_time' "
+                             '= True: the sim cannot both publish /clock and follow it; '
+                             'allowed: at most one of them true')
+    pose = list(values['initial_pose'])
+    if len(pose) != 3 or not all(math.isfinite(a) for a in pose):
+        raise _error('initial_pose', pose)
+    try:
+        obstacles = conversions.obstacles_from_flat(values['obstacles'] or [])
+    except ValueError as exc:
+        raise _error('obstacles', values['obstacles'], str(exc)) from None
+    for low, high in (('v_min', 'v_max'), ('omega_min', 'omega_max')):
+        if not values[low] < values[high]:
+            raise ParameterError(
+                f"invalid parameters '{low}' = {values[low]!r}, '{high}' = {values[high]!r}: "
+                f'the box U_c of eq. (6) needs {low} < {high}; allowed: {low} < {high}, each '
+                f'in [-100, 100]')
+    seed = int(values['seed'])
+    config = SimulatorConfig(
+        dt=1.0 / rate,
+        limits=ActuatorLimits(values['v_min'], values['v_max'],
+                              values['omega_min'], values['omega_max']),
+        robot_radius=values['robot_radius'], initial_state=tuple(pose),
+        accel_v_max=values['accel_v_max'], accel_omega_max=values['accel_omega_max'],
+        command_timeout=values['cmd_vel_timeout'],
+        noise_std_xy=values['noise_std_xy'], noise_std_theta=values['noise_std_theta'],
+        noise_std_v=values['noise_std_v'], noise_std_omega=values['noise_std_omega'],
+        disturbance_bias_v=values['disturbance_bias_v'],
+        disturbance_bias_omega=values['disturbance_bias_omega'],
+        disturbance_std_v=values['disturbance_std_v'],
+        disturbance_std_omega=values['disturbance_std_omega'],
+        seed=None if seed < 0 else seed)
+    settings = NodeSettings(
+        physics_rate=rate, odom_every=odom_every, clock_every=clock_every,
+        publish_clock=publish_clock, real_time_factor=factor,
+        odom_frame_id=str(values['odom_frame_id']), base_frame_id=str(values['base_frame_id']),
+        enable_stamped_cmd_vel=bool(values['enable_stamped_cmd_vel']),
+        obstacles=tuple(tuple(float(a) for a in row) for row in obstacles))
+    return settings, config
