@@ -168,8 +168,9 @@ def main(argv=None):
         notes.append(note)
         if path is not None:
             references.append(('3 obst.', path, THREE_OBSTACLES))
-            # PAPER_NOTES: a lane no wider than the planner margin keeps the robot clear of
-            # the obstacles; that lane needs a start inside it (and c below its half-width).
+            # docs/paper_readings.md: a lane no wider than the planner margin keeps the robot
+            # clear of the obstacles; that lane needs a start inside it (and c below its
+            # half-width).
             references.append(('3 obst. lane=eps', path, THREE_OBSTACLES, (0.05, 0.05),
                                {'lane_half_width': MARGIN, 'c': 0.05}))
     print(f'Closed loop, exact unicycle, {1 / DT:.0f} Hz ticks, 20 s; start {LATERAL} m left of '
