@@ -22,7 +22,7 @@ def test_defaults_are_valid():
     ({'Q': (1.0, 1.0)}, 'Q'),
     ({'Q': (1.0, -1.0, 1.0)}, 'Q'),
     ({'R': (1.0, math.nan)}, 'R'),
-    ({'alpha': 0.9}, r'alpha\^2 must exceed'),       # alpha^2 <= min(R) (PAPER_NOTES)
+    ({'alpha': 0.9}, r'alpha\^2 must exceed'),       # alpha^2 <= min(R) (docs/paper_readings.md)
     ({'alpha': 1.0, 'R': (1.0, 2.0)}, 'alpha'),
     ({'gamma': 0.0}, 'gamma'),
     ({'alpha1': 1.0}, r'alpha1 must lie in \(0, 1\)'),
@@ -54,8 +54,16 @@ def test_invalid_values_raise_naming_the_parameter(changes, pattern):
         ControllerConfig(**changes)
 
 
-def test_config_error_is_a_value_error():
-    assert issubclass(ControllerConfigError, ValueError)
+@pytest.mark.parametrize('changes', [{'alpha': 0.9}, {'gamma': -0.5}, {'mode': 'mpc'},
+                                     {'threshold_cap': 7.5}])
+def test_config_error_is_one_line_with_the_value_and_caught_as_a_parameter_error(changes):
+    # The node and scripts catch one error type (wmr_common's ParameterError); the message is
+    # one line that quotes the offending value.
+    from wmr_common.parameters import ParameterError
+    with pytest.raises(ParameterError) as info:
+        ControllerConfig(**changes)
+    (value,) = changes.values()
+    assert repr(value) in str(info.value) and '\n' not in str(info.value)
 
 
 def test_missing_weights_file_is_reported_at_construction(tmp_path):

@@ -353,3 +353,51 @@ def test_integer_given_for_a_double_parameter_is_accepted(rclpy_context, tmp_pat
         assert node.config.alpha == 2.0 and isinstance(node.get_parameter('alpha').value, float)
     finally:
         node.destroy_node()
+
+
+def test_help_prints_every_parameter_and_exits(ros_domain):
+    proc = subprocess.run([sys.executable, '-m', 'wmr_etc_controller.controller_node', '--help'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    from wmr_etc_controller.controller_node import PARAMETERS
+    listed = {line.split()[0] for line in proc.stdout.splitlines() if line.startswith('  ')}
+    assert listed == {spec.name for spec in PARAMETERS}
+    assert 'lane_half_width' in proc.stdout and 'default 0.4' in proc.stdout
+
+
+def test_misspelt_parameter_warns_with_the_closest_name(ros_domain):
+    proc = subprocess.Popen([sys.executable, '-m', 'wmr_etc_controller.controller_node',
+                             '--ros-args', '-p', 'lane_half_widht:=0.2', '-p',
+                             'record_bag:=false'], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines = []
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            lines.append(line)
+            if 'unknown parameter' in line or not line:
+                break
+    finally:
+        proc.send_signal(2)
+        proc.wait(timeout=30)
+    assert any("unknown parameter 'lane_half_widht' ignored; did you mean 'lane_half_width'?"
+               in line for line in lines), lines
+
+
+def test_default_bag_goes_under_ros_home_not_the_working_directory(rclpy_context, tmp_path,
+                                                                   monkeypatch):
+    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'roshome'))
+    work = tmp_path / 'work'
+    work.mkdir()
+    monkeypatch.chdir(work)
+    node = ControllerNode(context=rclpy_context,
+                          parameter_overrides=[Parameter('record_bag', value=True)])
+    try:
+        bag = pathlib.Path(node.bag_path)
+        assert bag.parent == tmp_path / 'roshome' / 'wmr_controller_bags'
+        assert bag.name.startswith('controller_bag_')
+    finally:
+        node.destroy_node()
+    assert list(work.iterdir()) == []
+    assert (bag / 'metadata.yaml').exists()

@@ -11,7 +11,7 @@ from wmr_common.unicycle import ActuatorLimits, step_exact, TimedTrajectory, wra
 from wmr_etc_controller.tracking import (augmented_dynamics, augmented_state, input_cost,
                                          input_cost_scalar, mismatch_box,
                                          reference_dynamics, reference_frame_error,
-                                         reference_frame_error_scalar, sample_reference,
+                                         reference_frame_error_scalar,
                                          split_augmented_state, steady_input,
                                          tracking_error, trajectory_from_waypoints, ubar,
                                          wrap_scalar)
@@ -107,12 +107,20 @@ def test_input_cost_is_quadratic_near_zero_and_bounded():
     assert input_cost(ub * 3.0, ub, r) == pytest.approx(bound)
 
 
-def test_sample_reference_uses_shared_interpolation():
+def test_controller_error_is_against_the_exact_arc_of_the_reference():
+    # Oracle: a constant-control reference is a circle, in closed form; the controller's error
+    # (eq. 3) at a time between nodes must be the pose minus that circle's point.
+    from wmr_etc_controller.controller import ControllerConfig, EtcController
+    v, w = 0.5, 0.4
     t = np.linspace(0.0, 2.0, 5)
-    traj = TimedTrajectory.from_rollout(t, [0, 0, 0], [[0.5, 0.2]] * 4)
-    state, control = traj.sample(0.77)
-    s, u = sample_reference(traj, 0.77)
-    assert s == pytest.approx(state) and u == pytest.approx(control)
+    traj = TimedTrajectory.from_rollout(t, [0.0, 0.0, 0.0], [[v, w]] * 4)
+    ctrl = EtcController(ControllerConfig())
+    ctrl.set_trajectory(traj, 10.0)
+    tau, pose = 0.77, (0.3, 0.2, 0.1)
+    res = ctrl.step(10.0 + tau, pose)
+    x_d, y_d, th_d = v / w * math.sin(w * tau), v / w * (1.0 - math.cos(w * tau)), w * tau
+    assert res.tracking_error == pytest.approx(
+        (pose[0] - x_d, pose[1] - y_d, pose[2] - th_d), abs=1e-9)
 
 
 def test_trajectory_from_waypoints_reproduces_a_rollout():

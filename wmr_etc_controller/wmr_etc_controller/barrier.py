@@ -2,8 +2,8 @@
 
 The lane is the strip of half-width ``r_hw`` around the path the controller tracks, zeta'_d
 (the planner's obstacle-avoidant path, not the original reference, which may cross the
-obstacle; PAPER_NOTES). ``eta = [-sin theta'_d, cos theta'_d]`` is the unit normal of zeta'_d
-at the current reference point, so ``d_proj = |eta^T (p - p'_d)| = |eps_lat|``, the
+obstacle; docs/paper_readings.md). ``eta = [-sin theta'_d, cos theta'_d]`` is the unit normal
+of zeta'_d at the current reference point, so ``d_proj = |eta^T (p - p'_d)| = |eps_lat|``, the
 cross-track part of the tracking error in the reference frame (see ``tracking.py``)::
 
     h_cbf = r_hw - d_proj                              (15)  safe set: h_cbf >= 0
@@ -40,7 +40,7 @@ class LaneBarrier:
     ----------
     r_hw : float
         Lane half-width r_hw [m], positive. Keep it no larger than the planner margin epsilon
-        so that staying in the lane keeps the robot clear of the obstacle (PAPER_NOTES).
+        so that staying in the lane keeps the robot clear of the obstacle (docs/paper_readings.md).
     k_p : float
         Gain k_p of the barrier penalty B in the running cost (16), positive.
     c : float
@@ -146,10 +146,6 @@ class LaneBarrier:
     def h_cbf_z(self, z: npt.ArrayLike) -> float:
         """``h_cbf(z)`` of eq. (15) for the augmented state ``z`` (shape (6,)) [m]."""
         return self.h_cbf(self.lateral_error(z))
-
-    def barrier_z(self, z: npt.ArrayLike) -> float:
-        """``B(z)`` of eq. (16) for the augmented state ``z`` (shape (6,))."""
-        return self.barrier(self.h_cbf_z(z))
 
     def bound_z(self, z: npt.ArrayLike) -> float:
         """``B_bound(z)`` of eq. (26) for the augmented state ``z`` (shape (6,))."""

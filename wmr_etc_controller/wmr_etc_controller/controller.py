@@ -21,11 +21,11 @@ At the end of the trajectory (t - t0 >= duration) the controller sends one zero 
 (reason ``'end'``) and stops; :meth:`EtcController.stop` sends a zero command (reason
 ``'stop'``, e.g. stale odometry) and the next sample resumes (reason ``'resume'``).
 
-Where this implementation goes beyond PAPER_NOTES (and why):
+Where this implementation goes beyond docs/paper_readings.md (and why):
 
 - Lane (15): ``d_proj`` is measured at the orthogonal projection of the robot onto zeta'_d
   (the paper's "projection point", :class:`~wmr_etc_controller.barrier.LanePath`), not at the
-  current time-indexed reference point (PAPER_NOTES; still available as
+  current time-indexed reference point (docs/paper_readings.md; still available as
   ``lane_reference='reference_point'``). The barrier reaches the input only through the
   speed, so it makes along-track errors; on a curved path the reference-point frame turns
   them into cross-track errors, and the loop fed itself: on the planner's three-obstacle path
@@ -44,354 +44,33 @@ Where this implementation goes beyond PAPER_NOTES (and why):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
 
-from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.barrier import LaneBarrier, LanePath
 from wmr_etc_controller.baselines import kanayama_control, KanayamaGains
-from wmr_etc_controller.critic import BASES, Basis, Critic, load_weights, lqr_weights
+from wmr_etc_controller.config import (ControllerConfig, ControllerConfigError,
+                                       LANE_REFERENCES, MODES)
+from wmr_etc_controller.critic import Basis, Critic, load_weights, lqr_weights
 from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, LearningStats,
-                                         ProbingSignal, running_cost_scalar,
-                                         validate_learning_gains)
-from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
-from wmr_etc_controller.tracking import ubar_scalar, wrap_scalar
+                                         ProbingSignal, running_cost_scalar)
+from wmr_etc_controller.policy import saturated_policy_scalar
+from wmr_etc_controller.records import (ControllerStats, CriticRecord, EventRecord, REASONS,
+                                        TickResult)
+from wmr_etc_controller.tracking import (reference_frame_error_scalar, ubar_scalar,
+                                         wrap_scalar)
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Controller modes.
-MODES = ('etc', 'periodic', 'kanayama')
-#: Event reasons (TriggerEvent.reason).
-REASONS = ('first', 'trigger', 'max_interval', 'stop', 'resume', 'end')
-#: Where the lane of eq. (15) is measured from.
-LANE_REFERENCES = ('path', 'reference_point')
-#: Controller states (the node publishes them on wmr/controller_state).
-STATES = ('waiting_for_reference', 'tracking', 'stopped', 'done')
+__all__ = ['ControllerConfig', 'ControllerConfigError', 'ControllerStats', 'CriticRecord',
+           'EtcController', 'EventRecord', 'LANE_REFERENCES', 'MODES', 'REASONS', 'TickResult']
 
 # Nominal speed for the LQR initial weights when the trajectory's mean speed is below it [m/s].
 _MIN_LQR_SPEED = 0.05
-
-
-class ControllerConfigError(ValueError):
-    """An invalid controller parameter; the message names the parameter and its range."""
-
-
-def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-        raise ControllerConfigError(f'{name} must be positive and finite, got {value!r}')
-
-
-@dataclasses.dataclass(frozen=True)
-class ControllerConfig:
-    """Every gain and option of the controller (the node's parameters carry the same names).
-
-    Attributes
-    ----------
-    mode : str
-        ``'etc'`` (default), ``'periodic'`` or ``'kanayama'``.
-    Q : tuple of 3 floats
-        Diagonal of Q in eq. (17) on the reference-frame error (along-track [1/m^2],
-        cross-track [1/m^2], heading [1/rad^2]), positive.
-    R : tuple of 2 floats
-        Diagonal of R in eq. (18) (``[s^2/m^2, s^2/rad^2]``), positive.
-    alpha : float
-        Attenuation level of eq. (19), (23), (25); ``alpha^2 > min(R)`` required.
-    gamma : float
-        Zeno guard of eq. (25) [norm of (m/s, rad/s)], positive.
-    alpha1, alpha2 : float
-        Learning gains of eq. (29) and (28); ``0 < alpha1 < 1``, ``0 < alpha2 < 1/2``.
-    k_p : float
-        Barrier gain of eq. (16), positive.
-    c : float
-        Regulariser of B_bound in eq. (26) [m], positive.
-    lane_half_width : float
-        r_hw of eq. (15) [m], positive.
-    use_barrier : bool
-        False removes B and B_bound (no lane keeping; for comparison).
-    lane_reference : str
-        ``'path'`` (default): d_proj of eq. (15) at the orthogonal projection of the robot onto
-        zeta'_d (the paper's "projection point"); ``'reference_point'``: the cross-track
-        error at the current time-indexed reference point (PAPER_NOTES' reading).
-    v_min, v_max, omega_min, omega_max : float
-        U_c of eq. (6) [m/s, rad/s].
-    ubar_floor : float
-        Floor of ubar in eq. (18) [m/s, rad/s], positive.
-    basis : str
-        Critic basis of eq. (26), one of :data:`critic.BASES`.
-    initial_weights : str or tuple of floats
-        ``'lqr'`` (default), ``'zeros'``, a file path, or the weights themselves.
-    lqr_speed : float
-        Nominal reference speed for the LQR weights [m/s]; 0 takes the trajectory's mean
-        speed (and mean turn rate).
-    learning : bool
-        Adapt the critic by (27)-(29).
-    weight_bound : float
-        Guard radius of ``|W - W0|``, positive.
-    probing_v, probing_omega : float
-        Probing signal amplitudes [m/s, rad/s], >= 0 (0: off, the default).
-    trigger_form : str
-        ``'guarded'`` (default) or ``'paper'``.
-    threshold_cap : float
-        Guarded trigger: largest threshold [norm of (m/s, rad/s)]; ``gamma <= cap <`` the
-        smallest width of U_c.
-    max_inter_event_time : float
-        Guarded trigger: longest time between events [s], positive.
-    kanayama_k_x, kanayama_k_y, kanayama_k_theta : float
-        Gains of the Kanayama baseline [1/s, 1/m^2, 1/m], positive.
-    """
-
-    mode: str = 'etc'
-    Q: tuple[float, ...] = (1.0, 4.0, 1.0)
-    R: tuple[float, ...] = (1.0, 1.0)
-    alpha: float = 1.2
-    gamma: float = 0.02
-    alpha1: float = 0.5
-    alpha2: float = 0.25
-    k_p: float = 0.1
-    c: float = 0.1
-    lane_half_width: float = 0.4
-    use_barrier: bool = True
-    lane_reference: str = 'path'
-    v_min: float = -0.2
-    v_max: float = 1.0
-    omega_min: float = -1.5
-    omega_max: float = 1.5
-    ubar_floor: float = 1e-3
-    basis: str = 'quadratic'
-    initial_weights: str | tuple[float, ...] = 'lqr'
-    lqr_speed: float = 0.0
-    learning: bool = True
-    weight_bound: float = 1.0
-    probing_v: float = 0.0
-    probing_omega: float = 0.0
-    trigger_form: str = 'guarded'
-    threshold_cap: float = 0.1
-    max_inter_event_time: float = 2.0
-    kanayama_k_x: float = 1.0
-    kanayama_k_y: float = 4.0
-    kanayama_k_theta: float = 4.0
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ControllerConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
-        q = tuple(float(x) for x in self.Q)
-        r = tuple(float(x) for x in self.R)
-        if len(q) != 3 or not all(math.isfinite(x) and x > 0.0 for x in q):
-            raise ControllerConfigError(f'Q must be 3 positive finite numbers, got {self.Q!r}')
-        if len(r) != 2 or not all(math.isfinite(x) and x > 0.0 for x in r):
-            raise ControllerConfigError(f'R must be 2 positive finite numbers, got {self.R!r}')
-        object.__setattr__(self, 'Q', q)
-        object.__setattr__(self, 'R', r)
-        for name in ('alpha', 'gamma', 'k_p', 'c', 'lane_half_width', 'ubar_floor',
-                     'weight_bound', 'threshold_cap', 'max_inter_event_time', 'kanayama_k_x',
-                     'kanayama_k_y', 'kanayama_k_theta'):
-            _positive(name, getattr(self, name))
-        try:
-            validate_attenuation(self.alpha, r)
-            validate_learning_gains(self.alpha1, self.alpha2)
-            self.limits
-        except ValueError as exc:
-            raise ControllerConfigError(str(exc)) from None
-        if self.lane_reference not in LANE_REFERENCES:
-            raise ControllerConfigError(f'lane_reference must be one of {LANE_REFERENCES}, '
-                                        f'got {self.lane_reference!r}')
-        if self.basis not in BASES:
-            raise ControllerConfigError(f'basis must be one of {BASES}, got {self.basis!r}')
-        if self.trigger_form not in TRIGGER_FORMS:
-            raise ControllerConfigError(
-                f'trigger_form must be one of {TRIGGER_FORMS}, got {self.trigger_form!r}')
-        if self.threshold_cap < self.gamma:
-            raise ControllerConfigError(
-                f'threshold_cap ({self.threshold_cap!r}) must be at least gamma '
-                f'({self.gamma!r})')
-        width = min(self.v_max - self.v_min, self.omega_max - self.omega_min)
-        if not self.threshold_cap < width:
-            raise ControllerConfigError(
-                f'threshold_cap ({self.threshold_cap!r}) must be below the smallest width of '
-                f'the input box U_c ({width!r}), or the guarded trigger could lock out')
-        if self.ubar_floor >= 0.5 * width:
-            raise ControllerConfigError(
-                f'ubar_floor ({self.ubar_floor!r}) must be below half the smallest width of '
-                f'U_c ({0.5 * width!r})')
-        if not (math.isfinite(self.lqr_speed) and self.lqr_speed >= 0.0):
-            raise ControllerConfigError(f'lqr_speed must be >= 0, got {self.lqr_speed!r}')
-        for name in ('probing_v', 'probing_omega'):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ControllerConfigError(f'{name} must be >= 0, got {value!r}')
-        if self.c >= self.lane_half_width:
-            raise ControllerConfigError(
-                f'c ({self.c!r}) must be below lane_half_width ({self.lane_half_width!r})')
-        w0 = self.initial_weights
-        if isinstance(w0, str):
-            if w0 not in ('lqr', 'zeros') and not w0.strip():
-                raise ControllerConfigError("initial_weights must be 'lqr', 'zeros', a file "
-                                            'path or a list of weights, got an empty string')
-        else:
-            size = Basis(self.basis).size
-            values = tuple(float(x) for x in w0)
-            if len(values) != size or not all(math.isfinite(x) for x in values):
-                raise ControllerConfigError(f'initial_weights must hold {size} finite numbers '
-                                            f'for basis {self.basis!r}, got {w0!r}')
-            object.__setattr__(self, 'initial_weights', values)
-
-    @property
-    def limits(self) -> ActuatorLimits:
-        """U_c of eq. (6)."""
-        return ActuatorLimits(self.v_min, self.v_max, self.omega_min, self.omega_max)
-
-    @property
-    def trigger(self) -> TriggerRule:
-        """The trigger rule of eq. (25) built from this configuration."""
-        return TriggerRule(self.trigger_form, self.alpha, self.gamma, self.threshold_cap,
-                           self.max_inter_event_time)
-
-    def replace(self, **changes: object) -> 'ControllerConfig':
-        """Return a validated copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
-
-
-@dataclasses.dataclass(frozen=True)
-class EventRecord:
-    """One event (fields as in ``wmr_interfaces/TriggerEvent``).
-
-    Attributes
-    ----------
-    index : int
-        Event index k from 0 at the first command of a trajectory.
-    stamp : float
-        Clock time of the event (the odometry sample time) [s].
-    time : float
-        Trajectory time ``t_k - t_0`` [s].
-    inter_event_time : float
-        ``t_k - t_{k-1}`` [s] (0 for the first event).
-    mismatch, threshold : float
-        ``|e_u|`` and the threshold of eq. (25) at the event.
-    reason : str
-        One of :data:`REASONS`.
-    tracking_error : tuple of 3 floats
-        ``e`` of eq. (3) [m, m, rad] (inertial frame, heading wrapped).
-    h_cbf : float
-        Eq. (15) [m].
-    v, omega : float
-        The command sent [m/s, rad/s].
-    bellman_residual : float
-        delta_k of eq. (27) for the interval that ended here (0 without an update).
-    """
-
-    index: int
-    stamp: float
-    time: float
-    inter_event_time: float
-    mismatch: float
-    threshold: float
-    reason: str
-    tracking_error: tuple[float, float, float]
-    h_cbf: float
-    v: float
-    omega: float
-    bellman_residual: float
-
-
-@dataclasses.dataclass(frozen=True)
-class CriticRecord:
-    """The critic after an event (fields as in ``wmr_interfaces/CriticState``).
-
-    Attributes
-    ----------
-    event_index : int
-    stamp : float
-        Clock time [s].
-    weights : tuple of floats
-        W after the jump (28).
-    bellman_residual : float
-        delta_k of eq. (27) that drove the update (0 without one).
-    value : float
-        ``V(z) = W^T Phi(z) + B_bound(z)`` of eq. (26) at the event.
-    weight_drift : float
-        ``|W - W0|``.
-    """
-
-    event_index: int
-    stamp: float
-    weights: tuple[float, ...]
-    bellman_residual: float
-    value: float
-    weight_drift: float
-
-
-@dataclasses.dataclass(frozen=True)
-class TickResult:
-    """What one tick produced.
-
-    Attributes
-    ----------
-    command : tuple of 2 floats or None
-        ``(v, omega)`` to send now [m/s, rad/s], only at events; None means keep holding
-        (or, before a reference / after the end, send nothing).
-    event : EventRecord or None
-    critic : CriticRecord or None
-    tracking_error : tuple of 3 floats or None
-        e of eq. (3) at this tick (None without a reference).
-    h_cbf : float
-        Eq. (15) at this tick [m] (nan without a reference).
-    mismatch, threshold : float
-        ``|e_u|`` and the threshold of (25) at this tick (nan when not evaluated).
-    running_cost : float
-        Integrand of (27) at this tick (nan when learning is off).
-    """
-
-    command: tuple[float, float] | None = None
-    event: EventRecord | None = None
-    critic: CriticRecord | None = None
-    tracking_error: tuple[float, float, float] | None = None
-    h_cbf: float = math.nan
-    mismatch: float = math.nan
-    threshold: float = math.nan
-    running_cost: float = math.nan
-
-
-@dataclasses.dataclass
-class ControllerStats:
-    """Counters over the current trajectory.
-
-    Attributes
-    ----------
-    ticks : int
-        Samples processed while tracking.
-    events : int
-        Events (commands sent), all reasons.
-    reasons : dict
-        Events per reason.
-    ubar_floored : int
-        Ticks where ubar of (18) was floored (u_steady on an actuator limit).
-    u_steady_clipped : int
-        Ticks where the reference control lay outside U_c and was clipped into it.
-    commands_clipped : int
-        Commands changed by the final clip to U_c (should stay 0).
-    max_inter_event_time : float
-        Longest time between consecutive events [s].
-    min_h_cbf : float
-        Smallest h_cbf seen [m].
-    cost : float
-        Accumulated cost ``int (eps^T Q eps + u_mm^T R u_mm + B) dt`` of what the robot
-        executed (the held command, ``u_mm = u - u_steady``), quadratic in the input so that
-        every mode is measured alike (R_u of eq. 18 is bounded and depends on ubar).
-    """
-
-    ticks: int = 0
-    events: int = 0
-    reasons: dict[str, int] = dataclasses.field(default_factory=dict)
-    ubar_floored: int = 0
-    u_steady_clipped: int = 0
-    commands_clipped: int = 0
-    max_inter_event_time: float = 0.0
-    min_h_cbf: float = math.inf
-    cost: float = 0.0
 
 
 class EtcController:
@@ -561,12 +240,8 @@ class EtcController:
             v_d = min(max(v_d, lim.v_min), lim.v_max)
             w_d = min(max(w_d, lim.omega_min), lim.omega_max)
         # Error (3) in the inertial and the reference frame.
-        ex, ey = x - x_d, y - y_d
-        co, si = math.cos(th_d), math.sin(th_d)
-        a = co * ex + si * ey
-        b = co * ey - si * ex
-        c = wrap_scalar(theta - th_d)
-        error = (ex, ey, c)
+        a, b, c = reference_frame_error_scalar(x, y, theta, x_d, y_d, th_d)
+        error = (x - x_d, y - y_d, c)
         # The lane (15): signed cross-track distance d and heading psi relative to the lane.
         if self._lane is not None:
             d, th_lane = self._lane.project(x, y, tau)
@@ -670,8 +345,8 @@ class EtcController:
         if self.config.use_barrier:
             g_v += math.sin(psi) * self.barrier.lateral_slope(d)
         r_v, r_w = self.config.R
-        return (g_v, g_w, v_d - vbar * math.tanh(0.5 * g_v / (vbar * r_v)),
-                w_d - wbar * math.tanh(0.5 * g_w / (wbar * r_w)), self.rule.threshold_sq(g_v, g_w))
+        v_mm, w_mm = saturated_policy_scalar(g_v, g_w, vbar, wbar, r_v, r_w)
+        return g_v, g_w, v_d + v_mm, w_d + w_mm, self.rule.threshold_sq(g_v, g_w)
 
     def evaluate_trigger(self, a: float, b: float, c: float, v_d: float, w_d: float,
                          vbar: float, wbar: float, d: float, psi: float,
@@ -700,14 +375,11 @@ class EtcController:
     def _finish(self, t: float, tau: float, x: float, y: float, theta: float) -> TickResult:
         traj = self.trajectory
         assert traj is not None
-        end = traj.states[-1]
-        ex, ey = x - float(end[0]), y - float(end[1])
-        c = wrap_scalar(theta - float(end[2]))
+        x_e, y_e, th_e = (float(v) for v in traj.states[-1])
+        _, d, c = reference_frame_error_scalar(x, y, theta, x_e, y_e, th_e)
+        ex, ey = x - x_e, y - y_e
         if self._lane is not None:
             d = self._lane.project(x, y, tau)[0]
-        else:
-            co, si = math.cos(float(end[2])), math.sin(float(end[2]))
-            d = co * ey - si * ex
         h = self.barrier.h_cbf(d)
         self.state = 'done'
         event = self._event(t, tau, 'end', (0.0, 0.0), (ex, ey, c), h, 0.0, 0.0, 0.0)

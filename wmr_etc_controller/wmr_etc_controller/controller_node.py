@@ -8,7 +8,13 @@ of :class:`~wmr_etc_controller.controller.EtcController` (trigger of eq. 25) and
 at shutdown), each event on ``wmr/events`` (TriggerEvent), the critic on ``wmr/critic``
 (CriticState) and its state on ``wmr/controller_state`` (std_msgs/String, transient-local).
 With ``record_bag:=true`` events, critic, commands and state also go into an MCAP bag (rosbag2
-layout) written by :class:`wmr_bag.writer.BagWriter`, finalised on shutdown.
+layout) written by :class:`wmr_bag.writer.BagWriter`, finalised on shutdown; by default under
+``$ROS_HOME/wmr_controller_bags/`` (``~/.ros`` without ``ROS_HOME``, where ROS keeps its logs),
+never in the working directory (``run_scenario.py`` passes ``bag_path`` explicitly).
+
+Parameters: one :class:`wmr_common.parameters.ParameterSpec` table (:data:`PARAMETERS`),
+declared and validated by :class:`wmr_common.parameters.NodeParameters` (on-set validates,
+post-set applies); ``--help`` prints it; a misspelt ``-p`` name is warned about.
 
 Safety: odometry older than ``odom_timeout`` (no sample for that long, or a stamp that old) or
 with NaN/infinite values stops the robot with one zero command (reason 'stop') and a throttled
@@ -21,18 +27,17 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import os
+import pathlib
 import signal
 import sys
 from typing import Any
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
-                                SetParametersResult)
 import rclpy
 from rclpy.duration import Duration
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -41,110 +46,110 @@ from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
-from wmr_common.parameters import accept_integer_for_double
+from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
+                                   ParameterSpec, print_help_if_asked, unknown_overrides)
 from wmr_etc_controller import conversions as conv
-from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigError,
-                                           EtcController, TickResult)
+from wmr_etc_controller.config import ControllerConfig, LANE_REFERENCES, MODES
+from wmr_etc_controller.controller import EtcController, TickResult
+from wmr_etc_controller.critic import BASES
+from wmr_etc_controller.policy import TRIGGER_FORMS
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
 
 #: Reference sources and start modes.
 REFERENCE_SOURCES = ('trajectory', 'path')
 START_MODES = ('on_receipt', 'stamp')
 
-_D = ParameterType.PARAMETER_DOUBLE
-_DA = ParameterType.PARAMETER_DOUBLE_ARRAY
-_S = ParameterType.PARAMETER_STRING
-_B = ParameterType.PARAMETER_BOOL
+_P = ParameterSpec
 
-# name: (default, type, description, (lo, hi) or None, read_only)
-_CONTROLLER_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] = {
-    'mode': ('etc', _S, "controller: 'etc' (event-triggered, the paper), 'periodic' (same "
-             "policy every odometry sample) or 'kanayama' (Kanayama et al. 1990)", None, False),
-    'Q': ([1.0, 4.0, 1.0], _DA, 'diagonal of Q, eq. (17), on the reference-frame error '
-          '(along-track [1/m^2], cross-track [1/m^2], heading [1/rad^2]); > 0', None, False),
-    'R': ([1.0, 1.0], _DA, 'diagonal of R, eq. (18) (v [s^2/m^2], omega [s^2/rad^2]); > 0',
-          None, False),
-    'alpha': (1.2, _D, 'attenuation level alpha of eq. (19), (23), (25); alpha^2 > min(R) '
-              '[-]', (0.0, 1000.0), False),
-    'gamma': (0.02, _D, 'Zeno guard gamma of eq. (25), smallest trigger threshold [norm of '
-              '(m/s, rad/s)]; > 0', (0.0, 10.0), False),
-    'alpha1': (0.5, _D, 'critic flow gain alpha_1 of eq. (29); 0 < alpha1 < 1 (Theorem 1) '
-               '[-]', (0.0, 1.0), False),
-    'alpha2': (0.25, _D, 'critic jump gain alpha_2 of eq. (28); 0 < alpha2 < 0.5 '
-               '(Theorem 1) [-]', (0.0, 0.5), False),
-    'k_p': (0.1, _D, 'barrier gain k_p of eq. (16); > 0 [-]', (0.0, 1e6), False),
-    'c': (0.1, _D, 'regulariser c of B_bound, eq. (26); 0 < c < lane_half_width [m]',
-          (0.0, 100.0), False),
-    'lane_half_width': (0.4, _D, 'lane half-width r_hw of eq. (15) around the tracked path; '
-                        'keep it <= the planner margin [m]', (0.0, 100.0), False),
-    'use_barrier': (True, _B, 'lane keeping by the barrier B, B_bound (eq. 16, 26); false '
-                    'removes it', None, False),
-    'lane_reference': ('path', _S, "where d_proj of eq. (15) is measured: 'path' (orthogonal "
-                       "projection onto the tracked path) or 'reference_point' (cross-track "
-                       'error at the current reference point)', None, False),
-    'v_min': (-0.2, _D, 'U_c of eq. (6): smallest linear velocity [m/s]', (-100.0, 100.0),
-              False),
-    'v_max': (1.0, _D, 'U_c of eq. (6): largest linear velocity [m/s]', (-100.0, 100.0),
-              False),
-    'omega_min': (-1.5, _D, 'U_c of eq. (6): smallest angular velocity [rad/s]',
-                  (-100.0, 100.0), False),
-    'omega_max': (1.5, _D, 'U_c of eq. (6): largest angular velocity [rad/s]',
-                  (-100.0, 100.0), False),
-    'ubar_floor': (1e-3, _D, 'floor of ubar of eq. (18) when u_steady sits on a limit '
-                   '[m/s, rad/s]; > 0', (0.0, 10.0), False),
-    'basis': ('quadratic', _S, "critic basis of eq. (26): 'quadratic' (6 monomials of the "
-              "reference-frame error) or 'quartic' (9)", None, False),
-    'initial_weights': ('lqr', _S, "initial critic weights: 'lqr' (LQR of the linearised "
-                        "error dynamics), 'zeros', a file path (.npy/.json/.yaml/text) or a "
-                        "comma-separated list", None, False),
-    'lqr_speed': (0.0, _D, 'nominal reference speed of the LQR initial weights; 0 = the '
-                  "trajectory's mean speed and turn rate [m/s]", (0.0, 100.0), False),
-    'learning': (True, _B, 'adapt the critic by eq. (27)-(29)', None, False),
-    'weight_bound': (1.0, _D, 'learning guard: largest |W - W0| [-]; > 0', (0.0, 1e9),
-                     False),
-    'probing_v': (0.0, _D, 'probing signal amplitude on v for persistence of excitation; '
-                  '0 = off [m/s]', (0.0, 10.0), False),
-    'probing_omega': (0.0, _D, 'probing signal amplitude on omega; 0 = off [rad/s]',
-                      (0.0, 10.0), False),
-    'trigger_form': ('guarded', _S, "trigger of eq. (25): 'guarded' (capped threshold and a "
-                     "longest inter-event time; cannot lock out) or 'paper' (as written)",
-                     None, False),
-    'threshold_cap': (0.1, _D, 'guarded trigger: largest threshold; gamma <= cap < smallest '
-                      'width of U_c [norm of (m/s, rad/s)]', (0.0, 100.0), False),
-    'max_inter_event_time': (2.0, _D, 'guarded trigger: longest time between events; keep '
-                             "the robot's command timeout above it [s]", (0.0, 3600.0),
-                             False),
-    'kanayama_k_x': (1.0, _D, 'Kanayama baseline gain K_x [1/s]; > 0', (0.0, 1e4), False),
-    'kanayama_k_y': (4.0, _D, 'Kanayama baseline gain K_y [1/m^2]; > 0', (0.0, 1e4), False),
-    'kanayama_k_theta': (4.0, _D, 'Kanayama baseline gain K_theta [1/m]; > 0', (0.0, 1e4),
-                         False),
-}
+#: The controller's parameters (the fields of :class:`ControllerConfig`, same names).
+CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
+    _P('mode', 'etc', "controller: 'etc' (event-triggered, the paper), 'periodic' (same "
+       "policy every odometry sample) or 'kanayama' (Kanayama et al. 1990)", choices=MODES),
+    _P('Q', [1.0, 4.0, 1.0], 'diagonal of Q, eq. (17), on the reference-frame error '
+       '(along-track [1/m^2], cross-track [1/m^2], heading [1/rad^2]); > 0', length=3),
+    _P('R', [1.0, 1.0], 'diagonal of R, eq. (18) (v [s^2/m^2], omega [s^2/rad^2]); > 0',
+       length=2),
+    _P('alpha', 1.2, 'attenuation level alpha of eq. (19), (23), (25); alpha^2 > min(R) [-]',
+       0.0, 1000.0, positive=True),
+    _P('gamma', 0.02, 'Zeno guard gamma of eq. (25), smallest trigger threshold [norm of '
+       '(m/s, rad/s)]', 0.0, 10.0, positive=True),
+    _P('alpha1', 0.5, 'critic flow gain alpha_1 of eq. (29); 0 < alpha1 < 1 (Theorem 1) [-]',
+       0.0, 1.0),
+    _P('alpha2', 0.25, 'critic jump gain alpha_2 of eq. (28); 0 < alpha2 < 0.5 (Theorem 1) '
+       '[-]', 0.0, 0.5),
+    _P('k_p', 0.1, 'barrier gain k_p of eq. (16) [-]', 0.0, 1e6, positive=True),
+    _P('c', 0.1, 'regulariser c of B_bound, eq. (26); below lane_half_width [m]', 0.0, 100.0,
+       positive=True),
+    _P('lane_half_width', 0.4, 'lane half-width r_hw of eq. (15) around the tracked path; '
+       'keep it <= the planner margin [m]', 0.0, 100.0, positive=True),
+    _P('use_barrier', True, 'lane keeping by the barrier B, B_bound (eq. 16, 26); false '
+       'removes it'),
+    _P('lane_reference', 'path', "where d_proj of eq. (15) is measured: 'path' (orthogonal "
+       "projection onto the tracked path) or 'reference_point' (cross-track error at the "
+       'current reference point)', choices=LANE_REFERENCES),
+    _P('v_min', -0.2, 'U_c of eq. (6): smallest linear velocity [m/s]', -100.0, 100.0),
+    _P('v_max', 1.0, 'U_c of eq. (6): largest linear velocity [m/s]', -100.0, 100.0),
+    _P('omega_min', -1.5, 'U_c of eq. (6): smallest angular velocity [rad/s]', -100.0, 100.0),
+    _P('omega_max', 1.5, 'U_c of eq. (6): largest angular velocity [rad/s]', -100.0, 100.0),
+    _P('ubar_floor', 1e-3, 'floor of ubar of eq. (18) when u_steady sits on a limit '
+       '[m/s, rad/s]', 0.0, 10.0, positive=True),
+    _P('basis', 'quadratic', "critic basis of eq. (26): 'quadratic' (6 monomials of the "
+       "reference-frame error) or 'quartic' (9)", choices=BASES),
+    _P('initial_weights', 'lqr', "initial critic weights: 'lqr' (LQR of the linearised "
+       "error dynamics), 'zeros', a file path (.npy/.json/.yaml/text) or a comma-separated "
+       'list'),
+    _P('lqr_speed', 0.0, 'nominal reference speed of the LQR initial weights; 0 = the '
+       "trajectory's mean speed and turn rate [m/s]", 0.0, 100.0),
+    _P('learning', True, 'adapt the critic by eq. (27)-(29)'),
+    _P('weight_bound', 1.0, 'learning guard: largest |W - W0| [-]', 0.0, 1e9, positive=True),
+    _P('probing_v', 0.0, 'probing signal amplitude on v for persistence of excitation; '
+       '0 = off [m/s]', 0.0, 10.0),
+    _P('probing_omega', 0.0, 'probing signal amplitude on omega; 0 = off [rad/s]', 0.0, 10.0),
+    _P('trigger_form', 'guarded', "trigger of eq. (25): 'guarded' (capped threshold and a "
+       "longest inter-event time; cannot lock out) or 'paper' (as written)",
+       choices=TRIGGER_FORMS),
+    _P('threshold_cap', 0.1, 'guarded trigger: largest threshold; gamma <= cap < smallest '
+       'width of U_c [norm of (m/s, rad/s)]', 0.0, 100.0, positive=True),
+    _P('max_inter_event_time', 2.0, 'guarded trigger: longest time between events; keep '
+       "the robot's command timeout above it [s]", 0.0, 3600.0, positive=True),
+    _P('kanayama_k_x', 1.0, 'Kanayama baseline gain K_x [1/s]', 0.0, 1e4, positive=True),
+    _P('kanayama_k_y', 4.0, 'Kanayama baseline gain K_y [1/m^2]', 0.0, 1e4, positive=True),
+    _P('kanayama_k_theta', 4.0, 'Kanayama baseline gain K_theta [1/m]', 0.0, 1e4,
+       positive=True),
+)
 
-_NODE_PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] = {
-    'reference_source': ('trajectory', _S, "'trajectory' (wmr/trajectory) or 'path' (plan, "
-                         'at nominal_speed)', None, True),
-    'nominal_speed': (0.5, _D, 'speed along a nav_msgs/Path reference; > 0 [m/s]',
-                      (0.0, 100.0), False),
-    'start_mode': ('on_receipt', _S, "trajectory time 0: 'on_receipt' (first odometry "
-                   "sample after it arrives) or 'stamp' (its header.stamp)", None, False),
-    'odom_timeout': (0.5, _D, 'odometry older than this stops the robot [s]; > 0',
-                     (0.0, 3600.0), False),
-    'record_bag': (True, _B, 'record events, critic, commands and state into an MCAP bag '
-                   '(rosbag2 layout) at bag_path', None, True),
-    'bag_path': ('', _S, "bag directory (must not exist); '' = controller_bag_<date_time> "
-                 'in the working directory', None, True),
-    'bag_flush_interval': (1.0, _D, 'longest time between bag flushes (what a crash can '
-                           'lose) [s]; > 0', (0.0, 3600.0), True),
-    'enable_stamped_cmd_vel': (False, _B, 'publish geometry_msgs/TwistStamped on cmd_vel '
-                               'instead of Twist', None, True),
-    'base_frame_id': ('base_link', _S, 'frame_id of TwistStamped commands', None, False),
-}
+#: The node's own parameters.
+NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
+    _P('reference_source', 'trajectory', "'trajectory' (wmr/trajectory) or 'path' (plan, at "
+       'nominal_speed)', choices=REFERENCE_SOURCES, read_only=True),
+    _P('nominal_speed', 0.5, 'speed along a nav_msgs/Path reference [m/s]', 0.0, 100.0,
+       positive=True),
+    _P('start_mode', 'on_receipt', "trajectory time 0: 'on_receipt' (first odometry sample "
+       "after it arrives) or 'stamp' (its header.stamp)", choices=START_MODES),
+    _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
+       positive=True),
+    _P('record_bag', True, 'record events, critic, commands and state into an MCAP bag '
+       '(rosbag2 layout) at bag_path', read_only=True),
+    _P('bag_path', '', "bag directory (must not exist); '' = "
+       '$ROS_HOME/wmr_controller_bags/controller_bag_<date_time> ($ROS_HOME defaults to '
+       '~/.ros)', read_only=True),
+    _P('bag_flush_interval', 1.0, 'longest time between bag flushes (what a crash can lose) '
+       '[s]', 0.0, 3600.0, positive=True, read_only=True),
+    _P('enable_stamped_cmd_vel', False, 'publish geometry_msgs/TwistStamped on cmd_vel '
+       'instead of Twist', read_only=True),
+    _P('base_frame_id', 'base_link', 'frame_id of TwistStamped commands'),
+)
+
+#: Every declared parameter of ``controller_node``.
+PARAMETERS: tuple[ParameterSpec, ...] = CONTROLLER_PARAMETERS + NODE_PARAMETERS
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(ControllerConfig)}
 
 #: Declared default of every parameter, by name (its type is the parameter's type).
-PARAMETER_DEFAULTS: dict[str, Any] = {
-    name: spec[0] for name, spec in {**_CONTROLLER_PARAMS, **_NODE_PARAMS}.items()}
+PARAMETER_DEFAULTS: dict[str, Any] = {spec.name: spec.default for spec in PARAMETERS}
+
+_SUMMARY = ('The adaptive event-triggered optimal tracking controller (Section IV.B): '
+            'odom and wmr/trajectory (or plan) in, cmd_vel at events out.')
 
 
 def _parse_initial_weights(value: str) -> str | tuple[float, ...]:
@@ -176,22 +181,30 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
     return ControllerConfig(**kwargs)
 
 
-def check_node_parameters(values: dict[str, Any]) -> None:
-    """Validate the node-only parameters (choices and open bounds).
+def validate_parameters(values: dict[str, Any]) -> ControllerConfig:
+    """The cross-parameter rules: build the configuration and the controller once.
+
+    Choices and ranges of single parameters are checked by their :class:`ParameterSpec`.
 
     Raises
     ------
     ControllerConfigError
+        Naming the parameter (e.g. a missing initial weights file).
     """
-    if values['reference_source'] not in REFERENCE_SOURCES:
-        raise ControllerConfigError(f'reference_source must be one of {REFERENCE_SOURCES}, '
-                                    f"got {values['reference_source']!r}")
-    if values['start_mode'] not in START_MODES:
-        raise ControllerConfigError(f'start_mode must be one of {START_MODES}, got '
-                                    f"{values['start_mode']!r}")
-    for name in ('nominal_speed', 'odom_timeout', 'bag_flush_interval'):
-        if not values[name] > 0.0:
-            raise ControllerConfigError(f'{name} must be > 0, got {values[name]!r}')
+    config = config_from_parameters(values)
+    EtcController(config)      # e.g. a missing initial weights file
+    return config
+
+
+def default_bag_path(now: datetime.datetime | None = None) -> pathlib.Path:
+    """Where the controller records when ``bag_path`` is empty: under ``$ROS_HOME``.
+
+    ``$ROS_HOME/wmr_controller_bags/controller_bag_<YYYYmmdd_HHMMSS>``, with ``$ROS_HOME``
+    defaulting to ``~/.ros`` as for ROS's own logs, so the working directory stays clean.
+    """
+    home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+    stamp = (now or datetime.datetime.now()).strftime('controller_bag_%Y%m%d_%H%M%S')
+    return pathlib.Path(home) / 'wmr_controller_bags' / stamp
 
 
 class ControllerNode(Node):
@@ -199,43 +212,30 @@ class ControllerNode(Node):
 
     Raises
     ------
-    ControllerConfigError, rclpy.exceptions.ParameterException
-        At construction, for an invalid parameter (the message names it and its range).
+    wmr_common.parameters.ParameterError
+        At construction, for an invalid parameter (the message names it, its value and what
+        is allowed); :class:`ControllerConfigError` is one.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('controller_node', **kwargs)
-        specs = {**_CONTROLLER_PARAMS, **_NODE_PARAMS}
-        for name, (default, ptype, text, rng, read_only) in specs.items():
-            descriptor = ParameterDescriptor(description=text, type=ptype, read_only=read_only)
-            if rng is not None:
-                descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=rng[0], to_value=rng[1], step=0.0)]
-            accept_integer_for_double(self, name, default)
-            given = self._parameter_overrides.get(name)
-            try:
-                self.declare_parameter(name, default, descriptor)
-            except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
-                value = given.value if given is not None else default
-                if isinstance(exc, InvalidParameterTypeException):
-                    problem = (f'wrong type ({type(value).__name__}); expected '
-                               f'{type(default).__name__}, e.g. {default!r}')
-                else:
-                    problem = f'out of range; allowed: in [{rng[0]:g}, {rng[1]:g}]'
-                raise ControllerConfigError(
-                    f"invalid parameter '{name}' = {value!r}: {problem} ({text})") from None
-        self._values = {name: self.get_parameter(name).value for name in specs}
-        check_node_parameters(self._values)
-        self.config = config_from_parameters(self._values)
-        self.controller = EtcController(self.config)
         self._pending_config: ControllerConfig | None = None
+        self._params = NodeParameters(self, PARAMETERS, validate_parameters, self._apply)
+        self.config: ControllerConfig = self._params.validated
+        self.controller = EtcController(self.config)
+        # An integer given for a double (``-p alpha:=2``) is held as the float it means.
+        as_float = [Parameter(spec.name, value=self._params[spec.name]) for spec in PARAMETERS
+                    if spec.is_double and not spec.read_only
+                    and isinstance(self.get_parameter(spec.name).value, int)]
+        if as_float:
+            self.set_parameters(as_float)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         # Best effort matches both reliable and best-effort odometry publishers.
         sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self._stamped = bool(self._values['enable_stamped_cmd_vel'])
+        self._stamped = bool(self._params['enable_stamped_cmd_vel'])
         self._cmd_pub = self.create_publisher(TwistStamped if self._stamped else Twist,
                                               'cmd_vel', reliable)
         self._event_pub = self.create_publisher(TriggerEvent, 'wmr/events',
@@ -253,23 +253,22 @@ class ControllerNode(Node):
         self._commands = 0
         self._events = 0
         self._bag = None
-        if self._values['record_bag']:
+        if self._params['record_bag']:
             self._open_bag()
 
         self.create_subscription(Odometry, 'odom', self._on_odom, sensor)
-        if self._values['reference_source'] == 'trajectory':
+        if self._params['reference_source'] == 'trajectory':
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
         else:
             self.create_subscription(Path, 'plan', self._on_path, latched)
-        period = min(0.1, 0.5 * float(self._values['odom_timeout']))
+        period = min(0.1, 0.5 * float(self._params['odom_timeout']))
         self._watchdog = self.create_timer(period, self._on_watchdog)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._set_state('waiting_for_reference')
         self.get_logger().info(
             f"ready: mode {self.config.mode}, trigger {self.config.trigger_form}, learning "
             f"{'on' if self.config.learning else 'off'}, reference from "
-            f"{'wmr/trajectory' if self._values['reference_source'] == 'trajectory' else 'plan'}"
+            f"{'wmr/trajectory' if self._params['reference_source'] == 'trajectory' else 'plan'}"
             f", lane half-width {self.config.lane_half_width} m")
 
     # -- properties for tests and tools ------------------------------------------------------
@@ -304,10 +303,16 @@ class ControllerNode(Node):
     def _open_bag(self) -> None:
         from wmr_bag import qos as bag_qos
         from wmr_bag.writer import BagWriter
-        path = str(self._values['bag_path']) or datetime.datetime.now().strftime(
-            'controller_bag_%Y%m%d_%H%M%S')
+        path = str(self._params['bag_path']) or str(default_bag_path())
+        if not self._params['bag_path']:
+            try:
+                pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                self.get_logger().error(f'cannot create {pathlib.Path(path).parent}: {exc}; '
+                                        'continuing without recording')
+                return
         try:
-            self._bag = BagWriter(path, flush_interval=float(self._values['bag_flush_interval']))
+            self._bag = BagWriter(path, flush_interval=float(self._params['bag_flush_interval']))
             cmd_type = ('geometry_msgs/msg/TwistStamped' if self._stamped
                         else 'geometry_msgs/msg/Twist')
             self._bag_topics = {
@@ -363,7 +368,7 @@ class ControllerNode(Node):
         if result.command is not None:
             if self._stamped:
                 cmd = conv.twist_stamped(result.command, stamp,
-                                         str(self._values['base_frame_id']))
+                                         str(self._params['base_frame_id']))
             else:
                 cmd = conv.twist(result.command)
             self._cmd_pub.publish(cmd)
@@ -402,7 +407,7 @@ class ControllerNode(Node):
         if not finite:
             self._start_fault('non-finite odometry (NaN or inf in the pose)')
             return
-        timeout = float(self._values['odom_timeout'])
+        timeout = float(self._params['odom_timeout'])
         if now - t > timeout:
             self._start_fault(f'stale odometry (stamp {now - t:.3f} s old, odom_timeout '
                               f'{timeout} s; check use_sim_time)')
@@ -438,7 +443,7 @@ class ControllerNode(Node):
 
     def _accept_reference(self, trajectory: Any, stamp: float) -> None:
         tracking = self.controller.state in ('tracking', 'stopped')
-        if self._values['start_mode'] == 'stamp':
+        if self._params['start_mode'] == 'stamp':
             self._pending_trajectory = None
             self._begin(trajectory, stamp)
         else:
@@ -460,7 +465,7 @@ class ControllerNode(Node):
 
     def _on_path(self, msg: Path) -> None:
         try:
-            trajectory = conv.trajectory_from_path(msg, float(self._values['nominal_speed']))
+            trajectory = conv.trajectory_from_path(msg, float(self._params['nominal_speed']))
         except conv.ReferenceMessageError as exc:
             self.get_logger().error(f'plan rejected: {exc}')
             if self.controller.state == 'waiting_for_reference':
@@ -472,32 +477,24 @@ class ControllerNode(Node):
     def _on_watchdog(self) -> None:
         if self.controller.state != 'tracking':
             return
-        timeout = float(self._values['odom_timeout'])
+        timeout = float(self._params['odom_timeout'])
         now = self._now()
         if self._last_receipt is not None and now - self._last_receipt > timeout:
             self._start_fault(f'stale odometry (no sample for {now - self._last_receipt:.3f} '
                               f's, odom_timeout {timeout} s)')
 
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        values = dict(self._values)
-        for p in params:
-            values[p.name] = p.value
-        try:
-            check_node_parameters(values)
-            config = config_from_parameters(values)
-            EtcController(config)      # e.g. a missing initial weights file
-        except ControllerConfigError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        self._values = values
-        if config != self.config:
+    def _apply(self, values: dict[str, Any], changed: list[str],
+               config: ControllerConfig) -> None:
+        """Apply an accepted change (post-set): now if idle, else with the next trajectory."""
+        if config == self.config:
+            return
+        if self.controller.state in ('waiting_for_reference', 'done'):
+            self.config, self._pending_config = config, None
+            self.controller = EtcController(config)
+        else:
             self._pending_config = config
-            if self.controller.state in ('waiting_for_reference', 'done'):
-                self.config, self._pending_config = config, None
-                self.controller = EtcController(config)
-            else:
-                self.get_logger().info('controller parameters changed: they take effect '
-                                       'with the next trajectory')
-        return SetParametersResult(successful=True)
+            self.get_logger().info('controller parameters changed: they take effect with the '
+                                   'next trajectory')
 
     def destroy_node(self) -> None:
         """Stop the robot if it is tracking, finalise the bag, then destroy the node."""
@@ -521,16 +518,21 @@ def main(args: list[str] | None = None) -> int:
     exception raised from a handler may surface inside rclpy's C++ calls as a RuntimeError);
     the executor loop sees it within 0.1 s.
     """
+    argv = list(sys.argv if args is None else args)
+    if print_help_if_asked(argv, 'controller_node', _SUMMARY, PARAMETERS):
+        return 0
     stop: list[int] = []
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda number, frame: stop.append(number))
     try:
         node = ControllerNode()
-    except (ControllerConfigError, ParameterException) as exc:
+    except (ParameterError, ParameterException) as exc:
         rclpy.logging.get_logger('controller_node').fatal(str(exc))
         rclpy.try_shutdown()
         return 2
+    for line in unknown_overrides(override_names(argv, 'controller_node'), PARAMETERS):
+        node.get_logger().warning(line)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

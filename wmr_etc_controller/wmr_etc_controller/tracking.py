@@ -6,7 +6,7 @@ into the regulation problem of Section III:
 
 - the tracking error ``e = zeta - zeta'_d`` of eq. (3), heading wrapped to (-pi, pi];
 - the same error in the reference frame, ``eps = [R(theta'_d)^T (p - p'_d); e_theta]``, which
-  the critic basis and the lane barrier use (PAPER_NOTES: rotation invariant, small);
+  the critic basis and the lane barrier use (docs/paper_readings.md: rotation invariant, small);
 - the augmented state ``z = [e; zeta'_d]`` and its dynamics (5);
 - the steady-state input (4), the admissible sets U_c (6) and U_cmm (14), the half-widths
   ``ubar`` of (18) with a floor, and the non-quadratic input cost R_u of (18) in closed form.
@@ -126,8 +126,8 @@ def steady_input(zeta_d: npt.ArrayLike, h_d: npt.ArrayLike) -> FloatArray:
 
     With ``f = 0`` and ``g^T g = I`` the pseudo-inverse is ``g^T``; for a feasible reference
     (Assumption 1, eq. 11) this returns ``(v'_d, omega'_d)`` exactly. The controller takes
-    u_steady from the planner's controls at the same time (PAPER_NOTES); this function is the
-    general form, e.g. for a reference given by its velocity.
+    u_steady from the planner's controls at the same time (docs/paper_readings.md); this
+    function is the general form, e.g. for a reference given by its velocity.
 
     Parameters
     ----------
@@ -186,7 +186,7 @@ def ubar_scalar(lower: float, upper: float, u_steady: float,
     nearer limit. Inside U_c this is the paper's ``min(|upper - u_s|, |lower - u_s|)``; outside
     it is negative (the paper's absolute values would give a positive, wrong half-width). When
     the value is below ``floor`` (u_steady on or beyond a limit, where (22) would divide by
-    zero) ``floor`` is returned and the flag is set (PAPER_NOTES).
+    zero) ``floor`` is returned and the flag is set (docs/paper_readings.md).
     """
     value = min(upper - u_steady, u_steady - lower)
     if value < floor:
@@ -227,7 +227,7 @@ def input_cost_scalar(u: float, ubar_i: float, r_i: float) -> float:
     ``2 ubar r int_0^u atanh(xi/ubar) dxi = 2 ubar r [u atanh(u/ubar) + (ubar/2) ln(1 -
     u^2/ubar^2)]``, evaluated as ``ubar^2 r [(1 + x) ln(1 + x) + (1 - x) ln(1 - x)]`` with
     ``x = u/ubar``, which has no cancellation. ``|x| >= 1`` is clamped to the finite limit
-    ``2 ubar^2 r ln 2`` (the cost is bounded; PAPER_NOTES).
+    ``2 ubar^2 r ln 2`` (the cost is bounded; docs/paper_readings.md).
     """
     x = u / ubar_i
     if x < 0.0:
@@ -259,18 +259,6 @@ def input_cost(u_mm: npt.ArrayLike, ubar_: npt.ArrayLike, r: npt.ArrayLike) -> f
     ubar_ = np.asarray(ubar_, dtype=float).reshape(2)
     r = np.asarray(r, dtype=float).reshape(2)
     return sum(input_cost_scalar(float(u_mm[i]), float(ubar_[i]), float(r[i])) for i in range(2))
-
-
-def sample_reference(trajectory: TimedTrajectory,
-                     time: float) -> tuple[tuple[float, float, float], tuple[float, float]]:
-    """``zeta'_d(time)`` and ``u_steady(time)`` (eq. 4) from a timed trajectory, as floats.
-
-    Uses :meth:`wmr_common.unicycle.TimedTrajectory.sample`, the interpolation consistent with
-    the unicycle (exact arcs between nodes; zero control after the end).
-    """
-    state, control = trajectory.sample(time)
-    return ((float(state[0]), float(state[1]), float(state[2])),
-            (float(control[0]), float(control[1])))
 
 
 def trajectory_from_waypoints(points: Sequence[Sequence[float]], speed: float,

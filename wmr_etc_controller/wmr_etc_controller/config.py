@@ -1,0 +1,204 @@
+"""Configuration of the event-triggered controller: every gain and option, validated.
+
+:class:`ControllerConfig` carries the same names as the parameters of ``controller_node``; it
+checks each value and the rules across values (eq. 19's ``alpha^2 > min(R)``, Theorem 1's
+learning gains, the trigger's cap against the input box U_c of eq. 6) and raises
+:class:`ControllerConfigError`, a :class:`wmr_common.parameters.ParameterError`, so the node
+and a script catch one error type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from wmr_common.parameters import ParameterError
+from wmr_common.unicycle import ActuatorLimits
+from wmr_etc_controller.critic import BASES, Basis
+from wmr_etc_controller.learning import validate_learning_gains
+from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
+
+#: Controller modes.
+MODES = ('etc', 'periodic', 'kanayama')
+#: Where the lane of eq. (15) is measured from.
+LANE_REFERENCES = ('path', 'reference_point')
+
+
+class ControllerConfigError(ParameterError):
+    """An invalid controller parameter; the message names the parameter and its range."""
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+        raise ControllerConfigError(f'{name} must be positive and finite, got {value!r}')
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Every gain and option of the controller (the node's parameters carry the same names).
+
+    Attributes
+    ----------
+    mode : str
+        ``'etc'`` (default), ``'periodic'`` or ``'kanayama'``.
+    Q : tuple of 3 floats
+        Diagonal of Q in eq. (17) on the reference-frame error (along-track [1/m^2],
+        cross-track [1/m^2], heading [1/rad^2]), positive.
+    R : tuple of 2 floats
+        Diagonal of R in eq. (18) (``[s^2/m^2, s^2/rad^2]``), positive.
+    alpha : float
+        Attenuation level of eq. (19), (23), (25); ``alpha^2 > min(R)`` required.
+    gamma : float
+        Zeno guard of eq. (25) [norm of (m/s, rad/s)], positive.
+    alpha1, alpha2 : float
+        Learning gains of eq. (29) and (28); ``0 < alpha1 < 1``, ``0 < alpha2 < 1/2``.
+    k_p : float
+        Barrier gain of eq. (16), positive.
+    c : float
+        Regulariser of B_bound in eq. (26) [m], positive.
+    lane_half_width : float
+        r_hw of eq. (15) [m], positive.
+    use_barrier : bool
+        False removes B and B_bound (no lane keeping; for comparison).
+    lane_reference : str
+        ``'path'`` (default): d_proj of eq. (15) at the orthogonal projection of the robot onto
+        zeta'_d (the paper's "projection point"); ``'reference_point'``: the cross-track
+        error at the current time-indexed reference point (PAPER_NOTES' reading).
+    v_min, v_max, omega_min, omega_max : float
+        U_c of eq. (6) [m/s, rad/s].
+    ubar_floor : float
+        Floor of ubar in eq. (18) [m/s, rad/s], positive.
+    basis : str
+        Critic basis of eq. (26), one of :data:`critic.BASES`.
+    initial_weights : str or tuple of floats
+        ``'lqr'`` (default), ``'zeros'``, a file path, or the weights themselves.
+    lqr_speed : float
+        Nominal reference speed for the LQR weights [m/s]; 0 takes the trajectory's mean
+        speed (and mean turn rate).
+    learning : bool
+        Adapt the critic by (27)-(29).
+    weight_bound : float
+        Guard radius of ``|W - W0|``, positive.
+    probing_v, probing_omega : float
+        Probing signal amplitudes [m/s, rad/s], >= 0 (0: off, the default).
+    trigger_form : str
+        ``'guarded'`` (default) or ``'paper'``.
+    threshold_cap : float
+        Guarded trigger: largest threshold [norm of (m/s, rad/s)]; ``gamma <= cap <`` the
+        smallest width of U_c.
+    max_inter_event_time : float
+        Guarded trigger: longest time between events [s], positive.
+    kanayama_k_x, kanayama_k_y, kanayama_k_theta : float
+        Gains of the Kanayama baseline [1/s, 1/m^2, 1/m], positive.
+    """
+
+    mode: str = 'etc'
+    Q: tuple[float, ...] = (1.0, 4.0, 1.0)
+    R: tuple[float, ...] = (1.0, 1.0)
+    alpha: float = 1.2
+    gamma: float = 0.02
+    alpha1: float = 0.5
+    alpha2: float = 0.25
+    k_p: float = 0.1
+    c: float = 0.1
+    lane_half_width: float = 0.4
+    use_barrier: bool = True
+    lane_reference: str = 'path'
+    v_min: float = -0.2
+    v_max: float = 1.0
+    omega_min: float = -1.5
+    omega_max: float = 1.5
+    ubar_floor: float = 1e-3
+    basis: str = 'quadratic'
+    initial_weights: str | tuple[float, ...] = 'lqr'
+    lqr_speed: float = 0.0
+    learning: bool = True
+    weight_bound: float = 1.0
+    probing_v: float = 0.0
+    probing_omega: float = 0.0
+    trigger_form: str = 'guarded'
+    threshold_cap: float = 0.1
+    max_inter_event_time: float = 2.0
+    kanayama_k_x: float = 1.0
+    kanayama_k_y: float = 4.0
+    kanayama_k_theta: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ControllerConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
+        q = tuple(float(x) for x in self.Q)
+        r = tuple(float(x) for x in self.R)
+        if len(q) != 3 or not all(math.isfinite(x) and x > 0.0 for x in q):
+            raise ControllerConfigError(f'Q must be 3 positive finite numbers, got {self.Q!r}')
+        if len(r) != 2 or not all(math.isfinite(x) and x > 0.0 for x in r):
+            raise ControllerConfigError(f'R must be 2 positive finite numbers, got {self.R!r}')
+        object.__setattr__(self, 'Q', q)
+        object.__setattr__(self, 'R', r)
+        for name in ('alpha', 'gamma', 'k_p', 'c', 'lane_half_width', 'ubar_floor',
+                     'weight_bound', 'threshold_cap', 'max_inter_event_time', 'kanayama_k_x',
+                     'kanayama_k_y', 'kanayama_k_theta'):
+            _positive(name, getattr(self, name))
+        try:
+            validate_attenuation(self.alpha, r)
+            validate_learning_gains(self.alpha1, self.alpha2)
+            self.limits
+        except ValueError as exc:
+            raise ControllerConfigError(str(exc)) from None
+        if self.lane_reference not in LANE_REFERENCES:
+            raise ControllerConfigError(f'lane_reference must be one of {LANE_REFERENCES}, '
+                                        f'got {self.lane_reference!r}')
+        if self.basis not in BASES:
+            raise ControllerConfigError(f'basis must be one of {BASES}, got {self.basis!r}')
+        if self.trigger_form not in TRIGGER_FORMS:
+            raise ControllerConfigError(
+                f'trigger_form must be one of {TRIGGER_FORMS}, got {self.trigger_form!r}')
+        if self.threshold_cap < self.gamma:
+            raise ControllerConfigError(
+                f'threshold_cap ({self.threshold_cap!r}) must be at least gamma '
+                f'({self.gamma!r})')
+        width = min(self.v_max - self.v_min, self.omega_max - self.omega_min)
+        if not self.threshold_cap < width:
+            raise ControllerConfigError(
+                f'threshold_cap ({self.threshold_cap!r}) must be below the smallest width of '
+                f'the input box U_c ({width!r}), or the guarded trigger could lock out')
+        if self.ubar_floor >= 0.5 * width:
+            raise ControllerConfigError(
+                f'ubar_floor ({self.ubar_floor!r}) must be below half the smallest width of '
+                f'U_c ({0.5 * width!r})')
+        if not (math.isfinite(self.lqr_speed) and self.lqr_speed >= 0.0):
+            raise ControllerConfigError(f'lqr_speed must be >= 0, got {self.lqr_speed!r}')
+        for name in ('probing_v', 'probing_omega'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ControllerConfigError(f'{name} must be >= 0, got {value!r}')
+        if self.c >= self.lane_half_width:
+            raise ControllerConfigError(
+                f'c ({self.c!r}) must be below lane_half_width ({self.lane_half_width!r})')
+        w0 = self.initial_weights
+        if isinstance(w0, str):
+            if w0 not in ('lqr', 'zeros') and not w0.strip():
+                raise ControllerConfigError("initial_weights must be 'lqr', 'zeros', a file "
+                                            'path or a list of weights, got an empty string')
+        else:
+            size = Basis(self.basis).size
+            values = tuple(float(x) for x in w0)
+            if len(values) != size or not all(math.isfinite(x) for x in values):
+                raise ControllerConfigError(f'initial_weights must hold {size} finite numbers '
+                                            f'for basis {self.basis!r}, got {w0!r}')
+            object.__setattr__(self, 'initial_weights', values)
+
+    @property
+    def limits(self) -> ActuatorLimits:
+        """U_c of eq. (6)."""
+        return ActuatorLimits(self.v_min, self.v_max, self.omega_min, self.omega_max)
+
+    @property
+    def trigger(self) -> TriggerRule:
+        """The trigger rule of eq. (25) built from this configuration."""
+        return TriggerRule(self.trigger_form, self.alpha, self.gamma, self.threshold_cap,
+                           self.max_inter_event_time)
+
+    def replace(self, **changes: Any) -> ControllerConfig:
+        """Return a validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
