@@ -49,6 +49,20 @@ def topic_name(namespace: str, relative: str) -> str:
     return f'{namespace}/{relative}'
 
 
+def run_namespaces(topic_names: Any) -> list[str]:
+    """Return the namespaces ('' or '/robot1') under which a bag holds a run's topics, sorted.
+
+    A namespace counts when it has ``odom`` or ``wmr/events`` (a robot that moved or a
+    controller that ran).
+    """
+    found = set()
+    for name in topic_names:
+        for relative in ('odom', 'wmr/events'):
+            if name == '/' + relative or name.endswith('/' + relative):
+                found.add(name[:-len(relative) - 1])
+    return sorted(found)
+
+
 def _stamp(header: Any) -> float:
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
