@@ -1,6 +1,7 @@
 """bag.py play: --ros-args -r __ns:=, --start-paused with ~/resume, exit codes of bad input."""
 
 import pathlib
+import signal
 import subprocess
 import sys
 import time
@@ -15,8 +16,8 @@ BAG_PY = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'bag.
 T0 = 1_000_000_000_000
 
 
-def _bag(path, count=10, period=0.02):
-    with BagWriter(path) as writer:
+def _bag(path, count=10, period=0.02, **kwargs):
+    with BagWriter(path, **kwargs) as writer:
         for topic in ('/odom', '/clock_like', '/robot9/x'):
             writer.add_topic(topic, 'std_msgs/msg/String')
         for k in range(count):
@@ -118,3 +119,25 @@ def test_bad_play_input_is_exit_2_with_one_line(tmp_path):
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and text in result.stderr, (args, result.stderr)
         assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def test_split_bag_plays_whole_and_sigint_is_130(rclpy_context, tmp_path):
+    bag = _bag(tmp_path / 'split', count=40, period=0.05, max_bag_duration=0.5)
+    assert len(list(bag.glob('split_*.mcap'))) == 4
+    listener = _Listener(rclpy_context, ['/odom'])
+    proc = _play(bag, '--topics', '/odom', '--wait-for-subscribers', '20')
+    try:
+        listener.spin(40.0, until=lambda: len(listener.got['/odom']) == 40)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    assert proc.returncode == 0, err
+    assert [d for _, d in listener.got['/odom']] == [f'/odom {k}' for k in range(40)]
+    long_bag = _bag(tmp_path / 'long', count=3, period=30.0)
+    proc = _play(long_bag)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err

@@ -58,8 +58,8 @@ def _write_robot(writer, namespace, y0, offset, obstacles):
                          int(stamp * 1e9) + 1000)
 
 
-def _bag(path):
-    with BagWriter(path) as writer:
+def _bag(path, **kwargs):
+    with BagWriter(path, **kwargs) as writer:
         _write_robot(writer, '/robot1', 0.0, 0.002, [(2.0, 0.6, 0.3), (50.0, 0.0, 0.5)])
         _write_robot(writer, '/robot2', 3.0, 0.004, [(2.0, 0.6, 0.3)])
     return path
@@ -74,6 +74,16 @@ def test_namespaces_and_fitted_plane(tmp_path):
     # Data: x 0..4 m, the near obstacle reaches y = 0.6 + 0.6; the one at x = 50 m is ignored.
     assert -0.5 < x0 < 0.0 and 4.0 < x1 < 4.5
     assert y1 >= 1.2 and y0 <= 0.0 and (y1 - y0) < 2.0
+
+
+def test_split_bag_summarises_as_the_whole(tmp_path):
+    from wmr_bag.summary import summarize
+    whole = _bag(tmp_path / 'whole')
+    split = _bag(tmp_path / 'split', max_bag_duration=1.0)
+    assert len(list(split.glob('split_*.mcap'))) >= 4
+    for ns in ('/robot1', '/robot2'):
+        a, b = summarize(load_run(whole, ns)), summarize(load_run(split, ns))
+        assert a == b and a['ticks'] == 81
 
 
 def test_plot_without_namespace_draws_every_robot(tmp_path):
