@@ -264,12 +264,6 @@ class BagWriter:
             elif time.monotonic() - self._last_flush >= self.flush_interval:
                 self._guard(self._flush)
 
-    def write_message(self, topic: str, message: Any, log_time_ns: int,
-                      publish_time_ns: int | None = None) -> None:
-        """Serialise an rclpy message (``rclpy.serialization``) and :meth:`write` it."""
-        from rclpy.serialization import serialize_message
-        self.write(topic, serialize_message(message), log_time_ns, publish_time_ns)
-
     def flush(self) -> None:
         """Write the open chunk and flush the file to the operating system now."""
         with self._lock:
@@ -305,16 +299,6 @@ class BagWriter:
             except OSError as err:
                 self._abandon()
                 raise self._wrap(err, self._files[-1].path) from None
-
-    def abort(self) -> None:
-        """Close the file without finalising it (what was flushed stays recoverable)."""
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join()
-            self._thread = None
-        with self._lock:
-            self._closed = True
-            self._abandon()
 
     def __enter__(self) -> 'BagWriter':
         return self
