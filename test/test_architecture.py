@@ -1,0 +1,117 @@
+"""The layering of docs/architecture.md, checked on the imports of every module (ast).
+
+Arrows only point down: bringup_scripts -> wmr_bringup -> {wmr_planner, wmr_etc_controller,
+wmr_sim} -> wmr_bag -> wmr_common -> wmr_interfaces. The planner and the controller never
+import the simulator, and nothing imports wmr_bringup. Every project package a module imports
+is declared in its package.xml. No module outside test/ is longer than 600 lines.
+"""
+
+import ast
+import pathlib
+import xml.etree.ElementTree as ET
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PROJECT = {'wmr_interfaces', 'wmr_common', 'wmr_bag', 'wmr_sim', 'wmr_planner',
+           'wmr_etc_controller', 'wmr_bringup'}
+BOTTOM = {'wmr_interfaces', 'wmr_common'}
+#: What each ament_python package may import of the project (besides itself).
+ALLOWED = {
+    'wmr_common': {'wmr_interfaces'},
+    'wmr_bag': {'wmr_common', 'wmr_interfaces'},
+    'wmr_sim': BOTTOM | {'wmr_bag'},
+    'wmr_planner': BOTTOM | {'wmr_bag'},
+    'wmr_etc_controller': BOTTOM | {'wmr_bag'},
+    'wmr_bringup': PROJECT,
+}
+MAX_LINES = 600
+
+
+def project_imports(path):
+    """The project packages ``path`` imports (anywhere in the module, not only at the top)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        else:
+            continue
+        found |= {name.split('.')[0] for name in names} & PROJECT
+    return found
+
+
+def modules(package, tests=False):
+    folder = ROOT / package / ('test' if tests else package)
+    return sorted(p for p in folder.rglob('*.py') if '__pycache__' not in p.parts)
+
+
+def declared(package):
+    root = ET.parse(ROOT / package / 'package.xml').getroot()
+    tags = ('depend', 'exec_depend', 'build_export_depend')
+    return {e.text.strip() for e in root if e.tag in tags and e.text}
+
+
+def _violations(package, tests):
+    allowed = ALLOWED[package] | {package}
+    return [f'{p.relative_to(ROOT)} imports {sorted(project_imports(p) - allowed)}'
+            for p in modules(package, tests) if project_imports(p) - allowed]
+
+
+@pytest.mark.parametrize('package', sorted(ALLOWED))
+def test_package_modules_import_only_lower_layers(package):
+    assert modules(package), f'{package} has no modules (renamed?)'
+    bad = _violations(package, tests=False)
+    assert not bad, 'layering of docs/architecture.md broken by:\n' + '\n'.join(bad)
+
+
+@pytest.mark.parametrize('package', sorted(ALLOWED))
+def test_imported_packages_are_declared(package):
+    used = set().union(*(project_imports(p) for p in modules(package))) - {package}
+    missing = used - declared(package)
+    assert not missing, f'{package} imports {sorted(missing)} without an exec_depend on it'
+
+
+@pytest.mark.xfail(strict=False, reason='wmr_etc_controller tests import '
+                   'wmr_bringup.closed_loop (test_controller_node.py, test_controller_config.py):'
+                   ' its colcon test would need the composition package')
+@pytest.mark.parametrize('package', ['wmr_etc_controller'])
+def test_package_tests_import_only_lower_layers_xfail(package):
+    bad = _violations(package, tests=True)
+    assert not bad, '\n'.join(bad)
+
+
+@pytest.mark.parametrize('package', sorted(set(ALLOWED) - {'wmr_etc_controller'}))
+def test_package_tests_import_only_lower_layers(package):
+    bad = _violations(package, tests=True)
+    assert not bad, 'tests reach above their package:\n' + '\n'.join(bad)
+
+
+def test_the_checker_sees_imports(tmp_path):
+    """An independent case: a nested import of the simulator is found."""
+    module = tmp_path / 'm.py'
+    module.write_text('import os\n\ndef f():\n    from wmr_sim.simulator import Simulator\n'
+                      '    import wmr_common.unicycle as u\n')
+    assert project_imports(module) == {'wmr_sim', 'wmr_common'}
+
+
+def _long_modules():
+    skip = {'.venv', 'build', 'install', 'log', 'runs', '.git', 'test', '__pycache__'}
+    found = []
+    for path in sorted(ROOT.rglob('*.py')):
+        parts = set(path.relative_to(ROOT).parts)
+        if parts & skip:
+            continue
+        lines = len(path.read_text().splitlines())
+        if lines > MAX_LINES:
+            found.append(f'{path.relative_to(ROOT)}: {lines} lines')
+    return found
+
+
+@pytest.mark.xfail(strict=False, reason='module splits of issue 10 item 4 still landing '
+                   '(at the time of writing wmr_etc_controller/learning.py, 619 lines); the '
+                   'lead flips this once they have')
+def test_no_module_outside_test_exceeds_600_lines():
+    long = _long_modules()
+    assert not long, f'modules over {MAX_LINES} lines:\n' + '\n'.join(long)
