@@ -57,3 +57,16 @@ def test_planning_failure_exits_1(tmp_path):
     result = _run(scenario, '--nodes', 30)
     assert result.returncode == 1
     assert 'failed' in result.stderr and 'eq. (9)' in result.stderr
+
+
+def test_out_into_a_missing_directory_creates_it(tmp_path):
+    out = tmp_path / 'new' / 'deeper' / 'plan.csv'
+    result = _run(SCENARIOS / 'fig1.yaml', '--out', out, '--nodes', 20)
+    assert result.returncode == 0, result.stderr
+    assert out.is_file() and out.read_text().startswith('t,x,y,theta,v,omega\n')
+
+
+def test_out_that_is_a_directory_exits_2_with_one_line(tmp_path):
+    result = _run(SCENARIOS / 'fig1.yaml', '--out', tmp_path, '--nodes', 20)
+    assert result.returncode == 2
+    assert result.stderr.count('\n') == 1 and 'is a directory' in result.stderr

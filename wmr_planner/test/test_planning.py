@@ -2,35 +2,37 @@
 
 import itertools
 import pathlib
+import sys
 
 import numpy as np
 import pytest
 
-from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle
 from wmr_planner.errors import InfeasibleProblemError, PlanningError, SolverError
 from wmr_planner.planning import plan, PlannerOptions, PlanningProblem, solve, Weights
 from wmr_planner.reference import LineReference
 from wmr_planner.scenario import load_scenario
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from planner_oracle import min_clearance, rk45_states  # noqa: E402, I100
+
 SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
 TOL = 1e-3  # (9) must hold to within 1 mm
 
 
-def _dense_clearance(result, problem, samples=50):
-    _, dense = result.trajectory.dense(samples)
-    return float(np.min(clearance(dense[:, :2], problem.obstacles, problem.inflation)))
-
-
 def _check_plan(result, problem):
     traj = result.trajectory
-    # Lemma 1, literally: the published states are the exact roll-out of its controls.
-    np.testing.assert_allclose(traj.states, rollout(problem.initial_state, traj.controls,
-                                                    problem.dt), atol=1e-12)
+    # Lemma 1: the published states are the motion of eq. (1) under the published
+    # piecewise-constant controls from zeta(0), here integrated numerically (RK45), not by
+    # the planner's own closed-form arc.
+    nodes, dense = rk45_states(traj.t, problem.initial_state, traj.controls)
+    np.testing.assert_allclose(traj.states, nodes, atol=1e-7)
     assert result.max_rollout_gap < 1e-9
     assert problem.limits.contains(traj.controls), 'controls leave U_c of eq. (6)'
-    dense = _dense_clearance(result, problem)
-    assert dense >= -TOL, f'eq. (9) violated between nodes by {-dense:.4f} m'
-    assert result.min_clearance <= dense + 1e-9, 'reported clearance above the dense check'
+    clear = min_clearance(dense[:, :2], problem.obstacles, problem.inflation)
+    assert clear >= -TOL, f'eq. (9) violated between nodes by {-clear:.4f} m'
+    assert result.min_clearance <= clear + 1e-6, 'reported clearance above the RK45 check'
     assert result.success
 
 

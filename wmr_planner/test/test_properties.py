@@ -6,13 +6,20 @@ and be the exact roll-out of its controls; when the start is inside an inflated 
 the bounds exclude the reference speed, the planner must raise a clear error.
 """
 
+import pathlib
+import sys
+
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 
-from wmr_common.unicycle import ActuatorLimits, CircleObstacle, clearance, rollout
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle
 from wmr_planner.errors import InfeasibleProblemError
 from wmr_planner.planning import plan
 from wmr_planner.reference import LineReference
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from planner_oracle import min_clearance, rk45_states  # noqa: E402, I100
 
 R_ROBOT, MARGIN = 0.2, 0.1
 REFERENCE = LineReference(duration=10.0, speed=0.5)  # 5 m along +x
@@ -39,12 +46,12 @@ def test_random_layouts_are_solved_with_clearance_or_rejected(obstacles):
         raise AssertionError('a start inside an inflated obstacle must be rejected')
     result = plan(REFERENCE, obstacles, nodes=NODES, robot_radius=R_ROBOT, margin=MARGIN)
     traj = result.trajectory
-    _, dense = traj.dense(40)
-    worst = float(np.min(clearance(dense[:, :2], obstacles, R_ROBOT + MARGIN)))
+    # Independent of the planner's arc formula: eq. (1) integrated by RK45 from (0, 0, 0).
+    nodes, dense = rk45_states(traj.t, (0.0, 0.0, 0.0), traj.controls, samples=10)
+    worst = min_clearance(dense[:, :2], obstacles, R_ROBOT + MARGIN)
     assert worst >= -1e-3, f'eq. (9) violated by {-worst:.4f} m for {obstacles}'
     assert ActuatorLimits().contains(traj.controls)
-    np.testing.assert_allclose(traj.states, rollout(traj.states[0], traj.controls,
-                                                    traj.t[1] - traj.t[0]), atol=1e-12)
+    np.testing.assert_allclose(traj.states, nodes, atol=1e-7)
     assert len(result.sides) == len(obstacles)
 
 

@@ -5,29 +5,26 @@ Writes the roll-out of the optimal controls (Lemma 1) as CSV with the header
 ``[t_k, t_{k+1})``; the last node has no interval after it, so its ``v, omega`` are 0: the
 trajectory has ended and the robot stops (as ``TimedTrajectory.sample`` returns after the
 end). Prints a one-line summary per robot on stdout (cost, solve time, minimum clearance,
-sides chosen). Exit status: 0 on success, 1 when planning fails (the reason on stderr), 2 for
-a bad command line or scenario file.
+sides chosen). ``--out`` into a directory that does not exist creates it. Exit status: 0 on
+success, 1 when planning fails (the reason on stderr), 2 for a bad command line, scenario file
+or output path (one line on stderr).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import pathlib
 import sys
 from typing import Sequence
 
-# Single-threaded BLAS, set before numpy is imported (see wmr_planner._blas).
-os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
-os.environ.setdefault('OMP_NUM_THREADS', '1')
+import numpy as np
 
-import numpy as np  # noqa: E402
+from wmr_common.unicycle import TimedTrajectory
 
-from wmr_common.unicycle import TimedTrajectory  # noqa: E402
-
-from .errors import PlanningError  # noqa: E402
-from .scenario import load_scenario, ScenarioError  # noqa: E402
+from .errors import PlanningError
+from .planning import limit_blas_threads
+from .scenario import load_scenario, ScenarioError
 
 HEADER = ('t', 'x', 'y', 'theta', 'v', 'omega')
 
@@ -59,6 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--robot', help='plan only this robot of a multi-robot scenario')
     parser.add_argument('--nodes', type=int, help='override planner.nodes (N >= 2)')
     args = parser.parse_args(argv)
+    blas = limit_blas_threads(1)  # noqa: F841 (small matrices: one BLAS thread is fastest)
     try:
         scenario = load_scenario(args.scenario)
         if args.nodes is not None:
@@ -69,6 +67,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f'plan: {exc}', file=sys.stderr)
         return 2
+    outputs = {}
+    for robot in robots:
+        if args.out:
+            out = pathlib.Path(args.out)
+            if len(robots) > 1:
+                out = out.with_name(f'{out.stem}_{robot.name}{out.suffix or ".csv"}')
+            if out.is_dir():
+                print(f'plan: --out {out} is a directory, expected a CSV file name',
+                      file=sys.stderr)
+                return 2
+            try:
+                out.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                print(f'plan: cannot create the directory of --out {out}: {exc.strerror}',
+                      file=sys.stderr)
+                return 2
+            outputs[robot.name] = out
     status = 0
     for robot in robots:
         label = scenario.name if len(scenario.robots) == 1 else f'{scenario.name}/{robot.name}'
@@ -78,11 +93,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'plan {label}: failed: {exc}', file=sys.stderr)
             status = 1
             continue
-        if args.out:
-            out = pathlib.Path(args.out)
-            if len(robots) > 1:
-                out = out.with_name(f'{out.stem}_{robot.name}{out.suffix or ".csv"}')
-            write_csv(out, result.trajectory)
+        if robot.name in outputs:
+            try:
+                write_csv(outputs[robot.name], result.trajectory)
+            except OSError as exc:
+                print(f'plan: cannot write --out {outputs[robot.name]}: {exc.strerror}',
+                      file=sys.stderr)
+                return 2
         print(f'plan {label}: {result.summary()}')
     return status
 

@@ -105,16 +105,9 @@ class Arcs:
         """``dDelta_k/dv_k`` and ``dDelta_k/domega_k`` of every interval, (N, 2) each."""
         if self._sens is None:
             a, b = self._terms[:2]
-            da, db = arc_derivatives(self.phi, *self._terms)
-            c, s, dt = self.cos, self.sin, self.dt
-            vdt2 = self.v * dt * dt
-            d_v = np.empty((c.size, 2))
-            d_w = np.empty((c.size, 2))
-            d_v[:, 0] = dt * (c * a - s * b)
-            d_v[:, 1] = dt * (s * a + c * b)
-            d_w[:, 0] = vdt2 * (c * da - s * db)
-            d_w[:, 1] = vdt2 * (s * da + c * db)
-            self._sens = d_v, d_w
+            terms = (a, b) + arc_derivatives(self.phi, *self._terms)
+            self._sens = displacement_sensitivities(self.cos, self.sin, self.v, self.phi,
+                                                    self.dt, terms)
         return self._sens
 
     def half(self, derivatives: bool = False) -> tuple[FloatArray, ...]:
@@ -462,7 +455,7 @@ class ShootingTranscription:
 
 
 def displacement_sensitivities(c: FloatArray, s: FloatArray, v: FloatArray, phi: FloatArray,
-                               tau: FloatArray, terms: tuple | None = None
+                               tau: FloatArray | float, terms: tuple | None = None
                                ) -> tuple[FloatArray, FloatArray]:
     """``tau R(theta) [A, B]`` and ``v tau^2 R(theta) [A', B']`` (arc of eq. 8), (r, 2) each.
 
