@@ -312,7 +312,7 @@ class SideSearch:
     # -- the search ----------------------------------------------------------------------------
 
     def natural(self) -> list[int]:
-        """The side away from each decision's most violated centre."""
+        """Return the side away from each decision's most violated centre."""
         return [natural_side(self.problem,
                              min((j for j in c if j in self.entered),
                                  key=lambda j: reference_clearance(self.problem, j)))
