@@ -28,10 +28,7 @@ RUN_SCENARIO = BRINGUP / 'run_scenario.py'
 BAG_SCRIPT = BRINGUP / 'bag.py'
 SCENARIOS = BRINGUP / 'scenarios'
 
-if str(BRINGUP) not in sys.path:
-    sys.path.insert(0, str(BRINGUP))
-
-from supervisor import ros_args, Supervisor  # noqa: E402,F401
+from wmr_bringup.supervisor import ros_args, Supervisor  # noqa: E402,F401
 
 #: A short straight scenario (6 s at 0.5 m/s; the obstacle is off the path, the plan straight).
 SHORT_SCENARIO = {

@@ -14,6 +14,9 @@
   <exec_depend>wmr_planner</exec_depend>
   <exec_depend>wmr_etc_controller</exec_depend>
   <exec_depend>wmr_sim</exec_depend>
+  <exec_depend>wmr_interfaces</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

@@ -231,6 +231,27 @@ def infer_lane_half_width(run: RunData) -> float | None:
     return float(np.median(run.event_h + np.abs(lateral)))
 
 
+def stamp_gaps(stamps: FloatArray, label: str, ticks: float = 2.0) -> list[str]:
+    """Problem lines for gaps between consecutive stamps longer than ``ticks`` periods.
+
+    The period is the median spacing of ``stamps`` [s]. A gap in ``odom`` is odometry that
+    was not published or not recorded; a gap in ``sim/ground_truth`` is physics that stood
+    still (the simulator dropped time it could not keep up with).
+    """
+    if stamps.size < 3:
+        return []
+    diffs = np.diff(stamps)
+    period = float(np.median(diffs))
+    if not period > 0:
+        return []
+    lines = []
+    for k in np.flatnonzero(diffs > ticks * period + 1e-6):
+        lines.append(f'{label} gap of {diffs[k]:.3f} s ({diffs[k] / period:.0f} ticks of '
+                     f'{period * 1000.0:g} ms), {stamps[k] - stamps[0]:.3f} s after its first '
+                     f'sample')
+    return lines
+
+
 def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, Any]:
     """Return the summary figures of a run (JSON-friendly; None where not available)."""
     tau, error = tracking_errors(run)
@@ -272,5 +293,6 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
                                    else 'inferred' if inferred is not None else None),
         'robot_radius': run.robot_radius,
         'margin': run.margin,
-        'problems': list(run.problems),
+        'problems': list(run.problems) + stamp_gaps(run.odom_t, 'odometry')
+        + stamp_gaps(run.truth_t, 'physics (sim/ground_truth)'),
     }

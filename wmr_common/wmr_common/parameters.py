@@ -410,14 +410,3 @@ def unknown_overrides(given: Iterable[str], specs: Iterable[ParameterSpec]) -> l
         hint = f"; did you mean '{close[0]}'?" if close else ''
         lines.append(f"unknown parameter '{name}' ignored{hint}")
     return lines
-
-
-def accept_integer_for_double(node: Any, name: str, default: Any) -> None:
-    """Deprecated shim for nodes not yet on :class:`NodeParameters`; removed once all are."""
-    from rclpy.parameter import Parameter
-
-    overrides = getattr(node, '_parameter_overrides', None)
-    given = overrides.get(name) if overrides is not None else None
-    if (given is not None and isinstance(default, float)
-            and given.type_ == Parameter.Type.INTEGER):
-        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(given.value))

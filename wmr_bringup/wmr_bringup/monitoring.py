@@ -1,0 +1,207 @@
+"""Watching a run's ROS graph: connections, controller states, intruders and progress.
+
+:class:`Monitor` is the runner's own small rclpy node (private context, no signal handlers).
+It follows each controller's state and trajectory (latched), counts the events and keeps the
+last tracking error for the progress line, and checks that the run's topics have only the
+run's own publishers (:meth:`Monitor.intruders`): a stray node of another run on the same
+``ROS_DOMAIN_ID`` would otherwise mix its messages into this run's bag unnoticed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Iterable
+
+from wmr_bringup.run_parameters import RobotRun, topic
+
+# Which node of a robot publishes each of its topics (relative names); nothing else may.
+PUBLISHERS = {
+    'odom': 'sim_node', 'sim/ground_truth': 'sim_node', 'sim/collisions': 'sim_node',
+    'tf': 'sim_node',
+    'cmd_vel': 'controller_node', 'wmr/events': 'controller_node',
+    'wmr/critic': 'controller_node', 'wmr/controller_state': 'controller_node',
+    'plan': 'planner_node', 'wmr/trajectory': 'planner_node',
+    'wmr/obstacle_markers': 'planner_node',
+}
+MONITOR_NAME = 'run_scenario'
+
+
+def _no_signal_handlers() -> Any:
+    from rclpy.signals import SignalHandlerOptions
+    return SignalHandlerOptions.NO
+
+
+def _fqn(namespace: str, name: str) -> str:
+    namespace = namespace.rstrip('/')
+    return f'{namespace}/{name}' if namespace else f'/{name}'
+
+
+def expected_publishers(runs: Iterable[RobotRun], sim_time: bool
+                        ) -> dict[str, str]:
+    """Fully qualified topic -> the fully qualified node that alone may publish it."""
+    runs = list(runs)
+    expected = {}
+    for run in runs:
+        for relative, node in PUBLISHERS.items():
+            expected[topic(run.namespace, relative)] = _fqn(run.namespace, node)
+    if sim_time and runs:
+        expected['/clock'] = _fqn(runs[0].namespace, 'sim_node')
+    return expected
+
+
+def intruder_problems(publishers: dict[str, list[str]], expected: dict[str, str]
+                      ) -> list[str]:
+    """Problem lines for topics with a publisher that is not the run's, or more than one.
+
+    ``publishers`` maps a topic to the fully qualified node names of its publishers (one entry
+    per publisher, so a stray node with the same name counts twice).
+    """
+    problems = []
+    for name, nodes in sorted(publishers.items()):
+        own = expected.get(name)
+        if own is None:
+            continue
+        strangers = sorted(n for n in nodes if n != own)
+        mine = sum(1 for n in nodes if n == own)
+        if strangers:
+            problems.append(f'intruder: {name} is also published by {", ".join(strangers)} '
+                            f'(another run on this ROS_DOMAIN_ID?)')
+        if mine > 1:
+            problems.append(f'intruder: {name} has {mine} publishers named {own} '
+                            f'(a stray node of another run on this ROS_DOMAIN_ID?)')
+    return problems
+
+
+class Monitor:
+    """A small rclpy node of the bringup itself: graph checks and the controllers' states."""
+
+    def __init__(self, runs: list[RobotRun], sim_time: bool = False) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+        from wmr_interfaces.msg import TriggerEvent, Trajectory
+
+        self._rclpy = rclpy
+        self.runs = runs
+        self.expected = expected_publishers(runs, sim_time)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=_no_signal_handlers())
+        self.node = rclpy.create_node(MONITOR_NAME, context=self.context,
+                                      start_parameter_services=False)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.states: dict[str, str] = {}
+        self.trajectories: dict[str, Any] = {}
+        self.events: dict[str, int] = {}
+        self.errors: dict[str, float] = {}
+        self._own_topics: set[str] = set()
+        for run in runs:
+            name = run.name
+            self._subscribe(String, topic(run.namespace, 'wmr/controller_state'),
+                            lambda msg, name=name: self.states.__setitem__(name, msg.data),
+                            latched)
+            self._subscribe(Trajectory, topic(run.namespace, 'wmr/trajectory'),
+                            lambda msg, name=name: self.trajectories.__setitem__(name, msg),
+                            latched)
+            self._subscribe(TriggerEvent, topic(run.namespace, 'wmr/events'),
+                            lambda msg, name=name: self._on_event(name, msg), reliable)
+
+    def _subscribe(self, kind: Any, name: str, callback: Any, qos: Any) -> None:
+        self.node.create_subscription(kind, name, callback, qos)
+        self._own_topics.add(name)
+
+    def _on_event(self, name: str, msg: Any) -> None:
+        self.events[name] = self.events.get(name, 0) + 1
+        e = msg.tracking_error
+        self.errors[name] = math.hypot(float(e[0]), float(e[1]))
+
+    def spin(self, seconds: float) -> None:
+        """Process callbacks for up to ``seconds``."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def subscribers(self, name: str) -> int:
+        """Count the subscriptions on topic ``name`` (fully qualified), the monitor's excluded."""
+        count = self.node.count_subscribers(name)
+        return count - 1 if name in self._own_topics else count
+
+    def publishers(self, name: str) -> int:
+        """Count the publishers on topic ``name``."""
+        return self.node.count_publishers(name)
+
+    def publisher_nodes(self) -> dict[str, list[str]]:
+        """Fully qualified node name of every publisher of the run's topics."""
+        found = {}
+        for name in self.expected:
+            infos = self.node.get_publishers_info_by_topic(name)
+            found[name] = [_fqn(i.node_namespace, i.node_name) for i in infos]
+        return found
+
+    def intruders(self) -> list[str]:
+        """Problem lines for the run's topics published by a node that is not the run's."""
+        return intruder_problems(self.publisher_nodes(), self.expected)
+
+    def busy_topics(self) -> list[str]:
+        """The run's topics that have a publisher already (before anything was started)."""
+        return [f'{name} ({", ".join(nodes)})'
+                for name, nodes in sorted(self.publisher_nodes().items()) if nodes]
+
+    def close(self) -> None:
+        """Destroy the node and shut the private context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+class Progress:
+    """A one-line status on a terminal: elapsed and remaining time, events, current error.
+
+    Off (every call a no-op) when ``stream`` is not a terminal, so logs and pipes stay clean.
+    """
+
+    def __init__(self, stream: Any, enabled: bool | None = None, period: float = 0.5) -> None:
+        self.stream = stream
+        self.enabled = (stream.isatty() if hasattr(stream, 'isatty') else False) \
+            if enabled is None else enabled
+        self.period = period
+        self._last = -math.inf
+        self._width = 0
+
+    def show(self, elapsed: float, total: float, events: dict[str, int],
+             errors: dict[str, float]) -> None:
+        """Redraw the line (at most every ``period`` seconds)."""
+        if not self.enabled or time.monotonic() - self._last < self.period:
+            return
+        self._last = time.monotonic()
+        self.stream.write('\r' + ' ' * self._width + '\r')
+        text = progress_text(elapsed, total, events, errors)
+        self._width = len(text)
+        self.stream.write(text)
+        self.stream.flush()
+
+    def clear(self) -> None:
+        """Erase the line (before other output)."""
+        if self.enabled and self._width:
+            self.stream.write('\r' + ' ' * self._width + '\r')
+            self.stream.flush()
+            self._width = 0
+
+
+def progress_text(elapsed: float, total: float, events: dict[str, int],
+                  errors: dict[str, float]) -> str:
+    """The progress line, e.g. ``tracking 5.0/20.0 s (15.0 s left): robot1 12 ev 2.1 mm``."""
+    left = max(total - elapsed, 0.0)
+    parts = [f'{name} {events.get(name, 0)} ev '
+             + (f'{1000.0 * errors[name]:.1f} mm' if name in errors else 'n/a')
+             for name in sorted(set(events) | set(errors))]
+    return (f'run_scenario: tracking {elapsed:.1f}/{total:.1f} s ({left:.1f} s left)'
+            + (': ' + ', '.join(parts) if parts else ''))

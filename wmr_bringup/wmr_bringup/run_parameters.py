@@ -1,0 +1,189 @@
+"""Scenario and command line to run settings: what is started for each robot, with which values.
+
+No rclpy and no processes here. :func:`load` parses and validates the scenario (replicated for
+``--robots``), :func:`robot_runs` turns it into each robot's node parameters. There is one
+parameter path: a node's defaults live in its declared table only; the runner passes the
+scenario's values (limits, radius, obstacles, frames, and the ``sim:``, ``controller:``
+sections verbatim) and the run's own settings (sim time, bag path), nothing else. The nodes
+check every value (integers stand for doubles there).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import pathlib
+from typing import Any
+
+import yaml
+
+# Topics of one robot, relative to its namespace; the recorder takes them all.
+RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
+              'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/controller_state',
+              'wmr/obstacle_markers')
+# Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
+DEFAULT_SPACING = 3.0
+
+
+@dataclasses.dataclass
+class RobotRun:
+    """What is started for one robot."""
+
+    name: str
+    namespace: str
+    sim_params: dict
+    controller_params: dict
+    planner_params: dict
+    lane_half_width: float | None = None
+
+
+def topic(namespace: str, name: str) -> str:
+    """Fully qualified name of the robot's relative topic ``name``."""
+    return f'{namespace.rstrip("/")}/{name}' if namespace else f'/{name}'
+
+
+def _translate_reference(spec: dict, dy: float, field: str) -> dict:
+    """Shift a reference mapping by ``dy`` along y (for --robots replication)."""
+    spec = copy.deepcopy(spec)
+    kind = spec.get('type')
+    if kind == 'line':
+        start = list(spec.get('start', [0.0, 0.0]))
+        spec['start'] = [float(start[0]), float(start[1]) + dy]
+    elif kind == 'polyline':
+        spec['points'] = [[float(p[0]), float(p[1]) + dy] for p in spec['points']]
+    elif kind in ('arc', 'circle'):
+        spec['center'] = [float(spec['center'][0]), float(spec['center'][1]) + dy]
+    else:
+        raise ValueError(f'{field}: --robots cannot replicate a {kind!r} reference; list the '
+                         'robots under robots: in the scenario instead')
+    return spec
+
+
+def replicate(data: dict, count: int, spacing: float) -> dict:
+    """Return scenario data with ``count`` copies of its single robot, ``spacing`` apart in y.
+
+    Each copy gets its own reference, initial pose and obstacles shifted by ``k * spacing``;
+    the obstacles of all copies are shared (they are far from the other robots' lanes).
+    """
+    data = copy.deepcopy(data)
+    reference = data.get('reference')
+    if reference is None:
+        raise ValueError('reference: --robots needs a top-level reference to replicate')
+    obstacles = list(data.get('obstacles') or [])
+    robot = dict(data.get('robot') or {})
+    pose = robot.pop('initial_pose', None)
+    robots = []
+    all_obstacles = []
+    for k in range(count):
+        dy = k * spacing
+        entry = {'name': f'robot{k + 1}',
+                 'reference': _translate_reference(reference, dy, 'reference')}
+        if pose is not None:
+            entry['initial_pose'] = [float(pose[0]), float(pose[1]) + dy, float(pose[2])]
+        robots.append(entry)
+        all_obstacles += [dict(o, y=float(o['y']) + dy) for o in obstacles]
+    data['obstacles'] = all_obstacles
+    data['robot'] = robot
+    data['robots'] = robots
+    data.pop('reference')
+    return data
+
+
+def _declared_default(module: str, name: str) -> Any:
+    """The default a node declares for parameter ``name`` (None if it declares none)."""
+    import importlib
+
+    mod = importlib.import_module(module)
+    for spec in getattr(mod, 'PARAMETERS', ()):
+        if getattr(spec, 'name', None) == name:
+            return spec.default
+    table = getattr(mod, 'PARAMETER_DEFAULTS', {})
+    return table.get(name)
+
+
+def _obstacle_rows(scenario: Any) -> list[float]:
+    """Scenario obstacles as the sim's flat list: [x, y, R] per obstacle, plus velocities."""
+    rows = []
+    for o in scenario.obstacles:
+        rows += [float(o.x), float(o.y), float(o.radius)]
+    return rows
+
+
+def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
+               sim_time: bool, rtf: float) -> list[RobotRun]:
+    """Translate a parsed scenario into the parameters of every robot's nodes."""
+    limits = scenario.limits
+    limit_params = {'v_min': limits.v_min, 'v_max': limits.v_max,
+                    'omega_min': limits.omega_min, 'omega_max': limits.omega_max}
+    flat_obstacles = _obstacle_rows(scenario)
+    runs = []
+    for k, robot in enumerate(scenario.robots):
+        start = robot.initial_pose
+        if start is None:
+            start = robot.reference.start_state
+        sim = {'initial_pose': [float(v) for v in start], 'robot_radius': float(robot.radius),
+               'odom_frame_id': scenario.frame_id, **limit_params}
+        if flat_obstacles:
+            sim['obstacles'] = flat_obstacles
+        sim.update(robot.sim)
+        controller = {**limit_params, 'record_bag': True,
+                      'bag_path': str(out / 'controller_bags' / robot.name)}
+        controller.update(robot.controller)
+        planner = {'scenario_file': str(scenario_file), 'robot_name': robot.name,
+                   'frame_id': scenario.frame_id}
+        if sim_time:
+            if k == 0:
+                sim.update(publish_clock=True, real_time_factor=float(rtf))
+            else:
+                sim['use_sim_time'] = True
+            controller['use_sim_time'] = True
+            planner['use_sim_time'] = True
+        lane = controller.get('lane_half_width')
+        if lane is None:
+            lane = _declared_default('wmr_etc_controller.controller_node', 'lane_half_width')
+        runs.append(RobotRun(robot.name, robot.namespace, sim, controller, planner,
+                             None if lane is None else float(lane)))
+    return runs
+
+
+def write_params(path: pathlib.Path, params: dict) -> pathlib.Path:
+    """Write a parameters file for one node (wildcard node name, as ROS 2 launch does)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=True))
+    return path
+
+
+def load(scenario_path: str | pathlib.Path, robots: int | None, spacing: float
+         ) -> tuple[Any, dict | None]:
+    """Parse and validate the scenario (replicated for --robots); touch no file.
+
+    Returns ``(scenario, data)``: ``data`` is the derived scenario mapping the nodes must read
+    instead of the file (for --robots), or None when they read the file itself.
+
+    Raises
+    ------
+    wmr_planner.scenario.ScenarioError
+        One line naming the file, the field and the problem.
+    """
+    from wmr_planner.scenario import load_scenario, parse_scenario, ScenarioError
+
+    path = pathlib.Path(scenario_path)
+    scenario = load_scenario(path)
+    if robots is None or (robots == 1 and len(scenario.robots) == 1):
+        return scenario, None
+    if robots < 1:
+        raise ScenarioError(path, '--robots', f'must be >= 1, got {robots}')
+    if len(scenario.robots) > 1:
+        if robots > len(scenario.robots):
+            raise ScenarioError(path, 'robots', f'--robots {robots} but the scenario '
+                                f'lists {len(scenario.robots)} robots')
+        data = yaml.safe_load(path.read_text())
+        data['robots'] = data['robots'][:robots]
+    else:
+        try:
+            data = replicate(yaml.safe_load(path.read_text()), robots, spacing)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ScenarioError(path, 'reference', str(exc)) from None
+    data.setdefault('name', scenario.name)
+    # Relative reference files resolve beside the original scenario.
+    return parse_scenario(data, path), data

@@ -1,0 +1,497 @@
+"""Run a scenario end to end: simulator, planner, controller and recorder as processes.
+
+The library behind ``bringup_scripts/run_scenario.py`` (see its ``--help``). For each robot
+(in its own namespace when there are several) it starts ``sim_node``, ``controller_node`` and
+``planner_node`` as separate processes with their parameters passed through ``--ros-args``
+(:mod:`wmr_bringup.run_parameters`), and one recorder (``bag.py record``) for every robot's
+topics. It waits until the nodes are connected, then starts the planners; the run ends when
+every controller reports ``done``. The graph is watched throughout
+(:mod:`wmr_bringup.monitoring`): a publisher on the run's topics that is not the run's is an
+intruder, reported under ``problems``. On Ctrl-C, SIGTERM or any node dying, every child is
+stopped (the recorder last, so the bag is finalised; no orphans).
+
+Exit codes (:data:`EXIT_CODES`): 0 run completed; 1 a node failed (died, or did not exit
+cleanly when stopped), the run did not complete (a timeout, no safe plan), or with
+``--strict`` a problem or a collision; 2 bad input (the scenario, the arguments, the
+environment, or ``--out`` onto an existing run without ``--overwrite``: nothing was started
+and DIR was not touched); 130 interrupted (SIGINT), 143 terminated (SIGTERM). The bag is
+finalised and summarised in every case where a run started; an interrupted or timed-out run
+is marked INCOMPLETE in the headline, the summary and the figure title.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import shutil
+import signal
+import sys
+import time
+from typing import Any, Callable
+
+import yaml
+
+from wmr_bringup import run_parameters
+from wmr_bringup.monitoring import Monitor, Progress
+from wmr_bringup.run_parameters import RobotRun, RUN_TOPICS, topic, write_params
+from wmr_bringup.supervisor import ros_args, Supervisor
+
+EXIT_CODES = {0: 'completed', 1: 'failed (a node died, timeout, no safe plan; --strict: a '
+              'problem or a collision)', 2: 'bad input (nothing started, DIR untouched)',
+              130: 'interrupted (SIGINT)', 143: 'terminated (SIGTERM)'}
+# How often the graph is checked for intruders while the run goes [s of wall time].
+INTRUDER_CHECK_PERIOD = 1.0
+
+
+class RunError(RuntimeError):
+    """The run could not complete (a node died, a timeout, a planner failure)."""
+
+
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM received while the run was going."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+class _Signals:
+    """SIGINT and SIGTERM raise :class:`_Interrupted` once; after :meth:`hold`, they are noted.
+
+    While the children are being stopped a further Ctrl-C only prints a note, so that the
+    recorder is always given its chance to finalise the bag.
+    """
+
+    def __init__(self) -> None:
+        self._held = False
+        self._previous = {s: signal.signal(s, self._handle)
+                          for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if not self._held:
+            self._held = True
+            raise _Interrupted(signum)
+        print('run_scenario: finishing (stopping the nodes, finalising the bag); please wait',
+              file=sys.stderr, flush=True)
+
+    def hold(self) -> None:
+        """From now on, note signals instead of raising."""
+        self._held = True
+
+    def restore(self) -> None:
+        """Reinstall the previous handlers."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+
+class ScenarioRun:
+    """Start, watch and stop one run (see the module docstring)."""
+
+    def __init__(self, runs: list[RobotRun], out: pathlib.Path, env: dict, sim_time: bool,
+                 rtf: float, bag_script: pathlib.Path,
+                 log: Callable[[str], None] = print, progress: Progress | None = None) -> None:
+        self.runs = runs
+        self.out = out
+        self.sim_time = sim_time
+        self.rtf = rtf
+        self.bag_script = bag_script
+        self.log = log
+        self.progress = progress
+        self.supervisor = Supervisor(out / 'logs', env)
+        self.monitor: Monitor | None = None
+        self.died: set[str] = set()        # children that exited without being asked
+        self.problems: list[str] = []
+        self._next_check = 0.0
+
+    def problem(self, text: str) -> None:
+        """Note a problem of the run once (it goes into the summary and the headline)."""
+        if text not in self.problems:
+            self.problems.append(text)
+            if self.progress is not None:
+                self.progress.clear()
+            print(f'run_scenario: problem: {text}', file=sys.stderr, flush=True)
+
+    def _check_children(self) -> None:
+        failed = self.supervisor.failed()
+        if failed:
+            child = failed[0]
+            self.died.update(c.name for c in failed)
+            raise RunError(f'{child.name} exited with code {child.returncode}; last lines of '
+                           f'{child.log_path}:\n{child.log_tail()}')
+
+    def check_intruders(self, force: bool = False) -> None:
+        """Check the run's topics for foreign publishers (at most once a period)."""
+        now = time.monotonic()
+        if self.monitor is None or (not force and now < self._next_check):
+            return
+        self._next_check = now + INTRUDER_CHECK_PERIOD
+        for text in self.monitor.intruders():
+            self.problem(text)
+
+    def _wait(self, what: str, condition: Callable[[], bool], timeout: float,
+              tick: Callable[[], None] | None = None) -> None:
+        end = time.monotonic() + timeout
+        while not condition():
+            self._check_children()
+            self.check_intruders()
+            if tick is not None:
+                tick()
+            if time.monotonic() > end:
+                raise RunError(f'timed out after {timeout:.0f} s waiting for {what}')
+            self.monitor.spin(0.1)
+
+    def open_monitor(self, settle: float = 0.5) -> None:
+        """Start the monitor; note the run's topics that are published before anything runs."""
+        self.monitor = Monitor(self.runs, self.sim_time)
+        self.monitor.spin(settle)
+        for text in self.monitor.busy_topics():
+            self.problem(f'intruder: {text} published before the run started')
+
+    def start_nodes(self) -> None:
+        """Start recorder, simulators and controllers; wait until they are connected."""
+        if self.monitor is None:
+            self.open_monitor()
+        params_dir = self.out / 'params'
+        # bag.py record -e searches (as Jazzy's ros2 bag): anchor for whole names only.
+        regex = '^(' + '|'.join(
+            '(' + '|'.join(topic(r.namespace, t) for t in RUN_TOPICS) + ')'
+            for r in self.runs) + ')$'
+        record = [sys.executable, str(self.bag_script), 'record', '-o', str(self.out / 'bag'),
+                  '-e', regex]
+        if self.sim_time:
+            record.append('--use-sim-time')
+        self.supervisor.start('recorder', record, stop_timeout=15.0)
+        for run in self.runs:
+            sim_file = write_params(params_dir / f'{run.name}_sim_node.yaml', run.sim_params)
+            self.supervisor.python(f'{run.name}.sim_node', 'wmr_sim.sim_node', ros_args(
+                params_file=sim_file, namespace=run.namespace))
+        for run in self.runs:
+            ctl_file = write_params(params_dir / f'{run.name}_controller_node.yaml',
+                                    run.controller_params)
+            self.supervisor.python(f'{run.name}.controller_node',
+                                   'wmr_etc_controller.controller_node',
+                                   ros_args(params_file=ctl_file, namespace=run.namespace))
+        mon = self.monitor
+        for run in self.runs:
+            ns = run.namespace
+            self._wait(f'{run.name}: the simulator and the controller to connect',
+                       lambda ns=ns: (mon.subscribers(topic(ns, 'cmd_vel')) >= 1
+                                      and mon.publishers(topic(ns, 'cmd_vel')) >= 1
+                                      and mon.subscribers(topic(ns, 'odom')) >= 2
+                                      and mon.subscribers(topic(ns, 'wmr/trajectory')) >= 1),
+                       timeout=60.0)
+            self._wait(f'{run.name}: the recorder to subscribe',
+                       lambda ns=ns: (mon.subscribers(topic(ns, 'wmr/events')) >= 1
+                                      and mon.subscribers(topic(ns, 'sim/ground_truth')) >= 1),
+                       timeout=60.0)
+        self.log(f'run_scenario: {len(self.runs)} robot(s) connected; starting the planner(s)')
+
+    def start_planners(self) -> None:
+        """Start the planners; each publishes its (latched) plan when solved."""
+        for run in self.runs:
+            pl_file = write_params(self.out / 'params' / f'{run.name}_planner_node.yaml',
+                                   run.planner_params)
+            self.supervisor.python(f'{run.name}.planner_node', 'wmr_planner.planner_node',
+                                   ros_args(params_file=pl_file, namespace=run.namespace))
+
+    def track(self, plan_timeout: float) -> float:
+        """Wait for every plan, then until every controller is done; return the wall time."""
+        mon = self.monitor
+        self._wait('the planned trajectories',
+                   lambda: all(r.name in mon.trajectories for r in self.runs),
+                   timeout=plan_timeout)
+        for run in self.runs:
+            traj = mon.trajectories[run.name]
+            if not traj.success:
+                raise RunError(f'{run.name}: the planner found no safe path: {traj.status}')
+            self.log(f'run_scenario: {run.name}: plan ready (cost {traj.cost:.4f}, solve '
+                     f'{traj.solve_time:.2f} s, clearance {traj.min_clearance:.4f} m)')
+        # Each controller gets the latched trajectory over its own DDS match with the planner,
+        # which may come later than the monitor's: the run starts when all of them track.
+        self._wait('the controllers to start tracking',
+                   lambda: all(mon.states.get(r.name) in ('tracking', 'done')
+                               for r in self.runs), timeout=60.0)
+        started = time.monotonic()
+        duration = max(float(mon.trajectories[r.name].t[-1]) for r in self.runs)
+        wall = duration / self.rtf
+        self.log(f'run_scenario: tracking ({duration:g} s trajectories'
+                 + (f', about {wall:.1f} s wall)' if self.rtf != 1.0 else ')'))
+
+        def show() -> None:
+            if self.progress is not None:
+                self.progress.show(time.monotonic() - started, wall, mon.events, mon.errors)
+
+        self._wait('the controllers to finish the trajectories',
+                   lambda: all(mon.states.get(r.name) == 'done' for r in self.runs),
+                   timeout=1.5 * wall + 30.0, tick=show)
+        elapsed = time.monotonic() - started
+        if self.progress is not None:
+            self.progress.clear()
+        # Let the last messages (final zero command, last odometry) reach the recorder.
+        mon.spin(0.5)
+        self.check_intruders(force=True)
+        return elapsed
+
+    def stop(self) -> dict:
+        """Stop every child: planners and controllers, then simulators, the recorder last."""
+        if self.progress is not None:
+            self.progress.clear()
+        if self.monitor is not None:
+            try:
+                self.check_intruders(force=True)
+            except Exception:          # a graph query on shutdown must not lose the bag
+                pass
+            self.monitor.close()
+            self.monitor = None
+        names = [c.name for c in self.supervisor.children]
+        order = ([n for n in names if n.endswith('.controller_node')]
+                 + [n for n in names if n.endswith('.planner_node')]
+                 + [n for n in names if n.endswith('.sim_node')] + ['recorder'])
+        return self.supervisor.stop_all(order)
+
+
+def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
+              extra: dict, problems: list[str]) -> dict:
+    """Write DIR/summary.json and the figures from the recorded bag; return the summary."""
+    from wmr_bag.plot import plot_run
+    from wmr_bag.reader import BagReader
+    from wmr_bag.summary import load_run
+
+    bag_problems: list[str] = []
+    reader = BagReader(out / 'bag', on_problem=bag_problems.append)
+    incomplete = not extra.get('completed', False)
+    per_robot = {}
+    all_problems = list(problems)
+    for k, run in enumerate(runs):
+        data = load_run(out / 'bag', run.namespace, reader=reader)
+        figure = out / ('figure.png' if k == 0 else f'figure_{run.name}.png')
+        title = f'{scenario_name}: {run.name}' if len(runs) > 1 else scenario_name
+        summary = plot_run(data, figure, run.lane_half_width,
+                           f'{title} (INCOMPLETE)' if incomplete else title)
+        summary['figure'] = str(figure)
+        per_robot[run.name] = summary
+        prefix = f'{run.name}: ' if len(runs) > 1 else ''
+        all_problems += [prefix + p for p in summary.get('problems') or []]
+    if incomplete:
+        all_problems.insert(0, f'INCOMPLETE: the run did not complete (exit code '
+                               f'{extra.get("exit_code")})')
+    first = per_robot[runs[0].name]
+    result = {'scenario': scenario_name, **extra, **first, 'robots': per_robot,
+              'bag': str(out / 'bag'), 'bag_problems': bag_problems,
+              'problems': all_problems}
+    (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+    return result
+
+
+def _defined(value: Any) -> bool:
+    return value is not None and not (isinstance(value, float) and not math.isfinite(value))
+
+
+def headline(name: str, s: dict, incomplete: bool = False) -> str:
+    """One line of results for robot ``name``; undefined figures print as ``n/a``."""
+    def mm(value: Any) -> str:
+        return f'{1000.0 * value:.1f} mm' if _defined(value) else 'n/a'
+
+    def m(value: Any) -> str:
+        return f'{value:.3f} m' if _defined(value) else 'n/a'
+
+    def count(value: Any) -> str:
+        return str(value) if _defined(value) else 'n/a'
+
+    reduction = s.get('update_reduction')
+    parts = [f"{count(s.get('events'))} events in {count(s.get('ticks'))} odometry samples"
+             + (f' ({100.0 * reduction:.1f}% fewer updates)' if _defined(reduction) else ''),
+             f"RMS error {mm(s.get('rms_tracking_error'))}",
+             f"final error {mm(s.get('final_tracking_error'))}",
+             f"min clearance {m(s.get('min_obstacle_clearance'))}",
+             f"min h_cbf {m(s.get('min_h_cbf'))}",
+             f"collisions {count(s.get('collisions'))}"]
+    if 'robot_collisions' in s:
+        parts.append(f"robot collisions {count(s.get('robot_collisions'))}")
+    problems = s.get('problems') or []
+    if problems:
+        parts.append(f'{len(problems)} problem(s)')
+    return (f'  {name}: ' + ('INCOMPLETE: ' if incomplete else '') + ', '.join(parts))
+
+
+def _prepare_out(out: pathlib.Path, overwrite: bool) -> str | None:
+    """Create DIR (clearing it with ``overwrite``); return an error line for an existing run."""
+    if out.exists() and not out.is_dir():
+        return f'--out {out} exists and is not a directory'
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            return (f'--out {out} exists and is not empty (a previous run?); give '
+                    f'--overwrite to replace it, or another DIR')
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return None
+
+
+def build_parser(description: str = '') -> argparse.ArgumentParser:
+    """Return the command-line parser."""
+    parser = argparse.ArgumentParser(
+        prog='run_scenario.py', description=description or __doc__.split('\n\n')[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='Exit codes: ' + '; '.join(f'{k} {v}' for k, v in EXIT_CODES.items())
+        + '. The scenario format is described in the README and in '
+        'wmr_planner/wmr_planner/scenario.py.')
+    parser.add_argument('scenario', help='scenario YAML file')
+    parser.add_argument('--out', required=True, metavar='DIR',
+                        help='output directory (bag/, summary.json, figure.png, logs/); must '
+                             'not hold a previous run unless --overwrite')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='clear DIR first if it holds a previous run')
+    parser.add_argument('--real-time-factor', type=float, default=1.0, metavar='K',
+                        help='run on sim time K times faster than wall time (default 1: '
+                             'wall time)')
+    parser.add_argument('--robots', type=int, default=None, metavar='N',
+                        help='number of robots: the first N of the scenario\'s robots, or N '
+                             'copies of a one-robot scenario spaced --spacing apart')
+    parser.add_argument('--spacing', type=float, default=run_parameters.DEFAULT_SPACING,
+                        metavar='METRES', help=f'lateral spacing of copies for --robots '
+                        f'(default {run_parameters.DEFAULT_SPACING})')
+    parser.add_argument('--plan-timeout', type=float, default=120.0, metavar='SECONDS',
+                        help='longest wall time to wait for the plans (default 120)')
+    parser.add_argument('--strict', action='store_true',
+                        help='exit 1 on any problem (intruder, odometry or physics gap, '
+                             'INCOMPLETE) or any collision (for CI)')
+    return parser
+
+
+def _argument_error(args: argparse.Namespace) -> str | None:
+    if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1000.0):
+        return f'--real-time-factor must be in [0.01, 1000], got {args.real_time_factor}'
+    if not (math.isfinite(args.spacing) and args.spacing > 0):
+        return f'--spacing must be > 0, got {args.spacing}'
+    if not (math.isfinite(args.plan_timeout) and args.plan_timeout > 0):
+        return f'--plan-timeout must be > 0, got {args.plan_timeout}'
+    return None
+
+
+def strict_failures(summary: dict) -> list[str]:
+    """Why ``--strict`` fails the run: its problems and its collisions (empty: it passes)."""
+    reasons = list(summary.get('problems') or [])
+    for name, s in (summary.get('robots') or {}).items():
+        for key in ('collisions', 'robot_collisions'):
+            if s.get(key):
+                reasons.append(f'{name}: {s[key]} {key.replace("_", " ")}')
+    return reasons
+
+
+def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
+         description: str = '') -> int:
+    """Run the command line; return the exit code (see :data:`EXIT_CODES`)."""
+    args = build_parser(description).parse_args(argv)
+    from wmr_common.ros_isolation import script_environ
+    from wmr_planner.scenario import ScenarioError
+
+    problem = _argument_error(args)
+    if problem:
+        print(f'run_scenario: {problem}', file=sys.stderr)
+        return 2
+    bag_script = bag_script or pathlib.Path(sys.argv[0]).resolve().parent / 'bag.py'
+    out = pathlib.Path(args.out).resolve()
+    # Validate everything before touching DIR: bad input leaves a previous run's output alone.
+    try:
+        scenario, derived = run_parameters.load(args.scenario, args.robots, args.spacing)
+        scenario_file = (out / 'scenario.yaml' if derived is not None
+                         else pathlib.Path(args.scenario).resolve())
+        sim_time = args.real_time_factor != 1.0
+        runs = run_parameters.robot_runs(scenario, scenario_file, out, sim_time,
+                                         args.real_time_factor)
+    except ScenarioError as exc:
+        print(f'run_scenario: {exc}', file=sys.stderr)
+        return 2
+    env = dict(os.environ)
+    try:
+        domain_id, lease = script_environ(env)
+    except (ValueError, RuntimeError) as exc:
+        print(f'run_scenario: {exc}', file=sys.stderr)
+        return 2
+    try:
+        refused = _prepare_out(out, args.overwrite)
+        if refused is None and derived is not None:
+            scenario_file.write_text(yaml.safe_dump(derived, sort_keys=False))
+    except OSError as exc:
+        refused = f'cannot prepare {out}: {exc}'
+    if refused is not None:
+        print(f'run_scenario: {refused}', file=sys.stderr)
+        if lease is not None:
+            lease.release()
+        return 2
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    print(f'run_scenario: {scenario.name}: {len(runs)} robot(s), ROS_DOMAIN_ID={domain_id} '
+          f'({env["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()} discovery), '
+          + (f'sim time x{args.real_time_factor:g}' if sim_time else 'wall time')
+          + f', output in {out}', flush=True)
+    return _run(args, runs, out, env, sim_time, scenario.name, lease, bag_script)
+
+
+def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env: dict,
+         sim_time: bool, name: str, lease: Any, bag_script: pathlib.Path) -> int:
+    """Start, watch, stop and summarise the run; return the exit code."""
+    signals = _Signals()
+    run = ScenarioRun(runs, out, env, sim_time, args.real_time_factor, bag_script,
+                      log=lambda text: print(text, flush=True), progress=Progress(sys.stdout))
+    status, wall, codes = 0, None, {}
+    try:
+        try:
+            run.open_monitor()
+            run.start_nodes()
+            run.start_planners()
+            wall = run.track(args.plan_timeout)
+        except RunError as exc:
+            print(f'run_scenario: {exc}', file=sys.stderr)
+            status = 1
+        except (_Interrupted, KeyboardInterrupt) as exc:
+            signum = exc.signum if isinstance(exc, _Interrupted) else signal.SIGINT
+            print(f'run_scenario: {"interrupted" if signum == signal.SIGINT else "terminated"}'
+                  '; stopping the nodes', file=sys.stderr, flush=True)
+            status = 128 + signum
+        finally:
+            # A second Ctrl-C must not leave children half stopped: ignore it from here on.
+            signals.hold()
+            codes = run.stop()
+            if lease is not None:
+                lease.release()
+        for child in run.supervisor.children:
+            code = codes.get(child.name)
+            if code in (0, None) or child.name in run.died:
+                continue
+            # Asked to stop, it did not exit cleanly (a crash on shutdown, or it had to be
+            # killed): the run failed even if the trajectory was done.
+            print(f'run_scenario: {child.name} exited with code {code} when stopped; see '
+                  f'{child.log_path}', file=sys.stderr)
+            status = status or 1
+        print(f'run_scenario: logs in {out / "logs"}', flush=True)
+        if not (out / 'bag' / 'metadata.yaml').exists():
+            print(f'run_scenario: no finalised bag in {out / "bag"}', file=sys.stderr)
+            return status or 1
+        try:
+            summary = summarise(runs, out, name, {
+                'completed': status == 0 and wall is not None, 'exit_code': status,
+                'real_time_factor': args.real_time_factor, 'wall_time': wall}, run.problems)
+        except Exception as exc:  # the run's result is the bag; report and keep it
+            print(f'run_scenario: could not summarise the bag: {type(exc).__name__}: {exc}',
+                  file=sys.stderr)
+            return status or 1
+    finally:
+        signals.restore()
+    print(f'run_scenario: bag     {out / "bag"}')
+    print(f'run_scenario: summary {out / "summary.json"}')
+    print(f'run_scenario: figure  {summary["figure"]}')
+    incomplete = not summary['completed']
+    for robot, s in summary['robots'].items():
+        print(headline(robot, s, incomplete))
+    for text in summary['problems']:
+        print(f'  problem: {text}')
+    if args.strict and status == 0:
+        failures = strict_failures(summary)
+        if failures:
+            print(f'run_scenario: --strict: {len(failures)} problem(s) or collision(s): '
+                  + '; '.join(failures), file=sys.stderr)
+            status = 1
+    return status
