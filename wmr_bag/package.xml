@@ -17,6 +17,9 @@
        matplotlib (optional: install them for bag.py plot / summary). mcap and rosbags come from
        PyPI: these keys are defined in rosdep/wmr.yaml. -->
   <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- Optional, from PyPI (requirements/): foxglove-sdk for the live view of bag.py record
+       (option foxglove), websockets for its test. Without foxglove-sdk the option names the
+       install command. -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

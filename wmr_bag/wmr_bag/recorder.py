@@ -147,6 +147,10 @@ class Recorder:
     qos_overrides : dict, optional
         Topic name -> subscription QoS profile (v9 dict, :func:`.qos.normalize_profile`);
         relative names are resolved in the node's namespace.
+    sinks : iterable, optional
+        More consumers of every recorded message beside ``writer`` (e.g. a
+        :class:`.live.LiveView`), with the writer's ``add_topic(name, type, offered)`` and
+        ``write(name, data, log_ns, publish_ns)``: one subscription feeds them all.
     discovery_period : float
         How often the graph is polled for new topics [s].
     on_problem : callable, optional
@@ -157,9 +161,11 @@ class Recorder:
                  regex: str | None = None, all_topics: bool = False,
                  exclude: str | None = None, discovery_period: float = 0.5,
                  on_problem: Callable[[str], None] | None = None,
-                 qos_overrides: dict[str, dict[str, Any]] | None = None) -> None:
+                 qos_overrides: dict[str, dict[str, Any]] | None = None,
+                 sinks: Iterable[Any] = ()) -> None:
         self.node = node
         self.writer = writer
+        self.sinks = list(sinks)
         self.names = {node.resolve_topic_name(t) for t in topics}
         self.regex = re.compile(regex) if regex else None
         self.exclude = re.compile(exclude) if exclude else None
@@ -208,13 +214,26 @@ class Recorder:
         except MessageDefinitionError as err:
             self._fail(name, f'topic {name} skipped: {err}')
             return
+        sinks = []
+        for sink in self.sinks:
+            try:
+                sink.add_topic(name, type_name, offered)
+                sinks.append(sink)
+            except Exception as err:  # a live view must never stop the recording
+                self._on_problem(f'topic {name} not sent to {type(sink).__name__}: {err}')
         self.counts[name] = 0
         writer, clock, counts = self.writer, self._clock, self.counts
 
         def callback(data: bytes, info: dict) -> None:
             stamp = clock.now().nanoseconds
-            writer.write(name, data, stamp, info.get('source_timestamp') or stamp)
+            published = info.get('source_timestamp') or stamp
+            writer.write(name, data, stamp, published)
             counts[name] += 1
+            for sink in sinks:
+                try:
+                    sink.write(name, data, stamp, published)
+                except Exception:  # noqa: BLE001 - the bag comes first; a sink may fail
+                    pass
 
         override = self.qos_overrides.get(name)
         self.subscriptions[name] = self.node.create_subscription(
@@ -268,6 +287,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help='how often to look for new topics (default 0.5)')
     parser.add_argument('--use-sim-time', action='store_true',
                         help='stamp log times with /clock instead of the system clock')
+    parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None,
+                        metavar='PORT', help='also serve the recorded topics live over the '
+                        'Foxglove WebSocket protocol on 127.0.0.1:PORT (default 8765; needs '
+                        'foxglove-sdk)')
     return parser
 
 
@@ -312,6 +335,16 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     def on_signal(signum, _frame):
         stop['signal'] = signum
 
+    live = None
+    if getattr(options, 'foxglove', None) is not None:
+        from wmr_bag.live import LiveView, LiveViewError
+        try:
+            live = LiveView(options.foxglove, name=f'wmr bag.py record {options.output}')
+        except LiveViewError as err:
+            print(f'bag.py record: {err}', file=sys.stderr)
+            return 2
+        print(f'bag.py record: live view on ws://127.0.0.1:{live.port} (Foxglove: open '
+              'connection, Foxglove WebSocket)', file=sys.stderr, flush=True)
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
     rclpy.init(args=['bag_record'] + (ros_args or []), context=context,
@@ -330,7 +363,7 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
             Parameter('use_sim_time', value=options.use_sim_time)])
         recorder = Recorder(node, writer, topics, options.regex, options.all_topics,
                             options.exclude, options.discovery_period,
-                            qos_overrides=overrides)
+                            qos_overrides=overrides, sinks=[live] if live else [])
         node.get_logger().info(f'recording into {options.output}')
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
@@ -355,6 +388,8 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
                 total = writer.message_count
                 print(f'bag.py record: wrote {total} messages on {len(writer.topics)} topics '
                       f'to {options.output}', file=sys.stderr)
+        if live is not None:
+            live.close()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
