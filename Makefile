@@ -74,7 +74,7 @@ $(BUILD_DIR):
 $(VENV)/.stamp-interfaces: | $(BUILD_DIR)
 
 demo: setup
-	$(PY) bringup_scripts/run_scenario.py bringup_scripts/scenarios/fig1.yaml --out $(DEMO_OUT)
+	$(PY) bringup_scripts/run_scenario.py bringup_scripts/scenarios/fig1.yaml --out $(DEMO_OUT) --overwrite
 
 test: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
