@@ -1,4 +1,6 @@
-# rosdep rules for the two PyPI-only dependencies of wmr_etc_controller (no rosdistro keys).
+# rosdep rules for the dependencies of the WMR packages that rosdistro's own rules may lack:
+# mcap and rosbags are PyPI-only (wmr_bag), threadpoolctl is a Debian/Ubuntu package
+# (python3-threadpoolctl, wmr_planner) that older rosdistro snapshots have no key for.
 # Use:  echo "yaml file://$PWD/rosdep/wmr.yaml" | sudo tee /etc/ros/rosdep/sources.list.d/10-wmr.list
 #       rosdep update
 python3-mcap-pip:
@@ -15,3 +17,6 @@ python3-rosbags-pip:
   ubuntu:
     pip:
       packages: [rosbags]
+python3-threadpoolctl:
+  debian: [python3-threadpoolctl]
+  ubuntu: [python3-threadpoolctl]
