@@ -262,6 +262,35 @@ def test_summary_consistent_with_bag(run):
                                      for r in {e.reason for e in in_window}}
 
 
+def _layout_fields():
+    """(topic, field path) of everything the shipped Foxglove layout shows."""
+    import re
+    layout = json.loads((pathlib.Path(__file__).resolve().parents[1] / 'bringup_scripts'
+                         / 'foxglove' / 'wmr_layout.json').read_text())
+    fields = []
+    for panel, config in layout['configById'].items():
+        for name in (config.get('topics') or {}):
+            fields.append((name, ''))
+        for item in config.get('paths') or []:
+            match = re.match(r'^(/[^.]+)\.?(.*)$', item['value'])
+            fields.append((match.group(1), match.group(2)))
+    assert fields and {'3D', 'Plot'} <= {p.split('!')[0] for p in layout['configById']}
+    return fields
+
+
+def test_foxglove_layout_names_only_what_the_bag_has(run):
+    import re
+    for topic, field in _layout_fields():
+        assert run.bag.get(topic), f'layout names {topic}, which the bag has not'
+        msg = run.bag[topic][-1][1]
+        for part in [p for p in field.split('.') if p]:
+            name, index = re.match(r'^(\w+)(?:\[(\d+)\])?$', part).groups()
+            msg = getattr(msg, name)              # AttributeError: a field that does not exist
+            if index is not None:
+                assert int(index) < len(msg), f'{topic}.{field}: {len(msg)} elements'
+                msg = msg[int(index)]
+
+
 def test_two_robots_each_in_its_namespace(tmp_path):
     """--robots 2: own topics per namespace, each robot completes its own path.
 

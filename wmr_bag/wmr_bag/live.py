@@ -50,6 +50,11 @@ def check_port(port: int, host: str = HOST) -> None:
                             'or foxglove_bridge?); choose another port: --foxglove PORT')
 
 
+def require_foxglove() -> None:
+    """Raise :class:`LiveViewError` (with the install command) if foxglove-sdk is missing."""
+    _import_foxglove()
+
+
 def _import_foxglove() -> Any:
     try:
         import foxglove

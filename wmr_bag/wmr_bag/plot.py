@@ -87,6 +87,16 @@ def fit_limits(runs: Sequence[RunData], lanes: Sequence[float | None] = ()
                                                          float(high[1] + pad))
 
 
+def _plane_height(runs: Sequence[RunData], lanes: Sequence[float | None], width: float,
+                  low: float, high: float) -> float:
+    """Height ratio of the plane's row for its data's aspect, the row being ``width`` wide."""
+    limits = fit_limits(runs, lanes)
+    if limits is None:
+        return low
+    (x0, x1), (y0, y1) = limits
+    return float(np.clip(width * (y1 - y0) / max(x1 - x0, 1e-9), low, high))
+
+
 def _draw_plane(ax: Any, runs: Sequence[RunData], lanes: Sequence[float | None],
                 names: Sequence[str]) -> None:
     from matplotlib.patches import Circle
@@ -252,9 +262,10 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
     plt = _pyplot()
     summary = summarize(run, lane_half_width)
     r_hw = summary['lane_half_width']
-    fig = plt.figure(figsize=(12, 16))
-    grid = fig.add_gridspec(5, 2, height_ratios=[1.8, 1, 1, 1, 1], hspace=0.45, wspace=0.25,
-                            top=0.95, bottom=0.04)
+    plane = _plane_height([run], [r_hw], 3.0, 1.2, 3.2)
+    fig = plt.figure(figsize=(12, 12.5 + 2.5 * plane))
+    grid = fig.add_gridspec(5, 2, height_ratios=[plane, 1, 1, 1, 1], hspace=0.45,
+                            wspace=0.25, top=0.95, bottom=0.04)
     _draw_plane(fig.add_subplot(grid[0, :]), [run], [r_hw], [run.namespace or 'robot'])
     odom_tau, window = _time_axes(run)
 
@@ -304,8 +315,9 @@ def plot_runs(runs: Sequence[RunData], output: str | os.PathLike,
     widths = list(lane_half_widths) if lane_half_widths is not None else [None] * len(runs)
     summaries = [summarize(run, width) for run, width in zip(runs, widths)]
     names = [run.namespace.strip('/') or 'robot' for run in runs]
-    fig = plt.figure(figsize=(16, 7 + 3.2 * len(runs)))
-    grid = fig.add_gridspec(1 + len(runs), 4, height_ratios=[2.4] + [1] * len(runs),
+    plane = _plane_height(runs, [s['lane_half_width'] for s in summaries], 3.0, 1.2, 3.2)
+    fig = plt.figure(figsize=(16, 3.2 * (plane + len(runs))))
+    grid = fig.add_gridspec(1 + len(runs), 4, height_ratios=[plane] + [1] * len(runs),
                             hspace=0.55, wspace=0.3, top=0.95, bottom=0.03)
     _draw_plane(fig.add_subplot(grid[0, :]), runs,
                 [s['lane_half_width'] for s in summaries], names)

@@ -98,6 +98,7 @@ class ScenarioRun:
         self.sim_time = sim_time
         self.rtf = rtf
         self.bag_script = bag_script
+        self.foxglove: int | None = None     # port of the recorder's live view (--foxglove)
         self.log = log
         self.progress = progress
         self.supervisor = Supervisor(out / 'logs', env)
@@ -163,6 +164,8 @@ class ScenarioRun:
                   '-e', regex]
         if self.sim_time:
             record.append('--use-sim-time')
+        if self.foxglove is not None:       # the live view is a sink of the recorder
+            record += ['--foxglove', str(self.foxglove)]
         self.supervisor.start('recorder', record, stop_timeout=15.0)
         for run in self.runs:
             sim_file = write_params(params_dir / f'{run.name}_sim_node.yaml', run.sim_params)
@@ -355,6 +358,11 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
                         f'(default {run_parameters.DEFAULT_SPACING})')
     parser.add_argument('--plan-timeout', type=float, default=120.0, metavar='SECONDS',
                         help='longest wall time to wait for the plans (default 120)')
+    parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None,
+                        metavar='PORT',
+                        help='serve the run live over the Foxglove WebSocket protocol on '
+                             '127.0.0.1:PORT (default 8765; needs foxglove-sdk); layout: '
+                             'bringup_scripts/foxglove/wmr_layout.json')
     parser.add_argument('--strict', action='store_true',
                         help='exit 1 on any problem (intruder, odometry or physics gap, '
                              'INCOMPLETE) or any collision (for CI)')
@@ -368,6 +376,13 @@ def _argument_error(args: argparse.Namespace) -> str | None:
         return f'--spacing must be > 0, got {args.spacing}'
     if not (math.isfinite(args.plan_timeout) and args.plan_timeout > 0):
         return f'--plan-timeout must be > 0, got {args.plan_timeout}'
+    if getattr(args, 'foxglove', None) is not None:
+        from wmr_bag.live import check_port, LiveViewError, require_foxglove
+        try:
+            require_foxglove()
+            check_port(args.foxglove)
+        except LiveViewError as exc:
+            return str(exc)
     return None
 
 
@@ -436,6 +451,11 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
     signals = _Signals()
     run = ScenarioRun(runs, out, env, sim_time, args.real_time_factor, bag_script,
                       log=lambda text: print(text, flush=True), progress=Progress(sys.stdout))
+    run.foxglove = getattr(args, 'foxglove', None)
+    if run.foxglove is not None:
+        print(f'run_scenario: live view on ws://127.0.0.1:{run.foxglove} (Foxglove: Open '
+              'connection, Foxglove WebSocket; layout bringup_scripts/foxglove/'
+              'wmr_layout.json)', flush=True)
     status, wall, codes = 0, None, {}
     try:
         try:
