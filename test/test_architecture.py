@@ -29,7 +29,7 @@ MAX_LINES = 600
 
 
 def project_imports(path):
-    """The project packages ``path`` imports (anywhere in the module, not only at the top)."""
+    """Return the project packages ``path`` imports (anywhere in it, not only at the top)."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):

@@ -44,7 +44,7 @@ PLOT_MULTI = 'several robots'
 
 
 def documented(section):
-    """Keys of the table under the ``##`` heading that contains ``section``."""
+    """Return the keys of the table under the ``##`` heading that contains ``section``."""
     keys, inside = [], False
     for line in SCHEMA.read_text().splitlines():
         if line.startswith('## '):
@@ -148,7 +148,7 @@ def test_bag_plot_keys_are_documented(bag, tmp_path):
 
 
 def _runner_summarise():
-    """The function that writes DIR/summary.json, and the extra keys its callers pass."""
+    """Return the function that writes DIR/summary.json and the extra keys its callers pass."""
     found, extra = None, set()
     for source in RUNNER_SOURCES:
         tree = ast.parse(source.read_text())
