@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from wmr_etc_controller.barrier import LaneBarrier
-from wmr_etc_controller.critic import (Basis, Critic, linearised_error_dynamics, load_weights,
-                                       lqr, lqr_weights)
+from wmr_etc_controller.critic import (Basis, Critic, game_weights, linearised_error_dynamics,
+                                       load_weights, lqr, lqr_weights)
 from wmr_etc_controller.policy import saturated_policy
 from wmr_etc_controller.tracking import augmented_state, reference_frame_error
 
@@ -121,3 +121,27 @@ def test_critic_rejects_wrong_sizes_and_reports_drift():
     critic = Critic(Basis('quadratic'), np.ones(6), None)
     critic.weights = np.ones(6) + np.array([3, 4, 0, 0, 0, 0])
     assert critic.weight_drift() == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize('name', ['quadratic', 'quartic'])
+def test_batch_jacobian_equals_the_pointwise_one(name):
+    basis = Basis(name)
+    eps = np.random.default_rng(6).uniform(-1, 1, (7, 3))
+    batch = basis.jacobian_batch(eps)
+    for k in range(7):
+        assert batch[k] == pytest.approx(basis.jacobian(eps[k]))
+
+
+def test_game_weights_are_the_game_riccati_value_and_exceed_the_lqr_value():
+    basis = Basis('quadratic')
+    q, r, alpha = [1.0, 4.0, 1.0], [1.0, 0.5], 1.3
+    w = game_weights(basis, 0.5, 0.1, q, r, alpha)
+    p = basis.quadratic_form(w)
+    a, b = linearised_error_dynamics(0.5, 0.1)
+    d = np.diag(1 / np.array(r)) - np.eye(2) / alpha ** 2
+    assert np.max(np.abs(np.diag(q) + a.T @ p + p @ a - p @ b @ d @ b.T @ p)) < 1e-9
+    # The adversary makes the value larger than the LQR value (which has no disturbance).
+    p_lqr, _ = lqr(0.5, 0.1, q, r)
+    assert np.all(np.linalg.eigvalsh(p - p_lqr) > 0)
+    with pytest.raises(ValueError, match='alpha'):
+        game_weights(basis, 0.5, 0.1, q, [1.0, 2.0], 1.2)

@@ -1,13 +1,22 @@
-"""Tests of the Bellman residual (27) and the hybrid update (28)-(29) with its guard."""
+"""Tests of the on-policy integral Bellman error (27) and the learning laws (28)-(29)."""
 
 import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 
-from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, ProbingSignal,
-                                         running_cost_scalar, validate_learning_gains)
+from wmr_common.unicycle import step_exact
+from wmr_etc_controller.barrier import LaneBarrier
+from wmr_etc_controller.critic import Basis, game_weights, linearised_error_dynamics
+from wmr_etc_controller.learning import (EventLearner, input_cost_batch, ProbingSignal,
+                                         run_linear_learning, running_cost_scalar,
+                                         validate_learning_gains)
+from wmr_etc_controller.policy import (hamiltonian, saturated_policy, TriggerRule,
+                                       worst_case_sampling_error)
 from wmr_etc_controller.tracking import input_cost
+
+Q, R, ALPHA = (1.0, 4.0, 1.0), (1.0, 1.0), 1.2
 
 
 @pytest.mark.parametrize('a1,a2,ok', [(0.5, 0.25, True), (0.999, 0.499, True),
@@ -23,70 +32,146 @@ def test_theorem1_gain_conditions(a1, a2, ok):
             validate_learning_gains(a1, a2)
 
 
-def test_running_cost_terms():
+def test_running_cost_is_the_game_form():
     q, r = (1.0, 4.0, 2.0), (1.0, 0.5)
     value = running_cost_scalar(0.1, -0.2, 0.3, q, 0.05, -0.4, 0.5, 1.5, r, 0.7, 0.09, 1.2)
     expected = (0.01 + 4 * 0.04 + 2 * 0.09 + input_cost([0.05, -0.4], [0.5, 1.5], r) + 0.7
-                - 0.5 * 1.2 * 0.09)
+                - 1.2 ** 2 * 0.09)
     assert value == pytest.approx(expected)
+    u = np.array([[0.05, -0.4], [0.49999, 1.4]])
+    ub = np.array([[0.5, 1.5], [0.5, 1.5]])
+    assert input_cost_batch(u, ub, np.array(r)) == pytest.approx(
+        [input_cost(ui, bi, r) for ui, bi in zip(u, ub)])
 
 
-def test_bellman_integral_is_trapezoid_and_residual_is_eq27():
-    acc = BellmanResidual()
-    acc.add(0.0, 5.0)                       # inactive before start: ignored
-    acc.start(1.0, 0.0, [1.0, 2.0], 0.5)
-    ts = np.linspace(1.0, 2.0, 101)
-    for t in ts[1:]:
-        acc.add(float(t), float(3.0 * (t - 1.0) ** 2))   # integral of 3 s^2 over [0,1] = 1
-    assert acc.integral == pytest.approx(1.0, abs=1e-4)
-    delta, dphi, dbound = acc.residual([2.0, -1.0], [1.5, 1.0], 0.25)
-    assert dphi == pytest.approx([0.5, -1.0]) and dbound == pytest.approx(-0.25)
-    assert delta == pytest.approx(acc.integral + 2.0 * 0.5 + 1.0 - 0.25)
+def _linear_interval(x0, s, duration, dt, v_d=0.5, w_d=0.2):
+    a, b = linearised_error_dynamics(v_d, w_d)
+    big = np.zeros((5, 5))
+    big[:3, :3], big[:3, 3:] = a, b
+    phi = scipy.linalg.expm(big * dt)
+    rows, x = [], np.array(x0, dtype=float)
+    for i in range(int(round(duration / dt)) + 1):
+        rows.append((i * dt, *x, x[1], x[2], 1.0, 1.0, *s))
+        x = phi[:3, :3] @ x + phi[:3, 3:] @ np.asarray(s)
+    return np.array(rows)
 
 
-def test_jump_is_eq28_and_flow_is_the_exact_solution_of_eq29():
-    w0 = [1.0, 0.0, -1.0]
-    upd = HybridCriticUpdate(0.8, 0.4, w0, weight_bound=100.0)
-    w = list(w0)
-    dphi, integral, dbound = [0.3, -0.6, 0.2], 0.7, 0.1
-    delta = integral + float(np.dot(w, dphi)) + dbound
-    upd.jump(w, delta, dphi, integral, dbound)
-    n2 = sum(x * x for x in dphi)
-    expected = np.array(w0) - 0.4 * np.array(dphi) * delta / (1 + n2) ** 2
-    assert np.array(w) == pytest.approx(expected)
-    # The flow over 1 s equals a fine explicit integration of eq. (29).
-    w_fine = np.array(w)
-    for _ in range(100000):
-        d = integral + w_fine @ dphi + dbound
-        w_fine -= 1e-5 * 0.8 * np.array(dphi) * d / (1 + n2) ** 2
-    upd.flow(w, 1.0)
-    assert np.array(w) == pytest.approx(w_fine, abs=1e-6)
-    # It decreases |delta| monotonically and never overshoots zero.
-    d_before = integral + float(np.dot(w, dphi)) + dbound
-    upd.flow(w, 1e6)
-    d_after = integral + float(np.dot(w, dphi)) + dbound
-    assert abs(d_after) <= abs(d_before) and abs(d_after) < 1e-9
-    assert upd.stats.updates == 1
+def test_residual_vanishes_at_the_game_solution_for_any_applied_input():
+    basis = Basis('quadratic')
+    w_star = game_weights(basis, 0.5, 0.2, Q, R, ALPHA)
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, w_star, 1e3, model='linear')
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        rows = _linear_interval(rng.normal(scale=0.3, size=3), rng.normal(scale=0.3, size=2),
+                                0.5, 1e-3)
+        delta, n, _ = learner.residual(w_star, rows)
+        assert abs(delta) < 1e-6 * max(1.0, float(np.abs(n).max()))
+        # Elsewhere it does not vanish, and n is its gradient in W (envelope theorem).
+        w = w_star * rng.uniform(0.2, 1.5, 6)
+        delta, n, _ = learner.residual(w, rows)
+        assert abs(delta) > 1e-5
+        fd = [(learner.residual(w + 1e-6 * e, rows)[0]
+               - learner.residual(w - 1e-6 * e, rows)[0]) / 2e-6 for e in np.eye(6)]
+        assert n == pytest.approx(fd, rel=1e-5, abs=1e-9)
 
 
-def test_guard_keeps_weights_within_the_bound_and_reports_it():
-    w0 = [1.0, 1.0]
-    upd = HybridCriticUpdate(0.9, 0.49, w0, weight_bound=0.5)
-    w = list(w0)
-    for _ in range(50):
-        upd.jump(w, -1e3, [1.0, 0.0], -1e3, 0.0)     # huge, negative running-cost integral
-        upd.flow(w, 1.0)
-    assert math.hypot(w[0] - 1.0, w[1] - 1.0) <= 0.5 + 1e-12
-    assert upd.stats.projections > 0 and upd.stats.negative_integrals == 50
-    assert upd.stats.max_drift == pytest.approx(0.5)
+def test_unicycle_residual_is_the_integrated_hamiltonian_computed_with_the_model():
+    # Model-free delta (measured Delta V, applied input) against int H with the drift F of
+    # the error dynamics known: an independent computation on an exact unicycle roll-out.
+    basis, bar = Basis('quadratic'), LaneBarrier(0.4, 0.1, 0.1)
+    w = game_weights(basis, 0.6, 0.0, Q, R, ALPHA) * 0.7
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, w, 1e3, barrier=bar)
+    v_d, dt = 0.6, 5e-4
+    vbar, wbar = 0.4, 1.5
+    pose = np.array([0.05, 0.12, -0.3])
+    v, om = 0.75, 0.4                              # held, far from the policy
+    rows, h_vals = [], []
+    for i in range(int(0.6 / dt) + 1):
+        t = i * dt
+        a, b, c = pose[0] - v_d * t, pose[1], pose[2]
+        rows.append((t, a, b, c, b, c, vbar, wbar, v - v_d, om))
+        ga, gb, gc = basis.grad_value_scalar(list(w), a, b, c)
+        gb += bar.lateral_slope(b)
+        g = np.array([math.cos(c) * ga + math.sin(c) * gb, gc])
+        u = saturated_policy(g, [vbar, wbar], R)
+        e = worst_case_sampling_error(g, ALPHA)
+        drift = ga * (v_d * math.cos(c) - v_d) + gb * v_d * math.sin(c)
+        q_term = Q[0] * a * a + Q[1] * b * b + Q[2] * c * c
+        h_vals.append(hamiltonian(q_term, u, e, drift, g, [vbar, wbar], R, ALPHA,
+                                  bar.barrier_cost(bar.h_cbf(b))))
+        pose = step_exact(pose, v, om, dt)
+    delta, _, _ = learner.residual(w, np.array(rows))
+    oracle = float(np.sum(0.5 * (np.array(h_vals[1:]) + np.array(h_vals[:-1])) * dt))
+    assert abs(oracle) > 0.05
+    assert delta == pytest.approx(oracle, rel=1e-4)
 
 
-def test_no_update_without_information():
-    upd = HybridCriticUpdate(0.5, 0.25, [1.0, 2.0], 1.0)
-    w = [1.0, 2.0]
-    upd.jump(w, 3.0, [0.0, 0.0], 1.0, 0.0)
-    upd.flow(w, 1.0)
-    assert w == [1.0, 2.0] and upd.stats.skipped == 1 and upd.stats.updates == 0
+@pytest.mark.parametrize('init,probe', [(0.2, False), (0.0, True)])
+def test_value_iteration_converges_to_the_game_riccati_solution(init, probe):
+    basis = Basis('quadratic')
+    w_star = game_weights(basis, 0.5, 0.2, Q, R, ALPHA)
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, init * w_star, 1e3, model='linear')
+    res = run_linear_learning(learner, init * w_star, 0.5, 0.2, Q, R, (0.0, 0.3, 0.3), 2,
+                              15.0, 0.01, TriggerRule(),
+                              ProbingSignal(0.05, 0.1) if probe else None)
+    err = np.linalg.norm(res.weights[-1] - w_star) / np.linalg.norm(w_star)
+    assert err <= 0.02, f'weight error {err:.3f} from {init} W*'
+    assert res.stats.updates > 10
+
+
+def test_paper_law_jump_is_eq28_and_flow_is_the_exact_solution_of_eq29():
+    basis = Basis('quadratic')
+    w_star = game_weights(basis, 0.5, 0.2, Q, R, ALPHA)
+    w0 = list(0.5 * w_star)
+    for law in ('paper', 'energy'):
+        learner = EventLearner(basis, Q, R, ALPHA, 0.8, 0.4, w0, 1e3, model='linear',
+                               law=law)
+        rows = _linear_interval((0.0, 0.3, 0.3), (0.1, -0.2), 0.3, 1e-3)
+        w = list(w0)
+        learner.start(*rows[0])
+        for row in rows[1:]:
+            learner.sample(*row)
+        delta, n, _ = learner.residual(w, rows)
+        learner.event(w)
+        m = (1 + n @ n) ** 2 if law == 'paper' else 1e-6 + n @ n
+        assert np.array(w) == pytest.approx(np.array(w0) - 0.4 * n * delta / m)   # (28)
+        # The next event integrates (29) over the interval: a fine Euler integration of
+        # W' = -alpha_1 n delta(W) / m with delta affine along n agrees.
+        offset = delta - float(np.dot(w0, n))
+        w_fine = np.array(w)
+        for _ in range(20000):
+            w_fine -= 1e-5 * 0.8 * n * (offset + w_fine @ n) / m
+        learner._flow(w, 0.2)
+        assert np.array(w) == pytest.approx(w_fine, rel=1e-6, abs=1e-9)
+
+
+def test_weights_move_only_at_events_and_the_guard_bounds_them():
+    basis = Basis('quadratic')
+    w_star = game_weights(basis, 0.5, 0.2, Q, R, ALPHA)
+    learner = EventLearner(basis, Q, R, ALPHA, 0.9, 0.45, 0.2 * w_star, 0.5, model='linear')
+    w = list(0.2 * w_star)
+    rows = _linear_interval((0.0, 0.3, 0.3), (0.0, 0.0), 1.0, 0.01)
+    learner.start(*rows[0])
+    for row in rows[1:]:
+        learner.sample(*row)
+        assert w == list(0.2 * w_star)           # deferred: nothing happens between events
+    learner.event(w)
+    assert learner.stats.event_samples == len(rows)
+    assert np.linalg.norm(np.array(w) - 0.2 * w_star) <= 0.5 + 1e-12
+    assert learner.stats.projections > 0 and learner.stats.max_drift == pytest.approx(0.5)
+
+
+def test_no_update_without_an_interval():
+    basis = Basis('quadratic')
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, np.ones(6), 1.0)
+    w = [1.0] * 6
+    assert learner.event(w) == 0.0
+    learner.start(0.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 1.5, 0.0, 0.0)
+    learner.cancel()
+    learner.sample(0.01, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 1.5, 0.0, 0.0)
+    assert learner.event(w) == 0.0 and w == [1.0] * 6 and learner.stats.skipped == 2
+    with pytest.raises(ValueError, match='learning law'):
+        EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, np.ones(6), 1.0, law='sgd')
 
 
 def test_probing_signal_is_bounded_and_off_by_default():

@@ -5,11 +5,14 @@ import math
 from hypothesis import given, strategies as st
 import numpy as np
 import pytest
+from scipy.optimize import minimize_scalar
 
 from wmr_common.unicycle import ActuatorLimits
-from wmr_etc_controller.policy import (event_sampled_control, paper_threshold_sq, saturated_policy,
-                                       saturated_policy_scalar, TriggerRule, validate_attenuation,
-                                       worst_case_sampling_error)
+from wmr_etc_controller.critic import linearised_error_dynamics
+from wmr_etc_controller.policy import (effective_input_weight, event_sampled_control,
+                                       game_riccati, hamiltonian, paper_threshold_sq,
+                                       saturated_policy, saturated_policy_scalar, TriggerRule,
+                                       validate_attenuation, worst_case_sampling_error)
 from wmr_etc_controller.tracking import mismatch_box, ubar
 
 
@@ -26,14 +29,77 @@ def test_policy_keeps_commands_in_the_input_box(gv, gw, vs, ws):
     assert saturated_policy_scalar(gv, gw, ub[0], ub[1], 1.0, 2.0) == pytest.approx(u_mm)
 
 
-def test_policy_and_worst_case_formulas():
-    g, ub, r = np.array([0.3, -0.8]), np.array([0.5, 1.5]), np.array([1.0, 0.5])
-    expected = -ub * np.tanh(0.5 * np.diag(1 / ub) @ np.diag(1 / r) @ g)
-    assert saturated_policy(g, ub, r) == pytest.approx(expected)
-    e_hat = worst_case_sampling_error(g, 1.3)
-    assert e_hat == pytest.approx(g / (2 * 1.3 ** 2))
-    assert paper_threshold_sq(*g, 1.3, 0.01) == pytest.approx(float(e_hat @ e_hat))
-    assert paper_threshold_sq(1e-6, 0.0, 1.3, 0.01) == pytest.approx(1e-4)   # gamma floor
+@pytest.mark.parametrize('g,ub,r,alpha', [
+    ((0.3, -0.8), (0.5, 1.5), (1.0, 0.5), 1.3),
+    ((-2.0, 0.4), (0.3, 1.0), (0.5, 1.0), 1.2),
+    ((0.05, 0.02), (0.8, 1.5), (1.0, 1.0), 1.01)])
+def test_policy_and_worst_case_are_the_saddle_point_of_the_hamiltonian(g, ub, r, alpha):
+    # Independent oracle: direct numerical search of (21) in the -alpha^2 form, minimising
+    # over u_mm inside the box (14) and maximising over e, channel by channel (H separates).
+    g, ub = np.array(g), np.array(ub)
+    u_star = saturated_policy(g, ub, r)
+    e_star = worst_case_sampling_error(g, alpha)
+
+    def h(u, e):
+        return hamiltonian(0.7, u, e, -0.2, g, ub, r, alpha, 0.1)
+
+    for i in range(2):
+        def along_u(x, i=i):
+            return h(np.where(np.arange(2) == i, x, u_star), e_star)
+
+        def along_e(x, i=i):
+            return -h(u_star, np.where(np.arange(2) == i, x, e_star))
+
+        grid = np.linspace(-ub[i], ub[i], 2001)[1:-1]          # coarse grid, then refine
+        x0 = grid[int(np.argmin([along_u(x) for x in grid]))]
+        best = minimize_scalar(along_u, bounds=(max(-ub[i], x0 - 2e-3 * ub[i]),
+                                                min(ub[i], x0 + 2e-3 * ub[i])),
+                               method='bounded', options={'xatol': 1e-10})
+        assert best.x == pytest.approx(u_star[i], abs=1e-6)
+        grid = np.linspace(-20.0, 20.0, 2001)
+        x0 = grid[int(np.argmin([along_e(x) for x in grid]))]
+        best = minimize_scalar(along_e, bounds=(x0 - 0.05, x0 + 0.05), method='bounded',
+                               options={'xatol': 1e-10})
+        assert best.x == pytest.approx(e_star[i], abs=1e-6)
+    # The threshold (25) is |e_u^*|^2 (floored at gamma^2).
+    assert paper_threshold_sq(*g, alpha, 1e-6) == pytest.approx(float(e_star @ e_star))
+    assert paper_threshold_sq(1e-6, 0.0, alpha, 0.01) == pytest.approx(1e-4)
+
+
+@pytest.mark.parametrize('v_d,w_d', [(0.5, 0.0), (0.5, 0.2), (0.8, -0.5), (0.0, 0.6)])
+def test_game_riccati_solves_its_equation_and_gives_the_saddle_point(v_d, w_d):
+    q, r, alpha = np.array([1.0, 4.0, 1.0]), np.array([1.0, 0.5]), 1.2
+    a, b = linearised_error_dynamics(v_d, w_d)
+    p = game_riccati(a, b, q, r, alpha)
+    d = np.diag(1 / r) - np.eye(2) / alpha ** 2
+    residual = np.diag(q) + a.T @ p + p @ a - p @ b @ d @ b.T @ p
+    assert np.max(np.abs(residual)) < 1e-9
+    assert np.all(np.linalg.eigvalsh(p) > 0)
+    # Closed loop under the saddle point u* + e* is stable, and V* = eps^T P eps satisfies
+    # the HJI equation min_u max_e H = 0 at random points (quadratic R_u, linear model).
+    assert np.all(np.linalg.eigvals(a - b @ d @ b.T @ p).real < 0)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x = rng.normal(size=3)
+        grad = 2 * p @ x
+        u = -0.5 * (b.T @ grad) / r
+        e = (b.T @ grad) / (2 * alpha ** 2)
+        drift = a @ x + b @ (u + e)
+        h = x @ np.diag(q) @ x + u @ np.diag(r) @ u - alpha ** 2 * e @ e + grad @ drift
+        assert abs(h) < 1e-9
+
+
+def test_game_riccati_needs_alpha_squared_above_the_largest_input_weight():
+    a, b = linearised_error_dynamics(0.5, 0.1)
+    with pytest.raises(ValueError, match='alpha\\^2 must exceed the largest'):
+        game_riccati(a, b, [1, 4, 1], [1.0, 2.0], 1.4)      # 1.96 < 2
+    # Why: with alpha^2 <= r_omega the heading channel is lost (R^-1 - alpha^-2 I is not
+    # positive definite) and the Hamiltonian matrix has eigenvalues on the imaginary axis or
+    # no stabilising subspace; scipy agrees that the effective weight is then not positive.
+    assert effective_input_weight([1.0, 2.0], 1.5) == pytest.approx(
+        1 / (1 / np.array([1.0, 2.0]) - 1 / 2.25))
+    with pytest.raises(ValueError, match='alpha'):
+        effective_input_weight([1.0, 2.0], 1.4)
 
 
 def test_guarded_threshold_is_capped_and_paper_is_not():
@@ -55,17 +121,17 @@ def test_guarded_threshold_is_capped_and_paper_is_not():
     assert guarded.check(0.0, guarded.threshold_sq(*big), elapsed=1.99) is None
 
 
-def test_attenuation_must_exceed_smallest_input_weight():
-    validate_attenuation(1.01, [1.0, 4.0])
+def test_attenuation_must_exceed_largest_input_weight():
+    validate_attenuation(2.01, [1.0, 4.0])
     with pytest.raises(ValueError, match='alpha'):
-        validate_attenuation(1.0, [1.0, 4.0])
+        validate_attenuation(1.99, [1.0, 4.0])
     with pytest.raises(ValueError, match='alpha'):
         validate_attenuation(-2.0, [1.0, 1.0])
 
 
 def test_without_attenuation_margin_a_stale_command_is_never_refreshed():
-    # Why validate_attenuation exists: with alpha^2 <= r, the correction u_mm never reaches
-    # the threshold |G^T grad V| / (2 alpha^2), whatever the error.
+    # Also implied by solvability: with alpha^2 <= r the correction u_mm never reaches the
+    # threshold |G^T grad V| / (2 alpha^2), whatever the error.
     r = np.array([1.0, 1.0])
     ub = np.array([0.5, 1.5])
     for scale in (1e-3, 1e-1, 1.0, 10.0):

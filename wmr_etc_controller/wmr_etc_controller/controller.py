@@ -56,11 +56,12 @@ from wmr_etc_controller.baselines import kanayama_control, KanayamaGains
 from wmr_etc_controller.config import (ControllerConfig, ControllerConfigError,
                                        LANE_REFERENCES, MODES)
 from wmr_etc_controller.critic import Basis, Critic, load_weights, lqr_weights
-from wmr_etc_controller.learning import (BellmanResidual, HybridCriticUpdate, LearningStats,
-                                         ProbingSignal, running_cost_scalar)
+from wmr_etc_controller.estimation import BiasObserver
+from wmr_etc_controller.learning import EventLearner, LearningStats, ProbingSignal
 from wmr_etc_controller.policy import saturated_policy_scalar
 from wmr_etc_controller.records import (ControllerStats, CriticRecord, EventRecord, REASONS,
                                         TickResult)
+from wmr_etc_controller.shield import SafetyShield, ShieldStats
 from wmr_etc_controller.tracking import (reference_frame_error_scalar, ubar_scalar,
                                          wrap_scalar)
 
@@ -98,6 +99,12 @@ class EtcController:
         self.kanayama_gains = KanayamaGains(config.kanayama_k_x, config.kanayama_k_y,
                                             config.kanayama_k_theta)
         self.probing = ProbingSignal(config.probing_v, config.probing_omega)
+        lim = config.limits
+        observer = BiasObserver(config.observer_gain, config.bias_gain,
+                                0.5 * (lim.v_max - lim.v_min),
+                                0.5 * (lim.omega_max - lim.omega_min))
+        # Bias compensation and the safety filter (issue 11), between policy and robot.
+        self.shield = SafetyShield(config.safety, observer, lim)
         if not isinstance(config.initial_weights, str):
             self._fixed_w0: FloatArray | None = np.array(config.initial_weights)
         elif config.initial_weights == 'zeros':
@@ -112,9 +119,7 @@ class EtcController:
         # The critic holds W^T Phi; the controller adds B_bound of (26) at the lane point.
         self.critic = Critic(self.basis, np.zeros(self.basis.size), None)
         self._lane: LanePath | None = None
-        self.learner = HybridCriticUpdate(config.alpha1, config.alpha2,
-                                          self.critic.initial_weights, config.weight_bound)
-        self.bellman = BellmanResidual()
+        self.learner = self._make_learner(self.critic.initial_weights)
         self.trajectory: TimedTrajectory | None = None
         self.t0 = 0.0
         self.state = 'waiting_for_reference'
@@ -130,7 +135,9 @@ class EtcController:
         self._t_k = 0.0
         self._k = 0
         self._t_prev: float | None = None
+        # What the robot executes (sent + bias estimate) and what was sent.
         self._applied: tuple[float, float] = (0.0, 0.0)
+        self._sent: tuple[float, float] = (0.0, 0.0)
         self._cost_prev: float | None = None
 
     def initial_weights_for(self, trajectory: TimedTrajectory) -> FloatArray:
@@ -147,11 +154,14 @@ class EtcController:
                 v_d = math.copysign(_MIN_LQR_SPEED, v_d) if v_d != 0.0 else _MIN_LQR_SPEED
         return lqr_weights(self.basis, v_d, w_d, self.config.Q, self.config.R)
 
-    def set_trajectory(self, trajectory: TimedTrajectory, t0: float) -> None:
+    def set_trajectory(self, trajectory: TimedTrajectory, t0: float,
+                       robot_radius: float = 0.0) -> None:
         """Track ``trajectory`` with its time 0 at clock time ``t0`` [s].
 
         Resets the critic to W0 (LQR weights are recomputed for this trajectory), the held
         command, the Bellman integral and the counters. The next :meth:`step` is event 0.
+        The safety filter's lane follows the trajectory; a ``robot_radius`` [m] (the
+        planner's) larger than the configured one is used instead.
         """
         if not math.isfinite(t0):
             raise ValueError(f't0 must be finite, got {t0!r}')
@@ -161,9 +171,7 @@ class EtcController:
         if self.config.lane_reference == 'path':
             lane = LanePath(trajectory)
             self._lane = lane if lane.valid else None
-        self.learner = HybridCriticUpdate(self.config.alpha1, self.config.alpha2, w0,
-                                          self.config.weight_bound)
-        self.bellman = BellmanResidual()
+        self.learner = self._make_learner(w0)
         self.trajectory = trajectory
         self._duration = trajectory.duration
         self.t0 = float(t0)
@@ -171,6 +179,25 @@ class EtcController:
         self.stats = ControllerStats()
         self._reset_tracking()
         self._resume_reason = 'first'
+        self.shield.set_trajectory(trajectory, robot_radius)
+
+    def set_obstacles(self, source: str, obstacles: Sequence[Sequence[float]]) -> None:
+        """Set the obstacles ``(x, y, R)`` [m] of one source for the safety filter.
+
+        Sources (e.g. ``'trajectory'`` and ``'topic'``) are kept apart and their union is
+        used, so an obstacle only one of them knows still counts.
+        """
+        self.shield.set_obstacles(source, obstacles)
+
+    @property
+    def safety_stats(self) -> ShieldStats:
+        """What the safety filter did on this trajectory."""
+        return self.shield.stats
+
+    def _make_learner(self, w0: FloatArray) -> EventLearner:
+        cfg = self.config
+        return EventLearner(self.basis, cfg.Q, cfg.R, cfg.alpha, cfg.alpha1, cfg.alpha2, w0,
+                            cfg.weight_bound, self.barrier if cfg.use_barrier else None)
 
     @property
     def learning_stats(self) -> LearningStats:
@@ -193,13 +220,21 @@ class EtcController:
         self.stats.reasons[reason] = self.stats.reasons.get(reason, 0) + 1
         return record
 
-    def _clip(self, v: float, w: float) -> tuple[float, float]:
-        lim = self.limits
-        vc = min(max(v, lim.v_min), lim.v_max)
-        wc = min(max(w, lim.omega_min), lim.omega_max)
-        if abs(vc - v) > 1e-12 or abs(wc - w) > 1e-12:
+    def _send(self, v: float, w: float) -> tuple[tuple[float, float], bool]:
+        """Turn the nominal control into the command to hold: bias, filter, U_c of (6).
+
+        Returns the command and False when the safety filter found no feasible input.
+        """
+        shield = self.shield
+        bias_v, bias_w = shield.observer.bias_v, shield.observer.bias_w
+        v_c, w_c, result = shield.command(v, w)
+        if result is None and (abs(v_c - (v - bias_v)) > 1e-12
+                               or abs(w_c - (w - bias_w)) > 1e-12):
             self.stats.commands_clipped += 1
-        return vc, wc
+        command = (v_c, w_c)
+        self._held = self._sent = command
+        self._applied = (v_c + bias_v, w_c + bias_w)
+        return command, result is None or result.feasible
 
     def _accumulate_cost(self, t: float, a: float, b: float, c: float, h: float,
                          v_d: float, w_d: float) -> None:
@@ -232,6 +267,10 @@ class EtcController:
             self.state = 'tracking'
         if tau >= self._duration:
             return self._finish(t, tau, x, y, theta)
+        # The safety constraints at the measured pose; the policy sees the filtered pose.
+        shield = self.shield
+        shield.build(pose, tau)
+        x, y, theta = shield.observe(t, (x, y, theta), self._sent)
         cfg = self.config
         lim = self.limits
         (x_d, y_d, th_d), (v_d, w_d) = traj.sample_scalar(tau)
@@ -258,68 +297,63 @@ class EtcController:
         if f1 or f2:
             st.ubar_floored += 1
         self._accumulate_cost(t, a, b, c, h, v_d, w_d)
-        dt = t - self._t_prev if self._t_prev is not None else 0.0
         self._t_prev = t
 
         if cfg.mode == 'kanayama':
             v, w = kanayama_control(x, y, theta, x_d, y_d, th_d, v_d, w_d, self.kanayama_gains)
-            command = self._clip(v, w)
             reason = self._resume_reason or 'trigger'
             self._resume_reason = ''
-            event = self._event(t, tau, reason, command, error, h, 0.0, 0.0, 0.0)
-            self._held = self._applied = command
+            command, feasible = self._send(v, w)
+            event = self._event(t, tau, reason if feasible else 'infeasible', command, error,
+                                h, 0.0, 0.0, 0.0)
             return TickResult(command, event, None, error, h)
 
         critic = self.critic
         learning = cfg.learning
-        if learning:
-            self.learner.flow(critic.w, dt)
+        if learning and self._held is not None:
+            # Raw sample for the learner (deferred to events): s = applied - u_steady(t).
+            applied = self._applied
+            self.learner.sample(t, a, b, c, d, psi, vbar, wbar, applied[0] - v_d,
+                                applied[1] - w_d)
         # Policy now, eq. (22)-(24), and the threshold of eq. (25).
         g_v, g_w, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d,
                                                          psi)
         running = math.nan
-        if learning:
-            running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar, wbar,
-                                         g_v, g_w)
-            self.bellman.add(t, running)
         held = self._held
         mismatch_sq = 0.0
+        reason: str | None
         if held is None:
             reason = self._resume_reason or 'first'
             self._resume_reason = ''
         elif cfg.mode == 'periodic':
-            mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
             reason = 'trigger'
+        elif shield.held_is_unsafe(held):
+            reason = 'safety'           # the held command would leave the safe set
         else:
-            mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
+            # e_u of (25) against what would be sent now (bias-compensated, filtered).
+            v_t, w_t = shield.target(v_now, w_now)
+            mismatch_sq = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2
             reason = self.rule.check(mismatch_sq, thr_sq, t - self._t_k + 1e-9)
             if reason is None:
                 return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq),
                                   math.sqrt(thr_sq), running)
 
-        # An event: the jump (28), then the command of eq. (24) at W(t_k^+).
+        # An event: the learning of the interval (27)-(29), then the command (24) at W(t_k^+).
         residual = 0.0
         if learning:
-            phi = self.basis.phi_scalar(a, b, c)
-            bound = self.barrier.bound(h) if cfg.use_barrier else 0.0
-            if self.bellman.active:
-                residual, dphi, dbound = self.bellman.residual(critic.w, phi, bound)
-                self.learner.jump(critic.w, residual, dphi, self.bellman.integral, dbound)
-                g_v, g_w, v_now, w_now, _ = self.policy_now(a, b, c, v_d, w_d, vbar, wbar,
-                                                            d, psi)
-                running = self._running_cost(a, b, c, h, v_now - v_d, w_now - w_d, vbar,
-                                             wbar, g_v, g_w)
-            else:
-                self.learner.stats.skipped += 1
-            self.bellman.start(t, running, phi, bound)
+            residual = self.learner.event(critic.w)
+            g_v, g_w, v_now, w_now, _ = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d, psi)
         if self.probing.enabled:
             p_v, p_w = self.probing(tau)
             v_now += p_v
             w_now += p_w
-        command = self._clip(v_now, w_now)
-        event = self._event(t, tau, reason, command, error, h, math.sqrt(mismatch_sq),
-                            math.sqrt(thr_sq), residual)
-        self._held = self._applied = command
+        command, feasible = self._send(v_now, w_now)
+        event = self._event(t, tau, reason if feasible else 'infeasible', command, error, h,
+                            math.sqrt(mismatch_sq), math.sqrt(thr_sq), residual)
+        if learning:
+            applied = self._applied
+            self.learner.start(t, a, b, c, d, psi, vbar, wbar, applied[0] - v_d,
+                               applied[1] - w_d)
         value = critic.value_eps(a, b, c) + (self.barrier.bound(h) if cfg.use_barrier else 0.0)
         crec = CriticRecord(event.index, t, tuple(critic.w), residual, value,
                             critic.weight_drift())
@@ -359,18 +393,12 @@ class EtcController:
         held = self._held
         if held is None:
             raise ValueError('evaluate_trigger needs a held command (call step first)')
+        if self.shield.held_is_unsafe(held):
+            return 'safety'
         _, _, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d, psi)
-        mismatch_sq = (held[0] - v_now) ** 2 + (held[1] - w_now) ** 2
+        v_t, w_t = self.shield.target(v_now, w_now)
+        mismatch_sq = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2
         return self.rule.check(mismatch_sq, thr_sq, elapsed)
-
-    def _running_cost(self, a: float, b: float, c: float, h: float, v_mm: float,
-                      w_mm: float, vbar: float, wbar: float, g_v: float, g_w: float) -> float:
-        cfg = self.config
-        alpha2 = cfg.alpha * cfg.alpha
-        e_hat_sq = (g_v * g_v + g_w * g_w) / (4.0 * alpha2 * alpha2)
-        barrier = self.barrier.barrier_cost(h) if cfg.use_barrier else 0.0
-        return running_cost_scalar(a, b, c, cfg.Q, v_mm, w_mm, vbar, wbar, cfg.R, barrier,
-                                   e_hat_sq, cfg.alpha)
 
     def _finish(self, t: float, tau: float, x: float, y: float, theta: float) -> TickResult:
         traj = self.trajectory
@@ -383,8 +411,8 @@ class EtcController:
         h = self.barrier.h_cbf(d)
         self.state = 'done'
         event = self._event(t, tau, 'end', (0.0, 0.0), (ex, ey, c), h, 0.0, 0.0, 0.0)
-        self._held = self._applied = (0.0, 0.0)
-        self.bellman.cancel()
+        self._held = self._applied = self._sent = (0.0, 0.0)
+        self.learner.cancel()
         return TickResult((0.0, 0.0), event, None, (ex, ey, c), h)
 
     def stop(self, t: float) -> TickResult:
@@ -400,10 +428,10 @@ class EtcController:
         nan3 = (math.nan, math.nan, math.nan)
         event = self._event(t, tau, 'stop', (0.0, 0.0), nan3, math.nan, 0.0, 0.0, 0.0)
         self._held = None
-        self._applied = (0.0, 0.0)
+        self._applied = self._sent = (0.0, 0.0)
+        self.shield.observer.reset(keep_bias=True)
         self._t_prev = None
         self._cost_prev = None
         self._resume_reason = 'resume'
-        self.bellman.cancel()
-        self.learner.clear()
+        self.learner.cancel()
         return TickResult((0.0, 0.0), event, None, None)

@@ -1,7 +1,7 @@
 """The adaptive critic ``V = W^T Phi + B_bound`` of eq. (26), its basis and initial weights.
 
-Basis (PAPER_NOTES): the activation map Phi of (26) is built from the tracking error in the
-reference frame, ``eps = [R(theta'_d)^T (p - p'_d); e_theta] = [a, b, c]`` (along-track,
+Basis (docs/paper_readings.md): the activation map Phi of (26) is built from the tracking error
+in the reference frame, ``eps = [R(theta'_d)^T (p - p'_d); e_theta] = [a, b, c]`` (along-track,
 cross-track, heading; see ``tracking.py``). It is rotation invariant, has ``Phi(0) = 0`` and
 is small:
 
@@ -32,6 +32,7 @@ import numpy.typing as npt
 import scipy.linalg
 
 from wmr_etc_controller.barrier import LaneBarrier
+from wmr_etc_controller.policy import game_riccati
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -106,6 +107,35 @@ class Basis:
             jac[j] = self.grad_value_scalar(unit, a, b, c)
         return jac
 
+    def jacobian_batch(self, eps: npt.ArrayLike) -> FloatArray:
+        """``d Phi / d eps`` at N points at once, shape (N, l_N, 3) (the learner's event work).
+
+        Parameters
+        ----------
+        eps : array_like, shape (N, 3)
+            Reference-frame errors ``(a, b, c)``.
+        """
+        eps = np.asarray(eps, dtype=float).reshape(-1, 3)
+        a, b, c = eps[:, 0], eps[:, 1], eps[:, 2]
+        jac = np.zeros((eps.shape[0], self.size, 3))
+        jac[:, 0, 0] = 2.0 * a
+        jac[:, 1, 0], jac[:, 1, 1] = b, a
+        jac[:, 2, 0], jac[:, 2, 2] = c, a
+        jac[:, 3, 1] = 2.0 * b
+        jac[:, 4, 1], jac[:, 4, 2] = c, b
+        jac[:, 5, 2] = 2.0 * c
+        if self.name == 'quartic':
+            jac[:, 6, 0] = 4.0 * a ** 3
+            jac[:, 7, 1] = 4.0 * b ** 3
+            jac[:, 8, 2] = 4.0 * c ** 3
+        return jac
+
+    def quadratic_form(self, weights: npt.ArrayLike) -> FloatArray:
+        """The symmetric P with ``eps^T P eps`` = the quadratic part of ``W^T Phi``, (3, 3)."""
+        w = np.asarray(weights, dtype=float).ravel()
+        return np.array([[w[0], 0.5 * w[1], 0.5 * w[2]], [0.5 * w[1], w[3], 0.5 * w[4]],
+                         [0.5 * w[2], 0.5 * w[4], w[5]]])
+
     def weights_from_quadratic_form(self, p: npt.ArrayLike) -> FloatArray:
         """Weights W with ``W^T Phi(eps) = eps^T P eps`` (higher-order terms zero)."""
         p = np.asarray(p, dtype=float)
@@ -168,6 +198,21 @@ def lqr_weights(basis: Basis, v_d: float, w_d: float, q: Sequence[float],
     """Return initial critic weights of eq. (26): the LQR value ``eps^T P eps`` on ``basis``."""
     p, _ = lqr(v_d, w_d, q, r)
     return basis.weights_from_quadratic_form(p)
+
+
+def game_weights(basis: Basis, v_d: float, w_d: float, q: Sequence[float],
+                 r: Sequence[float], alpha: float) -> FloatArray:
+    """Critic weights W* of the game value ``eps^T P eps`` (docs/game_formulation.md).
+
+    P solves the game Riccati equation ``Q + A^T P + P A - P B (R^-1 - alpha^-2 I) B^T P = 0``
+    of :func:`linearised_error_dynamics` (:func:`wmr_etc_controller.policy.game_riccati`):
+    the value the critic converges to where the linearisation holds.
+    """
+    if math.hypot(v_d, w_d) < 1e-6:
+        raise ValueError(f'game weights: the reference must move (v_d={v_d}, w_d={w_d}); the '
+                         'lateral error is uncontrollable at rest')
+    a_mat, b_mat = linearised_error_dynamics(v_d, w_d)
+    return basis.weights_from_quadratic_form(game_riccati(a_mat, b_mat, q, r, alpha))
 
 
 def load_weights(path: str, size: int) -> FloatArray:

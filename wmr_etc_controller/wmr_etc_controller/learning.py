@@ -1,30 +1,49 @@
-"""Critic learning: the running cost (17)/(19), Bellman residual (27), hybrid update (28)-(29).
+"""Critic learning at events: on-policy integral Bellman error (27), hybrid update (28)-(29).
 
-Over each inter-event interval ``[t_{k-1}, t_k]``::
+The game is the ``-alpha^2 |e|^2`` form of ``policy.py`` (docs/game_formulation.md). Over each
+inter-event interval ``[t_{k-1}, t_k]`` the residual is the integral of the Hamiltonian (21)
+at the current weights, computed from what the robot actually did: the measured states and
+the applied (held) input ``s = u_held - u_steady(t)``::
 
-    delta_k = int (eps^T Q eps + R_u(u_mm) + B(z) - alpha/2 |e_u^*|^2) dtau
+    delta_k = int ( eps^T Q eps + R_u(u_W) + B(z) - alpha^2 |e_W|^2
+                    + (G^T grad V)^T (u_W + e_W - s) ) dtau
               + W^T (Phi(z(t_k)) - Phi(z(t_{k-1}))) + B_bound(z(t_k)) - B_bound(z(t_{k-1}))  (27)
 
-with the integral summed tick by tick (trapezoid). ``u_mm`` and ``e_u^*`` inside the integral
-are the policy's (22) and the worst case (23) at each tick, so both stay bounded.
+with ``u_W`` the policy (22) and ``e_W`` the worst case (23) of the current critic at each
+tick. Since ``V(t_k) - V(t_{k-1}) = int grad V^T (F + G s)`` along the measured trajectory,
+``delta_k = int H(z, u_W, e_W, grad V) dtau`` exactly: it vanishes for the saddle-point value
+V* whatever input was applied (held, probed, clipped). The paper's (27) omits the last term
+of the integrand, i.e. it pretends the worst-case error acted while the trajectory was
+driven by the held command; that integrand was evaluated with the current policy (off-policy)
+and its fixed point is not V*. ``e_W - (s - u_W) = e_W - e_u``: the correction is the gap
+between the worst-case and the actual sampling error.
 
-Hybrid law, with ``n = Delta Phi(tau_{k-1})``::
+The regressor is the gradient of delta_k in W (envelope theorem: u_W and e_W are stationary
+points of H): ``n_k = Delta Phi + int dPhi/deps G (u_W + e_W - s) dtau``; without sampling
+error and disturbance it is the paper's ``Delta Phi``. Hybrid law::
 
-    W(t_k^+) = W(t_k^-) - alpha_2 n delta_k / (1 + |n|^2)^2          at events   (28)
-    W'       = -alpha_1 n delta / (1 + |n|^2)^2,   t in (t_k, t_{k+1})            (29)
+    W(t_k^+) = W(t_k^-) - alpha_2 n_k delta_k / m_k                      at events   (28)
+    W'       = -alpha_1 n_k delta(W) / m_k,   t in (t_k, t_{k+1})                    (29)
 
-(29) is read as a normalised gradient flow on ``delta^2 / 2`` with delta evaluated at the
-current weights (PAPER_NOTES), so it cannot run away. delta is affine in W, so the flow is
-integrated exactly: ``delta(t) = delta(t_k^+) exp(-kappa (t - t_k))`` with ``kappa = alpha_1
-|n|^2 / (1 + |n|^2)^2``, and ``W`` moves along ``n`` by ``-(delta_before - delta_after) / |n|^2``
-(stable for any tick length).
+with ``m_k = (1 + |n_k|^2)^2`` (the paper's normalisation, ``normalisation='paper'``) or
+``m_k = nu^2 + |n_k|^2`` (``'energy'``, the default: the step no longer vanishes as
+``|n_k|^4`` for small errors, so the critic learns at the centimetre scale; nu = regressor
+floor keeps noise-sized regressors from moving it). ``delta(W) = delta_k + n_k^T (W - W_k)``
+is affine along the flow, so (29) is integrated in closed form across the whole interval
+and applied at the next event: ``delta`` decays as ``exp(-kappa T)``, ``kappa = alpha_1
+|n_k|^2 / m_k``.
+
+Work deferred to events (issue 13): between events the controller only evaluates what the
+trigger (25) and the safety check need and appends the tick's raw sample (time, eps, lane
+point, ubar, applied input) to a buffer. At an event :meth:`EventLearner.event` integrates
+the flow of the past interval, evaluates the residual and the regressor of the interval
+just ended (vectorised over the buffer) and applies the jump (28). The policy therefore uses
+constant weights between events, as the command is held anyway.
 
 Theorem 1 needs ``0 < alpha_1 < 1`` and ``0 < alpha_2 < 1/2``: other values are rejected.
 
 Guard: besides the normalisation, the weights are kept within ``|W - W0| <= weight_bound``
-(projection onto that ball). :class:`LearningStats` reports what the guard did, and how often
-the integral of the running cost was negative (the ``-alpha/2 |e_u^*|^2`` term can make it so
-on long intervals and push the weights the wrong way).
+(projection onto that ball). :class:`LearningStats` reports what the guard did.
 """
 
 from __future__ import annotations
@@ -35,13 +54,30 @@ from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
+import scipy.linalg
 
+from wmr_etc_controller.barrier import LaneBarrier
+from wmr_etc_controller.critic import Basis, linearised_error_dynamics
+from wmr_etc_controller.policy import TriggerRule
 from wmr_etc_controller.tracking import input_cost_scalar
 
 FloatArray = npt.NDArray[np.float64]
 
-# Below this |Delta Phi|^2 the interval carries no information about W: no update.
+# Below this |n|^2 the interval carries no information about W: no update.
 _MIN_DPHI_SQ = 1e-14
+#: Learning laws accepted by :class:`EventLearner` (module docstring).
+LAWS = ('value_iteration', 'energy', 'paper')
+#: Default memory of the value-iteration law [ticks].
+MEMORY_SAMPLES = 3000
+# Value iteration: largest Euler step alpha_1 h, and the relative cut-off of the fit.
+_VI_MAX_STEP = 0.1
+# Value iteration: the flow runs once at least this much alpha_1 * time has accumulated.
+_VI_BATCH = 0.05
+_VI_RCOND = 1e-4
+#: Models of the error dynamics accepted by :class:`EventLearner`.
+MODELS = ('unicycle', 'linear')
+#: Default regressor floor nu of the 'energy' normalisation [same unit as Phi].
+REGRESSOR_FLOOR = 1e-3
 
 
 def validate_learning_gains(alpha1: float, alpha2: float) -> None:
@@ -61,7 +97,7 @@ def validate_learning_gains(alpha1: float, alpha2: float) -> None:
 def running_cost_scalar(a: float, b: float, c: float, q: Sequence[float], v_mm: float,
                         w_mm: float, vbar: float, wbar: float, r: Sequence[float],
                         barrier_value: float, e_hat_sq: float, alpha: float) -> float:
-    """Integrand of eq. (19)/(27): ``r_safe(z, u_mm) - alpha/2 |e_u^*|^2``.
+    """Running cost of the game (19), ``r_safe(z, u_mm) - alpha^2 |e_u^*|^2``.
 
     ``r_safe = eps^T Q eps + R_u(u_mm) + B(z)`` of eq. (17), with Q diagonal and applied to the
     reference-frame error ``eps = (a, b, c)`` (for ``Q = diag(q, q, q_theta)`` this equals the
@@ -88,61 +124,7 @@ def running_cost_scalar(a: float, b: float, c: float, q: Sequence[float], v_mm: 
     """
     return (q[0] * a * a + q[1] * b * b + q[2] * c * c
             + input_cost_scalar(v_mm, vbar, r[0]) + input_cost_scalar(w_mm, wbar, r[1])
-            + barrier_value - 0.5 * alpha * e_hat_sq)
-
-
-class BellmanResidual:
-    """Accumulates the integral of eq. (27) over one inter-event interval (trapezoid per tick).
-
-    Call :meth:`start` at an event with the state's Phi and B_bound, :meth:`add` at every
-    tick with the running cost, and :meth:`residual` at the next event.
-    """
-
-    def __init__(self) -> None:
-        self.active = False
-        self.integral = 0.0
-        self.t_start = 0.0
-        self._t_last = 0.0
-        self._r_last = 0.0
-        self.phi_start: list[float] = []
-        self.bound_start = 0.0
-
-    def start(self, t: float, running_cost: float, phi: Sequence[float],
-              bound: float) -> None:
-        """Begin the interval at event time ``t`` [s]."""
-        self.active = True
-        self.integral = 0.0
-        self.t_start = self._t_last = t
-        self._r_last = running_cost
-        self.phi_start = list(phi)
-        self.bound_start = bound
-
-    def add(self, t: float, running_cost: float) -> None:
-        """Add the trapezoid from the previous tick to this one (``t`` in seconds)."""
-        if not self.active:
-            return
-        self.integral += 0.5 * (self._r_last + running_cost) * (t - self._t_last)
-        self._t_last = t
-        self._r_last = running_cost
-
-    def cancel(self) -> None:
-        """Drop the interval (e.g. it contained a stop): no update at its end."""
-        self.active = False
-
-    def residual(self, weights: Sequence[float], phi: Sequence[float],
-                 bound: float) -> tuple[float, list[float], float]:
-        """``(delta_k, Delta Phi, Delta B_bound)`` of eq. (27) at the end of the interval.
-
-        Parameters
-        ----------
-        weights : sequence of floats
-            W at the end of the interval (before the jump (28)).
-        phi, bound : the basis values and B_bound at the event ending the interval.
-        """
-        dphi = [p - p0 for p, p0 in zip(phi, self.phi_start)]
-        dbound = bound - self.bound_start
-        delta = self.integral + sum(w * d for w, d in zip(weights, dphi)) + dbound
-        return delta, dphi, dbound
+            + barrier_value - alpha * alpha * e_hat_sq)
 
 
 @dataclasses.dataclass
@@ -158,13 +140,15 @@ class LearningStats:
     projections : int
         Ticks or events at which ``|W - W0|`` was clipped to ``weight_bound``.
     negative_integrals : int
-        Intervals whose running-cost integral was negative.
+        Intervals whose integral of ``r_safe - alpha^2 |e_W|^2`` was negative.
     max_abs_residual : float
         Largest ``|delta_k|`` seen.
     last_residual : float
         The last ``delta_k`` (0 before the first update).
     max_drift : float
         Largest ``|W - W0|`` seen.
+    event_samples : int
+        Tick samples processed at events (the deferred work).
     """
 
     updates: int = 0
@@ -174,37 +158,123 @@ class LearningStats:
     max_abs_residual: float = 0.0
     last_residual: float = 0.0
     max_drift: float = 0.0
+    event_samples: int = 0
 
 
-class HybridCriticUpdate:
-    """The hybrid weight update (28)-(29) with its guard; acts on a list of weights in place.
+def input_cost_batch(u: FloatArray, ubar: FloatArray, r: FloatArray) -> FloatArray:
+    """R_u of eq. (18) in closed form for N inputs at once: (N, 2) arrays -> (N,)."""
+    x = np.clip(np.abs(u) / ubar, 0.0, 1.0 - 1e-15)
+    per = ubar * ubar * r * ((1.0 + x) * np.log1p(x) + (1.0 - x) * np.log1p(-x))
+    return np.sum(per, axis=1)
+
+
+class EventLearner:
+    """Learning of the critic weights at events, eq. (27)-(29) (module docstring).
+
+    Acts on the weight list it is given, in place. Call :meth:`sample` at every tick with the
+    input held until then, :meth:`event` at an event (the interval ends at that tick's
+    sample), then :meth:`start` with the same tick under the new command.
 
     Parameters
     ----------
-    alpha1 : float
-        Flow gain of eq. (29), in (0, 1) (Theorem 1).
-    alpha2 : float
-        Jump gain of eq. (28), in (0, 1/2) (Theorem 1).
+    basis : Basis
+        Critic basis of eq. (26).
+    q : sequence of 3 floats
+        Diagonal of Q on eps.
+    r : sequence of 2 floats
+        Diagonal of R.
+    alpha : float
+        Attenuation level of the game (``alpha^2 > max r_i``).
+    alpha1, alpha2 : float
+        Gains of eq. (29) and (28) (Theorem 1); ``'value_iteration'`` uses alpha1 as its
+        rate [1/s] and no jump.
     initial_weights : array_like, shape (l_N,)
         W0, the centre of the guard ball.
     weight_bound : float
         Radius of the guard ball ``|W - W0| <= weight_bound``, positive (inf: no bound).
+    barrier : LaneBarrier or None
+        Lane barrier whose B, B_bound and slope enter V and the cost (None: no barrier).
+    model : str
+        ``'unicycle'`` (default: ``G`` of eq. 5 in the reference frame, policy (22), R_u of
+        (18)) or ``'linear'`` (the linearised error dynamics: ``G = B``, ``u = -R^-1 B^T grad
+        V / 2``, ``R_u = u^T R u``; for checks against the game Riccati equation).
+    law : str
+        ``'value_iteration'`` (default), ``'energy'`` or ``'paper'`` (module docstring).
+    regressor_floor : float
+        nu of the ``'energy'`` normalisation, positive.
+    memory_samples : int
+        ``'value_iteration'``: ticks of past intervals kept (oldest intervals dropped).
     """
 
-    def __init__(self, alpha1: float, alpha2: float, initial_weights: npt.ArrayLike,
-                 weight_bound: float) -> None:
+    def __init__(self, basis: Basis, q: Sequence[float], r: Sequence[float], alpha: float,
+                 alpha1: float, alpha2: float, initial_weights: npt.ArrayLike,
+                 weight_bound: float, barrier: LaneBarrier | None = None,
+                 model: str = 'unicycle', law: str = 'value_iteration',
+                 regressor_floor: float = REGRESSOR_FLOOR,
+                 memory_samples: int = MEMORY_SAMPLES) -> None:
         validate_learning_gains(alpha1, alpha2)
         if not weight_bound > 0.0:
             raise ValueError(f'weight_bound must be positive, got {weight_bound!r}')
+        if model not in MODELS:
+            raise ValueError(f'learning model must be one of {MODELS}, got {model!r}')
+        if law not in LAWS:
+            raise ValueError(f'learning law must be one of {LAWS}, got {law!r}')
+        if not (math.isfinite(regressor_floor) and regressor_floor > 0.0):
+            raise ValueError(f'regressor_floor must be positive, got {regressor_floor!r}')
+        if not memory_samples >= 2:
+            raise ValueError(f'memory_samples must be at least 2, got {memory_samples!r}')
+        self.basis = basis
+        self.q = np.asarray(q, dtype=float).reshape(3)
+        self.r = np.asarray(r, dtype=float).reshape(2)
+        self.alpha = float(alpha)
         self.alpha1 = alpha1
         self.alpha2 = alpha2
+        self.barrier = barrier
+        self.model = model
+        self.law = law
+        self.nu_sq = regressor_floor * regressor_floor
+        self.memory_samples = int(memory_samples)
         self.w0 = [float(x) for x in np.asarray(initial_weights, dtype=float).ravel()]
         self.weight_bound = weight_bound
         self.stats = LearningStats()
-        # Data of the last completed interval, driving the flow (29) until the next event.
-        self._dphi: list[float] = []
-        self._dphi_sq = 0.0
-        self._offset = 0.0  # integral + Delta B_bound: delta(W) = W^T n + offset
+        self._buffer: list[tuple[float, ...]] = []
+        # 'value_iteration': remembered intervals (raw samples) and their int Phi.
+        self._memory: list[FloatArray] = []
+        self._memory_psi: list[FloatArray] = []
+        self._pending = 0.0         # interval time not yet integrated by the flow [s]
+        # 'paper'/'energy': the last interval, driving the flow (29): delta(W) = n^T W + offset.
+        self._n: FloatArray | None = None
+        self._n_sq = 0.0
+        self._offset = 0.0
+
+    # -- per tick (cheap) --------------------------------------------------------------------
+
+    def sample(self, t: float, a: float, b: float, c: float, d: float, psi: float,
+               vbar: float, wbar: float, s_v: float, s_w: float) -> None:
+        """Append one tick: time [s], eps, lane point (d, psi), ubar (18), applied ``s``.
+
+        ``s = u_applied - u_steady(t)``, the mismatch the robot actually ran from this tick.
+        No-op outside an interval (before :meth:`start`).
+        """
+        if self._buffer:
+            self._buffer.append((t, a, b, c, d, psi, vbar, wbar, s_v, s_w))
+
+    def start(self, t: float, a: float, b: float, c: float, d: float, psi: float,
+              vbar: float, wbar: float, s_v: float, s_w: float) -> None:
+        """Begin an interval at an event, with the new command's ``s``."""
+        self._buffer = [(t, a, b, c, d, psi, vbar, wbar, s_v, s_w)]
+
+    def cancel(self) -> None:
+        """Drop the current interval and the flow (e.g. a stop or a reset): no update."""
+        self._buffer = []
+        self._n = None
+
+    # -- at events ---------------------------------------------------------------------------
+
+    def _norm(self, n_sq: float) -> float:
+        if self.law == 'paper':
+            return (1.0 + n_sq) ** 2
+        return self.nu_sq + n_sq
 
     def _project(self, w: list[float]) -> None:
         d = [wi - w0 for wi, w0 in zip(w, self.w0)]
@@ -218,60 +288,209 @@ class HybridCriticUpdate:
         if norm > self.stats.max_drift:
             self.stats.max_drift = norm
 
-    def clear(self) -> None:
-        """Forget the last interval (no flow until the next update)."""
-        self._dphi = []
-        self._dphi_sq = 0.0
+    def _flow(self, w: list[float], duration: float) -> None:
+        """Eq. (29) integrated exactly over ``duration`` [s] with the last interval's data."""
+        if self._n is None or duration <= 0.0:
+            return
+        n, n_sq = self._n, self._n_sq
+        delta = self._offset + float(np.dot(w, n))
+        kappa = self.alpha1 * n_sq / self._norm(n_sq)
+        step = delta * (-math.expm1(-kappa * duration)) / n_sq
+        for i in range(len(w)):
+            w[i] -= step * float(n[i])
+        self._project(w)
 
-    def jump(self, w: list[float], delta: float, dphi: Sequence[float],
-             integral: float, dbound: float) -> None:
-        """Apply eq. (28) at an event, in place, and arm the flow (29) with this interval.
+    def _bounds(self, d: FloatArray) -> FloatArray:
+        if self.barrier is None:
+            return np.zeros(d.size)
+        return np.array([self.barrier.bound(self.barrier.h_cbf(float(di))) for di in d])
+
+    def residuals(self, w: Sequence[float], samples: FloatArray,
+                  starts: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """delta_j (27), n_j and ``int (r_safe - alpha^2 |e_W|^2)`` of several intervals at w.
 
         Parameters
         ----------
-        w : list of floats
-            W(t_k^-), replaced by W(t_k^+).
-        delta : float
-            delta_k of eq. (27) at W(t_k^-).
-        dphi : sequence of floats
-            Delta Phi(tau_{k-1}).
-        integral, dbound : float
-            The running-cost integral and Delta B_bound of the interval (for the flow).
+        w : sequence of floats, shape (l_N,)
+        samples : ndarray, shape (N, 10)
+            Rows ``(t, a, b, c, d, psi, vbar, wbar, s_v, s_w)`` as given to :meth:`sample`,
+            the intervals one after the other.
+        starts : ndarray of int, shape (J,)
+            Index of each interval's first row (increasing, ``starts[0] = 0``); each
+            interval has at least two rows with increasing times.
+
+        Returns
+        -------
+        delta : ndarray, shape (J,)
+        n : ndarray, shape (J, l_N)
+        cost_integral : ndarray, shape (J,)
         """
-        n_sq = sum(x * x for x in dphi)
-        self.stats.last_residual = delta
-        self.stats.max_abs_residual = max(self.stats.max_abs_residual, abs(delta))
-        if integral < 0.0:
-            self.stats.negative_integrals += 1
+        x = samples
+        t, eps = x[:, 0], x[:, 1:4]
+        a, b, c, d, psi = x[:, 1], x[:, 2], x[:, 3], x[:, 4], x[:, 5]
+        ubar, s = x[:, 6:8], x[:, 8:10]
+        wv = np.asarray(w, dtype=float)
+        jac = self.basis.jacobian_batch(eps)                      # (N, l, 3)
+        if self.model == 'unicycle':
+            gv_phi = np.cos(c)[:, None] * jac[:, :, 0] + np.sin(c)[:, None] * jac[:, :, 1]
+        else:
+            gv_phi = jac[:, :, 0]
+        gw_phi = jac[:, :, 2]
+        g = np.stack([gv_phi @ wv, gw_phi @ wv], axis=1)          # G^T grad (W^T Phi)
+        barrier_cost = np.zeros(t.size)
+        if self.barrier is not None:
+            bar = self.barrier
+            g[:, 0] += np.sin(psi) * np.array([bar.lateral_slope(float(di)) for di in d])
+            barrier_cost = np.array([bar.barrier_cost(bar.h_cbf(float(di))) for di in d])
+        r = self.r
+        if self.model == 'unicycle':
+            u = -ubar * np.tanh(0.5 * g / (ubar * r))                         # (22)
+            ru = input_cost_batch(u, ubar, r)                                 # (18)
+        else:
+            u = -0.5 * g / r
+            ru = (u * u) @ r
+        e = g / (2.0 * self.alpha * self.alpha)                               # (23)
+        gap = u + e - s
+        cost = (self.q[0] * a * a + self.q[1] * b * b + self.q[2] * c * c + ru + barrier_cost
+                - self.alpha * self.alpha * np.sum(e * e, axis=1))
+        integrand = cost + np.sum(g * gap, axis=1)
+        reg = gv_phi * gap[:, 0:1] + gw_phi * gap[:, 1:2]          # (N, l)
+        ends = np.append(starts[1:], t.size) - 1                    # last row of each
+        dt = np.diff(t)
+        trap = 0.5 * dt
+        # Trapezoid over each interval: pairs (i, i+1) inside it, i in [start, end).
+        inside = np.ones(t.size - 1, dtype=bool)
+        inside[ends[:-1]] = False                                   # pairs across intervals
+        wts = np.where(inside, trap, 0.0)
+
+        def integ(f: FloatArray) -> FloatArray:
+            pair = (f[1:] + f[:-1]) * (wts if f.ndim == 1 else wts[:, None])
+            csum = np.concatenate([np.zeros((1,) + pair.shape[1:]), np.cumsum(pair, axis=0)])
+            return csum[ends] - csum[starts]
+
+        phi = np.array([self.basis.phi_scalar(float(ai), float(bi), float(ci))
+                        for ai, bi, ci in zip(a[starts], b[starts], c[starts])])
+        phi_end = np.array([self.basis.phi_scalar(float(ai), float(bi), float(ci))
+                            for ai, bi, ci in zip(a[ends], b[ends], c[ends])])
+        dphi = phi_end - phi
+        n = dphi + integ(reg)
+        delta = (integ(integrand) + dphi @ wv + self._bounds(d[ends])
+                 - self._bounds(d[starts]))
+        return delta, n, integ(cost)
+
+    def _phi_integral(self, samples: FloatArray) -> FloatArray:
+        t = samples[:, 0]
+        phi = np.array([self.basis.phi_scalar(float(r[1]), float(r[2]), float(r[3]))
+                        for r in samples])
+        return np.sum(0.5 * (phi[1:] + phi[:-1]) * np.diff(t)[:, None], axis=0)
+
+    def _value_iteration(self, w: list[float], duration: float) -> None:
+        """Value-iteration flow ``W' = alpha_1 theta(W)`` over ``duration`` (Euler steps).
+
+        ``theta(W)`` is the least-squares fit of the Hamiltonian on the basis, ``delta_j(W)
+        ~ theta^T int Phi dtau``, over the remembered intervals, each re-evaluated at the
+        current W (valid for any input applied, so old data never go stale).
+        """
+        if not self._memory or duration <= 0.0:
+            return
+        samples = np.concatenate(self._memory)
+        sizes = [m.shape[0] for m in self._memory]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+        psi = np.array(self._memory_psi)
+        scale = np.max(np.abs(psi), axis=0)
+        scale[scale <= 0.0] = 1.0
+        remaining = duration
+        while remaining > 1e-12:
+            h = min(remaining, _VI_MAX_STEP / self.alpha1)
+            remaining -= h
+            delta, _, _ = self.residuals(w, samples, starts)
+            theta, *_ = np.linalg.lstsq(psi / scale, delta, rcond=_VI_RCOND)
+            theta = theta / scale
+            if not np.all(np.isfinite(theta)):
+                return
+            for i in range(len(w)):
+                w[i] += self.alpha1 * h * float(theta[i])
+            self._project(w)
+
+    def _remember(self, samples: FloatArray) -> None:
+        self._memory.append(samples)
+        self._memory_psi.append(self._phi_integral(samples))
+        total = sum(m.shape[0] for m in self._memory)
+        while total > self.memory_samples and len(self._memory) > 1:
+            total -= self._memory.pop(0).shape[0]
+            self._memory_psi.pop(0)
+
+    def residual(self, w: Sequence[float],
+                 samples: npt.ArrayLike) -> tuple[float, FloatArray, float]:
+        """``(delta_k, n_k, int (r_safe - alpha^2 |e_W|^2))`` of eq. (27) for one interval."""
+        x = np.asarray(samples, dtype=float)
+        delta, n, cost = self.residuals(w, x, np.array([0]))
+        return float(delta[0]), n[0], float(cost[0])
+
+    def event(self, w: list[float]) -> float:
+        """End the interval at an event; update w in place; return delta_k (0 without one).
+
+        The interval ends at the last :meth:`sample`, which must be this tick under the input
+        held until now. ``'value_iteration'``: the
+        interval joins the memory, then the flow runs over the interval's length.
+        ``'paper'``/``'energy'``: the flow (29) of the interval just ended (closed form), then
+        delta_k and n_k at ``W(t_k^-)``, then the jump (28), which arms the next flow. Call
+        :meth:`start` afterwards with the new command.
+        """
+        if len(self._buffer) < 2:
+            self._buffer = []
+            self.stats.skipped += 1
+            return 0.0
+        samples = np.array(self._buffer)
+        self._buffer = []
+        duration = float(samples[-1, 0] - samples[0, 0])
+        if samples.shape[0] < 2 or not np.all(np.diff(samples[:, 0]) > 0.0):
+            self.stats.skipped += 1
+            return 0.0
+        self.stats.event_samples += samples.shape[0]
+        if self.law == 'value_iteration':
+            delta, _, cost_integral = self.residual(w, samples)
+            self._remember(samples)
+            self._pending += duration
+            if self._pending >= _VI_BATCH / self.alpha1:
+                self._value_iteration(w, self._pending)
+                self._pending = 0.0
+            self._record(delta, cost_integral)
+            self.stats.updates += 1
+            return delta
+        self._flow(w, duration)
+        delta, n, cost_integral = self.residual(w, samples)
+        if not (math.isfinite(delta) and np.all(np.isfinite(n))):
+            self.stats.skipped += 1
+            self._n = None
+            return 0.0
+        self._record(delta, cost_integral)
+        n_sq = float(n @ n)
         if n_sq < _MIN_DPHI_SQ:
             self.stats.skipped += 1
-            self.clear()
-            return
-        gain = self.alpha2 * delta / ((1.0 + n_sq) ** 2)
-        for i, ni in enumerate(dphi):
-            w[i] -= gain * ni
+            self._n = None
+            return delta
+        offset = delta - float(np.dot(w, n))
+        gain = self.alpha2 * delta / self._norm(n_sq)
+        for i in range(len(w)):
+            w[i] -= gain * float(n[i])
         self._project(w)
         self.stats.updates += 1
-        self._dphi = list(dphi)
-        self._dphi_sq = n_sq
-        self._offset = integral + dbound
+        self._n, self._n_sq, self._offset = n, n_sq, offset
+        return delta
 
-    def flow(self, w: list[float], dt: float) -> None:
-        """Integrate eq. (29) exactly over ``dt`` [s], in place (no-op before an update)."""
-        if not self._dphi or dt <= 0.0:
-            return
-        n, n_sq = self._dphi, self._dphi_sq
-        delta = self._offset + sum(wi * ni for wi, ni in zip(w, n))
-        kappa = self.alpha1 * n_sq / ((1.0 + n_sq) ** 2)
-        step = delta * (-math.expm1(-kappa * dt)) / n_sq
-        for i, ni in enumerate(n):
-            w[i] -= step * ni
-        self._project(w)
+    def _record(self, delta: float, cost_integral: float) -> None:
+        self.stats.last_residual = delta
+        self.stats.max_abs_residual = max(self.stats.max_abs_residual, abs(delta))
+        if cost_integral < 0.0:
+            self.stats.negative_integrals += 1
 
 
 @dataclasses.dataclass(frozen=True)
 class ProbingSignal:
-    """Optional probing signal for persistence of excitation (PAPER_NOTES); off by default.
+    """Optional probing signal for persistence of excitation; off by default.
+
+    See docs/paper_readings.md.
 
     A deterministic sum of sines added to each command sent at an event (and held with it),
     ``p_i(t) = amplitude_i / n sum_j sin(f_j t + j)``, so its size is at most ``amplitude``;
@@ -310,3 +529,99 @@ class ProbingSignal:
         s = sum(math.sin(f * t + j) for j, f in enumerate(self.frequencies)) / n
         s2 = sum(math.sin(f * t + 2.0 * j + 1.0) for j, f in enumerate(self.frequencies)) / n
         return self.amplitude_v * s, self.amplitude_omega * s2
+
+
+@dataclasses.dataclass
+class LinearLearningRun:
+    """Result of :func:`run_linear_learning`.
+
+    Attributes
+    ----------
+    weights : ndarray, shape (n_checkpoints, l_N)
+        W at the end of each episode.
+    costs : ndarray, shape (n_episodes,)
+        ``int (eps^T Q eps + s^T R s) dt`` of what was applied, per episode.
+    events : int
+        Events over the run.
+    stats : LearningStats
+    """
+
+    weights: FloatArray
+    costs: FloatArray
+    events: int
+    stats: LearningStats
+
+
+def run_linear_learning(learner: EventLearner | None, w_init: npt.ArrayLike, v_d: float,
+                        w_d: float, q: Sequence[float], r: Sequence[float],
+                        eps0: npt.ArrayLike, episodes: int, episode_time: float,
+                        dt: float = 0.01, trigger: TriggerRule | None = None,
+                        probing: ProbingSignal | None = None,
+                        state_weight: npt.ArrayLike | None = None) -> LinearLearningRun:
+    """Learn on the linearised error dynamics, where the answer is the game Riccati solution.
+
+    ``eps' = A eps + B s`` (``critic.linearised_error_dynamics``), integrated exactly with
+    the held input over each tick; every episode restarts from ``eps0``. The policy is
+    ``u = -R^-1 B^T grad V / 2`` of the current weights, held between events of ``trigger``
+    (None: every tick), plus ``probing`` at events. With ``learner`` None the weights stay.
+    The episode cost is ``int (eps^T S eps + s^T R s) dt`` with ``S = state_weight``
+    (default ``diag(q)``).
+
+    Returns
+    -------
+    LinearLearningRun
+    """
+    a_mat, b_mat = linearised_error_dynamics(v_d, w_d)
+    big = np.zeros((5, 5))
+    big[:3, :3], big[:3, 3:] = a_mat, b_mat
+    phi = scipy.linalg.expm(big * dt)
+    ad, bd = phi[:3, :3], phi[:3, 3:]
+    basis = learner.basis if learner is not None else Basis('quadratic')
+    w = [float(x) for x in np.asarray(w_init, dtype=float).ravel()]
+    r = np.asarray(r, dtype=float).reshape(2)
+    s_mat = np.diag(np.asarray(q, dtype=float)) if state_weight is None else np.asarray(
+        state_weight, dtype=float)
+    n_ticks = int(round(episode_time / dt))
+    weights, costs, events = [], [], 0
+    for k in range(episodes):
+        x = np.asarray(eps0, dtype=float).copy()
+        if learner is not None:
+            learner.cancel()
+        held: FloatArray | None = None
+        t_k = 0.0
+        cost = 0.0
+        for i in range(n_ticks + 1):
+            t = k * episode_time + i * dt
+            p = basis.quadratic_form(w)
+            u_now = -(b_mat.T @ (2.0 * p @ x)) / r
+            fire = held is None or trigger is None
+            if not fire:
+                assert held is not None and trigger is not None
+                g = b_mat.T @ (2.0 * p @ x)
+                reason = trigger.check(float(np.sum((held - u_now) ** 2)),
+                                       trigger.threshold_sq(float(g[0]), float(g[1])),
+                                       t - t_k + 1e-9)
+                fire = reason is not None
+            if learner is not None and held is not None:
+                learner.sample(t, x[0], x[1], x[2], x[1], x[2], 1.0, 1.0, held[0], held[1])
+            if fire and i < n_ticks:
+                if learner is not None and held is not None:
+                    learner.event(w)
+                    p = basis.quadratic_form(w)
+                    u_now = -(b_mat.T @ (2.0 * p @ x)) / r
+                held = u_now.copy()
+                if probing is not None:
+                    held += np.array(probing(t))
+                if learner is not None:
+                    learner.start(t, x[0], x[1], x[2], x[1], x[2], 1.0, 1.0, held[0], held[1])
+                t_k = t
+                events += 1
+            if i == n_ticks:
+                break
+            assert held is not None
+            cost += dt * float(x @ s_mat @ x + r @ (held * held))
+            x = ad @ x + bd @ held
+        weights.append(list(w))
+        costs.append(cost)
+    return LinearLearningRun(np.array(weights), np.array(costs), events,
+                             learner.stats if learner is not None else LearningStats())

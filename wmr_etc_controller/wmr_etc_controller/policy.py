@@ -1,14 +1,32 @@
-"""Saturated policy (22)/(24), worst-case sampling error (23) and the event trigger (25).
+"""The game of eq. (19)-(25): saturated policy (22)/(24), worst case (23), trigger (25).
 
-With ``G^T grad V`` written ``(g_v, g_w)`` (see :meth:`critic.Critic.control_gradient`)::
+One disturbance penalty throughout (docs/game_formulation.md). The paper weighs the sampling
+error by ``-(alpha/2) |e_u|^2`` in (19)/(21)/(27) but prints the maximiser (23) of the
+``-alpha^2 |e_u|^2`` form; the two disagree by a factor ``2 alpha`` in (23) and hence in the
+threshold (25). This package uses the standard H-infinity form ``-alpha^2 |e_u|^2``
+everywhere, which keeps (23) and (25) exactly as printed::
 
-    u_mm*  = -ubar * tanh(G^T grad V / (2 ubar r))                    (22)  elementwise
-    e_u^*  = G^T grad V / (2 alpha^2)                                  (23)
-    u_es   = u_mm*(z_es) + u_steady(zeta_ds)                           (24)
-    event  iff  |e_u|^2 >= max(gamma^2, |G^T grad V|^2 / (4 alpha^4))  (25)
+    H = r_safe(z, u_mm) - alpha^2 |e|^2 + grad V^T (F + G u_mm + G e)       (21), -alpha^2 form
+    u_mm*  = -ubar * tanh(G^T grad V / (2 ubar r))                          (22)  elementwise
+    e_u^*  = G^T grad V / (2 alpha^2)                                        (23)
+    u_es   = u_mm*(z_es) + u_steady(zeta_ds)                                 (24)
+    event  iff  |e_u|^2 >= max(gamma^2, |G^T grad V|^2 / (4 alpha^4))       (25)
 
-where ``e_u = u_held - u_now`` compares the held command with the one the policy would give
-now (current state, current weights, current u_steady; PAPER_NOTES), evaluated every tick.
+For the linearised error dynamics ``eps' = A eps + B (u_mm + e)`` with ``R_u ~ u^T R u`` and
+``V = eps^T P eps`` the HJI equation becomes the game algebraic Riccati equation
+(:func:`game_riccati`)::
+
+    Q + A^T P + P A - P B (R^-1 - alpha^-2 I) B^T P = 0
+
+Because the disturbance enters through the same B as the control (it is a sampling error of
+the input), this is the LQR equation with the effective input weight
+``R_gamma = (R^-1 - alpha^-2 I)^-1``; it has a stabilising solution for every moving reference
+iff ``R^-1 - alpha^-2 I`` is positive definite, i.e. ``alpha^2 > max r_i``
+(:func:`validate_attenuation`; the heading is reachable only through omega, and the
+along-track error on a straight reference only through v, so neither channel may be lost).
+
+``e_u = u_held - u_now`` compares the held command with the one the policy would give now
+(current state, current weights, current u_steady; docs/paper_readings.md), evaluated every tick.
 Between events the command is held (zero-order hold), reference value included.
 
 Trigger forms (:data:`TRIGGER_FORMS`):
@@ -16,7 +34,7 @@ Trigger forms (:data:`TRIGGER_FORMS`):
 - ``'paper'``: eq. (25) as written. Its threshold grows without bound with ``|G^T grad V|``
   while ``|e_u|`` can never exceed the size of the input box, so with a large error, or near
   the lane edge where the barrier gradient is large, no event can fire: the robot runs on an
-  old command exactly when feedback matters most ("lock-out", PAPER_NOTES).
+  old command exactly when feedback matters most ("lock-out", docs/paper_readings.md).
 - ``'guarded'`` (default): the same threshold capped at ``threshold_cap`` (below the smallest
   width of the input box, so one channel swinging across its range always fires), plus a
   longest allowed time between events ``max_inter_event_time``. It can never lock out: the
@@ -34,6 +52,9 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+import scipy.linalg
+
+from wmr_etc_controller.tracking import input_cost
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -96,21 +117,117 @@ def paper_threshold_sq(g_v: float, g_w: float, alpha: float, gamma: float) -> fl
     return max(gamma * gamma, (g_v * g_v + g_w * g_w) / (4.0 * a2 * a2))
 
 
-def validate_attenuation(alpha: float, r: npt.ArrayLike) -> None:
-    """Reject an attenuation level alpha (eq. 19) with ``alpha^2 <= min r_i`` (PAPER_NOTES).
+def hamiltonian(q_term: float, u_mm: npt.ArrayLike, e: npt.ArrayLike, grad_v_f: float,
+                control_gradient: npt.ArrayLike, ubar: npt.ArrayLike, r: npt.ArrayLike,
+                alpha: float, barrier_value: float = 0.0) -> float:
+    """The Hamiltonian (21) in the ``-alpha^2 |e|^2`` form, for a trial ``u_mm`` and ``e``.
 
-    For small signals ``|u_mm| ~ |G^T grad V| / (2 r)`` (eq. 22) against the threshold
-    ``|G^T grad V| / (2 alpha^2)`` (eq. 25): if ``alpha^2 <= min r_i`` a held command with no
-    correction can never be refreshed, whatever the error. (``alpha^2 > max r_i`` makes it
-    refreshable for an error in any direction.)
+    ``H = q_term + R_u(u_mm) + B - alpha^2 |e|^2 + grad V^T F + (G^T grad V)^T (u_mm + e)``,
+    with R_u the closed form of eq. (18) (``tracking.input_cost``).
+
+    Parameters
+    ----------
+    q_term : float
+        ``z^T Qbar z`` of eq. (17).
+    u_mm, e : array_like, shape (2,)
+        Trial mismatch input and sampling error [m/s, rad/s]; ``|u_mm_i| < ubar_i``.
+    grad_v_f : float
+        ``grad V^T F(z)`` (the drift part, independent of u and e).
+    control_gradient : array_like, shape (2,)
+        ``G^T grad V``.
+    ubar, r : array_like, shape (2,)
+        Half-widths of eq. (18) and the diagonal of R.
+    alpha : float
+        Attenuation level.
+    barrier_value : float
+        B(z) of eq. (16).
+    """
+    u_mm = np.asarray(u_mm, dtype=float).reshape(2)
+    e = np.asarray(e, dtype=float).reshape(2)
+    g = np.asarray(control_gradient, dtype=float).reshape(2)
+    return (q_term + input_cost(u_mm, ubar, r) + barrier_value - alpha * alpha * float(e @ e)
+            + grad_v_f + float(g @ (u_mm + e)))
+
+
+def effective_input_weight(r: npt.ArrayLike, alpha: float) -> FloatArray:
+    """``R_gamma = (R^-1 - alpha^-2 I)^-1`` (diagonal, shape (2,)) of the game Riccati equation.
+
+    Raises
+    ------
+    ValueError
+        Unless ``alpha^2 > max r_i`` (see :func:`validate_attenuation`).
+    """
+    r = np.asarray(r, dtype=float).reshape(2)
+    validate_attenuation(alpha, r)
+    return 1.0 / (1.0 / r - 1.0 / (alpha * alpha))
+
+
+def game_riccati(a_mat: npt.ArrayLike, b_mat: npt.ArrayLike, q: npt.ArrayLike, r: npt.ArrayLike,
+                 alpha: float) -> FloatArray:
+    """Stabilising solution P of the game algebraic Riccati equation of eq. (19)-(23).
+
+    ``Q + A^T P + P A - P B (R^-1 - alpha^-2 I) B^T P = 0`` for the disturbance penalty
+    ``-alpha^2 |e|^2`` with the disturbance entering through B (the sampling error of the
+    input). The saddle point is ``u* = -R^-1 B^T P eps`` (22), ``e* = alpha^-2 B^T P eps``
+    (23); together they are the LQR feedback with ``R_gamma`` (:func:`effective_input_weight`).
+
+    Parameters
+    ----------
+    a_mat : array_like, shape (n, n)
+    b_mat : array_like, shape (n, 2)
+    q : array_like, shape (n,)
+        Diagonal of Q, positive.
+    r : array_like, shape (2,)
+        Diagonal of R, positive.
+    alpha : float
+        Attenuation level, ``alpha^2 > max r_i``.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        Symmetric positive definite P (``V* = eps^T P eps``).
+
+    Raises
+    ------
+    ValueError
+        For an unsolvable attenuation level, or if scipy finds no stabilising solution
+        (e.g. an uncontrollable reference at rest).
+    """
+    r_gamma = effective_input_weight(r, alpha)
+    a_mat = np.asarray(a_mat, dtype=float)
+    b_mat = np.asarray(b_mat, dtype=float)
+    q = np.diag(np.asarray(q, dtype=float).ravel())
+    try:
+        p = scipy.linalg.solve_continuous_are(a_mat, b_mat, q, np.diag(r_gamma))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ValueError(f'game Riccati equation has no stabilising solution: {exc}') from None
+    return 0.5 * (p + p.T)
+
+
+def validate_attenuation(alpha: float, r: npt.ArrayLike) -> None:
+    """Check the solvability of the game Riccati equation: ``alpha^2 > max r_i``.
+
+    With the disturbance penalty ``-alpha^2 |e|^2`` and a matched disturbance the game
+    Riccati equation (:func:`game_riccati`) is an LQR equation with input weight
+    ``(R^-1 - alpha^-2 I)^-1``, which needs ``R^-1 - alpha^-2 I`` positive definite. This
+    also keeps the trigger alive (docs/paper_readings.md): for small signals the correction
+    ``|u_mm_i| ~ |g_i| / (2 r_i)`` (22) exceeds the threshold ``|g_i| / (2 alpha^2)`` (25) in
+    every channel, so a held command with no correction is always refreshed.
+
+    Raises
+    ------
+    ValueError
+        Naming alpha, alpha^2 and max(R).
     """
     r = np.asarray(r, dtype=float).reshape(2)
     if not (math.isfinite(alpha) and alpha > 0.0):
         raise ValueError(f'alpha must be positive and finite, got {alpha!r}')
-    if not alpha * alpha > float(np.min(r)):
-        raise ValueError(f'alpha^2 must exceed the smallest input weight min(R) = '
-                         f'{float(np.min(r))!r} (else the trigger of eq. 25 may never fire); '
-                         f'got alpha = {alpha!r}, alpha^2 = {alpha * alpha!r}')
+    if not alpha * alpha > float(np.max(r)):
+        raise ValueError(f'alpha^2 must exceed the largest input weight max(R) = '
+                         f'{float(np.max(r))!r} (else the game Riccati equation '
+                         f'Q + A^T P + P A - P B (R^-1 - alpha^-2 I) B^T P = 0 has no '
+                         f'stabilising solution); got alpha = {alpha!r}, '
+                         f'alpha^2 = {alpha * alpha!r}')
 
 
 @dataclasses.dataclass(frozen=True)
