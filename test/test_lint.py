@@ -1,7 +1,10 @@
-"""Linters are tests: flake8 and pep257 docstring style over every Python file of the project.
+"""Linters are tests: flake8 (with the import order) and pep257 over what no package holds.
 
-The settings are ament_lint's (ament_flake8: 99 columns; ament_pep257: its default ignore
-list), so `colcon test` on an apt install and `make test` here agree.
+The packages lint themselves, the ament way: ``<package>/test/test_flake8.py``,
+``test_pep257.py`` and ``test_mypy.py``, which ``colcon test`` runs as well. This file covers
+the rest of the tree (command lines, cross-package tests, tools) with the same settings:
+the repository's ``.flake8`` (ament_flake8's, google import order) and ament_pep257's
+default ignore list.
 """
 
 import pathlib
@@ -9,9 +12,7 @@ import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SOURCES = ['wmr_common', 'wmr_bag', 'wmr_sim', 'wmr_planner', 'wmr_etc_controller', 'wmr_bringup',
-           'bringup_scripts', 'test', 'tools',
-           'conftest.py']
+SOURCES = ['bringup_scripts', 'test', 'tools', 'conftest.py']
 # ament_pep257: the pep257 convention plus its default ignore list.
 PEP257_IGNORE = 'D100,D101,D102,D103,D104,D105,D106,D107,D203,D212,D404'
 
@@ -31,3 +32,15 @@ def test_pep257():
                    f'--add-ignore={PEP257_IGNORE}',
                    '--match=(?!setup).*\\.py', *SOURCES])
     assert result.returncode == 0, f'pydocstyle found problems:\n{result.stdout}{result.stderr}'
+
+
+def test_every_python_file_is_linted_somewhere():
+    """Each top-level folder with Python files is a package (linting itself) or in SOURCES."""
+    skip = {'.venv', 'build', 'install', 'log', 'runs', '.git', '.hypothesis'}
+    unlinted = []
+    for folder in sorted(p for p in ROOT.iterdir() if p.is_dir() and p.name not in skip):
+        if (folder / 'package.xml').is_file() or folder.name in SOURCES:
+            continue
+        if any('__pycache__' not in f.parts for f in folder.rglob('*.py')):
+            unlinted.append(folder.name)
+    assert not unlinted, f'Python files outside every lint test: {unlinted} (add to SOURCES)'
