@@ -5,7 +5,8 @@ For small messages (wmr_interfaces/TriggerEvent, ~130 B) and large ones (std_msg
 UInt8MultiArray with 256 KiB) the same serialised payloads are written
 
 1. straight through ``mcap.writer.Writer`` (uncompressed 1 MiB chunks, as the bag writer),
-2. through :class:`wmr_bag.writer.BagWriter` (no ROS graph),
+2. through :class:`wmr_bag.writer.BagWriter` (no ROS graph), as is and with ``exact_cdr``
+   (each payload measured by :mod:`wmr_bag.cdrlen`, the controller's path),
 3. by ``bag.py record`` (a subprocess, raw subscriptions) from a publisher in this process
    over Fast DDS on localhost, paced at a ladder of rates for 1 s each (one topic per step).
 
@@ -67,10 +68,12 @@ def bench_mcap(path: pathlib.Path, msgtype: str, payload: bytes, count: int) -> 
     return _result(count, len(payload), time.perf_counter() - wall, time.process_time() - cpu)
 
 
-def bench_bagwriter(path: pathlib.Path, msgtype: str, payload: bytes, count: int) -> dict:
+def bench_bagwriter(path: pathlib.Path, msgtype: str, payload: bytes, count: int,
+                    exact: bool = False) -> dict:
+    """Write through BagWriter; ``exact``: measure each payload (the controller's path)."""
     from wmr_bag.writer import BagWriter
     wall, cpu = time.perf_counter(), time.process_time()
-    with BagWriter(path, exact_cdr=False) as writer:
+    with BagWriter(path, exact_cdr=exact) as writer:
         writer.add_topic('/bench', msgtype)
         stamp = time.time_ns()
         for k in range(count):
@@ -167,6 +170,8 @@ def main() -> int:
                                                     count)),
                 ('BagWriter', lambda: bench_bagwriter(tmp / f'{size}_writer', msgtype, payload,
                                                       count)),
+                ('BagWriter exact', lambda: bench_bagwriter(tmp / f'{size}_exact', msgtype,
+                                                            payload, count, exact=True)),
             ]
             for name, case in cases:
                 rows.append((size, len(payload), name, case()))
@@ -175,10 +180,10 @@ def main() -> int:
                 rows.append((size, len(payload), f'record @{rate:g}/s', result))
     if lease is not None:
         lease.release()
-    print(f"{'messages':<8} {'bytes':>7}  {'writer':<14} {'msgs/s':>9} {'MB/s':>8} "
+    print(f"{'messages':<8} {'bytes':>7}  {'writer':<15} {'msgs/s':>9} {'MB/s':>8} "
           f"{'CPU ms/1000':>11} {'CPU load':>8} {'received':>12}")
     for size, nbytes, name, r in rows:
-        print(f"{size:<8} {nbytes:>7}  {name:<14} {r['msgs_per_s']:>9.0f} {r['mb_per_s']:>8.1f} "
+        print(f"{size:<8} {nbytes:>7}  {name:<15} {r['msgs_per_s']:>9.0f} {r['mb_per_s']:>8.1f} "
               f"{r['cpu_ms_per_1000']:>11.1f} {r['cpu_load']:>8.2f} {r['received']:>12}")
     return 0
 
