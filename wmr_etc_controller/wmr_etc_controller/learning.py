@@ -553,7 +553,7 @@ class LinearLearningRun:
 
 
 def run_linear_learning(learner: EventLearner | None, w_init: npt.ArrayLike, v_d: float,
-                        w_d: float, q: Sequence[float], r: Sequence[float],
+                        w_d: float, q: Sequence[float], r: npt.ArrayLike,
                         eps0: npt.ArrayLike, episodes: int, episode_time: float,
                         dt: float = 0.01, trigger: TriggerRule | None = None,
                         probing: ProbingSignal | None = None,
