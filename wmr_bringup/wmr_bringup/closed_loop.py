@@ -3,6 +3,11 @@
 The plant holds the last command (zero-order hold, as a robot base does) and advances with
 :func:`wmr_common.unicycle.step_exact` over each tick; the controller sees the exact pose at the
 tick. Used by the tests and the benchmark; also handy for tuning.
+
+:func:`run_simulated` closes the same loop through the simulator core that ``sim_node`` runs
+(:class:`wmr_sim.simulator.Simulator`: the limits of eq. 6, rate limits, odometry noise, input
+disturbance, collisions) with odometry every ``odom_every`` physics steps, as the nodes do; the
+sweep tool (:mod:`wmr_bringup.sweep`) runs on it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import numpy.typing as npt
 
 from wmr_common.unicycle import step_exact, TimedTrajectory
 from wmr_etc_controller.controller import CriticRecord, EtcController, EventRecord
+from wmr_sim.simulator import Simulator
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -94,7 +100,7 @@ def run_closed_loop(controller: EtcController, trajectory: TimedTrajectory,
     n = int(math.floor(duration / dt + 1e-9))
     controller.set_trajectory(trajectory, 0.0)
     pose = np.asarray(pose0, dtype=float).copy()
-    times = np.arange(n) * dt
+    times = np.arange(n, dtype=np.float64) * dt
     poses = np.empty((n, 3))
     commands = np.empty((n, 2))
     errors = np.full((n, 3), np.nan)
@@ -146,3 +152,111 @@ def offset_start(trajectory: TimedTrajectory, lateral: float,
     """
     x, y, th = (float(v) for v in trajectory.states[0])
     return x - lateral * math.sin(th), y + lateral * math.cos(th), th + heading
+
+
+@dataclasses.dataclass
+class SimulatedRun:
+    """What the nodes of one robot would have published, from :func:`run_simulated`.
+
+    Attributes
+    ----------
+    odom_t : ndarray, shape (K,)
+        Stamps of the odometry samples [s] (simulation time).
+    odom : ndarray, shape (K, 3)
+        Odometry poses (true pose plus the configured noise) [m, m, rad].
+    odom_u : ndarray, shape (K, 2)
+        Odometry twists (applied command plus noise) [m/s, rad/s].
+    truth : ndarray, shape (K, 3)
+        Ground-truth poses at the same stamps.
+    t0 : float
+        Trajectory time 0: the stamp of the first odometry sample (start mode 'on_receipt').
+    events : list of EventRecord
+    critic : list of CriticRecord
+    commands : int
+        Commands the controller sent (what ``controller_node`` publishes on ``cmd_vel``).
+    collisions : int
+        Collision onsets counted by the simulator (``sim/collisions``).
+    done : bool
+        The controller reached the end of the trajectory (its 'end' event).
+    """
+
+    odom_t: FloatArray
+    odom: FloatArray
+    odom_u: FloatArray
+    truth: FloatArray
+    t0: float
+    events: list[EventRecord]
+    critic: list[CriticRecord]
+    commands: int
+    collisions: int
+    done: bool
+
+
+def run_simulated(controller: EtcController, simulator: Simulator,
+                  trajectory: TimedTrajectory, odom_every: int = 2,
+                  max_duration: float | None = None) -> SimulatedRun:
+    """Run ``controller`` against ``simulator`` on ``trajectory`` until the controller is done.
+
+    One tick per odometry sample, as ``sim_node`` and ``controller_node`` do it: the
+    simulator's odometry at time t (:meth:`Simulator.odometry`, noise included) goes to
+    :meth:`EtcController.step`; a command it returns is held by the simulator
+    (:meth:`Simulator.set_command`, zero-order hold, eq. 6 applied there) from t on, and the
+    simulator takes ``odom_every`` physics steps to the next sample. The trajectory starts at
+    the first sample (t0 = its stamp).
+
+    Parameters
+    ----------
+    controller : EtcController
+        Configured, not yet tracking; its trajectory is set here.
+    simulator : Simulator
+        At the robot's start pose (its clock need not be at 0).
+    trajectory : TimedTrajectory
+        The planned zeta'_d with its controls.
+    odom_every : int
+        Physics steps per odometry sample (``physics_rate / odom_rate`` of sim_node).
+    max_duration : float, optional
+        Stop after this much simulated time even if the controller is not done [s]; default
+        1.5 times the trajectory's duration plus 1 s.
+
+    Returns
+    -------
+    SimulatedRun
+    """
+    odom_every = int(odom_every)
+    if odom_every < 1:
+        raise ValueError(f'odom_every must be >= 1, got {odom_every}')
+    if max_duration is None:
+        max_duration = 1.5 * trajectory.duration + 1.0
+    period = odom_every * simulator.dt
+    limit = int(math.ceil(max_duration / period)) + 1
+    t0 = simulator.time
+    controller.set_trajectory(trajectory, t0)
+    stamps = np.empty(limit)
+    odom = np.empty((limit, 3))
+    odom_u = np.empty((limit, 2))
+    truth = np.empty((limit, 3))
+    events: list[EventRecord] = []
+    critic: list[CriticRecord] = []
+    commands = 0
+    k = 0
+    while k < limit:
+        t = simulator.time
+        pose, twist = simulator.odometry()
+        stamps[k] = t
+        odom[k] = pose
+        odom_u[k] = twist
+        truth[k] = simulator.state
+        k += 1
+        res = controller.step(t, (float(pose[0]), float(pose[1]), float(pose[2])))
+        if res.command is not None:
+            simulator.set_command(res.command[0], res.command[1])
+            commands += 1
+        if res.event is not None:
+            events.append(res.event)
+        if res.critic is not None:
+            critic.append(res.critic)
+        if controller.state == 'done':
+            break
+        simulator.advance(odom_every)
+    return SimulatedRun(stamps[:k], odom[:k], odom_u[:k], truth[:k], t0, events, critic,
+                        commands, simulator.collision_count, controller.state == 'done')

@@ -1,0 +1,168 @@
+"""From a scenario to the cores' configurations, through the nodes' own parameter tables.
+
+A sweep runs the cores that the nodes run (:class:`wmr_sim.simulator.Simulator`,
+:class:`wmr_etc_controller.controller.EtcController`) without the nodes. Their settings come
+from the scenario exactly as ``run_scenario.py`` hands them to ``sim_node`` and
+``controller_node`` as parameters (the scenario's ``controller`` and ``sim`` mappings merged over
+the limits, obstacles, start pose and robot radius), and they are checked and converted by the
+nodes' own tables and rules: each value by its declared
+:class:`~wmr_common.parameters.ParameterSpec` (``wmr_sim.settings.PARAMETERS``,
+``wmr_etc_controller.controller_node.PARAMETERS``), then
+``wmr_sim.settings.settings_from_parameters`` and
+``wmr_etc_controller.controller_node.validate_parameters``. So a value a node would refuse is
+refused here with the node's message.
+
+``controller_node`` imports rclpy; only the process that prepares a sweep imports this module.
+The workers get the resulting configurations (plain frozen dataclasses) and need no ROS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping, Sequence
+
+from wmr_common.parameters import DOUBLE_ARRAY
+from wmr_etc_controller.config import ControllerConfig
+from wmr_sim.simulator import SimulatorConfig
+
+#: Node parameters that mean nothing without ROS (clock, frames, bags, message types); a
+#: sweep accepts and ignores them.
+SIM_IGNORED = ('publish_clock', 'real_time_factor', 'clock_rate', 'odom_frame_id',
+               'base_frame_id', 'enable_stamped_cmd_vel', 'use_sim_time')
+CONTROLLER_IGNORED = ('record_bag', 'bag_path', 'bag_flush_interval', 'enable_stamped_cmd_vel',
+                      'base_frame_id', 'odom_timeout', 'use_sim_time')
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotSetup:
+    """Everything a worker needs to run one robot of a scenario (picklable, no ROS).
+
+    Attributes
+    ----------
+    name : str
+    sim : SimulatorConfig
+    odom_every : int
+        Physics steps per odometry sample (``physics_rate / odom_rate``).
+    obstacles : tuple of (x, y, R)
+        The simulator's obstacles [m].
+    controller : ControllerConfig
+    lane_half_width : float
+        r_hw of eq. (15), as run_scenario gives it to the summary [m].
+    robot_radius : float
+        r [m].
+    margin : float
+        The planner margin epsilon [m].
+    """
+
+    name: str
+    sim: SimulatorConfig
+    odom_every: int
+    obstacles: tuple[tuple[float, float, float], ...]
+    controller: ControllerConfig
+    lane_half_width: float
+    robot_radius: float
+    margin: float
+
+
+def _sim_specs() -> tuple[Any, ...]:
+    from wmr_sim.settings import PARAMETERS
+    return tuple(PARAMETERS)
+
+
+def _controller_specs() -> tuple[Any, ...]:
+    from wmr_etc_controller.controller_node import PARAMETERS
+    return tuple(PARAMETERS)
+
+
+def sim_parameter_names() -> tuple[str, ...]:
+    """Names of the parameters ``sim_node`` declares."""
+    return tuple(spec.name for spec in _sim_specs())
+
+
+def controller_parameter_names() -> tuple[str, ...]:
+    """Names of the parameters ``controller_node`` declares."""
+    return tuple(spec.name for spec in _controller_specs())
+
+
+def _values(specs: Sequence[Any], given: Mapping[str, Any], node: str) -> dict[str, Any]:
+    """Return every parameter of a node: its default with ``given`` over it, each checked.
+
+    Each value is checked by its :class:`~wmr_common.parameters.ParameterSpec` (type, range,
+    choices).
+    """
+    values = {}
+    for spec in specs:
+        default = [] if spec.default == DOUBLE_ARRAY else spec.default
+        try:
+            values[spec.name] = spec.check(given.get(spec.name, default))
+        except ValueError as exc:
+            raise ValueError(f'{node}: {exc}') from None
+    return values
+
+
+def sim_values(given: Mapping[str, Any]) -> dict[str, Any]:
+    """Every sim_node parameter: the declared defaults with ``given`` over them, checked."""
+    return _values(_sim_specs(), given, 'sim_node')
+
+
+def controller_values(given: Mapping[str, Any]) -> dict[str, Any]:
+    """Every controller_node parameter: the declared defaults with ``given`` over them."""
+    return _values(_controller_specs(), given, 'controller_node')
+
+
+def robot_setups(scenario: Any) -> list[RobotSetup]:
+    """Translate a parsed scenario into one :class:`RobotSetup` per robot (run_scenario's rules).
+
+    Raises
+    ------
+    ValueError
+        A parameter the node would refuse, with the node's message; or one a sweep cannot
+        honour (``reference_source: path``).
+    """
+    from wmr_etc_controller.controller_node import validate_parameters
+    from wmr_sim.settings import settings_from_parameters
+
+    limits = scenario.limits
+    limit_params = {'v_min': limits.v_min, 'v_max': limits.v_max,
+                    'omega_min': limits.omega_min, 'omega_max': limits.omega_max}
+    flat = [float(v) for o in scenario.obstacles for v in (o.x, o.y, o.radius)]
+    sim_names = set(sim_parameter_names())
+    controller_names = set(controller_parameter_names())
+    setups = []
+    for robot in scenario.robots:
+        start = robot.initial_pose if robot.initial_pose is not None \
+            else robot.reference.start_state
+        sim_given = {'initial_pose': [float(v) for v in start],
+                     'robot_radius': float(robot.radius), **limit_params}
+        if flat:
+            sim_given['obstacles'] = flat
+        sim_given.update({k: v for k, v in robot.sim.items() if k in sim_names})
+        values = sim_values(sim_given)
+        try:
+            settings, sim_config = settings_from_parameters(values)
+        except ValueError as exc:
+            raise ValueError(f'sim_node: {exc}') from None
+        ctl_given = dict(limit_params)
+        ctl_given.update({k: v for k, v in robot.controller.items()
+                          if k in controller_names})
+        cvalues = controller_values(ctl_given)
+        if cvalues.get('reference_source', 'trajectory') != 'trajectory':
+            raise ValueError(f"controller_node: reference_source = "
+                             f"{cvalues['reference_source']!r} is not supported by a sweep "
+                             "(it tracks the planned trajectory); allowed: 'trajectory'")
+        try:
+            config = validate_parameters(cvalues)
+        except ValueError as exc:
+            raise ValueError(f'controller_node: {exc}') from None
+        setups.append(RobotSetup(
+            robot.name, sim_config, int(settings.odom_every),
+            tuple((float(x), float(y), float(r)) for x, y, r in settings.obstacles), config,
+            float(config.lane_half_width), float(robot.radius), float(scenario.margin)))
+    return setups
+
+
+def check_setup(setup: RobotSetup) -> None:
+    """Nothing more to check: :func:`robot_setups` built the controller once, as the node does.
+
+    The hook for a check that needs more than the parameters.
+    """
