@@ -41,7 +41,7 @@ def _connect(port, timeout=30.0):
 
 
 def _decoder(channel):
-    """A rosbags decoder built from the channel's own schema (not from installed types)."""
+    """Return a rosbags decoder built from the channel's own schema (not installed types)."""
     store = get_typestore(Stores.EMPTY)
     store.register(get_types_from_msg(channel['schema'], channel['schemaName']))
     return lambda data: store.deserialize_cdr(data, channel['schemaName'])

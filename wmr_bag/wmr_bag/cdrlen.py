@@ -61,7 +61,7 @@ class CdrLength:
                         lines[1] if len(lines) > 1 else '')
 
     def known(self, msgtype: str) -> bool:
-        """True once ``msgtype`` was registered."""
+        """Tell whether ``msgtype`` was registered."""
         package, _, name = msgdefs.split_type_name(msgtype)
         return f'{package}/{name}' in self._structs
 

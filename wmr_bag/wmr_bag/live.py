@@ -32,7 +32,7 @@ class LiveViewError(BagError, ValueError):
 
 
 def port_free(port: int, host: str = HOST) -> bool:
-    """True when a TCP server could listen on ``host:port`` now."""
+    """Tell whether a TCP server could listen on ``host:port`` now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         try:
             probe.bind((host, int(port)))
