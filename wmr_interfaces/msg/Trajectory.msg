@@ -1,7 +1,9 @@
 # A timed unicycle trajectory: the planner's obstacle-avoidant path zeta'_d with its controls
 # u*_ss = (v'_d, omega'_d) (Section IV.A of the paper), and the reference it was planned from.
 #
-# Node k is at time header.stamp + t[k]. The controls are piecewise constant: (v[k], omega[k])
+# Node k is at time header.stamp + t[k], and at reference time reference_time + t[k]. A replan
+# (issue 12) is stamped with its switch time: the time from which it replaces the plan before
+# it. The controls are piecewise constant: (v[k], omega[k])
 # holds on [t[k], t[k+1]), so v and omega have one element fewer than t (len(t) - 1).
 # Rolling the controls out through the exact unicycle (eq. 1) from node 0 reproduces the
 # states (the planner publishes that roll-out, Lemma 1).
@@ -11,6 +13,9 @@ std_msgs/Header header
 
 # Time offsets of the nodes from header.stamp [s]; strictly increasing, t[0] = 0.
 float64[] t
+# Reference time of the first node [s]: 0 for the first plan of a run; a replan's switch time
+# on the reference clock, which starts with the first plan and keeps running across plans.
+float64 reference_time
 # Planned positions [m] and headings [rad] at the nodes.
 float64[] x
 float64[] y

@@ -122,8 +122,10 @@ def test_inputs_replan_and_bad_input_keeps_the_last_plan(rclpy_context):
         result = node.last_result
         assert abs(result.reference.states[-1, 0] - 4.0) < 1e-9
         assert abs(result.reference.duration - (2.0 + 5 ** 0.5) / 0.5) < 1e-9
-        # Bad input: an obstacle on the start. Logged, no new plan, the last one kept.
-        obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=0.0, y=0.0, radius=0.3)]))
+        # Bad input: an obstacle over where the robot is (a replan starts from the plan in
+        # force at its switch time, within the first seconds of the path). Logged, no new
+        # plan, the last one kept.
+        obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=1.0, y=0.0, radius=3.0)]))
         _spin_until(executor, lambda: node.plans_failed >= 1)
         assert node.plans_published == 3 and node.last_result is result
         # Invalid parameter values are rejected with the reason, valid ones replan.
@@ -146,3 +148,49 @@ def test_inputs_replan_and_bad_input_keeps_the_last_plan(rclpy_context):
 def test_invalid_parameters_stop_the_node_with_a_clear_error(rclpy_context, name, value):
     with pytest.raises(ParameterError, match=name.replace('.', r'\.')):
         PlannerNode(context=rclpy_context, parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_replan_is_stamped_with_its_switch_time_in_reference_time(rclpy_context):
+    from nav_msgs.msg import Odometry
+
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('nodes', value=50), Parameter('reference.duration', value=20.0),
+        Parameter('switch_lead', value=0.5)])
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    peer = rclpy.create_node('peer', context=rclpy_context)
+    executor.add_node(peer)
+    got = []
+    peer.create_subscription(Trajectory, 'wmr/trajectory', got.append, LATCHED)
+    odom = peer.create_publisher(Odometry, 'odom', 10)
+    try:
+        _spin_until(executor, lambda: len(got) >= 1)
+        first = got[0]
+        assert first.reference_time == 0.0
+        # The robot is where the plan says (odometry stamped now, on the line).
+        t0 = first.header.stamp.sec + 1e-9 * first.header.stamp.nanosec
+        now = node.get_clock().now().nanoseconds * 1e-9
+        msg = Odometry()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.pose.pose.position.x = 0.5 * (now - t0)
+        msg.pose.pose.orientation.w = 1.0
+        _spin_until(executor, lambda: odom.get_subscription_count() >= 1)
+        odom.publish(msg)
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.01)
+        obstacles = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
+        obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=6.0, y=0.0, radius=0.3)]))
+        _spin_until(executor, lambda: len(got) >= 2)
+        replan = got[1]
+        t_s = replan.reference_time
+        stamp = replan.header.stamp.sec + 1e-9 * replan.header.stamp.nanosec
+        assert t_s >= 0.5, 'the switch is at least switch_lead ahead'
+        assert abs(stamp - (t0 + t_s)) < 1e-6, 'stamped with the switch time'
+        # Eq. (10): it starts from the first plan's state at the switch time (x = 0.5 t).
+        assert abs(replan.x[0] - 0.5 * t_s) < 1e-6 and abs(replan.y[0]) < 1e-6
+        assert abs(t_s + replan.t[-1] - 20.0) < 1e-6, 'over the remaining reference'
+        assert [(o.x, o.y, o.vx, o.vy) for o in replan.obstacles] == [(6.0, 0.0, 0.0, 0.0)]
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        node.destroy_node()

@@ -75,19 +75,29 @@ def _floats(values: FloatArray) -> list[float]:
 
 
 def trajectory_message(result: PlanResult, obstacles: FloatArray, robot_radius: float,
-                       margin: float, frame_id: str, stamp: Time) -> Trajectory:
-    """``wmr_interfaces/Trajectory`` of a plan: roll-out, reference, obstacles and figures."""
+                       margin: float, frame_id: str, stamp: Time,
+                       reference_time: float = 0.0) -> Trajectory:
+    """``wmr_interfaces/Trajectory`` of a plan: roll-out, reference, obstacles and figures.
+
+    ``stamp`` is the time of the first node (a replan's switch time) and ``reference_time``
+    its time on the reference clock [s]. ``obstacles`` rows are ``[x, y, R]`` or ``[x, y, R,
+    vx, vy]`` (centre at ``stamp``).
+    """
     traj, ref = result.trajectory, result.reference
     msg = Trajectory()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
     msg.t = _floats(traj.t - traj.t[0])
+    msg.reference_time = float(reference_time)
     msg.x, msg.y, msg.theta = (_floats(traj.states[:, i]) for i in range(3))
     msg.v, msg.omega = _floats(traj.controls[:, 0]), _floats(traj.controls[:, 1])
     msg.x_ref, msg.y_ref, msg.theta_ref = (_floats(ref.states[:, i]) for i in range(3))
     msg.v_ref, msg.omega_ref = _floats(ref.controls[:, 0]), _floats(ref.controls[:, 1])
-    msg.obstacles = [CircleObstacleMsg(x=float(x), y=float(y), radius=float(r))
-                     for x, y, r in np.asarray(obstacles, dtype=float).reshape(-1, 3)]
+    rows = np.asarray(obstacles, dtype=float)
+    rows = rows.reshape(-1, rows.shape[-1] if rows.ndim == 2 and rows.shape[0] else 3)
+    msg.obstacles = [CircleObstacleMsg(x=float(o[0]), y=float(o[1]), radius=float(o[2]),
+                                       vx=float(o[3]) if o.size > 3 else 0.0,
+                                       vy=float(o[4]) if o.size > 4 else 0.0) for o in rows]
     msg.robot_radius = float(robot_radius)
     msg.margin = float(margin)
     msg.cost = float(result.cost)

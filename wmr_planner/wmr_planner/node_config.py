@@ -82,6 +82,17 @@ PARAMETERS = (
           'samples (midpoint rows, inflated)', choices=('exact', 'samples')),
     _Spec('replan_on_change', True, 'Replan after a new reference, new obstacles or a '
           'parameter change [bool]'),
+    _Spec('window', 0.0, 'Receding horizon: each plan covers min(window, remaining '
+          'reference); 0: all of the remaining reference [s]', 0.0, 1e6),
+    _Spec('replan_rate', 0.0, 'Replan periodically at this rate, besides on change; 0: only '
+          'on change [Hz]', 0.0, 100.0),
+    _Spec('replan_deviation', 0.2, 'A replan starts from the robot (predicted to the switch '
+          'time) when it is farther than this from the plan in force, else from the plan [m]',
+          0.0, 100.0),
+    _Spec('switch_lead', 0.3, 'Least time from the start of a replan to its switch time; '
+          'the expected solve time when that is longer [s]', 0.0, 60.0),
+    _Spec('odom_timeout', 1.0, 'Odometry older than this is missing: replans warn and '
+          'start from the last known state [s]', 0.0, 3600.0, positive=True),
 )
 REFERENCE_PARAMETERS = frozenset(s.name for s in PARAMETERS if s.name.startswith('reference.'))
 _SPECS = {s.name: s for s in PARAMETERS}
@@ -104,6 +115,16 @@ class PlannerConfig:
     nominal_speed: float
     options: PlannerOptions
     replan: bool
+    window: float | None = None
+    replan_rate: float = 0.0
+    replan_deviation: float = 0.2
+    switch_lead: float = 0.3
+    odom_timeout: float = 1.0
+
+    @property
+    def step(self) -> float | None:
+        """Grid step of the plans [s]: ``horizon / nodes`` (None: the reference's duration)."""
+        return None if self.horizon is None else self.horizon / self.nodes
 
 
 def _error(name: str, value: Any, problem: str) -> ParameterError:
@@ -264,4 +285,6 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         horizon=values['horizon'] or None,
         weights=Weights(values['w_p'], values['w_theta'], values['w_v'], values['w_omega']),
         nominal_speed=values['nominal_speed'], options=options,
-        replan=values['replan_on_change'])
+        replan=values['replan_on_change'], window=values['window'] or None,
+        replan_rate=values['replan_rate'], replan_deviation=values['replan_deviation'],
+        switch_lead=values['switch_lead'], odom_timeout=values['odom_timeout'])

@@ -6,17 +6,22 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
   by its pose stamps when they increase, else driven at ``nominal_speed``;
 - sub ``wmr/obstacles`` (wmr_interfaces/ObstacleArray, reliable + transient-local, like the
   simulator's): replaces the obstacles;
+- sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is;
 - pub ``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory) and
   ``wmr/obstacle_markers`` (visualization_msgs/MarkerArray), reliable + transient-local depth
   1, so a late joiner gets the last plan; stamped with the publish time, in ``frame_id``;
 - service ``wmr/plan`` (wmr_interfaces/PlanTrajectory).
 
-The node replans (when ``replan_on_change``) after a new reference, new obstacles or a
-parameter change. Plans run on a worker thread, off the executor; a plan that fails (an
-ill-posed input, a solver failure) is logged as an error and the last good plan stays
-published. With ``scenario_file``, the scenario gives the defaults of every other parameter
-(values given with ``--ros-args -p`` still win). Parameters: :data:`node_config.PARAMETERS`
-(``planner_node --help`` lists them).
+The node replans (when ``replan_on_change``) after new obstacles or a parameter change, and
+every ``1 / replan_rate`` s when ``replan_rate > 0``. The first plan starts the reference clock
+(reference time 0 at its header stamp); a replan keeps it running and starts from where the
+robot is at its switch time (:mod:`wmr_planner.replanning`), over min(``window``, remaining
+reference), stamped with the switch time and carrying its ``reference_time``. A new reference
+(topic or ``reference.*`` parameters) starts a new clock. Plans run on a worker thread, off the
+executor; a plan that fails (an ill-posed input, a solver failure) is logged as an error and
+the last good plan stays in force. With ``scenario_file``, the scenario gives the defaults of
+every other parameter (values given with ``--ros-args -p`` still win). Parameters:
+:data:`node_config.PARAMETERS` (``planner_node --help`` lists them).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import sys
 import threading
 from typing import Any
 
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -33,7 +38,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
-from wmr_common.conversions import obstacles_from_message
+from wmr_common.conversions import (ns_from_time, obstacles_from_message, pose_from_odometry,
+                                    time_from_ns)
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray, Trajectory
@@ -45,6 +51,7 @@ from .node_config import (build_config, load_defaults, PARAMETERS, PlannerConfig
                           REFERENCE_PARAMETERS, SOURCE_PARAMETERS, specs_with_defaults)
 from .planning import limit_blas_threads, PlanningProblem, PlanResult, solve
 from .reference import Reference
+from .replanning import Odometry as OdometryState, Outcome, Plan, ReplanSession
 
 __all__ = ['ParameterError', 'PlannerNode', 'main']
 
@@ -93,6 +100,14 @@ class PlannerNode(Node):
         self._obstacle_sub = self.create_subscription(ObstacleArray, 'wmr/obstacles',
                                                       self._on_obstacles, latched)
         self._srv = self.create_service(PlanTrajectory, 'wmr/plan', self._on_plan_request)
+        # Best effort matches both reliable and best-effort odometry publishers.
+        self._odom_sub = self.create_subscription(
+            Odometry, 'odom', self._on_odom,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self._odometry: OdometryState | None = None
+        self._session = ReplanSession()
+        self._last_periodic_ns = 0
+        self._periodic = self.create_timer(0.05, self._on_periodic)
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._pending: str | None = None
@@ -120,6 +135,7 @@ class PlannerNode(Node):
             self._config = config
             if names & REFERENCE_PARAMETERS:
                 self._reference = config.reference
+                self._session.reset()
             if 'obstacles' in names:
                 self._obstacles = config.obstacles
         if config.replan and names - {'replan_on_change'}:
@@ -133,8 +149,31 @@ class PlannerNode(Node):
             return
         with self._lock:
             self._reference = reference
+            self._session.reset()
         if self._config.replan:
             self.request_plan('new reference path')
+
+    def _on_odom(self, msg: Odometry) -> None:
+        pose = pose_from_odometry(msg)
+        if not np.all(np.isfinite(pose)):
+            self.get_logger().warning('ignoring odometry with a non-finite pose',
+                                      throttle_duration_sec=5.0)
+            return
+        stamp = ns_from_time(msg.header.stamp) or self.get_clock().now().nanoseconds
+        with self._lock:
+            self._odometry = OdometryState(pose, stamp)
+
+    def _on_periodic(self) -> None:
+        rate = self._config.replan_rate
+        if rate <= 0.0 or self._session.plan is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        if now - self._last_periodic_ns >= 1e9 / rate:
+            self._last_periodic_ns = now
+            with self._wake:
+                if self._pending is None:
+                    self._pending = 'periodic'
+                    self._wake.notify()
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
         try:
@@ -167,11 +206,12 @@ class PlannerNode(Node):
                     return
                 why, self._pending = self._pending, None
                 config, reference, obstacles = self._config, self._reference, self._obstacles
+                odometry = self._odometry
             if reference is None:
                 self.get_logger().warning(f'cannot plan ({why}): no reference yet')
                 continue
             try:
-                result = self._solve(config, reference, obstacles)
+                outcome = self._plan(config, reference, obstacles, odometry)
             except PlanningError as exc:
                 self.plans_failed += 1
                 self.get_logger().error(f'planning failed ({why}): {exc}; keeping the last '
@@ -182,9 +222,32 @@ class PlannerNode(Node):
                 self.get_logger().error(f'planning failed unexpectedly ({why}): {exc!r}; '
                                         'keeping the last good plan')
                 continue
-            self._publish(result, config, obstacles)
+            if outcome is None:
+                if why != 'periodic':
+                    self.get_logger().info(f'no replan ({why}): the reference ends before '
+                                           'a switch could take effect')
+                continue
+            if self._stop:
+                return
+            for line in outcome.warnings:
+                self.get_logger().warning(line)
+            self._publish(outcome, config, obstacles)
             if not self._stop:
-                self.get_logger().info(f'planned ({why}): {result.summary()}')
+                detail = ''.join(f'; {n}' for n in outcome.notes)
+                self.get_logger().info(f'planned ({why}){detail}: {outcome.plan.result.summary()}')
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _plan(self, config: PlannerConfig, reference: Reference, obstacles: np.ndarray,
+              odometry: OdometryState | None) -> Outcome | None:
+        def solve_fn(problem: PlanningProblem, options: Any, seed: Any) -> PlanResult:
+            return solve(problem, options, seed=seed)
+
+        if self._session.plan is None:
+            return self._session.first(self._now_ns(), config, reference, obstacles, solve_fn)
+        return self._session.replan(self._now_ns(), config, reference, obstacles, odometry,
+                                    solve_fn, self._now_ns)
 
     def _solve(self, config: PlannerConfig, reference: Reference,
                obstacles: np.ndarray) -> PlanResult:
@@ -194,17 +257,20 @@ class PlannerNode(Node):
             limits=config.limits, initial_state=config.initial_pose)
         return solve(problem, config.options)
 
-    def _publish(self, result: PlanResult, config: PlannerConfig,
+    def _publish(self, outcome: Outcome, config: PlannerConfig,
                  obstacles: np.ndarray) -> None:
-        stamp = self.get_clock().now().to_msg()
+        result = outcome.plan.result
+        stamp = time_from_ns(outcome.stamp_ns)
         traj = conversions.trajectory_message(result, obstacles, config.robot_radius,
-                                              config.margin, config.frame_id, stamp)
+                                              config.margin, config.frame_id, stamp,
+                                              outcome.plan.reference_time)
         path = conversions.path_message(result.trajectory, config.frame_id, stamp)
         markers = conversions.obstacle_markers(obstacles, config.robot_radius + config.margin,
                                                config.frame_id, stamp)
         with self._lock:
             if self._stop:  # shutting down: the publishers may be gone
                 return
+            self._session.accept(outcome)
             self._traj_pub.publish(traj)
             self._plan_pub.publish(path)
             self._marker_pub.publish(markers)
@@ -234,8 +300,11 @@ class PlannerNode(Node):
             response.trajectory.status = str(exc)
             self.get_logger().error(f'wmr/plan request failed: {exc}')
             return response
-        if request.publish:
-            self._publish(result, config, obstacles)
+        if request.publish:  # a plan of its own: it starts a new reference clock
+            with self._lock:
+                self._session.reset()
+            self._publish(Outcome(Plan(result, 0.0), self._now_ns(), (), ()), config,
+                          obstacles)
         response.success = True
         response.message = result.summary()
         response.trajectory = conversions.trajectory_message(

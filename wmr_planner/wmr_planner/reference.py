@@ -376,3 +376,41 @@ def polyline_reference(points: npt.ArrayLike, speed: float) -> SampledReference:
         raise PlanningError('polyline points must contain at least 2 distinct points')
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
     return SampledReference(s / speed, pts)
+
+
+class ShiftedReference(Reference):
+    """The rest of a reference from reference time ``offset``: ``zeta_d(offset + t)``.
+
+    What a replan plans over (issue 12: the reference clock keeps running, nothing restarts
+    at 0): time 0 of this reference is reference time ``offset`` of ``source``, and it lasts
+    ``min(window, source.duration - offset)``.
+
+    Parameters
+    ----------
+    source : Reference
+    offset : float
+        Reference time of its start [s], in ``[0, source.duration)``.
+    window : float, optional
+        Longest duration [s] (> 0); the whole remaining reference by default.
+    """
+
+    def __init__(self, source: Reference, offset: float, window: float | None = None) -> None:
+        offset = _finite('reference offset', offset)
+        if not 0.0 <= offset < source.duration:
+            raise PlanningError(f'reference offset must be in [0, {source.duration:g}) s, '
+                                f'got {offset!r}')
+        remaining = source.duration - offset
+        self.source = source
+        self.offset = offset
+        self.duration = remaining if window is None else min(_positive('window', window),
+                                                             remaining)
+        self.omega_is_rate = source.omega_is_rate
+
+    def sample(self, time: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Return ``source.sample(offset + time)``, time clamped to ``[0, duration]``."""
+        t = np.clip(np.asarray(time, dtype=float), 0.0, self.duration)
+        states, controls = self.source.sample(self.offset + t)
+        ended = np.asarray(time, dtype=float) >= self.duration
+        if self.duration < self.source.duration - self.offset and np.any(ended):
+            controls = np.where(np.asarray(ended)[..., None], 0.0, controls)
+        return states, controls

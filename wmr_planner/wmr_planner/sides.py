@@ -46,6 +46,10 @@ _WARM_BUFFER = 0.2
 # Coarse solves only rank side combinations and seed the fine ones: they stop at this change
 # of the cost relative to its scale (the seed's cost; at least 1e-6 absolute).
 _COARSE_RTOL = 1e-4
+# A warm start (the shifted previous plan) that enters an inflated obstacle deeper than this
+# [m] does not decide its side: the side search runs instead (an SLSQP solve from inside a
+# disc has little gradient to follow).
+_SEED_ENTRY = 0.02
 
 
 def blocking_obstacles(problem: PlanningProblem) -> list[int]:
@@ -396,8 +400,8 @@ class SideSearch:
         states = self.tr_fine.rollout(seed)
         seed_sides = path_sides(self.problem, states)
         g = self.tr_fine.all_clearances(seed, states, screen=0.0)
-        if g.size and float(np.min(g)) < -self.options.constraint_buffer:
-            return None  # the seed runs through an obstacle: a side decision is open
+        if g.size and float(np.min(g)) < -_SEED_ENTRY:
+            return None  # the seed runs into an obstacle (a new one?): its side is open
         out = self.solve_once(self.tr_fine, {}, self.warm_options, seed)
         if not out.feasible:
             return None

@@ -1,0 +1,268 @@
+"""Replanning from where the robot is, in reference time (issue 12), without ROS.
+
+The reference clock starts with the first plan (reference time 0) and keeps running. A replan
+takes effect at a *switch time* ``t_s`` (reference time): now plus the expected solve time.
+It plans
+
+- from the state at ``t_s`` (eq. 10 at the new initial state): the plan in force's state at
+  ``t_s``, unless the robot, predicted to ``t_s`` under the plan's controls, is more than
+  ``deviation`` (0.2 m) from it; then the robot's predicted state (:func:`switch_state`);
+- over the rest of the reference from ``t_s``, at most ``window`` long
+  (:class:`~wmr_planner.reference.ShiftedReference`), on the grid step of the first plan;
+- warm-started from the plan in force's controls shifted in time (:func:`shifted_seed`).
+
+:class:`Plan` is a plan in reference time: the planner's result (times from 0) and the
+reference time of its first node.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from wmr_common.unicycle import step_exact, TimedTrajectory
+
+from .problem import PlanningProblem
+from .reference import Reference, ShiftedReference
+from .result import PlanResult
+
+FloatArray = npt.NDArray[np.float64]
+
+#: A robot farther than this from the plan in force at the switch time is planned from [m].
+DEVIATION = 0.2
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A published plan in reference time.
+
+    Attributes
+    ----------
+    result : PlanResult
+        The planner's output; its times start at 0.
+    reference_time : float
+        Reference time of its first node [s] (the switch time ``t_s``).
+    """
+
+    result: PlanResult
+    reference_time: float
+
+    @property
+    def trajectory(self) -> TimedTrajectory:
+        """The roll-out with its times in reference time."""
+        traj = self.result.trajectory
+        return TimedTrajectory(traj.t + self.reference_time, traj.states, traj.controls)
+
+    @property
+    def end_time(self) -> float:
+        """Reference time of its last node [s]."""
+        return self.reference_time + self.result.trajectory.duration
+
+
+def predict(state: npt.ArrayLike, t_from: float, t_to: float,
+            plan: TimedTrajectory | None) -> FloatArray:
+    """Roll ``state`` at reference time ``t_from`` forward to ``t_to`` (eq. 1).
+
+    Under the plan's controls on each of its intervals between the two times (what the
+    controller feeds forward; zero after the plan's end or without a plan). ``t_to <=
+    t_from`` returns ``state`` unchanged.
+    """
+    x = np.asarray(state, dtype=float).copy()
+    if plan is None or t_to <= t_from:
+        return x
+    cuts = plan.t[(plan.t > t_from) & (plan.t < t_to)]
+    times = np.concatenate([[t_from], cuts, [t_to]])
+    for a, b in zip(times[:-1], times[1:]):
+        _, u = plan.sample(0.5 * (a + b))
+        x = step_exact(x, float(u[0]), float(u[1]), b - a)
+    return x
+
+
+def switch_state(plan: TimedTrajectory, t_switch: float,
+                 robot: tuple[FloatArray, float] | None,
+                 deviation: float = DEVIATION) -> tuple[FloatArray, str]:
+    """State to plan from at reference time ``t_switch`` and where it came from.
+
+    Parameters
+    ----------
+    plan : TimedTrajectory
+        The plan in force, times in reference time.
+    t_switch : float
+        The switch time [s].
+    robot : (state, time) or None
+        The robot's last known state ``[x, y, theta]`` and its reference time; None when no
+        odometry was received.
+    deviation : float
+        The robot is planned from when its predicted state is farther than this [m].
+
+    Returns
+    -------
+    state : ndarray, shape (3,)
+    source : str
+        'plan' (the plan in force's state at ``t_switch``) or 'robot' (the robot's state
+        predicted to ``t_switch``).
+    """
+    planned = plan.sample(t_switch)[0]
+    if robot is None:
+        return planned, 'plan'
+    state, t_state = robot
+    predicted = predict(state, t_state, t_switch, plan)
+    if math.hypot(predicted[0] - planned[0], predicted[1] - planned[1]) > deviation:
+        # Eq. (7) compares unwrapped headings: keep the plan's branch.
+        predicted[2] = planned[2] + math.remainder(predicted[2] - planned[2], 2.0 * math.pi)
+        return predicted, 'robot'
+    return planned, 'plan'
+
+
+def remaining_reference(reference: Reference, t_switch: float,
+                        window: float | None) -> ShiftedReference:
+    """The reference from ``t_switch`` on, at most ``window`` long (None: all of it)."""
+    return ShiftedReference(reference, t_switch, window)
+
+
+def grid_nodes(duration: float, step: float) -> int:
+    """Intervals of a grid of about ``step`` over ``duration`` (at least 2)."""
+    return max(2, int(round(duration / step)))
+
+
+def shifted_seed(plan: TimedTrajectory, t_switch: float,
+                 problem: PlanningProblem) -> FloatArray:
+    """The plan in force's controls on the new grid, shifted to start at ``t_switch``.
+
+    On new interval k, the control of the plan at reference time ``t_switch + (t_k +
+    t_{k+1}) / 2``; past the plan's end, the new reference's control (shape (N, 2)).
+    """
+    t = problem.grid.t
+    mid = t_switch + 0.5 * (t[:-1] + t[1:])
+    _, controls = plan.sample(mid)
+    after = mid >= plan.t[-1]
+    controls = np.where(after[:, None], problem.grid.controls, controls)
+    return problem.limits.clip(controls)
+
+
+@dataclasses.dataclass(frozen=True)
+class Odometry:
+    """The robot's last known state: pose ``[x, y, theta]`` and its time [ns, node clock]."""
+
+    pose: FloatArray
+    stamp_ns: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """A plan ready to publish: the plan, its header stamp [ns] and what to log."""
+
+    plan: Plan
+    stamp_ns: int
+    notes: tuple[str, ...]
+    warnings: tuple[str, ...]
+
+
+class ReplanSession:
+    """The plan in force and the reference clock of one run (no ROS; the node drives it).
+
+    The first plan (or the first after :meth:`reset`, e.g. a new reference) starts at
+    reference time 0 from the configured initial state and fixes the clock: reference time
+    0 is its header stamp. Each later plan is a replan (module docstring).
+
+    Parameters
+    ----------
+    history : int
+        Replan solve times kept for the expected solve time.
+    """
+
+    def __init__(self, history: int = 5) -> None:
+        self.plan: Plan | None = None
+        self.origin_ns: int | None = None
+        self._solve_times: list[float] = []
+        self._history = history
+
+    def reset(self) -> None:
+        """Forget the plan in force: the next plan starts the reference clock anew."""
+        self.plan = None
+        self.origin_ns = None
+
+    def reference_time(self, now_ns: int) -> float | None:
+        """Reference time at node time ``now_ns`` [s] (None before the first plan)."""
+        return None if self.origin_ns is None else (now_ns - self.origin_ns) * 1e-9
+
+    def expected_solve_time(self, minimum: float) -> float:
+        """The lead of a switch time: 1.5 x the longest recent replan, at least ``minimum``."""
+        return max([minimum] + [1.5 * t for t in self._solve_times])
+
+    def accept(self, outcome: Outcome) -> None:
+        """Make a published plan the plan in force (and fix the clock on the first)."""
+        if self.origin_ns is None:
+            self.origin_ns = outcome.stamp_ns
+        self.plan = outcome.plan
+
+    def first(self, now_ns: int, config: Any, reference: Reference, obstacles: FloatArray,
+              solve_fn: Any) -> Outcome:
+        """Plan from the configured start at reference time 0 (stamped ``now_ns``)."""
+        window = config.window
+        horizon = config.horizon
+        if window is not None:
+            step = (horizon or reference.duration) / config.nodes
+            source: Reference = ShiftedReference(reference, 0.0, window)
+            nodes, horizon = grid_nodes(source.duration, step), source.duration
+        else:
+            source, nodes = reference, config.nodes
+        problem = PlanningProblem.create(
+            source, obstacles, nodes=nodes, horizon=horizon, robot_radius=config.robot_radius,
+            margin=config.margin, weights=config.weights, limits=config.limits,
+            initial_state=config.initial_pose)
+        result = solve_fn(problem, config.options, None)
+        return Outcome(Plan(result, 0.0), now_ns, (), ())
+
+    def replan(self, now_ns: int, config: Any, reference: Reference, obstacles: FloatArray,
+               odometry: Odometry | None, solve_fn: Any,
+               clock_ns: Any = None) -> Outcome | None:
+        """Replan from the state at the switch time; None when the reference has ended.
+
+        ``solve_fn(problem, options, seed)`` solves; ``clock_ns()`` reads the node clock after
+        the solve (to tell a missed switch time), ``now_ns`` by default.
+        """
+        assert self.plan is not None and self.origin_ns is not None
+        warnings: list[str] = []
+        lead = self.expected_solve_time(config.switch_lead)
+        now = (now_ns - self.origin_ns) * 1e-9
+        t_switch = now + lead
+        total = config.horizon or reference.duration
+        step = total / config.nodes
+        if t_switch >= min(total, reference.duration) - step:
+            return None
+        current = self.plan.trajectory
+        robot = None
+        if odometry is None:
+            warnings.append('no odometry received on odom: replanning from the plan in '
+                            "force's state")
+        else:
+            t_odom = (odometry.stamp_ns - self.origin_ns) * 1e-9
+            if now - t_odom > config.odom_timeout:
+                warnings.append(f'odometry is {now - t_odom:.2f} s old (odom_timeout '
+                                f'{config.odom_timeout:g} s): replanning from the last known '
+                                'state')
+            robot = (odometry.pose, t_odom)
+        state0, source = switch_state(current, t_switch, robot, config.replan_deviation)
+        rest = ShiftedReference(reference, t_switch, config.window)
+        horizon = min(total - t_switch, config.window or math.inf)
+        problem = PlanningProblem.create(
+            rest, obstacles, nodes=grid_nodes(horizon, step), horizon=horizon,
+            robot_radius=config.robot_radius, margin=config.margin, weights=config.weights,
+            limits=config.limits, initial_state=state0)
+        started = now_ns if clock_ns is None else clock_ns()
+        result = solve_fn(problem, config.options, shifted_seed(current, t_switch, problem))
+        finished = now_ns if clock_ns is None else clock_ns()
+        self._solve_times = (self._solve_times + [(finished - started) * 1e-9])[-self._history:]
+        late = (finished - self.origin_ns) * 1e-9 - t_switch
+        if late > 0.0:
+            warnings.append(f'replan missed its switch time by {late:.3f} s: the controller '
+                            'takes it up at the current reference time (time-shifted)')
+        notes = (f'switch at reference time {t_switch:.3f} s (lead {lead:.3f} s) from the '
+                 f'{source} state',)
+        stamp_ns = self.origin_ns + int(round(t_switch * 1e9))
+        return Outcome(Plan(result, t_switch), stamp_ns, notes, tuple(warnings))
