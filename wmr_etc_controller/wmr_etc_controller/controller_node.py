@@ -69,7 +69,7 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        '(along-track [1/m^2], cross-track [1/m^2], heading [1/rad^2]); > 0', length=3),
     _P('R', [1.0, 1.0], 'diagonal of R, eq. (18) (v [s^2/m^2], omega [s^2/rad^2]); > 0',
        length=2),
-    _P('alpha', 1.2, 'attenuation level alpha of eq. (19), (23), (25); alpha^2 > min(R) [-]',
+    _P('alpha', 1.2, 'attenuation level alpha of eq. (19), (23), (25); alpha^2 > max(R) [-]',
        0.0, 1000.0, positive=True),
     _P('gamma', 0.02, 'Zeno guard gamma of eq. (25), smallest trigger threshold [norm of '
        '(m/s, rad/s)]', 0.0, 10.0, positive=True),
@@ -100,7 +100,7 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        'list'),
     _P('lqr_speed', 0.0, 'nominal reference speed of the LQR initial weights; 0 = the '
        "trajectory's mean speed and turn rate [m/s]", 0.0, 100.0),
-    _P('learning', True, 'adapt the critic by eq. (27)-(29)'),
+    _P('learning', False, 'adapt the critic by eq. (27)-(29) (off: see docs/game_formulation.md)'),
     _P('weight_bound', 1.0, 'learning guard: largest |W - W0| [-]', 0.0, 1e9, positive=True),
     _P('probing_v', 0.0, 'probing signal amplitude on v for persistence of excitation; '
        '0 = off [m/s]', 0.0, 10.0),
