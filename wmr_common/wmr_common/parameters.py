@@ -133,7 +133,7 @@ class ParameterSpec:
         return f'in {opening}{self.lo:g}, {self.hi:g}]'
 
     def default_text(self) -> str:
-        """The default as a user types it."""
+        """Return the default as a user types it."""
         if self.default == DOUBLE_ARRAY:
             return '[]'
         if isinstance(self.default, bool):
