@@ -61,7 +61,28 @@ $(VENV)/.stamp-interfaces: $(VENV)/.stamp-deps $(INTERFACE_SOURCES)
 	$(PY) -c "import rclpy, wmr_interfaces.msg"
 	@touch $@
 
-$(VENV)/.stamp-packages: $(VENV)/.stamp-interfaces $(PACKAGE_META)
+# tf2_msgs: the standard interfaces, vendored (vendor/tf2_msgs, with COLCON_IGNORE) for the PyPI
+# setup, which has none; built into the venv only when "import tf2_msgs" fails (an installed
+# tf2_msgs, e.g. an apt Jazzy, is used as it is), and rebuilt when the vendored files change.
+TF2_SOURCES := $(shell find vendor/tf2_msgs -type f 2>/dev/null)
+
+$(VENV)/.stamp-tf2-msgs: $(VENV)/.stamp-deps $(TF2_SOURCES) | $(BUILD_DIR)
+	@if $(PY) -c "import tf2_msgs" 2>/dev/null && \
+		! grep -qs 'vendored for the PyPI setup' $(VENV)/share/tf2_msgs/package.xml; then \
+		echo "setup: tf2_msgs is installed; using it"; \
+	else \
+		echo "setup: building the vendored tf2_msgs with CMake into $(VENV)"; \
+		{ cmake -S vendor/tf2_msgs -B $(BUILD_DIR)/tf2_msgs -Wno-dev \
+			-DCMAKE_INSTALL_PREFIX=$(VENV_ABS) -DCMAKE_PREFIX_PATH=$(VENV_ABS) \
+			-DPython3_EXECUTABLE=$(VENV_ABS)/bin/python -DBUILD_TESTING=OFF \
+			-DCMAKE_BUILD_TYPE=Release && cmake --build $(BUILD_DIR)/tf2_msgs -j $(JOBS) && \
+			cmake --install $(BUILD_DIR)/tf2_msgs; } > $(BUILD_DIR)/tf2_msgs.log 2>&1 || \
+			{ tail -n 40 $(BUILD_DIR)/tf2_msgs.log; exit 1; }; \
+		$(PY) -c "from tf2_msgs.msg import TFMessage"; \
+	fi
+	@touch $@
+
+$(VENV)/.stamp-packages: $(VENV)/.stamp-interfaces $(VENV)/.stamp-tf2-msgs $(PACKAGE_META)
 	@echo "setup: installing $(PY_PACKAGES) in editable mode"
 	$(PIP) install --quiet --no-deps --no-build-isolation $(foreach p,$(PY_PACKAGES),-e $(p))
 	@# setup.cfg puts executables in lib/<package> (where ros2 run looks); link them into

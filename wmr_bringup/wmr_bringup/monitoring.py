@@ -25,6 +25,8 @@ PUBLISHERS = {
     'wmr/obstacle_markers': 'planner_node',
 }
 MONITOR_NAME = 'run_scenario'
+# What the ROS graph reports as the node of an endpoint whose participant is not discovered yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 
 
 def _no_signal_handlers() -> Any:
@@ -62,7 +64,9 @@ def intruder_problems(publishers: dict[str, list[str]], expected: dict[str, str]
         own = expected.get(name)
         if own is None:
             continue
-        strangers = sorted(n for n in nodes if n != own)
+        # An endpoint whose participant is not fully discovered yet has no node name; it is
+        # judged at a later check, once its name is known.
+        strangers = sorted(n for n in nodes if n != own and UNKNOWN_NODE not in n)
         mine = sum(1 for n in nodes if n == own)
         if strangers:
             problems.append(f'intruder: {name} is also published by {", ".join(strangers)} '
@@ -70,6 +74,20 @@ def intruder_problems(publishers: dict[str, list[str]], expected: dict[str, str]
         if mine > 1:
             problems.append(f'intruder: {name} has {mine} publishers named {own} '
                             f'(a stray node of another run on this ROS_DOMAIN_ID?)')
+    return problems
+
+
+# Warnings of sim_node about its timing (see wmr_sim.sim_node): each one is a problem of the run.
+SIM_TIMING_WARNINGS = ('physics ran ', 'off the node clock', 'sim time is falling behind')
+
+
+def sim_log_problems(name: str, log_text: str) -> list[str]:
+    """Problem lines for the timing warnings in the log of simulator ``name``."""
+    problems = []
+    for line in log_text.splitlines():
+        if '[WARN]' in line and any(w in line for w in SIM_TIMING_WARNINGS):
+            message = line.split(']: ', 1)[-1].strip()
+            problems.append(f'{name}: {message}')
     return problems
 
 

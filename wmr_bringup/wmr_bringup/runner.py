@@ -35,7 +35,7 @@ from typing import Any, Callable
 import yaml
 
 from wmr_bringup import run_parameters
-from wmr_bringup.monitoring import Monitor, Progress
+from wmr_bringup.monitoring import Monitor, Progress, sim_log_problems
 from wmr_bringup.run_parameters import RobotRun, RUN_TOPICS, topic, write_params
 from wmr_bringup.supervisor import ros_args, Supervisor
 
@@ -253,7 +253,16 @@ class ScenarioRun:
         order = ([n for n in names if n.endswith('.controller_node')]
                  + [n for n in names if n.endswith('.planner_node')]
                  + [n for n in names if n.endswith('.sim_node')] + ['recorder'])
-        return self.supervisor.stop_all(order)
+        codes = self.supervisor.stop_all(order)
+        for child in self.supervisor.children:
+            if child.name.endswith('.sim_node'):
+                try:
+                    text = child.log_path.read_text(errors='replace')
+                except OSError:
+                    continue
+                for line in sim_log_problems(child.name, text):
+                    self.problem(line)
+        return codes
 
 
 def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,

@@ -10,6 +10,8 @@
     real_time_factor: 1.0        # sim s per wall s (needs publish_clock unless 1)
     odom_frame_id: odom
     base_frame_id: base_link
+    publish_tf: true             # odom_frame_id -> base_frame_id on tf (tf2_msgs/TFMessage)
+    frame_prefix: ''             # prefix of the odometry and TF frames ('robot1/': one tree)
     enable_stamped_cmd_vel: false  # cmd_vel as TwistStamped (as Nav2) instead of Twist
     initial_pose: [0.0, 0.0, 0.0]  # [m, m, rad] at start and after sim/reset
     v_min: -0.2                  # [m/s]   U_c of eq. (6)

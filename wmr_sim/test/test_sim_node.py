@@ -425,3 +425,24 @@ def test_misspelt_parameter_is_warned_with_the_closest_name(ros_domain):
     out = proc.stdout + proc.stderr
     assert proc.returncode == 2, out
     assert "unknown parameter 'robot_radus' ignored; did you mean 'robot_radius'?" in out, out
+
+
+def test_a_stalled_physics_thread_catches_up_on_the_system_clock(harness):
+    """Regression (issue 16): a sim not scheduled for 0.4 s ran on; it did not stand still."""
+    h = harness()
+    h.connect()
+    h.send(0.5, 0.0)
+    h.spin_for(0.3)
+    with h.sim._lock:                    # the physics thread cannot run: a 0.4 s stall
+        time.sleep(0.4)
+    h.spin_for(0.3)
+    stamps, poses, _ = _samples(h.odom)
+    assert np.all(np.diff(stamps) == 10_000_000), "the physics re-anchored: time was dropped"
+    assert h.sim.dropped_steps == 0 and h.sim.lag_events == 0
+    assert h.sim.late_events >= 1
+    # Moving at 0.5 m/s throughout: x grows by 0.5 m/s over the stamps, stall included.
+    moving = np.flatnonzero(np.diff(poses[:, 0]) > 0)
+    first, last = moving[0], moving[-1] + 1
+    speed = (poses[last, 0] - poses[first, 0]) / ((stamps[last] - stamps[first]) * 1e-9)
+    assert speed == pytest.approx(0.5, rel=1e-6)
+    assert (stamps[last] - stamps[first]) * 1e-9 > 0.9

@@ -38,6 +38,11 @@ PARAMETERS = (
           'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
     _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
           read_only=True, allowed='a non-empty frame name'),
+    _Spec('publish_tf', True, 'Publish odom_frame_id -> base_frame_id (the odometry pose) as '
+          'tf2_msgs/TFMessage on the relative topic tf, with every odometry sample [bool]',
+          read_only=True),
+    _Spec('frame_prefix', '', "Prefix of the odometry and TF frame names, e.g. 'robot1/' for "
+          "one shared tree of several robots on /tf; '' = none [frame]", read_only=True),
     _Spec('enable_stamped_cmd_vel', False, 'Subscribe cmd_vel as geometry_msgs/TwistStamped '
           '(as Nav2) instead of Twist [bool]', read_only=True),
     _Spec('initial_pose', [0.0, 0.0, 0.0], 'Pose at start-up and after sim/reset, '
@@ -108,6 +113,8 @@ class NodeSettings:
     odom_frame_id: str
     base_frame_id: str
     enable_stamped_cmd_vel: bool
+    publish_tf: bool
+    frame_prefix: str
     obstacles: tuple[tuple[float, float, float], ...]
 
 
@@ -131,6 +138,8 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         Naming the first invalid parameter and its allowed values.
     """
     values = {spec.name: spec.check(values[spec.name]) for spec in PARAMETERS}
+    if any(c.isspace() for c in str(values['frame_prefix'])):
+        raise _error('frame_prefix', values['frame_prefix'], 'holds white space')
     for name in ('odom_frame_id', 'base_frame_id'):
         if not str(values[name]).strip():
             raise _error(name, values[name])
@@ -179,5 +188,6 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         publish_clock=publish_clock, real_time_factor=factor,
         odom_frame_id=str(values['odom_frame_id']), base_frame_id=str(values['base_frame_id']),
         enable_stamped_cmd_vel=bool(values['enable_stamped_cmd_vel']),
+        publish_tf=bool(values['publish_tf']), frame_prefix=str(values['frame_prefix']),
         obstacles=tuple(tuple(float(a) for a in row) for row in obstacles))
     return settings, config

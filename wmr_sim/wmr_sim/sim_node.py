@@ -4,8 +4,9 @@ Subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``enable_stamp
 and ``wmr/obstacles`` (wmr_interfaces/ObstacleArray); holds the last command (zero-order hold)
 and integrates the unicycle of eq. (1) exactly at a fixed physics rate under the actuator
 limits of eq. (6); publishes ``odom`` and ``sim/ground_truth`` (nav_msgs/Odometry),
-``sim/collisions`` (std_msgs/UInt32, cumulative, latched) and, with ``publish_clock``,
-``/clock``; serves ``sim/reset`` (std_srvs/Trigger).
+``sim/collisions`` (std_msgs/UInt32, cumulative, latched), ``tf`` (tf2_msgs/TFMessage,
+``odom_frame_id -> base_frame_id`` from the odometry pose, with ``publish_tf``) and, with
+``publish_clock``, ``/clock``; serves ``sim/reset`` (std_srvs/Trigger).
 
 Time. Physics runs on a fixed step ``dt = 1 / physics_rate``; each published sample is stamped
 with the time of the physics state it shows. How many steps are due at a clock reading, and
@@ -13,9 +14,10 @@ what happens when the process falls behind, is :mod:`wmr_sim.pacing` (ROS-free, 
 
 * ``publish_clock: false`` (default): the sim follows its node clock (system time, or an
   external ``/clock`` with ``use_sim_time:=true``); the anchor is the clock at start-up. If
-  the physics falls more than 0.25 s behind the system clock (process suspended), the missed
-  time is dropped with a warning (the robot stands still over it) rather than replayed in a
-  burst. Behind an external /clock the steps are caught up instead (up to 5 s of sim time).
+  the process falls behind (not scheduled for a while), the owed steps are run when it wakes
+  up, with a warning from 0.1 s on: the robot did not stop meanwhile, its odometry is late.
+  Only more than 1 s behind the system clock (a suspended process; 5 s of sim time behind an
+  external /clock) re-anchors: that time is dropped, and the robot stands still over it.
 * ``publish_clock: true``: the sim is the clock source. Sim time starts at 0 and advances
   ``real_time_factor`` times faster than the steady wall clock; ``/clock`` is published at
   ``clock_rate`` (in sim time), always before the odometry of the same instant. If the
@@ -43,7 +45,7 @@ import time
 import traceback
 from typing import Any, Callable
 
-from geometry_msgs.msg import Twist, TwistStamped
+from geometry_msgs.msg import TransformStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -54,6 +56,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
+from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
@@ -69,6 +72,15 @@ from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 # ahead (a replay skipping forward) re-anchors. With 0.25 s here, a follower robot of a
 # multi-robot sim-time run stood still for whole quarter seconds under load.
 _MAX_LAG_FOLLOWER = 5.0
+# On the system clock the same holds for a process that was not scheduled for a while (a
+# loaded machine, several robots starting at once): the robot did not stop meanwhile, so the
+# owed steps are run (the odometry of that time arrives late, as from a late base driver).
+# Only a longer gap (a suspended process) re-anchors, and the robot stands still over it.
+# With 0.25 s here, one robot of a two-robot run stood still 0.34 s and fell 0.17 m behind.
+_MAX_LAG_WALL = 1.0
+# Running this much behind the clock [s] is reported (a warning with a fixed wording that
+# run_scenario collects into the summary's problems).
+_LATE_WARN = 0.1
 
 __all__ = ['main', 'NodeSettings', 'PARAMETERS', 'ParameterError', 'settings_from_parameters',
            'SimNode']
@@ -120,8 +132,10 @@ class SimNode(Node):
         self._throttle_saturated = _Throttle(5.0)
         self._throttle_planar = _Throttle(10.0)
         self._throttle_lag = _Throttle(5.0)
+        self._throttle_late = _Throttle(1.0)
         self._throttle_obstacles = _Throttle(2.0)
         self.lag_events = 0
+        self.late_events = 0
         self.dropped_steps = 0
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -142,8 +156,19 @@ class SimNode(Node):
             self._clock_pub = self.create_publisher(
                 ClockMsg, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
                 event_callbacks=quiet)
-        self._odom_msg = conversions.odometry_message(s.odom_frame_id, s.base_frame_id)
-        self._truth_msg = conversions.odometry_message(s.odom_frame_id, s.base_frame_id)
+        odom_frame, base_frame = s.frame_prefix + s.odom_frame_id, s.frame_prefix + s.base_frame_id
+        self._odom_msg = conversions.odometry_message(odom_frame, base_frame)
+        self._truth_msg = conversions.odometry_message(odom_frame, base_frame)
+        self._tf_pub = None
+        if s.publish_tf:
+            # As tf2_ros' TransformBroadcaster: reliable, volatile, depth 100, on relative tf
+            # (per robot under a namespace, as Nav2's multi-robot bringup remaps /tf).
+            self._tf_pub = self.create_publisher(
+                TFMessage, 'tf', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                event_callbacks=quiet)
+            self._tf_msg = TFMessage(transforms=[TransformStamped()])
+            self._tf_msg.transforms[0].header.frame_id = odom_frame
+            self._tf_msg.transforms[0].child_frame_id = base_frame
         self._clock_msg = ClockMsg()
         self._set_covariances()
 
@@ -263,7 +288,7 @@ class SimNode(Node):
         else:
             self._pacer = pacing.NodeClockPacer(
                 self._dt, ticks, self.get_clock().now().nanoseconds, self._sim.steps,
-                _MAX_LAG_FOLLOWER if use_sim_time else pacing.MAX_LAG, follower=use_sim_time)
+                _MAX_LAG_FOLLOWER if use_sim_time else _MAX_LAG_WALL, follower=use_sim_time)
             tick = self._tick_node_clock
         if use_sim_time:
             self._timer = self.create_timer(ticks * self._dt, self._on_timer)
@@ -316,6 +341,12 @@ class SimNode(Node):
                     f'physics is {tick.owed:.3f} s off the node clock (clock jump or '
                     f'overload); re-anchoring at the clock, the robot stands still over '
                     f'the gap')
+        elif tick.run * self._dt >= _LATE_WARN:
+            self.late_events += 1
+            if self._throttle_late.ready():
+                self.get_logger().warning(
+                    f'physics ran {tick.run * self._dt:.3f} s late (the process was not '
+                    f'scheduled); caught up, the odometry of that time is published late')
         self._run_steps(tick.run)
         return self._pacer.wait(now_ns, self._sim.steps)
 
@@ -339,6 +370,13 @@ class SimNode(Node):
         stamp = self.stamp_ns(steps)
         pose, twist = self._sim.odometry()
         self._odom_pub.publish(conversions.fill_odometry(self._odom_msg, stamp, pose, twist))
+        if self._tf_pub is not None:
+            tf = self._tf_msg.transforms[0]
+            tf.header.stamp = self._odom_msg.header.stamp
+            tf.transform.translation.x = float(pose[0])
+            tf.transform.translation.y = float(pose[1])
+            tf.transform.rotation = self._odom_msg.pose.pose.orientation
+            self._tf_pub.publish(self._tf_msg)
         self._truth_pub.publish(conversions.fill_odometry(
             self._truth_msg, stamp, self._sim.state, self._sim.velocity))
 

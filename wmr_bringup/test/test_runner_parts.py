@@ -1,0 +1,106 @@
+"""The runner's ROS-free parts: intruder rules, headline, --out handling, --strict, progress."""
+
+import io
+import math
+
+from wmr_bringup.monitoring import (expected_publishers, intruder_problems, Progress,
+                                    progress_text, sim_log_problems)
+from wmr_bringup.run_parameters import RobotRun, topic
+from wmr_bringup.runner import _prepare_out, headline, strict_failures
+
+
+def _runs(*namespaces):
+    return [RobotRun(ns.strip('/') or 'robot', ns, {}, {}, {}) for ns in namespaces]
+
+
+def test_topic_names():
+    assert topic('', 'odom') == '/odom' and topic('/robot1', 'sim/ground_truth') == \
+        '/robot1/sim/ground_truth'
+
+
+def test_only_the_runs_own_nodes_may_publish_its_topics():
+    expected = expected_publishers(_runs('/robot1', '/robot2'), sim_time=True)
+    assert expected['/robot2/odom'] == '/robot2/sim_node'
+    assert expected['/robot1/cmd_vel'] == '/robot1/controller_node'
+    assert expected['/robot2/wmr/trajectory'] == '/robot2/planner_node'
+    assert expected['/clock'] == '/robot1/sim_node'
+    ok = {'/robot1/odom': ['/robot1/sim_node'], '/robot2/odom': []}
+    assert intruder_problems(ok, expected) == []
+    # A stray sim_node of another terminal, same name, same (root) namespace: counted twice.
+    one = expected_publishers(_runs(''), sim_time=False)
+    twice = intruder_problems({'/odom': ['/sim_node', '/sim_node']}, one)
+    assert len(twice) == 1 and '/odom has 2 publishers named /sim_node' in twice[0]
+    stranger = intruder_problems({'/cmd_vel': ['/controller_node', '/teleop']}, one)
+    assert len(stranger) == 1 and '/cmd_vel is also published by /teleop' in stranger[0]
+    # Not discovered yet (no node name): judged at a later check.
+    unknown = ['_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_', '/sim_node']
+    assert intruder_problems({'/odom': unknown}, one) == []
+    # Topics the run does not own are not judged.
+    assert intruder_problems({'/robot1/wmr/obstacles': ['/perception']}, expected) == []
+
+
+def test_sim_timing_warnings_become_problems():
+    log = ('[INFO] [1.0] [robot1.sim_node]: sim ready: physics 200 Hz\n'
+           '[WARN] [2.0] [robot1.sim_node]: physics ran 0.340 s late (the process was not '
+           'scheduled); caught up, the odometry of that time is published late\n'
+           '[WARN] [3.0] [robot1.sim_node]: cmd_vel has linear.y/z components\n')
+    lines = sim_log_problems('robot1.sim_node', log)
+    assert lines == ['robot1.sim_node: physics ran 0.340 s late (the process was not '
+                     'scheduled); caught up, the odometry of that time is published late']
+
+
+def test_headline_prints_undefined_figures_as_na_and_marks_incomplete():
+    s = {'events': 3, 'ticks': None, 'update_reduction': None,
+         'rms_tracking_error': float('nan'), 'final_tracking_error': 0.0021,
+         'min_obstacle_clearance': None, 'min_h_cbf': math.nan, 'collisions': 0,
+         'problems': ['odometry gap of 0.350 s']}
+    line = headline('fig1', s, incomplete=True)
+    assert line.startswith('  fig1: INCOMPLETE: 3 events in n/a odometry samples, ')
+    assert 'RMS error n/a' in line and 'final error 2.1 mm' in line
+    assert 'min clearance n/a' in line and 'min h_cbf n/a' in line
+    assert 'nan' not in line and '1 problem(s)' in line
+    full = headline('fig1', {'events': 51, 'ticks': 2001, 'update_reduction': 0.9745,
+                             'rms_tracking_error': 0.0027, 'collisions': 0})
+    assert full == ('  fig1: 51 events in 2001 odometry samples (97.5% fewer updates), RMS '
+                    'error 2.7 mm, final error n/a, min clearance n/a, min h_cbf n/a, '
+                    'collisions 0')
+
+
+def test_out_onto_an_existing_run_is_refused_unless_overwrite(tmp_path):
+    out = tmp_path / 'run'
+    assert _prepare_out(out, overwrite=False) is None and out.is_dir()
+    assert _prepare_out(out, overwrite=False) is None          # empty: fine
+    (out / 'plots').mkdir()
+    (out / 'plots' / 'stale.png').write_bytes(b'x')
+    (out / 'summary.json').write_text('{}')
+    refused = _prepare_out(out, overwrite=False)
+    assert refused is not None and '--overwrite' in refused and '\n' not in refused
+    assert (out / 'summary.json').exists()                       # untouched
+    assert _prepare_out(out, overwrite=True) is None
+    assert out.is_dir() and list(out.iterdir()) == []            # cleared, stale files too
+    afile = tmp_path / 'file'
+    afile.write_text('x')
+    assert 'not a directory' in _prepare_out(afile, overwrite=True)
+
+
+def test_strict_fails_on_problems_and_collisions_only():
+    clean = {'problems': [], 'robots': {'r1': {'collisions': 0, 'robot_collisions': 0}}}
+    assert strict_failures(clean) == []
+    bad = {'problems': ['intruder: /odom ...'],
+           'robots': {'r1': {'collisions': 2}, 'r2': {'collisions': 0, 'robot_collisions': 1}}}
+    assert strict_failures(bad) == ['intruder: /odom ...', 'r1: 2 collisions',
+                                    'r2: 1 robot collisions']
+
+
+def test_progress_line_and_off_when_not_a_terminal():
+    text = progress_text(5.04, 20.0, {'robot1': 12}, {'robot1': 0.0021})
+    assert text == 'run_scenario: tracking 5.0/20.0 s (15.0 s left): robot1 12 ev 2.1 mm'
+    stream = io.StringIO()                       # not a TTY
+    progress = Progress(stream)
+    progress.show(1.0, 20.0, {}, {})
+    progress.clear()
+    assert stream.getvalue() == ''
+    forced = Progress(stream, enabled=True, period=0.0)
+    forced.show(1.0, 20.0, {'r': 1}, {})
+    forced.clear()
+    assert stream.getvalue().startswith('\r') and 'r 1 ev n/a' in stream.getvalue()
