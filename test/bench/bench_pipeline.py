@@ -1,7 +1,8 @@
 """Benchmark of the whole pipeline (run_scenario.py): sustained real-time factor, robots at once.
 
 Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
-[--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--sections rtf,robots] [--keep DIR]``.
+[--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--sections rtf,robots,sweep]
+[--sweep-runs 200] [--sweep-workers 1,2] [--keep DIR]``.
 
 1. Real-time factor. The scenario (default Fig. 1) runs through ``run_scenario.py
    --real-time-factor K`` (K = 1 on the wall clock, K > 1 on sim time from the simulator's
@@ -18,6 +19,11 @@ Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
    the robots tracked (the sim dropping time because it fell behind). N holds when all
    complete, every controller processes >= 95 Hz, final errors < 5 cm, RMS errors <= 1 cm,
    no collision and no re-anchoring.
+3. Sweep throughput (``--sections sweep``). ``bringup_scripts/sweep.py`` runs the scenario
+   ``--sweep-runs`` times on the ROS-free closed loop with the local pool of K workers, for
+   each K of ``--sweep-workers``: closed-loop runs per minute of wall time (planning and
+   start-up included, the figure issue 14 asks >= 200 of for Fig. 1), the median wall and CPU
+   seconds of one run, and runs per CPU-minute (what an idle machine would give per core).
 
 Also printed per run: total wall time, CPU seconds the run used (all its processes) and the
 1-minute load average before it (other work on the machine shares the 2 cores). Figures depend
@@ -41,6 +47,7 @@ import time
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 RUN_SCENARIO = REPO / 'bringup_scripts' / 'run_scenario.py'
+SWEEP = REPO / 'bringup_scripts' / 'sweep.py'
 DEFAULT_SCENARIO = REPO / 'bringup_scripts' / 'scenarios' / 'fig1.yaml'
 DONE = re.compile(r'trajectory done: (\d+) events in (\d+) samples')
 LOG_LINE = re.compile(r'^\[\w+\] \[([\d.]+)\] (.*)$', re.MULTILINE)
@@ -204,6 +211,38 @@ def section_robots(scenario, counts, work) -> None:
     print(f'robots at once at real time with 100 Hz control: {best}')
 
 
+def section_sweep(scenario, runs, workers, work) -> None:
+    """Print the sweep throughput table."""
+    import csv
+    import statistics
+
+    print(f'\n3. Sweep throughput: {scenario.name}, {runs} runs of bringup_scripts/sweep.py '
+          '(local pool)')
+    print(f"{'K':>3} {'runs/min':>8} {'run wall s':>10} {'run CPU s':>9} {'runs/CPU-min':>12} "
+          f"{'failed':>6} {'exit':>4} {'wall s':>6} {'load':>5}")
+    for k in workers:
+        out = work / f'sweep_{k}'
+        load = os.getloadavg()[0]
+        t0 = time.monotonic()
+        proc = subprocess.run([sys.executable, str(SWEEP), str(scenario), '--runs', str(runs),
+                               '--out', str(out), '--workers', str(k),
+                               '--vary', 'controller.alpha=1.1:2.0'],
+                              capture_output=True, text=True, timeout=3600)
+        wall = time.monotonic() - t0
+        if not (out / 'results.csv').exists():
+            print(f'{k:3d} failed: exit {proc.returncode}: {proc.stderr.strip()[-200:]}')
+            continue
+        with open(out / 'results.csv', newline='') as stream:
+            rows = list(csv.DictReader(stream))
+        walls = [float(r['wall_time']) for r in rows if r['wall_time']]
+        cpus = [float(r['cpu_time']) for r in rows if r['cpu_time']]
+        failed = sum(1 for r in rows if r['error'])
+        cpu = statistics.median(cpus) if cpus else float('nan')
+        print(f'{k:3d} {60.0 * len(rows) / wall:8.0f} {statistics.median(walls):10.3f} '
+              f'{cpu:9.3f} {60.0 / cpu:12.0f} {failed:6d} {proc.returncode:4d} {wall:6.1f} '
+              f'{load:5.2f}', flush=True)
+
+
 def main(argv=None) -> int:
     """Run the benchmark sections; return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -212,7 +251,12 @@ def main(argv=None) -> int:
                         help='real-time factors to try, in order (default 1,2,3,5,10,20)')
     parser.add_argument('--robots', default='1,2,4,8',
                         help='robot counts to try, in order (default 1,2,4,8)')
-    parser.add_argument('--sections', default='rtf,robots', help='rtf, robots or both')
+    parser.add_argument('--sections', default='rtf,robots',
+                        help='comma-separated: rtf, robots, sweep (default rtf,robots)')
+    parser.add_argument('--sweep-runs', type=int, default=200,
+                        help='runs of the sweep section (default 200)')
+    parser.add_argument('--sweep-workers', default='1,2',
+                        help='pool sizes of the sweep section (default 1,2)')
     parser.add_argument('--keep', type=pathlib.Path, default=None, metavar='DIR',
                         help='keep the runs in DIR (default: a temporary directory)')
     options = parser.parse_args(argv)
@@ -226,6 +270,9 @@ def main(argv=None) -> int:
             section_rtf(options.scenario, [float(v) for v in options.factors.split(',')], work)
         if 'robots' in sections:
             section_robots(options.scenario, [int(v) for v in options.robots.split(',')], work)
+        if 'sweep' in sections:
+            section_sweep(options.scenario, options.sweep_runs,
+                          [int(v) for v in options.sweep_workers.split(',')], work)
     finally:
         if options.keep is None:
             shutil.rmtree(work, ignore_errors=True)
