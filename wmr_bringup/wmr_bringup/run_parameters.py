@@ -90,7 +90,7 @@ def replicate(data: dict, count: int, spacing: float) -> dict:
 
 
 def _declared_default(module: str, name: str) -> Any:
-    """The default a node declares for parameter ``name`` (None if it declares none)."""
+    """Return the default a node declares for parameter ``name`` (None if it declares none)."""
     import importlib
 
     mod = importlib.import_module(module)

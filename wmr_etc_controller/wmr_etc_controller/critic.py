@@ -131,7 +131,7 @@ class Basis:
         return jac
 
     def quadratic_form(self, weights: npt.ArrayLike) -> FloatArray:
-        """The symmetric P with ``eps^T P eps`` = the quadratic part of ``W^T Phi``, (3, 3)."""
+        """Return the symmetric P (3, 3) with ``eps^T P eps`` = the quadratic part of W^T Phi."""
         w = np.asarray(weights, dtype=float).ravel()
         return np.array([[w[0], 0.5 * w[1], 0.5 * w[2]], [0.5 * w[1], w[3], 0.5 * w[4]],
                          [0.5 * w[2], 0.5 * w[4], w[5]]])

@@ -120,7 +120,7 @@ def paper_threshold_sq(g_v: float, g_w: float, alpha: float, gamma: float) -> fl
 def hamiltonian(q_term: float, u_mm: npt.ArrayLike, e: npt.ArrayLike, grad_v_f: float,
                 control_gradient: npt.ArrayLike, ubar: npt.ArrayLike, r: npt.ArrayLike,
                 alpha: float, barrier_value: float = 0.0) -> float:
-    """The Hamiltonian (21) in the ``-alpha^2 |e|^2`` form, for a trial ``u_mm`` and ``e``.
+    """Return the Hamiltonian (21) in the ``-alpha^2 |e|^2`` form, for a trial ``u_mm`` and ``e``.
 
     ``H = q_term + R_u(u_mm) + B - alpha^2 |e|^2 + grad V^T F + (G^T grad V)^T (u_mm + e)``,
     with R_u the closed form of eq. (18) (``tracking.input_cost``).

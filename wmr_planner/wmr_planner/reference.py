@@ -407,7 +407,7 @@ class ShiftedReference(Reference):
         self.omega_is_rate = source.omega_is_rate
 
     def sample(self, time: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Return ``source.sample(offset + time)``, time clamped to ``[0, duration]``."""
+        """Sample the source at ``offset + time``, time clamped to ``[0, duration]``."""
         t = np.clip(np.asarray(time, dtype=float), 0.0, self.duration)
         states, controls = self.source.sample(self.offset + t)
         ended = np.asarray(time, dtype=float) >= self.duration

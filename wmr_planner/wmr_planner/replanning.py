@@ -120,7 +120,7 @@ def switch_state(plan: TimedTrajectory, t_switch: float,
 
 def remaining_reference(reference: Reference, t_switch: float,
                         window: float | None) -> ShiftedReference:
-    """The reference from ``t_switch`` on, at most ``window`` long (None: all of it)."""
+    """Return the reference from ``t_switch`` on, at most ``window`` long (None: all of it)."""
     return ShiftedReference(reference, t_switch, window)
 
 
@@ -131,7 +131,7 @@ def grid_nodes(duration: float, step: float) -> int:
 
 def shifted_seed(plan: TimedTrajectory, t_switch: float,
                  problem: PlanningProblem) -> FloatArray:
-    """The plan in force's controls on the new grid, shifted to start at ``t_switch``.
+    """Return the plan in force's controls on the new grid, shifted to start at ``t_switch``.
 
     On new interval k, the control of the plan at reference time ``t_switch + (t_k +
     t_{k+1}) / 2``; past the plan's end, the new reference's control (shape (N, 2)).
@@ -187,11 +187,11 @@ class ReplanSession:
         self.origin_ns = None
 
     def reference_time(self, now_ns: int) -> float | None:
-        """Reference time at node time ``now_ns`` [s] (None before the first plan)."""
+        """Return the reference time at node time ``now_ns`` [s] (None before the first plan)."""
         return None if self.origin_ns is None else (now_ns - self.origin_ns) * 1e-9
 
     def expected_solve_time(self, minimum: float) -> float:
-        """The lead of a switch time: 1.5 x the longest recent replan, at least ``minimum``."""
+        """Return the lead of a switch time: 1.5 x the longest recent replan, >= ``minimum``."""
         return max([minimum] + [1.5 * t for t in self._solve_times])
 
     def accept(self, outcome: Outcome) -> None:
