@@ -318,7 +318,7 @@ def plot_runs(runs: Sequence[RunData], output: str | os.PathLike,
     plane = _plane_height(runs, [s['lane_half_width'] for s in summaries], 3.0, 1.2, 3.2)
     fig = plt.figure(figsize=(16, 3.2 * (plane + len(runs))))
     grid = fig.add_gridspec(1 + len(runs), 4, height_ratios=[plane] + [1] * len(runs),
-                            hspace=0.55, wspace=0.3, top=0.95, bottom=0.03)
+                            hspace=0.45, wspace=0.4, top=0.95, bottom=0.03)
     _draw_plane(fig.add_subplot(grid[0, :]), runs,
                 [s['lane_half_width'] for s in summaries], names)
     for row, (run, summary, name) in enumerate(zip(runs, summaries, names), start=1):
