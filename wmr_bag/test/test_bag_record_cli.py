@@ -76,8 +76,9 @@ def test_qos_overrides_file(tmp_path):
 
 
 def _record(bag, *args):
-    return subprocess.Popen([sys.executable, str(BAG_PY), 'record', '-o', str(bag),
-                             '--discovery-period', '0.1', *args],
+    # The form: ``bag.py record --topics /a /b -o DIR`` (options after the topics).
+    return subprocess.Popen([sys.executable, str(BAG_PY), 'record', *args, '-o', str(bag),
+                             '--discovery-period', '0.1'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -93,8 +94,8 @@ def test_topics_option_positional_form_overrides_and_split(rclpy_context, tmp_pa
     qos_file = tmp_path / 'qos.yaml'
     qos_file.write_text('/a: {reliability: best_effort, depth: 7}\n')
     procs = {
-        'opt': _record(tmp_path / 'opt', '--topics', '/a', '/b', '-d', '1',
-                       '--qos-profile-overrides-path', str(qos_file)),
+        'opt': _record(tmp_path / 'opt', '-d', '1', '--qos-profile-overrides-path',
+                       str(qos_file), '--topics', '/a', '/b'),
         'pos': _record(tmp_path / 'pos', '/a', '/b', '-x', '^/c$'),
     }
     try:
