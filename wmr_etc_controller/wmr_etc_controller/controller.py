@@ -126,6 +126,7 @@ class EtcController:
         self.stats = ControllerStats()
         self._resume_reason = 'first'
         self._duration = 0.0
+        self._pending_switch: tuple[TimedTrajectory, float] | None = None
         self._reset_tracking()
 
     # -- set-up ------------------------------------------------------------------------------
@@ -176,10 +177,49 @@ class EtcController:
         self._duration = trajectory.duration
         self.t0 = float(t0)
         self.state = 'tracking'
+        self._pending_switch = None
         self.stats = ControllerStats()
         self._reset_tracking()
         self._resume_reason = 'first'
         self.shield.set_trajectory(trajectory, robot_radius)
+
+    def switch_trajectory(self, trajectory: TimedTrajectory, reference_time: float,
+                          robot_radius: float = 0.0) -> None:
+        """Take a replan (issue 12) whose node 0 is at reference time ``reference_time`` [s].
+
+        Nothing restarts: ``t0`` is kept (the reference clock keeps running), and so are the
+        critic, the learning, the held command, the bias estimate and the event index and
+        time. The switch happens at the first :meth:`step` at or after ``reference_time``
+        (at once if that has passed: the plan is then sampled at the current reference time,
+        never applied late without its time shift) and is an event with reason
+        ``'replan'``. Needs a trajectory in force (:meth:`set_trajectory` starts one).
+        """
+        if self.trajectory is None:
+            raise ValueError('switch_trajectory needs a trajectory in force (set_trajectory)')
+        if not math.isfinite(reference_time):
+            raise ValueError(f'reference_time must be finite, got {reference_time!r}')
+        t = np.asarray(trajectory.t, dtype=float)
+        shifted = TimedTrajectory(t - t[0] + float(reference_time), trajectory.states,
+                                  trajectory.controls)
+        self._pending_switch = (shifted, float(robot_radius))
+
+    def _switch_now(self) -> None:
+        assert self._pending_switch is not None
+        traj, radius = self._pending_switch
+        self._pending_switch = None
+        self.trajectory = traj
+        self._duration = float(traj.t[-1])
+        if self.config.lane_reference == 'path':
+            lane = LanePath(traj)
+            self._lane = lane if lane.valid else None
+        # The shield's lane follows the new plan; its bias estimate and counters continue.
+        stats, observer = self.shield.stats, dict(vars(self.shield.observer))
+        self.shield.set_trajectory(traj, radius)
+        vars(self.shield.observer).update(observer)
+        self.shield.stats = stats
+        if self.state == 'done':
+            self.state = 'tracking'
+        self._resume_reason = 'replan'
 
     def set_obstacles(self, source: str, obstacles: Sequence[Sequence[float]]) -> None:
         """Set the obstacles ``(x, y, R)`` [m] of one source for the safety filter.
@@ -257,6 +297,8 @@ class EtcController:
         Returns a :class:`TickResult`; ``command`` is not None only at an event (send it and
         hold it until the next one).
         """
+        if self._pending_switch is not None and t - self.t0 >= self._pending_switch[0].t[0]:
+            self._switch_now()
         if self.state == 'waiting_for_reference' or self.state == 'done':
             return TickResult()
         traj = self.trajectory
@@ -322,7 +364,7 @@ class EtcController:
         held = self._held
         mismatch_sq = 0.0
         reason: str | None
-        if held is None:
+        if held is None or self._resume_reason:  # first, resume, or a replan's switch
             reason = self._resume_reason or 'first'
             self._resume_reason = ''
         elif cfg.mode == 'periodic':

@@ -461,6 +461,13 @@ class ControllerNode(Node):
                 self._set_state(f'fault: trajectory rejected: {exc}')
             return
         self._frame_id = msg.header.frame_id or 'odom'
+        reference_time = float(getattr(msg, 'reference_time', 0.0))
+        if reference_time > 0.0 and self.controller.state in ('tracking', 'stopped', 'done'):
+            # A replan (issue 12): switch at its reference time, on the running clock.
+            self.controller.switch_trajectory(trajectory, reference_time)
+            self.get_logger().info(f'replan received: switching at reference time '
+                                   f'{reference_time:.3f} s')
+            return
         self._accept_reference(trajectory, conv.seconds_from_time(msg.header.stamp))
 
     def _on_path(self, msg: Path) -> None:

@@ -11,7 +11,7 @@ import dataclasses
 import math
 
 #: Event reasons (TriggerEvent.reason).
-REASONS = ('first', 'trigger', 'max_interval', 'stop', 'resume', 'end')
+REASONS = ('first', 'trigger', 'max_interval', 'stop', 'resume', 'end', 'replan')
 
 
 @dataclasses.dataclass(frozen=True)

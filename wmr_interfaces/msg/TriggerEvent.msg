@@ -4,9 +4,10 @@
 # Time at which the event fired (node clock) and frame of the tracked trajectory.
 std_msgs/Header header
 
-# Event index k, counting from 0 at the first command of a trajectory.
+# Event index k, counting from 0 at the first command of a run; it continues across replans.
 uint32 index
-# Time of the event on the trajectory's clock, t_k - t_0 [s].
+# Time of the event on the reference clock, t_k - t_0 [s]: reference time, which starts with
+# the first plan and continues across replans (issue 12).
 float64 time
 # Inter-event time t_k - t_{k-1} [s]; 0 for the first event.
 float64 inter_event_time
@@ -15,7 +16,8 @@ float64 mismatch
 # Trigger threshold sqrt(max(gamma^2, |e_u_hat*|^2)) at the event, same unit as mismatch.
 float64 threshold
 # Why it fired: "first", "trigger" (eq. 25), "max_interval" (the guard's longest
-# inter-event time), "stop" (end of trajectory or unsafe odometry) or "resume".
+# inter-event time), "stop" (end of trajectory or unsafe odometry), "resume" or "replan"
+# (the switch to a replanned trajectory at its reference time).
 string reason
 
 # Tracking error e = zeta - zeta'_d at the event: x [m], y [m], heading wrapped to (-pi, pi] [rad].
