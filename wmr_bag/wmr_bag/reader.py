@@ -142,17 +142,18 @@ class BagReader:
         for file in self.files:
             summary = read_summary(file)
             info = meta.FileInfo(path=file.name)
-            if summary is not None:
-                stats = summary.statistics
+            per_channel: dict[int, int]
+            stats = summary.statistics if summary is not None else None
+            if summary is not None and stats is not None:
                 info.message_count = stats.message_count
                 info.start_ns = stats.message_start_time
                 info.end_ns = stats.message_end_time
                 schemas, channels = summary.schemas, summary.channels
                 per_channel = stats.channel_message_counts
-            else:
+            else:               # unfinished, or finished without a statistics record: scan it
                 self.finalised = False
                 scan = McapScan(file)
-                per_channel: dict[int, int] = {}
+                per_channel = {}
                 for message in scan.messages():
                     per_channel[message.channel_id] = per_channel.get(message.channel_id, 0) + 1
                     if info.message_count == 0:

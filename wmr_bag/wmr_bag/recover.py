@@ -103,7 +103,8 @@ def _salvage(source: pathlib.Path, target: pathlib.Path, report: RecoveryReport)
                     channel.topic, channel.message_encoding, schema_map[schema.id],
                     dict(channel.metadata))
                 topic = _topic_from_channel(channel, scan.schemas)
-                topics.setdefault(channel.topic, topic)
+                if topic is not None:
+                    topics.setdefault(channel.topic, topic)
             writer.add_message(channel_map[cid], message.log_time, message.data,
                                message.publish_time, message.sequence)
             if info.message_count == 0:
@@ -132,7 +133,8 @@ def _finished_stats(path: pathlib.Path, summary):
     stats = summary.statistics
     info.message_count = stats.message_count
     info.start_ns, info.end_ns = stats.message_start_time, stats.message_end_time
-    topics, counts = {}, {}
+    topics: dict[str, meta.TopicInfo] = {}
+    counts: dict[str, int] = {}
     for cid, channel in summary.channels.items():
         topic = _topic_from_channel(channel, summary.schemas)
         if topic is None:
@@ -171,7 +173,9 @@ def recover(path: str | os.PathLike, *, keep_original: bool = True,
     if not files:
         raise BagReadError(f'{directory} holds no .mcap file to recover')
     report = RecoveryReport(path=directory)
-    all_infos, all_topics, all_counts = [], {}, {}
+    all_infos: list[meta.FileInfo] = []
+    all_topics: dict[str, meta.TopicInfo] = {}
+    all_counts: dict[str, int] = {}
     for file in files:
         summary = read_summary(file)
         if summary is not None:
