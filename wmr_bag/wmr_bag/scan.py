@@ -13,7 +13,7 @@ import io
 import os
 import pathlib
 import struct
-from typing import Iterator
+from typing import Any, Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -25,7 +25,7 @@ from mcap.stream_reader import breakup_chunk, CRCValidationError
 from mcap.summary import Summary
 
 MAGIC = b'\x89MCAP0\r\n'
-_PARSERS = {
+_PARSERS: dict[int, Any] = {
     Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema,
     Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk, Opcode.DATA_END: DataEnd,
     Opcode.METADATA: Metadata, Opcode.STATISTICS: Statistics,
