@@ -295,9 +295,9 @@ def _wait_for_resume(node: Node, spin: Callable[[float], None],
 def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     """Replay a bag as the ``play`` command does; return the exit code.
 
-    0 when the bag was played, 2 for bad input (missing or malformed bag, bad option, an
-    offset past the end), 1 for a failure while playing, 128 + signal number when stopped
-    by SIGINT/SIGTERM before the end.
+    0 when the bag was played (also when stopped during ``--keep-alive``), 2 for bad input
+    (missing or malformed bag, bad option, an offset past the end), 128 + signal number when
+    stopped by SIGINT/SIGTERM before the end.
     """
     stop = {'signal': None}
 
@@ -355,6 +355,7 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         if getattr(options, 'start_paused', False):
             _wait_for_resume(node, spin, stopped)
         stats = player.play(should_stop=stopped)
+        cut_short = stopped()               # a signal during --keep-alive is not a cut
         # Do not exit (destroying the writers) before reliable readers got the last messages.
         player.wait_for_all_acked(timeout=2.0)
         end = time.monotonic() + options.keep_alive
@@ -363,7 +364,7 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         total = sum(stats.published.values())
         print(f'bag.py play: published {total} messages in {stats.wall_time:.3f} s',
               file=sys.stderr)
-        if stopped():
+        if cut_short:
             code = 128 + int(stop['signal'])
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 128 + int(stop['signal'] or signal.SIGINT)
