@@ -104,3 +104,35 @@ def test_progress_line_and_off_when_not_a_terminal():
     forced.show(1.0, 20.0, {'r': 1}, {})
     forced.clear()
     assert stream.getvalue().startswith('\r') and 'r 1 ev n/a' in stream.getvalue()
+
+
+def test_scenario_errors_are_one_line_with_file_line_and_field(tmp_path):
+    import pytest
+
+    from wmr_bringup.run_parameters import field_line, load
+    from wmr_planner.scenario import ScenarioError
+
+    text = ('name: t\n'
+            'reference: {type: line, start: [0, 0], heading: 0.0, speed: 0.5, duration: 20.0}\n'
+            'obstacles:\n'
+            '  - {x: 5.0, y: 0.1, radius: 0.5}\n'
+            '  - {x: 7.0, y: 0.1,\n'
+            '     radius: -1}\n')
+    assert field_line(text, 'obstacles[1].radius') == 6
+    assert field_line(text, 'obstacles[1]') == 5
+    assert field_line(text, 'reference.speed') == 2
+    assert field_line(text, 'planner.nodes') is None
+    cases = {
+        'bad.yaml': (text, 'bad.yaml:6: obstacles[1].radius: must be > 0, got -1'),
+        'empty.yaml': ('', 'empty.yaml: <file>: the file is empty'),
+        'syntax.yaml': ('name: t\nreference: {type: line\nfoo: [\n',
+                        'syntax.yaml: <file>: not valid YAML: line 3, column 4: '),
+    }
+    for name, (content, words) in cases.items():
+        path = tmp_path / name
+        path.write_text(content)
+        with pytest.raises(ScenarioError) as info:
+            load(path, None, 3.0)
+        message = str(info.value)
+        assert words in message, message
+        assert '\n' not in message and 'NoneType' not in message

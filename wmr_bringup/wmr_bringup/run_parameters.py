@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import pathlib
+import re
 from typing import Any
 
 import yaml
@@ -153,6 +154,50 @@ def write_params(path: pathlib.Path, params: dict) -> pathlib.Path:
     return path
 
 
+def field_line(text: str, field: str) -> int | None:
+    """The line (1-based) of ``field`` (e.g. ``robots[1].reference.speed``) in YAML ``text``.
+
+    The deepest part of the path that exists is used (a missing field: its parent); None if
+    the text does not parse or the path starts nowhere.
+    """
+    try:
+        node = yaml.compose(text)
+    except yaml.YAMLError:
+        return None
+    line = None
+    for part in re.findall(r'[^.\[\]]+|\[\d+\]', field):
+        if isinstance(node, yaml.MappingNode):
+            found = [(k, v) for k, v in node.value if k.value == part]
+            if not found:
+                break
+            key, node = found[0]
+            line = key.start_mark.line + 1
+        elif isinstance(node, yaml.SequenceNode) and part.startswith('['):
+            index = int(part[1:-1])
+            if index >= len(node.value):
+                break
+            node = node.value[index]
+            line = node.start_mark.line + 1
+        else:
+            break
+    return line
+
+
+def with_line(exc: Any) -> Any:
+    """Return ScenarioError ``exc`` with the file's line of its field: ``FILE:LINE: field``."""
+    from wmr_planner.scenario import ScenarioError
+
+    if exc.field.startswith('<') or exc.field.startswith('--'):
+        return exc
+    try:
+        line = field_line(pathlib.Path(exc.path).read_text(), exc.field)
+    except OSError:
+        return exc
+    if line is None:
+        return exc
+    return ScenarioError(f'{exc.path}:{line}', exc.field, exc.problem)
+
+
 def load(scenario_path: str | pathlib.Path, robots: int | None, spacing: float
          ) -> tuple[Any, dict | None]:
     """Parse and validate the scenario (replicated for --robots); touch no file.
@@ -168,7 +213,10 @@ def load(scenario_path: str | pathlib.Path, robots: int | None, spacing: float
     from wmr_planner.scenario import load_scenario, parse_scenario, ScenarioError
 
     path = pathlib.Path(scenario_path)
-    scenario = load_scenario(path)
+    try:
+        scenario = load_scenario(path)
+    except ScenarioError as exc:
+        raise with_line(exc) from None
     if robots is None or (robots == 1 and len(scenario.robots) == 1):
         return scenario, None
     if robots < 1:

@@ -216,7 +216,14 @@ def load_scenario(path: str | pathlib.Path) -> Scenario:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ScenarioError(path, '<file>', f'not valid YAML: {exc}') from None
+        # One line: where the parser stopped, and why (PyYAML's text spans several lines).
+        mark = getattr(exc, 'problem_mark', None)
+        where = f'line {mark.line + 1}, column {mark.column + 1}: ' if mark else ''
+        why = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ScenarioError(path, '<file>', f'not valid YAML: {where}{why}') from None
+    if data is None:
+        raise ScenarioError(path, '<file>', 'the file is empty; expected a mapping with '
+                            'reference: (or robots:) and the other fields of the README')
     return parse_scenario(data, path)
 
 
@@ -302,9 +309,9 @@ class _Parser:
         if not math.isfinite(value):
             raise self.error(field, f'must be finite, got {value!r}')
         if positive and value <= 0.0:
-            raise self.error(field, f'must be positive, got {value!r}')
+            raise self.error(field, f'must be > 0, got {value:g}')
         if minimum is not None and value < minimum:
-            raise self.error(field, f'must be >= {minimum}, got {value!r}')
+            raise self.error(field, f'must be >= {minimum:g}, got {value:g}')
         return value
 
     def integer(self, value: Any, field: str, minimum: int) -> int:
