@@ -270,6 +270,9 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         if inside:
             reasons[reason] = reasons.get(reason, 0) + 1
     dt = run.event_dt[in_window][1:] if events > 1 else np.zeros(0)
+    # Zeno check: intervals of one odometry tick (the trigger cannot fire faster).
+    tick = float(np.median(np.diff(run.odom_t))) if run.odom_t.size > 1 else None
+    one_tick = int(np.count_nonzero(dt <= 1.5 * tick)) if tick and dt.size else 0
     return {
         'namespace': run.namespace,
         'ticks': ticks,
@@ -288,6 +291,8 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         'bag_duration': run.bag_duration,
         'mean_inter_event_time': float(dt.mean()) if dt.size else None,
         'max_inter_event_time': float(dt.max()) if dt.size else None,
+        'min_inter_event_time': float(dt.min()) if dt.size else None,
+        'one_tick_intervals': one_tick if dt.size else None,
         'lane_half_width': lane_half_width if lane_half_width is not None else inferred,
         'lane_half_width_source': ('given' if lane_half_width is not None
                                    else 'inferred' if inferred is not None else None),

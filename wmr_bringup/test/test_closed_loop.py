@@ -83,7 +83,9 @@ def test_far_fewer_updates_than_periodic(etc_run):
 
 
 def test_critic_weights_stay_bounded(etc_run):
-    name, head, ctrl, res = etc_run
+    name, head, _, _ = etc_run
+    # Learning is off by default (issue 13, docs/game_formulation.md): switch it on here.
+    ctrl, res = _run(ControllerConfig(learning=True), name, 0.3, head)
     w = np.array([c.weights for c in res.critic])
     assert np.all(np.isfinite(w))
     drift = [c.weight_drift for c in res.critic]
@@ -96,7 +98,8 @@ def test_removing_the_barrier_leaves_the_lane():
     # Built to show it: deliberately weak cross-track tracking and a start heading 0.6 rad
     # out of the lane, 0.3 m off the path. The barrier only acts through G^T grad B (the
     # speed channel): it keeps the lane by slowing down, which is what it is seen to do.
-    weak = dict(Q=(1.0, 0.1, 0.2), R=(10.0, 1.0), alpha=5.0)
+    # The paper's barrier alone (the safety filter of issue 11 would keep the lane itself).
+    weak = dict(Q=(1.0, 0.1, 0.2), R=(10.0, 1.0), alpha=5.0, safety_filter=False)
     ctrl, res = _run(ControllerConfig(**weak), 'straight', 0.3, 0.6)
     assert np.all(res.h_cbf > 0.0), f'with barrier: min h_cbf {np.min(res.h_cbf)}'
     assert np.min(res.commands[:, 0]) < 0.1       # it slowed down to keep the lane
@@ -108,7 +111,7 @@ def test_paper_trigger_locks_out_and_guarded_trigger_does_not():
     # Built for it: 3 m off the path, heading 2 rad away, no lane (the start is outside any
     # lane). The threshold of eq. (25) grows with |G^T grad V| beyond any mismatch the input
     # box allows, so after a few events the robot runs on one old command.
-    base = dict(use_barrier=False, learning=False)
+    base = dict(use_barrier=False, learning=False, safety_filter=False)
     p_ctrl, p_res = _run(ControllerConfig(trigger_form='paper', **base), 'straight', 3.0, 2.0)
     g_ctrl, g_res = _run(ControllerConfig(trigger_form='guarded', **base), 'straight', 3.0,
                          2.0)

@@ -97,7 +97,7 @@ def validate_learning_gains(alpha1: float, alpha2: float) -> None:
 def running_cost_scalar(a: float, b: float, c: float, q: Sequence[float], v_mm: float,
                         w_mm: float, vbar: float, wbar: float, r: Sequence[float],
                         barrier_value: float, e_hat_sq: float, alpha: float) -> float:
-    """Running cost of the game (19), ``r_safe(z, u_mm) - alpha^2 |e_u^*|^2``.
+    """Return the running cost of the game (19), ``r_safe(z, u_mm) - alpha^2 |e_u^*|^2``.
 
     ``r_safe = eps^T Q eps + R_u(u_mm) + B(z)`` of eq. (17), with Q diagonal and applied to the
     reference-frame error ``eps = (a, b, c)`` (for ``Q = diag(q, q, q_theta)`` this equals the
@@ -273,7 +273,7 @@ class EventLearner:
 
     def _norm(self, n_sq: float) -> float:
         if self.law == 'paper':
-            return (1.0 + n_sq) ** 2
+            return (1.0 + n_sq) * (1.0 + n_sq)        # inf, not OverflowError
         return self.nu_sq + n_sq
 
     def _project(self, w: list[float]) -> None:
