@@ -12,9 +12,17 @@ from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigErr
 
 def test_defaults_are_valid():
     cfg = ControllerConfig()
-    assert cfg.mode == 'etc' and cfg.trigger_form == 'guarded' and cfg.learning
+    assert cfg.mode == 'etc' and cfg.trigger_form == 'guarded' and cfg.safety_filter
     assert cfg.alpha ** 2 > min(cfg.R)
     EtcController(cfg)
+
+
+def test_node_declares_every_configuration_field_with_its_default():
+    import dataclasses
+    from wmr_etc_controller.controller_node import config_from_parameters, PARAMETER_DEFAULTS
+    fields = {f.name for f in dataclasses.fields(ControllerConfig)}
+    assert fields <= set(PARAMETER_DEFAULTS)
+    assert config_from_parameters(dict(PARAMETER_DEFAULTS)) == ControllerConfig()
 
 
 @pytest.mark.parametrize('changes,pattern', [
@@ -48,6 +56,14 @@ def test_defaults_are_valid():
     ({'initial_weights': (1.0, 2.0)}, 'initial_weights'),
     ({'initial_weights': ''}, 'initial_weights'),
     ({'kanayama_k_y': 0.0}, 'kanayama_k_y'),
+    ({'look_ahead': 0.5}, 'look_ahead .* below lane_half_width'),
+    ({'look_ahead': 0.0}, 'look_ahead'),
+    ({'safety_margin': -0.01}, 'safety_margin'),
+    ({'disturbance_bound_omega': math.nan}, 'disturbance_bound_omega'),
+    ({'cbf_rate': 0.0}, 'cbf_rate'),
+    ({'observer_gain': 1.0}, 'observer_gain'),
+    ({'bias_gain': 0.1}, 'bias_gain'),
+    ({'safety_weights': (1.0, 0.0)}, 'safety_weights'),
 ])
 def test_invalid_values_raise_naming_the_parameter(changes, pattern):
     with pytest.raises(ControllerConfigError, match=pattern):

@@ -1,7 +1,7 @@
 """Configuration of the event-triggered controller: every gain and option, validated.
 
 :class:`ControllerConfig` carries the same names as the parameters of ``controller_node``; it
-checks each value and the rules across values (eq. 19's ``alpha^2 > min(R)``, Theorem 1's
+checks each value and the rules across values (eq. 19's ``alpha^2 > max(R)``, Theorem 1's
 learning gains, the trigger's cap against the input box U_c of eq. 6) and raises
 :class:`ControllerConfigError`, a :class:`wmr_common.parameters.ParameterError`, so the node
 and a script catch one error type.
@@ -18,6 +18,7 @@ from wmr_common.unicycle import ActuatorLimits
 from wmr_etc_controller.critic import BASES, Basis
 from wmr_etc_controller.learning import validate_learning_gains
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
+from wmr_etc_controller.safety import SafetyConfig
 
 #: Controller modes.
 MODES = ('etc', 'periodic', 'kanayama')
@@ -48,7 +49,7 @@ class ControllerConfig:
     R : tuple of 2 floats
         Diagonal of R in eq. (18) (``[s^2/m^2, s^2/rad^2]``), positive.
     alpha : float
-        Attenuation level of eq. (19), (23), (25); ``alpha^2 > min(R)`` required.
+        Attenuation level of eq. (19), (23), (25); ``alpha^2 > max(R)`` required (game Riccati).
     gamma : float
         Zeno guard of eq. (25) [norm of (m/s, rad/s)], positive.
     alpha1, alpha2 : float
@@ -91,6 +92,30 @@ class ControllerConfig:
         Guarded trigger: longest time between events [s], positive.
     kanayama_k_x, kanayama_k_y, kanayama_k_theta : float
         Gains of the Kanayama baseline [1/s, 1/m^2, 1/m], positive.
+    safety_filter : bool
+        Pass every command through the CBF safety filter (``safety.py``): lane and obstacles.
+    look_ahead : float
+        ``l``, distance of the look-ahead point of the safety barriers [m], > 0.
+    safety_margin : float
+        ``eps_s``: clearance the filter keeps between the robot disc and every obstacle [m].
+    robot_radius : float
+        ``r`` [m]; the trajectory's own robot radius is used when larger.
+    cbf_rate : float
+        ``k_alpha`` of the CBF condition ``h' >= -k_alpha h`` [1/s], > 0.
+    disturbance_bound_v, disturbance_bound_omega : float
+        Declared bound on the input disturbance [m/s, rad/s], >= 0 (robust margins).
+    odom_error_xy, odom_error_theta : float
+        Declared bound on the odometry pose error [m, rad], >= 0.
+    sampling_period : float
+        Longest time between odometry samples the filter's margins allow for [s], > 0.
+    safety_weights : tuple of 2 floats
+        Weights of the filter's QP on changes of v and omega [s^2/m^2, s^2/rad^2], positive.
+        Not R of (18): the look-ahead point moves only ``l omega`` by turning, so with equal
+        weights the filter brakes in front of an obstacle instead of steering round it.
+    observer_gain : float
+        alpha of the pose observer (``estimation.py``), in [0, 1); 0 = raw odometry.
+    bias_gain : float
+        beta of the input-bias estimate (integral action), in [0, observer_gain); 0 = off.
     """
 
     mode: str = 'etc'
@@ -113,7 +138,7 @@ class ControllerConfig:
     basis: str = 'quadratic'
     initial_weights: str | tuple[float, ...] = 'lqr'
     lqr_speed: float = 0.0
-    learning: bool = True
+    learning: bool = False
     weight_bound: float = 1.0
     probing_v: float = 0.0
     probing_omega: float = 0.0
@@ -123,6 +148,19 @@ class ControllerConfig:
     kanayama_k_x: float = 1.0
     kanayama_k_y: float = 4.0
     kanayama_k_theta: float = 4.0
+    safety_filter: bool = True
+    look_ahead: float = 0.05
+    safety_margin: float = 0.02
+    robot_radius: float = 0.2
+    cbf_rate: float = 10.0
+    disturbance_bound_v: float = 0.1
+    disturbance_bound_omega: float = 0.3
+    odom_error_xy: float = 0.005
+    odom_error_theta: float = 0.01
+    sampling_period: float = 0.02
+    safety_weights: tuple[float, ...] = (1.0, 0.01)
+    observer_gain: float = 0.05
+    bias_gain: float = 0.000625
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -134,10 +172,16 @@ class ControllerConfig:
         if len(r) != 2 or not all(math.isfinite(x) and x > 0.0 for x in r):
             raise ControllerConfigError(f'R must be 2 positive finite numbers, got {self.R!r}')
         object.__setattr__(self, 'Q', q)
+        sw = tuple(float(x) for x in self.safety_weights)
+        if len(sw) != 2 or not all(math.isfinite(x) and x > 0.0 for x in sw):
+            raise ControllerConfigError(
+                f'safety_weights must be 2 positive finite numbers, got {self.safety_weights!r}')
+        object.__setattr__(self, 'safety_weights', sw)
         object.__setattr__(self, 'R', r)
         for name in ('alpha', 'gamma', 'k_p', 'c', 'lane_half_width', 'ubar_floor',
                      'weight_bound', 'threshold_cap', 'max_inter_event_time', 'kanayama_k_x',
-                     'kanayama_k_y', 'kanayama_k_theta'):
+                     'kanayama_k_y', 'kanayama_k_theta', 'look_ahead', 'cbf_rate',
+                     'sampling_period'):
             _positive(name, getattr(self, name))
         try:
             validate_attenuation(self.alpha, r)
@@ -172,6 +216,23 @@ class ControllerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ControllerConfigError(f'{name} must be >= 0, got {value!r}')
+        for name in ('safety_margin', 'robot_radius', 'disturbance_bound_v',
+                     'disturbance_bound_omega', 'odom_error_xy', 'odom_error_theta'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                raise ControllerConfigError(f'{name} must be >= 0 and finite, got {value!r}')
+        if not (math.isfinite(self.observer_gain) and 0.0 <= self.observer_gain < 1.0):
+            raise ControllerConfigError(
+                f'observer_gain must lie in [0, 1), got {self.observer_gain!r}')
+        if not (math.isfinite(self.bias_gain) and 0.0 <= self.bias_gain
+                and (self.bias_gain < self.observer_gain or self.bias_gain == 0.0)):
+            raise ControllerConfigError(
+                f'bias_gain ({self.bias_gain!r}) must lie in [0, observer_gain = '
+                f'{self.observer_gain!r}) (0 turns the bias estimate off)')
+        if self.safety_filter and self.look_ahead >= self.lane_half_width:
+            raise ControllerConfigError(
+                f'look_ahead ({self.look_ahead!r}) must be below lane_half_width '
+                f'({self.lane_half_width!r}): the lane barrier is tightened by it')
         if self.c >= self.lane_half_width:
             raise ControllerConfigError(
                 f'c ({self.c!r}) must be below lane_half_width ({self.lane_half_width!r})')
@@ -198,6 +259,18 @@ class ControllerConfig:
         """The trigger rule of eq. (25) built from this configuration."""
         return TriggerRule(self.trigger_form, self.alpha, self.gamma, self.threshold_cap,
                            self.max_inter_event_time)
+
+    @property
+    def safety(self) -> SafetyConfig | None:
+        """Settings of the safety filter (``safety.py``), or None when it is off."""
+        if not self.safety_filter:
+            return None
+        return SafetyConfig(self.limits, (self.safety_weights[0], self.safety_weights[1]),
+                            self.look_ahead,
+                            self.safety_margin, self.robot_radius, self.lane_half_width,
+                            self.cbf_rate, self.disturbance_bound_v,
+                            self.disturbance_bound_omega, self.odom_error_xy,
+                            self.odom_error_theta, self.sampling_period)
 
     def replace(self, **changes: Any) -> ControllerConfig:
         """Return a validated copy with some fields changed."""

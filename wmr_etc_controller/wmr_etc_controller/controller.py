@@ -343,10 +343,10 @@ class EtcController:
 
         if cfg.mode == 'kanayama':
             v, w = kanayama_control(x, y, theta, x_d, y_d, th_d, v_d, w_d, self.kanayama_gains)
-            reason = self._resume_reason or 'trigger'
+            first = self._resume_reason or 'trigger'
             self._resume_reason = ''
             command, feasible = self._send(v, w)
-            event = self._event(t, tau, reason if feasible else 'infeasible', command, error,
+            event = self._event(t, tau, first if feasible else 'infeasible', command, error,
                                 h, 0.0, 0.0, 0.0)
             return TickResult(command, event, None, error, h)
 

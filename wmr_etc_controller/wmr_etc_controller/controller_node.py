@@ -116,6 +116,32 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('kanayama_k_y', 4.0, 'Kanayama baseline gain K_y [1/m^2]', 0.0, 1e4, positive=True),
     _P('kanayama_k_theta', 4.0, 'Kanayama baseline gain K_theta [1/m]', 0.0, 1e4,
        positive=True),
+    _P('safety_filter', True, 'pass every command through the CBF safety filter (lane and '
+       'every obstacle, the full input box; issue 11)'),
+    _P('look_ahead', 0.05, 'look-ahead distance l of the safety barriers; below '
+       'lane_half_width [m]', 0.0, 10.0, positive=True),
+    _P('safety_margin', 0.02, 'clearance eps_s the filter keeps between the robot disc and '
+       'every obstacle [m]', 0.0, 10.0),
+    _P('robot_radius', 0.2, "robot radius r for the obstacle barriers; the trajectory's is "
+       'used when larger [m]', 0.0, 10.0),
+    _P('cbf_rate', 10.0, "k_alpha of the CBF condition h' >= -k_alpha h [1/s]", 0.0, 1e4,
+       positive=True),
+    _P('disturbance_bound_v', 0.1, 'declared bound on the input disturbance of v (robust '
+       'margin) [m/s]', 0.0, 100.0),
+    _P('disturbance_bound_omega', 0.3, 'declared bound on the input disturbance of omega '
+       '(robust margin) [rad/s]', 0.0, 100.0),
+    _P('odom_error_xy', 0.005, 'declared bound on the odometry position error [m]', 0.0,
+       100.0),
+    _P('odom_error_theta', 0.01, 'declared bound on the odometry heading error [rad]', 0.0,
+       10.0),
+    _P('sampling_period', 0.02, 'longest odometry period the safety margins allow for [s]',
+       0.0, 10.0, positive=True),
+    _P('safety_weights', [1.0, 0.01], "weights of the safety QP on changes of v and omega "
+       '[s^2/m^2, s^2/rad^2]; > 0', length=2),
+    _P('observer_gain', 0.05, 'pose observer gain alpha (odometry filtering); 0 = raw '
+       'odometry [-]', 0.0, 0.999),
+    _P('bias_gain', 0.000625, 'input-bias estimate gain beta (integral action), below '
+       'observer_gain; 0 = off [-]', 0.0, 0.999),
 )
 
 #: The node's own parameters.
@@ -173,7 +199,7 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
         Naming the parameter and its allowed range.
     """
     kwargs = {name: values[name] for name in _CONFIG_FIELDS if name in values}
-    for name in ('Q', 'R'):
+    for name in ('Q', 'R', 'safety_weights'):
         if name in kwargs:
             kwargs[name] = tuple(float(x) for x in kwargs[name])
     if 'initial_weights' in kwargs:
@@ -182,7 +208,7 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
 
 
 def validate_parameters(values: dict[str, Any]) -> ControllerConfig:
-    """The cross-parameter rules: build the configuration and the controller once.
+    """Check the cross-parameter rules: build the configuration and the controller once.
 
     Choices and ranges of single parameters are checked by their :class:`ParameterSpec`.
 

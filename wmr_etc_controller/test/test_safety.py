@@ -1,0 +1,189 @@
+"""The safety filter: barrier derivatives, the exact QP, infeasibility, forward invariance."""
+
+import math
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from wmr_bringup.closed_loop import line_reference
+from wmr_common.unicycle import ActuatorLimits, step_exact
+from wmr_etc_controller.barrier import LanePath
+from wmr_etc_controller.estimation import arc_scalar, BiasObserver
+from wmr_etc_controller.safety import SafetyConfig, SafetyFilter
+
+LIMITS = ActuatorLimits(-0.2, 1.0, -1.5, 1.5)
+
+
+def _filter(**changes):
+    cfg = SafetyConfig(limits=LIMITS, disturbance_bound_v=0.0, disturbance_bound_omega=0.0,
+                       odom_error_xy=0.0, odom_error_theta=0.0, **changes)
+    return SafetyFilter(cfg)
+
+
+def _obstacle_h(pose, obstacle, cfg):
+    # Independent oracle: the barrier of the look-ahead point from its definition.
+    x, y, th = pose
+    qx, qy = x + cfg.look_ahead * math.cos(th), y + cfg.look_ahead * math.sin(th)
+    return (math.hypot(qx - obstacle[0], qy - obstacle[1])
+            - (obstacle[2] + cfg.robot_radius + cfg.safety_margin + cfg.look_ahead))
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=st.floats(-1.0, 1.0), y=st.floats(-1.0, 1.0), th=st.floats(-3.0, 3.0),
+       v=st.floats(-0.2, 1.0), w=st.floats(-1.5, 1.5))
+def test_row_is_the_time_derivative_of_the_obstacle_barrier(x, y, th, v, w):
+    # With no margins and k_alpha = 1: b = -h, so a^T u = h' must match a finite difference.
+    obstacle = (1.5, 0.4, 0.3)
+    filt = _filter(cbf_rate=1.0, sampling_period=1e-12)
+    filt.set_obstacles([obstacle])
+    h = filt.build(x, y, th)
+    if not filt.constraints:           # far away: the row is skipped as never active
+        return
+    a_v, a_w, b, _ = filt.constraints[0]
+    assert h == pytest.approx(_obstacle_h((x, y, th), obstacle, filt.config), abs=1e-12)
+    assert b == pytest.approx(-h, abs=1e-9)
+    dt = 1e-6
+    after = step_exact([x, y, th], v, w, dt)
+    fd = (_obstacle_h(after, obstacle, filt.config) - h) / dt
+    assert a_v * v + a_w * w == pytest.approx(fd, abs=1e-4)
+
+
+def test_lane_rows_are_the_derivative_of_the_lane_barrier():
+    lane_half = 0.4
+    filt = _filter(cbf_rate=1.0, sampling_period=1e-12, lane_half_width=lane_half)
+    traj = line_reference(0.5, 10.0)
+    filt.set_lane(LanePath(traj))
+    pose, u, dt = (2.0, 0.1, 0.3), (0.7, -0.4), 1e-6
+    filt.build(*pose, time=4.0)
+    rows = filt.constraints
+    assert len(rows) == 2
+    after = step_exact(pose, *u, dt)
+    q_y = pose[1] + 0.05 * math.sin(pose[2])
+    q_y1 = after[1] + 0.05 * math.sin(after[2])
+    for a_v, a_w, b, name in rows:
+        # oracle: on the line y = 0, d(q) = q_y; h_left = (r - l) - d, h_right = (r - l) + d
+        sign = -1.0 if name == 'lane left' else 1.0
+        assert name in ('lane left', 'lane right')
+        assert b == pytest.approx(-(lane_half - 0.05 + sign * q_y), abs=1e-9)
+        assert a_v * u[0] + a_w * u[1] == pytest.approx(sign * (q_y1 - q_y) / dt, abs=1e-4)
+
+
+def _oracle_qp(rows, nominal, weights):
+    cons = [{'type': 'ineq', 'fun': lambda u, a=a: a[0] * u[0] + a[1] * u[1] - a[2]}
+            for a in rows]
+    bounds = [(LIMITS.v_min, LIMITS.v_max), (LIMITS.omega_min, LIMITS.omega_max)]
+    best = None
+    for start in ([0.0, 0.0], [0.9, 1.4], [0.9, -1.4], [-0.1, 0.0], list(nominal)):
+        res = minimize(lambda u: weights[0] * (u[0] - nominal[0]) ** 2
+                       + weights[1] * (u[1] - nominal[1]) ** 2, start, method='SLSQP',
+                       bounds=bounds, constraints=cons, options={'ftol': 1e-12, 'maxiter': 200})
+        feasible = all(c['fun'](res.x) >= -1e-7 for c in cons)
+        if feasible and (best is None or res.fun < best.fun):
+            best = res
+    return best
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_qp_matches_a_generic_solver(seed):
+    rng = np.random.default_rng(seed)
+    filt = _filter(hold_margin=0.0)
+    obstacles = [(rng.uniform(-0.6, 1.2), rng.uniform(-0.8, 0.8), rng.uniform(0.05, 0.3))
+                 for _ in range(5)]
+    filt.set_obstacles(obstacles)
+    pose = (0.0, 0.0, rng.uniform(-math.pi, math.pi))
+    filt.build(*pose)
+    nominal = (rng.uniform(-0.2, 1.0), rng.uniform(-1.5, 1.5))
+    result = filt.solve(*nominal)
+    rows = [(a, b, c) for a, b, c, _ in filt.constraints]
+    oracle = _oracle_qp(rows, nominal, filt.config.weights)
+    if oracle is None:
+        assert not result.feasible
+        return
+    assert result.feasible
+    assert filt.slack(result.v, result.omega) >= -1e-6
+    w = filt.config.weights
+    cost = w[0] * (result.v - nominal[0]) ** 2 + w[1] * (result.omega - nominal[1]) ** 2
+    assert cost == pytest.approx(oracle.fun, abs=1e-6)
+
+
+def test_nominal_inside_is_untouched_and_outside_is_projected():
+    filt = _filter(cbf_rate=1.0)
+    filt.set_obstacles([(1.0, 0.0, 0.3)])
+    filt.build(0.0, 0.0, 0.0)
+    away = filt.solve(-0.1, 0.0)
+    assert not away.modified and (away.v, away.omega) == (-0.1, 0.0)
+    ahead = filt.solve(1.0, 0.0)        # straight at it: h' = -1 < -h = -0.38
+    assert ahead.modified and ahead.feasible and filt.slack(ahead.v, ahead.omega) >= -1e-9
+    assert ahead.active == 'obstacle 0'
+
+
+def test_infeasible_brakes_and_turns_away():
+    # Inside the inflated disc of an obstacle ahead-left: no input satisfies h' >= k |h|.
+    filt = _filter(hold_margin=0.0)
+    filt.set_obstacles([(0.3, 0.25, 0.2)])
+    h = filt.build(0.0, 0.0, 0.0)
+    assert h < 0.0
+    result = filt.solve(0.8, 0.0)
+    assert not result.feasible and result.v == 0.0
+    assert result.omega < 0.0          # turns right, away from the obstacle on the left
+
+
+def _uniform(rng, bound):
+    return rng.uniform(-bound, bound) if bound > 0.0 else 0.0
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_filter_keeps_the_true_state_safe_under_bounded_disturbance_and_noise(seed):
+    """Forward invariance (module docstring): a nominal driving straight into an obstacle and
+    out of the lane, disturbance and odometry error drawn inside their declared bounds."""
+    rng = np.random.default_rng(seed)
+    cfg = SafetyConfig(limits=LIMITS, disturbance_bound_v=0.1, disturbance_bound_omega=0.4,
+                       odom_error_xy=0.01, odom_error_theta=0.02, sampling_period=0.02,
+                       lane_half_width=0.4)
+    filt = SafetyFilter(cfg)
+    obstacle = (3.0, rng.uniform(-0.2, 0.2), 0.3)
+    filt.set_obstacles([obstacle])
+    traj = line_reference(0.5, 20.0)
+    filt.set_lane(LanePath(traj))
+    pose = np.array([0.0, rng.uniform(-0.2, 0.2), rng.uniform(-0.5, 0.5)])
+    bias = (_uniform(rng, 0.05), _uniform(rng, 0.2))
+    held = None
+    worst_gap, worst_lane = math.inf, math.inf
+    for k in range(600):
+        meas = pose + [_uniform(rng, 0.01 / math.sqrt(2)), _uniform(rng, 0.01 / math.sqrt(2)),
+                       _uniform(rng, 0.02)]
+        filt.build(*meas, time=0.01 * k)
+        nominal = (0.9, 0.8 * math.sin(0.02 * k))       # ignores lane and obstacle
+        if held is None or filt.slack(*held) < 0.0 or k % 7 == 0:
+            result = filt.solve(*nominal)
+            held = (result.v, result.omega)
+        for _ in range(4):                              # 4 physics steps of 5 ms per tick
+            dv = bias[0] + _uniform(rng, 0.05)
+            dw = bias[1] + _uniform(rng, 0.2)
+            pose = step_exact(pose, held[0] + dv, held[1] + dw, 0.005)
+            gap = math.hypot(pose[0] - obstacle[0], pose[1] - obstacle[1]) - obstacle[2] - 0.2
+            worst_gap = min(worst_gap, gap)
+            worst_lane = min(worst_lane, 0.4 - abs(pose[1]))
+    assert worst_gap >= cfg.safety_margin - 1e-3
+    assert worst_lane >= -1e-3
+
+
+def test_observer_estimates_a_constant_yaw_bias_and_filters_noise():
+    rng = np.random.default_rng(3)
+    obs = BiasObserver(0.05, 0.05 ** 2 / 4)
+    pose = (0.0, 0.0, 0.0)
+    command = (0.5, 0.1)
+    errors = []
+    for k in range(1000):
+        pose = arc_scalar(*pose, command[0] + 0.02, command[1] + 0.2, 0.01)
+        meas = (pose[0] + rng.normal(0, 0.005), pose[1] + rng.normal(0, 0.005),
+                pose[2] + rng.normal(0, 0.01))
+        est = obs.update(0.01 * (k + 1), meas, command)
+        if k > 500:
+            errors.append(est[2] - pose[2])
+    assert obs.bias_w == pytest.approx(0.2, abs=0.02)
+    assert obs.bias_v == pytest.approx(0.02, abs=0.02)
+    assert np.std(errors) < 0.5 * 0.01                   # heading noise at least halved

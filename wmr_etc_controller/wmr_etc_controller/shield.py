@@ -1,0 +1,170 @@
+"""What stands between the nominal policy and the robot: bias compensation and the safety filter.
+
+:class:`SafetyShield` is the part of the controller's tick that issue 11 adds, kept out of
+``controller.py``:
+
+- :meth:`observe` filters the odometry and estimates the input bias
+  (:class:`~wmr_etc_controller.estimation.BiasObserver`); the nominal policy uses its pose;
+- :meth:`build` forms the CBF constraints of :mod:`~wmr_etc_controller.safety` at the *raw*
+  odometry pose (the margins assume the declared odometry error bound, which holds for the
+  measurement, not for a filtered estimate);
+- :meth:`held_is_unsafe` is the per-tick check of the held command (an event with reason
+  ``'safety'``);
+- :meth:`command` turns the nominal control into the command to send: ``u - b_hat``
+  (integral action), then the safety QP over the full input box.
+
+Obstacles come from two sources, the trajectory (its ``obstacles``) and the latched
+``wmr/obstacles`` topic; the filter uses their union, so an obstacle the plan does not know
+about still counts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_etc_controller.barrier import LanePath
+from wmr_etc_controller.estimation import BiasObserver
+from wmr_etc_controller.safety import FilterResult, SafetyConfig, SafetyFilter
+
+
+@dataclasses.dataclass
+class ShieldStats:
+    """Counters of the shield over a trajectory.
+
+    Attributes
+    ----------
+    filtered : int
+        Commands the safety filter changed.
+    infeasible : int
+        Filter solutions with no feasible input (brake and turn away).
+    unsafe_held : int
+        Ticks at which the held command failed the safety check.
+    min_h : float
+        Smallest safety barrier value (minus its odometry margin) seen [m].
+    """
+
+    filtered: int = 0
+    infeasible: int = 0
+    unsafe_held: int = 0
+    min_h: float = math.inf
+
+
+class SafetyShield:
+    """Bias compensation and safety filter of the controller (module docstring).
+
+    Parameters
+    ----------
+    config : SafetyConfig or None
+        None: no safety filter (commands are only clipped into ``limits``).
+    observer : BiasObserver
+    limits : ActuatorLimits
+        U_c of eq. (6).
+    """
+
+    def __init__(self, config: SafetyConfig | None, observer: BiasObserver,
+                 limits: ActuatorLimits) -> None:
+        self.config = config
+        self.filter = SafetyFilter(config) if config is not None else None
+        self.observer = observer
+        self.limits = limits
+        self.stats = ShieldStats()
+        self._sources: dict[str, list[tuple[float, float, float]]] = {}
+        self._robot_radius = config.robot_radius if config is not None else 0.0
+
+    # -- environment -----------------------------------------------------------------------
+
+    def set_obstacles(self, source: str, rows: Sequence[Sequence[float]]) -> None:
+        """Set the obstacles ``(x, y, R)`` of one source ('trajectory', 'topic', ...)."""
+        self._sources[source] = [(float(r[0]), float(r[1]), float(r[2])) for r in rows]
+        self._update_obstacles()
+
+    def _update_obstacles(self) -> None:
+        if self.filter is None:
+            return
+        union = sorted({row for rows in self._sources.values() for row in rows})
+        self.filter.set_obstacles(union)
+
+    @property
+    def obstacles(self) -> list[tuple[float, float, float]]:
+        """The union of every source's obstacles."""
+        return sorted({row for rows in self._sources.values() for row in rows})
+
+    def set_trajectory(self, trajectory: TimedTrajectory, robot_radius: float = 0.0) -> None:
+        """Set the lane (the tracked path) and reset the observer and the counters.
+
+        A ``robot_radius`` larger than the configured one (the planner's) is used instead.
+        """
+        self.stats = ShieldStats()
+        self.observer.reset()
+        cfg = self.config
+        if cfg is None:
+            return
+        if robot_radius > cfg.robot_radius:
+            cfg = dataclasses.replace(cfg, robot_radius=float(robot_radius))
+        if cfg is not self.config or self.filter is None:
+            self.config = cfg
+            self.filter = SafetyFilter(cfg)
+            self._update_obstacles()
+        controls = trajectory.controls
+        kappa = 0.0
+        for v, w in controls:
+            if abs(v) > 1e-3:
+                kappa = max(kappa, abs(w / v))
+        self.filter.set_lane(LanePath(trajectory), min(kappa, 1.0 / cfg.look_ahead))
+
+    # -- per tick ----------------------------------------------------------------------------
+
+    def observe(self, t: float, pose: Sequence[float],
+                sent: tuple[float, float]) -> tuple[float, float, float]:
+        """Return the filtered pose for the nominal policy; ``sent`` was held since last tick."""
+        return self.observer.update(t, pose, sent)
+
+    def build(self, pose: Sequence[float], time: float) -> float:
+        """Form the safety constraints at the raw pose; return the smallest barrier [m]."""
+        if self.filter is None:
+            return math.inf
+        h = self.filter.build(float(pose[0]), float(pose[1]), float(pose[2]), time)
+        if h < self.stats.min_h:
+            self.stats.min_h = h
+        return h
+
+    def held_is_unsafe(self, held: tuple[float, float]) -> bool:
+        """Return True if the held command violates this tick's constraints (per-tick check)."""
+        if self.filter is None or self.filter.slack(held[0], held[1]) >= 0.0:
+            return False
+        self.stats.unsafe_held += 1
+        return True
+
+    def command(self, v: float, omega: float) -> tuple[float, float, FilterResult | None]:
+        """Return the command to send for the nominal control ``(v, omega)``.
+
+        Subtracts the bias estimate, then filters (or clips into U_c without a filter).
+        Returns ``(v, omega, result)`` with the filter's result (None without a filter).
+        """
+        obs = self.observer
+        v -= obs.bias_v
+        omega -= obs.bias_w
+        if self.filter is None:
+            lim = self.limits
+            return (min(max(v, lim.v_min), lim.v_max),
+                    min(max(omega, lim.omega_min), lim.omega_max), None)
+        result = self.filter.solve(v, omega)
+        if not result.feasible:
+            self.stats.infeasible += 1
+        if result.modified and result.active:
+            self.stats.filtered += 1
+        return result.v, result.omega, result
+
+    def target(self, v: float, omega: float) -> tuple[float, float]:
+        """Return what :meth:`command` would send now, without counting (for the trigger)."""
+        obs = self.observer
+        lim = self.limits
+        v = min(max(v - obs.bias_v, lim.v_min), lim.v_max)
+        omega = min(max(omega - obs.bias_w, lim.omega_min), lim.omega_max)
+        if self.filter is None or self.filter.slack(v, omega) >= 0.0:
+            return v, omega
+        result = self.filter.solve(v, omega)
+        return result.v, result.omega
