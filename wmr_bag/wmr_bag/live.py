@@ -6,8 +6,9 @@ and served as it came off the wire. Channels carry the message encoding ``cdr`` 
 ``ros2msg`` schema with every dependency embedded (:func:`.msgdefs.full_text`, the text the
 bag's schemas hold), so the Foxglove app decodes them without ROS installed. The server
 listens on 127.0.0.1 only. A client that connects late is sent the last message of each
-transient-local topic (the plan and the trajectory are published once) when it subscribes;
-a client that disconnects only stops being sent messages.
+transient-local topic (the plan and the trajectory are published once) when it subscribes
+(the server is one sink, so clients already subscribed get that message again); a client
+that disconnects only stops being sent messages.
 
 ``foxglove-sdk`` is optional (pinned in requirements/constraints.txt); without it
 :class:`LiveView` raises :class:`LiveViewError` with the install command.
