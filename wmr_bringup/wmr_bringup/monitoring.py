@@ -169,7 +169,7 @@ class Monitor:
         return intruder_problems(self.publisher_nodes(), self.expected)
 
     def busy_topics(self) -> list[str]:
-        """The run's topics that have a publisher already (before anything was started)."""
+        """Return the run's topics that have a publisher already (before anything was started)."""
         return [f'{name} ({", ".join(nodes)})'
                 for name, nodes in sorted(self.publisher_nodes().items()) if nodes]
 
@@ -216,7 +216,7 @@ class Progress:
 
 def progress_text(elapsed: float, total: float, events: dict[str, int],
                   errors: dict[str, float]) -> str:
-    """The progress line, e.g. ``tracking 5.0/20.0 s (15.0 s left): robot1 12 ev 2.1 mm``."""
+    """Return the progress line: ``tracking 5.0/20.0 s (15.0 s left): robot1 12 ev 2.1 mm``."""
     left = max(total - elapsed, 0.0)
     parts = [f'{name} {events.get(name, 0)} ev '
              + (f'{1000.0 * errors[name]:.1f} mm' if name in errors else 'n/a')

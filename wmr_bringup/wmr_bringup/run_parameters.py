@@ -155,7 +155,7 @@ def write_params(path: pathlib.Path, params: dict) -> pathlib.Path:
 
 
 def field_line(text: str, field: str) -> int | None:
-    """The line (1-based) of ``field`` (e.g. ``robots[1].reference.speed``) in YAML ``text``.
+    """Return the line (1-based) of ``field`` (e.g. ``robots[1].reference.speed``) in ``text``.
 
     The deepest part of the path that exists is used (a missing field: its parent); None if
     the text does not parse or the path starts nowhere.

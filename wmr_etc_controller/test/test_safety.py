@@ -137,8 +137,11 @@ def _uniform(rng, bound):
 
 @pytest.mark.parametrize('seed', range(6))
 def test_filter_keeps_the_true_state_safe_under_bounded_disturbance_and_noise(seed):
-    """Forward invariance (module docstring): a nominal driving straight into an obstacle and
-    out of the lane, disturbance and odometry error drawn inside their declared bounds."""
+    """Forward invariance (module docstring) under bounded disturbance and odometry error.
+
+    A nominal drives straight into an obstacle and out of the lane; the disturbance and the
+    odometry error are drawn inside their declared bounds.
+    """
     rng = np.random.default_rng(seed)
     cfg = SafetyConfig(limits=LIMITS, disturbance_bound_v=0.1, disturbance_bound_omega=0.4,
                        odom_error_xy=0.01, odom_error_theta=0.02, sampling_period=0.02,

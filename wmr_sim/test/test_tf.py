@@ -27,7 +27,7 @@ JAZZY = get_typestore(Stores.ROS2_JAZZY)
 
 
 def _wire_hash(context, msg_type, name):
-    """The type hash rclpy announces for a publisher of ``msg_type`` (the generated one)."""
+    """Return the type hash rclpy announces for a publisher of ``msg_type`` (the generated one)."""
     node = rclpy.create_node('tf_hash', context=context)
     try:
         node.create_publisher(msg_type, name, 10)
