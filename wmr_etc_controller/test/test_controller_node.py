@@ -401,3 +401,39 @@ def test_default_bag_goes_under_ros_home_not_the_working_directory(rclpy_context
         node.destroy_node()
     assert list(work.iterdir()) == []
     assert (bag / 'metadata.yaml').exists()
+
+
+def test_obstacles_from_the_trajectory_and_the_topic_both_reach_the_filter(rclpy_context,
+                                                                           tmp_path):
+    from wmr_interfaces.msg import CircleObstacle, ObstacleArray
+    node = _make_node(rclpy_context, tmp_path, record_bag=False)
+    peer = rclpy.create_node('obstacle_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    try:
+        traj_pub = peer.create_publisher(Trajectory, 'wmr/trajectory', LATCHED)
+        obs_pub = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
+        msg = _trajectory_msg(line_reference(duration=2.0), 0.0)
+        msg.obstacles = [CircleObstacle(x=1.0, y=0.5, radius=0.2)]
+        msg.robot_radius = 0.25
+        traj_pub.publish(msg)
+        extra = ObstacleArray()
+        extra.obstacles = [CircleObstacle(x=3.0, y=-0.4, radius=0.3),
+                           CircleObstacle(x=1.0, y=0.5, radius=-1.0)]      # invalid: refused
+        obs_pub.publish(extra)
+        good = ObstacleArray()
+        good.obstacles = [CircleObstacle(x=3.0, y=-0.4, radius=0.3)]
+        deadline = time.monotonic() + 10.0
+        while len(node.controller.shield.obstacles) < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        obs_pub.publish(good)
+        deadline = time.monotonic() + 10.0
+        while len(node.controller.shield.obstacles) < 2 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        assert node.controller.shield.obstacles == [(1.0, 0.5, 0.2), (3.0, -0.4, 0.3)]
+        assert node._robot_radius == 0.25
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import math
 import os
 import pathlib
 import signal
@@ -46,6 +47,7 @@ from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
+from wmr_common.conversions import obstacles_from_message
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    ParameterSpec, print_help_if_asked, unknown_overrides)
 from wmr_etc_controller import conversions as conv
@@ -53,7 +55,7 @@ from wmr_etc_controller.config import ControllerConfig, LANE_REFERENCES, MODES
 from wmr_etc_controller.controller import EtcController, TickResult
 from wmr_etc_controller.critic import BASES
 from wmr_etc_controller.policy import TRIGGER_FORMS
-from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
+from wmr_interfaces.msg import CriticState, ObstacleArray, Trajectory, TriggerEvent
 
 #: Reference sources and start modes.
 REFERENCE_SOURCES = ('trajectory', 'path')
@@ -283,6 +285,10 @@ class ControllerNode(Node):
             self._open_bag()
 
         self.create_subscription(Odometry, 'odom', self._on_odom, sensor)
+        # Obstacles for the safety filter: the trajectory's and the latched wmr/obstacles.
+        self._obstacles: dict[str, list[tuple[float, float, float]]] = {}
+        self._robot_radius = 0.0
+        self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
         if self._params['reference_source'] == 'trajectory':
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
@@ -463,9 +469,29 @@ class ControllerNode(Node):
         if self._pending_config is not None:
             self.config, self._pending_config = self._pending_config, None
             self.controller = EtcController(self.config)
-        self.controller.set_trajectory(trajectory, t0)
+            self._push_obstacles()
+        self.controller.set_trajectory(trajectory, t0, self._robot_radius)
         self.get_logger().info(f'tracking a {trajectory.duration:.2f} s trajectory from '
                                f't0 = {t0:.3f} s')
+
+    def _push_obstacles(self) -> None:
+        for source, rows in self._obstacles.items():
+            self.controller.set_obstacles(source, rows)
+
+    def _set_obstacles(self, source: str, rows: list[tuple[float, float, float]]) -> None:
+        if rows != self._obstacles.get(source):
+            self.get_logger().info(f'safety filter: {len(rows)} obstacle(s) from {source}')
+        self._obstacles[source] = rows
+        self.controller.set_obstacles(source, rows)
+
+    def _on_obstacles(self, msg: ObstacleArray) -> None:
+        try:
+            rows = [(float(x), float(y), float(r)) for x, y, r in obstacles_from_message(msg)]
+        except ValueError as exc:
+            self.get_logger().error(f'wmr/obstacles rejected: {exc}; keeping the previous '
+                                    'obstacles', throttle_duration_sec=2.0)
+            return
+        self._set_obstacles('wmr/obstacles', rows)
 
     def _accept_reference(self, trajectory: Any, stamp: float) -> None:
         tracking = self.controller.state in ('tracking', 'stopped')
@@ -487,10 +513,18 @@ class ControllerNode(Node):
                 self._set_state(f'fault: trajectory rejected: {exc}')
             return
         self._frame_id = msg.header.frame_id or 'odom'
+        rows = [(float(o.x), float(o.y), float(o.radius)) for o in msg.obstacles]
+        bad = [row for row in rows if not (all(map(math.isfinite, row)) and row[2] > 0.0)]
+        if bad:
+            self.get_logger().error(f'wmr/trajectory: ignoring invalid obstacle(s) {bad} (need '
+                                    'finite x, y and radius > 0)')
+        self._set_obstacles('trajectory', [row for row in rows if row not in bad])
+        if math.isfinite(msg.robot_radius) and msg.robot_radius > 0.0:
+            self._robot_radius = float(msg.robot_radius)
         reference_time = float(getattr(msg, 'reference_time', 0.0))
         if reference_time > 0.0 and self.controller.state in ('tracking', 'stopped', 'done'):
             # A replan (issue 12): switch at its reference time, on the running clock.
-            self.controller.switch_trajectory(trajectory, reference_time)
+            self.controller.switch_trajectory(trajectory, reference_time, self._robot_radius)
             self.get_logger().info(f'replan received: switching at reference time '
                                    f'{reference_time:.3f} s')
             return
