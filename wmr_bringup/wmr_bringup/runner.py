@@ -99,6 +99,9 @@ class ScenarioRun:
         self.rtf = rtf
         self.bag_script = bag_script
         self.foxglove: int | None = None     # port of the recorder's live view (--foxglove)
+        # --single-process: every robot's nodes in one child on one executor
+        # (wmr_bringup.container); the recorder stays a process of its own.
+        self.single_process = False
         self.log = log
         self.progress = progress
         self.supervisor = Supervisor(out / 'logs', env)
@@ -167,11 +170,13 @@ class ScenarioRun:
         if self.foxglove is not None:       # the live view is a sink of the recorder
             record += ['--foxglove', str(self.foxglove)]
         self.supervisor.start('recorder', record, stop_timeout=15.0)
-        for run in self.runs:
+        if self.single_process:
+            self._start_container(params_dir)
+        for run in self.runs if not self.single_process else ():
             sim_file = write_params(params_dir / f'{run.name}_sim_node.yaml', run.sim_params)
             self.supervisor.python(f'{run.name}.sim_node', 'wmr_sim.sim_node', ros_args(
                 params_file=sim_file, namespace=run.namespace))
-        for run in self.runs:
+        for run in self.runs if not self.single_process else ():
             ctl_file = write_params(params_dir / f'{run.name}_controller_node.yaml',
                                     run.controller_params)
             self.supervisor.python(f'{run.name}.controller_node',
@@ -192,8 +197,35 @@ class ScenarioRun:
                        timeout=60.0)
         self.log(f'run_scenario: {len(self.runs)} robot(s) connected; starting the planner(s)')
 
+    def _start_container(self, params_dir: pathlib.Path) -> None:
+        """--single-process: one child holding every robot's simulator and controller."""
+        from wmr_bringup.container import write_manifest
+
+        entries = []
+        for kind, node in (('sim', 'sim_node'), ('controller', 'controller_node')):
+            for run in self.runs:
+                params = run.sim_params if kind == 'sim' else run.controller_params
+                entries.append({'kind': kind, 'name': f'{run.name}.{node}',
+                                'namespace': run.namespace,
+                                'params_file': str(write_params(
+                                    params_dir / f'{run.name}_{node}.yaml', params))})
+        manifest = write_manifest(params_dir / 'container.yaml', entries,
+                                  params_dir / 'container_planners.yaml')
+        self.supervisor.python('nodes', 'wmr_bringup.container', [str(manifest)],
+                               stop_timeout=15.0)
+
     def start_planners(self) -> None:
         """Start the planners; each publishes its (latched) plan when solved."""
+        if self.single_process:      # the container constructs them when the file appears
+            from wmr_bringup.container import write_manifest
+
+            write_manifest(self.out / 'params' / 'container_planners.yaml', [
+                {'kind': 'planner', 'name': f'{run.name}.planner_node',
+                 'namespace': run.namespace,
+                 'params_file': str(write_params(
+                     self.out / 'params' / f'{run.name}_planner_node.yaml',
+                     run.planner_params))} for run in self.runs])
+            return
         for run in self.runs:
             pl_file = write_params(self.out / 'params' / f'{run.name}_planner_node.yaml',
                                    run.planner_params)
@@ -252,7 +284,7 @@ class ScenarioRun:
         names = [c.name for c in self.supervisor.children]
         order = ([n for n in names if n.endswith('.controller_node')]
                  + [n for n in names if n.endswith('.planner_node')]
-                 + [n for n in names if n.endswith('.sim_node')] + ['recorder'])
+                 + [n for n in names if n.endswith('.sim_node')] + ['nodes', 'recorder'])
         codes = self.supervisor.stop_all(order)
         for child in self.supervisor.children:
             if child.name.endswith('.sim_node'):
@@ -372,6 +404,9 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
                         help='serve the run live over the Foxglove WebSocket protocol on '
                              '127.0.0.1:PORT (default 8765; needs foxglove-sdk); layout: '
                              'bringup_scripts/foxglove/wmr_layout.json')
+    parser.add_argument('--single-process', action='store_true',
+                        help='run every node of every robot in one process on one executor '
+                             '(as a component container; the recorder stays separate)')
     parser.add_argument('--strict', action='store_true',
                         help='exit 1 on any problem (intruder, odometry or physics gap, '
                              'INCOMPLETE) or any collision (for CI)')
@@ -461,6 +496,7 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
     run = ScenarioRun(runs, out, env, sim_time, args.real_time_factor, bag_script,
                       log=lambda text: print(text, flush=True), progress=Progress(sys.stdout))
     run.foxglove = getattr(args, 'foxglove', None)
+    run.single_process = bool(getattr(args, 'single_process', False))
     if run.foxglove is not None:
         print(f'run_scenario: live view on ws://127.0.0.1:{run.foxglove} (Foxglove: Open '
               'connection, Foxglove WebSocket; layout bringup_scripts/foxglove/'
