@@ -300,3 +300,27 @@ def test_obstacles_and_reconfigure_validate():
     sim.reconfigure(SimulatorConfig(limits=ActuatorLimits(v_min=-0.2, v_max=0.5)))
     sim.step()
     assert sim.applied == (0.5, 0.0)
+
+
+def test_disturbance_is_clipped_to_its_bound_and_idle_at_rest():
+    sim = _sim(seed=5, disturbance_bias_omega=0.2, disturbance_std_omega=0.5,
+               disturbance_std_v=0.3, disturbance_bound_v=0.1, disturbance_bound_omega=0.4,
+               noise_std_xy=0.05, noise_std_theta=0.05, noise_bound_xy=0.02,
+               noise_bound_theta=0.03)
+    for _ in range(400):                                      # at rest: nothing moves it
+        sim.step()
+    assert np.array_equal(sim.state, [0.0, 0.0, 0.0])
+    sim.set_command(0.5, 0.0)
+    d, err = [], []
+    for _ in range(4000):
+        sim.step()
+        d.append(np.array(sim.velocity) - sim.applied)
+        err.append(sim.odometry()[0] - sim.state)
+    d, err = np.array(d), np.array(err)
+    assert np.max(np.abs(d[:, 0])) <= 0.1 + 1e-12 and np.max(np.abs(d[:, 1])) <= 0.4 + 1e-12
+    assert np.max(np.abs(d[:, 1])) == pytest.approx(0.4)     # the bound is reached
+    assert np.max(np.hypot(err[:, 0], err[:, 1])) <= 0.02 + 1e-12
+    assert np.max(np.abs(err[:, 2])) <= 0.03 + 1e-12
+    spinning = _sim(seed=5, disturbance_bias_omega=0.2, disturbance_at_rest=True)
+    spinning.advance(200)
+    assert spinning.state[2] == pytest.approx(0.2 * 200 * spinning.dt)

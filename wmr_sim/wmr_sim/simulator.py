@@ -138,6 +138,18 @@ class SimulatorConfig:
         Constant input disturbance added to the applied (v, omega) [m/s], [rad/s].
     disturbance_std_v, disturbance_std_omega : float
         Standard deviation of the white input disturbance, drawn anew each physics step.
+    disturbance_bound_v, disturbance_bound_omega : float
+        If > 0, the total input disturbance (bias plus white part) is clipped to
+        ``+-bound`` [m/s], [rad/s]: a disturbance inside a declared bound (issue 11).
+    noise_bound_xy, noise_bound_theta : float
+        If > 0, the odometry pose noise is clipped so that the position error is at most
+        ``noise_bound_xy`` [m] (each axis to ``bound / sqrt 2``) and the heading error at most
+        ``noise_bound_theta`` [rad].
+    disturbance_at_rest : bool
+        False (default): the input disturbance does not act while the applied command is
+        exactly zero. It models actuation error (wheel slip, motor offsets), and a base whose
+        commanded wheel speeds are zero holds still; before the first command a robot with a
+        yaw bias no longer spins in place. True: it acts always (the behaviour before).
     seed : int or None
         Seed of the noise and disturbance streams (two independent streams spawned from it);
         None draws fresh entropy (still replayed identically after a reset).
@@ -158,6 +170,11 @@ class SimulatorConfig:
     disturbance_bias_omega: float = 0.0
     disturbance_std_v: float = 0.0
     disturbance_std_omega: float = 0.0
+    disturbance_bound_v: float = 0.0
+    disturbance_bound_omega: float = 0.0
+    noise_bound_xy: float = 0.0
+    noise_bound_theta: float = 0.0
+    disturbance_at_rest: bool = False
     seed: int | None = 0
 
     def __post_init__(self) -> None:
@@ -173,7 +190,8 @@ class SimulatorConfig:
         object.__setattr__(self, 'initial_state', initial)
         for name in ('robot_radius', 'accel_v_max', 'accel_omega_max', 'command_timeout',
                      'noise_std_xy', 'noise_std_theta', 'noise_std_v', 'noise_std_omega',
-                     'disturbance_std_v', 'disturbance_std_omega'):
+                     'disturbance_std_v', 'disturbance_std_omega', 'disturbance_bound_v',
+                     'disturbance_bound_omega', 'noise_bound_xy', 'noise_bound_theta'):
             object.__setattr__(self, name, _check_non_negative(name, getattr(self, name)))
         for name in ('disturbance_bias_v', 'disturbance_bias_omega'):
             object.__setattr__(self, name, _check_finite(name, getattr(self, name)))
@@ -412,12 +430,17 @@ class Simulator:
             dw = cfg.accel_omega_max * dt
             omega = self._applied[1] + min(max(omega - self._applied[1], -dw), dw)
         self._applied = (v, omega)
-        if cfg.has_disturbance:
+        if cfg.has_disturbance and (cfg.disturbance_at_rest or v != 0.0 or omega != 0.0):
             dv_true, dw_true = cfg.disturbance_bias_v, cfg.disturbance_bias_omega
             if cfg.disturbance_std_v > 0.0 or cfg.disturbance_std_omega > 0.0:
                 z = self._disturbance_rng.standard_normal(2)
                 dv_true += cfg.disturbance_std_v * z[0]
                 dw_true += cfg.disturbance_std_omega * z[1]
+            if cfg.disturbance_bound_v > 0.0:
+                dv_true = min(max(dv_true, -cfg.disturbance_bound_v), cfg.disturbance_bound_v)
+            if cfg.disturbance_bound_omega > 0.0:
+                bound = cfg.disturbance_bound_omega
+                dw_true = min(max(dw_true, -bound), bound)
             v, omega = v + dv_true, omega + dw_true
         self._velocity = (v, omega)
         self._state = step_exact(self._state, v, omega, dt)
@@ -478,9 +501,16 @@ class Simulator:
         twist = np.array(self._applied, dtype=float)
         if cfg.has_noise:
             z = self._noise_rng.standard_normal(5)
-            pose[0] += cfg.noise_std_xy * z[0]
-            pose[1] += cfg.noise_std_xy * z[1]
-            pose[2] += cfg.noise_std_theta * z[2]
+            noise = cfg.noise_std_xy * z[0], cfg.noise_std_xy * z[1], cfg.noise_std_theta * z[2]
+            if cfg.noise_bound_xy > 0.0:
+                b = cfg.noise_bound_xy / math.sqrt(2.0)
+                noise = (min(max(noise[0], -b), b), min(max(noise[1], -b), b), noise[2])
+            if cfg.noise_bound_theta > 0.0:
+                b = cfg.noise_bound_theta
+                noise = (noise[0], noise[1], min(max(noise[2], -b), b))
+            pose[0] += noise[0]
+            pose[1] += noise[1]
+            pose[2] += noise[2]
             twist[0] += cfg.noise_std_v * z[3]
             twist[1] += cfg.noise_std_omega * z[4]
         return pose, twist
