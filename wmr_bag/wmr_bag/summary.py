@@ -130,7 +130,10 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     reader = reader or BagReader(path, on_problem=problems.append)
     run = RunData(namespace=namespace, problems=problems)
     names = {topic_name(namespace, t): t for t in TOPICS}
-    odom, truth, events, critic = [], [], [], []
+    odom: list[tuple[float, ...]] = []
+    truth: list[tuple[float, ...]] = []
+    events: list[Any] = []
+    critic: list[Any] = []
     trajectory = None
     for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
         kind = names[message.topic]
@@ -151,10 +154,10 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         elif kind == 'wmr/critic':
             critic.append(msg)
     if odom:
-        arr = np.array(sorted(odom), dtype=float)
+        arr = np.array(sorted(odom), dtype=np.float64)
         run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
     if truth:
-        arr = np.array(sorted(truth), dtype=float)
+        arr = np.array(sorted(truth), dtype=np.float64)
         run.truth_t, run.truth = arr[:, 0], arr[:, 1:4]
     if trajectory is not None:
         t = np.asarray(trajectory.t, dtype=float)
@@ -203,7 +206,7 @@ def tracking_window_end(run: RunData) -> float | None:
 def tracking_errors(run: RunData) -> tuple[FloatArray, FloatArray]:
     """Trajectory times tau (K,) and errors e = zeta - zeta'_d(tau) (K, 3) at the ticks."""
     t0, end = run.t0, tracking_window_end(run)
-    if t0 is None or run.trajectory is None or run.odom_t.size == 0:
+    if t0 is None or end is None or run.trajectory is None or run.odom_t.size == 0:
         return np.zeros(0), np.zeros((0, 3))
     tau = run.odom_t - t0
     keep = (tau >= -1e-6) & (tau <= end + 1e-6)
