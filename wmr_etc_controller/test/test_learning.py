@@ -10,8 +10,8 @@ from wmr_common.unicycle import step_exact
 from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.critic import Basis, game_weights, linearised_error_dynamics
 from wmr_etc_controller.learning import (EventLearner, input_cost_batch, ProbingSignal,
-                                         run_linear_learning, running_cost_scalar,
-                                         validate_learning_gains)
+                                         running_cost_scalar, validate_learning_gains)
+from wmr_etc_controller.linear_game import run_linear_learning
 from wmr_etc_controller.policy import (hamiltonian, saturated_policy, TriggerRule,
                                        worst_case_sampling_error)
 from wmr_etc_controller.tracking import input_cost
