@@ -135,6 +135,7 @@ class Supervisor:
         child.expected_exit = True
         if not child.running:
             return child.returncode
+        assert child.proc is not None            # running implies started
         for sig, grace in ((signal.SIGINT, child.stop_timeout), (signal.SIGTERM, 3.0),
                            (signal.SIGKILL, 3.0)):
             try:
