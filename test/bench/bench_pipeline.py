@@ -1,8 +1,8 @@
 """Benchmark of the whole pipeline (run_scenario.py): sustained real-time factor, robots at once.
 
 Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
-[--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--sections rtf,robots,sweep]
-[--sweep-runs 200] [--sweep-workers 1,2] [--keep DIR]``.
+[--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--layouts processes,single]
+[--sections rtf,robots,sweep] [--sweep-runs 200] [--sweep-workers 1,2] [--keep DIR]``.
 
 1. Real-time factor. The scenario (default Fig. 1) runs through ``run_scenario.py
    --real-time-factor K`` (K = 1 on the wall clock, K > 1 on sim time from the simulator's
@@ -13,10 +13,12 @@ Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
    >= 90 % of K, and tracking quality holds: no collision, min h_cbf > 0, final error < 5 cm,
    RMS error <= max(2 x the K = 1 value, 1 cm), controller processed >= 95 % of the samples.
 2. Robots at once. ``--robots N`` copies of the scenario on the wall clock (100 Hz odometry
-   and control). Per N: per-robot odometry rate in the bag (ticks over the tracked duration),
-   the slowest controller's processed rate (from its "trajectory done: ... in M samples" log
-   line), the worst final error, whether every robot completed, sim re-anchor warnings while
-   the robots tracked (the sim dropping time because it fell behind). N holds when all
+   and control), in each layout of ``--layouts``: three processes per robot, or every node
+   in one process (``--single-process``). Per N: per-robot odometry rate in the bag (ticks
+   over the tracked duration), the slowest controller's processed rate (from its "trajectory
+   done: ... in M samples" log line), the worst final error, whether every robot completed,
+   sim re-anchor warnings while the robots tracked (the sim dropping time because it fell
+   behind). N holds when all
    complete, every controller processes >= 95 Hz, final errors < 5 cm, RMS errors <= 1 cm,
    no collision and no re-anchoring.
 3. Sweep throughput (``--sections sweep``). ``bringup_scripts/sweep.py`` runs the scenario
@@ -51,6 +53,7 @@ SWEEP = REPO / 'bringup_scripts' / 'sweep.py'
 DEFAULT_SCENARIO = REPO / 'bringup_scripts' / 'scenarios' / 'fig1.yaml'
 DONE = re.compile(r'trajectory done: (\d+) events in (\d+) samples')
 LOG_LINE = re.compile(r'^\[\w+\] \[([\d.]+)\] (.*)$', re.MULTILINE)
+NODE_LOGGER = re.compile(r'^\[\w+\] \[[\d.]+\] \[([\w.]+)\]: ')
 
 
 def _children_cpu() -> float:
@@ -58,13 +61,37 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def _node_logs(out: pathlib.Path, kind: str) -> list[tuple[str, str]]:
+    """``(robot, log text)`` of every ``kind`` node ('controller_node', 'sim_node').
+
+    Processes: one file per node, ``<robot>.<kind>.log``. One process (--single-process): the
+    lines of ``nodes.log`` whose logger is ``<robot>.<kind>`` (``<kind>`` for a robot without
+    a namespace, named after the run's only robot).
+    """
+    logs = out / 'logs'
+    found = [(p.name.split('.')[0], p.read_text(errors='replace'))
+             for p in logs.glob(f'*.{kind}.log')]
+    if (logs / 'nodes.log').exists():
+        per: dict[str, list[str]] = {}
+        for line in (logs / 'nodes.log').read_text(errors='replace').splitlines():
+            match = NODE_LOGGER.match(line)
+            if match and match.group(1).split('.')[-1] == kind:
+                robot = match.group(1).rsplit('.', 1)[0] if '.' in match.group(1) else ''
+                per.setdefault(robot, []).append(line)
+        found += [(robot, '\n'.join(lines)) for robot, lines in per.items()]
+    return found
+
+
 def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
-             robots: int | None = None, timeout: float = 600.0) -> dict:
+             robots: int | None = None, timeout: float = 600.0,
+             single_process: bool = False) -> dict:
     """Run run_scenario.py once; return its figures (see the module docstring)."""
     args = [sys.executable, str(RUN_SCENARIO), str(scenario), '--out', str(out),
             '--real-time-factor', repr(float(factor))]
     if robots is not None:
         args += ['--robots', str(robots)]
+    if single_process:
+        args.append('--single-process')
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a free domain of its own
     load = os.getloadavg()[0]
@@ -85,11 +112,11 @@ def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
     row['wall_tracking'] = summary.get('wall_time')
     processed = {}
     window = [math.inf, -math.inf]        # log times from the first start to the last done
-    for log in (out / 'logs').glob('*.controller_node.log'):
-        text = log.read_text(errors='replace')
+    only = next(iter(per_robot), '') if len(per_robot) == 1 else ''
+    for robot, text in _node_logs(out, 'controller_node'):
         match = DONE.search(text)
         if match:
-            processed[log.name.split('.')[0]] = int(match.group(2))
+            processed[robot or only] = int(match.group(2))
         for stamp, line in LOG_LINE.findall(text):
             if 'tracking a' in line:
                 window[0] = min(window[0], float(stamp))
@@ -97,8 +124,8 @@ def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
                 window[1] = max(window[1], float(stamp))
     # The sim dropping time while the robots track (start-up hiccups do not count).
     reanchors = 0
-    for log in (out / 'logs').glob('*.sim_node.log'):
-        reanchors += sum(1 for stamp, line in LOG_LINE.findall(log.read_text(errors='replace'))
+    for _robot, text in _node_logs(out, 'sim_node'):
+        reanchors += sum(1 for stamp, line in LOG_LINE.findall(text)
                          if 'off the node clock' in line
                          and window[0] <= float(stamp) <= window[1])
     robots_rows = []
@@ -176,15 +203,18 @@ def section_rtf(scenario, factors, work) -> None:
     print(f'sustained real-time factor: {sustained}')
 
 
-def section_robots(scenario, counts, work) -> None:
-    """Print the robots-at-once table."""
-    print(f'\n2. Robots at once at real time: {scenario.name} with --robots N (wall clock)')
+def section_robots(scenario, counts, work, single_process: bool = False) -> int | None:
+    """Print the robots-at-once table of one layout; return the most robots that hold."""
+    layout = 'one process (--single-process)' if single_process else 'processes'
+    print(f'\n2. Robots at once at real time: {scenario.name} with --robots N (wall clock), '
+          f'{layout}')
     print(f"{'N':>3} {'odom Hz min':>11} {'ctrl Hz min':>11} {'final mm max':>12} "
           f"{'RMS mm max':>10} {'done':>5} {'re-anchor':>9} {'exit':>4} {'wall s':>6} "
           f"{'CPU s':>6} {'load':>5}  verdict")
     best = None
     for n in counts:
-        row = run_once(scenario, work / f'robots_{n}', 1.0, n)
+        row = run_once(scenario, work / f"robots_{n}{'_single' if single_process else ''}",
+                       1.0, n, single_process=single_process)
         robots = row.get('per_robot') or []
         done = sum(1 for r in robots if r['processed'])
         ok, why = _quality(row, 0.01) if robots else (False, 'no summary')
@@ -208,7 +238,8 @@ def section_robots(scenario, counts, work) -> None:
             best = n
         else:
             break
-    print(f'robots at once at real time with 100 Hz control: {best}')
+    print(f'robots at once at real time with 100 Hz control ({layout}): {best}')
+    return best
 
 
 def section_sweep(scenario, runs, workers, work) -> None:
@@ -253,6 +284,9 @@ def main(argv=None) -> int:
                         help='robot counts to try, in order (default 1,2,4,8)')
     parser.add_argument('--sections', default='rtf,robots',
                         help='comma-separated: rtf, robots, sweep (default rtf,robots)')
+    parser.add_argument('--layouts', default='processes,single',
+                        help='layouts of the robots section: processes (three per robot), '
+                             'single (--single-process) or both (default both)')
     parser.add_argument('--sweep-runs', type=int, default=200,
                         help='runs of the sweep section (default 200)')
     parser.add_argument('--sweep-workers', default='1,2',
@@ -269,7 +303,12 @@ def main(argv=None) -> int:
         if 'rtf' in sections:
             section_rtf(options.scenario, [float(v) for v in options.factors.split(',')], work)
         if 'robots' in sections:
-            section_robots(options.scenario, [int(v) for v in options.robots.split(',')], work)
+            counts = [int(v) for v in options.robots.split(',')]
+            best = {layout: section_robots(options.scenario, counts, work,
+                                           single_process=layout == 'single')
+                    for layout in options.layouts.split(',')}
+            print('robots at once per layout: '
+                  + ', '.join(f'{k} {v}' for k, v in best.items()))
         if 'sweep' in sections:
             section_sweep(options.scenario, options.sweep_runs,
                           [int(v) for v in options.sweep_workers.split(',')], work)
