@@ -138,12 +138,12 @@ class Basis:
 
     def weights_from_quadratic_form(self, p: npt.ArrayLike) -> FloatArray:
         """Weights W with ``W^T Phi(eps) = eps^T P eps`` (higher-order terms zero)."""
-        p = np.asarray(p, dtype=float)
-        if p.shape != (3, 3):
-            raise ValueError(f'P must have shape (3, 3), got {p.shape}')
-        p = 0.5 * (p + p.T)
+        pm = np.asarray(p, dtype=float)
+        if pm.shape != (3, 3):
+            raise ValueError(f'P must have shape (3, 3), got {pm.shape}')
+        pm = 0.5 * (pm + pm.T)
         w = np.zeros(self.size)
-        w[:6] = [p[0, 0], 2.0 * p[0, 1], 2.0 * p[0, 2], p[1, 1], 2.0 * p[1, 2], p[2, 2]]
+        w[:6] = [pm[0, 0], 2.0 * pm[0, 1], 2.0 * pm[0, 2], pm[1, 1], 2.0 * pm[1, 2], pm[2, 2]]
         return w
 
 
@@ -180,17 +180,17 @@ def lqr(v_d: float, w_d: float, q: Sequence[float],
     K : ndarray, shape (2, 3)
         ``u_mm = -K eps`` with ``K = R^-1 B^T P``.
     """
-    q = np.asarray(q, dtype=float).reshape(3)
-    r = np.asarray(r, dtype=float).reshape(2)
-    if not (np.all(q > 0) and np.all(r > 0)):
-        raise ValueError(f'LQR needs positive Q and R diagonals, got Q={q}, R={r}')
+    q_diag = np.asarray(q, dtype=float).reshape(3)
+    r_diag = np.asarray(r, dtype=float).reshape(2)
+    if not (np.all(q_diag > 0) and np.all(r_diag > 0)):
+        raise ValueError(f'LQR needs positive Q and R diagonals, got Q={q_diag}, R={r_diag}')
     if math.hypot(v_d, w_d) < 1e-6:
         raise ValueError(f'LQR: the reference must move (v_d={v_d}, w_d={w_d}); the lateral '
                          'error is uncontrollable at rest')
     a_mat, b_mat = linearised_error_dynamics(v_d, w_d)
-    p = scipy.linalg.solve_continuous_are(a_mat, b_mat, np.diag(q), np.diag(r))
+    p = scipy.linalg.solve_continuous_are(a_mat, b_mat, np.diag(q_diag), np.diag(r_diag))
     p = 0.5 * (p + p.T)
-    return p, (b_mat.T @ p) / r[:, None]
+    return p, (b_mat.T @ p) / r_diag[:, None]
 
 
 def lqr_weights(basis: Basis, v_d: float, w_d: float, q: Sequence[float],
