@@ -20,10 +20,12 @@ except ImportError:  # not on PyPI: the same check through the tool itself
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 #: The ROS-free core modules checked, relative to the package directory.
 CORE_MODULES = ['wmr_etc_controller/barrier.py', 'wmr_etc_controller/baselines.py',
-                'wmr_etc_controller/config.py', 'wmr_etc_controller/estimation.py',
-                'wmr_etc_controller/learning.py', 'wmr_etc_controller/policy.py',
-                'wmr_etc_controller/records.py', 'wmr_etc_controller/safety.py',
-                'wmr_etc_controller/shield.py', 'wmr_etc_controller/tracking.py']
+                'wmr_etc_controller/config.py', 'wmr_etc_controller/controller.py',
+                'wmr_etc_controller/critic.py', 'wmr_etc_controller/estimation.py',
+                'wmr_etc_controller/learning.py', 'wmr_etc_controller/linear_game.py',
+                'wmr_etc_controller/policy.py', 'wmr_etc_controller/records.py',
+                'wmr_etc_controller/safety.py', 'wmr_etc_controller/shield.py',
+                'wmr_etc_controller/tracking.py']
 
 
 def _config(name):
