@@ -74,8 +74,9 @@ def test_imported_packages_are_declared(package):
 
 
 @pytest.mark.xfail(strict=False, reason='wmr_etc_controller tests import '
-                   'wmr_bringup.closed_loop (test_controller_node.py, test_controller_config.py):'
-                   ' its colcon test would need the composition package')
+                   'wmr_bringup.closed_loop.line_reference (test_controller_node.py, '
+                   'test_controller_config.py, test_safety.py): its colcon test would need '
+                   'the composition package')
 @pytest.mark.parametrize('package', ['wmr_etc_controller'])
 def test_package_tests_import_only_lower_layers_xfail(package):
     bad = _violations(package, tests=True)
