@@ -39,8 +39,8 @@ from wmr_bag.reader import BagReader
 from wmr_common.unicycle import clearance, TimedTrajectory, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
-TOPICS = ('odom', 'sim/ground_truth', 'sim/collisions', 'cmd_vel', 'plan', 'wmr/trajectory',
-          'wmr/events', 'wmr/critic')
+TOPICS = ('odom', 'sim/ground_truth', 'sim/collisions', 'sim/robot_collisions', 'cmd_vel',
+          'plan', 'wmr/trajectory', 'wmr/events', 'wmr/critic')
 
 
 def topic_name(namespace: str, relative: str) -> str:
@@ -82,6 +82,7 @@ class RunData:
     truth_t: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
     truth: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     collisions: int | None = None
+    robot_collisions: int | None = None
     plan_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     trajectory: TimedTrajectory | None = None
     reference_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
@@ -144,6 +145,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             (odom if kind == 'odom' else truth).append(row)
         elif kind == 'sim/collisions':
             run.collisions = max(int(msg.data), run.collisions or 0)
+        elif kind == 'sim/robot_collisions':
+            run.robot_collisions = max(int(msg.data), run.robot_collisions or 0)
         elif kind == 'plan':
             run.plan_xy = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses],
                                    dtype=float).reshape(-1, 2)
@@ -289,6 +292,7 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         'min_h_cbf': float(run.event_h[in_window].min()) if events else None,
         'min_obstacle_clearance': min_clear,
         'collisions': run.collisions,
+        'robot_collisions': run.robot_collisions,
         'duration': float(tau[-1] - tau[0]) if ticks else None,
         'tracking_window_end': end,
         'bag_duration': run.bag_duration,
