@@ -43,8 +43,8 @@ class RobotSetup:
     sim : SimulatorConfig
     odom_every : int
         Physics steps per odometry sample (``physics_rate / odom_rate``).
-    obstacles : tuple of (x, y, R)
-        The simulator's obstacles [m].
+    obstacles : tuple of rows (x, y, R, ...)
+        The simulator's obstacles [m] (as its ``obstacles`` parameter gives them).
     controller : ControllerConfig
     lane_half_width : float
         r_hw of eq. (15), as run_scenario gives it to the summary [m].
@@ -57,7 +57,7 @@ class RobotSetup:
     name: str
     sim: SimulatorConfig
     odom_every: int
-    obstacles: tuple[tuple[float, float, float], ...]
+    obstacles: tuple[tuple[float, ...], ...]
     controller: ControllerConfig
     lane_half_width: float
     robot_radius: float
@@ -111,7 +111,11 @@ def controller_values(given: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def robot_setups(scenario: Any) -> list[RobotSetup]:
-    """Translate a parsed scenario into one :class:`RobotSetup` per robot (run_scenario's rules).
+    """Translate a parsed scenario into one :class:`RobotSetup` per robot.
+
+    The node parameters are those ``run_scenario.py`` passes
+    (:func:`wmr_bringup.run_parameters.robot_runs`, on the wall clock), less the ones that mean
+    nothing without ROS (frames, bags); the nodes' tables check them.
 
     Raises
     ------
@@ -119,32 +123,26 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
         A parameter the node would refuse, with the node's message; or one a sweep cannot
         honour (``reference_source: path``).
     """
+    import pathlib
+
+    from wmr_bringup.run_parameters import robot_runs
     from wmr_etc_controller.controller_node import validate_parameters
     from wmr_sim.settings import settings_from_parameters
 
-    limits = scenario.limits
-    limit_params = {'v_min': limits.v_min, 'v_max': limits.v_max,
-                    'omega_min': limits.omega_min, 'omega_max': limits.omega_max}
-    flat = [float(v) for o in scenario.obstacles for v in (o.x, o.y, o.radius)]
     sim_names = set(sim_parameter_names())
     controller_names = set(controller_parameter_names())
     setups = []
-    for robot in scenario.robots:
-        start = robot.initial_pose if robot.initial_pose is not None \
-            else robot.reference.start_state
-        sim_given = {'initial_pose': [float(v) for v in start],
-                     'robot_radius': float(robot.radius), **limit_params}
-        if flat:
-            sim_given['obstacles'] = flat
-        sim_given.update({k: v for k, v in robot.sim.items() if k in sim_names})
+    runs = robot_runs(scenario, pathlib.Path(scenario.path), pathlib.Path('.'), False, 1.0)
+    for robot, run in zip(scenario.robots, runs):
+        sim_given = {k: v for k, v in run.sim_params.items()
+                     if k in sim_names and k not in SIM_IGNORED}
         values = sim_values(sim_given)
         try:
             settings, sim_config = settings_from_parameters(values)
         except ValueError as exc:
             raise ValueError(f'sim_node: {exc}') from None
-        ctl_given = dict(limit_params)
-        ctl_given.update({k: v for k, v in robot.controller.items()
-                          if k in controller_names})
+        ctl_given = {k: v for k, v in run.controller_params.items()
+                     if k in controller_names and k not in CONTROLLER_IGNORED}
         cvalues = controller_values(ctl_given)
         if cvalues.get('reference_source', 'trajectory') != 'trajectory':
             raise ValueError(f"controller_node: reference_source = "
@@ -154,10 +152,12 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
             config = validate_parameters(cvalues)
         except ValueError as exc:
             raise ValueError(f'controller_node: {exc}') from None
+        lane = run.lane_half_width if run.lane_half_width is not None \
+            else config.lane_half_width
         setups.append(RobotSetup(
             robot.name, sim_config, int(settings.odom_every),
-            tuple((float(x), float(y), float(r)) for x, y, r in settings.obstacles), config,
-            float(config.lane_half_width), float(robot.radius), float(scenario.margin)))
+            tuple(tuple(float(a) for a in row) for row in settings.obstacles), config,
+            float(lane), float(robot.radius), float(scenario.margin)))
     return setups
 
 

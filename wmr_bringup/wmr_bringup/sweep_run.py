@@ -132,7 +132,8 @@ def run_data(run: SimulatedRun, trajectory: TimedTrajectory, setup: Any) -> RunD
     data.collisions = int(run.collisions)
     data.trajectory = trajectory
     data.plan_xy = trajectory.states[:, :2]
-    data.obstacles = np.array(setup.obstacles, dtype=float).reshape(-1, 3)
+    rows = np.array(setup.obstacles, dtype=float)
+    data.obstacles = rows[:, :3] if rows.size else np.zeros((0, 3))
     data.robot_radius = float(setup.robot_radius)
     data.margin = float(setup.margin)
     events = run.events
