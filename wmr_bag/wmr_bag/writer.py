@@ -55,6 +55,13 @@ class _File:
     counts: dict[str, int] = dataclasses.field(default_factory=dict)
     bytes_pending: int = 0
 
+    @property
+    def writer(self) -> McapWriter:
+        """Return the file's open MCAP writer."""
+        if self.mcap is None:
+            raise ValueError(f'{self.path} is finalised already')
+        return self.mcap
+
 
 def channel_metadata(info: meta.TopicInfo) -> dict[str, str]:
     """Return the MCAP channel metadata of the ros2 profile for a topic."""
@@ -370,10 +377,10 @@ class BagWriter:
         return open(path, 'xb')
 
     def _register(self, current: _File, topic: _Topic) -> None:
-        schema_id = current.mcap.register_schema(
+        schema_id = current.writer.register_schema(
             name=topic.info.type, encoding=topic.schema_encoding,
             data=topic.definition.encode('utf-8'))
-        topic.channel_id = current.mcap.register_channel(
+        topic.channel_id = current.writer.register_channel(
             topic=topic.info.name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
             metadata=channel_metadata(topic.info))
         current.counts.setdefault(topic.info.name, 0)
@@ -382,8 +389,8 @@ class BagWriter:
     def _add_message(self, current: _File, topic: _Topic, data: bytes, log_time: int,
                      publish_time: int) -> None:
         sequence = current.counts.get(topic.info.name, 0)
-        current.mcap.add_message(channel_id=topic.channel_id, log_time=log_time, data=data,
-                                 publish_time=publish_time, sequence=sequence & 0xFFFFFFFF)
+        current.writer.add_message(channel_id=topic.channel_id, log_time=log_time, data=data,
+                                   publish_time=publish_time, sequence=sequence & 0xFFFFFFFF)
         info = current.info
         if info.message_count == 0:
             info.start_ns = info.end_ns = log_time
@@ -397,6 +404,7 @@ class BagWriter:
         self._dirty = True
 
     def _trim(self, topic: _Topic, data: bytes) -> bytes:
+        assert self._measure is not None         # topic.exact needs it
         try:
             length = self._measure.length(data, topic.info.type)
         except ValueError:
@@ -412,7 +420,7 @@ class BagWriter:
 
     def _flush(self) -> None:
         current = self._files[-1]
-        current.mcap.flush()
+        current.writer.flush()
         current.bytes_pending = 0
         self._last_flush = time.monotonic()
         self._dirty = False
@@ -435,12 +443,12 @@ class BagWriter:
         return meta.build([current.info], topics, self.ros_distro)
 
     def _finish(self, current: _File) -> None:
-        current.mcap.flush()
-        current.mcap.add_metadata('rosbag2', {
+        current.writer.flush()
+        current.writer.add_metadata('rosbag2', {
             'serialized_metadata': meta.dumps(
                 self._file_metadata(current)['rosbag2_bagfile_information']),
             'ROS_DISTRO': self.ros_distro})
-        current.mcap.finish()
+        current.writer.finish()
         current.stream.flush()
         os.fsync(current.stream.fileno())
         current.stream.close()
