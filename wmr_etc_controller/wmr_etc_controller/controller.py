@@ -4,13 +4,14 @@
 the planner's zeta'_d with its controls) and, at every odometry sample ``(t, pose)``:
 
 1. samples ``zeta'_d(t)`` and ``u_steady(t)`` (eq. 4) and forms the error (3), (5);
-2. integrates the critic flow (29) since the last tick and adds the tick to the Bellman
-   integral (27);
+2. with learning on, appends the tick's raw sample (state, applied input) to the learner's
+   buffer; the residual (27) and the weight flow (28)-(29) are evaluated only at events
+   (``learning.EventLearner``, docs/game_formulation.md);
 3. computes the policy the critic gives now, eq. (22)/(24), and the threshold of (25);
-4. compares it with the held command, ``e_u = u_held - u_now``; at an event (25) it applies
-   the jump (28), computes and holds the new command (zero-order hold, eq. 24) and returns it
-   with an :class:`EventRecord` and a :class:`CriticRecord`; between events it returns no
-   command.
+4. compares it with the held command, ``e_u = u_held - u_now``; at an event (25) it runs
+   the learning of the interval just ended, computes and holds the new command (zero-order
+   hold, eq. 24) and returns it with an :class:`EventRecord` and a :class:`CriticRecord`;
+   between events it returns no command.
 
 Modes: ``'etc'`` (the paper), ``'periodic'`` (the same policy and learning, an event every
 tick) and ``'kanayama'`` (the classical law of Kanayama et al., 1990, every tick). Commands
@@ -37,7 +38,9 @@ Where this implementation goes beyond docs/paper_readings.md (and why):
   initial weights and the running cost use the same Q.
 - ubar of (18) is the signed distance to the nearer limit (the paper's absolute values give
   a wrong positive half-width when u_steady lies outside U_c), floored and counted.
-- The flow (29) is integrated exactly (delta is affine in W), so it is stable for any tick.
+- The game uses the ``-alpha^2 |e|^2`` penalty throughout (the paper mixes it with
+  ``-(alpha/2)``), and the residual (27) is on-policy with respect to the applied input;
+  learning is off by default (docs/game_formulation.md).
 - B_bound continues linearly below ``h_cbf = -c/2`` (outside the lane), so V stays finite and
   its gradient keeps pointing into the lane; the running cost floors h_cbf in B.
 """
