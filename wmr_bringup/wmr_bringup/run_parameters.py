@@ -20,8 +20,8 @@ import yaml
 
 # Topics of one robot, relative to its namespace; the recorder takes them all.
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
-              'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/controller_state',
-              'wmr/obstacle_markers')
+              'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
+              'wmr/controller_state', 'wmr/obstacle_markers')
 # Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
 DEFAULT_SPACING = 3.0
 
@@ -126,6 +126,11 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
                'odom_frame_id': scenario.frame_id, **limit_params}
         if flat_obstacles:
             sim['obstacles'] = flat_obstacles
+        others = [r for r in scenario.robots if r.name != robot.name]
+        if others:
+            # Each simulator checks its robot's disc against the others' (robot collisions).
+            sim['other_robots'] = ' '.join(r.namespace for r in others)
+            sim['other_robot_radii'] = [float(r.radius) for r in others]
         sim.update(robot.sim)
         controller = {**limit_params, 'record_bag': True,
                       'bag_path': str(out / 'controller_bags' / robot.name)}

@@ -22,6 +22,10 @@
     accel_omega_max: 0.0         # [rad/s^2] 0 = unlimited
     robot_radius: 0.2            # [m] disc for collisions
     # obstacles: [5.0, 0.1, 0.5]   # flat [x, y, R, ...] [m]; default none
+    # obstacle_velocities: [0.0, 0.5]  # flat [vx, vy, ...] [m/s]; default still
+    obstacles_stamp: 0.0         # [s] clock time of the obstacles' centres; 0 = sim start
+    other_robots: ''             # e.g. '/robot2 /robot3': contact with their discs
+    # other_robot_radii: [0.2]     # [m] one per other robot; default robot_radius
     cmd_vel_timeout: 0.0         # [s] 0 = off; must exceed the longest inter-event time
     noise_std_xy: 0.0            # [m]
     noise_std_theta: 0.0         # [rad]

@@ -382,11 +382,12 @@ def test_command_flood_does_not_stall_the_physics(harness):
 def test_parameter_file_lists_the_defaults():
     import yaml
 
+    from wmr_common.parameters import DOUBLE_ARRAY
     from wmr_sim.sim_node import PARAMETERS
     path = os.path.join(os.path.dirname(__file__), '..', 'config', 'sim_node.yaml')
     with open(path) as f:
         listed = yaml.safe_load(f)['/**']['ros__parameters']
-    declared = {p.name: p.default for p in PARAMETERS if p.name != 'obstacles'}
+    declared = {p.name: p.default for p in PARAMETERS if p.default != DOUBLE_ARRAY}
     assert listed == declared
 
 
@@ -446,3 +447,53 @@ def test_a_stalled_physics_thread_catches_up_on_the_system_clock(harness):
     speed = (poses[last, 0] - poses[first, 0]) / ((stamps[last] - stamps[first]) * 1e-9)
     assert speed == pytest.approx(0.5, rel=1e-6)
     assert (stamps[last] - stamps[first]) * 1e-9 > 0.9
+
+
+def test_two_sims_report_robot_contact_apart_from_obstacle_collisions(rclpy_context):
+    """robot1 drives into robot2 standing 1 m ahead: each sim counts one robot collision."""
+    sims = [SimNode(context=rclpy_context, namespace=f'robot{k}', parameter_overrides=[
+        Parameter('initial_pose', value=pose), Parameter('other_robots', value=other),
+        Parameter('other_robot_radii', value=[0.25])])
+        for k, pose, other in ((1, [0.0, 0.0, 0.0], '/robot2'), (2, [1.0, 0.0, 0.0], '/robot1'))]
+    node = rclpy.create_node('contact_test', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    for n in sims + [node]:
+        executor.add_node(n)
+    counts = {}
+    try:
+        for k in (1, 2):
+            node.create_subscription(UInt32, f'/robot{k}/sim/robot_collisions',
+                                     lambda m, k=k: counts.__setitem__(k, m.data), LATCHED)
+        cmd = node.create_publisher(Twist, '/robot1/cmd_vel', 10)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (counts.get(1) and counts.get(2)):
+            executor.spin_once(timeout_sec=0.01)
+            if cmd.get_subscription_count():
+                twist = Twist()
+                twist.linear.x = 1.0
+                cmd.publish(twist)
+        assert counts == {1: 1, 2: 1}
+        # The discs touch at |dx| < r + r_i: 0.2 + 0.25 for robot1's check.
+        x = float(sims[0].simulator.state[0])
+        assert x > 1.0 - 0.45 - 0.05
+        assert sims[0].simulator.collision_count == 0
+    finally:
+        executor.shutdown()
+        for n in sims + [node]:
+            n.destroy_node()
+
+
+def test_parameter_obstacles_move_from_their_stamp(rclpy_context):
+    sim = SimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('obstacles', value=[0.0, -3.0, 0.3]),
+        Parameter('obstacle_velocities', value=[0.0, 2.0])])
+    try:
+        time.sleep(0.5)
+        with sim._lock:
+            t = sim.simulator.time
+            (cx, cy), = sim.simulator.obstacle_centres()
+        assert cx == 0.0 and cy == pytest.approx(-3.0 + 2.0 * t)
+        bad = sim.set_parameters([Parameter('obstacle_velocities', value=[1.0])])[0]
+        assert not bad.successful and '1 numbers for 1 obstacles' in bad.reason
+    finally:
+        sim.destroy_node()

@@ -302,6 +302,51 @@ def test_obstacles_and_reconfigure_validate():
     assert sim.applied == (0.5, 0.0)
 
 
+def test_moving_obstacle_hits_a_robot_standing_where_it_passes():
+    """A disc moving at 1 m/s along y crosses a robot at rest: contact when |p - c| < R + r."""
+    sim = Simulator(SimulatorConfig(dt=0.01, robot_radius=0.2))
+    # At t = 0.5 s the obstacle is at (0, -2); it moves +y at 1 m/s, R = 0.3.
+    sim.advance(50)
+    sim.set_obstacles([CircleObstacle(0.0, -2.0, 0.3)], velocities=[[0.0, 1.0]], time=0.5)
+    hits = []
+    for _ in range(400):
+        hits += sim.step().collisions
+    # Independent oracle: the centre reaches y = -(R + r) = -0.5 after 1.5 s, at t = 2.0 s.
+    assert len(hits) == 1 and sim.collision_count == 1
+    assert hits[0].time == pytest.approx(2.0 + 0.01, abs=0.011)
+    assert hits[0].centre[1] == pytest.approx(-0.5, abs=0.011)
+    assert sim.obstacle_centres(4.5) == pytest.approx(np.array([[0.0, 2.0]]))
+    # A still copy of the same obstacle at its old place does not collide.
+    still = Simulator(SimulatorConfig(dt=0.01, robot_radius=0.2), [CircleObstacle(0.0, -2.0, 0.3)])
+    assert not any(r.collisions for r in still.advance(400))
+
+
+def test_obstacle_velocities_are_checked():
+    sim = Simulator()
+    with pytest.raises(ValueError, match='velocities'):
+        sim.set_obstacles([CircleObstacle(1.0, 1.0, 0.3)], velocities=[[0.0, 1.0], [1.0, 0.0]])
+    with pytest.raises(ValueError, match='velocities'):
+        sim.set_obstacles([CircleObstacle(1.0, 1.0, 0.3)], velocities=[[math.nan, 1.0]])
+
+
+def test_robot_contact_onsets_are_counted_once_per_contact():
+    sim = Simulator(SimulatorConfig(dt=0.01, robot_radius=0.2))
+    sim.set_command(1.0, 0.0)
+    # The other robot (r = 0.25) stands at x = 1.003: contact once |dx| < 0.45, first at
+    # x = 0.56 (the steps are 1 cm).
+    sim.set_other_robots({'robot2': (1.003, 0.0, 0.25)})
+    contacts = [c for r in sim.advance(100) for c in r.robot_contacts]
+    assert len(contacts) == 1 and sim.robot_collision_count == 1
+    assert contacts[0].other == 'robot2' and contacts[0].position[0] == pytest.approx(0.56)
+    assert contacts[0].depth == pytest.approx(0.45 - 0.443)
+    # Still overlapping while driving through: no new onset; leaving and coming back: one more.
+    sim.set_other_robots({'robot2': (5.0, 0.0, 0.25)})
+    sim.advance(10)
+    sim.set_other_robots({'robot2': (float(sim.state[0]) + 0.1, 0.0, 0.25)})
+    assert sim.step().robot_contacts and sim.robot_collision_count == 2
+    assert sim.collision_count == 0                      # obstacle collisions apart
+
+
 def test_disturbance_is_clipped_to_its_bound_and_idle_at_rest():
     sim = _sim(seed=5, disturbance_bias_omega=0.2, disturbance_std_omega=0.5,
                disturbance_std_v=0.3, disturbance_bound_v=0.1, disturbance_bound_omega=0.4,

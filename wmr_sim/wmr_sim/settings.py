@@ -61,6 +61,16 @@ PARAMETERS = (
     _Spec('obstacles', _DOUBLE_ARRAY, 'Circular obstacles as a flat list [x0, y0, R0, x1, ...] '
           '[m]; replaced by messages on wmr/obstacles',
           allowed='a flat list of triples [x, y, R] with finite values and R > 0'),
+    _Spec('obstacle_velocities', _DOUBLE_ARRAY, 'Velocities of the obstacles parameter as a flat '
+          'list [vx0, vy0, vx1, ...] [m/s]; empty = all still',
+          allowed='empty, or two finite numbers per obstacle'),
+    _Spec('obstacles_stamp', 0.0, 'Clock time at which the obstacles parameter holds the '
+          'centres; they move at obstacle_velocities from there; 0 = the start of the sim [s]',
+          0.0, 1e12),
+    _Spec('other_robots', '', 'Namespaces of the other robots, separated by commas or spaces; '
+          "their discs (from their sim/ground_truth) are checked for contact [e.g. '/robot2']"),
+    _Spec('other_robot_radii', _DOUBLE_ARRAY, 'Disc radius of each of other_robots [m]; empty '
+          '= robot_radius for all', allowed='empty, or one radius > 0 per other robot'),
     _Spec('cmd_vel_timeout', 0.0, 'Stop when no good command arrived for this long, 0 = off; '
           'must exceed the longest time between controller events [s]', 0.0, 3600.0),
     _Spec('noise_std_xy', 0.0, 'Std of white noise on the odometry x and y [m]', 0.0, 10.0),
@@ -116,6 +126,9 @@ class NodeSettings:
     publish_tf: bool
     frame_prefix: str
     obstacles: tuple[tuple[float, float, float], ...]
+    obstacle_velocities: tuple[tuple[float, float], ...] = ()
+    obstacles_stamp: float = 0.0
+    other_robots: tuple[tuple[str, float], ...] = ()
 
 
 def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
@@ -162,6 +175,15 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         obstacles = conversions.obstacles_from_flat(values['obstacles'] or [])
     except ValueError as exc:
         raise _error('obstacles', values['obstacles'], str(exc)) from None
+    velocities = list(values['obstacle_velocities'])
+    if velocities and len(velocities) != 2 * len(obstacles):
+        raise _error('obstacle_velocities', velocities, f'{len(velocities)} numbers for '
+                     f'{len(obstacles)} obstacles (2 each)')
+    others = [n for n in str(values['other_robots']).replace(',', ' ').split() if n]
+    radii = list(values['other_robot_radii']) or [float(values['robot_radius'])] * len(others)
+    if len(radii) != len(others) or not all(r > 0.0 for r in radii):
+        raise _error('other_robot_radii', values['other_robot_radii'],
+                     f'needs one radius > 0 for each of the {len(others)} other_robots')
     for low, high in (('v_min', 'v_max'), ('omega_min', 'omega_max')):
         if not values[low] < values[high]:
             raise ParameterError(
@@ -189,5 +211,8 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         odom_frame_id=str(values['odom_frame_id']), base_frame_id=str(values['base_frame_id']),
         enable_stamped_cmd_vel=bool(values['enable_stamped_cmd_vel']),
         publish_tf=bool(values['publish_tf']), frame_prefix=str(values['frame_prefix']),
-        obstacles=tuple(tuple(float(a) for a in row) for row in obstacles))
+        obstacles=tuple(tuple(float(a) for a in row) for row in obstacles),
+        obstacle_velocities=tuple(zip(velocities[0::2], velocities[1::2])),
+        obstacles_stamp=float(values['obstacles_stamp']),
+        other_robots=tuple(zip(others, radii)))
     return settings, config

@@ -149,6 +149,8 @@ class SimNode(Node):
                                                event_callbacks=quiet)
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', reliable,
                                                 event_callbacks=quiet)
+        self._robot_collision_pub = self.create_publisher(
+            UInt32, 'sim/robot_collisions', latched, event_callbacks=quiet)
         self._collision_pub = self.create_publisher(UInt32, 'sim/collisions', latched,
                                                     event_callbacks=quiet)
         self._clock_pub = None
@@ -185,6 +187,15 @@ class SimNode(Node):
         self._reset_srv = self.create_service(Trigger, 'sim/reset', self._on_reset)
 
         self._start_clock(use_sim_time)
+        self._set_parameter_obstacles(s)
+        # Other robots' discs, from their ground truth (a robot's own is not among them).
+        self._others: dict[str, tuple[float, float, float]] = {}
+        for name, radius in s.other_robots:
+            topic = f'{name.rstrip("/")}/sim/ground_truth'
+            if self.resolve_topic_name(topic) != self.resolve_topic_name('sim/ground_truth'):
+                self.create_subscription(
+                    Odometry, topic, lambda m, n=name, r=radius: self._on_other(n, r, m),
+                    QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         self.add_on_set_parameters_callback(self._on_set_use_sim_time)
         self._publish_collisions()
         if self._clock_pub is not None:
@@ -249,10 +260,12 @@ class SimNode(Node):
         with self._lock:
             self._sim.reconfigure(config)
             self._set_covariances()
-            if 'obstacles' in changed:
-                self._settings = dataclasses.replace(self._settings,
-                                                     obstacles=settings.obstacles)
-                self._sim.set_obstacles(settings.obstacles)
+            if {'obstacles', 'obstacle_velocities', 'obstacles_stamp'} & set(changed):
+                self._settings = dataclasses.replace(
+                    self._settings, obstacles=settings.obstacles,
+                    obstacle_velocities=settings.obstacle_velocities,
+                    obstacles_stamp=settings.obstacles_stamp)
+                self._set_parameter_obstacles(self._settings)
         self.get_logger().info('parameters set: ' + ', '.join(
             f'{name}={values[name]!r}' for name in changed))
 
@@ -275,6 +288,7 @@ class SimNode(Node):
         could not sleep on sim time).
         """
         s = self._settings
+        self._start_time = self._sim.time
         ticks = pacing.tick_steps(s.odom_every, self._dt)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -356,7 +370,7 @@ class SimNode(Node):
         clock_every = self._settings.clock_every if self._clock_pub is not None else 0
         for _ in range(n):
             result = sim.step()
-            if result.collisions or result.timed_out:
+            if result.collisions or result.timed_out or result.robot_contacts:
                 self._report(result)
             steps = sim.steps
             if clock_every and steps % clock_every == 0:
@@ -392,7 +406,13 @@ class SimNode(Node):
                 f'({c.position[0]:.3f}, {c.position[1]:.3f}) overlaps obstacle at '
                 f'({o.x:g}, {o.y:g}) R = {o.radius:g} m by {c.depth:.4f} m '
                 f'(stamp {self.stamp_ns() * 1e-9:.3f} s)')
-        if result.collisions:
+        for c in result.robot_contacts:
+            self.get_logger().warning(
+                f'robot collision {sim.robot_collision_count}: robot disc (r = {r:g} m) at '
+                f'({c.position[0]:.3f}, {c.position[1]:.3f}) overlaps {c.other} at '
+                f'({c.other_position[0]:.3f}, {c.other_position[1]:.3f}) by {c.depth:.4f} m '
+                f'(stamp {self.stamp_ns() * 1e-9:.3f} s)')
+        if result.collisions or result.robot_contacts:
             self._publish_collisions()
         if result.timed_out:
             self.get_logger().warning(
@@ -400,6 +420,7 @@ class SimNode(Node):
                 f'stopping the robot until the next command')
 
     def _publish_collisions(self) -> None:
+        self._robot_collision_pub.publish(UInt32(data=self._sim.robot_collision_count))
         self._collision_pub.publish(UInt32(data=self._sim.collision_count))
 
     # -- callbacks -----------------------------------------------------------------------
@@ -438,13 +459,39 @@ class SimNode(Node):
             self.get_logger().warning(
                 f"wmr/obstacles in frame '{frame}', taken as '{self._settings.odom_frame_id}' "
                 f'(the sim has no transforms)')
+        stamp = conversions.ns_from_time(msg.header.stamp)
+        velocities = [(float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0)))
+                      for o in msg.obstacles]
         with self._lock:
             before = self._sim.obstacles
-            self._sim.set_obstacles(rows)
+            try:
+                self._sim.set_obstacles(rows, velocities, self._sim_time(stamp or None))
+            except ValueError as exc:
+                self.get_logger().error(f'ignored wmr/obstacles message: {exc}')
+                return
             changed = self._sim.obstacles != before
         if changed:
             self.get_logger().info(f'obstacles from wmr/obstacles: {len(rows)} '
                                    f'{[tuple(round(a, 3) for a in row) for row in rows]}')
+
+    def _sim_time(self, stamp_ns: int | None) -> float | None:
+        """Return the simulator time [s] of a clock stamp [ns] (None: now)."""
+        if stamp_ns is None:
+            return None
+        return self._sim.time + (stamp_ns - self.stamp_ns()) * 1e-9
+
+    def _set_parameter_obstacles(self, s: NodeSettings) -> None:
+        """Obstacles of the parameters, at their centres at ``obstacles_stamp`` (0: start)."""
+        stamp = round(s.obstacles_stamp * 1e9) if s.obstacles_stamp > 0 else None
+        velocities = list(s.obstacle_velocities) or None
+        self._sim.set_obstacles(s.obstacles, velocities,
+                                self._sim_time(stamp) if stamp else self._start_time)
+
+    def _on_other(self, name: str, radius: float, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        with self._lock:
+            self._others[name] = (float(p.x), float(p.y), radius)
+            self._sim.set_other_robots(self._others)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:

@@ -69,11 +69,38 @@ class Collision:
         The obstacle that is hit.
     depth : float
         Penetration ``R + r - |p - c|`` at that step [m], > 0.
+    centre : tuple of float, optional
+        The obstacle's centre at that step [m] (it differs from ``obstacle.x, .y`` for a
+        moving obstacle).
     """
 
     time: float
     position: tuple[float, float]
     obstacle: CircleObstacle
+    depth: float
+    centre: tuple[float, float] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotContact:
+    """The onset of an overlap between the robot disc and another robot's disc.
+
+    Attributes
+    ----------
+    time : float
+        Simulation time of the step at which the overlap began [s].
+    other : str
+        The other robot's name.
+    position, other_position : tuple of float
+        Both centres at that step [m].
+    depth : float
+        Penetration ``r + r_i - |p - p_i|`` [m], > 0.
+    """
+
+    time: float
+    other: str
+    position: tuple[float, float]
+    other_position: tuple[float, float]
     depth: float
 
 
@@ -88,10 +115,13 @@ class StepResult:
     timed_out : bool
         True on the step at which the command timeout expired and the held command was
         replaced by a stop.
+    robot_contacts : tuple of RobotContact
+        Onsets of contact with other robots at the end of the step.
     """
 
     collisions: tuple[Collision, ...] = ()
     timed_out: bool = False
+    robot_contacts: tuple[RobotContact, ...] = ()
 
 
 _QUIET = StepResult()
@@ -257,6 +287,8 @@ class Simulator:
         if not isinstance(self._config, SimulatorConfig):
             raise ValueError(f'config must be a SimulatorConfig, got {config!r}')
         self._steps = 0
+        self._others: dict[str, tuple[float, float, float]] = {}
+        self._robot_contacts: frozenset[str] = frozenset()
         self._entropy = np.random.SeedSequence(self._config.seed).entropy
         self.set_obstacles(obstacles)
         self.reset()
@@ -291,8 +323,22 @@ class Simulator:
         """The obstacles of the collision check."""
         return self._obstacles
 
-    def set_obstacles(self, obstacles: Iterable[CircleObstacle] | npt.ArrayLike) -> None:
+    def set_obstacles(self, obstacles: Iterable[CircleObstacle] | npt.ArrayLike,
+                      velocities: npt.ArrayLike | None = None,
+                      time: float | None = None) -> None:
         """Replace the obstacle set (rows ``[x, y, R]`` or CircleObstacle objects).
+
+        Obstacles move at constant velocity (eq. (9) with a moving centre): obstacle j is at
+        ``c_j + v_j (t - time)`` at simulation time t, ``c_j = (x, y)``.
+
+        Parameters
+        ----------
+        obstacles : sequence of CircleObstacle or array_like of shape (M, 3)
+        velocities : array_like of shape (M, 2), optional
+            ``(vx, vy)`` [m/s] of each obstacle; default: the obstacles' own ``vx, vy`` if
+            they have them, else still.
+        time : float, optional
+            Simulation time [s] at which the centres are ``(x, y)``; default: now.
 
         Contacts with obstacles that are still present (same centre and radius) carry over,
         so re-sending the same set does not count a collision twice.
@@ -300,8 +346,41 @@ class Simulator:
         self._obstacles = _as_obstacles(obstacles)
         self._obstacle_rows = np.array([(o.x, o.y, o.radius) for o in self._obstacles],
                                        dtype=float).reshape(-1, 3)
+        if velocities is None:
+            vel = np.array([(float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0)))
+                            for o in self._obstacles], dtype=float).reshape(-1, 2)
+        else:
+            vel = np.asarray(velocities, dtype=float).reshape(-1, 2)
+            if vel.shape[0] != len(self._obstacles) or not np.all(np.isfinite(vel)):
+                raise ValueError(f'velocities must be {len(self._obstacles)} finite (vx, vy) '
+                                 f'rows, one per obstacle, got shape {vel.shape}')
+        self._obstacle_vel = vel
+        self._obstacle_moving = bool(np.any(vel != 0.0))
+        self._obstacle_time = self.time if time is None else _check_finite('time', time)
         kept = set(self._obstacles)
         self._contacts = frozenset(o for o in getattr(self, '_contacts', ()) if o in kept)
+
+    def obstacle_centres(self, t: float | None = None) -> FloatArray:
+        """Centres of the obstacles at simulation time ``t`` (default now) [m], shape (M, 2)."""
+        rows = self._obstacle_rows[:, :2]
+        if not self._obstacle_moving:
+            return rows
+        dt = (self.time if t is None else t) - self._obstacle_time
+        return rows + self._obstacle_vel * dt
+
+    @property
+    def obstacle_velocities(self) -> FloatArray:
+        """``(vx, vy)`` of each obstacle [m/s], shape (M, 2)."""
+        return self._obstacle_vel
+
+    def set_other_robots(self, robots: dict[str, tuple[float, float, float]]) -> None:
+        """Positions and radii ``name -> (x, y, r_i)`` of the other robots, for contacts.
+
+        Called whenever a new position of another robot is known; a robot that is no longer
+        listed ends its contact.
+        """
+        self._others = dict(robots)
+        self._robot_contacts = frozenset(n for n in self._robot_contacts if n in self._others)
 
     # -- state ---------------------------------------------------------------------------
 
@@ -355,6 +434,11 @@ class Simulator:
         """Number of collision onsets since construction or the last :meth:`reset`."""
         return self._collision_count
 
+    @property
+    def robot_collision_count(self) -> int:
+        """Number of onsets of contact with other robots (since construction or reset)."""
+        return self._robot_collision_count
+
     def reset(self) -> None:
         """Back to the initial pose at rest: command, contacts, counter and noise restart.
 
@@ -368,6 +452,8 @@ class Simulator:
         self._timed_out = False
         self._contacts = frozenset()
         self._collision_count = 0
+        self._robot_contacts = frozenset()
+        self._robot_collision_count = 0
         noise_seq, disturbance_seq = np.random.SeedSequence(self._entropy).spawn(2)
         self._noise_rng = np.random.default_rng(noise_seq)
         self._disturbance_rng = np.random.default_rng(disturbance_seq)
@@ -446,8 +532,9 @@ class Simulator:
         self._state = step_exact(self._state, v, omega, dt)
         self._steps += 1
         collisions = self._check_collisions() if self._obstacle_rows.shape[0] else ()
-        if collisions or timed_out_now:
-            return StepResult(collisions, timed_out_now)
+        contacts = self._check_robot_contacts() if self._others else ()
+        if collisions or timed_out_now or contacts:
+            return StepResult(collisions, timed_out_now, contacts)
         return _QUIET
 
     def advance(self, n: int) -> list[StepResult]:
@@ -461,9 +548,9 @@ class Simulator:
 
     def gaps(self) -> FloatArray:
         """Gap ``|p - c_j| - (R_j + r)`` to each obstacle [m], shape (M,); < 0 is overlap."""
-        rows = self._obstacle_rows
-        return (np.hypot(rows[:, 0] - self._state[0], rows[:, 1] - self._state[1])
-                - (rows[:, 2] + self._config.robot_radius))
+        centres = self.obstacle_centres()
+        return (np.hypot(centres[:, 0] - self._state[0], centres[:, 1] - self._state[1])
+                - (self._obstacle_rows[:, 2] + self._config.robot_radius))
 
     def _check_collisions(self) -> tuple[Collision, ...]:
         """Update the contact set from the current pose; return the new contacts (onsets)."""
@@ -473,12 +560,31 @@ class Simulator:
             self._contacts = frozenset()
             return ()
         now = frozenset(self._obstacles[j] for j in touching)
+        centres = self.obstacle_centres()
         onsets = tuple(
             Collision(self.time, (float(self._state[0]), float(self._state[1])),
-                      self._obstacles[j], float(-gaps[j]))
+                      self._obstacles[j], float(-gaps[j]),
+                      (float(centres[j, 0]), float(centres[j, 1])))
             for j in touching if self._obstacles[j] not in self._contacts)
         self._contacts = now
         self._collision_count += len(onsets)
+        return onsets
+
+    def robot_gaps(self) -> dict[str, float]:
+        """Gap ``|p - p_i| - (r + r_i)`` to each other robot [m]; < 0 is contact."""
+        x, y, r = float(self._state[0]), float(self._state[1]), self._config.robot_radius
+        return {name: math.hypot(ox - x, oy - y) - (r + orad)
+                for name, (ox, oy, orad) in self._others.items()}
+
+    def _check_robot_contacts(self) -> tuple[RobotContact, ...]:
+        """Update the robot contact set; return the new contacts (onsets)."""
+        gaps = self.robot_gaps()
+        touching = frozenset(name for name, gap in gaps.items() if gap < 0.0)
+        here = (float(self._state[0]), float(self._state[1]))
+        onsets = tuple(RobotContact(self.time, name, here, self._others[name][:2], -gaps[name])
+                       for name in sorted(touching - self._robot_contacts))
+        self._robot_contacts = touching
+        self._robot_collision_count += len(onsets)
         return onsets
 
     # -- measurements --------------------------------------------------------------------
