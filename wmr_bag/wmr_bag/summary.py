@@ -22,7 +22,14 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
 - min obstacle clearance: ``min |p - c| - (R + r)`` over the ground-truth positions (odometry
   if there is none): the gap between the robot disc and the obstacles (< 0 = contact);
 - lane half-width r_hw (eq. 15): given, or inferred from the events as the median of
-  ``h_cbf + |eps_lat|``, eps_lat the lateral error in the frame of zeta'_d(t_k).
+  ``h_cbf + |eps_lat|``, eps_lat the lateral error in the frame of zeta'_d(t_k);
+- per-tick safety (issue 11), at every ground-truth sample in the tracking window:
+  ``h_lane = r_hw - dist(p, path)`` with the distance to the planned path zeta'_d as a curve
+  (dense polyline of its exact arcs, extended along its end tangents), and the obstacle
+  clearance against every obstacle known to the run: the trajectory's, the latched
+  ``wmr/obstacles`` and ``sim/obstacles`` (ObstacleArray; the simulator's own, when it
+  publishes them); ``lane_exits`` counts entries into ``h_lane < 0``;
+- ``filter_infeasible``: events with reason 'infeasible' (the safety filter found no input).
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from wmr_common.unicycle import clearance, TimedTrajectory, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 TOPICS = ('odom', 'sim/ground_truth', 'sim/collisions', 'sim/robot_collisions', 'cmd_vel',
-          'plan', 'wmr/trajectory', 'wmr/events', 'wmr/critic')
+          'plan', 'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/obstacles', 'sim/obstacles')
 
 
 def topic_name(namespace: str, relative: str) -> str:
@@ -87,6 +94,8 @@ class RunData:
     trajectory: TimedTrajectory | None = None
     reference_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    #: Obstacles from ``wmr/obstacles`` and ``sim/obstacles`` (every message's, in addition).
+    extra_obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     robot_radius: float = 0.0
     margin: float = 0.0
     event_stamp: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
@@ -136,6 +145,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     events: list[Any] = []
     critic: list[Any] = []
     trajectory = None
+    extra: list[tuple[float, float, float]] = []
     for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
         kind = names[message.topic]
         if kind in ('odom', 'sim/ground_truth'):
@@ -156,6 +166,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             events.append(msg)
         elif kind == 'wmr/critic':
             critic.append(msg)
+        elif kind in ('wmr/obstacles', 'sim/obstacles'):
+            extra.extend((float(o.x), float(o.y), float(o.radius)) for o in msg.obstacles)
     if odom:
         arr = np.array(sorted(odom), dtype=np.float64)
         run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
@@ -190,8 +202,73 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         run.critic_stamp = np.array([_stamp(c.header) for c in critic])
         run.critic_index = np.array([int(c.event_index) for c in critic], dtype=float)
         run.critic_weights = [np.asarray(c.weights, dtype=float) for c in critic]
+    if extra:
+        run.extra_obstacles = np.array(sorted(set(extra)), dtype=float).reshape(-1, 3)
     run.bag_duration = reader.duration_ns * 1e-9
     return run
+
+
+def all_obstacles(run: RunData) -> FloatArray:
+    """Every obstacle known to the run (trajectory, wmr/obstacles, sim/obstacles), (M, 3)."""
+    rows = {tuple(float(v) for v in row) for row in run.obstacles}
+    rows |= {tuple(float(v) for v in row) for row in run.extra_obstacles}
+    return np.array(sorted(rows), dtype=float).reshape(-1, 3)
+
+
+def path_distance(points: FloatArray, trajectory: TimedTrajectory,
+                  samples_per_interval: int = 4) -> FloatArray:
+    """Distance of each point (K, 2) from the path of ``trajectory`` as a curve [m], (K,).
+
+    The path is the dense polyline of its exact arcs, its end segments extended along their
+    tangents (as the controller's lane), so a point beyond an end is measured sideways.
+    """
+    _, states = trajectory.dense(samples_per_interval)
+    xy = states[:, :2]
+    keep = np.concatenate([[True], np.hypot(*np.diff(xy, axis=0).T) > 1e-9])
+    xy = xy[keep]
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    if xy.shape[0] < 2 or p.shape[0] == 0:
+        return np.full(p.shape[0], np.nan)
+    a, b = xy[:-1], xy[1:]
+    d = b - a
+    length_sq = np.sum(d * d, axis=1)
+    lo = np.zeros(a.shape[0])
+    hi = np.ones(a.shape[0])
+    lo[0] = -np.inf                 # the ends continue along their tangents
+    hi[-1] = np.inf
+    out = np.empty(p.shape[0])
+    for k in range(0, p.shape[0], 256):           # blocks bound the memory (K x N arrays)
+        q = p[k:k + 256]
+        rel = q[:, None, :] - a[None, :, :]
+        s = np.clip(np.sum(rel * d[None, :, :], axis=2) / length_sq[None, :], lo, hi)
+        closest = a[None, :, :] + s[:, :, None] * d[None, :, :]
+        out[k:k + 256] = np.min(np.hypot(q[:, None, 0] - closest[..., 0],
+                                         q[:, None, 1] - closest[..., 1]), axis=1)
+    return out
+
+
+def tick_safety(run: RunData, lane_half_width: float | None) -> dict[str, Any]:
+    """Per-tick h_lane and obstacle clearance from the ground truth (module docstring)."""
+    t0, end = run.t0, tracking_window_end(run)
+    path, stamps = (run.truth, run.truth_t) if run.truth.size else (run.odom, run.odom_t)
+    out: dict[str, Any] = {'min_h_lane': None, 'lane_exits': None,
+                           'min_obstacle_clearance': None}
+    if path.size == 0:
+        return out
+    window = np.ones(stamps.shape[0], dtype=bool)
+    if t0 is not None and end is not None:
+        window = (stamps >= t0 - 1e-6) & (stamps <= t0 + end + 1e-6)
+    obstacles = all_obstacles(run)
+    if obstacles.size:
+        out['min_obstacle_clearance'] = float(
+            np.min(clearance(path[:, :2], obstacles, run.robot_radius)))
+    if lane_half_width is None or run.trajectory is None or not np.any(window):
+        return out
+    h = lane_half_width - path_distance(path[window, :2], run.trajectory)
+    outside = h < 0.0
+    out['min_h_lane'] = float(np.min(h))
+    out['lane_exits'] = int(outside[0]) + int(np.count_nonzero(outside[1:] & ~outside[:-1]))
+    return out
 
 
 def tracking_window_end(run: RunData) -> float | None:
@@ -266,11 +343,8 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
     events = int(np.count_nonzero(in_window))
     ticks = int(tau.size)
     position = np.hypot(error[:, 0], error[:, 1])
-    path = run.truth if run.truth.size else run.odom
-    min_clear = None
-    if path.size and run.obstacles.size:
-        min_clear = float(np.min(clearance(path[:, :2], run.obstacles, run.robot_radius)))
     inferred = infer_lane_half_width(run)
+    safety = tick_safety(run, lane_half_width if lane_half_width is not None else inferred)
     reasons: dict[str, int] = {}
     for reason, inside in zip(run.event_reason, in_window):
         if inside:
@@ -290,7 +364,10 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         'rms_heading_error': float(np.sqrt(np.mean(error[:, 2] ** 2))) if ticks else None,
         'max_tracking_error': float(position.max()) if ticks else None,
         'min_h_cbf': float(run.event_h[in_window].min()) if events else None,
-        'min_obstacle_clearance': min_clear,
+        'min_obstacle_clearance': safety['min_obstacle_clearance'],
+        'min_h_lane': safety['min_h_lane'],
+        'lane_exits': safety['lane_exits'],
+        'filter_infeasible': reasons.get('infeasible', 0) if run.event_reason else None,
         'collisions': run.collisions,
         'robot_collisions': run.robot_collisions,
         'duration': float(tau[-1] - tau[0]) if ticks else None,
