@@ -21,7 +21,8 @@ import yaml
 # Topics of one robot, relative to its namespace; the recorder takes them all.
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
               'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
-              'wmr/controller_state', 'wmr/obstacle_markers')
+              'wmr/controller_state', 'wmr/obstacle_markers', 'wmr/obstacles',
+              'sim/obstacles')
 # Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
 DEFAULT_SPACING = 3.0
 
