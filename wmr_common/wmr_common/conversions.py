@@ -162,15 +162,37 @@ def obstacles_from_message(msg: ObstacleArray) -> FloatArray:
     return rows
 
 
+def obstacle_velocities_from_message(msg: ObstacleArray) -> FloatArray:
+    """Velocities ``[vx, vy]`` of the obstacles of an ``ObstacleArray``, shape (M, 2) [m/s].
+
+    Messages recorded before ``CircleObstacle`` had ``vx, vy`` give zeros (still obstacles).
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite.
+    """
+    rows = np.array([(float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0)))
+                     for o in msg.obstacles], dtype=float).reshape(-1, 2)
+    if not np.all(np.isfinite(rows)):
+        raise ValueError('obstacle velocities must be finite')
+    return rows
+
+
 def obstacles_to_message(obstacles: Sequence[CircleObstacle] | FloatArray,
                          frame_id: str = 'odom', stamp_ns: int = 0) -> ObstacleArray:
-    """Return a ``wmr_interfaces/ObstacleArray`` of CircleObstacles or rows ``[x, y, R]``."""
+    """Return an ``ObstacleArray`` of CircleObstacles or rows ``[x, y, R(, vx, vy)]``."""
     msg = ObstacleArray()
     msg.header.frame_id = frame_id
     time_from_ns(stamp_ns, msg.header.stamp)
     for o in obstacles:
-        x, y, r = (o.x, o.y, o.radius) if isinstance(o, CircleObstacle) else o
-        msg.obstacles.append(CircleObstacleMsg(x=float(x), y=float(y), radius=float(r)))
+        if isinstance(o, CircleObstacle):
+            x, y, r, vx, vy = o.x, o.y, o.radius, o.vx, o.vy
+        else:
+            x, y, r = o[0], o[1], o[2]
+            vx, vy = (o[3], o[4]) if len(o) >= 5 else (0.0, 0.0)
+        msg.obstacles.append(CircleObstacleMsg(x=float(x), y=float(y), radius=float(r),
+                                               vx=float(vx), vy=float(vy)))
     return msg
 
 

@@ -170,17 +170,26 @@ class ActuatorLimits:
 
 @dataclasses.dataclass(frozen=True)
 class CircleObstacle:
-    """A circular obstacle of eq. (9): centre ``(x, y)`` [m] and radius ``radius`` (R) [m]."""
+    """A circular obstacle of eq. (9): centre ``(x, y)`` [m] and radius ``radius`` (R) [m].
+
+    ``(vx, vy)`` [m/s] is the centre's constant velocity (0: a still obstacle); ``(x, y)`` is
+    the centre at the time the obstacle was given (a message's stamp; reference time 0 in a
+    scenario file).
+    """
 
     x: float
     y: float
     radius: float
+    vx: float = 0.0
+    vy: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.x) and math.isfinite(self.y)):
             raise ValueError(f'obstacle centre must be finite, got ({self.x}, {self.y})')
         if not (math.isfinite(self.radius) and self.radius > 0.0):
             raise ValueError(f'obstacle radius must be positive, got {self.radius}')
+        if not (math.isfinite(self.vx) and math.isfinite(self.vy)):
+            raise ValueError(f'obstacle velocity must be finite, got ({self.vx}, {self.vy})')
 
 
 def obstacle_array(obstacles: Iterable[CircleObstacle]) -> FloatArray:

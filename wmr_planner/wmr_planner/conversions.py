@@ -124,7 +124,9 @@ def obstacle_markers(obstacles: FloatArray, inflation: float, frame_id: str, sta
     clear.header.stamp = stamp
     clear.action = Marker.DELETEALL
     out.markers.append(clear)
-    for i, (x, y, radius) in enumerate(np.asarray(obstacles, dtype=float).reshape(-1, 3)):
+    rows = np.asarray(obstacles, dtype=float)
+    rows = rows.reshape(-1, rows.shape[-1] if rows.ndim == 2 and rows.size else 3)[:, :3]
+    for i, (x, y, radius) in enumerate(rows):
         for kind, (r, height, rgba) in enumerate((
                 (radius, 0.3, (0.4, 0.4, 0.4, 1.0)),
                 (radius + inflation, 0.02, (1.0, 0.2, 0.2, 0.35)))):

@@ -59,6 +59,9 @@ PARAMETERS = (
     _Spec('obstacles', DOUBLE_ARRAY, 'Circular obstacles of eq. (9), flat '
           '[x0, y0, R0, x1, ...] [m]; replaced by messages on wmr/obstacles',
           allowed='triples with R > 0'),
+    _Spec('obstacle_velocities', DOUBLE_ARRAY, 'Constant velocities of those obstacles, '
+          'flat [vx0, vy0, vx1, ...] [m/s]; their centres are at reference time 0; empty: '
+          'all still', allowed='empty or one pair per obstacle'),
     _Spec('robot_radius', 0.2, 'Robot radius r of eq. (9) [m]', 0.0, 100.0, positive=True),
     _Spec('margin', 0.1, 'Safety margin epsilon of eq. (9) [m]', 0.0, 100.0),
     _Spec('initial_pose', DOUBLE_ARRAY, 'Initial state zeta(0) of eq. (10) [x, y, theta] '
@@ -91,6 +94,9 @@ PARAMETERS = (
           0.0, 100.0),
     _Spec('switch_lead', 0.3, 'Least time from the start of a replan to its switch time; '
           'the expected solve time when that is longer [s]', 0.0, 60.0),
+    _Spec('other_robots', ['none'], "Namespaces of the robots planned before this one (their "
+          "wmr/trajectory is avoided along their plans, issue 12); ['none']: no other robot",
+          allowed="a list of namespaces, or ['none']", read_only=True),
     _Spec('odom_timeout', 1.0, 'Odometry older than this is missing: replans warn and '
           'start from the last known state [s]', 0.0, 3600.0, positive=True),
 )
@@ -104,7 +110,7 @@ class PlannerConfig:
 
     frame_id: str
     reference: Reference | None
-    obstacles: np.ndarray
+    obstacles: np.ndarray  # rows [x, y, R, vx, vy], centres at reference time 0
     robot_radius: float
     margin: float
     initial_pose: np.ndarray | None
@@ -120,6 +126,7 @@ class PlannerConfig:
     replan_deviation: float = 0.2
     switch_lead: float = 0.3
     odom_timeout: float = 1.0
+    other_robots: tuple[str, ...] = ()
 
     @property
     def step(self) -> float | None:
@@ -161,6 +168,8 @@ def scenario_defaults(scenario: Scenario, robot_name: str, namespace: str) -> di
         out['reference.file'] = str(path if path.is_absolute()
                                     else pathlib.Path(scenario.path).parent / path)
     out['obstacles'] = [float(v) for o in scenario.obstacles for v in (o.x, o.y, o.radius)]
+    if any(o.vx or o.vy for o in scenario.obstacles):
+        out['obstacle_velocities'] = [float(v) for o in scenario.obstacles for v in (o.vx, o.vy)]
     out['robot_radius'] = float(robot.radius)
     out['margin'] = float(scenario.margin)
     if robot.initial_pose is not None:
@@ -265,6 +274,11 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         obstacles = obstacles_from_flat(values['obstacles'] or [])
     except ValueError as exc:
         raise _error('obstacles', values['obstacles'], str(exc)) from None
+    velocities = _floats('obstacle_velocities', values['obstacle_velocities'],
+                         (0, 2 * obstacles.shape[0]))
+    obstacles = np.column_stack([obstacles, velocities.reshape(-1, 2) if velocities.size
+                                 else np.zeros((obstacles.shape[0], 2))])
+    others = [name for name in (values['other_robots'] or []) if name not in ('', 'none')]
     pose = _floats('initial_pose', values['initial_pose'], (0, 3))
     try:
         limits = ActuatorLimits(values['v_min'], values['v_max'], values['omega_min'],
@@ -287,4 +301,5 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         nominal_speed=values['nominal_speed'], options=options,
         replan=values['replan_on_change'], window=values['window'] or None,
         replan_rate=values['replan_rate'], replan_deviation=values['replan_deviation'],
-        switch_lead=values['switch_lead'], odom_timeout=values['odom_timeout'])
+        switch_lead=values['switch_lead'], odom_timeout=values['odom_timeout'],
+        other_robots=tuple(others))

@@ -7,6 +7,8 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
 - sub ``wmr/obstacles`` (wmr_interfaces/ObstacleArray, reliable + transient-local, like the
   simulator's): replaces the obstacles;
 - sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is;
+- sub ``/<ns>/wmr/trajectory`` for each namespace of ``other_robots`` (reliable +
+  transient-local): the plans of robots planned before this one, avoided along their plans;
 - pub ``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory) and
   ``wmr/obstacle_markers`` (visualization_msgs/MarkerArray), reliable + transient-local depth
   1, so a late joiner gets the last plan; stamped with the publish time, in ``frame_id``;
@@ -38,8 +40,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import MarkerArray
 
-from wmr_common.conversions import (ns_from_time, obstacles_from_message, pose_from_odometry,
-                                    time_from_ns)
+from wmr_common.conversions import (ns_from_time, obstacle_velocities_from_message,
+                                    obstacles_from_message, pose_from_odometry, time_from_ns)
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray, Trajectory
@@ -51,7 +53,8 @@ from .node_config import (build_config, load_defaults, PARAMETERS, PlannerConfig
                           REFERENCE_PARAMETERS, SOURCE_PARAMETERS, specs_with_defaults)
 from .planning import limit_blas_threads, PlanningProblem, PlanResult, solve
 from .reference import Reference
-from .replanning import Odometry as OdometryState, Outcome, Plan, ReplanSession
+from .replanning import (Odometry as OdometryState, OtherRobot, Outcome, Plan, ReplanSession,
+                         World)
 
 __all__ = ['ParameterError', 'PlannerNode', 'main']
 
@@ -87,6 +90,8 @@ class PlannerNode(Node):
         self._config: PlannerConfig = self._params.validated
         self._reference = self._config.reference
         self._obstacles = self._config.obstacles
+        self._obstacle_stamp_ns: int | None = None  # None: centres at reference time 0
+        self._others: dict[str, OtherRobot] = {}
 
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -100,6 +105,10 @@ class PlannerNode(Node):
         self._obstacle_sub = self.create_subscription(ObstacleArray, 'wmr/obstacles',
                                                       self._on_obstacles, latched)
         self._srv = self.create_service(PlanTrajectory, 'wmr/plan', self._on_plan_request)
+        for name in self._config.other_robots:
+            topic = '/' + '/'.join(p for p in (name.strip('/'), 'wmr/trajectory') if p)
+            self.create_subscription(Trajectory, topic,
+                                     lambda msg, n=name: self._on_other_robot(n, msg), latched)
         # Best effort matches both reliable and best-effort odometry publishers.
         self._odom_sub = self.create_subscription(
             Odometry, 'odom', self._on_odom,
@@ -136,8 +145,9 @@ class PlannerNode(Node):
             if names & REFERENCE_PARAMETERS:
                 self._reference = config.reference
                 self._session.reset()
-            if 'obstacles' in names:
+            if names & {'obstacles', 'obstacle_velocities'}:
                 self._obstacles = config.obstacles
+                self._obstacle_stamp_ns = None
         if config.replan and names - {'replan_on_change'}:
             self.request_plan('parameters changed')
 
@@ -177,17 +187,38 @@ class PlannerNode(Node):
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
         try:
-            obstacles = obstacles_from_message(msg)
+            obstacles = np.column_stack([obstacles_from_message(msg),
+                                         obstacle_velocities_from_message(msg)])
         except ValueError as exc:
             self.get_logger().error(f'ignoring wmr/obstacles: {exc}')
             return
+        stamp = ns_from_time(msg.header.stamp) or self._now_ns()
         with self._lock:
-            if obstacles.shape == self._obstacles.shape and np.allclose(obstacles,
-                                                                        self._obstacles):
-                return
+            still = not np.any(obstacles[:, 3:5]) and not np.any(self._obstacles[:, 3:5])
+            if (still and obstacles.shape == self._obstacles.shape
+                    and np.allclose(obstacles, self._obstacles)):
+                return  # the same still obstacles again (a latched re-delivery)
             self._obstacles = obstacles
+            self._obstacle_stamp_ns = stamp
         if self._config.replan:
             self.request_plan('new obstacles')
+
+    def _on_other_robot(self, name: str, msg: Trajectory) -> None:
+        if len(msg.t) < 2 or len(msg.x) != len(msg.t) or len(msg.y) != len(msg.t):
+            self.get_logger().error(f'ignoring the trajectory of {name}: {len(msg.t)} times, '
+                                    f'{len(msg.x)} x, {len(msg.y)} y')
+            return
+        stamp = ns_from_time(msg.header.stamp)
+        times = stamp + np.round(np.asarray(msg.t, dtype=float) * 1e9).astype(np.int64)
+        positions = np.column_stack([msg.x, msg.y]).astype(float)
+        if not np.all(np.isfinite(positions)) or np.any(np.diff(times) <= 0):
+            self.get_logger().error(f'ignoring the trajectory of {name}: non-finite positions '
+                                    'or times not increasing')
+            return
+        with self._lock:
+            self._others[name] = OtherRobot(name, float(msg.robot_radius), times, positions)
+        if self._config.replan and self._session.plan is not None:
+            self.request_plan(f'new plan of {name}')
 
     # -- planning ----------------------------------------------------------------------------
 
@@ -205,7 +236,9 @@ class PlannerNode(Node):
                 if self._stop:
                     return
                 why, self._pending = self._pending, None
-                config, reference, obstacles = self._config, self._reference, self._obstacles
+                config, reference = self._config, self._reference
+                obstacles = World(self._obstacles, self._obstacle_stamp_ns,
+                                  tuple(self._others.values()))
                 odometry = self._odometry
             if reference is None:
                 self.get_logger().warning(f'cannot plan ({why}): no reference yet')
@@ -231,7 +264,7 @@ class PlannerNode(Node):
                 return
             for line in outcome.warnings:
                 self.get_logger().warning(line)
-            self._publish(outcome, config, obstacles)
+            self._publish(outcome, config, outcome.obstacles)
             if not self._stop:
                 detail = ''.join(f'; {n}' for n in outcome.notes)
                 self.get_logger().info(f'planned ({why}){detail}: {outcome.plan.result.summary()}')
@@ -239,7 +272,7 @@ class PlannerNode(Node):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _plan(self, config: PlannerConfig, reference: Reference, obstacles: np.ndarray,
+    def _plan(self, config: PlannerConfig, reference: Reference, obstacles: World,
               odometry: OdometryState | None) -> Outcome | None:
         def solve_fn(problem: PlanningProblem, options: Any, seed: Any) -> PlanResult:
             return solve(problem, options, seed=seed)
@@ -303,8 +336,8 @@ class PlannerNode(Node):
         if request.publish:  # a plan of its own: it starts a new reference clock
             with self._lock:
                 self._session.reset()
-            self._publish(Outcome(Plan(result, 0.0), self._now_ns(), (), ()), config,
-                          obstacles)
+            self._publish(Outcome(Plan(result, 0.0), self._now_ns(), (), (), obstacles),
+                          config, obstacles)
         response.success = True
         response.message = result.summary()
         response.trajectory = conversions.trajectory_message(

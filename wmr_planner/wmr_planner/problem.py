@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
 
-from wmr_common.unicycle import ActuatorLimits, CircleObstacle, obstacle_array, TimedTrajectory
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, TimedTrajectory
 
 from .errors import InfeasibleProblemError, PlanningError
 from .reference import Reference, SampledReference
@@ -138,7 +138,7 @@ class PlanningProblem:
     grid : TimedTrajectory
         Reference states (N + 1, 3) and controls (N, 2) on ``t_k = k T / N``.
     obstacles : ndarray, shape (M, 3)
-        Rows ``[x_o, y_o, R]`` [m].
+        Rows ``[x_o, y_o, R]`` [m]: centres at t = 0 of the problem.
     robot_radius : float
         r [m].
     margin : float
@@ -149,6 +149,12 @@ class PlanningProblem:
     initial_state : ndarray, shape (3,)
         zeta(0) of eq. (10); its heading shifted by a multiple of 2 pi to the one nearest
         theta_d(0).
+    velocities : ndarray, shape (M, 2)
+        Constant velocity ``(vx, vy)`` [m/s] of each centre (issue 12): ``o_j(t) = o_j + v_j
+        t`` in (9); zeros for still obstacles.
+    tracks : tuple of (int, ndarray, ndarray)
+        Obstacles that move along a track instead (another robot's plan): ``(j, times (K,),
+        positions (K, 2))``, linear between samples, held before and after.
     """
 
     source: Reference
@@ -159,6 +165,8 @@ class PlanningProblem:
     weights: Weights
     limits: ActuatorLimits
     initial_state: FloatArray
+    velocities: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    tracks: tuple[tuple[int, FloatArray, FloatArray], ...] = ()
 
     @classmethod
     def create(cls, reference: Reference | TimedTrajectory,
@@ -167,7 +175,9 @@ class PlanningProblem:
                horizon: float | None = None, robot_radius: float = 0.2,
                margin: float = 0.1, weights: Weights | None = None,
                limits: ActuatorLimits | None = None,
-               initial_state: npt.ArrayLike | None = None) -> 'PlanningProblem':
+               initial_state: npt.ArrayLike | None = None,
+               tracks: Mapping[int, tuple[npt.ArrayLike, npt.ArrayLike]] | None = None
+               ) -> 'PlanningProblem':
         """Validate the input and sample the reference on the grid.
 
         Parameters
@@ -175,8 +185,9 @@ class PlanningProblem:
         reference : Reference or TimedTrajectory
             The reference zeta_d, u_ss; a TimedTrajectory is taken as samples (its states
             and the controls of each interval) and resampled on the grid.
-        obstacles : sequence of CircleObstacle, or array_like of shape (M, 3)
-            Obstacles of (9), rows ``[x_o, y_o, R]`` [m].
+        obstacles : sequence of CircleObstacle, or array_like of shape (M, 3) or (M, 5)
+            Obstacles of (9), rows ``[x_o, y_o, R]`` or ``[x_o, y_o, R, vx, vy]`` [m, m/s]:
+            centres at t = 0, moving at constant velocity (issue 12).
         nodes : int, optional
             Number N of intervals (>= 2); ignored when ``step`` is given.
         step : float, optional
@@ -189,6 +200,9 @@ class PlanningProblem:
         limits : ActuatorLimits, optional
         initial_state : array_like, shape (3,), optional
             zeta(0) [m, m, rad]; the reference's start by default.
+        tracks : mapping, optional
+            Obstacle index -> ``(times, positions)``: that obstacle's centre moves along the
+            track (times [s] of this problem, increasing; positions (K, 2) [m]).
 
         Raises
         ------
@@ -219,7 +233,8 @@ class PlanningProblem:
             raise PlanningError(f'robot_radius must be positive, got {robot_radius!r}')
         if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0.0):
             raise PlanningError(f'margin must be non-negative, got {margin!r}')
-        obs = _as_obstacle_array(obstacles)
+        obs, velocities = _as_obstacle_array(obstacles)
+        track_rows = _tracks(tracks, obs.shape[0])
         grid = reference.on_grid(int(nodes), float(horizon))
         if initial_state is None:
             state0 = grid.states[0].copy()
@@ -232,7 +247,7 @@ class PlanningProblem:
         # Eq. (7) compares unwrapped headings: take the start heading nearest theta_d(0).
         state0[2] += 2.0 * math.pi * round((grid.states[0, 2] - state0[2]) / (2.0 * math.pi))
         problem = cls(reference, grid, obs, float(robot_radius), float(margin), weights,
-                      limits, state0)
+                      limits, state0, velocities, track_rows)
         problem._check_feasible()
         return problem
 
@@ -261,6 +276,34 @@ class PlanningProblem:
         """Inflated radii ``R_j + r + epsilon`` of (9), shape (M,) [m]."""
         return self.obstacles[:, 2] + self.inflation
 
+    @property
+    def moving(self) -> bool:
+        """Whether any obstacle centre moves."""
+        return bool(self.tracks) or bool(np.any(self.velocities != 0.0))
+
+    def centres(self, t: npt.ArrayLike) -> FloatArray:
+        """Obstacle centres at the problem's times ``t`` (shape (K,)), shape (K, M, 2) [m]."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        m = self.obstacles.shape[0]
+        out = np.empty((t.size, m, 2))
+        out[:] = self.obstacles[None, :, :2]
+        if m and self.velocities.shape[0] == m:
+            out += t[:, None, None] * self.velocities[None, :, :]
+        for j, times, positions in self.tracks:
+            out[:, j, 0] = np.interp(t, times, positions[:, 0])
+            out[:, j, 1] = np.interp(t, times, positions[:, 1])
+        return out
+
+    def subset(self, keep: Sequence[int]) -> 'PlanningProblem':
+        """Return the problem with only the obstacles ``keep`` (a relaxation: lower optimum)."""
+        keep = list(keep)
+        index = {j: i for i, j in enumerate(keep)}
+        tracks = tuple((index[j], t, p) for j, t, p in self.tracks if j in index)
+        velocities = (self.velocities[keep] if self.velocities.shape[0]
+                      else np.zeros((len(keep), 2)))
+        return dataclasses.replace(self, obstacles=self.obstacles[keep], velocities=velocities,
+                                   tracks=tracks)
+
     def regrid(self, nodes: int) -> 'PlanningProblem':
         """Return the same problem on a grid of ``nodes`` intervals over the same horizon."""
         grid = self.source.on_grid(int(nodes), self.horizon)
@@ -268,12 +311,13 @@ class PlanningProblem:
 
     def _check_feasible(self) -> None:
         if self.obstacles.shape[0]:
-            start_clearance = (np.hypot(self.initial_state[0] - self.obstacles[:, 0],
-                                        self.initial_state[1] - self.obstacles[:, 1])
+            centres = self.centres([0.0])[0]
+            start_clearance = (np.hypot(self.initial_state[0] - centres[:, 0],
+                                        self.initial_state[1] - centres[:, 1])
                                - self.rho)
             j = int(np.argmin(start_clearance))
             if start_clearance[j] < 0.0:
-                x, y, radius = self.obstacles[j]
+                x, y = centres[j]
                 raise InfeasibleProblemError(
                     f'the initial position ({self.initial_state[0]:.3f}, '
                     f'{self.initial_state[1]:.3f}) is inside obstacle {j} at ({x:.3f}, {y:.3f}) '
@@ -298,21 +342,51 @@ class PlanningProblem:
                     f'{omega_d[k]:.4g} rad/s at t = {self.grid.t[k]:.3f} s')
 
 
-def _as_obstacle_array(obstacles: Sequence[CircleObstacle] | npt.ArrayLike) -> FloatArray:
+def _as_obstacle_array(obstacles: Sequence[CircleObstacle] | npt.ArrayLike
+                       ) -> tuple[FloatArray, FloatArray]:
+    """Rows ``[x, y, R]`` (M, 3) and velocities (M, 2) of the given obstacles, validated."""
     if isinstance(obstacles, np.ndarray):
-        obs = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        arr = np.asarray(obstacles, dtype=float)
     else:
         items = list(obstacles)
-        if all(isinstance(o, CircleObstacle) for o in items):
-            obs = obstacle_array(items)
+        if items and all(isinstance(o, CircleObstacle) for o in items):
+            arr = np.array([(o.x, o.y, o.radius, getattr(o, 'vx', 0.0), getattr(o, 'vy', 0.0))
+                            for o in items], dtype=float)
         else:
-            obs = np.asarray(items, dtype=float).reshape(-1, 3)
+            arr = np.asarray(items, dtype=float)
+    width = arr.shape[-1] if arr.ndim == 2 and arr.size else 3
+    if width not in (3, 5):
+        raise PlanningError(f'obstacle rows must be [x, y, R] or [x, y, R, vx, vy], got '
+                            f'{width} columns')
+    arr = arr.reshape(-1, width)
+    obs = arr[:, :3].copy()
+    velocities = arr[:, 3:5].copy() if width == 5 else np.zeros((obs.shape[0], 2))
     for j, (x, y, radius) in enumerate(obs):
         if not (math.isfinite(x) and math.isfinite(y)):
             raise PlanningError(f'obstacle {j}: centre must be finite, got ({x}, {y})')
         if not (math.isfinite(radius) and radius > 0.0):
             raise PlanningError(f'obstacle {j}: radius must be positive, got {radius}')
-    return obs.copy()
+        if not np.all(np.isfinite(velocities[j])):
+            raise PlanningError(f'obstacle {j}: velocity must be finite, got '
+                                f'{velocities[j].tolist()}')
+    return obs, velocities
+
+
+def _tracks(tracks: Mapping[int, tuple[npt.ArrayLike, npt.ArrayLike]] | None,
+            m: int) -> tuple[tuple[int, FloatArray, FloatArray], ...]:
+    """Validate obstacle tracks (index -> (times, positions))."""
+    out = []
+    for j, (times, positions) in (tracks or {}).items():
+        t = np.asarray(times, dtype=float).ravel()
+        p = np.asarray(positions, dtype=float).reshape(-1, 2)
+        if not 0 <= int(j) < m:
+            raise PlanningError(f'tracks: no obstacle {j} (there are {m})')
+        if t.size < 1 or t.size != p.shape[0] or not np.all(np.isfinite(t)) \
+                or not np.all(np.isfinite(p)) or np.any(np.diff(t) <= 0.0):
+            raise PlanningError(f'tracks[{j}]: need increasing finite times and as many '
+                                f'finite positions, got {t.size} and {p.shape[0]}')
+        out.append((int(j), t, p))
+    return tuple(out)
 
 
 def _trajectory_reference(traj: TimedTrajectory) -> SampledReference:

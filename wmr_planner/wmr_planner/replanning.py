@@ -153,13 +153,79 @@ class Odometry:
 
 
 @dataclasses.dataclass(frozen=True)
+class OtherRobot:
+    """Another robot's plan (issue 12 item 4): disc radius [m], node times [ns], positions."""
+
+    name: str
+    radius: float
+    times_ns: npt.NDArray[np.int64]
+    positions: FloatArray
+
+
+@dataclasses.dataclass(frozen=True)
+class World:
+    """What a plan avoids.
+
+    Attributes
+    ----------
+    obstacles : ndarray, shape (M, 3) or (M, 5)
+        Rows ``[x, y, R(, vx, vy)]``; centres at ``stamp_ns``.
+    stamp_ns : int or None
+        Node time of the centres (an ObstacleArray's stamp); None: at reference time 0 (a
+        scenario's or the parameters' obstacles).
+    others : tuple of OtherRobot
+        Robots planned before this one: ``|p(t) - p_i(t)| >= r + r_i + epsilon`` along their
+        plans.
+    """
+
+    obstacles: FloatArray
+    stamp_ns: int | None = None
+    others: tuple[OtherRobot, ...] = ()
+
+    def at(self, origin_ns: int, t_switch: float
+           ) -> tuple[FloatArray, dict[int, tuple[FloatArray, FloatArray]]]:
+        """Obstacle rows ``[x, y, R, vx, vy]`` at reference time ``t_switch`` and tracks.
+
+        Other robots are appended as obstacles of radius ``r_i`` that follow their plans
+        (times relative to ``t_switch``); those whose plans have ended are held at their
+        last position.
+        """
+        rows = np.asarray(self.obstacles, dtype=float)
+        rows = rows.reshape(-1, rows.shape[-1] if rows.ndim == 2 and rows.size else 3)
+        if rows.shape[1] == 3:
+            rows = np.column_stack([rows, np.zeros((rows.shape[0], 2))])
+        rows = rows.copy()
+        t_obs = 0.0 if self.stamp_ns is None else (self.stamp_ns - origin_ns) * 1e-9
+        rows[:, :2] += rows[:, 3:5] * (t_switch - t_obs)
+        tracks: dict[int, tuple[FloatArray, FloatArray]] = {}
+        extra = []
+        for other in self.others:
+            times = (np.asarray(other.times_ns, dtype=np.int64) - origin_ns) * 1e-9 - t_switch
+            tracks[rows.shape[0] + len(extra)] = (times, np.asarray(other.positions, float))
+            extra.append([other.positions[-1][0], other.positions[-1][1], other.radius,
+                          0.0, 0.0])
+        if extra:
+            rows = np.vstack([rows, np.array(extra, dtype=float)])
+        return rows, tracks
+
+
+def _world(obstacles: Any) -> World:
+    return obstacles if isinstance(obstacles, World) else World(np.asarray(obstacles, float))
+
+
+@dataclasses.dataclass(frozen=True)
 class Outcome:
-    """A plan ready to publish: the plan, its header stamp [ns] and what to log."""
+    """A plan ready to publish: the plan, its header stamp [ns] and what to log.
+
+    ``obstacles`` are the rows ``[x, y, R, vx, vy]`` it was planned around (other robots
+    excluded), centres at its stamp.
+    """
 
     plan: Plan
     stamp_ns: int
     notes: tuple[str, ...]
     warnings: tuple[str, ...]
+    obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 5)))
 
 
 class ReplanSession:
@@ -200,9 +266,14 @@ class ReplanSession:
             self.origin_ns = outcome.stamp_ns
         self.plan = outcome.plan
 
-    def first(self, now_ns: int, config: Any, reference: Reference, obstacles: FloatArray,
+    def first(self, now_ns: int, config: Any, reference: Reference, obstacles: Any,
               solve_fn: Any) -> Outcome:
-        """Plan from the configured start at reference time 0 (stamped ``now_ns``)."""
+        """Plan from the configured start at reference time 0 (stamped ``now_ns``).
+
+        ``obstacles``: a :class:`World`, or obstacle rows with centres at reference time 0.
+        """
+        world = _world(obstacles)
+        rows, tracks = world.at(now_ns, 0.0)
         window = config.window
         horizon = config.horizon
         if window is not None:
@@ -212,13 +283,13 @@ class ReplanSession:
         else:
             source, nodes = reference, config.nodes
         problem = PlanningProblem.create(
-            source, obstacles, nodes=nodes, horizon=horizon, robot_radius=config.robot_radius,
+            source, rows, nodes=nodes, horizon=horizon, robot_radius=config.robot_radius,
             margin=config.margin, weights=config.weights, limits=config.limits,
-            initial_state=config.initial_pose)
+            initial_state=config.initial_pose, tracks=tracks)
         result = solve_fn(problem, config.options, None)
-        return Outcome(Plan(result, 0.0), now_ns, (), ())
+        return Outcome(Plan(result, 0.0), now_ns, (), (), rows[:len(rows) - len(tracks)])
 
-    def replan(self, now_ns: int, config: Any, reference: Reference, obstacles: FloatArray,
+    def replan(self, now_ns: int, config: Any, reference: Reference, obstacles: Any,
                odometry: Odometry | None, solve_fn: Any,
                clock_ns: Any = None) -> Outcome | None:
         """Replan from the state at the switch time; None when the reference has ended.
@@ -250,10 +321,11 @@ class ReplanSession:
         state0, source = switch_state(current, t_switch, robot, config.replan_deviation)
         rest = ShiftedReference(reference, t_switch, config.window)
         horizon = min(total - t_switch, config.window or math.inf)
+        rows, tracks = _world(obstacles).at(self.origin_ns, t_switch)
         problem = PlanningProblem.create(
-            rest, obstacles, nodes=grid_nodes(horizon, step), horizon=horizon,
+            rest, rows, nodes=grid_nodes(horizon, step), horizon=horizon,
             robot_radius=config.robot_radius, margin=config.margin, weights=config.weights,
-            limits=config.limits, initial_state=state0)
+            limits=config.limits, initial_state=state0, tracks=tracks)
         started = now_ns if clock_ns is None else clock_ns()
         result = solve_fn(problem, config.options, shifted_seed(current, t_switch, problem))
         finished = now_ns if clock_ns is None else clock_ns()
@@ -265,4 +337,5 @@ class ReplanSession:
         notes = (f'switch at reference time {t_switch:.3f} s (lead {lead:.3f} s) from the '
                  f'{source} state',)
         stamp_ns = self.origin_ns + int(round(t_switch * 1e9))
-        return Outcome(Plan(result, t_switch), stamp_ns, notes, tuple(warnings))
+        return Outcome(Plan(result, t_switch), stamp_ns, notes, tuple(warnings),
+                       rows[:len(rows) - len(tracks)])

@@ -88,15 +88,20 @@ class PlanResult:
 def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: SolveOutcome,
                  candidates: tuple[SideCandidate, ...], total_iterations: int, elapsed: float,
                  options: PlannerOptions) -> PlanResult:
+    """Check the chosen solve against (9) (exact and dense) and (6); build the result."""
     traj = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, out.u)
     # Lemma 1: the published roll-out against the optimiser's own nodes.
     nodes = tr.rollout(out.u)
     gap = float(np.max(np.hypot(*(traj.states[:, :2] - nodes[:, :2]).T)))
     min_clearance = out.min_g
     if problem.obstacles.shape[0]:
-        _, dense = traj.dense(20)
-        dense_clear = float(np.min(clearance(dense[:, :2], problem.obstacles,
-                                             problem.inflation)))
+        times, dense = traj.dense(20)
+        if problem.moving:  # against the centres at the same times
+            gap_d = np.hypot(*(dense[:, None, :2] - problem.centres(times)).transpose(2, 0, 1))
+            dense_clear = float(np.min(gap_d - problem.rho[None, :]))
+        else:
+            dense_clear = float(np.min(clearance(dense[:, :2], problem.obstacles,
+                                                 problem.inflation)))
         exact = tr.all_clearances(out.u, traj.states)
         # g = (d^2 - rho^2) / (2 rho) -> d - rho
         rho = problem.rho[None, :]

@@ -18,7 +18,8 @@ Format (every field; defaults in brackets)::
       # circle:   as arc, but duration [one lap, 2 pi radius / speed] or laps [1]
       # file:     path (CSV, relative to this file) with header t,x,y[,theta][,v]
     obstacles:                       # circles of eq. (9) [[]]
-      - {x: 5.0, y: 0.1, radius: 0.5}     # centre [m], radius R (> 0) [m]
+      - {x: 5.0, y: 0.1, radius: 0.5}     # centre [m] at reference time 0, radius R (> 0) [m],
+                                          # optional vx, vy: constant velocity [0, 0] m/s
     robot:
       radius: 0.2                    # r (> 0) [0.2] m
       initial_pose: [0, 0, 0]        # zeta(0) of eq. (10) [x, y, theta] [the reference start]
@@ -335,11 +336,13 @@ class _Parser:
         out = []
         for i, item in enumerate(value):
             field = f'obstacles[{i}]'
-            item = self.mapping(item, field, {'x', 'y', 'radius'}, set())
+            item = self.mapping(item, field, {'x', 'y', 'radius'}, {'vx', 'vy'})
             out.append(CircleObstacle(self.number(item['x'], f'{field}.x'),
                                       self.number(item['y'], f'{field}.y'),
                                       self.number(item['radius'], f'{field}.radius',
-                                                  positive=True)))
+                                                  positive=True),
+                                      self.number(item.get('vx', 0.0), f'{field}.vx'),
+                                      self.number(item.get('vy', 0.0), f'{field}.vy')))
         return tuple(out)
 
     def limits(self, value: Any) -> ActuatorLimits:

@@ -58,21 +58,31 @@ def blocking_obstacles(problem: PlanningProblem) -> list[int]:
         return []
     t = np.linspace(0.0, problem.horizon, 8 * problem.nodes + 1)
     pos = problem.source.sample(t)[0][:, :2]
-    d = np.hypot(pos[:, None, 0] - problem.obstacles[:, 0],
-                 pos[:, None, 1] - problem.obstacles[:, 1]) - problem.rho
+    centres = problem.centres(t)
+    d = np.hypot(pos[:, None, 0] - centres[..., 0],
+                 pos[:, None, 1] - centres[..., 1]) - problem.rho
     return [int(j) for j in np.flatnonzero(np.min(d, axis=0) < 0.0)]
+
+
+def _node_offsets(problem: PlanningProblem, j: int) -> FloatArray:
+    """``p_d(t_k) - o_j(t_k)`` at the grid nodes, shape (N + 1, 2) [m]."""
+    return problem.grid.states[:, :2] - problem.centres(problem.grid.t)[:, j]
 
 
 def reference_clearance(problem: PlanningProblem, j: int) -> float:
     """Smallest ``|p_d - o_j| - rho_j`` over the reference's grid nodes [m]."""
-    p = problem.grid.states[:, :2]
-    return float(np.min(np.hypot(*(p - problem.obstacles[j, :2]).T)) - problem.rho[j])
+    return float(np.min(np.hypot(*_node_offsets(problem, j).T)) - problem.rho[j])
 
 
 def clusters(problem: PlanningProblem) -> list[list[int]]:
-    """Group the obstacles whose inflated discs overlap (transitively), in index order."""
-    obs, rho = problem.obstacles, problem.rho
-    parent = list(range(obs.shape[0]))
+    """Group the obstacles whose inflated discs overlap (transitively), in index order.
+
+    Moving discs count as overlapping when they do at some grid node's time.
+    """
+    rho = problem.rho
+    m = problem.obstacles.shape[0]
+    centres = problem.centres(problem.grid.t) if problem.moving else problem.obstacles[None, :, :2]
+    parent = list(range(m))
 
     def find(i: int) -> int:
         while parent[i] != i:
@@ -80,42 +90,60 @@ def clusters(problem: PlanningProblem) -> list[list[int]]:
             i = parent[i]
         return i
 
-    for a in range(obs.shape[0]):
-        for b in range(a + 1, obs.shape[0]):
-            if math.hypot(*(obs[a, :2] - obs[b, :2])) < rho[a] + rho[b]:
+    for a in range(m):
+        for b in range(a + 1, m):
+            gap = np.min(np.hypot(*(centres[:, a] - centres[:, b]).T))
+            if gap < rho[a] + rho[b]:
                 parent[find(a)] = find(b)
     groups: dict[int, list[int]] = {}
-    for i in range(obs.shape[0]):
+    for i in range(m):
         groups.setdefault(find(i), []).append(i)
     return sorted(groups.values())
 
 
 def closest_reference_node(problem: PlanningProblem, j: int) -> int:
     """Return the grid node where the reference comes closest to obstacle ``j``."""
-    p = problem.grid.states[:, :2]
-    return int(np.argmin(np.hypot(*(p - problem.obstacles[j, :2]).T)))
+    return int(np.argmin(np.hypot(*_node_offsets(problem, j).T)))
+
+
+def _side_normal(problem: PlanningProblem, j: int, k: int) -> FloatArray:
+    """Left normal of the reference's motion relative to obstacle ``j`` at node ``k``.
+
+    For a still obstacle, the left of the reference's direction; for a moving one, the left of
+    the relative velocity (so that 'left'/'right' of a crossing obstacle tell passing behind
+    it from passing in front of it).
+    """
+    theta = problem.grid.states[k, 2]
+    direction = np.array([math.cos(theta), math.sin(theta)])
+    if problem.moving:
+        i = min(k, problem.nodes - 1)
+        speed = float(problem.grid.controls[i, 0])
+        t = problem.grid.t[[i, i + 1]]
+        centre_velocity = np.diff(problem.centres(t)[:, j], axis=0)[0] / (t[1] - t[0])
+        relative = speed * direction - centre_velocity
+        if np.hypot(*relative) > 1e-9:
+            direction = relative / np.hypot(*relative)
+    return np.array([-direction[1], direction[0]])
 
 
 def natural_side(problem: PlanningProblem, j: int) -> int:
     """Return the side away from the obstacle's centre, seen from the reference (tie: left)."""
     k = closest_reference_node(problem, j)
-    theta = problem.grid.states[k, 2]
-    normal = np.array([-math.sin(theta), math.cos(theta)])
-    offset = float(normal @ (problem.obstacles[j, :2] - problem.grid.states[k, :2]))
+    offset = float(_side_normal(problem, j, k) @ -_node_offsets(problem, j)[k])
     return RIGHT if offset > 1e-9 else LEFT
 
 
 def path_sides(problem: PlanningProblem, states: FloatArray) -> tuple[str, ...]:
     """Side ('left'/'right' of the reference's direction) on which ``states`` pass each obstacle.
 
-    Taken at the grid node where the reference comes closest to the obstacle.
+    Taken at the grid node where the reference comes closest to the obstacle (for a moving
+    obstacle, relative to the reference's motion relative to it: see ``_side_normal``).
     """
     sides = []
+    centres = problem.centres(problem.grid.t)
     for j in range(problem.obstacles.shape[0]):
         k = closest_reference_node(problem, j)
-        theta = problem.grid.states[k, 2]
-        normal = np.array([-math.sin(theta), math.cos(theta)])
-        offset = float(normal @ (states[k, :2] - problem.obstacles[j, :2]))
+        offset = float(_side_normal(problem, j, k) @ (states[k, :2] - centres[k, j]))
         sides.append(SIDE_NAMES[LEFT if offset >= 0.0 else RIGHT])
     return tuple(sides)
 
@@ -144,7 +172,7 @@ def keeps_sides(problem: PlanningProblem, u: FloatArray, assign: Mapping[int, in
 
 def subproblem(problem: PlanningProblem, keep: Sequence[int]) -> PlanningProblem:
     """Return the problem with only the obstacles ``keep`` (a relaxation: lower optimum)."""
-    return dataclasses.replace(problem, obstacles=problem.obstacles[list(keep)])
+    return problem.subset(keep)
 
 
 def describe_sides(kk: tuple[int, ...]) -> str:

@@ -90,7 +90,12 @@ class _Evaluator:
         self.j = np.concatenate([j] * (3 if self.n_exact else 2))
         rho = tr.rho if self.n_exact else tr.rho + tr.sample_inflation()
         self.rho = rho[self.j]
-        self.centre = tr.obstacles[self.j, :2]
+        # Centres at the rows' times: o_k + V tau (tau: the minimiser, dt / 2, dt).
+        self.centre0 = tr.centre0[self.k, self.j]
+        self.centre_velocity = tr.centre_velocity[self.k, self.j]
+        self._fixed_tau = np.concatenate([np.full(n, 0.5 * tr.dt), np.full(n, tr.dt)])
+        self.centre = self.centre0 + self._row_tau(None)[:, None] * self.centre_velocity
+        self.moving = tr.moving
         self.before = tr.column_interval[None, :] < self.k[:, None]
         self.b_idx = bounds[:, 0].astype(np.intp)
         self.b_sign = bounds[:, 1]
@@ -101,6 +106,11 @@ class _Evaluator:
         self._jac[self.n_obs_rows:] = self.b_sign[:, None] * precond[self.b_idx]
         self._z: FloatArray | None = None
         self._tau: FloatArray | None = None
+
+    def _row_tau(self, tau: FloatArray | None) -> FloatArray:
+        """Time into its interval of every obstacle row (exact rows: their minimisers)."""
+        exact = np.zeros(self.n_exact) if tau is None else tau
+        return np.concatenate([exact, self._fixed_tau])
 
     @property
     def rows(self) -> int:
@@ -133,6 +143,9 @@ class _Evaluator:
             q[ne:ne + n, 0] = arcs.states[k, 0] + vh * (c * a[k] - s * b[k])
             q[ne:ne + n, 1] = arcs.states[k, 1] + vh * (s * a[k] + c * b[k])
             q[ne + n:] = arcs.states[k + 1, :2]
+            if self.moving and ne:
+                self.centre = (self.centre0
+                               + self._row_tau(self._tau)[:, None] * self.centre_velocity)
             d = q - self.centre
             rho = self.rho
             self._rows = q, (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] - rho * rho) / (2.0 * rho)
@@ -300,11 +313,12 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     p = ref[:, :2].copy()
     tangent = np.column_stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])])
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    centres = tr.problem.centres(tr.problem.grid.t)
     for _ in range(3):  # repeated passes: pushing out of one disc may enter a neighbour
         for j, side in sides.items():
             if side == 0:
                 continue
-            o = tr.obstacles[j, :2]
+            o = centres[:, j]  # the centre at each node's time (moving obstacles)
             radius = (1.0 + options.seed_inflation) * tr.rho[j]
             d = p - o
             along = np.sum(d * tangent, axis=1)

@@ -170,6 +170,15 @@ class ShootingTranscription:
         self.c_u = self.dt * np.array([w.w_v, w.w_omega])
         self.obstacles = problem.obstacles
         self.rho = problem.rho
+        # Obstacle centres (9) per interval: at t_k and their velocity on [t_k, t_{k+1}]
+        # (constant velocity exactly; a track by its chord), shapes (N, M, 2).
+        nodes = problem.centres(problem.grid.t)
+        self.centre0 = nodes[:-1]
+        self.centre_velocity = np.diff(nodes, axis=0) / self.dt
+        self.moving = problem.moving
+        speed = np.hypot(self.centre_velocity[..., 0], self.centre_velocity[..., 1])
+        self.max_centre_speed = (speed.max(axis=0) if speed.size
+                                 else np.zeros(self.obstacles.shape[0]))
         self._c_flat = np.tile(self.c_u, self.N)
         self.column_interval = np.repeat(np.arange(self.N), 2)  # interval of each flat control
         self._omega_col = np.tile([0.0, 1.0], self.N)      # 1 on the omega columns
@@ -317,9 +326,13 @@ class ShootingTranscription:
         dt = self.dt
         x0, y0 = states[k, 0], states[k, 1]
         x1, y1 = states[k + 1, 0], states[k + 1, 1]
-        ox, oy = self.obstacles[j, 0], self.obstacles[j, 1]
+        ox, oy = self.centre0[k, j, 0], self.centre0[k, j, 1]
+        # The centre moves at (vx, vy) on the interval (0 for still obstacles): the distance
+        # is that of the relative motion q(tau) - o(tau), o(tau) = o_k + V tau.
+        vx, vy = self.centre_velocity[k, j, 0], self.centre_velocity[k, j, 1]
+        ox1, oy1 = ox + vx * dt, oy + vy * dt
         if tau0 is None:
-            cx, cy = x1 - x0, y1 - y0
+            cx, cy = (x1 - ox1) - (x0 - ox), (y1 - oy1) - (y0 - oy)
             cc = cx * cx + cy * cy
             moving = cc > 1e-24
             proj = ((ox - x0) * cx + (oy - y0) * cy) / np.where(moving, cc, 1.0)
@@ -333,15 +346,16 @@ class ShootingTranscription:
             qy = y0 + vt * (s0 * a + c0 * b)
             if step == (3 if tau0 is None else 2):
                 break
-            rx, ry = qx - ox, qy - oy
+            rx, ry = qx - ox - vx * tau, qy - oy - vy * tau
             c = c0 * cos - s0 * sin  # heading at tau
             s = s0 * cos + c0 * sin
-            f1 = v * (rx * c + ry * s)
-            f2 = v * v + v * w * (ry * c - rx * s)
+            f1 = v * (rx * c + ry * s) - (rx * vx + ry * vy)
+            f2 = (v * v - 2.0 * v * (c * vx + s * vy) + vx * vx + vy * vy
+                  + v * w * (ry * c - rx * s))
             tau = np.clip(tau - f1 / np.where(f2 > 1e-12, f2, np.inf), 0.0, dt)
-        f = (qx - ox) ** 2 + (qy - oy) ** 2
+        f = (qx - ox - vx * tau) ** 2 + (qy - oy - vy * tau) ** 2
         f0 = (x0 - ox) ** 2 + (y0 - oy) ** 2
-        f1 = (x1 - ox) ** 2 + (y1 - oy) ** 2
+        f1 = (x1 - ox1) ** 2 + (y1 - oy1) ** 2
         at0 = f0 < f
         tau = np.where(at0, 0.0, tau)
         qx, qy, f = np.where(at0, x0, qx), np.where(at0, y0, qy), np.minimum(f, f0)
@@ -367,15 +381,25 @@ class ShootingTranscription:
             k, j = np.meshgrid(np.arange(self.N), np.arange(m), indexing='ij')
             return self.interval_minimum(u, states, k.ravel(), j.ravel())[2].reshape(self.N, m)
         p = states[:, :2]
-        d_node = np.hypot(p[:, None, 0] - self.obstacles[:, 0],
-                          p[:, None, 1] - self.obstacles[:, 1])
-        d_low = np.maximum(np.minimum(d_node[:-1], d_node[1:])
-                           - (0.5 * self.dt) * np.abs(u[:, :1]), 0.0)
+        c0 = self.centre0
+        c1 = c0 + self.dt * self.centre_velocity
+        d_start = np.hypot(p[:-1, None, 0] - c0[..., 0], p[:-1, None, 1] - c0[..., 1])
+        d_end = np.hypot(p[1:, None, 0] - c1[..., 0], p[1:, None, 1] - c1[..., 1])
+        # Relative to a centre moving at |V|, an arc point is within (|v| + |V|) dt / 2 of
+        # the nearer end of the interval.
+        centre_speed = np.hypot(self.centre_velocity[..., 0], self.centre_velocity[..., 1])
+        reach = (0.5 * self.dt) * (np.abs(u[:, :1]) + centre_speed)
+        d_low = np.maximum(np.minimum(d_start, d_end) - reach, 0.0)
         g = (d_low * d_low - self.rho * self.rho) / (2.0 * self.rho)
         k, j = np.nonzero(g < screen)
         if k.size:
             g[k, j] = self.interval_minimum(u, states, k, j)[2]
         return g
+
+    def centre_at(self, k: FloatArray, j: FloatArray, tau: FloatArray) -> FloatArray:
+        """Centre of obstacle ``j`` at time ``tau`` into interval ``k`` (pairs), (r, 2) [m]."""
+        return self.centre0[k, j] + np.asarray(tau, dtype=float)[:, None] * \
+            self.centre_velocity[k, j]
 
     def sample_inflation(self) -> FloatArray:
         """Inflation delta_j of the 'samples' rows that makes them imply (9) for all t, (M,).
@@ -389,8 +413,12 @@ class ShootingTranscription:
         if self._inflation is None:
             lim = self.problem.limits
             h = 0.5 * self.dt
-            chord = max(abs(lim.v_min), abs(lim.v_max)) * h
-            sag = chord * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h, math.pi) / 8.0
+            v_max = max(abs(lim.v_min), abs(lim.v_max))
+            # Relative to a moving centre the chord grows by |V| h; the sagitta does not (the
+            # centre moves straight on an interval).
+            chord = (v_max + self.max_centre_speed) * h
+            sag = (v_max * h) * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h,
+                                    math.pi) / 8.0
             self._inflation = np.sqrt((self.rho + sag) ** 2 + 0.25 * chord * chord) - self.rho
         return self._inflation
 
@@ -417,7 +445,7 @@ class ShootingTranscription:
         tau = np.concatenate([np.full(k.size // 2, 0.5 * self.dt), np.full(k.size // 2, self.dt)])
         q = step_exact(states[k], u[k, 0], u[k, 1], tau)[:, :2]
         rho = self.rho[j] + self.sample_inflation()[j]
-        g = (np.sum((q - self.obstacles[j, :2]) ** 2, axis=1) - rho * rho) / (2.0 * rho)
+        g = (np.sum((q - self.centre_at(k, j, tau)) ** 2, axis=1) - rho * rho) / (2.0 * rho)
         return k, j, tau, q, g
 
     def obstacle_constraints(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
@@ -443,7 +471,7 @@ class ShootingTranscription:
                                         np.asarray(j, dtype=np.intp), between)
         k, j, tau, q, _ = rows
         rho = self.rho[j] if between == 'exact' else self.rho[j] + self.sample_inflation()[j]
-        wv = (q - self.obstacles[j, :2]) / rho[:, None]
+        wv = (q - self.centre_at(k, j, tau)) / rho[:, None]
         arcs = self.arcs(u)
         if sens is not None:
             arcs._sens = sens
