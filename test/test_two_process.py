@@ -2,8 +2,13 @@
 
 import os
 import pathlib
+import selectors
+import signal
 import subprocess
 import sys
+import time
+
+import pytest
 
 from wmr_common.ros_isolation import isolated_environ, lease_domain_id
 
@@ -50,3 +55,46 @@ def test_other_domain_does_not_hear(ros_domain):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+def _wait_for_line(proc, words, timeout):
+    """Read the child's output until a line holds ``words``; return the lines read."""
+    lines = []
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if not sel.select(timeout=0.2):
+            continue
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if words in line:
+            return lines
+    raise AssertionError(f'no line with {words!r} within {timeout} s:\n' + ''.join(lines))
+
+
+@pytest.mark.parametrize('module, ready', [
+    ('wmr_sim.sim_node', 'sim ready'),
+    ('wmr_etc_controller.controller_node', 'ready:'),
+])
+def test_nodes_stop_promptly_on_ctrl_c_every_time(ros_domain, module, ready):
+    """Issue 16 item 10: SIGINT ends the node within 3 s, cleanly, in each of 5 tries."""
+    args = ['--ros-args', '-p', 'record_bag:=false'] if 'controller' in module else []
+    for attempt in range(5):
+        proc = subprocess.Popen([sys.executable, '-m', module, *args], env=dict(os.environ),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            _wait_for_line(proc, ready, 60.0)
+            time.sleep(0.2 * attempt)              # at different moments of its life
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=10.0)
+            took = time.monotonic() - t0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert code == 0, (attempt, code)
+        assert took < 3.0, (attempt, took)
