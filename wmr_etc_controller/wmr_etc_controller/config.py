@@ -65,7 +65,7 @@ class ControllerConfig:
     lane_reference : str
         ``'path'`` (default): d_proj of eq. (15) at the orthogonal projection of the robot onto
         zeta'_d (the paper's "projection point"); ``'reference_point'``: the cross-track
-        error at the current time-indexed reference point (PAPER_NOTES' reading).
+        error at the current time-indexed reference point (see docs/paper_readings.md).
     v_min, v_max, omega_min, omega_max : float
         U_c of eq. (6) [m/s, rad/s].
     ubar_floor : float
