@@ -5,7 +5,8 @@ Run: ``.venv/bin/python test/bench/bench_learning.py [--short]``. In one run:
 1. Weight convergence on the linearised error dynamics (``learning.run_linear_learning``,
    quadratic cost, reference v_d = 0.5 m/s, w_d = 0.2 rad/s, guarded trigger, 100 Hz): from
    0.2 W* and from 0 with probing, ``|W - W*| / |W*|`` after each 30 s episode (each from
-   eps = (0, 0.3 m, 0.3 rad)), for the default law (value iteration) and the paper's law.
+   eps = (0, 0.3 m, 0.3 rad)), for the default law (value iteration), the paper's law and
+   the energy-normalised one.
 2. Laps of a circle (radius 2.5 m at 0.5 m/s, 31.4 s a lap) with the real controller and
    the exact unicycle (``wmr_bringup.closed_loop``), quadratic cost (no lane barrier), every
    lap from the same start offset (5 cm left, 0.05 rad), weights carried from lap to lap:
@@ -155,12 +156,13 @@ def main(argv=None) -> int:
         print(f'   value iteration from {init} W*{" with probing" if init == 0 else ""}: '
               + ' '.join(f'{100 * e:.2f}%' for e in errs))
     if not args.short:
-        with np.errstate(all='ignore'):
-            paper = weight_convergence(episodes, episode_time, law='paper')
-        for init, errs in paper.items():
-            print(f'   paper law (28)-(29) from {init} W*: '
-                  + ' '.join(f'{100 * e:.1f}%' if math.isfinite(e) else 'diverged'
-                             for e in errs))
+        for law in ('paper', 'energy'):
+            with np.errstate(all='ignore'):
+                other = weight_convergence(episodes, episode_time, law=law)
+            for init, errs in other.items():
+                print(f'   {law} law (28)-(29) from {init} W*: '
+                      + ' '.join(f'{100 * e:.1f}%' if math.isfinite(e) else 'diverged'
+                                 for e in errs))
     weight_error = max(errs[-1] for errs in conv.values())
 
     print(f'\n2. {n_laps} laps of the circle, quadratic cost (no barrier), start 5 cm / '
