@@ -179,7 +179,8 @@ class LanePath:
     cross-track distance ``d`` (positive on the left) and the path direction there. The end
     segments are extended along their tangents, so the lane continues straight past both
     ends. A local search from the last projection (and from the point at the current
-    reference time) keeps the per-tick cost to a few segment tests.
+    reference time, on the first call and when the robot is more than 0.5 m from the path)
+    keeps the per-tick cost to a few segment tests.
 
     Parameters
     ----------
@@ -210,6 +211,9 @@ class LanePath:
             self._ux[j], self._uy[j], self._len[j] = dx / length, dy / length, length
             self._heading[j] = math.atan2(dy, dx)
         self._hint = 0
+        self._hinted = False
+        # Beyond this squared distance from the path the search also starts at the time index.
+        self._rewalk_sq = 0.5 ** 2
         self._n = n
 
     def _segment(self, j: int, x: float, y: float) -> tuple[float, float]:
@@ -251,8 +255,11 @@ class LanePath:
             Current reference time [s] (a second starting point of the local search).
         """
         j1, d1, lat1 = self._walk(self._hint, x, y)
-        j2, d2, lat2 = self._walk(self.index_at(time), x, y)
-        if d2 < d1:
-            j1, lat1 = j2, lat2
+        if d1 > self._rewalk_sq or not self._hinted:
+            # Far from the path, or the first call: also search from the time index.
+            j2, d2, lat2 = self._walk(self.index_at(time), x, y)
+            if d2 < d1:
+                j1, lat1 = j2, lat2
         self._hint = j1
+        self._hinted = True
         return lat1, self._heading[j1]

@@ -1,8 +1,9 @@
 """A control-barrier safety filter on every command: the lane and every obstacle (issue 11).
 
 The lane barrier of the paper (15) depends on position only, so it cannot steer a unicycle
-(relative degree two in omega, PAPER_NOTES). The filter puts the barriers on the look-ahead
-point ``q = p + l [cos theta, sin theta]``, whose velocity is an invertible map of the input::
+(relative degree two in omega; docs/paper_readings.md). The filter puts the barriers on the
+look-ahead point ``q = p + l [cos theta, sin theta]``, whose velocity is an invertible map of
+the input::
 
     q' = M(theta) u,   M = [[cos theta, -l sin theta], [sin theta, l cos theta]],   u = (v, omega)
 
@@ -173,7 +174,7 @@ class SafetyFilter:
         self._s = math.hypot(v_abs, l_ * self._w_abs)      # largest |q'| [m/s]
         self._s0 = math.hypot(v_abs - dv, l_ * (self._w_abs - dw))
         self._e_h = config.odom_error_xy + l_ * config.odom_error_theta
-        self._obstacles: list[tuple[float, float, float, float, float]] = []
+        self._obstacles: list[tuple[float, float, float, float, float, str]] = []
         self._lane: LanePath | None = None
         self._lane_kappa = 0.0
         self._lane_margin = self._margin(0.0, 0.0)
@@ -208,7 +209,7 @@ class SafetyFilter:
             reach = (inflated + self._e_h + (self._s0 + cfg.disturbance_bound_v
                                              + cfg.look_ahead * cfg.disturbance_bound_omega
                                              + margin) / cfg.cbf_rate)
-            rows.append((x, y, inflated, margin, reach * reach))
+            rows.append((x, y, inflated, margin, reach * reach, f'obstacle {len(rows)}'))
         self._obstacles = rows
 
     @property
@@ -243,7 +244,7 @@ class SafetyFilter:
         e_h = self._e_h
         rows = []
         min_h = math.inf
-        for j, (cx, cy, inflated, margin, reach_sq) in enumerate(self._obstacles):
+        for cx, cy, inflated, margin, reach_sq, name in self._obstacles:
             rx, ry = qx - cx, qy - cy
             dist_sq = rx * rx + ry * ry
             dist = math.sqrt(dist_sq)
@@ -255,8 +256,7 @@ class SafetyFilter:
             nx, ny = (rx / dist, ry / dist) if dist > 0.0 else (co, si)
             a_v = nx * co + ny * si
             a_w = l_ * (ny * co - nx * si)
-            rows.append((a_v, a_w, -k * h + abs(a_v) * dv + abs(a_w) * dw + margin,
-                         f'obstacle {j}'))
+            rows.append((a_v, a_w, -k * h + abs(a_v) * dv + abs(a_w) * dw + margin, name))
         lane = self._lane
         if lane is not None:
             d, heading = lane.project(qx, qy, time)
