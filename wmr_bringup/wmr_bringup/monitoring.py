@@ -173,6 +173,37 @@ class Monitor:
         return [f'{name} ({", ".join(nodes)})'
                 for name, nodes in sorted(self.publisher_nodes().items()) if nodes]
 
+    def set_parameters(self, node_name: str, values: dict[str, Any],
+                       timeout: float = 10.0) -> str | None:
+        """Set parameters of node ``node_name`` (fully qualified) atomically.
+
+        Returns None on success, else the reason (no parameter service, refused, timeout).
+        """
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node_name)
+        try:
+            end = time.monotonic() + timeout
+            while not client.services_are_ready():
+                if time.monotonic() > end:
+                    return f'{node_name}: no parameter service within {timeout:g} s'
+                self.spin(0.05)
+            future = client.set_parameters_atomically(
+                [Parameter(name, value=value) for name, value in values.items()])
+            while not future.done():
+                if time.monotonic() > end:
+                    return f'{node_name}: setting {sorted(values)} timed out'
+                self.spin(0.05)
+            result = future.result().result
+            return None if result.successful else f'{node_name}: {result.reason}'
+        finally:
+            from rclpy.client import Client
+
+            for attribute in vars(client).values():
+                if isinstance(attribute, Client):
+                    self.node.destroy_client(attribute)
+
     def close(self) -> None:
         """Destroy the node and shut the private context down."""
         self.executor.shutdown()

@@ -37,6 +37,9 @@ class RobotRun:
     controller_params: dict
     planner_params: dict
     lane_half_width: float | None = None
+    # Velocities [vx0, vy0, ...] of moving scenario obstacles (empty: all still). The
+    # simulator gets them when the reference starts, with obstacles_stamp = its start time.
+    obstacle_velocities: list[float] = dataclasses.field(default_factory=list)
 
 
 def topic(namespace: str, name: str) -> str:
@@ -103,12 +106,13 @@ def _declared_default(module: str, name: str) -> Any:
     return table.get(name)
 
 
-def _obstacle_rows(scenario: Any) -> list[float]:
-    """Scenario obstacles as the sim's flat list: [x, y, R] per obstacle, plus velocities."""
-    rows = []
+def _obstacle_rows(scenario: Any) -> tuple[list[float], list[float]]:
+    """Scenario obstacles as the sim's flat lists: [x, y, R, ...] and [vx, vy, ...] (or [])."""
+    rows, velocities = [], []
     for o in scenario.obstacles:
         rows += [float(o.x), float(o.y), float(o.radius)]
-    return rows
+        velocities += [float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))]
+    return rows, (velocities if any(velocities) else [])
 
 
 def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
@@ -117,7 +121,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
     limits = scenario.limits
     limit_params = {'v_min': limits.v_min, 'v_max': limits.v_max,
                     'omega_min': limits.omega_min, 'omega_max': limits.omega_max}
-    flat_obstacles = _obstacle_rows(scenario)
+    flat_obstacles, velocities = _obstacle_rows(scenario)
     runs = []
     for k, robot in enumerate(scenario.robots):
         start = robot.initial_pose
@@ -149,7 +153,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
         if lane is None:
             lane = _declared_default('wmr_etc_controller.controller_node', 'lane_half_width')
         runs.append(RobotRun(robot.name, robot.namespace, sim, controller, planner,
-                             None if lane is None else float(lane)))
+                             None if lane is None else float(lane), list(velocities)))
     return runs
 
 

@@ -244,6 +244,8 @@ class ScenarioRun:
                 raise RunError(f'{run.name}: the planner found no safe path: {traj.status}')
             self.log(f'run_scenario: {run.name}: plan ready (cost {traj.cost:.4f}, solve '
                      f'{traj.solve_time:.2f} s, clearance {traj.min_clearance:.4f} m)')
+            if run.obstacle_velocities:
+                self._start_obstacles(run, traj)
         # Each controller gets the latched trajectory over its own DDS match with the planner,
         # which may come later than the monitor's: the run starts when all of them track.
         self._wait('the controllers to start tracking',
@@ -269,6 +271,18 @@ class ScenarioRun:
         mon.spin(0.5)
         self.check_intruders(force=True)
         return elapsed
+
+    def _start_obstacles(self, run: RobotRun, traj: Any) -> None:
+        """Set the scenario obstacles moving from the start of the robot's reference.
+
+        Scenario obstacles are at their (x, y) at reference time 0: the first plan's stamp.
+        """
+        stamp = traj.header.stamp.sec + traj.header.stamp.nanosec * 1e-9
+        failed = self.monitor.set_parameters(
+            topic(run.namespace, 'sim_node'),
+            {'obstacles_stamp': stamp, 'obstacle_velocities': run.obstacle_velocities})
+        if failed:
+            raise RunError(f'{run.name}: could not set the obstacles moving: {failed}')
 
     def stop(self) -> dict:
         """Stop every child: planners and controllers, then simulators, the recorder last."""
