@@ -73,6 +73,13 @@ def test_imported_packages_are_declared(package):
     assert not missing, f'{package} imports {sorted(missing)} without an exec_depend on it'
 
 
+@pytest.mark.parametrize('package', sorted(ALLOWED))
+def test_declared_dependencies_point_down(package):
+    """package.xml names no project package above its own (wmr_sim for the planner, ...)."""
+    upward = (declared(package) & PROJECT) - ALLOWED[package] - {package}
+    assert not upward, f'{package}/package.xml depends on {sorted(upward)}'
+
+
 @pytest.mark.xfail(strict=False, reason='wmr_etc_controller tests import '
                    'wmr_bringup.closed_loop.line_reference (test_controller_node.py, '
                    'test_controller_config.py, test_safety.py): its colcon test would need '
