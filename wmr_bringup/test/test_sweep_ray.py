@@ -48,8 +48,9 @@ def test_ray_runs_in_workers_and_gives_the_local_table(tmp_path):
         code_dir = pathlib.Path(summary['worker_code'])
         assert 'runtime_resources' in code_dir.parts or 'py_modules_files' in str(code_dir)
         assert REPO not in code_dir.parents
-    two_layouts = json.loads((tmp_path / 'ray' / 'sweep.json').read_text())['layouts']
-    assert two_layouts == 2
+    info = json.loads((tmp_path / 'ray' / 'sweep.json').read_text())
+    assert info['layouts'] == 2
+    assert info['ray_node_ip'] == '127.0.0.1'      # the local instance is on loopback only
 
     def strip(rows):
         return [{k: v for k, v in r.items() if k not in sweep.WALL_COLUMNS} for r in rows]

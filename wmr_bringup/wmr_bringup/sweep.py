@@ -400,7 +400,8 @@ def main(argv: list[str] | None = None) -> int:
             'runs_per_point': args.runs, 'engine': engine.name, 'workers': engine.workers,
             'address': args.address, 'layouts': len(prepared.plans), 'wall_time': wall,
             'runs_per_minute': 60.0 * len(rows) / wall if wall > 0 else None,
-            'interrupted': interrupted, 'cpu_count': os.cpu_count()}
+            'interrupted': interrupted, 'cpu_count': os.cpu_count(),
+            'ray_node_ip': getattr(engine, 'node_ip', None)}
     write_outputs(out, prepared, rows, info)
     print(f'sweep: {len(rows)} of {total} runs in {wall:.1f} s '
           f'({60.0 * len(rows) / max(wall, 1e-9):.0f} runs/min); collisions in {collided} '

@@ -27,6 +27,10 @@ PY_MODULES = ('wmr_common', 'wmr_bag', 'wmr_sim', 'wmr_planner', 'wmr_etc_contro
               'wmr_bringup')
 
 
+# Ray's switch between a local-only instance (0) and one reachable by other machines.
+_LOCAL_ONLY = 'RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER'
+
+
 class EngineError(RuntimeError):
     """An engine could not start (Ray missing, cluster unreachable)."""
 
@@ -118,6 +122,13 @@ class RayEngine:
     name = 'ray'
 
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+        self._saved_env = os.environ.get(_LOCAL_ONLY)
+        if address is None:
+            # A local instance on the loopback interface only. Ray maps 127.0.0.1 given as
+            # the node address to the machine's outward address unless clusters are off
+            # (ray._private.services.resolve_ip_for_localhost); this switch is read at import
+            # and by every process Ray starts, so it goes into the environment too.
+            os.environ[_LOCAL_ONLY] = '0'
         try:
             import ray
         except ImportError:
@@ -131,6 +142,8 @@ class RayEngine:
                                       'configure_logging': False,
                                       'runtime_env': self.runtime_env}
             if address is None:
+                from ray._private import ray_constants
+                ray_constants.ENABLE_RAY_CLUSTER = False     # if ray was imported before
                 kwargs.update(num_cpus=workers or os.cpu_count() or 1,
                               _node_ip_address='127.0.0.1')
             try:
@@ -139,6 +152,7 @@ class RayEngine:
                 raise EngineError(f'cannot start or reach Ray at {address or "local"}: '
                                   f'{type(exc).__name__}: {exc}') from None
             self._owned = True
+        self.node_ip = str(ray.util.get_node_ip_address())
         cpus = int(ray.cluster_resources().get('CPU', 1))
         self.workers = int(workers) if workers else cpus
         options = {'num_cpus': 1, 'max_retries': 1}
@@ -176,6 +190,10 @@ class RayEngine:
         """Shut down the Ray instance this engine started (a joined cluster stays up)."""
         if self._owned:
             self._ray.shutdown()
+        if self._saved_env is None:
+            os.environ.pop(_LOCAL_ONLY, None)
+        else:
+            os.environ[_LOCAL_ONLY] = self._saved_env
 
 
 def make_engine(kind: str, workers: int | None, address: str | None
