@@ -219,14 +219,70 @@ def run(nodes_list, repeats, ipopt_exact):
     return rows
 
 
+def replan_times(cases: int, window: float, nodes: int, max_obstacles: int, seed: int = 0):
+    """Wall times [s] of replans: a 10 s window at N = ``nodes``, up to ``max_obstacles``.
+
+    Each case: a 30 s line at 0.5 m/s, planned once; then, at a random time, 1 to
+    ``max_obstacles`` random obstacles appear near the path ahead (some on it, forcing a side
+    decision), and the planner replans from the plan in force (``ReplanSession.replan``,
+    warm-started from the shifted plan). Timed: that replan's solve.
+    """
+    from wmr_planner.node_config import build_config, PARAMETERS
+    from wmr_planner.reference import LineReference
+    from wmr_planner.replanning import ReplanSession
+
+    values = {spec.name: spec.check(spec.declared_default() if spec.default != 'double_array'
+                                    else []) for spec in PARAMETERS}
+    values.update(nodes=int(round(nodes * 30.0 / window)), window=window)
+    config = build_config(values, planning.PlannerOptions())
+    reference = LineReference(speed=0.5, duration=30.0)
+    rng = np.random.default_rng(seed)
+    times, failures = [], 0
+
+    def timed_solve(problem, options, seed_u):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = planning.solve(problem, options, seed=seed_u)
+        times.append((time.perf_counter() - t0, time.process_time() - c0))
+        return out
+
+    for _ in range(cases):
+        session = ReplanSession()
+        session.accept(session.first(0, config, reference, np.zeros((0, 3)),
+                                     lambda p, o, u: planning.solve(p, o)))
+        t_now = float(rng.uniform(2.0, 15.0))
+        m = int(rng.integers(1, max_obstacles + 1))
+        x0 = 0.5 * t_now
+        obs = np.column_stack([x0 + rng.uniform(1.5, 4.5, m), rng.uniform(-0.6, 0.6, m),
+                               rng.uniform(0.1, 0.3, m)])
+        try:
+            session.replan(int(t_now * 1e9), config, reference, obs, None, timed_solve)
+        except planning.SolverError:
+            failures += 1
+        except Exception:  # an infeasible layout (start inside a disc): not a replan
+            failures += 1
+    return np.array(times), failures
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--nodes', type=int, nargs='+', default=[50, 100, 200])
     parser.add_argument('--repeats', type=int, default=5)
     parser.add_argument('--ipopt-exact', action='store_true',
                         help='also run IPOPT on the exact interval-minimum rows (slow)')
+    parser.add_argument('--replan', type=int, metavar='CASES', default=0,
+                        help='instead: time CASES replans (10 s window, N = 50 and 100, up to '
+                             '5 obstacles) and print p50/p95/max')
     args = parser.parse_args()
     blas = planning.limit_blas_threads(1)  # noqa: F841 (kept for the run)
+    if args.replan:
+        for n in (50, 100):
+            t, failed = replan_times(args.replan, 10.0, n, 5)
+            for i, kind in enumerate(('wall', 'cpu')):
+                print(f'replan, 10 s window, N = {n}, 1-5 obstacles, {kind}: {len(t)} solves, '
+                      f'p50 {1e3 * np.percentile(t[:, i], 50):.1f} ms, '
+                      f'p95 {1e3 * np.percentile(t[:, i], 95):.1f} ms, '
+                      f'max {1e3 * t[:, i].max():.1f} ms; {failed} failed or infeasible')
+        return
     rows = run(args.nodes, args.repeats, args.ipopt_exact)
     header = ('case', 'N', 'solver', 'start', 'wall [ms]', 'cpu [ms]', 'iters', 'cost',
               'clear. [mm]', 'note')

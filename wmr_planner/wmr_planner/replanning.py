@@ -34,6 +34,8 @@ FloatArray = npt.NDArray[np.float64]
 
 #: A robot farther than this from the plan in force at the switch time is planned from [m].
 DEVIATION = 0.2
+#: SLSQP iterations per solve of a replan (at most).
+REPLAN_MAXITER = 100
 
 
 @dataclasses.dataclass(frozen=True)
@@ -327,7 +329,11 @@ class ReplanSession:
             robot_radius=config.robot_radius, margin=config.margin, weights=config.weights,
             limits=config.limits, initial_state=state0, tracks=tracks)
         started = now_ns if clock_ns is None else clock_ns()
-        result = solve_fn(problem, config.options, shifted_seed(current, t_switch, problem))
+        # A replan has a deadline: it refines only the best side combination of the coarse
+        # search and caps SLSQP's iterations (measured: bench_planner.py --replan).
+        options = dataclasses.replace(config.options, max_refined=1,
+                                      maxiter=min(config.options.maxiter, REPLAN_MAXITER))
+        result = solve_fn(problem, options, shifted_seed(current, t_switch, problem))
         finished = now_ns if clock_ns is None else clock_ns()
         self._solve_times = (self._solve_times + [(finished - started) * 1e-9])[-self._history:]
         late = (finished - self.origin_ns) * 1e-9 - t_switch
