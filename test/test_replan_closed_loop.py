@@ -103,3 +103,16 @@ def test_replan_mid_run_switches_once_without_jump_burst_or_stop():
     d = np.hypot(poses[:, 0] - OBSTACLE[0, 0], poses[:, 1] - OBSTACLE[0, 1])
     assert (d - OBSTACLE[0, 2] - 0.2).min() > 0.05, 'the robot disc enters the obstacle'
     assert math.isfinite(replan.plan.result.min_clearance)
+
+
+def test_runner_plans_robots_in_order():
+    import pathlib
+
+    from wmr_bringup.run_parameters import robot_runs
+    from wmr_planner.scenario import load_scenario
+
+    path = (pathlib.Path(__file__).resolve().parents[1] / 'bringup_scripts' / 'scenarios'
+            / 'meeting_robots.yaml')
+    runs = robot_runs(load_scenario(path), path, pathlib.Path('/tmp/unused'), False, 1.0)
+    assert 'other_robots' not in runs[0].planner_params
+    assert runs[1].planner_params['other_robots'] == ['/robot1']

@@ -142,6 +142,9 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
         controller.update(robot.controller)
         planner = {'scenario_file': str(scenario_file), 'robot_name': robot.name,
                    'frame_id': scenario.frame_id}
+        if k:
+            # Planned in robot order (issue 12): each robot avoids the plans of those before.
+            planner['other_robots'] = [r.namespace for r in scenario.robots[:k]]
         if sim_time:
             if k == 0:
                 sim.update(publish_clock=True, real_time_factor=float(rtf))
