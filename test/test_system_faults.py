@@ -419,6 +419,48 @@ def test_bad_scenario_is_refused_before_anything_starts(ros_domain, tmp_path, ca
     assert json.loads((out / 'summary.json').read_text()) == {'previous': True}
 
 
+def test_out_onto_an_existing_run_is_refused_without_overwrite(ros_domain, tmp_path):
+    out = tmp_path / 'out'
+    (out / 'plots').mkdir(parents=True)
+    (out / 'summary.json').write_text('{"previous": true}\n')
+    proc = ScenarioProcess([str(SCENARIOS / 'fig1.yaml'), '--out', str(out)])
+    watcher = Watcher(ros_domain, exclude=(proc.proc.pid,))
+    watcher.start()
+    code = proc.wait(timeout=60.0)
+    seen = watcher.stop()
+    assert code == 2, proc.output
+    message = proc.stderr.text.strip()
+    assert len(message.splitlines()) == 1 and '--overwrite' in message, message
+    assert seen == {}, seen
+    assert sorted(p.name for p in out.iterdir()) == ['plots', 'summary.json']
+    assert json.loads((out / 'summary.json').read_text()) == {'previous': True}
+
+
+def test_intruder_is_reported_and_strict_fails_the_run(ros_domain, tmp_path):
+    """A stray sim_node (another terminal, same ROS_DOMAIN_ID) joins a run: a problem.
+
+    With --strict the run exits 1; the headline and summary.json name the intruder.
+    """
+    scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
+    out = tmp_path / 'out'
+    stray = subprocess.Popen([sys.executable, '-m', 'wmr_sim.sim_node'], env=dict(os.environ),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        code, proc = run_scenario([str(scenario), '--out', str(out), '--strict'],
+                                  timeout=150.0)
+    finally:
+        stray.send_signal(signal.SIGINT)
+        stray.wait(timeout=20.0)
+    assert code == 1, proc.output
+    assert '--strict' in proc.stderr.text, proc.output
+    summary = json.loads((out / 'summary.json').read_text())
+    intruders = [p for p in summary['problems'] if p.startswith('intruder:')]
+    assert any('/odom' in p for p in intruders), summary['problems']
+    assert summary['completed'] is True          # the run itself completed
+    assert any(line.startswith('  problem: intruder:') for line in
+               proc.stdout.text.splitlines()), proc.output
+
+
 @pytest.mark.parametrize('args, text', [
     (['--real-time-factor', '0'], '--real-time-factor'),
     (['--robots', '0'], '--robots'),
@@ -498,6 +540,11 @@ def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
     assert (out / 'controller_bags' / 'fig1' / 'metadata.yaml').exists()
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['completed'] is False and summary['exit_code'] == 130
+    # Marked INCOMPLETE (headline and problems); undefined figures print n/a, never nan.
+    assert summary['problems'][0].startswith('INCOMPLETE')
+    headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  fig1:')]
+    assert len(headline) == 1 and 'INCOMPLETE' in headline[0], proc.output
+    assert 'nan' not in headline[0], headline
     # Sim time: stamps and bag times count from the sim's start, not the epoch.
     assert stamp(bag['/odom'][-1][1].header) < 600.0 and bag['/odom'][-1][0] < 600e9
 
