@@ -1,0 +1,217 @@
+"""The Monte Carlo safety benchmark of issue 11, ROS-free: scenarios, runs, figures.
+
+Each seed draws one scenario (:func:`draw_scenario`): a straight or curved reference at
+0.3-0.9 m/s, one to three obstacles near the path (the reference is *not* planned round them,
+so they may block it), a start offset up to the lane and a heading up to 1 rad out of it, an
+input bias up to 0.3 rad/s with white input noise, and odometry noise. The closed loop is
+:func:`wmr_bringup.closed_loop.run_simulated`: :class:`wmr_sim.simulator.Simulator`, the core
+that ``sim_node`` runs, at the odometry rate of the nodes.
+
+Disturbances are *bounded* by default: the simulator clips the input disturbance and the
+odometry noise to the bounds the controller declares (``disturbance_bound_*``,
+``odom_error_*``), the assumption of the safety claim; ``bounded=False`` draws them Gaussian,
+reported separately. A run is excluded only by a test on its initial state before it starts
+(:func:`excluded`): a barrier already below its odometry margin at ``x0``.
+
+Every figure comes from the simulator's ground truth (:func:`measure`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+import time
+import timeit
+from typing import Any, Sequence
+
+import numpy as np
+
+from wmr_bag.summary import path_distance
+from wmr_bringup.closed_loop import line_reference, run_simulated
+from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_etc_controller.barrier import LanePath
+from wmr_etc_controller.controller import ControllerConfig, EtcController
+from wmr_etc_controller.safety import SafetyConfig, SafetyFilter
+from wmr_sim.simulator import Simulator, SimulatorConfig
+
+#: Controller variants compared on the same seeds: name -> ControllerConfig changes.
+VARIANTS: dict[str, dict[str, Any]] = {
+    'filter, guarded': {},
+    'filter, paper': {'trigger_form': 'paper'},
+    'filter, periodic': {'mode': 'periodic'},
+    'no filter, guarded': {'safety_filter': False},
+    'no filter, paper': {'safety_filter': False, 'trigger_form': 'paper'},
+    'no filter, periodic': {'safety_filter': False, 'mode': 'periodic'},
+}
+
+LANE_HALF_WIDTH = 0.4
+ROBOT_RADIUS = 0.2
+DURATION = 8.0
+# Declared bounds (controller) = clipping bounds (simulator) of the bounded runs.
+BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
+          'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
+NOISE = {'disturbance_std_v': 0.05, 'disturbance_std_omega': 0.2, 'noise_std_xy': 0.005,
+         'noise_std_theta': 0.01}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One randomized closed-loop case (see the module docstring)."""
+
+    seed: int
+    kind: str
+    speed: float
+    radius: float
+    obstacles: tuple[tuple[float, float, float], ...]
+    start: tuple[float, float, float]
+    bias_v: float
+    bias_omega: float
+
+    def trajectory(self) -> TimedTrajectory:
+        """Return the reference: a line along +x, or a circular arc, from the origin."""
+        if self.kind == 'straight':
+            return line_reference(self.speed, DURATION)
+        n = int(round(DURATION / 0.1))
+        t = np.linspace(0.0, n * 0.1, n + 1)
+        return TimedTrajectory.from_rollout(
+            t, [0.0, 0.0, 0.0], np.tile([self.speed, self.speed / self.radius], (n, 1)))
+
+
+def draw_scenario(seed: int) -> Scenario:
+    """Draw the scenario of ``seed`` (independent of everything else)."""
+    rng = np.random.default_rng(seed)
+    kind = 'straight' if rng.random() < 0.5 else 'curved'
+    speed = float(rng.uniform(0.3, 0.9))
+    radius = float(rng.uniform(2.0, 6.0) * rng.choice([-1.0, 1.0]))
+    scen = Scenario(seed, kind, speed, radius, (), (0.0, 0.0, 0.0), 0.0, 0.0)
+    traj = scen.trajectory()
+    obstacles = []
+    for _ in range(int(rng.integers(1, 4))):
+        tau = float(rng.uniform(0.2, 0.9)) * DURATION
+        (x, y, th), _ = traj.sample_scalar(tau)
+        lateral = float(rng.uniform(-0.8, 0.8))
+        obstacles.append((x - lateral * math.sin(th), y + lateral * math.cos(th),
+                          float(rng.uniform(0.1, 0.4))))
+    lateral = float(rng.uniform(-1.0, 1.0)) * (LANE_HALF_WIDTH - 0.1)
+    heading = float(rng.uniform(-1.0, 1.0))
+    start = (0.0, lateral, heading)
+    return dataclasses.replace(scen, obstacles=tuple(obstacles), start=start,
+                               bias_v=float(rng.uniform(-0.05, 0.05)),
+                               bias_omega=float(rng.uniform(-0.3, 0.3)))
+
+
+def controller_config(changes: dict[str, Any]) -> ControllerConfig:
+    """Return the controller of a variant, with the declared bounds of the benchmark."""
+    return ControllerConfig(lane_half_width=LANE_HALF_WIDTH, robot_radius=ROBOT_RADIUS,
+                            **BOUNDS, **changes)
+
+
+def excluded(scen: Scenario) -> str:
+    """Return why the run is excluded by its initial state ('' if it is not).
+
+    The test is the filter's own: a barrier (lane or obstacle, on the look-ahead point)
+    below its odometry margin at ``x0``.
+    """
+    filt = SafetyFilter(controller_config({}).safety or SafetyConfig())
+    filt.set_obstacles(scen.obstacles)
+    filt.set_lane(LanePath(scen.trajectory()))
+    h = filt.build(*scen.start, time=0.0)
+    return f'h(x0) = {h:.3f} m < 0' if h < 0.0 else ''
+
+
+def run_one(scen: Scenario, changes: dict[str, Any], bounded: bool = True) -> dict[str, Any]:
+    """Run one scenario with one controller variant; return its ground-truth figures."""
+    traj = scen.trajectory()
+    ctrl = EtcController(controller_config(changes))
+    ctrl.set_obstacles('topic', scen.obstacles)
+    clip: dict[str, float] = {}
+    if bounded:
+        clip = {'disturbance_bound_v': BOUNDS['disturbance_bound_v'],
+                'disturbance_bound_omega': BOUNDS['disturbance_bound_omega'],
+                'noise_bound_xy': BOUNDS['odom_error_xy'],
+                'noise_bound_theta': BOUNDS['odom_error_theta']}
+    sim = Simulator(SimulatorConfig(initial_state=scen.start, robot_radius=ROBOT_RADIUS,
+                                    limits=ActuatorLimits(), seed=scen.seed,
+                                    disturbance_bias_v=scen.bias_v,
+                                    disturbance_bias_omega=scen.bias_omega, **NOISE, **clip),
+                    [list(o) for o in scen.obstacles])
+    wall = time.perf_counter()
+    run = run_simulated(ctrl, sim, traj, max_duration=DURATION + 0.05)
+    wall = time.perf_counter() - wall
+    figures = measure(traj, scen.obstacles, run.odom_t - run.t0, run.truth,
+                      ctrl.config.safety_margin)
+    ticks = len(run.odom_t)
+    reasons = ctrl.stats.reasons
+    figures.update({
+        'seed': scen.seed, 'kind': scen.kind, 'collisions': run.collisions,
+        'events': len(run.events), 'ticks': ticks,
+        'update_reduction': 1.0 - len(run.events) / ticks,
+        'infeasible': reasons.get('infeasible', 0), 'safety_events': reasons.get('safety', 0),
+        'wall_per_tick': wall / ticks,
+    })
+    return figures
+
+
+def measure(traj: TimedTrajectory, obstacles: Sequence[Sequence[float]], tau: np.ndarray,
+            truth: np.ndarray, safety_margin: float) -> dict[str, Any]:
+    """Ground-truth safety and tracking figures of one run."""
+    h_lane = LANE_HALF_WIDTH - path_distance(truth[:, :2], traj)
+    outside = h_lane < 0.0
+    exits = int(outside[0]) + int(np.count_nonzero(outside[1:] & ~outside[:-1]))
+    clearance = math.inf
+    for x, y, radius in obstacles:
+        gap = np.hypot(truth[:, 0] - x, truth[:, 1] - y) - radius - ROBOT_RADIUS
+        clearance = min(clearance, float(np.min(gap)))
+    desired, _ = traj.sample(np.clip(tau, 0.0, traj.duration))
+    error = np.hypot(truth[:, 0] - desired[:, 0], truth[:, 1] - desired[:, 1])
+    return {'lane_exits': exits, 'min_h_lane': float(np.min(h_lane)),
+            'min_clearance': clearance, 'min_h_obstacle': clearance - safety_margin,
+            'rms_error': float(np.sqrt(np.mean(error ** 2)))}
+
+
+def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Totals and medians over the runs of one variant."""
+    if not rows:
+        return {}
+    return {
+        'runs': len(rows),
+        'collisions': sum(r['collisions'] for r in rows),
+        'runs_with_collision': sum(1 for r in rows if r['collisions']),
+        'lane_exits': sum(r['lane_exits'] for r in rows),
+        'runs_with_lane_exit': sum(1 for r in rows if r['lane_exits']),
+        'min_clearance': min(r['min_clearance'] for r in rows),
+        'min_h_lane': min(r['min_h_lane'] for r in rows),
+        'update_reduction_median': statistics.median(r['update_reduction'] for r in rows),
+        'update_reduction_mean': statistics.fmean(r['update_reduction'] for r in rows),
+        'infeasible_events': sum(r['infeasible'] for r in rows),
+        'runs_with_infeasible': sum(1 for r in rows if r['infeasible']),
+        'rms_error_median': statistics.median(r['rms_error'] for r in rows),
+    }
+
+
+def filter_timings(repeat: int = 15) -> dict[str, float]:
+    """Median cost of the filter with the lane and 5 obstacles near the robot [us].
+
+    ``check``: constraint build plus the held-command check, per tick; ``qp``: one QP at an
+    event, median over nominal commands that violate one or more constraints.
+    """
+    filt = SafetyFilter(controller_config({}).safety or SafetyConfig())
+    q = (0.05, 0.0)
+    obstacles = []
+    for angle, gap, radius in ((0.5, 0.05, 0.2), (-0.7, 0.08, 0.2), (1.9, 0.1, 0.25),
+                               (-2.0, 0.06, 0.2), (3.1, 0.09, 0.3)):
+        d = radius + ROBOT_RADIUS + 0.02 + 0.05 + gap
+        obstacles.append((q[0] + d * math.cos(angle), q[1] + d * math.sin(angle), radius))
+    filt.set_obstacles(obstacles)
+    filt.set_lane(LanePath(line_reference(0.5, 20.0)))
+    filt.build(0.0, 0.0, 0.0, 0.1)
+
+    def median_us(func: Any, number: int) -> float:
+        return statistics.median(timeit.repeat(func, repeat=repeat, number=number)) / number * 1e6
+
+    check = median_us(lambda: (filt.build(0.0, 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)), 2000)
+    qps = [median_us(lambda nom=nom: filt.solve(*nom), 300)
+           for nom in ((1.0, 0.0), (1.0, 1.5), (0.3, -1.0), (0.8, 0.5), (0.6, -1.5))]
+    return {'check_us': check, 'qp_us': statistics.median(qps), 'qp_max_us': max(qps),
+            'rows': float(len(filt.constraints))}
