@@ -31,9 +31,9 @@ from system_support import (domain_environ, read_bag, read_bag_mcap,  # noqa: E4
 
 LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
 FINAL_ERROR_LIMIT = 0.05       # [m]
-RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'sim/ground_truth', 'sim/collisions',
-              'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/controller_state',
-              'wmr/obstacle_markers')
+RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
+              'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
+              'wmr/controller_state', 'wmr/obstacle_markers')
 
 
 class Run:
@@ -278,6 +278,26 @@ def _layout_fields():
     return fields
 
 
+def test_tf_recorded_and_equal_to_the_odometry(run):
+    """run_scenario records the simulator's tf: odom -> base_link at each odometry pose."""
+    odom = {round(stamp(m.header) * 1e9): m.pose.pose for m in _messages(run, '/odom')}
+    tfs = _messages(run, '/tf')
+    assert len(tfs) >= 0.95 * len(odom) > 1000
+    matched = 0
+    for msg in tfs:
+        (tf,) = msg.transforms
+        assert (tf.header.frame_id, tf.child_frame_id) == ('odom', 'base_link')
+        pose = odom.get(round(stamp(tf.header) * 1e9))
+        if pose is None:
+            continue
+        assert tf.transform.translation.x == pose.position.x
+        assert tf.transform.translation.y == pose.position.y
+        assert tf.transform.rotation.z == pose.orientation.z
+        assert tf.transform.rotation.w == pose.orientation.w
+        matched += 1
+    assert matched >= 0.95 * len(tfs)
+
+
 def test_foxglove_layout_names_only_what_the_bag_has(run):
     import re
     for topic, field in _layout_fields():
@@ -323,6 +343,9 @@ def test_two_robots_each_in_its_namespace(tmp_path):
         assert first[0] > 1e9 and abs(first[1] - first[0]) < 5.0
         s = summary['robots'][f'robot{k}']
         assert s['namespace'] == ns and s['collisions'] == 0
+        # 3 m apart: never in contact; each simulator checked against the other robot.
+        assert s['robot_collisions'] == 0
+        assert [m.data for _, m in bag[f'{ns}/sim/robot_collisions']][-1] == 0
         assert s['final_tracking_error'] < FINAL_ERROR_LIMIT
         assert s['update_reduction'] >= 0.9
     assert ends[2][1] - ends[1][1] == pytest.approx(3.0, abs=0.05)

@@ -2,7 +2,9 @@
 # (0, 0, 0), and the simulated robot starts 0.3 m to the left of it with a 0.2 rad heading
 # error (sim.initial_pose overrides the simulator's start only), inside the 0.4 m lane. So the
 # plan begins 0.3 m from the robot, and the controller first converges onto the planned path:
-# the tracking error starts at about 0.3 m and falls to millimetres within a few seconds.
+# the tracking error starts at 0.3 m, peaks near 0.45 m while the robot turns in (the planned
+# point runs on at 0.5 m/s), and is down to millimetres from t = 6 s (RMS over the run about
+# 0.13 m; the final error about 1 mm).
 name: offset_start
 frame_id: odom
 reference: {type: line, start: [0.0, 0.0], heading: 0.0, speed: 0.5, duration: 20.0}

@@ -348,7 +348,7 @@ def _defined(value: Any) -> bool:
     return value is not None and not (isinstance(value, float) and not math.isfinite(value))
 
 
-def headline(name: str, s: dict, incomplete: bool = False) -> str:
+def headline(name: str, s: dict, incomplete: bool = False, robots: int = 1) -> str:
     """One line of results for robot ``name``; undefined figures print as ``n/a``."""
     def mm(value: Any) -> str:
         return f'{1000.0 * value:.1f} mm' if _defined(value) else 'n/a'
@@ -367,7 +367,7 @@ def headline(name: str, s: dict, incomplete: bool = False) -> str:
              f"min clearance {m(s.get('min_obstacle_clearance'))}",
              f"min h_cbf {m(s.get('min_h_cbf'))}",
              f"collisions {count(s.get('collisions'))}"]
-    if 'robot_collisions' in s:
+    if robots > 1 or s.get('robot_collisions'):
         parts.append(f"robot collisions {count(s.get('robot_collisions'))}")
     problems = s.get('problems') or []
     if problems:
@@ -418,6 +418,13 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
                         help='serve the run live over the Foxglove WebSocket protocol on '
                              '127.0.0.1:PORT (default 8765; needs foxglove-sdk); layout: '
                              'bringup_scripts/foxglove/wmr_layout.json')
+    parser.add_argument('--lockstep', action='store_true',
+                        help='sim time that advances only when the controller has finished '
+                             'each odometry sample (wmr/tick_ack): as fast as the nodes go, '
+                             'reproducible; one robot')
+    parser.add_argument('--seed', type=int, default=None, metavar='S',
+                        help="seed of every robot's simulator noise (robot k gets S + k; "
+                             'default: the scenario\'s, else 0)')
     parser.add_argument('--single-process', action='store_true',
                         help='run every node of every robot in one process on one executor '
                              '(as a component container; the recorder stays separate)')
@@ -428,6 +435,9 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
 
 
 def _argument_error(args: argparse.Namespace) -> str | None:
+    seed = getattr(args, 'seed', None)
+    if seed is not None and not 0 <= seed < 2 ** 31:
+        return f'--seed must be in [0, 2^31), got {seed}'
     if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1000.0):
         return f'--real-time-factor must be in [0.01, 1000], got {args.real_time_factor}'
     if not (math.isfinite(args.spacing) and args.spacing > 0):
@@ -472,9 +482,20 @@ def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
         scenario, derived = run_parameters.load(args.scenario, args.robots, args.spacing)
         scenario_file = (out / 'scenario.yaml' if derived is not None
                          else pathlib.Path(args.scenario).resolve())
-        sim_time = args.real_time_factor != 1.0
+        lockstep = bool(getattr(args, 'lockstep', False))
+        sim_time = args.real_time_factor != 1.0 or lockstep
         runs = run_parameters.robot_runs(scenario, scenario_file, out, sim_time,
-                                         args.real_time_factor)
+                                         1.0 if lockstep else args.real_time_factor)
+        if lockstep and len(runs) != 1:
+            print(f'run_scenario: --lockstep runs one robot (one clock, one controller to '
+                  f'wait for), the scenario gives {len(runs)}', file=sys.stderr)
+            return 2
+        for k, run in enumerate(runs):
+            if lockstep:
+                run.sim_params['lockstep'] = True
+                run.controller_params['lockstep'] = True
+            if getattr(args, 'seed', None) is not None:
+                run.sim_params['seed'] = (int(args.seed) + k) % 2 ** 31
     except ScenarioError as exc:
         print(f'run_scenario: {exc}', file=sys.stderr)
         return 2
@@ -498,7 +519,8 @@ def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     print(f'run_scenario: {scenario.name}: {len(runs)} robot(s), ROS_DOMAIN_ID={domain_id} '
           f'({env["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()} discovery), '
-          + (f'sim time x{args.real_time_factor:g}' if sim_time else 'wall time')
+          + ('lockstep (sim time as fast as the nodes go)' if lockstep
+             else f'sim time x{args.real_time_factor:g}' if sim_time else 'wall time')
           + f', output in {out}', flush=True)
     return _run(args, runs, out, env, sim_time, scenario.name, lease, bag_script)
 
@@ -552,7 +574,9 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
         try:
             summary = summarise(runs, out, name, {
                 'completed': status == 0 and wall is not None, 'exit_code': status,
-                'real_time_factor': args.real_time_factor, 'wall_time': wall}, run.problems)
+                'real_time_factor': args.real_time_factor, 'wall_time': wall,
+                'tracking_wall_time': wall,
+                'lockstep': bool(getattr(args, 'lockstep', False))}, run.problems)
         except Exception as exc:  # the run's result is the bag; report and keep it
             print(f'run_scenario: could not summarise the bag: {type(exc).__name__}: {exc}',
                   file=sys.stderr)
@@ -564,7 +588,7 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
     print(f'run_scenario: figure  {summary["figure"]}')
     incomplete = not summary['completed']
     for robot, s in summary['robots'].items():
-        print(headline(robot, s, incomplete))
+        print(headline(robot, s, incomplete, len(summary['robots'])))
     for text in summary['problems']:
         print(f'  problem: {text}')
     if args.strict and status == 0:
