@@ -1,0 +1,83 @@
+"""safety_filter_node with real rclpy: commands filtered against obstacles, held ones rechecked."""
+
+import math
+import subprocess
+import sys
+import time
+
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from wmr_etc_controller.safety_filter_node import SafetyFilterNode
+from wmr_interfaces.msg import CircleObstacle, ObstacleArray
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _odom(x, y, theta):
+    msg = Odometry()
+    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+    msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = (math.sin(0.5 * theta),
+                                                                math.cos(0.5 * theta))
+    return msg
+
+
+def test_commands_are_filtered_and_a_held_one_is_corrected(rclpy_context):
+    node = SafetyFilterNode(context=rclpy_context, parameter_overrides=[
+        Parameter('obstacles', value=[5.0, 5.0, 0.2])])
+    peer = rclpy.create_node('pipeline_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    out = []
+    peer.create_subscription(Twist, 'cmd_vel_out', out.append, RELIABLE)
+    cmd = peer.create_publisher(Twist, 'cmd_vel_in', RELIABLE)
+    odom = peer.create_publisher(Odometry, 'odom', RELIABLE)
+    obstacles = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
+
+    def spin_until(predicate, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+
+    try:
+        spin_until(lambda: cmd.get_subscription_count() and odom.get_subscription_count())
+        msg = ObstacleArray()
+        msg.obstacles = [CircleObstacle(x=0.62, y=0.0, radius=0.2)]    # 0.1 m beyond the edge
+        obstacles.publish(msg)
+        spin_until(lambda: node.filter.obstacle_count == 2)
+        odom.publish(_odom(0.0, 0.0, 0.0))
+        spin_until(lambda: node._pose is not None)
+        fast = Twist()
+        fast.linear.x = 1.0
+        cmd.publish(fast)
+        spin_until(lambda: len(out) == 1)
+        assert 0.0 < out[0].linear.x < 0.9            # slowed (and steered) by the barrier
+        free = Twist()
+        free.linear.x = -0.1                           # away from it: passes unchanged
+        cmd.publish(free)
+        spin_until(lambda: len(out) == 2)
+        assert out[1].linear.x == -0.1 and out[1].angular.z == 0.0
+        cmd.publish(fast)
+        spin_until(lambda: len(out) == 3)
+        held = out[2].linear.x
+        odom.publish(_odom(0.09, 0.0, 0.0))           # closer: the held command fails the check
+        spin_until(lambda: len(out) == 4)
+        assert out[3].linear.x < held
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
+
+
+def test_help_lists_the_parameters(ros_domain):
+    proc = subprocess.run([sys.executable, '-m', 'wmr_etc_controller.safety_filter_node',
+                           '--help'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and 'safety_margin' in proc.stdout and 'cmd_vel_in' in proc.stdout
