@@ -14,8 +14,8 @@ Run: ``.venv/bin/python test/bench/bench_learning.py [--short]``. In one run:
    costs: the executed cost ``int eps^T Q eps + u_mm^T R u_mm dt`` (ControllerStats.cost)
    and the game-consistent cost with ``Q + alpha^-2 P* B B^T P*`` (the state weight for
    which the game's policy is LQR-optimal: the game Riccati equation rearranged).
-3. Why learning is off by default: the same laps with the lane barrier (default) and with
-   a 0.3 m / 0.3 rad start.
+3. The same laps with the lane barrier (default); and why learning is off by default: the
+   barrier inside the learnt residual, and a 0.3 m / 0.3 rad start.
 4. Per-tick cost of ``EtcController.step`` between events and at events (microseconds,
    median), and the Zeno figures: ``min_inter_event_time`` and the count of one-tick
    intervals.
@@ -71,10 +71,16 @@ def weight_convergence(episodes: int, episode_time: float, law: str = 'value_ite
     return out
 
 
-def run_lap(cfg: ControllerConfig, traj, pose0, timing: bool = False):
-    """One lap of the closed loop; returns (controller, event stamps, tick times, costs)."""
+def run_lap(cfg: ControllerConfig, traj, pose0, learn_barrier: bool = False):
+    """One lap of the closed loop; returns (controller, event stamps, tick times, path).
+
+    ``learn_barrier``: put B and B_bound into the learner's residual (the paper's
+    decomposition; the controller leaves them out).
+    """
     ctrl = EtcController(cfg)
     ctrl.set_trajectory(traj, 0.0)
+    if learn_barrier:
+        ctrl.learner.barrier = ctrl.barrier
     pose = np.asarray(pose0, dtype=float).copy()
     n = int(math.floor(traj.duration / DT + 1e-9))
     u = (0.0, 0.0)
@@ -112,7 +118,7 @@ def game_cost(cfg: ControllerConfig, traj, poses, cmds, ws) -> float:
 
 
 def laps(n_laps: int, w_init, learning: bool, lateral: float = 0.05, heading: float = 0.05,
-         **options):
+         learn_barrier: bool = False, **options):
     """Lap costs (executed, game-consistent) with weights carried over; and the last W."""
     traj = arc_reference(V_D, RADIUS, LAP)
     pose0 = offset_start(traj, lateral, heading)
@@ -123,7 +129,7 @@ def laps(n_laps: int, w_init, learning: bool, lateral: float = 0.05, heading: fl
     for _ in range(n_laps):
         cfg = ControllerConfig(initial_weights=w, learning=learning, weight_bound=1e3,
                                **options)
-        ctrl, stamps, tick, (poses, cmds) = run_lap(cfg, traj, pose0)
+        ctrl, stamps, tick, (poses, cmds) = run_lap(cfg, traj, pose0, learn_barrier)
         w = tuple(ctrl.critic.w)
         executed.append(ctrl.stats.cost)
         game.append(game_cost(cfg, traj, poses, cmds, ws))
@@ -185,14 +191,30 @@ def main(argv=None) -> int:
     print(f'   weight error after the laps (unicycle, tanh policy): {100 * lap_error:.1f}%')
 
     if not args.short:
-        print('\n3. why learning is off by default (same laps, learning on from 0.2 W*, '
-              'weight_bound 1e3)')
-        for label, kw in (('with the lane barrier (default)', {}),
+        print(f'\n3. with the lane barrier (default), {n_laps} laps, same start')
+        x, _, w_end, _, _ = laps(n_laps, 0.2 * ws, True)
+        print('   learning on from 0.2 W*: ' + ' '.join(f'{c:.5f}' for c in x)
+              + f' (weight error {100 * np.linalg.norm(w_end - ws) / np.linalg.norm(ws):.1f}%)')
+        print(f'   learning off, 0.2 W*: {laps(1, 0.2 * ws, False)[0][0]:.5f}; W* from the '
+              f'start: {laps(1, ws, False)[0][0]:.5f}')
+        print('   why learning is off by default (learning on from 0.2 W*, weight_bound 1e3):')
+        for label, kw in (('B and B_bound in the residual (paper)', dict(learn_barrier=True)),
                           ('0.3 m / 0.3 rad start, no barrier',
-                           dict(use_barrier=False, lateral=0.3, heading=0.3))):
+                           dict(use_barrier=False, lateral=0.3, heading=0.3)),
+                          ('0.3 m / 0.3 rad start, barrier', dict(lateral=0.3, heading=0.3))):
             x, _, w_end, _, _ = laps(2, 0.2 * ws, True, **kw)
             print(f'   {label}: executed cost {x[0]:.4f} {x[1]:.4f}, weight error '
                   f'{100 * np.linalg.norm(w_end - ws) / np.linalg.norm(ws):.0f}%')
+        print('   default configuration (LQR initial weights, guard weight_bound 1.0), one lap:')
+        traj = arc_reference(V_D, RADIUS, LAP)
+        for lateral in (0.05, 0.3):
+            runs = [run_lap(ControllerConfig(learning=learning), traj,
+                            offset_start(traj, lateral, lateral))[0]
+                    for learning in (True, False)]
+            print(f'   start {lateral} m / {lateral} rad: executed cost learning on '
+                  f'{runs[0].stats.cost:.5f}, off {runs[1].stats.cost:.5f} (guard projections '
+                  f'{runs[0].learning_stats.projections}, largest |W - W0| '
+                  f'{runs[0].learning_stats.max_drift:.2f})')
 
     print('\n4. per tick of EtcController.step [us, median] and Zeno figures')
     for label, (between, at), st in (('learning on', ticks, stamps),

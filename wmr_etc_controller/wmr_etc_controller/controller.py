@@ -238,9 +238,12 @@ class EtcController:
         return self.shield.stats
 
     def _make_learner(self, w0: FloatArray) -> EventLearner:
+        # The learnt part W^T Phi targets the barrier-free game value (W* of the game Riccati
+        # equation); B_bound stays a fixed safety term of V in the policy. With B and B_bound
+        # in the residual the weights run away (docs/game_formulation.md).
         cfg = self.config
         return EventLearner(self.basis, cfg.Q, cfg.R, cfg.alpha, cfg.alpha1, cfg.alpha2, w0,
-                            cfg.weight_bound, self.barrier if cfg.use_barrier else None)
+                            cfg.weight_bound, None)
 
     @property
     def learning_stats(self) -> LearningStats:
