@@ -197,7 +197,7 @@ class SafetyFilter:
     def set_obstacles(self, obstacles: Sequence[Sequence[float]]) -> None:
         """Set the obstacles, rows ``(x, y, R)`` [m] (replaces the previous set)."""
         cfg = self.config
-        rows = []
+        rows: list[tuple[float, float, float, float, float, str]] = []
         for ob in obstacles:
             x, y, radius = float(ob[0]), float(ob[1]), float(ob[2])
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(radius)
