@@ -200,10 +200,11 @@ class World:
         t_obs = 0.0 if self.stamp_ns is None else (self.stamp_ns - origin_ns) * 1e-9
         rows[:, :2] += rows[:, 3:5] * (t_switch - t_obs)
         tracks: dict[int, tuple[FloatArray, FloatArray]] = {}
-        extra = []
+        extra: list[list[float]] = []
         for other in self.others:
             times = (np.asarray(other.times_ns, dtype=np.int64) - origin_ns) * 1e-9 - t_switch
-            tracks[rows.shape[0] + len(extra)] = (times, np.asarray(other.positions, float))
+            tracks[rows.shape[0] + len(extra)] = (times.astype(np.float64),
+                                                  np.asarray(other.positions, np.float64))
             extra.append([other.positions[-1][0], other.positions[-1][1], other.radius,
                           0.0, 0.0])
         if extra:
