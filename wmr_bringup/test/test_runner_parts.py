@@ -6,7 +6,8 @@ import math
 from wmr_bringup.monitoring import (expected_publishers, intruder_problems, Progress,
                                     progress_text, sim_log_problems)
 from wmr_bringup.run_parameters import RobotRun, topic
-from wmr_bringup.runner import _prepare_out, headline, strict_failures
+from wmr_bringup.run_summary import headline, strict_failures
+from wmr_bringup.runner import _prepare_out
 
 
 def _runs(*namespaces):

@@ -106,8 +106,12 @@ class Monitor:
         self.expected = expected_publishers(runs, sim_time)
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=_no_signal_handlers())
-        self.node = rclpy.create_node(MONITOR_NAME, context=self.context,
-                                      start_parameter_services=False)
+        from rclpy.parameter import Parameter
+
+        # On sim time its clock follows /clock (for the common start time of the robots).
+        self.node = rclpy.create_node(
+            MONITOR_NAME, context=self.context, start_parameter_services=False,
+            parameter_overrides=[Parameter('use_sim_time', value=bool(sim_time))])
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -146,6 +150,10 @@ class Monitor:
             if left <= 0:
                 break
             self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def now(self) -> float:
+        """The monitor's clock [s]: system time, or /clock on sim time."""
+        return self.node.get_clock().now().nanoseconds * 1e-9
 
     def subscribers(self, name: str) -> int:
         """Count the subscriptions on topic ``name`` (fully qualified), the monitor's excluded."""

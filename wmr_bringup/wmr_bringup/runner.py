@@ -22,7 +22,6 @@ is marked INCOMPLETE in the headline, the summary and the figure title.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import pathlib
@@ -37,11 +36,17 @@ import yaml
 from wmr_bringup import run_parameters
 from wmr_bringup.monitoring import Monitor, Progress, sim_log_problems
 from wmr_bringup.run_parameters import RobotRun, RUN_TOPICS, topic, write_params
+from wmr_bringup.run_summary import headline, strict_failures, summarise
 from wmr_bringup.supervisor import ros_args, Supervisor
 
 EXIT_CODES = {0: 'completed', 1: 'failed (a node died, timeout, no safe plan; --strict: a '
               'problem or a collision)', 2: 'bad input (nothing started, DIR untouched)',
               130: 'interrupted (SIGINT)', 143: 'terminated (SIGTERM)'}
+# The common start of the robots' trajectories is this far ahead of the moment all of them
+# hold their trajectories [s of wall time]: time to tell every controller.
+START_LEAD = 0.5
+# Controller states in which it holds its trajectory.
+STARTABLE = ('waiting_for_odometry', 'tracking', 'done')
 # How often the graph is checked for intruders while the run goes [s of wall time].
 INTRUDER_CHECK_PERIOD = 1.0
 
@@ -247,7 +252,17 @@ class ScenarioRun:
             if run.obstacle_velocities:
                 self._start_obstacles(run, traj)
         # Each controller gets the latched trajectory over its own DDS match with the planner,
-        # which may come later than the monitor's: the run starts when all of them track.
+        # which may come later than the monitor's: once all of them hold theirs, every robot
+        # starts at one common time (start_mode 'start_time'), then the run tracks.
+        self._wait('the controllers to receive the trajectories',
+                   lambda: all(mon.states.get(r.name) in STARTABLE for r in self.runs),
+                   timeout=60.0)
+        start = mon.now() + START_LEAD * self.rtf
+        for run in self.runs:
+            failed = mon.set_parameters(topic(run.namespace, 'controller_node'),
+                                        {'start_time': start})
+            if failed:
+                raise RunError(f'{run.name}: could not give the common start time: {failed}')
         self._wait('the controllers to start tracking',
                    lambda: all(mon.states.get(r.name) in ('tracking', 'done')
                                for r in self.runs), timeout=60.0)
@@ -309,70 +324,6 @@ class ScenarioRun:
                 for line in sim_log_problems(child.name, text):
                     self.problem(line)
         return codes
-
-
-def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
-              extra: dict, problems: list[str]) -> dict:
-    """Write DIR/summary.json and the figures from the recorded bag; return the summary."""
-    from wmr_bag.plot import plot_run
-    from wmr_bag.reader import BagReader
-    from wmr_bag.summary import load_run
-
-    bag_problems: list[str] = []
-    reader = BagReader(out / 'bag', on_problem=bag_problems.append)
-    incomplete = not extra.get('completed', False)
-    per_robot = {}
-    all_problems = list(problems)
-    for k, run in enumerate(runs):
-        data = load_run(out / 'bag', run.namespace, reader=reader)
-        figure = out / ('figure.png' if k == 0 else f'figure_{run.name}.png')
-        title = f'{scenario_name}: {run.name}' if len(runs) > 1 else scenario_name
-        summary = plot_run(data, figure, run.lane_half_width,
-                           f'{title} (INCOMPLETE)' if incomplete else title)
-        summary['figure'] = str(figure)
-        per_robot[run.name] = summary
-        prefix = f'{run.name}: ' if len(runs) > 1 else ''
-        all_problems += [prefix + p for p in summary.get('problems') or []]
-    if incomplete:
-        all_problems.insert(0, f'INCOMPLETE: the run did not complete (exit code '
-                               f'{extra.get("exit_code")})')
-    first = per_robot[runs[0].name]
-    result = {'scenario': scenario_name, **extra, **first, 'robots': per_robot,
-              'bag': str(out / 'bag'), 'bag_problems': bag_problems,
-              'problems': all_problems}
-    (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
-    return result
-
-
-def _defined(value: Any) -> bool:
-    return value is not None and not (isinstance(value, float) and not math.isfinite(value))
-
-
-def headline(name: str, s: dict, incomplete: bool = False, robots: int = 1) -> str:
-    """One line of results for robot ``name``; undefined figures print as ``n/a``."""
-    def mm(value: Any) -> str:
-        return f'{1000.0 * value:.1f} mm' if _defined(value) else 'n/a'
-
-    def m(value: Any) -> str:
-        return f'{value:.3f} m' if _defined(value) else 'n/a'
-
-    def count(value: Any) -> str:
-        return str(value) if _defined(value) else 'n/a'
-
-    reduction = s.get('update_reduction')
-    parts = [f"{count(s.get('events'))} events in {count(s.get('ticks'))} odometry samples"
-             + (f' ({100.0 * reduction:.1f}% fewer updates)' if _defined(reduction) else ''),
-             f"RMS error {mm(s.get('rms_tracking_error'))}",
-             f"final error {mm(s.get('final_tracking_error'))}",
-             f"min clearance {m(s.get('min_obstacle_clearance'))}",
-             f"min h_cbf {m(s.get('min_h_cbf'))}",
-             f"collisions {count(s.get('collisions'))}"]
-    if robots > 1 or s.get('robot_collisions'):
-        parts.append(f"robot collisions {count(s.get('robot_collisions'))}")
-    problems = s.get('problems') or []
-    if problems:
-        parts.append(f'{len(problems)} problem(s)')
-    return (f'  {name}: ' + ('INCOMPLETE: ' if incomplete else '') + ', '.join(parts))
 
 
 def _prepare_out(out: pathlib.Path, overwrite: bool) -> str | None:
@@ -452,16 +403,6 @@ def _argument_error(args: argparse.Namespace) -> str | None:
         except LiveViewError as exc:
             return str(exc)
     return None
-
-
-def strict_failures(summary: dict) -> list[str]:
-    """Why ``--strict`` fails the run: its problems and its collisions (empty: it passes)."""
-    reasons = list(summary.get('problems') or [])
-    for name, s in (summary.get('robots') or {}).items():
-        for key in ('collisions', 'robot_collisions'):
-            if s.get(key):
-                reasons.append(f'{name}: {s[key]} {key.replace("_", " ")}')
-    return reasons
 
 
 def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,

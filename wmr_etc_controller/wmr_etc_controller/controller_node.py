@@ -59,7 +59,7 @@ from wmr_interfaces.msg import CriticState, ObstacleArray, Trajectory, TriggerEv
 
 #: Reference sources and start modes.
 REFERENCE_SOURCES = ('trajectory', 'path')
-START_MODES = ('on_receipt', 'stamp')
+START_MODES = ('on_receipt', 'stamp', 'start_time')
 
 _P = ParameterSpec
 
@@ -153,7 +153,12 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('nominal_speed', 0.5, 'speed along a nav_msgs/Path reference [m/s]', 0.0, 100.0,
        positive=True),
     _P('start_mode', 'on_receipt', "trajectory time 0: 'on_receipt' (first odometry sample "
-       "after it arrives) or 'stamp' (its header.stamp)", choices=START_MODES),
+       "after it arrives), 'stamp' (its header.stamp) or 'start_time' (the start_time "
+       "parameter: the trajectory waits until it is given; for a common start of several "
+       "robots)", choices=START_MODES),
+    _P('start_time', 0.0, "with start_mode 'start_time': trajectory time 0 is the first "
+       'odometry sample at or after this clock time (0: not given yet; it waits) [s]',
+       0.0, 1e12),
     _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
        positive=True),
     _P('record_bag', True, 'record events, critic, commands and state into an MCAP bag '
@@ -446,9 +451,17 @@ class ControllerNode(Node):
             return
         self._last_receipt = now
         if self._pending_trajectory is not None:
-            traj, _ = self._pending_trajectory
-            self._pending_trajectory = None
-            self._begin(traj, t)
+            start = float(self._params['start_time'])
+            if self._params['start_mode'] != 'start_time':
+                traj, _ = self._pending_trajectory
+                self._pending_trajectory = None
+                self._begin(traj, t)
+            elif 0.0 < start <= t + 1e-9:
+                # The first sample at or after the common start of the run's robots (t0 is
+                # an odometry stamp, as in the other modes).
+                traj, _ = self._pending_trajectory
+                self._pending_trajectory = None
+                self._begin(traj, t)
         if self.controller.state == 'waiting_for_reference':
             return
         if self._fault is not None:

@@ -1,0 +1,89 @@
+"""The results of a run: DIR/summary.json, the figures, the headline and ``--strict``.
+
+ROS-free: everything is read back from the run's bag (:mod:`wmr_bag.summary`,
+:mod:`wmr_bag.plot`); the runner (:mod:`wmr_bringup.runner`) adds what only it knows (exit
+code, wall time, the run's own problems such as intruders).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+from typing import Any
+
+from wmr_bringup.run_parameters import RobotRun
+
+
+def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
+              extra: dict, problems: list[str]) -> dict:
+    """Write DIR/summary.json and the figures from the recorded bag; return the summary."""
+    from wmr_bag.plot import plot_run
+    from wmr_bag.reader import BagReader
+    from wmr_bag.summary import load_run
+
+    bag_problems: list[str] = []
+    reader = BagReader(out / 'bag', on_problem=bag_problems.append)
+    incomplete = not extra.get('completed', False)
+    per_robot = {}
+    all_problems = list(problems)
+    for k, run in enumerate(runs):
+        data = load_run(out / 'bag', run.namespace, reader=reader)
+        figure = out / ('figure.png' if k == 0 else f'figure_{run.name}.png')
+        title = f'{scenario_name}: {run.name}' if len(runs) > 1 else scenario_name
+        summary = plot_run(data, figure, run.lane_half_width,
+                           f'{title} (INCOMPLETE)' if incomplete else title)
+        summary['figure'] = str(figure)
+        per_robot[run.name] = summary
+        prefix = f'{run.name}: ' if len(runs) > 1 else ''
+        all_problems += [prefix + p for p in summary.get('problems') or []]
+    if incomplete:
+        all_problems.insert(0, f'INCOMPLETE: the run did not complete (exit code '
+                               f'{extra.get("exit_code")})')
+    first = per_robot[runs[0].name]
+    result = {'scenario': scenario_name, **extra, **first, 'robots': per_robot,
+              'bag': str(out / 'bag'), 'bag_problems': bag_problems,
+              'problems': all_problems}
+    (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
+    return result
+
+
+def _defined(value: Any) -> bool:
+    return value is not None and not (isinstance(value, float) and not math.isfinite(value))
+
+
+def headline(name: str, s: dict, incomplete: bool = False, robots: int = 1) -> str:
+    """One line of results for robot ``name``; undefined figures print as ``n/a``."""
+    def mm(value: Any) -> str:
+        return f'{1000.0 * value:.1f} mm' if _defined(value) else 'n/a'
+
+    def m(value: Any) -> str:
+        return f'{value:.3f} m' if _defined(value) else 'n/a'
+
+    def count(value: Any) -> str:
+        return str(value) if _defined(value) else 'n/a'
+
+    reduction = s.get('update_reduction')
+    parts = [f"{count(s.get('events'))} events in {count(s.get('ticks'))} odometry samples"
+             + (f' ({100.0 * reduction:.1f}% fewer updates)' if _defined(reduction) else ''),
+             f"RMS error {mm(s.get('rms_tracking_error'))}",
+             f"final error {mm(s.get('final_tracking_error'))}",
+             f"min clearance {m(s.get('min_obstacle_clearance'))}",
+             f"min h_cbf {m(s.get('min_h_cbf'))}",
+             f"collisions {count(s.get('collisions'))}"]
+    if robots > 1 or s.get('robot_collisions'):
+        parts.append(f"robot collisions {count(s.get('robot_collisions'))}")
+    problems = s.get('problems') or []
+    if problems:
+        parts.append(f'{len(problems)} problem(s)')
+    return (f'  {name}: ' + ('INCOMPLETE: ' if incomplete else '') + ', '.join(parts))
+
+
+def strict_failures(summary: dict) -> list[str]:
+    """Why ``--strict`` fails the run: its problems and its collisions (empty: it passes)."""
+    reasons = list(summary.get('problems') or [])
+    for name, s in (summary.get('robots') or {}).items():
+        for key in ('collisions', 'robot_collisions'):
+            if s.get(key):
+                reasons.append(f'{name}: {s[key]} {key.replace("_", " ")}')
+    return reasons
