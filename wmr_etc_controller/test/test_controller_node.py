@@ -406,7 +406,7 @@ def test_default_bag_goes_under_ros_home_not_the_working_directory(rclpy_context
 def test_obstacles_from_the_trajectory_and_the_topic_both_reach_the_filter(rclpy_context,
                                                                            tmp_path):
     from wmr_interfaces.msg import CircleObstacle, ObstacleArray
-    node = _make_node(rclpy_context, tmp_path, record_bag=False)
+    node = _make_node(rclpy_context, tmp_path, record_bag=False, obstacles=[7.0, 7.0, 0.5])
     peer = rclpy.create_node('obstacle_peer', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
@@ -425,13 +425,14 @@ def test_obstacles_from_the_trajectory_and_the_topic_both_reach_the_filter(rclpy
         good = ObstacleArray()
         good.obstacles = [CircleObstacle(x=3.0, y=-0.4, radius=0.3)]
         deadline = time.monotonic() + 10.0
-        while len(node.controller.shield.obstacles) < 1 and time.monotonic() < deadline:
+        while len(node.controller.shield.obstacles) < 2 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.01)
         obs_pub.publish(good)
         deadline = time.monotonic() + 10.0
-        while len(node.controller.shield.obstacles) < 2 and time.monotonic() < deadline:
+        while len(node.controller.shield.obstacles) < 3 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.01)
-        assert node.controller.shield.obstacles == [(1.0, 0.5, 0.2), (3.0, -0.4, 0.3)]
+        assert node.controller.shield.obstacles == [(1.0, 0.5, 0.2), (3.0, -0.4, 0.3),
+                                                    (7.0, 7.0, 0.5)]
         assert node._robot_radius == 0.25
     finally:
         executor.shutdown()

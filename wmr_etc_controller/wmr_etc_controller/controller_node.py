@@ -47,9 +47,10 @@ from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
-from wmr_common.conversions import obstacles_from_message
-from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
-                                   ParameterSpec, print_help_if_asked, unknown_overrides)
+from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
+from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
+                                   ParameterError, ParameterSpec, print_help_if_asked,
+                                   unknown_overrides)
 from wmr_etc_controller import conversions as conv
 from wmr_etc_controller.config import ControllerConfig, LANE_REFERENCES, MODES
 from wmr_etc_controller.controller import EtcController, TickResult
@@ -59,7 +60,7 @@ from wmr_interfaces.msg import CriticState, ObstacleArray, Trajectory, TriggerEv
 
 #: Reference sources and start modes.
 REFERENCE_SOURCES = ('trajectory', 'path')
-START_MODES = ('on_receipt', 'stamp', 'start_time')
+START_MODES = ('on_receipt', 'stamp')
 
 _P = ParameterSpec
 
@@ -153,12 +154,7 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('nominal_speed', 0.5, 'speed along a nav_msgs/Path reference [m/s]', 0.0, 100.0,
        positive=True),
     _P('start_mode', 'on_receipt', "trajectory time 0: 'on_receipt' (first odometry sample "
-       "after it arrives), 'stamp' (its header.stamp) or 'start_time' (the start_time "
-       "parameter: the trajectory waits until it is given; for a common start of several "
-       "robots)", choices=START_MODES),
-    _P('start_time', 0.0, "with start_mode 'start_time': trajectory time 0 is the first "
-       'odometry sample at or after this clock time (0: not given yet; it waits) [s]',
-       0.0, 1e12),
+       "after it arrives) or 'stamp' (its header.stamp)", choices=START_MODES),
     _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
        positive=True),
     _P('record_bag', True, 'record events, critic, commands and state into an MCAP bag '
@@ -171,6 +167,8 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('enable_stamped_cmd_vel', False, 'publish geometry_msgs/TwistStamped on cmd_vel '
        'instead of Twist', read_only=True),
     _P('base_frame_id', 'base_link', 'frame_id of TwistStamped commands'),
+    _P('obstacles', DOUBLE_ARRAY, 'obstacles for the safety filter, flat [x0, y0, R0, x1, ...] '
+       "[m], in addition to the trajectory's and wmr/obstacles (e.g. from a map)"),
 )
 
 #: Every declared parameter of ``controller_node``.
@@ -226,6 +224,10 @@ def validate_parameters(values: dict[str, Any]) -> ControllerConfig:
     """
     config = config_from_parameters(values)
     EtcController(config)      # e.g. a missing initial weights file
+    try:
+        obstacles_from_flat(values.get('obstacles') or [])
+    except ValueError as exc:
+        raise ParameterError(f"invalid parameter 'obstacles': {exc}") from None
     return config
 
 
@@ -294,6 +296,7 @@ class ControllerNode(Node):
         self._obstacles: dict[str, list[tuple[float, float, float]]] = {}
         self._robot_radius = 0.0
         self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
+        self._set_obstacles('parameter', self._parameter_obstacles())
         if self._params['reference_source'] == 'trajectory':
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
@@ -451,17 +454,9 @@ class ControllerNode(Node):
             return
         self._last_receipt = now
         if self._pending_trajectory is not None:
-            start = float(self._params['start_time'])
-            if self._params['start_mode'] != 'start_time':
-                traj, _ = self._pending_trajectory
-                self._pending_trajectory = None
-                self._begin(traj, t)
-            elif 0.0 < start <= t + 1e-9:
-                # The first sample at or after the common start of the run's robots (t0 is
-                # an odometry stamp, as in the other modes).
-                traj, _ = self._pending_trajectory
-                self._pending_trajectory = None
-                self._begin(traj, t)
+            traj, _ = self._pending_trajectory
+            self._pending_trajectory = None
+            self._begin(traj, t)
         if self.controller.state == 'waiting_for_reference':
             return
         if self._fault is not None:
@@ -486,6 +481,10 @@ class ControllerNode(Node):
         self.controller.set_trajectory(trajectory, t0, self._robot_radius)
         self.get_logger().info(f'tracking a {trajectory.duration:.2f} s trajectory from '
                                f't0 = {t0:.3f} s')
+
+    def _parameter_obstacles(self) -> list[tuple[float, float, float]]:
+        return [(float(x), float(y), float(r))
+                for x, y, r in obstacles_from_flat(self._params['obstacles'] or [])]
 
     def _push_obstacles(self) -> None:
         for source, rows in self._obstacles.items():
@@ -566,11 +565,14 @@ class ControllerNode(Node):
     def _apply(self, values: dict[str, Any], changed: list[str],
                config: ControllerConfig) -> None:
         """Apply an accepted change (post-set): now if idle, else with the next trajectory."""
+        if 'obstacles' in changed:
+            self._set_obstacles('parameter', self._parameter_obstacles())
         if config == self.config:
             return
         if self.controller.state in ('waiting_for_reference', 'done'):
             self.config, self._pending_config = config, None
             self.controller = EtcController(config)
+            self._push_obstacles()
         else:
             self._pending_config = config
             self.get_logger().info('controller parameters changed: they take effect with the '
