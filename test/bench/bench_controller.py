@@ -46,11 +46,12 @@ THREE_OBSTACLES = [CircleObstacle(3.0, 0.0, 0.4), CircleObstacle(6.0, -0.3, 0.5)
 ROBOT_RADIUS, MARGIN = 0.2, 0.1
 
 VARIANTS = [
-    ('ETC guarded, learning on (default)', {}),
-    ('ETC guarded, learning off', {'learning': False}),
-    ('ETC paper, learning on', {'trigger_form': 'paper'}),
+    ('ETC guarded, learning off (default)', {}),
+    ('ETC guarded, learning on', {'learning': True}),
+    ('ETC paper, learning on', {'trigger_form': 'paper', 'learning': True}),
     ('ETC paper, learning off', {'trigger_form': 'paper', 'learning': False}),
-    ('ETC guarded + probing 0.02/0.05', {'probing_v': 0.02, 'probing_omega': 0.05}),
+    ('ETC guarded + learning + probing 0.02/0.05',
+     {'learning': True, 'probing_v': 0.02, 'probing_omega': 0.05}),
     ('periodic (same policy every tick)', {'mode': 'periodic'}),
     ('Kanayama et al. 1990', {'mode': 'kanayama'}),
 ]
