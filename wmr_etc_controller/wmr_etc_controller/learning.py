@@ -10,7 +10,9 @@ the applied (held) input ``s = u_held - u_steady(t)``::
               + W^T (Phi(z(t_k)) - Phi(z(t_{k-1}))) + B_bound(z(t_k)) - B_bound(z(t_{k-1}))  (27)
 
 with ``u_W`` the policy (22) and ``e_W`` the worst case (23) of the current critic at each
-tick. Since ``V(t_k) - V(t_{k-1}) = int grad V^T (F + G s)`` along the measured trajectory,
+tick (B and B_bound only when the learner is given a barrier; the controller gives none, so
+the learnt weights target the barrier-free game value W*, docs/game_formulation.md).
+Since ``V(t_k) - V(t_{k-1}) = int grad V^T (F + G s)`` along the measured trajectory,
 ``delta_k = int H(z, u_W, e_W, grad V) dtau`` exactly: it vanishes for the saddle-point value
 V* whatever input was applied (held, probed, clipped). The paper's (27) omits the last term
 of the integrand, i.e. it pretends the worst-case error acted while the trajectory was
@@ -20,25 +22,32 @@ between the worst-case and the actual sampling error.
 
 The regressor is the gradient of delta_k in W (envelope theorem: u_W and e_W are stationary
 points of H): ``n_k = Delta Phi + int dPhi/deps G (u_W + e_W - s) dtau``; without sampling
-error and disturbance it is the paper's ``Delta Phi``. Hybrid law::
+error and disturbance it is the paper's ``Delta Phi``.
 
-    W(t_k^+) = W(t_k^-) - alpha_2 n_k delta_k / m_k                      at events   (28)
-    W'       = -alpha_1 n_k delta(W) / m_k,   t in (t_k, t_{k+1})                    (29)
+Laws (:data:`LAWS`):
 
-with ``m_k = (1 + |n_k|^2)^2`` (the paper's normalisation, ``normalisation='paper'``) or
-``m_k = nu^2 + |n_k|^2`` (``'energy'``, the default: the step no longer vanishes as
-``|n_k|^4`` for small errors, so the critic learns at the centimetre scale; nu = regressor
-floor keeps noise-sized regressors from moving it). ``delta(W) = delta_k + n_k^T (W - W_k)``
-is affine along the flow, so (29) is integrated in closed form across the whole interval
-and applied at the next event: ``delta`` decays as ``exp(-kappa T)``, ``kappa = alpha_1
-|n_k|^2 / m_k``.
+- ``'value_iteration'`` (default): ``W' = alpha_1 theta(W)`` with theta the least-squares fit
+  of the Hamiltonian on the basis, ``delta_j(W) ~ theta^T int Phi dtau``, over the remembered
+  intervals (``memory_samples`` ticks), each re-evaluated at the current W (the residual holds
+  for any applied input, so old data never go stale): continuous-time value iteration,
+  ``dP/ds = Ric(P)``, which converges to the stabilising game Riccati solution from P = 0.
+  Integrated with Euler steps of at most ``_VI_MAX_STEP`` in ``alpha_1 t``; no jump.
+- ``'paper'``: the hybrid law as printed, on the residual above::
+
+      W(t_k^+) = W(t_k^-) - alpha_2 n_k delta_k / m_k                      at events   (28)
+      W'       = -alpha_1 n_k delta(W) / m_k,   t in (t_k, t_{k+1})                    (29)
+
+  with ``m_k = (1 + |n_k|^2)^2``; ``'energy'``: the same with ``m_k = nu^2 + |n_k|^2``.
+  ``delta(W) = delta_k + n_k^T (W - W_k)`` is affine along the flow, so (29) is integrated
+  in closed form across the whole interval: ``delta`` decays as ``exp(-kappa T)``,
+  ``kappa = alpha_1 |n_k|^2 / m_k``. Neither learns (numbers in docs/game_formulation.md).
 
 Work deferred to events (issue 13): between events the controller only evaluates what the
 trigger (25) and the safety check need and appends the tick's raw sample (time, eps, lane
-point, ubar, applied input) to a buffer. At an event :meth:`EventLearner.event` integrates
-the flow of the past interval, evaluates the residual and the regressor of the interval
-just ended (vectorised over the buffer) and applies the jump (28). The policy therefore uses
-constant weights between events, as the command is held anyway.
+point, ubar, applied input) to a buffer. At an event :meth:`EventLearner.event` evaluates the
+residual of the interval just ended (vectorised over the buffer) and runs the flow over the
+interval's length. The policy therefore uses constant weights between events, as the
+command is held anyway.
 
 Theorem 1 needs ``0 < alpha_1 < 1`` and ``0 < alpha_2 < 1/2``: other values are rejected.
 
