@@ -152,7 +152,7 @@ class Monitor:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def now(self) -> float:
-        """The monitor's clock [s]: system time, or /clock on sim time."""
+        """Return the monitor's clock [s]: system time, or /clock on sim time."""
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def subscribers(self, name: str) -> int:
