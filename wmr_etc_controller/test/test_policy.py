@@ -5,6 +5,7 @@ import math
 from hypothesis import given, strategies as st
 import numpy as np
 import pytest
+import scipy.linalg
 from scipy.optimize import minimize_scalar
 
 from wmr_common.unicycle import ActuatorLimits
@@ -93,9 +94,7 @@ def test_game_riccati_needs_alpha_squared_above_the_largest_input_weight():
     a, b = linearised_error_dynamics(0.5, 0.1)
     with pytest.raises(ValueError, match='alpha\\^2 must exceed the largest'):
         game_riccati(a, b, [1, 4, 1], [1.0, 2.0], 1.4)      # 1.96 < 2
-    # Why: with alpha^2 <= r_omega the heading channel is lost (R^-1 - alpha^-2 I is not
-    # positive definite) and the Hamiltonian matrix has eigenvalues on the imaginary axis or
-    # no stabilising subspace; scipy agrees that the effective weight is then not positive.
+    # Why: see test_solvability_condition_is_exactly_alpha_squared_above_max_r.
     assert effective_input_weight([1.0, 2.0], 1.5) == pytest.approx(
         1 / (1 / np.array([1.0, 2.0]) - 1 / 2.25))
     with pytest.raises(ValueError, match='alpha'):
@@ -148,3 +147,30 @@ def test_without_attenuation_margin_a_stale_command_is_never_refreshed():
 def test_trigger_rule_validation(kw, name):
     with pytest.raises(ValueError, match=name):
         TriggerRule(**kw)
+
+
+@pytest.mark.parametrize('r,alpha_sq', [((1.0, 1.0), 1.44), ((1.0, 2.0), 2.1), ((2.0, 1.0), 2.1),
+                                        ((1.0, 2.0), 1.5), ((2.0, 1.0), 1.5), ((1.0, 1.0), 1.0),
+                                        ((1.0, 1.0), 0.9)])
+@pytest.mark.parametrize('v_d,w_d', [(0.5, 0.0), (0.5, 0.2), (1.0, -0.5)])
+def test_solvability_condition_is_exactly_alpha_squared_above_max_r(r, alpha_sq, v_d, w_d):
+    # Independent oracle: a stabilising solution exists iff the Hamiltonian matrix of the game
+    # Riccati equation has no eigenvalue on the imaginary axis (and its stable subspace gives
+    # one); checked by an ordered Schur decomposition, not by scipy's CARE solver.
+    q = np.diag([1.0, 4.0, 1.0])
+    d = np.diag(1 / np.array(r) - 1 / alpha_sq)
+    a, b = linearised_error_dynamics(v_d, w_d)
+    ham = np.block([[a, -b @ d @ b.T], [-q, -a.T]])
+    _, z, sdim = scipy.linalg.schur(ham, sort='lhp')
+    stabilising = False
+    if sdim == 3 and abs(np.linalg.det(z[:3, :3])) > 1e-10:
+        p = z[3:, :3] @ np.linalg.inv(z[:3, :3])
+        p = 0.5 * (p + p.T)
+        stabilising = bool(np.all(np.linalg.eigvals(a - b @ d @ b.T @ p).real < 0)
+                           and np.max(np.abs(q + a.T @ p + p @ a - p @ b @ d @ b.T @ p)) < 1e-8)
+    assert stabilising == (alpha_sq > max(r))
+    if alpha_sq > max(r):
+        validate_attenuation(math.sqrt(alpha_sq), r)
+    else:
+        with pytest.raises(ValueError, match='alpha'):
+            validate_attenuation(math.sqrt(alpha_sq), r)
