@@ -107,6 +107,9 @@ class ScenarioRun:
         # --single-process: every robot's nodes in one child on one executor
         # (wmr_bringup.container); the recorder stays a process of its own.
         self.single_process = False
+        # --lockstep: the sim holds its clock for the controller, so the recorder logs on the
+        # system clock (its discovery timer would wait for a clock that waits for it).
+        self.lockstep = False
         self.log = log
         self.progress = progress
         self.supervisor = Supervisor(out / 'logs', env)
@@ -170,7 +173,7 @@ class ScenarioRun:
             for r in self.runs) + ')$'
         record = [sys.executable, str(self.bag_script), 'record', '-o', str(self.out / 'bag'),
                   '-e', regex]
-        if self.sim_time:
+        if self.sim_time and not self.lockstep:
             record.append('--use-sim-time')
         if self.foxglove is not None:       # the live view is a sink of the recorder
             record += ['--foxglove', str(self.foxglove)]
@@ -435,6 +438,9 @@ def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
             if lockstep:
                 run.sim_params['lockstep'] = True
                 run.controller_params['lockstep'] = True
+                # A replan would have to hold the clock too (not yet): the plan made before
+                # the start is tracked to the end, so that runs repeat exactly.
+                run.planner_params['replan_on_change'] = False
             if getattr(args, 'seed', None) is not None:
                 run.sim_params['seed'] = (int(args.seed) + k) % 2 ** 31
     except ScenarioError as exc:
@@ -474,6 +480,7 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
                       log=lambda text: print(text, flush=True), progress=Progress(sys.stdout))
     run.foxglove = getattr(args, 'foxglove', None)
     run.single_process = bool(getattr(args, 'single_process', False))
+    run.lockstep = bool(getattr(args, 'lockstep', False))
     if run.foxglove is not None:
         print(f'run_scenario: live view on ws://127.0.0.1:{run.foxglove} (Foxglove: Open '
               'connection, Foxglove WebSocket; layout bringup_scripts/foxglove/'

@@ -45,7 +45,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
-from std_msgs.msg import String
+from std_msgs.msg import String, UInt64MultiArray
 
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
 from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
@@ -169,6 +169,8 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('base_frame_id', 'base_link', 'frame_id of TwistStamped commands'),
     _P('obstacles', DOUBLE_ARRAY, 'obstacles for the safety filter, flat [x0, y0, R0, x1, ...] '
        "[m], in addition to the trajectory's and wmr/obstacles (e.g. from a map)"),
+    _P('lockstep', False, "acknowledge each odometry sample on wmr/tick_ack ([stamp_ns, "
+       "commands sent, has a reference]) for a sim_node with lockstep:=true", read_only=True),
 )
 
 #: Every declared parameter of ``controller_node``.
@@ -278,6 +280,11 @@ class ControllerNode(Node):
                                                            reliability=ReliabilityPolicy.RELIABLE))
         self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', reliable)
         self._state_pub = self.create_publisher(String, 'wmr/controller_state', latched)
+        # Lockstep: the acknowledgement of each odometry sample the sim waits for.
+        self._tick_ack_pub = (self.create_publisher(UInt64MultiArray, 'wmr/tick_ack',
+                                                    reliable)
+                              if self._params['lockstep'] else None)
+        self._acked_stamp: int | None = None
 
         self._frame_id = 'odom'
         self._pending_trajectory = None
@@ -439,6 +446,34 @@ class ControllerNode(Node):
         self._set_state(f'fault: {reason}')
 
     def _on_odom(self, msg: Odometry) -> None:
+        if self._tick_ack_pub is None:
+            self._handle_odom(msg)
+            return
+        # Lockstep: process each sample once (the sim repeats one it saw no answer to), then
+        # acknowledge it after the command it caused was published.
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp != self._acked_stamp:
+            self._handle_odom(msg)
+        self._acked_stamp = stamp
+        self._acknowledge()
+
+    def _acknowledge(self) -> None:
+        """Lockstep: ``[stamp_ns, commands sent, 1 if there is a reference to track]``.
+
+        Not ready (the sim holds its clock) while there is no trajectory, or one that waits
+        for its start_time: planning and the runner's start take no simulated time.
+        """
+        if self._tick_ack_pub is None or self._acked_stamp is None:
+            return
+        values = self._params.values
+        waiting_start = (values.get('start_mode') == 'start_time'
+                         and not float(values.get('start_time', 0.0)) > 0.0)
+        ready = (self.controller.state != 'waiting_for_reference'
+                 or (self._pending_trajectory is not None and not waiting_start))
+        self._tick_ack_pub.publish(UInt64MultiArray(
+            data=[self._acked_stamp, self._commands, int(ready)]))
+
+    def _handle_odom(self, msg: Odometry) -> None:
         self._samples += 1
         now = self._now()
         x, y, theta, finite = conv.pose_from_odometry(msg)
@@ -515,6 +550,7 @@ class ControllerNode(Node):
         if not tracking:
             self._fault = None
             self._set_state('waiting_for_odometry')
+        self._acknowledge()      # lockstep: the held sample may go on (tracking starts)
 
     def _on_trajectory(self, msg: Trajectory) -> None:
         try:
@@ -565,6 +601,8 @@ class ControllerNode(Node):
     def _apply(self, values: dict[str, Any], changed: list[str],
                config: ControllerConfig) -> None:
         """Apply an accepted change (post-set): now if idle, else with the next trajectory."""
+        if 'start_time' in changed:
+            self._acknowledge()      # lockstep: a held trajectory may start now
         if 'obstacles' in changed:
             self._set_obstacles('parameter', self._parameter_obstacles())
         if config == self.config:

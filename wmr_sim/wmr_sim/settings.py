@@ -34,6 +34,9 @@ PARAMETERS = (
           'real_time_factor times faster than wall time [bool]', read_only=True),
     _Spec('real_time_factor', 1.0, 'Sim seconds per wall second when publish_clock [1]',
           0.01, 1000.0, read_only=True),
+    _Spec('lockstep', False, 'With publish_clock: advance from an odometry sample only after '
+          'the controller acknowledged it on wmr/tick_ack and its commands arrived (as fast '
+          'as the nodes allow; real_time_factor is ignored) [bool]', read_only=True),
     _Spec('odom_frame_id', 'odom', 'Frame of the odometry and ground-truth poses and of the '
           'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
     _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
@@ -129,6 +132,7 @@ class NodeSettings:
     obstacle_velocities: tuple[tuple[float, float], ...] = ()
     obstacles_stamp: float = 0.0
     other_robots: tuple[tuple[str, float], ...] = ()
+    lockstep: bool = False
 
 
 def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
@@ -164,6 +168,9 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
     if factor != 1.0 and not publish_clock:
         raise _error('real_time_factor', factor, 'a factor other than 1 needs '
                      'publish_clock:=true (otherwise the sim follows its node clock)')
+    if bool(values.get('lockstep', False)) and not publish_clock:
+        raise _error('lockstep', True, 'lockstep needs publish_clock:=true (the sim is the '
+                     'clock it holds)')
     if publish_clock and use_sim_time:
         raise ParameterError("invalid parameters 'publish_clock' = True with 'use_sim_time' "
                              '= True: the sim cannot both publish /clock and follow it; '
@@ -214,5 +221,6 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         obstacles=tuple(tuple(float(a) for a in row) for row in obstacles),
         obstacle_velocities=tuple(zip(velocities[0::2], velocities[1::2])),
         obstacles_stamp=float(values['obstacles_stamp']),
-        other_robots=tuple(zip(others, radii)))
+        other_robots=tuple(zip(others, radii)),
+        lockstep=bool(values.get('lockstep', False)))
     return settings, config

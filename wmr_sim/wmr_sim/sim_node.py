@@ -54,7 +54,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import UInt32
+from std_msgs.msg import UInt32, UInt64MultiArray
 from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
@@ -145,9 +145,13 @@ class SimNode(Node):
         # that every executor cycle rebuilds (~10 us each); readers with an incompatible QoS
         # are still warned on their side.
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        self._odom_pub = self.create_publisher(Odometry, 'odom', reliable,
+        # Lockstep runs as fast as the controller: a deep history keeps every sample for a
+        # slower reliable reader (the recorder subscribes with the depth offered).
+        stream = (QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+                  if s.lockstep else reliable)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', stream,
                                                event_callbacks=quiet)
-        self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', reliable,
+        self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', stream,
                                                 event_callbacks=quiet)
         self._robot_collision_pub = self.create_publisher(
             UInt32, 'sim/robot_collisions', latched, event_callbacks=quiet)
@@ -166,7 +170,8 @@ class SimNode(Node):
             # As tf2_ros' TransformBroadcaster: reliable, volatile, depth 100, on relative tf
             # (per robot under a namespace, as Nav2's multi-robot bringup remaps /tf).
             self._tf_pub = self.create_publisher(
-                TFMessage, 'tf', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                TFMessage, 'tf', QoSProfile(depth=1000 if s.lockstep else 100,
+                                            reliability=ReliabilityPolicy.RELIABLE),
                 event_callbacks=quiet)
             self._tf_msg = TFMessage(transforms=[TransformStamped()])
             self._tf_msg.transforms[0].header.frame_id = odom_frame
@@ -304,11 +309,61 @@ class SimNode(Node):
                 self._dt, ticks, self.get_clock().now().nanoseconds, self._sim.steps,
                 _MAX_LAG_FOLLOWER if use_sim_time else _MAX_LAG_WALL, follower=use_sim_time)
             tick = self._tick_node_clock
-        if use_sim_time:
+        if s.lockstep:
+            self._start_lockstep()
+        elif use_sim_time:
             self._timer = self.create_timer(ticks * self._dt, self._on_timer)
         else:
             self._thread = threading.Thread(target=self._physics_loop, args=(tick,),
                                             name='sim_physics', daemon=True)
+
+    # -- lockstep (issue 14: as fast as the nodes allow, reproducible) ---------------------
+
+    def _start_lockstep(self) -> None:
+        """Lockstep: the clock advances by one odometry period per acknowledged sample.
+
+        The controller acknowledges each odometry sample on ``wmr/tick_ack``
+        (std_msgs/UInt64MultiArray ``[stamp_ns, commands_sent, ready]``). The sim advances from
+        the sample at ``stamp_ns`` when the acknowledgement is ``ready`` (the controller has
+        its reference: planning holds the clock) and it has received ``commands_sent``
+        commands (DDS does not order topics), then publishes /clock and the next sample. A
+        sample that is not acknowledged within half a second of wall time is published again
+        (a discovery race at start-up); the controller acknowledges a repeat without
+        processing it again.
+        """
+        self._lockstep_commands = 0
+        self._lockstep_ack: tuple[int, int] | None = None   # (commands, ready) of the sample
+        self._lockstep_progress = time.monotonic()
+        self._ack_sub = self.create_subscription(
+            UInt64MultiArray, 'wmr/tick_ack', self._on_tick_ack,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self._lockstep_timer = self.create_timer(0.5, self._on_lockstep_idle)
+
+    def _on_tick_ack(self, msg: UInt64MultiArray) -> None:
+        if len(msg.data) < 3:
+            return
+        with self._lock:
+            if int(msg.data[0]) != self.stamp_ns():
+                return                          # an acknowledgement of an older sample
+            self._lockstep_ack = (int(msg.data[1]), int(msg.data[2]))
+            self._lockstep_advance()
+
+    def _lockstep_advance(self) -> None:
+        """Advance one odometry period if the current sample is done (under the lock)."""
+        ack = self._lockstep_ack
+        if ack is None or not ack[1] or self._lockstep_commands < ack[0]:
+            return
+        self._lockstep_ack = None
+        self._lockstep_progress = time.monotonic()
+        self._run_steps(self._settings.odom_every)
+
+    def _on_lockstep_idle(self) -> None:
+        with self._lock:
+            if time.monotonic() - self._lockstep_progress < 0.5 or (
+                    self._lockstep_ack is not None and not self._lockstep_ack[1]):
+                return                          # moving, or held by a controller planning
+            self._lockstep_progress = time.monotonic()
+            self._odom_pub.publish(self._odom_msg)     # the same sample (same noise) again
 
     def _physics_loop(self, tick: Callable[[], float]) -> None:
         """Physics thread: run the due steps, sleep until the next tick, until stopped."""
@@ -430,6 +485,9 @@ class SimNode(Node):
         v, omega, planar = conversions.unicycle_command(msg)
         with self._lock:
             status = self._sim.set_command(v, omega)
+            if self._settings.lockstep:
+                self._lockstep_commands += 1
+                self._lockstep_advance()
         if status is CommandStatus.ACCEPTED and planar:
             return
         if status is CommandStatus.REJECTED:
