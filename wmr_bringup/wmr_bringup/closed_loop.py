@@ -194,7 +194,8 @@ class SimulatedRun:
 
 def run_simulated(controller: EtcController, simulator: Simulator,
                   trajectory: TimedTrajectory, odom_every: int = 2,
-                  max_duration: float | None = None) -> SimulatedRun:
+                  max_duration: float | None = None,
+                  robot_radius: float = 0.0) -> SimulatedRun:
     """Run ``controller`` against ``simulator`` on ``trajectory`` until the controller is done.
 
     One tick per odometry sample, as ``sim_node`` and ``controller_node`` do it: the
@@ -217,6 +218,9 @@ def run_simulated(controller: EtcController, simulator: Simulator,
     max_duration : float, optional
         Stop after this much simulated time even if the controller is not done [s]; default
         1.5 times the trajectory's duration plus 1 s.
+    robot_radius : float
+        The planner's robot radius, for the controller's safety filter (as
+        ``controller_node`` passes the trajectory message's) [m]; 0: the configured one.
 
     Returns
     -------
@@ -230,7 +234,7 @@ def run_simulated(controller: EtcController, simulator: Simulator,
     period = odom_every * simulator.dt
     limit = int(math.ceil(max_duration / period)) + 1
     t0 = simulator.time
-    controller.set_trajectory(trajectory, t0)
+    controller.set_trajectory(trajectory, t0, robot_radius)
     stamps = np.empty(limit)
     odom = np.empty((limit, 3))
     odom_u = np.empty((limit, 2))

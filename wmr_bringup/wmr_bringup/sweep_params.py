@@ -25,12 +25,14 @@ from wmr_common.parameters import DOUBLE_ARRAY
 from wmr_etc_controller.config import ControllerConfig
 from wmr_sim.simulator import SimulatorConfig
 
-#: Node parameters that mean nothing without ROS (clock, frames, bags, message types); a
-#: sweep accepts and ignores them.
+#: Node parameters that mean nothing without ROS (clock, frames, bags, message types, the
+#: runner's start of the trajectory: a sweep's starts at the first sample); a sweep accepts and
+#: ignores them.
 SIM_IGNORED = ('publish_clock', 'real_time_factor', 'clock_rate', 'odom_frame_id',
-               'base_frame_id', 'enable_stamped_cmd_vel', 'use_sim_time')
+               'base_frame_id', 'enable_stamped_cmd_vel', 'use_sim_time', 'lockstep')
 CONTROLLER_IGNORED = ('record_bag', 'bag_path', 'bag_flush_interval', 'enable_stamped_cmd_vel',
-                      'base_frame_id', 'odom_timeout', 'use_sim_time')
+                      'base_frame_id', 'odom_timeout', 'use_sim_time', 'start_mode',
+                      'start_time', 'lockstep')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +54,9 @@ class RobotSetup:
         r [m].
     margin : float
         The planner margin epsilon [m].
+    controller_obstacles : tuple of (x, y, R)
+        controller_node's own ``obstacles`` parameter (its safety filter's, besides the
+        trajectory's) [m].
     """
 
     name: str
@@ -62,6 +67,7 @@ class RobotSetup:
     lane_half_width: float
     robot_radius: float
     margin: float
+    controller_obstacles: tuple[tuple[float, float, float], ...] = ()
 
 
 def _sim_specs() -> tuple[Any, ...]:
@@ -154,10 +160,12 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
             raise ValueError(f'controller_node: {exc}') from None
         lane = run.lane_half_width if run.lane_half_width is not None \
             else config.lane_half_width
+        flat = [float(a) for a in (cvalues.get('obstacles') or [])]
+        own = tuple((flat[i], flat[i + 1], flat[i + 2]) for i in range(0, len(flat) - 2, 3))
         setups.append(RobotSetup(
             robot.name, sim_config, int(settings.odom_every),
             tuple(tuple(float(a) for a in row) for row in settings.obstacles), config,
-            float(lane), float(robot.radius), float(scenario.margin)))
+            float(lane), float(robot.radius), float(scenario.margin), own))
     return setups
 
 

@@ -157,7 +157,13 @@ def run_robot(setup: Any, plan: PlanInfo) -> dict[str, Any]:
     """Close the loop for one robot on its plan; return its summary (summary.json's keys)."""
     simulator = Simulator(setup.sim, setup.obstacles)
     controller = EtcController(setup.controller)
-    run = run_simulated(controller, simulator, plan.trajectory, setup.odom_every)
+    # The safety filter's obstacles, as controller_node gets them: the trajectory message's
+    # (the scenario's, from the planner) and its own obstacles parameter.
+    controller.set_obstacles('trajectory', [tuple(row[:3]) for row in setup.obstacles])
+    if setup.controller_obstacles:
+        controller.set_obstacles('parameter', list(setup.controller_obstacles))
+    run = run_simulated(controller, simulator, plan.trajectory, setup.odom_every,
+                        robot_radius=setup.robot_radius)
     summary = summarize(run_data(run, plan.trajectory, setup), setup.lane_half_width)
     summary['commands'] = int(run.commands)
     summary['done'] = bool(run.done)
