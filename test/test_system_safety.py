@@ -1,0 +1,128 @@
+"""System tests of the safety filter (issue 11) with the real nodes, checked from the bag.
+
+Two runs of ``run_scenario.py`` (sim_node, planner_node, controller_node, the recorder):
+
+- a disturbed run, with the simulator's own disturbance and noise parameters (yaw-rate bias
+  0.2 rad/s, input noise 0.05 m/s and 0.2 rad/s, odometry noise 5 mm and 0.01 rad) at
+  0.8 m/s in a 0.3 m lane past an obstacle;
+- a run with an obstacle the planner was not told about: the simulator has it, the
+  controller knows it from its ``obstacles`` parameter (a map), the plan runs through it.
+
+The bag is read with rosbags (not the project's reader); clearance and lane are recomputed
+from ``sim/ground_truth`` and the scenario, independently of ``summary.json``.
+"""
+
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from system_support import domain_environ, read_bag, run_scenario, write_scenario  # noqa: E402
+
+ROBOT_RADIUS = 0.2
+
+
+def _scenario(name, speed, duration, obstacles, sim=None, controller=None):
+    return {
+        'name': name, 'frame_id': 'odom',
+        'reference': {'type': 'line', 'start': [0.0, 0.0], 'heading': 0.0, 'speed': speed,
+                      'duration': duration},
+        'obstacles': [{'x': x, 'y': y, 'radius': r} for x, y, r in obstacles],
+        'robot': {'radius': ROBOT_RADIUS, 'initial_pose': [0.0, 0.0, 0.0]},
+        'limits': {'v_min': -0.2, 'v_max': 1.0, 'omega_min': -1.5, 'omega_max': 1.5},
+        'planner': {'margin': 0.1, 'nodes': 40},
+        'controller': controller or {}, 'sim': sim or {},
+    }
+
+
+def _run(tmp_path_factory, name, scenario):
+    base = tmp_path_factory.mktemp(name)
+    path = write_scenario(base / f'{name}.yaml', scenario)
+    out = base / 'run'
+    with domain_environ() as (_, env):
+        code, proc = run_scenario([str(path), '--out', str(out)], env, timeout=150.0)
+    assert code == 0, proc.output()
+    bag = read_bag(out / 'bag')
+    summary = json.loads((out / 'summary.json').read_text())
+    return bag, summary
+
+
+def _truth(bag):
+    msgs = [m for _, m in bag['/sim/ground_truth']]
+    return np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in msgs])
+
+
+def _planned(bag):
+    (traj,) = [m for _, m in bag['/wmr/trajectory']][-1:]
+    return np.column_stack([traj.x, traj.y])
+
+
+def _distance_to_polyline(points, poly):
+    # Oracle: dense resampling of the planned nodes (1 mm), nearest sample.
+    seg = np.diff(poly, axis=0)
+    n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / 0.001)).astype(int)
+    dense = np.concatenate([poly[i] + np.outer(np.arange(k) / k, seg[i])
+                            for i, k in enumerate(n)] + [poly[-1:]])
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        out[i] = np.min(np.hypot(dense[:, 0] - p[0], dense[:, 1] - p[1]))
+    return out
+
+
+@pytest.fixture(scope='module')
+def disturbed(tmp_path_factory):
+    sim = {'disturbance_bias_omega': 0.2, 'disturbance_std_v': 0.05,
+           'disturbance_std_omega': 0.2, 'noise_std_xy': 0.005, 'noise_std_theta': 0.01,
+           'seed': 3}
+    scenario = _scenario('disturbed', 0.8, 8.0, [(3.5, 0.2, 0.4)], sim,
+                         {'lane_half_width': 0.3})
+    return _run(tmp_path_factory, 'disturbed', scenario)
+
+
+def test_disturbed_run_keeps_clearance_and_lane(disturbed):
+    bag, summary = disturbed
+    truth = _truth(bag)
+    collisions = [m.data for _, m in bag.get('/sim/collisions', [])]
+    assert not collisions or max(collisions) == 0
+    gap = np.hypot(truth[:, 0] - 3.5, truth[:, 1] - 0.2) - 0.4 - ROBOT_RADIUS
+    assert float(np.min(gap)) >= 0.02 - 1e-3           # the controller's safety_margin
+    planned = _planned(bag)
+    ahead = truth[(truth[:, 0] >= planned[0, 0]) & (truth[:, 0] <= planned[-1, 0])]
+    assert float(np.max(_distance_to_polyline(ahead[::5], planned))) <= 0.3
+    assert summary['lane_exits'] == 0 and summary['collisions'] in (0, None)
+    assert isinstance(summary['filter_infeasible'], int)
+    # No chatter under the noise: events against odometry samples while tracking.
+    events = [m for _, m in bag['/wmr/events']]
+    start = min(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in events)
+    end = max(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in events)
+    ticks = sum(1 for _, m in bag['/odom']
+                if start <= m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec <= end)
+    assert ticks > 500 and 1.0 - len(events) / ticks >= 0.9, (len(events), ticks)
+
+
+@pytest.fixture(scope='module')
+def unknown_obstacle(tmp_path_factory):
+    extra = [2.5, 0.3, 0.25]                              # across the path, unknown to the plan
+    scenario = _scenario('unknown_obstacle', 0.5, 10.0, [(8.0, 3.0, 0.2)],
+                         {'obstacles': [8.0, 3.0, 0.2] + extra},
+                         {'obstacles': extra, 'lane_half_width': 0.6})
+    return _run(tmp_path_factory, 'unknown', scenario)
+
+
+def test_an_obstacle_the_planner_was_not_told_about_is_avoided(unknown_obstacle):
+    bag, summary = unknown_obstacle
+    planned = _planned(bag)
+    plan_gap = np.hypot(planned[:, 0] - 2.5, planned[:, 1] - 0.3) - 0.25 - ROBOT_RADIUS
+    assert float(np.min(plan_gap)) < 0.0                 # the plan runs through it
+    truth = _truth(bag)
+    collisions = [m.data for _, m in bag.get('/sim/collisions', [])]
+    assert not collisions or max(collisions) == 0
+    gap = np.hypot(truth[:, 0] - 2.5, truth[:, 1] - 0.3) - 0.25 - ROBOT_RADIUS
+    assert float(np.min(gap)) >= 0.02 - 1e-3
+    assert truth[-1, 0] > 2.5 + 0.25 + ROBOT_RADIUS         # it went past it, it did not stop
+    assert math.isfinite(summary['rms_tracking_error'])
