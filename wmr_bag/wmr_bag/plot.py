@@ -20,7 +20,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from wmr_bag.summary import (RunData, summarize, tracking_errors,
+from wmr_bag.summary import (all_obstacles, RunData, summarize, tracking_errors,
                              tracking_window_end)
 
 #: Margin around the data in the plane [fraction of the larger extent].
@@ -130,7 +130,7 @@ def _draw_plane(ax: Any, runs: Sequence[RunData], lanes: Sequence[float | None],
         elif run.plan_xy.size:
             ax.plot(run.plan_xy[:, 0], run.plan_xy[:, 1], '--', color='C0', lw=1.2, zorder=4,
                     label='plan' if k == 0 else None)
-        for x, y, radius in run.obstacles:
+        for x, y, radius in all_obstacles(run):       # the plan's and any others (issue 11)
             key = (round(float(x), 6), round(float(y), 6), round(float(radius), 6))
             if key in drawn_obstacles:
                 continue
