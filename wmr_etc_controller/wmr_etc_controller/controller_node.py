@@ -83,8 +83,9 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('k_p', 0.1, 'barrier gain k_p of eq. (16) [-]', 0.0, 1e6, positive=True),
     _P('c', 0.1, 'regulariser c of B_bound, eq. (26); below lane_half_width [m]', 0.0, 100.0,
        positive=True),
-    _P('lane_half_width', 0.4, 'lane half-width r_hw of eq. (15) around the tracked path; '
-       'keep it <= the planner margin [m]', 0.0, 100.0, positive=True),
+    _P('lane_half_width', 0.4, 'lane half-width r_hw of eq. (15) around the tracked path, '
+       "also kept by the safety filter (its obstacle barriers keep the clearance) [m]", 0.0,
+       100.0, positive=True),
     _P('use_barrier', True, 'lane keeping by the barrier B, B_bound (eq. 16, 26); false '
        'removes it'),
     _P('lane_reference', 'path', "where d_proj of eq. (15) is measured: 'path' (orthogonal "
