@@ -44,3 +44,18 @@ def test_every_python_file_is_linted_somewhere():
         if any('__pycache__' not in f.parts for f in folder.rglob('*.py')):
             unlinted.append(folder.name)
     assert not unlinted, f'Python files outside every lint test: {unlinted} (add to SOURCES)'
+
+
+def test_no_citation_of_files_outside_the_repository():
+    """Docs and code cite docs/paper_readings.md, not the session notes a clone does not have."""
+    bad = []
+    for path in sorted(ROOT.rglob('*')):
+        parts = path.relative_to(ROOT).parts
+        if (path.suffix not in ('.py', '.md') or parts[0] in ('.venv', 'build', 'install', 'log')
+                or path.name == 'CHANGES.md' or '__pycache__' in parts
+                or path == pathlib.Path(__file__).resolve()):
+            continue
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if 'PAPER_NOTES' in line or 'shared/seed' in line or '../shared/' in line:
+                bad.append(f'{path.relative_to(ROOT)}:{number}: {line.strip()}')
+    assert not bad, 'cites files outside the repository:\n' + '\n'.join(bad)

@@ -49,7 +49,7 @@ def _job(args):
 
 
 def noise_free_reduction(use_planner: bool) -> list[tuple[str, float, float]]:
-    """(reference, reduction with the filter, reduction without) as bench_controller.py."""
+    """Return (reference, reduction with the filter, without) as bench_controller.py."""
     refs = [('straight', line_reference(), None), ('arc', arc_reference(), None)]
     if use_planner:
         sys.path.insert(0, HERE)
@@ -77,7 +77,7 @@ def noise_free_reduction(use_planner: bool) -> list[tuple[str, float, float]]:
 
 
 def issue_case(seeds=range(10)):
-    """The issue's mild-disturbance run on the planned Fig. 1 path; per-seed figures."""
+    """Run the issue's mild-disturbance case on the planned Fig. 1 path; per-seed figures."""
     from wmr_common.unicycle import CircleObstacle
     from wmr_planner.planning import plan
     from wmr_planner.reference import LineReference
