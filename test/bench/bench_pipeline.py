@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
 [--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--layouts processes,single]
-[--sections rtf,robots,sweep] [--sweep-runs 200] [--sweep-workers 1,2] [--keep DIR]``.
+[--sections rtf,robots,sweep,lockstep] [--sweep-runs 200] [--sweep-workers 1,2] [--keep DIR]``.
 
 1. Real-time factor. The scenario (default Fig. 1) runs through ``run_scenario.py
    --real-time-factor K`` (K = 1 on the wall clock, K > 1 on sim time from the simulator's
@@ -26,6 +26,9 @@ Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
    each K of ``--sweep-workers``: closed-loop runs per minute of wall time (planning and
    start-up included, the figure issue 14 asks >= 200 of for Fig. 1), the median wall and CPU
    seconds of one run, and runs per CPU-minute (what an idle machine would give per core).
+4. Lockstep (``--sections lockstep``): ``run_scenario.py --lockstep``, in processes and in one
+   process: the real-time factor (the tracked sim duration over ``tracking_wall_time``),
+   events, samples in the bag, RMS error.
 
 Also printed per run: total wall time, CPU seconds the run used (all its processes) and the
 1-minute load average before it (other work on the machine shares the 2 cores). Figures depend
@@ -84,7 +87,7 @@ def _node_logs(out: pathlib.Path, kind: str) -> list[tuple[str, str]]:
 
 def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
              robots: int | None = None, timeout: float = 600.0,
-             single_process: bool = False) -> dict:
+             single_process: bool = False, lockstep: bool = False) -> dict:
     """Run run_scenario.py once; return its figures (see the module docstring)."""
     args = [sys.executable, str(RUN_SCENARIO), str(scenario), '--out', str(out),
             '--real-time-factor', repr(float(factor))]
@@ -92,6 +95,8 @@ def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
         args += ['--robots', str(robots)]
     if single_process:
         args.append('--single-process')
+    if lockstep:
+        args.append('--lockstep')
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a free domain of its own
     load = os.getloadavg()[0]
@@ -242,6 +247,26 @@ def section_robots(scenario, counts, work, single_process: bool = False) -> int 
     return best
 
 
+def section_lockstep(scenario, work, repeats: int = 2) -> None:
+    """Print the lockstep table: real-time factor per layout (tracked sim time over wall)."""
+    print(f'\n4. Lockstep: {scenario.name} through run_scenario.py --lockstep (one robot)')
+    print(f"{'layout':>14} {'factor':>6} {'track s':>7} {'events':>6} {'ticks':>5} "
+          f"{'RMS mm':>6} {'coll':>4} {'exit':>4} {'wall s':>6} {'CPU s':>6} {'load':>5}")
+    for single in (False, True):
+        for k in range(repeats):
+            row = run_once(scenario, work / f"lockstep_{'single' if single else 'multi'}_{k}",
+                           single_process=single, lockstep=True)
+            r = (row.get('per_robot') or [{}])[0]
+            track = row.get('wall_tracking')
+            factor = (r.get('duration') or float('nan')) / track if track else float('nan')
+            print(f"{'one process' if single else 'processes':>14} {factor:6.1f} "
+                  f"{track or float('nan'):7.2f} {r.get('events', 'n/a')!s:>6} "
+                  f"{r.get('ticks', 'n/a')!s:>5} {_mm(r.get('rms'))} "
+                  f"{r.get('collisions', 'n/a')!s:>4} {row['exit_code']!s:>4} "
+                  f"{row['wall_total']:6.1f} {row['cpu']:6.1f} {row['load_before']:5.2f}",
+                  flush=True)
+
+
 def section_sweep(scenario, runs, workers, work) -> None:
     """Print the sweep throughput table."""
     import csv
@@ -283,7 +308,8 @@ def main(argv=None) -> int:
     parser.add_argument('--robots', default='1,2,4,8',
                         help='robot counts to try, in order (default 1,2,4,8)')
     parser.add_argument('--sections', default='rtf,robots',
-                        help='comma-separated: rtf, robots, sweep (default rtf,robots)')
+                        help='comma-separated: rtf, robots, sweep, lockstep (default '
+                             'rtf,robots)')
     parser.add_argument('--layouts', default='processes,single',
                         help='layouts of the robots section: processes (three per robot), '
                              'single (--single-process) or both (default both)')
@@ -309,6 +335,8 @@ def main(argv=None) -> int:
                     for layout in options.layouts.split(',')}
             print('robots at once per layout: '
                   + ', '.join(f'{k} {v}' for k, v in best.items()))
+        if 'lockstep' in sections:
+            section_lockstep(options.scenario, work)
         if 'sweep' in sections:
             section_sweep(options.scenario, options.sweep_runs,
                           [int(v) for v in options.sweep_workers.split(',')], work)
