@@ -118,7 +118,8 @@ class Monitor:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.states: dict[str, str] = {}
-        self.trajectories: dict[str, Any] = {}
+        self.trajectories: dict[str, Any] = {}          # the latest plan of each robot
+        self.first_trajectories: dict[str, Any] = {}    # its first: reference time 0
         self.events: dict[str, int] = {}
         self.errors: dict[str, float] = {}
         self._own_topics: set[str] = set()
@@ -128,7 +129,7 @@ class Monitor:
                             lambda msg, name=name: self.states.__setitem__(name, msg.data),
                             latched)
             self._subscribe(Trajectory, topic(run.namespace, 'wmr/trajectory'),
-                            lambda msg, name=name: self.trajectories.__setitem__(name, msg),
+                            lambda msg, name=name: self._on_trajectory(name, msg),
                             latched)
             self._subscribe(TriggerEvent, topic(run.namespace, 'wmr/events'),
                             lambda msg, name=name: self._on_event(name, msg), reliable)
@@ -136,6 +137,10 @@ class Monitor:
     def _subscribe(self, kind: Any, name: str, callback: Any, qos: Any) -> None:
         self.node.create_subscription(kind, name, callback, qos)
         self._own_topics.add(name)
+
+    def _on_trajectory(self, name: str, msg: Any) -> None:
+        self.trajectories[name] = msg
+        self.first_trajectories.setdefault(name, msg)
 
     def _on_event(self, name: str, msg: Any) -> None:
         self.events[name] = self.events.get(name, 0) + 1

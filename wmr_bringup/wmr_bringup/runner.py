@@ -116,6 +116,9 @@ class ScenarioRun:
         self.monitor: Monitor | None = None
         self.died: set[str] = set()        # children that exited without being asked
         self.problems: list[str] = []
+        # One common start of all robots (controllers on start_mode 'start_time'); off, see
+        # start_together.
+        self.common_start = False
         self._next_check = 0.0
 
     def problem(self, text: str) -> None:
@@ -247,7 +250,7 @@ class ScenarioRun:
                    lambda: all(r.name in mon.trajectories for r in self.runs),
                    timeout=plan_timeout)
         for run in self.runs:
-            traj = mon.trajectories[run.name]
+            traj = mon.first_trajectories[run.name]
             if not traj.success:
                 raise RunError(f'{run.name}: the planner found no safe path: {traj.status}')
             self.log(f'run_scenario: {run.name}: plan ready (cost {traj.cost:.4f}, solve '
@@ -255,22 +258,14 @@ class ScenarioRun:
             if run.obstacle_velocities:
                 self._start_obstacles(run, traj)
         # Each controller gets the latched trajectory over its own DDS match with the planner,
-        # which may come later than the monitor's: once all of them hold theirs, every robot
-        # starts at one common time (start_mode 'start_time'), then the run tracks.
-        self._wait('the controllers to receive the trajectories',
-                   lambda: all(mon.states.get(r.name) in STARTABLE for r in self.runs),
-                   timeout=60.0)
-        start = mon.now() + START_LEAD * self.rtf
-        for run in self.runs:
-            failed = mon.set_parameters(topic(run.namespace, 'controller_node'),
-                                        {'start_time': start})
-            if failed:
-                raise RunError(f'{run.name}: could not give the common start time: {failed}')
+        # which may come later than the monitor's: the run starts when all of them track.
+        if self.common_start:
+            self.start_together()
         self._wait('the controllers to start tracking',
                    lambda: all(mon.states.get(r.name) in ('tracking', 'done')
                                for r in self.runs), timeout=60.0)
         started = time.monotonic()
-        duration = max(float(mon.trajectories[r.name].t[-1]) for r in self.runs)
+        duration = max(float(mon.first_trajectories[r.name].t[-1]) for r in self.runs)
         wall = duration / self.rtf
         self.log(f'run_scenario: tracking ({duration:g} s trajectories'
                  + (f', about {wall:.1f} s wall)' if self.rtf != 1.0 else ')'))
@@ -289,6 +284,24 @@ class ScenarioRun:
         mon.spin(0.5)
         self.check_intruders(force=True)
         return elapsed
+
+    def start_together(self) -> None:
+        """Give every controller one common start time, once all hold their trajectories.
+
+        For controllers with ``start_mode: start_time``. Not used by default: the planners'
+        reference clock starts with each one's first plan (their replans are timed on it),
+        so a later common start would put the controllers' clocks off the planners'.
+        """
+        mon = self.monitor
+        self._wait('the controllers to receive the trajectories',
+                   lambda: all(mon.states.get(r.name) in STARTABLE for r in self.runs),
+                   timeout=60.0)
+        start = mon.now() + START_LEAD * self.rtf
+        for run in self.runs:
+            failed = mon.set_parameters(topic(run.namespace, 'controller_node'),
+                                        {'start_time': start})
+            if failed:
+                raise RunError(f'{run.name}: could not give the common start time: {failed}')
 
     def _start_obstacles(self, run: RobotRun, traj: Any) -> None:
         """Set the scenario obstacles moving from the start of the robot's reference.
