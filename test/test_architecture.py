@@ -118,8 +118,8 @@ def _long_modules():
 
 
 @pytest.mark.xfail(strict=False, reason='module splits of issue 10 item 4 still landing '
-                   '(at the time of writing wmr_etc_controller/learning.py, 619 lines); the '
-                   'lead flips this once they have')
+                   '(at the time of writing wmr_sim/simulator.py, 622 lines); the lead flips '
+                   'this once they have')
 def test_no_module_outside_test_exceeds_600_lines():
     long = _long_modules()
     assert not long, f'modules over {MAX_LINES} lines:\n' + '\n'.join(long)
