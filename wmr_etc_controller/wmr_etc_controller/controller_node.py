@@ -25,10 +25,7 @@ Run: ``python -m wmr_etc_controller.controller_node --ros-args -p lane_half_widt
 
 from __future__ import annotations
 
-import dataclasses
-import datetime
 import math
-import os
 import pathlib
 import signal
 import sys
@@ -48,201 +45,16 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String, UInt64MultiArray
 
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
-from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
-                                   ParameterError, ParameterSpec, print_help_if_asked,
-                                   unknown_overrides)
+from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
+                                   print_help_if_asked, unknown_overrides)
 from wmr_etc_controller import conversions as conv
-from wmr_etc_controller.config import ControllerConfig, LANE_REFERENCES, MODES
+from wmr_etc_controller.config import ControllerConfig
 from wmr_etc_controller.controller import EtcController, TickResult
-from wmr_etc_controller.critic import BASES
-from wmr_etc_controller.policy import TRIGGER_FORMS
+# The parameter table and its rules (re-exported: run_scenario and tests import them here).
+from wmr_etc_controller.node_parameters import (  # noqa: F401
+    _SUMMARY, config_from_parameters, CONTROLLER_PARAMETERS, default_bag_path, NODE_PARAMETERS,
+    PARAMETER_DEFAULTS, PARAMETERS, REFERENCE_SOURCES, START_MODES, validate_parameters)
 from wmr_interfaces.msg import CriticState, ObstacleArray, Trajectory, TriggerEvent
-
-#: Reference sources and start modes.
-REFERENCE_SOURCES = ('trajectory', 'path')
-START_MODES = ('on_receipt', 'stamp')
-
-_P = ParameterSpec
-
-#: The controller's parameters (the fields of :class:`ControllerConfig`, same names).
-CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
-    _P('mode', 'etc', "controller: 'etc' (event-triggered, the paper), 'periodic' (same "
-       "policy every odometry sample) or 'kanayama' (Kanayama et al. 1990)", choices=MODES),
-    _P('Q', [1.0, 4.0, 1.0], 'diagonal of Q, eq. (17), on the reference-frame error '
-       '(along-track [1/m^2], cross-track [1/m^2], heading [1/rad^2]); > 0', length=3),
-    _P('R', [1.0, 1.0], 'diagonal of R, eq. (18) (v [s^2/m^2], omega [s^2/rad^2]); > 0',
-       length=2),
-    _P('alpha', 1.2, 'attenuation level alpha of eq. (19), (23), (25); alpha^2 > max(R) [-]',
-       0.0, 1000.0, positive=True),
-    _P('gamma', 0.02, 'Zeno guard gamma of eq. (25), smallest trigger threshold [norm of '
-       '(m/s, rad/s)]', 0.0, 10.0, positive=True),
-    _P('alpha1', 0.5, 'critic flow gain alpha_1 of eq. (29); 0 < alpha1 < 1 (Theorem 1) [-]',
-       0.0, 1.0),
-    _P('alpha2', 0.25, 'critic jump gain alpha_2 of eq. (28); 0 < alpha2 < 0.5 (Theorem 1) '
-       '[-]', 0.0, 0.5),
-    _P('k_p', 0.1, 'barrier gain k_p of eq. (16) [-]', 0.0, 1e6, positive=True),
-    _P('c', 0.1, 'regulariser c of B_bound, eq. (26); below lane_half_width [m]', 0.0, 100.0,
-       positive=True),
-    _P('lane_half_width', 0.4, 'lane half-width r_hw of eq. (15) around the tracked path, '
-       "also kept by the safety filter (its obstacle barriers keep the clearance) [m]", 0.0,
-       100.0, positive=True),
-    _P('use_barrier', True, 'lane keeping by the barrier B, B_bound (eq. 16, 26); false '
-       'removes it'),
-    _P('lane_reference', 'path', "where d_proj of eq. (15) is measured: 'path' (orthogonal "
-       "projection onto the tracked path) or 'reference_point' (cross-track error at the "
-       'current reference point)', choices=LANE_REFERENCES),
-    _P('v_min', -0.2, 'U_c of eq. (6): smallest linear velocity [m/s]', -100.0, 100.0),
-    _P('v_max', 1.0, 'U_c of eq. (6): largest linear velocity [m/s]', -100.0, 100.0),
-    _P('omega_min', -1.5, 'U_c of eq. (6): smallest angular velocity [rad/s]', -100.0, 100.0),
-    _P('omega_max', 1.5, 'U_c of eq. (6): largest angular velocity [rad/s]', -100.0, 100.0),
-    _P('ubar_floor', 1e-3, 'floor of ubar of eq. (18) when u_steady sits on a limit '
-       '[m/s, rad/s]', 0.0, 10.0, positive=True),
-    _P('basis', 'quadratic', "critic basis of eq. (26): 'quadratic' (6 monomials of the "
-       "reference-frame error) or 'quartic' (9)", choices=BASES),
-    _P('initial_weights', 'lqr', "initial critic weights: 'lqr' (LQR of the linearised "
-       "error dynamics), 'zeros', a file path (.npy/.json/.yaml/text) or a comma-separated "
-       'list'),
-    _P('lqr_speed', 0.0, 'nominal reference speed of the LQR initial weights; 0 = the '
-       "trajectory's mean speed and turn rate [m/s]", 0.0, 100.0),
-    _P('learning', False, 'adapt the critic by eq. (27)-(29) (off: see docs/game_formulation.md)'),
-    _P('weight_bound', 1.0, 'learning guard: largest |W - W0| [-]', 0.0, 1e9, positive=True),
-    _P('probing_v', 0.0, 'probing signal amplitude on v for persistence of excitation; '
-       '0 = off [m/s]', 0.0, 10.0),
-    _P('probing_omega', 0.0, 'probing signal amplitude on omega; 0 = off [rad/s]', 0.0, 10.0),
-    _P('trigger_form', 'guarded', "trigger of eq. (25): 'guarded' (capped threshold and a "
-       "longest inter-event time; cannot lock out) or 'paper' (as written)",
-       choices=TRIGGER_FORMS),
-    _P('threshold_cap', 0.1, 'guarded trigger: largest threshold; gamma <= cap < smallest '
-       'width of U_c [norm of (m/s, rad/s)]', 0.0, 100.0, positive=True),
-    _P('max_inter_event_time', 2.0, 'guarded trigger: longest time between events; keep '
-       "the robot's command timeout above it [s]", 0.0, 3600.0, positive=True),
-    _P('kanayama_k_x', 1.0, 'Kanayama baseline gain K_x [1/s]', 0.0, 1e4, positive=True),
-    _P('kanayama_k_y', 4.0, 'Kanayama baseline gain K_y [1/m^2]', 0.0, 1e4, positive=True),
-    _P('kanayama_k_theta', 4.0, 'Kanayama baseline gain K_theta [1/m]', 0.0, 1e4,
-       positive=True),
-    _P('safety_filter', True, 'pass every command through the CBF safety filter (lane and '
-       'every obstacle, the full input box; issue 11)'),
-    _P('look_ahead', 0.05, 'look-ahead distance l of the safety barriers; below '
-       'lane_half_width [m]', 0.0, 10.0, positive=True),
-    _P('safety_margin', 0.02, 'clearance eps_s the filter keeps between the robot disc and '
-       'every obstacle [m]', 0.0, 10.0),
-    _P('robot_radius', 0.2, "robot radius r for the obstacle barriers; the trajectory's is "
-       'used when larger [m]', 0.0, 10.0),
-    _P('cbf_rate', 10.0, "k_alpha of the CBF condition h' >= -k_alpha h [1/s]", 0.0, 1e4,
-       positive=True),
-    _P('disturbance_bound_v', 0.1, 'declared bound on the input disturbance of v (robust '
-       'margin) [m/s]', 0.0, 100.0),
-    _P('disturbance_bound_omega', 0.3, 'declared bound on the input disturbance of omega '
-       '(robust margin) [rad/s]', 0.0, 100.0),
-    _P('odom_error_xy', 0.005, 'declared bound on the odometry position error [m]', 0.0,
-       100.0),
-    _P('odom_error_theta', 0.01, 'declared bound on the odometry heading error [rad]', 0.0,
-       10.0),
-    _P('sampling_period', 0.02, 'longest odometry period the safety margins allow for [s]',
-       0.0, 10.0, positive=True),
-    _P('safety_weights', [1.0, 0.01], "weights of the safety QP on changes of v and omega "
-       '[s^2/m^2, s^2/rad^2]; > 0', length=2),
-    _P('observer_gain', 0.05, 'pose observer gain alpha (odometry filtering); 0 = raw '
-       'odometry [-]', 0.0, 0.999),
-    _P('bias_gain', 0.000625, 'input-bias estimate gain beta (integral action), below '
-       'observer_gain; 0 = off [-]', 0.0, 0.999),
-)
-
-#: The node's own parameters.
-NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
-    _P('reference_source', 'trajectory', "'trajectory' (wmr/trajectory) or 'path' (plan, at "
-       'nominal_speed)', choices=REFERENCE_SOURCES, read_only=True),
-    _P('nominal_speed', 0.5, 'speed along a nav_msgs/Path reference [m/s]', 0.0, 100.0,
-       positive=True),
-    _P('start_mode', 'on_receipt', "trajectory time 0: 'on_receipt' (first odometry sample "
-       "after it arrives) or 'stamp' (its header.stamp)", choices=START_MODES),
-    _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
-       positive=True),
-    _P('record_bag', True, 'record events, critic, commands and state into an MCAP bag '
-       '(rosbag2 layout) at bag_path', read_only=True),
-    _P('bag_path', '', "bag directory (must not exist); '' = "
-       '$ROS_HOME/wmr_controller_bags/controller_bag_<date_time> ($ROS_HOME defaults to '
-       '~/.ros)', read_only=True),
-    _P('bag_flush_interval', 1.0, 'longest time between bag flushes (what a crash can lose) '
-       '[s]', 0.0, 3600.0, positive=True, read_only=True),
-    _P('enable_stamped_cmd_vel', False, 'publish geometry_msgs/TwistStamped on cmd_vel '
-       'instead of Twist', read_only=True),
-    _P('base_frame_id', 'base_link', 'frame_id of TwistStamped commands'),
-    _P('obstacles', DOUBLE_ARRAY, 'obstacles for the safety filter, flat [x0, y0, R0, x1, ...] '
-       "[m], in addition to the trajectory's and wmr/obstacles (e.g. from a map)"),
-    _P('lockstep', False, "acknowledge each odometry sample on wmr/tick_ack ([stamp_ns, "
-       "commands sent, has a reference]) for a sim_node with lockstep:=true", read_only=True),
-)
-
-#: Every declared parameter of ``controller_node``.
-PARAMETERS: tuple[ParameterSpec, ...] = CONTROLLER_PARAMETERS + NODE_PARAMETERS
-
-_CONFIG_FIELDS = {f.name for f in dataclasses.fields(ControllerConfig)}
-
-#: Declared default of every parameter, by name (its type is the parameter's type).
-PARAMETER_DEFAULTS: dict[str, Any] = {spec.name: spec.default for spec in PARAMETERS}
-
-_SUMMARY = ('The adaptive event-triggered optimal tracking controller (Section IV.B): '
-            'odom and wmr/trajectory (or plan) in, cmd_vel at events out.')
-
-
-def _parse_initial_weights(value: str) -> str | tuple[float, ...]:
-    """'lqr', 'zeros', a path, or a comma/space separated list of numbers."""
-    text = value.strip()
-    tokens = text.replace(',', ' ').split()
-    if tokens:
-        try:
-            return tuple(float(tok) for tok in tokens)
-        except ValueError:
-            pass
-    return text
-
-
-def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
-    """Build a validated :class:`ControllerConfig` from parameter values (by name).
-
-    Raises
-    ------
-    ControllerConfigError
-        Naming the parameter and its allowed range.
-    """
-    kwargs = {name: values[name] for name in _CONFIG_FIELDS if name in values}
-    for name in ('Q', 'R', 'safety_weights'):
-        if name in kwargs:
-            kwargs[name] = tuple(float(x) for x in kwargs[name])
-    if 'initial_weights' in kwargs:
-        kwargs['initial_weights'] = _parse_initial_weights(str(kwargs['initial_weights']))
-    return ControllerConfig(**kwargs)
-
-
-def validate_parameters(values: dict[str, Any]) -> ControllerConfig:
-    """Check the cross-parameter rules: build the configuration and the controller once.
-
-    Choices and ranges of single parameters are checked by their :class:`ParameterSpec`.
-
-    Raises
-    ------
-    ControllerConfigError
-        Naming the parameter (e.g. a missing initial weights file).
-    """
-    config = config_from_parameters(values)
-    EtcController(config)      # e.g. a missing initial weights file
-    try:
-        obstacles_from_flat(values.get('obstacles') or [])
-    except ValueError as exc:
-        raise ParameterError(f"invalid parameter 'obstacles': {exc}") from None
-    return config
-
-
-def default_bag_path(now: datetime.datetime | None = None) -> pathlib.Path:
-    """Where the controller records when ``bag_path`` is empty: under ``$ROS_HOME``.
-
-    ``$ROS_HOME/wmr_controller_bags/controller_bag_<YYYYmmdd_HHMMSS>``, with ``$ROS_HOME``
-    defaulting to ``~/.ros`` as for ROS's own logs, so the working directory stays clean.
-    """
-    home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
-    stamp = (now or datetime.datetime.now()).strftime('controller_bag_%Y%m%d_%H%M%S')
-    return pathlib.Path(home) / 'wmr_controller_bags' / stamp
 
 
 class ControllerNode(Node):
@@ -490,9 +302,17 @@ class ControllerNode(Node):
             return
         self._last_receipt = now
         if self._pending_trajectory is not None:
-            traj, _ = self._pending_trajectory
-            self._pending_trajectory = None
-            self._begin(traj, t)
+            start = float(self._params['start_time'])
+            if self._params['start_mode'] != 'start_time':
+                traj, _ = self._pending_trajectory
+                self._pending_trajectory = None
+                self._begin(traj, t)
+            elif 0.0 < start <= t + 1e-9:
+                # The first sample at or after the common start of the run's robots (t0 is
+                # an odometry stamp, as in the other modes).
+                traj, _ = self._pending_trajectory
+                self._pending_trajectory = None
+                self._begin(traj, t)
         if self.controller.state == 'waiting_for_reference':
             return
         if self._fault is not None:
