@@ -164,11 +164,15 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
         t_b = (stamps[-1] - stamps[runs[0][1] - 1]) * 1e-9 - t_a
         final = step_exact(step_exact(initial, 0.6, 0.8, t_a), 1.0, -1.5, t_b)
         assert _pose_error(poses[-1], final) < 1e-6
-    # Noise is off: odometry equals the ground truth at the same stamps (the two readers
-    # may have joined one sample apart).
+    # Noise is off: odometry equals the ground truth at the same stamps. The two readers may
+    # have joined (and the spin ended) a few samples apart: every sample of the window both
+    # cover is in both.
     t_stamps, t_poses, _ = _samples(h.truth)
     common, i, j = np.intersect1d(stamps, t_stamps, return_indices=True)
-    assert common.size >= len(stamps) - 2 and np.array_equal(poses[i], t_poses[j])
+    both = stamps[(stamps >= max(stamps[0], t_stamps[0]))
+                  & (stamps <= min(stamps[-1], t_stamps[-1]))]
+    assert common.size == both.size > len(stamps) - 20
+    assert np.array_equal(poses[i], t_poses[j])
     # Six bad commands, one throttled error line.
     err = capfd.readouterr().err
     assert err.count('rejected non-finite cmd_vel') == 1, err
