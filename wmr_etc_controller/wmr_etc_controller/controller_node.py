@@ -225,6 +225,9 @@ class ControllerNode(Node):
 
     def _publish(self, result: TickResult) -> None:
         stamp = self.get_clock().now().to_msg()
+        if result.event is not None and result.event.reason == 'infeasible':
+            why = self.controller.safety_stats.last_infeasible
+            self.get_logger().warning(f'safety filter: {why}', throttle_duration_sec=1.0)
         if result.command is not None:
             if self._stamped:
                 cmd = conv.twist_stamped(result.command, stamp,

@@ -44,12 +44,15 @@ class ShieldStats:
         Ticks at which the held command failed the safety check.
     min_h : float
         Smallest safety barrier value (minus its odometry margin) seen [m].
+    last_infeasible : str
+        Why the filter last found no feasible input: the most violated barrier and h.
     """
 
     filtered: int = 0
     infeasible: int = 0
     unsafe_held: int = 0
     min_h: float = math.inf
+    last_infeasible: str = ''
 
 
 class SafetyShield:
@@ -154,6 +157,9 @@ class SafetyShield:
         result = self.filter.solve(v, omega)
         if not result.feasible:
             self.stats.infeasible += 1
+            self.stats.last_infeasible = (f'no admissible input ({result.active} most violated,'
+                                          f' smallest h {result.min_h:.3f} m): braking and '
+                                          'turning away')
         if result.modified and result.active:
             self.stats.filtered += 1
         return result.v, result.omega, result
