@@ -17,7 +17,7 @@ def test_second_setup_rebuilds_nothing():
     """After make test has set up, make considers every setup target up to date."""
     stamps = sorted(VENV.glob('.stamp-*'))
     assert [s.name for s in stamps] == ['.stamp-deps', '.stamp-interfaces', '.stamp-packages',
-                                        '.stamp-venv']
+                                        '.stamp-tf2-msgs', '.stamp-venv']
     before = {s: s.stat().st_mtime_ns for s in stamps}
     question = subprocess.run(['make', '--question', 'setup'], cwd=ROOT, capture_output=True)
     assert question.returncode == 0, 'make --question setup: something would be rebuilt'
