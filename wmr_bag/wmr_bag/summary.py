@@ -16,7 +16,10 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
 - ticks: odometry samples in the window (the controller samples at each, eq. 25);
 - events: TriggerEvents in the window; update reduction ``1 - events / ticks``;
 - tracking error at a tick: ``e = zeta - zeta'_d(tau)`` with zeta from odometry and the
-  planned trajectory sampled exactly (``TimedTrajectory.sample``); RMS and final of
+  plan in force at that tick sampled exactly (``TimedTrajectory.sample``): every
+  ``wmr/trajectory`` of the run, each from its ``reference_time`` (issue 12: a replan is in
+  force from its switch time until the next one; bags from before the field have one plan,
+  from 0) and composed by :func:`plan_in_force`; RMS and final of
   ``|e_p| = sqrt(e_x^2 + e_y^2)``, RMS of the wrapped heading error;
 - min h_cbf: smallest ``h_cbf`` (eq. 15) the controller reported at an event;
 - min obstacle clearance: ``min |p - c| - (R + r)`` over the ground-truth positions (odometry
@@ -145,6 +148,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     events: list[Any] = []
     critic: list[Any] = []
     trajectory = None
+    plans: list[tuple[float, TimedTrajectory]] = []
     extra: list[tuple[float, float, float]] = []
     for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
         kind = names[message.topic]
@@ -162,6 +166,13 @@ def load_run(path: str | os.PathLike, namespace: str = '',
                                    dtype=float).reshape(-1, 2)
         elif kind == 'wmr/trajectory':
             trajectory = msg
+            try:
+                plans.append((float(getattr(msg, 'reference_time', 0.0)), TimedTrajectory(
+                    np.asarray(msg.t, dtype=float),
+                    np.column_stack([msg.x, msg.y, msg.theta]),
+                    np.column_stack([msg.v, msg.omega]))))
+            except ValueError as err:
+                problems.append(f'trajectory message unusable: {err}')
         elif kind == 'wmr/events':
             events.append(msg)
         elif kind == 'wmr/critic':
@@ -179,7 +190,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         states = np.column_stack([trajectory.x, trajectory.y, trajectory.theta])
         controls = np.column_stack([trajectory.v, trajectory.omega])
         try:
-            run.trajectory = TimedTrajectory(t, states, controls)
+            run.trajectory = (plan_in_force(plans) if len(plans) > 1
+                              else TimedTrajectory(t, states, controls))
         except ValueError as err:
             problems.append(f'trajectory message unusable: {err}')
         if len(trajectory.x_ref) and len(trajectory.x_ref) == len(trajectory.y_ref):
@@ -206,6 +218,48 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         run.extra_obstacles = np.array(sorted(set(extra)), dtype=float).reshape(-1, 3)
     run.bag_duration = reader.duration_ns * 1e-9
     return run
+
+
+def plan_in_force(plans: list[tuple[float, TimedTrajectory]]) -> TimedTrajectory:
+    """Compose the plans of a run, in the order published, into the plan in force (issue 12).
+
+    ``plans`` holds ``(reference_time, trajectory)`` with the trajectory's times from 0. Plan
+    i is in force from ``s_i = max(reference_time_i, s_{i-1})`` until ``s_{i+1}``; the
+    composite has a node at every ``s_i`` (plan i's state there) and plan i's nodes between,
+    with plan i's controls, so sampling it is sampling the plan in force exactly.
+    """
+    starts: list[float] = []
+    for reference_time, _ in plans:
+        starts.append(max([reference_time] + starts[-1:]))
+    times: list[float] = []
+    states: list[FloatArray] = []
+    controls: list[FloatArray] = []
+    final: tuple[float, FloatArray] | None = None
+    for i, (reference_time, traj) in enumerate(plans):
+        shifted = TimedTrajectory(traj.t - traj.t[0] + reference_time, traj.states,
+                                  traj.controls)
+        begin = starts[i]
+        end = starts[i + 1] if i + 1 < len(plans) else float(shifted.t[-1])
+        if end <= begin or begin >= shifted.t[-1]:
+            continue
+        stop = min(end, float(shifted.t[-1]))  # past its end a plan holds its last state
+        t = shifted.t
+        seg = np.concatenate([[begin], t[(t > begin) & (t < stop)], [stop]])
+        x, _ = shifted.sample(seg)
+        _, u = shifted.sample(0.5 * (seg[:-1] + seg[1:]))
+        times.extend(seg[:-1].tolist())
+        states.extend(x[:-1])
+        controls.extend(u)
+        if stop < end:  # standing at its end until the next plan takes force
+            times.append(stop)
+            states.append(x[-1])
+            controls.append(np.zeros(2))
+        final = (end if stop < end else stop, x[-1])
+    if final is None:
+        raise ValueError('no plan is ever in force')
+    times.append(final[0])
+    states.append(final[1])
+    return TimedTrajectory(np.array(times), np.array(states), np.array(controls))
 
 
 def all_obstacles(run: RunData) -> FloatArray:

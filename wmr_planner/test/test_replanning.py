@@ -165,3 +165,17 @@ def test_shifted_seed_is_the_plan_in_force_later_in_time():
 class _Problem:
     grid: object
     limits: object = None
+
+
+def test_clock_follows_the_controller_that_started_late():
+    config = _config()
+    session = ReplanSession()
+    assert not session.align(5 * S), 'no plan in force: nothing to align'
+    session.accept(session.first(0, config, REFERENCE, np.zeros((0, 3)), _solve))
+    # The controller took the first plan up 0.8 s after its stamp (events: stamp - time).
+    assert session.align(int(0.83 * S)), 'the first estimate replaces the stamp'
+    assert not session.align(int(0.9 * S)), 'a later estimate (a longer delay) is ignored'
+    assert session.align(int(0.8 * S)), 'an earlier one (a shorter delay) is taken'
+    outcome = session.replan(int(4.8 * S), config, REFERENCE, np.zeros((0, 3)), None, _solve)
+    assert outcome.plan.reference_time == pytest.approx(4.0 + config.switch_lead)
+    assert outcome.stamp_ns == int(0.8 * S) + int(round(outcome.plan.reference_time * S))

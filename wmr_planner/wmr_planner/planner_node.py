@@ -28,6 +28,7 @@ every other parameter (values given with ``--ros-args -p`` still win). Parameter
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 from typing import Any
@@ -38,13 +39,14 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from visualization_msgs.msg import MarkerArray
 
 from wmr_common.conversions import (ns_from_time, obstacle_velocities_from_message,
                                     obstacles_from_message, pose_from_odometry, time_from_ns)
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
-from wmr_interfaces.msg import ObstacleArray, Trajectory
+from wmr_interfaces.msg import ObstacleArray, Trajectory, TriggerEvent
 from wmr_interfaces.srv import PlanTrajectory
 
 from . import conversions
@@ -61,6 +63,13 @@ __all__ = ['ParameterError', 'PlannerNode', 'main']
 #: How long destroy_node waits for a solve in progress [s]: the worker is a daemon thread
 #: that publishes nothing once stopped, so shutdown never waits for the solver.
 _WORKER_JOIN_TIMEOUT = 0.2
+#: Longest wait for the plans of ``other_robots`` before the first plan [s].
+OTHERS_TIMEOUT = 10.0
+#: Longest wait for the controller's first event before replanning on the plan's clock [s].
+ALIGN_WAIT = 5.0
+#: Another robot whose controller runs its plan this much off the plan's stamp is replanned
+#: against [s].
+OTHER_CLOCK_REPLAN = 0.05
 
 
 class PlannerNode(Node):
@@ -105,10 +114,19 @@ class PlannerNode(Node):
         self._obstacle_sub = self.create_subscription(ObstacleArray, 'wmr/obstacles',
                                                       self._on_obstacles, latched)
         self._srv = self.create_service(PlanTrajectory, 'wmr/plan', self._on_plan_request)
+        # Other robots: their plans, and their controllers' clocks (a controller starts a plan
+        # when it arrives, which can be seconds after its stamp: where robot i is at time T
+        # is its plan at T - t0_i).
+        self._other_plans: dict[str, tuple[np.ndarray, int, np.ndarray, float]] = {}
+        self._other_origins: dict[str, int] = {}
         for name in self._config.other_robots:
-            topic = '/' + '/'.join(p for p in (name.strip('/'), 'wmr/trajectory') if p)
-            self.create_subscription(Trajectory, topic,
+            base = '/' + name.strip('/') if name.strip('/') else ''
+            self.create_subscription(Trajectory, f'{base}/wmr/trajectory',
                                      lambda msg, n=name: self._on_other_robot(n, msg), latched)
+            self.create_subscription(
+                TriggerEvent, f'{base}/wmr/events',
+                lambda raw, n=name: self._on_other_event(n, self._decode_event(raw)),
+                QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         # Best effort matches both reliable and best-effort odometry publishers.
         self._odom_sub = self.create_subscription(
             Odometry, 'odom', self._on_odom,
@@ -116,6 +134,7 @@ class PlannerNode(Node):
         self._odometry: OdometryState | None = None
         self._session = ReplanSession()
         self._last_periodic_ns = 0
+        self._deferred: str | None = None
         self._periodic = self.create_timer(0.05, self._on_periodic)
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
@@ -126,8 +145,20 @@ class PlannerNode(Node):
         self._worker = threading.Thread(target=self._run_worker, name='planner_worker',
                                         daemon=True)
         self._worker.start()
-        if self._reference is not None:
+        # The controller's events carry its clock: stamp - time = its t0, the reference
+        # clock's origin as the robot runs it (it starts on receipt of the first plan).
+        # Raw, decoded here: an event that does not decode is skipped, never fatal.
+        events = self.create_subscription(
+            TriggerEvent, 'wmr/events', lambda raw: self._on_event(self._decode_event(raw)),
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self._events_topic = events.topic_name
+        self._waiting_for_others = bool(self._config.other_robots)
+        if self._reference is not None and not self._waiting_for_others:
             self.request_plan('start-up')
+        elif self._reference is not None:
+            # The first plan avoids the robots planned before this one: wait for their plans
+            # (at most OTHERS_TIMEOUT s, then plan without the missing ones, with a warning).
+            self._others_timer = self.create_timer(OTHERS_TIMEOUT, self._on_others_timeout)
         source = (type(self._reference).__name__ if self._reference is not None
                   else 'none yet (wmr/reference_path)')
         self.get_logger().info(f'planner ready: reference {source}, '
@@ -163,6 +194,74 @@ class PlannerNode(Node):
         if self._config.replan:
             self.request_plan('new reference path')
 
+    def _decode_event(self, raw: bytes) -> TriggerEvent | None:
+        try:
+            return deserialize_message(raw, TriggerEvent)
+        except Exception as exc:  # a malformed event must not stop the planner
+            self.get_logger().warning(f'skipping an event that does not decode: {exc!r}',
+                                      throttle_duration_sec=10.0)
+            return None
+
+    def _on_event(self, msg: TriggerEvent | None) -> None:
+        if msg is None:
+            return
+        stamp = ns_from_time(msg.header.stamp)
+        if not stamp or not math.isfinite(msg.time):
+            return
+        with self._lock:
+            # The plan in force stays (the controller runs it on its clock); later switch
+            # times and stamps are on that clock. No replan is needed for it.
+            self._session.align(stamp - int(round(msg.time * 1e9)))
+
+    def _on_other_event(self, name: str, msg: TriggerEvent | None) -> None:
+        if msg is None:
+            return
+        stamp = ns_from_time(msg.header.stamp)
+        if not stamp or not math.isfinite(msg.time):
+            return
+        origin = stamp - int(round(msg.time * 1e9))
+        with self._lock:
+            known = self._other_origins.get(name)
+            if known is not None and origin >= known - 20_000_000:
+                return  # the least publishing delay is the best estimate of its t0
+            plan = self._other_plans.get(name)
+            before = known if known is not None else (plan[1] if plan is not None else origin)
+            self._other_origins[name] = origin
+            self._update_other(name)
+        if (self._config.replan and self._session.plan is not None
+                and abs(origin - before) > OTHER_CLOCK_REPLAN * 1e9):
+            self.request_plan(f"clock of {name}'s controller")
+
+    def _update_other(self, name: str) -> None:
+        """Rebuild the timed plan of another robot (call with the lock held)."""
+        if name not in self._other_plans:
+            return
+        offsets, stamp_origin, positions, radius = self._other_plans[name]
+        origin = self._other_origins.get(name, stamp_origin)
+        self._others[name] = OtherRobot(name, radius, origin + offsets, positions)
+
+    def _clock_ready(self) -> bool:
+        """Tell whether replans may run (the controller's clock, or none to wait for).
+
+        True when the clock is aligned, no controller publishes events, or ALIGN_WAIT s
+        passed without its first one.
+        """
+        session = self._session
+        if session.aligned or session.origin_ns is None:
+            return True
+        if self.count_publishers(self._events_topic) == 0:
+            return True
+        return self._now_ns() - session.origin_ns > ALIGN_WAIT * 1e9
+
+    def _on_others_timeout(self) -> None:
+        self._others_timer.cancel()
+        if self._waiting_for_others:
+            self._waiting_for_others = False
+            missing = [n for n in self._config.other_robots if n not in self._others]
+            self.get_logger().warning(f'no plan from {missing} after {OTHERS_TIMEOUT:g} s: '
+                                      'planning without them')
+            self.request_plan('start-up')
+
     def _on_odom(self, msg: Odometry) -> None:
         pose = pose_from_odometry(msg)
         if not np.all(np.isfinite(pose)):
@@ -174,6 +273,9 @@ class PlannerNode(Node):
             self._odometry = OdometryState(pose, stamp)
 
     def _on_periodic(self) -> None:
+        if self._deferred is not None and self._clock_ready():
+            why, self._deferred = self._deferred, None
+            self.request_plan(why)
         rate = self._config.replan_rate
         if rate <= 0.0 or self._session.plan is None:
             return
@@ -209,15 +311,23 @@ class PlannerNode(Node):
                                     f'{len(msg.x)} x, {len(msg.y)} y')
             return
         stamp = ns_from_time(msg.header.stamp)
-        times = stamp + np.round(np.asarray(msg.t, dtype=float) * 1e9).astype(np.int64)
+        reference_time = float(getattr(msg, 'reference_time', 0.0))
+        offsets = np.round((reference_time + np.asarray(msg.t, dtype=float)) * 1e9
+                           ).astype(np.int64)
         positions = np.column_stack([msg.x, msg.y]).astype(float)
-        if not np.all(np.isfinite(positions)) or np.any(np.diff(times) <= 0):
+        if not np.all(np.isfinite(positions)) or np.any(np.diff(offsets) <= 0):
             self.get_logger().error(f'ignoring the trajectory of {name}: non-finite positions '
                                     'or times not increasing')
             return
         with self._lock:
-            self._others[name] = OtherRobot(name, float(msg.robot_radius), times, positions)
-        if self._config.replan and self._session.plan is not None:
+            self._other_plans[name] = (offsets, stamp - int(round(reference_time * 1e9)),
+                                       positions, float(msg.robot_radius))
+            self._update_other(name)
+        if self._waiting_for_others:
+            if all(n in self._others for n in self._config.other_robots):
+                self._waiting_for_others = False
+                self.request_plan('start-up')
+        elif self._config.replan and self._session.plan is not None:
             self.request_plan(f'new plan of {name}')
 
     # -- planning ----------------------------------------------------------------------------
@@ -242,6 +352,11 @@ class PlannerNode(Node):
                 odometry = self._odometry
             if reference is None:
                 self.get_logger().warning(f'cannot plan ({why}): no reference yet')
+                continue
+            if self._session.plan is not None and not self._clock_ready():
+                # Replans wait for the controller's clock (its first event), so that their
+                # switch times are on the clock the robot runs; the alignment replans.
+                self._deferred = why
                 continue
             try:
                 outcome = self._plan(config, reference, obstacles, odometry)
@@ -278,7 +393,9 @@ class PlannerNode(Node):
             return solve(problem, options, seed=seed)
 
         if self._session.plan is None:
-            return self._session.first(self._now_ns(), config, reference, obstacles, solve_fn)
+            # Stamped when solved: the controller starts it on arrival, about then.
+            return self._session.first(self._now_ns(), config, reference, obstacles, solve_fn,
+                                       self._now_ns)
         return self._session.replan(self._now_ns(), config, reference, obstacles, odometry,
                                     solve_fn, self._now_ns)
 

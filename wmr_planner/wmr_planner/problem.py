@@ -86,6 +86,9 @@ class PlannerOptions:
         With 'exact', from a seed: converge first (loosely) on the smooth 'samples' rows,
         then on the exact ones; the result is the same optimum, reached in fewer iterations.
         (Solves warm-started from the coarse grid's solution take the exact rows directly.)
+    time_limit : float or None
+        Wall time [s] after which SLSQP is stopped and no further side combination is tried
+        (a replan's deadline); None: no limit. The result is still checked against (9).
     """
 
     maxiter: int = 200
@@ -101,6 +104,7 @@ class PlannerOptions:
     seed_inflation: float = 0.15
     between: str = 'exact'
     two_phase: bool = True
+    time_limit: float | None = None
 
     def __post_init__(self) -> None:
         for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
@@ -115,6 +119,10 @@ class PlannerOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise PlanningError(f'option {name} must be non-negative, got {value!r}')
+        if self.time_limit is not None and not (math.isfinite(self.time_limit)
+                                                and self.time_limit > 0.0):
+            raise PlanningError(f'option time_limit must be None or positive, got '
+                                f'{self.time_limit!r}')
         if self.between not in ('exact', 'samples'):
             raise PlanningError(f"option between must be 'exact' or 'samples', "
                                 f'got {self.between!r}')

@@ -36,6 +36,8 @@ FloatArray = npt.NDArray[np.float64]
 DEVIATION = 0.2
 #: SLSQP iterations per solve of a replan (at most).
 REPLAN_MAXITER = 100
+#: A replan may always take this long [s] (its time limit: 3 x its lead, at least this).
+REPLAN_MIN_TIME = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,6 +249,7 @@ class ReplanSession:
     def __init__(self, history: int = 5) -> None:
         self.plan: Plan | None = None
         self.origin_ns: int | None = None
+        self._aligned = False
         self._solve_times: list[float] = []
         self._history = history
 
@@ -254,6 +257,32 @@ class ReplanSession:
         """Forget the plan in force: the next plan starts the reference clock anew."""
         self.plan = None
         self.origin_ns = None
+        self._aligned = False
+
+    def align(self, origin_ns: int, tolerance_ns: int = 20_000_000) -> bool:
+        """Take the robot's clock origin (its controller's t0) as the reference clock's.
+
+        The controller starts the first plan when it arrives, which may be later than the
+        plan's stamp; its events tell when: ``stamp - time``, which is ``t0`` plus the
+        event's publishing delay. The first estimate after a plan starts the clock replaces
+        the stamp's origin; later ones only lower it (the least delay is the best estimate),
+        by more than ``tolerance_ns``. Returns True when the origin moved.
+        """
+        if self.plan is None or self.origin_ns is None:
+            return False
+        if not self._aligned:
+            self._aligned = True
+            moved = abs(origin_ns - self.origin_ns) > tolerance_ns
+        else:
+            moved = origin_ns < self.origin_ns - tolerance_ns
+        if moved:
+            self.origin_ns = int(origin_ns)
+        return moved
+
+    @property
+    def aligned(self) -> bool:
+        """Whether the clock has been aligned to the robot's (see :meth:`align`)."""
+        return self._aligned
 
     def reference_time(self, now_ns: int) -> float | None:
         """Return the reference time at node time ``now_ns`` [s] (None before the first plan)."""
@@ -270,8 +299,11 @@ class ReplanSession:
         self.plan = outcome.plan
 
     def first(self, now_ns: int, config: Any, reference: Reference, obstacles: Any,
-              solve_fn: Any) -> Outcome:
-        """Plan from the configured start at reference time 0 (stamped ``now_ns``).
+              solve_fn: Any, clock_ns: Any = None) -> Outcome:
+        """Plan from the configured start at reference time 0.
+
+        Stamped ``clock_ns()`` after the solve (``now_ns`` without a clock): the controller
+        starts the plan when it arrives.
 
         ``obstacles``: a :class:`World`, or obstacle rows with centres at reference time 0.
         """
@@ -290,7 +322,8 @@ class ReplanSession:
             margin=config.margin, weights=config.weights, limits=config.limits,
             initial_state=config.initial_pose, tracks=tracks)
         result = solve_fn(problem, config.options, None)
-        return Outcome(Plan(result, 0.0), now_ns, (), (), rows[:len(rows) - len(tracks)])
+        stamp_ns = now_ns if clock_ns is None else clock_ns()
+        return Outcome(Plan(result, 0.0), stamp_ns, (), (), rows[:len(rows) - len(tracks)])
 
     def replan(self, now_ns: int, config: Any, reference: Reference, obstacles: Any,
                odometry: Odometry | None, solve_fn: Any,
@@ -333,7 +366,8 @@ class ReplanSession:
         # A replan has a deadline: it refines only the best side combination of the coarse
         # search and caps SLSQP's iterations (measured: bench_planner.py --replan).
         options = dataclasses.replace(config.options, max_refined=1,
-                                      maxiter=min(config.options.maxiter, REPLAN_MAXITER))
+                                      maxiter=min(config.options.maxiter, REPLAN_MAXITER),
+                                      time_limit=max(3.0 * lead, REPLAN_MIN_TIME))
         result = solve_fn(problem, options, shifted_seed(current, t_switch, problem))
         finished = now_ns if clock_ns is None else clock_ns()
         self._solve_times = (self._solve_times + [(finished - started) * 1e-9])[-self._history:]

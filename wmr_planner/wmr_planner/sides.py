@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import time
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -294,6 +295,8 @@ class SideSearch:
         self.lower: dict[tuple[int, int], float] = {}
         self.relaxations: dict[int, ShootingTranscription] = {}
         self.refined: dict[tuple[int, ...], SolveOutcome] = {}
+        self.deadline = (None if options.time_limit is None
+                         else time.perf_counter() + options.time_limit)
 
     # -- one solve -----------------------------------------------------------------------------
 
@@ -302,15 +305,24 @@ class SideSearch:
         return tuple(int(assign.get(j, 0)) for j in range(self.n_obs))
 
     def solve_once(self, tr: ShootingTranscription, seed_sides: Mapping[int, int],
-                   opts: PlannerOptions, u0: FloatArray | None = None) -> SolveOutcome:
-        """One SLSQP solve from ``u0`` (or a seed round ``seed_sides``), counted."""
+                   opts: PlannerOptions, u0: FloatArray | None = None,
+                   limited: bool = True) -> SolveOutcome:
+        """One SLSQP solve from ``u0`` (or a seed round ``seed_sides``), counted.
+
+        ``limited``: stopped at the time limit (the first refinement is not: a plan late is
+        better than none).
+        """
         u0 = side_seed(tr, seed_sides, opts) if u0 is None else u0
         if opts is self.coarse_options:  # a tolerance relative to the cost's scale
             opts = dataclasses.replace(opts, ftol=max(opts.ftol,
                                                       _COARSE_RTOL * tr.objective(u0)))
-        out = solve_from_seed(tr, u0, opts)
+        out = solve_from_seed(tr, u0, opts, self.deadline if limited else None)
         self.total_iterations += out.iterations
         return out
+
+    def expired(self) -> bool:
+        """Whether the time limit (``options.time_limit``) has passed."""
+        return self.deadline is not None and time.perf_counter() > self.deadline
 
     def evaluate(self, assign: dict[int, int]) -> float:
         """Solve one side combination on the coarse grid (once) and return its score."""
@@ -356,6 +368,8 @@ class SideSearch:
                         key=lambda c: sum(sd != nat for sd, nat in zip(c, natural)))
         best = math.inf
         for combo in combos:
+            if self.outcomes and self.expired():
+                break
             assign = self.expand(combo)
             limit = best * (1.0 + self.options.side_tolerance)
             for i, sd in enumerate(combo):
@@ -373,6 +387,8 @@ class SideSearch:
         current = list(natural)
         best = self.evaluate(self.expand(current))
         for i in range(len(self.decisions)):
+            if self.expired():
+                break
             flipped = current[:i] + [-current[i]] + current[i + 1:]
             cost = self.evaluate(self.expand(flipped))
             if cost < best:
@@ -383,11 +399,13 @@ class SideSearch:
         out = self.outcomes[kk]
         u0 = (out.u if self.tr_fine is self.tr_coarse
               else warm_start(out.u, self.coarse, self.tr_fine))
-        fine = self.solve_once(self.tr_fine, {}, self.warm_options, u0)
+        first = not self.refined
+        fine = self.solve_once(self.tr_fine, {}, self.warm_options, u0, limited=not first)
         if not fine.feasible or not keeps_sides(self.problem, fine.u, self.assigns[kk]):
             # The warm start misled the solve (infeasible, or round another side): a fresh
             # seed for these sides, and the better of the two.
-            fresh = self.solve_once(self.tr_fine, self.assigns[kk], self.options)
+            fresh = self.solve_once(self.tr_fine, self.assigns[kk], self.options,
+                                    limited=not first)
             if _score(fresh) < _score(fine):
                 fine = fresh
         self.refined[kk] = fine
@@ -412,7 +430,7 @@ class SideSearch:
         for kk in chosen[:self.options.max_refined] or ranked[:1]:
             self.refine(kk)
         for kk in ranked:  # none of the best few worked on the full grid: the others, in order
-            if any(out.feasible for out in self.refined.values()):
+            if any(out.feasible for out in self.refined.values()) or self.expired():
                 break
             if kk not in self.refined and self.outcomes[kk].feasible:
                 self.refine(kk)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -232,10 +232,26 @@ def _select_pairs(g_all: FloatArray, threshold: float, existing: set[tuple[int, 
     return new
 
 
+def _deadline_callback(deadline: float | None) -> Any:
+    """Return an SLSQP callback that stops the solve once ``deadline`` has passed."""
+    if deadline is None:
+        return None
+
+    def callback(*_: Any) -> None:
+        if time.perf_counter() > deadline:
+            raise StopIteration
+
+    return callback
+
+
 def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
-                    options: PlannerOptions) -> SolveOutcome:
-    """SLSQP on the preconditioned shooting problem with constraint generation."""
+                    options: PlannerOptions, deadline: float | None = None) -> SolveOutcome:
+    """SLSQP on the preconditioned shooting problem with constraint generation.
+
+    ``deadline`` (a ``time.perf_counter()`` value) stops SLSQP and the rounds when passed.
+    """
     t0 = time.perf_counter()
+    callback = _deadline_callback(deadline)
     problem = tr.problem
     states = tr.rollout(u_seed)
     g_seed = tr.all_clearances(u_seed, states, screen=options.constraint_buffer)
@@ -269,7 +285,8 @@ def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
             constraints = ([{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}]
                            if ev.rows else [])
             res = minimize(ev.fun, z, jac=ev.grad, method='SLSQP', constraints=constraints,
-                           options={'maxiter': options.maxiter, 'ftol': ftol})
+                           options={'maxiter': options.maxiter, 'ftol': ftol},
+                           callback=callback)
             iterations += int(res.nit)
             status, converged = str(res.message), res.status == 0
             z = res.x
@@ -278,6 +295,8 @@ def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
             g_all = tr.all_clearances(u, states, screen=0.0)
             if not converged and ev.rows and np.min(ev.cons(z)) < -options.clearance_tolerance:
                 break  # SLSQP failed on the rows it had: more rows cannot help
+            if deadline is not None and time.perf_counter() > deadline:
+                break
             new_pairs = _select_pairs(g_all, -_ACTIVE_TOL, pairs, spread=2)
             new_bounds = _bound_rows(u, problem.limits, bounds)
             if not new_pairs and not new_bounds.size:
