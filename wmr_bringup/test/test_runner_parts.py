@@ -137,3 +137,29 @@ def test_scenario_errors_are_one_line_with_file_line_and_field(tmp_path):
         message = str(info.value)
         assert words in message, message
         assert '\n' not in message and 'NoneType' not in message
+
+
+def test_each_simulator_gets_the_other_robots_and_the_scenario_values(tmp_path):
+    import pathlib
+
+    from wmr_bringup.run_parameters import load, robot_runs
+
+    scenarios = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
+    scenario, _ = load(scenarios / 'crossing_lanes.yaml', None, 3.0)
+    runs = robot_runs(scenario, scenarios / 'crossing_lanes.yaml', tmp_path, False, 1.0)
+    assert [r.namespace for r in runs] == ['/robot1', '/robot2']
+    assert runs[0].sim_params['other_robots'] == '/robot2'
+    assert runs[1].sim_params['other_robots'] == '/robot1'
+    assert runs[0].sim_params['other_robot_radii'] == [0.2]
+    assert runs[0].sim_params['obstacles'] == [2.5, 0.1, 0.4, 5.1, -3.0, 0.4]
+    assert runs[0].obstacle_velocities == []             # still obstacles
+    # No second copy of node defaults: only scenario values and the run's own settings.
+    assert set(runs[0].sim_params) == {'initial_pose', 'robot_radius', 'odom_frame_id', 'v_min',
+                                       'v_max', 'omega_min', 'omega_max', 'obstacles',
+                                       'other_robots', 'other_robot_radii'}
+    single, _ = load(scenarios / 'offset_start.yaml', None, 3.0)
+    (run,) = robot_runs(single, scenarios / 'offset_start.yaml', tmp_path, True, 2.0)
+    assert run.sim_params['initial_pose'] == [0.0, 0.3, 0.2]     # the sim: offset start
+    assert 'other_robots' not in run.sim_params
+    assert run.sim_params['publish_clock'] is True and run.sim_params['real_time_factor'] == 2.0
+    assert run.controller_params['use_sim_time'] is True and run.lane_half_width == 0.4
