@@ -7,13 +7,11 @@ from the scenario exactly as ``run_scenario.py`` hands them to ``sim_node`` and
 the limits, obstacles, start pose and robot radius), and they are checked and converted by the
 nodes' own tables and rules: each value by its declared
 :class:`~wmr_common.parameters.ParameterSpec` (``wmr_sim.settings.PARAMETERS``,
-``wmr_etc_controller.controller_node.PARAMETERS``), then
+``wmr_etc_controller.node_parameters.PARAMETERS``), then
 ``wmr_sim.settings.settings_from_parameters`` and
-``wmr_etc_controller.controller_node.validate_parameters``. So a value a node would refuse is
-refused here with the node's message.
-
-``controller_node`` imports rclpy; only the process that prepares a sweep imports this module.
-The workers get the resulting configurations (plain frozen dataclasses) and need no ROS.
+``wmr_etc_controller.node_parameters.validate_parameters``. So a value a node would refuse is
+refused here with the node's message. All of it is ROS-free; the workers get the resulting
+configurations (plain frozen dataclasses).
 """
 
 from __future__ import annotations
@@ -76,7 +74,7 @@ def _sim_specs() -> tuple[Any, ...]:
 
 
 def _controller_specs() -> tuple[Any, ...]:
-    from wmr_etc_controller.controller_node import PARAMETERS
+    from wmr_etc_controller.node_parameters import PARAMETERS
     return tuple(PARAMETERS)
 
 
@@ -132,7 +130,7 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
     import pathlib
 
     from wmr_bringup.run_parameters import robot_runs
-    from wmr_etc_controller.controller_node import validate_parameters
+    from wmr_etc_controller.node_parameters import validate_parameters
     from wmr_sim.settings import settings_from_parameters
 
     sim_names = set(sim_parameter_names())
