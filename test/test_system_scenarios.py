@@ -354,3 +354,46 @@ def test_two_robots_each_in_its_namespace(tmp_path):
     for k in (1, 2):
         for node in ('sim_node', 'controller_node', 'planner_node'):
             assert (out / 'logs' / f'robot{k}.{node}.log').exists()
+
+
+def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path):
+    """Issue 12: the simulator moves scenario obstacles and checks their true positions.
+
+    The robot drives a straight line to (4, 0) in 8 s and stops there. An obstacle starts at
+    (4, -4.65), far from the line, and moves +y at 0.5 m/s from reference time 0 (the first
+    plan's stamp): it reaches the robot at rest at t = 8.3 s, after the plan ends (so the
+    planner and the controller have nothing to avoid). Checked from the bag alone: against
+    the obstacle's true (moving) centre the robot's disc is hit and the simulator counted it;
+    against its start position the robot was never near it (a simulator with still obstacles
+    would have counted nothing).
+    """
+    from system_support import write_scenario
+
+    scenario = {
+        'name': 'moving', 'frame_id': 'odom',
+        'reference': {'type': 'line', 'start': [0.0, 0.0], 'heading': 0.0, 'speed': 0.5,
+                      'duration': 8.0},
+        'obstacles': [{'x': 4.0, 'y': -4.65, 'radius': 0.3, 'vx': 0.0, 'vy': 0.5}],
+        'robot': {'radius': 0.2},
+        'planner': {'margin': 0.1, 'nodes': 40},
+    }
+    path = write_scenario(tmp_path / 'moving.yaml', scenario)
+    out = tmp_path / 'run'
+    with domain_environ() as (_, env):
+        code, proc = run_scenario([str(path), '--out', str(out)], env, timeout=150.0)
+    assert code == 0, proc.output
+    bag = read_bag(out / 'bag')
+    t_ref0 = stamp(bag['/wmr/trajectory'][0][1].header)
+    truth = np.array([[stamp(m.header), m.pose.pose.position.x, m.pose.pose.position.y]
+                      for _, m in bag['/sim/ground_truth']])
+    since = np.clip(truth[:, 0] - t_ref0, 0.0, None)
+    centre_y = -4.65 + 0.5 * since
+    gap = np.hypot(truth[:, 1] - 4.0, truth[:, 2] - centre_y) - (0.3 + 0.2)
+    still_gap = np.hypot(truth[:, 1] - 4.0, truth[:, 2] + 4.65) - 0.5
+    collisions = [m.data for _, m in bag['/sim/collisions']][-1]
+    assert still_gap.min() > 1.0                      # never near the start position
+    hit = truth[gap < 0.0, 0]
+    assert hit.size > 0, 'the sim stopped before the obstacle arrived'
+    # The contact began when the true centre reached the disc: 8.3 s after reference time 0.
+    assert hit[0] - t_ref0 == pytest.approx(8.3, abs=0.15)
+    assert collisions == 1, collisions
