@@ -122,7 +122,7 @@ def _sample(plans, tau):
 
 
 def _t0(bag, ns=''):
-    """The controller's clock origin: min(stamp - time) over its events."""
+    """Return the controller's clock origin: min(stamp - time) over its events."""
     return min(stamp(m.header) - float(m.time) for _, m in bag[f'{ns}/wmr/events'])
 
 
