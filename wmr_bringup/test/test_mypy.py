@@ -22,7 +22,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 CORE_MODULES = ['wmr_bringup/closed_loop.py', 'wmr_bringup/run_parameters.py',
                 'wmr_bringup/supervisor.py', 'wmr_bringup/sweep.py',
                 'wmr_bringup/sweep_engines.py', 'wmr_bringup/sweep_params.py',
-                'wmr_bringup/sweep_run.py', 'wmr_bringup/sweep_spec.py']
+                'wmr_bringup/sweep_run.py', 'wmr_bringup/sweep_spec.py',
+                'wmr_bringup/sweep_plot.py', 'wmr_bringup/container.py']
 
 
 def _config(name):
