@@ -64,8 +64,10 @@ def headline(name: str, s: dict, incomplete: bool = False, robots: int = 1) -> s
         return str(value) if _defined(value) else 'n/a'
 
     reduction = s.get('update_reduction')
+    fewer = (f' ({100.0 * reduction:.1f}% fewer updates)'
+             if isinstance(reduction, (int, float)) and _defined(reduction) else '')
     parts = [f"{count(s.get('events'))} events in {count(s.get('ticks'))} odometry samples"
-             + (f' ({100.0 * reduction:.1f}% fewer updates)' if _defined(reduction) else ''),
+             + fewer,
              f"RMS error {mm(s.get('rms_tracking_error'))}",
              f"final error {mm(s.get('final_tracking_error'))}",
              f"min clearance {m(s.get('min_obstacle_clearance'))}",

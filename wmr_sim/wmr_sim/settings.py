@@ -218,7 +218,7 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         odom_frame_id=str(values['odom_frame_id']), base_frame_id=str(values['base_frame_id']),
         enable_stamped_cmd_vel=bool(values['enable_stamped_cmd_vel']),
         publish_tf=bool(values['publish_tf']), frame_prefix=str(values['frame_prefix']),
-        obstacles=tuple(tuple(float(a) for a in row) for row in obstacles),
+        obstacles=tuple((float(row[0]), float(row[1]), float(row[2])) for row in obstacles),
         obstacle_velocities=tuple(zip(velocities[0::2], velocities[1::2])),
         obstacles_stamp=float(values['obstacles_stamp']),
         other_robots=tuple(zip(others, radii)),
