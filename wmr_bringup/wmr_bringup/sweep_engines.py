@@ -147,7 +147,8 @@ class RayEngine:
                 kwargs.update(num_cpus=workers or os.cpu_count() or 1,
                               _node_ip_address='127.0.0.1')
             try:
-                ray.init(address=address, **kwargs)
+                # 'local': a new instance even where `ray start` left a cluster address.
+                ray.init(address=address or 'local', **kwargs)
             except Exception as exc:
                 raise EngineError(f'cannot start or reach Ray at {address or "local"}: '
                                   f'{type(exc).__name__}: {exc}') from None
