@@ -350,6 +350,12 @@ def test_two_robots_each_in_its_namespace(tmp_path):
         assert s['final_tracking_error'] < FINAL_ERROR_LIMIT
         assert s['update_reduction'] >= 0.9
     assert ends[2][1] - ends[1][1] == pytest.approx(3.0, abs=0.05)
+    # One common start (issue 12): each trajectory's time 0 is the first odometry sample at
+    # or after the runner's start time, so the two lie within one odometry period (10 ms;
+    # each robot starting on receipt of its own plan, they were 0.16 s apart).
+    from wmr_bag.summary import load_run
+    t0 = [load_run(out / 'bag', f'/robot{k}').t0 for k in (1, 2)]
+    assert abs(t0[1] - t0[0]) <= 0.0101, t0
     assert (out / 'figure.png').exists() and (out / 'figure_robot2.png').exists()
     for k in (1, 2):
         for node in ('sim_node', 'controller_node', 'planner_node'):

@@ -137,7 +137,8 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
             sim['other_robots'] = ' '.join(r.namespace for r in others)
             sim['other_robot_radii'] = [float(r.radius) for r in others]
         sim.update(robot.sim)
-        controller = {**limit_params, 'record_bag': True,
+        # start_time: the runner gives every controller one common start (issue 12).
+        controller = {**limit_params, 'record_bag': True, 'start_mode': 'start_time',
                       'bag_path': str(out / 'controller_bags' / robot.name)}
         controller.update(robot.controller)
         planner = {'scenario_file': str(scenario_file), 'robot_name': robot.name,

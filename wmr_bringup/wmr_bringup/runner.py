@@ -116,9 +116,8 @@ class ScenarioRun:
         self.monitor: Monitor | None = None
         self.died: set[str] = set()        # children that exited without being asked
         self.problems: list[str] = []
-        # One common start of all robots (controllers on start_mode 'start_time'); off, see
-        # start_together.
-        self.common_start = False
+        # One common start of all robots (their controllers on start_mode 'start_time').
+        self.common_start = True
         self._next_check = 0.0
 
     def problem(self, text: str) -> None:
@@ -288,9 +287,10 @@ class ScenarioRun:
     def start_together(self) -> None:
         """Give every controller one common start time, once all hold their trajectories.
 
-        For controllers with ``start_mode: start_time``. Not used by default: the planners'
-        reference clock starts with each one's first plan (their replans are timed on it),
-        so a later common start would put the controllers' clocks off the planners'.
+        For controllers with ``start_mode: start_time``: each one's trajectory time 0 is its
+        first odometry sample at or after the common start (all within one odometry period).
+        The planners read their controller's clock from its events (stamp - time), so their
+        replans are timed on it.
         """
         mon = self.monitor
         self._wait('the controllers to receive the trajectories',
