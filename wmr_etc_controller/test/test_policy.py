@@ -10,9 +10,9 @@ from scipy.optimize import minimize_scalar
 
 from wmr_common.unicycle import ActuatorLimits
 from wmr_etc_controller.critic import linearised_error_dynamics
-from wmr_etc_controller.policy import (effective_input_weight, event_sampled_control,
-                                       game_riccati, hamiltonian, paper_threshold_sq,
-                                       saturated_policy, saturated_policy_scalar, TriggerRule,
+from wmr_etc_controller.policy import (effective_input_weight, game_riccati, hamiltonian,
+                                       paper_threshold_sq, saturated_policy,
+                                       saturated_policy_scalar, TriggerRule,
                                        validate_attenuation, worst_case_sampling_error)
 from wmr_etc_controller.tracking import mismatch_box, ubar
 
@@ -25,7 +25,7 @@ def test_policy_keeps_commands_in_the_input_box(gv, gw, vs, ws):
     u_mm = saturated_policy([gv, gw], ub, [1.0, 2.0])
     lo, hi = mismatch_box(lim, [vs, ws])
     assert np.all(u_mm >= lo - 1e-12) and np.all(u_mm <= hi + 1e-12)      # eq. (14)
-    u = event_sampled_control([gv, gw], ub, [1.0, 2.0], [vs, ws])          # eq. (24)
+    u = u_mm + np.array([vs, ws])          # eq. (24): u_es = u_mm*(z_es) + u_steady
     assert lim.contains(u, tol=1e-12)
     assert saturated_policy_scalar(gv, gw, ub[0], ub[1], 1.0, 2.0) == pytest.approx(u_mm)
 

@@ -335,10 +335,6 @@ class Critic:
         """``V(z)`` of eq. (26) for the augmented state ``z`` (shape (6,))."""
         return self.value_eps(*self.eps_of_z(z))
 
-    def phi_z(self, z: npt.ArrayLike) -> FloatArray:
-        """``Phi(z)`` of eq. (26), shape (l_N,)."""
-        return np.array(self.basis.phi_scalar(*self.eps_of_z(z)))
-
     def gradient(self, z: npt.ArrayLike) -> FloatArray:
         """``grad V(z)`` of eq. (26) with respect to ``z = [e; zeta'_d]``, shape (6,).
 

@@ -101,16 +101,6 @@ def worst_case_sampling_error(control_gradient: npt.ArrayLike, alpha: float) -> 
     return np.asarray(control_gradient, dtype=float).reshape(2) / (2.0 * alpha * alpha)
 
 
-def event_sampled_control(control_gradient_es: npt.ArrayLike, ubar_es: npt.ArrayLike,
-                          r: npt.ArrayLike, u_steady_es: npt.ArrayLike) -> FloatArray:
-    """Event-sampled control of eq. (24): ``u_es = u_mm*(z_es) + u_steady(zeta_ds)``, (2,).
-
-    All arguments are taken at the last event t_k and held until the next one.
-    """
-    return (saturated_policy(control_gradient_es, ubar_es, r)
-            + np.asarray(u_steady_es, dtype=float).reshape(2))
-
-
 def paper_threshold_sq(g_v: float, g_w: float, alpha: float, gamma: float) -> float:
     """Squared threshold of eq. (25): ``max(gamma^2, (g_v^2 + g_w^2) / (4 alpha^4))``."""
     a2 = alpha * alpha
