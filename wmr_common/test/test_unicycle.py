@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from wmr_common.unicycle import (ActuatorLimits, CircleObstacle, clearance, rollout, step_exact,
-                                 TimedTrajectory, wrap_angle)
+                                 step_exact_scalar, TimedTrajectory, wrap_angle)
 
 
 def _rk45(state, v, omega, dt):
@@ -96,3 +96,26 @@ def test_scalar_sample_equals_array_sample():
         fast_state, fast_control = traj.sample_scalar(float(time))
         assert np.allclose(fast_state, state, atol=1e-12, rtol=0), time
         assert np.array_equal(fast_control, control), time
+
+
+def test_scalar_step_equals_array_step():
+    """step_exact_scalar is step_exact in floats: random inputs, both sides of the series."""
+    rng = np.random.default_rng(14)
+    n = 2000
+    states = np.column_stack([rng.uniform(-50, 50, n), rng.uniform(-50, 50, n),
+                              rng.uniform(-20, 20, n)])
+    v = rng.uniform(-2.0, 2.0, n)
+    omega = rng.uniform(-3.0, 3.0, n)
+    dt = rng.uniform(0.0, 2.0, n)
+    omega[:200] = 0.0                          # straight lines
+    omega[200:400] *= 1e-5                     # |omega dt| below _SMALL_TURN: the series
+    dt[400:450] = 0.0
+    omega[450:500] = 1e-4 / dt[450:500] * rng.choice([-1.0, 1.0], 50)  # at the switch
+    array = step_exact(states, v, omega, dt)
+    for k in range(n):
+        fast = step_exact_scalar(*(float(a) for a in states[k]), float(v[k]), float(omega[k]),
+                                 float(dt[k]))
+        assert all(isinstance(a, float) for a in fast)
+        # Same operations in the same order: equal up to libm vs numpy sin/cos round-off.
+        assert np.allclose(fast, array[k], rtol=1e-14, atol=1e-13), k
+        assert fast[2] == array[k, 2], k         # theta + omega dt: one IEEE operation each

@@ -90,6 +90,33 @@ def step_exact(state: npt.ArrayLike, v: npt.ArrayLike, omega: npt.ArrayLike,
     return out
 
 
+def step_exact_scalar(x: float, y: float, theta: float, v: float, omega: float,
+                      dt: float) -> tuple[float, float, float]:
+    """Advance one unicycle of eq. (1) by ``dt``, as :func:`step_exact`, in plain floats.
+
+    The fast path for per-step use (the simulator's physics step), where numpy's per-call
+    overhead dominates: the same closed-form arc with the same operations in the same order,
+    so it equals :func:`step_exact` to the last bit wherever ``math.sin``/``math.cos`` equal
+    numpy's (within round-off elsewhere).
+
+    Returns
+    -------
+    tuple of float
+        ``(x, y, theta)`` after the step [m, m, rad] (heading not wrapped).
+    """
+    phi = omega * dt
+    if abs(phi) < _SMALL_TURN:
+        phi2 = phi * phi
+        a = 1.0 - phi2 / 6.0 + phi2 * phi2 / 120.0
+        b = phi / 2.0 - phi * phi2 / 24.0
+    else:
+        a = math.sin(phi) / phi
+        b = (1.0 - math.cos(phi)) / phi
+    c, s = math.cos(theta), math.sin(theta)
+    dist = v * dt
+    return x + dist * (c * a - s * b), y + dist * (s * a + c * b), theta + phi
+
+
 def rollout(state0: npt.ArrayLike, controls: npt.ArrayLike, dt: npt.ArrayLike) -> FloatArray:
     """Roll piecewise-constant controls out through the exact unicycle from ``state0``.
 
@@ -339,18 +366,7 @@ class TimedTrajectory:
         tau = max(time, t[0]) - t[k]
         x, y, theta = self._state_rows[k]
         v, omega = self._control_rows[k]
-        phi = omega * tau
-        if abs(phi) < _SMALL_TURN:
-            phi2 = phi * phi
-            a = 1.0 - phi2 / 6.0 + phi2 * phi2 / 120.0
-            b = phi / 2.0 - phi * phi2 / 24.0
-        else:
-            a = math.sin(phi) / phi
-            b = (1.0 - math.cos(phi)) / phi
-        c, s = math.cos(theta), math.sin(theta)
-        dist = v * tau
-        return ((x + dist * (c * a - s * b), y + dist * (s * a + c * b), theta + phi),
-                (v, omega))
+        return step_exact_scalar(x, y, theta, v, omega, tau), (v, omega)
 
     def dense(self, samples_per_interval: int = 20) -> tuple[FloatArray, FloatArray]:
         """Resample densely along the exact arcs: ``(times, states)`` with shapes (M,), (M, 3)."""
