@@ -184,7 +184,7 @@ class EtcController:
         self.stats = ControllerStats()
         self._reset_tracking()
         self._resume_reason = 'first'
-        self.shield.set_trajectory(trajectory, robot_radius)
+        self.shield.set_trajectory(trajectory, robot_radius, t0=self.t0)
 
     def switch_trajectory(self, trajectory: TimedTrajectory, reference_time: float,
                           robot_radius: float = 0.0) -> None:
@@ -224,13 +224,17 @@ class EtcController:
             self.state = 'tracking'
         self._resume_reason = 'replan'
 
-    def set_obstacles(self, source: str, obstacles: Sequence[Sequence[float]]) -> None:
-        """Set the obstacles ``(x, y, R)`` [m] of one source for the safety filter.
+    def set_obstacles(self, source: str, obstacles: Sequence[Sequence[float]],
+                      stamp: float | None = None) -> None:
+        """Set the obstacles ``(x, y, R)`` or ``(x, y, R, vx, vy)`` of one source [m, m/s].
 
         Sources (e.g. ``'trajectory'`` and ``'topic'``) are kept apart and their union is
-        used, so an obstacle only one of them knows still counts.
+        used, so an obstacle only one of them knows still counts. ``(x, y)`` is the centre at
+        the clock time ``stamp`` [s] (a message's header stamp), or at reference time 0 if
+        None (the trajectory's obstacles); the safety filter predicts the centres at every
+        tick from the constant velocity ``(vx, vy)`` (issue 12).
         """
-        self.shield.set_obstacles(source, obstacles)
+        self.shield.set_obstacles(source, obstacles, stamp)
 
     @property
     def safety_stats(self) -> ShieldStats:

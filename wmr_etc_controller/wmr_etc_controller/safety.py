@@ -30,6 +30,14 @@ with ``h' = a^T u``, ``a = M^T grad_q h``, made robust:
   held command: along the motion ``|d(a^T u)/dt| <= |q'|^2 kappa + |omega| |q'|`` with
   ``kappa = 1/rho`` for an obstacle and the path's curvature for the lane.
 
+Moving obstacles (issue 12): obstacle j's centre moves at a constant velocity ``c_j'``
+(``vx, vy`` of :class:`~wmr_common.unicycle.CircleObstacle`), ``c_j(t) = c_j + c_j' (t -
+t_j)`` with ``(x, y)`` given at reference time ``t_j``; every tick uses the centre *predicted*
+at that tick's reference time. Then ``h_j' = n^T (q' - c_j') = a^T u - n^T c_j'``, so (S) gains
+``+ n^T c_j'`` on the right, and the relative speed ``s + |c_j'|`` replaces ``s`` where it bounds
+``|q' - c_j'|`` (``m_tick = T ((s + |c'|)^2 kappa + omega_abs s)``, the odometry term
+``e_theta s + 2 e_h (s + |c'|) / rho``, and the reach beyond which a row is skipped).
+
 Then, for a true disturbance and odometry error within their bounds and a command held for at
 most one period ``T`` before it is checked again, no barrier that is non-negative (minus its
 margin) at a tick becomes negative before the next one, and a barrier below its margin is
@@ -174,7 +182,8 @@ class SafetyFilter:
         self._s = math.hypot(v_abs, l_ * self._w_abs)      # largest |q'| [m/s]
         self._s0 = math.hypot(v_abs - dv, l_ * (self._w_abs - dw))
         self._e_h = config.odom_error_xy + l_ * config.odom_error_theta
-        self._obstacles: list[tuple[float, float, float, float, float, str]] = []
+        self._obstacles: list[tuple[float, float, float, float, float, str, float, float,
+                                    float]] = []
         self._lane: LanePath | None = None
         self._lane_kappa = 0.0
         self._lane_margin = self._margin(0.0, 0.0)
@@ -186,31 +195,53 @@ class SafetyFilter:
 
     # -- the environment -----------------------------------------------------------------
 
-    def _margin(self, kappa: float, rho: float) -> float:
-        """One period of motion and the gradient's odometry error, ``m_tick`` of (S)."""
+    def _margin(self, kappa: float, rho: float, speed: float = 0.0) -> float:
+        """One period of motion and the gradient's odometry error, ``m_tick`` of (S).
+
+        ``speed``: the obstacle's ``|c'|`` [m/s] (0 for the lane and still obstacles).
+        """
         cfg = self.config
         s = self._s
-        tick = cfg.sampling_period * (s * s * kappa + self._w_abs * s)
-        odo = (cfg.odom_error_theta + (2.0 * self._e_h / rho if rho > 0.0 else 0.0)) * s
+        rel = s + speed
+        tick = cfg.sampling_period * (rel * rel * kappa + self._w_abs * s)
+        odo = cfg.odom_error_theta * s + (2.0 * self._e_h * rel / rho if rho > 0.0 else 0.0)
         return tick + odo
 
     def set_obstacles(self, obstacles: Sequence[Sequence[float]]) -> None:
-        """Set the obstacles, rows ``(x, y, R)`` [m] (replaces the previous set)."""
+        """Set the obstacles (replaces the previous set).
+
+        Rows ``(x, y, R)`` [m], ``(x, y, R, vx, vy)`` [m/s] or ``(x, y, R, vx, vy, t)``: centre
+        ``(x, y)`` at reference time ``t`` [s] (default 0), moving at ``(vx, vy)`` (default 0).
+        """
         cfg = self.config
-        rows: list[tuple[float, float, float, float, float, str]] = []
+        rows: list[tuple[float, float, float, float, float, str, float, float, float]] = []
         for ob in obstacles:
+            if len(ob) not in (3, 5, 6):
+                raise ValueError(f'obstacle must be (x, y, R), (x, y, R, vx, vy) or (x, y, R, '
+                                 f'vx, vy, t), got {ob!r}')
             x, y, radius = float(ob[0]), float(ob[1]), float(ob[2])
+            vx, vy = (float(ob[3]), float(ob[4])) if len(ob) >= 5 else (0.0, 0.0)
+            t_ref = float(ob[5]) if len(ob) == 6 else 0.0
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(radius)
                     and radius > 0.0):
                 raise ValueError(f'obstacle must be finite (x, y, R) with R > 0, got {ob!r}')
+            if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(t_ref)):
+                raise ValueError(f'obstacle velocity and time must be finite, got {ob!r}')
+            speed = math.hypot(vx, vy)
             inflated = radius + cfg.robot_radius + cfg.safety_margin + cfg.look_ahead
-            margin = self._margin(1.0 / inflated, inflated)
+            margin = self._margin(1.0 / inflated, inflated, speed)
             # Beyond this distance of q no input in the box can violate (S): skip the row.
-            reach = (inflated + self._e_h + (self._s0 + cfg.disturbance_bound_v
+            reach = (inflated + self._e_h + (self._s0 + speed + cfg.disturbance_bound_v
                                              + cfg.look_ahead * cfg.disturbance_bound_omega
                                              + margin) / cfg.cbf_rate)
-            rows.append((x, y, inflated, margin, reach * reach, f'obstacle {len(rows)}'))
+            rows.append((x, y, inflated, margin, reach * reach, f'obstacle {len(rows)}', vx, vy,
+                         t_ref))
         self._obstacles = rows
+
+    def obstacle_centres(self, time: float) -> list[tuple[float, float]]:
+        """The obstacles' centres predicted at reference time ``time`` [s] (constant velocity)."""
+        return [(x + vx * (time - t_ref), y + vy * (time - t_ref))
+                for x, y, _, _, _, _, vx, vy, t_ref in self._obstacles]
 
     @property
     def obstacle_count(self) -> int:
@@ -244,7 +275,10 @@ class SafetyFilter:
         e_h = self._e_h
         rows = []
         min_h = math.inf
-        for cx, cy, inflated, margin, reach_sq, name in self._obstacles:
+        for cx, cy, inflated, margin, reach_sq, name, vx, vy, t_ref in self._obstacles:
+            if vx != 0.0 or vy != 0.0:
+                cx += vx * (time - t_ref)
+                cy += vy * (time - t_ref)
             rx, ry = qx - cx, qy - cy
             dist_sq = rx * rx + ry * ry
             dist = math.sqrt(dist_sq)
@@ -256,7 +290,8 @@ class SafetyFilter:
             nx, ny = (rx / dist, ry / dist) if dist > 0.0 else (co, si)
             a_v = nx * co + ny * si
             a_w = l_ * (ny * co - nx * si)
-            rows.append((a_v, a_w, -k * h + abs(a_v) * dv + abs(a_w) * dw + margin, name))
+            rows.append((a_v, a_w, -k * h + abs(a_v) * dv + abs(a_w) * dw + margin
+                         + nx * vx + ny * vy, name))
         lane = self._lane
         if lane is not None:
             d, heading = lane.project(qx, qy, time)

@@ -15,7 +15,10 @@
 
 Obstacles come from two sources, the trajectory (its ``obstacles``) and the latched
 ``wmr/obstacles`` topic; the filter uses their union, so an obstacle the plan does not know
-about still counts.
+about still counts. Obstacles may move (issue 12): rows ``(x, y, R, vx, vy)`` with ``(x, y)``
+at reference time 0 (the trajectory's, the parameter's) or at a clock ``stamp`` (the carrying
+message's header stamp, on the clock of :meth:`EtcController.step`), converted to reference
+time with the trajectory's ``t0``; the filter uses the centres predicted at each tick.
 """
 
 from __future__ import annotations
@@ -74,34 +77,60 @@ class SafetyShield:
         self.observer = observer
         self.limits = limits
         self.stats = ShieldStats()
-        self._sources: dict[str, list[tuple[float, float, float]]] = {}
+        self._sources: dict[str, list[tuple[float, float, float, float, float]]] = {}
+        self._stamps: dict[str, float | None] = {}
+        self._t0: float | None = None
         self._robot_radius = config.robot_radius if config is not None else 0.0
 
     # -- environment -----------------------------------------------------------------------
 
-    def set_obstacles(self, source: str, rows: Sequence[Sequence[float]]) -> None:
-        """Set the obstacles ``(x, y, R)`` of one source ('trajectory', 'topic', ...)."""
-        self._sources[source] = [(float(r[0]), float(r[1]), float(r[2])) for r in rows]
+    def set_obstacles(self, source: str, rows: Sequence[Sequence[float]],
+                      stamp: float | None = None) -> None:
+        """Set the obstacles of one source ('trajectory', 'topic', ...).
+
+        Rows ``(x, y, R)`` or ``(x, y, R, vx, vy)`` [m, m/s]; ``(x, y)`` at the clock time
+        ``stamp`` [s], or at reference time 0 if ``stamp`` is None.
+        """
+        parsed = []
+        for r in rows:
+            if len(r) not in (3, 5):
+                raise ValueError(f'obstacle must be (x, y, R) or (x, y, R, vx, vy), got {r!r}')
+            vx, vy = (float(r[3]), float(r[4])) if len(r) == 5 else (0.0, 0.0)
+            parsed.append((float(r[0]), float(r[1]), float(r[2]), vx, vy))
+        if stamp is not None and not math.isfinite(stamp):
+            raise ValueError(f'obstacle stamp must be finite, got {stamp!r}')
+        self._sources[source] = parsed
+        self._stamps[source] = None if stamp is None else float(stamp)
         self._update_obstacles()
 
     def _update_obstacles(self) -> None:
         if self.filter is None:
             return
-        union = sorted({row for rows in self._sources.values() for row in rows})
-        self.filter.set_obstacles(union)
+        union = set()
+        for source, rows in self._sources.items():
+            stamp = self._stamps.get(source)
+            t_ref = 0.0 if stamp is None or self._t0 is None else stamp - self._t0
+            union.update(row + (t_ref,) for row in rows)
+        self.filter.set_obstacles(sorted(union))
 
     @property
     def obstacles(self) -> list[tuple[float, float, float]]:
-        """The union of every source's obstacles."""
-        return sorted({row for rows in self._sources.values() for row in rows})
+        """The union of every source's obstacles ``(x, y, R)`` (as given, not predicted)."""
+        return sorted({row[:3] for rows in self._sources.values() for row in rows})
 
-    def set_trajectory(self, trajectory: TimedTrajectory, robot_radius: float = 0.0) -> None:
+    def set_trajectory(self, trajectory: TimedTrajectory, robot_radius: float = 0.0,
+                       t0: float | None = None) -> None:
         """Set the lane (the tracked path) and reset the observer and the counters.
 
         A ``robot_radius`` larger than the configured one (the planner's) is used instead.
+        ``t0``: the clock time of reference time 0 (a new trajectory's; None keeps it), for
+        the obstacles given at a clock stamp.
         """
         self.stats = ShieldStats()
         self.observer.reset()
+        if t0 is not None and t0 != self._t0:
+            self._t0 = float(t0)
+            self._update_obstacles()
         cfg = self.config
         if cfg is None:
             return
