@@ -274,6 +274,36 @@ def test_collision_edge_cases():
     assert not inside.contacts and inside.collision_count == 2
 
 
+def test_collision_fast_path_equals_the_array_check():
+    """The plain-float pre-screen never changes a contact: random walks among moving discs."""
+    rng = np.random.default_rng(14)
+    for trial in range(20):
+        rows = np.column_stack([rng.uniform(-1.5, 1.5, (4, 2)), rng.uniform(0.1, 0.6, 4)])
+        vel = rng.uniform(-0.5, 0.5, (4, 2)) * (trial % 2)
+        sim = _sim(robot_radius=0.2, obstacles=rows, seed=trial, disturbance_std_omega=2.0,
+                   disturbance_at_rest=True)
+        sim.set_obstacles(rows, velocities=vel, time=0.0)
+        contacts, onsets, expected = set(), 0, 0
+        for k in range(600):
+            if k % 50 == 0:
+                sim.set_command(rng.uniform(-0.2, 1.0), rng.uniform(-1.5, 1.5))
+            onsets += len(sim.step().collisions)
+            # Independent oracle from the true pose and the centres at this time.
+            centres = rows[:, :2] + vel * sim.time
+            gap = np.hypot(*(centres - sim.state[:2]).T) - (rows[:, 2] + 0.2)
+            now = {j for j in range(4) if gap[j] < 0.0}
+            assert {sim.obstacles.index(o) for o in sim.contacts} == now, (trial, k)
+            expected += len(now - contacts)
+            contacts = now
+        assert onsets == expected == sim.collision_count
+    # 1e-12 m either side of touching: decided by the exact (array) check, not the margin.
+    for offset, count in ((-1e-12, 0), (1e-12, 1)):
+        sim = _sim(robot_radius=0.25, initial_state=(offset, 0.0, 0.0),
+                   obstacles=[[1.0, 0.0, 0.75]])
+        sim.advance(2)
+        assert sim.collision_count == count and (sim.gaps()[0] < 0.0) == bool(count)
+
+
 # -- validation ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize('kwargs, match', [

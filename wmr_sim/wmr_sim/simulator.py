@@ -1,11 +1,11 @@
 """A simulated unicycle robot base: zero-order hold, actuator limits, noise, collisions.
 
 The robot is the unicycle of eq. (1)-(2) of the paper, advanced on a fixed physics step ``dt``
-by the exact arc of :func:`wmr_common.unicycle.step_exact`. Every command is projected onto the
-admissible input set U_c of eq. (6) (and optionally rate limited) before it moves the robot,
-and it is held until the next command arrives (zero-order hold: an event-triggered controller
-sends commands rarely). Plain numpy, no rclpy: the node ``sim_node`` is a thin shell around
-:class:`Simulator`.
+by the exact arc of :func:`wmr_common.unicycle.step_exact` (its float twin
+``step_exact_scalar``). Every command is projected onto the admissible input set U_c of
+eq. (6) (and optionally rate limited) before it moves the robot, and it is held until the next
+command arrives (zero-order hold: an event-triggered controller sends commands rarely). Plain
+numpy, no rclpy: the node ``sim_node`` is a thin shell around :class:`Simulator`.
 
 Per physics step k (length ``dt``)::
 
@@ -38,7 +38,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from wmr_common.unicycle import ActuatorLimits, CircleObstacle, FloatArray, step_exact
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, FloatArray, step_exact_scalar
 
 # Tolerance on times compared in units of the physics step [s] (float round-off of k * dt).
 _TIME_EPS = 1e-9
@@ -355,6 +355,8 @@ class Simulator:
                 raise ValueError(f'velocities must be {len(self._obstacles)} finite (vx, vy) '
                                  f'rows, one per obstacle, got shape {vel.shape}')
         self._obstacle_vel = vel
+        self._obstacle_list = [(*row, *v) for row, v in zip(self._obstacle_rows.tolist(),
+                                                            vel.tolist())]
         self._obstacle_moving = bool(np.any(vel != 0.0))
         self._obstacle_time = self.time if time is None else _check_finite('time', time)
         kept = set(self._obstacles)
@@ -402,7 +404,7 @@ class Simulator:
     @property
     def state(self) -> FloatArray:
         """True (noise-free) state ``[x, y, theta]``, shape (3,) [m, m, rad] (a copy)."""
-        return self._state.copy()
+        return np.array(self._pose)
 
     @property
     def command(self) -> tuple[float, float]:
@@ -444,7 +446,7 @@ class Simulator:
 
         Time is not reset (it keeps increasing), and the obstacles are kept.
         """
-        self._state = np.array(self._config.initial_state, dtype=float)
+        self._pose: tuple[float, float, float] = self._config.initial_state
         self._command = (0.0, 0.0)
         self._applied = (0.0, 0.0)
         self._velocity = (0.0, 0.0)
@@ -519,7 +521,7 @@ class Simulator:
         if cfg.has_disturbance and (cfg.disturbance_at_rest or v != 0.0 or omega != 0.0):
             dv_true, dw_true = cfg.disturbance_bias_v, cfg.disturbance_bias_omega
             if cfg.disturbance_std_v > 0.0 or cfg.disturbance_std_omega > 0.0:
-                z = self._disturbance_rng.standard_normal(2)
+                z = self._disturbance_rng.standard_normal(2).tolist()
                 dv_true += cfg.disturbance_std_v * z[0]
                 dw_true += cfg.disturbance_std_omega * z[1]
             if cfg.disturbance_bound_v > 0.0:
@@ -529,7 +531,7 @@ class Simulator:
                 dw_true = min(max(dw_true, -bound), bound)
             v, omega = v + dv_true, omega + dw_true
         self._velocity = (v, omega)
-        self._state = step_exact(self._state, v, omega, dt)
+        self._pose = step_exact_scalar(*self._pose, v, omega, dt)
         self._steps += 1
         collisions = self._check_collisions() if self._obstacle_rows.shape[0] else ()
         contacts = self._check_robot_contacts() if self._others else ()
@@ -549,11 +551,18 @@ class Simulator:
     def gaps(self) -> FloatArray:
         """Gap ``|p - c_j| - (R_j + r)`` to each obstacle [m], shape (M,); < 0 is overlap."""
         centres = self.obstacle_centres()
-        return (np.hypot(centres[:, 0] - self._state[0], centres[:, 1] - self._state[1])
+        return (np.hypot(centres[:, 0] - self._pose[0], centres[:, 1] - self._pose[1])
                 - (self._obstacle_rows[:, 2] + self._config.robot_radius))
 
     def _check_collisions(self) -> tuple[Collision, ...]:
         """Update the contact set from the current pose; return the new contacts (onsets)."""
+        (x, y, _), r, dt = self._pose, self._config.robot_radius, self.time - self._obstacle_time
+        # Plain-float pre-screen: every gap above 1 nm is no contact (np.hypot and math.hypot
+        # differ by round-off only), so only a near contact takes the array path below.
+        if all(math.hypot(cx + vx * dt - x, cy + vy * dt - y) - (rad + r) > 1e-9
+               for cx, cy, rad, vx, vy in self._obstacle_list):
+            self._contacts = frozenset()
+            return ()
         gaps = self.gaps()
         touching = np.flatnonzero(gaps < 0.0)
         if touching.size == 0:
@@ -562,7 +571,7 @@ class Simulator:
         now = frozenset(self._obstacles[j] for j in touching)
         centres = self.obstacle_centres()
         onsets = tuple(
-            Collision(self.time, (float(self._state[0]), float(self._state[1])),
+            Collision(self.time, (x, y),
                       self._obstacles[j], float(-gaps[j]),
                       (float(centres[j, 0]), float(centres[j, 1])))
             for j in touching if self._obstacles[j] not in self._contacts)
@@ -572,7 +581,7 @@ class Simulator:
 
     def robot_gaps(self) -> dict[str, float]:
         """Gap ``|p - p_i| - (r + r_i)`` to each other robot [m]; < 0 is contact."""
-        x, y, r = float(self._state[0]), float(self._state[1]), self._config.robot_radius
+        x, y, r = self._pose[0], self._pose[1], self._config.robot_radius
         return {name: math.hypot(ox - x, oy - y) - (r + orad)
                 for name, (ox, oy, orad) in self._others.items()}
 
@@ -580,7 +589,7 @@ class Simulator:
         """Update the robot contact set; return the new contacts (onsets)."""
         gaps = self.robot_gaps()
         touching = frozenset(name for name, gap in gaps.items() if gap < 0.0)
-        here = (float(self._state[0]), float(self._state[1]))
+        here = (self._pose[0], self._pose[1])
         onsets = tuple(RobotContact(self.time, name, here, self._others[name][:2], -gaps[name])
                        for name in sorted(touching - self._robot_contacts))
         self._robot_contacts = touching
@@ -603,7 +612,7 @@ class Simulator:
             :attr:`applied` ``(v, omega)`` + noise [m/s, rad/s].
         """
         cfg = self._config
-        pose = self._state.copy()
+        pose = np.array(self._pose)
         twist = np.array(self._applied, dtype=float)
         if cfg.has_noise:
             z = self._noise_rng.standard_normal(5)
