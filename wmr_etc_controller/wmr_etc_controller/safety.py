@@ -239,7 +239,7 @@ class SafetyFilter:
         self._obstacles = rows
 
     def obstacle_centres(self, time: float) -> list[tuple[float, float]]:
-        """The obstacles' centres predicted at reference time ``time`` [s] (constant velocity)."""
+        """Return the obstacles' centres at reference time ``time`` [s] (constant velocity)."""
         return [(x + vx * (time - t_ref), y + vy * (time - t_ref))
                 for x, y, _, _, _, _, vx, vy, t_ref in self._obstacles]
 

@@ -106,7 +106,7 @@ class SafetyShield:
     def _update_obstacles(self) -> None:
         if self.filter is None:
             return
-        union = set()
+        union: set[tuple[float, ...]] = set()
         for source, rows in self._sources.items():
             stamp = self._stamps.get(source)
             t_ref = 0.0 if stamp is None or self._t0 is None else stamp - self._t0
