@@ -44,7 +44,8 @@ from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String, UInt64MultiArray
 
-from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
+from wmr_common.conversions import (obstacle_velocities_from_message, obstacles_from_flat,
+                                    obstacles_from_message)
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_etc_controller import conversions as conv
@@ -113,7 +114,8 @@ class ControllerNode(Node):
 
         self.create_subscription(Odometry, 'odom', self._on_odom, sensor)
         # Obstacles for the safety filter: the trajectory's and the latched wmr/obstacles.
-        self._obstacles: dict[str, list[tuple[float, float, float]]] = {}
+        self._obstacles: dict[str, list[tuple[float, ...]]] = {}
+        self._obstacle_stamps: dict[str, float | None] = {}
         self._robot_radius = 0.0
         self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
         self._set_obstacles('parameter', self._parameter_obstacles())
@@ -347,22 +349,28 @@ class ControllerNode(Node):
 
     def _push_obstacles(self) -> None:
         for source, rows in self._obstacles.items():
-            self.controller.set_obstacles(source, rows)
+            self.controller.set_obstacles(source, rows, self._obstacle_stamps.get(source))
 
-    def _set_obstacles(self, source: str, rows: list[tuple[float, float, float]]) -> None:
+    def _set_obstacles(self, source: str, rows: list[tuple[float, ...]],
+                       stamp: float | None = None) -> None:
+        """Rows (x, y, R[, vx, vy]); (x, y) at the clock ``stamp`` (None: reference time 0)."""
         if rows != self._obstacles.get(source):
             self.get_logger().info(f'safety filter: {len(rows)} obstacle(s) from {source}')
         self._obstacles[source] = rows
-        self.controller.set_obstacles(source, rows)
+        self._obstacle_stamps[source] = stamp
+        self.controller.set_obstacles(source, rows, stamp)
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
         try:
-            rows = [(float(x), float(y), float(r)) for x, y, r in obstacles_from_message(msg)]
+            rows = [(float(x), float(y), float(r), float(vx), float(vy)) for (x, y, r), (vx, vy)
+                    in zip(obstacles_from_message(msg), obstacle_velocities_from_message(msg))]
         except ValueError as exc:
             self.get_logger().error(f'wmr/obstacles rejected: {exc}; keeping the previous '
                                     'obstacles', throttle_duration_sec=2.0)
             return
-        self._set_obstacles('wmr/obstacles', rows)
+        # (x, y) at the header stamp (issue 12), on the odometry clock; unstamped: still, at 0.
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._set_obstacles('wmr/obstacles', rows, stamp if stamp > 0.0 else None)
 
     def _accept_reference(self, trajectory: Any, stamp: float) -> None:
         tracking = self.controller.state in ('tracking', 'stopped')
@@ -385,7 +393,8 @@ class ControllerNode(Node):
                 self._set_state(f'fault: trajectory rejected: {exc}')
             return
         self._frame_id = msg.header.frame_id or 'odom'
-        rows = [(float(o.x), float(o.y), float(o.radius)) for o in msg.obstacles]
+        rows = [(float(o.x), float(o.y), float(o.radius), float(getattr(o, 'vx', 0.0)),
+                 float(getattr(o, 'vy', 0.0))) for o in msg.obstacles]
         bad = [row for row in rows if not (all(map(math.isfinite, row)) and row[2] > 0.0)]
         if bad:
             self.get_logger().error(f'wmr/trajectory: ignoring invalid obstacle(s) {bad} (need '
