@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 #: Default of ``max_lag`` [s]: physics may fall this far behind before the pacer re-anchors.
 MAX_LAG = 0.25
@@ -184,3 +185,21 @@ class NodeClockPacer:
         """Clock seconds to wait until the next tick is due (bounded)."""
         n_next = (steps // self.tick_steps + 1) * self.tick_steps
         return min(max((self.stamp_ns(n_next) - clock_ns) * 1e-9, MIN_WAIT_NODE), MAX_WAIT)
+
+
+class Throttle:
+    """A cheap per-message log throttle on the steady clock (rclpy's inspects the stack)."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self._last = -math.inf
+        self.suppressed = 0
+
+    def ready(self) -> bool:
+        """Return True at most once per ``period`` seconds; count the calls refused."""
+        now = time.monotonic()
+        if now - self._last >= self.period:
+            self._last = now
+            return True
+        self.suppressed += 1
+        return False

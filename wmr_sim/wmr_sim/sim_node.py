@@ -38,7 +38,6 @@ Run: ``python -m wmr_sim.sim_node --ros-args -p physics_rate:=200.0`` or ``sim_n
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 import threading
 import time
@@ -86,23 +85,6 @@ __all__ = ['main', 'NodeSettings', 'PARAMETERS', 'ParameterError', 'settings_fro
            'SimNode']
 
 
-class _Throttle:
-    """A cheap per-message log throttle on the steady clock (rclpy's inspects the stack)."""
-
-    def __init__(self, period: float) -> None:
-        self.period = period
-        self._last = -math.inf
-        self.suppressed = 0
-
-    def ready(self) -> bool:
-        now = time.monotonic()
-        if now - self._last >= self.period:
-            self._last = now
-            return True
-        self.suppressed += 1
-        return False
-
-
 class SimNode(Node):
     """The simulated robot base: parameters in, messages out, :class:`Simulator` inside.
 
@@ -128,12 +110,12 @@ class SimNode(Node):
         # Guards the simulator: the physics thread steps it, callbacks command it.
         self._lock = threading.Lock()
         self._dt = 1.0 / s.physics_rate
-        self._throttle_nonfinite = _Throttle(1.0)
-        self._throttle_saturated = _Throttle(5.0)
-        self._throttle_planar = _Throttle(10.0)
-        self._throttle_lag = _Throttle(5.0)
-        self._throttle_late = _Throttle(1.0)
-        self._throttle_obstacles = _Throttle(2.0)
+        self._throttle_nonfinite = pacing.Throttle(1.0)
+        self._throttle_saturated = pacing.Throttle(5.0)
+        self._throttle_planar = pacing.Throttle(10.0)
+        self._throttle_lag = pacing.Throttle(5.0)
+        self._throttle_late = pacing.Throttle(1.0)
+        self._throttle_obstacles = pacing.Throttle(2.0)
         self.lag_events = 0
         self.late_events = 0
         self.dropped_steps = 0
