@@ -5,12 +5,14 @@ Run: ``.venv/bin/python test/bench/bench_safety.py [--runs 500] [--seed 0] [--wo
 
 In one run, on the same seeds (``wmr_bringup.safety_bench``: randomized references, obstacles
 near the path, start offsets and headings, input bias and noise, odometry noise; the
-simulator core of ``sim_node``):
+simulator core of ``sim_node``). The system is planner + controller: each layout is planned
+once (``planned_trajectory``, in the workers) and every variant tracks that path; a layout the
+planner refuses is excluded before its runs, and listed:
 
 1. the runs with *bounded* disturbance (clipped to the bounds the controller declares), for
    every variant: filter on and off x guarded, paper and periodic trigger; collisions, lane
    exits, minimum clearance and h, update reduction, infeasible-filter events and RMS
-   tracking error, all from the ground truth; the excluded seeds (initial-state test only)
+   tracking error, all from the ground truth; the excluded seeds (planner refusal or h(x0))
    are listed;
 2. the same seeds with Gaussian (unbounded) disturbance, filter on and off (guarded);
 3. the noise-free update reduction per reference type (as ``bench_controller.py``: 0.3 m and
@@ -37,15 +39,22 @@ import numpy as np
 from wmr_bringup.closed_loop import arc_reference, line_reference, offset_start, \
     run_closed_loop
 from wmr_bringup.safety_bench import (aggregate, draw_scenario, excluded, filter_timings,
-                                      run_one, VARIANTS)
+                                      planned_trajectory, run_one, VARIANTS)
 from wmr_etc_controller.controller import ControllerConfig, EtcController
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def _job(args):
-    seed, variant, bounded = args
-    return variant, bounded, run_one(draw_scenario(seed), VARIANTS[variant], bounded)
+    seed, variant, bounded, trajectory = args
+    return variant, bounded, run_one(draw_scenario(seed), VARIANTS[variant], bounded,
+                                     trajectory)
+
+
+def _plan_job(seed):
+    scen = draw_scenario(seed)
+    trajectory, _ = planned_trajectory(scen)
+    return seed, trajectory, excluded(scen)
 
 
 def noise_free_reduction(use_planner: bool) -> list[tuple[str, float, float]]:
@@ -143,18 +152,22 @@ def main(argv=None):
     seeds = list(range(args.seed, args.seed + args.runs))
     n_unbounded = args.runs if args.unbounded_runs is None else args.unbounded_runs
     start = time.perf_counter()
-    exclusions = {s: why for s in seeds if (why := excluded(draw_scenario(s)))}
+    pool = multiprocessing.Pool(args.workers) if args.workers > 1 else None
+    planned = pool.map(_plan_job, seeds, chunksize=4) if pool else [_plan_job(s) for s in seeds]
+    paths = {s: traj for s, traj, _ in planned}
+    exclusions = {s: why for s, _, why in planned if why}
     kept = [s for s in seeds if s not in exclusions]
-    print(f'bench_safety: {len(seeds)} seeds from {args.seed}; excluded by the initial-state '
-          f'test: {len(exclusions)} ({100 * len(exclusions) / len(seeds):.1f}%)')
+    print(f'bench_safety: {len(seeds)} seeds from {args.seed}, planned in '
+          f'{time.perf_counter() - start:.0f} s; excluded before the run (planner refused, or '
+          f'h(x0) < 0): {len(exclusions)} ({100 * len(exclusions) / len(seeds):.1f}%)')
     for s, why in exclusions.items():
         print(f'  excluded seed {s}: {why}')
-    jobs = [(s, v, True) for v in args.variants for s in kept]
+    jobs = [(s, v, True, paths[s]) for v in args.variants for s in kept]
     unbounded_variants = [v for v in ('filter, guarded', 'no filter, guarded')
                           if v in args.variants]
-    jobs += [(s, v, False) for v in unbounded_variants for s in kept[:n_unbounded]]
-    if args.workers > 1:
-        with multiprocessing.Pool(args.workers) as pool:
+    jobs += [(s, v, False, paths[s]) for v in unbounded_variants for s in kept[:n_unbounded]]
+    if pool:
+        with pool:
             results = pool.map(_job, jobs, chunksize=8)
     else:
         results = [_job(j) for j in jobs]

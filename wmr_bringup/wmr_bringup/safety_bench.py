@@ -1,17 +1,20 @@
 """The Monte Carlo safety benchmark of issue 11, ROS-free: scenarios, runs, figures.
 
 Each seed draws one scenario (:func:`draw_scenario`): a straight or curved reference at
-0.3-0.9 m/s, one to three obstacles near the path (the reference is *not* planned round them,
-so they may block it), a start offset up to the lane and a heading up to 1 rad out of it, an
-input bias up to 0.3 rad/s with white input noise, and odometry noise. The closed loop is
-:func:`wmr_bringup.closed_loop.run_simulated`: :class:`wmr_sim.simulator.Simulator`, the core
-that ``sim_node`` runs, at the odometry rate of the nodes.
+0.3-0.9 m/s, one to three obstacles near it, a start offset up to the lane and a heading up to
+1 rad out of it, an input bias up to 0.3 rad/s with white input noise, and odometry noise. The
+system is planner + controller: the controller tracks the *planner's* obstacle-avoiding path
+(:func:`planned_trajectory`: :func:`wmr_planner.planning.plan` on the drawn reference, margin
+``PLANNER_MARGIN``, cached per layout, the same for every variant), and its lane is that path.
+The closed loop is :func:`wmr_bringup.closed_loop.run_simulated`:
+:class:`wmr_sim.simulator.Simulator`, the core that ``sim_node`` runs, at the odometry rate of
+the nodes.
 
 Disturbances are *bounded* by default: the simulator clips the input disturbance and the
 odometry noise to the bounds the controller declares (``disturbance_bound_*``,
 ``odom_error_*``), the assumption of the safety claim; ``bounded=False`` draws them Gaussian,
-reported separately. A run is excluded only by a test on its initial state before it starts
-(:func:`excluded`): a barrier already below its odometry margin at ``x0``.
+reported separately. A run is excluded only by a test before it starts (:func:`excluded`):
+the planner refuses the layout, or a barrier is already below its odometry margin at ``x0``.
 
 Every figure comes from the simulator's ground truth (:func:`measure`).
 """
@@ -19,6 +22,7 @@ Every figure comes from the simulator's ground truth (:func:`measure`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import statistics
 import time
@@ -29,10 +33,12 @@ import numpy as np
 
 from wmr_bag.summary import path_distance
 from wmr_bringup.closed_loop import line_reference, run_simulated
-from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_common.unicycle import ActuatorLimits, CircleObstacle, TimedTrajectory
 from wmr_etc_controller.barrier import LanePath
 from wmr_etc_controller.controller import ControllerConfig, EtcController
 from wmr_etc_controller.safety import SafetyConfig, SafetyFilter
+from wmr_planner.errors import PlanningError
+from wmr_planner.planning import plan
 from wmr_sim.simulator import Simulator, SimulatorConfig
 
 #: Controller variants compared on the same seeds: name -> ControllerConfig changes.
@@ -48,6 +54,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 LANE_HALF_WIDTH = 0.4
 ROBOT_RADIUS = 0.2
 DURATION = 8.0
+# The planner's margin epsilon of eq. (9) and its nodes over DURATION.
+PLANNER_MARGIN = 0.1
+PLANNER_NODES = 80
 # Declared bounds (controller) = clipping bounds (simulator) of the bounded runs.
 BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
           'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
@@ -101,6 +110,24 @@ def draw_scenario(seed: int) -> Scenario:
                                bias_omega=float(rng.uniform(-0.3, 0.3)))
 
 
+@functools.lru_cache(maxsize=4096)
+def planned_trajectory(scen: Scenario) -> tuple[TimedTrajectory | None, str]:
+    """Plan the scenario's reference round its obstacles; return (trajectory, '') or (None, why).
+
+    :func:`wmr_planner.planning.plan` (eq. 7-10) from the reference's start, robot radius
+    ``ROBOT_RADIUS``, margin ``PLANNER_MARGIN``; cached per scenario (a frozen value), so every
+    variant of a seed tracks the same path.
+    """
+    try:
+        result = plan(scen.trajectory(), [CircleObstacle(*o) for o in scen.obstacles],
+                      nodes=PLANNER_NODES, robot_radius=ROBOT_RADIUS, margin=PLANNER_MARGIN)
+    except PlanningError as exc:
+        return None, f'planner refused the layout: {exc}'
+    if not result.success:
+        return None, f'planner failed: {result.summary()}'
+    return result.trajectory, ''
+
+
 def controller_config(changes: dict[str, Any]) -> ControllerConfig:
     """Return the controller of a variant, with the declared bounds of the benchmark."""
     return ControllerConfig(lane_half_width=LANE_HALF_WIDTH, robot_radius=ROBOT_RADIUS,
@@ -108,23 +135,36 @@ def controller_config(changes: dict[str, Any]) -> ControllerConfig:
 
 
 def excluded(scen: Scenario) -> str:
-    """Return why the run is excluded by its initial state ('' if it is not).
+    """Return why the run is excluded before it starts ('' if it is not).
 
-    The test is the filter's own: a barrier (lane or obstacle, on the look-ahead point)
-    below its odometry margin at ``x0``.
+    The planner refuses the layout (:func:`planned_trajectory`), or the filter's own test on
+    the initial state: a barrier (lane round the planned path or obstacle, on the look-ahead
+    point) below its odometry margin at ``x0``.
     """
+    traj, why = planned_trajectory(scen)
+    if traj is None:
+        return why
     filt = SafetyFilter(controller_config({}).safety or SafetyConfig())
     filt.set_obstacles(scen.obstacles)
-    filt.set_lane(LanePath(scen.trajectory()))
+    filt.set_lane(LanePath(traj))
     h = filt.build(*scen.start, time=0.0)
     return f'h(x0) = {h:.3f} m < 0' if h < 0.0 else ''
 
 
-def run_one(scen: Scenario, changes: dict[str, Any], bounded: bool = True) -> dict[str, Any]:
-    """Run one scenario with one controller variant; return its ground-truth figures."""
-    traj = scen.trajectory()
+def run_one(scen: Scenario, changes: dict[str, Any], bounded: bool = True,
+            trajectory: TimedTrajectory | None = None) -> dict[str, Any]:
+    """Run one scenario with one controller variant; return its ground-truth figures.
+
+    ``trajectory``: the path to track, default the planned one (:func:`planned_trajectory`;
+    a scenario the planner refuses raises ValueError: exclude it first).
+    """
+    traj = trajectory
+    if traj is None:
+        traj, why = planned_trajectory(scen)
+        if traj is None:
+            raise ValueError(f'seed {scen.seed}: {why}')
     ctrl = EtcController(controller_config(changes))
-    ctrl.set_obstacles('topic', scen.obstacles)
+    ctrl.set_obstacles('trajectory', scen.obstacles)
     clip: dict[str, float] = {}
     if bounded:
         clip = {'disturbance_bound_v': BOUNDS['disturbance_bound_v'],
