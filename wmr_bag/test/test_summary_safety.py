@@ -57,3 +57,33 @@ def test_path_distance_of_a_bend_and_past_the_ends():
     dist = path_distance(pts, arc)
     assert dist[:3] == pytest.approx([1.0, 0.5, 0.0], abs=1e-3)
     assert dist[3] == pytest.approx(0.3, abs=0.01)     # the last chord's tangent, not exact
+
+
+def _brute_force_path_distance(points, trajectory, samples_per_interval):
+    """Oracle: the distance to every segment of the dense polyline, then the minimum."""
+    _, states = trajectory.dense(samples_per_interval)
+    xy = states[:, :2]
+    xy = xy[np.concatenate([[True], np.hypot(*np.diff(xy, axis=0).T) > 1e-9])]
+    a, d = xy[:-1], np.diff(xy, axis=0)
+    lo, hi = np.zeros(len(a)), np.ones(len(a))
+    lo[0], hi[-1] = -np.inf, np.inf
+    s = np.clip(np.einsum('knj,nj->kn', points[:, None, :] - a[None], d)
+                / np.einsum('nj,nj->n', d, d), lo, hi)
+    return np.linalg.norm(points[:, None, :] - (a[None] + s[..., None] * d[None]), axis=2).min(1)
+
+
+def test_pruned_path_distance_equals_the_search_over_every_segment():
+    rng = np.random.default_rng(14)
+    for trial in range(40):
+        n = int(rng.integers(1, 120))
+        t = np.cumsum(np.r_[0.0, rng.uniform(0.05, 0.4, n)])
+        controls = np.column_stack([rng.uniform(-0.2, 1.0, n), rng.uniform(-1.5, 1.5, n)])
+        controls[:, 1] *= 4.0 if trial % 5 == 0 else 1.0       # tight loops: the path recrosses
+        if trial % 7 == 0:
+            controls[: n // 2, 0] = 0.0                          # standing: repeated points
+        traj = TimedTrajectory.from_rollout(t, rng.uniform(-1.0, 1.0, 3), controls)
+        spread = rng.choice([0.01, 0.3, 1.0 + np.ptp(traj.states[:, :2], axis=0).max()])
+        pts = traj.states[rng.integers(0, n + 1, 1500), :2] + rng.normal(0.0, spread, (1500, 2))
+        spi = int(rng.choice([1, 4, 20]))
+        assert path_distance(pts, traj, spi) == pytest.approx(
+            _brute_force_path_distance(pts, traj, spi), rel=1e-12, abs=1e-12), trial

@@ -269,12 +269,29 @@ def all_obstacles(run: RunData) -> FloatArray:
     return np.array(sorted(rows), dtype=float).reshape(-1, 3)
 
 
+#: Segments per bounding disc in :func:`path_distance`'s pruning (measured best for Fig. 1).
+_PATH_CHUNK = 8
+
+
+def _segment_distance(q: FloatArray, a: FloatArray, d: FloatArray, length_sq: FloatArray,
+                      lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Distance of points q (P, 2) from the segments ``a + s d``, ``lo <= s <= hi`` (row-wise)."""
+    s = np.clip(((q[:, 0] - a[:, 0]) * d[:, 0] + (q[:, 1] - a[:, 1]) * d[:, 1]) / length_sq,
+                lo, hi)
+    return np.hypot(q[:, 0] - (a[:, 0] + s * d[:, 0]), q[:, 1] - (a[:, 1] + s * d[:, 1]))
+
+
 def path_distance(points: FloatArray, trajectory: TimedTrajectory,
                   samples_per_interval: int = 4) -> FloatArray:
     """Distance of each point (K, 2) from the path of ``trajectory`` as a curve [m], (K,).
 
     The path is the dense polyline of its exact arcs, its end segments extended along their
     tangents (as the controller's lane), so a point beyond an end is measured sideways.
+    The exact minimum over all segments, pruned: runs of :data:`_PATH_CHUNK` consecutive
+    segments lie in discs (centre c, radius rho); a point measures the two (unbounded) end
+    segments and, segment by segment, only the runs with ``|q - c| - rho`` at most its upper
+    bound (the nearest end segment, or ``|q - c| + rho`` of any run). Same values as measuring
+    every segment, to the last bit.
     """
     _, states = trajectory.dense(samples_per_interval)
     xy = states[:, :2]
@@ -283,21 +300,29 @@ def path_distance(points: FloatArray, trajectory: TimedTrajectory,
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     if xy.shape[0] < 2 or p.shape[0] == 0:
         return np.full(p.shape[0], np.nan)
-    a, b = xy[:-1], xy[1:]
-    d = b - a
-    length_sq = np.sum(d * d, axis=1)
-    lo = np.zeros(a.shape[0])
-    hi = np.ones(a.shape[0])
-    lo[0] = -np.inf                 # the ends continue along their tangents
-    hi[-1] = np.inf
+    a, d = xy[:-1], np.diff(xy, axis=0)
+    n, chunk = a.shape[0], _PATH_CHUNK
+    length_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+    lo, hi = np.zeros(n), np.ones(n)
+    lo[0], hi[-1] = -np.inf, np.inf                 # the ends continue along their tangents
+    corners = xy[np.minimum(np.arange(0, n, chunk)[:, None] + np.arange(chunk + 1), n)]
+    low, high = corners.min(axis=1), corners.max(axis=1)
+    centre, rho = 0.5 * (low + high), 0.5 * np.hypot(*(high - low).T)
     out = np.empty(p.shape[0])
-    for k in range(0, p.shape[0], 256):           # blocks bound the memory (K x N arrays)
-        q = p[k:k + 256]
-        rel = q[:, None, :] - a[None, :, :]
-        s = np.clip(np.sum(rel * d[None, :, :], axis=2) / length_sq[None, :], lo, hi)
-        closest = a[None, :, :] + s[:, :, None] * d[None, :, :]
-        out[k:k + 256] = np.min(np.hypot(q[:, None, 0] - closest[..., 0],
-                                         q[:, None, 1] - closest[..., 1]), axis=1)
+    for k in range(0, p.shape[0], 1024):           # blocks bound the memory (K x N / chunk)
+        q = p[k:k + 1024]
+        ends = np.tile([0, n - 1], q.shape[0])
+        best = _segment_distance(np.repeat(q, 2, axis=0), a[ends], d[ends], length_sq[ends],
+                                 lo[ends], hi[ends]).reshape(-1, 2).min(axis=1)
+        to_centre = np.hypot(q[:, None, 0] - centre[None, :, 0],
+                             q[:, None, 1] - centre[None, :, 1])
+        bound = np.minimum(best, np.min(to_centre + rho, axis=1))
+        rows, runs = np.nonzero(to_centre - rho <= bound[:, None] + 1e-9)
+        seg = np.minimum(runs[:, None] * chunk + np.arange(chunk), n - 1).ravel()
+        dist = _segment_distance(np.repeat(q[rows], chunk, axis=0), a[seg], d[seg],
+                                 length_sq[seg], lo[seg], hi[seg])
+        np.minimum.at(best, rows, dist.reshape(-1, chunk).min(axis=1))
+        out[k:k + 1024] = best
     return out
 
 
