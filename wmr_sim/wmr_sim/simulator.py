@@ -31,100 +31,18 @@ obstacle model.
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 import numpy.typing as npt
 
 from wmr_common.unicycle import ActuatorLimits, CircleObstacle, FloatArray, step_exact_scalar
+from wmr_sim.results import (as_obstacles, Collision, CommandStatus,  # noqa: F401
+                             QUIET as _QUIET, RobotContact, StepResult)
 
 # Tolerance on times compared in units of the physics step [s] (float round-off of k * dt).
 _TIME_EPS = 1e-9
-
-
-class CommandStatus(enum.Enum):
-    """What :meth:`Simulator.set_command` did with a command."""
-
-    ACCEPTED = 'accepted'
-    """The command lies in U_c of eq. (6) and is held as it is."""
-    SATURATED = 'saturated'
-    """The command is held; it lies outside U_c and is clipped onto it when applied."""
-    REJECTED = 'rejected'
-    """NaN or infinite: ignored, the last good command stays held."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Collision:
-    """The onset of an overlap between the robot disc and one obstacle.
-
-    Attributes
-    ----------
-    time : float
-        Simulation time of the step at which the overlap began [s].
-    position : tuple of float
-        Robot centre ``(x, y)`` at that step [m].
-    obstacle : CircleObstacle
-        The obstacle that is hit.
-    depth : float
-        Penetration ``R + r - |p - c|`` at that step [m], > 0.
-    centre : tuple of float, optional
-        The obstacle's centre at that step [m] (it differs from ``obstacle.x, .y`` for a
-        moving obstacle).
-    """
-
-    time: float
-    position: tuple[float, float]
-    obstacle: CircleObstacle
-    depth: float
-    centre: tuple[float, float] | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class RobotContact:
-    """The onset of an overlap between the robot disc and another robot's disc.
-
-    Attributes
-    ----------
-    time : float
-        Simulation time of the step at which the overlap began [s].
-    other : str
-        The other robot's name.
-    position, other_position : tuple of float
-        Both centres at that step [m].
-    depth : float
-        Penetration ``r + r_i - |p - p_i|`` [m], > 0.
-    """
-
-    time: float
-    other: str
-    position: tuple[float, float]
-    other_position: tuple[float, float]
-    depth: float
-
-
-@dataclasses.dataclass(frozen=True)
-class StepResult:
-    """What happened during one physics step (see :meth:`Simulator.step`).
-
-    Attributes
-    ----------
-    collisions : tuple of Collision
-        Collision onsets at the end of the step (usually empty).
-    timed_out : bool
-        True on the step at which the command timeout expired and the held command was
-        replaced by a stop.
-    robot_contacts : tuple of RobotContact
-        Onsets of contact with other robots at the end of the step.
-    """
-
-    collisions: tuple[Collision, ...] = ()
-    timed_out: bool = False
-    robot_contacts: tuple[RobotContact, ...] = ()
-
-
-_QUIET = StepResult()
 
 
 def _check_finite(name: str, value: float) -> float:
@@ -243,27 +161,6 @@ class SimulatorConfig:
                 or self.disturbance_std_v > 0.0 or self.disturbance_std_omega > 0.0)
 
 
-def _as_obstacles(obstacles: Iterable[CircleObstacle] | npt.ArrayLike
-                  ) -> tuple[CircleObstacle, ...]:
-    """Normalise obstacles (CircleObstacle objects or rows ``[x, y, R]``) to a tuple."""
-    if isinstance(obstacles, np.ndarray) or (
-            isinstance(obstacles, Sequence) and len(obstacles) > 0
-            and not isinstance(obstacles[0], CircleObstacle)):
-        rows = np.asarray(obstacles, dtype=float)
-        if rows.size == 0:
-            return ()
-        if rows.ndim != 2 or rows.shape[1] != 3:
-            raise ValueError(f'obstacles must have shape (M, 3) [x, y, R], got {rows.shape}')
-        return tuple(CircleObstacle(float(x), float(y), float(r)) for x, y, r in rows)
-    result = []
-    for o in obstacles:  # type: ignore[union-attr]  # not an array here: checked above
-        if not isinstance(o, CircleObstacle):
-            raise ValueError(f'obstacles must be CircleObstacle objects or [x, y, R] rows, '
-                             f'got {o!r}')
-        result.append(o)
-    return tuple(result)
-
-
 class Simulator:
     """The unicycle of eq. (1) driven by held commands under the limits of eq. (6).
 
@@ -343,7 +240,7 @@ class Simulator:
         Contacts with obstacles that are still present (same centre and radius) carry over,
         so re-sending the same set does not count a collision twice.
         """
-        self._obstacles = _as_obstacles(obstacles)
+        self._obstacles = as_obstacles(obstacles)
         self._obstacle_rows = np.array([(o.x, o.y, o.radius) for o in self._obstacles],
                                        dtype=float).reshape(-1, 3)
         if velocities is None:
