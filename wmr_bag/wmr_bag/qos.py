@@ -136,3 +136,24 @@ def playback_profile(profiles: list[dict[str, Any]]) -> dict[str, Any]:
                    if any(p['reliability'] == 'best_effort' for p in profiles) else 'reliable')
     depth = max([int(p.get('depth') or 0) for p in profiles] + [1])
     return default_profile(reliability=reliability, durability=durability, depth=depth)
+
+
+#: Subscription depth of the recorder for reliable streams, at least (see
+#: :func:`recording_depth`).
+RELIABLE_DEPTH_FLOOR = 1000
+#: Subscription depth of the recorder for best-effort streams, at least.
+BEST_EFFORT_DEPTH = 100
+
+
+def recording_depth(offered: list[dict[str, Any]], reliable: bool) -> int:
+    """Return the recorder's keep-last subscription depth for a topic with these publishers.
+
+    The largest offered depth, but at least :data:`RELIABLE_DEPTH_FLOOR` for a reliable
+    stream: discovery reports offered depths as 0, and a lockstep run (issue 14) publishes as
+    fast as its nodes go, so a queue of 100 could drop messages the publisher delivered
+    reliably while the recorder was busy writing; 1000 samples hold several seconds of the
+    fastest topics at lockstep speed. Best effort streams keep :data:`BEST_EFFORT_DEPTH` at
+    least (they may drop anyway).
+    """
+    offered_depth = max([int(p.get('depth') or 0) for p in offered] + [0])
+    return max(offered_depth, RELIABLE_DEPTH_FLOOR if reliable else BEST_EFFORT_DEPTH)

@@ -73,10 +73,15 @@ def qos_to_dict(profile: QoSProfile) -> dict[str, Any]:
     })
 
 
-def subscription_qos(offered: list[dict[str, Any]], depth: int = 100) -> QoSProfile:
-    """Return a subscription QoS compatible with every offered profile (rosbag2's rule)."""
+def subscription_qos(offered: list[dict[str, Any]], depth: int | None = None) -> QoSProfile:
+    """Return a subscription QoS compatible with every offered profile (rosbag2's rule).
+
+    ``depth`` default: :func:`.qos.recording_depth` (at least 1000 for a reliable stream).
+    """
     reliable = bool(offered) and all(p['reliability'] == 'reliable' for p in offered)
     latched = bool(offered) and all(p['durability'] == 'transient_local' for p in offered)
+    if depth is None:
+        depth = qos_mod.recording_depth(offered, reliable)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
