@@ -89,6 +89,13 @@ class PlannerOptions:
     time_limit : float or None
         Wall time [s] after which SLSQP is stopped and no further side combination is tried
         (a replan's deadline); None: no limit. The result is still checked against (9).
+        Under a limit, a feasible refinement that passes an obstacle on another side than
+        its coarse solution is kept (not solved again from a fresh seed).
+    side_ranking : {'solve', 'seed'}
+        How the side search ranks side combinations: 'solve' (default) by an SLSQP solve of
+        each on the coarse grid; 'seed' by the cost (7) of each one's seed (the reference
+        pushed round the discs on those sides and fitted), solving only the cheapest on the
+        coarse grid (the next ones if it fails): for replans, which have a deadline.
     """
 
     maxiter: int = 200
@@ -105,6 +112,7 @@ class PlannerOptions:
     between: str = 'exact'
     two_phase: bool = True
     time_limit: float | None = None
+    side_ranking: str = 'solve'
 
     def __post_init__(self) -> None:
         for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
@@ -126,6 +134,9 @@ class PlannerOptions:
         if self.between not in ('exact', 'samples'):
             raise PlanningError(f"option between must be 'exact' or 'samples', "
                                 f'got {self.between!r}')
+        if self.side_ranking not in ('solve', 'seed'):
+            raise PlanningError(f"option side_ranking must be 'solve' or 'seed', "
+                                f'got {self.side_ranking!r}')
         if self.coarse_nodes is not None and (isinstance(self.coarse_nodes, bool)
                                               or not isinstance(self.coarse_nodes, int)
                                               or self.coarse_nodes < 0):

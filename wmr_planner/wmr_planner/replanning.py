@@ -365,7 +365,7 @@ class ReplanSession:
         started = now_ns if clock_ns is None else clock_ns()
         # A replan has a deadline: it refines only the best side combination of the coarse
         # search and caps SLSQP's iterations (measured: bench_planner.py --replan).
-        options = dataclasses.replace(config.options, max_refined=1,
+        options = dataclasses.replace(config.options, max_refined=1, side_ranking='seed',
                                       maxiter=min(config.options.maxiter, REPLAN_MAXITER),
                                       time_limit=max(3.0 * lead, REPLAN_MIN_TIME))
         result = solve_fn(problem, options, shifted_seed(current, t_switch, problem))

@@ -295,6 +295,7 @@ class SideSearch:
         self.lower: dict[tuple[int, int], float] = {}
         self.relaxations: dict[int, ShootingTranscription] = {}
         self.refined: dict[tuple[int, ...], SolveOutcome] = {}
+        self.seeds: dict[tuple[int, ...], FloatArray] = {}  # coarse seeds made for ranking
         self.deadline = (None if options.time_limit is None
                          else time.perf_counter() + options.time_limit)
 
@@ -328,7 +329,8 @@ class SideSearch:
         """Solve one side combination on the coarse grid (once) and return its score."""
         kk = self.key(assign)
         if kk not in self.outcomes:
-            self.outcomes[kk] = self.solve_once(self.tr_coarse, assign, self.coarse_options)
+            self.outcomes[kk] = self.solve_once(self.tr_coarse, assign, self.coarse_options,
+                                                self.seeds.pop(kk, None))
             self.assigns[kk] = assign
         return _score(self.outcomes[kk])
 
@@ -394,6 +396,31 @@ class SideSearch:
             if cost < best:
                 current, best = flipped, cost
 
+    def rank_by_seeds(self, natural: list[int]) -> None:
+        """``side_ranking='seed'``: solve on the coarse grid only the cheapest seeds.
+
+        Every combination (beyond ``max_side_combinations``: the natural sides and their
+        single flips) is ranked by the cost (7) of its seed on the coarse grid; the cheapest
+        is solved, and the next ones only while the solves fail.
+        """
+        if 2 ** len(self.decisions) <= self.options.max_side_combinations:
+            combos = list(itertools.product((LEFT, RIGHT), repeat=len(self.decisions)))
+        else:
+            combos = [tuple(natural)] + [tuple(natural[:i] + [-natural[i]] + natural[i + 1:])
+                                         for i in range(len(self.decisions))]
+        costs = []
+        for combo in combos:
+            assign = self.expand(combo)
+            u0 = self.seeds[self.key(assign)] = side_seed(self.tr_coarse, assign,
+                                                          self.coarse_options)
+            costs.append((self.tr_coarse.objective(u0), combo))
+            self.assigns[self.key(assign)] = assign
+        for _, combo in sorted(costs):
+            if self.outcomes and self.expired():
+                break
+            if self.evaluate(self.expand(combo)) < math.inf:
+                break
+
     def refine(self, kk: tuple[int, ...]) -> None:
         """Solve combination ``kk`` on the requested grid from its coarse solution."""
         out = self.outcomes[kk]
@@ -401,9 +428,11 @@ class SideSearch:
               else warm_start(out.u, self.coarse, self.tr_fine))
         first = not self.refined
         fine = self.solve_once(self.tr_fine, {}, self.warm_options, u0, limited=not first)
-        if not fine.feasible or not keeps_sides(self.problem, fine.u, self.assigns[kk]):
+        if not fine.feasible or (self.deadline is None
+                                 and not keeps_sides(self.problem, fine.u, self.assigns[kk])):
             # The warm start misled the solve (infeasible, or round another side): a fresh
-            # seed for these sides, and the better of the two.
+            # seed for these sides, and the better of the two. (Under a deadline a feasible
+            # solve round other sides is kept: it is a plan, and the fresh one is costly.)
             fresh = self.solve_once(self.tr_fine, self.assigns[kk], self.options,
                                     limited=not first)
             if _score(fresh) < _score(fine):
@@ -419,6 +448,8 @@ class SideSearch:
         natural = self.natural()
         if not self.decisions or not self.options.side_search:
             self.evaluate(self.expand(natural))
+        elif self.options.side_ranking == 'seed':
+            self.rank_by_seeds(natural)
         elif 2 ** len(self.decisions) <= self.options.max_side_combinations:
             self.enumerate_combinations(natural)
         else:
