@@ -155,7 +155,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
             planner['use_sim_time'] = True
         lane = controller.get('lane_half_width')
         if lane is None:
-            lane = _declared_default('wmr_etc_controller.controller_node', 'lane_half_width')
+            lane = _declared_default('wmr_etc_controller.node_parameters', 'lane_half_width')
         runs.append(RobotRun(robot.name, robot.namespace, sim, controller, planner,
                              None if lane is None else float(lane), list(velocities)))
     return runs
