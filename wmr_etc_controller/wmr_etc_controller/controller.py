@@ -322,6 +322,7 @@ class EtcController:
         # The safety constraints at the measured pose; the policy sees the filtered pose.
         shield = self.shield
         shield.build(pose, tau)
+        x_m, y_m, th_m = x, y, theta
         x, y, theta = shield.observe(t, (x, y, theta), self._sent)
         cfg = self.config
         lim = self.limits
@@ -330,9 +331,12 @@ class EtcController:
             self.stats.u_steady_clipped += 1
             v_d = min(max(v_d, lim.v_min), lim.v_max)
             w_d = min(max(w_d, lim.omega_min), lim.omega_max)
-        # Error (3) in the inertial and the reference frame.
+        # Error (3) in the reference frame at the observer's pose (the policy's input); the
+        # reported error (events, TickResult) is (3) at the measured pose, the odometry, so a
+        # bag's events agree with its odometry whatever the observer does (it lags whenever
+        # a command takes effect later than predicted, noise or not).
         a, b, c = reference_frame_error_scalar(x, y, theta, x_d, y_d, th_d)
-        error = (x - x_d, y - y_d, c)
+        error = (x_m - x_d, y_m - y_d, wrap_scalar(th_m - th_d))
         # The lane (15): signed cross-track distance d and heading psi relative to the lane.
         if self._lane is not None:
             d, th_lane = self._lane.project(x, y, tau)

@@ -33,7 +33,8 @@ class EventRecord:
     reason : str
         One of :data:`REASONS`.
     tracking_error : tuple of 3 floats
-        ``e`` of eq. (3) [m, m, rad] (inertial frame, heading wrapped).
+        ``e`` of eq. (3) [m, m, rad] (inertial frame, heading wrapped) at the measured pose
+        (the odometry sample), not at the pose observer's estimate the policy uses.
     h_cbf : float
         Eq. (15) [m].
     v, omega : float

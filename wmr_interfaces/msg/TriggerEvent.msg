@@ -21,6 +21,7 @@ float64 threshold
 string reason
 
 # Tracking error e = zeta - zeta'_d at the event: x [m], y [m], heading wrapped to (-pi, pi] [rad].
+# zeta is the odometry sample of the event (measured), not the controller's filtered pose.
 float64[3] tracking_error
 # Lane barrier h_cbf = r_hw - d_proj of eq. (15) [m]; > 0 inside the lane.
 float64 h_cbf
