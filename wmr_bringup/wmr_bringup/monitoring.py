@@ -10,6 +10,7 @@ run's own publishers (:meth:`Monitor.intruders`): a stray node of another run on
 from __future__ import annotations
 
 import math
+import re
 import time
 from typing import Any, Iterable
 
@@ -89,6 +90,27 @@ def sim_log_problems(name: str, log_text: str) -> list[str]:
             message = line.split(']: ', 1)[-1].strip()
             problems.append(f'{name}: {message}')
     return problems
+
+
+# A ROS console line: ``[SEVERITY] [stamp] [logger]: message``.
+_LOG_LINE = re.compile(r'^\[\w+\] \[[^\]]*\] \[([^\]]+)\]: ')
+
+
+def container_sim_log_problems(log_text: str, default: str) -> list[str]:
+    """Problem lines for the simulators' timing warnings in the one-process ``nodes.log``.
+
+    Every node of ``--single-process`` logs there; a simulator's lines are those of a logger
+    ``<robot>.sim_node`` (named so), or ``sim_node`` for a robot without a namespace (named
+    ``default``).
+    """
+    per: dict[str, list[str]] = {}
+    for line in log_text.splitlines():
+        match = _LOG_LINE.match(line)
+        if match and match.group(1).split('.')[-1] == 'sim_node':
+            name = match.group(1) if '.' in match.group(1) else default
+            per.setdefault(name, []).append(line)
+    return [problem for name, lines in per.items()
+            for problem in sim_log_problems(name, '\n'.join(lines))]
 
 
 class Monitor:

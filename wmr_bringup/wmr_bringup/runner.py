@@ -34,7 +34,8 @@ from typing import Any, Callable
 import yaml
 
 from wmr_bringup import run_parameters
-from wmr_bringup.monitoring import Monitor, Progress, sim_log_problems
+from wmr_bringup.monitoring import (container_sim_log_problems, Monitor, Progress,
+                                    sim_log_problems)
 from wmr_bringup.run_parameters import RobotRun, RUN_TOPICS, topic, write_params
 from wmr_bringup.run_summary import headline, strict_failures, summarise
 from wmr_bringup.supervisor import ros_args, Supervisor
@@ -332,12 +333,13 @@ class ScenarioRun:
                  + [n for n in names if n.endswith('.sim_node')] + ['nodes', 'recorder'])
         codes = self.supervisor.stop_all(order)
         for child in self.supervisor.children:
-            if child.name.endswith('.sim_node'):
+            if child.name.endswith('.sim_node') or child.name == 'nodes':
                 try:
                     text = child.log_path.read_text(errors='replace')
                 except OSError:
                     continue
-                for line in sim_log_problems(child.name, text):
+                for line in (sim_log_problems(child.name, text) if child.name != 'nodes' else
+                             container_sim_log_problems(text, f'{self.runs[0].name}.sim_node')):
                     self.problem(line)
         return codes
 
