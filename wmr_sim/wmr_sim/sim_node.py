@@ -4,7 +4,8 @@ Subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``enable_stamp
 and ``wmr/obstacles`` (wmr_interfaces/ObstacleArray); holds the last command (zero-order hold)
 and integrates the unicycle of eq. (1) exactly at a fixed physics rate under the actuator
 limits of eq. (6); publishes ``odom`` and ``sim/ground_truth`` (nav_msgs/Odometry),
-``sim/collisions`` (std_msgs/UInt32, cumulative, latched), ``tf`` (tf2_msgs/TFMessage,
+``sim/collisions`` (std_msgs/UInt32, cumulative, latched), ``sim/obstacles`` (ObstacleArray,
+latched: the obstacles simulated, velocities, (x, y) at its stamp), ``tf`` (tf2_msgs/TFMessage,
 ``odom_frame_id -> base_frame_id`` from the odometry pose, with ``publish_tf``) and, with
 ``publish_clock``, ``/clock``; serves ``sim/reset`` (std_srvs/Trigger).
 
@@ -138,6 +139,8 @@ class SimNode(Node):
         self._robot_collision_pub = self.create_publisher(
             UInt32, 'sim/robot_collisions', latched, event_callbacks=quiet)
         self._collision_pub = self.create_publisher(UInt32, 'sim/collisions', latched,
+                                                    event_callbacks=quiet)
+        self._obstacles_pub = self.create_publisher(ObstacleArray, 'sim/obstacles', latched,
                                                     event_callbacks=quiet)
         self._clock_pub = None
         if s.publish_clock:
@@ -510,6 +513,7 @@ class SimNode(Node):
                 self.get_logger().error(f'ignored wmr/obstacles message: {exc}')
                 return
             changed = self._sim.obstacles != before
+            self._publish_obstacles()
         if changed:
             self.get_logger().info(f'obstacles from wmr/obstacles: {len(rows)} '
                                    f'{[tuple(round(a, 3) for a in row) for row in rows]}')
@@ -526,6 +530,15 @@ class SimNode(Node):
         velocities = list(s.obstacle_velocities) or None
         self._sim.set_obstacles(s.obstacles, velocities,
                                 self._sim_time(stamp) if stamp else self._start_time)
+        self._publish_obstacles()
+
+    def _publish_obstacles(self) -> None:
+        """Latch ``sim/obstacles``: the obstacles simulated, (x, y) at the header stamp."""
+        sim, rows = self._sim, [(o.x, o.y, o.radius) for o in self._sim.obstacles]
+        stamp = self.stamp_ns() + round((sim.obstacle_time - sim.time) * 1e9)
+        self._obstacles_pub.publish(conversions.obstacles_to_message(
+            [(*r, *v) for r, v in zip(rows, sim.obstacle_velocities.tolist())],
+            self._settings.frame_prefix + self._settings.odom_frame_id, max(stamp, 0)))
 
     def _on_other(self, name: str, radius: float, msg: Odometry) -> None:
         p = msg.pose.pose.position

@@ -268,6 +268,11 @@ class Simulator:
         return rows + self._obstacle_vel * dt
 
     @property
+    def obstacle_time(self) -> float:
+        """Simulation time [s] at which the obstacles' centres are their ``(x, y)``."""
+        return self._obstacle_time
+
+    @property
     def obstacle_velocities(self) -> FloatArray:
         """``(vx, vy)`` of each obstacle [m/s], shape (M, 2)."""
         return self._obstacle_vel
