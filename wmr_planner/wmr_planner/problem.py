@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -364,13 +364,14 @@ class PlanningProblem:
 def _as_obstacle_array(obstacles: Sequence[CircleObstacle] | npt.ArrayLike
                        ) -> tuple[FloatArray, FloatArray]:
     """Rows ``[x, y, R]`` (M, 3) and velocities (M, 2) of the given obstacles, validated."""
-    if isinstance(obstacles, np.ndarray):
+    if isinstance(obstacles, np.ndarray) or not isinstance(obstacles, Iterable):
         arr = np.asarray(obstacles, dtype=float)
     else:
         items = list(obstacles)
-        if items and all(isinstance(o, CircleObstacle) for o in items):
+        circles = [o for o in items if isinstance(o, CircleObstacle)]
+        if items and len(circles) == len(items):
             arr = np.array([(o.x, o.y, o.radius, getattr(o, 'vx', 0.0), getattr(o, 'vy', 0.0))
-                            for o in items], dtype=float)
+                            for o in circles], dtype=float)
         else:
             arr = np.asarray(items, dtype=float)
     width = arr.shape[-1] if arr.ndim == 2 and arr.size else 3

@@ -36,6 +36,9 @@ FloatArray = npt.NDArray[np.float64]
 DEVIATION = 0.2
 #: SLSQP iterations per solve of a replan (at most).
 REPLAN_MAXITER = 100
+#: SLSQP's ftol in a replan (at least): its last iterations change the cost (7) by less
+#: (measured: bench_planner.py --replan, p50 CPU 44 -> 39 ms at N = 100).
+REPLAN_FTOL = 1e-7
 #: A replan may always take this long [s] (its time limit: 3 x its lead, at least this).
 REPLAN_MIN_TIME = 1.0
 
@@ -367,6 +370,7 @@ class ReplanSession:
         # search and caps SLSQP's iterations (measured: bench_planner.py --replan).
         options = dataclasses.replace(config.options, max_refined=1, side_ranking='seed',
                                       maxiter=min(config.options.maxiter, REPLAN_MAXITER),
+                                      ftol=max(config.options.ftol, REPLAN_FTOL),
                                       time_limit=max(3.0 * lead, REPLAN_MIN_TIME))
         result = solve_fn(problem, options, shifted_seed(current, t_switch, problem))
         finished = now_ns if clock_ns is None else clock_ns()

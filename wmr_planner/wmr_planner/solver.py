@@ -35,7 +35,8 @@ from scipy.optimize import minimize
 from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
 
 from .problem import PlannerOptions, PlanningProblem
-from .transcription import Arcs, displacement_sensitivities, row_jacobian, ShootingTranscription
+from .transcription import (Arcs, displacement_sensitivities, IndexArray, row_jacobian,
+                            ShootingTranscription)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -77,7 +78,7 @@ class _Evaluator:
     """
 
     def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
-                 pairs: tuple[FloatArray, FloatArray], bounds: FloatArray,
+                 pairs: tuple[IndexArray, IndexArray], bounds: FloatArray,
                  between: str) -> None:
         self.tr = tr
         self.u0 = u0.ravel()
@@ -179,6 +180,7 @@ class _Evaluator:
         parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
         if ne:
             tau = self._tau
+            assert tau is not None, 'the exact rows set their minimisers (_obstacle_rows)'
             dv_e, dw_e = displacement_sensitivities(c, s, v, arcs.w[k] * tau, tau)
             parts_v.insert(0, dv_e)
             parts_w.insert(0, dw_e)

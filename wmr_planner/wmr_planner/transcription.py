@@ -34,6 +34,10 @@ from .errors import PlanningError
 from .problem import PlanningProblem
 
 FloatArray = npt.NDArray[np.float64]
+IndexArray = npt.NDArray[np.intp]
+BoolArray = npt.NDArray[np.bool_]
+#: Rows of (9) and where they are taken: ``k, j, tau, q, g`` (:meth:`constraint_rows`).
+ConstraintRows = tuple[IndexArray, IndexArray, FloatArray, FloatArray, FloatArray]
 
 # Below this |omega tau| the arc coefficients use their Taylor series (as wmr_common does).
 _SMALL_TURN = 1e-4
@@ -314,13 +318,14 @@ class ShootingTranscription:
         g : ndarray, shape (m,)
             ``(|q - o_j|^2 - rho_j^2) / (2 rho_j)`` [m]: the row of (9), >= 0 when clear.
         """
-        k = np.asarray(k, dtype=np.intp)
-        j = np.asarray(j, dtype=np.intp)
-        th = states[k, 2]
-        return self.closest_points(states, k, np.cos(th), np.sin(th), u[k, 0], u[k, 1], j, tau0)
+        ki = np.asarray(k, dtype=np.intp)
+        ji = np.asarray(j, dtype=np.intp)
+        th = states[ki, 2]
+        return self.closest_points(states, ki, np.cos(th), np.sin(th), u[ki, 0], u[ki, 1], ji,
+                                   tau0)
 
-    def closest_points(self, states: FloatArray, k: FloatArray, c0: FloatArray, s0: FloatArray,
-                       v: FloatArray, w: FloatArray, j: FloatArray, tau0: FloatArray | None
+    def closest_points(self, states: FloatArray, k: IndexArray, c0: FloatArray, s0: FloatArray,
+                       v: FloatArray, w: FloatArray, j: IndexArray, tau0: FloatArray | None
                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`interval_minimum` given the headings' cos/sin and the controls per pair."""
         dt = self.dt
@@ -391,12 +396,12 @@ class ShootingTranscription:
         reach = (0.5 * self.dt) * (np.abs(u[:, :1]) + centre_speed)
         d_low = np.maximum(np.minimum(d_start, d_end) - reach, 0.0)
         g = (d_low * d_low - self.rho * self.rho) / (2.0 * self.rho)
-        k, j = np.nonzero(g < screen)
-        if k.size:
-            g[k, j] = self.interval_minimum(u, states, k, j)[2]
+        near_k, near_j = np.nonzero(g < screen)
+        if near_k.size:
+            g[near_k, near_j] = self.interval_minimum(u, states, near_k, near_j)[2]
         return g
 
-    def centre_at(self, k: FloatArray, j: FloatArray, tau: FloatArray) -> FloatArray:
+    def centre_at(self, k: IndexArray, j: IndexArray, tau: FloatArray) -> FloatArray:
         """Centre of obstacle ``j`` at time ``tau`` into interval ``k`` (pairs), (r, 2) [m]."""
         return self.centre0[k, j] + np.asarray(tau, dtype=float)[:, None] * \
             self.centre_velocity[k, j]
@@ -422,9 +427,9 @@ class ShootingTranscription:
             self._inflation = np.sqrt((self.rho + sag) ** 2 + 0.25 * chord * chord) - self.rho
         return self._inflation
 
-    def constraint_rows(self, u: FloatArray, states: FloatArray, k: FloatArray, j: FloatArray,
+    def constraint_rows(self, u: FloatArray, states: FloatArray, k: IndexArray, j: IndexArray,
                         between: str = 'exact', tau0: FloatArray | None = None
-                        ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+                        ) -> ConstraintRows:
         """Rows of (9) for the pairs ``(k, j)`` and where they are taken.
 
         ``between='exact'``: one row per pair, the interval minimum (:meth:`interval_minimum`).
@@ -451,13 +456,12 @@ class ShootingTranscription:
     def obstacle_constraints(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
                              j: npt.ArrayLike, between: str = 'exact') -> FloatArray:
         """Rows ``g >= 0`` of (9) for the pairs ``(k, j)`` [m]; see :meth:`constraint_rows`."""
-        k = np.asarray(k, dtype=np.intp)
-        j = np.asarray(j, dtype=np.intp)
-        return self.constraint_rows(u, states, k, j, between)[4]
+        return self.constraint_rows(u, states, np.asarray(k, dtype=np.intp),
+                                    np.asarray(j, dtype=np.intp), between)[4]
 
     def obstacle_jacobian(self, u: FloatArray, states: FloatArray, k: npt.ArrayLike,
                           j: npt.ArrayLike, between: str = 'exact',
-                          rows: tuple | None = None,
+                          rows: ConstraintRows | None = None,
                           sens: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
         """d(rows)/du, shape (r, N, 2), at the points of :meth:`constraint_rows`.
 
@@ -469,28 +473,33 @@ class ShootingTranscription:
         if rows is None:
             rows = self.constraint_rows(u, states, np.asarray(k, dtype=np.intp),
                                         np.asarray(j, dtype=np.intp), between)
-        k, j, tau, q, _ = rows
-        rho = self.rho[j] if between == 'exact' else self.rho[j] + self.sample_inflation()[j]
-        wv = (q - self.centre_at(k, j, tau)) / rho[:, None]
+        kr, jr, tau, q, _ = rows
+        rho = self.rho[jr] if between == 'exact' else self.rho[jr] + self.sample_inflation()[jr]
+        wv = (q - self.centre_at(kr, jr, tau)) / rho[:, None]
         arcs = self.arcs(u)
         if sens is not None:
             arcs._sens = sens
-        before = self.column_interval[None, :] < k[:, None]
-        theta = states[k, 2]
-        dv_k, dw_k = displacement_sensitivities(np.cos(theta), np.sin(theta), u[k, 0],
-                                                u[k, 1] * tau, tau)
-        return row_jacobian(arcs, wv, q, k, before, dv_k, dw_k).reshape(k.size, self.N, 2)
+        before = self.column_interval[None, :] < kr[:, None]
+        theta = states[kr, 2]
+        dv_k, dw_k = displacement_sensitivities(np.cos(theta), np.sin(theta), u[kr, 0],
+                                                u[kr, 1] * tau, tau)
+        return row_jacobian(arcs, wv, q, kr, before, dv_k, dw_k).reshape(kr.size, self.N, 2)
 
 
-def displacement_sensitivities(c: FloatArray, s: FloatArray, v: FloatArray, phi: FloatArray,
+def displacement_sensitivities(c: FloatArray, s: FloatArray, v: FloatArray,
+                               phi: FloatArray | None,
                                tau: FloatArray | float, terms: tuple | None = None
                                ) -> tuple[FloatArray, FloatArray]:
     """``tau R(theta) [A, B]`` and ``v tau^2 R(theta) [A', B']`` (arc of eq. 8), (r, 2) each.
 
     ``c, s`` are cos/sin of the interval's start heading, ``phi = omega tau``; ``terms`` may
-    pass ``arc_terms(phi)`` if already known.
+    pass ``arc_terms(phi)`` if already known (then ``phi`` may be None).
     """
-    a, b, da, db = (arc_terms(phi) if terms is None else terms)[:4]
+    if terms is None:
+        if phi is None:
+            raise ValueError('displacement_sensitivities needs phi or its arc terms')
+        terms = arc_terms(phi)
+    a, b, da, db = terms[:4]
     vt2 = v * tau * tau
     d_v = np.empty((c.size, 2))
     d_w = np.empty((c.size, 2))
@@ -501,8 +510,8 @@ def displacement_sensitivities(c: FloatArray, s: FloatArray, v: FloatArray, phi:
     return d_v, d_w
 
 
-def row_jacobian(arcs: Arcs, wv: FloatArray, q: FloatArray, k: FloatArray,
-                 before: FloatArray, dv_k: FloatArray, dw_k: FloatArray) -> FloatArray:
+def row_jacobian(arcs: Arcs, wv: FloatArray, q: FloatArray, k: IndexArray,
+                 before: BoolArray, dv_k: FloatArray, dw_k: FloatArray) -> FloatArray:
     """Rows ``dg/du`` (r, 2N) of points ``q`` on intervals ``k``, ``wv = dg/dq``.
 
     ``wv @ F`` (:meth:`Arcs.columns`) plus ``dt wv . J q`` on the omega columns, masked to
