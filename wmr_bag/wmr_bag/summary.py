@@ -22,8 +22,14 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
   from 0) and composed by :func:`plan_in_force`; RMS and final of
   ``|e_p| = sqrt(e_x^2 + e_y^2)``, RMS of the wrapped heading error;
 - min h_cbf: smallest ``h_cbf`` (eq. 15) the controller reported at an event;
-- min obstacle clearance: ``min |p - c| - (R + r)`` over the ground-truth positions (odometry
-  if there is none): the gap between the robot disc and the obstacles (< 0 = contact);
+- min obstacle clearance: ``min |p(t) - c(t)| - (R + r)`` over the ground-truth samples
+  (odometry if there is none): the gap between the robot disc and the obstacles (< 0 =
+  contact), each obstacle at its position at that sample: ``c(t) = (x, y) + (vx, vy)(t - s)``,
+  ``s`` the stamp its ``(x, y)`` refer to (an ObstacleArray's header stamp; the trajectory's
+  obstacles at reference time 0, t0). Moving obstacles come from ``sim/obstacles`` (the
+  simulator's truth) when the bag has it, else from the trajectory and ``wmr/obstacles``;
+  still ones (``vx = vy = 0``, and all of a bag recorded before the velocities) from every
+  source, as before. Each obstacle counts on every tick, from the first tick on;
 - lane half-width r_hw (eq. 15): given, or inferred from the events as the median of
   ``h_cbf + |eps_lat|``, eps_lat the lateral error in the frame of zeta'_d(t_k);
 - per-tick safety (issue 11), at every ground-truth sample in the tracking window:
@@ -46,7 +52,7 @@ import numpy as np
 import numpy.typing as npt
 
 from wmr_bag.reader import BagReader
-from wmr_common.unicycle import clearance, TimedTrajectory, wrap_angle
+from wmr_common.unicycle import TimedTrajectory, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 TOPICS = ('odom', 'sim/ground_truth', 'sim/collisions', 'sim/robot_collisions', 'cmd_vel',
@@ -97,8 +103,16 @@ class RunData:
     trajectory: TimedTrajectory | None = None
     reference_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
-    #: Obstacles from ``wmr/obstacles`` and ``sim/obstacles`` (every message's, in addition).
+    #: Velocities ``(vx, vy)`` of the trajectory's obstacles [m/s] (zeros in old bags), (M, 2).
+    obstacle_velocities: FloatArray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 2)))
+    #: Still obstacles from ``wmr/obstacles`` and ``sim/obstacles`` (every message's, in addition).
     extra_obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    #: Moving obstacles of the topics, rows ``[x, y, R, vx, vy, s]`` (centre (x, y) at clock
+    #: time s [s]): ``sim/obstacles``' if the bag has that topic, else ``wmr/obstacles``'.
+    moving_obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
+    #: True when the bag holds ``sim/obstacles`` (then its moving obstacles are the truth).
+    simulator_obstacles: bool = False
     robot_radius: float = 0.0
     margin: float = 0.0
     event_stamp: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
@@ -150,6 +164,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     trajectory = None
     plans: list[tuple[float, TimedTrajectory]] = []
     extra: list[tuple[float, float, float]] = []
+    moving: dict[str, list[tuple[float, ...]]] = {'wmr/obstacles': [], 'sim/obstacles': []}
     for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
         kind = names[message.topic]
         if kind in ('odom', 'sim/ground_truth'):
@@ -178,7 +193,14 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         elif kind == 'wmr/critic':
             critic.append(msg)
         elif kind in ('wmr/obstacles', 'sim/obstacles'):
-            extra.extend((float(o.x), float(o.y), float(o.radius)) for o in msg.obstacles)
+            run.simulator_obstacles |= kind == 'sim/obstacles'
+            for o in msg.obstacles:
+                row = (float(o.x), float(o.y), float(o.radius))
+                vx, vy = float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))
+                if vx or vy:
+                    moving[kind].append(row + (vx, vy, _stamp(msg.header)))
+                else:
+                    extra.append(row)
     if odom:
         arr = np.array(sorted(odom), dtype=np.float64)
         run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
@@ -198,6 +220,9 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             run.reference_xy = np.column_stack([trajectory.x_ref, trajectory.y_ref])
         run.obstacles = np.array([[o.x, o.y, o.radius] for o in trajectory.obstacles],
                                  dtype=float).reshape(-1, 3)
+        run.obstacle_velocities = np.array(
+            [[float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))]
+             for o in trajectory.obstacles], dtype=float).reshape(-1, 2)
         run.robot_radius = float(trajectory.robot_radius)
         run.margin = float(trajectory.margin)
     if events:
@@ -216,6 +241,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         run.critic_weights = [np.asarray(c.weights, dtype=float) for c in critic]
     if extra:
         run.extra_obstacles = np.array(sorted(set(extra)), dtype=float).reshape(-1, 3)
+    tracks = moving['sim/obstacles' if run.simulator_obstacles else 'wmr/obstacles']
+    run.moving_obstacles = np.array(sorted(set(tracks)), dtype=float).reshape(-1, 6)
     run.bag_duration = reader.duration_ns * 1e-9
     return run
 
@@ -263,10 +290,53 @@ def plan_in_force(plans: list[tuple[float, TimedTrajectory]]) -> TimedTrajectory
 
 
 def all_obstacles(run: RunData) -> FloatArray:
-    """Every obstacle known to the run (trajectory, wmr/obstacles, sim/obstacles), (M, 3)."""
+    """Every obstacle known to the run (trajectory, wmr/obstacles, sim/obstacles), (M, 3).
+
+    Moving obstacles at the ``(x, y)`` of their messages (for drawing).
+    """
     rows = {tuple(float(v) for v in row) for row in run.obstacles}
     rows |= {tuple(float(v) for v in row) for row in run.extra_obstacles}
+    rows |= {tuple(float(v) for v in row[:3]) for row in run.moving_obstacles}
     return np.array(sorted(rows), dtype=float).reshape(-1, 3)
+
+
+def obstacle_tracks(run: RunData) -> FloatArray:
+    """The obstacles of the clearance, rows ``[x, y, R, vx, vy, s]``, (M, 6).
+
+    Centre ``(x, y) + (vx, vy)(t - s)`` at clock time t (module docstring); still obstacles
+    have ``vx = vy = 0`` and ``s = 0``. The trajectory's moving obstacles are at reference
+    time 0 (``s = t0``), counted only when the bag has no ``sim/obstacles``.
+    """
+    vel = run.obstacle_velocities
+    if vel.shape[0] != run.obstacles.shape[0]:
+        vel = np.zeros((run.obstacles.shape[0], 2))
+    still_rows = run.obstacles[~np.any(vel != 0.0, axis=1)]
+    rows = {tuple(float(v) for v in row) + (0.0, 0.0, 0.0)
+            for part in (still_rows, run.extra_obstacles) for row in part}
+    rows |= {tuple(float(v) for v in row) for row in run.moving_obstacles}
+    moving = np.any(vel != 0.0, axis=1)
+    if np.any(moving) and not run.simulator_obstacles:
+        t0 = run.t0 if run.t0 is not None else 0.0
+        rows |= {tuple(float(v) for v in row) + tuple(float(v) for v in w) + (t0,)
+                 for row, w in zip(run.obstacles[moving], vel[moving])}
+    return np.array(sorted(rows), dtype=float).reshape(-1, 6)
+
+
+def track_clearance(t: FloatArray, points: FloatArray, tracks: FloatArray,
+                    robot_radius: float) -> FloatArray:
+    """Gap ``|p_k - c_j(t_k)| - (R_j + r)`` of points (K, 2) at times t (K,) [m], (K, M).
+
+    ``tracks`` as :func:`obstacle_tracks`: obstacle j at ``(x, y) + (vx, vy)(t - s)``.
+    """
+    tracks = np.asarray(tracks, dtype=float).reshape(-1, 6)
+    age = np.asarray(t, dtype=float)[:, None] - tracks[None, :, 5]
+    moving = np.any(tracks[:, 3:5] != 0.0, axis=1)
+    age = np.where(moving[None, :], age, 0.0)
+    cx = tracks[None, :, 0] + tracks[None, :, 3] * age
+    cy = tracks[None, :, 1] + tracks[None, :, 4] * age
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    return (np.hypot(p[:, None, 0] - cx, p[:, None, 1] - cy)
+            - (tracks[None, :, 2] + robot_radius))
 
 
 #: Segments per bounding disc in :func:`path_distance`'s pruning (measured best for Fig. 1).
@@ -337,10 +407,10 @@ def tick_safety(run: RunData, lane_half_width: float | None) -> dict[str, Any]:
     window = np.ones(stamps.shape[0], dtype=bool)
     if t0 is not None and end is not None:
         window = (stamps >= t0 - 1e-6) & (stamps <= t0 + end + 1e-6)
-    obstacles = all_obstacles(run)
-    if obstacles.size:
+    tracks = obstacle_tracks(run)
+    if tracks.size:
         out['min_obstacle_clearance'] = float(
-            np.min(clearance(path[:, :2], obstacles, run.robot_radius)))
+            np.min(track_clearance(stamps, path[:, :2], tracks, run.robot_radius)))
     if lane_half_width is None or run.trajectory is None or not np.any(window):
         return out
     h = lane_half_width - path_distance(path[window, :2], run.trajectory)
