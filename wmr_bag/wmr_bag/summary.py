@@ -195,12 +195,12 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         elif kind in ('wmr/obstacles', 'sim/obstacles'):
             run.simulator_obstacles |= kind == 'sim/obstacles'
             for o in msg.obstacles:
-                row = (float(o.x), float(o.y), float(o.radius))
+                circle = (float(o.x), float(o.y), float(o.radius))
                 vx, vy = float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))
                 if vx or vy:
-                    moving[kind].append(row + (vx, vy, _stamp(msg.header)))
+                    moving[kind].append(circle + (vx, vy, _stamp(msg.header)))
                 else:
-                    extra.append(row)
+                    extra.append(circle)
     if odom:
         arr = np.array(sorted(odom), dtype=np.float64)
         run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
@@ -301,7 +301,7 @@ def all_obstacles(run: RunData) -> FloatArray:
 
 
 def obstacle_tracks(run: RunData) -> FloatArray:
-    """The obstacles of the clearance, rows ``[x, y, R, vx, vy, s]``, (M, 6).
+    """Return the obstacles of the clearance, rows ``[x, y, R, vx, vy, s]``, (M, 6).
 
     Centre ``(x, y) + (vx, vy)(t - s)`` at clock time t (module docstring); still obstacles
     have ``vx = vy = 0`` and ``s = 0``. The trajectory's moving obstacles are at reference

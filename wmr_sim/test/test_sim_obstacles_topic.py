@@ -22,7 +22,7 @@ def _spin_until(executor, predicate, timeout=5.0):
 
 
 def _check_against_simulator(sim, msg):
-    """The message's obstacles, moved from its stamp to now, are the simulator's centres."""
+    """Check that the message's obstacles, moved from its stamp to now, are the sim's."""
     with sim._lock:
         now_ns, centres = sim.stamp_ns(), sim.simulator.obstacle_centres()
         radii = [o.radius for o in sim.simulator.obstacles]
