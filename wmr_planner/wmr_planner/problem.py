@@ -95,7 +95,9 @@ class PlannerOptions:
         How the side search ranks side combinations: 'solve' (default) by an SLSQP solve of
         each on the coarse grid; 'seed' by the cost (7) of each one's seed (the reference
         pushed round the discs on those sides and fitted), solving only the cheapest on the
-        coarse grid (the next ones if it fails): for replans, which have a deadline.
+        coarse grid (the next ones if it fails), and inflated discs less than 0.1 m apart
+        count as one decision (no passage between them): for replans, which have a
+        deadline.
     """
 
     maxiter: int = 200

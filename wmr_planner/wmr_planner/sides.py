@@ -51,17 +51,24 @@ _COARSE_RTOL = 1e-4
 # [m] does not decide its side: the side search runs instead (an SLSQP solve from inside a
 # disc has little gradient to follow).
 _SEED_ENTRY = 0.02
+# With side_ranking='seed' (replans), inflated discs less than this apart [m] are one decision:
+# a seed through so narrow a passage makes SLSQP crawl (measured: 2.7 s for a 3 cm gap at
+# N = 50, bench_planner.py --replan), past any replan's deadline.
+_SEED_RANKING_GAP = 0.1
 
 
-def blocking_obstacles(problem: PlanningProblem) -> list[int]:
-    """Obstacles whose inflated disc the reference itself enters (their side is a choice)."""
+def blocking_obstacles(problem: PlanningProblem, margin: float = 0.0) -> list[int]:
+    """Obstacles whose inflated disc the reference itself enters (their side is a choice).
+
+    With ``margin`` [m]: comes within ``margin`` of.
+    """
     if problem.obstacles.shape[0] == 0:
         return []
     t = np.linspace(0.0, problem.horizon, 8 * problem.nodes + 1)
     pos = problem.source.sample(t)[0][:, :2]
     centres = problem.centres(t)
     d = np.hypot(pos[:, None, 0] - centres[..., 0],
-                 pos[:, None, 1] - centres[..., 1]) - problem.rho
+                 pos[:, None, 1] - centres[..., 1]) - problem.rho - margin
     return [int(j) for j in np.flatnonzero(np.min(d, axis=0) < 0.0)]
 
 
@@ -75,10 +82,11 @@ def reference_clearance(problem: PlanningProblem, j: int) -> float:
     return float(np.min(np.hypot(*_node_offsets(problem, j).T)) - problem.rho[j])
 
 
-def clusters(problem: PlanningProblem) -> list[list[int]]:
+def clusters(problem: PlanningProblem, gap: float = 0.0) -> list[list[int]]:
     """Group the obstacles whose inflated discs overlap (transitively), in index order.
 
-    Moving discs count as overlapping when they do at some grid node's time.
+    Moving discs count as overlapping when they do at some grid node's time; with ``gap``
+    [m], also discs less than ``gap`` apart (a passage that narrow is not searched).
     """
     rho = problem.rho
     m = problem.obstacles.shape[0]
@@ -93,8 +101,8 @@ def clusters(problem: PlanningProblem) -> list[list[int]]:
 
     for a in range(m):
         for b in range(a + 1, m):
-            gap = np.min(np.hypot(*(centres[:, a] - centres[:, b]).T))
-            if gap < rho[a] + rho[b]:
+            distance = np.min(np.hypot(*(centres[:, a] - centres[:, b]).T))
+            if distance < rho[a] + rho[b] + gap:
                 parent[find(a)] = find(b)
     groups: dict[int, list[int]] = {}
     for i in range(m):
@@ -262,9 +270,13 @@ class SideSearch:
         self.options = options
         self.forced = dict(forced)
         self.n_obs = problem.obstacles.shape[0]
-        self.entered = set(blocking_obstacles(problem))
         # Overlapping inflated discs cannot be passed between: each cluster is one decision.
-        groups = [c for c in clusters(problem) if self.entered & set(c)]
+        # With seed ranking, discs closer than the gap are one cluster too, and a disc that
+        # the reference comes within half the gap of (say, between two such discs) is a
+        # decision.
+        gap = _SEED_RANKING_GAP if options.side_ranking == 'seed' else 0.0
+        self.entered = set(blocking_obstacles(problem, 0.5 * gap))
+        groups = [c for c in clusters(problem, gap) if self.entered & set(c)]
         for c in groups:  # a forced member decides its cluster
             side = next((self.forced[j] for j in c if j in self.forced), None)
             if side is not None:
