@@ -1,5 +1,6 @@
 """The planner of eq. (7)-(10): Fig. 1, three obstacles, Lemma 1 and ill-posed input."""
 
+import dataclasses
 import itertools
 import pathlib
 import sys
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from wmr_common.unicycle import ActuatorLimits, CircleObstacle
+from wmr_planner import sides as side_search
 from wmr_planner.errors import InfeasibleProblemError, PlanningError, SolverError
 from wmr_planner.planning import plan, PlannerOptions, PlanningProblem, solve, Weights
 from wmr_planner.reference import LineReference
@@ -180,3 +182,39 @@ def test_sharp_polyline_corner_is_rounded_within_the_bounds():
     # The reference turns 90 degrees at once; the plan may not exceed omega_max doing so.
     assert np.max(np.abs(result.trajectory.controls[:, 1])) <= problem.limits.omega_max
     assert np.max(np.abs(result.trajectory.controls[:, 1])) > 0.9 * problem.limits.omega_max
+
+
+def test_seed_ranking_solves_fewer_combinations_for_the_same_sides():
+    scenario = load_scenario(SCENARIOS / 'three_obstacles.yaml')
+    problem = scenario.problem()
+    searched = solve(problem, scenario.options)
+    options = dataclasses.replace(scenario.options, side_ranking='seed')
+    ranked = solve(problem, options)
+    _check_plan(ranked, problem)
+    assert ranked.sides == searched.sides
+    assert ranked.cost <= searched.cost * (1.0 + 1e-6)
+    coarse = [c for c in ranked.candidates if np.isfinite(c.coarse_cost)]
+    assert len(coarse) == 1, f'seed ranking solved {len(coarse)} combinations on the coarse grid'
+    assert len(ranked.candidates) == 8, 'every combination is ranked by its seed'
+
+
+def test_seed_ranking_does_not_thread_a_passage_narrower_than_its_gap():
+    # Inflated radii 0.57 and 0.49 m (r = 0.2, epsilon = 0.1) 1.09 m apart: a 3 cm gap, and
+    # the reference runs through it, entering neither disc.
+    obstacles = [CircleObstacle(4.0, -0.58, 0.27), CircleObstacle(4.0, 0.51, 0.19)]
+    problem = PlanningProblem.create(LineReference(speed=0.5, duration=12.0), obstacles,
+                                     nodes=60, robot_radius=0.2, margin=0.1)
+    assert side_search.clusters(problem) == [[0], [1]]
+    assert side_search.clusters(problem, 0.1) == [[0, 1]]
+    assert side_search.blocking_obstacles(problem) == []
+    result = solve(problem, PlannerOptions(side_ranking='seed'))
+    _check_plan(result, problem)
+    assert result.sides[0] == result.sides[1], f'threaded the gap: {result.sides}'
+    states = result.trajectory.states
+    y = states[int(np.argmin(np.abs(states[:, 0] - 4.0))), 1]
+    assert y > 0.51 + 0.49 - TOL or y < -0.58 - 0.57 + TOL, f'y = {y:.3f} m at the pair'
+
+
+def test_side_ranking_must_be_solve_or_seed():
+    with pytest.raises(PlanningError, match='side_ranking'):
+        PlannerOptions(side_ranking='cheapest')
