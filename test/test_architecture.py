@@ -80,17 +80,7 @@ def test_declared_dependencies_point_down(package):
     assert not upward, f'{package}/package.xml depends on {sorted(upward)}'
 
 
-@pytest.mark.xfail(strict=False, reason='wmr_etc_controller tests import '
-                   'wmr_bringup.closed_loop.line_reference (test_controller_node.py, '
-                   'test_controller_config.py, test_safety.py): its colcon test would need '
-                   'the composition package')
-@pytest.mark.parametrize('package', ['wmr_etc_controller'])
-def test_package_tests_import_only_lower_layers_xfail(package):
-    bad = _violations(package, tests=True)
-    assert not bad, '\n'.join(bad)
-
-
-@pytest.mark.parametrize('package', sorted(set(ALLOWED) - {'wmr_etc_controller'}))
+@pytest.mark.parametrize('package', sorted(ALLOWED))
 def test_package_tests_import_only_lower_layers(package):
     bad = _violations(package, tests=True)
     assert not bad, 'tests reach above their package:\n' + '\n'.join(bad)
@@ -117,9 +107,6 @@ def _long_modules():
     return found
 
 
-@pytest.mark.xfail(strict=False, reason='module splits of issue 10 item 4 still landing '
-                   '(at the time of writing wmr_sim/simulator.py, 622 lines); the lead flips '
-                   'this once they have')
 def test_no_module_outside_test_exceeds_600_lines():
     long = _long_modules()
     assert not long, f'modules over {MAX_LINES} lines:\n' + '\n'.join(long)

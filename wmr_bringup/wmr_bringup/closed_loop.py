@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from wmr_common.references import arc_reference, line_reference, offset_start  # noqa: F401
 from wmr_common.unicycle import step_exact, TimedTrajectory
 from wmr_etc_controller.controller import CriticRecord, EtcController, EventRecord
 from wmr_sim.simulator import Simulator
@@ -124,34 +125,6 @@ def run_closed_loop(controller: EtcController, trajectory: TimedTrajectory,
         commands[i] = u
         pose = step_exact(pose, u[0], u[1], dt)
     return ClosedLoopResult(times, poses, commands, errors, h, events, critic)
-
-
-def line_reference(speed: float = 0.5, duration: float = 20.0, heading: float = 0.0,
-                   node_dt: float = 0.1) -> TimedTrajectory:
-    """Build the straight reference of Fig. 1: from the origin at ``heading``, at ``speed``."""
-    n = int(round(duration / node_dt))
-    t = np.linspace(0.0, n * node_dt, n + 1)
-    return TimedTrajectory.from_rollout(t, [0.0, 0.0, heading], np.tile([speed, 0.0], (n, 1)))
-
-
-def arc_reference(speed: float = 0.5, radius: float = 2.5, duration: float = 20.0,
-                  node_dt: float = 0.1) -> TimedTrajectory:
-    """Build a curved feasible reference: a counter-clockwise circular arc from the origin."""
-    n = int(round(duration / node_dt))
-    t = np.linspace(0.0, n * node_dt, n + 1)
-    return TimedTrajectory.from_rollout(t, [0.0, 0.0, 0.0],
-                                        np.tile([speed, speed / radius], (n, 1)))
-
-
-def offset_start(trajectory: TimedTrajectory, lateral: float,
-                 heading: float) -> tuple[float, float, float]:
-    """Return a pose ``lateral`` metres left of the reference start, heading off by ``heading``.
-
-    Positive ``lateral`` is along the normal ``eta = [-sin theta_d, cos theta_d]`` (left);
-    positive ``heading`` turns further left, i.e. away from the path for ``lateral > 0``.
-    """
-    x, y, th = (float(v) for v in trajectory.states[0])
-    return x - lateral * math.sin(th), y + lateral * math.cos(th), th + heading
 
 
 @dataclasses.dataclass

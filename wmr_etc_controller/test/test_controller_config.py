@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from wmr_bringup.closed_loop import line_reference
+from wmr_common.references import line_reference
 from wmr_etc_controller.controller import (ControllerConfig, ControllerConfigError,
                                            EtcController)
 

@@ -30,7 +30,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from wmr_bag.recover import recover
-from wmr_bringup.closed_loop import line_reference
+from wmr_common.references import line_reference
 from wmr_common.unicycle import step_exact
 from wmr_etc_controller.controller_node import ControllerNode
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from wmr_bringup.closed_loop import line_reference
+from wmr_common.references import line_reference
 from wmr_common.unicycle import ActuatorLimits, step_exact
 from wmr_etc_controller.barrier import LanePath
 from wmr_etc_controller.estimation import arc_scalar, BiasObserver
