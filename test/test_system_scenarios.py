@@ -32,8 +32,8 @@ from system_support import (domain_environ, read_bag, read_bag_mcap,  # noqa: E4
 LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
 FINAL_ERROR_LIMIT = 0.05       # [m]
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
-              'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
-              'wmr/controller_state', 'wmr/obstacle_markers')
+              'sim/robot_collisions', 'sim/obstacles', 'wmr/trajectory', 'wmr/events',
+              'wmr/critic', 'wmr/controller_state', 'wmr/obstacle_markers')
 
 
 class Run:
@@ -164,6 +164,13 @@ def _clearance(run):
     gaps = [np.min(np.hypot(truth[:, 0] - o['x'], truth[:, 1] - o['y'])) - o['radius'] - r
             for o in run.scenario['obstacles']]
     return float(min(gaps))
+
+
+def test_sim_obstacles_are_the_scenario_obstacles(run):
+    """The simulator latches the obstacles it simulates: the scenario's, still."""
+    (msg,) = _messages(run, '/sim/obstacles')
+    assert [(o.x, o.y, o.radius, o.vx, o.vy) for o in msg.obstacles] == [
+        (o['x'], o['y'], o['radius'], 0.0, 0.0) for o in run.scenario['obstacles']]
 
 
 def test_run_completes_cleanly(run):
@@ -366,12 +373,13 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     """Issue 12: the simulator moves scenario obstacles and checks their true positions.
 
     The robot drives a straight line to (4, 0) in 8 s and stops there. An obstacle starts at
-    (4, -4.65), far from the line, and moves +y at 0.5 m/s from reference time 0 (the first
-    plan's stamp): it reaches the robot at rest at t = 8.3 s, after the plan ends (so the
-    planner and the controller have nothing to avoid). Checked from the bag alone: against
-    the obstacle's true (moving) centre the robot's disc is hit and the simulator counted it;
-    against its start position the robot was never near it (a simulator with still obstacles
-    would have counted nothing).
+    (4, -4.65), far from the line, and moves +y at 0.5 m/s from reference time 0 (the common
+    start, the controller's t0): it reaches the robot at rest at t = 8.3 s, after the plan
+    ends (so the planner and the controller have nothing to avoid). The simulator's
+    ``sim/obstacles`` says so: stamped at t0 (within one odometry period). Checked from the
+    bag alone: against the obstacle's true (moving) centre the robot's disc is hit and the
+    simulator counted it, and summary.json's clearance is that gap; against its start position
+    the robot was never near it (a simulator with still obstacles would have counted nothing).
     """
     from system_support import write_scenario
 
@@ -389,7 +397,10 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
         code, proc = run_scenario([str(path), '--out', str(out)], env, timeout=150.0)
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')
-    t_ref0 = stamp(bag['/wmr/trajectory'][0][1].header)
+    # Reference time 0 from the controller's events (stamp - time bounds t0 from above).
+    t_ref0 = stamp(bag['/sim/obstacles'][-1][1].header)
+    bound = min(stamp(m.header) - m.time for _, m in bag['/wmr/events'])
+    assert -0.03 <= t_ref0 - bound <= 1e-6, (t_ref0, bound)
     truth = np.array([[stamp(m.header), m.pose.pose.position.x, m.pose.pose.position.y]
                       for _, m in bag['/sim/ground_truth']])
     since = np.clip(truth[:, 0] - t_ref0, 0.0, None)
@@ -403,3 +414,13 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     # The contact began when the true centre reached the disc: 8.3 s after reference time 0.
     assert hit[0] - t_ref0 == pytest.approx(8.3, abs=0.15)
     assert collisions == 1, collisions
+    # The simulator's sim/obstacles: the obstacle with its velocity, (x, y) at its stamp; the
+    # summary's clearance is against it where it is at each sample (here: the hit).
+    sim_msg = bag['/sim/obstacles'][-1][1]           # the last: still ones before the start
+    (o,) = sim_msg.obstacles
+    assert (o.x, o.y, o.radius, o.vx, o.vy) == (4.0, -4.65, 0.3, 0.0, 0.5)
+    age = truth[:, 0] - stamp(sim_msg.header)
+    true_gap = np.hypot(truth[:, 1] - 4.0, truth[:, 2] - (-4.65 + 0.5 * age)) - 0.5
+    summary = json.loads((out / 'summary.json').read_text())
+    assert true_gap.min() < 0.0
+    assert summary['min_obstacle_clearance'] == pytest.approx(true_gap.min(), abs=1e-6)

@@ -255,8 +255,9 @@ class ScenarioRun:
                 raise RunError(f'{run.name}: the planner found no safe path: {traj.status}')
             self.log(f'run_scenario: {run.name}: plan ready (cost {traj.cost:.4f}, solve '
                      f'{traj.solve_time:.2f} s, clearance {traj.min_clearance:.4f} m)')
-            if run.obstacle_velocities:
-                self._start_obstacles(run, traj)
+            if run.obstacle_velocities and not self.common_start:
+                stamp = traj.header.stamp
+                self._start_obstacles(run, stamp.sec + stamp.nanosec * 1e-9)
         # Each controller gets the latched trajectory over its own DDS match with the planner,
         # which may come later than the monitor's: the run starts when all of them track.
         if self.common_start:
@@ -299,17 +300,19 @@ class ScenarioRun:
                    timeout=60.0)
         start = mon.now() + START_LEAD * self.rtf
         for run in self.runs:
+            if run.obstacle_velocities:        # reference time 0 is the common start
+                self._start_obstacles(run, start)
             failed = mon.set_parameters(topic(run.namespace, 'controller_node'),
                                         {'start_time': start})
             if failed:
                 raise RunError(f'{run.name}: could not give the common start time: {failed}')
 
-    def _start_obstacles(self, run: RobotRun, traj: Any) -> None:
+    def _start_obstacles(self, run: RobotRun, stamp: float) -> None:
         """Set the scenario obstacles moving from the start of the robot's reference.
 
-        Scenario obstacles are at their (x, y) at reference time 0: the first plan's stamp.
+        Scenario obstacles are at their (x, y) at reference time 0, clock time ``stamp`` [s]:
+        the common start (the controllers' t0), else the first plan's stamp.
         """
-        stamp = traj.header.stamp.sec + traj.header.stamp.nanosec * 1e-9
         failed = self.monitor.set_parameters(
             topic(run.namespace, 'sim_node'),
             {'obstacles_stamp': stamp, 'obstacle_velocities': run.obstacle_velocities})
