@@ -19,7 +19,7 @@ from wmr_bringup.run_parameters import RobotRun, topic
 # Which node of a robot publishes each of its topics (relative names); nothing else may.
 PUBLISHERS = {
     'odom': 'sim_node', 'sim/ground_truth': 'sim_node', 'sim/collisions': 'sim_node',
-    'sim/robot_collisions': 'sim_node', 'tf': 'sim_node',
+    'sim/robot_collisions': 'sim_node', 'sim/obstacles': 'sim_node', 'tf': 'sim_node',
     'cmd_vel': 'controller_node', 'wmr/events': 'controller_node',
     'wmr/critic': 'controller_node', 'wmr/controller_state': 'controller_node',
     'plan': 'planner_node', 'wmr/trajectory': 'planner_node',
