@@ -96,5 +96,6 @@ def test_nodes_stop_promptly_on_ctrl_c_every_time(ros_domain, module, ready):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-        assert code == 0, (attempt, code)
-        assert took < 3.0, (attempt, took)
+        output = proc.stdout.read()[-3000:]
+        assert code == 0, (attempt, code, output)
+        assert took < 3.0, (attempt, took, output)

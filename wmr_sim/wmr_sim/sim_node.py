@@ -584,6 +584,11 @@ def main(args: list[str] | None = None) -> int:
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while the node was starting (rclpy then fails to
+        # create what it needs): that is a clean stop, not a failure.
     finally:
         if node is not None:
             node.destroy_node()
