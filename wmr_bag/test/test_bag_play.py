@@ -12,7 +12,7 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from wmr_bag.player import parse_remaps, Player
+from wmr_bag.player import parse_remaps, Player, progress_text
 from wmr_bag.reader import BagReader
 from wmr_bag.writer import BagWriter
 from wmr_interfaces.msg import Trajectory, TriggerEvent
@@ -230,3 +230,26 @@ def test_bad_arguments(rclpy_context, tmp_path):
             parse_remaps(['/a=/b'])
     finally:
         node.destroy_node()
+
+
+def test_replay_reports_progress(rclpy_context, tmp_path):
+    """Issue 16 item 11: play reports bag seconds played and to play, and messages so far."""
+    import rclpy.node
+
+    bag = _bag(tmp_path / 'bag', tick_period=0.1, tick_count=20)
+    node = rclpy.node.Node('progress_player', context=rclpy_context)
+    try:
+        reports = []
+        player = Player(node, BagReader(bag), rate=4.0, topics=['/tick'])
+        stats = player.play(progress=lambda *report: reports.append(report))
+    finally:
+        node.destroy_node()
+    assert stats.published == {'/tick': 20}
+    # 1.9 s of bag at rate 4: about 0.5 s of wall time, so the first report and maybe one more.
+    assert reports, 'no progress report'
+    played, total, published = zip(*reports)
+    assert all(t == pytest.approx(1.9) for t in total)
+    assert list(played) == sorted(played) and list(published) == sorted(published)
+    assert 1 <= published[0] <= 20 and played[0] == pytest.approx(0.1 * (published[0] - 1))
+    assert progress_text(5.0, 20.0, 1234) == '5.0/20.0 s (15.0 s left), 1234 messages'
+    assert progress_text(21.0, 20.0, 7) == '21.0/20.0 s (0.0 s left), 7 messages'

@@ -173,11 +173,14 @@ class Player:
         self._clock_pub.publish(msg)
 
     def play(self, should_stop: Callable[[], bool] = lambda: False,
-             spin: Callable[[float], None] | None = None) -> PlayStats:
+             spin: Callable[[float], None] | None = None,
+             progress: Callable[[float, float, int], None] | None = None) -> PlayStats:
         """Publish the bag, blocking, to the end or until asked to stop; return the counts.
 
         ``spin(timeout)`` is called while waiting (e.g. an executor's ``spin_once``), so the
         node keeps serving discovery and services; by default the player just sleeps.
+        ``progress(played, total, published)`` is called about every 0.5 s of wall time with
+        the bag seconds played and to play (of this pass) and the messages published so far.
         """
         stats = PlayStats(published={name: 0 for name in self.publishers})
         start = self.reader.start_ns + self.start_offset_ns
@@ -186,6 +189,9 @@ class Player:
         if not messages:
             return stats
         clock_period = 1.0 / self.clock_hz if self.clock_hz else None
+        total_s = (messages[-1].log_time - start) * 1e-9
+        next_report = time.monotonic()
+        count = 0
         while True:
             origin = time.monotonic_ns()
             next_clock = 0.0
@@ -213,6 +219,10 @@ class Player:
                     # the last millisecond is waited for by polling the clock
                 self.publishers[message.topic].publish(message.data)
                 stats.published[message.topic] += 1
+                count += 1
+                if progress is not None and time.monotonic() >= next_report:
+                    next_report = time.monotonic() + 0.5
+                    progress((message.log_time - bag0) * 1e-9, total_s, count)
             stats.loops += 1
             if not self.loop:
                 break
@@ -228,6 +238,20 @@ class Player:
             left = max(0.0, end - time.monotonic())
             done = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and done
         return done
+
+
+def progress_text(played: float, total: float, published: int) -> str:
+    """Return the status line of a replay: ``5.0/20.0 s (15.0 s left), 1234 messages``."""
+    left = max(0.0, total - played)
+    return f'{played:.1f}/{total:.1f} s ({left:.1f} s left), {published} messages'
+
+
+def play_progress_line(stream: Any) -> Callable[[float, float, int], None]:
+    """Return a ``progress`` callback that rewrites one status line on ``stream``."""
+    def report(played: float, total: float, published: int) -> None:
+        stream.write('\rbag.py play: ' + progress_text(played, total, published) + '  ')
+        stream.flush()
+    return report
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -354,7 +378,10 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
             spin(0.05)
         if getattr(options, 'start_paused', False):
             _wait_for_resume(node, spin, stopped)
-        stats = player.play(should_stop=stopped)
+        report = play_progress_line(sys.stderr) if sys.stderr.isatty() else None
+        stats = player.play(should_stop=stopped, progress=report)
+        if report is not None:
+            print(file=sys.stderr)
         cut_short = stopped()               # a signal during --keep-alive is not a cut
         # Do not exit (destroying the writers) before reliable readers got the last messages.
         player.wait_for_all_acked(timeout=2.0)
