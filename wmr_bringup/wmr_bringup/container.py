@@ -23,6 +23,11 @@ connected, as it does with processes)::
 On SIGINT or SIGTERM the controllers are destroyed first (each sends its zero command), then
 the planners, then the simulators. Exit codes: 0 stopped cleanly; 2 a node refused its
 parameters (one FATAL line naming it) or a bad manifest.
+
+Environment (measurement aids): ``WMR_CONTAINER_EXECUTOR=events`` serves the nodes with
+rclpy's experimental C++ ``EventsExecutor`` instead (Fig. 1 lockstep tracking 1.6 s instead of
+4.5-6.8 s, but the separate recorder then cannot keep up and the bag loses samples, so it is
+not the default); ``WMR_CONTAINER_PROFILE=FILE`` writes a cProfile of the process to FILE.
 """
 
 from __future__ import annotations
@@ -96,7 +101,11 @@ class Container:
 
         # The default context, as in a node's own process (nodes and their threads call
         # rclpy.ok() without a context).
-        self.executor = SingleThreadedExecutor()
+        if os.environ.get('WMR_CONTAINER_EXECUTOR') == 'events':
+            from rclpy.experimental import EventsExecutor
+            self.executor = EventsExecutor()
+        else:
+            self.executor = SingleThreadedExecutor()
         self.nodes: list[tuple[str, Any]] = []
 
     def add(self, entry: dict[str, Any]) -> Any:
@@ -193,4 +202,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
+    if os.environ.get('WMR_CONTAINER_PROFILE'):      # cProfile of the whole process
+        import cProfile
+        cProfile.run('code = main()', os.environ['WMR_CONTAINER_PROFILE'])
+        sys.exit(locals()['code'])
     sys.exit(main())

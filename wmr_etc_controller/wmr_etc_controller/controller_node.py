@@ -35,6 +35,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import rclpy
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -87,16 +88,23 @@ class ControllerNode(Node):
         # Best effort matches both reliable and best-effort odometry publishers.
         sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self._stamped = bool(self._params['enable_stamped_cmd_vel'])
+        # Lockstep runs as fast as the executor: no default QoS-event handlers (each is a
+        # waitable every executor cycle rebuilds, ~10 us each; the peers still warn).
+        quiet = ({'event_callbacks': PublisherEventCallbacks(use_default_callbacks=False)}
+                 if self._params['lockstep'] else {})
+        quiet_sub = ({'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
+                     if self._params['lockstep'] else {})
         self._cmd_pub = self.create_publisher(TwistStamped if self._stamped else Twist,
-                                              'cmd_vel', reliable)
+                                              'cmd_vel', reliable, **quiet)
         self._event_pub = self.create_publisher(TriggerEvent, 'wmr/events',
                                                 QoSProfile(depth=100,
-                                                           reliability=ReliabilityPolicy.RELIABLE))
-        self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', reliable)
+                                                           reliability=ReliabilityPolicy.RELIABLE),
+                                                **quiet)
+        self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', reliable, **quiet)
         self._state_pub = self.create_publisher(String, 'wmr/controller_state', latched)
         # Lockstep: the acknowledgement of each odometry sample the sim waits for.
         self._tick_ack_pub = (self.create_publisher(UInt64MultiArray, 'wmr/tick_ack',
-                                                    reliable)
+                                                    reliable, **quiet)
                               if self._params['lockstep'] else None)
         self._acked_stamp: int | None = None
 
@@ -112,7 +120,7 @@ class ControllerNode(Node):
         if self._params['record_bag']:
             self._open_bag()
 
-        self.create_subscription(Odometry, 'odom', self._on_odom, sensor)
+        self.create_subscription(Odometry, 'odom', self._on_odom, sensor, **quiet_sub)
         # Obstacles for the safety filter: the trajectory's and the latched wmr/obstacles.
         self._obstacles: dict[str, list[tuple[float, ...]]] = {}
         self._obstacle_stamps: dict[str, float | None] = {}

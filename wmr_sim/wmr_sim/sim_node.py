@@ -49,7 +49,7 @@ from geometry_msgs.msg import TransformStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -319,9 +319,9 @@ class SimNode(Node):
         self._lockstep_commands = 0
         self._lockstep_ack: tuple[int, int] | None = None   # (commands, ready) of the sample
         self._lockstep_progress = time.monotonic()
-        self._ack_sub = self.create_subscription(
-            UInt64MultiArray, 'wmr/tick_ack', self._on_tick_ack,
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self._ack_sub = self.create_subscription(  # reliable; no QoS-event waitables
+            UInt64MultiArray, 'wmr/tick_ack', self._on_tick_ack, QoSProfile(depth=10),
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._lockstep_timer = self.create_timer(0.5, self._on_lockstep_idle)
 
     def _on_tick_ack(self, msg: UInt64MultiArray) -> None:
