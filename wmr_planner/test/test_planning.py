@@ -98,6 +98,18 @@ def test_samples_mode_keeps_clearance_and_costs_a_little_more(fig1):
     assert exact.cost <= sampled.cost <= exact.cost * 1.05
 
 
+@pytest.mark.parametrize('name', ['fig1', 'three_obstacles'])
+def test_exact_rows_without_implied_rows_reach_the_same_optimum(name):
+    """``implied_rows=False`` (replans): a third of the rows, (9) still exact between nodes."""
+    scenario = load_scenario(SCENARIOS / f'{name}.yaml')
+    problem = scenario.problem().regrid(60)
+    full = solve(problem, scenario.options)
+    lean = solve(problem, dataclasses.replace(scenario.options, implied_rows=False))
+    _check_plan(lean, problem)  # RK45 oracle: Lemma 1 and (9) between the nodes
+    assert lean.sides == full.sides
+    assert lean.cost == pytest.approx(full.cost, rel=1e-4)
+
+
 def test_no_obstacle_tracks_the_reference_exactly():
     result = plan(LineReference(duration=5.0), [], nodes=20)
     np.testing.assert_allclose(result.trajectory.states, result.reference.states, atol=1e-9)

@@ -86,6 +86,13 @@ class PlannerOptions:
         With 'exact', from a seed: converge first (loosely) on the smooth 'samples' rows,
         then on the exact ones; the result is the same optimum, reached in fewer iterations.
         (Solves warm-started from the coarse grid's solution take the exact rows directly.)
+    implied_rows : bool
+        With 'exact', also the rows at each pair's midpoint and end against the same radius
+        (implied by the interval minimum: the feasible set is unchanged). True (default):
+        a smooth local model of a wrapped arc, fewer iterations at a tight ``ftol``
+        (Fig. 1 at N = 100: 11 instead of 21). False: a third of the rows, so each SLSQP
+        iteration is cheaper; replans take it (at their looser ftol the iterations are
+        about the same; measured: bench_planner.py --replan, CPU p95 at N = 100 -25%).
     time_limit : float or None
         Wall time [s] after which SLSQP is stopped and no further side combination is tried
         (a replan's deadline); None: no limit. The result is still checked against (9).
@@ -113,6 +120,7 @@ class PlannerOptions:
     seed_inflation: float = 0.15
     between: str = 'exact'
     two_phase: bool = True
+    implied_rows: bool = True
     time_limit: float | None = None
     side_ranking: str = 'solve'
 

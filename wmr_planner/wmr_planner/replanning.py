@@ -367,8 +367,10 @@ class ReplanSession:
             limits=config.limits, initial_state=state0, tracks=tracks)
         started = now_ns if clock_ns is None else clock_ns()
         # A replan has a deadline: it refines only the best side combination of the coarse
-        # search and caps SLSQP's iterations (measured: bench_planner.py --replan).
+        # search, caps SLSQP's iterations and drops the implied rows of the exact solve (a
+        # third of the rows: cheaper QPs; measured: bench_planner.py --replan).
         options = dataclasses.replace(config.options, max_refined=1, side_ranking='seed',
+                                      implied_rows=False,
                                       maxiter=min(config.options.maxiter, REPLAN_MAXITER),
                                       ftol=max(config.options.ftol, REPLAN_FTOL),
                                       time_limit=max(3.0 * lead, REPLAN_MIN_TIME))

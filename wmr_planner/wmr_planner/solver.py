@@ -14,7 +14,9 @@
   circle every tau of an interval minimises the distance and the exact row has a kink; the
   exact solve therefore also carries, per pair, the rows at the midpoint and the end of the
   interval against the same ``rho_j``. The interval minimum implies them (the feasible set is
-  unchanged), and they give the QP a smooth local model of the wrapped arc.
+  unchanged), and they give the QP a smooth local model of the wrapped arc. Replans go
+  without them (``PlannerOptions.implied_rows``): at their looser ftol a third of the rows
+  makes each QP cheaper for about the same iterations.
 - **Seeds** go round each chosen obstacle on its chosen side (:func:`side_seed`), fitted by
   Gauss-Newton (:func:`fit_controls`).
 """
@@ -79,22 +81,27 @@ class _Evaluator:
 
     def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
                  pairs: tuple[IndexArray, IndexArray], bounds: FloatArray,
-                 between: str) -> None:
+                 between: str, implied: bool = True) -> None:
         self.tr = tr
         self.u0 = u0.ravel()
         self.M = precond
         k, j = pairs
         self.n_pairs = n = k.size
         self.n_exact = n if between == 'exact' else 0
-        # Rows: [interval minima (exact only)], midpoints, ends.
-        self.k = np.concatenate([k] * (3 if self.n_exact else 2))
-        self.j = np.concatenate([j] * (3 if self.n_exact else 2))
+        # Midpoint (and end) rows: always with 'samples'; implied ones with 'exact'.
+        fixed = implied or between != 'exact'
+        self.n_fixed = n if fixed else 0
+        # Rows: [interval minima (exact only)], [midpoints, ends].
+        copies = (1 if between == 'exact' else 0) + (2 if fixed else 0)
+        self.k = np.concatenate([k] * copies)
+        self.j = np.concatenate([j] * copies)
         rho = tr.rho if self.n_exact else tr.rho + tr.sample_inflation()
         self.rho = rho[self.j]
         # Centres at the rows' times: o_k + V tau (tau: the minimiser, dt / 2, dt).
         self.centre0 = tr.centre0[self.k, self.j]
         self.centre_velocity = tr.centre_velocity[self.k, self.j]
-        self._fixed_tau = np.concatenate([np.full(n, 0.5 * tr.dt), np.full(n, tr.dt)])
+        nf = self.n_fixed
+        self._fixed_tau = np.concatenate([np.full(nf, 0.5 * tr.dt), np.full(nf, tr.dt)])
         self.centre = self.centre0 + self._row_tau(None)[:, None] * self.centre_velocity
         self.moving = tr.moving
         self.before = tr.column_interval[None, :] < self.k[:, None]
@@ -131,19 +138,20 @@ class _Evaluator:
         """``(q, g)`` of every row at the current point (closest points: ``self._tau``)."""
         if self._rows is None:
             arcs, n, ne = self._arcs, self.n_pairs, self.n_exact
-            k = self.k[ne:ne + n]
+            k = self.k[:n]
             q = np.empty((self.n_obs_rows, 2))
             if ne:
                 # Iterates move little: the last minimisers warm-start the closest points.
                 self._tau, q[:ne], _ = self.tr.closest_points(
                     arcs.states, k, arcs.cos[k], arcs.sin[k], arcs.v[k], arcs.w[k],
                     self.j[:ne], self._tau)
-            a, b = arcs.half()[:2]
-            c, s = arcs.cos[k], arcs.sin[k]
-            vh = (0.5 * arcs.dt) * arcs.v[k]
-            q[ne:ne + n, 0] = arcs.states[k, 0] + vh * (c * a[k] - s * b[k])
-            q[ne:ne + n, 1] = arcs.states[k, 1] + vh * (s * a[k] + c * b[k])
-            q[ne + n:] = arcs.states[k + 1, :2]
+            if self.n_fixed:
+                a, b = arcs.half()[:2]
+                c, s = arcs.cos[k], arcs.sin[k]
+                vh = (0.5 * arcs.dt) * arcs.v[k]
+                q[ne:ne + n, 0] = arcs.states[k, 0] + vh * (c * a[k] - s * b[k])
+                q[ne:ne + n, 1] = arcs.states[k, 1] + vh * (s * a[k] + c * b[k])
+                q[ne + n:] = arcs.states[k + 1, :2]
             if self.moving and ne:
                 self.centre = (self.centre0
                                + self._row_tau(self._tau)[:, None] * self.centre_velocity)
@@ -169,15 +177,20 @@ class _Evaluator:
 
     def cons_jac(self, z: FloatArray) -> FloatArray:
         arcs = self._at(z)
+        if not self.n_obs_rows:
+            return self._jac
         q, _ = self._obstacle_rows()
         n, ne = self.n_pairs, self.n_exact
-        k = self.k[ne:ne + n]
+        k = self.k[:n]
         wv = (q - self.centre) / self.rho[:, None]
         c, s, v = arcs.cos[k], arcs.sin[k], arcs.v[k]
-        d_v, d_w = arcs.sensitivities()
-        dv_h, dw_h = displacement_sensitivities(c, s, v, None, self._half,
-                                                tuple(t[k] for t in arcs.half(True)))
-        parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
+        parts_v: list[FloatArray] = []
+        parts_w: list[FloatArray] = []
+        if self.n_fixed:
+            d_v, d_w = arcs.sensitivities()
+            dv_h, dw_h = displacement_sensitivities(c, s, v, None, self._half,
+                                                    tuple(t[k] for t in arcs.half(True)))
+            parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
         if ne:
             tau = self._tau
             assert tau is not None, 'the exact rows set their minimisers (_obstacle_rows)'
@@ -283,7 +296,8 @@ def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
             order = sorted(pairs)
             k = np.array([p[0] for p in order], dtype=np.intp)
             j = np.array([p[1] for p in order], dtype=np.intp)
-            ev = _Evaluator(tr, u_base, precond, (k, j), bounds, between)
+            ev = _Evaluator(tr, u_base, precond, (k, j), bounds, between,
+                            options.implied_rows)
             constraints = ([{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}]
                            if ev.rows else [])
             res = minimize(ev.fun, z, jac=ev.grad, method='SLSQP', constraints=constraints,
@@ -314,7 +328,8 @@ def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
         g_all = tr.all_clearances(u, states, screen=0.0)
     min_g = float(np.min(g_all)) if g_all.size else math.inf
     feasible = bool(min_g >= -options.clearance_tolerance and np.all(np.isfinite(u)))
-    rows = len(pairs) * (3 if phases[-1][0] == 'exact' else 2) + bounds.shape[0]
+    per_pair = (3 if options.implied_rows else 1) if phases[-1][0] == 'exact' else 2
+    rows = len(pairs) * per_pair + bounds.shape[0]
     return SolveOutcome(u, tr.objective(u, states), converged, status, iterations, feasible,
                         min_g, rows, time.perf_counter() - t0)
 
