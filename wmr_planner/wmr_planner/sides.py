@@ -42,8 +42,10 @@ RIGHT = -1
 SIDE_NAMES = {LEFT: 'left', RIGHT: 'right'}
 # Row buffer [m] of solves warm-started from the coarse grid's solution: the fine optimum is
 # within centimetres of it, and fewer rows make each SLSQP iteration cheaper (its QP grows
-# with the rows); constraint generation adds any pair that the solve still violates.
-_WARM_BUFFER = 0.2
+# with the rows); constraint generation adds any pair that the solve still violates
+# (0.2 -> 0.1, measured: three obstacles N = 100 CPU 97-102 -> 86-87 ms, same cost; replans
+# CPU p95 N = 100 60-63 -> 49-56 ms).
+_WARM_BUFFER = 0.1
 # Coarse solves only rank side combinations and seed the fine ones: they stop at this change
 # of the cost relative to its scale (the seed's cost; at least 1e-6 absolute).
 _COARSE_RTOL = 1e-4
