@@ -37,8 +37,9 @@ DEVIATION = 0.2
 #: SLSQP iterations per solve of a replan (at most).
 REPLAN_MAXITER = 100
 #: SLSQP's ftol in a replan (at least): its last iterations change the cost (7) by less
-#: (measured: bench_planner.py --replan, p50 CPU 44 -> 39 ms at N = 100).
-REPLAN_FTOL = 1e-7
+#: (measured: bench_planner.py --replan at N = 100: 1e-9 -> 1e-7 p50 CPU 44 -> 39 ms;
+#: 1e-7 -> 1e-6 p50 / p95 33 / 59 -> 26-28 / 44-48 ms, costs at most 1.5e-6 relative higher).
+REPLAN_FTOL = 1e-6
 #: A replan may always take this long [s] (its time limit: 3 x its lead, at least this).
 REPLAN_MIN_TIME = 1.0
 
