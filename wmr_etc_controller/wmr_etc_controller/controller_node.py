@@ -101,7 +101,8 @@ class ControllerNode(Node):
                                                            reliability=ReliabilityPolicy.RELIABLE),
                                                 **quiet)
         self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', reliable, **quiet)
-        self._state_pub = self.create_publisher(String, 'wmr/controller_state', latched)
+        self._state_pub = self.create_publisher(String, 'wmr/controller_state', latched,
+                                                **quiet)
         # Lockstep: the acknowledgement of each odometry sample the sim waits for.
         self._tick_ack_pub = (self.create_publisher(UInt64MultiArray, 'wmr/tick_ack',
                                                     reliable, **quiet)
@@ -125,13 +126,14 @@ class ControllerNode(Node):
         self._obstacles: dict[str, list[tuple[float, ...]]] = {}
         self._obstacle_stamps: dict[str, float | None] = {}
         self._robot_radius = 0.0
-        self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
+        self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched,
+                                 **quiet_sub)
         self._set_obstacles('parameter', self._parameter_obstacles())
         if self._params['reference_source'] == 'trajectory':
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
-                                     latched)
+                                     latched, **quiet_sub)
         else:
-            self.create_subscription(Path, 'plan', self._on_path, latched)
+            self.create_subscription(Path, 'plan', self._on_path, latched, **quiet_sub)
         period = min(0.1, 0.5 * float(self._params['odom_timeout']))
         self._watchdog = self.create_timer(period, self._on_watchdog)
         self._set_state('waiting_for_reference')
