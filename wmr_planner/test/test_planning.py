@@ -110,6 +110,12 @@ def test_exact_rows_without_implied_rows_reach_the_same_optimum(name):
     assert lean.cost == pytest.approx(full.cost, rel=1e-4)
 
 
+@pytest.mark.parametrize('name', ['side_search', 'two_phase', 'implied_rows'])
+def test_boolean_options_must_be_booleans(name):
+    with pytest.raises(PlanningError, match=f'option {name} must be true or false'):
+        PlannerOptions(**{name: 'no'})
+
+
 def test_no_obstacle_tracks_the_reference_exactly():
     result = plan(LineReference(duration=5.0), [], nodes=20)
     np.testing.assert_allclose(result.trajectory.states, result.reference.states, atol=1e-9)

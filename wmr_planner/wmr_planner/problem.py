@@ -129,6 +129,10 @@ class PlannerOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise PlanningError(f'option {name} must be a positive integer, got {value!r}')
+        for name in ('side_search', 'two_phase', 'implied_rows'):
+            if not isinstance(getattr(self, name), bool):
+                raise PlanningError(f'option {name} must be true or false, got '
+                                    f'{getattr(self, name)!r}')
         for name in ('ftol', 'constraint_buffer', 'clearance_tolerance'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):

@@ -32,7 +32,8 @@ Format (every field; defaults in brackets)::
       weights: {w_p: 1.0, w_theta: 0.1, w_v: 0.1, w_omega: 0.1}   # (> 0) [these]
       # and any PlannerOptions field: maxiter, ftol, side_search, max_side_combinations,
       # side_tolerance, max_refined, coarse_nodes, constraint_buffer, clearance_tolerance,
-      # max_rounds, seed_inflation, between, two_phase, time_limit, side_ranking
+      # max_rounds, seed_inflation, between, two_phase, implied_rows, time_limit,
+      # side_ranking
     controller: {lane_half_width: 0.4}   # controller_node parameters, passed through [{}]
     sim: {}                              # sim_node parameters, passed through [{}]
     robots:                          # optional: several robots, each planned on its own
