@@ -445,9 +445,11 @@ def test_a_stalled_physics_thread_catches_up_on_the_system_clock(harness):
     assert np.all(np.diff(stamps) == 10_000_000), "the physics re-anchored: time was dropped"
     assert h.sim.dropped_steps == 0 and h.sim.lag_events == 0
     assert h.sim.late_events >= 1
-    # Moving at 0.5 m/s throughout: x grows by 0.5 m/s over the stamps, stall included.
+    # Moving at 0.5 m/s throughout: x grows by 0.5 m/s over the stamps, stall included. The
+    # first moving interval may be partial (the command acts from the next physics step, which
+    # can fall inside an odometry period), so the speed is measured from its end.
     moving = np.flatnonzero(np.diff(poses[:, 0]) > 0)
-    first, last = moving[0], moving[-1] + 1
+    first, last = moving[0] + 1, moving[-1] + 1
     speed = (poses[last, 0] - poses[first, 0]) / ((stamps[last] - stamps[first]) * 1e-9)
     assert speed == pytest.approx(0.5, rel=1e-6)
     assert (stamps[last] - stamps[first]) * 1e-9 > 0.9
