@@ -530,8 +530,8 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
                 continue
             # Asked to stop, it did not exit cleanly (a crash on shutdown, or it had to be
             # killed): the run failed even if the trajectory was done.
-            print(f'run_scenario: {child.name} exited with code {code} when stopped; see '
-                  f'{child.log_path}', file=sys.stderr)
+            print(f'run_scenario: {child.name} exited with code {code} when stopped; last '
+                  f'lines of {child.log_path}:\n{child.log_tail()}', file=sys.stderr)
             status = status or 1
         print(f'run_scenario: logs in {out / "logs"}', flush=True)
         if not (out / 'bag' / 'metadata.yaml').exists():

@@ -240,6 +240,12 @@ def main(args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while a callback ran (rclpy then fails in what it
+        # was doing): that is a clean stop, not a failure.
+        rclpy.logging.get_logger('safety_filter_node').info(f'stopped during {exc!r}')
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

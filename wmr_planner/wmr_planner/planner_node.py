@@ -497,6 +497,12 @@ def main(args: list[str] | None = None) -> int:
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while the node started or a callback ran (rclpy
+        # then fails in what it was doing): that is a clean stop, not a failure.
+        rclpy.logging.get_logger('planner_node').info(f'stopped during {exc!r}')
     finally:
         if node is not None:
             node.destroy_node()
