@@ -43,8 +43,11 @@ class RobotSetup:
     sim : SimulatorConfig
     odom_every : int
         Physics steps per odometry sample (``physics_rate / odom_rate``).
-    obstacles : tuple of rows (x, y, R, ...)
-        The simulator's obstacles [m] (as its ``obstacles`` parameter gives them).
+    obstacles : tuple of rows (x, y, R, vx, vy)
+        The simulator's obstacles [m, m/s] (its ``obstacles`` parameter) with their constant
+        velocities (the scenario's, as ``run_scenario.py`` sets ``obstacle_velocities``, else
+        the ``sim:`` mapping's; 0: still); ``(x, y)`` is the centre at the start of the
+        trajectory (reference time 0, t0), so obstacle j is at ``(x, y) + (vx, vy)(t - t0)``.
     controller : ControllerConfig
     lane_half_width : float
         r_hw of eq. (15), as run_scenario gives it to the summary [m].
@@ -161,10 +164,40 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
         flat = [float(a) for a in (cvalues.get('obstacles') or [])]
         own = tuple((flat[i], flat[i + 1], flat[i + 2]) for i in range(0, len(flat) - 2, 3))
         setups.append(RobotSetup(
-            robot.name, sim_config, int(settings.odom_every),
-            tuple(tuple(float(a) for a in row) for row in settings.obstacles), config,
-            float(lane), float(robot.radius), float(scenario.margin), own))
+            robot.name, sim_config, int(settings.odom_every), moving_obstacles(run, settings),
+            config, float(lane), float(robot.radius), float(scenario.margin), own))
     return setups
+
+
+def moving_obstacles(run: Any, settings: Any) -> tuple[tuple[float, ...], ...]:
+    """The simulator's obstacle rows ``(x, y, R, vx, vy)``, centres at reference time 0.
+
+    Velocities as the node pipeline gives them: the scenario's (``run_scenario.py`` sets
+    ``obstacle_velocities`` with ``obstacles_stamp`` = the common start, t0), else the ``sim:``
+    mapping's ``obstacle_velocities`` (from the start of the simulation: t0 in a sweep).
+
+    Raises
+    ------
+    ValueError
+        Velocities that do not match the obstacles one to one, or an ``obstacles_stamp``
+        (a clock time, which a sweep has no clock for) with moving obstacles.
+    """
+    rows = [tuple(float(a) for a in row[:3]) for row in settings.obstacles]
+    flat = [float(v) for v in run.obstacle_velocities]
+    if flat:
+        if len(flat) != 2 * len(rows):
+            raise ValueError(f'sim_node: {len(flat) // 2} scenario obstacle velocities for '
+                             f'{len(rows)} simulator obstacles (sim.obstacles replaces the '
+                             'scenario\'s obstacles; give sim.obstacle_velocities with it)')
+        velocities = list(zip(flat[0::2], flat[1::2]))
+    else:
+        velocities = [tuple(map(float, v)) for v in settings.obstacle_velocities]
+        velocities = velocities or [(0.0, 0.0)] * len(rows)
+        if any(v != (0.0, 0.0) for v in velocities) and settings.obstacles_stamp != 0.0:
+            raise ValueError(f'sim_node: obstacles_stamp = {settings.obstacles_stamp:g} is a '
+                             'clock time, not supported by a sweep (its moving obstacles are '
+                             'at their x, y at the start); remove it')
+    return tuple(row + (float(vx), float(vy)) for row, (vx, vy) in zip(rows, velocities))
 
 
 def check_setup(setup: RobotSetup) -> None:

@@ -132,8 +132,10 @@ def run_data(run: SimulatedRun, trajectory: TimedTrajectory, setup: Any) -> RunD
     data.collisions = int(run.collisions)
     data.trajectory = trajectory
     data.plan_xy = trajectory.states[:, :2]
-    rows = np.array(setup.obstacles, dtype=float)
-    data.obstacles = rows[:, :3] if rows.size else np.zeros((0, 3))
+    # The trajectory message's obstacles: (x, y) at reference time 0 (t0) with (vx, vy).
+    rows = np.array(setup.obstacles, dtype=float).reshape(-1, 5)
+    data.obstacles = rows[:, :3]
+    data.obstacle_velocities = rows[:, 3:5]
     data.robot_radius = float(setup.robot_radius)
     data.margin = float(setup.margin)
     events = run.events
@@ -153,17 +155,29 @@ def run_data(run: SimulatedRun, trajectory: TimedTrajectory, setup: Any) -> RunD
     return data
 
 
-def run_robot(setup: Any, plan: PlanInfo) -> dict[str, Any]:
-    """Close the loop for one robot on its plan; return its summary (summary.json's keys)."""
-    simulator = Simulator(setup.sim, setup.obstacles)
+def simulate_robot(setup: Any, plan: PlanInfo) -> SimulatedRun:
+    """Close the loop for one robot on its plan (:func:`run_simulated`).
+
+    The obstacles move as in the node pipeline: the simulator's from their ``(x, y)`` at the
+    start of the trajectory (t0, the simulator's clock at the first sample), and the safety
+    filter's are the trajectory message's, ``(x, y, R, vx, vy)`` at reference time 0.
+    """
+    rows = np.array(setup.obstacles, dtype=float).reshape(-1, 5)
+    simulator = Simulator(setup.sim)
+    simulator.set_obstacles(rows[:, :3], rows[:, 3:5], simulator.time)
     controller = EtcController(setup.controller)
     # The safety filter's obstacles, as controller_node gets them: the trajectory message's
     # (the scenario's, from the planner) and its own obstacles parameter.
-    controller.set_obstacles('trajectory', [tuple(row[:3]) for row in setup.obstacles])
+    controller.set_obstacles('trajectory', [tuple(row) for row in rows.tolist()])
     if setup.controller_obstacles:
         controller.set_obstacles('parameter', list(setup.controller_obstacles))
-    run = run_simulated(controller, simulator, plan.trajectory, setup.odom_every,
-                        robot_radius=setup.robot_radius)
+    return run_simulated(controller, simulator, plan.trajectory, setup.odom_every,
+                         robot_radius=setup.robot_radius)
+
+
+def run_robot(setup: Any, plan: PlanInfo) -> dict[str, Any]:
+    """Close the loop for one robot on its plan; return its summary (summary.json's keys)."""
+    run = simulate_robot(setup, plan)
     summary = summarize(run_data(run, plan.trajectory, setup), setup.lane_half_width)
     summary['commands'] = int(run.commands)
     summary['done'] = bool(run.done)
