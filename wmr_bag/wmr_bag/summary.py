@@ -29,14 +29,21 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
   obstacles at reference time 0, t0). Moving obstacles come from ``sim/obstacles`` (the
   simulator's truth) when the bag has it, else from the trajectory and ``wmr/obstacles``;
   still ones (``vx = vy = 0``, and all of a bag recorded before the velocities) from every
-  source, as before. Each obstacle counts on every tick, from the first tick on;
+  source, as before. Each tick is measured against the obstacle set in force at that tick:
+  of each source (``wmr/trajectory``, ``wmr/obstacles``, ``sim/obstacles``) its latest
+  message received at or before the tick's sample (the bag's log times: a message replaces
+  its source's previous set from there on), the sources' sets together; a source's first
+  message counts from the start of the bag when it was received or stamped before the
+  tracking began (t0: a latched set the recorder may have got late). A moving obstacle of a
+  trajectory message is at its ``(x, y)`` at that plan's reference time (``t0 +
+  reference_time``: a replan's obstacles are at its switch time);
 - lane half-width r_hw (eq. 15): given, or inferred from the events as the median of
   ``h_cbf + |eps_lat|``, eps_lat the lateral error in the frame of zeta'_d(t_k);
 - per-tick safety (issue 11), at every ground-truth sample in the tracking window:
   ``h_lane = r_hw - dist(p, path)`` with the distance to the planned path zeta'_d as a curve
   (dense polyline of its exact arcs, extended along its end tangents), and the obstacle
-  clearance against every obstacle known to the run: the trajectory's, the latched
-  ``wmr/obstacles`` and ``sim/obstacles`` (ObstacleArray; the simulator's own, when it
+  clearance against the obstacles in force at that sample (above): the trajectory's, the
+  latched ``wmr/obstacles`` and ``sim/obstacles`` (ObstacleArray; the simulator's own, when it
   publishes them); ``lane_exits`` counts entries into ``h_lane < 0``;
 - ``filter_infeasible``: events with reason 'infeasible' (the safety filter found no input).
 """
@@ -51,6 +58,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from wmr_bag.clearance import (obstacle_clearance, obstacle_periods,  # noqa: F401
+                               obstacle_tracks, track_clearance)
 from wmr_bag.reader import BagReader
 from wmr_common.unicycle import TimedTrajectory, wrap_angle
 
@@ -113,6 +122,12 @@ class RunData:
     moving_obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
     #: True when the bag holds ``sim/obstacles`` (then its moving obstacles are the truth).
     simulator_obstacles: bool = False
+    #: The obstacles with the stamps between which they are in force (:func:`load_run`),
+    #: rows ``[x, y, R, vx, vy, s, start, end]``: centre ``(x, y) + (vx, vy)(t - s)``, counted
+    #: at the samples with ``start <= t < end`` (stamp clock; +-inf: open). None (a RunData
+    #: made by hand): ``obstacles``, ``extra_obstacles`` and ``moving_obstacles`` count on
+    #: every tick.
+    obstacle_periods: FloatArray | None = None
     robot_radius: float = 0.0
     margin: float = 0.0
     event_stamp: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
@@ -165,6 +180,9 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     plans: list[tuple[float, TimedTrajectory]] = []
     extra: list[tuple[float, float, float]] = []
     moving: dict[str, list[tuple[float, ...]]] = {'wmr/obstacles': [], 'sim/obstacles': []}
+    # Every obstacles message: (source, log time [ns], header stamp, rows (x, y, R, vx, vy, s)).
+    sets: list[tuple[str, int, float, list[tuple[float, ...]]]] = []
+    received: dict[str, list[tuple[float, int]]] = {'odom': [], 'sim/ground_truth': []}
     for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
         kind = names[message.topic]
         if kind in ('odom', 'sim/ground_truth'):
@@ -172,6 +190,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             row = (_stamp(msg.header), pose.position.x, pose.position.y, _yaw(pose.orientation),
                    twist.linear.x, twist.angular.z)
             (odom if kind == 'odom' else truth).append(row)
+            received[kind].append((row[0], message.log_time))
         elif kind == 'sim/collisions':
             run.collisions = max(int(msg.data), run.collisions or 0)
         elif kind == 'sim/robot_collisions':
@@ -188,19 +207,27 @@ def load_run(path: str | os.PathLike, namespace: str = '',
                     np.column_stack([msg.v, msg.omega]))))
             except ValueError as err:
                 problems.append(f'trajectory message unusable: {err}')
+            # (x, y) at the plan's reference time (t0 + reference_time; s filled in below).
+            sets.append(('trajectory', message.log_time, _stamp(msg.header), [
+                (float(o.x), float(o.y), float(o.radius), float(getattr(o, 'vx', 0.0)),
+                 float(getattr(o, 'vy', 0.0)), float(getattr(msg, 'reference_time', 0.0)))
+                for o in msg.obstacles]))
         elif kind == 'wmr/events':
             events.append(msg)
         elif kind == 'wmr/critic':
             critic.append(msg)
         elif kind in ('wmr/obstacles', 'sim/obstacles'):
             run.simulator_obstacles |= kind == 'sim/obstacles'
+            rows: list[tuple[float, ...]] = []
             for o in msg.obstacles:
                 circle = (float(o.x), float(o.y), float(o.radius))
                 vx, vy = float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))
+                rows.append(circle + (vx, vy, _stamp(msg.header)))
                 if vx or vy:
-                    moving[kind].append(circle + (vx, vy, _stamp(msg.header)))
+                    moving[kind].append(rows[-1])
                 else:
                     extra.append(circle)
+            sets.append((kind, message.log_time, _stamp(msg.header), rows))
     if odom:
         arr = np.array(sorted(odom), dtype=np.float64)
         run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
@@ -243,6 +270,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         run.extra_obstacles = np.array(sorted(set(extra)), dtype=float).reshape(-1, 3)
     tracks = moving['sim/obstacles' if run.simulator_obstacles else 'wmr/obstacles']
     run.moving_obstacles = np.array(sorted(set(tracks)), dtype=float).reshape(-1, 6)
+    samples = received['sim/ground_truth'] or received['odom']
+    run.obstacle_periods = obstacle_periods(run, sets, samples)
     run.bag_duration = reader.duration_ns * 1e-9
     return run
 
@@ -298,45 +327,6 @@ def all_obstacles(run: RunData) -> FloatArray:
     rows |= {tuple(float(v) for v in row) for row in run.extra_obstacles}
     rows |= {tuple(float(v) for v in row[:3]) for row in run.moving_obstacles}
     return np.array(sorted(rows), dtype=float).reshape(-1, 3)
-
-
-def obstacle_tracks(run: RunData) -> FloatArray:
-    """Return the obstacles of the clearance, rows ``[x, y, R, vx, vy, s]``, (M, 6).
-
-    Centre ``(x, y) + (vx, vy)(t - s)`` at clock time t (module docstring); still obstacles
-    have ``vx = vy = 0`` and ``s = 0``. The trajectory's moving obstacles are at reference
-    time 0 (``s = t0``), counted only when the bag has no ``sim/obstacles``.
-    """
-    vel = run.obstacle_velocities
-    if vel.shape[0] != run.obstacles.shape[0]:
-        vel = np.zeros((run.obstacles.shape[0], 2))
-    still_rows = run.obstacles[~np.any(vel != 0.0, axis=1)]
-    rows = {tuple(float(v) for v in row) + (0.0, 0.0, 0.0)
-            for part in (still_rows, run.extra_obstacles) for row in part}
-    rows |= {tuple(float(v) for v in row) for row in run.moving_obstacles}
-    moving = np.any(vel != 0.0, axis=1)
-    if np.any(moving) and not run.simulator_obstacles:
-        t0 = run.t0 if run.t0 is not None else 0.0
-        rows |= {tuple(float(v) for v in row) + tuple(float(v) for v in w) + (t0,)
-                 for row, w in zip(run.obstacles[moving], vel[moving])}
-    return np.array(sorted(rows), dtype=float).reshape(-1, 6)
-
-
-def track_clearance(t: FloatArray, points: FloatArray, tracks: FloatArray,
-                    robot_radius: float) -> FloatArray:
-    """Gap ``|p_k - c_j(t_k)| - (R_j + r)`` of points (K, 2) at times t (K,) [m], (K, M).
-
-    ``tracks`` as :func:`obstacle_tracks`: obstacle j at ``(x, y) + (vx, vy)(t - s)``.
-    """
-    tracks = np.asarray(tracks, dtype=float).reshape(-1, 6)
-    age = np.asarray(t, dtype=float)[:, None] - tracks[None, :, 5]
-    moving = np.any(tracks[:, 3:5] != 0.0, axis=1)
-    age = np.where(moving[None, :], age, 0.0)
-    cx = tracks[None, :, 0] + tracks[None, :, 3] * age
-    cy = tracks[None, :, 1] + tracks[None, :, 4] * age
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    return (np.hypot(p[:, None, 0] - cx, p[:, None, 1] - cy)
-            - (tracks[None, :, 2] + robot_radius))
 
 
 #: Segments per bounding disc in :func:`path_distance`'s pruning (measured best for Fig. 1).
@@ -407,10 +397,9 @@ def tick_safety(run: RunData, lane_half_width: float | None) -> dict[str, Any]:
     window = np.ones(stamps.shape[0], dtype=bool)
     if t0 is not None and end is not None:
         window = (stamps >= t0 - 1e-6) & (stamps <= t0 + end + 1e-6)
-    tracks = obstacle_tracks(run)
-    if tracks.size:
-        out['min_obstacle_clearance'] = float(
-            np.min(track_clearance(stamps, path[:, :2], tracks, run.robot_radius)))
+    _, gaps = obstacle_clearance(run)
+    if np.any(np.isfinite(gaps)):
+        out['min_obstacle_clearance'] = float(np.min(gaps))
     if lane_half_width is None or run.trajectory is None or not np.any(window):
         return out
     h = lane_half_width - path_distance(path[window, :2], run.trajectory)
