@@ -15,6 +15,12 @@ is taken if it is listed (``--topics`` or positionally), or ``--all`` is given, 
 match); then it is dropped if ``--exclude-regex`` is found in its name. Hidden topics (a name
 part starting with ``_``) are taken only when listed by name. ``--qos-profile-overrides-path``
 gives the subscription QoS of named topics (a YAML mapping topic -> profile, as rosbag2's).
+
+Throughput. A callback also takes what else is queued on its topic (:func:`take_queued`, up to
+:data:`DRAIN_BATCH`): one executor wait per message limited the recorder to about 5000
+messages/s, less than a lockstep run publishes. On SIGINT/SIGTERM (or ``--duration``) the
+recorder first writes every message its readers still hold (:meth:`Recorder.drain`), then
+finalises the bag.
 """
 
 from __future__ import annotations
@@ -132,6 +138,29 @@ def load_qos_overrides(path: str) -> dict[str, dict[str, Any]]:
     return {str(topic): qos_mod.normalize_profile(p) for topic, p in data.items()}
 
 
+#: Messages a subscription callback takes from its queue beyond the one it was called with,
+#: at most, before the executor serves the other topics.
+DRAIN_BATCH = 256
+
+
+def take_queued(subscription: Any, record: Callable[[bytes, dict], None],
+                limit: int | None) -> int:
+    """Take queued messages of a raw subscription (at most ``limit``); return the count.
+
+    What the executor does per message (``take_message`` under the handle), without a wait
+    set per message; each ``(data, info)`` goes to ``record``.
+    """
+    handle, taken = subscription.handle, 0
+    while limit is None or taken < limit:
+        with handle:
+            got = handle.take_message(subscription.msg_type, True)
+        if got is None:
+            break
+        record(got[0], got[1])
+        taken += 1
+    return taken
+
+
 class Recorder:
     """Subscribe to the selected topics of ``node``'s graph and write them to ``writer``.
 
@@ -178,6 +207,7 @@ class Recorder:
         self.qos_overrides = {node.resolve_topic_name(t): qos_mod.normalize_profile(p)
                               for t, p in (qos_overrides or {}).items()}
         self.subscriptions: dict[str, Any] = {}
+        self._record: dict[str, Callable[[bytes, dict], None]] = {}
         self.counts: dict[str, int] = {}
         self.failed: dict[str, str] = {}
         self._on_problem = on_problem or (lambda text: node.get_logger().warning(text))
@@ -229,7 +259,7 @@ class Recorder:
         self.counts[name] = 0
         writer, clock, counts = self.writer, self._clock, self.counts
 
-        def callback(data: bytes, info: dict) -> None:
+        def record(data: bytes, info: dict) -> None:
             stamp = clock.now().nanoseconds
             published = info.get('source_timestamp') or stamp
             writer.write(name, data, stamp, published)
@@ -240,14 +270,44 @@ class Recorder:
                 except Exception:  # noqa: BLE001 - the bag comes first; a sink may fail
                     pass
 
+        def callback(data: bytes, info: dict) -> None:
+            record(data, info)
+            # Take what else is queued on this topic now: one executor wait per message
+            # (rebuilding the wait set) is what limited the recorder to ~5000 messages/s.
+            take_queued(subscription, record, DRAIN_BATCH)
+
         override = self.qos_overrides.get(name)
-        self.subscriptions[name] = self.node.create_subscription(
+        subscription = self.node.create_subscription(
             msg_class, name, callback,
             subscription_qos(offered) if override is None else profile_to_qos(override),
             raw=True)
+        self.subscriptions[name] = subscription
+        self._record[name] = record
         latched = all(p['durability'] == 'transient_local' for p in offered)
         self.node.get_logger().info(
             f'recording {name} [{type_name}]' + (' (transient-local)' if latched else ''))
+
+    def drain(self, quiet: float = 0.2, limit: float = 10.0) -> int:
+        """Record what the subscriptions still hold; return how many messages that was.
+
+        Called on stop (the runner stops the recorder last): every message DDS delivered
+        to the recorder's readers and not taken yet is written, until none arrived for
+        ``quiet`` seconds (or ``limit`` seconds passed).
+        """
+        taken, idle_since = 0, time.monotonic()
+        end = idle_since + limit
+        while time.monotonic() < end:
+            batch = sum(take_queued(self.subscriptions[name], record, None)
+                        for name, record in self._record.items())
+            taken += batch
+            now = time.monotonic()
+            if batch:
+                idle_since = now
+            elif now - idle_since >= quiet:
+                break
+            else:
+                time.sleep(0.02)
+        return taken
 
     def close(self) -> None:
         """Stop recording: destroy the subscriptions and the discovery timer."""
@@ -255,6 +315,7 @@ class Recorder:
         for sub in self.subscriptions.values():
             self.node.destroy_subscription(sub)
         self.subscriptions.clear()
+        self._record.clear()
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -382,6 +443,12 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         pass
     finally:
         if recorder is not None:
+            try:
+                if code == 0:      # not after a write failed (e.g. a full disk)
+                    recorder.drain()
+            except Exception as err:  # noqa: BLE001 - the bag is finalised regardless
+                print(f'bag.py record: could not take the queued messages: {err}',
+                      file=sys.stderr)
             recorder.close()
         if writer is not None:
             try:
