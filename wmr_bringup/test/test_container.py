@@ -51,6 +51,20 @@ def test_manifest_round_trip(tmp_path):
     assert not (tmp_path / 'm.yaml.tmp').exists()
 
 
+def test_executor_from_the_manifest_or_the_environment(tmp_path):
+    entries = [{'kind': 'sim', 'name': 's'}]
+    plain = container.write_manifest(tmp_path / 'plain.yaml', entries)
+    events = container.write_manifest(tmp_path / 'events.yaml', entries, executor='events')
+    assert container.read_executor(plain, {}) == 'single'
+    assert container.read_executor(events, {}) == 'events'
+    assert container.read_executor(events, {'WMR_CONTAINER_EXECUTOR': 'single'}) == 'single'
+    bad = container.write_manifest(tmp_path / 'bad.yaml', entries, executor='multi')
+    with pytest.raises(container.ManifestError, match="executor.*'multi'"):
+        container.read_executor(bad, {})
+    with pytest.raises(container.ManifestError, match='WMR_CONTAINER_EXECUTOR'):
+        container.read_executor(plain, {'WMR_CONTAINER_EXECUTOR': 'fast'})
+
+
 def test_two_robots_in_one_process_complete_fig1(tmp_path):
     out = tmp_path / 'run'
     env = dict(os.environ)

@@ -3,10 +3,11 @@
 Fig. 1 with odometry noise (so that the seed matters), three runs: seeds 7, 7 and 8. The
 oracles: the controller's own bag (what it published, recorded by itself, lossless) of the two
 runs with seed 7 is identical field by field, wall-time fields aside; the recorded odometry and
-ground truth agree wherever both runs have a sample of the same stamp (the recorder may drop
-samples under load: it is not part of the handshake); seed 8 gives other odometry; and the
-figures agree with the ROS-free sweep of the same scenario (same cores, no ROS), events within
-5 %.
+ground truth agree wherever both runs have a sample of the same stamp; seed 8 gives other
+odometry; and the figures agree with the ROS-free sweep of the same scenario (same cores, no
+ROS), events within 5 %. The recorder is not part of the handshake, yet its bag is lossless:
+every odometry and ground-truth tick (consecutive stamps), and every command, event and critic
+update of the controller's own bag.
 """
 
 import json
@@ -81,6 +82,37 @@ def test_same_seed_same_odometry_other_seed_other_odometry(runs):
     _, pa, pc = common(a, c, 'odom', 'odom_t')
     # Seed 8 draws other noise: the poses differ by about the noise, not bit for bit.
     assert np.median(np.abs(pa[:, 0] - pc[:, 0])) > 0.1 * NOISE
+
+
+def _payloads(bag_dir, topic):
+    from mcap.reader import make_reader
+
+    found = []
+    for path in sorted(pathlib.Path(bag_dir).glob('*.mcap')):
+        with open(path, 'rb') as stream:
+            for _, channel, message in make_reader(stream).iter_messages():
+                if channel.topic == topic:
+                    found.append((message.publish_time, message.data))
+    return [data for _, data in sorted(found)]
+
+
+def test_the_recorders_bag_has_every_message(runs):
+    _, out = runs
+    for name in 'abc':
+        bag, own = out[name] / 'bag', out[name] / 'controller_bags' / 'fig1'
+        run = load_run(bag)
+        for stamps in (run.odom_t, run.truth_t):        # every physics tick, no gap
+            ticks = np.unique(np.round(stamps / 0.01).astype(int))
+            assert ticks.size > 2000 and np.array_equal(
+                ticks, np.arange(ticks[0], ticks[0] + ticks.size)), (name, ticks.size)
+        commands = _payloads(own, '/cmd_vel')
+        assert len(commands) > 20
+        assert _payloads(bag, '/cmd_vel') == commands, name
+        for topic in ('/wmr/events', '/wmr/critic'):
+            assert len(_payloads(bag, topic)) == len(_payloads(own, topic)) > 20, (name, topic)
+        assert np.array_equal(run.event_time, _events(out[name]).event_time), name
+        summary = json.loads((out[name] / 'summary.json').read_text())
+        assert not [p for p in summary['problems'] if 'gap' in p], summary['problems']
 
 
 def test_lockstep_summary_and_the_sweep_agree(runs, tmp_path):

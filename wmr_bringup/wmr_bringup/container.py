@@ -19,15 +19,21 @@ connected, as it does with processes)::
       - {kind: sim, name: robot1.sim_node, namespace: /robot1, params_file: ...}
       - {kind: controller, name: robot1.controller_node, namespace: /robot1, params_file: ...}
     planners_file: DIR/params/planners.yaml   # {nodes: [{kind: planner, ...}]}, when written
+    executor: events          # optional: events or single (default), see below
 
 On SIGINT or SIGTERM the controllers are destroyed first (each sends its zero command), then
 the planners, then the simulators. Exit codes: 0 stopped cleanly; 2 a node refused its
 parameters (one FATAL line naming it) or a bad manifest.
 
-Environment (measurement aids): ``WMR_CONTAINER_EXECUTOR=events`` serves the nodes with
-rclpy's experimental C++ ``EventsExecutor`` instead (Fig. 1 lockstep tracking 1.6 s instead of
-4.5-6.8 s, but the separate recorder then cannot keep up and the bag loses samples, so it is
-not the default); ``WMR_CONTAINER_PROFILE=FILE`` writes a cProfile of the process to FILE.
+Executor. ``single`` (the default): rclpy's ``SingleThreadedExecutor``, which rebuilds its
+wait set (about 90 entities for one robot) in every cycle. ``events``: rclpy's C++
+``EventsExecutor`` (``rclpy.experimental``), which runs the callbacks as the middleware
+reports them; the runner asks for it in lockstep (Fig. 1 tracking about 1 s instead of
+3.2-3.3 s). Its Jazzy version cannot call a subscription callback that takes the message
+info (``SystemError``); none of the nodes has one.
+
+Environment (measurement aids): ``WMR_CONTAINER_EXECUTOR=events|single`` overrides the
+manifest's executor; ``WMR_CONTAINER_PROFILE=FILE`` writes a cProfile of the process to FILE.
 """
 
 from __future__ import annotations
@@ -47,6 +53,8 @@ KINDS = {'sim': ('wmr_sim.sim_node', 'SimNode'),
          'planner': ('wmr_planner.planner_node', 'PlannerNode')}
 #: Destruction order at shutdown.
 STOP_ORDER = ('controller', 'planner', 'sim')
+#: Executors a manifest (or ``WMR_CONTAINER_EXECUTOR``) may name.
+EXECUTORS = ('single', 'events')
 
 
 class ManifestError(ValueError):
@@ -81,12 +89,27 @@ def node_arguments(entry: dict[str, Any]) -> list[str]:
     return args
 
 
+def read_executor(path: str | os.PathLike, environ: dict[str, str] | None = None) -> str:
+    """Return the executor of a manifest: ``WMR_CONTAINER_EXECUTOR``, its key, or 'single'."""
+    value = (os.environ if environ is None else environ).get('WMR_CONTAINER_EXECUTOR')
+    where = 'WMR_CONTAINER_EXECUTOR'
+    if not value:
+        data = yaml.safe_load(pathlib.Path(path).read_text()) or {}
+        value, where = data.get('executor') or 'single', f'manifest {path}: executor'
+    if value not in EXECUTORS:
+        raise ManifestError(f'{where}: expected one of {list(EXECUTORS)}, got {value!r}')
+    return str(value)
+
+
 def write_manifest(path: pathlib.Path, entries: list[dict[str, Any]],
-                   planners_file: pathlib.Path | None = None) -> pathlib.Path:
+                   planners_file: pathlib.Path | None = None,
+                   executor: str | None = None) -> pathlib.Path:
     """Write a manifest (atomically: the container may be polling for it)."""
     data: dict[str, Any] = {'nodes': entries}
     if planners_file is not None:
         data['planners_file'] = str(planners_file)
+    if executor is not None:
+        data['executor'] = executor
     tmp = path.with_suffix(path.suffix + '.tmp')
     tmp.write_text(yaml.safe_dump(data, sort_keys=False))
     tmp.replace(path)
@@ -96,12 +119,13 @@ def write_manifest(path: pathlib.Path, entries: list[dict[str, Any]],
 class Container:
     """The nodes of one process and their executor (see the module docstring)."""
 
-    def __init__(self) -> None:
+    def __init__(self, executor: str = 'single') -> None:
         from rclpy.executors import SingleThreadedExecutor
 
         # The default context, as in a node's own process (nodes and their threads call
         # rclpy.ok() without a context).
-        if os.environ.get('WMR_CONTAINER_EXECUTOR') == 'events':
+        self.executor_name = executor
+        if executor == 'events':
             from rclpy.experimental import EventsExecutor
             self.executor = EventsExecutor()
         else:
@@ -158,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         entries = read_manifest(manifest)
         planners_file = yaml.safe_load(manifest.read_text()).get('planners_file')
+        executor = read_executor(manifest)
     except ManifestError as exc:
         print(f'container: {exc}', file=sys.stderr)
         return 2
@@ -175,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda number, frame: stop.append(number))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    container = Container()
+    container = Container(executor)
     status = 0
     pending = [pathlib.Path(planners_file)] if planners_file else []
 
@@ -187,8 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for entry in entries:
             container.add(entry)
-        print(f'container: {len(container.nodes)} node(s) on one executor', file=sys.stderr,
-              flush=True)
+        print(f'container: {len(container.nodes)} node(s) on one executor '
+              f'({container.executor_name})', file=sys.stderr, flush=True)
         container.spin(lambda: bool(stop), poll)
     except (ParameterError, ParameterException, ManifestError) as exc:
         rclpy.logging.get_logger('container').fatal(str(exc))

@@ -170,6 +170,9 @@ class ScenarioRun:
         if self.monitor is None:
             self.open_monitor()
         params_dir = self.out / 'params'
+        if self.lockstep:       # prompt reliable repairs in every child (dds_profile)
+            from wmr_bringup.dds_profile import lockstep_environ
+            self.supervisor.env.update(lockstep_environ(params_dir, self.supervisor.env))
         # bag.py record -e searches (as Jazzy's ros2 bag): anchor for whole names only.
         regex = '^(' + '|'.join(
             '(' + '|'.join(topic(r.namespace, t) for t in RUN_TOPICS) + ')'
@@ -221,7 +224,8 @@ class ScenarioRun:
                                 'params_file': str(write_params(
                                     params_dir / f'{run.name}_{node}.yaml', params))})
         manifest = write_manifest(params_dir / 'container.yaml', entries,
-                                  params_dir / 'container_planners.yaml')
+                                  params_dir / 'container_planners.yaml',
+                                  executor='events' if self.lockstep else None)
         self.supervisor.python('nodes', 'wmr_bringup.container', [str(manifest)],
                                stop_timeout=15.0)
 

@@ -94,13 +94,18 @@ class ControllerNode(Node):
                  if self._params['lockstep'] else {})
         quiet_sub = ({'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
                      if self._params['lockstep'] else {})
+        # Lockstep: deep histories hold each sample until a slower reliable reader (the
+        # recorder) has it; with depth 10 the recorder lost commands at lockstep speed.
+        deep = (QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+                if self._params['lockstep'] else None)
         self._cmd_pub = self.create_publisher(TwistStamped if self._stamped else Twist,
-                                              'cmd_vel', reliable, **quiet)
+                                              'cmd_vel', deep or reliable, **quiet)
         self._event_pub = self.create_publisher(TriggerEvent, 'wmr/events',
-                                                QoSProfile(depth=100,
+                                                QoSProfile(depth=1000 if deep else 100,
                                                            reliability=ReliabilityPolicy.RELIABLE),
                                                 **quiet)
-        self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', reliable, **quiet)
+        self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', deep or reliable,
+                                                 **quiet)
         self._state_pub = self.create_publisher(String, 'wmr/controller_state', latched,
                                                 **quiet)
         # Lockstep: the acknowledgement of each odometry sample the sim waits for.
