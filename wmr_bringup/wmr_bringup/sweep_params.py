@@ -170,7 +170,7 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
 
 
 def moving_obstacles(run: Any, settings: Any) -> tuple[tuple[float, ...], ...]:
-    """The simulator's obstacle rows ``(x, y, R, vx, vy)``, centres at reference time 0.
+    """Return the simulator's obstacle rows ``(x, y, R, vx, vy)``, centres at reference time 0.
 
     Velocities as the node pipeline gives them: the scenario's (``run_scenario.py`` sets
     ``obstacle_velocities`` with ``obstacles_stamp`` = the common start, t0), else the ``sim:``
@@ -191,7 +191,7 @@ def moving_obstacles(run: Any, settings: Any) -> tuple[tuple[float, ...], ...]:
                              'scenario\'s obstacles; give sim.obstacle_velocities with it)')
         velocities = list(zip(flat[0::2], flat[1::2]))
     else:
-        velocities = [tuple(map(float, v)) for v in settings.obstacle_velocities]
+        velocities = [(float(v[0]), float(v[1])) for v in settings.obstacle_velocities]
         velocities = velocities or [(0.0, 0.0)] * len(rows)
         if any(v != (0.0, 0.0) for v in velocities) and settings.obstacles_stamp != 0.0:
             raise ValueError(f'sim_node: obstacles_stamp = {settings.obstacles_stamp:g} is a '
