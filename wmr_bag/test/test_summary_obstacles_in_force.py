@@ -17,7 +17,7 @@ from nav_msgs.msg import Odometry
 import pytest
 from rclpy.serialization import serialize_message
 
-from wmr_bag.summary import load_run, obstacle_clearance, summarize
+from wmr_bag.summary import load_run, obstacle_clearance, obstacle_periods, summarize
 from wmr_bag.writer import BagWriter
 from wmr_interfaces.msg import CircleObstacle, ObstacleArray, Trajectory, TriggerEvent
 
@@ -171,3 +171,18 @@ def test_a_latched_set_recorded_late_counts_from_the_start(tmp_path):
         [_gap(SPEED * max(k * DT, 0.0), C) for k in range(-20, 200)], abs=1e-9)
     assert gaps[~before].tolist() == pytest.approx(
         [_gap(SPEED * k * DT, A) for k in range(200, 1001)], abs=1e-9)
+
+
+def test_a_set_re_sent_unchanged_continues_its_rows():
+    # Periods by hand: obstacle P in every message until the last, Q in two stretches.
+    class Run:
+        t0, simulator_obstacles = 0.0, False
+
+    p, q = (1.0, 2.0, 0.3, 0.0, 0.0, 0.0), (5.0, 2.0, 0.3, 0.0, 0.0, 0.0)
+    samples = [(k * 0.125, k * 100) for k in range(100)]        # stamp [s], log time [ns]
+    sets = [('wmr/obstacles', -5, 0.0, [p]), ('wmr/obstacles', 100, 0.125, [p, q]),
+            ('wmr/obstacles', 150, 0.2, [p]), ('wmr/obstacles', 300, 0.375, [q])]
+    # The third message is received between samples 1 and 2: in force from 0.25 s.
+    assert obstacle_periods(Run(), sets, samples).tolist() == [
+        [*p[:5], 0.0, -math.inf, 0.375], [*q[:5], 0.0, 0.125, 0.25],
+        [*q[:5], 0.0, 0.375, math.inf]]

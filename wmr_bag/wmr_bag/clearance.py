@@ -63,7 +63,16 @@ def obstacle_periods(run: Any, sets: list[tuple[str, int, float, list[tuple[floa
                 if source == 'trajectory':
                     s = 0.0 if still else s + (t0 if t0 is not None else 0.0)
                 out.append(tuple(row[:5]) + (0.0 if still else s, starts[i], end))
-    return np.array(sorted(set(out)), dtype=float).reshape(-1, 8)
+    # One row per obstacle and stretch of time: a set re-sent unchanged (a latched
+    # re-delivery, a republished set) continues the rows it repeats.
+    merged: list[list[float]] = []
+    for row in sorted(set(out)):
+        last = merged[-1] if merged else None
+        if last is not None and tuple(last[:6]) == row[:6] and row[6] <= last[7]:
+            last[7] = max(last[7], row[7])
+        else:
+            merged.append(list(row))
+    return np.array(merged, dtype=float).reshape(-1, 8)
 
 
 def obstacle_tracks(run: Any) -> FloatArray:
