@@ -38,6 +38,7 @@ from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -501,7 +502,8 @@ def main(args: list[str] | None = None) -> int:
         return 2
     for line in unknown_overrides(override_names(argv, 'controller_node'), PARAMETERS):
         node.get_logger().warning(line)
-    executor = SingleThreadedExecutor()
+    # Lockstep: rclpy's C++ EventsExecutor (no wait set rebuilt for every callback).
+    executor = EventsExecutor() if node._params['lockstep'] else SingleThreadedExecutor()
     executor.add_node(node)
     try:
         while not stop and rclpy.ok():

@@ -62,7 +62,7 @@ from wmr_common import conversions
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray
-from wmr_sim import pacing
+from wmr_sim import lockstep, pacing
 from wmr_sim.settings import NodeSettings, PARAMETERS, settings_from_parameters
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 
@@ -578,7 +578,7 @@ def main(args: list[str] | None = None) -> int:
     node = None
     try:
         node = SimNode()
-        rclpy.spin(node)
+        lockstep.spin(node, node.settings.lockstep)
     except ParameterError as exc:
         rclpy.logging.get_logger('sim_node').fatal(str(exc))
         return 2
