@@ -20,9 +20,9 @@ except ImportError:  # not on PyPI: the same check through the tool itself
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 #: The ROS-free core modules checked, relative to the package directory.
 CORE_MODULES = ['wmr_bag/cdr.py', 'wmr_bag/cdrlen.py', 'wmr_bag/errors.py', 'wmr_bag/info.py',
-                'wmr_bag/metadata.py', 'wmr_bag/msgdefs.py', 'wmr_bag/qos.py', 'wmr_bag/reader.py',
-                'wmr_bag/recover.py', 'wmr_bag/scan.py', 'wmr_bag/summary.py',
-                'wmr_bag/writer.py']
+                'wmr_bag/live.py', 'wmr_bag/metadata.py', 'wmr_bag/msgdefs.py', 'wmr_bag/qos.py',
+                'wmr_bag/reader.py', 'wmr_bag/recover.py', 'wmr_bag/scan.py',
+                'wmr_bag/summary.py', 'wmr_bag/writer.py']
 
 
 def _config(name):

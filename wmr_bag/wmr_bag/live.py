@@ -94,7 +94,9 @@ class LiveView:
         self.context = foxglove.Context()
         view = self
 
-        class _Listener(foxglove.websocket.ServerListener):
+        listener_base: Any = foxglove.websocket.ServerListener
+
+        class _Listener(listener_base):
             def on_subscribe(self, client: Any, channel: Any) -> None:
                 view._resend_latched(channel.id)
 
@@ -140,7 +142,7 @@ class LiveView:
     def _resend_latched(self, channel_id: int) -> None:
         name = self._latched.get(channel_id)
         last = self._last.get(name) if name is not None else None
-        if last is not None:
+        if name is not None and last is not None:
             self._channels[name].log(last[0], log_time=last[1])
 
     def close(self) -> None:
