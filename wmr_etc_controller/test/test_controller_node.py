@@ -31,7 +31,7 @@ from std_msgs.msg import String
 
 from wmr_bag.recover import recover
 from wmr_common.references import line_reference
-from wmr_common.unicycle import step_exact
+from wmr_common.unicycle import step_exact, TimedTrajectory
 from wmr_etc_controller.controller_node import ControllerNode
 from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
 
@@ -438,3 +438,43 @@ def test_obstacles_from_the_trajectory_and_the_topic_both_reach_the_filter(rclpy
         executor.shutdown()
         node.destroy_node()
         peer.destroy_node()
+
+
+def test_a_replans_moving_obstacles_are_placed_at_its_reference_time(rclpy_context, tmp_path):
+    # The message contract: a replan's obstacle centres are at its reference (switch) time,
+    # a first plan's at reference time 0. The filter must predict the centre at reference
+    # time tau as c + v (tau - reference_time), not c + v tau.
+    from wmr_interfaces.msg import CircleObstacle
+    node = _make_node(rclpy_context, tmp_path, record_bag=False)
+    robot = Robot(rclpy_context, node)
+    try:
+        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0)
+        first = _trajectory_msg(line_reference(duration=8.0), robot.t)
+        first.obstacles = [CircleObstacle(x=2.0, y=1.5, radius=0.2, vx=0.0, vy=-0.1)]
+        robot.traj_pub.publish(first)
+        assert robot.spin_until(lambda: node.state == 'waiting_for_odometry')
+        for _ in range(150):                                    # 1.5 s of tracking
+            robot.tick()
+        assert node.state == 'tracking'
+        filt = node.controller.shield.filter
+        # First plan: centre (2, 1.5) at reference time 0.
+        assert np.allclose(filt.obstacle_centres(0.0), [(2.0, 1.5)])
+        reference_time = 2.0
+        # The rest of the line from x = 1 m (reference time 2 s), stamped with its switch time.
+        rest = line_reference(duration=6.0)
+        rest = TimedTrajectory(rest.t, rest.states + [1.0, 0.0, 0.0], rest.controls)
+        replan = _trajectory_msg(rest, node.controller.t0 + reference_time)
+        replan.reference_time = reference_time
+        # The same obstacle, as the planner sends it in a replan: at its switch time.
+        replan.obstacles = [CircleObstacle(x=2.0, y=1.3, radius=0.2, vx=0.0, vy=-0.1)]
+        robot.traj_pub.publish(replan)
+        assert robot.spin_until(
+            lambda: node.controller.shield.obstacles == [(2.0, 1.3, 0.2)])
+        for tau in (0.0, 2.0, 5.0):
+            assert np.allclose(filt.obstacle_centres(tau), [(2.0, 1.5 - 0.1 * tau)]), (
+                tau, filt.obstacle_centres(tau))
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()

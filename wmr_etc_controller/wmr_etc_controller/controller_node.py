@@ -415,11 +415,15 @@ class ControllerNode(Node):
         if bad:
             self.get_logger().error(f'wmr/trajectory: ignoring invalid obstacle(s) {bad} (need '
                                     'finite x, y and radius > 0)')
-        self._set_obstacles('trajectory', [row for row in rows if row not in bad])
         if math.isfinite(msg.robot_radius) and msg.robot_radius > 0.0:
             self._robot_radius = float(msg.robot_radius)
         reference_time = float(getattr(msg, 'reference_time', 0.0))
-        if reference_time > 0.0 and self.controller.state in ('tracking', 'stopped', 'done'):
+        replan = reference_time > 0.0 and self.controller.state in ('tracking', 'stopped', 'done')
+        # A replan's obstacles are placed at its reference time (its switch time), on the
+        # running reference clock; a first plan's at reference time 0.
+        self._set_obstacles('trajectory', [row for row in rows if row not in bad],
+                            self.controller.t0 + reference_time if replan else None)
+        if replan:
             # A replan (issue 12): switch at its reference time, on the running clock.
             self.controller.switch_trajectory(trajectory, reference_time, self._robot_radius)
             self.get_logger().info(f'replan received: switching at reference time '
