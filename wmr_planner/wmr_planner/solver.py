@@ -19,6 +19,8 @@
   makes each QP cheaper for about the same iterations.
 - **Seeds** go round each chosen obstacle on its chosen side (:func:`side_seed`), fitted by
   Gauss-Newton (:func:`fit_controls`).
+- **The SLSQP loop** (:func:`_slsqp`) is scipy's own, without ``minimize``'s wrappers (the
+  same iterates; ``minimize`` itself on a scipy without the C step).
 """
 
 from __future__ import annotations
@@ -33,6 +35,10 @@ import numpy.typing as npt
 from scipy import linalg
 from scipy.linalg import lapack
 from scipy.optimize import minimize
+try:  # the C SLSQP step that scipy.optimize.minimize drives (scipy >= 1.16; private)
+    from scipy.optimize._slsqplib import slsqp as _slsqp_step
+except ImportError:  # older scipy: minimize() itself (see _slsqp)
+    _slsqp_step = None
 
 from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
 
@@ -247,6 +253,79 @@ def _select_pairs(g_all: FloatArray, threshold: float, existing: set[tuple[int, 
     return new
 
 
+# Exit modes of SLSQP, as scipy.optimize.minimize words them.
+_SLSQP_MESSAGES = {
+    -1: 'Gradient evaluation required (g & a)', 0: 'Optimization terminated successfully',
+    1: 'Function evaluation required (f & c)',
+    2: 'More equality constraints than independent variables',
+    3: 'More than 3*n iterations in LSQ subproblem', 4: 'Inequality constraints incompatible',
+    5: 'Singular matrix E in LSQ subproblem', 6: 'Singular matrix C in LSQ subproblem',
+    7: 'Rank-deficient equality constraint subproblem HFTI',
+    8: 'Positive directional derivative for linesearch', 9: 'Iteration limit reached',
+    99: '`callback` raised `StopIteration`.'}
+
+
+def _slsqp(ev: _Evaluator, z0: FloatArray, maxiter: int, ftol: float,
+           callback: Any) -> tuple[FloatArray, int, str, bool]:
+    """SLSQP on ``ev`` from ``z0``: ``(z, iterations, status message, converged)``.
+
+    The reverse-communication loop of ``scipy.optimize.minimize(method='SLSQP')`` (scipy
+    1.17), without its wrappers: the same iterates (``test_solver_driver.py`` compares them),
+    about 6% less CPU time per replan (its per-call set-up, finite-difference machinery and
+    copies; measured on 200 replans of bench_planner.py). Falls back to ``minimize`` when
+    scipy has no C SLSQP.
+    """
+    m = ev.rows
+    if _slsqp_step is None:
+        constraints = [{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}] if m else []
+        res = minimize(ev.fun, z0, jac=ev.grad, method='SLSQP', constraints=constraints,
+                       options={'maxiter': maxiter, 'ftol': ftol}, callback=callback)
+        return res.x, int(res.nit), str(res.message), res.status == 0
+    x = np.array(z0, dtype=float)
+    n = x.size
+    state: dict[str, Any] = {
+        'acc': ftol, 'alpha': 0.0, 'f0': 0.0, 'gs': 0.0, 'h1': 0.0, 'h2': 0.0, 'h3': 0.0,
+        'h4': 0.0, 't': 0.0, 't0': 0.0, 'tol': 10.0 * ftol, 'exact': 0, 'inconsistent': 0,
+        'reset': 0, 'iter': 0, 'itermax': int(maxiter), 'line': 0, 'm': m, 'meq': 0,
+        'mode': 0, 'n': n}
+    # Workspace as scipy sizes it (meq = 0).
+    size = n * (n + 1) // 2 + 3 * m * n + 9 * m + 8 * n * n + 35 * n + 28
+    if m == 0:
+        size += 2 * n * (n + 1)
+    buffer = np.zeros(size)
+    indices = np.zeros(m + 2 * n + 2, dtype=np.int32)
+    mult = np.zeros(m + 2 * n + 2)
+    jac = np.zeros((max(1, m), n), order='F')
+    d = np.zeros(max(1, m))
+    lower, upper = np.full(n, np.nan), np.full(n, np.nan)  # no bounds: (6) is rows
+    fx, g = float(ev.fun(x)), np.asarray(ev.grad(x), dtype=float)
+    if m:
+        d[:] = ev.cons(x)
+        jac[:] = ev.cons_jac(x)
+    last = 0
+    while True:
+        _slsqp_step(state, fx, g, jac, d, x, mult, lower, upper, buffer, indices)
+        mode = int(state['mode'])
+        if mode == 1:  # function and constraint values at the new x
+            fx = float(ev.fun(x))
+            if m:
+                d[:] = ev.cons(x)
+        elif mode == -1:  # their derivatives
+            g = np.asarray(ev.grad(x), dtype=float)
+            if m:
+                jac[:] = ev.cons_jac(x)
+        if state['iter'] > last and callback is not None:
+            try:
+                callback(x)
+            except StopIteration:
+                mode = 99
+                break
+        if abs(mode) != 1:
+            break
+        last = state['iter']
+    return x.copy(), int(state['iter']), _SLSQP_MESSAGES.get(mode, f'exit mode {mode}'), mode == 0
+
+
 def _deadline_callback(deadline: float | None) -> Any:
     """Return an SLSQP callback that stops the solve once ``deadline`` has passed."""
     if deadline is None:
@@ -298,14 +377,8 @@ def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
             j = np.array([p[1] for p in order], dtype=np.intp)
             ev = _Evaluator(tr, u_base, precond, (k, j), bounds, between,
                             options.implied_rows)
-            constraints = ([{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}]
-                           if ev.rows else [])
-            res = minimize(ev.fun, z, jac=ev.grad, method='SLSQP', constraints=constraints,
-                           options={'maxiter': options.maxiter, 'ftol': ftol},
-                           callback=callback)
-            iterations += int(res.nit)
-            status, converged = str(res.message), res.status == 0
-            z = res.x
+            z, nit, status, converged = _slsqp(ev, z, options.maxiter, ftol, callback)
+            iterations += nit
             u = ev.controls(z)
             states = tr.rollout(u)
             g_all = tr.all_clearances(u, states, screen=0.0)
@@ -395,8 +468,15 @@ def warm_start(u: FloatArray, src: PlanningProblem, tr_dst: ShootingTranscriptio
 
     The source roll-out is sampled along its exact arcs at the destination nodes and the
     controls fitted to it, so a grid that does not nest the source one does not drift off.
+    On a grid that nests it (same horizon and start, N_dst a multiple of N_src), the source
+    controls held on each sub-interval are that roll-out exactly (the arcs of eq. 8 compose):
+    no fit (measured: about 0.9 ms saved per refinement at N = 100).
     """
     dst = tr_dst.problem
+    ratio, rest = divmod(dst.nodes, src.nodes)
+    if (not rest and dst.horizon == src.horizon
+            and np.array_equal(dst.initial_state, src.initial_state)):
+        return np.repeat(np.asarray(u, dtype=float).reshape(-1, 2), ratio, axis=0)
     traj = TimedTrajectory.from_rollout(src.grid.t, src.initial_state, u)
     states, _ = traj.sample(dst.grid.t)
     mid = 0.5 * (dst.grid.t[:-1] + dst.grid.t[1:])

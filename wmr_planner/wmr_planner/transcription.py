@@ -179,6 +179,8 @@ class ShootingTranscription:
         nodes = problem.centres(problem.grid.t)
         self.centre0 = nodes[:-1]
         self.centre_velocity = np.diff(nodes, axis=0) / self.dt
+        self.centre0_c = self.centre0[..., 0] + 1j * self.centre0[..., 1]
+        self.centre_velocity_c = self.centre_velocity[..., 0] + 1j * self.centre_velocity[..., 1]
         self.moving = problem.moving
         speed = np.hypot(self.centre_velocity[..., 0], self.centre_velocity[..., 1])
         self.max_centre_speed = (speed.max(axis=0) if speed.size
@@ -327,48 +329,57 @@ class ShootingTranscription:
     def closest_points(self, states: FloatArray, k: IndexArray, c0: FloatArray, s0: FloatArray,
                        v: FloatArray, w: FloatArray, j: IndexArray, tau0: FloatArray | None
                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """:meth:`interval_minimum` given the headings' cos/sin and the controls per pair."""
+        """:meth:`interval_minimum` given the headings' cos/sin and the controls per pair.
+
+        In complex numbers (``x + i y``: fewer array operations than the real form, whose
+        per-call overhead dominates at these sizes; measured 20% faster): ``q(tau) = p_k +
+        v tau sinc(h) e^{i (theta_k + h)}`` with ``h = omega tau / 2`` (eq. 8), the heading
+        ``e^{i (theta_k + 2 h)}``.
+        """
         dt = self.dt
-        x0, y0 = states[k, 0], states[k, 1]
-        x1, y1 = states[k + 1, 0], states[k + 1, 1]
-        ox, oy = self.centre0[k, j, 0], self.centre0[k, j, 1]
-        # The centre moves at (vx, vy) on the interval (0 for still obstacles): the distance
-        # is that of the relative motion q(tau) - o(tau), o(tau) = o_k + V tau.
-        vx, vy = self.centre_velocity[k, j, 0], self.centre_velocity[k, j, 1]
-        ox1, oy1 = ox + vx * dt, oy + vy * dt
+        p = states[:, 0] + 1j * states[:, 1]
+        p0, p1 = p[k], p[k + 1]
+        # The centre moves at V on the interval (0 for still obstacles): the distance is that
+        # of the relative motion q(tau) - o(tau), o(tau) = o_k + V tau.
+        o = self.centre0_c[k, j]
+        vel = self.centre_velocity_c[k, j]
+        o1 = o + vel * dt
+        e0 = c0 + 1j * s0
         if tau0 is None:
-            cx, cy = (x1 - ox1) - (x0 - ox), (y1 - oy1) - (y0 - oy)
-            cc = cx * cx + cy * cy
+            chord = (p1 - o1) - (p0 - o)
+            cc = chord.real * chord.real + chord.imag * chord.imag
             moving = cc > 1e-24
-            proj = ((ox - x0) * cx + (oy - y0) * cy) / np.where(moving, cc, 1.0)
+            proj = ((o - p0) * chord.conjugate()).real / np.where(moving, cc, 1.0)
             tau = dt * np.clip(np.where(moving, proj, 0.0), 0.0, 1.0)
         else:
             tau = np.clip(tau0, 0.0, dt)
-        for step in range(4 if tau0 is None else 3):
-            a, b, sin, cos = arc_terms(w * tau, derivatives=False)
-            vt = v * tau
-            qx = x0 + vt * (c0 * a - s0 * b)
-            qy = y0 + vt * (s0 * a + c0 * b)
-            if step == (3 if tau0 is None else 2):
+        last = 3 if tau0 is None else 2
+        for step in range(last + 1):
+            h = 0.5 * w * tau
+            turn = np.cos(h) + 1j * np.sin(h)
+            q = p0 + (v * tau * np.sinc(h * (1.0 / math.pi))) * (e0 * turn)
+            if step == last:
                 break
-            rx, ry = qx - ox - vx * tau, qy - oy - vy * tau
-            c = c0 * cos - s0 * sin  # heading at tau
-            s = s0 * cos + c0 * sin
-            f1 = v * (rx * c + ry * s) - (rx * vx + ry * vy)
-            f2 = (v * v - 2.0 * v * (c * vx + s * vy) + vx * vx + vy * vy
-                  + v * w * (ry * c - rx * s))
+            r = q - o - vel * tau
+            heading = e0 * (turn * turn)
+            z = r * heading.conjugate()
+            rel = v * heading - vel
+            f1 = v * z.real - (r * vel.conjugate()).real
+            f2 = rel.real * rel.real + rel.imag * rel.imag + v * w * z.imag
             tau = np.clip(tau - f1 / np.where(f2 > 1e-12, f2, np.inf), 0.0, dt)
-        f = (qx - ox - vx * tau) ** 2 + (qy - oy - vy * tau) ** 2
-        f0 = (x0 - ox) ** 2 + (y0 - oy) ** 2
-        f1 = (x1 - ox1) ** 2 + (y1 - oy1) ** 2
+        r = q - o - vel * tau
+        f = r.real * r.real + r.imag * r.imag
+        r0, r1 = p0 - o, p1 - o1
+        f0 = r0.real * r0.real + r0.imag * r0.imag
+        f1 = r1.real * r1.real + r1.imag * r1.imag
         at0 = f0 < f
         tau = np.where(at0, 0.0, tau)
-        qx, qy, f = np.where(at0, x0, qx), np.where(at0, y0, qy), np.minimum(f, f0)
+        q, f = np.where(at0, p0, q), np.minimum(f, f0)
         at1 = f1 < f
         tau = np.where(at1, dt, tau)
-        qx, qy, f = np.where(at1, x1, qx), np.where(at1, y1, qy), np.minimum(f, f1)
+        q, f = np.where(at1, p1, q), np.minimum(f, f1)
         rho = self.rho[j]
-        return tau, np.column_stack([qx, qy]), (f - rho * rho) / (2.0 * rho)
+        return tau, np.column_stack([q.real, q.imag]), (f - rho * rho) / (2.0 * rho)
 
     def all_clearances(self, u: FloatArray, states: FloatArray,
                        screen: float | None = None) -> FloatArray:

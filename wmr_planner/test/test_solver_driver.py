@@ -1,0 +1,72 @@
+"""The planner's own SLSQP loop (``solver._slsqp``) against ``scipy.optimize.minimize``.
+
+The loop drives scipy's C SLSQP step directly (a private module of scipy >= 1.16); these
+tests hold it to the public ``minimize(method='SLSQP')`` on the planner's own problems: the
+same iterates, iteration counts and exit messages, with rows of (9), with none, and when a
+callback stops the solve.
+"""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from wmr_common.unicycle import CircleObstacle
+from wmr_planner import solver
+from wmr_planner.planning import PlannerOptions, PlanningProblem, ShootingTranscription
+from wmr_planner.reference import LineReference
+
+
+def _evaluator(obstacles, nodes=40, between='exact'):
+    problem = PlanningProblem.create(LineReference(speed=0.5, duration=10.0), obstacles,
+                                     nodes=nodes)
+    tr = ShootingTranscription(problem)
+    u0 = solver.side_seed(tr, {0: -1} if obstacles else {}, PlannerOptions())
+    states = tr.rollout(u0)
+    g = tr.all_clearances(u0, states, screen=0.5)
+    k, j = np.nonzero(g < 0.5)
+    bounds = solver._bound_rows(u0, problem.limits, np.zeros((0, 3)), tol=-0.1)
+    return solver._Evaluator(tr, u0, solver._preconditioner(tr, u0), (k, j), bounds,
+                             between), u0.size
+
+
+def _scipy(ev, z0, maxiter, ftol, callback=None):
+    constraints = [{'type': 'ineq', 'fun': ev.cons, 'jac': ev.cons_jac}] if ev.rows else []
+    res = minimize(ev.fun, z0, jac=ev.grad, method='SLSQP', constraints=constraints,
+                   options={'maxiter': maxiter, 'ftol': ftol}, callback=callback)
+    return res.x, int(res.nit), str(res.message), res.status == 0
+
+
+@pytest.mark.parametrize('obstacles, between', [
+    ([CircleObstacle(2.5, 0.05, 0.4)], 'exact'),
+    ([CircleObstacle(2.5, 0.05, 0.4), CircleObstacle(3.6, -0.3, 0.3)], 'samples'),
+    ([], 'exact'),
+])
+def test_same_iterates_as_scipy_minimize(obstacles, between):
+    if solver._slsqp_step is None:
+        pytest.skip('this scipy has no C SLSQP step: the planner calls minimize itself')
+    ev, n = _evaluator(obstacles, between=between)
+    assert (ev.rows > 0) == bool(obstacles)
+    for maxiter, ftol in ((200, 1e-9), (3, 1e-9)):
+        z_own, nit_own, msg_own, conv_own = solver._slsqp(ev, np.zeros(n), maxiter, ftol, None)
+        z_ref, nit_ref, msg_ref, conv_ref = _scipy(ev, np.zeros(n), maxiter, ftol)
+        assert (nit_own, msg_own, conv_own) == (nit_ref, msg_ref, conv_ref)
+        np.testing.assert_allclose(z_own, z_ref, rtol=0.0, atol=1e-12)
+    if obstacles:  # the iteration limit, as minimize words it (without rows: converged)
+        assert conv_own is False and nit_own == 3
+        assert msg_own == 'Iteration limit reached'
+
+
+def test_callback_stop_is_not_converged():
+    if solver._slsqp_step is None:
+        pytest.skip('this scipy has no C SLSQP step')
+    ev, n = _evaluator([CircleObstacle(2.5, 0.05, 0.4)])
+    calls = []
+
+    def stop(*_):
+        calls.append(1)
+        if len(calls) == 2:
+            raise StopIteration
+
+    z, nit, msg, converged = solver._slsqp(ev, np.zeros(n), 200, 1e-9, stop)
+    assert not converged and nit == 2 and 'StopIteration' in msg
+    assert np.all(np.isfinite(z))
