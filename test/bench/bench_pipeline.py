@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
 [--factors 1,2,3,5,10,20] [--robots 1,2,4,8] [--layouts processes,single]
-[--sections rtf,robots,sweep,lockstep] [--sweep-runs 200] [--sweep-workers 1,2] [--keep DIR]``.
+[--sections rtf,robots,sweep,lockstep] [--executor single|events] [--sweep-runs 200]
+[--sweep-workers 1,2] [--keep DIR]``.
 
 1. Real-time factor. The scenario (default Fig. 1) runs through ``run_scenario.py
    --real-time-factor K`` (K = 1 on the wall clock, K > 1 on sim time from the simulator's
@@ -18,7 +19,8 @@ Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
    over the tracked duration), the slowest controller's processed rate (from its "trajectory
    done: ... in M samples" log line), the worst final error, whether every robot completed,
    sim re-anchor warnings while the robots tracked (the sim dropping time because it fell
-   behind). N holds when all
+   behind). ``--executor`` picks the container's executor in the one-process layout
+   (``WMR_CONTAINER_EXECUTOR``; default: the container's own choice). N holds when all
    complete, every controller processes >= 95 Hz, final errors < 5 cm, RMS errors <= 1 cm,
    no collision and no re-anchoring.
 3. Sweep throughput (``--sections sweep``). ``bringup_scripts/sweep.py`` runs the scenario
@@ -28,7 +30,8 @@ Run: ``.venv/bin/python test/bench/bench_pipeline.py [--scenario S.yaml]
    seconds of one run, and runs per CPU-minute (what an idle machine would give per core).
 4. Lockstep (``--sections lockstep``): ``run_scenario.py --lockstep``, in processes and in one
    process: the real-time factor (the tracked sim duration over ``tracking_wall_time``),
-   events, samples in the bag, RMS error.
+   events, samples in the bag, RMS error, and whether the bag is complete (no odometry or
+   physics gap among the summary's problems).
 
 Also printed per run: total wall time, CPU seconds the run used (all its processes) and the
 1-minute load average before it (other work on the machine shares the 2 cores). Figures depend
@@ -87,7 +90,8 @@ def _node_logs(out: pathlib.Path, kind: str) -> list[tuple[str, str]]:
 
 def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
              robots: int | None = None, timeout: float = 600.0,
-             single_process: bool = False, lockstep: bool = False) -> dict:
+             single_process: bool = False, lockstep: bool = False,
+             executor: str | None = None) -> dict:
     """Run run_scenario.py once; return its figures (see the module docstring)."""
     args = [sys.executable, str(RUN_SCENARIO), str(scenario), '--out', str(out),
             '--real-time-factor', repr(float(factor))]
@@ -99,6 +103,8 @@ def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
         args.append('--lockstep')
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a free domain of its own
+    if executor:
+        env['WMR_CONTAINER_EXECUTOR'] = executor
     load = os.getloadavg()[0]
     cpu0, t0 = _children_cpu(), time.monotonic()
     try:
@@ -145,6 +151,8 @@ def run_once(scenario: pathlib.Path, out: pathlib.Path, factor: float = 1.0,
             'min_h_cbf': s.get('min_h_cbf'), 'collisions': s.get('collisions')})
     row['per_robot'] = robots_rows
     row['reanchors'] = reanchors
+    row['gaps'] = sum(1 for s in per_robot.values() for text in s.get('problems', [])
+                      if 'gap of' in text)
     first = robots_rows[0] if robots_rows else {}
     if row['wall_tracking'] and first.get('duration'):
         row['achieved'] = first['duration'] / row['wall_tracking']
@@ -208,9 +216,12 @@ def section_rtf(scenario, factors, work) -> None:
     print(f'sustained real-time factor: {sustained}')
 
 
-def section_robots(scenario, counts, work, single_process: bool = False) -> int | None:
+def section_robots(scenario, counts, work, single_process: bool = False,
+                   executor: str | None = None) -> int | None:
     """Print the robots-at-once table of one layout; return the most robots that hold."""
     layout = 'one process (--single-process)' if single_process else 'processes'
+    if single_process and executor:
+        layout += f', {executor} executor'
     print(f'\n2. Robots at once at real time: {scenario.name} with --robots N (wall clock), '
           f'{layout}')
     print(f"{'N':>3} {'odom Hz min':>11} {'ctrl Hz min':>11} {'final mm max':>12} "
@@ -219,7 +230,8 @@ def section_robots(scenario, counts, work, single_process: bool = False) -> int 
     best = None
     for n in counts:
         row = run_once(scenario, work / f"robots_{n}{'_single' if single_process else ''}",
-                       1.0, n, single_process=single_process)
+                       1.0, n, single_process=single_process,
+                       executor=executor if single_process else None)
         robots = row.get('per_robot') or []
         done = sum(1 for r in robots if r['processed'])
         ok, why = _quality(row, 0.01) if robots else (False, 'no summary')
@@ -251,7 +263,8 @@ def section_lockstep(scenario, work, repeats: int = 2) -> None:
     """Print the lockstep table: real-time factor per layout (tracked sim time over wall)."""
     print(f'\n4. Lockstep: {scenario.name} through run_scenario.py --lockstep (one robot)')
     print(f"{'layout':>14} {'factor':>6} {'track s':>7} {'events':>6} {'ticks':>5} "
-          f"{'RMS mm':>6} {'coll':>4} {'exit':>4} {'wall s':>6} {'CPU s':>6} {'load':>5}")
+          f"{'RMS mm':>6} {'coll':>4} {'bag':>8} {'exit':>4} {'wall s':>6} {'CPU s':>6} "
+          f"{'load':>5}")
     for single in (False, True):
         for k in range(repeats):
             row = run_once(scenario, work / f"lockstep_{'single' if single else 'multi'}_{k}",
@@ -262,9 +275,10 @@ def section_lockstep(scenario, work, repeats: int = 2) -> None:
             print(f"{'one process' if single else 'processes':>14} {factor:6.1f} "
                   f"{track or float('nan'):7.2f} {r.get('events', 'n/a')!s:>6} "
                   f"{r.get('ticks', 'n/a')!s:>5} {_mm(r.get('rms'))} "
-                  f"{r.get('collisions', 'n/a')!s:>4} {row['exit_code']!s:>4} "
-                  f"{row['wall_total']:6.1f} {row['cpu']:6.1f} {row['load_before']:5.2f}",
-                  flush=True)
+                  f"{r.get('collisions', 'n/a')!s:>4} "
+                  f"{'complete' if row.get('gaps') == 0 else str(row.get('gaps')) + ' gaps':>8} "
+                  f"{row['exit_code']!s:>4} {row['wall_total']:6.1f} {row['cpu']:6.1f} "
+                  f"{row['load_before']:5.2f}", flush=True)
 
 
 def section_sweep(scenario, runs, workers, work) -> None:
@@ -313,6 +327,9 @@ def main(argv=None) -> int:
     parser.add_argument('--layouts', default='processes,single',
                         help='layouts of the robots section: processes (three per robot), '
                              'single (--single-process) or both (default both)')
+    parser.add_argument('--executor', choices=('single', 'events'), default=None,
+                        help="the container's executor in the robots section's one-process "
+                             "layout (default: the container's choice, single at real time)")
     parser.add_argument('--sweep-runs', type=int, default=200,
                         help='runs of the sweep section (default 200)')
     parser.add_argument('--sweep-workers', default='1,2',
@@ -331,7 +348,8 @@ def main(argv=None) -> int:
         if 'robots' in sections:
             counts = [int(v) for v in options.robots.split(',')]
             best = {layout: section_robots(options.scenario, counts, work,
-                                           single_process=layout == 'single')
+                                           single_process=layout == 'single',
+                                           executor=options.executor)
                     for layout in options.layouts.split(',')}
             print('robots at once per layout: '
                   + ', '.join(f'{k} {v}' for k, v in best.items()))

@@ -11,6 +11,13 @@ writer goes away: the separate recorder lost whole tails of ``odom``, ``cmd_vel`
 ``wmr/critic`` (issue 14). With heartbeats every :data:`HEARTBEAT_PERIOD_NS` the repair
 comes while the sample is still held.
 
+Backpressure. In lockstep the sim's and the controller's streams are KEEP_ALL and the
+recorder reads them KEEP_ALL (:data:`RECORDER_OVERRIDES`): a writer holds every sample until
+the recorder's reader has it, and the reader takes at most Fast DDS's default 5000 unread
+samples, so a recorder that falls that far behind makes ``publish`` block, and the run waits
+for it (up to :data:`MAX_BLOCKING_S`, then ``publish`` fails: a hung recorder is an error;
+Fast DDS's default is 100 ms).
+
 The profile is the default data-writer profile of every process of the run (Fast DDS reads
 ``FASTRTPS_DEFAULT_PROFILES_FILE``); the ROS QoS of each writer (history, depth,
 reliability, durability) still comes from the node. A profile file the user set is kept.
@@ -25,13 +32,23 @@ from typing import Mapping
 
 #: Heartbeat period of every writer of a lockstep run [ns] (Fast DDS default: 3 s).
 HEARTBEAT_PERIOD_NS = 20_000_000
+#: Longest a lockstep ``publish`` waits for room in a reader [s].
+MAX_BLOCKING_S = 30
+#: Subscription QoS of the lockstep streams in the recorder (``--qos-profile-overrides-path``).
+RECORDER_OVERRIDES = {name: {'history': 'keep_all', 'reliability': 'reliable',
+                             'durability': 'volatile'}
+                      for name in ('odom', 'sim/ground_truth', 'tf', 'cmd_vel', 'wmr/events',
+                                   'wmr/critic')}
 #: Environment variables naming a Fast DDS XML profiles file (the old and the new name).
 PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 
 LOCKSTEP_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
-<!-- Written by run_scenario.py --lockstep (wmr_bringup.dds_profile): prompt repairs. -->
+<!-- Written for a lockstep run of run_scenario.py (wmr_bringup.dds_profile). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="wmr_lockstep_writer" is_default_profile="true">
+    <qos>
+      <reliability><max_blocking_time><sec>{MAX_BLOCKING_S}</sec></max_blocking_time></reliability>
+    </qos>
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>{HEARTBEAT_PERIOD_NS}</nanosec></heartbeatPeriod>
     </times>
@@ -51,3 +68,18 @@ def lockstep_environ(directory: os.PathLike | str, env: Mapping[str, str]) -> di
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(LOCKSTEP_PROFILE)
     return {PROFILE_VARIABLES[0]: str(path)}
+
+
+def recorder_overrides(path: os.PathLike | str, namespaces: list[str]) -> pathlib.Path:
+    """Write the recorder's QoS overrides of the lockstep streams of every namespace."""
+    import yaml
+
+    topics = {}
+    for namespace in namespaces:
+        base = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        topics.update({f'{base}/{name}': dict(profile)
+                       for name, profile in RECORDER_OVERRIDES.items()})
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(topics, sort_keys=True))
+    return path

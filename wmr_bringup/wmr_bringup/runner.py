@@ -181,6 +181,10 @@ class ScenarioRun:
                   '-e', regex]
         if self.sim_time and not self.lockstep:
             record.append('--use-sim-time')
+        if self.lockstep:       # KEEP_ALL readers of the KEEP_ALL streams (dds_profile)
+            from wmr_bringup.dds_profile import recorder_overrides
+            record += ['--qos-profile-overrides-path', str(recorder_overrides(
+                params_dir / 'recorder_qos.yaml', [r.namespace for r in self.runs]))]
         if self.foxglove is not None:       # the live view is a sink of the recorder
             record += ['--foxglove', str(self.foxglove)]
         self.supervisor.start('recorder', record, stop_timeout=15.0)

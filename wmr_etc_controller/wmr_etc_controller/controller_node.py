@@ -41,7 +41,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String, UInt64MultiArray
@@ -95,15 +95,17 @@ class ControllerNode(Node):
                  if self._params['lockstep'] else {})
         quiet_sub = ({'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
                      if self._params['lockstep'] else {})
-        # Lockstep: deep histories hold each sample until a slower reliable reader (the
-        # recorder) has it; with depth 10 the recorder lost commands at lockstep speed.
-        deep = (QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        # Lockstep: KEEP_ALL holds each sample until every reliable reader (the recorder,
+        # KEEP_ALL too) has it, a full reader blocks publish; with depth 10 the recorder lost
+        # commands at lockstep speed.
+        deep = (QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=reliable.reliability)
                 if self._params['lockstep'] else None)
         self._cmd_pub = self.create_publisher(TwistStamped if self._stamped else Twist,
                                               'cmd_vel', deep or reliable, **quiet)
         self._event_pub = self.create_publisher(TriggerEvent, 'wmr/events',
-                                                QoSProfile(depth=1000 if deep else 100,
-                                                           reliability=ReliabilityPolicy.RELIABLE),
+                                                deep or QoSProfile(
+                                                    depth=100,
+                                                    reliability=ReliabilityPolicy.RELIABLE),
                                                 **quiet)
         self._critic_pub = self.create_publisher(CriticState, 'wmr/critic', deep or reliable,
                                                  **quiet)

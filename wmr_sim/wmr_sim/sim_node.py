@@ -52,7 +52,7 @@ import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt32, UInt64MultiArray
 from std_srvs.srv import Trigger
@@ -128,9 +128,9 @@ class SimNode(Node):
         # that every executor cycle rebuilds (~10 us each); readers with an incompatible QoS
         # are still warned on their side.
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        # Lockstep runs as fast as the controller: a deep history keeps every sample for a
-        # slower reliable reader (the recorder subscribes with the depth offered).
-        stream = (QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        # Lockstep runs as fast as the controller: KEEP_ALL holds every sample until each
+        # reliable reader (the recorder, KEEP_ALL too) has it; a full reader blocks publish.
+        stream = (QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=reliable.reliability)
                   if s.lockstep else reliable)
         self._odom_pub = self.create_publisher(Odometry, 'odom', stream,
                                                event_callbacks=quiet)
@@ -155,8 +155,8 @@ class SimNode(Node):
             # As tf2_ros' TransformBroadcaster: reliable, volatile, depth 100, on relative tf
             # (per robot under a namespace, as Nav2's multi-robot bringup remaps /tf).
             self._tf_pub = self.create_publisher(
-                TFMessage, 'tf', QoSProfile(depth=1000 if s.lockstep else 100,
-                                            reliability=ReliabilityPolicy.RELIABLE),
+                TFMessage, 'tf', stream if s.lockstep else QoSProfile(
+                    depth=100, reliability=ReliabilityPolicy.RELIABLE),
                 event_callbacks=quiet)
             self._tf_msg = TFMessage(transforms=[TransformStamped()])
             self._tf_msg.transforms[0].header.frame_id = odom_frame
