@@ -270,6 +270,9 @@ class ScenarioRun:
         # which may come later than the monitor's: the run starts when all of them track.
         if self.common_start:
             self.start_together()
+        if self.lockstep:       # the monitor's clock is not read again: no /clock per tick
+            from rclpy.parameter import Parameter
+            mon.node.set_parameters([Parameter('use_sim_time', value=False)])
         self._wait('the controllers to start tracking',
                    lambda: all(mon.states.get(r.name) in ('tracking', 'done')
                                for r in self.runs), timeout=60.0)
