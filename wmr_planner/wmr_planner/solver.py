@@ -442,7 +442,9 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     heading = ref[:, 2] + np.asarray(np.angle(np.exp(1j * (heading - ref[:, 2]))))
     target = np.column_stack([p, heading])
     controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
-    return fit_controls(tr, target, controls, u)
+    # From the pushed path's own controls, not the reference's: 3 Gauss-Newton steps instead
+    # of 5-6 (measured on the shipped scenarios; same solves after).
+    return fit_controls(tr, target, controls, controls.copy())
 
 
 def fit_controls(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
