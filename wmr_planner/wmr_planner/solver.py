@@ -119,6 +119,7 @@ class _Evaluator:
         self._jac = np.empty((self.rows, self.u0.size))
         self._jac[self.n_obs_rows:] = self.b_sign[:, None] * precond[self.b_idx]
         self._z: FloatArray | None = None
+        self._key = b''
         self._tau: FloatArray | None = None
 
     def _row_tau(self, tau: FloatArray | None) -> FloatArray:
@@ -134,7 +135,10 @@ class _Evaluator:
         return (self.u0 + self.M @ z).reshape(-1, 2)
 
     def _at(self, z: FloatArray) -> Arcs:
-        if self._z is None or not np.array_equal(z, self._z):
+        # SLSQP asks for f, g, the rows and their Jacobian at one x: roll it out once.
+        key = np.asarray(z, dtype=float).tobytes()
+        if key != self._key:
+            self._key = key
             self._z = np.array(z, dtype=float)
             self._arcs = self.tr.arcs(self.controls(self._z))
             self._rows: tuple | None = None

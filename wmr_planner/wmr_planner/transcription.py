@@ -189,6 +189,7 @@ class ShootingTranscription:
         self.column_interval = np.repeat(np.arange(self.N), 2)  # interval of each flat control
         self._omega_col = np.tile([0.0, 1.0], self.N)      # 1 on the omega columns
         self._inflation: FloatArray | None = None
+        self._lower: BoolArray | None = None
 
     def with_reference(self, states: FloatArray, controls: FloatArray) -> 'ShootingTranscription':
         """Return the same transcription tracking other targets (used to fit seeds)."""
@@ -292,11 +293,13 @@ class ShootingTranscription:
         right = np.empty((3, 2 * n))
         right[:2] = a.T
         right[2] = beta
+        left *= 2.0
         k_mat = left @ right
-        ic = self.column_interval
-        hess = np.where(ic[:, None] >= ic[None, :], k_mat, k_mat.T)
-        hess *= 2.0
-        hess[np.diag_indices(2 * n)] += 2.0 * self._c_flat
+        if self._lower is None:  # which blocks are K (i_c >= i_d) and which K^T; once
+            ic = self.column_interval
+            self._lower = ic[:, None] >= ic[None, :]
+        hess = np.where(self._lower, k_mat, k_mat.T)
+        hess.flat[::2 * n + 1] += 2.0 * self._c_flat
         return hess
 
     # -- obstacle constraint (9), between nodes too --------------------------------------------
