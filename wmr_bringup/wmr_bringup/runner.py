@@ -227,9 +227,10 @@ class ScenarioRun:
                                 'namespace': run.namespace,
                                 'params_file': str(write_params(
                                     params_dir / f'{run.name}_{node}.yaml', params))})
+        # The EventsExecutor (container docstring): Fig. 1 lockstep 1.1-1.2 s instead of
+        # 3.2-3.3 s; 8 robots at real time: slowest controller 97 Hz instead of 31 Hz.
         manifest = write_manifest(params_dir / 'container.yaml', entries,
-                                  params_dir / 'container_planners.yaml',
-                                  executor='events' if self.lockstep else None)
+                                  params_dir / 'container_planners.yaml', executor='events')
         self.supervisor.python('nodes', 'wmr_bringup.container', [str(manifest)],
                                stop_timeout=15.0)
 
