@@ -25,12 +25,13 @@ On SIGINT or SIGTERM the controllers are destroyed first (each sends its zero co
 the planners, then the simulators. Exit codes: 0 stopped cleanly; 2 a node refused its
 parameters (one FATAL line naming it) or a bad manifest.
 
-Executor. ``single`` (the default): rclpy's ``SingleThreadedExecutor``, which rebuilds its
-wait set (about 90 entities for one robot) in every cycle. ``events``: rclpy's C++
-``EventsExecutor`` (``rclpy.experimental``), which runs the callbacks as the middleware
+Executor. ``single`` (the manifest default): rclpy's ``SingleThreadedExecutor``, which
+rebuilds its wait set (about 90 entities for one robot) in every cycle. ``events``: rclpy's
+C++ ``EventsExecutor`` (``rclpy.experimental``), which runs the callbacks as the middleware
 reports them; the runner asks for it (Fig. 1 lockstep tracking 1.1-1.2 s instead of 3.2-3.3
-s; 8 robots at real time: the slowest controller at 97 Hz instead of 31 Hz). Its Jazzy version cannot call a subscription callback that takes the message
-info (``SystemError``); none of the nodes has one.
+s; 8 robots at real time: the slowest controller at 97 Hz instead of 31 Hz). Its Jazzy
+version cannot call a subscription callback that takes the message info (``SystemError``);
+none of the nodes has one.
 
 Environment (measurement aids): ``WMR_CONTAINER_EXECUTOR=events|single`` overrides the
 manifest's executor; ``WMR_CONTAINER_PROFILE=FILE`` writes a cProfile of the process to FILE.
