@@ -1,0 +1,220 @@
+"""Typed ``wmr/events`` subscriptions: what crashed the planner, and what did not (task N).
+
+The planner died twice with rclpy's ``take_message`` error "Unable to convert call argument
+'0' to Python object". These tests pin down the cause:
+
+- No value the controller can publish makes a typed take fail: every field of
+  ``wmr_interfaces/TriggerEvent`` is converted by the generated C code without a check that can
+  fail (``PyFloat_FromDouble``, ``PyLong_FromUnsignedLong``, UTF-8 decoding with "replace"),
+  so NaN, infinities, the largest index, empty and non-ASCII reasons all arrive.
+- The error is pybind11's wording for *any* Python exception raised while rclpy converts the
+  taken C message into its Python object (the message's ``__init__`` and setters run there):
+  ``py::make_tuple`` finds the converted object NULL and throws a ``cast_error``, a
+  ``RuntimeError`` without the original exception.
+- The exception that gets there in a real run is the ``KeyboardInterrupt`` of a SIGINT landing
+  while a typed take converts, with rclpy's default signal handlers. It does so for every typed
+  message (``nav_msgs/Odometry`` as well), so the planner's raw events subscription does not
+  remove it; with signal handlers that only set a flag (as ``controller_node.main``) the take
+  completes and the node stops cleanly.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from wmr_etc_controller.conversions import event_message
+from wmr_etc_controller.records import EventRecord, REASONS
+
+UINT32_MAX = 2 ** 32 - 1
+FLOATS = (0.0, -0.0, 1e-300, -1e308, 1.7976931348623157e308, math.inf, -math.inf, math.nan)
+BAD_TAKE = "Unable to convert call argument '0'"
+
+
+def _records() -> list[EventRecord]:
+    """Events with every reason and extreme values, numpy scalars where the controller has them."""
+    reasons = list(REASONS) + ['infeasible', '', 'ümlaut-ß-→', 'r' * 5000]
+    records = []
+    for k, reason in enumerate(reasons):
+        x = FLOATS[k % len(FLOATS)]
+        records.append(EventRecord(
+            index=np.int64(UINT32_MAX if k == 0 else k), stamp=1.0, time=np.float64(x),
+            inter_event_time=x, mismatch=np.float64(-x), threshold=x, reason=reason,
+            tracking_error=(np.float64(x), -x, FLOATS[(k + 3) % len(FLOATS)]),
+            h_cbf=x, v=np.float64(x), omega=x, bellman_residual=x))
+    return records
+
+
+def _same(a: float, b: float) -> bool:
+    """Equal bit for bit in meaning: NaN equals NaN, -0.0 differs from 0.0."""
+    if math.isnan(a) or math.isnan(b):
+        return math.isnan(a) and math.isnan(b)
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+def test_typed_subscriptions_take_every_value_the_controller_can_send(rclpy_context):
+    """Extreme events published from a thread, under load, arrive whole at typed subscribers."""
+    from builtin_interfaces.msg import Time
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from wmr_interfaces.msg import TriggerEvent
+
+    records = _records()
+    rounds, subscribers = 10, 3
+    qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+    pub_node = rclpy.create_node('n_event_pub', context=rclpy_context)
+    sub_node = rclpy.create_node('n_event_sub', context=rclpy_context)
+    received: list[list[TriggerEvent]] = [[] for _ in range(subscribers)]
+    for box in received:
+        sub_node.create_subscription(TriggerEvent, 'wmr/events', box.append, qos)
+    pub = pub_node.create_publisher(TriggerEvent, 'wmr/events', qos)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(sub_node)
+    deadline = time.monotonic() + 10.0
+    while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    assert pub.get_subscription_count() == subscribers
+
+    def publish() -> None:
+        for r in range(rounds):
+            for record in records:
+                pub.publish(event_message(record, Time(sec=r, nanosec=UINT32_MAX % 10 ** 9),
+                                          'map'))
+
+    sender = threading.Thread(target=publish)
+    sender.start()
+    total = rounds * len(records)
+    deadline = time.monotonic() + 30.0
+    while (min(len(box) for box in received) < total and time.monotonic() < deadline):
+        executor.spin_once(timeout_sec=0.1)
+    sender.join()
+    executor.shutdown()
+    assert [len(box) for box in received] == [total] * subscribers
+    for box in received:
+        for i, msg in enumerate(box):
+            record = records[i % len(records)]
+            assert msg.header.stamp.sec == i // len(records)
+            assert msg.header.frame_id == 'map'
+            assert msg.index == int(record.index)
+            assert msg.reason == record.reason
+            for name in ('time', 'inter_event_time', 'mismatch', 'threshold', 'h_cbf', 'v',
+                         'omega', 'bellman_residual'):
+                assert _same(getattr(msg, name), float(getattr(record, name))), name
+            for got, sent in zip(msg.tracking_error, record.tracking_error):
+                assert _same(float(got), float(sent))
+
+
+def test_an_exception_inside_the_typed_conversion_is_the_planners_error(rclpy_context,
+                                                                        monkeypatch):
+    """Any exception raised while a typed take builds the message becomes pybind11's error."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from wmr_interfaces.msg import TriggerEvent
+
+    node = rclpy.create_node('n_event_conv', context=rclpy_context)
+    got: list[TriggerEvent] = []
+    node.create_subscription(TriggerEvent, 'wmr/events', got.append, 10)
+    pub = node.create_publisher(TriggerEvent, 'wmr/events', 10)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    message = TriggerEvent(reason='trigger')
+    original = TriggerEvent.__init__
+
+    def interrupted(self, **kwargs):
+        raise KeyboardInterrupt('a signal while the take converts')
+
+    try:
+        pub.publish(message)
+        deadline = time.monotonic() + 5.0
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert len(got) == 1          # the same subscription takes the message when nothing raises
+        monkeypatch.setattr(TriggerEvent, '__init__', interrupted)
+        pub.publish(message)
+        with pytest.raises(RuntimeError, match=BAD_TAKE) as info:
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+        # The KeyboardInterrupt is gone: neither cause nor context.
+        assert info.value.__cause__ is None and info.value.__context__ is None
+        monkeypatch.setattr(TriggerEvent, '__init__', original)
+    finally:
+        executor.shutdown()
+
+
+# A node process; a real SIGINT is delivered inside the conversion of the first typed take
+# (the message's __init__ signals its own process, then runs on: Python handles the signal
+# there, as it does when the signal arrives during the take).
+_NODE = textwrap.dedent('''
+    import os, signal, sys, threading, time
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from nav_msgs.msg import Odometry
+    from wmr_interfaces.msg import TriggerEvent
+    cls = {'events': TriggerEvent, 'odom': Odometry}[sys.argv[1]]
+    flag_handlers = sys.argv[2] == 'flag'
+    stop = []
+    if flag_handlers:
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+        signal.signal(signal.SIGINT, lambda number, frame: stop.append(number))
+    else:
+        rclpy.init()
+    node = rclpy.create_node('n_sigint')
+    got = []
+    node.create_subscription(cls, 'wmr/x', got.append, 10)
+    pub = node.create_publisher(cls, 'wmr/x', 10)
+    message = cls()
+    original = cls.__init__
+    armed = [True]
+    def init(self, **kwargs):
+        if armed[0]:
+            armed[0] = False
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+        original(self, **kwargs)
+    cls.__init__ = init
+    threading.Timer(0.3, pub.publish, (message,)).start()
+    outcome = 'timeout'
+    try:
+        if flag_handlers:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            end = time.monotonic() + 10.0
+            while not stop and rclpy.ok() and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.1)
+            outcome = 'stopped' if stop else outcome
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException) as exc:
+        outcome = type(exc).__name__
+    except Exception as exc:
+        outcome = f'{type(exc).__name__}: {exc}'
+    print('OUTCOME', outcome, 'TAKEN', len(got), flush=True)
+    rclpy.try_shutdown()
+''')
+
+
+@pytest.mark.parametrize('topic', ['events', 'odom'])
+@pytest.mark.parametrize('handlers', ['rclpy', 'flag'])
+def test_sigint_during_a_typed_take(ros_domain, topic, handlers):
+    """SIGINT inside a typed take: rclpy's handlers crash (any type), flag-only ones stop."""
+    out = subprocess.run([sys.executable, '-c', _NODE, topic, handlers], env=dict(os.environ),
+                         capture_output=True, text=True, timeout=60)
+    lines = [line for line in out.stdout.splitlines() if line.startswith('OUTCOME')]
+    assert len(lines) == 1, out.stdout + out.stderr
+    if handlers == 'rclpy':
+        # What the planner saw: the KeyboardInterrupt became pybind11's RuntimeError.
+        assert f'OUTCOME RuntimeError: {BAD_TAKE}' in lines[0]
+    else:
+        # The handler only notes the signal: the take completes, the loop sees the flag.
+        assert lines[0] == 'OUTCOME stopped TAKEN 1'
