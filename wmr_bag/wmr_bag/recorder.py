@@ -446,6 +446,9 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
             try:
                 if code == 0:      # not after a write failed (e.g. a full disk)
                     recorder.drain()
+            except BagError as err:
+                print(f'bag.py record: {err}', file=sys.stderr)
+                code = 1
             except Exception as err:  # noqa: BLE001 - the bag is finalised regardless
                 print(f'bag.py record: could not take the queued messages: {err}',
                       file=sys.stderr)
