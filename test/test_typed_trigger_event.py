@@ -44,12 +44,13 @@ def _records() -> list[EventRecord]:
     reasons = list(REASONS) + ['infeasible', '', 'ümlaut-ß-→', 'r' * 5000]
     records = []
     for k, reason in enumerate(reasons):
-        x = FLOATS[k % len(FLOATS)]
+        # Field j of event k takes FLOATS[k + j]: fields differ, every value reaches every field.
+        x = [FLOATS[(k + j) % len(FLOATS)] for j in range(11)]
         records.append(EventRecord(
-            index=np.int64(UINT32_MAX if k == 0 else k), stamp=1.0, time=np.float64(x),
-            inter_event_time=x, mismatch=np.float64(-x), threshold=x, reason=reason,
-            tracking_error=(np.float64(x), -x, FLOATS[(k + 3) % len(FLOATS)]),
-            h_cbf=x, v=np.float64(x), omega=x, bellman_residual=x))
+            index=np.int64(UINT32_MAX if k == 0 else k), stamp=1.0, time=np.float64(x[0]),
+            inter_event_time=x[1], mismatch=np.float64(x[2]), threshold=x[3], reason=reason,
+            tracking_error=(np.float64(x[4]), x[5], x[6]),
+            h_cbf=x[7], v=np.float64(x[8]), omega=x[9], bellman_residual=x[10]))
     return records
 
 
@@ -149,6 +150,26 @@ def test_an_exception_inside_the_typed_conversion_is_the_planners_error(rclpy_co
         monkeypatch.setattr(TriggerEvent, '__init__', original)
     finally:
         executor.shutdown()
+
+
+def test_raw_decode_hides_the_same_interrupt_as_an_undecodable_event(monkeypatch):
+    """The planner's raw path: deserialize_message turns it into a TypeError (not an interrupt).
+
+    ``planner_node._decode_event`` catches ``Exception``: a signal landing there is logged as
+    "an event that does not decode" and dropped, and the node relies on rclpy's own shutdown.
+    """
+    from rclpy.serialization import deserialize_message, serialize_message
+    from wmr_interfaces.msg import TriggerEvent
+
+    data = serialize_message(TriggerEvent(reason='trigger', index=7))
+    assert deserialize_message(data, TriggerEvent).index == 7
+
+    def interrupted(self, **kwargs):
+        raise KeyboardInterrupt('a signal while the message is built')
+
+    monkeypatch.setattr(TriggerEvent, '__init__', interrupted)
+    with pytest.raises(TypeError, match='Unable to convert function return value'):
+        deserialize_message(data, TriggerEvent)
 
 
 # A node process; a real SIGINT is delivered inside the conversion of the first typed take
