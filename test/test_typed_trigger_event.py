@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 import os
+import pathlib
+import signal
 import subprocess
 import sys
 import textwrap
@@ -34,6 +36,7 @@ import pytest
 from wmr_etc_controller.conversions import event_message
 from wmr_etc_controller.records import EventRecord, REASONS
 
+SCENARIOS = pathlib.Path(__file__).resolve().parents[1] / 'bringup_scripts' / 'scenarios'
 UINT32_MAX = 2 ** 32 - 1
 FLOATS = (0.0, -0.0, 1e-300, -1e308, 1.7976931348623157e308, math.inf, -math.inf, math.nan)
 BAD_TAKE = "Unable to convert call argument '0'"
@@ -239,3 +242,56 @@ def test_sigint_during_a_typed_take(ros_domain, topic, handlers):
     else:
         # The handler only notes the signal: the take completes, the loop sees the flag.
         assert lines[0] == 'OUTCOME stopped TAKEN 1'
+
+
+# The real planner_node.main; the SIGINT lands inside its first typed odometry take (odometry
+# from a second context of the same process, so the injection is in the planner's take only).
+_PLANNER = textwrap.dedent('''
+    import os, signal, sys, threading, time
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from wmr_planner import planner_node
+    original = Odometry.__init__
+    armed = [False]
+    def init(self, **kwargs):
+        if armed[0] and threading.current_thread() is threading.main_thread():
+            armed[0] = False
+            print('INJECTED', file=sys.stderr, flush=True)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+        original(self, **kwargs)
+    Odometry.__init__ = init
+    def odometry():
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node('n_odom', context=context)
+        pub = node.create_publisher(Odometry, 'odom', 10)
+        message = Odometry()
+        time.sleep(2.0)
+        armed[0] = True
+        for _ in range(500):
+            pub.publish(message)
+            time.sleep(0.02)
+        rclpy.try_shutdown(context=context)
+    threading.Thread(target=odometry, daemon=True).start()
+    sys.exit(planner_node.main([sys.argv[0], '--ros-args', '-p', 'scenario_file:=' + sys.argv[1]]))
+''')
+
+
+@pytest.mark.xfail(strict=True, reason='planner_node.main keeps rclpy\'s signal handlers: the '
+                   'KeyboardInterrupt of a SIGINT inside a typed take becomes RuntimeError '
+                   '"Unable to convert call argument 0" (exit 1 when rclpy.ok() is still True); '
+                   'fix: flag-only handlers as controller_node.main (lead: planner_node.py)')
+def test_planner_stops_cleanly_on_sigint_during_a_typed_take(ros_domain):
+    """SIGINT inside the planner's typed odometry take: exit 0, no pybind11 error."""
+    proc = subprocess.Popen([sys.executable, '-c', _PLANNER, str(SCENARIOS / 'fig1.yaml')],
+                            env=dict(os.environ), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _, err = proc.communicate(timeout=40)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    assert 'INJECTED' in err, err            # the signal did land inside a typed take
+    assert BAD_TAKE not in err, err
+    assert proc.returncode == 0, err
