@@ -1,6 +1,9 @@
 """Benchmark: the SLSQP planner against CasADi + IPOPT on the same transcription.
 
-Run: ``.venv/bin/python test/bench/bench_planner.py [--nodes 50 100 200] [--repeats 5]``
+Run: ``.venv/bin/python test/bench/bench_planner.py [--nodes 50 100 200] [--repeats 5]``;
+``--side-by-side RUNS``: only the planner against IPOPT (ms) from the reference at N = 100,
+interleaved (the same load for both); ``--replan CASES [--replan-runs K]``: replans (see
+:func:`replan_times`), the least of K runs per replan.
 
 For Fig. 1 and the three-obstacle scenario at each N, prints the median wall and CPU time
 after one warm-up (CPU time is the steadier figure on a shared machine), the iterations and
@@ -263,6 +266,32 @@ def replan_times(cases: int, window: float, nodes: int, max_obstacles: int, seed
     return np.array(times), failures
 
 
+def side_by_side(runs: int):
+    """CPU [s] of the planner and of IPOPT (ms) from the reference at N = 100, interleaved.
+
+    One warm-up each, then ``runs`` rounds of one planner solve and one IPOPT solve, so both
+    see the same load; returns {case: (planner times, IPOPT times)}.
+    """
+    out = {}
+    for name in ('fig1', 'three_obstacles'):
+        scenario = load_scenario(SCENARIOS / f'{name}.yaml')
+        problem = scenario.problem().regrid(100)
+        tr = planning.ShootingTranscription(problem)
+        ip = IpoptTranscription(tr, 'multiple', 'samples')
+        u_ref = tr.ref_controls.copy()
+        fns = (lambda: planning.solve(problem, scenario.options), lambda: ip.solve(u_ref))
+        times = ([], [])
+        for fn in fns:
+            fn()
+        for _ in range(runs):
+            for fn, t in zip(fns, times):
+                c0 = time.process_time()
+                fn()
+                t.append(time.process_time() - c0)
+        out[name] = times
+    return out
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--nodes', type=int, nargs='+', default=[50, 100, 200])
@@ -272,11 +301,28 @@ def main():
     parser.add_argument('--replan', type=int, metavar='CASES', default=0,
                         help='instead: time CASES replans (10 s window, N = 50 and 100, up to '
                              '5 obstacles) and print p50/p95/max')
+    parser.add_argument('--replan-runs', type=int, metavar='K', default=1,
+                        help='with --replan: run the same replans K times and take the least '
+                             'time of each (steadier on a shared machine)')
+    parser.add_argument('--side-by-side', type=int, metavar='RUNS', default=0,
+                        help='instead: the planner and IPOPT (ms) from the reference at N = '
+                             '100, interleaved RUNS times; print min/median CPU and the ratio')
     args = parser.parse_args()
     blas = planning.limit_blas_threads(1)  # noqa: F841 (kept for the run)
+    if args.side_by_side:
+        for name, (mine, ipopt) in side_by_side(args.side_by_side).items():
+            lo, med = min(mine) / min(ipopt), statistics.median(mine) / statistics.median(ipopt)
+            print(f'{name} N=100, CPU min/median: planner {1e3 * min(mine):.1f}/'
+                  f'{1e3 * statistics.median(mine):.1f} ms, IPOPT (ms) from the reference '
+                  f'{1e3 * min(ipopt):.1f}/{1e3 * statistics.median(ipopt):.1f} ms: '
+                  f'{lo:.2f}x/{med:.2f}x')
+        return
     if args.replan:
         for n in (50, 100):
-            t, failed = replan_times(args.replan, 10.0, n, 5)
+            runs = [replan_times(args.replan, 10.0, n, 5) for _ in range(max(1, args.replan_runs))]
+            same = [r[0] for r in runs if len(r[0]) == len(runs[0][0])]  # same solves
+            t = np.min(same, axis=0)
+            failed = max(r[1] for r in runs)
             for i, kind in enumerate(('wall', 'cpu')):
                 print(f'replan, 10 s window, N = {n}, 1-5 obstacles, {kind}: {len(t)} solves, '
                       f'p50 {1e3 * np.percentile(t[:, i], 50):.1f} ms, '
