@@ -33,6 +33,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
+from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
                                    ParameterError, ParameterSpec, print_help_if_asked,
                                    unknown_overrides)
@@ -227,7 +228,7 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv if args is None else args)
     if print_help_if_asked(argv, 'safety_filter_node', _SUMMARY, PARAMETERS):
         return 0
-    rclpy.init(args=args)
+    stop = init_node_process(args)
     try:
         node = SafetyFilterNode()
     except (ParameterError, ParameterException) as exc:
@@ -237,15 +238,11 @@ def main(args: list[str] | None = None) -> int:
     for line in unknown_overrides(override_names(argv, 'safety_filter_node'), PARAMETERS):
         node.get_logger().warning(line)
     try:
-        rclpy.spin(node)
+        # Signals only set a flag (wmr_common.node_main): a stop never surfaces as an
+        # exception inside rclpy's calls.
+        spin_until_stopped(node, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while a callback ran (rclpy then fails in what it
-        # was doing): that is a clean stop, not a failure.
-        rclpy.logging.get_logger('safety_filter_node').info(f'stopped during {exc!r}')
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
