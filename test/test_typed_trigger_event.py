@@ -278,10 +278,6 @@ _PLANNER = textwrap.dedent('''
 ''')
 
 
-@pytest.mark.xfail(strict=True, reason='planner_node.main keeps rclpy\'s signal handlers: the '
-                   'KeyboardInterrupt of a SIGINT inside a typed take becomes RuntimeError '
-                   '"Unable to convert call argument 0" (exit 1 when rclpy.ok() is still True); '
-                   'fix: flag-only handlers as controller_node.main (lead: planner_node.py)')
 def test_planner_stops_cleanly_on_sigint_during_a_typed_take(ros_domain):
     """SIGINT inside the planner's typed odometry take: exit 0, no pybind11 error."""
     proc = subprocess.Popen([sys.executable, '-c', _PLANNER, str(SCENARIOS / 'fig1.yaml')],

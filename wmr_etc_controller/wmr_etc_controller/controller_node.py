@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 import pathlib
-import signal
 import sys
 from typing import Any
 
@@ -37,17 +36,16 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String, UInt64MultiArray
 
 from wmr_common.conversions import (obstacle_velocities_from_message, obstacles_from_flat,
                                     obstacles_from_message)
+from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_etc_controller import conversions as conv
@@ -491,15 +489,12 @@ def main(args: list[str] | None = None) -> int:
     context down first, and the zero command of :meth:`ControllerNode.destroy_node` could then
     not be published (the robot would keep its last command). They only set a flag (an
     exception raised from a handler may surface inside rclpy's C++ calls as a RuntimeError);
-    the executor loop sees it within 0.1 s.
+    the executor loop sees it within 0.1 s (:mod:`wmr_common.node_main`).
     """
     argv = list(sys.argv if args is None else args)
     if print_help_if_asked(argv, 'controller_node', _SUMMARY, PARAMETERS):
         return 0
-    stop: list[int] = []
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda number, frame: stop.append(number))
+    stop = init_node_process(args)
     try:
         node = ControllerNode()
     except (ParameterError, ParameterException) as exc:
@@ -508,17 +503,13 @@ def main(args: list[str] | None = None) -> int:
         return 2
     for line in unknown_overrides(override_names(argv, 'controller_node'), PARAMETERS):
         node.get_logger().warning(line)
-    # Lockstep: rclpy's C++ EventsExecutor (no wait set rebuilt for every callback).
-    executor = EventsExecutor() if node._params['lockstep'] else SingleThreadedExecutor()
-    executor.add_node(node)
     try:
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        # Lockstep: rclpy's C++ EventsExecutor (no wait set rebuilt for every callback).
+        spin_until_stopped(node, stop, events=node._params['lockstep'])
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()
-        executor.shutdown()
         rclpy.try_shutdown()
     return 0
 

@@ -44,6 +44,7 @@ from visualization_msgs.msg import MarkerArray
 
 from wmr_common.conversions import (ns_from_time, obstacle_velocities_from_message,
                                     obstacles_from_message, pose_from_odometry, time_from_ns)
+from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray, Trajectory, TriggerEvent
@@ -485,24 +486,18 @@ def main(args: list[str] | None = None) -> int:
     if print_help_if_asked(argv, 'planner_node', __doc__.split('\n\n')[0], specs):
         return 0
     blas = limit_blas_threads(1)  # noqa: F841 (held for the life of the process)
-    rclpy.init(args=argv)
+    stop = init_node_process(argv)   # signals only set a flag (wmr_common.node_main)
     for line in unknown_overrides(override_names(argv, 'planner_node'), specs):
         rclpy.logging.get_logger('planner_node').warning(line)
     node = None
     try:
         node = PlannerNode()
-        rclpy.spin(node)
+        spin_until_stopped(node, stop)
     except ParameterError as exc:
         rclpy.logging.get_logger('planner_node').fatal(str(exc))
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while the node started or a callback ran (rclpy
-        # then fails in what it was doing): that is a clean stop, not a failure.
-        rclpy.logging.get_logger('planner_node').info(f'stopped during {exc!r}')
     finally:
         if node is not None:
             node.destroy_node()

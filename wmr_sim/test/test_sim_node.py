@@ -190,10 +190,12 @@ def test_reset_service_and_collisions_from_topic(harness):
     assert h.spin_until(lambda: h.collisions) and h.collisions[-1] == 0   # latched count
     h.send(1.0, 0.0)                      # contact at x > 0.2: one onset, not one per step
     assert h.spin_until(lambda: h.collisions and h.collisions[-1] == 1, timeout=3.0)
-    h.spin_for(0.5)
+    # Through the obstacle and out (x > 0.5 m after about 0.5 s at 1 m/s; a stall of the
+    # process under load delays the odometry, so wait for it): still one onset.
+    assert h.spin_until(lambda: conversions.pose_from_odometry(h.odom[-1])[0] > 0.5,
+                        timeout=5.0), conversions.pose_from_odometry(h.odom[-1])
+    h.spin_for(0.2)
     assert h.collisions[-1] == 1
-    moved = conversions.pose_from_odometry(h.odom[-1])
-    assert moved[0] > 0.5
 
     assert client.wait_for_service(timeout_sec=5.0)
     future = client.call_async(Trigger.Request())

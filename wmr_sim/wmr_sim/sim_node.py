@@ -59,10 +59,11 @@ from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions
+from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray
-from wmr_sim import lockstep, pacing
+from wmr_sim import pacing
 from wmr_sim.settings import NodeSettings, PARAMETERS, settings_from_parameters
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 
@@ -569,7 +570,7 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv if args is None else args)
     if print_help_if_asked(argv, 'sim_node', __doc__.split('\n\n')[0], PARAMETERS):
         return 0
-    rclpy.init(args=argv)
+    stop = init_node_process(argv)   # signals only set a flag (wmr_common.node_main)
     for line in unknown_overrides(override_names(argv, 'sim_node'), PARAMETERS):
         rclpy.logging.get_logger('sim_node').warning(line)
     # The physics thread and the executor share the GIL; a shorter switch interval bounds
@@ -578,17 +579,13 @@ def main(args: list[str] | None = None) -> int:
     node = None
     try:
         node = SimNode()
-        lockstep.spin(node, node.settings.lockstep)
+        # Lockstep: rclpy's C++ EventsExecutor (no wait set rebuilt for every callback).
+        spin_until_stopped(node, stop, events=node.settings.lockstep)
     except ParameterError as exc:
         rclpy.logging.get_logger('sim_node').fatal(str(exc))
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while the node was starting (rclpy then fails to
-        # create what it needs): that is a clean stop, not a failure.
     finally:
         if node is not None:
             node.destroy_node()
