@@ -194,3 +194,22 @@ def test_replan_is_stamped_with_its_switch_time_in_reference_time(rclpy_context)
         executor.shutdown()
         peer.destroy_node()
         node.destroy_node()
+
+
+def test_odometry_is_taken_only_while_replanning_is_on(rclpy_context):
+    # With replanning off nothing reads odometry: no subscription (in lockstep that is one
+    # callback per tick spared); turning replanning on subscribes, off again unsubscribes.
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'fig1.yaml')),
+        Parameter('nodes', value=40), Parameter('replan_on_change', value=False)])
+    odom_topic = node.resolve_topic_name('odom')
+    try:
+        assert node.count_subscribers(odom_topic) == 0
+        assert node.set_parameters([Parameter('replan_rate', value=2.0)])[0].successful
+        assert node.count_subscribers(odom_topic) == 1
+        assert node.set_parameters([Parameter('replan_rate', value=0.0)])[0].successful
+        assert node.count_subscribers(odom_topic) == 0
+        assert node.set_parameters([Parameter('replan_on_change', value=True)])[0].successful
+        assert node.count_subscribers(odom_topic) == 1
+    finally:
+        node.destroy_node()

@@ -6,7 +6,8 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
   by its pose stamps when they increase, else driven at ``nominal_speed``;
 - sub ``wmr/obstacles`` (wmr_interfaces/ObstacleArray, reliable + transient-local, like the
   simulator's): replaces the obstacles;
-- sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is;
+- sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is, for
+  replans (subscribed only while replanning is on: ``replan_on_change`` or ``replan_rate``);
 - sub ``/<ns>/wmr/trajectory`` for each namespace of ``other_robots`` (reliable +
   transient-local): the plans of robots planned before this one, avoided along their plans;
 - pub ``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory) and
@@ -128,10 +129,7 @@ class PlannerNode(Node):
                 TriggerEvent, f'{base}/wmr/events',
                 lambda raw, n=name: self._on_other_event(n, self._decode_event(raw)),
                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
-        # Best effort matches both reliable and best-effort odometry publishers.
-        self._odom_sub = self.create_subscription(
-            Odometry, 'odom', self._on_odom,
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self._odom_sub: Any = None
         self._odometry: OdometryState | None = None
         self._session = ReplanSession()
         self._last_periodic_ns = 0
@@ -139,6 +137,7 @@ class PlannerNode(Node):
         self._periodic = self.create_timer(0.05, self._on_periodic)
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
+        self._update_odometry_subscription()
         self._pending: str | None = None
         self.last_result: PlanResult | None = None
         self.plans_published = 0
@@ -180,8 +179,27 @@ class PlannerNode(Node):
             if names & {'obstacles', 'obstacle_velocities'}:
                 self._obstacles = config.obstacles
                 self._obstacle_stamp_ns = None
+        self._update_odometry_subscription()
         if config.replan and names - {'replan_on_change'}:
             self.request_plan('parameters changed')
+
+    def _update_odometry_subscription(self) -> None:
+        """Subscribe to ``odom`` while replanning is on (replans start from it), else not.
+
+        With replanning off nothing reads odometry; not taking it spares a callback per
+        sample (in lockstep, where replanning is off, one per tick of the run).
+        """
+        wanted = self._config.replan or self._config.replan_rate > 0.0
+        if wanted and self._odom_sub is None:
+            # Best effort matches both reliable and best-effort odometry publishers.
+            self._odom_sub = self.create_subscription(
+                Odometry, 'odom', self._on_odom,
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        elif not wanted and self._odom_sub is not None:
+            self.destroy_subscription(self._odom_sub)
+            self._odom_sub = None
+            with self._lock:
+                self._odometry = None
 
     def _on_reference_path(self, msg: Path) -> None:
         try:
