@@ -156,7 +156,14 @@ class ScenarioRun:
                 tick()
             if time.monotonic() > end:
                 raise RunError(f'timed out after {timeout:.0f} s waiting for {what}')
-            self.monitor.spin(0.1)
+            self.mon.spin(0.1)
+
+    @property
+    def mon(self) -> Monitor:
+        """The open monitor (:meth:`open_monitor` opens it)."""
+        if self.monitor is None:
+            raise RunError('internal: the run monitor is not open')
+        return self.monitor
 
     def open_monitor(self, settle: float = 0.5) -> None:
         """Start the monitor; note the run's topics that are published before anything runs."""
@@ -200,18 +207,18 @@ class ScenarioRun:
             self.supervisor.python(f'{run.name}.controller_node',
                                    'wmr_etc_controller.controller_node',
                                    ros_args(params_file=ctl_file, namespace=run.namespace))
-        mon = self.monitor
+        mon = self.mon
         for run in self.runs:
             ns = run.namespace
             self._wait(f'{run.name}: the simulator and the controller to connect',
-                       lambda ns=ns: (mon.subscribers(topic(ns, 'cmd_vel')) >= 1
-                                      and mon.publishers(topic(ns, 'cmd_vel')) >= 1
-                                      and mon.subscribers(topic(ns, 'odom')) >= 2
-                                      and mon.subscribers(topic(ns, 'wmr/trajectory')) >= 1),
+                       lambda: (mon.subscribers(topic(ns, 'cmd_vel')) >= 1
+                                and mon.publishers(topic(ns, 'cmd_vel')) >= 1
+                                and mon.subscribers(topic(ns, 'odom')) >= 2
+                                and mon.subscribers(topic(ns, 'wmr/trajectory')) >= 1),
                        timeout=60.0)
             self._wait(f'{run.name}: the recorder to subscribe',
-                       lambda ns=ns: (mon.subscribers(topic(ns, 'wmr/events')) >= 1
-                                      and mon.subscribers(topic(ns, 'sim/ground_truth')) >= 1),
+                       lambda: (mon.subscribers(topic(ns, 'wmr/events')) >= 1
+                                and mon.subscribers(topic(ns, 'sim/ground_truth')) >= 1),
                        timeout=60.0)
         self.log(f'run_scenario: {len(self.runs)} robot(s) connected; starting the planner(s)')
 
@@ -254,7 +261,7 @@ class ScenarioRun:
 
     def track(self, plan_timeout: float) -> float:
         """Wait for every plan, then until every controller is done; return the wall time."""
-        mon = self.monitor
+        mon = self.mon
         self._wait('the planned trajectories',
                    lambda: all(r.name in mon.trajectories for r in self.runs),
                    timeout=plan_timeout)
@@ -306,7 +313,7 @@ class ScenarioRun:
         The planners read their controller's clock from its events (stamp - time), so their
         replans are timed on it.
         """
-        mon = self.monitor
+        mon = self.mon
         self._wait('the controllers to receive the trajectories',
                    lambda: all(mon.states.get(r.name) in STARTABLE for r in self.runs),
                    timeout=60.0)
@@ -325,7 +332,7 @@ class ScenarioRun:
         Scenario obstacles are at their (x, y) at reference time 0, clock time ``stamp`` [s]:
         the common start (the controllers' t0), else the first plan's stamp.
         """
-        failed = self.monitor.set_parameters(
+        failed = self.mon.set_parameters(
             topic(run.namespace, 'sim_node'),
             {'obstacles_stamp': stamp, 'obstacle_velocities': run.obstacle_velocities})
         if failed:

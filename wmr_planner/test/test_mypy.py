@@ -19,7 +19,8 @@ except ImportError:  # not on PyPI: the same check through the tool itself
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 #: The ROS-free core modules checked, relative to the package directory.
-CORE_MODULES = ['wmr_planner/errors.py', 'wmr_planner/plan.py', 'wmr_planner/planning.py',
+CORE_MODULES = ['wmr_planner/errors.py', 'wmr_planner/node_config.py',
+                'wmr_planner/plan.py', 'wmr_planner/planning.py',
                 'wmr_planner/problem.py', 'wmr_planner/reference.py',
                 'wmr_planner/replanning.py', 'wmr_planner/result.py', 'wmr_planner/scenario.py',
                 'wmr_planner/sides.py', 'wmr_planner/solver.py', 'wmr_planner/transcription.py']

@@ -177,8 +177,12 @@ def scenario_defaults(scenario: Scenario, robot_name: str, namespace: str) -> di
     for key in ('v_min', 'v_max', 'omega_min', 'omega_max'):
         out[key] = float(getattr(scenario.limits, key))
     horizon = scenario.horizon or robot.reference.duration
-    out['nodes'] = (scenario.nodes if scenario.nodes is not None
-                    else max(2, int(round(horizon / scenario.step))))
+    if scenario.nodes is not None:
+        out['nodes'] = scenario.nodes
+    elif scenario.step is not None:
+        out['nodes'] = max(2, int(round(horizon / scenario.step)))
+    else:  # the scenario parser gives one of them
+        raise ValueError(f'{scenario.path}: the planner gives neither nodes nor step')
     out['horizon'] = float(scenario.horizon or 0.0)
     for key in ('w_p', 'w_theta', 'w_v', 'w_omega'):
         out[key] = float(getattr(scenario.weights, key))
