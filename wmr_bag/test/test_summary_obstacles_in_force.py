@@ -186,3 +186,34 @@ def test_a_set_re_sent_unchanged_continues_its_rows():
     assert obstacle_periods(Run(), sets, samples).tolist() == [
         [*p[:5], 0.0, -math.inf, 0.375], [*q[:5], 0.0, 0.125, 0.25],
         [*q[:5], 0.0, 0.375, math.inf]]
+
+
+def test_a_bag_that_starts_with_a_replan_is_measured_from_its_reference_time(tmp_path):
+    # The recorder joined after the latched first plan was replaced: the bag's only plan is
+    # the replan (reference time 4.5 s). Its times count from its reference time, not from 0.
+    t = [0.5 * i for i in range(12)]                   # 0 .. 5.5 s, from x = 2.25 m
+    replan = _header(Trajectory(t=t, x=[2.25 + SPEED * a for a in t], y=[0.0] * 12,
+                                theta=[0.0] * 12, v=[SPEED] * 11, omega=[0.0] * 11,
+                                robot_radius=R_ROBOT, margin=0.1, reference_time=4.5),
+                     T0 + 4.5)
+    items = [('/wmr/trajectory', 'wmr_interfaces/msg/Trajectory', replan, T0 + 4.105)]
+    for k, tau in enumerate([0.0, 3.0, 6.0, 9.0]):
+        event = _header(TriggerEvent(index=k, time=tau, reason='first' if k == 0 else 'trigger',
+                                     v=SPEED), T0 + tau + 0.002)
+        items.append(('/wmr/events', 'wmr_interfaces/msg/TriggerEvent', event, T0 + tau))
+    for k in range(0, 1001):
+        stamp = T0 + k * DT
+        items.append(('/odom', 'nav_msgs/msg/Odometry', _odometry(stamp, SPEED * k * DT), stamp))
+    items.sort(key=lambda item: item[3])
+    with BagWriter(tmp_path / 'bag') as writer:
+        for topic, msgtype in sorted({(i[0], i[1]) for i in items}):
+            writer.add_topic(topic, msgtype)
+        for topic, _, msg, stamp in items:
+            writer.write(topic, serialize_message(msg), int(round(stamp * 1e9)))
+    run = load_run(tmp_path / 'bag')
+    summary = summarize(run)
+    assert summary['tracking_window_end'] == pytest.approx(10.0)
+    assert summary['rms_tracking_error'] < 1e-9        # the robot is on the replan throughout
+    assert summary['final_tracking_error'] < 1e-9      # (old rule: 2.25 m, from tau = 0)
+    assert summary['ticks'] == 551                     # tau 4.5 .. 10.0
+    assert any('no plan before reference time 4.500 s' in p for p in run.problems)

@@ -239,10 +239,15 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         states = np.column_stack([trajectory.x, trajectory.y, trajectory.theta])
         controls = np.column_stack([trajectory.v, trajectory.omega])
         try:
-            run.trajectory = (plan_in_force(plans) if len(plans) > 1
+            run.trajectory = (plan_in_force(plans) if len(plans) > 1 or plans and plans[0][0]
                               else TimedTrajectory(t, states, controls))
         except ValueError as err:
             problems.append(f'trajectory message unusable: {err}')
+        if plans and plans[0][0] > 0.0:
+            # A latched plan replaced before the recorder joined: the bag starts with a replan.
+            problems.append(f'the bag holds no plan before reference time {plans[0][0]:.3f} s '
+                            '(the recorder joined after it was replaced): tracking errors '
+                            'are measured from there')
         if len(trajectory.x_ref) and len(trajectory.x_ref) == len(trajectory.y_ref):
             run.reference_xy = np.column_stack([trajectory.x_ref, trajectory.y_ref])
         run.obstacles = np.array([[o.x, o.y, o.radius] for o in trajectory.obstacles],
@@ -427,7 +432,9 @@ def tracking_errors(run: RunData) -> tuple[FloatArray, FloatArray]:
     if t0 is None or end is None or run.trajectory is None or run.odom_t.size == 0:
         return np.zeros(0), np.zeros((0, 3))
     tau = run.odom_t - t0
-    keep = (tau >= -1e-6) & (tau <= end + 1e-6)
+    # From the first plan's start: 0, or a replan's reference time when the bag has no plan
+    # before it.
+    keep = (tau >= float(run.trajectory.t[0]) - 1e-6) & (tau <= end + 1e-6)
     tau = tau[keep]
     desired, _ = run.trajectory.sample(tau)
     error = run.odom[keep] - desired

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import re
 import time
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from wmr_bringup.run_parameters import RobotRun, topic
 
@@ -187,6 +187,10 @@ class Monitor:
         count = self.node.count_subscribers(name)
         return count - 1 if name in self._own_topics else count
 
+    def subscriber_nodes(self, name: str) -> list[str]:
+        """Node names (without namespace) of the subscriptions on topic ``name``."""
+        return [i.node_name for i in self.node.get_subscriptions_info_by_topic(name)]
+
     def publishers(self, name: str) -> int:
         """Count the publishers on topic ``name``."""
         return self.node.count_publishers(name)
@@ -214,30 +218,52 @@ class Monitor:
 
         Returns None on success, else the reason (no parameter service, refused, timeout).
         """
+        return self.set_parameters_of_many([node_name], lambda name: values, timeout)[node_name]
+
+    def set_parameters_of_many(self, node_names: list[str],
+                               values_of: Callable[[str], dict[str, Any]],
+                               timeout: float = 10.0) -> dict[str, str | None]:
+        """Set parameters of several nodes at once; ``values_of(name)`` is asked last.
+
+        The clients are made and their services found first, for every node (discovery takes
+        tens of ms per client), then ``values_of`` gives each node's values and every request
+        goes out before any reply is awaited: the values (a common start time) reach all the
+        nodes within one round trip of being computed. Returns each node's None or reason.
+        """
+        from rclpy.client import Client
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
 
-        client = AsyncParameterClient(self.node, node_name)
+        clients = {name: AsyncParameterClient(self.node, name) for name in node_names}
+        outcome: dict[str, str | None] = {}
         try:
             end = time.monotonic() + timeout
-            while not client.services_are_ready():
+            while not all(c.services_are_ready() for c in clients.values()):
                 if time.monotonic() > end:
-                    return f'{node_name}: no parameter service within {timeout:g} s'
+                    return {name: None if c.services_are_ready() else
+                            f'{name}: no parameter service within {timeout:g} s'
+                            for name, c in clients.items()}
                 self.spin(0.05)
-            future = client.set_parameters_atomically(
-                [Parameter(name, value=value) for name, value in values.items()])
-            while not future.done():
+            values = {name: values_of(name) for name in node_names}
+            futures = {name: c.set_parameters_atomically(
+                [Parameter(key, value=value) for key, value in values[name].items()])
+                for name, c in clients.items()}
+            while not all(f.done() for f in futures.values()):
                 if time.monotonic() > end:
-                    return f'{node_name}: setting {sorted(values)} timed out'
+                    break
                 self.spin(0.05)
-            result = future.result().result
-            return None if result.successful else f'{node_name}: {result.reason}'
+            for name, future in futures.items():
+                if not future.done():
+                    outcome[name] = f'{name}: setting {sorted(values[name])} timed out'
+                    continue
+                result = future.result().result
+                outcome[name] = None if result.successful else f'{name}: {result.reason}'
+            return outcome
         finally:
-            from rclpy.client import Client
-
-            for attribute in vars(client).values():
-                if isinstance(attribute, Client):
-                    self.node.destroy_client(attribute)
+            for client in clients.values():
+                for attribute in vars(client).values():
+                    if isinstance(attribute, Client):
+                        self.node.destroy_client(attribute)
 
     def close(self) -> None:
         """Destroy the node and shut the private context down."""

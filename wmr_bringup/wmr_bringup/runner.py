@@ -314,17 +314,31 @@ class ScenarioRun:
         replans are timed on it.
         """
         mon = self.mon
-        self._wait('the controllers to receive the trajectories',
-                   lambda: all(mon.states.get(r.name) in STARTABLE for r in self.runs),
-                   timeout=60.0)
-        start = mon.now() + START_LEAD * self.rtf
+        # And the recorder: a latched plan replaced before it joined would be lost to the bag.
+        self._wait('the controllers and the recorder to receive the trajectories',
+                   lambda: all(mon.states.get(r.name) in STARTABLE and 'wmr_bag_recorder' in
+                               mon.subscriber_nodes(topic(r.namespace, 'wmr/trajectory'))
+                               for r in self.runs), timeout=60.0)
+        # All told at once, once their services are found (one by one, the 8th robot was
+        # told after the start had passed and began 0.47 s behind its reference).
+        targets: dict[str, tuple[RobotRun, str]] = {}
         for run in self.runs:
+            targets[topic(run.namespace, 'controller_node')] = (run, 'controller')
             if run.obstacle_velocities:        # reference time 0 is the common start
-                self._start_obstacles(run, start)
-            failed = mon.set_parameters(topic(run.namespace, 'controller_node'),
-                                        {'start_time': start})
+                targets[topic(run.namespace, 'sim_node')] = (run, 'sim')
+        start: list[float] = []
+
+        def values_of(name: str) -> dict[str, Any]:
+            if not start:
+                start.append(mon.now() + START_LEAD * self.rtf)
+            run, role = targets[name]
+            return ({'obstacles_stamp': start[0], 'obstacle_velocities': run.obstacle_velocities}
+                    if role == 'sim' else {'start_time': start[0]})
+
+        for name, failed in mon.set_parameters_of_many(list(targets), values_of).items():
             if failed:
-                raise RunError(f'{run.name}: could not give the common start time: {failed}')
+                what = 'set the obstacles moving' if targets[name][1] == 'sim' else 'start it'
+                raise RunError(f'{targets[name][0].name}: could not {what}: {failed}')
 
     def _start_obstacles(self, run: RobotRun, stamp: float) -> None:
         """Set the scenario obstacles moving from the start of the robot's reference.
