@@ -17,6 +17,7 @@ from wmr_bag.plot import plot_run
 from wmr_bag.recorder import Recorder
 from wmr_bag.summary import load_run, summarize
 from wmr_bag.writer import BagWriter
+from wmr_common.conversions import time_from_ns
 from wmr_common.unicycle import TimedTrajectory
 from wmr_interfaces.msg import CircleObstacle, CriticState, Trajectory, TriggerEvent
 
@@ -29,9 +30,7 @@ DT = 0.05               # odometry period [s]
 
 
 def _header(msg, stamp):
-    sec = math.floor(stamp)
-    msg.header.stamp.sec = int(sec)
-    msg.header.stamp.nanosec = int(round((stamp - sec) * 1e9))
+    time_from_ns(int(round(stamp * 1e9)), msg.header.stamp)
     msg.header.frame_id = 'odom'
     return msg
 

@@ -7,13 +7,13 @@ message's stamp; the clearance against the obstacle held still at its (x, y) is 
 
 import math
 
-from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
 from wmr_bag.summary import load_run, summarize
 from wmr_bag.writer import BagWriter
+from wmr_common.conversions import fill_odometry, odometry_message, time_from_ns
 from wmr_interfaces.msg import CircleObstacle, ObstacleArray, Trajectory, TriggerEvent
 
 T0 = 100.0                   # clock time of tau = 0 [s]
@@ -25,19 +25,14 @@ OBSTACLE = dict(x=3.0, y=3.25, radius=0.3, vx=0.0, vy=-0.5)   # (x, y) at clock 
 
 
 def _header(msg, stamp):
-    sec = math.floor(stamp)
-    msg.header.stamp.sec = int(sec)
-    msg.header.stamp.nanosec = int(round((stamp - sec) * 1e9))
+    time_from_ns(int(round(stamp * 1e9)), msg.header.stamp)
     msg.header.frame_id = 'odom'
     return msg
 
 
 def _odometry(stamp, x):
-    msg = _header(Odometry(), stamp)
-    msg.pose.pose.position.x = x
-    msg.pose.pose.orientation.w = 1.0
-    msg.twist.twist.linear.x = SPEED
-    return msg
+    return fill_odometry(odometry_message('odom', 'base_link'), int(round(stamp * 1e9)),
+                         (x, 0.0, 0.0), (SPEED, 0.0))
 
 
 def _write(path, sim_obstacles=True, trajectory_velocity=True):

@@ -13,12 +13,12 @@ came before t0; the sources' sets together; the gap to each obstacle of those.
 
 import math
 
-from nav_msgs.msg import Odometry
 import pytest
 from rclpy.serialization import serialize_message
 
 from wmr_bag.summary import load_run, obstacle_clearance, obstacle_periods, summarize
 from wmr_bag.writer import BagWriter
+from wmr_common.conversions import fill_odometry, odometry_message, time_from_ns
 from wmr_interfaces.msg import CircleObstacle, ObstacleArray, Trajectory, TriggerEvent
 
 T0, DT, SPEED, R_ROBOT = 100.0, 0.01, 0.5, 0.2
@@ -29,19 +29,14 @@ SAMPLES = range(-20, 1001)           # tau = k * DT, log time = stamp
 
 
 def _header(msg, stamp):
-    sec = math.floor(stamp)
-    msg.header.stamp.sec = int(sec)
-    msg.header.stamp.nanosec = int(round((stamp - sec) * 1e9))
+    time_from_ns(int(round(stamp * 1e9)), msg.header.stamp)
     msg.header.frame_id = 'odom'
     return msg
 
 
 def _odometry(stamp, x):
-    msg = _header(Odometry(), stamp)
-    msg.pose.pose.position.x = x
-    msg.pose.pose.orientation.w = 1.0
-    msg.twist.twist.linear.x = SPEED
-    return msg
+    return fill_odometry(odometry_message('odom', 'base_link'), int(round(stamp * 1e9)),
+                         (x, 0.0, 0.0), (SPEED, 0.0))
 
 
 def _trajectory(x0, duration, obstacle, reference_time, stamp):
