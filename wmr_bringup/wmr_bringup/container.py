@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import os
 import pathlib
-import signal
 import sys
 import time
 from typing import Any, Callable
@@ -189,18 +188,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.signals import SignalHandlerOptions
 
+    from wmr_common.node_main import init_node_process
     from wmr_common.parameters import ParameterError
     from wmr_planner.planning import limit_blas_threads
 
     blas = limit_blas_threads(1)  # noqa: F841 (as planner_node: held for the process)
     # Physics threads and the executor share the GIL (as in sim_node's main).
     sys.setswitchinterval(0.001)
-    stop: list[int] = []
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda number, frame: stop.append(number))
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = init_node_process()        # signals only set a flag, as in the nodes' processes
     container = Container(executor)
     status = 0
     pending = [pathlib.Path(planners_file)] if planners_file else []
