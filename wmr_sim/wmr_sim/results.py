@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -121,3 +121,24 @@ def as_obstacles(obstacles: Iterable[CircleObstacle] | npt.ArrayLike
                              f'got {o!r}')
         result.append(o)
     return tuple(result)
+
+
+def report_lines(result: Any, sim: Any, stamp: float) -> list[str]:
+    """Return the warnings of one step's ``result`` of ``sim`` (a Simulator) at ``stamp`` [s].
+
+    One line per collision onset with an obstacle and per contact onset with another robot
+    (where, with what, how deep), and one when the command timed out.
+    """
+    r = sim.config.robot_radius
+    lines = [f'collision {sim.collision_count}: robot disc (r = {r:g} m) at '
+             f'({c.position[0]:.3f}, {c.position[1]:.3f}) overlaps obstacle at '
+             f'({c.obstacle.x:g}, {c.obstacle.y:g}) R = {c.obstacle.radius:g} m by '
+             f'{c.depth:.4f} m (stamp {stamp:.3f} s)' for c in result.collisions]
+    lines += [f'robot collision {sim.robot_collision_count}: robot disc (r = {r:g} m) at '
+              f'({c.position[0]:.3f}, {c.position[1]:.3f}) overlaps {c.other} at '
+              f'({c.other_position[0]:.3f}, {c.other_position[1]:.3f}) by {c.depth:.4f} m '
+              f'(stamp {stamp:.3f} s)' for c in result.robot_contacts]
+    if result.timed_out:
+        lines.append(f'no good cmd_vel for {sim.config.command_timeout:g} s (cmd_vel_timeout): '
+                     'stopping the robot until the next command')
+    return lines

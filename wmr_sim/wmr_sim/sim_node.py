@@ -25,15 +25,13 @@ what happens when the process falls behind, is :mod:`wmr_sim.pacing` (ROS-free, 
   process cannot keep up, sim time slows down and every physics step is still taken.
 
 Threads. On a wall-derived clock (both cases above without ``use_sim_time``) a physics
-thread sleeps until the next odometry period and runs the steps due; the executor only
-serves commands, obstacles, the reset service and parameters, each callback a few
-microseconds under one lock. With ``use_sim_time`` an executor timer on the node clock does
-the same. A command flood therefore costs executor time but does not stall the physics.
+thread sleeps until the next odometry period and runs the steps due (with ``use_sim_time``
+an executor timer on the node clock); the executor serves commands, obstacles, the reset
+service and parameters, each callback a few microseconds under one lock, so a command flood
+costs executor time but does not stall the physics.
 
-Parameters: :data:`PARAMETERS` through :class:`wmr_common.parameters.NodeParameters`
-(``sim_node --help`` lists them).
-
-Run: ``python -m wmr_sim.sim_node --ros-args -p physics_rate:=200.0`` or ``sim_node``.
+Parameters: :data:`PARAMETERS` (``sim_node --help`` lists them). Run: ``sim_node``, or
+``python -m wmr_sim.sim_node --ros-args -p physics_rate:=200.0``.
 """
 
 from __future__ import annotations
@@ -53,6 +51,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt32, UInt64MultiArray
 from std_srvs.srv import Trigger
@@ -60,10 +59,13 @@ from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions
 from wmr_common.node_main import init_node_process, spin_until_stopped
+from wmr_common.odometry_cdr import (OdometryCdrError, OdometryCdrTemplate,
+                                     planar_pose_from_odometry_cdr)
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray
 from wmr_sim import pacing
+from wmr_sim.results import report_lines
 from wmr_sim.settings import NodeSettings, PARAMETERS, settings_from_parameters
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
 
@@ -151,6 +153,7 @@ class SimNode(Node):
         odom_frame, base_frame = s.frame_prefix + s.odom_frame_id, s.frame_prefix + s.base_frame_id
         self._odom_msg = conversions.odometry_message(odom_frame, base_frame)
         self._truth_msg = conversions.odometry_message(odom_frame, base_frame)
+        self._truth_cdr = OdometryCdrTemplate(serialize_message(self._truth_msg))
         self._tf_pub = None
         if s.publish_tf:
             # As tf2_ros' TransformBroadcaster: reliable, volatile, depth 100, on relative tf
@@ -179,14 +182,14 @@ class SimNode(Node):
 
         self._start_clock(use_sim_time)
         self._set_parameter_obstacles(s)
-        # Other robots' discs, from their ground truth (a robot's own is not among them).
+        # Other robots' discs, from their ground truth (not its own), raw: odometry_cdr.
         self._others: dict[str, tuple[float, float, float]] = {}
         for name, radius in s.other_robots:
             topic = f'{name.rstrip("/")}/sim/ground_truth'
             if self.resolve_topic_name(topic) != self.resolve_topic_name('sim/ground_truth'):
                 self.create_subscription(
                     Odometry, topic, lambda m, n=name, r=radius: self._on_other(n, r, m),
-                    QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+                    QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         self.add_on_set_parameters_callback(self._on_set_use_sim_time)
         self._publish_collisions()
         if self._clock_pub is not None:
@@ -266,6 +269,7 @@ class SimNode(Node):
             self._odom_msg, (cfg.noise_std_xy ** 2, cfg.noise_std_xy ** 2,
                              cfg.noise_std_theta ** 2),
             (cfg.noise_std_v ** 2, cfg.noise_std_omega ** 2))
+        self._odom_cdr = OdometryCdrTemplate(serialize_message(self._odom_msg))
 
     # -- time ----------------------------------------------------------------------------
 
@@ -424,7 +428,10 @@ class SimNode(Node):
         """Publish odom and ground truth of the state after ``steps`` (same stamp)."""
         stamp = self.stamp_ns(steps)
         pose, twist = self._sim.odometry()
-        self._odom_pub.publish(conversions.fill_odometry(self._odom_msg, stamp, pose, twist))
+        # Published pre-serialized (odometry_cdr: no Python message to convert); the message
+        # is filled too, for tf and for lockstep's repeat of a sample.
+        conversions.fill_odometry(self._odom_msg, stamp, pose, twist)
+        self._odom_pub.publish(self._odom_cdr.fill(stamp, *pose, *twist))
         if self._tf_pub is not None:
             tf = self._tf_msg.transforms[0]
             tf.header.stamp = self._odom_msg.header.stamp
@@ -432,33 +439,16 @@ class SimNode(Node):
             tf.transform.translation.y = float(pose[1])
             tf.transform.rotation = self._odom_msg.pose.pose.orientation
             self._tf_pub.publish(self._tf_msg)
-        self._truth_pub.publish(conversions.fill_odometry(
-            self._truth_msg, stamp, self._sim.state, self._sim.velocity))
+        self._truth_pub.publish(self._truth_cdr.fill(stamp, *self._sim.state,
+                                                     *self._sim.velocity))
 
     # -- reports -------------------------------------------------------------------------
 
     def _report(self, result: Any) -> None:
-        sim = self._sim
-        r = sim.config.robot_radius
-        for c in result.collisions:
-            o = c.obstacle
-            self.get_logger().warning(
-                f'collision {sim.collision_count}: robot disc (r = {r:g} m) at '
-                f'({c.position[0]:.3f}, {c.position[1]:.3f}) overlaps obstacle at '
-                f'({o.x:g}, {o.y:g}) R = {o.radius:g} m by {c.depth:.4f} m '
-                f'(stamp {self.stamp_ns() * 1e-9:.3f} s)')
-        for c in result.robot_contacts:
-            self.get_logger().warning(
-                f'robot collision {sim.robot_collision_count}: robot disc (r = {r:g} m) at '
-                f'({c.position[0]:.3f}, {c.position[1]:.3f}) overlaps {c.other} at '
-                f'({c.other_position[0]:.3f}, {c.other_position[1]:.3f}) by {c.depth:.4f} m '
-                f'(stamp {self.stamp_ns() * 1e-9:.3f} s)')
+        for line in report_lines(result, self._sim, self.stamp_ns() * 1e-9):
+            self.get_logger().warning(line)
         if result.collisions or result.robot_contacts:
             self._publish_collisions()
-        if result.timed_out:
-            self.get_logger().warning(
-                f'no good cmd_vel for {sim.config.command_timeout:g} s (cmd_vel_timeout): '
-                f'stopping the robot until the next command')
 
     def _publish_collisions(self) -> None:
         self._robot_collision_pub.publish(UInt32(data=self._sim.robot_collision_count))
@@ -541,10 +531,14 @@ class SimNode(Node):
             [(*r, *v) for r, v in zip(rows, sim.obstacle_velocities.tolist())],
             self._settings.frame_prefix + self._settings.odom_frame_id, max(stamp, 0)))
 
-    def _on_other(self, name: str, radius: float, msg: Odometry) -> None:
-        p = msg.pose.pose.position
+    def _on_other(self, name: str, radius: float, raw: bytes) -> None:
+        try:
+            _, x, y, _ = planar_pose_from_odometry_cdr(raw)
+        except OdometryCdrError as exc:
+            self.get_logger().error(f'{name}: bad ground truth: {exc}', throttle_duration_sec=5)
+            return
         with self._lock:
-            self._others[name] = (float(p.x), float(p.y), radius)
+            self._others[name] = (x, y, radius)
             self._sim.set_other_robots(self._others)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
