@@ -213,3 +213,55 @@ def test_odometry_is_taken_only_while_replanning_is_on(rclpy_context):
         assert node.count_subscribers(odom_topic) == 1
     finally:
         node.destroy_node()
+
+
+def test_robots_started_together_need_no_replan_and_a_clock_shift_does(rclpy_context):
+    """Other robots' first plans are timed on this robot's clock (a common start).
+
+    robot2 plans after robot1's plan (stamped when solved, about 0.1-1 s earlier than
+    robot2's). Both controllers then start at one common t0, as run_scenario starts them:
+    their events agree on t0, and robot2 does not replan (it did, for every robot before it,
+    when the other's plan stamp was taken as its clock). robot1's controller running 0.2 s
+    off robot2's (its events say so) is a replan against its clock.
+    """
+    from wmr_interfaces.msg import TriggerEvent
+
+    scenario = str(SCENARIOS / 'meeting_robots.yaml')
+    robot1 = PlannerNode(context=rclpy_context, namespace='/robot1', parameter_overrides=[
+        Parameter('scenario_file', value=scenario), Parameter('nodes', value=40)])
+    robot2 = PlannerNode(context=rclpy_context, namespace='/robot2', parameter_overrides=[
+        Parameter('scenario_file', value=scenario), Parameter('nodes', value=40),
+        Parameter('other_robots', value=['/robot1'])])
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    peer = rclpy.create_node('controllers', context=rclpy_context)
+    for node in (robot1, robot2, peer):
+        executor.add_node(node)
+    events = {ns: peer.create_publisher(TriggerEvent, f'/{ns}/wmr/events', 100)
+              for ns in ('robot1', 'robot2')}
+
+    def event(ns, t0_ns, tau):
+        msg = TriggerEvent(time=tau, reason='first' if tau == 0.0 else 'trigger')
+        stamp = t0_ns + int(round(tau * 1e9))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        events[ns].publish(msg)
+
+    try:
+        _spin_until(executor, lambda: robot2.plans_published >= 1)
+        assert robot1.plans_published == 1
+        _spin_until(executor, lambda: all(p.get_subscription_count() >= 1
+                                          for p in events.values()))
+        t0 = robot2.get_clock().now().nanoseconds + 200_000_000     # the common start
+        for tau in (0.0, 0.05, 0.4):
+            event('robot1', t0, tau)
+            event('robot2', t0, tau)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        assert robot2.plans_published == 1, 'a common start needs no replan'
+        event('robot1', t0 - 200_000_000, 0.6)         # robot1 runs 0.2 s ahead of robot2
+        _spin_until(executor, lambda: robot2.plans_published >= 2)
+        assert robot1.plans_published == 1
+    finally:
+        executor.shutdown()
+        for node in (peer, robot2, robot1):
+            node.destroy_node()

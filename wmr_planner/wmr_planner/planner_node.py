@@ -44,8 +44,9 @@ from rclpy.serialization import deserialize_message
 from visualization_msgs.msg import MarkerArray
 
 from wmr_common.conversions import (ns_from_time, obstacle_velocities_from_message,
-                                    obstacles_from_message, pose_from_odometry, time_from_ns)
+                                    obstacles_from_message, time_from_ns)
 from wmr_common.node_main import init_node_process, spin_until_stopped
+from wmr_common.odometry_cdr import OdometryCdrError, planar_pose_from_odometry_cdr
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray, Trajectory, TriggerEvent
@@ -119,8 +120,11 @@ class PlannerNode(Node):
         # Other robots: their plans, and their controllers' clocks (a controller starts a plan
         # when it arrives, which can be seconds after its stamp: where robot i is at time T
         # is its plan at T - t0_i).
-        self._other_plans: dict[str, tuple[np.ndarray, int, np.ndarray, float]] = {}
+        self._other_plans: dict[str, tuple[np.ndarray, int | None, np.ndarray, float]] = {}
         self._other_origins: dict[str, int] = {}
+        # Each other robot's clock relative to this robot's [ns] as the plan in force assumed
+        # it (0: a common start); a replan is needed when it moves (_check_other_clocks).
+        self._planned_offsets: dict[str, int] = {}
         for name in self._config.other_robots:
             base = '/' + name.strip('/') if name.strip('/') else ''
             self.create_subscription(Trajectory, f'{base}/wmr/trajectory',
@@ -191,10 +195,11 @@ class PlannerNode(Node):
         """
         wanted = self._config.replan or self._config.replan_rate > 0.0
         if wanted and self._odom_sub is None:
-            # Best effort matches both reliable and best-effort odometry publishers.
+            # Best effort matches both reliable and best-effort odometry publishers. Raw: only
+            # the stamp and pose are read (wmr_common.odometry_cdr, 2 us instead of 60 us).
             self._odom_sub = self.create_subscription(
                 Odometry, 'odom', self._on_odom,
-                QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
         elif not wanted and self._odom_sub is not None:
             self.destroy_subscription(self._odom_sub)
             self._odom_sub = None
@@ -231,6 +236,8 @@ class PlannerNode(Node):
             # The plan in force stays (the controller runs it on its clock); later switch
             # times and stamps are on that clock. No replan is needed for it.
             self._session.align(stamp - int(round(msg.time * 1e9)))
+        if self._config.other_robots:
+            self._check_other_clocks()
 
     def _on_other_event(self, name: str, msg: TriggerEvent | None) -> None:
         if msg is None:
@@ -243,13 +250,40 @@ class PlannerNode(Node):
             known = self._other_origins.get(name)
             if known is not None and origin >= known - 20_000_000:
                 return  # the least publishing delay is the best estimate of its t0
-            plan = self._other_plans.get(name)
-            before = known if known is not None else (plan[1] if plan is not None else origin)
             self._other_origins[name] = origin
             self._update_other(name)
-        if (self._config.replan and self._session.plan is not None
-                and abs(origin - before) > OTHER_CLOCK_REPLAN * 1e9):
-            self.request_plan(f"clock of {name}'s controller")
+        self._check_other_clocks()
+
+    def _clock_offsets(self, others: Any = None, own: int | None = None) -> dict[str, int]:
+        """Each other robot's clock origin minus this robot's [ns] (0: a common start).
+
+        Of ``others`` (OtherRobot) against the origin ``own``; the current ones by default.
+        """
+        own = self._session.origin_ns if others is None else own
+        others = self._others.values() if others is None else others
+        return {other.name: (0 if other.origin_ns is None or own is None
+                             else other.origin_ns - own) for other in others}
+
+    def _check_other_clocks(self) -> None:
+        """Replan when another robot runs its plan off the timing the plan in force assumed.
+
+        Robots of one run start together, so a first plan times the others' first plans on
+        this robot's clock; their controllers' events (and this robot's own) tell the truth.
+        Checked once this robot's clock is known (its controller's first event; ALIGN_WAIT
+        does not count: a controller waiting for a common start sends no event for as long as
+        it waits), by more than ``OTHER_CLOCK_REPLAN``.
+        """
+        if not self._config.replan or self._session.plan is None or not (
+                self._session.aligned or self.count_publishers(self._events_topic) == 0):
+            return
+        with self._lock:
+            now = self._clock_offsets()
+            moved = [name for name, offset in now.items()
+                     if abs(offset - self._planned_offsets.get(name, 0))
+                     > OTHER_CLOCK_REPLAN * 1e9]
+            self._planned_offsets.update(now)
+        if moved:
+            self.request_plan(f"clock of {moved[0]}'s controller")
 
     def _update_other(self, name: str) -> None:
         """Rebuild the timed plan of another robot (call with the lock held)."""
@@ -257,7 +291,7 @@ class PlannerNode(Node):
             return
         offsets, stamp_origin, positions, radius = self._other_plans[name]
         origin = self._other_origins.get(name, stamp_origin)
-        self._others[name] = OtherRobot(name, radius, origin + offsets, positions)
+        self._others[name] = OtherRobot(name, radius, offsets, positions, origin)
 
     def _clock_ready(self) -> bool:
         """Tell whether replans may run (the controller's clock, or none to wait for).
@@ -281,13 +315,18 @@ class PlannerNode(Node):
                                       'planning without them')
             self.request_plan('start-up')
 
-    def _on_odom(self, msg: Odometry) -> None:
-        pose = pose_from_odometry(msg)
+    def _on_odom(self, raw: bytes) -> None:
+        try:
+            stamp, x, y, yaw = planar_pose_from_odometry_cdr(raw)
+        except OdometryCdrError as exc:
+            self.get_logger().error(f'ignoring odometry: {exc}', throttle_duration_sec=5.0)
+            return
+        pose = np.array([x, y, yaw])
         if not np.all(np.isfinite(pose)):
             self.get_logger().warning('ignoring odometry with a non-finite pose',
                                       throttle_duration_sec=5.0)
             return
-        stamp = ns_from_time(msg.header.stamp) or self.get_clock().now().nanoseconds
+        stamp = stamp or self.get_clock().now().nanoseconds
         with self._lock:
             self._odometry = OdometryState(pose, stamp)
 
@@ -338,9 +377,11 @@ class PlannerNode(Node):
             self.get_logger().error(f'ignoring the trajectory of {name}: non-finite positions '
                                     'or times not increasing')
             return
+        # A replan is stamped on the clock its robot runs (its switch time); a first plan
+        # (reference time 0) is not: its controller starts it at the run's common start.
+        origin = stamp - int(round(reference_time * 1e9)) if reference_time > 0.0 else None
         with self._lock:
-            self._other_plans[name] = (offsets, stamp - int(round(reference_time * 1e9)),
-                                       positions, float(msg.robot_radius))
+            self._other_plans[name] = (offsets, origin, positions, float(msg.robot_radius))
             self._update_other(name)
         if self._waiting_for_others:
             if all(n in self._others for n in self._config.other_robots):
@@ -377,8 +418,11 @@ class PlannerNode(Node):
                 # switch times are on the clock the robot runs; the alignment replans.
                 self._deferred = why
                 continue
+            # The reference clock's origin the plan times the others on (a first plan: now).
+            origin = self._session.origin_ns if self._session.plan is not None \
+                else self._now_ns()
             try:
-                outcome = self._plan(config, reference, obstacles, odometry)
+                outcome = self._plan(config, reference, obstacles, odometry, origin)
             except PlanningError as exc:
                 self.plans_failed += 1
                 self.get_logger().error(f'planning failed ({why}): {exc}; keeping the last '
@@ -399,6 +443,8 @@ class PlannerNode(Node):
             for line in outcome.warnings:
                 self.get_logger().warning(line)
             self._publish(outcome, config, outcome.obstacles)
+            with self._lock:
+                self._planned_offsets = self._clock_offsets(obstacles.others, origin)
             if not self._stop:
                 detail = ''.join(f'; {n}' for n in outcome.notes)
                 self.get_logger().info(f'planned ({why}){detail}: {outcome.plan.result.summary()}')
@@ -407,13 +453,13 @@ class PlannerNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _plan(self, config: PlannerConfig, reference: Reference, obstacles: World,
-              odometry: OdometryState | None) -> Outcome | None:
+              odometry: OdometryState | None, first_ns: int) -> Outcome | None:
         def solve_fn(problem: PlanningProblem, options: Any, seed: Any) -> PlanResult:
             return solve(problem, options, seed=seed)
 
         if self._session.plan is None:
             # Stamped when solved: the controller starts it on arrival, about then.
-            return self._session.first(self._now_ns(), config, reference, obstacles, solve_fn,
+            return self._session.first(first_ns, config, reference, obstacles, solve_fn,
                                        self._now_ns)
         return self._session.replan(self._now_ns(), config, reference, obstacles, odometry,
                                     solve_fn, self._now_ns)

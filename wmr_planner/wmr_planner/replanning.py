@@ -162,12 +162,23 @@ class Odometry:
 
 @dataclasses.dataclass(frozen=True)
 class OtherRobot:
-    """Another robot's plan (issue 12 item 4): disc radius [m], node times [ns], positions."""
+    """Another robot's plan (issue 12 item 4): disc radius [m], node times, positions.
+
+    Attributes
+    ----------
+    times_ns : ndarray of int64
+        The reference times of its nodes [ns] (its trajectory's ``reference_time + t``).
+    origin_ns : int or None
+        Node time of its reference time 0 (its controller's ``t0``). None: a common start,
+        the same as this robot's (robots of one run start together: the first plan of a
+        robot whose controller has not started is timed on this robot's clock).
+    """
 
     name: str
     radius: float
     times_ns: npt.NDArray[np.int64]
     positions: FloatArray
+    origin_ns: int | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,7 +219,8 @@ class World:
         tracks: dict[int, tuple[FloatArray, FloatArray]] = {}
         extra: list[list[float]] = []
         for other in self.others:
-            times = (np.asarray(other.times_ns, dtype=np.int64) - origin_ns) * 1e-9 - t_switch
+            shift = 0 if other.origin_ns is None else other.origin_ns - origin_ns
+            times = (np.asarray(other.times_ns, dtype=np.int64) + shift) * 1e-9 - t_switch
             tracks[rows.shape[0] + len(extra)] = (times.astype(np.float64),
                                                   np.asarray(other.positions, np.float64))
             extra.append([other.positions[-1][0], other.positions[-1][1], other.radius,
