@@ -148,15 +148,25 @@ class RunData:
         """Start of the trajectory clock (stamp clock) [s], from the events and odometry.
 
         An event's ``time`` is ``t_k - t0``, ``t_k`` the stamp of the odometry sample it was
-        computed at, but its header is stamped when it is published, after that sample was
-        processed: ``stamp - time = t0 + latency``. The least latency bounds t0 from above;
-        t0 is itself an odometry stamp (of the sample that started the tracking), so it is
-        the latest odometry stamp at or below that bound when one lies within an odometry
-        period of it, else the bound.
+        computed at. Its header carries that stamp, so for events stamped with an odometry
+        stamp (within 1 us; two or more) ``stamp - time`` is t0 itself (a common start need
+        not lie on the odometry grid). Bags recorded before 2026-12-15 stamped events when
+        they were published, after the sample was processed: ``stamp - time = t0 +
+        latency``. The least latency bounds t0 from above; t0 was then an odometry stamp (of
+        the sample that started the tracking), so it is the latest odometry stamp at or
+        below that bound when one lies within an odometry period of it, else the bound.
         """
         if self.event_time.size == 0:
             return None
-        bound = float(np.min(self.event_stamp - self.event_time))
+        origins = self.event_stamp - self.event_time
+        if self.odom_t.size >= 2:
+            at = np.clip(np.searchsorted(self.odom_t, self.event_stamp), 1, self.odom_t.size - 1)
+            apart = np.minimum(np.abs(self.odom_t[at] - self.event_stamp),
+                               np.abs(self.odom_t[at - 1] - self.event_stamp))
+            on_grid = apart <= 1e-6
+            if np.count_nonzero(on_grid) >= 2:
+                return float(np.min(origins[on_grid]))
+        bound = float(np.min(origins))
         if self.odom_t.size >= 2:
             k = int(np.searchsorted(self.odom_t, bound + 1e-9, side='right')) - 1
             period = float(np.median(np.diff(self.odom_t)))

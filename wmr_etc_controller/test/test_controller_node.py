@@ -478,3 +478,37 @@ def test_a_replans_moving_obstacles_are_placed_at_its_reference_time(rclpy_conte
         robot.executor.shutdown()
         node.destroy_node()
         robot.node.destroy_node()
+
+
+def test_common_start_time_is_t0_and_events_carry_their_sample_stamps(rclpy_context, tmp_path):
+    # start_mode start_time: t0 is start_time itself, even when the first sample this
+    # controller receives at or after it is a few ticks later (another robot's got an earlier
+    # one); every event is stamped with its odometry sample, so stamp - time = t0 exactly.
+    node = _make_node(rclpy_context, tmp_path, record_bag=False, start_mode='start_time')
+    robot = Robot(rclpy_context, node)
+    try:
+        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0)
+        robot.traj_pub.publish(_trajectory_msg(line_reference(duration=4.0), robot.t))
+        for _ in range(5):                       # waits for its start time: no command
+            robot.tick()
+        assert node.state != 'tracking' and not robot.cmds
+        start = robot.t + 0.0323                 # 3 ticks ahead, off the odometry grid
+        node.set_parameters([Parameter('start_time', value=start)])
+        for _ in range(3):                       # samples before the start: still waiting
+            robot.tick()
+        robot.t += 3 * DT                        # three samples lost: the first one
+        # received at or after the start is 27.7 ms after it
+        for _ in range(100):
+            robot.tick()
+        assert node.state == 'tracking'
+        assert node.controller.t0 == pytest.approx(start, abs=1e-9)
+        assert robot.events and robot.events[0].reason == 'first'
+        assert robot.events[0].time == pytest.approx(0.0277, abs=1e-6)
+        for msg in robot.events:
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            assert stamp - msg.time == pytest.approx(start, abs=1e-6), msg.reason
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()

@@ -44,8 +44,9 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import String, UInt64MultiArray
 
 from wmr_common.conversions import (obstacle_velocities_from_message, obstacles_from_flat,
-                                    obstacles_from_message)
+                                    obstacles_from_message, time_from_ns)
 from wmr_common.node_main import init_node_process, spin_until_stopped
+from wmr_common.odometry_cdr import OdometryCdrError, pose_from_odometry_cdr
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_etc_controller import conversions as conv
@@ -56,6 +57,11 @@ from wmr_etc_controller.node_parameters import (  # noqa: F401
     _SUMMARY, config_from_parameters, CONTROLLER_PARAMETERS, default_bag_path, NODE_PARAMETERS,
     PARAMETER_DEFAULTS, PARAMETERS, REFERENCE_SOURCES, START_MODES, validate_parameters)
 from wmr_interfaces.msg import CriticState, ObstacleArray, Trajectory, TriggerEvent
+
+
+#: start_mode 'start_time': a first sample this long after start_time starts the trajectory
+#: at itself instead (start_time arrived late) [s].
+START_SLACK = 1.0
 
 
 class ControllerNode(Node):
@@ -127,7 +133,9 @@ class ControllerNode(Node):
         if self._params['record_bag']:
             self._open_bag()
 
-        self.create_subscription(Odometry, 'odom', self._on_odom, sensor, **quiet_sub)
+        # Raw: the stamp and pose are read from the bytes (wmr_common.odometry_cdr).
+        self.create_subscription(Odometry, 'odom', self._on_odom, sensor, raw=True,
+                                 **quiet_sub)
         # Obstacles for the safety filter: the trajectory's and the latched wmr/obstacles.
         self._obstacles: dict[str, list[tuple[float, ...]]] = {}
         self._obstacle_stamps: dict[str, float | None] = {}
@@ -241,8 +249,16 @@ class ControllerNode(Node):
         self._state_pub.publish(msg)
         self._record('state', msg)
 
-    def _publish(self, result: TickResult) -> None:
+    def _publish(self, result: TickResult, sample_ns: int | None = None) -> None:
+        """Publish a tick's command, event and critic state.
+
+        Events and critic states are stamped with the odometry sample they were computed at
+        (``sample_ns``; now without one): ``stamp - time`` is then exactly the trajectory's
+        t0, which the planners read as this robot's clock.
+        """
         stamp = self.get_clock().now().to_msg()
+        sample = stamp if sample_ns is None or (result.event is None and result.critic is None) \
+            else time_from_ns(sample_ns)
         if result.event is not None and result.event.reason == 'infeasible':
             why = self.controller.safety_stats.last_infeasible
             self.get_logger().warning(f'safety filter: {why}', throttle_duration_sec=1.0)
@@ -256,12 +272,12 @@ class ControllerNode(Node):
             self._commands += 1
             self._record('cmd', cmd)
         if result.event is not None:
-            msg = conv.event_message(result.event, stamp, self._frame_id)
+            msg = conv.event_message(result.event, sample, self._frame_id)
             self._event_pub.publish(msg)
             self._events += 1
             self._record('event', msg)
         if result.critic is not None:
-            msg = conv.critic_message(result.critic, stamp, self._frame_id)
+            msg = conv.critic_message(result.critic, sample, self._frame_id)
             self._critic_pub.publish(msg)
             self._record('critic', msg)
 
@@ -279,15 +295,20 @@ class ControllerNode(Node):
         self._fault = reason
         self._set_state(f'fault: {reason}')
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, raw: bytes) -> None:
+        try:
+            sample = pose_from_odometry_cdr(raw)
+        except OdometryCdrError as exc:
+            self.get_logger().error(f'odom: sample ignored: {exc}', throttle_duration_sec=2.0)
+            return
         if self._tick_ack_pub is None:
-            self._handle_odom(msg)
+            self._handle_odom(sample)
             return
         # Lockstep: process each sample once (the sim repeats one it saw no answer to), then
         # acknowledge it after the command it caused was published.
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = sample[0]
         if stamp != self._acked_stamp:
-            self._handle_odom(msg)
+            self._handle_odom(sample)
         self._acked_stamp = stamp
         self._acknowledge()
 
@@ -307,12 +328,15 @@ class ControllerNode(Node):
         self._tick_ack_pub.publish(UInt64MultiArray(
             data=[self._acked_stamp, self._commands, int(ready)]))
 
-    def _handle_odom(self, msg: Odometry) -> None:
+    def _handle_odom(self, sample: tuple[int, float, float, float, float, float, float]
+                     ) -> None:
+        """One odometry sample ``(stamp_ns, x, y, qx, qy, qz, qw)``: a tick of the controller."""
         self._samples += 1
         now = self._now()
-        x, y, theta, finite = conv.pose_from_odometry(msg)
-        stamp = msg.header.stamp
-        t = conv.seconds_from_time(stamp) if (stamp.sec or stamp.nanosec) else now
+        stamp, px, py, qx, qy, qz, qw = sample
+        x, y, theta, finite = conv.planar_pose(px, py, qx, qy, qz, qw)
+        sec, nanosec = divmod(stamp, 1_000_000_000)
+        t = float(sec) + 1e-9 * float(nanosec) if stamp else now   # as seconds_from_time
         if not finite:
             self._start_fault('non-finite odometry (NaN or inf in the pose)')
             return
@@ -329,18 +353,19 @@ class ControllerNode(Node):
                 self._pending_trajectory = None
                 self._begin(traj, t)
             elif 0.0 < start <= t + 1e-9:
-                # The first sample at or after the common start of the run's robots (t0 is
-                # an odometry stamp, as in the other modes).
+                # The first sample at or after the common start of the run's robots: t0 is
+                # the start itself, the same for every robot whichever sample each received
+                # first (a late start_time, more than START_SLACK ago, starts at the sample).
                 traj, _ = self._pending_trajectory
                 self._pending_trajectory = None
-                self._begin(traj, t)
+                self._begin(traj, start if t - start <= START_SLACK else t)
         if self.controller.state == 'waiting_for_reference':
             return
         if self._fault is not None:
             self.get_logger().info(f'odometry good again after "{self._fault}": resuming')
             self._fault = None
         result = self.controller.step(t, (x, y, theta))
-        self._publish(result)
+        self._publish(result, stamp or None)
         if self.controller.state == 'done':
             if self._state != 'done':
                 self.get_logger().info(
@@ -456,6 +481,12 @@ class ControllerNode(Node):
         """Apply an accepted change (post-set): now if idle, else with the next trajectory."""
         if 'start_time' in changed:
             self._acknowledge()      # lockstep: a held trajectory may start now
+            late = self._now() - float(values['start_time'])
+            if values.get('start_mode') == 'start_time' and late > 0.0 \
+                    and float(values['start_time']) > 0.0:
+                self.get_logger().warning(
+                    f'start_time {values["start_time"]:.3f} s arrived {late:.3f} s after it: '
+                    'tracking starts with the next odometry sample, behind the common start')
         if 'obstacles' in changed:
             self._set_obstacles('parameter', self._parameter_obstacles())
         if config == self.config:

@@ -38,12 +38,17 @@ def pose_from_odometry(msg: Odometry) -> tuple[float, float, float, bool]:
     """
     p = msg.pose.pose.position
     q = msg.pose.pose.orientation
-    values = (p.x, p.y, q.x, q.y, q.z, q.w)
-    if not all(math.isfinite(v) for v in values):
+    return planar_pose(p.x, p.y, q.x, q.y, q.z, q.w)
+
+
+def planar_pose(x: float, y: float, qx: float, qy: float, qz: float, qw: float
+                ) -> tuple[float, float, float, bool]:
+    """``(x, y, theta, finite)`` of a position and orientation, as :func:`pose_from_odometry`."""
+    if not all(math.isfinite(v) for v in (x, y, qx, qy, qz, qw)):
         return math.nan, math.nan, math.nan, False
-    if q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w < 1e-6:
-        return float(p.x), float(p.y), math.nan, False
-    return float(p.x), float(p.y), quaternion_to_yaw(q.x, q.y, q.z, q.w), True
+    if qx * qx + qy * qy + qz * qz + qw * qw < 1e-6:
+        return float(x), float(y), math.nan, False
+    return float(x), float(y), quaternion_to_yaw(qx, qy, qz, qw), True
 
 
 def trajectory_from_message(msg: Trajectory) -> TimedTrajectory:

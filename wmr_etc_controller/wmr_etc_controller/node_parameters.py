@@ -122,9 +122,10 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
        "after it arrives), 'stamp' (its header.stamp) or 'start_time' (the start_time "
        "parameter: the trajectory waits until it is given; for a common start of several "
        "robots)", choices=START_MODES),
-    _P('start_time', 0.0, "with start_mode 'start_time': trajectory time 0 is the first "
-       'odometry sample at or after this clock time (0: not given yet; it waits) [s]',
-       0.0, 1e12),
+    _P('start_time', 0.0, "with start_mode 'start_time': trajectory time 0 is this clock "
+       'time, tracking begins with the first odometry sample at or after it (0: not given '
+       'yet; it waits; a first sample more than 1 s after it, e.g. a late start_time, is '
+       'time 0 instead) [s]', 0.0, 1e12),
     _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
        positive=True),
     _P('record_bag', True, 'record events, critic, commands and state into an MCAP bag '

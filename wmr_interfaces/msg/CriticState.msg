@@ -1,7 +1,8 @@
 # State of the adaptive critic V = W^T Phi + B_bound (eq. 26) after the update at an event
 # (eq. 28).
 
-# Time of the update (node clock) and frame of the tracked trajectory.
+# Stamp of the odometry sample of the update's event (node clock; before 2026-12-15: the time
+# it was published) and frame of the tracked trajectory.
 std_msgs/Header header
 
 # Index of the event at which the weights were updated.

@@ -1,7 +1,9 @@
 # One event of the event-triggered controller (eq. 25 of the paper): a new command was computed
 # and sent.
 
-# Time at which the event fired (node clock) and frame of the tracked trajectory.
+# Stamp of the odometry sample the event was computed at, t_k (node clock), and frame of the
+# tracked trajectory: stamp - time is the trajectory's t0. (Before 2026-12-15: the time the
+# event was published, t_k plus the processing latency.)
 std_msgs/Header header
 
 # Event index k, counting from 0 at the first command of a run; it continues across replans.
