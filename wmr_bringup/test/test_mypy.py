@@ -20,7 +20,7 @@ except ImportError:  # not on PyPI: the same check through the tool itself
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 #: The ROS-free core modules checked, relative to the package directory.
 CORE_MODULES = ['wmr_bringup/closed_loop.py', 'wmr_bringup/run_parameters.py',
-                'wmr_bringup/run_summary.py', 'wmr_bringup/runner.py',
+                'wmr_bringup/run_summary.py', 'wmr_bringup/run_cli.py', 'wmr_bringup/runner.py',
                 'wmr_bringup/supervisor.py', 'wmr_bringup/sweep.py',
                 'wmr_bringup/sweep_engines.py', 'wmr_bringup/sweep_params.py',
                 'wmr_bringup/sweep_run.py', 'wmr_bringup/sweep_spec.py',

@@ -222,13 +222,17 @@ class Monitor:
 
     def set_parameters_of_many(self, node_names: list[str],
                                values_of: Callable[[str], dict[str, Any]],
-                               timeout: float = 10.0) -> dict[str, str | None]:
+                               timeout: float = 10.0, settle: float = 0.3
+                               ) -> dict[str, str | None]:
         """Set parameters of several nodes at once; ``values_of(name)`` is asked last.
 
         The clients are made and their services found first, for every node (discovery takes
-        tens of ms per client), then ``values_of`` gives each node's values and every request
-        goes out before any reply is awaited: the values (a common start time) reach all the
-        nodes within one round trip of being computed. Returns each node's None or reason.
+        tens of ms per client), and ``settle`` s more are given to the DDS handshakes of the
+        new endpoints (with 8 robots in one process, a request sent as soon as its service
+        was found reached one controller 1.2 s later); then ``values_of`` gives each node's
+        values and every request goes out before any reply is awaited: the values (a common
+        start time) reach all the nodes within one round trip of being computed. Returns
+        each node's None or reason.
         """
         from rclpy.client import Client
         from rclpy.parameter import Parameter
@@ -243,6 +247,9 @@ class Monitor:
                     return {name: None if c.services_are_ready() else
                             f'{name}: no parameter service within {timeout:g} s'
                             for name, c in clients.items()}
+                self.spin(0.05)
+            settled = time.monotonic() + settle
+            while time.monotonic() < settled:
                 self.spin(0.05)
             values = {name: values_of(name) for name in node_names}
             futures = {name: c.set_parameters_atomically(

@@ -22,7 +22,6 @@ is marked INCOMPLETE in the headline, the summary and the figure title.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import pathlib
 import shutil
@@ -36,16 +35,15 @@ import yaml
 from wmr_bringup import run_parameters
 from wmr_bringup.monitoring import (container_sim_log_problems, Monitor, Progress,
                                     sim_log_problems)
+from wmr_bringup.run_cli import argument_error, build_parser, EXIT_CODES  # noqa: F401
 from wmr_bringup.run_parameters import RobotRun, RUN_TOPICS, topic, write_params
 from wmr_bringup.run_summary import headline, strict_failures, summarise
 from wmr_bringup.supervisor import ros_args, Supervisor
 
-EXIT_CODES = {0: 'completed', 1: 'failed (a node died, timeout, no safe plan; --strict: a '
-              'problem or a collision)', 2: 'bad input (nothing started, DIR untouched)',
-              130: 'interrupted (SIGINT)', 143: 'terminated (SIGTERM)'}
 # The common start of the robots' trajectories is this far ahead of the moment all of them
-# hold their trajectories [s of wall time]: time to tell every controller.
-START_LEAD = 0.5
+# hold their trajectories, plus START_LEAD_PER_ROBOT for each [s of wall time]: time to tell
+# every controller (one process serves 8 robots' requests one after another).
+START_LEAD, START_LEAD_PER_ROBOT = 0.5, 0.05
 # Controller states in which it holds its trajectory.
 STARTABLE = ('waiting_for_odometry', 'tracking', 'done')
 # How often the graph is checked for intruders while the run goes [s of wall time].
@@ -330,7 +328,8 @@ class ScenarioRun:
 
         def values_of(name: str) -> dict[str, Any]:
             if not start:
-                start.append(mon.now() + START_LEAD * self.rtf)
+                lead = START_LEAD + START_LEAD_PER_ROBOT * len(self.runs)
+                start.append(mon.now() + lead * self.rtf)
             run, role = targets[name]
             return ({'obstacles_stamp': start[0], 'obstacle_velocities': run.obstacle_velocities}
                     if role == 'sim' else {'start_time': start[0]})
@@ -393,80 +392,14 @@ def _prepare_out(out: pathlib.Path, overwrite: bool) -> str | None:
     return None
 
 
-def build_parser(description: str = '') -> argparse.ArgumentParser:
-    """Return the command-line parser."""
-    parser = argparse.ArgumentParser(
-        prog='run_scenario.py', description=description or __doc__.split('\n\n')[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog='Exit codes: ' + '; '.join(f'{k} {v}' for k, v in EXIT_CODES.items())
-        + '. The scenario format is described in the README and in '
-        'wmr_planner/wmr_planner/scenario.py.')
-    parser.add_argument('scenario', help='scenario YAML file')
-    parser.add_argument('--out', required=True, metavar='DIR',
-                        help='output directory (bag/, summary.json, figure.png, logs/); must '
-                             'not hold a previous run unless --overwrite')
-    parser.add_argument('--overwrite', action='store_true',
-                        help='clear DIR first if it holds a previous run')
-    parser.add_argument('--real-time-factor', type=float, default=1.0, metavar='K',
-                        help='run on sim time K times faster than wall time (default 1: '
-                             'wall time)')
-    parser.add_argument('--robots', type=int, default=None, metavar='N',
-                        help='number of robots: the first N of the scenario\'s robots, or N '
-                             'copies of a one-robot scenario spaced --spacing apart')
-    parser.add_argument('--spacing', type=float, default=run_parameters.DEFAULT_SPACING,
-                        metavar='METRES', help=f'lateral spacing of copies for --robots '
-                        f'(default {run_parameters.DEFAULT_SPACING})')
-    parser.add_argument('--plan-timeout', type=float, default=120.0, metavar='SECONDS',
-                        help='longest wall time to wait for the plans (default 120)')
-    parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None,
-                        metavar='PORT',
-                        help='serve the run live over the Foxglove WebSocket protocol on '
-                             '127.0.0.1:PORT (default 8765; needs foxglove-sdk); layout: '
-                             'bringup_scripts/foxglove/wmr_layout.json')
-    parser.add_argument('--lockstep', action='store_true',
-                        help='sim time that advances only when the controller has finished '
-                             'each odometry sample (wmr/tick_ack): as fast as the nodes go, '
-                             'reproducible; one robot')
-    parser.add_argument('--seed', type=int, default=None, metavar='S',
-                        help="seed of every robot's simulator noise (robot k gets S + k; "
-                             'default: the scenario\'s, else 0)')
-    parser.add_argument('--single-process', action='store_true',
-                        help='run every node of every robot in one process on one executor '
-                             '(as a component container; the recorder stays separate)')
-    parser.add_argument('--strict', action='store_true',
-                        help='exit 1 on any problem (intruder, odometry or physics gap, '
-                             'INCOMPLETE) or any collision (for CI)')
-    return parser
-
-
-def _argument_error(args: argparse.Namespace) -> str | None:
-    seed = getattr(args, 'seed', None)
-    if seed is not None and not 0 <= seed < 2 ** 31:
-        return f'--seed must be in [0, 2^31), got {seed}'
-    if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1000.0):
-        return f'--real-time-factor must be in [0.01, 1000], got {args.real_time_factor}'
-    if not (math.isfinite(args.spacing) and args.spacing > 0):
-        return f'--spacing must be > 0, got {args.spacing}'
-    if not (math.isfinite(args.plan_timeout) and args.plan_timeout > 0):
-        return f'--plan-timeout must be > 0, got {args.plan_timeout}'
-    if getattr(args, 'foxglove', None) is not None:
-        from wmr_bag.live import check_port, LiveViewError, require_foxglove
-        try:
-            require_foxglove()
-            check_port(args.foxglove)
-        except LiveViewError as exc:
-            return str(exc)
-    return None
-
-
 def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
          description: str = '') -> int:
     """Run the command line; return the exit code (see :data:`EXIT_CODES`)."""
-    args = build_parser(description).parse_args(argv)
+    args = build_parser(description or __doc__.split('\n\n')[0]).parse_args(argv)
     from wmr_common.ros_isolation import script_environ
     from wmr_planner.scenario import ScenarioError
 
-    problem = _argument_error(args)
+    problem = argument_error(args)
     if problem:
         print(f'run_scenario: {problem}', file=sys.stderr)
         return 2
