@@ -242,9 +242,9 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     assert stamp(stop.header) - last_forwarded >= 0.5 - 1e-6
     assert (stop.v, stop.omega) == (0.0, 0.0)
     # The resume came at the first relayed samples after the cut, with a driving command.
-    # An event's time is its sample's stamp minus t0 and its header stamp is taken after
-    # that sample is processed, so t0 <= min(stamp - time) and the resume sample's stamp is
-    # at most min(stamp - time) + resume.time.
+    # An event's time is its sample's stamp minus t0 and its header carries that stamp (a
+    # stop, with no sample, is stamped when sent: later), so t0 = min(stamp - time) and the
+    # resume sample's stamp is min(stamp - time) + resume.time.
     t0_bound = min(stamp(e.header) - e.time for _, e in events)
     first_after = min(s for w, s in relay['forwarded'] if w >= resumed_at)
     assert t0_bound + resume.time - first_after < 0.05

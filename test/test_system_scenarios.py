@@ -74,38 +74,31 @@ def _trajectory(run):
 def _t0(run):
     """Return t0 from the bag alone, checked against the controller's own view.
 
-    t0 is the odometry stamp s at which every event's sample s + time is an odometry sample
-    whose error against zeta'_d is the event's tracking_error. Header stamps are publish
-    times, so the search is among the stamps at or below min(stamp - time).
+    Every event is stamped with the odometry sample it was computed at, so its stamp is an
+    odometry stamp, ``stamp - time`` is the same t0 for all of them (the run's common start,
+    not necessarily an odometry stamp), and that sample's position minus zeta'_d(time) is the
+    event's tracking_error.
     """
     if 't0' in run.cache:
         return run.cache['t0']
     events = [e for e in _messages(run, '/wmr/events') if e.reason != 'stop']
-    bound = min(stamp(e.header) - e.time for e in _messages(run, '/wmr/events'))
     odom = sorted(_messages(run, '/odom'), key=lambda m: stamp(m.header))
     odom_t = np.array([stamp(m.header) for m in odom])
+    stamps = np.array([stamp(e.header) for e in events])
     times = np.array([e.time for e in events])
-    reported = np.array([e.tracking_error[:2] for e in events])
-    found, rejected = [], []
-    for s in odom_t[(odom_t >= bound - 0.1) & (odom_t <= bound + 1e-6)]:
-        # Stamps near 1.8e9 s carry ~0.2 us of float rounding: match within 1 ms (samples
-        # are 10 ms apart).
-        k = np.clip(np.searchsorted(odom_t, s + times), 1, odom_t.size - 1)
-        k = np.where(np.abs(odom_t[k - 1] - (s + times)) < np.abs(odom_t[k] - (s + times)),
-                     k - 1, k)
-        if np.max(np.abs(odom_t[k] - (s + times))) > 1e-3:
-            rejected.append((s - bound, 'missing samples'))
-            continue
-        pose = np.array([[odom[j].pose.pose.position.x, odom[j].pose.pose.position.y]
-                         for j in k])
-        mismatch = np.max(np.abs(pose - _planned_xy(run, times) - reported))
-        if mismatch < 1e-6:
-            found.append(float(s))
-        else:
-            rejected.append((s - bound, mismatch))
-    assert len(found) == 1, (found, rejected)
-    run.cache['t0'] = found[0]
-    return found[0]
+    origins = stamps - times
+    # Stamps near 1.8e9 s carry ~0.2 us of float rounding.
+    assert np.ptp(origins) < 1e-6, f'stamp - time differs between events by {np.ptp(origins)}'
+    k = np.clip(np.searchsorted(odom_t, stamps), 1, odom_t.size - 1)
+    k = np.where(np.abs(odom_t[k - 1] - stamps) < np.abs(odom_t[k] - stamps), k - 1, k)
+    off = np.abs(odom_t[k] - stamps)
+    assert np.max(off) < 1e-6, f'an event not stamped with an odometry sample ({np.max(off)} s)'
+    pose = np.array([[odom[j].pose.pose.position.x, odom[j].pose.pose.position.y] for j in k])
+    mismatch = np.max(np.abs(pose - _planned_xy(run, times) - np.array(
+        [e.tracking_error[:2] for e in events])))
+    assert mismatch < 1e-6, f'event errors differ from their samples by {mismatch} m'
+    run.cache['t0'] = float(np.min(origins))
+    return run.cache['t0']
 
 
 def _window(run, topic):

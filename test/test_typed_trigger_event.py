@@ -244,14 +244,16 @@ def test_sigint_during_a_typed_take(ros_domain, topic, handlers):
         assert lines[0] == 'OUTCOME stopped TAKEN 1'
 
 
-# The real planner_node.main; the SIGINT lands inside its first typed odometry take (odometry
-# from a second context of the same process, so the injection is in the planner's take only).
+# The real planner_node.main; the SIGINT lands inside its first typed take of an obstacle
+# array (odometry it takes raw since 2026-12-15; obstacles from a second context of the same
+# process, so the injection is in the planner's take only).
 _PLANNER = textwrap.dedent('''
     import os, signal, sys, threading, time
     import rclpy
-    from nav_msgs.msg import Odometry
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from wmr_interfaces.msg import ObstacleArray
     from wmr_planner import planner_node
-    original = Odometry.__init__
+    original = ObstacleArray.__init__
     armed = [False]
     def init(self, **kwargs):
         if armed[0] and threading.current_thread() is threading.main_thread():
@@ -260,26 +262,28 @@ _PLANNER = textwrap.dedent('''
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.01)
         original(self, **kwargs)
-    Odometry.__init__ = init
-    def odometry():
+    ObstacleArray.__init__ = init
+    def obstacles():
         context = rclpy.Context()
         rclpy.init(context=context)
-        node = rclpy.create_node('n_odom', context=context)
-        pub = node.create_publisher(Odometry, 'odom', 10)
-        message = Odometry()
+        node = rclpy.create_node('n_obstacles', context=context)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        pub = node.create_publisher(ObstacleArray, 'wmr/obstacles', latched)
+        message = ObstacleArray()
         time.sleep(2.0)
         armed[0] = True
         for _ in range(500):
             pub.publish(message)
             time.sleep(0.02)
         rclpy.try_shutdown(context=context)
-    threading.Thread(target=odometry, daemon=True).start()
+    threading.Thread(target=obstacles, daemon=True).start()
     sys.exit(planner_node.main([sys.argv[0], '--ros-args', '-p', 'scenario_file:=' + sys.argv[1]]))
 ''')
 
 
 def test_planner_stops_cleanly_on_sigint_during_a_typed_take(ros_domain):
-    """SIGINT inside the planner's typed odometry take: exit 0, no pybind11 error."""
+    """SIGINT inside one of the planner's typed takes: exit 0, no pybind11 error."""
     proc = subprocess.Popen([sys.executable, '-c', _PLANNER, str(SCENARIOS / 'fig1.yaml')],
                             env=dict(os.environ), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)

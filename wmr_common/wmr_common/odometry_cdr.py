@@ -1,11 +1,12 @@
 """The stamp and planar pose of a serialized ``nav_msgs/Odometry``, read without decoding it.
 
-A node that only needs where another robot is (the simulator's robot contacts, the planner's
-replan state) subscribes raw and reads the few fields it uses from the CDR bytes: building
-the Python message costs about 60 us a sample (seven nested messages, two 36-element
-covariances), this about 2 us. With N robots every simulator reads the other N - 1 robots'
-ground truth at 100 Hz, so the difference is the difference between 8 robots in one process
-and 4 (``test/bench/bench_pipeline.py --sections robots``).
+A node that only needs a stamp and a pose (the simulator's robot contacts, the planner's
+replan state, the controller's samples) subscribes raw and reads those fields from the CDR
+bytes: deserializing the Python message costs about 37 us a sample on the 2-core machine
+(seven nested messages, two 36-element covariances), this about 1.5 us. With N robots every
+simulator reads the other N - 1 robots' ground truth at 100 Hz (5600 samples/s for 8).
+:class:`OdometryCdrTemplate` goes the other way for the simulator's publishers (0.55 us
+against 11 us to fill and serialize a message).
 
 The layout (OMG CDR, XCDR1 as ROS 2's middlewares write it; alignment counted from the end
 of the 4-byte encapsulation header)::
