@@ -19,7 +19,8 @@ except ImportError:  # not on PyPI: the same check through the tool itself
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 #: The ROS-free core modules checked, relative to the package directory.
-CORE_MODULES = ['wmr_sim/pacing.py', 'wmr_sim/results.py', 'wmr_sim/settings.py',
+CORE_MODULES = ['wmr_sim/pacing.py', 'wmr_sim/peers.py', 'wmr_sim/results.py',
+                'wmr_sim/settings.py',
                 'wmr_sim/simulator.py']
 
 

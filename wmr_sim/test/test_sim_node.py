@@ -481,6 +481,11 @@ def test_two_sims_report_robot_contact_apart_from_obstacle_collisions(rclpy_cont
                 twist.linear.x = 1.0
                 cmd.publish(twist)
         assert counts == {1: 1, 2: 1}
+        # In one process each sim reads the other's core (wmr_sim.peers), and takes no more
+        # ground truth (with 8 robots that was 5600 callbacks a second).
+        assert set(sims[0]._peers) == {'/robot2'} and set(sims[1]._peers) == {'/robot1'}
+        assert node.count_subscribers('/robot1/sim/ground_truth') == 0
+        assert node.count_subscribers('/robot2/sim/ground_truth') == 0
         # The discs touch at |dx| < r + r_i: 0.2 + 0.25 for robot1's check.
         x = float(sims[0].simulator.state[0])
         assert x > 1.0 - 0.45 - 0.05
@@ -488,6 +493,37 @@ def test_two_sims_report_robot_contact_apart_from_obstacle_collisions(rclpy_cont
     finally:
         executor.shutdown()
         for n in sims + [node]:
+            n.destroy_node()
+
+
+def test_another_robot_in_another_process_is_seen_through_its_ground_truth(rclpy_context):
+    """A robot that is no sim of this process: its sim/ground_truth messages give its disc."""
+    from nav_msgs.msg import Odometry
+
+    from wmr_common.conversions import fill_odometry, odometry_message
+    sim = SimNode(context=rclpy_context, namespace='robot1', parameter_overrides=[
+        Parameter('other_robots', value='/robot9'), Parameter('other_robot_radii', value=[0.25])])
+    node = rclpy.create_node('other_process', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    for n in (sim, node):
+        executor.add_node(n)
+    counts = []
+    try:
+        assert not sim._peers
+        node.create_subscription(UInt32, '/robot1/sim/robot_collisions',
+                                 lambda m: counts.append(m.data), LATCHED)
+        truth = node.create_publisher(Odometry, '/robot9/sim/ground_truth', 10)
+        msg = odometry_message('odom', 'base_link')
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (counts and counts[-1] == 1):
+            executor.spin_once(timeout_sec=0.01)
+            if truth.get_subscription_count():       # 0.3 m ahead: the discs overlap
+                truth.publish(fill_odometry(msg, 1, (0.3, 0.0, 0.0), (0.0, 0.0)))
+        assert counts and counts[-1] == 1
+        assert sim.simulator.robot_collision_count == 1
+    finally:
+        executor.shutdown()
+        for n in (sim, node):
             n.destroy_node()
 
 

@@ -47,13 +47,13 @@ from geometry_msgs.msg import TransformStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import UInt32, UInt64MultiArray
+from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
@@ -64,7 +64,8 @@ from wmr_common.odometry_cdr import (OdometryCdrError, OdometryCdrTemplate,
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray
-from wmr_sim import pacing
+from wmr_sim import pacing, peers
+from wmr_sim.lockstep_node import LockstepMixin
 from wmr_sim.results import report_lines
 from wmr_sim.settings import NodeSettings, PARAMETERS, settings_from_parameters
 from wmr_sim.simulator import CommandStatus, Simulator, SimulatorConfig
@@ -89,7 +90,7 @@ __all__ = ['main', 'NodeSettings', 'PARAMETERS', 'ParameterError', 'settings_fro
            'SimNode']
 
 
-class SimNode(Node):
+class SimNode(LockstepMixin, Node):
     """The simulated robot base: parameters in, messages out, :class:`Simulator` inside.
 
     Raises
@@ -182,14 +183,22 @@ class SimNode(Node):
 
         self._start_clock(use_sim_time)
         self._set_parameter_obstacles(s)
-        # Other robots' discs, from their ground truth (not its own), raw: odometry_cdr.
+        # Other robots' discs: their ground truth (not its own), raw (odometry_cdr), or their
+        # simulators' cores when they run in this process (wmr_sim.peers).
         self._others: dict[str, tuple[float, float, float]] = {}
+        self._peers: dict[str, tuple[Any, float]] = {}
+        self._waits: list[Callable[[Any], None]] = []
+        self._truth_topic = self.resolve_topic_name('sim/ground_truth')
         for name, radius in s.other_robots:
-            topic = f'{name.rstrip("/")}/sim/ground_truth'
-            if self.resolve_topic_name(topic) != self.resolve_topic_name('sim/ground_truth'):
-                self.create_subscription(
+            topic = self.resolve_topic_name(f'{name.rstrip("/")}/sim/ground_truth')
+            if topic != self._truth_topic:
+                sub = self.create_subscription(
                     Odometry, topic, lambda m, n=name, r=radius: self._on_other(n, r, m),
                     QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+                self._waits.append(lambda core, n=name, r=radius, sub=sub:
+                                   self._use_peer(n, r, core, sub))
+                peers.REGISTRY.find(topic, self._waits[-1])
+        peers.REGISTRY.register(self._truth_topic, self._sim)
         self.add_on_set_parameters_callback(self._on_set_use_sim_time)
         self._publish_collisions()
         if self._clock_pub is not None:
@@ -213,6 +222,10 @@ class SimNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the physics thread, then destroy the node."""
+        if hasattr(self, '_truth_topic'):
+            peers.REGISTRY.unregister(self._truth_topic, self._sim)
+            for wait in self._waits:
+                peers.REGISTRY.forget(wait)
         stop = getattr(self, '_stop', None)
         if stop is not None:
             stop.set()
@@ -307,54 +320,6 @@ class SimNode(Node):
             self._thread = threading.Thread(target=self._physics_loop, args=(tick,),
                                             name='sim_physics', daemon=True)
 
-    # -- lockstep (issue 14: as fast as the nodes allow, reproducible) ---------------------
-
-    def _start_lockstep(self) -> None:
-        """Lockstep: the clock advances by one odometry period per acknowledged sample.
-
-        The controller acknowledges each odometry sample on ``wmr/tick_ack``
-        (std_msgs/UInt64MultiArray ``[stamp_ns, commands_sent, ready]``). The sim advances from
-        the sample at ``stamp_ns`` when the acknowledgement is ``ready`` (the controller has
-        its reference: planning holds the clock) and it has received ``commands_sent``
-        commands (DDS does not order topics), then publishes /clock and the next sample. A
-        sample that is not acknowledged within half a second of wall time is published again
-        (a discovery race at start-up); the controller acknowledges a repeat without
-        processing it again.
-        """
-        self._lockstep_commands = 0
-        self._lockstep_ack: tuple[int, int] | None = None   # (commands, ready) of the sample
-        self._lockstep_progress = time.monotonic()
-        self._ack_sub = self.create_subscription(  # reliable; no QoS-event waitables
-            UInt64MultiArray, 'wmr/tick_ack', self._on_tick_ack, QoSProfile(depth=10),
-            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
-        self._lockstep_timer = self.create_timer(0.5, self._on_lockstep_idle)
-
-    def _on_tick_ack(self, msg: UInt64MultiArray) -> None:
-        if len(msg.data) < 3:
-            return
-        with self._lock:
-            if int(msg.data[0]) != self.stamp_ns():
-                return                          # an acknowledgement of an older sample
-            self._lockstep_ack = (int(msg.data[1]), int(msg.data[2]))
-            self._lockstep_advance()
-
-    def _lockstep_advance(self) -> None:
-        """Advance one odometry period if the current sample is done (under the lock)."""
-        ack = self._lockstep_ack
-        if ack is None or not ack[1] or self._lockstep_commands < ack[0]:
-            return
-        self._lockstep_ack = None
-        self._lockstep_progress = time.monotonic()
-        self._run_steps(self._settings.odom_every)
-
-    def _on_lockstep_idle(self) -> None:
-        with self._lock:
-            if time.monotonic() - self._lockstep_progress < 0.5 or (
-                    self._lockstep_ack is not None and not self._lockstep_ack[1]):
-                return                          # moving, or held by a controller planning
-            self._lockstep_progress = time.monotonic()
-            self._odom_pub.publish(self._odom_msg)     # the same sample (same noise) again
-
     def _physics_loop(self, tick: Callable[[], float]) -> None:
         """Physics thread: run the due steps, sleep until the next tick, until stopped."""
         wait = 0.0
@@ -411,6 +376,10 @@ class SimNode(Node):
 
     def _run_steps(self, n: int) -> None:
         sim = self._sim
+        if self._peers:             # robots of this process: where they are now
+            for name, (core, radius) in self._peers.items():
+                self._others[name] = (*core.position, radius)
+            sim.set_other_robots(self._others)
         odom_every = self._settings.odom_every
         clock_every = self._settings.clock_every if self._clock_pub is not None else 0
         for _ in range(n):
@@ -530,6 +499,11 @@ class SimNode(Node):
         self._obstacles_pub.publish(conversions.obstacles_to_message(
             [(*r, *v) for r, v in zip(rows, sim.obstacle_velocities.tolist())],
             self._settings.frame_prefix + self._settings.odom_frame_id, max(stamp, 0)))
+
+    def _use_peer(self, name: str, radius: float, core: Any, subscription: Any) -> None:
+        with self._lock:
+            self._peers[name] = (core, radius)
+        self.destroy_subscription(subscription)
 
     def _on_other(self, name: str, radius: float, raw: bytes) -> None:
         try:

@@ -304,6 +304,11 @@ class Simulator:
         return self._steps * self._config.dt
 
     @property
+    def position(self) -> tuple[float, float]:
+        """True position ``(x, y)`` [m] (cheap: read by other simulators every tick)."""
+        return self._pose[0], self._pose[1]
+
+    @property
     def state(self) -> FloatArray:
         """True (noise-free) state ``[x, y, theta]``, shape (3,) [m, m, rad] (a copy)."""
         return np.array(self._pose)
