@@ -50,6 +50,23 @@ def _string_end(data: bytes | memoryview, offset: int, endian: str, what: str) -
     return end
 
 
+def _pose_offset(raw: bytes | bytearray | memoryview) -> tuple[str, int]:
+    """Return the byte order and the offset of ``pose.pose.position.x`` in ``raw``."""
+    if len(raw) < 4 or raw[0] != 0x00 or raw[1] not in _ENDIAN:
+        head = bytes(raw[:4]).hex()
+        raise OdometryCdrError(f'not plain CDR (encapsulation header {head!r})')
+    endian = _ENDIAN[raw[1]]
+    data = memoryview(raw)[4:]
+    if len(data) < 8:
+        raise OdometryCdrError(f'header.stamp: truncated ({len(data)} bytes)')
+    offset = _string_end(data, 8, endian, 'header.frame_id')
+    offset = _string_end(data, offset, endian, 'child_frame_id')
+    offset += -offset % 8
+    if offset + 56 > len(data):
+        raise OdometryCdrError(f'pose: truncated ({len(data)} bytes)')
+    return endian, 4 + offset
+
+
 def pose_from_odometry_cdr(raw: bytes | bytearray | memoryview
                            ) -> tuple[int, float, float, float, float, float, float]:
     """Return ``(stamp_ns, x, y, qx, qy, qz, qw)`` of a serialized Odometry [ns, m, m, -].
@@ -59,20 +76,9 @@ def pose_from_odometry_cdr(raw: bytes | bytearray | memoryview
     encapsulation, string lengths that do not fit); the values themselves are not checked
     (NaN passes, as with the decoded message).
     """
-    if len(raw) < 4 or raw[0] != 0x00 or raw[1] not in _ENDIAN:
-        head = bytes(raw[:4]).hex()
-        raise OdometryCdrError(f'not plain CDR (encapsulation header {head!r})')
-    endian = _ENDIAN[raw[1]]
-    data = memoryview(raw)[4:]
-    if len(data) < 8:
-        raise OdometryCdrError(f'header.stamp: truncated ({len(data)} bytes)')
-    sec, nanosec = struct.unpack_from(endian + 'iI', data, 0)
-    offset = _string_end(data, 8, endian, 'header.frame_id')
-    offset = _string_end(data, offset, endian, 'child_frame_id')
-    offset += -offset % 8
-    if offset + 56 > len(data):
-        raise OdometryCdrError(f'pose: truncated ({len(data)} bytes)')
-    x, y, _, qx, qy, qz, qw = struct.unpack_from(endian + '7d', data, offset)
+    endian, offset = _pose_offset(raw)
+    sec, nanosec = struct.unpack_from(endian + 'iI', raw, 4)
+    x, y, _, qx, qy, qz, qw = struct.unpack_from(endian + '7d', raw, offset)
     return sec * _NS_PER_S + nanosec, x, y, qx, qy, qz, qw
 
 
@@ -103,19 +109,11 @@ class OdometryCdrTemplate:
     """
 
     def __init__(self, raw: bytes | bytearray) -> None:
-        if len(raw) < 4 or raw[0] != 0x00 or raw[1] not in _ENDIAN:
-            head = bytes(raw[:4]).hex()
-            raise OdometryCdrError(f'not plain CDR (encapsulation header {head!r})')
-        self._endian = _ENDIAN[raw[1]]
-        data = memoryview(raw)[4:]
-        offset = _string_end(data, 8, self._endian, 'header.frame_id')
-        offset = _string_end(data, offset, self._endian, 'child_frame_id')
-        offset += -offset % 8
+        self._endian, self._pose = _pose_offset(raw)
         # position (3), orientation (4), covariance (36), then twist linear (3), angular (3).
-        self._pose = 4 + offset
         self._twist = self._pose + 8 * (7 + 36)
-        if self._twist - 4 + 48 > len(data):
-            raise OdometryCdrError(f'twist: truncated ({len(data)} bytes)')
+        if self._twist + 48 > len(raw):
+            raise OdometryCdrError(f'twist: truncated ({len(raw)} bytes)')
         self._buffer = bytearray(raw)
         self._stamp = struct.Struct(self._endian + 'iI')
         self._pose_fmt = struct.Struct(self._endian + '2d24x2d')   # x, y; z, qx, qy; qz, qw
