@@ -481,12 +481,15 @@ class ControllerNode(Node):
         """Apply an accepted change (post-set): now if idle, else with the next trajectory."""
         if 'start_time' in changed:
             self._acknowledge()      # lockstep: a held trajectory may start now
-            late = self._now() - float(values['start_time'])
-            if values.get('start_mode') == 'start_time' and late > 0.0 \
-                    and float(values['start_time']) > 0.0:
+            start = float(values['start_time'])
+            late = self._now() - start
+            if values.get('start_mode') == 'start_time' and start > 0.0 and late > 0.0 \
+                    and self._pending_trajectory is not None:
                 self.get_logger().warning(
-                    f'start_time {values["start_time"]:.3f} s arrived {late:.3f} s after it: '
-                    'tracking starts with the next odometry sample, behind the common start')
+                    f'start_time {start:.3f} s arrived {late:.3f} s after it: ' + (
+                        f'the robot starts {late:.3f} s behind its reference'
+                        if late <= START_SLACK else 'the trajectory starts at the next '
+                        'odometry sample, behind the common start'))
         if 'obstacles' in changed:
             self._set_obstacles('parameter', self._parameter_obstacles())
         if config == self.config:

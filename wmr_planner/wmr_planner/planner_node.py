@@ -196,7 +196,7 @@ class PlannerNode(Node):
         wanted = self._config.replan or self._config.replan_rate > 0.0
         if wanted and self._odom_sub is None:
             # Best effort matches both reliable and best-effort odometry publishers. Raw: only
-            # the stamp and pose are read (wmr_common.odometry_cdr, 2 us instead of 60 us).
+            # the stamp and pose are read (wmr_common.odometry_cdr, 1.5 us instead of 37 us).
             self._odom_sub = self.create_subscription(
                 Odometry, 'odom', self._on_odom,
                 QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
@@ -254,13 +254,9 @@ class PlannerNode(Node):
             self._update_other(name)
         self._check_other_clocks()
 
-    def _clock_offsets(self, others: Any = None, own: int | None = None) -> dict[str, int]:
-        """Each other robot's clock origin minus this robot's [ns] (0: a common start).
-
-        Of ``others`` (OtherRobot) against the origin ``own``; the current ones by default.
-        """
-        own = self._session.origin_ns if others is None else own
-        others = self._others.values() if others is None else others
+    @staticmethod
+    def _clock_offsets(others: Any, own: int | None) -> dict[str, int]:
+        """Each of ``others``' (OtherRobot) clock origin minus ``own`` [ns] (0: common start)."""
         return {other.name: (0 if other.origin_ns is None or own is None
                              else other.origin_ns - own) for other in others}
 
@@ -277,7 +273,7 @@ class PlannerNode(Node):
                 self._session.aligned or self.count_publishers(self._events_topic) == 0):
             return
         with self._lock:
-            now = self._clock_offsets()
+            now = self._clock_offsets(self._others.values(), self._session.origin_ns)
             moved = [name for name, offset in now.items()
                      if abs(offset - self._planned_offsets.get(name, 0))
                      > OTHER_CLOCK_REPLAN * 1e9]
