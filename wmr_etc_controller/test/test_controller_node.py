@@ -512,3 +512,30 @@ def test_common_start_time_is_t0_and_events_carry_their_sample_stamps(rclpy_cont
         robot.executor.shutdown()
         node.destroy_node()
         robot.node.destroy_node()
+
+
+def test_a_start_time_that_arrives_late_is_warned_about_and_kept(rclpy_context, tmp_path, capfd):
+    # A start_time already 0.3 s past when it arrives: the robot starts that far behind its
+    # reference (t0 is still the common start), and the log says so.
+    node = _make_node(rclpy_context, tmp_path, record_bag=False, start_mode='start_time')
+    robot = Robot(rclpy_context, node)
+    try:
+        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0)
+        robot.traj_pub.publish(_trajectory_msg(line_reference(duration=4.0), robot.t))
+        for _ in range(40):
+            robot.tick()
+        start = robot.t - 0.3
+        node.set_parameters([Parameter('start_time', value=start)])
+        for _ in range(5):
+            robot.tick()
+        assert node.controller.t0 == pytest.approx(start, abs=1e-9)
+        assert robot.events[0].time == pytest.approx(0.3, abs=1e-6)
+        err = capfd.readouterr().err
+        # Late by 0.29-0.3 s on the node's clock (its last /clock is one tick behind).
+        assert re.search(r'start_time \d+\.\d{3} s arrived 0\.[23]\d\d s after it: the robot '
+                         r'starts 0\.[23]\d\d s behind its reference', err), err
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()
