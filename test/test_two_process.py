@@ -58,20 +58,29 @@ def test_other_domain_does_not_hear(ros_domain):
 
 
 def _wait_for_line(proc, words, timeout):
-    """Read the child's output until a line holds ``words``; return the lines read."""
-    lines = []
+    """Read the child's output until a line holds ``words``; return the lines read.
+
+    Reads the pipe's bytes directly: a buffered ``readline`` after ``select`` can take two
+    lines that arrived together, return the first, and leave the second in its buffer where
+    ``select`` no longer sees it (the wait then timed out on a node that was ready).
+    """
+    lines, pending = [], b''
+    fd = proc.stdout.fileno()
     sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
+    sel.register(fd, selectors.EVENT_READ)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if not sel.select(timeout=0.2):
             continue
-        line = proc.stdout.readline()
-        if not line:
+        chunk = os.read(fd, 65536)
+        if not chunk:
             break
-        lines.append(line)
-        if words in line:
-            return lines
+        pending += chunk
+        *complete, pending = pending.split(b'\n')
+        for raw in complete:
+            lines.append(raw.decode(errors='replace') + '\n')
+            if words in lines[-1]:
+                return lines
     raise AssertionError(f'no line with {words!r} within {timeout} s:\n' + ''.join(lines))
 
 
