@@ -480,16 +480,22 @@ def test_a_replans_moving_obstacles_are_placed_at_its_reference_time(rclpy_conte
         robot.node.destroy_node()
 
 
+def _waiting_for_start_time(context, tmp_path):
+    """Return a controller on start_mode start_time holding a 4 s line, and its robot."""
+    node = _make_node(context, tmp_path, record_bag=False, start_mode='start_time')
+    robot = Robot(context, node)
+    assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
+                            and node._cmd_pub.get_subscription_count() > 0)
+    robot.traj_pub.publish(_trajectory_msg(line_reference(duration=4.0), robot.t))
+    return node, robot
+
+
 def test_common_start_time_is_t0_and_events_carry_their_sample_stamps(rclpy_context, tmp_path):
     # start_mode start_time: t0 is start_time itself, even when the first sample this
     # controller receives at or after it is a few ticks later (another robot's got an earlier
     # one); every event is stamped with its odometry sample, so stamp - time = t0 exactly.
-    node = _make_node(rclpy_context, tmp_path, record_bag=False, start_mode='start_time')
-    robot = Robot(rclpy_context, node)
+    node, robot = _waiting_for_start_time(rclpy_context, tmp_path)
     try:
-        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
-                                and node._cmd_pub.get_subscription_count() > 0)
-        robot.traj_pub.publish(_trajectory_msg(line_reference(duration=4.0), robot.t))
         for _ in range(5):                       # waits for its start time: no command
             robot.tick()
         assert node.state != 'tracking' and not robot.cmds
@@ -517,12 +523,8 @@ def test_common_start_time_is_t0_and_events_carry_their_sample_stamps(rclpy_cont
 def test_a_start_time_that_arrives_late_is_warned_about_and_kept(rclpy_context, tmp_path, capfd):
     # A start_time already 0.3 s past when it arrives: the robot starts that far behind its
     # reference (t0 is still the common start), and the log says so.
-    node = _make_node(rclpy_context, tmp_path, record_bag=False, start_mode='start_time')
-    robot = Robot(rclpy_context, node)
+    node, robot = _waiting_for_start_time(rclpy_context, tmp_path)
     try:
-        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
-                                and node._cmd_pub.get_subscription_count() > 0)
-        robot.traj_pub.publish(_trajectory_msg(line_reference(duration=4.0), robot.t))
         for _ in range(40):
             robot.tick()
         start = robot.t - 0.3
