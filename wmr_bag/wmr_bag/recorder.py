@@ -36,12 +36,12 @@ from typing import Any, Callable, Iterable
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from wmr_bag import qos as qos_mod
 from wmr_bag.errors import BagError, BagReadError, MessageDefinitionError
+from wmr_bag.streams import SimClock, StreamLoop
 from wmr_bag.writer import BagWriter
 
 
@@ -189,6 +189,12 @@ class Recorder:
         How often the graph is polled for new topics [s].
     on_problem : callable, optional
         Called with a text for each topic that cannot be recorded (default: node warning).
+    callback_group : rclpy.callback_groups.CallbackGroup, optional
+        Group of the recording subscriptions (default: the node's), e.g. a
+        :class:`.streams.StreamLoop`'s, which serves them instead of an executor.
+    now : callable, optional
+        Log time [ns] of a message received now (default: the node's clock), e.g.
+        :meth:`.streams.SimClock.now`.
     """
 
     def __init__(self, node: Node, writer: BagWriter, topics: Iterable[str] = (),
@@ -196,7 +202,8 @@ class Recorder:
                  exclude: str | None = None, discovery_period: float = 0.5,
                  on_problem: Callable[[str], None] | None = None,
                  qos_overrides: dict[str, dict[str, Any]] | None = None,
-                 sinks: Iterable[Any] = ()) -> None:
+                 sinks: Iterable[Any] = (), callback_group: Any = None,
+                 now: Callable[[], int] | None = None) -> None:
         self.node = node
         self.writer = writer
         self.sinks = list(sinks)
@@ -211,7 +218,13 @@ class Recorder:
         self.counts: dict[str, int] = {}
         self.failed: dict[str, str] = {}
         self._on_problem = on_problem or (lambda text: node.get_logger().warning(text))
-        self._clock = node.get_clock()
+        self.callback_group = callback_group
+        if now is None:
+            clock = node.get_clock()
+
+            def now() -> int:
+                return clock.now().nanoseconds
+        self._now = now
         self._timer = node.create_timer(discovery_period, self.discover)
         self.discover()
 
@@ -257,10 +270,10 @@ class Recorder:
             except Exception as err:  # a live view must never stop the recording
                 self._on_problem(f'topic {name} not sent to {type(sink).__name__}: {err}')
         self.counts[name] = 0
-        writer, clock, counts = self.writer, self._clock, self.counts
+        writer, now, counts = self.writer, self._now, self.counts
 
         def record(data: bytes, info: dict) -> None:
-            stamp = clock.now().nanoseconds
+            stamp = now()
             published = info.get('source_timestamp') or stamp
             writer.write(name, data, stamp, published)
             counts[name] += 1
@@ -280,7 +293,7 @@ class Recorder:
         subscription = self.node.create_subscription(
             msg_class, name, callback,
             subscription_qos(offered) if override is None else profile_to_qos(override),
-            raw=True)
+            callback_group=self.callback_group, raw=True)
         self.subscriptions[name] = subscription
         self._record[name] = record
         latched = all(p['durability'] == 'transient_local' for p in offered)
@@ -425,17 +438,23 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         except (BagError, ValueError) as err:
             print(f'bag.py record: {err}', file=sys.stderr)
             return 2 if getattr(err, 'errno', None) == 17 else 1   # existing bag: bad input
-        node = Node('wmr_bag_recorder', context=context, parameter_overrides=[
-            Parameter('use_sim_time', value=options.use_sim_time)])
-        recorder = Recorder(node, writer, topics, options.regex, options.all_topics,
-                            options.exclude, options.discovery_period,
-                            qos_overrides=overrides, sinks=[live] if live else [])
-        node.get_logger().info(f'recording into {options.output}')
+        # The recorded topics are served by a StreamLoop (wmr_bag.streams: about a fifth of
+        # the executor's CPU per message), and so is /clock with --use-sim-time: the node
+        # itself stays on the system clock (its discovery timer never waits for /clock).
+        node = Node('wmr_bag_recorder', context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        loop = StreamLoop(node, executor)
+        sim_clock = SimClock(loop) if options.use_sim_time else None
+        recorder = Recorder(node, writer, topics, options.regex, options.all_topics,
+                            options.exclude, options.discovery_period,
+                            qos_overrides=overrides, sinks=[live] if live else [],
+                            callback_group=loop.group,
+                            now=sim_clock.now if sim_clock is not None else None)
+        node.get_logger().info(f'recording into {options.output}')
         end = time.monotonic() + options.duration if options.duration > 0 else None
         while stop['signal'] is None and (end is None or time.monotonic() < end):
-            executor.spin_once(timeout_sec=0.05)
+            loop.spin_once(0.05)
     except BagError as err:
         print(f'bag.py record: {err}', file=sys.stderr)
         code = 1
