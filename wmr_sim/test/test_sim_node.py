@@ -541,3 +541,37 @@ def test_parameter_obstacles_move_from_their_stamp(rclpy_context):
         assert not bad.successful and '1 numbers for 1 obstacles' in bad.reason
     finally:
         sim.destroy_node()
+
+
+def test_physics_thread_takes_commands_while_the_executor_is_busy(rclpy_context):
+    """On a wall clock the physics thread takes cmd_vel itself, at each tick.
+
+    The sim node is in no executor at all here (as when a shared executor is busy with other
+    nodes' callbacks): the command still takes effect at the next tick.
+    """
+    sim = SimNode(context=rclpy_context)
+    node = rclpy.create_node('sim_test_commander', context=rclpy_context)
+    pub = node.create_publisher(Twist, 'cmd_vel',
+                                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+    try:
+        deadline = time.monotonic() + 10.0
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert pub.get_subscription_count() == 1
+        assert sim.simulator.command == (0.0, 0.0)
+        steps_before = sim.simulator.steps
+        twist = Twist()
+        twist.linear.x, twist.angular.z = 0.3, -0.2
+        sent = time.monotonic()
+        pub.publish(twist)
+        while sim.simulator.command != (0.3, -0.2) and time.monotonic() < sent + 2.0:
+            time.sleep(0.001)
+        taken = time.monotonic() - sent
+        assert sim.simulator.command == (0.3, -0.2), 'the command never reached the physics'
+        assert taken < 0.5, f'taken {taken:.3f} s after it was sent'
+        time.sleep(0.1)
+        assert sim.simulator.steps > steps_before       # the physics kept running
+        assert sim.simulator.state[0] > 0.0             # and drove with the command
+    finally:
+        node.destroy_node()
+        sim.destroy_node()

@@ -25,10 +25,11 @@ what happens when the process falls behind, is :mod:`wmr_sim.pacing` (ROS-free, 
   process cannot keep up, sim time slows down and every physics step is still taken.
 
 Threads. On a wall-derived clock (both cases above without ``use_sim_time``) a physics
-thread sleeps until the next odometry period and runs the steps due (with ``use_sim_time``
-an executor timer on the node clock); the executor serves commands, obstacles, the reset
-service and parameters, each callback a few microseconds under one lock, so a command flood
-costs executor time but does not stall the physics.
+thread sleeps until the next odometry period, takes the commands that arrived meanwhile (the
+newest wins: ``cmd_vel`` is KEEP_LAST 1) and runs the steps due; with ``use_sim_time`` an
+executor timer on the node clock runs them, and the executor serves the commands. The
+executor serves obstacles, the reset service and parameters, each callback a few
+microseconds under one lock, so a flood costs executor time but does not stall the physics.
 
 Parameters: :data:`PARAMETERS` (``sim_node --help`` lists them). Run: ``sim_node``, or
 ``python -m wmr_sim.sim_node --ros-args -p physics_rate:=200.0``.
@@ -58,6 +59,7 @@ from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions
+from wmr_common.direct_take import DirectTakeGroup, take_messages
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import (OdometryCdrError, OdometryCdrTemplate,
                                      planar_pose_from_odometry_cdr)
@@ -173,7 +175,13 @@ class SimNode(LockstepMixin, Node):
         # are stale, and a flood cannot build a backlog.
         cmd_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         cmd_type = TwistStamped if s.enable_stamped_cmd_vel else Twist
-        self._cmd_sub = self.create_subscription(cmd_type, 'cmd_vel', self._on_cmd_vel, cmd_qos)
+        # With a physics thread (a wall-derived clock, not lockstep) the thread takes the
+        # commands itself at each tick, where they take effect: an executor shared with many
+        # nodes may run the callback tens of ms later (wmr_common.direct_take).
+        self._commands_by_thread = not (s.lockstep or use_sim_time)
+        self._cmd_sub = self.create_subscription(
+            cmd_type, 'cmd_vel', self._on_cmd_vel, cmd_qos,
+            callback_group=DirectTakeGroup() if self._commands_by_thread else None)
         # Obstacles are world state, latched like the other world-state topics: publishers
         # of wmr/obstacles must be RELIABLE + TRANSIENT_LOCAL (a volatile writer does not
         # match; rclpy warns about the incompatible durability on both sides).
@@ -325,6 +333,8 @@ class SimNode(LockstepMixin, Node):
         wait = 0.0
         try:
             while not self._stop.wait(wait):
+                if self._commands_by_thread:   # what arrived since the last tick
+                    take_messages(self._cmd_sub, self._on_cmd_vel)
                 with self._lock:
                     wait = tick()
         except Exception:
