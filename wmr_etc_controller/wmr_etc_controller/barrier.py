@@ -23,6 +23,7 @@ its gradient keeps pointing back into the lane instead of blowing up at ``h_cbf 
 from __future__ import annotations
 
 import bisect
+import copy
 import dataclasses
 import math
 
@@ -215,6 +216,16 @@ class LanePath:
         # Beyond this squared distance from the path the search also starts at the time index.
         self._rewalk_sq = 0.5 ** 2
         self._n = n
+
+    def fresh(self) -> LanePath:
+        """Return a copy without projection history: what ``LanePath(trajectory)`` gives.
+
+        The polyline is shared (it is never changed after construction); only the search
+        hint is the copy's own.
+        """
+        lane = copy.copy(self)
+        lane._hint, lane._hinted = 0, False
+        return lane
 
     def _segment(self, j: int, x: float, y: float) -> tuple[float, float]:
         """(squared distance, signed lateral offset) of (x, y) from segment j."""

@@ -130,9 +130,19 @@ class EtcController:
         self._resume_reason = 'first'
         self._duration = 0.0
         self._pending_switch: tuple[TimedTrajectory, float] | None = None
+        self._prepared: tuple[TimedTrajectory, FloatArray, LanePath] | None = None
         self._reset_tracking()
 
     # -- set-up ------------------------------------------------------------------------------
+
+    def prepare(self, trajectory: TimedTrajectory) -> None:
+        """Compute ahead what :meth:`set_trajectory` of ``trajectory`` needs (W0, the lane).
+
+        For a trajectory that waits for its start (the node's ``start_time``): the LQR of
+        W0 and the dense lane polyline take 3-6 ms, which would otherwise fall on the first
+        tick, when every robot of a run starts at once.
+        """
+        self._prepared = (trajectory, self.initial_weights_for(trajectory), LanePath(trajectory))
 
     def _reset_tracking(self) -> None:
         self._held: tuple[float, float] | None = None
@@ -169,11 +179,14 @@ class EtcController:
         """
         if not math.isfinite(t0):
             raise ValueError(f't0 must be finite, got {t0!r}')
-        w0 = self.initial_weights_for(trajectory)
+        prepared = self._prepared if (self._prepared is not None
+                                      and self._prepared[0] is trajectory) else None
+        self._prepared = None
+        w0 = self.initial_weights_for(trajectory) if prepared is None else prepared[1].copy()
         self.critic = Critic(self.basis, w0, None)
         self._lane = None
         if self.config.lane_reference == 'path':
-            lane = LanePath(trajectory)
+            lane = LanePath(trajectory) if prepared is None else prepared[2].fresh()
             self._lane = lane if lane.valid else None
         self.learner = self._make_learner(w0)
         self.trajectory = trajectory
@@ -184,7 +197,8 @@ class EtcController:
         self.stats = ControllerStats()
         self._reset_tracking()
         self._resume_reason = 'first'
-        self.shield.set_trajectory(trajectory, robot_radius, t0=self.t0)
+        self.shield.set_trajectory(trajectory, robot_radius, t0=self.t0,
+                                   lane=None if prepared is None else prepared[2].fresh())
 
     def switch_trajectory(self, trajectory: TimedTrajectory, reference_time: float,
                           robot_radius: float = 0.0) -> None:

@@ -420,6 +420,8 @@ class ControllerNode(Node):
             self._begin(trajectory, stamp)
         else:
             self._pending_trajectory = (trajectory, stamp)
+            if self._pending_config is None:   # else _begin builds a new controller
+                self.controller.prepare(trajectory)   # not on the common start's tick
         if not tracking:
             self._fault = None
             self._set_state('waiting_for_odometry')

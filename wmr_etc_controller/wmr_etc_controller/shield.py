@@ -119,12 +119,13 @@ class SafetyShield:
         return sorted({row[:3] for rows in self._sources.values() for row in rows})
 
     def set_trajectory(self, trajectory: TimedTrajectory, robot_radius: float = 0.0,
-                       t0: float | None = None) -> None:
+                       t0: float | None = None, lane: LanePath | None = None) -> None:
         """Set the lane (the tracked path) and reset the observer and the counters.
 
         A ``robot_radius`` larger than the configured one (the planner's) is used instead.
         ``t0``: the clock time of reference time 0 (a new trajectory's; None keeps it), for
-        the obstacles given at a clock stamp.
+        the obstacles given at a clock stamp. ``lane``: the trajectory's
+        :class:`LanePath`, if built already (see :meth:`EtcController.prepare`).
         """
         self.stats = ShieldStats()
         self.observer.reset()
@@ -145,7 +146,8 @@ class SafetyShield:
         for v, w in controls:
             if abs(v) > 1e-3:
                 kappa = max(kappa, abs(w / v))
-        self.filter.set_lane(LanePath(trajectory), min(kappa, 1.0 / cfg.look_ahead))
+        self.filter.set_lane(LanePath(trajectory) if lane is None else lane,
+                             min(kappa, 1.0 / cfg.look_ahead))
 
     # -- per tick ----------------------------------------------------------------------------
 
