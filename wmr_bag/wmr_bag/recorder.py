@@ -16,7 +16,7 @@ match); then it is dropped if ``--exclude-regex`` is found in its name. Hidden t
 part starting with ``_``) are taken only when listed by name. ``--qos-profile-overrides-path``
 gives the subscription QoS of named topics (a YAML mapping topic -> profile, as rosbag2's).
 
-Throughput. A callback also takes what else is queued on its topic (:func:`take_queued`, up to
+Throughput. A callback also takes what else is queued on its topic (``take_messages``, up to
 :data:`DRAIN_BATCH`): one executor wait per message limited the recorder to about 5000
 messages/s, less than a lockstep run publishes. On SIGINT/SIGTERM (or ``--duration``) the
 recorder first writes every message its readers still hold (:meth:`Recorder.drain`), then
@@ -43,6 +43,7 @@ from wmr_bag import qos as qos_mod
 from wmr_bag.errors import BagError, BagReadError, MessageDefinitionError
 from wmr_bag.streams import SimClock, StreamLoop
 from wmr_bag.writer import BagWriter
+from wmr_common.direct_take import take_messages
 
 
 def import_message_type(type_name: str) -> Any:
@@ -141,24 +142,6 @@ def load_qos_overrides(path: str) -> dict[str, dict[str, Any]]:
 #: Messages a subscription callback takes from its queue beyond the one it was called with,
 #: at most, before the executor serves the other topics.
 DRAIN_BATCH = 256
-
-
-def take_queued(subscription: Any, record: Callable[[bytes, dict], None],
-                limit: int | None) -> int:
-    """Take queued messages of a raw subscription (at most ``limit``); return the count.
-
-    What the executor does per message (``take_message`` under the handle), without a wait
-    set per message; each ``(data, info)`` goes to ``record``.
-    """
-    handle, taken = subscription.handle, 0
-    while limit is None or taken < limit:
-        with handle:
-            got = handle.take_message(subscription.msg_type, True)
-        if got is None:
-            break
-        record(got[0], got[1])
-        taken += 1
-    return taken
 
 
 class Recorder:
@@ -287,7 +270,7 @@ class Recorder:
             record(data, info)
             # Take what else is queued on this topic now: one executor wait per message
             # (rebuilding the wait set) is what limited the recorder to ~5000 messages/s.
-            take_queued(subscription, record, DRAIN_BATCH)
+            take_messages(subscription, record, DRAIN_BATCH, with_info=True)
 
         override = self.qos_overrides.get(name)
         subscription = self.node.create_subscription(
@@ -310,7 +293,7 @@ class Recorder:
         taken, idle_since = 0, time.monotonic()
         end = idle_since + limit
         while time.monotonic() < end:
-            batch = sum(take_queued(self.subscriptions[name], record, None)
+            batch = sum(take_messages(self.subscriptions[name], record, with_info=True)
                         for name, record in self._record.items())
             taken += batch
             now = time.monotonic()

@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
-from wmr_common.direct_take import DirectTakeGroup
+from wmr_common.direct_take import DirectTakeGroup, take_messages
 
 #: How often the node's other entities (services, QoS events, timers) are served [s].
 HOUSEKEEPING_PERIOD = 0.05
@@ -97,15 +97,8 @@ class StreamLoop:
         ran = 0
         for pointer in wait_set.get_ready_entities('subscription'):
             sub = self._by_pointer[pointer]
-            with sub.handle:
-                got = sub.handle.take_message(sub.msg_type, sub.raw)
-            if got is None:
-                continue
-            if sub._callback_type is Subscription.CallbackType.MessageOnly:
-                sub.callback(got[0])
-            else:
-                sub.callback(got[0], got[1])
-            ran += 1
+            ran += take_messages(sub, sub.callback, 1, with_info=(
+                sub._callback_type is Subscription.CallbackType.WithMessageInfo))
         return ran
 
 
