@@ -55,3 +55,33 @@ def test_executor_leaves_the_group_alone_and_the_owner_takes_in_order(rclpy_cont
     finally:
         executor.shutdown()
         node.destroy_node()
+
+
+def test_a_waiting_executor_does_not_spin_on_an_untaken_message(rclpy_context):
+    """With NO_EVENT_CALLBACKS, an executor waits quietly while a message sits untaken.
+
+    With rclpy's default event handlers on the subscription, rmw_fastrtps's wait returns at
+    once as long as the message waits: the executor's thread then burns a core.
+    """
+    from wmr_common.direct_take import NO_EVENT_CALLBACKS
+
+    node = rclpy.create_node('direct_take_spin_test', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    sub = node.create_subscription(String, 'chatter', lambda m: None, RELIABLE,
+                                   callback_group=DirectTakeGroup(),
+                                   event_callbacks=NO_EVENT_CALLBACKS)
+    pub = node.create_publisher(String, 'chatter', RELIABLE)
+    try:
+        assert _wait_for(lambda: pub.get_subscription_count() == 1)
+        pub.publish(String(data='waiting'))
+        time.sleep(0.1)                                    # delivered, not taken
+        cpu, wall = time.thread_time(), time.monotonic()
+        executor.spin_once(timeout_sec=0.5)
+        cpu, wall = time.thread_time() - cpu, time.monotonic() - wall
+        assert wall > 0.4, 'the wait returned early'
+        assert cpu < 0.1 * wall, f'the executor spun: {cpu:.3f} s CPU in {wall:.3f} s'
+        assert take_messages(sub, lambda m: None) == 1     # the message was still there
+    finally:
+        executor.shutdown()
+        node.destroy_node()

@@ -7,8 +7,16 @@ simulator got its first command 60-70 ms after the common start, behind the othe
 controller ticks, though the commands had gone out after 4-49 ms. A subscription in a
 :class:`DirectTakeGroup` is never waited on or run by an executor; its owner takes what has
 arrived with :func:`take_messages`, when it needs it (the simulator: at the start of each
-physics tick, the moment a command takes effect anyway). The QoS event handlers that rclpy
-creates in a subscription's group still run on the executor.
+physics tick, the moment a command takes effect anyway).
+
+QoS event handlers. rclpy creates a subscription's event handlers (the default ones warn of
+an incompatible QoS) in its callback group, and this group lets an executor run them. But an
+executor that *waits* on those handlers while a message sits untaken in their reader spins:
+rmw_fastrtps's wait returns at once and waits again, a whole core for as long as the message
+waits (measured: 99% of the thread under a 5000 msg/s flood, 0% without the handlers). A
+subscription that an owner takes from only now and then, beside a waiting executor, is
+therefore created with ``event_callbacks=NO_EVENT_CALLBACKS``; a recorder whose executor only
+polls (``spin_once(timeout_sec=0)``) may keep them.
 """
 
 from __future__ import annotations
@@ -16,8 +24,13 @@ from __future__ import annotations
 from typing import Any, Callable
 
 from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.subscription import Subscription
+
+
+#: Subscription event callbacks without any handler (see the module docstring).
+NO_EVENT_CALLBACKS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 class DirectTakeGroup(CallbackGroup):

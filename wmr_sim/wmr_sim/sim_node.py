@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions
-from wmr_common.direct_take import DirectTakeGroup, take_messages
+from wmr_common.direct_take import DirectTakeGroup, NO_EVENT_CALLBACKS, take_messages
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import (OdometryCdrError, OdometryCdrTemplate,
                                      planar_pose_from_odometry_cdr)
@@ -178,10 +178,13 @@ class SimNode(LockstepMixin, Node):
         # With a physics thread (a wall-derived clock, not lockstep) the thread takes the
         # commands itself at each tick, where they take effect: an executor shared with many
         # nodes may run the callback tens of ms later (wmr_common.direct_take).
+        # Taken so, it has no QoS event handlers: the executor would spin on them while a
+        # command waits for its tick (a publisher still warns of an incompatible QoS).
         self._commands_by_thread = not (s.lockstep or use_sim_time)
         self._cmd_sub = self.create_subscription(
-            cmd_type, 'cmd_vel', self._on_cmd_vel, cmd_qos,
-            callback_group=DirectTakeGroup() if self._commands_by_thread else None)
+            cmd_type, 'cmd_vel', self._on_cmd_vel, cmd_qos, **(
+                {'callback_group': DirectTakeGroup(), 'event_callbacks': NO_EVENT_CALLBACKS}
+                if self._commands_by_thread else {}))
         # Obstacles are world state, latched like the other world-state topics: publishers
         # of wmr/obstacles must be RELIABLE + TRANSIENT_LOCAL (a volatile writer does not
         # match; rclpy warns about the incompatible durability on both sides).
@@ -333,8 +336,9 @@ class SimNode(LockstepMixin, Node):
         wait = 0.0
         try:
             while not self._stop.wait(wait):
-                if self._commands_by_thread:   # what arrived since the last tick
-                    take_messages(self._cmd_sub, self._on_cmd_vel)
+                if self._commands_by_thread:   # the newest command (KEEP_LAST 1)
+                    # One a tick, so that a flood cannot keep the thread taking.
+                    take_messages(self._cmd_sub, self._on_cmd_vel, 1)
                 with self._lock:
                     wait = tick()
         except Exception:
