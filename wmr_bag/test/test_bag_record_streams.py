@@ -72,3 +72,15 @@ def test_stream_loop_records_on_the_sim_clock_and_executors_leave_it_alone(rclpy
         executor.shutdown()
         pub_node.destroy_node()
         rec_node.destroy_node()
+
+
+def test_sim_clock_reads_both_byte_orders_and_ignores_short_data():
+    clock = SimClock.__new__(SimClock)                     # the parser alone, no node
+    clock.ns = 7
+    clock._on_clock(b'\x00\x01\x00\x00' + (100).to_bytes(4, 'little')
+                    + (5).to_bytes(4, 'little'))
+    assert clock.now() == 100 * 10**9 + 5
+    clock._on_clock(b'\x00\x00\x00\x00' + (3).to_bytes(4, 'big') + (9).to_bytes(4, 'big'))
+    assert clock.now() == 3 * 10**9 + 9
+    clock._on_clock(b'\x00\x01\x00\x00\x01')                # truncated: the last time stays
+    assert clock.now() == 3 * 10**9 + 9

@@ -120,6 +120,8 @@ class SimClock:
             callback_group=loop.group, raw=True)
 
     def _on_clock(self, data: bytes) -> None:
+        if len(data) < 12:       # not a serialized Clock: keep the last time
+            return
         sec, nanosec = _TIME[data[1] & 1].unpack_from(data, 4)
         self.ns = sec * 1_000_000_000 + nanosec
 
