@@ -140,7 +140,7 @@ def load_qos_overrides(path: str) -> dict[str, dict[str, Any]]:
 
 
 #: Messages a subscription callback takes from its queue beyond the one it was called with,
-#: at most, before the executor serves the other topics.
+#: at most, before the other topics are served.
 DRAIN_BATCH = 256
 
 
@@ -421,8 +421,8 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         except (BagError, ValueError) as err:
             print(f'bag.py record: {err}', file=sys.stderr)
             return 2 if getattr(err, 'errno', None) == 17 else 1   # existing bag: bad input
-        # The recorded topics are served by a StreamLoop (wmr_bag.streams: about a fifth of
-        # the executor's CPU per message), and so is /clock with --use-sim-time: the node
+        # The recorded topics are served by a StreamLoop (wmr_bag.streams: 0.4 of a core
+        # where the executor took 1.07, 8 robots), and so is /clock with --use-sim-time: the node
         # itself stays on the system clock (its discovery timer never waits for /clock).
         node = Node('wmr_bag_recorder', context=context)
         executor = SingleThreadedExecutor(context=context)

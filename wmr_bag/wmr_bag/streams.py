@@ -10,7 +10,7 @@ ran every node of those robots.
 wait set of subscriptions only, refilled per wake-up by the C extension, and calls their
 callbacks as the executor would (with the message info when the callback takes it). What else
 the node has (parameter services, QoS event handlers, timers) stays on an ordinary executor,
-spun without waiting a few times a second: none of it is on the recording path.
+spun without waiting 20 times a second: none of it is on the recording path.
 
 :class:`SimClock` is the recorder's ``--use-sim-time`` clock: the latest ``/clock`` message,
 read from its CDR bytes on the same wait set (rclpy's time source would wait on the executor's

@@ -6,9 +6,9 @@ from wmr_common.unicycle import step_exact, TimedTrajectory
 from wmr_etc_controller.controller import ControllerConfig, EtcController
 
 
-def _curve():
+def _curve(turn=0.3):
     t = np.linspace(0.0, 8.0, 81)
-    controls = np.column_stack([np.full(80, 0.5), 0.3 * np.sin(np.linspace(0.0, 3.0, 80))])
+    controls = np.column_stack([np.full(80, 0.5), turn * np.sin(np.linspace(0.0, 3.0, 80))])
     return TimedTrajectory.from_rollout(t, [0.0, 0.0, 0.0], controls)
 
 
@@ -39,15 +39,15 @@ def test_prepared_trajectory_tracks_exactly_as_an_unprepared_one():
     assert ctrl._prepared is None                      # used once
     assert sum(1 for _, event, _ in plain if event is not None) > 3
     assert prepared == plain
-    # Twice in a row (a lane's projection history is the copy's own): the same again.
+    # Prepared again after a run: the same again.
     ctrl.prepare(traj)
     assert _run(ctrl, traj, 50.0) == plain
 
 
 def test_preparing_another_trajectory_is_not_used_for_this_one():
-    traj, other = _curve(), _curve()
+    traj, other = _curve(), _curve(turn=-0.6)          # another path: another lane and W0
     plain = _run(EtcController(ControllerConfig()), traj, 0.0)
     ctrl = EtcController(ControllerConfig())
-    ctrl.prepare(other)                                # equal, but not this object
+    ctrl.prepare(other)
     assert _run(ctrl, traj, 0.0) == plain
     assert ctrl._prepared is None
