@@ -48,7 +48,7 @@ SIDE_NAMES = {LEFT: 'left', RIGHT: 'right'}
 _WARM_BUFFER = 0.1
 # Coarse solves only rank side combinations and seed the fine ones: they stop at this change
 # of the cost relative to its scale (the seed's cost; at least 1e-6 absolute).
-_COARSE_RTOL = 1e-4
+_COARSE_RTOL = 3e-3
 # A warm start (the shifted previous plan) that enters an inflated obstacle deeper than this
 # [m] does not decide its side: the side search runs instead (an SLSQP solve from inside a
 # disc has little gradient to follow).

@@ -33,7 +33,7 @@ from typing import Any, Mapping
 import numpy as np
 import numpy.typing as npt
 from scipy import linalg
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 from scipy.optimize import minimize
 try:  # the C SLSQP step that scipy.optimize.minimize drives (scipy >= 1.16; private)
     from scipy.optimize._slsqplib import slsqp as _slsqp_step
@@ -49,6 +49,10 @@ from .transcription import (Arcs, displacement_sensitivities, IndexArray, row_ja
 FloatArray = npt.NDArray[np.float64]
 
 _SEED_FIT_ITERATIONS = 6  # Gauss-Newton steps fitting a seed to its pushed path (at most)
+# A side seed's fit stops at a step below this [m/s, rad/s]: it only starts SLSQP. Gauss-Newton
+# converges quadratically here (steps 0.3-1.1, 0.01-0.07, then below 0.005 on the shipped
+# scenarios), so this saves the third step (measured: Fig. 1 CPU -0.6 ms, same solves after).
+_SEED_FIT_TOL = 3e-2
 # A control bound counts as violated beyond this [m/s or rad/s]; results are clipped after.
 _BOUND_TOL = 1e-9
 # A constraint g_kj of (9) counts as violated below this [m] when generating rows.
@@ -74,7 +78,9 @@ class SolveOutcome:
 class _Evaluator:
     """Objective and constraints of one SLSQP solve in preconditioned variables ``z``.
 
-    ``u = u0 + M z`` with ``M = L^{-T}``, ``L L^T`` the Gauss-Newton Hessian at ``u0``.
+    ``u = u0 + M z`` with ``M = L^{-T}``, ``L L^T`` the Gauss-Newton Hessian at ``u0``; ``M``
+    is applied by triangular solves with ``L`` (``factor``), never formed (its inverse cost
+    more than every solve with it: 0.32 ms for N = 100, against 0.06 ms a Jacobian).
     Rows of (9) per pair (k, j): with ``between='samples'`` the midpoint and end of the
     interval against ``rho_j + delta_j``; with 'exact' the interval minimum and, against the
     same ``rho_j``, the midpoint and end, which it implies (see the module docstring).
@@ -85,12 +91,12 @@ class _Evaluator:
     causality masks of their Jacobian) once per solve.
     """
 
-    def __init__(self, tr: ShootingTranscription, u0: FloatArray, precond: FloatArray,
+    def __init__(self, tr: ShootingTranscription, u0: FloatArray, factor: FloatArray,
                  pairs: tuple[IndexArray, IndexArray], bounds: FloatArray,
                  between: str, implied: bool = True) -> None:
         self.tr = tr
         self.u0 = u0.ravel()
-        self.M = precond
+        self.L = factor
         k, j = pairs
         self.n_pairs = n = k.size
         self.n_exact = n if between == 'exact' else 0
@@ -117,7 +123,10 @@ class _Evaluator:
         self.n_obs_rows = self.k.size
         self._half = np.full(n, 0.5 * tr.dt)
         self._jac = np.empty((self.rows, self.u0.size))
-        self._jac[self.n_obs_rows:] = self.b_sign[:, None] * precond[self.b_idx]
+        if self.b_idx.size:  # rows s e_i^T M of the bounds
+            unit = np.zeros((self.b_idx.size, self.u0.size))
+            unit[np.arange(self.b_idx.size), self.b_idx] = self.b_sign
+            self._jac[self.n_obs_rows:] = _times_m(factor, unit)
         self._z: FloatArray | None = None
         self._key = b''
         self._tau: FloatArray | None = None
@@ -132,7 +141,7 @@ class _Evaluator:
         return self.n_obs_rows + self.b_idx.size
 
     def controls(self, z: FloatArray) -> FloatArray:
-        return (self.u0 + self.M @ z).reshape(-1, 2)
+        return (self.u0 + blas.dtrsv(self.L, z, lower=1, trans=1)).reshape(-1, 2)
 
     def _at(self, z: FloatArray) -> Arcs:
         # SLSQP asks for f, g, the rows and their Jacobian at one x: roll it out once.
@@ -177,7 +186,7 @@ class _Evaluator:
     def grad(self, z: FloatArray) -> FloatArray:
         arcs = self._at(z)
         grad = self.tr.objective_gradient(arcs.u, arcs.states, arcs.sensitivities())
-        return grad.ravel() @ self.M
+        return blas.dtrsv(self.L, grad.ravel(), lower=1)  # M^T grad
 
     def cons(self, z: FloatArray) -> FloatArray:
         arcs = self._at(z)
@@ -209,18 +218,24 @@ class _Evaluator:
             parts_w.insert(0, dw_e)
         jac = row_jacobian(arcs, wv, q, self.k, self.before, np.concatenate(parts_v),
                            np.concatenate(parts_w))
-        np.matmul(jac, self.M, out=self._jac[:self.n_obs_rows])
+        self._jac[:self.n_obs_rows] = _times_m(self.L, jac)
         return self._jac
 
 
 def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
-    """``M = L^{-T}`` with ``L L^T`` the Gauss-Newton Hessian of (7) at ``u0``."""
+    """``L`` (lower, Fortran order) with ``L L^T`` the Gauss-Newton Hessian of (7) at ``u0``.
+
+    The preconditioner is ``M = L^{-T}`` (:class:`_Evaluator`).
+    """
     chol, info = lapack.dpotrf(tr.gauss_newton_hessian(u0), lower=1, clean=1)
-    if info == 0:
-        inv, info = lapack.dtrtri(chol, lower=1)
     if info != 0:
         raise np.linalg.LinAlgError(f'Gauss-Newton Hessian not positive definite ({info})')
-    return inv.T
+    return chol
+
+
+def _times_m(factor: FloatArray, rows: FloatArray) -> FloatArray:
+    """``rows @ M`` with ``M = L^{-T}``: the triangular solve ``X L^T = rows``."""
+    return blas.dtrsm(1.0, factor, rows, side=1, lower=1, trans_a=1)
 
 
 def _bound_rows(u: FloatArray, limits: ActuatorLimits, existing: FloatArray,
@@ -448,12 +463,15 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
     # From the pushed path's own controls, not the reference's: 3 Gauss-Newton steps instead
     # of 5-6 (measured on the shipped scenarios; same solves after).
-    return fit_controls(tr, target, controls, controls.copy())
+    return fit_controls(tr, target, controls, controls.copy(), tol=_SEED_FIT_TOL)
 
 
 def fit_controls(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
-                 u: FloatArray) -> FloatArray:
-    """Fit controls to target states and controls: Gauss-Newton on the cost (7) against them."""
+                 u: FloatArray, tol: float = 1e-3) -> FloatArray:
+    """Fit controls to target states and controls: Gauss-Newton on the cost (7) against them.
+
+    Stops after the first step smaller than ``tol`` (largest entry) [m/s, rad/s].
+    """
     fit = tr.with_reference(states, controls)
     for _ in range(_SEED_FIT_ITERATIONS):
         arcs = fit.arcs(u)
@@ -463,7 +481,7 @@ def fit_controls(tr: ShootingTranscription, states: FloatArray, controls: FloatA
             fit.gauss_newton_hessian(u, arcs.states, sens), check_finite=False),
             grad, check_finite=False).reshape(-1, 2)
         u = u - step
-        if np.max(np.abs(step)) < 1e-3:
+        if np.max(np.abs(step)) < tol:
             break
     return u
 

@@ -340,37 +340,49 @@ class ShootingTranscription:
         ``e^{i (theta_k + 2 h)}``.
         """
         dt = self.dt
-        p = states[:, 0] + 1j * states[:, 1]
-        p0, p1 = p[k], p[k + 1]
+        p0 = states[k, 0] + 1j * states[k, 1]
+        p1 = states[k + 1, 0] + 1j * states[k + 1, 1]
         # The centre moves at V on the interval (0 for still obstacles): the distance is that
         # of the relative motion q(tau) - o(tau), o(tau) = o_k + V tau.
         o = self.centre0_c[k, j]
-        vel = self.centre_velocity_c[k, j]
-        o1 = o + vel * dt
+        moving = self.moving
+        vel = self.centre_velocity_c[k, j]  # 0 when still (then not used below)
+        o1 = o + vel * dt if moving else o
         e0 = c0 + 1j * s0
         if tau0 is None:
             chord = (p1 - o1) - (p0 - o)
             cc = chord.real * chord.real + chord.imag * chord.imag
-            moving = cc > 1e-24
-            proj = ((o - p0) * chord.conjugate()).real / np.where(moving, cc, 1.0)
-            tau = dt * np.clip(np.where(moving, proj, 0.0), 0.0, 1.0)
+            away = cc > 1e-24
+            proj = ((o - p0) * chord.conjugate()).real / np.where(away, cc, 1.0)
+            tau = dt * np.minimum(np.maximum(np.where(away, proj, 0.0), 0.0), 1.0)
+            last = 3
         else:
-            tau = np.clip(tau0, 0.0, dt)
-        last = 3 if tau0 is None else 2
+            tau = np.minimum(np.maximum(tau0, 0.0), dt)
+            last = 2
+        # v tau sinc(h) = (2 v / omega) sin(h) with h = omega tau / 2; omega = 0 is taken as
+        # 1e-300 (then sin(h) = h to round-off: the same v tau).
+        w = np.where(w == 0.0, 1e-300, w)
+        half_w = 0.5 * w
+        gain = 2.0 * v / w
+        vv, vw = v * v, v * w
         for step in range(last + 1):
-            h = 0.5 * w * tau
-            turn = np.cos(h) + 1j * np.sin(h)
-            q = p0 + (v * tau * np.sinc(h * (1.0 / math.pi))) * (e0 * turn)
+            turn = np.exp(1j * (half_w * tau))
+            e = e0 * turn  # e^{i (theta_k + h)}
+            q = p0 + (gain * turn.imag) * e
             if step == last:
                 break
-            r = q - o - vel * tau
-            heading = e0 * (turn * turn)
+            r = q - o - vel * tau if moving else q - o
+            heading = e * turn  # e^{i (theta_k + 2 h)}
             z = r * heading.conjugate()
-            rel = v * heading - vel
-            f1 = v * z.real - (r * vel.conjugate()).real
-            f2 = rel.real * rel.real + rel.imag * rel.imag + v * w * z.imag
-            tau = np.clip(tau - f1 / np.where(f2 > 1e-12, f2, np.inf), 0.0, dt)
-        r = q - o - vel * tau
+            if moving:
+                rel = v * heading - vel
+                f1 = v * z.real - (r * vel.conjugate()).real
+                f2 = rel.real * rel.real + rel.imag * rel.imag + vw * z.imag
+            else:
+                f1 = v * z.real
+                f2 = vv + vw * z.imag
+            tau = np.minimum(np.maximum(tau - f1 / np.where(f2 > 1e-12, f2, np.inf), 0.0), dt)
+        r = q - o - vel * tau if moving else q - o
         f = r.real * r.real + r.imag * r.imag
         r0, r1 = p0 - o, p1 - o1
         f0 = r0.real * r0.real + r0.imag * r0.imag
