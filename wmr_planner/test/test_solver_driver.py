@@ -70,3 +70,26 @@ def test_callback_stop_is_not_converged():
     z, nit, msg, converged = solver._slsqp(ev, np.zeros(n), 200, 1e-9, stop)
     assert not converged and nit == 2 and 'StopIteration' in msg
     assert np.all(np.isfinite(z))
+
+
+@pytest.mark.parametrize('obstacles, between', [
+    ([CircleObstacle(2.5, 0.05, 0.4)], 'exact'),
+    ([CircleObstacle(2.5, 0.05, 0.4), CircleObstacle(3.6, -0.3, 0.3)], 'samples'),
+    ([CircleObstacle(2.5, 0.05, 0.4, vx=0.05, vy=-0.1)], 'exact'),
+])
+def test_preconditioned_derivatives_match_finite_differences(obstacles, between):
+    """``grad`` and ``cons_jac`` in z (u = u0 + L^-T z) against central differences."""
+    ev, n = _evaluator(obstacles, between=between)
+    assert ev.b_idx.size > 0 and ev.n_obs_rows > 0, 'the draw should have both kinds of row'
+    rng = np.random.default_rng(7)
+    z = 0.05 * rng.standard_normal(n)
+    grad, jac = ev.grad(z).copy(), ev.cons_jac(z).copy()
+    h = 1e-6
+    fd_grad, fd_jac = np.empty(n), np.empty((ev.rows, n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        fd_grad[i] = (ev.fun(z + e) - ev.fun(z - e)) / (2 * h)
+        fd_jac[:, i] = (ev.cons(z + e) - ev.cons(z - e)) / (2 * h)
+    np.testing.assert_allclose(grad, fd_grad, rtol=0.0, atol=1e-6 * max(1.0, abs(grad).max()))
+    np.testing.assert_allclose(jac, fd_jac, rtol=0.0, atol=1e-5 * max(1.0, abs(jac).max()))

@@ -199,25 +199,13 @@ class _Evaluator:
         if not self.n_obs_rows:
             return self._jac
         q, _ = self._obstacle_rows()
-        n, ne = self.n_pairs, self.n_exact
-        k = self.k[:n]
+        k = self.k
         wv = (q - self.centre) / self.rho[:, None]
-        c, s, v = arcs.cos[k], arcs.sin[k], arcs.v[k]
-        parts_v: list[FloatArray] = []
-        parts_w: list[FloatArray] = []
-        if self.n_fixed:
-            d_v, d_w = arcs.sensitivities()
-            dv_h, dw_h = displacement_sensitivities(c, s, v, None, self._half,
-                                                    tuple(t[k] for t in arcs.half(True)))
-            parts_v, parts_w = [dv_h, d_v[k]], [dw_h, d_w[k]]
-        if ne:
-            tau = self._tau
-            assert tau is not None, 'the exact rows set their minimisers (_obstacle_rows)'
-            dv_e, dw_e = displacement_sensitivities(c, s, v, arcs.w[k] * tau, tau)
-            parts_v.insert(0, dv_e)
-            parts_w.insert(0, dw_e)
-        jac = row_jacobian(arcs, wv, q, self.k, self.before, np.concatenate(parts_v),
-                           np.concatenate(parts_w))
+        # Every row's own interval at its time tau (minimiser, dt / 2 or dt), in one call.
+        tau = self._row_tau(self._tau)
+        dv_k, dw_k = displacement_sensitivities(arcs.cos[k], arcs.sin[k], arcs.v[k],
+                                                arcs.w[k] * tau, tau)
+        jac = row_jacobian(arcs, wv, q, k, self.before, dv_k, dw_k)
         self._jac[:self.n_obs_rows] = _times_m(self.L, jac)
         return self._jac
 
