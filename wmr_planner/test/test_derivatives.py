@@ -134,6 +134,9 @@ def test_gauss_newton_hessian_is_the_hessian_at_zero_residual():
     numeric = _fd(lambda uu: tr.objective_gradient(uu).ravel(), u)
     np.testing.assert_allclose(analytic, numeric, atol=1e-6)
     assert np.min(np.linalg.eigvalsh(analytic)) > 0.0
+    # The lower triangle alone (what the solver factorises) is the same.
+    lower = np.tril(tr.gauss_newton_hessian(u, lower_only=True))
+    np.testing.assert_array_equal(lower, np.tril(analytic))
 
 
 def test_arc_sensitivities_match_finite_differences():

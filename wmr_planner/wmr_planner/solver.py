@@ -32,7 +32,6 @@ from typing import Any, Mapping
 
 import numpy as np
 import numpy.typing as npt
-from scipy import linalg
 from scipy.linalg import blas, lapack
 from scipy.optimize import minimize
 try:  # the C SLSQP step that scipy.optimize.minimize drives (scipy >= 1.16; private)
@@ -215,7 +214,12 @@ def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
 
     The preconditioner is ``M = L^{-T}`` (:class:`_Evaluator`).
     """
-    chol, info = lapack.dpotrf(tr.gauss_newton_hessian(u0), lower=1, clean=1)
+    return _cholesky(tr.gauss_newton_hessian(u0, lower_only=True))
+
+
+def _cholesky(hess: FloatArray) -> FloatArray:
+    """Lower Cholesky factor of ``hess`` from its lower triangle (the upper one is not read)."""
+    chol, info = lapack.dpotrf(hess, lower=1, clean=0)
     if info != 0:
         raise np.linalg.LinAlgError(f'Gauss-Newton Hessian not positive definite ({info})')
     return chol
@@ -465,9 +469,8 @@ def fit_controls(tr: ShootingTranscription, states: FloatArray, controls: FloatA
         arcs = fit.arcs(u)
         sens = arcs.sensitivities()
         grad = fit.objective_gradient(u, arcs.states, sens).ravel()
-        step = linalg.cho_solve(linalg.cho_factor(
-            fit.gauss_newton_hessian(u, arcs.states, sens), check_finite=False),
-            grad, check_finite=False).reshape(-1, 2)
+        chol = _cholesky(fit.gauss_newton_hessian(u, arcs.states, sens, lower_only=True))
+        step = lapack.dpotrs(chol, grad, lower=1)[0].reshape(-1, 2)
         u = u - step
         if np.max(np.abs(step)) < tol:
             break

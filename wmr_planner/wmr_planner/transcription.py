@@ -259,8 +259,12 @@ class ShootingTranscription:
         return grad
 
     def gauss_newton_hessian(self, u: FloatArray, states: FloatArray | None = None,
-                             sens: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+                             sens: tuple[FloatArray, FloatArray] | None = None,
+                             lower_only: bool = False) -> FloatArray:
         """Gauss-Newton Hessian of (7) in the flattened controls, shape (2N, 2N).
+
+        ``lower_only``: only the lower triangle is the Hessian's (the rest is not; enough for
+        a lower Cholesky factorisation, and it saves filling the upper one).
 
         ``H = 2 sum_k [c_p,k S_k^T S_k + c_theta,k T_k^T T_k] + 2 diag(c_u)`` with ``S_k`` the
         position and ``T_k`` the heading sensitivities of node k; positive definite because
@@ -295,6 +299,9 @@ class ShootingTranscription:
         right[2] = beta
         left *= 2.0
         k_mat = left @ right
+        if lower_only:  # the blocks i_c >= i_d are K: the lower triangle is already right
+            k_mat.flat[::2 * n + 1] += 2.0 * self._c_flat
+            return k_mat
         if self._lower is None:  # which blocks are K (i_c >= i_d) and which K^T; once
             ic = self.column_interval
             self._lower = ic[:, None] >= ic[None, :]
