@@ -93,3 +93,67 @@ def test_preconditioned_derivatives_match_finite_differences(obstacles, between)
         fd_jac[:, i] = (ev.cons(z + e) - ev.cons(z - e)) / (2 * h)
     np.testing.assert_allclose(grad, fd_grad, rtol=0.0, atol=1e-6 * max(1.0, abs(grad).max()))
     np.testing.assert_allclose(jac, fd_jac, rtol=0.0, atol=1e-5 * max(1.0, abs(jac).max()))
+
+
+def _z_for(ev, u):
+    """Preconditioned point of controls ``u``: z = L^T (u - u0)."""
+    return np.tril(np.asarray(ev.L)).T @ (u.ravel() - ev.u0)
+
+
+def test_bound_watch_stops_only_for_bounds_without_rows():
+    ev, n = _evaluator([CircleObstacle(2.5, 0.05, 0.4)])
+    limits = ev.tr.problem.limits
+    with_row = {(int(i), float(s)) for i, s in zip(ev.b_idx, ev.b_sign)}
+    free = next(i for i in range(0, n, 2) if (i, -1.0) not in with_row)  # v <= v_max, no row
+    calls = []
+    watch = solver._BoundWatch(ev, limits, lambda x: calls.append(1))
+    inside = ev.u0.reshape(-1, 2).copy()
+    for _ in range(solver._BOUND_WATCH_ITERATIONS + 1):  # in the box: never stops
+        watch(_z_for(ev, inside))
+    assert not watch.tripped and len(calls) == solver._BOUND_WATCH_ITERATIONS + 1
+    if with_row:  # a bound that has its row: SLSQP sees it, the watch lets it be
+        i, s = next(iter(with_row))
+        out = inside.copy().ravel()
+        out[i] = (limits.lower if s > 0 else limits.upper)[i % 2] - s * 0.5
+        watch(_z_for(ev, out))
+        assert not watch.tripped
+    out = inside.copy().ravel()
+    out[free] = limits.v_max + 0.01
+    with pytest.raises(StopIteration):
+        watch(_z_for(ev, out))
+    assert watch.tripped
+
+
+def test_a_round_stopped_by_the_watch_ends_where_the_full_rounds_end(monkeypatch):
+    """A start 1 m behind under v_max = 0.7: rounds leave (6) catching up, and are cut short.
+
+    The solve still converges inside (6) and (9), at the cost of the solve whose rounds run
+    to SLSQP's own end. (In this draw the stopped iterate is also 2 mm inside the disc: a
+    stop by the watch is not taken for a failure of SLSQP.)
+    """
+    from wmr_common.unicycle import ActuatorLimits
+    limits = ActuatorLimits(v_max=0.7)
+    problem = PlanningProblem.create(LineReference(speed=0.5, duration=10.0),
+                                     [CircleObstacle(2.5, 0.0, 0.4)], nodes=50, limits=limits,
+                                     initial_state=[-1.0, 0.0, 0.0])
+    tr = ShootingTranscription(problem)
+    options = PlannerOptions()
+    seed = solver.side_seed(tr, {0: -1}, options)
+    trips = []
+
+    class Spy(solver._BoundWatch):
+        def __call__(self, x):
+            try:
+                super().__call__(x)
+            finally:
+                trips.append(self.tripped)
+
+    monkeypatch.setattr(solver, '_BoundWatch', Spy)
+    out = solver.solve_from_seed(tr, seed, options)
+    assert any(trips), 'the draw should leave the bounds mid-round'
+    assert out.converged and out.feasible, out.status
+    assert limits.contains(out.u)
+    monkeypatch.setattr(solver, '_BOUND_WATCH_ITERATIONS', 10 ** 6)  # never stops a round
+    full = solver.solve_from_seed(tr, seed, options)
+    assert full.converged and full.feasible
+    assert abs(out.cost - full.cost) <= 1e-7 * full.cost

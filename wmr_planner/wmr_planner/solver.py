@@ -9,7 +9,8 @@
   ``constraint_buffer`` of the seed path, control bounds of (6) only where the seed comes
   within 0.1 of them; after each solve every pair (screened by a node-distance bound) and
   every bound is checked, missing ones are added and the solve resumes from there, with a
-  fresh Gauss-Newton model since SLSQP restarts its quasi-Newton one.
+  fresh Gauss-Newton model since SLSQP restarts its quasi-Newton one. A round stops early
+  when an iterate leaves a bound it has no row for (:class:`_BoundWatch`).
 - **Implied rows where the minimum is degenerate**: where the optimal path rides an inflated
   circle every tau of an interval minimises the distance and the exact row has a kink; the
   exact solve therefore also carries, per pair, the rows at the midpoint and the end of the
@@ -337,6 +338,43 @@ def _slsqp(ev: _Evaluator, z0: FloatArray, maxiter: int, ftol: float,
     return x.copy(), int(state['iter']), _SLSQP_MESSAGES.get(mode, f'exit mode {mode}'), mode == 0
 
 
+# A round stops at the first iterate (after this many iterations) that leaves a bound of (6)
+# which it has no row for by more than _BOUND_WATCH_TOL [m/s, rad/s]: the row is added and
+# SLSQP restarts from there, instead of converging first to a point outside (6) that is
+# thrown away (measured, bench_planner.py --replan 200 over 5 seeds, N = 100: replan CPU p95
+# 57.3 -> 51.9 ms, p90 46.7 -> 43.1; after 2 or 6 iterations: no better; the full problems
+# never trip it).
+_BOUND_WATCH_ITERATIONS = 4
+_BOUND_WATCH_TOL = 1e-3
+
+
+class _BoundWatch:
+    """SLSQP callback: stop the round once an iterate leaves a bound of (6) it has no row for.
+
+    Calls ``inner`` (the deadline callback) first. ``tripped`` tells the caller that the stop
+    was this one's: a new bound row, not a failure of SLSQP.
+    """
+
+    def __init__(self, ev: _Evaluator, limits: ActuatorLimits, inner: Any) -> None:
+        self.ev, self.inner = ev, inner
+        self.iterations, self.tripped = 0, False
+        n = ev.u0.size // 2
+        self.lower = np.tile(limits.lower, n) - _BOUND_WATCH_TOL
+        self.upper = np.tile(limits.upper, n) + _BOUND_WATCH_TOL
+        self.lower[ev.b_idx[ev.b_sign > 0]] = -np.inf  # these have rows: SLSQP sees them
+        self.upper[ev.b_idx[ev.b_sign < 0]] = np.inf
+
+    def __call__(self, x: FloatArray) -> None:
+        if self.inner is not None:
+            self.inner(x)
+        self.iterations += 1
+        if self.iterations >= _BOUND_WATCH_ITERATIONS:
+            u = self.ev.controls(x).ravel()
+            if np.any(u < self.lower) or np.any(u > self.upper):
+                self.tripped = True
+                raise StopIteration
+
+
 def _deadline_callback(deadline: float | None) -> Any:
     """Return an SLSQP callback that stops the solve once ``deadline`` has passed."""
     if deadline is None:
@@ -382,18 +420,23 @@ def solve_from_seed(tr: ShootingTranscription, u_seed: FloatArray,
             precond = _preconditioner(tr, u_base)
         elif phase:  # the smooth phase failed (e.g. a start within its inflation): restart
             u_base, z, precond = u_seed, np.zeros(u_seed.size), seed_precond
-        for _ in range(options.max_rounds):
+        for round_ in range(options.max_rounds):
             order = sorted(pairs)
             k = np.array([p[0] for p in order], dtype=np.intp)
             j = np.array([p[1] for p in order], dtype=np.intp)
             ev = _Evaluator(tr, u_base, precond, (k, j), bounds, between,
                             options.implied_rows)
-            z, nit, status, converged = _slsqp(ev, z, options.maxiter, ftol, callback)
+            # The last round runs to SLSQP's own end.
+            watch = (_BoundWatch(ev, problem.limits, callback)
+                     if round_ < options.max_rounds - 1 else None)
+            z, nit, status, converged = _slsqp(ev, z, options.maxiter, ftol, watch or callback)
             iterations += nit
+            tripped = watch is not None and watch.tripped
             u = ev.controls(z)
             states = tr.rollout(u)
             g_all = tr.all_clearances(u, states, screen=0.0)
-            if not converged and ev.rows and np.min(ev.cons(z)) < -options.clearance_tolerance:
+            if (not converged and not tripped and ev.rows
+                    and np.min(ev.cons(z)) < -options.clearance_tolerance):
                 break  # SLSQP failed on the rows it had: more rows cannot help
             if deadline is not None and time.perf_counter() > deadline:
                 break
