@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -192,8 +193,14 @@ class ShootingTranscription:
         self._lower: BoolArray | None = None
 
     def with_reference(self, states: FloatArray, controls: FloatArray) -> 'ShootingTranscription':
-        """Return the same transcription tracking other targets (used to fit seeds)."""
-        return ShootingTranscription(self.problem, states, controls)
+        """Return the same transcription tracking other targets (used to fit seeds).
+
+        A shallow copy: everything but the targets depends on the problem alone and is shared
+        (a fresh transcription cost 0.12 ms, most of a seed's fit step).
+        """
+        other = copy.copy(self)
+        other.ref_states, other.ref_controls = states, controls
+        return other
 
     # -- the roll-out and its sensitivities -------------------------------------------------
 
