@@ -2,8 +2,9 @@
 
 Run: ``.venv/bin/python test/bench/bench_planner.py [--nodes 50 100 200] [--repeats 5]``;
 ``--side-by-side RUNS``: only the planner against IPOPT (ms) from the reference at N = 100,
-interleaved (the same load for both); ``--replan CASES [--replan-runs K]``: replans (see
-:func:`replan_times`), the least of K runs per replan.
+interleaved (the same load for both); ``--replan CASES [--replan-runs K] [--replan-seeds S]``:
+replans (see :func:`replan_times`), the least of K runs per replan, pooled over the generator's
+seeds 0 .. S-1.
 
 For Fig. 1 and the three-obstacle scenario at each N, prints the median wall and CPU time
 after one warm-up (CPU time is the steadier figure on a shared machine), the iterations and
@@ -304,6 +305,9 @@ def main():
     parser.add_argument('--replan-runs', type=int, metavar='K', default=1,
                         help='with --replan: run the same replans K times and take the least '
                              'time of each (steadier on a shared machine)')
+    parser.add_argument('--replan-seeds', type=int, metavar='S', default=1,
+                        help='with --replan: pool the replans of generator seeds 0 .. S-1 '
+                             '(S x CASES replans: the p95 of one draw of 200 moves by 10-25%%)')
     parser.add_argument('--side-by-side', type=int, metavar='RUNS', default=0,
                         help='instead: the planner and IPOPT (ms) from the reference at N = '
                              '100, interleaved RUNS times; print min/median CPU and the ratio')
@@ -319,12 +323,18 @@ def main():
         return
     if args.replan:
         for n in (50, 100):
-            runs = [replan_times(args.replan, 10.0, n, 5) for _ in range(max(1, args.replan_runs))]
-            same = [r[0] for r in runs if len(r[0]) == len(runs[0][0])]  # same solves
-            t = np.min(same, axis=0)
-            failed = max(r[1] for r in runs)
+            pooled, failed = [], 0
+            for seed in range(max(1, args.replan_seeds)):
+                runs = [replan_times(args.replan, 10.0, n, 5, seed=seed)
+                        for _ in range(max(1, args.replan_runs))]
+                same = [r[0] for r in runs if len(r[0]) == len(runs[0][0])]  # same solves
+                pooled.append(np.min(same, axis=0))
+                failed += max(r[1] for r in runs)
+            t = np.concatenate(pooled)
+            seeds = '' if args.replan_seeds <= 1 else f', seeds 0-{args.replan_seeds - 1}'
             for i, kind in enumerate(('wall', 'cpu')):
-                print(f'replan, 10 s window, N = {n}, 1-5 obstacles, {kind}: {len(t)} solves, '
+                print(f'replan, 10 s window, N = {n}, 1-5 obstacles{seeds}, {kind}: '
+                      f'{len(t)} solves, '
                       f'p50 {1e3 * np.percentile(t[:, i], 50):.1f} ms, '
                       f'p95 {1e3 * np.percentile(t[:, i], 95):.1f} ms, '
                       f'max {1e3 * t[:, i].max():.1f} ms; {failed} failed or infeasible')

@@ -47,7 +47,10 @@ SIDE_NAMES = {LEFT: 'left', RIGHT: 'right'}
 # CPU p95 N = 100 60-63 -> 49-56 ms).
 _WARM_BUFFER = 0.1
 # Coarse solves only rank side combinations and seed the fine ones: they stop at this change
-# of the cost relative to its scale (the seed's cost; at least 1e-6 absolute).
+# of the cost relative to its scale (the seed's cost; at least 1e-6 absolute). 1e-4 -> 3e-3:
+# the same sides and costs (7 digits) on every shipped scenario at N = 50, 100 and 200, coarse
+# iterations of Fig. 1 14 -> 8, its CPU -2 ms; the refinements from the looser coarse
+# solutions take the same iterations.
 _COARSE_RTOL = 3e-3
 # A warm start (the shifted previous plan) that enters an inflated obstacle deeper than this
 # [m] does not decide its side: the side search runs instead (an SLSQP solve from inside a
