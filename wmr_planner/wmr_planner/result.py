@@ -90,8 +90,9 @@ def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: Solve
                  options: PlannerOptions) -> PlanResult:
     """Check the chosen solve against (9) (exact and dense) and (6); build the result."""
     traj = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, out.u)
-    # Lemma 1: the published roll-out against the optimiser's own nodes.
-    nodes = tr.rollout(out.u)
+    # Lemma 1: the published roll-out (wmr_common's) against the optimiser's own nodes (the
+    # transcription's arcs, which the cost and rows were evaluated on).
+    nodes = tr.arcs(out.u).states
     gap = float(np.max(np.hypot(*(traj.states[:, :2] - nodes[:, :2]).T)))
     min_clearance = out.min_g
     if problem.obstacles.shape[0]:
