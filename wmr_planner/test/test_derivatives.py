@@ -102,6 +102,27 @@ def test_exact_rows_are_the_minimum_along_each_arc(seed):
     assert interior > 0, 'the draw should include minima strictly between nodes'
 
 
+@pytest.mark.parametrize('omega', [0.0, 1e-320, -1e-120, 1e-60])
+def test_exact_rows_of_straight_and_nearly_straight_arcs(omega):
+    """Turn rates of 0 and below round-off (denormal too): the straight segment's minimum."""
+    tr = _transcription(REFERENCES[0])
+    u = _controls(tr, 2)
+    u[::2, 1] = omega
+    states = tr.rollout(u)
+    k, j = np.meshgrid(np.arange(tr.N), np.arange(tr.obstacles.shape[0]), indexing='ij')
+    k, j = k.ravel(), j.ravel()
+    for tau0 in (None, np.full(k.size, 0.5 * tr.dt)):  # cold and warm starts
+        tau, q, g = tr.interval_minimum(u, states, k, j, tau0)
+        assert np.all(np.isfinite(g)) and np.all(np.isfinite(q))
+        taus = np.linspace(0.0, tr.dt, 4001)
+        for r in np.flatnonzero(k % 2 == 0):
+            path = step_exact(states[k[r]], u[k[r], 0], u[k[r], 1], taus)[:, :2]
+            rho = tr.rho[j[r]]
+            brute = (np.min(np.sum((path - tr.obstacles[j[r], :2]) ** 2, axis=1))
+                     - rho * rho) / (2.0 * rho)
+            assert brute - 1e-7 < g[r] <= brute + 1e-12, f'pair {r}'
+
+
 def test_sample_rows_imply_clearance_between_nodes():
     tr = _transcription(REFERENCES[0], nodes=10)
     delta = tr.sample_inflation()

@@ -373,9 +373,10 @@ class ShootingTranscription:
         else:
             tau = np.minimum(np.maximum(tau0, 0.0), dt)
             last = 2
-        # v tau sinc(h) = (2 v / omega) sin(h) with h = omega tau / 2; omega = 0 is taken as
-        # 1e-300 (then sin(h) = h to round-off: the same v tau).
-        w = np.where(w == 0.0, 1e-300, w)
+        # v tau sinc(h) = (2 v / omega) sin(h) with h = omega tau / 2; |omega| < 1e-100 (0
+        # included) is taken as 1e-100: then sin(h) = h and the turn is 1 in floating point,
+        # the same v tau along the same heading, and 2 v / omega stays finite.
+        w = np.where(np.abs(w) < 1e-100, 1e-100, w)
         half_w = 0.5 * w
         gain = 2.0 * v / w
         vv, vw = v * v, v * w
