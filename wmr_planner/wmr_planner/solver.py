@@ -342,8 +342,9 @@ def _slsqp(ev: _Evaluator, z0: FloatArray, maxiter: int, ftol: float,
 # which it has no row for by more than _BOUND_WATCH_TOL [m/s, rad/s]: the row is added and
 # SLSQP restarts from there, instead of converging first to a point outside (6) that is
 # thrown away (measured, bench_planner.py --replan 200 over 5 seeds, N = 100: replan CPU p95
-# 57.3 -> 51.9 ms, p90 46.7 -> 43.1; after 2 or 6 iterations: no better; the full problems
-# never trip it).
+# 57.3 -> 51.9 ms, p90 46.7 -> 43.1; after 2 or 6 iterations: no better; in the full problem
+# of three obstacles the side search's solves trip it: 60 iterations in all instead of 70, the
+# same cost; Fig. 1 never does).
 _BOUND_WATCH_ITERATIONS = 4
 _BOUND_WATCH_TOL = 1e-3
 
