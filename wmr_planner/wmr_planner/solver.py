@@ -121,7 +121,6 @@ class _Evaluator:
         self.b_sign = bounds[:, 1]
         self.b_val = bounds[:, 2]
         self.n_obs_rows = self.k.size
-        self._half = np.full(n, 0.5 * tr.dt)
         self._jac = np.empty((self.rows, self.u0.size))
         if self.b_idx.size:  # rows s e_i^T M of the bounds
             unit = np.zeros((self.b_idx.size, self.u0.size))
@@ -165,7 +164,7 @@ class _Evaluator:
                     arcs.states, k, arcs.cos[k], arcs.sin[k], arcs.v[k], arcs.w[k],
                     self.j[:ne], self._tau)
             if self.n_fixed:
-                a, b = arcs.half()[:2]
+                a, b = arcs.half()
                 c, s = arcs.cos[k], arcs.sin[k]
                 vh = (0.5 * arcs.dt) * arcs.v[k]
                 q[ne:ne + n, 0] = arcs.states[k, 0] + vh * (c * a[k] - s * b[k])

@@ -115,16 +115,11 @@ class Arcs:
                                                     self.dt, terms)
         return self._sens
 
-    def half(self, derivatives: bool = False) -> tuple[FloatArray, ...]:
-        """Arc terms ``(A, B)`` at ``tau = dt / 2`` of every interval (with ``A', B'``)."""
+    def half(self) -> tuple[FloatArray, FloatArray]:
+        """Arc terms ``(A, B)`` at ``tau = dt / 2`` of every interval (the midpoint rows)."""
         if self._half is None:
             self._half = arc_terms(0.5 * self.phi, derivatives=False)
-            self._half_d: tuple[FloatArray, FloatArray] | None = None
-        if not derivatives:
-            return self._half[:2]
-        if self._half_d is None:
-            self._half_d = arc_derivatives(0.5 * self.phi, *self._half)
-        return self._half[:2] + self._half_d
+        return self._half[0], self._half[1]
 
     def columns(self) -> FloatArray:
         """``F`` (2, 2N): columns ``2i``, ``2i + 1`` are ``d_v,i``, ``d_w,i - dt J p_{i+1}``.
