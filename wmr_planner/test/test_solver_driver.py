@@ -111,12 +111,12 @@ def test_bound_watch_stops_only_for_bounds_without_rows():
     for _ in range(solver._BOUND_WATCH_ITERATIONS + 1):  # in the box: never stops
         watch(_z_for(ev, inside))
     assert not watch.tripped and len(calls) == solver._BOUND_WATCH_ITERATIONS + 1
-    if with_row:  # a bound that has its row: SLSQP sees it, the watch lets it be
-        i, s = next(iter(with_row))
-        out = inside.copy().ravel()
-        out[i] = (limits.lower if s > 0 else limits.upper)[i % 2] - s * 0.5
-        watch(_z_for(ev, out))
-        assert not watch.tripped
+    assert with_row, 'the draw should have bound rows (the seed comes near omega bounds)'
+    i, s = min(with_row)  # a bound that has its row: SLSQP sees it, the watch lets it be
+    out = inside.copy().ravel()
+    out[i] = (limits.lower if s > 0 else limits.upper)[i % 2] - s * 0.5
+    watch(_z_for(ev, out))
+    assert not watch.tripped
     out = inside.copy().ravel()
     out[free] = limits.v_max + 0.01
     with pytest.raises(StopIteration):
