@@ -17,6 +17,7 @@ import wmr_bringup  # noqa: F401
 import wmr_common  # noqa: F401
 import wmr_etc_controller  # noqa: F401
 import wmr_planner  # noqa: F401
+import wmr_safety  # noqa: F401
 import wmr_sim  # noqa: F401, I100
 from wmr_common.ros_isolation import isolated_environ, lease_domain_id  # noqa: I100
 

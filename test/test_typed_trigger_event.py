@@ -12,10 +12,11 @@ The planner died twice with rclpy's ``take_message`` error "Unable to convert ca
   ``py::make_tuple`` finds the converted object NULL and throws a ``cast_error``, a
   ``RuntimeError`` without the original exception.
 - The exception that gets there in a real run is the ``KeyboardInterrupt`` of a SIGINT landing
-  while a typed take converts, with rclpy's default signal handlers. It does so for every typed
-  message (``nav_msgs/Odometry`` as well), so the planner's raw events subscription does not
-  remove it; with signal handlers that only set a flag (as ``controller_node.main``) the take
-  completes and the node stops cleanly.
+  while a typed take converts, with rclpy's default signal handlers, for any typed message
+  (``nav_msgs/Odometry`` as well). Whether a given SIGINT lands there is a race inside rclpy
+  (it may shut the context down first), so no test here depends on it happening; with signal
+  handlers that only set a flag (as ``controller_node.main``) the take always completes and
+  the node stops cleanly, and that is what is asserted.
 """
 
 from __future__ import annotations
@@ -229,19 +230,21 @@ _NODE = textwrap.dedent('''
 
 
 @pytest.mark.parametrize('topic', ['events', 'odom'])
-@pytest.mark.parametrize('handlers', ['rclpy', 'flag'])
-def test_sigint_during_a_typed_take(ros_domain, topic, handlers):
-    """SIGINT inside a typed take: rclpy's handlers crash (any type), flag-only ones stop."""
-    out = subprocess.run([sys.executable, '-c', _NODE, topic, handlers], env=dict(os.environ),
+def test_sigint_during_a_typed_take_with_flag_only_handlers(ros_domain, topic):
+    """SIGINT inside a typed take with flag-only handlers (our fix): the take completes, then stop.
+
+    With rclpy's default handlers the same injection *may* end in pybind11's RuntimeError: it
+    does when the interrupt is raised inside the conversion, and rclpy may instead shut the
+    context down first (then the take completes or the spin times out). That is an upstream
+    race, so it is not asserted here; the mechanism itself is shown deterministically by
+    ``test_an_exception_inside_the_typed_conversion_is_the_planners_error``.
+    """
+    out = subprocess.run([sys.executable, '-c', _NODE, topic, 'flag'], env=dict(os.environ),
                          capture_output=True, text=True, timeout=60)
     lines = [line for line in out.stdout.splitlines() if line.startswith('OUTCOME')]
     assert len(lines) == 1, out.stdout + out.stderr
-    if handlers == 'rclpy':
-        # What the planner saw: the KeyboardInterrupt became pybind11's RuntimeError.
-        assert f'OUTCOME RuntimeError: {BAD_TAKE}' in lines[0]
-    else:
-        # The handler only notes the signal: the take completes, the loop sees the flag.
-        assert lines[0] == 'OUTCOME stopped TAKEN 1'
+    # The handler only notes the signal: the take completes, the loop sees the flag.
+    assert lines[0] == 'OUTCOME stopped TAKEN 1'
 
 
 # The real planner_node.main; the SIGINT lands inside its first typed take of an obstacle

@@ -20,6 +20,7 @@
   <exec_depend>wmr_interfaces</exec_depend>
   <exec_depend>wmr_common</exec_depend>
   <exec_depend>wmr_bag</exec_depend>
+  <exec_depend>wmr_safety</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

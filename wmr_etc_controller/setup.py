@@ -23,7 +23,6 @@ setup(
     entry_points={
         'console_scripts': [
             'controller_node = wmr_etc_controller.controller_node:main',
-            'safety_filter_node = wmr_etc_controller.safety_filter_node:main',
         ],
     },
 )

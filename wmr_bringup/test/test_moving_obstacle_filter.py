@@ -13,7 +13,7 @@ import pytest
 from wmr_bringup.closed_loop import line_reference, run_closed_loop
 from wmr_etc_controller.config import ControllerConfig
 from wmr_etc_controller.controller import EtcController
-from wmr_etc_controller.safety import SafetyConfig, SafetyFilter
+from wmr_safety.safety import SafetyConfig, SafetyFilter
 
 ROBOT_RADIUS = 0.2
 # Crosses the line y = 0 at t = 2 / 0.35 = 5.7 s, when the reference is at x = 2.86 m.

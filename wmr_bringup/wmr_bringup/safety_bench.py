@@ -33,12 +33,12 @@ import numpy as np
 
 from wmr_bag.summary import path_distance
 from wmr_bringup.closed_loop import line_reference, run_simulated
+from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, CircleObstacle, TimedTrajectory
-from wmr_etc_controller.barrier import LanePath
 from wmr_etc_controller.controller import ControllerConfig, EtcController
-from wmr_etc_controller.safety import SafetyConfig, SafetyFilter
 from wmr_planner.errors import PlanningError
 from wmr_planner.planning import plan
+from wmr_safety.safety import SafetyConfig, SafetyFilter
 from wmr_sim.simulator import Simulator, SimulatorConfig
 
 #: Controller variants compared on the same seeds: name -> ControllerConfig changes.

@@ -16,9 +16,9 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from rosgraph_msgs.msg import Clock
 
-from wmr_common.unicycle import CircleObstacle, FloatArray
+from wmr_common.unicycle import CircleObstacle, FloatArray, TimedTrajectory
 from wmr_interfaces.msg import CircleObstacle as CircleObstacleMsg
-from wmr_interfaces.msg import ObstacleArray
+from wmr_interfaces.msg import ObstacleArray, Trajectory
 
 _NS_PER_S = 1_000_000_000
 
@@ -131,6 +131,82 @@ def unicycle_command(msg: Twist | TwistStamped) -> tuple[float, float, bool]:
     lin, ang = twist.linear, twist.angular
     planar = lin.y == 0.0 and lin.z == 0.0 and ang.x == 0.0 and ang.y == 0.0
     return lin.x, ang.z, planar
+
+
+class ReferenceMessageError(ValueError):
+    """A reference message that cannot be tracked (the message says why)."""
+
+
+def seconds_from_time(stamp: Time) -> float:
+    """Seconds of a ``builtin_interfaces/Time``."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def planar_pose_from_odometry(msg: Odometry) -> tuple[float, float, float, bool]:
+    """``(x, y, theta, finite)`` of an odometry message; ``finite`` is False on NaN/inf.
+
+    The heading is the yaw of the orientation quaternion; a quaternion of (near) zero norm
+    counts as invalid too.
+    """
+    p = msg.pose.pose.position
+    q = msg.pose.pose.orientation
+    return planar_pose(p.x, p.y, q.x, q.y, q.z, q.w)
+
+
+def planar_pose(x: float, y: float, qx: float, qy: float, qz: float, qw: float
+                ) -> tuple[float, float, float, bool]:
+    """``(x, y, theta, finite)`` of a position and orientation (see planar_pose_from_odometry)."""
+    if not all(math.isfinite(v) for v in (x, y, qx, qy, qz, qw)):
+        return math.nan, math.nan, math.nan, False
+    if qx * qx + qy * qy + qz * qz + qw * qw < 1e-6:
+        return float(x), float(y), math.nan, False
+    return float(x), float(y), quaternion_to_yaw(qx, qy, qz, qw), True
+
+
+def trajectory_from_message(msg: Trajectory) -> TimedTrajectory:
+    """Convert a ``wmr_interfaces/Trajectory`` into a :class:`TimedTrajectory`.
+
+    Raises
+    ------
+    ReferenceMessageError
+        When the arrays are inconsistent (lengths, ordering, non-finite values) or the
+        planner reports ``success = false``.
+    """
+    if not msg.success:
+        raise ReferenceMessageError(
+            f'the planner reports success = false ({msg.status!r}); not tracking a '
+            'trajectory that may violate its constraints')
+    n = len(msg.t)
+    for name, expected in (('x', n), ('y', n), ('theta', n), ('v', n - 1), ('omega', n - 1)):
+        size = len(getattr(msg, name))
+        if size != expected:
+            raise ReferenceMessageError(
+                f'trajectory field {name!r} has {size} entries, expected {expected} '
+                f'(len(t) = {n})')
+    try:
+        return TimedTrajectory(np.asarray(msg.t, dtype=float),
+                               np.column_stack([msg.x, msg.y, msg.theta]).astype(float),
+                               np.column_stack([msg.v, msg.omega]).astype(float)
+                               .reshape(-1, 2))
+    except ValueError as exc:
+        raise ReferenceMessageError(f'invalid trajectory: {exc}') from None
+
+
+def twist(command: Sequence[float]) -> Twist:
+    """``geometry_msgs/Twist`` for ``(v, omega)`` [m/s, rad/s]."""
+    msg = Twist()
+    msg.linear.x = float(command[0])
+    msg.angular.z = float(command[1])
+    return msg
+
+
+def twist_stamped(command: Sequence[float], stamp: Time, frame_id: str) -> TwistStamped:
+    """``geometry_msgs/TwistStamped`` for ``(v, omega)``, stamped, in ``frame_id``."""
+    msg = TwistStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.twist = twist(command)
+    return msg
 
 
 def obstacles_from_flat(values: Sequence[float]) -> FloatArray:

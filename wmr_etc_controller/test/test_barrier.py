@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from wmr_common.lane import LanePath
 from wmr_common.unicycle import TimedTrajectory
-from wmr_etc_controller.barrier import LaneBarrier, LanePath
+from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.tracking import augmented_state
 
 

@@ -24,7 +24,7 @@ CORE_MODULES = ['wmr_etc_controller/barrier.py', 'wmr_etc_controller/baselines.p
                 'wmr_etc_controller/critic.py', 'wmr_etc_controller/estimation.py',
                 'wmr_etc_controller/learning.py', 'wmr_etc_controller/linear_game.py',
                 'wmr_etc_controller/policy.py', 'wmr_etc_controller/records.py',
-                'wmr_etc_controller/safety.py', 'wmr_etc_controller/shield.py',
+                'wmr_etc_controller/shield.py',
                 'wmr_etc_controller/tracking.py']
 
 

@@ -18,7 +18,7 @@ from wmr_common.unicycle import ActuatorLimits
 from wmr_etc_controller.critic import BASES, Basis
 from wmr_etc_controller.learning import validate_learning_gains
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
-from wmr_etc_controller.safety import SafetyConfig
+from wmr_safety.safety import SafetyConfig
 
 #: Controller modes.
 MODES = ('etc', 'periodic', 'kanayama')

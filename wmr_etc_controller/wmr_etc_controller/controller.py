@@ -25,7 +25,7 @@ At the end of the trajectory (t - t0 >= duration) the controller sends one zero 
 Where this implementation goes beyond docs/paper_readings.md (and why):
 
 - Lane (15): ``d_proj`` is measured at the orthogonal projection of the robot onto zeta'_d
-  (the paper's "projection point", :class:`~wmr_etc_controller.barrier.LanePath`), not at the
+  (the paper's "projection point", :class:`~wmr_common.lane.LanePath`), not at the
   current time-indexed reference point (docs/paper_readings.md; still available as
   ``lane_reference='reference_point'``). The barrier reaches the input only through the
   speed, so it makes along-track errors; on a curved path the reference-point frame turns
@@ -53,8 +53,9 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from wmr_common.lane import LanePath
 from wmr_common.unicycle import TimedTrajectory
-from wmr_etc_controller.barrier import LaneBarrier, LanePath
+from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.baselines import kanayama_control, KanayamaGains
 from wmr_etc_controller.config import (ControllerConfig, ControllerConfigError,
                                        LANE_REFERENCES, MODES)

@@ -43,6 +43,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from std_msgs.msg import String, UInt64MultiArray
 
+from wmr_common import conversions as common_conv
 from wmr_common.conversions import (obstacle_velocities_from_message, obstacles_from_flat,
                                     obstacles_from_message, time_from_ns)
 from wmr_common.node_main import init_node_process, spin_until_stopped
@@ -264,10 +265,10 @@ class ControllerNode(Node):
             self.get_logger().warning(f'safety filter: {why}', throttle_duration_sec=1.0)
         if result.command is not None:
             if self._stamped:
-                cmd = conv.twist_stamped(result.command, stamp,
-                                         str(self._params['base_frame_id']))
+                cmd = common_conv.twist_stamped(result.command, stamp,
+                                                str(self._params['base_frame_id']))
             else:
-                cmd = conv.twist(result.command)
+                cmd = common_conv.twist(result.command)
             self._cmd_pub.publish(cmd)
             self._commands += 1
             self._record('cmd', cmd)
@@ -334,7 +335,7 @@ class ControllerNode(Node):
         self._samples += 1
         now = self._now()
         stamp, px, py, qx, qy, qz, qw = sample
-        x, y, theta, finite = conv.planar_pose(px, py, qx, qy, qz, qw)
+        x, y, theta, finite = common_conv.planar_pose(px, py, qx, qy, qz, qw)
         sec, nanosec = divmod(stamp, 1_000_000_000)
         t = float(sec) + 1e-9 * float(nanosec) if stamp else now   # as seconds_from_time
         if not finite:
@@ -429,8 +430,8 @@ class ControllerNode(Node):
 
     def _on_trajectory(self, msg: Trajectory) -> None:
         try:
-            trajectory = conv.trajectory_from_message(msg)
-        except conv.ReferenceMessageError as exc:
+            trajectory = common_conv.trajectory_from_message(msg)
+        except common_conv.ReferenceMessageError as exc:
             self.get_logger().error(f'wmr/trajectory rejected: {exc}')
             if self.controller.state == 'waiting_for_reference':
                 self._set_state(f'fault: trajectory rejected: {exc}')
@@ -456,18 +457,18 @@ class ControllerNode(Node):
             self.get_logger().info(f'replan received: switching at reference time '
                                    f'{reference_time:.3f} s')
             return
-        self._accept_reference(trajectory, conv.seconds_from_time(msg.header.stamp))
+        self._accept_reference(trajectory, common_conv.seconds_from_time(msg.header.stamp))
 
     def _on_path(self, msg: Path) -> None:
         try:
             trajectory = conv.trajectory_from_path(msg, float(self._params['nominal_speed']))
-        except conv.ReferenceMessageError as exc:
+        except common_conv.ReferenceMessageError as exc:
             self.get_logger().error(f'plan rejected: {exc}')
             if self.controller.state == 'waiting_for_reference':
                 self._set_state(f'fault: path rejected: {exc}')
             return
         self._frame_id = msg.header.frame_id or 'odom'
-        self._accept_reference(trajectory, conv.seconds_from_time(msg.header.stamp))
+        self._accept_reference(trajectory, common_conv.seconds_from_time(msg.header.stamp))
 
     def _on_watchdog(self) -> None:
         if self.controller.state != 'tracking':

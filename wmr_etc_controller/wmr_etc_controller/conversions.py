@@ -7,77 +7,15 @@ once at the edges with these functions.
 from __future__ import annotations
 
 import math
-from typing import Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Twist, TwistStamped
-from nav_msgs.msg import Odometry, Path
-import numpy as np
+from nav_msgs.msg import Path
 
-from wmr_common.conversions import quaternion_to_yaw
+from wmr_common.conversions import quaternion_to_yaw, ReferenceMessageError
 from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.controller import CriticRecord, EventRecord
 from wmr_etc_controller.tracking import trajectory_from_waypoints
-from wmr_interfaces.msg import CriticState, Trajectory, TriggerEvent
-
-
-class ReferenceMessageError(ValueError):
-    """A reference message that cannot be tracked (the message says why)."""
-
-
-def seconds_from_time(stamp: Time) -> float:
-    """Seconds of a ``builtin_interfaces/Time``."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def pose_from_odometry(msg: Odometry) -> tuple[float, float, float, bool]:
-    """``(x, y, theta, finite)`` of an odometry message; ``finite`` is False on NaN/inf.
-
-    The heading is the yaw of the orientation quaternion; a quaternion of (near) zero norm
-    counts as invalid too.
-    """
-    p = msg.pose.pose.position
-    q = msg.pose.pose.orientation
-    return planar_pose(p.x, p.y, q.x, q.y, q.z, q.w)
-
-
-def planar_pose(x: float, y: float, qx: float, qy: float, qz: float, qw: float
-                ) -> tuple[float, float, float, bool]:
-    """``(x, y, theta, finite)`` of a position and orientation, as :func:`pose_from_odometry`."""
-    if not all(math.isfinite(v) for v in (x, y, qx, qy, qz, qw)):
-        return math.nan, math.nan, math.nan, False
-    if qx * qx + qy * qy + qz * qz + qw * qw < 1e-6:
-        return float(x), float(y), math.nan, False
-    return float(x), float(y), quaternion_to_yaw(qx, qy, qz, qw), True
-
-
-def trajectory_from_message(msg: Trajectory) -> TimedTrajectory:
-    """Convert a ``wmr_interfaces/Trajectory`` into a :class:`TimedTrajectory`.
-
-    Raises
-    ------
-    ReferenceMessageError
-        When the arrays are inconsistent (lengths, ordering, non-finite values) or the
-        planner reports ``success = false``.
-    """
-    if not msg.success:
-        raise ReferenceMessageError(
-            f'the planner reports success = false ({msg.status!r}); not tracking a '
-            'trajectory that may violate its constraints')
-    n = len(msg.t)
-    for name, expected in (('x', n), ('y', n), ('theta', n), ('v', n - 1), ('omega', n - 1)):
-        size = len(getattr(msg, name))
-        if size != expected:
-            raise ReferenceMessageError(
-                f'trajectory field {name!r} has {size} entries, expected {expected} '
-                f'(len(t) = {n})')
-    try:
-        return TimedTrajectory(np.asarray(msg.t, dtype=float),
-                               np.column_stack([msg.x, msg.y, msg.theta]).astype(float),
-                               np.column_stack([msg.v, msg.omega]).astype(float)
-                               .reshape(-1, 2))
-    except ValueError as exc:
-        raise ReferenceMessageError(f'invalid trajectory: {exc}') from None
+from wmr_interfaces.msg import CriticState, TriggerEvent
 
 
 def trajectory_from_path(msg: Path, speed: float) -> TimedTrajectory:
@@ -103,23 +41,6 @@ def trajectory_from_path(msg: Path, speed: float) -> TimedTrajectory:
         return trajectory_from_waypoints(points, speed, theta0)
     except ValueError as exc:
         raise ReferenceMessageError(f'invalid path: {exc}') from None
-
-
-def twist(command: Sequence[float]) -> Twist:
-    """``geometry_msgs/Twist`` for ``(v, omega)`` [m/s, rad/s]."""
-    msg = Twist()
-    msg.linear.x = float(command[0])
-    msg.angular.z = float(command[1])
-    return msg
-
-
-def twist_stamped(command: Sequence[float], stamp: Time, frame_id: str) -> TwistStamped:
-    """``geometry_msgs/TwistStamped`` for ``(v, omega)``, stamped, in ``frame_id``."""
-    msg = TwistStamped()
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame_id
-    msg.twist = twist(command)
-    return msg
 
 
 def event_message(record: EventRecord, stamp: Time, frame_id: str) -> TriggerEvent:

@@ -27,10 +27,10 @@ import dataclasses
 import math
 from typing import Sequence
 
+from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
-from wmr_etc_controller.barrier import LanePath
 from wmr_etc_controller.estimation import BiasObserver
-from wmr_etc_controller.safety import FilterResult, SafetyConfig, SafetyFilter
+from wmr_safety.safety import FilterResult, SafetyConfig, SafetyFilter
 
 
 @dataclasses.dataclass

@@ -12,8 +12,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from wmr_etc_controller.safety_filter_node import SafetyFilterNode
 from wmr_interfaces.msg import CircleObstacle, ObstacleArray
+from wmr_safety.safety_filter_node import SafetyFilterNode
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -78,6 +78,6 @@ def test_commands_are_filtered_and_a_held_one_is_corrected(rclpy_context):
 
 
 def test_help_lists_the_parameters(ros_domain):
-    proc = subprocess.run([sys.executable, '-m', 'wmr_etc_controller.safety_filter_node',
+    proc = subprocess.run([sys.executable, '-m', 'wmr_safety.safety_filter_node',
                            '--help'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and 'safety_margin' in proc.stdout and 'cmd_vel_in' in proc.stdout

@@ -14,7 +14,7 @@ Barriers (each >= 0 on the safe set; tightened by ``l`` because ``|p - q| = l``,
   (``r`` the robot radius, ``eps_s`` the parameter ``safety_margin``);
 - lane:        ``h_left = (r_hw - l) - d(q)`` and ``h_right = (r_hw - l) + d(q)``, with ``d`` the
   signed distance of q from the tracked path (the orthogonal projection of
-  :class:`~wmr_etc_controller.barrier.LanePath`), so ``|d(p)| <= r_hw``.
+  :class:`~wmr_common.lane.LanePath`), so ``|d(p)| <= r_hw``.
 
 Each is enforced as the CBF condition ``h' >= -k_alpha h`` (class-K ``alpha(h) = k_alpha h``),
 with ``h' = a^T u``, ``a = M^T grad_q h``, made robust:
@@ -60,8 +60,8 @@ import dataclasses
 import math
 from typing import Sequence
 
+from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits
-from wmr_etc_controller.barrier import LanePath
 
 # Feasibility tolerance of the QP [m/s].
 _TOL = 1e-9

@@ -1,0 +1,1 @@
+"""The control-barrier safety filter: the core (``safety``) and ``safety_filter_node``."""

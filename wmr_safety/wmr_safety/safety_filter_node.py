@@ -1,0 +1,253 @@
+"""The safety filter as a node of its own: ``cmd_vel_in`` -> CBF filter -> ``cmd_vel_out``.
+
+For other stacks' velocity pipelines, the way Nav2's collision monitor sits between controller
+and base. The same core as the controller (:class:`wmr_safety.safety.SafetyFilter`):
+barriers on the look-ahead point for every obstacle (``wmr/obstacles``, latched
+wmr_interfaces/ObstacleArray, plus the ``obstacles`` parameter) and optionally the lane around
+``wmr/trajectory``'s path (``use_lane``); the QP over the full input box.
+
+- sub ``cmd_vel_in`` (geometry_msgs/Twist): the nominal command; it is filtered at once and
+  published on ``cmd_vel_out``, and held;
+- sub ``odom`` (nav_msgs/Odometry, best effort): at every sample the held command is checked
+  against the constraints (margin for one sampling period); when it fails, the filtered
+  command is published again;
+- no odometry for ``odom_timeout`` (or non-finite): a zero command is published once and the
+  node passes nothing until odometry returns; before the first odometry sample nothing passes.
+
+Run: ``python -m wmr_safety.safety_filter_node --ros-args -r cmd_vel_in:=cmd_vel_nav
+-r cmd_vel_out:=cmd_vel``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from wmr_common import conversions as conv
+from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
+from wmr_common.lane import LanePath
+from wmr_common.node_main import init_node_process, spin_until_stopped
+from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
+                                   ParameterError, ParameterSpec, print_help_if_asked,
+                                   unknown_overrides)
+from wmr_common.unicycle import ActuatorLimits
+from wmr_interfaces.msg import ObstacleArray, Trajectory
+from wmr_safety.safety import SafetyConfig, SafetyFilter
+
+_P = ParameterSpec
+
+#: Parameters of ``safety_filter_node`` (the safety ones as the controller's).
+PARAMETERS: tuple[ParameterSpec, ...] = (
+    _P('v_min', -0.2, 'U_c of eq. (6): smallest linear velocity [m/s]', -100.0, 100.0),
+    _P('v_max', 1.0, 'U_c of eq. (6): largest linear velocity [m/s]', -100.0, 100.0),
+    _P('omega_min', -1.5, 'U_c of eq. (6): smallest angular velocity [rad/s]', -100.0, 100.0),
+    _P('omega_max', 1.5, 'U_c of eq. (6): largest angular velocity [rad/s]', -100.0, 100.0),
+    _P('look_ahead', 0.05, 'look-ahead distance l of the barriers [m]', 0.0, 10.0,
+       positive=True),
+    _P('safety_margin', 0.02, 'clearance kept between the robot disc and every obstacle [m]',
+       0.0, 10.0),
+    _P('robot_radius', 0.2, 'robot radius r [m]', 0.0, 10.0),
+    _P('cbf_rate', 10.0, "k_alpha of h' >= -k_alpha h [1/s]", 0.0, 1e4, positive=True),
+    _P('disturbance_bound_v', 0.1, 'declared input disturbance bound on v [m/s]', 0.0, 100.0),
+    _P('disturbance_bound_omega', 0.3, 'declared input disturbance bound on omega [rad/s]',
+       0.0, 100.0),
+    _P('odom_error_xy', 0.005, 'declared odometry position error bound [m]', 0.0, 100.0),
+    _P('odom_error_theta', 0.01, 'declared odometry heading error bound [rad]', 0.0, 10.0),
+    _P('sampling_period', 0.02, 'longest odometry period the margins allow for [s]', 0.0,
+       10.0, positive=True),
+    _P('safety_weights', [1.0, 0.01], 'QP weights on changes of v and omega '
+       '[s^2/m^2, s^2/rad^2]; > 0', length=2),
+    _P('use_lane', False, "also keep the lane around wmr/trajectory's path", read_only=True),
+    _P('lane_half_width', 0.4, 'lane half-width r_hw (with use_lane) [m]', 0.0, 100.0,
+       positive=True),
+    _P('obstacles', DOUBLE_ARRAY, 'static obstacles, flat [x0, y0, R0, x1, ...] [m], in '
+       'addition to wmr/obstacles'),
+    _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
+       positive=True),
+)
+
+_SUMMARY = ('CBF safety filter for a velocity pipeline: cmd_vel_in -> cmd_vel_out, keeping the '
+            'robot clear of every obstacle (and in a lane) under bounded disturbance.')
+
+
+def safety_config(values: dict[str, Any]) -> SafetyConfig:
+    """Build the filter settings from parameter values; raises ParameterError."""
+    try:
+        limits = ActuatorLimits(values['v_min'], values['v_max'], values['omega_min'],
+                                values['omega_max'])
+        lane = values['lane_half_width'] if values['use_lane'] else 0.0
+        if values['use_lane'] and lane <= values['look_ahead']:
+            raise ValueError(f"lane_half_width ({lane!r}) must exceed look_ahead "
+                             f"({values['look_ahead']!r})")
+        config = SafetyConfig(limits, tuple(values['safety_weights']), values['look_ahead'],
+                              values['safety_margin'], values['robot_radius'], lane,
+                              values['cbf_rate'], values['disturbance_bound_v'],
+                              values['disturbance_bound_omega'], values['odom_error_xy'],
+                              values['odom_error_theta'], values['sampling_period'])
+        obstacles_from_flat(values['obstacles'])
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
+    return config
+
+
+class SafetyFilterNode(Node):
+    """The safety filter node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('safety_filter_node', **kwargs)
+        self._params = NodeParameters(self, PARAMETERS, safety_config, self._apply)
+        self._topic_obstacles: list[tuple[float, float, float]] = []
+        self._lane: Any = None
+        self._kappa = 0.0
+        self._nominal = (0.0, 0.0)
+        self._held: tuple[float, float] | None = None
+        self._pose: tuple[float, float, float] | None = None
+        self._last_odom: float | None = None
+        self._stopped = False
+        self.filtered = 0
+        self.published = 0
+        self.infeasible = 0
+        self._make_filter(self._params.validated)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub = self.create_publisher(Twist, 'cmd_vel_out', reliable)
+        self.create_subscription(Twist, 'cmd_vel_in', self._on_cmd, reliable)
+        self.create_subscription(Odometry, 'odom', self._on_odom,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
+        if self._params['use_lane']:
+            self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
+                                     latched)
+        self.create_timer(0.1, self._on_watchdog)
+        self.get_logger().info(f'ready: {self.filter.obstacle_count} obstacle(s) from the '
+                               f"parameters, lane {'on' if self._params['use_lane'] else 'off'}")
+
+    def _make_filter(self, config: SafetyConfig) -> None:
+        self.filter = SafetyFilter(config)
+        self._update_obstacles()
+        if self._lane is not None:
+            self.filter.set_lane(self._lane, self._kappa)
+
+    def _apply(self, values: dict[str, Any], changed: list[str], config: SafetyConfig) -> None:
+        self._make_filter(config)
+
+    def _update_obstacles(self) -> None:
+        rows = {tuple(float(v) for v in row)
+                for row in obstacles_from_flat(self._params['obstacles'])}
+        rows |= set(self._topic_obstacles)
+        self.filter.set_obstacles(sorted(rows))
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _send(self, nominal: tuple[float, float]) -> None:
+        assert self._pose is not None
+        self.filter.build(*self._pose)
+        result = self.filter.solve(*nominal)
+        if result.modified:
+            self.filtered += 1
+        if not result.feasible:
+            self.infeasible += 1
+            self.get_logger().warning('no admissible input: braking and turning away '
+                                      f'({result.active}, h = {result.min_h:.3f} m)',
+                                      throttle_duration_sec=1.0)
+        self._held = (result.v, result.omega)
+        self._nominal = nominal
+        self._pub.publish(conv.twist(self._held))
+        self.published += 1
+
+    def _on_cmd(self, msg: Twist) -> None:
+        v, w = float(msg.linear.x), float(msg.angular.z)
+        if not (math.isfinite(v) and math.isfinite(w)):
+            self.get_logger().error('cmd_vel_in with NaN/inf ignored', throttle_duration_sec=2.0)
+            return
+        if self._pose is None or self._stopped:
+            self.get_logger().warning('no fresh odometry: command not passed',
+                                      throttle_duration_sec=2.0)
+            return
+        self._send((v, w))
+
+    def _on_odom(self, msg: Odometry) -> None:
+        x, y, theta, finite = conv.planar_pose_from_odometry(msg)
+        if not finite:
+            self._stop('non-finite odometry')
+            return
+        self._pose = (x, y, theta)
+        self._last_odom = self._now()
+        self._stopped = False
+        if self._held is not None:
+            self.filter.build(x, y, theta)
+            if self.filter.slack(*self._held) < 0.0:
+                self._send(self._nominal)
+
+    def _stop(self, why: str) -> None:
+        if not self._stopped and self._held is not None:
+            self._pub.publish(conv.twist((0.0, 0.0)))
+            self.get_logger().error(f'{why}: robot stopped')
+        self._stopped = True
+        self._held = None
+
+    def _on_watchdog(self) -> None:
+        if (self._last_odom is not None and not self._stopped
+                and self._now() - self._last_odom > self._params['odom_timeout']):
+            self._stop('stale odometry')
+
+    def _on_obstacles(self, msg: ObstacleArray) -> None:
+        try:
+            self._topic_obstacles = [tuple(float(v) for v in row)
+                                     for row in obstacles_from_message(msg)]
+        except ValueError as exc:
+            self.get_logger().error(f'wmr/obstacles rejected: {exc}')
+            return
+        self._update_obstacles()
+
+    def _on_trajectory(self, msg: Trajectory) -> None:
+        try:
+            trajectory = conv.trajectory_from_message(msg)
+        except conv.ReferenceMessageError as exc:
+            self.get_logger().error(f'wmr/trajectory rejected: {exc}')
+            return
+        kappa = max((abs(w / v) for v, w in trajectory.controls if abs(v) > 1e-3), default=0.0)
+        self._lane = LanePath(trajectory)
+        self._kappa = min(kappa, 1.0 / self._params['look_ahead'])
+        self.filter.set_lane(self._lane, self._kappa)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``safety_filter_node``."""
+    argv = list(sys.argv if args is None else args)
+    if print_help_if_asked(argv, 'safety_filter_node', _SUMMARY, PARAMETERS):
+        return 0
+    stop = init_node_process(args)
+    try:
+        node = SafetyFilterNode()
+    except (ParameterError, ParameterException) as exc:
+        rclpy.logging.get_logger('safety_filter_node').fatal(str(exc))
+        rclpy.try_shutdown()
+        return 2
+    for line in unknown_overrides(override_names(argv, 'safety_filter_node'), PARAMETERS):
+        node.get_logger().warning(line)
+    try:
+        # Signals only set a flag (wmr_common.node_main): a stop never surfaces as an
+        # exception inside rclpy's calls.
+        spin_until_stopped(node, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
