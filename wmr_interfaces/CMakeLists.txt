@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Trajectory.msg"
   "msg/TriggerEvent.msg"
   "msg/CriticState.msg"
+  "msg/PlannerStatus.msg"
   "srv/PlanTrajectory.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs nav_msgs
 )
