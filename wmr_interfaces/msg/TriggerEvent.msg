@@ -34,3 +34,8 @@ float64 omega
 
 # Bellman residual delta_k of eq. (27) over the interval that ended at this event.
 float64 bellman_residual
+
+# True when the safety filter found no input satisfying every constraint at this event and
+# used its fallback (issue 22). The reason keeps what caused the event (issue 26); before
+# 2026-12-23 such events had reason "infeasible" and no flag (bags before then lack the field).
+bool infeasible
