@@ -5,7 +5,7 @@ import subprocess
 import sys
 import time
 
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -71,6 +71,81 @@ def test_commands_are_filtered_and_a_held_one_is_corrected(rclpy_context):
         odom.publish(_odom(0.09, 0.0, 0.0))           # closer: the held command fails the check
         spin_until(lambda: len(out) == 4)
         assert out[3].linear.x < held
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
+
+
+def _pipeline(rclpy_context, overrides, in_type, out_type):
+    """The node with a peer that publishes odometry and commands and collects cmd_vel_out."""
+    node = SafetyFilterNode(context=rclpy_context, parameter_overrides=overrides)
+    peer = rclpy.create_node('pipeline_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    out = []
+    peer.create_subscription(out_type, 'cmd_vel_out', out.append, RELIABLE)
+    cmd = peer.create_publisher(in_type, 'cmd_vel_in', RELIABLE)
+    odom = peer.create_publisher(Odometry, 'odom', RELIABLE)
+
+    def spin_until(predicate, timeout=10.0):
+        # The timeout only bounds a hang; it never decides the outcome.
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+
+    spin_until(lambda: cmd.get_subscription_count() and odom.get_subscription_count()
+               and node.count_subscribers('cmd_vel_out'))
+    odom.publish(_odom(0.0, 0.0, 0.0))
+    spin_until(lambda: node._pose is not None)
+    return node, peer, executor, out, cmd, spin_until
+
+
+def _seconds(stamp):
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def test_twist_in_stamped_out_with_fresh_stamps_and_keepalive(rclpy_context):
+    """Twist in, TwistStamped out (a diff_drive_controller base); re-sends carry new stamps."""
+    node, peer, executor, out, cmd, spin_until = _pipeline(rclpy_context, [
+        Parameter('stamped_output', value=True), Parameter('keepalive_period', value=0.05),
+        Parameter('output_frame_id', value='robot_base')], Twist, TwistStamped)
+    try:
+        msg = Twist()
+        msg.linear.x = 0.3
+        cmd.publish(msg)
+        spin_until(lambda: len(out) >= 4)              # the command and >= 3 keep-alives
+        assert all(m.twist.linear.x == 0.3 and m.header.frame_id == 'robot_base' for m in out)
+        stamps = [_seconds(m.header.stamp) for m in out]
+        assert all(b > a for a, b in zip(stamps, stamps[1:])), stamps   # fresh, not copied
+        assert node.published == 1 and node.keepalives >= 3   # keep-alives are not decisions
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
+
+
+def test_a_stale_stamped_input_is_no_command(rclpy_context):
+    """A TwistStamped older than cmd_vel_timeout is treated as no command (zero, filtered)."""
+    node, peer, executor, out, cmd, spin_until = _pipeline(rclpy_context, [
+        Parameter('stamped_input', value=True), Parameter('cmd_vel_timeout', value=0.5)],
+        TwistStamped, Twist)
+    try:
+        fresh = TwistStamped()
+        fresh.header.stamp = node.get_clock().now().to_msg()
+        fresh.twist.linear.x = 0.4
+        cmd.publish(fresh)
+        spin_until(lambda: len(out) == 1)
+        assert out[0].linear.x == 0.4
+        stale = TwistStamped()
+        now = node.get_clock().now().nanoseconds
+        stale.header.stamp.sec = (now // 10 ** 9) - 10      # 10 s old
+        stale.twist.linear.x = 0.8
+        cmd.publish(stale)
+        spin_until(lambda: len(out) == 2)
+        assert out[1].linear.x == 0.0 and out[1].angular.z == 0.0
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -6,8 +6,15 @@ barriers on the look-ahead point for every obstacle (``wmr/obstacles``, latched
 wmr_interfaces/ObstacleArray, plus the ``obstacles`` parameter) and optionally the lane around
 ``wmr/trajectory``'s path (``use_lane``); the QP over the full input box.
 
-- sub ``cmd_vel_in`` (geometry_msgs/Twist): the nominal command; it is filtered at once and
-  published on ``cmd_vel_out``, and held;
+- sub ``cmd_vel_in`` (geometry_msgs/Twist, or TwistStamped with ``stamped_input``): the
+  nominal command; it is filtered at once and published on ``cmd_vel_out`` (Twist, or
+  TwistStamped with ``stamped_output``, as Jazzy's diff_drive_controller takes), and held;
+  with ``cmd_vel_timeout`` > 0 an input older than that (a TwistStamped by its stamp, a Twist
+  by its arrival) is treated as no command: the nominal becomes zero (still filtered);
+- ``keepalive_period`` > 0: the held command is re-sent at that period, so that a base
+  watchdog (diff_drive_controller's ``cmd_vel_timeout``, 0.5 s by default) never expires
+  between commands. Every message this node sends, re-sends included, carries a fresh stamp
+  (the node clock), never the input's;
 - sub ``odom`` (nav_msgs/Odometry, best effort): at every sample the held command is checked
   against the constraints (margin for one sampling period); when it fails, the filtered
   command is published again;
@@ -24,7 +31,7 @@ import math
 import sys
 from typing import Any
 
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -73,6 +80,15 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
        'addition to wmr/obstacles'),
     _P('odom_timeout', 0.5, 'odometry older than this stops the robot [s]', 0.0, 3600.0,
        positive=True),
+    _P('stamped_input', False, 'cmd_vel_in is geometry_msgs/TwistStamped (else Twist)',
+       read_only=True),
+    _P('stamped_output', False, 'cmd_vel_out is geometry_msgs/TwistStamped (else Twist), as '
+       "Jazzy's diff_drive_controller takes", read_only=True),
+    _P('output_frame_id', 'base_link', 'frame_id of a stamped cmd_vel_out', read_only=True),
+    _P('cmd_vel_timeout', 0.0, 'an input older than this is treated as no command (zero '
+       'nominal); 0 = never [s]', 0.0, 3600.0),
+    _P('keepalive_period', 0.0, 're-send the held command with a fresh stamp at this period, '
+       'for base watchdogs; 0 = off [s]', 0.0, 3600.0, read_only=True),
 )
 
 _SUMMARY = ('CBF safety filter for a velocity pipeline: cmd_vel_in -> cmd_vel_out, keeping the '
@@ -113,15 +129,22 @@ class SafetyFilterNode(Node):
         self._pose: tuple[float, float, float] | None = None
         self._last_odom: float | None = None
         self._stopped = False
+        # When the nominal command arrived (node clock) or was stamped [s]; None: no input.
+        self._input_time: float | None = None
+        self._expired = False
         self.filtered = 0
+        self.keepalives = 0
         self.published = 0
         self.infeasible = 0
         self._make_filter(self._params.validated)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub = self.create_publisher(Twist, 'cmd_vel_out', reliable)
-        self.create_subscription(Twist, 'cmd_vel_in', self._on_cmd, reliable)
+        self._stamped_out = bool(self._params['stamped_output'])
+        self._pub = self.create_publisher(TwistStamped if self._stamped_out else Twist,
+                                          'cmd_vel_out', reliable)
+        self.create_subscription(TwistStamped if self._params['stamped_input'] else Twist,
+                                 'cmd_vel_in', self._on_cmd, reliable)
         self.create_subscription(Odometry, 'odom', self._on_odom,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
@@ -129,6 +152,8 @@ class SafetyFilterNode(Node):
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
         self.create_timer(0.1, self._on_watchdog)
+        if self._params['keepalive_period'] > 0.0:
+            self.create_timer(self._params['keepalive_period'], self._on_keepalive)
         self.get_logger().info(f'ready: {self.filter.obstacle_count} obstacle(s) from the '
                                f"parameters, lane {'on' if self._params['use_lane'] else 'off'}")
 
@@ -163,11 +188,27 @@ class SafetyFilterNode(Node):
                                       throttle_duration_sec=1.0)
         self._held = (result.v, result.omega)
         self._nominal = nominal
-        self._pub.publish(conv.twist(self._held))
+        self._publish(self._held)
         self.published += 1
 
-    def _on_cmd(self, msg: Twist) -> None:
-        v, w = float(msg.linear.x), float(msg.angular.z)
+    def _publish(self, command: tuple[float, float]) -> None:
+        """Send ``command`` on cmd_vel_out, stamped now when the output is stamped."""
+        if self._stamped_out:
+            self._pub.publish(conv.twist_stamped(command, self.get_clock().now().to_msg(),
+                                                 str(self._params['output_frame_id'])))
+        else:
+            self._pub.publish(conv.twist(command))
+
+    def _input_age(self) -> float:
+        """Seconds since the held nominal command was stamped (or arrived)."""
+        return math.inf if self._input_time is None else self._now() - self._input_time
+
+    def _on_cmd(self, msg: Twist | TwistStamped) -> None:
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        v, w = float(twist.linear.x), float(twist.angular.z)
+        stamp = None
+        if isinstance(msg, TwistStamped) and (msg.header.stamp.sec or msg.header.stamp.nanosec):
+            stamp = conv.seconds_from_time(msg.header.stamp)
         if not (math.isfinite(v) and math.isfinite(w)):
             self.get_logger().error('cmd_vel_in with NaN/inf ignored', throttle_duration_sec=2.0)
             return
@@ -175,7 +216,22 @@ class SafetyFilterNode(Node):
             self.get_logger().warning('no fresh odometry: command not passed',
                                       throttle_duration_sec=2.0)
             return
+        self._input_time = self._now() if stamp is None else stamp
+        timeout = self._params['cmd_vel_timeout']
+        if timeout > 0.0 and self._input_age() > timeout:
+            self.get_logger().warning(
+                f'cmd_vel_in stamped {self._input_age():.3f} s ago (cmd_vel_timeout '
+                f'{timeout} s): treated as no command', throttle_duration_sec=2.0)
+            self._expire()
+            return
+        self._expired = False
         self._send((v, w))
+
+    def _expire(self) -> None:
+        """The nominal command is stale: the nominal becomes zero (still filtered)."""
+        if not self._expired and self._pose is not None:
+            self._expired = True
+            self._send((0.0, 0.0))
 
     def _on_odom(self, msg: Odometry) -> None:
         x, y, theta, finite = conv.planar_pose_from_odometry(msg)
@@ -192,7 +248,7 @@ class SafetyFilterNode(Node):
 
     def _stop(self, why: str) -> None:
         if not self._stopped and self._held is not None:
-            self._pub.publish(conv.twist((0.0, 0.0)))
+            self._publish((0.0, 0.0))
             self.get_logger().error(f'{why}: robot stopped')
         self._stopped = True
         self._held = None
@@ -201,6 +257,17 @@ class SafetyFilterNode(Node):
         if (self._last_odom is not None and not self._stopped
                 and self._now() - self._last_odom > self._params['odom_timeout']):
             self._stop('stale odometry')
+            return
+        timeout = self._params['cmd_vel_timeout']
+        if (timeout > 0.0 and self._held is not None and not self._stopped
+                and self._input_age() > timeout):
+            self._expire()
+
+    def _on_keepalive(self) -> None:
+        """Re-send the held command with a fresh stamp (not a new filtering decision)."""
+        if self._held is not None and not self._stopped:
+            self._publish(self._held)
+            self.keepalives += 1
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
         try:
