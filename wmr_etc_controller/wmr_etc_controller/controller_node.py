@@ -461,7 +461,8 @@ class ControllerNode(Node):
 
     def _on_path(self, msg: Path) -> None:
         try:
-            trajectory = conv.trajectory_from_path(msg, float(self._params['nominal_speed']))
+            trajectory = conv.trajectory_from_path(msg, float(self._params['nominal_speed']),
+                                                   float(self._params['omega_max']))
         except common_conv.ReferenceMessageError as exc:
             self.get_logger().error(f'plan rejected: {exc}')
             if self.controller.state == 'waiting_for_reference':

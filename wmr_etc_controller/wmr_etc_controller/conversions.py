@@ -6,39 +6,34 @@ once at the edges with these functions.
 
 from __future__ import annotations
 
-import math
-
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Path
 
-from wmr_common.conversions import quaternion_to_yaw, ReferenceMessageError
+from wmr_common.conversions import ReferenceMessageError
+from wmr_common.path_reference import feasible_path_reference
 from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.controller import CriticRecord, EventRecord
-from wmr_etc_controller.tracking import trajectory_from_waypoints
 from wmr_interfaces.msg import CriticState, TriggerEvent
 
 
-def trajectory_from_path(msg: Path, speed: float) -> TimedTrajectory:
-    """Build a feasible timed trajectory along a ``nav_msgs/Path`` at ``speed`` [m/s].
+def trajectory_from_path(msg: Path, speed: float, omega_max: float = 1.5) -> TimedTrajectory:
+    """Build a feasible timed reference along any ``nav_msgs/Path`` at ``speed`` [m/s].
 
-    See :func:`tracking.trajectory_from_waypoints`; the initial heading is the first pose's
-    yaw when its quaternion is valid, else the direction of the first segment.
+    Only the path's geometry is used (grid planners publish identity orientations): see
+    :func:`wmr_common.path_reference.feasible_path_reference`, which simplifies grid
+    staircases, rounds corners within ``omega_max`` [rad/s] of U_c, and times the result.
 
     Raises
     ------
     ReferenceMessageError
-        For fewer than two distinct points, non-finite values or a point behind the heading.
+        For fewer than two distinct points, non-finite values or a reversal in place (the
+        message names the waypoint).
     """
     points = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
     if len(points) < 2:
         raise ReferenceMessageError(f'the path has {len(points)} poses; need at least 2')
-    theta0 = None
-    q = msg.poses[0].pose.orientation
-    norm = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
-    if math.isfinite(norm) and abs(norm - 1.0) < 1e-3:
-        theta0 = quaternion_to_yaw(q.x, q.y, q.z, q.w)
     try:
-        return trajectory_from_waypoints(points, speed, theta0)
+        return feasible_path_reference(points, speed, omega_max)
     except ValueError as exc:
         raise ReferenceMessageError(f'invalid path: {exc}') from None
 
