@@ -21,7 +21,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 #: The ROS-free core modules checked, relative to the package directory.
 CORE_MODULES = ['wmr_common/node_main.py', 'wmr_common/references.py',
                 'wmr_common/odometry_cdr.py', 'wmr_common/ros_isolation.py',
-                'wmr_common/unicycle.py', 'wmr_common/lane.py']
+                'wmr_common/unicycle.py', 'wmr_common/lane.py',
+                'wmr_common/frames.py', 'wmr_common/path_reference.py']
 
 
 def _config(name):
