@@ -13,7 +13,10 @@
     base_frame_id: base_link
     publish_tf: true             # odom_frame_id -> base_frame_id on tf (tf2_msgs/TFMessage)
     frame_prefix: ''             # prefix of the odometry and TF frames ('robot1/': one tree)
-    enable_stamped_cmd_vel: false  # cmd_vel as TwistStamped (as Nav2) instead of Twist
+    publish_map_to_odom: false   # static map_frame_id -> odom_frame_id on tf_static
+    map_frame_id: map            # parent of odom_frame_id with publish_map_to_odom
+    map_to_odom: [0.0, 0.0, 0.0]  # [m, m, rad] pose of odom in map
+    enable_stamped_cmd_vel: false  # cmd_vel as TwistStamped (as diff_drive_controller) instead of Twist
     initial_pose: [0.0, 0.0, 0.0]  # [m, m, rad] at start and after sim/reset
     v_min: -0.2                  # [m/s]   U_c of eq. (6)
     v_max: 1.0                   # [m/s]

@@ -46,6 +46,13 @@ PARAMETERS = (
           read_only=True),
     _Spec('frame_prefix', '', "Prefix of the odometry and TF frame names, e.g. 'robot1/' for "
           "one shared tree of several robots on /tf; '' = none [frame]", read_only=True),
+    _Spec('publish_map_to_odom', False, 'Publish the static transform map_frame_id -> '
+          'odom_frame_id (map_to_odom) on the latched relative topic tf_static, as a '
+          'localisation would [bool]', read_only=True),
+    _Spec('map_frame_id', 'map', 'Parent frame of odom_frame_id with publish_map_to_odom '
+          '(frame_prefix applies) [frame]', read_only=True, allowed='a non-empty frame name'),
+    _Spec('map_to_odom', [0.0, 0.0, 0.0], 'Pose of odom_frame_id in map_frame_id, [x, y, '
+          'yaw] [m, m, rad]', read_only=True, allowed='3 finite numbers [x, y, yaw]'),
     _Spec('enable_stamped_cmd_vel', False, 'Subscribe cmd_vel as geometry_msgs/TwistStamped '
           '(as Nav2) instead of Twist [bool]', read_only=True),
     _Spec('initial_pose', [0.0, 0.0, 0.0], 'Pose at start-up and after sim/reset, '
@@ -133,6 +140,8 @@ class NodeSettings:
     obstacles_stamp: float = 0.0
     other_robots: tuple[tuple[str, float], ...] = ()
     lockstep: bool = False
+    #: ``(map_frame_id, (x, y, yaw))`` of the static map -> odom transform, or None.
+    map_to_odom: tuple[str, tuple[float, float, float]] | None = None
 
 
 def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
@@ -157,7 +166,7 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
     values = {spec.name: spec.check(values[spec.name]) for spec in PARAMETERS}
     if any(c.isspace() for c in str(values['frame_prefix'])):
         raise _error('frame_prefix', values['frame_prefix'], 'holds white space')
-    for name in ('odom_frame_id', 'base_frame_id'):
+    for name in ('odom_frame_id', 'base_frame_id', 'map_frame_id'):
         if not str(values[name]).strip():
             raise _error(name, values[name])
     rate = float(values['physics_rate'])
@@ -175,6 +184,11 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         raise ParameterError("invalid parameters 'publish_clock' = True with 'use_sim_time' "
                              '= True: the sim cannot both publish /clock and follow it; '
                              'allowed: at most one of them true')
+    map_to_odom = list(values['map_to_odom'])
+    if len(map_to_odom) != 3 or not all(math.isfinite(a) for a in map_to_odom):
+        raise _error('map_to_odom', map_to_odom)
+    if values['map_frame_id'] == values['odom_frame_id'] and values['publish_map_to_odom']:
+        raise _error('map_frame_id', values['map_frame_id'], 'equals odom_frame_id')
     pose = list(values['initial_pose'])
     if len(pose) != 3 or not all(math.isfinite(a) for a in pose):
         raise _error('initial_pose', pose)
@@ -222,5 +236,8 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         obstacle_velocities=tuple(zip(velocities[0::2], velocities[1::2])),
         obstacles_stamp=float(values['obstacles_stamp']),
         other_robots=tuple(zip(others, radii)),
-        lockstep=bool(values.get('lockstep', False)))
+        lockstep=bool(values.get('lockstep', False)),
+        map_to_odom=((str(values['map_frame_id']),
+                      (float(map_to_odom[0]), float(map_to_odom[1]), float(map_to_odom[2])))
+                     if values['publish_map_to_odom'] else None))
     return settings, config

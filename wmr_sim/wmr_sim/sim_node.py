@@ -168,6 +168,22 @@ class SimNode(LockstepMixin, Node):
             self._tf_msg = TFMessage(transforms=[TransformStamped()])
             self._tf_msg.transforms[0].header.frame_id = odom_frame
             self._tf_msg.transforms[0].child_frame_id = base_frame
+        if s.map_to_odom is not None:
+            # As tf2_ros' StaticTransformBroadcaster: latched, on relative tf_static.
+            self._tf_static_pub = self.create_publisher(
+                TFMessage, 'tf_static', QoSProfile(
+                    depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            map_frame, (mx, my, myaw) = s.map_to_odom
+            static = TransformStamped()
+            static.header.stamp = self.get_clock().now().to_msg()
+            static.header.frame_id = s.frame_prefix + map_frame
+            static.child_frame_id = odom_frame
+            static.transform.translation.x, static.transform.translation.y = mx, my
+            (static.transform.rotation.x, static.transform.rotation.y,
+             static.transform.rotation.z, static.transform.rotation.w) = (
+                conversions.yaw_to_quaternion(myaw))
+            self._tf_static_pub.publish(TFMessage(transforms=[static]))
         self._clock_msg = ClockMsg()
         self._set_covariances()
 
