@@ -20,6 +20,7 @@ from std_srvs.srv import Trigger
 
 from wmr_common import conversions
 from wmr_common.unicycle import step_exact, wrap_angle
+from wmr_sim import pacing
 from wmr_sim.sim_node import ParameterError, SimNode
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -49,7 +50,7 @@ class Harness:
         self.node.create_subscription(UInt32, 'sim/collisions',
                                       lambda m: self.collisions.append(m.data), LATCHED)
 
-    def spin_until(self, predicate, timeout=5.0):
+    def spin_until(self, predicate, timeout=30.0):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if predicate():
@@ -62,9 +63,14 @@ class Harness:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def connect(self):
+    def connect(self, truth=False):
         assert self.spin_until(lambda: self.cmd.get_subscription_count() > 0
-                               and len(self.odom) > 0), 'cmd_vel/odom never connected'
+                               and len(self.odom) > 0 and (len(self.truth) > 0 or not truth)), \
+            'cmd_vel/odom never connected'
+
+    def count(self, twist, since=0):
+        """Odometry samples from index ``since`` on whose twist is ``twist``."""
+        return sum(tuple(conversions.twist_from_odometry(m)) == twist for m in self.odom[since:])
 
     def send(self, v, omega):
         twist = Twist()
@@ -124,27 +130,44 @@ def _groups(twists):
 
 @pytest.mark.parametrize('stamped, odom_rate', [(False, 200.0), (True, 100.0)])
 def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
-    """Commands in, odometry out; poses equal the exact unicycle over the reported stamps."""
+    """Commands in, odometry out; poses equal the exact unicycle over the reported stamps.
+
+    Each phase lasts until its samples have arrived (a wait on a condition; the timeouts only
+    bound a hang), so a stall of this process under load cannot cut a phase short.
+    """
     initial = [0.5, -0.3, 0.2]
     h = harness(stamped=stamped, initial_pose=initial, odom_rate=odom_rate)
     dt_ns = 5_000_000
     every = round(200.0 / odom_rate)
-    h.connect()
-    h.spin_for(0.2)
+    per_second = round(odom_rate)
+    h.connect(truth=True)
+    h.odom.clear()                        # both readers from here, a few samples apart at most
+    h.truth.clear()
+    assert h.spin_until(lambda: len(h.odom) >= per_second // 5, timeout=30.0)    # 0.2 s
     h.send(0.6, 0.8)
-    h.spin_for(0.5)
+    assert h.spin_until(lambda: h.count((0.6, 0.8)) >= per_second // 2, timeout=30.0)
     h.send(1.5, -2.0)                     # outside U_c: applied as (1.0, -1.5)
-    h.spin_for(0.5)
+    assert h.spin_until(lambda: h.count((1.0, -1.5)) >= per_second // 2, timeout=30.0)
     for _ in range(3):
         h.send(math.nan, 0.3)             # rejected: the robot keeps (1.0, -1.5)
         h.send(0.2, math.inf)
-    h.spin_for(0.4)
+    # Once the sim has rejected them (its error line), 0.6 s more of odometry.
+    err = ''
+
+    def rejected():
+        nonlocal err
+        err += capfd.readouterr().err
+        return 'rejected non-finite cmd_vel' in err
+    assert h.spin_until(rejected, timeout=30.0), err
+    after = len(h.odom)
+    assert h.spin_until(lambda: len(h.odom) - after >= 0.6 * per_second, timeout=30.0)
     stamps, poses, twists = _samples(h.odom)
 
     assert np.all(np.diff(stamps) == every * dt_ns), 'odometry not at its exact period'
     runs = _groups(twists)
     assert [tw for tw, _ in runs] == [(0.0, 0.0), (0.6, 0.8), (1.0, -1.5)], runs
     assert runs[2][1] * every * 0.005 > 0.6, 'the last good command was not kept after NaN'
+    assert len(h.odom) - runs[2][1] < after, 'the rejected commands came after the last run'
     assert np.allclose(poses[0], initial, atol=1e-12)
 
     # Chain: each sample is the exact arc from the previous one over the stamp difference.
@@ -164,9 +187,11 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
         t_b = (stamps[-1] - stamps[runs[0][1] - 1]) * 1e-9 - t_a
         final = step_exact(step_exact(initial, 0.6, 0.8, t_a), 1.0, -1.5, t_b)
         assert _pose_error(poses[-1], final) < 1e-6
-    # Noise is off: odometry equals the ground truth at the same stamps. The two readers may
-    # have joined (and the spin ended) a few samples apart: every sample of the window both
-    # cover is in both.
+    # Noise is off: odometry equals the ground truth at the same stamps. The two readers were
+    # cleared together and the spin may end a few samples apart: every sample of the window
+    # both cover is in both.
+    assert h.spin_until(lambda: h.truth and conversions.ns_from_time(
+        h.truth[-1].header.stamp) >= stamps[-1], timeout=30.0)
     t_stamps, t_poses, _ = _samples(h.truth)
     common, i, j = np.intersect1d(stamps, t_stamps, return_indices=True)
     both = stamps[(stamps >= max(stamps[0], t_stamps[0]))
@@ -174,7 +199,7 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
     assert common.size == both.size > len(stamps) - 20
     assert np.array_equal(poses[i], t_poses[j])
     # Six bad commands, one throttled error line.
-    err = capfd.readouterr().err
+    err += capfd.readouterr().err
     assert err.count('rejected non-finite cmd_vel') == 1, err
 
 
@@ -189,11 +214,11 @@ def test_reset_service_and_collisions_from_topic(harness):
                         and h.sim.simulator.obstacles[0].x == 0.6)
     assert h.spin_until(lambda: h.collisions) and h.collisions[-1] == 0   # latched count
     h.send(1.0, 0.0)                      # contact at x > 0.2: one onset, not one per step
-    assert h.spin_until(lambda: h.collisions and h.collisions[-1] == 1, timeout=3.0)
+    assert h.spin_until(lambda: h.collisions and h.collisions[-1] == 1)
     # Through the obstacle and out (x > 0.5 m after about 0.5 s at 1 m/s; a stall of the
     # process under load delays the odometry, so wait for it): still one onset.
     assert h.spin_until(lambda: conversions.pose_from_odometry(h.odom[-1])[0] > 0.5,
-                        timeout=5.0), conversions.pose_from_odometry(h.odom[-1])
+                        timeout=30.0), conversions.pose_from_odometry(h.odom[-1])
     h.spin_for(0.2)
     assert h.collisions[-1] == 1
 
@@ -205,9 +230,9 @@ def test_reset_service_and_collisions_from_topic(harness):
     assert h.spin_until(lambda: h.odom and np.allclose(
         conversions.pose_from_odometry(h.odom[-1]), 0.0))
     first = len(h.odom) - 1
-    h.spin_for(0.3)
+    assert h.spin_until(lambda: len(h.odom) - first >= 30, timeout=30.0)      # 0.3 s
     stamps, poses, twists = _samples(h.odom[first:])
-    assert stamps.size >= 10 and np.all(np.diff(stamps) > 0)
+    assert stamps.size >= 30 and np.all(np.diff(stamps) > 0)
     assert np.all(poses == 0.0) and np.all(twists == 0.0)     # at rest at the initial pose
     assert h.collisions[-1] == 0
 
@@ -216,7 +241,9 @@ def test_command_timeout_stops_the_robot(harness):
     h = harness(cmd_vel_timeout=0.2, odom_rate=200.0)
     h.connect()
     h.send(0.5, 0.0)
-    h.spin_for(0.6)
+    # Until the robot moved and then stood for 0.2 s (40 samples) after its last motion.
+    assert h.spin_until(lambda: h.count((0.5, 0.0)) > 0
+                        and h.count((0.5, 0.0), since=len(h.odom) - 40) == 0, timeout=30.0)
     stamps, poses, twists = _samples(h.odom)
     moving = np.flatnonzero(twists[:, 0] > 0)
     assert moving.size == 40, moving.size   # exactly 0.2 s of motion at 5 ms steps
@@ -260,7 +287,16 @@ def test_invalid_parameter_stops_the_process(ros_domain):
     assert 'Traceback' not in out and len(out.strip().splitlines()) == 1, out
 
 
-def test_sim_time_runs_faster_than_wall_time(rclpy_context):
+def test_sim_time_runs_on_its_own_clock_at_the_factor(rclpy_context):
+    """publish_clock: /clock, odometry stamps and a sim-time listener all follow the physics.
+
+    Real time because the sim's own clock is paced on the wall clock. How fast sim time runs
+    is the pacer's arithmetic (test_pacing.py, on clock readings given by hand); here the node
+    is asserted to pace with the factor it was given and never to run ahead of it, which holds
+    under any load. The achieved ratio on a machine is a benchmark (test/bench/bench_sim.py,
+    section 2), not an assertion: a loaded machine slows sim time down by design.
+    """
+    before = time.monotonic()
     sim = SimNode(context=rclpy_context, parameter_overrides=[
         Parameter('publish_clock', value=True), Parameter('real_time_factor', value=5.0)])
     listener = rclpy.create_node('sim_time_listener', context=rclpy_context,
@@ -276,16 +312,21 @@ def test_sim_time_runs_faster_than_wall_time(rclpy_context):
         listener.create_subscription(Odometry, 'odom', odom.append, RELIABLE)
         executor.add_node(sim)
         executor.add_node(listener)
-        deadline = time.monotonic() + 20.0
+        assert isinstance(sim._pacer, pacing.OwnClockPacer) and sim._pacer.factor == 5.0
+        deadline = time.monotonic() + 60.0           # bounds a hang; 2 s when idle
         while time.monotonic() < deadline and not (clock and clock[-1][1] >= 10_000_000_000):
             executor.spin_once(timeout_sec=0.01)
         assert clock and clock[-1][1] >= 10_000_000_000, 'sim time did not reach 10 s'
         walls = np.array([c[0] for c in clock])
         sims = np.array([c[1] for c in clock]) * 1e-9
         assert np.all(np.diff(sims) > 0), '/clock is not monotonic'
-        ratio = (sims[-1] - sims[0]) / (walls[-1] - walls[0])
-        wall = (walls[-1] - walls[0]) * 10.0 / (sims[-1] - sims[0])
-        assert 1.8 < wall < 3.2, f'10 sim seconds took {wall:.2f} wall seconds (x{ratio:.2f})'
+        # Never ahead of the factor: sim time at reception <= 5 x the wall time since start.
+        assert np.all(sims <= 5.0 * (walls - before) + 1e-9), np.max(sims - 5.0 * (walls - before))
+        with sim._lock:
+            now, sim_now, steps = time.monotonic(), sim.stamp_ns(), sim.simulator.steps
+        assert sim_now * 1e-9 <= 5.0 * (now - before)
+        assert sim_now == round(steps * 0.005 * 1e9)                   # sim time is the steps
+        print(f'x{(sims[-1] - sims[0]) / (walls[-1] - walls[0]):.2f} of wall time')
         # A node on sim time follows the /clock the sim publishes.
         assert listener.get_clock().now().nanoseconds >= 9_900_000_000
         # Odometry is stamped in sim time at exactly 100 Hz of sim time.
@@ -318,7 +359,7 @@ def test_follows_an_external_clock_with_use_sim_time(harness):
     h.odom.clear()
     advance(1.0)
     assert h.spin_until(lambda: conversions.ns_from_time(h.odom[-1].header.stamp)
-                        >= t_ns - 10_000_000, timeout=2.0), 'the sim did not catch up'
+                        >= t_ns - 10_000_000, timeout=30.0), 'the sim did not catch up'
     stamps, poses, twists = _samples(h.odom)
     assert stamps.size > 50
     assert stamps[-1] <= t_ns                                       # on the external clock
@@ -339,16 +380,12 @@ rclpy.init()
 node = rclpy.create_node('cmd_vel_flooder')
 pub = node.create_publisher(Twist, 'cmd_vel', QoSProfile(depth=10,
                             reliability=ReliabilityPolicy.RELIABLE))
-deadline = time.monotonic() + 10.0
+deadline = time.monotonic() + 60.0
 while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
     time.sleep(0.01)
-sent, end = 0, time.monotonic() + float(sys.argv[1])
+sent, count = 0, int(sys.argv[1])
 msg = Twist()
-while time.monotonic() < end:
-    msg.linear.x = 0.1 + 0.1 * (sent % 5)
-    pub.publish(msg)
-    sent += 1
-while sent % 5:                       # end on 0.5 m/s
+while sent < count or sent % 5:       # as fast as it can; end on 0.5 m/s
     msg.linear.x = 0.1 + 0.1 * (sent % 5)
     pub.publish(msg)
     sent += 1
@@ -358,14 +395,19 @@ print(sent)
 
 
 def test_command_flood_does_not_stall_the_physics(harness):
-    """An outsider process floods cmd_vel for a second: odometry continuous, the last holds."""
+    """An outsider process floods cmd_vel (20 000 commands): odometry continuous, the last holds.
+
+    Real time because what it tests is the physics thread keeping its wall-clock ticks while
+    the executor is flooded. The flood is a number of commands, not a duration, so a slow
+    machine floods for longer instead of less.
+    """
     h = harness()
     h.connect()
     h.odom.clear()
-    flooder = subprocess.Popen([sys.executable, '-c', _FLOODER, '1.0'], env=dict(os.environ),
+    flooder = subprocess.Popen([sys.executable, '-c', _FLOODER, '20000'], env=dict(os.environ),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 120.0
         while flooder.poll() is None and time.monotonic() < deadline:
             h.executor.spin_once(timeout_sec=0.01)
         out, err = flooder.communicate(timeout=10.0)
@@ -376,11 +418,11 @@ def test_command_flood_does_not_stall_the_physics(harness):
     sent = int(out.split()[-1])
     flood_end_ns = h.sim.get_clock().now().nanoseconds
     assert h.spin_until(lambda: bool(h.odom) and conversions.ns_from_time(
-        h.odom[-1].header.stamp) >= flood_end_ns, timeout=2.0)
+        h.odom[-1].header.stamp) >= flood_end_ns, timeout=30.0)
     assert h.spin_until(lambda: tuple(conversions.twist_from_odometry(h.odom[-1]))
-                        == (0.5, 0.0), timeout=2.0)
+                        == (0.5, 0.0), timeout=30.0)
     stamps, _, _ = _samples(h.odom)
-    assert sent > 1000
+    assert sent == 20000
     assert np.all(np.diff(stamps) == 10_000_000), 'the physics fell behind and re-anchored'
     assert h.sim.lag_events == 0
 
@@ -398,19 +440,32 @@ def test_parameter_file_lists_the_defaults():
 
 
 def test_overloaded_sim_time_slows_down_without_skipping_steps(rclpy_context):
-    """At a factor the process cannot reach, sim time lags; every step is still taken."""
+    """At a factor the process cannot reach, sim time lags; every step is still taken.
+
+    Real time because the own clock is paced on the wall clock. 1000 x real time is 200 000
+    physics steps and 20 000 odometry messages a second, out of reach of any machine, so a lag
+    event comes on every machine; the test waits for it (the timeout only bounds a hang). How
+    far below the factor a machine stays is a benchmark (bench_sim.py --factors 1000).
+    """
+    before = time.monotonic()
     sim = SimNode(context=rclpy_context, parameter_overrides=[
         Parameter('publish_clock', value=True), Parameter('real_time_factor', value=1000.0)])
     try:
         start_steps = sim.simulator.steps
-        t0 = time.monotonic()
-        time.sleep(1.5)
-        wall = time.monotonic() - t0
-        steps = sim.simulator.steps - start_steps
-        assert sim.lag_events > 0
-        assert 5.0 * wall < steps * 0.005 < 1000.0 * wall     # fast, but below the factor
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not (sim.lag_events > 0 and sim.simulator.steps
+                                                   - start_steps >= 2000):
+            time.sleep(0.01)
+        with sim._lock:
+            wall = time.monotonic() - before
+            steps = sim.simulator.steps - start_steps
+            stamp_ns = sim.stamp_ns()
+            lag_events = sim.lag_events
+        assert lag_events > 0 and steps >= 2000
+        assert steps * 0.005 < 1000.0 * wall                  # slowed down below the factor
         # Sim time is exactly the physics steps taken: none skipped, none doubled.
-        assert sim.stamp_ns() == round(sim.simulator.steps * 0.005 * 1e9)
+        assert stamp_ns == round((start_steps + steps) * 0.005 * 1e9)
+        print(f'x{steps * 0.005 / wall:.0f} of wall time at factor 1000')
     finally:
         sim.destroy_node()
 
@@ -435,14 +490,23 @@ def test_misspelt_parameter_is_warned_with_the_closest_name(ros_domain):
 
 
 def test_a_stalled_physics_thread_catches_up_on_the_system_clock(harness):
-    """Regression (issue 16): a sim not scheduled for 0.4 s ran on; it did not stand still."""
+    """Regression (issue 16): a sim not scheduled for 0.4 s ran on; it did not stand still.
+
+    Real time because the stall is one of the wall clock (the sim follows the system clock).
+    The stall is made by holding the physics lock, so it always happens; it stays well under
+    the 1 s the sim may fall behind before it re-anchors (a further 0.6 s of starvation of
+    this process would be needed to reach it). The phases wait for their samples.
+    """
     h = harness()
     h.connect()
     h.send(0.5, 0.0)
-    h.spin_for(0.3)
+    assert h.spin_until(lambda: h.count((0.5, 0.0)) >= 30, timeout=30.0)
     with h.sim._lock:                    # the physics thread cannot run: a 0.4 s stall
+        stall_from = h.sim.get_clock().now().nanoseconds
         time.sleep(0.4)
-    h.spin_for(0.3)
+        stall_to = h.sim.get_clock().now().nanoseconds
+    assert h.spin_until(lambda: conversions.ns_from_time(h.odom[-1].header.stamp)
+                        >= stall_to + 300_000_000, timeout=30.0)
     stamps, poses, _ = _samples(h.odom)
     assert np.all(np.diff(stamps) == 10_000_000), "the physics re-anchored: time was dropped"
     assert h.sim.dropped_steps == 0 and h.sim.lag_events == 0
@@ -454,7 +518,9 @@ def test_a_stalled_physics_thread_catches_up_on_the_system_clock(harness):
     first, last = moving[0] + 1, moving[-1] + 1
     speed = (poses[last, 0] - poses[first, 0]) / ((stamps[last] - stamps[first]) * 1e-9)
     assert speed == pytest.approx(0.5, rel=1e-6)
-    assert (stamps[last] - stamps[first]) * 1e-9 > 0.9
+    # The measured stretch spans the stall: 0.3 s before it (less the partial first interval)
+    # to 0.3 s after it.
+    assert stamps[first] < stall_from - 200_000_000 and stamps[last] >= stall_to + 300_000_000
 
 
 def test_two_sims_report_robot_contact_apart_from_obstacle_collisions(rclpy_context):
@@ -473,7 +539,7 @@ def test_two_sims_report_robot_contact_apart_from_obstacle_collisions(rclpy_cont
             node.create_subscription(UInt32, f'/robot{k}/sim/robot_collisions',
                                      lambda m, k=k: counts.__setitem__(k, m.data), LATCHED)
         cmd = node.create_publisher(Twist, '/robot1/cmd_vel', 10)
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and not (counts.get(1) and counts.get(2)):
             executor.spin_once(timeout_sec=0.01)
             if cmd.get_subscription_count():
@@ -514,7 +580,7 @@ def test_another_robot_in_another_process_is_seen_through_its_ground_truth(rclpy
                                  lambda m: counts.append(m.data), LATCHED)
         truth = node.create_publisher(Odometry, '/robot9/sim/ground_truth', 10)
         msg = odometry_message('odom', 'base_link')
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and not (counts and counts[-1] == 1):
             executor.spin_once(timeout_sec=0.01)
             if truth.get_subscription_count():       # 0.3 m ahead: the discs overlap
@@ -532,10 +598,13 @@ def test_parameter_obstacles_move_from_their_stamp(rclpy_context):
         Parameter('obstacles', value=[0.0, -3.0, 0.3]),
         Parameter('obstacle_velocities', value=[0.0, 2.0])])
     try:
-        time.sleep(0.5)
+        deadline = time.monotonic() + 60.0          # until the sim ran 0.3 s (bounds a hang)
+        while sim.simulator.time < 0.3 and time.monotonic() < deadline:
+            time.sleep(0.01)
         with sim._lock:
             t = sim.simulator.time
             (cx, cy), = sim.simulator.obstacle_centres()
+        assert t >= 0.3
         assert cx == 0.0 and cy == pytest.approx(-3.0 + 2.0 * t)
         bad = sim.set_parameters([Parameter('obstacle_velocities', value=[1.0])])[0]
         assert not bad.successful and '1 numbers for 1 obstacles' in bad.reason
@@ -547,14 +616,15 @@ def test_physics_thread_takes_commands_while_the_executor_is_busy(rclpy_context)
     """On a wall clock the physics thread takes cmd_vel itself, at each tick.
 
     The sim node is in no executor at all here (as when a shared executor is busy with other
-    nodes' callbacks): the command still takes effect at the next tick.
+    nodes' callbacks): the command still takes effect. How soon is a latency, measured by
+    test/bench/bench_realtime.py (section 2), not asserted: the waits here only bound a hang.
     """
     sim = SimNode(context=rclpy_context)
     node = rclpy.create_node('sim_test_commander', context=rclpy_context)
     pub = node.create_publisher(Twist, 'cmd_vel',
                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
     try:
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert pub.get_subscription_count() == 1
@@ -564,12 +634,11 @@ def test_physics_thread_takes_commands_while_the_executor_is_busy(rclpy_context)
         twist.linear.x, twist.angular.z = 0.3, -0.2
         sent = time.monotonic()
         pub.publish(twist)
-        while sim.simulator.command != (0.3, -0.2) and time.monotonic() < sent + 2.0:
+        while sim.simulator.command != (0.3, -0.2) and time.monotonic() < sent + 30.0:
             time.sleep(0.001)
-        taken = time.monotonic() - sent
         assert sim.simulator.command == (0.3, -0.2), 'the command never reached the physics'
-        assert taken < 0.5, f'taken {taken:.3f} s after it was sent'
-        time.sleep(0.1)
+        while sim.simulator.state[0] == 0.0 and time.monotonic() < sent + 30.0:
+            time.sleep(0.001)
         assert sim.simulator.steps > steps_before       # the physics kept running
         assert sim.simulator.state[0] > 0.0             # and drove with the command
     finally:
