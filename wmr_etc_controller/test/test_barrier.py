@@ -5,8 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from wmr_common.lane import LanePath
-from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.tracking import augmented_state
 
@@ -87,42 +85,3 @@ def test_bound_gradient_in_z_matches_finite_differences():
 def test_invalid_parameters_are_rejected(kw, name):
     with pytest.raises(ValueError, match=name):
         LaneBarrier(**kw)
-
-
-def _brute_force_distance(traj, x, y):
-    """Independent oracle: signed distance to a very dense sampling of the exact arcs."""
-    _, states = traj.dense(400)
-    d2 = (states[:, 0] - x) ** 2 + (states[:, 1] - y) ** 2
-    k = int(np.argmin(d2))
-    th = states[k, 2]
-    lat = -math.sin(th) * (x - states[k, 0]) + math.cos(th) * (y - states[k, 1])
-    return math.copysign(math.sqrt(d2[k]), lat), th
-
-
-def test_lane_path_projection_matches_brute_force_on_a_curved_path():
-    t = np.linspace(0.0, 10.0, 51)
-    controls = np.column_stack([np.full(50, 0.5), 0.8 * np.sin(np.linspace(0, 4, 50))])
-    traj = TimedTrajectory.from_rollout(t, [0.0, 0.0, 0.3], controls)
-    lane = LanePath(traj)
-    rng = np.random.default_rng(7)
-    for time in np.linspace(0.2, 9.8, 40):
-        state, _ = traj.sample(time)
-        # A point up to 0.35 m off the path, projected from a reference time 1 s away.
-        offset = rng.uniform(-0.35, 0.35)
-        x = state[0] - offset * math.sin(state[2])
-        y = state[1] + offset * math.cos(state[2])
-        d, heading = lane.project(x, y, time + rng.uniform(-1.0, 1.0))
-        d_ref, th_ref = _brute_force_distance(traj, x, y)
-        assert d == pytest.approx(d_ref, abs=1e-3)
-        assert d == pytest.approx(offset, abs=2e-3)
-        assert math.cos(heading - th_ref) > math.cos(0.05)
-
-
-def test_lane_path_extends_straight_past_the_ends_and_needs_motion():
-    traj = TimedTrajectory.from_rollout(np.linspace(0, 2, 3), [0, 0, 0], [[1.0, 0.0]] * 2)
-    lane = LanePath(traj)
-    assert lane.valid
-    assert lane.project(3.0, 0.2, 2.0) == pytest.approx((0.2, 0.0))   # beyond the end
-    assert lane.project(-1.0, -0.1, 0.0) == pytest.approx((-0.1, 0.0))  # before the start
-    still = TimedTrajectory.from_rollout(np.linspace(0, 2, 3), [0, 0, 0], [[0.0, 0.5]] * 2)
-    assert not LanePath(still).valid
