@@ -45,7 +45,12 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
   clearance against the obstacles in force at that sample (above): the trajectory's, the
   latched ``wmr/obstacles`` and ``sim/obstacles`` (ObstacleArray; the simulator's own, when it
   publishes them); ``lane_exits`` counts entries into ``h_lane < 0``;
-- ``filter_infeasible``: events with reason 'infeasible' (the safety filter found no input).
+- ``filter_infeasible``: events flagged ``infeasible`` (TriggerEvent.infeasible; in bags
+  before the flag, reason 'infeasible'): the safety filter found no input;
+- what the run failed to do (issue 22 item 5, :mod:`wmr_bag.findings`): stalls, chatter,
+  planner failures (``wmr/planner_status``), the filter's infeasible time, the distance of
+  the end from the plan's end pose; and ``unsafe_start`` (:func:`unsafe_start`). Each is a
+  problem line when non-zero or true, as are a lane exit and ``min_h_cbf`` < 0.
 """
 
 from __future__ import annotations
@@ -60,12 +65,14 @@ import numpy.typing as npt
 
 from wmr_bag.clearance import (obstacle_clearance, obstacle_periods,  # noqa: F401
                                obstacle_tracks, track_clearance)
+from wmr_bag.findings import findings, infeasible_flags
 from wmr_bag.reader import BagReader
 from wmr_common.unicycle import TimedTrajectory, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 TOPICS = ('odom', 'sim/ground_truth', 'sim/collisions', 'sim/robot_collisions', 'cmd_vel',
-          'plan', 'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/obstacles', 'sim/obstacles')
+          'plan', 'wmr/trajectory', 'wmr/events', 'wmr/critic', 'wmr/obstacles', 'sim/obstacles',
+          'wmr/planner_status')
 
 
 def topic_name(namespace: str, relative: str) -> str:
@@ -137,6 +144,12 @@ class RunData:
     event_error: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     event_h: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
     event_u: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    #: Per event: TriggerEvent.infeasible (the filter's fallback; False in bags before it).
+    event_infeasible: npt.NDArray[np.bool_] = dataclasses.field(
+        default_factory=lambda: np.zeros(0, dtype=bool))
+    #: ``wmr/planner_status`` rows ``(stamp, state, reason, message)`` in the order received;
+    #: None when the bag has no such topic (recorded before 2026-12-23).
+    planner_status: list[tuple[float, int, str, str]] | None = None
     critic_stamp: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
     critic_index: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
     critic_weights: list[FloatArray] = dataclasses.field(default_factory=list)
@@ -193,6 +206,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     # Every obstacles message: (source, log time [ns], header stamp, rows (x, y, R, vx, vy, s)).
     sets: list[tuple[str, int, float, list[tuple[float, ...]]]] = []
     received: dict[str, list[tuple[float, int]]] = {'odom': [], 'sim/ground_truth': []}
+    statuses: list[tuple[float, int, str, str]] = []
     for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
         kind = names[message.topic]
         if kind in ('odom', 'sim/ground_truth'):
@@ -226,6 +240,9 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             events.append(msg)
         elif kind == 'wmr/critic':
             critic.append(msg)
+        elif kind == 'wmr/planner_status':
+            statuses.append((_stamp(msg.header), int(msg.state), str(msg.reason),
+                             str(msg.message)))
         elif kind in ('wmr/obstacles', 'sim/obstacles'):
             run.simulator_obstacles |= kind == 'sim/obstacles'
             rows: list[tuple[float, ...]] = []
@@ -276,6 +293,10 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         run.event_error = np.array([list(e.tracking_error) for e in events], dtype=float)
         run.event_h = np.array([float(e.h_cbf) for e in events])
         run.event_u = np.array([[float(e.v), float(e.omega)] for e in events])
+        run.event_infeasible = np.array([bool(getattr(e, 'infeasible', False))
+                                         for e in events], dtype=bool)
+    if topic_name(namespace, 'wmr/planner_status') in reader.topics:
+        run.planner_status = statuses
     if critic:
         critic.sort(key=lambda c: (int(c.event_index), _stamp(c.header)))
         run.critic_stamp = np.array([_stamp(c.header) for c in critic])
@@ -508,7 +529,9 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
     # Zeno check: intervals of one odometry tick (the trigger cannot fire faster).
     tick = float(np.median(np.diff(run.odom_t))) if run.odom_t.size > 1 else None
     one_tick = int(np.count_nonzero(dt <= 1.5 * tick)) if tick and dt.size else 0
-    return {
+    width = lane_half_width if lane_half_width is not None else inferred
+    found, truths = findings(run)
+    summary = {
         'namespace': run.namespace,
         'ticks': ticks,
         'events': events,
@@ -522,7 +545,8 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         'min_obstacle_clearance': safety['min_obstacle_clearance'],
         'min_h_lane': safety['min_h_lane'],
         'lane_exits': safety['lane_exits'],
-        'filter_infeasible': reasons.get('infeasible', 0) if run.event_reason else None,
+        'filter_infeasible': (int(np.count_nonzero(infeasible_flags(run)))
+                              if run.event_reason else None),
         'collisions': run.collisions,
         'robot_collisions': run.robot_collisions,
         'duration': float(tau[-1] - tau[0]) if ticks else None,
@@ -537,6 +561,50 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
                                    else 'inferred' if inferred is not None else None),
         'robot_radius': run.robot_radius,
         'margin': run.margin,
+        **found,
+        'unsafe_start': unsafe_start(run, width),
         'problems': list(run.problems) + stamp_gaps(run.odom_t, 'odometry')
         + stamp_gaps(run.truth_t, 'physics (sim/ground_truth)'),
     }
+    summary['problems'] += safety_problems(summary) + truths
+    return summary
+
+
+def safety_problems(summary: dict[str, Any]) -> list[str]:
+    """Problem lines of a summary's safety figures: lane exits, h_cbf < 0, an unsafe start."""
+    lines = []
+    if summary.get('unsafe_start'):
+        lines.append('unsafe start: the robot started outside the set the safety filter keeps '
+                     '(the filter said so, or the ground truth starts outside the lane or in '
+                     'contact with an obstacle)')
+    if summary.get('lane_exits'):
+        lines.append(f"lane exit: the robot left the lane {summary['lane_exits']} time(s) "
+                     f"(ground truth; min h_lane {summary['min_h_lane']:.3f} m)")
+    h_cbf = summary.get('min_h_cbf')
+    if h_cbf is not None and h_cbf < 0.0:
+        lines.append(f'min h_cbf {h_cbf:.3f} m < 0: the controller measured the robot outside '
+                     'its lane')
+    return lines
+
+
+def unsafe_start(run: RunData, lane_half_width: float | None) -> bool | None:
+    """Tell whether the run started outside the kept set of the filter (None: no data).
+
+    The filter's word (an event with reason 'unsafe_start'), or the ground truth's (odometry
+    if there is none) first sample of the tracking window outside the lane (distance from the
+    path above r_hw) or in contact with an obstacle.
+    """
+    if 'unsafe_start' in run.event_reason:
+        return True
+    t0 = run.t0
+    path, stamps = (run.truth, run.truth_t) if run.truth.size else (run.odom, run.odom_t)
+    if t0 is None or stamps.size == 0:
+        return None if not run.event_reason else False
+    first = int(np.searchsorted(stamps, t0 - 1e-6))
+    if first >= stamps.size:
+        return False
+    if lane_half_width is not None and run.trajectory is not None:
+        if float(path_distance(path[first:first + 1, :2], run.trajectory)[0]) > lane_half_width:
+            return True
+    _, gaps = obstacle_clearance(run)
+    return bool(gaps.size > first and gaps[first] < 0.0)

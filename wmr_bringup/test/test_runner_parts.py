@@ -163,3 +163,70 @@ def test_each_simulator_gets_the_other_robots_and_the_scenario_values(tmp_path):
     assert 'other_robots' not in run.sim_params
     assert run.sim_params['publish_clock'] is True and run.sim_params['real_time_factor'] == 2.0
     assert run.controller_params['use_sim_time'] is True and run.lane_half_width == 0.4
+
+
+def test_a_node_parameter_the_node_does_not_have_is_a_scenario_error(tmp_path, capsys):
+    """Exit 2 with one line naming the file (and line), the key and the closest name."""
+    import pytest
+
+    from wmr_bringup.run_parameters import load
+    from wmr_bringup.runner import main
+    from wmr_planner.scenario import ScenarioError
+    from wmr_sim.settings import PARAMETERS as SIM_PARAMETERS
+
+    assert 'cmd_timeout' not in {s.name for s in SIM_PARAMETERS}     # the premise
+    head = ('name: t\n'
+            'reference: {type: line, start: [0, 0], heading: 0.0, speed: 0.5, duration: 6.0}\n'
+            'robot: {radius: 0.2}\n')
+    cases = {
+        'sim.yaml': (head + 'sim:\n  seed: 3\n  cmd_timeout: 0.5\n',
+                     "sim.yaml:6: sim.cmd_timeout: sim_node has no parameter 'cmd_timeout'; "
+                     "did you mean 'cmd_vel_timeout'?"),
+        'robots.yaml': ('name: t\nrobots:\n  - name: a\n    reference: {type: line, start: '
+                        '[0, 0], heading: 0.0, speed: 0.5, duration: 6.0}\n  - name: b\n'
+                        '    reference: {type: line, start: [0, 3], heading: 0.0, speed: 0.5, '
+                        'duration: 6.0}\n    controller: {lane_half_widht: 0.3}\n',
+                        "robots.yaml:7: robots[1].controller.lane_half_widht: controller_node "
+                        "has no parameter 'lane_half_widht'; did you mean 'lane_half_width'?"),
+        'far.yaml': (head + 'controller: {zzzz_qqq: 1}\n',
+                     "far.yaml:4: controller.zzzz_qqq: controller_node has no parameter "
+                     "'zzzz_qqq' (its parameters: "),
+    }
+    for name, (text, words) in cases.items():
+        path = tmp_path / name
+        path.write_text(text)
+        with pytest.raises(ScenarioError) as info:
+            load(path, None, 3.0)
+        assert words in str(info.value) and '\n' not in str(info.value), str(info.value)
+    # Declared names, ROS's own and QoS overrides pass.
+    good = tmp_path / 'good.yaml'
+    good.write_text(head + 'sim: {cmd_vel_timeout: 0.5, use_sim_time: false, '
+                    'qos_overrides./odom.publisher.depth: 5}\n'
+                    'controller: {lane_half_width: 0.3}\n')
+    load(good, None, 3.0)
+    # run_scenario: exit 2, the one line on stderr, DIR not made.
+    out = tmp_path / 'out'
+    assert main([str(tmp_path / 'sim.yaml'), '--out', str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('run_scenario: scenario ') and \
+        cases['sim.yaml'][1] in err[0], err
+    assert not out.exists()
+
+
+def test_the_headline_shows_what_the_run_failed_to_do_and_strict_fails_on_it():
+    s = {'events': 51, 'ticks': 2001, 'update_reduction': 0.9745, 'collisions': 0,
+         'final_goal_distance': 0.532, 'stalls': 2, 'stall_time': 13.04, 'chatter': 1,
+         'chatter_time': 8.5, 'planner_failures': 14, 'filter_infeasible_time': 0.75,
+         'lane_exits': 1, 'unsafe_start': True, 'problems': ['stall: ...']}
+    line = headline('r2', s)
+    for part in ('end 532.0 mm from the goal', 'STALLS 2 (13.04 s)', 'CHATTER 1 (8.50 s)',
+                 'PLANNER FAILURES 14', 'filter INFEASIBLE 0.75 s', 'LANE EXITS 1',
+                 'UNSAFE START', '1 problem(s)'):
+        assert part in line, (part, line)
+    clean = headline('r1', {**s, 'final_goal_distance': 0.004, 'stalls': 0, 'stall_time': 0.0,
+                            'chatter': 0, 'planner_failures': None,
+                            'filter_infeasible_time': 0.0, 'lane_exits': 0,
+                            'unsafe_start': False, 'problems': []})
+    assert clean.endswith('collisions 0, end 4.0 mm from the goal'), clean
+    assert strict_failures({'problems': ['r2: stall: ...'], 'robots': {'r2': s}}) == [
+        'r2: stall: ...']

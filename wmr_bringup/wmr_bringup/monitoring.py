@@ -23,7 +23,7 @@ PUBLISHERS = {
     'cmd_vel': 'controller_node', 'wmr/events': 'controller_node',
     'wmr/critic': 'controller_node', 'wmr/controller_state': 'controller_node',
     'plan': 'planner_node', 'wmr/trajectory': 'planner_node',
-    'wmr/obstacle_markers': 'planner_node',
+    'wmr/obstacle_markers': 'planner_node', 'wmr/planner_status': 'planner_node',
 }
 MONITOR_NAME = 'run_scenario'
 # What the ROS graph reports as the node of an endpoint whose participant is not discovered yet.

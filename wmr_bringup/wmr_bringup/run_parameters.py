@@ -22,7 +22,7 @@ import yaml
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
               'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
               'wmr/controller_state', 'wmr/obstacle_markers', 'wmr/obstacles',
-              'sim/obstacles')
+              'sim/obstacles', 'wmr/planner_status')
 # Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
 DEFAULT_SPACING = 3.0
 
@@ -104,6 +104,47 @@ def _declared_default(module: str, name: str) -> Any:
             return spec.default
     table = getattr(mod, 'PARAMETER_DEFAULTS', {})
     return table.get(name)
+
+
+#: The scenario's node sections and the modules whose ``PARAMETERS`` table each goes to.
+NODE_SECTIONS = {'sim': ('sim_node', 'wmr_sim.settings'),
+                 'controller': ('controller_node', 'wmr_etc_controller.node_parameters')}
+
+
+def unknown_node_parameter(data: Any) -> tuple[str, str] | None:
+    """Return ``(field, problem)`` for the first key of a node section no node declares.
+
+    The sections are the scenario's ``sim:`` and ``controller:``, top level and under each
+    ``robots[i]``; each key must be a parameter of the node's table (``PARAMETERS`` of the
+    module in :data:`NODE_SECTIONS`), a ROS standard one (``use_sim_time``) or a QoS
+    override. The problem names the closest declared name (difflib), as the node's own warning
+    does, so a misspelt key is refused before anything starts instead of ignored by the node.
+    """
+    import difflib
+    import importlib
+
+    from wmr_common.parameters import STANDARD_PARAMETERS
+
+    if not isinstance(data, dict):
+        return None
+    sections: list[tuple[str, str, Any]] = [(kind, kind, data.get(kind)) for kind in NODE_SECTIONS]
+    for i, robot in enumerate(data.get('robots') or []):
+        if isinstance(robot, dict):
+            sections += [(f'robots[{i}].{kind}', kind, robot.get(kind)) for kind in NODE_SECTIONS]
+    for field, kind, section in sections:
+        if not isinstance(section, dict):
+            continue
+        node, module = NODE_SECTIONS[kind]
+        known = [spec.name for spec in importlib.import_module(module).PARAMETERS]
+        for key in section:
+            name = str(key)
+            if name in known or name in STANDARD_PARAMETERS or name.startswith('qos_overrides.'):
+                continue
+            close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+            return (f'{field}.{name}', f'{node} has no parameter {name!r}'
+                    + (f'; did you mean {close[0]!r}?' if close else
+                       f' (its parameters: {", ".join(sorted(known))})'))
+    return None
 
 
 def _obstacle_rows(scenario: Any) -> tuple[list[float], list[float]]:
@@ -229,6 +270,9 @@ def load(scenario_path: str | pathlib.Path, robots: int | None, spacing: float
     path = pathlib.Path(scenario_path)
     try:
         scenario = load_scenario(path)
+        unknown = unknown_node_parameter(yaml.safe_load(path.read_text()))
+        if unknown is not None:
+            raise ScenarioError(path, *unknown)
     except ScenarioError as exc:
         raise with_line(exc) from None
     if robots is None or (robots == 1 and len(scenario.robots) == 1):

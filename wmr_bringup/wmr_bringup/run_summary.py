@@ -75,10 +75,36 @@ def headline(name: str, s: dict, incomplete: bool = False, robots: int = 1) -> s
              f"collisions {count(s.get('collisions'))}"]
     if robots > 1 or s.get('robot_collisions'):
         parts.append(f"robot collisions {count(s.get('robot_collisions'))}")
+    parts += findings_parts(s)
     problems = s.get('problems') or []
     if problems:
         parts.append(f'{len(problems)} problem(s)')
     return (f'  {name}: ' + ('INCOMPLETE: ' if incomplete else '') + ', '.join(parts))
+
+
+def findings_parts(s: dict) -> list[str]:
+    """Headline parts of what the run failed to do (issue 22 item 5; absent keys: none).
+
+    The distance from the plan's end pose whenever it is known; stalls, chatter, planner
+    failures, the filter's infeasible time and an unsafe start when non-zero or true.
+    """
+    parts = []
+    goal = s.get('final_goal_distance')
+    if _defined(goal):
+        parts.append(f'end {1000.0 * goal:.1f} mm from the goal')
+    if s.get('stalls'):
+        parts.append(f"STALLS {s['stalls']} ({s.get('stall_time') or 0.0:.2f} s)")
+    if s.get('chatter'):
+        parts.append(f"CHATTER {s['chatter']} ({s.get('chatter_time') or 0.0:.2f} s)")
+    if s.get('planner_failures'):
+        parts.append(f"PLANNER FAILURES {s['planner_failures']}")
+    if s.get('filter_infeasible_time'):
+        parts.append(f"filter INFEASIBLE {s['filter_infeasible_time']:.2f} s")
+    if s.get('lane_exits'):
+        parts.append(f"LANE EXITS {s['lane_exits']}")
+    if s.get('unsafe_start'):
+        parts.append('UNSAFE START')
+    return parts
 
 
 def strict_failures(summary: dict) -> list[str]:
