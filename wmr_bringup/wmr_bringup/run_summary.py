@@ -27,8 +27,10 @@ def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
     incomplete = not extra.get('completed', False)
     per_robot = {}
     all_problems = list(problems)
+    first_data = None
     for k, run in enumerate(runs):
         data = load_run(out / 'bag', run.namespace, reader=reader)
+        first_data = first_data or data
         figure = out / ('figure.png' if k == 0 else f'figure_{run.name}.png')
         title = f'{scenario_name}: {run.name}' if len(runs) > 1 else scenario_name
         summary = plot_run(data, figure, run.lane_half_width,
@@ -37,7 +39,10 @@ def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
         per_robot[run.name] = summary
         prefix = f'{run.name}: ' if len(runs) > 1 else ''
         all_problems += [prefix + p for p in summary.get('problems') or []]
-    if incomplete:
+    recording = extra.get('recording')
+    if recording:
+        all_problems.insert(0, recording_problem(recording, first_data))
+    elif incomplete:
         all_problems.insert(0, f'INCOMPLETE: the run did not complete (exit code '
                                f'{extra.get("exit_code")})')
     first = per_robot[runs[0].name]
@@ -46,6 +51,32 @@ def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
               'problems': all_problems}
     (out / 'summary.json').write_text(json.dumps(result, indent=2) + '\n')
     return result
+
+
+def recording_problem(recording: dict, data: Any) -> str:
+    """Return the INCOMPLETE line of a run whose recorder died: how, what is kept, what lost.
+
+    ``data`` is the first robot's :class:`~wmr_bag.summary.RunData` of the recovered bag: the
+    lost span runs from its last ground-truth (else odometry) sample to when the recorder's
+    death was noticed (``recording['died_at']``, the recorder's clock; the run was stopped
+    then), on the trajectory clock when the bag gives t0.
+    """
+    text = f"INCOMPLETE: {recording.get('text') or 'the recorder died'}"
+    if recording.get('recovered'):
+        text += f"; the bag was recovered ({recording.get('recovered_messages')} messages)"
+    stamps = None if data is None else (data.truth_t if data.truth_t.size else data.odom_t)
+    if stamps is None or stamps.size == 0:
+        return text + '; it holds no odometry: the whole run is lost'
+    t0 = data.t0
+    origin, clock = (t0, 'tau') if t0 is not None else (0.0, 'stamp')
+    last = float(stamps[-1]) - origin
+    text += f'; it ends at {clock} {last:.3f} s'
+    died = recording.get('died_at')
+    if died is not None:
+        lost = float(died) - origin
+        text += (f'; lost: {clock} {last:.3f} s to {lost:.3f} s ({max(lost - last, 0.0):.3f} s, '
+                 'until the death was noticed and the run stopped)')
+    return text
 
 
 def _defined(value: Any) -> bool:

@@ -118,6 +118,8 @@ class ScenarioRun:
         # One common start of all robots (their controllers on start_mode 'start_time').
         self.common_start = True
         self._next_check = 0.0
+        # When the recorder's death was noticed, on the recorder's clock [s] (None: alive).
+        self.recorder_died_at: float | None = None
 
     def problem(self, text: str) -> None:
         """Note a problem of the run once (it goes into the summary and the headline)."""
@@ -127,12 +129,24 @@ class ScenarioRun:
                 self.progress.clear()
             print(f'run_scenario: problem: {text}', file=sys.stderr, flush=True)
 
+    def recorder_clock(self) -> float:
+        """Return the time on the recorder's clock [s]: system time, or /clock on sim time.
+
+        The recorder logs on /clock on sim time, on the system clock otherwise (lockstep
+        too, whose monitor has left sim time once tracking began).
+        """
+        if self.sim_time and not self.lockstep and self.monitor is not None:
+            return self.monitor.now()
+        return time.time()
+
     def _check_children(self) -> None:
         failed = self.supervisor.failed()
         if failed:
             child = failed[0]
+            if any(c.name == 'recorder' for c in failed) and self.recorder_died_at is None:
+                self.recorder_died_at = self.recorder_clock()
             self.died.update(c.name for c in failed)
-            raise RunError(f'{child.name} exited with code {child.returncode}; last lines of '
+            raise RunError(f'{child.name} {exit_text(child.returncode)}; last lines of '
                            f'{child.log_path}:\n{child.log_tail()}')
 
     def check_intruders(self, force: bool = False) -> None:
@@ -379,6 +393,54 @@ class ScenarioRun:
         return codes
 
 
+def exit_text(code: int | None) -> str:
+    """Say how a child ended: ``exited with code -9 (killed by SIGKILL)``."""
+    if code is not None and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f'signal {-code}'
+        return f'exited with code {code} (killed by {name})'
+    return f'exited with code {code}'
+
+
+def recover_recording(run: ScenarioRun) -> dict | None:
+    """Say what became of the recorder and recover its bag if it was not finalised.
+
+    Returns the run-level ``recording`` of the summary (None: the recorder ran to the end
+    and finalised the bag): how it ended, whether the bag was recovered
+    (:func:`wmr_bag.recover.recover`, as ``bag.py recover``) and when its death was noticed
+    on the recorder's clock. Raises ``RunError`` when there is no bag to recover.
+    """
+    bag = run.out / 'bag'
+    recorder = next((c for c in run.supervisor.children if c.name == 'recorder'), None)
+    finalised = (bag / 'metadata.yaml').exists()
+    died = recorder is not None and recorder.name in run.died
+    if finalised and not died:
+        return None
+    code = recorder.returncode if recorder is not None else None
+    how = f'the recorder {exit_text(code)}' + (
+        '' if died else ' when stopped') + ('' if finalised else ' without finalising the bag')
+    print(f'run_scenario: {how}', file=sys.stderr, flush=True)
+    recording = {'recorder_exit_code': code,
+                 'recorder_signal': (signal.Signals(-code).name if code is not None and code < 0
+                                     and -code in signal.valid_signals() else None),
+                 'died_at': run.recorder_died_at, 'recovered': False,
+                 'recovered_messages': None, 'text': how}
+    if not finalised:
+        from wmr_bag.errors import BagError
+        from wmr_bag.recover import recover
+
+        try:
+            report = recover(bag)
+        except BagError as exc:
+            raise RunError(f'{how}, and its bag cannot be recovered: {exc}') from None
+        recording.update(recovered=True, recovered_messages=report.messages)
+        print(f'run_scenario: recovered the bag ({report.messages} messages; bag.py recover)'
+              + ''.join(f'; {p}' for p in report.problems), file=sys.stderr, flush=True)
+    return recording
+
+
 def _prepare_out(out: pathlib.Path, overwrite: bool) -> str | None:
     """Create DIR (clearing it with ``overwrite``); return an error line for an existing run."""
     if out.exists() and not out.is_dir():
@@ -500,15 +562,20 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
                   f'lines of {child.log_path}:\n{child.log_tail()}', file=sys.stderr)
             status = status or 1
         print(f'run_scenario: logs in {out / "logs"}', flush=True)
-        if not (out / 'bag' / 'metadata.yaml').exists():
-            print(f'run_scenario: no finalised bag in {out / "bag"}', file=sys.stderr)
+        try:
+            recording = recover_recording(run)
+        except RunError as exc:
+            print(f'run_scenario: {exc}; no bag in {out / "bag"}', file=sys.stderr)
             return status or 1
+        if recording is not None:   # what the bag holds is not the whole run
+            status = status or 1
         try:
             summary = summarise(runs, out, name, {
                 'completed': status == 0 and wall is not None, 'exit_code': status,
                 'real_time_factor': args.real_time_factor, 'wall_time': wall,
                 'tracking_wall_time': wall,
-                'lockstep': bool(getattr(args, 'lockstep', False))}, run.problems)
+                'lockstep': bool(getattr(args, 'lockstep', False)),
+                'recording': recording}, run.problems)
         except Exception as exc:  # the run's result is the bag; report and keep it
             print(f'run_scenario: could not summarise the bag: {type(exc).__name__}: {exc}',
                   file=sys.stderr)
