@@ -1,4 +1,10 @@
-"""The player: timing at rate 1 and 2, latched topics for late joiners, offset, remap, /clock."""
+"""The player: timing at rate 1 and 2, latched topics for late joiners, offset, remap, /clock.
+
+The replay schedule is asserted on a virtual clock (the player's ``time`` replaced by one
+that advances only when the player reads or sleeps), where a preempted publication can be
+made to happen on purpose; the real-time tests assert what a replay delivers, not how
+punctually (that is a benchmark, test/bench/bench_realtime.py section 3).
+"""
 
 import pathlib
 import subprocess
@@ -8,10 +14,11 @@ import time
 
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
+from wmr_bag import player as player_module
 from wmr_bag.player import parse_remaps, Player, progress_text
 from wmr_bag.reader import BagReader
 from wmr_bag.writer import BagWriter
@@ -65,7 +72,7 @@ class _Harness:
             sent.append(info['source_timestamp'] * 1e-9)       # DDS stamp at publication
         return self.node.create_subscription(msg_type, topic, callback, qos)
 
-    def start(self, player, publisher_names, timeout=20.0):
+    def start(self, player, publisher_names, timeout=30.0, spin=None):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if all(player.publishers[n].get_subscription_count() for n in publisher_names):
@@ -73,7 +80,8 @@ class _Harness:
             self.executor.spin_once(timeout_sec=0.02)
         else:
             raise AssertionError('listener never matched the player')
-        self.thread = threading.Thread(target=lambda: setattr(self, 'stats', player.play()))
+        self.thread = threading.Thread(
+            target=lambda: setattr(self, 'stats', player.play(spin=spin)))
         self.thread.start()
 
     def spin(self, seconds=None, until=None):
@@ -99,12 +107,12 @@ def _reliable(depth=50, latched=False):
 def _replay_and_listen(context, bag, rate):
     harness = _Harness(context)
     proc = subprocess.Popen([sys.executable, str(BAG_PY), 'play', str(bag), '--topics',
-                             '/timed', '--rate', str(rate), '--wait-for-subscribers', '20'],
+                             '/timed', '--rate', str(rate), '--wait-for-subscribers', '60'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         harness.listen('/timed', TriggerEvent, _reliable())
-        harness.spin(30.0, until=lambda: len(harness.received['/timed']) == len(GAPS) + 1)
-        _, err = proc.communicate(timeout=30)
+        harness.spin(120.0, until=lambda: len(harness.received['/timed']) == len(GAPS) + 1)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -117,57 +125,125 @@ def _replay_and_listen(context, bag, rate):
     return np.array(harness.sent['/timed']), np.array([t for t, _ in got])
 
 
-def _timing_problem(sent, arrived, rate):
-    """Return why the replay timing is off ('' when the gaps are kept)."""
-    expected = np.array(GAPS) / rate
-    published = np.diff(sent)
-    error = np.abs(published - expected)
-    context = f'rate {rate}: published gaps {np.round(published, 4)} vs {expected}'
-    if np.median(error) >= 0.001:
-        return 'median gap error >= 1 ms; ' + context
-    if np.count_nonzero(error > 0.005) > 2 or error.max() >= 0.050:
-        return 'gaps off by more than 5 ms; ' + context
-    # Drift is a systematic slide of the schedule (each message later than the last), not one
-    # late publication: compare how late the second half is with how late the first half is
-    # (one preempted message, even the last, is a spoilt gap, counted above).
-    lateness = (sent - sent[0]) - np.concatenate([[0.0], np.cumsum(expected)])
-    half = lateness.size // 2
-    if abs(np.median(lateness[half:]) - np.median(lateness[:half])) >= 0.005:
-        return 'the replay drifted; ' + context
-    if np.median(np.abs(np.diff(arrived) - expected)) >= 0.004:
-        return f'arrival gaps {np.round(np.diff(arrived), 4)} vs {expected}'
-    return ''
-
-
 @pytest.mark.parametrize('rate', [1.0, 2.0])
-def test_gaps_are_preserved_and_scaled(rclpy_context, tmp_path, rate):
-    """``bag.py play`` in its own process; a listener here measures the gaps.
+def test_bag_py_play_replays_every_message_in_order(rclpy_context, tmp_path, rate):
+    """``bag.py play`` in its own process: every message, in order, published in order.
 
-    Publication times are the DDS source timestamps; every gap must be kept within 5 ms (the
-    player schedules against the start, so a late message does not shift later ones), with
-    at most two gaps spoilt by one preempted publication, and no drift. Other processes share
-    the 2 cores, so a measurement spoilt by preemption is repeated, up to 3 attempts.
+    Real time because it is the command line replaying over DDS to another process. How
+    punctually it keeps the gaps on a shared machine is measured by bench_realtime.py
+    (section 3); the schedule itself is asserted on a virtual clock below.
     """
-    bag = _bag(tmp_path / 'bag')
-    problems = []
-    for _ in range(3):
-        problem = _timing_problem(*_replay_and_listen(rclpy_context, bag, rate), rate)
-        if not problem:
-            break
-        problems.append(problem)
-    else:
-        raise AssertionError('\n'.join(problems))
+    sent, arrived = _replay_and_listen(rclpy_context, _bag(tmp_path / 'bag'), rate)
+    assert np.all(np.diff(sent) >= 0.0) and np.all(np.diff(arrived) >= 0.0)
+
+
+class _VirtualTime:
+    """Stands in for the ``time`` module of wmr_bag.player: a clock that only the player moves.
+
+    Each reading advances it by ``step`` (the cost of a look at the clock, so that polling
+    ends), each sleep by the time slept. ``stall(seconds)`` moves it on at once, as when the
+    process was not scheduled for that long.
+    """
+
+    def __init__(self, start=1000.0, step=10e-6):
+        self.ns = int(start * 1e9)
+        self.step_ns = int(step * 1e9)
+
+    def monotonic_ns(self):
+        self.ns += self.step_ns
+        return self.ns
+
+    def monotonic(self):
+        return self.monotonic_ns() * 1e-9
+
+    def sleep(self, seconds):
+        assert seconds >= 0.0
+        self.ns += int(seconds * 1e9)
+
+    def stall(self, seconds):
+        self.ns += int(seconds * 1e9)
+
+
+class _Recording:
+    """A publisher stand-in that records the virtual time of each publication."""
+
+    def __init__(self, clock, on_publish=None):
+        self.clock, self.on_publish, self.published = clock, on_publish, []
+
+    def publish(self, data):
+        self.published.append((self.clock.ns * 1e-9, data))
+        if self.on_publish is not None:
+            self.on_publish(len(self.published) - 1)
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.0, 0.5])
+def test_schedule_keeps_the_gaps_and_a_late_message_shifts_none_after_it(
+        rclpy_context, tmp_path, monkeypatch, rate):
+    """On a virtual clock: each message at its bag time / rate from the start, exactly.
+
+    The process is made to stall 0.15 s of bag time (scaled) just after message 2: messages 3
+    and 4, due within the stall, go out at once when it ends, and every later message is on
+    its own schedule again (the player schedules against the start, not the last message).
+    /clock (50 Hz) carries the bag time at the moment it is published.
+    """
+    import rclpy
+
+    clock = _VirtualTime()
+    monkeypatch.setattr(player_module, 'time', clock)
+    node = rclpy.create_node('bag_test_virtual_player', context=rclpy_context)
+    try:
+        player = Player(node, BagReader(_bag(tmp_path / 'bag')), rate=rate,
+                        topics=['/timed'], clock_hz=50.0)
+        stall = 0.15 / rate
+        timed = _Recording(clock, lambda k: clock.stall(stall) if k == 2 else None)
+        clocks = _Recording(clock)
+        player.publishers['/timed'] = timed
+        player._clock_pub = clocks
+        stats = player.play()
+    finally:
+        node.destroy_node()
+    assert stats.published == {'/timed': len(GAPS) + 1} and stats.loops == 1
+    times = np.array([t for t, _ in timed.published])
+    due = np.concatenate([[0.0], np.cumsum(GAPS)]) / rate
+    late = times - times[0] - due
+    stalled_until = times[2] + stall
+    for k in range(len(due)):
+        if k in (3, 4):                   # due during the stall: at its end
+            assert due[k] + times[0] < stalled_until
+            assert 0.0 <= times[k] - stalled_until < 1e-4, (k, times[k] - stalled_until)
+        else:                             # on time, to a few clock readings (10 us each)
+            assert abs(late[k]) < 1e-4, (k, late)
+    assert [deserialize_message(data, TriggerEvent).index
+            for _, data in timed.published] == list(range(len(GAPS) + 1))
+    # /clock: every 20 ms of virtual wall time (one stall aside), with the bag time of then.
+    wall = np.array([t for t, _ in clocks.published])
+    bag_s = np.array([m.clock.sec + 1e-9 * m.clock.nanosec for _, m in clocks.published])
+    assert bag_s[0] == pytest.approx(T0 * 1e-9, abs=1e-4)
+    assert np.allclose(bag_s - bag_s[0], (wall - wall[0]) * rate, atol=1e-4)
+    gaps = np.diff(wall)
+    assert np.all(gaps >= 0.02 - 1e-9)
+    assert np.count_nonzero(gaps > 0.02 + 1e-3) <= 1       # the stall
 
 
 def test_latched_topic_reaches_a_late_subscriber(rclpy_context, tmp_path):
     reader = BagReader(_bag(tmp_path / 'bag', tick_period=0.05, tick_count=40))   # 2 s
     assert reader.topics['/latched'].offered_qos_profiles[0]['durability'] == 'transient_local'
     harness = _Harness(rclpy_context)
+    # The player, once it has published what is due at t = 0 (the latched message and tick 0),
+    # waits here until the late joiner below has the latched message: the replay is then
+    # still going on whatever the machine's load (it catches up on the ticks afterwards).
+    waiting, joined = threading.Event(), threading.Event()
+
+    def hold(seconds):
+        waiting.set()
+        if not joined.wait(60.0):
+            raise AssertionError('the late joiner never got the latched message')
+        time.sleep(seconds)
     try:
         player = Player(harness.player_node, reader, topics=['/latched', '/tick'])
         harness.listen('/tick', String, _reliable())
-        harness.start(player, ['/tick'])
-        harness.spin(0.6)                 # the latched message was published at t = 0
+        harness.start(player, ['/tick'], spin=hold)
+        assert waiting.wait(60.0)         # the latched message was published at t = 0
         assert '/latched' not in harness.received
         # Two late joiners: the transient-local one gets the latched message, the volatile
         # one gets nothing that was published before it joined.
@@ -176,10 +252,12 @@ def test_latched_topic_reaches_a_late_subscriber(rclpy_context, tmp_path):
             Trajectory, '/latched',
             lambda m: harness.received.setdefault('/latched_volatile', []).append(m),
             _reliable())
-        harness.spin(3.0, until=lambda: harness.received.get('/latched'))
+        harness.spin(60.0, until=lambda: harness.received.get('/latched'))
         latched_at = time.monotonic()
-        harness.spin(5.0, until=lambda: len(harness.received['/tick']) == 40)
+        joined.set()
+        harness.spin(60.0, until=lambda: len(harness.received['/tick']) == 40)
     finally:
+        joined.set()
         harness.close()
     assert [m.status for _, m in harness.received['/latched']] == ['latched']
     assert not harness.received.get('/latched_volatile')
@@ -211,10 +289,9 @@ def test_offset_selection_remap_and_clock(rclpy_context, tmp_path):
     bag_times = np.array([c for _, c in clocks]) - T0 * 1e-9
     assert bag_times[0] >= 0.5 - 1e-6 and bag_times[-1] <= 1.0
     assert np.all(np.diff(bag_times) > 0)
-    # The clock runs with the replay: bag time advances like the wall clock at rate 1.
-    wall = np.array([t for t, _ in clocks])
-    slope = np.polyfit(wall - wall[0], bag_times, 1)[0]
-    assert abs(slope - 1.0) < 0.1
+    # That the clock runs with the replay (bag time = wall time x rate) is asserted on a
+    # virtual clock (test_schedule_keeps_the_gaps_...): received here, its pace is this
+    # process's scheduling.
 
 
 def test_bad_arguments(rclpy_context, tmp_path):
