@@ -49,10 +49,39 @@ residual of the interval just ended (vectorised over the buffer) and runs the fl
 interval's length. The policy therefore uses constant weights between events, as the
 command is held anyway.
 
-Theorem 1 needs ``0 < alpha_1 < 1`` and ``0 < alpha_2 < 1/2``: other values are rejected.
+Gain conditions follow the law (:func:`validate_learning_gains`): for ``'paper'`` and
+``'energy'`` Theorem 1's ``0 < alpha_1 < 1`` and ``0 < alpha_2 < 1/2``; for
+``'value_iteration'`` its own: ``alpha_1`` is the rate of ``dP/ds = Ric(P)`` [1/s], any
+positive finite value (the Euler steps are at most ``_VI_MAX_STEP`` in ``alpha_1 t`` whatever
+it is), and ``alpha_2`` is not used.
 
-Guard: besides the normalisation, the weights are kept within ``|W - W0| <= weight_bound``
-(projection onto that ball). :class:`LearningStats` reports what the guard did.
+Learning that cannot diverge (issue 26), three safeguards:
+
+1. **Where the basis is valid** (:func:`linear_region`): a tick sample enters the fit only
+   where the quadratic value can be the value at all: the heading error inside
+   ``1 - cos c <= tol`` and the policy (22) of the current weights inside the range where
+   ``tanh(x) / x >= 1 - tol`` on both channels (``tol``: ``linearity_tolerance``, 5 %). An
+   interval is cut into its runs of valid samples; each run is an interval of its own (the
+   residual (27) holds on any sub-interval).
+2. **A convex set inside the stabilising one** (:class:`LyapunovSet`): with ``P*`` the game
+   Riccati solution and ``A_W = A - B R^-1 B^T P_W`` the linearised closed loop of the
+   weights W, the set ``{W : A_W^T P* + P* A_W <= -sigma M*, |W - W*| <= weight_bound}``,
+   ``M* = Q + P* B (R^-1 + alpha^-2 I) B^T P*`` (so that ``A_{W*}^T P* + P* A_{W*} = -M*``
+   by the game Riccati equation). The first condition is affine in W (a linear matrix
+   inequality), the second a ball: the set is convex, contains W*, and for every W in it
+   ``V* = eps^T P* eps`` decreases along the linearised closed loop at least at sigma times
+   the rate it does under W*: every policy in the set is stabilising, with one common
+   Lyapunov function, so weights changing at events inside it cannot destabilise the
+   linearisation either. Weights that leave it are pulled back along the segment to W*
+   (radial retraction onto the boundary: exact, from one 3x3 generalised eigenvalue).
+3. **A rollback monitor**: over windows of ``monitor_window`` seconds (5 s) it measures the
+   normalised Bellman residual ``sum |delta_k| / sum int eps^T Q eps dt`` (scale free: on the
+   linearisation it is bounded by the Riccati residual's norm at the weights in force); when
+   a window's value rises by more than ``MONITOR_RISE`` over the last accepted window, the
+   weights go back to those in force at the start of the last accepted window.
+
+Without a :class:`LyapunovSet` the guard is the old ball ``|W - W0| <= weight_bound``.
+:class:`LearningStats` reports what each safeguard did.
 """
 
 from __future__ import annotations
@@ -65,7 +94,8 @@ import numpy as np
 import numpy.typing as npt
 
 from wmr_etc_controller.barrier import LaneBarrier
-from wmr_etc_controller.critic import Basis
+from wmr_etc_controller.critic import Basis, linearised_error_dynamics
+from wmr_etc_controller.policy import game_riccati
 from wmr_etc_controller.tracking import input_cost_scalar
 
 FloatArray = npt.NDArray[np.float64]
@@ -85,16 +115,38 @@ _VI_RCOND = 1e-4
 MODELS = ('unicycle', 'linear')
 #: Default regressor floor nu of the 'energy' normalisation [same unit as Phi].
 REGRESSOR_FLOOR = 1e-3
+#: Default relative linearity tolerance of the learning region (:func:`linear_region`).
+LINEARITY_TOLERANCE = 0.05
+#: Margin sigma of :class:`LyapunovSet`: every W in it makes V* decrease at >= sigma W*'s rate.
+LYAPUNOV_MARGIN = 0.1
+#: Default window of the rollback monitor [s], and the rise of the residual that rolls back.
+MONITOR_WINDOW = 5.0
+MONITOR_RISE = 0.5
+# Windows with less error energy than this carry no information for the monitor.
+_MONITOR_MIN_ENERGY = 1e-9
 
 
-def validate_learning_gains(alpha1: float, alpha2: float) -> None:
-    """Check the learning gains of eq. (28)-(29) against Theorem 1.
+def validate_learning_gains(alpha1: float, alpha2: float, law: str = 'paper') -> None:
+    """Check the learning gains against the conditions of the law in use.
+
+    ``'paper'``/``'energy'`` (eq. 28-29): Theorem 1's ``0 < alpha1 < 1``,
+    ``0 < alpha2 < 1/2``. ``'value_iteration'``: ``alpha1`` is the rate of the flow
+    ``dP/ds = Ric(P)`` [1/s], positive and finite; ``alpha2`` is not used (any finite value).
 
     Raises
     ------
     ValueError
-        Unless ``0 < alpha1 < 1`` and ``0 < alpha2 < 1/2``.
+        Naming the gain, the law and the condition.
     """
+    if law not in LAWS:
+        raise ValueError(f'learning_law must be one of {LAWS}, got {law!r}')
+    if law == 'value_iteration':
+        if not (math.isfinite(alpha1) and alpha1 > 0.0):
+            raise ValueError('alpha1 must be a positive finite rate [1/s] for value '
+                             f'iteration, got {alpha1!r}')
+        if not math.isfinite(alpha2):
+            raise ValueError(f'alpha2 must be finite, got {alpha2!r}')
+        return
     if not (math.isfinite(alpha1) and 0.0 < alpha1 < 1.0):
         raise ValueError(f'alpha1 must lie in (0, 1) (Theorem 1), got {alpha1!r}')
     if not (math.isfinite(alpha2) and 0.0 < alpha2 < 0.5):
@@ -156,6 +208,10 @@ class LearningStats:
         Largest ``|W - W0|`` seen.
     event_samples : int
         Tick samples processed at events (the deferred work).
+    rejected_samples : int
+        Tick samples left out of the fit: outside the learning region (:func:`linear_region`).
+    rollbacks : int
+        Times the monitor put back the last good weights.
     """
 
     updates: int = 0
@@ -166,6 +222,114 @@ class LearningStats:
     last_residual: float = 0.0
     max_drift: float = 0.0
     event_samples: int = 0
+    rejected_samples: int = 0
+    rollbacks: int = 0
+
+
+def linear_region(tolerance: float) -> tuple[float, float]:
+    """The learning region of a linearity tolerance: ``(c_max, x_max)``.
+
+    ``c_max = acos(1 - tol)``: the heading error where ``cos c`` and ``sin c / c`` are within
+    ``tol`` of the linearisation's 1; ``x_max`` solves ``tanh(x) / x = 1 - tol``: the
+    argument of the tanh of (22) up to which the saturated policy is within ``tol`` of the
+    linear one. ``tol = 0``: no region (every sample is used).
+    """
+    if not (math.isfinite(tolerance) and 0.0 <= tolerance < 0.5):
+        raise ValueError(f'linearity_tolerance must lie in [0, 0.5), got {tolerance!r}')
+    if tolerance == 0.0:
+        return math.inf, math.inf
+    lo, hi = 0.0, 10.0
+    for _ in range(80):                       # tanh(x)/x decreases from 1 to 0 on (0, inf)
+        mid = 0.5 * (lo + hi)
+        if math.tanh(mid) / mid > 1.0 - tolerance:
+            lo = mid
+        else:
+            hi = mid
+    return math.acos(1.0 - tolerance), 0.5 * (lo + hi)
+
+
+class LyapunovSet:
+    """The convex set of weights the learner keeps W in (module docstring, safeguard 2).
+
+    ``{W : A_W^T P* + P* A_W <= -sigma M*, |W - W*| <= radius}`` on the error dynamics
+    linearised at ``(v_d, w_d)`` (``critic.linearised_error_dynamics``), with P* the game
+    Riccati solution (``policy.game_riccati``), ``A_W = A - B R^-1 B^T P_W`` (``P_W`` the
+    quadratic part of W) and ``M* = Q + P* B (R^-1 + alpha^-2 I) B^T P*``. Writing
+    ``W = W* + t D``: ``A_W^T P* + P* A_W = -M* - t N(D)``, ``N(D) = D_P K P* + P* K D_P``,
+    ``K = B R^-1 B^T``, so the first condition is ``t lambda_max(-L^-1 N L^-T) <= 1 - sigma``
+    with ``M* = L L^T``: exact, per direction.
+
+    Parameters
+    ----------
+    basis : Basis
+    v_d, w_d : float
+        Nominal reference speed and turn rate (not both zero).
+    q, r : sequences of 3 and 2 floats
+        Diagonals of Q and R.
+    alpha : float
+        Attenuation level (``alpha^2 > max r_i``).
+    radius : float
+        Largest ``|W - W*|``, positive (inf: the linear matrix inequality alone).
+    margin : float
+        sigma in [0, 1).
+    """
+
+    def __init__(self, basis: Basis, v_d: float, w_d: float, q: Sequence[float],
+                 r: Sequence[float], alpha: float, radius: float,
+                 margin: float = LYAPUNOV_MARGIN) -> None:
+        if not radius > 0.0:
+            raise ValueError(f'weight_bound must be positive, got {radius!r}')
+        if not (math.isfinite(margin) and 0.0 <= margin < 1.0):
+            raise ValueError(f'Lyapunov margin must lie in [0, 1), got {margin!r}')
+        if math.hypot(v_d, w_d) < 1e-6:
+            raise ValueError(f'Lyapunov set: the reference must move (v_d={v_d}, w_d={w_d})')
+        a_mat, b_mat = linearised_error_dynamics(v_d, w_d)
+        r_diag = np.asarray(r, dtype=float).reshape(2)
+        p_star = game_riccati(a_mat, b_mat, q, r_diag, alpha)
+        self.basis = basis
+        self.nominal = (float(v_d), float(w_d))
+        self.radius = float(radius)
+        self.margin = float(margin)
+        self.p_star = p_star
+        self.centre = basis.weights_from_quadratic_form(p_star)
+        self._k = b_mat @ np.diag(1.0 / r_diag) @ b_mat.T
+        m_star = (np.diag(np.asarray(q, dtype=float)) + p_star @ b_mat
+                  @ (np.diag(1.0 / r_diag) + np.eye(2) / (alpha * alpha)) @ b_mat.T @ p_star)
+        self.m_star = 0.5 * (m_star + m_star.T)
+        self._l_inv = np.linalg.inv(np.linalg.cholesky(self.m_star))
+
+    def closed_loop(self, w: npt.ArrayLike) -> FloatArray:
+        """``A_W = A - B R^-1 B^T P_W``: the linearised loop of the policy (22) of ``w``."""
+        a_mat, _ = linearised_error_dynamics(*self.nominal)
+        return a_mat - self._k @ self.basis.quadratic_form(w)
+
+    def step_limit(self, direction: npt.ArrayLike) -> float:
+        """Largest t >= 0 with ``W* + t D`` in the set (inf if unbounded that way)."""
+        d = np.asarray(direction, dtype=float).ravel()
+        norm = float(np.linalg.norm(d))
+        if norm == 0.0:
+            return math.inf
+        d_p = self.basis.quadratic_form(d)
+        n_mat = d_p @ self._k @ self.p_star
+        n_mat = n_mat + n_mat.T
+        top = float(np.linalg.eigvalsh(-self._l_inv @ n_mat @ self._l_inv.T)[-1])
+        t_lmi = (1.0 - self.margin) / top if top > 0.0 else math.inf
+        return min(t_lmi, self.radius / norm)
+
+    def contains(self, w: npt.ArrayLike, tol: float = 1e-9) -> bool:
+        """True if ``w`` lies in the set (to ``tol``)."""
+        d = np.asarray(w, dtype=float).ravel() - self.centre
+        return bool(self.step_limit(d) >= 1.0 - tol)
+
+    def retract(self, w: list[float]) -> bool:
+        """Pull ``w`` (in place) back along the segment to W* onto the set; True if moved."""
+        d = np.asarray(w, dtype=float) - self.centre
+        t = self.step_limit(d)
+        if t >= 1.0 - 1e-12:            # inside, or on the boundary already
+            return False
+        for i, di in enumerate(d):
+            w[i] = float(self.centre[i] + t * di)
+        return True
 
 
 def input_cost_batch(u: FloatArray, ubar: FloatArray, r: FloatArray) -> FloatArray:
@@ -211,6 +375,14 @@ class EventLearner:
         nu of the ``'energy'`` normalisation, positive.
     memory_samples : int
         ``'value_iteration'``: ticks of past intervals kept (oldest intervals dropped).
+    stable_set : LyapunovSet or None
+        The convex set W is kept in (module docstring, safeguard 2), centred on W*; its
+        radius replaces ``weight_bound``. None: the ball ``|W - W0| <= weight_bound``.
+    linearity_tolerance : float
+        Samples outside :func:`linear_region` of this tolerance are left out (``'unicycle'``
+        model only); 0 (default here): every sample is used.
+    monitor_window : float
+        Window of the rollback monitor [s] (safeguard 3); 0 (default here): no monitor.
     """
 
     def __init__(self, basis: Basis, q: Sequence[float], r: Sequence[float], alpha: float,
@@ -218,14 +390,17 @@ class EventLearner:
                  weight_bound: float, barrier: LaneBarrier | None = None,
                  model: str = 'unicycle', law: str = 'value_iteration',
                  regressor_floor: float = REGRESSOR_FLOOR,
-                 memory_samples: int = MEMORY_SAMPLES) -> None:
-        validate_learning_gains(alpha1, alpha2)
+                 memory_samples: int = MEMORY_SAMPLES, stable_set: LyapunovSet | None = None,
+                 linearity_tolerance: float = 0.0, monitor_window: float = 0.0) -> None:
+        if law not in LAWS:
+            raise ValueError(f'learning law must be one of {LAWS}, got {law!r}')
+        validate_learning_gains(alpha1, alpha2, law)
+        if not (math.isfinite(monitor_window) and monitor_window >= 0.0):
+            raise ValueError(f'monitor_window must be >= 0, got {monitor_window!r}')
         if not weight_bound > 0.0:
             raise ValueError(f'weight_bound must be positive, got {weight_bound!r}')
         if model not in MODELS:
             raise ValueError(f'learning model must be one of {MODELS}, got {model!r}')
-        if law not in LAWS:
-            raise ValueError(f'learning law must be one of {LAWS}, got {law!r}')
         if not (math.isfinite(regressor_floor) and regressor_floor > 0.0):
             raise ValueError(f'regressor_floor must be positive, got {regressor_floor!r}')
         if not memory_samples >= 2:
@@ -243,7 +418,17 @@ class EventLearner:
         self.memory_samples = int(memory_samples)
         self.w0 = [float(x) for x in np.asarray(initial_weights, dtype=float).ravel()]
         self.weight_bound = weight_bound
+        self.stable_set = stable_set
+        self.c_max, self.x_max = linear_region(linearity_tolerance)
+        self.monitor_window = float(monitor_window)
         self.stats = LearningStats()
+        # Rollback monitor: the current window and the last accepted one.
+        self._win_start: float | None = None
+        self._win_weights: list[float] = []
+        self._win_abs = 0.0
+        self._win_energy = 0.0
+        self._good_weights: list[float] | None = None
+        self._good_measure: float | None = None
         self._buffer: list[tuple[float, ...]] = []
         # 'value_iteration': remembered intervals (raw samples) and their int Phi.
         self._memory: list[FloatArray] = []
@@ -284,6 +469,13 @@ class EventLearner:
         return self.nu_sq + n_sq
 
     def _project(self, w: list[float]) -> None:
+        if self.stable_set is not None:
+            if self.stable_set.retract(w):
+                self.stats.projections += 1
+            centre = self.stable_set.centre
+            norm = math.sqrt(sum((wi - ci) ** 2 for wi, ci in zip(w, centre)))
+            self.stats.max_drift = max(self.stats.max_drift, norm)
+            return
         d = [wi - w0 for wi, w0 in zip(w, self.w0)]
         norm = math.sqrt(sum(x * x for x in d))
         if norm > self.weight_bound:
@@ -455,15 +647,26 @@ class EventLearner:
             self.stats.skipped += 1
             return 0.0
         self.stats.event_samples += samples.shape[0]
+        runs = self._valid_runs(w, samples)
+        whole = len(runs) == 1 and runs[0].shape[0] == samples.shape[0]
+        if runs:
+            starts = np.cumsum([0] + [r.shape[0] for r in runs[:-1]]).astype(int)
+            run_delta, _, _ = self.residuals(w, np.concatenate(runs), starts)
+            abs_delta = float(np.sum(np.abs(run_delta)))
+            energy = sum(self._error_energy(r) for r in runs)
+        else:
+            abs_delta = energy = 0.0
         if self.law == 'value_iteration':
             delta, _, cost_integral = self.residual(w, samples)
-            self._remember(samples)
-            self._pending += duration
-            if self._pending >= _VI_BATCH / self.alpha1:
+            for run in runs:         # the flow runs over the time learnt from, no more
+                self._remember(run)
+                self._pending += float(run[-1, 0] - run[0, 0])
+            if self._memory and self._pending >= _VI_BATCH / self.alpha1:
                 self._value_iteration(w, self._pending)
                 self._pending = 0.0
             self._record(delta, cost_integral)
             self.stats.updates += 1
+            self._monitor(w, float(samples[-1, 0]), abs_delta, energy)
             return delta
         self._flow(w, duration)
         delta, n, cost_integral = self.residual(w, samples)
@@ -473,7 +676,7 @@ class EventLearner:
             return 0.0
         self._record(delta, cost_integral)
         n_sq = float(n @ n)
-        if n_sq < _MIN_DPHI_SQ:
+        if n_sq < _MIN_DPHI_SQ or not whole:
             self.stats.skipped += 1
             self._n = None
             return delta
@@ -484,7 +687,63 @@ class EventLearner:
         self._project(w)
         self.stats.updates += 1
         self._n, self._n_sq, self._offset = n, n_sq, offset
+        self._monitor(w, float(samples[-1, 0]), abs_delta, energy)
         return delta
+
+    def _valid_runs(self, w: Sequence[float], samples: FloatArray) -> list[FloatArray]:
+        """The runs (>= 2 consecutive samples) of ``samples`` inside the learning region."""
+        if self.model != 'unicycle' or not math.isfinite(self.c_max):
+            return [samples]
+        eps = samples[:, 1:4]
+        c = eps[:, 2]
+        wv = np.asarray(w, dtype=float)
+        jac = self.basis.jacobian_batch(eps)
+        g_v = np.cos(c) * (jac[:, :, 0] @ wv) + np.sin(c) * (jac[:, :, 1] @ wv)
+        if self.barrier is not None:
+            g_v = g_v + np.sin(samples[:, 5]) * np.array(
+                [self.barrier.lateral_slope(float(di)) for di in samples[:, 4]])
+        g_w = jac[:, :, 2] @ wv
+        x_v = 0.5 * np.abs(g_v) / (samples[:, 6] * self.r[0])
+        x_w = 0.5 * np.abs(g_w) / (samples[:, 7] * self.r[1])
+        ok = (np.abs(c) <= self.c_max) & (x_v <= self.x_max) & (x_w <= self.x_max)
+        self.stats.rejected_samples += int(np.count_nonzero(~ok))
+        if ok.all():
+            return [samples]
+        runs = []
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+        for lo, hi in zip(edges[::2], edges[1::2]):
+            if hi - lo >= 2:
+                runs.append(samples[lo:hi])
+        return runs
+
+    def _error_energy(self, samples: FloatArray) -> float:
+        """``int eps^T Q eps dt`` over one run (trapezoid)."""
+        eps = samples[:, 1:4]
+        f = eps * eps @ self.q
+        return float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(samples[:, 0])))
+
+    def _monitor(self, w: list[float], t: float, abs_delta: float, energy: float) -> None:
+        """Safeguard 3: roll back to the last good weights when the residual rises."""
+        if self.monitor_window <= 0.0:
+            return
+        if self._win_start is None:
+            self._win_start, self._win_weights = t, list(w)
+            return
+        self._win_abs += abs_delta
+        self._win_energy += energy
+        if t - self._win_start < self.monitor_window:
+            return
+        if self._win_energy > _MONITOR_MIN_ENERGY:
+            measure = self._win_abs / self._win_energy
+            good = self._good_measure
+            if good is None or measure <= (1.0 + MONITOR_RISE) * good:
+                self._good_measure = measure
+                self._good_weights = self._win_weights
+            elif self._good_weights is not None:
+                w[:] = self._good_weights
+                self.stats.rollbacks += 1
+        self._win_start, self._win_weights = t, list(w)
+        self._win_abs = self._win_energy = 0.0
 
     def _record(self, delta: float, cost_integral: float) -> None:
         self.stats.last_residual = delta
