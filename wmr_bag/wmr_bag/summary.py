@@ -38,10 +38,11 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
   trajectory message is at its ``(x, y)`` at that plan's reference time (``t0 +
   reference_time``: a replan's obstacles are at its switch time);
 - lane half-width r_hw (eq. 15): given, or inferred from the events as the median of
-  ``h_cbf + |eps_lat|``, eps_lat the lateral error in the frame of zeta'_d(t_k);
+  ``h_cbf + |eps_lat|``, eps_lat the lane distance of the event's pose (below);
 - per-tick safety (issue 11), at every ground-truth sample in the tracking window:
-  ``h_lane = r_hw - dist(p, path)`` with the distance to the planned path zeta'_d as a curve
-  (dense polyline of its exact arcs, extended along its end tangents), and the obstacle
+  ``h_lane = r_hw - dist(p, path)`` with the distance to the path of the plan in force at
+  that sample as a curve, the safety filter's own lane geometry (``wmr_common.lane``, issue
+  22: the dense polyline of the exact arcs, nothing past its ends), and the obstacle
   clearance against the obstacles in force at that sample (above): the trajectory's, the
   latched ``wmr/obstacles`` and ``sim/obstacles`` (ObstacleArray; the simulator's own, when it
   publishes them); ``lane_exits`` counts entries into ``h_lane < 0``;
@@ -67,6 +68,7 @@ from wmr_bag.clearance import (obstacle_clearance, obstacle_periods,  # noqa: F4
                                obstacle_tracks, track_clearance)
 from wmr_bag.findings import findings, infeasible_flags
 from wmr_bag.reader import BagReader
+from wmr_common.lane import LanePath
 from wmr_common.unicycle import TimedTrajectory, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
@@ -117,6 +119,9 @@ class RunData:
     robot_collisions: int | None = None
     plan_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     trajectory: TimedTrajectory | None = None
+    #: Every ``wmr/trajectory`` of the run that parsed, ``(reference_time, plan)`` in the order
+    #: published: each sample's lane is the plan in force (:func:`lane_distances`).
+    plans: list[tuple[float, TimedTrajectory]] = dataclasses.field(default_factory=list)
     reference_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     obstacles: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     #: Velocities ``(vx, vy)`` of the trajectory's obstacles [m/s] (zeros in old bags), (M, 2).
@@ -270,6 +275,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
                               else TimedTrajectory(t, states, controls))
         except ValueError as err:
             problems.append(f'trajectory message unusable: {err}')
+        run.plans = plans
         if plans and plans[0][0] > 0.0:
             # A latched plan replaced before the recorder joined: the bag starts with a replan.
             problems.append(f'the bag holds no plan before reference time {plans[0][0]:.3f} s '
@@ -365,60 +371,50 @@ def all_obstacles(run: RunData) -> FloatArray:
     return np.array(sorted(rows), dtype=float).reshape(-1, 3)
 
 
-#: Segments per bounding disc in :func:`path_distance`'s pruning (measured best for Fig. 1).
-_PATH_CHUNK = 8
-
-
-def _segment_distance(q: FloatArray, a: FloatArray, d: FloatArray, length_sq: FloatArray,
-                      lo: FloatArray, hi: FloatArray) -> FloatArray:
-    """Distance of points q (P, 2) from the segments ``a + s d``, ``lo <= s <= hi`` (row-wise)."""
-    s = np.clip(((q[:, 0] - a[:, 0]) * d[:, 0] + (q[:, 1] - a[:, 1]) * d[:, 1]) / length_sq,
-                lo, hi)
-    return np.hypot(q[:, 0] - (a[:, 0] + s * d[:, 0]), q[:, 1] - (a[:, 1] + s * d[:, 1]))
-
-
 def path_distance(points: FloatArray, trajectory: TimedTrajectory,
                   samples_per_interval: int = 4) -> FloatArray:
-    """Distance of each point (K, 2) from the path of ``trajectory`` as a curve [m], (K,).
+    """Distance of each point (K, 2) from the path of ``trajectory`` [m], (K,).
 
-    The path is the dense polyline of its exact arcs, its end segments extended along their
-    tangents (as the controller's lane), so a point beyond an end is measured sideways.
-    The exact minimum over all segments, pruned: runs of :data:`_PATH_CHUNK` consecutive
-    segments lie in discs (centre c, radius rho); a point measures the two (unbounded) end
-    segments and, segment by segment, only the runs with ``|q - c| - rho`` at most its upper
-    bound (the nearest end segment, or ``|q - c| + rho`` of any run). Same values as measuring
-    every segment, to the last bit.
+    The lane geometry of the safety filter itself (:class:`wmr_common.lane.LanePath`, issue
+    22): the dense polyline of the exact arcs, no extension past either end (a point beyond
+    an end is measured to the end point), the exact minimum over every segment. NaN where
+    the path is a point.
     """
-    _, states = trajectory.dense(samples_per_interval)
-    xy = states[:, :2]
-    keep = np.concatenate([[True], np.hypot(*np.diff(xy, axis=0).T) > 1e-9])
-    xy = xy[keep]
     p = np.asarray(points, dtype=float).reshape(-1, 2)
-    if xy.shape[0] < 2 or p.shape[0] == 0:
-        return np.full(p.shape[0], np.nan)
-    a, d = xy[:-1], np.diff(xy, axis=0)
-    n, chunk = a.shape[0], _PATH_CHUNK
-    length_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-    lo, hi = np.zeros(n), np.ones(n)
-    lo[0], hi[-1] = -np.inf, np.inf                 # the ends continue along their tangents
-    corners = xy[np.minimum(np.arange(0, n, chunk)[:, None] + np.arange(chunk + 1), n)]
-    low, high = corners.min(axis=1), corners.max(axis=1)
-    centre, rho = 0.5 * (low + high), 0.5 * np.hypot(*(high - low).T)
-    out = np.empty(p.shape[0])
-    for k in range(0, p.shape[0], 1024):           # blocks bound the memory (K x N / chunk)
-        q = p[k:k + 1024]
-        ends = np.tile([0, n - 1], q.shape[0])
-        best = _segment_distance(np.repeat(q, 2, axis=0), a[ends], d[ends], length_sq[ends],
-                                 lo[ends], hi[ends]).reshape(-1, 2).min(axis=1)
-        to_centre = np.hypot(q[:, None, 0] - centre[None, :, 0],
-                             q[:, None, 1] - centre[None, :, 1])
-        bound = np.minimum(best, np.min(to_centre + rho, axis=1))
-        rows, runs = np.nonzero(to_centre - rho <= bound[:, None] + 1e-9)
-        seg = np.minimum(runs[:, None] * chunk + np.arange(chunk), n - 1).ravel()
-        dist = _segment_distance(np.repeat(q[rows], chunk, axis=0), a[seg], d[seg],
-                                 length_sq[seg], lo[seg], hi[seg])
-        np.minimum.at(best, rows, dist.reshape(-1, chunk).min(axis=1))
-        out[k:k + 1024] = best
+    return LanePath(trajectory, samples_per_interval).distances(p[:, 0], p[:, 1])
+
+
+def _plan_lanes(run: RunData) -> tuple[FloatArray, list[LanePath]] | None:
+    """Each plan's start of force ``s_i`` (as :func:`plan_in_force`) and lane; None: one plan."""
+    if len(run.plans) < 2:
+        return None
+    starts: list[float] = []
+    for reference_time, _ in run.plans:
+        starts.append(max([reference_time] + starts[-1:]))
+    return np.array(starts), [LanePath(traj) for _, traj in run.plans]
+
+
+def lane_distances(run: RunData, tau: FloatArray, points: FloatArray) -> FloatArray:
+    """Distance [m] of each point (K, 2) from the plan in force at its trajectory time tau.
+
+    What the safety filter enforced there: the lane of the plan it had then, the whole plan
+    (the controller's filter takes each plan whole at its switch time ``s_i``; before the
+    first switch, the first plan). A run with one plan (or none known by message, a RunData
+    made by hand) is measured against ``run.trajectory``. NaN where the plan is a point.
+    """
+    tau = np.asarray(tau, dtype=float).ravel()
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    lanes = _plan_lanes(run)
+    if lanes is None:
+        if run.trajectory is None:
+            return np.full(p.shape[0], np.nan)
+        return path_distance(p, run.trajectory)
+    starts, paths = lanes
+    which = np.maximum(np.searchsorted(starts, tau + 1e-9, side='right') - 1, 0)
+    out = np.full(p.shape[0], np.nan)
+    for i in np.unique(which):
+        rows = which == i
+        out[rows] = paths[int(i)].distances(p[rows, 0], p[rows, 1])
     return out
 
 
@@ -438,9 +434,12 @@ def tick_safety(run: RunData, lane_half_width: float | None) -> dict[str, Any]:
         out['min_obstacle_clearance'] = float(np.min(gaps))
     if lane_half_width is None or run.trajectory is None or not np.any(window):
         return out
-    h = lane_half_width - path_distance(path[window, :2], run.trajectory)
+    tau = stamps[window] - (t0 if t0 is not None else 0.0)
+    h = lane_half_width - lane_distances(run, tau, path[window, :2])
+    if not np.any(np.isfinite(h)):
+        return out                          # the plans are points: no lane
     outside = h < 0.0
-    out['min_h_lane'] = float(np.min(h))
+    out['min_h_lane'] = float(np.nanmin(h))
     out['lane_exits'] = int(outside[0]) + int(np.count_nonzero(outside[1:] & ~outside[:-1]))
     return out
 
@@ -474,12 +473,16 @@ def tracking_errors(run: RunData) -> tuple[FloatArray, FloatArray]:
 
 
 def lateral_errors(run: RunData) -> FloatArray:
-    """Lateral errors eps_lat [m] of the events in the frame of zeta'_d(t_k)."""
+    """Lateral errors eps_lat [m] of the events: the lane distance d of their poses.
+
+    The event's pose is zeta'_d(t_k) plus its tracking error (the measured pose); its
+    distance from the plan in force at t_k is the shared lane's (:func:`lane_distances`),
+    the ``d`` of the controller's ``h_cbf = r_hw - |d|``, eq. (15).
+    """
     if run.trajectory is None or run.event_time.size == 0:
         return np.zeros(0)
     desired, _ = run.trajectory.sample(run.event_time)
-    theta = desired[:, 2]
-    return -np.sin(theta) * run.event_error[:, 0] + np.cos(theta) * run.event_error[:, 1]
+    return lane_distances(run, run.event_time, desired[:, :2] + run.event_error[:, :2])
 
 
 def infer_lane_half_width(run: RunData) -> float | None:
@@ -487,7 +490,11 @@ def infer_lane_half_width(run: RunData) -> float | None:
     lateral = lateral_errors(run)
     if lateral.size == 0:
         return None
-    return float(np.median(run.event_h + np.abs(lateral)))
+    width = run.event_h + np.abs(lateral)
+    width = width[np.isfinite(width)]
+    if width.size == 0:
+        return None
+    return float(np.median(width))
 
 
 def stamp_gaps(stamps: FloatArray, label: str, ticks: float = 2.0) -> list[str]:
