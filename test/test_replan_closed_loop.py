@@ -9,8 +9,10 @@ events, no jump in the command, the robot never stops, it tracks the plan in for
 """
 
 import math
+import pathlib
 
 import numpy as np
+import pytest
 
 from wmr_common.unicycle import step_exact
 from wmr_etc_controller.controller import ControllerConfig, EtcController
@@ -116,3 +118,89 @@ def test_runner_plans_robots_in_order():
     runs = robot_runs(load_scenario(path), path, pathlib.Path('/tmp/unused'), False, 1.0)
     assert 'other_robots' not in runs[0].planner_params
     assert runs[1].planner_params['other_robots'] == ['/robot1']
+
+
+# -- issue 22 item 8: the system cases, ROS-free and deterministic, judged from ground truth --
+# The whole stack (planner session, controller with its safety shield, simulator core) in
+# wmr_bringup.replan_loop; every figure below is from the simulator's true pose.
+
+SCENARIOS = pathlib.Path(__file__).resolve().parents[1] / 'bringup_scripts' / 'scenarios'
+FIG1_LINE = {'reference.speed': 0.6, 'reference.duration': 18.0}
+HEADING_OUT = (0.0, -0.25, -0.9)  # 0.25 m right of the line, heading out of the 0.4 m lane
+
+
+@pytest.mark.parametrize('planned_from', ['robot', 'line'])
+def test_a_start_heading_out_of_the_lane_returns_and_tracks_to_the_mm(planned_from):
+    from wmr_bringup.replan_loop import planner_config, run_one_robot
+    from wmr_sim.simulator import SimulatorConfig
+
+    # 'robot': the issue's case (robot.initial_pose is the planner's start too: the plan
+    # starts by reversing); 'line': the plan is the line and the robot starts off it.
+    values = dict(FIG1_LINE, initial_pose=list(HEADING_OUT)) if planned_from == 'robot' \
+        else dict(FIG1_LINE)
+    out = run_one_robot(planner_config(values), ControllerConfig(),
+                        SimulatorConfig(initial_state=HEADING_OUT))
+    t, truth = out.t, out.truth
+    # It stays in (returns to) the lane round the plan in force, and comes back to the line.
+    assert out.lane_exits == 0 and out.min_h_lane >= 0.0, out.figures()
+    lateral = np.abs(truth[:, 1])
+    assert lateral.max() <= 0.4 + 0.1, f'{lateral.max():.3f} m from the line'
+    # Then it tracks to the mm: over the last 5 s every tick within 2 mm of the line (the
+    # reference itself) and of the plan in force at the same time (the event-triggered hold
+    # leaves about 1 mm; the issue's failure was 8.47 m), and it ends within 1 mm of the
+    # line's end, on schedule.
+    last = t >= t[-1] - 5.0
+    assert lateral[last].max() <= 2e-3, f'{1000 * lateral[last].max():.2f} mm off the line'
+    desired = out.plan.sample(np.minimum(t[last], out.plan.t[-1]))[0]
+    err = np.hypot(*(truth[last, :2] - desired[:, :2]).T)
+    assert err.max() <= 2e-3, f'{1000 * err.max():.2f} mm from the plan in force'
+    assert out.arrived and out.lateness <= 3.0, out.figures()
+    assert math.hypot(truth[-1, 0] - 0.6 * 18.0, truth[-1, 1]) <= 1e-3
+    assert out.collisions == 0 and out.chatter == 0
+
+
+@pytest.mark.parametrize('announced', [6.9, 7.0])
+def test_an_obstacle_announced_a_second_ahead_is_gone_round_and_the_end_reached(announced):
+    from wmr_bringup.replan_loop import Announcement, planner_config, run_one_robot
+    from wmr_sim.simulator import SimulatorConfig
+
+    # A clear line at 0.5 m/s; the obstacle is on it. Announced at 6.9 s the robot's disc
+    # would touch it 1.0 s later (x = 3.45 + 0.5 -> 4.4 - 0.25 - 0.2); at 7.0 s (the issue's
+    # case: 0.5 m ahead of the robot's front) 0.9 s later.
+    obstacle = (4.4, -0.05, 0.25)
+    out = run_one_robot(planner_config({'reference.speed': 0.5, 'reference.duration': 20.0}),
+                        ControllerConfig(), SimulatorConfig(), [obstacle],
+                        [Announcement(announced, (obstacle,))])
+    truth = out.truth
+    gap = np.hypot(truth[:, 0] - obstacle[0], truth[:, 1] - obstacle[1]) - obstacle[2] - 0.2
+    assert out.collisions == 0 and gap.min() > 0.0 and out.min_clearance > 0.0, out.figures()
+    # It went round: past the obstacle, and off the line beside it.
+    beside = np.abs(truth[:, 0] - obstacle[0]) < 0.05
+    assert truth[:, 0].max() > obstacle[0] + 0.45 and beside.any()
+    assert np.abs(truth[beside, 1] - obstacle[1]).min() > obstacle[2] + 0.2
+    # And reached the end of the line within 3 s of its schedule.
+    assert out.arrived and out.lateness <= 3.0, out.figures()
+    assert math.hypot(truth[-1, 0] - 10.0, truth[-1, 1]) <= 0.1
+    assert out.lane_exits == 0, out.figures()
+    assert [r.outcome for r in out.replans if r.reason == 'new obstacles'] == ['accepted']
+
+
+@pytest.mark.parametrize('scenario', ['meeting_robots', 'crossing_lanes'])
+def test_two_robots_crossing_both_arrive_without_chatter(scenario):
+    from wmr_bringup.replan_loop import run_replanning, scenario_robots
+
+    robots, world = scenario_robots(SCENARIOS / f'{scenario}.yaml')
+    assert len(robots) == 2 and robots[1].other_robots == ('robot1',)
+    outcomes = run_replanning(robots, world)
+    for robot, out in zip(robots, outcomes):
+        end = robot.planner.reference.sample(robot.planner.reference.duration)[0][0]
+        assert out.arrived and out.lateness <= 3.0, (out.name, out.figures())
+        assert math.hypot(*(out.truth[-1, :2] - end[:2])) <= 0.1, out.name
+        assert out.chatter == 0 and out.longest_event_run <= 0.5, (out.name, out.figures())
+        assert out.update_reduction >= 0.9, (out.name, out.figures())
+        assert out.collisions == 0 and out.robot_collisions == 0, out.name
+        assert out.lane_exits == 0 and not out.stalls, (out.name, out.figures())
+    # Their discs never touch (ground truth at the common ticks).
+    n = min(o.t.size for o in outcomes)
+    a, b = (o.truth[:n, :2] for o in outcomes)
+    assert np.hypot(*(a - b).T).min() > 0.4

@@ -1,0 +1,146 @@
+"""The ROS-free replanning loop (issue 22 item 6): solve time in simulated time, stalls, arrival.
+
+Every check is against an independent oracle: the simulator's ground truth (its true pose
+and collision count), the planner session's own records, or a recomputation here.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from wmr_bringup.replan_loop import (Announcement, event_runs, LoopSettings, planner_config,
+                                     run_one_robot)
+from wmr_common.unicycle import ActuatorLimits
+from wmr_etc_controller.controller import ControllerConfig
+from wmr_etc_controller.records import EventRecord
+from wmr_sim.simulator import SimulatorConfig
+
+OBSTACLE = (4.4, -0.05, 0.25)
+PERIOD = 0.01  # odometry period of the loop (2 physics steps of 5 ms)
+
+
+def _line(speed=0.5, duration=20.0, **changes):
+    return planner_config({'reference.speed': speed, 'reference.duration': duration},
+                          **changes)
+
+
+def _announced(settings=None, at=6.9):
+    return run_one_robot(_line(), ControllerConfig(), SimulatorConfig(), [OBSTACLE],
+                         [Announcement(at, (OBSTACLE,))], settings)
+
+
+def test_a_clear_run_ends_at_arrival_not_at_a_fixed_time():
+    out = run_one_robot(_line(duration=10.0), ControllerConfig(), SimulatorConfig())
+    assert out.arrived and out.schedule == pytest.approx(10.0)
+    # The run stops at the first tick at or after the schedule within 0.1 m of the end.
+    assert out.t[-1] == pytest.approx(out.arrival_time)
+    assert out.arrival_time == pytest.approx(10.0, abs=PERIOD)
+    end = np.array([5.0, 0.0])
+    assert np.hypot(*(out.truth[-1, :2] - end)) <= 0.1
+    assert out.final_distance == pytest.approx(np.hypot(*(out.truth[-1, :2] - end)))
+    assert out.lateness == pytest.approx(out.arrival_time - 10.0)
+    assert out.collisions == 0 and out.lane_exits == 0 and not out.stalls
+    assert [r.outcome for r in out.replans] == ['first']
+    assert out.update_reduction == pytest.approx(1.0 - len(out.events) / out.t.size)
+
+
+def test_an_announcement_replans_and_the_plan_arrives_after_its_solve_time():
+    out = _announced()
+    first, replan = out.replans
+    assert first.outcome == 'first'
+    assert replan.reason == 'new obstacles' and replan.outcome == 'accepted', replan
+    assert replan.requested == pytest.approx(6.9) and replan.started == pytest.approx(6.9)
+    assert replan.cost > 0.0 and replan.ready == pytest.approx(replan.started + replan.cost)
+    # The controller switches at the first tick at or after both the switch time and the
+    # plan's publication.
+    switch = [e for e in out.events if e.reason in ('replan', 'infeasible')
+              and e.stamp >= replan.started]
+    take = max(replan.ready, replan.switch)
+    assert switch and take - 1e-9 <= switch[0].stamp < take + PERIOD + 1e-9
+    assert out.collisions == 0 and out.min_clearance > 0.0
+    assert out.arrived and out.lateness <= 3.0
+
+
+def test_the_solve_time_is_simulated_time_a_slow_solve_switches_late():
+    fast = _announced()
+    slow = _announced(LoopSettings(solve_per_iteration=0.05))
+    r_fast, r_slow = fast.replans[1], slow.replans[1]
+    assert r_slow.cost > r_fast.cost
+    assert r_slow.ready > r_slow.switch, 'the slow solve must miss its switch time'
+    assert 'missed its switch time' in r_slow.message
+    switch = [e for e in slow.events if e.reason in ('replan', 'infeasible')
+              and e.stamp >= r_slow.started]
+    assert r_slow.ready - 1e-9 <= switch[0].stamp < r_slow.ready + PERIOD + 1e-9
+
+
+def test_the_model_cost_is_reproducible_to_the_bit():
+    a, b = _announced(), _announced()
+    assert [r.cost for r in a.replans] == [r.cost for r in b.replans]
+    assert np.array_equal(a.truth, b.truth)
+    assert [e.stamp for e in a.events] == [e.stamp for e in b.events]
+
+
+def test_the_model_cost_counts_iterations():
+    settings = LoopSettings(solve_overhead=0.002, solve_per_iteration=0.003)
+    out = _announced(settings)
+    replan = out.replans[1]
+    iterations = (replan.cost - 0.002) / 0.003
+    assert iterations == pytest.approx(round(iterations)) and iterations >= 1
+
+
+def test_a_robot_that_cannot_move_is_a_stall_replanned_from_where_it_is_and_never_arrives():
+    # The base saturates v at 0.01 m/s: the reference runs away, the odometry says ~0 m/s.
+    sim = SimulatorConfig(limits=ActuatorLimits(v_min=-0.2, v_max=0.01))
+    settings = LoopSettings(arrival_timeout=2.0)
+    out = run_one_robot(_line(duration=6.0), ControllerConfig(), sim, settings=settings)
+    assert out.stalls, 'no stall reported'
+    first = out.stalls[0][0]
+    assert first == pytest.approx(1.0, abs=2 * PERIOD), out.stalls
+    times = [t for t, _ in out.stalls]
+    assert all(b - a >= 1.0 - 1e-9 for a, b in zip(times, times[1:]))
+    stall_replans = [r for r in out.replans if 'stall' in r.reason]
+    assert stall_replans and stall_replans[0].requested == pytest.approx(first)
+    accepted = [r for r in stall_replans if r.outcome == 'accepted']
+    assert accepted and all('from the robot state' in r.message for r in accepted)
+    # A run tells the truth: not arrived, far from the end, ended by the timeout.
+    assert not out.arrived and math.isinf(out.lateness)
+    assert out.final_distance > 0.1
+    assert out.truth[-1, 0] < 0.1, 'the base moved faster than its limit'
+    assert out.t[-1] == pytest.approx(out.schedule + 2.0, abs=2 * PERIOD)
+
+
+def test_a_refused_first_plan_is_reported_and_the_robot_stays():
+    # The robot's centre is inside an obstacle: the planner refuses it.
+    config = _line(obstacles=[(0.0, 0.0, 0.5)])
+    out = run_one_robot(config, ControllerConfig(), SimulatorConfig())
+    assert [r.outcome for r in out.replans] == ['failed']
+    assert out.replans[0].message and out.planner_failures == 1
+    assert not out.arrived and out.plan is None
+
+
+def _events(stamps):
+    return [EventRecord(i, s, s, 0.0, 0.0, 0.0, 'trigger', (0.0, 0.0, 0.0), 0.4, 0.0, 0.0,
+                        0.0) for i, s in enumerate(stamps)]
+
+
+def test_event_runs_counts_runs_of_consecutive_ticks():
+    ticks = [0.0, 1.0] + [2.0 + PERIOD * k for k in range(61)] + [3.0, 3.01, 3.02, 5.0]
+    runs, longest = event_runs(_events(ticks), PERIOD, 0.5)
+    assert runs == 1 and longest == pytest.approx(0.6)
+    assert event_runs(_events(ticks), PERIOD, 0.7) == (0, pytest.approx(0.6))
+    assert event_runs(_events([0.0, 0.5, 1.0]), PERIOD, 0.0) == (0, 0.0)
+    assert event_runs([], PERIOD, 0.5) == (0, 0.0)
+
+
+def test_settings_refuse_bad_values():
+    with pytest.raises(ValueError, match='solve_cost'):
+        LoopSettings(solve_cost='wall')
+    with pytest.raises(ValueError, match='arrival_tolerance'):
+        LoopSettings(arrival_tolerance=math.nan)
+    with pytest.raises(ValueError, match='odom_every'):
+        LoopSettings(odom_every=0)
+    with pytest.raises(ValueError, match='obstacles'):
+        planner_config(obstacles=np.zeros((2, 4)))
+    assert dataclasses.replace(LoopSettings(), solve_cost='cpu').solve_cost == 'cpu'
