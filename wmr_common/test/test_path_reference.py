@@ -13,7 +13,7 @@ SPEED, OMEGA_MAX, CELL = 0.5, 1.5, 0.05
 
 
 def _staircase(steps, dx, dy, cell=CELL):
-    """A NavFn-style path: unit grid moves, one cell at a time (dx, dy in {-1, 0, 1})."""
+    """Return a NavFn-style path: unit grid moves, one cell at a time (dx, dy in {-1, 0, 1})."""
     pts, x, y = [(0.0, 0.0)], 0, 0
     for k in range(steps):
         if dx and (not dy or k % 2 == 0):

@@ -45,7 +45,7 @@ class Pose2D:
                       math.remainder(self.yaw + other.yaw, 2.0 * math.pi))
 
     def inverse(self) -> Pose2D:
-        """The inverse transform."""
+        """Return the inverse transform."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, -self.yaw)
 
@@ -154,7 +154,7 @@ class FrameBuffer:
                       math.remainder(a.yaw + w * dyaw, 2.0 * math.pi))
 
     def _to_root(self, frame: str, time: float | None) -> tuple[str, Pose2D]:
-        """The root of ``frame``'s tree and ``T_root_frame``."""
+        """Return the root of ``frame``'s tree and ``T_root_frame``."""
         pose, seen = IDENTITY, {frame}
         while frame in self._parent:
             pose = self._edge(frame, time).compose(pose)
@@ -188,5 +188,5 @@ class FrameBuffer:
 
     def transform_pose(self, target: str, source: str, pose: Pose2D,
                        time: float | None = None) -> Pose2D:
-        """A pose given in ``source``, expressed in ``target``."""
+        """Express a pose given in ``source`` in ``target``."""
         return self.lookup(target, source, time).compose(pose)

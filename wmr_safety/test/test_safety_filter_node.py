@@ -78,7 +78,7 @@ def test_commands_are_filtered_and_a_held_one_is_corrected(rclpy_context):
 
 
 def _pipeline(rclpy_context, overrides, in_type, out_type):
-    """The node with a peer that publishes odometry and commands and collects cmd_vel_out."""
+    """Start the node with a peer that publishes odometry and commands and collects cmd_vel_out."""
     node = SafetyFilterNode(context=rclpy_context, parameter_overrides=overrides)
     peer = rclpy.create_node('pipeline_peer', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)

@@ -228,7 +228,7 @@ class SafetyFilterNode(Node):
         self._send((v, w))
 
     def _expire(self) -> None:
-        """The nominal command is stale: the nominal becomes zero (still filtered)."""
+        """Make the nominal zero (still filtered): the input is stale."""
         if not self._expired and self._pose is not None:
             self._expired = True
             self._send((0.0, 0.0))
@@ -270,12 +270,12 @@ class SafetyFilterNode(Node):
             self.keepalives += 1
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
-        try:
-            self._topic_obstacles = [tuple(float(v) for v in row)
-                                     for row in obstacles_from_message(msg)]
-        except ValueError as exc:
-            self.get_logger().error(f'wmr/obstacles rejected: {exc}')
-            return
+        # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
+        refused: list[str] = []
+        self._topic_obstacles = [tuple(float(v) for v in row)
+                                 for row in obstacles_from_message(msg, refused)]
+        if refused:
+            self.get_logger().error('; '.join(refused) + '; the rest is used')
         self._update_obstacles()
 
     def _on_trajectory(self, msg: Trajectory) -> None:

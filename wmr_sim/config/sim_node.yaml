@@ -40,3 +40,12 @@
     disturbance_std_v: 0.0       # [m/s] per physics step
     disturbance_std_omega: 0.0   # [rad/s] per physics step
     seed: 0                      # -1 = fresh entropy
+    publish_scan: false          # a simulated 2-D LiDAR on scan (sensor_msgs/LaserScan)
+    scan_rate: 10.0              # [Hz]; physics_rate / scan_rate a whole number
+    scan_beams: 360
+    scan_fov: 6.283185307179586  # [rad], centred ahead
+    scan_range_min: 0.05         # [m]
+    scan_range_max: 8.0          # [m]
+    scan_noise_std: 0.01         # [m]
+    scan_dropout: 0.0            # probability of a NaN beam
+    scan_offset: [0.0, 0.0, 0.0]  # [m, m, rad] base_scan in base_link

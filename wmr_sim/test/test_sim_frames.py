@@ -60,3 +60,48 @@ def test_bad_map_to_odom_settings_are_refused(rclpy_context, name, value, match)
     with pytest.raises(ParameterError, match=match):
         SimNode(context=rclpy_context, parameter_overrides=[
             Parameter('publish_map_to_odom', value=True), Parameter(name, value=value)])
+
+
+def test_scan_sees_obstacles_and_other_robots_at_their_true_positions(rclpy_context):
+    """A scan from the true pose: an obstacle ahead, another robot's disc to the left."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import LaserScan
+
+    from wmr_sim.lidar import LidarConfig
+
+    sim = SimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('publish_scan', value=True), Parameter('scan_beams', value=8),
+        Parameter('scan_noise_std', value=0.0), Parameter('scan_rate', value=20.0),
+        Parameter('scan_offset', value=[0.1, 0.0, 0.0]),
+        Parameter('initial_pose', value=[1.0, 1.0, 0.0]),
+        Parameter('obstacles', value=[4.0, 1.0, 0.5])])
+    sim._others['robot2'] = (1.1, 3.0, 0.25)           # as a peer's ground truth sets it
+    client = rclpy.create_node('scan_client', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(client)
+    executor.add_node(sim)
+    scans, statics = [], []
+    try:
+        client.create_subscription(LaserScan, 'scan', scans.append, qos_profile_sensor_data)
+        client.create_subscription(TFMessage, 'tf_static', statics.append, LATCHED)
+        deadline = time.monotonic() + 20.0      # bounds a hang only
+        while len(scans) < 2 or not statics:
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+    finally:
+        executor.shutdown()
+        client.destroy_node()
+        sim.destroy_node()
+    scan = scans[-1]
+    config = LidarConfig(beams=8)
+    assert scan.header.frame_id == 'base_scan' and len(scan.ranges) == 8
+    assert scan.angle_min == pytest.approx(config.angle_min)
+    assert scan.angle_increment == pytest.approx(config.angle_increment)
+    # Beam 4 points ahead (angle 0): the sensor at x = 1.1 sees the disc's surface at 3.5.
+    assert scan.ranges[4] == pytest.approx(2.4, abs=1e-5)
+    # Beam 6 points left (pi/2): robot2's disc from y = 1 to its surface at 2.75.
+    assert scan.ranges[6] == pytest.approx(1.75, abs=1e-5)
+    assert math.isinf(scan.ranges[0])
+    (tf,) = statics[0].transforms
+    assert (tf.header.frame_id, tf.child_frame_id) == ('base_link', 'base_scan')
+    assert tf.transform.translation.x == pytest.approx(0.1)

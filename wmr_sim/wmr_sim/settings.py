@@ -15,6 +15,7 @@ from typing import Any
 from wmr_common import conversions
 from wmr_common.parameters import DOUBLE_ARRAY, ParameterError, ParameterSpec
 from wmr_common.unicycle import ActuatorLimits
+from wmr_sim.lidar import LidarConfig
 from wmr_sim.simulator import SimulatorConfig
 
 _RATE_TOL = 1e-9
@@ -98,6 +99,23 @@ PARAMETERS = (
           'step [rad/s]', 0.0, 10.0),
     _Spec('seed', 0, 'Seed of the noise and disturbance streams, -1 = fresh entropy [1]',
           -1, 2 ** 31 - 1, read_only=True),
+    _Spec('publish_scan', False, 'Publish a simulated 2-D LiDAR on scan (sensor_msgs/'
+          'LaserScan, sensor-data QoS, frame <frame_prefix>base_scan) against every obstacle '
+          'and the other robots, with base_link -> base_scan on tf_static [bool]',
+          read_only=True),
+    _Spec('scan_rate', 10.0, 'Rate of the scans; physics_rate / scan_rate must be a whole '
+          'number [Hz]', 0.1, 1000.0, read_only=True),
+    _Spec('scan_beams', 360, 'Beams per scan [1]', 1, 100000, read_only=True),
+    _Spec('scan_fov', 6.283185307179586, 'Field of view, centred ahead [rad]', 0.0,
+          6.283185307179586, positive=True, read_only=True),
+    _Spec('scan_range_min', 0.05, 'Smallest valid range [m]', 0.0, 1000.0, read_only=True),
+    _Spec('scan_range_max', 8.0, 'Largest valid range [m]', 0.0, 1000.0, positive=True,
+          read_only=True),
+    _Spec('scan_noise_std', 0.01, 'Std of the range noise [m]', 0.0, 10.0, read_only=True),
+    _Spec('scan_dropout', 0.0, 'Probability that a beam returns NaN [1]', 0.0, 0.99,
+          read_only=True),
+    _Spec('scan_offset', [0.0, 0.0, 0.0], 'Pose of base_scan in base_link, [x, y, yaw] '
+          '[m, m, rad]', read_only=True, allowed='3 finite numbers [x, y, yaw]'),
 )
 _SPECS = {spec.name: spec for spec in PARAMETERS}
 
@@ -142,6 +160,10 @@ class NodeSettings:
     lockstep: bool = False
     #: ``(map_frame_id, (x, y, yaw))`` of the static map -> odom transform, or None.
     map_to_odom: tuple[str, tuple[float, float, float]] | None = None
+    #: The simulated LiDAR and its physics steps per scan, or None (no scan).
+    lidar: LidarConfig | None = None
+    scan_every: int = 0
+    scan_rate: float = 10.0
 
 
 def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
@@ -189,6 +211,19 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         raise _error('map_to_odom', map_to_odom)
     if values['map_frame_id'] == values['odom_frame_id'] and values['publish_map_to_odom']:
         raise _error('map_frame_id', values['map_frame_id'], 'equals odom_frame_id')
+    lidar, scan_every = None, 0
+    if values['publish_scan']:
+        scan_every = _steps_per('scan_rate', rate, float(values['scan_rate']))
+        offset = list(values['scan_offset'])
+        if len(offset) != 3 or not all(math.isfinite(a) for a in offset):
+            raise _error('scan_offset', offset)
+        try:
+            lidar = LidarConfig(int(values['scan_beams']), float(values['scan_fov']),
+                                float(values['scan_range_min']), float(values['scan_range_max']),
+                                float(values['scan_noise_std']), float(values['scan_dropout']),
+                                (float(offset[0]), float(offset[1]), float(offset[2])))
+        except ValueError as exc:
+            raise ParameterError(f'invalid scan parameters: {exc}') from None
     pose = list(values['initial_pose'])
     if len(pose) != 3 or not all(math.isfinite(a) for a in pose):
         raise _error('initial_pose', pose)
@@ -239,5 +274,6 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         lockstep=bool(values.get('lockstep', False)),
         map_to_odom=((str(values['map_frame_id']),
                       (float(map_to_odom[0]), float(map_to_odom[1]), float(map_to_odom[2])))
-                     if values['publish_map_to_odom'] else None))
+                     if values['publish_map_to_odom'] else None),
+        lidar=lidar, scan_every=scan_every, scan_rate=float(values['scan_rate']))
     return settings, config

@@ -46,14 +46,17 @@ from typing import Any, Callable
 
 from geometry_msgs.msg import TransformStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
@@ -66,7 +69,7 @@ from wmr_common.odometry_cdr import (OdometryCdrError, OdometryCdrTemplate,
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
 from wmr_interfaces.msg import ObstacleArray
-from wmr_sim import pacing, peers
+from wmr_sim import lidar, pacing, peers
 from wmr_sim.lockstep_node import LockstepMixin
 from wmr_sim.results import report_lines
 from wmr_sim.settings import NodeSettings, PARAMETERS, settings_from_parameters
@@ -90,6 +93,18 @@ _LATE_WARN = 0.1
 
 __all__ = ['main', 'NodeSettings', 'PARAMETERS', 'ParameterError', 'settings_from_parameters',
            'SimNode']
+
+
+def _static_transform(parent: str, child: str,
+                      pose: tuple[float, float, float]) -> TransformStamped:
+    """``parent -> child`` at ``pose = (x, y, yaw)``, unstamped."""
+    static = TransformStamped()
+    static.header.frame_id = parent
+    static.child_frame_id = child
+    static.transform.translation.x, static.transform.translation.y = pose[0], pose[1]
+    (static.transform.rotation.x, static.transform.rotation.y, static.transform.rotation.z,
+     static.transform.rotation.w) = conversions.yaw_to_quaternion(pose[2])
+    return static
 
 
 class SimNode(LockstepMixin, Node):
@@ -168,22 +183,31 @@ class SimNode(LockstepMixin, Node):
             self._tf_msg = TFMessage(transforms=[TransformStamped()])
             self._tf_msg.transforms[0].header.frame_id = odom_frame
             self._tf_msg.transforms[0].child_frame_id = base_frame
+        statics = []
         if s.map_to_odom is not None:
-            # As tf2_ros' StaticTransformBroadcaster: latched, on relative tf_static.
+            map_frame, offset = s.map_to_odom
+            statics.append(_static_transform(s.frame_prefix + map_frame, odom_frame, offset))
+        self._scan_pub = None
+        if s.lidar is not None:
+            scan_frame = s.frame_prefix + 'base_scan'
+            statics.append(_static_transform(base_frame, scan_frame, s.lidar.offset))
+            self._scan_pub = self.create_publisher(LaserScan, 'scan', qos_profile_sensor_data,
+                                                   event_callbacks=quiet)
+            self._scan_msg = LaserScan(**lidar.scan_fields(s.lidar, s.scan_rate))
+            self._scan_msg.header.frame_id = scan_frame
+            # Its own stream: the odometry noise and disturbance streams stay as they were.
+            seed = self._sim.config.seed
+            self._scan_rng = np.random.default_rng(None if seed is None else [seed, 25])
+        if statics:
+            # As tf2_ros' StaticTransformBroadcaster: one latched message on tf_static.
             self._tf_static_pub = self.create_publisher(
                 TFMessage, 'tf_static', QoSProfile(
                     depth=1, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.TRANSIENT_LOCAL))
-            map_frame, (mx, my, myaw) = s.map_to_odom
-            static = TransformStamped()
-            static.header.stamp = self.get_clock().now().to_msg()
-            static.header.frame_id = s.frame_prefix + map_frame
-            static.child_frame_id = odom_frame
-            static.transform.translation.x, static.transform.translation.y = mx, my
-            (static.transform.rotation.x, static.transform.rotation.y,
-             static.transform.rotation.z, static.transform.rotation.w) = (
-                conversions.yaw_to_quaternion(myaw))
-            self._tf_static_pub.publish(TFMessage(transforms=[static]))
+            stamp = self.get_clock().now().to_msg()
+            for static in statics:
+                static.header.stamp = stamp
+            self._tf_static_pub.publish(TFMessage(transforms=statics))
         self._clock_msg = ClockMsg()
         self._set_covariances()
 
@@ -422,6 +446,22 @@ class SimNode(LockstepMixin, Node):
                                                                   self._clock_msg))
             if steps % odom_every == 0:
                 self._publish_odometry(steps)
+            if self._scan_pub is not None and steps % self._settings.scan_every == 0:
+                self._publish_scan(steps)
+
+    def _publish_scan(self, steps: int) -> None:
+        """Cast a scan from the true pose against the world and the other robots."""
+        sim = self._sim
+        circles = [np.column_stack([sim.obstacle_centres(),
+                                    [o.radius for o in sim.obstacles]]).reshape(-1, 3)]
+        if self._others:
+            circles.append(np.array(list(self._others.values()), dtype=float).reshape(-1, 3))
+        ranges = lidar.cast(sim.state, np.concatenate(circles), self._settings.lidar,
+                            self._scan_rng)
+        msg = self._scan_msg
+        msg.header.stamp = conversions.time_from_ns(self.stamp_ns(steps))
+        msg.ranges = ranges.astype(np.float32)
+        self._scan_pub.publish(msg)
 
     def _publish_odometry(self, steps: int) -> None:
         """Publish odom and ground truth of the state after ``steps`` (same stamp)."""
@@ -481,20 +521,18 @@ class SimNode(LockstepMixin, Node):
                                       'unicycle ignores them')
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
-        try:
-            rows = conversions.obstacles_from_message(msg)
-        except ValueError as exc:
-            if self._throttle_obstacles.ready():
-                self.get_logger().error(f'ignored wmr/obstacles message: {exc}')
-            return
+        # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
+        good, refused = conversions.obstacle_rows_from_messages(msg.obstacles, 'wmr/obstacles')
+        if refused:
+            self.get_logger().error('; '.join(refused) + '; the rest is used')
+        rows = [tuple(row) for row in good[:, :3].tolist()]
         frame = msg.header.frame_id
         if frame and frame != self._settings.odom_frame_id and self._throttle_obstacles.ready():
             self.get_logger().warning(
                 f"wmr/obstacles in frame '{frame}', taken as '{self._settings.odom_frame_id}' "
                 f'(the sim has no transforms)')
         stamp = conversions.ns_from_time(msg.header.stamp)
-        velocities = [(float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0)))
-                      for o in msg.obstacles]
+        velocities = [tuple(row) for row in good[:, 3:5].tolist()]
         with self._lock:
             before = self._sim.obstacles
             try:
