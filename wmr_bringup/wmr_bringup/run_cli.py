@@ -12,8 +12,10 @@ import math
 from wmr_bringup import run_parameters
 
 #: Exit codes of run_scenario.py and what they mean.
-EXIT_CODES = {0: 'completed', 1: 'failed (a node died, timeout, no safe plan; --strict: a '
-              'problem or a collision)', 2: 'bad input (nothing started, DIR untouched)',
+EXIT_CODES = {0: 'completed', 1: 'failed (a node died, the recorder died: its bag recovered '
+              'and summarised INCOMPLETE, timeout, no safe plan; --strict: a problem or a '
+              'collision)', 2: 'bad input (a scenario error such as a node parameter the node '
+              'does not have; nothing started, DIR untouched)',
               130: 'interrupted (SIGINT)', 143: 'terminated (SIGTERM)'}
 
 
@@ -59,7 +61,9 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
                              '(as a component container; the recorder stays separate)')
     parser.add_argument('--strict', action='store_true',
                         help='exit 1 on any problem (intruder, odometry or physics gap, '
-                             'INCOMPLETE) or any collision (for CI)')
+                             'INCOMPLETE, unsafe start, lane exit, min h_cbf < 0, stall, '
+                             'chatter, planner failure, filter infeasible time, an end more '
+                             'than 0.1 m from the goal) or any collision (for CI)')
     return parser
 
 

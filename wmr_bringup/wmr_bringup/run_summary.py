@@ -121,7 +121,7 @@ def findings_parts(s: dict) -> list[str]:
     """
     parts = []
     goal = s.get('final_goal_distance')
-    if _defined(goal):
+    if isinstance(goal, (int, float)) and _defined(goal):
         parts.append(f'end {1000.0 * goal:.1f} mm from the goal')
     if s.get('stalls'):
         parts.append(f"STALLS {s['stalls']} ({s.get('stall_time') or 0.0:.2f} s)")

@@ -16,7 +16,9 @@ cleanly when stopped), the run did not complete (a timeout, no safe plan), or wi
 environment, or ``--out`` onto an existing run without ``--overwrite``: nothing was started
 and DIR was not touched); 130 interrupted (SIGINT), 143 terminated (SIGTERM). The bag is
 finalised and summarised in every case where a run started; an interrupted or timed-out run
-is marked INCOMPLETE in the headline, the summary and the figure title.
+is marked INCOMPLETE in the headline, the summary and the figure title. A recorder that dies
+(kill -9) is named with its signal, its bag recovered (:func:`recover_recording`, as ``bag.py
+recover``) and the recovered part summarised INCOMPLETE with the lost span; exit 1.
 """
 
 from __future__ import annotations
