@@ -14,6 +14,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
+import numpy.typing as npt
 from rosgraph_msgs.msg import Clock
 
 from wmr_common.unicycle import CircleObstacle, FloatArray, TimedTrajectory
@@ -209,50 +210,114 @@ def twist_stamped(command: Sequence[float], stamp: Time, frame_id: str) -> Twist
     return msg
 
 
-def obstacles_from_flat(values: Sequence[float]) -> FloatArray:
-    """Rows ``[x, y, R]`` from a flat list ``[x0, y0, R0, x1, y1, R1, ...]``, shape (M, 3).
+#: Columns of an obstacle row: the names a refusal gives.
+OBSTACLE_FIELDS = ('x', 'y', 'radius', 'vx', 'vy')
+
+
+def check_obstacle_rows(rows: npt.ArrayLike, source: str = 'obstacles'
+                        ) -> tuple[FloatArray, list[str]]:
+    """The one rule for an obstacle from any source (issue 22): refuse bad rows one by one.
+
+    A row ``[x, y, R(, vx, vy)]`` is kept when every value is finite and ``R > 0``; each
+    refused row gets a one-line reason naming the source, the row's index there, the field
+    and its value. Used for ``ObstacleArray`` messages, the obstacles of a ``Trajectory``
+    (or of a plan request) and the flat ``obstacles`` parameters alike.
+
+    Parameters
+    ----------
+    rows : array_like, shape (M, k), 3 <= k <= 5
+        Columns in the order of :data:`OBSTACLE_FIELDS`.
+    source : str
+        What the rows came from (e.g. 'wmr/obstacles'), for the reasons.
+
+    Returns
+    -------
+    kept : ndarray, shape (K, k)
+        The good rows, in their order.
+    refused : list of str
+        One reason per refused row.
+    """
+    arr = np.asarray(rows, dtype=float)
+    arr = arr.reshape(-1, arr.shape[-1] if arr.ndim == 2 else 3)
+    refused: list[str] = []
+    keep = np.ones(arr.shape[0], dtype=bool)
+    for i in np.flatnonzero(~(np.all(np.isfinite(arr), axis=1) & (arr[:, 2] > 0.0))):
+        row = arr[i]
+        bad = [j for j in range(arr.shape[1]) if not math.isfinite(row[j])]
+        what = ', '.join(f'{OBSTACLE_FIELDS[j]} is {row[j]!r}' for j in bad) if bad else \
+            f'radius is {row[2]!r}, not > 0'
+        refused.append(f'{source}: obstacle {i} refused ({what}; need finite values and '
+                       'radius > 0)')
+        keep[i] = False
+    return arr[keep], refused
+
+
+def obstacle_rows_from_messages(obstacles: Sequence[CircleObstacleMsg],
+                                source: str = 'obstacles') -> tuple[FloatArray, list[str]]:
+    """Rows ``[x, y, R, vx, vy]`` (K, 5) of CircleObstacle messages, bad rows refused.
+
+    ``obstacles``: an ObstacleArray's, a Trajectory's or a plan request's ``obstacles``.
+    Messages from before ``vx, vy`` give zeros. The rule and the reasons:
+    :func:`check_obstacle_rows`.
+    """
+    rows = [(float(o.x), float(o.y), float(o.radius), float(getattr(o, 'vx', 0.0)),
+             float(getattr(o, 'vy', 0.0))) for o in obstacles]
+    return check_obstacle_rows(np.array(rows, dtype=float).reshape(-1, 5), source)
+
+
+def _refuse(refused: list[str] | None, reasons: list[str]) -> None:
+    """Give the reasons to the caller's list, or raise them (no caller loses a row unsaid)."""
+    if refused is not None:
+        refused.extend(reasons)
+    elif reasons:
+        raise ValueError('; '.join(reasons))
+
+
+def obstacles_from_flat(values: Sequence[float], refused: list[str] | None = None,
+                        source: str = 'obstacles') -> FloatArray:
+    """Rows ``[x, y, R]`` from a flat list ``[x0, y0, R0, x1, y1, R1, ...]``, shape (K, 3).
+
+    Bad rows (:func:`check_obstacle_rows`) are left out with their reasons appended to
+    ``refused``; without a list they raise (a parameter set is refused whole, naming them).
 
     Raises
     ------
     ValueError
-        If the length is not a multiple of 3, a value is not finite or a radius is not > 0.
+        If the length is not a multiple of 3; a bad row when ``refused`` is None.
     """
     flat = np.asarray(list(values), dtype=float)
     if flat.size % 3:
         raise ValueError(f'obstacles must hold triples [x, y, R, ...], got {flat.size} values')
-    rows = flat.reshape(-1, 3)
-    _check_rows(rows)
+    rows, reasons = check_obstacle_rows(flat.reshape(-1, 3), source)
+    _refuse(refused, reasons)
     return rows
 
 
-def obstacles_from_message(msg: ObstacleArray) -> FloatArray:
-    """Rows ``[x, y, R]`` of a ``wmr_interfaces/ObstacleArray``, shape (M, 3).
+def obstacles_from_message(msg: ObstacleArray, refused: list[str] | None = None,
+                           source: str = 'wmr/obstacles') -> FloatArray:
+    """Rows ``[x, y, R]`` of a ``wmr_interfaces/ObstacleArray``, shape (K, 3).
+
+    Bad rows (any of x, y, R, vx, vy not finite, R <= 0) are left out, their reasons
+    appended to ``refused``; without a list they raise. The kept rows are those of
+    :func:`obstacle_velocities_from_message`, row for row.
 
     Raises
     ------
     ValueError
-        If a value is not finite or a radius is not > 0.
+        A bad row, when ``refused`` is None.
     """
-    rows = np.array([(o.x, o.y, o.radius) for o in msg.obstacles], dtype=float).reshape(-1, 3)
-    _check_rows(rows)
-    return rows
+    rows, reasons = obstacle_rows_from_messages(msg.obstacles, source)
+    _refuse(refused, reasons)
+    return rows[:, :3]
 
 
 def obstacle_velocities_from_message(msg: ObstacleArray) -> FloatArray:
-    """Velocities ``[vx, vy]`` of the obstacles of an ``ObstacleArray``, shape (M, 2) [m/s].
+    """Velocities ``[vx, vy]`` of the good obstacles of an ``ObstacleArray``, (K, 2) [m/s].
 
+    The rows :func:`obstacles_from_message` keeps (its reasons are not repeated here).
     Messages recorded before ``CircleObstacle`` had ``vx, vy`` give zeros (still obstacles).
-
-    Raises
-    ------
-    ValueError
-        If a value is not finite.
     """
-    rows = np.array([(float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0)))
-                     for o in msg.obstacles], dtype=float).reshape(-1, 2)
-    if not np.all(np.isfinite(rows)):
-        raise ValueError('obstacle velocities must be finite')
-    return rows
+    return obstacle_rows_from_messages(msg.obstacles)[0][:, 3:5]
 
 
 def obstacles_to_message(obstacles: Sequence[CircleObstacle] | FloatArray,
@@ -270,12 +335,3 @@ def obstacles_to_message(obstacles: Sequence[CircleObstacle] | FloatArray,
         msg.obstacles.append(CircleObstacleMsg(x=float(x), y=float(y), radius=float(r),
                                                vx=float(vx), vy=float(vy)))
     return msg
-
-
-def _check_rows(rows: FloatArray) -> None:
-    if not np.all(np.isfinite(rows)):
-        raise ValueError('obstacle values must be finite')
-    bad = np.flatnonzero(rows[:, 2] <= 0.0)
-    if bad.size:
-        raise ValueError(f'obstacle radius must be > 0, got {rows[bad[0], 2]} '
-                         f'(obstacle {bad[0]})')
