@@ -244,8 +244,8 @@ def check_obstacle_rows(rows: npt.ArrayLike, source: str = 'obstacles'
     for i in np.flatnonzero(~(np.all(np.isfinite(arr), axis=1) & (arr[:, 2] > 0.0))):
         row = arr[i]
         bad = [j for j in range(arr.shape[1]) if not math.isfinite(row[j])]
-        what = ', '.join(f'{OBSTACLE_FIELDS[j]} is {row[j]!r}' for j in bad) if bad else \
-            f'radius is {row[2]!r}, not > 0'
+        what = ', '.join(f'{OBSTACLE_FIELDS[j]} is {float(row[j])}' for j in bad) if bad \
+            else f'radius is {float(row[2])}, not > 0'
         refused.append(f'{source}: obstacle {i} refused ({what}; need finite values and '
                        'radius > 0)')
         keep[i] = False
