@@ -49,6 +49,7 @@ def _decoder(channel):
 
 def test_client_subscribes_decodes_and_leaves_without_disturbing(rclpy_context, tmp_path):
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
     node = rclpy.create_node('live_publishers', context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
@@ -80,29 +81,55 @@ def test_client_subscribes_decodes_and_leaves_without_disturbing(rclpy_context, 
             client.send(json.dumps({'op': 'subscribe', 'subscriptions': [
                 {'id': 1, 'channelId': channels['/odom']['id']},
                 {'id': 2, 'channelId': channels['/wmr/events']['id']}]}))
-            time.sleep(0.5)
             decode = {1: ('/odom', _decoder(channels['/odom'])),
                       2: ('/wmr/events', _decoder(channels['/wmr/events']))}
+
+            def receive(timeout=30.0):
+                data = client.recv(timeout=timeout)
+                if isinstance(data, bytes) and data[0] == 0x01:
+                    sub_id, _log_time = struct.unpack_from('<IQ', data, 1)
+                    topic, decoder = decode[sub_id]
+                    return topic, decoder(data[13:])
+                return None, None
+
+            # The subscriptions are in force once a probe came through on each channel
+            # (probes every 50 ms until then; the timeout only bounds a hang).
+            probed, deadline = set(), time.monotonic() + 60.0
+            while probed != {'/odom', '/wmr/events'} and time.monotonic() < deadline:
+                probe = Odometry()
+                probe.pose.pose.position.x = -1.0
+                pub_odom.publish(probe)
+                pub_events.publish(TriggerEvent(index=1000, reason='probe'))
+                executor.spin_once(timeout_sec=0.05)
+                try:
+                    while True:
+                        topic, _ = receive(0.0)
+                        if topic is None:
+                            break
+                        probed.add(topic)
+                except TimeoutError:
+                    pass
+            assert probed == {'/odom', '/wmr/events'}, probed
             for k in range(20):
                 odom = Odometry()
                 odom.pose.pose.position.x = 0.1 * k
                 pub_odom.publish(odom)
                 pub_events.publish(TriggerEvent(index=k, reason='trigger'))
                 executor.spin_once(timeout_sec=0.02)
-            deadline = time.monotonic() + 10.0
+            deadline = time.monotonic() + 60.0
             while time.monotonic() < deadline and min(len(v) for v in got.values()) < 20:
-                data = client.recv(timeout=5)
-                if isinstance(data, bytes) and data[0] == 0x01:
-                    sub_id, _log_time = struct.unpack_from('<IQ', data, 1)
-                    topic, decoder = decode[sub_id]
-                    got[topic].append(decoder(data[13:]))
+                topic, message = receive()
+                if topic == '/odom' and message.pose.pose.position.x != -1.0:
+                    got[topic].append(message)
+                elif topic == '/wmr/events' and message.reason != 'probe':
+                    got[topic].append(message)
         # the client has left in the middle of the run
         for k in range(20, 30):
             pub_events.publish(TriggerEvent(index=k, reason='after'))
             executor.spin_once(timeout_sec=0.02)
-        deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
+        # In the recorder's reader once acknowledged (it drains that on SIGINT).
+        assert pub_events.wait_for_all_acked(Duration(seconds=30.0))
+        executor.spin_once(timeout_sec=0.05)
         assert proc.poll() is None, proc.stderr.read()
     finally:
         proc.send_signal(2)
@@ -112,8 +139,8 @@ def test_client_subscribes_decodes_and_leaves_without_disturbing(rclpy_context, 
         [0.1 * k for k in range(20)])
     assert [m.index for m in got['/wmr/events']] == list(range(20))
     reader = BagReader(bag)
-    events = [reader.decode(m).index for m in reader.messages(['/wmr/events'])]
-    assert events == list(range(30))              # the bag has all, before and after
+    events = [reader.decode(m) for m in reader.messages(['/wmr/events'])]
+    assert [e.index for e in events if e.reason != 'probe'] == list(range(30))   # all of them
 
 
 def test_port_in_use_is_exit_2_and_nothing_recorded(tmp_path):

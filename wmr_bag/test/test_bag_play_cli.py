@@ -135,9 +135,18 @@ def test_split_bag_plays_whole_and_sigint_is_130(rclpy_context, tmp_path):
         listener.close()
     assert proc.returncode == 0, err
     assert [d for _, d in listener.got['/odom']] == [f'/odom {k}' for k in range(40)]
+    # SIGINT while the replay waits for its second message (30 s later): once the first has
+    # arrived, the player is in its replay loop whatever the machine's load.
     long_bag = _bag(tmp_path / 'long', count=3, period=30.0)
-    proc = _play(long_bag)
-    time.sleep(3.0)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    listener = _Listener(rclpy_context, ['/odom'])
+    proc = _play(long_bag, '--topics', '/odom', '--wait-for-subscribers', '60')
+    try:
+        listener.spin(60.0, until=lambda: listener.got['/odom'])
+        assert [d for _, d in listener.got['/odom']] == ['/odom 0']
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
     assert proc.returncode == 130, err

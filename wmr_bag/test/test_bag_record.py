@@ -189,7 +189,14 @@ time.sleep(30)
 
 
 def test_kill_9_of_the_recorder_then_recover(ros_domain, tmp_path):
-    """Everything received longer than the flush interval before SIGKILL is recovered."""
+    """Everything received longer than the flush interval before SIGKILL is recovered.
+
+    Real time because it is the recorder process under DDS traffic, killed from outside. The
+    recorder's receipt times are not known here, so "received" is bounded by the publisher's
+    send times plus 0.2 s of delivery and scheduling slack: a recorder starved for longer than
+    that just before the kill would fail it. The flush rule itself is asserted without that
+    slack on a virtual clock (test_bag_writer.py, test_kill_9_then_recover_...).
+    """
     flush = 0.5
     bag = tmp_path / 'killed'
     recorder = _start_recorder(bag, 'wmr/events', '--flush-interval', str(flush),

@@ -85,6 +85,7 @@ def _record(bag, *args):
 def test_topics_option_positional_form_overrides_and_split(rclpy_context, tmp_path):
     """--topics /a /b and the positional form record the same; -d splits; all readers agree."""
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import ReliabilityPolicy
     node = rclpy.create_node('cli_publishers', context=rclpy_context)
@@ -110,7 +111,10 @@ def test_topics_option_positional_form_overrides_and_split(rclpy_context, tmp_pa
             for name, pub in pubs.items():
                 pub.publish(String(data=f'{name} {k}'))
             _spin_until(executor, lambda: False, 0.1)
-        time.sleep(0.5)
+        # Every sample in the reliable readers once acknowledged (the best-effort reader of
+        # /a got it in the same writes); the recorders drain their readers on SIGINT.
+        for pub in pubs.values():
+            assert pub.wait_for_all_acked(Duration(seconds=30.0))
     finally:
         results = {}
         for key, proc in procs.items():

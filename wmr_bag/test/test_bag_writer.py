@@ -2,9 +2,9 @@
 
 import os
 import pathlib
+import signal
 import subprocess
 import sys
-import time
 import warnings
 
 from geometry_msgs.msg import Twist
@@ -252,40 +252,44 @@ def test_read_only_target_is_a_clear_error(tmp_path, monkeypatch):
     assert str(tmp_path / 'ro') in str(err.value)
 
 
+# The writer on a virtual clock (wmr_bag.writer's ``time`` replaced): a message every 5 ms of
+# it, then the process kills itself with SIGKILL. Which messages were flushed by then is
+# decided by the writer's flush rule alone, not by how the machine scheduled the process.
 _KILL_SCRIPT = r'''
-import sys, time
+import os, signal, sys, types
 from rclpy.serialization import serialize_message
 from wmr_interfaces.msg import TriggerEvent
-from wmr_bag.writer import BagWriter
-w = BagWriter(sys.argv[1], flush_interval=float(sys.argv[2]))
+import wmr_bag.writer
+clock = [1000.0]
+wmr_bag.writer.time = types.SimpleNamespace(monotonic=lambda: clock[0])
+w = wmr_bag.writer.BagWriter(sys.argv[1], flush_interval=float(sys.argv[2]))
 w.add_topic('/e', 'wmr_interfaces/msg/TriggerEvent')
-k = 0
-while True:
-    stamp = time.time_ns()
+for k in range(int(sys.argv[3])):
+    clock[0] += 0.005
+    stamp = int(round(clock[0] * 1e9))
     w.write('/e', serialize_message(TriggerEvent(index=k)), stamp)
     print(k, stamp, flush=True)
-    k += 1
-    time.sleep(0.005)
+print('KILL', int(round(clock[0] * 1e9)), flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
 '''
 
 
 def test_kill_9_then_recover_keeps_all_older_than_flush_interval(tmp_path):
     flush = 0.3
     bag = tmp_path / 'killed'
-    proc = subprocess.Popen([sys.executable, '-c', _KILL_SCRIPT, str(bag), str(flush)],
+    proc = subprocess.Popen([sys.executable, '-c', _KILL_SCRIPT, str(bag), str(flush), '300'],
                             stdout=subprocess.PIPE, text=True)
-    written = []
     try:
-        deadline = time.monotonic() + 30.0
-        while len(written) < 300 and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            written.append(tuple(int(x) for x in line.split()))
+        out, _ = proc.communicate(timeout=120)
     finally:
-        kill_time = time.time_ns()
-        proc.kill()
-        proc.wait()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL, out
+    *rows, kill = [line.split() for line in out.splitlines()]
+    written = [(int(k), int(stamp)) for k, stamp in rows]
+    assert kill[0] == 'KILL'
+    kill_time = int(kill[1])
     assert len(written) >= 300, 'writer subprocess did not run'
     assert not (bag / 'metadata.yaml').exists()
     with warnings.catch_warnings(record=True) as caught:
@@ -299,8 +303,10 @@ def test_kill_9_then_recover_keeps_all_older_than_flush_interval(tmp_path):
     with AnyReader([bag], default_typestore=get_typestore(Stores.EMPTY)) as reader:
         for conn, stamp, raw in reader.messages():
             got[reader.deserialize(raw, conn.msgtype).index] = stamp
-    older = [k for k, stamp in written if stamp < kill_time - int(flush * 1e9) - 5 * 10**7]
-    assert older, 'nothing older than the flush interval'
+    # Flushed at the first write at least flush_interval after the last flush (one write
+    # period, 5 ms, late at most): everything older than that at the kill is on disk.
+    older = [k for k, stamp in written if stamp < kill_time - int(flush * 1e9) - 5 * 10**6]
+    assert len(older) >= 300 - (flush + 0.005) / 0.005 - 1, len(older)
     missing = [k for k in older if k not in got]
     assert not missing, f'{len(missing)} messages older than the flush interval were lost'
     assert all(got[k] == stamp for k, stamp in written if k in got)
