@@ -44,8 +44,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import String, UInt64MultiArray
 
 from wmr_common import conversions as common_conv
-from wmr_common.conversions import (obstacle_velocities_from_message, obstacles_from_flat,
-                                    obstacles_from_message, time_from_ns)
+from wmr_common.conversions import (obstacle_rows_from_messages, obstacles_from_flat,
+                                    time_from_ns)
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import OdometryCdrError, pose_from_odometry_cdr
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
@@ -403,13 +403,12 @@ class ControllerNode(Node):
         self.controller.set_obstacles(source, rows, stamp)
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
-        try:
-            rows = [(float(x), float(y), float(r), float(vx), float(vy)) for (x, y, r), (vx, vy)
-                    in zip(obstacles_from_message(msg), obstacle_velocities_from_message(msg))]
-        except ValueError as exc:
-            self.get_logger().error(f'wmr/obstacles rejected: {exc}; keeping the previous '
-                                    'obstacles', throttle_duration_sec=2.0)
-            return
+        # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
+        good, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/obstacles')
+        if refused:
+            self.get_logger().error('; '.join(refused) + '; the rest is used',
+                                    throttle_duration_sec=2.0)
+        rows = [tuple(row) for row in good.tolist()]
         # (x, y) at the header stamp (issue 12), on the odometry clock; unstamped: still, at 0.
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         self._set_obstacles('wmr/obstacles', rows, stamp if stamp > 0.0 else None)
@@ -437,19 +436,17 @@ class ControllerNode(Node):
                 self._set_state(f'fault: trajectory rejected: {exc}')
             return
         self._frame_id = msg.header.frame_id or 'odom'
-        rows = [(float(o.x), float(o.y), float(o.radius), float(getattr(o, 'vx', 0.0)),
-                 float(getattr(o, 'vy', 0.0))) for o in msg.obstacles]
-        bad = [row for row in rows if not (all(map(math.isfinite, row)) and row[2] > 0.0)]
-        if bad:
-            self.get_logger().error(f'wmr/trajectory: ignoring invalid obstacle(s) {bad} (need '
-                                    'finite x, y and radius > 0)')
+        good, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/trajectory')
+        if refused:
+            self.get_logger().error('; '.join(refused) + '; the rest is used')
+        rows = [tuple(row) for row in good.tolist()]
         if math.isfinite(msg.robot_radius) and msg.robot_radius > 0.0:
             self._robot_radius = float(msg.robot_radius)
         reference_time = float(getattr(msg, 'reference_time', 0.0))
         replan = reference_time > 0.0 and self.controller.state in ('tracking', 'stopped', 'done')
         # A replan's obstacles are placed at its reference time (its switch time), on the
         # running reference clock; a first plan's at reference time 0.
-        self._set_obstacles('trajectory', [row for row in rows if row not in bad],
+        self._set_obstacles('trajectory', rows,
                             self.controller.t0 + reference_time if replan else None)
         if replan:
             # A replan (issue 12): switch at its reference time, on the running clock.

@@ -43,7 +43,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from visualization_msgs.msg import MarkerArray
 
-from wmr_common.conversions import (ns_from_time, obstacle_velocities_from_message,
+from wmr_common.conversions import (ns_from_time, obstacle_rows_from_messages,
                                     obstacles_from_message, time_from_ns)
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import OdometryCdrError, planar_pose_from_odometry_cdr
@@ -342,12 +342,10 @@ class PlannerNode(Node):
                     self._wake.notify()
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
-        try:
-            obstacles = np.column_stack([obstacles_from_message(msg),
-                                         obstacle_velocities_from_message(msg)])
-        except ValueError as exc:
-            self.get_logger().error(f'ignoring wmr/obstacles: {exc}')
-            return
+        # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
+        obstacles, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/obstacles')
+        if refused:
+            self.get_logger().error('; '.join(refused) + '; the rest is used')
         stamp = ns_from_time(msg.header.stamp) or self._now_ns()
         with self._lock:
             still = not np.any(obstacles[:, 3:5]) and not np.any(self._obstacles[:, 3:5])
@@ -492,13 +490,17 @@ class PlannerNode(Node):
                          response: PlanTrajectory.Response) -> PlanTrajectory.Response:
         with self._lock:
             config, reference, obstacles = self._config, self._reference, self._obstacles
+        refused: list[str] = []       # bad obstacle rows: refused one by one, the rest used
         try:
             if request.reference.poses:
                 speed = request.nominal_speed if request.nominal_speed > 0.0 \
                     else config.nominal_speed
                 reference = conversions.path_to_reference(request.reference, speed)
             if request.use_obstacles:
-                obstacles = obstacles_from_message(ObstacleArray(obstacles=request.obstacles))
+                obstacles = obstacles_from_message(ObstacleArray(obstacles=request.obstacles),
+                                                   refused, 'wmr/plan request')
+                if refused:
+                    self.get_logger().error('; '.join(refused) + '; the rest is used')
             if reference is None:
                 raise PlanningError('no reference: give one in the request or configure one')
             result = self._solve(config, reference, obstacles)
@@ -517,7 +519,7 @@ class PlannerNode(Node):
             self._publish(Outcome(Plan(result, 0.0), self._now_ns(), (), (), obstacles),
                           config, obstacles)
         response.success = True
-        response.message = result.summary()
+        response.message = '; '.join(refused + [result.summary()])
         response.trajectory = conversions.trajectory_message(
             result, obstacles, config.robot_radius, config.margin, config.frame_id,
             self.get_clock().now().to_msg())
