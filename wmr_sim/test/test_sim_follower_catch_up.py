@@ -39,10 +39,11 @@ def test_follower_runs_the_steps_it_owes_after_a_late_clock(rclpy_context):
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(Odometry, 'odom', odom.append, RELIABLE)
 
-        def spin(seconds):
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
+        def spin_until(predicate, seconds=30.0):
+            end = time.monotonic() + seconds         # bounds a hang only
+            while time.monotonic() < end and not predicate():
                 executor.spin_once(timeout_sec=0.002)
+            return predicate()
 
         def advance(seconds, step_ns=10_000_000):
             nonlocal t_ns
@@ -52,23 +53,21 @@ def test_follower_runs_the_steps_it_owes_after_a_late_clock(rclpy_context):
                 for _ in range(3):
                     executor.spin_once(timeout_sec=0.002)
 
-        end = time.monotonic() + 10.0
-        while time.monotonic() < end and not (clock.get_subscription_count()
-                                              and cmd.get_subscription_count()):
-            executor.spin_once(timeout_sec=0.01)
+        assert spin_until(lambda: clock.get_subscription_count()
+                          and cmd.get_subscription_count())
         advance(0.2)
         twist = Twist()
         twist.linear.x = 0.5
         cmd.publish(twist)
-        end = time.monotonic() + 5.0
-        while time.monotonic() < end and sim.simulator.command != (0.5, 0.0):
-            executor.spin_once(timeout_sec=0.01)
+        assert spin_until(lambda: sim.simulator.command == (0.5, 0.0))
         advance(0.2)
         before = len(odom)
         # The follower sees the clock 0.6 s ahead at once (it was starved meanwhile).
         advance(0.6, step_ns=600_000_000)
         advance(0.2)
-        spin(0.2)
+        # Until the sim has published the state at the last clock reading.
+        assert spin_until(lambda: odom and conversions.ns_from_time(odom[-1].header.stamp)
+                          >= t_ns - 10_000_000)
         assert sim.dropped_steps == 0 and sim.lag_events == 0
         stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in odom[before:]])
         x = np.array([m.pose.pose.position.x for m in odom[before:]])

@@ -14,7 +14,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def _spin_until(executor, predicate, timeout=5.0):
+def _spin_until(executor, predicate, timeout=30.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not predicate():
         executor.spin_once(timeout_sec=0.01)
@@ -47,8 +47,12 @@ def test_sim_publishes_the_obstacles_it_moves(rclpy_context):
         assert _spin_until(executor, lambda: got), 'sim/obstacles never arrived (latched)'
         (o,) = got[-1].obstacles
         assert (o.x, o.y, o.radius, o.vx, o.vy) == (1.0, -3.0, 0.3, 0.5, 2.0)
-        executor.spin_once(timeout_sec=0.3)
-        time.sleep(0.3)                          # the obstacle has moved 0.6 m since
+        # Once the obstacle has moved 0.6 m since the message (0.3 s of the sim's time).
+        published = conversions.ns_from_time(got[-1].header.stamp)
+        deadline = time.monotonic() + 30.0
+        while sim.stamp_ns() - published < 300_000_000 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        assert sim.stamp_ns() - published >= 300_000_000
         _check_against_simulator(sim, got[-1])
 
         # A topic obstacle set with its own stamp and velocity replaces it, republished.

@@ -64,9 +64,11 @@ def test_recorded_tf_decodes_with_the_standard_type_and_matches_odometry(rclpy_c
                 m.header.stamp), conversions.pose_from_odometry(m)),
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         cmd = node.create_publisher(Twist, 'cmd_vel', 10)
-        end = time.monotonic() + 3.0
+        # Until 150 transforms are recorded, the command sent after the first 5 (the timeout
+        # only bounds a hang: a slow discovery cannot leave too few of them).
+        end = time.monotonic() + 60.0
         sent = False
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (sent and recorder.counts['/robot1/tf'] >= 150):
             executor.spin_once(timeout_sec=0.01)
             if not sent and recorder.counts.get('/robot1/tf', 0) > 5:
                 twist = Twist()
@@ -109,7 +111,9 @@ def test_publish_tf_false_publishes_no_tf(rclpy_context):
     sim = SimNode(context=rclpy_context, parameter_overrides=[
         Parameter('publish_tf', value=False)])
     try:
-        time.sleep(0.2)
+        deadline = time.monotonic() + 30.0       # until the graph shows the sim's odom
+        while sim.count_publishers('odom') == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert sim.count_publishers('tf') == 0 and sim.count_publishers('odom') == 1
     finally:
         sim.destroy_node()
