@@ -1,11 +1,16 @@
-"""System test: a recorder that dies is said, not hidden (issue 22 item 5).
+"""System tests: a run tells the truth (issue 22 item 5), judged from the bag's ground truth.
 
-A short scenario (a 6 s line) runs at real time with real node processes over DDS in the
-test's own ROS domain; 2.5 s into the tracking the test kills the recorder with SIGKILL (the
-bag has no summary, footer or metadata.yaml then). run_scenario must name the death and its
-signal, recover the bag, summarise the recovered part marked INCOMPLETE with the lost span,
-and exit 1, leaving no process behind. The recovered part is checked against the bag itself,
-read independently (rosbags): its last ground-truth sample and t0 from the events.
+A recorder that dies is said, not hidden. A short scenario (a 6 s line) runs at real time
+with real node processes over DDS in the test's own ROS domain; 2.5 s into the tracking the
+test kills the recorder with SIGKILL (the bag has no summary, footer or metadata.yaml then).
+run_scenario must name the death and its signal, recover the bag, summarise the recovered
+part marked INCOMPLETE with the lost span, and exit 1, leaving no process behind. The
+recovered part is checked against the bag itself, read independently (rosbags): its last
+ground-truth sample and t0 from the events.
+
+A robot whose base cannot keep up (the simulator's v_max 0.03 m/s under a 0.5 m/s
+reference, lockstep) stalls and ends far from its goal: both are found from the ground truth,
+shown in the headline, and ``--strict`` exits 1 on them.
 """
 
 import json
@@ -18,8 +23,11 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_processes, read_bag, ScenarioProcess,  # noqa: E402, I100
-                            SHORT_SCENARIO, stamp, wait_until, write_scenario)
+import numpy as np  # noqa: E402, I100
+
+from system_support import (domain_processes, read_bag, run_scenario,  # noqa: E402, I100
+                            ScenarioProcess, SHORT_SCENARIO, stamp, wait_until,
+                            write_scenario)
 
 
 def test_a_recorder_killed_mid_run_is_named_recovered_and_summarised_incomplete(
@@ -82,3 +90,40 @@ def test_a_recorder_killed_mid_run_is_named_recovered_and_summarised_incomplete(
     assert robot['ticks'] > 100 and robot['events'] == len(events)
     headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  short:')]
     assert len(headline) == 1 and 'INCOMPLETE' in headline[0], proc.output
+
+
+def test_a_robot_that_cannot_keep_up_is_a_stall_and_not_arrived_and_strict_fails(
+        ros_domain, tmp_path):
+    data = dict(SHORT_SCENARIO, obstacles=[], sim={'v_max': 0.03})
+    scenario = write_scenario(tmp_path / 'weak.yaml', data)
+    out = tmp_path / 'run'
+    code, proc = run_scenario([str(scenario), '--out', str(out), '--lockstep', '--strict'],
+                              timeout=150.0)
+    assert code == 1, proc.output
+    bag = read_bag(out / 'bag')
+    truth = [m for _, m in bag['/sim/ground_truth']]
+    t = np.array([stamp(m.header) for m in truth])
+    p = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in truth])
+    events = [m for _, m in bag['/wmr/events']]
+    t0 = min(stamp(e.header) - e.time for e in events)
+    (_, plan), = bag['/wmr/trajectory']
+    # Oracle: the reference moves at 0.5 m/s for its 6 s; the robot never reaches 0.05 m/s.
+    assert min(plan.v[:-1]) >= 0.5 - 1e-9 and plan.t[-1] == 6.0
+    tau = t - t0
+    inside = (tau >= 0.0) & (tau <= 6.0)
+    speed = np.hypot(*np.diff(p, axis=0).T) / np.diff(t)
+    assert speed[inside[1:] & inside[:-1]].max() < 0.05
+    goal = float(np.hypot(p[-1, 0] - plan.x[-1], p[-1, 1] - plan.y[-1]))
+    assert goal > 1.0
+    summary = json.loads((out / 'summary.json').read_text())
+    robot = summary['robots']['short']
+    assert robot['stalls'] == 1
+    assert abs(robot['stall_time'] - 6.0) <= 0.0105, robot['stall_time']
+    assert abs(robot['final_goal_distance'] - goal) < 1e-9
+    assert any(line.startswith('stall: the robot stood') and '(longer than 2 s)' in line
+               for line in summary['problems']), summary['problems']
+    assert any(line.startswith('not arrived:') for line in summary['problems'])
+    headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  short:')]
+    assert len(headline) == 1 and 'STALLS 1 (6.0' in headline[0], proc.output
+    assert f'end {1000.0 * goal:.1f} mm from the goal' in headline[0]
+    assert '--strict:' in proc.stderr.text and 'stall:' in proc.stderr.text
