@@ -18,7 +18,7 @@ DEMO_OUT ?= runs/fig1
 
 INTERFACE_SOURCES := $(shell find wmr_interfaces -type f -not -path '*/test/*' 2>/dev/null)
 # The ament_python packages, bottom layer first (see docs/architecture.md).
-PY_PACKAGES := wmr_common wmr_bag wmr_sim wmr_planner wmr_safety wmr_etc_controller wmr_bringup
+PY_PACKAGES := wmr_common wmr_bag wmr_sim wmr_planner wmr_safety wmr_perception wmr_etc_controller wmr_bringup
 PACKAGE_META := $(wildcard $(foreach p,$(PY_PACKAGES),$(p)/setup.py $(p)/setup.cfg $(p)/package.xml))
 
 .PHONY: all setup demo test bench bench-deps lint clean distclean help

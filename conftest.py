@@ -16,6 +16,7 @@ import wmr_bag  # noqa: F401
 import wmr_bringup  # noqa: F401
 import wmr_common  # noqa: F401
 import wmr_etc_controller  # noqa: F401
+import wmr_perception  # noqa: F401
 import wmr_planner  # noqa: F401
 import wmr_safety  # noqa: F401
 import wmr_sim  # noqa: F401, I100

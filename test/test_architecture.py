@@ -15,7 +15,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROJECT = {'wmr_interfaces', 'wmr_common', 'wmr_bag', 'wmr_sim', 'wmr_planner', 'wmr_safety',
-           'wmr_etc_controller', 'wmr_bringup'}
+           'wmr_perception', 'wmr_etc_controller', 'wmr_bringup'}
 BOTTOM = {'wmr_interfaces', 'wmr_common'}
 #: What each ament_python package may import of the project (besides itself).
 ALLOWED = {
@@ -24,6 +24,7 @@ ALLOWED = {
     'wmr_sim': BOTTOM | {'wmr_bag'},
     'wmr_planner': BOTTOM | {'wmr_bag'},
     'wmr_safety': BOTTOM,
+    'wmr_perception': BOTTOM,
     'wmr_etc_controller': BOTTOM | {'wmr_bag', 'wmr_safety'},
     'wmr_bringup': PROJECT,
 }

@@ -16,9 +16,10 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VENV = pathlib.Path(sys.prefix)
 PACKAGES = ['wmr_interfaces', 'wmr_common', 'wmr_bag', 'wmr_sim', 'wmr_planner',
-            'wmr_safety', 'wmr_etc_controller', 'wmr_bringup']
+            'wmr_safety', 'wmr_perception', 'wmr_etc_controller', 'wmr_bringup']
 EXECUTABLES = {'wmr_sim': ['sim_node'], 'wmr_planner': ['planner_node', 'plan'],
-               'wmr_safety': ['safety_filter_node'], 'wmr_etc_controller': ['controller_node']}
+               'wmr_safety': ['safety_filter_node'], 'wmr_perception': ['obstacle_tracker'],
+               'wmr_etc_controller': ['controller_node']}
 
 
 @pytest.fixture(scope='module')

@@ -10,7 +10,8 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VENV = ROOT / '.venv'
 EXECUTABLES = {'wmr_sim': ['sim_node'], 'wmr_planner': ['planner_node', 'plan'],
-               'wmr_safety': ['safety_filter_node'], 'wmr_etc_controller': ['controller_node']}
+               'wmr_safety': ['safety_filter_node'], 'wmr_perception': ['obstacle_tracker'],
+               'wmr_etc_controller': ['controller_node']}
 
 
 def test_second_setup_rebuilds_nothing():

@@ -13,6 +13,7 @@
   <exec_depend>wmr_bag</exec_depend>
   <exec_depend>wmr_planner</exec_depend>
   <exec_depend>wmr_safety</exec_depend>
+  <exec_depend>wmr_perception</exec_depend>
   <exec_depend>wmr_etc_controller</exec_depend>
   <exec_depend>wmr_sim</exec_depend>
   <exec_depend>wmr_interfaces</exec_depend>

@@ -8,7 +8,7 @@ one message object can be re-used for every sample; that keeps the per-sample co
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist, TwistStamped
@@ -335,3 +335,17 @@ def obstacles_to_message(obstacles: Sequence[CircleObstacle] | FloatArray,
         msg.obstacles.append(CircleObstacleMsg(x=float(x), y=float(y), radius=float(r),
                                                vx=float(vx), vy=float(vy)))
     return msg
+
+
+def planar_transforms(msg: Any) -> list[tuple[str, str, float, float, float, float]]:
+    """Return ``(parent, child, stamp [s], x, y, yaw)`` of each transform of a TFMessage.
+
+    For :meth:`wmr_common.frames.FrameBuffer.set_transform`; the z, roll and pitch of a
+    transform are dropped (a planar robot).
+    """
+    out = []
+    for tf in msg.transforms:
+        t, q = tf.transform.translation, tf.transform.rotation
+        out.append((tf.header.frame_id, tf.child_frame_id, ns_from_time(tf.header.stamp) * 1e-9,
+                    float(t.x), float(t.y), quaternion_to_yaw(q.x, q.y, q.z, q.w)))
+    return out

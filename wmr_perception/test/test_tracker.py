@@ -1,0 +1,137 @@
+"""The tracker's fits against brute force and closed forms, and tracks of scanned circles."""
+
+import itertools
+import math
+
+from hypothesis import given, strategies as st
+import numpy as np
+import pytest
+
+from wmr_perception.tracker import (fit_circle, kasa_fit, minimal_enclosing_circle,
+                                    ObstacleTracker, segment, TrackerConfig)
+
+
+def _brute_mec(points):
+    """Independent oracle: the smallest of all circles through 2 or 3 points that encloses all."""
+    best = math.inf
+    pts = [np.asarray(p) for p in points]
+    candidates = []
+    for a, b in itertools.combinations(pts, 2):
+        c = 0.5 * (a + b)
+        candidates.append((c, 0.5 * np.hypot(*(a - b))))
+    for a, b, c in itertools.combinations(pts, 3):
+        m = np.array([[2 * (b - a)[0], 2 * (b - a)[1]], [2 * (c - a)[0], 2 * (c - a)[1]]])
+        if abs(np.linalg.det(m)) < 1e-12:
+            continue
+        rhs = np.array([b @ b - a @ a, c @ c - a @ a])
+        centre = np.linalg.solve(m, rhs)
+        candidates.append((centre, np.hypot(*(a - centre))))
+    for centre, r in candidates:
+        if all(np.hypot(*(p - centre)) <= r + 1e-9 for p in pts):
+            best = min(best, r)
+    return best
+
+
+@given(st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=2, max_size=9))
+def test_minimal_enclosing_circle_is_the_smallest(points):
+    cx, cy, r = minimal_enclosing_circle(np.array(points))
+    assert all(math.hypot(x - cx, y - cy) <= r + 1e-9 for x, y in points)
+    assert r == pytest.approx(_brute_mec(points), abs=1e-7)
+
+
+def _arc(cx, cy, r, start, stop, n, noise=0.0, seed=0):
+    a = np.linspace(start, stop, n)
+    pts = np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a)])
+    return pts + np.random.default_rng(seed).normal(0.0, noise, pts.shape)
+
+
+def test_kasa_is_exact_on_a_circle_and_the_fit_encloses_its_points():
+    cx, cy, r, rms = kasa_fit(_arc(2.0, -1.0, 0.4, 2.0, 4.0, 20))
+    assert (cx, cy, r) == pytest.approx((2.0, -1.0, 0.4)) and rms < 1e-12
+    # A noisy partial arc seen from the origin: a circle behind the points, enclosing them.
+    pts = _arc(3.0, 0.0, 0.3, 0.6 * math.pi, 1.4 * math.pi, 25, noise=0.01)
+    fx, fy, fr = fit_circle(pts, (0.0, 0.0), TrackerConfig())
+    assert np.all(np.hypot(pts[:, 0] - fx, pts[:, 1] - fy) <= fr + 1e-12)
+    assert math.hypot(fx - 3.0, fy) < 0.05 and fr == pytest.approx(0.3, abs=0.05)
+    # A straight wall piece is not a circle: its minimal enclosing circle is used.
+    wall = np.column_stack([np.linspace(1.0, 1.5, 11), np.full(11, 2.0)])
+    wx, wy, wr = fit_circle(wall, (0.0, 0.0), TrackerConfig())
+    assert (wx, wy, wr) == pytest.approx((1.25, 2.0, 0.25))
+
+
+def test_segments_split_at_gaps_wrap_round_and_cut_walls():
+    cfg = TrackerConfig(cluster_gap=0.15, min_points=3, max_radius=0.5)
+    a = _arc(2.0, 0.0, 0.3, 2.5, 3.8, 10)
+    b = _arc(0.0, 2.0, 0.3, -2.0, -1.0, 10)
+    speck = np.array([[5.0, 5.0], [5.05, 5.0]])
+    assert [len(s) for s in segment(np.concatenate([a, speck, b]), cfg)] == [10, 10]
+    # A full-circle scan whose first and last returns are one object: wrap joins them.
+    split = np.concatenate([a[5:], b, a[:5]])
+    assert sorted(len(s) for s in segment(split, cfg, wrap=True)) == [10, 10]
+    wall = np.column_stack([np.linspace(0.0, 3.0, 61), np.full(61, 1.0)])
+    pieces = segment(wall, cfg)
+    assert len(pieces) >= 3 and all(np.hypot(*(p[-1] - p[0])) <= 1.0 for p in pieces)
+
+
+def _visible_points(pose, circle, beams=180, max_range=8.0):
+    """Independent closed form: first hits of a full-circle scan on one circle."""
+    x, y = pose
+    cx, cy, r = circle
+    angles = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    d = np.column_stack([np.cos(angles), np.sin(angles)])
+    oc = np.array([cx - x, cy - y])
+    b = d @ oc
+    disc = b * b - (oc @ oc - r * r)
+    hit = (disc >= 0) & (b - np.sqrt(np.maximum(disc, 0)) > 0)
+    t = b[hit] - np.sqrt(disc[hit])
+    t = t[t <= max_range]
+    return np.array([x, y]) + d[hit][:len(t)] * t[:, None]
+
+
+def test_a_static_obstacle_passed_by_is_tracked_and_never_shrinks():
+    tracker = ObstacleTracker(TrackerConfig(noise_std=0.01))
+    circle = (4.0, 0.6, 0.35)
+    rng = np.random.default_rng(1)
+    seen = []
+    for k in range(40):                       # 4 s at 10 Hz, driving past at 0.5 m/s
+        pose = (0.05 * k, 0.0)
+        pts = _visible_points(pose, circle)
+        pts = pts + rng.normal(0.0, 0.01, pts.shape)
+        seen.append(pts)
+        tracker.update(0.1 * k, pts, pose, wrap=True, angle_increment=2 * math.pi / 180)
+        rows = tracker.obstacles(0.1 * k)
+        if k >= 1:
+            assert len(rows) == 1
+            x, y, r = rows[0, :3]
+            recent = np.concatenate(seen[-20:])    # memory 2 s
+            assert np.all(np.hypot(recent[:, 0] - x, recent[:, 1] - y) <= r + 1e-9)
+    x, y, r, vx, vy = tracker.obstacles(3.9)[0]
+    assert math.hypot(x - 4.0, y - 0.6) < 0.05
+    assert r >= 0.35 - 0.01
+    assert math.hypot(vx, vy) < 0.05
+
+
+def test_a_crossing_obstacle_gets_its_velocity_and_an_unseen_one_expires():
+    tracker = ObstacleTracker(TrackerConfig(track_timeout=0.5))
+    for k in range(40):
+        t = 0.1 * k
+        circle = (3.0, -2.0 + 0.2 * t, 0.3)    # crossing at 0.2 m/s
+        tracker.update(t, _visible_points((0.0, 0.0), circle), (0.0, 0.0), wrap=True,
+                       angle_increment=2 * math.pi / 180)
+    x, y, r, vx, vy = tracker.obstacles(3.9)[0]
+    assert vx == pytest.approx(0.0, abs=0.03) and vy == pytest.approx(0.2, abs=0.03)
+    assert y == pytest.approx(-2.0 + 0.2 * 3.9, abs=0.05)
+    tracker.update(4.0, np.zeros((0, 2)), (0.0, 0.0))
+    assert len(tracker.obstacles(4.0)) == 1                 # not seen for 0.1 s: kept
+    tracker.update(4.6, np.zeros((0, 2)), (0.0, 0.0))
+    assert len(tracker.obstacles(4.6)) == 0                 # 0.7 s > track_timeout: gone
+
+
+@pytest.mark.parametrize('changes, match', [
+    ({'gate': 0.0}, 'gate'), ({'velocity_span': 0.0}, 'velocity_span'),
+    ({'min_hits': 0}, 'min_hits'),
+    ({'noise_std': -1.0}, 'noise_std'),
+])
+def test_bad_settings_are_refused(changes, match):
+    with pytest.raises(ValueError, match=match):
+        TrackerConfig(**changes)

@@ -1,0 +1,114 @@
+"""obstacle_tracker with real rclpy: scans become obstacles in the planning frame, or not."""
+
+import math
+import time
+
+from geometry_msgs.msg import TransformStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import LaserScan
+from tf2_msgs.msg import TFMessage
+
+from wmr_interfaces.msg import ObstacleArray
+from wmr_perception.tracker_node import TrackerNode
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+BEAMS = 360
+
+
+def _ranges(sensor, circle):
+    """Independent closed form: the range of each beam of a full scan to one circle."""
+    sx, sy, syaw = sensor
+    cx, cy, r = circle
+    angles = syaw - math.pi + 2 * math.pi / BEAMS * np.arange(BEAMS)
+    dx, dy = np.cos(angles), np.sin(angles)
+    b = dx * (cx - sx) + dy * (cy - sy)
+    disc = b * b - ((cx - sx) ** 2 + (cy - sy) ** 2 - r * r)
+    t = b - np.sqrt(np.maximum(disc, 0.0))
+    return np.where((disc >= 0) & (t > 0), t, np.inf)
+
+
+def _scan(stamp, frame, ranges):
+    msg = LaserScan()
+    msg.header.stamp, msg.header.frame_id = stamp, frame
+    msg.angle_min, msg.angle_increment = -math.pi, 2 * math.pi / BEAMS
+    msg.angle_max = msg.angle_min + (BEAMS - 1) * msg.angle_increment
+    msg.range_min, msg.range_max = 0.05, 8.0
+    msg.ranges = ranges.astype(np.float32).tolist()
+    return msg
+
+
+def test_scans_become_obstacles_in_the_planning_frame(rclpy_context):
+    node = TrackerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('min_hits', value=2)])
+    peer = rclpy.create_node('tracker_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    got = []
+    peer.create_subscription(ObstacleArray, 'wmr/perceived_obstacles', got.append, LATCHED)
+    scan_pub = peer.create_publisher(LaserScan, 'scan', qos_profile_sensor_data)
+    odom_pub = peer.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
+    static_pub = peer.create_publisher(TFMessage, 'tf_static', LATCHED)
+
+    def spin_until(predicate, timeout=10.0):
+        deadline = time.monotonic() + timeout       # bounds a hang only
+        while not predicate():
+            assert time.monotonic() < deadline
+            executor.spin_once(timeout_sec=0.01)
+
+    try:
+        spin_until(lambda: scan_pub.get_subscription_count() and odom_pub.get_subscription_count()
+                   and static_pub.get_subscription_count())
+        static = TransformStamped()
+        static.header.frame_id, static.child_frame_id = 'base_link', 'base_scan'
+        static.transform.translation.x = 0.1
+        static.transform.rotation.w = 1.0
+        static_pub.publish(TFMessage(transforms=[static]))
+        spin_until(lambda: 'base_scan' in node.frames.frames)
+        # The robot at (1, 2) heading pi/2 in odom; the obstacle at (1, 4) in odom, R 0.3.
+        robot, circle = (1.0, 2.0, math.pi / 2), (1.0, 4.0, 0.3)
+        sensor = (robot[0], robot[1] + 0.1, robot[2])
+        for k in range(3):
+            stamp = node.get_clock().now().to_msg()
+            odom = Odometry()
+            odom.header.stamp, odom.header.frame_id, odom.child_frame_id = stamp, 'odom', \
+                'base_link'
+            odom.pose.pose.position.x, odom.pose.pose.position.y = robot[0], robot[1]
+            odom.pose.pose.orientation.z = math.sin(robot[2] / 2)
+            odom.pose.pose.orientation.w = math.cos(robot[2] / 2)
+            odom_pub.publish(odom)
+            spin_until(lambda: len(node.frames._timed.get('base_link', ())) == k + 1)
+            scan_pub.publish(_scan(stamp, 'base_scan', _ranges(sensor, circle)))
+            spin_until(lambda: node.scans == k + 1)
+        spin_until(lambda: got and len(got[-1].obstacles) == 1)
+        (ob,) = got[-1].obstacles
+        assert got[-1].header.frame_id == 'odom'
+        assert math.hypot(ob.x - 1.0, ob.y - 4.0) < 0.03
+        assert 0.3 <= ob.radius < 0.4
+        # A scan in a frame nobody transforms, and a stale one, are refused.
+        now = node.get_clock().now().to_msg()
+        scan_pub.publish(_scan(now, 'laser_9', _ranges(sensor, circle)))
+        spin_until(lambda: node.refused == 1)
+        old = node.get_clock().now().to_msg()
+        old.sec -= 5
+        scan_pub.publish(_scan(old, 'base_scan', _ranges(sensor, circle)))
+        spin_until(lambda: node.refused == 2)
+        assert node.scans == 3
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
+
+
+def test_bad_parameters_are_refused(rclpy_context):
+    from wmr_common.parameters import ParameterError
+    with pytest.raises(ParameterError, match="'planning_frame' = ''"):
+        TrackerNode(context=rclpy_context, parameter_overrides=[
+            Parameter('planning_frame', value='')])

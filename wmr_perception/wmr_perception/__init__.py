@@ -1,0 +1,1 @@
+"""Perception for the planner: circle obstacles tracked from 2-D scans (obstacle_tracker)."""
