@@ -161,7 +161,9 @@ def test_end_stop_and_resume():
     assert ctrl.stop(10.6).command is None                    # already stopped
     resume = ctrl.step(10.7, (0.1, 0.1, 0.0))
     assert resume.event.reason == 'resume' and resume.command is not None
-    end = ctrl.step(12.0, (0.9, 0.0, 0.0))
+    # Within goal_tolerance (0.05 m) of the end pose (1, 0) at the end: 'end' at once (from
+    # farther it drives on first: wmr_etc_controller/test/test_liveness.py).
+    end = ctrl.step(12.0, (0.97, 0.0, 0.0))
     assert end.command == (0.0, 0.0) and end.event.reason == 'end'
     assert ctrl.state == 'done' and ctrl.step(12.1, (1.0, 0.0, 0.0)).command is None
     assert [ctrl.stats.reasons[r] for r in ('first', 'stop', 'resume', 'end')] == [1] * 4

@@ -59,6 +59,8 @@ _CHUNK = 8
 _CELL = 0.1
 #: Reach [m] of a cell's segment list: beyond it :meth:`LanePath.nearest` measures every segment.
 _CELL_REACH = 0.5
+#: Most grid cells whose segment lists are kept (then the cache starts afresh).
+_CELLS_KEPT = 20000
 #: Points per block of :meth:`LanePath.distances` (bounds the memory: block x segments / chunk).
 _BLOCK = 1024
 
@@ -147,6 +149,8 @@ class LanePath:
             idx = np.flatnonzero(d2 <= reach * reach)
             found = (idx, self._ax[idx], self._ay[idx], self._ux[idx], self._uy[idx],
                      self._len[idx], self._tmid[idx])
+            if len(self._cells) >= _CELLS_KEPT:
+                self._cells.clear()         # a robot far and wide: start the cache afresh
             self._cells[key] = found
         return found
 

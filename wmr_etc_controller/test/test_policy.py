@@ -114,10 +114,29 @@ def test_guarded_threshold_is_capped_and_paper_is_not():
     # A mismatch of the full box never fires the paper's form with that gradient...
     full = (1.2 ** 2 + 3.0 ** 2)
     assert paper.check(full, paper.threshold_sq(*big), elapsed=100.0) is None
-    # ...while the guarded form fires on the mismatch, or at the longest interval.
-    assert guarded.check(full, guarded.threshold_sq(*big), elapsed=0.01) == 'trigger'
+    # ...while the guarded form fires on the mismatch, or at the longest interval (once the
+    # minimum inter-event time, 0.05 s by default, has passed; test_min_inter_event_time_...).
+    assert guarded.check(full, guarded.threshold_sq(*big), elapsed=0.05) == 'trigger'
     assert guarded.check(0.0, guarded.threshold_sq(*big), elapsed=2.0) == 'max_interval'
     assert guarded.check(0.0, guarded.threshold_sq(*big), elapsed=1.99) is None
+
+
+@pytest.mark.parametrize('form', ['paper', 'guarded'])
+def test_min_inter_event_time_holds_the_trigger_and_only_that_long(form):
+    # Issue 26 item 5: no trigger event before min_inter_event_time after the last event,
+    # whatever the mismatch; at and after it, the rule of (25) as before.
+    rule = TriggerRule(form, min_inter_event_time=0.05)
+    thr = rule.threshold_sq(0.1, 0.0)
+    for elapsed in (0.0, 0.01, 0.049):
+        assert rule.check(100.0, thr, elapsed) is None
+        assert rule.held(100.0, thr, elapsed)
+        assert not rule.held(0.5 * thr, thr, elapsed)      # below the threshold: no hold
+    assert rule.check(100.0, thr, 0.05) == 'trigger' and not rule.held(100.0, thr, 0.05)
+    assert TriggerRule(form, min_inter_event_time=0.0).check(100.0, thr, 0.0) == 'trigger'
+    with pytest.raises(ValueError, match='min_inter_event_time'):
+        TriggerRule(form, min_inter_event_time=2.0, max_inter_event_time=2.0)
+    with pytest.raises(ValueError, match='min_inter_event_time'):
+        TriggerRule(form, min_inter_event_time=-0.01)
 
 
 def test_attenuation_must_exceed_largest_input_weight():

@@ -17,6 +17,7 @@ from wmr_common.parameters import ParameterError
 from wmr_common.unicycle import ActuatorLimits
 from wmr_etc_controller.critic import BASES, Basis
 from wmr_etc_controller.learning import validate_learning_gains
+from wmr_etc_controller.liveness import LivenessConfig
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
 from wmr_safety.safety import SafetyConfig
 
@@ -90,6 +91,13 @@ class ControllerConfig:
         smallest width of U_c.
     max_inter_event_time : float
         Guarded trigger: longest time between events [s], positive.
+    min_inter_event_time : float
+        Mode 'etc': shortest time from any event to a trigger event [s], ``>= 0`` and below
+        ``max_inter_event_time`` (issue 26 item 5; exempt reasons: ``records.REASON_CLASS``).
+    stall_speed, stall_time, chatter_time, filter_hold_time : float
+        Stall detection (``liveness.py``) [m/s, s, s, s], positive.
+    goal_tolerance, arrival_timeout : float
+        The approach to the end pose after the trajectory (``liveness.py``) [m, s].
     kanayama_k_x, kanayama_k_y, kanayama_k_theta : float
         Gains of the Kanayama baseline [1/s, 1/m^2, 1/m], positive.
     safety_filter : bool
@@ -145,6 +153,13 @@ class ControllerConfig:
     trigger_form: str = 'guarded'
     threshold_cap: float = 0.1
     max_inter_event_time: float = 2.0
+    min_inter_event_time: float = 0.05
+    stall_speed: float = 0.05
+    stall_time: float = 1.0
+    chatter_time: float = 0.5
+    filter_hold_time: float = 2.0
+    goal_tolerance: float = 0.05
+    arrival_timeout: float = 10.0
     kanayama_k_x: float = 1.0
     kanayama_k_y: float = 4.0
     kanayama_k_theta: float = 4.0
@@ -184,6 +199,8 @@ class ControllerConfig:
                      'sampling_period'):
             _positive(name, getattr(self, name))
         try:
+            self.trigger
+            self.liveness
             validate_attenuation(self.alpha, r)
             validate_learning_gains(self.alpha1, self.alpha2)
             self.limits
@@ -258,7 +275,13 @@ class ControllerConfig:
     def trigger(self) -> TriggerRule:
         """The trigger rule of eq. (25) built from this configuration."""
         return TriggerRule(self.trigger_form, self.alpha, self.gamma, self.threshold_cap,
-                           self.max_inter_event_time)
+                           self.max_inter_event_time, self.min_inter_event_time)
+
+    @property
+    def liveness(self) -> LivenessConfig:
+        """Stall detection and arrival settings (``liveness.py``)."""
+        return LivenessConfig(self.stall_speed, self.stall_time, self.chatter_time,
+                              self.filter_hold_time, self.goal_tolerance, self.arrival_timeout)
 
     @property
     def safety(self) -> SafetyConfig | None:

@@ -62,9 +62,10 @@ from wmr_etc_controller.config import (ControllerConfig, ControllerConfigError,
 from wmr_etc_controller.critic import Basis, Critic, load_weights, lqr_weights
 from wmr_etc_controller.estimation import BiasObserver
 from wmr_etc_controller.learning import EventLearner, LearningStats, ProbingSignal
+from wmr_etc_controller.liveness import go_to_point, go_to_point_gains, StallDetector
 from wmr_etc_controller.policy import saturated_policy_scalar
-from wmr_etc_controller.records import (ControllerStats, CriticRecord, EventRecord, REASONS,
-                                        TickResult)
+from wmr_etc_controller.records import (ControllerStats, CriticRecord, EventRecord,
+                                        is_trigger_reason, REASONS, TickResult)
 from wmr_etc_controller.shield import SafetyShield, ShieldStats
 from wmr_etc_controller.tracking import (reference_frame_error_scalar, ubar_scalar,
                                          wrap_scalar)
@@ -132,6 +133,10 @@ class EtcController:
         self._duration = 0.0
         self._pending_switch: tuple[TimedTrajectory, float] | None = None
         self._prepared: tuple[TimedTrajectory, FloatArray, LanePath] | None = None
+        # Liveness (issue 22 item 4): stall detection and the approach to the end pose.
+        self.liveness = config.liveness
+        self.stall = StallDetector(self.liveness, chatter=config.mode == 'etc')
+        self._approach_gains = go_to_point_gains(config.limits)
         self._reset_tracking()
 
     # -- set-up ------------------------------------------------------------------------------
@@ -154,6 +159,10 @@ class EtcController:
         self._applied: tuple[float, float] = (0.0, 0.0)
         self._sent: tuple[float, float] = (0.0, 0.0)
         self._cost_prev: float | None = None
+        self._held_infeasible = False      # the held command is the filter's fallback
+        self._approaching = False          # after the end: driving on to the end pose
+        self._t_live: float | None = None  # the last tick stall detection saw
+        self.stall.reset()
 
     def initial_weights_for(self, trajectory: TimedTrajectory) -> FloatArray:
         """W0 for a trajectory: fixed, or the LQR of the reference's mean motion (critic.py)."""
@@ -238,6 +247,14 @@ class EtcController:
         if self.state == 'done':
             self.state = 'tracking'
         self._resume_reason = 'replan'
+        self._liveness_restart()
+
+    def _liveness_restart(self) -> None:
+        """A new plan is a new attempt: stall detection re-armed, arrival judged afresh."""
+        self.stall.reset()
+        self._approaching = False
+        self.stats.arrived = None
+        self.stats.arrival_distance = self.stats.arrival_delay = math.nan
 
     def set_obstacles(self, source: str, obstacles: Sequence[Sequence[float]],
                       stamp: float | None = None) -> None:
@@ -273,16 +290,22 @@ class EtcController:
 
     def _event(self, t: float, tau: float, reason: str, command: tuple[float, float],
                error: tuple[float, float, float], h: float, mismatch: float,
-               threshold: float, residual: float) -> EventRecord:
+               threshold: float, residual: float, infeasible: bool = False) -> EventRecord:
         iet = t - self._t_k if self._k > 0 else 0.0
-        if self._k > 0 and iet > self.stats.max_inter_event_time:
-            self.stats.max_inter_event_time = iet
+        st = self.stats
+        if self._k > 0:
+            if iet > st.max_inter_event_time:
+                st.max_inter_event_time = iet
+            if is_trigger_reason(reason) and iet < st.min_trigger_inter_event_time:
+                st.min_trigger_inter_event_time = iet
         record = EventRecord(self._k, t, tau, iet, mismatch, threshold, reason, error, h,
-                             command[0], command[1], residual)
+                             command[0], command[1], residual, infeasible)
         self._k += 1
         self._t_k = t
-        self.stats.events += 1
-        self.stats.reasons[reason] = self.stats.reasons.get(reason, 0) + 1
+        st.events += 1
+        st.reasons[reason] = st.reasons.get(reason, 0) + 1
+        if infeasible:
+            st.infeasible_events += 1
         return record
 
     def _send(self, v: float, w: float) -> tuple[tuple[float, float], bool]:
@@ -299,7 +322,76 @@ class EtcController:
         command = (v_c, w_c)
         self._held = self._sent = command
         self._applied = (v_c + bias_v, w_c + bias_w)
-        return command, result is None or result.feasible
+        feasible = result is None or result.feasible
+        self._held_infeasible = not feasible
+        return command, feasible
+
+    def _decide(self, t: float, v_now: float, w_now: float,
+                thr_sq: float) -> tuple[str | None, float]:
+        """The event decision of one tick in mode 'etc' or 'periodic': ``(reason, |e_u|^2)``.
+
+        First, resume and a replan's switch fire at once; then the safety check of the held
+        command (exempt from ``min_inter_event_time``), then the trigger (25) with its hold.
+        """
+        held = self._held
+        if held is None or self._resume_reason:  # first, resume, or a replan's switch
+            reason = self._resume_reason or 'first'
+            self._resume_reason = ''
+            return reason, 0.0
+        if self.config.mode != 'etc':
+            return 'trigger', 0.0
+        shield = self.shield
+        elapsed = t - self._t_k + 1e-9
+        rule = self.rule
+        if shield.held_is_unsafe(held):
+            # The held command would leave the safe set: replace it now (exempt). Unless it
+            # is the filter's fallback and the filter still finds no admissible input (no
+            # command passes the check then): the fallback is re-sent like a trigger, once
+            # it moved by the threshold and min_inter_event_time has passed (no chatter).
+            v_t, w_t = shield.target(v_now, w_now)
+            mismatch_sq = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2
+            if (not self._held_infeasible or shield.last_feasible
+                    or (elapsed >= rule.min_inter_event_time and mismatch_sq >= thr_sq)):
+                return 'safety', mismatch_sq
+            return None, mismatch_sq
+        # e_u of (25) against what would be sent now (bias-compensated, filtered).
+        v_t, w_t = shield.target(v_now, w_now)
+        mismatch_sq = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2
+        reason = rule.check(mismatch_sq, thr_sq, elapsed)
+        if reason is None and rule.held(mismatch_sq, thr_sq, elapsed):
+            self.stats.trigger_holds += 1
+        return reason, mismatch_sq
+
+    def _liveness(self, t: float, reason: str | None, x: float, y: float, x_d: float,
+                  y_d: float) -> str | None:
+        """Stall detection at the end of a tick's decision: the reason, or ``'stall'``.
+
+        A stall's first tick is an event with reason ``'stall'``: in the place of a trigger
+        or safety reason of the same tick (first, resume and replan keep theirs), or, on a
+        tick without one, an event that re-sends the held command (:meth:`_stall_report`):
+        detecting a stall does not change what the robot does.
+        """
+        stall = self.stall
+        if stall.stalled and self._t_live is not None:
+            self.stats.stall_time += t - self._t_live
+        self._t_live = t
+        stall.update(t, x, y, x_d, y_d)
+        stall.filter_active(t, self.shield.nominal_filtered)
+        stall.event(t, reason is not None)
+        if stall.begins(t):
+            self.stats.stalls += 1
+            self.stats.last_stall = stall.why
+            if reason not in ('first', 'resume', 'replan'):
+                return 'stall'
+        return reason
+
+    def _stall_report(self, t: float, tau: float, error: tuple[float, float, float],
+                      h: float) -> TickResult:
+        """A stall on a tick without another event: the held command, sent again."""
+        command = self._held if self._held is not None else (0.0, 0.0)
+        event = self._event(t, tau, 'stall', command, error, h, 0.0, 0.0, 0.0,
+                            self._held_infeasible)
+        return TickResult(command, event, None, error, h)
 
     def _accumulate_cost(self, t: float, a: float, b: float, c: float, h: float,
                          v_d: float, w_d: float) -> None:
@@ -333,7 +425,8 @@ class EtcController:
         if self.state == 'stopped':
             self.state = 'tracking'
         if tau >= self._duration:
-            return self._finish(t, tau, x, y, theta)
+            return self._approach(t, tau, x, y, theta)
+        self._approaching = False
         # The safety constraints at the measured pose; the policy sees the filtered pose.
         shield = self.shield
         shield.build(pose, tau)
@@ -375,8 +468,9 @@ class EtcController:
             first = self._resume_reason or 'trigger'
             self._resume_reason = ''
             command, feasible = self._send(v, w)
-            event = self._event(t, tau, first if feasible else 'infeasible', command, error,
-                                h, 0.0, 0.0, 0.0)
+            first = self._liveness(t, first, x_m, y_m, x_d, y_d) or first
+            event = self._event(t, tau, first, command, error, h, 0.0, 0.0, 0.0,
+                                not feasible)
             return TickResult(command, event, None, error, h)
 
         critic = self.critic
@@ -390,24 +484,13 @@ class EtcController:
         g_v, g_w, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d,
                                                          psi)
         running = math.nan
-        held = self._held
-        mismatch_sq = 0.0
-        reason: str | None
-        if held is None or self._resume_reason:  # first, resume, or a replan's switch
-            reason = self._resume_reason or 'first'
-            self._resume_reason = ''
-        elif cfg.mode == 'periodic':
-            reason = 'trigger'
-        elif shield.held_is_unsafe(held):
-            reason = 'safety'           # the held command would leave the safe set
-        else:
-            # e_u of (25) against what would be sent now (bias-compensated, filtered).
-            v_t, w_t = shield.target(v_now, w_now)
-            mismatch_sq = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2
-            reason = self.rule.check(mismatch_sq, thr_sq, t - self._t_k + 1e-9)
-            if reason is None:
-                return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq),
-                                  math.sqrt(thr_sq), running)
+        decided, mismatch_sq = self._decide(t, v_now, w_now, thr_sq)
+        reason = self._liveness(t, decided, x_m, y_m, x_d, y_d)
+        if reason is None:
+            return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq),
+                              math.sqrt(thr_sq), running)
+        if decided is None:
+            return self._stall_report(t, tau, error, h)
 
         # An event: the learning of the interval (27)-(29), then the command (24) at W(t_k^+).
         residual = 0.0
@@ -419,8 +502,8 @@ class EtcController:
             v_now += p_v
             w_now += p_w
         command, feasible = self._send(v_now, w_now)
-        event = self._event(t, tau, reason if feasible else 'infeasible', command, error, h,
-                            math.sqrt(mismatch_sq), math.sqrt(thr_sq), residual)
+        event = self._event(t, tau, reason, command, error, h, math.sqrt(mismatch_sq),
+                            math.sqrt(thr_sq), residual, not feasible)
         if learning:
             applied = self._applied
             self.learner.start(t, a, b, c, d, psi, vbar, wbar, applied[0] - v_d,
@@ -430,6 +513,61 @@ class EtcController:
                             critic.weight_drift())
         return TickResult(command, event, crec, error, h, event.mismatch, event.threshold,
                           running)
+
+    def _approach(self, t: float, tau: float, x: float, y: float, theta: float) -> TickResult:
+        """After the end of the trajectory: drive on to its end pose (module ``liveness``).
+
+        Until the odometry is within ``goal_tolerance`` of the end position, or
+        ``arrival_timeout`` has passed since the end; then the 'end' event. The go-to-point
+        command passes through the bias compensation and the safety filter, and is sent by
+        the same trigger (smallest threshold gamma, held by ``min_inter_event_time``; every
+        tick in the modes 'periodic' and 'kanayama'). No learning, no cost.
+        """
+        traj = self.trajectory
+        assert traj is not None
+        x_e, y_e, th_e = (float(v) for v in traj.states[-1])
+        live = self.liveness
+        distance = math.hypot(x - x_e, y - y_e)
+        if not self._approaching:
+            self._approaching = True
+            self.learner.cancel()
+            self._cost_prev = None
+            self.stall.clear_progress()
+        if distance <= live.goal_tolerance or tau - self._duration >= live.arrival_timeout:
+            return self._finish(t, tau, x, y, theta, distance <= live.goal_tolerance)
+        shield = self.shield
+        shield.build((x, y, theta), tau)
+        # The observer keeps estimating the bias; the law and the arrival test use the
+        # odometry itself (its error, 5 mm, is a tenth of goal_tolerance).
+        shield.observe(t, (x, y, theta), self._sent)
+        error = (x - x_e, y - y_e, wrap_scalar(theta - th_e))
+        d = (self._lane.project(x, y, tau)[0] if self._lane is not None
+             else reference_frame_error_scalar(x, y, theta, x_e, y_e, th_e)[1])
+        h = self.barrier.h_cbf(d)
+        st = self.stats
+        st.ticks += 1
+        if h < st.min_h_cbf:
+            st.min_h_cbf = h
+        self._t_prev = t
+        v_now, w_now = go_to_point(x, y, theta, x_e, y_e, self.limits, *self._approach_gains)
+        gamma = self.config.gamma
+        thr_sq = gamma * gamma
+        if self.config.mode == 'kanayama':
+            reason: str | None = self._resume_reason or 'trigger'
+            self._resume_reason = ''
+            mismatch_sq = 0.0
+        else:
+            reason, mismatch_sq = self._decide(t, v_now, w_now, thr_sq)
+        decided = reason
+        reason = self._liveness(t, reason, x, y, x_e, y_e)
+        if reason is None:
+            return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq), gamma)
+        if decided is None:
+            return self._stall_report(t, tau, error, h)
+        command, feasible = self._send(v_now, w_now)
+        event = self._event(t, tau, reason, command, error, h, math.sqrt(mismatch_sq), gamma,
+                            0.0, not feasible)
+        return TickResult(command, event, None, error, h, event.mismatch, gamma)
 
     def policy_now(self, a: float, b: float, c: float, v_d: float, w_d: float, vbar: float,
                    wbar: float, d: float, psi: float) -> tuple[float, float, float, float, float]:
@@ -471,7 +609,8 @@ class EtcController:
         mismatch_sq = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2
         return self.rule.check(mismatch_sq, thr_sq, elapsed)
 
-    def _finish(self, t: float, tau: float, x: float, y: float, theta: float) -> TickResult:
+    def _finish(self, t: float, tau: float, x: float, y: float, theta: float,
+                arrived: bool) -> TickResult:
         traj = self.trajectory
         assert traj is not None
         x_e, y_e, th_e = (float(v) for v in traj.states[-1])
@@ -481,8 +620,16 @@ class EtcController:
             d = self._lane.project(x, y, tau)[0]
         h = self.barrier.h_cbf(d)
         self.state = 'done'
+        st = self.stats
+        st.arrived = arrived
+        st.arrival_distance = math.hypot(ex, ey)
+        st.arrival_delay = tau - self._duration
+        if self.stall.stalled and self._t_live is not None:
+            st.stall_time += t - self._t_live
+        self.stall.reset()
         event = self._event(t, tau, 'end', (0.0, 0.0), (ex, ey, c), h, 0.0, 0.0, 0.0)
         self._held = self._applied = self._sent = (0.0, 0.0)
+        self._approaching = False
         self.learner.cancel()
         return TickResult((0.0, 0.0), event, None, (ex, ey, c), h)
 
@@ -505,4 +652,8 @@ class EtcController:
         self._cost_prev = None
         self._resume_reason = 'resume'
         self.learner.cancel()
+        if self.stall.stalled and self._t_live is not None:
+            self.stats.stall_time += t - self._t_live
+        self.stall.reset()
+        self._t_live = None
         return TickResult((0.0, 0.0), event, None, None)

@@ -260,9 +260,12 @@ class ControllerNode(Node):
         stamp = self.get_clock().now().to_msg()
         sample = stamp if sample_ns is None or (result.event is None and result.critic is None) \
             else time_from_ns(sample_ns)
-        if result.event is not None and result.event.reason == 'infeasible':
+        if result.event is not None and result.event.infeasible:
             why = self.controller.safety_stats.last_infeasible
             self.get_logger().warning(f'safety filter: {why}', throttle_duration_sec=1.0)
+        if result.event is not None and result.event.reason == 'stall':
+            self.get_logger().warning(f'stall: {self.controller.stats.last_stall} (reference '
+                                      f'time {result.event.time:.2f} s)')
         if result.command is not None:
             if self._stamped:
                 cmd = common_conv.twist_stamped(result.command, stamp,
@@ -369,12 +372,26 @@ class ControllerNode(Node):
         self._publish(result, stamp or None)
         if self.controller.state == 'done':
             if self._state != 'done':
-                self.get_logger().info(
-                    f'trajectory done: {self.controller.stats.events} events in '
-                    f'{self.controller.stats.ticks} samples')
+                self._log_done()
             self._set_state('done')
         else:
             self._set_state('tracking')
+
+    def _log_done(self) -> None:
+        """Say how the trajectory ended: arrived within goal_tolerance, or not (an error)."""
+        st = self.controller.stats
+        live = self.controller.liveness
+        head = f'trajectory done: {st.events} events in {st.ticks} samples; '
+        if st.arrived:
+            self.get_logger().info(
+                head + f'arrived: {st.arrival_distance:.3f} m from the end pose (goal_tolerance '
+                f'{live.goal_tolerance} m), {st.arrival_delay:.2f} s after the end of the '
+                'trajectory')
+        else:
+            self.get_logger().error(
+                head + f'did not arrive: {st.arrival_distance:.3f} m from the end pose after '
+                f'arrival_timeout {live.arrival_timeout} s (goal_tolerance '
+                f'{live.goal_tolerance} m)')
 
     def _begin(self, trajectory: Any, t0: float) -> None:
         if self._pending_config is not None:

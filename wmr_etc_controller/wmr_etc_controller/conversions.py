@@ -54,6 +54,7 @@ def event_message(record: EventRecord, stamp: Time, frame_id: str) -> TriggerEve
     msg.v = float(record.v)
     msg.omega = float(record.omega)
     msg.bellman_residual = float(record.bellman_residual)
+    msg.infeasible = bool(record.infeasible)
     return msg
 
 

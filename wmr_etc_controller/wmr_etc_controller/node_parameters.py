@@ -80,6 +80,23 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        'width of U_c [norm of (m/s, rad/s)]', 0.0, 100.0, positive=True),
     _P('max_inter_event_time', 2.0, 'guarded trigger: longest time between events; keep '
        "the robot's command timeout above it [s]", 0.0, 3600.0, positive=True),
+    _P('min_inter_event_time', 0.05, "mode 'etc': shortest time from any event to a trigger "
+       "event ('trigger', 'max_interval'); safety, stall, stop, resume, replan and end events "
+       'are exempt; below max_inter_event_time; 0 = one tick [s]', 0.0, 3600.0),
+    _P('stall_speed', 0.05, 'stall: mean odometry speed below this over stall_time while the '
+       'reference moves (or, after the end, while farther than goal_tolerance from the end '
+       'pose) [m/s]', 0.0, 100.0, positive=True),
+    _P('stall_time', 1.0, 'stall: window of the stall_speed test [s]', 0.0, 3600.0,
+       positive=True),
+    _P('chatter_time', 0.5, "stall: events on consecutive ticks for longer than this (mode "
+       "'etc') [s]", 0.0, 3600.0, positive=True),
+    _P('filter_hold_time', 2.0, 'stall: the safety filter holding the command away from the '
+       'nominal one for longer than this [s]', 0.0, 3600.0, positive=True),
+    _P('goal_tolerance', 0.05, 'after the trajectory the robot drives on to its end pose '
+       'until its odometry is this close to the end position [m]', 0.0, 100.0, positive=True),
+    _P('arrival_timeout', 10.0, 'longest drive on to the end pose after the end of the '
+       "trajectory; then 'end' without arrival (reported) (0 = stop at the end) [s]", 0.0,
+       3600.0),
     _P('kanayama_k_x', 1.0, 'Kanayama baseline gain K_x [1/s]', 0.0, 1e4, positive=True),
     _P('kanayama_k_y', 4.0, 'Kanayama baseline gain K_y [1/m^2]', 0.0, 1e4, positive=True),
     _P('kanayama_k_theta', 4.0, 'Kanayama baseline gain K_theta [1/m]', 0.0, 1e4,

@@ -37,12 +37,32 @@ Trigger forms (:data:`TRIGGER_FORMS`):
   old command exactly when feedback matters most ("lock-out", docs/paper_readings.md).
 - ``'guarded'`` (default): the same threshold capped at ``threshold_cap`` (below the smallest
   width of the input box, so one channel swinging across its range always fires), plus a
-  longest allowed time between events ``max_inter_event_time``. It can never lock out: the
-  held command never differs from the current policy by more than the cap for more than one
-  tick, and a command is never older than ``max_inter_event_time``.
+  longest allowed time between events ``max_inter_event_time``. It cannot lock out: the
+  held command never differs from the current policy by more than the cap for longer than
+  ``min_inter_event_time`` plus one tick, and a command is never older than
+  ``max_inter_event_time`` (plus one tick).
 
-In both forms gamma > 0 keeps the threshold away from zero (the Zeno guard of eq. 25); the
-trigger is evaluated once per tick, so two events are never closer than one tick.
+The minimum inter-event time (issue 26 item 5). What the paper claims: gamma > 0 in (25)
+gives a positive minimum inter-event time (no Zeno behaviour), because ``e_u`` starts at 0
+after an event and grows at a bounded rate while u is Lipschitz along trajectories. What
+the code can say: here u is not Lipschitz along trajectories (u_steady of a planned
+trajectory is piecewise constant, the safety filter's output jumps when a constraint becomes
+active, a replan switches the reference), so ``|e_u|`` can jump past gamma at the very next
+tick; gamma alone bounds the inter-event time below by one tick only (Fig. 1 in lockstep had
+a one-tick gap). So the rule holds explicitly: in both forms a trigger event (reason
+``'trigger'`` or ``'max_interval'``, :data:`~wmr_etc_controller.records.TRIGGER_REASONS`)
+fires only once ``t - t_k >= min_inter_event_time`` after the previous event of any reason;
+before that the trigger is held (counted in ``ControllerStats.trigger_holds``) and fires at
+the first tick after it if ``|e_u|`` is still above the threshold. That is a guarantee by
+construction: trigger events are at least ``min_inter_event_time`` (default 0.05 s) apart
+from the event before them, and within one tick of it when the trigger fired during the
+hold. Exempt events (:data:`~wmr_etc_controller.records.EXEMPT_REASONS`: the held command
+failing the safety check, a stall, a stop and resume, a replan's switch, the end, the first
+command) are not held: safety is checked at every tick and a held command that violates a
+constraint is replaced at once. They are counted apart; at most one tick apart is all that
+holds for them, and a run of them on consecutive ticks is reported as chatter
+(:mod:`~wmr_etc_controller.liveness`). The modes 'periodic' and 'kanayama' send every tick
+by design and do not use the hold.
 """
 
 from __future__ import annotations
@@ -236,6 +256,9 @@ class TriggerRule:
         Guarded form: the threshold never exceeds this [same unit]; ``>= gamma``.
     max_inter_event_time : float
         Guarded form: an event fires at the latest this long after the last one [s].
+    min_inter_event_time : float
+        Both forms: no trigger event before this long after the last event [s], ``>= 0``
+        (0: one tick) and below ``max_inter_event_time``.
     """
 
     form: str = 'guarded'
@@ -243,6 +266,7 @@ class TriggerRule:
     gamma: float = 0.02
     threshold_cap: float = 0.1
     max_inter_event_time: float = 2.0
+    min_inter_event_time: float = 0.05
 
     def __post_init__(self) -> None:
         if self.form not in TRIGGER_FORMS:
@@ -254,6 +278,10 @@ class TriggerRule:
         if self.threshold_cap < self.gamma:
             raise ValueError(f'threshold_cap ({self.threshold_cap!r}) must be at least gamma '
                              f'({self.gamma!r})')
+        value = self.min_inter_event_time
+        if not (math.isfinite(value) and 0.0 <= value < self.max_inter_event_time):
+            raise ValueError(f'min_inter_event_time must lie in [0, max_inter_event_time = '
+                             f'{self.max_inter_event_time!r}), got {value!r}')
 
     def threshold_sq(self, g_v: float, g_w: float) -> float:
         """Squared threshold for ``G^T grad V = (g_v, g_w)``: eq. (25), capped if guarded."""
@@ -267,6 +295,9 @@ class TriggerRule:
     def check(self, mismatch_sq: float, threshold_sq: float, elapsed: float) -> str | None:
         """Decide one tick: ``'trigger'``, ``'max_interval'`` or None (keep holding).
 
+        None also while ``elapsed < min_inter_event_time`` (use :meth:`held` to tell the two
+        apart).
+
         Parameters
         ----------
         mismatch_sq : float
@@ -276,8 +307,14 @@ class TriggerRule:
         elapsed : float
             Time since the last event ``t - t_k`` [s].
         """
+        if elapsed < self.min_inter_event_time:
+            return None
         if mismatch_sq >= threshold_sq:
             return 'trigger'
         if self.form == 'guarded' and elapsed >= self.max_inter_event_time:
             return 'max_interval'
         return None
+
+    def held(self, mismatch_sq: float, threshold_sq: float, elapsed: float) -> bool:
+        """True when (25) fires but ``min_inter_event_time`` has not passed since ``t_k``."""
+        return elapsed < self.min_inter_event_time and mismatch_sq >= threshold_sq

@@ -10,8 +10,32 @@ from __future__ import annotations
 import dataclasses
 import math
 
-#: Event reasons (TriggerEvent.reason).
-REASONS = ('first', 'trigger', 'max_interval', 'stop', 'resume', 'end', 'replan')
+#: Event reasons (TriggerEvent.reason) the controller emits.
+REASONS = ('first', 'trigger', 'max_interval', 'safety', 'stall', 'stop', 'resume', 'replan',
+           'end')
+
+#: Reasons of bags before 2026-12-23, no longer emitted: 'infeasible' (now the event's
+#: ``infeasible`` flag, the reason keeps what caused the event).
+LEGACY_REASONS = ('infeasible',)
+
+#: Every reason, classed (issue 26 item 5): ``'trigger'`` events come from the trigger rule
+#: (eq. 25 and the guard's longest interval) and keep ``min_inter_event_time`` after the
+#: previous event; ``'exempt'`` events do not wait for it (a first command, the safety check
+#: of the held command, a stall, a fault's stop and resume, a replan's switch, the end).
+REASON_CLASS: dict[str, str] = {
+    'first': 'exempt', 'trigger': 'trigger', 'max_interval': 'trigger', 'safety': 'exempt',
+    'stall': 'exempt', 'stop': 'exempt', 'resume': 'exempt', 'replan': 'exempt',
+    'end': 'exempt', 'infeasible': 'exempt'}
+
+#: Reasons of trigger events; every other reason of :data:`REASON_CLASS` is exempt.
+TRIGGER_REASONS = tuple(r for r, c in REASON_CLASS.items() if c == 'trigger')
+#: Reasons exempt from the minimum inter-event time.
+EXEMPT_REASONS = tuple(r for r, c in REASON_CLASS.items() if c == 'exempt')
+
+
+def is_trigger_reason(reason: str) -> bool:
+    """True for a trigger event's reason (:data:`TRIGGER_REASONS`); unknown reasons: False."""
+    return REASON_CLASS.get(reason) == 'trigger'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +65,9 @@ class EventRecord:
         The command sent [m/s, rad/s].
     bellman_residual : float
         delta_k of eq. (27) for the interval that ended here (0 without an update).
+    infeasible : bool
+        The safety filter found no input satisfying every constraint and sent its fallback
+        (issue 22); the reason keeps what caused the event.
     """
 
     index: int
@@ -55,6 +82,7 @@ class EventRecord:
     v: float
     omega: float
     bellman_residual: float
+    infeasible: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,7 +168,28 @@ class ControllerStats:
     cost : float
         Accumulated cost ``int (eps^T Q eps + u_mm^T R u_mm + B) dt`` of what the robot
         executed (the held command, ``u_mm = u - u_steady``), quadratic in the input so that
-        every mode is measured alike (R_u of eq. 18 is bounded and depends on ubar).
+        every mode is measured alike (R_u of eq. 18 is bounded and depends on ubar); up to
+        the end of the trajectory (not over the approach to the end pose).
+    infeasible_events : int
+        Events whose command is the safety filter's fallback (``EventRecord.infeasible``).
+    min_trigger_inter_event_time : float
+        Shortest ``inter_event_time`` of a trigger event (:data:`TRIGGER_REASONS`) [s]
+        (inf: none yet); never below ``min_inter_event_time`` in mode 'etc'.
+    trigger_holds : int
+        Ticks at which the trigger fired but was held by ``min_inter_event_time``.
+    stalls : int
+        Stall episodes (events with reason 'stall'; :mod:`~wmr_etc_controller.liveness`).
+    stall_time : float
+        Time spent in stall episodes, from each one's detection until it cleared [s].
+    last_stall : str
+        What the last stall was (the criterion and its figures), for the log.
+    arrived : bool or None
+        After the end: True once the robot came within ``goal_tolerance`` of the end pose,
+        False if ``arrival_timeout`` ran out first; None before the end.
+    arrival_distance : float
+        Distance from the end pose at the 'end' event [m] (nan before).
+    arrival_delay : float
+        Time from the end of the trajectory to the 'end' event [s] (nan before).
     """
 
     ticks: int = 0
@@ -152,3 +201,12 @@ class ControllerStats:
     max_inter_event_time: float = 0.0
     min_h_cbf: float = math.inf
     cost: float = 0.0
+    infeasible_events: int = 0
+    min_trigger_inter_event_time: float = math.inf
+    trigger_holds: int = 0
+    stalls: int = 0
+    stall_time: float = 0.0
+    last_stall: str = ''
+    arrived: bool | None = None
+    arrival_distance: float = math.nan
+    arrival_delay: float = math.nan

@@ -81,6 +81,10 @@ class SafetyShield:
         self._stamps: dict[str, float | None] = {}
         self._t0: float | None = None
         self._robot_radius = config.robot_radius if config is not None else 0.0
+        #: The last :meth:`command` or :meth:`target`: the filter moved the nominal control
+        #: (a constraint was active for it), and it found an admissible input.
+        self.nominal_filtered = False
+        self.last_feasible = True
 
     # -- environment -----------------------------------------------------------------------
 
@@ -186,6 +190,8 @@ class SafetyShield:
             return (min(max(v, lim.v_min), lim.v_max),
                     min(max(omega, lim.omega_min), lim.omega_max), None)
         result = self.filter.solve(v, omega)
+        self.nominal_filtered = bool(result.active)
+        self.last_feasible = result.feasible
         if not result.feasible:
             self.stats.infeasible += 1
             self.stats.last_infeasible = (f'no admissible input ({result.active} most violated,'
@@ -196,12 +202,19 @@ class SafetyShield:
         return result.v, result.omega, result
 
     def target(self, v: float, omega: float) -> tuple[float, float]:
-        """Return what :meth:`command` would send now, without counting (for the trigger)."""
+        """Return what :meth:`command` would send now, without counting (for the trigger).
+
+        Sets :attr:`nominal_filtered` and :attr:`last_feasible` as :meth:`command` does.
+        """
         obs = self.observer
         lim = self.limits
         v = min(max(v - obs.bias_v, lim.v_min), lim.v_max)
         omega = min(max(omega - obs.bias_w, lim.omega_min), lim.omega_max)
         if self.filter is None or self.filter.slack(v, omega) >= 0.0:
+            self.nominal_filtered = False
+            self.last_feasible = True
             return v, omega
         result = self.filter.solve(v, omega)
+        self.nominal_filtered = bool(result.active)
+        self.last_feasible = result.feasible
         return result.v, result.omega
