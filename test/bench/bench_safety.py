@@ -1,7 +1,7 @@
 """Monte Carlo safety benchmark (issue 11): the safety filter where safety can fail.
 
 Run: ``.venv/bin/python test/bench/bench_safety.py [--runs 500] [--seed 0] [--workers 1]
-[--unbounded-runs N] [--no-planner] [--out results.json]``.
+[--unbounded-runs N] [--no-planner] [--replan-runs N] [--only-replan] [--out results.json]``.
 
 In one run, on the same seeds (``wmr_bringup.safety_bench``: randomized references, obstacles
 near the path, start offsets and headings, input bias and noise, odometry noise; the
@@ -21,7 +21,20 @@ planner refuses is excluded before its runs, and listed:
    0.2 rad/s, input noise 0.05 m/s / 0.2 rad/s, odometry noise 5 mm / 0.01 rad (10 seeds):
    update reduction, clearance, last-5 s RMS error, from the ground truth;
 5. the filter's cost: the held-command check per tick and the QP per event with the lane and
-   5 obstacles (medians).
+   5 obstacles (medians);
+6. the full stack with replanning, scored by arrivals (issue 22 item 6,
+   ``wmr_bringup.safety_bench.run_replanning_case`` on ``wmr_bringup.replan_loop``): the same
+   seeds under the bounded disturbance, half of them with one obstacle announced 1-3 s before
+   the reference would touch it; the planner replans on the announcement and on a stall,
+   its solve time in simulated time (5 ms + 1 ms per SLSQP iteration); each run lasts until
+   arrival (0.1 m of the plan's end after its schedule) or 5 s past the schedule. Every seed
+   counts (excluded and unsafe_start runs too). Targets: 0 collisions, 0 lane exits, >= 99%
+   on time (arrived no later than 3 s after the schedule), >= 90% median update reduction;
+   the last line says which hold. ``--only-replan`` runs this part alone.
+
+Run time of the default (500 seeds, every part): about 25 min with one worker on the
+project's 2-core machine; the replanning part alone (``--only-replan``) about 9 min with one
+worker, 5 min with ``--workers 2`` (measured 2026-12-24, other work on the machine).
 """
 
 from __future__ import annotations
@@ -38,9 +51,12 @@ import numpy as np
 
 from wmr_bringup.closed_loop import arc_reference, line_reference, offset_start, \
     run_closed_loop
-from wmr_bringup.safety_bench import (aggregate, draw_scenario, excluded, filter_timings,
-                                      planned_trajectory, run_one, VARIANTS)
+from wmr_bringup.safety_bench import (aggregate, aggregate_replanning, ARRIVAL_LATENESS,
+                                      draw_scenario, excluded, filter_timings,
+                                      planned_trajectory, run_one, run_replanning_case,
+                                      VARIANTS)
 from wmr_etc_controller.controller import ControllerConfig, EtcController
+from wmr_planner.planning import limit_blas_threads
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -49,6 +65,18 @@ def _job(args):
     seed, variant, bounded, trajectory = args
     return variant, bounded, run_one(draw_scenario(seed), VARIANTS[variant], bounded,
                                      trajectory)
+
+
+def _replan_job(seed):
+    return run_replanning_case(seed)
+
+
+def _init_worker():
+    global _BLAS  # held for the life of the worker
+    _BLAS = limit_blas_threads(1)
+
+
+_BLAS = None
 
 
 def _plan_job(seed):
@@ -131,7 +159,46 @@ def _print_table(title, results):
               f"{1000 * agg['rms_error_median']:>7.0f}mm")
 
 
+def replanning_report(rows, elapsed):
+    """Print the replanning runs' table and the targets; return (aggregate, all targets met)."""
+    agg = aggregate_replanning(rows)
+    print(f"full stack with replanning, bounded disturbance ({agg['runs']} runs, "
+          f"{agg['announced']} with an announced obstacle; every run counts: "
+          f"{agg['excluded']} excluded by the test above, {agg['unsafe_start']} unsafe_start), "
+          f'{elapsed:.0f} s:')
+    print(f"  on time {agg['on_time']} ({100 * agg['on_time_fraction']:.1f}%), arrived "
+          f"{agg['arrived']}, lateness median {agg['lateness_median']:.2f} s max "
+          f"{agg['lateness_max']:.2f} s; collisions {agg['collisions']} "
+          f"({agg['runs_with_collision']} runs), lane exits {agg['lane_exits']} "
+          f"({agg['runs_with_lane_exit']} runs), min clearance {agg['min_clearance']:.3f} m, "
+          f"min h_lane {agg['min_h_lane']:.3f} m")
+    print(f"  update reduction median {100 * agg['update_reduction_median']:.1f}%; replans "
+          f"{agg['replans']} (longest modelled solve {agg['replan_cost_max']:.3f} s), stalls "
+          f"{agg['stalls']} ({agg['runs_with_stall']} runs), planner failures in "
+          f"{agg['runs_with_planner_failure']} runs, chatter in {agg['chatter_runs']} runs")
+    late = [r for r in rows if not r['on_time']]
+    for r in late[:25]:
+        why = r['excluded'] or '; '.join(r['failures'][:1]) or ''
+        print(f"  seed {r['seed']} ({r['kind']}): not on time: arrived {r['arrived']}, "
+              f"lateness {r['lateness']:.2f} s, final distance {r['final_distance']:.3f} m, "
+              f"stalls {r['stalls']}, replans {r['replans']}, collisions {r['collisions']}, "
+              f"lane exits {r['lane_exits']}{'; ' + why[:120] if why else ''}")
+    if len(late) > 25:
+        print(f'  ... and {len(late) - 25} more')
+    bad = [r['seed'] for r in rows if (r['collisions'] or r['lane_exits']) and r['on_time']]
+    if bad:
+        print(f'  on time but with a collision or lane exit: seeds {bad[:20]}')
+    targets = {'0 collisions': agg['collisions'] == 0, '0 lane exits': agg['lane_exits'] == 0,
+               f'>= 99% on time (<= {ARRIVAL_LATENESS:g} s late)':
+                   agg['on_time_fraction'] >= 0.99,
+               '>= 90% fewer updates (median)': agg['update_reduction_median'] >= 0.90}
+    print('  targets: ' + ', '.join(f"{name} {'met' if ok else 'NOT met'}"
+                                    for name, ok in targets.items()))
+    return agg, all(targets.values())
+
+
 def main(argv=None):
+    """Run the benchmark (module docstring); return the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, default=500, help='seeds (default 500)')
     parser.add_argument('--seed', type=int, default=0, help='first seed (default 0)')
@@ -142,17 +209,44 @@ def main(argv=None):
     parser.add_argument('--workers', type=int, default=1, help='processes (default 1)')
     parser.add_argument('--no-planner', action='store_true',
                         help='skip the planner path in the noise-free reduction')
+    parser.add_argument('--replan-runs', type=int, default=None,
+                        help='seeds of the runs with replanning (default: --runs; 0: none)')
+    parser.add_argument('--only-replan', action='store_true',
+                        help='run only the full stack with replanning (part 6)')
     parser.add_argument('--out', help='write every run and the aggregates as JSON')
     args = parser.parse_args(argv)
     if args.runs < 1:
         parser.error(f'--runs must be >= 1, got {args.runs}')
+    if args.workers < 1:
+        parser.error(f'--workers must be >= 1, got {args.workers}')
+    n_replan = args.runs if args.replan_runs is None else args.replan_runs
+    if n_replan < 0:
+        parser.error(f'--replan-runs must be >= 0, got {n_replan}')
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         parser.error(f'unknown variant(s) {unknown}; choose from {list(VARIANTS)}')
     seeds = list(range(args.seed, args.seed + args.runs))
     n_unbounded = args.runs if args.unbounded_runs is None else args.unbounded_runs
+    blas = limit_blas_threads(1)  # noqa: F841 (held for the life of the process)
     start = time.perf_counter()
-    pool = multiprocessing.Pool(args.workers) if args.workers > 1 else None
+    pool = multiprocessing.Pool(args.workers, _init_worker) if args.workers > 1 else None
+    if args.only_replan:
+        replan_seeds = list(range(args.seed, args.seed + n_replan))
+        mapped = pool.map(_replan_job, replan_seeds, chunksize=2) if pool else \
+            [_replan_job(s) for s in replan_seeds]
+        if pool:
+            pool.close()
+        agg, met = replanning_report(mapped, time.perf_counter() - start)
+        print(f'bench_safety: replanning {len(mapped)} runs in '
+              f'{time.perf_counter() - start:.0f} s; on time {100 * agg["on_time_fraction"]:.1f}%,'
+              f' {agg["collisions"]} collisions, {agg["lane_exits"]} lane exits, update '
+              f'reduction {100 * agg["update_reduction_median"]:.1f}%; targets '
+              f'{"met" if met else "NOT met"}')
+        if args.out:
+            with open(args.out, 'w', encoding='utf-8') as stream:
+                json.dump({'replanning': agg, 'replanning_runs': mapped}, stream, indent=1,
+                          default=str)
+        return 0
     planned = pool.map(_plan_job, seeds, chunksize=4) if pool else [_plan_job(s) for s in seeds]
     paths = {s: traj for s, traj, _ in planned}
     exclusions = {s: why for s, _, why in planned if why}
@@ -166,11 +260,17 @@ def main(argv=None):
     unbounded_variants = [v for v in ('filter, guarded', 'no filter, guarded')
                           if v in args.variants]
     jobs += [(s, v, False, paths[s]) for v in unbounded_variants for s in kept[:n_unbounded]]
+    replan_seeds = list(range(args.seed, args.seed + n_replan))
     if pool:
         with pool:
             results = pool.map(_job, jobs, chunksize=8)
+            replan_start = time.perf_counter()
+            replan_rows = pool.map(_replan_job, replan_seeds, chunksize=2)
     else:
         results = [_job(j) for j in jobs]
+        replan_start = time.perf_counter()
+        replan_rows = [_replan_job(s) for s in replan_seeds]
+    replan_time = time.perf_counter() - replan_start
     rows: dict[tuple[str, bool], list] = {}
     for variant, bounded, row in results:
         rows.setdefault((variant, bounded), []).append(row)
@@ -209,17 +309,24 @@ def main(argv=None):
     if walls:
         print(f'closed loop wall time per tick (filter, guarded, incl. simulator): median '
               f'{1e6 * float(np.median(walls)):.0f} us')
+    replan_agg, met = replanning_report(replan_rows, replan_time) if replan_rows else ({}, None)
     total = time.perf_counter() - start
     on = bounded.get('filter, guarded', {})
     print(f"bench_safety: {len(kept)} runs per variant in {total:.0f} s; filter on, bounded: "
           f"{on.get('collisions', math.nan)} collisions, {on.get('lane_exits', math.nan)} lane "
-          f"exits, min clearance {on.get('min_clearance', math.nan):.3f} m")
+          f"exits, min clearance {on.get('min_clearance', math.nan):.3f} m"
+          + ('' if not replan_agg else
+             f"; with replanning: on time {100 * replan_agg['on_time_fraction']:.1f}%, "
+             f"{replan_agg['collisions']} collisions, {replan_agg['lane_exits']} lane exits, "
+             f"targets {'met' if met else 'NOT met'}"))
     if args.out:
         with open(args.out, 'w', encoding='utf-8') as stream:
             json.dump({'excluded': exclusions, 'bounded': bounded, 'unbounded': unbounded,
                        'noise_free_reduction': reduction, 'timing': timing,
+                       'replanning': replan_agg, 'replanning_runs': replan_rows,
                        'runs': {f'{v}|{"bounded" if b else "unbounded"}': r
-                                for (v, b), r in rows.items()}}, stream, indent=1)
+                                for (v, b), r in rows.items()}}, stream, indent=1,
+                      default=str)
     return 0
 
 

@@ -144,3 +144,59 @@ def test_settings_refuse_bad_values():
     with pytest.raises(ValueError, match='obstacles'):
         planner_config(obstacles=np.zeros((2, 4)))
     assert dataclasses.replace(LoopSettings(), solve_cost='cpu').solve_cost == 'cpu'
+
+
+# -- the benchmark's runs with replanning (wmr_bringup.safety_bench) ------------------------
+
+@pytest.mark.parametrize('seed', range(8))
+def test_the_benchmark_reference_is_its_trajectory(seed):
+    from wmr_bringup.safety_bench import draw_scenario
+
+    scen = draw_scenario(seed)
+    traj = scen.trajectory()  # the exact roll-out of (v, v / radius) from the origin
+    states, controls = scen.reference().sample(traj.t[:-1])
+    assert np.abs(states - traj.states[:-1]).max() < 1e-9
+    assert np.abs(controls - traj.controls).max() < 1e-9
+
+
+def test_an_announcement_comes_one_to_three_seconds_before_the_reference_touches_it():
+    from wmr_bringup.safety_bench import (ANNOUNCE_EARLIEST, draw_announcement,
+                                          draw_scenario, ROBOT_RADIUS)
+
+    drawn = 0
+    for seed in range(40):
+        scen = draw_scenario(seed)
+        late = draw_announcement(scen)
+        assert late == draw_announcement(draw_scenario(seed)), 'not reproducible'
+        if late is None:
+            continue
+        drawn += 1
+        index, when = late
+        assert when >= ANNOUNCE_EARLIEST
+        x, y, radius = scen.obstacles[index]
+        t = np.arange(0.0, 8.0, 0.001)
+        states, _ = scen.trajectory().sample(t)
+        gap = np.hypot(states[:, 0] - x, states[:, 1] - y) - radius - ROBOT_RADIUS
+        # Not touching until at least 1 s after the announcement ...
+        assert gap[t <= when + 1.0 - 0.01].min() > 0.0, seed
+        # ... and touching (or passing closest) at most 3 s after it.
+        first = t[np.flatnonzero(gap <= 0.0)[0]] if (gap <= 0.0).any() else t[np.argmin(gap)]
+        assert first <= when + 3.0 + 0.01, seed
+    assert 10 <= drawn <= 30, f'{drawn} of 40 seeds announce an obstacle'
+
+
+def test_a_benchmark_run_with_replanning_counts_every_run():
+    from wmr_bringup.safety_bench import aggregate_replanning, run_replanning_case
+
+    row = run_replanning_case(2)  # a straight line with an obstacle announced at 2.9 s
+    assert row['announced'] is not None and row['replans'] >= 1
+    assert row['on_time'] == (row['arrived'] and row['lateness'] <= 3.0)
+    assert row['collisions'] == 0 and row['lane_exits'] == 0
+    # Excluded, unsafe and late runs stay in the denominator.
+    excluded = dict(row, excluded='h(x0) = -0.010 m < 0', on_time=False, arrived=False,
+                    lateness=math.inf)
+    rows = [dict(row), excluded, dict(row, unsafe_start=True, on_time=False)]
+    agg = aggregate_replanning(rows)
+    assert agg['runs'] == 3 and agg['on_time'] == 1
+    assert agg['on_time_fraction'] == pytest.approx(1 / 3)
+    assert agg['excluded'] == 1 and agg['unsafe_start'] == 1 and agg['arrived'] == 2

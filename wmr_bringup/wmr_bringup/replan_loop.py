@@ -191,7 +191,13 @@ class RobotOutcome:
     reasons : dict
         Event reasons and their counts.
     unsafe_start : bool or None
-        The filter's own report (None when the filter does not report it).
+        The filter's verdict at the first tick: the start is outside the set it can keep
+        (None when the filter gives none).
+    announced_too_late, filter_infeasible_time : int, float
+        The filter's counts: obstacles outside their kept set when they arrived, and the
+        time it found no input satisfying every constraint [s] (0 when it does not count).
+    plan, first_plan : TimedTrajectory or None
+        The plan in force at the end and the first plan (reference time; None: none).
     """
 
     name: str
@@ -219,6 +225,9 @@ class RobotOutcome:
     reasons: dict[str, int]
     unsafe_start: bool | None
     plan: TimedTrajectory | None
+    first_plan: TimedTrajectory | None = None
+    announced_too_late: int = 0
+    filter_infeasible_time: float = 0.0
 
     @property
     def replan_count(self) -> int:
@@ -236,7 +245,9 @@ class RobotOutcome:
                 'update_reduction': self.update_reduction, 'chatter': self.chatter,
                 'longest_event_run': self.longest_event_run, 'stalls': len(self.stalls),
                 'replans': self.replan_count, 'planner_failures': self.planner_failures,
-                'unsafe_start': self.unsafe_start}
+                'unsafe_start': self.unsafe_start,
+                'announced_too_late': self.announced_too_late,
+                'filter_infeasible_time': self.filter_infeasible_time}
 
 
 # -- configurations -------------------------------------------------------------------------
@@ -343,6 +354,10 @@ class _Robot:
         self.arrival_time = math.nan
         self.finished = False
         self.plan_end = math.inf
+        self.end_point = (math.nan, math.nan)
+        self.first_trajectory: TimedTrajectory | None = None
+        self.unsafe_start: bool | None = None
+        self.announced_too_late = 0
 
     # planning
 
@@ -382,8 +397,15 @@ class _Robot:
         self.controller.set_trajectory(outcome.plan.result.trajectory, 0.0,
                                        self.config.robot_radius)
         self._give_obstacles(outcome)
-        self.plan_end = outcome.plan.end_time
+        self._in_force(outcome)
+        self.first_trajectory = outcome.plan.trajectory
         return outcome
+
+    def _in_force(self, outcome: Outcome) -> None:
+        """Note the schedule and the end point of the plan now in force."""
+        self.plan_end = outcome.plan.end_time
+        end = outcome.plan.result.trajectory.states[-1]
+        self.end_point = (float(end[0]), float(end[1]))
 
     def _give_obstacles(self, outcome: Outcome) -> None:
         rows = np.asarray(outcome.obstacles, dtype=float).reshape(-1, 5)
@@ -437,7 +459,7 @@ class _Robot:
         self.controller.switch_trajectory(outcome.plan.result.trajectory,
                                           outcome.plan.reference_time, self.config.robot_radius)
         self._give_obstacles(outcome)
-        self.plan_end = outcome.plan.end_time
+        self._in_force(outcome)
         return outcome
 
     # ticks
@@ -457,6 +479,9 @@ class _Robot:
             self.events.append(res.event)
             if res.event.reason == 'stall':
                 self._stall(now, 'controller')
+        if len(self.t) == 1:  # the filter's verdict on the start (None: it gives none)
+            flag = getattr(ctrl.shield.filter, 'unsafe_start', None)
+            self.unsafe_start = None if flag is None else bool(flag)
         self._measure_lane(now, truth)
         self._own_stall_test(now, float(twist[0]))
         self._arrival(now, truth)
@@ -502,20 +527,18 @@ class _Robot:
         self.lane_outside = outside
 
     def _arrival(self, now: float, truth: FloatArray) -> None:
-        plan = self.session.plan
         if self.finished:
             return
-        if plan is None:  # no first plan: the robot never moves (its record says why)
+        if self.session.plan is None:  # no first plan: the robot never moves (see replans)
             self.finished = True
             return
-        end = plan.trajectory.states[-1]
         tau = now - self.controller.t0
-        if self.flight is None and tau >= plan.end_time - 1e-9 and \
-                math.hypot(truth[0] - end[0], truth[1] - end[1]) <= \
+        if self.flight is None and tau >= self.plan_end - 1e-9 and \
+                math.hypot(truth[0] - self.end_point[0], truth[1] - self.end_point[1]) <= \
                 self.settings.arrival_tolerance:
             self.arrival_time = now
             self.finished = True
-        elif tau > plan.end_time + self.settings.arrival_timeout:
+        elif tau > self.plan_end + self.settings.arrival_timeout:
             self.finished = True
         if self.finished:  # the run of this robot ends: it holds still from here on
             self.sim.set_command(0.0, 0.0)
@@ -531,15 +554,15 @@ class _Robot:
         truth = np.array(self.truth).reshape(-1, 3)
         t = np.array(self.t)
         if plan is not None and truth.size:
-            end = plan.trajectory.states[-1]
+            end = self.end_point
             final = float(math.hypot(truth[-1, 0] - end[0], truth[-1, 1] - end[1]))
-            schedule = plan.end_time + self.controller.t0
+            schedule = self.plan_end + self.controller.t0
         else:
             final, schedule = math.nan, math.nan
         ticks = max(int(t.size), 1)
         chatter, longest = event_runs(self.events, self.settings.odom_every * self.sim.dt,
                                       self.settings.chatter_time)
-        unsafe = getattr(self.controller.safety_stats, 'unsafe_start', None)
+        stats = getattr(self.controller.shield.filter, 'stats', None)
         arrived = math.isfinite(self.arrival_time)
         return RobotOutcome(
             name=self.name, t=t, truth=truth, odom=np.array(self.odom).reshape(-1, 3),
@@ -553,8 +576,10 @@ class _Robot:
             replans=self.replans,
             planner_failures=sum(1 for r in self.replans if r.outcome == 'failed'),
             reasons=dict(self.controller.stats.reasons),
-            unsafe_start=None if unsafe is None else bool(unsafe),
-            plan=None if plan is None else plan.trajectory)
+            unsafe_start=self.unsafe_start,
+            announced_too_late=int(getattr(stats, 'announced_too_late', 0)),
+            filter_infeasible_time=float(getattr(stats, 'infeasible_time', 0.0)),
+            plan=None if plan is None else plan.trajectory, first_plan=self.first_trajectory)
 
 
 def event_runs(events: Sequence[EventRecord], period: float,

@@ -17,6 +17,19 @@ reported separately. A run is excluded only by a test before it starts (:func:`e
 the planner refuses the layout, or a barrier is already below its odometry margin at ``x0``.
 
 Every figure comes from the simulator's ground truth (:func:`measure`).
+
+**The full stack with replanning, scored by arrivals** (issue 22 item 6,
+:func:`run_replanning_case`): the same seeds through :mod:`wmr_bringup.replan_loop`, the
+planner core replanning on an announcement and on a stall with its solve time in simulated
+time. Each seed also draws (from its own stream, :func:`draw_announcement`) whether one of
+its obstacles is announced late: with probability ``ANNOUNCE_PROBABILITY``, ``lead`` seconds
+(uniform in ``ANNOUNCE_LEAD``) before the reference's disc would first touch it, never
+before ``ANNOUNCE_EARLIEST``; the others are known from the start. The first plan starts at
+the reference's start (the node's default), the robot at its drawn start. A run lasts until
+the robot is within ``ARRIVAL_TOLERANCE`` of the plan's end after its schedule, or
+``ARRIVAL_TIMEOUT`` after it; it *arrives on time* when that happens no later than
+``ARRIVAL_LATENESS`` after the schedule. No run is left out: a seed the original benchmark
+excludes (:func:`excluded`) or whose filter reports ``unsafe_start`` is run and counted.
 """
 
 from __future__ import annotations
@@ -33,11 +46,13 @@ import numpy as np
 
 from wmr_bag.summary import path_distance
 from wmr_bringup.closed_loop import line_reference, run_simulated
+from wmr_bringup.replan_loop import Announcement, LoopSettings, planner_config, run_one_robot
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, CircleObstacle, TimedTrajectory
 from wmr_etc_controller.controller import ControllerConfig, EtcController
 from wmr_planner.errors import PlanningError
 from wmr_planner.planning import plan
+from wmr_planner.reference import ArcReference, LineReference, Reference
 from wmr_safety.safety import SafetyConfig, SafetyFilter
 from wmr_sim.simulator import Simulator, SimulatorConfig
 
@@ -62,6 +77,13 @@ BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
           'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
 NOISE = {'disturbance_std_v': 0.05, 'disturbance_std_omega': 0.2, 'noise_std_xy': 0.005,
          'noise_std_theta': 0.01}
+# The runs with replanning (module docstring).
+ANNOUNCE_PROBABILITY = 0.5
+ANNOUNCE_LEAD = (1.0, 3.0)
+ANNOUNCE_EARLIEST = 0.5
+ARRIVAL_TOLERANCE = 0.1
+ARRIVAL_LATENESS = 3.0
+ARRIVAL_TIMEOUT = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +107,15 @@ class Scenario:
         t = np.linspace(0.0, n * 0.1, n + 1)
         return TimedTrajectory.from_rollout(
             t, [0.0, 0.0, 0.0], np.tile([self.speed, self.speed / self.radius], (n, 1)))
+
+    def reference(self) -> Reference:
+        """Return the same reference as the planner's :class:`Reference` (for replans)."""
+        if self.kind == 'straight':
+            return LineReference((0.0, 0.0), 0.0, self.speed, DURATION)
+        left = self.radius > 0.0
+        return ArcReference((0.0, self.radius), abs(self.radius),
+                            -0.5 * math.pi if left else 0.5 * math.pi, self.speed, DURATION,
+                            'ccw' if left else 'cw')
 
 
 def draw_scenario(seed: int) -> Scenario:
@@ -134,14 +165,15 @@ def controller_config(changes: dict[str, Any]) -> ControllerConfig:
                             **BOUNDS, **changes)
 
 
-def excluded(scen: Scenario) -> str:
+def excluded(scen: Scenario, trajectory: TimedTrajectory | None = None) -> str:
     """Return why the run is excluded before it starts ('' if it is not).
 
     The planner refuses the layout (:func:`planned_trajectory`), or the filter's own test on
     the initial state: a barrier (lane round the planned path or obstacle, on the look-ahead
-    point) below its odometry margin at ``x0``.
+    point) below its odometry margin at ``x0``. ``trajectory``: test against this plan
+    instead of planning the layout.
     """
-    traj, why = planned_trajectory(scen)
+    traj, why = (trajectory, '') if trajectory is not None else planned_trajectory(scen)
     if traj is None:
         return why
     filt = SafetyFilter(controller_config({}).safety or SafetyConfig())
@@ -255,3 +287,105 @@ def filter_timings(repeat: int = 15) -> dict[str, float]:
            for nom in ((1.0, 0.0), (1.0, 1.5), (0.3, -1.0), (0.8, 0.5), (0.6, -1.5))]
     return {'check_us': check, 'qp_us': statistics.median(qps), 'qp_max_us': max(qps),
             'rows': float(len(filt.constraints))}
+
+
+# -- the full stack with replanning (issue 22 item 6) ---------------------------------------
+
+def draw_announcement(scen: Scenario) -> tuple[int, float] | None:
+    """Return (obstacle index, announcement time [s]) of the seed, or None (all known).
+
+    From the seed's own stream (``default_rng([seed, 22])``), so the scenario of
+    :func:`draw_scenario` is unchanged. The time is ``lead`` before the first reference time
+    at which the reference's disc touches the obstacle (the time it passes closest, if it
+    never does); earlier than ``ANNOUNCE_EARLIEST``: known from the start (None).
+    """
+    rng = np.random.default_rng([scen.seed, 22])
+    late = rng.random() < ANNOUNCE_PROBABILITY
+    index = int(rng.integers(len(scen.obstacles)))
+    lead = float(rng.uniform(*ANNOUNCE_LEAD))
+    if not late:
+        return None
+    x, y, radius = scen.obstacles[index]
+    t = np.linspace(0.0, DURATION, int(round(DURATION / 0.01)) + 1)
+    states, _ = scen.trajectory().sample(t)
+    gap = np.hypot(states[:, 0] - x, states[:, 1] - y) - radius - ROBOT_RADIUS
+    touching = np.flatnonzero(gap <= 0.0)
+    contact = float(t[touching[0]] if touching.size else t[int(np.argmin(gap))])
+    when = contact - lead
+    return (index, when) if when >= ANNOUNCE_EARLIEST else None
+
+
+def run_replanning_case(seed: int, bounded: bool = True) -> dict[str, Any]:
+    """Run the seed's scenario through the replanning loop; return its ground-truth figures.
+
+    See the module docstring; the controller is the guarded filter with the declared bounds
+    (variant 'filter, guarded'), the simulator the bounded (or Gaussian) disturbance of
+    :func:`run_one`.
+    """
+    scen = draw_scenario(seed)
+    late = draw_announcement(scen)
+    known = [o for j, o in enumerate(scen.obstacles) if late is None or j != late[0]]
+    announcements = [] if late is None else \
+        [Announcement(late[1], (scen.obstacles[late[0]],))]
+    planner = planner_config({'nodes': PLANNER_NODES, 'margin': PLANNER_MARGIN,
+                              'robot_radius': ROBOT_RADIUS}, reference=scen.reference(),
+                             obstacles=np.array(known, dtype=float).reshape(-1, 3))
+    clip: dict[str, float] = {}
+    if bounded:
+        clip = {'disturbance_bound_v': BOUNDS['disturbance_bound_v'],
+                'disturbance_bound_omega': BOUNDS['disturbance_bound_omega'],
+                'noise_bound_xy': BOUNDS['odom_error_xy'],
+                'noise_bound_theta': BOUNDS['odom_error_theta']}
+    sim = SimulatorConfig(initial_state=scen.start, robot_radius=ROBOT_RADIUS,
+                          limits=ActuatorLimits(), seed=scen.seed, disturbance_bias_v=scen.bias_v,
+                          disturbance_bias_omega=scen.bias_omega, **NOISE, **clip)
+    settings = LoopSettings(arrival_tolerance=ARRIVAL_TOLERANCE,
+                            arrival_timeout=ARRIVAL_TIMEOUT)
+    wall = time.perf_counter()
+    out = run_one_robot(planner, controller_config({}), sim, scen.obstacles, announcements,
+                        settings)
+    wall = time.perf_counter() - wall
+    figures = out.figures()
+    figures.update({
+        'seed': seed, 'kind': scen.kind, 'bounded': bounded,
+        'announced': None if late is None else late[1],
+        'on_time': bool(out.arrived and out.lateness <= ARRIVAL_LATENESS),
+        'excluded': excluded(scen, out.first_plan) if out.first_plan is not None else
+        f'planner refused the layout: {out.replans[0].message}', 'wall': wall,
+        'replan_cost_max': max((r.cost for r in out.replans if r.outcome == 'accepted'),
+                               default=0.0),
+        'failures': [r.message for r in out.replans if r.outcome == 'failed'][:3],
+        'stall_sources': sorted({source for _, source in out.stalls}),
+    })
+    return figures
+
+
+def aggregate_replanning(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Totals over the runs with replanning (every run counts, excluded ones included)."""
+    if not rows:
+        return {}
+    lateness = [r['lateness'] for r in rows if r['arrived']]
+    return {
+        'runs': len(rows),
+        'on_time': sum(1 for r in rows if r['on_time']),
+        'on_time_fraction': sum(1 for r in rows if r['on_time']) / len(rows),
+        'arrived': sum(1 for r in rows if r['arrived']),
+        'collisions': sum(r['collisions'] for r in rows),
+        'runs_with_collision': sum(1 for r in rows if r['collisions']),
+        'lane_exits': sum(r['lane_exits'] for r in rows),
+        'runs_with_lane_exit': sum(1 for r in rows if r['lane_exits']),
+        'min_clearance': min(r['min_clearance'] for r in rows),
+        'min_h_lane': min(r['min_h_lane'] for r in rows),
+        'update_reduction_median': statistics.median(r['update_reduction'] for r in rows),
+        'announced': sum(1 for r in rows if r['announced'] is not None),
+        'replans': sum(r['replans'] for r in rows),
+        'stalls': sum(r['stalls'] for r in rows),
+        'runs_with_stall': sum(1 for r in rows if r['stalls']),
+        'runs_with_planner_failure': sum(1 for r in rows if r['planner_failures']),
+        'chatter_runs': sum(1 for r in rows if r['chatter']),
+        'excluded': sum(1 for r in rows if r['excluded']),
+        'unsafe_start': sum(1 for r in rows if r['unsafe_start']),
+        'lateness_median': statistics.median(lateness) if lateness else math.nan,
+        'lateness_max': max(lateness) if lateness else math.nan,
+        'replan_cost_max': max(r['replan_cost_max'] for r in rows),
+    }
