@@ -26,7 +26,7 @@ planner refuses is excluded before its runs, and listed:
    ``wmr_bringup.safety_bench.run_replanning_case`` on ``wmr_bringup.replan_loop``): the same
    seeds under the bounded disturbance, half of them with one obstacle announced 1-3 s before
    the reference would touch it; the planner replans on the announcement and on a stall,
-   its solve time in simulated time (5 ms + 1 ms per SLSQP iteration); each run lasts until
+   its solve time in simulated time (10 ms + 3 ms per SLSQP iteration); each run lasts until
    arrival (0.1 m of the plan's end after its schedule) or 5 s past the schedule. Every seed
    counts (excluded and unsafe_start runs too). Targets: 0 collisions, 0 lane exits, >= 99%
    on time (arrived no later than 3 s after the schedule), >= 90% median update reduction;

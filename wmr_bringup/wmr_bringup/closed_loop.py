@@ -8,6 +8,9 @@ tick. Used by the tests and the benchmark; also handy for tuning.
 (:class:`wmr_sim.simulator.Simulator`: the limits of eq. 6, rate limits, odometry noise, input
 disturbance, collisions) with odometry every ``odom_every`` physics steps, as the nodes do; the
 sweep tool (:mod:`wmr_bringup.sweep`) runs on it.
+
+The whole stack with the planner replanning in the loop (announced obstacles, stalls, other
+robots), run until arrival, is :mod:`wmr_bringup.replan_loop`.
 """
 
 from __future__ import annotations

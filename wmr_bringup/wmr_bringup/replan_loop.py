@@ -25,8 +25,9 @@ simulated time, deterministically:
 ``cost`` seconds of *simulated* time, and the plan reaches the controller at ``t + cost``
 (at its switch time if that is later; at once, time-shifted, if the solve was late). The
 cost is a deterministic model by default (:data:`SOLVE_OVERHEAD` + :data:`SOLVE_PER_ITERATION`
-x the SLSQP iterations of the whole plan, side search included), so a run is reproducible
-bit for bit; ``solve_cost='cpu'`` uses the measured CPU time of the solve instead (not
+x the SLSQP iterations of the whole plan, side search included: 10 ms + 3 ms per iteration,
+an upper bound of the CPU measured on the project's machines), so a run is reproducible bit
+for bit; ``solve_cost='cpu'`` uses the measured CPU time of the solve instead (not
 reproducible).
 
 **A run lasts** until the robot *arrives* (its true position within ``arrival_tolerance`` of
@@ -68,11 +69,14 @@ from wmr_sim.simulator import Simulator, SimulatorConfig
 FloatArray = npt.NDArray[np.float64]
 
 #: Modelled cost of a plan: a fixed part [s] ...
-SOLVE_OVERHEAD = 0.005
-#: ... plus this per SLSQP iteration of the whole plan (side search included) [s]. Measured
-#: on the project's 2-core machine: the replans of bench_safety's layouts take 0.4-0.9 ms per
-#: iteration of CPU (N = 80, one to three obstacles); 1 ms is the pessimistic round figure.
-SOLVE_PER_ITERATION = 0.001
+SOLVE_OVERHEAD = 0.010
+#: ... plus this per SLSQP iteration of the whole plan (side search included) [s]. An upper
+#: bound of the CPU measured on the project's 2-core machine under load (load average 9,
+#: 2026-12-23, BLAS on one thread): the plans and replans of 24 of bench_safety's layouts
+#: (N = 80, one to three obstacles) took 11-12 ms of CPU median and 55 ms at most, 2.6-3.0
+#: ms per iteration median; the model gives 10 ms + 3 ms x iterations, at least the CPU of
+#: every replan measured (51 ms for 16 iterations: model 58 ms).
+SOLVE_PER_ITERATION = 0.003
 #: Nanoseconds per second (the planner session's clock is in ns).
 _NS = 1_000_000_000
 
