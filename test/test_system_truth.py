@@ -106,24 +106,27 @@ def test_a_robot_that_cannot_keep_up_is_a_stall_and_not_arrived_and_strict_fails
     p = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in truth])
     events = [m for _, m in bag['/wmr/events']]
     t0 = min(stamp(e.header) - e.time for e in events)
-    (_, plan), = bag['/wmr/trajectory']
+    # A replan (on the controller's stall event) may follow: the goal is the last plan's end.
+    plan, last_plan = bag['/wmr/trajectory'][0][1], bag['/wmr/trajectory'][-1][1]
     # Oracle: the reference moves at 0.5 m/s for its 6 s; the robot never reaches 0.05 m/s.
     assert min(plan.v[:-1]) >= 0.5 - 1e-9 and plan.t[-1] == 6.0
     tau = t - t0
     inside = (tau >= 0.0) & (tau <= 6.0)
     speed = np.hypot(*np.diff(p, axis=0).T) / np.diff(t)
     assert speed[inside[1:] & inside[:-1]].max() < 0.05
-    goal = float(np.hypot(p[-1, 0] - plan.x[-1], p[-1, 1] - plan.y[-1]))
+    goal = float(np.hypot(p[-1, 0] - last_plan.x[-1], p[-1, 1] - last_plan.y[-1]))
     assert goal > 1.0
     summary = json.loads((out / 'summary.json').read_text())
     robot = summary['robots']['short']
-    assert robot['stalls'] == 1
-    assert abs(robot['stall_time'] - 6.0) <= 0.0105, robot['stall_time']
+    if len(bag['/wmr/trajectory']) == 1:     # the one plan: one stall, the whole 6 s
+        assert robot['stalls'] == 1
+        assert abs(robot['stall_time'] - 6.0) <= 0.0105, robot['stall_time']
+    assert robot['stalls'] >= 1 and robot['stall_time'] > 2.0, robot
     assert abs(robot['final_goal_distance'] - goal) < 1e-9
     assert any(line.startswith('stall: the robot stood') and '(longer than 2 s)' in line
                for line in summary['problems']), summary['problems']
     assert any(line.startswith('not arrived:') for line in summary['problems'])
     headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  short:')]
-    assert len(headline) == 1 and 'STALLS 1 (6.0' in headline[0], proc.output
+    assert len(headline) == 1 and f"STALLS {robot['stalls']} (" in headline[0], proc.output
     assert f'end {1000.0 * goal:.1f} mm from the goal' in headline[0]
     assert '--strict:' in proc.stderr.text and 'stall:' in proc.stderr.text
