@@ -32,8 +32,9 @@ def talk(node, count, wait):
         msg.tracking_error = [0.01 * k, -0.02, 0.003]
         pub.publish(msg)
         time.sleep(0.1)
-    time.sleep(0.5)
-    return 0
+    # Exit once the listener has every event (acknowledged), not after a fixed delay.
+    from rclpy.duration import Duration
+    return 0 if pub.wait_for_all_acked(Duration(seconds=30.0)) else 1
 
 
 def listen(node, count):
