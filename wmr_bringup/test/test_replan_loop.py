@@ -98,6 +98,8 @@ def test_a_robot_that_cannot_move_is_a_stall_replanned_from_where_it_is_and_neve
     assert out.stalls, 'no stall reported'
     first = out.stalls[0][0]
     assert first == pytest.approx(1.0, abs=2 * PERIOD), out.stalls
+    # The controller reports stalls (its reason 'stall'): the loop adds no second detector.
+    assert {source for _, source in out.stalls} == {'controller'}, out.stalls
     times = [t for t, _ in out.stalls]
     assert all(b - a >= 1.0 - 1e-9 for a, b in zip(times, times[1:]))
     stall_replans = [r for r in out.replans if 'stall' in r.reason]
@@ -200,3 +202,19 @@ def test_a_benchmark_run_with_replanning_counts_every_run():
     assert agg['runs'] == 3 and agg['on_time'] == 1
     assert agg['on_time_fraction'] == pytest.approx(1 / 3)
     assert agg['excluded'] == 1 and agg['unsafe_start'] == 1 and agg['arrived'] == 2
+
+
+def test_without_controller_stalls_the_loop_sees_them_from_the_odometry(monkeypatch):
+    import wmr_bringup.replan_loop as loop
+
+    # A controller without the 'stall' reason (before issue 22): the loop's own test.
+    monkeypatch.setattr(loop, 'REASONS', tuple(r for r in loop.REASONS if r != 'stall'))
+    sim = SimulatorConfig(limits=ActuatorLimits(v_min=-0.2, v_max=0.01))
+    quiet = ControllerConfig(stall_time=1e4, chatter_time=1e4, filter_hold_time=1e4)
+    out = run_one_robot(_line(duration=6.0), quiet, sim, settings=LoopSettings(
+        arrival_timeout=1.0))
+    assert out.stalls and {source for _, source in out.stalls} == {'loop'}, out.stalls
+    times = [t for t, _ in out.stalls]
+    assert times[0] == pytest.approx(1.0, abs=2 * PERIOD)
+    assert all(b - a >= 1.0 - 1e-9 for a, b in zip(times, times[1:]))
+    assert [r.requested for r in out.replans if 'stall' in r.reason] == pytest.approx(times)
