@@ -39,6 +39,18 @@ filter's lane rows, which take ``grad_q d`` as the left normal of that direction
 gradient everywhere and push the robot back towards the path from any side, including from
 behind its start and beyond its end. The reference time only breaks exact ties between
 equally near points (the one nearest in time is taken).
+
+How fast ``grad d`` turns: the level sets ``|d| = rho`` have curvature ``kappa / (1 - kappa
+rho)`` on the inside of a bend of curvature ``kappa``, ``kappa / (1 + kappa rho)`` on its
+outside, and ``1 / rho`` about the end caps (and a cusp): a bound on the lane row's change
+along the motion near the lane's edge (``rho = r_hw - l``) needs the largest of them, which on
+a straight path is the caps' ``1 / (r_hw - l)``.
+
+Cost: the exact minimum is taken over the segments listed for the point's 0.1 m grid cell
+(every segment within 0.5 m of the cell, found once per cell and cached); it is the global
+minimum whenever it is at most 0.5 m (a nearer segment would be within reach, so listed),
+else every segment is measured. About the cost of the old local walk (20 us per call on a
+path of 800 segments, one core), and the same answer as measuring every segment.
 """
 
 from __future__ import annotations
