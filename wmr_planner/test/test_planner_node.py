@@ -265,3 +265,108 @@ def test_robots_started_together_need_no_replan_and_a_clock_shift_does(rclpy_con
         executor.shutdown()
         for node in (peer, robot2, robot1):
             node.destroy_node()
+
+
+def test_status_is_latched_and_a_stall_replans_refuses_recovers_and_fails(rclpy_context):
+    """wmr/planner_status (issue 22 item 5) on a plan, a stall's replan, a refusal, a recovery.
+
+    Replanning is off (as in lockstep): only stalls replan, from the odometry pose. A stall
+    with the robot over an obstacle is refused (start_inside_obstacle), backed off from
+    (RECOVERING, a short reversing plan away from it), retried when the back-off ends, and
+    reported FAILED after max_recoveries.
+    """
+    from nav_msgs.msg import Odometry
+
+    from wmr_interfaces.msg import PlannerStatus, TriggerEvent
+
+    peer = rclpy.create_node('controller', context=rclpy_context)
+    statuses, plans = [], []
+    # A reader keeps a few: a refusal and the failure it leads to come back to back.
+    every = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    peer.create_subscription(PlannerStatus, 'wmr/planner_status', statuses.append, every)
+    peer.create_subscription(Trajectory, 'wmr/trajectory', plans.append, LATCHED)
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('nodes', value=30), Parameter('reference.duration', value=20.0),
+        Parameter('replan_on_change', value=False), Parameter('stall_replan_interval', value=0.0),
+        Parameter('max_recoveries', value=1)])
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    for n in (node, peer):
+        executor.add_node(n)
+    events = peer.create_publisher(TriggerEvent, 'wmr/events', 100)
+    odom = peer.create_publisher(Odometry, 'odom', 10)
+    pose = [1.0, 0.2]
+
+    def send_odometry():
+        msg = Odometry()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.pose.pose.position.x, msg.pose.pose.position.y = pose
+        msg.pose.pose.orientation.w = 1.0
+        odom.publish(msg)
+
+    def stall():
+        first = plans[0]
+        t0 = first.header.stamp.sec * 10 ** 9 + first.header.stamp.nanosec
+        now = node.get_clock().now().nanoseconds
+        msg = TriggerEvent(time=(now - t0) * 1e-9, reason='stall')
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now, 10 ** 9)
+        events.publish(msg)
+
+    def spin_sending(condition):
+        deadline = time.monotonic() + 60.0
+        while not condition():
+            assert time.monotonic() < deadline, 'timed out waiting'
+            send_odometry()
+            executor.spin_once(timeout_sec=0.05)
+
+    def states():
+        return [(s.state, s.reason) for s in statuses]
+
+    try:
+        _spin_until(executor, lambda: len(plans) >= 1 and len(statuses) >= 1)
+        _spin_until(executor, lambda: states()[-1] == (PlannerStatus.PLANNED, 'initial'))
+        last = statuses[-1]
+        assert last.header.frame_id == 'odom' and 'planned (start-up)' in last.message
+        assert (last.header.stamp.sec, last.header.stamp.nanosec) != (0, 0)
+        assert node.count_subscribers(node.resolve_topic_name('odom')) == 0, 'replanning off'
+        _spin_until(executor, lambda: events.get_subscription_count() >= 1)
+        # A stall: a replan from where the robot is (odometry, subscribed on the stall).
+        stall()
+        spin_sending(lambda: len(plans) >= 2)
+        assert abs(plans[1].x[0] - 1.0) < 1e-9 and abs(plans[1].y[0] - 0.2) < 1e-9
+        _spin_until(executor, lambda: states()[-1] == (PlannerStatus.PLANNED, 'stall'))
+        # An obstacle over the robot (no replan on change), then a stall: refused, then a
+        # back-off away from it, retried at its end, refused again (the robot has not moved:
+        # the same odometry), and FAILED after max_recoveries = 1.
+        obstacles = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
+        obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=1.3, y=0.2, radius=0.2)]))
+        _spin_until(executor, lambda: node._obstacles.shape[0] == 1)
+        stall()
+        spin_sending(lambda: (PlannerStatus.FAILED, 'no_plan') in states())
+        seen = states()[states().index((PlannerStatus.PLANNED, 'stall')) + 1:]
+        assert seen == [(PlannerStatus.REFUSED, 'start_inside_obstacle'),
+                        (PlannerStatus.RECOVERING, 'recovery'),
+                        (PlannerStatus.REFUSED, 'start_inside_obstacle'),
+                        (PlannerStatus.FAILED, 'no_plan')], seen
+        refused = next(s for s in statuses if s.state == PlannerStatus.REFUSED)
+        assert 'overlaps obstacle 0' in refused.message and '(stall)' in refused.message
+        assert len(plans) == 3 and node.plans_failed == 2
+        backoff = plans[2]
+        assert abs(backoff.x[0] - 1.0) < 1e-9 and all(v < 0.0 for v in backoff.v), 'reverses'
+        assert backoff.x[-1] < 1.0 - 0.14, 'backs off 0.15 m away from the obstacle (+x)'
+        assert 'recovery 1 of 1' in backoff.status
+        # A late joiner gets the last state (latched).
+        late = []
+        peer.create_subscription(PlannerStatus, 'wmr/planner_status', late.append, LATCHED)
+        _spin_until(executor, lambda: len(late) >= 1)
+        assert late[0].state == PlannerStatus.FAILED and 'max_recoveries 1' in late[0].message
+        # Stalls are rate limited: within stall_replan_interval one is not replanned.
+        assert node.set_parameters([Parameter('stall_replan_interval', value=1e3)])[0].successful
+        before, seen_before = node._last_stall_ns, node.stalls_seen
+        stall()
+        _spin_until(executor, lambda: node.stalls_seen > seen_before)
+        assert node._last_stall_ns == before, 'within the interval: no replan'
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        node.destroy_node()

@@ -99,6 +99,15 @@ PARAMETERS = (
           allowed="a list of namespaces, or ['none']", read_only=True),
     _Spec('odom_timeout', 1.0, 'Odometry older than this is missing: replans warn and '
           'start from the last known state [s]', 0.0, 3600.0, positive=True),
+    _Spec('start_relief_time', 2.0, 'A start inside an inflated obstacle relaxes eq. (9) to '
+          'its clearance, back to the margin over this time; 0: refuse such starts [s]',
+          0.0, 600.0),
+    _Spec('replan_on_stall', True, "Replan from the robot's odometry when its controller "
+          "reports a stall (an event with reason 'stall' on wmr/events) [bool]"),
+    _Spec('stall_replan_interval', 2.0, 'Least time between two replans on stall [s]',
+          0.0, 3600.0),
+    _Spec('max_recoveries', 3, 'Back-offs tried when no plan exists before the planner '
+          'reports FAILED; 0: none [1]', 0, 100),
 )
 REFERENCE_PARAMETERS = frozenset(s.name for s in PARAMETERS if s.name.startswith('reference.'))
 _SPECS = {s.name: s for s in PARAMETERS}
@@ -127,6 +136,10 @@ class PlannerConfig:
     switch_lead: float = 0.3
     odom_timeout: float = 1.0
     other_robots: tuple[str, ...] = ()
+    start_relief_time: float = 2.0
+    replan_on_stall: bool = True
+    stall_replan_interval: float = 2.0
+    max_recoveries: int = 3
 
     @property
     def step(self) -> float | None:
@@ -306,4 +319,7 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         replan=values['replan_on_change'], window=values['window'] or None,
         replan_rate=values['replan_rate'], replan_deviation=values['replan_deviation'],
         switch_lead=values['switch_lead'], odom_timeout=values['odom_timeout'],
-        other_robots=tuple(others))
+        other_robots=tuple(others), start_relief_time=values['start_relief_time'],
+        replan_on_stall=values['replan_on_stall'],
+        stall_replan_interval=values['stall_replan_interval'],
+        max_recoveries=values['max_recoveries'])

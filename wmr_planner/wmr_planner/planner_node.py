@@ -10,9 +10,15 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
   replans (subscribed only while replanning is on: ``replan_on_change`` or ``replan_rate``);
 - sub ``/<ns>/wmr/trajectory`` for each namespace of ``other_robots`` (reliable +
   transient-local): the plans of robots planned before this one, avoided along their plans;
+- sub ``wmr/events`` (wmr_interfaces/TriggerEvent, reliable): the controller's clock, and its
+  stalls (reason ``stall``): with ``replan_on_stall``, a replan from the robot's odometry, at
+  most every ``stall_replan_interval`` s, also with replanning otherwise off;
 - pub ``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory) and
   ``wmr/obstacle_markers`` (visualization_msgs/MarkerArray), reliable + transient-local depth
   1, so a late joiner gets the last plan; stamped with the publish time, in ``frame_id``;
+- pub ``wmr/planner_status`` (wmr_interfaces/PlannerStatus, reliable + transient-local depth
+  1): the planner's state on every plan, refusal and recovery (IDLE at start-up; PLANNED,
+  REFUSED, RECOVERING, FAILED) with a reason key and the one-line message that is logged;
 - service ``wmr/plan`` (wmr_interfaces/PlanTrajectory).
 
 The node replans (when ``replan_on_change``) after new obstacles or a parameter change, and
@@ -21,9 +27,13 @@ every ``1 / replan_rate`` s when ``replan_rate > 0``. The first plan starts the 
 robot is at its switch time (:mod:`wmr_planner.replanning`), over min(``window``, remaining
 reference), stamped with the switch time and carrying its ``reference_time``. A new reference
 (topic or ``reference.*`` parameters) starts a new clock. Plans run on a worker thread, off the
-executor; a plan that fails (an ill-posed input, a solver failure) is logged as an error and
-the last good plan stays in force. With ``scenario_file``, the scenario gives the defaults of
-every other parameter (values given with ``--ros-args -p`` still win). Parameters:
+executor; a plan that fails (an ill-posed input, a solver failure) is logged as an error,
+published as REFUSED, and the last good plan stays in force. When a replan fails after a stall
+or a recovery, or while the plan in force runs into an obstacle, no plan exists from here: the
+robot backs off (:mod:`wmr_planner.recovery`, published as a short plan, RECOVERING) and the
+planner replans when the back-off ends, at most ``max_recoveries`` times, then FAILED. With
+``scenario_file``, the scenario gives the defaults of every other parameter (values given with
+``--ros-args -p`` still win). Parameters:
 :data:`node_config.PARAMETERS` (``planner_node --help`` lists them).
 """
 
@@ -49,14 +59,15 @@ from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import OdometryCdrError, planar_pose_from_odometry_cdr
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    print_help_if_asked, unknown_overrides)
-from wmr_interfaces.msg import ObstacleArray, Trajectory, TriggerEvent
+from wmr_interfaces.msg import ObstacleArray, PlannerStatus, Trajectory, TriggerEvent
 from wmr_interfaces.srv import PlanTrajectory
 
 from . import conversions
-from .errors import PlanningError
+from .errors import InfeasibleProblemError, PlanningError, SolverError
 from .node_config import (build_config, load_defaults, PARAMETERS, PlannerConfig,
                           REFERENCE_PARAMETERS, SOURCE_PARAMETERS, specs_with_defaults)
 from .planning import limit_blas_threads, PlanningProblem, PlanResult, solve
+from .recovery import RecoveryTracker
 from .reference import Reference
 from .replanning import (Odometry as OdometryState, OtherRobot, Outcome, Plan, ReplanSession,
                          World)
@@ -73,6 +84,21 @@ ALIGN_WAIT = 5.0
 #: Another robot whose controller runs its plan this much off the plan's stamp is replanned
 #: against [s].
 OTHER_CLOCK_REPLAN = 0.05
+#: Replans that start from the robot's odometry pose (held to the switch time).
+FROM_ROBOT = ('stall', 'recovery')
+#: PlannerStatus reason of a plan, by what asked for it (others: 'replan').
+PLAN_REASONS = {'start-up': 'initial', 'stall': 'stall', 'recovery': 'recovery',
+                'wmr/plan': 'service'}
+
+
+def refusal_reason(exc: Exception) -> str:
+    """Return the PlannerStatus reason key of a failed plan."""
+    if isinstance(exc, InfeasibleProblemError):
+        text = str(exc)
+        return ('start_inside_obstacle' if 'initial position' in text else 'infeasible')
+    if isinstance(exc, SolverError):
+        return 'solver_failed'
+    return 'invalid' if isinstance(exc, PlanningError) else 'error'
 
 
 class PlannerNode(Node):
@@ -110,6 +136,12 @@ class PlannerNode(Node):
         self._plan_pub = self.create_publisher(Path, 'plan', latched)
         self._traj_pub = self.create_publisher(Trajectory, 'wmr/trajectory', latched)
         self._marker_pub = self.create_publisher(MarkerArray, 'wmr/obstacle_markers', latched)
+        self._status_pub = self.create_publisher(PlannerStatus, 'wmr/planner_status', latched)
+        self.last_status: PlannerStatus | None = None
+        self._recovery = RecoveryTracker(self._config.max_recoveries)
+        self._last_stall_ns: int | None = None
+        self._stall_waiting = False  # a stall's replan waits for the first odometry sample
+        self.stalls_seen = 0
         self._path_sub = self.create_subscription(
             Path, 'wmr/reference_path', self._on_reference_path,
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
@@ -165,6 +197,8 @@ class PlannerNode(Node):
             self._others_timer = self.create_timer(OTHERS_TIMEOUT, self._on_others_timeout)
         source = (type(self._reference).__name__ if self._reference is not None
                   else 'none yet (wmr/reference_path)')
+        self._publish_status(PlannerStatus.IDLE, '' if self._reference is not None
+                             else 'no_reference', f'planner ready: reference {source}')
         self.get_logger().info(f'planner ready: reference {source}, '
                                f'{self._obstacles.shape[0]} obstacle(s), '
                                f'N = {self._config.nodes}, frame {self._config.frame_id!r}')
@@ -193,7 +227,8 @@ class PlannerNode(Node):
         With replanning off nothing reads odometry; not taking it spares a callback per
         sample (in lockstep, where replanning is off, one per tick of the run).
         """
-        wanted = self._config.replan or self._config.replan_rate > 0.0
+        wanted = (self._config.replan or self._config.replan_rate > 0.0
+                  or (self._config.replan_on_stall and self.stalls_seen > 0))
         if wanted and self._odom_sub is None:
             # Best effort matches both reliable and best-effort odometry publishers. Raw: only
             # the stamp and pose are read (wmr_common.odometry_cdr, 1.5 us instead of 37 us).
@@ -236,8 +271,29 @@ class PlannerNode(Node):
             # The plan in force stays (the controller runs it on its clock); later switch
             # times and stamps are on that clock. No replan is needed for it.
             self._session.align(stamp - int(round(msg.time * 1e9)))
+        if msg.reason == 'stall':
+            self._on_stall()
         if self._config.other_robots:
             self._check_other_clocks()
+
+    def _on_stall(self) -> None:
+        """Replan from the robot on the controller's stall (rate limited)."""
+        self.stalls_seen += 1
+        config = self._config
+        if not config.replan_on_stall or self._session.plan is None:
+            return
+        now = self._now_ns()
+        if (self._last_stall_ns is not None
+                and now - self._last_stall_ns < config.stall_replan_interval * 1e9):
+            return
+        self._last_stall_ns = now
+        if self._odom_sub is None:  # first stall with replanning off: odometry from now on
+            self._update_odometry_subscription()
+        with self._lock:
+            waiting = self._odometry is None
+            self._stall_waiting = waiting
+        if not waiting:
+            self.request_plan('stall')  # else on the first odometry sample (_on_odom)
 
     def _on_other_event(self, name: str, msg: TriggerEvent | None) -> None:
         if msg is None:
@@ -325,11 +381,18 @@ class PlannerNode(Node):
         stamp = stamp or self.get_clock().now().nanoseconds
         with self._lock:
             self._odometry = OdometryState(pose, stamp)
+            stall, self._stall_waiting = self._stall_waiting, False
+        if stall:
+            self.request_plan('stall')
 
     def _on_periodic(self) -> None:
         if self._deferred is not None and self._clock_ready():
             why, self._deferred = self._deferred, None
             self.request_plan(why)
+        with self._lock:
+            due = self._recovery.due(self._session.reference_time(self._now_ns()))
+        if due:
+            self.request_plan('recovery')  # the back-off has ended: try again from there
         rate = self._config.replan_rate
         if rate <= 0.0 or self._session.plan is None:
             return
@@ -387,10 +450,76 @@ class PlannerNode(Node):
     # -- planning ----------------------------------------------------------------------------
 
     def request_plan(self, why: str) -> None:
-        """Ask the worker thread to (re)plan with the current inputs."""
+        """Ask the worker thread to (re)plan with the current inputs.
+
+        A pending replan from the robot (a stall, a recovery's retry) is not replaced by
+        another request: it plans with the current inputs too.
+        """
         with self._wake:
-            self._pending = why
+            if self._pending not in FROM_ROBOT or why in FROM_ROBOT:
+                self._pending = why
             self._wake.notify()
+
+    def _publish_status(self, state: int, reason: str, message: str) -> None:
+        """Publish the planner's state on ``wmr/planner_status`` (latched)."""
+        msg = PlannerStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self._config.frame_id
+        msg.state = int(state)
+        msg.reason = reason
+        msg.message = message
+        with self._lock:
+            if self._stop:
+                return
+            self._status_pub.publish(msg)
+            self.last_status = msg
+
+    def _refused(self, why: str, exc: Exception, config: PlannerConfig, obstacles: World,
+                 odometry: OdometryState | None) -> None:
+        """Report a failed plan (REFUSED); recover when no plan in force can be kept."""
+        self.plans_failed += 1
+        reason = refusal_reason(exc)
+        text = (f'planning failed ({why}): {exc}' if reason != 'error'
+                else f'planning failed unexpectedly ({why}): {exc!r}')
+        self.get_logger().error(f'{text}; keeping the last good plan')
+        self._publish_status(PlannerStatus.REFUSED, reason, f'{text}; keeping the last good plan')
+        session = self._session
+        if session.plan is None or reason == 'error':
+            return
+        now = self._now_ns()
+        if why not in FROM_ROBOT and not session.plan_blocked(now, config, obstacles):
+            return  # the plan in force still keeps the robot off the obstacles
+        if odometry is None:
+            self.get_logger().warning('no odometry received on odom: no recovery (a back-off '
+                                      "needs the robot's pose)", throttle_duration_sec=10.0)
+            return
+        with self._lock:
+            self._recovery.max_tries = config.max_recoveries
+            exhausted = self._recovery.exhausted()
+        if exhausted:
+            line = (f'no plan from here after {self._recovery.tries} recovery attempt(s) '
+                    f'(max_recoveries {config.max_recoveries}): {exc}')
+            self.get_logger().error(line)
+            self._publish_status(PlannerStatus.FAILED, 'no_plan', line)
+            return
+        try:
+            outcome = session.recover(now, config, obstacles, odometry,
+                                      f'recovery {self._recovery.tries + 1} of '
+                                      f'{config.max_recoveries}: backing off')
+        except PlanningError as backoff:
+            line = f'no plan from here and no back-off: {backoff} (after: {exc})'
+            self.get_logger().error(line)
+            self._publish_status(PlannerStatus.FAILED, 'no_plan', line)
+            return
+        for line in outcome.warnings:
+            self.get_logger().warning(line)
+        self._publish(outcome, config, outcome.obstacles)
+        with self._lock:
+            n = self._recovery.started(outcome.plan.end_time)
+        line = (f'recovering ({n} of {config.max_recoveries}) after {reason} ({why}): '
+                f'{outcome.notes[0]}; replanning when it ends')
+        self.get_logger().warning(line)
+        self._publish_status(PlannerStatus.RECOVERING, 'recovery', line)
 
     def _run_worker(self) -> None:
         while True:
@@ -416,21 +545,19 @@ class PlannerNode(Node):
             origin = self._session.origin_ns if self._session.plan is not None \
                 else self._now_ns()
             try:
-                outcome = self._plan(config, reference, obstacles, odometry, origin)
-            except PlanningError as exc:
-                self.plans_failed += 1
-                self.get_logger().error(f'planning failed ({why}): {exc}; keeping the last '
-                                        'good plan')
-                continue
-            except Exception as exc:  # a worker must not die silently
-                self.plans_failed += 1
-                self.get_logger().error(f'planning failed unexpectedly ({why}): {exc!r}; '
-                                        'keeping the last good plan')
+                outcome = self._plan(config, reference, obstacles, odometry, origin,
+                                     why in FROM_ROBOT)
+            except Exception as exc:  # PlanningError; and a worker must not die silently
+                if not self._stop:
+                    self._refused(why, exc, config, obstacles, odometry)
                 continue
             if outcome is None:
                 if why != 'periodic':
-                    self.get_logger().info(f'no replan ({why}): the reference ends before '
-                                           'a switch could take effect')
+                    line = (f'no replan ({why}): the reference ends before a switch could '
+                            'take effect')
+                    self.get_logger().info(line)
+                    if why in FROM_ROBOT:
+                        self._publish_status(PlannerStatus.REFUSED, 'reference_ended', line)
                 continue
             if self._stop:
                 return
@@ -439,15 +566,20 @@ class PlannerNode(Node):
             self._publish(outcome, config, outcome.obstacles)
             with self._lock:
                 self._planned_offsets = self._clock_offsets(obstacles.others, origin)
+                self._recovery.planned()
             if not self._stop:
                 detail = ''.join(f'; {n}' for n in outcome.notes)
-                self.get_logger().info(f'planned ({why}){detail}: {outcome.plan.result.summary()}')
+                line = f'planned ({why}){detail}: {outcome.plan.result.summary()}'
+                self.get_logger().info(line)
+                self._publish_status(PlannerStatus.PLANNED, PLAN_REASONS.get(why, 'replan'),
+                                     line)
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
     def _plan(self, config: PlannerConfig, reference: Reference, obstacles: World,
-              odometry: OdometryState | None, first_ns: int) -> Outcome | None:
+              odometry: OdometryState | None, first_ns: int,
+              from_robot: bool = False) -> Outcome | None:
         def solve_fn(problem: PlanningProblem, options: Any, seed: Any) -> PlanResult:
             return solve(problem, options, seed=seed)
 
@@ -456,7 +588,7 @@ class PlannerNode(Node):
             return self._session.first(first_ns, config, reference, obstacles, solve_fn,
                                        self._now_ns)
         return self._session.replan(self._now_ns(), config, reference, obstacles, odometry,
-                                    solve_fn, self._now_ns)
+                                    solve_fn, self._now_ns, from_robot=from_robot)
 
     def _solve(self, config: PlannerConfig, reference: Reference,
                obstacles: np.ndarray) -> PlanResult:
@@ -518,6 +650,10 @@ class PlannerNode(Node):
                 self._session.reset()
             self._publish(Outcome(Plan(result, 0.0), self._now_ns(), (), (), obstacles),
                           config, obstacles)
+            with self._lock:
+                self._recovery.planned()
+            self._publish_status(PlannerStatus.PLANNED, 'service',
+                                 f'planned (wmr/plan): {result.summary()}')
         response.success = True
         response.message = '; '.join(refused + [result.summary()])
         response.trajectory = conversions.trajectory_message(

@@ -9,6 +9,22 @@ subject to the unicycle (8), the initial state (10) and, for every obstacle j an
 ``|p(t) - o_j| >= rho_j = R_j + r + epsilon`` (9). :meth:`PlanningProblem.create` validates
 the input (one :class:`~wmr_planner.errors.PlanningError` naming the argument) and samples the
 reference on the planner's uniform grid.
+
+**A start inside an inflated obstacle** (issue 22 item 4: the safety filter lets the robot come
+closer than epsilon, so a replan may start there). With ``start_relief_time`` T > 0, (9) is
+relaxed at the start to the current clearance and grows back to epsilon along the path::
+
+    |p(t) - o_j(t)| >= rho_j(t_k) = R_j + r + eps_j(t_k)   on interval k, t in [t_k, t_{k+1}]
+    eps_j(t) = epsilon - a_j (1 - s(t / T)),   s(x) = 3 x^2 - 2 x^3 on [0, 1] (1 after)
+    a_j = max(0, epsilon - eps0_j),   eps0_j = c0_j - min(START_SLACK, c0_j / 2)
+
+with ``c0_j = |p(0) - o_j(0)| - R_j - r`` the start's clearance of the robot's disc: eps_j
+starts below c0_j (the start satisfies its row), is non-decreasing (smoothstep: zero slope at
+the start, so a robot heading at the obstacle has time to turn or back off), and is epsilon
+from T on. Each interval takes the bound at its start (the lowest over it): a staircase that
+the exact interval minimum imposes for all t. Only a start that overlaps the obstacle itself
+(``c0_j <= 0``) is refused; without ``start_relief_time`` (None, the default of
+:meth:`PlanningProblem.create`) every start inside an inflated obstacle is refused, as before.
 """
 
 from __future__ import annotations
@@ -26,6 +42,10 @@ from .errors import InfeasibleProblemError, PlanningError
 from .reference import Reference, SampledReference
 
 FloatArray = npt.NDArray[np.float64]
+
+#: The relaxed margin at the start stays this far below the start's clearance [m] (at most
+#: half of it): the start satisfies its row with room for round-off and the solver's steps.
+START_SLACK = 0.005
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +208,11 @@ class PlanningProblem:
     tracks : tuple of (int, ndarray, ndarray)
         Obstacles that move along a track instead (another robot's plan): ``(j, times (K,),
         positions (K, 2))``, linear between samples, held before and after.
+    start_relief : ndarray, shape (M,)
+        ``a_j`` of the module docstring: how far below epsilon the margin of (9) starts for
+        obstacle j [m] (zeros, or empty: (9) as the paper states it).
+    relief_time : float
+        T of the module docstring: when the margin is back to epsilon [s] (0: no relief).
     """
 
     source: Reference
@@ -200,6 +225,8 @@ class PlanningProblem:
     initial_state: FloatArray
     velocities: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     tracks: tuple[tuple[int, FloatArray, FloatArray], ...] = ()
+    start_relief: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    relief_time: float = 0.0
 
     @classmethod
     def create(cls, reference: Reference | TimedTrajectory,
@@ -209,8 +236,8 @@ class PlanningProblem:
                margin: float = 0.1, weights: Weights | None = None,
                limits: ActuatorLimits | None = None,
                initial_state: npt.ArrayLike | None = None,
-               tracks: Mapping[int, tuple[npt.ArrayLike, npt.ArrayLike]] | None = None
-               ) -> 'PlanningProblem':
+               tracks: Mapping[int, tuple[npt.ArrayLike, npt.ArrayLike]] | None = None,
+               start_relief_time: float | None = None) -> 'PlanningProblem':
         """Validate the input and sample the reference on the grid.
 
         Parameters
@@ -236,13 +263,17 @@ class PlanningProblem:
         tracks : mapping, optional
             Obstacle index -> ``(times, positions)``: that obstacle's centre moves along the
             track (times [s] of this problem, increasing; positions (K, 2) [m]).
+        start_relief_time : float, optional
+            T > 0 [s]: a start inside an inflated obstacle relaxes (9) there, back to epsilon
+            after T (module docstring); None (default): such a start is refused.
 
         Raises
         ------
         PlanningError
-            For a non-positive radius, weight, horizon, step or node count.
+            For a non-positive radius, weight, horizon, step, node count or relief time.
         InfeasibleProblemError
-            When the start is inside an inflated obstacle or the bounds of (6) exclude the
+            When the start is inside an inflated obstacle (with ``start_relief_time``: inside
+            the obstacle's disc grown by the robot's radius) or the bounds of (6) exclude the
             reference's speed or turn rate.
         """
         if isinstance(reference, TimedTrajectory):
@@ -266,6 +297,11 @@ class PlanningProblem:
             raise PlanningError(f'robot_radius must be positive, got {robot_radius!r}')
         if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0.0):
             raise PlanningError(f'margin must be non-negative, got {margin!r}')
+        if start_relief_time is not None and not (
+                isinstance(start_relief_time, (int, float)) and math.isfinite(start_relief_time)
+                and start_relief_time > 0.0):
+            raise PlanningError(f'start_relief_time must be None or positive, got '
+                                f'{start_relief_time!r}')
         obs, velocities = _as_obstacle_array(obstacles)
         track_rows = _tracks(tracks, obs.shape[0])
         grid = reference.on_grid(int(nodes), float(horizon))
@@ -281,8 +317,65 @@ class PlanningProblem:
         state0[2] += 2.0 * math.pi * round((grid.states[0, 2] - state0[2]) / (2.0 * math.pi))
         problem = cls(reference, grid, obs, float(robot_radius), float(margin), weights,
                       limits, state0, velocities, track_rows)
+        if start_relief_time is not None:
+            problem = problem._relieved(float(start_relief_time))
         problem._check_feasible()
         return problem
+
+    def start_clearance(self) -> FloatArray:
+        """``c0_j = |p(0) - o_j(0)| - R_j - r`` per obstacle, shape (M,) [m] (the robot's disc)."""
+        if not self.obstacles.shape[0]:
+            return np.zeros(0)
+        centres = self.centres([0.0])[0]
+        return (np.hypot(self.initial_state[0] - centres[:, 0],
+                         self.initial_state[1] - centres[:, 1])
+                - self.obstacles[:, 2] - self.robot_radius)
+
+    def _relieved(self, relief_time: float) -> 'PlanningProblem':
+        """Relax (9) at the start (module docstring); refuse a start that overlaps."""
+        c0 = self.start_clearance()
+        if not c0.size or np.all(c0 >= self.margin):
+            return self
+        j = int(np.argmin(c0))
+        if c0[j] <= 0.0:
+            x, y = self.centres([0.0])[0][j]
+            raise InfeasibleProblemError(
+                f'the initial position ({self.initial_state[0]:.3f}, '
+                f'{self.initial_state[1]:.3f}) overlaps obstacle {j} at ({x:.3f}, {y:.3f}): '
+                f'{c0[j]:.3f} m from R + r = {self.obstacles[j, 2] + self.robot_radius:.3f} m '
+                '(the robot is inside it; eq. (9) cannot be relaxed to that)')
+        eps0 = c0 - np.minimum(START_SLACK, 0.5 * c0)
+        relief = np.maximum(self.margin - eps0, 0.0)
+        return dataclasses.replace(self, start_relief=relief, relief_time=relief_time)
+
+    @property
+    def relieved(self) -> bool:
+        """Whether (9) is relaxed at the start (some ``start_relief`` > 0)."""
+        return bool(self.start_relief.size) and bool(np.any(self.start_relief > 0.0))
+
+    def margin_at(self, t: npt.ArrayLike) -> FloatArray:
+        """``eps_j(t)`` of the module docstring at times ``t`` (K,), shape (K, M) [m]."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        m = self.obstacles.shape[0]
+        out = np.full((t.size, m), self.margin)
+        if self.relieved:
+            x = np.clip(t / self.relief_time, 0.0, 1.0)
+            fade = 1.0 - x * x * (3.0 - 2.0 * x)
+            out -= fade[:, None] * self.start_relief[None, :]
+        return out
+
+    def rho_at(self, t: npt.ArrayLike) -> FloatArray:
+        """``R_j + r + eps_j(t)`` at times ``t`` (K,), shape (K, M) [m] (``rho``: no relief)."""
+        return self.obstacles[None, :, 2] + self.robot_radius + self.margin_at(t)
+
+    def interval_rho(self, t: npt.ArrayLike | None = None) -> FloatArray:
+        """Return the radius of (9) on each interval: ``rho_at`` its start, (N, M) [m].
+
+        ``t``: the grid's node times (N + 1,) of another grid of this problem (a coarse one);
+        this problem's grid by default.
+        """
+        t = self.grid.t if t is None else np.asarray(t, dtype=float)
+        return self.rho_at(t[:-1])
 
     @property
     def nodes(self) -> int:
@@ -334,8 +427,9 @@ class PlanningProblem:
         tracks = tuple((index[j], t, p) for j, t, p in self.tracks if j in index)
         velocities = (self.velocities[keep] if self.velocities.shape[0]
                       else np.zeros((len(keep), 2)))
+        relief = self.start_relief[keep] if self.start_relief.size else self.start_relief
         return dataclasses.replace(self, obstacles=self.obstacles[keep], velocities=velocities,
-                                   tracks=tracks)
+                                   tracks=tracks, start_relief=relief)
 
     def regrid(self, nodes: int) -> 'PlanningProblem':
         """Return the same problem on a grid of ``nodes`` intervals over the same horizon."""
@@ -347,7 +441,7 @@ class PlanningProblem:
             centres = self.centres([0.0])[0]
             start_clearance = (np.hypot(self.initial_state[0] - centres[:, 0],
                                         self.initial_state[1] - centres[:, 1])
-                               - self.rho)
+                               - self.rho_at([0.0])[0])
             j = int(np.argmin(start_clearance))
             if start_clearance[j] < 0.0:
                 x, y = centres[j]

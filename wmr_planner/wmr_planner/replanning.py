@@ -13,6 +13,20 @@ It plans
 
 :class:`Plan` is a plan in reference time: the planner's result (times from 0) and the
 reference time of its first node.
+
+Liveness (issue 22 item 4):
+
+- a start inside an inflated obstacle (the safety filter lets the robot come closer than
+  epsilon) is planned from, with (9) relaxed there and grown back to epsilon over
+  ``start_relief_time`` (:mod:`wmr_planner.problem`); only a start that overlaps an obstacle
+  is refused;
+- when the plan in force's state at ``t_s`` is inside an inflated obstacle (a new obstacle on
+  the plan), the robot's state is planned from instead: predicted to ``t_s``, or where it is
+  when the prediction overlaps an obstacle (the filter brakes it there);
+- a replan after a stall (``from_robot``) starts where the robot is (odometry), held to
+  ``t_s``: a stalled robot does not follow the plan's controls;
+- when no plan exists, :meth:`ReplanSession.recover` backs the robot off
+  (:mod:`wmr_planner.recovery`) before the next try.
 """
 
 from __future__ import annotations
@@ -26,7 +40,9 @@ import numpy.typing as npt
 
 from wmr_common.unicycle import step_exact, TimedTrajectory
 
+from .errors import InfeasibleProblemError
 from .problem import PlanningProblem
+from .recovery import backoff_trajectory, physical_clearance, recovery_result
 from .reference import Reference, ShiftedReference
 from .result import PlanResult
 
@@ -42,6 +58,24 @@ REPLAN_MAXITER = 100
 REPLAN_FTOL = 1e-6
 #: A replan may always take this long [s] (its time limit: 3 x its lead, at least this).
 REPLAN_MIN_TIME = 1.0
+#: Time over which (9) relaxed at a start inside an inflated obstacle grows back to epsilon
+#: [s], for configurations without ``start_relief_time`` (0 there: refuse such starts).
+START_RELIEF_TIME = 2.0
+
+
+def relief_time(config: Any) -> float | None:
+    """``config.start_relief_time`` (START_RELIEF_TIME without one) as create() takes it."""
+    value = getattr(config, 'start_relief_time', START_RELIEF_TIME)
+    return float(value) if value and value > 0.0 else None
+
+
+def _relief_note(problem: PlanningProblem) -> tuple[str, ...]:
+    if not problem.relieved:
+        return ()
+    c0 = problem.start_clearance()
+    j = int(np.argmax(problem.start_relief))
+    return (f'start {c0[j]:.3f} m from obstacle {j} (inside its margin {problem.margin:g} m): '
+            f'eq. (9) relaxed there, back to the margin in {problem.relief_time:g} s',)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,18 +370,27 @@ class ReplanSession:
         problem = PlanningProblem.create(
             source, rows, nodes=nodes, horizon=horizon, robot_radius=config.robot_radius,
             margin=config.margin, weights=config.weights, limits=config.limits,
-            initial_state=config.initial_pose, tracks=tracks)
+            initial_state=config.initial_pose, tracks=tracks,
+            start_relief_time=relief_time(config))
         result = solve_fn(problem, config.options, None)
         stamp_ns = now_ns if clock_ns is None else clock_ns()
-        return Outcome(Plan(result, 0.0), stamp_ns, (), (), rows[:len(rows) - len(tracks)])
+        return Outcome(Plan(result, 0.0), stamp_ns, _relief_note(problem), (),
+                       rows[:len(rows) - len(tracks)])
 
     def replan(self, now_ns: int, config: Any, reference: Reference, obstacles: Any,
                odometry: Odometry | None, solve_fn: Any,
-               clock_ns: Any = None) -> Outcome | None:
+               clock_ns: Any = None, from_robot: bool = False) -> Outcome | None:
         """Replan from the state at the switch time; None when the reference has ended.
 
         ``solve_fn(problem, options, seed)`` solves; ``clock_ns()`` reads the node clock after
-        the solve (to tell a missed switch time), ``now_ns`` by default.
+        the solve (to tell a missed switch time), ``now_ns`` by default. ``from_robot``
+        (a stall, or after a recovery): from the robot's odometry pose held to the switch
+        time (module docstring), when there is odometry.
+
+        Raises
+        ------
+        PlanningError
+            From the problem (e.g. the start overlaps an obstacle) or the solver.
         """
         assert self.plan is not None and self.origin_ns is not None
         warnings: list[str] = []
@@ -370,14 +413,24 @@ class ReplanSession:
                                 f'{config.odom_timeout:g} s): replanning from the last known '
                                 'state')
             robot = (odometry.pose, t_odom)
-        state0, source = switch_state(current, t_switch, robot, config.replan_deviation)
         rest = ShiftedReference(reference, t_switch, config.window)
         horizon = min(total - t_switch, config.window or math.inf)
         rows, tracks = _world(obstacles).at(self.origin_ns, t_switch)
-        problem = PlanningProblem.create(
-            rest, rows, nodes=grid_nodes(horizon, step), horizon=horizon,
-            robot_radius=config.robot_radius, margin=config.margin, weights=config.weights,
-            limits=config.limits, initial_state=state0, tracks=tracks)
+
+        def create(state: FloatArray) -> PlanningProblem:
+            return PlanningProblem.create(
+                rest, rows, nodes=grid_nodes(horizon, step), horizon=horizon,
+                robot_radius=config.robot_radius, margin=config.margin, weights=config.weights,
+                limits=config.limits, initial_state=state, tracks=tracks,
+                start_relief_time=relief_time(config))
+
+        if from_robot and robot is not None:
+            state0, source = held_state(current, t_switch, robot[0]), 'robot (held)'
+            problem = create(state0)
+        else:
+            state0, source = switch_state(current, t_switch, robot, config.replan_deviation)
+            problem, source = _start_problem(create, state0, source, current, t_switch, robot)
+            state0 = problem.initial_state
         started = now_ns if clock_ns is None else clock_ns()
         # A replan has a deadline: it refines only the best side combination of the coarse
         # search, caps SLSQP's iterations and drops the implied rows of the exact solve (a
@@ -395,7 +448,100 @@ class ReplanSession:
             warnings.append(f'replan missed its switch time by {late:.3f} s: the controller '
                             'takes it up at the current reference time (time-shifted)')
         notes = (f'switch at reference time {t_switch:.3f} s (lead {lead:.3f} s) from the '
-                 f'{source} state',)
+                 f'{source} state',) + _relief_note(problem)
         stamp_ns = self.origin_ns + int(round(t_switch * 1e9))
         return Outcome(Plan(result, t_switch), stamp_ns, notes, tuple(warnings),
                        rows[:len(rows) - len(tracks)])
+
+    def plan_blocked(self, now_ns: int, config: Any, obstacles: Any) -> bool:
+        """Whether the plan in force, from now on, runs the robot's disc into an obstacle.
+
+        Against the obstacles of ``obstacles`` (other robots excluded: they replan too), with
+        the obstacle itself (``R + r``), not the margin: such a plan cannot be kept, so a
+        replan that fails calls for a recovery.
+        """
+        if self.plan is None or self.origin_ns is None:
+            return False
+        now = (now_ns - self.origin_ns) * 1e-9
+        world = _world(obstacles)
+        rows, _ = dataclasses.replace(world, others=()).at(self.origin_ns, now)
+        return physical_clearance(self.plan.trajectory, rows, now, now,
+                                  config.robot_radius) < 0.0
+
+    def recover(self, now_ns: int, config: Any, obstacles: Any, odometry: Odometry | None,
+                status: str = 'recovery: backing off') -> Outcome:
+        """Back off from the obstacles (no plan exists from here): a short plan to publish.
+
+        From the robot's odometry pose (the plan in force's state now without odometry),
+        held to the switch time ``now + switch_lead`` (no solve: the lead does not depend on
+        solve times); the back-off of :func:`wmr_planner.recovery.backoff_trajectory`
+        against the obstacles at that time. Its end is the plan's ``end_time``: replan then.
+
+        Raises
+        ------
+        PlanningError
+            When there is nothing to back off from, or no back-off moves away.
+        """
+        assert self.plan is not None and self.origin_ns is not None
+        now = (now_ns - self.origin_ns) * 1e-9
+        t_switch = now + float(getattr(config, 'switch_lead', 0.3))
+        current = self.plan.trajectory
+        warnings: tuple[str, ...] = ()
+        if odometry is None:
+            pose = current.sample(min(now, float(current.t[-1])))[0]
+            warnings = ("no odometry received on odom: backing off from the plan in force's "
+                        'state',)
+        else:
+            pose = np.asarray(odometry.pose, dtype=float)
+        state0 = held_state(current, t_switch, pose)
+        rows, tracks = _world(obstacles).at(self.origin_ns, t_switch)
+        avoid = rows.copy()
+        for j, (times, positions) in tracks.items():  # other robots where they are then
+            avoid[j, :2] = [np.interp(0.0, times, positions[:, 0]),
+                            np.interp(0.0, times, positions[:, 1])]
+        traj = backoff_trajectory(state0, avoid, config.robot_radius, config.limits)
+        result = recovery_result(traj, avoid, config.robot_radius, config.margin, status)
+        notes = (f'back off {traj.duration:.1f} s from ({state0[0]:.3f}, {state0[1]:.3f}) to '
+                 f'({traj.states[-1, 0]:.3f}, {traj.states[-1, 1]:.3f}) at reference time '
+                 f'{t_switch:.3f} s',)
+        stamp_ns = self.origin_ns + int(round(t_switch * 1e9))
+        return Outcome(Plan(result, t_switch), stamp_ns, notes, warnings,
+                       rows[:len(rows) - len(tracks)])
+
+
+def held_state(plan: TimedTrajectory, t_switch: float, pose: npt.ArrayLike) -> FloatArray:
+    """Return the robot's pose as the state at ``t_switch``, heading on the plan's branch."""
+    state = np.asarray(pose, dtype=float).copy()
+    planned = plan.sample(min(t_switch, float(plan.t[-1])))[0]
+    state[2] = planned[2] + math.remainder(state[2] - planned[2], 2.0 * math.pi)
+    return state
+
+
+def _start_problem(create: Any, state0: FloatArray, source: str, plan: TimedTrajectory,
+                   t_switch: float, robot: tuple[FloatArray, float] | None
+                   ) -> tuple[PlanningProblem, str]:
+    """Build the replan's problem from ``state0``, or the robot when that is in an obstacle.
+
+    The plan in force's state at the switch time can be inside a new obstacle's inflated disc
+    (or the obstacle itself): then the robot is planned from, predicted to ``t_switch``, or
+    where it is when the prediction overlaps an obstacle (module docstring). Returns the
+    problem and where its start came from.
+    """
+    held = 'robot (held: its prediction overlaps an obstacle)'
+    try:
+        problem = create(state0)
+    except InfeasibleProblemError:
+        if robot is None:
+            raise
+        if source != 'plan':  # the robot's prediction overlaps: where it is
+            return create(held_state(plan, t_switch, robot[0])), held
+        problem = None
+    if problem is not None and (source != 'plan' or robot is None or not problem.relieved):
+        return problem, source
+    assert robot is not None
+    predicted = predict(robot[0], robot[1], t_switch, plan)
+    predicted[2] = state0[2] + math.remainder(predicted[2] - state0[2], 2.0 * math.pi)
+    try:
+        return create(predicted), 'robot (the plan state is inside an obstacle)'
+    except InfeasibleProblemError:
+        return create(held_state(plan, t_switch, robot[0])), held

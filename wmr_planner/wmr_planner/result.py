@@ -48,7 +48,8 @@ class PlanResult:
         Wall time of the chosen candidate's solve on the requested grid [s].
     min_clearance : float
         Smallest ``|p(t) - o_j| - rho_j`` over all t (exact per-interval minimum, checked on
-        a dense resampling) [m]; >= 0 means (9) holds everywhere.
+        a dense resampling) [m]; >= 0 means (9) holds everywhere (against the relaxed
+        ``rho_kj`` when the start is relieved, :mod:`wmr_planner.problem`).
     max_rollout_gap : float
         Largest position gap between the optimiser's nodes and the published roll-out [m].
     sides : tuple of str
@@ -97,7 +98,11 @@ def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: Solve
     min_clearance = out.min_g
     if problem.obstacles.shape[0]:
         times, dense = traj.dense(20)
-        if problem.moving:  # against the centres at the same times
+        if problem.relieved:  # (9) relaxed at the start: each sample against its interval's
+            interval = np.minimum(np.floor(times / problem.dt + 1e-9), problem.nodes - 1)
+            gap_d = np.hypot(*(dense[:, None, :2] - problem.centres(times)).transpose(2, 0, 1))
+            dense_clear = float(np.min(gap_d - problem.rho_at(interval * problem.dt)))
+        elif problem.moving:  # against the centres at the same times
             gap_d = np.hypot(*(dense[:, None, :2] - problem.centres(times)).transpose(2, 0, 1))
             dense_clear = float(np.min(gap_d - problem.rho[None, :]))
         else:
@@ -105,7 +110,7 @@ def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: Solve
                                                  problem.inflation)))
         exact = tr.all_clearances(out.u, traj.states)
         # g = (d^2 - rho^2) / (2 rho) -> d - rho
-        rho = problem.rho[None, :]
+        rho = tr.rho_kj
         d = np.sqrt(np.maximum(2.0 * rho * exact + rho * rho, 0.0))
         min_clearance = min(dense_clear, float(np.min(d - rho)))
     else:

@@ -107,8 +107,8 @@ class _Evaluator:
         copies = (1 if between == 'exact' else 0) + (2 if fixed else 0)
         self.k = np.concatenate([k] * copies)
         self.j = np.concatenate([j] * copies)
-        rho = tr.rho if self.n_exact else tr.rho + tr.sample_inflation()
-        self.rho = rho[self.j]
+        rho = tr.rho_kj if self.n_exact else tr.rho_kj + tr.interval_sample_inflation()
+        self.rho = rho[self.k, self.j]
         # Centres at the rows' times: o_k + V tau (tau: the minimiser, dt / 2, dt).
         self.centre0 = tr.centre0[self.k, self.j]
         self.centre_velocity = tr.centre_velocity[self.k, self.j]
@@ -468,6 +468,12 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     The reference positions inside ``(1 + seed_inflation) rho_j`` are pushed laterally (with
     respect to the reference heading) onto that circle on the chosen side; a few Gauss-Newton
     steps then fit controls to the pushed path (cost (7) with the pushed path as target).
+
+    A start inside an inflated obstacle (``problem.relieved``): the circle grows from the
+    relaxed radius at the start (``PlanningProblem.rho_at``) to the inflated one, as (9)
+    does (measured on the issue-22 case, starts 0.05 m from the obstacle at switch times
+    7.3-10.3 s: 4 of 4 solved, against 3 of 4 with the fixed circle and 2 of 4 when the
+    pushed path also starts at the robot).
     """
     ref = tr.ref_states
     u = tr.ref_controls.copy()
@@ -476,13 +482,19 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     p = ref[:, :2].copy()
     tangent = np.column_stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])])
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    centres = tr.problem.centres(tr.problem.grid.t)
+    problem = tr.problem
+    centres = problem.centres(problem.grid.t)
+    radii = (1.0 + options.seed_inflation) * np.broadcast_to(tr.rho, centres.shape[:2])
+    if problem.relieved:
+        x = np.clip(problem.grid.t / problem.relief_time, 0.0, 1.0)
+        grow = (x * x * (3.0 - 2.0 * x))[:, None]
+        radii = problem.rho_at(problem.grid.t) * (1.0 + options.seed_inflation * grow)
     for _ in range(3):  # repeated passes: pushing out of one disc may enter a neighbour
         for j, side in sides.items():
             if side == 0:
                 continue
             o = centres[:, j]  # the centre at each node's time (moving obstacles)
-            radius = (1.0 + options.seed_inflation) * tr.rho[j]
+            radius = radii[:, j]
             d = p - o
             along = np.sum(d * tangent, axis=1)
             lateral = np.sum(d * normal, axis=1)

@@ -14,7 +14,9 @@
 - **(9) between nodes**: on interval k the path is an arc; the smallest distance to obstacle j
   along it is found by safeguarded Newton steps on ``|q(tau) - o_j|^2`` (from the chord
   projection, with the two nodes as fall-backs), and ``g_kj = (min_tau |q(tau) - o_j|^2 -
-  rho_j^2) / (2 rho_j) >= 0`` (metres near the boundary). By the envelope theorem its gradient
+  rho_j^2) / (2 rho_j) >= 0`` (metres near the boundary), ``rho_kj`` on interval k when (9) is
+  relaxed at a start inside an inflated obstacle (:mod:`wmr_planner.problem`; otherwise
+  ``rho_j`` on every interval). By the envelope theorem its gradient
   is the partial derivative at the minimiser. The smooth alternative ('samples') takes the
   midpoint and the end of each interval against an inflated radius that implies (9).
 - **One roll-out per point**: :class:`Arcs` keeps the roll-out, the arc terms and the
@@ -170,6 +172,8 @@ class ShootingTranscription:
         self.c_u = self.dt * np.array([w.w_v, w.w_omega])
         self.obstacles = problem.obstacles
         self.rho = problem.rho
+        # The radius of (9) per interval (N, M): rho_j unless the start is relieved.
+        self.rho_kj = problem.interval_rho()
         # Obstacle centres (9) per interval: at t_k and their velocity on [t_k, t_{k+1}]
         # (constant velocity exactly; a track by its chord), shapes (N, M, 2).
         nodes = problem.centres(problem.grid.t)
@@ -185,6 +189,7 @@ class ShootingTranscription:
         self.column_interval = np.repeat(np.arange(self.N), 2)  # interval of each flat control
         self._omega_col = np.tile([0.0, 1.0], self.N)      # 1 on the omega columns
         self._inflation: FloatArray | None = None
+        self._inflation_kj: FloatArray | None = None
         self._lower: BoolArray | None = None
 
     def with_reference(self, states: FloatArray, controls: FloatArray) -> 'ShootingTranscription':
@@ -403,7 +408,7 @@ class ShootingTranscription:
         at1 = f1 < f
         tau = np.where(at1, dt, tau)
         q, f = np.where(at1, p1, q), np.minimum(f, f1)
-        rho = self.rho[j]
+        rho = self.rho_kj[k, j]
         return tau, np.column_stack([q.real, q.imag]), (f - rho * rho) / (2.0 * rho)
 
     def all_clearances(self, u: FloatArray, states: FloatArray,
@@ -431,7 +436,7 @@ class ShootingTranscription:
         centre_speed = np.hypot(self.centre_velocity[..., 0], self.centre_velocity[..., 1])
         reach = (0.5 * self.dt) * (np.abs(u[:, :1]) + centre_speed)
         d_low = np.maximum(np.minimum(d_start, d_end) - reach, 0.0)
-        g = (d_low * d_low - self.rho * self.rho) / (2.0 * self.rho)
+        g = (d_low * d_low - self.rho_kj * self.rho_kj) / (2.0 * self.rho_kj)
         near_k, near_j = np.nonzero(g < screen)
         if near_k.size:
             g[near_k, near_j] = self.interval_minimum(u, states, near_k, near_j)[2]
@@ -452,16 +457,25 @@ class ShootingTranscription:
         so ``delta = sqrt((rho + s)^2 + c^2 / 4) - rho`` keeps the whole arc outside rho.
         """
         if self._inflation is None:
-            lim = self.problem.limits
-            h = 0.5 * self.dt
-            v_max = max(abs(lim.v_min), abs(lim.v_max))
-            # Relative to a moving centre the chord grows by |V| h; the sagitta does not (the
-            # centre moves straight on an interval).
-            chord = (v_max + self.max_centre_speed) * h
-            sag = (v_max * h) * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h,
-                                    math.pi) / 8.0
-            self._inflation = np.sqrt((self.rho + sag) ** 2 + 0.25 * chord * chord) - self.rho
+            self._inflation = self._sample_delta(self.rho)
         return self._inflation
+
+    def interval_sample_inflation(self) -> FloatArray:
+        """:meth:`sample_inflation` against each interval's radius ``rho_kj``, (N, M) [m]."""
+        if self._inflation_kj is None:
+            self._inflation_kj = self._sample_delta(self.rho_kj)
+        return self._inflation_kj
+
+    def _sample_delta(self, rho: FloatArray) -> FloatArray:
+        lim = self.problem.limits
+        h = 0.5 * self.dt
+        v_max = max(abs(lim.v_min), abs(lim.v_max))
+        # Relative to a moving centre the chord grows by |V| h; the sagitta does not (the
+        # centre moves straight on an interval).
+        chord = (v_max + self.max_centre_speed) * h
+        sag = (v_max * h) * min(max(abs(lim.omega_min), abs(lim.omega_max)) * h,
+                                math.pi) / 8.0
+        return np.asarray(np.sqrt((rho + sag) ** 2 + 0.25 * chord * chord) - rho)
 
     def constraint_rows(self, u: FloatArray, states: FloatArray, k: IndexArray, j: IndexArray,
                         between: str = 'exact', tau0: FloatArray | None = None
@@ -485,7 +499,7 @@ class ShootingTranscription:
         j = np.concatenate([j, j])
         tau = np.concatenate([np.full(k.size // 2, 0.5 * self.dt), np.full(k.size // 2, self.dt)])
         q = step_exact(states[k], u[k, 0], u[k, 1], tau)[:, :2]
-        rho = self.rho[j] + self.sample_inflation()[j]
+        rho = self.rho_kj[k, j] + self.interval_sample_inflation()[k, j]
         g = (np.sum((q - self.centre_at(k, j, tau)) ** 2, axis=1) - rho * rho) / (2.0 * rho)
         return k, j, tau, q, g
 
@@ -510,7 +524,8 @@ class ShootingTranscription:
             rows = self.constraint_rows(u, states, np.asarray(k, dtype=np.intp),
                                         np.asarray(j, dtype=np.intp), between)
         kr, jr, tau, q, _ = rows
-        rho = self.rho[jr] if between == 'exact' else self.rho[jr] + self.sample_inflation()[jr]
+        rho = (self.rho_kj[kr, jr] if between == 'exact'
+               else self.rho_kj[kr, jr] + self.interval_sample_inflation()[kr, jr])
         wv = (q - self.centre_at(kr, jr, tau)) / rho[:, None]
         arcs = self.arcs(u)
         if sens is not None:
