@@ -241,6 +241,24 @@ def read_bag(path: pathlib.Path) -> dict[str, list[tuple[int, object]]]:
     return out
 
 
+def publish_times(path: pathlib.Path, topics: tuple[str, ...]) -> dict[str, list[tuple[int, int]]]:
+    """(log ns, publish ns) of each message of ``topics``, by topic in log order (mcap library).
+
+    The publish time is the DDS source timestamp the recorder kept: when the publisher sent
+    the message, whatever the recorder's own delay in taking it.
+    """
+    from mcap.reader import make_reader
+
+    out: dict[str, list[tuple[int, int]]] = {t: [] for t in topics}
+    for file in sorted(pathlib.Path(path).glob('*.mcap')):
+        with open(file, 'rb') as stream:
+            for _, channel, message in make_reader(stream).iter_messages(topics=list(topics)):
+                out[channel.topic].append((message.log_time, message.publish_time))
+    for rows in out.values():
+        rows.sort()
+    return out
+
+
 def read_bag_mcap(path: pathlib.Path, decode: dict[str, type] | None = None
                   ) -> tuple[dict[str, int], dict[str, list], str]:
     """Read a bag's .mcap files with the mcap library.

@@ -26,8 +26,8 @@ import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_environ, read_bag, read_bag_mcap,  # noqa: E402
-                            run_scenario, SCENARIOS, stamp)
+from system_support import (domain_environ, publish_times, read_bag,  # noqa: E402
+                            read_bag_mcap, run_scenario, SCENARIOS, stamp)
 
 LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
 FINAL_ERROR_LIMIT = 0.05       # [m]
@@ -211,10 +211,19 @@ def test_commands_only_at_events(run):
     assert [e.reason for _, e in events][0] == 'first'
     assert [e.reason for _, e in events][-1] == 'end'
     assert [int(e.index) for _, e in events] == list(range(len(events)))
-    for (t_cmd, cmd), (_, event) in zip(commands, events):
+    sent = publish_times(run.out / 'bag', ('/cmd_vel', '/wmr/events'))
+    assert [t for t, _ in sent['/cmd_vel']] == [t for t, _ in commands]
+    assert [t for t, _ in sent['/wmr/events']] == [t for t, _ in events]
+    for (t_cmd, cmd), (_, event), (_, cmd_sent), (_, event_sent) in zip(
+            commands, events, sent['/cmd_vel'], sent['/wmr/events']):
         assert (cmd.linear.x, cmd.angular.z) == (event.v, event.omega)
-        # Sent at the event (recorded no earlier than its stamp; the recorder may lag a bit).
-        assert -0.011 <= t_cmd * 1e-9 - stamp(event.header) < 0.5
+        # Recorded no earlier than its sample's stamp (one odometry period of rounding).
+        assert -0.011 <= t_cmd * 1e-9 - stamp(event.header)
+        # Sent at the event: the controller published the command with its event (the DDS
+        # source stamps of both), not later. The recorder's delay in taking them is not the
+        # controller's and is left out (it was asserted < 0.5 s, which a starved recorder
+        # could break).
+        assert abs(cmd_sent - event_sent) * 1e-9 < 0.5, (cmd_sent, event_sent)
     ticks, _ = _window(run, '/odom')
     assert len(commands) <= 0.1 * ticks.size, (len(commands), ticks.size)
 
