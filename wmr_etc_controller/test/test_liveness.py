@@ -204,6 +204,43 @@ def test_exempt_safety_events_every_tick_are_still_reported_as_chatter():
     assert 'chatter' in ctrl.stats.last_stall
 
 
+def test_a_flipping_fallback_is_not_resent_every_tick_and_the_stall_is_reported():
+    # The filter finds no admissible input and its fallback flips the turn sign on every
+    # call (issue 22, "What happens today" 4; the filter's hysteresis is its own fix). The
+    # held fallback fails the check on every tick, but no command can pass it: the controller
+    # re-sends the fallback at most every min_inter_event_time, not on every tick.
+    traj = line_reference(duration=3.0)
+    ctrl = EtcController(_config())
+    ctrl.set_trajectory(traj, 0.0)
+    solve = ctrl.shield.filter.solve
+    calls = []
+
+    def flipping(v, w):
+        calls.append(1)
+        sign = 1.0 if len(calls) % 2 else -1.0
+        return dataclasses.replace(solve(v, w), v=0.0, omega=1.5 * sign, feasible=False,
+                                   modified=True)
+
+    ctrl.shield.filter.solve = flipping
+    ctrl.shield.filter.slack = lambda v, w: -1.0       # no command satisfies (S)
+    pose = np.zeros(3)
+    events = []
+    u = (0.0, 0.0)
+    for k in range(300):
+        r = ctrl.step(k * DT, tuple(pose))
+        if r.event is not None:
+            events.append(r.event)
+            u = r.command
+        pose = step_exact(pose, u[0], u[1], DT)
+    resent = [e for e in events[1:] if e.reason == 'safety']
+    assert len(resent) > 20 and all(e.infeasible for e in resent)
+    stamps = [e.stamp for e in events if e.reason != 'stall']
+    assert min(np.diff(stamps)) >= 0.05 - 1e-9
+    stalls = [e for e in events if e.reason == 'stall']
+    assert len(stalls) == 1 and 'no progress' in ctrl.stats.last_stall
+    assert 0.95 <= stalls[0].time <= 1.05          # standing since the start
+
+
 # -- the minimum inter-event time -------------------------------------------------------------
 
 def _zigzag(duration=6.0, period=0.3):
@@ -327,16 +364,25 @@ def test_go_to_point_converges_from_every_bearing_under_a_10ms_hold():
     for dist in (0.1, 0.5, 2.0):
         for bearing in np.linspace(-math.pi, math.pi, 17):
             for heading in (0.0, 2.0):
-                pose = np.array([-dist * math.cos(bearing), -dist * math.sin(bearing),
-                                 heading])
-                rhos = []
+                x, y, th = -dist * math.cos(bearing), -dist * math.sin(bearing), heading
+                rho = dist
                 for _ in range(3000):
-                    v, w = go_to_point(*pose, 0.0, 0.0, limits, k_rho, k_a)
-                    assert limits.contains(np.array([[v, w]]))
-                    pose = step_exact(pose, v, w, DT)
-                    rhos.append(math.hypot(pose[0], pose[1]))
-                assert rhos[-1] < 0.01, (dist, bearing, heading, rhos[-1])
-                assert np.all(np.diff(rhos) <= 1e-3 * DT), (dist, bearing, heading)
+                    v, w = go_to_point(x, y, th, 0.0, 0.0, limits, k_rho, k_a)
+                    assert -0.2 <= v <= 1.0 and -1.5 <= w <= 1.5
+                    # The exact unicycle over one held tick (as wmr_common.unicycle.step_exact).
+                    if abs(w) > 1e-9:
+                        x += v / w * (math.sin(th + w * DT) - math.sin(th))
+                        y -= v / w * (math.cos(th + w * DT) - math.cos(th))
+                    else:
+                        x += v * DT * math.cos(th)
+                        y += v * DT * math.sin(th)
+                    th += w * DT
+                    new = math.hypot(x, y)
+                    assert new <= rho + 1e-3 * DT, (dist, bearing, heading, rho, new)
+                    rho = new
+                    if rho < 0.005:
+                        break
+                assert rho < 0.005, (dist, bearing, heading, rho)
     # A small turn-rate bound lowers the gains to keep the conditions.
     k_rho, k_a = go_to_point_gains(ActuatorLimits(-0.2, 1.0, -0.3, 0.3))
     assert k_rho == pytest.approx(0.54) and k_a > k_rho and 0.3 > k_rho / 2
