@@ -147,6 +147,8 @@ def run_data(run: SimulatedRun, trajectory: TimedTrajectory, setup: Any) -> RunD
         data.event_error = np.array([e.tracking_error for e in events], dtype=float)
         data.event_h = np.array([e.h_cbf for e in events])
         data.event_u = np.array([[e.v, e.omega] for e in events])
+        data.event_infeasible = np.array([bool(getattr(e, 'infeasible', False))
+                                          for e in events], dtype=bool)
     if run.critic:
         data.critic_stamp = np.array([c.stamp for c in run.critic])
         data.critic_index = np.array([c.event_index for c in run.critic], dtype=float)
