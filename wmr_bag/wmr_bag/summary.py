@@ -611,7 +611,9 @@ def unsafe_start(run: RunData, lane_half_width: float | None) -> bool | None:
     if first >= stamps.size:
         return False
     if lane_half_width is not None and run.trajectory is not None:
-        if float(path_distance(path[first:first + 1, :2], run.trajectory)[0]) > lane_half_width:
+        # The lane of the plan in force at that sample, as h_lane (:func:`lane_distances`).
+        distance = lane_distances(run, stamps[first:first + 1] - t0, path[first:first + 1, :2])
+        if float(distance[0]) > lane_half_width:
             return True
     _, gaps = obstacle_clearance(run)
     return bool(gaps.size > first and gaps[first] < 0.0)
