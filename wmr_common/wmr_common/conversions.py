@@ -216,7 +216,7 @@ OBSTACLE_FIELDS = ('x', 'y', 'radius', 'vx', 'vy')
 
 def check_obstacle_rows(rows: npt.ArrayLike, source: str = 'obstacles'
                         ) -> tuple[FloatArray, list[str]]:
-    """The one rule for an obstacle from any source (issue 22): refuse bad rows one by one.
+    """Apply the one rule for an obstacle from any source (issue 22): refuse bad rows singly.
 
     A row ``[x, y, R(, vx, vy)]`` is kept when every value is finite and ``R > 0``; each
     refused row gets a one-line reason naming the source, the row's index there, the field
