@@ -111,7 +111,9 @@ def test_paper_trigger_locks_out_and_guarded_trigger_does_not():
     # Built for it: 3 m off the path, heading 2 rad away, no lane (the start is outside any
     # lane). The threshold of eq. (25) grows with |G^T grad V| beyond any mismatch the input
     # box allows, so after a few events the robot runs on one old command.
-    base = dict(use_barrier=False, learning=False, safety_filter=False)
+    # Built with the LQR critic (the default before issue 26); with W* (the default now) it
+    # locks out too, later: 6 events, the last at 13.6 s, then more than 8 m away.
+    base = dict(use_barrier=False, learning=False, safety_filter=False, initial_weights='lqr')
     p_ctrl, p_res = _run(ControllerConfig(trigger_form='paper', **base), 'straight', 3.0, 2.0)
     g_ctrl, g_res = _run(ControllerConfig(trigger_form='guarded', **base), 'straight', 3.0,
                          2.0)

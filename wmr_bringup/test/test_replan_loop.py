@@ -105,7 +105,7 @@ def test_a_robot_that_cannot_move_is_a_stall_replanned_from_where_it_is_and_neve
     stall_replans = [r for r in out.replans if 'stall' in r.reason]
     assert stall_replans and stall_replans[0].requested == pytest.approx(first)
     accepted = [r for r in stall_replans if r.outcome == 'accepted']
-    assert accepted and all('from the robot state' in r.message for r in accepted)
+    assert accepted and all('from the robot' in r.message for r in accepted)
     # A run tells the truth: not arrived, far from the end, ended by the timeout.
     assert not out.arrived and math.isinf(out.lateness)
     assert out.final_distance > 0.1
@@ -218,3 +218,41 @@ def test_without_controller_stalls_the_loop_sees_them_from_the_odometry(monkeypa
     assert times[0] == pytest.approx(1.0, abs=2 * PERIOD)
     assert all(b - a >= 1.0 - 1e-9 for a, b in zip(times, times[1:]))
     assert [r.requested for r in out.replans if 'stall' in r.reason] == pytest.approx(times)
+
+
+def test_a_replan_that_fails_on_a_blocked_plan_backs_off_then_gives_up(monkeypatch):
+    import wmr_bringup.replan_loop as loop
+    from wmr_planner.errors import SolverError
+    from wmr_planner.replanning import ReplanSession
+
+    if not hasattr(ReplanSession, 'recover') or loop.RecoveryTracker is None:
+        pytest.skip('this planner has no recoveries (issue 22 item 4)')
+    solve = loop.solve
+
+    def first_only(problem, options, seed=None):  # the first plan, then every replan fails
+        if seed is not None:
+            raise SolverError('no path (test)')
+        return solve(problem, options, seed=seed)
+
+    monkeypatch.setattr(loop, 'solve', first_only)
+    config = _line()
+    out = run_one_robot(
+        config, ControllerConfig(), SimulatorConfig(), [OBSTACLE],
+        [Announcement(6.9, (OBSTACLE,))], LoopSettings(arrival_timeout=1.0))
+    tries = getattr(config, 'max_recoveries', 3)
+    backoffs = [k for k, r in enumerate(out.replans) if r.outcome == 'recovery']
+    assert len(backoffs) == tries, [(r.reason, r.outcome) for r in out.replans]
+    # The plan in force runs into the announced obstacle and its replan fails: back off.
+    assert out.replans[backoffs[0] - 1].reason == 'new obstacles'
+    for k, index in enumerate(backoffs):
+        failed = out.replans[index - 1]
+        assert failed.outcome == 'failed' and failed.message == 'no path (test)'
+        if k:  # each retry is asked for after the previous back-off started, from the robot
+            assert failed.reason == 'recovery'
+            assert failed.requested > out.replans[backoffs[k - 1]].switch
+    last = out.replans[-1]
+    assert last.outcome == 'failed' and f'no plan from here after {tries}' in last.message
+    # Ground truth: it backed away from the obstacle, never touched it, and did not arrive.
+    at = int(np.searchsorted(out.t, 6.9))
+    assert out.truth[-1, 0] < out.truth[at, 0] - 0.3
+    assert out.collisions == 0 and out.min_clearance > 0.0 and not out.arrived

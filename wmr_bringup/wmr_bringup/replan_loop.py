@@ -44,6 +44,7 @@ events on consecutive ticks), stalls and replans.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import pathlib
 import time as _time
@@ -64,6 +65,10 @@ from wmr_planner.planning import PlannerOptions, PlanResult, solve
 from wmr_planner.reference import Reference
 from wmr_planner.replanning import Odometry, OtherRobot, Outcome, ReplanSession, World
 from wmr_planner.scenario import load_scenario
+try:
+    from wmr_planner.recovery import RecoveryTracker
+except ImportError:  # a planner without recoveries: failures are only recorded
+    RecoveryTracker = None  # type: ignore[assignment,misc]
 from wmr_sim.simulator import Simulator, SimulatorConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -79,6 +84,10 @@ SOLVE_OVERHEAD = 0.010
 SOLVE_PER_ITERATION = 0.003
 #: Nanoseconds per second (the planner session's clock is in ns).
 _NS = 1_000_000_000
+#: Requests that replan from the robot (as planner_node's).
+FROM_ROBOT = ('stall', 'recovery')
+#: Whether the planner session takes ``from_robot`` (issue 22's liveness; older: no).
+_SESSION_FROM_ROBOT = 'from_robot' in inspect.signature(ReplanSession.replan).parameters
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,8 +150,9 @@ class RobotSetup:
 class ReplanRecord:
     """One plan request and what came of it (times in simulation time [s]).
 
-    ``outcome``: ``'first'``, ``'accepted'``, ``'skipped'`` (the reference ends before a switch
-    could take effect) or ``'failed'`` (``message`` says why; the last good plan stays).
+    ``outcome``: ``'first'``, ``'accepted'``, ``'recovery'`` (a back-off published after a
+    failure), ``'skipped'`` (the reference ends before a switch could take effect) or
+    ``'failed'`` (``message`` says why; the last good plan stays).
     """
 
     requested: float
@@ -238,6 +248,11 @@ class RobotOutcome:
         """Replans that reached the controller."""
         return sum(1 for r in self.replans if r.outcome == 'accepted')
 
+    @property
+    def recoveries(self) -> int:
+        """Back-offs published (a replan failed where no plan in force could be kept)."""
+        return sum(1 for r in self.replans if r.outcome == 'recovery')
+
     def figures(self) -> dict[str, Any]:
         """Return the scalar results, by name (for a table or JSON)."""
         return {'collisions': self.collisions, 'robot_collisions': self.robot_collisions,
@@ -248,7 +263,8 @@ class RobotOutcome:
                 'events': len(self.events), 'ticks': int(self.t.size),
                 'update_reduction': self.update_reduction, 'chatter': self.chatter,
                 'longest_event_run': self.longest_event_run, 'stalls': len(self.stalls),
-                'replans': self.replan_count, 'planner_failures': self.planner_failures,
+                'replans': self.replan_count, 'recoveries': self.recoveries,
+                'planner_failures': self.planner_failures,
                 'unsafe_start': self.unsafe_start,
                 'announced_too_late': self.announced_too_late,
                 'filter_infeasible_time': self.filter_infeasible_time}
@@ -361,6 +377,8 @@ class _Robot:
         self.end_point = (math.nan, math.nan)
         self.first_trajectory: TimedTrajectory | None = None
         self.unsafe_start: bool | None = None
+        self.busy_until = -math.inf
+        self.recovery = RecoveryTracker() if RecoveryTracker is not None else None
         self.announced_too_late = 0
 
     # planning
@@ -417,29 +435,46 @@ class _Robot:
 
     def start_replan(self, now: float, others: dict[str, Any],
                      odometry: Odometry | None) -> None:
-        """Start the oldest request (the others merge into it, as the node's worker does)."""
-        if self.flight is not None or not self.requests or self.session.plan is None:
+        """Start the oldest request (the others merge into it, as the node's worker does).
+
+        A stall's replan and a recovery's retry start from the robot (``from_robot`` of the
+        session, else ``replan_deviation`` 0). A replan that fails after a stall or a
+        recovery, or while the plan in force runs into an obstacle, backs the robot off
+        (:meth:`ReplanSession.recover`, published at once: no solve) and retries from the
+        robot when the back-off ends, at most ``max_recoveries`` times, as ``planner_node``
+        does; with a session without recoveries the failure is only recorded.
+        """
+        if self.flight is not None or not self.requests or self.session.plan is None \
+                or now + 1e-9 < self.busy_until:
             return
         reasons = [r for _, r in self.requests]
         requested = self.requests[0][0]
         self.requests = []
         reason = ', '.join(dict.fromkeys(reasons))
         config = self.config
-        if 'stall' in reasons:  # from the robot, wherever it is
+        from_robot = any(r in FROM_ROBOT for r in reasons)
+        extra: dict[str, Any] = {}
+        if from_robot and _SESSION_FROM_ROBOT:
+            extra['from_robot'] = True
+        elif from_robot:  # a session without from_robot: plan from the robot's prediction
             config = dataclasses.replace(config, replan_deviation=0.0)
         solve_fn, cost = self.solve_fn()
         now_ns = int(round(now * _NS))
+        world = self.world(others)
 
         def clock_ns() -> int:
             return now_ns + (int(round(cost[-1] * _NS)) if cost else 0)
 
         try:
-            outcome = self.session.replan(now_ns, config, self.reference, self.world(others),
-                                          odometry, solve_fn, clock_ns)
+            outcome = self.session.replan(now_ns, self.config if extra else config,
+                                          self.reference, world, odometry, solve_fn, clock_ns,
+                                          **extra)
         except PlanningError as exc:
             spent = cost[-1] if cost else self.settings.solve_overhead
+            self.busy_until = now + spent
             self.replans.append(ReplanRecord(requested, reason, now, spent, now + spent,
                                              math.nan, 'failed', str(exc)))
+            self._recover(now, now_ns, world, odometry, from_robot, str(exc))
             return
         if outcome is None:
             self.replans.append(ReplanRecord(requested, reason, now, 0.0, now, math.nan,
@@ -452,18 +487,50 @@ class _Robot:
                               '; '.join(outcome.notes + outcome.warnings))
         self.flight = (now + spent, outcome, record)
 
+    def _recover(self, now: float, now_ns: int, world: World, odometry: Odometry | None,
+                 from_robot: bool, why: str) -> None:
+        """Back off after a failed replan when no plan in force can be kept (planner_node)."""
+        session, tracker = self.session, self.recovery
+        if tracker is None or not hasattr(session, 'recover'):
+            return
+        if not from_robot and not session.plan_blocked(now_ns, self.config, world):
+            return  # the plan in force still keeps the robot off the obstacles
+        if odometry is None:
+            return
+        tracker.max_tries = int(getattr(self.config, 'max_recoveries', tracker.max_tries))
+        if tracker.exhausted():
+            self.replans.append(ReplanRecord(now, 'recovery', now, 0.0, now, math.nan, 'failed',
+                                             f'no plan from here after {tracker.tries} '
+                                             f'recovery attempt(s): {why}'))
+            return
+        try:
+            outcome = session.recover(now_ns, self.config, world, odometry,
+                                      f'recovery {tracker.tries + 1} of {tracker.max_tries}: '
+                                      'backing off')
+        except PlanningError as exc:
+            self.replans.append(ReplanRecord(now, 'recovery', now, 0.0, now, math.nan, 'failed',
+                                             f'no plan from here and no back-off: {exc}'))
+            return
+        tracker.started(outcome.plan.end_time)
+        record = ReplanRecord(now, 'recovery', now, 0.0, now, outcome.plan.reference_time,
+                              'recovery', '; '.join(outcome.notes + outcome.warnings))
+        self.flight = (now, outcome, record)
+
     def deliver(self, now: float) -> Outcome | None:
         """Publish the plan in flight once its solve time has passed; return it."""
         if self.flight is None or now + 1e-9 < self.flight[0]:
             return None
         _, outcome, record = self.flight
         self.flight = None
+        if record.outcome == 'accepted' and self.recovery is not None:
+            self.recovery.planned()
         self.session.accept(outcome)
         self.replans.append(record)
         self.controller.switch_trajectory(outcome.plan.result.trajectory,
                                           outcome.plan.reference_time, self.config.robot_radius)
         self._give_obstacles(outcome)
-        self._in_force(outcome)
+        if record.outcome != 'recovery':  # a back-off keeps the schedule and the goal
+            self._in_force(outcome)
         return outcome
 
     # ticks
@@ -488,6 +555,8 @@ class _Robot:
             self.unsafe_start = None if flag is None else bool(flag)
         self._measure_lane(now, truth)
         self._own_stall_test(now, float(twist[0]))
+        if self.recovery is not None and self.recovery.due(now - ctrl.t0):
+            self.requests.append((now, 'recovery'))  # the back-off has ended: try again
         self._arrival(now, truth)
 
     def _stall(self, now: float, source: str) -> None:

@@ -33,10 +33,17 @@ def test_node_declares_every_configuration_field_with_its_default():
     ({'alpha': 0.9}, r'alpha\^2 must exceed'),       # alpha^2 <= min(R) (docs/paper_readings.md)
     ({'alpha': 1.0, 'R': (1.0, 2.0)}, 'alpha'),
     ({'gamma': 0.0}, 'gamma'),
-    ({'alpha1': 1.0}, r'alpha1 must lie in \(0, 1\)'),
-    ({'alpha1': 0.0}, 'alpha1'),
-    ({'alpha2': 0.5}, r'alpha2 must lie in \(0, 0.5\)'),
-    ({'alpha2': -0.1}, 'alpha2'),
+    # Theorem 1's gain conditions belong to the law (28)-(29) (issue 26 item 4) ...
+    ({'alpha1': 1.0, 'learning_law': 'paper'}, r'alpha1 must lie in \(0, 1\)'),
+    ({'alpha1': 0.0, 'learning_law': 'energy'}, 'alpha1'),
+    ({'alpha2': 0.5, 'learning_law': 'paper'}, r'alpha2 must lie in \(0, 0.5\)'),
+    ({'alpha2': -0.1, 'learning_law': 'paper'}, 'alpha2'),
+    # ... value iteration checks its own: alpha1 a positive rate.
+    ({'alpha1': 0.0}, 'alpha1 must be a positive finite rate'),
+    ({'alpha1': math.inf}, 'alpha1'),
+    ({'learning_law': 'sgd'}, 'learning_law must be one of'),
+    ({'linearity_tolerance': 0.5}, 'linearity_tolerance'),
+    ({'monitor_window': -1.0}, 'monitor_window'),
     ({'k_p': 0.0}, 'k_p'),
     ({'c': -0.1}, 'c must be positive'),
     ({'c': 0.5}, 'below lane_half_width'),
@@ -106,3 +113,61 @@ def test_lqr_weights_follow_the_trajectory_or_the_nominal_speed():
     assert not np.allclose(ctrl.initial_weights_for(slow), ctrl.initial_weights_for(fast))
     fixed = EtcController(ControllerConfig(lqr_speed=0.5))
     assert np.allclose(fixed.initial_weights_for(slow), fixed.initial_weights_for(fast))
+
+
+def test_value_iteration_is_not_held_to_theorem_1():
+    # alpha1 is the rate of dP/ds = Ric(P) there and alpha2 is unused: gains Theorem 1
+    # forbids are accepted with value iteration and refused with the paper's law.
+    for changes in ({'alpha1': 2.0}, {'alpha2': 0.5}, {'alpha1': 1.0, 'alpha2': 0.0}):
+        assert ControllerConfig(**changes).learning_law == 'value_iteration'
+        with pytest.raises(ControllerConfigError, match='Theorem 1'):
+            ControllerConfig(learning_law='paper', **changes)
+
+
+def test_game_weights_are_the_default_and_keywords_are_keywords():
+    from wmr_etc_controller.critic import Basis, game_weights, lqr_weights
+    from wmr_etc_controller.node_parameters import config_from_parameters, PARAMETER_DEFAULTS
+    assert ControllerConfig().initial_weights == 'game'
+    assert PARAMETER_DEFAULTS['initial_weights'] == 'game'
+    for text, keyword in (('game', 'game'), (' LQR ', 'lqr'), ('Zeros', 'zeros')):
+        values = dict(PARAMETER_DEFAULTS, initial_weights=text)
+        assert config_from_parameters(values).initial_weights == keyword
+    traj = line_reference(speed=0.5, duration=2.0)
+    cfg = ControllerConfig()
+    basis = Basis('quadratic')
+    w_star = game_weights(basis, 0.5, 0.0, cfg.Q, cfg.R, cfg.alpha)
+    assert EtcController(cfg).initial_weights_for(traj) == pytest.approx(w_star)
+    lqr = EtcController(cfg.replace(initial_weights='lqr')).initial_weights_for(traj)
+    assert lqr == pytest.approx(lqr_weights(basis, 0.5, 0.0, cfg.Q, cfg.R))
+    assert not np.allclose(lqr, w_star)
+
+
+def _switched(ctrl, first, second):
+    """Run ``first`` a little, perturb the weights, switch to ``second`` and step past it."""
+    ctrl.set_trajectory(first, 0.0)
+    ctrl.step(0.0, (0.0, 0.0, 0.0))
+    ctrl.critic.w = list(np.array(ctrl.critic.w) * 1.01)
+    learnt = np.array(ctrl.critic.w)
+    ctrl.switch_trajectory(second, 0.5)
+    ctrl.step(0.5, tuple(first.sample_scalar(0.5)[0]))
+    return learnt
+
+
+@pytest.mark.parametrize('learning', [False, True])
+def test_a_new_plan_keeps_learnt_weights_only_if_its_nominal_motion_barely_moved(learning):
+    from wmr_etc_controller.critic import Basis, game_weights
+    cfg = ControllerConfig(learning=learning)
+    base = line_reference(speed=0.5, duration=4.0)
+    near = line_reference(speed=0.53, duration=4.0)         # 6 % faster: carry over
+    far = line_reference(speed=0.56, duration=4.0)          # 12 %: restart from the new W*
+    ctrl = EtcController(cfg)
+    learnt = _switched(ctrl, base, near)
+    assert ctrl.trajectory is not None and ctrl._pending_switch is None
+    if learning:     # pulled into the set around the new W* (it lies inside: unchanged)
+        assert ctrl.learner.stable_set.nominal == pytest.approx((0.53, 0.0))
+        assert ctrl.learner.stable_set.contains(ctrl.critic.w)
+    assert np.array(ctrl.critic.w) == pytest.approx(learnt)
+    ctrl = EtcController(cfg)
+    _switched(ctrl, base, far)
+    w_far = game_weights(Basis('quadratic'), 0.56, 0.0, cfg.Q, cfg.R, cfg.alpha)
+    assert np.array(ctrl.critic.w) == pytest.approx(w_far)

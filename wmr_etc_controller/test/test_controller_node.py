@@ -277,7 +277,9 @@ def test_node_follows_a_path_reference(rclpy_context, tmp_path):
 
 
 @pytest.mark.parametrize('args,pattern', [
-    (['-p', 'alpha1:=1.0'], r'alpha1 must lie in \(0, 1\)'),
+    # Theorem 1's gain condition holds for the law (28)-(29) only (issue 26 item 4).
+    (['-p', 'alpha1:=1.0', '-p', 'learning_law:=paper'], r'alpha1 must lie in \(0, 1\)'),
+    (['-p', 'alpha1:=0.0'], 'alpha1 must be a positive finite rate'),
     (['-p', 'alpha2:=0.7'], r"'alpha2' = 0.7: out of range; allowed: in \[0, 0.5\]"),
     (['-p', 'alpha:=true'], r"'alpha' = True: wrong type"),
     (['-p', 'alpha:=0.9'], r'alpha\^2 must exceed'),
@@ -315,7 +317,7 @@ def test_stamped_commands_and_runtime_parameter_validation(rclpy_context, tmp_pa
             assert time.monotonic() < deadline
             executor.spin_once(timeout_sec=0.01)
         # Invalid values are refused with the reason; the node keeps the old ones.
-        for name, value, pattern in (('alpha1', 1.0, 'alpha1'), ('alpha', 0.5, 'alpha'),
+        for name, value, pattern in (('alpha1', 0.0, 'alpha1'), ('alpha', 0.5, 'alpha'),
                                      ('mode', 'mpc', 'mode'), ('c', 0.45, 'lane_half_width')):
             result = node.set_parameters([Parameter(name, value=value)])[0]
             assert not result.successful and re.search(pattern, result.reason)

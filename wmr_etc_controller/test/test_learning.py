@@ -9,8 +9,9 @@ import scipy.linalg
 from wmr_common.unicycle import step_exact
 from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.critic import Basis, game_weights, linearised_error_dynamics
-from wmr_etc_controller.learning import (EventLearner, input_cost_batch, ProbingSignal,
-                                         running_cost_scalar, validate_learning_gains)
+from wmr_etc_controller.learning import (EventLearner, input_cost_batch, linear_region,
+                                         LyapunovSet, ProbingSignal, running_cost_scalar,
+                                         validate_learning_gains)
 from wmr_etc_controller.linear_game import run_linear_learning
 from wmr_etc_controller.policy import (hamiltonian, saturated_policy, TriggerRule,
                                        worst_case_sampling_error)
@@ -106,17 +107,133 @@ def test_unicycle_residual_is_the_integrated_hamiltonian_computed_with_the_model
     assert delta == pytest.approx(oracle, rel=1e-4)
 
 
-@pytest.mark.parametrize('init,probe', [(0.2, False), (0.0, True)])
-def test_value_iteration_converges_to_the_game_riccati_solution(init, probe):
+def _care_game(v_d, w_d):
+    """W* from scipy's CARE with R_gamma = (R^-1 - alpha^-2 I)^-1: an independent oracle."""
+    a, b = linearised_error_dynamics(v_d, w_d)
+    r_gamma = np.linalg.inv(np.diag(1.0 / np.array(R)) - np.eye(2) / ALPHA ** 2)
+    p = scipy.linalg.solve_continuous_are(a, b, np.diag(Q), r_gamma)
+    return p, Basis('quadratic').weights_from_quadratic_form(p)
+
+
+@pytest.mark.parametrize('init,probe,hold', [(0.2, False, 0.0), (0.0, True, 0.0),
+                                             (0.2, False, 0.05), (0.0, True, 0.05)])
+def test_value_iteration_converges_to_the_game_riccati_solution(init, probe, hold):
+    # hold: the trigger's minimum inter-event time (issue 26 item 5). From W = 0 with a
+    # 50 ms hold, value iteration without the stabilising set diverges (next test); with it,
+    # it converges: the set is what makes the law safe.
     basis = Basis('quadratic')
-    w_star = game_weights(basis, 0.5, 0.2, Q, R, ALPHA)
-    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, init * w_star, 1e3, model='linear')
+    _, w_star = _care_game(0.5, 0.2)
+    stable = LyapunovSet(basis, 0.5, 0.2, Q, R, ALPHA, 1e3)
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, init * w_star, 1e3, model='linear',
+                           stable_set=stable)
     res = run_linear_learning(learner, init * w_star, 0.5, 0.2, Q, R, (0.0, 0.3, 0.3), 2,
-                              15.0, 0.01, TriggerRule(),
+                              15.0, 0.01, TriggerRule(min_inter_event_time=hold),
                               ProbingSignal(0.05, 0.1) if probe else None)
     err = np.linalg.norm(res.weights[-1] - w_star) / np.linalg.norm(w_star)
     assert err <= 0.02, f'weight error {err:.3f} from {init} W*'
     assert res.stats.updates > 10
+    assert all(stable.contains(w) for w in res.weights)
+
+
+def test_without_the_stabilising_set_value_iteration_from_zero_can_diverge():
+    basis = Basis('quadratic')
+    _, w_star = _care_game(0.5, 0.2)
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, 0 * w_star, 1e3, model='linear')
+    with np.errstate(all='ignore'):
+        res = run_linear_learning(learner, 0 * w_star, 0.5, 0.2, Q, R, (0.0, 0.3, 0.3), 2,
+                                  15.0, 0.01, TriggerRule(min_inter_event_time=0.05),
+                                  ProbingSignal(0.05, 0.1))
+    assert not np.linalg.norm(res.weights[-1] - w_star) <= 0.5 * np.linalg.norm(w_star)
+
+
+@pytest.mark.parametrize('v_d,w_d', [(0.5, 0.0), (0.5, 0.2), (0.2, -0.3), (1.0, 0.5)])
+def test_lyapunov_set_is_convex_stabilising_and_its_retraction_lands_on_the_boundary(v_d, w_d):
+    basis = Basis('quadratic')
+    p_star, w_star = _care_game(v_d, w_d)
+    stable = LyapunovSet(basis, v_d, w_d, Q, R, ALPHA, 20.0)
+    assert stable.centre == pytest.approx(w_star, rel=1e-8, abs=1e-9)
+    a_mat, _ = linearised_error_dynamics(v_d, w_d)
+    rng = np.random.default_rng(1)
+    inside = []
+    for _ in range(40):
+        w = list(w_star + rng.normal(scale=3.0, size=6))
+        moved = stable.retract(w)
+        assert stable.contains(w)
+        # Oracle: the Lyapunov inequality checked by eigenvalues, and A_W Hurwitz.
+        k = np.eye(3)[:, [0, 2]] @ np.diag(1 / np.array(R)) @ np.eye(3)[:, [0, 2]].T
+        a_w = a_mat - k @ basis.quadratic_form(w)
+        lyap = a_w.T @ p_star + p_star @ a_w + stable.margin * stable.m_star
+        assert np.linalg.eigvalsh(lyap).max() <= 1e-8
+        assert np.linalg.eigvals(a_w).real.max() < 0.0
+        assert np.linalg.norm(np.array(w) - w_star) <= 20.0 + 1e-9
+        if moved:    # on the boundary: 1 % further out along the same ray is outside
+            assert not stable.contains(w_star + 1.01 * (np.array(w) - w_star))
+        inside.append(np.array(w))
+    for w1, w2 in zip(inside[::2], inside[1::2]):
+        assert stable.contains(0.5 * (w1 + w2))            # convex
+        w = list(w1)
+        assert not stable.retract(w) and w == list(w1)     # points inside stay put
+
+
+def test_linear_region_is_where_the_linearisation_is_within_the_tolerance():
+    c_max, x_max = linear_region(0.05)
+    assert math.cos(c_max) == pytest.approx(0.95)
+    assert math.tanh(x_max) / x_max == pytest.approx(0.95)
+    assert linear_region(0.0) == (math.inf, math.inf)
+    with pytest.raises(ValueError, match='linearity_tolerance'):
+        linear_region(0.5)
+
+
+def test_samples_outside_the_region_are_not_learnt_from():
+    basis = Basis('quadratic')
+    _, w_star = _care_game(0.5, 0.0)
+    learner = EventLearner(basis, Q, R, ALPHA, 0.5, 0.25, w_star, 1e3,
+                           linearity_tolerance=0.05)
+    c_max, _ = linear_region(0.05)
+    # Ten ticks with a small error, three with a heading error beyond c_max, ten small.
+    heads = [0.01] * 10 + [c_max + 0.1] * 3 + [0.01] * 10
+    rows = [(0.01 * i, 0.001, 0.001, c, 0.001, c, 0.5, 1.5, 0.0, 0.0)
+            for i, c in enumerate(heads)]
+    learner.start(*rows[0])
+    for row in rows[1:]:
+        learner.sample(*row)
+    w = list(w_star)
+    learner.event(w)
+    assert learner.stats.rejected_samples == 3
+    # Two runs of ten ticks each (0.09 s), the bad stretch left out (rows thinned in memory).
+    spans = [(m[0, 0], m[-1, 0]) for m in learner._memory]
+    assert np.array(spans) == pytest.approx(np.array([(0.0, 0.09), (0.13, 0.22)]))
+    assert all(np.all(np.abs(m[:, 3]) <= c_max) for m in learner._memory)
+
+
+def test_the_monitor_rolls_back_when_the_bellman_residual_rises():
+    basis = Basis('quadratic')
+    _, w_star = _care_game(0.5, 0.2)
+    # A tiny rate: the flow does not move W, so only the monitor does.
+    learner = EventLearner(basis, Q, R, ALPHA, 1e-9, 0.25, w_star, 1e3, model='linear',
+                           monitor_window=1.0)
+    good = list(0.9 * w_star)
+    w = list(good)
+    t = 0.0
+
+    def interval(w):
+        nonlocal t
+        rows = _linear_interval((0.05, 0.1, 0.1), (0.0, 0.0), 0.5, 0.01)
+        rows[:, 0] += t
+        t = rows[-1, 0] + 0.01
+        learner.start(*rows[0])
+        for row in rows[1:]:
+            learner.sample(*row)
+        learner.event(w)
+
+    for _ in range(6):                  # three windows at 0.9 W*: accepted
+        interval(w)
+    assert learner.stats.rollbacks == 0 and w == pytest.approx(good)
+    w[:] = list(0.3 * w_star)           # a bad update: the residual rises
+    for _ in range(3):
+        interval(w)
+    assert learner.stats.rollbacks == 1
+    assert w == pytest.approx(good)
 
 
 def test_paper_law_jump_is_eq28_and_flow_is_the_exact_solution_of_eq29():

@@ -1,8 +1,8 @@
 """Configuration of the event-triggered controller: every gain and option, validated.
 
 :class:`ControllerConfig` carries the same names as the parameters of ``controller_node``; it
-checks each value and the rules across values (eq. 19's ``alpha^2 > max(R)``, Theorem 1's
-learning gains, the trigger's cap against the input box U_c of eq. 6) and raises
+checks each value and the rules across values (eq. 19's ``alpha^2 > max(R)``, the learning
+gains of the law in use, the trigger's cap against the input box U_c of eq. 6) and raises
 :class:`ControllerConfigError`, a :class:`wmr_common.parameters.ParameterError`, so the node
 and a script catch one error type.
 """
@@ -16,7 +16,7 @@ from typing import Any
 from wmr_common.parameters import ParameterError
 from wmr_common.unicycle import ActuatorLimits
 from wmr_etc_controller.critic import BASES, Basis
-from wmr_etc_controller.learning import validate_learning_gains
+from wmr_etc_controller.learning import linear_region, MONITOR_WINDOW, validate_learning_gains
 from wmr_etc_controller.liveness import LivenessConfig
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
 from wmr_safety.safety import SafetyConfig
@@ -25,6 +25,8 @@ from wmr_safety.safety import SafetyConfig
 MODES = ('etc', 'periodic', 'kanayama')
 #: Where the lane of eq. (15) is measured from.
 LANE_REFERENCES = ('path', 'reference_point')
+#: Keywords of ``initial_weights`` (any other string is a file path).
+INITIAL_WEIGHTS = ('game', 'lqr', 'zeros')
 
 
 class ControllerConfigError(ParameterError):
@@ -54,7 +56,9 @@ class ControllerConfig:
     gamma : float
         Zeno guard of eq. (25) [norm of (m/s, rad/s)], positive.
     alpha1, alpha2 : float
-        Learning gains of eq. (29) and (28); ``0 < alpha1 < 1``, ``0 < alpha2 < 1/2``.
+        Learning gains. ``learning_law`` ``'paper'``/``'energy'``: of eq. (29) and (28),
+        Theorem 1's ``0 < alpha1 < 1``, ``0 < alpha2 < 1/2``; ``'value_iteration'``: alpha1
+        is the rate of ``dP/ds = Ric(P)`` [1/s], positive, alpha2 unused.
     k_p : float
         Barrier gain of eq. (16), positive.
     c : float
@@ -74,14 +78,24 @@ class ControllerConfig:
     basis : str
         Critic basis of eq. (26), one of :data:`critic.BASES`.
     initial_weights : str or tuple of floats
-        ``'lqr'`` (default), ``'zeros'``, a file path, or the weights themselves.
+        ``'game'`` (default): W* of the game Riccati equation linearised at the trajectory's
+        mean speed and turn rate (``critic.game_weights``); ``'lqr'``: the LQR value there;
+        ``'zeros'``; a file path (any other string); or the weights themselves.
     lqr_speed : float
-        Nominal reference speed for the LQR weights [m/s]; 0 takes the trajectory's mean
-        speed (and mean turn rate).
+        Nominal reference speed of the ``'game'``/``'lqr'`` weights and of the learner's
+        stabilising set [m/s]; 0 takes the trajectory's mean speed (and mean turn rate).
     learning : bool
-        Adapt the critic by (27)-(29).
+        Adapt the critic at events (docs/game_formulation.md).
+    learning_law : str
+        ``'value_iteration'`` (default), ``'paper'`` ((28)-(29) as printed) or ``'energy'``.
     weight_bound : float
-        Guard radius of ``|W - W0|``, positive.
+        Largest ``|W - W*|`` of the learner's stabilising set (``learning.LyapunovSet``),
+        positive.
+    linearity_tolerance : float
+        The learning region: samples where the linearisation or the tanh of (22) is off by
+        more than this are not learnt from (``learning.linear_region``), in [0, 0.5); 0: all.
+    monitor_window : float
+        Window of the learning's rollback monitor [s], >= 0 (0: no monitor).
     probing_v, probing_omega : float
         Probing signal amplitudes [m/s, rad/s], >= 0 (0: off, the default).
     trigger_form : str
@@ -144,10 +158,13 @@ class ControllerConfig:
     omega_max: float = 1.5
     ubar_floor: float = 1e-3
     basis: str = 'quadratic'
-    initial_weights: str | tuple[float, ...] = 'lqr'
+    initial_weights: str | tuple[float, ...] = 'game'
     lqr_speed: float = 0.0
     learning: bool = False
-    weight_bound: float = 1.0
+    learning_law: str = 'value_iteration'
+    weight_bound: float = 10.0
+    linearity_tolerance: float = 0.05
+    monitor_window: float = MONITOR_WINDOW
     probing_v: float = 0.0
     probing_omega: float = 0.0
     trigger_form: str = 'guarded'
@@ -202,7 +219,8 @@ class ControllerConfig:
             self.trigger
             self.liveness
             validate_attenuation(self.alpha, r)
-            validate_learning_gains(self.alpha1, self.alpha2)
+            validate_learning_gains(self.alpha1, self.alpha2, self.learning_law)
+            linear_region(self.linearity_tolerance)
             self.limits
         except ValueError as exc:
             raise ControllerConfigError(str(exc)) from None
@@ -227,6 +245,9 @@ class ControllerConfig:
             raise ControllerConfigError(
                 f'ubar_floor ({self.ubar_floor!r}) must be below half the smallest width of '
                 f'U_c ({0.5 * width!r})')
+        if not (math.isfinite(self.monitor_window) and self.monitor_window >= 0.0):
+            raise ControllerConfigError(
+                f'monitor_window must be >= 0 and finite, got {self.monitor_window!r}')
         if not (math.isfinite(self.lqr_speed) and self.lqr_speed >= 0.0):
             raise ControllerConfigError(f'lqr_speed must be >= 0, got {self.lqr_speed!r}')
         for name in ('probing_v', 'probing_omega'):
@@ -255,9 +276,10 @@ class ControllerConfig:
                 f'c ({self.c!r}) must be below lane_half_width ({self.lane_half_width!r})')
         w0 = self.initial_weights
         if isinstance(w0, str):
-            if w0 not in ('lqr', 'zeros') and not w0.strip():
-                raise ControllerConfigError("initial_weights must be 'lqr', 'zeros', a file "
-                                            'path or a list of weights, got an empty string')
+            if w0 not in INITIAL_WEIGHTS and not w0.strip():
+                raise ControllerConfigError(f'initial_weights must be one of '
+                                            f'{INITIAL_WEIGHTS}, a file path or a list of '
+                                            'weights, got an empty string')
         else:
             size = Basis(self.basis).size
             values = tuple(float(x) for x in w0)

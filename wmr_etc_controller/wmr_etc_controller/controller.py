@@ -59,9 +59,10 @@ from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.baselines import kanayama_control, KanayamaGains
 from wmr_etc_controller.config import (ControllerConfig, ControllerConfigError,
                                        LANE_REFERENCES, MODES)
-from wmr_etc_controller.critic import Basis, Critic, load_weights, lqr_weights
+from wmr_etc_controller.critic import Basis, Critic, game_weights, load_weights, lqr_weights
 from wmr_etc_controller.estimation import BiasObserver
-from wmr_etc_controller.learning import EventLearner, LearningStats, ProbingSignal
+from wmr_etc_controller.learning import (EventLearner, LearningStats, LyapunovSet,
+                                         ProbingSignal)
 from wmr_etc_controller.liveness import go_to_point, go_to_point_gains, StallDetector
 from wmr_etc_controller.policy import saturated_policy_scalar
 from wmr_etc_controller.records import (ControllerStats, CriticRecord, EventRecord,
@@ -77,6 +78,9 @@ __all__ = ['ControllerConfig', 'ControllerConfigError', 'ControllerStats', 'Crit
 
 # Nominal speed for the LQR initial weights when the trajectory's mean speed is below it [m/s].
 _MIN_LQR_SPEED = 0.05
+#: A new plan keeps the learnt weights if its nominal (v_d, w_d) moved by less than this
+#: fraction of the old one's norm (``EtcController._switch_now``).
+WEIGHT_CARRY_OVER = 0.1
 
 
 class EtcController:
@@ -114,7 +118,7 @@ class EtcController:
             self._fixed_w0: FloatArray | None = np.array(config.initial_weights)
         elif config.initial_weights == 'zeros':
             self._fixed_w0 = np.zeros(self.basis.size)
-        elif config.initial_weights == 'lqr':
+        elif config.initial_weights in ('lqr', 'game'):
             self._fixed_w0 = None
         else:
             try:
@@ -164,26 +168,43 @@ class EtcController:
         self._t_live: float | None = None  # the last tick stall detection saw
         self.stall.reset()
 
+    def nominal_motion(self, trajectory: TimedTrajectory) -> tuple[float, float]:
+        """``(v_d, w_d)`` of the linearisation: the trajectory's mean speed and turn rate.
+
+        ``lqr_speed > 0`` fixes ``(lqr_speed, 0)``; a mean speed below 0.05 m/s is raised to
+        it (the lateral error is uncontrollable at rest).
+        """
+        if self.config.lqr_speed > 0.0:
+            return self.config.lqr_speed, 0.0
+        dt = np.diff(trajectory.t)
+        v_d = float(np.sum(trajectory.controls[:, 0] * dt) / np.sum(dt))
+        w_d = float(np.sum(trajectory.controls[:, 1] * dt) / np.sum(dt))
+        if abs(v_d) < _MIN_LQR_SPEED:
+            v_d = math.copysign(_MIN_LQR_SPEED, v_d) if v_d != 0.0 else _MIN_LQR_SPEED
+        return v_d, w_d
+
     def initial_weights_for(self, trajectory: TimedTrajectory) -> FloatArray:
-        """W0 for a trajectory: fixed, or the LQR of the reference's mean motion (critic.py)."""
+        """W0 for a trajectory (critic.py), at its :meth:`nominal_motion`.
+
+        ``initial_weights`` ``'game'`` (default): W* of the game Riccati equation, the
+        paper's value where the linearisation holds; ``'lqr'``: the LQR value; otherwise the
+        fixed weights.
+        """
         if self._fixed_w0 is not None:
             return self._fixed_w0.copy()
-        if self.config.lqr_speed > 0.0:
-            v_d, w_d = self.config.lqr_speed, 0.0
-        else:
-            dt = np.diff(trajectory.t)
-            v_d = float(np.sum(trajectory.controls[:, 0] * dt) / np.sum(dt))
-            w_d = float(np.sum(trajectory.controls[:, 1] * dt) / np.sum(dt))
-            if abs(v_d) < _MIN_LQR_SPEED:
-                v_d = math.copysign(_MIN_LQR_SPEED, v_d) if v_d != 0.0 else _MIN_LQR_SPEED
-        return lqr_weights(self.basis, v_d, w_d, self.config.Q, self.config.R)
+        v_d, w_d = self.nominal_motion(trajectory)
+        cfg = self.config
+        if cfg.initial_weights == 'lqr':
+            return lqr_weights(self.basis, v_d, w_d, cfg.Q, cfg.R)
+        return game_weights(self.basis, v_d, w_d, cfg.Q, cfg.R, cfg.alpha)
 
     def set_trajectory(self, trajectory: TimedTrajectory, t0: float,
                        robot_radius: float = 0.0) -> None:
         """Track ``trajectory`` with its time 0 at clock time ``t0`` [s].
 
-        Resets the critic to W0 (LQR weights are recomputed for this trajectory), the held
-        command, the Bellman integral and the counters. The next :meth:`step` is event 0.
+        Resets the critic to W0 (``'game'``/``'lqr'`` weights are recomputed for this
+        trajectory; the learner's stabilising set is centred on its W*), the held command,
+        the Bellman integral and the counters. The next :meth:`step` is event 0.
         The safety filter's lane follows the trajectory; a ``robot_radius`` [m] (the
         planner's) larger than the configured one is used instead.
         """
@@ -198,7 +219,8 @@ class EtcController:
         if self.config.lane_reference == 'path':
             lane = LanePath(trajectory) if prepared is None else prepared[2].fresh()
             self._lane = lane if lane.valid else None
-        self.learner = self._make_learner(w0)
+        self._nominal = self.nominal_motion(trajectory)
+        self.learner = self._make_learner(w0, self._nominal)
         self.trajectory = trajectory
         self._duration = trajectory.duration
         self.t0 = float(t0)
@@ -248,6 +270,36 @@ class EtcController:
             self.state = 'tracking'
         self._resume_reason = 'replan'
         self._liveness_restart()
+        self._hand_over_weights(traj)
+
+    def _hand_over_weights(self, traj: TimedTrajectory) -> None:
+        """The critic across a switch to ``traj`` (issue 26 item 1).
+
+        W* (and the learner's stabilising set) is recomputed at the new plan's nominal
+        ``(v_d, w_d)``. If that moved by less than :data:`WEIGHT_CARRY_OVER` (10 %) of the old
+        one's norm, the weights carry over, learnt ones included; the learner keeps its
+        memory (data of a nearly equal linearisation), its set is re-centred on the new W*
+        and the weights are pulled into it if they lie outside, and the interval spanning the
+        switch is dropped (its errors refer to two references). Otherwise the critic restarts
+        from the new plan's W0 (W* for ``'game'``, the LQR value for ``'lqr'``, the fixed
+        weights otherwise) with a fresh learner.
+        """
+        old = getattr(self, '_nominal', None)
+        new = self.nominal_motion(traj)
+        self._nominal = new
+        if old is not None and (math.hypot(new[0] - old[0], new[1] - old[1])
+                                < WEIGHT_CARRY_OVER * math.hypot(*old)):
+            learner = self.learner
+            learner.cancel()
+            if learner.stable_set is not None:
+                cfg = self.config
+                learner.stable_set = LyapunovSet(self.basis, new[0], new[1], cfg.Q, cfg.R,
+                                                 cfg.alpha, cfg.weight_bound)
+                learner._project(self.critic.w)
+            return
+        w0 = self.initial_weights_for(traj)
+        self.critic = Critic(self.basis, w0, None)
+        self.learner = self._make_learner(w0, new)
 
     def _liveness_restart(self) -> None:
         """A new plan is a new attempt: stall detection re-armed, arrival judged afresh."""
@@ -273,13 +325,21 @@ class EtcController:
         """What the safety filter did on this trajectory."""
         return self.shield.stats
 
-    def _make_learner(self, w0: FloatArray) -> EventLearner:
+    def _make_learner(self, w0: FloatArray,
+                      nominal: tuple[float, float] | None = None) -> EventLearner:
         # The learnt part W^T Phi targets the barrier-free game value (W* of the game Riccati
         # equation); B_bound stays a fixed safety term of V in the policy. With B and B_bound
-        # in the residual the weights run away (docs/game_formulation.md).
+        # in the residual the weights run away (docs/game_formulation.md). With learning on
+        # and a nominal motion, W is kept in the Lyapunov set around W* (learning.py).
         cfg = self.config
+        stable = None
+        if cfg.learning and nominal is not None:
+            stable = LyapunovSet(self.basis, nominal[0], nominal[1], cfg.Q, cfg.R, cfg.alpha,
+                                 cfg.weight_bound)
         return EventLearner(self.basis, cfg.Q, cfg.R, cfg.alpha, cfg.alpha1, cfg.alpha2, w0,
-                            cfg.weight_bound, None)
+                            cfg.weight_bound, None, law=cfg.learning_law, stable_set=stable,
+                            linearity_tolerance=cfg.linearity_tolerance,
+                            monitor_window=cfg.monitor_window)
 
     @property
     def learning_stats(self) -> LearningStats:

@@ -58,11 +58,15 @@ it is), and ``alpha_2`` is not used.
 Learning that cannot diverge (issue 26), three safeguards:
 
 1. **Where the basis is valid** (:func:`linear_region`): a tick sample enters the fit only
-   where the quadratic value can be the value at all: the heading error inside
-   ``1 - cos c <= tol`` and the policy (22) of the current weights inside the range where
-   ``tanh(x) / x >= 1 - tol`` on both channels (``tol``: ``linearity_tolerance``, 5 %). An
-   interval is cut into its runs of valid samples; each run is an interval of its own (the
-   residual (27) holds on any sub-interval).
+   where the quadratic value can be the value at all, i.e. where the error dynamics and the
+   policy are linear to within ``tol`` (``linearity_tolerance``, 5 %): the heading error
+   inside ``1 - cos c <= tol``; the policy (22) of the current weights inside the range where
+   ``tanh(x) / x >= 1 - tol`` on both channels; and (with a :class:`LyapunovSet`, which
+   knows v_d) the bilinear term of ``b' = (v_d + s_v) sin c`` within ``tol`` of the largest
+   linear heading term of the region, ``|s_v sin c| <= tol v_d c_max``. An interval is cut
+   into its runs of valid samples; each run is an interval of its own (the residual (27)
+   holds on any sub-interval). Measured: without the last condition, learning from 0.3 m
+   starts moved W* by up to 30 % and a lap cost 9 % more than without learning.
 2. **A convex set inside the stabilising one** (:class:`LyapunovSet`): with ``P*`` the game
    Riccati solution and ``A_W = A - B R^-1 B^T P_W`` the linearised closed loop of the
    weights W, the set ``{W : A_W^T P* + P* A_W <= -sigma M*, |W - W*| <= weight_bound}``,
@@ -74,13 +78,16 @@ Learning that cannot diverge (issue 26), three safeguards:
    Lyapunov function, so weights changing at events inside it cannot destabilise the
    linearisation either. Weights that leave it are pulled back along the segment to W*
    (radial retraction onto the boundary: exact, from one 3x3 generalised eigenvalue).
-3. **A rollback monitor**: over windows of ``monitor_window`` seconds (5 s) it measures the
-   normalised Bellman residual ``sum |delta_k| / sum int eps^T Q eps dt`` (scale free: on the
-   linearisation it is bounded by the Riccati residual's norm at the weights in force); when
-   a window's value rises by more than ``MONITOR_RISE`` over the last accepted window, the
-   weights go back to those in force at the start of the last accepted window.
+3. **A rollback monitor**: at the end of each window of ``monitor_window`` seconds (5 s) it
+   measures the normalised Bellman residual ``sum |delta_j| / sum int eps^T Q eps dt`` of
+   the window's valid intervals at the weights in force and at the last good weights, on the
+   same data (the residual holds for any applied input, so the comparison does not depend
+   on what the robot happened to do; on the linearisation the measure is bounded by the norm
+   of the Riccati residual of the weights). Worse by more than ``MONITOR_RISE`` (50 %): the
+   good weights come back; otherwise the weights in force become the good ones.
 
-Without a :class:`LyapunovSet` the guard is the old ball ``|W - W0| <= weight_bound``.
+Weights outside the set (e.g. W0 = 0) are pulled into it at the first event. Without a
+:class:`LyapunovSet` the guard is the old ball ``|W - W0| <= weight_bound``.
 :class:`LearningStats` reports what each safeguard did.
 """
 
@@ -212,6 +219,8 @@ class LearningStats:
         Tick samples left out of the fit: outside the learning region (:func:`linear_region`).
     rollbacks : int
         Times the monitor put back the last good weights.
+    monitor_measure : float
+        The last window's normalised residual at the weights in force (nan before one).
     """
 
     updates: int = 0
@@ -224,6 +233,7 @@ class LearningStats:
     event_samples: int = 0
     rejected_samples: int = 0
     rollbacks: int = 0
+    monitor_measure: float = math.nan
 
 
 def linear_region(tolerance: float) -> tuple[float, float]:
@@ -420,15 +430,13 @@ class EventLearner:
         self.weight_bound = weight_bound
         self.stable_set = stable_set
         self.c_max, self.x_max = linear_region(linearity_tolerance)
+        self.tolerance = float(linearity_tolerance)
         self.monitor_window = float(monitor_window)
         self.stats = LearningStats()
         # Rollback monitor: the current window and the last accepted one.
         self._win_start: float | None = None
-        self._win_weights: list[float] = []
-        self._win_abs = 0.0
-        self._win_energy = 0.0
+        self._win_runs: list[FloatArray] = []
         self._good_weights: list[float] | None = None
-        self._good_measure: float | None = None
         self._buffer: list[tuple[float, ...]] = []
         # 'value_iteration': remembered intervals (raw samples) and their int Phi.
         self._memory: list[FloatArray] = []
@@ -612,8 +620,10 @@ class EventLearner:
             self._project(w)
 
     def _remember(self, samples: FloatArray) -> None:
-        self._memory.append(samples)
+        # Every tick is kept: thinned to every 5th (tried) the trapezoid's error no longer
+        # vanishes at W* and biases the fit (linear model: 3-14 % weight error, not 0.05 %).
         self._memory_psi.append(self._phi_integral(samples))
+        self._memory.append(samples)
         total = sum(m.shape[0] for m in self._memory)
         while total > self.memory_samples and len(self._memory) > 1:
             total -= self._memory.pop(0).shape[0]
@@ -647,15 +657,10 @@ class EventLearner:
             self.stats.skipped += 1
             return 0.0
         self.stats.event_samples += samples.shape[0]
+        if self.stable_set is not None:
+            self._project(w)        # W0 outside the set (e.g. W = 0) is pulled in at once
         runs = self._valid_runs(w, samples)
         whole = len(runs) == 1 and runs[0].shape[0] == samples.shape[0]
-        if runs:
-            starts = np.cumsum([0] + [r.shape[0] for r in runs[:-1]]).astype(int)
-            run_delta, _, _ = self.residuals(w, np.concatenate(runs), starts)
-            abs_delta = float(np.sum(np.abs(run_delta)))
-            energy = sum(self._error_energy(r) for r in runs)
-        else:
-            abs_delta = energy = 0.0
         if self.law == 'value_iteration':
             delta, _, cost_integral = self.residual(w, samples)
             for run in runs:         # the flow runs over the time learnt from, no more
@@ -666,7 +671,7 @@ class EventLearner:
                 self._pending = 0.0
             self._record(delta, cost_integral)
             self.stats.updates += 1
-            self._monitor(w, float(samples[-1, 0]), abs_delta, energy)
+            self._monitor(w, float(samples[-1, 0]), runs)
             return delta
         self._flow(w, duration)
         delta, n, cost_integral = self.residual(w, samples)
@@ -687,7 +692,7 @@ class EventLearner:
         self._project(w)
         self.stats.updates += 1
         self._n, self._n_sq, self._offset = n, n_sq, offset
-        self._monitor(w, float(samples[-1, 0]), abs_delta, energy)
+        self._monitor(w, float(samples[-1, 0]), runs)
         return delta
 
     def _valid_runs(self, w: Sequence[float], samples: FloatArray) -> list[FloatArray]:
@@ -706,6 +711,11 @@ class EventLearner:
         x_v = 0.5 * np.abs(g_v) / (samples[:, 6] * self.r[0])
         x_w = 0.5 * np.abs(g_w) / (samples[:, 7] * self.r[1])
         ok = (np.abs(c) <= self.c_max) & (x_v <= self.x_max) & (x_w <= self.x_max)
+        if self.stable_set is not None:
+            # The bilinear term s_v sin c of b' = (v_d + s_v) sin c: within tol of the
+            # largest linear heading term of the region, v_d c_max.
+            v_d = abs(self.stable_set.nominal[0])
+            ok &= np.abs(samples[:, 8] * np.sin(c)) <= self.tolerance * v_d * self.c_max
         self.stats.rejected_samples += int(np.count_nonzero(~ok))
         if ok.all():
             return [samples]
@@ -722,28 +732,38 @@ class EventLearner:
         f = eps * eps @ self.q
         return float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(samples[:, 0])))
 
-    def _monitor(self, w: list[float], t: float, abs_delta: float, energy: float) -> None:
-        """Safeguard 3: roll back to the last good weights when the residual rises."""
+    def _monitor(self, w: list[float], t: float, runs: list[FloatArray]) -> None:
+        """Safeguard 3: roll back to the last good weights when the residual rises.
+
+        At the end of each window the normalised residual of the window's (valid) data is
+        evaluated at the weights in force and at the last good ones, on the same data (the
+        residual holds for any applied input): worse by more than ``MONITOR_RISE`` -> the
+        good weights come back; otherwise the weights in force become the good ones.
+        """
         if self.monitor_window <= 0.0:
             return
         if self._win_start is None:
-            self._win_start, self._win_weights = t, list(w)
-            return
-        self._win_abs += abs_delta
-        self._win_energy += energy
+            self._win_start = t
+        self._win_runs.extend(runs)
         if t - self._win_start < self.monitor_window:
             return
-        if self._win_energy > _MONITOR_MIN_ENERGY:
-            measure = self._win_abs / self._win_energy
-            good = self._good_measure
-            if good is None or measure <= (1.0 + MONITOR_RISE) * good:
-                self._good_measure = measure
-                self._good_weights = self._win_weights
-            elif self._good_weights is not None:
-                w[:] = self._good_weights
-                self.stats.rollbacks += 1
-        self._win_start, self._win_weights = t, list(w)
-        self._win_abs = self._win_energy = 0.0
+        window, self._win_runs, self._win_start = self._win_runs, [], t
+        energy = sum(self._error_energy(r) for r in window)
+        if self._good_weights is None or energy <= _MONITOR_MIN_ENERGY:
+            if self._good_weights is None:
+                self._good_weights = list(w)
+            return
+        samples = np.concatenate(window)
+        starts = np.cumsum([0] + [r.shape[0] for r in window[:-1]]).astype(int)
+        now = float(np.sum(np.abs(self.residuals(w, samples, starts)[0]))) / energy
+        good = float(np.sum(np.abs(self.residuals(self._good_weights, samples,
+                                                  starts)[0]))) / energy
+        self.stats.monitor_measure = now
+        if now > (1.0 + MONITOR_RISE) * good:
+            w[:] = self._good_weights
+            self.stats.rollbacks += 1
+        else:
+            self._good_weights = list(w)
 
     def _record(self, delta: float, cost_integral: float) -> None:
         self.stats.last_residual = delta

@@ -17,9 +17,10 @@ from typing import Any
 
 from wmr_common.conversions import obstacles_from_flat
 from wmr_common.parameters import DOUBLE_ARRAY, ParameterError, ParameterSpec
-from wmr_etc_controller.config import ControllerConfig, LANE_REFERENCES, MODES
+from wmr_etc_controller.config import ControllerConfig, INITIAL_WEIGHTS, LANE_REFERENCES, MODES
 from wmr_etc_controller.controller import EtcController
 from wmr_etc_controller.critic import BASES
+from wmr_etc_controller.learning import LAWS
 from wmr_etc_controller.policy import TRIGGER_FORMS
 
 #: Reference sources and start modes.
@@ -40,10 +41,11 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        0.0, 1000.0, positive=True),
     _P('gamma', 0.02, 'Zeno guard gamma of eq. (25), smallest trigger threshold [norm of '
        '(m/s, rad/s)]', 0.0, 10.0, positive=True),
-    _P('alpha1', 0.5, 'critic flow gain alpha_1 of eq. (29); 0 < alpha1 < 1 (Theorem 1) [-]',
-       0.0, 1.0),
-    _P('alpha2', 0.25, 'critic jump gain alpha_2 of eq. (28); 0 < alpha2 < 0.5 (Theorem 1) '
-       '[-]', 0.0, 0.5),
+    _P('alpha1', 0.5, "critic learning gain alpha_1: learning_law 'value_iteration', the rate "
+       "of dP/ds = Ric(P), > 0 [1/s]; 'paper'/'energy', the flow gain of eq. (29), "
+       '0 < alpha1 < 1 (Theorem 1) [-]', 0.0, 100.0),
+    _P('alpha2', 0.25, "critic jump gain alpha_2 of eq. (28), learning_law 'paper'/'energy' "
+       "only: 0 < alpha2 < 0.5 (Theorem 1); unused by 'value_iteration' [-]", 0.0, 0.5),
     _P('k_p', 0.1, 'barrier gain k_p of eq. (16) [-]', 0.0, 1e6, positive=True),
     _P('c', 0.1, 'regulariser c of B_bound, eq. (26); below lane_half_width [m]', 0.0, 100.0,
        positive=True),
@@ -63,13 +65,23 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        '[m/s, rad/s]', 0.0, 10.0, positive=True),
     _P('basis', 'quadratic', "critic basis of eq. (26): 'quadratic' (6 monomials of the "
        "reference-frame error) or 'quartic' (9)", choices=BASES),
-    _P('initial_weights', 'lqr', "initial critic weights: 'lqr' (LQR of the linearised "
-       "error dynamics), 'zeros', a file path (.npy/.json/.yaml/text) or a comma-separated "
-       'list'),
-    _P('lqr_speed', 0.0, 'nominal reference speed of the LQR initial weights; 0 = the '
-       "trajectory's mean speed and turn rate [m/s]", 0.0, 100.0),
-    _P('learning', False, 'adapt the critic by eq. (27)-(29) (off: see docs/game_formulation.md)'),
-    _P('weight_bound', 1.0, 'learning guard: largest |W - W0| [-]', 0.0, 1e9, positive=True),
+    _P('initial_weights', 'game', "initial critic weights: the keyword 'game' (W* of the game "
+       "Riccati equation linearised at the trajectory's mean motion, the paper's value), "
+       "'lqr' (the LQR value there) or 'zeros'; else a comma-separated list of numbers or a "
+       'file path (.npy/.json/.yaml/text)'),
+    _P('lqr_speed', 0.0, "nominal reference speed of the 'game'/'lqr' weights and of the "
+       "learner's stabilising set; 0 = the trajectory's mean speed and turn rate [m/s]", 0.0,
+       100.0),
+    _P('learning', False, 'adapt the critic at events (docs/game_formulation.md)'),
+    _P('learning_law', 'value_iteration', "critic learning law: 'value_iteration', 'paper' "
+       "(eq. 28-29 as printed) or 'energy'", choices=LAWS),
+    _P('weight_bound', 10.0, "learning: radius of the stabilising set's ball |W - W*| [-]", 0.0,
+       1e9, positive=True),
+    _P('linearity_tolerance', 0.05, 'learning region: samples where the linearisation or the '
+       'tanh of eq. (22) is off by more than this fraction are not learnt from; 0 = all [-]',
+       0.0, 0.49),
+    _P('monitor_window', 5.0, "learning: window of the rollback monitor (the last good "
+       'weights back when the Bellman residual rises); 0 = off [s]', 0.0, 1e6),
     _P('probing_v', 0.0, 'probing signal amplitude on v for persistence of excitation; '
        '0 = off [m/s]', 0.0, 10.0),
     _P('probing_omega', 0.0, 'probing signal amplitude on omega; 0 = off [rad/s]', 0.0, 10.0),
@@ -174,8 +186,10 @@ _SUMMARY = ('The adaptive event-triggered optimal tracking controller (Section I
 
 
 def _parse_initial_weights(value: str) -> str | tuple[float, ...]:
-    """'lqr', 'zeros', a path, or a comma/space separated list of numbers."""
+    """A keyword ('game', 'lqr', 'zeros'), a comma/space separated list of numbers, or a path."""
     text = value.strip()
+    if text.lower() in INITIAL_WEIGHTS:
+        return text.lower()
     tokens = text.replace(',', ' ').split()
     if tokens:
         try:
