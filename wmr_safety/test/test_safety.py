@@ -69,16 +69,18 @@ def test_lane_rows_are_the_derivative_of_the_lane_barrier():
         assert a_v * u[0] + a_w * u[1] == pytest.approx(sign * (q_y1 - q_y) / dt, abs=1e-4)
 
 
-def _oracle_qp(rows, nominal, weights):
+def _oracle_qp(rows, nominal, weights, v_bounds=(LIMITS.v_min, LIMITS.v_max)):
     cons = [{'type': 'ineq', 'fun': lambda u, a=a: a[0] * u[0] + a[1] * u[1] - a[2]}
             for a in rows]
-    bounds = [(LIMITS.v_min, LIMITS.v_max), (LIMITS.omega_min, LIMITS.omega_max)]
+    bounds = [v_bounds, (LIMITS.omega_min, LIMITS.omega_max)]
     best = None
     for start in ([0.0, 0.0], [0.9, 1.4], [0.9, -1.4], [-0.1, 0.0], list(nominal)):
+        start = [min(max(start[0], v_bounds[0]), v_bounds[1]), start[1]]
         res = minimize(lambda u: weights[0] * (u[0] - nominal[0]) ** 2
                        + weights[1] * (u[1] - nominal[1]) ** 2, start, method='SLSQP',
                        bounds=bounds, constraints=cons, options={'ftol': 1e-12, 'maxiter': 200})
-        feasible = all(c['fun'](res.x) >= -1e-7 for c in cons)
+        feasible = all(c['fun'](res.x) >= -1e-7 for c in cons) and (
+            v_bounds[0] - 1e-9 <= res.x[0] <= v_bounds[1] + 1e-9)
         if feasible and (best is None or res.fun < best.fun):
             best = res
     return best
@@ -87,6 +89,8 @@ def _oracle_qp(rows, nominal, weights):
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 10_000))
 def test_qp_matches_a_generic_solver(seed):
+    # Issue 22: the filter takes the nearest input certified by either the full box's margins
+    # or the slow box's (|v| <= slow_speed, smaller margins); the oracle is SLSQP on both.
     rng = np.random.default_rng(seed)
     filt = _filter(hold_margin=0.0)
     obstacles = [(rng.uniform(-0.6, 1.2), rng.uniform(-0.8, 0.8), rng.uniform(0.05, 0.3))
@@ -96,16 +100,18 @@ def test_qp_matches_a_generic_solver(seed):
     filt.build(*pose)
     nominal = (rng.uniform(-0.2, 1.0), rng.uniform(-1.5, 1.5))
     result = filt.solve(*nominal)
-    rows = [(a, b, c) for a, b, c, _ in filt.constraints]
-    oracle = _oracle_qp(rows, nominal, filt.config.weights)
-    if oracle is None:
+    w = filt.config.weights
+    full = _oracle_qp([(a, b, c) for a, b, c, _ in filt.constraints], nominal, w)
+    slow_v = (max(LIMITS.v_min, -filt.config.slow_speed), filt.config.slow_speed)
+    slow = _oracle_qp([(a, b, c) for a, b, c, _ in filt.slow_constraints], nominal, w, slow_v)
+    costs = [o.fun for o in (full, slow) if o is not None]
+    if not costs:
         assert not result.feasible
         return
     assert result.feasible
     assert filt.slack(result.v, result.omega) >= -1e-6
-    w = filt.config.weights
     cost = w[0] * (result.v - nominal[0]) ** 2 + w[1] * (result.omega - nominal[1]) ** 2
-    assert cost == pytest.approx(oracle.fun, abs=1e-6)
+    assert cost == pytest.approx(min(costs), abs=1e-6)
 
 
 def test_nominal_inside_is_untouched_and_outside_is_projected():
@@ -126,8 +132,14 @@ def test_infeasible_brakes_and_turns_away():
     h = filt.build(0.0, 0.0, 0.0)
     assert h < 0.0
     result = filt.solve(0.8, 0.0)
-    assert not result.feasible and result.v == 0.0
+    # Issue 22: it used to brake to v = 0 although reversing raises h; now the escape (the
+    # max-min LP over the whole box) reverses, and turns right, away from the obstacle.
+    assert not result.feasible and result.mode == 'escape' and not result.kept
+    assert result.outside == ('obstacle 0',) and result.unsafe_start
+    assert result.v < 0.0
     assert result.omega < 0.0          # turns right, away from the obstacle on the left
+    a_v, a_w, _, _ = filt.constraints[0]
+    assert a_v * result.v + a_w * result.omega > 0.0      # h rises
 
 
 def _uniform(rng, bound):

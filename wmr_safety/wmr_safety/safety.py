@@ -49,13 +49,71 @@ is two-dimensional and solved exactly by enumeration of its active set: the nomi
 it is feasible; else the projection onto a violated constraint (optimal if feasible, since the
 feasible set lies in that half-plane); else the best feasible vertex formed by a violated
 constraint and another one (at the optimum at least one active constraint is violated by the
-nominal input). No generic solver runs per tick. When no input in the box satisfies (S), the
-filter brakes (``v`` = the box value nearest 0) and turns the way that maximises the smallest
-normalised slack, and reports it (``feasible = False``).
+nominal input). No generic solver runs per tick.
+
+The kept set and its guarantee (issue 22; docs/safety.md is the long form)
+---------------------------------------------------------------------------
+Assumptions, each a declared parameter or a property of the base:
+
+- (A1) input box: every command is applied inside U_c (``limits``) within one physics step
+  (no rate limit; the simulator's default ``accel_v_max = 0``);
+- (A2) disturbance: the true input is ``u + d`` with ``|d_v| <= dbar_v``, ``|d_w| <= dbar_w``
+  while the applied command is not zero, and ``d = 0`` while it is exactly ``(0, 0)``
+  (``disturbance_at_rest = False``, the simulator's default: a base at rest does not creep);
+- (A3) odometry: the measured pose is within ``e_xy`` (position) and ``e_theta`` (heading) of
+  the true one, so every barrier of the true state is within ``e_h = e_xy + l e_theta`` of the
+  measured one;
+- (A4) sampling: a command is held at most ``T`` before the filter checks it again, and
+  ``k_alpha T <= 1``;
+- (A5) obstacles: an obstacle is known (set) while the true state is still in its kept set
+  (``h_j >= 0``); one announced later is reported (``announced_too_late``).
+
+The kept set is ``K = {x : h_i(x) >= 0 for every barrier i}`` of the *true* state, and the
+filter's test of it is the measured ``h_i - e_h >= 0`` (so ``min_h >= 0`` implies x in K).
+Claim: if x(t_0) is in K and (A1)-(A5) hold, x(t) stays in K for all t. Proof, per tick:
+
+1. (S) holds for the chosen u (QP feasible).  By (A2)-(A3) the true rate along the held
+   period is ``h_i' >= a^T u - |a|^T dbar - (gradient error) - (drift of a^T u over T) >=
+   -k_alpha (h_i - e_h)`` (the margins of (S)), so ``h_i(t + tau) >= (h_i - e_h)(1 - k_alpha
+   tau) >= 0`` for ``tau <= T`` by (A4), whenever ``h_i - e_h >= 0``; a barrier with
+   ``h_i - e_h < 0`` (measured outside, true value unknown in ``[h_i - e_h, h_i + e_h]``) is
+   required by (S) to rise at ``k_alpha |h_i - e_h|``, so its true value does not fall.
+2. The same with the *slow* margins: every ``m_tick`` and odometry term is a bound over the
+   inputs allowed, so the margins computed for the slow box ``|v| <= slow_speed`` (smaller
+   speeds ``s``) are valid for the inputs of that box; the QP is solved there too, and the
+   cheaper of the two certified solutions is sent. This is what makes (S) feasible near a
+   boundary: head-on it needs
+   ``|v_min| - dbar_v >= m - k_alpha h``, which holds with the slow margins for every
+   ``h >= 0`` under the default and the benchmark's bounds, but not with the full-box ones.
+3. No u satisfies (S) on either box. The *stop* ``u = (0, 0)`` keeps every barrier exactly by
+   (A1)-(A2): the robot does not move. If some barrier is measured outside (``h_i - e_h <
+   0``), the filter instead takes the escape of the max-min LP below, constrained by (S0):
+   (S) with ``h_i - e_h`` replaced by ``max(h_i - e_h, 0)``, which asks the inside barriers
+   what (S) asks and the outside ones not to fall (worst case), so no barrier that is in K
+   leaves it and none outside gets worse. Without such an input it stops.
+
+So every state with ``min_h >= 0`` has an admissible input (the QP's, the slow QP's, or the
+stop), and every input the filter sends keeps K: the guarantee. With ``disturbance_at_rest``
+the stop is not invariant and the proof does not cover the filter; the construction then
+refuses the bounds under which no escape beats the disturbance (``dbar_v >= |v_min|``).
+
+The escape (a fallback that decides): when (S) is infeasible and a barrier is measured
+outside, the input of the box maximising the smallest normalised slack ``(a_i^T u - b_i) /
+|a_i|`` subject to (S0): an exact 2-D LP (``max t`` with ``g_i(u) >= t``) solved by
+enumerating its vertices (box and (S0) corners, a box or (S0) edge where two ``g`` are equal,
+points where three are equal). Hysteresis: the chosen escape direction (the signs of ``v`` and
+``omega``) is held until (S) is feasible again, unless the other side is better by more than
+``escape_hysteresis``, so odometry noise cannot flip the turn tick to tick.
+
+Reports: :class:`FilterResult` says which branch was taken (``mode``), whether the measured
+state is in K (``kept``), ``unsafe_start`` (outside K at the first tick of a lane) and
+``announced_too_late`` (an obstacle outside its kept set at its first tick);
+:attr:`SafetyFilter.stats` counts the infeasible solves and their time.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import Sequence
@@ -65,6 +123,76 @@ from wmr_common.unicycle import ActuatorLimits
 
 # Feasibility tolerance of the QP [m/s].
 _TOL = 1e-9
+
+#: One constraint row (a_v, a_w, b): a_v v + a_w omega >= b.
+Row = tuple[float, float, float]
+
+
+def _tick_margin(cfg: SafetyConfig, s: float, w_abs: float, kappa: float, rho: float,
+                 speed: float = 0.0) -> float:
+    """``m_tick`` plus the gradient's odometry error of (S) for speeds ``|q'| <= s``."""
+    e_h = cfg.odom_error_xy + cfg.look_ahead * cfg.odom_error_theta
+    rel = s + speed
+    tick = cfg.sampling_period * (rel * rel * kappa + w_abs * s)
+    odo = cfg.odom_error_theta * s + (2.0 * e_h * rel / rho if rho > 0.0 else 0.0)
+    return tick + odo
+
+
+def _speeds(cfg: SafetyConfig, v_lo: float, v_hi: float) -> tuple[float, float, float]:
+    """``(s, s0, w_abs)``: the largest ``|q'|`` with and without disturbance, and ``|theta'|``."""
+    lim = cfg.limits
+    l_ = cfg.look_ahead
+    dv, dw = cfg.disturbance_bound_v, cfg.disturbance_bound_omega
+    v_abs = max(abs(v_lo), abs(v_hi))
+    w_abs = max(abs(lim.omega_min), abs(lim.omega_max)) + dw
+    return (math.hypot(v_abs + dv, l_ * w_abs), math.hypot(v_abs, l_ * (w_abs - dw)), w_abs)
+
+
+def slow_box(cfg: SafetyConfig) -> tuple[float, float]:
+    """Return the speed range ``[v_lo, v_hi]`` of the slow box: U_c, ``|v| <= slow_speed``."""
+    lim = cfg.limits
+    v_lo = max(lim.v_min, -cfg.slow_speed)
+    v_hi = min(lim.v_max, cfg.slow_speed)
+    if v_lo > v_hi:                       # the box does not contain |v| <= slow_speed
+        v_lo = v_hi = min(max(0.0, lim.v_min), lim.v_max)
+    return v_lo, v_hi
+
+
+def kept_set_refusal(cfg: SafetyConfig) -> str:
+    """Return why no kept set exists under the declared bounds ('' when one does).
+
+    The checks of the module docstring's assumptions that can fail by the numbers: (A4)
+    ``k_alpha T <= 1``; a lane narrower than its margins (no measured pose is in K, or on the
+    lane centre no input but the stop satisfies (S)); and, with ``disturbance_at_rest``, a
+    disturbance that reversing (or driving on) cannot beat.
+    """
+    k = cfg.cbf_rate
+    if k * cfg.sampling_period > 1.0:
+        return (f'cbf_rate * sampling_period = {k * cfg.sampling_period:.3g} > 1: a barrier '
+                'can cross zero within one held period (needs T <= 1 / k_alpha)')
+    l_ = cfg.look_ahead
+    e_h = cfg.odom_error_xy + l_ * cfg.odom_error_theta
+    h0 = cfg.lane_half_width - l_
+    if cfg.lane_half_width > 0.0 and h0 > 0.0:
+        if h0 - e_h <= 0.0:
+            return (f'lane_half_width {cfg.lane_half_width} - look_ahead {l_} <= odometry margin '
+                    f'odom_error_xy + look_ahead * odom_error_theta = {e_h:.4g} m: no measured '
+                    'pose is in the kept set')
+        s, _, w_abs = _speeds(cfg, *slow_box(cfg))
+        need = l_ * cfg.disturbance_bound_omega + _tick_margin(cfg, s, w_abs, 0.0, 0.0)
+        if k * (h0 - e_h) < need:
+            return (f'lane_half_width {cfg.lane_half_width} is too narrow for the declared '
+                    f'bounds: on the lane centre cbf_rate * (r_hw - l - e_h) = '
+                    f'{k * (h0 - e_h):.4g} < {need:.4g} m/s (look_ahead * '
+                    'disturbance_bound_omega + margins), so no input but the stop is safe')
+    if cfg.disturbance_at_rest:
+        lim = cfg.limits
+        dv = cfg.disturbance_bound_v
+        if dv >= -lim.v_min or dv >= lim.v_max:
+            return (f'disturbance_at_rest with disturbance_bound_v {dv} >= |v_min| '
+                    f'{abs(lim.v_min)} or >= v_max {lim.v_max}: reversing (or driving on) cannot '
+                    'beat the disturbance, so no kept set exists')
+    return ''
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +214,7 @@ class SafetyConfig:
     lane_half_width : float
         ``r_hw`` [m]; the lane barrier is used only if ``r_hw > l`` and a lane is set.
     cbf_rate : float
-        ``k_alpha`` of ``alpha(h) = k_alpha h`` [1/s], > 0.
+        ``k_alpha`` of ``alpha(h) = k_alpha h`` [1/s], > 0, with ``k_alpha T <= 1``.
     disturbance_bound_v, disturbance_bound_omega : float
         ``dbar`` [m/s, rad/s], >= 0.
     odom_error_xy, odom_error_theta : float
@@ -97,6 +225,21 @@ class SafetyConfig:
         Extra slack [m/s] a *modified* command gets in (S), so that it stays valid for a few
         ticks instead of failing the held-command check on the next one (fewer events);
         dropped when it makes the QP infeasible. >= 0.
+    slow_speed : float
+        ``|v|`` bound of the slow box [m/s], > 0: its smaller margins make (S) feasible near
+        a boundary where the full box's are not (module docstring, step 2).
+    disturbance_at_rest : bool
+        False (assumption A2, the simulator's default): no disturbance while the command is
+        exactly zero, so the stop keeps every barrier. True: the stop is not safe; the
+        guarantee of the module docstring does not cover this case.
+    escape_hysteresis : float
+        How much better [m/s, normalised slack] the other escape direction must be before the
+        held one is dropped, >= 0.
+
+    Raises
+    ------
+    ValueError
+        On a bad value, or bounds under which no kept set exists (:func:`kept_set_refusal`).
     """
 
     limits: ActuatorLimits = ActuatorLimits()
@@ -112,15 +255,18 @@ class SafetyConfig:
     odom_error_theta: float = 0.01
     sampling_period: float = 0.02
     hold_margin: float = 0.05
+    slow_speed: float = 0.2
+    disturbance_at_rest: bool = False
+    escape_hysteresis: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ('look_ahead', 'cbf_rate', 'sampling_period'):
+        for name in ('look_ahead', 'cbf_rate', 'sampling_period', 'slow_speed'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be positive and finite, got {value!r}')
         for name in ('safety_margin', 'robot_radius', 'lane_half_width', 'disturbance_bound_v',
                      'disturbance_bound_omega', 'odom_error_xy', 'odom_error_theta',
-                     'hold_margin'):
+                     'hold_margin', 'escape_hysteresis'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'{name} must be >= 0 and finite, got {value!r}')
@@ -128,6 +274,10 @@ class SafetyConfig:
         if len(w) != 2 or not all(math.isfinite(x) and x > 0.0 for x in w):
             raise ValueError(f'weights must be 2 positive numbers, got {self.weights!r}')
         object.__setattr__(self, 'weights', w)
+        object.__setattr__(self, 'disturbance_at_rest', bool(self.disturbance_at_rest))
+        why = kept_set_refusal(self)
+        if why:
+            raise ValueError(f'SafetyConfig: no kept set: {why}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,7 +289,7 @@ class FilterResult:
     v, omega : float
         The safe command [m/s, rad/s].
     feasible : bool
-        False when no input in the box satisfies every constraint (brake and turn away).
+        False when no input in the box satisfies every constraint (S) (stop or escape).
     modified : bool
         True when the command differs from the nominal one.
     min_h : float
@@ -147,6 +297,22 @@ class FilterResult:
     active : str
         Name of the most violated barrier of the nominal input ('' when none): 'lane left',
         'lane right' or 'obstacle <j>'.
+    mode : str
+        The branch taken: 'nominal' (untouched), 'qp' (full box), 'slow' (slow box), 'escape'
+        (max-min LP under (S0)), 'stop' (exactly invariant by A2) or 'best effort' (max-min
+        LP without (S0), only with ``disturbance_at_rest``).
+    kept : bool
+        The measured state is in the kept set (``min_h >= 0``): the guarantee applies.
+    outside : tuple of str
+        The barriers measured outside the kept set now.
+    unsafe_start : bool
+        The state was outside the kept set at the first tick of this lane (or filter).
+    announced_too_late : tuple of str
+        Obstacles (names as in ``active``) that were outside their kept set at their first
+        tick, until the obstacles are set again.
+    slack : float
+        The escape's (or the stop's) smallest normalised slack of (S) [m/s] when infeasible
+        (< 0); 0 for a QP solution, inf for an untouched nominal command.
     """
 
     v: float
@@ -155,6 +321,53 @@ class FilterResult:
     modified: bool
     min_h: float
     active: str = ''
+    mode: str = 'nominal'
+    kept: bool = True
+    outside: tuple[str, ...] = ()
+    unsafe_start: bool = False
+    announced_too_late: tuple[str, ...] = ()
+    slack: float = math.inf
+
+
+@dataclasses.dataclass
+class FilterStats:
+    """Counters of :class:`SafetyFilter` (cumulative; reference time from :meth:`build`).
+
+    Attributes
+    ----------
+    solves : int
+        Calls of :meth:`SafetyFilter.solve`.
+    slow : int
+        Solutions of the slow box.
+    infeasible : int
+        Solves with no input satisfying (S) (stop, escape or best effort).
+    escapes, stops : int
+        Of those, escapes (max-min LP) and stops.
+    infeasible_time : float
+        Total time [s] from an infeasible solve to the next solve.
+    longest_infeasible : float
+        Longest run of consecutive infeasible solves [s].
+    infeasible_since : float or None
+        Reference time of the first solve of the current infeasible run (None: feasible).
+    unsafe_starts : int
+        Lanes whose first tick was outside the kept set.
+    announced_too_late : int
+        Obstacles outside their kept set at their first tick.
+    sign_flips : int
+        Escapes whose turn direction was the opposite of the held one.
+    """
+
+    solves: int = 0
+    slow: int = 0
+    infeasible: int = 0
+    escapes: int = 0
+    stops: int = 0
+    infeasible_time: float = 0.0
+    longest_infeasible: float = 0.0
+    infeasible_since: float | None = None
+    unsafe_starts: int = 0
+    announced_too_late: int = 0
+    sign_flips: int = 0
 
 
 class SafetyFilter:
@@ -172,49 +385,75 @@ class SafetyFilter:
         self.config = config
         lim = config.limits
         self._sv, self._sw = (math.sqrt(x) for x in config.weights)
-        # Box rows in the scaled coordinates w = (sqrt(R_v) v, sqrt(R_w) omega): a^T w >= b.
-        self._box = [(1.0, 0.0, self._sv * lim.v_min), (-1.0, 0.0, -self._sv * lim.v_max),
-                     (0.0, 1.0, self._sw * lim.omega_min), (0.0, -1.0, -self._sw * lim.omega_max)]
-        l_ = config.look_ahead
-        dv, dw = config.disturbance_bound_v, config.disturbance_bound_omega
-        v_abs = max(abs(lim.v_min), abs(lim.v_max)) + dv
-        self._w_abs = max(abs(lim.omega_min), abs(lim.omega_max)) + dw
-        self._s = math.hypot(v_abs, l_ * self._w_abs)      # largest |q'| [m/s]
-        self._s0 = math.hypot(v_abs - dv, l_ * (self._w_abs - dw))
-        self._e_h = config.odom_error_xy + l_ * config.odom_error_theta
+        self._box = self._box_lines(lim.v_min, lim.v_max)
+        self._slow_v = slow_box(config)
+        self._slow_box = self._box_lines(*self._slow_v)
+        self._s, self._s0, self._w_abs = _speeds(config, lim.v_min, lim.v_max)
+        self._s_slow = _speeds(config, *self._slow_v)[0]
+        self._e_h = config.odom_error_xy + config.look_ahead * config.odom_error_theta
         self._obstacles: list[tuple[float, float, float, float, float, str, float, float,
-                                    float]] = []
+                                    float, float]] = []
+        self._keys: set[tuple[float, float, float, float, float, float]] = set()
+        self._new_names: set[str] = set()
         self._lane: LanePath | None = None
         self._lane_kappa = 0.0
         self._lane_margin = self._margin(0.0, 0.0)
-        self._lane_h0 = config.lane_half_width - l_
+        self._lane_margin_slow = self._margin(0.0, 0.0, slow=True)
+        self._lane_h0 = config.lane_half_width - config.look_ahead
         # Constraint rows of the current tick, in (v, omega): a_v v + a_w omega >= b.
         self._rows: list[tuple[float, float, float, str]] = []
+        self._slow_b: list[float] = []     # b of (S) with the slow box's margins
+        self._hs: list[float] = []         # h - e_h of each row
+        self._outside: tuple[str, ...] = ()
         self.min_h = math.inf
         self.built = False
+        self.time = 0.0
+        self.stats = FilterStats()
+        self.unsafe_start = False
+        self.announced_too_late: tuple[str, ...] = ()
+        self._start_pending = True
+        self._escape: tuple[float, float] | None = None   # held signs of (v, omega)
+        self._last_solve: float | None = None
+
+    def _box_lines(self, v_lo: float, v_hi: float) -> list[Row]:
+        """Box rows in the scaled coordinates w = (sqrt(R_v) v, sqrt(R_w) omega): a^T w >= b."""
+        lim = self.config.limits
+        sv, sw = self._sv, self._sw
+        return [(1.0, 0.0, sv * v_lo), (-1.0, 0.0, -sv * v_hi),
+                (0.0, 1.0, sw * lim.omega_min), (0.0, -1.0, -sw * lim.omega_max)]
+
+    def fork(self) -> SafetyFilter:
+        """Return an independent copy with the same state (for what-if searches)."""
+        other = copy.copy(self)
+        other.stats = dataclasses.replace(self.stats)
+        if self._lane is not None:
+            other._lane = copy.copy(self._lane)
+        return other
 
     # -- the environment -----------------------------------------------------------------
 
-    def _margin(self, kappa: float, rho: float, speed: float = 0.0) -> float:
+    def _margin(self, kappa: float, rho: float, speed: float = 0.0, slow: bool = False) -> float:
         """One period of motion and the gradient's odometry error, ``m_tick`` of (S).
 
-        ``speed``: the obstacle's ``|c'|`` [m/s] (0 for the lane and still obstacles).
+        ``speed``: the obstacle's ``|c'|`` [m/s] (0 for the lane and still obstacles);
+        ``slow``: for the inputs of the slow box.
         """
-        cfg = self.config
-        s = self._s
-        rel = s + speed
-        tick = cfg.sampling_period * (rel * rel * kappa + self._w_abs * s)
-        odo = cfg.odom_error_theta * s + (2.0 * self._e_h * rel / rho if rho > 0.0 else 0.0)
-        return tick + odo
+        s = self._s_slow if slow else self._s
+        return _tick_margin(self.config, s, self._w_abs, kappa, rho, speed)
 
     def set_obstacles(self, obstacles: Sequence[Sequence[float]]) -> None:
         """Set the obstacles (replaces the previous set).
 
         Rows ``(x, y, R)`` [m], ``(x, y, R, vx, vy)`` [m/s] or ``(x, y, R, vx, vy, t)``: centre
         ``(x, y)`` at reference time ``t`` [s] (default 0), moving at ``(vx, vy)`` (default 0).
+        An obstacle not in the previous set is *new*: the next :meth:`build` checks that the
+        state is in its kept set (else ``announced_too_late``).
         """
         cfg = self.config
-        rows: list[tuple[float, float, float, float, float, str, float, float, float]] = []
+        rows: list[tuple[float, float, float, float, float, str, float, float, float,
+                         float]] = []
+        keys = set()
+        new_names = set()
         for ob in obstacles:
             if len(ob) not in (3, 5, 6):
                 raise ValueError(f'obstacle must be (x, y, R), (x, y, R, vx, vy) or (x, y, R, '
@@ -230,18 +469,27 @@ class SafetyFilter:
             speed = math.hypot(vx, vy)
             inflated = radius + cfg.robot_radius + cfg.safety_margin + cfg.look_ahead
             margin = self._margin(1.0 / inflated, inflated, speed)
+            margin_slow = self._margin(1.0 / inflated, inflated, speed, slow=True)
             # Beyond this distance of q no input in the box can violate (S): skip the row.
             reach = (inflated + self._e_h + (self._s0 + speed + cfg.disturbance_bound_v
                                              + cfg.look_ahead * cfg.disturbance_bound_omega
                                              + margin) / cfg.cbf_rate)
-            rows.append((x, y, inflated, margin, reach * reach, f'obstacle {len(rows)}', vx, vy,
-                         t_ref))
+            name = f'obstacle {len(rows)}'
+            key = (x, y, radius, vx, vy, t_ref)
+            keys.add(key)
+            if key not in self._keys:
+                new_names.add(name)
+            rows.append((x, y, inflated, margin, reach * reach, name, vx, vy, t_ref,
+                         margin_slow))
         self._obstacles = rows
+        self._keys = keys
+        self._new_names = new_names
+        self.announced_too_late = ()
 
     def obstacle_centres(self, time: float) -> list[tuple[float, float]]:
         """Return the obstacles' centres at reference time ``time`` [s] (constant velocity)."""
         return [(x + vx * (time - t_ref), y + vy * (time - t_ref))
-                for x, y, _, _, _, _, vx, vy, t_ref in self._obstacles]
+                for x, y, _, _, _, _, vx, vy, t_ref, _ in self._obstacles]
 
     @property
     def obstacle_count(self) -> int:
@@ -249,7 +497,11 @@ class SafetyFilter:
         return len(self._obstacles)
 
     def set_lane(self, lane: LanePath | None, curvature: float = 0.0) -> None:
-        """Set the lane: the tracked path (None: no lane barrier) and its largest curvature."""
+        """Set the lane: the tracked path (None: no lane barrier) and its largest curvature.
+
+        A new lane starts a new run: the next :meth:`build` checks that the state is in the
+        kept set (else ``unsafe_start``), and the held escape direction is dropped.
+        """
         if lane is not None and not lane.valid:
             lane = None
         self._lane = lane if self._lane_h0 > 0.0 else None
@@ -257,7 +509,14 @@ class SafetyFilter:
         if self._lane_h0 > 0.0 and kappa * self.config.lane_half_width < 0.9:
             kappa = kappa / (1.0 - kappa * self.config.lane_half_width)
         self._lane_kappa = kappa
-        self._lane_margin = self._margin(kappa, 1.0 / kappa if kappa > 0.0 else 0.0)
+        rho = 1.0 / kappa if kappa > 0.0 else 0.0
+        self._lane_margin = self._margin(kappa, rho)
+        self._lane_margin_slow = self._margin(kappa, rho, slow=True)
+        self._start_pending = True
+        self.unsafe_start = False
+        self._escape = None
+        self._last_solve = None
+        self.stats.infeasible_since = None
 
     # -- per tick ------------------------------------------------------------------------
 
@@ -274,8 +533,14 @@ class SafetyFilter:
         dv, dw = cfg.disturbance_bound_v, cfg.disturbance_bound_omega
         e_h = self._e_h
         rows = []
+        slow_b = []
+        hs = []
+        outside = []
         min_h = math.inf
-        for cx, cy, inflated, margin, reach_sq, name, vx, vy, t_ref in self._obstacles:
+        new = self._new_names
+        too_late = []
+        for (cx, cy, inflated, margin, reach_sq, name, vx, vy, t_ref,
+             margin_slow) in self._obstacles:
             if vx != 0.0 or vy != 0.0:
                 cx += vx * (time - t_ref)
                 cy += vy * (time - t_ref)
@@ -285,13 +550,19 @@ class SafetyFilter:
             h = dist - inflated - e_h
             if h < min_h:
                 min_h = h
+            if h < 0.0:
+                outside.append(name)
+                if new and name in new:
+                    too_late.append(name)
             if dist_sq >= reach_sq:
                 continue
             nx, ny = (rx / dist, ry / dist) if dist > 0.0 else (co, si)
             a_v = nx * co + ny * si
             a_w = l_ * (ny * co - nx * si)
-            rows.append((a_v, a_w, -k * h + abs(a_v) * dv + abs(a_w) * dw + margin
-                         + nx * vx + ny * vy, name))
+            base = -k * h + abs(a_v) * dv + abs(a_w) * dw + nx * vx + ny * vy
+            rows.append((a_v, a_w, base + margin, name))
+            slow_b.append(base + margin_slow)
+            hs.append(h)
         lane = self._lane
         if lane is not None:
             d, heading = lane.project(qx, qy, time)
@@ -299,17 +570,36 @@ class SafetyFilter:
             nx, ny = -math.sin(heading), math.cos(heading)
             g_v = nx * co + ny * si
             g_w = l_ * (ny * co - nx * si)
-            margin = self._lane_margin
+            margin, margin_slow = self._lane_margin, self._lane_margin_slow
             for sign in (-1.0, 1.0):            # h_left = h0 - d, h_right = h0 + d
                 h = self._lane_h0 + sign * d - e_h
+                name = 'lane left' if sign < 0.0 else 'lane right'
                 if h < min_h:
                     min_h = h
+                if h < 0.0:
+                    outside.append(name)
                 a_v, a_w = sign * g_v, sign * g_w
-                rows.append((a_v, a_w, -k * h + abs(a_v) * dv + abs(a_w) * dw + margin,
-                             'lane left' if sign < 0.0 else 'lane right'))
+                base = -k * h + abs(a_v) * dv + abs(a_w) * dw
+                rows.append((a_v, a_w, base + margin, name))
+                slow_b.append(base + margin_slow)
+                hs.append(h)
         self._rows = rows
+        self._slow_b = slow_b
+        self._hs = hs
+        self._outside = tuple(outside)
         self.min_h = min_h
         self.built = True
+        self.time = float(time)
+        if new:
+            self._new_names = set()
+            if too_late:
+                self.announced_too_late = tuple(too_late)
+                self.stats.announced_too_late += len(too_late)
+        if self._start_pending:
+            self._start_pending = False
+            if min_h < 0.0:
+                self.unsafe_start = True
+                self.stats.unsafe_starts += 1
         return min_h
 
     @property
@@ -317,23 +607,74 @@ class SafetyFilter:
         """The rows ``(a_v, a_w, b, name)`` of (S) at the last :meth:`build`: ``a^T u >= b``."""
         return list(self._rows)
 
+    @property
+    def slow_constraints(self) -> list[tuple[float, float, float, str]]:
+        """The rows of (S) with the slow box's margins (valid for ``|v| <= slow_speed``)."""
+        return [(a_v, a_w, b, name) for (a_v, a_w, _, name), b in zip(self._rows, self._slow_b)]
+
+    @property
+    def outside(self) -> tuple[str, ...]:
+        """The barriers measured outside the kept set at the last :meth:`build`."""
+        return self._outside
+
+    def _in_slow_box(self, v: float) -> bool:
+        return self._slow_v[0] - 1e-12 <= v <= self._slow_v[1] + 1e-12
+
     def slack(self, v: float, omega: float) -> float:
         """Smallest ``a^T u - b`` of (S) for the command ``(v, omega)`` [m/s]; >= 0 is safe.
 
-        The per-tick check of a held command (``inf`` without constraints).
+        The per-tick check of a held command (``inf`` without constraints). A command of the
+        slow box is checked with the slow margins too (either certificate suffices), and the
+        exact stop ``(0, 0)`` is safe by (A2) unless ``disturbance_at_rest`` (slack >= 0).
         """
         worst = math.inf
         for a_v, a_w, b, _ in self._rows:
             s = a_v * v + a_w * omega - b
             if s < worst:
                 worst = s
+        if worst < 0.0 and self._in_slow_box(v):
+            slow = math.inf
+            for (a_v, a_w, _, _), b in zip(self._rows, self._slow_b):
+                s = a_v * v + a_w * omega - b
+                if s < slow:
+                    slow = s
+            worst = max(worst, slow)
+        if (worst < 0.0 and v == 0.0 and omega == 0.0
+                and not self.config.disturbance_at_rest):
+            worst = 0.0
         return worst
+
+    def _account(self, infeasible: bool) -> None:
+        """Count one solve and the infeasible time at the last :meth:`build`'s time."""
+        st = self.stats
+        st.solves += 1
+        now = self.time
+        if self._last_solve is not None and st.infeasible_since is not None:
+            dt = now - self._last_solve
+            if dt > 0.0:
+                st.infeasible_time += dt
+            st.longest_infeasible = max(st.longest_infeasible, now - st.infeasible_since)
+        if infeasible:
+            st.infeasible += 1
+            if st.infeasible_since is None:
+                st.infeasible_since = now
+        else:
+            st.infeasible_since = None
+            self._escape = None
+        self._last_solve = now
+
+    def _result(self, v: float, w: float, feasible: bool, modified: bool, active: str,
+                mode: str, slack: float) -> FilterResult:
+        return FilterResult(v, w, feasible, modified, self.min_h, active, mode,
+                            not self._outside, self._outside, self.unsafe_start,
+                            self.announced_too_late, slack)
 
     def solve(self, v_nom: float, w_nom: float) -> FilterResult:
         """Return the command in U_c nearest ``(v_nom, w_nom)`` (``diag(R)``) satisfying (S).
 
-        The nominal command is first clipped into the box. Exact active-set enumeration (see
-        the module docstring); brakes and turns away when infeasible.
+        The nominal command is first clipped into the box. Exact active-set enumeration on
+        the full box and on the slow box (each with its own margins), the cheaper solution
+        of the two; when neither has one, the escape or the stop (module docstring).
         """
         lim = self.config.limits
         v0 = min(max(v_nom, lim.v_min), lim.v_max)
@@ -344,21 +685,46 @@ class SafetyFilter:
             s = (a_v * v0 + a_w * w0 - b) / math.hypot(a_v, a_w)
             if s < worst:
                 worst, active = s, name
+        clipped = v0 != v_nom or w0 != w_nom
         if not active:
-            return FilterResult(v0, w0, True, v0 != v_nom or w0 != w_nom, self.min_h)
+            self._account(False)
+            return self._result(v0, w0, True, clipped, '', 'nominal', math.inf)
+        if self._in_slow_box(v0) and all(
+                a_v * v0 + a_w * w0 >= b - _TOL
+                for (a_v, a_w, _, _), b in zip(rows, self._slow_b)):
+            self._account(False)
+            self.stats.slow += 1
+            return self._result(v0, w0, True, clipped, active, 'nominal', 0.0)
+        full = [(a_v, a_w, b) for a_v, a_w, b, _ in rows]
+        slow = [(a_v, a_w, b) for (a_v, a_w, _, _), b in zip(rows, self._slow_b)]
+        # The nearest input certified by either box's margins: the cheaper of the two QPs.
         margin = self.config.hold_margin
-        for extra in ((margin, 0.0) if margin > 0.0 else (0.0,)):
-            solution = self._active_set(v0, w0, extra)
-            if solution is not None:
-                return FilterResult(solution[0], solution[1], True, True, self.min_h, active)
-        v, w = self._brake_and_turn()
-        return FilterResult(v, w, False, True, self.min_h, active)
+        best = None
+        for tier, tier_rows, box in (('qp', full, self._box), ('slow', slow, self._slow_box)):
+            for extra in ((margin, 0.0) if margin > 0.0 else (0.0,)):
+                solution = self._active_set(tier_rows, box, v0, w0, extra)
+                if solution is not None:
+                    r_v, r_w = self.config.weights
+                    cost = r_v * (solution[0] - v0) ** 2 + r_w * (solution[1] - w0) ** 2
+                    if best is None or cost < best[0] - 1e-12:
+                        best = (cost, tier, solution)
+                    break
+        if best is not None:
+            self._account(False)
+            _, tier, (v, w) = best
+            if tier == 'slow':
+                self.stats.slow += 1
+            return self._result(v, w, True, True, active, tier, 0.0)
+        self._account(True)
+        v, w, mode, value = self._fallback(full, slow)
+        return self._result(v, w, False, True, active, mode, value)
 
-    def _active_set(self, v0: float, w0: float, extra: float) -> tuple[float, float] | None:
+    def _active_set(self, rows: list[Row], box: list[Row], v0: float, w0: float,
+                    extra: float) -> tuple[float, float] | None:
         """Exact 2-D QP by active-set enumeration (module docstring); None if infeasible."""
         sv, sw = self._sv, self._sw
         # Scaled coordinates w = (sv v, sw omega); rows a^T w >= b with a = (a_v/sv, a_w/sw).
-        lines = [(a_v / sv, a_w / sw, b + extra) for a_v, a_w, b, _ in self._rows] + self._box
+        lines = [(a_v / sv, a_w / sw, b + extra) for a_v, a_w, b in rows] + box
         p0, p1 = sv * v0, sw * w0
         violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - _TOL]
         for i in violated:
@@ -387,35 +753,118 @@ class SafetyFilter:
         return None
 
     @staticmethod
-    def _feasible(lines: list[tuple[float, float, float]], c0: float, c1: float) -> bool:
+    def _feasible(lines: list[Row], c0: float, c1: float) -> bool:
         for a0, a1, b in lines:
             if a0 * c0 + a1 * c1 < b - 1e-7:
                 return False
         return True
 
-    def _brake_and_turn(self) -> tuple[float, float]:
-        """Brake and turn away when (S) is infeasible.
+    # -- infeasible: escape or stop ------------------------------------------------------
 
-        The box speed nearest 0, and the turn rate that maximises the smallest normalised
-        slack (a concave piecewise-linear function of omega).
+    def _fallback(self, full: list[Row], slow: list[Row]) -> tuple[float, float, str, float]:
+        """Return the escape, the stop or the best effort when no input satisfies (S).
+
+        Returns ``(v, omega, mode, value)`` with ``value`` the smallest normalised slack of
+        (S) of the command (the stop: of the rows, at ``u = 0``).
         """
+        cfg = self.config
+        lim = cfg.limits
+        k = cfg.cbf_rate
+        # (S0): (S) with h - e_h replaced by max(h - e_h, 0), so -k h becomes -k max(h, 0).
+        choices = []
+        for rows, (v_lo, v_hi) in ((full, (lim.v_min, lim.v_max)), (slow, self._slow_v)):
+            hard = [(a_v, a_w, b + k * min(h, 0.0)) for (a_v, a_w, b), h in zip(rows, self._hs)]
+            choices.append((rows, hard, v_lo, v_hi))
+        held = self._escape
+        best = None
+        if self._outside:
+            best = self._escape_choice(choices, held)
+        if best is None:
+            if not cfg.disturbance_at_rest:
+                self.stats.stops += 1
+                value = min((-b / math.hypot(a_v, a_w) for a_v, a_w, b in full), default=0.0)
+                return 0.0, 0.0, 'stop', value
+            best = self._escape_choice([(full, [], lim.v_min, lim.v_max)], held)
+            mode = 'best effort'
+        else:
+            mode = 'escape'
+            self.stats.escapes += 1
+        assert best is not None
+        value, v, w = best
+        if held is not None and held[1] * w < 0.0:
+            self.stats.sign_flips += 1
+        # The held direction: a component chosen as 0 keeps the side held before it.
+        old = held if held is not None else (0.0, 0.0)
+        self._escape = (math.copysign(1.0, v) if v != 0.0 else old[0],
+                        math.copysign(1.0, w) if w != 0.0 else old[1])
+        return v, w, mode, value
+
+    def _escape_choice(self, choices: list[tuple[list[Row], list[Row], float, float]],
+                       held: tuple[float, float] | None) -> tuple[float, float, float] | None:
+        """Best ``(value, v, omega)`` of the max-min LPs of ``choices`` (hysteresis on held)."""
+        free = None
+        kept = None
+        for rows, hard, v_lo, v_hi in choices:
+            objective = []
+            for a_v, a_w, b in rows:
+                n = math.hypot(a_v, a_w)
+                objective.append((a_v / n, a_w / n, b / n))
+            sol = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range())
+            if sol is not None and (free is None or sol[0] > free[0]):
+                free = sol
+            if held is not None:
+                sol = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range(), held)
+                if sol is not None and (kept is None or sol[0] > kept[0]):
+                    kept = sol
+        if kept is not None and free is not None and (
+                kept[0] >= free[0] - self.config.escape_hysteresis):
+            return kept
+        return free
+
+    def _omega_range(self) -> tuple[float, float]:
         lim = self.config.limits
-        v = min(max(0.0, lim.v_min), lim.v_max)
-        # slack_j(omega) = (a_v v + a_w omega - b) / |a| = p_j + q_j omega.
-        lines = []
-        for a_v, a_w, b, _ in self._rows:
-            norm = math.hypot(a_v, a_w)
-            lines.append(((a_v * v - b) / norm, a_w / norm))
-        candidates = [lim.omega_min, lim.omega_max, 0.0]
-        for i, (p_i, q_i) in enumerate(lines):
-            for p_j, q_j in lines[i + 1:]:
-                if abs(q_i - q_j) > 1e-12:
-                    w = (p_j - p_i) / (q_i - q_j)
-                    if lim.omega_min < w < lim.omega_max:
-                        candidates.append(w)
-        best_w, best = 0.0, -math.inf
-        for w in candidates:
-            value = min((p + q * w for p, q in lines), default=math.inf)
-            if value > best + 1e-12:
-                best_w, best = w, value
-        return v, best_w
+        return lim.omega_min, lim.omega_max
+
+
+def max_min_lp(objective: Sequence[Row], hard: Sequence[Row], v_range: tuple[float, float],
+               w_range: tuple[float, float], signs: tuple[float, float] | None = None
+               ) -> tuple[float, float, float] | None:
+    """Exact ``max_u min_i (o_i^T u - c_i)`` over the polygon of ``hard`` rows and the box.
+
+    ``objective``: rows ``(o_v, o_w, c)``; ``hard``: rows ``(a_v, a_w, b)``, ``a^T u >= b``;
+    the box ``v_range x w_range``; ``signs`` ``(s_v, s_w)``: also ``s_v v >= 0`` and ``s_w
+    omega >= 0`` (0: free). The optimum of the LP ``max t, g_i(u) >= t, u in P`` is a vertex:
+    two of P's edges, one edge where two ``g`` are equal, or a point where three are equal,
+    so enumerating those candidates (and, harmlessly, a few more feasible points: any two
+    equal-slack lines) is exact. Returns ``(value, v, omega)``, None if P is
+    empty.
+    """
+    v_lo, v_hi = v_range
+    w_lo, w_hi = w_range
+    lines: list[Row] = list(hard) + [(1.0, 0.0, v_lo), (-1.0, 0.0, -v_hi),
+                                     (0.0, 1.0, w_lo), (0.0, -1.0, -w_hi)]
+    if signs is not None:
+        if signs[0] != 0.0:
+            lines.append((signs[0], 0.0, 0.0))
+        if signs[1] != 0.0:
+            lines.append((0.0, signs[1], 0.0))
+    # Equal-slack lines g_i - g_j = 0 as rows (o_i - o_j)^T u = c_i - c_j.
+    diffs = [(oi[0] - oj[0], oi[1] - oj[1], oi[2] - oj[2])
+             for i, oi in enumerate(objective) for oj in objective[i + 1:]]
+    candidates = []
+    edges = lines + diffs
+    for i, (a0, a1, b) in enumerate(edges):
+        for j in range(i + 1, len(edges)):
+            e0, e1, f = edges[j]
+            det = a0 * e1 - a1 * e0
+            if abs(det) < 1e-12:
+                continue
+            candidates.append(((b * e1 - a1 * f) / det, (a0 * f - b * e0) / det))
+    best = None
+    for v, w in candidates:
+        if any(a0 * v + a1 * w < b - 1e-9 for a0, a1, b in lines):
+            continue
+        value = min((o0 * v + o1 * w - c for o0, o1, c in objective), default=math.inf)
+        if best is None or value > best[0] + 1e-12:
+            best = (value, v, w)
+    return best

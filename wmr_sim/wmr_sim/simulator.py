@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 import numpy.typing as npt
@@ -176,7 +176,16 @@ class Simulator:
     Time starts at 0 and advances by exactly ``dt`` per :meth:`step` (``time = steps * dt``);
     :meth:`reset` puts the robot back but never turns time back, so a clock derived from it
     stays monotonic. The heading of :attr:`state` is not wrapped.
+
+    :attr:`disturbance_hook` (default None: the configured disturbance) is a callable
+    ``hook(pose, applied) -> (d_v, d_omega)`` that chooses the input disturbance of each
+    physics step instead (a worst-case search, ``test/bench/bench_falsify.py``); the result
+    is clipped to the configured ``disturbance_bound_*`` when they are > 0, and, as the
+    configured one, it does not act at rest unless ``disturbance_at_rest``.
     """
+
+    disturbance_hook: Callable[[tuple[float, float, float], tuple[float, float]],
+                               tuple[float, float]] | None = None
 
     def __init__(self, config: SimulatorConfig | None = None,
                  obstacles: Iterable[CircleObstacle] | npt.ArrayLike = ()) -> None:
@@ -425,7 +434,18 @@ class Simulator:
             dw = cfg.accel_omega_max * dt
             omega = self._applied[1] + min(max(omega - self._applied[1], -dw), dw)
         self._applied = (v, omega)
-        if cfg.has_disturbance and (cfg.disturbance_at_rest or v != 0.0 or omega != 0.0):
+        hook = self.disturbance_hook
+        if hook is not None:
+            if cfg.disturbance_at_rest or v != 0.0 or omega != 0.0:
+                dv_true, dw_true = hook(self._pose, (v, omega))
+                if cfg.disturbance_bound_v > 0.0:
+                    bound = cfg.disturbance_bound_v
+                    dv_true = min(max(dv_true, -bound), bound)
+                if cfg.disturbance_bound_omega > 0.0:
+                    bound = cfg.disturbance_bound_omega
+                    dw_true = min(max(dw_true, -bound), bound)
+                v, omega = v + dv_true, omega + dw_true
+        elif cfg.has_disturbance and (cfg.disturbance_at_rest or v != 0.0 or omega != 0.0):
             dv_true, dw_true = cfg.disturbance_bias_v, cfg.disturbance_bias_omega
             if cfg.disturbance_std_v > 0.0 or cfg.disturbance_std_omega > 0.0:
                 z = self._disturbance_rng.standard_normal(2).tolist()
