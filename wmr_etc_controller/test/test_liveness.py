@@ -244,7 +244,7 @@ def test_a_flipping_fallback_is_not_resent_every_tick_and_the_stall_is_reported(
 # -- the minimum inter-event time -------------------------------------------------------------
 
 def _zigzag(duration=6.0, period=0.3):
-    """A feasible reference whose u_steady jumps between omega = +-1 every ``period``."""
+    """Build a feasible reference whose u_steady jumps between omega = +-1 every ``period``."""
     t = np.arange(0.0, duration + 1e-9, 0.05)
     n = len(t) - 1
     omega = np.where((t[:-1] // period) % 2 == 0, 1.0, -1.0)

@@ -302,7 +302,7 @@ class EtcController:
         self.learner = self._make_learner(w0, new)
 
     def _liveness_restart(self) -> None:
-        """A new plan is a new attempt: stall detection re-armed, arrival judged afresh."""
+        """Re-arm stall detection and judge arrival afresh: a new plan is a new attempt."""
         self.stall.reset()
         self._approaching = False
         self.stats.arrived = None
@@ -388,16 +388,16 @@ class EtcController:
 
     def _decide(self, t: float, v_now: float, w_now: float,
                 thr_sq: float) -> tuple[str | None, float]:
-        """The event decision of one tick in mode 'etc' or 'periodic': ``(reason, |e_u|^2)``.
+        """Decide one tick's event in mode 'etc' or 'periodic': ``(reason, |e_u|^2)``.
 
         First, resume and a replan's switch fire at once; then the safety check of the held
         command (exempt from ``min_inter_event_time``), then the trigger (25) with its hold.
         """
         held = self._held
         if held is None or self._resume_reason:  # first, resume, or a replan's switch
-            reason = self._resume_reason or 'first'
+            first = self._resume_reason or 'first'
             self._resume_reason = ''
-            return reason, 0.0
+            return first, 0.0
         if self.config.mode != 'etc':
             return 'trigger', 0.0
         shield = self.shield
@@ -447,7 +447,7 @@ class EtcController:
 
     def _stall_report(self, t: float, tau: float, error: tuple[float, float, float],
                       h: float) -> TickResult:
-        """A stall on a tick without another event: the held command, sent again."""
+        """Report a stall on a tick without another event: send the held command again."""
         command = self._held if self._held is not None else (0.0, 0.0)
         event = self._event(t, tau, 'stall', command, error, h, 0.0, 0.0, 0.0,
                             self._held_infeasible)

@@ -224,7 +224,7 @@ def go_to_point_gains(limits: ActuatorLimits, k_rho: float = 1.0) -> tuple[float
 
 def go_to_point(x: float, y: float, theta: float, x_g: float, y_g: float,
                 limits: ActuatorLimits, k_rho: float, k_a: float) -> tuple[float, float]:
-    """The go-to-point law of the module docstring: ``(v, omega)`` in U_c towards ``(x_g, y_g)``.
+    """Return the go-to-point command of the module docstring, in U_c, towards ``(x_g, y_g)``.
 
     Parameters
     ----------

@@ -316,5 +316,5 @@ class TriggerRule:
         return None
 
     def held(self, mismatch_sq: float, threshold_sq: float, elapsed: float) -> bool:
-        """True when (25) fires but ``min_inter_event_time`` has not passed since ``t_k``."""
+        """Return True when (25) fires but ``min_inter_event_time`` has not passed since t_k."""
         return elapsed < self.min_inter_event_time and mismatch_sq >= threshold_sq

@@ -34,7 +34,7 @@ EXEMPT_REASONS = tuple(r for r, c in REASON_CLASS.items() if c == 'exempt')
 
 
 def is_trigger_reason(reason: str) -> bool:
-    """True for a trigger event's reason (:data:`TRIGGER_REASONS`); unknown reasons: False."""
+    """Return True for a trigger event's reason (:data:`TRIGGER_REASONS`), else False."""
     return REASON_CLASS.get(reason) == 'trigger'
 
 
