@@ -256,3 +256,11 @@ def test_a_replan_that_fails_on_a_blocked_plan_backs_off_then_gives_up(monkeypat
     at = int(np.searchsorted(out.t, 6.9))
     assert out.truth[-1, 0] < out.truth[at, 0] - 0.3
     assert out.collisions == 0 and out.min_clearance > 0.0 and not out.arrived
+
+
+def test_the_cpu_cost_is_the_solve_measured():
+    out = _announced(LoopSettings(solve_cost='cpu'))
+    replan = out.replans[1]
+    assert replan.outcome == 'accepted' and 0.0 < replan.cost < 10.0
+    assert replan.ready == pytest.approx(replan.started + replan.cost)
+    assert out.collisions == 0 and out.arrived
