@@ -235,3 +235,28 @@ def test_recover_publishes_a_backoff_from_the_robot_and_the_tracker_bounds_tries
     assert not tracker.exhausted() and tracker.started(12.0) == 2 and tracker.exhausted()
     tracker.planned()
     assert tracker.tries == 0 and not tracker.exhausted()
+
+
+def test_a_plan_in_force_through_a_robot_of_higher_priority_is_blocked():
+    """Priorities resolve two robots: the one planned after gives way (issue 22 item 4).
+
+    robot2's plan in force (the clear line) meets robot1's new plan, which crosses it at
+    t = 12 s: it is blocked (so a failed replan backs off), while robot1's old plan, or one
+    that stays 0.45 m off, does not block it.
+    """
+    from wmr_planner.replanning import OtherRobot, World
+
+    config = _config()
+    session = _session_with_a_clear_line(config)
+    times = np.linspace(0.0, 20.0, 201)
+    crossing = np.column_stack([np.full_like(times, 6.0), (times - 12.0) * 0.5])
+    parallel = np.column_stack([times * 0.5, np.full_like(times, 0.45)])
+    for positions, blocked in ((crossing, True), (parallel, False)):
+        other = OtherRobot('/robot1', 0.2, (times * S).astype(np.int64), positions)
+        world = World(np.zeros((0, 3)), None, (other,))
+        assert session.plan_blocked(9 * S, config, world) is blocked
+    # The crossing is behind the robot at 13 s: no longer blocking.
+    other = OtherRobot('/robot1', 0.2, (times * S).astype(np.int64), crossing)
+    assert not session.plan_blocked(13 * S, config, World(np.zeros((0, 3)), None, (other,)))
+    assert session.plan_blocked(9 * S, config, OBSTACLE)
+    assert not session.plan_blocked(9 * S, config, np.array([[4.4, 1.0, 0.25]]))

@@ -366,7 +366,12 @@ class PlanningProblem:
 
     def rho_at(self, t: npt.ArrayLike) -> FloatArray:
         """``R_j + r + eps_j(t)`` at times ``t`` (K,), shape (K, M) [m] (``rho``: no relief)."""
-        return self.obstacles[None, :, 2] + self.robot_radius + self.margin_at(t)
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        rho = np.broadcast_to(self.rho, (t.size, self.obstacles.shape[0]))
+        if not self.relieved:
+            return rho.copy()
+        x = np.clip(t / self.relief_time, 0.0, 1.0)
+        return rho - (1.0 - x * x * (3.0 - 2.0 * x))[:, None] * self.start_relief[None, :]
 
     def interval_rho(self, t: npt.ArrayLike | None = None) -> FloatArray:
         """Return the radius of (9) on each interval: ``rho_at`` its start, (N, M) [m].
@@ -375,6 +380,8 @@ class PlanningProblem:
         this problem's grid by default.
         """
         t = self.grid.t if t is None else np.asarray(t, dtype=float)
+        if not self.relieved:  # a read-only view: (9) as the paper's on every interval
+            return np.broadcast_to(self.rho, (t.size - 1, self.obstacles.shape[0]))
         return self.rho_at(t[:-1])
 
     @property

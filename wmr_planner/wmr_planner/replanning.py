@@ -456,17 +456,34 @@ class ReplanSession:
     def plan_blocked(self, now_ns: int, config: Any, obstacles: Any) -> bool:
         """Whether the plan in force, from now on, runs the robot's disc into an obstacle.
 
-        Against the obstacles of ``obstacles`` (other robots excluded: they replan too), with
-        the obstacle itself (``R + r``), not the margin: such a plan cannot be kept, so a
-        replan that fails calls for a recovery.
+        Against the obstacles of ``obstacles`` and the plans of the other robots (those
+        planned before this one, which do not give way to it), with the obstacle itself
+        (``R + r``, ``r + r_i``), not the margin: such a plan cannot be kept, so a replan
+        that fails calls for a recovery (the robot of lower priority backs off).
         """
         if self.plan is None or self.origin_ns is None:
             return False
         now = (now_ns - self.origin_ns) * 1e-9
         world = _world(obstacles)
         rows, _ = dataclasses.replace(world, others=()).at(self.origin_ns, now)
-        return physical_clearance(self.plan.trajectory, rows, now, now,
-                                  config.robot_radius) < 0.0
+        plan = self.plan.trajectory
+        if physical_clearance(plan, rows, now, now, config.robot_radius) < 0.0:
+            return True
+        if now >= plan.t[-1]:
+            return False
+        times, dense = plan.dense(10)
+        keep = times >= now
+        times, dense = times[keep], dense[keep]
+        for other in world.others:
+            shift = 0 if other.origin_ns is None else other.origin_ns - self.origin_ns
+            t_other = (np.asarray(other.times_ns, dtype=np.int64) + shift) * 1e-9
+            positions = np.asarray(other.positions, dtype=float)
+            x = np.interp(times, t_other, positions[:, 0])
+            y = np.interp(times, t_other, positions[:, 1])
+            reach = config.robot_radius + other.radius
+            if np.min(np.hypot(dense[:, 0] - x, dense[:, 1] - y)) < reach:
+                return True
+        return False
 
     def recover(self, now_ns: int, config: Any, obstacles: Any, odometry: Odometry | None,
                 status: str = 'recovery: backing off') -> Outcome:

@@ -107,8 +107,12 @@ class _Evaluator:
         copies = (1 if between == 'exact' else 0) + (2 if fixed else 0)
         self.k = np.concatenate([k] * copies)
         self.j = np.concatenate([j] * copies)
-        rho = tr.rho_kj if self.n_exact else tr.rho_kj + tr.interval_sample_inflation()
-        self.rho = rho[self.k, self.j]
+        if tr.relieved:
+            rho = tr.rho_kj if self.n_exact else tr.rho_kj + tr.interval_sample_inflation()
+            self.rho = rho[self.k, self.j]
+        else:
+            rho = tr.rho if self.n_exact else tr.rho + tr.sample_inflation()
+            self.rho = rho[self.j]
         # Centres at the rows' times: o_k + V tau (tau: the minimiser, dt / 2, dt).
         self.centre0 = tr.centre0[self.k, self.j]
         self.centre_velocity = tr.centre_velocity[self.k, self.j]

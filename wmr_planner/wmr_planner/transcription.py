@@ -172,7 +172,9 @@ class ShootingTranscription:
         self.c_u = self.dt * np.array([w.w_v, w.w_omega])
         self.obstacles = problem.obstacles
         self.rho = problem.rho
-        # The radius of (9) per interval (N, M): rho_j unless the start is relieved.
+        # The radius of (9) per interval (N, M): rho_j unless the start is relieved (then
+        # the rows index it by interval; else by obstacle alone, as cheap as before).
+        self.relieved = problem.relieved
         self.rho_kj = problem.interval_rho()
         # Obstacle centres (9) per interval: at t_k and their velocity on [t_k, t_{k+1}]
         # (constant velocity exactly; a track by its chord), shapes (N, M, 2).
@@ -408,7 +410,7 @@ class ShootingTranscription:
         at1 = f1 < f
         tau = np.where(at1, dt, tau)
         q, f = np.where(at1, p1, q), np.minimum(f, f1)
-        rho = self.rho_kj[k, j]
+        rho = self.rho_kj[k, j] if self.relieved else self.rho[j]
         return tau, np.column_stack([q.real, q.imag]), (f - rho * rho) / (2.0 * rho)
 
     def all_clearances(self, u: FloatArray, states: FloatArray,
@@ -436,7 +438,8 @@ class ShootingTranscription:
         centre_speed = np.hypot(self.centre_velocity[..., 0], self.centre_velocity[..., 1])
         reach = (0.5 * self.dt) * (np.abs(u[:, :1]) + centre_speed)
         d_low = np.maximum(np.minimum(d_start, d_end) - reach, 0.0)
-        g = (d_low * d_low - self.rho_kj * self.rho_kj) / (2.0 * self.rho_kj)
+        rho = self.rho_kj if self.relieved else self.rho
+        g = (d_low * d_low - rho * rho) / (2.0 * rho)
         near_k, near_j = np.nonzero(g < screen)
         if near_k.size:
             g[near_k, near_j] = self.interval_minimum(u, states, near_k, near_j)[2]
@@ -463,7 +466,8 @@ class ShootingTranscription:
     def interval_sample_inflation(self) -> FloatArray:
         """:meth:`sample_inflation` against each interval's radius ``rho_kj``, (N, M) [m]."""
         if self._inflation_kj is None:
-            self._inflation_kj = self._sample_delta(self.rho_kj)
+            self._inflation_kj = (self._sample_delta(self.rho_kj) if self.relieved else
+                                  np.broadcast_to(self.sample_inflation(), self.rho_kj.shape))
         return self._inflation_kj
 
     def _sample_delta(self, rho: FloatArray) -> FloatArray:
