@@ -217,7 +217,15 @@ def test_without_controller_stalls_the_loop_sees_them_from_the_odometry(monkeypa
     times = [t for t, _ in out.stalls]
     assert times[0] == pytest.approx(1.0, abs=2 * PERIOD)
     assert all(b - a >= 1.0 - 1e-9 for a, b in zip(times, times[1:]))
-    assert [r.requested for r in out.replans if 'stall' in r.reason] == pytest.approx(times)
+    # Each stall asks for a replan from the robot, at most every stall_replan_interval.
+    config = _line(duration=6.0)
+    interval = getattr(config, 'stall_replan_interval', 0.0)
+    expected = []
+    for t in times:
+        if not expected or t - expected[-1] >= interval - 1e-9:
+            expected.append(t)
+    asked = [r.requested for r in out.replans if 'stall' in r.reason]
+    assert asked == pytest.approx(expected)
 
 
 def test_a_replan_that_fails_on_a_blocked_plan_backs_off_then_gives_up(monkeypatch):

@@ -16,7 +16,9 @@ simulated time, deterministically:
   controller's filter at once and the planner as a request), on a *stall* (an event with
   reason ``'stall'`` from the controller; with a controller that has no such reason, the
   loop's own test on the odometry twist: below ``stall_speed`` for ``stall_time`` while the
-  plan in force moves; a stall replans from the robot's state, ``replan_deviation`` 0),
+  plan in force moves; a stall replans from the robot's state, at most every
+  ``stall_replan_interval`` s, as ``planner_node`` does; a failed replan backs off, as the
+  node's recoveries do: :meth:`_Robot.start_replan`),
   and on a new plan of a robot listed in ``other_robots``.
 
 **Solve time in simulated time.** A replan requested at ``t`` runs as the node's worker does
@@ -371,6 +373,7 @@ class _Robot:
         self.min_h_lane = math.inf
         self.slow_since: float | None = None
         self.last_stall = -math.inf
+        self.last_stall_replan = -math.inf
         self.arrival_time = math.nan
         self.finished = False
         self.plan_end = math.inf
@@ -560,9 +563,16 @@ class _Robot:
         self._arrival(now, truth)
 
     def _stall(self, now: float, source: str) -> None:
+        """Record a stall; replan from the robot as planner_node does (rate limited)."""
         self.stalls.append((now, source))
         self.last_stall = now
         self.slow_since = None
+        config = self.config
+        if not getattr(config, 'replan_on_stall', True):
+            return
+        if now - self.last_stall_replan < getattr(config, 'stall_replan_interval', 0.0) - 1e-9:
+            return
+        self.last_stall_replan = now
         self.requests.append((now, 'stall'))
 
     def _own_stall_test(self, now: float, speed: float) -> None:
