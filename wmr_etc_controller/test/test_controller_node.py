@@ -543,3 +543,41 @@ def test_a_start_time_that_arrives_late_is_warned_about_and_kept(rclpy_context, 
         robot.executor.shutdown()
         node.destroy_node()
         robot.node.destroy_node()
+
+
+def test_a_robot_that_cannot_move_gets_a_stall_event_and_a_done_without_arrival(rclpy_context,
+                                                                                tmp_path):
+    # Issue 22 items 4-5 on the node's interface: the peer's base ignores every command (it
+    # stands still), the reference runs at 0.5 m/s. One 'stall' event on wmr/events after
+    # about 1 s (from odometry only), then after the 2 s trajectory and arrival_timeout 0.5 s
+    # the 'end' event, 1 m from the end pose, and the state 'done' as before.
+    node = _make_node(rclpy_context, tmp_path, record_bag=False, arrival_timeout=0.5,
+                      initial_weights='lqr')
+    robot = Robot(rclpy_context, node)
+    try:
+        assert robot.spin_until(lambda: robot.odom_pub.get_subscription_count() > 0
+                                and node._event_pub.get_subscription_count() > 0)
+        robot.pose = np.array([0.0, 0.0, 0.0])
+        traj = line_reference(duration=2.0)
+        robot.traj_pub.publish(_trajectory_msg(traj, robot.t))
+        assert robot.spin_until(lambda: node.state == 'waiting_for_odometry')
+        for _ in range(400):
+            robot.publish_clock()
+            robot.publish_odom()                   # the pose never changes
+            robot.t += DT
+            if node.state == 'done':
+                break
+        assert robot.spin_until(lambda: 'done' in robot.states)
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()
+    reasons = [e.reason for e in robot.events]
+    assert reasons.count('stall') == 1 and reasons[-1] == 'end'
+    stall = robot.events[reasons.index('stall')]
+    assert stall.time == pytest.approx(1.0, abs=0.015) and stall.infeasible is False
+    end = robot.events[-1]
+    assert end.time == pytest.approx(2.5, abs=0.015)
+    assert math.hypot(end.tracking_error[0], end.tracking_error[1]) == pytest.approx(1.0)
+    assert node.controller.stats.arrived is False
+    assert not any(e.infeasible for e in robot.events)
