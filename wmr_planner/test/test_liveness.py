@@ -129,6 +129,19 @@ def test_a_plan_state_inside_the_new_obstacle_starts_from_the_robot():
         session.replan(9 * S, config, REFERENCE, OBSTACLE, Odometry(behind, int(8.9 * S)),
                        capture)
     np.testing.assert_allclose(seen[-1][:2], [3.3 + 0.5 * 0.4, 0.3], atol=1e-9)
+    # The plan's state at 9.3 s, (4.65, 0), only inside the margin of an obstacle (0.07 m
+    # from R + r), not overlapping it, and the robot within replan_deviation of it: the
+    # robot's prediction (4.65, -0.15), 0.22 m clear, is planned from.
+    beside = np.array([[4.65, 0.52, 0.25]])
+    with pytest.raises(_Captured):
+        session.replan(9 * S, config, REFERENCE, beside,
+                       Odometry(np.array([4.45, -0.15, 0.0]), int(8.9 * S)), capture)
+    np.testing.assert_allclose(seen[-1][:2], [4.65, -0.15], atol=1e-9)
+    # A robot on the plan: planned from the plan's state, as before.
+    with pytest.raises(_Captured):
+        session.replan(9 * S, config, REFERENCE, np.array([[4.65, 3.0, 0.25]]),
+                       Odometry(np.array([4.45, 0.0, 0.0]), int(8.9 * S)), capture)
+    np.testing.assert_allclose(seen[-1], [4.65, 0.0, 0.0], atol=1e-9)
 
 
 def test_without_relief_the_same_start_is_refused_as_before():
