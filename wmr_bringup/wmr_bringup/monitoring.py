@@ -24,6 +24,7 @@ PUBLISHERS = {
     'wmr/critic': 'controller_node', 'wmr/controller_state': 'controller_node',
     'plan': 'planner_node', 'wmr/trajectory': 'planner_node',
     'wmr/obstacle_markers': 'planner_node', 'wmr/planner_status': 'planner_node',
+    'scan': 'sim_node', 'wmr/perceived_obstacles': 'obstacle_tracker',
 }
 MONITOR_NAME = 'run_scenario'
 # What the ROS graph reports as the node of an endpoint whose participant is not discovered yet.

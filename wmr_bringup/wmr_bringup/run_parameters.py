@@ -6,6 +6,12 @@ parameter path: a node's defaults live in its declared table only; the runner pa
 scenario's values (limits, radius, obstacles, frames, and the ``sim:``, ``controller:``
 sections verbatim) and the run's own settings (sim time, bag path), nothing else. The nodes
 check every value (integers stand for doubles there).
+
+Who gets which obstacles: the simulator every obstacle of the world (``known: false`` ones
+too: its collisions and scans); the planner reads the scenario file, whose ``obstacles`` are
+the known ones only; the controller gets the planner's (on its trajectory) and nothing from
+here. With perception (``perception.tracker``, on by default when an obstacle is unknown)
+each robot also runs ``obstacle_tracker`` on its simulated LiDAR (``publish_scan``).
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ import yaml
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
               'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
               'wmr/controller_state', 'wmr/obstacle_markers', 'wmr/obstacles',
-              'sim/obstacles', 'wmr/planner_status')
+              'sim/obstacles', 'wmr/planner_status', 'scan', 'wmr/perceived_obstacles')
 # Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
 DEFAULT_SPACING = 3.0
 
@@ -40,6 +46,8 @@ class RobotRun:
     # Velocities [vx0, vy0, ...] of moving scenario obstacles (empty: all still). The
     # simulator gets them when the reference starts, with obstacles_stamp = its start time.
     obstacle_velocities: list[float] = dataclasses.field(default_factory=list)
+    # Parameters of its obstacle_tracker (None: no tracker, the robot perceives nothing).
+    tracker_params: dict | None = None
 
 
 def topic(namespace: str, name: str) -> str:
@@ -109,6 +117,8 @@ def _declared_default(module: str, name: str) -> Any:
 #: The scenario's node sections and the modules whose ``PARAMETERS`` table each goes to.
 NODE_SECTIONS = {'sim': ('sim_node', 'wmr_sim.settings'),
                  'controller': ('controller_node', 'wmr_etc_controller.node_parameters')}
+#: The scenario's ``perception.tracker_parameters`` and the module of its node's table.
+TRACKER_SECTION = ('obstacle_tracker', 'wmr_perception.tracker_node')
 
 
 def unknown_node_parameter(data: Any) -> tuple[str, str] | None:
@@ -131,10 +141,14 @@ def unknown_node_parameter(data: Any) -> tuple[str, str] | None:
     for i, robot in enumerate(data.get('robots') or []):
         if isinstance(robot, dict):
             sections += [(f'robots[{i}].{kind}', kind, robot.get(kind)) for kind in NODE_SECTIONS]
+    perception = data.get('perception')
+    if isinstance(perception, dict):
+        sections.append(('perception.tracker_parameters', 'tracker',
+                         perception.get('tracker_parameters')))
     for field, kind, section in sections:
         if not isinstance(section, dict):
             continue
-        node, module = NODE_SECTIONS[kind]
+        node, module = NODE_SECTIONS[kind] if kind in NODE_SECTIONS else TRACKER_SECTION
         known = [spec.name for spec in importlib.import_module(module).PARAMETERS]
         for key in section:
             name = str(key)
@@ -147,10 +161,19 @@ def unknown_node_parameter(data: Any) -> tuple[str, str] | None:
     return None
 
 
+def world_obstacles(scenario: Any) -> list[Any]:
+    """Every obstacle of the simulated world (CircleObstacle), known and unknown, file order.
+
+    A scenario object without ``world_obstacles`` (built in code) has its ``obstacles`` only.
+    """
+    world = getattr(scenario, 'world_obstacles', ())
+    return [w.obstacle for w in world] if world else list(scenario.obstacles)
+
+
 def _obstacle_rows(scenario: Any) -> tuple[list[float], list[float]]:
-    """Scenario obstacles as the sim's flat lists: [x, y, R, ...] and [vx, vy, ...] (or [])."""
+    """World obstacles as the sim's flat lists: [x, y, R, ...] and [vx, vy, ...] (or [])."""
     rows, velocities = [], []
-    for o in scenario.obstacles:
+    for o in world_obstacles(scenario):
         rows += [float(o.x), float(o.y), float(o.radius)]
         velocities += [float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))]
     return rows, (velocities if any(velocities) else [])
@@ -177,6 +200,14 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
             # Each simulator checks its robot's disc against the others' (robot collisions).
             sim['other_robots'] = ' '.join(r.namespace for r in others)
             sim['other_robot_radii'] = [float(r.radius) for r in others]
+        tracker = None
+        if getattr(scenario, 'tracker', False):
+            # The tracker maps scans into the planning frame; the sim's LiDAR feeds it.
+            sim['publish_scan'] = True
+            tracker = {'planning_frame': scenario.frame_id,
+                       **dict(getattr(scenario, 'tracker_parameters', {}))}
+            if 'scan_noise_std' in robot.sim:    # the tracker inflates by the sensor's noise
+                tracker.setdefault('noise_std', robot.sim['scan_noise_std'])
         sim.update(robot.sim)
         # start_time: the runner gives every controller one common start (issue 12).
         controller = {**limit_params, 'record_bag': True, 'start_mode': 'start_time',
@@ -194,11 +225,14 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
                 sim['use_sim_time'] = True
             controller['use_sim_time'] = True
             planner['use_sim_time'] = True
+            if tracker is not None:
+                tracker['use_sim_time'] = True
         lane = controller.get('lane_half_width')
         if lane is None:
             lane = _declared_default('wmr_etc_controller.node_parameters', 'lane_half_width')
         runs.append(RobotRun(robot.name, robot.namespace, sim, controller, planner,
-                             None if lane is None else float(lane), list(velocities)))
+                             None if lane is None else float(lane), list(velocities),
+                             tracker))
     return runs
 
 
@@ -273,6 +307,10 @@ def load(scenario_path: str | pathlib.Path, robots: int | None, spacing: float
         unknown = unknown_node_parameter(yaml.safe_load(path.read_text()))
         if unknown is not None:
             raise ScenarioError(path, *unknown)
+        for i, w in enumerate(getattr(scenario, 'world_obstacles', ())):
+            if w.appear_at is not None:
+                raise ScenarioError(path, f'obstacles[{i}].appear_at', 'not supported by the '
+                                    'simulator yet (the obstacle would be there from the start)')
     except ScenarioError as exc:
         raise with_line(exc) from None
     if robots is None or (robots == 1 and len(scenario.robots) == 1):

@@ -221,6 +221,11 @@ class ScenarioRun:
             self.supervisor.python(f'{run.name}.controller_node',
                                    'wmr_etc_controller.controller_node',
                                    ros_args(params_file=ctl_file, namespace=run.namespace))
+        for run in (r for r in self.runs if r.tracker_params is not None):  # perception
+            self.supervisor.python(f'{run.name}.obstacle_tracker', 'wmr_perception.tracker_node',
+                                   ros_args(params_file=write_params(
+                                       params_dir / f'{run.name}_obstacle_tracker.yaml',
+                                       run.tracker_params), namespace=run.namespace))
         mon = self.mon
         for run in self.runs:
             ns = run.namespace
@@ -379,7 +384,7 @@ class ScenarioRun:
             self.monitor.close()
             self.monitor = None
         names = [c.name for c in self.supervisor.children]
-        order = ([n for n in names if n.endswith('.controller_node')]
+        order = ([n for n in names if n.endswith(('.controller_node', '.obstacle_tracker'))]
                  + [n for n in names if n.endswith('.planner_node')]
                  + [n for n in names if n.endswith('.sim_node')] + ['nodes', 'recorder'])
         codes = self.supervisor.stop_all(order)

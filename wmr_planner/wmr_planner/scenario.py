@@ -20,6 +20,14 @@ Format (every field; defaults in brackets)::
     obstacles:                       # circles of eq. (9) [[]]
       - {x: 5.0, y: 0.1, radius: 0.5}     # centre [m] at reference time 0, radius R (> 0) [m],
                                           # optional vx, vy: constant velocity [0, 0] m/s
+      - {x: 8.0, y: 0.0, radius: 0.3, known: false, appear_at: 4.0}
+        # known [true]: false = unannounced: in the simulator's world (its collisions and
+        # scans) but never in the planner's or the controller's parameters nor on
+        # wmr/obstacles; the robot learns of it by perception only. appear_at (>= 0) [s of
+        # reference time] (only with known: false): it enters the world then [from the start]
+    perception:                      # [tracker: true when any obstacle is known: false]
+      tracker: true                  # start obstacle_tracker per robot, sim publish_scan on
+      tracker_parameters: {}         # obstacle_tracker parameters, passed through [{}]
     robot:
       radius: 0.2                    # r (> 0) [0.2] m
       initial_pose: [0, 0, 0]        # zeta(0) of eq. (10) [x, y, theta] [the reference start]
@@ -66,7 +74,8 @@ from .planning import PlannerOptions, PlanningProblem, PlanResult, solve, Weight
 from .reference import ArcReference, LineReference, polyline_reference, Reference, SampledReference
 
 _TOP = {'name', 'frame_id', 'reference', 'obstacles', 'robot', 'limits', 'planner',
-        'controller', 'sim', 'robots'}
+        'controller', 'sim', 'robots', 'perception'}
+_OBSTACLE = ({'x', 'y', 'radius'}, {'vx', 'vy', 'known', 'appear_at'})
 _REFERENCE = {
     'line': ({'speed', 'duration'}, {'start', 'heading'}),
     'polyline': ({'points', 'speed'}, set()),
@@ -79,6 +88,26 @@ _OPTION_FIELDS = {f.name for f in dataclasses.fields(PlannerOptions)}
 _PLANNER = {'margin', 'nodes', 'step', 'horizon', 'weights'} | _OPTION_FIELDS
 _ROBOT_ENTRY = {'name', 'namespace', 'reference', 'initial_pose', 'radius', 'controller',
                 'sim'}
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldObstacle:
+    """An obstacle of the simulated world, as the file gives it.
+
+    Attributes
+    ----------
+    obstacle : CircleObstacle
+        Centre at reference time 0, radius, velocity.
+    known : bool
+        True: announced (the planner's and controller's obstacles); False: unannounced,
+        only the simulator has it (perceived by the robot's sensors, if at all).
+    appear_at : float or None
+        Reference time [s] from which it is in the world (None: from the start).
+    """
+
+    obstacle: CircleObstacle
+    known: bool = True
+    appear_at: float | None = None
 
 
 class ScenarioError(ValueError):
@@ -141,6 +170,13 @@ class Scenario:
         At least one.
     controller, sim : dict
         The top-level pass-through mappings.
+    world_obstacles : tuple of WorldObstacle
+        Every obstacle of the simulated world, in file order (``obstacles`` are the known
+        ones among them, the planner's).
+    tracker : bool
+        Start an ``obstacle_tracker`` for each robot (and its simulated LiDAR).
+    tracker_parameters : dict
+        Parameters of those trackers (pass-through).
     """
 
     name: str
@@ -157,6 +193,14 @@ class Scenario:
     robots: tuple[RobotScenario, ...]
     controller: dict
     sim: dict
+    world_obstacles: tuple[WorldObstacle, ...] = ()
+    tracker: bool = False
+    tracker_parameters: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def unknown_obstacles(self) -> tuple[WorldObstacle, ...]:
+        """The unannounced obstacles (``known: false``)."""
+        return tuple(w for w in self.world_obstacles if not w.known)
 
     @property
     def robot(self) -> RobotScenario:
@@ -236,7 +280,9 @@ def parse_scenario(data: Any, path: str | pathlib.Path = '<scenario>') -> Scenar
     data = p.mapping(data, '<top level>', required=set(), optional=_TOP)
     name = p.string(data.get('name', path.stem), 'name')
     frame_id = p.string(data.get('frame_id', 'odom'), 'frame_id')
-    obstacles = p.obstacles(data.get('obstacles', []))
+    world = p.obstacles(data.get('obstacles', []))
+    obstacles = tuple(w.obstacle for w in world if w.known)
+    tracker, tracker_parameters = p.perception(data.get('perception', {}), world)
     robot = p.mapping(data.get('robot', {}), 'robot', set(), {'radius', 'initial_pose'})
     radius = p.number(robot.get('radius', 0.2), 'robot.radius', positive=True)
     limits = p.limits(data.get('limits', {}))
@@ -268,7 +314,8 @@ def parse_scenario(data: Any, path: str | pathlib.Path = '<scenario>') -> Scenar
         robots = (RobotScenario(name, '', top_reference, dict(top_ref), pose, radius,
                                 dict(controller), dict(sim)),)
     scenario = Scenario(name, str(path), frame_id, obstacles, limits, margin, nodes, step,
-                        horizon, weights, options, robots, controller, sim)
+                        horizon, weights, options, robots, controller, sim, world, tracker,
+                        tracker_parameters)
     for spec in robots:  # ill-posed problems (start inside an obstacle, ...) are file errors
         try:
             scenario.problem(spec.name)
@@ -331,20 +378,41 @@ class _Parser:
     def pose(self, value: Any, field: str) -> npt.NDArray[np.float64] | None:
         return None if value is None else self.vector(value, field, 3)
 
-    def obstacles(self, value: Any) -> tuple[CircleObstacle, ...]:
+    def obstacles(self, value: Any) -> tuple[WorldObstacle, ...]:
         if not isinstance(value, list):
             raise self.error('obstacles', f'must be a list, got {value!r}')
         out = []
         for i, item in enumerate(value):
             field = f'obstacles[{i}]'
-            item = self.mapping(item, field, {'x', 'y', 'radius'}, {'vx', 'vy'})
-            out.append(CircleObstacle(self.number(item['x'], f'{field}.x'),
-                                      self.number(item['y'], f'{field}.y'),
-                                      self.number(item['radius'], f'{field}.radius',
-                                                  positive=True),
-                                      self.number(item.get('vx', 0.0), f'{field}.vx'),
-                                      self.number(item.get('vy', 0.0), f'{field}.vy')))
+            item = self.mapping(item, field, *_OBSTACLE)
+            circle = CircleObstacle(self.number(item['x'], f'{field}.x'),
+                                    self.number(item['y'], f'{field}.y'),
+                                    self.number(item['radius'], f'{field}.radius',
+                                                positive=True),
+                                    self.number(item.get('vx', 0.0), f'{field}.vx'),
+                                    self.number(item.get('vy', 0.0), f'{field}.vy'))
+            known = item.get('known', True)
+            if not isinstance(known, bool):
+                raise self.error(f'{field}.known', f'must be true or false, got {known!r}')
+            appear_at = None
+            if 'appear_at' in item:
+                appear_at = self.number(item['appear_at'], f'{field}.appear_at', minimum=0.0)
+                if known:
+                    raise self.error(f'{field}.appear_at', 'only an unannounced obstacle '
+                                     '(known: false) can appear later; announce a known one '
+                                     'on wmr/obstacles at its time instead')
+            out.append(WorldObstacle(circle, known, appear_at))
         return tuple(out)
+
+    def perception(self, value: Any, world: tuple[WorldObstacle, ...]) -> tuple[bool, dict]:
+        value = self.mapping(value if value is not None else {}, 'perception', set(),
+                             {'tracker', 'tracker_parameters'})
+        tracker = value.get('tracker', any(not w.known for w in world))
+        if not isinstance(tracker, bool):
+            raise self.error('perception.tracker', f'must be true or false, got {tracker!r}')
+        params = self.passthrough(value.get('tracker_parameters', {}),
+                                  'perception.tracker_parameters')
+        return tracker, params
 
     def limits(self, value: Any) -> ActuatorLimits:
         names = ('v_min', 'v_max', 'omega_min', 'omega_max')

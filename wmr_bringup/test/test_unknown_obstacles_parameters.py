@@ -1,0 +1,139 @@
+"""Unannounced obstacles (issue 25 item 2): who gets which obstacles, and the bad input.
+
+ROS-free: the scenario loader, the runner's parameter split and the planner's defaults read
+from the same file (what planner_node reads at start-up).
+"""
+
+import pathlib
+
+import pytest
+
+from wmr_bringup.run_parameters import load, robot_runs, RUN_TOPICS
+from wmr_planner.node_config import load_defaults
+from wmr_planner.scenario import load_scenario, ScenarioError
+
+SHIPPED = (pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
+           / 'unknown_obstacles.yaml')
+
+HEAD = ('name: t\n'
+        'reference: {type: line, start: [0, 0], heading: 0.0, speed: 0.5, duration: 20.0}\n')
+MIXED = (HEAD + 'obstacles:\n'
+         '  - {x: 3.0, y: 0.5, radius: 0.3}\n'
+         '  - {x: 5.0, y: 0.0, radius: 0.4, known: false}\n'
+         '  - {x: 7.0, y: -2.0, radius: 0.2, vy: 0.1, known: false}\n')
+
+
+def _write(tmp_path, text, name='s.yaml'):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_unknown_obstacles_reach_the_simulator_only(tmp_path):
+    path = _write(tmp_path, MIXED)
+    scenario, _ = load(path, None, 3.0)
+    # The planner's world: the known obstacle only (also what planner_node reads from the file).
+    assert [(o.x, o.y) for o in scenario.obstacles] == [(3.0, 0.5)]
+    defaults, _ = load_defaults(str(path), '', '')
+    assert defaults['obstacles'] == [3.0, 0.5, 0.3]
+    assert 'obstacle_velocities' not in defaults     # the moving one is unknown
+    # The simulator's world: all three, in file order, with the moving one's velocity.
+    assert [(w.obstacle.x, w.known, w.appear_at) for w in scenario.world_obstacles] == [
+        (3.0, True, None), (5.0, False, None), (7.0, False, None)]
+    run, = robot_runs(scenario, path, tmp_path / 'out', False, 1.0)
+    assert run.sim_params['obstacles'] == [3.0, 0.5, 0.3, 5.0, 0.0, 0.4, 7.0, -2.0, 0.2]
+    assert run.obstacle_velocities == [0.0, 0.0, 0.0, 0.0, 0.0, 0.1]
+    # The controller is told no obstacle by the runner (it gets the planner's, on its plan).
+    assert 'obstacles' not in run.controller_params
+    assert not any('obstacle' in key for key in run.planner_params)
+    # Perception is on by default with an unknown obstacle: the tracker and the sim's LiDAR.
+    assert scenario.tracker
+    assert run.tracker_params == {'planning_frame': 'odom'}
+    assert run.sim_params['publish_scan'] is True
+    assert {'scan', 'wmr/perceived_obstacles'} <= set(RUN_TOPICS)
+
+
+def test_without_unknown_obstacles_nothing_changes(tmp_path):
+    path = _write(tmp_path, HEAD + 'obstacles:\n  - {x: 3.0, y: 0.5, radius: 0.3}\n')
+    scenario, _ = load(path, None, 3.0)
+    run, = robot_runs(scenario, path, tmp_path / 'out', True, 1.0)
+    assert not scenario.tracker and run.tracker_params is None
+    assert 'publish_scan' not in run.sim_params
+    assert run.sim_params['obstacles'] == [3.0, 0.5, 0.3]
+
+
+def test_perception_can_be_asked_for_or_turned_off(tmp_path):
+    on = _write(tmp_path, HEAD + 'perception: {tracker: true, tracker_parameters: '
+                '{min_hits: 3}}\nsim: {scan_noise_std: 0.02}\n', 'on.yaml')
+    scenario, _ = load(on, None, 3.0)
+    run, = robot_runs(scenario, on, tmp_path / 'out', True, 1.0)
+    assert run.tracker_params == {'planning_frame': 'odom', 'min_hits': 3,
+                                  'noise_std': 0.02, 'use_sim_time': True}
+    off = _write(tmp_path, MIXED + 'perception: {tracker: false}\n', 'off.yaml')
+    scenario, _ = load(off, None, 3.0)
+    run, = robot_runs(scenario, off, tmp_path / 'out', False, 1.0)
+    assert run.tracker_params is None and 'publish_scan' not in run.sim_params
+    assert len(run.sim_params['obstacles']) == 9      # blind, but the world is the same
+
+
+@pytest.mark.parametrize('entry, field, words', [
+    ('{x: 5.0, y: 0.0, radius: 0.4, known: "no"}', 'obstacles[0].known',
+     "must be true or false, got 'no'"),
+    ('{x: 5.0, y: 0.0, radius: 0.4, known: 0}', 'obstacles[0].known',
+     'must be true or false, got 0'),
+    ('{x: 5.0, y: 0.0, radius: 0.4, known: false, appear_at: -1.0}',
+     'obstacles[0].appear_at', 'must be >= 0, got -1'),
+    ('{x: 5.0, y: 0.0, radius: 0.4, known: false, appear_at: .nan}',
+     'obstacles[0].appear_at', 'must be finite'),
+    ('{x: 5.0, y: 0.0, radius: 0.4, appear_at: 3.0}', 'obstacles[0].appear_at',
+     'only an unannounced obstacle (known: false) can appear later'),
+    ('{x: 5.0, y: 0.0, radius: 0.4, knwon: false}', 'obstacles[0]',
+     "unknown field(s) ['knwon']"),
+])
+def test_bad_obstacle_keys_are_one_line_errors_naming_file_and_field(tmp_path, entry, field,
+                                                                     words):
+    path = _write(tmp_path, HEAD + f'obstacles:\n  - {entry}\n')
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert info.value.field == field and info.value.path == str(path)
+    assert words in str(info.value) and '\n' not in str(info.value)
+    # The runner's message has the line too.
+    with pytest.raises(ScenarioError) as info:
+        load(path, None, 3.0)
+    assert str(info.value).startswith(f'scenario {path}:4: {field}: ')
+
+
+def test_appear_at_is_parsed_but_refused_by_the_runner_until_the_sim_has_it(tmp_path):
+    path = _write(tmp_path, HEAD + 'obstacles:\n'
+                  '  - {x: 5.0, y: 0.0, radius: 0.4, known: false, appear_at: 2.5}\n')
+    assert load_scenario(path).world_obstacles[0].appear_at == 2.5
+    with pytest.raises(ScenarioError, match=r'obstacles\[0\]\.appear_at: not supported'):
+        load(path, None, 3.0)
+
+
+def test_bad_perception_input(tmp_path):
+    for text, field, words in [
+            ('perception: {tracker: yes please}\n', 'perception.tracker',
+             "must be true or false, got 'yes please'"),
+            ('perception: {trackers: true}\n', 'perception', "unknown field(s) ['trackers']"),
+            ('perception: {tracker_parameters: {min_hit: 3}}\n',
+             'perception.tracker_parameters.min_hit', "did you mean 'min_hits'?")]:
+        path = _write(tmp_path, HEAD + text)
+        with pytest.raises(ScenarioError) as info:
+            load(path, None, 3.0)
+        assert info.value.field == field and words in str(info.value), str(info.value)
+
+
+def test_the_shipped_scenario_is_three_unannounced_obstacles_one_crossing():
+    scenario = load_scenario(SHIPPED)
+    assert scenario.obstacles == () and scenario.tracker
+    world = scenario.world_obstacles
+    assert len(world) == 3 and not any(w.known for w in world)
+    moving = [w.obstacle for w in world if w.obstacle.vx or w.obstacle.vy]
+    assert len(moving) == 1
+    ref = scenario.reference
+    length = ref.speed * ref.duration
+    assert 10.0 <= length <= 16.0 and 0.4 <= ref.speed <= 0.5
+    # Crossing, never chasing: its velocity is across the line (+x), not along it.
+    o = moving[0]
+    assert abs(o.vx) < 1e-12 and o.vy != 0.0
