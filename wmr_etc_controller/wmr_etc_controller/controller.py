@@ -18,9 +18,16 @@ tick) and ``'kanayama'`` (the classical law of Kanayama et al., 1990, every tick
 always lie in U_c of eq. (6): the policy is inside by construction (tanh of eq. 22 with
 u_steady clipped into U_c) and the command is clipped once more as the last line of defence.
 
-At the end of the trajectory (t - t0 >= duration) the controller sends one zero command
-(reason ``'end'``) and stops; :meth:`EtcController.stop` sends a zero command (reason
-``'stop'``, e.g. stale odometry) and the next sample resumes (reason ``'resume'``).
+At the end of the trajectory (t - t0 >= duration) the controller drives on to its end pose
+(:mod:`~wmr_etc_controller.liveness`: a go-to-point law through the safety filter, sent by
+the same trigger) until the odometry is within ``goal_tolerance`` of it or
+``arrival_timeout`` has passed, then sends one zero command (reason ``'end'``) and stops;
+``ControllerStats.arrived`` says which. :meth:`EtcController.stop` sends a zero command
+(reason ``'stop'``, e.g. stale odometry) and the next sample resumes (reason ``'resume'``).
+At every tick stall detection (``liveness.StallDetector``) watches the odometry, the events
+and the filter; a stall is one event with reason ``'stall'``. Trigger events keep
+``min_inter_event_time`` after the previous event (``policy.py``); every event keeps the
+reason that caused it and says in ``infeasible`` whether the filter found no input.
 
 Where this implementation goes beyond docs/paper_readings.md (and why):
 

@@ -4,9 +4,14 @@ Subscribes ``odom`` (nav_msgs/Odometry) and the reference: ``wmr/trajectory``
 (wmr_interfaces/Trajectory, transient-local) or, with ``reference_source:=path``, ``plan``
 (nav_msgs/Path, transient-local) at ``nominal_speed``. At every odometry sample it runs one tick
 of :class:`~wmr_etc_controller.controller.EtcController` (trigger of eq. 25) and publishes
-``cmd_vel`` only at events (plus one zero command at the end of the trajectory, on a fault or
-at shutdown), each event on ``wmr/events`` (TriggerEvent), the critic on ``wmr/critic``
-(CriticState) and its state on ``wmr/controller_state`` (std_msgs/String, transient-local).
+``cmd_vel`` only at events (plus one zero command at the end, on a fault or at shutdown), each
+event on ``wmr/events`` (TriggerEvent: its reason, a stall included, and the filter's
+``infeasible`` flag), the critic on ``wmr/critic`` (CriticState) and its state on
+``wmr/controller_state`` (std_msgs/String, transient-local: ``waiting_for_reference``,
+``waiting_for_odometry``, ``tracking`` (also while it drives on to the end pose after the
+trajectory), ``fault: ...``, ``done``). At ``done`` the log says whether the robot arrived
+within ``goal_tolerance`` of the end pose (info) or not within ``arrival_timeout`` (error);
+the 'end' event's ``tracking_error`` is its offset from the end pose.
 With ``record_bag:=true`` events, critic, commands and state also go into an MCAP bag (rosbag2
 layout) written by :class:`wmr_bag.writer.BagWriter`, finalised on shutdown; by default under
 ``$ROS_HOME/wmr_controller_bags/`` (``~/.ros`` without ``ROS_HOME``, where ROS keeps its logs),
