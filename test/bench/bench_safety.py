@@ -32,9 +32,10 @@ planner refuses is excluded before its runs, and listed:
    on time (arrived no later than 3 s after the schedule), >= 90% median update reduction;
    the last line says which hold. ``--only-replan`` runs this part alone.
 
-Run time of the default (500 seeds, every part): about 25 min with one worker on the
-project's 2-core machine; the replanning part alone (``--only-replan``) about 9 min with one
-worker, 5 min with ``--workers 2`` (measured 2026-12-24, other work on the machine).
+Run time of the default (500 seeds, every part), one worker, on the project's 2-core machine
+with other work on it (load average 5-9, 2026-12-23): about 50 min (parts 1-5: 258 s at
+``--runs 50``, runs scale linearly; part 6: 713 s at 500 seeds). ``--workers 2`` halves it
+on an idle machine; ``--only-replan --runs 100`` takes about 2.5 min.
 """
 
 from __future__ import annotations
