@@ -2,15 +2,15 @@
 # and learns of them only through the robot's simulated LiDAR and obstacle_tracker
 # (perception is on because an obstacle is known: false). The line is 13.5 m along +x at
 # 0.45 m/s (30 s). The first two stand on the line (x = 3.5 and 7.5); the third crosses it
-# in +y at 0.15 m/s (from y = -3 at x = 10.5, on the line at t = 20 s, when the robot is near
-# x = 9): a crossing obstacle, never one that chases the robot.
+# in +y at 0.15 m/s (from y = -3.5 at x = 10.5, on the line at t = 23.3 s, when the reference is
+# there too): a crossing obstacle, never one that chases the robot.
 name: unknown_obstacles
 frame_id: odom
 reference: {type: line, start: [0.0, 0.0], heading: 0.0, speed: 0.45, duration: 30.0}
 obstacles:
   - {x: 3.5, y: 0.05, radius: 0.3, known: false}
   - {x: 7.5, y: -0.1, radius: 0.35, known: false}
-  - {x: 10.5, y: -3.0, radius: 0.25, vx: 0.0, vy: 0.15, known: false}
+  - {x: 10.5, y: -3.5, radius: 0.25, vx: 0.0, vy: 0.15, known: false}
 robot: {radius: 0.2, initial_pose: [0.0, 0.0, 0.0]}
 limits: {v_min: -0.2, v_max: 1.0, omega_min: -1.5, omega_max: 1.5}
 planner:
