@@ -6,12 +6,12 @@
   tested: the controller that received the trajectory before the stop keeps tracking and
   completes; the recorder captured the latched plan; and ``bag.py play`` re-offers it latched,
   so a late joiner of the replay (subscribed after the replay published) still gets it.
-- Odometry cut for 1 s (a relay in the test forwards the sim's odom to the controller, then
-  holds it): the controller stops the robot (zero command, reason 'stop'), then resumes
-  (reason 'resume') and completes.
+- Odometry cut (a relay in the test forwards the sim's odom to the controller, then holds
+  it until the controller has stopped the robot): the controller stops the robot (zero
+  command, reason 'stop'), then resumes (reason 'resume') and completes.
 - A flood of commands on cmd_vel from an outsider process (20 000 at up to 5000/s): the sim
-  stays real time (100 Hz odometry, no sample missing, never ahead of the wall clock, no
-  re-anchoring).
+  stays real time (100 Hz odometry on one grid: no time dropped, never ahead of the wall
+  clock, no re-anchoring).
 - A malformed scenario, a missing file, bad arguments: exit code 2, a message naming the
   field and the file, nothing started, a previous run's output untouched.
 - Ctrl-C (SIGINT) to run_scenario mid-run: exit 130, the bag finalised and readable, no
@@ -187,6 +187,12 @@ def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
 # -- (b) odometry cut for 1 s ----------------------------------------------------------------
 
 def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
+    """Odometry held back: the controller stops the robot, then resumes on the next sample.
+
+    Real time because the stop is the controller's odom_timeout on its clock (0.5 s without
+    a sample). The cut lasts until the stop has come and the sim has stood still for 0.5 s,
+    so no outcome depends on how fast the controller noticed.
+    """
     scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
     supervisor = Supervisor(tmp_path / 'logs')
     peer = Peer(rclpy_context)
@@ -217,15 +223,23 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
         peer.spin_for(1.5)
         _fail_on_exit(supervisor)
 
-        # Cut the odometry for 1 s.
+        # Cut the odometry until the controller has stopped the robot and the sim has then
+        # stood for 0.5 s (50 ground-truth samples): as long as that takes on the machine
+        # (about 1 s when idle), not a fixed second that a starved controller could use up.
         relay['on'] = False
         cut_at = time.time()
         last_forwarded = relay['forwarded'][-1][1]
-        peer.spin_for(1.0)
+
+        def stopped_and_held():
+            stops = [e for e in peer.messages('wmr/events') if e.reason == 'stop']
+            return bool(stops) and sum(
+                stamp(m.header) > stamp(stops[0].header) + 0.02
+                for m in peer.messages('sim/ground_truth')) >= 50
+        assert peer.spin_until(stopped_and_held, 60.0), peer.states()
         relay['on'] = True
         resumed_at = time.time()
         assert peer.spin_until(lambda: peer.states()[-1] == 'done',
-                               15.0), peer.states()
+                               60.0), peer.states()
         peer.spin_for(0.3)
         _fail_on_exit(supervisor)
     finally:
@@ -316,11 +330,11 @@ def test_command_flood_keeps_sim_real_time(rclpy_context, tmp_path):
     """An outsider floods cmd_vel at up to FLOOD_RATE: the sim keeps 100 Hz odometry.
 
     Real time because what it tests is the sim keeping wall-clock time while another process
-    competes for the CPU. What is asserted holds on a loaded machine too: every odometry
-    sample of the flood's span is there, 10 ms apart, none stamped ahead of the wall clock,
-    and the sim never re-anchored (it re-anchors when it falls 1 s behind the clock, so its
-    stamps cannot drift). How late the samples arrive is a benchmark (bench_sim.py,
-    section 4), printed here, not asserted.
+    competes for the CPU. What is asserted holds on a loaded machine too: the odometry over
+    the flood's span is on one 10 ms grid, none stamped ahead of the wall clock, and the sim
+    never re-anchored (it re-anchors when it falls 1 s behind the clock, so its stamps
+    cannot drift). How late the samples arrive, and how many this reader lost, is printed,
+    not asserted (a benchmark: bench_sim.py, section 4).
     """
     supervisor = Supervisor(tmp_path / 'logs')
     peer = Peer(rclpy_context)
@@ -360,10 +374,14 @@ def test_command_flood_keeps_sim_real_time(rclpy_context, tmp_path):
     assert int(sent) == FLOOD_COUNT
     rate = FLOOD_COUNT / float(duration)
     wall, stamps, x, v = (np.array(col) for col in zip(*odom))
-    # Every sample from before the flood to after it, 10 ms apart: none missing (the sim
-    # drops time only when it falls 1 s behind its clock, and then says so, below).
+    # From before the flood to after it, every sample on the 10 ms grid of the first: the
+    # sim never dropped time (it re-anchors at the clock when it falls 1 s behind, and then
+    # says so, below). This reader may lose samples when the flood starves this process
+    # (the sim's publisher keeps its last 10, as a base driver does): counted, not failed.
     assert stamps[0] < flood_start and stamps[-1] > flood_end
-    assert np.allclose(np.diff(stamps), 0.01, atol=1e-6)
+    ticks = (stamps - stamps[0]) / 0.01
+    assert np.all(np.diff(stamps) > 0) and np.allclose(ticks, np.round(ticks), atol=1e-3)
+    lost = int(round(ticks[-1])) + 1 - len(stamps)
     # No sample shows a state ahead of the wall clock (a step is run once its time has come).
     lag = wall - stamps
     assert np.all(lag >= 0.0), np.min(lag)
@@ -371,7 +389,8 @@ def test_command_flood_keeps_sim_real_time(rclpy_context, tmp_path):
     assert 'off the node clock' not in sim_log
     during = (stamps >= flood_start) & (stamps <= flood_end)
     print(f'flood {rate:.0f} commands/s for {float(duration):.2f} s; odometry arrived with lag '
-          f'p50 {1e3 * np.median(lag[during]):.1f} ms, max {1e3 * np.max(lag[during]):.1f} ms')
+          f'p50 {1e3 * np.median(lag[during]):.1f} ms, max {1e3 * np.max(lag[during]):.1f} ms; '
+          f'{lost} of {len(stamps) + lost} samples lost by this reader')
     # The commands were applied all along, and the kinematics hold (x advances at 0.3 m/s).
     moving = np.arange(len(v)) >= np.argmax(v > 0.0)
     assert np.all(v[moving] == pytest.approx(0.3))

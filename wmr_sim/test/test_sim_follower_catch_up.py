@@ -72,7 +72,10 @@ def test_follower_runs_the_steps_it_owes_after_a_late_clock(rclpy_context):
         stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in odom[before:]])
         x = np.array([m.pose.pose.position.x for m in odom[before:]])
         assert stamps[-1] >= t_ns - 10_000_000
-        assert np.all(np.diff(stamps) == 10_000_000)          # no gap over the jump
+        # No time dropped over the jump: the stamps stay on the 10 ms grid of the first (a
+        # reader may lose a sample of the burst, the sim's publisher keeping its last 10),
+        # and the robot moved on for the whole span, below.
+        assert np.all(np.diff(stamps) > 0) and np.all((stamps - stamps[0]) % 10_000_000 == 0)
         assert np.isclose(x[-1] - x[0], 0.5 * (stamps[-1] - stamps[0]) * 1e-9, rtol=1e-9)
     finally:
         executor.shutdown()

@@ -105,6 +105,17 @@ def harness(rclpy_context):
             h.close()
 
 
+def _on_grid(stamps, period_ns):
+    """Whether ``stamps`` increase and all lie on one grid of ``period_ns`` (one anchor).
+
+    The sim's odometry publisher keeps its last 10 samples (reliable, as a base driver): a
+    reader whose DDS threads are not scheduled for 10 periods loses the oldest, which is this
+    test process's scheduling, not the sim's. Dropped or re-anchored physics time shows as
+    stamps off the grid of the first (the node clock's anchor is where the clock was).
+    """
+    return bool(np.all(np.diff(stamps) > 0) and np.all((stamps - stamps[0]) % period_ns == 0))
+
+
 def _samples(msgs):
     """Stamps [ns], poses (N, 3) and twists (N, 2) of odometry messages."""
     stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in msgs])
@@ -163,40 +174,52 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
     assert h.spin_until(lambda: len(h.odom) - after >= 0.6 * per_second, timeout=30.0)
     stamps, poses, twists = _samples(h.odom)
 
-    assert np.all(np.diff(stamps) == every * dt_ns), 'odometry not at its exact period'
+    assert _on_grid(stamps, every * dt_ns), 'odometry not on its exact period grid'
+    contiguous = bool(np.all(np.diff(stamps) == every * dt_ns))
+    lost = round((stamps[-1] - stamps[0]) / (every * dt_ns)) + 1 - len(stamps)
+    print(f'{len(stamps)} samples, {lost} lost by the reader')
     runs = _groups(twists)
     assert [tw for tw, _ in runs] == [(0.0, 0.0), (0.6, 0.8), (1.0, -1.5)], runs
-    assert runs[2][1] * every * 0.005 > 0.6, 'the last good command was not kept after NaN'
-    assert len(h.odom) - runs[2][1] < after, 'the rejected commands came after the last run'
+    b_from = len(stamps) - runs[2][1]
+    assert (stamps[-1] - stamps[b_from]) * 1e-9 > 0.6, \
+        'the last good command was not kept after NaN'
+    assert b_from < after, 'the rejected commands came after the last run'
     assert np.allclose(poses[0], initial, atol=1e-12)
 
     # Chain: each sample is the exact arc from the previous one over the stamp difference.
-    # With odometry every 2 physics steps a command may start at the middle step: then one
-    # of the two splits must match exactly.
+    # Where the command changed between two samples it took effect at one of the physics
+    # steps between them (the middle step with odometry every 2 steps, any step of a
+    # stretch the reader lost): one of those splits must match exactly.
     for k in range(1, len(stamps)):
-        span = (stamps[k] - stamps[k - 1]) * 1e-9
-        if tuple(twists[k]) == tuple(twists[k - 1]) or every == 1:
+        steps = round((stamps[k] - stamps[k - 1]) / dt_ns)
+        span = steps * 0.005
+        if tuple(twists[k]) == tuple(twists[k - 1]) or steps == 1:
             expected = [step_exact(poses[k - 1], *twists[k], span)]
         else:
             expected = [step_exact(step_exact(poses[k - 1], *twists[k - 1], j * 0.005),
-                                   *twists[k], span - j * 0.005) for j in range(every)]
+                                   *twists[k], span - j * 0.005) for j in range(steps)]
         assert min(_pose_error(poses[k], e) for e in expected) < 1e-6, k
-    # Whole run from the initial pose: at rest, then A for its measured duration, then B.
-    if every == 1:
+    # Whole run from the initial pose: at rest, then A for its measured duration, then B
+    # (A's duration is its sample count where no sample of the reader's was lost).
+    if every == 1 and contiguous:
         t_a = runs[1][1] * 0.005
         t_b = (stamps[-1] - stamps[runs[0][1] - 1]) * 1e-9 - t_a
         final = step_exact(step_exact(initial, 0.6, 0.8, t_a), 1.0, -1.5, t_b)
         assert _pose_error(poses[-1], final) < 1e-6
     # Noise is off: odometry equals the ground truth at the same stamps. The two readers were
     # cleared together and the spin may end a few samples apart: every sample of the window
-    # both cover is in both.
+    # both cover is in both, unless one of the readers lost it (see _on_grid).
     assert h.spin_until(lambda: h.truth and conversions.ns_from_time(
         h.truth[-1].header.stamp) >= stamps[-1], timeout=30.0)
     t_stamps, t_poses, _ = _samples(h.truth)
     common, i, j = np.intersect1d(stamps, t_stamps, return_indices=True)
     both = stamps[(stamps >= max(stamps[0], t_stamps[0]))
                   & (stamps <= min(stamps[-1], t_stamps[-1]))]
-    assert common.size == both.size > len(stamps) - 20
+    period = every * dt_ns
+    assert _on_grid(t_stamps, period) and (t_stamps[0] - stamps[0]) % period == 0
+    assert len(stamps) // 2 < common.size <= both.size
+    if contiguous and np.all(np.diff(t_stamps) == period):
+        assert common.size == both.size
     assert np.array_equal(poses[i], t_poses[j])
     # Six bad commands, one throttled error line.
     err += capfd.readouterr().err
@@ -327,11 +350,16 @@ def test_sim_time_runs_on_its_own_clock_at_the_factor(rclpy_context):
         assert sim_now * 1e-9 <= 5.0 * (now - before)
         assert sim_now == round(steps * 0.005 * 1e9)                   # sim time is the steps
         print(f'x{(sims[-1] - sims[0]) / (walls[-1] - walls[0]):.2f} of wall time')
-        # A node on sim time follows the /clock the sim publishes.
+        # A node on sim time follows the /clock the sim publishes, and the odometry gets
+        # there too (its own subscriptions: they may be served later than this /clock one).
+        while time.monotonic() < deadline and not (
+                listener.get_clock().now().nanoseconds >= 9_900_000_000 and odom
+                and conversions.ns_from_time(odom[-1].header.stamp) >= 9_900_000_000):
+            executor.spin_once(timeout_sec=0.01)
         assert listener.get_clock().now().nanoseconds >= 9_900_000_000
         # Odometry is stamped in sim time at exactly 100 Hz of sim time.
         stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in odom])
-        assert np.all(np.diff(stamps) == 10_000_000) and stamps[-1] >= 9_900_000_000
+        assert _on_grid(stamps, 10_000_000) and stamps[-1] >= 9_900_000_000
     finally:
         executor.shutdown()
         listener.destroy_node()
@@ -363,7 +391,7 @@ def test_follows_an_external_clock_with_use_sim_time(harness):
     stamps, poses, twists = _samples(h.odom)
     assert stamps.size > 50
     assert stamps[-1] <= t_ns                                       # on the external clock
-    assert np.all(np.diff(stamps) == 10_000_000)
+    assert _on_grid(stamps, 10_000_000)
     moving = np.flatnonzero(twists[:, 0] == 0.5)
     assert moving.size > 50 and np.all(np.diff(moving) == 1)     # once applied, held
     for k in moving[1:]:
@@ -423,8 +451,8 @@ def test_command_flood_does_not_stall_the_physics(harness):
                         == (0.5, 0.0), timeout=30.0)
     stamps, _, _ = _samples(h.odom)
     assert sent == 20000
-    assert np.all(np.diff(stamps) == 10_000_000), 'the physics fell behind and re-anchored'
-    assert h.sim.lag_events == 0
+    assert _on_grid(stamps, 10_000_000), 'the physics fell behind and re-anchored'
+    assert h.sim.lag_events == 0 and h.sim.dropped_steps == 0
 
 
 def test_parameter_file_lists_the_defaults():
@@ -508,7 +536,7 @@ def test_a_stalled_physics_thread_catches_up_on_the_system_clock(harness):
     assert h.spin_until(lambda: conversions.ns_from_time(h.odom[-1].header.stamp)
                         >= stall_to + 300_000_000, timeout=30.0)
     stamps, poses, _ = _samples(h.odom)
-    assert np.all(np.diff(stamps) == 10_000_000), "the physics re-anchored: time was dropped"
+    assert _on_grid(stamps, 10_000_000), "the physics re-anchored: time was dropped"
     assert h.sim.dropped_steps == 0 and h.sim.lag_events == 0
     assert h.sim.late_events >= 1
     # Moving at 0.5 m/s throughout: x grows by 0.5 m/s over the stamps, stall included. The
