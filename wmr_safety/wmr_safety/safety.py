@@ -400,6 +400,8 @@ class SafetyFilter:
         self._lane_margin = self._margin(0.0, 0.0)
         self._lane_margin_slow = self._margin(0.0, 0.0, slow=True)
         self._lane_h0 = config.lane_half_width - config.look_ahead
+        self._lane_ends: tuple[tuple[float, float], ...] = ()
+        self._lane_cap_margins = (self._lane_margin, self._lane_margin_slow)
         # Constraint rows of the current tick, in (v, omega): a_v v + a_w omega >= b.
         self._rows: list[tuple[float, float, float, str]] = []
         self._slow_b: list[float] = []     # b of (S) with the slow box's margins
@@ -512,6 +514,16 @@ class SafetyFilter:
         rho = 1.0 / kappa if kappa > 0.0 else 0.0
         self._lane_margin = self._margin(kappa, rho)
         self._lane_margin_slow = self._margin(kappa, rho, slow=True)
+        # About the path's end points the lane is a half-disc (wmr_common.lane): there grad d
+        # turns at 1 / rho, 1 / (r_hw - l) at the kept set's edge.
+        self._lane_ends = ()
+        if self._lane is not None:
+            pts = self._lane.points
+            self._lane_ends = ((float(pts[0][0]), float(pts[0][1])),
+                               (float(pts[-1][0]), float(pts[-1][1])))
+            cap = max(kappa, 1.0 / self._lane_h0)
+            self._lane_cap_margins = (self._margin(cap, 1.0 / cap),
+                                      self._margin(cap, 1.0 / cap, slow=True))
         self._start_pending = True
         self.unsafe_start = False
         self._escape = None
@@ -571,6 +583,10 @@ class SafetyFilter:
             g_v = nx * co + ny * si
             g_w = l_ * (ny * co - nx * si)
             margin, margin_slow = self._lane_margin, self._lane_margin_slow
+            reach = cfg.lane_half_width + self._s * cfg.sampling_period + e_h
+            for ex, ey in self._lane_ends:
+                if abs(qx - ex) < reach and abs(qy - ey) < reach:
+                    margin, margin_slow = self._lane_cap_margins
             for sign in (-1.0, 1.0):            # h_left = h0 - d, h_right = h0 + d
                 h = self._lane_h0 + sign * d - e_h
                 name = 'lane left' if sign < 0.0 else 'lane right'
