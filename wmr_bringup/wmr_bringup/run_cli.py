@@ -50,9 +50,10 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
                              '127.0.0.1:PORT (default 8765; needs foxglove-sdk); layout: '
                              'bringup_scripts/foxglove/wmr_layout.json')
     parser.add_argument('--lockstep', action='store_true',
-                        help='sim time that advances only when the controller has finished '
-                             'each odometry sample (wmr/tick_ack): as fast as the nodes go, '
-                             'reproducible; one robot')
+                        help='sim time that advances only when every controller has '
+                             'finished each odometry sample (wmr/tick_ack) and its commands '
+                             'reached its sim: as fast as the nodes go, reproducible; any '
+                             'number of robots on the first sim\'s clock')
     parser.add_argument('--seed', type=int, default=None, metavar='S',
                         help="seed of every robot's simulator noise (robot k gets S + k; "
                              'default: the scenario\'s, else 0)')

@@ -483,13 +483,13 @@ def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
         sim_time = args.real_time_factor != 1.0 or lockstep
         runs = run_parameters.robot_runs(scenario, scenario_file, out, sim_time,
                                          1.0 if lockstep else args.real_time_factor)
-        if lockstep and len(runs) != 1:
-            print(f'run_scenario: --lockstep runs one robot (one clock, one controller to '
-                  f'wait for), the scenario gives {len(runs)}', file=sys.stderr)
-            return 2
         for k, run in enumerate(runs):
             if lockstep:
                 run.sim_params['lockstep'] = True
+                if k == 0 and len(runs) > 1:
+                    # One clock (the first sim's): it waits for every follower's robot.
+                    run.sim_params['lockstep_followers'] = ' '.join(
+                        r.namespace for r in runs[1:])
                 run.controller_params['lockstep'] = True
                 # A replan would have to hold the clock too (not yet): the plan made before
                 # the start is tracked to the end, so that runs repeat exactly.

@@ -1,8 +1,17 @@
-"""The simulator's side of lockstep (``run_scenario.py --lockstep``, issue 14).
+"""The simulator's side of lockstep (``run_scenario.py --lockstep``, issues 14 and 23).
 
 A mixin of :class:`wmr_sim.sim_node.SimNode`: the clock advances by one odometry period per
 acknowledged sample, so a run goes as fast as its nodes and repeats exactly. It uses the
 node's lock, publishers, odometry message and ``_run_steps``.
+
+N robots, one clock. The first robot's sim owns the clock (``publish_clock``); the others
+follow it (``use_sim_time``). Each sim runs the handshake with its own controller (its own
+``wmr/tick_ack`` and ``cmd_vel``). A follower that has its sample at ``S`` done reports it on
+``wmr/lockstep_done`` (``[S]``, latched) and steps its physics when ``/clock`` passes on; the
+clock owner advances (and publishes ``/clock``) only when its own sample ``S`` is done and every
+one of ``lockstep_followers`` has reported ``S`` done. So no robot moves on before every
+controller has answered and every robot's commands have arrived at its own sim, in separate
+processes and in one process alike (the reports are topics either way).
 """
 
 from __future__ import annotations
@@ -10,11 +19,19 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt64MultiArray
 
-__all__ = ['LockstepMixin']
+__all__ = ['LockstepMixin', 'DONE_TOPIC']
+
+#: Where a follower reports its samples done (relative: in its namespace).
+DONE_TOPIC = 'wmr/lockstep_done'
+_QUIET = SubscriptionEventCallbacks(use_default_callbacks=False)
+_LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class LockstepMixin:
@@ -25,8 +42,12 @@ class LockstepMixin:
     _settings: Any
     _odom_pub: Any
     _odom_msg: Any
+    _clock_pub: Any
+    _dt: float
+    create_publisher: Any
     create_subscription: Any
     create_timer: Any
+    resolve_topic_name: Any
     stamp_ns: Any
     _run_steps: Any
 
@@ -34,21 +55,51 @@ class LockstepMixin:
         """Lockstep: the clock advances by one odometry period per acknowledged sample.
 
         The controller acknowledges each odometry sample on ``wmr/tick_ack``
-        (std_msgs/UInt64MultiArray ``[stamp_ns, commands_sent, ready]``). The sim advances from
-        the sample at ``stamp_ns`` when the acknowledgement is ``ready`` (the controller has
-        its reference: planning holds the clock) and it has received ``commands_sent``
-        commands (DDS does not order topics), then publishes /clock and the next sample. A
-        sample that is not acknowledged within half a second of wall time is published again
-        (a discovery race at start-up); the controller acknowledges a repeat without
-        processing it again.
+        (std_msgs/UInt64MultiArray ``[stamp_ns, commands_sent, ready]``). The sample at
+        ``stamp_ns`` is done when the acknowledgement is ``ready`` (the controller has its
+        reference: planning holds the clock) and this sim has received ``commands_sent``
+        commands (DDS does not order topics). The clock owner then advances one odometry
+        period (publishing /clock and the next sample) once every follower reported the
+        same sample done; a follower reports it and steps on the next /clock. A sample that
+        is not acknowledged within half a second of wall time is published again (a discovery
+        race at start-up); the controller acknowledges a repeat without processing it again.
         """
         self._lockstep_commands = 0
         self._lockstep_ack: tuple[int, int] | None = None   # (commands, ready) of the sample
         self._lockstep_progress = time.monotonic()
         self._ack_sub = self.create_subscription(  # reliable; no QoS-event waitables
             UInt64MultiArray, 'wmr/tick_ack', self._on_tick_ack, QoSProfile(depth=10),
-            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
-        self._lockstep_timer = self.create_timer(0.5, self._on_lockstep_idle)
+            event_callbacks=_QUIET)
+        self._lockstep_owner = self._clock_pub is not None
+        # Followers' reports by resolved topic: the newest stamp each reported done.
+        self._followers_done: dict[str, int] = {}
+        self._done_subs = []
+        self._done_pub = None
+        self._done_msg = UInt64MultiArray(data=[0])
+        if self._lockstep_owner:
+            for name in self._settings.lockstep_followers:
+                done_topic = self.resolve_topic_name(f'{name.rstrip("/")}/{DONE_TOPIC}')
+                self._followers_done[done_topic] = -1
+                self._done_subs.append(self.create_subscription(
+                    UInt64MultiArray, done_topic,
+                    lambda msg, t=done_topic: self._on_follower_done(t, msg), _LATCHED,
+                    event_callbacks=_QUIET))
+            self._lockstep_timer = self.create_timer(0.5, self._on_lockstep_idle)
+        else:
+            self._done_pub = self.create_publisher(UInt64MultiArray, DONE_TOPIC, _LATCHED)
+            self._clock_sub = self.create_subscription(
+                ClockMsg, '/clock', self._on_lockstep_clock,
+                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+                event_callbacks=_QUIET)
+            # The node clock is the held sim time: the idle check runs on the wall clock.
+            self._lockstep_timer = self.create_timer(
+                0.5, self._on_lockstep_idle, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def lockstep_waiting_for(self) -> list[str]:
+        """Return the followers' report topics whose report of the current sample is missing."""
+        with self._lock:
+            now = self.stamp_ns()
+            return sorted(t for t, s in self._followers_done.items() if s < now)
 
     def _on_tick_ack(self, msg: UInt64MultiArray) -> None:
         if len(msg.data) < 3:
@@ -59,14 +110,48 @@ class LockstepMixin:
             self._lockstep_ack = (int(msg.data[1]), int(msg.data[2]))
             self._lockstep_advance()
 
+    def _on_follower_done(self, done_topic: str, msg: UInt64MultiArray) -> None:
+        if len(msg.data) < 1:
+            return
+        with self._lock:
+            stamp = int(msg.data[0])
+            if stamp > self._followers_done.get(done_topic, stamp):
+                self._followers_done[done_topic] = stamp
+                self._lockstep_advance()
+
     def _lockstep_advance(self) -> None:
-        """Advance one odometry period if the current sample is done (under the lock)."""
+        """Go on from the current sample if it is done (under the lock).
+
+        The clock owner advances one odometry period when every follower has reported the
+        sample done too; a follower reports it (and steps on the next /clock).
+        """
         ack = self._lockstep_ack
         if ack is None or not ack[1] or self._lockstep_commands < ack[0]:
             return
+        if not self._lockstep_owner:
+            self._lockstep_ack = None
+            self._lockstep_progress = time.monotonic()
+            self._done_msg.data = [self.stamp_ns()]
+            self._done_pub.publish(self._done_msg)
+            return
+        if self._followers_done:
+            now = self.stamp_ns()
+            if any(stamp < now for stamp in self._followers_done.values()):
+                return                          # a follower's robot is not done yet
         self._lockstep_ack = None
         self._lockstep_progress = time.monotonic()
         self._run_steps(self._settings.odom_every)
+
+    def _on_lockstep_clock(self, msg: ClockMsg) -> None:
+        """Follower: step the physics up to the clock owner's new time."""
+        target = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        with self._lock:
+            owed = round((target - self.stamp_ns()) / (self._dt * 1e9))
+            if owed <= 0:
+                return
+            self._lockstep_ack = None           # the clock went on: the sample was done
+            self._lockstep_progress = time.monotonic()
+            self._run_steps(owed)
 
     def _on_lockstep_idle(self) -> None:
         with self._lock:

@@ -37,7 +37,12 @@ PARAMETERS = (
           0.01, 1000.0, read_only=True),
     _Spec('lockstep', False, 'With publish_clock: advance from an odometry sample only after '
           'the controller acknowledged it on wmr/tick_ack and its commands arrived (as fast '
-          'as the nodes allow; real_time_factor is ignored) [bool]', read_only=True),
+          'as the nodes allow; real_time_factor is ignored), and every one of '
+          'lockstep_followers reported it done; with use_sim_time (a follower): report each '
+          'sample so done on wmr/lockstep_done and step on /clock [bool]', read_only=True),
+    _Spec('lockstep_followers', '', 'With lockstep and publish_clock: namespaces of the '
+          'follower sims whose wmr/lockstep_done the clock waits for, separated by commas or '
+          'spaces [names]', read_only=True),
     _Spec('odom_frame_id', 'odom', 'Frame of the odometry and ground-truth poses and of the '
           'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
     _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
@@ -158,6 +163,8 @@ class NodeSettings:
     obstacles_stamp: float = 0.0
     other_robots: tuple[tuple[str, float], ...] = ()
     lockstep: bool = False
+    #: Lockstep clock owner: namespaces of the follower sims it waits for.
+    lockstep_followers: tuple[str, ...] = ()
     #: ``(map_frame_id, (x, y, yaw))`` of the static map -> odom transform, or None.
     map_to_odom: tuple[str, tuple[float, float, float]] | None = None
     #: The simulated LiDAR and its physics steps per scan, or None (no scan).
@@ -199,9 +206,15 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
     if factor != 1.0 and not publish_clock:
         raise _error('real_time_factor', factor, 'a factor other than 1 needs '
                      'publish_clock:=true (otherwise the sim follows its node clock)')
-    if bool(values.get('lockstep', False)) and not publish_clock:
+    lockstep = bool(values.get('lockstep', False))
+    if lockstep and not (publish_clock or use_sim_time):
         raise _error('lockstep', True, 'lockstep needs publish_clock:=true (the sim is the '
-                     'clock it holds)')
+                     'clock it holds) or use_sim_time:=true (a follower of that clock)')
+    followers = [n for n in str(values.get('lockstep_followers', '')).replace(',', ' ').split()
+                 if n]
+    if followers and not (lockstep and publish_clock):
+        raise _error('lockstep_followers', values['lockstep_followers'], 'only the clock of a '
+                     'lockstep run waits for followers (lockstep:=true, publish_clock:=true)')
     if publish_clock and use_sim_time:
         raise ParameterError("invalid parameters 'publish_clock' = True with 'use_sim_time' "
                              '= True: the sim cannot both publish /clock and follow it; '
@@ -271,7 +284,7 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         obstacle_velocities=tuple(zip(velocities[0::2], velocities[1::2])),
         obstacles_stamp=float(values['obstacles_stamp']),
         other_robots=tuple(zip(others, radii)),
-        lockstep=bool(values.get('lockstep', False)),
+        lockstep=lockstep, lockstep_followers=tuple(followers),
         map_to_odom=((str(values['map_frame_id']),
                       (float(map_to_odom[0]), float(map_to_odom[1]), float(map_to_odom[2])))
                      if values['publish_map_to_odom'] else None),

@@ -1,0 +1,131 @@
+"""System tests: lockstep with several robots on one clock (issue 23 item 2).
+
+``run_scenario.py --lockstep`` with a multi-robot scenario: the first robot's sim owns the
+clock, the others follow it, and the clock advances only when every robot's controller has
+acknowledged the sample and every robot's commands have reached its own sim. Judged from the
+bags alone, read with rosbags (``system_support.read_bag``), not the project's bag code:
+
+- crossing_lanes.yaml, one seed, run twice (once as processes, once ``--single-process``):
+  the bags are identical message for message on the common stamps (``odom``, ``cmd_vel``,
+  ``wmr/events``, ``sim/ground_truth`` of both robots; the recorder's log times differ), and
+  every robot's samples carry the same stamps (one clock, no robot ahead).
+- meeting_robots.yaml in lockstep: both robots arrive at their plans' ends, never closer than
+  the two discs, and pass each other on the same sides as at real time (robot2 swerves to
+  +x and crosses robot1's line ahead of it: a real-time run, checked by hand, passed so too).
+
+Lockstep, not real time: the outcome does not depend on how the machine is loaded.
+"""
+
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from system_support import (domain_environ, read_bag, run_scenario,  # noqa: E402, I100
+                            SCENARIOS, stamp)
+
+ROBOTS = ('/robot1', '/robot2')
+COMPARED = ('odom', 'sim/ground_truth', 'wmr/events', 'cmd_vel')
+
+
+def _run(tmp_path: pathlib.Path, scenario: str, name: str, *extra: str) -> dict:
+    out = tmp_path / name
+    with domain_environ() as (_, env):
+        code, proc = run_scenario([str(SCENARIOS / scenario), '--out', str(out), '--lockstep',
+                                   *extra], env, timeout=240.0)
+    print(f'{scenario} {" ".join(extra)}: run_scenario took {proc.wall:.1f} s wall')
+    assert code == 0, proc.output
+    return read_bag(out / 'bag')
+
+
+def _values(msg: object) -> object:
+    """A message as nested plain values (arrays as lists), for an exact comparison."""
+    if hasattr(msg, '__dataclass_fields__'):
+        return {f: _values(getattr(msg, f)) for f in msg.__dataclass_fields__}
+    if hasattr(msg, 'tolist'):
+        return msg.tolist()
+    if isinstance(msg, (list, tuple)):
+        return [_values(m) for m in msg]
+    return msg
+
+
+def _by_stamp(rows: list) -> dict[int, object]:
+    """Messages by header stamp [ns]; a sample published again (lockstep's repeat) once."""
+    out: dict[int, object] = {}
+    for _, msg in rows:
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        value = _values(msg)
+        assert out.setdefault(key, value) == value, f'two different messages at stamp {key}'
+    return out
+
+
+def _truth(bag: dict, ns: str) -> tuple[np.ndarray, np.ndarray]:
+    rows = bag[f'{ns}/sim/ground_truth']
+    t = np.array([stamp(m.header) for _, m in rows])
+    p = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for _, m in rows])
+    order = np.argsort(t, kind='stable')
+    return t[order], p[order]
+
+
+def test_crossing_lanes_in_lockstep_repeats_message_for_message(tmp_path):
+    first = _run(tmp_path, 'crossing_lanes.yaml', 'processes', '--seed', '7')
+    second = _run(tmp_path, 'crossing_lanes.yaml', 'single', '--seed', '7',
+                  '--single-process')
+    for ns in ROBOTS:
+        for name in COMPARED:
+            topic = f'{ns}/{name}'
+            if name == 'cmd_vel':        # Twist: no stamp; one per event, in order
+                a = [_values(m) for _, m in first[topic]]
+                b = [_values(m) for _, m in second[topic]]
+                assert len(a) > 10 and a == b, topic
+                assert len(a) == len(first[f'{ns}/wmr/events'])
+                continue
+            a, b = _by_stamp(first[topic]), _by_stamp(second[topic])
+            common = sorted(set(a) & set(b))
+            # The whole 20 s trajectory at 100 Hz at least (the bag's ends may differ).
+            assert len(common) >= 2000 if name != 'wmr/events' else len(common) > 10, topic
+            different = [s for s in common if a[s] != b[s]]
+            assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
+                                  f'first at {different[0] * 1e-9:.3f} s'
+            if name == 'wmr/events':
+                assert set(a) == set(b), topic
+    # One clock: both robots' samples at the same stamps over the tracking.
+    stamps = [set(_by_stamp(first[f'{ns}/odom'])) for ns in ROBOTS]
+    shared = stamps[0] & stamps[1]
+    assert len(shared) >= 2000 and len(stamps[0] ^ stamps[1]) <= 2, \
+        sorted(stamps[0] ^ stamps[1])[:10]
+    for ns in ROBOTS:       # the trajectories were tracked to their ends
+        _, traj = first[f'{ns}/wmr/trajectory'][-1]
+        _, p = _truth(first, ns)
+        assert math.hypot(p[-1, 0] - traj.x[-1], p[-1, 1] - traj.y[-1]) < 0.05
+
+
+def test_meeting_robots_in_lockstep_arrive_and_pass_as_at_real_time(tmp_path):
+    bag = _run(tmp_path, 'meeting_robots.yaml', 'meeting', '--seed', '3')
+    truths = {ns: _truth(bag, ns) for ns in ROBOTS}
+    for ns in ROBOTS:
+        _, traj = bag[f'{ns}/wmr/trajectory'][-1]
+        _, p = truths[ns]
+        goal = math.hypot(p[-1, 0] - traj.x[-1], p[-1, 1] - traj.y[-1])
+        assert goal < 0.05, f'{ns} ended {goal:.3f} m from its plan end'
+        assert [m.data for _, m in bag[f'{ns}/wmr/controller_state']][-1] == 'done'
+    (t1, p1), (t2, p2) = truths['/robot1'], truths['/robot2']
+    # One clock: robot2's samples at robot1's stamps, no interpolation needed.
+    common, i1, i2 = np.intersect1d(np.round(t1 * 1e9), np.round(t2 * 1e9),
+                                    return_indices=True)
+    assert len(common) >= 2000
+    d = p2[i2] - p1[i1]
+    apart = np.hypot(d[:, 0], d[:, 1])
+    assert apart.min() > 0.4, f'robot discs overlap ({apart.min():.3f} m apart)'
+    # Sides. robot1 runs along +x on y = 0, robot2 along +y near x = 5 and swerves to +x:
+    # it crosses y = 0 ahead of robot1 (robot1 not yet at robot2's x), and at the closest
+    # approach robot2 is ahead of robot1 (+x) and to its left (+y). So at real time too
+    # (checked by hand: crossing at robot1 x 4.66 m, robot2 x 5.21 m; closest 0.50 m at
+    # (+0.39, +0.32) m; lockstep: 4.67 m, 5.21 m, 0.50 m at (+0.46, +0.20) m).
+    k = int(np.argmax(p2[i2, 1] >= 0.0))
+    assert p2[i2[k], 1] >= 0.0 and p2[i2[k], 0] > p1[i1[k], 0] + 0.3, (p1[i1[k]], p2[i2[k]])
+    closest = int(np.argmin(apart))
+    assert d[closest, 0] > 0.0 and d[closest, 1] > 0.0, d[closest]
