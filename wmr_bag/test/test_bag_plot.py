@@ -188,9 +188,11 @@ def test_summary_matches_independent_figures(recorded_run):
     assert summary['events_by_reason'] == {'first': 1, 'end': 1, 'trigger': len(events) - 2}
     assert summary['max_inter_event_time'] == pytest.approx(
         max(np.diff([tau[k] for k in event_ticks])))
-    gaps = np.diff([tau[k] for k in event_ticks])
+    # The Zeno figures are over trigger events (the first and the end event are exempt).
+    gaps = np.diff([tau[k] for k in event_ticks])[:-1]
     assert summary['min_inter_event_time'] == pytest.approx(min(gaps))
-    assert summary['one_tick_intervals'] == int(np.sum(np.diff(event_ticks) == 1))
+    assert summary['one_tick_intervals'] == int(np.sum(np.diff(event_ticks)[:-1] == 1))
+    assert summary['exempt_one_tick_intervals'] == int(np.diff(event_ticks)[-1] == 1)
     assert summarize(load_run(bag, '/robot1'), lane_half_width=0.25)['lane_half_width'] == 0.25
 
 

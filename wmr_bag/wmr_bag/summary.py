@@ -518,6 +518,11 @@ def stamp_gaps(stamps: FloatArray, label: str, ticks: float = 2.0) -> list[str]:
     return lines
 
 
+#: Reasons of the events the trigger (eq. 25) fires, which keep min_inter_event_time (the
+#: controller's records.REASON_CLASS; wmr_bag cannot import the controller).
+TRIGGER_REASONS = frozenset({'trigger', 'max_interval'})
+
+
 def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, Any]:
     """Return the summary figures of a run (JSON-friendly; None where not available)."""
     tau, error = tracking_errors(run)
@@ -533,9 +538,16 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         if inside:
             reasons[reason] = reasons.get(reason, 0) + 1
     dt = run.event_dt[in_window][1:] if events > 1 else np.zeros(0)
-    # Zeno check: intervals of one odometry tick (the trigger cannot fire faster).
+    # Zeno check (issue 26): the controller holds min_inter_event_time for trigger events
+    # only; events of the exempt reasons (first, safety, stall, stop, resume, replan, end)
+    # may follow one tick apart, and are counted apart.
+    window_reasons = [r for r, inside in zip(run.event_reason, in_window) if inside][1:]
+    is_trigger = np.array([r in TRIGGER_REASONS for r in window_reasons], dtype=bool)
+    trigger_dt = dt[is_trigger] if dt.size else dt
     tick = float(np.median(np.diff(run.odom_t))) if run.odom_t.size > 1 else None
-    one_tick = int(np.count_nonzero(dt <= 1.5 * tick)) if tick and dt.size else 0
+    one_tick = int(np.count_nonzero(trigger_dt <= 1.5 * tick)) if tick and dt.size else 0
+    exempt_one_tick = (int(np.count_nonzero(dt[~is_trigger] <= 1.5 * tick))
+                       if tick and dt.size else 0)
     width = lane_half_width if lane_half_width is not None else inferred
     found, truths = findings(run)
     summary = {
@@ -561,8 +573,9 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         'bag_duration': run.bag_duration,
         'mean_inter_event_time': float(dt.mean()) if dt.size else None,
         'max_inter_event_time': float(dt.max()) if dt.size else None,
-        'min_inter_event_time': float(dt.min()) if dt.size else None,
-        'one_tick_intervals': one_tick if dt.size else None,
+        'min_inter_event_time': float(trigger_dt.min()) if trigger_dt.size else None,
+        'one_tick_intervals': one_tick if trigger_dt.size else None,
+        'exempt_one_tick_intervals': exempt_one_tick if dt.size else None,
         'lane_half_width': lane_half_width if lane_half_width is not None else inferred,
         'lane_half_width_source': ('given' if lane_half_width is not None
                                    else 'inferred' if inferred is not None else None),

@@ -17,9 +17,13 @@ float64 inter_event_time
 float64 mismatch
 # Trigger threshold sqrt(max(gamma^2, |e_u_hat*|^2)) at the event, same unit as mismatch.
 float64 threshold
-# Why it fired: "first", "trigger" (eq. 25), "max_interval" (the guard's longest
-# inter-event time), "stop" (end of trajectory or unsafe odometry), "resume" or "replan"
-# (the switch to a replanned trajectory at its reference time).
+# Why it fired. Trigger events (at least min_inter_event_time after the previous event):
+# "trigger" (eq. 25), "max_interval" (the guard's longest inter-event time). Exempt events:
+# "first", "safety" (the filter changed the held command), "stall" (no progress, chatter or
+# a long filter hold, from odometry), "stop" (unsafe odometry), "resume", "replan" (the
+# switch to a replanned trajectory at its reference time), "end" (arrived within
+# goal_tolerance of the end pose, or arrival_timeout ran out). Bags before 2026-12-23 may
+# hold "infeasible", now the flag below.
 string reason
 
 # Tracking error e = zeta - zeta'_d at the event: x [m], y [m], heading wrapped to (-pi, pi] [rad].
