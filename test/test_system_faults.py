@@ -230,11 +230,25 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
         cut_at = time.time()
         last_forwarded = relay['forwarded'][-1][1]
 
+        # Incremental (each call looks at the new messages only): a predicate that rescans
+        # every message each spin slows this process, the relay, down until it relays stale
+        # odometry.
+        held = {'stop': None, 'events': 0, 'truth': 0, 'count': 0}
+
         def stopped_and_held():
-            stops = [e for e in peer.messages('wmr/events') if e.reason == 'stop']
-            return bool(stops) and sum(
-                stamp(m.header) > stamp(stops[0].header) + 0.02
-                for m in peer.messages('sim/ground_truth')) >= 50
+            events, truth = peer.received['wmr/events'], peer.received['sim/ground_truth']
+            if held['stop'] is None:
+                for _, e in events[held['events']:]:
+                    if e.reason == 'stop':
+                        held['stop'] = stamp(e.header)
+                        break
+                held['events'] = len(events)
+                if held['stop'] is None:
+                    return False
+            for _, m in truth[held['truth']:]:
+                held['count'] += stamp(m.header) > held['stop'] + 0.02
+            held['truth'] = len(truth)
+            return held['count'] >= 50
         assert peer.spin_until(stopped_and_held, 60.0), peer.states()
         relay['on'] = True
         resumed_at = time.time()
@@ -256,13 +270,17 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     assert cut_at < t_stop < resumed_at
     assert stamp(stop.header) - last_forwarded >= 0.5 - 1e-6
     assert (stop.v, stop.omega) == (0.0, 0.0)
-    # The resume came at the first relayed samples after the cut, with a driving command.
-    # An event's time is its sample's stamp minus t0 and its header carries that stamp (a
-    # stop, with no sample, is stamped when sent: later), so t0 = min(stamp - time) and the
-    # resume sample's stamp is min(stamp - time) + resume.time.
+    # The resume came at the first relayed samples after the cut, on one of them, with a
+    # driving command. An event's time is its sample's stamp minus t0 and its header carries
+    # that stamp (a stop, with no sample, is stamped when sent: later), so t0 = min(stamp -
+    # time) and the resume sample's stamp is min(stamp - time) + resume.time (to 0.1 ms:
+    # event times are float32; samples are 10 ms apart).
     t0_bound = min(stamp(e.header) - e.time for _, e in events)
-    first_after = min(s for w, s in relay['forwarded'] if w >= resumed_at)
-    assert t0_bound + resume.time - first_after < 0.05
+    after_cut = [s for w, s in relay['forwarded'] if w >= resumed_at]
+    resumed_on = t0_bound + resume.time
+    print(f'resumed on the sample {resumed_on - min(after_cut):.3f} s after the first relayed')
+    assert min(abs(resumed_on - s) for s in after_cut) < 1e-4, 'resumed on no fresh sample'
+    assert resumed_on - min(after_cut) < 0.05
     assert t_resume >= resumed_at and resume.v > 0.1
     # Commands only at events: one zero command for the stop, then driving again.
     commands = [(c.linear.x, c.angular.z) for c in peer.messages('cmd_vel')]
