@@ -115,8 +115,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 from typing import Sequence
+
+import numpy as np
 
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits
@@ -828,10 +831,15 @@ class SafetyFilter:
             sol = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range())
             if sol is not None and (free is None or sol[0] > free[0]):
                 free = sol
-            if held is not None:
-                sol = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range(), held)
-                if sol is not None and (kept is None or sol[0] > kept[0]):
-                    kept = sol
+            if held is None:
+                continue
+            restricted: tuple[float, float, float] | None = sol
+            if sol is None or sol[1] * held[0] < 0.0 or sol[2] * held[1] < 0.0:
+                # The free optimum is not on the held side: solve on that side.
+                restricted = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range(),
+                                        held)
+            if restricted is not None and (kept is None or restricted[0] > kept[0]):
+                kept = restricted
         if kept is not None and free is not None and (
                 kept[0] >= free[0] - self.config.escape_hysteresis):
             return kept
@@ -840,6 +848,13 @@ class SafetyFilter:
     def _omega_range(self) -> tuple[float, float]:
         lim = self.config.limits
         return lim.omega_min, lim.omega_max
+
+
+@functools.lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``i < j`` of ``n`` lines (cached: the per-tick sizes repeat)."""
+    first, second = np.triu_indices(n, 1)
+    return first, second
 
 
 def max_min_lp(objective: Sequence[Row], hard: Sequence[Row], v_range: tuple[float, float],
@@ -852,8 +867,8 @@ def max_min_lp(objective: Sequence[Row], hard: Sequence[Row], v_range: tuple[flo
     omega >= 0`` (0: free). The optimum of the LP ``max t, g_i(u) >= t, u in P`` is a vertex:
     two of P's edges, one edge where two ``g`` are equal, or a point where three are equal,
     so enumerating those candidates (and, harmlessly, a few more feasible points: any two
-    equal-slack lines) is exact. Returns ``(value, v, omega)``, None if P is
-    empty.
+    equal-slack lines) is exact; vectorised with numpy. Returns ``(value, v, omega)``, None
+    if P is empty.
     """
     v_lo, v_hi = v_range
     w_lo, w_hi = w_range
@@ -867,20 +882,25 @@ def max_min_lp(objective: Sequence[Row], hard: Sequence[Row], v_range: tuple[flo
     # Equal-slack lines g_i - g_j = 0 as rows (o_i - o_j)^T u = c_i - c_j.
     diffs = [(oi[0] - oj[0], oi[1] - oj[1], oi[2] - oj[2])
              for i, oi in enumerate(objective) for oj in objective[i + 1:]]
-    candidates = []
-    edges = lines + diffs
-    for i, (a0, a1, b) in enumerate(edges):
-        for j in range(i + 1, len(edges)):
-            e0, e1, f = edges[j]
-            det = a0 * e1 - a1 * e0
-            if abs(det) < 1e-12:
-                continue
-            candidates.append(((b * e1 - a1 * f) / det, (a0 * f - b * e0) / det))
-    best = None
-    for v, w in candidates:
-        if any(a0 * v + a1 * w < b - 1e-9 for a0, a1, b in lines):
-            continue
-        value = min((o0 * v + o1 * w - c for o0, o1, c in objective), default=math.inf)
-        if best is None or value > best[0] + 1e-12:
-            best = (value, v, w)
-    return best
+    edges = np.array(lines + diffs, dtype=float)
+    first, second = _pairs(len(edges))
+    a0, a1, b = edges[first, 0], edges[first, 1], edges[first, 2]
+    e0, e1, f = edges[second, 0], edges[second, 1], edges[second, 2]
+    det = a0 * e1 - a1 * e0
+    ok = np.abs(det) >= 1e-12
+    det = np.where(ok, det, 1.0)
+    v = ((b * e1 - a1 * f) / det)[ok]
+    w = ((a0 * f - b * e0) / det)[ok]
+    rows = edges[:len(lines)]
+    feasible = np.all(rows[:, :1] * v + rows[:, 1:2] * w >= rows[:, 2:] - 1e-9, axis=0)
+    if not feasible.any():
+        return None
+    v, w = v[feasible], w[feasible]
+    if objective:
+        obj = np.array(objective, dtype=float)
+        values = np.min(obj[:, :1] * v + obj[:, 1:2] * w - obj[:, 2:], axis=0)
+    else:
+        values = np.full(len(v), math.inf)
+    # The first candidate within 1e-12 of the best (deterministic ties).
+    k = int(np.flatnonzero(values >= values.max() - 1e-12)[0])
+    return float(values[k]), float(v[k]), float(w[k])
