@@ -94,3 +94,23 @@ def test_history_is_bounded_and_late_messages_are_inserted_in_order():
     assert math.isclose(buf.lookup('odom', 'base_link', 2.875).x, 2.875)
     with pytest.raises(FrameError, match='not at 0.500 s'):
         buf.lookup('odom', 'base_link', 0.5)               # older than the history
+
+
+def test_a_transformed_trajectory_is_the_roll_out_of_the_same_controls():
+    """Rigid motions map solutions of eq. (1) to solutions: the roll-out is the oracle."""
+    from wmr_common.frames import transform_obstacle_rows, transform_trajectory
+    from wmr_common.unicycle import TimedTrajectory
+
+    controls = np.array([[0.5, 0.3], [0.4, -0.6], [0.6, 0.0]])
+    traj = TimedTrajectory.from_rollout([0.0, 1.0, 2.5, 3.0], [1.0, 2.0, 0.4], controls)
+    pose = Pose2D(-3.0, 1.5, 2.2)
+    moved = transform_trajectory(traj, pose)
+    start = pose.compose(Pose2D(*traj.states[0]))
+    rolled = TimedTrajectory.from_rollout(traj.t, [start.x, start.y, start.yaw], controls)
+    assert np.allclose(moved.states[:, :2], rolled.states[:, :2], atol=1e-12)
+    assert np.allclose(np.remainder(moved.states[:, 2] - rolled.states[:, 2] + np.pi,
+                                    2 * np.pi) - np.pi, 0.0, atol=1e-12)
+    rows = transform_obstacle_rows([[1.0, 0.0, 0.3, 0.2, 0.0]], pose)
+    assert rows[0, 2] == 0.3
+    assert np.allclose(rows[0, :2], pose.apply(np.array([1.0, 0.0])))
+    assert np.allclose(rows[0, 3:], [0.2 * math.cos(2.2), 0.2 * math.sin(2.2)])

@@ -22,8 +22,9 @@ import dataclasses
 import math
 
 import numpy as np
+import numpy.typing as npt
 
-from wmr_common.unicycle import FloatArray
+from wmr_common.unicycle import FloatArray, TimedTrajectory
 
 
 class FrameError(ValueError):
@@ -190,3 +191,32 @@ class FrameBuffer:
                        time: float | None = None) -> Pose2D:
         """Express a pose given in ``source`` in ``target``."""
         return self.lookup(target, source, time).compose(pose)
+
+
+def transform_trajectory(trajectory: TimedTrajectory, pose: Pose2D) -> TimedTrajectory:
+    """Express ``trajectory`` (given in frame S) in frame T, ``pose = T_T_S``.
+
+    A rigid motion maps solutions of eq. (1) to solutions with the same controls: positions
+    are mapped, headings turned by ``pose.yaw``; times and controls are unchanged.
+    """
+    states = np.array(trajectory.states, dtype=float, copy=True)
+    states[:, :2] = pose.apply(states[:, :2])
+    states[:, 2] = states[:, 2] + pose.yaw
+    return TimedTrajectory(np.asarray(trajectory.t, dtype=float), states,
+                           np.asarray(trajectory.controls, dtype=float))
+
+
+def transform_obstacle_rows(rows: npt.ArrayLike, pose: Pose2D) -> FloatArray:
+    """Express obstacle rows ``[x, y, R(, vx, vy)]`` of frame S in frame T (``T_T_S``).
+
+    Centres are mapped, velocities turned; radii are unchanged.
+    """
+    out = np.array(rows, dtype=float, copy=True)
+    if out.size == 0:
+        return out.reshape(0, max(out.shape[-1] if out.ndim == 2 else 3, 3))
+    out[:, :2] = pose.apply(out[:, :2])
+    if out.shape[1] >= 5:
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        vx, vy = out[:, 3].copy(), out[:, 4].copy()
+        out[:, 3], out[:, 4] = c * vx - s * vy, s * vx + c * vy
+    return out

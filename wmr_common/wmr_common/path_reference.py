@@ -68,7 +68,7 @@ def simplify_polyline(points: FloatArray, tolerance: float) -> FloatArray:
         off = rel - np.multiply.outer(s, seg)
         dist = np.hypot(off[:, 0], off[:, 1])
         k = int(np.argmax(dist))
-        if dist[k] > tolerance:
+        if dist[k] > tolerance + 1e-9:        # a cell's worth of deviation, rounded, is in
             mid = a + 1 + k
             keep[mid] = True
             stack.append((a, mid))

@@ -65,7 +65,7 @@ def _trajectory_msg(traj, t):
 class Robot:
     """The peer: clock, odometry of an exact unicycle, and what the controller sends."""
 
-    def __init__(self, context, controller):
+    def __init__(self, context, controller, stamped=None):
         self.node = rclpy.create_node('robot_peer', context=context)
         self.controller = controller
         self.clock_pub = self.node.create_publisher(Clock, '/clock', 10)
@@ -73,7 +73,13 @@ class Robot:
         self.traj_pub = self.node.create_publisher(Trajectory, 'wmr/trajectory', LATCHED)
         self.path_pub = self.node.create_publisher(Path, 'plan', LATCHED)
         self.cmds, self.events, self.critic, self.states = [], [], [], []
-        self.node.create_subscription(Twist, 'cmd_vel', self.cmds.append, RELIABLE)
+        if stamped is None:
+            self.node.create_subscription(Twist, 'cmd_vel', self.cmds.append, RELIABLE)
+        else:                       # TwistStamped commands: kept whole in ``stamped``
+            from geometry_msgs.msg import TwistStamped
+            self.node.create_subscription(
+                TwistStamped, 'cmd_vel', lambda m: (stamped.append(m), self.cmds.append(m.twist)),
+                RELIABLE)
         self.node.create_subscription(TriggerEvent, 'wmr/events', self.events.append, RELIABLE)
         self.node.create_subscription(CriticState, 'wmr/critic', self.critic.append, RELIABLE)
         self.node.create_subscription(String, 'wmr/controller_state',
@@ -581,3 +587,95 @@ def test_a_robot_that_cannot_move_gets_a_stall_event_and_a_done_without_arrival(
     assert math.hypot(end.tracking_error[0], end.tracking_error[1]) == pytest.approx(1.0)
     assert node.controller.stats.arrived is False
     assert not any(e.infeasible for e in robot.events)
+
+
+def _grid_path(frame, points):
+    """Return a NavFn-style nav_msgs/Path: poses on grid steps with identity orientations."""
+    path = Path()
+    path.header.frame_id = frame
+    for x, y in points:
+        pose = PoseStamped()
+        pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+        pose.pose.orientation.w = 1.0
+        path.poses.append(pose)
+    return path
+
+
+def test_a_nav2_plan_in_map_is_transformed_and_each_new_one_is_a_switch(rclpy_context,
+                                                                        tmp_path):
+    """Nav2's plan: volatile, frame map, identity orientations; republished while tracking."""
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    node = _make_node(rclpy_context, tmp_path, reference_source='path', nominal_speed=0.4,
+                      record_bag=False)
+    robot = Robot(rclpy_context, node)
+    robot.pose = np.array([0.0, 0.0, math.pi / 2])
+    nav2 = robot.node.create_publisher(Path, 'plan', QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE))          # planner_server's QoS
+    static = robot.node.create_publisher(TFMessage, 'tf_static', LATCHED)
+    try:
+        assert robot.spin_until(lambda: nav2.get_subscription_count() > 0
+                                and static.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0)
+        tf = TransformStamped()
+        tf.header.frame_id, tf.child_frame_id = 'map', 'odom'
+        tf.transform.translation.x, tf.transform.translation.y = 1.0, 0.5
+        tf.transform.rotation.w = 1.0
+        static.publish(TFMessage(transforms=[tf]))
+        assert robot.spin_until(lambda: 'map' in node.frames.frames)
+        # A zig-zag of grid cells along +y in map from the robot (odom (0, 0) is map (1, 0.5)).
+        cells = [(1.0 + 0.05 * ((k + 1) // 2 % 2), 0.5 + 0.05 * k) for k in range(40)]
+        nav2.publish(_grid_path('map', cells))
+        assert robot.spin_until(lambda: node.state == 'waiting_for_odometry')
+        for _ in range(150):
+            robot.tick()
+        traj = node.controller.trajectory
+        assert np.allclose(traj.states[0, :2], (0.0, 0.0), atol=1e-9)   # in odom
+        assert abs(traj.states[0, 2] - math.pi / 2) < 0.1               # from the geometry
+        first_events = len(robot.events)
+        # Republished from where the robot is (as Nav2 does): a switch, not a restart.
+        x, y = robot.pose[0] + 1.0, robot.pose[1] + 0.5
+        nav2.publish(_grid_path('map', [(x, y + 0.05 * k) for k in range(30)]))
+        for _ in range(50):
+            robot.tick()
+        reasons = [e.reason for e in robot.events[first_events:]]
+        assert 'replan' in reasons and 'first' not in reasons
+        assert [e.index for e in robot.events] == list(range(len(robot.events)))
+        # A path in a frame nobody transforms is refused; the reference in force is kept.
+        kept = node.controller.trajectory
+        nav2.publish(_grid_path('elsewhere', [(0.0, 0.0), (0.0, 1.0)]))
+        for _ in range(20):
+            robot.tick()
+        assert node.controller.trajectory is kept or np.array_equal(
+            node.controller.trajectory.states, kept.states)
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()
+
+
+def test_keepalive_resends_the_held_command_with_fresh_stamps(rclpy_context, tmp_path):
+    from geometry_msgs.msg import TwistStamped
+
+    node = _make_node(rclpy_context, tmp_path, keepalive_period=0.1, record_bag=False,
+                      enable_stamped_cmd_vel=True)
+    stamped: list[TwistStamped] = []
+    robot = Robot(rclpy_context, node, stamped)
+    try:
+        assert robot.spin_until(lambda: node._cmd_pub.get_subscription_count() > 0)
+        robot.traj_pub.publish(_trajectory_msg(line_reference(duration=4.0), robot.t))
+        assert robot.spin_until(lambda: node.state == 'waiting_for_odometry')
+        for _ in range(200):                          # 2 s of sim time: 20 keep-alive periods
+            robot.tick()
+        assert robot.spin_until(lambda: len(stamped) >= node.commands_published)
+    finally:
+        robot.executor.shutdown()
+        node.destroy_node()
+        robot.node.destroy_node()
+    assert node.keepalives_published >= 15
+    assert node.commands_published == node.events_published + node.keepalives_published
+    times = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in stamped]
+    assert all(b >= a for a, b in zip(times, times[1:]))   # each stamped when it was sent
+    # No gap between two messages is longer than the keep-alive period (plus one tick).
+    assert max(np.diff(times)) <= 0.1 + DT + 1e-9

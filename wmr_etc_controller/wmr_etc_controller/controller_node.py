@@ -2,8 +2,17 @@
 
 Subscribes ``odom`` (nav_msgs/Odometry) and the reference: ``wmr/trajectory``
 (wmr_interfaces/Trajectory, transient-local) or, with ``reference_source:=path``, ``plan``
-(nav_msgs/Path, transient-local) at ``nominal_speed``. At every odometry sample it runs one tick
-of :class:`~wmr_etc_controller.controller.EtcController` (trigger of eq. 25) and publishes
+(nav_msgs/Path, reliable and volatile, so that it matches Nav2's planner_server and a latched
+publisher alike) at ``nominal_speed``: any path, from its geometry
+(:mod:`wmr_common.path_reference`); a new path while tracking is a switch from where the robot
+is, like a replan, not a restart. Obstacles for the filter come from the trajectory, the
+``obstacles`` parameter, ``wmr/obstacles`` and ``wmr/perceived_obstacles`` (a tracker's),
+each kept apart. Every incoming ``frame_id`` other than ``planning_frame`` (the odometry's
+frame) is transformed with ``tf_static`` (and ``tf`` with ``use_tf``), or refused with one line
+naming the frames; an empty one is taken as the planning frame. With ``keepalive_period`` > 0
+the held command is re-sent with a fresh stamp at that period (not an event), for base
+watchdogs such as diff_drive_controller's ``cmd_vel_timeout``. At every odometry sample it
+runs one tick of :class:`~wmr_etc_controller.controller.EtcController` (eq. 25) and publishes
 ``cmd_vel`` only at events (plus one zero command at the end, on a fault or at shutdown), each
 event on ``wmr/events`` (TriggerEvent: its reason, a stall included, and the filter's
 ``infeasible`` flag), the critic on ``wmr/critic`` (CriticState) and its state on
@@ -47,10 +56,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from std_msgs.msg import String, UInt64MultiArray
+from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions as common_conv
 from wmr_common.conversions import (obstacle_rows_from_messages, obstacles_from_flat,
-                                    time_from_ns)
+                                    planar_transforms, time_from_ns)
+from wmr_common.frames import (FrameBuffer, FrameError, Pose2D, transform_obstacle_rows,
+                               transform_trajectory)
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import OdometryCdrError, pose_from_odometry_cdr
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
@@ -127,7 +139,13 @@ class ControllerNode(Node):
                               if self._params['lockstep'] else None)
         self._acked_stamp: int | None = None
 
-        self._frame_id = 'odom'
+        self._frame_id = str(self._params['planning_frame'])
+        if not self._frame_id.strip():
+            raise ParameterError("invalid parameter 'planning_frame' = '': allowed: a "
+                                 'non-empty frame name')
+        self.frames = FrameBuffer()
+        self._keepalives = 0
+        self._held_command: tuple[float, float] | None = None
         self._pending_trajectory = None
         self._last_receipt: float | None = None
         self._state = ''
@@ -148,14 +166,29 @@ class ControllerNode(Node):
         self._robot_radius = 0.0
         self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched,
                                  **quiet_sub)
+        self.create_subscription(
+            ObstacleArray, 'wmr/perceived_obstacles',
+            lambda m: self._on_obstacles(m, 'wmr/perceived_obstacles'), latched, **quiet_sub)
+        self.create_subscription(TFMessage, 'tf_static', lambda m: self._on_tf(m, True),
+                                 latched, **quiet_sub)
+        if self._params['use_tf']:
+            self.create_subscription(TFMessage, 'tf', lambda m: self._on_tf(m, False),
+                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                                     **quiet_sub)
         self._set_obstacles('parameter', self._parameter_obstacles())
         if self._params['reference_source'] == 'trajectory':
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched, **quiet_sub)
         else:
-            self.create_subscription(Path, 'plan', self._on_path, latched, **quiet_sub)
+            # Reliable and volatile: matches Nav2's planner_server (volatile, depth 1) and a
+            # latched publisher alike (issue 24); late joiners keep wmr/trajectory, latched.
+            self.create_subscription(Path, 'plan', self._on_path,
+                                     QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+                                     **quiet_sub)
         period = min(0.1, 0.5 * float(self._params['odom_timeout']))
         self._watchdog = self.create_timer(period, self._on_watchdog)
+        if self._params['keepalive_period'] > 0.0:
+            self.create_timer(float(self._params['keepalive_period']), self._on_keepalive)
         self._set_state('waiting_for_reference')
         self.get_logger().info(
             f"ready: mode {self.config.mode}, trigger {self.config.trigger_form}, learning "
@@ -172,8 +205,13 @@ class ControllerNode(Node):
 
     @property
     def commands_published(self) -> int:
-        """Commands published on cmd_vel so far."""
+        """Commands published on cmd_vel so far (keep-alive re-sends included)."""
         return self._commands
+
+    @property
+    def keepalives_published(self) -> int:
+        """Keep-alive re-sends of the held command on cmd_vel so far (not events)."""
+        return self._keepalives
 
     @property
     def events_published(self) -> int:
@@ -272,14 +310,8 @@ class ControllerNode(Node):
             self.get_logger().warning(f'stall: {self.controller.stats.last_stall} (reference '
                                       f'time {result.event.time:.2f} s)')
         if result.command is not None:
-            if self._stamped:
-                cmd = common_conv.twist_stamped(result.command, stamp,
-                                                str(self._params['base_frame_id']))
-            else:
-                cmd = common_conv.twist(result.command)
-            self._cmd_pub.publish(cmd)
-            self._commands += 1
-            self._record('cmd', cmd)
+            self._send_command(result.command, stamp)
+            self._held_command = (float(result.command[0]), float(result.command[1]))
         if result.event is not None:
             msg = conv.event_message(result.event, sample, self._frame_id)
             self._event_pub.publish(msg)
@@ -289,6 +321,41 @@ class ControllerNode(Node):
             msg = conv.critic_message(result.critic, sample, self._frame_id)
             self._critic_pub.publish(msg)
             self._record('critic', msg)
+
+    def _send_command(self, command: Any, stamp: Any) -> None:
+        if self._stamped:
+            cmd = common_conv.twist_stamped(command, stamp, str(self._params['base_frame_id']))
+        else:
+            cmd = common_conv.twist(command)
+        self._cmd_pub.publish(cmd)
+        self._commands += 1
+        self._record('cmd', cmd)
+
+    def _on_keepalive(self) -> None:
+        """Re-send the held command with a fresh stamp while tracking (not an event)."""
+        if self.controller.state == 'tracking' and self._held_command is not None:
+            self._send_command(self._held_command, self.get_clock().now().to_msg())
+            self._keepalives += 1
+
+    def _on_tf(self, msg: TFMessage, static: bool) -> None:
+        for parent, child, stamp, x, y, yaw in planar_transforms(msg):
+            try:
+                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, static)
+            except FrameError as exc:
+                self.get_logger().warning(f'transform ignored: {exc}',
+                                          throttle_duration_sec=5.0)
+
+    def _to_planning_frame(self, frame_id: str, what: str) -> Pose2D | None:
+        """``T_planning_frame``, or None (logged) when the buffer cannot give it."""
+        planning = str(self._params['planning_frame'])
+        if not frame_id or frame_id.lstrip('/') == planning:
+            return None
+        try:
+            return self.frames.lookup(planning, frame_id)
+        except FrameError as exc:
+            raise common_conv.ReferenceMessageError(
+                f'{what} in frame {frame_id!r}, not the planning frame {planning!r}, and no '
+                f'transform: {exc}') from None
 
     # -- callbacks --------------------------------------------------------------------------
 
@@ -322,7 +389,10 @@ class ControllerNode(Node):
         self._acknowledge()
 
     def _acknowledge(self) -> None:
-        """Lockstep: ``[stamp_ns, commands sent, 1 if there is a reference to track]``.
+        """Lockstep: ``[stamp_ns, commands sent, 1 if there is a reference, keep-alives]``.
+
+        ``commands sent`` counts every cmd_vel message (what the sim waits for); the keep-alive
+        re-sends among them are counted apart in the fourth field.
 
         Not ready (the sim holds its clock) while there is no trajectory, or one that waits
         for its start_time: planning and the runner's start take no simulated time.
@@ -335,7 +405,7 @@ class ControllerNode(Node):
         ready = (self.controller.state != 'waiting_for_reference'
                  or (self._pending_trajectory is not None and not waiting_start))
         self._tick_ack_pub.publish(UInt64MultiArray(
-            data=[self._acked_stamp, self._commands, int(ready)]))
+            data=[self._acked_stamp, self._commands, int(ready), self._keepalives]))
 
     def _handle_odom(self, sample: tuple[int, float, float, float, float, float, float]
                      ) -> None:
@@ -424,16 +494,23 @@ class ControllerNode(Node):
         self._obstacle_stamps[source] = stamp
         self.controller.set_obstacles(source, rows, stamp)
 
-    def _on_obstacles(self, msg: ObstacleArray) -> None:
+    def _on_obstacles(self, msg: ObstacleArray, source: str = 'wmr/obstacles') -> None:
         # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
-        good, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/obstacles')
+        good, refused = obstacle_rows_from_messages(msg.obstacles, source)
         if refused:
             self.get_logger().error('; '.join(refused) + '; the rest is used',
                                     throttle_duration_sec=2.0)
+        try:
+            pose = self._to_planning_frame(msg.header.frame_id, source)
+        except common_conv.ReferenceMessageError as exc:
+            self.get_logger().error(f'{source} refused: {exc}', throttle_duration_sec=2.0)
+            return
+        if pose is not None:
+            good = transform_obstacle_rows(good, pose)
         rows = [tuple(row) for row in good.tolist()]
         # (x, y) at the header stamp (issue 12), on the odometry clock; unstamped: still, at 0.
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self._set_obstacles('wmr/obstacles', rows, stamp if stamp > 0.0 else None)
+        self._set_obstacles(source, rows, stamp if stamp > 0.0 else None)
 
     def _accept_reference(self, trajectory: Any, stamp: float) -> None:
         tracking = self.controller.state in ('tracking', 'stopped')
@@ -452,15 +529,18 @@ class ControllerNode(Node):
     def _on_trajectory(self, msg: Trajectory) -> None:
         try:
             trajectory = common_conv.trajectory_from_message(msg)
+            pose = self._to_planning_frame(msg.header.frame_id, 'wmr/trajectory')
         except common_conv.ReferenceMessageError as exc:
             self.get_logger().error(f'wmr/trajectory rejected: {exc}')
             if self.controller.state == 'waiting_for_reference':
                 self._set_state(f'fault: trajectory rejected: {exc}')
             return
-        self._frame_id = msg.header.frame_id or 'odom'
         good, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/trajectory')
         if refused:
             self.get_logger().error('; '.join(refused) + '; the rest is used')
+        if pose is not None:
+            trajectory = transform_trajectory(trajectory, pose)
+            good = transform_obstacle_rows(good, pose)
         rows = [tuple(row) for row in good.tolist()]
         if math.isfinite(msg.robot_radius) and msg.robot_radius > 0.0:
             self._robot_radius = float(msg.robot_radius)
@@ -482,12 +562,22 @@ class ControllerNode(Node):
         try:
             trajectory = conv.trajectory_from_path(msg, float(self._params['nominal_speed']),
                                                    float(self._params['omega_max']))
+            pose = self._to_planning_frame(msg.header.frame_id, 'plan')
         except common_conv.ReferenceMessageError as exc:
-            self.get_logger().error(f'plan rejected: {exc}')
+            self.get_logger().error(f'plan rejected: {exc}; the last good reference is kept')
             if self.controller.state == 'waiting_for_reference':
                 self._set_state(f'fault: path rejected: {exc}')
             return
-        self._frame_id = msg.header.frame_id or 'odom'
+        if pose is not None:
+            trajectory = transform_trajectory(trajectory, pose)
+        if self.controller.state in ('tracking', 'stopped', 'done'):
+            # A new path (Nav2 republishes about once a second) is a switch from where the
+            # robot is, like a replan: critic, held command and event count carry on.
+            now = self._now() - self.controller.t0
+            self.controller.switch_trajectory(trajectory, now, self._robot_radius)
+            self.get_logger().info(f'new path: switching at reference time {now:.3f} s',
+                                   throttle_duration_sec=5.0)
+            return
         self._accept_reference(trajectory, common_conv.seconds_from_time(msg.header.stamp))
 
     def _on_watchdog(self) -> None:

@@ -170,7 +170,16 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('obstacles', DOUBLE_ARRAY, 'obstacles for the safety filter, flat [x0, y0, R0, x1, ...] '
        "[m], in addition to the trajectory's and wmr/obstacles (e.g. from a map)"),
     _P('lockstep', False, "acknowledge each odometry sample on wmr/tick_ack ([stamp_ns, "
-       "commands sent, has a reference]) for a sim_node with lockstep:=true", read_only=True),
+       "commands sent, has a reference, keep-alives]) for a sim_node with lockstep:=true",
+       read_only=True),
+    _P('planning_frame', 'odom', "the odometry's frame: references and obstacles in another "
+       'frame are transformed (tf_static, tf with use_tf) or refused', read_only=True,
+       allowed='a non-empty frame name'),
+    _P('use_tf', False, 'also read the dynamic tf (e.g. a localisation\'s map -> odom); '
+       'tf_static is always read', read_only=True),
+    _P('keepalive_period', 0.0, 're-send the held command with a fresh stamp at this period '
+       'while tracking, for base watchdogs (not events); 0 = off [s]', 0.0, 3600.0,
+       read_only=True),
 )
 
 #: Every declared parameter of ``controller_node``.
