@@ -103,12 +103,24 @@ def test_bad_obstacle_keys_are_one_line_errors_naming_file_and_field(tmp_path, e
     assert str(info.value).startswith(f'scenario {path}:4: {field}: ')
 
 
-def test_appear_at_is_parsed_but_refused_by_the_runner_until_the_sim_has_it(tmp_path):
+def test_appear_at_reaches_the_simulator_held_back_until_the_start(tmp_path):
+    from wmr_bringup.run_parameters import APPEAR_HOLD
+
     path = _write(tmp_path, HEAD + 'obstacles:\n'
+                  '  - {x: 3.0, y: 0.5, radius: 0.3}\n'
                   '  - {x: 5.0, y: 0.0, radius: 0.4, known: false, appear_at: 2.5}\n')
-    assert load_scenario(path).world_obstacles[0].appear_at == 2.5
-    with pytest.raises(ScenarioError, match=r'obstacles\[0\]\.appear_at: not supported'):
-        load(path, None, 3.0)
+    scenario, _ = load(path, None, 3.0)
+    assert scenario.world_obstacles[1].appear_at == 2.5
+    run, = robot_runs(scenario, path, tmp_path / 'out', False, 1.0)
+    # Until the start the sim holds it back; the start gives the true times with the stamp
+    # (velocities too, zeros: they are what makes the runner set obstacles_stamp).
+    assert run.sim_params['obstacle_appear_at'] == [-1.0, 2.5 + APPEAR_HOLD]
+    assert run.obstacle_appear_at == [-1.0, 2.5]
+    assert run.obstacle_velocities == [0.0] * 4
+    no_appear, = robot_runs(load(_write(tmp_path, MIXED, 'm.yaml'), None, 3.0)[0], path,
+                            tmp_path / 'out', False, 1.0)
+    assert 'obstacle_appear_at' not in no_appear.sim_params
+    assert no_appear.obstacle_appear_at == []
 
 
 def test_bad_perception_input(tmp_path):

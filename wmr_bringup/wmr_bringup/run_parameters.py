@@ -31,6 +31,10 @@ RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisio
               'sim/obstacles', 'wmr/planner_status', 'scan', 'wmr/perceived_obstacles')
 # Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
 DEFAULT_SPACING = 3.0
+# Until the reference starts, appearing obstacles are held back this much longer [s]: the
+# simulator's obstacle_appear_at counts from obstacles_stamp, which the runner gives at the
+# start (with the true appear times), so none appears while the nodes are still starting.
+APPEAR_HOLD = 1e9
 
 
 @dataclasses.dataclass
@@ -48,6 +52,9 @@ class RobotRun:
     obstacle_velocities: list[float] = dataclasses.field(default_factory=list)
     # Parameters of its obstacle_tracker (None: no tracker, the robot perceives nothing).
     tracker_params: dict | None = None
+    # Reference time [s] at which each world obstacle appears (-1: from the start; empty:
+    # all from the start); given to the simulator with obstacles_stamp at the start.
+    obstacle_appear_at: list[float] = dataclasses.field(default_factory=list)
 
 
 def topic(namespace: str, name: str) -> str:
@@ -170,13 +177,24 @@ def world_obstacles(scenario: Any) -> list[Any]:
     return [w.obstacle for w in world] if world else list(scenario.obstacles)
 
 
+def appear_times(scenario: Any) -> list[float]:
+    """Return the reference time each world obstacle appears at (-1: at once); [] if none."""
+    times = [-1.0 if w.appear_at is None else float(w.appear_at)
+             for w in getattr(scenario, 'world_obstacles', ())]
+    return times if any(t >= 0.0 for t in times) else []
+
+
 def _obstacle_rows(scenario: Any) -> tuple[list[float], list[float]]:
-    """World obstacles as the sim's flat lists: [x, y, R, ...] and [vx, vy, ...] (or [])."""
+    """World obstacles as the sim's flat lists: [x, y, R, ...] and [vx, vy, ...] (or []).
+
+    The velocities are given (zeros too) when an obstacle appears later: they go with the
+    start's obstacles_stamp, from which the appear times count.
+    """
     rows, velocities = [], []
     for o in world_obstacles(scenario):
         rows += [float(o.x), float(o.y), float(o.radius)]
         velocities += [float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))]
-    return rows, (velocities if any(velocities) else [])
+    return rows, (velocities if any(velocities) or appear_times(scenario) else [])
 
 
 def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
@@ -186,6 +204,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
     limit_params = {'v_min': limits.v_min, 'v_max': limits.v_max,
                     'omega_min': limits.omega_min, 'omega_max': limits.omega_max}
     flat_obstacles, velocities = _obstacle_rows(scenario)
+    appear = appear_times(scenario)
     runs = []
     for k, robot in enumerate(scenario.robots):
         start = robot.initial_pose
@@ -195,6 +214,8 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
                'odom_frame_id': scenario.frame_id, **limit_params}
         if flat_obstacles:
             sim['obstacles'] = flat_obstacles
+        if appear:
+            sim['obstacle_appear_at'] = [t + APPEAR_HOLD if t >= 0.0 else t for t in appear]
         others = [r for r in scenario.robots if r.name != robot.name]
         if others:
             # Each simulator checks its robot's disc against the others' (robot collisions).
@@ -232,7 +253,7 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
             lane = _declared_default('wmr_etc_controller.node_parameters', 'lane_half_width')
         runs.append(RobotRun(robot.name, robot.namespace, sim, controller, planner,
                              None if lane is None else float(lane), list(velocities),
-                             tracker))
+                             tracker, list(appear)))
     return runs
 
 
@@ -307,10 +328,6 @@ def load(scenario_path: str | pathlib.Path, robots: int | None, spacing: float
         unknown = unknown_node_parameter(yaml.safe_load(path.read_text()))
         if unknown is not None:
             raise ScenarioError(path, *unknown)
-        for i, w in enumerate(getattr(scenario, 'world_obstacles', ())):
-            if w.appear_at is not None:
-                raise ScenarioError(path, f'obstacles[{i}].appear_at', 'not supported by the '
-                                    'simulator yet (the obstacle would be there from the start)')
     except ScenarioError as exc:
         raise with_line(exc) from None
     if robots is None or (robots == 1 and len(scenario.robots) == 1):

@@ -221,11 +221,13 @@ class ScenarioRun:
             self.supervisor.python(f'{run.name}.controller_node',
                                    'wmr_etc_controller.controller_node',
                                    ros_args(params_file=ctl_file, namespace=run.namespace))
-        for run in (r for r in self.runs if r.tracker_params is not None):  # perception
-            self.supervisor.python(f'{run.name}.obstacle_tracker', 'wmr_perception.tracker_node',
-                                   ros_args(params_file=write_params(
-                                       params_dir / f'{run.name}_obstacle_tracker.yaml',
-                                       run.tracker_params), namespace=run.namespace))
+        for run, tracker in ((r, r.tracker_params) for r in self.runs):  # perception
+            if tracker is not None:
+                self.supervisor.python(f'{run.name}.obstacle_tracker',
+                                       'wmr_perception.tracker_node', ros_args(
+                                           params_file=write_params(params_dir / (
+                                               f'{run.name}_obstacle_tracker.yaml'), tracker),
+                                           namespace=run.namespace))
         mon = self.mon
         for run in self.runs:
             ns = run.namespace
@@ -352,8 +354,8 @@ class ScenarioRun:
                 lead = START_LEAD + START_LEAD_PER_ROBOT * len(self.runs)
                 start.append(mon.now() + lead * self.rtf)
             run, role = targets[name]
-            return ({'obstacles_stamp': start[0], 'obstacle_velocities': run.obstacle_velocities}
-                    if role == 'sim' else {'start_time': start[0]})
+            return ({'obstacles_stamp': start[0], 'obstacle_velocities': run.obstacle_velocities,
+                     **_appear(run)} if role == 'sim' else {'start_time': start[0]})
 
         for name, failed in mon.set_parameters_of_many(list(targets), values_of).items():
             if failed:
@@ -368,7 +370,8 @@ class ScenarioRun:
         """
         failed = self.mon.set_parameters(
             topic(run.namespace, 'sim_node'),
-            {'obstacles_stamp': stamp, 'obstacle_velocities': run.obstacle_velocities})
+            {'obstacles_stamp': stamp, 'obstacle_velocities': run.obstacle_velocities,
+             **_appear(run)})
         if failed:
             raise RunError(f'{run.name}: could not set the obstacles moving: {failed}')
 
@@ -398,6 +401,11 @@ class ScenarioRun:
                              container_sim_log_problems(text, f'{self.runs[0].name}.sim_node')):
                     self.problem(line)
         return codes
+
+
+def _appear(run: RobotRun) -> dict[str, Any]:
+    """Return the simulator's true obstacle_appear_at, given with the start (run_parameters)."""
+    return {'obstacle_appear_at': run.obstacle_appear_at} if run.obstacle_appear_at else {}
 
 
 def exit_text(code: int | None) -> str:

@@ -83,6 +83,10 @@ PARAMETERS = (
     _Spec('obstacles_stamp', 0.0, 'Clock time at which the obstacles parameter holds the '
           'centres; they move at obstacle_velocities from there; 0 = the start of the sim [s]',
           0.0, 1e12),
+    _Spec('obstacle_appear_at', _DOUBLE_ARRAY, 'Time after obstacles_stamp at which each '
+          'obstacle of the obstacles parameter enters the world (collisions, scans, '
+          'sim/obstacles), flat [t0, t1, ...]; empty = all from the start; a negative entry = '
+          'from the start [s]', allowed='empty, or one finite time per obstacle'),
     _Spec('other_robots', '', 'Namespaces of the other robots, separated by commas or spaces; '
           "their discs (from their sim/ground_truth) are checked for contact [e.g. '/robot2']"),
     _Spec('other_robot_radii', _DOUBLE_ARRAY, 'Disc radius of each of other_robots [m]; empty '
@@ -161,6 +165,8 @@ class NodeSettings:
     obstacles: tuple[tuple[float, float, float], ...]
     obstacle_velocities: tuple[tuple[float, float], ...] = ()
     obstacles_stamp: float = 0.0
+    #: Per obstacle of ``obstacles``: seconds after obstacles_stamp it appears (empty: all now).
+    obstacle_appear_at: tuple[float, ...] = ()
     other_robots: tuple[tuple[str, float], ...] = ()
     lockstep: bool = False
     #: Lockstep clock owner: namespaces of the follower sims it waits for.
@@ -248,6 +254,11 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
     if velocities and len(velocities) != 2 * len(obstacles):
         raise _error('obstacle_velocities', velocities, f'{len(velocities)} numbers for '
                      f'{len(obstacles)} obstacles (2 each)')
+    appear_at = [float(a) for a in values.get('obstacle_appear_at') or []]
+    if appear_at and (len(appear_at) != len(obstacles)
+                      or not all(math.isfinite(a) for a in appear_at)):
+        raise _error('obstacle_appear_at', appear_at, f'needs one finite time per obstacle '
+                     f'({len(obstacles)}), got {len(appear_at)}')
     others = [n for n in str(values['other_robots']).replace(',', ' ').split() if n]
     radii = list(values['other_robot_radii']) or [float(values['robot_radius'])] * len(others)
     if len(radii) != len(others) or not all(r > 0.0 for r in radii):
@@ -283,6 +294,7 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         obstacles=tuple((float(row[0]), float(row[1]), float(row[2])) for row in obstacles),
         obstacle_velocities=tuple(zip(velocities[0::2], velocities[1::2])),
         obstacles_stamp=float(values['obstacles_stamp']),
+        obstacle_appear_at=tuple(appear_at),
         other_robots=tuple(zip(others, radii)),
         lockstep=lockstep, lockstep_followers=tuple(followers),
         map_to_odom=((str(values['map_frame_id']),

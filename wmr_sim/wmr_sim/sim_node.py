@@ -163,6 +163,7 @@ class SimNode(LockstepMixin, Node):
                                                     event_callbacks=quiet)
         self._obstacles_pub = self.create_publisher(ObstacleArray, 'sim/obstacles', latched,
                                                     event_callbacks=quiet)
+        self._next_appearance: float | None = None  # sim time of the next obstacle to appear
         self._clock_pub = None
         if s.publish_clock:
             self._clock_pub = self.create_publisher(
@@ -318,11 +319,13 @@ class SimNode(LockstepMixin, Node):
         with self._lock:
             self._sim.reconfigure(config)
             self._set_covariances()
-            if {'obstacles', 'obstacle_velocities', 'obstacles_stamp'} & set(changed):
+            if {'obstacles', 'obstacle_velocities', 'obstacles_stamp',
+                    'obstacle_appear_at'} & set(changed):
                 self._settings = dataclasses.replace(
                     self._settings, obstacles=settings.obstacles,
                     obstacle_velocities=settings.obstacle_velocities,
-                    obstacles_stamp=settings.obstacles_stamp)
+                    obstacles_stamp=settings.obstacles_stamp,
+                    obstacle_appear_at=settings.obstacle_appear_at)
                 self._set_parameter_obstacles(self._settings)
         self.get_logger().info('parameters set: ' + ', '.join(
             f'{name}={values[name]!r}' for name in changed))
@@ -448,12 +451,14 @@ class SimNode(LockstepMixin, Node):
                 self._publish_odometry(steps)
             if self._scan_pub is not None and steps % self._settings.scan_every == 0:
                 self._publish_scan(steps)
+            if self._next_appearance is not None and sim.time >= self._next_appearance:
+                self._publish_obstacles()      # an unannounced obstacle appeared (issue 25)
 
     def _publish_scan(self, steps: int) -> None:
         """Cast a scan from the true pose against the world and the other robots."""
         sim = self._sim
-        circles = [np.column_stack([sim.obstacle_centres(),
-                                    [o.radius for o in sim.obstacles]]).reshape(-1, 3)]
+        circles = [np.column_stack([sim.obstacle_centres(), [o.radius for o in sim.obstacles]]
+                                   ).reshape(-1, 3)[sim.present()]]
         if self._others:
             circles.append(np.array(list(self._others.values()), dtype=float).reshape(-1, 3))
         ranges = lidar.cast(sim.state, np.concatenate(circles), self._settings.lidar,
@@ -556,17 +561,25 @@ class SimNode(LockstepMixin, Node):
         """Obstacles of the parameters, at their centres at ``obstacles_stamp`` (0: start)."""
         stamp = round(s.obstacles_stamp * 1e9) if s.obstacles_stamp > 0 else None
         velocities = list(s.obstacle_velocities) or None
-        self._sim.set_obstacles(s.obstacles, velocities,
-                                self._sim_time(stamp) if stamp else self._start_time)
+        at = self._sim_time(stamp) if stamp else self._start_time
+        # Appearing obstacles (issue 25): at obstacles_stamp + obstacle_appear_at[j].
+        appear = [at + a if a >= 0.0 else -np.inf for a in s.obstacle_appear_at] or None
+        self._sim.set_obstacles(s.obstacles, velocities, at, appear)
         self._publish_obstacles()
 
     def _publish_obstacles(self) -> None:
-        """Latch ``sim/obstacles``: the obstacles simulated, (x, y) at the header stamp."""
-        sim, rows = self._sim, [(o.x, o.y, o.radius) for o in self._sim.obstacles]
+        """Latch ``sim/obstacles``: the obstacles in the world now, (x, y) at the header stamp.
+
+        Obstacles that have not appeared yet are left out; it is published again when one
+        appears (``_next_appearance``).
+        """
+        sim = self._sim
+        rows = [(o.x, o.y, o.radius, *v) for o, v, here in zip(
+            sim.obstacles, sim.obstacle_velocities.tolist(), sim.present().tolist()) if here]
+        self._next_appearance = sim.next_appearance()
         stamp = self.stamp_ns() + round((sim.obstacle_time - sim.time) * 1e9)
         self._obstacles_pub.publish(conversions.obstacles_to_message(
-            [(*r, *v) for r, v in zip(rows, sim.obstacle_velocities.tolist())],
-            self._settings.frame_prefix + self._settings.odom_frame_id, max(stamp, 0)))
+            rows, self._settings.frame_prefix + self._settings.odom_frame_id, max(stamp, 0)))
 
     def _use_peer(self, name: str, radius: float, core: Any, subscription: Any) -> None:
         with self._lock:

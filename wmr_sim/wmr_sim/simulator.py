@@ -231,7 +231,8 @@ class Simulator:
 
     def set_obstacles(self, obstacles: Iterable[CircleObstacle] | npt.ArrayLike,
                       velocities: npt.ArrayLike | None = None,
-                      time: float | None = None) -> None:
+                      time: float | None = None,
+                      appear: npt.ArrayLike | None = None) -> None:
         """Replace the obstacle set (rows ``[x, y, R]`` or CircleObstacle objects).
 
         Obstacles move at constant velocity (eq. (9) with a moving centre): obstacle j is at
@@ -245,6 +246,10 @@ class Simulator:
             they have them, else still.
         time : float, optional
             Simulation time [s] at which the centres are ``(x, y)``; default: now.
+        appear : array_like of shape (M,), optional
+            Simulation time [s] from which each obstacle is in the world (an unannounced
+            obstacle that appears, issue 25); before it, it has no collision, no gap
+            (:meth:`gaps` is inf) and is not :meth:`present`. Default: all from the start.
 
         Contacts with obstacles that are still present (same centre and radius) carry over,
         so re-sending the same set does not count a collision twice.
@@ -261,8 +266,16 @@ class Simulator:
                 raise ValueError(f'velocities must be {len(self._obstacles)} finite (vx, vy) '
                                  f'rows, one per obstacle, got shape {vel.shape}')
         self._obstacle_vel = vel
-        self._obstacle_list = [(*row, *v) for row, v in zip(self._obstacle_rows.tolist(),
-                                                            vel.tolist())]
+        if appear is None:
+            times = np.full(len(self._obstacles), -np.inf)
+        else:
+            times = np.asarray(appear, dtype=float).reshape(-1)
+            if times.shape[0] != len(self._obstacles) or np.any(np.isnan(times)):
+                raise ValueError(f'appear must be {len(self._obstacles)} times, one per '
+                                 f'obstacle (-inf: from the start), got {appear!r}')
+        self._obstacle_appear = times
+        self._obstacle_list = [(*row, *v, float(ta)) for row, v, ta in zip(
+            self._obstacle_rows.tolist(), vel.tolist(), times.tolist())]
         self._obstacle_moving = bool(np.any(vel != 0.0))
         self._obstacle_time = self.time if time is None else _check_finite('time', time)
         kept = set(self._obstacles)
@@ -275,6 +288,15 @@ class Simulator:
             return rows
         dt = (self.time if t is None else t) - self._obstacle_time
         return rows + self._obstacle_vel * dt
+
+    def present(self, t: float | None = None) -> npt.NDArray[np.bool_]:
+        """Which obstacles are in the world at simulation time ``t`` (default now), shape (M,)."""
+        return self._obstacle_appear <= (self.time if t is None else t)
+
+    def next_appearance(self) -> float | None:
+        """Return the simulation time [s] of the next obstacle to appear (None: no more)."""
+        later = self._obstacle_appear[self._obstacle_appear > self.time]
+        return float(later.min()) if later.size else None
 
     @property
     def obstacle_time(self) -> float:
@@ -378,12 +400,15 @@ class Simulator:
 
     # -- commands and stepping -----------------------------------------------------------
 
-    def set_command(self, v: float, omega: float) -> CommandStatus:
+    def set_command(self, v: float, omega: float, age: float = 0.0) -> CommandStatus:
         """Hold the command ``u = (v, omega)`` [m/s, rad/s] from now on (zero-order hold).
 
         The command is clipped onto U_c of eq. (6) when it is applied, not here, so
         :attr:`command` keeps what was asked. A NaN or infinite component rejects the whole
         command and the previous good one stays held (and the timeout keeps running).
+        ``age`` [s] is how old the command already is (a stamped command, aged by its stamp,
+        as ros2_control's diff_drive_controller does): the ``command_timeout`` counts from
+        then, so a command older than the timeout brakes at once.
 
         Returns
         -------
@@ -395,7 +420,7 @@ class Simulator:
         if not (math.isfinite(v) and math.isfinite(omega)):
             return CommandStatus.REJECTED
         self._command = (v, omega)
-        self._t_command = self.time
+        self._t_command = self.time - (float(age) if math.isfinite(age) and age > 0.0 else 0.0)
         self._timed_out = False
         lim = self._config.limits
         if lim.v_min <= v <= lim.v_max and lim.omega_min <= omega <= lim.omega_max:
@@ -478,16 +503,19 @@ class Simulator:
     def gaps(self) -> FloatArray:
         """Gap ``|p - c_j| - (R_j + r)`` to each obstacle [m], shape (M,); < 0 is overlap."""
         centres = self.obstacle_centres()
-        return (np.hypot(centres[:, 0] - self._pose[0], centres[:, 1] - self._pose[1])
+        gaps = (np.hypot(centres[:, 0] - self._pose[0], centres[:, 1] - self._pose[1])
                 - (self._obstacle_rows[:, 2] + self._config.robot_radius))
+        return np.where(self.present(), gaps, np.inf)
 
     def _check_collisions(self) -> tuple[Collision, ...]:
         """Update the contact set from the current pose; return the new contacts (onsets)."""
         (x, y, _), r, dt = self._pose, self._config.robot_radius, self.time - self._obstacle_time
+        t_now = self.time
         # Plain-float pre-screen: every gap above 1 nm is no contact (np.hypot and math.hypot
-        # differ by round-off only), so only a near contact takes the array path below.
-        if all(math.hypot(cx + vx * dt - x, cy + vy * dt - y) - (rad + r) > 1e-9
-               for cx, cy, rad, vx, vy in self._obstacle_list):
+        # differ by round-off only), so only a near contact takes the array path below; an
+        # obstacle that has not appeared yet is none.
+        if all(ta > t_now or math.hypot(cx + vx * dt - x, cy + vy * dt - y) - (rad + r) > 1e-9
+               for cx, cy, rad, vx, vy, ta in self._obstacle_list):
             self._contacts = frozenset()
             return ()
         gaps = self.gaps()
