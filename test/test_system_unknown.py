@@ -1,0 +1,176 @@
+"""System test: a world with obstacles nobody announced (issue 25 item 6), judged from the bag.
+
+``bringup_scripts/scenarios/unknown_obstacles.yaml`` runs end to end through run_scenario: the
+simulator has three ``known: false`` obstacles (one crossing the line), the planner and the
+controller are told none of them, and each robot runs ``obstacle_tracker`` on the simulated
+LiDAR. The robot must get through on what it perceives:
+
+- no collision: the ground-truth disc is clear of every true obstacle (the scenario's circles,
+  the crossing one moving from the controller's t0) at every sample, and ``sim/collisions``
+  stays 0;
+- arrival within 5 s of schedule: the ground truth comes within 0.1 m of the reference's end
+  by reference time ``duration + 5``;
+- the replans: the first plan was made blind (no obstacle: nothing leaked to the planner),
+  and each true obstacle entered a replan (a row of a recorded ``wmr/trajectory`` within
+  0.3 m of its true centre at that replan's reference time, not smaller than it by more than
+  the tracker's noise) before the reference reaches it; at most 2 replans per second of
+  reference (the tracker republishes on every scan: a replan on each would be 10 per second).
+
+Two runs: at real time (the planner replans as the tracks come), and ``--lockstep``, where
+run_scenario turns the planner's replans on change off (a replan cannot hold the lockstep
+clock yet, runner.py): there the robot has only stall replans, stops in front of the
+obstacles and arrives late, so the arrival and replan tests are expected to fail (strict
+xfail); its collision test must pass.
+
+The bag is read with rosbags (``system_support.read_bag``), not the project's bag code; the
+true obstacles come from the scenario file, not from the simulator's messages.
+"""
+
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from system_support import (domain_environ, read_bag, ScenarioProcess,  # noqa: E402, I100
+                            SCENARIOS, stamp)
+
+SCENARIO = SCENARIOS / 'unknown_obstacles.yaml'
+ARRIVAL_TOLERANCE = 0.1     # [m] of the reference's end
+LATE_LIMIT = 5.0            # [s] past the schedule
+SEEN_TOLERANCE = 0.3        # [m] a replan's row from the true centre
+NOISE_SHRINK = 0.05         # [m] a replan's row may be this much smaller than the truth
+REPLANS_PER_SECOND = 2.0
+LOCKSTEP_REASON = ('run_scenario --lockstep sets replan_on_change false (a replan cannot hold '
+                   'the lockstep clock yet): perception reaches the planner but only stalls '
+                   'replan, the robot stops at the obstacles and does not arrive in time')
+
+
+class Run:
+    """One finished run: its mode, output, bag and the scenario."""
+
+    def __init__(self, mode, out, bag):
+        self.mode = mode
+        self.out = out
+        self.bag = bag
+        self.scenario = yaml.safe_load(SCENARIO.read_text())
+        self.summary = json.loads((out / 'summary.json').read_text())
+        events = [m for _, m in bag['/wmr/events']]
+        self.t0 = min(stamp(m.header) - float(m.time) for m in events)
+        rows = bag['/sim/ground_truth']
+        self.tau = np.array([stamp(m.header) for _, m in rows]) - self.t0
+        self.p = np.array([(m.pose.pose.position.x, m.pose.pose.position.y) for _, m in rows])
+        ref = self.scenario['reference']
+        self.speed, self.duration = float(ref['speed']), float(ref['duration'])
+        start = np.asarray(ref.get('start', [0.0, 0.0]), dtype=float)
+        heading = float(ref.get('heading', 0.0))
+        self.start = start
+        self.direction = np.array([math.cos(heading), math.sin(heading)])
+        self.goal = start + self.speed * self.duration * self.direction
+        self.obstacles = [(float(o['x']), float(o['y']), float(o['radius']),
+                           float(o.get('vx', 0.0)), float(o.get('vy', 0.0)))
+                          for o in self.scenario['obstacles']]
+
+    def centre(self, obstacle, tau):
+        """True centre of ``obstacle`` at reference time ``tau`` (it moves from t0)."""
+        x, y, _, vx, vy = obstacle
+        return np.array([x + vx * tau, y + vy * tau])
+
+    def plans(self):
+        """(reference_time, obstacle rows [x, y, R]) of each recorded plan, in order."""
+        return [(float(getattr(m, 'reference_time', 0.0)),
+                 [(o.x, o.y, o.radius) for o in m.obstacles])
+                for _, m in self.bag['/wmr/trajectory']]
+
+
+@pytest.fixture(scope='module', params=['real_time', 'lockstep'])
+def run(request, tmp_path_factory):
+    mode = request.param
+    out = tmp_path_factory.mktemp(f'unknown_{mode}') / 'run'
+    args = [str(SCENARIO), '--out', str(out)] + (['--lockstep'] if mode == 'lockstep' else [])
+    with domain_environ() as (_, env):
+        proc = ScenarioProcess(args, env)
+        code = proc.wait(240.0)
+    output = proc.stdout.text + proc.stderr.text
+    print(f'unknown_obstacles ({mode}):\n{output}')
+    assert code == 0, output
+    return Run(mode, out, read_bag(out / 'bag'))
+
+
+def _expect_failure_in_lockstep(request, run):
+    if run.mode == 'lockstep':
+        request.applymarker(pytest.mark.xfail(strict=True, reason=LOCKSTEP_REASON))
+
+
+def test_the_world_is_unannounced_and_perception_is_recorded(run):
+    assert all(o.get('known') is False for o in run.scenario['obstacles'])
+
+    def params(node):
+        path = run.out / 'params' / f'unknown_obstacles_{node}.yaml'
+        return yaml.safe_load(path.read_text())['/**']['ros__parameters']
+
+    sim = params('sim_node')
+    assert len(sim['obstacles']) == 3 * len(run.obstacles) and sim['publish_scan'] is True
+    assert not any('obstacle' in key for key in params('planner_node'))
+    assert not any('obstacle' in key for key in params('controller_node'))
+    assert (run.out / 'params' / 'unknown_obstacles_obstacle_tracker.yaml').exists()
+    assert len(run.bag['/scan']) > 100 and run.bag['/wmr/perceived_obstacles']
+    # The first plan was made blind: no obstacle reached the planner but by perception.
+    assert run.plans()[0] == (0.0, [])
+
+
+def test_no_collision_with_any_true_obstacle(run):
+    gaps = []
+    for obstacle in run.obstacles:
+        centres = np.array([run.centre(obstacle, s) for s in run.tau])
+        gaps.append(np.hypot(*(run.p - centres).T) - obstacle[2]
+                    - float(run.scenario['robot']['radius']))
+    gap = np.min(gaps, axis=0)
+    worst = int(np.argmin(gap))
+    print(f'{run.mode}: min ground-truth gap {gap[worst]:.3f} m at tau {run.tau[worst]:.2f} s')
+    assert gap[worst] > 0.0, f'contact: gap {gap[worst]:.3f} m at tau {run.tau[worst]:.2f} s'
+    assert [m.data for _, m in run.bag['/sim/collisions']][-1] == 0
+    assert run.summary['collisions'] == 0
+
+
+def test_arrives_within_5_s_of_schedule(request, run):
+    _expect_failure_in_lockstep(request, run)
+    near = np.flatnonzero(np.hypot(*(run.p - run.goal).T) <= ARRIVAL_TOLERANCE)
+    end = np.hypot(*(run.p[-1] - run.goal))
+    assert near.size, f'never within {ARRIVAL_TOLERANCE} m of the goal (ends {end:.3f} m off)'
+    late = run.tau[near[0]] - run.duration
+    print(f'{run.mode}: arrived {late:+.2f} s from schedule')
+    assert late <= LATE_LIMIT, f'arrived {late:.2f} s late'
+
+
+def test_each_obstacle_is_replanned_around_before_the_reference_reaches_it(request, run):
+    _expect_failure_in_lockstep(request, run)
+    plans = run.plans()
+    replans = [p for p in plans if p[0] > 0.0]
+    print(f'{run.mode}: {len(replans)} replan(s) at reference times '
+          + ', '.join(f'{t:.2f}' for t, _ in replans))
+    for j, obstacle in enumerate(run.obstacles):
+        first = None
+        for reference_time, rows in replans:
+            true = run.centre(obstacle, reference_time)
+            if any(math.hypot(x - true[0], y - true[1]) <= SEEN_TOLERANCE
+                   and r >= obstacle[2] - NOISE_SHRINK for x, y, r in rows):
+                first = reference_time
+                break
+        assert first is not None, f'obstacle {j} never entered a replan'
+        # When the reference's disc first touches the obstacle's (moving) disc.
+        reach = float(run.scenario['robot']['radius']) + obstacle[2]
+        times = np.arange(0.0, run.duration, 0.01)
+        ref = run.start + np.outer(times * run.speed, run.direction)
+        centres = np.array([run.centre(obstacle, s) for s in times])
+        touching = np.flatnonzero(np.hypot(*(ref - centres).T) <= reach)
+        deadline = times[touching[0]] if touching.size else run.duration
+        print(f'obstacle {j}: first replanned around at {first:.2f} s, reference there at '
+              f'{deadline:.2f} s')
+        assert first < deadline, (j, first, deadline)
+    assert len(replans) <= REPLANS_PER_SECOND * run.duration, len(replans)
