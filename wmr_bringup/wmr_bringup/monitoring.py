@@ -79,8 +79,10 @@ def intruder_problems(publishers: dict[str, list[str]], expected: dict[str, str]
     return problems
 
 
-# Warnings of sim_node about its timing (see wmr_sim.sim_node): each one is a problem of the run.
-SIM_TIMING_WARNINGS = ('physics ran ', 'off the node clock', 'sim time is falling behind')
+# Warnings of sim_node about its timing (see wmr_sim.sim_node), and its base braking for a
+# stale command (cmd_vel_timeout, as a ros2_control base would): each one is a problem.
+SIM_TIMING_WARNINGS = ('physics ran ', 'off the node clock', 'sim time is falling behind',
+                       '(cmd_vel_timeout)')
 
 
 def sim_log_problems(name: str, log_text: str) -> list[str]:

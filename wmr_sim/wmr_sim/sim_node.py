@@ -503,8 +503,12 @@ class SimNode(LockstepMixin, Node):
     def _on_cmd_vel(self, msg: Twist | TwistStamped) -> None:
         """Hold the command; cheap on purpose (a flood must not stall the physics)."""
         v, omega, planar = conversions.unicycle_command(msg)
+        age = 0.0
+        if isinstance(msg, TwistStamped) and (msg.header.stamp.sec or msg.header.stamp.nanosec):
+            # Aged by its stamp, as diff_drive_controller does; a Twist by its arrival.
+            age = (self.stamp_ns() - conversions.ns_from_time(msg.header.stamp)) * 1e-9
         with self._lock:
-            status = self._sim.set_command(v, omega)
+            status = self._sim.set_command(v, omega, age)
             if self._settings.lockstep:
                 self._lockstep_commands += 1
                 self._lockstep_advance()
