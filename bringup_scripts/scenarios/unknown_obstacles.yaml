@@ -14,7 +14,10 @@ obstacles:
 robot: {radius: 0.2, initial_pose: [0.0, 0.0, 0.0]}
 limits: {v_min: -0.2, v_max: 1.0, omega_min: -1.5, omega_max: 1.5}
 planner:
-  margin: 0.1
+  # 0.2 m, not 0.1: a perceived disc grows and jitters by up to 0.1 m before it is material
+  # for a replan (wmr_planner.perceived); with 0.1 the filter met discs larger than the plan's
+  # (one run: lane exits, 3 stalls, 13.8 s on the filter's fallback; 0 collisions).
+  margin: 0.2
   nodes: 100
   weights: {w_p: 1.0, w_theta: 0.1, w_v: 0.1, w_omega: 0.1}
 perception: {tracker: true}
