@@ -282,6 +282,10 @@ class PlannerNode(Node):
         config = self._config
         if not config.replan_on_stall or self._session.plan is None:
             return
+        with self._lock:
+            backing_off = self._recovery.retry_at is not None
+        if backing_off:  # a back-off turning in place is slow on purpose: its end replans
+            return
         now = self._now_ns()
         if (self._last_stall_ns is not None
                 and now - self._last_stall_ns < config.stall_replan_interval * 1e9):
