@@ -366,6 +366,16 @@ def test_status_is_latched_and_a_stall_replans_refuses_recovers_and_fails(rclpy_
         stall()
         _spin_until(executor, lambda: node.stalls_seen > seen_before)
         assert node._last_stall_ns == before, 'within the interval: no replan'
+        # Nor while a back-off is in force (its end replans; turning in place is slow).
+        assert node.set_parameters([Parameter('stall_replan_interval', value=0.0)])[0].successful
+        node._recovery.retry_at = 1e6
+        stall()
+        _spin_until(executor, lambda: node.stalls_seen > seen_before + 1)
+        assert node._last_stall_ns == before, 'a back-off in force: no replan'
+        node._recovery.retry_at = None
+        stall()
+        _spin_until(executor, lambda: node.stalls_seen > seen_before + 2)
+        assert node._last_stall_ns != before, 'no back-off and no interval: replanned'
     finally:
         executor.shutdown()
         peer.destroy_node()
