@@ -231,3 +231,19 @@ def test_a_bag_with_planner_status_and_no_failure_and_one_without_the_topic(tmp_
     old = summarize(load_run(_write_bag(tmp_path / 'old', [])), lane_half_width=0.4)
     assert old['planner_failures'] is None
     assert not any(p.startswith('planner ') for p in old['problems'])
+
+
+def test_cmd_vel_messages_count_every_message_on_the_wire(tmp_path):
+    """Events and keep-alive re-sends alike: the bag's cmd_vel count, by topic."""
+    from geometry_msgs.msg import Twist
+
+    path = tmp_path / 'bag'
+    with BagWriter(path) as writer:
+        writer.add_topic('/robot1/cmd_vel', 'geometry_msgs/msg/Twist')
+        writer.add_topic('/robot2/cmd_vel', 'geometry_msgs/msg/Twist')
+        for k in range(7):
+            writer.write('/robot1/cmd_vel', serialize_message(Twist()), 10 ** 9 * (k + 1))
+        writer.write('/robot2/cmd_vel', serialize_message(Twist()), 10 ** 9)
+    assert load_run(path, '/robot1').cmd_vel_messages == 7
+    assert load_run(path, '/robot2').cmd_vel_messages == 1
+    assert load_run(path, '/robot3').cmd_vel_messages is None

@@ -159,6 +159,8 @@ class RunData:
     critic_index: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
     critic_weights: list[FloatArray] = dataclasses.field(default_factory=list)
     bag_duration: float = 0.0
+    #: Messages on ``cmd_vel`` (events and keep-alive re-sends alike); None without the topic.
+    cmd_vel_messages: int | None = None
     problems: list[str] = dataclasses.field(default_factory=list)
 
     @property
@@ -212,7 +214,11 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     sets: list[tuple[str, int, float, list[tuple[float, ...]]]] = []
     received: dict[str, list[tuple[float, int]]] = {'odom': [], 'sim/ground_truth': []}
     statuses: list[tuple[float, int, str, str]] = []
-    for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics]):
+    cmd_topic = topic_name(namespace, 'cmd_vel')
+    if cmd_topic in reader.topics:
+        run.cmd_vel_messages = int(reader.topics[cmd_topic].message_count)
+    for message, msg in reader.decoded(topics=[n for n in names if n in reader.topics
+                                               and names[n] != 'cmd_vel']):
         kind = names[message.topic]
         if kind in ('odom', 'sim/ground_truth'):
             pose, twist = msg.pose.pose, msg.twist.twist
@@ -556,6 +562,9 @@ def summarize(run: RunData, lane_half_width: float | None = None) -> dict[str, A
         'events': events,
         'events_by_reason': reasons,
         'update_reduction': (1.0 - events / ticks) if ticks else None,
+        'cmd_vel_messages': run.cmd_vel_messages,
+        'message_reduction': (1.0 - run.cmd_vel_messages / ticks
+                              if ticks and run.cmd_vel_messages is not None else None),
         'rms_tracking_error': float(np.sqrt(np.mean(position ** 2))) if ticks else None,
         'final_tracking_error': float(position[-1]) if ticks else None,
         'rms_heading_error': float(np.sqrt(np.mean(error[:, 2] ** 2))) if ticks else None,
