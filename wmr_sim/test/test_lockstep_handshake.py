@@ -5,20 +5,25 @@ The clock owner (``/r1``: ``publish_clock``, ``lockstep_followers: /r2``) and a 
 acknowledges each odometry sample on its ``wmr/tick_ack``. The owner must not advance while
 the follower's controller holds its acknowledgement, nor while the follower still waits for a
 command its controller says it sent, even when the owner's own sample is done; released, both
-robots go on, and their samples carry the same stamps (one clock). Each wait below is for a
-state the sims reach (the timeouts only bound a hang), so no outcome depends on timing.
+robots go on, and their samples carry the same stamps (one clock). Both ways the two sims
+talk: over topics (the follower's ``wmr/lockstep_done`` and ``/clock``, as in separate
+processes) and by calls (found in ``lockstep_node.FOLLOWERS``, as in one process). Each wait
+below is for a state the sims reach (the timeouts only bound a hang), so no outcome depends
+on timing.
 """
 
 import time
 
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
+import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64MultiArray
 
+from wmr_sim import lockstep_node
 from wmr_sim.sim_node import SimNode
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -56,13 +61,23 @@ class _Controllers:
         self.acked[ns] = max(self.acked[ns], stamp)
 
 
-def _setup(context: object) -> tuple[SimNode, SimNode, _Controllers, SingleThreadedExecutor]:
+@pytest.fixture(params=['topics', 'calls'])
+def link(request, monkeypatch) -> str:
+    """How the two sims talk: topics (not found in the registry), or calls."""
+    if request.param == 'topics':
+        monkeypatch.setattr(lockstep_node.FOLLOWERS, 'register', lambda topic, node: None)
+    return request.param
+
+
+def _setup(context: object, link: str
+           ) -> tuple[SimNode, SimNode, _Controllers, SingleThreadedExecutor]:
     owner = SimNode(context=context, namespace='/r1', parameter_overrides=[
         Parameter('publish_clock', value=True), Parameter('lockstep', value=True),
         Parameter('lockstep_followers', value='/r2')])
     follower = SimNode(context=context, namespace='/r2', parameter_overrides=[
         Parameter('use_sim_time', value=True), Parameter('lockstep', value=True),
         Parameter('initial_pose', value=[0.0, 3.0, 0.0])])
+    assert bool(owner._local_followers) == (link == 'calls')
     controllers = _Controllers(context)
     executor = SingleThreadedExecutor(context=context)
     for node in (owner, follower, controllers.node):
@@ -77,8 +92,8 @@ def _spin_until(executor: SingleThreadedExecutor, predicate, seconds: float = 30
     return predicate()
 
 
-def test_the_clock_waits_for_the_follower_robots_acknowledgement(rclpy_context):
-    owner, follower, ctl, executor = _setup(rclpy_context)
+def test_the_clock_waits_for_the_follower_robots_acknowledgement(rclpy_context, link):
+    owner, follower, ctl, executor = _setup(rclpy_context, link)
     try:
         hold = 20 * PERIOD
         ctl.hold['/r2'] = hold
@@ -101,8 +116,8 @@ def test_the_clock_waits_for_the_follower_robots_acknowledgement(rclpy_context):
         executor.shutdown()
 
 
-def test_the_clock_waits_for_a_command_to_reach_the_follower_sim(rclpy_context):
-    owner, follower, ctl, executor = _setup(rclpy_context)
+def test_the_clock_waits_for_a_command_to_reach_the_follower_sim(rclpy_context, link):
+    owner, follower, ctl, executor = _setup(rclpy_context, link)
     try:
         at = 10 * PERIOD
         ctl.hold['/r2'] = at

@@ -11,7 +11,11 @@ follow it (``use_sim_time``). Each sim runs the handshake with its own controlle
 clock owner advances (and publishes ``/clock``) only when its own sample ``S`` is done and every
 one of ``lockstep_followers`` has reported ``S`` done. So no robot moves on before every
 controller has answered and every robot's commands have arrived at its own sim, in separate
-processes and in one process alike (the reports are topics either way).
+processes and in one process alike. In one process (``--single-process``) a follower and its
+clock owner find each other here (:data:`FOLLOWERS`, as the simulators find their peers in
+:mod:`wmr_sim.peers`): the follower's report is a call, and the owner steps the follower's
+physics with its own (the follower still sees /clock, then with nothing owed), which saves
+two DDS hops a tick.
 """
 
 from __future__ import annotations
@@ -25,13 +29,17 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt64MultiArray
 
-__all__ = ['LockstepMixin', 'DONE_TOPIC']
+from wmr_sim.peers import PeerRegistry
+
+__all__ = ['DONE_TOPIC', 'FOLLOWERS', 'LockstepMixin']
 
 #: Where a follower reports its samples done (relative: in its namespace).
 DONE_TOPIC = 'wmr/lockstep_done'
 _QUIET = SubscriptionEventCallbacks(use_default_callbacks=False)
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Lockstep followers of this process by the resolved name of their report topic.
+FOLLOWERS = PeerRegistry()
 
 
 class LockstepMixin:
@@ -47,6 +55,7 @@ class LockstepMixin:
     create_publisher: Any
     create_subscription: Any
     create_timer: Any
+    get_logger: Any
     resolve_topic_name: Any
     stamp_ns: Any
     _run_steps: Any
@@ -76,6 +85,11 @@ class LockstepMixin:
         self._done_subs = []
         self._done_pub = None
         self._done_msg = UInt64MultiArray(data=[0])
+        # In one process: the followers to step (owner), or the owner to call (follower).
+        self._local_followers: dict[str, Any] = {}
+        self._local_owner: tuple[Any, str] | None = None
+        self._lockstep_calls: list[Any] = []     # to make once the lock is released
+        self._lockstep_waits: list[Any] = []
         if self._lockstep_owner:
             for name in self._settings.lockstep_followers:
                 done_topic = self.resolve_topic_name(f'{name.rstrip("/")}/{DONE_TOPIC}')
@@ -84,9 +98,14 @@ class LockstepMixin:
                     UInt64MultiArray, done_topic,
                     lambda msg, t=done_topic: self._on_follower_done(t, msg), _LATCHED,
                     event_callbacks=_QUIET))
+                self._lockstep_waits.append(
+                    lambda node, t=done_topic: self._use_local_follower(t, node))
+                FOLLOWERS.find(done_topic, self._lockstep_waits[-1])
             self._lockstep_timer = self.create_timer(0.5, self._on_lockstep_idle)
         else:
+            self._done_topic = self.resolve_topic_name(DONE_TOPIC)
             self._done_pub = self.create_publisher(UInt64MultiArray, DONE_TOPIC, _LATCHED)
+            FOLLOWERS.register(self._done_topic, self)
             self._clock_sub = self.create_subscription(
                 ClockMsg, '/clock', self._on_lockstep_clock,
                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
@@ -101,6 +120,35 @@ class LockstepMixin:
             now = self.stamp_ns()
             return sorted(t for t, s in self._followers_done.items() if s < now)
 
+    def _stop_lockstep(self) -> None:
+        """Leave the in-process registry (the node is being destroyed)."""
+        if getattr(self, '_done_topic', None):
+            FOLLOWERS.unregister(self._done_topic, self)
+        for wait in getattr(self, '_lockstep_waits', ()):
+            FOLLOWERS.forget(wait)
+        owner = getattr(self, '_local_owner', None)
+        if owner is not None:
+            owner[0]._drop_local_follower(owner[1], self)
+
+    def _use_local_follower(self, done_topic: str, node: Any) -> None:
+        """Owner: ``node`` is the follower of ``done_topic``, in this process."""
+        with self._lock:
+            self._local_followers[done_topic] = node
+        with node._lock:
+            node._local_owner = (self, done_topic)
+        self.get_logger().info(f'lockstep: the follower of {done_topic} is in this process '
+                               f'(its reports and steps are calls)')
+
+    def _drop_local_follower(self, done_topic: str, node: Any) -> None:
+        with self._lock:
+            if self._local_followers.get(done_topic) is node:
+                del self._local_followers[done_topic]
+
+    def _lockstep_run_calls(self) -> None:
+        """Make the calls to the other sims of this process noted under the lock."""
+        while self._lockstep_calls:
+            self._lockstep_calls.pop(0)()
+
     def _on_tick_ack(self, msg: UInt64MultiArray) -> None:
         if len(msg.data) < 3:
             return
@@ -109,15 +157,19 @@ class LockstepMixin:
                 return                          # an acknowledgement of an older sample
             self._lockstep_ack = (int(msg.data[1]), int(msg.data[2]))
             self._lockstep_advance()
+        self._lockstep_run_calls()
 
     def _on_follower_done(self, done_topic: str, msg: UInt64MultiArray) -> None:
         if len(msg.data) < 1:
             return
+        self._follower_done(done_topic, int(msg.data[0]))
+
+    def _follower_done(self, done_topic: str, stamp: int) -> None:
         with self._lock:
-            stamp = int(msg.data[0])
             if stamp > self._followers_done.get(done_topic, stamp):
                 self._followers_done[done_topic] = stamp
                 self._lockstep_advance()
+        self._lockstep_run_calls()
 
     def _lockstep_advance(self) -> None:
         """Go on from the current sample if it is done (under the lock).
@@ -131,8 +183,13 @@ class LockstepMixin:
         if not self._lockstep_owner:
             self._lockstep_ack = None
             self._lockstep_progress = time.monotonic()
-            self._done_msg.data = [self.stamp_ns()]
-            self._done_pub.publish(self._done_msg)
+            stamp = self.stamp_ns()
+            if self._local_owner is not None:
+                owner, done_topic = self._local_owner
+                self._lockstep_calls.append(lambda: owner._follower_done(done_topic, stamp))
+            else:
+                self._done_msg.data = [stamp]
+                self._done_pub.publish(self._done_msg)
             return
         if self._followers_done:
             now = self.stamp_ns()
@@ -141,10 +198,17 @@ class LockstepMixin:
         self._lockstep_ack = None
         self._lockstep_progress = time.monotonic()
         self._run_steps(self._settings.odom_every)
+        if self._local_followers:
+            target = self.stamp_ns()
+            for node in self._local_followers.values():
+                self._lockstep_calls.append(lambda n=node: n._lockstep_step_to(target))
 
     def _on_lockstep_clock(self, msg: ClockMsg) -> None:
         """Follower: step the physics up to the clock owner's new time."""
-        target = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        self._lockstep_step_to(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
+    def _lockstep_step_to(self, target: int) -> None:
+        """Follower: run the physics steps up to the clock time ``target`` [ns]."""
         with self._lock:
             owed = round((target - self.stamp_ns()) / (self._dt * 1e9))
             if owed <= 0:

@@ -274,6 +274,8 @@ class SimNode(LockstepMixin, Node):
 
     def destroy_node(self) -> None:
         """Stop the physics thread, then destroy the node."""
+        if getattr(getattr(self, '_settings', None), 'lockstep', False):
+            self._stop_lockstep()
         if hasattr(self, '_truth_topic'):
             peers.REGISTRY.unregister(self._truth_topic, self._sim)
             for wait in self._waits:
@@ -512,6 +514,8 @@ class SimNode(LockstepMixin, Node):
             if self._settings.lockstep:
                 self._lockstep_commands += 1
                 self._lockstep_advance()
+        if self._settings.lockstep:
+            self._lockstep_run_calls()
         if status is CommandStatus.ACCEPTED and planar:
             return
         if status is CommandStatus.REJECTED:
