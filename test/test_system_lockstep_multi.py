@@ -9,6 +9,8 @@ bags alone, read with rosbags (``system_support.read_bag``), not the project's b
   the bags are identical message for message on the common stamps (``odom``, ``cmd_vel``,
   ``wmr/events``, ``sim/ground_truth`` of both robots; the recorder's log times differ), and
   every robot's samples carry the same stamps (one clock, no robot ahead).
+- ``--robots 3`` copies of a short one-robot scenario, ``--single-process``: every robot
+  tracks its own copy to the end on the one clock.
 - meeting_robots.yaml in lockstep: both robots arrive at their plans' ends, never closer than
   the two discs, and pass each other on the same sides as at real time (robot2 swerves to
   +x and crosses robot1's line ahead of it: a real-time run, checked by hand, passed so too).
@@ -25,13 +27,13 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from system_support import (domain_environ, read_bag, run_scenario,  # noqa: E402, I100
-                            SCENARIOS, stamp)
+                            SCENARIOS, SHORT_SCENARIO, stamp, write_scenario)
 
 ROBOTS = ('/robot1', '/robot2')
 COMPARED = ('odom', 'sim/ground_truth', 'wmr/events', 'cmd_vel')
 
 
-def _run(tmp_path: pathlib.Path, scenario: str, name: str, *extra: str) -> dict:
+def _run(tmp_path: pathlib.Path, scenario: str | pathlib.Path, name: str, *extra: str) -> dict:
     out = tmp_path / name
     with domain_environ() as (_, env):
         code, proc = run_scenario([str(SCENARIOS / scenario), '--out', str(out), '--lockstep',
@@ -129,3 +131,19 @@ def test_meeting_robots_in_lockstep_arrive_and_pass_as_at_real_time(tmp_path):
     assert p2[i2[k], 1] >= 0.0 and p2[i2[k], 0] > p1[i1[k], 0] + 0.3, (p1[i1[k]], p2[i2[k]])
     closest = int(np.argmin(apart))
     assert d[closest, 0] > 0.0 and d[closest, 1] > 0.0, d[closest]
+
+
+def test_three_copies_in_lockstep_in_one_process_track_on_one_clock(tmp_path):
+    scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
+    bag = _run(tmp_path, scenario, 'three', '--robots', '3', '--single-process')
+    namespaces = [f'/robot{k}' for k in (1, 2, 3)]
+    stamps = [set(_by_stamp(bag[f'{ns}/odom'])) for ns in namespaces]
+    shared = stamps[0] & stamps[1] & stamps[2]
+    assert len(shared) >= 600, [len(s) for s in stamps]          # 6 s at 100 Hz at least
+    assert all(len(s - shared) <= 2 for s in stamps)
+    for k, ns in enumerate(namespaces):
+        assert [m.data for _, m in bag[f'{ns}/wmr/controller_state']][-1] == 'done'
+        _, traj = bag[f'{ns}/wmr/trajectory'][-1]
+        assert traj.y_ref[0] == 3.0 * k               # its own copy (--spacing 3 m)
+        _, p = _truth(bag, ns)
+        assert math.hypot(p[-1, 0] - traj.x[-1], p[-1, 1] - traj.y[-1]) < 0.05
