@@ -1,27 +1,35 @@
-"""Benchmark of critic learning (issue 13) where the answer is known: the game Riccati value.
+"""Benchmark of critic learning (issues 13, 26) where the answer is known: the game Riccati value.
 
-Run: ``.venv/bin/python test/bench/bench_learning.py [--short]``. In one run:
+Run: ``.venv/bin/python test/bench/bench_learning.py [--short] [--starts N]``. In one run:
 
-1. Weight convergence on the linearised error dynamics (``learning.run_linear_learning``,
+1. Weight convergence on the linearised error dynamics (``linear_game.run_linear_learning``,
    quadratic cost, reference v_d = 0.5 m/s, w_d = 0.2 rad/s, guarded trigger, 100 Hz): from
    0.2 W* and from 0 with probing, ``|W - W*| / |W*|`` after each 30 s episode (each from
-   eps = (0, 0.3 m, 0.3 rad)), for the default law (value iteration), the paper's law and
-   the energy-normalised one.
-2. Laps of a circle (radius 2.5 m at 0.5 m/s, 31.4 s a lap) with the real controller and
-   the exact unicycle (``wmr_bringup.closed_loop``), quadratic cost (no lane barrier), every
-   lap from the same start offset (5 cm left, 0.05 rad), weights carried from lap to lap:
-   learning on from 0.2 W*, learning off from 0.2 W*, and W* from the start (c0). Two lap
-   costs: the executed cost ``int eps^T Q eps + u_mm^T R u_mm dt`` (ControllerStats.cost)
-   and the game-consistent cost with ``Q + alpha^-2 P* B B^T P*`` (the state weight for
-   which the game's policy is LQR-optimal: the game Riccati equation rearranged).
-3. The same laps with the lane barrier (default); and why learning is off by default: the
-   barrier inside the learnt residual, and a 0.3 m / 0.3 rad start.
-4. Per-tick cost of ``EtcController.step`` between events and at events (microseconds,
-   median), and the Zeno figures: ``min_inter_event_time`` and the count of one-tick
-   intervals.
+   eps = (0, 0.3 m, 0.3 rad)), value iteration in the Lyapunov set (the default), and the
+   paper's law (28)-(29) for comparison.
+2. From W = 0 with probing (0.05 m/s, 0.1 rad/s): laps of a circle (radius 2.5 m at
+   0.5 m/s, 31.4 s a lap) with the default controller (lane barrier, safety filter) and the
+   exact unicycle (``run_lap``), every lap from the same start (5 cm left, 0.05 rad), the
+   weights carried from lap to lap; the weight error after the laps and the lap costs
+   (executed cost ``int eps^T Q eps + u_mm^T R u_mm + B dt``, ``ControllerStats.cost``),
+   against a lap with W* from the start, the same probing and no learning (c0).
+3. Robustness (``robustness``): ``--starts`` random starts (default 100, half on the circle,
+   half on Fig. 1's straight reference, 20 s) with a lateral offset and a heading error
+   uniform in [-0.3, 0.3] m / rad; for each, two laps with learning on from W* (weights
+   carried) against the lap with learning off (W*, the default); the worst lap-cost ratio
+   on/off, and how many runs diverged (a non-finite weight or cost, weights outside the
+   Lyapunov set, or a lap cost above twice the one without learning).
+4. Per event of ``EtcController.step`` with and without learning (microseconds, median and
+   95th percentile over the robustness runs; between events both cost the same), the
+   safeguards' counters, and the Zeno figures.
 
-The last line reads ``learning: weight error vs Riccati X%; lap costs c1 c2 c3 c4 c5;
-W*-initialised lap cost c0`` (executed cost). Figures depend on the machine.
+The last two lines read::
+
+    learning: weight error vs Riccati X%; lap costs c1 c2 c3 c4 c5; W*-initialised lap cost c0
+    learning robustness: starts N, worst lap-cost ratio on/off R, diverged D
+
+(X and the lap costs of item 2). Figures depend on the machine; the default run takes a few
+minutes on one core.
 """
 
 from __future__ import annotations
@@ -35,13 +43,13 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np  # noqa: E402
 
-from wmr_bringup.closed_loop import arc_reference, offset_start  # noqa: E402
+from wmr_bringup.closed_loop import arc_reference, line_reference, offset_start  # noqa: E402
 from wmr_common.unicycle import step_exact  # noqa: E402
 from wmr_etc_controller.config import ControllerConfig  # noqa: E402
 from wmr_etc_controller.controller import EtcController  # noqa: E402
 from wmr_etc_controller.critic import Basis, game_weights  # noqa: E402
 from wmr_etc_controller.critic import linearised_error_dynamics  # noqa: E402
-from wmr_etc_controller.learning import EventLearner, ProbingSignal  # noqa: E402
+from wmr_etc_controller.learning import EventLearner, LyapunovSet, ProbingSignal  # noqa: E402
 from wmr_etc_controller.linear_game import run_linear_learning  # noqa: E402
 from wmr_etc_controller.policy import TriggerRule  # noqa: E402
 from wmr_etc_controller.tracking import reference_frame_error  # noqa: E402
@@ -62,8 +70,11 @@ def weight_convergence(episodes: int, episode_time: float, law: str = 'value_ite
     ws = game_weights(Basis('quadratic'), 0.5, 0.2, cfg.Q, cfg.R, cfg.alpha)
     out = {}
     for init, probing in ((0.2, None), (0.0, ProbingSignal(0.05, 0.1))):
+        stable = (LyapunovSet(Basis('quadratic'), 0.5, 0.2, cfg.Q, cfg.R, cfg.alpha,
+                              cfg.weight_bound) if law == 'value_iteration' else None)
         learner = EventLearner(Basis('quadratic'), cfg.Q, cfg.R, cfg.alpha, cfg.alpha1,
-                               cfg.alpha2, init * ws, 1e3, model='linear', law=law)
+                               cfg.alpha2, init * ws, 1e3, model='linear', law=law,
+                               stable_set=stable)
         res = run_linear_learning(learner, init * ws, 0.5, 0.2, cfg.Q, cfg.R,
                                   (0.0, 0.3, 0.3), episodes, episode_time, DT, TriggerRule(),
                                   probing)
@@ -118,17 +129,22 @@ def game_cost(cfg: ControllerConfig, traj, poses, cmds, ws) -> float:
 
 
 def laps(n_laps: int, w_init, learning: bool, lateral: float = 0.05, heading: float = 0.05,
-         learn_barrier: bool = False, **options):
-    """Lap costs (executed, game-consistent) with weights carried over; and the last W."""
-    traj = arc_reference(V_D, RADIUS, LAP)
+         learn_barrier: bool = False, traj=None, **options):
+    """Lap costs (executed, game-consistent) with weights carried over; the last W; more.
+
+    Every lap of ``traj`` (default: the circle) starts from the same offset pose, with the
+    weights the last one ended with (``initial_weights``); the learner's Lyapunov set stays
+    centred on the trajectory's W*. Returns ``(executed, game, w_last, stamps, ticks,
+    controllers)``.
+    """
+    traj = arc_reference(V_D, RADIUS, LAP) if traj is None else traj
     pose0 = offset_start(traj, lateral, heading)
     w = tuple(float(x) for x in w_init)
     base = ControllerConfig()
     ws = w_star(base)
-    executed, game, stamps_all, ticks = [], [], [], ([], [])
+    executed, game, stamps_all, ticks, ctrls = [], [], [], ([], []), []
     for _ in range(n_laps):
-        cfg = ControllerConfig(initial_weights=w, learning=learning, weight_bound=1e3,
-                               **options)
+        cfg = ControllerConfig(initial_weights=w, learning=learning, **options)
         ctrl, stamps, tick, (poses, cmds) = run_lap(cfg, traj, pose0, learn_barrier)
         w = tuple(ctrl.critic.w)
         executed.append(ctrl.stats.cost)
@@ -136,7 +152,8 @@ def laps(n_laps: int, w_init, learning: bool, lateral: float = 0.05, heading: fl
         stamps_all.append(stamps)
         ticks[0].extend(tick[0])
         ticks[1].extend(tick[1])
-    return executed, game, np.array(w), stamps_all, ticks
+        ctrls.append(ctrl)
+    return executed, game, np.array(w), stamps_all, ticks, ctrls
 
 
 def zeno(stamps_per_lap) -> tuple[float, int, int]:
@@ -145,12 +162,46 @@ def zeno(stamps_per_lap) -> tuple[float, int, int]:
     return float(gaps.min()), int(np.sum(gaps < 1.5 * DT)), int(gaps.size)
 
 
+def robustness(starts: int, seed: int = 26):
+    """Learning on (from W*, two laps, weights carried) against off, from random starts.
+
+    Half the starts on the circle, half on Fig. 1's straight reference (0.5 m/s, 20 s);
+    lateral offset and heading error uniform in [-0.3, 0.3] m / rad. Returns ``(ratios,
+    diverged, event times on, event times off, learning stats)``: the lap-cost ratios
+    on/off (two per start).
+    """
+    rng = np.random.default_rng(seed)
+    references = (arc_reference(V_D, RADIUS, LAP), line_reference(V_D, 20.0))
+    ratios, diverged, at_on, at_off, stats = [], 0, [], [], []
+    for k in range(starts):
+        traj = references[k % 2]
+        lateral, heading = rng.uniform(-0.3, 0.3, 2)
+        ws = EtcController(ControllerConfig()).initial_weights_for(traj)
+        off, _, _, _, t_off, _ = laps(1, ws, False, lateral, heading, traj=traj)
+        on, _, w_end, _, t_on, ctrls = laps(2, ws, True, lateral, heading, traj=traj)
+        at_on.extend(t_on[1])
+        at_off.extend(t_off[1])
+        lap_ratios = [c / off[0] for c in on]
+        ratios.extend(lap_ratios)
+        stable = ctrls[-1].learner.stable_set
+        if not (np.all(np.isfinite(w_end)) and all(math.isfinite(r) for r in lap_ratios)
+                and stable.contains(w_end, 1e-6) and max(lap_ratios) <= 2.0):
+            diverged += 1
+        stats.extend(c.learning_stats for c in ctrls)
+    return np.array(ratios), diverged, np.array(at_on), np.array(at_off), stats
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--short', action='store_true',
-                        help='2 episodes of 15 s and 2 laps (what the test runs)')
+                        help='2 episodes of 15 s, 2 laps and 4 starts (what the test runs)')
+    parser.add_argument('--starts', type=int, default=None,
+                        help='random starts of the robustness test (default 100; 4 if --short)')
     args = parser.parse_args(argv)
     episodes, episode_time, n_laps = (2, 15.0, 2) if args.short else (5, 30.0, 5)
+    starts = args.starts if args.starts is not None else (4 if args.short else 100)
+    if starts < 2:
+        parser.error(f'--starts must be at least 2, got {starts}')
     base = ControllerConfig()
     ws = w_star(base)
     print(f'W* (game Riccati, alpha = {base.alpha}, circle v_d = {V_D}, w_d = '
@@ -162,71 +213,59 @@ def main(argv=None) -> int:
         print(f'   value iteration from {init} W*{" with probing" if init == 0 else ""}: '
               + ' '.join(f'{100 * e:.2f}%' for e in errs))
     if not args.short:
-        for law in ('paper', 'energy'):
-            with np.errstate(all='ignore'):
-                other = weight_convergence(episodes, episode_time, law=law)
-            for init, errs in other.items():
-                print(f'   {law} law (28)-(29) from {init} W*: '
-                      + ' '.join(f'{100 * e:.1f}%' if math.isfinite(e) else 'diverged'
-                                 for e in errs))
-    weight_error = max(errs[-1] for errs in conv.values())
+        with np.errstate(all='ignore'):
+            other = weight_convergence(episodes, episode_time, law='paper')
+        for init, errs in other.items():
+            print(f'   paper law (28)-(29) from {init} W*: '
+                  + ' '.join(f'{100 * e:.1f}%' if math.isfinite(e) else 'diverged'
+                             for e in errs))
 
-    print(f'\n2. {n_laps} laps of the circle, quadratic cost (no barrier), start 5 cm / '
-          '0.05 rad off')
-    opts = dict(use_barrier=False)
-    on_x, on_g, w_on, stamps, ticks = laps(n_laps, 0.2 * ws, True, **opts)
-    off_x, off_g, _, _, _ = laps(n_laps, 0.2 * ws, False, **opts)
-    star_x, star_g, _, star_stamps, star_ticks = laps(1, ws, False, **opts)
+    print(f'\n2. {n_laps} laps of the circle from W = 0 with probing, default controller '
+          '(barrier, safety filter), start 5 cm / 0.05 rad off')
+    probe = dict(probing_v=0.05, probing_omega=0.1)
+    on_x, _, w_on, stamps, ticks, ctrls = laps(n_laps, 0.0 * ws, True, **probe)
+    star_x, _, _, star_stamps, star_ticks, _ = laps(1, ws, False, **probe)
     lap_error = float(np.linalg.norm(w_on - ws) / np.linalg.norm(ws))
-    print('   executed cost   learning on from 0.2 W*: '
-          + ' '.join(f'{c:.5f}' for c in on_x))
-    print('                   learning off, 0.2 W*:    '
-          + ' '.join(f'{c:.5f}' for c in off_x))
-    print(f'                   W* from the start: {star_x[0]:.5f}')
-    print('   game-consistent learning on from 0.2 W*: '
-          + ' '.join(f'{c:.5f}' for c in on_g))
-    print('                   learning off, 0.2 W*:    '
-          + ' '.join(f'{c:.5f}' for c in off_g))
-    print(f'                   W* from the start: {star_g[0]:.5f}')
-    print(f'   weight error after the laps (unicycle, tanh policy): {100 * lap_error:.1f}%')
+    errors = []
+    w = np.zeros(6)
+    for ctrl in ctrls:
+        w = np.array(ctrl.critic.w)
+        errors.append(float(np.linalg.norm(w - ws) / np.linalg.norm(ws)))
+    print('   executed lap cost, learning on from 0: ' + ' '.join(f'{c:.5f}' for c in on_x))
+    print(f'   W* from the start, learning off: {star_x[0]:.5f}')
+    print('   weight error after each lap: ' + ' '.join(f'{100 * e:.2f}%' for e in errors))
+    first = ctrls[0].learning_stats
+    print(f'   safeguards, lap 1: retractions into the Lyapunov set {first.projections}, '
+          f'samples outside the region {first.rejected_samples} of {first.event_samples}, '
+          f'rollbacks {first.rollbacks}')
 
-    if not args.short:
-        print(f'\n3. with the lane barrier (default), {n_laps} laps, same start')
-        x, _, w_end, _, _ = laps(n_laps, 0.2 * ws, True)
-        print('   learning on from 0.2 W*: ' + ' '.join(f'{c:.5f}' for c in x)
-              + f' (weight error {100 * np.linalg.norm(w_end - ws) / np.linalg.norm(ws):.1f}%)')
-        print(f'   learning off, 0.2 W*: {laps(1, 0.2 * ws, False)[0][0]:.5f}; W* from the '
-              f'start: {laps(1, ws, False)[0][0]:.5f}')
-        print('   why learning is off by default (learning on from 0.2 W*, weight_bound 1e3):')
-        for label, kw in (('B and B_bound in the residual (paper)', dict(learn_barrier=True)),
-                          ('0.3 m / 0.3 rad start, no barrier',
-                           dict(use_barrier=False, lateral=0.3, heading=0.3)),
-                          ('0.3 m / 0.3 rad start, barrier', dict(lateral=0.3, heading=0.3))):
-            x, _, w_end, _, _ = laps(2, 0.2 * ws, True, **kw)
-            print(f'   {label}: executed cost {x[0]:.4f} {x[1]:.4f}, weight error '
-                  f'{100 * np.linalg.norm(w_end - ws) / np.linalg.norm(ws):.0f}%')
-        print('   default configuration (LQR initial weights, guard weight_bound 1.0), one lap:')
-        traj = arc_reference(V_D, RADIUS, LAP)
-        for lateral in (0.05, 0.3):
-            runs = [run_lap(ControllerConfig(learning=learning), traj,
-                            offset_start(traj, lateral, lateral))[0]
-                    for learning in (True, False)]
-            print(f'   start {lateral} m / {lateral} rad: executed cost learning on '
-                  f'{runs[0].stats.cost:.5f}, off {runs[1].stats.cost:.5f} (guard projections '
-                  f'{runs[0].learning_stats.projections}, largest |W - W0| '
-                  f'{runs[0].learning_stats.max_drift:.2f})')
+    print(f'\n3. robustness: {starts} random starts up to 0.3 m / 0.3 rad, circle and Fig. 1 '
+          'line, two laps learning on from W* against learning off')
+    ratios, diverged, at_on, at_off, stats = robustness(starts)
+    print(f'   lap-cost ratio on/off: median {np.median(ratios):.4f}, best {ratios.min():.4f}, '
+          f'worst {ratios.max():.4f}; laps worse than off by more than 1 %: '
+          f'{int(np.sum(ratios > 1.01))} of {ratios.size}')
+    print(f'   safeguards: retractions {sum(s.projections for s in stats)}, rollbacks '
+          f'{sum(s.rollbacks for s in stats)}, samples outside the region '
+          f'{sum(s.rejected_samples for s in stats)} of {sum(s.event_samples for s in stats)}')
 
-    print('\n4. per tick of EtcController.step [us, median] and Zeno figures')
-    for label, (between, at), st in (('learning on', ticks, stamps),
-                                     ('learning off', star_ticks, star_stamps)):
+    print('\n4. per tick of EtcController.step [us] and Zeno figures')
+    extra = np.median(at_on) - np.median(at_off)
+    print(f'   at events over the robustness runs: learning on median {1e6 * np.median(at_on):.0f}'
+          f' (p95 {1e6 * np.percentile(at_on, 95):.0f}), off median '
+          f'{1e6 * np.median(at_off):.0f} (p95 {1e6 * np.percentile(at_off, 95):.0f}); '
+          f'learning adds {1e3 * extra:.2f} ms per event (median)')
+    for label, (between, at), st in (('learning on (section 2)', ticks, stamps),
+                                     ('learning off (section 2)', star_ticks, star_stamps)):
         mn, one, total = zeno(st)
-        print(f'   {label}: between events {1e6 * np.median(between):.1f}, at events '
-              f'{1e6 * np.median(at):.1f} (max {1e6 * np.max(at):.0f}); '
+        print(f'   {label}: between events {1e6 * np.median(between):.1f} (median); '
               f'min_inter_event_time {mn:.3f} s, one-tick intervals {one} of {total}')
 
-    print(f'\nlearning: weight error vs Riccati {100 * weight_error:.2f}%; lap costs '
+    print(f'\nlearning: weight error vs Riccati {100 * lap_error:.2f}%; lap costs '
           + ' '.join(f'{c:.5f}' for c in on_x)
           + f'; W*-initialised lap cost {star_x[0]:.5f}')
+    print(f'learning robustness: starts {starts}, worst lap-cost ratio on/off '
+          f'{ratios.max():.4f}, diverged {diverged}')
     return 0
 
 

@@ -162,8 +162,8 @@ class ControllerConfig:
     lqr_speed: float = 0.0
     learning: bool = False
     learning_law: str = 'value_iteration'
-    weight_bound: float = 10.0
-    linearity_tolerance: float = 0.05
+    weight_bound: float = 1.0
+    linearity_tolerance: float = 0.02
     monitor_window: float = MONITOR_WINDOW
     probing_v: float = 0.0
     probing_omega: float = 0.0

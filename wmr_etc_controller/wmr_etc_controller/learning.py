@@ -59,14 +59,16 @@ Learning that cannot diverge (issue 26), three safeguards:
 
 1. **Where the basis is valid** (:func:`linear_region`): a tick sample enters the fit only
    where the quadratic value can be the value at all, i.e. where the error dynamics and the
-   policy are linear to within ``tol`` (``linearity_tolerance``, 5 %): the heading error
+   policy are linear to within ``tol`` (``linearity_tolerance``, 2 %): the heading error
    inside ``1 - cos c <= tol``; the policy (22) of the current weights inside the range where
    ``tanh(x) / x >= 1 - tol`` on both channels; and (with a :class:`LyapunovSet`, which
    knows v_d) the bilinear term of ``b' = (v_d + s_v) sin c`` within ``tol`` of the largest
    linear heading term of the region, ``|s_v sin c| <= tol v_d c_max``. An interval is cut
    into its runs of valid samples; each run is an interval of its own (the residual (27)
-   holds on any sub-interval). Measured: without the last condition, learning from 0.3 m
-   starts moved W* by up to 30 % and a lap cost 9 % more than without learning.
+   holds on any sub-interval). Measured (bench_learning.py, 0.3 m / 0.3 rad starts): with
+   tol = 5 % and without the last condition learning moved W by up to 30 % from W* and a
+   lap cost 9 % more than without learning; with it, still 5 % more; at 2 % at most 3.8 %
+   (100 starts, 200 laps).
 2. **A convex set inside the stabilising one** (:class:`LyapunovSet`): with ``P*`` the game
    Riccati solution and ``A_W = A - B R^-1 B^T P_W`` the linearised closed loop of the
    weights W, the set ``{W : A_W^T P* + P* A_W <= -sigma M*, |W - W*| <= weight_bound}``,
@@ -123,7 +125,7 @@ MODELS = ('unicycle', 'linear')
 #: Default regressor floor nu of the 'energy' normalisation [same unit as Phi].
 REGRESSOR_FLOOR = 1e-3
 #: Default relative linearity tolerance of the learning region (:func:`linear_region`).
-LINEARITY_TOLERANCE = 0.05
+LINEARITY_TOLERANCE = 0.02
 #: Margin sigma of :class:`LyapunovSet`: every W in it makes V* decrease at >= sigma W*'s rate.
 LYAPUNOV_MARGIN = 0.1
 #: Default window of the rollback monitor [s], and the rise of the residual that rolls back.

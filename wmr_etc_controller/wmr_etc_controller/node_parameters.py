@@ -75,9 +75,9 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('learning', False, 'adapt the critic at events (docs/game_formulation.md)'),
     _P('learning_law', 'value_iteration', "critic learning law: 'value_iteration', 'paper' "
        "(eq. 28-29 as printed) or 'energy'", choices=LAWS),
-    _P('weight_bound', 10.0, "learning: radius of the stabilising set's ball |W - W*| [-]", 0.0,
+    _P('weight_bound', 1.0, "learning: radius of the stabilising set's ball |W - W*| [-]", 0.0,
        1e9, positive=True),
-    _P('linearity_tolerance', 0.05, 'learning region: samples where the linearisation or the '
+    _P('linearity_tolerance', 0.02, 'learning region: samples where the linearisation or the '
        'tanh of eq. (22) is off by more than this fraction are not learnt from; 0 = all [-]',
        0.0, 0.49),
     _P('monitor_window', 5.0, "learning: window of the rollback monitor (the last good "
