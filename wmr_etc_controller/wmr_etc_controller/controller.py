@@ -280,7 +280,7 @@ class EtcController:
         self._hand_over_weights(traj)
 
     def _hand_over_weights(self, traj: TimedTrajectory) -> None:
-        """The critic across a switch to ``traj`` (issue 26 item 1).
+        """Hand the critic over across a switch to ``traj`` (issue 26 item 1).
 
         W* (and the learner's stabilising set) is recomputed at the new plan's nominal
         ``(v_d, w_d)``. If that moved by less than :data:`WEIGHT_CARRY_OVER` (10 %) of the old

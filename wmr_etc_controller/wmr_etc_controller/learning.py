@@ -239,7 +239,7 @@ class LearningStats:
 
 
 def linear_region(tolerance: float) -> tuple[float, float]:
-    """The learning region of a linearity tolerance: ``(c_max, x_max)``.
+    """Return the learning region of a linearity tolerance: ``(c_max, x_max)``.
 
     ``c_max = acos(1 - tol)``: the heading error where ``cos c`` and ``sin c / c`` are within
     ``tol`` of the linearisation's 1; ``x_max`` solves ``tanh(x) / x = 1 - tol``: the
@@ -329,7 +329,7 @@ class LyapunovSet:
         return min(t_lmi, self.radius / norm)
 
     def contains(self, w: npt.ArrayLike, tol: float = 1e-9) -> bool:
-        """True if ``w`` lies in the set (to ``tol``)."""
+        """Tell whether ``w`` lies in the set (to ``tol``)."""
         d = np.asarray(w, dtype=float).ravel() - self.centre
         return bool(self.step_limit(d) >= 1.0 - tol)
 
@@ -698,7 +698,7 @@ class EventLearner:
         return delta
 
     def _valid_runs(self, w: Sequence[float], samples: FloatArray) -> list[FloatArray]:
-        """The runs (>= 2 consecutive samples) of ``samples`` inside the learning region."""
+        """Return the runs (>= 2 consecutive samples) of ``samples`` inside the region."""
         if self.model != 'unicycle' or not math.isfinite(self.c_max):
             return [samples]
         eps = samples[:, 1:4]

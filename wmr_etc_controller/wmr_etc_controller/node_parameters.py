@@ -195,7 +195,7 @@ _SUMMARY = ('The adaptive event-triggered optimal tracking controller (Section I
 
 
 def _parse_initial_weights(value: str) -> str | tuple[float, ...]:
-    """A keyword ('game', 'lqr', 'zeros'), a comma/space separated list of numbers, or a path."""
+    """Parse a keyword ('game', 'lqr', 'zeros'), a list of numbers (comma/space), or a path."""
     text = value.strip()
     if text.lower() in INITIAL_WEIGHTS:
         return text.lower()
