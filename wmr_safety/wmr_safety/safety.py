@@ -719,11 +719,16 @@ class SafetyFilter:
         # The nearest input certified by either box's margins: the cheaper of the two QPs.
         margin = self.config.hold_margin
         best = None
+        r_v, r_w = self.config.weights
+        v_lo, v_hi = self._slow_v
+        # No input of the slow box is nearer than the box itself: a lower bound of its cost.
+        slow_bound = r_v * max(0.0, v0 - v_hi, v_lo - v0) ** 2
         for tier, tier_rows, box in (('qp', full, self._box), ('slow', slow, self._slow_box)):
+            if tier == 'slow' and best is not None and slow_bound >= best[0]:
+                break
             for extra in ((margin, 0.0) if margin > 0.0 else (0.0,)):
                 solution = self._active_set(tier_rows, box, v0, w0, extra)
                 if solution is not None:
-                    r_v, r_w = self.config.weights
                     cost = r_v * (solution[0] - v0) ** 2 + r_w * (solution[1] - w0) ** 2
                     if best is None or cost < best[0] - 1e-12:
                         best = (cost, tier, solution)
