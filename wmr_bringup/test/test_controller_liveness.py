@@ -3,7 +3,8 @@
 Stall detection (no progress, chatter, filter hold), the approach to the end pose after the
 trajectory, the minimum inter-event time of trigger events and the ``infeasible`` flag. The
 closed loops are ROS-free (``wmr_bringup.closed_loop``) and judged from the simulator's
-ground truth or from hand-computed figures, not from the controller's own counters.
+ground truth or from hand-computed figures, not from the controller's own counters (here,
+not in wmr_etc_controller/test: they use the simulator, which the controller never imports).
 """
 
 import dataclasses
