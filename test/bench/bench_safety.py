@@ -30,11 +30,16 @@ planner refuses is excluded before its runs, and listed:
    arrival (0.1 m of the plan's end after its schedule) or 5 s past the schedule. Every seed
    counts (excluded and unsafe_start runs too). Targets: 0 collisions, 0 lane exits, >= 99%
    on time (arrived no later than 3 s after the schedule), >= 90% median update reduction;
-   the last line says which hold. ``--only-replan`` runs this part alone.
+   the last line says which hold. ``--only-replan`` runs this part alone. Measured
+   2026-12-24 00:20 UTC (load average 6-12 on 2 cores): 498 of 500 on time (99.6%, lateness
+   at most 2.04 s), 0 collisions (least clearance 0.057 m), 0 lane exits, update reduction
+   median 91.9%, 217 replans, 6 back-offs; late: seed 56 (the reference's start overlaps an
+   obstacle by 1 mm: the first plan is refused) and seed 80 (no path after a stall, two
+   back-offs, 1.3 m from the end).
 
 Run time of the default (500 seeds, every part), one worker, on the project's 2-core machine
 with other work on it (load average 5-9, 2026-12-23): about 50 min (parts 1-5: 258 s at
-``--runs 50``, runs scale linearly; part 6: 713 s at 500 seeds). ``--workers 2`` halves it
+``--runs 50``, runs scale linearly; part 6: 586-713 s at 500 seeds). ``--workers 2`` halves it
 on an idle machine; ``--only-replan --runs 100`` takes about 2.5 min.
 """
 
