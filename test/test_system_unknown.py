@@ -120,6 +120,9 @@ def test_the_world_is_unannounced_and_perception_is_recorded(run):
     assert not any('obstacle' in key for key in params('controller_node'))
     assert (run.out / 'params' / 'unknown_obstacles_obstacle_tracker.yaml').exists()
     assert len(run.bag['/scan']) > 100 and run.bag['/wmr/perceived_obstacles']
+    # base_link -> base_scan, so that a viewer of the bag can place the scans.
+    assert any(t.child_frame_id == 'base_scan' for _, m in run.bag['/tf_static']
+               for t in m.transforms)
     # The first plan was made blind: no obstacle reached the planner but by perception.
     assert run.plans()[0] == (0.0, [])
 

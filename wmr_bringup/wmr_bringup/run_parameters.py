@@ -28,7 +28,8 @@ import yaml
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
               'sim/robot_collisions', 'wmr/trajectory', 'wmr/events', 'wmr/critic',
               'wmr/controller_state', 'wmr/obstacle_markers', 'wmr/obstacles',
-              'sim/obstacles', 'wmr/planner_status', 'scan', 'wmr/perceived_obstacles')
+              'sim/obstacles', 'wmr/planner_status', 'scan', 'wmr/perceived_obstacles',
+              'tf_static')
 # Lateral spacing of replicated robots (--robots N on a one-robot scenario) [m].
 DEFAULT_SPACING = 3.0
 # Until the reference starts, appearing obstacles are held back this much longer [s]: the
