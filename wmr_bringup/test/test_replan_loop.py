@@ -272,3 +272,30 @@ def test_the_cpu_cost_is_the_solve_measured():
     assert replan.outcome == 'accepted' and 0.0 < replan.cost < 10.0
     assert replan.ready == pytest.approx(replan.started + replan.cost)
     assert out.collisions == 0 and out.arrived
+
+
+def test_a_robot_replans_on_the_new_plan_of_a_robot_planned_before_it():
+    import pathlib
+
+    from wmr_bringup.replan_loop import run_replanning, scenario_robots
+
+    scenario = (pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
+                / 'meeting_robots.yaml')
+    robots, world = scenario_robots(scenario)
+    obstacle = (3.0, 0.0, 0.2)  # on robot1's line, announced 1.5 m ahead of it
+    one, two = run_replanning(robots, [obstacle], [Announcement(3.0, (obstacle,))])
+    mine = [r for r in one.replans if r.reason == 'new obstacles']
+    assert [r.outcome for r in mine] == ['accepted']
+    # robot2 replans on robot1's new plan: asked at the tick robot1's plan is published,
+    # started when its own replan (of the announcement) is done: one solve at a time.
+    theirs = [r for r in two.replans if r.reason == 'new plan of robot1']
+    own = [r for r in two.replans if r.reason == 'new obstacles'][0]
+    assert len(theirs) == 1 and theirs[0].outcome == 'accepted'
+    assert mine[0].ready <= theirs[0].requested < mine[0].ready + PERIOD + 1e-9
+    assert theirs[0].started >= own.ready - 1e-9
+    for out in (one, two):
+        assert out.arrived and out.lateness <= 3.0 and out.collisions == 0, out.figures()
+        assert out.robot_collisions == 0 and out.lane_exits == 0
+    n = min(one.t.size, two.t.size)
+    assert np.hypot(*(one.truth[:n, :2] - two.truth[:n, :2]).T).min() > 0.4
+    assert world.shape == (0, 3)
