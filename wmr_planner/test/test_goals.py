@@ -98,13 +98,14 @@ def test_the_goal_reference_is_feasible_and_ends_at_the_goal_pose():
     goal = Goal(3.0, 4.0, -2.5)
     ref = goal_reference(start, goal, speed=0.5, rate=0.75, start_time=2.0)
     line = math.atan2(4.0, 3.0)
-    turn1 = abs(math.remainder(line - 0.3, 2 * math.pi))
     turn2 = abs(math.remainder(-2.5 - line, 2 * math.pi))
-    # Oracle: hold, turn, 5 m at 0.5 m/s, turn, hold.
-    assert ref.duration == pytest.approx(2.0 + turn1 / 0.75 + 10.0 + turn2 / 0.75 + 1.0)
+    # Oracle: hold, 5 m at 0.5 m/s along the line, turn, hold.
+    assert ref.duration == pytest.approx(2.0 + 10.0 + turn2 / 0.75 + 1.0)
     states, controls = ref.sample([0.0, 1.9, ref.duration])
-    np.testing.assert_allclose(states[0], start, atol=1e-12)
-    np.testing.assert_allclose(states[1], start, atol=1e-12)   # held until start_time
+    along = np.array([0.0, 0.0, line + 4.0 * math.pi])     # the line's heading, start's branch
+    np.testing.assert_allclose(states[0], along, atol=1e-12)
+    np.testing.assert_allclose(states[1], along, atol=1e-12)   # held until start_time
+    np.testing.assert_allclose(ref.sample(7.0)[0][0, :2], [1.5, 2.0], atol=1e-12)
     np.testing.assert_allclose(controls[:2], 0.0, atol=1e-12)
     np.testing.assert_allclose(states[2, :2], [3.0, 4.0], atol=1e-12)
     assert abs(math.remainder(states[2, 2] - (-2.5), 2 * math.pi)) < 1e-12

@@ -8,14 +8,17 @@ A goal is a pose ``(x_g, y_g, theta_g)`` in the planner's frame. What the planne
   ``goal_orientation``);
 - :func:`check_goal_clear` refuses a goal whose robot disc overlaps an obstacle (``|p_g - c_j|
   < R_j + r``, the obstacle itself, not the margin epsilon of eq. (9)), naming the obstacle;
-- :func:`goal_reference` builds the reference zeta_d of eq. (7) from the robot's state to the
-  goal: turn in place towards the goal, a straight line at ``speed``, turn in place to the
-  goal's heading, hold. It is feasible (Assumption 1: ``x_d' = v_d cos theta_d`` on every
-  segment, ``|omega_d|`` = ``turn_rate`` within (6)); the SLSQP problem (7)-(10) bends it round
-  the obstacles. Problem (7)-(10) has no terminal constraint: the heading term of (7) pulls
-  towards the goal's heading, and arrival is judged on position (:func:`arrived`, optionally
-  on heading). On the running reference clock (a replan) the reference holds the start state
-  until ``start_time``, the expected switch time;
+- :func:`goal_reference` builds the reference zeta_d of eq. (7) from the robot's position to
+  the goal: a straight line at ``speed`` (heading along it from the start: the plan starts
+  from the robot's own heading, eq. 10, and turns onto it while moving; a turn in place
+  first made the robot lag its plan where the line began, which the controller reports as
+  a stall), a turn in place to the goal's heading, a hold. It is feasible (Assumption 1:
+  ``x_d' = v_d cos theta_d`` on every segment, ``|omega_d|`` = ``rate`` within (6)); the
+  SLSQP problem (7)-(10) bends it round the obstacles. Problem (7)-(10) has no terminal
+  constraint: the heading term of (7) pulls towards the goal's heading, and arrival is judged
+  on position (:func:`arrived`, optionally on heading). On the running reference clock (a
+  replan) the reference holds the start state until ``start_time``, the expected switch
+  time;
 - :func:`goal_start` is the state a replan for a goal starts from: the robot, predicted to the
   switch time under the plan in force (:func:`wmr_planner.replanning.predict`), its heading on
   the plan's branch;
@@ -138,7 +141,7 @@ def goal_reference(start: npt.ArrayLike, goal: Goal, speed: float, rate: float,
     ----------
     start : array_like, shape (3,)
         The state the plan starts from; its heading's branch is kept (eq. 7 compares
-        unwrapped headings).
+        unwrapped headings); the reference's heading is the line's.
     goal : Goal
     speed : float
         Speed along the line [m/s], positive.
@@ -163,7 +166,12 @@ def goal_reference(start: npt.ArrayLike, goal: Goal, speed: float, rate: float,
             raise PlanningError(f'goal reference: {name} must be positive, got {value!r}')
     if not (math.isfinite(start_time) and start_time >= 0.0):
         raise PlanningError(f'goal reference: start_time must be >= 0, got {start_time!r}')
-    times, points, headings = [0.0], [s[:2]], [float(s[2])]
+    delta = goal.position - s[:2]
+    distance = float(np.hypot(*delta))
+    heading = float(s[2])
+    if distance > _SMALL:  # along the line from the start, on the start heading's branch
+        heading += math.remainder(math.atan2(delta[1], delta[0]) - heading, 2.0 * math.pi)
+    times, points, headings = [0.0], [s[:2]], [heading]
 
     def add(duration: float, point: FloatArray, heading: float) -> None:
         times.append(times[-1] + duration)
@@ -171,16 +179,8 @@ def goal_reference(start: npt.ArrayLike, goal: Goal, speed: float, rate: float,
         headings.append(heading)
 
     if start_time > 0.0:
-        add(start_time, s[:2], float(s[2]))
-    delta = goal.position - s[:2]
-    distance = float(np.hypot(*delta))
-    heading = float(s[2])
+        add(start_time, s[:2], heading)
     if distance > _SMALL:
-        line = math.atan2(delta[1], delta[0])
-        turn = math.remainder(line - heading, 2.0 * math.pi)
-        if abs(turn) > _SMALL:
-            heading += turn
-            add(abs(turn) / rate, s[:2], heading)
         add(distance / speed, goal.position, heading)
     turn = math.remainder(goal.yaw - heading, 2.0 * math.pi)
     if abs(turn) > _SMALL:
@@ -261,7 +261,7 @@ class GoalTracker:
 
     def check(self, pose: npt.ArrayLike, tolerance_xy: float,
               tolerance_yaw: float = 0.0) -> bool:
-        """True once, at the first pose within tolerance of a planned goal."""
+        """Return True once, at the first pose within tolerance of a planned goal."""
         if self.goal is None or self.new or self.reached:
             return False
         self.reached = arrived(pose, self.goal, tolerance_xy, tolerance_yaw)

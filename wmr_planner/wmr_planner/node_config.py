@@ -108,6 +108,14 @@ PARAMETERS = (
           0.0, 3600.0),
     _Spec('max_recoveries', 3, 'Back-offs tried when no plan exists before the planner '
           'reports FAILED; 0: none [1]', 0, 100),
+    _Spec('goal_tolerance_xy', 0.1, 'A goal on goal_pose is reached (ARRIVED) when the '
+          "robot's odometry is this close to it [m]", 0.0, 100.0, positive=True),
+    _Spec('goal_tolerance_yaw', 0.0, "A goal is reached only when the robot's heading is "
+          "also this close to the goal's; 0: position only [rad]", 0.0, 3.15),
+    _Spec('goal_step', 0.2, "Grid step of a goal's plan (its horizon is the goal "
+          "reference's duration) [s]", 0.0, 60.0, positive=True),
+    _Spec('use_tf', False, 'Also read the dynamic tf for goals in another frame (e.g. a '
+          "localisation's map -> odom); tf_static is always read [bool]", read_only=True),
 )
 REFERENCE_PARAMETERS = frozenset(s.name for s in PARAMETERS if s.name.startswith('reference.'))
 _SPECS = {s.name: s for s in PARAMETERS}
@@ -140,6 +148,10 @@ class PlannerConfig:
     replan_on_stall: bool = True
     stall_replan_interval: float = 2.0
     max_recoveries: int = 3
+    goal_tolerance_xy: float = 0.1
+    goal_tolerance_yaw: float = 0.0
+    goal_step: float = 0.2
+    use_tf: bool = False
 
     @property
     def step(self) -> float | None:
@@ -322,4 +334,7 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         other_robots=tuple(others), start_relief_time=values['start_relief_time'],
         replan_on_stall=values['replan_on_stall'],
         stall_replan_interval=values['stall_replan_interval'],
-        max_recoveries=values['max_recoveries'])
+        max_recoveries=values['max_recoveries'],
+        goal_tolerance_xy=values['goal_tolerance_xy'],
+        goal_tolerance_yaw=values['goal_tolerance_yaw'], goal_step=values['goal_step'],
+        use_tf=values['use_tf'])

@@ -13,12 +13,21 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
 - sub ``wmr/events`` (wmr_interfaces/TriggerEvent, reliable): the controller's clock, and its
   stalls (reason ``stall``): with ``replan_on_stall``, a replan from the robot's odometry, at
   most every ``stall_replan_interval`` s, also with replanning otherwise off;
+- sub ``goal_pose`` (geometry_msgs/PoseStamped, reliable; RViz's "2D Goal Pose", Foxglove,
+  ``bringup_scripts/goal.py``): a goal (:mod:`wmr_planner.goals`), in ``frame_id`` or
+  transformed into it with ``tf_static`` (and ``tf`` with ``use_tf``), else refused
+  (``goal_frame``); inside an obstacle: refused, naming it. Planned from the robot's odometry
+  (read from the first goal on) to the goal at ``nominal_speed`` round the obstacles, as a
+  first plan or, while a plan is in force, as a replan (a new goal replaces the old); ARRIVED
+  (reason ``goal``) when the odometry is within ``goal_tolerance_xy`` (and
+  ``goal_tolerance_yaw`` when > 0);
 - pub ``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory) and
   ``wmr/obstacle_markers`` (visualization_msgs/MarkerArray), reliable + transient-local depth
   1, so a late joiner gets the last plan; stamped with the publish time, in ``frame_id``;
 - pub ``wmr/planner_status`` (wmr_interfaces/PlannerStatus, reliable + transient-local depth
   1): the planner's state on every plan, refusal and recovery (IDLE at start-up; PLANNED,
-  REFUSED, RECOVERING, FAILED) with a reason key and the one-line message that is logged;
+  REFUSED, RECOVERING, ARRIVED, FAILED) with a reason key and the one-line message that is
+  logged;
 - service ``wmr/plan`` (wmr_interfaces/PlanTrajectory).
 
 The node replans (when ``replan_on_change``) after new obstacles or a parameter change, and
@@ -44,6 +53,7 @@ import sys
 import threading
 from typing import Any
 
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import rclpy
@@ -51,10 +61,12 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from wmr_common.conversions import (ns_from_time, obstacle_rows_from_messages,
-                                    obstacles_from_message, time_from_ns)
+                                    obstacles_from_message, planar_transforms, time_from_ns)
+from wmr_common.frames import FrameBuffer, FrameError, Pose2D
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import OdometryCdrError, planar_pose_from_odometry_cdr
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
@@ -62,7 +74,7 @@ from wmr_common.parameters import (NodeParameters, override_names, ParameterErro
 from wmr_interfaces.msg import ObstacleArray, PlannerStatus, Trajectory, TriggerEvent
 from wmr_interfaces.srv import PlanTrajectory
 
-from . import conversions
+from . import conversions, goals
 from .errors import InfeasibleProblemError, PlanningError, SolverError
 from .node_config import (build_config, load_defaults, PARAMETERS, PlannerConfig,
                           REFERENCE_PARAMETERS, SOURCE_PARAMETERS, specs_with_defaults)
@@ -88,7 +100,7 @@ OTHER_CLOCK_REPLAN = 0.05
 FROM_ROBOT = ('stall', 'recovery')
 #: PlannerStatus reason of a plan, by what asked for it (others: 'replan').
 PLAN_REASONS = {'start-up': 'initial', 'stall': 'stall', 'recovery': 'recovery',
-                'wmr/plan': 'service'}
+                'wmr/plan': 'service', 'goal': 'goal'}
 
 
 def refusal_reason(exc: Exception) -> str:
@@ -173,6 +185,19 @@ class PlannerNode(Node):
         self._periodic = self.create_timer(0.05, self._on_periodic)
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
+        # Goals (goal_pose): the goal in force, the reference built for it and its start.
+        self._goals = goals.GoalTracker()
+        self._goal_plan: tuple[Reference, np.ndarray] | None = None
+        self._goal_waiting = False  # a goal waits for the first odometry sample
+        self.frames = FrameBuffer()
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal,
+                                 QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_subscription(TFMessage, 'tf_static', lambda m: self._on_tf(m, True),
+                                 latched)
+        if self._config.use_tf:
+            self.create_subscription(TFMessage, 'tf', lambda m: self._on_tf(m, False),
+                                     QoSProfile(depth=100,
+                                                reliability=ReliabilityPolicy.RELIABLE))
         self._update_odometry_subscription()
         self._pending: str | None = None
         self.last_result: PlanResult | None = None
@@ -228,7 +253,8 @@ class PlannerNode(Node):
         sample (in lockstep, where replanning is off, one per tick of the run).
         """
         wanted = (self._config.replan or self._config.replan_rate > 0.0
-                  or (self._config.replan_on_stall and self.stalls_seen > 0))
+                  or (self._config.replan_on_stall and self.stalls_seen > 0)
+                  or self._goals.goal is not None)
         if wanted and self._odom_sub is None:
             # Best effort matches both reliable and best-effort odometry publishers. Raw: only
             # the stamp and pose are read (wmr_common.odometry_cdr, 1.5 us instead of 37 us).
@@ -250,8 +276,78 @@ class PlannerNode(Node):
         with self._lock:
             self._reference = reference
             self._session.reset()
+            self._goals.clear()  # a reference from another stack replaces the goal
         if self._config.replan:
             self.request_plan('new reference path')
+
+    def _on_tf(self, msg: TFMessage, static: bool) -> None:
+        for parent, child, stamp, x, y, yaw in planar_transforms(msg):
+            try:
+                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, static)
+            except FrameError as exc:
+                self.get_logger().warning(f'transform ignored: {exc}',
+                                          throttle_duration_sec=5.0)
+
+    def _refuse_goal(self, reason: str, text: str) -> None:
+        line = f'goal refused: {text}; the plan in force is kept'
+        self.get_logger().error(line)
+        self._publish_status(PlannerStatus.REFUSED, reason, line)
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        """Take a goal (goal_pose): check it, express it in frame_id, plan it (worker)."""
+        config = self._config
+        p, q = msg.pose.position, msg.pose.orientation
+        try:
+            yaw, warning = goals.yaw_from_quaternion(q.x, q.y, q.z, q.w)
+            frame = msg.header.frame_id.lstrip('/')
+            pose = Pose2D(float(p.x), float(p.y), yaw)
+            if frame and frame != config.frame_id:
+                try:
+                    pose = self.frames.transform_pose(config.frame_id, frame, pose)
+                except FrameError as exc:
+                    raise goals.GoalError('goal_frame', f'goal in frame {frame!r}, not the '
+                                          f'planning frame {config.frame_id!r}, and no '
+                                          f'transform: {exc}') from None
+            goal = goals.Goal(pose.x, pose.y, pose.yaw)
+            with self._lock:
+                session = self._session
+                origin = session.origin_ns if session.origin_ns is not None else self._now_ns()
+                rows, _ = World(self._obstacles, self._obstacle_stamp_ns).at(
+                    origin, session.reference_time(self._now_ns()) or 0.0)
+            goals.check_goal_clear(goal, rows, config.robot_radius)
+        except goals.GoalError as exc:
+            self._refuse_goal(exc.reason, str(exc))
+            return
+        if warning:
+            self.get_logger().warning(warning)
+        self.get_logger().info(f'goal ({goal.x:.3f}, {goal.y:.3f}, {goal.yaw:.3f}) in '
+                               f'{config.frame_id!r} (from {frame or config.frame_id!r})')
+        with self._lock:
+            self._goals.set(goal)
+            waiting = self._odometry is None
+            self._goal_waiting = waiting
+        self._update_odometry_subscription()
+        if not waiting:
+            self.request_plan('goal')  # else on the first odometry sample (_on_odom)
+
+    def _goal_reference(self, goal: goals.Goal, config: PlannerConfig,
+                        odometry: OdometryState) -> Reference | None:
+        """Build the goal's reference from the robot (None: refused) and make it current."""
+        session = self._session
+        try:
+            start, t_start = goals.goal_start(
+                session.plan, session.origin_ns, self._now_ns(), odometry,
+                session.expected_solve_time(config.switch_lead))
+            reference = goals.goal_reference(
+                start, goal, min(config.nominal_speed, config.limits.v_max),
+                goals.turn_rate(config.limits), t_start)
+        except PlanningError as exc:
+            self._refuse_goal('goal_invalid', str(exc))
+            return None
+        with self._lock:
+            self._reference = reference
+            self._goal_plan = (reference, start)
+        return reference
 
     def _decode_event(self, raw: bytes) -> TriggerEvent | None:
         try:
@@ -284,8 +380,9 @@ class PlannerNode(Node):
             return
         with self._lock:
             backing_off = self._recovery.retry_at is not None
-        if backing_off:  # a back-off turning in place is slow on purpose: its end replans
-            return
+            at_goal = self._goals.reached
+        if backing_off or at_goal:  # a back-off turning in place is slow on purpose: its end
+            return                  # replans; a robot at its goal creeps the last centimetres
         now = self._now_ns()
         if (self._last_stall_ns is not None
                 and now - self._last_stall_ns < config.stall_replan_interval * 1e9):
@@ -383,11 +480,22 @@ class PlannerNode(Node):
                                       throttle_duration_sec=5.0)
             return
         stamp = stamp or self.get_clock().now().nanoseconds
+        config = self._config
         with self._lock:
             self._odometry = OdometryState(pose, stamp)
             stall, self._stall_waiting = self._stall_waiting, False
-        if stall:
-            self.request_plan('stall')
+            goal, self._goal_waiting = self._goal_waiting, False
+            reached = self._goals.check(pose, config.goal_tolerance_xy,
+                                        config.goal_tolerance_yaw)
+        if stall or goal:
+            self.request_plan('goal' if goal else 'stall')
+        if reached:
+            target = self._goals.goal
+            line = (f'goal ({target.x:.3f}, {target.y:.3f}, {target.yaw:.3f}) reached: robot at '
+                    f'({x:.3f}, {y:.3f}, {yaw:.3f}) (goal_tolerance_xy '
+                    f'{config.goal_tolerance_xy:g} m)')
+            self.get_logger().info(line)
+            self._publish_status(PlannerStatus.ARRIVED, 'goal', line)
 
     def _on_periodic(self) -> None:
         if self._deferred is not None and self._clock_ready():
@@ -537,7 +645,7 @@ class PlannerNode(Node):
                 obstacles = World(self._obstacles, self._obstacle_stamp_ns,
                                   tuple(self._others.values()))
                 odometry = self._odometry
-            if reference is None:
+            if reference is None and not self._goals.new:
                 self.get_logger().warning(f'cannot plan ({why}): no reference yet')
                 continue
             if self._session.plan is not None and not self._clock_ready():
@@ -545,6 +653,15 @@ class PlannerNode(Node):
                 # switch times are on the clock the robot runs; the alignment replans.
                 self._deferred = why
                 continue
+            with self._lock:
+                goal = self._goals.take_new() if odometry is not None else None
+            if goal is not None:
+                why, reference = 'goal', self._goal_reference(goal, config, odometry)
+            if reference is None:
+                continue
+            if self._goal_plan is not None and self._goal_plan[0] is reference:
+                config = goals.goal_config(config, reference, self._goal_plan[1],
+                                           config.goal_step)
             # The reference clock's origin the plan times the others on (a first plan: now).
             origin = self._session.origin_ns if self._session.plan is not None \
                 else self._now_ns()
