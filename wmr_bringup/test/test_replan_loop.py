@@ -299,3 +299,29 @@ def test_a_robot_replans_on_the_new_plan_of_a_robot_planned_before_it():
     n = min(one.t.size, two.t.size)
     assert np.hypot(*(one.truth[:n, :2] - two.truth[:n, :2]).T).min() > 0.4
     assert world.shape == (0, 3)
+
+
+def test_a_scenario_sets_up_the_robot_as_its_nodes(tmp_path):
+    from wmr_bringup.replan_loop import scenario_robots
+
+    path = tmp_path / 'case.yaml'
+    path.write_text(
+        'name: case\nframe_id: odom\n'
+        'reference: {type: line, start: [0.0, 1.0], heading: 0.0, speed: 0.4, duration: 9.0}\n'
+        'obstacles:\n  - {x: 2.0, y: 1.1, radius: 0.3}\n'
+        'robot: {radius: 0.25, initial_pose: [0.0, 0.8, 0.1]}\n'
+        'limits: {v_min: -0.2, v_max: 0.8, omega_min: -1.2, omega_max: 1.2}\n'
+        'planner: {margin: 0.15, nodes: 45}\n'
+        'controller: {lane_half_width: 0.3, bag_path: /tmp/unused}\n'
+        'sim: {noise_std_xy: 0.004, seed: 7, physics_rate: 400.0}\n', encoding='utf-8')
+    (robot,), world = scenario_robots(path)
+    assert world.tolist() == [[2.0, 1.1, 0.3]]
+    assert robot.planner.margin == 0.15 and robot.planner.nodes == 45
+    assert robot.planner.robot_radius == 0.25 and robot.planner.limits.v_max == 0.8
+    assert robot.planner.obstacles[:, :3].tolist() == [[2.0, 1.1, 0.3]]
+    assert robot.controller.lane_half_width == 0.3 and robot.controller.robot_radius == 0.25
+    assert robot.controller.omega_max == 1.2
+    assert robot.sim.initial_state == (0.0, 0.8, 0.1) and robot.sim.robot_radius == 0.25
+    assert robot.sim.noise_std_xy == 0.004 and robot.sim.seed == 7
+    assert robot.sim.dt == pytest.approx(1.0 / 400.0) and robot.sim.limits.v_max == 0.8
+    assert robot.other_robots == ()

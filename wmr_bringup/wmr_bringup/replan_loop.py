@@ -307,15 +307,21 @@ def planner_config(values: dict[str, Any] | None = None, **changes: Any) -> Plan
 def scenario_robots(path: str | pathlib.Path) -> tuple[list[RobotSetup], FloatArray]:
     """Return the robots of a scenario file, set up as ``run_scenario`` sets up their nodes.
 
-    Returns the robots and the scenario's obstacles ``[x, y, R]`` (the world of
-    :func:`run_replanning`).
+    Returns the robots and the scenario's (announced) obstacles ``[x, y, R]``, the world of
+    :func:`run_replanning`; obstacles with ``known: false`` are left out (nothing perceives
+    them in this loop: give them as ``obstacles`` and :class:`Announcement` rows instead).
 
     The planner from the scenario's defaults (``planner_node``'s ``scenario_file``), robot k
     planned after robots 0..k-1 (``other_robots``, as the runner sets it); the controller
-    from its ``controller:`` section, the robot radius and the limits; the simulator at the
-    robot's start (its ``initial_pose``, else its reference's start), with its ``sim:`` noise
-    settings off (the nodes' defaults).
+    from its ``controller:`` section (the keys that are :class:`ControllerConfig` fields; the
+    others are about the node's I/O), the robot radius and the limits; the simulator at the
+    robot's start (its ``initial_pose``, else its reference's start) with the ``sim:`` keys
+    that are :class:`SimulatorConfig` fields (noise, disturbance, rate limits, seed) and
+    ``physics_rate`` as its step.
     """
+    ctrl_fields = {f.name for f in dataclasses.fields(ControllerConfig)}
+    sim_fields = {f.name for f in dataclasses.fields(SimulatorConfig)} - {
+        'dt', 'limits', 'robot_radius', 'initial_state'}
     scenario = load_scenario(path)
     robots = []
     for k, robot in enumerate(scenario.robots):
@@ -323,15 +329,21 @@ def scenario_robots(path: str | pathlib.Path) -> tuple[list[RobotSetup], FloatAr
         specs = specs_with_defaults(defaults)
         config = build_config(_defaults(specs), scenario.options)
         limits = scenario.limits
-        ctrl = ControllerConfig(**{**dict(scenario.controller), **dict(robot.controller),
+        section = {**dict(scenario.controller), **dict(robot.controller)}
+        ctrl = ControllerConfig(**{**{k: v for k, v in section.items() if k in ctrl_fields},
                                    'robot_radius': robot.radius, 'v_min': limits.v_min,
                                    'v_max': limits.v_max, 'omega_min': limits.omega_min,
                                    'omega_max': limits.omega_max})
+        sim_section = {**dict(scenario.sim), **dict(robot.sim)}
+        extras: dict[str, Any] = {k: v for k, v in sim_section.items() if k in sim_fields}
+        if 'physics_rate' in sim_section:
+            extras['dt'] = 1.0 / float(sim_section['physics_rate'])
         start = robot.initial_pose if robot.initial_pose is not None \
             else robot.reference.start_state
         x0, y0, th0 = (float(v) for v in start)
-        sim = SimulatorConfig(initial_state=(x0, y0, th0),
-                              robot_radius=robot.radius, limits=limits)
+        sim = dataclasses.replace(SimulatorConfig(initial_state=(x0, y0, th0),
+                                                  robot_radius=robot.radius, limits=limits),
+                                  **extras)
         others = tuple(r.name for r in scenario.robots[:k])
         robots.append(RobotSetup(robot.name, config, ctrl, sim, others))
     world = np.array([(o.x, o.y, o.radius) for o in scenario.obstacles], dtype=float)
