@@ -325,3 +325,36 @@ def test_a_scenario_sets_up_the_robot_as_its_nodes(tmp_path):
     assert robot.sim.noise_std_xy == 0.004 and robot.sim.seed == 7
     assert robot.sim.dt == pytest.approx(1.0 / 400.0) and robot.sim.limits.v_max == 0.8
     assert robot.other_robots == ()
+
+
+def test_a_stall_during_a_back_off_is_not_replanned(monkeypatch):
+    import wmr_bringup.replan_loop as loop
+    from wmr_planner.errors import SolverError
+    from wmr_planner.replanning import ReplanSession
+
+    if not hasattr(ReplanSession, 'recover') or loop.RecoveryTracker is None:
+        pytest.skip('this planner has no recoveries (issue 22 item 4)')
+    solve = loop.solve
+
+    def first_only(problem, options, seed=None):
+        if seed is not None:
+            raise SolverError('no path (test)')
+        return solve(problem, options, seed=seed)
+
+    monkeypatch.setattr(loop, 'solve', first_only)
+    # A base too slow for its back-offs: the controller reports stalls during them.
+    sim = SimulatorConfig(limits=ActuatorLimits(v_min=-0.2, v_max=0.01))
+    out = run_one_robot(_line(duration=12.0, obstacles=[(0.8, 0.0, 0.2)]), ControllerConfig(),
+                        sim, [(0.8, 0.0, 0.2)], settings=LoopSettings(arrival_timeout=1.0))
+    records = out.replans
+    # A back-off is in force from its publication to its retry (asked when it ends).
+    spans = []
+    for k, r in enumerate(records):
+        if r.outcome == 'recovery':
+            retry = next(x for x in records[k + 1:] if x.reason == 'recovery')
+            spans.append((r.ready, retry.requested))
+    inside = [t for t, _ in out.stalls if any(a < t < b for a, b in spans)]
+    assert spans and inside, (spans, out.stalls)
+    asked = [r.requested for r in records if 'stall' in r.reason]
+    assert not [t for t in asked if any(a < t < b for a, b in spans)], (asked, spans)
+    assert asked and asked[0] == pytest.approx(out.stalls[0][0])

@@ -582,6 +582,8 @@ class _Robot:
         config = self.config
         if not getattr(config, 'replan_on_stall', True):
             return
+        if self.recovery is not None and self.recovery.retry_at is not None:
+            return  # a back-off is in force (slow on purpose): its end replans
         if now - self.last_stall_replan < getattr(config, 'stall_replan_interval', 0.0) - 1e-9:
             return
         self.last_stall_replan = now
