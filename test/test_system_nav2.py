@@ -1,0 +1,351 @@
+"""A Nav2-shaped stack with stand-ins, no Nav2 needed (issue 24 item 6).
+
+The base is a ros2_control diff_drive_controller as the sim emulates it: TwistStamped on
+``cmd_vel`` (``enable_stamped_cmd_vel``), a command older than ``cmd_vel_timeout`` (0.5 s, by
+its stamp) brakes the robot with the warning line ``no good cmd_vel for 0.5 s
+(cmd_vel_timeout)``, and a static ``map -> odom`` on ``tf_static`` (odom's origin at
+``MAP_TO_ODOM`` in map, not the identity, so that a frame ignored shows as a wrong place).
+
+(a) A stand-in planner_server publishes a NavFn-style staircase ``nav_msgs/Path`` on ``plan``
+    (reliable, volatile, depth 1, frame ``map``, identity orientations) to ``controller_node``
+    with ``reference_source:=path``. With ``keepalive_period`` 0.2 s the robot reaches the
+    path's end (in odom: the map point moved by the transform) and the base never brakes
+    while tracking; with the keep-alive off the controller holds commands longer than 0.5 s
+    between events and the base brakes, reported by its warning line.
+(b) ``bringup_scripts/goal.py`` sends a goal in ``map`` on ``goal_pose`` to ``planner_node``
+    (no reference of its own; its ``plan`` output remapped to ``wmr/planner_path`` so that it
+    cannot collide with a planner_server's ``plan``), whose plan goes on ``wmr/trajectory`` to
+    the controller (stamped, keep-alive) and the stamped base. Mid-run, once the robot is on
+    its way, a second goal replaces the first: the robot reaches the second within
+    ``goal_tolerance_xy`` (ARRIVED, reason ``goal``, on ``wmr/planner_status``), never the
+    first, keeps clear of the obstacle on both routes (ground truth against the obstacle:
+    ``|p - c| >= R + r``; sim/collisions 0) and never brakes while tracking.
+
+Checked from directly subscribed ground truth (``sim/ground_truth``), the controller's state,
+the planner's status and the sim's log. Real time: the property under test is the base's
+watchdog on command stamps against the clock, and the sim's clock in lockstep stands still
+while the controller thinks (a keep-alive would never be needed there); the outcome does not
+depend on timing (the mid-run goal is sent on the robot's position, not after a sleep).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import threading
+import time
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String, UInt32
+
+from wmr_bringup.supervisor import ros_args, Supervisor
+from wmr_interfaces.msg import PlannerStatus, Trajectory
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+GOAL_SCRIPT = ROOT / 'bringup_scripts' / 'goal.py'
+MAP_TO_ODOM = (1.0, 2.0, 0.0)        # odom's origin in map [x, y, yaw]
+BRAKE_LINE = 'no good cmd_vel for 0.5 s (cmd_vel_timeout)'
+ROBOT_RADIUS = 0.2
+OBSTACLE = (2.0, 0.05, 0.3)          # odom frame, on the way to the first goal
+GOAL_TOLERANCE = 0.1
+STARTUP = 60.0                       # [s] a node's start on a loaded 2-core machine
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: The base: a diff_drive_controller with its default cmd_vel_timeout, TwistStamped in.
+SIM = {'enable_stamped_cmd_vel': True, 'cmd_vel_timeout': 0.5, 'publish_map_to_odom': True,
+       'map_to_odom': list(MAP_TO_ODOM), 'robot_radius': ROBOT_RADIUS}
+#: Our controller below such a base: stamped commands, the held one re-sent at 0.2 s < 0.5 s.
+CONTROLLER = {'enable_stamped_cmd_vel': True, 'keepalive_period': 0.2, 'record_bag': False}
+
+
+def staircase_path_in_map():
+    """A NavFn-like grid path (0.05 m cells, identity orientations) from odom's origin.
+
+    1 m along +x, a 45 degree staircase of 1 m x 1 m (alternate x and y cells), 0.5 m along
+    +y. Returns the (x, y) points in map.
+    """
+    cell, (x, y) = 0.05, MAP_TO_ODOM[:2]
+    points = [(x, y)]
+    for _ in range(20):
+        x += cell
+        points.append((x, y))
+    for _ in range(20):
+        x += cell
+        points.append((x, y))
+        y += cell
+        points.append((x, y))
+    for _ in range(10):
+        y += cell
+        points.append((x, y))
+    return points
+
+
+def map_to_odom_point(x, y):
+    """A map point in odom (yaw of MAP_TO_ODOM is 0)."""
+    return x - MAP_TO_ODOM[0], y - MAP_TO_ODOM[1]
+
+
+class Probe:
+    """The test's own node: ground truth, the controller's state, the planner's status."""
+
+    def __init__(self, context):
+        self.node = rclpy.create_node('nav2_probe', context=context)
+        self.lock = threading.Lock()
+        self.truth: list[tuple[float, float, float]] = []
+        self.states: list[str] = []
+        self.statuses: list[PlannerStatus] = []
+        self.collisions = 0
+        self.plans: list[Trajectory] = []
+        best_effort = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, best_effort)
+        self.node.create_subscription(String, 'wmr/controller_state', self._on_state, LATCHED)
+        self.node.create_subscription(PlannerStatus, 'wmr/planner_status', self._on_status,
+                                      QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.node.create_subscription(UInt32, 'sim/collisions', self._on_collisions, LATCHED)
+        self.node.create_subscription(Trajectory, 'wmr/trajectory', self._on_plan, LATCHED)
+        # Nav2's planner_server: reliable, volatile, depth 1.
+        self.plan_pub = self.node.create_publisher(
+            Path, 'plan', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.VOLATILE))
+        self.goal_pub = self.node.create_publisher(
+            PoseStamped, 'goal_pose', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_truth(self, msg):
+        p = msg.pose.pose.position
+        with self.lock:
+            self.truth.append((time.monotonic(), p.x, p.y))
+
+    def _on_state(self, msg):
+        with self.lock:
+            self.states.append(msg.data)
+
+    def _on_status(self, msg):
+        with self.lock:
+            self.statuses.append(msg)
+
+    def _on_plan(self, msg):
+        with self.lock:
+            self.plans.append(msg)
+
+    def _on_collisions(self, msg):
+        with self.lock:
+            self.collisions = int(msg.data)
+
+    def position(self):
+        with self.lock:
+            return self.truth[-1][1:] if self.truth else None
+
+    def track(self):
+        with self.lock:
+            return [(x, y) for _, x, y in self.truth]
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def wait_for(condition, timeout, what, logs=(), raises=True):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.05)
+    if not raises:
+        return False
+    tails = '\n'.join(f'--- {c.name}\n{c.log_tail(25)}' for c in logs)
+    raise AssertionError(f'{what} not within {timeout} s\n{tails}')
+
+
+def wait_ready(child, text, timeout=STARTUP):
+    wait_for(lambda: text in child.log_path.read_text(errors='replace') or not child.running,
+             timeout, f'{child.name}: {text!r}', [child])
+    assert child.running, child.log_tail(30)
+
+
+def _stamps(child, text):
+    """Wall-clock stamps [s] of the log lines of ``child`` holding ``text``."""
+    found = []
+    for line in child.log_path.read_text(errors='replace').splitlines():
+        match = re.match(r'\[\w+\] \[(\d+\.\d+)\]', line)
+        if match and text in line:
+            found.append(float(match.group(1)))
+    return found
+
+
+def brakes_while_tracking(sim, controller):
+    """The base's brake lines before the controller's 'trajectory done' line.
+
+    After the end the controller sends one zero command and no keep-alive (it is not
+    tracking), so the base's watchdog fires 0.5 s later on a robot at rest: not counted.
+    """
+    done = _stamps(controller, 'trajectory done')
+    assert done, controller.log_tail(30)
+    return sum(1 for t in _stamps(sim, BRAKE_LINE) if t < done[-1])
+
+
+def min_gap(track, obstacle, radius):
+    """Smallest |p - c| - (R + r) over the ground-truth track [m]."""
+    cx, cy, r_obs = obstacle
+    return min(math.hypot(x - cx, y - cy) - r_obs - radius for x, y in track)
+
+
+def _path_message(probe, points):
+    msg = Path()
+    msg.header.frame_id = 'map'
+    msg.header.stamp = probe.node.get_clock().now().to_msg()
+    for x, y in points:
+        pose = PoseStamped()
+        pose.header = msg.header
+        pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+        pose.pose.orientation.w = 1.0          # NavFn: identity orientations
+        msg.poses.append(pose)
+    return msg
+
+
+@pytest.mark.parametrize('keepalive', [0.2, 0.0])
+def test_nav2_path_to_a_stamped_base_with_and_without_keepalive(rclpy_context, tmp_path,
+                                                                keepalive):
+    probe = Probe(rclpy_context)
+    with Supervisor(tmp_path, env=os.environ) as sup:
+        sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params=SIM))
+        ctl = sup.python('controller', 'wmr_etc_controller.controller_node', ros_args(params={
+            **CONTROLLER, 'keepalive_period': keepalive, 'reference_source': 'path'}))
+        try:
+            wait_ready(sim, 'sim ready')
+            wait_ready(ctl, 'ready:')
+            # Volatile: publish once the controller's subscription has matched (as Nav2's
+            # planner_server, whose first plan comes after the controller is up).
+            wait_for(lambda: probe.plan_pub.get_subscription_count() > 0, STARTUP,
+                     'the controller subscribing plan', [ctl])
+            wait_for(lambda: probe.position() is not None, STARTUP, 'ground truth', [sim])
+            points = staircase_path_in_map()
+            # As planner_server, about once a second until the controller takes it (it
+            # refuses a map path until tf_static from the sim has reached it).
+            for _ in range(int(STARTUP)):
+                probe.plan_pub.publish(_path_message(probe, points))
+                if wait_for(lambda: 'tracking' in probe.states, 1.0, '', raises=False):
+                    break
+            wait_for(lambda: 'done' in probe.states, 60.0, 'the controller done', [ctl, sim])
+        finally:
+            sup.stop_all(['controller', 'sim'])
+            probe.close()
+    end = map_to_odom_point(*points[-1])
+    x, y = probe.track()[-1]
+    assert math.hypot(x - end[0], y - end[1]) < GOAL_TOLERANCE, (x, y, end)
+    log = ctl.log_path.read_text(errors='replace')
+    # Refused only while the transform had not arrived, never once known.
+    assert log.count('plan rejected') == log.count("frame 'odom' is unknown"), log[-3000:]
+    if keepalive > 0.0:
+        assert brakes_while_tracking(sim, ctl) == 0, sim.log_tail(30)
+    else:
+        # The held command goes stale between events: the base brakes and says so.
+        assert brakes_while_tracking(sim, ctl) >= 1, sim.log_tail(30)
+
+
+def _send_goal_script(probe, x, y, yaw, frame):
+    """Send a goal with goal.py until the planner plans it (not refused for its frame).
+
+    The planner refuses a map goal until tf_static from the sim has reached it, as it
+    should; a user would click again. Returns the number of sends.
+    """
+    for attempt in range(1, 11):
+        with probe.lock:
+            seen = len(probe.statuses)
+        out = subprocess.run([sys.executable, str(GOAL_SCRIPT), str(x), str(y), str(yaw),
+                              '--frame', frame, '--timeout', str(STARTUP)],
+                             env=dict(os.environ), capture_output=True, text=True,
+                             timeout=120)
+        assert out.returncode == 0, out.stdout + out.stderr
+
+        def answered():
+            with probe.lock:
+                return [(s.state, s.reason) for s in probe.statuses[seen:]
+                        if s.state in (PlannerStatus.PLANNED, PlannerStatus.REFUSED)]
+        wait_for(answered, 30.0, 'an answer to the goal')
+        if answered()[0] != (PlannerStatus.REFUSED, 'goal_frame'):
+            assert answered()[0] == (PlannerStatus.PLANNED, 'goal'), answered()
+            return attempt
+        time.sleep(1.0)  # as a user clicking again; the next answer decides
+    raise AssertionError('the goal in map was refused 10 times (no map -> odom)')
+
+
+def test_goal_pose_to_planner_controller_and_a_stamped_base(rclpy_context, tmp_path):
+    probe = Probe(rclpy_context)
+    obstacle_param = list(OBSTACLE)
+    planner = {'reference.type': 'none', 'obstacles': obstacle_param,
+               'robot_radius': ROBOT_RADIUS, 'margin': 0.1, 'goal_tolerance_xy': GOAL_TOLERANCE}
+    with Supervisor(tmp_path, env=os.environ) as sup:
+        sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params={
+            **SIM, 'obstacles': obstacle_param}))
+        ctl = sup.python('controller', 'wmr_etc_controller.controller_node',
+                         ros_args(params=CONTROLLER))
+        # A Nav2 stack's planner_server owns `plan`: ours is moved out of its way.
+        pln = sup.python('planner', 'wmr_planner.planner_node',
+                         ros_args(params=planner, remaps={'plan': 'wmr/planner_path'}))
+        logs = [pln, ctl, sim]
+        try:
+            for child, text in ((sim, 'sim ready'), (ctl, 'ready:'), (pln, 'planner ready')):
+                wait_ready(child, text)
+            wait_for(lambda: probe.position() is not None, STARTUP, 'ground truth', [sim])
+            # Goal 1, in map, past the obstacle: the robot sets off towards it.
+            goal1 = (4.5 + MAP_TO_ODOM[0], 0.0 + MAP_TO_ODOM[1], 0.0)
+            sends = _send_goal_script(probe, *goal1, 'map')
+            wait_for(lambda: (probe.position() or (0.0, 0.0))[0] > 0.8, 60.0,
+                     'the robot on its way to goal 1', logs)
+            # Goal 2 mid-run (in odom, the planner's frame), off to the left.
+            goal2 = (1.0, 1.8, math.pi / 2)
+            msg = PoseStamped()
+            msg.header.frame_id = 'odom'
+            msg.header.stamp = probe.node.get_clock().now().to_msg()
+            msg.pose.position.x, msg.pose.position.y = goal2[:2]
+            msg.pose.orientation.z = math.sin(goal2[2] / 2.0)
+            msg.pose.orientation.w = math.cos(goal2[2] / 2.0)
+            probe.goal_pub.publish(msg)
+
+            def arrived():
+                with probe.lock:
+                    return any(s.state == PlannerStatus.ARRIVED for s in probe.statuses)
+            wait_for(arrived, 90.0, 'ARRIVED', logs)
+            wait_for(lambda: 'done' in probe.states, 30.0, 'the controller done', logs)
+        finally:
+            sup.stop_all(['planner', 'controller', 'sim'])
+            probe.close()
+    track = probe.track()
+    statuses = [(s.state, s.reason) for s in probe.statuses]
+    arrivals = [s for s in probe.statuses if s.state == PlannerStatus.ARRIVED]
+    assert len(arrivals) == 1 and arrivals[0].reason == 'goal', statuses
+    assert (PlannerStatus.PLANNED, 'goal') in statuses
+    g1 = map_to_odom_point(*goal1[:2])
+    # Goal 1 was given in map: its plan, in odom, ends at the transformed point; goal 2's is a
+    # replan on the running clock (reference_time > 0), not a restart.
+    assert len(probe.plans) == 2, [p.reference_time for p in probe.plans]
+    first, second = probe.plans
+    assert first.header.frame_id == 'odom' and first.reference_time == 0.0
+    assert math.hypot(first.x[-1] - g1[0], first.y[-1] - g1[1]) < GOAL_TOLERANCE
+    assert second.reference_time > 0.0
+    assert math.hypot(second.x[-1] - goal2[0], second.y[-1] - goal2[1]) < GOAL_TOLERANCE
+    # The first goal was replaced: the robot never got near it.
+    assert min(math.hypot(x - g1[0], y - g1[1]) for x, y in track) > 1.0
+    x, y = track[-1]
+    assert math.hypot(x - goal2[0], y - goal2[1]) < GOAL_TOLERANCE, (x, y)
+    assert min_gap(track, OBSTACLE, ROBOT_RADIUS) >= 0.0
+    assert probe.collisions == 0
+    assert brakes_while_tracking(sim, ctl) == 0, sim.log_tail(30)
+    text = pln.log_path.read_text(errors='replace')
+    # Refused only for the frame, before tf_static reached the planner.
+    assert text.count('goal refused') == sends - 1, text[-3000:]
