@@ -209,3 +209,102 @@ def test_a_goal_is_planned_round_an_obstacle_and_a_second_replaces_it_mid_run():
     assert math.hypot(end[0] - 2.0, end[1] - 2.0) < 0.1
     assert abs(math.remainder(end[2] - math.pi / 2, 2 * math.pi)) < 0.3
     assert min_clearance(second.plan.result.trajectory.dense(20)[1], rows[:, :3], r) >= eps - 1e-3
+
+
+# -- planner_node with real rclpy in-process: goal_pose in, status and plan out ----------------
+
+def test_planner_node_takes_goals_and_refuses_bad_ones_in_one_line(rclpy_context):
+    """Frame, quaternion and obstacle refusals, a map goal planned in odom, then ARRIVED."""
+    import time
+
+    from geometry_msgs.msg import PoseStamped, TransformStamped
+    from nav_msgs.msg import Odometry
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from tf2_msgs.msg import TFMessage
+
+    from wmr_interfaces.msg import PlannerStatus
+    from wmr_planner.planner_node import PlannerNode
+
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('reference.type', value='none'), Parameter('obstacles', value=[2.0, 0.0, 0.3]),
+        Parameter('goal_tolerance_xy', value=0.1)])
+    peer = rclpy.create_node('goal_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    tf_pub = peer.create_publisher(TFMessage, 'tf_static', latched)
+    goal_pub = peer.create_publisher(PoseStamped, 'goal_pose',
+                                     QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+    odom_pub = peer.create_publisher(Odometry, 'odom', 10)
+    robot = [0.0, 0.0]
+
+    def odometry():
+        msg = Odometry()
+        msg.header.stamp = peer.get_clock().now().to_msg()
+        msg.header.frame_id = 'odom'
+        msg.pose.pose.position.x, msg.pose.pose.position.y = robot
+        msg.pose.pose.orientation.w = 1.0
+        odom_pub.publish(msg)
+    peer.create_timer(0.02, odometry)
+
+    def spin_until(condition, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, 'timed out waiting'
+            executor.spin_once(timeout_sec=0.02)
+
+    def send(x, y, frame='odom', q=(0.0, 0.0, 0.0, 1.0)):
+        before = node.last_status
+        msg = PoseStamped()
+        msg.header.frame_id = frame
+        msg.pose.position.x, msg.pose.position.y = x, y
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = q
+        goal_pub.publish(msg)
+        spin_until(lambda: node.last_status is not before)
+        return node.last_status
+
+    try:
+        spin_until(lambda: goal_pub.get_subscription_count() > 0)
+        status = send(3.0, 0.0, frame='map')             # no map -> odom yet
+        assert (status.state, status.reason) == (PlannerStatus.REFUSED, 'goal_frame')
+        assert "frame 'map'" in status.message and '\n' not in status.message
+        status = send(3.0, 0.0, q=(0.0, 0.0, 0.0, 0.0))
+        assert (status.state, status.reason) == (PlannerStatus.REFUSED, 'goal_orientation')
+        status = send(2.1, 0.2)
+        assert (status.state, status.reason) == (PlannerStatus.REFUSED, 'goal_in_obstacle')
+        assert 'obstacle 0 at (2.000, 0.000)' in status.message
+        assert node.plans_published == 0
+        # map -> odom: odom's origin at (1, 2) in map, turned by 0.5 rad.
+        tf = TransformStamped()
+        tf.header.frame_id, tf.child_frame_id = 'map', 'odom'
+        tf.transform.translation.x, tf.transform.translation.y = 1.0, 2.0
+        tf.transform.rotation.z, tf.transform.rotation.w = math.sin(0.25), math.cos(0.25)
+        tf_pub.publish(TFMessage(transforms=[tf]))
+        spin_until(lambda: 'odom' in node.frames.frames)
+        # The goal (3, 1) in odom, given in map; a quaternion of norm 2 (normalised), yaw 1.0
+        # in map = 0.5 in odom.
+        c, s = math.cos(0.5), math.sin(0.5)
+        gx, gy = 1.0 + c * 3.0 - s * 1.0, 2.0 + s * 3.0 + c * 1.0
+        status = send(gx, gy, frame='map', q=(0.0, 0.0, 2 * math.sin(0.5), 2 * math.cos(0.5)))
+        spin_until(lambda: node.plans_published == 1)
+        spin_until(lambda: node.last_status.state != PlannerStatus.IDLE
+                   and node.last_status.reason == 'goal')
+        assert node.last_status.state == PlannerStatus.PLANNED, node.last_status.message
+        end = node.last_result.trajectory.states[-1]
+        assert math.hypot(end[0] - 3.0, end[1] - 1.0) < 0.1
+        assert abs(math.remainder(end[2] - 0.5, 2 * math.pi)) < 0.3
+        start = node.last_result.trajectory.states[0]
+        assert math.hypot(start[0], start[1]) < 1e-9     # from the robot's odometry
+        robot[:] = [2.95, 1.0]                           # the robot at the goal
+        spin_until(lambda: node.last_status.state == PlannerStatus.ARRIVED)
+        assert node.last_status.reason == 'goal'
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        node.destroy_node()
