@@ -11,7 +11,9 @@ its stamp) brakes the robot with the warning line ``no good cmd_vel for 0.5 s
     with ``reference_source:=path``. With ``keepalive_period`` 0.2 s the robot reaches the
     path's end (in odom: the map point moved by the transform) and the base never brakes
     while tracking; with the keep-alive off the controller holds commands longer than 0.5 s
-    between events and the base brakes, reported by its warning line.
+    between events and the base brakes, reported by its warning line. The same with
+    ``safety_filter_node`` between a Twist source (our controller, unstamped, events only,
+    on ``cmd_vel_nav``) and the base: Twist in, TwistStamped out, its own keep-alive.
 (b) ``bringup_scripts/goal.py`` sends a goal in ``map`` on ``goal_pose`` to ``planner_node``
     (no reference of its own; its ``plan`` output remapped to ``wmr/planner_path`` so that it
     cannot collide with a planner_server's ``plan``), whose plan goes on ``wmr/trajectory`` to
@@ -217,17 +219,29 @@ def _path_message(probe, points):
     return msg
 
 
-@pytest.mark.parametrize('keepalive', [0.2, 0.0])
+@pytest.mark.parametrize('chain, keepalive', [('direct', 0.2), ('direct', 0.0),
+                                              ('filter', 0.2), ('filter', 0.0)])
 def test_nav2_path_to_a_stamped_base_with_and_without_keepalive(rclpy_context, tmp_path,
-                                                                keepalive):
+                                                                chain, keepalive):
+    """(a); ``filter``: our controller as a Twist source (events only, no keep-alive) into
+    ``safety_filter_node`` (Twist in, TwistStamped out, the keep-alive) into the base."""
     probe = Probe(rclpy_context)
     with Supervisor(tmp_path, env=os.environ) as sup:
         sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params=SIM))
-        ctl = sup.python('controller', 'wmr_etc_controller.controller_node', ros_args(params={
-            **CONTROLLER, 'keepalive_period': keepalive, 'reference_source': 'path'}))
+        params = {**CONTROLLER, 'keepalive_period': keepalive, 'reference_source': 'path'}
+        if chain == 'filter':
+            params.update(enable_stamped_cmd_vel=False, keepalive_period=0.0)
+            flt = sup.python('filter', 'wmr_safety.safety_filter_node', ros_args(
+                params={'stamped_input': False, 'stamped_output': True,
+                        'keepalive_period': keepalive, 'robot_radius': ROBOT_RADIUS},
+                remaps={'cmd_vel_in': 'cmd_vel_nav', 'cmd_vel_out': 'cmd_vel'}))
+        ctl = sup.python('controller', 'wmr_etc_controller.controller_node', ros_args(
+            params=params, remaps={'cmd_vel': 'cmd_vel_nav'} if chain == 'filter' else {}))
         try:
             wait_ready(sim, 'sim ready')
             wait_ready(ctl, 'ready:')
+            if chain == 'filter':
+                wait_ready(flt, 'ready:')
             # Volatile: publish once the controller's subscription has matched (as Nav2's
             # planner_server, whose first plan comes after the controller is up).
             wait_for(lambda: probe.plan_pub.get_subscription_count() > 0, STARTUP,
@@ -242,7 +256,7 @@ def test_nav2_path_to_a_stamped_base_with_and_without_keepalive(rclpy_context, t
                     break
             wait_for(lambda: 'done' in probe.states, 60.0, 'the controller done', [ctl, sim])
         finally:
-            sup.stop_all(['controller', 'sim'])
+            sup.stop_all(['controller', 'filter', 'sim'])
             probe.close()
     end = map_to_odom_point(*points[-1])
     x, y = probe.track()[-1]
