@@ -92,6 +92,20 @@ class Peer:
         self.node.destroy_node()
 
 
+def _recorded(bag, copy, topic):
+    """Whether ``topic`` is in a recovered copy of the unfinished ``bag`` (a wait condition)."""
+    import shutil
+
+    from wmr_bag.recover import recover
+    shutil.rmtree(copy, ignore_errors=True)
+    try:
+        shutil.copytree(bag, copy)
+        recover(copy)
+        return bool(read_bag(copy).get(topic))
+    except Exception:  # noqa: BLE001 - a file caught mid-write: not yet
+        return False
+
+
 def _fail_on_exit(supervisor):
     failed = supervisor.failed()
     assert not failed, '; '.join(f'{c.name} exited {c.returncode}:\n{c.log_tail()}'
@@ -114,7 +128,8 @@ def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
         _start_robot(supervisor, tmp_path)
         supervisor.start('recorder', [sys.executable, str(BAG_SCRIPT), 'record', '-o',
                                       str(tmp_path / 'bag'), 'plan', 'wmr/trajectory',
-                                      'wmr/controller_state', 'sim/ground_truth'])
+                                      'wmr/controller_state', 'sim/ground_truth',
+                                      '--flush-interval', '0.2'])
         peer.record(String, 'wmr/controller_state', LATCHED)
         peer.record(Trajectory, 'wmr/trajectory', LATCHED)
         graph = peer.node
@@ -133,7 +148,10 @@ def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
                                and graph.count_subscribers('/plan') >= 1
                                and graph.count_subscribers('/wmr/trajectory') >= 3, 10.0), \
             peer.states()
-        peer.spin_for(1.0)      # the recorder's reader gets the latched messages
+        # Until the recorder has the latched plan (in a recovered copy of its unfinished
+        # bag), not for a fixed second: a slow match would have left the bag without it.
+        assert peer.spin_until(lambda: _recorded(tmp_path / 'bag', tmp_path / 'copy',
+                                                 '/plan'), 60.0), 'the recorder has no plan'
 
         # Stop the planner: a clean exit; its latched topics are gone from the graph.
         assert supervisor.stop(planner) == 0, planner.log_tail()
