@@ -218,7 +218,7 @@ def test_planner_node_takes_goals_and_refuses_bad_ones_in_one_line(rclpy_context
     import time
 
     from geometry_msgs.msg import PoseStamped, TransformStamped
-    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import Odometry, Path
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -241,6 +241,21 @@ def test_planner_node_takes_goals_and_refuses_bad_ones_in_one_line(rclpy_context
     goal_pub = peer.create_publisher(PoseStamped, 'goal_pose',
                                      QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
     odom_pub = peer.create_publisher(Odometry, 'odom', 10)
+    path_pub = peer.create_publisher(Path, 'wmr/reference_path',
+                                     QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+
+    def send_path(points, frame):
+        before = node.last_status
+        msg = Path()
+        msg.header.frame_id = frame
+        for x, y in points:
+            pose = PoseStamped()
+            pose.pose.position.x, pose.pose.position.y = x, y
+            pose.pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        path_pub.publish(msg)
+        spin_until(lambda: node.last_status is not before)
+        return node.last_status
     robot = [0.0, 0.0]
 
     def odometry():
@@ -279,6 +294,8 @@ def test_planner_node_takes_goals_and_refuses_bad_ones_in_one_line(rclpy_context
         status = send(2.1, 0.2)
         assert (status.state, status.reason) == (PlannerStatus.REFUSED, 'goal_in_obstacle')
         assert 'obstacle 0 at (2.000, 0.000)' in status.message
+        status = send_path([(1.0, 2.0), (3.0, 2.0)], 'map')   # a Nav2 path, no map -> odom
+        assert (status.state, status.reason) == (PlannerStatus.REFUSED, 'reference_frame')
         assert node.plans_published == 0
         # map -> odom: odom's origin at (1, 2) in map, turned by 0.5 rad.
         tf = TransformStamped()
@@ -304,6 +321,13 @@ def test_planner_node_takes_goals_and_refuses_bad_ones_in_one_line(rclpy_context
         robot[:] = [2.95, 1.0]                           # the robot at the goal
         spin_until(lambda: node.last_status.state == PlannerStatus.ARRIVED)
         assert node.last_status.reason == 'goal'
+        # A path in map is planned in odom: map (1, 2) -> (3, 2) is odom (0, 0) -> 2 m along
+        # the turned x axis (cos 0.5, -sin 0.5).
+        status = send_path([(1.0, 2.0), (3.0, 2.0)], 'map')
+        spin_until(lambda: node.plans_published == 2)
+        ref = node.last_result.trajectory.states
+        np.testing.assert_allclose(ref[0, :2], [0.0, 0.0], atol=1e-6)
+        np.testing.assert_allclose(ref[-1, :2], [2 * c, -2 * s], atol=0.05)
     finally:
         executor.shutdown()
         peer.destroy_node()

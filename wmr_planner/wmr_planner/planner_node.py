@@ -3,7 +3,9 @@
 Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
 
 - sub ``wmr/reference_path`` (nav_msgs/Path, reliable): a reference from another stack, timed
-  by its pose stamps when they increase, else driven at ``nominal_speed``;
+  by its pose stamps when they increase, else driven at ``nominal_speed``; in ``frame_id`` or
+  transformed into it (``tf_static``, ``tf`` with ``use_tf``), else refused
+  (``reference_frame``), the reference in force kept;
 - sub ``wmr/obstacles`` (wmr_interfaces/ObstacleArray, reliable + transient-local, like the
   simulator's): replaces the obstacles;
 - sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is, for
@@ -268,10 +270,23 @@ class PlannerNode(Node):
                 self._odometry = None
 
     def _on_reference_path(self, msg: Path) -> None:
+        frame, planning = msg.header.frame_id.lstrip('/'), self._config.frame_id
         try:
+            if frame and frame != planning:  # e.g. Nav2's global path, in map
+                try:
+                    pose = self.frames.lookup(planning, frame)
+                except FrameError as exc:
+                    raise goals.GoalError('reference_frame', f'path in frame {frame!r}, not '
+                                          f'the planning frame {planning!r}, and no '
+                                          f'transform: {exc}') from None
+                for p in msg.poses:  # positions only: headings come from the geometry
+                    p.pose.position.x, p.pose.position.y = (float(v) for v in pose.apply(
+                        np.array([p.pose.position.x, p.pose.position.y])))
             reference = conversions.path_to_reference(msg, self._config.nominal_speed)
         except PlanningError as exc:
-            self.get_logger().error(f'ignoring wmr/reference_path: {exc}')
+            line = f'ignoring wmr/reference_path: {exc}; the reference in force is kept'
+            self.get_logger().error(line)
+            self._publish_status(PlannerStatus.REFUSED, getattr(exc, 'reason', 'invalid'), line)
             return
         with self._lock:
             self._reference = reference
