@@ -363,3 +363,52 @@ def test_goal_pose_to_planner_controller_and_a_stamped_base(rclpy_context, tmp_p
     text = pln.log_path.read_text(errors='replace')
     # Refused only for the frame, before tf_static reached the planner.
     assert text.count('goal refused') == sends - 1, text[-3000:]
+
+
+def test_nav2_global_path_through_our_planner_round_an_obstacle(rclpy_context, tmp_path):
+    """The recommended route: Nav2's global path to planner_node, its plan to the controller.
+
+    The stand-in planner_server's staircase (in map) goes to the planner as its reference
+    (``-r wmr/reference_path:=plan``; the planner's own ``plan`` moved to
+    ``wmr/planner_path``); an obstacle stands on the path's first leg. The planner's plan (in
+    odom) bends round it, the controller tracks it on the stamped base with the keep-alive.
+    The path is published once (until planned): a republished path restarts the planner's
+    reference clock from its initial pose today (a new reference is a new clock).
+    """
+    probe = Probe(rclpy_context)
+    obstacle = (0.8, 0.02, 0.15)                       # odom frame, on the first leg
+    with Supervisor(tmp_path, env=os.environ) as sup:
+        sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params={
+            **SIM, 'obstacles': list(obstacle)}))
+        ctl = sup.python('controller', 'wmr_etc_controller.controller_node',
+                         ros_args(params=CONTROLLER))
+        pln = sup.python('planner', 'wmr_planner.planner_node', ros_args(
+            params={'reference.type': 'none', 'obstacles': list(obstacle),
+                    'robot_radius': ROBOT_RADIUS, 'margin': 0.1},
+            remaps={'wmr/reference_path': 'plan', 'plan': 'wmr/planner_path'}))
+        logs = [pln, ctl, sim]
+        try:
+            for child, text in ((sim, 'sim ready'), (ctl, 'ready:'), (pln, 'planner ready')):
+                wait_ready(child, text)
+            wait_for(lambda: probe.plan_pub.get_subscription_count() > 0, STARTUP,
+                     'the planner subscribing plan', logs)
+            points = staircase_path_in_map()
+            for _ in range(int(STARTUP)):     # until tf_static has reached the planner
+                probe.plan_pub.publish(_path_message(probe, points))
+                if wait_for(lambda: probe.plans, 1.0, '', raises=False):
+                    break
+            wait_for(lambda: 'done' in probe.states, 60.0, 'the controller done', logs)
+        finally:
+            sup.stop_all(['planner', 'controller', 'sim'])
+            probe.close()
+    assert len(probe.plans) == 1, [p.reference_time for p in probe.plans]
+    plan = probe.plans[0]
+    end = map_to_odom_point(*points[-1])
+    assert plan.header.frame_id == 'odom'
+    assert math.hypot(plan.x[-1] - end[0], plan.y[-1] - end[1]) < GOAL_TOLERANCE
+    track = probe.track()
+    x, y = track[-1]
+    assert math.hypot(x - end[0], y - end[1]) < GOAL_TOLERANCE, (x, y, end)
+    assert min_gap(track, obstacle, ROBOT_RADIUS) >= 0.0
+    assert probe.collisions == 0
+    assert brakes_while_tracking(sim, ctl) == 0, sim.log_tail(30)
