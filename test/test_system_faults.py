@@ -92,8 +92,8 @@ class Peer:
         self.node.destroy_node()
 
 
-def _recorded(bag, copy, topic):
-    """Whether ``topic`` is in a recovered copy of the unfinished ``bag`` (a wait condition)."""
+def _recorded_so_far(bag, copy):
+    """Messages of the unfinished ``bag`` so far, read from a recovered copy (for waiting)."""
     import shutil
 
     from wmr_bag.recover import recover
@@ -101,9 +101,14 @@ def _recorded(bag, copy, topic):
     try:
         shutil.copytree(bag, copy)
         recover(copy)
-        return bool(read_bag(copy).get(topic))
-    except Exception:  # noqa: BLE001 - a file caught mid-write: not yet
-        return False
+        return read_bag(copy)
+    except Exception:  # noqa: BLE001 - no file yet, or one caught mid-write: nothing yet
+        return {}
+
+
+def _recorded(bag, copy, topic):
+    """Whether ``topic`` is in a recovered copy of the unfinished ``bag`` (a wait condition)."""
+    return bool(_recorded_so_far(bag, copy).get(topic))
 
 
 def _fail_on_exit(supervisor):
@@ -580,7 +585,12 @@ def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
     out = tmp_path / 'run'
     proc, watcher = _start_fig1(ros_domain, out, '--real-time-factor', '2')
     try:
-        time.sleep(2.0)
+        # Mid-run: once the bag holds a second event and 100 odometry samples (polled, not
+        # a fixed 2 s that a slow start could use up).
+        def tracking():
+            bag = _recorded_so_far(out / 'bag', tmp_path / 'copy')
+            return len(bag.get('/wmr/events', [])) >= 2 and len(bag.get('/odom', [])) > 100
+        assert wait_until(tracking, 60.0, period=0.2), proc.output
         sent = time.monotonic()
         proc.signal(signal.SIGINT)
         code = proc.wait(timeout=60.0)
