@@ -9,7 +9,8 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
 - sub ``wmr/obstacles`` (wmr_interfaces/ObstacleArray, reliable + transient-local, like the
   simulator's): replaces the obstacles;
 - sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is, for
-  replans (subscribed only while replanning is on: ``replan_on_change`` or ``replan_rate``);
+  replans (subscribed only while replanning is on: ``replan_on_change`` or ``replan_rate``,
+  after a stall, or from the first goal on);
 - sub ``/<ns>/wmr/trajectory`` for each namespace of ``other_robots`` (reliable +
   transient-local): the plans of robots planned before this one, avoided along their plans;
 - sub ``wmr/events`` (wmr_interfaces/TriggerEvent, reliable): the controller's clock, and its
