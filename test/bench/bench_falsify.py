@@ -40,7 +40,9 @@ did not report. The last line is ``falsify: evaluations N, violations V, worst m
 Measured 2026-12-24 00:16 UTC (load average 11-14 on the 2-core machine, other engineers'
 tests running): 2040 evaluations, 1989 judged, 51 outside K (all 51 reported), 0 violations,
 worst margin +0.0037 m (a start at the lane's edge heading out); 1364 s wall, about 330 s of
-CPU on one core (0.15 s per evaluation).
+CPU on one core (0.15 s per evaluation). Again at 00:29 UTC with the final filter (commit
+2da664e), load 5-6: the same figures, 430 s wall. Against the filter before issue 22, 120
+evaluations find 14 violations, worst margin -0.0504 m.
 """
 
 from __future__ import annotations
