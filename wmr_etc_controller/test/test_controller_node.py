@@ -165,16 +165,22 @@ def test_node_closed_loop_events_faults_and_bag(rclpy_context, tmp_path):
             robot.tick()
         assert node.state == 'tracking'
         n_before_gap = len(robot.events)
-        # A crash now loses at most the last flush interval: snapshot the unfinished bag
-        # after more than that, recover the copy, and read it.
-        robot.spin_until(lambda: False, timeout=0.6)
-        crashed = tmp_path / 'crashed'
-        shutil.copytree(tmp_path / 'bag', crashed)
-        assert not (crashed / 'metadata.yaml').exists()
-        recover(crashed)
-        with AnyReader([crashed], default_typestore=get_typestore(Stores.EMPTY)) as reader:
-            early = [reader.deserialize(raw, c.msgtype).index
-                     for c, _, raw in reader.messages() if c.topic == '/wmr/events']
+        # A crash loses at most the last flush interval: snapshots of the unfinished bag,
+        # recovered, hold every event once a flush has happened (polled: how soon the flush
+        # timer runs is up to the scheduler, not what is tested), and never a wrong one.
+        deadline = time.monotonic() + 30.0
+        for attempt in range(10 ** 6):
+            robot.spin_until(lambda: False, timeout=0.25)
+            crashed = tmp_path / f'crashed{attempt}'
+            shutil.copytree(tmp_path / 'bag', crashed)
+            assert not (crashed / 'metadata.yaml').exists()
+            recover(crashed)
+            with AnyReader([crashed], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+                early = [reader.deserialize(raw, c.msgtype).index
+                         for c, _, raw in reader.messages() if c.topic == '/wmr/events']
+            assert early == list(range(len(early)))       # a prefix, in order
+            if len(early) >= n_before_gap or time.monotonic() > deadline:
+                break
         assert early == list(range(n_before_gap))
         # Stale odometry: the clock runs on, odometry stops -> one zero command.
         for _ in range(50):

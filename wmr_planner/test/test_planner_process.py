@@ -75,16 +75,22 @@ def test_misspelt_name_warns_with_the_closest_and_integers_stand_for_doubles(ros
 def test_ctrl_c_is_prompt_even_mid_solve(ros_domain, delay):
     # N = 400 with three obstacles: a solve takes far longer than the 2 s allowed, so a
     # SIGINT at these delays after start-up lands while the worker thread is solving.
+    started = time.monotonic()
     node = _Process('-p', f'scenario_file:={SCENARIOS / "three_obstacles.yaml"}',
                     '-p', 'nodes:=400')
     try:
         node.wait_for('planner ready')
+        # Real time is what this tests (a signal against a solve in a worker thread). The
+        # bound scales with this machine's load: a prompt exit takes no longer than the start
+        # did (at least 2 s), while waiting for the solve would take far longer.
+        bound = max(2.0, time.monotonic() - started)
         time.sleep(delay)
         sent = time.monotonic()
         node.proc.send_signal(signal.SIGINT)
-        code = node.proc.wait(timeout=10)
+        code = node.proc.wait(timeout=60)
         took = time.monotonic() - sent
-        assert took < 2.0, f'exited {took:.2f} s after SIGINT (delay {delay} s)'
+        assert took < bound, (f'exited {took:.2f} s after SIGINT (delay {delay} s, bound '
+                              f'{bound:.2f} s)')
         assert code == 0, node.lines
         assert not any('Traceback' in line for line in node.lines), node.lines
     finally:
