@@ -114,7 +114,7 @@ PARAMETERS = (
           "also this close to the goal's; 0: position only [rad]", 0.0, 3.15),
     _Spec('goal_step', 0.2, "Grid step of a goal's plan (its horizon is the goal "
           "reference's duration) [s]", 0.0, 60.0, positive=True),
-    _Spec('use_tf', False, 'Also read the dynamic tf for goals in another frame (e.g. a '
+    _Spec('use_tf', False, 'Also read the dynamic tf for goals and paths in another frame (e.g. a '
           "localisation's map -> odom); tf_static is always read [bool]", read_only=True),
 )
 REFERENCE_PARAMETERS = frozenset(s.name for s in PARAMETERS if s.name.startswith('reference.'))
