@@ -42,7 +42,7 @@ class ShieldStats:
     filtered : int
         Commands the safety filter changed.
     infeasible : int
-        Filter solutions with no feasible input (brake and turn away).
+        Filter solutions with no feasible input (the stop or the escape, wmr_safety).
     unsafe_held : int
         Ticks at which the held command failed the safety check.
     min_h : float
@@ -194,9 +194,10 @@ class SafetyShield:
         self.last_feasible = result.feasible
         if not result.feasible:
             self.stats.infeasible += 1
+            action = {'stop': 'stopping', 'escape': 'escaping (reversing allowed)'}.get(
+                getattr(result, 'mode', ''), 'the best effort')
             self.stats.last_infeasible = (f'no admissible input ({result.active} most violated,'
-                                          f' smallest h {result.min_h:.3f} m): braking and '
-                                          'turning away')
+                                          f' smallest h {result.min_h:.3f} m): {action}')
         if result.modified and result.active:
             self.stats.filtered += 1
         return result.v, result.omega, result

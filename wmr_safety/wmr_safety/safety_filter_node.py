@@ -183,7 +183,7 @@ class SafetyFilterNode(Node):
             self.filtered += 1
         if not result.feasible:
             self.infeasible += 1
-            self.get_logger().warning('no admissible input: braking and turning away '
+            self.get_logger().warning(f'no admissible input: {result.mode} '
                                       f'({result.active}, h = {result.min_h:.3f} m)',
                                       throttle_duration_sec=1.0)
         self._held = (result.v, result.omega)
