@@ -16,3 +16,12 @@ def test_a_command_brakes_cmd_vel_timeout_after_its_stamp(age, steps_to_brake):
             break
     assert k == steps_to_brake
     assert sim.velocity[0] == 0.0                 # braked to zero, as the base would
+
+
+def test_an_expiring_zero_command_is_not_a_timeout():
+    """A robot at rest after its last (zero) command is not braked again, nor reported."""
+    sim = Simulator(SimulatorConfig(dt=0.01, command_timeout=0.5))
+    sim.set_command(0.0, 0.0, 1.0)
+    assert not any(sim.step().timed_out for _ in range(100))
+    sim.set_command(0.2, 0.0)
+    assert sum(sim.step().timed_out for _ in range(100)) == 1

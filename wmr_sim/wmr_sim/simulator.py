@@ -447,7 +447,10 @@ class Simulator:
         cfg = self._config
         dt = cfg.dt
         timed_out_now = False
+        # A held zero command that expires changes nothing (the base is braked already): it
+        # is not a timeout, so a robot at rest after its last command is not reported.
         if (cfg.command_timeout > 0.0 and not self._timed_out and self._t_command is not None
+                and self._command != (0.0, 0.0)
                 and self.time - self._t_command >= cfg.command_timeout - _TIME_EPS):
             self._timed_out = True
             timed_out_now = True
