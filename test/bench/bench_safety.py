@@ -31,16 +31,18 @@ planner refuses is excluded before its runs, and listed:
    counts (excluded and unsafe_start runs too). Targets: 0 collisions, 0 lane exits, >= 99%
    on time (arrived no later than 3 s after the schedule), >= 90% median update reduction;
    the last line says which hold. ``--only-replan`` runs this part alone. Measured
-   2026-12-24 00:20 UTC (load average 6-12 on 2 cores): 498 of 500 on time (99.6%, lateness
-   at most 2.04 s), 0 collisions (least clearance 0.057 m), 0 lane exits, update reduction
-   median 91.9%, 217 replans, 6 back-offs; late: seed 56 (the reference's start overlaps an
-   obstacle by 1 mm: the first plan is refused) and seed 80 (no path after a stall, two
-   back-offs, 1.3 m from the end).
+   2026-12-24 00:26 UTC, main at 1bc2035 (load average 4-6 on 2 cores, 254 s): 498 of 500 on
+   time (99.6%; 499 arrived, lateness median 0 s), 0 collisions (least clearance 0.057 m), 0
+   lane exits (least h_lane 0.081 m), update reduction median 91.9%, 218 replans, 43 stalls
+   in 21 runs; late: seed 56 (the reference's start overlaps an obstacle by 1 mm: the first
+   plan is refused, the robot never moves) and seed 202 (arrives 3.91 s late after a failed
+   replan and a back-off). At 00:20 (before the filter's and planner's last commits): also
+   99.6%, seed 80 instead of 202 (no path after a stall, 1.3 m from the end).
 
 Run time of the default (500 seeds, every part), one worker, on the project's 2-core machine
-with other work on it (load average 5-9, 2026-12-23): about 50 min (parts 1-5: 258 s at
-``--runs 50``, runs scale linearly; part 6: 586-713 s at 500 seeds). ``--workers 2`` halves it
-on an idle machine; ``--only-replan --runs 100`` takes about 2.5 min.
+with other work on it (load average 5-9, 2026-12-23): about 40-50 min (parts 1-5: 258 s at
+``--runs 50``, runs scale linearly; part 6: 254-713 s at 500 seeds, by the load).
+``--workers 2`` halves it on an idle machine; ``--only-replan --runs 100``: 1-2.5 min.
 """
 
 from __future__ import annotations
