@@ -35,9 +35,10 @@ planner refuses is excluded before its runs, and listed:
    time (99.6%; 499 arrived, lateness median 0 s), 0 collisions (least clearance 0.057 m), 0
    lane exits (least h_lane 0.081 m), update reduction median 91.9%, 218 replans, 43 stalls
    in 21 runs; late: seed 56 (the reference's start overlaps an obstacle by 1 mm: the first
-   plan is refused, the robot never moves) and seed 202 (arrives 3.91 s late after a failed
-   replan and a back-off). At 00:20 (before the filter's and planner's last commits): also
-   99.6%, seed 80 instead of 202 (no path after a stall, 1.3 m from the end).
+   plan is refused, the robot never moves) and seed 202 (one replan, no stall, no failure:
+   it reaches 0.1 m of the end 3.91 s after the schedule, on the approach after the end).
+   At 00:20 (before the filter's and planner's last commits): also 99.6%, seed 80 instead
+   of 202 (no path after a stall, 1.3 m from the end).
 
 Run time of the default (500 seeds, every part), one worker, on the project's 2-core machine
 with other work on it (load average 5-9, 2026-12-23): about 40-50 min (parts 1-5: 258 s at
