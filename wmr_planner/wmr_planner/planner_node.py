@@ -8,6 +8,9 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
   (``reference_frame``), the reference in force kept;
 - sub ``wmr/obstacles`` (wmr_interfaces/ObstacleArray, reliable + transient-local, like the
   simulator's): replaces the obstacles;
+- sub ``wmr/perceived_obstacles`` (ObstacleArray, latched, from obstacle_tracker): a source of
+  its own beside ``wmr/obstacles`` (neither erases the other); a material change
+  (:func:`wmr_planner.perceived.material_change`) replans;
 - sub ``odom`` (nav_msgs/Odometry, best effort, as the controller): where the robot is, for
   replans (subscribed only while replanning is on: ``replan_on_change`` or ``replan_rate``,
   after a stall, or from the first goal on);
@@ -77,7 +80,7 @@ from wmr_common.parameters import (NodeParameters, override_names, ParameterErro
 from wmr_interfaces.msg import ObstacleArray, PlannerStatus, Trajectory, TriggerEvent
 from wmr_interfaces.srv import PlanTrajectory
 
-from . import conversions, goals
+from . import conversions, goals, perceived
 from .errors import InfeasibleProblemError, PlanningError, SolverError
 from .node_config import (build_config, load_defaults, PARAMETERS, PlannerConfig,
                           REFERENCE_PARAMETERS, SOURCE_PARAMETERS, specs_with_defaults)
@@ -163,6 +166,12 @@ class PlannerNode(Node):
         # Obstacles are latched world state, as the simulator subscribes to them.
         self._obstacle_sub = self.create_subscription(ObstacleArray, 'wmr/obstacles',
                                                       self._on_obstacles, latched)
+        # Perception's tracks (issue 25): kept apart, joined when a plan is made.
+        self._perceived = perceived.rows5([])
+        self._perceived_ns: int | None = None
+        self._perceived_planned: tuple[np.ndarray, int] | None = None
+        self.create_subscription(ObstacleArray, 'wmr/perceived_obstacles', self._on_perceived,
+                                 latched)
         self._srv = self.create_service(PlanTrajectory, 'wmr/plan', self._on_plan_request)
         # Other robots: their plans, and their controllers' clocks (a controller starts a plan
         # when it arrives, which can be seconds after its stamp: where robot i is at time T
@@ -548,6 +557,23 @@ class PlannerNode(Node):
         if self._config.replan:
             self.request_plan('new obstacles')
 
+    def _on_perceived(self, msg: ObstacleArray) -> None:
+        rows, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/perceived_obstacles')
+        if refused:
+            self.get_logger().error('; '.join(refused) + '; the rest is used',
+                                    throttle_duration_sec=2.0)
+        stamp = ns_from_time(msg.header.stamp) or self._now_ns()
+        with self._lock:
+            self._perceived, self._perceived_ns = perceived.rows5(rows), stamp
+            planned = self._perceived_planned
+            material = perceived.material_change(
+                None if planned is None else planned[0], None if planned is None
+                else planned[1], self._perceived, stamp)
+            if material:
+                self._perceived_planned = (self._perceived, stamp)
+        if material and self._config.replan:
+            self.request_plan('perceived obstacles')
+
     def _on_other_robot(self, name: str, msg: Trajectory) -> None:
         if len(msg.t) < 2 or len(msg.x) != len(msg.t) or len(msg.y) != len(msg.t):
             self.get_logger().error(f'ignoring the trajectory of {name}: {len(msg.t)} times, '
@@ -658,8 +684,11 @@ class PlannerNode(Node):
                     return
                 why, self._pending = self._pending, None
                 config, reference = self._config, self._reference
-                obstacles = World(self._obstacles, self._obstacle_stamp_ns,
-                                  tuple(self._others.values()))
+                rows, stamp = perceived.merge(
+                    self._obstacles, self._obstacle_stamp_ns, self._perceived,
+                    self._perceived_ns, self._session.origin_ns if self._session.plan
+                    is not None and self._session.origin_ns is not None else self._now_ns())
+                obstacles = World(rows, stamp, tuple(self._others.values()))
                 odometry = self._odometry
             if reference is None and not self._goals.new:
                 self.get_logger().warning(f'cannot plan ({why}): no reference yet')
