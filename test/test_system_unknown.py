@@ -18,9 +18,14 @@ LiDAR. The robot must get through on what it perceives:
 
 Two runs: at real time (the planner replans as the tracks come), and ``--lockstep``, where
 run_scenario turns the planner's replans on change off (a replan cannot hold the lockstep
-clock yet, runner.py): there the robot has only stall replans, stops in front of the
-obstacles and arrives late, so the arrival and replan tests are expected to fail (strict
-xfail); its collision test must pass.
+clock yet, runner.py): there the robot has only stall replans (with the perceived obstacles),
+stops in front of each obstacle first, so the replan test is expected to fail (strict xfail:
+the first replan comes after the reference reached the first obstacle). Its arrival is not
+judged: the tracker and the planner are outside the lockstep handshake, so it varies from run
+to run (measured in three runs: +1.5 s late; 1.25 m short of the goal; 10.6 m short with no
+replan at all). Its collision test must pass (0 collisions in all). At real time the outcome
+depends on the planner's solve times, so on the machine's load (measured on 2 cores: 5 runs of
+6 passed; the one under load average 12, with 5-10 s solves, ended 0.25 m short of the goal).
 
 The bag is read with rosbags (``system_support.read_bag``), not the project's bag code; the
 true obstacles come from the scenario file, not from the simulator's messages.
@@ -48,7 +53,7 @@ NOISE_SHRINK = 0.05         # [m] a replan's row may be this much smaller than t
 REPLANS_PER_SECOND = 2.0
 LOCKSTEP_REASON = ('run_scenario --lockstep sets replan_on_change false (a replan cannot hold '
                    'the lockstep clock yet): perception reaches the planner but only stalls '
-                   'replan, the robot stops at the obstacles and does not arrive in time')
+                   'replan, after the robot stopped in front of the obstacle')
 
 
 class Run:
@@ -141,8 +146,10 @@ def test_no_collision_with_any_true_obstacle(run):
     assert run.summary['collisions'] == 0
 
 
-def test_arrives_within_5_s_of_schedule(request, run):
-    _expect_failure_in_lockstep(request, run)
+def test_arrives_within_5_s_of_schedule(run):
+    if run.mode == 'lockstep':
+        pytest.skip('lockstep: stall replans only, and the tracker and planner are outside the '
+                    'handshake: the arrival varies from run to run (module docstring)')
     near = np.flatnonzero(np.hypot(*(run.p - run.goal).T) <= ARRIVAL_TOLERANCE)
     end = np.hypot(*(run.p[-1] - run.goal))
     assert near.size, f'never within {ARRIVAL_TOLERANCE} m of the goal (ends {end:.3f} m off)'
