@@ -72,7 +72,7 @@ def test_grid_rows_and_seeds_are_reproducible():
     (['--vary', 'controller.alpha=2:1'], ['lo < hi']),
     (['--grid', 'controller.alpha=1:2:1'], ['n must be >= 2']),
     (['--grid', 'controller.alpha=1:2:x'], ['not a whole number']),
-    (['--vary', 'controller.alpha1=0.5:1.5'], ['alpha1', 'out of range']),
+    (['--vary', 'controller.alpha1=-1:0.5'], ['alpha1', 'out of range']),
     (['--set', 'planner.foo=1'], ['planner', 'foo']),
     (['--vary', 'sim.noise_std_xy=a:1'], ["lo 'a' is not a number"]),
     (['--set', 'controller.alpha=1', '--vary', 'controller.alpha=1:2'], ['already given']),
