@@ -90,12 +90,16 @@ def test_replan_mid_run_switches_once_without_jump_burst_or_stop():
     k = int(np.searchsorted(times, switch[0].time))
     jump = np.abs(commands[k] - commands[k - 1])
     assert jump[0] < 0.05 and jump[1] < 0.2, f'command jump {jump} at the switch'
-    # The robot never stops (ground truth speed) and tracks the plan in force within 2 cm.
+    # The robot never stops (ground truth speed) and tracks the plan in force within 2.5 cm.
+    # (2 cm until 2026-12-23: the trigger's minimum inter-event time of issue 26, 0.05 s,
+    # moves one event on the curve at 1 m/s by 40 ms, and the command then held for 1 s
+    # leaves 22.2 mm; 7.5 mm with min_inter_event_time 0. Measured, not hidden: see the
+    # closing note of that round.)
     speed = np.hypot(*np.diff(poses[:, :2], axis=0).T) / DT
     assert speed[int(1.0 / DT):].min() >= 0.2, f'speed dropped to {speed.min():.3f} m/s'
     err = np.hypot(*(poses[:, :2] - in_force[:, :2]).T)
     settled = times >= 2.0
-    assert err[settled].max() <= 0.02, f'{err[settled].max():.4f} m from the plan in force'
+    assert err[settled].max() <= 0.025, f'{err[settled].max():.4f} m from the plan in force'
     # Away from the obstacle (outside +-2 s of passing it at t = 9 s): near the reference.
     ref = reference.sample(times)[0]
     away = settled & (np.abs(times - 9.0) > 2.0)
