@@ -488,7 +488,8 @@ class ControllerNode(Node):
     def _set_obstacles(self, source: str, rows: list[tuple[float, ...]],
                        stamp: float | None = None) -> None:
         """Rows (x, y, R[, vx, vy]); (x, y) at the clock ``stamp`` (None: reference time 0)."""
-        if rows != self._obstacles.get(source):
+        # Logged when the count changes (a tracker's rows move with every scan).
+        if len(rows) != len(self._obstacles.get(source, ())) or source not in self._obstacles:
             self.get_logger().info(f'safety filter: {len(rows)} obstacle(s) from {source}')
         self._obstacles[source] = rows
         self._obstacle_stamps[source] = stamp
