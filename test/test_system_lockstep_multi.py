@@ -44,7 +44,7 @@ def _run(tmp_path: pathlib.Path, scenario: str | pathlib.Path, name: str, *extra
 
 
 def _values(msg: object) -> object:
-    """A message as nested plain values (arrays as lists), for an exact comparison."""
+    """Return a message as nested plain values (arrays as lists), for an exact comparison."""
     if hasattr(msg, '__dataclass_fields__'):
         return {f: _values(getattr(msg, f)) for f in msg.__dataclass_fields__}
     if hasattr(msg, 'tolist'):

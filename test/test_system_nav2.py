@@ -71,7 +71,7 @@ CONTROLLER = {'enable_stamped_cmd_vel': True, 'keepalive_period': 0.2, 'record_b
 
 
 def staircase_path_in_map():
-    """A NavFn-like grid path (0.05 m cells, identity orientations) from odom's origin.
+    """Return a NavFn-like grid path (0.05 m cells, identity orientations) from odom's origin.
 
     1 m along +x, a 45 degree staircase of 1 m x 1 m (alternate x and y cells), 0.5 m along
     +y. Returns the (x, y) points in map.
@@ -93,7 +93,7 @@ def staircase_path_in_map():
 
 
 def map_to_odom_point(x, y):
-    """A map point in odom (yaw of MAP_TO_ODOM is 0)."""
+    """Return a map point in odom (yaw of MAP_TO_ODOM is 0)."""
     return x - MAP_TO_ODOM[0], y - MAP_TO_ODOM[1]
 
 
@@ -190,7 +190,7 @@ def _stamps(child, text):
 
 
 def brakes_while_tracking(sim, controller):
-    """The base's brake lines before the controller's 'trajectory done' line.
+    """Return the base's brake lines before the controller's 'trajectory done' line.
 
     After the end the controller sends one zero command and no keep-alive (it is not
     tracking), so the base's watchdog fires 0.5 s later on a robot at rest: not counted.
@@ -223,8 +223,11 @@ def _path_message(probe, points):
                                               ('filter', 0.2), ('filter', 0.0)])
 def test_nav2_path_to_a_stamped_base_with_and_without_keepalive(rclpy_context, tmp_path,
                                                                 chain, keepalive):
-    """(a); ``filter``: our controller as a Twist source (events only, no keep-alive) into
-    ``safety_filter_node`` (Twist in, TwistStamped out, the keep-alive) into the base."""
+    """Run a Nav2-style path to a stamped base, directly or through the filter.
+
+    (a); ``filter``: our controller as a Twist source (events only, no keep-alive) into
+    ``safety_filter_node`` (Twist in, TwistStamped out, the keep-alive) into the base.
+    """
     probe = Probe(rclpy_context)
     with Supervisor(tmp_path, env=os.environ) as sup:
         sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params=SIM))

@@ -31,9 +31,11 @@ from system_support import (domain_environ, publish_times, read_bag,  # noqa: E4
 
 LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
 FINAL_ERROR_LIMIT = 0.05       # [m]
+# What a run of a shipped scenario without perception publishes (so its bag holds).
 RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisions',
               'sim/robot_collisions', 'sim/obstacles', 'wmr/trajectory', 'wmr/events',
-              'wmr/critic', 'wmr/controller_state', 'wmr/obstacle_markers')
+              'wmr/critic', 'wmr/controller_state', 'wmr/obstacle_markers',
+              'wmr/planner_status')
 
 
 class Run:

@@ -85,7 +85,7 @@ class Run:
                           for o in self.scenario['obstacles']]
 
     def centre(self, obstacle, tau):
-        """True centre of ``obstacle`` at reference time ``tau`` (it moves from t0)."""
+        """Return the true centre of ``obstacle`` at reference time ``tau`` (moving from t0)."""
         x, y, _, vx, vy = obstacle
         return np.array([x + vx * tau, y + vy * tau])
 
