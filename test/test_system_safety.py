@@ -126,3 +126,40 @@ def test_an_obstacle_the_planner_was_not_told_about_is_avoided(unknown_obstacle)
     assert float(np.min(gap)) >= 0.02 - 1e-3
     assert truth[-1, 0] > 2.5 + 0.25 + ROBOT_RADIUS         # it went past it, it did not stop
     assert math.isfinite(summary['rms_tracking_error'])
+
+
+@pytest.fixture(scope='module')
+def heading_out(tmp_path_factory):
+    """Issue 22 case 1, in lockstep (deterministic): Fig. 1's line at 0.6 m/s for 18 s, the
+    robot 0.25 m right of it and heading -0.9 rad, out of the 0.4 m lane; planned from there."""
+    scenario = _scenario('heading_out', 0.6, 18.0, [(5.0, 0.1, 0.5)])
+    scenario['robot']['initial_pose'] = [0.0, -0.25, -0.9]
+    scenario['planner']['nodes'] = 90
+    base = tmp_path_factory.mktemp('heading_out')
+    path = write_scenario(base / 'heading_out.yaml', scenario)
+    out = base / 'run'
+    with domain_environ() as (_, env):
+        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
+                                  timeout=240.0)
+    assert code == 0, proc.output()
+    return read_bag(out / 'bag'), json.loads((out / 'summary.json').read_text())
+
+
+def test_a_start_heading_out_of_the_lane_returns_and_tracks_to_the_mm(heading_out):
+    """From the bag's ground truth: back in the lane, then on the plan to the millimetre.
+
+    Before issue 22 the filter held this robot in a strip along the first segment's chord and
+    it drove off in a straight line (final error 8.47 m) while the summary saw no lane exit.
+    """
+    bag, summary = heading_out
+    truth = _truth(bag)
+    (plan,) = [m for _, m in bag['/wmr/trajectory']][-1:]
+    planned = np.column_stack([plan.x, plan.y])
+    distance = _distance_to_polyline(truth[::10], planned)
+    # It never leaves the lane around the plan (r_hw 0.4 m), and the last 5 s are on it.
+    assert float(distance.max()) <= 0.4, float(distance.max())
+    tail = _distance_to_polyline(truth[-500:], planned)
+    assert float(tail.max()) <= 0.005, float(tail.max())
+    end = np.hypot(*(truth[-1] - planned[-1]))
+    assert end <= 0.05, end
+    assert summary['problems'] == [] and summary['lane_exits'] == 0
