@@ -130,8 +130,11 @@ def test_an_obstacle_the_planner_was_not_told_about_is_avoided(unknown_obstacle)
 
 @pytest.fixture(scope='module')
 def heading_out(tmp_path_factory):
-    """Issue 22 case 1, in lockstep (deterministic): Fig. 1's line at 0.6 m/s for 18 s, the
-    robot 0.25 m right of it and heading -0.9 rad, out of the 0.4 m lane; planned from there."""
+    """Run issue 22's case 1 in lockstep (deterministic).
+
+    Fig. 1's line at 0.6 m/s for 18 s, the robot 0.25 m right of it and heading -0.9 rad,
+    out of the 0.4 m lane; planned from there.
+    """
     scenario = _scenario('heading_out', 0.6, 18.0, [(5.0, 0.1, 0.5)])
     scenario['robot']['initial_pose'] = [0.0, -0.25, -0.9]
     scenario['planner']['nodes'] = 90
