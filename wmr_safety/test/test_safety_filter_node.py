@@ -7,6 +7,7 @@ import time
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -156,3 +157,34 @@ def test_help_lists_the_parameters(ros_domain):
     proc = subprocess.run([sys.executable, '-m', 'wmr_safety.safety_filter_node',
                            '--help'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and 'safety_margin' in proc.stdout and 'cmd_vel_in' in proc.stdout
+
+
+def test_obstacles_in_another_frame_are_transformed_or_refused(rclpy_context):
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    node, peer, executor, out, cmd, spin_until = _pipeline(rclpy_context, [], Twist, Twist)
+    obstacles = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
+    static = peer.create_publisher(TFMessage, 'tf_static', LATCHED)
+    try:
+        tf = TransformStamped()
+        tf.header.frame_id, tf.child_frame_id = 'map', 'odom'
+        tf.transform.translation.x, tf.transform.translation.y = 1.0, 2.0
+        tf.transform.rotation.w = 1.0
+        static.publish(TFMessage(transforms=[tf]))
+        spin_until(lambda: 'map' in node.frames.frames)
+        msg = ObstacleArray()
+        msg.header.frame_id = 'map'
+        msg.obstacles = [CircleObstacle(x=4.0, y=2.5, radius=0.3)]
+        obstacles.publish(msg)
+        spin_until(lambda: node.filter.obstacle_count == 1)
+        assert node.filter.obstacle_centres(0.0) == [pytest.approx((3.0, 0.5))]   # in odom
+        msg.header.frame_id = 'nowhere'
+        msg.obstacles = [CircleObstacle(x=0.0, y=0.0, radius=0.3)]
+        obstacles.publish(msg)
+        spin_until(lambda: node.frame_refusals == 1)
+        assert node.filter.obstacle_centres(0.0) == [pytest.approx((3.0, 0.5))]   # kept
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        peer.destroy_node()

@@ -38,9 +38,12 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions as conv
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
+from wmr_common.frames import (FrameBuffer, FrameError, Pose2D, transform_obstacle_rows,
+                               transform_trajectory)
 from wmr_common.lane import LanePath
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
@@ -87,6 +90,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('output_frame_id', 'base_link', 'frame_id of a stamped cmd_vel_out', read_only=True),
     _P('cmd_vel_timeout', 0.0, 'an input older than this is treated as no command (zero '
        'nominal); 0 = never [s]', 0.0, 3600.0),
+    _P('planning_frame', 'odom', "the odometry's frame: obstacles and a lane in another frame "
+       'are transformed with tf_static, or refused', read_only=True,
+       allowed='a non-empty frame name'),
     _P('keepalive_period', 0.0, 're-send the held command with a fresh stamp at this period, '
        'for base watchdogs; 0 = off [s]', 0.0, 3600.0, read_only=True),
 )
@@ -148,6 +154,9 @@ class SafetyFilterNode(Node):
         self.create_subscription(Odometry, 'odom', self._on_odom,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_subscription(ObstacleArray, 'wmr/obstacles', self._on_obstacles, latched)
+        self.frames = FrameBuffer()
+        self.frame_refusals = 0
+        self.create_subscription(TFMessage, 'tf_static', self._on_tf_static, latched)
         if self._params['use_lane']:
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
@@ -269,21 +278,51 @@ class SafetyFilterNode(Node):
             self._publish(self._held)
             self.keepalives += 1
 
+    def _on_tf_static(self, msg: TFMessage) -> None:
+        for parent, child, stamp, x, y, yaw in conv.planar_transforms(msg):
+            try:
+                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, True)
+            except FrameError as exc:
+                self.get_logger().warning(f'transform ignored: {exc}')
+
+    def _to_planning_frame(self, frame_id: str, what: str) -> Pose2D | None:
+        """``T_planning_frame`` (None: already in it); raises ReferenceMessageError."""
+        planning = str(self._params['planning_frame'])
+        if not frame_id or frame_id.lstrip('/') == planning:
+            return None
+        try:
+            return self.frames.lookup(planning, frame_id)
+        except FrameError as exc:
+            raise conv.ReferenceMessageError(
+                f'{what} in frame {frame_id!r}, not the planning frame {planning!r}, and no '
+                f'transform: {exc}') from None
+
     def _on_obstacles(self, msg: ObstacleArray) -> None:
         # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
         refused: list[str] = []
-        self._topic_obstacles = [tuple(float(v) for v in row)
-                                 for row in obstacles_from_message(msg, refused)]
+        rows = obstacles_from_message(msg, refused)
         if refused:
             self.get_logger().error('; '.join(refused) + '; the rest is used')
+        try:
+            pose = self._to_planning_frame(msg.header.frame_id, 'wmr/obstacles')
+        except conv.ReferenceMessageError as exc:
+            self.frame_refusals += 1
+            self.get_logger().error(f'wmr/obstacles refused: {exc}')
+            return
+        if pose is not None:
+            rows = transform_obstacle_rows(rows, pose)
+        self._topic_obstacles = [tuple(float(v) for v in row) for row in rows]
         self._update_obstacles()
 
     def _on_trajectory(self, msg: Trajectory) -> None:
         try:
             trajectory = conv.trajectory_from_message(msg)
+            pose = self._to_planning_frame(msg.header.frame_id, 'wmr/trajectory')
         except conv.ReferenceMessageError as exc:
             self.get_logger().error(f'wmr/trajectory rejected: {exc}')
             return
+        if pose is not None:
+            trajectory = transform_trajectory(trajectory, pose)
         kappa = max((abs(w / v) for v, w in trajectory.controls if abs(v) > 1e-3), default=0.0)
         self._lane = LanePath(trajectory)
         self._kappa = min(kappa, 1.0 / self._params['look_ahead'])
