@@ -365,7 +365,8 @@ class _Robot:
         self.reference: Reference = setup.planner.reference
         self.controller = EtcController(setup.controller)
         self.sim = Simulator(setup.sim, obstacles[:, :3])
-        self.session = ReplanSession()
+        # No wall-clock deadline on replans: the loop's time is simulated (reproducible).
+        self.session = ReplanSession(wall_time_limit=False)
         self.known = np.asarray(setup.planner.obstacles, dtype=float).reshape(-1, 5)
         self.requests: list[tuple[float, str]] = []
         # The replan being solved: (time it is published, its outcome, its record).

@@ -279,3 +279,20 @@ def test_a_plan_in_force_through_a_robot_of_higher_priority_is_blocked():
     assert not session.plan_blocked(13 * S, config, World(np.zeros((0, 3)), None, (other,)))
     assert session.plan_blocked(9 * S, config, OBSTACLE)
     assert not session.plan_blocked(9 * S, config, np.array([[4.4, 1.0, 0.25]]))
+
+
+@pytest.mark.parametrize('wall', [True, False])
+def test_a_session_without_a_wall_time_limit_gives_its_replans_no_deadline(wall):
+    """A loop on simulated time replans reproducibly: the iteration cap only, no deadline."""
+    config = _config()
+    session = ReplanSession(wall_time_limit=wall)
+    session.accept(session.first(0, config, REFERENCE, np.zeros((0, 3)), _solve_untimed))
+    limits = []
+
+    def spy(problem, options, seed):
+        limits.append(options.time_limit)
+        return _solve_untimed(problem, options, seed)
+
+    session.replan(int(6.0 * S), config, REFERENCE, OBSTACLE,
+                   Odometry(np.array([3.0, 0.0, 0.0]), int(6.0 * S)), spy)
+    assert limits and all((limit is not None) == wall for limit in limits), limits

@@ -294,9 +294,16 @@ class ReplanSession:
     ----------
     history : int
         Replan solve times kept for the expected solve time.
+    wall_time_limit : bool
+        Give each replan a wall-clock deadline (3 leads, at least ``REPLAN_MIN_TIME``), as a
+        node on real time needs; False: only the iteration cap (reproducible on sim time).
     """
 
-    def __init__(self, history: int = 5) -> None:
+    def __init__(self, history: int = 5, wall_time_limit: bool = True) -> None:
+        # False: a replan stops at its iteration cap only, never at a wall-clock deadline, so
+        # a loop on simulated time (wmr_bringup.replan_loop) gives the same plans however
+        # loaded the machine is.
+        self.wall_time_limit = wall_time_limit
         self.plan: Plan | None = None
         self.origin_ns: int | None = None
         self._aligned = False
@@ -439,7 +446,8 @@ class ReplanSession:
                                       implied_rows=False,
                                       maxiter=min(config.options.maxiter, REPLAN_MAXITER),
                                       ftol=max(config.options.ftol, REPLAN_FTOL),
-                                      time_limit=max(3.0 * lead, REPLAN_MIN_TIME))
+                                      time_limit=(max(3.0 * lead, REPLAN_MIN_TIME)
+                                                  if self.wall_time_limit else None))
         result = solve_fn(problem, options, shifted_seed(current, t_switch, problem))
         finished = now_ns if clock_ns is None else clock_ns()
         self._solve_times = (self._solve_times + [(finished - started) * 1e-9])[-self._history:]
