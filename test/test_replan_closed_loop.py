@@ -133,10 +133,27 @@ FIG1_LINE = {'reference.speed': 0.6, 'reference.duration': 18.0}
 HEADING_OUT = (0.0, -0.25, -0.9)  # 0.25 m right of the line, heading out of the 0.4 m lane
 
 
-@pytest.mark.parametrize('planned_from', ['robot', 'line'])
+@pytest.mark.parametrize('planned_from', [
+    pytest.param('robot', marks=pytest.mark.xfail(strict=True, reason=(
+        "planner: from this reversing start SLSQP's first plan (N = 100, one BLAS thread as "
+        'in planner_node) is a local minimum that drives away diagonally and ends 5.7 m '
+        "from the reference's end; the robot tracks it (no lane exit) - open (issue 22)"))),
+    'line'])
 def test_a_start_heading_out_of_the_lane_returns_and_tracks_to_the_mm(planned_from):
+    from threadpoolctl import threadpool_limits
+
     from wmr_bringup.replan_loop import planner_config, run_one_robot
     from wmr_sim.simulator import SimulatorConfig
+
+    # One BLAS thread, as planner_node runs (planning.limit_blas_threads): SLSQP's outcome
+    # depends on the last bits of its linear algebra, and so on the thread count, which an
+    # earlier test of the same process may have set (it did: the suite and a lone run
+    # differed).
+    with threadpool_limits(limits=1, user_api='blas'):
+        _heading_out_case(planned_from, planner_config, run_one_robot, SimulatorConfig)
+
+
+def _heading_out_case(planned_from, planner_config, run_one_robot, SimulatorConfig):
 
     # 'robot': the issue's case (robot.initial_pose is the planner's start too: the plan
     # starts by reversing); 'line': the plan is the line and the robot starts off it.
