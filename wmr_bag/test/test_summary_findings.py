@@ -247,3 +247,19 @@ def test_cmd_vel_messages_count_every_message_on_the_wire(tmp_path):
     assert load_run(path, '/robot1').cmd_vel_messages == 7
     assert load_run(path, '/robot2').cmd_vel_messages == 1
     assert load_run(path, '/robot3').cmd_vel_messages is None
+
+
+def test_a_plan_that_ends_far_from_its_reference_is_a_problem():
+    """The robot arrives at its plan's end, but the plan stops 0.6 m from the reference's."""
+    plan_end = _line().states[-1, :2]
+    near = np.array([[0.0, 0.0], plan_end + (0.3, 0.0)])
+    far = np.array([[0.0, 0.0], plan_end + (0.0, 0.6)])
+    ok = summarize(_run(_tracking(), reference_xy=near), lane_half_width=0.4)
+    assert ok['plan_end_gap'] == pytest.approx(0.3)
+    assert not any(p.startswith('plan short') for p in ok['problems'])
+    bad = summarize(_run(_tracking(), reference_xy=far), lane_half_width=0.4)
+    assert bad['plan_end_gap'] == pytest.approx(0.6)
+    assert [p for p in bad['problems'] if p.startswith('plan short')] == [
+        "plan short of its reference: the plan in force ends 0.600 m from the reference's "
+        'end, more than 0.5 m (a local minimum of the planner, or an end the obstacles block)']
+    assert summarize(_run(_tracking()), lane_half_width=0.4)['plan_end_gap'] is None

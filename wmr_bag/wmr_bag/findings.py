@@ -219,6 +219,7 @@ def findings(run: Any) -> tuple[dict[str, Any], list[str]]:
     failures = (None if getattr(run, 'planner_status', None) is None
                 else len(planner_failures(run)))
     goal = final_goal_distance(run)
+    gap = plan_end_gap(run)
     keys = {
         'stalls': len(found),
         'stall_time': float(sum(s.duration for s in found)),
@@ -227,6 +228,7 @@ def findings(run: Any) -> tuple[dict[str, Any], list[str]]:
         'planner_failures': failures,
         'filter_infeasible_time': infeasible,
         'final_goal_distance': goal,
+        'plan_end_gap': gap,
     }
     lines = [stall_problem(s) for s in found]
     lines += [f'chatter: {n} events on consecutive odometry ticks for {b - a:.2f} s from tau '
@@ -241,4 +243,26 @@ def findings(run: Any) -> tuple[dict[str, Any], list[str]]:
         end = run.trajectory.states[-1]
         lines.append(f'not arrived: the robot ends {goal:.3f} m from the end of the plan in '
                      f'force ({end[0]:.3f}, {end[1]:.3f}), more than {GOAL_TOLERANCE:g} m')
+    if gap is not None and gap > PLAN_END_TOLERANCE:
+        lines.append(f'plan short of its reference: the plan in force ends {gap:.3f} m from '
+                     f"the reference's end, more than {PLAN_END_TOLERANCE:g} m (a local "
+                     'minimum of the planner, or an end the obstacles block)')
     return keys, lines
+
+
+#: A plan that ends farther than this from its reference's end is a problem [m].
+PLAN_END_TOLERANCE = 0.5
+
+
+def plan_end_gap(run: Any) -> float | None:
+    """Distance of the plan in force's end from its reference's end [m] (None: unknown).
+
+    The robot can arrive at the end of a plan that itself stops short of, or far from, the
+    reference (a local minimum of (7)-(10)); this says so.
+    """
+    trajectory = getattr(run, 'trajectory', None)
+    reference = getattr(run, 'reference_xy', None)
+    if trajectory is None or reference is None or len(reference) == 0:
+        return None
+    end = np.asarray(trajectory.states, dtype=float)[-1, :2]
+    return float(np.hypot(*(end - np.asarray(reference, dtype=float)[-1])))
