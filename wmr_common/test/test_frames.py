@@ -114,3 +114,12 @@ def test_a_transformed_trajectory_is_the_roll_out_of_the_same_controls():
     assert rows[0, 2] == 0.3
     assert np.allclose(rows[0, :2], pose.apply(np.array([1.0, 0.0])))
     assert np.allclose(rows[0, 3:], [0.2 * math.cos(2.2), 0.2 * math.sin(2.2)])
+
+
+def test_to_frame_is_none_in_the_frame_and_one_line_otherwise():
+    buf = FrameBuffer()
+    buf.set_transform('map', 'odom', Pose2D(1.0, 0.0, 0.0), static=True)
+    assert buf.to_frame('odom', '', 'plan') is None and buf.to_frame('odom', '/odom', 'x') is None
+    assert _same(buf.to_frame('odom', 'map', 'plan'), Pose2D(-1.0, 0.0, 0.0))
+    with pytest.raises(FrameError, match="plan in frame 'lidar', not the planning frame 'odom'"):
+        buf.to_frame('odom', 'lidar', 'plan')

@@ -349,3 +349,19 @@ def planar_transforms(msg: Any) -> list[tuple[str, str, float, float, float, flo
         out.append((tf.header.frame_id, tf.child_frame_id, ns_from_time(tf.header.stamp) * 1e-9,
                     float(t.x), float(t.y), quaternion_to_yaw(q.x, q.y, q.z, q.w)))
     return out
+
+
+def add_transforms(buffer: Any, msg: Any, static: bool) -> list[str]:
+    """Store every transform of a tf2_msgs/TFMessage in a ``wmr_common.frames.FrameBuffer``.
+
+    Returns one line per transform the buffer refused (the nodes log them).
+    """
+    from wmr_common.frames import FrameError, Pose2D
+
+    refused = []
+    for parent, child, stamp, x, y, yaw in planar_transforms(msg):
+        try:
+            buffer.set_transform(parent, child, Pose2D(x, y, yaw), stamp, static)
+        except FrameError as exc:
+            refused.append(f'transform ignored: {exc}')
+    return refused

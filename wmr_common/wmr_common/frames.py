@@ -187,6 +187,24 @@ class FrameBuffer:
                              f'trees end in {root_t!r} and {root_s!r})')
         return t_root_target.inverse().compose(t_root_source)
 
+    def to_frame(self, target: str, frame_id: str, what: str) -> Pose2D | None:
+        """``T_target_frame_id`` for a message ``what`` (None: already in ``target``).
+
+        An empty ``frame_id`` is taken as ``target`` (the message names no frame).
+
+        Raises
+        ------
+        FrameError
+            One line naming ``what``, both frames and why no transform exists.
+        """
+        if not frame_id or frame_id.lstrip('/') == target.lstrip('/'):
+            return None
+        try:
+            return self.lookup(target, frame_id)
+        except FrameError as exc:
+            raise FrameError(f'{what} in frame {frame_id!r}, not the planning frame '
+                             f'{target!r}, and no transform: {exc}') from None
+
     def transform_pose(self, target: str, source: str, pose: Pose2D,
                        time: float | None = None) -> Pose2D:
         """Express a pose given in ``source`` in ``target``."""

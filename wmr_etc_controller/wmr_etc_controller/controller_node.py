@@ -59,8 +59,8 @@ from std_msgs.msg import String, UInt64MultiArray
 from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions as common_conv
-from wmr_common.conversions import (obstacle_rows_from_messages, obstacles_from_flat,
-                                    planar_transforms, time_from_ns)
+from wmr_common.conversions import (add_transforms, obstacle_rows_from_messages,
+                                    obstacles_from_flat, time_from_ns)
 from wmr_common.frames import (FrameBuffer, FrameError, Pose2D, transform_obstacle_rows,
                                transform_trajectory)
 from wmr_common.node_main import init_node_process, spin_until_stopped
@@ -338,24 +338,12 @@ class ControllerNode(Node):
             self._keepalives += 1
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
-        for parent, child, stamp, x, y, yaw in planar_transforms(msg):
-            try:
-                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, static)
-            except FrameError as exc:
-                self.get_logger().warning(f'transform ignored: {exc}',
-                                          throttle_duration_sec=5.0)
+        for line in add_transforms(self.frames, msg, static):
+            self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     def _to_planning_frame(self, frame_id: str, what: str) -> Pose2D | None:
-        """``T_planning_frame``, or None (logged) when the buffer cannot give it."""
-        planning = str(self._params['planning_frame'])
-        if not frame_id or frame_id.lstrip('/') == planning:
-            return None
-        try:
-            return self.frames.lookup(planning, frame_id)
-        except FrameError as exc:
-            raise common_conv.ReferenceMessageError(
-                f'{what} in frame {frame_id!r}, not the planning frame {planning!r}, and no '
-                f'transform: {exc}') from None
+        """``T_planning_frame`` of ``frame_id`` (None: already in it); raises FrameError."""
+        return self.frames.to_frame(str(self._params['planning_frame']), frame_id, what)
 
     # -- callbacks --------------------------------------------------------------------------
 
@@ -503,7 +491,7 @@ class ControllerNode(Node):
                                     throttle_duration_sec=2.0)
         try:
             pose = self._to_planning_frame(msg.header.frame_id, source)
-        except common_conv.ReferenceMessageError as exc:
+        except FrameError as exc:
             self.get_logger().error(f'{source} refused: {exc}', throttle_duration_sec=2.0)
             return
         if pose is not None:
@@ -531,7 +519,7 @@ class ControllerNode(Node):
         try:
             trajectory = common_conv.trajectory_from_message(msg)
             pose = self._to_planning_frame(msg.header.frame_id, 'wmr/trajectory')
-        except common_conv.ReferenceMessageError as exc:
+        except (common_conv.ReferenceMessageError, FrameError) as exc:
             self.get_logger().error(f'wmr/trajectory rejected: {exc}')
             if self.controller.state == 'waiting_for_reference':
                 self._set_state(f'fault: trajectory rejected: {exc}')
@@ -564,7 +552,7 @@ class ControllerNode(Node):
             trajectory = conv.trajectory_from_path(msg, float(self._params['nominal_speed']),
                                                    float(self._params['omega_max']))
             pose = self._to_planning_frame(msg.header.frame_id, 'plan')
-        except common_conv.ReferenceMessageError as exc:
+        except (common_conv.ReferenceMessageError, FrameError) as exc:
             self.get_logger().error(f'plan rejected: {exc}; the last good reference is kept')
             if self.controller.state == 'waiting_for_reference':
                 self._set_state(f'fault: path rejected: {exc}')

@@ -36,7 +36,7 @@ from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
-from wmr_common.conversions import (ns_from_time, obstacles_to_message, planar_transforms,
+from wmr_common.conversions import (add_transforms, ns_from_time, obstacles_to_message,
                                     quaternion_to_yaw)
 from wmr_common.frames import FrameBuffer, FrameError, Pose2D
 from wmr_common.node_main import init_node_process, spin_until_stopped
@@ -121,12 +121,8 @@ class TrackerNode(Node):
         self.tracker.config = config
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
-        for parent, child, stamp, x, y, yaw in planar_transforms(msg):
-            try:
-                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, static)
-            except FrameError as exc:
-                self.get_logger().warning(f'transform ignored: {exc}',
-                                          throttle_duration_sec=5.0)
+        for line in add_transforms(self.frames, msg, static):
+            self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     def _on_odom(self, msg: Odometry) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation

@@ -70,8 +70,8 @@ from rclpy.serialization import deserialize_message
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
-from wmr_common.conversions import (ns_from_time, obstacle_rows_from_messages,
-                                    obstacles_from_message, planar_transforms, time_from_ns)
+from wmr_common.conversions import (add_transforms, ns_from_time, obstacle_rows_from_messages,
+                                    obstacles_from_message, time_from_ns)
 from wmr_common.frames import FrameBuffer, FrameError, Pose2D
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.odometry_cdr import OdometryCdrError, planar_pose_from_odometry_cdr
@@ -306,12 +306,8 @@ class PlannerNode(Node):
             self.request_plan('new reference path')
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
-        for parent, child, stamp, x, y, yaw in planar_transforms(msg):
-            try:
-                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, static)
-            except FrameError as exc:
-                self.get_logger().warning(f'transform ignored: {exc}',
-                                          throttle_duration_sec=5.0)
+        for line in add_transforms(self.frames, msg, static):
+            self.get_logger().warning(line, throttle_duration_sec=5.0)
 
     def _refuse_goal(self, reason: str, text: str) -> None:
         line = f'goal refused: {text}; the plan in force is kept'

@@ -42,7 +42,7 @@ from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions as conv
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
-from wmr_common.frames import (FrameBuffer, FrameError, Pose2D, transform_obstacle_rows,
+from wmr_common.frames import (FrameBuffer, FrameError, transform_obstacle_rows,
                                transform_trajectory)
 from wmr_common.lane import LanePath
 from wmr_common.node_main import init_node_process, spin_until_stopped
@@ -279,23 +279,8 @@ class SafetyFilterNode(Node):
             self.keepalives += 1
 
     def _on_tf_static(self, msg: TFMessage) -> None:
-        for parent, child, stamp, x, y, yaw in conv.planar_transforms(msg):
-            try:
-                self.frames.set_transform(parent, child, Pose2D(x, y, yaw), stamp, True)
-            except FrameError as exc:
-                self.get_logger().warning(f'transform ignored: {exc}')
-
-    def _to_planning_frame(self, frame_id: str, what: str) -> Pose2D | None:
-        """``T_planning_frame`` (None: already in it); raises ReferenceMessageError."""
-        planning = str(self._params['planning_frame'])
-        if not frame_id or frame_id.lstrip('/') == planning:
-            return None
-        try:
-            return self.frames.lookup(planning, frame_id)
-        except FrameError as exc:
-            raise conv.ReferenceMessageError(
-                f'{what} in frame {frame_id!r}, not the planning frame {planning!r}, and no '
-                f'transform: {exc}') from None
+        for line in conv.add_transforms(self.frames, msg, True):
+            self.get_logger().warning(line)
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
         # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
@@ -304,8 +289,9 @@ class SafetyFilterNode(Node):
         if refused:
             self.get_logger().error('; '.join(refused) + '; the rest is used')
         try:
-            pose = self._to_planning_frame(msg.header.frame_id, 'wmr/obstacles')
-        except conv.ReferenceMessageError as exc:
+            pose = self.frames.to_frame(str(self._params['planning_frame']), msg.header.frame_id,
+                                        'wmr/obstacles')
+        except FrameError as exc:
             self.frame_refusals += 1
             self.get_logger().error(f'wmr/obstacles refused: {exc}')
             return
@@ -317,8 +303,9 @@ class SafetyFilterNode(Node):
     def _on_trajectory(self, msg: Trajectory) -> None:
         try:
             trajectory = conv.trajectory_from_message(msg)
-            pose = self._to_planning_frame(msg.header.frame_id, 'wmr/trajectory')
-        except conv.ReferenceMessageError as exc:
+            pose = self.frames.to_frame(str(self._params['planning_frame']), msg.header.frame_id,
+                                        'wmr/trajectory')
+        except (conv.ReferenceMessageError, FrameError) as exc:
             self.get_logger().error(f'wmr/trajectory rejected: {exc}')
             return
         if pose is not None:
