@@ -187,13 +187,9 @@ _NODE = textwrap.dedent('''
     from nav_msgs.msg import Odometry
     from wmr_interfaces.msg import TriggerEvent
     cls = {'events': TriggerEvent, 'odom': Odometry}[sys.argv[1]]
-    flag_handlers = sys.argv[2] == 'flag'
     stop = []
-    if flag_handlers:
-        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        signal.signal(signal.SIGINT, lambda number, frame: stop.append(number))
-    else:
-        rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, lambda number, frame: stop.append(number))
     node = rclpy.create_node('n_sigint')
     got = []
     node.create_subscription(cls, 'wmr/x', got.append, 10)
@@ -211,15 +207,12 @@ _NODE = textwrap.dedent('''
     threading.Timer(0.3, pub.publish, (message,)).start()
     outcome = 'timeout'
     try:
-        if flag_handlers:
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            end = time.monotonic() + 10.0
-            while not stop and rclpy.ok() and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.1)
-            outcome = 'stopped' if stop else outcome
-        else:
-            rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        end = time.monotonic() + 10.0
+        while not stop and rclpy.ok() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        outcome = 'stopped' if stop else outcome
     except (KeyboardInterrupt, ExternalShutdownException) as exc:
         outcome = type(exc).__name__
     except Exception as exc:
@@ -239,7 +232,7 @@ def test_sigint_during_a_typed_take_with_flag_only_handlers(ros_domain, topic):
     race, so it is not asserted here; the mechanism itself is shown deterministically by
     ``test_an_exception_inside_the_typed_conversion_is_the_planners_error``.
     """
-    out = subprocess.run([sys.executable, '-c', _NODE, topic, 'flag'], env=dict(os.environ),
+    out = subprocess.run([sys.executable, '-c', _NODE, topic], env=dict(os.environ),
                          capture_output=True, text=True, timeout=60)
     lines = [line for line in out.stdout.splitlines() if line.startswith('OUTCOME')]
     assert len(lines) == 1, out.stdout + out.stderr
