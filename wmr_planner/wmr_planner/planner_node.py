@@ -95,6 +95,8 @@ __all__ = ['ParameterError', 'PlannerNode', 'main']
 #: How long destroy_node waits for a solve in progress [s]: the worker is a daemon thread
 #: that publishes nothing once stopped, so shutdown never waits for the solver.
 _WORKER_JOIN_TIMEOUT = 0.2
+# Samples kept for late joiners on wmr/trajectory, plan and wmr/planner_status (latched).
+PLAN_HISTORY = 100
 #: Longest wait for the plans of ``other_robots`` before the first plan [s].
 OTHERS_TIMEOUT = 10.0
 #: Longest wait for the controller's first event before replanning on the plan's clock [s].
@@ -151,10 +153,16 @@ class PlannerNode(Node):
 
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self._plan_pub = self.create_publisher(Path, 'plan', latched)
-        self._traj_pub = self.create_publisher(Trajectory, 'wmr/trajectory', latched)
+        # The plans and statuses are latched with a history (PLAN_HISTORY): a late joiner
+        # with depth 1 (a controller, RViz) gets the plan in force, a recorder (depth >= 1000)
+        # every plan since the start, however late its discovery matched (a bag that joined
+        # after the first replan lost the first plan; CI, 2026-12-24).
+        history = QoSProfile(depth=PLAN_HISTORY, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._plan_pub = self.create_publisher(Path, 'plan', history)
+        self._traj_pub = self.create_publisher(Trajectory, 'wmr/trajectory', history)
         self._marker_pub = self.create_publisher(MarkerArray, 'wmr/obstacle_markers', latched)
-        self._status_pub = self.create_publisher(PlannerStatus, 'wmr/planner_status', latched)
+        self._status_pub = self.create_publisher(PlannerStatus, 'wmr/planner_status', history)
         self.last_status: PlannerStatus | None = None
         self._recovery = RecoveryTracker(self._config.max_recoveries)
         self._last_stall_ns: int | None = None
