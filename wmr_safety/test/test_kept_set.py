@@ -18,7 +18,8 @@ import pytest
 from wmr_common.lane import LanePath
 from wmr_common.references import line_reference
 from wmr_common.unicycle import ActuatorLimits, step_exact, TimedTrajectory
-from wmr_safety.safety import FilterResult, max_min_lp, SafetyConfig, SafetyFilter
+from wmr_safety.escape import max_min_lp
+from wmr_safety.safety import FilterResult, SafetyConfig, SafetyFilter
 
 BENCH_BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
                 'odom_error_xy': 0.01, 'odom_error_theta': 0.02}

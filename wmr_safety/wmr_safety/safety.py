@@ -87,23 +87,25 @@ Claim: if x(t_0) is in K and (A1)-(A5) hold, x(t) stays in K for all t. Proof, p
    ``h >= 0`` under the default and the benchmark's bounds, but not with the full-box ones.
 3. No u satisfies (S) on either box. The *stop* ``u = (0, 0)`` keeps every barrier exactly by
    (A1)-(A2): the robot does not move. If some barrier is measured outside (``h_i - e_h <
-   0``), the filter instead takes the escape of the max-min LP below, constrained by (S0):
-   (S) with ``h_i - e_h`` replaced by ``max(h_i - e_h, 0)``, which asks the inside barriers
-   what (S) asks and the outside ones not to fall (worst case), so no barrier that is in K
-   leaves it and none outside gets worse. Without such an input it stops.
+   0``), the filter instead takes the escape of the max-min LP below
+   (:mod:`wmr_safety.escape`), constrained by (S0): (S) with ``h_i - e_h`` replaced by
+   ``max(h_i - e_h, 0)``, which asks the inside barriers what (S) asks and the outside ones
+   not to fall (worst case), so no barrier that is in K leaves it and none outside gets
+   worse. Without such an input it stops.
 
 So every state with ``min_h >= 0`` has an admissible input (the QP's, the slow QP's, or the
 stop), and every input the filter sends keeps K: the guarantee. With ``disturbance_at_rest``
 the stop is not invariant and the proof does not cover the filter; the construction then
 refuses the bounds under which no escape beats the disturbance (``dbar_v >= |v_min|``).
 
-The escape (a fallback that decides): when (S) is infeasible and a barrier is measured
-outside, the input of the box maximising the smallest normalised slack ``(a_i^T u - b_i) /
-|a_i|`` subject to (S0): an exact 2-D LP (``max t`` with ``g_i(u) >= t``) solved by
-enumerating its vertices (box and (S0) corners, a box or (S0) edge where two ``g`` are equal,
-points where three are equal). Hysteresis: the chosen escape direction (the signs of ``v`` and
-``omega``) is held until (S) is feasible again, unless the other side is better by more than
-``escape_hysteresis``, so odometry noise cannot flip the turn tick to tick.
+The escape (a fallback that decides; :mod:`wmr_safety.escape`): when (S) is infeasible and a
+barrier is measured outside, the input of the box maximising the smallest normalised slack
+``(a_i^T u - b_i) / |a_i|`` subject to (S0): an exact 2-D LP (``max t`` with ``g_i(u) >=
+t``) solved by enumerating its vertices (box and (S0) corners, a box or (S0) edge where two
+``g`` are equal, points where three are equal). Hysteresis: the chosen escape direction (the
+signs of ``v`` and ``omega``) is held until (S) is feasible again, unless the other side is
+better by more than ``escape_hysteresis``, so odometry noise cannot flip the turn tick to
+tick.
 
 Reports: :class:`FilterResult` says which branch was taken (``mode``), whether the measured
 state is in K (``kept``), ``unsafe_start`` (outside K at the first tick of a lane) and
@@ -115,20 +117,15 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import math
 from typing import Sequence
 
-import numpy as np
-
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits
+from wmr_safety.escape import best_escape, EscapeProblem, Row, s0_rows
 
 # Feasibility tolerance of the QP [m/s].
 _TOL = 1e-9
-
-#: One constraint row (a_v, a_w, b): a_v v + a_w omega >= b.
-Row = tuple[float, float, float]
 
 
 def _tick_margin(cfg: SafetyConfig, s: float, w_abs: float, kappa: float, rho: float,
@@ -795,20 +792,20 @@ class SafetyFilter:
         lim = cfg.limits
         k = cfg.cbf_rate
         # (S0): (S) with h - e_h replaced by max(h - e_h, 0), so -k h becomes -k max(h, 0).
-        choices = []
-        for rows, (v_lo, v_hi) in ((full, (lim.v_min, lim.v_max)), (slow, self._slow_v)):
-            hard = [(a_v, a_w, b + k * min(h, 0.0)) for (a_v, a_w, b), h in zip(rows, self._hs)]
-            choices.append((rows, hard, v_lo, v_hi))
+        omega_range = (lim.omega_min, lim.omega_max)
+        problems = [EscapeProblem(rows, s0_rows(rows, self._hs, k), v_range, omega_range)
+                    for rows, v_range in ((full, (lim.v_min, lim.v_max)), (slow, self._slow_v))]
         held = self._escape
         best = None
         if self._outside:
-            best = self._escape_choice(choices, held)
+            best = best_escape(problems, held, cfg.escape_hysteresis)
         if best is None:
             if not cfg.disturbance_at_rest:
                 self.stats.stops += 1
                 value = min((-b / math.hypot(a_v, a_w) for a_v, a_w, b in full), default=0.0)
                 return 0.0, 0.0, 'stop', value
-            best = self._escape_choice([(full, [], lim.v_min, lim.v_max)], held)
+            best = best_escape([EscapeProblem(full, [], (lim.v_min, lim.v_max), omega_range)],
+                               held, cfg.escape_hysteresis)
             mode = 'best effort'
         else:
             mode = 'escape'
@@ -822,90 +819,3 @@ class SafetyFilter:
         self._escape = (math.copysign(1.0, v) if v != 0.0 else old[0],
                         math.copysign(1.0, w) if w != 0.0 else old[1])
         return v, w, mode, value
-
-    def _escape_choice(self, choices: list[tuple[list[Row], list[Row], float, float]],
-                       held: tuple[float, float] | None) -> tuple[float, float, float] | None:
-        """Best ``(value, v, omega)`` of the max-min LPs of ``choices`` (hysteresis on held)."""
-        free = None
-        kept = None
-        for rows, hard, v_lo, v_hi in choices:
-            objective = []
-            for a_v, a_w, b in rows:
-                n = math.hypot(a_v, a_w)
-                objective.append((a_v / n, a_w / n, b / n))
-            sol = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range())
-            if sol is not None and (free is None or sol[0] > free[0]):
-                free = sol
-            if held is None:
-                continue
-            restricted: tuple[float, float, float] | None = sol
-            if sol is None or sol[1] * held[0] < 0.0 or sol[2] * held[1] < 0.0:
-                # The free optimum is not on the held side: solve on that side.
-                restricted = max_min_lp(objective, hard, (v_lo, v_hi), self._omega_range(),
-                                        held)
-            if restricted is not None and (kept is None or restricted[0] > kept[0]):
-                kept = restricted
-        if kept is not None and free is not None and (
-                kept[0] >= free[0] - self.config.escape_hysteresis):
-            return kept
-        return free
-
-    def _omega_range(self) -> tuple[float, float]:
-        lim = self.config.limits
-        return lim.omega_min, lim.omega_max
-
-
-@functools.lru_cache(maxsize=64)
-def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``i < j`` of ``n`` lines (cached: the per-tick sizes repeat)."""
-    first, second = np.triu_indices(n, 1)
-    return first, second
-
-
-def max_min_lp(objective: Sequence[Row], hard: Sequence[Row], v_range: tuple[float, float],
-               w_range: tuple[float, float], signs: tuple[float, float] | None = None
-               ) -> tuple[float, float, float] | None:
-    """Exact ``max_u min_i (o_i^T u - c_i)`` over the polygon of ``hard`` rows and the box.
-
-    ``objective``: rows ``(o_v, o_w, c)``; ``hard``: rows ``(a_v, a_w, b)``, ``a^T u >= b``;
-    the box ``v_range x w_range``; ``signs`` ``(s_v, s_w)``: also ``s_v v >= 0`` and ``s_w
-    omega >= 0`` (0: free). The optimum of the LP ``max t, g_i(u) >= t, u in P`` is a vertex:
-    two of P's edges, one edge where two ``g`` are equal, or a point where three are equal,
-    so enumerating those candidates (and, harmlessly, a few more feasible points: any two
-    equal-slack lines) is exact; vectorised with numpy. Returns ``(value, v, omega)``, None
-    if P is empty.
-    """
-    v_lo, v_hi = v_range
-    w_lo, w_hi = w_range
-    lines: list[Row] = list(hard) + [(1.0, 0.0, v_lo), (-1.0, 0.0, -v_hi),
-                                     (0.0, 1.0, w_lo), (0.0, -1.0, -w_hi)]
-    if signs is not None:
-        if signs[0] != 0.0:
-            lines.append((signs[0], 0.0, 0.0))
-        if signs[1] != 0.0:
-            lines.append((0.0, signs[1], 0.0))
-    # Equal-slack lines g_i - g_j = 0 as rows (o_i - o_j)^T u = c_i - c_j.
-    diffs = [(oi[0] - oj[0], oi[1] - oj[1], oi[2] - oj[2])
-             for i, oi in enumerate(objective) for oj in objective[i + 1:]]
-    edges = np.array(lines + diffs, dtype=float)
-    first, second = _pairs(len(edges))
-    a0, a1, b = edges[first, 0], edges[first, 1], edges[first, 2]
-    e0, e1, f = edges[second, 0], edges[second, 1], edges[second, 2]
-    det = a0 * e1 - a1 * e0
-    ok = np.abs(det) >= 1e-12
-    det = np.where(ok, det, 1.0)
-    v = ((b * e1 - a1 * f) / det)[ok]
-    w = ((a0 * f - b * e0) / det)[ok]
-    rows = edges[:len(lines)]
-    feasible = np.all(rows[:, :1] * v + rows[:, 1:2] * w >= rows[:, 2:] - 1e-9, axis=0)
-    if not feasible.any():
-        return None
-    v, w = v[feasible], w[feasible]
-    if objective:
-        obj = np.array(objective, dtype=float)
-        values = np.min(obj[:, :1] * v + obj[:, 1:2] * w - obj[:, 2:], axis=0)
-    else:
-        values = np.full(len(v), math.inf)
-    # The first candidate within 1e-12 of the best (deterministic ties).
-    k = int(np.flatnonzero(values >= values.max() - 1e-12)[0])
-    return float(values[k]), float(v[k]), float(w[k])
