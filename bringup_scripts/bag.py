@@ -63,6 +63,7 @@ def _namespace(text: str) -> str:
 def _cmd_plot(options: argparse.Namespace) -> int:
     from wmr_bag.plot import plot_run, plot_runs
     from wmr_bag.reader import BagReader
+    from wmr_bag.scan_returns import load_scans
     from wmr_bag.summary import load_run, run_namespaces, summarize
     bag = pathlib.Path(options.bag)
     reader = BagReader(bag, on_problem=_problem)
@@ -84,18 +85,23 @@ def _cmd_plot(options: argparse.Namespace) -> int:
     summary_path = pathlib.Path(options.summary) if options.summary else base.parent / (
         base.name + '_summary.json')
     runs = [load_run(bag, ns, reader=reader) for ns in wanted]
+    scans = [] if options.no_figure else [load_scans(bag, ns, reader=reader) for ns in wanted]
+    for data in scans:          # what of the LiDAR could not be drawn: one line each
+        for text in data.problems:
+            print(f'plot: {text}', file=sys.stderr)
     title = options.title or bag.name
     if len(runs) == 1:
         if options.no_figure:
             summary = summarize(runs[0], options.lane_half_width)
         else:
-            summary = plot_run(runs[0], figure, options.lane_half_width, title)
+            summary = plot_run(runs[0], figure, options.lane_half_width, title,
+                               scans=scans[0])
     else:
         widths = [options.lane_half_width] * len(runs)
         if options.no_figure:
             robots = {r.namespace: summarize(r, options.lane_half_width) for r in runs}
         else:
-            robots = plot_runs(runs, figure, widths, title)
+            robots = plot_runs(runs, figure, widths, title, scans=scans)
         summary = {'namespaces': wanted, 'robots': robots}
     if not options.no_figure:
         print(f'wrote {figure}', file=sys.stderr)

@@ -8,6 +8,12 @@ W (eq. 26) at the updates; h_cbf (eq. 15) at the events; the position error [mm]
 heading error [rad] on axes of their own. :func:`plot_runs` draws several robots of one bag:
 one plane with every robot, then one row of panels per robot.
 
+With the run's scans (:func:`wmr_bag.scan_returns.load_scans`, issue 25) the plane also shows
+the LiDAR returns of up to :data:`wmr_bag.scan_returns.MAX_SCANS` scans evenly spaced over the
+run, in the planning frame (placed with the robot's pose at each scan's stamp and the static
+transform of the sensor), the obstacles the tracker perceived (``wmr/perceived_obstacles``) at
+those scans and in its last message, and the moving obstacles where they were at those scans.
+
 The plane is fitted to the data (paths, lane, and the obstacles near them), at equal scale;
 legends sit outside the plane, so they never cover a path.
 """
@@ -20,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from wmr_bag.scan_returns import overlay, ScanData, select
 from wmr_bag.summary import (all_obstacles, RunData, summarize, tracking_errors,
                              tracking_window_end)
 
@@ -97,8 +104,50 @@ def _plane_height(runs: Sequence[RunData], lanes: Sequence[float | None], width:
     return float(np.clip(width * (y1 - y0) / max(x1 - x0, 1e-9), low, high))
 
 
+def _moving_at(run: RunData, stamp: float) -> list[tuple[float, float, float]]:
+    """Return the moving obstacles in force at ``stamp``, ``(x, y, R)`` where they were then."""
+    rows = run.obstacle_periods
+    if rows is None:
+        rows = np.column_stack([run.moving_obstacles, np.full((len(run.moving_obstacles), 2),
+                                                              [-np.inf, np.inf])])
+    found = set()
+    for x, y, radius, vx, vy, s, start, end in np.asarray(rows, dtype=float).reshape(-1, 8):
+        if (vx or vy) and start <= stamp < end:
+            found.add((round(x + vx * (stamp - s), 4), round(y + vy * (stamp - s), 4),
+                       round(radius, 4)))
+    return sorted(found)
+
+
+def _draw_scans(ax: Any, run: RunData, scans: ScanData, tag: str) -> None:
+    """Draw a few scans' returns, the perceived obstacles then and last, moving ones then."""
+    from matplotlib.patches import Circle
+    picks = select(scans)
+    points = overlay(scans, picks)
+    if points.size:
+        ax.scatter(points[:, 0], points[:, 1], s=5, color='C1', alpha=0.7, linewidths=0,
+                   zorder=6, label=(f'{tag}LiDAR returns: {len(picks)} of {scans.scans} scans, '
+                                    f'{len(points)} points'))
+    labels = {'moving': f'{tag}moving obstacle at those scans',
+              'perceived': f'{tag}perceived (wmr/perceived_obstacles) at those scans'}
+    for k in picks:
+        stamp = float(scans.stamps[k])
+        for x, y, radius in _moving_at(run, stamp):
+            ax.add_patch(Circle((x, y), radius, fill=False, color='0.35', lw=0.7, alpha=0.5,
+                                zorder=2, label=labels.pop('moving', None)))
+        for x, y, radius, _, _ in scans.perceived_at(stamp):
+            ax.add_patch(Circle((x, y), radius, fill=False, ls=':', color='C4', lw=0.9,
+                                alpha=0.7, zorder=5, label=labels.pop('perceived', None)))
+    if scans.perceived:
+        stamp, last = scans.perceived[-1]
+        when = stamp - run.t0 if run.t0 is not None else stamp
+        for j, (x, y, radius, _, _) in enumerate(last):
+            ax.add_patch(Circle((x, y), radius, fill=False, color='C4', lw=1.6, zorder=5,
+                                label=(f'{tag}perceived, last ({len(last)} at t = '
+                                       f'{when:.1f} s)' if j == 0 else None)))
+
+
 def _draw_plane(ax: Any, runs: Sequence[RunData], lanes: Sequence[float | None],
-                names: Sequence[str]) -> None:
+                names: Sequence[str], scans: Sequence[ScanData | None] = ()) -> None:
     from matplotlib.patches import Circle
     several = len(runs) > 1
     drawn_obstacles: set[tuple[float, float, float]] = set()
@@ -141,6 +190,9 @@ def _draw_plane(ax: Any, runs: Sequence[RunData], lanes: Sequence[float | None],
             ax.add_patch(Circle((x, y), radius + run.robot_radius + run.margin, fill=False,
                                 ls='--', color='0.3', zorder=1,
                                 label='inflated $R + r + \\epsilon$' if first else None))
+        scan = scans[k] if k < len(scans) else None
+        if scan is not None:
+            _draw_scans(ax, run, scan, tag)
     limits = fit_limits(runs, lanes)
     if limits is not None:
         ax.set_xlim(*limits[0])
@@ -257,8 +309,12 @@ def _pyplot() -> Any:
 
 
 def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | None = None,
-             title: str | None = None, dpi: int = 120) -> dict[str, Any]:
-    """Draw the figure of one run into a PNG file; return the summary it was drawn with."""
+             title: str | None = None, dpi: int = 120, scans: ScanData | None = None
+             ) -> dict[str, Any]:
+    """Draw the figure of one run into a PNG file; return the summary it was drawn with.
+
+    ``scans``: the run's LiDAR returns and perceived obstacles, drawn in the plane.
+    """
     plt = _pyplot()
     summary = summarize(run, lane_half_width)
     r_hw = summary['lane_half_width']
@@ -266,7 +322,8 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
     fig = plt.figure(figsize=(12, 12.5 + 2.5 * plane))
     grid = fig.add_gridspec(5, 2, height_ratios=[plane, 1, 1, 1, 1], hspace=0.45,
                             wspace=0.25, top=0.95, bottom=0.04)
-    _draw_plane(fig.add_subplot(grid[0, :]), [run], [r_hw], [run.namespace or 'robot'])
+    _draw_plane(fig.add_subplot(grid[0, :]), [run], [r_hw], [run.namespace or 'robot'],
+                [scans])
     odom_tau, window = _time_axes(run)
 
     axis = fig.add_subplot(grid[1, 0])
@@ -303,11 +360,13 @@ def plot_run(run: RunData, output: str | os.PathLike, lane_half_width: float | N
 
 def plot_runs(runs: Sequence[RunData], output: str | os.PathLike,
               lane_half_widths: Sequence[float | None] | None = None,
-              title: str | None = None, dpi: int = 110) -> dict[str, dict[str, Any]]:
+              title: str | None = None, dpi: int = 110,
+              scans: Sequence[ScanData | None] = ()) -> dict[str, dict[str, Any]]:
     """Draw several robots of one bag: one plane with all, then a row of panels per robot.
 
     Each row: position error [mm], heading error [rad], commands at the events, inter-event
-    times. Returns the summary of each run, by namespace.
+    times. ``scans``: each run's LiDAR returns (or None), drawn in the plane. Returns the
+    summary of each run, by namespace.
     """
     if not runs:
         raise ValueError('plot_runs needs at least one run')
@@ -320,7 +379,7 @@ def plot_runs(runs: Sequence[RunData], output: str | os.PathLike,
     grid = fig.add_gridspec(1 + len(runs), 4, height_ratios=[plane] + [1] * len(runs),
                             hspace=0.45, wspace=0.4, top=0.95, bottom=0.03)
     _draw_plane(fig.add_subplot(grid[0, :]), runs,
-                [s['lane_half_width'] for s in summaries], names)
+                [s['lane_half_width'] for s in summaries], names, scans)
     for row, (run, summary, name) in enumerate(zip(runs, summaries, names), start=1):
         _, window = _time_axes(run)
         position, heading = fig.add_subplot(grid[row, 0]), fig.add_subplot(grid[row, 1])
