@@ -278,7 +278,11 @@ def test_offset_selection_remap_and_clock(rclpy_context, tmp_path):
         harness.listen('/clock', Clock, _reliable(depth=100))
         harness.start(player, ['/tick'])
         harness.spin(until=lambda: len(harness.received.get('/renamed', [])) == 10)
-        harness.spin(0.1)
+        harness.spin(until=lambda: len(harness.received.get('/clock', [])) >= 10)
+        # Nothing can come on the original name: the player has no publisher there (the
+        # graph of this process, against the remapped name's publisher).
+        assert (harness.node.count_publishers('/renamed'),
+                harness.node.count_publishers('/tick')) == (1, 0)
     finally:
         harness.close()
     # Ticks at 0.50, 0.55, ... 0.95 s of the bag; nothing on the original name.

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from std_msgs.msg import UInt32
 
-from wmr_bag.plot import plot_run
 from wmr_bag.recorder import Recorder
 from wmr_bag.summary import load_run, summarize
 from wmr_bag.writer import BagWriter
@@ -132,7 +131,7 @@ def _record(context, bag):
             executor.spin_once(timeout_sec=0.0)
             executor.spin_once(timeout_sec=0.001)
         expected = 2 * tau.size + len(published_events) * 2 + 2 + len(range(0, tau.size, 50))
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 60.0           # bounds a hang only
         while time.monotonic() < deadline and sum(recorder.counts.values()) < expected:
             executor.spin_once(timeout_sec=0.02)
         assert sum(recorder.counts.values()) == expected, recorder.counts
@@ -204,19 +203,23 @@ def test_other_namespace_has_nothing(recorded_run):
 
 
 def test_plot_png_and_cli(recorded_run, tmp_path):
+    """bag.py plot draws the figure and writes the summary it was drawn with.
+
+    Drawn once, through the command line (bag.py plot calls plot_run): a drawing takes about
+    10 s on a loaded 2-core machine, and the summary it returns is summarize()'s.
+    """
     import matplotlib.image
     bag, _ = recorded_run
-    figure = tmp_path / 'fig1.png'
-    summary = plot_run(load_run(bag, '/robot1'), figure, title='synthetic')
-    image = matplotlib.image.imread(figure)
-    assert image.shape[0] > 800 and image.shape[1] > 800
-    assert image[..., :3].std() > 0.05                          # not a blank canvas
     out_png, out_json = tmp_path / 'cli.png', tmp_path / 'cli.json'
     result = subprocess.run([sys.executable, str(BAG_PY), 'plot', str(bag), '--namespace',
                              '/robot1', '-o', str(out_png), '--summary', str(out_json)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert out_png.stat().st_size > 20_000
+    image = matplotlib.image.imread(out_png)
+    assert image.shape[0] > 800 and image.shape[1] > 800
+    assert image[..., :3].std() > 0.05                          # not a blank canvas
+    summary = summarize(load_run(bag, '/robot1'))
     assert json.loads(out_json.read_text()) == json.loads(json.dumps(summary))
     info = subprocess.run([sys.executable, str(BAG_PY), 'info', str(bag)],
                           capture_output=True, text=True, timeout=60)

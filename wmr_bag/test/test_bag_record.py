@@ -182,36 +182,51 @@ while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
 print('ready', flush=True)
 for k in range(int(sys.argv[1])):
     pub.publish(TriggerEvent(index=k))
-    print(k, time.time_ns(), flush=True)
     time.sleep(0.01)
 time.sleep(30)
 '''
 
 
-def test_kill_9_of_the_recorder_then_recover(ros_domain, tmp_path):
-    """Everything received longer than the flush interval before SIGKILL is recovered.
+def _indices(bag):
+    with AnyReader([bag], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        return [reader.deserialize(raw, c.msgtype).index for c, _, raw in reader.messages()]
 
-    Real time because it is the recorder process under DDS traffic, killed from outside. The
-    recorder's receipt times are not known here, so "received" is bounded by the publisher's
-    send times plus 0.2 s of delivery and scheduling slack: a recorder starved for longer than
-    that just before the kill would fail it. The flush rule itself is asserted without that
-    slack on a virtual clock (test_bag_writer.py, test_kill_9_then_recover_...).
+
+def test_kill_9_of_the_recorder_then_recover(ros_domain, tmp_path):
+    """What the recorder had flushed before a SIGKILL is recovered, in order, nothing lost.
+
+    Real time because it is the recorder process under DDS traffic, killed from outside.
+    Copies of the unfinished bag, recovered, show what is on disk while it records (polled:
+    the flushes come at the flush interval of the recorder's own scheduling); the kill comes
+    once one holds 100 messages, so the recovered bag must hold at least those. That a flush
+    comes within the flush interval of a write is asserted on a virtual clock
+    (test_bag_writer.py, test_kill_9_then_recover_...).
     """
+    import shutil
+
     flush = 0.5
     bag = tmp_path / 'killed'
     recorder = _start_recorder(bag, 'wmr/events', '--flush-interval', str(flush),
                                '--discovery-period', '0.2')
     publisher = subprocess.Popen([sys.executable, '-c', _PUBLISHER, '100000'],
                                  stdout=subprocess.PIPE, text=True)
-    sent = []
+    flushed = []
     try:
         assert publisher.stdout.readline().strip() == 'ready'
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline:
-            line = publisher.stdout.readline()
-            sent.append(tuple(int(x) for x in line.split()))
+        deadline = time.monotonic() + 60.0           # bounds a hang only
+        for attempt in range(10 ** 6):
+            assert time.monotonic() < deadline, f'on disk while recording: {len(flushed)}'
+            time.sleep(0.2)
+            if not list(bag.glob('*.mcap')):
+                continue
+            snapshot = tmp_path / f'snapshot{attempt}'
+            shutil.copytree(bag, snapshot)
+            recover(snapshot)
+            flushed = _indices(snapshot)
+            assert flushed == list(range(len(flushed)))   # a prefix, in order
+            if len(flushed) >= 100:
+                break
         recorder.kill()
-        kill_time = time.time_ns()
         recorder.wait()
     finally:
         for proc in (recorder, publisher):
@@ -225,14 +240,10 @@ def test_kill_9_of_the_recorder_then_recover(ros_domain, tmp_path):
     assert not (bag / 'metadata.yaml').exists()
     report = recover(bag)
     assert report.recovered_files == ['killed_0.mcap']
-    with AnyReader([bag], default_typestore=get_typestore(Stores.EMPTY)) as reader:
-        got = {reader.deserialize(raw, c.msgtype).index for c, _, raw in reader.messages()}
-    # Sent more than flush + 0.2 s (delivery and scheduling slack) before the kill.
-    old = [k for k, stamp in sent if stamp < kill_time - int((flush + 0.2) * 1e9)]
-    assert len(old) > 100
-    lost = sorted(set(old) - got)
-    assert not lost, f'{len(lost)} of {len(old)} old messages lost, first {lost[:5]}'
-    assert len(got) >= len(old)
+    got = _indices(bag)
+    # Every message sent up to the last one recovered, once, in order; at least what the
+    # recorder had flushed before the kill.
+    assert got == list(range(len(got))) and len(got) >= len(flushed) >= 100
 
 
 def test_record_rejects_an_existing_bag_and_no_topics(tmp_path):

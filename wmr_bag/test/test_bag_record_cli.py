@@ -134,14 +134,28 @@ def test_topics_option_positional_form_overrides_and_split(rclpy_context, tmp_pa
     info = yaml.safe_load((tmp_path / 'opt' / 'metadata.yaml').read_text())
     info = info['rosbag2_bagfile_information']
     names = [f'opt_{i}.mcap' for i in range(len(info['files']))]
-    assert len(names) >= 3 and info['relative_file_paths'] == names
+    assert info['relative_file_paths'] == names
     assert [f['path'] for f in info['files']] == names
     assert sum(f['message_count'] for f in info['files']) == info['message_count'] == 60
-    per_file = 0
+    log_times = []
     for name in names:
         with open(tmp_path / 'opt' / name, 'rb') as stream:
-            per_file += sum(1 for _ in make_reader(stream).iter_messages())
-    assert per_file == 60
+            log_times.append([m.log_time for _, _, m in make_reader(stream).iter_messages(
+                log_time_order=False)])
+    assert sum(map(len, log_times)) == 60
+    # The files are where the split rule puts them on the log times (the recorder's clock
+    # when it took each message; how they spread is this machine's scheduling): a new file
+    # at the first message 1 s or more after the current file's first.
+    expected, start = [], None
+    for t in [t for times in log_times for t in times]:
+        if start is None or t - start >= 1_000_000_000:
+            expected.append([])
+            start = t
+        expected[-1].append(t)
+    assert log_times == expected
+    # The 30 rounds take 3 s or more: their log times span 1 s and more unless the recorder
+    # was not scheduled for 2 s of it.
+    assert len(names) >= 2
     with AnyReader([tmp_path / 'opt'], default_typestore=get_typestore(Stores.EMPTY)) as r:
         got = {r.deserialize(raw, c.msgtype).data for c, _, raw in r.messages()}
     assert got == sent

@@ -41,7 +41,7 @@ def spun(rclpy_context):
             node.destroy_node()
 
 
-def _until(monitor, predicate, timeout=10.0):
+def _until(monitor, predicate, timeout=30.0):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
@@ -54,10 +54,17 @@ def test_a_second_sim_with_the_same_name_is_an_intruder(rclpy_context, spun):
     runs = [RobotRun('robot1', '/robot1', {}, {}, {})]
     monitor = Monitor(runs)
     try:
-        spun(SimNode(context=rclpy_context, namespace='robot1',
-                     parameter_overrides=[Parameter('obstacles', value=[1.0, 1.0, 0.3])]))
-        assert _until(monitor, lambda: monitor.publishers('/robot1/odom') == 1)
-        monitor.spin(0.5)
+        sim = spun(SimNode(context=rclpy_context, namespace='robot1',
+                           parameter_overrides=[Parameter('obstacles', value=[1.0, 1.0, 0.3])]))
+        # Until the monitor has discovered, by node name, every publisher of the run's topics
+        # the sim has (the graph is then complete: nothing else runs in this domain), so the
+        # verdict below is the final one, not one taken before the endpoints were known.
+        own = {name for name, _ in sim.get_publisher_names_and_types_by_node('sim_node',
+                                                                             '/robot1')}
+        assert own & set(monitor.expected) >= {'/robot1/odom', '/robot1/sim/ground_truth'}
+        assert _until(monitor, lambda: all(
+            nodes == ['/robot1/sim_node'] for name, nodes in monitor.publisher_nodes().items()
+            if name in own))
         assert monitor.intruders() == []
         # A stray sim_node of another terminal in the same namespace and domain.
         spun(SimNode(context=rclpy_context, namespace='robot1'))
@@ -79,7 +86,8 @@ def test_set_parameters_reaches_the_node(rclpy_context, spun):
         refused = monitor.set_parameters('/robot7/sim_node', {'obstacle_velocities': [1.0]})
         assert refused is not None and '1 numbers for 1 obstacles' in refused
         assert sim.simulator.obstacle_velocities.tolist() == [[0.5, -0.25]]
+        # No such node in the domain: refused at the timeout, however short.
         assert 'no parameter service' in monitor.set_parameters('/nobody', {'a': 1.0},
-                                                                timeout=1.0)
+                                                                timeout=0.2)
     finally:
         monitor.close()

@@ -94,8 +94,8 @@ class Robot:
         self.pose = np.array([0.0, 0.3, 0.2])
         self.u = (0.0, 0.0)
 
-    def spin_until(self, predicate, timeout=5.0):
-        deadline = time.monotonic() + timeout
+    def spin_until(self, predicate, timeout=30.0):
+        deadline = time.monotonic() + timeout           # bounds a hang only
         while not predicate():
             if time.monotonic() > deadline:
                 return False
@@ -323,7 +323,7 @@ def test_stamped_commands_and_runtime_parameter_validation(rclpy_context, tmp_pa
     traj_pub = peer.create_publisher(Trajectory, 'wmr/trajectory', LATCHED)
     odom_pub = peer.create_publisher(Odometry, 'odom', RELIABLE)
     try:
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0           # bounds a hang only
         while (odom_pub.get_subscription_count() == 0
                or node._cmd_pub.get_subscription_count() == 0):
             assert time.monotonic() < deadline
@@ -338,14 +338,14 @@ def test_stamped_commands_and_runtime_parameter_validation(rclpy_context, tmp_pa
         assert node.set_parameters([Parameter('trigger_form', value='paper')])[0].successful
         assert node.config.trigger_form == 'paper' and node.controller.rule.form == 'paper'
         traj_pub.publish(_trajectory_msg(line_reference(duration=2.0), 0.0))
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0           # bounds a hang only
         while node.state != 'waiting_for_odometry':
             assert time.monotonic() < deadline
             executor.spin_once(timeout_sec=0.01)
         odom = Odometry()
         odom.pose.pose.orientation.w = 1.0
         odom_pub.publish(odom)             # zero stamp: the node's clock time is used
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0           # bounds a hang only
         while not got:
             assert time.monotonic() < deadline
             executor.spin_once(timeout_sec=0.01)
@@ -438,11 +438,11 @@ def test_obstacles_from_the_trajectory_and_the_topic_both_reach_the_filter(rclpy
         obs_pub.publish(extra)
         good = ObstacleArray()
         good.obstacles = [CircleObstacle(x=3.0, y=-0.4, radius=0.3)]
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0           # bounds a hang only
         while len(node.controller.shield.obstacles) < 2 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.01)
         obs_pub.publish(good)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 30.0           # bounds a hang only
         while len(node.controller.shield.obstacles) < 3 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.01)
         assert node.controller.shield.obstacles == [(1.0, 0.5, 0.2), (3.0, -0.4, 0.3),

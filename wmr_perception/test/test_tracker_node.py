@@ -57,7 +57,7 @@ def test_scans_become_obstacles_in_the_planning_frame(rclpy_context):
     odom_pub = peer.create_publisher(Odometry, 'odom', QoSProfile(depth=10))
     static_pub = peer.create_publisher(TFMessage, 'tf_static', LATCHED)
 
-    def spin_until(predicate, timeout=10.0):
+    def spin_until(predicate, timeout=30.0):
         deadline = time.monotonic() + timeout       # bounds a hang only
         while not predicate():
             assert time.monotonic() < deadline

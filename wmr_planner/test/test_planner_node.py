@@ -175,9 +175,13 @@ def test_replan_is_stamped_with_its_switch_time_in_reference_time(rclpy_context)
         msg.pose.pose.position.x = 0.5 * (now - t0)
         msg.pose.pose.orientation.w = 1.0
         _spin_until(executor, lambda: odom.get_subscription_count() >= 1)
-        odom.publish(msg)
-        for _ in range(20):
-            executor.spin_once(timeout_sec=0.01)
+        stamp_ns = node.get_clock().now().nanoseconds
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        # Until the planner has taken this sample (best effort: sent again until it has), so
+        # the replan below knows where the robot is.
+        _spin_until(executor, lambda: (node._odometry is not None
+                                       and node._odometry.stamp_ns == stamp_ns)
+                    or odom.publish(msg))
         obstacles = peer.create_publisher(ObstacleArray, 'wmr/obstacles', LATCHED)
         obstacles.publish(ObstacleArray(obstacles=[CircleObstacle(x=6.0, y=0.0, radius=0.3)]))
         _spin_until(executor, lambda: len(got) >= 2)
@@ -245,21 +249,42 @@ def test_robots_started_together_need_no_replan_and_a_clock_shift_does(rclpy_con
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         events[ns].publish(msg)
 
+    # What robot2 was asked to plan, and how many of each controller's events it has taken:
+    # the replan decision is made in the event's callback (_check_other_clocks), so once
+    # robot2 has taken every event, a replan it decided on is in ``requests``.
+    requests, taken = [], {'own': 0, 'other': 0}
+    request_plan, on_event, on_other = (robot2.request_plan, robot2._on_event,
+                                        robot2._on_other_event)
+
+    def spy_request(why):
+        requests.append(why)
+        request_plan(why)
+
+    def spy_event(msg):
+        on_event(msg)
+        taken['own'] += 1
+
+    def spy_other(name, msg):
+        on_other(name, msg)
+        taken['other'] += 1
+
     try:
         _spin_until(executor, lambda: robot2.plans_published >= 1)
         assert robot1.plans_published == 1
-        _spin_until(executor, lambda: all(p.get_subscription_count() >= 1
-                                          for p in events.values()))
+        # robot1's events reach both planners (robot2 reads them as another robot's).
+        _spin_until(executor, lambda: events['robot1'].get_subscription_count() >= 2
+                    and events['robot2'].get_subscription_count() >= 1)
+        robot2.request_plan, robot2._on_event, robot2._on_other_event = (
+            spy_request, spy_event, spy_other)
         t0 = robot2.get_clock().now().nanoseconds + 200_000_000     # the common start
         for tau in (0.0, 0.05, 0.4):
             event('robot1', t0, tau)
             event('robot2', t0, tau)
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        assert robot2.plans_published == 1, 'a common start needs no replan'
+        _spin_until(executor, lambda: taken == {'own': 3, 'other': 3})
+        assert requests == [] and robot2.plans_published == 1, 'a common start needs no replan'
         event('robot1', t0 - 200_000_000, 0.6)         # robot1 runs 0.2 s ahead of robot2
         _spin_until(executor, lambda: robot2.plans_published >= 2)
+        assert requests == ["clock of /robot1's controller"], requests
         assert robot1.plans_published == 1
     finally:
         executor.shutdown()

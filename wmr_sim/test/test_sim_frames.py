@@ -28,7 +28,7 @@ def test_map_to_odom_is_latched_with_the_configured_offset(rclpy_context):
     got = []
     try:
         client.create_subscription(TFMessage, 'tf_static', got.append, LATCHED)
-        deadline = time.monotonic() + 10.0      # bounds a hang only
+        deadline = time.monotonic() + 30.0      # bounds a hang only
         while not got:
             assert time.monotonic() < deadline
             executor.spin_once(timeout_sec=0.05)
