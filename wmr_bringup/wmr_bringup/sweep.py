@@ -3,15 +3,17 @@
 Usage (``bringup_scripts/sweep.py`` or ``python -m wmr_bringup.sweep``)::
 
     sweep.py SCENARIO --runs N --seed S [--set key=value ...] [--vary key=lo:hi ...]
-             [--grid key=lo:hi:n ...] --out DIR [--engine local|ray] [--address ADDR]
-             [--workers K]
+             [--grid key=lo:hi:n ...] [--random-obstacles SPEC] --out DIR
+             [--engine local|ray] [--address ADDR] [--workers K]
 
 Each run is the scenario with the options applied (keys: :mod:`wmr_bringup.sweep_spec`),
 planned by the planner core (once per distinct layout; runs of the same layout share the plan)
 and tracked by the controller core against the simulator core, with the parameters the nodes
 would get from ``run_scenario.py`` (:mod:`wmr_bringup.sweep_params`): the same cores as the
 nodes, without ROS, clocks or processes per robot. ``--runs`` runs are made at every point of
-the ``--grid`` options (one point without grids).
+the ``--grid`` options (one point without grids). ``--random-obstacles SPEC`` adds obstacles
+placed at random along the reference to each run, unannounced by default
+(:class:`wmr_bringup.sweep_spec.RandomObstacles`).
 
 Outputs in DIR:
 
@@ -51,6 +53,7 @@ import sys
 import time
 from typing import Any, Sequence
 
+import numpy as np
 import yaml
 
 from wmr_bringup import sweep_spec as spec
@@ -119,6 +122,8 @@ class Prepared:
     plans: list[PlanTask]
     tasks: list[RunTask]
     row_errors: dict[int, str]
+    #: Each row's scenario, the options and its random obstacles applied (by run).
+    scenarios: dict[int, dict] = dataclasses.field(default_factory=dict)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,6 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='a uniform draw per run, e.g. controller.alpha=1.0:2.0')
     parser.add_argument('--grid', action='append', default=[], metavar='KEY=LO:HI:N',
                         help='N equally spaced values, e.g. obstacles[0].y=-0.3:0.3:7')
+    parser.add_argument('--random-obstacles', default=None, metavar='SPEC',
+                        help="obstacles placed at random along the reference in each run "
+                             "(YAML), unannounced unless known: true, e.g. '{count: [1, 4], "
+                             "radius: [0.1, 0.5], speed: [0, 0.2], appear_at: [0, 10]}'")
     parser.add_argument('--out', required=True, metavar='DIR', help='output directory')
     parser.add_argument('--engine', choices=('local', 'ray'), default='local',
                         help='local process pool (default) or Ray')
@@ -226,24 +235,60 @@ def prepare(args: argparse.Namespace) -> Prepared:
         checked.append(setting)
     settings = checked
     _check_corners(base, path, settings, defaults)
+    random = None
+    if getattr(args, 'random_obstacles', None) is not None:
+        random = spec.parse_random_obstacles(args.random_obstacles)
 
     rows = spec.make_rows(args.runs, args.seed, [s for s in settings if s.option != 'set'])
     seed_key = spec.parse_key('sim.seed')
     plans: dict[str, PlanTask] = {}
     tasks: list[RunTask] = []
     errors: dict[int, str] = {}
-    for row in rows:
+    scenarios: dict[int, dict] = {}
+    for index, row in enumerate(rows):
         data = spec.apply(base, spec.row_settings(row, settings, seed_key), defaults)
         try:
+            if random is not None:
+                drawn = add_random_obstacles(data, path, random, args.seed, row.run)
+                rows[index] = row = dataclasses.replace(
+                    row, values={**row.values, 'random_obstacles': drawn})
             _, setups = _setups(data, path)
-        except ValueError as exc:
+        except ValueError as exc:     # SweepInputError included: this row cannot run
             errors[row.run] = _one_line(exc)
             continue
+        scenarios[row.run] = data
         layout = spec.layout_key(data)
         if layout not in plans:
             plans[layout] = PlanTask(layout, data, str(path))
         tasks.append(RunTask(row.run, row.seed, scenario.name, layout, setups))
-    return Prepared(scenario.name, settings, rows, list(plans.values()), tasks, errors)
+    return Prepared(scenario.name, settings, rows, list(plans.values()), tasks, errors,
+                    scenarios)
+
+
+def add_random_obstacles(data: dict, path: pathlib.Path, random: spec.RandomObstacles,
+                         seed: int, run: int) -> list[dict[str, Any]]:
+    """Append row ``run``'s random obstacles to the scenario ``data``; return them.
+
+    Placed along the first robot's reference of ``data`` (after the row's options), clear of
+    its start pose, from :func:`wmr_bringup.sweep_spec.random_rng` (ValueError: a scenario
+    the parser refuses, or obstacles that cannot be placed).
+    """
+    from wmr_planner.scenario import parse_scenario
+
+    scenario = parse_scenario(data, path)
+    robot = scenario.robot
+    start = robot.initial_pose if robot.initial_pose is not None \
+        else robot.reference.start_state
+    reference = robot.reference
+
+    def sample(t: float) -> Any:
+        return np.asarray(reference.sample(t)[0], dtype=float).reshape(-1)[:3]
+
+    drawn = random.draw(spec.random_rng(seed, run), sample, float(reference.duration),
+                        [float(start[0]), float(start[1])],
+                        float(robot.radius) + float(scenario.margin))
+    data['obstacles'] = list(data.get('obstacles') or []) + drawn
+    return drawn
 
 
 def _text(value: Any) -> str:
@@ -387,6 +432,13 @@ def main(argv: list[str] | None = None) -> int:
     total = len(prepared.rows)
     print(f'sweep: {prepared.scenario_name}: {total} runs, {len(prepared.plans)} layout(s), '
           f'engine {engine.name} ({engine.workers} worker(s)), output in {out}', flush=True)
+    blind = sum(1 for task in prepared.tasks
+                if any(not known for setup in task.setups for known in setup.known))
+    if blind:
+        print(f'sweep: {blind} run(s) have unannounced obstacles (known: false): this loop has '
+              'no LiDAR, tracker or replanning, so the planner and the safety filter never '
+              'learn of them (blind runs; run_scenario.py runs them with perception)',
+              flush=True)
     started = time.monotonic()
     try:
         rows, interrupted = execute(prepared, out, engine, progress=sys.stderr.isatty())
@@ -401,6 +453,7 @@ def main(argv: list[str] | None = None) -> int:
             'address': args.address, 'layouts': len(prepared.plans), 'wall_time': wall,
             'runs_per_minute': 60.0 * len(rows) / wall if wall > 0 else None,
             'interrupted': interrupted, 'cpu_count': os.cpu_count(),
+            'random_obstacles': args.random_obstacles,
             'ray_node_ip': getattr(engine, 'node_ip', None)}
     write_outputs(out, prepared, rows, info)
     print(f'sweep: {len(rows)} of {total} runs in {wall:.1f} s '

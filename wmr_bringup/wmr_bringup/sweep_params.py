@@ -58,6 +58,13 @@ class RobotSetup:
     controller_obstacles : tuple of (x, y, R)
         controller_node's own ``obstacles`` parameter (its safety filter's, besides the
         trajectory's) [m].
+    known : tuple of bool
+        Per row of ``obstacles``: announced (the planner's, on the trajectory, so the
+        filter's too) or not (``known: false``: only the simulator's, issue 25); empty: all
+        announced (also when ``sim.obstacles`` replaces the scenario's).
+    appear : tuple of float
+        Per row of ``obstacles``: the reference time [s] it enters the world (< 0: from the
+        start); empty: all from the start.
     """
 
     name: str
@@ -69,6 +76,8 @@ class RobotSetup:
     robot_radius: float
     margin: float
     controller_obstacles: tuple[tuple[float, float, float], ...] = ()
+    known: tuple[bool, ...] = ()
+    appear: tuple[float, ...] = ()
 
 
 def _sim_specs() -> tuple[Any, ...]:
@@ -163,10 +172,32 @@ def robot_setups(scenario: Any) -> list[RobotSetup]:
             else config.lane_half_width
         flat = [float(a) for a in (cvalues.get('obstacles') or [])]
         own = tuple((flat[i], flat[i + 1], flat[i + 2]) for i in range(0, len(flat) - 2, 3))
+        world = moving_obstacles(run, settings)
+        known, appear = _world_flags(scenario, settings, world)
         setups.append(RobotSetup(
-            robot.name, sim_config, int(settings.odom_every), moving_obstacles(run, settings),
-            config, float(lane), float(robot.radius), float(scenario.margin), own))
+            robot.name, sim_config, int(settings.odom_every), world,
+            config, float(lane), float(robot.radius), float(scenario.margin), own, known,
+            appear))
     return setups
+
+
+def _world_flags(scenario: Any, settings: Any, world: Sequence[Sequence[float]]
+                 ) -> tuple[tuple[bool, ...], tuple[float, ...]]:
+    """Return ``(known, appear)`` of the simulator's obstacles (RobotSetup), () when all plain.
+
+    The scenario's world obstacles in file order are the simulator's ``obstacles`` unless the
+    ``sim:`` mapping replaced them (then all count as announced, from the start).
+    """
+    flags = tuple(bool(getattr(w, 'known', True))
+                  for w in getattr(scenario, 'world_obstacles', ()))
+    times = tuple(-1.0 if getattr(w, 'appear_at', None) is None else float(w.appear_at)
+                  for w in getattr(scenario, 'world_obstacles', ()))
+    same = len(flags) == len(world) and all(
+        abs(float(w.obstacle.x) - row[0]) < 1e-9 and abs(float(w.obstacle.y) - row[1]) < 1e-9
+        for w, row in zip(scenario.world_obstacles, world))
+    if not same or all(flags) and all(t < 0.0 for t in times):
+        return (), ()
+    return flags, times
 
 
 def moving_obstacles(run: Any, settings: Any) -> tuple[tuple[float, ...], ...]:

@@ -132,10 +132,19 @@ def run_data(run: SimulatedRun, trajectory: TimedTrajectory, setup: Any) -> RunD
     data.collisions = int(run.collisions)
     data.trajectory = trajectory
     data.plan_xy = trajectory.states[:, :2]
-    # The trajectory message's obstacles: (x, y) at reference time 0 (t0) with (vx, vy).
+    # The trajectory message's obstacles (the announced ones, the planner's): (x, y) at
+    # reference time 0 (t0) with (vx, vy).
     rows = np.array(setup.obstacles, dtype=float).reshape(-1, 5)
-    data.obstacles = rows[:, :3]
-    data.obstacle_velocities = rows[:, 3:5]
+    known = rows[_announced(setup, rows)]
+    data.obstacles = known[:, :3]
+    data.obstacle_velocities = known[:, 3:5]
+    if setup.known or setup.appear:
+        # The simulator's world as sim/obstacles would give it (issue 25): every obstacle,
+        # announced or not, counted from the time it appears.
+        data.simulator_obstacles = True
+        starts = _appear_times(setup, run.t0, len(rows))
+        data.obstacle_periods = np.column_stack([
+            rows, np.full(len(rows), run.t0), starts, np.full(len(rows), np.inf)])
     data.robot_radius = float(setup.robot_radius)
     data.margin = float(setup.margin)
     events = run.events
@@ -157,6 +166,22 @@ def run_data(run: SimulatedRun, trajectory: TimedTrajectory, setup: Any) -> RunD
     return data
 
 
+def _announced(setup: Any, rows: np.ndarray) -> np.ndarray:
+    """Return the mask of the simulator's obstacles that the planner and the filter know."""
+    known = tuple(getattr(setup, 'known', ()))
+    if not known:
+        return np.ones(len(rows), dtype=bool)
+    return np.array(known, dtype=bool)
+
+
+def _appear_times(setup: Any, t0: float, count: int) -> np.ndarray:
+    """Return when each obstacle enters the world: t0 + appear_at, -inf from the start."""
+    appear = tuple(getattr(setup, 'appear', ()))
+    if not appear:
+        return np.full(count, -np.inf)
+    return np.array([t0 + a if a >= 0.0 else -np.inf for a in appear], dtype=float)
+
+
 def simulate_robot(setup: Any, plan: PlanInfo) -> SimulatedRun:
     """Close the loop for one robot on its plan (:func:`run_simulated`).
 
@@ -166,11 +191,15 @@ def simulate_robot(setup: Any, plan: PlanInfo) -> SimulatedRun:
     """
     rows = np.array(setup.obstacles, dtype=float).reshape(-1, 5)
     simulator = Simulator(setup.sim)
-    simulator.set_obstacles(rows[:, :3], rows[:, 3:5], simulator.time)
+    t0 = simulator.time
+    appear = _appear_times(setup, t0, len(rows)) if setup.appear else None
+    simulator.set_obstacles(rows[:, :3], rows[:, 3:5], t0, appear=appear)
     controller = EtcController(setup.controller)
     # The safety filter's obstacles, as controller_node gets them: the trajectory message's
-    # (the scenario's, from the planner) and its own obstacles parameter.
-    controller.set_obstacles('trajectory', [tuple(row) for row in rows.tolist()])
+    # (the scenario's announced ones, from the planner) and its own obstacles parameter; an
+    # unannounced obstacle (known: false) is the simulator's only.
+    controller.set_obstacles('trajectory', [tuple(row) for row in
+                                            rows[_announced(setup, rows)].tolist()])
     if setup.controller_obstacles:
         controller.set_obstacles('parameter', list(setup.controller_obstacles))
     return run_simulated(controller, simulator, plan.trajectory, setup.odom_every,

@@ -15,11 +15,15 @@ Options (``sweep.py``):
 * ``--grid key=lo:hi:n``: n equally spaced values from lo to hi; several grids form their
   Cartesian product (the first key varies slowest), and ``--runs`` runs are made at each point.
 
+* ``--random-obstacles '{count: [1, 4], ...}'``: obstacles placed at random along the
+  reference for each run, unannounced by default (:class:`RandomObstacles`).
+
 Seeds: row ``i`` of a sweep with ``--seed S`` draws its own seed and its ``--vary`` values from
 ``numpy.random.default_rng(SeedSequence([S, i]))``; the row seed becomes ``sim.seed`` (the
 simulator's noise and disturbance streams, the only random input of a run) unless the sweep
-sets, varies or grids ``sim.seed`` itself. So a table depends only on S and the options, not
-on the engine or on the order in which runs finish.
+sets, varies or grids ``sim.seed`` itself; its random obstacles from
+``SeedSequence([S, i, 25])`` (:func:`random_rng`). So a table depends only on S and the options,
+not on the engine or on the order in which runs finish.
 """
 
 from __future__ import annotations
@@ -331,10 +335,179 @@ def row_settings(row: Row, settings: Sequence[Setting], seed_key: Key
 
 
 def layout_key(data: Mapping[str, Any]) -> str:
-    """Return a canonical text of a scenario's planning inputs: equal text, equal plans."""
+    """Return a canonical text of a scenario's planning inputs: equal text, equal plans.
+
+    Unannounced obstacles (``known: false``) are no planning input: runs that differ only in
+    them share a plan.
+    """
     layout: dict[str, Any] = {name: data.get(name) for name in LAYOUT_FIELDS}
+    if isinstance(layout['obstacles'], list):
+        layout['obstacles'] = [o for o in layout['obstacles']
+                               if not (isinstance(o, Mapping) and o.get('known', True) is False)]
     robots = data.get('robots')
     if isinstance(robots, list):
         layout['robots'] = [{k: v for k, v in r.items() if k not in NODE_SECTIONS}
                             if isinstance(r, Mapping) else r for r in robots]
     return json.dumps(layout, sort_keys=True, default=repr)
+
+
+#: The fields of ``--random-obstacles`` (a YAML mapping) and their defaults (None: required,
+#: or off for ``appear_at``).
+RANDOM_FIELDS: dict[str, Any] = {'count': None, 'radius': [0.1, 0.6], 'along': [0.2, 0.9],
+                                 'offset': 0.5, 'speed': [0.0, 0.0], 'known': False,
+                                 'appear_at': None}
+#: Draws of one obstacle before a sweep gives up placing it clear of the start.
+RANDOM_TRIES = 100
+#: Extra distance [m] between a random obstacle and the robot's disc at its start pose.
+START_CLEARANCE = 0.3
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomObstacles:
+    """``--random-obstacles``: obstacles placed at random along the reference, per run.
+
+    Obstacle j of a run sits where the first robot's reference is at ``t_c = a T`` (``a``
+    drawn from ``along``, ``T`` the reference's duration), ``offset`` [m] to its side (a
+    uniform draw in ``[-offset, offset]`` along the reference's normal there), with a radius
+    drawn from ``radius``. With a speed ``s`` drawn from ``speed`` (> 0) it crosses the
+    reference there, along the normal (to a random side, never along the robot's way), and
+    is on that spot at reference time ``t_c``: its ``(x, y)`` (at reference time 0) is the
+    spot less ``(vx, vy) t_c``. ``known`` (default false: unannounced, so perception is on,
+    as the scenario format has it) and ``appear_at`` (a draw from ``[lo, hi]`` s of
+    reference time; only for unannounced ones) go to the obstacle as they are. A draw whose
+    disc, at time 0 or on its spot, comes within ``r + epsilon +`` :data:`START_CLEARANCE` of
+    the robot's start is drawn again (at most :data:`RANDOM_TRIES` times).
+    """
+
+    text: str
+    count: tuple[int, int]
+    radius: tuple[float, float]
+    along: tuple[float, float]
+    offset: float
+    speed: tuple[float, float]
+    known: bool
+    appear_at: tuple[float, float] | None
+
+    def draw(self, rng: np.random.Generator, sample: Any, duration: float,
+             start: Sequence[float], keep_out: float) -> list[dict[str, Any]]:
+        """Draw one run's obstacles (scenario obstacle mappings, in draw order).
+
+        ``sample(t)`` returns the reference's ``(x, y, theta)`` at time t; ``start`` the
+        robot's start ``(x, y)``; ``keep_out`` its radius plus the margin [m].
+
+        Raises
+        ------
+        SweepInputError
+            When an obstacle cannot be placed clear of the start.
+        """
+        count = int(rng.integers(self.count[0], self.count[1] + 1))
+        out = []
+        for j in range(count):
+            for _ in range(RANDOM_TRIES):
+                t_c = float(rng.uniform(*self.along)) * duration
+                x, y, theta = (float(v) for v in sample(t_c))
+                normal = np.array([-np.sin(theta), np.cos(theta)])
+                spot = np.array([x, y]) + float(rng.uniform(-self.offset, self.offset)) * normal
+                radius = float(rng.uniform(*self.radius))
+                speed = float(rng.uniform(*self.speed))
+                side = 1.0 if rng.random() < 0.5 else -1.0
+                velocity = side * speed * normal
+                centre = spot - velocity * t_c
+                appear = (float(rng.uniform(*self.appear_at))
+                          if self.appear_at is not None else None)
+                reach = radius + keep_out + START_CLEARANCE
+                if min(np.hypot(*(centre - start)), np.hypot(*(spot - start))) > reach:
+                    break
+            else:
+                raise SweepInputError(
+                    f'{self.text}: obstacle {j} could not be placed clear of the robot\'s start '
+                    f'in {RANDOM_TRIES} draws (start the along range later or make the '
+                    'obstacles smaller)')
+            obstacle: dict[str, Any] = {'x': float(centre[0]), 'y': float(centre[1]),
+                                        'radius': radius}
+            if speed > 0.0:
+                obstacle.update(vx=float(velocity[0]), vy=float(velocity[1]))
+            obstacle['known'] = self.known
+            if appear is not None:
+                obstacle['appear_at'] = appear
+            out.append(obstacle)
+        return out
+
+
+def _span(value: Any, field: str, whole: str, low: float, high: float = float('inf'),
+          integer: bool = False, open_low: bool = False) -> tuple[float, float]:
+    """Return a number or ``[lo, hi]`` (lo <= hi) within ``[low, high]`` as (lo, hi)."""
+    what = 'a whole number' if integer else 'a number'
+    items = value if isinstance(value, list) else [value, value]
+    if len(items) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  for v in items):
+        raise SweepInputError(f'--random-obstacles {whole!r}: {field} must be {what} or '
+                              f'[lo, hi], got {value!r}')
+    lo, hi = float(items[0]), float(items[1])
+    if integer and not (lo.is_integer() and hi.is_integer()):
+        raise SweepInputError(f'--random-obstacles {whole!r}: {field} must be whole numbers, '
+                              f'got {value!r}')
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo > hi:
+        raise SweepInputError(f'--random-obstacles {whole!r}: {field} needs finite lo <= hi, '
+                              f'got {value!r}')
+    if lo < low or (open_low and lo <= low) or hi > high:
+        bound = f'> {low:g}' if open_low else f'>= {low:g}'
+        rest = f' and <= {high:g}' if np.isfinite(high) else ''
+        raise SweepInputError(f'--random-obstacles {whole!r}: {field} must be {bound}{rest}, '
+                              f'got {value!r}')
+    return lo, hi
+
+
+def parse_random_obstacles(text: str) -> RandomObstacles:
+    """Parse ``--random-obstacles`` (a YAML mapping of :data:`RANDOM_FIELDS`).
+
+    Raises
+    ------
+    SweepInputError
+        One line naming the field and the problem.
+    """
+    try:
+        given = yaml.safe_load(text)
+    except yaml.YAMLError:
+        given = None
+    if not isinstance(given, Mapping):
+        raise SweepInputError(f'--random-obstacles {text!r}: expected a YAML mapping, e.g. '
+                              "'{count: [1, 4], radius: [0.1, 0.5], speed: [0, 0.2]}'")
+    unknown = sorted(str(k) for k in given if k not in RANDOM_FIELDS)
+    if unknown:
+        raise SweepInputError(f'--random-obstacles {text!r}: unknown field(s) {unknown}; '
+                              f'allowed: {list(RANDOM_FIELDS)}')
+    if 'count' not in given:
+        raise SweepInputError(f'--random-obstacles {text!r}: count is required (a whole number '
+                              'or [lo, hi])')
+    values = dict(RANDOM_FIELDS, **given)
+    count = _span(values['count'], 'count', text, 1.0, integer=True)
+    radius = _span(values['radius'], 'radius', text, 0.0, open_low=True)
+    along = _span(values['along'], 'along', text, 0.0, 1.0)
+    offset = values['offset']
+    if (not isinstance(offset, (int, float)) or isinstance(offset, bool)
+            or not np.isfinite(offset) or offset < 0.0):
+        raise SweepInputError(f'--random-obstacles {text!r}: offset must be a number >= 0 [m], '
+                              f'got {offset!r}')
+    speed = _span(values['speed'], 'speed', text, 0.0)
+    known = values['known']
+    if not isinstance(known, bool):
+        raise SweepInputError(f'--random-obstacles {text!r}: known must be true or false, got '
+                              f'{known!r}')
+    appear = None
+    if values['appear_at'] is not None:
+        if known:
+            raise SweepInputError(f'--random-obstacles {text!r}: appear_at needs known: false '
+                                  '(an announced obstacle is in the world from the start)')
+        appear = _span(values['appear_at'], 'appear_at', text, 0.0)
+    return RandomObstacles(f'--random-obstacles {text!r}', (int(count[0]), int(count[1])),
+                           radius, along, float(offset), speed, known, appear)
+
+
+def random_rng(seed: int, run: int) -> np.random.Generator:
+    """Return the stream of row ``run``'s random obstacles: ``SeedSequence([S, run, 25])``.
+
+    Its own stream, so adding ``--random-obstacles`` changes no row seed and no ``--vary``
+    value.
+    """
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(run), 25]))
