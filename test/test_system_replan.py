@@ -1,12 +1,23 @@
-"""Replanning system tests (issue 12 item 6): real processes via run_scenario, bag-checked.
+"""Replanning system tests (issues 12 and 23), in lockstep: real processes via run_scenario.
 
-- An obstacle announced on ``wmr/obstacles`` mid-run, about 3 s ahead of the robot (the way a
-  perception stack would): the robot does not stop (ground-truth speed >= 0.2 m/s on every
-  tick), tracks the plan in force within 2 cm, stays within 2 cm of the original reference
-  away from the obstacle (outside +-2 s of passing it) and keeps clearance.
+Every test runs ``run_scenario.py --lockstep``: the planner is in the lockstep handshake
+(``wmr_planner.lockstep``: it takes its replan triggers at a tick and the clock waits for its
+replan), replans are timed in sim time, so what is judged does not depend on how loaded the
+machine is. None of these tests is about real time: replanning at real time (wall solve
+times, the 1.5 x lead) runs in ``test_system_unknown.py``'s real-time run.
+
+- An obstacle announced on ``wmr/obstacles`` mid-run, about 3 s ahead of the robot, the way a
+  scripted perception would in lockstep: published at once, stamped with its sim time (the
+  planner holds an announcement stamped ahead of its tick until that tick). The robot does not
+  stop (ground-truth speed >= 0.2 m/s on every tick), tracks the plan in force within 2 cm,
+  stays within 2 cm of the original reference away from the obstacle (outside +-2 s of
+  passing it) and keeps clearance. Run twice with one seed (once as processes, once
+  ``--single-process``): the bags are identical message for message on the common stamps
+  (odometry, ground truth, events, commands, plans and the planner's states; wall-time fields
+  such as ``solve_time`` excluded).
 - A moving obstacle that crosses the path: no collision with its true (moving) centre.
-- Two robots whose references cross the same point at the same time (meeting_robots.yaml):
-  no robot contact, the ground-truth discs apart at every time.
+- Two robots whose references cross the same point at the same time (meeting_robots.yaml),
+  replanning on: no robot contact, the ground-truth discs apart at every time.
 
 The bag is read with rosbags (``system_support.read_bag``), not the project's bag code; the plan
 in force is rebuilt here from the recorded trajectories and their ``reference_time``.
@@ -17,7 +28,6 @@ import math
 import pathlib
 import sys
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -42,8 +52,19 @@ LINE = {
 }
 
 
-def _announce(domain_id, obstacles, when, done):
-    """Publish ``obstacles`` (rows x, y, R, vx, vy) on wmr/obstacles once ``when()`` is true."""
+#: Sim time at which the obstacle is announced [s]: 6 s into tracking (lockstep starts the
+#: reference clock at 0.55 s sim time: the first plan and the common start hold the clock).
+ANNOUNCE_AT = 6.55
+#: Wall-time fields, excluded from the comparison of two runs.
+WALL_FIELDS = ('solve_time',)
+
+
+def _announce(domain_id, obstacles, at, ready, done):
+    """Publish ``obstacles`` (rows x, y, R, vx, vy) on wmr/obstacles at once, stamped ``at``.
+
+    Latched, so every subscriber of the run gets it when it joins; the planner takes it at
+    the tick of its stamp (lockstep). ``ready`` is set once it is published.
+    """
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -56,44 +77,41 @@ def _announce(domain_id, obstacles, when, done):
         pub = node.create_publisher(ObstacleArray, 'wmr/obstacles', QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        while not when():
-            if done.is_set():
-                return
-            time.sleep(0.02)
         msg = ObstacleArray()
         msg.header.frame_id = 'odom'
-        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.header.stamp.sec = int(at)
+        msg.header.stamp.nanosec = int(round((at - int(at)) * 1e9))
         msg.obstacles = [CircleObstacle(x=float(o[0]), y=float(o[1]), radius=float(o[2]),
                                         vx=float(o[3]), vy=float(o[4])) for o in obstacles]
         pub.publish(msg)
-        done.wait(60.0)  # keep the latched publisher alive for late joiners
+        ready.set()
+        done.wait(300.0)  # keep the latched publisher alive for late joiners
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
 
-def _run_with_announcement(tmp_path, scenario, obstacles, after):
-    """Run ``scenario``; ``after`` s into tracking, announce ``obstacles``."""
-    out = tmp_path / 'run'
-    path = write_scenario(tmp_path / 'scenario.yaml', scenario)
+def _run(tmp_path, scenario, name, *extra, announce=None):
+    """Run ``scenario`` in lockstep (``extra`` arguments); announce ``announce`` rows first."""
+    out = tmp_path / name
+    path = scenario if isinstance(scenario, pathlib.Path) else \
+        write_scenario(tmp_path / f'{name}.yaml', scenario)
     with domain_environ() as (domain_id, env):
-        proc = ScenarioProcess([str(path), '--out', str(out)], env)
-        started = []
-
-        def when():
-            if not started and 'run_scenario: tracking' in proc.stdout.text:
-                started.append(time.monotonic())
-            return bool(started) and time.monotonic() - started[0] >= after
-
-        done = threading.Event()
-        thread = threading.Thread(target=_announce, args=(domain_id, obstacles, when, done),
-                                  daemon=True)
-        thread.start()
+        done, ready = threading.Event(), threading.Event()
+        thread = None
+        if announce is not None:
+            thread = threading.Thread(target=_announce, daemon=True,
+                                      args=(domain_id, announce, ANNOUNCE_AT, ready, done))
+            thread.start()
+            assert ready.wait(60.0), 'the announcement was not published'
+        proc = ScenarioProcess([str(path), '--out', str(out), '--lockstep', *extra], env)
         try:
-            code = proc.wait(150.0)
+            code = proc.wait(240.0)
         finally:
             done.set()
-            thread.join(10.0)
+            if thread is not None:
+                thread.join(10.0)
+    print(f'{name}: run_scenario took {proc.wall:.1f} s wall')
     assert code == 0, proc.stdout.text + proc.stderr.text
     return out, read_bag(out / 'bag')
 
@@ -133,11 +151,25 @@ def _truth(bag, ns=''):
     return t, p
 
 
-def test_obstacle_announced_mid_run_is_avoided_without_stopping(tmp_path):
+OBSTACLE = (4.5, 0.0, 0.2, 0.0, 0.0)
+#: Odometry noise, so that the seed matters in the comparison of two runs.
+NOISY_LINE = dict(LINE, sim={'noise_std_xy': 0.002})
+COMPARED = ('/odom', '/sim/ground_truth', '/wmr/events', '/wmr/trajectory')
+
+
+@pytest.fixture(scope='module')
+def announced(tmp_path_factory):
+    """Two lockstep runs of the line, seed 5, obstacle announced 6 s into tracking."""
+    base = tmp_path_factory.mktemp('announced')
     # 6 s into tracking the robot is at x = 3 m; the obstacle sits on the line 1.5 m ahead
     # (3 s ahead of the robot).
-    obstacle = (4.5, 0.0, 0.2, 0.0, 0.0)
-    out, bag = _run_with_announcement(tmp_path, LINE, [obstacle], after=6.0)
+    return [_run(base, NOISY_LINE, name, '--seed', '5', *extra, announce=[OBSTACLE])
+            for name, extra in (('processes', ()), ('single', ('--single-process',)))]
+
+
+def test_obstacle_announced_mid_run_is_avoided_without_stopping(announced):
+    out, bag = announced[0]
+    obstacle = OBSTACLE
     plans = _plan_in_force(bag)
     assert len(plans) >= 2, 'the announcement made the planner replan'
     replan = plans[-1]
@@ -165,21 +197,59 @@ def test_obstacle_announced_mid_run_is_avoided_without_stopping(tmp_path):
     assert summary['collisions'] == 0
 
 
+def _values(msg):
+    """Return a message as nested plain values (arrays as lists), wall-time fields left out."""
+    if hasattr(msg, '__dataclass_fields__'):
+        return {f: _values(getattr(msg, f)) for f in msg.__dataclass_fields__
+                if f not in WALL_FIELDS}
+    if hasattr(msg, 'tolist'):
+        return msg.tolist()
+    if isinstance(msg, (list, tuple)):
+        return [_values(m) for m in msg]
+    return msg
+
+
+def _by_stamp(rows):
+    """Messages by header stamp [ns]; a sample published again (lockstep's repeat) once."""
+    out = {}
+    for _, msg in rows:
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        value = _values(msg)
+        assert out.setdefault(key, value) == value, f'two different messages at stamp {key}'
+    return out
+
+
+def test_two_lockstep_runs_with_a_replan_repeat_message_for_message(announced):
+    (_, first), (_, second) = announced
+    assert len(first['/wmr/trajectory']) >= 2, 'no replan to compare'
+    for topic in COMPARED:
+        a, b = _by_stamp(first[topic]), _by_stamp(second[topic])
+        common = sorted(set(a) & set(b))
+        assert len(common) >= (2 if topic == '/wmr/trajectory' else 10 if 'events' in topic
+                               else 2000), (topic, len(common))
+        different = [s for s in common if a[s] != b[s]]
+        assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
+                              f'first at {different[0] * 1e-9:.3f} s'
+        if topic in ('/wmr/events', '/wmr/trajectory'):
+            assert set(a) == set(b), (topic, sorted(set(a) ^ set(b)))
+    # Commands: no stamp; one per event, in order.
+    a = [_values(m) for _, m in first['/cmd_vel']]
+    b = [_values(m) for _, m in second['/cmd_vel']]
+    assert len(a) == len(first['/wmr/events']) and a == b
+    # The planner's states and reasons, in order.
+    states = [[(m.state, m.reason) for _, m in bag['/wmr/planner_status']]
+              for bag in (first, second)]
+    assert states[0] == states[1] and states[0].count((1, 'replan')) >= 1, states
+
+
 def test_moving_obstacle_crossing_the_path_is_avoided(tmp_path):
     # Crosses the line from below at x = 5 m, at y = 0 when the reference gets there (10 s).
     scenario = dict(LINE, obstacles=[{'x': 5.0, 'y': -3.0, 'radius': 0.25, 'vx': 0.0,
                                       'vy': 0.3}])
-    out = tmp_path / 'run'
-    path = write_scenario(tmp_path / 'scenario.yaml', scenario)
-    with domain_environ() as (_, env):
-        proc = ScenarioProcess([str(path), '--out', str(out)], env)
-        code = proc.wait(150.0)
-    assert code == 0, proc.stdout.text + proc.stderr.text
-    bag = read_bag(out / 'bag')
+    out, bag = _run(tmp_path, scenario, 'moving')
     t0 = _t0(bag)
     t, p = _truth(bag)
-    # The obstacle starts moving with the reference (reference time 0 = the controller's t0,
-    # within the odometry period and the plan's delivery).
+    # The obstacle starts moving with the reference (reference time 0 = the controller's t0).
     centre_y = -3.0 + 0.3 * (t - t0)
     gap = np.hypot(p[:, 0] - 5.0, p[:, 1] - centre_y) - 0.25 - 0.2
     assert gap.min() > 0.0, f'contact with the moving obstacle ({gap.min():.3f} m)'
@@ -187,13 +257,7 @@ def test_moving_obstacle_crossing_the_path_is_avoided(tmp_path):
 
 
 def test_two_robots_meeting_pass_each_other(tmp_path):
-    out = tmp_path / 'run'
-    with domain_environ() as (_, env):
-        proc = ScenarioProcess([str(SCENARIOS / 'meeting_robots.yaml'), '--out', str(out)],
-                               env)
-        code = proc.wait(150.0)
-    assert code == 0, proc.stdout.text + proc.stderr.text
-    bag = read_bag(out / 'bag')
+    out, bag = _run(tmp_path, SCENARIOS / 'meeting_robots.yaml', 'meeting')
     t1, p1 = _truth(bag, '/robot1')
     t2, p2 = _truth(bag, '/robot2')
     x2, y2 = np.interp(t1, t2, p2[:, 0]), np.interp(t1, t2, p2[:, 1])

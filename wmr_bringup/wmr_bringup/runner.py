@@ -499,9 +499,11 @@ def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
                     run.sim_params['lockstep_followers'] = ' '.join(
                         r.namespace for r in runs[1:])
                 run.controller_params['lockstep'] = True
-                # A replan would have to hold the clock too (not yet): the plan made before
-                # the start is tracked to the end, so that runs repeat exactly.
-                run.planner_params['replan_on_change'] = False
+                # Replanning stays on: the planner is in the handshake (it takes its
+                # triggers at a tick and holds the clock there until its replan is
+                # published; replans are timed in sim time), so runs repeat exactly.
+                run.planner_params['lockstep'] = True
+                run.sim_params['lockstep_planner'] = True
             if getattr(args, 'seed', None) is not None:
                 run.sim_params['seed'] = (int(args.seed) + k) % 2 ** 31
     except ScenarioError as exc:

@@ -114,6 +114,10 @@ PARAMETERS = (
           "also this close to the goal's; 0: position only [rad]", 0.0, 3.15),
     _Spec('goal_step', 0.2, "Grid step of a goal's plan (its horizon is the goal "
           "reference's duration) [s]", 0.0, 60.0, positive=True),
+    _Spec('lockstep', False, 'Lockstep (run_scenario --lockstep): replans timed in sim time '
+          '(solve-cost model, iteration cap, no wall deadline) and the planner in the '
+          'handshake (triggers taken at a tick; wmr/lockstep_planner_done) [bool]',
+          read_only=True),
     _Spec('use_tf', False, 'Also read the dynamic tf for goals and paths in another frame (e.g. a '
           "localisation's map -> odom); tf_static is always read [bool]", read_only=True),
 )
@@ -152,6 +156,7 @@ class PlannerConfig:
     goal_tolerance_yaw: float = 0.0
     goal_step: float = 0.2
     use_tf: bool = False
+    lockstep: bool = False
 
     @property
     def step(self) -> float | None:
@@ -319,6 +324,8 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         options = dataclasses.replace(base_options, maxiter=values['maxiter'],
                                       side_search=values['side_search'],
                                       between=values['between'])
+        if values.get('lockstep', False):  # reproducible: the iteration cap, no wall deadline
+            options = dataclasses.replace(options, time_limit=None)
     except PlanningError as exc:
         raise _error('between', values['between'], str(exc)) from None
     return PlannerConfig(
@@ -337,4 +344,4 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         max_recoveries=values['max_recoveries'],
         goal_tolerance_xy=values['goal_tolerance_xy'],
         goal_tolerance_yaw=values['goal_tolerance_yaw'], goal_step=values['goal_step'],
-        use_tf=values['use_tf'])
+        use_tf=values['use_tf'], lockstep=bool(values.get('lockstep', False)))

@@ -84,11 +84,12 @@ from . import conversions, goals, perceived
 from .errors import InfeasibleProblemError, PlanningError, SolverError
 from .node_config import (build_config, load_defaults, PARAMETERS, PlannerConfig,
                           REFERENCE_PARAMETERS, SOURCE_PARAMETERS, specs_with_defaults)
+from .planner_lockstep import PlannerLockstepMixin
 from .planning import limit_blas_threads, PlanningProblem, PlanResult, solve
 from .recovery import RecoveryTracker
 from .reference import Reference
-from .replanning import (Odometry as OdometryState, OtherRobot, Outcome, Plan, ReplanSession,
-                         World)
+from .replanning import (modelled_solve_time, Odometry as OdometryState, OtherRobot, Outcome,
+                         Plan, ReplanSession, World)
 
 __all__ = ['ParameterError', 'PlannerNode', 'main']
 
@@ -121,7 +122,7 @@ def refusal_reason(exc: Exception) -> str:
     return 'invalid' if isinstance(exc, PlanningError) else 'error'
 
 
-class PlannerNode(Node):
+class PlannerNode(PlannerLockstepMixin, Node):
     """The planner node; see the module docstring for topics and parameters.
 
     Raises
@@ -199,7 +200,9 @@ class PlannerNode(Node):
                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         self._odom_sub: Any = None
         self._odometry: OdometryState | None = None
-        self._session = ReplanSession()
+        # Lockstep: replans timed by the solve-cost model in sim time, no wall deadline.
+        self._session = (ReplanSession(solve_model=modelled_solve_time)
+                         if self._config.lockstep else ReplanSession())
         self._last_periodic_ns = 0
         self._deferred: str | None = None
         self._periodic = self.create_timer(0.05, self._on_periodic)
@@ -220,6 +223,9 @@ class PlannerNode(Node):
                                                 reliability=ReliabilityPolicy.RELIABLE))
         self._update_odometry_subscription()
         self._pending: str | None = None
+        self._busy = False     # the worker is on a request (lockstep waits for it)
+        if self._config.lockstep:
+            self._start_lockstep()
         self.last_result: PlanResult | None = None
         self.plans_published = 0
         self.plans_failed = 0
@@ -278,6 +284,7 @@ class PlannerNode(Node):
         if wanted and self._odom_sub is None:
             # Best effort matches both reliable and best-effort odometry publishers. Raw: only
             # the stamp and pose are read (wmr_common.odometry_cdr, 1.5 us instead of 37 us).
+            # Lockstep: a replan at tick S waits for the sample S (lost: the sim sends it again).
             self._odom_sub = self.create_subscription(
                 Odometry, 'odom', self._on_odom,
                 QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
@@ -397,12 +404,14 @@ class PlannerNode(Node):
             # times and stamps are on that clock. No replan is needed for it.
             self._session.align(stamp - int(round(msg.time * 1e9)))
         if msg.reason == 'stall':
-            self._on_stall()
+            self._on_stall(stamp if self._config.lockstep else None)
         if self._config.other_robots:
             self._check_other_clocks()
+        if self._config.lockstep:
+            self._ls_on_event(int(msg.index))
 
-    def _on_stall(self) -> None:
-        """Replan from the robot on the controller's stall (rate limited)."""
+    def _on_stall(self, stamp_ns: int | None = None) -> None:
+        """Replan from the robot on the controller's stall (rate limited, by its stamp)."""
         self.stalls_seen += 1
         config = self._config
         if not config.replan_on_stall or self._session.plan is None:
@@ -412,7 +421,7 @@ class PlannerNode(Node):
             at_goal = self._goals.reached
         if backing_off or at_goal:  # a back-off turning in place is slow on purpose: its end
             return                  # replans; a robot at its goal creeps the last centimetres
-        now = self._now_ns()
+        now = self._now_ns() if stamp_ns is None else stamp_ns
         if (self._last_stall_ns is not None
                 and now - self._last_stall_ns < config.stall_replan_interval * 1e9):
             return
@@ -518,6 +527,8 @@ class PlannerNode(Node):
                                         config.goal_tolerance_yaw)
         if stall or goal:
             self.request_plan('goal' if goal else 'stall')
+        if config.lockstep:
+            self._ls_on_odom(stamp)     # a tick; a replan staged at it waits for this sample
         if reached:
             target = self._goals.goal
             line = (f'goal ({target.x:.3f}, {target.y:.3f}, {target.yaw:.3f}) reached: robot at '
@@ -527,6 +538,8 @@ class PlannerNode(Node):
             self._publish_status(PlannerStatus.ARRIVED, 'goal', line)
 
     def _on_periodic(self) -> None:
+        if self._config.lockstep and not self._ls_releasing:
+            return      # lockstep: at each tick, on the tick's time (planner_lockstep)
         if self._deferred is not None and self._clock_ready():
             why, self._deferred = self._deferred, None
             self.request_plan(why)
@@ -537,15 +550,20 @@ class PlannerNode(Node):
         rate = self._config.replan_rate
         if rate <= 0.0 or self._session.plan is None:
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now_ns()
         if now - self._last_periodic_ns >= 1e9 / rate:
             self._last_periodic_ns = now
+            if self._config.lockstep:
+                self.request_plan('periodic')
+                return
             with self._wake:
                 if self._pending is None:
                     self._pending = 'periodic'
                     self._wake.notify()
 
     def _on_obstacles(self, msg: ObstacleArray) -> None:
+        if self._config.lockstep and self._ls_hold_obstacles(msg):
+            return      # stamped ahead of the tick: taken at that tick (planner_lockstep)
         # Bad rows are refused one by one, the rest is used (issue 22, one rule in wmr_common).
         obstacles, refused = obstacle_rows_from_messages(msg.obstacles, 'wmr/obstacles')
         if refused:
@@ -579,6 +597,8 @@ class PlannerNode(Node):
             self.request_plan('perceived obstacles')
 
     def _on_other_robot(self, name: str, msg: Trajectory) -> None:
+        if self._config.lockstep and self._ls_hold_plan(name, msg):
+            return      # taken at the tick after the one it was published at
         if len(msg.t) < 2 or len(msg.x) != len(msg.t) or len(msg.y) != len(msg.t):
             self.get_logger().error(f'ignoring the trajectory of {name}: {len(msg.t)} times, '
                                     f'{len(msg.x)} x, {len(msg.y)} y')
@@ -611,8 +631,11 @@ class PlannerNode(Node):
         """Ask the worker thread to (re)plan with the current inputs.
 
         A pending replan from the robot (a stall, a recovery's retry) is not replaced by
-        another request: it plans with the current inputs too.
+        another request: it plans with the current inputs too. Lockstep: a replan is staged
+        and planned at the next tick (:mod:`wmr_planner.planner_lockstep`).
         """
+        if self._config.lockstep and self._ls_stage(why):
+            return
         with self._wake:
             if self._pending not in FROM_ROBOT or why in FROM_ROBOT:
                 self._pending = why
@@ -621,7 +644,7 @@ class PlannerNode(Node):
     def _publish_status(self, state: int, reason: str, message: str) -> None:
         """Publish the planner's state on ``wmr/planner_status`` (latched)."""
         msg = PlannerStatus()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = time_from_ns(self._now_ns())
         msg.header.frame_id = self._config.frame_id
         msg.state = int(state)
         msg.reason = reason
@@ -681,12 +704,17 @@ class PlannerNode(Node):
 
     def _run_worker(self) -> None:
         while True:
+            if self._config.lockstep:
+                with self._wake:
+                    self._busy = False
+                self._ls_worker_idle()
             with self._wake:
                 while self._pending is None and not self._stop:
                     self._wake.wait()
                 if self._stop:
                     return
                 why, self._pending = self._pending, None
+                self._busy = True
                 config, reference = self._config, self._reference
                 rows, stamp = perceived.merge(
                     self._obstacles, self._obstacle_stamp_ns, self._perceived,
@@ -745,7 +773,9 @@ class PlannerNode(Node):
                                      line)
 
     def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
+        """Return the node clock [ns]; lockstep: the tick in hand (once there is one)."""
+        tick = self.lockstep_tick if self._config.lockstep else None
+        return self.get_clock().now().nanoseconds if tick is None else tick
 
     def _plan(self, config: PlannerConfig, reference: Reference, obstacles: World,
               odometry: OdometryState | None, first_ns: int,
@@ -860,7 +890,7 @@ def main(args: list[str] | None = None) -> int:
     node = None
     try:
         node = PlannerNode()
-        spin_until_stopped(node, stop)
+        spin_until_stopped(node, stop, events=node._config.lockstep)
     except ParameterError as exc:
         rclpy.logging.get_logger('planner_node').fatal(str(exc))
         return 2

@@ -27,6 +27,14 @@ Liveness (issue 22 item 4):
   ``t_s``: a stalled robot does not follow the plan's controls;
 - when no plan exists, :meth:`ReplanSession.recover` backs the robot off
   (:mod:`wmr_planner.recovery`) before the next try.
+
+Solve time on a simulated clock (lockstep, issue 23 item 2). A session made with
+``solve_model`` (e.g. :func:`modelled_solve_time`: :data:`SOLVE_OVERHEAD` +
+:data:`SOLVE_PER_ITERATION` x SLSQP iterations, the model of ``wmr_bringup.replan_loop``) times
+each replan by the model instead of the clock: its cost enters the next switch leads (1.5 x
+the recent costs, at least ``switch_lead``) and tells a missed switch time, and the solve has
+no wall-clock deadline (only the iteration cap), so the same inputs at the same reference time
+give the same plan, however loaded the machine is.
 """
 
 from __future__ import annotations
@@ -58,6 +66,11 @@ REPLAN_MAXITER = 100
 REPLAN_FTOL = 1e-6
 #: A replan may always take this long [s] (its time limit: 3 x its lead, at least this).
 REPLAN_MIN_TIME = 1.0
+#: Modelled cost of a solve on a simulated clock: a fixed part [s] ...
+SOLVE_OVERHEAD = 0.010
+#: ... plus this per SLSQP iteration of the whole plan, side search included [s] (the upper
+#: bound of the measured CPU that ``wmr_bringup.replan_loop`` uses: 10 ms + 3 ms/iteration).
+SOLVE_PER_ITERATION = 0.003
 #: Time over which (9) relaxed at a start inside an inflated obstacle grows back to epsilon
 #: [s], for configurations without ``start_relief_time`` (0 there: refuse such starts).
 START_RELIEF_TIME = 2.0
@@ -67,6 +80,14 @@ def relief_time(config: Any) -> float | None:
     """``config.start_relief_time`` (START_RELIEF_TIME without one) as create() takes it."""
     value = getattr(config, 'start_relief_time', START_RELIEF_TIME)
     return float(value) if value and value > 0.0 else None
+
+
+def modelled_solve_time(result: PlanResult) -> float:
+    """Return the modelled cost of a solve [s] (deterministic).
+
+    ``SOLVE_OVERHEAD + SOLVE_PER_ITERATION`` x its SLSQP iterations, side search included.
+    """
+    return SOLVE_OVERHEAD + SOLVE_PER_ITERATION * int(result.total_iterations)
 
 
 def _relief_note(problem: PlanningProblem) -> tuple[str, ...]:
@@ -297,13 +318,19 @@ class ReplanSession:
     wall_time_limit : bool
         Give each replan a wall-clock deadline (3 leads, at least ``REPLAN_MIN_TIME``), as a
         node on real time needs; False: only the iteration cap (reproducible on sim time).
+    solve_model : callable or None
+        ``solve_model(result) -> seconds``: time each replan's solve by this model, not by
+        the clock (module docstring; lockstep); None: by ``clock_ns``. With a model there is
+        no wall-clock deadline either.
     """
 
-    def __init__(self, history: int = 5, wall_time_limit: bool = True) -> None:
+    def __init__(self, history: int = 5, wall_time_limit: bool = True,
+                 solve_model: Any = None) -> None:
         # False: a replan stops at its iteration cap only, never at a wall-clock deadline, so
         # a loop on simulated time (wmr_bringup.replan_loop) gives the same plans however
         # loaded the machine is.
-        self.wall_time_limit = wall_time_limit
+        self.solve_model = solve_model
+        self.wall_time_limit = wall_time_limit and solve_model is None
         self.plan: Plan | None = None
         self.origin_ns: int | None = None
         self._aligned = False
@@ -449,7 +476,10 @@ class ReplanSession:
                                       time_limit=(max(3.0 * lead, REPLAN_MIN_TIME)
                                                   if self.wall_time_limit else None))
         result = solve_fn(problem, options, shifted_seed(current, t_switch, problem))
-        finished = now_ns if clock_ns is None else clock_ns()
+        if self.solve_model is not None:   # simulated time: the model's cost, not the clock
+            finished = started + int(round(float(self.solve_model(result)) * 1e9))
+        else:
+            finished = now_ns if clock_ns is None else clock_ns()
         self._solve_times = (self._solve_times + [(finished - started) * 1e-9])[-self._history:]
         late = (finished - self.origin_ns) * 1e-9 - t_switch
         if late > 0.0:

@@ -16,6 +16,15 @@ clock owner find each other here (:data:`FOLLOWERS`, as the simulators find thei
 :mod:`wmr_sim.peers`): the follower's report is a call, and the owner steps the follower's
 physics with its own (the follower still sees /clock, then with nothing owed), which saves
 two DDS hops a tick.
+
+The planner in the handshake (``lockstep_planner``, issue 23 item 2). A sim whose robot's
+planner runs with ``lockstep: true`` counts its sample ``S`` done only when that planner has
+also reported ``S`` done on ``wmr/lockstep_planner_done`` (latched, ``[S, ...]``: the planner
+took its triggers at ``S`` and published what was due, :mod:`wmr_planner.lockstep`). So the
+clock does not pass a tick at which a replan became due before the replan (or its refusal) is
+published; a follower reports ``S`` to the clock owner only then, so the owner waits for every
+robot's planner. In one process the report goes over DDS too (the planner does not know the
+simulator: layering).
 """
 
 from __future__ import annotations
@@ -31,10 +40,12 @@ from std_msgs.msg import UInt64MultiArray
 
 from wmr_sim.peers import PeerRegistry
 
-__all__ = ['DONE_TOPIC', 'FOLLOWERS', 'LockstepMixin']
+__all__ = ['DONE_TOPIC', 'FOLLOWERS', 'LockstepMixin', 'PLANNER_DONE_TOPIC']
 
 #: Where a follower reports its samples done (relative: in its namespace).
 DONE_TOPIC = 'wmr/lockstep_done'
+#: Where the robot's planner reports its ticks done (relative; wmr_planner.lockstep's).
+PLANNER_DONE_TOPIC = 'wmr/lockstep_planner_done'
 _QUIET = SubscriptionEventCallbacks(use_default_callbacks=False)
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -90,6 +101,12 @@ class LockstepMixin:
         self._local_owner: tuple[Any, str] | None = None
         self._lockstep_calls: list[Any] = []     # to make once the lock is released
         self._lockstep_waits: list[Any] = []
+        # The planner's newest tick reported done [ns] (lockstep_planner; -1: none yet).
+        self._planner_done = -1
+        if self._settings.lockstep_planner:
+            self._planner_sub = self.create_subscription(
+                UInt64MultiArray, PLANNER_DONE_TOPIC, self._on_planner_done, _LATCHED,
+                event_callbacks=_QUIET)
         if self._lockstep_owner:
             for name in self._settings.lockstep_followers:
                 done_topic = self.resolve_topic_name(f'{name.rstrip("/")}/{DONE_TOPIC}')
@@ -159,6 +176,15 @@ class LockstepMixin:
             self._lockstep_advance()
         self._lockstep_run_calls()
 
+    def _on_planner_done(self, msg: UInt64MultiArray) -> None:
+        if len(msg.data) < 1:
+            return
+        with self._lock:
+            if int(msg.data[0]) > self._planner_done:
+                self._planner_done = int(msg.data[0])
+                self._lockstep_advance()
+        self._lockstep_run_calls()
+
     def _on_follower_done(self, done_topic: str, msg: UInt64MultiArray) -> None:
         if len(msg.data) < 1:
             return
@@ -180,6 +206,8 @@ class LockstepMixin:
         ack = self._lockstep_ack
         if ack is None or not ack[1] or self._lockstep_commands < ack[0]:
             return
+        if self._settings.lockstep_planner and self._planner_done < self.stamp_ns():
+            return                              # the planner has not taken this tick yet
         if not self._lockstep_owner:
             self._lockstep_ack = None
             self._lockstep_progress = time.monotonic()

@@ -43,6 +43,9 @@ PARAMETERS = (
     _Spec('lockstep_followers', '', 'With lockstep and publish_clock: namespaces of the '
           'follower sims whose wmr/lockstep_done the clock waits for, separated by commas or '
           'spaces [names]', read_only=True),
+    _Spec('lockstep_planner', False, 'With lockstep: a sample is done only when this robot\'s '
+          'planner also reported it done on wmr/lockstep_planner_done (its replans hold the '
+          'clock; planner_node lockstep:=true) [bool]', read_only=True),
     _Spec('odom_frame_id', 'odom', 'Frame of the odometry and ground-truth poses and of the '
           'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
     _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
@@ -171,6 +174,8 @@ class NodeSettings:
     lockstep: bool = False
     #: Lockstep clock owner: namespaces of the follower sims it waits for.
     lockstep_followers: tuple[str, ...] = ()
+    #: Lockstep: wait for this robot's planner's report of each sample too.
+    lockstep_planner: bool = False
     #: ``(map_frame_id, (x, y, yaw))`` of the static map -> odom transform, or None.
     map_to_odom: tuple[str, tuple[float, float, float]] | None = None
     #: The simulated LiDAR and its physics steps per scan, or None (no scan).
@@ -297,6 +302,7 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         obstacle_appear_at=tuple(appear_at),
         other_robots=tuple(zip(others, radii)),
         lockstep=lockstep, lockstep_followers=tuple(followers),
+        lockstep_planner=lockstep and bool(values.get('lockstep_planner', False)),
         map_to_odom=((str(values['map_frame_id']),
                       (float(map_to_odom[0]), float(map_to_odom[1]), float(map_to_odom[2])))
                      if values['publish_map_to_odom'] else None),
