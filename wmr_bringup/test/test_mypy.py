@@ -25,7 +25,7 @@ CORE_MODULES = ['wmr_bringup/closed_loop.py', 'wmr_bringup/run_parameters.py',
                 'wmr_bringup/sweep_engines.py', 'wmr_bringup/sweep_params.py',
                 'wmr_bringup/sweep_run.py', 'wmr_bringup/sweep_spec.py',
                 'wmr_bringup/sweep_plot.py', 'wmr_bringup/container.py',
-                'wmr_bringup/replan_loop.py']
+                'wmr_bringup/replan_loop.py', 'wmr_bringup/unknown_world.py']
 
 
 def _config(name):

@@ -19,7 +19,17 @@ simulated time, deterministically:
   plan in force moves; a stall replans from the robot's state, at most every
   ``stall_replan_interval`` s, as ``planner_node`` does; a failed replan backs off, as the
   node's recoveries do: :meth:`_Robot.start_replan`),
-  and on a new plan of a robot listed in ``other_robots``.
+  and on a new plan of a robot listed in ``other_robots``;
+- **sensing** (optional, per robot: :class:`Sensing`, issue 25): every ``scan_every``
+  physics steps the simulator's LiDAR (:func:`wmr_sim.lidar.cast`, as ``sim_node``'s scan)
+  casts from the *true* pose against the world's obstacles at their true positions (moving
+  ones included) and the other robots' discs; a :class:`Perception` (the tracker core, as
+  ``obstacle_tracker``) turns the ranges and the robot's *odometry* pose into obstacle rows,
+  which reach the controller's filter at once (source ``'wmr/perceived_obstacles'``) and the
+  planner beside its announced obstacles (:func:`wmr_planner.perceived.merge`), a *material*
+  change (:func:`wmr_planner.perceived.material_change`) asking for a replan, as
+  ``planner_node`` does. The world the simulator and the LiDAR see is ``obstacles``; what
+  the planner is told is only its configured obstacles, the announcements and the scans.
 
 **Solve time in simulated time.** A replan requested at ``t`` runs as the node's worker does
 (one at a time; a request during a solve waits for it): the session picks its switch time
@@ -50,7 +60,7 @@ import inspect
 import math
 import pathlib
 import time as _time
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -60,6 +70,7 @@ from wmr_common.parameters import DOUBLE_ARRAY
 from wmr_common.unicycle import TimedTrajectory
 from wmr_etc_controller.controller import ControllerConfig, EtcController, EventRecord
 from wmr_etc_controller.records import REASONS
+from wmr_planner import perceived
 from wmr_planner.errors import PlanningError
 from wmr_planner.node_config import (build_config, PARAMETERS, PlannerConfig,
                                      scenario_defaults, specs_with_defaults)
@@ -71,6 +82,7 @@ try:
     from wmr_planner.recovery import RecoveryTracker
 except ImportError:  # a planner without recoveries: failures are only recorded
     RecoveryTracker = None  # type: ignore[assignment,misc]
+from wmr_sim.lidar import cast, LidarConfig
 from wmr_sim.simulator import Simulator, SimulatorConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -90,6 +102,40 @@ _NS = 1_000_000_000
 FROM_ROBOT = ('stall', 'recovery')
 #: Whether the planner session takes ``from_robot`` (issue 22's liveness; older: no).
 _SESSION_FROM_ROBOT = 'from_robot' in inspect.signature(ReplanSession.replan).parameters
+#: The controller's obstacle source of the perceived obstacles (as controller_node's topic).
+PERCEIVED_SOURCE = 'wmr/perceived_obstacles'
+
+
+class Perception(Protocol):
+    """Scans in, obstacle rows out: what ``obstacle_tracker`` does, without ROS."""
+
+    def update(self, time: float, ranges: FloatArray, pose: FloatArray) -> FloatArray:
+        """Take one scan; return the obstacle rows ``[x, y, R, vx, vy]`` at ``time``.
+
+        ``ranges`` at simulation ``time`` [s], seen from the odometry ``pose``
+        ``(x, y, theta)`` (the robot's estimate, not its true pose).
+        """
+
+
+@dataclasses.dataclass(frozen=True)
+class Sensing:
+    """A robot's LiDAR and perception (see the module docstring).
+
+    ``perception`` makes a fresh :class:`Perception` for each run; ``scan_every``: physics
+    steps per scan (``sim_node``'s ``scan_every``; 20 at 5 ms is 10 Hz), a multiple of the
+    loop's ``odom_every``; the range noise and dropouts are drawn from
+    ``default_rng([seed, 25])``, ``seed`` the simulator's when None.
+    """
+
+    lidar: LidarConfig
+    perception: Callable[[], Perception]
+    scan_every: int = 20
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        """Refuse a bad setting, naming it."""
+        if int(self.scan_every) != self.scan_every or self.scan_every < 1:
+            raise ValueError(f'scan_every must be an integer >= 1, got {self.scan_every!r}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,7 +184,8 @@ class RobotSetup:
 
     ``planner.reference`` is its reference and ``planner.obstacles`` the obstacles its
     planner knows at the start; ``other_robots``: names of robots planned before it, whose
-    plans it avoids (``planner_node``'s ``other_robots``).
+    plans it avoids (``planner_node``'s ``other_robots``); ``sensing``: its LiDAR and
+    perception (None: it perceives nothing).
     """
 
     name: str
@@ -146,6 +193,7 @@ class RobotSetup:
     controller: ControllerConfig
     sim: SimulatorConfig
     other_robots: tuple[str, ...] = ()
+    sensing: Sensing | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +202,9 @@ class ReplanRecord:
 
     ``outcome``: ``'first'``, ``'accepted'``, ``'recovery'`` (a back-off published after a
     failure), ``'skipped'`` (the reference ends before a switch could take effect) or
-    ``'failed'`` (``message`` says why; the last good plan stays).
+    ``'failed'`` (``message`` says why; the last good plan stays). A plan that was published
+    also has its ``trajectory`` (reference time) and the ``obstacles`` it avoids (rows
+    ``[x, y, R, vx, vy]``, centres at node time ``obstacles_ns``; None: reference time 0).
     """
 
     requested: float
@@ -165,6 +215,9 @@ class ReplanRecord:
     switch: float
     outcome: str
     message: str = ''
+    trajectory: TimedTrajectory | None = dataclasses.field(default=None, compare=False)
+    obstacles: tuple[tuple[float, ...], ...] = ()
+    obstacles_ns: int | None = None
 
 
 @dataclasses.dataclass
@@ -214,6 +267,8 @@ class RobotOutcome:
         time it found no input satisfying every constraint [s] (0 when it does not count).
     plan, first_plan : TimedTrajectory or None
         The plan in force at the end and the first plan (reference time; None: none).
+    scan_times : ndarray
+        Times of the robot's scans [s] (empty without :class:`Sensing`).
     """
 
     name: str
@@ -244,6 +299,7 @@ class RobotOutcome:
     first_plan: TimedTrajectory | None = None
     announced_too_late: int = 0
     filter_infeasible_time: float = 0.0
+    scan_times: FloatArray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     @property
     def replan_count(self) -> int:
@@ -365,6 +421,20 @@ class _Robot:
         self.reference: Reference = setup.planner.reference
         self.controller = EtcController(setup.controller)
         self.sim = Simulator(setup.sim, obstacles[:, :3])
+        if np.any(obstacles[:, 3:5]):  # the world's obstacles move from simulation time 0
+            self.sim.set_obstacles(obstacles[:, :3], velocities=obstacles[:, 3:5], time=0.0)
+        sensing = setup.sensing
+        self.sensing = sensing
+        self.perception = None if sensing is None else sensing.perception()
+        if sensing is not None and sensing.scan_every % settings.odom_every:
+            raise ValueError(f'{setup.name}: scan_every ({sensing.scan_every}) must be a '
+                             f'multiple of odom_every ({settings.odom_every})')
+        seed = setup.sim.seed if sensing is None or sensing.seed is None else sensing.seed
+        self.scan_rng = np.random.default_rng([0 if seed is None else int(seed), 25])
+        self.perceived = perceived.rows5([])
+        self.perceived_ns: int | None = None
+        self.perceived_planned: tuple[FloatArray, int] | None = None
+        self.scan_times: list[float] = []
         # No wall-clock deadline on replans: the loop's time is simulated (reproducible).
         self.session = ReplanSession(wall_time_limit=False)
         self.known = np.asarray(setup.planner.obstacles, dtype=float).reshape(-1, 5)
@@ -417,8 +487,10 @@ class _Robot:
         return solve_fn, cost
 
     def world(self, others: dict[str, Any]) -> World:
+        """Return what the planner avoids: the known obstacles and the perceived ones."""
         tracks = tuple(others[n] for n in self.setup.other_robots if n in others)
-        return World(self.known, None, tracks)
+        rows, stamp = perceived.merge(self.known, None, self.perceived, self.perceived_ns, 0)
+        return World(rows, stamp, tracks)
 
     def first_plan(self, others: dict[str, Any]) -> Outcome | None:
         solve_fn, cost = self.solve_fn()
@@ -431,7 +503,7 @@ class _Robot:
             return None
         self.session.accept(outcome)
         self.replans.append(ReplanRecord(0.0, 'start-up', 0.0, cost[-1] if cost else 0.0,
-                                         0.0, 0.0, 'first'))
+                                         0.0, 0.0, 'first', **_published(outcome)))
         self.controller.set_trajectory(outcome.plan.result.trajectory, 0.0,
                                        self.config.robot_radius)
         self._give_obstacles(outcome)
@@ -500,7 +572,8 @@ class _Robot:
         spent = cost[-1]
         record = ReplanRecord(requested, reason, now, spent, now + spent,
                               outcome.plan.reference_time, 'accepted',
-                              '; '.join(outcome.notes + outcome.warnings))
+                              '; '.join(outcome.notes + outcome.warnings),
+                              **_published(outcome))
         self.flight = (now + spent, outcome, record)
 
     def _recover(self, now: float, now_ns: int, world: World, odometry: Odometry | None,
@@ -529,7 +602,8 @@ class _Robot:
             return
         tracker.started(outcome.plan.end_time)
         record = ReplanRecord(now, 'recovery', now, 0.0, now, outcome.plan.reference_time,
-                              'recovery', '; '.join(outcome.notes + outcome.warnings))
+                              'recovery', '; '.join(outcome.notes + outcome.warnings),
+                              **_published(outcome))
         self.flight = (now, outcome, record)
 
     def deliver(self, now: float) -> Outcome | None:
@@ -551,13 +625,16 @@ class _Robot:
 
     # ticks
 
-    def tick(self, now: float) -> None:
+    def tick(self, now: float, discs: dict[str, tuple[float, float, float]] | None = None
+             ) -> None:
         sim, ctrl = self.sim, self.controller
         pose, twist = sim.odometry()
         truth = sim.state
         self.t.append(now)
         self.truth.append(truth)
         self.odom.append(pose)
+        if self.sensing is not None and sim.steps % self.sensing.scan_every == 0:
+            self.scan(now, pose, discs or {})
         res = ctrl.step(now, (float(pose[0]), float(pose[1]), float(pose[2])))
         if res.command is not None:
             sim.set_command(res.command[0], res.command[1])
@@ -574,6 +651,30 @@ class _Robot:
         if self.recovery is not None and self.recovery.due(now - ctrl.t0):
             self.requests.append((now, 'recovery'))  # the back-off has ended: try again
         self._arrival(now, truth)
+
+    def scan(self, now: float, pose: FloatArray,
+             discs: dict[str, tuple[float, float, float]]) -> None:
+        """One scan: cast from the true pose, perceive from the odometry, tell both cores."""
+        assert self.sensing is not None and self.perception is not None
+        sim = self.sim
+        radii = np.array([o.radius for o in sim.obstacles], dtype=float)
+        circles = np.column_stack([sim.obstacle_centres().reshape(-1, 2), radii])
+        circles = circles[sim.present()]
+        others = [disc for name, disc in discs.items() if name != self.name]
+        if others:
+            circles = np.vstack([circles, np.array(others, dtype=float).reshape(-1, 3)])
+        ranges = cast(sim.state, circles, self.sensing.lidar, self.scan_rng)
+        rows = perceived.rows5(self.perception.update(now, ranges, np.array(pose, dtype=float)))
+        self.scan_times.append(now)
+        self.controller.set_obstacles(PERCEIVED_SOURCE, rows.tolist(), now)
+        now_ns = int(round(now * _NS))
+        self.perceived, self.perceived_ns = rows, now_ns
+        planned = self.perceived_planned
+        if perceived.material_change(None if planned is None else planned[0],
+                                     None if planned is None else planned[1], rows, now_ns):
+            self.perceived_planned = (rows, now_ns)
+            if getattr(self.config, 'replan', True):
+                self.requests.append((now, 'perceived obstacles'))
 
     def _stall(self, now: float, source: str) -> None:
         """Record a stall; replan from the robot as planner_node does (rate limited)."""
@@ -677,7 +778,8 @@ class _Robot:
             unsafe_start=self.unsafe_start,
             announced_too_late=int(getattr(stats, 'announced_too_late', 0)),
             filter_infeasible_time=float(getattr(stats, 'infeasible_time', 0.0)),
-            plan=None if plan is None else plan.trajectory, first_plan=self.first_trajectory)
+            plan=None if plan is None else plan.trajectory, first_plan=self.first_trajectory,
+            scan_times=np.array(self.scan_times, dtype=float))
 
 
 def event_runs(events: Sequence[EventRecord], period: float,
@@ -700,6 +802,14 @@ def event_runs(events: Sequence[EventRecord], period: float,
     return sum(1 for x in lengths if x > longest_allowed), max(lengths, default=0.0)
 
 
+def _published(outcome: Outcome) -> dict[str, Any]:
+    """Return the plan and obstacles of a published outcome, for its :class:`ReplanRecord`."""
+    rows = np.asarray(outcome.obstacles, dtype=float).reshape(-1, 5)
+    return {'trajectory': outcome.plan.trajectory,
+            'obstacles': tuple(tuple(row) for row in rows.tolist()),
+            'obstacles_ns': outcome.stamp_ns}
+
+
 def _other_robot(name: str, radius: float, outcome: Outcome) -> OtherRobot:
     traj = outcome.plan.trajectory
     times = np.round(traj.t * _NS).astype(np.int64)
@@ -715,9 +825,10 @@ def run_replanning(robots: Sequence[RobotSetup], obstacles: npt.ArrayLike = (),
     ----------
     robots : sequence of RobotSetup
         Planned in this order (a robot's ``other_robots`` must come before it).
-    obstacles : array_like, shape (M, 3)
-        Every obstacle of the world ``[x, y, R]``, for the simulators' collisions (the
-        planners know only their configured ones and the announced ones).
+    obstacles : array_like, shape (M, 3) or (M, 5)
+        Every obstacle of the world ``[x, y, R(, vx, vy)]`` (centres at simulation time 0),
+        for the simulators' collisions and LiDARs (the planners know only their configured
+        ones, the announced ones and what their robots perceive).
     announcements : sequence of Announcement
     settings : LoopSettings, optional
 
@@ -726,13 +837,13 @@ def run_replanning(robots: Sequence[RobotSetup], obstacles: npt.ArrayLike = (),
     list of RobotOutcome, in the order of ``robots``.
     """
     settings = LoopSettings() if settings is None else settings
-    world = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    world = perceived.rows5(obstacles)
     for ann in announcements:
         extra = np.asarray(ann.obstacles, dtype=float).reshape(-1, 3)
-        known = {tuple(row) for row in world.tolist()}
+        known = {tuple(row[:3]) for row in world.tolist()}
         new = [row for row in extra.tolist() if tuple(row) not in known]
         if new:
-            world = np.vstack([world, np.array(new)])
+            world = np.vstack([world, perceived.rows5(new)])
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
         raise ValueError(f'robot names must be unique, got {names}')
@@ -772,9 +883,10 @@ def run_replanning(robots: Sequence[RobotSetup], obstacles: npt.ArrayLike = (),
                 for other in running:
                     if robot.name in other.setup.other_robots:
                         other.requests.append((now, f'new plan of {robot.name}'))
+        discs = {r.name: (*r.sim.position, r.sim.config.robot_radius) for r in running}
         for robot in running:
             if not robot.finished:
-                robot.tick(now)
+                robot.tick(now, discs)
         for robot in running:
             if not robot.finished and robot.odom:
                 robot.start_replan(now, others, Odometry(robot.odom[-1].copy(),
@@ -794,7 +906,8 @@ def run_replanning(robots: Sequence[RobotSetup], obstacles: npt.ArrayLike = (),
 
 def run_one_robot(planner: PlannerConfig, controller: ControllerConfig, sim: SimulatorConfig,
                   obstacles: npt.ArrayLike = (), announcements: Sequence[Announcement] = (),
-                  settings: LoopSettings | None = None) -> RobotOutcome:
+                  settings: LoopSettings | None = None,
+                  sensing: Sensing | None = None) -> RobotOutcome:
     """:func:`run_replanning` of one robot named ``'robot'``."""
-    return run_replanning([RobotSetup('robot', planner, controller, sim)], obstacles,
-                          announcements, settings)[0]
+    return run_replanning([RobotSetup('robot', planner, controller, sim, (), sensing)],
+                          obstacles, announcements, settings)[0]

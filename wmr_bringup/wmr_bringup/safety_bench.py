@@ -77,6 +77,9 @@ BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
           'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
 NOISE = {'disturbance_std_v': 0.05, 'disturbance_std_omega': 0.2, 'noise_std_xy': 0.005,
          'noise_std_theta': 0.01}
+# The input bias of a seed: uniform in +-BIAS_V [m/s] and +-BIAS_OMEGA [rad/s].
+BIAS_V = 0.05
+BIAS_OMEGA = 0.3
 # The runs with replanning (module docstring).
 ANNOUNCE_PROBABILITY = 0.5
 ANNOUNCE_LEAD = (1.0, 3.0)
@@ -137,8 +140,8 @@ def draw_scenario(seed: int) -> Scenario:
     heading = float(rng.uniform(-1.0, 1.0))
     start = (0.0, lateral, heading)
     return dataclasses.replace(scen, obstacles=tuple(obstacles), start=start,
-                               bias_v=float(rng.uniform(-0.05, 0.05)),
-                               bias_omega=float(rng.uniform(-0.3, 0.3)))
+                               bias_v=float(rng.uniform(-BIAS_V, BIAS_V)),
+                               bias_omega=float(rng.uniform(-BIAS_OMEGA, BIAS_OMEGA)))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -163,6 +166,25 @@ def controller_config(changes: dict[str, Any]) -> ControllerConfig:
     """Return the controller of a variant, with the declared bounds of the benchmark."""
     return ControllerConfig(lane_half_width=LANE_HALF_WIDTH, robot_radius=ROBOT_RADIUS,
                             **BOUNDS, **changes)
+
+
+def simulator_config(start: Sequence[float], seed: int, bias_v: float, bias_omega: float,
+                     bounded: bool = True) -> SimulatorConfig:
+    """Return the benchmark's simulated base: input bias, input noise, odometry noise.
+
+    ``NOISE`` with the seed's bias; ``bounded``: the disturbance and the odometry noise are
+    clipped to the bounds the controller declares (``BOUNDS``), else Gaussian.
+    """
+    clip: dict[str, float] = {}
+    if bounded:
+        clip = {'disturbance_bound_v': BOUNDS['disturbance_bound_v'],
+                'disturbance_bound_omega': BOUNDS['disturbance_bound_omega'],
+                'noise_bound_xy': BOUNDS['odom_error_xy'],
+                'noise_bound_theta': BOUNDS['odom_error_theta']}
+    x0, y0, th0 = (float(v) for v in start)
+    return SimulatorConfig(initial_state=(x0, y0, th0), robot_radius=ROBOT_RADIUS,
+                           limits=ActuatorLimits(), seed=seed, disturbance_bias_v=bias_v,
+                           disturbance_bias_omega=bias_omega, **NOISE, **clip)
 
 
 def excluded(scen: Scenario, trajectory: TimedTrajectory | None = None) -> str:
@@ -197,17 +219,8 @@ def run_one(scen: Scenario, changes: dict[str, Any], bounded: bool = True,
             raise ValueError(f'seed {scen.seed}: {why}')
     ctrl = EtcController(controller_config(changes))
     ctrl.set_obstacles('trajectory', scen.obstacles)
-    clip: dict[str, float] = {}
-    if bounded:
-        clip = {'disturbance_bound_v': BOUNDS['disturbance_bound_v'],
-                'disturbance_bound_omega': BOUNDS['disturbance_bound_omega'],
-                'noise_bound_xy': BOUNDS['odom_error_xy'],
-                'noise_bound_theta': BOUNDS['odom_error_theta']}
-    sim = Simulator(SimulatorConfig(initial_state=scen.start, robot_radius=ROBOT_RADIUS,
-                                    limits=ActuatorLimits(), seed=scen.seed,
-                                    disturbance_bias_v=scen.bias_v,
-                                    disturbance_bias_omega=scen.bias_omega, **NOISE, **clip),
-                    [list(o) for o in scen.obstacles])
+    sim = Simulator(simulator_config(scen.start, scen.seed, scen.bias_v, scen.bias_omega,
+                                     bounded), [list(o) for o in scen.obstacles])
     wall = time.perf_counter()
     run = run_simulated(ctrl, sim, traj, max_duration=DURATION + 0.05)
     wall = time.perf_counter() - wall
@@ -330,15 +343,7 @@ def run_replanning_case(seed: int, bounded: bool = True) -> dict[str, Any]:
     planner = planner_config({'nodes': PLANNER_NODES, 'margin': PLANNER_MARGIN,
                               'robot_radius': ROBOT_RADIUS}, reference=scen.reference(),
                              obstacles=np.array(known, dtype=float).reshape(-1, 3))
-    clip: dict[str, float] = {}
-    if bounded:
-        clip = {'disturbance_bound_v': BOUNDS['disturbance_bound_v'],
-                'disturbance_bound_omega': BOUNDS['disturbance_bound_omega'],
-                'noise_bound_xy': BOUNDS['odom_error_xy'],
-                'noise_bound_theta': BOUNDS['odom_error_theta']}
-    sim = SimulatorConfig(initial_state=scen.start, robot_radius=ROBOT_RADIUS,
-                          limits=ActuatorLimits(), seed=scen.seed, disturbance_bias_v=scen.bias_v,
-                          disturbance_bias_omega=scen.bias_omega, **NOISE, **clip)
+    sim = simulator_config(scen.start, scen.seed, scen.bias_v, scen.bias_omega, bounded)
     settings = LoopSettings(arrival_tolerance=ARRIVAL_TOLERANCE,
                             arrival_timeout=ARRIVAL_TIMEOUT)
     wall = time.perf_counter()
