@@ -1,7 +1,7 @@
 """Unknown worlds scored by arrivals (issue 25 item 5): obstacles nobody announced.
 
 Run: ``.venv/bin/python test/bench/bench_unknown_world.py [--runs 500] [--seed 0]
-[--workers 1] [--out results.json]``.
+[--workers 1] [--out results.json] [--progress rows.jsonl]``.
 
 Each seed draws a world (:mod:`wmr_bringup.unknown_world`): a reference of 10-20 m at
 0.3-0.8 m/s, line or arc; 1-6 obstacles of radius 0.1-0.6 m near it that nobody announces,
@@ -28,6 +28,7 @@ Run time: see docs/benchmarks.md (the default, 500 worlds, on the project's 2-co
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import multiprocessing
@@ -53,7 +54,9 @@ def _print_mode(mode, agg):
           f"{100 * agg['update_reduction_median']:.1f}%, lane exits {agg['lane_exits']}, min "
           f"clearance {agg['min_clearance']:.3f} m, replans {agg['replans']}, stalls "
           f"{agg['stalls']}, recoveries {agg['recoveries']}, plan end > 0.1 m off the "
-          f"reference's end {agg['goal_displaced']}")
+          f"reference's end {agg['goal_displaced']}; longest modelled solve "
+          f"{agg['solve_max']:.3f} s; wall per run median {agg['wall_median']:.1f} s, max "
+          f"{agg['wall_max']:.0f} s")
     if mode == 'perceived':
         print(f"  {'':<10} obstacles in the way of the plan in force at their first return "
               f"{agg['in_the_way']} (not in the way {agg['not_in_the_way']}): avoiding plan "
@@ -100,6 +103,8 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=0, help='first seed (default 0)')
     parser.add_argument('--workers', type=int, default=1, help='processes (default 1)')
     parser.add_argument('--out', help='write every run and the aggregates as JSON')
+    parser.add_argument('--progress', help='append each world\'s row to this file (JSON lines) '
+                        'as it finishes')
     args = parser.parse_args(argv)
     if args.runs < 1:
         parser.error(f'--runs must be >= 1, got {args.runs}')
@@ -108,11 +113,18 @@ def main(argv=None):
     blas = limit_blas_threads(1)  # noqa: F841 (held for the life of the process)
     seeds = list(range(args.seed, args.seed + args.runs))
     start = time.perf_counter()
-    if args.workers > 1:
-        with multiprocessing.Pool(args.workers, _init_worker) as pool:
-            rows = pool.map(run_case, seeds, chunksize=1)
-    else:
-        rows = [run_case(s) for s in seeds]
+    rows = []
+    with contextlib.ExitStack() as stack:
+        pool = stack.enter_context(multiprocessing.Pool(args.workers, _init_worker)) \
+            if args.workers > 1 else None
+        progress = stack.enter_context(open(args.progress, 'a', encoding='utf-8')) \
+            if args.progress else None
+        for row in (pool.imap_unordered(run_case, seeds) if pool else map(run_case, seeds)):
+            rows.append(row)
+            if progress:
+                progress.write(json.dumps(row, default=str) + '\n')
+                progress.flush()
+    rows.sort(key=lambda r: r['seed'])
     elapsed = time.perf_counter() - start
     per, aggs = report(rows, elapsed)
     if args.out:

@@ -308,6 +308,8 @@ def run_case(seed: int) -> dict[str, Any]:
         figures['goal_offset'] = float(np.hypot(*(plan_end - end)))
         figures['wall'] = wall
         figures['failures'] = [r.message for r in out.replans if r.outcome == 'failed'][:2]
+        figures['solve_max'] = max((r.cost for r in out.replans if r.outcome == 'accepted'),
+                                   default=0.0)
         if mode == 'perceived':
             times, clear = avoid_times(out, world)
             figures['avoid_times'] = times
@@ -341,6 +343,9 @@ def aggregate(rows: Sequence[dict[str, Any]], mode: str) -> dict[str, Any]:
         'recoveries': sum(f['recoveries'] for f in figs),
         'goal_displaced': sum(1 for f in figs if f['goal_offset'] > ARRIVAL_TOLERANCE),
         'late_seeds': [r['seed'] for r in scored if not r[mode]['on_time']],
+        'solve_max': max(f['solve_max'] for f in figs),
+        'wall_median': statistics.median(f['wall'] for f in figs),
+        'wall_max': max(f['wall'] for f in figs),
     }
     if mode == 'perceived':
         avoid = [t for f in figs for t in f['avoid_times']]
