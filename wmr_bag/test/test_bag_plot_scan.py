@@ -96,7 +96,7 @@ def _static(parent, child, x, y, yaw):
 
 
 def write_bag(path, scan='laser', statics=True, ranges_extra=0):
-    """The synthetic run; ``scan``: 'laser', 'string' (wrong type) or None (no topic)."""
+    """Write the synthetic run; ``scan``: 'laser', 'string' (wrong type) or None (none)."""
     rng = np.random.default_rng(25)
     items, casts = [], {}
     for k in range(-5, 46):
