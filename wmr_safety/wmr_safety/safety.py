@@ -107,6 +107,11 @@ signs of ``v`` and ``omega``) is held until (S) is feasible again, unless the ot
 better by more than ``escape_hysteresis``, so odometry noise cannot flip the turn tick to
 tick.
 
+Scan returns (issue 25 item 4; :mod:`wmr_safety.scan_barrier`): each return of a LaserScan
+is a point obstacle (``R = 0``; announced obstacles keep ``R > 0``), reduced at every build to
+each angular sector's nearest return, its row tightened so that it implies every dropped
+return's row; the held-command check tests every return's own row.
+
 Reports: :class:`FilterResult` says which branch was taken (``mode``), whether the measured
 state is in K (``kept``), ``unsafe_start`` (outside K at the first tick of a lane) and
 ``announced_too_late`` (an obstacle outside its kept set at its first tick);
@@ -121,11 +126,16 @@ import math
 from typing import Sequence
 
 from wmr_common.lane import LanePath
-from wmr_common.unicycle import ActuatorLimits
+from wmr_common.unicycle import ActuatorLimits, FloatArray
 from wmr_safety.escape import best_escape, EscapeProblem, Row, s0_rows
+from wmr_safety.scan_barrier import PointBarrier, ScanBarrier
 
 # Feasibility tolerance of the QP [m/s].
 _TOL = 1e-9
+
+
+def _first(item: tuple[float, float, float]) -> float:
+    return item[0]
 
 
 def _tick_margin(cfg: SafetyConfig, s: float, w_abs: float, kappa: float, rho: float,
@@ -235,6 +245,9 @@ class SafetyConfig:
     escape_hysteresis : float
         How much better [m/s, normalised slack] the other escape direction must be before the
         held one is dropped, >= 0.
+    scan_sectors : int
+        Angular sectors of the scan reduction (:mod:`wmr_safety.scan_barrier`), >= 1: at most
+        that many scan rows, each tightened by at most ``2 sin(pi / scan_sectors) S``.
 
     Raises
     ------
@@ -258,6 +271,7 @@ class SafetyConfig:
     slow_speed: float = 0.2
     disturbance_at_rest: bool = False
     escape_hysteresis: float = 0.02
+    scan_sectors: int = 16
 
     def __post_init__(self) -> None:
         for name in ('look_ahead', 'cbf_rate', 'sampling_period', 'slow_speed'):
@@ -275,6 +289,11 @@ class SafetyConfig:
             raise ValueError(f'weights must be 2 positive numbers, got {self.weights!r}')
         object.__setattr__(self, 'weights', w)
         object.__setattr__(self, 'disturbance_at_rest', bool(self.disturbance_at_rest))
+        if (isinstance(self.scan_sectors, bool) or int(self.scan_sectors) != self.scan_sectors
+                or not 1 <= self.scan_sectors <= 360):
+            raise ValueError(f'scan_sectors must be an integer in [1, 360], got '
+                             f'{self.scan_sectors!r}')
+        object.__setattr__(self, 'scan_sectors', int(self.scan_sectors))
         why = kept_set_refusal(self)
         if why:
             raise ValueError(f'SafetyConfig: no kept set: {why}')
@@ -296,7 +315,7 @@ class FilterResult:
         Smallest barrier value (minus its odometry margin) at this state [m] (inf: none).
     active : str
         Name of the most violated barrier of the nominal input ('' when none): 'lane left',
-        'lane right' or 'obstacle <j>'.
+        'lane right', 'obstacle <j>' or 'scan <k>' (a scan sector's nearest return).
     mode : str
         The branch taken: 'nominal' (untouched), 'qp' (full box), 'slow' (slow box), 'escape'
         (max-min LP under (S0)), 'stop' (exactly invariant by A2) or 'best effort' (max-min
@@ -407,6 +426,9 @@ class SafetyFilter:
         self._slow_b: list[float] = []     # b of (S) with the slow box's margins
         self._hs: list[float] = []         # h - e_h of each row
         self._outside: tuple[str, ...] = ()
+        self._fixed_rows = 0               # rows before the scan's (lane and obstacles)
+        self._scan_pending = False         # the scan's rows are not formed yet
+        self._scan_pose = (0.0, 0.0, 1.0, 0.0)   # q and (cos, sin) theta of the last build
         self.min_h = math.inf
         self.built = False
         self.time = 0.0
@@ -416,6 +438,23 @@ class SafetyFilter:
         self._start_pending = True
         self._escape: tuple[float, float] | None = None   # held signs of (v, omega)
         self._last_solve: float | None = None
+        self._scan = ScanBarrier(self._point_barrier())
+
+    def _point_barrier(self) -> PointBarrier:
+        """Return the constants of a scan return's row: a point obstacle (radius 0, at rest)."""
+        cfg = self.config
+        inflated = cfg.robot_radius + cfg.safety_margin + cfg.look_ahead
+        margin = self._margin(1.0 / inflated, inflated)
+        dist = cfg.disturbance_bound_v + cfg.look_ahead * cfg.disturbance_bound_omega
+        reach = inflated + self._e_h + (self._s0 + dist + margin) / cfg.cbf_rate
+        s0_slow = _speeds(cfg, *self._slow_v)[1]
+        return PointBarrier(inflated, self._e_h, cfg.cbf_rate, cfg.disturbance_bound_v,
+                            cfg.disturbance_bound_omega, cfg.look_ahead, margin,
+                            self._margin(1.0 / inflated, inflated, slow=True), reach,
+                            self._s0 + dist, s0_slow + dist, cfg.scan_sectors,
+                            (cfg.limits.v_min, cfg.limits.v_max, cfg.limits.omega_min,
+                             cfg.limits.omega_max),
+                            (*self._slow_v, cfg.limits.omega_min, cfg.limits.omega_max))
 
     def _box_lines(self, v_lo: float, v_hi: float) -> list[Row]:
         """Box rows in the scaled coordinates w = (sqrt(R_v) v, sqrt(R_w) omega): a^T w >= b."""
@@ -430,6 +469,7 @@ class SafetyFilter:
         other.stats = dataclasses.replace(self.stats)
         if self._lane is not None:
             other._lane = copy.copy(self._lane)
+        other._scan = copy.copy(self._scan)
         return other
 
     # -- the environment -----------------------------------------------------------------
@@ -497,6 +537,36 @@ class SafetyFilter:
     def obstacle_count(self) -> int:
         """Number of obstacles the filter knows."""
         return len(self._obstacles)
+
+    def set_scan(self, points: Sequence[Sequence[float]] | FloatArray | None,
+                 origin: tuple[float, float], time: float | None = None) -> None:
+        """Set the returns of the newest scan, ``(k, 2)`` points [m] in the planning frame.
+
+        Each return is a point obstacle (radius 0, at rest): its row is that of an obstacle
+        with ``R = 0``, and :meth:`build` keeps the nearest return per angular sector about
+        ``origin`` (the sensor's position [m]; :mod:`wmr_safety.scan_barrier`, exact and
+        conservative). None or no points: no scan rows. ``time`` is the scan's stamp [s]
+        (kept as :attr:`scan_time`).
+        """
+        if points is None:
+            self._scan.clear()
+        else:
+            self._scan.set_points(points, origin, time)
+
+    @property
+    def scan_count(self) -> int:
+        """Number of scan returns the filter holds."""
+        return self._scan.count
+
+    @property
+    def point_reach(self) -> float:
+        """Distance of q beyond which a scan return binds no input of the box [m]."""
+        return self._scan.barrier.reach
+
+    @property
+    def scan_time(self) -> float | None:
+        """The stamp of the scan held [s] (None: none, or none given)."""
+        return self._scan.time
 
     def set_lane(self, lane: LanePath | None, curvature: float = 0.0) -> None:
         """Set the lane: the tracked path (None: no lane barrier) and its largest curvature.
@@ -575,6 +645,7 @@ class SafetyFilter:
             rows.append((a_v, a_w, base + margin, name))
             slow_b.append(base + margin_slow)
             hs.append(h)
+        scan_h = self._scan.min_h(qx, qy) if self._scan.count else math.inf
         lane = self._lane
         if lane is not None:
             d, heading = lane.project(qx, qy, time)
@@ -602,6 +673,15 @@ class SafetyFilter:
         self._rows = rows
         self._slow_b = slow_b
         self._hs = hs
+        self._fixed_rows = len(rows)
+        self._scan_pose = (qx, qy, co, si)
+        # The scan's reduced rows are formed when a solve (or a caller) needs them; the
+        # held-command check (slack) tests every return exactly without them.
+        self._scan_pending = scan_h < math.inf
+        if scan_h < min_h:
+            min_h = scan_h
+        if scan_h < 0.0:
+            outside.extend(self._scan_rows())
         self._outside = tuple(outside)
         self.min_h = min_h
         self.built = True
@@ -618,14 +698,28 @@ class SafetyFilter:
                 self.stats.unsafe_starts += 1
         return min_h
 
+    def _scan_rows(self) -> list[str]:
+        """Append the scan's reduced rows at the last build (once); return the outside ones."""
+        if not self._scan_pending:
+            return []
+        self._scan_pending = False
+        _, scan_rows = self._scan.rows(*self._scan_pose)
+        # New lists: a fork made after the build keeps its own rows.
+        self._rows = self._rows + [(a_v, a_w, b, name) for a_v, a_w, b, _, _, name in scan_rows]
+        self._slow_b = self._slow_b + [row[3] for row in scan_rows]
+        self._hs = self._hs + [row[4] for row in scan_rows]
+        return [row[5] for row in scan_rows if row[4] < 0.0]
+
     @property
     def constraints(self) -> list[tuple[float, float, float, str]]:
         """The rows ``(a_v, a_w, b, name)`` of (S) at the last :meth:`build`: ``a^T u >= b``."""
+        self._scan_rows()
         return list(self._rows)
 
     @property
     def slow_constraints(self) -> list[tuple[float, float, float, str]]:
         """The rows of (S) with the slow box's margins (valid for ``|v| <= slow_speed``)."""
+        self._scan_rows()
         return [(a_v, a_w, b, name) for (a_v, a_w, _, name), b in zip(self._rows, self._slow_b)]
 
     @property
@@ -642,16 +736,28 @@ class SafetyFilter:
         The per-tick check of a held command (``inf`` without constraints). A command of the
         slow box is checked with the slow margins too (either certificate suffices), and the
         exact stop ``(0, 0)`` is safe by (A2) unless ``disturbance_at_rest`` (slack >= 0).
+        Scan returns are checked one by one, each its exact row (S_j), not the reduced rows
+        (:meth:`ScanBarrier.slack`; the reduced rows imply them).
         """
+        n = self._fixed_rows
+        rows = self._rows
         worst = math.inf
-        for a_v, a_w, b, _ in self._rows:
+        for i in range(n):
+            a_v, a_w, b, _ = rows[i]
             s = a_v * v + a_w * omega - b
             if s < worst:
                 worst = s
+        scan = math.inf
+        scan_slow = math.inf
+        if self._scan.count:
+            scan, scan_slow = self._scan.slack(*self._scan_pose, v, omega)
+            worst = min(worst, scan)
         if worst < 0.0 and self._in_slow_box(v):
-            slow = math.inf
-            for (a_v, a_w, _, _), b in zip(self._rows, self._slow_b):
-                s = a_v * v + a_w * omega - b
+            slow = scan_slow
+            slow_b = self._slow_b
+            for i in range(n):
+                a_v, a_w, _, _ = rows[i]
+                s = a_v * v + a_w * omega - slow_b[i]
                 if s < slow:
                     slow = s
             worst = max(worst, slow)
@@ -695,6 +801,7 @@ class SafetyFilter:
         lim = self.config.limits
         v0 = min(max(v_nom, lim.v_min), lim.v_max)
         w0 = min(max(w_nom, lim.omega_min), lim.omega_max)
+        self._scan_rows()
         rows = self._rows
         worst, active = -_TOL, ''
         for a_v, a_w, b, name in rows:
@@ -754,8 +861,9 @@ class SafetyFilter:
             c0, c1 = p0 + t * a0, p1 + t * a1
             if self._feasible(lines, c0, c1):
                 return c0 / sv, c1 / sw
-        best = None
-        best_d = math.inf
+        # The vertices of a violated line and another one, nearest first: the first feasible
+        # one is the optimum (a stable sort: of equal distances, the first in line order).
+        vertices = []
         for i in violated:
             a0, a1, b = lines[i]
             for j, (e0, e1, f) in enumerate(lines):
@@ -766,11 +874,11 @@ class SafetyFilter:
                     continue
                 c0 = (b * e1 - a1 * f) / det
                 c1 = (a0 * f - b * e0) / det
-                dist = (c0 - p0) ** 2 + (c1 - p1) ** 2
-                if dist < best_d and self._feasible(lines, c0, c1):
-                    best, best_d = (c0, c1), dist
-        if best is not None:
-            return best[0] / sv, best[1] / sw
+                vertices.append(((c0 - p0) ** 2 + (c1 - p1) ** 2, c0, c1))
+        vertices.sort(key=_first)
+        for _, c0, c1 in vertices:
+            if self._feasible(lines, c0, c1):
+                return c0 / sv, c1 / sw
         return None
 
     @staticmethod

@@ -1,0 +1,272 @@
+"""Scan returns as point obstacles of the safety filter, reduced to the few that bind (issue 25).
+
+Each return ``c_j`` of a LaserScan (in the planning frame, :func:`wmr_common.scan.scan_points`
+and a transform) is a point obstacle: radius 0, so its barrier on the look-ahead point is
+``h_j = |q - c_j| - rho`` with ``rho = r + eps_s + l`` (:mod:`wmr_safety.safety`), and its row
+of the robust CBF condition (S) is, with ``n_j = (q - c_j) / |q - c_j|`` and ``a_j = M^T n_j``::
+
+    a_j^T u >= -k_alpha h_j + |a_j|^T dbar + m                                      (S_j)
+
+``m`` (one held period and the gradient's odometry error, curvature ``1/rho``) is the same for
+every point. 360 returns would make 360 rows; the QP is exact but costs grow with the rows.
+
+The reduction (exact, conservative). At every build, only the points within the filter's
+``reach`` of q (beyond it no input of the box can violate (S_j)) are candidates; they are
+binned by their direction from the sensor into ``sectors`` equal angular sectors, and each
+sector keeps its *nearest* point ``k`` to q, its row tightened by
+
+    tau = max_j max(0, |n_j - n_k| S - k_alpha (max(h_j, 0) - max(h_k, 0)))
+
+over the sector's points ``j``, with ``S = s0 + dbar_v + l dbar_w`` (``s0`` the largest
+undisturbed ``|q'| = |M u|`` of the box). Then (S_k) + tau implies (S_j) for every input of
+the box: ``a_j^T u >= a_k^T u - |n_j - n_k| s0`` (``|(n_j - n_k)^T M u| <= |n_j - n_k| |M
+u|``), ``|a_j|^T dbar <= |a_k|^T dbar + |n_j - n_k| (dbar_v + l dbar_w)`` (``|a_v| <= |n|``,
+``|a_w| <= l |n|`` componentwise for the difference), and ``-k h_j <= -k h_k - k (h_j -
+h_k)``; the clamped difference ``max(h_j, 0) - max(h_k, 0) <= h_j - h_k`` makes the same tau
+valid for (S0), the escape's rows. The slow box gets its own tau (its ``s0``). A sector with
+one point is exact (tau = 0); the tightening is at most ``2 sin(pi / sectors) S``. So the
+filter's guarantee holds for every return, kept or not, with at most ``sectors`` rows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+# Padding of a sector's row: a point this far [m] is beyond every reach and never binds
+# (finite, so that the tightening's arithmetic stays finite).
+_FAR = 1e6
+
+
+@dataclasses.dataclass(frozen=True)
+class PointBarrier:
+    """The constants of a point obstacle's row (S_j), the same for every return (SI units).
+
+    Attributes
+    ----------
+    inflated : float
+        ``rho = r + eps_s + l`` [m].
+    e_h : float
+        The odometry margin of a barrier [m].
+    cbf_rate : float
+        ``k_alpha`` [1/s].
+    dbar_v, dbar_w : float
+        The disturbance bounds [m/s, rad/s].
+    look_ahead : float
+        ``l`` [m].
+    margin, margin_slow : float
+        ``m`` of (S_j) for the full box and the slow box [m/s].
+    reach : float
+        Distance of q beyond which no input of the box violates (S_j) [m].
+    spread, spread_slow : float
+        ``S = s0 + dbar_v + l dbar_w`` of the full and the slow box [m/s].
+    sectors : int
+        Number of angular sectors, >= 1.
+    box, slow_box : tuple of 4 floats
+        ``(v_lo, v_hi, omega_lo, omega_hi)`` of the full and the slow box: a row that every
+        input of both boxes satisfies is left out (it binds nowhere).
+    """
+
+    inflated: float
+    e_h: float
+    cbf_rate: float
+    dbar_v: float
+    dbar_w: float
+    look_ahead: float
+    margin: float
+    margin_slow: float
+    reach: float
+    spread: float
+    spread_slow: float
+    sectors: int
+    box: tuple[float, float, float, float]
+    slow_box: tuple[float, float, float, float]
+
+
+class ScanBarrier:
+    """The returns of the newest scan and their reduced rows (see the module docstring).
+
+    The returns are grouped once per scan, by the direction of ``c_j - o`` from the sensor's
+    (or the robot's) position ``o`` into ``sectors`` equal angular sectors, and stored as one
+    padded row per sector, so that every build finds each sector's nearest return with a few
+    vectorised operations (no per-build sort or arctan). The tightening tau uses the
+    *actual* ``|n_j - n_k|`` at the build's q, so it is valid for any grouping: as the robot
+    moves away from ``o``, the sectors only get less tight, never wrong.
+
+    Parameters
+    ----------
+    barrier : PointBarrier
+    """
+
+    def __init__(self, barrier: PointBarrier) -> None:
+        self.barrier = barrier
+        self._reach_sq = barrier.reach * barrier.reach
+        self._offset = barrier.inflated + barrier.e_h
+        # sqrt(2) S / k_alpha of the full and the slow box [m]: |n_j - n_k| = sqrt(2 (1 - cos)).
+        self._spread = math.sqrt(2.0) * barrier.spread / barrier.cbf_rate
+        self._spread_slow = math.sqrt(2.0) * barrier.spread_slow / barrier.cbf_rate
+        self._names = [f'scan {k}' for k in range(barrier.sectors)]
+        self.time: float | None = None
+        self.clear()
+
+    @property
+    def count(self) -> int:
+        """Number of returns held."""
+        return self._count
+
+    def set_points(self, points: npt.ArrayLike, origin: tuple[float, float],
+                   time: float | None = None) -> None:
+        """Hold the returns ``points`` (k, 2) [m] of one scan, in the planning frame.
+
+        ``origin``: the sensor's position [m] there (the centre of the sectors). Non-finite
+        rows are dropped (a return is finite by :func:`wmr_common.scan.scan_points`; this
+        keeps a bad transform from making a NaN row). ``time``: the scan's stamp [s].
+        """
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        sectors = self.barrier.sectors
+        angle = np.arctan2(pts[:, 1] - origin[1], pts[:, 0] - origin[0])
+        sector = np.minimum(((angle + math.pi) * (sectors / (2.0 * math.pi))).astype(np.intp),
+                            sectors - 1)
+        used, counts = np.unique(sector, return_counts=True)
+        width = int(counts.max()) if counts.size else 0
+        # One row per non-empty sector, padded with a point far beyond any reach.
+        px = np.full((used.size, width), _FAR)
+        py = np.full((used.size, width), _FAR)
+        order = np.argsort(sector, kind='stable')
+        row = np.searchsorted(used, sector[order])
+        col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
+        px[row, col] = pts[order, 0]
+        py[row, col] = pts[order, 1]
+        self._px, self._py = px, py
+        self._z = pts[:, 0] + 1j * pts[:, 1]
+        self._cache: tuple[float, float] | None = None
+        self._rows_index = np.arange(used.size)
+        self._row_names = [self._names[g] for g in used.tolist()]
+        self._count = int(pts.shape[0])
+        self.time = time
+
+    def clear(self) -> None:
+        """Hold no returns."""
+        self._px = np.empty((0, 0))
+        self._py = np.empty((0, 0))
+        self._z = np.empty(0, dtype=complex)
+        self._cache = None
+        self._rel = self._z
+        self._d2 = np.empty(0)
+        self._rows_index = np.empty(0, dtype=np.intp)
+        self._row_names: list[str] = []
+        self._count = 0
+        self.time = None
+
+    def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
+        """``c_j - q`` (complex) and ``|c_j - q|^2`` of every return (cached per q)."""
+        if self._cache != (qx, qy):
+            rel = self._z - complex(qx, qy)
+            re, im = rel.real, rel.imag
+            d2 = re * re
+            d2 += im * im
+            self._rel, self._d2, self._cache = rel, d2, (qx, qy)
+        return self._rel, self._d2
+
+    def min_h(self, qx: float, qy: float) -> float:
+        """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
+        if self._count == 0:
+            return math.inf
+        return math.sqrt(float(self._relative(qx, qy)[1].min())) - self._offset
+
+    def slack(self, qx: float, qy: float, co: float, si: float, v: float, omega: float
+              ) -> tuple[float, float]:
+        """Smallest ``a_j^T u - b_j`` of the exact rows (S_j) of every return [m/s].
+
+        For the command ``u = (v, omega)`` at q with heading ``(co, si)``; returns the value
+        with the full box's margin and with the slow box's (valid when ``|v| <=
+        slow_speed``). In the body frame, ``c_j - q = (x_j, y_j)`` and ``M u = (v, l omega)``:
+        ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w |y_j|) / d_j
+        - k (rho + e_h) - m`` with ``d_j = |c_j - q|``.
+        """
+        if self._count == 0:
+            return math.inf, math.inf
+        bar = self.barrier
+        rel, d2 = self._relative(qx, qy)
+        body = rel * complex(co, -si)
+        x, y = body.real, body.imag
+        d = np.sqrt(d2)
+        np.maximum(d, 1e-12, out=d)
+        lw = bar.look_ahead * omega
+        num = x * v
+        num += y * lw
+        num += np.abs(x) * bar.dbar_v
+        num += np.abs(y) * (bar.look_ahead * bar.dbar_w)
+        num /= d
+        value = float((bar.cbf_rate * d - num).min()) - bar.cbf_rate * self._offset
+        return value - bar.margin, value - bar.margin_slow
+
+    def rows(self, qx: float, qy: float, co: float, si: float
+             ) -> tuple[float, list[tuple[float, float, float, float, float, str]]]:
+        """Return ``(min_h, rows)`` at the look-ahead point ``q`` with heading ``(co, si)``.
+
+        ``min_h``: the smallest ``h_j - e_h`` over every return (inf: none) [m]; ``rows``:
+        ``(a_v, a_w, b, b_slow, h - e_h, name)`` of each sector's nearest return within
+        ``reach``, ``b`` and ``b_slow`` with their tightening tau (module docstring).
+        """
+        if self._count == 0:
+            return math.inf, []
+        dx = self._px - qx
+        dy = self._py - qy
+        d2 = dx * dx
+        d2 += dy * dy
+        nearest = d2.argmin(axis=1)
+        near_d2 = d2[self._rows_index, nearest]
+        offset = self._offset
+        min_h = math.sqrt(float(near_d2.min())) - offset
+        sel = np.flatnonzero(near_d2 < self._reach_sq)
+        if sel.size == 0:
+            return min_h, []
+        bar = self.barrier
+        k = bar.cbf_rate
+        kk = nearest[sel]
+        ndx, ndy = dx[sel, kk], dy[sel, kk]
+        nd = np.sqrt(near_d2[sel])
+        sd = np.sqrt(d2[sel])
+        # |n_j - n_k| = sqrt(2 (1 - cos)) with cos the angle between c_j - q and c_k - q.
+        dn = dx[sel] * ndx[:, None]
+        dn += dy[sel] * ndy[:, None]
+        dn /= sd
+        dn /= np.maximum(nd, 1e-300)[:, None]
+        np.subtract(1.0, dn, out=dn)
+        np.abs(dn, out=dn)
+        np.sqrt(dn, out=dn)
+        # tau / k = max_j (|n_j - n_k| S / k - (max(d_j, off) - max(d_k, off))), clamped at 0.
+        far = np.maximum(sd, offset)
+        near = np.maximum(nd, offset)
+        tau = np.maximum((dn * self._spread - far).max(axis=1) + near, 0.0) * k + bar.margin
+        tau_slow = (np.maximum((dn * self._spread_slow - far).max(axis=1) + near, 0.0) * k
+                    + bar.margin_slow)
+        positive = nd > 0.0
+        safe = np.where(positive, nd, 1.0)
+        # n = (q - c) / |q - c| (the robot's heading when q is on the point).
+        nx = np.where(positive, -ndx / safe, co)
+        ny = np.where(positive, -ndy / safe, si)
+        a_v = nx * co + ny * si
+        a_w = bar.look_ahead * (ny * co - nx * si)
+        base = k * (offset - nd) + np.abs(a_v) * bar.dbar_v + np.abs(a_w) * bar.dbar_w
+        # tau and tau_slow hold the margins m too.
+        b = base + tau
+        b_slow = base + tau_slow
+        # Left out: rows every input of both boxes satisfies (min of a^T u over a box).
+        v_lo, v_hi, w_lo, w_hi = bar.box
+        sv_lo, sv_hi = bar.slow_box[:2]
+        least_w = np.minimum(a_w * w_lo, a_w * w_hi)
+        binds = ((np.minimum(a_v * v_lo, a_v * v_hi) + least_w < b)
+                 | (np.minimum(a_v * sv_lo, a_v * sv_hi) + least_w < b_slow))
+        names = self._row_names
+        return min_h, [(a_v_, a_w_, b_, bs_, h_, names[g])
+                       for a_v_, a_w_, b_, bs_, h_, g, keep in zip(
+                           a_v.tolist(), a_w.tolist(), b.tolist(), b_slow.tolist(),
+                           (nd - offset).tolist(), sel.tolist(), binds.tolist()) if keep]
