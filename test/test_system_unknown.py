@@ -8,21 +8,22 @@ LiDAR. The robot must get through on what it perceives:
 - no collision: the ground-truth disc is clear of every true obstacle (the scenario's circles,
   the crossing one moving from the controller's t0) at every sample, and ``sim/collisions``
   stays 0;
-- the replans (lockstep only, a strict expected failure for now, see below): the first plan
-  was made blind (no obstacle: nothing leaked to the planner), and each true obstacle
+- the replans (lockstep only, see below): the first plan was made blind (no obstacle:
+  nothing leaked to the planner), and each true obstacle
   entered a replan (a row of a recorded ``wmr/trajectory`` within 0.3 m of its true centre
   at that replan's reference time, not smaller than it by more than the tracker's noise)
   before the reference reaches it; at most 2 replans per second of
   reference (the tracker republishes on every scan: a replan on each would be 10 per second).
 
 Two runs: at real time (the planner replans as the tracks come), and ``--lockstep``, where
-run_scenario turns the planner's replans on change off (a replan cannot hold the lockstep
-clock yet, runner.py): there the robot has only stall replans (with the perceived obstacles),
-stops in front of each obstacle first, so the replan test is expected to fail (strict xfail:
-the first replan comes after the reference reached the first obstacle). Its arrival is not
-judged: the tracker and the planner are outside the lockstep handshake, so it varies from run
-to run (measured in three runs: +1.5 s late; 1.25 m short of the goal; 10.6 m short with no
-replan at all). Its collision test must pass (0 collisions in all).
+replanning stays on and the planner is in the handshake (issue 23 item 2: it takes its
+triggers at a tick and the clock waits for its replan, timed in sim time), so a perceived
+obstacle is replanned around before the robot gets there, in sim time, however loaded the
+machine (2026-12-24, load average 15: 34 replans; the obstacles first replanned around at
+reference 0.31, 6.97 and 6.87 s, reached at 6.68, 15.47 and 22.39 s). Its arrival is not
+judged: obstacle_tracker is outside the handshake (it runs on the scans on its own), so the
+tick at which a track reaches the planner, and so the replans, vary from run to run
+(``wmr_planner.lockstep``). Its collision test must pass.
 
 Real time is what the first run tests: the safety filter must keep every true obstacle clear
 while the tracker and the planner run on the machine's own clock, however slowly. Arrival
@@ -30,7 +31,8 @@ and the replans' timing at real time depend on the planner's wall solve times, s
 machine's load (measured on 2 cores: 5 runs of 6 arrived within 5 s; the one under load
 average 12, with 5-10 s solves, ended 0.25 m short of the goal): they are measured by hand
 (``run_scenario.py bringup_scripts/scenarios/unknown_obstacles.yaml --out DIR``, its summary's
-``final_goal_distance`` and replans), not asserted, until lockstep holds the planner too.
+``final_goal_distance`` and replans), not asserted; the replans' timing is asserted in
+lockstep, where the planner is held (the tracker still is not).
 
 The bag is read with rosbags (``system_support.read_bag``), not the project's bag code; the
 true obstacles come from the scenario file, not from the simulator's messages.
@@ -54,9 +56,6 @@ SCENARIO = SCENARIOS / 'unknown_obstacles.yaml'
 SEEN_TOLERANCE = 0.3        # [m] a replan's row from the true centre
 NOISE_SHRINK = 0.05         # [m] a replan's row may be this much smaller than the truth
 REPLANS_PER_SECOND = 2.0
-LOCKSTEP_REASON = ('run_scenario --lockstep sets replan_on_change false (a replan cannot hold '
-                   'the lockstep clock yet): perception reaches the planner but only stalls '
-                   'replan, after the robot stopped in front of the obstacle')
 
 
 class Run:
@@ -110,11 +109,6 @@ def run(request, tmp_path_factory):
     return Run(mode, out, read_bag(out / 'bag'))
 
 
-def _expect_failure_in_lockstep(request, run):
-    if run.mode == 'lockstep':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=LOCKSTEP_REASON))
-
-
 def test_the_world_is_unannounced_and_perception_is_recorded(run):
     assert all(o.get('known') is False for o in run.scenario['obstacles'])
 
@@ -150,8 +144,7 @@ def test_no_collision_with_any_true_obstacle(run):
 
 
 @pytest.mark.parametrize('run', ['lockstep'], indirect=True)
-def test_each_obstacle_is_replanned_around_before_the_reference_reaches_it(request, run):
-    _expect_failure_in_lockstep(request, run)
+def test_each_obstacle_is_replanned_around_before_the_reference_reaches_it(run):
     plans = run.plans()
     replans = [p for p in plans if p[0] > 0.0]
     print(f'{run.mode}: {len(replans)} replan(s) at reference times '
