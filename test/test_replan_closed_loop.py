@@ -133,12 +133,7 @@ FIG1_LINE = {'reference.speed': 0.6, 'reference.duration': 18.0}
 HEADING_OUT = (0.0, -0.25, -0.9)  # 0.25 m right of the line, heading out of the 0.4 m lane
 
 
-@pytest.mark.parametrize('planned_from', [
-    pytest.param('robot', marks=pytest.mark.xfail(strict=True, reason=(
-        "planner: from this reversing start SLSQP's first plan (N = 100, one BLAS thread as "
-        'in planner_node) is a local minimum that drives away diagonally and ends 5.7 m '
-        "from the reference's end; the robot tracks it (no lane exit) - open (issue 22)"))),
-    'line'])
+@pytest.mark.parametrize('planned_from', ['robot', 'line'])
 def test_a_start_heading_out_of_the_lane_returns_and_tracks_to_the_mm(planned_from):
     from threadpoolctl import threadpool_limits
 

@@ -4,7 +4,10 @@ Run: ``.venv/bin/python test/bench/bench_planner.py [--nodes 50 100 200] [--repe
 ``--side-by-side RUNS``: only the planner against IPOPT (ms) from the reference at N = 100,
 interleaved (the same load for both); ``--replan CASES [--replan-runs K] [--replan-seeds S]``:
 replans (see :func:`replan_times`), the least of K runs per replan, pooled over the generator's
-seeds 0 .. S-1.
+seeds 0 .. S-1. ``--planner-only``: no IPOPT rows (the default when casadi is not installed);
+``--without-retry``: the planner without issue 22's closed-loop seed and retry of poor local
+minima (before/after figures). The table is followed by issue 22's case: Fig. 1's line at
+0.6 m/s for 18 s from the start (0, -0.25, -0.9) heading out of the lane, N = 100.
 
 For Fig. 1 and the three-obstacle scenario at each N, prints the median wall and CPU time
 after one warm-up (CPU time is the steadier figure on a shared machine), the iterations and
@@ -29,12 +32,16 @@ and imported only here.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import statistics
 import time
 
-import casadi as ca
 import numpy as np
+try:  # a benchmark-only dependency: the planner-only rows (--planner-only) run without it
+    import casadi as ca
+except ImportError:
+    ca = None
 
 from wmr_planner import planning, sides as side_search, solver as slsqp
 from wmr_planner.scenario import load_scenario
@@ -180,13 +187,18 @@ def _clearance_mm(tr, u):
     return 1e3 * float(d.min()) if d.size else float('inf')
 
 
-def run(nodes_list, repeats, ipopt_exact):
+# --without-retry: the planner before issue 22's poor-minimum handling (no closed-loop seed,
+# no retry), for before/after figures in one run.
+WITHOUT_RETRY = {'tracking_seed': False, 'retry_seeds': 0}
+
+
+def run(nodes_list, repeats, ipopt_exact, planner_only=False, option_changes=None):
     rows = []
     for name in ('fig1', 'three_obstacles'):
         scenario = load_scenario(SCENARIOS / f'{name}.yaml')
         for nodes in nodes_list:
             problem = scenario.problem().regrid(nodes)
-            options = scenario.options
+            options = dataclasses.replace(scenario.options, **(option_changes or {}))
             tr = planning.ShootingTranscription(problem)
             t, result = _timed(lambda: planning.solve(problem, options), repeats)
             rows.append((name, nodes, 'planner (side search incl.)', '-', t, result.iterations,
@@ -203,6 +215,8 @@ def run(nodes_list, repeats, ipopt_exact):
                              out.cost, _clearance_mm(tr, out.u), f'{out.rows} rows'))
             variants = [('condensed', 'samples', 'seed'), ('multiple', 'samples', 'seed'),
                         ('multiple', 'samples', 'ref')]
+            if planner_only:
+                variants = []
             if ipopt_exact and nodes == 100:
                 variants.append(('multiple', 'exact', 'seed'))
             for form, kind, start in variants:
@@ -223,7 +237,8 @@ def run(nodes_list, repeats, ipopt_exact):
     return rows
 
 
-def replan_times(cases: int, window: float, nodes: int, max_obstacles: int, seed: int = 0):
+def replan_times(cases: int, window: float, nodes: int, max_obstacles: int, seed: int = 0,
+                 option_changes=None):
     """Wall times [s] of replans: a 10 s window at N = ``nodes``, up to ``max_obstacles``.
 
     Each case: a 30 s line at 0.5 m/s, planned once; then, at a random time, 1 to
@@ -238,7 +253,7 @@ def replan_times(cases: int, window: float, nodes: int, max_obstacles: int, seed
     values = {spec.name: spec.check(spec.declared_default() if spec.default != 'double_array'
                                     else []) for spec in PARAMETERS}
     values.update(nodes=int(round(nodes * 30.0 / window)), window=window)
-    config = build_config(values, planning.PlannerOptions())
+    config = build_config(values, planning.PlannerOptions(**(option_changes or {})))
     reference = LineReference(speed=0.5, duration=30.0)
     rng = np.random.default_rng(seed)
     times, failures = [], 0
@@ -265,6 +280,18 @@ def replan_times(cases: int, window: float, nodes: int, max_obstacles: int, seed
         except Exception:  # an infeasible layout (start inside a disc): not a replan
             failures += 1
     return np.array(times), failures
+
+
+def heading_out(repeats: int, option_changes=None):
+    """Issue 22's case: CPU [s] (median), cost and end gap [m] of the plan, N = 100."""
+    from wmr_planner.reference import LineReference
+
+    problem = planning.PlanningProblem.create(LineReference(speed=0.6, duration=18.0),
+                                              nodes=100, initial_state=(0.0, -0.25, -0.9))
+    options = planning.PlannerOptions(**(option_changes or {}))
+    (_, cpu), result = _timed(lambda: planning.solve(problem, options), repeats)
+    end = result.trajectory.states[-1, :2] - problem.grid.states[-1, :2]
+    return cpu, result, float(np.hypot(*end))
 
 
 def side_by_side(runs: int):
@@ -311,7 +338,13 @@ def main():
     parser.add_argument('--side-by-side', type=int, metavar='RUNS', default=0,
                         help='instead: the planner and IPOPT (ms) from the reference at N = '
                              '100, interleaved RUNS times; print min/median CPU and the ratio')
+    parser.add_argument('--planner-only', action='store_true',
+                        help='only the SLSQP rows (no IPOPT; the default without casadi)')
+    parser.add_argument('--without-retry', action='store_true',
+                        help="the planner without issue 22's closed-loop seed and retry of poor "
+                             'local minima (tracking_seed false, retry_seeds 0): before/after')
     args = parser.parse_args()
+    changes = WITHOUT_RETRY if args.without_retry else None
     blas = planning.limit_blas_threads(1)  # noqa: F841 (kept for the run)
     if args.side_by_side:
         for name, (mine, ipopt) in side_by_side(args.side_by_side).items():
@@ -325,7 +358,7 @@ def main():
         for n in (50, 100):
             pooled, failed = [], 0
             for seed in range(max(1, args.replan_seeds)):
-                runs = [replan_times(args.replan, 10.0, n, 5, seed=seed)
+                runs = [replan_times(args.replan, 10.0, n, 5, seed=seed, option_changes=changes)
                         for _ in range(max(1, args.replan_runs))]
                 same = [r[0] for r in runs if len(r[0]) == len(runs[0][0])]  # same solves
                 pooled.append(np.min(same, axis=0))
@@ -339,7 +372,10 @@ def main():
                       f'p95 {1e3 * np.percentile(t[:, i], 95):.1f} ms, '
                       f'max {1e3 * t[:, i].max():.1f} ms; {failed} failed or infeasible')
         return
-    rows = run(args.nodes, args.repeats, args.ipopt_exact)
+    planner_only = args.planner_only or ca is None
+    if ca is None and not args.planner_only:
+        print('bench_planner: casadi is not installed: the SLSQP rows only (--planner-only)')
+    rows = run(args.nodes, args.repeats, args.ipopt_exact, planner_only, changes)
     header = ('case', 'N', 'solver', 'start', 'wall [ms]', 'cpu [ms]', 'iters', 'cost',
               'clear. [mm]', 'note')
     print('| ' + ' | '.join(header) + ' |')
@@ -348,9 +384,14 @@ def main():
         print(f'| {case} | {n} | {solver} | {start} | {1e3 * wall:.1f} | {1e3 * cpu:.1f} | '
               f'{its} | {cost:.6f} | {clear:.2f} | {note} |')
     print()
+    cpu, result, gap = heading_out(max(1, min(args.repeats, 3)), changes)
+    print(f'heading out (issue 22) N=100: cpu {1e3 * cpu:.1f} ms, cost {result.cost:.6g}, end '
+          f"{gap:.3f} m from the reference's end, {result.retries} retries, "
+          f'{result.total_iterations} its in all')
+    print()
     for case in ('fig1', 'three_obstacles'):
         pick = {r[2] + '/' + r[3]: r for r in rows if r[0] == case and r[1] == 100}
-        if not pick:
+        if not pick or planner_only:
             continue
         best_ipopt = min((r for k, r in pick.items() if k.startswith('ipopt samples')
                           and k.endswith('/seed')), key=lambda r: r[4][1])

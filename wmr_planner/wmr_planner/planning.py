@@ -11,7 +11,9 @@ The entry points of the library: :func:`plan` (build the problem and solve it) a
 - :mod:`wmr_planner.solver`: one SLSQP solve, preconditioned by the Gauss-Newton Hessian of
   (7), with constraint generation; seeds round chosen sides;
 - :mod:`wmr_planner.sides`: which side of each obstacle (each is a local minimum), searched on
-  a coarse grid and refined on the requested one, or kept from a warm start;
+  a coarse grid and refined on the requested one, or kept from a warm start; a plan that is
+  a poor local minimum (far from the reference's end, or dearer than a feasible seed) is
+  solved again from other seeds (issue 22);
 - :mod:`wmr_planner.result`: :class:`PlanResult` and the final check of (9) and (6).
 
 The planner never returns a path that violates (9): it raises
@@ -101,7 +103,8 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
     try:
         search = SideSearch(problem, options, forced_sides(problem, sides)).run(seed)
         return build_result(problem, search.transcription, search.best, search.candidates,
-                            search.total_iterations, time.perf_counter() - t_start, options)
+                            search.total_iterations, time.perf_counter() - t_start, options,
+                            search.retries, search.poor)
     except np.linalg.LinAlgError as exc:
         # Positive definite by construction; should it ever fail numerically, the caller
         # gets the planner's own error, not numpy's.

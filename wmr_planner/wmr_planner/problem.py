@@ -125,6 +125,19 @@ class PlannerOptions:
         coarse grid (the next ones if it fails), and inflated discs less than 0.1 m apart
         count as one decision (no passage between them): for replans, which have a
         deadline.
+    tracking_seed : bool
+        From a start off the seed path (a start heading out of the lane, backwards), also
+        build the closed-loop seed of ``solver.tracking_seed`` (a tracking law rolled out
+        from the start) and seed from the cheaper of it and the fitted one by (7).
+    retry_seeds : int
+        A plan that is a poor local minimum (``sides.poor_plan``: its end farther than
+        ``poor_end_gap`` from the reference's end where that end is clear of the obstacles,
+        or its cost above a feasible tracking seed's) is solved again from up to this many
+        other seeds (tracking seeds of its sides at two gains, then the fitted one); the
+        feasible plan of least cost is kept. 0: no retry (the search's own seeds only).
+    poor_end_gap : float
+        The end gap [m] beyond which a plan is poor (the summary's ``plan_end_gap`` problem
+        is 0.5 m too).
     """
 
     maxiter: int = 200
@@ -143,17 +156,24 @@ class PlannerOptions:
     implied_rows: bool = True
     time_limit: float | None = None
     side_ranking: str = 'solve'
+    tracking_seed: bool = True
+    retry_seeds: int = 2
+    poor_end_gap: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise PlanningError(f'option {name} must be a positive integer, got {value!r}')
-        for name in ('side_search', 'two_phase', 'implied_rows'):
+        if (isinstance(self.retry_seeds, bool) or not isinstance(self.retry_seeds, int)
+                or self.retry_seeds < 0):
+            raise PlanningError(f'option retry_seeds must be an integer >= 0, got '
+                                f'{self.retry_seeds!r}')
+        for name in ('side_search', 'two_phase', 'implied_rows', 'tracking_seed'):
             if not isinstance(getattr(self, name), bool):
                 raise PlanningError(f'option {name} must be true or false, got '
                                     f'{getattr(self, name)!r}')
-        for name in ('ftol', 'constraint_buffer', 'clearance_tolerance'):
+        for name in ('ftol', 'constraint_buffer', 'clearance_tolerance', 'poor_end_gap'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise PlanningError(f'option {name} must be positive, got {value!r}')

@@ -59,6 +59,12 @@ class PlanResult:
         What the side search tried.
     active_constraints : int
         Rows of (9) and of (6) in the final solve.
+    retries : int
+        Solves from other seeds because the best plan was a poor local minimum
+        (:mod:`wmr_planner.sides`, issue 22); 0 when it was not.
+    poor : str
+        Why the plan returned is still poor (it ends far from the reference's end, or costs
+        more than a feasible seed): '' when it is not. A caller reports it.
     """
 
     trajectory: TimedTrajectory
@@ -76,19 +82,23 @@ class PlanResult:
     sides: tuple[str, ...]
     candidates: tuple[SideCandidate, ...]
     active_constraints: int
+    retries: int = 0
+    poor: str = ''
 
     def summary(self) -> str:
         """Return a one-line summary: cost, solve time, minimum clearance, sides, status."""
         sides = ','.join(self.sides) if self.sides else '-'
+        retried = f' retries={self.retries}' if self.retries else ''
+        poor = f' poor="{self.poor}"' if self.poor else ''
         return (f'cost={self.cost:.6g} solve_time={self.solve_time:.3f}s '
                 f'iterations={self.iterations} min_clearance={self.min_clearance:.3g}m '
                 f'max_rollout_gap={self.max_rollout_gap:.2e}m sides=[{sides}] '
-                f'status="{self.status}"')
+                f'status="{self.status}"{retried}{poor}')
 
 
 def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: SolveOutcome,
                  candidates: tuple[SideCandidate, ...], total_iterations: int, elapsed: float,
-                 options: PlannerOptions) -> PlanResult:
+                 options: PlannerOptions, retries: int = 0, poor: str = '') -> PlanResult:
     """Check the chosen solve against (9) (exact and dense) and (6); build the result."""
     traj = TimedTrajectory.from_rollout(problem.grid.t, problem.initial_state, out.u)
     # Lemma 1: the published roll-out (wmr_common's) against the optimiser's own nodes (the
@@ -126,4 +136,4 @@ def build_result(problem: PlanningProblem, tr: ShootingTranscription, out: Solve
         iterations=out.iterations, total_iterations=total_iterations, solve_time=elapsed,
         final_solve_time=out.time, min_clearance=min_clearance, max_rollout_gap=gap,
         sides=path_sides(problem, traj.states), candidates=candidates,
-        active_constraints=out.rows)
+        active_constraints=out.rows, retries=retries, poor=poor)

@@ -15,6 +15,18 @@ to the reference's direction of travel.
 A replan warm-started from the previous plan's shifted controls (:meth:`SideSearch.run` with
 ``seed``) solves on the requested grid from the seed first and keeps its sides; the search runs
 only when that fails.
+
+**Poor local minima** (issue 22): (7)-(10) is non-convex in the start heading too. From a
+start heading out of the lane or backwards, a solve seeded open-loop can end in a minimum
+that drives away (Fig. 1's line from (0, -0.25, -0.9): 5.7 m from the reference's end, cost
+214 against 0.30). The best plan found is checked (:func:`poor_plan`): it is poor when its
+end is farther than ``poor_end_gap`` from the reference's end (an end clear of every
+inflated obstacle, so reachable), or when its cost exceeds ``_POOR_COST_RATIO`` times the
+cost of a feasible closed-loop seed (``solver.tracking_seed`` of its sides: a cheap upper
+bound on the optimum). A poor plan is solved again on the requested grid from up to
+``retry_seeds`` other seeds (the tracking seed of its sides, the same at half the gains, the
+fitted seed), in that order, until one is not poor; the feasible plan of least cost wins.
+Same inputs, same seeds, same order: the same plan (a ``time_limit`` aside).
 """
 
 from __future__ import annotations
@@ -23,7 +35,7 @@ import dataclasses
 import itertools
 import math
 import time
-from typing import Mapping, Sequence
+from typing import Iterator, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +44,8 @@ from wmr_common.unicycle import TimedTrajectory
 
 from .errors import PlanningError, SolverError
 from .problem import PlannerOptions, PlanningProblem
-from .solver import side_seed, solve_from_seed, SolveOutcome, warm_start
+from .solver import (off_path, pushed_path, side_seed, solve_from_seed, SolveOutcome,
+                     tracking_seed, warm_start)
 from .transcription import ShootingTranscription
 
 FloatArray = npt.NDArray[np.float64]
@@ -60,6 +73,13 @@ _SEED_ENTRY = 0.02
 # a seed through so narrow a passage makes SLSQP crawl (measured: 2.7 s for a 3 cm gap at
 # N = 50, bench_planner.py --replan), past any replan's deadline.
 _SEED_RANKING_GAP = 0.1
+# A plan whose cost exceeds a feasible tracking seed's by more than this factor is poor (the
+# solve from that seed costs at most about the seed's: measured on issue 22's starts, 0.30
+# against seeds of 0.34).
+_POOR_COST_RATIO = 1.1
+# Retry seeds: the tracking law at these gain scales, then the fitted seed (see the module
+# docstring).
+_RETRY_GAINS = (1.0, 0.5)
 
 
 def blocking_obstacles(problem: PlanningProblem, margin: float = 0.0) -> list[int]:
@@ -242,12 +262,58 @@ class SideCandidate:
 
 @dataclasses.dataclass(frozen=True)
 class SearchOutcome:
-    """What :meth:`SideSearch.run` found: the best feasible solve on the requested grid."""
+    """What :meth:`SideSearch.run` found: the best feasible solve on the requested grid.
+
+    ``retries``: solves from other seeds because the best was poor; ``poor``: why the plan
+    kept is still poor (:func:`poor_plan`; '' when it is not).
+    """
 
     best: SolveOutcome
     transcription: ShootingTranscription
     candidates: tuple[SideCandidate, ...]
     total_iterations: int
+    retries: int = 0
+    poor: str = ''
+
+
+def end_gap(tr: ShootingTranscription, u: FloatArray) -> float:
+    """Distance from the roll-out's end to the reference's end on ``tr``'s grid [m]."""
+    end = tr.rollout(u)[-1]
+    return float(math.hypot(end[0] - tr.ref_states[-1, 0], end[1] - tr.ref_states[-1, 1]))
+
+
+def reference_end_clear(problem: PlanningProblem) -> bool:
+    """Whether the reference's end lies outside every inflated obstacle at the horizon."""
+    if not problem.obstacles.shape[0]:
+        return True
+    end = problem.grid.states[-1, :2]
+    centres = problem.centres([problem.horizon])[0]
+    return bool(np.all(np.hypot(end[0] - centres[:, 0], end[1] - centres[:, 1])
+                       > problem.rho))
+
+
+def far_from_end(tr: ShootingTranscription, out: SolveOutcome,
+                 options: PlannerOptions) -> bool:
+    """Whether ``out`` ends farther than ``poor_end_gap`` from a reachable reference end."""
+    return end_gap(tr, out.u) > options.poor_end_gap and reference_end_clear(tr.problem)
+
+
+def poor_plan(tr: ShootingTranscription, out: SolveOutcome | None, bound: float,
+              options: PlannerOptions) -> str:
+    """Why ``out`` is a poor local minimum of (7)-(10) ('' when it is not).
+
+    Poor: no feasible plan; an end farther than ``options.poor_end_gap`` from the
+    reference's end where that end is clear of the obstacles (:func:`far_from_end`); a cost
+    above ``_POOR_COST_RATIO`` times ``bound`` (the cost of a feasible seed: inf when none).
+    """
+    if out is None or not out.feasible:
+        return 'no feasible plan'
+    if far_from_end(tr, out, options):
+        return (f"its end is {end_gap(tr, out.u):.3f} m from the reference's end "
+                f'(poor_end_gap {options.poor_end_gap:g} m)')
+    if out.cost > _POOR_COST_RATIO * bound:
+        return f"its cost {out.cost:.6g} exceeds a feasible seed's {bound:.6g}"
+    return ''
 
 
 def _score(out: SolveOutcome) -> float:
@@ -313,6 +379,8 @@ class SideSearch:
         self.relaxations: dict[int, ShootingTranscription] = {}
         self.refined: dict[tuple[int, ...], SolveOutcome] = {}
         self.seeds: dict[tuple[int, ...], FloatArray] = {}  # coarse seeds made for ranking
+        self.retried: list[SolveOutcome] = []  # solves from other seeds of a poor plan
+        self.poor = ''
         self.deadline = (None if options.time_limit is None
                          else time.perf_counter() + options.time_limit)
 
@@ -457,11 +525,13 @@ class SideSearch:
         self.refined[kk] = fine
 
     def run(self, seed: FloatArray | None = None) -> SearchOutcome:
-        """Search the sides, refine the best few; raise SolverError if none is feasible."""
-        if seed is not None:
-            warm = self.warm_started(seed)
-            if warm is not None:
-                return warm
+        """Search the sides, refine the best few; raise SolverError if none is feasible.
+
+        Then a poor plan is solved again from other seeds (:meth:`retry_poor`).
+        """
+        if seed is not None and self.warm_started(seed):
+            self.retry_poor()
+            return self._outcome()
         natural = self.natural()
         if not self.decisions or not self.options.side_search:
             self.evaluate(self.expand(natural))
@@ -482,10 +552,78 @@ class SideSearch:
                 break
             if kk not in self.refined and self.outcomes[kk].feasible:
                 self.refine(kk)
+        self.retry_poor()
         return self._outcome()
 
-    def warm_started(self, seed: FloatArray) -> SearchOutcome | None:
-        """Solve on the requested grid from ``seed`` alone; None when that is not enough.
+    def best(self) -> SolveOutcome | None:
+        """Return the feasible solve of least cost on the requested grid so far (None: none)."""
+        feasible = [out for out in list(self.refined.values()) + self.retried if out.feasible]
+        return min(feasible, key=lambda out: out.cost) if feasible else None
+
+    def retry_seeds(self, best: SolveOutcome | None) -> Iterator[FloatArray]:
+        """Other seeds on the requested grid for the sides of ``best`` (natural: none).
+
+        The tracking seed of those sides' pushed path at each of ``_RETRY_GAINS``, then the
+        fitted seed (``solver.side_seed`` without the tracking one); built as they are asked.
+        """
+        assign = next((self.assigns[kk] for kk, out in self.refined.items() if out is best),
+                      None)
+        if assign is None and best is not None:  # a retry's plan: the sides it passes on
+            sides = path_sides(self.problem, self.tr_fine.rollout(best.u))
+            assign = self.expand(self.natural())
+            assign.update({j: (LEFT if sides[j] == 'left' else RIGHT)
+                           for c in self.decisions for j in c})
+        elif assign is None:
+            assign = self.expand(self.natural())
+        target, controls = pushed_path(self.tr_fine, assign, self.options)
+        for gain in _RETRY_GAINS:
+            yield tracking_seed(self.tr_fine, target, controls, gain)
+        yield side_seed(self.tr_fine, assign,
+                        dataclasses.replace(self.options, tracking_seed=False))
+
+    def retry_poor(self) -> None:
+        """Solve from other seeds while the best plan is poor (:func:`poor_plan`).
+
+        At most ``options.retry_seeds`` solves, in the order of :meth:`retry_seeds`, until the
+        best is not poor; the first is not stopped at the time limit when there is no plan or
+        it ends far from the reference's end (such a plan does not do the job), the others
+        are. Sets ``self.poor`` to why the best is still poor ('' when it is not).
+        """
+        if not self.options.retry_seeds:
+            return
+        best = self.best()
+        seeds = self.retry_seeds(best)
+        bound, first = math.inf, None
+        if off_path(self.problem.initial_state, self.tr_fine.ref_states[0]):
+            # The bound: a start on the reference's start has seeds that start on their
+            # paths (the closed-loop seed is the open-loop one), so only a start off it pays
+            # for the closed-loop seed here (about 2 ms at N = 100).
+            first = next(seeds)
+            states = self.tr_fine.rollout(first)
+            g = self.tr_fine.all_clearances(first, states, screen=0.0)
+            if not g.size or float(np.min(g)) >= -self.options.clearance_tolerance:
+                bound = self.tr_fine.objective(first, states)
+        self.poor = poor_plan(self.tr_fine, best, bound, self.options)
+        tried: list[FloatArray] = []
+        while self.poor and len(self.retried) < self.options.retry_seeds:
+            u0 = first if first is not None else next(seeds, None)
+            first = None
+            if u0 is None:
+                break
+            if any(np.array_equal(u0, other) for other in tried):
+                continue
+            urgent = not self.retried and (best is None
+                                           or far_from_end(self.tr_fine, best, self.options))
+            if self.expired() and not urgent:
+                break
+            tried.append(u0)
+            self.retried.append(self.solve_once(self.tr_fine, {}, self.options, u0,
+                                                limited=not urgent))
+            best = self.best()
+            self.poor = poor_plan(self.tr_fine, best, bound, self.options)
+
+    def warm_started(self, seed: FloatArray) -> bool:
+        """Solve on the requested grid from ``seed`` alone; False when that is not enough.
 
         Accepted when feasible and every decision keeps the side the seed passes it on (a
         replan keeps its sides; a new obstacle on the path goes to the full search).
@@ -495,18 +633,18 @@ class SideSearch:
         seed_sides = path_sides(self.problem, states)
         g = self.tr_fine.all_clearances(seed, states, screen=0.0)
         if g.size and float(np.min(g)) < -_SEED_ENTRY:
-            return None  # the seed runs into an obstacle (a new one?): its side is open
+            return False  # the seed runs into an obstacle (a new one?): its side is open
         out = self.solve_once(self.tr_fine, {}, self.warm_options, seed)
         if not out.feasible:
-            return None
+            return False
         assign = {j: (LEFT if seed_sides[j] == 'left' else RIGHT)
                   for c in self.decisions for j in c}
         if assign and not keeps_sides(self.problem, out.u, assign):
-            return None
+            return False
         kk = self.key(assign)
         self.outcomes[kk] = self.refined[kk] = out
         self.assigns[kk] = assign
-        return self._outcome()
+        return True
 
     def _outcome(self) -> SearchOutcome:
         outcomes, bounds, refined = self.outcomes, self.bounds, self.refined
@@ -516,13 +654,14 @@ class SideSearch:
                           _score(refined[kk]) if kk in refined else math.nan)
             for kk in sorted(self.assigns, key=lambda kk: (
                 _score(outcomes[kk]) if kk in outcomes else math.inf, bounds.get(kk, 0.0))))
-        feasible = {kk: out for kk, out in refined.items() if out.feasible}
-        if not feasible:
-            closest = max(refined.values(), key=lambda out: out.min_g)
+        best = self.best()
+        if best is None:
+            closest = max(list(refined.values()) + self.retried, key=lambda out: out.min_g)
+            retried = (f' and {len(self.retried)} retry seed(s)' if self.retried else '')
             raise SolverError(
                 f'SLSQP found no path that satisfies eq. (9): the best roll-out still comes '
                 f'{-closest.min_g:.4f} m inside R + r + epsilon after {closest.iterations} '
                 f'iterations ("{closest.status}"); sides tried: '
-                f'{[describe_sides(kk) for kk in refined]}')
-        best = min(feasible.values(), key=lambda out: out.cost)
-        return SearchOutcome(best, self.tr_fine, candidates, self.total_iterations)
+                f'{[describe_sides(kk) for kk in refined]}{retried}')
+        return SearchOutcome(best, self.tr_fine, candidates, self.total_iterations,
+                             len(self.retried), self.poor)

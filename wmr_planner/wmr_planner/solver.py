@@ -19,7 +19,10 @@
   without them (``PlannerOptions.implied_rows``): at their looser ftol a third of the rows
   makes each QP cheaper for about the same iterations.
 - **Seeds** go round each chosen obstacle on its chosen side (:func:`side_seed`), fitted by
-  Gauss-Newton (:func:`fit_controls`).
+  Gauss-Newton (:func:`fit_controls`). From a start off that path (heading out of the lane,
+  backwards), the fit is open-loop and may point SLSQP at a poor local minimum; a closed-loop
+  seed (:func:`tracking_seed`: a tracking law rolled out from the start) returns to the path
+  first, and the cheaper of the two by (7) seeds the solve (issue 22).
 - **The SLSQP loop** (:func:`_slsqp`) is scipy's own, without ``minimize``'s wrappers (the
   same iterates; ``minimize`` itself on a scipy without the C step).
 """
@@ -40,7 +43,7 @@ try:  # the C SLSQP step that scipy.optimize.minimize drives (scipy >= 1.16; pri
 except ImportError:  # older scipy: minimize() itself (see _slsqp)
     _slsqp_step = None
 
-from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_common.unicycle import ActuatorLimits, step_exact_scalar, TimedTrajectory
 
 from .problem import PlannerOptions, PlanningProblem
 from .transcription import (Arcs, displacement_sensitivities, IndexArray, row_jacobian,
@@ -470,8 +473,15 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     """Build controls whose roll-out goes round each obstacle of ``sides`` on that side.
 
     The reference positions inside ``(1 + seed_inflation) rho_j`` are pushed laterally (with
-    respect to the reference heading) onto that circle on the chosen side; a few Gauss-Newton
-    steps then fit controls to the pushed path (cost (7) with the pushed path as target).
+    respect to the reference heading) onto that circle on the chosen side
+    (:func:`pushed_path`); a few Gauss-Newton steps then fit controls to the pushed path
+    (cost (7) with the pushed path as target).
+
+    A start off the pushed path (``options.tracking_seed``): the fit is open-loop from there
+    (with no obstacle to round it is the reference's own controls, which from a start heading
+    out of the lane drive straight away: issue 22's 5.7 m local minimum); the closed-loop
+    :func:`tracking_seed` of the same path is built too, and the cheaper of the two by (7)
+    returned. A start on the path keeps the fit alone (the shipped scenarios' seeds).
 
     A start inside an inflated obstacle (``problem.relieved``): the circle grows from the
     relaxed radius at the start (``PlanningProblem.rho_at``) to the inflated one, as (9)
@@ -479,10 +489,31 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     7.3-10.3 s: 4 of 4 solved, against 3 of 4 with the fixed circle and 2 of 4 when the
     pushed path also starts at the robot).
     """
-    ref = tr.ref_states
-    u = tr.ref_controls.copy()
+    target, controls = pushed_path(tr, sides, options)
     if not sides:
-        return u
+        u = tr.ref_controls.copy()
+    else:
+        # From the pushed path's own controls, not the reference's: 3 Gauss-Newton steps
+        # instead of 5-6 (measured on the shipped scenarios; same solves after).
+        u = fit_controls(tr, target, controls, controls.copy(), tol=_SEED_FIT_TOL)
+    if options.tracking_seed and off_path(tr.state0, target[0]):
+        tracked = tracking_seed(tr, target, controls)
+        if tr.objective(tracked) < tr.objective(u):
+            return tracked
+    return u
+
+
+def pushed_path(tr: ShootingTranscription, sides: Mapping[int, int],
+                options: PlannerOptions) -> tuple[FloatArray, FloatArray]:
+    """Push the reference round each obstacle of ``sides``: states (N + 1, 3), controls (N, 2).
+
+    Positions inside ``(1 + seed_inflation) rho_j`` go laterally onto that circle on the
+    chosen side; headings from the pushed positions, turn rates their differences (the
+    reference's speeds). No side: the reference itself.
+    """
+    ref = tr.ref_states
+    if not sides:
+        return ref, tr.ref_controls
     p = ref[:, :2].copy()
     tangent = np.column_stack([np.cos(ref[:, 2]), np.sin(ref[:, 2])])
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
@@ -512,9 +543,64 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     heading = ref[:, 2] + np.asarray(np.angle(np.exp(1j * (heading - ref[:, 2]))))
     target = np.column_stack([p, heading])
     controls = np.column_stack([tr.ref_controls[:, 0], np.diff(heading) / tr.dt])
-    # From the pushed path's own controls, not the reference's: 3 Gauss-Newton steps instead
-    # of 5-6 (measured on the shipped scenarios; same solves after).
-    return fit_controls(tr, target, controls, controls.copy(), tol=_SEED_FIT_TOL)
+    return target, controls
+
+
+# A start this far from the seed path's start [m, rad] is off it (tracking_seed is tried).
+_OFF_PATH_TOL = 1e-6
+# Gains of the tracking law of tracking_seed, at most _TRACKING_GAIN_DT / dt so that the
+# discrete loop stays damped on coarse grids: k_x [1/s], k_theta [1/s], k_y [1/m^2].
+_TRACKING_GAINS = (1.0, 2.0, 4.0)
+_TRACKING_GAIN_DT = 0.5
+
+
+def off_path(state0: FloatArray, start: FloatArray) -> bool:
+    """Whether ``state0`` is off the path's start ``start`` (position or heading)."""
+    return bool(math.hypot(state0[0] - start[0], state0[1] - start[1]) > _OFF_PATH_TOL
+                or abs(math.remainder(state0[2] - start[2], 2.0 * math.pi)) > _OFF_PATH_TOL)
+
+
+def tracking_seed(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
+                  gain: float = 1.0) -> FloatArray:
+    """Roll a tracking law out from the start: controls back onto a path, then along it.
+
+    The classical unicycle tracking law (Samson; Canudas de Wit, Siciliano and Bastin,
+    "Theory of Robot Control", 1996, ch. 8) on the error in the robot's frame ``e_x, e_y``
+    and the heading error ``e_theta`` (wrapped to [-pi, pi]) against the path's node k::
+
+        v = v_d cos(e_theta) + k_x e_x
+        omega = omega_d + k_y v_d e_y sin(e_theta) / e_theta + k_theta e_theta
+
+    held on each interval (clipped into U_c of (6)) and advanced by the exact arc of (8).
+    Unlike an open-loop fit it turns toward the path and reverses onto it where that is
+    shorter (``v_d cos(e_theta) < 0`` for a heading away from the path), so from a start off
+    the path its roll-out comes back and follows it: a seed near the good local minimum of
+    (7)-(10). ``gain`` scales every gain (another seed of the same kind). Deterministic:
+    plain floats in a fixed order.
+    """
+    lim = tr.problem.limits
+    dt = tr.dt
+    cap = _TRACKING_GAIN_DT / dt
+    k_x, k_theta, k_y = (min(gain * k, cap) for k in _TRACKING_GAINS)
+    x, y, theta = (float(value) for value in tr.state0)
+    path = np.asarray(states, dtype=float).tolist()
+    ctrl = np.asarray(controls, dtype=float).tolist()
+    out = []
+    for k in range(tr.N):
+        xd, yd, theta_d = path[k]
+        v_d, omega_d = ctrl[k]
+        dx, dy = xd - x, yd - y
+        c, s = math.cos(theta), math.sin(theta)
+        e_x, e_y = c * dx + s * dy, c * dy - s * dx
+        e_theta = math.remainder(theta_d - theta, 2.0 * math.pi)
+        sinc = math.sin(e_theta) / e_theta if e_theta != 0.0 else 1.0
+        v = v_d * math.cos(e_theta) + k_x * e_x
+        omega = omega_d + k_y * v_d * e_y * sinc + k_theta * e_theta
+        v = min(max(v, lim.v_min), lim.v_max)
+        omega = min(max(omega, lim.omega_min), lim.omega_max)
+        out.append((v, omega))
+        x, y, theta = step_exact_scalar(x, y, theta, v, omega, dt)
+    return np.array(out, dtype=float).reshape(-1, 2)
 
 
 def fit_controls(tr: ShootingTranscription, states: FloatArray, controls: FloatArray,
