@@ -19,7 +19,18 @@ wmr_interfaces/ObstacleArray, plus the ``obstacles`` parameter) and optionally t
   against the constraints (margin for one sampling period); when it fails, the filtered
   command is published again;
 - no odometry for ``odom_timeout`` (or non-finite): a zero command is published once and the
-  node passes nothing until odometry returns; before the first odometry sample nothing passes.
+  node passes nothing until odometry returns; before the first odometry sample nothing passes;
+- ``use_scan`` (issue 25 item 4): sub ``scan`` (sensor_msgs/LaserScan, sensor-data QoS), as
+  Nav2's collision monitor reads it: every return within ``scan_reach`` of the sensor is a
+  point obstacle (radius 0, plus the robot's radius and margin), reduced at every tick to the
+  nearest return per angular sector (``scan_sectors``; :mod:`wmr_safety.scan_barrier`, exact
+  and conservative). The scan is mapped into ``planning_frame`` with the sensor's pose at the
+  scan's stamp: ``tf_static`` (``base_link -> base_scan``) and the odometry (its ``frame_id ->
+  child_frame_id``, kept 10 s). NaN and infinite ranges are no returns (REP 117); a scan in a
+  frame with no transform, or stamped more than ``scan_timeout`` ago, is refused with a
+  throttled one-line reason. Before the first scan nothing passes; when the scan held is
+  older than ``scan_timeout`` the robot brakes (a zero command) and holds, passing nothing
+  until a fresh scan, and says so (as on stale odometry).
 
 Run: ``python -m wmr_safety.safety_filter_node --ros-args -r cmd_vel_in:=cmd_vel_nav
 -r cmd_vel_out:=cmd_vel``.
@@ -33,22 +44,25 @@ from typing import Any
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
 from wmr_common import conversions as conv
 from wmr_common.conversions import obstacles_from_flat, obstacles_from_message
-from wmr_common.frames import (FrameBuffer, FrameError, transform_obstacle_rows,
+from wmr_common.frames import (FrameBuffer, FrameError, Pose2D, transform_obstacle_rows,
                                transform_trajectory)
 from wmr_common.lane import LanePath
 from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
                                    ParameterError, ParameterSpec, print_help_if_asked,
                                    unknown_overrides)
+from wmr_common.scan import scan_points
 from wmr_common.unicycle import ActuatorLimits
 from wmr_interfaces.msg import ObstacleArray, Trajectory
 from wmr_safety.safety import SafetyConfig, SafetyFilter
@@ -95,6 +109,15 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
        allowed='a non-empty frame name'),
     _P('keepalive_period', 0.0, 're-send the held command with a fresh stamp at this period, '
        'for base watchdogs; 0 = off [s]', 0.0, 3600.0, read_only=True),
+    _P('use_scan', False, 'also keep clear of every return of scan (sensor_msgs/LaserScan), '
+       "as Nav2's collision monitor", read_only=True),
+    _P('scan_reach', 2.0, 'returns farther than this from the sensor are not used (with '
+       'use_scan) [m]', 0.0, 100.0, positive=True),
+    _P('scan_sectors', 16, 'angular sectors of the scan reduction: at most that many scan '
+       'rows, the nearest return of each [1]', 1, 360),
+    _P('scan_timeout', 0.5, 'a scan stamped longer ago than this is not used; when the held '
+       'scan is that old the robot brakes and holds (with use_scan) [s]', 0.0, 3600.0,
+       positive=True),
 )
 
 _SUMMARY = ('CBF safety filter for a velocity pipeline: cmd_vel_in -> cmd_vel_out, keeping the '
@@ -114,11 +137,30 @@ def safety_config(values: dict[str, Any]) -> SafetyConfig:
                               values['safety_margin'], values['robot_radius'], lane,
                               values['cbf_rate'], values['disturbance_bound_v'],
                               values['disturbance_bound_omega'], values['odom_error_xy'],
-                              values['odom_error_theta'], values['sampling_period'])
+                              values['odom_error_theta'], values['sampling_period'],
+                              scan_sectors=values['scan_sectors'])
         obstacles_from_flat(values['obstacles'])
+        if values['use_scan']:
+            need = scan_reach_needed(config, values['scan_timeout'])
+            if values['scan_reach'] < need:
+                raise ValueError(f"scan_reach {values['scan_reach']!r} m is shorter than the "
+                                 f'filter needs: {need:.3f} m (its reach for a point obstacle, '
+                                 'look_ahead, and the fastest speed times scan_timeout)')
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
     return config
+
+
+def scan_reach_needed(config: SafetyConfig, scan_timeout: float) -> float:
+    """Return the shortest ``scan_reach`` [m] for which every return that can bind is seen.
+
+    A return binds only within the filter's reach of the look-ahead point (beyond it no input
+    violates its row); the look-ahead point is ``look_ahead`` from the robot, and until the
+    held scan is ``scan_timeout`` old the robot moves at most ``max |v| * scan_timeout``.
+    """
+    lim = config.limits
+    return (SafetyFilter(config).point_reach + config.look_ahead
+            + max(abs(lim.v_min), abs(lim.v_max)) * scan_timeout)
 
 
 class SafetyFilterNode(Node):
@@ -142,6 +184,12 @@ class SafetyFilterNode(Node):
         self.keepalives = 0
         self.published = 0
         self.infeasible = 0
+        # The newest scan used: (points in planning_frame, sensor position, stamp [s]).
+        self._scan: tuple[Any, tuple[float, float], float] | None = None
+        self._scan_stale = False
+        self.scans = 0
+        self.scan_refusals = 0
+        self.scan_stops = 0
         self._make_filter(self._params.validated)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -160,17 +208,23 @@ class SafetyFilterNode(Node):
         if self._params['use_lane']:
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
+        self._use_scan = bool(self._params['use_scan'])
+        if self._use_scan:
+            self.create_subscription(LaserScan, 'scan', self._on_scan, qos_profile_sensor_data)
         self.create_timer(0.1, self._on_watchdog)
         if self._params['keepalive_period'] > 0.0:
             self.create_timer(self._params['keepalive_period'], self._on_keepalive)
         self.get_logger().info(f'ready: {self.filter.obstacle_count} obstacle(s) from the '
-                               f"parameters, lane {'on' if self._params['use_lane'] else 'off'}")
+                               f"parameters, lane {'on' if self._params['use_lane'] else 'off'}, "
+                               f"scan {'on' if self._use_scan else 'off'}")
 
     def _make_filter(self, config: SafetyConfig) -> None:
         self.filter = SafetyFilter(config)
         self._update_obstacles()
         if self._lane is not None:
             self.filter.set_lane(self._lane, self._kappa)
+        if self._scan is not None:
+            self.filter.set_scan(self._scan[0], self._scan[1], self._scan[2])
 
     def _apply(self, values: dict[str, Any], changed: list[str], config: SafetyConfig) -> None:
         self._make_filter(config)
@@ -225,6 +279,11 @@ class SafetyFilterNode(Node):
             self.get_logger().warning('no fresh odometry: command not passed',
                                       throttle_duration_sec=2.0)
             return
+        if self._use_scan and not self._scan_fresh():
+            self._brake_for_scan()
+            self.get_logger().warning('no fresh scan: command not passed',
+                                      throttle_duration_sec=2.0)
+            return
         self._input_time = self._now() if stamp is None else stamp
         timeout = self._params['cmd_vel_timeout']
         if timeout > 0.0 and self._input_age() > timeout:
@@ -250,6 +309,11 @@ class SafetyFilterNode(Node):
         self._pose = (x, y, theta)
         self._last_odom = self._now()
         self._stopped = False
+        if self._use_scan:
+            self._odometry_transform(msg, x, y, theta)
+            if not self._scan_fresh():
+                self._brake_for_scan()
+                return
         if self._held is not None:
             self.filter.build(x, y, theta)
             if self.filter.slack(*self._held) < 0.0:
@@ -267,10 +331,74 @@ class SafetyFilterNode(Node):
                 and self._now() - self._last_odom > self._params['odom_timeout']):
             self._stop('stale odometry')
             return
+        if self._use_scan and not self._scan_fresh():
+            self._brake_for_scan()
+            return
         timeout = self._params['cmd_vel_timeout']
         if (timeout > 0.0 and self._held is not None and not self._stopped
                 and self._input_age() > timeout):
             self._expire()
+
+    # -- the scan (use_scan) -------------------------------------------------------------
+
+    def _scan_fresh(self) -> bool:
+        """Tell whether the scan held is at most ``scan_timeout`` old (node clock, stamp)."""
+        return (self._scan is not None
+                and self._now() - self._scan[2] <= self._params['scan_timeout'])
+
+    def _brake_for_scan(self) -> None:
+        """Brake and hold: a zero command once, then nothing passes until a fresh scan."""
+        if self._held is not None:
+            self._publish((0.0, 0.0))
+            self.scan_stops += 1
+            if self._scan is None:
+                why = 'no scan yet'
+            else:
+                why = (f'the newest scan is {self._now() - self._scan[2]:.3f} s old (scan_timeout '
+                       f"{self._params['scan_timeout']} s)")
+            self.get_logger().error(f'{why}: robot stopped, held until a fresh scan')
+        self._held = None
+        self._scan_stale = True
+
+    def _odometry_transform(self, msg: Odometry, x: float, y: float, theta: float) -> None:
+        """Store the odometry as the transform ``frame_id -> child_frame_id`` at its stamp."""
+        try:
+            self.frames.set_transform(msg.header.frame_id or str(self._params['planning_frame']),
+                                      msg.child_frame_id or 'base_link', Pose2D(x, y, theta),
+                                      conv.seconds_from_time(msg.header.stamp))
+        except FrameError as exc:
+            self.get_logger().warning(f'odometry not used for the scan: {exc}',
+                                      throttle_duration_sec=5.0)
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        stamp = conv.seconds_from_time(msg.header.stamp)
+        timeout = self._params['scan_timeout']
+        age = self._now() - stamp
+        why = ''
+        if age > timeout:
+            why = f'stamped {age:.3f} s ago (scan_timeout {timeout} s): not used'
+        elif not msg.header.frame_id:
+            why = 'has no frame_id: the sensor pose is unknown'
+        else:
+            try:
+                sensor = self.frames.lookup(str(self._params['planning_frame']),
+                                            msg.header.frame_id, stamp)
+            except FrameError as exc:
+                why = (f"in frame {msg.header.frame_id!r}, no transform to the planning frame "
+                       f"{self._params['planning_frame']!r}: {exc}")
+        if why:
+            self.scan_refusals += 1
+            self.get_logger().warning(f'scan refused: {why}', throttle_duration_sec=2.0)
+            return
+        points, _ = scan_points(np.asarray(msg.ranges, dtype=float), msg.angle_min,
+                                msg.angle_increment, msg.range_min, msg.range_max,
+                                self._params['scan_reach'])
+        self._scan = (sensor.apply(points), (sensor.x, sensor.y), stamp)
+        self.filter.set_scan(*self._scan)
+        self.scans += 1
+        if self._scan_stale:
+            self._scan_stale = False
+            self.get_logger().info('fresh scan: commands pass again')
 
     def _on_keepalive(self) -> None:
         """Re-send the held command with a fresh stamp (not a new filtering decision)."""
