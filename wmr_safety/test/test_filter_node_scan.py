@@ -206,6 +206,10 @@ def test_a_scan_in_a_frame_with_no_transform_is_refused_then_placed_by_tf(rig):
     assert level == 'warning' and '\n' not in text and "'laser_mount'" in text
     node._on_scan(_scan(clock[0], _ahead(1.0), frame=''))
     assert node.scan_refusals == 2 and 'no frame_id' in log.lines[-1][1]
+    short = _scan(clock[0], _ahead(0.4))
+    short.range_max = 0.5                       # a sensor that cannot see what binds
+    node._on_scan(short)
+    assert node.scan_refusals == 3 and 'range_max 0.5 m is shorter' in log.lines[-1][1]
     node._on_tf_static(_static('base_link', 'laser_mount', 0.1, 0.0, 0.5 * math.pi))
     node._on_scan(_scan(clock[0], _ahead(1.0), frame='laser_mount'))
     assert node.filter.scan_count == 1

@@ -27,8 +27,9 @@ wmr_interfaces/ObstacleArray, plus the ``obstacles`` parameter) and optionally t
   and conservative). The scan is mapped into ``planning_frame`` with the sensor's pose at the
   scan's stamp: ``tf_static`` (``base_link -> base_scan``) and the odometry (its ``frame_id ->
   child_frame_id``, kept 10 s). NaN and infinite ranges are no returns (REP 117); a scan in a
-  frame with no transform, or stamped more than ``scan_timeout`` ago, is refused with a
-  throttled one-line reason. Before the first scan nothing passes; when the scan held is
+  frame with no transform, stamped more than ``scan_timeout`` ago, or with a ``range_max``
+  shorter than the filter needs (:func:`scan_reach_needed`), is refused with a throttled
+  one-line reason. Before the first scan nothing passes; when the scan held is
   older than ``scan_timeout`` the robot brakes (a zero command) and holds, passing nothing
   until a fresh scan, and says so (as on stale odometry).
 
@@ -209,6 +210,7 @@ class SafetyFilterNode(Node):
             self.create_subscription(Trajectory, 'wmr/trajectory', self._on_trajectory,
                                      latched)
         self._use_scan = bool(self._params['use_scan'])
+        self._scan_needed = scan_reach_needed(self.filter.config, self._params['scan_timeout'])
         if self._use_scan:
             self.create_subscription(LaserScan, 'scan', self._on_scan, qos_profile_sensor_data)
         self.create_timer(0.1, self._on_watchdog)
@@ -228,6 +230,7 @@ class SafetyFilterNode(Node):
 
     def _apply(self, values: dict[str, Any], changed: list[str], config: SafetyConfig) -> None:
         self._make_filter(config)
+        self._scan_needed = scan_reach_needed(config, values['scan_timeout'])
 
     def _update_obstacles(self) -> None:
         rows = {tuple(float(v) for v in row)
@@ -379,6 +382,9 @@ class SafetyFilterNode(Node):
             why = f'stamped {age:.3f} s ago (scan_timeout {timeout} s): not used'
         elif not msg.header.frame_id:
             why = 'has no frame_id: the sensor pose is unknown'
+        elif not msg.range_max >= self._scan_needed:
+            why = (f'range_max {msg.range_max} m is shorter than the filter needs '
+                   f'({self._scan_needed:.3f} m): returns that bind could be missed')
         else:
             try:
                 sensor = self.frames.lookup(str(self._params['planning_frame']),
