@@ -108,8 +108,9 @@ class ScanBarrier:
         self._reach_sq = barrier.reach * barrier.reach
         self._offset = barrier.inflated + barrier.e_h
         # sqrt(2) S / k_alpha of the full and the slow box [m]: |n_j - n_k| = sqrt(2 (1 - cos)).
-        self._spread = math.sqrt(2.0) * barrier.spread / barrier.cbf_rate
-        self._spread_slow = math.sqrt(2.0) * barrier.spread_slow / barrier.cbf_rate
+        self._spreads = (math.sqrt(2.0) / barrier.cbf_rate
+                         * np.array([barrier.spread, barrier.spread_slow])[:, None, None])
+        self._margins = np.array([barrier.margin, barrier.margin_slow])[:, None]
         self._names = [f'scan {k}' for k in range(barrier.sectors)]
         self.time: float | None = None
         self.clear()
@@ -242,23 +243,29 @@ class ScanBarrier:
         np.subtract(1.0, dn, out=dn)
         np.abs(dn, out=dn)
         np.sqrt(dn, out=dn)
-        # tau / k = max_j (|n_j - n_k| S / k - (max(d_j, off) - max(d_k, off))), clamped at 0.
-        far = np.maximum(sd, offset)
-        near = np.maximum(nd, offset)
-        tau = np.maximum((dn * self._spread - far).max(axis=1) + near, 0.0) * k + bar.margin
-        tau_slow = (np.maximum((dn * self._spread_slow - far).max(axis=1) + near, 0.0) * k
-                    + bar.margin_slow)
-        positive = nd > 0.0
-        safe = np.where(positive, nd, 1.0)
-        # n = (q - c) / |q - c| (the robot's heading when q is on the point).
-        nx = np.where(positive, -ndx / safe, co)
-        ny = np.where(positive, -ndy / safe, si)
+        # tau / k = max_j (|n_j - n_k| S / k - (max(d_j, off) - max(d_k, off))), clamped at 0,
+        # for the full and the slow box at once (S / k: self._spreads).
+        need = dn[None, :, :] * self._spreads
+        need -= np.maximum(sd, offset)
+        tau = need.max(axis=2)
+        tau += np.maximum(nd, offset)
+        np.maximum(tau, 0.0, out=tau)
+        tau *= k
+        tau += self._margins
+        if nd.min() > 0.0:
+            nx, ny = -ndx / nd, -ndy / nd
+        else:
+            # n = (q - c) / |q - c| (the robot's heading when q is on the point).
+            positive = nd > 0.0
+            safe = np.where(positive, nd, 1.0)
+            nx = np.where(positive, -ndx / safe, co)
+            ny = np.where(positive, -ndy / safe, si)
         a_v = nx * co + ny * si
         a_w = bar.look_ahead * (ny * co - nx * si)
         base = k * (offset - nd) + np.abs(a_v) * bar.dbar_v + np.abs(a_w) * bar.dbar_w
-        # tau and tau_slow hold the margins m too.
-        b = base + tau
-        b_slow = base + tau_slow
+        # tau holds the margins m too.
+        b = base + tau[0]
+        b_slow = base + tau[1]
         # Left out: rows every input of both boxes satisfies (min of a^T u over a box).
         v_lo, v_hi, w_lo, w_hi = bar.box
         sv_lo, sv_hi = bar.slow_box[:2]

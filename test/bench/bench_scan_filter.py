@@ -1,0 +1,123 @@
+"""Benchmark: the safety filter on a LaserScan's returns (issue 25 item 4).
+
+Run: ``.venv/bin/python test/bench/bench_scan_filter.py [--repeat 15] [--sectors 16]``.
+
+The scene of ``wmr_bringup.safety_bench.filter_timings`` (robot at the origin, heading 0, the
+lane along x, 5 circles at 0.05-0.1 m from the kept set's edge) and the same filter settings
+(the benchmark's declared bounds). Measured in this process, medians of ``--repeat`` repeats:
+
+1. today's check: the lane and the 5 circles as announced obstacles: the held-command check
+   (constraint build plus ``slack`` of a held command) per tick, and one QP per event (the
+   median over 5 nominal commands that violate constraints);
+2. the same lane, the circles seen instead by a 360-beam scan (``wmr_sim.lidar.cast``, the
+   robot inside a round room of radius 3 m so that every beam returns): the returns as point
+   obstacles, reduced at every build to the nearest per sector (``--sectors``): the held
+   check and the QP per event (build with the reduction plus solve), and the per-scan cost of
+   the returns (``wmr_common.scan.scan_points``, the transform, ``set_scan``).
+
+Times are CPU time of this process (``time.process_time``), so that the other work on a
+shared machine does not count; the load average is printed with them.
+
+Targets (issue 25): per event (reduction plus the filter) at most 50 us; held check at most
+twice today's. Last line: ``scan filter: returns N, rows R, held check C us (today T us, x
+F), event E us (today Q us), per scan S us``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import time
+import timeit
+from typing import Any
+
+import numpy as np
+
+from wmr_bringup.closed_loop import line_reference
+from wmr_bringup.safety_bench import controller_config, ROBOT_RADIUS
+from wmr_common.frames import Pose2D
+from wmr_common.lane import LanePath
+from wmr_common.scan import scan_points
+from wmr_safety.safety import SafetyConfig, SafetyFilter
+from wmr_sim.lidar import cast, LidarConfig
+
+NOMINALS = ((1.0, 0.0), (1.0, 1.5), (0.3, -1.0), (0.8, 0.5), (0.6, -1.5))
+
+
+def circles() -> list[tuple[float, float, float]]:
+    """The 5 circles of ``filter_timings`` (q at (0.05, 0))."""
+    out = []
+    for angle, gap, radius in ((0.5, 0.05, 0.2), (-0.7, 0.08, 0.2), (1.9, 0.1, 0.25),
+                               (-2.0, 0.06, 0.2), (3.1, 0.09, 0.3)):
+        d = radius + ROBOT_RADIUS + 0.02 + 0.05 + gap
+        out.append((0.05 + d * math.cos(angle), d * math.sin(angle), radius))
+    return out
+
+
+def _median_us(func: Any, number: int, repeat: int) -> float:
+    # CPU time of this process (time.process_time): on a shared, loaded machine wall time
+    # counts the other processes' turns too.
+    timer = timeit.Timer(func, timer=time.process_time)
+    return statistics.median(timer.repeat(repeat=repeat, number=number)) / number * 1e6
+
+
+def measure(filt: SafetyFilter, repeat: int) -> tuple[float, float, float]:
+    """Return (held check, event, worst event) [us] at the robot's pose."""
+    check = _median_us(lambda: (filt.build(0.0, 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)), 2000,
+                       repeat)
+    events = [_median_us(lambda nom=nom: (filt.build(0.0, 0.0, 0.0, 0.1), filt.solve(*nom)),
+                         300, repeat) for nom in NOMINALS]
+    return check, statistics.median(events), max(events)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--repeat', type=int, default=15)
+    parser.add_argument('--sectors', type=int, default=16)
+    args = parser.parse_args(argv)
+    base = controller_config({}).safety or SafetyConfig()
+    config = SafetyConfig(**{**{f: getattr(base, f) for f in base.__dataclass_fields__},
+                             'scan_sectors': args.sectors})
+    lane = LanePath(line_reference(0.5, 20.0))
+    print(f'load average {" ".join(f"{x:.1f}" for x in os.getloadavg())} (2 cores)')
+
+    today = SafetyFilter(config)
+    today.set_obstacles(circles())
+    today.set_lane(lane)
+    t_check, t_event, t_worst = measure(today, args.repeat)
+    print(f'today (lane + 5 obstacles, {len(today.constraints)} rows): held check '
+          f'{t_check:.1f} us, event {t_event:.1f} us (worst nominal {t_worst:.1f} us)')
+
+    lidar = LidarConfig(beams=360, range_max=8.0)
+    world = np.array(circles() + [(0.0, 0.0, 3.0)])
+    ranges = cast((0.0, 0.0, 0.0), world, lidar)
+    sensor = Pose2D(0.0, 0.0, 0.0)
+
+    def per_scan() -> None:
+        points, _ = scan_points(ranges, lidar.angle_min, lidar.angle_increment,
+                                lidar.range_min, lidar.range_max, 2.0)
+        scan.set_scan(sensor.apply(points), (sensor.x, sensor.y))
+
+    scan = SafetyFilter(config)
+    scan.set_lane(lane)
+    per_scan()
+    returns = int(np.isfinite(ranges).sum())
+    s_scan = _median_us(per_scan, 500, args.repeat)
+    s_check, s_event, s_worst = measure(scan, args.repeat)
+    scan.build(0.0, 0.0, 0.0, 0.1)
+    rows = len(scan.constraints)
+    print(f'scan ({returns} returns, {scan.scan_count} within scan_reach 2 m, {args.sectors} '
+          f'sectors, lane; {rows} rows): held check {s_check:.1f} us, event {s_event:.1f} us '
+          f'(worst nominal {s_worst:.1f} us), per scan {s_scan:.1f} us')
+    print(f'targets: event <= 50 us: {"yes" if s_event <= 50.0 else "NO"} (worst nominal '
+          f'{"yes" if s_worst <= 50.0 else "NO"}); held check <= 2 x today: '
+          f'{"yes" if s_check <= 2.0 * t_check else "NO"}')
+    print(f'scan filter: returns {returns}, rows {rows}, held check {s_check:.1f} us (today '
+          f'{t_check:.1f} us, x {s_check / t_check:.2f}), event {s_event:.1f} us (today '
+          f'{t_event:.1f} us), per scan {s_scan:.1f} us')
+
+
+if __name__ == '__main__':
+    main()
