@@ -11,9 +11,17 @@ bags alone, read with rosbags (``system_support.read_bag``), not the project's b
   every robot's samples carry the same stamps (one clock, no robot ahead).
 - ``--robots 3`` copies of a short one-robot scenario, ``--single-process``: every robot
   tracks its own copy to the end on the one clock.
-- meeting_robots.yaml in lockstep: both robots arrive at their plans' ends, never closer than
-  the two discs, and pass each other on the same sides as at real time (robot2 swerves to
-  +x and crosses robot1's line ahead of it: a real-time run, checked by hand, passed so too).
+- meeting_robots.yaml in lockstep with replanning on (the planners in the handshake, issue 23
+  item 2: run_scenario no longer turns replan_on_change off): both robots arrive at their
+  plans' ends, never closer than the two discs, pass each other on the same sides as at real
+  time (robot2 swerves to +x and crosses robot1's line ahead of it: a real-time run, checked
+  by hand, passed so too), and each robot's events are within 5 % of the ROS-free loop of the
+  same scenario (``wmr_bringup.replan_loop``: the same cores in sim time, no DDS; 11 and 43).
+  A real-time run is no oracle of the event count on a loaded machine: by hand, 2026-12-24 at
+  load average 14, robot2 had 45 events (lockstep 43, 4.4 % off) but robot1 18 (lockstep 11):
+  its physics ran 0.2-0.34 s late three times (the run's own problems), and the tracking
+  errors that made gave 17 trigger events where lockstep (and the loop) has only the
+  max_interval guard's.
 
 Lockstep, not real time: the outcome does not depend on how the machine is loaded.
 """
@@ -23,6 +31,7 @@ import pathlib
 import sys
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
@@ -107,6 +116,17 @@ def test_crossing_lanes_in_lockstep_repeats_message_for_message(tmp_path):
 
 def test_meeting_robots_in_lockstep_arrive_and_pass_as_at_real_time(tmp_path):
     bag = _run(tmp_path, 'meeting_robots.yaml', 'meeting', '--seed', '3')
+    for ns in ROBOTS:         # replanning was on, in the handshake
+        params = yaml.safe_load((tmp_path / 'meeting' / 'params' /
+                                 f'{ns.strip("/")}_planner_node.yaml').read_text())
+        values = params['/**']['ros__parameters']
+        assert values['lockstep'] is True and values.get('replan_on_change', True) is True
+    from wmr_bringup.replan_loop import run_replanning, scenario_robots
+    robots, world = scenario_robots(SCENARIOS / 'meeting_robots.yaml')
+    loop = {f'/{o.name}': len(o.events) for o in run_replanning(robots, world)}
+    for ns in ROBOTS:
+        events = len(bag[f'{ns}/wmr/events'])
+        assert abs(events - loop[ns]) <= 0.05 * loop[ns] + 0.5, (ns, events, loop)
     truths = {ns: _truth(bag, ns) for ns in ROBOTS}
     for ns in ROBOTS:
         _, traj = bag[f'{ns}/wmr/trajectory'][-1]

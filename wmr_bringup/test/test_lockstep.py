@@ -7,7 +7,10 @@ ground truth agree wherever both runs have a sample of the same stamp; seed 8 gi
 odometry; and the figures agree with the ROS-free sweep of the same scenario (same cores, no
 ROS), events within 5 %. The recorder is not part of the handshake, yet its bag is lossless:
 every odometry and ground-truth tick (consecutive stamps), and every command, event and critic
-update of the controller's own bag.
+update of the controller's own bag. Replanning stays on (issue 23 item 2): the planner is in
+the handshake (``lockstep: true``, the sims wait for its reports, ``lockstep_planner``), and
+the plans of the two runs with seed 7 are identical too, wall-time fields (``solve_time``)
+aside.
 """
 
 import json
@@ -94,6 +97,34 @@ def _payloads(bag_dir, topic):
                 if channel.topic == topic:
                     found.append((message.publish_time, message.data))
     return [data for _, data in sorted(found)]
+
+
+def test_replanning_stays_on_with_the_planner_in_the_handshake(runs):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+
+    _, out = runs
+    params = out['a'] / 'params'
+    planner = yaml.safe_load((params / 'fig1_planner_node.yaml').read_text())
+    sim = yaml.safe_load((params / 'fig1_sim_node.yaml').read_text())
+    values = planner['/**']['ros__parameters']
+    assert values['lockstep'] is True and values.get('replan_on_change', True) is True
+    assert sim['/**']['ros__parameters']['lockstep_planner'] is True
+
+    def plans(name):
+        rows = []
+        with AnyReader([out[name] / 'bag'],
+                       default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            for connection, _, raw in reader.messages():
+                if connection.topic == '/wmr/trajectory':
+                    msg = reader.deserialize(raw, connection.msgtype)
+                    rows.append((msg.header.stamp.sec, msg.header.stamp.nanosec,
+                                 msg.reference_time, list(msg.x), list(msg.y), list(msg.v),
+                                 list(msg.omega), msg.cost, msg.iterations))
+        return rows
+
+    first = plans('a')
+    assert first and first == plans('b')
 
 
 def test_the_recorders_bag_has_every_message(runs):
