@@ -42,10 +42,14 @@ class _Listener:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.got = {t: [] for t in topics}
+        self.published = {t: [] for t in topics}    # DDS source stamps [ns, system clock]
         for topic in topics:
-            self.node.create_subscription(
-                String, topic, lambda m, t=topic: self.got[t].append((time.monotonic(), m.data)),
-                50)
+            self.node.create_subscription(String, topic,
+                                          lambda m, info, t=topic: self._on(t, m, info), 50)
+
+    def _on(self, topic, msg, info):
+        self.got[topic].append((time.monotonic(), msg.data))
+        self.published[topic].append(info['source_timestamp'])
 
     def spin(self, seconds, until=lambda: False):
         end = time.monotonic() + seconds
@@ -86,11 +90,13 @@ def test_start_paused_waits_for_the_resume_service(rclpy_context, tmp_path):
     bag = _bag(tmp_path / 'bag')
     listener = _Listener(rclpy_context, ['/odom'])
     client = listener.node.create_client(Trigger, '/wmr_bag_player/resume')
-    proc = _play(bag, '--topics', '/odom', '-p')
+    # The resume service comes up once the player's publisher has matched this listener.
+    proc = _play(bag, '--topics', '/odom', '-p', '--wait-for-subscribers', '20')
     try:
         assert client.wait_for_service(timeout_sec=30.0), proc.stderr
-        listener.spin(1.5)                        # matched, paused: nothing may arrive
-        assert listener.got['/odom'] == []
+        # Paused: nothing is published before the resume. Judged on the publication stamps
+        # (the player's clock, this machine's), not on what arrives in a waiting time.
+        resumed_ns = time.time_ns()
         future = client.call_async(Trigger.Request())
         listener.spin(10.0, until=future.done)
         assert future.done() and future.result().success
@@ -102,7 +108,8 @@ def test_start_paused_waits_for_the_resume_service(rclpy_context, tmp_path):
         listener.close()
     assert proc.returncode == 0, err
     assert 'paused' in err and '/wmr_bag_player/resume' in err
-    assert len(listener.got['/odom']) == 10
+    assert [d for _, d in listener.got['/odom']] == [f'/odom {k}' for k in range(10)]
+    assert min(listener.published['/odom']) > resumed_ns, 'published before the resume'
 
 
 def test_bad_play_input_is_exit_2_with_one_line(tmp_path):

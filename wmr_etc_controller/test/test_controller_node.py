@@ -288,18 +288,37 @@ def test_node_follows_a_path_reference(rclpy_context, tmp_path):
     assert not (tmp_path / 'bag').exists()
 
 
-@pytest.mark.parametrize('args,pattern', [
+# Each bad value and the text its one line must give: as ``-p name:=value`` and in-process.
+BAD_PARAMETERS = [
     # Theorem 1's gain condition holds for the law (28)-(29) only (issue 26 item 4).
-    (['-p', 'alpha1:=1.0', '-p', 'learning_law:=paper'], r'alpha1 must lie in \(0, 1\)'),
-    (['-p', 'alpha1:=0.0'], 'alpha1 must be a positive finite rate'),
-    (['-p', 'alpha2:=0.7'], r"'alpha2' = 0.7: out of range; allowed: in \[0, 0.5\]"),
-    (['-p', 'alpha:=true'], r"'alpha' = True: wrong type"),
-    (['-p', 'alpha:=0.9'], r'alpha\^2 must exceed'),
-    (['-p', 'trigger_form:=relative'], 'trigger_form'),
-    (['-p', 'reference_source:=topic'], 'reference_source'),
-])
-def test_invalid_parameters_stop_the_node_with_one_clear_error(ros_domain, args, pattern):
-    """One FATAL line naming the parameter and what is allowed; exit code 2."""
+    ({'alpha1': 1.0, 'learning_law': 'paper'}, r'alpha1 must lie in \(0, 1\)'),
+    ({'alpha1': 0.0}, 'alpha1 must be a positive finite rate'),
+    ({'alpha2': 0.7}, r"'alpha2' = 0.7: out of range; allowed: in \[0, 0.5\]"),
+    ({'alpha': True}, r"'alpha' = True: wrong type"),
+    ({'alpha': 0.9}, r'alpha\^2 must exceed'),
+    ({'trigger_form': 'relative'}, 'trigger_form'),
+    ({'reference_source': 'topic'}, 'reference_source'),
+]
+
+
+@pytest.mark.parametrize('values,pattern', BAD_PARAMETERS)
+def test_invalid_parameters_are_refused_with_the_reason(rclpy_context, values, pattern):
+    """The node refuses each bad value with a ParameterError naming it (what main() prints)."""
+    from wmr_common.parameters import ParameterError
+
+    with pytest.raises(ParameterError, match=pattern):
+        ControllerNode(context=rclpy_context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in values.items()])
+
+
+@pytest.mark.parametrize('values,pattern', [BAD_PARAMETERS[0], BAD_PARAMETERS[3]])
+def test_invalid_parameters_stop_the_node_with_one_clear_error(ros_domain, values, pattern):
+    """One FATAL line naming the parameter and what is allowed; exit code 2.
+
+    As a process for a check of the configuration (alpha1) and one of the parameter table
+    (a wrong type from the command line); every bad value is refused in-process above.
+    """
+    args = [a for k, v in values.items() for a in ('-p', f'{k}:={str(v).lower()}')]
     proc = subprocess.run([sys.executable, '-m', 'wmr_etc_controller.controller_node',
                            '--ros-args', *args], capture_output=True, text=True, timeout=60,
                           cwd=pathlib.Path(__file__).parent)

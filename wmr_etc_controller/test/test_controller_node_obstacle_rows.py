@@ -2,6 +2,8 @@
 
 import math
 
+from rclpy.parameter import Parameter
+
 from wmr_etc_controller.controller_node import ControllerNode
 from wmr_interfaces.msg import CircleObstacle, ObstacleArray, Trajectory
 
@@ -25,7 +27,9 @@ def _rows():
 
 
 def test_bad_rows_are_refused_and_the_rest_is_used(rclpy_context):
-    node = ControllerNode(context=rclpy_context)
+    # No bag: the default one goes under ROS_HOME, outside the test's directory.
+    node = ControllerNode(context=rclpy_context,
+                          parameter_overrides=[Parameter('record_bag', value=False)])
     log = _Log()
     node.get_logger = lambda: log
     try:
