@@ -14,7 +14,8 @@ world: with the obstacles *perceived* (the planner starts knowing nothing) and w
 obstacle *announced* at t = 0 (the upper bound).
 
 Reported for each: collisions (ground truth, target 0), arrivals (within 0.1 m of the plan's
-end, at most 5 s after the schedule; target >= 98%), the median lateness of the arrivals, the
+end, at most 5 s after the schedule, that plan ending within 0.1 m of the goal; target >=
+98%), the median lateness of the arrivals, the
 median update reduction, lane exits, stalls, replans; for the perceived runs, the time from
 an obstacle's first return to the publication of a plan that avoids it (the obstacles the plan
 in force ran into). Worlds where no escape existed (``unavoidable``, defined in
@@ -35,7 +36,7 @@ import multiprocessing
 import sys
 import time
 
-from wmr_bringup.unknown_world import aggregate, MODES, run_case
+from wmr_bringup.unknown_world import aggregate, MODES, reached, run_case
 from wmr_planner.planning import limit_blas_threads
 
 _BLAS = None
@@ -53,8 +54,10 @@ def _print_mode(mode, agg):
           f"max {agg['lateness_max']:.2f} s, update reduction median "
           f"{100 * agg['update_reduction_median']:.1f}%, lane exits {agg['lane_exits']}, min "
           f"clearance {agg['min_clearance']:.3f} m, replans {agg['replans']}, stalls "
-          f"{agg['stalls']}, recoveries {agg['recoveries']}, plan end > 0.1 m off the "
-          f"reference's end {agg['goal_displaced']}; longest modelled solve "
+          f"{agg['stalls']}, recoveries {agg['recoveries']}; the loop's arrivals "
+          f"{agg['loop_arrivals']}, of which at a plan end > 0.1 m off the goal "
+          f"{agg['loop_arrivals'] - agg['on_time']} (plans ending off it "
+          f"{agg['goal_displaced']}); longest modelled solve "
           f"{agg['solve_max']:.3f} s; wall per run median {agg['wall_median']:.1f} s, max "
           f"{agg['wall_max']:.0f} s")
     if mode == 'perceived':
@@ -80,13 +83,14 @@ def report(rows, elapsed):
         _print_mode(mode, aggs[mode])
     for r in rows:
         f = r['perceived']
-        if not r['unavoidable'] and (f['collisions'] or not f['on_time']):
+        if not r['unavoidable'] and (f['collisions'] or not reached(f)):
             print(f"  seed {r['seed']} ({r['kind']}, {r['obstacles']} obstacles, "
                   f"{r['crossing']} crossing): perceived: collisions {f['collisions']}, "
                   f"arrived {f['arrived']}, lateness {f['lateness']:.2f} s, final distance "
-                  f"{f['final_distance']:.3f} m, stalls {f['stalls']}, replans {f['replans']}, "
-                  f"recoveries {f['recoveries']}; announced: on time "
-                  f"{r['announced']['on_time']}"
+                  f"{f['final_distance']:.3f} m, plan end {f['goal_offset']:.2f} m from the "
+                  f"goal, stalls {f['stalls']}, replans {f['replans']}, "
+                  f"recoveries {f['recoveries']}; announced: arrived "
+                  f"{reached(r['announced'])}"
                   + (f"; {f['failures'][0][:100]}" if f['failures'] else ''))
     per = aggs['perceived']
     targets = {'0 collisions': per['collisions'] == 0,
@@ -105,6 +109,8 @@ def main(argv=None):
     parser.add_argument('--out', help='write every run and the aggregates as JSON')
     parser.add_argument('--progress', help='append each world\'s row to this file (JSON lines) '
                         'as it finishes')
+    parser.add_argument('--report', metavar='ROWS',
+                        help='only report the rows of an earlier run (a --progress file)')
     args = parser.parse_args(argv)
     if args.runs < 1:
         parser.error(f'--runs must be >= 1, got {args.runs}')
@@ -114,6 +120,13 @@ def main(argv=None):
     seeds = list(range(args.seed, args.seed + args.runs))
     start = time.perf_counter()
     rows = []
+    if args.report:
+        with open(args.report, encoding='utf-8') as stream:
+            rows = [json.loads(line) for line in stream if line.strip()]
+        for row in rows:
+            for mode in MODES:
+                row[mode]['lateness'] = float(row[mode]['lateness'])
+        seeds = []
     with contextlib.ExitStack() as stack:
         pool = stack.enter_context(multiprocessing.Pool(args.workers, _init_worker)) \
             if args.workers > 1 else None

@@ -27,8 +27,11 @@ safety filter, the simulator core. Two ways to know the obstacles, on the same w
 - ``'announced'``: every obstacle, with its velocity, is known to the planner (and so the
   filter) at t = 0: the upper bound.
 
-**Arrival** (the loop's): the true position within 0.1 m of the end of the plan in force,
-at most 5 s after its schedule (the reference's end time; replans keep it). **Unavoidable**
+**Arrival** (:func:`reached`): the loop's arrival (the true position within 0.1 m of the
+end of the plan in force, at most 5 s after its schedule, the reference's end time: replans
+keep it) *and* that plan ending within 0.1 m of the reference's end (the goal): a replan
+late on the reference may end short of it, and the loop's arrival alone would then count a
+robot stopped metres before the goal. **Unavoidable**
 (:func:`unavoidable`), decided from the world alone before the run, and counted apart: (a)
 the robot's disc overlaps an obstacle at t = 0; (b) a moving obstacle is within the distance
 it covers in ``2 (R + r) / v_max`` of touching the start disc while closing on it (the
@@ -306,6 +309,8 @@ def run_case(seed: int) -> dict[str, Any]:
         end = world.reference().sample(np.array([world.duration]))[0][0, :2]
         plan_end = out.plan.states[-1, :2] if out.plan is not None else np.full(2, np.nan)
         figures['goal_offset'] = float(np.hypot(*(plan_end - end)))
+        figures['goal_distance'] = float(np.hypot(*(out.truth[-1, :2] - end))) \
+            if out.truth.size else math.nan
         figures['wall'] = wall
         figures['failures'] = [r.message for r in out.replans if r.outcome == 'failed'][:2]
         figures['solve_max'] = max((r.cost for r in out.replans if r.outcome == 'accepted'),
@@ -320,19 +325,25 @@ def run_case(seed: int) -> dict[str, Any]:
     return row
 
 
+def reached(figures: dict[str, Any]) -> bool:
+    """Whether a run arrived at the goal in time (module docstring), from its figures."""
+    return bool(figures['on_time'] and figures['goal_offset'] <= ARRIVAL_TOLERANCE)
+
+
 def aggregate(rows: Sequence[dict[str, Any]], mode: str) -> dict[str, Any]:
     """Totals over the worlds of one mode; the unavoidable ones apart (module docstring)."""
     scored = [r for r in rows if not r['unavoidable']]
     figs = [r[mode] for r in scored]
     if not figs:
         return {'runs': 0, 'unavoidable': len(rows)}
-    late = [f['lateness'] for f in figs if f['on_time']]
+    late = [f['lateness'] for f in figs if reached(f)]
     out: dict[str, Any] = {
         'runs': len(figs), 'unavoidable': len(rows) - len(scored),
         'collisions': sum(f['collisions'] for f in figs),
         'runs_with_collision': [r['seed'] for r in scored if r[mode]['collisions']],
-        'on_time': sum(1 for f in figs if f['on_time']),
-        'arrival_rate': sum(1 for f in figs if f['on_time']) / len(figs),
+        'on_time': sum(1 for f in figs if reached(f)),
+        'arrival_rate': sum(1 for f in figs if reached(f)) / len(figs),
+        'loop_arrivals': sum(1 for f in figs if f['on_time']),
         'lateness_median': statistics.median(late) if late else math.nan,
         'lateness_max': max(late) if late else math.nan,
         'update_reduction_median': statistics.median(f['update_reduction'] for f in figs),
@@ -342,7 +353,7 @@ def aggregate(rows: Sequence[dict[str, Any]], mode: str) -> dict[str, Any]:
         'stalls': sum(f['stalls'] for f in figs),
         'recoveries': sum(f['recoveries'] for f in figs),
         'goal_displaced': sum(1 for f in figs if f['goal_offset'] > ARRIVAL_TOLERANCE),
-        'late_seeds': [r['seed'] for r in scored if not r[mode]['on_time']],
+        'late_seeds': [r['seed'] for r in scored if not reached(r[mode])],
         'solve_max': max(f['solve_max'] for f in figs),
         'wall_median': statistics.median(f['wall'] for f in figs),
         'wall_max': max(f['wall'] for f in figs),
