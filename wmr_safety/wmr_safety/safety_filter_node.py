@@ -241,9 +241,11 @@ class SafetyFilterNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _send(self, nominal: tuple[float, float]) -> None:
+    def _send(self, nominal: tuple[float, float], built: bool = False) -> None:
+        """Filter ``nominal`` at the pose (``built``: the filter was just built there)."""
         assert self._pose is not None
-        self.filter.build(*self._pose)
+        if not built:
+            self.filter.build(*self._pose)
         result = self.filter.solve(*nominal)
         if result.modified:
             self.filtered += 1
@@ -320,7 +322,7 @@ class SafetyFilterNode(Node):
         if self._held is not None:
             self.filter.build(x, y, theta)
             if self.filter.slack(*self._held) < 0.0:
-                self._send(self._nominal)
+                self._send(self._nominal, built=True)
 
     def _stop(self, why: str) -> None:
         if not self._stopped and self._held is not None:
