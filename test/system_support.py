@@ -289,3 +289,49 @@ def read_bag_mcap(path: pathlib.Path, decode: dict[str, type] | None = None
 def stamp(header) -> float:
     """Seconds of a header stamp."""
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+
+
+def first_publish_by_stamp(path: pathlib.Path, topic: str, msg_type: type) -> dict[int, int]:
+    """Header stamp [ns] -> the DDS publish time [ns] of its first message on ``topic``.
+
+    Read with the mcap library and decoded by rclpy. A sample lockstep's sim published again
+    (its repeat of a sample no controller answered yet) keeps its first publish time.
+    """
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    out: dict[int, int] = {}
+    for file in sorted(pathlib.Path(path).glob('*.mcap')):
+        with open(file, 'rb') as stream:
+            for _, _, message in make_reader(stream).iter_messages(topics=[topic]):
+                header = deserialize_message(message.data, msg_type).header
+                key = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+                out[key] = min(out.get(key, message.publish_time), message.publish_time)
+    return out
+
+
+def messages_on_disk(bag: pathlib.Path) -> dict[str, int]:
+    """Message count by topic of what a recording bag has written to disk so far (mcap).
+
+    Reads the unfinished ``.mcap`` files as a stream up to their last complete record (the
+    recorder writes its open chunk out at least every flush interval): no copy, no recovery,
+    no deserialisation, so a wait loop can call it often on a loaded machine (a recovered
+    copy read with rosbags took 6-25 s a call there).
+    """
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    counts: dict[str, int] = {}
+    for file in sorted(pathlib.Path(bag).glob('*.mcap')):
+        topics: dict[int, str] = {}
+        try:
+            with open(file, 'rb') as stream:
+                for record in StreamReader(stream).records:
+                    if isinstance(record, Channel):
+                        topics[record.id] = record.topic
+                    elif isinstance(record, Message):
+                        topic = topics.get(record.channel_id, '')
+                        counts[topic] = counts.get(topic, 0) + 1
+        except Exception:  # noqa: BLE001 - the file ends mid-record (it is being written)
+            pass
+    return counts

@@ -17,6 +17,11 @@
 - Ctrl-C (SIGINT) to run_scenario mid-run: exit 130, the bag finalised and readable, no
   process of the run left. A node dying (kill -9 of the sim): exit 1 naming the node, the rest
   stopped.
+
+Not in lockstep: a fault is a process doing something (stopping, dying, flooding, being
+interrupted) while the others run on their own clocks; each test that starts nodes says why
+it runs at real time. Waits are for what the test needs (the graph, the bag on disk, a state):
+no fixed sleep decides an outcome; the runs stopped mid-run are 300 s long, beyond every wait.
 """
 
 import json
@@ -42,10 +47,10 @@ from wmr_interfaces.msg import Trajectory, TriggerEvent
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (BAG_SCRIPT, domain_processes, read_bag,  # noqa: E402, I100
-                            read_bag_mcap, ros_args, run_scenario, ScenarioProcess,
-                            SCENARIOS, SHORT_SCENARIO, stamp, Supervisor, wait_until,
-                            Watcher, write_scenario)
+from system_support import (BAG_SCRIPT, domain_processes,  # noqa: E402, I100
+                            messages_on_disk, read_bag, read_bag_mcap, ros_args,
+                            run_scenario, ScenarioProcess, SCENARIOS, SHORT_SCENARIO, stamp,
+                            Supervisor, wait_until, Watcher, write_scenario)
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -92,23 +97,20 @@ class Peer:
         self.node.destroy_node()
 
 
-def _recorded_so_far(bag, copy):
-    """Messages of the unfinished ``bag`` so far, read from a recovered copy (for waiting)."""
-    import shutil
+def _at_most_every(period, condition):
+    """``condition`` evaluated at most once per ``period`` seconds (its last answer between).
 
-    from wmr_bag.recover import recover
-    shutil.rmtree(copy, ignore_errors=True)
-    try:
-        shutil.copytree(bag, copy)
-        recover(copy)
-        return read_bag(copy)
-    except Exception:  # noqa: BLE001 - no file yet, or one caught mid-write: nothing yet
-        return {}
+    For a wait condition that reads the bag, in a loop that spins every 10 ms: evaluated at
+    every spin it took this process's CPU from the nodes under test.
+    """
+    last = {'at': -float('inf'), 'value': False}
 
-
-def _recorded(bag, copy, topic):
-    """Whether ``topic`` is in a recovered copy of the unfinished ``bag`` (a wait condition)."""
-    return bool(_recorded_so_far(bag, copy).get(topic))
+    def throttled():
+        if not last['value'] and time.monotonic() - last['at'] >= period:
+            last['value'] = bool(condition())
+            last['at'] = time.monotonic()
+        return last['value']
+    return throttled
 
 
 def _fail_on_exit(supervisor):
@@ -126,6 +128,13 @@ def _start_robot(supervisor, tmp_path, controller_remaps=None):
 # -- (a) the planner stopped after publishing ------------------------------------------------
 
 def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
+    """The planner's process stops after publishing; the others run on (see the module doc).
+
+    Real time: what it tests is a node's process ending while the others run (what DDS still
+    holds of its latched data, and that the controller that has the trajectory completes).
+    No outcome waits on a fixed time: each step waits for what it needs (the graph, the
+    recorder's copy of the plan, the controller's state).
+    """
     scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
     supervisor = Supervisor(tmp_path / 'logs')
     peer = Peer(rclpy_context)
@@ -153,10 +162,10 @@ def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
                                and graph.count_subscribers('/plan') >= 1
                                and graph.count_subscribers('/wmr/trajectory') >= 3, 10.0), \
             peer.states()
-        # Until the recorder has the latched plan (in a recovered copy of its unfinished
-        # bag), not for a fixed second: a slow match would have left the bag without it.
-        assert peer.spin_until(lambda: _recorded(tmp_path / 'bag', tmp_path / 'copy',
-                                                 '/plan'), 60.0), 'the recorder has no plan'
+        # Until the recorder has written the latched plan to its unfinished bag, not for a
+        # fixed second: a slow match would have left the bag without it.
+        assert peer.spin_until(_at_most_every(0.2, lambda: messages_on_disk(
+            tmp_path / 'bag').get('/plan')), 60.0), 'the recorder has no plan'
 
         # Stop the planner: a clean exit; its latched topics are gone from the graph.
         assert supervisor.stop(planner) == 0, planner.log_tail()
@@ -506,6 +515,11 @@ def test_intruder_is_reported_and_strict_fails_the_run(ros_domain, tmp_path):
     """A stray sim_node (another terminal, same ROS_DOMAIN_ID) joins a run: a problem.
 
     With --strict the run exits 1; the headline and summary.json name the intruder.
+
+    Real time: the stray is another terminal's sim, on the wall clock, like the run's. In
+    lockstep its wall-clock odometry would enter the run's sim-time stream, another case
+    (tried: the intruder is named too, besides an odometry gap of 1.8e9 s, and the run took
+    longer, 85 s against 33 s at real time, at load 14).
     """
     scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
     out = tmp_path / 'out'
@@ -543,14 +557,34 @@ def test_bad_arguments_exit_2(ros_domain, tmp_path, args, text):
 
 # -- (e) Ctrl-C and a node dying mid-run -----------------------------------------------------
 
-def _start_fig1(ros_domain, out, *args):
-    proc = ScenarioProcess([str(SCENARIOS / 'fig1.yaml'), '--out', str(out), *args])
+#: A 300 s line (SHORT_SCENARIO's, longer): a run the tests below stop mid-run. Its end is
+#: 150 s of wall time away at --real-time-factor 2, beyond every wait of these tests (tracking
+#: seen: 60 s; the stop: 60 s): whatever the load, the run is stopped before its end, never
+#: by the luck of a fast machine (fig1's 10 s at factor 2 once ended before the SIGINT's
+#: stop reached the controller, on a machine at load 5).
+LONG_SCENARIO = dict(SHORT_SCENARIO, name='long',
+                     reference=dict(SHORT_SCENARIO['reference'], duration=300.0))
+
+
+def _start_long(ros_domain, tmp_path, out, *args):
+    """Start the long run; return once it tracks and its bag holds an event and 100 samples.
+
+    Waited for in the bag (what the recorder wrote to disk), not for a fixed time after
+    'tracking': the controller is then mid-run, whatever the machine's load.
+    """
+    scenario = write_scenario(tmp_path / 'long.yaml', LONG_SCENARIO)
+    proc = ScenarioProcess([str(scenario), '--out', str(out), *args])
     watcher = Watcher(ros_domain, exclude=(proc.proc.pid,))
     watcher.start()
-    if not proc.stdout.wait_for('run_scenario: tracking', 90.0):
+
+    def tracking():
+        counts = messages_on_disk(out / 'bag')
+        return counts.get('/wmr/events', 0) >= 1 and counts.get('/odom', 0) > 100
+    if not (proc.stdout.wait_for('run_scenario: tracking', 90.0)
+            and wait_until(tracking, 60.0, period=0.2)):
         proc.kill()
         watcher.stop()
-        raise AssertionError(f'no plan:\n{proc.output}')
+        raise AssertionError(f'not tracking:\n{proc.output}')
     return proc, watcher
 
 
@@ -581,16 +615,15 @@ def _assert_bag_finalised(out):
 
 
 def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
-    """On sim time (the recorder stamps with /clock): the sim-time path of run_scenario."""
+    """Ctrl-C to run_scenario while its nodes run: the bag finalised, nothing left.
+
+    Not in lockstep: what it tests is a signal arriving while every process runs on its own
+    (the stop of each child, the recorder last). On sim time (the recorder stamps with
+    /clock): the sim-time path of run_scenario.
+    """
     out = tmp_path / 'run'
-    proc, watcher = _start_fig1(ros_domain, out, '--real-time-factor', '2')
+    proc, watcher = _start_long(ros_domain, tmp_path, out, '--real-time-factor', '2')
     try:
-        # Mid-run: once the bag holds a second event and 100 odometry samples (polled, not
-        # a fixed 2 s that a slow start could use up).
-        def tracking():
-            bag = _recorded_so_far(out / 'bag', tmp_path / 'copy')
-            return len(bag.get('/wmr/events', [])) >= 2 and len(bag.get('/odom', [])) > 100
-        assert wait_until(tracking, 60.0, period=0.2), proc.output
         sent = time.monotonic()
         proc.signal(signal.SIGINT)
         code = proc.wait(timeout=60.0)
@@ -608,12 +641,12 @@ def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
     assert len(bag['/cmd_vel']) == len(bag['/wmr/events'])
     # The controller was mid-run: its shutdown stopped the robot (a last 'stop' event).
     assert bag['/wmr/events'][-1][1].reason == 'stop'
-    assert (out / 'controller_bags' / 'fig1' / 'metadata.yaml').exists()
+    assert (out / 'controller_bags' / 'long' / 'metadata.yaml').exists()
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['completed'] is False and summary['exit_code'] == 130
     # Marked INCOMPLETE (headline and problems); undefined figures print n/a, never nan.
     assert summary['problems'][0].startswith('INCOMPLETE')
-    headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  fig1:')]
+    headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  long:')]
     assert len(headline) == 1 and 'INCOMPLETE' in headline[0], proc.output
     assert 'nan' not in headline[0], headline
     # Sim time: stamps and bag times count from the sim's start, not the epoch.
@@ -621,10 +654,13 @@ def test_ctrl_c_mid_run_finalises_the_bag(ros_domain, tmp_path):
 
 
 def test_node_dying_stops_the_run(ros_domain, tmp_path):
+    """The sim killed (kill -9) mid-run: exit 1 naming it, the rest stopped, the bag final.
+
+    Real time: what it tests is a node dying while the others run.
+    """
     out = tmp_path / 'run'
-    proc, watcher = _start_fig1(ros_domain, out)
+    proc, watcher = _start_long(ros_domain, tmp_path, out)
     try:
-        time.sleep(1.0)
         (sim,) = [pid for pid, cmd in domain_processes(ros_domain).items()
                   if 'wmr_sim.sim_node' in cmd]
         os.kill(sim, signal.SIGKILL)
@@ -632,7 +668,7 @@ def test_node_dying_stops_the_run(ros_domain, tmp_path):
     finally:
         proc.kill()
     assert code == 1, proc.output
-    assert 'fig1.sim_node exited with code -9' in proc.stderr.text, proc.output
+    assert 'long.sim_node exited with code -9' in proc.stderr.text, proc.output
     _assert_nothing_left(ros_domain, out, watcher, proc)
     _assert_bag_finalised(out)
 
@@ -641,12 +677,12 @@ def test_run_scenario_killed_leaves_no_orphans(ros_domain, tmp_path):
     """Kill run_scenario itself (kill -9): its children get SIGTERM and shut down cleanly.
 
     SIGTERM comes from the supervisor's pdeathsig; the controller stops the robot and
-    finalises its bag, the recorder its bag.
+    finalises its bag, the recorder its bag. Real time: what it tests is the runner dying
+    while its nodes run.
     """
     out = tmp_path / 'run'
-    proc, watcher = _start_fig1(ros_domain, out)
+    proc, watcher = _start_long(ros_domain, tmp_path, out)
     try:
-        time.sleep(1.0)
         proc.proc.kill()
         proc.wait(timeout=10.0)
         assert wait_until(lambda: not domain_processes(ros_domain), 20.0), \
@@ -657,6 +693,6 @@ def test_run_scenario_killed_leaves_no_orphans(ros_domain, tmp_path):
             os.kill(pid, signal.SIGKILL)
     _assert_nothing_left(ros_domain, out, watcher, proc)
     _assert_bag_finalised(out)
-    controller_bag = read_bag(out / 'controller_bags' / 'fig1')
+    controller_bag = read_bag(out / 'controller_bags' / 'long')
     assert controller_bag['/wmr/events'][-1][1].reason == 'stop'
     assert controller_bag['/cmd_vel'][-1][1].linear.x == 0.0

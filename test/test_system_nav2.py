@@ -368,6 +368,34 @@ def test_goal_pose_to_planner_controller_and_a_stamped_base(rclpy_context, tmp_p
     assert text.count('goal refused') == sends - 1, text[-3000:]
 
 
+def _publish_path_until_planned(probe, points, logs):
+    """Publish the path to the planner again only when it refused it for its frame.
+
+    The planner refuses a map path until tf_static from the sim has reached it (REFUSED,
+    reason reference_frame). Not again after a fixed wait: a plan that took longer than the
+    wait (2.3 s under load, once) was planned twice, a new path being a new reference.
+    """
+    end = time.monotonic() + STARTUP
+    while time.monotonic() < end:
+        with probe.lock:
+            seen = len(probe.statuses)
+        probe.plan_pub.publish(_path_message(probe, points))
+
+        def answered():
+            with probe.lock:
+                return bool(probe.plans) or any(s.state == PlannerStatus.REFUSED
+                                                for s in probe.statuses[seen:])
+        wait_for(answered, STARTUP, 'the planner planning or refusing the path', logs)
+        with probe.lock:
+            if probe.plans:
+                return
+            refusals = [(s.reason, s.message) for s in probe.statuses[seen:]
+                        if s.state == PlannerStatus.REFUSED]
+        assert refusals[0][0] == 'reference_frame', refusals
+        time.sleep(0.2)             # as planner_server, a moment before the next try
+    raise AssertionError('the map path was refused for its frame until the timeout')
+
+
 def test_nav2_global_path_through_our_planner_round_an_obstacle(rclpy_context, tmp_path):
     """The recommended route: Nav2's global path to planner_node, its plan to the controller.
 
@@ -396,10 +424,7 @@ def test_nav2_global_path_through_our_planner_round_an_obstacle(rclpy_context, t
             wait_for(lambda: probe.plan_pub.get_subscription_count() > 0, STARTUP,
                      'the planner subscribing plan', logs)
             points = staircase_path_in_map()
-            for _ in range(int(STARTUP)):     # until tf_static has reached the planner
-                probe.plan_pub.publish(_path_message(probe, points))
-                if wait_for(lambda: probe.plans, 1.0, '', raises=False):
-                    break
+            _publish_path_until_planned(probe, points, logs)
             wait_for(lambda: 'done' in probe.states, 60.0, 'the controller done', logs)
         finally:
             sup.stop_all(['planner', 'controller', 'sim'])
