@@ -7,6 +7,7 @@ perception itself emitted (recorded by a spy around it), and the drawing rules.
 
 import dataclasses
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -154,3 +155,30 @@ def test_the_unavoidable_test_names_a_start_or_a_goal_that_no_one_could_clear():
     assert 'covers the end' in unavoidable(on_goal)
     beside_goal = dataclasses.replace(EASY, obstacles=((6.0, 0.75, 0.4, 0.0, 0.0),))
     assert unavoidable(beside_goal) == ''
+
+
+def test_the_shipped_scenario_runs_perceived_in_the_loop():
+    from wmr_bringup.replan_loop import run_replanning, scenario_robots
+    path = (pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 'scenarios'
+            / 'unknown_obstacles.yaml')
+    (robot,), world = scenario_robots(path, perceive=True)
+    # The simulator's world has the three unannounced obstacles (the moving one moving);
+    # the planner none of them, and the robot a LiDAR and a tracker.
+    assert world.shape == (3, 5) and world[2, 4] == pytest.approx(0.15)
+    assert robot.planner.obstacles.size == 0 and robot.sensing is not None
+    out, = run_replanning([robot], world)
+    assert out.collisions == 0 and out.robot_collisions == 0
+    assert min(_true_gap_moving(out, row) for row in world) > 0.0
+    assert out.arrived and out.lateness <= 5.0
+    assert any(r.reason.startswith('perceived') and r.outcome == 'accepted'
+               for r in out.replans)
+    # Without perceive the loop keeps its old world: the known obstacles only (none here).
+    _, known = scenario_robots(path)
+    assert known.shape == (0, 3)
+
+
+def _true_gap_moving(out, row):
+    x = row[0] + row[3] * out.t
+    y = row[1] + row[4] * out.t
+    return float(np.min(np.hypot(out.truth[:, 0] - x, out.truth[:, 1] - y))) - row[2] \
+        - ROBOT_RADIUS

@@ -360,12 +360,17 @@ def planner_config(values: dict[str, Any] | None = None, **changes: Any) -> Plan
     return dataclasses.replace(config, **changes)
 
 
-def scenario_robots(path: str | pathlib.Path) -> tuple[list[RobotSetup], FloatArray]:
+def scenario_robots(path: str | pathlib.Path, perceive: bool = False
+                    ) -> tuple[list[RobotSetup], FloatArray]:
     """Return the robots of a scenario file, set up as ``run_scenario`` sets up their nodes.
 
-    Returns the robots and the scenario's (announced) obstacles ``[x, y, R]``, the world of
-    :func:`run_replanning`; obstacles with ``known: false`` are left out (nothing perceives
-    them in this loop: give them as ``obstacles`` and :class:`Announcement` rows instead).
+    Returns the robots and the world of :func:`run_replanning`. Without ``perceive``: the
+    scenario's (announced) obstacles ``[x, y, R]``; obstacles with ``known: false`` are left
+    out (give them as ``obstacles`` and :class:`Announcement` rows instead). With
+    ``perceive``: every obstacle of the simulated world ``[x, y, R, vx, vy]`` (known or not;
+    ``appear_at`` is refused), and, when the scenario runs trackers, each robot's
+    :class:`Sensing` (the ``sim:`` ``scan_*`` keys, ``sim_node``'s defaults otherwise, and
+    the ``perception.tracker_parameters``): the planner still knows only the known ones.
 
     The planner from the scenario's defaults (``planner_node``'s ``scenario_file``), robot k
     planned after robots 0..k-1 (``other_robots``, as the runner sets it); the controller
@@ -401,9 +406,38 @@ def scenario_robots(path: str | pathlib.Path) -> tuple[list[RobotSetup], FloatAr
                                                   robot_radius=robot.radius, limits=limits),
                                   **extras)
         others = tuple(r.name for r in scenario.robots[:k])
-        robots.append(RobotSetup(robot.name, config, ctrl, sim, others))
-    world = np.array([(o.x, o.y, o.radius) for o in scenario.obstacles], dtype=float)
-    return robots, world.reshape(-1, 3)
+        sensing = _scenario_sensing(scenario, sim_section) if perceive else None
+        robots.append(RobotSetup(robot.name, config, ctrl, sim, others, sensing))
+    if not perceive:
+        world = np.array([(o.x, o.y, o.radius) for o in scenario.obstacles], dtype=float)
+        return robots, world.reshape(-1, 3)
+    late = [k for k, w in enumerate(scenario.world_obstacles) if w.appear_at is not None]
+    if late:
+        raise ValueError(f'{path}: obstacle(s) {late} appear later (appear_at): the ROS-free '
+                         'loop puts every obstacle in the world from the start')
+    return robots, perceived.rows5([(w.obstacle.x, w.obstacle.y, w.obstacle.radius,
+                                     w.obstacle.vx, w.obstacle.vy)
+                                    for w in scenario.world_obstacles])
+
+
+def _scenario_sensing(scenario: Any, sim: dict[str, Any]) -> Sensing | None:
+    """Return a robot's LiDAR and tracker as the runner starts them (None: no tracker)."""
+    if not scenario.tracker:
+        return None
+    from wmr_bringup.unknown_world import ScanPerception  # it builds on this module
+    from wmr_perception.tracker import TrackerConfig
+    ox, oy, oyaw = (float(v) for v in sim.get('scan_offset', (0.0, 0.0, 0.0)))
+    lidar = LidarConfig(int(sim.get('scan_beams', 360)), float(sim.get('scan_fov', 2 * math.pi)),
+                        float(sim.get('scan_range_min', 0.05)),
+                        float(sim.get('scan_range_max', 8.0)),
+                        float(sim.get('scan_noise_std', 0.01)),
+                        float(sim.get('scan_dropout', 0.0)), (ox, oy, oyaw))
+    fields = {f.name for f in dataclasses.fields(TrackerConfig)}
+    params = {k: v for k, v in scenario.tracker_parameters.items() if k in fields}
+    tracker = TrackerConfig(**{'noise_std': lidar.noise_std, **params})
+    steps = float(sim.get('physics_rate', 200.0)) / float(sim.get('scan_rate', 10.0))
+    every = max(1, int(round(steps)))
+    return Sensing(lidar, lambda: ScanPerception(lidar, tracker), every)
 
 
 # -- the loop -------------------------------------------------------------------------------
