@@ -8,11 +8,13 @@ final error below 5 cm, commands only at events (one cmd_vel per TriggerEvent, t
 values, in order) and at least 90 % fewer than odometry samples, the bag readable by both
 libraries, and summary.json consistent with figures recomputed from the bag.
 
-All runs are at real time (wall clock, as ``make demo``). Sim time would save CI time but is
-not robust under load: the sim's clock runs on while a starved process lags, so a command
-delayed 0.2 s of wall time acts 0.4 s of sim time late at --real-time-factor 2; with other
-work on the 2 cores the Fig. 1 RMS error at factor 2 ranged 2.7-19 mm, max 9.5 cm (the
-benchmark test/bench/bench_pipeline.py). The Ctrl-C test runs on sim time instead.
+In lockstep (``--lockstep``: the sim's clock advances one odometry period only when the
+controller has answered the sample and its commands reached the sim), so that the figures do
+not depend on how loaded the machine is and a run takes a fraction of its 20 s: three_obstacles,
+two robots (lockstep for N robots, issue 23), the moving obstacle. Fig. 1 runs at real time
+(wall clock, as ``make demo`` runs it): that run is what tests the pacing, a real-time run of
+the processes completing with the same figures (see the ``run`` fixture). The Ctrl-C test in
+test_system_faults.py runs on sim time.
 """
 
 import json
@@ -26,8 +28,9 @@ import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_environ, publish_times, read_bag,  # noqa: E402
-                            read_bag_mcap, run_scenario, SCENARIOS, stamp)
+from system_support import (domain_environ, first_publish_by_stamp,  # noqa: E402
+                            publish_times, read_bag, read_bag_mcap, run_scenario, SCENARIOS,
+                            stamp)
 
 LANE_HALF_WIDTH = 0.4          # controller_node default (the scenarios do not override it)
 FINAL_ERROR_LIMIT = 0.05       # [m]
@@ -41,8 +44,9 @@ RUN_TOPICS = ('odom', 'cmd_vel', 'plan', 'tf', 'sim/ground_truth', 'sim/collisio
 class Run:
     """One finished run: its output, exit code, decoded bag and summary."""
 
-    def __init__(self, name, out, code, proc, domain_id):
+    def __init__(self, name, out, code, proc, domain_id, lockstep):
         self.name = name
+        self.lockstep = lockstep
         self.out = out
         self.code = code
         self.proc = proc
@@ -54,14 +58,27 @@ class Run:
         self.cache = {}
 
 
-@pytest.fixture(scope='module', params=['fig1', 'three_obstacles'])
+#: The module's runs: (scenario, lockstep).
+RUNS = {'fig1': False, 'three_obstacles': True}
+
+
+@pytest.fixture(scope='module', params=list(RUNS))
 def run(request, tmp_path_factory):
+    """One run of the scenario, shared by the module's tests.
+
+    Fig. 1 at real time: what only real time shows is the pacing, the nodes on the wall
+    clock (the sim stepping its physics on time, the controller answering each sample before
+    the next, as ``make demo`` runs them), and this run is the suite's one real-time run of a
+    shipped scenario to its end. three_obstacles in lockstep (the same checks, a different
+    path; lockstep because no check here is about time).
+    """
+    lockstep = RUNS[request.param]
     out = tmp_path_factory.mktemp(request.param) / 'run'
     with domain_environ() as (domain_id, env):
-        code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out)],
-                                  env, timeout=150.0)
+        code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out)]
+                                  + (['--lockstep'] if lockstep else []), env, timeout=240.0)
     print(f'{request.param}: run_scenario took {proc.wall:.1f} s wall')
-    return Run(request.param, out, code, proc, domain_id)
+    return Run(request.param, out, code, proc, domain_id, lockstep)
 
 
 def _messages(run, topic):
@@ -216,18 +233,56 @@ def test_commands_only_at_events(run):
     sent = publish_times(run.out / 'bag', ('/cmd_vel', '/wmr/events'))
     assert [t for t, _ in sent['/cmd_vel']] == [t for t, _ in commands]
     assert [t for t, _ in sent['/wmr/events']] == [t for t, _ in events]
-    for (t_cmd, cmd), (_, event), (_, cmd_sent), (_, event_sent) in zip(
-            commands, events, sent['/cmd_vel'], sent['/wmr/events']):
+    for (_, cmd), (_, event) in zip(commands, events):
         assert (cmd.linear.x, cmd.angular.z) == (event.v, event.omega)
-        # Recorded no earlier than its sample's stamp (one odometry period of rounding).
-        assert -0.011 <= t_cmd * 1e-9 - stamp(event.header)
-        # Sent at the event: the controller published the command with its event (the DDS
-        # source stamps of both), not later. The recorder's delay in taking them is not the
-        # controller's and is left out (it was asserted < 0.5 s, which a starved recorder
-        # could break).
-        assert abs(cmd_sent - event_sent) * 1e-9 < 0.5, (cmd_sent, event_sent)
     ticks, _ = _window(run, '/odom')
     assert len(commands) <= 0.1 * ticks.size, (len(commands), ticks.size)
+    # Sent at the event: the controller published each command with its event (by the DDS
+    # source stamps of both), no other command or event between them: both after the
+    # previous pair and before the next. An order, not a threshold (it was |command - event|
+    # < 0.5 s of wall time, which a descheduled controller could break); a command sent a
+    # tick late, after the next event, fails it. The recorder's delay is left out.
+    pairs = [(min(c, e), max(c, e))
+             for (_, c), (_, e) in zip(sent['/cmd_vel'], sent['/wmr/events'])]
+    late = [k for k in range(1, len(pairs)) if pairs[k][0] < pairs[k - 1][1]]
+    assert not late, [(k, pairs[k - 1], pairs[k]) for k in late[:3]]
+    if run.lockstep:
+        _assert_sent_at_their_samples_in_lockstep(run, sent)
+        return
+    for (t_cmd, _), (_, event) in zip(commands, events):
+        # Recorded no earlier than its sample's stamp (one odometry period of rounding).
+        assert -0.011 <= t_cmd * 1e-9 - stamp(event.header)
+
+
+def _assert_sent_at_their_samples_in_lockstep(run, sent):
+    """In lockstep: each command and its event were sent between their sample and the next.
+
+    The real-time run's form (the command recorded no earlier than its sample's stamp) says
+    nothing here: the recorder logs on the system clock, the stamps are sim time. What lockstep
+    gives instead, with no threshold: the sim publishes the next sample only after the
+    controller acknowledged this one, after publishing the command and the event it caused,
+    and after the command reached the sim. So by the DDS source stamps (one machine clock),
+    the sample at the event's stamp was published first, the command and the event after it,
+    and the next sample after both. An event stamped with a sample it was not computed at, or
+    a command sent late (a tick later), fails it.
+    """
+    from nav_msgs.msg import Odometry
+
+    odom = first_publish_by_stamp(run.out / 'bag', '/odom', Odometry)
+    stamps = sorted(odom)
+    following = dict(zip(stamps[:-1], stamps[1:]))
+    without_next = 0
+    for (_, event), (_, cmd_sent), (_, event_sent) in zip(
+            run.bag['/wmr/events'], sent['/cmd_vel'], sent['/wmr/events']):
+        key = event.header.stamp.sec * 1_000_000_000 + event.header.stamp.nanosec
+        assert key in odom, f'event {event.index} not stamped with an odometry sample'
+        assert odom[key] <= min(cmd_sent, event_sent), (event.index, odom[key], cmd_sent)
+        if key in following:
+            assert max(cmd_sent, event_sent) <= odom[following[key]], \
+                (event.index, cmd_sent, event_sent, odom[following[key]])
+        else:
+            without_next += 1
+    assert without_next <= 1          # only the last event's sample may be the bag's last
 
 
 def test_bag_readable_with_rosbags_and_mcap(run):
@@ -325,14 +380,14 @@ def test_foxglove_layout_names_only_what_the_bag_has(run):
 def test_two_robots_each_in_its_namespace(tmp_path):
     """--robots 2: own topics per namespace, each robot completes its own path.
 
-    At real time: on sim time the robots share the first sim's /clock without lockstep, so
-    under CPU load a lagging follower tracks worse (8 cm final error seen at K = 2 with one
-    busy process besides; see the benchmark).
+    In lockstep (for N robots: one clock, advanced when both controllers answered): which
+    robot tracks how well does not depend on the load (at sim time without lockstep a
+    lagging follower tracked worse, 8 cm final error at K = 2 with a busy process besides).
     """
     out = tmp_path / 'two'
     with domain_environ() as (domain_id, env):
         code, proc = run_scenario([str(SCENARIOS / 'fig1.yaml'), '--out', str(out),
-                                   '--robots', '2'], env, timeout=150.0)
+                                   '--robots', '2', '--lockstep'], env, timeout=240.0)
     print(f'two robots: run_scenario took {proc.wall:.1f} s wall')
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')
@@ -350,9 +405,12 @@ def test_two_robots_each_in_its_namespace(tmp_path):
         last = bag[f'{ns}/sim/ground_truth'][-1][1].pose.pose.position
         ends[k] = (last.x, last.y)
         assert math.hypot(last.x - traj.x[-1], last.y - traj.y[-1]) < FINAL_ERROR_LIMIT
-        # Both on the wall clock, tracking at the same time.
-        first = [stamp(bag[f'/robot{j}/odom'][0][1].header) for j in (1, k)]
-        assert first[0] > 1e9 and abs(first[1] - first[0]) < 5.0
+        # Both on the one clock, tracking at the same time: the same odometry stamps (at
+        # real time this was: both stamps on the wall clock, their first within 5 s).
+        stamps = [{round(stamp(m.header) * 1e9) for _, m in bag[f'/robot{j}/odom']}
+                  for j in (1, k)]
+        assert len(stamps[0] & stamps[1]) >= 2000 and len(stamps[0] ^ stamps[1]) <= 2, \
+            sorted(stamps[0] ^ stamps[1])[:10]
         s = summary['robots'][f'robot{k}']
         assert s['namespace'] == ns and s['collisions'] == 0
         # 3 m apart: never in contact; each simulator checked against the other robot.
@@ -384,6 +442,7 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     bag alone: against the obstacle's true (moving) centre the robot's disc is hit and the
     simulator counted it, and summary.json's clearance is that gap; against its start position
     the robot was never near it (a simulator with still obstacles would have counted nothing).
+    In lockstep: the obstacle moves on sim time; nothing here is about wall time.
     """
     from system_support import write_scenario
 
@@ -398,7 +457,8 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     path = write_scenario(tmp_path / 'moving.yaml', scenario)
     out = tmp_path / 'run'
     with domain_environ() as (_, env):
-        code, proc = run_scenario([str(path), '--out', str(out)], env, timeout=150.0)
+        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
+                                  timeout=240.0)
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')
     # Reference time 0 from the controller's events (stamp - time bounds t0 from above).
