@@ -18,8 +18,18 @@ lane along x, 5 circles at 0.05-0.1 m from the kept set's edge) and the same fil
 Times are CPU time of this process (``time.process_time``), so that the other work on a
 shared machine does not count; the load average is printed with them.
 
+3. a quieter case: a corridor, walls 0.45 m either side of the robot.
+
 Targets (issue 25): per event (reduction plus the filter) at most 50 us; held check at most
-twice today's. Last line: ``scan filter: returns N, rows R, held check C us (today T us, x
+twice today's.
+
+Measured 2026-12-24 02:45 UTC (main at 2b80a69, load average 14-16 on the 2 cores, CPU time,
+median of 9): today held check 44 us, event 76 us; scan (233 returns within 2 m, 192 within
+the filter's reach, 8 rows after the reduction) held check 54 us (x 1.23; 1.6-1.7 in other
+runs of the same hour), event 244 us (x 3.2 today's event), per scan 174 us; corridor held
+check 52 us, event 55 us. On that load today's event costs 4-10 times its idle figure (7.5-18
+us), so the 50 us target cannot be judged here; the event is about 3 times today's.
+Run time: about 30 s. Last line: ``scan filter: returns N, rows R, held check C us (today T us, x
 F), event E us (today Q us), per scan S us``.
 """
 
@@ -111,9 +121,17 @@ def main(argv: list[str] | None = None) -> None:
     print(f'scan ({returns} returns, {scan.scan_count} within scan_reach 2 m, {args.sectors} '
           f'sectors, lane; {rows} rows): held check {s_check:.1f} us, event {s_event:.1f} us '
           f'(worst nominal {s_worst:.1f} us), per scan {s_scan:.1f} us')
+    # A corridor: walls 0.45 m either side (a quieter case: fewer returns within reach).
+    corridor = np.array([(0.0, 100.45, 100.0), (0.0, -100.45, 100.0), (0.0, 0.0, 3.0)])
+    ranges = cast((0.0, 0.0, 0.0), corridor, lidar)
+    per_scan()
+    c_check, c_event, _ = measure(scan, args.repeat)
+    scan.build(0.0, 0.0, 0.0, 0.1)
+    print(f'corridor (walls 0.45 m either side, {scan.scan_count} returns within 2 m, lane; '
+          f'{len(scan.constraints)} rows): held check {c_check:.1f} us, event {c_event:.1f} us')
     print(f'targets: event <= 50 us: {"yes" if s_event <= 50.0 else "NO"} (worst nominal '
-          f'{"yes" if s_worst <= 50.0 else "NO"}); held check <= 2 x today: '
-          f'{"yes" if s_check <= 2.0 * t_check else "NO"}')
+          f'{"yes" if s_worst <= 50.0 else "NO"}; x {s_event / t_event:.2f} today\'s event); '
+          f'held check <= 2 x today: {"yes" if s_check <= 2.0 * t_check else "NO"}')
     print(f'scan filter: returns {returns}, rows {rows}, held check {s_check:.1f} us (today '
           f'{t_check:.1f} us, x {s_check / t_check:.2f}), event {s_event:.1f} us (today '
           f'{t_event:.1f} us), per scan {s_scan:.1f} us')

@@ -120,6 +120,12 @@ def test_radius_zero_stays_refused_for_announced_obstacles():
                                                       - 0.05 * 0.01)
 
 
+@pytest.mark.parametrize('sectors', [0, 361, 2.5, True])
+def test_scan_sectors_must_be_an_integer_in_range(sectors):
+    with pytest.raises(ValueError, match='scan_sectors must be an integer in'):
+        SafetyConfig(scan_sectors=sectors)
+
+
 def test_non_finite_points_are_not_returns():
     filt = SafetyFilter(SafetyConfig())
     filt.set_scan([(math.nan, 0.0), (0.5, math.inf), (1.0, 0.0)], (0.0, 0.0))

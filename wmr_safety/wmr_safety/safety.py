@@ -246,8 +246,8 @@ class SafetyConfig:
         How much better [m/s, normalised slack] the other escape direction must be before the
         held one is dropped, >= 0.
     scan_sectors : int
-        Angular sectors of the scan reduction (:mod:`wmr_safety.scan_barrier`), >= 1: at most
-        that many scan rows, each tightened by at most ``2 sin(pi / scan_sectors) S``.
+        Angular sectors of the scan reduction (:mod:`wmr_safety.scan_barrier`), in [1, 360]:
+        at most that many scan rows, each tightened so that it implies its sector's others.
 
     Raises
     ------

@@ -24,8 +24,10 @@ u|``), ``|a_j|^T dbar <= |a_k|^T dbar + |n_j - n_k| (dbar_v + l dbar_w)`` (``|a_
 ``|a_w| <= l |n|`` componentwise for the difference), and ``-k h_j <= -k h_k - k (h_j -
 h_k)``; the clamped difference ``max(h_j, 0) - max(h_k, 0) <= h_j - h_k`` makes the same tau
 valid for (S0), the escape's rows. The slow box gets its own tau (its ``s0``). A sector with
-one point is exact (tau = 0); the tightening is at most ``2 sin(pi / sectors) S``. So the
-filter's guarantee holds for every return, kept or not, with at most ``sectors`` rows.
+one point is exact (tau = 0); seen from near the sensor a sector's normals differ by at most
+its width, so tau is then at most ``2 sin(pi / sectors) S``, and much less for returns
+farther than the nearest (their credit). So the filter's guarantee holds for every return,
+kept or not, with at most ``sectors`` rows.
 """
 
 from __future__ import annotations
