@@ -1,6 +1,7 @@
 """The plan CLI: CSV per grid node (a roll-out), the one-line summary, exit codes."""
 
 import csv
+import os
 import pathlib
 import subprocess
 import sys
@@ -13,8 +14,10 @@ SCENARIOS = pathlib.Path(__file__).resolve().parents[2] / 'bringup_scripts' / 's
 
 
 def _run(*args):
+    # One BLAS thread, as planner_node runs (conftest.py): two only busy-wait on 2 cores.
     return subprocess.run([sys.executable, '-m', 'wmr_planner.plan', *map(str, args)],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ, OPENBLAS_NUM_THREADS='1'))
 
 
 def test_plan_writes_the_rollout_and_a_summary(tmp_path):
@@ -54,7 +57,7 @@ def test_planning_failure_exits_1(tmp_path):
         '{x: 5.0, y: 0.1, radius: 0.5}', '{x: 3.0, y: 0.0, radius: 1.5}')
     scenario = tmp_path / 'blocked.yaml'
     scenario.write_text(text)
-    result = _run(scenario, '--nodes', 30)
+    result = _run(scenario, '--nodes', 15)     # blocked on any grid (forward, |omega| <= 0.02)
     assert result.returncode == 1
     assert 'failed' in result.stderr and 'eq. (9)' in result.stderr
 

@@ -176,10 +176,12 @@ def test_bounds_excluding_the_reference_speed_are_infeasible():
 
 def test_solver_failure_is_an_error_never_a_colliding_path():
     # Must drive forward (v >= 0.4) and can hardly turn: the large obstacle ahead cannot be
-    # avoided on either side, so no path satisfies (9).
+    # avoided on either side, so no path satisfies (9) (at |omega| <= 0.05 the robot moves
+    # sideways by about 0.25 m before it reaches x = 2, against 1.3 m needed: on any grid;
+    # a coarse one is a third of the time of 30 nodes).
     with pytest.raises(SolverError, match=r'eq\. \(9\)'):
         plan(LineReference(duration=8.0, speed=0.5), [CircleObstacle(2.0, 0.0, 1.0)],
-             nodes=30, limits=ActuatorLimits(0.4, 1.0, -0.05, 0.05))
+             nodes=15, limits=ActuatorLimits(0.4, 1.0, -0.05, 0.05))
 
 
 def test_forced_side_must_name_an_obstacle_and_a_side():
