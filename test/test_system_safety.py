@@ -10,6 +10,10 @@ Two runs of ``run_scenario.py`` (sim_node, planner_node, controller_node, the re
 
 The bag is read with rosbags (not the project's reader); clearance and lane are recomputed
 from ``sim/ground_truth`` and the scenario, independently of ``summary.json``.
+
+Every run is in lockstep (``--lockstep``): what is tested is the filter's geometry against
+the disturbance and the obstacles, not time, and in lockstep a run's outcome (with the sim's
+seeded noise) is the same on an idle and a loaded machine.
 """
 
 import json
@@ -45,8 +49,9 @@ def _run(tmp_path_factory, name, scenario):
     path = write_scenario(base / f'{name}.yaml', scenario)
     out = base / 'run'
     with domain_environ() as (_, env):
-        code, proc = run_scenario([str(path), '--out', str(out)], env, timeout=150.0)
-    assert code == 0, proc.output()
+        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
+                                  timeout=240.0)
+    assert code == 0, proc.output
     bag = read_bag(out / 'bag')
     summary = json.loads((out / 'summary.json').read_text())
     return bag, summary
@@ -144,7 +149,7 @@ def heading_out(tmp_path_factory):
     with domain_environ() as (_, env):
         code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
                                   timeout=240.0)
-    assert code == 0, proc.output()
+    assert code == 0, proc.output
     return read_bag(out / 'bag'), json.loads((out / 'summary.json').read_text())
 
 
