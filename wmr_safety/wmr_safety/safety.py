@@ -842,6 +842,9 @@ class SafetyFilter:
             _, tier, (v, w) = best
             if tier == 'slow':
                 self.stats.slow += 1
+            # A vertex on a box edge is computed, not copied: keep it exactly inside U_c.
+            v = min(max(v, lim.v_min), lim.v_max)
+            w = min(max(w, lim.omega_min), lim.omega_max)
             return self._result(v, w, True, True, active, tier, 0.0)
         self._account(True)
         v, w, mode, value = self._fallback(full, slow)

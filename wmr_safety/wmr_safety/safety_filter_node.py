@@ -401,12 +401,14 @@ class SafetyFilterNode(Node):
         points, _ = scan_points(np.asarray(msg.ranges, dtype=float), msg.angle_min,
                                 msg.angle_increment, msg.range_min, msg.range_max,
                                 self._params['scan_reach'])
+        first = self._scan is None
         self._scan = (sensor.apply(points), (sensor.x, sensor.y), stamp)
         self.filter.set_scan(*self._scan)
         self.scans += 1
         if self._scan_stale:
             self._scan_stale = False
-            self.get_logger().info('fresh scan: commands pass again')
+            self.get_logger().info('first scan: commands pass' if first
+                                   else 'fresh scan: commands pass again')
 
     def _on_keepalive(self) -> None:
         """Re-send the held command with a fresh stamp (not a new filtering decision)."""
