@@ -66,11 +66,16 @@ def test_executor_from_the_manifest_or_the_environment(tmp_path):
 
 
 def test_two_robots_in_one_process_complete_fig1(tmp_path):
+    """Two Fig. 1 robots in one process, in lockstep: the figures of a run with processes.
+
+    In lockstep (one clock for both robots, issue 23): the layout is what is tested, not
+    time, and the figures then do not depend on how loaded the machine is.
+    """
     out = tmp_path / 'run'
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a domain of its own
     proc = subprocess.run([sys.executable, str(RUN_SCENARIO), str(FIG1), '--out', str(out),
-                           '--single-process', '--robots', '2'],
+                           '--single-process', '--robots', '2', '--lockstep'],
                           env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     # One process for all nodes, one for the recorder.
