@@ -1,5 +1,6 @@
 """The writer's CDR length walk against rosbags' decoder; the writer imports only mcap."""
 
+import functools
 import json
 import subprocess
 import sys
@@ -26,6 +27,12 @@ def _measure(msgtype):
     return measure
 
 
+@functools.lru_cache(maxsize=None)
+def _oracle():
+    """One rosbags-based decoder for every example (making one takes about 40 ms)."""
+    return CdrDecoder()
+
+
 @settings(max_examples=60, deadline=None)
 @given(t=LISTS, x=LISTS, omega=LISTS, status=TEXT, frame=TEXT, n_obstacles=st.integers(0, 3),
        success=st.booleans(), iterations=st.integers(-5, 10**6))
@@ -37,7 +44,7 @@ def test_trajectory_length_equals_the_decoders(t, x, omega, status, frame, n_obs
                                 for k in range(n_obstacles)])
     msg.header.frame_id = frame
     data = serialize_message(msg)
-    oracle = CdrDecoder().length(data, 'wmr_interfaces/msg/Trajectory')
+    oracle = _oracle().length(data, 'wmr_interfaces/msg/Trajectory')
     got = _measure('wmr_interfaces/msg/Trajectory').length(data, 'wmr_interfaces/msg/Trajectory')
     assert got == oracle
     assert deserialize_message(data[:got], Trajectory) == msg
@@ -56,7 +63,7 @@ def test_other_types_lengths_equal_the_decoders(weights, reason, error, n_poses,
                          ('wmr_interfaces/msg/CriticState', CriticState(weights=weights)),
                          ('nav_msgs/msg/Path', path), ('nav_msgs/msg/Odometry', odom)]:
         data = serialize_message(msg)
-        assert _measure(msgtype).length(data, msgtype) == CdrDecoder().length(data, msgtype)
+        assert _measure(msgtype).length(data, msgtype) == _oracle().length(data, msgtype)
 
 
 def test_constants_bounds_arrays_and_empty_messages():
