@@ -1,12 +1,15 @@
 """System tests: a run tells the truth (issue 22 item 5), judged from the bag's ground truth.
 
-A recorder that dies is said, not hidden. A short scenario (a 6 s line) runs at real time
-with real node processes over DDS in the test's own ROS domain; 2.5 s into the tracking the
-test kills the recorder with SIGKILL (the bag has no summary, footer or metadata.yaml then).
-run_scenario must name the death and its signal, recover the bag, summarise the recovered
-part marked INCOMPLETE with the lost span, and exit 1, leaving no process behind. The
-recovered part is checked against the bag itself, read independently (rosbags): its last
-ground-truth sample and t0 from the events.
+A recorder that dies is said, not hidden. A long line (SHORT_SCENARIO's, 300 s) runs at real
+time with real node processes over DDS in the test's own ROS domain; once the bag on disk
+holds 100 odometry samples after the first event the test kills the recorder (SIGKILL: no
+summary, footer or metadata.yaml then). run_scenario must name the death and its signal,
+recover the bag, summarise the recovered part marked INCOMPLETE with the lost span, and exit
+1, leaving no process behind. The recovered part is checked against the bag itself, read
+independently (rosbags): its last ground-truth sample and t0 from the events. Real time: what
+it tests is the recorder dying while the nodes run on, and "nothing recorded after the kill"
+compares the ground truth's stamps with the wall time of the kill (the nodes' clock is the
+system clock).
 
 A robot whose base cannot keep up (the simulator's v_max 0.03 m/s under a 0.5 m/s
 reference, lockstep) stalls and ends far from its goal: both are found from the ground truth,
@@ -25,19 +28,34 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402, I100
 
-from system_support import (domain_processes, read_bag, run_scenario,  # noqa: E402, I100
-                            ScenarioProcess, SHORT_SCENARIO, stamp, wait_until,
-                            write_scenario)
+from system_support import (domain_processes, messages_on_disk,  # noqa: E402, I100
+                            read_bag, run_scenario, ScenarioProcess, SHORT_SCENARIO, stamp,
+                            wait_until, write_scenario)
+
+#: A 300 s line: whatever the load, the kill comes before its end (every wait is shorter).
+LONG_SCENARIO = dict(SHORT_SCENARIO, name='long',
+                     reference=dict(SHORT_SCENARIO['reference'], duration=300.0))
 
 
 def test_a_recorder_killed_mid_run_is_named_recovered_and_summarised_incomplete(
         ros_domain, tmp_path):
-    scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
+    scenario = write_scenario(tmp_path / 'long.yaml', LONG_SCENARIO)
     out = tmp_path / 'run'
     proc = ScenarioProcess([str(scenario), '--out', str(out)])
+
+    # Into the tracking, by what is on disk: more than 100 odometry samples after the first
+    # event (any later moment of the tracking is the same case).
+    at_first_event = {}
+
+    def tracking():
+        counts = messages_on_disk(out / 'bag')
+        if counts.get('/wmr/events', 0) >= 1:
+            at_first_event.setdefault('odom', counts.get('/odom', 0))
+            return counts.get('/odom', 0) > at_first_event['odom'] + 100
+        return False
     try:
         assert proc.stdout.wait_for('run_scenario: tracking', 90.0), proc.output
-        time.sleep(2.5)          # into the tracking (6 s): any moment of it is the same case
+        assert wait_until(tracking, 60.0, period=0.2), proc.output
         recorders = [pid for pid, cmd in domain_processes(ros_domain).items()
                      if 'bag.py' in cmd and ' record ' in f' {cmd} ']
         assert recorders, domain_processes(ros_domain)
@@ -86,9 +104,9 @@ def test_a_recorder_killed_mid_run_is_named_recovered_and_summarised_incomplete(
     assert abs(lost - (recording['died_at'] - max(truth))) < 2e-3 and lost > 0.0, first
     assert abs(lost - (lost_to - lost_from)) < 2e-3
     # The recovered part is summarised: its ticks are the recovered odometry in the window.
-    robot = summary['robots']['short']
+    robot = summary['robots']['long']
     assert robot['ticks'] > 100 and robot['events'] == len(events)
-    headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  short:')]
+    headline = [line for line in proc.stdout.text.splitlines() if line.startswith('  long:')]
     assert len(headline) == 1 and 'INCOMPLETE' in headline[0], proc.output
 
 
