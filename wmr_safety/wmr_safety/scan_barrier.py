@@ -138,16 +138,15 @@ class ScanBarrier:
                             sectors - 1)
         used, counts = np.unique(sector, return_counts=True)
         width = int(counts.max()) if counts.size else 0
-        # One row per non-empty sector, padded with a point far beyond any reach.
-        px = np.full((used.size, width), _FAR)
-        py = np.full((used.size, width), _FAR)
+        # One row of indices per non-empty sector, padded with the index of a point far
+        # beyond any reach (the last one of self._z).
+        pad = np.full((used.size, width), pts.shape[0], dtype=np.intp)
         order = np.argsort(sector, kind='stable')
         row = np.searchsorted(used, sector[order])
         col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
-        px[row, col] = pts[order, 0]
-        py[row, col] = pts[order, 1]
-        self._px, self._py = px, py
-        self._z = pts[:, 0] + 1j * pts[:, 1]
+        pad[row, col] = order
+        self._pad = pad
+        self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))
         self._cache: tuple[float, float] | None = None
         self._rows_index = np.arange(used.size)
         self._row_names = [self._names[g] for g in used.tolist()]
@@ -156,8 +155,7 @@ class ScanBarrier:
 
     def clear(self) -> None:
         """Hold no returns."""
-        self._px = np.empty((0, 0))
-        self._py = np.empty((0, 0))
+        self._pad = np.empty((0, 0), dtype=np.intp)
         self._z = np.empty(0, dtype=complex)
         self._cache = None
         self._rel = self._z
@@ -220,26 +218,22 @@ class ScanBarrier:
         """
         if self._count == 0:
             return math.inf, []
-        dx = self._px - qx
-        dy = self._py - qy
-        d2 = dx * dx
-        d2 += dy * dy
-        nearest = d2.argmin(axis=1)
-        near_d2 = d2[self._rows_index, nearest]
+        rel, d2 = self._relative(qx, qy)
         offset = self._offset
-        min_h = math.sqrt(float(near_d2.min())) - offset
+        min_h = math.sqrt(float(d2.min())) - offset
+        sector_d2 = d2[self._pad]
+        nearest = self._pad[self._rows_index, sector_d2.argmin(axis=1)]
+        near_d2 = d2[nearest]
         sel = np.flatnonzero(near_d2 < self._reach_sq)
         if sel.size == 0:
             return min_h, []
         bar = self.barrier
         k = bar.cbf_rate
-        kk = nearest[sel]
-        ndx, ndy = dx[sel, kk], dy[sel, kk]
+        near_rel = rel[nearest[sel]]
         nd = np.sqrt(near_d2[sel])
-        sd = np.sqrt(d2[sel])
+        sd = np.sqrt(sector_d2[sel])
         # |n_j - n_k| = sqrt(2 (1 - cos)) with cos the angle between c_j - q and c_k - q.
-        dn = dx[sel] * ndx[:, None]
-        dn += dy[sel] * ndy[:, None]
+        dn = (rel[self._pad[sel]] * near_rel.conj()[:, None]).real
         dn /= sd
         dn /= np.maximum(nd, 1e-300)[:, None]
         np.subtract(1.0, dn, out=dn)
@@ -254,16 +248,16 @@ class ScanBarrier:
         np.maximum(tau, 0.0, out=tau)
         tau *= k
         tau += self._margins
+        # n = (q - c) / |q - c| in the body frame: (a_v, a_w / l).
+        body = near_rel * complex(-co, si)
         if nd.min() > 0.0:
-            nx, ny = -ndx / nd, -ndy / nd
+            body /= nd
         else:
-            # n = (q - c) / |q - c| (the robot's heading when q is on the point).
+            # The robot's heading when q is on the point.
             positive = nd > 0.0
-            safe = np.where(positive, nd, 1.0)
-            nx = np.where(positive, -ndx / safe, co)
-            ny = np.where(positive, -ndy / safe, si)
-        a_v = nx * co + ny * si
-        a_w = bar.look_ahead * (ny * co - nx * si)
+            body = np.where(positive, body / np.where(positive, nd, 1.0), 1.0 + 0.0j)
+        a_v = body.real
+        a_w = bar.look_ahead * body.imag
         base = k * (offset - nd) + np.abs(a_v) * bar.dbar_v + np.abs(a_w) * bar.dbar_w
         # tau holds the margins m too.
         b = base + tau[0]
