@@ -208,3 +208,41 @@ def test_the_tracking_seed_returns_to_the_line_within_the_bounds(start):
 def test_bad_options_are_refused_by_name(field, value):
     with pytest.raises(PlanningError, match=field):
         PlannerOptions(**{field: value})
+
+
+def test_the_seed_is_the_cheaper_of_the_fit_and_the_tracking_seed_unless_that_cuts_a_disc():
+    from wmr_planner.solver import pushed_path, seed_entry, side_seed
+
+    # No obstacle, the start: the tracking seed (cost 0.34) against the reference's
+    # open-loop controls (driving away: cost > 100).
+    problem = _problem('line', STARTS[0], nodes=100)
+    tr = ShootingTranscription(problem)
+    tracked = tracking_seed(tr, tr.ref_states, tr.ref_controls)
+    assert np.array_equal(side_seed(tr, {}, PlannerOptions()), tracked)
+    assert np.array_equal(side_seed(tr, {}, PlannerOptions(tracking_seed=False)),
+                          tr.ref_controls)
+    assert tr.objective(tracked) < 0.01 * tr.objective(tr.ref_controls)
+    # A replan 1.04 m behind its window's start (bench_planner --replan, seed 0, case 30):
+    # the tracking seed is cheaper but cuts the discs (g = -0.26 m), the fit clears them;
+    # the fit seeds the solve.
+    reference = LineReference(start=(1.04482493, 0.0), speed=0.5, duration=10.0)
+    obstacles = np.array([[4.15996526, -0.37125893, 0.27976475],
+                          [2.77690035, 0.43554000, 0.11720249],
+                          [4.57319547, 0.07729538, 0.23923090],
+                          [3.23507214, -0.01860127, 0.16559646]])
+    problem = PlanningProblem.create(reference, obstacles, nodes=100, robot_radius=R_ROBOT,
+                                     margin=MARGIN, initial_state=(0.0, 0.0, 0.0))
+    tr = ShootingTranscription(problem)
+    sides = {0: -1, 1: -1, 2: -1, 3: -1}
+    options = PlannerOptions()
+    fitted = side_seed(tr, sides, PlannerOptions(tracking_seed=False))
+    tracked = tracking_seed(tr, *pushed_path(tr, sides, options))
+    assert tr.objective(tracked) < tr.objective(fitted)
+
+    def entry(u):  # the oracle's clearance of the RK45 roll-out
+        return min_clearance(rk45_states(problem.grid.t, (0.0, 0.0, 0.0), u)[1][:, :2],
+                             obstacles, R_ROBOT + MARGIN)
+
+    assert entry(tracked) < -0.1 and entry(fitted) >= 0.0
+    assert seed_entry(tr, tracked) < seed_entry(tr, fitted)
+    assert np.array_equal(side_seed(tr, sides, options), fitted)

@@ -44,8 +44,8 @@ from wmr_common.unicycle import TimedTrajectory
 
 from .errors import PlanningError, SolverError
 from .problem import PlannerOptions, PlanningProblem
-from .solver import (off_path, pushed_path, side_seed, solve_from_seed, SolveOutcome,
-                     tracking_seed, warm_start)
+from .solver import (off_path, pushed_path, seed_entry, side_seed, solve_from_seed,
+                     SolveOutcome, tracking_seed, warm_start)
 from .transcription import ShootingTranscription
 
 FloatArray = npt.NDArray[np.float64]
@@ -585,9 +585,10 @@ class SideSearch:
         """Solve from other seeds while the best plan is poor (:func:`poor_plan`).
 
         At most ``options.retry_seeds`` solves, in the order of :meth:`retry_seeds`, until the
-        best is not poor; the first is not stopped at the time limit when there is no plan or
-        it ends far from the reference's end (such a plan does not do the job), the others
-        are. Sets ``self.poor`` to why the best is still poor ('' when it is not).
+        best is not poor, within the ``time_limit``; when there is no plan or it ends far from
+        the reference's end (such a plan does not do the job), the first retry gets at least
+        one more ``time_limit`` of its own. Sets ``self.poor`` to why the best is still poor
+        ('' when it is not).
         """
         if not self.options.retry_seeds:
             return
@@ -599,10 +600,8 @@ class SideSearch:
             # paths (the closed-loop seed is the open-loop one), so only a start off it pays
             # for the closed-loop seed here (about 2 ms at N = 100).
             first = next(seeds)
-            states = self.tr_fine.rollout(first)
-            g = self.tr_fine.all_clearances(first, states, screen=0.0)
-            if not g.size or float(np.min(g)) >= -self.options.clearance_tolerance:
-                bound = self.tr_fine.objective(first, states)
+            if seed_entry(self.tr_fine, first) >= -self.options.clearance_tolerance:
+                bound = self.tr_fine.objective(first)
         self.poor = poor_plan(self.tr_fine, best, bound, self.options)
         tried: list[FloatArray] = []
         while self.poor and len(self.retried) < self.options.retry_seeds:
@@ -614,11 +613,16 @@ class SideSearch:
                 continue
             urgent = not self.retried and (best is None
                                            or far_from_end(self.tr_fine, best, self.options))
-            if self.expired() and not urgent:
+            if urgent and self.deadline is not None:
+                # A plan that does not do the job: the first retry gets at least one more
+                # time_limit (it takes 10-30 ms where it helps; bounded so that a hard
+                # problem cannot hold a replan for seconds).
+                self.deadline = max(self.deadline,
+                                    time.perf_counter() + (self.options.time_limit or 0.0))
+            elif self.expired():
                 break
             tried.append(u0)
-            self.retried.append(self.solve_once(self.tr_fine, {}, self.options, u0,
-                                                limited=not urgent))
+            self.retried.append(self.solve_once(self.tr_fine, {}, self.options, u0))
             best = self.best()
             self.poor = poor_plan(self.tr_fine, best, bound, self.options)
 

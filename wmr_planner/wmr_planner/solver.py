@@ -481,7 +481,9 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
     (with no obstacle to round it is the reference's own controls, which from a start heading
     out of the lane drive straight away: issue 22's 5.7 m local minimum); the closed-loop
     :func:`tracking_seed` of the same path is built too, and the cheaper of the two by (7)
-    returned. A start on the path keeps the fit alone (the shipped scenarios' seeds).
+    returned unless the tracking one enters the inflated obstacles deeper
+    (:func:`seed_entry`). A start on the path keeps the fit alone (the shipped scenarios'
+    seeds).
 
     A start inside an inflated obstacle (``problem.relieved``): the circle grows from the
     relaxed radius at the start (``PlanningProblem.rho_at``) to the inflated one, as (9)
@@ -498,9 +500,25 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
         u = fit_controls(tr, target, controls, controls.copy(), tol=_SEED_FIT_TOL)
     if options.tracking_seed and off_path(tr.state0, target[0]):
         tracked = tracking_seed(tr, target, controls)
-        if tr.objective(tracked) < tr.objective(u):
+        if (tr.objective(tracked) < tr.objective(u)
+                and seed_entry(tr, tracked) >= min(seed_entry(tr, u),
+                                                   -options.clearance_tolerance)):
             return tracked
     return u
+
+
+def seed_entry(tr: ShootingTranscription, u: FloatArray) -> float:
+    """Smallest row ``g_kj`` of (9) along the roll-out of ``u`` [m] (inf without obstacles).
+
+    Seeds are ranked by (7) only among those that enter the inflated obstacles no deeper:
+    a cheaper seed that cuts through a disc costs SLSQP more iterations than it saves
+    (measured on a replan 1 m behind its window's start with four obstacles: 33 iterations,
+    0.77 s from the tracking seed at g = -0.26 m against 26, 0.14 s from the fitted one).
+    """
+    if not tr.obstacles.shape[0]:
+        return math.inf
+    g = tr.all_clearances(u, tr.rollout(u), screen=0.0)
+    return float(np.min(g)) if g.size else math.inf
 
 
 def pushed_path(tr: ShootingTranscription, sides: Mapping[int, int],
