@@ -112,21 +112,28 @@ def test_one_namespace_and_unknown_namespace(tmp_path):
                             timeout=120)
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)['namespace'] == '/robot2' and out.exists()
-    result = subprocess.run([sys.executable, str(BAG_PY), 'plot', str(bag), '--namespace',
-                             '/robot3'], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2
-    assert "'/robot1', '/robot2'" in result.stderr and '/robot3' in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
 
 
-def test_exit_codes_of_bad_input(tmp_path):
+def test_unknown_namespace_is_exit_2_naming_the_known_ones(tmp_path, capsys, bag_main):
+    bag = _bag(tmp_path / 'two')
+    assert bag_main(['plot', bag, '--namespace', '/robot3']) == 2
+    err = capsys.readouterr().err
+    assert "'/robot1', '/robot2'" in err and '/robot3' in err
+    assert len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.glob('*.png'))
+
+
+def test_exit_codes_of_bad_input(tmp_path, capsys, bag_main):
     (tmp_path / 'empty').mkdir()
     (tmp_path / 'junk').mkdir()
     (tmp_path / 'junk' / 'metadata.yaml').write_text('rosbag2_bagfile_information: [\n')
+    # As a command once (no traceback, exit 2), then each case through main() in-process (an
+    # exception it does not turn into an exit code fails the test).
+    result = subprocess.run([sys.executable, str(BAG_PY), 'info', str(tmp_path / 'missing')],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and 'Traceback' not in result.stderr, result.stderr
     for args in (['info', str(tmp_path / 'missing')], ['plot', str(tmp_path / 'missing')],
                  ['info', str(tmp_path / 'empty')], ['info', str(tmp_path / 'junk')],
                  ['recover', str(tmp_path / 'missing')], ['info'], ['nonsense']):
-        result = subprocess.run([sys.executable, str(BAG_PY), *args], capture_output=True,
-                                text=True, timeout=60)
-        assert result.returncode == 2, (args, result.returncode, result.stderr)
-        assert 'Traceback' not in result.stderr
+        assert bag_main(args) == 2, (args, capsys.readouterr().err)
+        assert capsys.readouterr().err.strip(), args          # a reason is given

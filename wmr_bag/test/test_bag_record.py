@@ -10,7 +10,6 @@ import time
 from geometry_msgs.msg import PoseStamped, Twist
 from mcap.reader import make_reader
 from nav_msgs.msg import Odometry, Path
-import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
@@ -259,19 +258,14 @@ def test_record_rejects_an_existing_bag_and_no_topics(tmp_path):
     assert result.returncode == 2 and '--all' in result.stderr
 
 
-def test_every_subcommand_has_help(capsys):
+def test_every_subcommand_has_help(capsys, bag_main):
     # As a command once; the parser of every subcommand in-process (bag.py's main()).
     result = subprocess.run([sys.executable, str(BAG_PY), 'record', '--help'],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and 'bag.py record' in result.stdout
-    import importlib.util
-    spec = importlib.util.spec_from_file_location('bag_script', BAG_PY)
-    bag_script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bag_script)
     for command in ('record', 'info', 'play', 'plot', 'recover'):
-        with pytest.raises(SystemExit) as done:
-            bag_script.main([command, '--help'])
-        assert done.value.code == 0 and f'bag.py {command}' in capsys.readouterr().out
+        assert bag_main([command, '--help']) == 0
+        assert f'bag.py {command}' in capsys.readouterr().out
 
 
 def test_full_disk_stops_the_recorder_with_a_clear_error(rclpy_context, tmp_path):
