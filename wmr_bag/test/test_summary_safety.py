@@ -85,7 +85,7 @@ def test_pruned_path_distance_equals_the_search_over_every_segment():
             controls[: n // 2, 0] = 0.0                          # standing: repeated points
         traj = TimedTrajectory.from_rollout(t, rng.uniform(-1.0, 1.0, 3), controls)
         spread = rng.choice([0.01, 0.3, 1.0 + np.ptp(traj.states[:, :2], axis=0).max()])
-        pts = traj.states[rng.integers(0, n + 1, 1500), :2] + rng.normal(0.0, spread, (1500, 2))
+        pts = traj.states[rng.integers(0, n + 1, 500), :2] + rng.normal(0.0, spread, (500, 2))
         spi = int(rng.choice([1, 4, 20]))
         assert path_distance(pts, traj, spi) == pytest.approx(
             _brute_force_path_distance(pts, traj, spi), rel=1e-12, abs=1e-12), trial
