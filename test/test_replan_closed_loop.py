@@ -148,14 +148,31 @@ def test_a_start_heading_out_of_the_lane_returns_and_tracks_to_the_mm(planned_fr
         _heading_out_case(planned_from, planner_config, run_one_robot, SimulatorConfig)
 
 
-def _heading_out_case(planned_from, planner_config, run_one_robot, SimulatorConfig):
+# Other starts, not in the repository, planned from the robot: backwards on the line's
+# start, and 0.35 m left of the line heading across it (issue 22: the planner's closed-loop
+# seed and retry of poor local minima; without them the plans are poor minima, cost 32.5 and
+# 0.36 against 1.95 and 0.21, and the robot is still 72 and 20 mm off the line in the last
+# 5 s).
+@pytest.mark.parametrize('start', [(0.0, 0.0, math.pi), (0.4, 0.35, -0.6)])
+def test_other_starts_heading_out_or_backwards_return_and_track_to_the_mm(start):
+    from threadpoolctl import threadpool_limits
+
+    from wmr_bringup.replan_loop import planner_config, run_one_robot
+    from wmr_sim.simulator import SimulatorConfig
+
+    with threadpool_limits(limits=1, user_api='blas'):
+        _heading_out_case('robot', planner_config, run_one_robot, SimulatorConfig, start)
+
+
+def _heading_out_case(planned_from, planner_config, run_one_robot, SimulatorConfig,
+                      start=HEADING_OUT):
 
     # 'robot': the issue's case (robot.initial_pose is the planner's start too: the plan
     # starts by reversing); 'line': the plan is the line and the robot starts off it.
-    values = dict(FIG1_LINE, initial_pose=list(HEADING_OUT)) if planned_from == 'robot' \
+    values = dict(FIG1_LINE, initial_pose=list(start)) if planned_from == 'robot' \
         else dict(FIG1_LINE)
     out = run_one_robot(planner_config(values), ControllerConfig(),
-                        SimulatorConfig(initial_state=HEADING_OUT))
+                        SimulatorConfig(initial_state=start))
     t, truth = out.t, out.truth
     # It stays in (returns to) the lane round the plan in force, and comes back to the line.
     assert out.lane_exits == 0 and out.min_h_lane >= 0.0, out.figures()
