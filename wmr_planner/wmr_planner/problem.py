@@ -132,9 +132,10 @@ class PlannerOptions:
     retry_seeds : int
         A plan that is a poor local minimum (``sides.poor_plan``: its end farther than
         ``poor_end_gap`` from the reference's end where that end is clear of the obstacles,
-        or its cost above a feasible tracking seed's) is solved again from up to this many
-        other seeds (tracking seeds of its sides at two gains, then the fitted one); the
-        feasible plan of least cost is kept. 0: no retry (the search's own seeds only).
+        or its cost above a feasible tracking seed's) from a start off the reference's start
+        is solved again from up to this many other seeds (tracking seeds of its sides at two
+        gains, then the fitted one); the feasible plan of least cost is kept. 0: no retry
+        (the search's own seeds only). ``PlanResult.poor`` says why a plan is still poor.
     poor_end_gap : float
         The end gap [m] beyond which a plan is poor (the summary's ``plan_end_gap`` problem
         is 0.5 m too).

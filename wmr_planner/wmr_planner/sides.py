@@ -23,10 +23,12 @@ that drives away (Fig. 1's line from (0, -0.25, -0.9): 5.7 m from the reference'
 end is farther than ``poor_end_gap`` from the reference's end (an end clear of every
 inflated obstacle, so reachable), or when its cost exceeds ``_POOR_COST_RATIO`` times the
 cost of a feasible closed-loop seed (``solver.tracking_seed`` of its sides: a cheap upper
-bound on the optimum). A poor plan is solved again on the requested grid from up to
-``retry_seeds`` other seeds (the tracking seed of its sides, the same at half the gains, the
-fitted seed), in that order, until one is not poor; the feasible plan of least cost wins.
-Same inputs, same seeds, same order: the same plan (a ``time_limit`` aside).
+bound on the optimum). From a start off the reference's start, a poor plan is solved again
+on the requested grid from up to ``retry_seeds`` other seeds (the tracking seed of its sides,
+the same at half the gains, the fitted seed), in that order, until one is not poor; the
+feasible plan of least cost wins. (From the reference's start those seeds are the search's
+own: a poor plan is reported, not retried.) Same inputs, same seeds, same order: the same
+plan (a ``time_limit`` aside).
 """
 
 from __future__ import annotations
@@ -584,29 +586,34 @@ class SideSearch:
     def retry_poor(self) -> None:
         """Solve from other seeds while the best plan is poor (:func:`poor_plan`).
 
-        At most ``options.retry_seeds`` solves, in the order of :meth:`retry_seeds`, until the
-        best is not poor, within the ``time_limit``; when there is no plan or it ends far from
-        the reference's end (such a plan does not do the job), the first retry gets at least
-        one more ``time_limit`` of its own. Sets ``self.poor`` to why the best is still poor
-        ('' when it is not).
+        Only from a start off the reference's start (elsewhere the retry seeds are the
+        search's own). At most ``options.retry_seeds`` solves, in the order of
+        :meth:`retry_seeds`, until the best is not poor, within the ``time_limit``; when there
+        is no plan or it ends far from the reference's end (such a plan does not do the job),
+        the first retry gets at least one more ``time_limit`` of its own. Sets ``self.poor``
+        to why the best is still poor ('' when it is not).
         """
         if not self.options.retry_seeds:
             return
         best = self.best()
+        if not off_path(self.problem.initial_state, self.tr_fine.ref_states[0]):
+            # A start on the reference's start: the search's seeds start on their paths and
+            # the closed-loop seed of a path from its own start is the open-loop one, so no
+            # retry (it would repeat the search: a problem with no plan took 5.7 s instead
+            # of 3.7 s to refuse); a poor plan is still said.
+            self.poor = poor_plan(self.tr_fine, best, math.inf, self.options)
+            return
         seeds = self.retry_seeds(best)
-        bound, first = math.inf, None
-        if off_path(self.problem.initial_state, self.tr_fine.ref_states[0]):
-            # The bound: a start on the reference's start has seeds that start on their
-            # paths (the closed-loop seed is the open-loop one), so only a start off it pays
-            # for the closed-loop seed here (about 2 ms at N = 100).
-            first = next(seeds)
-            if seed_entry(self.tr_fine, first) >= -self.options.clearance_tolerance:
-                bound = self.tr_fine.objective(first)
+        first = next(seeds)  # the bound: its cost when it clears the obstacles
+        bound = (self.tr_fine.objective(first)
+                 if seed_entry(self.tr_fine, first) >= -self.options.clearance_tolerance
+                 else math.inf)
         self.poor = poor_plan(self.tr_fine, best, bound, self.options)
         tried: list[FloatArray] = []
+        pending: FloatArray | None = first
         while self.poor and len(self.retried) < self.options.retry_seeds:
-            u0 = first if first is not None else next(seeds, None)
-            first = None
+            u0 = pending if pending is not None else next(seeds, None)
+            pending = None
             if u0 is None:
                 break
             if any(np.array_equal(u0, other) for other in tried):
