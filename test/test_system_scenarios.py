@@ -237,15 +237,18 @@ def test_commands_only_at_events(run):
         assert (cmd.linear.x, cmd.angular.z) == (event.v, event.omega)
     ticks, _ = _window(run, '/odom')
     assert len(commands) <= 0.1 * ticks.size, (len(commands), ticks.size)
-    # Sent at the event: the controller published each command with its event (by the DDS
-    # source stamps of both), no other command or event between them: both after the
-    # previous pair and before the next. An order, not a threshold (it was |command - event|
-    # < 0.5 s of wall time, which a descheduled controller could break); a command sent a
-    # tick late, after the next event, fails it. The recorder's delay is left out.
-    pairs = [(min(c, e), max(c, e))
-             for (_, c), (_, e) in zip(sent['/cmd_vel'], sent['/wmr/events'])]
-    late = [k for k in range(1, len(pairs)) if pairs[k][0] < pairs[k - 1][1]]
-    assert not late, [(k, pairs[k - 1], pairs[k]) for k in late[:3]]
+    # Sent at the event: each command was published in its event's tick, before the event
+    # that reports it (controller_node._publish sends the command, then the event) and after
+    # the previous event, by the DDS source stamps of both. An order, not a threshold (it was
+    # |command - event| < 0.5 s of wall time, which a descheduled controller could break, and
+    # which a command one event late, 0.36 s apart on average, mostly passed): one sent late
+    # by any time, after its event, fails it. The recorder's delay is left out.
+    command_sent = [t for _, t in sent['/cmd_vel']]
+    event_sent = [t for _, t in sent['/wmr/events']]
+    out_of_order = [k for k in range(len(command_sent))
+                    if not (k == 0 or event_sent[k - 1] <= command_sent[k])
+                    or not command_sent[k] <= event_sent[k]]
+    assert not out_of_order, [(k, command_sent[k], event_sent[k]) for k in out_of_order[:3]]
     if run.lockstep:
         _assert_sent_at_their_samples_in_lockstep(run, sent)
         return
