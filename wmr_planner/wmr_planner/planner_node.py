@@ -34,7 +34,14 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
   1): the planner's state on every plan, refusal and recovery (IDLE at start-up; PLANNED,
   REFUSED, RECOVERING, ARRIVED, FAILED) with a reason key and the one-line message that is
   logged;
-- service ``wmr/plan`` (wmr_interfaces/PlanTrajectory).
+- service ``wmr/plan`` (wmr_interfaces/PlanTrajectory);
+- with ``lockstep`` (run_scenario --lockstep, :mod:`wmr_planner.lockstep`): sub
+  ``wmr/tick_ack`` (the controller's acknowledgements: the ticks) and each other robot's
+  ``wmr/lockstep_planner_done``; pub ``wmr/lockstep_planner_done`` (std_msgs/UInt64MultiArray
+  ``[tick_ns, plans published, plans published before the tick]``, reliable +
+  transient-local depth 1): replan triggers are taken at a tick, the replan is timed in sim
+  time (solve-cost model, no wall deadline) and the tick is reported done once it is
+  published, so the simulator holds the clock for it.
 
 The node replans (when ``replan_on_change``) after new obstacles or a parameter change, and
 every ``1 / replan_rate`` s when ``replan_rate > 0``. The first plan starts the reference clock
