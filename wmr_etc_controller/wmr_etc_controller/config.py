@@ -138,6 +138,9 @@ class ControllerConfig:
         alpha of the pose observer (``estimation.py``), in [0, 1); 0 = raw odometry.
     bias_gain : float
         beta of the input-bias estimate (integral action), in [0, observer_gain); 0 = off.
+    scan_sectors : int
+        Angular sectors of the filter's scan reduction (``use_scan``,
+        :mod:`wmr_safety.scan_barrier`), in [1, 360]: at most that many scan rows.
     """
 
     mode: str = 'etc'
@@ -193,6 +196,7 @@ class ControllerConfig:
     safety_weights: tuple[float, ...] = (1.0, 0.01)
     observer_gain: float = 0.05
     bias_gain: float = 0.000625
+    scan_sectors: int = 16
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -262,6 +266,10 @@ class ControllerConfig:
         if not (math.isfinite(self.observer_gain) and 0.0 <= self.observer_gain < 1.0):
             raise ControllerConfigError(
                 f'observer_gain must lie in [0, 1), got {self.observer_gain!r}')
+        if (isinstance(self.scan_sectors, bool) or not isinstance(self.scan_sectors, int)
+                or not 1 <= self.scan_sectors <= 360):
+            raise ControllerConfigError(f'scan_sectors must be an integer in [1, 360], got '
+                                        f'{self.scan_sectors!r}')
         if not (math.isfinite(self.bias_gain) and 0.0 <= self.bias_gain
                 and (self.bias_gain < self.observer_gain or self.bias_gain == 0.0)):
             raise ControllerConfigError(
@@ -315,7 +323,8 @@ class ControllerConfig:
                             self.safety_margin, self.robot_radius, self.lane_half_width,
                             self.cbf_rate, self.disturbance_bound_v,
                             self.disturbance_bound_omega, self.odom_error_xy,
-                            self.odom_error_theta, self.sampling_period)
+                            self.odom_error_theta, self.sampling_period,
+                            scan_sectors=self.scan_sectors)
 
     def replace(self, **changes: Any) -> ControllerConfig:
         """Return a validated copy with some fields changed."""

@@ -30,6 +30,18 @@ Parameters: one :class:`wmr_common.parameters.ParameterSpec` table (:data:`PARAM
 declared and validated by :class:`wmr_common.parameters.NodeParameters` (on-set validates,
 post-set applies); ``--help`` prints it; a misspelt ``-p`` name is warned about.
 
+Scan (``use_scan``, issue 25 item 4): the safety filter also takes ``scan``
+(sensor_msgs/LaserScan, sensor-data QoS) as ``safety_filter_node`` does, by the same rules
+(:mod:`wmr_safety.scan_intake`): every return within ``scan_reach`` of the sensor is a point
+obstacle, the scan placed in ``planning_frame`` with ``tf_static`` and the odometry at its
+stamp; a scan stamped more than ``scan_timeout`` ago (node clock: sim time in a simulated
+run), with no ``frame_id``, no transform or a ``range_max`` shorter than the filter needs is
+refused with a throttled one-line reason. Before the first scan nothing passes (a throttled
+warning; the odometry is still acknowledged in lockstep, so a run whose sim publishes the scan
+goes on); when the scan held is older than ``scan_timeout`` the robot stops (one zero command,
+reason 'stop', state ``fault: ...``, one error line) and holds until a fresh scan (reason
+'resume').
+
 Safety: odometry older than ``odom_timeout`` (no sample for that long, or a stamp that old) or
 with NaN/infinite values stops the robot with one zero command (reason 'stop') and a throttled
 error; the next good sample resumes (reason 'resume'). No reference: no command.
@@ -41,6 +53,7 @@ from __future__ import annotations
 
 import math
 import pathlib
+import struct
 import sys
 from typing import Any
 
@@ -53,8 +66,10 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 from rclpy.serialization import serialize_message
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String, UInt64MultiArray
 from tf2_msgs.msg import TFMessage
 
@@ -75,11 +90,30 @@ from wmr_etc_controller.node_parameters import (  # noqa: F401
     _SUMMARY, config_from_parameters, CONTROLLER_PARAMETERS, default_bag_path, NODE_PARAMETERS,
     PARAMETER_DEFAULTS, PARAMETERS, REFERENCE_SOURCES, START_MODES, validate_parameters)
 from wmr_interfaces.msg import CriticState, ObstacleArray, Trajectory, TriggerEvent
+from wmr_safety.scan_intake import (place_scan, PlacedScan, scan_is_fresh, scan_reach_needed,
+                                    ScanRefused, ScanRules, stale_scan_reason)
 
 
 #: start_mode 'start_time': a first sample this long after start_time starts the trajectory
 #: at itself instead (start_time arrived late) [s].
 START_SLACK = 1.0
+
+
+def _odometry_frames(raw: bytes) -> tuple[str, str]:
+    """Return ``(header.frame_id, child_frame_id)`` of a serialized Odometry.
+
+    ``raw`` was read by :func:`wmr_common.odometry_cdr.pose_from_odometry_cdr` already (its
+    layout is checked there): the two CDR strings after the stamp.
+    """
+    endian = '<' if raw[1] == 0x01 else '>'
+    data = memoryview(raw)[4:]
+    offset, names = 8, []
+    for _ in range(2):
+        offset += -offset % 4
+        (length,) = struct.unpack_from(endian + 'I', data, offset)
+        names.append(bytes(data[offset + 4:offset + 3 + length]).decode('utf-8', 'replace'))
+        offset += 4 + length
+    return names[0], names[1]
 
 
 class ControllerNode(Node):
@@ -185,6 +219,17 @@ class ControllerNode(Node):
             self.create_subscription(Path, 'plan', self._on_path,
                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
                                      **quiet_sub)
+        # The scan for the safety filter (use_scan; wmr_safety.scan_intake's rules).
+        self._use_scan = bool(self._params['use_scan'])
+        self._scan: PlacedScan | None = None
+        self._scan_hold = False          # stopped for a stale scan, held until a fresh one
+        self._scan_needed: tuple[Any, float, float] | None = None
+        self.scans = 0
+        self.scan_refusals = 0
+        self.scan_stops = 0
+        if self._use_scan:
+            self.create_subscription(LaserScan, 'scan', self._on_scan, qos_profile_sensor_data,
+                                     **quiet_sub)
         period = min(0.1, 0.5 * float(self._params['odom_timeout']))
         self._watchdog = self.create_timer(period, self._on_watchdog)
         if self._params['keepalive_period'] > 0.0:
@@ -194,7 +239,8 @@ class ControllerNode(Node):
             f"ready: mode {self.config.mode}, trigger {self.config.trigger_form}, learning "
             f"{'on' if self.config.learning else 'off'}, reference from "
             f"{'wmr/trajectory' if self._params['reference_source'] == 'trajectory' else 'plan'}"
-            f", lane half-width {self.config.lane_half_width} m")
+            f", lane half-width {self.config.lane_half_width} m, scan "
+            f"{'on' if self._use_scan else 'off'}")
 
     # -- properties for tests and tools ------------------------------------------------------
 
@@ -365,6 +411,8 @@ class ControllerNode(Node):
         except OdometryCdrError as exc:
             self.get_logger().error(f'odom: sample ignored: {exc}', throttle_duration_sec=2.0)
             return
+        if self._use_scan:
+            self._odometry_transform(raw, sample)
         if self._tick_ack_pub is None:
             self._handle_odom(sample)
             return
@@ -428,6 +476,8 @@ class ControllerNode(Node):
                 self._begin(traj, start if t - start <= START_SLACK else t)
         if self.controller.state == 'waiting_for_reference':
             return
+        if self._use_scan and self.controller.state != 'done' and self._scan_blocks(now):
+            return
         if self._fault is not None:
             self.get_logger().info(f'odometry good again after "{self._fault}": resuming')
             self._fault = None
@@ -472,6 +522,72 @@ class ControllerNode(Node):
     def _push_obstacles(self) -> None:
         for source, rows in self._obstacles.items():
             self.controller.set_obstacles(source, rows, self._obstacle_stamps.get(source))
+        if self._scan is not None:       # a new controller: its filter gets the scan too
+            self.controller.shield.set_scan(self._scan.points, self._scan.origin,
+                                            self._scan.stamp)
+
+    # -- the scan (use_scan) -------------------------------------------------------------
+
+    def _odometry_transform(self, raw: bytes,
+                            sample: tuple[int, float, float, float, float, float, float]
+                            ) -> None:
+        """Store the odometry as the transform ``frame_id -> child_frame_id`` at its stamp."""
+        stamp, px, py, qx, qy, qz, qw = sample
+        x, y, theta, _ = common_conv.planar_pose(px, py, qx, qy, qz, qw)
+        parent, child = _odometry_frames(raw)
+        try:
+            self.frames.set_transform(parent or str(self._params['planning_frame']),
+                                      child or 'base_link', Pose2D(x, y, theta), stamp * 1e-9)
+        except FrameError as exc:
+            self.get_logger().warning(f'odometry not used for the scan: {exc}',
+                                      throttle_duration_sec=5.0)
+
+    def _scan_rules(self) -> ScanRules:
+        """Return the intake rules now, with the range the filter in use needs (its radius)."""
+        timeout = float(self._params['scan_timeout'])
+        config = self.controller.shield.config
+        if self._scan_needed is None or self._scan_needed[:2] != (config, timeout):
+            need = scan_reach_needed(config, timeout) if config is not None else 0.0
+            self._scan_needed = (config, timeout, need)
+        return ScanRules(str(self._params['planning_frame']), float(self._params['scan_reach']),
+                         timeout, self._scan_needed[2])
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        try:
+            placed = place_scan(msg, self.frames, self._scan_rules(), self._now())
+        except ScanRefused as exc:
+            self.scan_refusals += 1
+            self.get_logger().warning(f'scan refused: {exc}', throttle_duration_sec=2.0)
+            return
+        if self._scan is None:
+            self.get_logger().info('first scan: commands pass')
+        self._scan = placed
+        self.controller.shield.set_scan(placed.points, placed.origin, placed.stamp)
+        self.scans += 1
+
+    def _scan_blocks(self, now: float) -> bool:
+        """Tell whether the scan held lets no command pass now (none yet, or too old).
+
+        The first tick with a stale scan stops the robot once (:meth:`_start_fault`) and holds
+        it; the first tick with a fresh one again resumes.
+        """
+        stamp = None if self._scan is None else self._scan.stamp
+        timeout = float(self._params['scan_timeout'])
+        if scan_is_fresh(stamp, now, timeout):
+            if self._scan_hold:
+                self._scan_hold = False
+                self._fault = None
+                self.get_logger().info('fresh scan: commands pass again')
+            return False
+        why = stale_scan_reason(stamp, now, timeout)
+        if stamp is None:
+            # No command has passed (nor will before the first scan): the robot is at rest.
+            self.get_logger().warning(f'{why}: command not passed', throttle_duration_sec=2.0)
+        elif not self._scan_hold:
+            self._scan_hold = True
+            self.scan_stops += 1
+            self._start_fault(f'{why}, held until a fresh scan')
+        return True
 
     def _set_obstacles(self, source: str, rows: list[tuple[float, ...]],
                        stamp: float | None = None) -> None:

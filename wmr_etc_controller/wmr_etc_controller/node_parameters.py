@@ -22,6 +22,7 @@ from wmr_etc_controller.controller import EtcController
 from wmr_etc_controller.critic import BASES
 from wmr_etc_controller.learning import LAWS
 from wmr_etc_controller.policy import TRIGGER_FORMS
+from wmr_safety.scan_intake import scan_reach_needed
 
 #: Reference sources and start modes.
 REFERENCE_SOURCES = ('trajectory', 'path')
@@ -135,6 +136,8 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        0.0, 10.0, positive=True),
     _P('safety_weights', [1.0, 0.01], "weights of the safety QP on changes of v and omega "
        '[s^2/m^2, s^2/rad^2]; > 0', length=2),
+    _P('scan_sectors', 16, 'angular sectors of the scan reduction (with use_scan): at most '
+       'that many scan rows, the nearest return of each [1]', 1, 360),
     _P('observer_gain', 0.05, 'pose observer gain alpha (odometry filtering); 0 = raw '
        'odometry [-]', 0.0, 0.999),
     _P('bias_gain', 0.000625, 'input-bias estimate gain beta (integral action), below '
@@ -180,6 +183,14 @@ NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('keepalive_period', 0.0, 're-send the held command with a fresh stamp at this period '
        'while tracking, for base watchdogs (not events); 0 = off [s]', 0.0, 3600.0,
        read_only=True),
+    _P('use_scan', False, 'the safety filter also keeps clear of every return of scan '
+       "(sensor_msgs/LaserScan), as Nav2's collision monitor; nothing passes before the "
+       'first scan', read_only=True),
+    _P('scan_reach', 2.0, 'returns farther than this from the sensor are not used (with '
+       'use_scan) [m]', 0.0, 100.0, positive=True),
+    _P('scan_timeout', 0.5, 'a scan stamped longer ago than this is not used; when the held '
+       'scan is that old the robot brakes and holds (with use_scan) [s]', 0.0, 3600.0,
+       positive=True),
 )
 
 #: Every declared parameter of ``controller_node``.
@@ -237,6 +248,16 @@ def validate_parameters(values: dict[str, Any]) -> ControllerConfig:
     """
     config = config_from_parameters(values)
     EtcController(config)      # e.g. a missing initial weights file
+    if values.get('use_scan') and config.safety is None:
+        raise ParameterError("invalid parameter 'use_scan' = True: the scan is the safety "
+                             "filter's, and safety_filter is false")
+    if values.get('use_scan') and config.safety is not None:
+        need = scan_reach_needed(config.safety, float(values['scan_timeout']))
+        if values['scan_reach'] < need:
+            raise ParameterError(f"invalid parameter 'scan_reach' = {values['scan_reach']!r}: "
+                                 f'shorter than the safety filter needs: {need:.3f} m (its '
+                                 'reach for a point obstacle, look_ahead, and the fastest '
+                                 'speed times scan_timeout)')
     try:
         obstacles_from_flat(values.get('obstacles') or [])
     except ValueError as exc:

@@ -19,6 +19,12 @@ about still counts. Obstacles may move (issue 12): rows ``(x, y, R, vx, vy)`` wi
 at reference time 0 (the trajectory's, the parameter's) or at a clock ``stamp`` (the carrying
 message's header stamp, on the clock of :meth:`EtcController.step`), converted to reference
 time with the trajectory's ``t0``; the filter uses the centres predicted at each tick.
+
+The scan (issue 25 item 4, ``controller_node``'s ``use_scan``): :meth:`set_scan` gives the
+filter the newest scan's returns in the planning frame (each a point obstacle,
+:mod:`wmr_safety.scan_barrier`); the shield keeps it, so a filter rebuilt for a new trajectory
+(a larger robot radius) still has it. Whether a scan is fresh enough is the node's rule
+(:mod:`wmr_safety.scan_intake`).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import math
 from typing import Sequence
 
 from wmr_common.lane import LanePath
-from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
+from wmr_common.unicycle import ActuatorLimits, FloatArray, TimedTrajectory
 from wmr_etc_controller.estimation import BiasObserver
 from wmr_safety.safety import FilterResult, SafetyConfig, SafetyFilter
 
@@ -81,6 +87,9 @@ class SafetyShield:
         self._stamps: dict[str, float | None] = {}
         self._t0: float | None = None
         self._robot_radius = config.robot_radius if config is not None else 0.0
+        # The newest scan given (points, origin, stamp), for a rebuilt filter.
+        self._scan: tuple[FloatArray | Sequence[Sequence[float]], tuple[float, float],
+                          float | None] | None = None
         #: The last :meth:`command` or :meth:`target`: the filter moved the nominal control
         #: (a constraint was active for it), and it found an admissible input.
         self.nominal_filtered = False
@@ -117,6 +126,23 @@ class SafetyShield:
             union.update(row + (t_ref,) for row in rows)
         self.filter.set_obstacles(sorted(union))
 
+    def set_scan(self, points: FloatArray | Sequence[Sequence[float]] | None,
+                 origin: tuple[float, float], time: float | None = None) -> None:
+        """Give the filter the newest scan: ``(k, 2)`` returns [m] in the planning frame.
+
+        ``origin`` is the sensor's position [m], ``time`` the scan's stamp [s]
+        (:meth:`wmr_safety.safety.SafetyFilter.set_scan`); None: no scan rows. Without a
+        filter (``safety_filter`` false) it is only kept.
+        """
+        self._scan = None if points is None else (points, origin, time)
+        if self.filter is not None:
+            self.filter.set_scan(points, origin, time)
+
+    @property
+    def scan_count(self) -> int:
+        """Number of scan returns the filter holds (0 without a filter)."""
+        return 0 if self.filter is None else self.filter.scan_count
+
     @property
     def obstacles(self) -> list[tuple[float, float, float]]:
         """The union of every source's obstacles ``(x, y, R)`` (as given, not predicted)."""
@@ -145,6 +171,8 @@ class SafetyShield:
             self.config = cfg
             self.filter = SafetyFilter(cfg)
             self._update_obstacles()
+            if self._scan is not None:
+                self.filter.set_scan(*self._scan)
         controls = trajectory.controls
         kappa = 0.0
         for v, w in controls:

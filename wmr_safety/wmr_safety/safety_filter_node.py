@@ -45,7 +45,6 @@ from typing import Any
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-import numpy as np
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -63,10 +62,13 @@ from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (DOUBLE_ARRAY, NodeParameters, override_names,
                                    ParameterError, ParameterSpec, print_help_if_asked,
                                    unknown_overrides)
-from wmr_common.scan import scan_points
 from wmr_common.unicycle import ActuatorLimits
 from wmr_interfaces.msg import ObstacleArray, Trajectory
 from wmr_safety.safety import SafetyConfig, SafetyFilter
+# scan_reach_needed: re-exported (it lived here); the intake rules are shared with the
+# controller_node (wmr_safety.scan_intake).
+from wmr_safety.scan_intake import (place_scan, scan_reach_needed,  # noqa: F401
+                                    ScanRefused, ScanRules, stale_scan_reason)
 
 _P = ParameterSpec
 
@@ -150,18 +152,6 @@ def safety_config(values: dict[str, Any]) -> SafetyConfig:
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
     return config
-
-
-def scan_reach_needed(config: SafetyConfig, scan_timeout: float) -> float:
-    """Return the shortest ``scan_reach`` [m] for which every return that can bind is seen.
-
-    A return binds only within the filter's reach of the look-ahead point (beyond it no input
-    violates its row); the look-ahead point is ``look_ahead`` from the robot, and until the
-    held scan is ``scan_timeout`` old the robot moves at most ``max |v| * scan_timeout``.
-    """
-    lim = config.limits
-    return (SafetyFilter(config).point_reach + config.look_ahead
-            + max(abs(lim.v_min), abs(lim.v_max)) * scan_timeout)
 
 
 class SafetyFilterNode(Node):
@@ -356,11 +346,8 @@ class SafetyFilterNode(Node):
         if self._held is not None:
             self._publish((0.0, 0.0))
             self.scan_stops += 1
-            if self._scan is None:
-                why = 'no scan yet'
-            else:
-                why = (f'the newest scan is {self._now() - self._scan[2]:.3f} s old (scan_timeout '
-                       f"{self._params['scan_timeout']} s)")
+            why = stale_scan_reason(None if self._scan is None else self._scan[2], self._now(),
+                                    self._params['scan_timeout'])
             self.get_logger().error(f'{why}: robot stopped, held until a fresh scan')
         self._held = None
         self._scan_stale = True
@@ -376,33 +363,16 @@ class SafetyFilterNode(Node):
                                       throttle_duration_sec=5.0)
 
     def _on_scan(self, msg: LaserScan) -> None:
-        stamp = conv.seconds_from_time(msg.header.stamp)
-        timeout = self._params['scan_timeout']
-        age = self._now() - stamp
-        why = ''
-        if age > timeout:
-            why = f'stamped {age:.3f} s ago (scan_timeout {timeout} s): not used'
-        elif not msg.header.frame_id:
-            why = 'has no frame_id: the sensor pose is unknown'
-        elif not msg.range_max >= self._scan_needed:
-            why = (f'range_max {msg.range_max} m is shorter than the filter needs '
-                   f'({self._scan_needed:.3f} m): returns that bind could be missed')
-        else:
-            try:
-                sensor = self.frames.lookup(str(self._params['planning_frame']),
-                                            msg.header.frame_id, stamp)
-            except FrameError as exc:
-                why = (f"in frame {msg.header.frame_id!r}, no transform to the planning frame "
-                       f"{self._params['planning_frame']!r}: {exc}")
-        if why:
+        rules = ScanRules(str(self._params['planning_frame']), self._params['scan_reach'],
+                          self._params['scan_timeout'], self._scan_needed)
+        try:
+            placed = place_scan(msg, self.frames, rules, self._now())
+        except ScanRefused as exc:
             self.scan_refusals += 1
-            self.get_logger().warning(f'scan refused: {why}', throttle_duration_sec=2.0)
+            self.get_logger().warning(f'scan refused: {exc}', throttle_duration_sec=2.0)
             return
-        points, _ = scan_points(np.asarray(msg.ranges, dtype=float), msg.angle_min,
-                                msg.angle_increment, msg.range_min, msg.range_max,
-                                self._params['scan_reach'])
         first = self._scan is None
-        self._scan = (sensor.apply(points), (sensor.x, sensor.y), stamp)
+        self._scan = (placed.points, placed.origin, placed.stamp)
         self.filter.set_scan(*self._scan)
         self.scans += 1
         if self._scan_stale:
