@@ -50,6 +50,7 @@ def test_unknown_obstacles_reach_the_simulator_only(tmp_path):
     assert scenario.tracker
     assert run.tracker_params == {'planning_frame': 'odom'}
     assert run.sim_params['publish_scan'] is True
+    assert run.controller_params['use_scan'] is True     # its safety filter reads it too
     assert {'scan', 'wmr/perceived_obstacles'} <= set(RUN_TOPICS)
 
 

@@ -11,7 +11,9 @@ Who gets which obstacles: the simulator every obstacle of the world (``known: fa
 too: its collisions and scans); the planner reads the scenario file, whose ``obstacles`` are
 the known ones only; the controller gets the planner's (on its trajectory) and nothing from
 here. With perception (``perception.tracker``, on by default when an obstacle is unknown)
-each robot also runs ``obstacle_tracker`` on its simulated LiDAR (``publish_scan``).
+each robot also runs ``obstacle_tracker`` on its simulated LiDAR (``publish_scan``), and its
+controller's safety filter reads the scan too (``use_scan``, unless the scenario's
+``controller:`` section says otherwise).
 """
 
 from __future__ import annotations
@@ -235,6 +237,9 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
         controller = {**limit_params, 'record_bag': True, 'start_mode': 'start_time',
                       'bag_path': str(out / 'controller_bags' / robot.name)}
         controller.update(robot.controller)
+        if tracker is not None:
+            # The controller's safety filter reads the same LiDAR (issue 25 item 4).
+            controller.setdefault('use_scan', True)
         planner = {'scenario_file': str(scenario_file), 'robot_name': robot.name,
                    'frame_id': scenario.frame_id}
         if k:
