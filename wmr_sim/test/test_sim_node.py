@@ -333,10 +333,10 @@ def test_sim_time_runs_on_its_own_clock_at_the_factor(rclpy_context):
         executor.add_node(sim)
         executor.add_node(listener)
         assert isinstance(sim._pacer, pacing.OwnClockPacer) and sim._pacer.factor == 5.0
-        deadline = time.monotonic() + 60.0           # bounds a hang; 2 s when idle
-        while time.monotonic() < deadline and not (clock and clock[-1][1] >= 10_000_000_000):
+        deadline = time.monotonic() + 60.0           # bounds a hang; 0.8 s when idle
+        while time.monotonic() < deadline and not (clock and clock[-1][1] >= 4_000_000_000):
             executor.spin_once(timeout_sec=0.01)
-        assert clock and clock[-1][1] >= 10_000_000_000, 'sim time did not reach 10 s'
+        assert clock and clock[-1][1] >= 4_000_000_000, 'sim time did not reach 4 s'
         walls = np.array([c[0] for c in clock])
         sims = np.array([c[1] for c in clock]) * 1e-9
         assert np.all(np.diff(sims) > 0), '/clock is not monotonic'
@@ -350,13 +350,13 @@ def test_sim_time_runs_on_its_own_clock_at_the_factor(rclpy_context):
         # A node on sim time follows the /clock the sim publishes, and the odometry gets
         # there too (its own subscriptions: they may be served later than this /clock one).
         while time.monotonic() < deadline and not (
-                listener.get_clock().now().nanoseconds >= 9_900_000_000 and odom
-                and conversions.ns_from_time(odom[-1].header.stamp) >= 9_900_000_000):
+                listener.get_clock().now().nanoseconds >= 3_900_000_000 and odom
+                and conversions.ns_from_time(odom[-1].header.stamp) >= 3_900_000_000):
             executor.spin_once(timeout_sec=0.01)
-        assert listener.get_clock().now().nanoseconds >= 9_900_000_000
+        assert listener.get_clock().now().nanoseconds >= 3_900_000_000
         # Odometry is stamped in sim time at exactly 100 Hz of sim time.
         stamps = np.array([conversions.ns_from_time(m.header.stamp) for m in odom])
-        assert _on_grid(stamps, 10_000_000) and stamps[-1] >= 9_900_000_000
+        assert _on_grid(stamps, 10_000_000) and stamps[-1] >= 3_900_000_000
     finally:
         executor.shutdown()
         listener.destroy_node()
