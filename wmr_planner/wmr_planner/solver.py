@@ -500,10 +500,10 @@ def side_seed(tr: ShootingTranscription, sides: Mapping[int, int],
         u = fit_controls(tr, target, controls, controls.copy(), tol=_SEED_FIT_TOL)
     if options.tracking_seed and off_path(tr.state0, target[0]):
         tracked = tracking_seed(tr, target, controls)
-        if (tr.objective(tracked) < tr.objective(u)
-                and seed_entry(tr, tracked) >= min(seed_entry(tr, u),
-                                                   -options.clearance_tolerance)):
-            return tracked
+        if tr.objective(tracked) < tr.objective(u):
+            entry = seed_entry(tr, tracked)  # the fit's only when this one enters a disc
+            if entry >= -options.clearance_tolerance or entry >= seed_entry(tr, u):
+                return tracked
     return u
 
 
