@@ -3,8 +3,10 @@
 Arrows only point down: bringup_scripts -> wmr_bringup -> {wmr_planner, wmr_etc_controller ->
 wmr_safety, wmr_sim} -> wmr_bag -> wmr_common -> wmr_interfaces (wmr_safety needs only the
 bottom two). The planner, the controller and the filter never import the simulator, and nothing
-imports wmr_bringup. Every project package a module imports is declared in its package.xml. No
-module outside test/ is longer than 1,000 lines (pylint's max-module-lines).
+imports wmr_bringup. Every project package a module imports is declared in its package.xml, and
+so is every ROS package (messages, rclpy) and rosdep Python library it imports, so that an apt
+install with rosdep gets them. No module outside test/ is longer than 1,000 lines (pylint's
+max-module-lines).
 """
 
 import ast
@@ -30,6 +32,31 @@ ALLOWED = {
 }
 #: pylint's max-module-lines: a module is split where its ideas split, not at a count.
 MAX_LINES = 1000
+
+
+#: rosdep keys of the third-party Python libraries a package module may import.
+PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
+               'mcap': 'python3-mcap-pip', 'rosbags': 'python3-rosbags-pip',
+               'matplotlib': 'python3-matplotlib', 'threadpoolctl': 'python3-threadpoolctl'}
+#: ROS packages imported under their own name besides the *_msgs / *_srvs ones.
+ROS_PACKAGES = {'rclpy', 'ament_index_python', 'rosidl_runtime_py', 'rpyutils'}
+
+
+def top_imports(path):
+    """Return the top-level names of every absolute import in ``path`` (anywhere in it)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name.split('.')[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.add(node.module.split('.')[0])
+    return found
+
+
+def external_keys(names):
+    """Map imported top-level names to the package.xml keys that must declare them."""
+    keys = {n for n in names if n in ROS_PACKAGES or n.endswith(('_msgs', '_srvs'))}
+    return keys | {PYTHON_KEYS[n] for n in names if n in PYTHON_KEYS}
 
 
 def project_imports(path):
@@ -75,6 +102,22 @@ def test_imported_packages_are_declared(package):
     used = set().union(*(project_imports(p) for p in modules(package))) - {package}
     missing = used - declared(package)
     assert not missing, f'{package} imports {sorted(missing)} without an exec_depend on it'
+
+
+@pytest.mark.parametrize('package', sorted(ALLOWED))
+def test_imported_ros_packages_and_libraries_are_declared(package):
+    """A message package or library a module imports has an exec_depend (rosdep installs it)."""
+    used = external_keys(set().union(*(top_imports(p) for p in modules(package))))
+    missing = used - declared(package)
+    assert not missing, f'{package} imports {sorted(missing)} without an exec_depend on it'
+
+
+def test_the_external_checker_sees_message_packages(tmp_path):
+    """An independent case: a nested sensor_msgs import and numpy map to their keys."""
+    module = tmp_path / 'm.py'
+    module.write_text('import numpy as np\n\ndef f():\n    from sensor_msgs.msg import LaserScan\n'
+                      '    import os.path\n')
+    assert external_keys(top_imports(module)) == {'sensor_msgs', 'python3-numpy'}
 
 
 @pytest.mark.parametrize('package', sorted(ALLOWED))

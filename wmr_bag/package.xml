@@ -11,12 +11,18 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>wmr_common</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- The writer needs only mcap. summary, plot and the tests also need rosbags and
        matplotlib (optional: install them for bag.py plot / summary). mcap and rosbags come from
        PyPI: these keys are defined in rosdep/wmr.yaml. -->
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- Optional, from PyPI (requirements/): foxglove-sdk for the live view of bag.py record
        (option foxglove), websockets for its test. Without foxglove-sdk the option names the
        install command. -->
@@ -26,8 +32,6 @@
   <test_depend>ament_mypy</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-matplotlib</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
