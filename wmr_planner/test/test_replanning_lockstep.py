@@ -38,7 +38,7 @@ def _config(**values):
 
 
 def _session_and_replan(clock_cost_s, obstacles):
-    """A first plan, then a replan at reference time 2 s whose solve 'takes' clock_cost_s."""
+    """Return a first plan and a replan at reference time 2 s whose solve 'takes' clock_cost_s."""
     config = _config()
     session = ReplanSession(solve_model=modelled_solve_time)
     calls = []

@@ -136,7 +136,7 @@ class TickGate:
             self.received[name] += 1
 
     def report(self, name: str, report: Report) -> None:
-        """Note another planner's report (its newest)."""
+        """Keep the newest report of another planner."""
         if name in self.reports and report.stamp >= self.reports[name].stamp:
             self.reports[name] = report
 

@@ -150,7 +150,7 @@ class PlannerLockstepMixin:
         return True
 
     def _ls_worker_idle(self) -> None:
-        """The worker finished a request: the tick in hand may be done."""
+        """Try to finish the tick in hand: the worker finished a request."""
         with self._ls_lock:
             self._ls_since = time.monotonic()
         self._ls_try()
