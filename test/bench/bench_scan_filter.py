@@ -57,7 +57,7 @@ NOMINALS = ((1.0, 0.0), (1.0, 1.5), (0.3, -1.0), (0.8, 0.5), (0.6, -1.5))
 
 
 def circles() -> list[tuple[float, float, float]]:
-    """The 5 circles of ``filter_timings`` (q at (0.05, 0))."""
+    """Return the 5 circles of ``filter_timings`` (q at (0.05, 0))."""
     out = []
     for angle, gap, radius in ((0.5, 0.05, 0.2), (-0.7, 0.08, 0.2), (1.9, 0.1, 0.25),
                                (-2.0, 0.06, 0.2), (3.1, 0.09, 0.3)):
