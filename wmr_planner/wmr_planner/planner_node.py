@@ -775,7 +775,9 @@ class PlannerNode(PlannerLockstepMixin, Node):
             if not self._stop:
                 detail = ''.join(f'; {n}' for n in outcome.notes)
                 line = f'planned ({why}){detail}: {outcome.plan.result.summary()}'
-                self.get_logger().info(line)
+                # A plan still poor after the retries (sides.poor_plan) is said, not hidden.
+                (self.get_logger().warning if outcome.plan.result.poor
+                 else self.get_logger().info)(line)
                 self._publish_status(PlannerStatus.PLANNED, PLAN_REASONS.get(why, 'replan'),
                                      line)
 
