@@ -20,6 +20,7 @@ def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
     """Write DIR/summary.json and the figures from the recorded bag; return the summary."""
     from wmr_bag.plot import plot_run
     from wmr_bag.reader import BagReader
+    from wmr_bag.scan_returns import load_scans
     from wmr_bag.summary import load_run
 
     bag_problems: list[str] = []
@@ -33,8 +34,15 @@ def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
         first_data = first_data or data
         figure = out / ('figure.png' if k == 0 else f'figure_{run.name}.png')
         title = f'{scenario_name}: {run.name}' if len(runs) > 1 else scenario_name
+        # A run with the LiDAR: its returns and perceived obstacles are drawn in the plane;
+        # what cannot be drawn is a bag problem (one line each), not a failure.
+        ns = '/' + run.namespace.strip('/') if run.namespace.strip('/') else ''
+        scans = None
+        if f'{ns}/scan' in reader.topics:
+            scans = load_scans(out / 'bag', run.namespace, reader=reader)
+            bag_problems += [f'{run.name}: {p}' for p in scans.problems]
         summary = plot_run(data, figure, run.lane_half_width,
-                           f'{title} (INCOMPLETE)' if incomplete else title)
+                           f'{title} (INCOMPLETE)' if incomplete else title, scans=scans)
         summary['figure'] = str(figure)
         per_robot[run.name] = summary
         prefix = f'{run.name}: ' if len(runs) > 1 else ''
