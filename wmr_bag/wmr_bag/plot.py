@@ -249,8 +249,11 @@ def _control_panel(axis: Any, run: RunData, odom_tau: np.ndarray, index: int) ->
 
 
 def _event_lines(axis: Any, run: RunData) -> None:
-    for time in run.event_time:
-        axis.axvline(time, color='0.6', lw=0.3, alpha=0.5)
+    # One collection of full-height lines (x in data, y in axes coordinates), not one artist
+    # per event: a chattering run has thousands of events.
+    if run.event_time.size:
+        axis.vlines(run.event_time, 0.0, 1.0, transform=axis.get_xaxis_transform(),
+                    colors='0.6', lw=0.3, alpha=0.5)
 
 
 def _inter_event_panel(axis: Any, run: RunData) -> None:
@@ -297,7 +300,10 @@ def _save(fig: Any, output: str | os.PathLike, dpi: int) -> None:
     from matplotlib import pyplot as plt
     output = pathlib.Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=dpi, bbox_inches='tight')
+    # The tight box (the plane's legend sits right of it) from the text extents alone:
+    # savefig(bbox_inches='tight') draws and encodes the whole figure twice for it.
+    box = fig.get_tightbbox(fig.canvas.get_renderer()).padded(0.1)
+    fig.savefig(output, dpi=dpi, bbox_inches=box)
     plt.close(fig)
 
 
