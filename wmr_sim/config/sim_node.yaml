@@ -10,6 +10,7 @@
     real_time_factor: 1.0        # sim s per wall s (needs publish_clock unless 1)
     lockstep: false              # with publish_clock: wait for the controller at each sample
     lockstep_followers: ''       # with lockstep and publish_clock: follower sims' namespaces
+    lockstep_planner: false      # with lockstep: a sample is done when the planner reported it too
     odom_frame_id: odom
     base_frame_id: base_link
     publish_tf: true             # odom_frame_id -> base_frame_id on tf (tf2_msgs/TFMessage)
