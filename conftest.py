@@ -3,6 +3,11 @@
 Each test that starts nodes takes the ``ros_domain`` fixture (a leased ROS_DOMAIN_ID of its
 own); as a safety net, the whole session also runs in a leased domain with localhost-only
 discovery, so a test that forgets the fixture still never talks to another run or a network.
+
+The whole session runs on one BLAS thread, as planner_node does: SLSQP's iterates depend on the
+BLAS thread count in the last digits, and OpenBLAS starts one thread per core, so without this
+a test's outcome would depend on the machine's core count (the suite and a lone run of one
+test already differed once). The matrices are small; a second thread only busy-waits.
 """
 
 import os
@@ -27,10 +32,14 @@ settings.register_profile('ci', deadline=None, max_examples=40, derandomize=True
 settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
 _SESSION_LEASE = None
+_BLAS_LIMIT = None
 
 
 def pytest_configure(config):
-    global _SESSION_LEASE
+    global _SESSION_LEASE, _BLAS_LIMIT
+    from wmr_planner.planning import limit_blas_threads
+
+    _BLAS_LIMIT = limit_blas_threads(1)
     _SESSION_LEASE = lease_domain_id()
     os.environ.update(isolated_environ(_SESSION_LEASE.domain_id))
     os.environ.pop('ROS_LOCALHOST_ONLY', None)
