@@ -370,3 +370,31 @@ def test_filter_result_stays_backward_compatible():
     old = FilterResult(0.1, 0.2, True, False, 0.3)
     assert old.active == '' and old.mode == 'nominal' and old.kept
     assert not old.unsafe_start and old.announced_too_late == ()
+
+
+def test_no_stop_when_a_moving_obstacle_comes_at_the_robot():
+    # The stop's invariance (case 2 of docs/safety.md) needs the world at rest: with the
+    # obstacle behind coming at the robot, u = 0 breaks its barrier, so the filter takes the
+    # best effort, and in closed loop (exact unicycle, true obstacle motion) the robot gets
+    # out between the two (least gap 13 mm); stopping, as before, the obstacle behind walks
+    # into it (gap -0.134 m).
+    cfg = SafetyConfig(**BENCH_BOUNDS, lane_half_width=0.0)
+    e_h = cfg.odom_error_xy + cfg.look_ahead * cfg.odom_error_theta
+    inflated = 0.1 + cfg.robot_radius + cfg.safety_margin + cfg.look_ahead
+    ahead = (cfg.look_ahead + inflated + e_h + 0.001, 0.0, 0.1)
+    behind = (cfg.look_ahead - inflated - e_h - 0.15, 0.0, 0.1, 0.1, 0.0)
+    filt = SafetyFilter(cfg)
+    filt.set_obstacles([ahead, behind])
+    pose = np.zeros(3)
+    gaps, modes = [], []
+    for k in range(300):
+        t = 0.01 * k
+        filt.build(*pose, t)
+        result = filt.solve(0.8, 0.0)
+        modes.append(result.mode)
+        pose = np.asarray(step_exact(pose, result.v, result.omega, 0.01))
+        for x, y, radius, *vel in (ahead, behind):
+            cx = x + (vel[0] * (t + 0.01) if vel else 0.0)
+            gaps.append(math.hypot(pose[0] - cx, pose[1] - y) - radius - cfg.robot_radius)
+    assert 'best effort' in modes, sorted(set(modes))
+    assert min(gaps) > 0.0, f'contact: gap {min(gaps):.3f} m'

@@ -426,6 +426,7 @@ class SafetyFilter:
         self._slow_b: list[float] = []     # b of (S) with the slow box's margins
         self._hs: list[float] = []         # h - e_h of each row
         self._outside: tuple[str, ...] = ()
+        self._stop_unsafe = False          # a moving obstacle breaks (S) at u = 0 (build)
         self._fixed_rows = 0               # rows before the scan's (lane and obstacles)
         self._scan_pending = False         # the scan's rows are not formed yet
         self._scan_pose = (0.0, 0.0, 1.0, 0.0)   # q and (cos, sin) theta of the last build
@@ -621,6 +622,7 @@ class SafetyFilter:
         min_h = math.inf
         new = self._new_names
         too_late = []
+        stop_unsafe = False
         for (cx, cy, inflated, margin, reach_sq, name, vx, vy, t_ref,
              margin_slow) in self._obstacles:
             if vx != 0.0 or vy != 0.0:
@@ -642,6 +644,10 @@ class SafetyFilter:
             a_v = nx * co + ny * si
             a_w = l_ * (ny * co - nx * si)
             base = -k * h + abs(a_v) * dv + abs(a_w) * dw + nx * vx + ny * vy
+            # At rest (d = 0 by A2) the row's rate is -(n . c'): an obstacle coming at the
+            # robot breaks (S) at u = 0, so the stop is no fallback for it.
+            if -k * h + nx * vx + ny * vy > 0.0:
+                stop_unsafe = True
             rows.append((a_v, a_w, base + margin, name))
             slow_b.append(base + margin_slow)
             hs.append(h)
@@ -683,6 +689,7 @@ class SafetyFilter:
         if scan_h < 0.0:
             outside.extend(self._scan_rows())
         self._outside = tuple(outside)
+        self._stop_unsafe = stop_unsafe
         self.min_h = min_h
         self.built = True
         self.time = float(time)
@@ -911,7 +918,9 @@ class SafetyFilter:
         if self._outside:
             best = best_escape(problems, held, cfg.escape_hysteresis)
         if best is None:
-            if not cfg.disturbance_at_rest:
+            # The stop is exactly invariant only while nothing comes at the robot (A2 and
+            # obstacles at rest); a moving obstacle approaching makes it the best effort.
+            if not cfg.disturbance_at_rest and not self._stop_unsafe:
                 self.stats.stops += 1
                 value = min((-b / math.hypot(a_v, a_w) for a_v, a_w, b in full), default=0.0)
                 return 0.0, 0.0, 'stop', value
