@@ -26,12 +26,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
 
 from wmr_bag.reader import BagReader
+from wmr_bag.summary import header_seconds, quaternion_yaw
 from wmr_common.frames import IDENTITY, Pose2D
 from wmr_common.scan import scan_points
 
@@ -46,14 +47,6 @@ MAX_SCANS = 24
 def _topic(namespace: str, relative: str) -> str:
     namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
     return f'{namespace}/{relative}'
-
-
-def _stamp(header: Any) -> float:
-    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
-
-
-def _yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 @dataclasses.dataclass
@@ -132,8 +125,8 @@ def _poses(reader: BagReader, namespace: str) -> tuple[str, FloatArray, str, str
         rows, frame, child = [], '', ''
         for _, msg in reader.decoded(topics=[name]):
             pose = msg.pose.pose
-            rows.append((_stamp(msg.header), float(pose.position.x), float(pose.position.y),
-                         _yaw(pose.orientation)))
+            rows.append((header_seconds(msg.header), float(pose.position.x),
+                         float(pose.position.y), quaternion_yaw(pose.orientation)))
             frame, child = str(msg.header.frame_id), str(msg.child_frame_id)
         if rows:
             arr = np.array(sorted(rows), dtype=float)
@@ -190,7 +183,7 @@ def load_scans(path: str | os.PathLike, namespace: str = '',
             if msg is None:
                 raise ValueError('does not decode')
             ranges = np.asarray(msg.ranges, dtype=float).reshape(-1)
-            frame, stamp = str(msg.header.frame_id), _stamp(msg.header)
+            frame, stamp = str(msg.header.frame_id), header_seconds(msg.header)
             increment, angle_min = float(msg.angle_increment), float(msg.angle_min)
             if not (math.isfinite(increment) and math.isfinite(angle_min)):
                 raise ValueError('non-finite angles')
@@ -244,7 +237,7 @@ def _statics(reader: BagReader, namespace: str) -> dict[str, tuple[str, Pose2D]]
         for tf in getattr(msg, 'transforms', []):
             t = tf.transform
             out[str(tf.child_frame_id)] = (str(tf.header.frame_id), Pose2D(
-                float(t.translation.x), float(t.translation.y), _yaw(t.rotation)))
+                float(t.translation.x), float(t.translation.y), quaternion_yaw(t.rotation)))
     return out
 
 
@@ -262,7 +255,7 @@ def _load_perceived(reader: BagReader, namespace: str, data: ScanData) -> None:
                                  'obstacles not drawn')
             data.perceived = []
             return
-        data.perceived.append((_stamp(msg.header), rows))
+        data.perceived.append((header_seconds(msg.header), rows))
 
 
 def select(data: ScanData, count: int = MAX_SCANS,

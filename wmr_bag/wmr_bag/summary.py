@@ -97,11 +97,13 @@ def run_namespaces(topic_names: Any) -> list[str]:
     return sorted(found)
 
 
-def _stamp(header: Any) -> float:
+def header_seconds(header: Any) -> float:
+    """Return a decoded message header's stamp [s] (any object with ``stamp.sec/nanosec``)."""
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
 
-def _yaw(q: Any) -> float:
+def quaternion_yaw(q: Any) -> float:
+    """Return the yaw [rad] of a decoded quaternion (any object with ``x, y, z, w``)."""
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
@@ -222,8 +224,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         kind = names[message.topic]
         if kind in ('odom', 'sim/ground_truth'):
             pose, twist = msg.pose.pose, msg.twist.twist
-            row = (_stamp(msg.header), pose.position.x, pose.position.y, _yaw(pose.orientation),
-                   twist.linear.x, twist.angular.z)
+            row = (header_seconds(msg.header), pose.position.x, pose.position.y,
+                   quaternion_yaw(pose.orientation), twist.linear.x, twist.angular.z)
             (odom if kind == 'odom' else truth).append(row)
             received[kind].append((row[0], message.log_time))
         elif kind == 'sim/collisions':
@@ -243,7 +245,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             except ValueError as err:
                 problems.append(f'trajectory message unusable: {err}')
             # (x, y) at the plan's reference time (t0 + reference_time; s filled in below).
-            sets.append(('trajectory', message.log_time, _stamp(msg.header), [
+            sets.append(('trajectory', message.log_time, header_seconds(msg.header), [
                 (float(o.x), float(o.y), float(o.radius), float(getattr(o, 'vx', 0.0)),
                  float(getattr(o, 'vy', 0.0)), float(getattr(msg, 'reference_time', 0.0)))
                 for o in msg.obstacles]))
@@ -252,7 +254,7 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         elif kind == 'wmr/critic':
             critic.append(msg)
         elif kind == 'wmr/planner_status':
-            statuses.append((_stamp(msg.header), int(msg.state), str(msg.reason),
+            statuses.append((header_seconds(msg.header), int(msg.state), str(msg.reason),
                              str(msg.message)))
         elif kind in ('wmr/obstacles', 'sim/obstacles'):
             run.simulator_obstacles |= kind == 'sim/obstacles'
@@ -260,12 +262,12 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             for o in msg.obstacles:
                 circle = (float(o.x), float(o.y), float(o.radius))
                 vx, vy = float(getattr(o, 'vx', 0.0)), float(getattr(o, 'vy', 0.0))
-                rows.append(circle + (vx, vy, _stamp(msg.header)))
+                rows.append(circle + (vx, vy, header_seconds(msg.header)))
                 if vx or vy:
                     moving[kind].append(rows[-1])
                 else:
                     extra.append(circle)
-            sets.append((kind, message.log_time, _stamp(msg.header), rows))
+            sets.append((kind, message.log_time, header_seconds(msg.header), rows))
     if odom:
         arr = np.array(sorted(odom), dtype=np.float64)
         run.odom_t, run.odom, run.odom_u = arr[:, 0], arr[:, 1:4], arr[:, 4:6]
@@ -297,8 +299,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
         run.robot_radius = float(trajectory.robot_radius)
         run.margin = float(trajectory.margin)
     if events:
-        events.sort(key=lambda e: (int(e.index), _stamp(e.header)))
-        run.event_stamp = np.array([_stamp(e.header) for e in events])
+        events.sort(key=lambda e: (int(e.index), header_seconds(e.header)))
+        run.event_stamp = np.array([header_seconds(e.header) for e in events])
         run.event_time = np.array([float(e.time) for e in events])
         run.event_dt = np.array([float(e.inter_event_time) for e in events])
         run.event_reason = [str(e.reason) for e in events]
@@ -310,8 +312,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     if topic_name(namespace, 'wmr/planner_status') in reader.topics:
         run.planner_status = statuses
     if critic:
-        critic.sort(key=lambda c: (int(c.event_index), _stamp(c.header)))
-        run.critic_stamp = np.array([_stamp(c.header) for c in critic])
+        critic.sort(key=lambda c: (int(c.event_index), header_seconds(c.header)))
+        run.critic_stamp = np.array([header_seconds(c.header) for c in critic])
         run.critic_index = np.array([int(c.event_index) for c in critic], dtype=float)
         run.critic_weights = [np.asarray(c.weights, dtype=float) for c in critic]
     if extra:
