@@ -168,6 +168,40 @@ def test_a_lane_exit_h_cbf_below_zero_and_an_unsafe_start_are_problems():
     assert summarize(said, lane_half_width=0.4)['unsafe_start'] is True
 
 
+def test_collisions_are_problem_lines_with_the_least_clearance_and_when():
+    """The simulator's counts are one problem line per kind (a run tells the truth).
+
+    Oracle, by construction: the robot (radius 0.2) drives along y = 0 at 0.5 m/s past a
+    circle at (2.5, 0.25) of radius 0.1, so it is nearest at x = 2.5, tau 5 s, where the gap
+    is 0.25 - (0.1 + 0.2) = -0.05 m.
+    """
+    run = _run(_tracking(), obstacles=np.array([[2.5, 0.25, 0.1]]), collisions=2,
+               robot_collisions=1)
+    summary = summarize(run, lane_half_width=0.4)
+    assert summary['min_obstacle_clearance'] == pytest.approx(-0.05, abs=1e-9)
+    obstacle = [p for p in summary['problems'] if p.startswith('collision: ')]
+    robot = [p for p in summary['problems'] if p.startswith('robot collision: ')]
+    assert obstacle == ['collision: the simulator counted 2 collision(s) with obstacles '
+                        '(sim/collisions); least obstacle clearance -0.050 m at tau 5.000 s '
+                        '(ground truth)']
+    assert robot == ["robot collision: the simulator counted 1 contact(s) with another "
+                     "robot's disc (sim/robot_collisions)"]
+    # A count the bag's obstacles cannot explain (none recorded) is still said, as such.
+    blind = summarize(_run(_tracking(), collisions=1), lane_half_width=0.4)
+    assert [p for p in blind['problems'] if 'collision' in p] == [
+        'collision: the simulator counted 1 collision(s) with obstacles (sim/collisions); the '
+        'bag holds no obstacle to measure the clearance against']
+
+
+def test_no_collision_no_collision_line():
+    """Zero counts and counts not recorded (None) give no collision line; a near miss neither."""
+    for counts in ({'collisions': 0, 'robot_collisions': 0}, {}):
+        run = _run(_tracking(), obstacles=np.array([[2.5, 0.35, 0.1]]), **counts)
+        summary = summarize(run, lane_half_width=0.4)
+        assert summary['min_obstacle_clearance'] == pytest.approx(0.05, abs=1e-9)
+        assert summary['problems'] == [], summary['problems']
+
+
 # -- from a bag: wmr/planner_status and TriggerEvent.infeasible ------------------------------
 
 def _header(msg, stamp):

@@ -27,6 +27,12 @@ computed from a :class:`~wmr_bag.summary.RunData`. Times are on the trajectory c
   end pose of the plan in force (the last state of the composite of
   :func:`wmr_bag.summary.plan_in_force`), exact: the plan's last node is the exact roll-out
   of its controls.
+- **collisions** (:func:`collision_problems`): the simulator's counts (``sim/collisions``
+  with obstacles, ``sim/robot_collisions`` with another robot's disc) are a problem line
+  each when non-zero, the obstacles' with the least obstacle clearance of the ground truth
+  (:func:`wmr_bag.clearance.obstacle_clearance`) and when it was. The lines start with
+  :data:`COLLISION_PROBLEM` and :data:`ROBOT_COLLISION_PROBLEM`, so that ``--strict`` can
+  tell that the problems already say it.
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+from wmr_bag.clearance import obstacle_clearance
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -54,6 +62,9 @@ GOAL_TOLERANCE = 0.1
 PLANNER_REFUSED, PLANNER_FAILED = 2, 5
 PLANNER_STATE_NAMES = {0: 'IDLE', 1: 'PLANNED', 2: 'REFUSED', 3: 'RECOVERING', 4: 'ARRIVED',
                        5: 'FAILED'}
+#: How the problem lines of the simulator's collision counts start (:func:`collision_problems`).
+COLLISION_PROBLEM = 'collision: '
+ROBOT_COLLISION_PROBLEM = 'robot collision: '
 
 
 @dataclasses.dataclass
@@ -234,6 +245,7 @@ def findings(run: Any) -> tuple[dict[str, Any], list[str]]:
     lines += [f'chatter: {n} events on consecutive odometry ticks for {b - a:.2f} s from tau '
               f'{a:.3f} s' for a, b, n in chatter]
     lines += planner_problems(run)
+    lines += collision_problems(run)
     if infeasible:
         count = int(np.count_nonzero(infeasible_flags(run)))
         lines.append(f'filter infeasible: the safety filter found no admissible input at '
@@ -266,3 +278,35 @@ def plan_end_gap(run: Any) -> float | None:
         return None
     end = np.asarray(trajectory.states, dtype=float)[-1, :2]
     return float(np.hypot(*(end - np.asarray(reference, dtype=float)[-1])))
+
+
+def collision_problems(run: Any) -> list[str]:
+    """Problem lines of the simulator's collision counts, one per kind when non-zero.
+
+    Obstacles (``sim/collisions``): the count, and the least clearance of the robot disc from
+    the obstacles in force over the ground truth (odometry if there is none) and when
+    (:func:`wmr_bag.clearance.obstacle_clearance`, the summary's
+    ``min_obstacle_clearance``). Robots (``sim/robot_collisions``): the count (the other
+    robots' paths are not in this robot's summary).
+    """
+    lines = []
+    count = getattr(run, 'collisions', None)
+    if count:
+        text = (f'{COLLISION_PROBLEM}the simulator counted {count} collision(s) with obstacles '
+                '(sim/collisions)')
+        stamps, gaps = obstacle_clearance(run)
+        if gaps.size and np.any(np.isfinite(gaps)):
+            k = int(np.argmin(gaps))
+            t0 = run.t0
+            when = (f'tau {stamps[k] - t0:.3f} s' if t0 is not None
+                    else f'stamp {stamps[k]:.3f} s')
+            source = 'ground truth' if run.truth.size else 'odometry'
+            text += f'; least obstacle clearance {gaps[k]:.3f} m at {when} ({source})'
+        else:
+            text += '; the bag holds no obstacle to measure the clearance against'
+        lines.append(text)
+    count = getattr(run, 'robot_collisions', None)
+    if count:
+        lines.append(f"{ROBOT_COLLISION_PROBLEM}the simulator counted {count} contact(s) with "
+                     "another robot's disc (sim/robot_collisions)")
+    return lines

@@ -50,8 +50,9 @@ minus their ``time`` fields (t_k - t_0), snapped to the odometry stamps (see
   before the flag, reason 'infeasible'): the safety filter found no input;
 - what the run failed to do (issue 22 item 5, :mod:`wmr_bag.findings`): stalls, chatter,
   planner failures (``wmr/planner_status``), the filter's infeasible time, the distance of
-  the end from the plan's end pose; and ``unsafe_start`` (:func:`unsafe_start`). Each is a
-  problem line when non-zero or true, as are a lane exit and ``min_h_cbf`` < 0.
+  the end from the plan's end pose, the simulator's collision counts (with the least obstacle
+  clearance and when); and ``unsafe_start`` (:func:`unsafe_start`). Each is a problem line
+  when non-zero or true, as are a lane exit and ``min_h_cbf`` < 0.
 """
 
 from __future__ import annotations

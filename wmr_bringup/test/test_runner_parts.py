@@ -93,6 +93,17 @@ def test_strict_fails_on_problems_and_collisions_only():
                                     'r2: 1 robot collisions']
 
 
+def test_strict_names_a_collision_once_when_the_problems_say_it():
+    """A robot whose problems carry the collision line (wmr_bag.findings) adds no count line."""
+    line = 'collision: the simulator counted 2 collision(s) with obstacles (sim/collisions)'
+    robot = "robot collision: the simulator counted 1 contact(s) with another robot's disc"
+    summary = {'problems': [f'r1: {line}', f'r2: {robot}'],
+               'robots': {'r1': {'collisions': 2, 'problems': [line]},
+                          'r2': {'collisions': 3, 'robot_collisions': 1, 'problems': [robot]}}}
+    # r2's obstacle count is not in its problems: it is still a reason of its own.
+    assert strict_failures(summary) == [f'r1: {line}', f'r2: {robot}', 'r2: 3 collisions']
+
+
 def test_progress_line_and_off_when_not_a_terminal():
     text = progress_text(5.04, 20.0, {'robot1': 12}, {'robot1': 0.0021})
     assert text == 'run_scenario: tracking 5.0/20.0 s (15.0 s left): robot1 12 ev 2.1 mm'

@@ -12,6 +12,7 @@ import math
 import pathlib
 from typing import Any
 
+from wmr_bag.findings import COLLISION_PROBLEM, ROBOT_COLLISION_PROBLEM
 from wmr_bringup.run_parameters import RobotRun
 
 
@@ -147,10 +148,17 @@ def findings_parts(s: dict) -> list[str]:
 
 
 def strict_failures(summary: dict) -> list[str]:
-    """Why ``--strict`` fails the run: its problems and its collisions (empty: it passes)."""
+    """Why ``--strict`` fails the run: its problems and its collisions (empty: it passes).
+
+    A robot's collision count is a reason of its own only when the robot's ``problems`` do
+    not already say it (summaries from before the collision problem lines,
+    :func:`wmr_bag.findings.collision_problems`), so that each collision is one reason.
+    """
     reasons = list(summary.get('problems') or [])
     for name, s in (summary.get('robots') or {}).items():
-        for key in ('collisions', 'robot_collisions'):
-            if s.get(key):
+        said = s.get('problems') or []
+        for key, start in (('collisions', COLLISION_PROBLEM),
+                           ('robot_collisions', ROBOT_COLLISION_PROBLEM)):
+            if s.get(key) and not any(line.startswith(start) for line in said):
                 reasons.append(f'{name}: {s[key]} {key.replace("_", " ")}')
     return reasons
