@@ -134,6 +134,44 @@ def test_non_finite_points_are_not_returns():
     assert filt.scan_count == 0 and filt.build(0.0, 0.0, 0.0) == math.inf
 
 
+def test_the_scan_rows_are_formed_once_per_build_and_a_fork_keeps_its_own():
+    """The held scan's state (scan_barrier.HeldScan): rows once per build, forks apart.
+
+    Oracle: the filter's own figures before the fork and each return's exact row. Catches
+    rows appended again on every read of ``constraints`` (pending not cleared), rows kept
+    from the previous build's pose, and a fork that shares the original's scan (a new scan
+    or build of the fork would change the original's slack and rows).
+    """
+    rng = np.random.default_rng(7)
+    cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0)
+    pose = (0.2, -0.1, 0.4)
+    points = _wall_and_clutter(rng, pose)
+    filt = SafetyFilter(cfg)
+    filt.set_scan(points, (pose[0], pose[1]))
+    filt.build(*pose)
+    rows = filt.constraints
+    assert 1 <= len(rows) <= cfg.scan_sectors
+    assert filt.constraints == rows and filt.slow_constraints == filt.slow_constraints
+    assert len(filt.constraints) == len(rows)               # read twice: not appended again
+    held = filt.slack(0.6, 0.3)
+    exact = _exact_rows(cfg, points, pose)
+    assert held == pytest.approx(float(np.min(exact[:, 0] * 0.6 + exact[:, 1] * 0.3
+                                              - exact[:, 2])), abs=1e-9)
+    other = filt.fork()
+    other.set_scan(points[:3] + 0.05, (pose[0], pose[1]))
+    other.build(pose[0] + 0.1, pose[1], pose[2] - 0.5)
+    assert other.constraints != rows and other.scan_count == 3
+    assert filt.scan_count == len(points) and filt.constraints == rows
+    assert filt.slack(0.6, 0.3) == held
+    # A new build of the original forms its rows at the new pose (not the old ones).
+    moved = (pose[0] - 0.05, pose[1] + 0.02, pose[2] + 0.3)
+    filt.build(*moved)
+    fresh = SafetyFilter(cfg)
+    fresh.set_scan(points, (pose[0], pose[1]))
+    fresh.build(*moved)
+    assert filt.constraints == fresh.constraints != rows
+
+
 def _cast(sensor, circle, beams=360, range_max=4.0):
     """Exact ranges of a full-circle scan from ``sensor`` (x, y, yaw) against one circle."""
     sx, sy, syaw = sensor

@@ -128,7 +128,7 @@ from typing import Sequence
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, FloatArray
 from wmr_safety.escape import best_escape, EscapeProblem, Row, s0_rows
-from wmr_safety.scan_barrier import PointBarrier, ScanBarrier
+from wmr_safety.scan_barrier import HeldScan, PointBarrier
 
 # Feasibility tolerance of the QP [m/s].
 _TOL = 1e-9
@@ -428,8 +428,6 @@ class SafetyFilter:
         self._outside: tuple[str, ...] = ()
         self._stop_unsafe = False          # a moving obstacle breaks (S) at u = 0 (build)
         self._fixed_rows = 0               # rows before the scan's (lane and obstacles)
-        self._scan_pending = False         # the scan's rows are not formed yet
-        self._scan_pose = (0.0, 0.0, 1.0, 0.0)   # q and (cos, sin) theta of the last build
         self.min_h = math.inf
         self.built = False
         self.time = 0.0
@@ -439,7 +437,7 @@ class SafetyFilter:
         self._start_pending = True
         self._escape: tuple[float, float] | None = None   # held signs of (v, omega)
         self._last_solve: float | None = None
-        self._scan = ScanBarrier(self._point_barrier())
+        self._scan = HeldScan(self._point_barrier())
 
     def _point_barrier(self) -> PointBarrier:
         """Return the constants of a scan return's row: a point obstacle (radius 0, at rest)."""
@@ -470,7 +468,7 @@ class SafetyFilter:
         other.stats = dataclasses.replace(self.stats)
         if self._lane is not None:
             other._lane = copy.copy(self._lane)
-        other._scan = copy.copy(self._scan)
+        other._scan = self._scan.fork()
         return other
 
     # -- the environment -----------------------------------------------------------------
@@ -547,12 +545,10 @@ class SafetyFilter:
         with ``R = 0``, and :meth:`build` keeps the nearest return per angular sector about
         ``origin`` (the sensor's position [m]; :mod:`wmr_safety.scan_barrier`, exact and
         conservative). None or no points: no scan rows. ``time`` is the scan's stamp [s]
-        (kept as :attr:`scan_time`).
+        (kept as :attr:`scan_time`). The scan and its rows at each build are held by a
+        :class:`~wmr_safety.scan_barrier.HeldScan`.
         """
-        if points is None:
-            self._scan.clear()
-        else:
-            self._scan.set_points(points, origin, time)
+        self._scan.set(points, origin, time)
 
     @property
     def scan_count(self) -> int:
@@ -562,7 +558,7 @@ class SafetyFilter:
     @property
     def point_reach(self) -> float:
         """Distance of q beyond which a scan return binds no input of the box [m]."""
-        return self._scan.barrier.reach
+        return self._scan.reach
 
     @property
     def scan_time(self) -> float | None:
@@ -651,7 +647,6 @@ class SafetyFilter:
             rows.append((a_v, a_w, base + margin, name))
             slow_b.append(base + margin_slow)
             hs.append(h)
-        scan_h = self._scan.min_h(qx, qy) if self._scan.count else math.inf
         lane = self._lane
         if lane is not None:
             d, heading = lane.project(qx, qy, time)
@@ -680,10 +675,9 @@ class SafetyFilter:
         self._slow_b = slow_b
         self._hs = hs
         self._fixed_rows = len(rows)
-        self._scan_pose = (qx, qy, co, si)
         # The scan's reduced rows are formed when a solve (or a caller) needs them; the
         # held-command check (slack) tests every return exactly without them.
-        self._scan_pending = scan_h < math.inf
+        scan_h = self._scan.build(qx, qy, co, si)
         if scan_h < min_h:
             min_h = scan_h
         if scan_h < 0.0:
@@ -707,10 +701,9 @@ class SafetyFilter:
 
     def _scan_rows(self) -> list[str]:
         """Append the scan's reduced rows at the last build (once); return the outside ones."""
-        if not self._scan_pending:
+        scan_rows = self._scan.take_rows()
+        if scan_rows is None:
             return []
-        self._scan_pending = False
-        _, scan_rows = self._scan.rows(*self._scan_pose)
         # New lists: a fork made after the build keeps its own rows.
         self._rows = self._rows + [(a_v, a_w, b, name) for a_v, a_w, b, _, _, name in scan_rows]
         self._slow_b = self._slow_b + [row[3] for row in scan_rows]
@@ -754,11 +747,9 @@ class SafetyFilter:
             s = a_v * v + a_w * omega - b
             if s < worst:
                 worst = s
-        scan = math.inf
-        scan_slow = math.inf
-        if self._scan.count:
-            scan, scan_slow = self._scan.slack(*self._scan_pose, v, omega)
-            worst = min(worst, scan)
+        scan, scan_slow = self._scan.slack(v, omega)
+        if scan < worst:
+            worst = scan
         if worst < 0.0 and self._in_slow_box(v):
             slow = scan_slow
             slow_b = self._slow_b

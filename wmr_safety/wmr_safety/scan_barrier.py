@@ -28,10 +28,15 @@ one point is exact (tau = 0); seen from near the sensor a sector's normals diffe
 its width, so tau is then at most ``2 sin(pi / sectors) S``, and much less for returns
 farther than the nearest (their credit). So the filter's guarantee holds for every return,
 kept or not, with at most ``sectors`` rows.
+
+The filter holds the newest scan in a :class:`HeldScan` (``SafetyFilter.set_scan``): the
+reduction of its returns and the pose of the filter's last build, at which the reduced rows
+are formed once, when a solve needs them, and the held-command check tests every return.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -273,3 +278,82 @@ class ScanBarrier:
                        for a_v_, a_w_, b_, bs_, h_, g, keep in zip(
                            a_v.tolist(), a_w.tolist(), b.tolist(), b_slow.tolist(),
                            (nd - offset).tolist(), sel.tolist(), binds.tolist()) if keep]
+
+
+#: A row of a sector's nearest return: ``(a_v, a_w, b, b_slow, h - e_h, name)``.
+ScanRow = tuple[float, float, float, float, float, str]
+
+
+class HeldScan:
+    """The scan a filter holds: its returns' reduction and their rows at the last build.
+
+    :meth:`build` takes the look-ahead point ``q`` and heading ``(co, si)`` of each of the
+    filter's builds; the reduced rows at that pose are formed at most once per build
+    (:meth:`take_rows`, when a solve or a caller needs them), and :meth:`slack` checks a
+    held command against every return's exact row there (the reduced rows imply them).
+
+    Parameters
+    ----------
+    barrier : PointBarrier
+    """
+
+    def __init__(self, barrier: PointBarrier) -> None:
+        self.reduction = ScanBarrier(barrier)
+        self._pose = (0.0, 0.0, 1.0, 0.0)   # q and (cos, sin) theta of the last build
+        self._pending = False               # the rows of the last build are not formed yet
+
+    def set(self, points: npt.ArrayLike | None, origin: tuple[float, float],
+            time: float | None = None) -> None:
+        """Hold the returns of the newest scan (:meth:`ScanBarrier.set_points`); None: none."""
+        if points is None:
+            self.reduction.clear()
+        else:
+            self.reduction.set_points(points, origin, time)
+
+    @property
+    def count(self) -> int:
+        """Number of returns held."""
+        return self.reduction.count
+
+    @property
+    def reach(self) -> float:
+        """Distance of q beyond which a return binds no input of the box [m]."""
+        return self.reduction.barrier.reach
+
+    @property
+    def time(self) -> float | None:
+        """The stamp of the scan held [s] (None: none, or none given)."""
+        return self.reduction.time
+
+    def fork(self) -> HeldScan:
+        """Return an independent copy (the filter's :meth:`fork`)."""
+        other = copy.copy(self)
+        other.reduction = copy.copy(self.reduction)
+        return other
+
+    def build(self, qx: float, qy: float, co: float, si: float) -> float:
+        """Take the pose of a build; return the smallest ``h_j - e_h`` of every return [m].
+
+        ``inf`` without returns. The build's rows are then due (:meth:`take_rows`).
+        """
+        self._pose = (qx, qy, co, si)
+        min_h = self.reduction.min_h(qx, qy) if self.reduction.count else math.inf
+        self._pending = min_h < math.inf
+        return min_h
+
+    def take_rows(self) -> list[ScanRow] | None:
+        """Return the reduced rows at the last build's pose, the first time; then None."""
+        if not self._pending:
+            return None
+        self._pending = False
+        return self.reduction.rows(*self._pose)[1]
+
+    def slack(self, v: float, omega: float) -> tuple[float, float]:
+        """Smallest slack of every return's exact row for ``(v, omega)`` at the last build.
+
+        With the full box's margin and with the slow box's (:meth:`ScanBarrier.slack`);
+        ``(inf, inf)`` without returns.
+        """
+        if not self.reduction.count:
+            return math.inf, math.inf
+        return self.reduction.slack(*self._pose, v, omega)
