@@ -8,18 +8,16 @@ the scans are ray-cast against: the robot's disc must never overlap it, and with
 
 import math
 
-from geometry_msgs.msg import TransformStamped
-from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import LaserScan
-from tf2_msgs.msg import TFMessage
 
 from wmr_common.conversions import time_from_ns
 from wmr_common.parameters import ParameterError
 from wmr_common.references import line_reference
+from wmr_common.testing import (drive_by_hand, laser_scan, odometry_at, ray_cast_circle,
+                                static_transform)
 from wmr_common.unicycle import step_exact_scalar
 from wmr_etc_controller.controller import EtcController
 from wmr_etc_controller.controller_node import ControllerNode
@@ -34,62 +32,23 @@ CIRCLE = (1.5, 0.0, 0.3)
 MOUNT = (0.1, 0.5 * math.pi)
 
 
-class _Log:
-    def __init__(self):
-        self.lines = []
-
-    def _add(self, level):
-        return lambda text, **_: self.lines.append((level, text))
-
-    def __getattr__(self, name):
-        return self._add(name)
-
-
 def _stamp(t):
     return time_from_ns(int(round(t * 1e9)))
 
 
 def _odom_raw(t, x, y, theta):
-    msg = Odometry()
-    msg.header.stamp = _stamp(t)
-    msg.header.frame_id, msg.child_frame_id = 'odom', 'base_link'
-    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
-    msg.pose.pose.orientation.z = math.sin(0.5 * theta)
-    msg.pose.pose.orientation.w = math.cos(0.5 * theta)
-    return serialize_message(msg)
+    return serialize_message(odometry_at(t, x, y, theta))
 
 
-def _static(parent, child, x, y, yaw):
-    tf = TransformStamped()
-    tf.header.frame_id, tf.child_frame_id = parent, child
-    tf.transform.translation.x, tf.transform.translation.y = x, y
-    tf.transform.rotation.z, tf.transform.rotation.w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-    return TFMessage(transforms=[tf])
-
-
-def _ray_cast(pose, circle=CIRCLE, range_max=8.0):
+def _ray_cast(pose, circle=CIRCLE):
     """Ranges of a 360-beam scan from the sensor on ``pose`` against the true ``circle``."""
     x, y, th = pose
-    sx, sy = x + MOUNT[0] * math.cos(th), y + MOUNT[0] * math.sin(th)
-    angles = th + MOUNT[1] - math.pi + 2.0 * math.pi / BEAMS * np.arange(BEAMS)
-    dx, dy = np.cos(angles), np.sin(angles)
-    cx, cy, r = circle
-    b = dx * (cx - sx) + dy * (cy - sy)
-    disc = b * b - ((cx - sx) ** 2 + (cy - sy) ** 2 - r * r)
-    ranges = np.where(disc >= 0.0, b - np.sqrt(np.maximum(disc, 0.0)), math.inf)
-    return np.where((ranges > 0.0) & (ranges <= range_max), ranges, math.inf)
+    sensor = (x + MOUNT[0] * math.cos(th), y + MOUNT[0] * math.sin(th), th + MOUNT[1])
+    return ray_cast_circle(sensor, circle, BEAMS)
 
 
 def _scan(t, ranges, frame='base_scan', range_max=8.0):
-    msg = LaserScan()
-    msg.header.stamp = _stamp(t)
-    msg.header.frame_id = frame
-    msg.angle_min = -math.pi
-    msg.angle_increment = 2.0 * math.pi / BEAMS
-    msg.angle_max = msg.angle_min + (BEAMS - 1) * msg.angle_increment
-    msg.range_min, msg.range_max = 0.05, range_max
-    msg.ranges = [float(r) for r in ranges]
-    return msg
+    return laser_scan(t, ranges, frame, range_max)
 
 
 def _trajectory_msg(traj, t):
@@ -111,17 +70,14 @@ class Rig:
         self.node = ControllerNode(context=context, parameter_overrides=[
             Parameter('use_scan', value=use_scan), Parameter('record_bag', value=False),
             Parameter('lockstep', value=True), *extra])
-        self.clock = [T0]
-        self.node._now = lambda: self.clock[0]
-        self.log = _Log()
-        self.node.get_logger = lambda: self.log
+        self.clock, self.log = drive_by_hand(self.node, T0)
         self.cmds, self.events, self.acks = [], [], []
         self.node._send_command = lambda cmd, stamp: self.cmds.append(
             (float(cmd[0]), float(cmd[1])))
         self.node._event_pub.publish = self.events.append
         self.node._critic_pub.publish = lambda msg: None
         self.node._tick_ack_pub.publish = lambda msg: self.acks.append(list(msg.data))
-        self.node._on_tf(_static('base_link', 'base_scan', MOUNT[0], 0.0, MOUNT[1]), True)
+        self.node._on_tf(static_transform('base_link', 'base_scan', MOUNT[0], 0.0, MOUNT[1]), True)
         self.pose = (0.0, 0.0, 0.0)
 
     def odom(self):

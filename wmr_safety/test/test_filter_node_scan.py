@@ -8,8 +8,7 @@ QoS a LiDAR driver publishes with.
 import math
 import time
 
-from geometry_msgs.msg import TransformStamped, Twist
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import Twist
 import numpy as np
 import pytest
 import rclpy
@@ -17,50 +16,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
-from tf2_msgs.msg import TFMessage
 
-from wmr_common.conversions import time_from_ns
 from wmr_common.parameters import ParameterError
+from wmr_common.testing import drive_by_hand, laser_scan, odometry_at, static_transform
 from wmr_safety.safety_filter_node import SafetyFilterNode
 
 BEAMS = 360
-
-
-class _Log:
-    def __init__(self):
-        self.lines = []
-
-    def _add(self, level):
-        return lambda text, **_: self.lines.append((level, text))
-
-    def __getattr__(self, name):
-        return self._add(name)
-
-
-def _stamp(t):
-    return time_from_ns(int(round(t * 1e9)))
-
-
-def _odom(t, x, y, theta):
-    msg = Odometry()
-    msg.header.stamp = _stamp(t)
-    msg.header.frame_id, msg.child_frame_id = 'odom', 'base_link'
-    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
-    msg.pose.pose.orientation.z = math.sin(0.5 * theta)
-    msg.pose.pose.orientation.w = math.cos(0.5 * theta)
-    return msg
-
-
-def _scan(t, ranges, frame='base_scan'):
-    msg = LaserScan()
-    msg.header.stamp = _stamp(t)
-    msg.header.frame_id = frame
-    msg.angle_min = -math.pi
-    msg.angle_increment = 2.0 * math.pi / BEAMS
-    msg.angle_max = msg.angle_min + (BEAMS - 1) * msg.angle_increment
-    msg.range_min, msg.range_max = 0.05, 8.0
-    msg.ranges = [float(r) for r in ranges]
-    return msg
 
 
 def _ahead(distance):
@@ -68,14 +29,6 @@ def _ahead(distance):
     ranges = np.full(BEAMS, math.inf)
     ranges[BEAMS // 2] = distance
     return ranges
-
-
-def _static(parent, child, x, y, yaw):
-    tf = TransformStamped()
-    tf.header.frame_id, tf.child_frame_id = parent, child
-    tf.transform.translation.x, tf.transform.translation.y = x, y
-    tf.transform.rotation.z, tf.transform.rotation.w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-    return TFMessage(transforms=[tf])
 
 
 def _cmd(v, w=0.0):
@@ -92,13 +45,10 @@ def rig(rclpy_context):
     def make(extra=()):
         node = SafetyFilterNode(context=rclpy_context, parameter_overrides=[
             Parameter('use_scan', value=True), *extra])
-        clock = [100.0]
-        node._now = lambda: clock[0]
-        log = _Log()
-        node.get_logger = lambda: log
+        clock, log = drive_by_hand(node, 100.0)
         sent = []
         node._publish = sent.append
-        node._on_tf_static(_static('base_link', 'base_scan', 0.0, 0.0, 0.0))
+        node._on_tf_static(static_transform('base_link', 'base_scan', 0.0, 0.0, 0.0))
         nodes.append(node)
         return node, clock, log, sent
 
@@ -123,13 +73,13 @@ def test_the_node_takes_scan_with_sensor_data_qos(rclpy_context):
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
     executor.add_node(peer)
-    node._on_tf_static(_static('base_link', 'base_scan', 0.0, 0.0, 0.0))
+    node._on_tf_static(static_transform('base_link', 'base_scan', 0.0, 0.0, 0.0))
     try:
         deadline = time.monotonic() + 10.0      # bounds a hang; never decides the outcome
-        node._on_odom(_odom(node._now(), 0.0, 0.0, 0.0))
+        node._on_odom(odometry_at(node._now(), 0.0, 0.0, 0.0))
         while node.scans == 0:
             assert time.monotonic() < deadline, (node.scans, node.scan_refusals)
-            pub.publish(_scan(node._now(), _ahead(1.0)))
+            pub.publish(laser_scan(node._now(), _ahead(1.0)))
             executor.spin_once(timeout_sec=0.05)
         assert node.filter.scan_count == 1
     finally:
@@ -145,19 +95,19 @@ def test_a_return_ahead_slows_the_command_and_nan_inf_are_no_returns(rig):
     given to the filter (the command would pass at full speed).
     """
     node, clock, log, sent = rig()
-    node._on_odom(_odom(clock[0], 0.0, 0.0, 0.0))
+    node._on_odom(odometry_at(clock[0], 0.0, 0.0, 0.0))
     ranges = _ahead(0.4)
     ranges[:60] = math.nan
     ranges[60:90] = -math.inf
     ranges[200:] = math.inf
     ranges[100] = 0.01                           # below range_min: no return either
-    node._on_scan(_scan(clock[0], ranges))
+    node._on_scan(laser_scan(clock[0], ranges))
     assert node.scans == 1 and node.filter.scan_count == 1
     node._on_cmd(_cmd(1.0))
     assert len(sent) == 1 and sent[0][0] < 0.5          # slowed by the return 0.4 m ahead
     node._on_cmd(_cmd(-0.1))
     assert sent[-1] == (-0.1, 0.0)                      # away from it: unchanged
-    node._on_scan(_scan(clock[0], np.full(BEAMS, math.nan)))
+    node._on_scan(laser_scan(clock[0], np.full(BEAMS, math.nan)))
     assert node.filter.scan_count == 0                  # nothing seen: no scan rows
     node._on_cmd(_cmd(1.0))
     assert sent[-1] == (1.0, 0.0)
@@ -166,17 +116,17 @@ def test_a_return_ahead_slows_the_command_and_nan_inf_are_no_returns(rig):
 def test_a_stale_scan_brakes_and_holds_until_a_fresh_one(rig):
     """The held scan older than scan_timeout: zero once, said in one line, nothing passes."""
     node, clock, log, sent = rig([Parameter('scan_timeout', value=0.3)])
-    node._on_odom(_odom(clock[0], 0.0, 0.0, 0.0))
+    node._on_odom(odometry_at(clock[0], 0.0, 0.0, 0.0))
     node._on_cmd(_cmd(0.5))
     assert sent == [] and node._held is None          # before the first scan nothing passes
-    node._on_scan(_scan(clock[0], _ahead(3.0)))
+    node._on_scan(laser_scan(clock[0], _ahead(3.0)))
     node._on_cmd(_cmd(0.5))
     assert sent == [(0.5, 0.0)]
     clock[0] += 0.25
-    node._on_odom(_odom(clock[0], 0.1, 0.0, 0.0))
+    node._on_odom(odometry_at(clock[0], 0.1, 0.0, 0.0))
     assert sent == [(0.5, 0.0)]                        # 0.25 s: still fresh, held passes
     clock[0] += 0.1
-    node._on_odom(_odom(clock[0], 0.15, 0.0, 0.0))
+    node._on_odom(odometry_at(clock[0], 0.15, 0.0, 0.0))
     assert sent[-1] == (0.0, 0.0) and node.scan_stops == 1
     errors = [text for level, text in log.lines if level == 'error']
     assert len(errors) == 1 and '\n' not in errors[0]
@@ -184,10 +134,10 @@ def test_a_stale_scan_brakes_and_holds_until_a_fresh_one(rig):
     node._on_cmd(_cmd(0.5))
     node._on_watchdog()
     assert sent[-1] == (0.0, 0.0) and len(sent) == 2   # held: nothing passes, no repeat
-    node._on_scan(_scan(clock[0] - 0.31, _ahead(3.0)))
+    node._on_scan(laser_scan(clock[0] - 0.31, _ahead(3.0)))
     assert node.scan_refusals == 1 and any('scan refused: stamped 0.310 s ago' in text
                                            for _, text in log.lines)
-    node._on_scan(_scan(clock[0], _ahead(3.0)))
+    node._on_scan(laser_scan(clock[0], _ahead(3.0)))
     node._on_cmd(_cmd(0.5))
     assert sent[-1] == (0.5, 0.0)                      # a fresh scan: commands pass again
 
@@ -199,19 +149,19 @@ def test_a_scan_in_a_frame_with_no_transform_is_refused_then_placed_by_tf(rig):
     heading 0 sees a return 1 m along its own x axis at (2.1, 4.0) in odom.
     """
     node, clock, log, sent = rig()
-    node._on_odom(_odom(clock[0], 2.0, 3.0, 0.0))
-    node._on_scan(_scan(clock[0], _ahead(1.0), frame='laser_mount'))
+    node._on_odom(odometry_at(clock[0], 2.0, 3.0, 0.0))
+    node._on_scan(laser_scan(clock[0], _ahead(1.0), frame='laser_mount'))
     assert node.scan_refusals == 1 and node.filter.scan_count == 0
     (level, text), = [line for line in log.lines if 'scan refused' in line[1]]
     assert level == 'warning' and '\n' not in text and "'laser_mount'" in text
-    node._on_scan(_scan(clock[0], _ahead(1.0), frame=''))
+    node._on_scan(laser_scan(clock[0], _ahead(1.0), frame=''))
     assert node.scan_refusals == 2 and 'no frame_id' in log.lines[-1][1]
-    short = _scan(clock[0], _ahead(0.4))
+    short = laser_scan(clock[0], _ahead(0.4))
     short.range_max = 0.5                       # a sensor that cannot see what binds
     node._on_scan(short)
     assert node.scan_refusals == 3 and 'range_max 0.5 m is shorter' in log.lines[-1][1]
-    node._on_tf_static(_static('base_link', 'laser_mount', 0.1, 0.0, 0.5 * math.pi))
-    node._on_scan(_scan(clock[0], _ahead(1.0), frame='laser_mount'))
+    node._on_tf_static(static_transform('base_link', 'laser_mount', 0.1, 0.0, 0.5 * math.pi))
+    node._on_scan(laser_scan(clock[0], _ahead(1.0), frame='laser_mount'))
     assert node.filter.scan_count == 1
     points, origin, stamp = node._scan
     assert points[0] == pytest.approx((2.1, 4.0), abs=1e-9)
@@ -221,9 +171,9 @@ def test_a_scan_in_a_frame_with_no_transform_is_refused_then_placed_by_tf(rig):
 def test_the_scan_is_placed_with_the_pose_at_its_stamp(rig):
     """The robot moved since the scan: the return is placed with the odometry of its stamp."""
     node, clock, log, sent = rig()
-    node._on_odom(_odom(clock[0] - 0.1, 0.0, 0.0, 0.0))
-    node._on_odom(_odom(clock[0], 0.1, 0.0, 0.0))
-    node._on_scan(_scan(clock[0] - 0.05, _ahead(1.0)))
+    node._on_odom(odometry_at(clock[0] - 0.1, 0.0, 0.0, 0.0))
+    node._on_odom(odometry_at(clock[0], 0.1, 0.0, 0.0))
+    node._on_scan(laser_scan(clock[0] - 0.05, _ahead(1.0)))
     assert node._scan[0][0] == pytest.approx((1.05, 0.0), abs=1e-9)
 
 
