@@ -504,6 +504,11 @@ def main(argv: list[str] | None = None, bag_script: pathlib.Path | None = None,
                 # published; replans are timed in sim time), so runs repeat exactly.
                 run.planner_params['lockstep'] = True
                 run.sim_params['lockstep_planner'] = True
+                if run.tracker_params is not None:
+                    # So is the tracker: the clock waits until it has reported each scan
+                    # (its tracks published), and the planner takes them at the next tick.
+                    run.tracker_params['lockstep'] = True
+                    run.sim_params['lockstep_tracker'] = True
             if getattr(args, 'seed', None) is not None:
                 run.sim_params['seed'] = (int(args.seed) + k) % 2 ** 31
     except ScenarioError as exc:

@@ -12,28 +12,42 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
 - pub ``wmr/perceived_obstacles`` (wmr_interfaces/ObstacleArray, reliable, transient local,
   depth 1): the reported tracks ``(x, y, radius, vx, vy)`` at the scan's stamp, in
   ``planning_frame``. Not on ``wmr/obstacles``: that topic is the world's announced
-  obstacles (the simulator replaces its world with what arrives there).
+  obstacles (the simulator replaces its world with what arrives there);
+- with ``lockstep`` (run_scenario --lockstep; the simulator's ``lockstep_tracker``): pub
+  ``wmr/lockstep_tracker_done`` (std_msgs/UInt64MultiArray ``[scan stamp ns, track messages
+  published]``, reliable + transient-local depth 1) after each scan is tracked (its tracks
+  published first) or refused; the simulator holds the clock until then
+  (:mod:`wmr_sim.lockstep_node`). A scan is tracked only once the robot's pose at its stamp
+  has arrived (``odom`` or ``tf`` stamped at or after it), so it is placed with that pose in
+  every run, not with the previous sample's; a scan held :data:`PATIENCE` s of wall time
+  without it is tracked with what there is, said in one error line (that run is no longer
+  guaranteed to repeat). A scan again (the simulator's repeat) is reported again, not
+  tracked twice.
 
-Bad input: NaN and infinite ranges are no returns (REP 117); a scan in a frame with no
-transform to the planning frame is refused with a throttled one-line reason; a scan older
-than ``scan_timeout`` is not used.
+Bad input (:mod:`wmr_common.scan_placement`, the rules the safety filter's scan intake
+applies too): NaN and infinite ranges are no returns (REP 117); a scan older than
+``scan_timeout`` (node clock) is not used; a scan with no ``frame_id``, or in a frame with no
+transform to the planning frame, is refused; each with a throttled one-line reason.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 from nav_msgs.msg import Odometry
 import numpy as np
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 from sensor_msgs.msg import LaserScan
+from std_msgs.msg import UInt64MultiArray
 from tf2_msgs.msg import TFMessage
 
 from wmr_common.conversions import (add_transforms, ns_from_time, obstacles_to_message,
@@ -43,10 +57,16 @@ from wmr_common.node_main import init_node_process, spin_until_stopped
 from wmr_common.parameters import (NodeParameters, override_names, ParameterError,
                                    ParameterSpec, print_help_if_asked, unknown_overrides)
 from wmr_common.scan import scan_points
+from wmr_common.scan_placement import fresh_scan_stamp, ScanRefused, sensor_pose
 from wmr_interfaces.msg import ObstacleArray
 from wmr_perception.tracker import ObstacleTracker, TrackerConfig
 
 _P = ParameterSpec
+
+#: Where the tracker reports its scans done in lockstep (relative: in its namespace).
+DONE_TOPIC = 'wmr/lockstep_tracker_done'
+#: Longest wall time a scan waits in lockstep for the pose at its stamp [s].
+PATIENCE = 5.0
 
 #: Parameters of ``obstacle_tracker``.
 PARAMETERS: tuple[ParameterSpec, ...] = (
@@ -70,6 +90,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('track_timeout', 1.0, 'a track not seen for this long expires [s]', 0.0, 3600.0,
        positive=True),
     _P('min_hits', 2, 'scans a track needs before it is reported [1]', 1, 1000),
+    _P('lockstep', False, 'lockstep (run_scenario --lockstep): track a scan once the pose at '
+       'its stamp is in, and report each scan done on wmr/lockstep_tracker_done ([stamp_ns, '
+       'track messages published]; the sim holds its clock for it) [bool]', read_only=True),
 )
 
 _SUMMARY = ('Circle obstacles tracked from 2-D LiDAR scans, on wmr/perceived_obstacles in the '
@@ -103,9 +126,22 @@ class TrackerNode(Node):
         self._frame = str(self._params['planning_frame'])
         self.scans = 0
         self.refused = 0
+        self.published = 0
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._pub = self.create_publisher(ObstacleArray, 'wmr/perceived_obstacles', latched)
+        # Lockstep: scans held for the pose at their stamp, by stamp [ns]; the newest pose
+        # stamp received [ns]; the newest scan reported done [ns].
+        self._lockstep = bool(self._params['lockstep'])
+        self._held: dict[int, LaserScan] = {}
+        self._held_since = 0.0
+        self._pose_ns = -1
+        self.done_ns = -1
+        if self._lockstep:
+            self._done_pub = self.create_publisher(UInt64MultiArray, DONE_TOPIC, latched)
+            # The node clock is the held sim time: the patience runs on the wall clock.
+            self.create_timer(1.0, self._on_patience,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(LaserScan, 'scan', self._on_scan, qos_profile_sensor_data)
         self.create_subscription(Odometry, 'odom', self._on_odom, QoSProfile(
             depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -123,6 +159,8 @@ class TrackerNode(Node):
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
         for line in add_transforms(self.frames, msg, static):
             self.get_logger().warning(line, throttle_duration_sec=5.0)
+        if self._lockstep and not static and msg.transforms:
+            self._pose_arrived(max(ns_from_time(t.header.stamp) for t in msg.transforms))
 
     def _on_odom(self, msg: Odometry) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -134,23 +172,62 @@ class TrackerNode(Node):
                                       ns_from_time(msg.header.stamp) * 1e-9)
         except FrameError as exc:
             self.get_logger().warning(f'odometry ignored: {exc}', throttle_duration_sec=5.0)
+            return
+        if self._lockstep:
+            self._pose_arrived(ns_from_time(msg.header.stamp))
 
     def _on_scan(self, msg: LaserScan) -> None:
-        stamp = ns_from_time(msg.header.stamp) * 1e-9
-        now = self.get_clock().now().nanoseconds * 1e-9
-        timeout = float(self._params['scan_timeout'])
-        if now - stamp > timeout:
-            self.refused += 1
-            self.get_logger().warning(
-                f'scan stamped {now - stamp:.3f} s ago (scan_timeout {timeout} s): not used',
-                throttle_duration_sec=2.0)
+        if not self._lockstep:
+            self._track(msg)
             return
+        stamp = ns_from_time(msg.header.stamp)
+        if stamp <= self.done_ns:               # a repeat of a scan done: report again
+            self._report()
+            return
+        if not self._held:
+            self._held_since = time.monotonic()
+        self._held[stamp] = msg
+        self._release(self._pose_ns)
+
+    def _pose_arrived(self, stamp: int) -> None:
+        """Lockstep: a pose stamped ``stamp`` [ns] arrived; track the scans it places."""
+        if stamp > self._pose_ns:
+            self._pose_ns = stamp
+            self._release(stamp)
+
+    def _release(self, upto: int) -> None:
+        """Lockstep: track the held scans stamped at most ``upto`` [ns], oldest first."""
+        for stamp in sorted(s for s in self._held if s <= upto):
+            self._track(self._held.pop(stamp))
+            self.done_ns = max(self.done_ns, stamp)
+            self._report()
+        if self._held:
+            self._held_since = time.monotonic()
+
+    def _report(self) -> None:
+        """Lockstep: report the newest scan done (its tracks were published before)."""
+        self._done_pub.publish(UInt64MultiArray(data=[self.done_ns, self.published]))
+
+    def _on_patience(self) -> None:
+        """Lockstep: track the scans held PATIENCE s without their pose, with what there is."""
+        if not self._held or time.monotonic() - self._held_since < PATIENCE:
+            return
+        oldest = min(self._held)
+        self.get_logger().error(
+            f'lockstep: the scan at {oldest * 1e-9:.3f} s waited {PATIENCE:g} s for the pose '
+            f'at its stamp (odom or tf; newest {self._pose_ns * 1e-9:.3f} s); tracked without '
+            'it (this run is no longer guaranteed to repeat)')
+        self._release(max(self._held))
+
+    def _track(self, msg: LaserScan) -> None:
+        """Track one scan (or refuse it, one throttled line) and publish the tracks."""
+        now = self.get_clock().now().nanoseconds * 1e-9
         try:
-            sensor = self.frames.lookup(self._frame, msg.header.frame_id, stamp)
-        except FrameError as exc:
+            stamp = fresh_scan_stamp(msg, float(self._params['scan_timeout']), now)
+            sensor = sensor_pose(msg, self.frames, self._frame, stamp)
+        except ScanRefused as exc:
             self.refused += 1
-            self.get_logger().warning(f'scan in {msg.header.frame_id!r} refused: {exc}',
-                                      throttle_duration_sec=2.0)
+            self.get_logger().warning(f'scan refused: {exc}', throttle_duration_sec=2.0)
             return
         points, _ = scan_points(np.asarray(msg.ranges, dtype=float), msg.angle_min,
                                 msg.angle_increment, msg.range_min, msg.range_max)
@@ -161,6 +238,7 @@ class TrackerNode(Node):
         out = obstacles_to_message(self.tracker.obstacles(stamp), self._frame,
                                    ns_from_time(msg.header.stamp))
         self._pub.publish(out)
+        self.published += 1
 
 
 def main(args: list[str] | None = None) -> int:

@@ -29,22 +29,27 @@ evaluated):
 - **obstacles announced ahead** on ``wmr/obstacles``: an ObstacleArray stamped later than the
   current tick is held and taken at the first tick at or after its stamp (a scripted
   announcement repeats: publish it early, stamped with its sim time);
-- **periodic replans and recoveries' retries** are evaluated at ticks, on the tick's time.
+- **periodic replans and recoveries' retries** are evaluated at ticks, on the tick's time;
+- **perceived obstacles** (``wmr/perceived_obstacles``, obstacle_tracker ``lockstep: true``
+  and the sim's ``lockstep_tracker``, :mod:`wmr_sim.lockstep_node`): the sim publishes the scan
+  of sample ``S`` only once ``S`` is done (this planner has reported it) and holds the clock
+  until the tracker has reported that scan, its tracks published: so they arrive between the
+  ticks ``S`` and ``S + 1`` and are taken at ``S + 1`` (order: scan -> tracks -> the trigger
+  check of ``S + 1``).
 
 Outside the handshake, taken at the first tick evaluated after they arrive, so their tick
-varies from run to run: ``wmr/perceived_obstacles`` (obstacle_tracker runs on the scans on its
-own), obstacles on ``wmr/obstacles`` stamped at or before the current tick, goals,
-``wmr/reference_path``, parameter changes and the ``wmr/plan`` service, and the other robots'
-controller events (their t0; they trigger a replan only when two controllers started more
-than 50 ms apart, which a lockstep common start does not).
+varies from run to run: obstacles on ``wmr/obstacles`` stamped at or before the current tick,
+goals, ``wmr/reference_path``, parameter changes and the ``wmr/plan`` service, and the other
+robots' controller events (their t0; they trigger a replan only when two controllers started
+more than 50 ms apart, which a lockstep common start does not).
 
 Assumptions (not checked by the handshake): a message published before a report arrives
 before the messages that the report releases (one DDS hop ahead on one host): the replan
-published at ``S`` reaches the controller before the sample ``S + 1``; and the controller's
-events and plans use one writer each (DDS keeps one writer's order). If an input that ``S``
-waits for never comes (e.g. an event lost before discovery matched), the gate gives up after
-:data:`PATIENCE` s of wall time, says so in the log, and the run goes on, no longer
-guaranteed to repeat.
+published at ``S`` reaches the controller before the sample ``S + 1``, and the tracks of the
+scan of ``S`` reach the planner before it; and the controller's events and plans use one
+writer each (DDS keeps one writer's order). If an input that ``S`` waits for never comes
+(e.g. an event lost before discovery matched), the gate gives up after :data:`PATIENCE` s of
+wall time, says so in the log, and the run goes on, no longer guaranteed to repeat.
 """
 
 from __future__ import annotations

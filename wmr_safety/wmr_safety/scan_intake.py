@@ -16,8 +16,10 @@ used or refused by one rule:
   the sensor's pose at the scan's stamp.
 
 Every refusal is a :class:`ScanRefused` whose message is one line naming the problem (the
-nodes log it throttled). :func:`stale_scan_reason` is the line a node says when the scan it
-holds is too old (or there is none) and the robot brakes and holds.
+nodes log it throttled); the age, frame and transform checks are
+:mod:`wmr_common.scan_placement`'s, which ``obstacle_tracker`` calls too.
+:func:`stale_scan_reason` is the line a node says when the scan it holds is too old (or there
+is none) and the robot brakes and holds.
 
 The message is read by duck typing: ``header.frame_id``, ``header.stamp.sec`` and
 ``.nanosec``, ``ranges``, ``angle_min``, ``angle_increment``, ``range_min``, ``range_max``,
@@ -31,14 +33,14 @@ from typing import Any
 
 import numpy as np
 
-from wmr_common.frames import FrameBuffer, FrameError
+from wmr_common.frames import FrameBuffer
 from wmr_common.scan import scan_points
+# The checks every scan node shares (the tracker too); ScanRefused and stamp_seconds are
+# this module's API as before.
+from wmr_common.scan_placement import (fresh_scan_stamp, ScanRefused, sensor_pose,  # noqa: F401
+                                       stamp_seconds)
 from wmr_common.unicycle import FloatArray
 from wmr_safety.safety import SafetyConfig, SafetyFilter
-
-
-class ScanRefused(ValueError):
-    """A scan not used by the filter; the message is one line saying why."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,31 +96,17 @@ def scan_reach_needed(config: SafetyConfig, scan_timeout: float) -> float:
             + max(abs(lim.v_min), abs(lim.v_max)) * scan_timeout)
 
 
-def stamp_seconds(stamp: Any) -> float:
-    """Return a ``builtin_interfaces/Time``-like stamp (``sec``, ``nanosec``) in seconds."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
 def place_scan(msg: Any, frames: FrameBuffer, rules: ScanRules, now: float) -> PlacedScan:
     """Place a LaserScan-like ``msg`` in the planning frame, or raise :class:`ScanRefused`.
 
     ``now`` is the node's clock [s] (sim time in a simulated run); the rules are the module
     docstring's, checked in that order.
     """
-    stamp = stamp_seconds(msg.header.stamp)
-    age = now - stamp
-    if age > rules.timeout:
-        raise ScanRefused(f'stamped {age:.3f} s ago (scan_timeout {rules.timeout} s): not used')
-    if not msg.header.frame_id:
-        raise ScanRefused('has no frame_id: the sensor pose is unknown')
+    stamp = fresh_scan_stamp(msg, rules.timeout, now)
     if not msg.range_max >= rules.needed:
         raise ScanRefused(f'range_max {msg.range_max} m is shorter than the filter needs '
                           f'({rules.needed:.3f} m): returns that bind could be missed')
-    try:
-        sensor = frames.lookup(rules.planning_frame, msg.header.frame_id, stamp)
-    except FrameError as exc:
-        raise ScanRefused(f'in frame {msg.header.frame_id!r}, no transform to the planning '
-                          f'frame {rules.planning_frame!r}: {exc}') from None
+    sensor = sensor_pose(msg, frames, rules.planning_frame, stamp)
     points, _ = scan_points(np.asarray(msg.ranges, dtype=float), msg.angle_min,
                             msg.angle_increment, msg.range_min, msg.range_max, rules.reach)
     return PlacedScan(sensor.apply(points), (sensor.x, sensor.y), stamp)

@@ -11,6 +11,7 @@
     lockstep: false              # with publish_clock: wait for the controller at each sample
     lockstep_followers: ''       # with lockstep and publish_clock: follower sims' namespaces
     lockstep_planner: false      # with lockstep: a sample is done when the planner reported it too
+    lockstep_tracker: false      # with lockstep and publish_scan: the clock waits for the tracker
     odom_frame_id: odom
     base_frame_id: base_link
     publish_tf: true             # odom_frame_id -> base_frame_id on tf (tf2_msgs/TFMessage)

@@ -25,10 +25,26 @@ clock does not pass a tick at which a replan became due before the replan (or it
 published; a follower reports ``S`` to the clock owner only then, so the owner waits for every
 robot's planner. In one process the report goes over DDS too (the planner does not know the
 simulator: layering).
+
+The scan and the tracker in the handshake (``lockstep_tracker``, issue 23 items 2 and 5). In
+lockstep a scan cast at sample ``S`` (``publish_scan``) is not published with the odometry of
+``S``: it is held and published once ``S`` is done (the controller acknowledged it and its
+commands arrived, the planner reported it), so the controller (``use_scan``) and the tracker
+take it after ``S`` and before ``S + 1``, every run alike (published with the odometry, it
+raced the sample: the controller's filter used it at ``S`` or at ``S + 1``). With
+``lockstep_tracker`` the sample then waits until the robot's ``obstacle_tracker``
+(``lockstep: true``) has reported that scan done on ``wmr/lockstep_tracker_done`` (latched,
+``[scan stamp, track messages published]``; a refused scan is reported too), so its tracks are
+published before the clock moves on and the planner takes them at the trigger check of
+``S + 1`` (:mod:`wmr_planner.lockstep`). Order within one step of the clock: odometry ``S`` ->
+controller and planner at ``S`` -> scan ``S`` -> tracks -> ``/clock`` ``S + 1``. A scan not
+reported within half a second of wall time is published again with its sample (lost, or sent
+before the tracker matched); the tracker reports a repeat without tracking it again.
 """
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Any
 
@@ -36,16 +52,22 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import UInt64MultiArray
 
 from wmr_sim.peers import PeerRegistry
 
-__all__ = ['DONE_TOPIC', 'FOLLOWERS', 'LockstepMixin', 'PLANNER_DONE_TOPIC']
+__all__ = ['DONE_TOPIC', 'FOLLOWERS', 'LockstepMixin', 'PLANNER_DONE_TOPIC',
+           'TRACKER_DONE_TOPIC']
 
 #: Where a follower reports its samples done (relative: in its namespace).
 DONE_TOPIC = 'wmr/lockstep_done'
 #: Where the robot's planner reports its ticks done (relative; wmr_planner.lockstep's).
 PLANNER_DONE_TOPIC = 'wmr/lockstep_planner_done'
+#: Where the robot's obstacle_tracker reports its scans done (relative; its ``lockstep``).
+TRACKER_DONE_TOPIC = 'wmr/lockstep_tracker_done'
+#: Wall time a scan waits for the tracker's report before the sim says so [s].
+_TRACKER_PATIENCE = 5.0
 _QUIET = SubscriptionEventCallbacks(use_default_callbacks=False)
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -62,6 +84,7 @@ class LockstepMixin:
     _odom_pub: Any
     _odom_msg: Any
     _clock_pub: Any
+    _scan_pub: Any
     _dt: float
     create_publisher: Any
     create_subscription: Any
@@ -106,6 +129,17 @@ class LockstepMixin:
         if self._settings.lockstep_planner:
             self._planner_sub = self.create_subscription(
                 UInt64MultiArray, PLANNER_DONE_TOPIC, self._on_planner_done, _LATCHED,
+                event_callbacks=_QUIET)
+        # Scans cast at the sample in hand, published once it is done; the newest published
+        # (and its stamp [ns]); the tracker's newest scan reported done (lockstep_tracker).
+        self._held_scans: list[LaserScan] = []
+        self._scan_sent: LaserScan | None = None
+        self._scan_sent_ns = -1
+        self._scan_sent_at = 0.0                # when it was first published [s, monotonic]
+        self._tracker_done = -1
+        if self._settings.lockstep_tracker:
+            self._tracker_sub = self.create_subscription(
+                UInt64MultiArray, TRACKER_DONE_TOPIC, self._on_tracker_done, _LATCHED,
                 event_callbacks=_QUIET)
         if self._lockstep_owner:
             for name in self._settings.lockstep_followers:
@@ -185,6 +219,23 @@ class LockstepMixin:
                 self._lockstep_advance()
         self._lockstep_run_calls()
 
+    def _on_tracker_done(self, msg: UInt64MultiArray) -> None:
+        if len(msg.data) < 1:
+            return
+        with self._lock:
+            if int(msg.data[0]) > self._tracker_done:
+                self._tracker_done = int(msg.data[0])
+                self._lockstep_advance()
+        self._lockstep_run_calls()
+
+    def _lockstep_hold_scan(self, msg: LaserScan) -> None:
+        """Keep a copy of the scan just cast, to publish once its sample is done."""
+        self._held_scans.append(copy.deepcopy(msg))
+
+    def _lockstep_waits_for_tracker(self) -> bool:
+        """Tell whether the newest scan published is not reported done by the tracker."""
+        return self._settings.lockstep_tracker and self._tracker_done < self._scan_sent_ns
+
     def _on_follower_done(self, done_topic: str, msg: UInt64MultiArray) -> None:
         if len(msg.data) < 1:
             return
@@ -208,6 +259,16 @@ class LockstepMixin:
             return
         if self._settings.lockstep_planner and self._planner_done < self.stamp_ns():
             return                              # the planner has not taken this tick yet
+        if self._held_scans:                    # the sample is done: now its scan
+            for scan in self._held_scans:
+                self._scan_pub.publish(scan)
+            self._scan_sent = self._held_scans[-1]
+            self._scan_sent_ns = (self._scan_sent.header.stamp.sec * 1_000_000_000
+                                  + self._scan_sent.header.stamp.nanosec)
+            self._held_scans.clear()
+            self._scan_sent_at = time.monotonic()
+        if self._lockstep_waits_for_tracker():
+            return                              # the tracker has not reported the scan yet
         if not self._lockstep_owner:
             self._lockstep_ack = None
             self._lockstep_progress = time.monotonic()
@@ -252,3 +313,12 @@ class LockstepMixin:
                 return                          # moving, or held by a controller planning
             self._lockstep_progress = time.monotonic()
             self._odom_pub.publish(self._odom_msg)     # the same sample (same noise) again
+            if self._lockstep_waits_for_tracker():
+                self._scan_pub.publish(self._scan_sent)    # and its scan
+                waited = time.monotonic() - self._scan_sent_at
+                if waited >= _TRACKER_PATIENCE:     # not a start-up's discovery race
+                    self.get_logger().warning(
+                        f'lockstep: the scan at {self._scan_sent_ns * 1e-9:.3f} s waits '
+                        f'{waited:.0f} s for its report on {TRACKER_DONE_TOPIC} (is '
+                        'obstacle_tracker running with lockstep:=true?); published again',
+                        throttle_duration_sec=10.0)

@@ -46,6 +46,10 @@ PARAMETERS = (
     _Spec('lockstep_planner', False, 'With lockstep: a sample is done only when this robot\'s '
           'planner also reported it done on wmr/lockstep_planner_done (its replans hold the '
           'clock; planner_node lockstep:=true) [bool]', read_only=True),
+    _Spec('lockstep_tracker', False, 'With lockstep and publish_scan: after a sample is done '
+          'its scan is published, and the clock waits until this robot\'s obstacle_tracker '
+          'reported that scan done on wmr/lockstep_tracker_done (obstacle_tracker '
+          'lockstep:=true) [bool]', read_only=True),
     _Spec('odom_frame_id', 'odom', 'Frame of the odometry and ground-truth poses and of the '
           'obstacles [frame]', read_only=True, allowed='a non-empty frame name'),
     _Spec('base_frame_id', 'base_link', 'Child (body) frame of the odometry twist [frame]',
@@ -176,6 +180,8 @@ class NodeSettings:
     lockstep_followers: tuple[str, ...] = ()
     #: Lockstep: wait for this robot's planner's report of each sample too.
     lockstep_planner: bool = False
+    #: Lockstep with a LiDAR: wait for this robot's tracker's report of each scan too.
+    lockstep_tracker: bool = False
     #: ``(map_frame_id, (x, y, yaw))`` of the static map -> odom transform, or None.
     map_to_odom: tuple[str, tuple[float, float, float]] | None = None
     #: The simulated LiDAR and its physics steps per scan, or None (no scan).
@@ -303,6 +309,8 @@ def settings_from_parameters(values: dict[str, Any], use_sim_time: bool = False
         other_robots=tuple(zip(others, radii)),
         lockstep=lockstep, lockstep_followers=tuple(followers),
         lockstep_planner=lockstep and bool(values.get('lockstep_planner', False)),
+        lockstep_tracker=(lockstep and lidar is not None
+                          and bool(values.get('lockstep_tracker', False))),
         map_to_odom=((str(values['map_frame_id']),
                       (float(map_to_odom[0]), float(map_to_odom[1]), float(map_to_odom[2])))
                      if values['publish_map_to_odom'] else None),

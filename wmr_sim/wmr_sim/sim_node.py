@@ -468,7 +468,10 @@ class SimNode(LockstepMixin, Node):
         msg = self._scan_msg
         msg.header.stamp = conversions.time_from_ns(self.stamp_ns(steps))
         msg.ranges = ranges.astype(np.float32)
-        self._scan_pub.publish(msg)
+        if self._settings.lockstep:
+            self._lockstep_hold_scan(msg)   # published once its sample is done (lockstep_node)
+        else:
+            self._scan_pub.publish(msg)
 
     def _publish_odometry(self, steps: int) -> None:
         """Publish odom and ground truth of the state after ``steps`` (same stamp)."""
