@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
+from std_msgs.msg import UInt32
 
 from wmr_bag.summary import load_run, plan_in_force, RunData, summarize
 from wmr_bag.writer import BagWriter
@@ -210,7 +211,7 @@ def _header(msg, stamp):
     return msg
 
 
-def _write_bag(path, statuses):
+def _write_bag(path, statuses, extra=()):
     traj = _line()
     items = [('/wmr/trajectory', 'wmr_interfaces/msg/Trajectory', _header(Trajectory(
         t=list(traj.t), x=list(traj.states[:, 0]), y=list(traj.states[:, 1]),
@@ -228,6 +229,7 @@ def _write_bag(path, statuses):
     for stamp, state, reason, message in statuses:
         items.append(('/wmr/planner_status', 'wmr_interfaces/msg/PlannerStatus', _header(
             PlannerStatus(state=state, reason=reason, message=message), stamp), stamp))
+    items += list(extra)
     items.sort(key=lambda item: item[3])
     with BagWriter(path) as writer:
         for topic, msgtype in sorted({(i[0], i[1]) for i in items}):
@@ -297,3 +299,29 @@ def test_a_plan_that_ends_far_from_its_reference_is_a_problem():
         "plan short of its reference: the plan in force ends 0.600 m from the reference's "
         'end, more than 0.5 m (a local minimum of the planner, or an end the obstacles block)']
     assert summarize(_run(_tracking()), lane_half_width=0.4)['plan_end_gap'] is None
+
+
+def test_the_collision_lines_say_when_the_counts_rose_from_a_bag(tmp_path):
+    """The counts have no stamp: each rise is placed at the first sample recorded after it.
+
+    Built: sim/collisions 0 at the start, 1 logged 5 ms after the sample of tau 2.00 s, the
+    same 1 again (a re-send: no rise), 2 just after tau 6.00 s; sim/robot_collisions 1 just
+    after tau 4.00 s. Oracle: the rises at tau 2.01, 6.01 and 4.01 s (the next 10 ms sample).
+    """
+    def count(topic, value, tau):
+        return (topic, 'std_msgs/msg/UInt32', UInt32(data=value), T0 + tau)
+
+    extra = [count('/sim/collisions', 0, 0.0), count('/sim/collisions', 1, 2.005),
+             count('/sim/collisions', 1, 3.0), count('/sim/collisions', 2, 6.005),
+             count('/sim/robot_collisions', 1, 4.005)]
+    run = load_run(_write_bag(tmp_path / 'bag', [], extra))
+    assert run.collisions == 2 and run.robot_collisions == 1
+    assert np.array(run.collision_onsets) - T0 == pytest.approx([2.01, 6.01], abs=1e-9)
+    assert np.array(run.robot_collision_onsets) - T0 == pytest.approx([4.01], abs=1e-9)
+    lines = [p for p in summarize(run)['problems'] if 'collision' in p]
+    assert lines == [
+        'collision: the simulator counted 2 collision(s) with obstacles (sim/collisions), '
+        'rising at tau 2.010, 6.010 s; the bag holds no obstacle to measure the clearance '
+        'against',
+        "robot collision: the simulator counted 1 contact(s) with another robot's disc "
+        '(sim/robot_collisions), rising at tau 4.010 s']

@@ -283,21 +283,23 @@ def plan_end_gap(run: Any) -> float | None:
 def collision_problems(run: Any) -> list[str]:
     """Problem lines of the simulator's collision counts, one per kind when non-zero.
 
-    Obstacles (``sim/collisions``): the count, and the least clearance of the robot disc from
-    the obstacles in force over the ground truth (odometry if there is none) and when
-    (:func:`wmr_bag.clearance.obstacle_clearance`, the summary's
-    ``min_obstacle_clearance``). Robots (``sim/robot_collisions``): the count (the other
-    robots' paths are not in this robot's summary).
+    Each with the count and when it rose (the run's ``collision_onsets``,
+    ``robot_collision_onsets``: the stamps of the samples recorded with each rise, when the
+    run came from a bag). Obstacles (``sim/collisions``): also the least clearance of the
+    robot disc from the obstacles in force over the ground truth (odometry if there is none)
+    and when (:func:`wmr_bag.clearance.obstacle_clearance`, the summary's
+    ``min_obstacle_clearance``). Robots (``sim/robot_collisions``): the count and when only
+    (the other robots' paths are not in this robot's summary).
     """
     lines = []
+    t0 = run.t0
     count = getattr(run, 'collisions', None)
     if count:
         text = (f'{COLLISION_PROBLEM}the simulator counted {count} collision(s) with obstacles '
-                '(sim/collisions)')
+                '(sim/collisions)' + _onsets(getattr(run, 'collision_onsets', None), t0))
         stamps, gaps = obstacle_clearance(run)
         if gaps.size and np.any(np.isfinite(gaps)):
             k = int(np.argmin(gaps))
-            t0 = run.t0
             when = (f'tau {stamps[k] - t0:.3f} s' if t0 is not None
                     else f'stamp {stamps[k]:.3f} s')
             source = 'ground truth' if run.truth.size else 'odometry'
@@ -308,5 +310,20 @@ def collision_problems(run: Any) -> list[str]:
     count = getattr(run, 'robot_collisions', None)
     if count:
         lines.append(f"{ROBOT_COLLISION_PROBLEM}the simulator counted {count} contact(s) with "
-                     "another robot's disc (sim/robot_collisions)")
+                     "another robot's disc (sim/robot_collisions)"
+                     + _onsets(getattr(run, 'robot_collision_onsets', None), t0))
     return lines
+
+
+#: At most this many onset times are listed in a collision line.
+_MAX_ONSETS = 5
+
+
+def _onsets(stamps: list[float] | None, t0: float | None) -> str:
+    """`` first at tau a, b, ... s`` of a collision line ('' without onset times)."""
+    if not stamps:
+        return ''
+    origin, clock = (t0, 'tau') if t0 is not None else (0.0, 'stamp')
+    listed = ', '.join(f'{stamp - origin:.3f}' for stamp in stamps[:_MAX_ONSETS])
+    more = f' (+{len(stamps) - _MAX_ONSETS} more)' if len(stamps) > _MAX_ONSETS else ''
+    return f', rising at {clock} {listed} s{more}'

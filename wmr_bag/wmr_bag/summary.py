@@ -120,6 +120,11 @@ class RunData:
     truth: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
     collisions: int | None = None
     robot_collisions: int | None = None
+    #: Stamps [s] at which ``sim/collisions`` and ``sim/robot_collisions`` rose (each rise's
+    #: message has no stamp: the first ground-truth, else odometry, sample recorded at or
+    #: after it, :func:`count_rises`); empty in a RunData made by hand.
+    collision_onsets: list[float] = dataclasses.field(default_factory=list)
+    robot_collision_onsets: list[float] = dataclasses.field(default_factory=list)
     plan_xy: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
     trajectory: TimedTrajectory | None = None
     #: Every ``wmr/trajectory`` of the run that parsed, ``(reference_time, plan)`` in the order
@@ -217,6 +222,8 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     sets: list[tuple[str, int, float, list[tuple[float, ...]]]] = []
     received: dict[str, list[tuple[float, int]]] = {'odom': [], 'sim/ground_truth': []}
     statuses: list[tuple[float, int, str, str]] = []
+    # (log time [ns], count) of every collision count message, per topic.
+    counts: dict[str, list[tuple[int, int]]] = {'sim/collisions': [], 'sim/robot_collisions': []}
     cmd_topic = topic_name(namespace, 'cmd_vel')
     if cmd_topic in reader.topics:
         run.cmd_vel_messages = int(reader.topics[cmd_topic].message_count)
@@ -231,8 +238,10 @@ def load_run(path: str | os.PathLike, namespace: str = '',
             received[kind].append((row[0], message.log_time))
         elif kind == 'sim/collisions':
             run.collisions = max(int(msg.data), run.collisions or 0)
+            counts[kind].append((message.log_time, int(msg.data)))
         elif kind == 'sim/robot_collisions':
             run.robot_collisions = max(int(msg.data), run.robot_collisions or 0)
+            counts[kind].append((message.log_time, int(msg.data)))
         elif kind == 'plan':
             run.plan_xy = np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses],
                                    dtype=float).reshape(-1, 2)
@@ -323,8 +332,36 @@ def load_run(path: str | os.PathLike, namespace: str = '',
     run.moving_obstacles = np.array(sorted(set(tracks)), dtype=float).reshape(-1, 6)
     samples = received['sim/ground_truth'] or received['odom']
     run.obstacle_periods = obstacle_periods(run, sets, samples)
+    run.collision_onsets = count_rises(counts['sim/collisions'], samples)
+    run.robot_collision_onsets = count_rises(counts['sim/robot_collisions'], samples)
     run.bag_duration = reader.duration_ns * 1e-9
     return run
+
+
+def count_rises(counts: list[tuple[int, int]], samples: list[tuple[float, int]]) -> list[float]:
+    """Return the stamps [s] at which a cumulative count rose, one per rise message.
+
+    ``counts``: ``(log time [ns], count)`` of the count's messages (std_msgs/UInt32, no
+    stamp); ``samples``: ``(stamp [s], log time [ns])`` of the ground truth (or odometry). A
+    message whose count is above every earlier one is placed at the earliest stamp of the
+    samples recorded at or after it (the physics step it was published after); one after the
+    last sample is left out (its time is unknown).
+    """
+    if not counts or not samples:
+        return []
+    logs = np.array([log for _, log in samples], dtype=np.int64)
+    order = np.argsort(logs, kind='stable')
+    logs = logs[order]
+    first_after = np.minimum.accumulate(
+        np.array([stamp for stamp, _ in samples], dtype=float)[order][::-1])[::-1]
+    out, most = [], 0
+    for log, count in sorted(counts):
+        if count > most:
+            most = count
+            k = int(np.searchsorted(logs, log, side='left'))
+            if k < logs.size:
+                out.append(float(first_after[k]))
+    return out
 
 
 def plan_in_force(plans: list[tuple[float, TimedTrajectory]]) -> TimedTrajectory:
