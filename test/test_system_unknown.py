@@ -15,15 +15,28 @@ LiDAR. The robot must get through on what it perceives:
   before the reference reaches it; at most 2 replans per second of
   reference (the tracker republishes on every scan: a replan on each would be 10 per second).
 
-Two runs: at real time (the planner replans as the tracks come), and ``--lockstep``, where
-replanning stays on and the planner is in the handshake (issue 23 item 2: it takes its
-triggers at a tick and the clock waits for its replan, timed in sim time), so a perceived
-obstacle is replanned around before the robot gets there, in sim time, however loaded the
-machine (2026-12-24, load average 15: 34 replans; the obstacles first replanned around at
-reference 0.31, 6.97 and 6.87 s, reached at 6.68, 15.47 and 22.39 s). Its arrival is not
-judged: obstacle_tracker is outside the handshake (it runs on the scans on its own), so the
-tick at which a track reaches the planner, and so the replans, vary from run to run
-(``wmr_planner.lockstep``). Its collision test must pass.
+Three runs: one at real time (the planner replans as the tracks come), and two in
+``--lockstep`` with one seed (as processes, and ``--single-process``), where replanning stays
+on and every node that decides is in the handshake (issue 23 items 2 and 5): the planner
+takes its triggers at a tick and the clock waits for its replan, timed in sim time; the sim
+publishes the scan of a sample once the sample is done and the clock waits until
+obstacle_tracker (``lockstep: true``; the sim's ``lockstep_tracker``) has reported that scan,
+its tracks published, so the planner takes them at the next tick's trigger check and the
+controller's filter (``use_scan``) the scan at the next sample, in every run alike
+(``wmr_sim.lockstep_node``, ``wmr_planner.lockstep``). So in lockstep:
+
+- the two runs are identical message for message on the common stamps: ``odom``,
+  ``sim/ground_truth``, ``wmr/events``, ``scan``, ``wmr/perceived_obstacles``,
+  ``wmr/trajectory`` (its wall-time ``solve_time`` excluded), ``cmd_vel`` in order, and the
+  planner's states and messages in order (their ``solve_time=`` text excluded). Before the
+  tracker joined the handshake the tick at which a track reached the planner varied, and so
+  did the replans (once 64 against the bound of 60 below, under load);
+- the robot arrives: the last ground-truth position is within 0.1 m of the reference's end
+  and the controller is ``done`` (2026-12-24, load average 4-5: 0.3 mm, 20 replans, in both
+  runs; the obstacles first replanned around at reference 0.31, 6.86 and 6.86 s, reached at
+  6.68, 15.47 and 22.39 s);
+- each obstacle is replanned around before the reference reaches it (below), in sim time,
+  however loaded the machine.
 
 Real time is what the first run tests: the safety filter must keep every true obstacle clear
 while the tracker and the planner run on the machine's own clock, however slowly. Arrival
@@ -31,16 +44,18 @@ and the replans' timing at real time depend on the planner's wall solve times, s
 machine's load (measured on 2 cores: 5 runs of 6 arrived within 5 s; the one under load
 average 12, with 5-10 s solves, ended 0.25 m short of the goal): they are measured by hand
 (``run_scenario.py bringup_scripts/scenarios/unknown_obstacles.yaml --out DIR``, its summary's
-``final_goal_distance`` and replans), not asserted; the replans' timing is asserted in
-lockstep, where the planner is held (the tracker still is not).
+``final_goal_distance`` and replans), not asserted; arrival and the replans' timing are
+asserted in lockstep.
 
 The bag is read with rosbags (``system_support.read_bag``), not the project's bag code; the
 true obstacles come from the scenario file, not from the simulator's messages.
 """
 
+import dataclasses
 import json
 import math
 import pathlib
+import re
 import sys
 
 import numpy as np
@@ -51,11 +66,14 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from system_support import (domain_environ, read_bag, ScenarioProcess,  # noqa: E402, I100
                             SCENARIOS, stamp)
+from test_system_lockstep_multi import _by_stamp, _values  # noqa: E402, I100, I201
 
 SCENARIO = SCENARIOS / 'unknown_obstacles.yaml'
 SEEN_TOLERANCE = 0.3        # [m] a replan's row from the true centre
 NOISE_SHRINK = 0.05         # [m] a replan's row may be this much smaller than the truth
 REPLANS_PER_SECOND = 2.0
+SEED = '5'                  # the lockstep runs' (one seed: the same sensor noise)
+ARRIVAL = 0.1               # [m] the lockstep run's end from the reference's end
 
 
 class Run:
@@ -95,18 +113,29 @@ class Run:
                 for _, m in self.bag['/wmr/trajectory']]
 
 
-@pytest.fixture(scope='module', params=['real_time', 'lockstep'])
-def run(request, tmp_path_factory):
-    mode = request.param
+def _run(tmp_path_factory, mode: str, extra: list[str]) -> Run:
     out = tmp_path_factory.mktemp(f'unknown_{mode}') / 'run'
-    args = [str(SCENARIO), '--out', str(out)] + (['--lockstep'] if mode == 'lockstep' else [])
     with domain_environ() as (_, env):
-        proc = ScenarioProcess(args, env)
+        proc = ScenarioProcess([str(SCENARIO), '--out', str(out), *extra], env)
         code = proc.wait(240.0)
     output = proc.stdout.text + proc.stderr.text
     print(f'unknown_obstacles ({mode}):\n{output}')
     assert code == 0, output
     return Run(mode, out, read_bag(out / 'bag'))
+
+
+@pytest.fixture(scope='module', params=['real_time', 'lockstep'])
+def run(request, tmp_path_factory):
+    lockstep = request.param == 'lockstep'
+    return _run(tmp_path_factory, request.param, ['--lockstep', '--seed', SEED] if lockstep
+                else [])
+
+
+@pytest.fixture(scope='module')
+def lockstep_again(tmp_path_factory):
+    """The lockstep run once more, with the same seed, in one process (``--single-process``)."""
+    return _run(tmp_path_factory, 'lockstep_single',
+                ['--lockstep', '--seed', SEED, '--single-process'])
 
 
 def test_the_world_is_unannounced_and_perception_is_recorded(run):
@@ -120,7 +149,11 @@ def test_the_world_is_unannounced_and_perception_is_recorded(run):
     assert len(sim['obstacles']) == 3 * len(run.obstacles) and sim['publish_scan'] is True
     assert not any('obstacle' in key for key in params('planner_node'))
     assert not any('obstacle' in key for key in params('controller_node'))
-    assert (run.out / 'params' / 'unknown_obstacles_obstacle_tracker.yaml').exists()
+    tracker = params('obstacle_tracker')
+    # In lockstep the tracker is in the handshake: the sim's clock waits for its reports.
+    lockstep = run.mode == 'lockstep'
+    assert tracker.get('lockstep', False) is lockstep
+    assert sim.get('lockstep_tracker', False) is lockstep
     assert len(run.bag['/scan']) > 100 and run.bag['/wmr/perceived_obstacles']
     # base_link -> base_scan, so that a viewer of the bag can place the scans.
     assert any(t.child_frame_id == 'base_scan' for _, m in run.bag['/tf_static']
@@ -169,3 +202,45 @@ def test_each_obstacle_is_replanned_around_before_the_reference_reaches_it(run):
               f'{deadline:.2f} s')
         assert first < deadline, (j, first, deadline)
     assert len(replans) <= REPLANS_PER_SECOND * run.duration, len(replans)
+
+
+def _planner_states(run: Run) -> list[tuple]:
+    """The planner's states in order: stamp, state, reason, message (wall times left out)."""
+    return [(stamp(m.header), m.state, m.reason, re.sub(r'solve_time=\S+', '', m.message))
+            for _, m in run.bag['/wmr/planner_status']]
+
+
+@pytest.mark.parametrize('run', ['lockstep'], indirect=True)
+def test_two_lockstep_runs_repeat_message_for_message(run, lockstep_again):
+    first, second = run.bag, lockstep_again.bag
+    for topic in ('/odom', '/sim/ground_truth', '/wmr/events', '/scan',
+                  '/wmr/perceived_obstacles', '/wmr/trajectory'):
+        rows = [[(t, dataclasses.replace(m, solve_time=0.0) if topic == '/wmr/trajectory'
+                  else m) for t, m in bag[topic]] for bag in (first, second)]
+        a, b = _by_stamp(rows[0]), _by_stamp(rows[1])
+        common = sorted(set(a) & set(b))
+        # The whole 30 s at 100 Hz (odometry), 10 Hz (scans); every event, every plan.
+        least = {'/odom': 3000, '/sim/ground_truth': 3000, '/scan': 300,
+                 '/wmr/perceived_obstacles': 300}.get(topic, 10)
+        assert len(common) >= least, (topic, len(common))
+        different = [s for s in common if a[s] != b[s]]
+        assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
+                              f'first at {different[0] * 1e-9:.3f} s'
+        if topic in ('/wmr/events', '/wmr/trajectory'):
+            assert set(a) == set(b), (topic, sorted(set(a) ^ set(b)))
+    a = [_values(m) for _, m in first['/cmd_vel']]
+    b = [_values(m) for _, m in second['/cmd_vel']]
+    assert len(a) == len(first['/wmr/events']) and a == b
+    assert _planner_states(run) == _planner_states(lockstep_again)
+    print(f'lockstep twice: {len(first["/wmr/trajectory"]) - 1} replan(s) each, '
+          f'{len(first["/wmr/events"])} events')
+
+
+@pytest.mark.parametrize('run', ['lockstep'], indirect=True)
+def test_the_lockstep_run_arrives(run):
+    end = run.p[int(np.argmax(run.tau))]
+    gap = float(np.hypot(*(end - run.goal)))
+    print(f'lockstep: ended {gap * 1000:.1f} mm from the reference end')
+    assert gap < ARRIVAL, f'ended {gap:.3f} m from the reference end {run.goal.tolist()}'
+    assert [m.data for _, m in run.bag['/wmr/controller_state']][-1] == 'done'
+    assert run.summary['completed'] is True
