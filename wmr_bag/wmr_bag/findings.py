@@ -320,7 +320,7 @@ _MAX_ONSETS = 5
 
 
 def _onsets(stamps: list[float] | None, t0: float | None) -> str:
-    """`` first at tau a, b, ... s`` of a collision line ('' without onset times)."""
+    """``, rising at tau a, b, ... s`` of a collision line (empty without onset times)."""
     if not stamps:
         return ''
     origin, clock = (t0, 'tau') if t0 is not None else (0.0, 'stamp')
