@@ -182,3 +182,19 @@ def _true_gap_moving(out, row):
     y = row[1] + row[4] * out.t
     return float(np.min(np.hypot(out.truth[:, 0] - x, out.truth[:, 1] - y))) - row[2] \
         - ROBOT_RADIUS
+
+
+class Blind:
+    """A tracker that never reports anything: only the scan's returns can save the robot."""
+
+    def update(self, time, ranges, pose):
+        return np.zeros((0, 5))
+
+
+def test_the_loops_filter_takes_the_scan_returns_as_controller_node_does_with_use_scan():
+    # The planner never learns of the obstacle on the line; the filter sees its returns.
+    with_scan = run_world(EASY, 'perceived', Sensing(LIDAR, Blind, SCAN_EVERY))
+    without = run_world(EASY, 'perceived', Sensing(LIDAR, Blind, SCAN_EVERY, scan_reach=None))
+    # Oracle: the simulator's ground truth (its exact geometry at every physics step).
+    assert without.collisions >= 1 and without.min_clearance < 0.0
+    assert with_scan.collisions == 0 and with_scan.min_clearance >= 0.0

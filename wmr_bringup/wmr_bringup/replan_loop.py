@@ -60,11 +60,13 @@ import inspect
 import math
 import pathlib
 import time as _time
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
 
+from wmr_bringup.loop_perception import (PERCEIVED_SOURCE, Perception, RobotSensing,
+                                         scenario_sensing, Sensing)
 from wmr_common.lane import LanePath
 from wmr_common.parameters import DOUBLE_ARRAY
 from wmr_common.unicycle import TimedTrajectory
@@ -76,66 +78,30 @@ from wmr_planner.node_config import (build_config, PARAMETERS, PlannerConfig,
                                      scenario_defaults, specs_with_defaults)
 from wmr_planner.planning import PlannerOptions, PlanResult, solve
 from wmr_planner.reference import Reference
-from wmr_planner.replanning import Odometry, OtherRobot, Outcome, ReplanSession, World
+from wmr_planner.replanning import (Odometry, OtherRobot, Outcome, ReplanSession,
+                                    SOLVE_OVERHEAD, SOLVE_PER_ITERATION, World)
 from wmr_planner.scenario import load_scenario
 try:
     from wmr_planner.recovery import RecoveryTracker
 except ImportError:  # a planner without recoveries: failures are only recorded
     RecoveryTracker = None  # type: ignore[assignment,misc]
-from wmr_sim.lidar import cast, LidarConfig
 from wmr_sim.simulator import Simulator, SimulatorConfig
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Modelled cost of a plan: a fixed part [s] ...
-SOLVE_OVERHEAD = 0.010
-#: ... plus this per SLSQP iteration of the whole plan (side search included) [s]. An upper
-#: bound of the CPU measured on the project's 2-core machine under load (load average 9,
-#: 2026-12-23, BLAS on one thread): the plans and replans of 24 of bench_safety's layouts
-#: (N = 80, one to three obstacles) took 11-12 ms of CPU median and 55 ms at most, 2.6-3.0
-#: ms per iteration median; the model gives 10 ms + 3 ms x iterations, at least the CPU of
-#: every replan measured (51 ms for 16 iterations: model 58 ms).
-SOLVE_PER_ITERATION = 0.003
+# The modelled cost of a plan, SOLVE_OVERHEAD + SOLVE_PER_ITERATION x its SLSQP iterations
+# (10 ms + 3 ms per iteration), is wmr_planner.replanning's (one definition, the lockstep
+# planner_node's too).
+__all__ = ['Announcement', 'event_runs', 'LoopSettings', 'Perception', 'PERCEIVED_SOURCE',
+           'planner_config', 'ReplanRecord', 'RobotOutcome', 'RobotSetup', 'run_one_robot',
+           'run_replanning', 'scenario_robots', 'Sensing', 'SOLVE_OVERHEAD',
+           'SOLVE_PER_ITERATION']
 #: Nanoseconds per second (the planner session's clock is in ns).
 _NS = 1_000_000_000
 #: Requests that replan from the robot (as planner_node's).
 FROM_ROBOT = ('stall', 'recovery')
 #: Whether the planner session takes ``from_robot`` (issue 22's liveness; older: no).
 _SESSION_FROM_ROBOT = 'from_robot' in inspect.signature(ReplanSession.replan).parameters
-#: The controller's obstacle source of the perceived obstacles (as controller_node's topic).
-PERCEIVED_SOURCE = 'wmr/perceived_obstacles'
-
-
-class Perception(Protocol):
-    """Scans in, obstacle rows out: what ``obstacle_tracker`` does, without ROS."""
-
-    def update(self, time: float, ranges: FloatArray, pose: FloatArray) -> FloatArray:
-        """Take one scan; return the obstacle rows ``[x, y, R, vx, vy]`` at ``time``.
-
-        ``ranges`` at simulation ``time`` [s], seen from the odometry ``pose``
-        ``(x, y, theta)`` (the robot's estimate, not its true pose).
-        """
-
-
-@dataclasses.dataclass(frozen=True)
-class Sensing:
-    """A robot's LiDAR and perception (see the module docstring).
-
-    ``perception`` makes a fresh :class:`Perception` for each run; ``scan_every``: physics
-    steps per scan (``sim_node``'s ``scan_every``; 20 at 5 ms is 10 Hz), a multiple of the
-    loop's ``odom_every``; the range noise and dropouts are drawn from
-    ``default_rng([seed, 25])``, ``seed`` the simulator's when None.
-    """
-
-    lidar: LidarConfig
-    perception: Callable[[], Perception]
-    scan_every: int = 20
-    seed: int | None = None
-
-    def __post_init__(self) -> None:
-        """Refuse a bad setting, naming it."""
-        if int(self.scan_every) != self.scan_every or self.scan_every < 1:
-            raise ValueError(f'scan_every must be an integer >= 1, got {self.scan_every!r}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -406,7 +372,7 @@ def scenario_robots(path: str | pathlib.Path, perceive: bool = False
                                                   robot_radius=robot.radius, limits=limits),
                                   **extras)
         others = tuple(r.name for r in scenario.robots[:k])
-        sensing = _scenario_sensing(scenario, sim_section) if perceive else None
+        sensing = scenario_sensing(scenario, sim_section) if perceive else None
         robots.append(RobotSetup(robot.name, config, ctrl, sim, others, sensing))
     if not perceive:
         world = np.array([(o.x, o.y, o.radius) for o in scenario.obstacles], dtype=float)
@@ -418,26 +384,6 @@ def scenario_robots(path: str | pathlib.Path, perceive: bool = False
     return robots, perceived.rows5([(w.obstacle.x, w.obstacle.y, w.obstacle.radius,
                                      w.obstacle.vx, w.obstacle.vy)
                                     for w in scenario.world_obstacles])
-
-
-def _scenario_sensing(scenario: Any, sim: dict[str, Any]) -> Sensing | None:
-    """Return a robot's LiDAR and tracker as the runner starts them (None: no tracker)."""
-    if not scenario.tracker:
-        return None
-    from wmr_bringup.unknown_world import ScanPerception  # it builds on this module
-    from wmr_perception.tracker import TrackerConfig
-    ox, oy, oyaw = (float(v) for v in sim.get('scan_offset', (0.0, 0.0, 0.0)))
-    lidar = LidarConfig(int(sim.get('scan_beams', 360)), float(sim.get('scan_fov', 2 * math.pi)),
-                        float(sim.get('scan_range_min', 0.05)),
-                        float(sim.get('scan_range_max', 8.0)),
-                        float(sim.get('scan_noise_std', 0.01)),
-                        float(sim.get('scan_dropout', 0.0)), (ox, oy, oyaw))
-    fields = {f.name for f in dataclasses.fields(TrackerConfig)}
-    params = {k: v for k, v in scenario.tracker_parameters.items() if k in fields}
-    tracker = TrackerConfig(**{'noise_std': lidar.noise_std, **params})
-    steps = float(sim.get('physics_rate', 200.0)) / float(sim.get('scan_rate', 10.0))
-    every = max(1, int(round(steps)))
-    return Sensing(lidar, lambda: ScanPerception(lidar, tracker), every)
 
 
 # -- the loop -------------------------------------------------------------------------------
@@ -458,17 +404,10 @@ class _Robot:
         if np.any(obstacles[:, 3:5]):  # the world's obstacles move from simulation time 0
             self.sim.set_obstacles(obstacles[:, :3], velocities=obstacles[:, 3:5], time=0.0)
         sensing = setup.sensing
-        self.sensing = sensing
-        self.perception = None if sensing is None else sensing.perception()
         if sensing is not None and sensing.scan_every % settings.odom_every:
             raise ValueError(f'{setup.name}: scan_every ({sensing.scan_every}) must be a '
                              f'multiple of odom_every ({settings.odom_every})')
-        seed = setup.sim.seed if sensing is None or sensing.seed is None else sensing.seed
-        self.scan_rng = np.random.default_rng([0 if seed is None else int(seed), 25])
-        self.perceived = perceived.rows5([])
-        self.perceived_ns: int | None = None
-        self.perceived_planned: tuple[FloatArray, int] | None = None
-        self.scan_times: list[float] = []
+        self.sensing = None if sensing is None else RobotSensing(sensing, setup.sim.seed)
         # No wall-clock deadline on replans: the loop's time is simulated (reproducible).
         self.session = ReplanSession(wall_time_limit=False)
         self.known = np.asarray(setup.planner.obstacles, dtype=float).reshape(-1, 5)
@@ -523,7 +462,10 @@ class _Robot:
     def world(self, others: dict[str, Any]) -> World:
         """Return what the planner avoids: the known obstacles and the perceived ones."""
         tracks = tuple(others[n] for n in self.setup.other_robots if n in others)
-        rows, stamp = perceived.merge(self.known, None, self.perceived, self.perceived_ns, 0)
+        seen = self.sensing
+        rows, stamp = perceived.merge(self.known, None,
+                                      perceived.rows5([]) if seen is None else seen.rows,
+                                      None if seen is None else seen.stamp_ns, 0)
         return World(rows, stamp, tracks)
 
     def first_plan(self, others: dict[str, Any]) -> Outcome | None:
@@ -667,7 +609,7 @@ class _Robot:
         self.t.append(now)
         self.truth.append(truth)
         self.odom.append(pose)
-        if self.sensing is not None and sim.steps % self.sensing.scan_every == 0:
+        if self.sensing is not None and self.sensing.due(sim.steps):
             self.scan(now, pose, discs or {})
         res = ctrl.step(now, (float(pose[0]), float(pose[1]), float(pose[2])))
         if res.command is not None:
@@ -688,8 +630,8 @@ class _Robot:
 
     def scan(self, now: float, pose: FloatArray,
              discs: dict[str, tuple[float, float, float]]) -> None:
-        """One scan: cast from the true pose, perceive from the odometry, tell both cores."""
-        assert self.sensing is not None and self.perception is not None
+        """Scan once (:class:`~wmr_bringup.loop_perception.RobotSensing`); replan if material."""
+        assert self.sensing is not None
         sim = self.sim
         radii = np.array([o.radius for o in sim.obstacles], dtype=float)
         circles = np.column_stack([sim.obstacle_centres().reshape(-1, 2), radii])
@@ -697,18 +639,20 @@ class _Robot:
         others = [disc for name, disc in discs.items() if name != self.name]
         if others:
             circles = np.vstack([circles, np.array(others, dtype=float).reshape(-1, 3)])
-        ranges = cast(sim.state, circles, self.sensing.lidar, self.scan_rng)
-        rows = perceived.rows5(self.perception.update(now, ranges, np.array(pose, dtype=float)))
-        self.scan_times.append(now)
-        self.controller.set_obstacles(PERCEIVED_SOURCE, rows.tolist(), now)
         now_ns = int(round(now * _NS))
-        self.perceived, self.perceived_ns = rows, now_ns
-        planned = self.perceived_planned
-        if perceived.material_change(None if planned is None else planned[0],
-                                     None if planned is None else planned[1], rows, now_ns):
-            self.perceived_planned = (rows, now_ns)
-            if getattr(self.config, 'replan', True):
-                self.requests.append((now, 'perceived obstacles'))
+        if self.sensing.scan(now, sim.state, pose, circles, self.controller.shield,
+                             lambda rows, stamp: self._plan_terms(rows, stamp, now_ns)) \
+                and getattr(self.config, 'replan', True):
+            self.requests.append((now, 'perceived obstacles'))
+
+    def _plan_terms(self, rows: FloatArray, stamp_ns: int, now_ns: int) -> dict[str, Any]:
+        """Return the plan in force's terms of material_change (planner_node's; {}: no plan)."""
+        session = self.session
+        if session.plan is None or session.origin_ns is None:
+            return {}
+        return perceived.plan_terms(session.plan.trajectory, session.origin_ns, now_ns, rows,
+                                    stamp_ns, self.config.robot_radius, self.config.margin,
+                                    self.reference, self.settings.arrival_tolerance)
 
     def _stall(self, now: float, source: str) -> None:
         """Record a stall; replan from the robot as planner_node does (rate limited)."""
@@ -813,7 +757,8 @@ class _Robot:
             announced_too_late=int(getattr(stats, 'announced_too_late', 0)),
             filter_infeasible_time=float(getattr(stats, 'infeasible_time', 0.0)),
             plan=None if plan is None else plan.trajectory, first_plan=self.first_trajectory,
-            scan_times=np.array(self.scan_times, dtype=float))
+            scan_times=np.array([] if self.sensing is None else self.sensing.times,
+                                dtype=float))
 
 
 def event_runs(events: Sequence[EventRecord], period: float,

@@ -21,17 +21,22 @@ replanning (solve times in simulated time, the cost model), the controller core 
 safety filter, the simulator core. Two ways to know the obstacles, on the same world:
 
 - ``'perceived'``: the planner starts knowing none; the robot's LiDAR scans the true world
-  and the tracker core (:class:`ScanPerception`: :mod:`wmr_perception.tracker` fed as
-  ``obstacle_tracker`` feeds it, the points mapped through the *odometry* pose) gives the
-  planner and the filter their obstacles; a material change replans;
+  and the tracker core (:class:`~wmr_bringup.loop_perception.ScanPerception`:
+  :mod:`wmr_perception.tracker` fed as ``obstacle_tracker`` feeds it, the points mapped
+  through the *odometry* pose) gives the planner and the filter their obstacles, and the
+  filter also the scan's returns within 2 m point by point (``controller_node``'s
+  ``use_scan``, which the runner turns on for robots that run the tracker); a material
+  change replans (:mod:`wmr_bringup.loop_perception`);
 - ``'announced'``: every obstacle, with its velocity, is known to the planner (and so the
   filter) at t = 0: the upper bound.
 
 **Arrival** (:func:`reached`): the loop's arrival (the true position within 0.1 m of the
-end of the plan in force, at most 5 s after its schedule, the reference's end time: replans
-keep it) *and* that plan ending within 0.1 m of the reference's end (the goal): a replan
-late on the reference may end short of it, and the loop's arrival alone would then count a
-robot stopped metres before the goal. **Unavoidable**
+end of the plan in force, at or after that plan's end) at most 5 s after the *reference's*
+end time (a replan for a robot that lags the reference is re-timed and ends later:
+``wmr_planner.replanning.RETIME_LAG``; the lateness is still counted from the reference's
+end) *and* that plan ending within 0.1 m of the reference's end (the goal): a replan may end
+short of it, and the loop's arrival alone would then count a robot stopped metres before
+the goal. **Unavoidable**
 (:func:`unavoidable`), decided from the world alone before the run, and counted apart: (a)
 the robot's disc overlaps an obstacle at t = 0; (b) a moving obstacle is within the distance
 it covers in ``2 (R + r) / v_max`` of touching the start disc while closing on it (the
@@ -59,16 +64,15 @@ from typing import Any, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from wmr_bringup.replan_loop import (LoopSettings, planner_config, RobotOutcome, run_one_robot,
-                                     Sensing)
+from wmr_bringup import loop_perception
+from wmr_bringup.loop_perception import Sensing
+from wmr_bringup.replan_loop import LoopSettings, planner_config, RobotOutcome, run_one_robot
 from wmr_bringup.safety_bench import (BIAS_OMEGA, BIAS_V, controller_config, ROBOT_RADIUS,
                                       simulator_config)
-from wmr_common.frames import Pose2D
-from wmr_common.scan import scan_points
 from wmr_common.unicycle import ActuatorLimits
-from wmr_perception.tracker import ObstacleTracker, TrackerConfig
+from wmr_perception.tracker import TrackerConfig
 from wmr_planner.reference import ArcReference, LineReference, Reference
-from wmr_sim.lidar import cast, LidarConfig, sensor_pose
+from wmr_sim.lidar import cast, LidarConfig
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -187,31 +191,23 @@ def unavoidable(world: UnknownWorld, v_max: float = ActuatorLimits().v_max) -> s
     return ''
 
 
-class ScanPerception:
-    """The tracker core fed as ``obstacle_tracker`` feeds it (a :class:`Perception`).
+class ScanPerception(loop_perception.ScanPerception):
+    """The tracker core fed as ``obstacle_tracker`` feeds it, with this benchmark's LiDAR.
 
-    The scan's returns (REP 117, :func:`wmr_common.scan.scan_points`) are mapped into the
-    planning frame through the sensor's pose on the *odometry* pose, tracked
-    (:class:`wmr_perception.tracker.ObstacleTracker`), and the reported tracks returned.
+    :class:`wmr_bringup.loop_perception.ScanPerception` with ``LIDAR`` and ``TRACKER`` by
+    default.
     """
 
     def __init__(self, lidar: LidarConfig = LIDAR, config: TrackerConfig = TRACKER) -> None:
-        self.lidar = lidar
-        self.tracker = ObstacleTracker(config)
-
-    def update(self, time: float, ranges: FloatArray, pose: FloatArray) -> FloatArray:
-        """Track one scan; return rows ``[x, y, R, vx, vy]`` at ``time``."""
-        lidar = self.lidar
-        points, _ = scan_points(ranges, lidar.angle_min, lidar.angle_increment,
-                                lidar.range_min, lidar.range_max)
-        sx, sy, syaw = sensor_pose(pose, lidar.offset)
-        self.tracker.update(time, Pose2D(sx, sy, syaw).apply(points), (sx, sy),
-                            wrap=lidar.full_circle, angle_increment=lidar.angle_increment)
-        return self.tracker.obstacles(time)
+        super().__init__(lidar, config)
 
 
 def sensing(lidar: LidarConfig = LIDAR, config: TrackerConfig = TRACKER) -> Sensing:
-    """Return the robot's LiDAR and tracker, for :func:`wmr_bringup.replan_loop.run_one_robot`."""
+    """Return the robot's LiDAR and tracker, for :func:`wmr_bringup.replan_loop.run_one_robot`.
+
+    The scan's returns within ``controller_node``'s ``scan_reach`` reach the safety filter
+    point by point, as the runner's ``use_scan`` gives them for robots that run the tracker.
+    """
     return Sensing(lidar, lambda: ScanPerception(lidar, config), SCAN_EVERY)
 
 
@@ -305,7 +301,11 @@ def run_case(seed: int) -> dict[str, Any]:
         out = run_world(world, mode)
         wall = time.perf_counter() - wall
         figures = out.figures()
-        figures['on_time'] = bool(out.arrived and out.lateness <= ARRIVAL_LATENESS)
+        # Late against the reference's end (sim time 0 is reference time 0), not the plan in
+        # force's: a re-timed replan ends later (wmr_planner.replanning.RETIME_LAG).
+        figures['plan_lateness'] = figures['lateness']
+        figures['lateness'] = out.arrival_time - world.duration if out.arrived else math.inf
+        figures['on_time'] = bool(out.arrived and figures['lateness'] <= ARRIVAL_LATENESS)
         end = world.reference().sample(np.array([world.duration]))[0][0, :2]
         plan_end = out.plan.states[-1, :2] if out.plan is not None else np.full(2, np.nan)
         figures['goal_offset'] = float(np.hypot(*(plan_end - end)))

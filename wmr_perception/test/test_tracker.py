@@ -135,3 +135,49 @@ def test_a_crossing_obstacle_gets_its_velocity_and_an_unseen_one_expires():
 def test_bad_settings_are_refused(changes, match):
     with pytest.raises(ValueError, match=match):
         TrackerConfig(**changes)
+
+
+def test_a_still_obstacle_seen_with_jitter_is_at_rest_and_its_points_do_not_smear():
+    # Centres jitter by ~2 cm (partial views): a free velocity fit reads cm/s of motion and
+    # moves the points it was seen with, growing the radius; significance keeps it at rest.
+    circle = (3.0, 1.0, 0.3)
+    rng = np.random.default_rng(4)
+    free = ObstacleTracker(TrackerConfig(velocity_sigmas=0.0))
+    gated = ObstacleTracker(TrackerConfig())
+    for k in range(30):
+        pose = (0.02 * k, 0.0)
+        shift = rng.normal(0.0, 0.02, 2)
+        pts = _visible_points(pose, (circle[0] + shift[0], circle[1] + shift[1], circle[2]))
+        for tracker in (free, gated):
+            tracker.update(0.1 * k, pts, pose, wrap=True, angle_increment=2 * math.pi / 180)
+    x, y, r, vx, vy = gated.obstacles(2.9)[0]
+    assert (vx, vy) == (0.0, 0.0)
+    assert math.hypot(x - 3.0, y - 1.0) < 0.03
+    # Oracle: the true disc (radius 0.3) plus the jitter and the inflation, no more.
+    assert r <= 0.3 + 3 * 0.02 + 3 * 0.01 + 0.02
+    fx, fy, fr, fvx, fvy = free.obstacles(2.9)[0]
+    assert math.hypot(fvx, fvy) > 0.0                 # the ungated fit reads some motion
+
+
+def test_two_obstacles_closer_than_the_breakpoint_are_two_tracks_not_one_big_disc():
+    # A crossing obstacle passing 9 cm from a still one: one segment by the gap rule.
+    a, b = (3.0, -0.35, 0.3), (3.0, 0.34, 0.3)        # surfaces 9 cm apart
+    pts_a = _visible_points((0.0, 0.0), a, beams=720)
+    pts_b = _visible_points((0.0, 0.0), b, beams=720)
+    pts = np.concatenate([pts_a, pts_b])
+    order = np.argsort(np.arctan2(pts[:, 1], pts[:, 0]))
+    pts = pts[order]
+    cfg = TrackerConfig(noise_std=0.01)
+    assert len(segment(pts, cfg, spacing=np.hypot(*pts.T) * math.pi / 360)) == 1
+    tracker = ObstacleTracker(cfg)
+    for k in range(3):
+        tracker.update(0.1 * k, pts, (0.0, 0.0), wrap=True, angle_increment=math.pi / 360)
+    rows = tracker.obstacles(0.2)
+    assert len(rows) == 2
+    # Each disc encloses the visible side of its own obstacle and is no larger than it (plus
+    # the inflation): the pair's enclosing disc would have a radius of 0.65 m.
+    for (cx, cy, cr), seen in ((a, pts_a), (b, pts_b)):
+        j = int(np.argmin(np.hypot(rows[:, 0] - cx, rows[:, 1] - cy)))
+        x, y, r = rows[j, :3]
+        assert np.all(np.hypot(seen[:, 0] - x, seen[:, 1] - y) <= r + 1e-9)
+        assert r <= cr + 0.05

@@ -8,8 +8,11 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    to one segment while they are at most ``max(cluster_gap, 3 r dphi)`` apart (``r dphi``
    the spacing of neighbouring beams at the return's range ``r``: an adaptive breakpoint,
    so a far obstacle is not cut between beams); segments with fewer than
-   ``min_points`` points are dropped (a speck of noise), and a segment longer than
-   ``2 max_radius`` (a wall) is cut into pieces of at most that length.
+   ``min_points`` points are dropped (a speck of noise), a segment longer than
+   ``2 max_radius`` (a wall) is cut into pieces of at most that length, and a segment whose
+   range from the sensor rises to an interior maximum (two obstacles closer than the
+   breakpoint, e.g. a crossing one passing a still one) is cut there: one disc enclosing
+   both would be far larger than either, and a robot beside them would be "inside" it.
 2. **Fit** a circle to each segment: the algebraic (Kasa) least-squares circle when the
    points lie on one (RMS residual within ``fit_sigmas`` noise) with a radius at most
    ``max_radius`` and its centre behind the points, as seen from the sensor; else the
@@ -20,7 +23,11 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    constant-velocity line through the fitted centres of the last ``memory`` seconds (once
    they span ``velocity_span`` seconds; the velocity is 0 before): partial views move the
    fitted centre by centimetres from scan to scan, which a per-scan filter would read as
-   motion, while the line through 20 of them averages it out. The radius is the smallest
+   motion, while the line through 20 of them averages it out. A velocity within
+   ``velocity_sigmas`` standard errors of zero (the slope's, from the line's residuals) is
+   not told apart from rest: the track is at rest at the centres' mean. Else a still
+   obstacle's jitter would read as a few cm/s, move the points it was seen with (below) and
+   grow its radius, and change its predicted path from scan to scan. The radius is the smallest
    that encloses every point the track was seen with during the last ``memory`` seconds
    (moved with the track's velocity), plus ``inflation_sigmas`` noise standard deviations:
    an obstacle seen from one side never shrinks below what was seen. A track not seen for
@@ -59,6 +66,7 @@ class TrackerConfig:
     memory: float = 2.0
     track_timeout: float = 1.0
     min_hits: int = 2
+    velocity_sigmas: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ('cluster_gap', 'max_radius', 'gate', 'memory', 'track_timeout',
@@ -66,7 +74,7 @@ class TrackerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'TrackerConfig.{name} must be positive, got {value!r}')
-        for name in ('noise_std', 'fit_sigmas', 'inflation_sigmas'):
+        for name in ('noise_std', 'fit_sigmas', 'inflation_sigmas', 'velocity_sigmas'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'TrackerConfig.{name} must be >= 0, got {value!r}')
@@ -80,7 +88,8 @@ class TrackerConfig:
 # -- segmentation -----------------------------------------------------------------------------
 
 def segment(points: FloatArray, config: TrackerConfig, wrap: bool = False,
-            spacing: FloatArray | None = None) -> list[FloatArray]:
+            spacing: FloatArray | None = None,
+            sensor: Sequence[float] | None = None) -> list[FloatArray]:
     """Split points in beam order into segments (see step 1 of the module docstring).
 
     Parameters
@@ -91,6 +100,9 @@ def segment(points: FloatArray, config: TrackerConfig, wrap: bool = False,
         The scan covers the whole circle: the last point may continue the first segment.
     spacing : ndarray, shape (n,), optional
         Spacing of neighbouring beams at each return, ``r dphi`` [m].
+    sensor : (x, y), optional
+        The sensor's position: a segment is also cut where its range has an interior
+        maximum (:func:`_cut_valleys`).
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if pts.shape[0] == 0:
@@ -109,8 +121,45 @@ def segment(points: FloatArray, config: TrackerConfig, wrap: bool = False,
     for part in parts:
         if part.shape[0] < config.min_points:
             continue
-        out.extend(_cut_long(part, 2.0 * config.max_radius, config.min_points))
+        pieces = _cut_long(part, 2.0 * config.max_radius, config.min_points)
+        if sensor is not None:
+            pieces = [q for p in pieces for q in _cut_valleys(p, sensor, config)]
+        out.extend(pieces)
     return out
+
+
+def _cut_valleys(part: FloatArray, sensor: Sequence[float],
+                 config: TrackerConfig) -> list[FloatArray]:
+    """Cut a segment where its range from the sensor has an interior maximum (two objects).
+
+    Seen from outside, one circle's range along the beams falls to one minimum and rises
+    again (no interior maximum); two obstacles closer than the breakpoint make one segment
+    whose range rises between them. The cut is at the highest interior maximum of the range
+    (3-point mean) that stands more than ``max(6 noise_std, 0.02 m)`` above the least range
+    on each side, on the wider of its two steps, each piece at least ``min_points`` long;
+    the pieces are cut again.
+    """
+    n = part.shape[0]
+    if n < 2 * config.min_points + 1:
+        return [part]
+    rng = np.hypot(part[:, 0] - sensor[0], part[:, 1] - sensor[1])
+    smooth = np.convolve(rng, np.ones(3) / 3.0, mode='same')
+    smooth[0], smooth[-1] = rng[0], rng[-1]
+    depth = max(6.0 * config.noise_std, 0.02)
+    lo, hi = config.min_points, n - config.min_points
+    best, cut = depth, -1
+    for k in range(lo, hi):
+        left, right = float(np.min(smooth[:k])), float(np.min(smooth[k + 1:]))
+        rise = smooth[k] - max(left, right)
+        if rise > best and smooth[k] >= smooth[k - 1] and smooth[k] >= smooth[k + 1]:
+            best, cut = rise, k
+    if cut < 0:
+        return [part]
+    # The maximum belongs to the side it is nearer (the wider step is between the objects).
+    if math.hypot(*(part[cut + 1] - part[cut])) > math.hypot(*(part[cut] - part[cut - 1])):
+        cut += 1
+    return (_cut_valleys(part[:cut], sensor, config)
+            + _cut_valleys(part[cut:], sensor, config))
 
 
 def _cut_long(part: FloatArray, length: float, min_points: int) -> list[FloatArray]:
@@ -207,6 +256,22 @@ def fit_circle(points: FloatArray, sensor: Sequence[float], config: TrackerConfi
     return cx, cy, radius
 
 
+def _significant(velocity: FloatArray, times: FloatArray, residuals: FloatArray,
+                 sigmas: float) -> bool:
+    """Whether a fitted velocity is more than ``sigmas`` of its standard error from zero.
+
+    The error of the line's slope: the residuals' variance per axis (``n - 2`` degrees of
+    freedom) over ``sum (t - mean t)^2``; the speed must exceed ``sigmas`` times the error of
+    the velocity's norm, ``sqrt(var_x + var_y)`` (its 2-D spread).
+    """
+    n = times.shape[0]
+    spread = float(np.sum((times - times.mean()) ** 2))
+    if n < 3 or spread <= 0.0:
+        return False
+    var = np.sum(residuals ** 2, axis=0) / (n - 2) / spread
+    return float(np.hypot(*velocity)) > sigmas * math.sqrt(float(np.sum(var)))
+
+
 # -- tracking -------------------------------------------------------------------------------
 
 @dataclasses.dataclass
@@ -250,7 +315,7 @@ class ObstacleTracker:
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         spacing = (np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1]) * abs(angle_increment)
                    if angle_increment else None)
-        segments = segment(pts, cfg, wrap, spacing)
+        segments = segment(pts, cfg, wrap, spacing, sensor)
         fits = [(fit_circle(seg, sensor, cfg), seg) for seg in segments]
         pairs = sorted(
             ((float(np.hypot(*(np.array(fit[:2]) - t.predicted(time)))), i, j)
@@ -278,13 +343,14 @@ class ObstacleTracker:
         track.centres.append((time, measured))
         track.centres = [(t, c) for t, c in track.centres if time - t <= cfg.memory]
         times = np.array([t for t, _ in track.centres]) - time
+        centres = np.array([c for _, c in track.centres])
+        centre, track.velocity = centres.mean(axis=0), np.zeros(2)
         if len(times) >= 3 and -times[0] >= cfg.velocity_span:
-            centres = np.array([c for _, c in track.centres])
             a = np.column_stack([np.ones_like(times), times])
-            (centre, track.velocity), *_ = np.linalg.lstsq(a, centres, rcond=None)
-        else:
-            centre = np.mean([c for _, c in track.centres], axis=0)
-            track.velocity = np.zeros(2)
+            (fitted, velocity), *_ = np.linalg.lstsq(a, centres, rcond=None)
+            if _significant(velocity, times, centres - a @ np.vstack([fitted, velocity]),
+                            cfg.velocity_sigmas):
+                centre, track.velocity = fitted, velocity
         track.centre, track.stamp = centre, time
         track.hits += 1
         track.points.append((time, np.asarray(seg, dtype=float)))

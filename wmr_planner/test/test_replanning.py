@@ -139,9 +139,13 @@ def test_window_covers_the_least_of_window_and_remaining_reference():
     session.accept(first)
     mid = session.replan(3 * S, config, REFERENCE, np.zeros((0, 3)), None, _solve)
     assert mid.plan.trajectory.t[-1] == pytest.approx(mid.plan.reference_time + 10.0)
-    late = session.replan(14 * S, config, REFERENCE, np.zeros((0, 3)), None, _solve)
+    # The robot on schedule at 14 s (the plan in force, which ended at 10 s, would hold it at
+    # x = 5 m, 4 s behind: such a robot gets a re-timed rest, test_replanning_retime.py).
+    on_time = Odometry(REFERENCE.sample(np.array([14.0]))[0][0], 14 * S)
+    late = session.replan(14 * S, config, REFERENCE, np.zeros((0, 3)), on_time, _solve)
     assert late.plan.trajectory.t[-1] == pytest.approx(20.0)
-    assert session.replan(19.9 * S, config, REFERENCE, np.zeros((0, 3)), None, _solve) is None
+    at_end = Odometry(REFERENCE.sample(np.array([19.9]))[0][0], 19.9 * S)
+    assert session.replan(19.9 * S, config, REFERENCE, np.zeros((0, 3)), at_end, _solve) is None
 
 
 def test_shifted_seed_is_the_plan_in_force_later_in_time():

@@ -595,9 +595,15 @@ class PlannerNode(PlannerLockstepMixin, Node):
         with self._lock:
             self._perceived, self._perceived_ns = perceived.rows5(rows), stamp
             planned = self._perceived_planned
+            session, config = self._session, self._config
+            # Material only where the plan in force comes near (wmr_planner.perceived).
+            terms = {} if session.plan is None or session.origin_ns is None else \
+                perceived.plan_terms(session.plan.trajectory, session.origin_ns,
+                                     self._now_ns(), self._perceived, stamp,
+                                     config.robot_radius, config.margin, self._reference)
             material = perceived.material_change(
                 None if planned is None else planned[0], None if planned is None
-                else planned[1], self._perceived, stamp)
+                else planned[1], self._perceived, stamp, **terms)
             if material:
                 self._perceived_planned = (self._perceived, stamp)
         if material and self._config.replan:

@@ -9,6 +9,11 @@ It plans
   ``deviation`` (0.2 m) from it; then the robot's predicted state (:func:`switch_state`);
 - over the rest of the reference from ``t_s``, at most ``window`` long
   (:class:`~wmr_planner.reference.ShiftedReference`), on the grid step of the first plan;
+  a robot that lags the reference (a stall, a back-off) by more than it can catch up over
+  the rest at ``CATCH_UP`` (0.8) of its top speed, and by more than ``RETIME_LAG`` (0.5 s),
+  gets the rest re-timed from ``t_s - delay`` instead (:func:`retime_delay`), so that the
+  plan still ends at the reference's end, late by the delay, rather than short of it (a
+  plan tracking a reference it cannot catch up ends where its horizon runs out);
 - warm-started from the plan in force's controls shifted in time (:func:`shifted_seed`).
 
 :class:`Plan` is a plan in reference time: the planner's result (times from 0) and the
@@ -71,6 +76,16 @@ SOLVE_OVERHEAD = 0.010
 #: ... plus this per SLSQP iteration of the whole plan, side search included [s] (the upper
 #: bound of the measured CPU that ``wmr_bringup.replan_loop`` uses: 10 ms + 3 ms/iteration).
 SOLVE_PER_ITERATION = 0.003
+#: A robot that lags the reference by more than this at the switch time [s] gets a replan over
+#: the rest of the reference re-timed from where it is (:func:`reference_lag`), not from the
+#: switch time: the plan still ends at the reference's end (the goal), later by the lag.
+RETIME_LAG = 0.5
+#: The speed a lagging robot may catch up at, as a fraction of its top speed.
+CATCH_UP = 0.8
+#: How far back along the reference the robot's progress is looked for [s].
+RETIME_SPAN = 10.0
+#: Time step of that search [s].
+RETIME_STEP = 0.05
 #: Time over which (9) relaxed at a start inside an inflated obstacle grows back to epsilon
 #: [s], for configurations without ``start_relief_time`` (0 there: refuse such starts).
 START_RELIEF_TIME = 2.0
@@ -185,6 +200,50 @@ def remaining_reference(reference: Reference, t_switch: float,
                         window: float | None) -> ShiftedReference:
     """Return the reference from ``t_switch`` on, at most ``window`` long (None: all of it)."""
     return ShiftedReference(reference, t_switch, window)
+
+
+def reference_lag(reference: Reference, state: npt.ArrayLike, t_switch: float,
+                  span: float = RETIME_SPAN, dt: float = RETIME_STEP) -> float:
+    """Return how far the robot's progress lags reference time ``t_switch`` [s] (>= 0).
+
+    The robot's progress is the reference time, within ``span`` before ``t_switch``, of the
+    reference point nearest its position ``state[:2]`` (the latest of equally near ones, on
+    a ``dt`` grid); the lag is ``t_switch`` minus it. A robot at or ahead of the reference
+    lags by 0.
+    """
+    t_switch = min(float(t_switch), reference.duration)
+    times = np.arange(t_switch, max(t_switch - span, 0.0) - 0.5 * dt, -dt)
+    if times.size == 0:
+        return 0.0
+    points, _ = reference.sample(times)
+    xy = np.asarray(state, dtype=float)[:2]
+    k = int(np.argmin(np.hypot(points[:, 0] - xy[0], points[:, 1] - xy[1])))
+    return float(t_switch - times[k])
+
+
+def retime_delay(reference: Reference, state: npt.ArrayLike, t_switch: float, t_end: float,
+                 v_max: float) -> float:
+    """Return by how much a replan from ``state`` at ``t_switch`` re-times the reference [s].
+
+    The robot's lag (:func:`reference_lag`), and near the end at least what it needs to reach
+    the reference's end point at ``t_end`` at ``CATCH_UP`` of the top speed; less what it can
+    catch up over the rest of the reference, ``t_end - t_switch``, at ``CATCH_UP v_max``
+    against the rest's mean speed. 0 when that is at most ``RETIME_LAG``; never before
+    reference time 0.
+    """
+    lag = reference_lag(reference, state, t_switch)
+    fast = CATCH_UP * max(float(v_max), 1e-3)
+    end = reference.sample(np.array([t_end]))[0][0]
+    xy = np.asarray(state, dtype=float)
+    away = math.hypot(float(xy[0] - end[0]), float(xy[1] - end[1]))
+    lag = max(lag, min(t_switch + away / fast - t_end, RETIME_SPAN))
+    rest = t_end - t_switch
+    if rest > 0.0:
+        times = np.linspace(t_switch, t_end, max(2, int(math.ceil(rest / RETIME_STEP)) + 1))
+        points = reference.sample(times)[0]
+        speed = float(np.sum(np.hypot(*np.diff(points[:, :2], axis=0).T))) / rest
+        lag -= rest * max(fast - speed, 0.0) / max(speed, 1e-3)
+    return min(lag, t_switch) if lag > RETIME_LAG else 0.0
 
 
 def grid_nodes(duration: float, step: float) -> int:
@@ -433,8 +492,6 @@ class ReplanSession:
         t_switch = now + lead
         total = config.horizon or reference.duration
         step = total / config.nodes
-        if t_switch >= min(total, reference.duration) - step:
-            return None
         current = self.plan.trajectory
         robot = None
         if odometry is None:
@@ -447,8 +504,19 @@ class ReplanSession:
                                 f'{config.odom_timeout:g} s): replanning from the last known '
                                 'state')
             robot = (odometry.pose, t_odom)
-        rest = ShiftedReference(reference, t_switch, config.window)
-        horizon = min(total - t_switch, config.window or math.inf)
+        # Re-timing: a robot behind the reference (a stall, a back-off, a detour) is planned
+        # over the reference from its own progress, so that the plan still ends at the goal.
+        if from_robot and robot is not None:
+            candidate = robot[0]
+        else:
+            candidate = switch_state(current, t_switch, robot, config.replan_deviation)[0]
+        delay = retime_delay(reference, candidate, t_switch, min(total, reference.duration),
+                             config.limits.v_max)
+        t_from = t_switch - delay
+        if t_from >= min(total, reference.duration) - step:
+            return None
+        rest = ShiftedReference(reference, t_from, config.window)
+        horizon = min(total - t_from, config.window or math.inf)
         rows, tracks = _world(obstacles).at(self.origin_ns, t_switch)
 
         def create(state: FloatArray) -> PlanningProblem:
@@ -487,6 +555,10 @@ class ReplanSession:
                             'takes it up at the current reference time (time-shifted)')
         notes = (f'switch at reference time {t_switch:.3f} s (lead {lead:.3f} s) from the '
                  f'{source} state',) + _relief_note(problem)
+        if delay:
+            notes += (f'the robot lags the reference by {delay:.2f} s: the rest of the '
+                      f'reference re-timed from reference time {t_from:.3f} s (the plan ends '
+                      f'at the goal {delay:.2f} s after the reference)',)
         stamp_ns = self.origin_ns + int(round(t_switch * 1e9))
         return Outcome(Plan(result, t_switch), stamp_ns, notes, tuple(warnings),
                        rows[:len(rows) - len(tracks)])
