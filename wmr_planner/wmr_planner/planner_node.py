@@ -782,8 +782,12 @@ class PlannerNode(PlannerLockstepMixin, Node):
                 detail = ''.join(f'; {n}' for n in outcome.notes)
                 line = f'planned ({why}){detail}: {outcome.plan.result.summary()}'
                 # A plan still poor after the retries (sides.poor_plan) is said, not hidden.
-                (self.get_logger().warning if outcome.plan.result.poor
-                 else self.get_logger().info)(line)
+                # Two call sites: rclpy refuses one call site at two severities (ValueError
+                # 'Logger severity cannot be changed between calls'), which killed the worker.
+                if outcome.plan.result.poor:
+                    self.get_logger().warning(line)
+                else:
+                    self.get_logger().info(line)
                 self._publish_status(PlannerStatus.PLANNED, PLAN_REASONS.get(why, 'replan'),
                                      line)
 
