@@ -177,7 +177,11 @@ class LineReader(threading.Thread):
 class ScenarioProcess:
     """``run_scenario.py`` as a running subprocess with its stdout and stderr collected."""
 
-    def __init__(self, args: list[str], env: dict | None = None) -> None:
+    def __init__(self, args: list[str], env: dict | None = None, figure: bool = False) -> None:
+        # No figure.png unless the test reads it (``figure``): 1.5 s of CPU a robot less, the
+        # same summary.json (``--no-figure``).
+        if not figure and args and not args[0].startswith('-') and '--no-figure' not in args:
+            args = [args[0], '--no-figure', *args[1:]]
         self.started = time.monotonic()
         self.proc = subprocess.Popen([sys.executable, str(RUN_SCENARIO), *args],
                                      env=dict(os.environ if env is None else env),
@@ -216,10 +220,10 @@ class ScenarioProcess:
         return f'stdout:\n{self.stdout.text}\nstderr:\n{self.stderr.text}'
 
 
-def run_scenario(args: list[str], env: dict | None = None,
-                 timeout: float = 180.0) -> tuple[int, ScenarioProcess]:
+def run_scenario(args: list[str], env: dict | None = None, timeout: float = 180.0,
+                 figure: bool = False) -> tuple[int, ScenarioProcess]:
     """Run ``run_scenario.py args`` to its end; return (exit code, the process record)."""
-    proc = ScenarioProcess(args, env)
+    proc = ScenarioProcess(args, env, figure=figure)
     return proc.wait(timeout), proc
 
 

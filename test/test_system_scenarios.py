@@ -76,7 +76,8 @@ def run(request, tmp_path_factory):
     out = tmp_path_factory.mktemp(request.param) / 'run'
     with domain_environ() as (domain_id, env):
         code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out)]
-                                  + (['--lockstep'] if lockstep else []), env, timeout=240.0)
+                                  + (['--lockstep'] if lockstep else []), env, timeout=240.0,
+                                  figure=not lockstep)
     print(f'{request.param}: run_scenario took {proc.wall:.1f} s wall')
     return Run(request.param, out, code, proc, domain_id, lockstep)
 
@@ -195,7 +196,11 @@ def test_run_completes_cleanly(run):
     assert (run.out / 'logs' / 'recorder.log').exists()
     for log in (run.out / 'logs').iterdir():
         assert 'Traceback' not in log.read_text(errors='replace'), log.read_text()
-    assert (run.out / 'figure.png').stat().st_size > 10_000
+    if run.lockstep:        # drawn in the real-time run only (system_support: --no-figure)
+        assert run.summary['figure'] is None and not (run.out / 'figure.png').exists()
+    else:
+        assert (run.out / 'figure.png').stat().st_size > 10_000
+        assert run.summary['figure'] == str(run.out / 'figure.png')
     assert f'ROS_DOMAIN_ID={run.domain_id}' in run.proc.stdout.text
 
 
@@ -390,7 +395,8 @@ def test_two_robots_each_in_its_namespace(tmp_path):
     out = tmp_path / 'two'
     with domain_environ() as (domain_id, env):
         code, proc = run_scenario([str(SCENARIOS / 'fig1.yaml'), '--out', str(out),
-                                   '--robots', '2', '--lockstep'], env, timeout=240.0)
+                                   '--robots', '2', '--lockstep'], env, timeout=240.0,
+                                  figure=True)
     print(f'two robots: run_scenario took {proc.wall:.1f} s wall')
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')

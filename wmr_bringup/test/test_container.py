@@ -75,7 +75,7 @@ def test_two_robots_in_one_process_complete_fig1(tmp_path):
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a domain of its own
     proc = subprocess.run([sys.executable, str(RUN_SCENARIO), str(FIG1), '--out', str(out),
-                           '--single-process', '--robots', '2', '--lockstep'],
+                           '--single-process', '--robots', '2', '--lockstep', '--no-figure'],
                           env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     # One process for all nodes, one for the recorder.

@@ -43,7 +43,7 @@ def runs(tmp_path_factory):
     out = {}
     for name, seed in (('a', 7), ('b', 7), ('c', 8)):
         proc = subprocess.run([sys.executable, str(RUN_SCENARIO), str(scenario), '--out',
-                               str(base / name), '--lockstep', '--seed', str(seed)],
+                               str(base / name), '--lockstep', '--seed', str(seed), '--no-figure'],
                               env=env, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
         out[name] = base / name

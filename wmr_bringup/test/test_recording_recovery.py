@@ -6,6 +6,7 @@ leaves it; the dead recorder is a child record with exit code -9. The oracle is 
 written: the last ground-truth stamp, t0, and the moment the death was noticed.
 """
 
+import json
 import shutil
 import signal
 import types
@@ -105,3 +106,22 @@ def test_a_recorder_that_finalised_the_bag_is_no_recording_problem(tmp_path):
                                   supervisor=types.SimpleNamespace(children=[
                                       types.SimpleNamespace(name='recorder', returncode=0)]))
     assert recover_recording(alive) is None
+
+
+def test_no_figure_gives_the_same_summary_and_draws_nothing(tmp_path):
+    """``--no-figure``: summary.json holds the same figures, ``figure`` null, no PNG written."""
+    bag = _unfinished_bag(tmp_path)
+    recover_recording(_dead_recorder_run(bag.parent))
+    runs = [RobotRun('r', '', {}, {}, {}, lane_half_width=0.4)]
+    extra = {'completed': True, 'exit_code': 0}
+    drawn = summarise(runs, bag.parent, 'r', dict(extra), [])
+    assert (bag.parent / 'figure.png').stat().st_size > 0
+    (bag.parent / 'figure.png').unlink()
+    plain = summarise(runs, bag.parent, 'r', dict(extra), [], figures=False)
+    assert not (bag.parent / 'figure.png').exists()
+    assert plain['figure'] is None and plain['robots']['r']['figure'] is None
+    assert drawn['figure'] == str(bag.parent / 'figure.png')
+    strip = ('figure', 'robots')
+    assert {k: v for k, v in plain.items() if k not in strip} == \
+        {k: v for k, v in drawn.items() if k not in strip}
+    assert json.loads((bag.parent / 'summary.json').read_text())['figure'] is None

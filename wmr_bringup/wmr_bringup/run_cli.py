@@ -60,6 +60,10 @@ def build_parser(description: str = '') -> argparse.ArgumentParser:
     parser.add_argument('--single-process', action='store_true',
                         help='run every node of every robot in one process on one executor '
                              '(as a component container; the recorder stays separate)')
+    parser.add_argument('--no-figure', action='store_true',
+                        help='do not draw figure.png (summary.json is the same, its '
+                             '"figure" null): for tests and sweeps, about 1.5 s of CPU a '
+                             'robot less')
     parser.add_argument('--strict', action='store_true',
                         help='exit 1 on any problem (intruder, odometry or physics gap, '
                              'INCOMPLETE, unsafe start, lane exit, min h_cbf < 0, stall, '

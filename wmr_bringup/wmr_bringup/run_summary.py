@@ -17,12 +17,14 @@ from wmr_bringup.run_parameters import RobotRun
 
 
 def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
-              extra: dict, problems: list[str]) -> dict:
-    """Write DIR/summary.json and the figures from the recorded bag; return the summary."""
-    from wmr_bag.plot import plot_run
+              extra: dict, problems: list[str], figures: bool = True) -> dict:
+    """Write DIR/summary.json and the figures from the recorded bag; return the summary.
+
+    ``figures`` False (``--no-figure``): the same summary, no PNG drawn, ``figure`` null.
+    """
     from wmr_bag.reader import BagReader
     from wmr_bag.scan_returns import load_scans
-    from wmr_bag.summary import load_run
+    from wmr_bag.summary import load_run, summarize
 
     bag_problems: list[str] = []
     reader = BagReader(out / 'bag', on_problem=bag_problems.append)
@@ -42,9 +44,15 @@ def summarise(runs: list[RobotRun], out: pathlib.Path, scenario_name: str,
         if f'{ns}/scan' in reader.topics:
             scans = load_scans(out / 'bag', run.namespace, reader=reader)
             bag_problems += [f'{run.name}: {p}' for p in scans.problems]
-        summary = plot_run(data, figure, run.lane_half_width,
-                           f'{title} (INCOMPLETE)' if incomplete else title, scans=scans)
-        summary['figure'] = str(figure)
+        if figures:
+            from wmr_bag.plot import plot_run
+
+            summary = plot_run(data, figure, run.lane_half_width,
+                               f'{title} (INCOMPLETE)' if incomplete else title, scans=scans)
+            summary['figure'] = str(figure)
+        else:       # plot_run's summary is summarize's: the same figures, nothing drawn
+            summary = summarize(data, run.lane_half_width)
+            summary['figure'] = None
         per_robot[run.name] = summary
         prefix = f'{run.name}: ' if len(runs) > 1 else ''
         all_problems += [prefix + p for p in summary.get('problems') or []]

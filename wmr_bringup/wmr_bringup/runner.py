@@ -597,7 +597,8 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
                 'real_time_factor': args.real_time_factor, 'wall_time': wall,
                 'tracking_wall_time': wall,
                 'lockstep': bool(getattr(args, 'lockstep', False)),
-                'recording': recording}, run.problems)
+                'recording': recording}, run.problems,
+                figures=not getattr(args, 'no_figure', False))
         except Exception as exc:  # the run's result is the bag; report and keep it
             print(f'run_scenario: could not summarise the bag: {type(exc).__name__}: {exc}',
                   file=sys.stderr)
@@ -606,7 +607,7 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
         signals.restore()
     print(f'run_scenario: bag     {out / "bag"}')
     print(f'run_scenario: summary {out / "summary.json"}')
-    print(f'run_scenario: figure  {summary["figure"]}')
+    print(f'run_scenario: figure  {summary["figure"] or "not drawn (--no-figure)"}')
     incomplete = not summary['completed']
     for robot, s in summary['robots'].items():
         print(headline(robot, s, incomplete, len(summary['robots'])))
