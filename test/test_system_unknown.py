@@ -219,9 +219,11 @@ def test_two_lockstep_runs_repeat_message_for_message(run, lockstep_again):
                   else m) for t, m in bag[topic]] for bag in (first, second)]
         a, b = _by_stamp(rows[0]), _by_stamp(rows[1])
         common = sorted(set(a) & set(b))
-        # The whole 30 s at 100 Hz (odometry), 10 Hz (scans); every event, every plan.
+        # The whole 30 s at 100 Hz (odometry), 10 Hz (scans); every event, every plan (the
+        # first and a replan around each of the 3 obstacles at least: a perceived change
+        # replans only where it reaches the plan in force, wmr_planner.perceived).
         least = {'/odom': 3000, '/sim/ground_truth': 3000, '/scan': 300,
-                 '/wmr/perceived_obstacles': 300}.get(topic, 10)
+                 '/wmr/perceived_obstacles': 300, '/wmr/trajectory': 4}.get(topic, 10)
         assert len(common) >= least, (topic, len(common))
         different = [s for s in common if a[s] != b[s]]
         assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
