@@ -14,8 +14,9 @@ world: with the obstacles *perceived* (the planner starts knowing nothing) and w
 obstacle *announced* at t = 0 (the upper bound).
 
 Reported for each: collisions (ground truth, target 0), arrivals (within 0.1 m of the plan's
-end, at most 5 s after the schedule, that plan ending within 0.1 m of the goal; target >=
-98%), the median lateness of the arrivals, the
+end, at most 5 s after the reference's end, that plan ending within 0.1 m of the goal; target
+>= 98%; a replan for a robot that lags the reference is re-timed and ends later, the lateness
+still counts from the reference's end), the median lateness of the arrivals, the
 median update reduction, lane exits, stalls, replans; for the perceived runs, the time from
 an obstacle's first return to the publication of a plan that avoids it (the obstacles the plan
 in force ran into). Worlds where no escape existed (``unavoidable``, defined in

@@ -20,16 +20,19 @@ simulated time, deterministically:
   ``stall_replan_interval`` s, as ``planner_node`` does; a failed replan backs off, as the
   node's recoveries do: :meth:`_Robot.start_replan`),
   and on a new plan of a robot listed in ``other_robots``;
-- **sensing** (optional, per robot: :class:`Sensing`, issue 25): every ``scan_every``
-  physics steps the simulator's LiDAR (:func:`wmr_sim.lidar.cast`, as ``sim_node``'s scan)
-  casts from the *true* pose against the world's obstacles at their true positions (moving
-  ones included) and the other robots' discs; a :class:`Perception` (the tracker core, as
-  ``obstacle_tracker``) turns the ranges and the robot's *odometry* pose into obstacle rows,
-  which reach the controller's filter at once (source ``'wmr/perceived_obstacles'``) and the
-  planner beside its announced obstacles (:func:`wmr_planner.perceived.merge`), a *material*
-  change (:func:`wmr_planner.perceived.material_change`) asking for a replan, as
-  ``planner_node`` does. The world the simulator and the LiDAR see is ``obstacles``; what
-  the planner is told is only its configured obstacles, the announcements and the scans.
+- **sensing** (optional, per robot: :class:`Sensing`, issue 25;
+  :mod:`wmr_bringup.loop_perception`): every ``scan_every`` physics steps the simulator's
+  LiDAR casts from the *true* pose against the world's obstacles at their true positions
+  (moving ones included) and the other robots' discs; a :class:`Perception` (the tracker
+  core, as ``obstacle_tracker``) turns the ranges and the robot's *odometry* pose into
+  obstacle rows, which reach the controller's filter at once (source
+  ``'wmr/perceived_obstacles'``), with the scan's returns within ``scan_reach`` point by
+  point (``controller_node``'s ``use_scan``), and the planner beside its announced obstacles
+  (:func:`wmr_planner.perceived.merge`), a *material* change
+  (:func:`wmr_planner.perceived.material_change` with the plan in force's gaps) asking for
+  a replan, as ``planner_node`` does. The world the simulator and the LiDAR see is
+  ``obstacles``; what the planner is told is only its configured obstacles, the
+  announcements and the scans.
 
 **Solve time in simulated time.** A replan requested at ``t`` runs as the node's worker does
 (one at a time; a request during a solve waits for it): the session picks its switch time
