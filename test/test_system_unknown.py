@@ -133,7 +133,7 @@ def run(request, tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def lockstep_again(tmp_path_factory):
-    """The lockstep run once more, with the same seed, in one process (``--single-process``)."""
+    """Run it again in lockstep with the same seed, in one process (``--single-process``)."""
     return _run(tmp_path_factory, 'lockstep_single',
                 ['--lockstep', '--seed', SEED, '--single-process'])
 
@@ -205,7 +205,7 @@ def test_each_obstacle_is_replanned_around_before_the_reference_reaches_it(run):
 
 
 def _planner_states(run: Run) -> list[tuple]:
-    """The planner's states in order: stamp, state, reason, message (wall times left out)."""
+    """Return the planner's states in order: stamp, state, reason, message (no wall times)."""
     return [(stamp(m.header), m.state, m.reason, re.sub(r'solve_time=\S+', '', m.message))
             for _, m in run.bag['/wmr/planner_status']]
 
