@@ -100,8 +100,12 @@ $(VENV)/.stamp-interfaces: | $(BUILD_DIR)
 demo: setup
 	$(PY) bringup_scripts/run_scenario.py bringup_scripts/scenarios/fig1.yaml --out $(DEMO_OUT) --overwrite
 
+# Two workers: a module's tests stay on one (--dist loadscope: its shared runs are made once);
+# the suite's time is mostly runs of nodes that wait on each other, so two overlap well on
+# 2 cores. TEST_JOBS=0 runs it in one process.
+TEST_JOBS ?= 2
 test: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope) $(PYTEST_ARGS)
 
 bench-deps: setup
 	$(PIP) install --quiet -r requirements/bench.txt -c $(CONSTRAINTS)
