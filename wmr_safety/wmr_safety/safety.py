@@ -125,6 +125,8 @@ import dataclasses
 import math
 from typing import Sequence
 
+import numpy as np
+
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, FloatArray
 from wmr_safety.escape import best_escape, EscapeProblem, Row, s0_rows
@@ -132,6 +134,8 @@ from wmr_safety.scan_barrier import HeldScan, PointBarrier
 
 # Feasibility tolerance of the QP [m/s].
 _TOL = 1e-9
+# More lines than this: the QP's enumeration in numpy (SafetyFilter._active_set_vectorised).
+_VECTOR_LINES = 12
 
 
 def _first(item: tuple[float, float, float]) -> float:
@@ -855,6 +859,8 @@ class SafetyFilter:
         # Scaled coordinates w = (sv v, sw omega); rows a^T w >= b with a = (a_v/sv, a_w/sw).
         lines = [(a_v / sv, a_w / sw, b + extra) for a_v, a_w, b in rows] + box
         p0, p1 = sv * v0, sw * w0
+        if len(lines) > _VECTOR_LINES:
+            return self._active_set_vectorised(lines, p0, p1)
         violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - _TOL]
         for i in violated:
             a0, a1, b = lines[i]
@@ -881,6 +887,48 @@ class SafetyFilter:
             if self._feasible(lines, c0, c1):
                 return c0 / sv, c1 / sw
         return None
+
+    def _active_set_vectorised(self, lines: list[Row], p0: float, p1: float
+                               ) -> tuple[float, float] | None:
+        """:meth:`_active_set` on many lines (a scan's rows), the same steps in numpy.
+
+        The same candidates in the same order with the same arithmetic (elementwise, so the
+        same roundings): the projections on the violated lines in line order, then their
+        vertices with every other line, a stable sort by distance, the first feasible one.
+        """
+        arr = np.array(lines)
+        a0, a1, b = arr[:, 0], arr[:, 1], arr[:, 2]
+        lhs = a0 * p0
+        lhs += a1 * p1
+        violated = np.flatnonzero(lhs < b - _TOL)
+        if violated.size == 0:
+            return None
+        limit = b - 1e-7
+        va0, va1, vb = a0[violated], a1[violated], b[violated]
+        t = (vb - va0 * p0 - va1 * p1) / (va0 * va0 + va1 * va1)
+        c0, c1 = p0 + t * va0, p1 + t * va1
+        ok = ~np.any(a0 * c0[:, None] + a1 * c1[:, None] < limit, axis=1)
+        if ok.any():
+            first = int(ok.argmax())
+            return float(c0[first]) / self._sv, float(c1[first]) / self._sw
+        # Vertices of violated line i and line j != i, in the order (i, j) of the loops.
+        det = va0[:, None] * a1 - va1[:, None] * a0
+        keep = np.abs(det) >= 1e-12
+        keep[np.arange(violated.size), violated] = False
+        ii, jj = np.nonzero(keep)
+        det = det[ii, jj]
+        e0, e1, f = a0[jj], a1[jj], b[jj]
+        bi, ai0, ai1 = vb[ii], va0[ii], va1[ii]
+        c0 = (bi * e1 - ai1 * f) / det
+        c1 = (ai0 * f - bi * e0) / det
+        dist = (c0 - p0) ** 2 + (c1 - p1) ** 2
+        order = np.argsort(dist, kind='stable')
+        c0, c1 = c0[order], c1[order]
+        ok = ~np.any(a0 * c0[:, None] + a1 * c1[:, None] < limit, axis=1)
+        if not ok.any():
+            return None
+        first = int(ok.argmax())
+        return float(c0[first]) / self._sv, float(c1[first]) / self._sw
 
     @staticmethod
     def _feasible(lines: list[Row], c0: float, c1: float) -> bool:

@@ -114,9 +114,9 @@ class ScanBarrier:
         self.barrier = barrier
         self._reach_sq = barrier.reach * barrier.reach
         self._offset = barrier.inflated + barrier.e_h
-        # sqrt(2) S / k_alpha of the full and the slow box [m]: |n_j - n_k| = sqrt(2 (1 - cos)).
-        self._spreads = (math.sqrt(2.0) / barrier.cbf_rate
-                         * np.array([barrier.spread, barrier.spread_slow])[:, None, None])
+        # S / k_alpha of the full and the slow box [m].
+        self._spreads = (np.array([barrier.spread, barrier.spread_slow])[:, None, None]
+                         / barrier.cbf_rate)
         self._margins = np.array([barrier.margin, barrier.margin_slow])[:, None]
         self._names = [f'scan {k}' for k in range(barrier.sectors)]
         self.time: float | None = None
@@ -143,16 +143,16 @@ class ScanBarrier:
                             sectors - 1)
         used, counts = np.unique(sector, return_counts=True)
         width = int(counts.max()) if counts.size else 0
-        # One row of indices per non-empty sector, padded with the index of a point far
-        # beyond any reach (the last one of self._z).
+        # One row per non-empty sector, padded with a point far beyond any reach (index
+        # pts.shape[0]), in the returns' order within a sector.
         pad = np.full((used.size, width), pts.shape[0], dtype=np.intp)
         order = np.argsort(sector, kind='stable')
         row = np.searchsorted(used, sector[order])
         col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
         pad[row, col] = order
-        self._pad = pad
-        self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))
+        self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))[pad]
         self._cache: tuple[float, float] | None = None
+        self._unit: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None
         self._rows_index = np.arange(used.size)
         self._row_names = [self._names[g] for g in used.tolist()]
         self._count = int(pts.shape[0])
@@ -160,9 +160,9 @@ class ScanBarrier:
 
     def clear(self) -> None:
         """Hold no returns."""
-        self._pad = np.empty((0, 0), dtype=np.intp)
-        self._z = np.empty(0, dtype=complex)
+        self._z = np.empty((0, 0), dtype=complex)
         self._cache = None
+        self._unit = None
         self._rel = self._z
         self._d2 = np.empty(0)
         self._rows_index = np.empty(0, dtype=np.intp)
@@ -171,14 +171,26 @@ class ScanBarrier:
         self.time = None
 
     def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
-        """``c_j - q`` (complex) and ``|c_j - q|^2`` of every return (cached per q)."""
+        """``c_j - q`` (complex) and ``|c_j - q|^2`` of every return (cached per q).
+
+        Both ``(sectors used, width)``: one row per sector, padded with a far point.
+        """
         if self._cache != (qx, qy):
             rel = self._z - complex(qx, qy)
             re, im = rel.real, rel.imag
             d2 = re * re
             d2 += im * im
             self._rel, self._d2, self._cache = rel, d2, (qx, qy)
+            self._unit = None
         return self._rel, self._d2
+
+    def _units(self, qx: float, qy: float) -> tuple[FloatArray, npt.NDArray[np.complex128]]:
+        """``d_j = |c_j - q|`` and ``(c_j - q) / max(d_j, 1e-12)`` of every return (per q)."""
+        rel, d2 = self._relative(qx, qy)
+        if self._unit is None:
+            d = np.sqrt(d2)
+            self._unit = (d, rel / np.maximum(d, 1e-12))
+        return self._unit
 
     def min_h(self, qx: float, qy: float) -> float:
         """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
@@ -192,25 +204,20 @@ class ScanBarrier:
 
         For the command ``u = (v, omega)`` at q with heading ``(co, si)``; returns the value
         with the full box's margin and with the slow box's (valid when ``|v| <=
-        slow_speed``). In the body frame, ``c_j - q = (x_j, y_j)`` and ``M u = (v, l omega)``:
-        ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w |y_j|) / d_j
-        - k (rho + e_h) - m`` with ``d_j = |c_j - q|``.
+        slow_speed``). In the body frame, ``(c_j - q) / d_j = (x_j, y_j)`` and ``M u = (v, l
+        omega)``: ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w
+        |y_j|) - k (rho + e_h) - m`` with ``d_j = |c_j - q|`` (a return at q: ``x = y = 0``).
         """
         if self._count == 0:
             return math.inf, math.inf
         bar = self.barrier
-        rel, d2 = self._relative(qx, qy)
-        body = rel * complex(co, -si)
-        x, y = body.real, body.imag
-        d = np.sqrt(d2)
-        np.maximum(d, 1e-12, out=d)
-        lw = bar.look_ahead * omega
-        num = x * v
-        num += y * lw
-        num += np.abs(x) * bar.dbar_v
-        num += np.abs(y) * (bar.look_ahead * bar.dbar_w)
-        num /= d
-        value = float((bar.cbf_rate * d - num).min()) - bar.cbf_rate * self._offset
+        d, unit = self._units(qx, qy)
+        # (x_j, y_j) as the columns of a (k, 2) view of the body-frame units.
+        body = (unit * complex(co, -si)).view(np.float64).reshape(-1, 2)
+        num = body @ np.array([v, bar.look_ahead * omega])
+        num += np.abs(body) @ np.array([bar.dbar_v, bar.look_ahead * bar.dbar_w])
+        num -= bar.cbf_rate * d.ravel()
+        value = -float(num.max()) - bar.cbf_rate * self._offset
         return value - bar.margin, value - bar.margin_slow
 
     def rows(self, qx: float, qy: float, co: float, si: float
@@ -223,44 +230,40 @@ class ScanBarrier:
         """
         if self._count == 0:
             return math.inf, []
-        rel, d2 = self._relative(qx, qy)
+        _, d2 = self._relative(qx, qy)
+        d, unit = self._units(qx, qy)
         offset = self._offset
         min_h = math.sqrt(float(d2.min())) - offset
-        sector_d2 = d2[self._pad]
-        nearest = self._pad[self._rows_index, sector_d2.argmin(axis=1)]
-        near_d2 = d2[nearest]
-        sel = np.flatnonzero(near_d2 < self._reach_sq)
-        if sel.size == 0:
-            return min_h, []
+        sel = self._rows_index
+        nearest = d2.argmin(axis=1)
+        within = d2[sel, nearest] < self._reach_sq
+        if not within.all():
+            sel = np.flatnonzero(within)
+            if sel.size == 0:
+                return min_h, []
+            nearest, d, unit = nearest[sel], d[sel], unit[sel]
         bar = self.barrier
         k = bar.cbf_rate
-        near_rel = rel[nearest[sel]]
-        nd = np.sqrt(near_d2[sel])
-        sd = np.sqrt(sector_d2[sel])
-        # |n_j - n_k| = sqrt(2 (1 - cos)) with cos the angle between c_j - q and c_k - q.
-        dn = (rel[self._pad[sel]] * near_rel.conj()[:, None]).real
-        dn /= sd
-        dn /= np.maximum(nd, 1e-300)[:, None]
-        np.subtract(1.0, dn, out=dn)
-        np.abs(dn, out=dn)
-        np.sqrt(dn, out=dn)
+        at = (np.arange(sel.size), nearest)
+        nd = d[at]
+        near_unit = unit[at]
+        if nd.min() <= 0.0:
+            # q on the point: its row's normal n_k is the robot's heading (unit = -n_k).
+            near_unit = np.where(nd > 0.0, near_unit, complex(-co, -si))
+        # |n_j - n_k| = |u_j - u_k| with the units u = (c - q) / |c - q| = -n.
+        dn = np.abs(unit - near_unit[:, None])
         # tau / k = max_j (|n_j - n_k| S / k - (max(d_j, off) - max(d_k, off))), clamped at 0,
         # for the full and the slow box at once (S / k: self._spreads).
+        clamped = np.maximum(d, offset)
         need = dn[None, :, :] * self._spreads
-        need -= np.maximum(sd, offset)
+        need -= clamped
         tau = need.max(axis=2)
-        tau += np.maximum(nd, offset)
+        tau += clamped[at]
         np.maximum(tau, 0.0, out=tau)
         tau *= k
         tau += self._margins
         # n = (q - c) / |q - c| in the body frame: (a_v, a_w / l).
-        body = near_rel * complex(-co, si)
-        if nd.min() > 0.0:
-            body /= nd
-        else:
-            # The robot's heading when q is on the point.
-            positive = nd > 0.0
-            body = np.where(positive, body / np.where(positive, nd, 1.0), 1.0 + 0.0j)
+        body = near_unit * complex(-co, si)
         a_v = body.real
         a_w = bar.look_ahead * body.imag
         base = k * (offset - nd) + np.abs(a_v) * bar.dbar_v + np.abs(a_w) * bar.dbar_w

@@ -1,0 +1,193 @@
+"""Issue 25 item 4: the fast scan rows, held check and QP equal straightforward references.
+
+The references are kept here, written from the math of :mod:`wmr_safety.scan_barrier`'s
+docstring (per sector, per return, plain Python with ``math.hypot``) and from the QP's
+active-set enumeration of :mod:`wmr_safety.safety` (one candidate at a time), so that a
+vectorisation that changes a row, a tightening, a left-out row, a slack or a QP solution by
+more than 1e-12 fails on some of a few hundred random scans, poses and line sets.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from wmr_common.unicycle import ActuatorLimits
+from wmr_safety.safety import SafetyConfig, SafetyFilter
+
+BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
+          'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
+
+
+def _reference_rows(bar, points, origin, q, heading):
+    """Return each sector's nearest return within reach, its row and tau (the docstring's math)."""
+    qx, qy = q
+    co, si = heading
+    off = bar.inflated + bar.e_h
+    k = bar.cbf_rate
+    groups = {}
+    for x, y in points:
+        angle = math.atan2(y - origin[1], x - origin[0])
+        g = min(int((angle + math.pi) * (bar.sectors / (2.0 * math.pi))), bar.sectors - 1)
+        groups.setdefault(g, []).append((x, y))
+    rows = []
+    for g in sorted(groups):
+        pts = groups[g]
+        dists = [math.hypot(qx - x, qy - y) for x, y in pts]
+        i = min(range(len(pts)), key=dists.__getitem__)
+        d_k = dists[i]
+        if d_k * d_k >= bar.reach * bar.reach:
+            continue
+
+        def normal(x, y, d):
+            return ((qx - x) / d, (qy - y) / d) if d > 0.0 else (co, si)
+        n_k = normal(*pts[i], d_k)
+        taus = []
+        for spread in (bar.spread, bar.spread_slow):
+            tau = 0.0
+            for (x, y), d_j in zip(pts, dists):
+                n_j = normal(x, y, d_j)
+                gap = math.hypot(n_j[0] - n_k[0], n_j[1] - n_k[1])
+                tau = max(tau, gap * spread - k * (max(d_j, off) - max(d_k, off)))
+            taus.append(tau)
+        a_v = n_k[0] * co + n_k[1] * si
+        a_w = bar.look_ahead * (n_k[1] * co - n_k[0] * si)
+        base = k * (off - d_k) + abs(a_v) * bar.dbar_v + abs(a_w) * bar.dbar_w
+        b, b_slow = base + taus[0] + bar.margin, base + taus[1] + bar.margin_slow
+        v_lo, v_hi, w_lo, w_hi = bar.box
+        least_w = min(a_w * w_lo, a_w * w_hi)
+        if (min(a_v * v_lo, a_v * v_hi) + least_w < b
+                or min(a_v * bar.slow_box[0], a_v * bar.slow_box[1]) + least_w < b_slow):
+            rows.append((a_v, a_w, b, b_slow, d_k - off, f'scan {g}'))
+    return rows
+
+
+def _reference_slack(bar, points, q, heading, v, omega):
+    """Return the smallest slack of every return's own row (S_j), full and slow margins."""
+    co, si = heading
+    off = bar.inflated + bar.e_h
+    least = math.inf
+    for x, y in points:
+        rx, ry = x - q[0], y - q[1]
+        d = math.hypot(rx, ry)
+        bx, by = (rx * co + ry * si) / d, (-rx * si + ry * co) / d
+        value = bar.cbf_rate * (d - off) - (bx * v + by * bar.look_ahead * omega
+                                            + abs(bx) * bar.dbar_v
+                                            + abs(by) * bar.look_ahead * bar.dbar_w)
+        least = min(least, value)
+    return least - bar.margin, least - bar.margin_slow
+
+
+def _scene(rng):
+    """Draw a random pose and scan: returns clustered near q, and far ones."""
+    pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-math.pi, math.pi))
+    qx, qy = pose[0] + 0.05 * math.cos(pose[2]), pose[1] + 0.05 * math.sin(pose[2])
+    n = int(rng.integers(1, 200))
+    r = rng.uniform(0.05, 1.5, n) ** rng.uniform(0.5, 2.0)
+    phi = rng.uniform(-math.pi, math.pi) + rng.uniform(-1.0, 1.0, n) * rng.uniform(0.3, 3.2)
+    points = np.column_stack([qx + r * np.cos(phi), qy + r * np.sin(phi)])
+    origin = (pose[0] + rng.uniform(-0.1, 0.1), pose[1] + rng.uniform(-0.1, 0.1))
+    return pose, (qx, qy), points, origin
+
+
+@pytest.mark.parametrize('chunk', range(4))
+def test_scan_rows_and_held_check_equal_the_reference(chunk):
+    """300 random scans and poses: the rows (names, a, b, b_slow, h) and the slacks agree.
+
+    Catches a tightening from the wrong box or without its clamp, a wrong nearest per
+    sector, a dropped sector, a wrong left-out test, a sign or term of the held check.
+    """
+    rng = np.random.default_rng(2500 + chunk)
+    checked = 0
+    for case in range(75):
+        sectors = int(rng.choice([1, 3, 16, 37]))
+        cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0, scan_sectors=sectors,
+                           limits=ActuatorLimits(v_min=float(rng.choice([0.0, -0.3]))))
+        pose, q, points, origin = _scene(rng)
+        filt = SafetyFilter(cfg)
+        filt.set_scan(points, origin)
+        filt.build(*pose)
+        bar = filt._scan.reduction.barrier
+        heading = (math.cos(pose[2]), math.sin(pose[2]))
+        want = _reference_rows(bar, points.tolist(), origin, q, heading)
+        got = filt._scan.reduction.rows(q[0], q[1], *heading)[1]
+        assert [row[5] for row in got] == [row[5] for row in want], case
+        if want:
+            assert np.allclose(np.array([row[:5] for row in got]),
+                               np.array([row[:5] for row in want]), rtol=0.0, atol=1e-12)
+        checked += len(want)
+        for v, w in ((0.8, 0.2), (-0.2, -1.3), (0.1, 1.5)):
+            got_s = filt._scan.reduction.slack(q[0], q[1], *heading, v, w)
+            want_s = _reference_slack(bar, points.tolist(), q, heading, v, w)
+            assert got_s == pytest.approx(want_s, rel=0.0, abs=1e-12)
+    assert checked > 100                 # the cases had rows to compare
+
+
+def _reference_qp(lines, p0, p1, tol=1e-9):
+    """Solve the 2-D QP (scaled coordinates) by active-set enumeration, one candidate a time."""
+    def feasible(c0, c1):
+        return all(a0 * c0 + a1 * c1 >= b - 1e-7 for a0, a1, b in lines)
+    violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - tol]
+    for i in violated:
+        a0, a1, b = lines[i]
+        t = (b - a0 * p0 - a1 * p1) / (a0 * a0 + a1 * a1)
+        if feasible(p0 + t * a0, p1 + t * a1):
+            return p0 + t * a0, p1 + t * a1
+    vertices = []
+    for i in violated:
+        a0, a1, b = lines[i]
+        for j, (e0, e1, f) in enumerate(lines):
+            det = a0 * e1 - a1 * e0
+            if j == i or abs(det) < 1e-12:
+                continue
+            c0, c1 = (b * e1 - a1 * f) / det, (a0 * f - b * e0) / det
+            vertices.append(((c0 - p0) ** 2 + (c1 - p1) ** 2, c0, c1))
+    vertices.sort(key=lambda item: item[0])
+    for _, c0, c1 in vertices:
+        if feasible(c0, c1):
+            return c0, c1
+    return None
+
+
+def test_the_vectorised_qp_equals_the_enumeration():
+    """400 random line sets above the vectorised size: the same solution (or none).
+
+    Cases with repeated lines, lines 5e-8 apart (the feasibility tolerance 1e-7) and lines
+    mirrored about the nominal. Catches a feasibility test with another tolerance, a wrong
+    vertex or projection formula, a missed candidate. (The order among vertices at equal
+    distances cannot change the solution: the minimiser is unique, so distinct feasible
+    vertices are never tied at the optimum.)
+    """
+    rng = np.random.default_rng(77)
+    filt = SafetyFilter(SafetyConfig())
+    solved = none = 0
+    for case in range(400):
+        n = int(rng.integers(13, 30))
+        angle = rng.uniform(-math.pi, math.pi, n)
+        b = rng.uniform(-1.0, 0.1, n)
+        scale = rng.uniform(0.2, 2.0, n)
+        p0, p1 = rng.uniform(-1, 1, 2)
+        if case % 4 == 0:                          # repeated lines: ties among the vertices
+            angle[n // 2:] = angle[:n - n // 2]
+        elif case % 4 == 1:                        # copies 5e-8 higher: at the tolerance
+            b[n // 2:] = b[:n - n // 2] + 5e-8
+            angle[n // 2:] = angle[:n - n // 2]
+            scale[n // 2:] = scale[:n - n // 2]
+        elif case % 4 == 2:                        # mirrored lines about p1 = 0: equal
+            angle[n // 2:] = -angle[:n - n // 2]   # distances of distinct vertices
+            b[n // 2:] = b[:n - n // 2]
+            scale[n // 2:] = scale[:n - n // 2]
+            p1 = 0.0
+        lines = [(math.cos(a) * s, math.sin(a) * s, float(c)) for a, s, c in zip(angle, scale, b)]
+        lines = [lines[i] for i in rng.permutation(n)]
+        want = _reference_qp(lines, p0, p1)
+        got = filt._active_set_vectorised(lines, p0, p1)
+        if want is None:
+            assert got is None, case
+            none += 1
+            continue
+        assert got is not None, case
+        assert got[0] == pytest.approx(want[0] / filt._sv, abs=1e-12)
+        assert got[1] == pytest.approx(want[1] / filt._sw, abs=1e-12)
+        solved += 1
+    assert solved > 200 and none > 5, (solved, none)
