@@ -130,7 +130,7 @@ def test_a_crossing_obstacle_gets_its_velocity_and_an_unseen_one_expires():
 @pytest.mark.parametrize('changes, match', [
     ({'gate': 0.0}, 'gate'), ({'velocity_span': 0.0}, 'velocity_span'),
     ({'min_hits': 0}, 'min_hits'),
-    ({'noise_std': -1.0}, 'noise_std'),
+    ({'noise_std': -1.0}, 'noise_std'), ({'clear_radius': -0.1}, 'clear_radius'),
 ])
 def test_bad_settings_are_refused(changes, match):
     with pytest.raises(ValueError, match=match):
@@ -181,3 +181,29 @@ def test_two_obstacles_closer_than_the_breakpoint_are_two_tracks_not_one_big_dis
         x, y, r = rows[j, :3]
         assert np.all(np.hypot(seen[:, 0] - x, seen[:, 1] - y) <= r + 1e-9)
         assert r <= cr + 0.05
+
+
+def test_a_disc_that_would_hold_the_sensor_starts_again_from_this_scan():
+    # Two obstacles seen as one segment (a far view) make one big disc; up close they are
+    # told apart, but the remembered points of both would keep the disc big enough to hold
+    # the robot. Free space (the sensor and clear_radius about it) contradicts it.
+    a, b = (3.0, -0.5, 0.3), (3.7, 0.45, 0.3)         # b behind a, seen from far away
+    cfg = TrackerConfig(noise_std=0.01, clear_radius=0.2, cluster_gap=1.0)
+    tracker = ObstacleTracker(cfg)
+    far = (-3.0, 0.0)
+    pts = np.concatenate([_visible_points(far, a, beams=720), _visible_points(far, b, 720)])
+    pts = pts[np.argsort(np.arctan2(pts[:, 1] - far[1], pts[:, 0] - far[0]))]
+    for k in range(3):
+        tracker.update(0.1 * k, pts, far, wrap=False, angle_increment=math.pi / 360)
+    big = tracker.obstacles(0.2)
+    assert big[:, 2].max() > 0.55                       # a disc about a and part of b
+    near = (3.1, 0.05)                                  # beside a, 0.26 m from its surface
+    own = _visible_points(near, a, beams=720)
+    tracker.update(0.3, own, near, wrap=True, angle_increment=math.pi / 360)
+    rows = tracker.obstacles(0.3)
+    # Oracle: the sensor's disc of clear_radius is free, and a's visible side is enclosed.
+    for x, y, r in rows[:, :3]:
+        assert math.hypot(x - near[0], y - near[1]) >= r + 0.2 - 1e-9
+    j = int(np.argmin(np.hypot(rows[:, 0] - a[0], rows[:, 1] - a[1])))
+    assert np.all(np.hypot(own[:, 0] - rows[j, 0], own[:, 1] - rows[j, 1]) <= rows[j, 2] + 1e-9)
+    assert rows[j, 2] < 0.45

@@ -30,8 +30,13 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    grow its radius, and change its predicted path from scan to scan. The radius is the smallest
    that encloses every point the track was seen with during the last ``memory`` seconds
    (moved with the track's velocity), plus ``inflation_sigmas`` noise standard deviations:
-   an obstacle seen from one side never shrinks below what was seen. A track not seen for
-   ``track_timeout`` expires; a track is reported once seen in ``min_hits`` scans.
+   an obstacle seen from one side never shrinks below what was seen. One exception, with
+   ``clear_radius`` set (None by default: off): a disc (inflated) that reaches within
+   ``clear_radius`` of the sensor is contradicted by free space (the sensor, and the
+   robot's body about it, is not inside an obstacle): the points remembered were not all of
+   one obstacle (two seen as one segment before they were told apart), so the track starts
+   again from this scan's segment and fit. A track not seen for ``track_timeout`` expires; a
+   track is reported once seen in ``min_hits`` scans.
 
 What this assumes (and the safety filter must not): that obstacles are roughly circular
 and that a segment is one obstacle. The filter can take the scan's points directly
@@ -67,6 +72,7 @@ class TrackerConfig:
     track_timeout: float = 1.0
     min_hits: int = 2
     velocity_sigmas: float = 3.0
+    clear_radius: float | None = None
 
     def __post_init__(self) -> None:
         for name in ('cluster_gap', 'max_radius', 'gate', 'memory', 'track_timeout',
@@ -74,6 +80,10 @@ class TrackerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'TrackerConfig.{name} must be positive, got {value!r}')
+        if self.clear_radius is not None and not (math.isfinite(self.clear_radius)
+                                                  and self.clear_radius >= 0.0):
+            raise ValueError(f'TrackerConfig.clear_radius must be None or >= 0, got '
+                             f'{self.clear_radius!r}')
         for name in ('noise_std', 'fit_sigmas', 'inflation_sigmas', 'velocity_sigmas'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -327,17 +337,17 @@ class ObstacleTracker:
                 continue
             used_fit.add(i)
             used_track.add(j)
-            self._correct(self.tracks[j], time, fits[i][0], fits[i][1])
+            self._correct(self.tracks[j], time, fits[i][0], fits[i][1], sensor)
         for i, (fit, seg) in enumerate(fits):
             if i not in used_fit:
                 track = Track(self._next, np.array(fit[:2]), np.zeros(2), time, 0)
                 self._next += 1
-                self._correct(track, time, fit, seg)
+                self._correct(track, time, fit, seg, sensor)
                 self.tracks.append(track)
         return self.reported()
 
     def _correct(self, track: Track, time: float, fit: tuple[float, float, float],
-                 seg: FloatArray) -> None:
+                 seg: FloatArray, sensor: Sequence[float] | None = None) -> None:
         cfg = self.config
         measured = np.array(fit[:2])
         track.centres.append((time, measured))
@@ -360,6 +370,17 @@ class ObstacleTracker:
         seen = np.concatenate([p + track.velocity * (time - t) for t, p in track.points])
         reach = float(np.max(np.hypot(seen[:, 0] - centre[0], seen[:, 1] - centre[1])))
         track.radius = max(reach, fit[2] + float(np.hypot(*(centre - measured))))
+        if cfg.clear_radius is None or sensor is None or not track.centres[:-1]:
+            return
+        inflated = track.radius + cfg.inflation_sigmas * cfg.noise_std + cfg.clear_radius
+        if math.hypot(centre[0] - sensor[0], centre[1] - sensor[1]) < inflated:
+            # Free space contradicts the disc: the sensor (and the body of clear_radius about
+            # it) is not inside an obstacle. The points remembered were not all of this one
+            # (two obstacles seen as one segment earlier): start again from this scan's.
+            track.points, track.centres = [(time, np.asarray(seg, dtype=float))], \
+                [(time, measured)]
+            track.centre, track.velocity = measured, np.zeros(2)
+            track.radius = fit[2]
 
     def reported(self) -> list[Track]:
         """Return the tracks seen in at least ``min_hits`` scans."""
