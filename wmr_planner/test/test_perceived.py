@@ -64,7 +64,7 @@ def test_propagate_and_bad_rows():
 
 
 def _line_plan(speed=0.5, duration=10.0, n=41):
-    """A plan along +x from the origin at ``speed`` (reference time = node time / 1 s)."""
+    """Return a plan along +x from the origin at ``speed`` (reference time 0 at node time 0)."""
     from wmr_common.unicycle import TimedTrajectory
     t = np.linspace(0.0, duration, n)
     states = np.column_stack([speed * t, np.zeros(n), np.zeros(n)])
