@@ -112,7 +112,7 @@ class ScanBarrier:
 
     def __init__(self, barrier: PointBarrier) -> None:
         self.barrier = barrier
-        self._reach_sq = barrier.reach * barrier.reach
+        self._reach = barrier.reach
         self._offset = barrier.inflated + barrier.e_h
         # S / k_alpha of the full and the slow box [m].
         self._spreads = (np.array([barrier.spread, barrier.spread_slow])[:, None, None]
@@ -164,31 +164,27 @@ class ScanBarrier:
         self._cache = None
         self._unit = None
         self._rel = self._z
-        self._d2 = np.empty(0)
+        self._d = np.empty((0, 0))
         self._rows_index = np.empty(0, dtype=np.intp)
         self._row_names: list[str] = []
         self._count = 0
         self.time = None
 
     def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
-        """``c_j - q`` (complex) and ``|c_j - q|^2`` of every return (cached per q).
+        """``c_j - q`` (complex) and ``d_j = |c_j - q|`` of every return (cached per q).
 
         Both ``(sectors used, width)``: one row per sector, padded with a far point.
         """
         if self._cache != (qx, qy):
             rel = self._z - complex(qx, qy)
-            re, im = rel.real, rel.imag
-            d2 = re * re
-            d2 += im * im
-            self._rel, self._d2, self._cache = rel, d2, (qx, qy)
+            self._rel, self._d, self._cache = rel, np.abs(rel), (qx, qy)
             self._unit = None
-        return self._rel, self._d2
+        return self._rel, self._d
 
     def _units(self, qx: float, qy: float) -> tuple[FloatArray, npt.NDArray[np.complex128]]:
         """``d_j = |c_j - q|`` and ``(c_j - q) / max(d_j, 1e-12)`` of every return (per q)."""
-        rel, d2 = self._relative(qx, qy)
+        rel, d = self._relative(qx, qy)
         if self._unit is None:
-            d = np.sqrt(d2)
             self._unit = (d, rel / np.maximum(d, 1e-12))
         return self._unit
 
@@ -196,7 +192,7 @@ class ScanBarrier:
         """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
         if self._count == 0:
             return math.inf
-        return math.sqrt(float(self._relative(qx, qy)[1].min())) - self._offset
+        return float(self._relative(qx, qy)[1].min()) - self._offset
 
     def slack(self, qx: float, qy: float, co: float, si: float, v: float, omega: float
               ) -> tuple[float, float]:
@@ -204,19 +200,22 @@ class ScanBarrier:
 
         For the command ``u = (v, omega)`` at q with heading ``(co, si)``; returns the value
         with the full box's margin and with the slow box's (valid when ``|v| <=
-        slow_speed``). In the body frame, ``(c_j - q) / d_j = (x_j, y_j)`` and ``M u = (v, l
-        omega)``: ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w
-        |y_j|) - k (rho + e_h) - m`` with ``d_j = |c_j - q|`` (a return at q: ``x = y = 0``).
+        slow_speed``). In the body frame, ``c_j - q = (x_j, y_j)`` and ``M u = (v, l omega)``:
+        ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w |y_j|) / d_j
+        - k (rho + e_h) - m`` with ``d_j = |c_j - q|``.
         """
         if self._count == 0:
             return math.inf, math.inf
         bar = self.barrier
-        d, unit = self._units(qx, qy)
-        # (x_j, y_j) as the columns of a (k, 2) view of the body-frame units.
-        body = (unit * complex(co, -si)).view(np.float64).reshape(-1, 2)
-        num = body @ np.array([v, bar.look_ahead * omega])
-        num += np.abs(body) @ np.array([bar.dbar_v, bar.look_ahead * bar.dbar_w])
-        num -= bar.cbf_rate * d.ravel()
+        rel, d = self._relative(qx, qy)
+        body = rel * complex(co, -si)
+        x, y = body.real, body.imag
+        num = x * v
+        num += y * (bar.look_ahead * omega)
+        num += np.abs(x) * bar.dbar_v
+        num += np.abs(y) * (bar.look_ahead * bar.dbar_w)
+        num /= np.maximum(d, 1e-12)
+        num -= bar.cbf_rate * d
         value = -float(num.max()) - bar.cbf_rate * self._offset
         return value - bar.margin, value - bar.margin_slow
 
@@ -230,13 +229,12 @@ class ScanBarrier:
         """
         if self._count == 0:
             return math.inf, []
-        _, d2 = self._relative(qx, qy)
         d, unit = self._units(qx, qy)
         offset = self._offset
-        min_h = math.sqrt(float(d2.min())) - offset
+        min_h = float(d.min()) - offset
         sel = self._rows_index
-        nearest = d2.argmin(axis=1)
-        within = d2[sel, nearest] < self._reach_sq
+        nearest = d.argmin(axis=1)
+        within = d[sel, nearest] < self._reach
         if not within.all():
             sel = np.flatnonzero(within)
             if sel.size == 0:
@@ -259,7 +257,7 @@ class ScanBarrier:
         need -= clamped
         tau = need.max(axis=2)
         tau += clamped[at]
-        np.maximum(tau, 0.0, out=tau)
+        # tau >= 0: the nearest's own term is 0 (|n_k - n_k| = 0, the offsets cancel).
         tau *= k
         tau += self._margins
         # n = (q - c) / |q - c| in the body frame: (a_v, a_w / l).
