@@ -20,8 +20,12 @@ shared machine does not count; the load average is printed with them.
 
 3. a quieter case: a corridor, walls 0.45 m either side of the robot.
 
-Targets (issue 25): per event (reduction plus the filter) at most 50 us; held check at most
-twice today's.
+Targets (issue 25 item 4, literally): "With 360 returns: at most 50 us per event, and a
+held-command check at most twice today's lane-plus-5-obstacles check (6-11 us)". So: the
+event (build with the reduction plus the QP) at most 50 us, absolute; the held check at most
+twice today's check, which the issue quotes as 6-11 us (12-22 us), and which this benchmark
+measures in the same process (line 1). Every build is at a new pose (no reuse of the last
+pose's arrays, as in a run).
 
 Measured 2026-12-24 02:45 UTC (main at 2b80a69, load average 14-16 on the 2 cores, CPU time,
 median of 9): today held check 44 us, event 76 us; scan (233 returns within 2 m, 192 within
@@ -29,6 +33,16 @@ the filter's reach, 8 rows after the reduction) held check 54 us (x 1.23; 1.6-1.
 runs of the same hour), event 244 us (x 3.2 today's event), per scan 174 us; corridor held
 check 52 us, event 55 us. On that load today's event costs 4-10 times its idle figure (7.5-18
 us), so the 50 us target cannot be judged here; the event is about 3 times today's.
+Measured 2026-12-24 06:33 UTC (main at ebc248f, fresh pose every build, load 1.9-4.2, one
+core, median of 9): today held check 51 us, event 112 us; scan (233 returns within 2 m, 8 rows)
+held check 54.5 us (x 1.07 today's in this run; 27.7 us today, 50-55 us scan, x 1.8-2.0 in
+the interleaved runs below), event 224 us, per scan 152 us; corridor held check 56 us, event
+60 us. Against the issue's figures: event 224 us > 50 us; held check 54.5 us > 22 us (twice
+6-11 us). Before and after the exact rewrite of the rows and the numpy QP (45108f9, ebc248f),
+in one process, interleaved, min of 15 (load 3.5-5): held check 50.1 -> 54.9 us, event 213 ->
+209 us: within noise. Where the event goes (min of 15): the lane's projection in the build
+about 22 us, every return's distance 5 us, the reduced rows (about 40 numpy operations on the
+sectors' padded returns, 1-2 us each here) 76-80 us, the QP on 14 lines about 30 us a call.
 Run time: about 30 s. Last line: ``scan filter: returns N, rows R, held check C us (today T us, x
 F), event E us (today Q us), per scan S us``.
 """
@@ -36,6 +50,7 @@ F), event E us (today Q us), per scan S us``.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import os
 import statistics
@@ -74,11 +89,16 @@ def _median_us(func: Any, number: int, repeat: int) -> float:
 
 
 def measure(filt: SafetyFilter, repeat: int) -> tuple[float, float, float]:
-    """Return (held check, event, worst event) [us] at the robot's pose."""
-    check = _median_us(lambda: (filt.build(0.0, 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)), 2000,
-                       repeat)
-    events = [_median_us(lambda nom=nom: (filt.build(0.0, 0.0, 0.0, 0.1), filt.solve(*nom)),
-                         300, repeat) for nom in NOMINALS]
+    """Return (held check, event, worst event) [us] at the robot's pose.
+
+    Each build is at a new pose (x alternates between 0 and 1e-9 m), as in a run: nothing
+    computed for the last pose is reused.
+    """
+    xs = itertools.cycle((0.0, 1e-9))
+    check = _median_us(lambda: (filt.build(next(xs), 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)),
+                       2000, repeat)
+    events = [_median_us(lambda nom=nom: (filt.build(next(xs), 0.0, 0.0, 0.1),
+                                          filt.solve(*nom)), 300, repeat) for nom in NOMINALS]
     return check, statistics.median(events), max(events)
 
 
@@ -131,7 +151,9 @@ def main(argv: list[str] | None = None) -> None:
           f'{len(scan.constraints)} rows): held check {c_check:.1f} us, event {c_event:.1f} us')
     print(f'targets: event <= 50 us: {"yes" if s_event <= 50.0 else "NO"} (worst nominal '
           f'{"yes" if s_worst <= 50.0 else "NO"}; x {s_event / t_event:.2f} today\'s event); '
-          f'held check <= 2 x today: {"yes" if s_check <= 2.0 * t_check else "NO"}')
+          f'held check <= 2 x today: {"yes" if s_check <= 2.0 * t_check else "NO"} (x '
+          f'{s_check / t_check:.2f}); held check <= 2 x the issue\'s 6-11 us (12-22 us): '
+          f'{"yes" if s_check <= 12.0 else ("within 22 us only" if s_check <= 22.0 else "NO")}')
     print(f'scan filter: returns {returns}, rows {rows}, held check {s_check:.1f} us (today '
           f'{t_check:.1f} us, x {s_check / t_check:.2f}), event {s_event:.1f} us (today '
           f'{t_event:.1f} us), per scan {s_scan:.1f} us')
