@@ -398,3 +398,39 @@ def test_no_stop_when_a_moving_obstacle_comes_at_the_robot():
             gaps.append(math.hypot(pose[0] - cx, pose[1] - y) - radius - cfg.robot_radius)
     assert 'best effort' in modes, sorted(set(modes))
     assert min(gaps) > 0.0, f'contact: gap {min(gaps):.3f} m'
+
+
+def test_best_effort_puts_the_obstacles_before_the_lane():
+    # A collision is worse than a lane exit: with no input satisfying (S) and an obstacle
+    # crossing at 0.2 m/s into the robot (a static one ahead), the best effort is the max-min of
+    # the obstacle rows alone. Oracle: a 301 x 301 grid of the box, the obstacle rows' least
+    # normalised slack at each point; the filter's command reaches the grid's best (the exact
+    # LP is at least as good). The max-min over every row, lane included, as before, gave up
+    # to 0.92 m/s less at some tick. In closed loop the robot keeps clear of both.
+    cfg = SafetyConfig(**BENCH_BOUNDS)
+    lim = cfg.limits
+    filt = SafetyFilter(cfg)
+    filt.set_lane(LanePath(line_reference(0.5, 20.0)))
+    obstacles = [(1.6, 0.0, 0.15), (1.3, -0.8, 0.15, 0.0, 0.2)]
+    filt.set_obstacles(obstacles)
+    grid_v, grid_w = np.meshgrid(np.linspace(lim.v_min, lim.v_max, 301),
+                                 np.linspace(lim.omega_min, lim.omega_max, 301))
+    pose, efforts, gaps = np.array([1.0, 0.0, 0.0]), 0, []
+    for k in range(400):
+        t = 0.01 * k
+        filt.build(*pose, t)
+        result = filt.solve(0.5, 0.0)
+        if result.mode == 'best effort':
+            efforts += 1
+            rows = [r for r in filt.constraints if not r[3].startswith('lane')]
+            got = min((a_v * result.v + a_w * result.omega - b) / math.hypot(a_v, a_w)
+                      for a_v, a_w, b, _ in rows)
+            best = np.min([(a_v * grid_v + a_w * grid_w - b) / math.hypot(a_v, a_w)
+                           for a_v, a_w, b, _ in rows], axis=0).max()
+            assert got >= best - 1e-9, (t, got, best)
+        pose = np.asarray(step_exact(pose, result.v, result.omega, 0.01))
+        for x, y, radius, *vel in obstacles:
+            cy = y + (vel[1] * (t + 0.01) if vel else 0.0)
+            gaps.append(math.hypot(pose[0] - x, pose[1] - cy) - radius - cfg.robot_radius)
+    assert efforts >= 20, efforts
+    assert min(gaps) > 0.0, f'contact: gap {min(gaps):.3f} m'

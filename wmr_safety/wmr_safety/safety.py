@@ -963,8 +963,12 @@ class SafetyFilter:
                 self.stats.stops += 1
                 value = min((-b / math.hypot(a_v, a_w) for a_v, a_w, b in full), default=0.0)
                 return 0.0, 0.0, 'stop', value
-            best = best_escape([EscapeProblem(full, [], (lim.v_min, lim.v_max), omega_range)],
-                               held, cfg.escape_hysteresis)
+            # A collision is worse than a lane exit: the best effort is first the max-min of
+            # the obstacle rows (announced and scan) alone, the lane's rows only without them.
+            shunned = [row for row, (_, _, _, name) in zip(full, self._rows)
+                       if not name.startswith('lane')] or full
+            best = best_escape([EscapeProblem(shunned, [], (lim.v_min, lim.v_max),
+                                              omega_range)], held, cfg.escape_hysteresis)
             mode = 'best effort'
         else:
             mode = 'escape'
