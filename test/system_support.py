@@ -133,7 +133,12 @@ class Watcher(threading.Thread):
 
     def run(self) -> None:
         while not self._halt.is_set():
-            self.seen.update(domain_processes(self.domain_id, self.exclude))
+            for pid, cmdline in domain_processes(self.domain_id, self.exclude).items():
+                # A process caught while it starts or exits has an empty cmdline (no mm yet,
+                # or none any more); it must not overwrite what an earlier look saw (a planner
+                # seen last mid-exit was once recorded as '' and "never seen").
+                if cmdline or pid not in self.seen:
+                    self.seen[pid] = cmdline
             self._halt.wait(self.period)
 
     def stop(self) -> dict[int, str]:
