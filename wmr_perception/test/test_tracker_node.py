@@ -14,6 +14,7 @@ from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, Rel
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
+from wmr_common.testing import ray_cast_circle
 from wmr_interfaces.msg import ObstacleArray
 from wmr_perception.tracker_node import TrackerNode
 
@@ -24,14 +25,7 @@ BEAMS = 360
 
 def _ranges(sensor, circle):
     """Independent closed form: the range of each beam of a full scan to one circle."""
-    sx, sy, syaw = sensor
-    cx, cy, r = circle
-    angles = syaw - math.pi + 2 * math.pi / BEAMS * np.arange(BEAMS)
-    dx, dy = np.cos(angles), np.sin(angles)
-    b = dx * (cx - sx) + dy * (cy - sy)
-    disc = b * b - ((cx - sx) ** 2 + (cy - sy) ** 2 - r * r)
-    t = b - np.sqrt(np.maximum(disc, 0.0))
-    return np.where((disc >= 0) & (t > 0), t, np.inf)
+    return ray_cast_circle(sensor, circle, BEAMS)
 
 
 def _scan(stamp, frame, ranges):
