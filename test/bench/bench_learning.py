@@ -49,7 +49,8 @@ from wmr_etc_controller.config import ControllerConfig  # noqa: E402
 from wmr_etc_controller.controller import EtcController  # noqa: E402
 from wmr_etc_controller.critic import Basis, game_weights  # noqa: E402
 from wmr_etc_controller.critic import linearised_error_dynamics  # noqa: E402
-from wmr_etc_controller.learning import EventLearner, LyapunovSet, ProbingSignal  # noqa: E402
+from wmr_etc_controller.learning import EventLearner, ProbingSignal  # noqa: E402
+from wmr_etc_controller.learning_safeguards import LyapunovSet  # noqa: E402
 from wmr_etc_controller.linear_game import run_linear_learning  # noqa: E402
 from wmr_etc_controller.policy import TriggerRule  # noqa: E402
 from wmr_etc_controller.tracking import reference_frame_error  # noqa: E402

@@ -9,9 +9,9 @@ import scipy.linalg
 from wmr_common.unicycle import step_exact
 from wmr_etc_controller.barrier import LaneBarrier
 from wmr_etc_controller.critic import Basis, game_weights, linearised_error_dynamics
-from wmr_etc_controller.learning import (EventLearner, input_cost_batch, linear_region,
-                                         LyapunovSet, ProbingSignal, running_cost_scalar,
-                                         validate_learning_gains)
+from wmr_etc_controller.learning import (EventLearner, input_cost_batch, ProbingSignal,
+                                         running_cost_scalar, validate_learning_gains)
+from wmr_etc_controller.learning_safeguards import linear_region, LyapunovSet
 from wmr_etc_controller.linear_game import run_linear_learning
 from wmr_etc_controller.policy import (hamiltonian, saturated_policy, TriggerRule,
                                        worst_case_sampling_error)

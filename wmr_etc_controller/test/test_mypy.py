@@ -22,7 +22,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 CORE_MODULES = ['wmr_etc_controller/barrier.py', 'wmr_etc_controller/baselines.py',
                 'wmr_etc_controller/config.py', 'wmr_etc_controller/controller.py',
                 'wmr_etc_controller/critic.py', 'wmr_etc_controller/estimation.py',
-                'wmr_etc_controller/learning.py', 'wmr_etc_controller/linear_game.py',
+                'wmr_etc_controller/learning.py', 'wmr_etc_controller/learning_safeguards.py',
+                'wmr_etc_controller/linear_game.py',
                 'wmr_etc_controller/policy.py', 'wmr_etc_controller/records.py',
                 'wmr_etc_controller/shield.py',
                 'wmr_etc_controller/tracking.py']

@@ -16,7 +16,8 @@ from typing import Any
 from wmr_common.parameters import ParameterError
 from wmr_common.unicycle import ActuatorLimits
 from wmr_etc_controller.critic import BASES, Basis
-from wmr_etc_controller.learning import linear_region, MONITOR_WINDOW, validate_learning_gains
+from wmr_etc_controller.learning import validate_learning_gains
+from wmr_etc_controller.learning_safeguards import linear_region, MONITOR_WINDOW
 from wmr_etc_controller.liveness import LivenessConfig
 from wmr_etc_controller.policy import TRIGGER_FORMS, TriggerRule, validate_attenuation
 from wmr_safety.safety import SafetyConfig
@@ -89,11 +90,12 @@ class ControllerConfig:
     learning_law : str
         ``'value_iteration'`` (default), ``'paper'`` ((28)-(29) as printed) or ``'energy'``.
     weight_bound : float
-        Largest ``|W - W*|`` of the learner's stabilising set (``learning.LyapunovSet``),
-        positive.
+        Largest ``|W - W*|`` of the learner's stabilising set
+        (``learning_safeguards.LyapunovSet``), positive.
     linearity_tolerance : float
         The learning region: samples where the linearisation or the tanh of (22) is off by
-        more than this are not learnt from (``learning.linear_region``), in [0, 0.5); 0: all.
+        more than this are not learnt from (``learning_safeguards.linear_region``), in
+        [0, 0.5); 0: all.
     monitor_window : float
         Window of the learning's rollback monitor [s], >= 0 (0: no monitor).
     probing_v, probing_omega : float

@@ -68,8 +68,8 @@ from wmr_etc_controller.config import (ControllerConfig, ControllerConfigError,
                                        LANE_REFERENCES, MODES)
 from wmr_etc_controller.critic import Basis, Critic, game_weights, load_weights, lqr_weights
 from wmr_etc_controller.estimation import BiasObserver
-from wmr_etc_controller.learning import (EventLearner, LearningStats, LyapunovSet,
-                                         ProbingSignal)
+from wmr_etc_controller.learning import EventLearner, LearningStats, ProbingSignal
+from wmr_etc_controller.learning_safeguards import LyapunovSet
 from wmr_etc_controller.liveness import go_to_point, go_to_point_gains, StallDetector
 from wmr_etc_controller.policy import saturated_policy_scalar
 from wmr_etc_controller.records import (ControllerStats, CriticRecord, EventRecord,
@@ -302,7 +302,7 @@ class EtcController:
                 cfg = self.config
                 learner.stable_set = LyapunovSet(self.basis, new[0], new[1], cfg.Q, cfg.R,
                                                  cfg.alpha, cfg.weight_bound)
-                learner._project(self.critic.w)
+                learner.project(self.critic.w)
             return
         w0 = self.initial_weights_for(traj)
         self.critic = Critic(self.basis, w0, None)

@@ -55,42 +55,15 @@ Gain conditions follow the law (:func:`validate_learning_gains`): for ``'paper'`
 positive finite value (the Euler steps are at most ``_VI_MAX_STEP`` in ``alpha_1 t`` whatever
 it is), and ``alpha_2`` is not used.
 
-Learning that cannot diverge (issue 26), three safeguards:
-
-1. **Where the basis is valid** (:func:`linear_region`): a tick sample enters the fit only
-   where the quadratic value can be the value at all, i.e. where the error dynamics and the
-   policy are linear to within ``tol`` (``linearity_tolerance``, 2 %): the heading error
-   inside ``1 - cos c <= tol``; the policy (22) of the current weights inside the range where
-   ``tanh(x) / x >= 1 - tol`` on both channels; and (with a :class:`LyapunovSet`, which
-   knows v_d) the bilinear term of ``b' = (v_d + s_v) sin c`` within ``tol`` of the largest
-   linear heading term of the region, ``|s_v sin c| <= tol v_d c_max``. An interval is cut
-   into its runs of valid samples; each run is an interval of its own (the residual (27)
-   holds on any sub-interval). Measured (bench_learning.py, 0.3 m / 0.3 rad starts): with
-   tol = 5 % and without the last condition learning moved W by up to 30 % from W* and a
-   lap cost 9 % more than without learning; with it, still 5 % more; at 2 % at most 3.8 %
-   (100 starts, 200 laps).
-2. **A convex set inside the stabilising one** (:class:`LyapunovSet`): with ``P*`` the game
-   Riccati solution and ``A_W = A - B R^-1 B^T P_W`` the linearised closed loop of the
-   weights W, the set ``{W : A_W^T P* + P* A_W <= -sigma M*, |W - W*| <= weight_bound}``,
-   ``M* = Q + P* B (R^-1 + alpha^-2 I) B^T P*`` (so that ``A_{W*}^T P* + P* A_{W*} = -M*``
-   by the game Riccati equation). The first condition is affine in W (a linear matrix
-   inequality), the second a ball: the set is convex, contains W*, and for every W in it
-   ``V* = eps^T P* eps`` decreases along the linearised closed loop at least at sigma times
-   the rate it does under W*: every policy in the set is stabilising, with one common
-   Lyapunov function, so weights changing at events inside it cannot destabilise the
-   linearisation either. Weights that leave it are pulled back along the segment to W*
-   (radial retraction onto the boundary: exact, from one 3x3 generalised eigenvalue).
-3. **A rollback monitor**: at the end of each window of ``monitor_window`` seconds (5 s) it
-   measures the normalised Bellman residual ``sum |delta_j| / sum int eps^T Q eps dt`` of
-   the window's valid intervals at the weights in force and at the last good weights, on the
-   same data (the residual holds for any applied input, so the comparison does not depend
-   on what the robot happened to do; on the linearisation the measure is bounded by the norm
-   of the Riccati residual of the weights). Worse by more than ``MONITOR_RISE`` (50 %): the
-   good weights come back; otherwise the weights in force become the good ones.
-
-Weights outside the set (e.g. W0 = 0) are pulled into it at the first event. Without a
-:class:`LyapunovSet` the guard is the old ball ``|W - W0| <= weight_bound``.
-:class:`LearningStats` reports what each safeguard did.
+Learning that cannot diverge (issue 26): the safeguards are in ``learning_safeguards.py``
+(its docstring has the reasoning and the measurements), called from here: only tick samples
+in the learning region (:func:`~wmr_etc_controller.learning_safeguards.linear_region`) enter
+the residual; after every update W is kept in the stabilising
+:class:`~wmr_etc_controller.learning_safeguards.LyapunovSet` (or, without one, in the ball
+``|W - W0| <= weight_bound``); a
+:class:`~wmr_etc_controller.learning_safeguards.RollbackMonitor` puts the last good weights
+back when the residual (27) at the weights in force rises. :class:`LearningStats` reports
+what each safeguard did.
 """
 
 from __future__ import annotations
@@ -103,8 +76,9 @@ import numpy as np
 import numpy.typing as npt
 
 from wmr_etc_controller.barrier import LaneBarrier
-from wmr_etc_controller.critic import Basis, linearised_error_dynamics
-from wmr_etc_controller.policy import game_riccati
+from wmr_etc_controller.critic import Basis
+from wmr_etc_controller.learning_safeguards import (keep_weights, linear_region, LyapunovSet,
+                                                    region_mask, RollbackMonitor, valid_runs)
 from wmr_etc_controller.tracking import input_cost_scalar
 
 FloatArray = npt.NDArray[np.float64]
@@ -124,15 +98,6 @@ _VI_RCOND = 1e-4
 MODELS = ('unicycle', 'linear')
 #: Default regressor floor nu of the 'energy' normalisation [same unit as Phi].
 REGRESSOR_FLOOR = 1e-3
-#: Default relative linearity tolerance of the learning region (:func:`linear_region`).
-LINEARITY_TOLERANCE = 0.02
-#: Margin sigma of :class:`LyapunovSet`: every W in it makes V* decrease at >= sigma W*'s rate.
-LYAPUNOV_MARGIN = 0.1
-#: Default window of the rollback monitor [s], and the rise of the residual that rolls back.
-MONITOR_WINDOW = 5.0
-MONITOR_RISE = 0.5
-# Windows with less error energy than this carry no information for the monitor.
-_MONITOR_MIN_ENERGY = 1e-9
 
 
 def validate_learning_gains(alpha1: float, alpha2: float, law: str = 'paper') -> None:
@@ -238,112 +203,6 @@ class LearningStats:
     monitor_measure: float = math.nan
 
 
-def linear_region(tolerance: float) -> tuple[float, float]:
-    """Return the learning region of a linearity tolerance: ``(c_max, x_max)``.
-
-    ``c_max = acos(1 - tol)``: the heading error where ``cos c`` and ``sin c / c`` are within
-    ``tol`` of the linearisation's 1; ``x_max`` solves ``tanh(x) / x = 1 - tol``: the
-    argument of the tanh of (22) up to which the saturated policy is within ``tol`` of the
-    linear one. ``tol = 0``: no region (every sample is used).
-    """
-    if not (math.isfinite(tolerance) and 0.0 <= tolerance < 0.5):
-        raise ValueError(f'linearity_tolerance must lie in [0, 0.5), got {tolerance!r}')
-    if tolerance == 0.0:
-        return math.inf, math.inf
-    lo, hi = 0.0, 10.0
-    for _ in range(80):                       # tanh(x)/x decreases from 1 to 0 on (0, inf)
-        mid = 0.5 * (lo + hi)
-        if math.tanh(mid) / mid > 1.0 - tolerance:
-            lo = mid
-        else:
-            hi = mid
-    return math.acos(1.0 - tolerance), 0.5 * (lo + hi)
-
-
-class LyapunovSet:
-    """The convex set of weights the learner keeps W in (module docstring, safeguard 2).
-
-    ``{W : A_W^T P* + P* A_W <= -sigma M*, |W - W*| <= radius}`` on the error dynamics
-    linearised at ``(v_d, w_d)`` (``critic.linearised_error_dynamics``), with P* the game
-    Riccati solution (``policy.game_riccati``), ``A_W = A - B R^-1 B^T P_W`` (``P_W`` the
-    quadratic part of W) and ``M* = Q + P* B (R^-1 + alpha^-2 I) B^T P*``. Writing
-    ``W = W* + t D``: ``A_W^T P* + P* A_W = -M* - t N(D)``, ``N(D) = D_P K P* + P* K D_P``,
-    ``K = B R^-1 B^T``, so the first condition is ``t lambda_max(-L^-1 N L^-T) <= 1 - sigma``
-    with ``M* = L L^T``: exact, per direction.
-
-    Parameters
-    ----------
-    basis : Basis
-    v_d, w_d : float
-        Nominal reference speed and turn rate (not both zero).
-    q, r : sequences of 3 and 2 floats
-        Diagonals of Q and R.
-    alpha : float
-        Attenuation level (``alpha^2 > max r_i``).
-    radius : float
-        Largest ``|W - W*|``, positive (inf: the linear matrix inequality alone).
-    margin : float
-        sigma in [0, 1).
-    """
-
-    def __init__(self, basis: Basis, v_d: float, w_d: float, q: Sequence[float],
-                 r: Sequence[float], alpha: float, radius: float,
-                 margin: float = LYAPUNOV_MARGIN) -> None:
-        if not radius > 0.0:
-            raise ValueError(f'weight_bound must be positive, got {radius!r}')
-        if not (math.isfinite(margin) and 0.0 <= margin < 1.0):
-            raise ValueError(f'Lyapunov margin must lie in [0, 1), got {margin!r}')
-        if math.hypot(v_d, w_d) < 1e-6:
-            raise ValueError(f'Lyapunov set: the reference must move (v_d={v_d}, w_d={w_d})')
-        a_mat, b_mat = linearised_error_dynamics(v_d, w_d)
-        r_diag = np.asarray(r, dtype=float).reshape(2)
-        p_star = game_riccati(a_mat, b_mat, q, r_diag, alpha)
-        self.basis = basis
-        self.nominal = (float(v_d), float(w_d))
-        self.radius = float(radius)
-        self.margin = float(margin)
-        self.p_star = p_star
-        self.centre = basis.weights_from_quadratic_form(p_star)
-        self._k = b_mat @ np.diag(1.0 / r_diag) @ b_mat.T
-        m_star = (np.diag(np.asarray(q, dtype=float)) + p_star @ b_mat
-                  @ (np.diag(1.0 / r_diag) + np.eye(2) / (alpha * alpha)) @ b_mat.T @ p_star)
-        self.m_star = 0.5 * (m_star + m_star.T)
-        self._l_inv = np.linalg.inv(np.linalg.cholesky(self.m_star))
-
-    def closed_loop(self, w: npt.ArrayLike) -> FloatArray:
-        """``A_W = A - B R^-1 B^T P_W``: the linearised loop of the policy (22) of ``w``."""
-        a_mat, _ = linearised_error_dynamics(*self.nominal)
-        return a_mat - self._k @ self.basis.quadratic_form(w)
-
-    def step_limit(self, direction: npt.ArrayLike) -> float:
-        """Largest t >= 0 with ``W* + t D`` in the set (inf if unbounded that way)."""
-        d = np.asarray(direction, dtype=float).ravel()
-        norm = float(np.linalg.norm(d))
-        if norm == 0.0:
-            return math.inf
-        d_p = self.basis.quadratic_form(d)
-        n_mat = d_p @ self._k @ self.p_star
-        n_mat = n_mat + n_mat.T
-        top = float(np.linalg.eigvalsh(-self._l_inv @ n_mat @ self._l_inv.T)[-1])
-        t_lmi = (1.0 - self.margin) / top if top > 0.0 else math.inf
-        return min(t_lmi, self.radius / norm)
-
-    def contains(self, w: npt.ArrayLike, tol: float = 1e-9) -> bool:
-        """Tell whether ``w`` lies in the set (to ``tol``)."""
-        d = np.asarray(w, dtype=float).ravel() - self.centre
-        return bool(self.step_limit(d) >= 1.0 - tol)
-
-    def retract(self, w: list[float]) -> bool:
-        """Pull ``w`` (in place) back along the segment to W* onto the set; True if moved."""
-        d = np.asarray(w, dtype=float) - self.centre
-        t = self.step_limit(d)
-        if t >= 1.0 - 1e-12:            # inside, or on the boundary already
-            return False
-        for i, di in enumerate(d):
-            w[i] = float(self.centre[i] + t * di)
-        return True
-
-
 def input_cost_batch(u: FloatArray, ubar: FloatArray, r: FloatArray) -> FloatArray:
     """R_u of eq. (18) in closed form for N inputs at once: (N, 2) arrays -> (N,)."""
     x = np.clip(np.abs(u) / ubar, 0.0, 1.0 - 1e-15)
@@ -388,7 +247,7 @@ class EventLearner:
     memory_samples : int
         ``'value_iteration'``: ticks of past intervals kept (oldest intervals dropped).
     stable_set : LyapunovSet or None
-        The convex set W is kept in (module docstring, safeguard 2), centred on W*; its
+        The convex set W is kept in (``learning_safeguards``, safeguard 2), centred on W*; its
         radius replaces ``weight_bound``. None: the ball ``|W - W0| <= weight_bound``.
     linearity_tolerance : float
         Samples outside :func:`linear_region` of this tolerance are left out (``'unicycle'``
@@ -407,8 +266,7 @@ class EventLearner:
         if law not in LAWS:
             raise ValueError(f'learning law must be one of {LAWS}, got {law!r}')
         validate_learning_gains(alpha1, alpha2, law)
-        if not (math.isfinite(monitor_window) and monitor_window >= 0.0):
-            raise ValueError(f'monitor_window must be >= 0, got {monitor_window!r}')
+        self.monitor = RollbackMonitor(monitor_window, q)
         if not weight_bound > 0.0:
             raise ValueError(f'weight_bound must be positive, got {weight_bound!r}')
         if model not in MODELS:
@@ -433,12 +291,7 @@ class EventLearner:
         self.stable_set = stable_set
         self.c_max, self.x_max = linear_region(linearity_tolerance)
         self.tolerance = float(linearity_tolerance)
-        self.monitor_window = float(monitor_window)
         self.stats = LearningStats()
-        # Rollback monitor: the current window and the last accepted one.
-        self._win_start: float | None = None
-        self._win_runs: list[FloatArray] = []
-        self._good_weights: list[float] | None = None
         self._buffer: list[tuple[float, ...]] = []
         # 'value_iteration': remembered intervals (raw samples) and their int Phi.
         self._memory: list[FloatArray] = []
@@ -478,24 +331,16 @@ class EventLearner:
             return (1.0 + n_sq) * (1.0 + n_sq)        # inf, not OverflowError
         return self.nu_sq + n_sq
 
-    def _project(self, w: list[float]) -> None:
-        if self.stable_set is not None:
-            if self.stable_set.retract(w):
-                self.stats.projections += 1
-            centre = self.stable_set.centre
-            norm = math.sqrt(sum((wi - ci) ** 2 for wi, ci in zip(w, centre)))
-            self.stats.max_drift = max(self.stats.max_drift, norm)
-            return
-        d = [wi - w0 for wi, w0 in zip(w, self.w0)]
-        norm = math.sqrt(sum(x * x for x in d))
-        if norm > self.weight_bound:
-            scale = self.weight_bound / norm
-            for i, di in enumerate(d):
-                w[i] = self.w0[i] + di * scale
+    def project(self, w: list[float]) -> None:
+        """Keep ``w`` (in place) in :attr:`stable_set`, or the ball around W0 without one.
+
+        Counts a move in ``stats.projections`` and records the drift (safeguard 2,
+        ``learning_safeguards.keep_weights``). Call it after replacing :attr:`stable_set`.
+        """
+        moved, drift = keep_weights(w, self.stable_set, self.w0, self.weight_bound)
+        if moved:
             self.stats.projections += 1
-            norm = self.weight_bound
-        if norm > self.stats.max_drift:
-            self.stats.max_drift = norm
+        self.stats.max_drift = max(self.stats.max_drift, drift)
 
     def _flow(self, w: list[float], duration: float) -> None:
         """Eq. (29) integrated exactly over ``duration`` [s] with the last interval's data."""
@@ -507,7 +352,7 @@ class EventLearner:
         step = delta * (-math.expm1(-kappa * duration)) / n_sq
         for i in range(len(w)):
             w[i] -= step * float(n[i])
-        self._project(w)
+        self.project(w)
 
     def _bounds(self, d: FloatArray) -> FloatArray:
         if self.barrier is None:
@@ -619,7 +464,7 @@ class EventLearner:
                 return
             for i in range(len(w)):
                 w[i] += self.alpha1 * h * float(theta[i])
-            self._project(w)
+            self.project(w)
 
     def _remember(self, samples: FloatArray) -> None:
         # Every tick is kept: thinned to every 5th (tried) the trapezoid's error no longer
@@ -660,7 +505,7 @@ class EventLearner:
             return 0.0
         self.stats.event_samples += samples.shape[0]
         if self.stable_set is not None:
-            self._project(w)        # W0 outside the set (e.g. W = 0) is pulled in at once
+            self.project(w)        # W0 outside the set (e.g. W = 0) is pulled in at once
         runs = self._valid_runs(w, samples)
         whole = len(runs) == 1 and runs[0].shape[0] == samples.shape[0]
         if self.law == 'value_iteration':
@@ -691,7 +536,7 @@ class EventLearner:
         gain = self.alpha2 * delta / self._norm(n_sq)
         for i in range(len(w)):
             w[i] -= gain * float(n[i])
-        self._project(w)
+        self.project(w)
         self.stats.updates += 1
         self._n, self._n_sq, self._offset = n, n_sq, offset
         self._monitor(w, float(samples[-1, 0]), runs)
@@ -710,62 +555,31 @@ class EventLearner:
             g_v = g_v + np.sin(samples[:, 5]) * np.array(
                 [self.barrier.lateral_slope(float(di)) for di in samples[:, 4]])
         g_w = jac[:, :, 2] @ wv
-        x_v = 0.5 * np.abs(g_v) / (samples[:, 6] * self.r[0])
+        x_v = 0.5 * np.abs(g_v) / (samples[:, 6] * self.r[0])          # tanh arguments of (22)
         x_w = 0.5 * np.abs(g_w) / (samples[:, 7] * self.r[1])
-        ok = (np.abs(c) <= self.c_max) & (x_v <= self.x_max) & (x_w <= self.x_max)
+        bilinear_max = math.inf
         if self.stable_set is not None:
             # The bilinear term s_v sin c of b' = (v_d + s_v) sin c: within tol of the
             # largest linear heading term of the region, v_d c_max.
-            v_d = abs(self.stable_set.nominal[0])
-            ok &= np.abs(samples[:, 8] * np.sin(c)) <= self.tolerance * v_d * self.c_max
+            bilinear_max = self.tolerance * abs(self.stable_set.nominal[0]) * self.c_max
+        ok = region_mask(c, x_v, x_w, np.abs(samples[:, 8] * np.sin(c)), self.c_max,
+                         self.x_max, bilinear_max)
         self.stats.rejected_samples += int(np.count_nonzero(~ok))
-        if ok.all():
-            return [samples]
-        runs = []
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
-        for lo, hi in zip(edges[::2], edges[1::2]):
-            if hi - lo >= 2:
-                runs.append(samples[lo:hi])
-        return runs
-
-    def _error_energy(self, samples: FloatArray) -> float:
-        """``int eps^T Q eps dt`` over one run (trapezoid)."""
-        eps = samples[:, 1:4]
-        f = eps * eps @ self.q
-        return float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(samples[:, 0])))
+        return valid_runs(samples, ok)
 
     def _monitor(self, w: list[float], t: float, runs: list[FloatArray]) -> None:
-        """Safeguard 3: roll back to the last good weights when the residual rises.
-
-        At the end of each window the normalised residual of the window's (valid) data is
-        evaluated at the weights in force and at the last good ones, on the same data (the
-        residual holds for any applied input): worse by more than ``MONITOR_RISE`` -> the
-        good weights come back; otherwise the weights in force become the good ones.
-        """
-        if self.monitor_window <= 0.0:
+        """Safeguard 3: the residual (27) of a finished window, judged by :attr:`monitor`."""
+        pending = self.monitor.collect(w, t, runs)
+        if pending is None:
             return
-        if self._win_start is None:
-            self._win_start = t
-        self._win_runs.extend(runs)
-        if t - self._win_start < self.monitor_window:
-            return
-        window, self._win_runs, self._win_start = self._win_runs, [], t
-        energy = sum(self._error_energy(r) for r in window)
-        if self._good_weights is None or energy <= _MONITOR_MIN_ENERGY:
-            if self._good_weights is None:
-                self._good_weights = list(w)
-            return
+        window, good_weights = pending
         samples = np.concatenate(window)
         starts = np.cumsum([0] + [r.shape[0] for r in window[:-1]]).astype(int)
-        now = float(np.sum(np.abs(self.residuals(w, samples, starts)[0]))) / energy
-        good = float(np.sum(np.abs(self.residuals(self._good_weights, samples,
-                                                  starts)[0]))) / energy
-        self.stats.monitor_measure = now
-        if now > (1.0 + MONITOR_RISE) * good:
-            w[:] = self._good_weights
+        now = float(np.sum(np.abs(self.residuals(w, samples, starts)[0])))
+        good = float(np.sum(np.abs(self.residuals(good_weights, samples, starts)[0])))
+        if self.monitor.judge(w, now, good):
             self.stats.rollbacks += 1
-        else:
-            self._good_weights = list(w)
+        self.stats.monitor_measure = self.monitor.measure
 
     def _record(self, delta: float, cost_integral: float) -> None:
         self.stats.last_residual = delta
