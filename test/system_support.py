@@ -344,3 +344,57 @@ def messages_on_disk(bag: pathlib.Path) -> dict[str, int]:
         except Exception:  # noqa: BLE001 - the file ends mid-record (it is being written)
             pass
     return counts
+
+
+#: Wall-time fields (``Trajectory.solve_time``): left out when two runs are compared.
+WALL_FIELDS = ('solve_time',)
+
+
+def message_values(msg: object, exclude: tuple[str, ...] = WALL_FIELDS) -> object:
+    """Return a message as nested plain values (arrays as lists), ``exclude`` fields left out."""
+    if hasattr(msg, '__dataclass_fields__'):
+        return {f: message_values(getattr(msg, f), exclude) for f in msg.__dataclass_fields__
+                if f not in exclude}
+    if hasattr(msg, 'tolist'):
+        return msg.tolist()
+    if isinstance(msg, (list, tuple)):
+        return [message_values(m, exclude) for m in msg]
+    return msg
+
+
+def messages_by_stamp(rows: list, exclude: tuple[str, ...] = WALL_FIELDS) -> dict[int, object]:
+    """Return messages (:func:`message_values`) by header stamp [ns], each stamp once.
+
+    A sample published again (lockstep's repeat) must be the same message.
+    """
+    out: dict[int, object] = {}
+    for _, msg in rows:
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        value = message_values(msg, exclude)
+        assert out.setdefault(key, value) == value, f'two different messages at stamp {key}'
+    return out
+
+
+def assert_runs_repeat(first: dict, second: dict, least: dict[str, int],
+                       exclude: tuple[str, ...] = WALL_FIELDS) -> None:
+    """Assert that two lockstep runs' bags (:func:`read_bag`) repeat message for message.
+
+    For each stamped topic of ``least``, in order: at least ``least[topic]`` header stamps
+    common to both runs (a bag's ends may differ), the same message at every common stamp
+    (``exclude`` fields left out), and on ``/wmr/events`` and ``/wmr/trajectory`` the very
+    same stamps. Then ``/cmd_vel`` (no stamp): one command per event of the first run, the
+    same commands in the same order in both.
+    """
+    for topic, count in least.items():
+        a = messages_by_stamp(first[topic], exclude)
+        b = messages_by_stamp(second[topic], exclude)
+        common = sorted(set(a) & set(b))
+        assert len(common) >= count, (topic, len(common))
+        different = [s for s in common if a[s] != b[s]]
+        assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
+                              f'first at {different[0] * 1e-9:.3f} s'
+        if topic in ('/wmr/events', '/wmr/trajectory'):
+            assert set(a) == set(b), (topic, sorted(set(a) ^ set(b)))
+    a_cmd = [message_values(m, exclude) for _, m in first['/cmd_vel']]
+    b_cmd = [message_values(m, exclude) for _, m in second['/cmd_vel']]
+    assert len(a_cmd) == len(first['/wmr/events']) and a_cmd == b_cmd

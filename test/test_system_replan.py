@@ -34,8 +34,8 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_environ, read_bag, ScenarioProcess, SCENARIOS,  # noqa: E402
-                            stamp, write_scenario)
+from system_support import (assert_runs_repeat, domain_environ, read_bag,  # noqa: E402
+                            ScenarioProcess, SCENARIOS, stamp, write_scenario)
 
 SPEED = 0.5
 LINE = {
@@ -55,8 +55,6 @@ LINE = {
 #: Sim time at which the obstacle is announced [s]: 6 s into tracking (lockstep starts the
 #: reference clock at 0.55 s sim time: the first plan and the common start hold the clock).
 ANNOUNCE_AT = 6.55
-#: Wall-time fields, excluded from the comparison of two runs.
-WALL_FIELDS = ('solve_time',)
 
 
 def _announce(domain_id, obstacles, at, ready, done):
@@ -154,7 +152,8 @@ def _truth(bag, ns=''):
 OBSTACLE = (4.5, 0.0, 0.2, 0.0, 0.0)
 #: Odometry noise, so that the seed matters in the comparison of two runs.
 NOISY_LINE = dict(LINE, sim={'noise_std_xy': 0.002})
-COMPARED = ('/odom', '/sim/ground_truth', '/wmr/events', '/wmr/trajectory')
+#: Topics compared between two runs, and the stamps they must have in common at least.
+COMPARED = {'/odom': 2000, '/sim/ground_truth': 2000, '/wmr/events': 10, '/wmr/trajectory': 2}
 
 
 @pytest.fixture(scope='module')
@@ -197,45 +196,11 @@ def test_obstacle_announced_mid_run_is_avoided_without_stopping(announced):
     assert summary['collisions'] == 0
 
 
-def _values(msg):
-    """Return a message as nested plain values (arrays as lists), wall-time fields left out."""
-    if hasattr(msg, '__dataclass_fields__'):
-        return {f: _values(getattr(msg, f)) for f in msg.__dataclass_fields__
-                if f not in WALL_FIELDS}
-    if hasattr(msg, 'tolist'):
-        return msg.tolist()
-    if isinstance(msg, (list, tuple)):
-        return [_values(m) for m in msg]
-    return msg
-
-
-def _by_stamp(rows):
-    """Messages by header stamp [ns]; a sample published again (lockstep's repeat) once."""
-    out = {}
-    for _, msg in rows:
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        value = _values(msg)
-        assert out.setdefault(key, value) == value, f'two different messages at stamp {key}'
-    return out
-
-
 def test_two_lockstep_runs_with_a_replan_repeat_message_for_message(announced):
     (_, first), (_, second) = announced
     assert len(first['/wmr/trajectory']) >= 2, 'no replan to compare'
-    for topic in COMPARED:
-        a, b = _by_stamp(first[topic]), _by_stamp(second[topic])
-        common = sorted(set(a) & set(b))
-        assert len(common) >= (2 if topic == '/wmr/trajectory' else 10 if 'events' in topic
-                               else 2000), (topic, len(common))
-        different = [s for s in common if a[s] != b[s]]
-        assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
-                              f'first at {different[0] * 1e-9:.3f} s'
-        if topic in ('/wmr/events', '/wmr/trajectory'):
-            assert set(a) == set(b), (topic, sorted(set(a) ^ set(b)))
-    # Commands: no stamp; one per event, in order.
-    a = [_values(m) for _, m in first['/cmd_vel']]
-    b = [_values(m) for _, m in second['/cmd_vel']]
-    assert len(a) == len(first['/wmr/events']) and a == b
+    # Stamped topics, then the commands (no stamp; one per event, in order); solve_time out.
+    assert_runs_repeat(first, second, COMPARED)
     # The planner's states and reasons, in order.
     states = [[(m.state, m.reason) for _, m in bag['/wmr/planner_status']]
               for bag in (first, second)]

@@ -51,7 +51,6 @@ The bag is read with rosbags (``system_support.read_bag``), not the project's ba
 true obstacles come from the scenario file, not from the simulator's messages.
 """
 
-import dataclasses
 import json
 import math
 import pathlib
@@ -64,9 +63,8 @@ import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_environ, read_bag, ScenarioProcess,  # noqa: E402, I100
-                            SCENARIOS, stamp)
-from test_system_lockstep_multi import _by_stamp, _values  # noqa: E402, I100, I201
+from system_support import (assert_runs_repeat, domain_environ, read_bag,  # noqa: E402, I100
+                            ScenarioProcess, SCENARIOS, stamp)
 
 SCENARIO = SCENARIOS / 'unknown_obstacles.yaml'
 SEEN_TOLERANCE = 0.3        # [m] a replan's row from the true centre
@@ -213,26 +211,12 @@ def _planner_states(run: Run) -> list[tuple]:
 @pytest.mark.parametrize('run', ['lockstep'], indirect=True)
 def test_two_lockstep_runs_repeat_message_for_message(run, lockstep_again):
     first, second = run.bag, lockstep_again.bag
-    for topic in ('/odom', '/sim/ground_truth', '/wmr/events', '/scan',
-                  '/wmr/perceived_obstacles', '/wmr/trajectory'):
-        rows = [[(t, dataclasses.replace(m, solve_time=0.0) if topic == '/wmr/trajectory'
-                  else m) for t, m in bag[topic]] for bag in (first, second)]
-        a, b = _by_stamp(rows[0]), _by_stamp(rows[1])
-        common = sorted(set(a) & set(b))
-        # The whole 30 s at 100 Hz (odometry), 10 Hz (scans); every event, every plan (the
-        # first and a replan around each of the 3 obstacles at least: a perceived change
-        # replans only where it reaches the plan in force, wmr_planner.perceived).
-        least = {'/odom': 3000, '/sim/ground_truth': 3000, '/scan': 300,
-                 '/wmr/perceived_obstacles': 300, '/wmr/trajectory': 4}.get(topic, 10)
-        assert len(common) >= least, (topic, len(common))
-        different = [s for s in common if a[s] != b[s]]
-        assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
-                              f'first at {different[0] * 1e-9:.3f} s'
-        if topic in ('/wmr/events', '/wmr/trajectory'):
-            assert set(a) == set(b), (topic, sorted(set(a) ^ set(b)))
-    a = [_values(m) for _, m in first['/cmd_vel']]
-    b = [_values(m) for _, m in second['/cmd_vel']]
-    assert len(a) == len(first['/wmr/events']) and a == b
+    # The whole 30 s at 100 Hz (odometry), 10 Hz (scans); every event, every plan (the first
+    # and a replan around each of the 3 obstacles at least: a perceived change replans only
+    # where it reaches the plan in force, wmr_planner.perceived); solve_time left out.
+    assert_runs_repeat(first, second, {'/odom': 3000, '/sim/ground_truth': 3000,
+                                       '/wmr/events': 10, '/scan': 300,
+                                       '/wmr/perceived_obstacles': 300, '/wmr/trajectory': 4})
     assert _planner_states(run) == _planner_states(lockstep_again)
     print(f'lockstep twice: {len(first["/wmr/trajectory"]) - 1} replan(s) each, '
           f'{len(first["/wmr/events"])} events')
