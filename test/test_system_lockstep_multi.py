@@ -26,6 +26,7 @@ bags alone, read with rosbags (``system_support.read_bag``), not the project's b
 Lockstep, not real time: the outcome does not depend on how the machine is loaded.
 """
 
+import json
 import math
 import pathlib
 import sys
@@ -35,8 +36,9 @@ import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_environ, read_bag, run_scenario,  # noqa: E402, I100
-                            SCENARIOS, SHORT_SCENARIO, stamp, write_scenario)
+from system_support import (domain_environ, message_values,  # noqa: E402, I100
+                            messages_by_stamp, read_bag, run_scenario, SCENARIOS,
+                            SHORT_SCENARIO, stamp, write_scenario)
 
 ROBOTS = ('/robot1', '/robot2')
 COMPARED = ('odom', 'sim/ground_truth', 'wmr/events', 'cmd_vel')
@@ -50,27 +52,6 @@ def _run(tmp_path: pathlib.Path, scenario: str | pathlib.Path, name: str, *extra
     print(f'{scenario} {" ".join(extra)}: run_scenario took {proc.wall:.1f} s wall')
     assert code == 0, proc.output
     return read_bag(out / 'bag')
-
-
-def _values(msg: object) -> object:
-    """Return a message as nested plain values (arrays as lists), for an exact comparison."""
-    if hasattr(msg, '__dataclass_fields__'):
-        return {f: _values(getattr(msg, f)) for f in msg.__dataclass_fields__}
-    if hasattr(msg, 'tolist'):
-        return msg.tolist()
-    if isinstance(msg, (list, tuple)):
-        return [_values(m) for m in msg]
-    return msg
-
-
-def _by_stamp(rows: list) -> dict[int, object]:
-    """Messages by header stamp [ns]; a sample published again (lockstep's repeat) once."""
-    out: dict[int, object] = {}
-    for _, msg in rows:
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        value = _values(msg)
-        assert out.setdefault(key, value) == value, f'two different messages at stamp {key}'
-    return out
 
 
 def _truth(bag: dict, ns: str) -> tuple[np.ndarray, np.ndarray]:
@@ -89,12 +70,12 @@ def test_crossing_lanes_in_lockstep_repeats_message_for_message(tmp_path):
         for name in COMPARED:
             topic = f'{ns}/{name}'
             if name == 'cmd_vel':        # Twist: no stamp; one per event, in order
-                a = [_values(m) for _, m in first[topic]]
-                b = [_values(m) for _, m in second[topic]]
+                a = [message_values(m) for _, m in first[topic]]
+                b = [message_values(m) for _, m in second[topic]]
                 assert len(a) > 10 and a == b, topic
                 assert len(a) == len(first[f'{ns}/wmr/events'])
                 continue
-            a, b = _by_stamp(first[topic]), _by_stamp(second[topic])
+            a, b = messages_by_stamp(first[topic]), messages_by_stamp(second[topic])
             common = sorted(set(a) & set(b))
             # The whole 20 s trajectory at 100 Hz at least (the bag's ends may differ).
             assert len(common) >= 2000 if name != 'wmr/events' else len(common) > 10, topic
@@ -104,7 +85,7 @@ def test_crossing_lanes_in_lockstep_repeats_message_for_message(tmp_path):
             if name == 'wmr/events':
                 assert set(a) == set(b), topic
     # One clock: both robots' samples at the same stamps over the tracking.
-    stamps = [set(_by_stamp(first[f'{ns}/odom'])) for ns in ROBOTS]
+    stamps = [set(messages_by_stamp(first[f'{ns}/odom'])) for ns in ROBOTS]
     shared = stamps[0] & stamps[1]
     assert len(shared) >= 2000 and len(stamps[0] ^ stamps[1]) <= 2, \
         sorted(stamps[0] ^ stamps[1])[:10]
@@ -142,6 +123,10 @@ def test_meeting_robots_in_lockstep_arrive_and_pass_as_at_real_time(tmp_path):
     d = p2[i2] - p1[i1]
     apart = np.hypot(d[:, 0], d[:, 1])
     assert apart.min() > 0.4, f'robot discs overlap ({apart.min():.3f} m apart)'
+    summary = json.loads((tmp_path / 'meeting' / 'summary.json').read_text())
+    for name in ('robot1', 'robot2'):       # and the run's own account agrees
+        assert summary['robots'][name]['robot_collisions'] == 0
+        assert summary['robots'][name]['collisions'] == 0
     # Sides. robot1 runs along +x on y = 0, robot2 along +y near x = 5 and swerves to +x:
     # it crosses y = 0 ahead of robot1 (robot1 not yet at robot2's x), and at the closest
     # approach robot2 is ahead of robot1 (+x) and to its left (+y). So at real time too
@@ -157,7 +142,7 @@ def test_three_copies_in_lockstep_in_one_process_track_on_one_clock(tmp_path):
     scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
     bag = _run(tmp_path, scenario, 'three', '--robots', '3', '--single-process')
     namespaces = [f'/robot{k}' for k in (1, 2, 3)]
-    stamps = [set(_by_stamp(bag[f'{ns}/odom'])) for ns in namespaces]
+    stamps = [set(messages_by_stamp(bag[f'{ns}/odom'])) for ns in namespaces]
     shared = stamps[0] & stamps[1] & stamps[2]
     assert len(shared) >= 600, [len(s) for s in stamps]          # 6 s at 100 Hz at least
     assert all(len(s - shared) <= 2 for s in stamps)

@@ -16,8 +16,9 @@ times, the 1.5 x lead) runs in ``test_system_unknown.py``'s real-time run.
   (odometry, ground truth, events, commands, plans and the planner's states; wall-time fields
   such as ``solve_time`` excluded).
 - A moving obstacle that crosses the path: no collision with its true (moving) centre.
-- Two robots whose references cross the same point at the same time (meeting_robots.yaml),
-  replanning on: no robot contact, the ground-truth discs apart at every time.
+- Two robots whose references cross the same point at the same time (meeting_robots.yaml):
+  the references do meet (so the run in ``test_system_lockstep_multi.py``, which checks that
+  the robots pass each other with replanning on and no contact, tests what it claims).
 
 The bag is read with rosbags (``system_support.read_bag``), not the project's bag code; the plan
 in force is rebuilt here from the recorded trajectories and their ``reference_time``.
@@ -219,19 +220,6 @@ def test_moving_obstacle_crossing_the_path_is_avoided(tmp_path):
     gap = np.hypot(p[:, 0] - 5.0, p[:, 1] - centre_y) - 0.25 - 0.2
     assert gap.min() > 0.0, f'contact with the moving obstacle ({gap.min():.3f} m)'
     assert json.loads((out / 'summary.json').read_text())['collisions'] == 0
-
-
-def test_two_robots_meeting_pass_each_other(tmp_path):
-    out, bag = _run(tmp_path, SCENARIOS / 'meeting_robots.yaml', 'meeting')
-    t1, p1 = _truth(bag, '/robot1')
-    t2, p2 = _truth(bag, '/robot2')
-    x2, y2 = np.interp(t1, t2, p2[:, 0]), np.interp(t1, t2, p2[:, 1])
-    apart = np.hypot(p1[:, 0] - x2, p1[:, 1] - y2)
-    assert apart.min() > 0.4, f'robot discs overlap ({apart.min():.3f} m apart)'
-    summary = json.loads((out / 'summary.json').read_text())
-    for name in ('robot1', 'robot2'):
-        assert summary['robots'][name]['robot_collisions'] == 0
-        assert summary['robots'][name]['collisions'] == 0
 
 
 @pytest.mark.parametrize('name', ['meeting_robots'])

@@ -12,8 +12,8 @@ Usage::
     python -m wmr_bringup.container MANIFEST.yaml
 
 ``MANIFEST.yaml`` lists the nodes to construct at start, and where the planners' list appears
-later (the runner starts the planners once the simulators, controllers and the recorder are
-connected, as it does with processes)::
+later (the runner writes it once the simulators, controllers and the recorder are connected:
+constructed in this process, a planner has no start-up to overlap with the connecting)::
 
     nodes:        # constructed at start, in this order
       - {kind: sim, name: robot1.sim_node, namespace: /robot1, params_file: ...}

@@ -4,8 +4,9 @@ The library behind ``bringup_scripts/run_scenario.py`` (see its ``--help``). For
 (in its own namespace when there are several) it starts ``sim_node``, ``controller_node`` and
 ``planner_node`` as separate processes with their parameters passed through ``--ros-args``
 (:mod:`wmr_bringup.run_parameters`), and one recorder (``bag.py record``) for every robot's
-topics. It waits until the nodes are connected, then starts the planners; the run ends when
-every controller reports ``done``. The graph is watched throughout
+topics. It waits until the nodes are connected and every controller and the recorder hold
+their (latched) plans, then starts the controllers on one common start time; the run ends
+when every controller reports ``done``. The graph is watched throughout
 (:mod:`wmr_bringup.monitoring`): a publisher on the run's topics that is not the run's is an
 intruder, reported under ``problems``. On Ctrl-C, SIGTERM or any node dying, every child is
 stopped (the recorder last, so the bag is finalised; no orphans).
@@ -228,6 +229,8 @@ class ScenarioRun:
                                            params_file=write_params(params_dir / (
                                                f'{run.name}_obstacle_tracker.yaml'), tracker),
                                            namespace=run.namespace))
+        if not self.single_process:     # their start-up (imports: 2.5 s) overlaps the wait
+            self._start_planner_processes()
         mon = self.mon
         for run in self.runs:
             ns = run.namespace
@@ -241,7 +244,9 @@ class ScenarioRun:
                        lambda: (mon.subscribers(topic(ns, 'wmr/events')) >= 1
                                 and mon.subscribers(topic(ns, 'sim/ground_truth')) >= 1),
                        timeout=60.0)
-        self.log(f'run_scenario: {len(self.runs)} robot(s) connected; starting the planner(s)')
+        if self.single_process:
+            self._write_planner_manifest()
+        self.log(f'run_scenario: {len(self.runs)} robot(s) connected; waiting for the plan(s)')
 
     def _start_container(self, params_dir: pathlib.Path) -> None:
         """--single-process: one child holding every robot's simulator and controller."""
@@ -262,23 +267,29 @@ class ScenarioRun:
         self.supervisor.python('nodes', 'wmr_bringup.container', [str(manifest)],
                                stop_timeout=15.0)
 
-    def start_planners(self) -> None:
-        """Start the planners; each publishes its (latched) plan when solved."""
-        if self.single_process:      # the container constructs them when the file appears
-            from wmr_bringup.container import write_manifest
+    def _start_planner_processes(self) -> None:
+        """Start a planner process per robot; each publishes its (latched) plan when solved.
 
-            write_manifest(self.out / 'params' / 'container_planners.yaml', [
-                {'kind': 'planner', 'name': f'{run.name}.planner_node',
-                 'namespace': run.namespace,
-                 'params_file': str(write_params(
-                     self.out / 'params' / f'{run.name}_planner_node.yaml',
-                     run.planner_params))} for run in self.runs])
-            return
+        They start with the other nodes: a plan published before a controller or the recorder
+        has matched still reaches it (the trajectory is latched), and the run starts only when
+        every controller and the recorder hold it (:meth:`start_together`).
+        """
         for run in self.runs:
             pl_file = write_params(self.out / 'params' / f'{run.name}_planner_node.yaml',
                                    run.planner_params)
             self.supervisor.python(f'{run.name}.planner_node', 'wmr_planner.planner_node',
                                    ros_args(params_file=pl_file, namespace=run.namespace))
+
+    def _write_planner_manifest(self) -> None:
+        """--single-process: the container constructs the planners when this file appears."""
+        from wmr_bringup.container import write_manifest
+
+        write_manifest(self.out / 'params' / 'container_planners.yaml', [
+            {'kind': 'planner', 'name': f'{run.name}.planner_node',
+             'namespace': run.namespace,
+             'params_file': str(write_params(
+                 self.out / 'params' / f'{run.name}_planner_node.yaml',
+                 run.planner_params))} for run in self.runs])
 
     def track(self, plan_timeout: float) -> float:
         """Wait for every plan, then until every controller is done; return the wall time."""
@@ -387,9 +398,11 @@ class ScenarioRun:
             self.monitor.close()
             self.monitor = None
         names = [c.name for c in self.supervisor.children]
-        order = ([n for n in names if n.endswith(('.controller_node', '.obstacle_tracker'))]
-                 + [n for n in names if n.endswith('.planner_node')]
-                 + [n for n in names if n.endswith('.sim_node')] + ['nodes', 'recorder'])
+        # In stages, each stopped together: what commands and plans (the controllers' last
+        # zero command reaches the simulators), then the simulators, the recorder last.
+        first = ('.controller_node', '.obstacle_tracker', '.planner_node')
+        order = [[n for n in names if n.endswith(first)],
+                 [n for n in names if n.endswith('.sim_node')], ['nodes'], ['recorder']]
         codes = self.supervisor.stop_all(order)
         for child in self.supervisor.children:
             if child.name.endswith('.sim_node') or child.name == 'nodes':
@@ -558,7 +571,6 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
         try:
             run.open_monitor()
             run.start_nodes()
-            run.start_planners()
             wall = run.track(args.plan_timeout)
         except RunError as exc:
             print(f'run_scenario: {exc}', file=sys.stderr)

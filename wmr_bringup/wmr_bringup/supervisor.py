@@ -2,8 +2,9 @@
 
 Each child runs in its own process group with its output in a log file of its own, and dies with
 the supervisor (``setpriv --pdeathsig``; a ``kill -9`` of the supervisor leaves no orphans).
-:meth:`Supervisor.stop_all` stops the children in a given order with SIGINT (rclpy's clean
-shutdown: bags are finalised), then SIGTERM, then SIGKILL, each after a grace period.
+:meth:`Supervisor.stop_all` stops the children in a given order of stages (the children of a
+stage together) with SIGINT (rclpy's clean shutdown: bags are finalised), then SIGTERM, then
+SIGKILL, each after a grace period.
 
 No rclpy here: this module only manages processes.
 """
@@ -132,35 +133,68 @@ class Supervisor:
 
     def stop(self, child: Child) -> int | None:
         """Stop one child: SIGINT, then SIGTERM, then SIGKILL, each after its grace period."""
-        child.expected_exit = True
-        if not child.running:
-            return child.returncode
-        assert child.proc is not None            # running implies started
-        for sig, grace in ((signal.SIGINT, child.stop_timeout), (signal.SIGTERM, 3.0),
-                           (signal.SIGKILL, 3.0)):
-            try:
-                os.killpg(child.proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                child.proc.wait(timeout=grace)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        # The process group may hold grandchildren (the ROS wheels re-exec python): reap them.
-        try:
-            os.killpg(child.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        return child.returncode
+        return self.stop_together([child])[child.name]
 
-    def stop_all(self, order: Iterable[str] = ()) -> dict[str, int | None]:
-        """Stop the named children first, in ``order``, then the rest in reverse start order."""
-        order = list(order)
+    def stop_together(self, children: Sequence[Child]) -> dict[str, int | None]:
+        """Stop children at once: SIGINT to all, then SIGTERM, SIGKILL to those still running.
+
+        Each escalation waits for every child still running up to its grace period (the
+        children's longest ``stop_timeout`` for SIGINT, 3 s for the others), so a stage of
+        n children takes as long as its slowest one, not the sum of them.
+        """
+        for child in children:
+            child.expected_exit = True
+        running = [c for c in children if c.running]
+        signalled = list(running)
+        longest = max((c.stop_timeout for c in running), default=0.0)
+        for sig, grace in ((signal.SIGINT, longest), (signal.SIGTERM, 3.0),
+                           (signal.SIGKILL, 3.0)):
+            for child in running:
+                assert child.proc is not None            # running implies started
+                try:
+                    os.killpg(child.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+            end = time.monotonic() + grace
+            for child in running:
+                assert child.proc is not None
+                try:
+                    child.proc.wait(timeout=max(0.0, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+            running = [c for c in running if c.running]
+            if not running:
+                break
+        # The process groups may hold grandchildren (the ROS wheels re-exec python): reap them.
+        for child in signalled:
+            assert child.proc is not None
+            try:
+                os.killpg(child.proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        return {c.name: c.returncode for c in children}
+
+    def stop_all(self, order: Iterable[str | Sequence[str]] = ()) -> dict[str, int | None]:
+        """Stop the named children first, stage by stage in ``order``, then the rest.
+
+        An element of ``order`` is a child's name or a group of names (a stage): the
+        children of a stage are stopped together (:meth:`stop_together`), the stages one
+        after the other; the children not named follow one by one, in reverse start order.
+        """
         by_name = {c.name: c for c in self.children}
-        sequence = [by_name[n] for n in order if n in by_name]
-        sequence += [c for c in reversed(self.children) if c not in sequence]
-        return {c.name: self.stop(c) for c in sequence}
+        stages: list[list[Child]] = []
+        seen: set[str] = set()
+        for element in order:
+            names = [element] if isinstance(element, str) else list(element)
+            stage = [by_name[n] for n in names if n in by_name and n not in seen]
+            seen.update(c.name for c in stage)
+            if stage:
+                stages.append(stage)
+        stages += [[c] for c in reversed(self.children) if c.name not in seen]
+        codes: dict[str, int | None] = {}
+        for stage in stages:
+            codes.update(self.stop_together(stage))
+        return codes
 
     def __enter__(self) -> 'Supervisor':
         return self
