@@ -1,5 +1,6 @@
 """The tracker's fits against brute force and closed forms, and tracks of scanned circles."""
 
+import dataclasses
 import itertools
 import math
 
@@ -7,8 +8,9 @@ from hypothesis import given, strategies as st
 import numpy as np
 import pytest
 
-from wmr_perception.tracker import (fit_circle, kasa_fit, minimal_enclosing_circle,
-                                    ObstacleTracker, segment, TrackerConfig)
+from wmr_perception.tracker import (fit_circle, fit_circles, FreeSpace, kasa_fit,
+                                    minimal_enclosing_circle, ObstacleTracker, segment,
+                                    TrackerConfig)
 
 
 def _brute_mec(points):
@@ -131,6 +133,8 @@ def test_a_crossing_obstacle_gets_its_velocity_and_an_unseen_one_expires():
     ({'gate': 0.0}, 'gate'), ({'velocity_span': 0.0}, 'velocity_span'),
     ({'min_hits': 0}, 'min_hits'),
     ({'noise_std': -1.0}, 'noise_std'), ({'clear_radius': -0.1}, 'clear_radius'),
+    ({'carve_tolerance': -0.1}, 'carve_tolerance'), ({'split_depth': -1}, 'split_depth'),
+    ({'body_radius': math.nan}, 'body_radius'),
 ])
 def test_bad_settings_are_refused(changes, match):
     with pytest.raises(ValueError, match=match):
@@ -186,9 +190,11 @@ def test_two_obstacles_closer_than_the_breakpoint_are_two_tracks_not_one_big_dis
 def test_a_disc_that_would_hold_the_sensor_starts_again_from_this_scan():
     # Two obstacles seen as one segment (a far view) make one big disc; up close they are
     # told apart, but the remembered points of both would keep the disc big enough to hold
-    # the robot. Free space (the sensor and clear_radius about it) contradicts it.
+    # the robot. Free space (the sensor and clear_radius about it) contradicts it. (The
+    # segment is not cut into circles here, split_depth 0: the merged view this is about;
+    # nor are remembered points carved by the scan's free space, which would shrink it too.)
     a, b = (3.0, -0.5, 0.3), (3.7, 0.45, 0.3)         # b behind a, seen from far away
-    cfg = TrackerConfig(noise_std=0.01, clear_radius=0.2, cluster_gap=1.0)
+    cfg = TrackerConfig(noise_std=0.01, clear_radius=0.2, cluster_gap=1.0, split_depth=0)
     tracker = ObstacleTracker(cfg)
     far = (-3.0, 0.0)
     pts = np.concatenate([_visible_points(far, a, beams=720), _visible_points(far, b, 720)])
@@ -207,3 +213,167 @@ def test_a_disc_that_would_hold_the_sensor_starts_again_from_this_scan():
     j = int(np.argmin(np.hypot(rows[:, 0] - a[0], rows[:, 1] - a[1])))
     assert np.all(np.hypot(own[:, 0] - rows[j, 0], own[:, 1] - rows[j, 1]) <= rows[j, 2] + 1e-9)
     assert rows[j, 2] < 0.45
+
+
+def _scan(pose, circles, beams=360, max_range=8.0):
+    """Independent closed form: a full-circle scan of a union of circles (inf: no return)."""
+    x, y = pose
+    angles = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    d = np.column_stack([np.cos(angles), np.sin(angles)])
+    ranges = np.full(beams, np.inf)
+    for cx, cy, r in circles:
+        oc = np.array([cx - x, cy - y])
+        b = d @ oc
+        disc = b * b - (oc @ oc - r * r)
+        t = b - np.sqrt(np.maximum(disc, 0.0))
+        ranges = np.where((disc >= 0.0) & (t > 0.0), np.minimum(ranges, t), ranges)
+    ranges[ranges > max_range] = np.inf
+    return angles, d, ranges
+
+
+def _free_depth(pose, d, ranges, discs, max_range=8.0):
+    """How deep the space the scan saw free (each ray up to its return) enters any disc [m]."""
+    s = np.linspace(0.0, 1.0, 200)
+    worst = -math.inf
+    for k in range(len(ranges)):
+        p = np.asarray(pose) + d[k] * (s[:, None] * min(ranges[k], max_range))
+        for x, y, r in discs:
+            worst = max(worst, float(np.max(r - np.hypot(p[:, 0] - x, p[:, 1] - y))))
+    return worst
+
+
+def test_touching_obstacles_are_fitted_as_circles_that_leave_the_free_space_free():
+    # A crossing obstacle overlapping a still one (unknown world seed 11 at t = 12 s), seen
+    # from the robot: one segment with no gap and no range maximum between them (the
+    # valley cut does not apply). The minimal enclosing circle of the whole bulged 0.4 m
+    # into the space the scan saw free; a robot beside them was "inside" it.
+    pose = (5.0, -0.7)
+    crossing, still = (5.62, 0.22, 0.24), (6.10, 0.28, 0.38)
+    angles, d, ranges = _scan(pose, [crossing, still], beams=360)
+    hit = np.isfinite(ranges)
+    pts = np.asarray(pose) + d[hit] * ranges[hit][:, None]
+    cfg = TrackerConfig(noise_std=0.01)
+    segments = segment(pts, cfg, wrap=True, spacing=ranges[hit] * 2 * math.pi / 360,
+                       sensor=pose)
+    assert len(segments) == 1
+    one = fit_circle(segments[0], pose, cfg)
+    assert _free_depth(pose, d, ranges, [one]) > 0.3          # the old single disc
+    fits = fit_circles(segments[0], pose, cfg)
+    assert len(fits) >= 2
+    # Oracle: the scan's free rays stay out of every disc (to 2 cm), and every return is
+    # inside the disc of its own piece, the pieces together being the whole segment.
+    assert _free_depth(pose, d, ranges, [c for c, _ in fits]) < 0.02
+    assert sum(len(piece) for _, piece in fits) == len(segments[0])
+    for (x, y, r), piece in fits:
+        assert np.all(np.hypot(piece[:, 0] - x, piece[:, 1] - y) <= r + 1e-9)
+    # A single circle is still one circle.
+    alone = _visible_points(pose, still, beams=360)
+    assert len(fit_circles(alone, pose, cfg)) == 1
+
+
+def test_free_space_tells_the_points_it_saw_through_from_those_on_or_behind_a_return():
+    pose, circle = (1.0, 2.0), (4.0, 3.0, 0.5)
+    angles, d, ranges = _scan(pose, [circle], beams=360)
+    free = FreeSpace.from_scan(ranges, -math.pi, 2 * math.pi / 360, 0.05, 8.0, 0.0)
+    around = np.linspace(0.0, 2 * math.pi, 60)
+    surface = np.column_stack([4.0 + 0.5 * np.cos(around), 3.0 + 0.5 * np.sin(around)])
+    assert not np.any(free.contradicts(surface, pose, 0.05))   # seen or hidden: not free
+    # In front of the obstacle, in the open, beyond range_max, on a beam that told nothing.
+    probe = np.array([[3.0, 2.6], [1.0, 4.0], [9.5, 2.0]])
+    assert free.contradicts(probe, pose, 0.05).tolist() == [True, True, False]
+    blind = ranges.copy()
+    blind[:] = np.nan
+    nothing = FreeSpace.from_scan(blind, -math.pi, 2 * math.pi / 360, 0.05, 8.0, 0.0)
+    assert not np.any(nothing.contradicts(probe, pose, 0.05))
+
+
+def test_remembered_points_where_the_scan_now_sees_free_space_are_forgotten():
+    # A still obstacle a and a crossing one b close beside it, seen for three scans (some
+    # of b's returns joined a's track), then b has gone and a is seen alone. The points
+    # remembered of b (memory 2 s) kept a's disc over the free space where b was, for 2 s.
+    a, b = (3.0, -0.3, 0.3), (3.1, 0.4, 0.3)
+    cfg = TrackerConfig(noise_std=0.01, cluster_gap=1.0, split_depth=0)
+    sensor = (-3.0, 0.0)
+
+    def run(carve):
+        tracker = ObstacleTracker(cfg)
+        for k in range(6):
+            _, d, ranges = _scan(sensor, [a, b] if k < 3 else [a], beams=720)
+            hit = np.isfinite(ranges)
+            pts = np.asarray(sensor) + d[hit] * ranges[hit][:, None]
+            free = FreeSpace.from_scan(ranges, -math.pi, math.pi / 360, 0.05, 8.0, 0.0)
+            tracker.update(0.1 * k, pts, sensor, wrap=True, angle_increment=math.pi / 360,
+                           free=free if carve else None)
+        return tracker.obstacles(0.5), d, ranges, pts
+
+    kept, d, ranges, _ = run(False)
+    assert _free_depth(sensor, d, ranges, kept[:, :3]) > 0.3      # the old: b's points
+    rows, d, ranges, pts = run(True)
+    # Oracle: the last scan's free rays enter no disc deeper than the carving tolerance and
+    # the inflation (and the centre's drift from the first, merged, fit); a's returns are
+    # inside a disc.
+    assert _free_depth(sensor, d, ranges, rows[:, :3]) < 0.05 + 0.03 + 0.05
+    inside = [np.hypot(pts[:, 0] - x, pts[:, 1] - y) <= r + 1e-9 for x, y, r in rows[:, :3]]
+    assert np.all(np.any(inside, axis=0))
+
+
+def test_a_track_whose_every_point_the_scan_sees_through_is_dropped():
+    # A crossing obstacle that left the sensor's view of it free (it moved off, its track
+    # lost): its track was reported, predicted, for track_timeout (1 s) over free space.
+    gone = (3.0, 1.0, 0.3)
+    sensor = (0.0, 0.0)
+    cfg = TrackerConfig(noise_std=0.01)
+    results = {}
+    for carve in (False, True):
+        tracker = ObstacleTracker(cfg)
+        for k in range(4):
+            world = [gone] if k < 3 else []
+            _, d, ranges = _scan(sensor, world, beams=360)
+            hit = np.isfinite(ranges)
+            pts = np.asarray(sensor) + d[hit] * ranges[hit][:, None]
+            free = FreeSpace.from_scan(ranges, -math.pi, 2 * math.pi / 360, 0.05, 8.0, 0.0)
+            tracker.update(0.1 * k, pts, sensor, wrap=True, angle_increment=2 * math.pi / 360,
+                           free=free if carve else None)
+        results[carve] = tracker.obstacles(0.3)
+    assert len(results[False]) == 1                 # the old: reported over free space
+    assert len(results[True]) == 0
+    # One hidden behind another obstacle (not seen free) is kept.
+    tracker = ObstacleTracker(cfg)
+    for k in range(4):
+        world = [gone] if k < 3 else [(1.5, 0.5, 0.3)]     # now in front of it
+        _, d, ranges = _scan(sensor, world, beams=360)
+        hit = np.isfinite(ranges)
+        pts = np.asarray(sensor) + d[hit] * ranges[hit][:, None]
+        tracker.update(0.1 * k, pts, sensor, wrap=True, angle_increment=2 * math.pi / 360,
+                       free=FreeSpace.from_scan(ranges, -math.pi, 2 * math.pi / 360, 0.05,
+                                                8.0, 0.0))
+    rows = tracker.obstacles(0.3)
+    assert np.min(np.hypot(rows[:, 0] - gone[0], rows[:, 1] - gone[1])) < 0.05
+
+
+def test_no_disc_reaches_into_the_body_about_the_sensor():
+    # A partial view's enclosing circle bulges towards the sensor: beside two touching
+    # obstacles the reported disc could hold the robot's own body, which is free space (the
+    # robot is there); the filter then held the robot and the planner refused its start.
+    # (Segments not cut into circles, split_depth 0: the bulge this is about.)
+    cfg = TrackerConfig(noise_std=0.01, split_depth=0)
+    pose = (5.6, -0.4)                             # 0.38 m from the nearer surface
+    circles = [(5.62, 0.22, 0.24), (6.10, 0.28, 0.38)]
+    _, d, ranges = _scan(pose, circles, beams=360)
+    hit = np.isfinite(ranges)
+    pts = np.asarray(pose) + d[hit] * ranges[hit][:, None]
+    results = {}
+    for body in (None, 0.2):
+        tracker = ObstacleTracker(dataclasses.replace(cfg, body_radius=body))
+        for k in range(3):
+            tracker.update(0.1 * k, pts, pose, wrap=True, angle_increment=2 * math.pi / 360)
+        results[body] = tracker.obstacles(0.2)
+    reach = [math.hypot(x - pose[0], y - pose[1]) - r for x, y, r in results[None][:, :3]]
+    assert min(reach) < 0.2                          # the old: a disc inside the body
+    rows = results[0.2]
+    # Oracle: every disc ends at least body_radius from the sensor, and is only shrunk by
+    # what it took of the body (same centres, radius min(R, distance - body)).
+    for (x, y, r), (_, _, r0) in zip(rows[:, :3], results[None][:, :3]):
+        assert math.hypot(x - pose[0], y - pose[1]) >= r + 0.2 - 1e-9
+        assert r == pytest.approx(min(r0, math.hypot(x - pose[0], y - pose[1]) - 0.2))
+    assert np.allclose(rows[:, [0, 1, 3, 4]], results[None][:, [0, 1, 3, 4]])

@@ -17,7 +17,12 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    points lie on one (RMS residual within ``fit_sigmas`` noise) with a radius at most
    ``max_radius`` and its centre behind the points, as seen from the sensor; else the
    minimal enclosing circle of the points (Welzl), which is what a partial or irregular view
-   justifies. Either way the circle encloses every point of the segment.
+   justifies. A segment that is not one circle is often two or three obstacles touching or
+   overlapping as seen (a crossing obstacle passing a still one: no gap, no range maximum);
+   its enclosing circle would bulge into the space the scan sees free by up to its radius.
+   So it is first cut where two circles fit its sides best, each side fitted the same way,
+   up to ``split_depth`` cuts deep (:func:`fit_circles`). Either way each circle encloses
+   every point of its piece.
 3. **Track**: each fitted centre is associated with the nearest predicted track centre
    within ``gate`` (greedy, nearest first). Centre and velocity are the least-squares
    constant-velocity line through the fitted centres of the last ``memory`` seconds (once
@@ -37,6 +42,17 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    one obstacle (two seen as one segment before they were told apart), so the track starts
    again from this scan's segment and fit. A track not seen for ``track_timeout`` expires; a
    track is reported once seen in ``min_hits`` scans.
+4. **Free space** (given the scan's rays, :class:`FreeSpace`; ``carve_tolerance``, None:
+   off): what was seen must stay seen only while nothing contradicts it. A remembered point
+   (moved to now) where the scan now sees free space, its beams on both sides reaching more
+   than ``carve_tolerance`` beyond it, is forgotten: it was of another obstacle seen in one
+   segment with this one, or moved with a wrong velocity (a point merely hidden behind
+   something, or out of range, is not contradicted). A track not seen in this scan with
+   half or more of its points so contradicted is dropped (gone, or a ghost of a merge).
+   With ``body_radius`` (None: off), no reported disc reaches into that radius about the
+   sensor: the robot's own body, which the scan cannot see, is free space, and a disc that
+   would hold it is reported with the radius that leaves it out (its centre and velocity
+   unchanged).
 
 What this assumes (and the safety filter must not): that obstacles are roughly circular
 and that a segment is one obstacle. The filter can take the scan's points directly
@@ -54,6 +70,9 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Each piece of a cut segment has at least this many points (and ``min_points``).
+SPLIT_MIN_POINTS = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +92,9 @@ class TrackerConfig:
     min_hits: int = 2
     velocity_sigmas: float = 3.0
     clear_radius: float | None = None
+    carve_tolerance: float | None = 0.05
+    body_radius: float | None = None
+    split_depth: int = 2
 
     def __post_init__(self) -> None:
         for name in ('cluster_gap', 'max_radius', 'gate', 'memory', 'track_timeout',
@@ -80,6 +102,14 @@ class TrackerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f'TrackerConfig.{name} must be positive, got {value!r}')
+        if self.carve_tolerance is not None and not (math.isfinite(self.carve_tolerance)
+                                                     and self.carve_tolerance >= 0.0):
+            raise ValueError(f'TrackerConfig.carve_tolerance must be None or >= 0, got '
+                             f'{self.carve_tolerance!r}')
+        if self.body_radius is not None and not (math.isfinite(self.body_radius)
+                                                 and self.body_radius >= 0.0):
+            raise ValueError(f'TrackerConfig.body_radius must be None or >= 0, got '
+                             f'{self.body_radius!r}')
         if self.clear_radius is not None and not (math.isfinite(self.clear_radius)
                                                   and self.clear_radius >= 0.0):
             raise ValueError(f'TrackerConfig.clear_radius must be None or >= 0, got '
@@ -88,6 +118,9 @@ class TrackerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'TrackerConfig.{name} must be >= 0, got {value!r}')
+        if not (isinstance(self.split_depth, int) and self.split_depth >= 0):
+            raise ValueError(f'TrackerConfig.split_depth must be an integer >= 0, got '
+                             f'{self.split_depth!r}')
         for name in ('min_points', 'min_hits'):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
@@ -248,22 +281,72 @@ def minimal_enclosing_circle(points: FloatArray, seed: int = 0) -> tuple[float, 
     return circle
 
 
+def _one_circle(pts: FloatArray, sensor: Sequence[float], config: TrackerConfig
+                ) -> tuple[float, float, float] | None:
+    """Return the Kasa circle of ``pts`` when they lie on one (step 2), else None."""
+    cx, cy, radius, rms = kasa_fit(pts)
+    tolerance = config.fit_sigmas * config.noise_std + 1e-3
+    if not (math.isfinite(radius) and radius <= config.max_radius and rms <= tolerance):
+        return None
+    # The centre lies behind the visible side: farther from the sensor than the points.
+    mean = pts.mean(axis=0)
+    if not (math.hypot(cx - sensor[0], cy - sensor[1])
+            > math.hypot(mean[0] - sensor[0], mean[1] - sensor[1])):
+        return None
+    return cx, cy, radius
+
+
+def _enclosing(pts: FloatArray, circle: tuple[float, float, float]
+               ) -> tuple[float, float, float]:
+    cx, cy, radius = circle
+    return cx, cy, max(radius, float(np.max(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy))))
+
+
 def fit_circle(points: FloatArray, sensor: Sequence[float], config: TrackerConfig
                ) -> tuple[float, float, float]:
     """Fit a circle ``(cx, cy, R)`` enclosing every point of a segment (step 2 above)."""
     pts = np.asarray(points, dtype=float)
-    cx, cy, radius, rms = kasa_fit(pts)
-    tolerance = config.fit_sigmas * config.noise_std + 1e-3
-    ok = math.isfinite(radius) and radius <= config.max_radius and rms <= tolerance
-    if ok:
-        # The centre lies behind the visible side: farther from the sensor than the points.
-        mean = pts.mean(axis=0)
-        ok = (math.hypot(cx - sensor[0], cy - sensor[1])
-              > math.hypot(mean[0] - sensor[0], mean[1] - sensor[1]))
-    if not ok:
-        cx, cy, radius = minimal_enclosing_circle(pts)
-    radius = max(radius, float(np.max(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy))))
-    return cx, cy, radius
+    circle = _one_circle(pts, sensor, config)
+    return _enclosing(pts, minimal_enclosing_circle(pts) if circle is None else circle)
+
+
+def _sse(pts: FloatArray) -> float:
+    """Sum of squared radial residuals of the Kasa circle of ``pts`` (inf: no circle)."""
+    n = pts.shape[0]
+    _, _, radius, rms = kasa_fit(pts)
+    return n * rms * rms if math.isfinite(radius) else math.inf
+
+
+def fit_circles(points: FloatArray, sensor: Sequence[float], config: TrackerConfig,
+                depth: int | None = None
+                ) -> list[tuple[tuple[float, float, float], FloatArray]]:
+    """Fit circles to a segment: one when its points lie on one, else split at the kink.
+
+    A segment that is not one circle (its Kasa fit rejected, step 2) is often two or three
+    obstacles that touch or overlap as seen from the sensor (a crossing obstacle passing a
+    still one: no gap and no range maximum between them). The minimal enclosing circle of
+    the whole would bulge towards the sensor into space the scan sees free, by up to its
+    radius (a 1.2 m wide view: a 0.6 m disc whose near half is empty). So the segment is cut
+    where two Kasa circles fit its two sides best (the least total squared residual, each side
+    at least ``max(min_points, SPLIT_MIN_POINTS)`` points) and each side is fitted the same
+    way, up to ``depth`` cuts deep (``config.split_depth`` by default; 0: never cut); a side
+    that is still not a circle gets its own minimal enclosing circle, which hugs its points.
+    Returns ``[(circle, points)]``; every point of the segment is inside the circle of its
+    piece.
+    """
+    depth = config.split_depth if depth is None else depth
+    pts = np.asarray(points, dtype=float)
+    circle = _one_circle(pts, sensor, config)
+    if circle is not None:
+        return [(_enclosing(pts, circle), pts)]
+    least = max(config.min_points, SPLIT_MIN_POINTS)
+    n = pts.shape[0]
+    if depth <= 0 or n < 2 * least:
+        return [(_enclosing(pts, minimal_enclosing_circle(pts)), pts)]
+    costs = [_sse(pts[:k]) + _sse(pts[k:]) for k in range(least, n - least + 1)]
+    cut = least + int(np.argmin(costs))
+    return (fit_circles(pts[:cut], sensor, config, depth - 1)
+            + fit_circles(pts[cut:], sensor, config, depth - 1))
 
 
 def _significant(velocity: FloatArray, times: FloatArray, residuals: FloatArray,
@@ -304,29 +387,104 @@ class Track:
         return self.centre + self.velocity * (time - self.stamp)
 
 
+@dataclasses.dataclass(frozen=True)
+class FreeSpace:
+    """What one scan saw free: each beam's ray from the sensor up to its return.
+
+    ``angle_min`` is the first beam's direction in the planning frame (the scan's
+    ``angle_min`` plus the sensor's heading there) [rad], ``angle_increment`` the beam
+    spacing [rad]; ``ranges`` each beam's range [m]: ``inf`` for no return within
+    ``range_max`` (free up to ``range_max``), ``nan`` for a beam that tells nothing (a
+    dropout, or a return below ``range_min``: nothing on it is free).
+    """
+
+    angle_min: float
+    angle_increment: float
+    ranges: FloatArray
+    range_max: float
+
+    @classmethod
+    def from_scan(cls, ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+                  range_min: float, range_max: float, heading: float) -> 'FreeSpace':
+        """Return the free space of a ``sensor_msgs/LaserScan``'s ranges (REP 117).
+
+        ``heading`` is the sensor's heading in the planning frame [rad]. A range above
+        ``range_max`` or ``+inf`` is no return (free to ``range_max``); below ``range_min``,
+        ``-inf`` or NaN tells nothing.
+        """
+        r = np.asarray(ranges, dtype=float).reshape(-1).copy()
+        with np.errstate(invalid='ignore'):
+            none = (r > range_max) | np.isposinf(r)
+            unknown = ~np.isfinite(r) & ~none | (r < range_min)
+        r[none] = math.inf
+        r[unknown] = math.nan
+        return cls(float(angle_min + heading), float(angle_increment), r, float(range_max))
+
+    def contradicts(self, points: FloatArray, sensor: Sequence[float],
+                    tolerance: float) -> npt.NDArray[np.bool_]:
+        """Which points lie where this scan saw free space by more than ``tolerance``.
+
+        A point at range ``rho`` and bearing ``phi`` from the sensor is contradicted when
+        both beams either side of ``phi`` reached beyond ``rho + tolerance`` (a return
+        farther, or none within ``range_max`` with ``rho + tolerance < range_max``); a point
+        outside the scan's field of view or on a beam that told nothing is not.
+        """
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        n = self.ranges.shape[0]
+        if pts.shape[0] == 0 or n == 0 or self.angle_increment == 0.0:
+            return np.zeros(pts.shape[0], dtype=bool)
+        dx, dy = pts[:, 0] - sensor[0], pts[:, 1] - sensor[1]
+        rho = np.hypot(dx, dy)
+        turns = np.arctan2(dy, dx) - self.angle_min
+        full = abs(self.angle_increment) * n >= 2.0 * math.pi - 1e-6
+        if full:
+            turns = np.mod(turns, 2.0 * math.pi)
+        else:
+            turns = np.remainder(turns + math.pi, 2.0 * math.pi) - math.pi
+        index = turns / self.angle_increment
+        lo = np.floor(index).astype(int)
+        out = np.ones(pts.shape[0], dtype=bool)
+        for k in (lo, lo + 1):
+            if full:
+                k = np.mod(k, n)
+            inside = (k >= 0) & (k < n)
+            reach = np.full(pts.shape[0], math.nan)
+            reach[inside] = self.ranges[k[inside]]
+            reach = np.where(np.isposinf(reach), self.range_max, reach)
+            with np.errstate(invalid='ignore'):
+                out &= inside & (reach > rho + tolerance)
+        return out
+
+
 class ObstacleTracker:
     """Scans in, tracked circle obstacles out (see the module docstring)."""
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = TrackerConfig() if config is None else config
         self.tracks: list[Track] = []
+        self._free: FreeSpace | None = None
+        self._sensor: tuple[float, float] | None = None
         self._next = 0
 
     def update(self, time: float, points: FloatArray, sensor: Sequence[float],
-               wrap: bool = False, angle_increment: float = 0.0) -> list[Track]:
+               wrap: bool = False, angle_increment: float = 0.0,
+               free: FreeSpace | None = None) -> list[Track]:
         """Take one scan's points (planning frame, beam order) at ``time`` [s].
 
         ``sensor`` is the sensor's position in the planning frame, ``angle_increment`` the
-        scan's beam spacing [rad] (for the adaptive breakpoint). Returns the reported tracks
-        (see :meth:`reported`).
+        scan's beam spacing [rad] (for the adaptive breakpoint); ``free``: what the scan saw
+        free (:class:`FreeSpace`; remembered points it contradicts are forgotten, step 3;
+        None: none are). Returns the reported tracks (see :meth:`reported`).
         """
         cfg = self.config
+        self._free = free
+        self._sensor = (float(sensor[0]), float(sensor[1]))
         self.tracks = [t for t in self.tracks if time - t.stamp <= cfg.track_timeout]
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         spacing = (np.hypot(pts[:, 0] - sensor[0], pts[:, 1] - sensor[1]) * abs(angle_increment)
                    if angle_increment else None)
         segments = segment(pts, cfg, wrap, spacing, sensor)
-        fits = [(fit_circle(seg, sensor, cfg), seg) for seg in segments]
+        fits = [fit for seg in segments for fit in fit_circles(seg, sensor, cfg)]
         pairs = sorted(
             ((float(np.hypot(*(np.array(fit[:2]) - t.predicted(time)))), i, j)
              for i, (fit, _) in enumerate(fits) for j, t in enumerate(self.tracks)),
@@ -344,7 +502,22 @@ class ObstacleTracker:
                 self._next += 1
                 self._correct(track, time, fit, seg, sensor)
                 self.tracks.append(track)
+        if free is not None and cfg.carve_tolerance is not None:
+            # A track not seen in this scan at least half of whose remembered points (moved
+            # to now) lie where this scan sees free space is not there: gone, or a ghost of
+            # two obstacles seen as one. (One merely hidden, or out of range, keeps them.)
+            self.tracks = [t for k, t in enumerate(self.tracks) if k in used_track
+                           or t.stamp == time or not self._contradicted(t, time, sensor)]
         return self.reported()
+
+    def _contradicted(self, track: Track, time: float, sensor: Sequence[float]) -> bool:
+        """Whether this scan sees free space at half or more of the points a track holds."""
+        assert self._free is not None and self.config.carve_tolerance is not None
+        if not track.points:
+            return False
+        seen = np.concatenate([p + track.velocity * (time - t) for t, p in track.points])
+        return bool(np.mean(self._free.contradicts(seen, sensor, self.config.carve_tolerance))
+                    >= 0.5)
 
     def _correct(self, track: Track, time: float, fit: tuple[float, float, float],
                  seg: FloatArray, sensor: Sequence[float] | None = None) -> None:
@@ -367,6 +540,18 @@ class ObstacleTracker:
         track.points = [(t, p) for t, p in track.points if time - t <= cfg.memory]
         # Every point seen recently, moved with the track's velocity to now, stays inside; so
         # does this scan's fitted circle (whose far side nobody saw).
+        free = self._free
+        if free is not None and sensor is not None and cfg.carve_tolerance is not None:
+            # Remembered points (moved to now) where this scan sees free space are not of
+            # this obstacle (another one seen with it as one segment, or moved with a wrong
+            # velocity): forget them. This scan's own points are returns, never free.
+            kept = []
+            for t, p in track.points[:-1]:
+                gone = free.contradicts(p + track.velocity * (time - t), sensor,
+                                        cfg.carve_tolerance)
+                if not np.all(gone):
+                    kept.append((t, p[~gone]))
+            track.points = kept + track.points[-1:]
         seen = np.concatenate([p + track.velocity * (time - t) for t, p in track.points])
         reach = float(np.max(np.hypot(seen[:, 0] - centre[0], seen[:, 1] - centre[1])))
         track.radius = max(reach, fit[2] + float(np.hypot(*(centre - measured))))
@@ -387,7 +572,18 @@ class ObstacleTracker:
         return [t for t in self.tracks if t.hits >= self.config.min_hits]
 
     def obstacles(self, time: float) -> FloatArray:
-        """Return rows ``[x, y, R, vx, vy]`` of the reported tracks at ``time``, R inflated."""
-        inflate = self.config.inflation_sigmas * self.config.noise_std
-        rows = [(*t.predicted(time), t.radius + inflate, *t.velocity) for t in self.reported()]
-        return np.array(rows, dtype=float).reshape(-1, 5)
+        """Return rows ``[x, y, R, vx, vy]`` of the reported tracks at ``time``, R inflated.
+
+        With ``body_radius`` set, no disc reaches into the body of that radius about the
+        sensor's last position: a disc that would is reported with the radius that just
+        leaves it out (the body is free space; see the module docstring).
+        """
+        cfg = self.config
+        inflate = cfg.inflation_sigmas * cfg.noise_std
+        rows = np.array([(*t.predicted(time), t.radius + inflate, *t.velocity)
+                         for t in self.reported()], dtype=float).reshape(-1, 5)
+        if cfg.body_radius is not None and self._sensor is not None and rows.shape[0]:
+            room = np.hypot(rows[:, 0] - self._sensor[0], rows[:, 1] - self._sensor[1]) \
+                - cfg.body_radius
+            rows[:, 2] = np.maximum(np.minimum(rows[:, 2], room), 0.0)
+        return rows

@@ -59,7 +59,7 @@ from wmr_common.parameters import (NodeParameters, override_names, ParameterErro
 from wmr_common.scan import scan_points
 from wmr_common.scan_placement import fresh_scan_stamp, ScanRefused, sensor_pose
 from wmr_interfaces.msg import ObstacleArray
-from wmr_perception.tracker import ObstacleTracker, TrackerConfig
+from wmr_perception.tracker import FreeSpace, ObstacleTracker, TrackerConfig
 
 _P = ParameterSpec
 
@@ -232,8 +232,10 @@ class TrackerNode(Node):
         points, _ = scan_points(np.asarray(msg.ranges, dtype=float), msg.angle_min,
                                 msg.angle_increment, msg.range_min, msg.range_max)
         full = abs(msg.angle_increment) * len(msg.ranges) >= 2.0 * math.pi - 1e-6
+        free = FreeSpace.from_scan(msg.ranges, msg.angle_min, msg.angle_increment,
+                                   msg.range_min, msg.range_max, sensor.yaw)
         self.tracker.update(stamp, sensor.apply(points), (sensor.x, sensor.y), wrap=full,
-                            angle_increment=msg.angle_increment)
+                            angle_increment=msg.angle_increment, free=free)
         self.scans += 1
         out = obstacles_to_message(self.tracker.obstacles(stamp), self._frame,
                                    ns_from_time(msg.header.stamp))
