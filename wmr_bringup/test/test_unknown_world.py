@@ -198,3 +198,35 @@ def test_the_loops_filter_takes_the_scan_returns_as_controller_node_does_with_us
     # Oracle: the simulator's ground truth (its exact geometry at every physics step).
     assert without.collisions >= 1 and without.min_clearance < 0.0
     assert with_scan.collisions == 0 and with_scan.min_clearance >= 0.0
+
+
+#: Benchmark world 51 (written out, independent of the generator): a crossing obstacle
+#: overlapping a still one beside the curve, a third just past them. Seen from the robot the
+#: three are one or two segments with no gap and no range maximum between them.
+TOUCHING = UnknownWorld(
+    51, 'curved', 0.6645469425163844, 14.676904539674211, -6.180097252616983,
+    ((4.546931628555531, -3.354330428185221, 0.5960242918410831, 0.0, 0.0),
+     (4.170198331566502, -3.628016195993985, 0.48020524485184934, 0.10532896693652151,
+      0.06445929902125087),
+     (5.591977494097102, -1.7859574445453856, 0.3162353072328228, 0.0, 0.0)),
+    0.01699865121707457, -0.0716987430843859)
+
+
+def test_touching_obstacles_perceived_leave_the_robot_its_way_and_its_schedule():
+    # Before the tracker cut touching obstacles into circles and forgot what the scan saw
+    # through, one disc of R + r = 1.26 m about the three held the robot (its true gap 0.4
+    # m): every replan was refused as starting inside an obstacle, nine back-offs, 10.5 s
+    # late. Oracle: the simulator's ground truth and the reference's end time.
+    Spy.emitted = {}
+    out = run_world(TOUCHING, 'perceived', Sensing(LIDAR, Spy, SCAN_EVERY))
+    assert out.collisions == 0
+    assert min(_true_gap_moving(out, np.array(row)) for row in TOUCHING.obstacles) > 0.0
+    end = TOUCHING.reference().sample(np.array([TOUCHING.duration]))[0][0, :2]
+    assert out.arrived and out.arrival_time - TOUCHING.duration <= 5.0
+    assert np.hypot(*(out.plan.states[-1, :2] - end)) <= 0.1
+    assert not [r.message for r in out.replans if r.outcome == 'failed']
+    # No disc the perception emitted held the robot's true position (its body is free).
+    index = {int(round(t * 1e9)): k for k, t in enumerate(out.t.tolist())}
+    for stamp, rows in Spy.emitted.items():
+        x, y = out.truth[index[stamp], :2]
+        assert np.all(np.hypot(rows[:, 0] - x, rows[:, 1] - y) >= rows[:, 2])

@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from wmr_common.frames import Pose2D
 from wmr_common.scan import scan_points
-from wmr_perception.tracker import ObstacleTracker, TrackerConfig
+from wmr_perception.tracker import FreeSpace, ObstacleTracker, TrackerConfig
 from wmr_planner import perceived
 from wmr_sim.lidar import cast, LidarConfig, sensor_pose
 
@@ -106,8 +106,11 @@ class ScanPerception:
         """Track one scan; return rows ``[x, y, R, vx, vy]`` at ``time``."""
         points, (sx, sy) = scan_returns(self.lidar, ranges, pose)
         lidar = self.lidar
+        heading = sensor_pose(np.asarray(pose, dtype=float), lidar.offset)[2]
+        free = FreeSpace.from_scan(ranges, lidar.angle_min, lidar.angle_increment,
+                                   lidar.range_min, lidar.range_max, float(heading))
         self.tracker.update(time, points, (sx, sy), wrap=lidar.full_circle,
-                            angle_increment=lidar.angle_increment)
+                            angle_increment=lidar.angle_increment, free=free)
         return self.tracker.obstacles(time)
 
 

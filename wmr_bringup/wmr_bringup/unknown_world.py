@@ -94,8 +94,10 @@ PLANNER_STEP = 0.25
 LIDAR = LidarConfig(beams=360, range_max=8.0, noise_std=0.01)
 SCAN_EVERY = 20   # physics steps of 5 ms: 10 Hz
 #: The robot's tracker (TrackerConfig.clear_radius = ROBOT_RADIUS, free-space carving, measured
-#: 40 worlds: 0 collisions but 85% arrivals against 1 and 92.5% without; off here).
-TRACKER = TrackerConfig(noise_std=LIDAR.noise_std)
+#: 40 worlds: 0 collisions but 85% arrivals against 1 and 92.5% without; off here). Its
+#: body_radius is the robot's: no perceived disc reaches into the robot's own body (which the
+#: scan cannot see, and which is free space: a disc that holds it is too big).
+TRACKER = TrackerConfig(noise_std=LIDAR.noise_std, body_radius=ROBOT_RADIUS)
 ARRIVAL_TOLERANCE = 0.1
 ARRIVAL_LATENESS = 5.0
 MODES = ('perceived', 'announced')
