@@ -2,9 +2,10 @@
 
 The references are kept here, written from the math of :mod:`wmr_safety.scan_barrier`'s
 docstring (per sector, per return, plain Python with ``math.hypot``) and from the QP's
-active-set enumeration of :mod:`wmr_safety.safety` (one candidate at a time), so that a
-vectorisation that changes a row, a tightening, a left-out row, a slack or a QP solution by
-more than 1e-12 fails on some of a few hundred random scans, poses and line sets.
+active-set enumeration of the filter's QP (one candidate at a time; :mod:`wmr_safety.active_set`
+now solves it by the dual active-set method), so that a vectorisation or a solver that
+changes a row, a tightening, a left-out row, a slack or a QP solution by more than 1e-12
+fails on some of a few hundred random scans, poses and line sets.
 """
 
 import math
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from wmr_common.unicycle import ActuatorLimits
+from wmr_safety import active_set
 from wmr_safety.safety import SafetyConfig, SafetyFilter
 
 BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
@@ -123,11 +125,19 @@ def test_scan_rows_and_held_check_equal_the_reference(chunk):
     assert checked > 100                 # the cases had rows to compare
 
 
-def _reference_qp(lines, p0, p1, tol=1e-9):
-    """Solve the 2-D QP (scaled coordinates) by active-set enumeration, one candidate a time."""
+def _reference_qp(lines, p0, p1, tol=1e-9, accept=1e-7):
+    """Solve the 2-D QP (scaled coordinates) by active-set enumeration, one candidate a time.
+
+    A candidate is feasible when every line holds to ``accept`` (the filter's enumeration
+    before the dual active-set method: 1e-7). A feasible ``p`` is its own nearest point (the
+    vectorised enumeration this test compared before returned None there; the filter never
+    called it so).
+    """
     def feasible(c0, c1):
-        return all(a0 * c0 + a1 * c1 >= b - 1e-7 for a0, a1, b in lines)
+        return all(a0 * c0 + a1 * c1 >= b - accept for a0, a1, b in lines)
     violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - tol]
+    if not violated:
+        return p0, p1
     for i in violated:
         a0, a1, b = lines[i]
         t = (b - a0 * p0 - a1 * p1) / (a0 * a0 + a1 * a1)
@@ -149,17 +159,20 @@ def _reference_qp(lines, p0, p1, tol=1e-9):
     return None
 
 
-def test_the_vectorised_qp_equals_the_enumeration():
-    """400 random line sets above the vectorised size: the same solution (or none).
+def test_the_dual_active_set_qp_equals_the_enumeration():
+    """400 random line sets: :func:`active_set.nearest_point` gives the enumeration's point.
 
-    Cases with repeated lines, lines 5e-8 apart (the feasibility tolerance 1e-7) and lines
-    mirrored about the nominal. Catches a feasibility test with another tolerance, a wrong
-    vertex or projection formula, a missed candidate. (The order among vertices at equal
-    distances cannot change the solution: the minimiser is unique, so distinct feasible
-    vertices are never tied at the optimum.)
+    Cases with repeated lines, lines 5e-8 apart and lines mirrored about the nominal. Catches
+    a step of the dual method that ends at a feasible point that is not the nearest (a
+    multiplier that goes negative is not dropped), a wrong vertex or projection formula, an
+    infeasibility verdict where a point exists, and another violation tolerance. (The order
+    among vertices at equal distances cannot change the solution: the minimiser is unique.)
+    The copies 5e-8 higher lie within the enumeration's acceptance of 1e-7: it may stop 5e-8
+    inside a lower copy, where the dual method (every line to 1e-9) goes on to the exact
+    optimum, so those cases are compared with the enumeration accepting 1e-13 (the exact
+    optimum), and with the 1e-7 one to 1e-5.
     """
     rng = np.random.default_rng(77)
-    filt = SafetyFilter(SafetyConfig())
     solved = none = 0
     for case in range(400):
         n = int(rng.integers(13, 30))
@@ -180,14 +193,20 @@ def test_the_vectorised_qp_equals_the_enumeration():
             p1 = 0.0
         lines = [(math.cos(a) * s, math.sin(a) * s, float(c)) for a, s, c in zip(angle, scale, b)]
         lines = [lines[i] for i in rng.permutation(n)]
-        want = _reference_qp(lines, p0, p1)
-        got = filt._active_set_vectorised(lines, p0, p1)
+        want = _reference_qp(lines, p0, p1, accept=1e-13 if case % 4 == 1 else 1e-7)
+        got = active_set.nearest_point(lines, p0, p1)
         if want is None:
             assert got is None, case
             none += 1
             continue
         assert got is not None, case
-        assert got[0] == pytest.approx(want[0] / filt._sv, abs=1e-12)
-        assert got[1] == pytest.approx(want[1] / filt._sw, abs=1e-12)
+        assert got[0] == pytest.approx(want[0], abs=1e-12)
+        assert got[1] == pytest.approx(want[1], abs=1e-12)
+        assert all(a0 * got[0] + a1 * got[1] >= c - 1e-9 for a0, a1, c in lines), case
+        if case % 4 == 1:
+            loose = _reference_qp(lines, p0, p1)
+            assert loose is not None and math.dist(loose, got) <= 1e-5, case
+        # The module's own enumeration (its fallback) is the reference's.
+        assert active_set.enumerate_nearest(lines, p0, p1) == _reference_qp(lines, p0, p1)
         solved += 1
     assert solved > 200 and none > 5, (solved, none)

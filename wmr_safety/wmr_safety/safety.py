@@ -45,11 +45,12 @@ driven up; so the robot's centre stays in the lane and ``eps_s`` clear of every 
 
 The QP ``min (u - u_nom)^T diag(R) (u - u_nom)`` over the full input box U_c of eq. (6) (not
 the symmetric ubar of eq. 18: slowing down, stopping and reversing are allowed) subject to (S)
-is two-dimensional and solved exactly by enumeration of its active set: the nominal input if
-it is feasible; else the projection onto a violated constraint (optimal if feasible, since the
-feasible set lies in that half-plane); else the best feasible vertex formed by a violated
-constraint and another one (at the optimum at least one active constraint is violated by the
-nominal input). No generic solver runs per tick.
+is two-dimensional and solved exactly (:mod:`wmr_safety.active_set`): in the scaled
+coordinates ``(sqrt(R_v) v, sqrt(R_w) omega)`` it is the projection of the nominal input
+onto a polygon, whose optimum is the nominal input, its projection onto one line or a
+vertex of two; the dual active-set method finds it in a few passes over the rows, and
+returns the same point as the enumeration of those candidates. No generic solver runs per
+tick.
 
 The kept set and its guarantee (issue 22; docs/safety.md is the long form)
 ---------------------------------------------------------------------------
@@ -125,21 +126,14 @@ import dataclasses
 import math
 from typing import Sequence
 
-import numpy as np
-
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, FloatArray
+from wmr_safety.active_set import nearest_point, TOLERANCE
 from wmr_safety.escape import best_escape, EscapeProblem, Row, s0_rows
 from wmr_safety.scan_barrier import HeldScan, PointBarrier
 
-# Feasibility tolerance of the QP [m/s].
-_TOL = 1e-9
-# More lines than this: the QP's enumeration in numpy (SafetyFilter._active_set_vectorised).
-_VECTOR_LINES = 12
-
-
-def _first(item: tuple[float, float, float]) -> float:
-    return item[0]
+# Feasibility tolerance of the QP [m/s] (the violation test of wmr_safety.active_set).
+_TOL = TOLERANCE
 
 
 def _tick_margin(cfg: SafetyConfig, s: float, w_abs: float, kappa: float, rho: float,
@@ -741,7 +735,9 @@ class SafetyFilter:
         slow box is checked with the slow margins too (either certificate suffices), and the
         exact stop ``(0, 0)`` is safe by (A2) unless ``disturbance_at_rest`` (slack >= 0).
         Scan returns are checked one by one, each its exact row (S_j), not the reduced rows
-        (:meth:`ScanBarrier.slack`; the reduced rows imply them).
+        (:meth:`ScanBarrier.slack`; the reduced rows imply them), unless a bound from the
+        nearest return (:meth:`HeldScan.least_slack`) shows that none is below the other
+        rows' least slack, which is then the exact value.
         """
         n = self._fixed_rows
         rows = self._rows
@@ -751,6 +747,9 @@ class SafetyFilter:
             s = a_v * v + a_w * omega - b
             if s < worst:
                 worst = s
+        if worst >= 0.0 and self._scan.least_slack(v, omega) >= worst:
+            # No return's row is below the others' least slack (the exact value is theirs).
+            return worst
         scan, scan_slow = self._scan.slack(v, omega)
         if scan < worst:
             worst = scan
@@ -807,34 +806,46 @@ class SafetyFilter:
         rows = self._rows
         worst, active = -_TOL, ''
         for a_v, a_w, b, name in rows:
-            s = (a_v * v0 + a_w * w0 - b) / math.hypot(a_v, a_w)
-            if s < worst:
-                worst, active = s, name
+            s = a_v * v0 + a_w * w0 - b
+            if s < 0.0:
+                s /= math.hypot(a_v, a_w)
+                if s < worst:
+                    worst, active = s, name
         clipped = v0 != v_nom or w0 != w_nom
         if not active:
             self._account(False)
             return self._result(v0, w0, True, clipped, '', 'nominal', math.inf)
-        if self._in_slow_box(v0) and all(
-                a_v * v0 + a_w * w0 >= b - _TOL
-                for (a_v, a_w, _, _), b in zip(rows, self._slow_b)):
-            self._account(False)
-            self.stats.slow += 1
-            return self._result(v0, w0, True, clipped, active, 'nominal', 0.0)
-        full = [(a_v, a_w, b) for a_v, a_w, b, _ in rows]
-        slow = [(a_v, a_w, b) for (a_v, a_w, _, _), b in zip(rows, self._slow_b)]
-        # The nearest input certified by either box's margins: the cheaper of the two QPs.
+        if self._in_slow_box(v0):
+            for (a_v, a_w, _, _), b in zip(rows, self._slow_b):
+                if a_v * v0 + a_w * w0 < b - _TOL:
+                    break
+            else:
+                self._account(False)
+                self.stats.slow += 1
+                return self._result(v0, w0, True, clipped, active, 'nominal', 0.0)
+        # The nearest input certified by either box's margins: the cheaper of the two QPs, in
+        # the scaled coordinates w = (sv v, sw omega), rows a^T w >= b, a = (a_v/sv, a_w/sw).
         margin = self.config.hold_margin
         best = None
         r_v, r_w = self.config.weights
+        sv, sw = self._sv, self._sw
+        p0, p1 = sv * v0, sw * w0
+        scaled = [(a_v / sv, a_w / sw, b) for a_v, a_w, b, _ in rows]
         v_lo, v_hi = self._slow_v
         # No input of the slow box is nearer than the box itself: a lower bound of its cost.
         slow_bound = r_v * max(0.0, v0 - v_hi, v_lo - v0) ** 2
-        for tier, tier_rows, box in (('qp', full, self._box), ('slow', slow, self._slow_box)):
+        for tier, box in (('qp', self._box), ('slow', self._slow_box)):
             if tier == 'slow' and best is not None and slow_bound >= best[0]:
                 break
             for extra in ((margin, 0.0) if margin > 0.0 else (0.0,)):
-                solution = self._active_set(tier_rows, box, v0, w0, extra)
-                if solution is not None:
+                if tier == 'qp':
+                    lines = [(a0, a1, b + extra) for a0, a1, b in scaled]
+                else:
+                    lines = [(a0, a1, b + extra)
+                             for (a0, a1, _), b in zip(scaled, self._slow_b)]
+                point = nearest_point(lines + box, p0, p1)
+                if point is not None:
+                    solution = (point[0] / sv, point[1] / sw)
                     cost = r_v * (solution[0] - v0) ** 2 + r_w * (solution[1] - w0) ** 2
                     if best is None or cost < best[0] - 1e-12:
                         best = (cost, tier, solution)
@@ -849,93 +860,10 @@ class SafetyFilter:
             w = min(max(w, lim.omega_min), lim.omega_max)
             return self._result(v, w, True, True, active, tier, 0.0)
         self._account(True)
+        full = [(a_v, a_w, b) for a_v, a_w, b, _ in rows]
+        slow = [(a_v, a_w, b) for (a_v, a_w, _, _), b in zip(rows, self._slow_b)]
         v, w, mode, value = self._fallback(full, slow)
         return self._result(v, w, False, True, active, mode, value)
-
-    def _active_set(self, rows: list[Row], box: list[Row], v0: float, w0: float,
-                    extra: float) -> tuple[float, float] | None:
-        """Exact 2-D QP by active-set enumeration (module docstring); None if infeasible."""
-        sv, sw = self._sv, self._sw
-        # Scaled coordinates w = (sv v, sw omega); rows a^T w >= b with a = (a_v/sv, a_w/sw).
-        lines = [(a_v / sv, a_w / sw, b + extra) for a_v, a_w, b in rows] + box
-        p0, p1 = sv * v0, sw * w0
-        if len(lines) > _VECTOR_LINES:
-            return self._active_set_vectorised(lines, p0, p1)
-        violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - _TOL]
-        for i in violated:
-            a0, a1, b = lines[i]
-            t = (b - a0 * p0 - a1 * p1) / (a0 * a0 + a1 * a1)
-            c0, c1 = p0 + t * a0, p1 + t * a1
-            if self._feasible(lines, c0, c1):
-                return c0 / sv, c1 / sw
-        # The vertices of a violated line and another one, nearest first: the first feasible
-        # one is the optimum (a stable sort: of equal distances, the first in line order).
-        vertices = []
-        for i in violated:
-            a0, a1, b = lines[i]
-            for j, (e0, e1, f) in enumerate(lines):
-                if j == i:
-                    continue
-                det = a0 * e1 - a1 * e0
-                if abs(det) < 1e-12:
-                    continue
-                c0 = (b * e1 - a1 * f) / det
-                c1 = (a0 * f - b * e0) / det
-                vertices.append(((c0 - p0) ** 2 + (c1 - p1) ** 2, c0, c1))
-        vertices.sort(key=_first)
-        for _, c0, c1 in vertices:
-            if self._feasible(lines, c0, c1):
-                return c0 / sv, c1 / sw
-        return None
-
-    def _active_set_vectorised(self, lines: list[Row], p0: float, p1: float
-                               ) -> tuple[float, float] | None:
-        """:meth:`_active_set` on many lines (a scan's rows), the same steps in numpy.
-
-        The same candidates in the same order with the same arithmetic (elementwise, so the
-        same roundings): the projections on the violated lines in line order, then their
-        vertices with every other line, a stable sort by distance, the first feasible one.
-        """
-        arr = np.array(lines)
-        a0, a1, b = arr[:, 0], arr[:, 1], arr[:, 2]
-        lhs = a0 * p0
-        lhs += a1 * p1
-        violated = np.flatnonzero(lhs < b - _TOL)
-        if violated.size == 0:
-            return None
-        limit = b - 1e-7
-        va0, va1, vb = a0[violated], a1[violated], b[violated]
-        t = (vb - va0 * p0 - va1 * p1) / (va0 * va0 + va1 * va1)
-        c0, c1 = p0 + t * va0, p1 + t * va1
-        ok = ~np.any(a0 * c0[:, None] + a1 * c1[:, None] < limit, axis=1)
-        if ok.any():
-            first = int(ok.argmax())
-            return float(c0[first]) / self._sv, float(c1[first]) / self._sw
-        # Vertices of violated line i and line j != i, in the order (i, j) of the loops.
-        det = va0[:, None] * a1 - va1[:, None] * a0
-        keep = np.abs(det) >= 1e-12
-        keep[np.arange(violated.size), violated] = False
-        ii, jj = np.nonzero(keep)
-        det = det[ii, jj]
-        e0, e1, f = a0[jj], a1[jj], b[jj]
-        bi, ai0, ai1 = vb[ii], va0[ii], va1[ii]
-        c0 = (bi * e1 - ai1 * f) / det
-        c1 = (ai0 * f - bi * e0) / det
-        dist = (c0 - p0) ** 2 + (c1 - p1) ** 2
-        order = np.argsort(dist, kind='stable')
-        c0, c1 = c0[order], c1[order]
-        ok = ~np.any(a0 * c0[:, None] + a1 * c1[:, None] < limit, axis=1)
-        if not ok.any():
-            return None
-        first = int(ok.argmax())
-        return float(c0[first]) / self._sv, float(c1[first]) / self._sw
-
-    @staticmethod
-    def _feasible(lines: list[Row], c0: float, c1: float) -> bool:
-        for a0, a1, b in lines:
-            if a0 * c0 + a1 * c1 < b - 1e-7:
-                return False
-        return True
 
     # -- infeasible: escape or stop ------------------------------------------------------
 

@@ -153,7 +153,8 @@ class ScanBarrier:
         self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))[pad]
         self._cache: tuple[float, float] | None = None
         self._unit: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None
-        self._rows_index = np.arange(used.size)
+        # Offset of each sector's row in the flattened arrays.
+        self._rows_index = np.arange(used.size) * width
         self._row_names = [self._names[g] for g in used.tolist()]
         self._count = int(pts.shape[0])
         self.time = time
@@ -202,18 +203,19 @@ class ScanBarrier:
         with the full box's margin and with the slow box's (valid when ``|v| <=
         slow_speed``). In the body frame, ``c_j - q = (x_j, y_j)`` and ``M u = (v, l omega)``:
         ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w |y_j|) / d_j
-        - k (rho + e_h) - m`` with ``d_j = |c_j - q|``.
+        - k (rho + e_h) - m`` with ``d_j = |c_j - q|``: the bracket as the real parts of two
+        complex products (about ten numpy calls on the padded returns).
         """
         if self._count == 0:
             return math.inf, math.inf
         bar = self.barrier
         rel, d = self._relative(qx, qy)
-        body = rel * complex(co, -si)
-        x, y = body.real, body.imag
-        num = x * v
-        num += y * (bar.look_ahead * omega)
-        num += np.abs(x) * bar.dbar_v
-        num += np.abs(y) * (bar.look_ahead * bar.dbar_w)
+        l_ = bar.look_ahead
+        # x v + y l omega = (c - q) . M u, M u = e^{i theta} (v + i l omega) in the world frame.
+        num = (rel * (complex(co, si) * complex(v, l_ * omega)).conjugate()).real
+        # dbar_v |x| + l dbar_w |y| = Re((|x| + i |y|) (dbar_v - i l dbar_w)).
+        body = np.abs((rel * complex(co, -si)).view(np.float64)).view(np.complex128)
+        num = num + (body * complex(bar.dbar_v, -l_ * bar.dbar_w)).real
         num /= np.maximum(d, 1e-12)
         num -= bar.cbf_rate * d
         value = -float(num.max()) - bar.cbf_rate * self._offset
@@ -226,59 +228,61 @@ class ScanBarrier:
         ``min_h``: the smallest ``h_j - e_h`` over every return (inf: none) [m]; ``rows``:
         ``(a_v, a_w, b, b_slow, h - e_h, name)`` of each sector's nearest return within
         ``reach``, ``b`` and ``b_slow`` with their tightening tau (module docstring).
+
+        Vectorised over every sector at once (the nearest per sector, the units, the
+        tightening of both boxes: about a dozen numpy calls), then one short Python loop
+        over the sectors forms the rows.
         """
         if self._count == 0:
             return math.inf, []
         d, unit = self._units(qx, qy)
         offset = self._offset
-        min_h = float(d.min()) - offset
-        sel = self._rows_index
-        nearest = d.argmin(axis=1)
-        within = d[sel, nearest] < self._reach
-        if not within.all():
-            sel = np.flatnonzero(within)
-            if sel.size == 0:
-                return min_h, []
-            nearest, d, unit = nearest[sel], d[sel], unit[sel]
-        bar = self.barrier
-        k = bar.cbf_rate
-        at = (np.arange(sel.size), nearest)
-        nd = d[at]
-        near_unit = unit[at]
-        if nd.min() <= 0.0:
-            # q on the point: its row's normal n_k is the robot's heading (unit = -n_k).
+        flat = d.argmin(axis=1)
+        flat += self._rows_index
+        nd = d.take(flat)
+        near_unit = unit.take(flat)
+        dists = nd.tolist()
+        min_h = min(dists) - offset
+        if min_h <= -offset:
+            # q on a point: its row's normal n_k is the robot's heading (unit = -n_k).
             near_unit = np.where(nd > 0.0, near_unit, complex(-co, -si))
         # |n_j - n_k| = |u_j - u_k| with the units u = (c - q) / |c - q| = -n.
-        dn = np.abs(unit - near_unit[:, None])
-        # tau / k = max_j (|n_j - n_k| S / k - (max(d_j, off) - max(d_k, off))), clamped at 0,
-        # for the full and the slow box at once (S / k: self._spreads).
-        clamped = np.maximum(d, offset)
-        need = dn[None, :, :] * self._spreads
-        need -= clamped
-        tau = need.max(axis=2)
-        tau += clamped[at]
-        # tau >= 0: the nearest's own term is 0 (|n_k - n_k| = 0, the offsets cancel).
-        tau *= k
-        tau += self._margins
-        # n = (q - c) / |q - c| in the body frame: (a_v, a_w / l).
-        body = near_unit * complex(-co, si)
-        a_v = body.real
-        a_w = bar.look_ahead * body.imag
-        base = k * (offset - nd) + np.abs(a_v) * bar.dbar_v + np.abs(a_w) * bar.dbar_w
-        # tau holds the margins m too.
-        b = base + tau[0]
-        b_slow = base + tau[1]
-        # Left out: rows every input of both boxes satisfies (min of a^T u over a box).
+        dn = unit - near_unit[:, None]
+        dn = np.abs(dn)
+        # tau / k = max_j (|n_j - n_k| S / k - max(d_j, off)) + max(d_k, off), for the full
+        # and the slow box at once (S / k: self._spreads); >= 0: the nearest's own term is
+        # 0 (|n_k - n_k| = 0, the offsets cancel).
+        need = dn * self._spreads
+        need -= np.maximum(d, offset)
+        tau_full, tau_slow = need.max(axis=2).tolist()
+        bar = self.barrier
+        k = bar.cbf_rate
+        reach = self._reach
+        l_, dv, dw = bar.look_ahead, bar.dbar_v, bar.dbar_w
+        k_off = k * offset
+        margin, margin_slow = bar.margin, bar.margin_slow
         v_lo, v_hi, w_lo, w_hi = bar.box
         sv_lo, sv_hi = bar.slow_box[:2]
-        least_w = np.minimum(a_w * w_lo, a_w * w_hi)
-        binds = ((np.minimum(a_v * v_lo, a_v * v_hi) + least_w < b)
-                 | (np.minimum(a_v * sv_lo, a_v * sv_hi) + least_w < b_slow))
         names = self._row_names
-        return min_h, [(a_v_, a_w_, b_, bs_, h_, names[g])
-                       for a_v_, a_w_, b_, bs_, h_, g, keep in zip(
-                           a_v.tolist(), a_w.tolist(), b.tolist(), b_slow.tolist(),
-                           (nd - offset).tolist(), sel.tolist(), binds.tolist()) if keep]
+        out = []
+        for g, (dist, unit_k) in enumerate(zip(dists, near_unit.tolist())):
+            if dist >= reach:
+                continue
+            # n = (q - c) / |q - c| = -unit in the body frame: (a_v, a_w / l).
+            ux, uy = unit_k.real, unit_k.imag
+            a_v = -(ux * co + uy * si)
+            a_w = l_ * (ux * si - uy * co)
+            base = k_off - k * dist + (a_v if a_v > 0.0 else -a_v) * dv
+            base += (a_w if a_w > 0.0 else -a_w) * dw
+            clamp = k * (dist if dist > offset else offset)
+            b = base + (k * tau_full[g] + clamp + margin)
+            b_slow = base + (k * tau_slow[g] + clamp + margin_slow)
+            # Left out: rows every input of both boxes satisfies (min of a^T u over a box).
+            least_w = a_w * (w_lo if a_w > 0.0 else w_hi)
+            if (a_v * (v_lo if a_v > 0.0 else v_hi) + least_w < b
+                    or a_v * (sv_lo if a_v > 0.0 else sv_hi) + least_w < b_slow):
+                out.append((a_v, a_w, b, b_slow, dist - offset, names[g]))
+        return min_h, out
 
 
 #: A row of a sector's nearest return: ``(a_v, a_w, b, b_slow, h - e_h, name)``.
@@ -302,6 +306,7 @@ class HeldScan:
         self.reduction = ScanBarrier(barrier)
         self._pose = (0.0, 0.0, 1.0, 0.0)   # q and (cos, sin) theta of the last build
         self._pending = False               # the rows of the last build are not formed yet
+        self._min_h = math.inf              # the smallest h_j - e_h at the last build
 
     def set(self, points: npt.ArrayLike | None, origin: tuple[float, float],
             time: float | None = None) -> None:
@@ -340,6 +345,7 @@ class HeldScan:
         self._pose = (qx, qy, co, si)
         min_h = self.reduction.min_h(qx, qy) if self.reduction.count else math.inf
         self._pending = min_h < math.inf
+        self._min_h = min_h
         return min_h
 
     def take_rows(self) -> list[ScanRow] | None:
@@ -348,6 +354,18 @@ class HeldScan:
             return None
         self._pending = False
         return self.reduction.rows(*self._pose)[1]
+
+    def least_slack(self, v: float, omega: float) -> float:
+        """Return a lower bound of :meth:`slack`'s full-box value from the nearest return [m/s].
+
+        ``k (h_min - e_h) - |(|v| + dbar_v, l (|omega| + dbar_w))| - m``: every return's
+        ``(x_j v + y_j l omega + dbar_v |x_j| + l dbar_w |y_j|) / d_j`` is at most that norm
+        (Cauchy-Schwarz with the unit ``(x_j, y_j) / d_j``) and its ``h_j >= h_min``. No numpy:
+        a held check compares it with the other rows' least slack first (``inf``: no returns).
+        """
+        bar = self.reduction.barrier
+        return (bar.cbf_rate * self._min_h - bar.margin
+                - math.hypot(abs(v) + bar.dbar_v, bar.look_ahead * (abs(omega) + bar.dbar_w)))
 
     def slack(self, v: float, omega: float) -> tuple[float, float]:
         """Smallest slack of every return's exact row for ``(v, omega)`` at the last build.
