@@ -152,7 +152,6 @@ class ScanBarrier:
         pad[row, col] = order
         self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))[pad]
         self._cache: tuple[float, float] | None = None
-        self._unit: tuple[FloatArray, npt.NDArray[np.complex128]] | None = None
         # Offset of each sector's row in the flattened arrays.
         self._rows_index = np.arange(used.size) * width
         self._row_names = [self._names[g] for g in used.tolist()]
@@ -163,7 +162,6 @@ class ScanBarrier:
         """Hold no returns."""
         self._z = np.empty((0, 0), dtype=complex)
         self._cache = None
-        self._unit = None
         self._rel = self._z
         self._d = np.empty((0, 0))
         self._rows_index = np.empty(0, dtype=np.intp)
@@ -179,15 +177,7 @@ class ScanBarrier:
         if self._cache != (qx, qy):
             rel = self._z - complex(qx, qy)
             self._rel, self._d, self._cache = rel, np.abs(rel), (qx, qy)
-            self._unit = None
         return self._rel, self._d
-
-    def _units(self, qx: float, qy: float) -> tuple[FloatArray, npt.NDArray[np.complex128]]:
-        """``d_j = |c_j - q|`` and ``(c_j - q) / max(d_j, 1e-12)`` of every return (per q)."""
-        rel, d = self._relative(qx, qy)
-        if self._unit is None:
-            self._unit = (d, rel / np.maximum(d, 1e-12))
-        return self._unit
 
     def min_h(self, qx: float, qy: float) -> float:
         """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
@@ -229,23 +219,32 @@ class ScanBarrier:
         ``(a_v, a_w, b, b_slow, h - e_h, name)`` of each sector's nearest return within
         ``reach``, ``b`` and ``b_slow`` with their tightening tau (module docstring).
 
-        Vectorised over every sector at once (the nearest per sector, the units, the
-        tightening of both boxes: about a dozen numpy calls), then one short Python loop
-        over the sectors forms the rows.
+        Vectorised: the nearest per sector, then on the sectors within reach the units and
+        the tightening of both boxes (about a dozen numpy calls), then one short Python loop
+        over those sectors forms the rows.
         """
         if self._count == 0:
             return math.inf, []
-        d, unit = self._units(qx, qy)
+        rel, d = self._relative(qx, qy)
         offset = self._offset
-        flat = d.argmin(axis=1)
-        flat += self._rows_index
-        nd = d.take(flat)
-        near_unit = unit.take(flat)
-        dists = nd.tolist()
+        reach = self._reach
+        col = d.argmin(axis=1)
+        dists = d.take(col + self._rows_index).tolist()
         min_h = min(dists) - offset
+        # The sectors whose nearest return is within reach (the others have no row); the
+        # rest of the work on those alone (a corridor's wall sectors hold most returns).
+        sel = [g for g, dist in enumerate(dists) if dist < reach]
+        if not sel:
+            return min_h, []
+        if len(sel) < len(dists):
+            index = np.array(sel)
+            rel, d, col = rel[index], d[index], col[index]
+        unit = rel / np.maximum(d, 1e-12)
+        near_unit = unit[np.arange(len(sel)), col]
         if min_h <= -offset:
             # q on a point: its row's normal n_k is the robot's heading (unit = -n_k).
-            near_unit = np.where(nd > 0.0, near_unit, complex(-co, -si))
+            near_unit = np.where(d[np.arange(len(sel)), col] > 0.0, near_unit,
+                                 complex(-co, -si))
         # |n_j - n_k| = |u_j - u_k| with the units u = (c - q) / |c - q| = -n.
         dn = unit - near_unit[:, None]
         dn = np.abs(dn)
@@ -257,7 +256,6 @@ class ScanBarrier:
         tau_full, tau_slow = need.max(axis=2).tolist()
         bar = self.barrier
         k = bar.cbf_rate
-        reach = self._reach
         l_, dv, dw = bar.look_ahead, bar.dbar_v, bar.dbar_w
         k_off = k * offset
         margin, margin_slow = bar.margin, bar.margin_slow
@@ -265,9 +263,8 @@ class ScanBarrier:
         sv_lo, sv_hi = bar.slow_box[:2]
         names = self._row_names
         out = []
-        for g, (dist, unit_k) in enumerate(zip(dists, near_unit.tolist())):
-            if dist >= reach:
-                continue
+        for i, (g, unit_k) in enumerate(zip(sel, near_unit.tolist())):
+            dist = dists[g]
             # n = (q - c) / |q - c| = -unit in the body frame: (a_v, a_w / l).
             ux, uy = unit_k.real, unit_k.imag
             a_v = -(ux * co + uy * si)
@@ -275,8 +272,8 @@ class ScanBarrier:
             base = k_off - k * dist + (a_v if a_v > 0.0 else -a_v) * dv
             base += (a_w if a_w > 0.0 else -a_w) * dw
             clamp = k * (dist if dist > offset else offset)
-            b = base + (k * tau_full[g] + clamp + margin)
-            b_slow = base + (k * tau_slow[g] + clamp + margin_slow)
+            b = base + (k * tau_full[i] + clamp + margin)
+            b_slow = base + (k * tau_slow[i] + clamp + margin_slow)
             # Left out: rows every input of both boxes satisfies (min of a^T u over a box).
             least_w = a_w * (w_lo if a_w > 0.0 else w_hi)
             if (a_v * (v_lo if a_v > 0.0 else v_hi) + least_w < b
