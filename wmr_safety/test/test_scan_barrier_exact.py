@@ -210,3 +210,47 @@ def test_the_dual_active_set_qp_equals_the_enumeration():
         assert active_set.enumerate_nearest(lines, p0, p1) == _reference_qp(lines, p0, p1)
         solved += 1
     assert solved > 200 and none > 5, (solved, none)
+
+
+def test_rows_of_a_corridor_equal_the_reference():
+    """Two dense walls near q, the other returns far: the rows of the few sectors in reach.
+
+    Most sectors' nearest return is beyond reach, so the rows are formed on the sectors in
+    reach alone (a cheaper path of :meth:`ScanBarrier.rows`). Catches a sector taken from
+    the wrong row of the padded returns there, or its nearest return's index not shifted.
+    """
+    rng = np.random.default_rng(2550)
+    checked = 0
+    for case in range(40):
+        sectors = int(rng.choice([16, 37, 90]))
+        cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0, scan_sectors=sectors)
+        pose = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi))
+        q = (pose[0] + 0.05 * math.cos(pose[2]), pose[1] + 0.05 * math.sin(pose[2]))
+        heading = (math.cos(pose[2]), math.sin(pose[2]))
+        # Random spacing: no two returns exactly as far from q (a tie's nearest is either).
+        along = np.sort(rng.uniform(-3.0, 3.0, 300))
+        walls = []
+        axis = pose[2] + rng.uniform(-0.8, 0.8)           # the corridor's direction
+        ux, uy = math.cos(axis), math.sin(axis)
+        for side in (-1.0, 1.0):
+            gap = rng.uniform(0.27, 0.33)
+            walls.append(np.column_stack([q[0] + along * ux - side * gap * uy,
+                                          q[1] + along * uy + side * gap * ux]))
+        far = rng.uniform(-math.pi, math.pi, 60)
+        points = np.vstack(walls + [np.column_stack([q[0] + 3.0 * np.cos(far),
+                                                     q[1] + 3.0 * np.sin(far)])])
+        origin = (pose[0], pose[1])
+        filt = SafetyFilter(cfg)
+        filt.set_scan(points, origin)
+        filt.build(*pose)
+        reduction = filt._scan.reduction
+        d = reduction._relative(*q)[1]
+        in_reach = int((d.min(axis=1) < reduction.barrier.reach).sum())
+        assert (d.shape[0] - in_reach) * d.shape[1] >= 512       # the cheaper path
+        want = _reference_rows(reduction.barrier, points.tolist(), origin, q, heading)
+        got = reduction.rows(q[0], q[1], *heading)[1]
+        assert [row[5] for row in got] == [row[5] for row in want], case
+        assert want and np.allclose(np.array([row[:5] for row in got]),
+                                    np.array([row[:5] for row in want]), rtol=0.0, atol=1e-12)
+        checked += len(want)
+    assert checked > 80

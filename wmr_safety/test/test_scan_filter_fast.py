@@ -53,12 +53,19 @@ def _cast(sensor, circles, beams=360, range_max=4.0):
 
 
 def _scene(rng):
-    """Draw a pose and its scan: the room and 1-6 circles near the kept set's edge.
+    """Draw a pose and its scan: the room and 1-6 circles near the kept set, or a corridor.
 
     The circles' gaps to the kept set's edge are 0-0.25 m, most within 0.03 m.
     """
     pose = (rng.uniform(-0.3, 0.3), rng.uniform(-0.1, 0.1), rng.uniform(-0.6, 0.6))
     circles = [(pose[0], pose[1], float(rng.uniform(1.5, 3.0)))]     # the room: all return
+    if rng.uniform() < 0.25:              # a corridor: walls 0.3-0.5 m either side
+        axis = pose[2] + rng.uniform(-0.5, 0.5)
+        for side in (-1.0, 1.0):
+            gap = 100.0 + rng.uniform(0.3, 0.5)
+            circles.append((pose[0] - side * gap * math.sin(axis),
+                            pose[1] + side * gap * math.cos(axis), 100.0))
+        return pose, _cast(pose, circles)
     for _ in range(int(rng.integers(1, 7))):
         radius = rng.uniform(0.05, 0.4)
         angle = rng.uniform(-math.pi, math.pi)

@@ -825,31 +825,38 @@ class SafetyFilter:
                 return self._result(v0, w0, True, clipped, active, 'nominal', 0.0)
         # The nearest input certified by either box's margins: the cheaper of the two QPs, in
         # the scaled coordinates w = (sv v, sw omega), rows a^T w >= b, a = (a_v/sv, a_w/sw).
-        margin = self.config.hold_margin
-        best = None
-        r_v, r_w = self.config.weights
+        # Lower bounds of their costs: no input of the slow box is nearer than the box, and
+        # none satisfying a row nearer than the row's line (the projection's distance). The
+        # one with the smaller bound is solved first and the other only if it could be
+        # cheaper (ties go to the full box, as they did when it was always solved first).
+        r_v = self.config.weights[0]
         sv, sw = self._sv, self._sw
         p0, p1 = sv * v0, sw * w0
-        scaled = [(a_v / sv, a_w / sw, b) for a_v, a_w, b, _ in rows]
+        scaled = []
+        full_bound = 0.0
+        for a_v, a_w, b, _ in rows:
+            a0, a1 = a_v / sv, a_w / sw
+            scaled.append((a0, a1, b))
+            s = a0 * p0 + a1 * p1 - b
+            if s < 0.0:
+                s = s * s / (a0 * a0 + a1 * a1)
+                if s > full_bound:
+                    full_bound = s
         v_lo, v_hi = self._slow_v
-        # No input of the slow box is nearer than the box itself: a lower bound of its cost.
         slow_bound = r_v * max(0.0, v0 - v_hi, v_lo - v0) ** 2
-        for tier, box in (('qp', self._box), ('slow', self._slow_box)):
-            if tier == 'slow' and best is not None and slow_bound >= best[0]:
-                break
-            for extra in ((margin, 0.0) if margin > 0.0 else (0.0,)):
-                if tier == 'qp':
-                    lines = [(a0, a1, b + extra) for a0, a1, b in scaled]
-                else:
-                    lines = [(a0, a1, b + extra)
-                             for (a0, a1, _), b in zip(scaled, self._slow_b)]
-                point = nearest_point(lines + box, p0, p1)
-                if point is not None:
-                    solution = (point[0] / sv, point[1] / sw)
-                    cost = r_v * (solution[0] - v0) ** 2 + r_w * (solution[1] - w0) ** 2
-                    if best is None or cost < best[0] - 1e-12:
-                        best = (cost, tier, solution)
-                    break
+        if slow_bound < full_bound:
+            slow = self._tier(scaled, self._slow_b, self._slow_box, v0, w0)
+            full = (None if slow is not None and full_bound > slow[0] + 1e-9
+                    else self._tier(scaled, None, self._box, v0, w0))
+        else:
+            full = self._tier(scaled, None, self._box, v0, w0)
+            slow = (None if full is not None and slow_bound >= full[0]
+                    else self._tier(scaled, self._slow_b, self._slow_box, v0, w0))
+        best = None
+        if full is not None:
+            best = (full[0], 'qp', full[1])
+        if slow is not None and (best is None or slow[0] < best[0] - 1e-12):
+            best = (slow[0], 'slow', slow[1])
         if best is not None:
             self._account(False)
             _, tier, (v, w) = best
@@ -860,10 +867,33 @@ class SafetyFilter:
             w = min(max(w, lim.omega_min), lim.omega_max)
             return self._result(v, w, True, True, active, tier, 0.0)
         self._account(True)
-        full = [(a_v, a_w, b) for a_v, a_w, b, _ in rows]
-        slow = [(a_v, a_w, b) for (a_v, a_w, _, _), b in zip(rows, self._slow_b)]
-        v, w, mode, value = self._fallback(full, slow)
+        full_rows = [(a_v, a_w, b) for a_v, a_w, b, _ in rows]
+        slow_rows = [(a_v, a_w, b) for (a_v, a_w, _, _), b in zip(rows, self._slow_b)]
+        v, w, mode, value = self._fallback(full_rows, slow_rows)
         return self._result(v, w, False, True, active, mode, value)
+
+    def _tier(self, scaled: list[Row], slow_b: list[float] | None, box: list[Row], v0: float,
+              w0: float) -> tuple[float, tuple[float, float]] | None:
+        """Return ``(cost, (v, omega))`` of one box's QP, first with ``hold_margin``; or None.
+
+        ``scaled``: the rows in the scaled coordinates with the full box's ``b``; ``slow_b``:
+        the slow box's ``b`` instead (None: the full box's); ``box``: the box's lines;
+        ``(v0, w0)`` the nominal input (clipped).
+        """
+        margin = self.config.hold_margin
+        sv, sw = self._sv, self._sw
+        p0, p1 = sv * v0, sw * w0
+        for extra in ((margin, 0.0) if margin > 0.0 else (0.0,)):
+            if slow_b is None:
+                lines = [(a0, a1, b + extra) for a0, a1, b in scaled]
+            else:
+                lines = [(a0, a1, b + extra) for (a0, a1, _), b in zip(scaled, slow_b)]
+            point = nearest_point(lines + box, p0, p1)
+            if point is not None:
+                v, w = point[0] / sv, point[1] / sw
+                r_v, r_w = self.config.weights
+                return r_v * (v - v0) ** 2 + r_w * (w - w0) ** 2, (v, w)
+        return None
 
     # -- infeasible: escape or stop ------------------------------------------------------
 

@@ -228,23 +228,30 @@ class ScanBarrier:
         rel, d = self._relative(qx, qy)
         offset = self._offset
         reach = self._reach
-        col = d.argmin(axis=1)
-        dists = d.take(col + self._rows_index).tolist()
+        flat = d.argmin(axis=1)
+        flat += self._rows_index
+        dists = d.take(flat).tolist()
         min_h = min(dists) - offset
         # The sectors whose nearest return is within reach (the others have no row); the
-        # rest of the work on those alone (a corridor's wall sectors hold most returns).
+        # rest of the work on those alone when that saves many returns (a corridor's wall
+        # sectors hold most of them; a few numpy calls cost more than a few hundred).
         sel = [g for g, dist in enumerate(dists) if dist < reach]
         if not sel:
             return min_h, []
-        if len(sel) < len(dists):
+        width = d.shape[1]
+        if (len(dists) - len(sel)) * width >= 512:
             index = np.array(sel)
-            rel, d, col = rel[index], d[index], col[index]
+            rel, d = rel[index], d[index]
+            flat = flat[index]
+            flat -= self._rows_index[index]
+            flat += self._rows_index[:len(sel)]
+        else:
+            sel = list(range(len(dists)))
         unit = rel / np.maximum(d, 1e-12)
-        near_unit = unit[np.arange(len(sel)), col]
+        near_unit = unit.take(flat)
         if min_h <= -offset:
             # q on a point: its row's normal n_k is the robot's heading (unit = -n_k).
-            near_unit = np.where(d[np.arange(len(sel)), col] > 0.0, near_unit,
-                                 complex(-co, -si))
+            near_unit = np.where(d.take(flat) > 0.0, near_unit, complex(-co, -si))
         # |n_j - n_k| = |u_j - u_k| with the units u = (c - q) / |c - q| = -n.
         dn = unit - near_unit[:, None]
         dn = np.abs(dn)
@@ -265,6 +272,8 @@ class ScanBarrier:
         out = []
         for i, (g, unit_k) in enumerate(zip(sel, near_unit.tolist())):
             dist = dists[g]
+            if dist >= reach:
+                continue
             # n = (q - c) / |q - c| = -unit in the body frame: (a_v, a_w / l).
             ux, uy = unit_k.real, unit_k.imag
             a_v = -(ux * co + uy * si)
