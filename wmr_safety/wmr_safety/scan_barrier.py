@@ -247,7 +247,8 @@ class ScanBarrier:
             flat += self._rows_index[:len(sel)]
         else:
             sel = list(range(len(dists)))
-        unit = rel / np.maximum(d, 1e-12)
+        # Every d_j > 0 unless q is on a return (then min_h = -offset).
+        unit = rel / (d if min_h > -offset else np.maximum(d, 1e-12))
         near_unit = unit.take(flat)
         if min_h <= -offset:
             # q on a point: its row's normal n_k is the robot's heading (unit = -n_k).
@@ -259,7 +260,8 @@ class ScanBarrier:
         # and the slow box at once (S / k: self._spreads); >= 0: the nearest's own term is
         # 0 (|n_k - n_k| = 0, the offsets cancel).
         need = dn * self._spreads
-        need -= np.maximum(d, offset)
+        # max(d_j, off) = d_j for every return when min_h >= 0 (the state is in K).
+        need -= d if min_h >= 0.0 else np.maximum(d, offset)
         tau_full, tau_slow = need.max(axis=2).tolist()
         bar = self.barrier
         k = bar.cbf_rate
