@@ -27,22 +27,25 @@ twice today's check, which the issue quotes as 6-11 us (12-22 us), and which thi
 measures in the same process (line 1). Every build is at a new pose (no reuse of the last
 pose's arrays, as in a run).
 
-Measured 2026-12-24 02:45 UTC (main at 2b80a69, load average 14-16 on the 2 cores, CPU time,
-median of 9): today held check 44 us, event 76 us; scan (233 returns within 2 m, 192 within
-the filter's reach, 8 rows after the reduction) held check 54 us (x 1.23; 1.6-1.7 in other
-runs of the same hour), event 244 us (x 3.2 today's event), per scan 174 us; corridor held
-check 52 us, event 55 us. On that load today's event costs 4-10 times its idle figure (7.5-18
-us), so the 50 us target cannot be judged here; the event is about 3 times today's.
-Measured 2026-12-24 06:33 UTC (main at ebc248f, fresh pose every build, load 1.9-4.2, one
-core, median of 9): today held check 51 us, event 112 us; scan (233 returns within 2 m, 8 rows)
-held check 54.5 us (x 1.07 today's in this run; 27.7 us today, 50-55 us scan, x 1.8-2.0 in
-the interleaved runs below), event 224 us, per scan 152 us; corridor held check 56 us, event
-60 us. Against the issue's figures: event 224 us > 50 us; held check 54.5 us > 22 us (twice
-6-11 us). Before and after the exact rewrite of the rows and the numpy QP (45108f9, ebc248f),
-in one process, interleaved, min of 15 (load 3.5-5): held check 50.1 -> 54.9 us, event 213 ->
-209 us: within noise. Where the event goes (min of 15): the lane's projection in the build
-about 22 us, every return's distance 5 us, the reduced rows (about 40 numpy operations on the
-sectors' padded returns, 1-2 us each here) 76-80 us, the QP on 14 lines about 30 us a call.
+Where the scan event goes: a line of its parts (:func:`breakdown`, differences of minimums of
+the repeats): the lane's projection (``wmr_common.lane``, in every build, with or without a
+scan), the rest of the build, the returns' distances, the held check's per-return test, the
+reduced rows, the QP.
+
+Measured 2026-12-24 06:33 UTC (main at ebc248f, before this round; load 1.9-4.2, median of 9):
+today held check 51 us, event 112 us; scan held check 54.5 us, event 224 us, per scan 152 us.
+Measured 2026-12-24 09:10 UTC (main at 1b4a64a, load 6.2-7.5 on the 2 cores, this round's
+code: the QP by the dual active-set method of ``wmr_safety.active_set``, one box's QP skipped
+when its cost bound shows it cannot win, the rows in a dozen numpy calls and one loop): old
+and new code interleaved in one process (the previous ``safety.py`` and ``scan_barrier.py``
+imported under another name), minimum of 7 repeats, min over 3 rounds: scan event 209 -> 108
+us, held check 52.5 -> 52.1 us (today's 27.7 -> 28.2 us); today's event 70 -> 46 us; corridor
+event 59 -> 46 us. This benchmark (median of 15, load 7): scan event 117-122 us, held check
+55-60 us (x 1.75-1.9 today's); its breakdown (minimums): lane projection 16.4, rest of the
+build 2.8, distances 7.3, held check +23.3, rows +49.9, QP +24.9, event 101 us. So the event
+is about 2 x the issue's 50 us: the lane's projection alone (not scan work) is a third of
+it, and the rows (numpy calls at 1-3 us each here) and the QP's Python (one QP of 12 lines,
+the result object) the rest.
 Run time: about 30 s. Last line: ``scan filter: returns N, rows R, held check C us (today T us, x
 F), event E us (today Q us), per scan S us``.
 """
@@ -81,11 +84,12 @@ def circles() -> list[tuple[float, float, float]]:
     return out
 
 
-def _median_us(func: Any, number: int, repeat: int) -> float:
+def _median_us(func: Any, number: int, repeat: int, least: bool = False) -> float:
     # CPU time of this process (time.process_time): on a shared, loaded machine wall time
-    # counts the other processes' turns too.
+    # counts the other processes' turns too. least: the minimum of the repeats instead.
     timer = timeit.Timer(func, timer=time.process_time)
-    return statistics.median(timer.repeat(repeat=repeat, number=number)) / number * 1e6
+    times = timer.repeat(repeat=repeat, number=number)
+    return (min(times) if least else statistics.median(times)) / number * 1e6
 
 
 def measure(filt: SafetyFilter, repeat: int) -> tuple[float, float, float]:
@@ -100,6 +104,38 @@ def measure(filt: SafetyFilter, repeat: int) -> tuple[float, float, float]:
     events = [_median_us(lambda nom=nom: (filt.build(next(xs), 0.0, 0.0, 0.1),
                                           filt.solve(*nom)), 300, repeat) for nom in NOMINALS]
     return check, statistics.median(events), max(events)
+
+
+def breakdown(filt: SafetyFilter, lane: LanePath, config: SafetyConfig, repeat: int
+              ) -> dict[str, float]:
+    """Return the parts of the scan filter's event [us]: each a difference of minimums.
+
+    Minimums of the repeats, not medians: on a loaded machine the medians of two
+    measurements drift apart by more than the parts.
+
+    ``lane projection`` (:meth:`LanePath.project`, wmr_common), ``build without scan`` (the
+    lane's rows, the same filter without the scan), ``scan distances`` (the build's every
+    return's distance and ``min_h``), ``held check`` (``slack`` after the build), ``reduced
+    rows`` (:attr:`SafetyFilter.constraints` after the build), ``QP`` (the median nominal's
+    solve after the rows).
+    """
+    xs = itertools.cycle((0.0, 1e-9))
+    bare = SafetyFilter(config)
+    bare.set_lane(lane)
+    project = _median_us(lambda: lane.project(0.05 + next(xs), 0.0, 0.1), 2000, repeat, True)
+    without = _median_us(lambda: bare.build(next(xs), 0.0, 0.0, 0.1), 2000, repeat, True)
+    build = _median_us(lambda: filt.build(next(xs), 0.0, 0.0, 0.1), 2000, repeat, True)
+    check = _median_us(lambda: (filt.build(next(xs), 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)),
+                       2000, repeat, True)
+    rows = _median_us(lambda: (filt.build(next(xs), 0.0, 0.0, 0.1), filt.constraints), 1000,
+                      repeat, True)
+    solves = [_median_us(lambda nom=nom: (filt.build(next(xs), 0.0, 0.0, 0.1),
+                                          filt.solve(*nom)), 300, repeat, True)
+              for nom in NOMINALS]
+    event = statistics.median(solves)
+    return {'lane projection': project, 'build without scan': without - project,
+            'scan distances': build - without, 'held check': check - build,
+            'reduced rows': rows - build, 'QP': event - rows, 'event': event}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -141,6 +177,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f'scan ({returns} returns, {scan.scan_count} within scan_reach 2 m, {args.sectors} '
           f'sectors, lane; {rows} rows): held check {s_check:.1f} us, event {s_event:.1f} us '
           f'(worst nominal {s_worst:.1f} us), per scan {s_scan:.1f} us')
+    parts = breakdown(scan, lane, config, args.repeat)
+    print('where the scan event goes (minimums of the repeats, us): '
+          + ', '.join(f'{name} {value:.1f}' for name, value in parts.items()))
     # A corridor: walls 0.45 m either side (a quieter case: fewer returns within reach).
     corridor = np.array([(0.0, 100.45, 100.0), (0.0, -100.45, 100.0), (0.0, 0.0, 3.0)])
     ranges = cast((0.0, 0.0, 0.0), corridor, lidar)
