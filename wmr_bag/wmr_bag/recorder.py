@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
+import os
+import pathlib
 import re
 import signal
 import sys
@@ -178,6 +181,12 @@ class Recorder:
     now : callable, optional
         Log time [ns] of a message received now (default: the node's clock), e.g.
         :meth:`.streams.SimClock.now`.
+    status_path : path, optional
+        Keep this JSON file up to date (checked every 0.1 s, replaced atomically on a
+        change) with each recorded topic's count of *matched* publishers
+        (``{"topics": {name: count}}``): what a supervisor waits for before it starts
+        publishers whose first messages must be in the bag (the graph shows a subscription
+        before DDS has matched it with every publisher).
     """
 
     def __init__(self, node: Node, writer: BagWriter, topics: Iterable[str] = (),
@@ -186,7 +195,8 @@ class Recorder:
                  on_problem: Callable[[str], None] | None = None,
                  qos_overrides: dict[str, dict[str, Any]] | None = None,
                  sinks: Iterable[Any] = (), callback_group: Any = None,
-                 now: Callable[[], int] | None = None) -> None:
+                 now: Callable[[], int] | None = None,
+                 status_path: os.PathLike | str | None = None) -> None:
         self.node = node
         self.writer = writer
         self.sinks = list(sinks)
@@ -209,7 +219,32 @@ class Recorder:
                 return clock.now().nanoseconds
         self._now = now
         self._timer = node.create_timer(discovery_period, self.discover)
+        self.status_path = None if status_path is None else pathlib.Path(status_path)
+        self._status: dict[str, int] | None = None
+        self._status_timer = (None if self.status_path is None else
+                              node.create_timer(0.1, self.write_status))
         self.discover()
+
+    def matched(self) -> dict[str, int]:
+        """Return each recorded topic's number of matched publishers (DDS, not the graph)."""
+        return {name: sub.get_publisher_count() for name, sub in self.subscriptions.items()}
+
+    def write_status(self) -> None:
+        """Replace the status file (``status_path``) if the matched counts changed."""
+        if self.status_path is None:
+            return
+        status = self.matched()
+        if status == self._status:
+            return
+        tmp = self.status_path.with_name(self.status_path.name + '.tmp')
+        try:
+            tmp.write_text(json.dumps({'topics': status}, sort_keys=True))
+            os.replace(tmp, self.status_path)
+        except OSError as err:      # the recording goes on; say it once
+            self._on_problem(f'cannot write the status file {self.status_path}: {err}')
+            self.status_path = None
+            return
+        self._status = status
 
     def selected(self, name: str) -> bool:
         """Return True if a topic is to be recorded."""
@@ -308,6 +343,8 @@ class Recorder:
     def close(self) -> None:
         """Stop recording: destroy the subscriptions and the discovery timer."""
         self.node.destroy_timer(self._timer)
+        if self._status_timer is not None:
+            self.node.destroy_timer(self._status_timer)
         for sub in self.subscriptions.values():
             self.node.destroy_subscription(sub)
         self.subscriptions.clear()
@@ -347,6 +384,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help='stop after this long (default 0: until SIGINT/SIGTERM)')
     parser.add_argument('--discovery-period', type=float, default=0.5, metavar='SECONDS',
                         help='how often to look for new topics (default 0.5)')
+    parser.add_argument('--status-file', metavar='FILE',
+                        help='keep FILE (JSON) up to date with each recorded topic\'s number '
+                        'of matched publishers (for a supervisor that waits for the match)')
     parser.add_argument('--use-sim-time', action='store_true',
                         help='stamp log times with /clock instead of the system clock')
     parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None,
@@ -433,7 +473,8 @@ def run(options: argparse.Namespace, ros_args: list[str] | None = None) -> int:
                             options.exclude, options.discovery_period,
                             qos_overrides=overrides, sinks=[live] if live else [],
                             callback_group=loop.group,
-                            now=sim_clock.now if sim_clock is not None else None)
+                            now=sim_clock.now if sim_clock is not None else None,
+                            status_path=getattr(options, 'status_file', None))
         node.get_logger().info(f'recording into {options.output}')
         end = time.monotonic() + options.duration if options.duration > 0 else None
         while stop['signal'] is None and (end is None or time.monotonic() < end):

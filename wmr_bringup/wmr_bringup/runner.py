@@ -25,6 +25,7 @@ recover``) and the recovered part summarised INCOMPLETE with the lost span; exit
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import shutil
@@ -123,6 +124,8 @@ class ScenarioRun:
         self._next_check = 0.0
         # When the recorder's death was noticed, on the recorder's clock [s] (None: alive).
         self.recorder_died_at: float | None = None
+        # The recorder's matched publishers per topic (bag.py record --status-file).
+        self.recorder_status = out / 'logs' / 'recorder_status.json'
 
     def problem(self, text: str) -> None:
         """Note a problem of the run once (it goes into the summary and the headline)."""
@@ -200,7 +203,7 @@ class ScenarioRun:
             '(' + '|'.join(topic(r.namespace, t) for t in RUN_TOPICS) + ')'
             for r in self.runs) + ')$'
         record = [sys.executable, str(self.bag_script), 'record', '-o', str(self.out / 'bag'),
-                  '-e', regex]
+                  '-e', regex, '--status-file', str(self.recorder_status)]
         if self.sim_time and not self.lockstep:
             record.append('--use-sim-time')
         if self.lockstep:       # KEEP_ALL readers of the KEEP_ALL streams (dds_profile)
@@ -346,11 +349,14 @@ class ScenarioRun:
         replans are timed on it.
         """
         mon = self.mon
-        # And the recorder: a latched plan replaced before it joined would be lost to the bag.
-        self._wait('the controllers and the recorder to receive the trajectories',
+        # And the recorder: a latched plan replaced before it joined would be lost to the bag,
+        # and so would the first event and command if its readers were not yet matched with
+        # the controller's writers (the graph shows a subscription before DDS matched it).
+        self._wait('the controllers and the recorder to receive the trajectories, and the '
+                   "recorder to match the controllers' events and commands",
                    lambda: all(mon.states.get(r.name) in STARTABLE and 'wmr_bag_recorder' in
                                mon.subscriber_nodes(topic(r.namespace, 'wmr/trajectory'))
-                               for r in self.runs), timeout=60.0)
+                               for r in self.runs) and self._recorder_matched(), timeout=60.0)
         # All told at once, once their services are found (one by one, the 8th robot was
         # told after the start had passed and began 0.47 s behind its reference).
         targets: dict[str, tuple[RobotRun, str]] = {}
@@ -372,6 +378,18 @@ class ScenarioRun:
             if failed:
                 what = 'set the obstacles moving' if targets[name][1] == 'sim' else 'start it'
                 raise RunError(f'{targets[name][0].name}: could not {what}: {failed}')
+
+    def _recorder_matched(self) -> bool:
+        """Tell whether the recorder's readers of the events and commands are matched.
+
+        Matched (its status file) with every publisher the graph shows on them, each robot's.
+        """
+        try:
+            matched = json.loads(self.recorder_status.read_text())['topics']
+        except (OSError, ValueError, KeyError, TypeError):
+            return False                # not written yet (or mid-replace on another OS)
+        names = [topic(r.namespace, t) for r in self.runs for t in ('wmr/events', 'cmd_vel')]
+        return all(matched.get(n, 0) >= max(1, self.mon.publishers(n)) for n in names)
 
     def _start_obstacles(self, run: RobotRun, stamp: float) -> None:
         """Set the scenario obstacles moving from the start of the robot's reference.
