@@ -154,7 +154,7 @@ class ScanBarrier:
         self._cache: tuple[float, float] | None = None
         # Offset of each sector's row in the flattened arrays.
         self._rows_index = np.arange(used.size) * width
-        self._row_names = [self._names[g] for g in used.tolist()]
+        self._row_names: list[str] = [self._names[g] for g in used.tolist()]
         self._count = int(pts.shape[0])
         self.time = time
 
@@ -165,7 +165,7 @@ class ScanBarrier:
         self._rel = self._z
         self._d = np.empty((0, 0))
         self._rows_index = np.empty(0, dtype=np.intp)
-        self._row_names: list[str] = []
+        self._row_names = []
         self._count = 0
         self.time = None
 
