@@ -79,6 +79,10 @@ _SEED_RANKING_GAP = 0.1
 # solve from that seed costs at most about the seed's: measured on issue 22's starts, 0.30
 # against seeds of 0.34).
 _POOR_COST_RATIO = 1.1
+# A refinement on the requested grid whose cost exceeds its coarse solution's by more than
+# this factor was misled (the two grids' costs of one plan differ by percents): it is solved
+# again from a fresh seed of its sides (SideSearch.refine).
+_REFINE_COST_RATIO = 2.0
 # Retry seeds: the tracking law at these gain scales, then the fitted seed (see the module
 # docstring).
 _RETRY_GAINS = (1.0, 0.5)
@@ -515,11 +519,16 @@ class SideSearch:
               else warm_start(out.u, self.coarse, self.tr_fine))
         first = not self.refined
         fine = self.solve_once(self.tr_fine, {}, self.warm_options, u0, limited=not first)
-        if not fine.feasible or (self.deadline is None
-                                 and not keeps_sides(self.problem, fine.u, self.assigns[kk])):
-            # The warm start misled the solve (infeasible, or round another side): a fresh
-            # seed for these sides, and the better of the two. (Under a deadline a feasible
-            # solve round other sides is kept: it is a plan, and the fresh one is costly.)
+        diverged = out.feasible and fine.cost > _REFINE_COST_RATIO * max(out.cost, 1e-12)
+        if not fine.feasible or diverged or (
+                self.deadline is None and not keeps_sides(self.problem, fine.u,
+                                                          self.assigns[kk])):
+            # The warm start misled the solve (infeasible, round another side, or to a cost
+            # far above the coarse solution it started from: SLSQP lost its way, e.g. on
+            # incompatible linearised rows, and stopped at a plan that drives off, 11.5 m
+            # from the reference's end at 230 times the coarse cost): a fresh seed for these
+            # sides, and the better of the two. (Under a deadline a feasible solve round other
+            # sides is kept: it is a plan, and the fresh one is costly.)
             fresh = self.solve_once(self.tr_fine, self.assigns[kk], self.options,
                                     limited=not first)
             if _score(fresh) < _score(fine):
