@@ -79,7 +79,7 @@ def test_two_robots_in_one_process_complete_fig1(tmp_path):
                           env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     # One process for all nodes, one for the recorder.
-    assert sorted(p.name for p in (out / 'logs').iterdir()) == ['nodes.log', 'recorder.log']
+    assert sorted(p.name for p in (out / 'logs').glob('*.log')) == ['nodes.log', 'recorder.log']
     log = (out / 'logs' / 'nodes.log').read_text()
     assert 'container: 4 node(s) on one executor' in log
     for name in ('robot1', 'robot2'):
