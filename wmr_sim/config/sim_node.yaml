@@ -30,6 +30,7 @@
     robot_radius: 0.2            # [m] disc for collisions
     # obstacles: [5.0, 0.1, 0.5]   # flat [x, y, R, ...] [m]; default none
     # obstacle_velocities: [0.0, 0.5]  # flat [vx, vy, ...] [m/s]; default still
+    # obstacle_appear_at: [0.0, 4.0]  # [s] after obstacles_stamp, per obstacle; default from the start
     obstacles_stamp: 0.0         # [s] clock time of the obstacles' centres; 0 = sim start
     other_robots: ''             # e.g. '/robot2 /robot3': contact with their discs
     # other_robot_radii: [0.2]     # [m] one per other robot; default robot_radius
