@@ -9,7 +9,8 @@ a ``sensor_msgs/LaserScan``:
   robots' discs, with its range noise and dropouts;
 - ``obstacle_tracker``: a :class:`Perception` (:class:`ScanPerception`: the tracker core,
   :mod:`wmr_perception.tracker`) turns the ranges and the robot's *odometry* pose into
-  obstacle rows ``[x, y, R, vx, vy]``;
+  obstacle rows ``[x, y, R, vx, vy]``, with what each scan saw free
+  (:class:`wmr_perception.tracker.FreeSpace`: the tracker forgets what it sees through);
 - ``controller_node`` (with ``use_scan``, as the runner sets it for robots that run the
   tracker): the safety filter gets the rows (source ``'wmr/perceived_obstacles'``) *and* the
   scan's returns within ``scan_reach`` of the sensor, point by point
