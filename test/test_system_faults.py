@@ -162,10 +162,16 @@ def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
                                and graph.count_subscribers('/plan') >= 1
                                and graph.count_subscribers('/wmr/trajectory') >= 3, 10.0), \
             peer.states()
-        # Until the recorder has written the latched plan to its unfinished bag, not for a
-        # fixed second: a slow match would have left the bag without it.
-        assert peer.spin_until(_at_most_every(0.2, lambda: messages_on_disk(
-            tmp_path / 'bag').get('/plan')), 60.0), 'the recorder has no plan'
+        # Until the recorder has written both latched messages to its unfinished bag, not for
+        # a fixed second: a slow match would have left the bag without one (the graph shows
+        # the recorder's reader before DDS has matched it; waiting for the plan alone once
+        # left the bag without the trajectory, 2026-12-24 at load 5).
+
+        def both_on_disk():
+            counts = messages_on_disk(tmp_path / 'bag')
+            return counts.get('/plan') and counts.get('/wmr/trajectory')
+        assert peer.spin_until(_at_most_every(0.2, both_on_disk), 60.0), \
+            f'the recorder has not both: {messages_on_disk(tmp_path / "bag")}'
 
         # Stop the planner: a clean exit; its latched topics are gone from the graph.
         assert supervisor.stop(planner) == 0, planner.log_tail()
@@ -228,13 +234,19 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     scenario = write_scenario(tmp_path / 'short.yaml', SHORT_SCENARIO)
     supervisor = Supervisor(tmp_path / 'logs')
     peer = Peer(rclpy_context)
-    relay = {'on': True, 'forwarded': []}
+    # After the cut the relay gives the controller one sample and then nothing until the
+    # controller's resume event is here: the controller takes odometry best effort with a
+    # depth of 5 (SensorDataQoS), so a stream of samples into a controller the machine keeps
+    # waiting would drop the first ones, and which sample it resumed on would be luck.
+    relay = {'on': True, 'gate': False, 'forwarded': [], 'gated': []}
     relay_pub = peer.node.create_publisher(Odometry, 'odom_relay', RELIABLE)
 
     def forward(msg):
-        if relay['on']:
+        if relay['on'] or (relay['gate'] and not relay['gated']):
             relay_pub.publish(msg)
             relay['forwarded'].append((time.time(), stamp(msg.header)))
+            if not relay['on']:
+                relay['gated'].append(stamp(msg.header))
 
     try:
         _start_robot(supervisor, tmp_path, controller_remaps={'odom': 'odom_relay'})
@@ -282,8 +294,12 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
             held['truth'] = len(truth)
             return held['count'] >= 50
         assert peer.spin_until(stopped_and_held, 60.0), peer.states()
-        relay['on'] = True
+        relay['gate'] = True
         resumed_at = time.time()
+        assert peer.spin_until(lambda: any(e.reason == 'resume'
+                                           for _, e in peer.received['wmr/events']), 30.0), \
+            f'no resume on the one fresh sample {relay["gated"]}: {peer.states()}'
+        relay['on'] = True
         assert peer.spin_until(lambda: peer.states()[-1] == 'done',
                                60.0), peer.states()
         peer.spin_for(0.3)
@@ -302,17 +318,16 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     assert cut_at < t_stop < resumed_at
     assert stamp(stop.header) - last_forwarded >= 0.5 - 1e-6
     assert (stop.v, stop.omega) == (0.0, 0.0)
-    # The resume came at the first relayed samples after the cut, on one of them, with a
-    # driving command. An event's time is its sample's stamp minus t0 and its header carries
-    # that stamp (a stop, with no sample, is stamped when sent: later), so t0 = min(stamp -
-    # time) and the resume sample's stamp is min(stamp - time) + resume.time (to 0.1 ms:
-    # event times are float32; samples are 10 ms apart).
+    # The resume came on the one sample relayed after the cut, with a driving command. An
+    # event's time is its sample's stamp minus t0 and its header carries that stamp (a stop,
+    # with no sample, is stamped when sent: later), so t0 = min(stamp - time) and the resume
+    # sample's stamp is min(stamp - time) + resume.time (to 0.1 ms: event times are float32;
+    # samples are 10 ms apart).
     t0_bound = min(stamp(e.header) - e.time for _, e in events)
-    after_cut = [s for w, s in relay['forwarded'] if w >= resumed_at]
     resumed_on = t0_bound + resume.time
-    print(f'resumed on the sample {resumed_on - min(after_cut):.3f} s after the first relayed')
-    assert min(abs(resumed_on - s) for s in after_cut) < 1e-4, 'resumed on no fresh sample'
-    assert resumed_on - min(after_cut) < 0.05
+    assert len(relay['gated']) == 1             # the one sample given after the cut
+    print(f'resumed on the sample {resumed_on - relay["gated"][0]:.5f} s from the one given')
+    assert abs(resumed_on - relay['gated'][0]) < 1e-4, 'not resumed on the fresh sample'
     assert t_resume >= resumed_at and resume.v > 0.1
     # Commands only at events: one zero command for the stop, then driving again.
     commands = [(c.linear.x, c.angular.z) for c in peer.messages('cmd_vel')]
