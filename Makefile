@@ -103,13 +103,10 @@ demo: setup
 # Three workers: a module's tests stay on one (--dist loadscope: its shared runs are made once);
 # the suite's time is mostly runs of nodes that wait on each other, so two workers keep only
 # 1.7 of 2 cores busy: on an idle 2-core machine three took 424 s, two 517 s (2026-12-24).
-# --no-loadscope-reorder keeps pytest.ini's order (the long system modules and the colcon
-# build first): by default xdist sends the modules with the most tests first, so the colcon
-# build (3 tests, 70-130 s) started among the last and ended the run. TEST_JOBS=0 runs it in
-# one process.
+# TEST_JOBS=0 runs it in one process.
 TEST_JOBS ?= 3
 test: setup
-	$(PY) -m pytest $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope --no-loadscope-reorder) $(PYTEST_ARGS)
+	$(PY) -m pytest $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope) $(PYTEST_ARGS)
 
 bench-deps: setup
 	$(PIP) install --quiet -r requirements/bench.txt -c $(CONSTRAINTS)
