@@ -102,7 +102,7 @@ demo: setup
 
 # Three workers: a module's tests stay on one (--dist loadscope: its shared runs are made once);
 # the suite's time is mostly runs of nodes that wait on each other, so two workers keep only
-# 1.7 of 2 cores busy: on an idle 2-core machine three took 424 s, two 517 s (2026-12-24).
+# 1.7 of 2 cores busy: back to back in one clone three took 424 s, two 517 s (2026-12-24).
 # TEST_JOBS=0 runs it in one process.
 TEST_JOBS ?= 3
 test: setup
