@@ -27,7 +27,7 @@ all: setup
 
 help:
 	@echo "make demo   - set up .venv if needed, then run the Fig. 1 scenario end to end"
-	@echo "make test   - set up .venv if needed, then run every test, lint included (about 7-9 min on 2 cores)"
+	@echo "make test   - set up .venv if needed, then run every test, lint included (about 9 min on 2 cores)"
 	@echo "make lint   - flake8 (with import order), pep257 and mypy, per package as colcon test"
 	@echo "make bench  - run the benchmarks under test/bench (by hand; prints figures)"
 	@echo "make setup  - only create or update .venv (make test and make demo do it too)"
@@ -100,11 +100,11 @@ $(VENV)/.stamp-interfaces: | $(BUILD_DIR)
 demo: setup
 	$(PY) bringup_scripts/run_scenario.py bringup_scripts/scenarios/fig1.yaml --out $(DEMO_OUT) --overwrite
 
-# Three workers: a module's tests stay on one (--dist loadscope: its shared runs are made once);
-# the suite's time is mostly runs of nodes that wait on each other, so two workers keep only
-# 1.7 of 2 cores busy: back to back in one clone three took 424 s, two 517 s (2026-12-24).
-# TEST_JOBS=0 runs it in one process.
-TEST_JOBS ?= 3
+# Two workers: a module's tests stay on one (--dist loadscope: its shared runs are made once).
+# Three were faster alone (424-487 s against 517 s, 2026-12-24) but two clones side by side on
+# three workers each (load 14) failed two real-time tests, so two it is. TEST_JOBS=0 runs it
+# in one process.
+TEST_JOBS ?= 2
 test: setup
 	$(PY) -m pytest $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope) $(PYTEST_ARGS)
 
