@@ -8,7 +8,9 @@ import pathlib
 
 import pytest
 
+from wmr_bringup.replan_loop import scenario_robots
 from wmr_bringup.run_parameters import load, robot_runs, RUN_TOPICS
+from wmr_perception.tracker_node import PARAMETERS as TRACKER_PARAMETERS
 from wmr_planner.node_config import load_defaults
 from wmr_planner.scenario import load_scenario, ScenarioError
 
@@ -48,7 +50,8 @@ def test_unknown_obstacles_reach_the_simulator_only(tmp_path):
     assert not any('obstacle' in key for key in run.planner_params)
     # Perception is on by default with an unknown obstacle: the tracker and the sim's LiDAR.
     assert scenario.tracker
-    assert run.tracker_params == {'planning_frame': 'odom'}
+    # The tracker keeps its discs out of the robot's body: the robot's radius (0.2 default).
+    assert run.tracker_params == {'planning_frame': 'odom', 'body_radius': 0.2}
     assert run.sim_params['publish_scan'] is True
     assert run.controller_params['use_scan'] is True     # its safety filter reads it too
     assert {'scan', 'wmr/perceived_obstacles'} <= set(RUN_TOPICS)
@@ -69,12 +72,45 @@ def test_perception_can_be_asked_for_or_turned_off(tmp_path):
     scenario, _ = load(on, None, 3.0)
     run, = robot_runs(scenario, on, tmp_path / 'out', True, 1.0)
     assert run.tracker_params == {'planning_frame': 'odom', 'min_hits': 3,
-                                  'noise_std': 0.02, 'use_sim_time': True}
+                                  'noise_std': 0.02, 'body_radius': 0.2,
+                                  'use_sim_time': True}
     off = _write(tmp_path, MIXED + 'perception: {tracker: false}\n', 'off.yaml')
     scenario, _ = load(off, None, 3.0)
     run, = robot_runs(scenario, off, tmp_path / 'out', False, 1.0)
     assert run.tracker_params is None and 'publish_scan' not in run.sim_params
     assert len(run.sim_params['obstacles']) == 9      # blind, but the world is the same
+
+
+def test_each_tracker_gets_its_robots_radius_and_the_loop_the_same(tmp_path):
+    """The runner's obstacle_tracker body_radius is the robot's radius; the ROS-free loop agrees.
+
+    Oracle: the radii written in the scenario (0.35 and 0.15, not the 0.2 default). Catches a
+    runner that gives no body_radius, one radius for all robots, or a loop that leaves it off.
+    """
+    text = ('name: t\nrobot: {radius: 0.35}\nobstacles:\n'
+            '  - {x: 5.0, y: 0.0, radius: 0.4, known: false}\nrobots:\n'
+            '  - name: a\n    reference: {type: line, start: [0, 0], heading: 0.0, speed: 0.5,'
+            ' duration: 20.0}\n'
+            '  - name: b\n    radius: 0.15\n    reference: {type: line, start: [0, 4],'
+            ' heading: 0.0, speed: 0.5, duration: 20.0}\n')
+    path = _write(tmp_path, text)
+    scenario, _ = load(path, None, 3.0)
+    runs = robot_runs(scenario, path, tmp_path / 'out', False, 1.0)
+    assert [r.tracker_params['body_radius'] for r in runs] == [0.35, 0.15]
+    assert [r.sim_params['robot_radius'] for r in runs] == [0.35, 0.15]
+    robots, _ = scenario_robots(path, perceive=True)
+    assert [r.sensing.perception().tracker.config.body_radius for r in robots] == [0.35, 0.15]
+    # The node's table accepts what the runner gives (< 0 = off, the node's default).
+    specs = {spec.name: spec for spec in TRACKER_PARAMETERS}
+    assert specs['body_radius'].check(0.35) == 0.35 and specs['body_radius'].default < 0.0
+    # A scenario's own value wins, in the runner and in the loop; < 0 turns it off in both.
+    off = _write(tmp_path, text.replace('robots:', 'perception: {tracker_parameters: '
+                                        '{body_radius: -1.0}}\nrobots:', 1), 'off.yaml')
+    scenario, _ = load(off, None, 3.0)
+    runs = robot_runs(scenario, off, tmp_path / 'out', False, 1.0)
+    assert [r.tracker_params['body_radius'] for r in runs] == [-1.0, -1.0]
+    robots, _ = scenario_robots(off, perceive=True)
+    assert [r.sensing.perception().tracker.config.body_radius for r in robots] == [None, None]
 
 
 @pytest.mark.parametrize('entry, field, words', [

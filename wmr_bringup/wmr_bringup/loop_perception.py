@@ -34,7 +34,8 @@ import numpy.typing as npt
 
 from wmr_common.frames import Pose2D
 from wmr_common.scan import scan_points
-from wmr_perception.tracker import FreeSpace, ObstacleTracker, TrackerConfig
+from wmr_perception.tracker import (body_radius_setting, FreeSpace, ObstacleTracker,
+                                    TrackerConfig)
 from wmr_planner import perceived
 from wmr_sim.lidar import cast, LidarConfig, sensor_pose
 
@@ -179,12 +180,15 @@ class RobotSensing:
         return False
 
 
-def scenario_sensing(scenario: Any, sim: dict[str, Any]) -> Sensing | None:
+def scenario_sensing(scenario: Any, sim: dict[str, Any],
+                     robot_radius: float | None = None) -> Sensing | None:
     """Return a robot's LiDAR and tracker as the runner starts them (None: no tracker).
 
     The ``sim:`` section's ``scan_*`` keys (``sim_node``'s defaults otherwise), the
     scenario's ``perception.tracker_parameters``, and the controller's ``scan_reach``
-    (``use_scan``: the runner turns it on for robots that run the tracker).
+    (``use_scan``: the runner turns it on for robots that run the tracker). The tracker's
+    ``body_radius`` is ``robot_radius`` unless the parameters give one (as the runner gives
+    each ``obstacle_tracker`` its robot's radius; a value < 0 there is off).
     """
     if not scenario.tracker:
         return None
@@ -196,6 +200,10 @@ def scenario_sensing(scenario: Any, sim: dict[str, Any]) -> Sensing | None:
                         float(sim.get('scan_dropout', 0.0)), (ox, oy, oyaw))
     fields = {f.name for f in dataclasses.fields(TrackerConfig)}
     params = {k: v for k, v in scenario.tracker_parameters.items() if k in fields}
+    if 'body_radius' in params:
+        params['body_radius'] = body_radius_setting(params['body_radius'])
+    elif robot_radius is not None:
+        params['body_radius'] = float(robot_radius)
     tracker = TrackerConfig(**{'noise_std': lidar.noise_std, **params})
     steps = float(sim.get('physics_rate', 200.0)) / float(sim.get('scan_rate', 10.0))
     every = max(1, int(round(steps)))

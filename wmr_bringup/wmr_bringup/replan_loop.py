@@ -375,7 +375,7 @@ def scenario_robots(path: str | pathlib.Path, perceive: bool = False
                                                   robot_radius=robot.radius, limits=limits),
                                   **extras)
         others = tuple(r.name for r in scenario.robots[:k])
-        sensing = scenario_sensing(scenario, sim_section) if perceive else None
+        sensing = scenario_sensing(scenario, sim_section, robot.radius) if perceive else None
         robots.append(RobotSetup(robot.name, config, ctrl, sim, others, sensing))
     if not perceive:
         world = np.array([(o.x, o.y, o.radius) for o in scenario.obstacles], dtype=float)

@@ -232,6 +232,9 @@ def robot_runs(scenario: Any, scenario_file: pathlib.Path, out: pathlib.Path,
                        **dict(getattr(scenario, 'tracker_parameters', {}))}
             if 'scan_noise_std' in robot.sim:    # the tracker inflates by the sensor's noise
                 tracker.setdefault('noise_std', robot.sim['scan_noise_std'])
+            # No perceived disc reaches into the robot's own body (returns of it, or a fit
+            # inflated over the sensor); the ROS-free loop uses the same value.
+            tracker.setdefault('body_radius', float(robot.radius))
         sim.update(robot.sim)
         # start_time: the runner gives every controller one common start (issue 12).
         controller = {**limit_params, 'record_bag': True, 'start_mode': 'start_time',

@@ -106,3 +106,29 @@ def test_bad_parameters_are_refused(rclpy_context):
     with pytest.raises(ParameterError, match="'planning_frame' = ''"):
         TrackerNode(context=rclpy_context, parameter_overrides=[
             Parameter('planning_frame', value='')])
+
+
+def test_body_radius_parameter_reaches_the_tracker_and_is_checked(rclpy_context):
+    """``body_radius`` (< 0 = off) becomes TrackerConfig.body_radius; a bad one names itself.
+
+    Oracle: the value set (0.35), the core's off (None) for the default, and the declared
+    range [-1, 100]. Catches a node that declares the parameter but never passes it on.
+    """
+    from wmr_common.parameters import ParameterError
+    node = TrackerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('body_radius', value=0.35)])
+    try:
+        assert node.tracker.config.body_radius == 0.35
+        node.set_parameters([Parameter('body_radius', value=-1.0)])
+        assert node.tracker.config.body_radius is None
+    finally:
+        node.destroy_node()
+    node = TrackerNode(context=rclpy_context)
+    try:
+        assert node.tracker.config.body_radius is None          # the default: off
+    finally:
+        node.destroy_node()
+    with pytest.raises(ParameterError) as info:
+        TrackerNode(context=rclpy_context, parameter_overrides=[
+            Parameter('body_radius', value=float('nan'))])
+    assert "'body_radius'" in str(info.value) and '\n' not in str(info.value)

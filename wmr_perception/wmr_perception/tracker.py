@@ -75,6 +75,16 @@ FloatArray = npt.NDArray[np.float64]
 SPLIT_MIN_POINTS = 4
 
 
+def body_radius_setting(value: float) -> float | None:
+    """Return :attr:`TrackerConfig.body_radius` for ``obstacle_tracker``'s ``body_radius``.
+
+    The node's parameter is a double with < 0 meaning off (None); the ROS-free loop
+    (:func:`wmr_bringup.loop_perception.scenario_sensing`) reads it the same way.
+    """
+    value = float(value)
+    return None if value < 0.0 else value
+
+
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
     """Settings of :class:`ObstacleTracker` (SI units; see the module docstring)."""

@@ -59,7 +59,8 @@ from wmr_common.parameters import (NodeParameters, override_names, ParameterErro
 from wmr_common.scan import scan_points
 from wmr_common.scan_placement import fresh_scan_stamp, ScanRefused, sensor_pose
 from wmr_interfaces.msg import ObstacleArray
-from wmr_perception.tracker import FreeSpace, ObstacleTracker, TrackerConfig
+from wmr_perception.tracker import (body_radius_setting, FreeSpace, ObstacleTracker,
+                                    TrackerConfig)
 
 _P = ParameterSpec
 
@@ -90,6 +91,9 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('track_timeout', 1.0, 'a track not seen for this long expires [s]', 0.0, 3600.0,
        positive=True),
     _P('min_hits', 2, 'scans a track needs before it is reported [1]', 1, 1000),
+    _P('body_radius', -1.0, "the robot's own radius: no reported disc reaches into the disc of "
+       'this radius about the sensor (the runner gives the robot_radius); < 0 = off [m]', -1.0,
+       100.0),
     _P('lockstep', False, 'lockstep (run_scenario --lockstep): track a scan once the pose at '
        'its stamp is in, and report each scan done on wmr/lockstep_tracker_done ([stamp_ns, '
        'track messages published]; the sim holds its clock for it) [bool]', read_only=True),
@@ -110,7 +114,8 @@ def tracker_config(values: dict[str, Any]) -> TrackerConfig:
             max_radius=values['max_radius'], noise_std=values['noise_std'],
             inflation_sigmas=values['inflation_sigmas'], gate=values['gate'],
             velocity_span=values['velocity_span'], memory=values['memory'],
-            track_timeout=values['track_timeout'], min_hits=int(values['min_hits']))
+            track_timeout=values['track_timeout'], min_hits=int(values['min_hits']),
+            body_radius=body_radius_setting(values['body_radius']))
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
 
