@@ -130,6 +130,7 @@ from wmr_common.lane import LanePath
 from wmr_common.unicycle import ActuatorLimits, FloatArray
 from wmr_safety.active_set import nearest_point, TOLERANCE
 from wmr_safety.escape import best_escape, EscapeProblem, Row, s0_rows
+from wmr_safety.lane_projection import LaneProjection
 from wmr_safety.scan_barrier import HeldScan, PointBarrier
 
 # Feasibility tolerance of the QP [m/s] (the violation test of wmr_safety.active_set).
@@ -413,6 +414,7 @@ class SafetyFilter:
         self._keys: set[tuple[float, float, float, float, float, float]] = set()
         self._new_names: set[str] = set()
         self._lane: LanePath | None = None
+        self._projection: LaneProjection | None = None   # the lane's, in plain Python
         self._lane_kappa = 0.0
         self._lane_margin = self._margin(0.0, 0.0)
         self._lane_margin_slow = self._margin(0.0, 0.0, slow=True)
@@ -464,8 +466,9 @@ class SafetyFilter:
         """Return an independent copy with the same state (for what-if searches)."""
         other = copy.copy(self)
         other.stats = dataclasses.replace(self.stats)
-        if self._lane is not None:
+        if self._lane is not None and self._projection is not None:
             other._lane = copy.copy(self._lane)
+            other._projection = self._projection.with_lane(other._lane)
         other._scan = self._scan.fork()
         return other
 
@@ -572,6 +575,7 @@ class SafetyFilter:
         if lane is not None and not lane.valid:
             lane = None
         self._lane = lane if self._lane_h0 > 0.0 else None
+        self._projection = LaneProjection(self._lane) if self._lane is not None else None
         kappa = abs(float(curvature))
         if self._lane_h0 > 0.0 and kappa * self.config.lane_half_width < 0.9:
             kappa = kappa / (1.0 - kappa * self.config.lane_half_width)
@@ -645,9 +649,10 @@ class SafetyFilter:
             rows.append((a_v, a_w, base + margin, name))
             slow_b.append(base + margin_slow)
             hs.append(h)
-        lane = self._lane
-        if lane is not None:
-            d, heading = lane.project(qx, qy, time)
+        projection = self._projection
+        if projection is not None:
+            # LanePath.project's values (wmr_safety.lane_projection).
+            d, heading = projection.project(qx, qy, time)
             # grad_q d is the path's left normal at the projection point.
             nx, ny = -math.sin(heading), math.cos(heading)
             g_v = nx * co + ny * si
