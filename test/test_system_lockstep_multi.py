@@ -12,7 +12,8 @@ bags alone, read with rosbags (``system_support.read_bag``), not the project's b
 - ``--robots 3`` copies of a short one-robot scenario, ``--single-process``: every robot
   tracks its own copy to the end on the one clock.
 - meeting_robots.yaml in lockstep with replanning on (the planners in the handshake, issue 23
-  item 2: run_scenario no longer turns replan_on_change off): both robots arrive at their
+  item 2: run_scenario no longer turns replan_on_change off), in one process (in lockstep the
+  layout does not change a run: the crossing_lanes pair above): both robots arrive at their
   plans' ends, never closer than the two discs, pass each other on the same sides as at real
   time (robot2 swerves to +x and crosses robot1's line ahead of it: a real-time run, checked
   by hand, passed so too), and each robot's events are within 5 % of the ROS-free loop of the
@@ -96,7 +97,7 @@ def test_crossing_lanes_in_lockstep_repeats_message_for_message(tmp_path):
 
 
 def test_meeting_robots_in_lockstep_arrive_and_pass_as_at_real_time(tmp_path):
-    bag = _run(tmp_path, 'meeting_robots.yaml', 'meeting', '--seed', '3')
+    bag = _run(tmp_path, 'meeting_robots.yaml', 'meeting', '--seed', '3', '--single-process')
     for ns in ROBOTS:         # replanning was on, in the handshake
         params = yaml.safe_load((tmp_path / 'meeting' / 'params' /
                                  f'{ns.strip("/")}_planner_node.yaml').read_text())

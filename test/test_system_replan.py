@@ -212,7 +212,7 @@ def test_moving_obstacle_crossing_the_path_is_avoided(tmp_path):
     # Crosses the line from below at x = 5 m, at y = 0 when the reference gets there (10 s).
     scenario = dict(LINE, obstacles=[{'x': 5.0, 'y': -3.0, 'radius': 0.25, 'vx': 0.0,
                                       'vy': 0.3}])
-    out, bag = _run(tmp_path, scenario, 'moving')
+    out, bag = _run(tmp_path, scenario, 'moving', '--single-process')
     t0 = _t0(bag)
     t, p = _truth(bag)
     # The obstacle starts moving with the reference (reference time 0 = the controller's t0).

@@ -13,7 +13,11 @@ from ``sim/ground_truth`` and the scenario, independently of ``summary.json``.
 
 Every run is in lockstep (``--lockstep``): what is tested is the filter's geometry against
 the disturbance and the obstacles, not time, and in lockstep a run's outcome (with the sim's
-seeded noise) is the same on an idle and a loaded machine.
+seeded noise) is the same on an idle and a loaded machine. And in one process
+(``--single-process``): in lockstep the layout does not change a run (the processes and the
+one-process runs of ``test_system_replan.py``, ``test_system_unknown.py`` and
+``test_system_lockstep_multi.py`` are identical message for message), and one process costs
+half the CPU of five.
 """
 
 import json
@@ -49,7 +53,8 @@ def _run(tmp_path_factory, name, scenario):
     path = write_scenario(base / f'{name}.yaml', scenario)
     out = base / 'run'
     with domain_environ() as (_, env):
-        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
+        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep',
+                                   '--single-process'], env,
                                   timeout=240.0)
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')
@@ -147,7 +152,8 @@ def heading_out(tmp_path_factory):
     path = write_scenario(base / 'heading_out.yaml', scenario)
     out = base / 'run'
     with domain_environ() as (_, env):
-        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
+        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep',
+                                   '--single-process'], env,
                                   timeout=240.0)
     assert code == 0, proc.output
     return read_bag(out / 'bag'), json.loads((out / 'summary.json').read_text())

@@ -11,7 +11,8 @@ libraries, and summary.json consistent with figures recomputed from the bag.
 In lockstep (``--lockstep``: the sim's clock advances one odometry period only when the
 controller has answered the sample and its commands reached the sim), so that the figures do
 not depend on how loaded the machine is and a run takes a fraction of its 20 s: three_obstacles,
-two robots (lockstep for N robots, issue 23), the moving obstacle. Fig. 1 runs at real time
+two robots (lockstep for N robots, issue 23), the moving obstacle; those in one process
+(``--single-process``: in lockstep the layout does not change a run). Fig. 1 runs at real time
 (wall clock, as ``make demo`` runs it): that run is what tests the pacing, a real-time run of
 the processes completing with the same figures (see the ``run`` fixture). The Ctrl-C test in
 test_system_faults.py runs on sim time.
@@ -70,13 +71,15 @@ def run(request, tmp_path_factory):
     clock (the sim stepping its physics on time, the controller answering each sample before
     the next, as ``make demo`` runs them), and this run is the suite's one real-time run of a
     shipped scenario to its end. three_obstacles in lockstep (the same checks, a different
-    path; lockstep because no check here is about time).
+    path; lockstep because no check here is about time) and in one process (in lockstep the
+    layout does not change a run: see ``test_two_robots_each_in_its_namespace``).
     """
     lockstep = RUNS[request.param]
     out = tmp_path_factory.mktemp(request.param) / 'run'
     with domain_environ() as (domain_id, env):
         code, proc = run_scenario([str(SCENARIOS / f'{request.param}.yaml'), '--out', str(out)]
-                                  + (['--lockstep'] if lockstep else []), env, timeout=240.0,
+                                  + (['--lockstep', '--single-process'] if lockstep else []), env,
+                                  timeout=240.0,
                                   figure=not lockstep)
     print(f'{request.param}: run_scenario took {proc.wall:.1f} s wall')
     return Run(request.param, out, code, proc, domain_id, lockstep)
@@ -191,8 +194,13 @@ def test_run_completes_cleanly(run):
     assert run.summary['completed'] is True
     states = [m.data for m in _messages(run, '/wmr/controller_state')]
     assert states[-1] == 'done' and 'tracking' in states, states
-    for node in ('sim_node', 'controller_node', 'planner_node'):
-        assert (run.out / 'logs' / f'{run.name}.{node}.log').stat().st_size > 0
+    if run.lockstep:        # one process: every node's lines in one log, under its name
+        log = (run.out / 'logs' / 'nodes.log').read_text()
+        for node in ('sim_node', 'controller_node', 'planner_node'):
+            assert f'[{node}]' in log, node
+    else:
+        for node in ('sim_node', 'controller_node', 'planner_node'):
+            assert (run.out / 'logs' / f'{run.name}.{node}.log').stat().st_size > 0
     assert (run.out / 'logs' / 'recorder.log').exists()
     for log in (run.out / 'logs').iterdir():
         assert 'Traceback' not in log.read_text(errors='replace'), log.read_text()
@@ -386,17 +394,22 @@ def test_foxglove_layout_names_only_what_the_bag_has(run):
 
 
 def test_two_robots_each_in_its_namespace(tmp_path):
-    """--robots 2: own topics per namespace, each robot completes its own path.
+    """--robots 2 in one process: own topics per namespace, each robot completes its path.
 
     In lockstep (for N robots: one clock, advanced when both controllers answered): which
     robot tracks how well does not depend on the load (at sim time without lockstep a
     lagging follower tracked worse, 8 cm final error at K = 2 with a busy process besides).
+    In one process (``--single-process``, the container: issue 14 item 2), which is this
+    suite's end-to-end run of that layout; in lockstep the layout does not change a run (the
+    processes and one-process runs of ``test_system_lockstep_multi.py`` are identical message
+    for message), so the namespaces of a run with processes are those of its crossing_lanes
+    run with processes.
     """
     out = tmp_path / 'two'
     with domain_environ() as (domain_id, env):
         code, proc = run_scenario([str(SCENARIOS / 'fig1.yaml'), '--out', str(out),
-                                   '--robots', '2', '--lockstep'], env, timeout=240.0,
-                                  figure=True)
+                                   '--robots', '2', '--lockstep', '--single-process'], env,
+                                  timeout=240.0, figure=True)
     print(f'two robots: run_scenario took {proc.wall:.1f} s wall')
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')
@@ -427,6 +440,11 @@ def test_two_robots_each_in_its_namespace(tmp_path):
         assert [m.data for _, m in bag[f'{ns}/sim/robot_collisions']][-1] == 0
         assert s['final_tracking_error'] < FINAL_ERROR_LIMIT
         assert s['update_reduction'] >= 0.9
+        # The figures of Fig. 1 (a run with processes: about 50 events in 2001 samples,
+        # millimetre tracking).
+        assert s['ticks'] >= 1990 and 30 <= s['events'] <= 80, (s['ticks'], s['events'])
+        assert s['rms_tracking_error'] < 0.01 and s['min_h_cbf'] > 0.0
+    assert summary['completed']
     assert ends[2][1] - ends[1][1] == pytest.approx(3.0, abs=0.05)
     # One common start (issue 12): each trajectory's time 0 is the first odometry sample at
     # or after the runner's start time, so the two lie within one odometry period (10 ms;
@@ -435,9 +453,14 @@ def test_two_robots_each_in_its_namespace(tmp_path):
     t0 = [load_run(out / 'bag', f'/robot{k}').t0 for k in (1, 2)]
     assert abs(t0[1] - t0[0]) <= 0.0101, t0
     assert (out / 'figure.png').exists() and (out / 'figure_robot2.png').exists()
+    # One process for all nodes (each robot's planner, controller and sim), one for the
+    # recorder; each node's lines in the one log under its name.
+    assert sorted(p.name for p in (out / 'logs').glob('*.log')) == ['nodes.log', 'recorder.log']
+    log = (out / 'logs' / 'nodes.log').read_text()
+    assert 'container: 4 node(s) on one executor' in log, log[-2000:]
     for k in (1, 2):
         for node in ('sim_node', 'controller_node', 'planner_node'):
-            assert (out / 'logs' / f'robot{k}.{node}.log').exists()
+            assert f'[robot{k}.{node}]' in log, (k, node)
 
 
 def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path):
@@ -451,7 +474,8 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     bag alone: against the obstacle's true (moving) centre the robot's disc is hit and the
     simulator counted it, and summary.json's clearance is that gap; against its start position
     the robot was never near it (a simulator with still obstacles would have counted nothing).
-    In lockstep: the obstacle moves on sim time; nothing here is about wall time.
+    In lockstep: the obstacle moves on sim time; nothing here is about wall time. In one
+    process, as the module's other lockstep runs.
     """
     from system_support import write_scenario
 
@@ -466,7 +490,8 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     path = write_scenario(tmp_path / 'moving.yaml', scenario)
     out = tmp_path / 'run'
     with domain_environ() as (_, env):
-        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep'], env,
+        code, proc = run_scenario([str(path), '--out', str(out), '--lockstep',
+                                   '--single-process'], env,
                                   timeout=240.0)
     assert code == 0, proc.output
     bag = read_bag(out / 'bag')

@@ -12,8 +12,8 @@ compares the ground truth's stamps with the wall time of the kill (the nodes' cl
 system clock).
 
 A robot whose base cannot keep up (the simulator's v_max 0.03 m/s under a 0.5 m/s
-reference, lockstep) stalls and ends far from its goal: both are found from the ground truth,
-shown in the headline, and ``--strict`` exits 1 on them.
+reference, lockstep, in one process) stalls and ends far from its goal: both are found from
+the ground truth, shown in the headline, and ``--strict`` exits 1 on them.
 """
 
 import json
@@ -115,8 +115,8 @@ def test_a_robot_that_cannot_keep_up_is_a_stall_and_not_arrived_and_strict_fails
     data = dict(SHORT_SCENARIO, obstacles=[], sim={'v_max': 0.03})
     scenario = write_scenario(tmp_path / 'weak.yaml', data)
     out = tmp_path / 'run'
-    code, proc = run_scenario([str(scenario), '--out', str(out), '--lockstep', '--strict'],
-                              timeout=150.0)
+    code, proc = run_scenario([str(scenario), '--out', str(out), '--lockstep', '--strict',
+                               '--single-process'], timeout=150.0)
     assert code == 1, proc.output
     bag = read_bag(out / 'bag')
     truth = [m for _, m in bag['/sim/ground_truth']]

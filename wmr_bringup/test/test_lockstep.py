@@ -1,13 +1,14 @@
 """``run_scenario.py --lockstep`` (issue 14 item 1): same seed, same run; as fast as the nodes.
 
-Fig. 1 with odometry noise (so that the seed matters), three runs: seeds 7, 7 and 8. The
-oracles: the controller's own bag (what it published, recorded by itself, lossless) of the two
-runs with seed 7 is identical field by field, wall-time fields aside; the recorded odometry and
-ground truth agree wherever both runs have a sample of the same stamp; seed 8 gives other
-odometry; and the figures agree with the ROS-free sweep of the same scenario (same cores, no
-ROS), events within 5 %. The recorder is not part of the handshake, yet its bag is lossless:
-every odometry and ground-truth tick (consecutive stamps), and every command, event and critic
-update of the controller's own bag. Replanning stays on (issue 23 item 2): the planner is in
+Fig. 1 with odometry noise (so that the seed matters), three runs: seeds 7 (as processes), 7
+and 8 (in one process, ``--single-process``). The oracles: the controller's own bag (what it
+published, recorded by itself, lossless) of the two runs with seed 7 is identical field by
+field, wall-time fields aside, though one ran as processes and one in one process; the
+recorded odometry and ground truth agree wherever both runs have a sample of the same stamp;
+seed 8 gives other odometry; and the figures agree with the ROS-free sweep of the same scenario
+(same cores, no ROS), events within 5 %. The recorder is not part of the handshake, yet its
+bag is lossless: every odometry and ground-truth tick (consecutive stamps), and every command,
+event and critic update of the controller's own bag. Replanning stays on (issue 23 item 2): the planner is in
 the handshake (``lockstep: true``, the sims wait for its reports, ``lockstep_planner``), and
 the plans of the two runs with seed 7 are identical too, wall-time fields (``solve_time``)
 aside.
@@ -41,9 +42,13 @@ def runs(tmp_path_factory):
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)          # run_scenario leases a domain of its own
     out = {}
-    for name, seed in (('a', 7), ('b', 7), ('c', 8)):
+    # Run a as processes, b and c in one process (``--single-process``): the same seed gives
+    # the same run in either layout, and one process costs half the CPU.
+    for name, seed, layout in (('a', 7, []), ('b', 7, ['--single-process']),
+                               ('c', 8, ['--single-process'])):
         proc = subprocess.run([sys.executable, str(RUN_SCENARIO), str(scenario), '--out',
-                               str(base / name), '--lockstep', '--seed', str(seed), '--no-figure'],
+                               str(base / name), '--lockstep', '--seed', str(seed), '--no-figure',
+                               *layout],
                               env=env, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
         out[name] = base / name
