@@ -377,3 +377,74 @@ def test_no_disc_reaches_into_the_body_about_the_sensor():
         assert math.hypot(x - pose[0], y - pose[1]) >= r + 0.2 - 1e-9
         assert r == pytest.approx(min(r0, math.hypot(x - pose[0], y - pose[1]) - 0.2))
     assert np.allclose(rows[:, [0, 1, 3, 4]], results[None][:, [0, 1, 3, 4]])
+
+
+def _scan_pair(tracker, obstacles, path, t0, t1, seed=3, beams=360):
+    """Drive a sensor along ``path(t)`` past moving circles; return each reported row's error.
+
+    Oracle: the exact first hits of every beam on the true circles (``ray_cast_circle``, a
+    closed form, the nearest over the circles) with 1 cm range noise. Each reported row is
+    compared with the true obstacle whose centre is nearest: ``(time, index, radius excess,
+    velocity error)``.
+    """
+    from wmr_common.testing import ray_cast_circle
+    rng = np.random.default_rng(seed)
+    angles = -math.pi + 2 * math.pi / beams * np.arange(beams)
+    rows = []
+    for k in range(int(round((t1 - t0) / 0.1)) + 1):
+        t = t0 + 0.1 * k
+        sx, sy = path(t)
+        circles = [(x + vx * t, y + vy * t, r) for x, y, r, vx, vy in obstacles]
+        ranges = np.min([ray_cast_circle((sx, sy, 0.0), c, beams) for c in circles], axis=0)
+        ranges = ranges + np.where(np.isfinite(ranges), rng.normal(0.0, 0.01, beams), 0.0)
+        hit = np.isfinite(ranges)
+        pts = np.column_stack([sx + ranges[hit] * np.cos(angles[hit]),
+                               sy + ranges[hit] * np.sin(angles[hit])])
+        free = FreeSpace.from_scan(ranges, -math.pi, 2 * math.pi / beams, 0.05, 8.0, 0.0)
+        tracker.update(t, pts, (sx, sy), wrap=True, angle_increment=2 * math.pi / beams,
+                       free=free)
+        for x, y, radius, vx, vy in tracker.obstacles(t):
+            j = int(np.argmin([math.hypot(x - c[0], y - c[1]) for c in circles]))
+            true_v = obstacles[j][3:5]
+            rows.append((t, j, radius - circles[j][2],
+                         math.hypot(vx - true_v[0], vy - true_v[1])))
+    return rows
+
+
+def test_a_sliver_of_a_still_obstacle_beside_a_crossing_one_does_not_grow_it():
+    """A still obstacle half hidden by one crossing in front keeps about its own radius.
+
+    While the crossing obstacle (0.39 m, 0.057 m/s) passes in front of the still one
+    (0.49 m) as the sensor drives by, some scans see only 4-6 returns of the still one; a
+    circle fitted to such a sliver is far off (0.86, 0.97 m). Oracle: the true radii; every
+    reported disc is at most 0.25 m larger than the obstacle nearest its centre (inflation
+    and the fitted far side). Catches the far side bounded by the latest fit alone (the
+    still one reported with up to 1.5 m for one scan: the goal beside it looked covered).
+    """
+    obstacles = [(16.327, -0.229, 0.493, 0.0, 0.0), (15.812, -1.639, 0.390, 0.0, 0.057)]
+    rows = _scan_pair(ObstacleTracker(TrackerConfig(noise_std=0.01, body_radius=0.2)),
+                      obstacles, lambda t: (min(0.527 * t, 17.41), 1.1), 20.0, 36.0)
+    assert {j for _, j, _, _ in rows} == {0, 1}          # both tracked
+    worst = max(rows, key=lambda row: row[2])
+    assert worst[2] <= 0.25, f'a disc {worst[2]:.2f} m larger than obstacle {worst[1]} ' \
+        f'at t = {worst[0]:.1f} s'
+
+
+def test_crossing_obstacles_that_hide_each_other_keep_their_own_velocities():
+    """Two obstacles crossing through each other, the small one hidden: no one takes the other's.
+
+    A 0.30 m obstacle at +0.193 m/s and a 0.45 m one at -0.178 m/s cross the sensor's view
+    at the same place (the small one hidden behind the large one for a while). Oracle: the
+    true velocities; a track may not know its velocity yet (0 before ``velocity_span``), so
+    its error may reach the obstacle's speed, but no more (+0.05 m/s): a track that took the
+    other obstacle's fit and motion is ~0.37 m/s off. Catches association by the centres'
+    distance alone (the hidden small one's track takes the large one's fit: 0.38 m/s).
+    """
+    obstacles = [(8.546, -2.950, 0.303, 0.0, 0.193), (8.595, 2.556, 0.446, 0.0, -0.178)]
+    rows = _scan_pair(ObstacleTracker(TrackerConfig(noise_std=0.01, body_radius=0.2)),
+                      obstacles, lambda t: (min(0.45 * t, 6.5), 0.0), 5.0, 25.0)
+    assert {j for _, j, _, _ in rows} == {0, 1}
+    for t, j, _, error in rows:
+        speed = math.hypot(*obstacles[j][3:5])
+        assert error <= speed + 0.05, f'obstacle {j} at t = {t:.1f} s: velocity {error:.2f} ' \
+            f'm/s off (its speed {speed:.2f})'

@@ -24,24 +24,32 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    up to ``split_depth`` cuts deep (:func:`fit_circles`). Either way each circle encloses
    every point of its piece.
 3. **Track**: each fitted centre is associated with the nearest predicted track centre
-   within ``gate`` (greedy, nearest first). Centre and velocity are the least-squares
-   constant-velocity line through the fitted centres of the last ``memory`` seconds (once
-   they span ``velocity_span`` seconds; the velocity is 0 before): partial views move the
-   fitted centre by centimetres from scan to scan, which a per-scan filter would read as
-   motion, while the line through 20 of them averages it out. A velocity within
-   ``velocity_sigmas`` standard errors of zero (the slope's, from the line's residuals) is
-   not told apart from rest: the track is at rest at the centres' mean. Else a still
-   obstacle's jitter would read as a few cm/s, move the points it was seen with (below) and
-   grow its radius, and change its predicted path from scan to scan. The radius is the smallest
-   that encloses every point the track was seen with during the last ``memory`` seconds
-   (moved with the track's velocity), plus ``inflation_sigmas`` noise standard deviations:
-   an obstacle seen from one side never shrinks below what was seen. One exception, with
-   ``clear_radius`` set (None by default: off): a disc (inflated) that reaches within
-   ``clear_radius`` of the sensor is contradicted by free space (the sensor, and the
-   robot's body about it, is not inside an obstacle): the points remembered were not all of
-   one obstacle (two seen as one segment before they were told apart), so the track starts
-   again from this scan's segment and fit. A track not seen for ``track_timeout`` expires; a
-   track is reported once seen in ``min_hits`` scans.
+   within ``gate`` (greedy, nearest first; nearness is the centres' distance plus how much
+   the fitted radius exceeds the track's: while an obstacle passes behind a larger one, the
+   larger one's fit may be nearer the hidden one's prediction, and taking it would give the
+   smaller track the other's motion). Centre and velocity are the
+   least-squares constant-velocity line through the fitted centres of the last ``memory``
+   seconds (once they span ``velocity_span`` seconds; the velocity is 0 before): partial
+   views move the fitted centre by centimetres from scan to scan, which a per-scan filter
+   would read as motion, while the line through 20 of them averages it out. A velocity
+   within ``velocity_sigmas`` standard errors of zero (the slope's, from the line's
+   residuals) is not told apart from rest: the track is at rest at the centres' mean. Else a
+   still obstacle's jitter would read as a few cm/s, move the points it was seen with
+   (below) and grow its radius, and change its predicted path from scan to scan. The radius
+   is the smallest that encloses every point the track was seen with during the last
+   ``memory`` seconds (moved with the track's velocity), plus ``inflation_sigmas`` noise
+   standard deviations: an obstacle seen from one side never shrinks below what was seen.
+   The side nobody saw is bounded by the fitted circles of the last ``memory`` seconds
+   (moved with the velocity): the disc holds their median (each circle's radius plus its
+   centre's distance from the track's), not the latest alone, because a scan that sees only
+   a sliver of an obstacle (a few returns beside one passing in front of it) fits a circle
+   far off, 0.86 or 0.97 m for a 0.49 m one, which for one scan would cover the space beside
+   it. One exception, with ``clear_radius`` set (None by default: off): a disc (inflated)
+   that reaches within ``clear_radius`` of the sensor is contradicted by free space (the
+   sensor, and the robot's body about it, is not inside an obstacle): the points remembered
+   were not all of one obstacle (two seen as one segment before they were told apart), so
+   the track starts again from this scan's segment and fit. A track not seen for
+   ``track_timeout`` expires; a track is reported once seen in ``min_hits`` scans.
 4. **Free space** (given the scan's rays, :class:`FreeSpace`; ``carve_tolerance``, None:
    off): what was seen must stay seen only while nothing contradicts it. A remembered point
    (moved to now) where the scan now sees free space, its beams on both sides reaching more
@@ -391,6 +399,8 @@ class Track:
     # The fitted centres, with their time.
     centres: list[tuple[float, FloatArray]] = dataclasses.field(default_factory=list)
     radius: float = 0.0
+    # The fitted circles (cx, cy, R), with their time.
+    fits: list[tuple[float, FloatArray]] = dataclasses.field(default_factory=list)
 
     def predicted(self, time: float) -> FloatArray:
         """Return the centre at ``time`` under constant velocity."""
@@ -495,12 +505,16 @@ class ObstacleTracker:
                    if angle_increment else None)
         segments = segment(pts, cfg, wrap, spacing, sensor)
         fits = [fit for seg in segments for fit in fit_circles(seg, sensor, cfg)]
+        # Nearest first, by the centres' distance plus how much the fit is larger than the
+        # track's disc: a fit larger than a track is not of that track alone (one obstacle
+        # passing behind a larger one is hidden, and the larger one's fit is near both).
         pairs = sorted(
-            ((float(np.hypot(*(np.array(fit[:2]) - t.predicted(time)))), i, j)
+            ((float(np.hypot(*(np.array(fit[:2]) - t.predicted(time)))),
+              max(0.0, fit[2] - t.radius), i, j)
              for i, (fit, _) in enumerate(fits) for j, t in enumerate(self.tracks)),
-            key=lambda item: item[0])
+            key=lambda item: item[0] + item[1])
         used_fit, used_track = set(), set()
-        for dist, i, j in pairs:
+        for dist, _, i, j in pairs:
             if dist > cfg.gate + fits[i][0][2] or i in used_fit or j in used_track:
                 continue
             used_fit.add(i)
@@ -519,6 +533,23 @@ class ObstacleTracker:
             self.tracks = [t for k, t in enumerate(self.tracks) if k in used_track
                            or t.stamp == time or not self._contradicted(t, time, sensor)]
         return self.reported()
+
+    def _forget_contradicted(self, track: Track, time: float,
+                             sensor: Sequence[float] | None) -> None:
+        """Forget remembered points (moved to now) where this scan sees free space."""
+        cfg = self.config
+        free = self._free
+        if free is not None and sensor is not None and cfg.carve_tolerance is not None:
+            # Remembered points (moved to now) where this scan sees free space are not of
+            # this obstacle (another one seen with it as one segment, or moved with a wrong
+            # velocity): forget them. This scan's own points are returns, never free.
+            kept = []
+            for t, p in track.points[:-1]:
+                gone = free.contradicts(p + track.velocity * (time - t), sensor,
+                                        cfg.carve_tolerance)
+                if not np.all(gone):
+                    kept.append((t, p[~gone]))
+            track.points = kept + track.points[-1:]
 
     def _contradicted(self, track: Track, time: float, sensor: Sequence[float]) -> bool:
         """Whether this scan sees free space at half or more of the points a track holds."""
@@ -550,21 +581,17 @@ class ObstacleTracker:
         track.points = [(t, p) for t, p in track.points if time - t <= cfg.memory]
         # Every point seen recently, moved with the track's velocity to now, stays inside; so
         # does this scan's fitted circle (whose far side nobody saw).
-        free = self._free
-        if free is not None and sensor is not None and cfg.carve_tolerance is not None:
-            # Remembered points (moved to now) where this scan sees free space are not of
-            # this obstacle (another one seen with it as one segment, or moved with a wrong
-            # velocity): forget them. This scan's own points are returns, never free.
-            kept = []
-            for t, p in track.points[:-1]:
-                gone = free.contradicts(p + track.velocity * (time - t), sensor,
-                                        cfg.carve_tolerance)
-                if not np.all(gone):
-                    kept.append((t, p[~gone]))
-            track.points = kept + track.points[-1:]
+        self._forget_contradicted(track, time, sensor)
         seen = np.concatenate([p + track.velocity * (time - t) for t, p in track.points])
         reach = float(np.max(np.hypot(seen[:, 0] - centre[0], seen[:, 1] - centre[1])))
-        track.radius = max(reach, fit[2] + float(np.hypot(*(centre - measured))))
+        # The far side: each fitted circle of the last ``memory`` seconds (moved with the
+        # velocity) inside the disc, by the median over them: one scan's fit of a sliver
+        # (a few points of an obstacle mostly hidden behind another) can be far off.
+        track.fits.append((time, np.array(fit, dtype=float)))
+        track.fits = [(t, f) for t, f in track.fits if time - t <= cfg.memory]
+        far = [f[2] + float(np.hypot(*(centre - f[:2] - track.velocity * (time - t))))
+               for t, f in track.fits]
+        track.radius = max(reach, float(np.median(far)))
         if cfg.clear_radius is None or sensor is None or not track.centres[:-1]:
             return
         inflated = track.radius + cfg.inflation_sigmas * cfg.noise_std + cfg.clear_radius
@@ -576,6 +603,7 @@ class ObstacleTracker:
                 [(time, measured)]
             track.centre, track.velocity = measured, np.zeros(2)
             track.radius = fit[2]
+            track.fits = [(time, np.array(fit, dtype=float))]
 
     def reported(self) -> list[Track]:
         """Return the tracks seen in at least ``min_hits`` scans."""
