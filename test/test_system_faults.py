@@ -224,6 +224,70 @@ def test_planner_stopped_after_publishing(rclpy_context, tmp_path):
 
 # -- (b) odometry cut for 1 s ----------------------------------------------------------------
 
+#: The odometry relay of the cut, a process of its own: in the test's process it shared one
+#: executor with the recorders, and a test process the machine kept waiting (load 14) relayed
+#: late. Modes (``relay_mode``, latched): ``on`` relays every sample, ``cut`` none, ``gate``
+#: exactly one and then none until the controller's ``resume`` event, when it turns ``on`` by
+#: itself. It writes one line per relayed sample (``forward <wall> <sec> <nanosec> <mode>``)
+#: and per mode (``mode <wall> <mode>``) to the file it is given.
+RELAY = '''
+import sys, time
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from nav_msgs.msg import Odometry
+from std_msgs.msg import String
+from wmr_interfaces.msg import TriggerEvent
+rclpy.init()
+node = rclpy.create_node('odometry_relay')
+reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+out = open(sys.argv[1], 'a', buffering=1)
+pub = node.create_publisher(Odometry, 'odom_relay', reliable)
+state = {'mode': 'on', 'given': False}
+
+def set_mode(mode):
+    state['mode'] = mode
+    out.write(f'mode {time.time()!r} {mode}\\n')
+
+def odom(msg):
+    mode = state['mode']
+    if mode == 'on' or (mode == 'gate' and not state['given']):
+        pub.publish(msg)
+        state['given'] = state['given'] or mode == 'gate'
+        out.write(f'forward {time.time()!r} {msg.header.stamp.sec} {msg.header.stamp.nanosec}'
+                  f' {mode}\\n')
+
+def event(msg):
+    if msg.reason == 'resume' and state['mode'] == 'gate':
+        set_mode('on')
+
+node.create_subscription(Odometry, 'odom', odom, reliable)
+node.create_subscription(String, 'relay_mode', lambda m: set_mode(m.data), latched)
+node.create_subscription(TriggerEvent, 'wmr/events', event, reliable)
+print('relay ready', flush=True)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+
+
+def _relay_log(path):
+    """The relay's lines: ([(wall, stamp, mode) per relayed sample], [(wall, mode)])."""
+    forwarded, modes = [], []
+    for line in path.read_text().splitlines():
+        words = line.split()
+        if words[0] == 'forward':
+            forwarded.append((float(words[1]), int(words[2]) + 1e-9 * int(words[3]), words[4]))
+        elif words[0] == 'mode':
+            modes.append((float(words[1]), words[2]))
+    return forwarded, modes
+
+
 def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     """Odometry held back: the controller stops the robot, then resumes on the next sample.
 
@@ -238,28 +302,29 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     # controller's resume event is here: the controller takes odometry best effort with a
     # depth of 5 (SensorDataQoS), so a stream of samples into a controller the machine keeps
     # waiting would drop the first ones, and which sample it resumed on would be luck.
-    relay = {'on': True, 'gate': False, 'forwarded': [], 'gated': []}
-    relay_pub = peer.node.create_publisher(Odometry, 'odom_relay', RELIABLE)
+    relay_log = tmp_path / 'relay.txt'
+    mode_pub = peer.node.create_publisher(String, 'relay_mode', LATCHED)
 
-    def forward(msg):
-        if relay['on'] or (relay['gate'] and not relay['gated']):
-            relay_pub.publish(msg)
-            relay['forwarded'].append((time.time(), stamp(msg.header)))
-            if not relay['on']:
-                relay['gated'].append(stamp(msg.header))
+    def relay_mode(mode):
+        msg = String()
+        msg.data = mode
+        mode_pub.publish(msg)
 
     try:
         _start_robot(supervisor, tmp_path, controller_remaps={'odom': 'odom_relay'})
-        peer.node.create_subscription(Odometry, 'odom', forward, RELIABLE)
+        relay = supervisor.start('relay', [sys.executable, '-c', RELAY, str(relay_log)])
         peer.record(String, 'wmr/controller_state', LATCHED)
         peer.record(TriggerEvent, 'wmr/events', RELIABLE)
         peer.record(Twist, 'cmd_vel', RELIABLE)
         peer.record(Odometry, 'sim/ground_truth', RELIABLE)
         graph = peer.node
         assert peer.spin_until(lambda: graph.count_subscribers('/odom_relay') >= 1
+                               and graph.count_publishers('/odom_relay') >= 1
+                               and graph.count_subscribers('/relay_mode') >= 1
                                and graph.count_subscribers('/wmr/trajectory') >= 1
                                and graph.count_subscribers('/cmd_vel') >= 2
-                               and graph.count_publishers('/odom') >= 1, 60.0)
+                               and graph.count_publishers('/odom') >= 1, 60.0), \
+            relay.log_tail()
         supervisor.python('planner_node', 'wmr_planner.planner_node', ros_args(
             params={'scenario_file': str(scenario)}))
         assert peer.spin_until(lambda: peer.messages('wmr/events'), 60.0), \
@@ -270,13 +335,10 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
         # Cut the odometry until the controller has stopped the robot and the sim has then
         # stood for 0.5 s (50 ground-truth samples): as long as that takes on the machine
         # (about 1 s when idle), not a fixed second that a starved controller could use up.
-        relay['on'] = False
-        cut_at = time.time()
-        last_forwarded = relay['forwarded'][-1][1]
+        relay_mode('cut')
 
         # Incremental (each call looks at the new messages only): a predicate that rescans
-        # every message each spin slows this process, the relay, down until it relays stale
-        # odometry.
+        # every message each spin slows this process down.
         held = {'stop': None, 'events': 0, 'truth': 0, 'count': 0}
 
         def stopped_and_held():
@@ -294,12 +356,11 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
             held['truth'] = len(truth)
             return held['count'] >= 50
         assert peer.spin_until(stopped_and_held, 60.0), peer.states()
-        relay['gate'] = True
+        relay_mode('gate')
         resumed_at = time.time()
         assert peer.spin_until(lambda: any(e.reason == 'resume'
                                            for _, e in peer.received['wmr/events']), 30.0), \
-            f'no resume on the one fresh sample {relay["gated"]}: {peer.states()}'
-        relay['on'] = True
+            f'no resume on the one fresh sample: {relay_log.read_text()[-500:]} {peer.states()}'
         assert peer.spin_until(lambda: peer.states()[-1] == 'done',
                                60.0), peer.states()
         peer.spin_for(0.3)
@@ -307,6 +368,12 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     finally:
         peer.close()
         supervisor.stop_all()
+
+    forwarded, modes = _relay_log(relay_log)
+    assert [mode for _, mode in modes] == ['cut', 'gate', 'on'], modes
+    cut_at = modes[0][0]
+    last_forwarded = [s for w, s, mode in forwarded if mode == 'on' and w < cut_at][-1]
+    gated = [s for _, s, mode in forwarded if mode == 'gate']
 
     events = peer.received['wmr/events']
     reasons = [e.reason for _, e in events]
@@ -325,9 +392,9 @@ def test_odometry_cut_stops_then_resumes(rclpy_context, tmp_path):
     # samples are 10 ms apart).
     t0_bound = min(stamp(e.header) - e.time for _, e in events)
     resumed_on = t0_bound + resume.time
-    assert len(relay['gated']) == 1             # the one sample given after the cut
-    print(f'resumed on the sample {resumed_on - relay["gated"][0]:.5f} s from the one given')
-    assert abs(resumed_on - relay['gated'][0]) < 1e-4, 'not resumed on the fresh sample'
+    assert len(gated) == 1                      # the one sample given after the cut
+    print(f'resumed on the sample {resumed_on - gated[0]:.5f} s from the one given')
+    assert abs(resumed_on - gated[0]) < 1e-4, 'not resumed on the fresh sample'
     assert t_resume >= resumed_at and resume.v > 0.1
     # Commands only at events: one zero command for the stop, then driving again.
     commands = [(c.linear.x, c.angular.z) for c in peer.messages('cmd_vel')]
