@@ -119,6 +119,10 @@ class ScanBarrier:
                          / barrier.cbf_rate)
         self._margins = np.array([barrier.margin, barrier.margin_slow])[:, None]
         self._names = [f'scan {k}' for k in range(barrier.sectors)]
+        # The constants of rows()' loop, unpacked once per call.
+        k = barrier.cbf_rate
+        self._loop = (k, barrier.look_ahead, barrier.dbar_v, barrier.dbar_w, k * self._offset,
+                      barrier.margin, barrier.margin_slow, *barrier.box, *barrier.slow_box[:2])
         self.time: float | None = None
         self.clear()
 
@@ -235,6 +239,9 @@ class ScanBarrier:
         # The sectors whose nearest return is within reach (the others have no row); the
         # rest of the work on those alone when that saves many returns (a corridor's wall
         # sectors hold most of them; a few numpy calls cost more than a few hundred).
+        # The sectors whose nearest return is within reach (the others have no row); the
+        # rest of the work on those alone when that saves many returns (a corridor's wall
+        # sectors hold most of them; a few numpy calls cost more than a few hundred).
         sel = [g for g, dist in enumerate(dists) if dist < reach]
         if not sel:
             return min_h, []
@@ -245,8 +252,9 @@ class ScanBarrier:
             flat = flat[index]
             flat -= self._rows_index[index]
             flat += self._rows_index[:len(sel)]
+            at = range(len(sel))                    # sel[i]'s row in the arrays
         else:
-            sel = list(range(len(dists)))
+            at = sel
         # Every d_j > 0 unless q is on a return (then min_h = -offset).
         unit = rel / (d if min_h > -offset else np.maximum(d, 1e-12))
         near_unit = unit.take(flat)
@@ -263,19 +271,14 @@ class ScanBarrier:
         # max(d_j, off) = d_j for every return when min_h >= 0 (the state is in K).
         need -= d if min_h >= 0.0 else np.maximum(d, offset)
         tau_full, tau_slow = need.max(axis=2).tolist()
-        bar = self.barrier
-        k = bar.cbf_rate
-        l_, dv, dw = bar.look_ahead, bar.dbar_v, bar.dbar_w
-        k_off = k * offset
-        margin, margin_slow = bar.margin, bar.margin_slow
-        v_lo, v_hi, w_lo, w_hi = bar.box
-        sv_lo, sv_hi = bar.slow_box[:2]
+        units = near_unit.tolist()
+        k, l_, dv, dw, k_off, margin, margin_slow, v_lo, v_hi, w_lo, w_hi, sv_lo, sv_hi = (
+            self._loop)
         names = self._row_names
         out = []
-        for i, (g, unit_k) in enumerate(zip(sel, near_unit.tolist())):
+        for g, i in zip(sel, at):
             dist = dists[g]
-            if dist >= reach:
-                continue
+            unit_k = units[i]
             # n = (q - c) / |q - c| = -unit in the body frame: (a_v, a_w / l).
             ux, uy = unit_k.real, unit_k.imag
             a_v = -(ux * co + uy * si)
