@@ -1,14 +1,17 @@
 """Issue 25 item 4: the fast scan rows, held check and QP equal straightforward references.
 
-The references are kept here, written from the math of :mod:`wmr_safety.scan_barrier`'s
-docstring (per sector, per return, plain Python with ``math.hypot``) and from the QP's
-active-set enumeration of the filter's QP (one candidate at a time; :mod:`wmr_safety.active_set`
-now solves it by the dual active-set method), so that a vectorisation or a solver that
+The references are written from the math of :mod:`wmr_safety.scan_barrier`'s docstring
+(here: per sector, per return, plain Python with ``math.hypot``) and from the active-set
+enumeration of the filter's QP (one candidate at a time; ``safety_qp_oracle.enumerate_qp``,
+shared with ``test_scan_filter_fast.py``; :mod:`wmr_safety.active_set` now solves it by the
+dual active-set method), so that a vectorisation or a solver that
 changes a row, a tightening, a left-out row, a slack or a QP solution by more than 1e-12
 fails on some of a few hundred random scans, poses and line sets.
 """
 
 import math
+import pathlib
+import sys
 
 import numpy as np
 import pytest
@@ -17,8 +20,9 @@ from wmr_common.unicycle import ActuatorLimits
 from wmr_safety import active_set
 from wmr_safety.safety import SafetyConfig, SafetyFilter
 
-BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
-          'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from safety_qp_oracle import BOUNDS, enumerate_qp  # noqa: E402, I100
 
 
 def _reference_rows(bar, points, origin, q, heading):
@@ -125,40 +129,6 @@ def test_scan_rows_and_held_check_equal_the_reference(chunk):
     assert checked > 100                 # the cases had rows to compare
 
 
-def _reference_qp(lines, p0, p1, tol=1e-9, accept=1e-7):
-    """Solve the 2-D QP (scaled coordinates) by active-set enumeration, one candidate a time.
-
-    A candidate is feasible when every line holds to ``accept`` (the filter's enumeration
-    before the dual active-set method: 1e-7). A feasible ``p`` is its own nearest point (the
-    vectorised enumeration this test compared before returned None there; the filter never
-    called it so).
-    """
-    def feasible(c0, c1):
-        return all(a0 * c0 + a1 * c1 >= b - accept for a0, a1, b in lines)
-    violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - tol]
-    if not violated:
-        return p0, p1
-    for i in violated:
-        a0, a1, b = lines[i]
-        t = (b - a0 * p0 - a1 * p1) / (a0 * a0 + a1 * a1)
-        if feasible(p0 + t * a0, p1 + t * a1):
-            return p0 + t * a0, p1 + t * a1
-    vertices = []
-    for i in violated:
-        a0, a1, b = lines[i]
-        for j, (e0, e1, f) in enumerate(lines):
-            det = a0 * e1 - a1 * e0
-            if j == i or abs(det) < 1e-12:
-                continue
-            c0, c1 = (b * e1 - a1 * f) / det, (a0 * f - b * e0) / det
-            vertices.append(((c0 - p0) ** 2 + (c1 - p1) ** 2, c0, c1))
-    vertices.sort(key=lambda item: item[0])
-    for _, c0, c1 in vertices:
-        if feasible(c0, c1):
-            return c0, c1
-    return None
-
-
 def test_the_dual_active_set_qp_equals_the_enumeration():
     """400 random line sets: :func:`active_set.nearest_point` gives the enumeration's point.
 
@@ -193,7 +163,7 @@ def test_the_dual_active_set_qp_equals_the_enumeration():
             p1 = 0.0
         lines = [(math.cos(a) * s, math.sin(a) * s, float(c)) for a, s, c in zip(angle, scale, b)]
         lines = [lines[i] for i in rng.permutation(n)]
-        want = _reference_qp(lines, p0, p1, accept=1e-13 if case % 4 == 1 else 1e-7)
+        want = enumerate_qp(lines, p0, p1, accept=1e-13 if case % 4 == 1 else 1e-7)
         got = active_set.nearest_point(lines, p0, p1)
         if want is None:
             assert got is None, case
@@ -204,10 +174,10 @@ def test_the_dual_active_set_qp_equals_the_enumeration():
         assert got[1] == pytest.approx(want[1], abs=1e-12)
         assert all(a0 * got[0] + a1 * got[1] >= c - 1e-9 for a0, a1, c in lines), case
         if case % 4 == 1:
-            loose = _reference_qp(lines, p0, p1)
+            loose = enumerate_qp(lines, p0, p1)
             assert loose is not None and math.dist(loose, got) <= 1e-5, case
         # The module's own enumeration (its fallback) is the reference's.
-        assert active_set.enumerate_nearest(lines, p0, p1) == _reference_qp(lines, p0, p1)
+        assert active_set.enumerate_nearest(lines, p0, p1) == enumerate_qp(lines, p0, p1)
         solved += 1
     assert solved > 200 and none > 5, (solved, none)
 

@@ -4,8 +4,8 @@ Oracles, written here from the math and independent of the fast code paths:
 
 - the previous exact solver: the QP of :meth:`SafetyFilter.solve` (nominal, full box, slow box,
   each with and without ``hold_margin``, the cheaper certified solution) solved by the
-  enumeration of its candidates one at a time (:func:`_enumeration`, the solver before the
-  dual active-set method of :mod:`wmr_safety.active_set`);
+  enumeration of its candidates one at a time (``safety_qp_oracle.enumerate_qp``, the solver
+  before the dual active-set method of :mod:`wmr_safety.active_set`);
 - each return's own row (S_j) (:func:`_return_rows`, numpy from the formula of
   :mod:`wmr_safety.scan_barrier`'s docstring), for all 360 returns of the scan, kept by the
   sector reduction or not;
@@ -18,6 +18,8 @@ whole box; half with a straight lane.
 """
 
 import math
+import pathlib
+import sys
 
 import numpy as np
 import pytest
@@ -27,8 +29,9 @@ from wmr_common.unicycle import ActuatorLimits, TimedTrajectory
 from wmr_safety import active_set
 from wmr_safety.safety import SafetyConfig, SafetyFilter
 
-BOUNDS = {'disturbance_bound_v': 0.1, 'disturbance_bound_omega': 0.6,
-          'odom_error_xy': 0.01, 'odom_error_theta': 0.02}
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from safety_qp_oracle import BOUNDS, enumerate_qp  # noqa: E402, I100
 
 
 def _cast(sensor, circles, beams=360, range_max=4.0):
@@ -105,32 +108,6 @@ def _slow_range(cfg):
     return max(lim.v_min, -cfg.slow_speed), min(lim.v_max, cfg.slow_speed)
 
 
-def _enumeration(lines, p0, p1, tol=1e-9):
-    """Solve as the QP's previous solver: candidates one at a time, the first feasible (1e-7)."""
-    def feasible(c0, c1):
-        return all(a0 * c0 + a1 * c1 >= b - 1e-7 for a0, a1, b in lines)
-    violated = [i for i, (a0, a1, b) in enumerate(lines) if a0 * p0 + a1 * p1 < b - tol]
-    for i in violated:
-        a0, a1, b = lines[i]
-        t = (b - a0 * p0 - a1 * p1) / (a0 * a0 + a1 * a1)
-        if feasible(p0 + t * a0, p1 + t * a1):
-            return p0 + t * a0, p1 + t * a1
-    vertices = []
-    for i in violated:
-        a0, a1, b = lines[i]
-        for j, (e0, e1, f) in enumerate(lines):
-            det = a0 * e1 - a1 * e0
-            if j == i or abs(det) < 1e-12:
-                continue
-            c0, c1 = (b * e1 - a1 * f) / det, (a0 * f - b * e0) / det
-            vertices.append(((c0 - p0) ** 2 + (c1 - p1) ** 2, c0, c1))
-    vertices.sort(key=lambda item: item[0])
-    for _, c0, c1 in vertices:
-        if feasible(c0, c1):
-            return c0, c1
-    return None
-
-
 def _reference_solve(filt, v_nom, w_nom):
     """Return ``(mode, v, omega)`` of the previous exact solver on the filter's rows.
 
@@ -159,7 +136,7 @@ def _reference_solve(filt, v_nom, w_nom):
                (0.0, 1.0, sw * lim.omega_min), (0.0, -1.0, -sw * lim.omega_max)]
         for extra in ((cfg.hold_margin, 0.0) if cfg.hold_margin > 0.0 else (0.0,)):
             lines = [(a_v / sv, a_w / sw, b + extra) for a_v, a_w, b, _ in rows] + box
-            point = _enumeration(lines, sv * v0, sw * w0)
+            point = enumerate_qp(lines, sv * v0, sw * w0)
             if point is not None:
                 v, w = point[0] / sv, point[1] / sw
                 cost = r_v * (v - v0) ** 2 + r_w * (w - w0) ** 2
