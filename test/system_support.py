@@ -376,16 +376,18 @@ def messages_by_stamp(rows: list, exclude: tuple[str, ...] = WALL_FIELDS) -> dic
 
 
 def assert_runs_repeat(first: dict, second: dict, least: dict[str, int],
-                       exclude: tuple[str, ...] = WALL_FIELDS) -> None:
+                       exclude: tuple[str, ...] = WALL_FIELDS, ns: str = '') -> None:
     """Assert that two lockstep runs' bags (:func:`read_bag`) repeat message for message.
 
-    For each stamped topic of ``least``, in order: at least ``least[topic]`` header stamps
-    common to both runs (a bag's ends may differ), the same message at every common stamp
-    (``exclude`` fields left out), and on ``/wmr/events`` and ``/wmr/trajectory`` the very
-    same stamps. Then ``/cmd_vel`` (no stamp): one command per event of the first run, the
-    same commands in the same order in both.
+    For each stamped topic of ``least`` (names under the robot's namespace ``ns``: '' or
+    ``/robot1``), in order: at least ``least[topic]`` header stamps common to both runs (a
+    bag's ends may differ), the same message at every common stamp (``exclude`` fields left
+    out), and on ``wmr/events`` and ``wmr/trajectory`` the very same stamps. Then ``cmd_vel``
+    (no stamp): one command per event of the first run, the same commands in the same order
+    in both.
     """
-    for topic, count in least.items():
+    for name, count in least.items():
+        topic = f'{ns}/{name.lstrip("/")}'
         a = messages_by_stamp(first[topic], exclude)
         b = messages_by_stamp(second[topic], exclude)
         common = sorted(set(a) & set(b))
@@ -393,8 +395,8 @@ def assert_runs_repeat(first: dict, second: dict, least: dict[str, int],
         different = [s for s in common if a[s] != b[s]]
         assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
                               f'first at {different[0] * 1e-9:.3f} s'
-        if topic in ('/wmr/events', '/wmr/trajectory'):
+        if topic in (f'{ns}/wmr/events', f'{ns}/wmr/trajectory'):
             assert set(a) == set(b), (topic, sorted(set(a) ^ set(b)))
-    a_cmd = [message_values(m, exclude) for _, m in first['/cmd_vel']]
-    b_cmd = [message_values(m, exclude) for _, m in second['/cmd_vel']]
-    assert len(a_cmd) == len(first['/wmr/events']) and a_cmd == b_cmd
+    a_cmd = [message_values(m, exclude) for _, m in first[f'{ns}/cmd_vel']]
+    b_cmd = [message_values(m, exclude) for _, m in second[f'{ns}/cmd_vel']]
+    assert len(a_cmd) == len(first[f'{ns}/wmr/events']) and a_cmd == b_cmd

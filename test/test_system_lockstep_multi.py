@@ -7,7 +7,8 @@ bags alone, read with rosbags (``system_support.read_bag``), not the project's b
 
 - crossing_lanes.yaml, one seed, run twice (once as processes, once ``--single-process``):
   the bags are identical message for message on the common stamps (``odom``, ``cmd_vel``,
-  ``wmr/events``, ``sim/ground_truth`` of both robots; the recorder's log times differ), and
+  ``wmr/events``, ``sim/ground_truth`` and ``wmr/trajectory`` of both robots, wall-time fields
+  such as ``solve_time`` aside: ``system_support.assert_runs_repeat``), and
   every robot's samples carry the same stamps (one clock, no robot ahead).
 - ``--robots 3`` copies of a short one-robot scenario, ``--single-process``: every robot
   tracks its own copy to the end on the one clock.
@@ -37,12 +38,11 @@ import yaml
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from system_support import (domain_environ, message_values,  # noqa: E402, I100
+from system_support import (assert_runs_repeat, domain_environ,  # noqa: E402, I100
                             messages_by_stamp, read_bag, run_scenario, SCENARIOS,
                             SHORT_SCENARIO, stamp, write_scenario)
 
 ROBOTS = ('/robot1', '/robot2')
-COMPARED = ('odom', 'sim/ground_truth', 'wmr/events', 'cmd_vel')
 
 
 def _run(tmp_path: pathlib.Path, scenario: str | pathlib.Path, name: str, *extra: str) -> dict:
@@ -67,24 +67,9 @@ def test_crossing_lanes_in_lockstep_repeats_message_for_message(tmp_path):
     first = _run(tmp_path, 'crossing_lanes.yaml', 'processes', '--seed', '7')
     second = _run(tmp_path, 'crossing_lanes.yaml', 'single', '--seed', '7',
                   '--single-process')
-    for ns in ROBOTS:
-        for name in COMPARED:
-            topic = f'{ns}/{name}'
-            if name == 'cmd_vel':        # Twist: no stamp; one per event, in order
-                a = [message_values(m) for _, m in first[topic]]
-                b = [message_values(m) for _, m in second[topic]]
-                assert len(a) > 10 and a == b, topic
-                assert len(a) == len(first[f'{ns}/wmr/events'])
-                continue
-            a, b = messages_by_stamp(first[topic]), messages_by_stamp(second[topic])
-            common = sorted(set(a) & set(b))
-            # The whole 20 s trajectory at 100 Hz at least (the bag's ends may differ).
-            assert len(common) >= 2000 if name != 'wmr/events' else len(common) > 10, topic
-            different = [s for s in common if a[s] != b[s]]
-            assert not different, f'{topic}: {len(different)} of {len(common)} stamps differ, ' \
-                                  f'first at {different[0] * 1e-9:.3f} s'
-            if name == 'wmr/events':
-                assert set(a) == set(b), topic
+    for ns in ROBOTS:     # the whole 20 s at 100 Hz at least (the bags' ends may differ)
+        assert_runs_repeat(first, second, {'odom': 2000, 'sim/ground_truth': 2000,
+                                           'wmr/events': 11, 'wmr/trajectory': 1}, ns=ns)
     # One clock: both robots' samples at the same stamps over the tracking.
     stamps = [set(messages_by_stamp(first[f'{ns}/odom'])) for ns in ROBOTS]
     shared = stamps[0] & stamps[1]

@@ -1,8 +1,8 @@
 """The lockstep comparison of two runs (``system_support.assert_runs_repeat``) can fail.
 
-The system tests that use it (test_system_unknown.py, test_system_replan.py) pass on runs that
-repeat; these feed it made-up bags that differ in one way each, and one that differs only in
-a wall-time field.
+The system tests that use it (test_system_unknown.py, test_system_replan.py and, per robot,
+test_system_lockstep_multi.py) pass on runs that repeat; these feed it made-up bags that differ
+in one way each, and one that differs only in a wall-time field.
 """
 
 import copy
@@ -86,3 +86,23 @@ def test_one_command_per_event_is_required():
         bag['/cmd_vel'].pop()
     with pytest.raises(AssertionError):
         assert_runs_repeat(first, second, LEAST)
+
+
+def _namespaced(bag, ns):
+    return {f'{ns}{topic}': rows for topic, rows in bag.items()}
+
+
+def test_a_robots_namespace_compares_that_robots_topics():
+    """With ``ns``, the names of ``least`` and cmd_vel are that robot's (a multi-robot bag)."""
+    first = {**_namespaced(_bag(), '/robot1'), **_namespaced(_bag(), '/robot2')}
+    second = copy.deepcopy(first)
+    least = {topic.lstrip('/'): count for topic, count in LEAST.items()}
+    for ns in ('/robot1', '/robot2'):
+        assert_runs_repeat(first, second, least, ns=ns)
+    second['/robot2/cmd_vel'][1][1].v = 0.0          # robot2's commands differ, robot1's not
+    assert_runs_repeat(first, second, least, ns='/robot1')
+    with pytest.raises(AssertionError):
+        assert_runs_repeat(first, second, least, ns='/robot2')
+    second['/robot2/odom'][3][1].value = 7.0
+    with pytest.raises(AssertionError, match="/robot2/odom: 1 of"):
+        assert_runs_repeat(first, second, least, ns='/robot2')
