@@ -224,3 +224,36 @@ def test_rows_of_a_corridor_equal_the_reference():
                                     np.array([row[:5] for row in want]), rtol=0.0, atol=1e-12)
         checked += len(want)
     assert checked > 80
+
+
+def test_held_check_with_q_on_a_return_equals_the_reference():
+    """q exactly on a return, and 1e-13 m from one: the slack of ``max(d, 1e-12)``.
+
+    A return at q has no normal; its bracket ``(x v + y l omega + ...) / max(d, 1e-12)`` is
+    0 there (``x = y = 0``), and finite 1e-13 m away. Catches the division by ``d`` itself
+    taken when the nearest return is nearer than 1e-12 m (a NaN or an infinite slack).
+    """
+    rng = np.random.default_rng(2560)
+    for case in range(60):
+        cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0, scan_sectors=16)
+        pose, q, points, origin = _scene(rng)
+        gap = 0.0 if case % 2 == 0 else 1e-13
+        points = np.vstack([points, [[q[0] + gap, q[1]]]])
+        filt = SafetyFilter(cfg)
+        filt.set_scan(points, origin)
+        bar = filt._scan.reduction.barrier
+        co, si = math.cos(pose[2]), math.sin(pose[2])
+        off = bar.inflated + bar.e_h
+        for v, w in ((0.8, 0.2), (-0.2, -1.3)):
+            least = math.inf
+            for x, y in points.tolist():
+                rx, ry = x - q[0], y - q[1]
+                d = math.hypot(rx, ry)
+                bx, by = rx * co + ry * si, -rx * si + ry * co
+                bracket = (bx * v + by * bar.look_ahead * w + abs(bx) * bar.dbar_v
+                           + abs(by) * bar.look_ahead * bar.dbar_w)
+                least = min(least, bar.cbf_rate * (d - off) - bracket / max(d, 1e-12))
+            got = filt._scan.reduction.slack(q[0], q[1], co, si, v, w)
+            assert math.isfinite(got[0]), case
+            assert got == pytest.approx((least - bar.margin, least - bar.margin_slow),
+                                        rel=0.0, abs=1e-9), case

@@ -168,6 +168,7 @@ class ScanBarrier:
         self._cache = None
         self._rel = self._z
         self._d = np.empty((0, 0))
+        self._nearest = math.inf
         self._rows_index = np.empty(0, dtype=np.intp)
         self._row_names = []
         self._count = 0
@@ -176,18 +177,23 @@ class ScanBarrier:
     def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
         """``c_j - q`` (complex) and ``d_j = |c_j - q|`` of every return (cached per q).
 
-        Both ``(sectors used, width)``: one row per sector, padded with a far point.
+        Both ``(sectors used, width)``: one row per sector, padded with a far point. Also
+        keeps the smallest ``d_j`` (``_nearest``; ``d.item(d.argmin())`` is ``d.min()`` in
+        one call fewer).
         """
         if self._cache != (qx, qy):
             rel = self._z - complex(qx, qy)
-            self._rel, self._d, self._cache = rel, np.abs(rel), (qx, qy)
+            d = np.abs(rel)
+            self._rel, self._d, self._cache = rel, d, (qx, qy)
+            self._nearest = d.item(d.argmin())
         return self._rel, self._d
 
     def min_h(self, qx: float, qy: float) -> float:
         """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
         if self._count == 0:
             return math.inf
-        return float(self._relative(qx, qy)[1].min()) - self._offset
+        self._relative(qx, qy)
+        return self._nearest - self._offset
 
     def slack(self, qx: float, qy: float, co: float, si: float, v: float, omega: float
               ) -> tuple[float, float]:
@@ -210,9 +216,10 @@ class ScanBarrier:
         # dbar_v |x| + l dbar_w |y| = Re((|x| + i |y|) (dbar_v - i l dbar_w)).
         body = np.abs((rel * complex(co, -si)).view(np.float64)).view(np.complex128)
         num = num + (body * complex(bar.dbar_v, -l_ * bar.dbar_w)).real
-        num /= np.maximum(d, 1e-12)
+        # np.maximum(d, 1e-12) is d itself when the nearest return is that far (one call).
+        num /= d if self._nearest >= 1e-12 else np.maximum(d, 1e-12)
         num -= bar.cbf_rate * d
-        value = -float(num.max()) - bar.cbf_rate * self._offset
+        value = -num.item(num.argmax()) - bar.cbf_rate * self._offset
         return value - bar.margin, value - bar.margin_slow
 
     def rows(self, qx: float, qy: float, co: float, si: float
