@@ -227,7 +227,7 @@ def test_rows_of_a_corridor_equal_the_reference():
 
 
 def test_held_check_with_q_on_a_return_equals_the_reference():
-    """q exactly on a return, and 1e-13 m from one: the slack of ``max(d, 1e-12)``.
+    """At q exactly on a return, and 1e-13 m from one: the slack of ``max(d, 1e-12)``.
 
     A return at q has no normal; its bracket ``(x v + y l omega + ...) / max(d, 1e-12)`` is
     0 there (``x = y = 0``), and finite 1e-13 m away. Catches the division by ``d`` itself
