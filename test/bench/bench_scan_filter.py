@@ -53,10 +53,15 @@ F), event E us (today Q us), per scan S us``.
 from __future__ import annotations
 
 import argparse
+import importlib
 import itertools
 import math
 import os
+import pathlib
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 import timeit
 from typing import Any
@@ -68,6 +73,7 @@ from wmr_bringup.safety_bench import controller_config, ROBOT_RADIUS
 from wmr_common.frames import Pose2D
 from wmr_common.lane import LanePath
 from wmr_common.scan import scan_points
+from wmr_safety.lane_projection import LaneProjection
 from wmr_safety.safety import SafetyConfig, SafetyFilter
 from wmr_sim.lidar import cast, LidarConfig
 
@@ -92,17 +98,20 @@ def _median_us(func: Any, number: int, repeat: int, least: bool = False) -> floa
     return (min(times) if least else statistics.median(times)) / number * 1e6
 
 
-def measure(filt: SafetyFilter, repeat: int) -> tuple[float, float, float]:
+def measure(filt: SafetyFilter, repeat: int, least: bool = False
+            ) -> tuple[float, float, float]:
     """Return (held check, event, worst event) [us] at the robot's pose.
 
     Each build is at a new pose (x alternates between 0 and 1e-9 m), as in a run: nothing
-    computed for the last pose is reused.
+    computed for the last pose is reused. The event is the median over the nominals;
+    ``least``: minimums of the repeats instead of medians.
     """
     xs = itertools.cycle((0.0, 1e-9))
     check = _median_us(lambda: (filt.build(next(xs), 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)),
-                       2000, repeat)
+                       2000, repeat, least)
     events = [_median_us(lambda nom=nom: (filt.build(next(xs), 0.0, 0.0, 0.1),
-                                          filt.solve(*nom)), 300, repeat) for nom in NOMINALS]
+                                          filt.solve(*nom)), 300, repeat, least)
+              for nom in NOMINALS]
     return check, statistics.median(events), max(events)
 
 
@@ -113,7 +122,8 @@ def breakdown(filt: SafetyFilter, lane: LanePath, config: SafetyConfig, repeat: 
     Minimums of the repeats, not medians: on a loaded machine the medians of two
     measurements drift apart by more than the parts.
 
-    ``lane projection`` (:meth:`LanePath.project`, wmr_common), ``build without scan`` (the
+    ``lane projection`` (the filter's, :class:`~wmr_safety.lane_projection.LaneProjection`:
+    :meth:`LanePath.project`'s values), ``build without scan`` (the
     lane's rows, the same filter without the scan), ``scan distances`` (the build's every
     return's distance and ``min_h``), ``held check`` (``slack`` after the build), ``reduced
     rows`` (:attr:`SafetyFilter.constraints` after the build), ``QP`` (the median nominal's
@@ -122,7 +132,9 @@ def breakdown(filt: SafetyFilter, lane: LanePath, config: SafetyConfig, repeat: 
     xs = itertools.cycle((0.0, 1e-9))
     bare = SafetyFilter(config)
     bare.set_lane(lane)
-    project = _median_us(lambda: lane.project(0.05 + next(xs), 0.0, 0.1), 2000, repeat, True)
+    projection = LaneProjection(lane)
+    project = _median_us(lambda: projection.project(0.05 + next(xs), 0.0, 0.1), 2000, repeat,
+                         True)
     without = _median_us(lambda: bare.build(next(xs), 0.0, 0.0, 0.1), 2000, repeat, True)
     build = _median_us(lambda: filt.build(next(xs), 0.0, 0.0, 0.1), 2000, repeat, True)
     check = _median_us(lambda: (filt.build(next(xs), 0.0, 0.0, 0.1), filt.slack(0.8, 0.2)),
@@ -138,10 +150,96 @@ def breakdown(filt: SafetyFilter, lane: LanePath, config: SafetyConfig, repeat: 
             'reduced rows': rows - build, 'QP': event - rows, 'event': event}
 
 
+def load_baseline(rev: str) -> Any:
+    """Return ``wmr_safety.safety`` as it was at git revision ``rev``, under another name.
+
+    Its modules are written from ``git show`` into a temporary package
+    ``wmr_safety_baseline`` (its own imports renamed), so that the old and the current code
+    run side by side in this process.
+    """
+    root = pathlib.Path(__file__).resolve().parents[2]
+    listing = subprocess.run(['git', '-C', str(root), 'ls-tree', '--name-only', rev,
+                              'wmr_safety/wmr_safety/'], check=True, capture_output=True,
+                             text=True).stdout.split()
+    package = pathlib.Path(tempfile.mkdtemp(prefix='bench_scan_filter_'), 'wmr_safety_baseline')
+    package.mkdir()
+    for path in listing:
+        if path.endswith('.py'):
+            text = subprocess.run(['git', '-C', str(root), 'show', f'{rev}:{path}'], check=True,
+                                  capture_output=True, text=True).stdout
+            text = text.replace('from wmr_safety.', 'from wmr_safety_baseline.')
+            (package / pathlib.Path(path).name).write_text(text.replace(
+                'import wmr_safety.', 'import wmr_safety_baseline.'))
+    sys.path.insert(0, str(package.parent))
+    return importlib.import_module('wmr_safety_baseline.safety')
+
+
+def scenes(module: Any, config: SafetyConfig, points: Any, corridor_points: Any
+           ) -> dict[str, Any]:
+    """Return the three scenes' filters of ``module`` (``wmr_safety.safety`` or a baseline)."""
+    cfg = module.SafetyConfig(**{f: getattr(config, f) for f in config.__dataclass_fields__})
+    out = {}
+    for name, pts in (('today', None), ('scan', points), ('corridor', corridor_points)):
+        filt = module.SafetyFilter(cfg)
+        filt.set_lane(LanePath(line_reference(0.5, 20.0)))
+        if pts is None:
+            filt.set_obstacles(circles())
+        else:
+            filt.set_scan(pts, (0.0, 0.0))
+        out[name] = filt
+    return out
+
+
+def compare(rev: str, config: SafetyConfig, points: Any, corridor_points: Any, rounds: int
+            ) -> None:
+    """Print the baseline's and this code's figures, interleaved in this process.
+
+    Minimums over ``rounds`` rounds (old, new, then new, old) of each measurement, so that a
+    change of load hits both alike; first checks that both give the same commands, slacks
+    and rows at a few poses.
+    """
+    import dataclasses
+
+    filters = {'baseline': scenes(load_baseline(rev), config, points, corridor_points),
+               'this code': scenes(importlib.import_module('wmr_safety.safety'), config,
+                                   points, corridor_points)}
+    for scene in ('today', 'scan', 'corridor'):
+        for x in (0.0, 1e-9, 0.03):
+            for nom in NOMINALS + ((0.0, 0.0), (-0.2, 1.0)):
+                got = []
+                for side in filters.values():
+                    f = side[scene]
+                    f.build(x, 0.0, 0.0, 0.1)
+                    got.append((dataclasses.astuple(f.solve(*nom)), f.slack(*nom),
+                                f.constraints))
+                if got[0] != got[1]:
+                    print(f'baseline {rev} and this code DIFFER: {scene}, x {x}, nominal {nom}')
+    best: dict[tuple[str, str], list[float]] = {}
+    for r in range(rounds):
+        for side in (('baseline', 'this code') if r % 2 == 0 else ('this code', 'baseline')):
+            for scene, filt in filters[side].items():
+                check, event, _ = measure(filt, 3, least=True)
+                old = best.get((side, scene), [math.inf, math.inf])
+                best[(side, scene)] = [min(old[0], check), min(old[1], event)]
+    for scene in ('today', 'scan', 'corridor'):
+        parts = []
+        for side in ('baseline', 'this code'):
+            check, event = best[(side, scene)]
+            today = best[(side, 'today')][0]
+            parts.append(f'{side} event {event:.1f} us, held check {check:.1f} us (x '
+                         f'{check / today:.2f} today\'s)')
+        print(f'{scene}: ' + '; '.join(parts))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--repeat', type=int, default=15)
     parser.add_argument('--sectors', type=int, default=16)
+    parser.add_argument('--baseline', metavar='REV', default='',
+                        help='also measure wmr_safety at this git revision, interleaved with '
+                        'this code in this process (minimums of the repeats)')
+    parser.add_argument('--rounds', type=int, default=5,
+                        help='rounds of the --baseline comparison')
     args = parser.parse_args(argv)
     base = controller_config({}).safety or SafetyConfig()
     config = SafetyConfig(**{**{f: getattr(base, f) for f in base.__dataclass_fields__},
@@ -188,6 +286,11 @@ def main(argv: list[str] | None = None) -> None:
     scan.build(0.0, 0.0, 0.0, 0.1)
     print(f'corridor (walls 0.45 m either side, {scan.scan_count} returns within 2 m, lane; '
           f'{len(scan.constraints)} rows): held check {c_check:.1f} us, event {c_event:.1f} us')
+    if args.baseline:
+        found = [sensor.apply(scan_points(cast((0.0, 0.0, 0.0), w, lidar), lidar.angle_min,
+                                          lidar.angle_increment, lidar.range_min,
+                                          lidar.range_max, 2.0)[0]) for w in (world, corridor)]
+        compare(args.baseline, config, found[0], found[1], args.rounds)
     print(f'targets: event <= 50 us: {"yes" if s_event <= 50.0 else "NO"} (worst nominal '
           f'{"yes" if s_worst <= 50.0 else "NO"}; x {s_event / t_event:.2f} today\'s event); '
           f'held check <= 2 x today: {"yes" if s_check <= 2.0 * t_check else "NO"} (x '
