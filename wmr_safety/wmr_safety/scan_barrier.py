@@ -155,6 +155,9 @@ class ScanBarrier:
         col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
         pad[row, col] = order
         self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))[pad]
+        # The held check's work arrays, the returns' shape (filled anew by every slack()).
+        self._work = (np.empty_like(self._z), np.empty_like(self._z), np.empty(self._z.shape),
+                      np.empty(self._z.shape))
         self._cache: tuple[float, float] | None = None
         # Offset of each sector's row in the flattened arrays.
         self._rows_index = np.arange(used.size) * width
@@ -165,6 +168,7 @@ class ScanBarrier:
     def clear(self) -> None:
         """Hold no returns."""
         self._z = np.empty((0, 0), dtype=complex)
+        self._work = (self._z, self._z, np.empty((0, 0)), np.empty((0, 0)))
         self._cache = None
         self._rel = self._z
         self._d = np.empty((0, 0))
@@ -211,14 +215,19 @@ class ScanBarrier:
         bar = self.barrier
         rel, d = self._relative(qx, qy)
         l_ = bar.look_ahead
+        # Into the work arrays (no allocation; the same ufuncs, so the same floats).
+        turn, body, num, scaled = self._work
         # x v + y l omega = (c - q) . M u, M u = e^{i theta} (v + i l omega) in the world frame.
-        num = (rel * (complex(co, si) * complex(v, l_ * omega)).conjugate()).real
+        np.multiply(rel, (complex(co, si) * complex(v, l_ * omega)).conjugate(), out=turn)
         # dbar_v |x| + l dbar_w |y| = Re((|x| + i |y|) (dbar_v - i l dbar_w)).
-        body = np.abs((rel * complex(co, -si)).view(np.float64)).view(np.complex128)
-        num = num + (body * complex(bar.dbar_v, -l_ * bar.dbar_w)).real
+        np.multiply(rel, complex(co, -si), out=body)
+        flat = body.view(np.float64)
+        np.abs(flat, out=flat)
+        np.multiply(body, complex(bar.dbar_v, -l_ * bar.dbar_w), out=body)
+        np.add(turn.real, body.real, out=num)
         # np.maximum(d, 1e-12) is d itself when the nearest return is that far (one call).
         num /= d if self._nearest >= 1e-12 else np.maximum(d, 1e-12)
-        num -= bar.cbf_rate * d
+        num -= np.multiply(d, bar.cbf_rate, out=scaled)
         value = -num.item(num.argmax()) - bar.cbf_rate * self._offset
         return value - bar.margin, value - bar.margin_slow
 
