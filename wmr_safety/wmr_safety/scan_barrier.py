@@ -155,9 +155,14 @@ class ScanBarrier:
         col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
         pad[row, col] = order
         self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))[pad]
-        # The held check's work arrays, the returns' shape (filled anew by every slack()).
+        # Work arrays of the returns' shape, filled anew by every slack() and rows() (a fork
+        # shares them: each call's own temporaries).
         self._work = (np.empty_like(self._z), np.empty_like(self._z), np.empty(self._z.shape),
                       np.empty(self._z.shape))
+        self._rows_work = (np.empty_like(self._z), np.empty_like(self._z),
+                           np.empty(self._z.shape), np.empty((2,) + self._z.shape))
+        # The arrays _relative() fills and caches (a fork gets its own, fork()).
+        self._rel, self._d = np.empty_like(self._z), np.empty(self._z.shape)
         self._cache: tuple[float, float] | None = None
         # Offset of each sector's row in the flattened arrays.
         self._rows_index = np.arange(used.size) * width
@@ -169,6 +174,7 @@ class ScanBarrier:
         """Hold no returns."""
         self._z = np.empty((0, 0), dtype=complex)
         self._work = (self._z, self._z, np.empty((0, 0)), np.empty((0, 0)))
+        self._rows_work = (self._z, self._z, np.empty((0, 0)), np.empty((2, 0, 0)))
         self._cache = None
         self._rel = self._z
         self._d = np.empty((0, 0))
@@ -186,11 +192,17 @@ class ScanBarrier:
         one call fewer).
         """
         if self._cache != (qx, qy):
-            rel = self._z - complex(qx, qy)
-            d = np.abs(rel)
-            self._rel, self._d, self._cache = rel, d, (qx, qy)
+            rel = np.subtract(self._z, complex(qx, qy), out=self._rel)
+            d = np.abs(rel, out=self._d)
+            self._cache = (qx, qy)
             self._nearest = d.item(d.argmin())
         return self._rel, self._d
+
+    def fork(self) -> ScanBarrier:
+        """Return a copy holding the same returns, with its own distance arrays."""
+        other = copy.copy(self)
+        other._rel, other._d = self._rel.copy(), self._d.copy()
+        return other
 
     def min_h(self, qx: float, qy: float) -> float:
         """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
@@ -255,9 +267,6 @@ class ScanBarrier:
         # The sectors whose nearest return is within reach (the others have no row); the
         # rest of the work on those alone when that saves many returns (a corridor's wall
         # sectors hold most of them; a few numpy calls cost more than a few hundred).
-        # The sectors whose nearest return is within reach (the others have no row); the
-        # rest of the work on those alone when that saves many returns (a corridor's wall
-        # sectors hold most of them; a few numpy calls cost more than a few hundred).
         sel = [g for g, dist in enumerate(dists) if dist < reach]
         if not sel:
             return min_h, []
@@ -269,21 +278,23 @@ class ScanBarrier:
             flat -= self._rows_index[index]
             flat += self._rows_index[:len(sel)]
             at = range(len(sel))                    # sel[i]'s row in the arrays
+            work: tuple[FloatArray | None, ...] = (None, None, None, None)
         else:
             at = sel
+            work = self._rows_work                  # no allocation; the same floats
         # Every d_j > 0 unless q is on a return (then min_h = -offset).
-        unit = rel / (d if min_h > -offset else np.maximum(d, 1e-12))
+        unit = np.divide(rel, d if min_h > -offset else np.maximum(d, 1e-12), out=work[0])
         near_unit = unit.take(flat)
         if min_h <= -offset:
             # q on a point: its row's normal n_k is the robot's heading (unit = -n_k).
             near_unit = np.where(d.take(flat) > 0.0, near_unit, complex(-co, -si))
         # |n_j - n_k| = |u_j - u_k| with the units u = (c - q) / |c - q| = -n.
-        dn = unit - near_unit[:, None]
-        dn = np.abs(dn)
+        dn = np.subtract(unit, near_unit[:, None], out=work[1])
+        gap = np.abs(dn, out=work[2])
         # tau / k = max_j (|n_j - n_k| S / k - max(d_j, off)) + max(d_k, off), for the full
         # and the slow box at once (S / k: self._spreads); >= 0: the nearest's own term is
         # 0 (|n_k - n_k| = 0, the offsets cancel).
-        need = dn * self._spreads
+        need = np.multiply(gap, self._spreads, out=work[3])
         # max(d_j, off) = d_j for every return when min_h >= 0 (the state is in K).
         need -= d if min_h >= 0.0 else np.maximum(d, offset)
         tau_full, tau_slow = need.max(axis=2).tolist()
@@ -361,7 +372,7 @@ class HeldScan:
     def fork(self) -> HeldScan:
         """Return an independent copy (the filter's :meth:`fork`)."""
         other = copy.copy(self)
-        other.reduction = copy.copy(self.reduction)
+        other.reduction = self.reduction.fork()
         return other
 
     def build(self, qx: float, qy: float, co: float, si: float) -> float:
