@@ -172,6 +172,32 @@ def test_the_scan_rows_are_formed_once_per_build_and_a_fork_keeps_its_own():
     assert filt.constraints == fresh.constraints != rows
 
 
+def test_a_fork_built_elsewhere_on_the_same_scan_leaves_the_original_alone():
+    """A fork holding the same returns, built at another pose: the original's rows and slack.
+
+    The returns' distances at the last build are kept in arrays filled in place
+    (``ScanBarrier._relative``), and the original's rows are formed lazily from them.
+    Oracle: a fresh filter built at the original's pose. Catches a fork that shares those
+    arrays (its build overwrites the distances the original's rows and held check then use).
+    """
+    rng = np.random.default_rng(8)
+    cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0)
+    pose = (0.2, -0.1, 0.4)
+    points = _wall_and_clutter(rng, pose)
+    fresh = SafetyFilter(cfg)
+    fresh.set_scan(points, (pose[0], pose[1]))
+    fresh.build(*pose)
+    filt = SafetyFilter(cfg)
+    filt.set_scan(points, (pose[0], pose[1]))
+    filt.build(*pose)
+    other = filt.fork()
+    other.build(pose[0] + 0.15, pose[1] - 0.05, pose[2] - 0.5)
+    assert other.constraints != fresh.constraints
+    assert filt.constraints == fresh.constraints
+    assert filt.slack(0.6, 0.3) == fresh.slack(0.6, 0.3)
+    assert filt.solve(0.9, 0.4) == fresh.solve(0.9, 0.4)
+
+
 def _cast(sensor, circle, beams=360, range_max=4.0):
     """Exact ranges of a full-circle scan from ``sensor`` (x, y, yaw) against one circle."""
     sx, sy, syaw = sensor
