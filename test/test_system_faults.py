@@ -277,7 +277,7 @@ rclpy.try_shutdown()
 
 
 def _relay_log(path):
-    """The relay's lines: ([(wall, stamp, mode) per relayed sample], [(wall, mode)])."""
+    """Read the relay's lines: ([(wall, stamp, mode) per relayed sample], [(wall, mode)])."""
     forwarded, modes = [], []
     for line in path.read_text().splitlines():
         words = line.split()

@@ -8,10 +8,10 @@ recorded odometry and ground truth agree wherever both runs have a sample of the
 seed 8 gives other odometry; and the figures agree with the ROS-free sweep of the same scenario
 (same cores, no ROS), events within 5 %. The recorder is not part of the handshake, yet its
 bag is lossless: every odometry and ground-truth tick (consecutive stamps), and every command,
-event and critic update of the controller's own bag. Replanning stays on (issue 23 item 2): the planner is in
-the handshake (``lockstep: true``, the sims wait for its reports, ``lockstep_planner``), and
-the plans of the two runs with seed 7 are identical too, wall-time fields (``solve_time``)
-aside.
+event and critic update of the controller's own bag. Replanning stays on (issue 23 item 2):
+the planner is in the handshake (``lockstep: true``, the sims wait for its reports,
+``lockstep_planner``), and the plans of the two runs with seed 7 are identical too, wall-time
+fields (``solve_time``) aside.
 """
 
 import json
