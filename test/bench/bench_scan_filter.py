@@ -259,6 +259,14 @@ def main(argv: list[str] | None = None) -> None:
                              'scan_sectors': args.sectors})
     lane = LanePath(line_reference(0.5, 20.0))
     print(f'load average {" ".join(f"{x:.1f}" for x in os.getloadavg())} (2 cores)')
+    # Warm up first: the first second of a process measured up to 2 x slower (2026-12-24).
+    warm = SafetyFilter(config)
+    warm.set_obstacles(circles())
+    warm.set_lane(lane)
+    end = time.process_time() + 1.0
+    while time.process_time() < end:
+        warm.build(0.0, 0.0, 0.0, 0.1)
+        warm.solve(1.0, 1.5)
 
     today = SafetyFilter(config)
     today.set_obstacles(circles())
