@@ -154,16 +154,23 @@ class ScanBarrier:
         row = np.searchsorted(used, sector[order])
         col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
         pad[row, col] = order
-        self._z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))[pad]
-        # Work arrays of the returns' shape, filled anew by every slack() and rows() (a fork
-        # shares them: each call's own temporaries).
-        self._work = (np.empty_like(self._z), np.empty_like(self._z), np.empty(self._z.shape),
-                      np.empty(self._z.shape))
+        # The returns in their order and the far point (the build's and the held check's
+        # arrays: no padding), and the index of the padded rows into them.
+        self._flat_z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))
+        self._pad = pad
+        self._z = self._flat_z[pad]
+        # Work arrays, filled anew by every slack() and rows() (a fork shares them: each
+        # call's own temporaries).
+        flat_z = self._flat_z
+        self._work = (np.empty_like(flat_z), np.empty_like(flat_z), np.empty(flat_z.shape),
+                      np.empty(flat_z.shape))
         self._rows_work = (np.empty_like(self._z), np.empty_like(self._z),
                            np.empty(self._z.shape), np.empty((2,) + self._z.shape))
-        # The arrays _relative() fills and caches (a fork gets its own, fork()).
+        # The arrays _flat() and _relative() fill and cache (a fork gets its own, fork()).
+        self._flat_rel, self._flat_d = np.empty_like(flat_z), np.empty(flat_z.shape)
         self._rel, self._d = np.empty_like(self._z), np.empty(self._z.shape)
         self._cache: tuple[float, float] | None = None
+        self._padded: tuple[float, float] | None = None
         # Offset of each sector's row in the flattened arrays.
         self._rows_index = np.arange(used.size) * width
         self._row_names: list[str] = [self._names[g] for g in used.tolist()]
@@ -173,7 +180,11 @@ class ScanBarrier:
     def clear(self) -> None:
         """Hold no returns."""
         self._z = np.empty((0, 0), dtype=complex)
-        self._work = (self._z, self._z, np.empty((0, 0)), np.empty((0, 0)))
+        self._flat_z = np.empty(0, dtype=complex)
+        self._pad = np.empty((0, 0), dtype=np.intp)
+        self._flat_rel, self._flat_d = self._flat_z, np.empty(0)
+        self._padded = None
+        self._work = (self._flat_z, self._flat_z, np.empty(0), np.empty(0))
         self._rows_work = (self._z, self._z, np.empty((0, 0)), np.empty((2, 0, 0)))
         self._cache = None
         self._rel = self._z
@@ -184,31 +195,44 @@ class ScanBarrier:
         self._count = 0
         self.time = None
 
-    def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
+    def _flat(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
         """``c_j - q`` (complex) and ``d_j = |c_j - q|`` of every return (cached per q).
 
-        Both ``(sectors used, width)``: one row per sector, padded with a far point. Also
-        keeps the smallest ``d_j`` (``_nearest``; ``d.item(d.argmin())`` is ``d.min()`` in
-        one call fewer).
+        In the returns' order, then the far point (never the nearest nor the held check's
+        least, as a return is held). Also keeps the smallest ``d_j`` (``_nearest``;
+        ``d.item(d.argmin())`` is ``d.min()`` in one call fewer).
         """
         if self._cache != (qx, qy):
-            rel = np.subtract(self._z, complex(qx, qy), out=self._rel)
-            d = np.abs(rel, out=self._d)
+            rel = np.subtract(self._flat_z, complex(qx, qy), out=self._flat_rel)
+            d = np.abs(rel, out=self._flat_d)
             self._cache = (qx, qy)
             self._nearest = d.item(d.argmin())
+        return self._flat_rel, self._flat_d
+
+    def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
+        """:meth:`_flat`'s arrays as ``(sectors used, width)``: one row per sector, padded.
+
+        The same floats as ``c_j - q`` and ``|c_j - q|`` on the padded returns (copies of
+        :meth:`_flat`'s), taken once per q.
+        """
+        rel, d = self._flat(qx, qy)
+        if self._padded != (qx, qy):
+            self._rel, self._d = rel.take(self._pad), d.take(self._pad)
+            self._padded = (qx, qy)
         return self._rel, self._d
 
     def fork(self) -> ScanBarrier:
         """Return a copy holding the same returns, with its own distance arrays."""
         other = copy.copy(self)
         other._rel, other._d = self._rel.copy(), self._d.copy()
+        other._flat_rel, other._flat_d = self._flat_rel.copy(), self._flat_d.copy()
         return other
 
     def min_h(self, qx: float, qy: float) -> float:
         """Smallest ``h_j - e_h`` over every return at the look-ahead point q [m] (inf: none)."""
         if self._count == 0:
             return math.inf
-        self._relative(qx, qy)
+        self._flat(qx, qy)
         return self._nearest - self._offset
 
     def slack(self, qx: float, qy: float, co: float, si: float, v: float, omega: float
@@ -220,12 +244,12 @@ class ScanBarrier:
         slow_speed``). In the body frame, ``c_j - q = (x_j, y_j)`` and ``M u = (v, l omega)``:
         ``a_j^T u - b_j = k d_j - (x_j v + y_j l omega + dbar_v |x_j| + l dbar_w |y_j|) / d_j
         - k (rho + e_h) - m`` with ``d_j = |c_j - q|``: the bracket as the real parts of two
-        complex products (about ten numpy calls on the padded returns).
+        complex products (about ten numpy calls on the returns, not padded).
         """
         if self._count == 0:
             return math.inf, math.inf
         bar = self.barrier
-        rel, d = self._relative(qx, qy)
+        rel, d = self._flat(qx, qy)
         l_ = bar.look_ahead
         # Into the work arrays (no allocation; the same ufuncs, so the same floats).
         turn, body, num, scaled = self._work
