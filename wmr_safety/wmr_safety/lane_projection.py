@@ -23,15 +23,16 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from wmr_common import lane as lane_module
 from wmr_common.lane import LanePath
 
-# LanePath's grid (wmr_common.lane: _CELL, _CELL_REACH): the cell size [m] and the reach [m]
-# within which a cell's segment list decides the nearest segment.
-_CELL = 0.1
-_CELL_REACH_SQ = 0.5 * 0.5
+# LanePath's grid, read from wmr_common.lane so that the two cannot differ: the cell size [m],
+# the reach [m] within which a cell's segment list decides the nearest segment, and the cells
+# kept before the cache starts afresh.
+_CELL = lane_module._CELL
+_CELL_REACH_SQ = lane_module._CELL_REACH * lane_module._CELL_REACH
 _HALF_DIAGONAL = 0.5 * _CELL * math.sqrt(2.0)
-# Cells kept before the cache starts afresh (LanePath keeps 20000).
-_CELLS_KEPT = 20000
+_CELLS_KEPT = lane_module._CELLS_KEPT
 # Rounding allowance [m] of the lower bounds.
 _SLACK = 1e-9
 
