@@ -13,6 +13,7 @@ import pytest
 
 from wmr_common.lane import LanePath
 from wmr_common.unicycle import TimedTrajectory
+from wmr_safety import lane_projection
 from wmr_safety.lane_projection import LaneProjection
 
 
@@ -91,3 +92,16 @@ def test_a_non_finite_point_is_refused_as_lane_project_refuses_it():
     projection = LaneProjection(LanePath(PATHS['line']()))
     with pytest.raises(ValueError, match='non-finite'):
         projection.project(math.nan, 0.0, 0.0)
+
+
+def test_the_cell_cache_starts_afresh_at_its_cap_with_the_same_values(monkeypatch):
+    """Over the cap of cells kept the cache is cleared, and the projections stay exact."""
+    monkeypatch.setattr(lane_projection, '_CELLS_KEPT', 3)
+    rng = np.random.default_rng(2542)
+    traj = PATHS['hairpin']()
+    reference = LanePath(traj)
+    projection = LaneProjection(LanePath(traj))
+    for _ in range(300):
+        x, y, time = rng.uniform(-0.5, 3.5), rng.uniform(-0.5, 1.2), rng.uniform(0.0, 15.0)
+        assert projection.project(x, y, time) == reference.fresh().project(x, y, time)
+        assert len(projection._cells) <= 3

@@ -32,7 +32,8 @@ from wmr_common.lane import LanePath
 _CELL = lane_module._CELL
 _CELL_REACH_SQ = lane_module._CELL_REACH * lane_module._CELL_REACH
 _HALF_DIAGONAL = 0.5 * _CELL * math.sqrt(2.0)
-_CELLS_KEPT = lane_module._CELLS_KEPT
+# Cells kept here before the cache starts afresh (fewer than LanePath's: Python tuples).
+_CELLS_KEPT = 1024
 # Rounding allowance [m] of the lower bounds.
 _SLACK = 1e-9
 
@@ -65,7 +66,12 @@ class LaneProjection:
         return other
 
     def _cell(self, key: tuple[int, int]) -> list[_Entry]:
-        """Return the lane's segment list of grid cell ``key``, sorted by the lower bound."""
+        """Return the lane's segment list of grid cell ``key``, sorted by the lower bound.
+
+        Only the segments whose bound is at most ``D = |c - s_m| + c_half`` (+ 1e-9 m), ``s_m``
+        the segment nearest the centre: from any point of the cell ``s_m`` is within ``D``,
+        so the nearest segment and every exact tie are among them.
+        """
         found = self._cells.get(key)
         if found is None:
             lane = self.lane
@@ -73,8 +79,12 @@ class LaneProjection:
             cx, cy = (key[0] + 0.5) * _CELL, (key[1] + 0.5) * _CELL
             d2 = lane._all_d2(cx, cy)[0][idx]
             entries: list[_Entry] = []
-            for pos, (seg, dc2) in enumerate(zip(idx.tolist(), d2.tolist())):
+            dc2s = d2.tolist()
+            far = math.sqrt(min(dc2s, default=0.0)) + _HALF_DIAGONAL + _SLACK
+            for pos, (seg, dc2) in enumerate(zip(idx.tolist(), dc2s)):
                 low = math.sqrt(dc2) - _HALF_DIAGONAL - _SLACK
+                if low > far:
+                    continue
                 entries.append((low * low if low > 0.0 else 0.0, pos, seg, float(ax[pos]),
                                 float(ay[pos]), float(ux[pos]), float(uy[pos]),
                                 float(length[pos]), float(tmid[pos])))
