@@ -39,6 +39,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -118,6 +119,7 @@ class ScanBarrier:
         self._spreads = (np.array([barrier.spread, barrier.spread_slow])[:, None, None]
                          / barrier.cbf_rate)
         self._margins = np.array([barrier.margin, barrier.margin_slow])[:, None]
+        self._dbar = complex(barrier.dbar_v, -barrier.look_ahead * barrier.dbar_w)
         self._names = [f'scan {k}' for k in range(barrier.sectors)]
         # The constants of rows()' loop, unpacked once per call.
         k = barrier.cbf_rate
@@ -162,8 +164,7 @@ class ScanBarrier:
         # Work arrays, filled anew by every slack() and rows() (a fork shares them: each
         # call's own temporaries).
         flat_z = self._flat_z
-        self._work = (np.empty_like(flat_z), np.empty_like(flat_z), np.empty(flat_z.shape),
-                      np.empty(flat_z.shape))
+        self._work = self._slack_work(flat_z.shape)
         self._rows_work = (np.empty_like(self._z), np.empty_like(self._z),
                            np.empty(self._z.shape), np.empty((2,) + self._z.shape))
         # The arrays _flat() and _relative() fill and cache (a fork gets its own, fork()).
@@ -184,7 +185,7 @@ class ScanBarrier:
         self._pad = np.empty((0, 0), dtype=np.intp)
         self._flat_rel, self._flat_d = self._flat_z, np.empty(0)
         self._padded = None
-        self._work = (self._flat_z, self._flat_z, np.empty(0), np.empty(0))
+        self._work = self._slack_work((0,))
         self._rows_work = (self._z, self._z, np.empty((0, 0)), np.empty((2, 0, 0)))
         self._cache = None
         self._rel = self._z
@@ -194,6 +195,13 @@ class ScanBarrier:
         self._row_names = []
         self._count = 0
         self.time = None
+
+    @staticmethod
+    def _slack_work(shape: tuple[int, ...]) -> tuple[Any, ...]:
+        """Return slack()'s work arrays of ``shape`` and their views, made once per scan."""
+        turn, body = np.empty(shape, dtype=complex), np.empty(shape, dtype=complex)
+        return (turn, body, np.empty(shape), np.empty(shape), turn.real, body.real,
+                body.view(np.float64))
 
     def _flat(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
         """``c_j - q`` (complex) and ``d_j = |c_j - q|`` of every return (cached per q).
@@ -252,15 +260,14 @@ class ScanBarrier:
         rel, d = self._flat(qx, qy)
         l_ = bar.look_ahead
         # Into the work arrays (no allocation; the same ufuncs, so the same floats).
-        turn, body, num, scaled = self._work
+        turn, body, num, scaled, turn_real, body_real, body_flat = self._work
         # x v + y l omega = (c - q) . M u, M u = e^{i theta} (v + i l omega) in the world frame.
         np.multiply(rel, (complex(co, si) * complex(v, l_ * omega)).conjugate(), out=turn)
         # dbar_v |x| + l dbar_w |y| = Re((|x| + i |y|) (dbar_v - i l dbar_w)).
         np.multiply(rel, complex(co, -si), out=body)
-        flat = body.view(np.float64)
-        np.abs(flat, out=flat)
-        np.multiply(body, complex(bar.dbar_v, -l_ * bar.dbar_w), out=body)
-        np.add(turn.real, body.real, out=num)
+        np.abs(body_flat, out=body_flat)
+        np.multiply(body, self._dbar, out=body)
+        np.add(turn_real, body_real, out=num)
         # np.maximum(d, 1e-12) is d itself when the nearest return is that far (one call).
         num /= d if self._nearest >= 1e-12 else np.maximum(d, 1e-12)
         num -= np.multiply(d, bar.cbf_rate, out=scaled)
