@@ -47,19 +47,20 @@ build 2.8, distances 7.3, held check +23.3, rows +49.9, QP +24.9, event 101 us. 
 is about 2 x the issue's 50 us: the lane's projection alone (not scan work) is a third of
 it, and the rows (numpy calls at 1-3 us each here) and the QP's Python (one QP of 12 lines,
 the result object) the rest.
-Measured 2026-12-24 12:10 UTC (main at 2008111, load 2.2-3.9, nice 10, one core; ``--baseline
+Measured 2026-12-24 12:16 UTC (main at 5ecc8b1, load 1.8-2.7, nice 10, one core; ``--baseline
 d306e36 --rounds 9``: the code before this round, interleaved in this process, minimums):
 the filter's lane projection in plain Python (``wmr_safety.lane_projection``, LanePath.project's
 floats), the rows' loop over the sectors in reach only, the build's distances and the held
-check on the returns themselves (not the padded rows), numpy temporaries in arrays allocated
-once per scan. Scan event 107.8 -> 75.7 us, held check 50.7 -> 23.4 us (x 1.85 -> 2.00
-today's); today's event 46.1 -> 28.8 us, held check 27.4 -> 11.7 us; corridor event 44.6 ->
-25.3 us, held check 49.9 -> 23.0 us. This benchmark's own lines (medians): scan held check
-23.6 us (x 1.84 today's 12.8 us), event 75.4 us; breakdown (minimums): lane projection 3.7,
-rest of the build 2.5, distances 3.2, held check +13.6, rows +44.6, QP +21.6, event 75.6 us.
-The event target (50 us) is still missed by about 25 us: about twenty numpy calls on the
-16 x 23 padded returns at 1-3 us each, the 15 in-reach sectors' rows in Python (6 kept), and
-the solve's Python around one QP of 12 lines (the QP itself about 5 us).
+check on the returns themselves (not the padded rows), numpy temporaries and their views made
+once per scan. Scan event 103.1 -> 76.9 us, held check 50.8 -> 19.7 us (x 1.95 -> 1.74
+today's); today's event 43.8 -> 27.9 us, held check 26.1 -> 11.3 us; corridor event 43.0 ->
+25.1 us, held check 48.9 -> 20.8 us. This benchmark's own lines (medians): scan held check
+22.4 us (x 1.77 today's 12.7 us), event 82.9 us; breakdown (minimums): lane projection 3.7,
+rest of the build 2.6, distances 3.3, held check +10.4, rows +44.6, QP +23.2, event 77.5 us.
+The held check's target is met (x 1.7-1.8; x 1.84-2.04 in runs before 5ecc8b1). The event's
+(50 us) is missed by about 27 us: about twenty numpy calls on the 16 x 23 padded returns at
+1-3 us each, the 15 in-reach sectors' rows in Python (6 kept), and the solve's Python
+around one QP of 12 lines (the QP itself about 5 us).
 Run time: about 30 s (with ``--baseline``, about 60 s more). Last line: ``scan filter: returns
 N, rows R, held check C us (today T us, x F), event E us (today Q us), per scan S us``.
 """
