@@ -20,7 +20,7 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64MultiArray
 
 from wmr_sim import lockstep_node
@@ -138,6 +138,41 @@ def test_the_clock_waits_for_a_command_to_reach_the_follower_sim(rclpy_context, 
         assert _spin_until(executor, lambda: min(ctl.acked.values()) >= at + 20 * PERIOD)
         assert follower.simulator.command == (0.5, 0.0)
         assert owner.simulator.command == (0.0, 0.0)
+    finally:
+        for node in (owner, follower, ctl.node):
+            node.destroy_node()
+        executor.shutdown()
+
+
+def test_commands_sent_back_to_back_all_count(rclpy_context, link):
+    """Two or more commands on one sample (an event's and a keep-alive): none is dropped.
+
+    The clock waits until as many commands have arrived as the controller says it sent. The
+    sim takes commands newest-wins (KEEP_LAST 1) at real time; in lockstep a second command
+    queued before the executor took the first replaced it, and the clock stood still (a
+    standalone lockstep run with the controller's keep-alive: 3 tries in 6). In lockstep the
+    subscription keeps all, taken in order, the last still the one that holds.
+    """
+    owner, follower, ctl, executor = _setup(rclpy_context, link)
+    try:
+        for sim in (owner, follower):
+            assert sim._cmd_sub.qos_profile.history == HistoryPolicy.KEEP_ALL
+        at = 10 * PERIOD
+        ctl.hold['/r2'] = at
+        assert _spin_until(executor, lambda: ctl.acked['/r2'] == at - PERIOD
+                           and follower.stamp_ns() == at)
+        # Three commands published at once, before the executor runs the sim's callback.
+        for v in (0.1, 0.2, 0.5):
+            twist = Twist()
+            twist.linear.x = v
+            ctl.cmd['/r2'].publish(twist)
+        ctl.sent['/r2'] = 3
+        ctl.hold['/r2'] = None
+        ctl.acknowledge('/r2', at)
+        assert _spin_until(executor, lambda: min(ctl.acked.values()) >= at + 20 * PERIOD), \
+            (follower._lockstep_commands, follower._lockstep_ack)
+        assert follower._lockstep_commands == 3
+        assert follower.simulator.command == (0.5, 0.0)      # the last one holds
     finally:
         for node in (owner, follower, ctl.node):
             node.destroy_node()

@@ -213,8 +213,15 @@ class SimNode(LockstepMixin, Node):
         self._set_covariances()
 
         # Newest command wins (KEEP_LAST 1): under a zero-order hold older queued commands
-        # are stale, and a flood cannot build a backlog.
-        cmd_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        # are stale, and a flood cannot build a backlog. In lockstep every command counts:
+        # the clock waits until as many have arrived as the controller says it sent
+        # (lockstep_node), so none may be dropped (KEEP_ALL, taken in order: the last still
+        # wins). With depth 1 a keep-alive arriving on an event's command before the
+        # executor took it replaced it, and the clock stood still (a standalone Nav2-style
+        # lockstep run, 3 tries in 6).
+        cmd_qos = (QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                              reliability=ReliabilityPolicy.RELIABLE) if s.lockstep
+                   else QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         cmd_type = TwistStamped if s.enable_stamped_cmd_vel else Twist
         # With a physics thread (a wall-derived clock, not lockstep) the thread takes the
         # commands itself at each tick, where they take effect: an executor shared with many
