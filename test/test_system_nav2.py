@@ -22,12 +22,16 @@ its stamp) brakes the robot with the warning line ``no good cmd_vel for 0.5 s
     ``goal_tolerance_xy`` (ARRIVED, reason ``goal``, on ``wmr/planner_status``), never the
     first, keeps clear of the obstacle on both routes (ground truth against the obstacle:
     ``|p - c| >= R + r``; sim/collisions 0) and never brakes while tracking.
+(c) The stand-in planner_server's staircase to ``planner_node`` as its reference path, an
+    obstacle on its first leg: the plan (in odom) bends round it and the robot ends on the
+    path's end, clear of the obstacle, never braked.
 
 Checked from directly subscribed ground truth (``sim/ground_truth``), the controller's state,
-the planner's status and the sim's log. Real time: the property under test is the base's
-watchdog on command stamps against the clock, and the sim's clock in lockstep stands still
-while the controller thinks (a keep-alive would never be needed there); the outcome does not
-depend on timing (the mid-run goal is sent on the robot's position, not after a sleep).
+the planner's status and the sim's log. (a) and (b) at real time: the property under test
+is the base's watchdog on command stamps against the clock, and the sim's clock in lockstep
+stands still while the controller thinks (a keep-alive would never be needed there); the
+outcome does not depend on timing (the mid-run goal is sent on the robot's position, not
+after a sleep). (c) in lockstep: it tests the route, not time.
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ from nav_msgs.msg import Odometry, Path
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String, UInt32
 
 from wmr_bringup.supervisor import ros_args, Supervisor
@@ -68,6 +72,10 @@ SIM = {'enable_stamped_cmd_vel': True, 'cmd_vel_timeout': 0.5, 'publish_map_to_o
        'map_to_odom': list(MAP_TO_ODOM), 'robot_radius': ROBOT_RADIUS}
 #: Our controller below such a base: stamped commands, the held one re-sent at 0.2 s < 0.5 s.
 CONTROLLER = {'enable_stamped_cmd_vel': True, 'keepalive_period': 0.2, 'record_bag': False}
+#: Lockstep as run_scenario --lockstep sets it: the sim owns the clock and advances a sample
+#: only when the controller and the planner have reported it done.
+LOCKSTEP_SIM = {'lockstep': True, 'publish_clock': True, 'lockstep_planner': True}
+LOCKSTEP = {'lockstep': True, 'use_sim_time': True}
 
 
 def staircase_path_in_map():
@@ -100,7 +108,7 @@ def map_to_odom_point(x, y):
 class Probe:
     """The test's own node: ground truth, the controller's state, the planner's status."""
 
-    def __init__(self, context):
+    def __init__(self, context, lockstep=False):
         self.node = rclpy.create_node('nav2_probe', context=context)
         self.lock = threading.Lock()
         self.truth: list[tuple[float, float, float]] = []
@@ -108,8 +116,11 @@ class Probe:
         self.statuses: list[PlannerStatus] = []
         self.collisions = 0
         self.plans: list[Trajectory] = []
-        best_effort = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.node.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, best_effort)
+        # In lockstep every sample (the sim runs as fast as the nodes: best effort would drop).
+        truth_qos = (QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                reliability=ReliabilityPolicy.RELIABLE) if lockstep
+                     else QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.node.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, truth_qos)
         self.node.create_subscription(String, 'wmr/controller_state', self._on_state, LATCHED)
         self.node.create_subscription(PlannerStatus, 'wmr/planner_status', self._on_status,
                                       QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
@@ -405,17 +416,24 @@ def test_nav2_global_path_through_our_planner_round_an_obstacle(rclpy_context, t
     odom) bends round it, the controller tracks it on the stamped base with the keep-alive.
     The path is published once (until planned): a republished path restarts the planner's
     reference clock from its initial pose today (a new reference is a new clock).
+
+    In lockstep (the sim owns the clock; the controller and the planner are in its
+    handshake, as ``run_scenario.py --lockstep`` sets them): what is tested is the route, its
+    frames and the plan round the obstacle, and how closely the robot ends on the path's end,
+    which at real time depends on the machine's load (at load 14 it ended 0.107 m off). The
+    base's watchdog still ages each command by its stamp on the sim's clock, and the
+    keep-alive runs on that clock.
     """
-    probe = Probe(rclpy_context)
+    probe = Probe(rclpy_context, lockstep=True)
     obstacle = (0.8, 0.02, 0.15)                       # odom frame, on the first leg
     with Supervisor(tmp_path, env=os.environ) as sup:
         sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params={
-            **SIM, 'obstacles': list(obstacle)}))
+            **SIM, 'obstacles': list(obstacle), **LOCKSTEP_SIM}))
         ctl = sup.python('controller', 'wmr_etc_controller.controller_node',
-                         ros_args(params=CONTROLLER))
+                         ros_args(params={**CONTROLLER, **LOCKSTEP}))
         pln = sup.python('planner', 'wmr_planner.planner_node', ros_args(
             params={'reference.type': 'none', 'obstacles': list(obstacle),
-                    'robot_radius': ROBOT_RADIUS, 'margin': 0.1},
+                    'robot_radius': ROBOT_RADIUS, 'margin': 0.1, **LOCKSTEP},
             remaps={'wmr/reference_path': 'plan', 'plan': 'wmr/planner_path'}))
         logs = [pln, ctl, sim]
         try:
