@@ -100,11 +100,10 @@ $(VENV)/.stamp-interfaces: | $(BUILD_DIR)
 demo: setup
 	$(PY) bringup_scripts/run_scenario.py bringup_scripts/scenarios/fig1.yaml --out $(DEMO_OUT) --overwrite
 
-# Two workers: a module's tests stay on one (--dist loadscope: its shared runs are made once).
-# Three were faster alone (424-487 s against 517 s, 2026-12-24) but two clones side by side on
-# three workers each (load 14) failed two real-time tests, so two it is. TEST_JOBS=0 runs it
-# in one process.
-TEST_JOBS ?= 2
+# Three workers: a module's tests stay on one (--dist loadscope: its shared runs are made
+# once). Two keep about 1.4 of the 2 cores busy (the real-time tests wait on the wall clock):
+# a fresh clone took 484 s on two, 2026-12-24. TEST_JOBS=0 runs it in one process.
+TEST_JOBS ?= 3
 test: setup
 	$(PY) -m pytest $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadscope) $(PYTEST_ARGS)
 
