@@ -408,19 +408,28 @@ pub = node.create_publisher(Twist, 'cmd_vel', QoSProfile(depth=10,
 deadline = time.monotonic() + 60.0
 while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
     time.sleep(0.01)
-sent, count = 0, int(sys.argv[1])
+sent, count, rate = 0, int(sys.argv[1]), float(sys.argv[2])
 msg = Twist()
-while sent < count or sent % 5:       # as fast as it can; end on 0.5 m/s
+start = time.monotonic()
+while sent < count or sent % 5:       # end on 0.5 m/s
     msg.linear.x = 0.1 + 0.1 * (sent % 5)
     pub.publish(msg)
     sent += 1
+    if sent % 50 == 0:                # bursts of 50, paced to the rate
+        time.sleep(max(0.0, start + sent / rate - time.monotonic()))
 time.sleep(0.5)
 print(sent)
 """
+#: 50 times the odometry rate, as test_system_faults' flood. As fast as it can (45-75k
+#: commands/s) the flooder is a whole core of its own: on a 2-core machine that starves the
+#: sim's physics thread of CPU whatever the sim does (issue 7: stalls of 0.3-0.8 s in 2 of 5
+#: runs; here, two clones' make test side by side at load 7-8, the physics re-anchored),
+#: which tests the machine, not the sim. At 5000/s the executor is still flooded.
+FLOOD_RATE = 5000.0
 
 
 def test_command_flood_does_not_stall_the_physics(harness):
-    """An outsider process floods cmd_vel (20 000 commands): odometry continuous, the last holds.
+    """An outsider floods cmd_vel (20 000 at FLOOD_RATE): odometry continuous, the last holds.
 
     Real time because what it tests is the physics thread keeping its wall-clock ticks while
     the executor is flooded. The flood is a number of commands, not a duration, so a slow
@@ -429,7 +438,8 @@ def test_command_flood_does_not_stall_the_physics(harness):
     h = harness()
     h.connect()
     h.odom.clear()
-    flooder = subprocess.Popen([sys.executable, '-c', _FLOODER, '20000'], env=dict(os.environ),
+    flooder = subprocess.Popen([sys.executable, '-c', _FLOODER, '20000', str(FLOOD_RATE)],
+                               env=dict(os.environ),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120.0
