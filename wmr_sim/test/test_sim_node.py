@@ -10,6 +10,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
+from rcl_interfaces.msg import Log
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -26,6 +27,11 @@ from wmr_sim.sim_node import ParameterError, SimNode
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# rcl's own /rosout profile (reliable, transient local, 1000 deep): the node's log lines as
+# messages. Read there, not from stderr: pytest's capfd reads and truncates a file that the
+# sim's threads write to at the same time, and a line written in between is lost.
+ROSOUT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class Harness:
@@ -49,6 +55,14 @@ class Harness:
         self.node.create_subscription(Odometry, 'sim/ground_truth', self.truth.append, RELIABLE)
         self.node.create_subscription(UInt32, 'sim/collisions',
                                       lambda m: self.collisions.append(m.data), LATCHED)
+        self.log = []                     # the sim's /rosout lines
+        self.node.create_subscription(
+            Log, '/rosout', lambda m: m.name == self.sim.get_name() and self.log.append(m.msg),
+            ROSOUT)
+
+    def logged(self, text):
+        """How many of the sim's log lines so far contain ``text``."""
+        return sum(text in line for line in self.log)
 
     def spin_until(self, predicate, timeout=30.0):
         deadline = time.monotonic() + timeout
@@ -135,7 +149,7 @@ def _groups(twists):
 
 
 @pytest.mark.parametrize('stamped, odom_rate', [(False, 200.0), (True, 100.0)])
-def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
+def test_odometry_matches_exact_kinematics(harness, stamped, odom_rate):
     """Commands in, odometry out; poses equal the exact unicycle over the reported stamps.
 
     Each phase lasts until its samples have arrived (a wait on a condition; the timeouts only
@@ -158,13 +172,7 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
         h.send(math.nan, 0.3)             # rejected: the robot keeps (1.0, -1.5)
         h.send(0.2, math.inf)
     # Once the sim has rejected them (its error line), 0.6 s more of odometry.
-    err = ''
-
-    def rejected():
-        nonlocal err
-        err += capfd.readouterr().err
-        return 'rejected non-finite cmd_vel' in err
-    assert h.spin_until(rejected, timeout=30.0), err
+    assert h.spin_until(lambda: h.logged('rejected non-finite cmd_vel'), timeout=30.0), h.log
     after = len(h.odom)
     assert h.spin_until(lambda: len(h.odom) - after >= 0.6 * per_second, timeout=30.0)
     stamps, poses, twists = _samples(h.odom)
@@ -217,8 +225,7 @@ def test_odometry_matches_exact_kinematics(harness, capfd, stamped, odom_rate):
         assert common.size == both.size
     assert np.array_equal(poses[i], t_poses[j])
     # Six bad commands, one throttled error line.
-    err += capfd.readouterr().err
-    assert err.count('rejected non-finite cmd_vel') == 1, err
+    assert h.logged('rejected non-finite cmd_vel') == 1, h.log
 
 
 def test_reset_service_and_collisions_from_topic(harness):
