@@ -22,6 +22,7 @@ from wmr_common.unicycle import ActuatorLimits
 
 from .errors import PlanningError
 from .planning import PlannerOptions, Weights
+from .problem import TERMINAL_WEIGHT
 from .reference import Reference
 from .scenario import load_scenario, reference_from_spec, Scenario, ScenarioError
 
@@ -77,6 +78,9 @@ PARAMETERS = (
     _Spec('w_v', 0.1, 'Linear velocity weight of eq. (7) [s/m^2]', 0.0, 1e9, positive=True),
     _Spec('w_omega', 0.1, 'Angular velocity weight of eq. (7) [s/rad^2]', 0.0, 1e9,
           positive=True),
+    _Spec('w_terminal', TERMINAL_WEIGHT, 'Terminal position weight: our extension of eq. (7) '
+          'by w_terminal |p(T) - p_d(T)|^2, so that a plan bent round an obstacle near the '
+          "reference's end still ends at it; 0: the paper's (7) [1/m^2]", 0.0, 1e9),
     _Spec('nominal_speed', 0.5, 'Speed along an untimed wmr/reference_path [m/s]',
           0.0, 1e3, positive=True),
     _Spec('maxiter', 200, 'SLSQP iterations per solve [1]', 1, 100000),
@@ -333,7 +337,8 @@ def build_config(values: dict[str, Any], base_options: PlannerOptions) -> Planne
         robot_radius=values['robot_radius'], margin=values['margin'],
         initial_pose=pose if pose.size else None, limits=limits, nodes=values['nodes'],
         horizon=values['horizon'] or None,
-        weights=Weights(values['w_p'], values['w_theta'], values['w_v'], values['w_omega']),
+        weights=Weights(values['w_p'], values['w_theta'], values['w_v'], values['w_omega'],
+                        values['w_terminal']),
         nominal_speed=values['nominal_speed'], options=options,
         replan=values['replan_on_change'], window=values['window'] or None,
         replan_rate=values['replan_rate'], replan_deviation=values['replan_deviation'],

@@ -4,6 +4,7 @@ Over a horizon T, find controls ``u(t) = (v, omega)`` in the box U_c of eq. (6) 
 
     J = int_0^T w_p |p - p_d|^2 + w_theta (theta - theta_d)^2
               + w_v (v - v_d)^2 + w_omega (omega - omega_d)^2 dt            (7)
+        [+ w_terminal |p(T) - p_d(T)|^2: our extension, 0 by default (:class:`Weights`)]
 
 subject to the unicycle (8), the initial state (10) and, for every obstacle j and all t,
 ``|p(t) - o_j| >= rho_j = R_j + r + epsilon`` (9). :meth:`PlanningProblem.create` validates
@@ -43,6 +44,9 @@ from .reference import Reference, SampledReference
 
 FloatArray = npt.NDArray[np.float64]
 
+#: ``planner_node``'s default terminal weight ``w_terminal`` of the cost (7) [1/m^2]
+#: (:class:`Weights`; the paper's (7) has none: 0).
+TERMINAL_WEIGHT = 10.0
 #: The relaxed margin at the start stays this far below the start's clearance [m] (at most
 #: half of it): the start satisfies its row with room for round-off and the solver's steps.
 START_SLACK = 0.005
@@ -50,18 +54,33 @@ START_SLACK = 0.005
 
 @dataclasses.dataclass(frozen=True)
 class Weights:
-    """The weights of the cost (7), all > 0 (the paper's w_p, w_theta, w_v, w_omega)."""
+    """The weights of the cost (7), all > 0 (the paper's w_p, w_theta, w_v, w_omega).
+
+    ``w_terminal`` >= 0 [1/m^2] is our extension of (7) (not the paper's): a terminal term
+    ``w_terminal |p(T) - p_d(T)|^2`` on the plan's last position, so that a plan bent round an
+    obstacle near the reference's end still ends at it (a pure tracking cost trades the end
+    off against the detour: 0.10-0.17 m off the goal in bench_unknown_world seeds 33 and 50).
+    It changes the cost only, not the constraints (8)-(10): the feasible set, and so every
+    infeasibility verdict, is the paper's. 0 (the default here): (7) as the paper states it;
+    ``planner_node``'s ``w_terminal`` parameter defaults to :data:`TERMINAL_WEIGHT`.
+    """
 
     w_p: float = 1.0
     w_theta: float = 0.1
     w_v: float = 0.1
     w_omega: float = 0.1
+    w_terminal: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('w_p', 'w_theta', 'w_v', 'w_omega'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise PlanningError(f'weight {name} must be positive and finite, got {value!r}')
+        value = self.w_terminal
+        if isinstance(value, bool) or not (isinstance(value, (int, float))
+                                           and math.isfinite(value) and value >= 0.0):
+            raise PlanningError(f'weight w_terminal must be non-negative and finite, got '
+                                f'{value!r}')
 
 
 @dataclasses.dataclass(frozen=True)

@@ -149,9 +149,12 @@ class ShootingTranscription:
 
         J = sum_k c_k [w_p |p_k - p_dk|^2 + w_theta (theta_k - theta_dk)^2]
             + dt sum_k [w_v (v_k - v_dk)^2 + w_omega (omega_k - omega_dk)^2]
+            + w_terminal |p_N - p_dN|^2
 
-    with ``c_k = dt`` (``dt / 2`` at both ends). Obstacle rows of (9) are ``g_kj`` of the
-    module docstring, in metres.
+    with ``c_k = dt`` (``dt / 2`` at both ends); the terminal term (our extension of (7),
+    :class:`~wmr_planner.problem.Weights`) is a weight added to the last node's position
+    weight, so the cost, its gradient and Gauss-Newton Hessian take it as they are. Obstacle
+    rows of (9) are ``g_kj`` of the module docstring, in metres.
     """
 
     def __init__(self, problem: PlanningProblem,
@@ -168,6 +171,7 @@ class ShootingTranscription:
         c = np.full(self.N + 1, self.dt)
         c[0] = c[-1] = 0.5 * self.dt
         self.c_p = w.w_p * c
+        self.c_p[-1] += w.w_terminal
         self.c_theta = w.w_theta * c
         self.c_u = self.dt * np.array([w.w_v, w.w_omega])
         self.obstacles = problem.obstacles
