@@ -134,7 +134,8 @@ def test_a_crossing_obstacle_gets_its_velocity_and_an_unseen_one_expires():
     ({'min_hits': 0}, 'min_hits'),
     ({'noise_std': -1.0}, 'noise_std'), ({'clear_radius': -0.1}, 'clear_radius'),
     ({'carve_tolerance': -0.1}, 'carve_tolerance'), ({'split_depth': -1}, 'split_depth'),
-    ({'body_radius': math.nan}, 'body_radius'),
+    ({'body_radius': math.nan}, 'body_radius'), ({'merge_tolerance': -0.01}, 'merge_tolerance'),
+    ({'merge_tolerance': math.inf}, 'merge_tolerance'),
 ])
 def test_bad_settings_are_refused(changes, match):
     with pytest.raises(ValueError, match=match):
@@ -448,3 +449,32 @@ def test_crossing_obstacles_that_hide_each_other_keep_their_own_velocities():
         speed = math.hypot(*obstacles[j][3:5])
         assert error <= speed + 0.05, f'obstacle {j} at t = {t:.1f} s: velocity {error:.2f} ' \
             f'm/s off (its speed {speed:.2f})'
+
+
+def test_a_crossing_obstacle_passing_through_a_still_one_leaves_both_as_they_are():
+    """A crossing obstacle that passes through a still one: no phantom motion, no swap.
+
+    A 0.28 m obstacle crossing at 0.113 m/s passes through a still 0.43 m one (their discs
+    overlap for about 8 s), seen by a still sensor (benchmark seed 24's geometry). Their
+    outline is one segment, often one Kasa circle (0.5-0.8 m) or mostly the crossing one's
+    arc with a few returns of the still one. Oracle: the true circles, every scan: each
+    obstacle has exactly one reported disc near it, the still one's speed stays within
+    0.02 m/s, the crossing one's velocity (once 1 s seen) within 0.03 m/s of the truth, and
+    no reported disc is smaller than its obstacle. Catches feeding such fits to a track
+    (``merge_tolerance`` None, the tracker before): the still one moves at 0.19 m/s, the
+    two swap, and the still one's disc is reported 0.03 m inside it.
+    """
+    obstacles = [(5.21, -1.73, 0.43, 0.0, 0.0), (6.03, 0.03, 0.28, -0.063, -0.094)]
+    t0, t1 = 8.0, 24.0
+    rows = _scan_pair(ObstacleTracker(TrackerConfig(noise_std=0.01, body_radius=0.2)),
+                      obstacles, lambda t: (4.1, -1.25), t0, t1)
+    for k in range(1, int(round((t1 - t0) / 0.1)) + 1):  # reported from the second scan
+        t = t0 + 0.1 * k
+        now = [j for time, j, _, _ in rows if abs(time - t) < 1e-6]
+        assert sorted(now) == [0, 1], f'at t = {t:.1f} s discs near obstacles {now}'
+    for t, j, excess, error in rows:
+        assert excess >= 0.0, f'obstacle {j} at t = {t:.1f} s reported {-excess:.3f} m small'
+        if j == 0:
+            assert error <= 0.02, f'the still one moves at {error:.3f} m/s at t = {t:.1f} s'
+        elif t >= t0 + 1.0:
+            assert error <= 0.03, f'the crossing one is {error:.3f} m/s off at t = {t:.1f} s'

@@ -27,7 +27,17 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    within ``gate`` (greedy, nearest first; nearness is the centres' distance plus how much
    the fitted radius exceeds the track's: while an obstacle passes behind a larger one, the
    larger one's fit may be nearer the hidden one's prediction, and taking it would give the
-   smaller track the other's motion). Centre and velocity are the
+   smaller track the other's motion). A fit whose points span two tracks' discs (each
+   predicted disc, inflated, plus ``merge_tolerance``, holds at least
+   ``max(min_points, SPLIT_MIN_POINTS)`` of them, and fewer than that lie outside every
+   track's disc) is of both: a crossing obstacle passing through or in front of a still one,
+   seen as one circle (0.5-0.8 m about both) or as the crossing one's arc with a few returns
+   of the still one. It measures neither: fed to one track it moved the still one's centre
+   by 0.2-0.3 m, read as 0.2 m/s, and the two swapped. Each track it spans *coasts* this
+   scan (:meth:`ObstacleTracker._coast`): its velocity, disc and remembered points held, its
+   centre moved on its line (and remembered as this scan's centre, so a merge longer than
+   ``memory`` keeps the velocity), and no new track starts from the fit. With
+   ``merge_tolerance`` None, off. Centre and velocity are the
    least-squares constant-velocity line through the fitted centres of the last ``memory``
    seconds (once they span ``velocity_span`` seconds; the velocity is 0 before): partial
    views move the fitted centre by centimetres from scan to scan, which a per-scan filter
@@ -113,6 +123,7 @@ class TrackerConfig:
     carve_tolerance: float | None = 0.05
     body_radius: float | None = None
     split_depth: int = 2
+    merge_tolerance: float | None = 0.05
 
     def __post_init__(self) -> None:
         for name in ('cluster_gap', 'max_radius', 'gate', 'memory', 'track_timeout',
@@ -128,6 +139,10 @@ class TrackerConfig:
                                                  and self.body_radius >= 0.0):
             raise ValueError(f'TrackerConfig.body_radius must be None or >= 0, got '
                              f'{self.body_radius!r}')
+        if self.merge_tolerance is not None and not (math.isfinite(self.merge_tolerance)
+                                                     and self.merge_tolerance >= 0.0):
+            raise ValueError(f'TrackerConfig.merge_tolerance must be None or >= 0, got '
+                             f'{self.merge_tolerance!r}')
         if self.clear_radius is not None and not (math.isfinite(self.clear_radius)
                                                   and self.clear_radius >= 0.0):
             raise ValueError(f'TrackerConfig.clear_radius must be None or >= 0, got '
@@ -513,13 +528,21 @@ class ObstacleTracker:
               max(0.0, fit[2] - t.radius), i, j)
              for i, (fit, _) in enumerate(fits) for j, t in enumerate(self.tracks)),
             key=lambda item: item[0] + item[1])
-        used_fit, used_track = set(), set()
+        used_fit: set[int] = set()
+        used_track: set[int] = set()
+        # A fit whose points span two tracks' discs is of both (one obstacle passing through
+        # or beside another): no measurement of either. Its tracks coast this scan.
+        coasting = self._merged(time, fits, used_fit)
         for dist, _, i, j in pairs:
             if dist > cfg.gate + fits[i][0][2] or i in used_fit or j in used_track:
                 continue
             used_fit.add(i)
             used_track.add(j)
-            self._correct(self.tracks[j], time, fits[i][0], fits[i][1], sensor)
+            if j not in coasting:
+                self._correct(self.tracks[j], time, fits[i][0], fits[i][1], sensor)
+        for j in coasting:
+            used_track.add(j)
+            self._coast(self.tracks[j], time)
         for i, (fit, seg) in enumerate(fits):
             if i not in used_fit:
                 track = Track(self._next, np.array(fit[:2]), np.zeros(2), time, 0)
@@ -529,10 +552,55 @@ class ObstacleTracker:
         if free is not None and cfg.carve_tolerance is not None:
             # A track not seen in this scan at least half of whose remembered points (moved
             # to now) lie where this scan sees free space is not there: gone, or a ghost of
-            # two obstacles seen as one. (One merely hidden, or out of range, keeps them.)
-            self.tracks = [t for k, t in enumerate(self.tracks) if k in used_track
-                           or t.stamp == time or not self._contradicted(t, time, sensor)]
+            # two obstacles seen as one. (One merely hidden, or out of range, keeps them.) A
+            # track that coasts was not seen either: a ghost coasting beside a real obstacle
+            # would otherwise never go.
+            self.tracks = [t for k, t in enumerate(self.tracks)
+                           if (k in used_track or t.stamp == time) and k not in coasting
+                           or not self._contradicted(t, time, sensor)]
         return self.reported()
+
+    def _merged(self, time: float,
+                fits: list[tuple[tuple[float, float, float], FloatArray]],
+                used_fit: set[int]) -> set[int]:
+        """Return the tracks that coast this scan: those a merged fit spans (step 3).
+
+        A fit is merged when at least two tracks each hold (within their predicted disc,
+        inflated, plus ``merge_tolerance``) at least ``max(min_points, SPLIT_MIN_POINTS)``
+        of its points, and fewer than that many of its points lie outside every track's disc
+        (the tracks explain the segment). Such fits are marked used (no new track is started
+        from them).
+        """
+        cfg = self.config
+        if cfg.merge_tolerance is None or len(self.tracks) < 2:
+            return set()
+        least = max(cfg.min_points, SPLIT_MIN_POINTS)
+        slack = cfg.inflation_sigmas * cfg.noise_std + cfg.merge_tolerance
+        centres = np.array([t.predicted(time) for t in self.tracks])
+        reach = np.array([t.radius for t in self.tracks]) + slack
+        coasting: set[int] = set()
+        for i, (_, seg) in enumerate(fits):
+            pts = np.asarray(seg, dtype=float)
+            inside = np.hypot(pts[:, None, 0] - centres[None, :, 0],
+                              pts[:, None, 1] - centres[None, :, 1]) <= reach[None, :]
+            spanned = np.flatnonzero(inside.sum(axis=0) >= least)
+            if spanned.size >= 2 and int(np.sum(~inside.any(axis=1))) < least:
+                used_fit.add(i)
+                coasting.update(int(j) for j in spanned)
+        return coasting
+
+    def _coast(self, track: Track, time: float) -> None:
+        """Hold a track's velocity and disc over a scan that sees it merged with another.
+
+        Its centre moves on its constant-velocity line; the predicted centre is remembered
+        as this scan's centre, so the velocity line (step 3) keeps the held velocity and a
+        merge longer than ``memory`` does not reset it; its points, fits and radius stay.
+        """
+        centre = track.predicted(time)
+        track.centres.append((time, centre))
+        track.centres = [(t, c) for t, c in track.centres if time - t <= self.config.memory]
+        track.centre, track.stamp = centre, time
+        track.hits += 1
 
     def _forget_contradicted(self, track: Track, time: float,
                              sensor: Sequence[float] | None) -> None:
