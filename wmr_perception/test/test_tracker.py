@@ -478,3 +478,40 @@ def test_a_crossing_obstacle_passing_through_a_still_one_leaves_both_as_they_are
             assert error <= 0.02, f'the still one moves at {error:.3f} m/s at t = {t:.1f} s'
         elif t >= t0 + 1.0:
             assert error <= 0.03, f'the crossing one is {error:.3f} m/s off at t = {t:.1f} s'
+
+
+def test_an_obstacle_that_went_away_from_beside_another_is_dropped_not_coasted():
+    """A still obstacle overlapping another goes away: its track goes, it does not coast on.
+
+    A 0.25 m obstacle overlaps a 0.4 m one (as seen from a still sensor, their outline is one
+    segment whose points both discs hold: both tracks coast) and is removed at t = 3 s. The
+    scan then sees through where it was (its remembered points lie in free space in front of
+    the larger one). Oracle: the true world, each scan from 0.3 s after the removal: one
+    reported disc, on the remaining obstacle and not smaller than it. Catches a coasting
+    track spared the free-space drop as a track seen this scan is (the removed one is
+    reported on for ever, and the remaining one, "merged" with it, never measured again).
+    """
+    from wmr_common.testing import ray_cast_circle
+    big, small = (3.0, 0.0, 0.4), (2.7, 0.35, 0.25)
+    tracker = ObstacleTracker(TrackerConfig(noise_std=0.01))
+    rng = np.random.default_rng(3)
+    beams = 360
+    angles = -math.pi + 2 * math.pi / beams * np.arange(beams)
+    for k in range(60):
+        t = 0.1 * k
+        circles = [big, small] if t < 3.0 else [big]
+        ranges = np.min([ray_cast_circle((0.0, 0.0, 0.0), c, beams) for c in circles], axis=0)
+        ranges = ranges + np.where(np.isfinite(ranges), rng.normal(0.0, 0.01, beams), 0.0)
+        hit = np.isfinite(ranges)
+        pts = np.column_stack([ranges[hit] * np.cos(angles[hit]),
+                               ranges[hit] * np.sin(angles[hit])])
+        free = FreeSpace.from_scan(ranges, -math.pi, 2 * math.pi / beams, 0.05, 8.0, 0.0)
+        tracker.update(t, pts, (0.0, 0.0), wrap=True, angle_increment=2 * math.pi / beams,
+                       free=free)
+        rows = tracker.obstacles(t)
+        if 1 <= k < 30:
+            assert len(rows) == 2, f'at t = {t:.1f} s {len(rows)} discs for two obstacles'
+        elif k >= 33:
+            assert len(rows) == 1, f'at t = {t:.1f} s {len(rows)} discs for one obstacle'
+            x, y, r = rows[0, :3]
+            assert math.hypot(x - big[0], y - big[1]) < 0.05 and r >= big[2]
