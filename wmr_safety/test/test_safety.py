@@ -1,5 +1,6 @@
 """The safety filter: barrier derivatives, the exact QP, infeasibility, forward invariance."""
 
+import dataclasses
 import math
 
 from hypothesis import given, settings, strategies as st
@@ -10,7 +11,7 @@ from scipy.optimize import minimize
 from wmr_common.lane import LanePath
 from wmr_common.references import line_reference
 from wmr_common.unicycle import ActuatorLimits, step_exact
-from wmr_safety.safety import SafetyConfig, SafetyFilter
+from wmr_safety.safety import FilterResult, SafetyConfig, SafetyFilter
 
 LIMITS = ActuatorLimits(-0.2, 1.0, -1.5, 1.5)
 
@@ -183,3 +184,24 @@ def test_filter_keeps_the_true_state_safe_under_bounded_disturbance_and_noise(se
             worst_lane = min(worst_lane, 0.4 - abs(pose[1]))
     assert worst_gap >= cfg.safety_margin - 1e-3
     assert worst_lane >= -1e-3
+
+
+def test_a_solve_result_is_the_dataclass_with_every_field_set():
+    """``solve``'s results set every field of :class:`FilterResult` (not through __init__).
+
+    Oracle: the dataclass's own constructor on the same values, and its field list. Catches
+    a field of FilterResult left out of the filter's fast construction (it would be missing,
+    or its class default instead of the value), and a result that is not the frozen dataclass.
+    """
+    filt = SafetyFilter(SafetyConfig())
+    filt.set_obstacles([(0.6, 0.0, 0.2)])
+    filt.set_lane(LanePath(line_reference(0.5, 10.0)))
+    filt.build(0.0, 0.0, 0.0)
+    for nominal in ((0.0, 0.0), (1.0, 0.0), (0.5, 2.0)):
+        result = filt.solve(*nominal)
+        assert type(result) is FilterResult
+        assert set(vars(result)) == set(f.name for f in dataclasses.fields(FilterResult))
+        assert result == FilterResult(*dataclasses.astuple(result))
+        assert result.min_h == filt.min_h and result.kept == (not filt.outside)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            result.v = 0.0                                        # type: ignore[misc]

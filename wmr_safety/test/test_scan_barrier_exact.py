@@ -214,9 +214,10 @@ def test_rows_of_a_corridor_equal_the_reference():
         filt.set_scan(points, origin)
         filt.build(*pose)
         reduction = filt._scan.reduction
-        d = reduction._relative(*q)[1]
-        in_reach = int((d.min(axis=1) < reduction.barrier.reach).sum())
-        assert (d.shape[0] - in_reach) * d.shape[1] >= 512       # the cheaper path
+        # The sectors' padded rows of distances: most returns are out of reach.
+        d = reduction._flat(*q)[1].take(reduction._pad)
+        in_reach = (d.min(axis=1) < reduction.barrier.reach)
+        assert int((d < 1e5)[~in_reach].sum()) >= 256            # the cheaper path
         want = _reference_rows(reduction.barrier, points.tolist(), origin, q, heading)
         got = reduction.rows(q[0], q[1], *heading)[1]
         assert [row[5] for row in got] == [row[5] for row in want], case

@@ -135,6 +135,7 @@ from wmr_safety.scan_barrier import HeldScan, PointBarrier
 
 # Feasibility tolerance of the QP [m/s] (the violation test of wmr_safety.active_set).
 _TOL = TOLERANCE
+_new = object.__new__
 
 
 def _tick_margin(cfg: SafetyConfig, s: float, w_abs: float, kappa: float, rho: float,
@@ -704,14 +705,15 @@ class SafetyFilter:
 
     def _scan_rows(self) -> list[str]:
         """Append the scan's reduced rows at the last build (once); return the outside ones."""
-        scan_rows = self._scan.take_rows()
-        if scan_rows is None:
+        taken = self._scan.take_rows()
+        if taken is None:
             return []
+        rows, slow_b, hs = taken
         # New lists: a fork made after the build keeps its own rows.
-        self._rows = self._rows + [(a_v, a_w, b, name) for a_v, a_w, b, _, _, name in scan_rows]
-        self._slow_b = self._slow_b + [row[3] for row in scan_rows]
-        self._hs = self._hs + [row[4] for row in scan_rows]
-        return [row[5] for row in scan_rows if row[4] < 0.0]
+        self._rows = self._rows + rows
+        self._slow_b = self._slow_b + slow_b
+        self._hs = self._hs + hs
+        return [row[3] for row, h in zip(rows, hs) if h < 0.0]
 
     @property
     def constraints(self) -> list[tuple[float, float, float, str]]:
@@ -793,9 +795,15 @@ class SafetyFilter:
 
     def _result(self, v: float, w: float, feasible: bool, modified: bool, active: str,
                 mode: str, slack: float) -> FilterResult:
-        return FilterResult(v, w, feasible, modified, self.min_h, active, mode,
-                            not self._outside, self._outside, self.unsafe_start,
-                            self.announced_too_late, slack)
+        # The frozen dataclass's fields set directly (its __init__ sets each through
+        # object.__setattr__: about 1 us more per solve); the same object otherwise.
+        result = _new(FilterResult)
+        result.__dict__.update(v=v, omega=w, feasible=feasible, modified=modified,
+                               min_h=self.min_h, active=active, mode=mode,
+                               kept=not self._outside, outside=self._outside,
+                               unsafe_start=self.unsafe_start,
+                               announced_too_late=self.announced_too_late, slack=slack)
+        return result
 
     def solve(self, v_nom: float, w_nom: float) -> FilterResult:
         """Return the command in U_c nearest ``(v_nom, w_nom)`` (``diag(R)``) satisfying (S).

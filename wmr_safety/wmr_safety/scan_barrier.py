@@ -100,9 +100,11 @@ class ScanBarrier:
     """The returns of the newest scan and their reduced rows (see the module docstring).
 
     The returns are grouped once per scan, by the direction of ``c_j - o`` from the sensor's
-    (or the robot's) position ``o`` into ``sectors`` equal angular sectors, and stored as one
-    padded row per sector, so that every build finds each sector's nearest return with a few
-    vectorised operations (no per-build sort or arctan). The tightening tau uses the
+    (or the robot's) position ``o`` into ``sectors`` equal angular sectors, and stored sorted
+    by sector (one array, no padding), with one padded row of indices per sector, so that
+    every build finds each sector's nearest return with one argmin and the tightening's
+    largest term with one segmented max (``np.maximum.reduceat``) on the returns themselves
+    (no per-build sort or arctan). The tightening tau uses the
     *actual* ``|n_j - n_k|`` at the build's q, so it is valid for any grouping: as the robot
     moves away from ``o``, the sectors only get less tight, never wrong.
 
@@ -116,7 +118,7 @@ class ScanBarrier:
         self._reach = barrier.reach
         self._offset = barrier.inflated + barrier.e_h
         # S / k_alpha of the full and the slow box [m].
-        self._spreads = (np.array([barrier.spread, barrier.spread_slow])[:, None, None]
+        self._spreads = (np.array([barrier.spread, barrier.spread_slow])[:, None]
                          / barrier.cbf_rate)
         self._margins = np.array([barrier.margin, barrier.margin_slow])[:, None]
         self._dbar = complex(barrier.dbar_v, -barrier.look_ahead * barrier.dbar_w)
@@ -149,47 +151,55 @@ class ScanBarrier:
                             sectors - 1)
         used, counts = np.unique(sector, return_counts=True)
         width = int(counts.max()) if counts.size else 0
-        # One row per non-empty sector, padded with a point far beyond any reach (index
-        # pts.shape[0]), in the returns' order within a sector.
-        pad = np.full((used.size, width), pts.shape[0], dtype=np.intp)
+        n = int(pts.shape[0])
+        # The returns grouped by sector (a stable sort: in the returns' order within one),
+        # then the far point: the build's, the held check's and the rows' arrays (no
+        # padding; a min or a max over them does not depend on their order).
         order = np.argsort(sector, kind='stable')
-        row = np.searchsorted(used, sector[order])
-        col = np.arange(order.size) - np.concatenate(([0], np.cumsum(counts)[:-1]))[row]
-        pad[row, col] = order
-        # The returns in their order and the far point (the build's and the held check's
-        # arrays: no padding), and the index of the padded rows into them.
+        pts = pts[order]
         self._flat_z = np.concatenate((pts[:, 0] + 1j * pts[:, 1], [complex(_FAR, _FAR)]))
+        # Sector row of each return, the first return of each row, and one padded row per
+        # non-empty sector (indices into the flat arrays, padded with the far point's, n),
+        # where a build finds each sector's nearest return (one argmin, first of ties).
+        row = np.repeat(np.arange(used.size), counts)
+        starts = np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.intp)
+        pad = np.full((used.size, width), n, dtype=np.intp)
+        pad[row, np.arange(n) - starts[row]] = np.arange(n)
         self._pad = pad
-        self._z = self._flat_z[pad]
+        self._row_of = row
+        self._starts = starts
+        self._counts: list[int] = counts.tolist()
+        self._members = [np.arange(start, start + count)
+                         for start, count in zip(starts.tolist(), self._counts)]
         # Work arrays, filled anew by every slack() and rows() (a fork shares them: each
         # call's own temporaries).
         flat_z = self._flat_z
         self._work = self._slack_work(flat_z.shape)
-        self._rows_work = (np.empty_like(self._z), np.empty_like(self._z),
-                           np.empty(self._z.shape), np.empty((2,) + self._z.shape))
-        # The arrays _flat() and _relative() fill and cache (a fork gets its own, fork()).
+        self._rows_work = (np.empty(n, dtype=complex), np.empty(n, dtype=complex),
+                           np.empty(n), np.empty((2, n)))
+        # The arrays _flat() fills and caches (a fork gets its own, fork()), and their
+        # returns without the far point.
         self._flat_rel, self._flat_d = np.empty_like(flat_z), np.empty(flat_z.shape)
-        self._rel, self._d = np.empty_like(self._z), np.empty(self._z.shape)
+        self._returns = (self._flat_rel[:n], self._flat_d[:n])
         self._cache: tuple[float, float] | None = None
-        self._padded: tuple[float, float] | None = None
-        # Offset of each sector's row in the flattened arrays.
+        # Offset of each sector's row in the flattened padded rows.
         self._rows_index = np.arange(used.size) * width
         self._row_names: list[str] = [self._names[g] for g in used.tolist()]
-        self._count = int(pts.shape[0])
+        self._count = n
         self.time = time
 
     def clear(self) -> None:
         """Hold no returns."""
-        self._z = np.empty((0, 0), dtype=complex)
         self._flat_z = np.empty(0, dtype=complex)
         self._pad = np.empty((0, 0), dtype=np.intp)
+        self._row_of = self._starts = np.empty(0, dtype=np.intp)
+        self._counts = []
+        self._members = []
         self._flat_rel, self._flat_d = self._flat_z, np.empty(0)
-        self._padded = None
+        self._returns = (self._flat_rel, self._flat_d)
         self._work = self._slack_work((0,))
-        self._rows_work = (self._z, self._z, np.empty((0, 0)), np.empty((2, 0, 0)))
+        self._rows_work = (self._flat_z, self._flat_z, np.empty(0), np.empty((2, 0)))
         self._cache = None
-        self._rel = self._z
-        self._d = np.empty((0, 0))
         self._nearest = math.inf
         self._rows_index = np.empty(0, dtype=np.intp)
         self._row_names = []
@@ -217,23 +227,11 @@ class ScanBarrier:
             self._nearest = d.item(d.argmin())
         return self._flat_rel, self._flat_d
 
-    def _relative(self, qx: float, qy: float) -> tuple[npt.NDArray[np.complex128], FloatArray]:
-        """:meth:`_flat`'s arrays as ``(sectors used, width)``: one row per sector, padded.
-
-        The same floats as ``c_j - q`` and ``|c_j - q|`` on the padded returns (copies of
-        :meth:`_flat`'s), taken once per q.
-        """
-        rel, d = self._flat(qx, qy)
-        if self._padded != (qx, qy):
-            self._rel, self._d = rel.take(self._pad), d.take(self._pad)
-            self._padded = (qx, qy)
-        return self._rel, self._d
-
     def fork(self) -> ScanBarrier:
         """Return a copy holding the same returns, with its own distance arrays."""
         other = copy.copy(self)
-        other._rel, other._d = self._rel.copy(), self._d.copy()
         other._flat_rel, other._flat_d = self._flat_rel.copy(), self._flat_d.copy()
+        other._returns = (other._flat_rel[:self._count], other._flat_d[:self._count])
         return other
 
     def min_h(self, qx: float, qy: float) -> float:
@@ -281,59 +279,83 @@ class ScanBarrier:
         ``min_h``: the smallest ``h_j - e_h`` over every return (inf: none) [m]; ``rows``:
         ``(a_v, a_w, b, b_slow, h - e_h, name)`` of each sector's nearest return within
         ``reach``, ``b`` and ``b_slow`` with their tightening tau (module docstring).
+        :meth:`row_lists`' values, zipped.
+        """
+        min_h, rows, slow_b, hs = self.row_lists(qx, qy, co, si)
+        return min_h, [(a_v, a_w, b, b_slow, h, name)
+                       for (a_v, a_w, b, name), b_slow, h in zip(rows, slow_b, hs)]
+
+    def row_lists(self, qx: float, qy: float, co: float, si: float
+                  ) -> tuple[float, list[tuple[float, float, float, str]], list[float],
+                             list[float]]:
+        """Return :meth:`rows` as ``(min_h, rows, b_slow, h)``: the filter's own lists.
+
+        ``rows``: ``(a_v, a_w, b, name)`` of each row, ``b_slow`` and ``h - e_h`` in lists
+        of their own, in the same order (what :class:`~wmr_safety.safety.SafetyFilter`
+        appends to its rows, without a pass to split them).
 
         Vectorised: the nearest per sector, then on the sectors within reach the units and
         the tightening of both boxes (about a dozen numpy calls), then one short Python loop
         over those sectors forms the rows.
         """
         if self._count == 0:
-            return math.inf, []
-        rel, d = self._relative(qx, qy)
+            return math.inf, [], [], []
+        d_all = self._flat(qx, qy)[1]
         offset = self._offset
         reach = self._reach
-        flat = d.argmin(axis=1)
+        # Each sector's nearest return (its index into the flat arrays) and its distance.
+        flat = d_all.take(self._pad).argmin(axis=1)
         flat += self._rows_index
-        dists = d.take(flat).tolist()
+        nearest = self._pad.take(flat)
+        dists = d_all.take(nearest).tolist()
         min_h = min(dists) - offset
         # The sectors whose nearest return is within reach (the others have no row); the
         # rest of the work on those alone when that saves many returns (a corridor's wall
         # sectors hold most of them; a few numpy calls cost more than a few hundred).
         sel = [g for g, dist in enumerate(dists) if dist < reach]
         if not sel:
-            return min_h, []
-        width = d.shape[1]
-        if (len(dists) - len(sel)) * width >= 512:
-            index = np.array(sel)
-            rel, d = rel[index], d[index]
-            flat = flat[index]
-            flat -= self._rows_index[index]
-            flat += self._rows_index[:len(sel)]
+            return min_h, [], [], []
+        rel, d = self._returns
+        counts = self._counts
+        kept = self._count if len(sel) == len(dists) else sum(map(counts.__getitem__, sel))
+        if self._count - kept >= 256:
+            members = self._members
+            index = np.concatenate([members[g] for g in sel])
+            rel, d = rel.take(index), d.take(index)
+            sizes = [counts[g] for g in sel]
+            row_of = np.repeat(np.arange(len(sel)), sizes)
+            starts = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+            # The nearest's place among the selected returns.
+            nearest = starts + (nearest[sel] - self._starts[sel])
             at = range(len(sel))                    # sel[i]'s row in the arrays
-            work: tuple[FloatArray | None, ...] = (None, None, None, None)
+            work: tuple[Any, ...] = (None, None, None, None)
         else:
+            row_of, starts = self._row_of, self._starts
             at = sel
             work = self._rows_work                  # no allocation; the same floats
         # Every d_j > 0 unless q is on a return (then min_h = -offset).
         unit = np.divide(rel, d if min_h > -offset else np.maximum(d, 1e-12), out=work[0])
-        near_unit = unit.take(flat)
+        near_unit = unit.take(nearest)
         if min_h <= -offset:
             # q on a point: its row's normal n_k is the robot's heading (unit = -n_k).
-            near_unit = np.where(d.take(flat) > 0.0, near_unit, complex(-co, -si))
+            near_unit = np.where(d.take(nearest) > 0.0, near_unit, complex(-co, -si))
         # |n_j - n_k| = |u_j - u_k| with the units u = (c - q) / |c - q| = -n.
-        dn = np.subtract(unit, near_unit[:, None], out=work[1])
+        dn = np.subtract(unit, near_unit.take(row_of), out=work[1])
         gap = np.abs(dn, out=work[2])
         # tau / k = max_j (|n_j - n_k| S / k - max(d_j, off)) + max(d_k, off), for the full
         # and the slow box at once (S / k: self._spreads); >= 0: the nearest's own term is
-        # 0 (|n_k - n_k| = 0, the offsets cancel).
+        # 0 (|n_k - n_k| = 0, the offsets cancel). The max over each sector's returns.
         need = np.multiply(gap, self._spreads, out=work[3])
         # max(d_j, off) = d_j for every return when min_h >= 0 (the state is in K).
         need -= d if min_h >= 0.0 else np.maximum(d, offset)
-        tau_full, tau_slow = need.max(axis=2).tolist()
+        tau_full, tau_slow = np.maximum.reduceat(need, starts, axis=1).tolist()
         units = near_unit.tolist()
         k, l_, dv, dw, k_off, margin, margin_slow, v_lo, v_hi, w_lo, w_hi, sv_lo, sv_hi = (
             self._loop)
         names = self._row_names
-        out = []
+        out: list[tuple[float, float, float, str]] = []
+        out_slow: list[float] = []
+        out_h: list[float] = []
         for g, i in zip(sel, at):
             dist = dists[g]
             unit_k = units[i]
@@ -350,8 +372,10 @@ class ScanBarrier:
             least_w = a_w * (w_lo if a_w > 0.0 else w_hi)
             if (a_v * (v_lo if a_v > 0.0 else v_hi) + least_w < b
                     or a_v * (sv_lo if a_v > 0.0 else sv_hi) + least_w < b_slow):
-                out.append((a_v, a_w, b, b_slow, dist - offset, names[g]))
-        return min_h, out
+                out.append((a_v, a_w, b, names[g]))
+                out_slow.append(b_slow)
+                out_h.append(dist - offset)
+        return min_h, out, out_slow, out_h
 
 
 #: A row of a sector's nearest return: ``(a_v, a_w, b, b_slow, h - e_h, name)``.
@@ -417,12 +441,16 @@ class HeldScan:
         self._min_h = min_h
         return min_h
 
-    def take_rows(self) -> list[ScanRow] | None:
-        """Return the reduced rows at the last build's pose, the first time; then None."""
+    def take_rows(self) -> tuple[list[tuple[float, float, float, str]], list[float],
+                                 list[float]] | None:
+        """Return the reduced rows at the last build's pose, the first time; then None.
+
+        As :meth:`ScanBarrier.row_lists` has them: ``(rows, b_slow, h - e_h)``.
+        """
         if not self._pending:
             return None
         self._pending = False
-        return self.reduction.rows(*self._pose)[1]
+        return self.reduction.row_lists(*self._pose)[1:]
 
     def least_slack(self, v: float, omega: float) -> float:
         """Return a lower bound of :meth:`slack`'s full-box value from the nearest return [m/s].
