@@ -7,31 +7,29 @@ formed before.
 """
 
 import math
+import pathlib
+import sys
 
 import numpy as np
 import pytest
 
 from wmr_common.lane import LanePath
-from wmr_common.unicycle import TimedTrajectory
 from wmr_safety import lane_projection
 from wmr_safety.lane_projection import LaneProjection
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-def _traj(controls, dt=0.2, start=(0.0, 0.0, 0.0)):
-    controls = np.asarray(controls, dtype=float)
-    t = np.arange(controls.shape[0] + 1) * dt
-    return TimedTrajectory.from_rollout(t, list(start), controls)
+from lane_paths import arc, hairpin, traj as _traj  # noqa: E402, I100
 
 
 PATHS = {
     'line': lambda: _traj([[0.5, 0.0]] * 40),
-    'arc': lambda: _traj([[0.5, 0.8]] * 40),
+    'arc': arc,
     # Corners of 90 deg (turns on the spot: vertices where two segments meet at an angle).
     'polyline': lambda: _traj([[0.5, 0.0]] * 10 + [[0.0, 1.5708 / 0.4]] * 2 + [[0.5, 0.0]] * 10
                               + [[0.0, -1.5708 / 0.4]] * 2 + [[0.5, 0.0]] * 10),
     # Two legs 0.61 m apart: points between them are nearly (or exactly) tied.
-    'hairpin': lambda: _traj([[0.5, 0.0]] * 30 + [[0.3, math.pi / 3.2]] * 16
-                             + [[0.5, 0.0]] * 30),
+    'hairpin': hairpin,
     # Out and back on the same line (a cusp): every point is tied between the two passes.
     'cusp': lambda: _traj([[0.5, 0.0]] * 10 + [[-0.5, 0.0]] * 10),
 }

@@ -7,29 +7,27 @@ oracle is the distance of the robot's centre to the path sampled 50 times per in
 """
 
 import math
+import pathlib
+import sys
 
 import numpy as np
 import pytest
 
 from wmr_common.lane import LanePath
-from wmr_common.unicycle import TimedTrajectory
 from wmr_safety.safety import SafetyConfig, SafetyFilter
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from lane_paths import arc, hairpin, traj as _traj  # noqa: E402, I100
 
 R_HW = SafetyConfig().lane_half_width
 
 
-def _traj(controls, dt=0.2, start=(0.0, 0.0, 0.0)):
-    controls = np.asarray(controls, dtype=float)
-    t = np.arange(controls.shape[0] + 1) * dt
-    return TimedTrajectory.from_rollout(t, list(start), controls)
-
-
 PATHS = {
     'line': lambda: _traj([[0.6, 0.0]] * 60),
-    'arc': lambda: _traj([[0.5, 0.8]] * 40),
+    'arc': arc,
     's_bend': lambda: _traj([[0.5, 0.8 * math.sin(k / 6.0)] for k in range(60)]),
-    'hairpin': lambda: _traj([[0.5, 0.0]] * 30 + [[0.3, math.pi / 3.2]] * 16
-                             + [[0.5, 0.0]] * 30),
+    'hairpin': hairpin,
     # Issue 22's plan: it starts by reversing (v -0.2, omega 1.5), then rejoins a line.
     'reversing_start': lambda: _traj([[-0.2, 1.5]] * 5 + [[0.6, -0.6]] * 5
                                      + [[0.6, 0.0]] * 20, start=(0.0, -0.25, -0.9)),

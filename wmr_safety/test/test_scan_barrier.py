@@ -49,6 +49,14 @@ def _wall_and_clutter(rng, pose, n_wall=60, n_clutter=40):
     return np.vstack([wall, clutter])
 
 
+def _scanned(cfg, points, pose, at=None):
+    """Return a filter holding the scan ``points`` taken at ``pose``, built at ``at`` (pose)."""
+    filt = SafetyFilter(cfg)
+    filt.set_scan(points, (pose[0], pose[1]))
+    filt.build(*(pose if at is None else at))
+    return filt
+
+
 @pytest.mark.parametrize('seed', range(6))
 def test_the_reduced_rows_imply_every_returns_own_row(seed):
     """On a grid of the box: (reduced rows hold) => (every return's exact row holds).
@@ -60,9 +68,7 @@ def test_the_reduced_rows_imply_every_returns_own_row(seed):
     cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0)
     pose = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi))
     points = _wall_and_clutter(rng, pose)
-    filt = SafetyFilter(cfg)
-    filt.set_scan(points, (pose[0], pose[1]))
-    filt.build(*pose)
+    filt = _scanned(cfg, points, pose)
     reduced = np.array([row[:3] for row in filt.constraints])
     reduced_slow = np.array([row[2] for row in filt.slow_constraints])
     exact = _exact_rows(cfg, points, pose)
@@ -95,9 +101,7 @@ def test_the_held_check_is_every_returns_exact_row(seed):
     cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0, limits=ActuatorLimits(v_min=-0.3))
     pose = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi))
     points = _wall_and_clutter(rng, pose)
-    filt = SafetyFilter(cfg)
-    filt.set_scan(points, (pose[0], pose[1]))
-    filt.build(*pose)
+    filt = _scanned(cfg, points, pose)
     exact = _exact_rows(cfg, points, pose)
     for v, w in ((0.8, 0.2), (0.5, -1.2), (-0.25, 0.7), (1.0, 1.5)):
         want = float(np.min(exact[:, 0] * v + exact[:, 1] * w - exact[:, 2]))
@@ -146,9 +150,7 @@ def test_the_scan_rows_are_formed_once_per_build_and_a_fork_keeps_its_own():
     cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0)
     pose = (0.2, -0.1, 0.4)
     points = _wall_and_clutter(rng, pose)
-    filt = SafetyFilter(cfg)
-    filt.set_scan(points, (pose[0], pose[1]))
-    filt.build(*pose)
+    filt = _scanned(cfg, points, pose)
     rows = filt.constraints
     assert 1 <= len(rows) <= cfg.scan_sectors
     assert filt.constraints == rows and filt.slow_constraints == filt.slow_constraints
@@ -166,9 +168,7 @@ def test_the_scan_rows_are_formed_once_per_build_and_a_fork_keeps_its_own():
     # A new build of the original forms its rows at the new pose (not the old ones).
     moved = (pose[0] - 0.05, pose[1] + 0.02, pose[2] + 0.3)
     filt.build(*moved)
-    fresh = SafetyFilter(cfg)
-    fresh.set_scan(points, (pose[0], pose[1]))
-    fresh.build(*moved)
+    fresh = _scanned(cfg, points, pose, at=moved)
     assert filt.constraints == fresh.constraints != rows
 
 
@@ -184,12 +184,8 @@ def test_a_fork_built_elsewhere_on_the_same_scan_leaves_the_original_alone():
     cfg = SafetyConfig(**BOUNDS, lane_half_width=0.0)
     pose = (0.2, -0.1, 0.4)
     points = _wall_and_clutter(rng, pose)
-    fresh = SafetyFilter(cfg)
-    fresh.set_scan(points, (pose[0], pose[1]))
-    fresh.build(*pose)
-    filt = SafetyFilter(cfg)
-    filt.set_scan(points, (pose[0], pose[1]))
-    filt.build(*pose)
+    fresh = _scanned(cfg, points, pose)
+    filt = _scanned(cfg, points, pose)
     other = filt.fork()
     other.build(pose[0] + 0.15, pose[1] - 0.05, pose[2] - 0.5)
     assert other.constraints != fresh.constraints
