@@ -61,6 +61,21 @@ The held check's target is met (x 1.7-1.8; x 1.84-2.04 in runs before 5ecc8b1). 
 (50 us) is missed by about 27 us: about twenty numpy calls on the 16 x 23 padded returns at
 1-3 us each, the 15 in-reach sectors' rows in Python (6 kept), and the solve's Python
 around one QP of 12 lines (the QP itself about 5 us).
+Measured 2026-12-24 14:10 UTC (main at b9f734f, load 3.4-5.1, nice 10; ``--baseline d306e36
+--rounds 9``, minimums): the returns stored sorted by sector, the tightening's max by one
+``np.maximum.reduceat`` on them (233 returns, not the 16 x 23 = 368 padded), the sectors'
+nearest by one argmin on padded indices (no complex copies), the rows handed to the filter as
+its own lists, the result without the dataclass's __init__. Scan event 99.5 -> 65.8 us, held
+check 48.1 -> 20.2 us (x 1.90 -> 1.80 today's); today's event 44.6 -> 25.8 us, held check
+25.4 -> 11.2 us; corridor event 42.7 -> 21.9 us, held check 48.0 -> 20.0 us. Against 083a1c2
+(the round before, same load): scan event 73.9 -> 65.9 us, held check 19.8 -> 20.3 us (the
+same code path: the load's noise), corridor event 24.0 -> 21.8 us. Breakdown (minimums):
+lane projection 3.6, rest of the build 2.5, distances 3.3, held check +10.8, rows +36.9, QP
++19.8, event 66.0 us. The event's 50 us is still missed by about 16 us: the rows' Python
+loop over the 15 sectors in reach (about 1 us each, 6 rows kept), about 16 numpy calls, and
+the solve's Python around one QP. Forming rows lazily does not pay here: the only cheap bound
+of a sector's tightening is ``k tau <= 2 S`` (2.3 m/s full box, 0.69 slow), while the rows
+left out clear the box by 0.02-0.75 m/s, so every sector in reach needs its tau anyway.
 Run time: about 30 s (with ``--baseline``, about 60 s more). Last line: ``scan filter: returns
 N, rows R, held check C us (today T us, x F), event E us (today Q us), per scan S us``.
 """
