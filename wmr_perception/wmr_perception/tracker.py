@@ -29,8 +29,9 @@ LiDAR sees only the near side of each obstacle, with noise. Each scan, in the pl
    larger one's fit may be nearer the hidden one's prediction, and taking it would give the
    smaller track the other's motion). A fit whose points span two tracks' discs (each
    predicted disc, inflated, plus ``merge_tolerance``, holds at least
-   ``max(min_points, SPLIT_MIN_POINTS)`` of them, and fewer than that lie outside every
-   track's disc) is of both: a crossing obstacle passing through or in front of a still one,
+   ``max(min_points, SPLIT_MIN_POINTS)`` of them, fewer than that lie outside every track's
+   disc, and no one track holds all but a few of them with a fitted radius within its disc)
+   is of both: a crossing obstacle passing through or in front of a still one,
    seen as one circle (0.5-0.8 m about both) or as the crossing one's arc with a few returns
    of the still one. It measures neither: fed to one track it moved the still one's centre
    by 0.2-0.3 m, read as 0.2 m/s, and the two swapped. Each track it spans *coasts* this
@@ -567,9 +568,11 @@ class ObstacleTracker:
 
         A fit is merged when at least two tracks each hold (within their predicted disc,
         inflated, plus ``merge_tolerance``) at least ``max(min_points, SPLIT_MIN_POINTS)``
-        of its points, and fewer than that many of its points lie outside every track's disc
-        (the tracks explain the segment). Such fits are marked used (no new track is started
-        from them).
+        of its points, fewer than that many of its points lie outside every track's disc (the
+        tracks explain the segment), and it is no one track's own (no track holds all but
+        fewer than that many of its points with a fitted radius within its disc: a segment
+        properly cut at the junction of two overlapping obstacles has a few points in the
+        other's disc too). Such fits are marked used (no new track is started from them).
         """
         cfg = self.config
         if cfg.merge_tolerance is None or len(self.tracks) < 2:
@@ -579,12 +582,15 @@ class ObstacleTracker:
         centres = np.array([t.predicted(time) for t in self.tracks])
         reach = np.array([t.radius for t in self.tracks]) + slack
         coasting: set[int] = set()
-        for i, (_, seg) in enumerate(fits):
+        for i, (fit, seg) in enumerate(fits):
             pts = np.asarray(seg, dtype=float)
             inside = np.hypot(pts[:, None, 0] - centres[None, :, 0],
                               pts[:, None, 1] - centres[None, :, 1]) <= reach[None, :]
-            spanned = np.flatnonzero(inside.sum(axis=0) >= least)
-            if spanned.size >= 2 and int(np.sum(~inside.any(axis=1))) < least:
+            held_points = inside.sum(axis=0)
+            spanned = np.flatnonzero(held_points >= least)
+            # One track's own: it holds all but a few of the points, with no larger a circle.
+            own = np.any((held_points > pts.shape[0] - least) & (fit[2] <= reach))
+            if spanned.size >= 2 and not own and int(np.sum(~inside.any(axis=1))) < least:
                 used_fit.add(i)
                 coasting.update(int(j) for j in spanned)
         return coasting
