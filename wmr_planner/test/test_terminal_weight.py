@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from wmr_common.parameters import DOUBLE_ARRAY
+from wmr_planner import solver
 from wmr_planner.errors import PlanningError
 from wmr_planner.node_config import build_config, PARAMETERS
 from wmr_planner.planning import (plan, PlannerOptions, PlanningProblem, ShootingTranscription,
@@ -121,3 +122,31 @@ def test_the_paper_default_and_the_nodes_default():
     config = build_config(defaults, PlannerOptions())
     assert config.weights.w_terminal == TERMINAL_WEIGHT
     assert build_config({**defaults, 'w_terminal': 0.0}, PlannerOptions()).weights == Weights()
+
+
+def test_a_diverged_iterate_gets_the_preconditioner_of_its_clipped_controls():
+    """An iterate thrown out of the box (6) whose Gauss-Newton Hessian fails Cholesky.
+
+    Seen in bench_unknown_world (controls of 1e10, the Hessian not positive definite by
+    round-off): the model is taken at the controls clipped to the box, not the plan failed.
+    Round-off is not reproducible here, so the Hessian is made to fail outside the box.
+    """
+    problem = PlanningProblem.create(_reference(), [_obstacle(*NEAR_END[0])], nodes=20,
+                                     weights=Weights(w_terminal=TERMINAL_WEIGHT))
+    tr = ShootingTranscription(problem)
+    honest = tr.gauss_newton_hessian
+    limits = problem.limits
+
+    def hessian(u, *args, **kwargs):
+        if not np.array_equal(limits.clip(u), u):
+            return -np.eye(u.size)
+        return honest(u, *args, **kwargs)
+
+    tr.gauss_newton_hessian = hessian
+    u0 = tr.ref_controls.copy()
+    u0[3] = [5e10, -3e9]
+    factor = np.tril(solver._preconditioner(tr, u0))
+    assert np.allclose(factor @ factor.T, honest(limits.clip(u0)), rtol=1e-9, atol=1e-12)
+    tr.gauss_newton_hessian = lambda u, *a, **k: -np.eye(u.size)  # in the box: still an error
+    with pytest.raises(np.linalg.LinAlgError, match='not positive definite'):
+        solver._preconditioner(tr, tr.ref_controls.copy())

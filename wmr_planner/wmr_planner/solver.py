@@ -219,9 +219,20 @@ class _Evaluator:
 def _preconditioner(tr: ShootingTranscription, u0: FloatArray) -> FloatArray:
     """``L`` (lower, Fortran order) with ``L L^T`` the Gauss-Newton Hessian of (7) at ``u0``.
 
-    The preconditioner is ``M = L^{-T}`` (:class:`_Evaluator`).
+    The preconditioner is ``M = L^{-T}`` (:class:`_Evaluator`). At an iterate SLSQP has
+    thrown far out of the box (6) (controls of 1e10, seen with a terminal weight, whose
+    Hessian loses its positive definiteness to round-off) the model is taken at the
+    controls clipped to the box instead: any positive definite metric is a valid
+    preconditioner, and the solve goes on (the result is still clipped and checked against
+    (9)) rather than failing the whole plan.
     """
-    return _cholesky(tr.gauss_newton_hessian(u0, lower_only=True))
+    try:
+        return _cholesky(tr.gauss_newton_hessian(u0, lower_only=True))
+    except np.linalg.LinAlgError:
+        clipped = tr.problem.limits.clip(np.where(np.isfinite(u0), u0, 0.0))
+        if np.array_equal(clipped, u0):
+            raise
+        return _cholesky(tr.gauss_newton_hessian(clipped, lower_only=True))
 
 
 def _cholesky(hess: FloatArray) -> FloatArray:
