@@ -50,6 +50,20 @@ def test_three_obstacles_scenario():
     assert s.problem().nodes == 100
 
 
+def test_terminal_weight_is_the_planner_nodes_unless_the_scenario_gives_one(tmp_path):
+    # One problem offline and in planner_node: the scenario's default w_terminal is the
+    # node's, a scenario's own value (0: the paper's cost (7)) reaches both.
+    from wmr_planner.node_config import PARAMETERS, scenario_defaults
+    node_default = next(spec.default for spec in PARAMETERS if spec.name == 'w_terminal')
+    s = load_scenario(_write(tmp_path, BASE))
+    assert s.weights.w_terminal == node_default == s.problem().weights.w_terminal > 0.0
+    assert scenario_defaults(s, '', '')['w_terminal'] == node_default
+    s = load_scenario(_write(tmp_path, BASE.replace('nodes: 40', 'nodes: 40, weights: '
+                                                    '{w_p: 2.0, w_terminal: 0}')))
+    assert (s.weights.w_p, s.weights.w_terminal) == (2.0, 0.0)
+    assert scenario_defaults(s, '', '')['w_terminal'] == 0.0
+
+
 @pytest.mark.parametrize('path', sorted(SCENARIOS.glob('*.yaml')), ids=lambda p: p.stem)
 def test_every_shipped_scenario_parses_into_well_posed_problems(path):
     scenario = load_scenario(path)
@@ -122,6 +136,8 @@ def test_multi_robot_scenario(tmp_path):
     (('margin: 0.1', 'margin: -0.1'), 'planner.margin'),
     (('nodes: 40', 'nodes: 1'), 'planner.nodes'),
     (('nodes: 40', 'nodes: 40, weights: {w_p: 0}'), 'planner.weights.w_p'),
+    (('nodes: 40', 'nodes: 40, weights: {w_terminal: -1}'), 'planner.weights.w_terminal'),
+    (('nodes: 40', 'nodes: 40, weights: {w_terminal: .nan}'), 'planner.weights.w_terminal'),
     (('nodes: 40', 'nodes: 40, between: inbetween'), 'planner'),
     (('nodes: 40', 'nodes: 40, colour: red'), 'planner'),
     (('name: test', 'name: test\nspeed: 3'), '<top level>'),

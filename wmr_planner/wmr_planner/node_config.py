@@ -218,7 +218,7 @@ def scenario_defaults(scenario: Scenario, robot_name: str, namespace: str) -> di
     else:  # the scenario parser gives one of them
         raise ValueError(f'{scenario.path}: the planner gives neither nodes nor step')
     out['horizon'] = float(scenario.horizon or 0.0)
-    for key in ('w_p', 'w_theta', 'w_v', 'w_omega'):
+    for key in ('w_p', 'w_theta', 'w_v', 'w_omega', 'w_terminal'):
         out[key] = float(getattr(scenario.weights, key))
     out['maxiter'] = scenario.options.maxiter
     out['side_search'] = scenario.options.side_search

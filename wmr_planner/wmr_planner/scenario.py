@@ -38,6 +38,7 @@ Format (every field; defaults in brackets)::
       nodes: 100                     # N intervals (>= 2) [100]; or step: dt (> 0) s
       horizon: 20.0                  # T (> 0) s [the reference's duration]
       weights: {w_p: 1.0, w_theta: 0.1, w_v: 0.1, w_omega: 0.1}   # (> 0) [these]
+      # weights may add w_terminal (>= 0) [10] 1/m^2, our terminal term of (7); 0: the paper
       # and any PlannerOptions field: maxiter, ftol, side_search, max_side_combinations,
       # side_tolerance, max_refined, coarse_nodes, constraint_buffer, clearance_tolerance,
       # max_rounds, seed_inflation, between, two_phase, implied_rows, time_limit,
@@ -71,6 +72,7 @@ from wmr_common.unicycle import ActuatorLimits, CircleObstacle
 
 from .errors import PlanningError
 from .planning import PlannerOptions, PlanningProblem, PlanResult, solve, Weights
+from .problem import TERMINAL_WEIGHT
 from .reference import ArcReference, LineReference, polyline_reference, Reference, SampledReference
 
 _TOP = {'name', 'frame_id', 'reference', 'obstacles', 'robot', 'limits', 'planner',
@@ -427,11 +429,15 @@ class _Parser:
 
     def weights(self, value: Any) -> Weights:
         names = ('w_p', 'w_theta', 'w_v', 'w_omega')
-        value = self.mapping(value, 'planner.weights', set(), set(names))
+        value = self.mapping(value, 'planner.weights', set(), set(names) | {'w_terminal'})
         default = Weights()
-        return Weights(**{n: self.number(value.get(n, getattr(default, n)),
-                                         f'planner.weights.{n}', positive=True)
-                          for n in names})
+        kwargs = {n: self.number(value.get(n, getattr(default, n)), f'planner.weights.{n}',
+                                 positive=True) for n in names}
+        # Our terminal term (problem.Weights): planner_node's default, so that a scenario
+        # planned here and by the node is one problem.
+        kwargs['w_terminal'] = self.number(value.get('w_terminal', TERMINAL_WEIGHT),
+                                           'planner.weights.w_terminal', minimum=0.0)
+        return Weights(**kwargs)
 
     def options(self, value: dict) -> PlannerOptions:
         try:
