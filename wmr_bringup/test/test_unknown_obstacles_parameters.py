@@ -111,6 +111,13 @@ def test_each_tracker_gets_its_robots_radius_and_the_loop_the_same(tmp_path):
     assert [r.tracker_params['body_radius'] for r in runs] == [-1.0, -1.0]
     robots, _ = scenario_robots(off, perceive=True)
     assert [r.sensing.perception().tracker.config.body_radius for r in robots] == [None, None]
+    # So are the other settings that are off below 0, as obstacle_tracker reads them.
+    off = _write(tmp_path, text.replace('robots:', 'perception: {tracker_parameters: '
+                                        '{merge_tolerance: -1.0, carve_tolerance: 0.1}}\n'
+                                        'robots:', 1), 'merge.yaml')
+    robots, _ = scenario_robots(off, perceive=True)
+    configs = [r.sensing.perception().tracker.config for r in robots]
+    assert [(c.merge_tolerance, c.carve_tolerance) for c in configs] == [(None, 0.1)] * 2
 
 
 @pytest.mark.parametrize('entry, field, words', [

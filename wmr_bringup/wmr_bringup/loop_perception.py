@@ -34,8 +34,8 @@ import numpy.typing as npt
 
 from wmr_common.frames import Pose2D
 from wmr_common.scan import scan_points
-from wmr_perception.tracker import (body_radius_setting, FreeSpace, ObstacleTracker,
-                                    TrackerConfig)
+from wmr_perception.tracker import (FreeSpace, ObstacleTracker, OFF_WHEN_NEGATIVE,
+                                    off_when_negative, TrackerConfig)
 from wmr_planner import perceived
 from wmr_sim.lidar import cast, LidarConfig, sensor_pose
 
@@ -200,9 +200,10 @@ def scenario_sensing(scenario: Any, sim: dict[str, Any],
                         float(sim.get('scan_dropout', 0.0)), (ox, oy, oyaw))
     fields = {f.name for f in dataclasses.fields(TrackerConfig)}
     params = {k: v for k, v in scenario.tracker_parameters.items() if k in fields}
-    if 'body_radius' in params:
-        params['body_radius'] = body_radius_setting(params['body_radius'])
-    elif robot_radius is not None:
+    for name in OFF_WHEN_NEGATIVE:
+        if name in params:
+            params[name] = off_when_negative(params[name])
+    if 'body_radius' not in params and robot_radius is not None:
         params['body_radius'] = float(robot_radius)
     tracker = TrackerConfig(**{'noise_std': lidar.noise_std, **params})
     steps = float(sim.get('physics_rate', 200.0)) / float(sim.get('scan_rate', 10.0))

@@ -132,3 +132,33 @@ def test_body_radius_parameter_reaches_the_tracker_and_is_checked(rclpy_context)
         TrackerNode(context=rclpy_context, parameter_overrides=[
             Parameter('body_radius', value=float('nan'))])
     assert "'body_radius'" in str(info.value) and '\n' not in str(info.value)
+
+
+def test_split_carve_and_merge_parameters_reach_the_tracker(rclpy_context):
+    """``split_depth``, ``carve_tolerance`` and ``merge_tolerance`` (< 0 = off) reach the core.
+
+    Oracle: TrackerConfig's own defaults (the node's must be the core's, so the ROS-free loop
+    and the node track alike), the values set, None for < 0, and a one-line error naming a
+    value out of range. Catches a parameter declared but not passed on, or a default that
+    drifted from the core's.
+    """
+    from wmr_common.parameters import ParameterError
+    from wmr_perception.tracker import TrackerConfig
+    names = ('split_depth', 'carve_tolerance', 'merge_tolerance')
+    core = TrackerConfig()
+    node = TrackerNode(context=rclpy_context)
+    try:
+        assert all(getattr(node.tracker.config, n) == getattr(core, n) for n in names)
+        node.set_parameters([Parameter('split_depth', value=0),
+                             Parameter('carve_tolerance', value=0.2),
+                             Parameter('merge_tolerance', value=-1.0)])
+        config = node.tracker.config
+        assert (config.split_depth, config.carve_tolerance, config.merge_tolerance) == \
+            (0, 0.2, None)
+    finally:
+        node.destroy_node()
+    for name, bad in (('split_depth', 11), ('merge_tolerance', float('inf')),
+                      ('carve_tolerance', -2.0)):
+        with pytest.raises(ParameterError) as info:
+            TrackerNode(context=rclpy_context, parameter_overrides=[Parameter(name, value=bad)])
+        assert f"'{name}'" in str(info.value) and '\n' not in str(info.value), str(info.value)

@@ -94,11 +94,16 @@ FloatArray = npt.NDArray[np.float64]
 SPLIT_MIN_POINTS = 4
 
 
-def body_radius_setting(value: float) -> float | None:
-    """Return :attr:`TrackerConfig.body_radius` for ``obstacle_tracker``'s ``body_radius``.
+#: The :class:`TrackerConfig` settings that are off (None) as a node parameter < 0 (a ROS
+#: parameter has no None): ``obstacle_tracker``'s and the ROS-free loop's reading.
+OFF_WHEN_NEGATIVE = ('body_radius', 'carve_tolerance', 'merge_tolerance')
 
-    The node's parameter is a double with < 0 meaning off (None); the ROS-free loop
-    (:func:`wmr_bringup.loop_perception.scenario_sensing`) reads it the same way.
+
+def off_when_negative(value: float) -> float | None:
+    """Return a :data:`OFF_WHEN_NEGATIVE` setting from its node parameter (< 0: None, off).
+
+    ``obstacle_tracker`` reads its parameters so, and the ROS-free loop
+    (:func:`wmr_bringup.loop_perception.scenario_sensing`) a scenario's tracker parameters.
     """
     value = float(value)
     return None if value < 0.0 else value

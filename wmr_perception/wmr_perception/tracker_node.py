@@ -59,8 +59,8 @@ from wmr_common.parameters import (NodeParameters, override_names, ParameterErro
 from wmr_common.scan import scan_points
 from wmr_common.scan_placement import fresh_scan_stamp, ScanRefused, sensor_pose
 from wmr_interfaces.msg import ObstacleArray
-from wmr_perception.tracker import (body_radius_setting, FreeSpace, ObstacleTracker,
-                                    TrackerConfig)
+from wmr_perception.tracker import (FreeSpace, ObstacleTracker, OFF_WHEN_NEGATIVE,
+                                    off_when_negative, TrackerConfig)
 
 _P = ParameterSpec
 
@@ -94,6 +94,12 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
     _P('body_radius', -1.0, "the robot's own radius: no reported disc reaches into the disc of "
        'this radius about the sensor (the runner gives the robot_radius); < 0 = off [m]', -1.0,
        100.0),
+    _P('split_depth', 2, 'times a segment that is not one circle may be cut in two [1]', 0,
+       10),
+    _P('carve_tolerance', 0.05, 'a remembered point is forgotten where the beams beside it '
+       'reach this far beyond it (free space) [m]; < 0 = off', -1.0, 10.0),
+    _P('merge_tolerance', 0.05, "a fit whose points fall in two tracks' discs (grown by this) "
+       'measures neither: both coast [m]; < 0 = off', -1.0, 10.0),
     _P('lockstep', False, 'lockstep (run_scenario --lockstep): track a scan once the pose at '
        'its stamp is in, and report each scan done on wmr/lockstep_tracker_done ([stamp_ns, '
        'track messages published]; the sim holds its clock for it) [bool]', read_only=True),
@@ -115,7 +121,8 @@ def tracker_config(values: dict[str, Any]) -> TrackerConfig:
             inflation_sigmas=values['inflation_sigmas'], gate=values['gate'],
             velocity_span=values['velocity_span'], memory=values['memory'],
             track_timeout=values['track_timeout'], min_hits=int(values['min_hits']),
-            body_radius=body_radius_setting(values['body_radius']))
+            split_depth=int(values['split_depth']),
+            **{name: off_when_negative(values[name]) for name in OFF_WHEN_NEGATIVE})
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
 
