@@ -9,9 +9,12 @@ its stamp) brakes the robot with the warning line ``no good cmd_vel for 0.5 s
 (a) A stand-in planner_server publishes a NavFn-style staircase ``nav_msgs/Path`` on ``plan``
     (reliable, volatile, depth 1, frame ``map``, identity orientations) to ``controller_node``
     with ``reference_source:=path``. With ``keepalive_period`` 0.2 s the robot reaches the
-    path's end (in odom: the map point moved by the transform) and the base never brakes
-    while tracking; with the keep-alive off the controller holds commands longer than 0.5 s
-    between events and the base brakes, reported by its warning line. The same with
+    path's end (in odom: the map point moved by the transform) and the base does not brake
+    while tracking (it brakes only where a gap between commands' stamps exceeds 0.5 s:
+    never on an idle machine); with the keep-alive off the controller holds a command as
+    long as the trigger says between events, and the base (its watchdog at 0.3 s there)
+    brakes in each gap over it, reported by its warning line; both checked gap by gap against
+    the stamps the base received (:func:`assert_watchdog_matches_the_gaps`). The same with
     ``safety_filter_node`` between a Twist source (our controller, unstamped, events only,
     on ``cmd_vel_nav``) and the base: Twist in, TwistStamped out, its own keep-alive.
 (b) ``bringup_scripts/goal.py`` sends a goal in ``map`` on ``goal_pose`` to ``planner_node``
@@ -21,7 +24,7 @@ its stamp) brakes the robot with the warning line ``no good cmd_vel for 0.5 s
     its way, a second goal replaces the first: the robot reaches the second within
     ``goal_tolerance_xy`` (ARRIVED, reason ``goal``, on ``wmr/planner_status``), never the
     first, keeps clear of the obstacle on both routes (ground truth against the obstacle:
-    ``|p - c| >= R + r``; sim/collisions 0) and never brakes while tracking.
+    ``|p - c| >= R + r``; sim/collisions 0) and brakes only where the gaps say.
 (c) The stand-in planner_server's staircase to ``planner_node`` as its reference path, an
     obstacle on its first leg: the plan (in odom) bends round it and the robot ends on the
     path's end, clear of the obstacle, never braked.
@@ -36,6 +39,7 @@ after a sleep). (c) in lockstep: it tests the route, not time.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import pathlib
@@ -45,10 +49,11 @@ import sys
 import threading
 import time
 
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import pytest
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String, UInt32
@@ -59,7 +64,6 @@ from wmr_interfaces.msg import PlannerStatus, Trajectory
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 GOAL_SCRIPT = ROOT / 'bringup_scripts' / 'goal.py'
 MAP_TO_ODOM = (1.0, 2.0, 0.0)        # odom's origin in map [x, y, yaw]
-BRAKE_LINE = 'no good cmd_vel for 0.5 s (cmd_vel_timeout)'
 ROBOT_RADIUS = 0.2
 OBSTACLE = (2.0, 0.05, 0.3)          # odom frame, on the way to the first goal
 GOAL_TOLERANCE = 0.1
@@ -112,6 +116,7 @@ class Probe:
         self.node = rclpy.create_node('nav2_probe', context=context)
         self.lock = threading.Lock()
         self.truth: list[tuple[float, float, float]] = []
+        self.truth_arrivals: list[tuple[float, float]] = []     # (stamp, arrival) [s]
         self.states: list[str] = []
         self.statuses: list[PlannerStatus] = []
         self.collisions = 0
@@ -127,6 +132,15 @@ class Probe:
                                                  durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.node.create_subscription(UInt32, 'sim/collisions', self._on_collisions, LATCHED)
         self.node.create_subscription(Trajectory, 'wmr/trajectory', self._on_plan, LATCHED)
+        # What the stamped base receives: each command's stamp (the base ages it by that),
+        # every one (a sample the writer dropped before this reader took it is counted).
+        self.command_stamps: list[float] = []
+        self.commands_lost = 0
+        if not lockstep:
+            self.node.create_subscription(
+                TwistStamped, 'cmd_vel', self._on_command,
+                QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE),
+                event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_lost))
         # Nav2's planner_server: reliable, volatile, depth 1.
         self.plan_pub = self.node.create_publisher(
             Path, 'plan', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -140,8 +154,19 @@ class Probe:
 
     def _on_truth(self, msg):
         p = msg.pose.pose.position
+        arrived = time.time()                 # the nodes' clock at real time (system time)
         with self.lock:
             self.truth.append((time.monotonic(), p.x, p.y))
+            self.truth_arrivals.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec,
+                                        arrived))
+
+    def _on_command(self, msg):
+        with self.lock:
+            self.command_stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+
+    def _on_lost(self, info):
+        with self.lock:
+            self.commands_lost += int(info.total_count_change)
 
     def _on_state(self, msg):
         with self.lock:
@@ -208,7 +233,53 @@ def brakes_while_tracking(sim, controller):
     """
     done = _stamps(controller, 'trajectory done')
     assert done, controller.log_tail(30)
-    return sum(1 for t in _stamps(sim, BRAKE_LINE) if t < done[-1])
+    return sum(1 for t in _stamps(sim, 'no good cmd_vel for ') if t < done[-1])
+
+
+def assert_watchdog_matches_the_gaps(probe, sim, controller, timeout=0.5):
+    """Assert the base braked while tracking where the command stamps say it must, only there.
+
+    The base (``cmd_vel_timeout`` = ``timeout``) ages a command by its stamp: at each physics
+    step it brakes once the held command's stamp is ``timeout`` old. The stamps are the
+    probe's copy of what the base received (every one, KEEP_ALL). Gaps between consecutive
+    stamps ``s1 < s2`` (and from the last to the controller's 'trajectory done'):
+
+    - **must brake**: the step of sim time ``s1 + timeout`` ran before the next command was
+      set, which is certain when a ground-truth sample stamped at or after that step reached
+      the probe before ``s2`` (the step ran before its publication, and the command is set
+      after its stamp). This bounds the physics' lateness by what was seen, not by an
+      assumed slack. A command lost on the way voids this bound.
+    - **may brake**: gaps over ``timeout - 0.15``: a command delivered more than ``timeout -
+      gap`` after its stamp finds the base braked; 0.15 s of delivery is allowed.
+
+    So ``#must <= brakes <= #may``: the watchdog's outcome is tested, not the event pattern,
+    which depends on odometry's timing at real time (a 5.8 s run without keep-alive had 44
+    events and no gap over 0.5 s, so the base rightly never braked). On an idle machine a
+    keep-alive of 0.2 s leaves no gap over 0.35 s: no brake. Returns the gaps [s].
+    """
+    done = _stamps(controller, 'trajectory done')
+    assert done, controller.log_tail(30)
+    with probe.lock:
+        stamps = [t for t in probe.command_stamps if t < done[-1]]
+        lost = probe.commands_lost
+        truth = sorted(probe.truth_arrivals)
+    assert stamps, 'the base received no command while tracking'
+    ends = stamps[1:] + [done[-1]]
+    gaps = [b - a for a, b in zip(stamps, ends)]
+    brakes = brakes_while_tracking(sim, controller)
+    truth_stamps = [t for t, _ in truth]
+
+    def stepped_before(due, deadline):
+        k = bisect.bisect_left(truth_stamps, due)
+        return k < len(truth) and truth[k][1] < deadline
+    must = 0 if lost else sum(b - a > timeout and stepped_before(a + timeout, b)
+                              for a, b in zip(stamps, ends))
+    may = sum(g > timeout - 0.15 for g in gaps)
+    what = (f'{brakes} brakes, {len(gaps)} gaps, longest {max(gaps):.3f} s, {must} certain, '
+            f'{may} over {timeout - 0.15:g} s; {lost} lost\n{sim.log_tail(30)}')
+    assert must <= brakes <= may, what
+    print(what.splitlines()[0])
+    return gaps
 
 
 def min_gap(track, obstacle, radius):
@@ -241,7 +312,12 @@ def test_nav2_path_to_a_stamped_base_with_and_without_keepalive(rclpy_context, t
     """
     probe = Probe(rclpy_context)
     with Supervisor(tmp_path, env=os.environ) as sup:
-        sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params=SIM))
+        # Without a keep-alive the base's watchdog is 0.3 s (diff_drive_controller's 0.5 s
+        # with it): the trigger's gaps between events exceed 0.3 s several times a run (5-6
+        # in 26 on an idle machine), so the brakes' lower bound below is rarely empty.
+        timeout = SIM['cmd_vel_timeout'] if keepalive > 0.0 else 0.3
+        sim = sup.python('sim', 'wmr_sim.sim_node', ros_args(params={
+            **SIM, 'cmd_vel_timeout': timeout}))
         params = {**CONTROLLER, 'keepalive_period': keepalive, 'reference_source': 'path'}
         if chain == 'filter':
             params.update(enable_stamped_cmd_vel=False, keepalive_period=0.0)
@@ -278,11 +354,10 @@ def test_nav2_path_to_a_stamped_base_with_and_without_keepalive(rclpy_context, t
     log = ctl.log_path.read_text(errors='replace')
     # Refused only while the transform had not arrived, never once known.
     assert log.count('plan rejected') == log.count("frame 'odom' is unknown"), log[-3000:]
-    if keepalive > 0.0:
-        assert brakes_while_tracking(sim, ctl) == 0, sim.log_tail(30)
-    else:
-        # The held command goes stale between events: the base brakes and says so.
-        assert brakes_while_tracking(sim, ctl) >= 1, sim.log_tail(30)
+    # Without the keep-alive the held command goes stale in each gap between events over
+    # 0.3 s (the base brakes, and says so); with it the commands come every 0.2 s or sooner
+    # and the base brakes only where the load held one back over 0.35 s (never when idle).
+    assert_watchdog_matches_the_gaps(probe, sim, ctl, timeout)
 
 
 def _send_goal_script(probe, x, y, yaw, frame):
@@ -373,7 +448,7 @@ def test_goal_pose_to_planner_controller_and_a_stamped_base(rclpy_context, tmp_p
     assert math.hypot(x - goal2[0], y - goal2[1]) < GOAL_TOLERANCE, (x, y)
     assert min_gap(track, OBSTACLE, ROBOT_RADIUS) >= 0.0
     assert probe.collisions == 0
-    assert brakes_while_tracking(sim, ctl) == 0, sim.log_tail(30)
+    assert_watchdog_matches_the_gaps(probe, sim, ctl)
     text = pln.log_path.read_text(errors='replace')
     # Refused only for the frame, before tf_static reached the planner.
     assert text.count('goal refused') == sends - 1, text[-3000:]
