@@ -52,16 +52,16 @@ def test_three_obstacles_scenario():
 
 def test_terminal_weight_is_the_planner_nodes_unless_the_scenario_gives_one(tmp_path):
     # One problem offline and in planner_node: the scenario's default w_terminal is the
-    # node's, a scenario's own value (0: the paper's cost (7)) reaches both.
+    # node's, a scenario's own value reaches both.
     from wmr_planner.node_config import PARAMETERS, scenario_defaults
     node_default = next(spec.default for spec in PARAMETERS if spec.name == 'w_terminal')
     s = load_scenario(_write(tmp_path, BASE))
-    assert s.weights.w_terminal == node_default == s.problem().weights.w_terminal > 0.0
+    assert s.weights.w_terminal == node_default == s.problem().weights.w_terminal
     assert scenario_defaults(s, '', '')['w_terminal'] == node_default
     s = load_scenario(_write(tmp_path, BASE.replace('nodes: 40', 'nodes: 40, weights: '
-                                                    '{w_p: 2.0, w_terminal: 0}')))
-    assert (s.weights.w_p, s.weights.w_terminal) == (2.0, 0.0)
-    assert scenario_defaults(s, '', '')['w_terminal'] == 0.0
+                                                    '{w_p: 2.0, w_terminal: 7.5}')))
+    assert (s.weights.w_p, s.weights.w_terminal) == (2.0, 7.5) != (2.0, node_default)
+    assert s.problem().weights.w_terminal == scenario_defaults(s, '', '')['w_terminal'] == 7.5
 
 
 @pytest.mark.parametrize('path', sorted(SCENARIOS.glob('*.yaml')), ids=lambda p: p.stem)

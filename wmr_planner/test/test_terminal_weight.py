@@ -15,7 +15,7 @@ from wmr_planner.errors import PlanningError
 from wmr_planner.node_config import build_config, PARAMETERS
 from wmr_planner.planning import (plan, PlannerOptions, PlanningProblem, ShootingTranscription,
                                   Weights)
-from wmr_planner.problem import TERMINAL_WEIGHT
+from wmr_planner.problem import TERMINAL_WEIGHT, TERMINAL_WEIGHT_ON
 from wmr_planner.reference import LineReference
 
 SPEED, DURATION = 0.5, 12.0
@@ -53,7 +53,7 @@ def test_plan_round_an_obstacle_next_to_the_goal_ends_at_the_goal(before, latera
     # The geometry the test is about: the goal is clear by r + epsilon, the line is not.
     assert math.hypot(before, lateral) > rho
     assert abs(lateral) < rho
-    result = _plan(obstacle, TERMINAL_WEIGHT)
+    result = _plan(obstacle, TERMINAL_WEIGHT_ON)
     assert _end_offset(result) <= TOLERANCE
     traj = result.trajectory
     states, _ = traj.sample(np.linspace(0.0, float(traj.t[-1]), 4001))
@@ -118,10 +118,10 @@ def test_the_paper_default_and_the_nodes_default():
     assert Weights().w_terminal == 0.0  # the library's problem is the paper's (7)
     defaults = {spec.name: ([] if spec.default == DOUBLE_ARRAY else spec.default)
                 for spec in PARAMETERS}
-    assert defaults['w_terminal'] == TERMINAL_WEIGHT > 0.0
-    config = build_config(defaults, PlannerOptions())
-    assert config.weights.w_terminal == TERMINAL_WEIGHT
-    assert build_config({**defaults, 'w_terminal': 0.0}, PlannerOptions()).weights == Weights()
+    assert defaults['w_terminal'] == TERMINAL_WEIGHT == 0.0       # the node's: the paper's too
+    assert build_config(defaults, PlannerOptions()).weights == Weights()
+    config = build_config({**defaults, 'w_terminal': TERMINAL_WEIGHT_ON}, PlannerOptions())
+    assert config.weights.w_terminal == TERMINAL_WEIGHT_ON
 
 
 def test_a_diverged_iterate_gets_the_preconditioner_of_its_clipped_controls():
@@ -132,7 +132,7 @@ def test_a_diverged_iterate_gets_the_preconditioner_of_its_clipped_controls():
     Round-off is not reproducible here, so the Hessian is made to fail outside the box.
     """
     problem = PlanningProblem.create(_reference(), [_obstacle(*NEAR_END[0])], nodes=20,
-                                     weights=Weights(w_terminal=TERMINAL_WEIGHT))
+                                     weights=Weights(w_terminal=TERMINAL_WEIGHT_ON))
     tr = ShootingTranscription(problem)
     honest = tr.gauss_newton_hessian
     limits = problem.limits

@@ -44,9 +44,15 @@ from .reference import Reference, SampledReference
 
 FloatArray = npt.NDArray[np.float64]
 
-#: ``planner_node``'s default terminal weight ``w_terminal`` of the cost (7) [1/m^2]
-#: (:class:`Weights`; the paper's (7) has none: 0).
-TERMINAL_WEIGHT = 10.0
+#: ``planner_node``'s (and a scenario's) default terminal weight ``w_terminal`` [1/m^2]: 0,
+#: the paper's (7). On bench_unknown_world seeds 0-84, 10 moved the failures (33 and 50 end
+#: 0.11-0.17 m off the goal without it; 27 and 41 stalled with it), made SLSQP slower (the
+#: perceived runs' wall 3,462 s against 2,248 s; seed 75 1,518 s against 283 s) and refused
+#: more replans (29 against 22): an option for references that end next to obstacles, not
+#: the default.
+TERMINAL_WEIGHT = 0.0
+#: A terminal weight that does pull a plan's end onto the reference's (the tests', 1/m^2).
+TERMINAL_WEIGHT_ON = 10.0
 #: The relaxed margin at the start stays this far below the start's clearance [m] (at most
 #: half of it): the start satisfies its row with room for round-off and the solver's steps.
 START_SLACK = 0.005
@@ -61,8 +67,8 @@ class Weights:
     obstacle near the reference's end still ends at it (a pure tracking cost trades the end
     off against the detour: 0.10-0.17 m off the goal in bench_unknown_world seeds 33 and 50).
     It changes the cost only, not the constraints (8)-(10): the feasible set, and so every
-    infeasibility verdict, is the paper's. 0 (the default here): (7) as the paper states it;
-    ``planner_node``'s ``w_terminal`` parameter defaults to :data:`TERMINAL_WEIGHT`.
+    infeasibility verdict, is the paper's. 0 (the default here, and :data:`TERMINAL_WEIGHT`,
+    ``planner_node``'s): (7) as the paper states it.
     """
 
     w_p: float = 1.0

@@ -38,7 +38,7 @@ Format (every field; defaults in brackets)::
       nodes: 100                     # N intervals (>= 2) [100]; or step: dt (> 0) s
       horizon: 20.0                  # T (> 0) s [the reference's duration]
       weights: {w_p: 1.0, w_theta: 0.1, w_v: 0.1, w_omega: 0.1}   # (> 0) [these]
-      # weights may add w_terminal (>= 0) [10] 1/m^2, our terminal term of (7); 0: the paper
+      # weights may add w_terminal (>= 0) [0] 1/m^2, our terminal term of (7); 0: the paper
       # and any PlannerOptions field: maxiter, ftol, side_search, max_side_combinations,
       # side_tolerance, max_refined, coarse_nodes, constraint_buffer, clearance_tolerance,
       # max_rounds, seed_inflation, between, two_phase, implied_rows, time_limit,
