@@ -193,7 +193,10 @@ class Probe:
             return [(x, y) for _, x, y in self.truth]
 
     def close(self):
+        # The spin thread ends before the node goes: destroying it under a spin raised in
+        # that thread (InvalidHandle, a None guard condition: pytest's thread warnings).
         self.executor.shutdown()
+        self.thread.join(timeout=10.0)
         self.node.destroy_node()
 
 
