@@ -92,10 +92,12 @@ def test_nodes_stop_promptly_on_ctrl_c_every_time(ros_domain, module, ready):
     """Issue 16 item 10: SIGINT ends the node promptly, cleanly, in each of 5 tries.
 
     Real time because it is a signal to a running process. "Promptly" is at most 3 s, or
-    the time the same process took to start if that was longer: on a loaded machine both are
-    slowed alike (the stop destroys what the start created), while the bug this guards
-    against, a node ignoring Ctrl-C for 8 s, stays far beyond either. The delays before the
-    signal vary the moment of the node's life it arrives at; none decides the outcome.
+    twice the time the same process took to start if that was longer: on a loaded machine
+    both are slowed (the stop destroys what the start created), though not alike (a stop of
+    3.47 s after a start of 2.96 s, two make tests side by side at load 10), while the bug
+    this guards against, a node ignoring Ctrl-C for 8 s, stays beyond the bound wherever a
+    start takes under 4 s (about 1 s on an idle machine). The delays before the signal vary
+    the moment of the node's life it arrives at; none decides the outcome.
     """
     args = ['--ros-args', '-p', 'record_bag:=false'] if 'controller' in module else []
     for attempt in range(5):
@@ -116,4 +118,4 @@ def test_nodes_stop_promptly_on_ctrl_c_every_time(ros_domain, module, ready):
                 proc.wait()
         output = proc.stdout.read()[-3000:]
         assert code == 0, (attempt, code, output)
-        assert took < max(3.0, startup), (attempt, took, startup, output)
+        assert took < max(3.0, 2.0 * startup), (attempt, took, startup, output)

@@ -81,9 +81,11 @@ def test_ctrl_c_is_prompt_even_mid_solve(ros_domain, delay):
     try:
         node.wait_for('planner ready')
         # Real time is what this tests (a signal against a solve in a worker thread). The
-        # bound scales with this machine's load: a prompt exit takes no longer than the start
-        # did (at least 2 s), while waiting for the solve would take far longer.
-        bound = max(2.0, time.monotonic() - started)
+        # bound scales with this machine's load: a prompt exit takes no longer than twice
+        # the start did (at least 2 s; a stop is not slowed exactly as its start: 3.47 s
+        # after a 2.96 s start in test_two_process at load 10), while waiting for the solve
+        # would take far longer.
+        bound = max(2.0, 2.0 * (time.monotonic() - started))
         time.sleep(delay)
         sent = time.monotonic()
         node.proc.send_signal(signal.SIGINT)
