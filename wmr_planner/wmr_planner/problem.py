@@ -45,11 +45,11 @@ from .reference import Reference, SampledReference
 FloatArray = npt.NDArray[np.float64]
 
 #: ``planner_node``'s (and a scenario's) default terminal weight ``w_terminal`` [1/m^2]: 0,
-#: the paper's (7). On bench_unknown_world seeds 0-84, 10 moved the failures (33 and 50 end
-#: 0.11-0.17 m off the goal without it; 27 and 41 stalled with it), made SLSQP slower (the
-#: perceived runs' wall 3,462 s against 2,248 s; seed 75 1,518 s against 283 s) and refused
-#: more replans (29 against 22): an option for references that end next to obstacles, not
-#: the default.
+#: the paper's (7). On bench_unknown_world seeds 0-99, 10 moved the failures (33 and 50 end
+#: 0.11-0.17 m off the goal without it; 27 and 41 stalled with it: 98.0% arrivals each) with
+#: more stalls (57 against 49), recoveries (18 against 13) and refused replans (30 against
+#: 22), and one world's solves 5 times slower (seed 75: 1,518 s of wall against 283 s): an
+#: option for references that end next to obstacles, not the default.
 TERMINAL_WEIGHT = 0.0
 #: A terminal weight that does pull a plan's end onto the reference's (the tests', 1/m^2).
 TERMINAL_WEIGHT_ON = 10.0
