@@ -438,9 +438,16 @@ def test_goal_pose_to_planner_controller_and_a_stamped_base(rclpy_context, tmp_p
     assert (PlannerStatus.PLANNED, 'goal') in statuses
     g1 = map_to_odom_point(*goal1[:2])
     # Goal 1 was given in map: its plan, in odom, ends at the transformed point; goal 2's is a
-    # replan on the running clock (reference_time > 0), not a restart.
-    assert len(probe.plans) == 2, [p.reference_time for p in probe.plans]
-    first, second = probe.plans
+    # replan on the running clock (reference_time > 0), not a restart. Any later plan is one
+    # from the robot for goal 2 (a stall's replan, a back-off, a retry of a plan that ended
+    # short: under load a replan cut by its limits can need one; CI, once), never a new goal.
+    planned = [(s.state, s.reason) for s in probe.statuses
+               if s.state in (PlannerStatus.PLANNED, PlannerStatus.RECOVERING)]
+    assert planned[:2] == [(PlannerStatus.PLANNED, 'goal')] * 2, statuses
+    assert all(reason in ('stall', 'recovery', 'goal_retry') for _, reason in planned[2:]), \
+        statuses
+    assert len(probe.plans) == len(planned), ([p.reference_time for p in probe.plans], statuses)
+    first, second = probe.plans[:2]
     assert first.header.frame_id == 'odom' and first.reference_time == 0.0
     assert math.hypot(first.x[-1] - g1[0], first.y[-1] - g1[1]) < GOAL_TOLERANCE
     assert second.reference_time > 0.0

@@ -332,3 +332,101 @@ def test_planner_node_takes_goals_and_refuses_bad_ones_in_one_line(rclpy_context
         executor.shutdown()
         peer.destroy_node()
         node.destroy_node()
+
+
+def test_an_unfinished_goal_is_retried_from_the_robot_then_failed(rclpy_context):
+    """A goal whose plans end with the robot short of it is planned again, then FAILED.
+
+    The robot's odometry never moves (a robot that cannot follow its plans): each plan for the
+    goal ends, and 1 s later (RETRY_AFTER) the planner plans it again from the robot (PLANNED,
+    goal_retry), ``max_recoveries`` (2) times, then says FAILED (goal_not_reached) once and
+    plans no more. In real time on the node's clock, as the test above; the outcome does not
+    depend on timing (the odometry is constant).
+    """
+    import time
+
+    from nav_msgs.msg import Odometry as OdometryMsg
+    from geometry_msgs.msg import PoseStamped
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from wmr_interfaces.msg import PlannerStatus, Trajectory
+    from wmr_planner.goals import RETRY_AFTER
+    from wmr_planner.planner_node import PlannerNode
+
+    node = PlannerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('reference.type', value='none'), Parameter('max_recoveries', value=2),
+        Parameter('nominal_speed', value=1.0), Parameter('goal_tolerance_xy', value=0.1)])
+    peer = rclpy.create_node('retry_peer', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    executor.add_node(peer)
+    history = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    statuses, plans = [], []
+    peer.create_subscription(PlannerStatus, 'wmr/planner_status', statuses.append, history)
+    peer.create_subscription(Trajectory, 'wmr/trajectory', plans.append, history)
+    goal_pub = peer.create_publisher(PoseStamped, 'goal_pose',
+                                     QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+    odom_pub = peer.create_publisher(OdometryMsg, 'odom', 10)
+
+    def odometry():
+        msg = OdometryMsg()
+        msg.header.stamp = peer.get_clock().now().to_msg()
+        msg.header.frame_id = 'odom'
+        msg.pose.pose.orientation.w = 1.0                # at (0, 0), heading 0, always
+        odom_pub.publish(msg)
+    peer.create_timer(0.02, odometry)
+
+    def spin_until(condition, timeout=60.0):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < deadline, [(s.state, s.reason) for s in statuses]
+            executor.spin_once(timeout_sec=0.02)
+
+    def failed():
+        return any(s.state == PlannerStatus.FAILED for s in statuses)
+    try:
+        spin_until(lambda: goal_pub.get_subscription_count() > 0)
+        msg = PoseStamped()
+        msg.header.frame_id = 'odom'
+        msg.pose.position.x = 0.6
+        msg.pose.orientation.w = 1.0
+        goal_pub.publish(msg)
+        spin_until(failed)
+        settled = time.monotonic() + 2.0 * RETRY_AFTER + 1.0    # nothing more after FAILED
+        spin_until(lambda: time.monotonic() > settled)
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        node.destroy_node()
+    said = [(s.state, s.reason) for s in statuses if s.state != PlannerStatus.IDLE]
+    assert said == [(PlannerStatus.PLANNED, 'goal'), (PlannerStatus.PLANNED, 'goal_retry'),
+                    (PlannerStatus.PLANNED, 'goal_retry'),
+                    (PlannerStatus.FAILED, 'goal_not_reached')], said
+    assert '0.600 m from it' in statuses[-1].message and '\n' not in statuses[-1].message
+    assert len(plans) == 3
+    for before, plan in zip(plans, plans[1:]):
+        # Each retry starts where the robot is, after the plan before it ended and settled.
+        assert math.hypot(plan.x[0], plan.y[0]) < 0.02, (plan.x[0], plan.y[0])
+        assert plan.reference_time >= before.reference_time + before.t[-1] + RETRY_AFTER
+    for plan in plans:
+        assert math.hypot(plan.x[-1] - 0.6, plan.y[-1]) < 0.1     # each one ends at the goal
+
+
+def test_goal_tracker_tells_an_unfinished_goal_and_counts_its_retries():
+    tracker = GoalTracker()
+    assert not tracker.unfinished([0.0, 0.0, 0.0], 2.0, 10.0, 0.1)        # no goal
+    tracker.set(Goal(1.0, 0.0, 0.0))
+    assert not tracker.unfinished([0.0, 0.0, 0.0], 2.0, 10.0, 0.1)        # not planned yet
+    tracker.take_new()
+    assert not tracker.unfinished([0.0, 0.0, 0.0], 2.0, None, 0.1)        # no clock
+    assert not tracker.unfinished([0.0, 0.0, 0.0], 2.0, 2.0 + 0.99, 0.1)  # settling
+    assert tracker.unfinished([0.0, 0.0, 0.0], 2.0, 3.01, 0.1)
+    assert not tracker.unfinished([0.95, 0.0, 0.0], 2.0, 3.01, 0.1)       # there
+    tracker.retry()
+    assert tracker.retries == 1 and tracker.take_new() == Goal(1.0, 0.0, 0.0)
+    tracker.set(Goal(2.0, 0.0, 0.0))
+    assert tracker.retries == 0                                          # a new goal

@@ -23,7 +23,13 @@ A goal is a pose ``(x_g, y_g, theta_g)`` in the planner's frame. What the planne
   switch time under the plan in force (:func:`wmr_planner.replanning.predict`), its heading on
   the plan's branch;
 - :func:`goal_config` is the planner configuration for a goal's reference: its horizon is the
-  reference's duration, on a grid of ``goal_step``, from the start state.
+  reference's duration, on a grid of ``goal_step``, from the start state;
+- :meth:`GoalTracker.unfinished` tells a plan for the goal that has ended (and settled for
+  :data:`RETRY_AFTER`) with the robot not at the goal: a stall's replan, a plan the solver
+  left short (its iteration or time limit), a back-off. The planner then plans the goal
+  again from where the robot is (reason ``goal_retry``), at most ``max_recoveries`` times
+  per goal, then says FAILED (reason ``goal_not_reached``): a goal is reached or refused,
+  never silently dropped.
 """
 
 from __future__ import annotations
@@ -47,6 +53,10 @@ QUATERNION_TOLERANCE = 1e-3
 GOAL_HOLD = 1.0
 #: Fraction of the turn-rate bound of eq. (6) that the goal's reference turns in place at.
 TURN_FRACTION = 0.5
+#: A plan for the goal that ended this long ago [s] with the robot not at the goal is
+#: followed by another from the robot (the controller has had the plan's own hold, GOAL_HOLD,
+#: and this much more to settle on its end).
+RETRY_AFTER = 1.0
 #: Shorter moves or turns than these are left out of the reference [m], [rad].
 _SMALL = 1e-6
 
@@ -235,18 +245,44 @@ def arrived(pose: npt.ArrayLike, goal: Goal, tolerance_xy: float,
 
 
 class GoalTracker:
-    """The goal in force: new (to plan), reached (ARRIVED sent once), replaced by the next."""
+    """The goal in force: new (to plan), reached (ARRIVED sent once), replaced by the next.
+
+    ``retries`` counts the plans made for it again after one ended short of it
+    (:meth:`unfinished`, :meth:`retry`).
+    """
 
     def __init__(self) -> None:
         self.goal: Goal | None = None
         self.new = False
         self.reached = False
         self.count = 0
+        self.retries = 0
 
     def set(self, goal: Goal) -> None:
         """Take a new goal (it replaces the one in force)."""
         self.goal, self.new, self.reached = goal, True, False
         self.count += 1
+        self.retries = 0
+
+    def retry(self) -> None:
+        """Plan the goal in force again (from the robot), counting it."""
+        if self.goal is not None:
+            self.new = True
+            self.retries += 1
+
+    def unfinished(self, pose: npt.ArrayLike, plan_end: float, now: float | None,
+                   tolerance_xy: float, tolerance_yaw: float = 0.0,
+                   settle: float = RETRY_AFTER) -> bool:
+        """Whether the plan for the goal ended with the robot short of the goal.
+
+        ``plan_end``: the reference time at which the plan in force ends; ``now``: the
+        reference time (None: no clock yet). True when a planned, unreached goal's plan ended
+        more than ``settle`` s ago and ``pose`` is not within the tolerances (:func:`arrived`).
+        """
+        if self.goal is None or self.new or self.reached or now is None:
+            return False
+        return now > plan_end + settle and not arrived(pose, self.goal, tolerance_xy,
+                                                       tolerance_yaw)
 
     def take_new(self) -> Goal | None:
         """Return the goal when it still has to be planned (once), else None."""

@@ -110,8 +110,9 @@ PARAMETERS = (
           "reports a stall (an event with reason 'stall' on wmr/events) [bool]"),
     _Spec('stall_replan_interval', 2.0, 'Least time between two replans on stall [s]',
           0.0, 3600.0),
-    _Spec('max_recoveries', 3, 'Back-offs tried when no plan exists before the planner '
-          'reports FAILED; 0: none [1]', 0, 100),
+    _Spec('max_recoveries', 3, 'Back-offs tried when no plan exists, and plans of a goal '
+          'made again from the robot when one ended short of it, before the planner reports '
+          'FAILED; 0: none [1]', 0, 100),
     _Spec('goal_tolerance_xy', 0.1, 'A goal on goal_pose is reached (ARRIVED) when the '
           "robot's odometry is this close to it [m]", 0.0, 100.0, positive=True),
     _Spec('goal_tolerance_yaw', 0.0, "A goal is reached only when the robot's heading is "

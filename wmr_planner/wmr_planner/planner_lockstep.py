@@ -24,13 +24,12 @@ from std_msgs.msg import UInt64MultiArray
 from wmr_common.conversions import ns_from_time
 
 from .lockstep import DONE_TOPIC, PATIENCE, Report, TickGate
+from .replanning import FROM_ROBOT
 
 __all__ = ['PlannerLockstepMixin']
 
 _LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: Replans that start from the robot (as planner_node's FROM_ROBOT): they win over others.
-_FROM_ROBOT = ('stall', 'recovery')
 
 
 class PlannerLockstepMixin:
@@ -86,7 +85,7 @@ class PlannerLockstepMixin:
         if self._session.plan is None:
             return False
         with self._ls_lock:
-            if self._ls_staged not in _FROM_ROBOT or why in _FROM_ROBOT:
+            if self._ls_staged not in FROM_ROBOT or why in FROM_ROBOT:
                 self._ls_staged = why
         if not self._ls_releasing:            # else the tick's evaluation goes on with it
             self._ls_try()

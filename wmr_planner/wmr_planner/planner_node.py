@@ -26,7 +26,10 @@ Topics (relative, so ``__ns:=/robot1`` namespaces a robot):
   (read from the first goal on) to the goal at ``nominal_speed`` round the obstacles, as a
   first plan or, while a plan is in force, as a replan (a new goal replaces the old); ARRIVED
   (reason ``goal``) when the odometry is within ``goal_tolerance_xy`` (and
-  ``goal_tolerance_yaw`` when > 0);
+  ``goal_tolerance_yaw`` when > 0). A plan for it that ends with the robot short of it (a
+  stall's replan, a solve cut by its limits) is followed by a plan from the robot (PLANNED,
+  reason ``goal_retry``), at most ``max_recoveries`` times per goal, then FAILED (reason
+  ``goal_not_reached``);
 - pub ``plan`` (nav_msgs/Path), ``wmr/trajectory`` (wmr_interfaces/Trajectory) and
   ``wmr/obstacle_markers`` (visualization_msgs/MarkerArray), reliable + transient-local depth
   1, so a late joiner gets the last plan; stamped with the publish time, in ``frame_id``;
@@ -95,8 +98,8 @@ from .planner_lockstep import PlannerLockstepMixin
 from .planning import limit_blas_threads, PlanningProblem, PlanResult, solve
 from .recovery import RecoveryTracker
 from .reference import Reference
-from .replanning import (modelled_solve_time, Odometry as OdometryState, OtherRobot, Outcome,
-                         Plan, ReplanSession, World)
+from .replanning import (FROM_ROBOT, modelled_solve_time, Odometry as OdometryState,
+                         OtherRobot, Outcome, Plan, ReplanSession, World)
 
 __all__ = ['ParameterError', 'PlannerNode', 'main']
 
@@ -112,11 +115,9 @@ ALIGN_WAIT = 5.0
 #: Another robot whose controller runs its plan this much off the plan's stamp is replanned
 #: against [s].
 OTHER_CLOCK_REPLAN = 0.05
-#: Replans that start from the robot's odometry pose (held to the switch time).
-FROM_ROBOT = ('stall', 'recovery')
 #: PlannerStatus reason of a plan, by what asked for it (others: 'replan').
 PLAN_REASONS = {'start-up': 'initial', 'stall': 'stall', 'recovery': 'recovery',
-                'wmr/plan': 'service', 'goal': 'goal'}
+                'wmr/plan': 'service', 'goal': 'goal', 'goal_retry': 'goal_retry'}
 
 
 def refusal_reason(exc: Exception) -> str:
@@ -219,6 +220,7 @@ class PlannerNode(PlannerLockstepMixin, Node):
         self._goals = goals.GoalTracker()
         self._goal_plan: tuple[Reference, np.ndarray] | None = None
         self._goal_waiting = False  # a goal waits for the first odometry sample
+        self._goal_followed = -1    # plans_published when the goal's plan was last followed up
         self.frames = FrameBuffer()
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal,
                                  QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
@@ -532,8 +534,11 @@ class PlannerNode(PlannerLockstepMixin, Node):
             goal, self._goal_waiting = self._goal_waiting, False
             reached = self._goals.check(pose, config.goal_tolerance_xy,
                                         config.goal_tolerance_yaw)
+            unfinished = self._goal_unfinished(pose, config)
         if stall or goal:
             self.request_plan('goal' if goal else 'stall')
+        if unfinished is not None:
+            self._retry_goal(unfinished, pose, config)
         if config.lockstep:
             self._ls_on_odom(stamp)     # a tick; a replan staged at it waits for this sample
         if reached:
@@ -543,6 +548,45 @@ class PlannerNode(PlannerLockstepMixin, Node):
                     f'{config.goal_tolerance_xy:g} m)')
             self.get_logger().info(line)
             self._publish_status(PlannerStatus.ARRIVED, 'goal', line)
+
+    def _goal_unfinished(self, pose: np.ndarray, config: PlannerConfig) -> bool | None:
+        """(Lock held.) The goal's plan ended short of it: True to retry, False when spent.
+
+        None when there is nothing to do: no goal, it is reached or new, a request or a
+        back-off is in hand, or this plan was already followed up.
+        """
+        session = self._session
+        if (session.plan is None or self._pending is not None
+                or self._recovery.retry_at is not None
+                or self._goal_followed == self.plans_published
+                or not self._goals.unfinished(pose, session.plan.end_time,
+                                              session.reference_time(self._now_ns()),
+                                              config.goal_tolerance_xy,
+                                              config.goal_tolerance_yaw)):
+            return None
+        self._goal_followed = self.plans_published
+        if self._goals.retries >= config.max_recoveries:
+            return False
+        self._goals.retry()
+        return True
+
+    def _retry_goal(self, retry: bool, pose: np.ndarray, config: PlannerConfig) -> None:
+        """Plan the goal again from the robot, or say FAILED when the retries are spent."""
+        target = self._goals.goal
+        assert target is not None
+        away = math.hypot(pose[0] - target.x, pose[1] - target.y)
+        where = (f'the plan for goal ({target.x:.3f}, {target.y:.3f}, {target.yaw:.3f}) ended '
+                 f'with the robot {away:.3f} m from it (goal_tolerance_xy '
+                 f'{config.goal_tolerance_xy:g} m)')
+        if retry:
+            self.get_logger().warning(f'{where}: planning it again from the robot '
+                                      f'({self._goals.retries} of {config.max_recoveries})')
+            self.request_plan('goal_retry')
+            return
+        line = (f'goal not reached: {where} after {self._goals.retries} retries '
+                f'(max_recoveries {config.max_recoveries}); send the goal again to retry')
+        self.get_logger().error(line)
+        self._publish_status(PlannerStatus.FAILED, 'goal_not_reached', line)
 
     def _on_periodic(self) -> None:
         if self._config.lockstep and not self._ls_releasing:
@@ -746,7 +790,8 @@ class PlannerNode(PlannerLockstepMixin, Node):
             with self._lock:
                 goal = self._goals.take_new() if odometry is not None else None
             if goal is not None:
-                why, reference = 'goal', self._goal_reference(goal, config, odometry)
+                why = 'goal_retry' if why == 'goal_retry' else 'goal'
+                reference = self._goal_reference(goal, config, odometry)
             if reference is None:
                 continue
             if self._goal_plan is not None and self._goal_plan[0] is reference:

@@ -89,6 +89,10 @@ RETIME_STEP = 0.05
 #: Time over which (9) relaxed at a start inside an inflated obstacle grows back to epsilon
 #: [s], for configurations without ``start_relief_time`` (0 there: refuse such starts).
 START_RELIEF_TIME = 2.0
+#: Why a replan is asked for, for the replans that start where the robot is (its odometry,
+#: held to the switch time) rather than on the plan in force: a stall, a recovery's retry,
+#: and a goal's retry after a plan that ended short of it. They win over other requests.
+FROM_ROBOT = ('stall', 'recovery', 'goal_retry')
 
 
 def relief_time(config: Any) -> float | None:
