@@ -120,7 +120,6 @@ class ScanBarrier:
         # S / k_alpha of the full and the slow box [m].
         self._spreads = (np.array([barrier.spread, barrier.spread_slow])[:, None]
                          / barrier.cbf_rate)
-        self._margins = np.array([barrier.margin, barrier.margin_slow])[:, None]
         self._dbar = complex(barrier.dbar_v, -barrier.look_ahead * barrier.dbar_w)
         self._names = [f'scan {k}' for k in range(barrier.sectors)]
         # The constants of rows()' loop, unpacked once per call.
@@ -376,10 +375,6 @@ class ScanBarrier:
                 out_slow.append(b_slow)
                 out_h.append(dist - offset)
         return min_h, out, out_slow, out_h
-
-
-#: A row of a sector's nearest return: ``(a_v, a_w, b, b_slow, h - e_h, name)``.
-ScanRow = tuple[float, float, float, float, float, str]
 
 
 class HeldScan:
