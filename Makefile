@@ -27,7 +27,7 @@ all: setup
 
 help:
 	@echo "make demo   - set up .venv if needed, then run the Fig. 1 scenario end to end"
-	@echo "make test   - set up .venv if needed, then run every test, lint included (about 6 min on 2 cores)"
+	@echo "make test   - set up .venv if needed, then run every test, lint included (4-6 min on 2 cores)"
 	@echo "make lint   - flake8 (with import order), pep257 and mypy, per package as colcon test"
 	@echo "make bench  - run the benchmarks under test/bench (by hand; prints figures)"
 	@echo "make setup  - only create or update .venv (make test and make demo do it too)"
