@@ -4,6 +4,7 @@ A plan bent round an obstacle next to the reference's end must still end at the 
 unknown-world benchmark counts an arrival only when the plan ends within 0.1 m of the goal.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ from wmr_planner import solver
 from wmr_planner.errors import PlanningError
 from wmr_planner.node_config import build_config, PARAMETERS
 from wmr_planner.planning import (plan, PlannerOptions, PlanningProblem, ShootingTranscription,
-                                  Weights)
+                                  solve, Weights)
 from wmr_planner.problem import TERMINAL_WEIGHT, TERMINAL_WEIGHT_ON
 from wmr_planner.reference import LineReference
 
@@ -150,3 +151,73 @@ def test_a_diverged_iterate_gets_the_preconditioner_of_its_clipped_controls():
     tr.gauss_newton_hessian = lambda u, *a, **k: -np.eye(u.size)  # in the box: still an error
     with pytest.raises(np.linalg.LinAlgError, match='not positive definite'):
         solver._preconditioner(tr, tr.ref_controls.copy())
+
+
+# -- the terminal weight on demand (PlannerOptions.end_weight; ReplanSession's END_WEIGHT) ----
+
+def _clearance(result, obstacle):
+    traj = result.trajectory
+    states, _ = traj.sample(np.linspace(0.0, float(traj.t[-1]), 4001))
+    rho = obstacle[2] + ROBOT_RADIUS + MARGIN
+    return float(np.min(np.hypot(states[:, 0] - obstacle[0], states[:, 1] - obstacle[1]) - rho))
+
+
+@pytest.mark.parametrize('before, lateral, radius', NEAR_END)
+def test_a_plan_ending_off_a_clear_end_is_solved_again_to_end_there(before, lateral, radius):
+    """The paper's cost ends off the goal there (test above); end_weight re-solves to it."""
+    obstacle = _obstacle(before, lateral, radius)
+    problem = PlanningProblem.create(_reference(), [obstacle], nodes=48,
+                                     robot_radius=ROBOT_RADIUS, margin=MARGIN)
+    paper = solve(problem, PlannerOptions())
+    again = solve(problem, PlannerOptions(end_weight=TERMINAL_WEIGHT_ON))
+    assert _end_offset(paper) > TOLERANCE
+    assert _end_offset(again) <= TOLERANCE < _end_offset(paper)
+    assert _clearance(again, obstacle) >= -PlannerOptions().clearance_tolerance   # (9)
+    assert again.total_iterations > paper.total_iterations     # both solves are counted
+
+
+def test_a_plan_that_ends_at_the_end_is_not_solved_again():
+    """An obstacle mid-route: the plan of (7) ends at the end, bit for bit the same plan."""
+    obstacle = (3.0, 0.1, 0.3)
+    problem = PlanningProblem.create(_reference(), [obstacle], nodes=48,
+                                     robot_radius=ROBOT_RADIUS, margin=MARGIN)
+    paper = solve(problem, PlannerOptions())
+    again = solve(problem, PlannerOptions(end_weight=TERMINAL_WEIGHT_ON))
+    assert _end_offset(paper) <= 0.05
+    np.testing.assert_array_equal(again.trajectory.states, paper.trajectory.states)
+    assert again.total_iterations == paper.total_iterations
+
+
+@pytest.mark.parametrize('bad', [-1.0, math.nan, math.inf])
+def test_a_bad_end_weight_is_refused_in_one_line(bad):
+    with pytest.raises(PlanningError, match='end_weight must be non-negative') as info:
+        PlannerOptions(end_weight=bad)
+    assert '\n' not in str(info.value)
+
+
+def test_the_session_sets_the_end_weight_only_where_the_plan_reaches_the_end():
+    """First plan over the whole reference, a replan to the end: END_WEIGHT; a window: 0."""
+    from wmr_planner.replanning import END_WEIGHT, Odometry, ReplanSession
+
+    seen = []
+
+    def solve_fn(problem, options, seed):
+        seen.append(options.end_weight)
+        return solve(problem, options, seed=seed)
+
+    defaults = {spec.name: ([] if spec.default == DOUBLE_ARRAY else spec.default)
+                for spec in PARAMETERS}
+    rows = np.array([[*_obstacle(*NEAR_END[0]), 0.0, 0.0]])
+    whole = build_config({**defaults, 'nodes': 48}, PlannerOptions())
+    session = ReplanSession(wall_time_limit=False)
+    first = session.first(0, whole, _reference(), rows, solve_fn)
+    session.accept(first)
+    assert _end_offset(first.plan.result) <= TOLERANCE
+    robot = first.plan.trajectory.sample(4.0)[0]
+    replan = session.replan(4 * 10**9, whole, _reference(), rows, Odometry(robot, 4 * 10**9),
+                            solve_fn)
+    assert replan is not None and _end_offset(replan.plan.result) <= TOLERANCE
+    windowed = dataclasses.replace(whole, window=4.0)
+    session = ReplanSession(wall_time_limit=False)
+    session.accept(session.first(0, windowed, _reference(), rows, solve_fn))
+    assert seen == [END_WEIGHT, END_WEIGHT, 0.0] and END_WEIGHT > 0.0

@@ -28,6 +28,7 @@ Navigation of Nonholonomic Robots", Section IV.A, eq. (6)-(10) and Lemma 1.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Mapping, Sequence
 
@@ -40,12 +41,17 @@ from .errors import SolverError
 from .problem import PlannerOptions, PlanningProblem, Weights
 from .reference import Reference
 from .result import build_result, PlanResult
-from .sides import forced_sides, LEFT, path_sides, RIGHT, SideCandidate, SideSearch
+from .sides import (end_gap, forced_sides, LEFT, path_sides, reference_end_clear, RIGHT,
+                    SideCandidate, SideSearch)
 from .transcription import ShootingTranscription
 
 __all__ = ['LEFT', 'RIGHT', 'PlannerOptions', 'PlanningProblem', 'PlanResult', 'SideCandidate',
            'ShootingTranscription', 'Weights', 'limit_blas_threads', 'path_sides', 'plan',
            'solve']
+
+#: A plan that ends farther than this from a clear reference end [m] is solved again with
+#: ``PlannerOptions.end_weight`` (half the arrival tolerance of bench_unknown_world.py).
+END_GAP = 0.05
 
 
 def limit_blas_threads(threads: int = 1) -> Any:
@@ -102,13 +108,43 @@ def solve(problem: PlanningProblem, options: PlannerOptions | None = None,
             seed = None  # a seed of another grid is no warm start: search from scratch
     try:
         search = SideSearch(problem, options, forced_sides(problem, sides)).run(seed)
-        return build_result(problem, search.transcription, search.best, search.candidates,
-                            search.total_iterations, time.perf_counter() - t_start, options,
-                            search.retries, search.poor)
+        result = build_result(problem, search.transcription, search.best, search.candidates,
+                              search.total_iterations, time.perf_counter() - t_start, options,
+                              search.retries, search.poor)
+        if options.end_weight > problem.weights.w_terminal:
+            result = _end_at_reference(problem, options, sides, search, result, t_start)
+        return result
     except np.linalg.LinAlgError as exc:
         # Positive definite by construction; should it ever fail numerically, the caller
         # gets the planner's own error, not numpy's.
         raise SolverError(f'linear algebra failed in the solver: {exc}') from None
+
+
+def _end_at_reference(problem: PlanningProblem, options: PlannerOptions,
+                      sides: Any, search: Any, result: PlanResult, t_start: float
+                      ) -> PlanResult:
+    """Solve again with ``options.end_weight`` when the plan ends off a clear reference end.
+
+    ``PlannerOptions.end_weight``: from the plan's own controls (its sides kept), the problem
+    with ``w_terminal = end_weight``, no retry seeds; the re-solve's plan is returned when it
+    ends nearer the reference's end than ``result`` (which is returned otherwise, also when
+    the re-solve finds no plan). Its ``total_iterations`` count both solves.
+    """
+    gap = end_gap(search.transcription, search.best.u)
+    if gap <= END_GAP or not reference_end_clear(problem):
+        return result
+    weighted = dataclasses.replace(problem, weights=dataclasses.replace(
+        problem.weights, w_terminal=options.end_weight))
+    again = dataclasses.replace(options, end_weight=0.0, retry_seeds=0)
+    try:
+        second = SideSearch(weighted, again, forced_sides(weighted, sides)).run(search.best.u)
+    except (SolverError, np.linalg.LinAlgError):
+        return result   # the plan of (7) stands
+    if end_gap(second.transcription, second.best.u) >= gap:
+        return result
+    return build_result(weighted, second.transcription, second.best, second.candidates,
+                        search.total_iterations + second.total_iterations,
+                        time.perf_counter() - t_start, again, search.retries, second.poor)
 
 
 def plan(reference: Reference | TimedTrajectory,

@@ -164,6 +164,17 @@ class PlannerOptions:
     poor_end_gap : float
         The end gap [m] beyond which a plan is poor (the summary's ``plan_end_gap`` problem
         is 0.5 m too).
+    end_weight : float
+        Our extension of (7), on demand. When it is above the problem's ``w_terminal`` and a
+        plan ends more than ``planning.END_GAP`` (0.05 m) from the reference's end where that
+        end is clear of every inflated obstacle, the plan is solved again from its own
+        controls with the terminal weight ``w_terminal = end_weight``. The re-solve is kept
+        when it ends nearer. The cost (7) trades the end of a plan bent round an obstacle
+        next to it for the detour (0.10-0.38 m short in bench_unknown_world). A weight on
+        every plan slows SLSQP and pulls a window's end onto the reference mid-route, so it
+        is applied only where it is needed. Set only for plans whose horizon reaches the
+        reference's end: :class:`~wmr_planner.replanning.ReplanSession` uses
+        ``replanning.END_WEIGHT``. 0 (the default): never.
     """
 
     maxiter: int = 200
@@ -185,6 +196,7 @@ class PlannerOptions:
     tracking_seed: bool = True
     retry_seeds: int = 2
     poor_end_gap: float = 0.5
+    end_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('maxiter', 'max_side_combinations', 'max_refined', 'max_rounds'):
@@ -203,7 +215,7 @@ class PlannerOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise PlanningError(f'option {name} must be positive, got {value!r}')
-        for name in ('side_tolerance', 'seed_inflation'):
+        for name in ('side_tolerance', 'seed_inflation', 'end_weight'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise PlanningError(f'option {name} must be non-negative, got {value!r}')

@@ -16,6 +16,11 @@ It plans
   plan tracking a reference it cannot catch up ends where its horizon runs out);
 - warm-started from the plan in force's controls shifted in time (:func:`shifted_seed`).
 
+A plan whose horizon reaches the reference's end (a first plan over all of it, a replan whose
+window reaches it) carries ``PlannerOptions.end_weight`` = :data:`END_WEIGHT`: when it ends
+off a clear reference end it is solved again with that terminal weight
+(:func:`wmr_planner.planning.solve`), so that it ends where the reference does.
+
 :class:`Plan` is a plan in reference time: the planner's result (times from 0) and the
 reference time of its first node.
 
@@ -89,10 +94,26 @@ RETIME_STEP = 0.05
 #: Time over which (9) relaxed at a start inside an inflated obstacle grows back to epsilon
 #: [s], for configurations without ``start_relief_time`` (0 there: refuse such starts).
 START_RELIEF_TIME = 2.0
+#: ``PlannerOptions.end_weight`` of a plan whose horizon reaches the reference's end (a first
+#: plan over all of it, a replan whose window reaches it) [1/m^2]: such a plan that ends off
+#: a clear reference end is solved again with this terminal weight (planning.END_GAP). On
+#: bench_unknown_world's 500 worlds: docs/benchmarks.md (2026-12-24).
+END_WEIGHT = 10.0
 #: Why a replan is asked for, for the replans that start where the robot is (its odometry,
 #: held to the switch time) rather than on the plan in force: a stall, a recovery's retry,
 #: and a goal's retry after a plan that ended short of it. They win over other requests.
 FROM_ROBOT = ('stall', 'recovery', 'goal_retry')
+
+
+def _to_end(options: Any, reaches_end: bool) -> Any:
+    """``options`` with the ``end_weight`` of a plan that reaches the reference's end or not.
+
+    END_WEIGHT (0 turns it off) when it does, unless the options set one of their own; 0 when
+    it does not (a window's end is not the goal).
+    """
+    weight = (options.end_weight or END_WEIGHT) if reaches_end else 0.0
+    return options if weight == options.end_weight else dataclasses.replace(
+        options, end_weight=weight)
 
 
 def relief_time(config: Any) -> float | None:
@@ -469,7 +490,8 @@ class ReplanSession:
             margin=config.margin, weights=config.weights, limits=config.limits,
             initial_state=config.initial_pose, tracks=tracks,
             start_relief_time=relief_time(config))
-        result = solve_fn(problem, config.options, None)
+        reaches_end = horizon is None or horizon >= reference.duration - 1e-6
+        result = solve_fn(problem, _to_end(config.options, reaches_end), None)
         stamp_ns = now_ns if clock_ns is None else clock_ns()
         return Outcome(Plan(result, 0.0), stamp_ns, _relief_note(problem), (),
                        rows[:len(rows) - len(tracks)])
@@ -541,8 +563,9 @@ class ReplanSession:
         # A replan has a deadline: it refines only the best side combination of the coarse
         # search, caps SLSQP's iterations and drops the implied rows of the exact solve (a
         # third of the rows: cheaper QPs; measured: bench_planner.py --replan).
-        options = dataclasses.replace(config.options, max_refined=1, side_ranking='seed',
-                                      implied_rows=False,
+        reaches_end = t_from + horizon >= reference.duration - 1e-6
+        options = dataclasses.replace(_to_end(config.options, reaches_end), max_refined=1,
+                                      side_ranking='seed', implied_rows=False,
                                       maxiter=min(config.options.maxiter, REPLAN_MAXITER),
                                       ftol=max(config.options.ftol, REPLAN_FTOL),
                                       time_limit=(max(3.0 * lead, REPLAN_MIN_TIME)
