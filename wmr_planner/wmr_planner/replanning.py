@@ -97,7 +97,7 @@ START_RELIEF_TIME = 2.0
 #: ``PlannerOptions.end_weight`` of a plan whose horizon reaches the reference's end (a first
 #: plan over all of it, a replan whose window reaches it) [1/m^2]: such a plan that ends off
 #: a clear reference end is solved again with this terminal weight (planning.END_GAP). On
-#: bench_unknown_world's 500 worlds: docs/benchmarks.md (2026-12-24).
+#: bench_unknown_world's 500 worlds: arrivals 95.0% -> 97.2% (docs/benchmarks.md).
 END_WEIGHT = 10.0
 #: Why a replan is asked for, for the replans that start where the robot is (its odometry,
 #: held to the switch time) rather than on the plan in force: a stall, a recovery's retry,
