@@ -127,9 +127,10 @@ def test_stall_detector_chatter_and_filter_hold_times():
 def test_blocked_robot_reports_one_stall_within_a_second_and_a_clear_one_none():
     # Fig. 1's line at 0.5 m/s with an obstacle on it at x = 3 m (R 0.3 m): the safety filter
     # stops the robot in front of it; its odometry stops moving while the reference runs on.
+    # stall_brake_time 0: detection alone (the braking that follows a stall is tested below).
     traj = line_reference(duration=10.0)
-    ctrl, run = _simulate(_config(arrival_timeout=2.0), traj, (0.0, 0.0, 0.0),
-                          obstacles=[(3.0, 0.0, 0.3)])
+    ctrl, run = _simulate(_config(arrival_timeout=2.0, stall_brake_time=0.0), traj,
+                          (0.0, 0.0, 0.0), obstacles=[(3.0, 0.0, 0.3)])
     assert run.collisions == 0
     # Ground truth: the first sample from which the robot stays within 2 cm of where it ends
     # (it dithers by a few mm in front of the obstacle).
@@ -156,6 +157,73 @@ def test_blocked_robot_reports_one_stall_within_a_second_and_a_clear_one_none():
     assert not any(e.reason == 'stall' for e in run.events)
 
 
+def test_a_stalled_robot_stands_until_stall_brake_time_and_turns_on_without_it():
+    # An arc (R 2.5 m) blocked by an obstacle on it: the filter stops the robot's advance,
+    # and the tracking law, left alone, turns it on the spot after the reference (what made
+    # the planner's replan from the robot "held" where it stalled start from a stale heading).
+    a, radius = 1.0, 2.5
+    obstacle = (radius * math.sin(a), radius * (1.0 - math.cos(a)), 0.3)
+    traj = arc_reference(speed=0.5, radius=radius, duration=10.0)
+    turned = {}
+    for brake in (0.0, 3.0):
+        ctrl, run = _simulate(_config(arrival_timeout=2.0, stall_brake_time=brake), traj,
+                              (0.0, 0.0, 0.0), obstacles=[obstacle])
+        assert run.collisions == 0
+        stall = next(e for e in run.events if e.reason == 'stall')
+        tau = run.odom_t - run.t0
+        k0, k1 = np.searchsorted(tau, [stall.time, stall.time + 2.9])
+        turned[brake] = abs(run.truth[k1, 2] - run.truth[k0, 2])
+        moved = math.hypot(*(run.truth[k1, :2] - run.truth[k0, :2]))
+        window = [e for e in run.events if stall.time <= e.time < stall.time + 2.9]
+        if brake:
+            # Ground truth: it stands (no bias here, nothing closes on it: the filter keeps 0).
+            assert moved < 1e-6 and turned[brake] < 1e-6
+            assert all(abs(e.v) < 1e-9 and abs(e.omega) < 1e-9 for e in window), window
+            # After stall_brake_time without a replan it tracks again: a stall comes again.
+            later = [e for e in run.events if e.reason != 'stall' and e.time > stall.time + 3.0
+                     and e.time < traj.duration and abs(e.omega) > 0.05]
+            assert later, 'never resumed tracking'
+        else:
+            assert stall.omega != 0.0 and turned[brake] > 0.3
+    assert turned[3.0] < 0.01 * turned[0.0]
+
+
+def test_braking_ends_when_the_replan_takes_effect_and_never_learns():
+    # A robot that never moves: odometry fixed at the start, the reference runs on.
+    # No bias observer: with odometry that never moves, it would read the whole command as a
+    # bias and the zero command's compensation as motion.
+    traj = line_reference(duration=10.0)
+    ctrl = EtcController(_config(stall_brake_time=3.0, observer_gain=0.0, bias_gain=0.0))
+    ctrl.set_trajectory(traj, t0=0.0)
+    pose = (0.0, 0.0, 0.0)
+    t, stall = 0.0, None
+    while stall is None:
+        t = round(t + DT, 2)
+        result = ctrl.step(t, pose)
+        if result.event is not None and result.event.reason == 'stall':
+            stall = result.event
+    assert stall.stamp == pytest.approx(1.0, abs=0.02) and (stall.v, stall.omega) == (0.0, 0.0)
+    assert ctrl.braking(t) and not ctrl.braking(t + 3.0 + 1e-9)
+    weights = list(ctrl.critic.w)
+    # The replan: 5 s of the line from reference time t + 0.5, from where the robot stands.
+    replan = TimedTrajectory.from_rollout(traj.t[:51].copy(), [0.0, 0.0, 0.0],
+                                          np.tile([0.5, 0.0], (50, 1)))
+    ctrl.switch_trajectory(replan, t + 0.5)
+    sent = []
+    while t < stall.stamp + 1.2:   # the next stall could come 1 s after the switch
+        t = round(t + DT, 2)
+        result = ctrl.step(t, pose)
+        if result.event is not None:
+            sent.append((round(t, 2), result.event.reason, result.event.v))
+        if t < stall.stamp + 0.5 - 1e-9:
+            assert ctrl.braking(t) and list(ctrl.critic.w) == weights
+    before = [s for s in sent if s[0] < stall.stamp + 0.5 - 1e-9]
+    after = [s for s in sent if s[0] >= stall.stamp + 0.5 - 1e-9]
+    assert all(v == 0.0 for _, _, v in before), before
+    assert after[0][1] == 'replan' and after[0][2] > 0.1, after
+    assert not ctrl.braking(t)
+
+
 def _chattering(ctrl):
     """Make the policy alternate omega = +-1.5 rad/s on every tick (a one-tick flip)."""
     original = ctrl.policy_now
@@ -171,7 +239,7 @@ def _chattering(ctrl):
 def test_one_tick_chatter_is_a_stall_without_the_hold_and_held_with_it():
     traj = line_reference(duration=3.0)
     safe = {'safety_filter': False}
-    ctrl = EtcController(_config(min_inter_event_time=0.0, **safe))
+    ctrl = EtcController(_config(min_inter_event_time=0.0, stall_brake_time=0.0, **safe))
     _chattering(ctrl)
     res = run_closed_loop(ctrl, traj, (0.0, 0.0, 0.0), DT)
     stalls = [e for e in res.events if e.reason == 'stall']
@@ -179,6 +247,14 @@ def test_one_tick_chatter_is_a_stall_without_the_hold_and_held_with_it():
     assert np.count_nonzero(gaps < 1.5 * DT) > 200          # it does chatter, every tick
     assert len(stalls) == 1 and stalls[0].time == pytest.approx(0.51, abs=1e-6)
     assert ctrl.stall.criterion == 'chatter'
+    # With the braking that follows a stall (stall_brake_time 3 s), the chatter ends there.
+    ctrl = EtcController(_config(min_inter_event_time=0.0, **safe))
+    _chattering(ctrl)
+    res = run_closed_loop(ctrl, traj, (0.0, 0.0, 0.0), DT)
+    stall = next(e for e in res.events if e.reason == 'stall')
+    assert stall.time == pytest.approx(0.51, abs=1e-6)
+    after = [e for e in res.events if stall.time <= e.time < traj.duration]
+    assert len(after) <= 3 and all(abs(e.v) + abs(e.omega) < 1e-12 for e in after), after
     # The default minimum inter-event time holds the same source to one event per 0.05 s.
     ctrl = EtcController(_config(**safe))
     _chattering(ctrl)

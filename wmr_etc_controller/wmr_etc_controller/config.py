@@ -112,6 +112,10 @@ class ControllerConfig:
         ``max_inter_event_time`` (issue 26 item 5; exempt reasons: ``records.REASON_CLASS``).
     stall_speed, stall_time, chatter_time, filter_hold_time : float
         Stall detection (``liveness.py``) [m/s, s, s, s], positive.
+    stall_brake_time : float
+        After a stall the robot stands (zero nominal command, through the safety filter)
+        until the next trajectory takes effect, for at most this long [s], ``>= 0``; 0: it
+        keeps tracking the plan that stalled (``EtcController.braking``).
     goal_tolerance, arrival_timeout : float
         The approach to the end pose after the trajectory (``liveness.py``) [m, s].
     kanayama_k_x, kanayama_k_y, kanayama_k_theta : float
@@ -180,6 +184,7 @@ class ControllerConfig:
     stall_time: float = 1.0
     chatter_time: float = 0.5
     filter_hold_time: float = 2.0
+    stall_brake_time: float = 3.0
     goal_tolerance: float = 0.05
     arrival_timeout: float = 10.0
     kanayama_k_x: float = 1.0
@@ -260,7 +265,7 @@ class ControllerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ControllerConfigError(f'{name} must be >= 0, got {value!r}')
-        for name in ('safety_margin', 'robot_radius', 'disturbance_bound_v',
+        for name in ('stall_brake_time', 'safety_margin', 'robot_radius', 'disturbance_bound_v',
                      'disturbance_bound_omega', 'odom_error_xy', 'odom_error_theta'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):

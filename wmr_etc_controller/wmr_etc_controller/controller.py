@@ -25,7 +25,10 @@ the same trigger) until the odometry is within ``goal_tolerance`` of it or
 ``ControllerStats.arrived`` says which. :meth:`EtcController.stop` sends a zero command
 (reason ``'stop'``, e.g. stale odometry) and the next sample resumes (reason ``'resume'``).
 At every tick stall detection (``liveness.StallDetector``) watches the odometry, the events
-and the filter; a stall is one event with reason ``'stall'``. Trigger events keep
+and the filter; a stall is one event with reason ``'stall'``, and from it the robot stands
+(:meth:`EtcController.braking`: zero nominal command through the filter) until the next
+trajectory takes effect, at most ``stall_brake_time``, as the planner's replan from the
+robot held where it stalled assumes. Trigger events keep
 ``min_inter_event_time`` after the previous event (``policy.py``); every event keeps the
 reason that caused it and says in ``infeasible`` whether the filter found no input.
 
@@ -173,6 +176,7 @@ class EtcController:
         self._held_infeasible = False      # the held command is the filter's fallback
         self._approaching = False          # after the end: driving on to the end pose
         self._t_live: float | None = None  # the last tick stall detection saw
+        self._brake_until = -math.inf      # braking after a stall (stall_brake_time)
         self.stall.reset()
 
     def nominal_motion(self, trajectory: TimedTrajectory) -> tuple[float, float]:
@@ -311,6 +315,7 @@ class EtcController:
     def _liveness_restart(self) -> None:
         """Re-arm stall detection and judge arrival afresh: a new plan is a new attempt."""
         self.stall.reset()
+        self._brake_until = -math.inf
         self._approaching = False
         self.stats.arrived = None
         self.stats.arrival_distance = self.stats.arrival_delay = math.nan
@@ -448,16 +453,40 @@ class EtcController:
         if stall.begins(t):
             self.stats.stalls += 1
             self.stats.last_stall = stall.why
+            if self.config.stall_brake_time > 0.0:
+                # Stand still until the replan the stall asks for takes effect: the planner
+                # plans it from the robot held where it is (wmr_planner.replanning).
+                self._brake_until = t + self.config.stall_brake_time
+                self.learner.cancel()
             if reason not in ('first', 'resume', 'replan'):
                 return 'stall'
         return reason
 
+    def braking(self, t: float) -> bool:
+        """Whether the robot stands after a stall at clock time ``t`` (``stall_brake_time``).
+
+        From a stall's first tick until the next trajectory takes effect (a replan's switch,
+        a new trajectory, a stop), for at most ``stall_brake_time``: the nominal command is
+        zero, and it passes through the bias compensation and the safety filter as every
+        command does (the filter still moves the robot away from what closes on it). The
+        critic does not learn from it.
+        """
+        return t < self._brake_until
+
     def _stall_report(self, t: float, tau: float, error: tuple[float, float, float],
                       h: float) -> TickResult:
-        """Report a stall on a tick without another event: send the held command again."""
-        command = self._held if self._held is not None else (0.0, 0.0)
-        event = self._event(t, tau, 'stall', command, error, h, 0.0, 0.0, 0.0,
-                            self._held_infeasible)
+        """Report a stall on a tick without another event: brake, or send the held command.
+
+        With ``stall_brake_time`` the stall's event sends the filtered zero command
+        (:meth:`braking`); without, detecting a stall does not change what the robot does.
+        """
+        if self.braking(t):
+            command, feasible = self._send(0.0, 0.0)
+            infeasible = not feasible
+        else:
+            command = self._held if self._held is not None else (0.0, 0.0)
+            infeasible = self._held_infeasible
+        event = self._event(t, tau, 'stall', command, error, h, 0.0, 0.0, 0.0, infeasible)
         return TickResult(command, event, None, error, h)
 
     def _accumulate_cost(self, t: float, a: float, b: float, c: float, h: float,
@@ -536,12 +565,15 @@ class EtcController:
             self._resume_reason = ''
             command, feasible = self._send(v, w)
             first = self._liveness(t, first, x_m, y_m, x_d, y_d) or first
+            if self.braking(t):
+                command, feasible = self._send(0.0, 0.0)
             event = self._event(t, tau, first, command, error, h, 0.0, 0.0, 0.0,
                                 not feasible)
             return TickResult(command, event, None, error, h)
 
         critic = self.critic
-        learning = cfg.learning
+        braking = self.braking(t)
+        learning = cfg.learning and not braking
         if learning and self._held is not None:
             # Raw sample for the learner (deferred to events): s = applied - u_steady(t).
             applied = self._applied
@@ -550,9 +582,14 @@ class EtcController:
         # Policy now, eq. (22)-(24), and the threshold of eq. (25).
         g_v, g_w, v_now, w_now, thr_sq = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d,
                                                          psi)
+        if braking:
+            v_now = w_now = 0.0
         running = math.nan
         decided, mismatch_sq = self._decide(t, v_now, w_now, thr_sq)
         reason = self._liveness(t, decided, x_m, y_m, x_d, y_d)
+        if not braking and self.braking(t):   # a stall begins: brake from this event on
+            braking, learning = True, False
+            v_now = w_now = 0.0
         if reason is None:
             return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq),
                               math.sqrt(thr_sq), running)
@@ -564,7 +601,7 @@ class EtcController:
         if learning:
             residual = self.learner.event(critic.w)
             g_v, g_w, v_now, w_now, _ = self.policy_now(a, b, c, v_d, w_d, vbar, wbar, d, psi)
-        if self.probing.enabled:
+        if self.probing.enabled and not braking:
             p_v, p_w = self.probing(tau)
             v_now += p_v
             w_now += p_w
@@ -617,6 +654,8 @@ class EtcController:
             st.min_h_cbf = h
         self._t_prev = t
         v_now, w_now = go_to_point(x, y, theta, x_e, y_e, self.limits, *self._approach_gains)
+        if self.braking(t):
+            v_now = w_now = 0.0
         gamma = self.config.gamma
         thr_sq = gamma * gamma
         if self.config.mode == 'kanayama':
@@ -627,6 +666,8 @@ class EtcController:
             reason, mismatch_sq = self._decide(t, v_now, w_now, thr_sq)
         decided = reason
         reason = self._liveness(t, reason, x, y, x_e, y_e)
+        if self.braking(t):
+            v_now = w_now = 0.0
         if reason is None:
             return TickResult(None, None, None, error, h, math.sqrt(mismatch_sq), gamma)
         if decided is None:

@@ -25,7 +25,9 @@ An episode starts when the first criterion is met: one event with reason ``'stal
 planner replans from the current state on it) and :attr:`StallDetector.why` says which
 criterion, with its figures. It ends when no criterion holds any more; only then can the
 next stall event come (re-armed). A replan, a new trajectory, a stop and a resume clear the
-windows and re-arm at once: a new plan is a new attempt, judged afresh.
+windows and re-arm at once: a new plan is a new attempt, judged afresh. From the stall event
+the controller brakes (``EtcController.braking``): its nominal command is zero until the
+next trajectory takes effect, for at most ``stall_brake_time``.
 
 Approach to the end pose (:func:`go_to_point`). At the end of the trajectory the reference is
 frozen at its end pose; holding the unicycle's tracking law there does not converge (with

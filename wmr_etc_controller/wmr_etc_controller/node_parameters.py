@@ -105,6 +105,9 @@ CONTROLLER_PARAMETERS: tuple[ParameterSpec, ...] = (
        "'etc') [s]", 0.0, 3600.0, positive=True),
     _P('filter_hold_time', 2.0, 'stall: the safety filter holding the command away from the '
        'nominal one for longer than this [s]', 0.0, 3600.0, positive=True),
+    _P('stall_brake_time', 3.0, 'after a stall the robot stands (zero nominal command, through '
+       'the safety filter) until the replan the stall asks for takes effect, for at most this '
+       'long (0 = keep tracking the plan that stalled) [s]', 0.0, 3600.0),
     _P('goal_tolerance', 0.05, 'after the trajectory the robot drives on to its end pose '
        'until its odometry is this close to the end position [m]', 0.0, 100.0, positive=True),
     _P('arrival_timeout', 10.0, 'longest drive on to the end pose after the end of the '

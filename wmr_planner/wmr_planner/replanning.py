@@ -34,7 +34,10 @@ Liveness (issue 22 item 4):
   the plan), the robot's state is planned from instead: predicted to ``t_s``, or where it is
   when the prediction overlaps an obstacle (the filter brakes it there);
 - a replan after a stall (``from_robot``) starts where the robot is (odometry), held to
-  ``t_s``: a stalled robot does not follow the plan's controls;
+  ``t_s``: a stalled robot does not follow the plan's controls; the controller stands still
+  from its stall event until the replan takes effect (``stall_brake_time``), so the held
+  state is where the plan starts (a robot left turning on the spot started 1.9 rad off the
+  plan's heading: bench_unknown_world seed 371, 9.5 s late);
 - when no plan exists, :meth:`ReplanSession.recover` backs the robot off
   (:mod:`wmr_planner.recovery`) before the next try.
 
