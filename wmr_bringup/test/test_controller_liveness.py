@@ -224,6 +224,49 @@ def test_braking_ends_when_the_replan_takes_effect_and_never_learns():
     assert not ctrl.braking(t)
 
 
+def _parked_run(safety_filter):
+    """Run a 2 s line to x = 1 m, then rest; an obstacle (R 0.3 m) drives into the rest pose.
+
+    Returns the events and the least true gap |p - c| - R - r over the run.
+    """
+    traj = line_reference(duration=2.0)
+    obstacle = (1.0, 1.6, 0.3, 0.0, -0.15)       # closes on (1, 0) from 1.6 m at 0.15 m/s
+    sim = Simulator(SimulatorConfig(dt=0.005, initial_state=(0.0, 0.0, 0.0)))
+    sim.set_obstacles(np.array([obstacle[:3]]), velocities=np.array([obstacle[3:]]), time=0.0)
+    ctrl = EtcController(_config(safety_filter=safety_filter))
+    ctrl.set_obstacles('topic', [obstacle], 0.0)
+    ctrl.set_trajectory(traj, 0.0)
+    events, least = [], math.inf
+    while sim.time < 14.0:
+        t = sim.time
+        pose, _ = sim.odometry()
+        result = ctrl.step(t, tuple(float(v) for v in pose))
+        if result.command is not None:
+            sim.set_command(*result.command)
+        if result.event is not None:
+            events.append(result.event)
+        x, y = sim.state[:2]
+        c = np.array(obstacle[:2]) + t * np.array(obstacle[3:])
+        least = min(least, math.hypot(x - c[0], y - c[1]) - obstacle[2] - ctrl.config.robot_radius)
+        sim.advance(2)
+    return events, least, sim.collision_count
+
+
+def test_a_robot_at_rest_after_its_trajectory_is_still_kept_off_a_moving_obstacle():
+    # Ground truth: without the filter the obstacle runs into the parked robot (the oracle
+    # that this run can fail); with it, the filter moves the robot away and it never touches.
+    _, least, collisions = _parked_run(safety_filter=False)
+    assert collisions >= 1 and least < -0.1
+    events, least, collisions = _parked_run(safety_filter=True)
+    assert collisions == 0 and least >= 0.0, least
+    end = next(k for k, e in enumerate(events) if e.reason == 'end')
+    after = events[end + 1:]
+    assert after and all(e.reason == 'safety' for e in after)
+    assert any(math.hypot(e.v, e.omega) > 0.05 for e in after)
+    # At rest until the obstacle comes near: nothing is sent for the first 3 s after the end.
+    assert after[0].stamp > events[end].stamp + 3.0
+
+
 def _chattering(ctrl):
     """Make the policy alternate omega = +-1.5 rad/s on every tick (a one-tick flip)."""
     original = ctrl.policy_now

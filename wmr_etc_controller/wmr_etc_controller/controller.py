@@ -93,6 +93,11 @@ _MIN_LQR_SPEED = 0.05
 WEIGHT_CARRY_OVER = 0.1
 
 
+#: After the end, a robot the filter moved off a closing obstacle comes back to rest once
+#: rest has been safe for this long [s] (EtcController._parked; no event every tick).
+PARKED_RELEASE = 0.5
+
+
 class EtcController:
     """Adaptive event-triggered optimal tracking controller with CBF lane keeping.
 
@@ -177,6 +182,7 @@ class EtcController:
         self._approaching = False          # after the end: driving on to the end pose
         self._t_live: float | None = None  # the last tick stall detection saw
         self._brake_until = -math.inf      # braking after a stall (stall_brake_time)
+        self._rest_after = -math.inf       # after the end: evading until then (_parked)
         self.stall.reset()
 
     def nominal_motion(self, trajectory: TimedTrajectory) -> tuple[float, float]:
@@ -512,8 +518,10 @@ class EtcController:
         """
         if self._pending_switch is not None and t - self.t0 >= self._pending_switch[0].t[0]:
             self._switch_now()
-        if self.state == 'waiting_for_reference' or self.state == 'done':
+        if self.state == 'waiting_for_reference':
             return TickResult()
+        if self.state == 'done':
+            return self._parked(t, pose)
         traj = self.trajectory
         assert traj is not None
         x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
@@ -676,6 +684,48 @@ class EtcController:
         event = self._event(t, tau, reason, command, error, h, math.sqrt(mismatch_sq), gamma,
                             0.0, not feasible)
         return TickResult(command, event, None, error, h, event.mismatch, gamma)
+
+    def _parked(self, t: float, pose: Sequence[float]) -> TickResult:
+        """After the 'end' event: the robot stands, and the safety filter still guards it.
+
+        A moving obstacle can close on a robot at rest: when the command held since the end
+        would leave the safe set, or a moving obstacle breaks (S) at rest
+        (``SafetyFilter.stop_unsafe``), an event with reason ``'safety'`` sends what the
+        filter makes of a zero nominal command (it moves the robot away: the QP, or its best
+        effort, docs/safety.md), again whenever that moves by ``gamma``; once rest has been
+        safe for ``PARKED_RELEASE`` (0.5 s), one more event sends zero. No learning,
+        no cost, no tick counted (the run's figures end with the trajectory). Without the
+        filter: nothing, as before.
+        """
+        shield = self.shield
+        if shield.filter is None:
+            return TickResult()
+        tau = t - self.t0
+        shield.build((float(pose[0]), float(pose[1]), float(pose[2])), tau)
+        held = self._held if self._held is not None else (0.0, 0.0)
+        nan3 = (math.nan, math.nan, math.nan)
+        at_rest = held == (0.0, 0.0)
+        gamma = self.config.gamma
+        if shield.held_is_unsafe(held) or shield.filter.stop_unsafe:
+            self._rest_after = t + PARKED_RELEASE
+            v_t, w_t = shield.target(0.0, 0.0)
+            moved = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2 >= gamma * gamma
+            due = t - self._t_k >= self.rule.min_inter_event_time - 1e-9
+            if shield.held_is_unsafe(held) and not (self._held_infeasible
+                                                    and not shield.last_feasible):
+                pass                      # the held command leaves the set: replace it now
+            elif not (moved and due):     # as _decide: the best effort, re-sent like a trigger
+                return TickResult()
+            command, feasible = self._send(0.0, 0.0)
+        elif not at_rest and t >= self._rest_after and not shield.held_is_unsafe((0.0, 0.0)):
+            command, feasible = (0.0, 0.0), True
+            self._held = self._applied = self._sent = command
+            self._held_infeasible = False
+        else:
+            return TickResult()
+        event = self._event(t, tau, 'safety', command, nan3, math.nan, 0.0, 0.0, 0.0,
+                            not feasible)
+        return TickResult(command, event, None, None)
 
     def policy_now(self, a: float, b: float, c: float, v_d: float, w_d: float, vbar: float,
                    wbar: float, d: float, psi: float) -> tuple[float, float, float, float, float]:

@@ -42,19 +42,35 @@ def test_the_lag_is_the_progress_behind_the_switch_time():
 
 def test_the_delay_is_what_cannot_be_caught_up_at_catch_up_speed():
     v_max = 1.0
-    # 2 s behind at 10 s of 20: 10 s of reference at 0.5 m/s, catching up at 0.8 m/s makes
-    # up 10 * 0.3 / 0.5 = 6 s: nothing to re-time.
+    fast = CATCH_UP * v_max
+    # 2 s behind at 10 s of 20: 6 m left at 0.8 m/s take 7.5 s of the 10 s left: nothing
+    # to re-time.
     assert retime_delay(REFERENCE, [4.0, 0.0, 0.0], 10.0, 20.0, v_max) == 0.0
-    # 6 s behind at 18 s: 2 s left make up 1.2 s; 4.8 s re-timed.
-    expect = 6.0 - 2.0 * (CATCH_UP * v_max - 0.5) / 0.5
-    assert retime_delay(REFERENCE, [6.0, 0.0, 0.0], 18.0, 20.0, v_max) == \
-        pytest.approx(expect, abs=0.06)
-    # Beside the last stretch but 2 m off the end with 0.5 s left (after a back-off): at
-    # least the time to the end at CATCH_UP v_max.
+    # 6 s behind at 18 s: 4 m left take 5 s at 0.8 m/s; 2 s are left: 3 s re-timed (the
+    # robot catches up the other 3 s of its lag over the re-timed rest).
+    delay = retime_delay(REFERENCE, [6.0, 0.0, 0.0], 18.0, 20.0, v_max)
+    assert delay == pytest.approx(18.0 + 4.0 / fast - 20.0, abs=0.06)
+    # The oracle: at 0.8 m/s from x = 6 at 18 s the robot is at the goal at 18 + 5 s, and
+    # the re-timed reference (the rest of the reference from 18 - delay) ends there then.
+    assert 18.0 + 4.0 / fast == pytest.approx(REFERENCE.duration + delay, abs=0.06)
+    # 1.5 s behind at 19.5 s, near the end: 1 m in 1.25 s: 0.75 s re-timed; 0.5 s behind:
+    # 0.5 m in 0.625 s: 0.125 s, below RETIME_LAG.
+    delay = retime_delay(REFERENCE, [9.0, 0.0, 0.0], 19.5, 20.0, v_max)
+    assert delay == pytest.approx(19.5 + 1.0 / fast - 20.0, abs=0.06)
+    assert retime_delay(REFERENCE, [9.5, 0.0, 0.0], 19.5, 20.0, v_max) == 0.0
+    # Beside the last stretch but 2 m off the end with 0.5 s left (after a back-off): the
+    # time to the end at CATCH_UP v_max.
     delay = retime_delay(REFERENCE, [9.75, 2.0, 0.0], 19.5, 20.0, v_max)
     away = math.hypot(0.25, 2.0)
-    assert delay == pytest.approx(19.5 + away / CATCH_UP - 20.0 - 0.5 * 0.3 / 0.5, abs=0.06)
+    assert delay == pytest.approx(19.5 + away / fast - 20.0, abs=0.06)
     assert delay > RETIME_LAG
+    # A reference faster than CATCH_UP v_max is not caught up: 6 s behind, and 7.2 m to
+    # the end take 9 s at 0.8 m/s, 7 s more than are left.
+    fast_reference = LineReference(speed=0.9, duration=20.0)
+    delay = retime_delay(fast_reference, [0.9 * 12.0, 0.0, 0.0], 18.0, 20.0, v_max)
+    assert delay == pytest.approx(18.0 + 7.2 / fast - 20.0, abs=0.06) and delay >= 6.0
+    # Never more than the lag, never before reference time 0.
+    assert retime_delay(REFERENCE, [0.0, 0.0, 0.0], 3.0, 20.0, v_max) == 0.0
 
 
 def test_a_robot_far_behind_late_in_the_run_gets_a_plan_that_ends_at_the_goal():

@@ -11,9 +11,10 @@ It plans
   (:class:`~wmr_planner.reference.ShiftedReference`), on the grid step of the first plan;
   a robot that lags the reference (a stall, a back-off) by more than it can catch up over
   the rest at ``CATCH_UP`` (0.8) of its top speed, and by more than ``RETIME_LAG`` (0.5 s),
-  gets the rest re-timed from ``t_s - delay`` instead (:func:`retime_delay`), so that the
-  plan still ends at the reference's end, late by the delay, rather than short of it (a
-  plan tracking a reference it cannot catch up ends where its horizon runs out);
+  gets the rest re-timed from ``t_s - delay`` instead (:func:`retime_delay`: the least
+  delay at which it catches up at that speed), so that the plan still ends at the
+  reference's end, late by the delay, rather than short of it (a plan tracking a reference
+  it cannot catch up ends where its horizon runs out);
 - warm-started from the plan in force's controls shifted in time (:func:`shifted_seed`).
 
 A plan whose horizon reaches the reference's end (a first plan over all of it, a replan whose
@@ -253,24 +254,32 @@ def retime_delay(reference: Reference, state: npt.ArrayLike, t_switch: float, t_
                  v_max: float) -> float:
     """Return by how much a replan from ``state`` at ``t_switch`` re-times the reference [s].
 
-    The robot's lag (:func:`reference_lag`), and near the end at least what it needs to reach
-    the reference's end point at ``t_end`` at ``CATCH_UP`` of the top speed; less what it can
-    catch up over the rest of the reference, ``t_end - t_switch``, at ``CATCH_UP v_max``
-    against the rest's mean speed. 0 when that is at most ``RETIME_LAG``; never before
-    reference time 0.
+    The least delay with which the robot, at ``CATCH_UP`` of its top speed ``v_max``, still
+    ends the rest at the reference's end point at ``t_end`` plus the delay: it has
+    ``t_end + delay - t_switch`` to cover the larger of the reference's length from its
+    progress (:func:`reference_lag`) to ``t_end`` and its straight distance to the end point
+    (after a back-off). At most the lag itself, or that straight-line need (capped at
+    ``RETIME_SPAN``) when larger: a reference faster than ``CATCH_UP v_max`` is not caught up.
+    0 when that is at most ``RETIME_LAG``; never before reference time 0.
+
+    The re-timed rest starts ``lag - delay`` ahead of the robot, which catches up with it
+    over the whole re-timed rest (before 2026-12-24 the catch-up was counted over
+    ``t_end - t_switch`` only, so a robot lagging near the end was re-timed by all of its
+    lag and never caught up: bench_unknown_world seeds 1 and 31, 5.0 and 7.5 s late).
     """
-    lag = reference_lag(reference, state, t_switch)
+    behind = reference_lag(reference, state, t_switch)
     fast = CATCH_UP * max(float(v_max), 1e-3)
     end = reference.sample(np.array([t_end]))[0][0]
     xy = np.asarray(state, dtype=float)
     away = math.hypot(float(xy[0] - end[0]), float(xy[1] - end[1]))
-    lag = max(lag, min(t_switch + away / fast - t_end, RETIME_SPAN))
-    rest = t_end - t_switch
-    if rest > 0.0:
-        times = np.linspace(t_switch, t_end, max(2, int(math.ceil(rest / RETIME_STEP)) + 1))
+    lag = max(behind, min(t_switch + away / fast - t_end, RETIME_SPAN))
+    progress = max(t_switch - behind, 0.0)
+    if t_end > progress:
+        times = np.linspace(progress, t_end,
+                            max(2, int(math.ceil((t_end - progress) / RETIME_STEP)) + 1))
         points = reference.sample(times)[0]
-        speed = float(np.sum(np.hypot(*np.diff(points[:, :2], axis=0).T))) / rest
-        lag -= rest * max(fast - speed, 0.0) / max(speed, 1e-3)
+        path = float(np.sum(np.hypot(*np.diff(points[:, :2], axis=0).T)))
+        lag = min(lag, t_switch + max(path, away) / fast - t_end)
     return min(lag, t_switch) if lag > RETIME_LAG else 0.0
 
 

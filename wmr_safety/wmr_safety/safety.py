@@ -735,6 +735,15 @@ class SafetyFilter:
     def _in_slow_box(self, v: float) -> bool:
         return self._slow_v[0] - 1e-12 <= v <= self._slow_v[1] + 1e-12
 
+    @property
+    def stop_unsafe(self) -> bool:
+        """Whether a moving obstacle breaks (S) at ``u = 0`` at the last :meth:`build`.
+
+        (``-k h + n . c' > 0`` on its row: the stop is no fallback against it; the per-tick
+        check still calls the exact stop safe, by A2, for the robot's own motion.)
+        """
+        return self._stop_unsafe
+
     def slack(self, v: float, omega: float) -> float:
         """Smallest ``a^T u - b`` of (S) for the command ``(v, omega)`` [m/s]; >= 0 is safe.
 
