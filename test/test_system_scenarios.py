@@ -469,7 +469,8 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
     The robot drives a straight line to (4, 0) in 8 s and stops there. An obstacle starts at
     (4, -4.65), far from the line, and moves +y at 0.5 m/s from reference time 0 (the common
     start, the controller's t0): it reaches the robot at rest at t = 8.3 s, after the plan
-    ends (so the planner and the controller have nothing to avoid). The simulator's
+    ends (so the planner has nothing to avoid; the controller's filter is off, or it would
+    move the robot at rest off it). The simulator's
     ``sim/obstacles`` says so: stamped at t0 (within one odometry period). Checked from the
     bag alone: against the obstacle's true (moving) centre the robot's disc is hit and the
     simulator counted it, and summary.json's clearance is that gap; against its start position
@@ -486,6 +487,9 @@ def test_simulator_moves_the_obstacles_and_checks_their_true_positions(tmp_path)
         'obstacles': [{'x': 4.0, 'y': -4.65, 'radius': 0.3, 'vx': 0.0, 'vy': 0.5}],
         'robot': {'radius': 0.2},
         'planner': {'margin': 0.1, 'nodes': 40},
+        # Without the filter: with it the controller moves the robot at rest off the closing
+        # obstacle (test_controller_liveness), and this test is about the simulator's truth.
+        'controller': {'safety_filter': False},
     }
     path = write_scenario(tmp_path / 'moving.yaml', scenario)
     out = tmp_path / 'run'
