@@ -75,12 +75,17 @@ class _Signals:
 
     def __init__(self) -> None:
         self._held = False
+        #: The signal that raised, if any: an exception raised inside a C extension's call
+        #: can come out as another one (rclpy's take_message, converting its argument,
+        #: turns it into a RuntimeError), so the run asks here whether it was interrupted.
+        self.received: int | None = None
         self._previous = {s: signal.signal(s, self._handle)
                           for s in (signal.SIGINT, signal.SIGTERM)}
 
     def _handle(self, signum: int, frame: Any) -> None:
         if not self._held:
             self._held = True
+            self.received = int(signum)
             raise _Interrupted(signum)
         print('run_scenario: finishing (stopping the nodes, finalising the bag); please wait',
               file=sys.stderr, flush=True)
@@ -597,6 +602,14 @@ def _run(args: argparse.Namespace, runs: list[RobotRun], out: pathlib.Path, env:
             signum = exc.signum if isinstance(exc, _Interrupted) else signal.SIGINT
             print(f'run_scenario: {"interrupted" if signum == signal.SIGINT else "terminated"}'
                   '; stopping the nodes', file=sys.stderr, flush=True)
+            status = 128 + signum
+        except Exception as exc:   # the signal's exception, converted on its way
+            if signals.received is None:
+                raise
+            signum = signals.received
+            print(f'run_scenario: {"interrupted" if signum == signal.SIGINT else "terminated"}'
+                  f' (inside a call: {type(exc).__name__}: {exc}); stopping the nodes',
+                  file=sys.stderr, flush=True)
             status = 128 + signum
         finally:
             # A second Ctrl-C must not leave children half stopped: ignore it from here on.
