@@ -706,15 +706,17 @@ class EtcController:
         nan3 = (math.nan, math.nan, math.nan)
         at_rest = held == (0.0, 0.0)
         gamma = self.config.gamma
-        if shield.held_is_unsafe(held) or shield.filter.stop_unsafe:
+        unsafe = shield.held_is_unsafe(held)          # counted once per tick
+        if unsafe or shield.filter.stop_unsafe:
             self._rest_after = t + PARKED_RELEASE
             v_t, w_t = shield.target(0.0, 0.0)
+            # The held command leaves the set: replace it now; unless it is the filter's
+            # fallback and still nothing is admissible: then, as _decide, it is re-sent like
+            # a trigger (moved by gamma, min_inter_event_time after the last event).
+            replace = unsafe and not (self._held_infeasible and not shield.last_feasible)
             moved = (held[0] - v_t) ** 2 + (held[1] - w_t) ** 2 >= gamma * gamma
             due = t - self._t_k >= self.rule.min_inter_event_time - 1e-9
-            if shield.held_is_unsafe(held) and not (self._held_infeasible
-                                                    and not shield.last_feasible):
-                pass                      # the held command leaves the set: replace it now
-            elif not (moved and due):     # as _decide: the best effort, re-sent like a trigger
+            if not (replace or (moved and due)):
                 return TickResult()
             command, feasible = self._send(0.0, 0.0)
         elif not at_rest and t >= self._rest_after and not shield.held_is_unsafe((0.0, 0.0)):
